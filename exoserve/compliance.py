@@ -1,0 +1,94 @@
+r"""Joint and Cartesian compliance and stiffness (model.md §4-5, eqs. 9 and 40-45, 54-55).
+
+* torque command :math:`Q = G(q) + J^T F_{hand}` [N m];
+* joint compliance :math:`B_e = K_e^{-1}`, :math:`K_e = \mathrm{diag}(K_q)`;
+* Cartesian compliance :math:`B_c = J B_e J^T` [m/N] and stiffness :math:`K_c = B_c^{-1}` [N/m];
+* stiffness along a unit direction c: :math:`k_c = 1 / (c^T B_c c)` [N/m] (not :math:`c^T K_c c`).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from exoserve.errors import InvalidTarget, SingularConfiguration
+
+# Below this ratio of smallest to largest compliance eigenvalue, Kc = Bc^-1 is not reported.
+SINGULAR_RATIO = 1e-12
+
+
+class Ellipsoid(NamedTuple):
+    """Stiffness ellipsoid: ``stiffness[i]`` [N/m] is the principal stiffness along the unit
+    axis ``axes[i]`` (rows of a (3, 3) array), in ascending order."""
+
+    stiffness: np.ndarray
+    axes: np.ndarray
+
+
+def torque_command(gravity: np.ndarray, jacobian: np.ndarray, hand_force: np.ndarray | None) -> np.ndarray:
+    """Q = G + J^T F_hand [N m]: gravity torques [N m] plus the hand force [N] mapped to joints."""
+    if hand_force is None:
+        return gravity
+    return gravity + jacobian.T @ hand_force
+
+
+def cartesian_compliance(jacobian: np.ndarray, joint_compliance: np.ndarray) -> np.ndarray:
+    """Bc = J diag(s) J^T [m/N] from J [m/rad] (..., 3, h) and joint compliances
+    s = 1/Kq [rad/(N m)] (..., h)."""
+    if jacobian.ndim == 2:
+        return (jacobian * joint_compliance) @ jacobian.T
+    return (jacobian * joint_compliance[..., None, :]) @ np.swapaxes(jacobian, -1, -2)
+
+
+def ellipsoid_from_compliance(compliance: np.ndarray) -> Ellipsoid:
+    """Principal stiffnesses [N/m] and axes of Kc = Bc^-1, from Bc [m/N] of shape (..., 3, 3).
+
+    Raises:
+        SingularConfiguration: Bc is (numerically) singular, so Kc is unbounded along an axis.
+    """
+    lam, vec = np.linalg.eigh(compliance)
+    if compliance.ndim == 2:  # one matrix: plain floats are quicker than array reductions
+        lo, hi = float(lam[0]), float(lam[2])
+        bad = not hi > 0.0 or lo <= SINGULAR_RATIO * hi
+        where = ""
+    else:
+        flags = ~(lam[..., -1] > 0) | (lam[..., 0] <= SINGULAR_RATIO * lam[..., -1])
+        bad = bool(np.any(flags))
+        where = f" (point {int(np.flatnonzero(flags)[0])})" if bad else ""
+    if bad:
+        raise SingularConfiguration(
+            "the Cartesian compliance is singular at this configuration" + where + " (e.g. the "
+            "stretched arm, q3 = 0): the hand cannot be moved along one axis, so its stiffness "
+            "there is unbounded; move the elbow away from 0 rad"
+        )
+    stiffness = 1.0 / lam[..., ::-1]  # ascending stiffness
+    axes = np.swapaxes(vec[..., ::-1], -1, -2).copy()
+    return Ellipsoid(stiffness, axes)
+
+
+def stiffness_from_ellipsoid(e: Ellipsoid) -> np.ndarray:
+    """Kc = sum_i k_i a_i a_i^T [N/m], shape (..., 3, 3)."""
+    if e.axes.ndim == 2:
+        return (e.axes.T * e.stiffness) @ e.axes
+    return np.einsum("...ik,...i,...il->...kl", e.axes, e.stiffness, e.axes)
+
+
+def cartesian_stiffness(compliance: np.ndarray) -> np.ndarray:
+    """Kc = Bc^-1 [N/m] from Bc [m/N], symmetric by construction."""
+    return stiffness_from_ellipsoid(ellipsoid_from_compliance(compliance))
+
+
+def unit_direction(direction: np.ndarray, name: str = "direction") -> np.ndarray:
+    """``direction`` normalised to unit length; raise :class:`InvalidTarget` if it is ~zero."""
+    d = np.asarray(direction, dtype=float)
+    n = float(np.linalg.norm(d))
+    if not np.isfinite(n) or n < 1e-9:
+        raise InvalidTarget(f"{name} must be a non-zero, finite 3-vector, got {d.tolist()}")
+    return d / n
+
+
+def stiffness_along(compliance: np.ndarray, direction: np.ndarray) -> float:
+    """Stiffness k_c = 1 / (c^T Bc c) [N/m] felt when the hand is pushed along unit c (eq. 55)."""
+    c = unit_direction(direction)
+    return float(1.0 / (c @ compliance @ c))

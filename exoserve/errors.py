@@ -1,0 +1,74 @@
+"""Typed errors of exoserve: one root class, children that carry what a caller needs to fix input.
+
+The HTTP layer maps every :class:`InputError` to a 4xx answer whose ``detail`` is ``str(error)``.
+"""
+
+from __future__ import annotations
+
+
+class ExoserveError(Exception):
+    """Root of every error raised by exoserve."""
+
+
+class ConfigError(ExoserveError):
+    """A parameter file is malformed or breaks a physical constraint.
+
+    Attributes:
+        field: dotted path of the offending field, e.g. ``joints.2.pulley_radius``.
+    """
+
+    def __init__(self, field: str, message: str) -> None:
+        self.field = field
+        super().__init__(f"{field}: {message}")
+
+
+class InputError(ExoserveError, ValueError):
+    """Input to a model or planner call is invalid (the HTTP layer answers 4xx)."""
+
+
+class UnknownArm(InputError):
+    def __init__(self, arm: str, arms: list[str]) -> None:
+        self.arm, self.arms = arm, arms
+        super().__init__(f"unknown arm {arm!r}; use one of {arms}")
+
+
+class FrameNotFound(InputError):
+    def __init__(self, name: str, frames: list[str]) -> None:
+        self.name, self.frames = name, frames
+        shown = frames if len(frames) <= 20 else frames[:20] + ["..."]
+        super().__init__(f"frame {name!r} not in the model; frames: {shown}")
+
+
+class ShapeError(InputError):
+    """An array has the wrong length or shape."""
+
+
+class NonFiniteInput(InputError):
+    """An input contains NaN or +-Infinity."""
+
+
+class OutOfActuationRange(InputError):
+    """A joint angle lies outside the range its muscles can hold (model.md §3).
+
+    Attributes:
+        joint: joint name; ``q``: the angle [rad]; ``qmin``, ``qmax``: the actuation range [rad].
+    """
+
+    def __init__(self, joint: str, index: int, q: float, qmin: float, qmax: float) -> None:
+        self.joint, self.index, self.q, self.qmin, self.qmax = joint, index, q, qmin, qmax
+        super().__init__(
+            f"q[{index}] = {q:.6g} rad ({joint}) is outside its actuation range "
+            f"[{qmin:.6g}, {qmax:.6g}] rad; the muscles cannot hold it there"
+        )
+
+
+class SingularConfiguration(InputError):
+    """The arm's Cartesian compliance is singular at q (e.g. the stretched arm, q3 = 0)."""
+
+
+class InvalidTarget(InputError):
+    """A stiffness target is malformed: zero direction, negative stiffness, non-SPD matrix..."""
+
+
+class InvalidPressure(InputError):
+    """A pressure is outside the supply range."""

@@ -1,0 +1,122 @@
+"""Natural-stiffness targets (model.md §6), validated when built.
+
+Vectors and matrices are in the robot base frame; stiffness in N/m. Each constructor raises
+:class:`~exoserve.errors.InvalidTarget` (or :class:`~exoserve.errors.NonFiniteInput`) before
+any solve when the target makes no sense.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from exoserve.compliance import unit_direction
+from exoserve.errors import InvalidTarget, NonFiniteInput, ShapeError
+
+# A symmetric target may differ from its transpose by this much (relative to its largest entry).
+SYMMETRY_TOLERANCE = 1e-9
+
+
+def _vector3(v: object, name: str) -> np.ndarray:
+    a = np.asarray(v, dtype=float)
+    if a.shape != (3,):
+        raise ShapeError(f"{name} must be a 3-vector, got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise NonFiniteInput(f"{name} contains NaN or Infinity")
+    return a
+
+
+def _stiffness(k: object, name: str = "stiffness") -> float:
+    try:
+        value = float(k)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise InvalidTarget(f"{name} must be a number in N/m, got {k!r}") from None
+    if not np.isfinite(value):
+        raise NonFiniteInput(f"{name} must be finite, got {value}")
+    if value <= 0.0:
+        raise InvalidTarget(f"{name} must be positive (N/m), got {value}")
+    return value
+
+
+@dataclass(frozen=True)
+class DirectionTarget:
+    """Stiffness ``stiffness`` [N/m] felt when the hand is pushed along ``direction``."""
+
+    direction: np.ndarray
+    stiffness: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "direction", unit_direction(_vector3(self.direction, "direction")))
+        object.__setattr__(self, "stiffness", _stiffness(self.stiffness))
+
+
+@dataclass(frozen=True)
+class BandTarget:
+    """A rubber band from the hand to ``anchor`` [m], of stiffness ``stiffness`` [N/m] (eq. 53)."""
+
+    anchor: np.ndarray
+    stiffness: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "anchor", _vector3(self.anchor, "anchor"))
+        object.__setattr__(self, "stiffness", _stiffness(self.stiffness))
+
+    def direction_from(self, hand: np.ndarray) -> np.ndarray:
+        """Unit vector from the hand position [m] to the anchor."""
+        return unit_direction(self.anchor - hand, "anchor - hand position (the band has zero length)")
+
+
+@dataclass(frozen=True)
+class MatrixTarget:
+    """A full 3x3 Cartesian stiffness [N/m], symmetric positive definite."""
+
+    stiffness: np.ndarray
+
+    def __post_init__(self) -> None:
+        k = np.asarray(self.stiffness, dtype=float)
+        if k.shape != (3, 3):
+            raise ShapeError(f"stiffness matrix must be 3x3, got shape {k.shape}")
+        if not np.all(np.isfinite(k)):
+            raise NonFiniteInput("stiffness matrix contains NaN or Infinity")
+        scale = float(np.max(np.abs(k)))
+        if np.max(np.abs(k - k.T)) > SYMMETRY_TOLERANCE * max(scale, 1.0):
+            raise InvalidTarget("stiffness matrix must be symmetric (K[i][j] == K[j][i])")
+        k = 0.5 * (k + k.T)
+        lam = np.linalg.eigvalsh(k)
+        if lam[0] <= 0.0:
+            raise InvalidTarget(
+                f"stiffness matrix must be positive definite; its smallest eigenvalue is {lam[0]:.6g} N/m"
+            )
+        object.__setattr__(self, "stiffness", k)
+
+    @property
+    def compliance(self) -> np.ndarray:
+        """The target compliance K^-1 [m/N]."""
+        return np.linalg.inv(self.stiffness)
+
+
+@dataclass(frozen=True)
+class MinStiffnessTarget:
+    """Lower bounds: stiffness along each ``directions[j]`` at least ``stiffness[j]`` [N/m],
+    with the secondary objective (least pressure) deciding the rest."""
+
+    directions: np.ndarray
+    stiffness: np.ndarray
+
+    def __post_init__(self) -> None:
+        d = np.asarray(self.directions, dtype=float)
+        if d.ndim != 2 or d.shape[1] != 3 or d.shape[0] < 1:
+            raise ShapeError(f"directions must be a non-empty list of 3-vectors, got shape {d.shape}")
+        k = np.asarray(self.stiffness, dtype=float).reshape(-1)
+        if k.shape[0] != d.shape[0]:
+            raise ShapeError(f"{d.shape[0]} directions but {k.shape[0]} stiffness values")
+        if not (np.all(np.isfinite(d)) and np.all(np.isfinite(k))):
+            raise NonFiniteInput("directions or stiffness contain NaN or Infinity")
+        units = np.array([unit_direction(row, f"directions[{i}]") for i, row in enumerate(d)])
+        ks = np.array([_stiffness(v, f"stiffness[{i}]") for i, v in enumerate(k)])
+        object.__setattr__(self, "directions", units)
+        object.__setattr__(self, "stiffness", ks)
+
+
+Target = DirectionTarget | BandTarget | MatrixTarget | MinStiffnessTarget
