@@ -8,6 +8,7 @@ r"""Joint and Cartesian compliance and stiffness (model.md §4-5, eqs. 9 and 40-
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -16,6 +17,11 @@ from exoserve.errors import InvalidTarget, SingularConfiguration
 
 # Below this ratio of smallest to largest compliance eigenvalue, Kc = Bc^-1 is not reported.
 SINGULAR_RATIO = 1e-12
+_SINGULAR = (
+    "the Cartesian compliance is singular at this configuration (e.g. the stretched arm, "
+    "q3 = 0): the hand cannot be moved along one axis, so its stiffness there is unbounded; "
+    "move the elbow away from 0 rad"
+)
 
 
 class Ellipsoid(NamedTuple):
@@ -26,7 +32,9 @@ class Ellipsoid(NamedTuple):
     axes: np.ndarray
 
 
-def torque_command(gravity: np.ndarray, jacobian: np.ndarray, hand_force: np.ndarray | None) -> np.ndarray:
+def torque_command(
+    gravity: np.ndarray, jacobian: np.ndarray, hand_force: np.ndarray | None
+) -> np.ndarray:
     """Q = G + J^T F_hand [N m]: gravity torques [N m] plus the hand force [N] mapped to joints."""
     if hand_force is None:
         return gravity
@@ -57,11 +65,7 @@ def ellipsoid_from_compliance(compliance: np.ndarray) -> Ellipsoid:
         bad = bool(np.any(flags))
         where = f" (point {int(np.flatnonzero(flags)[0])})" if bad else ""
     if bad:
-        raise SingularConfiguration(
-            "the Cartesian compliance is singular at this configuration" + where + " (e.g. the "
-            "stretched arm, q3 = 0): the hand cannot be moved along one axis, so its stiffness "
-            "there is unbounded; move the elbow away from 0 rad"
-        )
+        raise SingularConfiguration(_SINGULAR + where)
     stiffness = 1.0 / lam[..., ::-1]  # ascending stiffness
     axes = np.swapaxes(vec[..., ::-1], -1, -2).copy()
     return Ellipsoid(stiffness, axes)
@@ -75,14 +79,34 @@ def stiffness_from_ellipsoid(e: Ellipsoid) -> np.ndarray:
 
 
 def cartesian_stiffness(compliance: np.ndarray) -> np.ndarray:
-    """Kc = Bc^-1 [N/m] from Bc [m/N], symmetric by construction."""
-    return stiffness_from_ellipsoid(ellipsoid_from_compliance(compliance))
+    """Kc = Bc^-1 [N/m] from one 3x3 Bc [m/N], symmetric by construction.
+
+    Raises:
+        SingularConfiguration: if det(Bc) <= SINGULAR_RATIO * trace(Bc)^3, which bounds
+            lambda_min / lambda_max from below by the same ratio (so Kc is well defined).
+    """
+    (a, b, c), (_, d, e), (_, _, f) = compliance.tolist()
+    det = a * (d * f - e * e) - b * (b * f - c * e) + c * (b * e - c * d)
+    trace = a + d + f
+    if not trace > 0.0 or det <= SINGULAR_RATIO * trace * trace * trace:
+        raise SingularConfiguration(_SINGULAR)
+    # Adjugate over determinant, using the symmetry of Bc.
+    return (
+        np.array(
+            [
+                [d * f - e * e, c * e - b * f, b * e - c * d],
+                [c * e - b * f, a * f - c * c, b * c - a * e],
+                [b * e - c * d, b * c - a * e, a * d - b * b],
+            ]
+        )
+        / det
+    )
 
 
 def unit_direction(direction: np.ndarray, name: str = "direction") -> np.ndarray:
     """``direction`` normalised to unit length; raise :class:`InvalidTarget` if it is ~zero."""
     d = np.asarray(direction, dtype=float)
-    n = float(np.linalg.norm(d))
+    n = math.sqrt(float(d @ d)) if d.shape == (3,) else float(np.linalg.norm(d))
     if not np.isfinite(n) or n < 1e-9:
         raise InvalidTarget(f"{name} must be a non-zero, finite 3-vector, got {d.tolist()}")
     return d / n

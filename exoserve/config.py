@@ -105,7 +105,10 @@ class JointConfig(_Strict):
 
     @property
     def actuation_range_rad(self) -> tuple[float, float]:
-        return (math.radians(self.actuation_range_deg[0]), math.radians(self.actuation_range_deg[1]))
+        return (
+            math.radians(self.actuation_range_deg[0]),
+            math.radians(self.actuation_range_deg[1]),
+        )
 
 
 class ExoConfig(_Strict):

@@ -62,6 +62,18 @@ class OutOfActuationRange(InputError):
         )
 
 
+class OutOfJointLimits(OutOfActuationRange):
+    """A joint angle lies outside the URDF joint limits."""
+
+    def __init__(self, joint: str, index: int, q: float, lower: float, upper: float) -> None:
+        InputError.__init__(
+            self,
+            f"q[{index}] = {q:.6g} rad ({joint}) is outside its joint limits "
+            f"[{lower:.6g}, {upper:.6g}] rad",
+        )
+        self.joint, self.index, self.q, self.qmin, self.qmax = joint, index, q, lower, upper
+
+
 class SingularConfiguration(InputError):
     """The arm's Cartesian compliance is singular at q (e.g. the stretched arm, q3 = 0)."""
 

@@ -18,8 +18,8 @@ from exoserve.compliance import (
     stiffness_from_ellipsoid,
 )
 from exoserve.config import ExoConfig, load_config
-from exoserve.errors import NonFiniteInput, OutOfActuationRange, ShapeError, UnknownArm
-from exoserve.joint import RANGE_TOLERANCE, AntagonisticJoints
+from exoserve.errors import OutOfJointLimits, UnknownArm
+from exoserve.joint import RANGE_TOLERANCE, AntagonisticJoints, floats
 from exoserve.robot import Chain, Kinematics, RobotModel
 from exoserve.urdf_builder import ARMS, build_urdf, hand_frame, joint_names
 
@@ -51,33 +51,33 @@ class Arm:
         self.joints = joints
         self.joint_names = chain.joint_names
         self.hand_frame = chain.frame
+        self._lower = chain.lower.tolist()
+        self._upper = chain.upper.tolist()
 
-    def check_limits(self, q: np.ndarray) -> np.ndarray:
+    def check_limits(self, q) -> np.ndarray:
         """q [rad] as an array, checked against shape, finiteness and the URDF joint limits."""
-        q = np.asarray(q, dtype=float)
-        if q.shape != (self.joints.h,):
-            raise ShapeError(f"q must have {self.joints.h} joint angles, got shape {q.shape}")
-        if not np.all(np.isfinite(q)):
-            raise NonFiniteInput("q contains NaN or Infinity")
-        lo, hi = self.chain.lower, self.chain.upper
-        bad = np.flatnonzero((q < lo - RANGE_TOLERANCE) | (q > hi + RANGE_TOLERANCE))
-        if bad.size:
-            i = int(bad[0])
-            raise OutOfActuationRange(self.joint_names[i], i, float(q[i]), float(lo[i]), float(hi[i]))
-        return q
+        values = floats(q, self.joints.h, "q", "joint angles")
+        for i, (v, lo, hi) in enumerate(zip(values, self._lower, self._upper, strict=True)):
+            if v < lo - RANGE_TOLERANCE or v > hi + RANGE_TOLERANCE:
+                raise OutOfJointLimits(self.joint_names[i], i, v, lo, hi)
+        return np.array(values)
 
     def kinematics(self, q: np.ndarray) -> Kinematics:
         """Hand position [m], Jacobian [m/rad], gravity torques [N m] at q [rad] (joint limits)."""
         return self.chain.kinematics(self.check_limits(q))
 
-    def stiffness(self, q: np.ndarray, pressure_a: np.ndarray, pressure_b: np.ndarray) -> StiffnessState:
+    def stiffness(
+        self, q: np.ndarray, pressure_a: np.ndarray, pressure_b: np.ndarray
+    ) -> StiffnessState:
         """Forward model at angles q [rad] (within the actuation range) and pressures [kPa]."""
         q = self.joints.check_angles(q)
         pa = self.joints.check_pressures(pressure_a, "pressure_a")
         pb = self.joints.check_pressures(pressure_b, "pressure_b")
         jacobian = self.chain.kinematics(np.array(q)).jacobian
-        fused = [j.torque_and_stiffness(qi, a, b)
-                 for j, qi, a, b in zip(self.joints.joints, q, pa, pb, strict=True)]
+        fused = [
+            j.torque_and_stiffness(qi, a, b)
+            for j, qi, a, b in zip(self.joints.joints, q, pa, pb, strict=True)
+        ]
         torque = np.array([t for t, _ in fused])
         kq = np.array([k for _, k in fused])
         bc = cartesian_compliance(jacobian, 1.0 / kq)

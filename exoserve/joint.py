@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -30,8 +31,7 @@ from exoserve.muscle import bundle_force, bundle_pressure, bundle_stiffness
 RANGE_TOLERANCE = 1e-9
 
 
-@dataclass(frozen=True, slots=True)
-class JointInterval:
+class JointInterval(NamedTuple):
     r"""A joint's reachable natural stiffness at fixed (q, Q), and the affine maps behind it.
 
     With p the antagonist's pressure [kPa]: :math:`K_q = k_{q0} + \sigma p` [N m/rad] and the
@@ -110,14 +110,18 @@ class AntagonisticJoint:
     def forces(self, q: float, pa: float, pb: float) -> tuple[float, float]:
         """(Fa, Fb) [N] at angle q [rad] and pressures pa, pb [kPa] (eqs. 26-27)."""
         ca, cb = self.contractions(q)
-        return (bundle_force(pa, ca, self.k0a, self.k1a, self.cmax),
-                bundle_force(pb, cb, self.k0b, self.k1b, self.cmax))
+        return (
+            bundle_force(pa, ca, self.k0a, self.k1a, self.cmax),
+            bundle_force(pb, cb, self.k0b, self.k1b, self.cmax),
+        )
 
     def bundle_stiffnesses(self, q: float, pa: float, pb: float) -> tuple[float, float]:
         """(ka, kb) [N/m] (eqs. 28-29)."""
         ca, cb = self.contractions(q)
-        return (bundle_stiffness(pa, ca, self.k0a, self.k1a, self.cmax),
-                bundle_stiffness(pb, cb, self.k0b, self.k1b, self.cmax))
+        return (
+            bundle_stiffness(pa, ca, self.k0a, self.k1a, self.cmax),
+            bundle_stiffness(pb, cb, self.k0b, self.k1b, self.cmax),
+        )
 
     def torque(self, q: float, pa: float, pb: float) -> float:
         """Q = r (Fb - Fa) [N m] (eq. 31)."""
@@ -164,8 +168,18 @@ class AntagonisticJoint:
         sigma = r2 * k1n * (d_ant + d_ant * d_ant / d_ag)
         p_low = max(self.p_min, (self.p_min - u) / v)
         p_high = min(self.p_max, (self.p_max - u) / v)
-        return JointInterval(kq0 + sigma * p_low, kq0 + sigma * p_high, p_low, p_high,
-                             p_low <= p_high, ant_a, kq0, sigma, u, v)
+        return JointInterval(
+            kq0 + sigma * p_low,
+            kq0 + sigma * p_high,
+            p_low,
+            p_high,
+            p_low <= p_high,
+            ant_a,
+            kq0,
+            sigma,
+            u,
+            v,
+        )
 
     def controller(self, q: float, torque: float, p_antagonist: float) -> tuple[float, float]:
         """Joint controller Φ (eq. 39): (pressure_a, pressure_b) [kPa] holding ``torque`` [N m]
@@ -174,9 +188,13 @@ class AntagonisticJoint:
         ca, cb = self.contractions(q)
         if torque >= 0.0:
             fa = bundle_force(p_antagonist, ca, self.k0a, self.k1a, self.cmax)
-            return p_antagonist, bundle_pressure(fa + torque / self.r, cb, self.k0b, self.k1b, self.cmax)
+            return p_antagonist, bundle_pressure(
+                fa + torque / self.r, cb, self.k0b, self.k1b, self.cmax
+            )
         fb = bundle_force(p_antagonist, cb, self.k0b, self.k1b, self.cmax)
-        return bundle_pressure(fb - torque / self.r, ca, self.k0a, self.k1a, self.cmax), p_antagonist
+        return bundle_pressure(
+            fb - torque / self.r, ca, self.k0a, self.k1a, self.cmax
+        ), p_antagonist
 
     def closest_pressures(self, iv: JointInterval) -> tuple[float, float]:
         """Where no pressure holds the torque: (pa, pb) [kPa] closest to holding it, the
@@ -202,16 +220,24 @@ class AntagonisticJoints:
     @classmethod
     def from_config(cls, cfg: ExoConfig, names: list[str]) -> AntagonisticJoints:
         m = cfg.muscle
-        return cls([
-            AntagonisticJoint(
-                name=name, r=j.pulley_radius, qmin=j.actuation_range_rad[0],
-                qmax=j.actuation_range_rad[1],
-                k0a=m.kappa0 * j.muscles_a, k1a=m.kappa1 * j.muscles_a,
-                k0b=m.kappa0 * j.muscles_b, k1b=m.kappa1 * j.muscles_b,
-                cmax=m.max_contraction, p_min=cfg.pressure.min_kpa, p_max=cfg.pressure.max_kpa,
-            )
-            for name, j in zip(names, cfg.joints, strict=True)
-        ])
+        return cls(
+            [
+                AntagonisticJoint(
+                    name=name,
+                    r=j.pulley_radius,
+                    qmin=j.actuation_range_rad[0],
+                    qmax=j.actuation_range_rad[1],
+                    k0a=m.kappa0 * j.muscles_a,
+                    k1a=m.kappa1 * j.muscles_a,
+                    k0b=m.kappa0 * j.muscles_b,
+                    k1b=m.kappa1 * j.muscles_b,
+                    cmax=m.max_contraction,
+                    p_min=cfg.pressure.min_kpa,
+                    p_max=cfg.pressure.max_kpa,
+                )
+                for name, j in zip(names, cfg.joints, strict=True)
+            ]
+        )
 
     # -- checks ---------------------------------------------------------------------------------
     def check_angles(self, q) -> list[float]:
@@ -220,7 +246,7 @@ class AntagonisticJoints:
         Raises:
             ShapeError, NonFiniteInput, OutOfActuationRange.
         """
-        values = _floats(q, self.h, "q", "joint angles")
+        values = floats(q, self.h, "q", "joint angles")
         out = []
         for i, (v, j) in enumerate(zip(values, self.joints, strict=True)):
             if v < j.qmin - RANGE_TOLERANCE or v > j.qmax + RANGE_TOLERANCE:
@@ -230,17 +256,23 @@ class AntagonisticJoints:
 
     def check_pressures(self, p, name: str) -> list[float]:
         """Pressures [kPa] as floats, each within the supply range; raise InvalidPressure."""
-        values = _floats(p, self.h, name, "pressures")
+        values = floats(p, self.h, name, "pressures")
         for i, v in enumerate(values):
             if v < self.p_min or v > self.p_max:
-                raise InvalidPressure(f"{name}[{i}] = {v:.6g} kPa is outside the supply range "
-                                      f"[{self.p_min:g}, {self.p_max:g}] kPa")
+                raise InvalidPressure(
+                    f"{name}[{i}] = {v:.6g} kPa is outside the supply range "
+                    f"[{self.p_min:g}, {self.p_max:g}] kPa"
+                )
         return values
 
-    # -- forward model, per arm -----------------------------------------------------------------------
+    # -- forward model, per arm ---------------------------------------------------------
     def _each(self, method: str, q, pa, pb) -> np.ndarray:
-        return np.array([getattr(j, method)(qi, ai, bi)
-                         for j, qi, ai, bi in zip(self.joints, _list(q), _list(pa), _list(pb), strict=True)])
+        return np.array(
+            [
+                getattr(j, method)(qi, ai, bi)
+                for j, qi, ai, bi in zip(self.joints, _list(q), _list(pa), _list(pb), strict=True)
+            ]
+        )
 
     def contractions(self, q) -> np.ndarray:
         """(h, 2) contractions (Ca, Cb) [m]."""
@@ -264,14 +296,18 @@ class AntagonisticJoints:
 
     def intervals(self, q, torque) -> list[JointInterval]:
         """Each joint's :class:`JointInterval` at angles q [rad] and torques [N m]."""
-        return [j.interval(qi, ti) for j, qi, ti in zip(self.joints, _list(q), _list(torque), strict=True)]
+        return [
+            j.interval(qi, ti)
+            for j, qi, ti in zip(self.joints, _list(q), _list(torque), strict=True)
+        ]
 
 
 def _list(x) -> list[float]:
     return x.tolist() if isinstance(x, np.ndarray) else list(x)
 
 
-def _floats(x, h: int, name: str, what: str) -> list[float]:
+def floats(x, h: int, name: str, what: str) -> list[float]:
+    """``x`` as h finite floats; raise ShapeError or NonFiniteInput naming ``name``."""
     try:
         arr = np.asarray(x, dtype=float)
     except (TypeError, ValueError):

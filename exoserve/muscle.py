@@ -18,7 +18,9 @@ import numpy as np
 ArrayLike = np.ndarray | float
 
 
-def bundle_force(p: ArrayLike, c: ArrayLike, k0: ArrayLike, k1: ArrayLike, cmax: float) -> ArrayLike:
+def bundle_force(
+    p: ArrayLike, c: ArrayLike, k0: ArrayLike, k1: ArrayLike, cmax: float
+) -> ArrayLike:
     """Pulling force F(p, C) [N] of a bundle at pressure p [kPa] and contraction c [m] (eq. 20)."""
     d = cmax - c
     return (k0 + k1 * p) * d * d

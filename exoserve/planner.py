@@ -27,8 +27,10 @@ bounds are a box :math:`s_i \in [1/K_{q,max,i},\ 1/K_{q,min,i}]`. Internally
 
 ``direction``/``band`` with ``min_pressure`` (the hot path) is solved exactly by its KKT
 conditions in closed form (:mod:`exoserve.least_pressure`). Every other case is solved by SQP
-with proxsuite (:mod:`exoserve.qp`): each step a convex QP in s. Pressures are then recovered in closed form from s (joint controller Φ), and every
-reported torque and stiffness is recomputed from those pressures by the forward model.
+with proxsuite (:mod:`exoserve.qp`): each step a convex QP in s. ``smooth`` may be non-convex
+where a joint must soften a lot; there a second start (the least-pressure point) is tried and the
+better optimum kept. Pressures are then recovered in closed form from s (joint controller Φ),
+and every reported torque and stiffness is recomputed from those pressures by the forward model.
 
 ``infeasible``: where no pressure holds a joint's torque, that joint gets the pressures
 closest to holding it (agonist at the limit that helps), the others are planned as usual.
@@ -42,13 +44,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from exoserve.compliance import (
-    Ellipsoid,
-    cartesian_compliance,
-    ellipsoid_from_compliance,
-    stiffness_from_ellipsoid,
-    torque_command,
-)
+from exoserve.compliance import cartesian_compliance, cartesian_stiffness, torque_command
 from exoserve.errors import InputError, NonFiniteInput, ShapeError, SingularConfiguration
 from exoserve.exoskeleton import Arm
 from exoserve.joint import JointInterval
@@ -84,8 +80,8 @@ class PlanResult(NamedTuple):
         torque_command: (4,) Q = G + J^T F_hand [N m].
         joint_stiffness: (4,) Kq at the pressures [N m/rad].
         stiffness_min, stiffness_max: (4,) each joint's reachable Kq interval [N m/rad].
-        cartesian_compliance, cartesian_stiffness: (3, 3) Bc [m/N] and Kc [N/m].
-        ellipsoid: principal stiffnesses [N/m] and unit axes.
+        cartesian_compliance, cartesian_stiffness: (3, 3) Bc [m/N] and Kc [N/m] (the
+            ellipsoid: :func:`exoserve.compliance.ellipsoid_from_compliance`).
         position: (3,) hand position [m].
         directions: (n, 3) unit directions of a direction-like target, else None.
         achieved_along, target_along: (n,) stiffness along those directions [N/m], else None.
@@ -105,7 +101,6 @@ class PlanResult(NamedTuple):
     stiffness_max: np.ndarray
     cartesian_compliance: np.ndarray
     cartesian_stiffness: np.ndarray
-    ellipsoid: Ellipsoid
     position: np.ndarray
     directions: np.ndarray | None
     achieved_along: np.ndarray | None
@@ -211,7 +206,8 @@ class Planner:
                 if isinstance(pt.target, BandTarget):
                     pt.target.direction_from(prepared[-1].position)
             except InputError as exc:
-                raise type(exc)(f"point {i}: {exc}") from None
+                exc.args = (f"point {i}: {exc}",)
+                raise
         out: list[PlanResult] = []
         for pt, prep in zip(points, prepared, strict=True):
             res = self._plan(prep, pt.target, objective, previous)
@@ -262,22 +258,33 @@ class Planner:
         return np.where(w < ZERO_WEIGHT * wmax[:, None], 0.0, w)
 
     # -- solving ----------------------------------------------------------------------------------
-    def _plan(self, p: _Point, target: Target, objective: str, previous: Previous | None) -> PlanResult:
+    def _plan(
+        self, p: _Point, target: Target, objective: str, previous: Previous | None
+    ) -> PlanResult:
         smooth = objective == "smooth" and previous is not None
         residual = None
         iters = 0
         if isinstance(target, _DIRECTIONAL):
-            c = target.direction if isinstance(target, DirectionTarget) else target.direction_from(p.position)
+            c = (
+                target.direction
+                if isinstance(target, DirectionTarget)
+                else target.direction_from(p.position)
+            )
             dirs = c[None, :]
             k_target = np.array([target.stiffness])
-            s, status, message, iters = self._solve_direction(p, dirs, target.stiffness, smooth, previous)
+            s, status, message, iters = self._solve_direction(
+                p, dirs, target.stiffness, smooth, previous
+            )
         elif isinstance(target, MinStiffnessTarget):
             dirs, k_target = target.directions, target.stiffness
-            s, status, message, iters = self._solve_lower_bounds(p, target, self._objective(p, previous if smooth else None))
+            s, status, message, iters = self._solve_lower_bounds(
+                p, target, self._objective(p, previous if smooth else None)
+            )
         elif isinstance(target, MatrixTarget):
             dirs = k_target = None
             s, status, message, iters, residual = self._solve_matrix(
-                p, target, self._objective(p, previous if smooth else None))
+                p, target, self._objective(p, previous if smooth else None)
+            )
         else:  # pragma: no cover - guarded by the type
             raise InputError(f"unknown target type {type(target).__name__}")
         return self._finish(p, s, dirs, k_target, status, message, residual, iters)
@@ -289,12 +296,16 @@ class Planner:
         b_max = sum(wi * si for wi, si in zip(w, p.s_hi, strict=True))
         if b < b_min * (1.0 - EDGE_TOLERANCE):
             status = "saturated_high"
-            message = f"target {k:.6g} N/m is above the most this pose reaches, {1.0 / b_min:.6g} N/m"
+            message = (
+                f"target {k:.6g} N/m is above the most this pose reaches, {1.0 / b_min:.6g} N/m"
+            )
             s_lo = [lo if wi > 0 else lo for wi, lo in zip(w, p.s_lo, strict=True)]
             s_hi = [lo if wi > 0 else hi for wi, lo, hi in zip(w, p.s_lo, p.s_hi, strict=True)]
         elif b > b_max * (1.0 + EDGE_TOLERANCE):
             status = "saturated_low"
-            message = f"target {k:.6g} N/m is below the least this pose reaches, {1.0 / b_max:.6g} N/m"
+            message = (
+                f"target {k:.6g} N/m is below the least this pose reaches, {1.0 / b_max:.6g} N/m"
+            )
             s_lo = [hi if wi > 0 else lo for wi, lo, hi in zip(w, p.s_lo, p.s_hi, strict=True)]
             s_hi = list(p.s_hi)
         else:
@@ -304,20 +315,49 @@ class Planner:
             s = least_inverse_sum(beta, w, b, p.s_lo, p.s_hi)
             if not smooth:
                 return s, status, message, 0
-            x0 = np.array(s) / np.array(p.s_hi)
             scale = np.array(p.s_hi)
             A = (np.array(w) * scale / b)[None, :]
-            x, iters = self._qp.sqp(self._objective(p, previous), A, np.ones(1), None, None,
-                                    np.array(p.s_lo) / scale, np.ones(self.h), x0,
-                                    self.max_iterations, self.tolerance)
+            obj = self._objective(p, previous)
+            x_lo, x_hi = np.array(p.s_lo) / scale, np.ones(self.h)
+            # Start at the previous pressures' compliances, scaled onto the target.
+            x0 = obj.unconstrained_minimiser(x_lo, x_hi)
+            x0 = np.minimum(np.maximum(x0 / float(A[0] @ x0), x_lo), x_hi)
+            x, iters = self._qp.sqp(
+                obj, A, np.ones(1), None, None, x_lo, x_hi, x0, self.max_iterations, self.tolerance
+            )
+            if obj.nonconvex(x):  # a local optimum is possible there: also try the other end
+                x2, more = self._qp.sqp(
+                    obj,
+                    A,
+                    np.ones(1),
+                    None,
+                    None,
+                    x_lo,
+                    x_hi,
+                    np.array(s) / scale,
+                    self.max_iterations,
+                    self.tolerance,
+                )
+                iters += more
+                if obj.value(x2) < obj.value(x):
+                    x = x2
             return (x * scale).tolist(), status, message, iters
         # Saturated: the joints that act along c are pinned; the others follow the objective.
         if not smooth:
             return s_hi, status, message, 0
         scale = np.array(p.s_hi)
-        x, iters = self._qp.sqp(self._objective(p, previous), None, None, None, None,
-                                np.array(s_lo) / scale, np.array(s_hi) / scale,
-                                np.array(s_hi) / scale, self.max_iterations, self.tolerance)
+        x, iters = self._qp.sqp(
+            self._objective(p, previous),
+            None,
+            None,
+            None,
+            None,
+            np.array(s_lo) / scale,
+            np.array(s_hi) / scale,
+            np.array(s_hi) / scale,
+            self.max_iterations,
+            self.tolerance,
+        )
         return (x * scale).tolist(), status, message, iters
 
     def _objective(self, p: _Point, previous: Previous | None) -> Objective:
@@ -334,7 +374,7 @@ class Planner:
         mask = np.array([np.ones(self.h), np.full(self.h, 1.0 if has_b else 0.0)])
         for i in p.clamp:  # pinned joints take no part
             mask[:, i] = 0.0
-        return SquaredResiduals(alpha, gam, ref, mask, self.joints.p_max)
+        return SquaredResiduals(alpha, gam, ref, mask, 1.0)  # residuals in kPa
 
     def _solve_lower_bounds(self, p: _Point, target: MinStiffnessTarget, obj: Objective):
         scale = np.array(p.s_hi)
@@ -353,8 +393,9 @@ class Planner:
         keep = ~unmet
         Ck = C[keep] if keep.any() else None
         u = np.ones(int(keep.sum())) if keep.any() else None
-        x, iters = self._qp.sqp(obj, None, None, Ck, u, x_lo, x_hi, x_hi.copy(),
-                                self.max_iterations, self.tolerance)
+        x, iters = self._qp.sqp(
+            obj, None, None, Ck, u, x_lo, x_hi, x_hi.copy(), self.max_iterations, self.tolerance
+        )
         return (x * scale).tolist(), status, message, iters
 
     def _solve_matrix(self, p: _Point, target: MatrixTarget, obj: Objective):
@@ -362,7 +403,10 @@ class Planner:
         x_lo, x_hi = np.array(p.s_lo) / scale, np.ones(self.h)
         jac = p.jacobian
         b_t = target.compliance
-        M = np.array([w * jac[i] * jac[j] for w, (i, j) in zip(_TRIU_W, _TRIU, strict=True)]) * scale
+        M = (
+            np.array([w * jac[i] * jac[j] for w, (i, j) in zip(_TRIU_W, _TRIU, strict=True)])
+            * scale
+        )
         t = np.array([w * b_t[i, j] for w, (i, j) in zip(_TRIU_W, _TRIU, strict=True)])
         norm = float(np.linalg.norm(t))
         Ms, ts = M / norm, t / norm
@@ -372,8 +416,9 @@ class Planner:
         rank = int(np.sum(sv > 1e-9 * sv[0]))
         if rank < self.h:  # the least-squares optima form a set: pick by the secondary objective
             E = vt[:rank]
-            x, more = self._qp.sqp(obj, E, E @ x, None, None, x_lo, x_hi, x,
-                                   self.max_iterations, self.tolerance)
+            x, more = self._qp.sqp(
+                obj, E, E @ x, None, None, x_lo, x_hi, x, self.max_iterations, self.tolerance
+            )
             iters += more
         residual = float(np.linalg.norm(Ms @ x - ts))
         status, message = "ok", ""
@@ -382,8 +427,10 @@ class Planner:
                 status = "saturated_high"
             elif np.any(x >= x_hi - 1e-9):
                 status = "saturated_low"
-            message = ("the target matrix is not reachable at this pose; least-squares compliance "
-                       f"error {residual:.3g} (relative, Frobenius)")
+            message = (
+                "the target matrix is not reachable at this pose; least-squares compliance "
+                f"error {residual:.3g} (relative, Frobenius)"
+            )
         return (x * scale).tolist(), status, message, iters, residual
 
     # -- pressures and the forward model ---------------------------------------------------------
@@ -403,7 +450,7 @@ class Planner:
         kq_arr = np.array(kq)
         torque_arr = np.array(torque)
         bc = cartesian_compliance(p.jacobian, 1.0 / kq_arr)
-        ell = ellipsoid_from_compliance(bc)
+        kc = cartesian_stiffness(bc)
         achieved = None if dirs is None else 1.0 / np.sum((dirs @ bc) * dirs, axis=1)
         names: tuple[str, ...] = ()
         if p.clamp:
@@ -417,10 +464,24 @@ class Planner:
                 "get the pressures closest to holding it"
             )
         return PlanResult(
-            status, np.array(pa), np.array(pb), torque_arr, p.tau, kq_arr,
-            np.array([iv.kq_min for iv in p.intervals]), np.array([iv.kq_max for iv in p.intervals]),
-            bc, stiffness_from_ellipsoid(ell), ell, p.position, dirs, achieved, k_target,
-            residual, names, message, iters,
+            status,
+            np.array(pa),
+            np.array(pb),
+            torque_arr,
+            p.tau,
+            kq_arr,
+            np.array([iv.kq_min for iv in p.intervals]),
+            np.array([iv.kq_max for iv in p.intervals]),
+            bc,
+            kc,
+            p.position,
+            dirs,
+            achieved,
+            k_target,
+            residual,
+            names,
+            message,
+            iters,
         )
 
 

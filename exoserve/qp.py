@@ -24,6 +24,8 @@ from exoserve.errors import ExoserveError
 
 _proxqp = proxsuite.proxqp
 _INF = 1e20
+# SQP steps (in scaled compliance) shorter than this are taken without a line search.
+FULL_STEP = 1e-3
 
 
 class SolverError(ExoserveError):
@@ -39,6 +41,10 @@ class Objective:
     def value(self, x: np.ndarray) -> float:
         raise NotImplementedError
 
+    def nonconvex(self, x: np.ndarray) -> bool:
+        """True if some variable sits where the objective is not locally convex."""
+        return False
+
 
 class InverseSum(Objective):
     """f(x) = sum_i c_i / x_i with c >= 0: the total pressure up to a constant (exact Newton)."""
@@ -52,15 +58,16 @@ class InverseSum(Objective):
         return g, -2.0 * g * inv
 
     def value(self, x: np.ndarray) -> float:
-        return float(np.sum(self.c / x))
+        return float((self.c / x).sum())
 
 
 class SquaredResiduals(Objective):
     """f(x) = sum_k m_k (alpha_k + gam_k / x_{j(k)} - ref_k)^2 / scale^2, arrays shaped (K, h):
     the squared change of pressures affine in 1/x (Gauss-Newton Hessian)."""
 
-    def __init__(self, alpha: np.ndarray, gam: np.ndarray, ref: np.ndarray, mask: np.ndarray,
-                 scale: float) -> None:
+    def __init__(
+        self, alpha: np.ndarray, gam: np.ndarray, ref: np.ndarray, mask: np.ndarray, scale: float
+    ) -> None:
         self.alpha, self.gam, self.ref = alpha / scale, gam / scale, ref / scale
         self.mask = mask
 
@@ -71,10 +78,33 @@ class SquaredResiduals(Objective):
         inv = 1.0 / x
         r = self.residuals(x)
         dr = -self.gam * inv * inv * self.mask
-        return np.sum(2.0 * r * dr, axis=0), np.sum(2.0 * dr * dr, axis=0) + 1e-12
+        d2r = -2.0 * dr * inv
+        # Gauss-Newton plus the positive part of the curvature term: a convex model that is
+        # exact Newton wherever the objective is locally convex.
+        curvature = np.maximum(2.0 * r * d2r, 0.0)
+        return (2.0 * r * dr).sum(axis=0), (2.0 * dr * dr + curvature).sum(axis=0) + 1e-12
 
     def value(self, x: np.ndarray) -> float:
-        return float(np.sum(self.residuals(x) ** 2))
+        r = self.residuals(x)
+        return float((r * r).sum())
+
+    def nonconvex(self, x: np.ndarray) -> bool:
+        """True if some variable sits where its term is not convex (its curvature < 0)."""
+        inv = 1.0 / x
+        r = self.residuals(x)
+        dr = -self.gam * inv * inv * self.mask
+        return bool(((2.0 * dr * dr - 4.0 * r * dr * inv).sum(axis=0) < 0.0).any())
+
+    def unconstrained_minimiser(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """Per-variable minimiser on the box: the residuals are affine in y = 1/x, so the best
+        y_j is a 1-D least-squares solution, clipped (a start point near the optimum)."""
+        g, m = self.gam * self.mask, self.mask
+        num = -np.sum(g * (self.alpha - self.ref) * m, axis=0)
+        den = np.sum(g * g, axis=0)
+        y = np.where(den > 0, num / np.where(den > 0, den, 1.0), 1.0 / hi)
+        with np.errstate(divide="ignore"):
+            x = np.where(y > 0, 1.0 / np.where(y > 0, y, 1.0), hi)
+        return np.minimum(np.maximum(x, lo), hi)
 
 
 @dataclass
@@ -82,7 +112,7 @@ class QPSolvers:
     """Warm-started proxsuite dense QPs, one per (n_eq, n_in), for n variables with a box."""
 
     n: int
-    eps: float = 1e-10
+    eps: float = 1e-12
     solvers: dict[tuple[int, int], object] = field(default_factory=dict)
 
     def solve(self, H, g, A, b, C, u, lo, hi, same_constraints: bool = False) -> np.ndarray:
@@ -93,6 +123,11 @@ class QPSolvers:
         """
         key = (0 if A is None else A.shape[0], 0 if C is None else C.shape[0])
         l_in = None if C is None else np.full(C.shape[0], -_INF)
+        # Scale the objective to a unit Hessian: the minimiser is unchanged, the tolerance
+        # eps_abs becomes meaningful whatever the objective's units.
+        scale = float(np.abs(H).max())
+        if scale > 0.0:
+            H, g = H / scale, g / scale
         qp = self.solvers.get(key)
         if qp is None:
             qp = _proxqp.dense.QP(self.n, key[0], key[1], True)
@@ -107,8 +142,18 @@ class QPSolvers:
             if same_constraints:
                 qp.update(H=H, g=g, update_preconditioner=False)
             else:
-                qp.update(H=H, g=g, A=A, b=b, C=C, l=l_in, u=u, l_box=lo, u_box=hi,
-                          update_preconditioner=False)
+                qp.update(
+                    H=H,
+                    g=g,
+                    A=A,
+                    b=b,
+                    C=C,
+                    l=l_in,
+                    u=u,
+                    l_box=lo,
+                    u_box=hi,
+                    update_preconditioner=False,
+                )
             qp.solve()
         if qp.results.info.status != _proxqp.QPSolverOutput.PROXQP_SOLVED:
             # A stale warm start can stall: retry cold once before giving up.
@@ -119,16 +164,48 @@ class QPSolvers:
                 raise SolverError(f"proxsuite: {qp.results.info.status}")
         return np.minimum(np.maximum(qp.results.x, lo), hi)
 
-    def sqp(self, obj: Objective, A, b, C, u, lo, hi, x0: np.ndarray,
-            max_iterations: int = 60, tolerance: float = 1e-9) -> tuple[np.ndarray, int]:
-        """Minimise ``obj`` s.t. A x = b, C x <= u, lo <= x <= hi from x0; (x, iterations)."""
+    def sqp(
+        self,
+        obj: Objective,
+        A,
+        b,
+        C,
+        u,
+        lo,
+        hi,
+        x0: np.ndarray,
+        max_iterations: int = 60,
+        tolerance: float = 1e-9,
+    ) -> tuple[np.ndarray, int]:
+        """Minimise ``obj`` s.t. A x = b, C x <= u, lo <= x <= hi, starting from x0.
+
+        Each step solves the QP of obj's convex second-order model; the step to its solution is
+        shortened by Armijo backtracking (every point between two feasible points is feasible,
+        the constraints being linear), so the objective decreases monotonically.
+        Returns (x, iterations).
+        """
         x = x0
+        f = obj.value(x)
         for it in range(1, max_iterations + 1):
             grad, hess = obj.derivatives(x)
-            x_new = self.solve(np.diag(hess), grad - hess * x, A, b, C, u, lo, hi,
-                               same_constraints=it > 1)
-            step = float(np.max(np.abs(x_new - x)))
-            x = x_new
-            if step < tolerance:
+            x_qp = self.solve(
+                np.diag(hess), grad - hess * x, A, b, C, u, lo, hi, same_constraints=it > 1
+            )
+            d = x_qp - x
+            size = float(np.abs(d).max())
+            if size < tolerance:
+                return x_qp, it
+            slope = float(grad @ d)
+            alpha = 1.0
+            x_new, f_new = x_qp, obj.value(x_qp)
+            # The first step lands on the feasible set (x0 need not be on it); small steps are
+            # Newton's local regime and are taken whole; larger ones are searched (Armijo).
+            if it > 1 and size > FULL_STEP:
+                while f_new > f + 1e-4 * alpha * slope and alpha > 1e-6:
+                    alpha *= 0.5
+                    x_new = x + alpha * d
+                    f_new = obj.value(x_new)
+            x, f = x_new, f_new
+            if alpha * size < tolerance:
                 return x, it
         return x, max_iterations

@@ -52,8 +52,14 @@ def _inertial(link: ET.Element, mass: float, com_z: float, ixx: float, izz: floa
     ET.SubElement(inertial, "origin", xyz=_fmt(0.0, 0.0, com_z), rpy="0 0 0")
     ET.SubElement(inertial, "mass", value=_fmt(mass))
     ET.SubElement(
-        inertial, "inertia",
-        ixx=_fmt(ixx), ixy="0", ixz="0", iyy=_fmt(ixx), iyz="0", izz=_fmt(izz),
+        inertial,
+        "inertia",
+        ixx=_fmt(ixx),
+        ixy="0",
+        ixz="0",
+        iyy=_fmt(ixx),
+        iyz="0",
+        izz=_fmt(izz),
     )
 
 
@@ -104,9 +110,12 @@ def build_urdf(cfg: ExoConfig) -> str:
             ET.SubElement(joint, "child", link=child)
             ET.SubElement(joint, "axis", xyz=_fmt(*axis))
             ET.SubElement(
-                joint, "limit",
-                lower=_fmt(lo), upper=_fmt(hi),
-                effort=_fmt(r.effort_limit), velocity=_fmt(r.velocity_limit),
+                joint,
+                "limit",
+                lower=_fmt(lo),
+                upper=_fmt(hi),
+                effort=_fmt(r.effort_limit),
+                velocity=_fmt(r.velocity_limit),
             )
             parent = child
         ET.SubElement(robot, "link", name=hand_frame(arm))

@@ -16,9 +16,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def erd_robots_dir() -> Path:
     """example-robot-data's robots folder (its wheels ship files only, under cmeel.prefix)."""
-    import cmeel  # noqa: F401  - present with every cmeel wheel
-
     import site
+
+    import cmeel  # noqa: F401  - present with every cmeel wheel
 
     for base in [*site.getsitepackages(), site.getusersitepackages()]:
         p = Path(base) / "cmeel.prefix" / "share" / "example-robot-data" / "robots"

@@ -33,8 +33,12 @@ def _equilibrium(arm, q0, pa, pb, tau0, force):
     """Solve Q_muscles(q) = tau0 - J(q)^T F by Newton (FD Jacobian): the loaded pose."""
     q = q0.copy()
     for _ in range(50):
+
         def resid(qq):
-            return arm.joints.torque(qq, pa, pb) - tau0 + arm.chain.kinematics(qq).jacobian.T @ force
+            return (
+                arm.joints.torque(qq, pa, pb) - tau0 + arm.chain.kinematics(qq).jacobian.T @ force
+            )
+
         r = resid(q)
         if np.max(np.abs(r)) < 1e-13:
             break
@@ -84,7 +88,9 @@ def test_stiffness_along_is_one_over_compliance_not_cKc(right):
         assert stiffness_along(st.cartesian_compliance, axis) == pytest.approx(ki, rel=1e-9)
         np.testing.assert_allclose(st.cartesian_stiffness @ axis, ki * axis, rtol=1e-8, atol=1e-8)
     assert list(e.stiffness) == sorted(e.stiffness)
-    np.testing.assert_allclose(st.cartesian_stiffness @ st.cartesian_compliance, np.eye(3), atol=1e-9)
+    np.testing.assert_allclose(
+        st.cartesian_stiffness @ st.cartesian_compliance, np.eye(3), atol=1e-9
+    )
 
 
 def test_compliance_is_linear_in_joint_compliances(right):
@@ -93,7 +99,9 @@ def test_compliance_is_linear_in_joint_compliances(right):
     s1, s2 = rng.uniform(0.01, 0.1, 4), rng.uniform(0.01, 0.1, 4)
     np.testing.assert_allclose(
         cartesian_compliance(jac, s1 + 2 * s2),
-        cartesian_compliance(jac, s1) + 2 * cartesian_compliance(jac, s2), rtol=1e-12)
+        cartesian_compliance(jac, s1) + 2 * cartesian_compliance(jac, s2),
+        rtol=1e-12,
+    )
     expected = sum(s1[i] * np.outer(jac[:, i], jac[:, i]) for i in range(4))
     np.testing.assert_allclose(cartesian_compliance(jac, s1), expected, rtol=1e-12)
 
@@ -101,7 +109,9 @@ def test_compliance_is_linear_in_joint_compliances(right):
 def test_torque_command_adds_hand_force(right):
     kin = right.kinematics(np.array([0.5, 0.2, 0.7, 0.1]))
     f = np.array([1.0, -2.0, 3.0])
-    np.testing.assert_allclose(torque_command(kin.gravity, kin.jacobian, f), kin.gravity + kin.jacobian.T @ f)
+    np.testing.assert_allclose(
+        torque_command(kin.gravity, kin.jacobian, f), kin.gravity + kin.jacobian.T @ f
+    )
     assert torque_command(kin.gravity, kin.jacobian, None) is kin.gravity
 
 
@@ -114,3 +124,15 @@ def test_singular_and_bad_direction(right):
         ellipsoid_from_compliance(np.stack([np.eye(3), bc]))
     with pytest.raises(InvalidTarget, match="non-zero"):
         stiffness_along(np.eye(3), np.zeros(3))
+
+
+def test_closed_form_inverse_equals_numpy():
+    rng = np.random.default_rng(23)
+    for _ in range(50):
+        a = rng.normal(size=(3, 3))
+        bc = a @ a.T + 1e-3 * np.eye(3)
+        np.testing.assert_allclose(cartesian_stiffness(bc), np.linalg.inv(bc), rtol=1e-8, atol=1e-8)
+        e = ellipsoid_from_compliance(bc)
+        np.testing.assert_allclose(
+            (e.axes.T * e.stiffness) @ e.axes, np.linalg.inv(bc), rtol=1e-8, atol=1e-8
+        )

@@ -15,7 +15,10 @@ from exoserve.errors import ConfigError
 def data():
     d = load_config().model_dump(mode="python")
     for j in d["joints"]:  # tuples -> lists, as TOML has them
-        j["limits_deg"], j["actuation_range_deg"] = list(j["limits_deg"]), list(j["actuation_range_deg"])
+        j["limits_deg"], j["actuation_range_deg"] = (
+            list(j["limits_deg"]),
+            list(j["actuation_range_deg"]),
+        )
     return d
 
 

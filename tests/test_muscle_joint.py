@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from exoserve.errors import InvalidPressure, NonFiniteInput, OutOfActuationRange, ShapeError
@@ -26,7 +26,9 @@ def test_bundle_values_from_model_md():
 @given(p=st.floats(0, 600), c=st.floats(0, CMAX * 0.99))
 def test_bundle_stiffness_is_minus_dF_dC(p, c):
     eps = 1e-7
-    num = -(bundle_force(p, c + eps, K0, K1, CMAX) - bundle_force(p, c - eps, K0, K1, CMAX)) / (2 * eps)
+    num = -(bundle_force(p, c + eps, K0, K1, CMAX) - bundle_force(p, c - eps, K0, K1, CMAX)) / (
+        2 * eps
+    )
     assert bundle_stiffness(p, c, K0, K1, CMAX) == pytest.approx(num, rel=1e-6, abs=1e-6)
 
 
@@ -44,9 +46,15 @@ def test_joint_stiffness_is_minus_dQ_dq(arm):
         pa, pb = rng.uniform(0, 600, 4), rng.uniform(0, 600, 4)
         num = -(arm.joints.torque(q + eps, pa, pb) - arm.joints.torque(q - eps, pa, pb)) / (2 * eps)
         np.testing.assert_allclose(arm.joints.stiffness(q, pa, pb), num, rtol=1e-6)
-        fused = np.array([j.torque_and_stiffness(qi, a, b) for j, qi, a, b in
-                          zip(arm.joints.joints, q, pa, pb, strict=True)])
-        np.testing.assert_allclose(fused[:, 0], arm.joints.torque(q, pa, pb), rtol=1e-12, atol=1e-12)
+        fused = np.array(
+            [
+                j.torque_and_stiffness(qi, a, b)
+                for j, qi, a, b in zip(arm.joints.joints, q, pa, pb, strict=True)
+            ]
+        )
+        np.testing.assert_allclose(
+            fused[:, 0], arm.joints.torque(q, pa, pb), rtol=1e-12, atol=1e-12
+        )
         np.testing.assert_allclose(fused[:, 1], arm.joints.stiffness(q, pa, pb), rtol=1e-12)
 
 

@@ -36,9 +36,13 @@ def test_jacobian_matches_finite_differences(arm):
 
 
 def test_positions_agree_with_yourdfpy_for_both_arms(exo):
-    urdf = yourdfpy.URDF.load(str(ROOT / "urdf" / "exo.urdf"), build_scene_graph=True,
-                              load_meshes=False, build_collision_scene_graph=False,
-                              load_collision_meshes=False)
+    urdf = yourdfpy.URDF.load(
+        str(ROOT / "urdf" / "exo.urdf"),
+        build_scene_graph=True,
+        load_meshes=False,
+        build_collision_scene_graph=False,
+        load_collision_meshes=False,
+    )
     rng = np.random.default_rng(2)
     for arm in exo.arms.values():
         for _ in range(60):
@@ -85,14 +89,23 @@ def test_exo_gravity_by_hand_two_poses(exo):
     arm = exo.arm("right")
     # Pose 1: arm raised forward horizontally (q1 = 90 deg). Body 1 sits on the J1 axis.
     tau = arm.kinematics(np.array([math.pi / 2, 0, 0, 0])).gravity
-    expected = [g * (m2 * l2 / 2 + m3 * l2 + m4 * (l2 + l4 / 2)) + 0 * m1, 0.0, g * m4 * l4 / 2, 0.0]
+    expected = [
+        g * (m2 * l2 / 2 + m3 * l2 + m4 * (l2 + l4 / 2)) + 0 * m1,
+        0.0,
+        g * m4 * l4 / 2,
+        0.0,
+    ]
     np.testing.assert_allclose(tau, expected, atol=1e-12)
     # Pose 2: q1 = 30 deg, q3 = 60 deg: upper arm at 30 deg from vertical, forearm at 90 deg.
     q1, q3 = math.radians(30), math.radians(60)
     tau = arm.kinematics(np.array([q1, 0, q3, 0])).gravity
     lever_upper = math.sin(q1)  # horizontal lever per metre along the upper arm
     lever_fore = math.sin(q1 + q3)
-    g1 = g * (m2 * l2 / 2 * lever_upper + m3 * l2 * lever_upper + m4 * (l2 * lever_upper + l4 / 2 * lever_fore))
+    g1 = g * (
+        m2 * l2 / 2 * lever_upper
+        + m3 * l2 * lever_upper
+        + m4 * (l2 * lever_upper + l4 / 2 * lever_fore)
+    )
     g3 = g * m4 * l4 / 2 * lever_fore
     np.testing.assert_allclose(tau, [g1, 0.0, g3, 0.0], atol=1e-12)
 
@@ -106,7 +119,11 @@ def test_double_pendulum_gravity_closed_form():
     com_z = lambda n: float(link[n].find("inertial/origin").get("xyz").split()[2])  # noqa: E731
     m1, m2, c1, c2 = mass("link1"), mass("link2"), com_z("link1"), com_z("link2")
     l1 = float(joint["joint2"].find("origin").get("xyz").split()[2])
-    assert joint["joint1"].find("axis").get("xyz") == "1 0 0" == joint["joint2"].find("axis").get("xyz")
+    assert (
+        joint["joint1"].find("axis").get("xyz")
+        == "1 0 0"
+        == joint["joint2"].find("axis").get("xyz")
+    )
     robot = RobotModel.from_urdf_file(path)
     chain = robot.chain(["joint1", "joint2"], "link3")
     rng = np.random.default_rng(4)
@@ -115,14 +132,15 @@ def test_double_pendulum_gravity_closed_form():
         # V = g (m1 c1 cos t1 + m2 (l1 cos t1 + c2 cos(t1 + t2))); G = dV/dq.
         g1 = -G * (m1 * c1 * math.sin(t1) + m2 * (l1 * math.sin(t1) + c2 * math.sin(t1 + t2)))
         g2 = -G * m2 * c2 * math.sin(t1 + t2)
-        np.testing.assert_allclose(chain.kinematics(np.array([t1, t2])).gravity, [g1, g2], atol=1e-12)
+        np.testing.assert_allclose(
+            chain.kinematics(np.array([t1, t2])).gravity, [g1, g2], atol=1e-12
+        )
 
 
 GENERIC = [
     ("double_pendulum_description/urdf/double_pendulum.urdf", None, "link2"),
     ("ur_description/urdf/ur5_robot.urdf", None, "tool0"),
-    ("panda_description/urdf/panda.urdf",
-     [f"panda_joint{i}" for i in range(1, 8)], "panda_hand"),
+    ("panda_description/urdf/panda.urdf", [f"panda_joint{i}" for i in range(1, 8)], "panda_hand"),
 ]
 
 
@@ -131,8 +149,13 @@ def test_generic_urdf_kinematics(rel, joints, frame):
     path = erd_robots_dir() / rel
     robot = RobotModel.from_urdf_file(path)
     chain = robot.chain(joints, frame)
-    urdf = yourdfpy.URDF.load(str(path), build_scene_graph=True, load_meshes=False,
-                              build_collision_scene_graph=False, load_collision_meshes=False)
+    urdf = yourdfpy.URDF.load(
+        str(path),
+        build_scene_graph=True,
+        load_meshes=False,
+        build_collision_scene_graph=False,
+        load_collision_meshes=False,
+    )
     base = urdf.base_link
     rng = np.random.default_rng(5)
     lo = np.maximum(chain.lower, -3.0)
@@ -141,12 +164,16 @@ def test_generic_urdf_kinematics(rel, joints, frame):
         q = rng.uniform(lo, hi)
         kin = chain.kinematics(q)
         assert kin.jacobian.shape == (3, chain.nq) and kin.gravity.shape == (chain.nq,)
-        np.testing.assert_allclose(kin.jacobian, fd_jacobian(chain.position, q), rtol=1e-6, atol=1e-8)
+        np.testing.assert_allclose(
+            kin.jacobian, fd_jacobian(chain.position, q), rtol=1e-6, atol=1e-8
+        )
         cfg = dict(zip(chain.joint_names, q, strict=True))
         urdf.update_cfg(cfg)
         np.testing.assert_allclose(kin.position, urdf.get_transform(frame, base)[:3, 3], atol=1e-9)
         # Gravity torques are the gradient of the potential energy: check by finite differences.
-        np.testing.assert_allclose(kin.gravity, _potential_gradient(robot, chain, q), rtol=1e-5, atol=1e-7)
+        np.testing.assert_allclose(
+            kin.gravity, _potential_gradient(robot, chain, q), rtol=1e-5, atol=1e-7
+        )
 
 
 def _potential_gradient(robot, chain, q, eps=1e-6):
@@ -174,13 +201,15 @@ def test_robot_errors_are_named():
     with pytest.raises(InputError, match="not in the model"):
         robot.chain(["r_elbow_flexion", "nope"], "r_hand")
     with pytest.raises(InputError, match="cannot parse URDF"):
-        RobotModel.from_urdf_string("<robot name='x'><link name='a'/><joint name='j' type='revolute'>")
+        RobotModel.from_urdf_string(
+            "<robot name='x'><link name='a'/><joint name='j' type='revolute'>"
+        )
 
 
 def test_arm_input_checks(right):
     with pytest.raises(ShapeError):
         right.kinematics(np.zeros(3))
-    with pytest.raises(OutOfActuationRange, match=r"q\[2\].*elbow_flexion"):
+    with pytest.raises(OutOfActuationRange, match=r"q\[2\].*elbow_flexion.*joint limits"):
         right.kinematics(np.array([0.1, 0.1, 3.0, 0.0]))
     with pytest.raises(OutOfActuationRange):
         right.stiffness(np.array([0.1, 0.1, math.radians(120), 0.0]), np.zeros(4), np.zeros(4))

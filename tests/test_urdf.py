@@ -30,18 +30,30 @@ def test_urdf_agrees_with_parameters(prefix, side):
     root = ET.parse(URDF).getroot()
     links = {l.get("name"): l for l in root.findall("link")}
     joints = {j.get("name"): j for j in root.findall("joint")}
-    masses = {"shoulder": cfg.robot.shoulder_mass, "upper_arm": cfg.robot.upper_arm_mass,
-              "elbow": cfg.robot.elbow_mass, "forearm": cfg.robot.forearm_mass}
+    masses = {
+        "shoulder": cfg.robot.shoulder_mass,
+        "upper_arm": cfg.robot.upper_arm_mass,
+        "elbow": cfg.robot.elbow_mass,
+        "forearm": cfg.robot.forearm_mass,
+    }
     for body, mass in masses.items():
         assert float(links[prefix + body].find("inertial/mass").get("value")) == pytest.approx(mass)
     assert _xyz(links[prefix + "upper_arm"].find("inertial/origin")) == pytest.approx(
-        [0, 0, -cfg.robot.upper_arm_length / 2])
+        [0, 0, -cfg.robot.upper_arm_length / 2]
+    )
     assert _xyz(links[prefix + "forearm"].find("inertial/origin")) == pytest.approx(
-        [0, 0, -cfg.robot.forearm_length / 2])
+        [0, 0, -cfg.robot.forearm_length / 2]
+    )
     names = [prefix + j.name for j in cfg.joints]
-    assert _xyz(joints[names[0]].find("origin")) == pytest.approx([0, side * cfg.robot.shoulder_half_width, 0])
-    assert _xyz(joints[names[2]].find("origin")) == pytest.approx([0, 0, -cfg.robot.upper_arm_length])
-    assert _xyz(joints[prefix + "hand_fixed"].find("origin")) == pytest.approx([0, 0, -cfg.robot.forearm_length])
+    assert _xyz(joints[names[0]].find("origin")) == pytest.approx(
+        [0, side * cfg.robot.shoulder_half_width, 0]
+    )
+    assert _xyz(joints[names[2]].find("origin")) == pytest.approx(
+        [0, 0, -cfg.robot.upper_arm_length]
+    )
+    assert _xyz(joints[prefix + "hand_fixed"].find("origin")) == pytest.approx(
+        [0, 0, -cfg.robot.forearm_length]
+    )
     # Axes of model.md §1 (left arm mirrored).
     axes = [[0, -1, 0], [-1, 0, 0], [0, -1, 0], [1, 0, 0]]
     if side > 0:

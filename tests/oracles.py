@@ -1,0 +1,108 @@
+"""Independent oracles for the planner: SciPy root finding and SLSQP in pressure space.
+
+Used by the tests and by bench/bench_planner.py (the baseline the planner is timed against).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import brentq, minimize
+
+
+def unit(v):
+    v = np.asarray(v, float)
+    return v / np.linalg.norm(v)
+
+
+def along(bc, c):
+    return 1.0 / (c @ bc @ c)
+
+
+def reachable_range(arm, q, c, hand_force=None):
+    """[k_min, k_max] along c from the joint intervals."""
+    kin = arm.kinematics(q)
+    tau = kin.gravity + (0 if hand_force is None else kin.jacobian.T @ hand_force)
+    ivs = arm.joints.intervals(q, tau)
+    w = (c @ kin.jacobian) ** 2
+    return 1.0 / sum(w / [iv.kq_min for iv in ivs]), 1.0 / sum(w / [iv.kq_max for iv in ivs]), tau
+
+
+def extreme_pressures(arm, q, tau, case):
+    """Independent of the interval algebra: root-find the torque balance per joint.
+
+    case "a": antagonists at their lowest pressure; case "c": agonists at 600 kPa."""
+    pa, pb = [], []
+    for j, qi, ti in zip(arm.joints.joints, q, tau, strict=True):
+        ant_is_a = ti >= 0
+
+        sign = 1.0 if ant_is_a else -1.0
+
+        def torque_err(p_ant, p_ag):  # increasing in the agonist's pressure
+            a, b = (p_ant, p_ag) if ant_is_a else (p_ag, p_ant)
+            return sign * (j.torque(qi, a, b) - ti)
+
+        if case == "a":
+            p_ant = 0.0
+            f = lambda p: torque_err(p_ant, p)  # noqa: E731
+            if f(0.0) > 0:  # the agonist's liner alone pulls too much: raise the antagonist
+                p_ag = 0.0
+                p_ant = brentq(lambda p: torque_err(p, 0.0), 0.0, 600.0, xtol=1e-13)
+            else:
+                p_ag = brentq(f, 0.0, 600.0, xtol=1e-13)
+        else:
+            p_ag = 600.0
+            g = lambda p: torque_err(p, p_ag)  # noqa: E731
+            if g(600.0) > 0:  # even a full antagonist cannot balance: lower the agonist
+                p_ant = 600.0
+                p_ag = brentq(lambda p: torque_err(600.0, p), 0.0, 600.0, xtol=1e-13)
+            else:
+                p_ant = brentq(g, 0.0, 600.0, xtol=1e-13)
+        a, b = (p_ant, p_ag) if ant_is_a else (p_ag, p_ant)
+        pa.append(a)
+        pb.append(b)
+    return np.array(pa), np.array(pb)
+
+
+def slsqp_pressure_space(arm, q, c, k, objective, starts=(300.0, 100.0, 500.0)):
+    """Plan in pressure space with SciPy SLSQP: antagonist pressures [kPa] are the variables,
+    agonists follow from Φ; the stiffness along c equals k [N/m]; ``objective(pa, pb)``.
+    Returns (pa, pb, achieved stiffness [N/m], objective value)."""
+    kin = arm.kinematics(q)
+    tau = kin.gravity
+    joints = arm.joints.joints
+
+    def pressures(p_ant):
+        return np.array(
+            [j.controller(qi, ti, pi) for j, qi, ti, pi in zip(joints, q, tau, p_ant, strict=True)]
+        ).T  # (2, 4): pa, pb
+
+    def agonist(p_ant):
+        pa, pb = pressures(p_ant)
+        return np.where(tau >= 0, pb, pa)
+
+    def compliance_along(p_ant):
+        pa, pb = pressures(p_ant)
+        return (
+            c @ arm.stiffness(q, np.clip(pa, 0, 600), np.clip(pb, 0, 600)).cartesian_compliance @ c
+        )
+
+    cons = [
+        {"type": "eq", "fun": lambda p: (compliance_along(p) - 1.0 / k) * k},
+        {"type": "ineq", "fun": lambda p: agonist(p) / 600.0},
+        {"type": "ineq", "fun": lambda p: (600.0 - agonist(p)) / 600.0},
+    ]
+    best = None
+    for x0 in (np.full(4, s) for s in starts):
+        r = minimize(
+            lambda p: objective(*pressures(p)),
+            x0,
+            method="SLSQP",
+            bounds=[(0, 600)] * 4,
+            constraints=cons,
+            options={"ftol": 1e-12, "maxiter": 500},
+        )
+        if r.success and (best is None or r.fun < best.fun):
+            best = r
+    assert best is not None
+    pa, pb = pressures(best.x)
+    return pa, pb, 1.0 / compliance_along(best.x), best.fun
