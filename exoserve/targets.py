@@ -16,6 +16,8 @@ from exoserve.errors import InvalidTarget, NonFiniteInput, ShapeError
 
 # A symmetric target may differ from its transpose by this much (relative to its largest entry).
 SYMMETRY_TOLERANCE = 1e-9
+# Largest ratio of a matrix target's largest to smallest eigenvalue.
+MAX_CONDITION = 1e12
 
 
 def _vector3(v: object, name: str) -> np.ndarray:
@@ -85,7 +87,19 @@ class MatrixTarget:
         if np.max(np.abs(k - k.T)) > SYMMETRY_TOLERANCE * max(scale, 1.0):
             raise InvalidTarget("stiffness matrix must be symmetric (K[i][j] == K[j][i])")
         k = 0.5 * (k + k.T)
-        lam = np.linalg.eigvalsh(k)
+        try:
+            lam = np.linalg.eigvalsh(k)
+        except np.linalg.LinAlgError:
+            lam = np.array([np.nan, np.nan, np.nan])
+        if not np.all(np.isfinite(lam)):
+            raise InvalidTarget(
+                "stiffness matrix entries are too large to decompose; use N/m values"
+            )
+        if lam[0] > 0.0 and lam[-1] > MAX_CONDITION * lam[0]:
+            raise InvalidTarget(
+                f"stiffness matrix is too ill-conditioned (eigenvalues {lam[0]:.3g} .. "
+                f"{lam[-1]:.3g} N/m, ratio above {MAX_CONDITION:.0e})"
+            )
         if lam[0] <= 0.0:
             raise InvalidTarget(
                 "stiffness matrix must be positive definite; its smallest eigenvalue is "

@@ -274,6 +274,8 @@ def test_infeasible_torque_is_reported(planner, right):
         (lambda: MatrixTarget([[1, 2, 0], [0, 1, 0], [0, 0, 1]]), InvalidTarget, "symmetric"),
         (lambda: MatrixTarget(np.diag([1.0, -1.0, 1.0])), InvalidTarget, "positive definite"),
         (lambda: MatrixTarget(np.eye(2)), ShapeError, "3x3"),
+        (lambda: MatrixTarget(np.diag([0.0, 9e307, 0.0])), InvalidTarget, "too large|positive"),
+        (lambda: MatrixTarget(np.diag([1e-3, 1e12, 1.0])), InvalidTarget, "ill-conditioned"),
         (lambda: MinStiffnessTarget([[1, 0, 0]], [1.0, 2.0]), ShapeError, "1 directions"),
     ],
 )

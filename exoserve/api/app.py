@@ -1,0 +1,130 @@
+"""The FastAPI application: heavy objects built once in the lifespan, routes only translate."""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import Depends, FastAPI
+from fastapi.middleware.cors import CORSMiddleware
+
+from exoserve import __version__
+from exoserve.api import errors
+from exoserve.api.deps import require_api_key
+from exoserve.api.middleware import AccessLog, BodyLimit
+from exoserve.api.routes import health, kinematics, model, plan, stiffness, stream
+from exoserve.api.service import Service
+from exoserve.api.settings import ServiceSettings
+from exoserve.config import load_config
+from exoserve.joint import RANGE_TOLERANCE
+
+DESCRIPTION = """Robot model and natural-stiffness planner of a pneumatic-muscle exoskeleton arm.
+
+Units: SI; pressures in kPa; angles in radians. `frame`: `robot` (x forward, y left, z up) or
+`unity` (x right, y up, z forward): every Cartesian input and output is in that frame.
+Every 4xx answer is JSON with a `detail` saying what to fix. WebSocket stream:
+`/v1/plan/stream` (one plan request per message, one answer per message)."""
+
+
+def create_app(settings: ServiceSettings | None = None) -> FastAPI:
+    """The application; the model and planners are built when it starts (lifespan)."""
+    settings = settings or ServiceSettings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        if getattr(app.state, "service", None) is None:  # built once, even if restarted
+            app.state.service = Service(settings)
+        yield
+
+    app = FastAPI(title="exoserve", version=__version__, description=DESCRIPTION, lifespan=lifespan)
+    errors.install(app)
+    app.include_router(health.router)
+    # The key requirement (and its OpenAPI security scheme) exists only when a key is set.
+    secured = [Depends(require_api_key)] if settings.api_key is not None else []
+    for module in (model, kinematics, stiffness, plan):
+        app.include_router(module.router, dependencies=secured)
+    app.include_router(stream.router)
+    if settings.cors_origins:
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=settings.cors_origins,
+            allow_methods=["GET", "POST"],
+            allow_headers=["*"],
+        )
+    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+    if settings.access_log:
+        app.add_middleware(AccessLog)
+    _customise_openapi(app, settings)
+    return app
+
+
+def _ranges(settings: ServiceSettings) -> tuple[list, list, tuple[float, float]]:
+    """Per-joint URDF limits and actuation ranges [rad], and the supply range [kPa]."""
+    import math
+
+    cfg = load_config(settings.config)
+    limits = [[math.radians(v) for v in j.limits_deg] for j in cfg.joints]
+    actuation = [list(j.actuation_range_rad) for j in cfg.joints]
+    return limits, actuation, (cfg.pressure.min_kpa, cfg.pressure.max_kpa)
+
+
+def _bound_items(prop: dict, bounds: list[list[float]], slack: float = 0.0) -> None:
+    prop["prefixItems"] = [
+        {"type": "number", "minimum": lo - slack, "maximum": hi + slack} for lo, hi in bounds
+    ]
+
+
+def _customise_openapi(app: FastAPI, settings: ServiceSettings) -> None:
+    """Add to the generated OpenAPI what pydantic cannot know: each joint's valid range and
+    the supply pressure range (from the parameter file), and the WebSocket stream's messages
+    (OpenAPI has no WebSockets) with an ``x-websocket`` note."""
+    from fastapi.openapi.utils import get_openapi
+    from pydantic.json_schema import models_json_schema
+
+    from exoserve.api.schemas import StreamAnswer, StreamError, StreamRequest
+
+    limits, actuation, (p_min, p_max) = _ranges(settings)
+
+    def openapi() -> dict:
+        if app.openapi_schema:
+            return app.openapi_schema
+        schema = get_openapi(
+            title=app.title, version=app.version, description=app.description, routes=app.routes
+        )
+        _, defs = models_json_schema(
+            [
+                (m, "validation" if m is StreamRequest else "serialization")
+                for m in (StreamRequest, StreamAnswer, StreamError)
+            ],
+            ref_template="#/components/schemas/{model}",
+        )
+        components = schema.setdefault("components", {}).setdefault("schemas", {})
+        for name, body in defs.get("$defs", {}).items():
+            components.setdefault(name, body)
+        # Angles within RANGE_TOLERANCE of a bound are accepted (degree round trips).
+        _bound_items(components["KinematicsRequest"]["properties"]["q"], limits, RANGE_TOLERANCE)
+        for name in ("StiffnessRequest", "PlanRequest", "StreamRequest", "TrajectoryPoint"):
+            _bound_items(components[name]["properties"]["q"], actuation, RANGE_TOLERANCE)
+        pressure = [[p_min, p_max]] * len(actuation)
+        for name, field in (
+            ("StiffnessRequest", "pressure_a"),
+            ("StiffnessRequest", "pressure_b"),
+            ("Previous", "pressure_a"),
+        ):
+            _bound_items(components[name]["properties"][field], pressure)
+        for option in components["Previous"]["properties"]["pressure_b"].get("anyOf", []):
+            if option.get("type") == "array":
+                _bound_items(option, pressure)
+        schema["x-websocket"] = {
+            "/v1/plan/stream": {
+                "description": "one StreamRequest per text message; one StreamAnswer or "
+                "StreamError per answer; the connection stays open after an error",
+                "request": {"$ref": "#/components/schemas/StreamRequest"},
+                "answer": {"$ref": "#/components/schemas/StreamAnswer"},
+                "error": {"$ref": "#/components/schemas/StreamError"},
+            }
+        }
+        app.openapi_schema = schema
+        return schema
+
+    app.openapi = openapi  # type: ignore[method-assign]

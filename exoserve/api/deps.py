@@ -1,0 +1,43 @@
+"""Shared route dependencies: the service built at start-up, and the optional API key."""
+
+from __future__ import annotations
+
+import hmac
+from typing import Annotated
+
+from fastapi import Depends, HTTPException, Request, Security
+from fastapi.security import APIKeyHeader
+
+from exoserve.api.service import Service
+
+_api_key_header = APIKeyHeader(
+    name="X-API-Key",
+    auto_error=False,
+    description="needed only when the service is configured with a key",
+)
+
+
+def get_service(request: Request) -> Service:
+    return request.app.state.service
+
+
+def key_matches(service: Service, given: str | None) -> bool:
+    expected = service.settings.api_key
+    if expected is None:
+        return True
+    return given is not None and hmac.compare_digest(given, expected.get_secret_value())
+
+
+def require_api_key(
+    service: Annotated[Service, Depends(get_service)],
+    key: Annotated[str | None, Security(_api_key_header)] = None,
+) -> None:
+    if not key_matches(service, key):
+        raise HTTPException(
+            status_code=401,
+            detail="missing or wrong X-API-Key header",
+            headers={"WWW-Authenticate": "APIKey"},
+        )
+
+
+ServiceDep = Annotated[Service, Depends(get_service)]

@@ -1,0 +1,97 @@
+"""Error answers: every 4xx is JSON ``{"detail": str, ...}`` that never echoes the input.
+
+FastAPI's default 422 handler returns the offending input, and a NaN or Infinity there makes
+the JSON encoder fail (a 500). These handlers build the message from the error locations and
+messages only.
+"""
+
+from __future__ import annotations
+
+import json
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from pydantic import ValidationError
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from exoserve.errors import InputError
+
+MAX_LISTED = 8
+
+
+def _loc(loc: tuple) -> str:
+    parts = [str(p) for p in loc]
+    if parts and parts[0] == "body":
+        parts = parts[1:]
+    return ".".join(parts) or "body"
+
+
+def validation_errors(errors: list[dict]) -> tuple[str, list[dict]]:
+    """(detail, errors) from pydantic error dicts, without their inputs."""
+    items = []
+    for e in errors:
+        if e.get("type") == "json_invalid":
+            ctx = e.get("ctx") or {}
+            msg = f"the body is not valid JSON ({ctx.get('error', 'malformed')})"
+            items.append({"loc": "body", "msg": msg, "type": "json_invalid"})
+            continue
+        msg = str(e.get("msg", "invalid"))
+        if e.get("type") == "missing":
+            msg = "field required"
+        elif e.get("type") == "extra_forbidden":
+            msg = "unknown field (check the spelling; see /docs)"
+        elif e.get("type") == "finite_number":
+            msg = "must be a finite number (NaN and Infinity are not accepted)"
+        elif e.get("type") == "union_tag_invalid":
+            msg = "kind must be one of 'direction', 'band', 'matrix', 'min_stiffness'"
+        items.append({"loc": _loc(tuple(e.get("loc", ()))), "msg": msg, "type": str(e.get("type"))})
+    shown = "; ".join(f"{i['loc']}: {i['msg']}" for i in items[:MAX_LISTED])
+    if len(items) > MAX_LISTED:
+        shown += f"; and {len(items) - MAX_LISTED} more"
+    return shown or "invalid request", items
+
+
+def error_body(status: int, detail: str, errors: list[dict] | None = None) -> JSONResponse:
+    body: dict = {"detail": detail}
+    if errors is not None:
+        body["errors"] = errors
+    return JSONResponse(status_code=status, content=body)
+
+
+async def _request_validation(_: Request, exc: RequestValidationError) -> JSONResponse:
+    detail, items = validation_errors(list(exc.errors()))
+    return error_body(422, detail, items)
+
+
+async def _pydantic_validation(_: Request, exc: ValidationError) -> JSONResponse:
+    detail, items = validation_errors(exc.errors(include_url=False, include_input=False))
+    return error_body(422, detail, items)
+
+
+async def _input_error(_: Request, exc: InputError) -> JSONResponse:
+    return error_body(422, str(exc))
+
+
+async def _http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:
+    detail = exc.detail if isinstance(exc.detail, str) else json.dumps(exc.detail)
+    if exc.status_code == 400 and detail == "There was an error parsing the body":
+        # FastAPI's answer to a body it cannot decode (e.g. not UTF-8): one status, 422, for
+        # every malformed body, with a message that says what to fix.
+        return error_body(
+            422,
+            "the body is not valid JSON (send UTF-8 encoded JSON)",
+            [{"loc": "body", "msg": "not valid JSON", "type": "json_invalid"}],
+        )
+    return JSONResponse(
+        status_code=exc.status_code,
+        content={"detail": detail},
+        headers=getattr(exc, "headers", None),
+    )
+
+
+def install(app: FastAPI) -> None:
+    app.add_exception_handler(RequestValidationError, _request_validation)
+    app.add_exception_handler(ValidationError, _pydantic_validation)
+    app.add_exception_handler(InputError, _input_error)
+    app.add_exception_handler(StarletteHTTPException, _http_error)

@@ -1,0 +1,75 @@
+"""WebSocket stream for per-frame use: one plan request per message, one answer per message.
+
+``/v1/plan/stream``: send a JSON :class:`~exoserve.api.schemas.StreamRequest` (a plan request
+with an optional ``id``); receive a :class:`~exoserve.api.schemas.StreamAnswer` (the plan answer
+with that ``id``) or a :class:`~exoserve.api.schemas.StreamError` (``{"id", "status_code",
+"error": {"detail", "errors"}}``); the connection stays open after an error. With objective
+``smooth`` and no ``previous``, each answer is planned relative to the previous answer on the
+same connection and arm. The API key, when configured, goes in the ``X-API-Key`` header or the
+``api_key`` query parameter (browsers cannot set WebSocket headers).
+"""
+
+from __future__ import annotations
+
+import json
+
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from pydantic import ValidationError
+
+from exoserve.api.deps import key_matches
+from exoserve.api.errors import validation_errors
+from exoserve.api.responses import _dumps
+from exoserve.api.schemas import StreamRequest
+from exoserve.api.service import Service
+from exoserve.errors import InputError
+from exoserve.planner import Previous
+
+router = APIRouter(tags=["planner"])
+
+
+def _error(msg_id, status: int, detail: str, errors=None) -> str:
+    return _dumps(
+        {"id": msg_id, "status_code": status, "error": {"detail": detail, "errors": errors}}
+    )
+
+
+@router.websocket("/v1/plan/stream")
+async def plan_stream(ws: WebSocket) -> None:
+    service: Service = ws.app.state.service
+    key = ws.headers.get("x-api-key") or ws.query_params.get("api_key")
+    if not key_matches(service, key):
+        await ws.close(code=4401, reason="missing or wrong API key")
+        return
+    await ws.accept()
+    last: dict[str, Previous] = {}
+    try:
+        while True:
+            text = await ws.receive_text()
+            msg_id = None
+            try:
+                req = StreamRequest.model_validate_json(text)
+                msg_id = req.id
+                answer, res = service.plan(
+                    req, last.get(req.arm) if req.objective == "smooth" else None
+                )
+                last[req.arm] = Previous(res.pressure_a, res.pressure_b)
+                answer["id"] = msg_id
+                await ws.send_text(_dumps(answer))
+            except ValidationError as exc:
+                detail, items = validation_errors(
+                    exc.errors(include_url=False, include_input=False)
+                )
+                await ws.send_text(_error(_peek_id(text), 422, detail, items))
+            except InputError as exc:
+                await ws.send_text(_error(msg_id, 422, str(exc)))
+    except WebSocketDisconnect:
+        return
+
+
+def _peek_id(text: str):
+    """The id of a message that failed validation, if it can be read at all."""
+    try:
+        value = json.loads(text).get("id")
+    except (ValueError, AttributeError):
+        return None
+    return value if isinstance(value, str | int) and not isinstance(value, bool) else None

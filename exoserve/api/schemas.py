@@ -1,0 +1,239 @@
+"""Request and response bodies of the v1 HTTP contract (../shared/docs/api.md; names fixed).
+
+Units: SI; pressures in kPa; angles in radians. Every Cartesian quantity is in the request's
+``frame``: ``robot`` (x forward, y left, z up) or ``unity`` (x right, y up, z forward).
+Requests are strict: numbers must be JSON numbers (no booleans, no strings), finite, and
+arrays have exact lengths; unknown fields are refused.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+PositiveFinite = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+Vec3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
+Vec4 = Annotated[list[Finite], Field(min_length=4, max_length=4)]
+Mat3 = Annotated[list[Vec3], Field(min_length=3, max_length=3)]
+ArmName = Literal["right", "left"]
+FrameName = Literal["robot", "unity"]
+Objective = Literal["min_pressure", "smooth"]
+Status = Literal["ok", "saturated_low", "saturated_high", "infeasible"]
+
+
+class _Request(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+
+class _Response(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class PoseRequest(_Request):
+    arm: ArmName = Field("right", description="which arm")
+    frame: FrameName = Field("robot", description="frame of every Cartesian input and output")
+    q: Vec4 = Field(description="joint angles J1..J4 [rad]")
+
+
+class KinematicsRequest(PoseRequest):
+    """Hand position, Jacobian and gravity torques at q (within the URDF joint limits)."""
+
+
+class StiffnessRequest(PoseRequest):
+    """The forward model at given pressures (q within the actuation ranges)."""
+
+    pressure_a: Vec4 = Field(description="pressures of bundles a [kPa], within the supply range")
+    pressure_b: Vec4 = Field(description="pressures of bundles b [kPa], within the supply range")
+
+
+class DirectionTarget(_Request):
+    kind: Literal["direction"]
+    direction: Vec3 = Field(description="direction the hand is pushed along (any non-zero length)")
+    stiffness: PositiveFinite = Field(description="stiffness felt along it [N/m]")
+
+
+class BandTarget(_Request):
+    kind: Literal["band"]
+    anchor: Vec3 = Field(description="the band's anchor point N [m]; the band runs hand -> N")
+    stiffness: PositiveFinite = Field(description="the band's stiffness [N/m]")
+
+
+class MatrixTarget(_Request):
+    kind: Literal["matrix"]
+    stiffness: Mat3 = Field(
+        description="full Cartesian stiffness, symmetric positive definite [N/m]"
+    )
+
+
+class MinStiffnessTarget(_Request):
+    kind: Literal["min_stiffness"]
+    directions: list[Vec3] = Field(min_length=1, max_length=16, description="non-zero directions")
+    stiffness: list[PositiveFinite] = Field(
+        min_length=1, max_length=16, description="least stiffness along each direction [N/m]"
+    )
+
+
+Target = Annotated[
+    DirectionTarget | BandTarget | MatrixTarget | MinStiffnessTarget, Field(discriminator="kind")
+]
+
+
+class Previous(_Request):
+    pressure_a: Vec4 = Field(description="previous point's bundle-a pressures [kPa]")
+    pressure_b: Vec4 | None = Field(None, description="previous point's bundle-b pressures [kPa]")
+
+
+class PlanRequest(PoseRequest):
+    """Plan pressures at q (within the actuation ranges) for a stiffness target."""
+
+    target: Target
+    hand_force: Vec3 | None = Field(None, description="force the device applies to the hand [N]")
+    objective: Objective = Field(
+        "min_pressure",
+        description="min_pressure: least total pressure; smooth: least change from previous",
+    )
+    previous: Previous | None = Field(None, description="the previous point, for objective smooth")
+
+
+class StreamRequest(PlanRequest):
+    """One WebSocket message: a plan request with an optional id echoed in the answer."""
+
+    id: str | int | None = Field(None, description="echoed back in the answer")
+
+
+class TrajectoryPoint(_Request):
+    q: Vec4 = Field(description="joint angles [rad]")
+    target: Target
+    hand_force: Vec3 | None = Field(None, description="force the device applies to the hand [N]")
+
+
+class TrajectoryRequest(_Request):
+    arm: ArmName = "right"
+    frame: FrameName = "robot"
+    objective: Objective = "min_pressure"
+    previous: Previous | None = Field(None, description="the point before the first, for smooth")
+    points: list[TrajectoryPoint] = Field(min_length=1, description="points in order")
+
+
+# -- responses ----------------------------------------------------------------------------------
+class Health(_Response):
+    status: Literal["ok"]
+
+
+class Error(_Response):
+    detail: str = Field(description="what is wrong and how to fix it")
+    errors: list[dict] | None = Field(None, description="each validation error: loc, msg, type")
+
+
+class JointInfo(_Response):
+    name: str
+    lower: float = Field(description="URDF lower limit [rad]")
+    upper: float = Field(description="URDF upper limit [rad]")
+    actuation_range: list[float] = Field(description="[qmin, qmax] the muscles can hold [rad]")
+    pulley_radius: float = Field(description="[m]")
+    muscles_a: int
+    muscles_b: int
+
+
+class ArmInfo(_Response):
+    name: ArmName
+    end_effector: str = Field(description="hand frame name in the URDF")
+    joints: list[JointInfo]
+
+
+class MuscleInfo(_Response):
+    diameter: float = Field(description="[m]")
+    nominal_length: float = Field(description="[m]")
+    max_contraction: float = Field(description="Cmax = Ln - Lmin [m]")
+    kappa0: float = Field(description="[N/m^2] per muscle")
+    kappa1: float = Field(description="[N/(kPa m^2)] per muscle")
+
+
+class ActuatorInfo(_Response):
+    pressure_min: float = Field(description="[kPa]")
+    pressure_max: float = Field(description="[kPa]")
+    muscle: MuscleInfo
+
+
+class Limits(_Response):
+    max_body_bytes: int
+    max_trajectory_points: int
+
+
+class ModelInfo(_Response):
+    name: str
+    version: str
+    base_frame: str
+    arms: list[ArmInfo]
+    actuator: ActuatorInfo
+    frames: list[FrameName]
+    objectives: list[Objective]
+    target_kinds: list[str]
+    limits: Limits
+
+
+class KinematicsResponse(_Response):
+    position: list[float] = Field(description="hand position [m]")
+    jacobian: list[list[float]] = Field(description="3 rows x 4: d position / d q [m/rad]")
+    gravity_torque: list[float] = Field(description="torques holding the arm against gravity [N m]")
+
+
+class EllipsoidOut(_Response):
+    stiffness: list[float] = Field(description="principal stiffnesses, ascending [N/m]")
+    axes: list[list[float]] = Field(description="axes[i]: unit axis of stiffness[i]")
+
+
+class StiffnessResponse(_Response):
+    joint_torque: list[float] = Field(description="Q = r (Fb - Fa) [N m]")
+    joint_stiffness: list[float] = Field(description="Kq = r^2 (ka + kb) [N m/rad]")
+    cartesian_compliance: list[list[float]] = Field(description="Bc = J Kq^-1 J^T [m/N]")
+    cartesian_stiffness: list[list[float]] = Field(description="Kc = Bc^-1 [N/m]")
+    ellipsoid: EllipsoidOut
+    bundle_force_a: list[float] = Field(description="[N]")
+    bundle_force_b: list[float] = Field(description="[N]")
+    bundle_stiffness_a: list[float] = Field(description="[N/m]")
+    bundle_stiffness_b: list[float] = Field(description="[N/m]")
+
+
+class PlanResponse(_Response):
+    status: Status = Field(description="ok, saturated_low/high (target out of reach), infeasible")
+    message: str = Field(description="why the status is not ok (empty when ok)")
+    pressure_a: list[float] = Field(description="bundle-a pressures [kPa]")
+    pressure_b: list[float] = Field(description="bundle-b pressures [kPa]")
+    joint_torque: list[float] = Field(description="torque the pressures produce [N m]")
+    torque_command: list[float] = Field(description="gravity + J^T hand_force [N m]")
+    joint_stiffness: list[float] = Field(description="[N m/rad]")
+    joint_stiffness_min: list[float] = Field(description="least reachable per joint [N m/rad]")
+    joint_stiffness_max: list[float] = Field(description="most reachable per joint [N m/rad]")
+    cartesian_stiffness: list[list[float]] = Field(description="[N/m]")
+    cartesian_compliance: list[list[float]] = Field(description="[m/N]")
+    position: list[float] = Field(description="hand position [m]")
+    achieved_stiffness: float | None = Field(
+        None, description="stiffness along the target direction reached [N/m] (direction, band)"
+    )
+    target_stiffness: float | None = Field(
+        None, description="stiffness asked for [N/m] (direction, band)"
+    )
+    direction: list[float] | None = Field(
+        None, description="unit target direction (direction, band)"
+    )
+    achieved_along: list[float] | None = Field(None, description="per target direction [N/m]")
+    target_along: list[float] | None = Field(None, description="per target direction [N/m]")
+    residual: float | None = Field(None, description="relative compliance error (matrix)")
+    infeasible_joints: list[str] = Field(description="joints that cannot hold their torque")
+
+
+class StreamAnswer(PlanResponse):
+    id: str | int | None = None
+
+
+class StreamError(_Response):
+    id: str | int | None = None
+    error: Error
+    status_code: int
+
+
+class TrajectoryResponse(_Response):
+    points: list[PlanResponse]

@@ -1,0 +1,161 @@
+"""Command line: ``exoserve serve | pose | gymnastics``. It only parses arguments."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+
+def _serve(args: argparse.Namespace) -> int:
+    import uvicorn
+    from uvicorn.config import LOGGING_CONFIG
+
+    from exoserve.api.settings import ServiceSettings
+
+    # Settings reach every worker process through the environment.
+    for name in ("host", "port", "workers", "config", "api_key", "cors_origins"):
+        value = getattr(args, name)
+        if value is not None:
+            os.environ[f"EXOSERVE_{name.upper()}"] = str(value)
+    if args.no_access_log:
+        os.environ["EXOSERVE_ACCESS_LOG"] = "false"
+    settings = ServiceSettings()
+    from exoserve.api.service import Service
+
+    Service(settings)  # fail fast on a bad parameter file, before binding the port
+    log_config = json.loads(json.dumps(LOGGING_CONFIG))
+    log_config["formatters"]["plain"] = {"format": "%(message)s"}
+    log_config["handlers"]["exoserve.access"] = {
+        "class": "logging.StreamHandler",
+        "formatter": "plain",
+        "stream": "ext://sys.stdout",
+    }
+    log_config["loggers"]["exoserve.access"] = {
+        "handlers": ["exoserve.access"],
+        "level": "INFO",
+        "propagate": False,
+    }
+    uvicorn.run(
+        "exoserve.api.app:create_app",
+        factory=True,
+        host=settings.host,
+        port=settings.port,
+        workers=settings.workers,
+        log_level=settings.log_level,
+        access_log=False,  # exoserve.access writes structured lines instead
+        log_config=log_config,
+        ws_max_size=settings.max_body_bytes,
+    )
+    return 0
+
+
+def _pose(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from exoserve.config import load_config
+    from exoserve.exoskeleton import Exoskeleton
+
+    arm = Exoskeleton(load_config(args.config)).arm(args.arm)
+    q = np.radians(args.q_deg) if args.q_deg is not None else np.zeros(4)
+    kin = arm.kinematics(q)
+    print(
+        json.dumps(
+            {
+                "arm": args.arm,
+                "q_rad": q.tolist(),
+                "hand_position_m": kin.position.round(6).tolist(),
+                "gravity_torque_Nm": kin.gravity.round(6).tolist(),
+            },
+            indent=2,
+        )
+    )
+    return 0
+
+
+def _gymnastics(args: argparse.Namespace) -> int:
+    from exoserve.gymnastics import load_scene, run, write_outputs
+
+    scene = load_scene(args.scene)
+    report = run(scene, config_path=args.config, table2_point=args.point)
+    print(report.format_tables())
+    if args.out:
+        paths = write_outputs(report, args.out, figures=not args.no_figures)
+        print("\nwrote " + ", ".join(str(p) for p in paths))
+    return 0
+
+
+def _openapi(args: argparse.Namespace) -> int:
+    from exoserve.api import create_app
+
+    text = json.dumps(create_app().openapi(), indent=2, sort_keys=True) + "\n"
+    if args.out:
+        with open(args.out, "w", encoding="utf-8") as f:
+            f.write(text)
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="exoserve", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser(
+        "serve", help="run the HTTP service (settings also from EXOSERVE_* variables)"
+    )
+    s.add_argument("--host", help="interface to bind (default 127.0.0.1)")
+    s.add_argument("--port", type=int, help="TCP port (default 8000)")
+    s.add_argument("--workers", type=int, help="worker processes (default 1)")
+    s.add_argument("--config", help="model parameter TOML (default: the packaged one)")
+    s.add_argument("--api-key", dest="api_key", help="require this X-API-Key (default: none)")
+    s.add_argument("--cors-origins", dest="cors_origins", help="comma-separated CORS origins")
+    s.add_argument("--no-access-log", action="store_true", help="no per-request log lines")
+    s.set_defaults(func=_serve)
+
+    p = sub.add_parser("pose", help="print the hand position and gravity torques at a pose")
+    p.add_argument("--arm", default="right", choices=["right", "left"])
+    p.add_argument(
+        "--q-deg",
+        type=float,
+        nargs=4,
+        metavar=("Q1", "Q2", "Q3", "Q4"),
+        help="joint angles in degrees (default all zero)",
+    )
+    p.add_argument("--config", help="model parameter TOML")
+    p.set_defaults(func=_pose)
+
+    g = sub.add_parser(
+        "gymnastics", help="the paper's virtual-gymnastics experiment: tables, figures"
+    )
+    g.add_argument("--scene", help="scene TOML (default: the packaged scene of model.md §7)")
+    g.add_argument("--out", help="folder for CSV, JSON and PNG outputs")
+    g.add_argument("--config", help="model parameter TOML")
+    g.add_argument(
+        "--point", type=int, default=None, help="point of Table 2 (default: the middle one)"
+    )
+    g.add_argument("--no-figures", action="store_true", help="tables only")
+    g.set_defaults(func=_gymnastics)
+
+    o = sub.add_parser(
+        "openapi", help="print the service's OpenAPI document (clients/openapi.json)"
+    )
+    o.add_argument("--out", help="write to this file instead of standard output")
+    o.set_defaults(func=_openapi)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    from exoserve.errors import ConfigError, InputError
+
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ConfigError, InputError) as exc:
+        print(f"exoserve: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

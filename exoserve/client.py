@@ -1,0 +1,237 @@
+"""Python client of the exoserve v1 HTTP contract (httpx) and its WebSocket stream (websockets).
+
+>>> from exoserve.client import Client, band
+>>> with Client("http://127.0.0.1:8000") as c:                      # doctest: +SKIP
+...     answer = c.plan([0.7, 0.26, 0.78, 0.17], band([0.35, -0.25, -0.75], 100.0))
+...     answer.status, answer.pressure_a
+
+Answers are the pydantic models of :mod:`exoserve.api.schemas`; a 4xx answer raises
+:class:`ServiceError` carrying the service's ``detail``. Units: SI, pressures in kPa, angles in
+radians; Cartesian quantities in the ``frame`` asked for (``robot`` or ``unity``).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from typing import Any
+
+import httpx
+
+from exoserve.api import schemas
+
+Vector = Sequence[float]
+
+
+class ServiceError(Exception):
+    """The service answered with an error status; ``detail`` says what to fix."""
+
+    def __init__(self, status_code: int, detail: str, errors: list | None = None) -> None:
+        self.status_code, self.detail, self.errors = status_code, detail, errors
+        super().__init__(f"{status_code}: {detail}")
+
+
+def direction(vector: Vector, stiffness: float) -> dict:
+    """Target: ``stiffness`` [N/m] along ``vector``."""
+    return {"kind": "direction", "direction": list(vector), "stiffness": stiffness}
+
+
+def band(anchor: Vector, stiffness: float) -> dict:
+    """Target: a rubber band of ``stiffness`` [N/m] from the hand to ``anchor`` [m]."""
+    return {"kind": "band", "anchor": list(anchor), "stiffness": stiffness}
+
+
+def matrix(stiffness: Sequence[Vector]) -> dict:
+    """Target: a full 3x3 Cartesian stiffness [N/m]."""
+    return {"kind": "matrix", "stiffness": [list(r) for r in stiffness]}
+
+
+def min_stiffness(directions: Sequence[Vector], stiffness: Sequence[float]) -> dict:
+    """Target: at least ``stiffness[j]`` [N/m] along each ``directions[j]``, least pressure."""
+    return {
+        "kind": "min_stiffness",
+        "directions": [list(d) for d in directions],
+        "stiffness": list(stiffness),
+    }
+
+
+def _drop_none(d: dict) -> dict:
+    return {k: v for k, v in d.items() if v is not None}
+
+
+class Client:
+    """A synchronous client; use it as a context manager (one connection pool).
+
+    Args:
+        base_url: e.g. ``http://127.0.0.1:8000``.
+        api_key: sent as ``X-API-Key`` when the service needs one.
+        timeout: seconds for each request.
+        frame: default frame of every call (``robot`` or ``unity``).
+    """
+
+    def __init__(
+        self,
+        base_url: str = "http://127.0.0.1:8000",
+        api_key: str | None = None,
+        timeout: float = 10.0,
+        frame: str = "robot",
+    ) -> None:
+        self.base_url = base_url.rstrip("/")
+        self.api_key = api_key
+        self.frame = frame
+        headers = {"X-API-Key": api_key} if api_key else {}
+        self._http = httpx.Client(base_url=self.base_url, headers=headers, timeout=timeout)
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._http.close()
+
+    def _call(self, method: str, path: str, body: dict | None, model: type):
+        r = self._http.request(method, path, json=body)
+        if r.status_code >= 400:
+            try:
+                data = r.json()
+            except ValueError:
+                data = {"detail": r.text}
+            raise ServiceError(r.status_code, str(data.get("detail")), data.get("errors"))
+        return model.model_validate(r.json())
+
+    # -- endpoints --------------------------------------------------------------------------------
+    def health(self) -> schemas.Health:
+        return self._call("GET", "/v1/health", None, schemas.Health)
+
+    def model(self) -> schemas.ModelInfo:
+        return self._call("GET", "/v1/model", None, schemas.ModelInfo)
+
+    def kinematics(
+        self, q: Vector, arm: str = "right", frame: str | None = None
+    ) -> schemas.KinematicsResponse:
+        body = {"arm": arm, "frame": frame or self.frame, "q": list(q)}
+        return self._call("POST", "/v1/kinematics", body, schemas.KinematicsResponse)
+
+    def stiffness(
+        self,
+        q: Vector,
+        pressure_a: Vector,
+        pressure_b: Vector,
+        arm: str = "right",
+        frame: str | None = None,
+    ) -> schemas.StiffnessResponse:
+        body = {
+            "arm": arm,
+            "frame": frame or self.frame,
+            "q": list(q),
+            "pressure_a": list(pressure_a),
+            "pressure_b": list(pressure_b),
+        }
+        return self._call("POST", "/v1/stiffness", body, schemas.StiffnessResponse)
+
+    def plan(
+        self,
+        q: Vector,
+        target: dict,
+        hand_force: Vector | None = None,
+        arm: str = "right",
+        frame: str | None = None,
+        objective: str = "min_pressure",
+        previous: dict | None = None,
+    ) -> schemas.PlanResponse:
+        body = _drop_none(
+            {
+                "arm": arm,
+                "frame": frame or self.frame,
+                "q": list(q),
+                "target": target,
+                "hand_force": None if hand_force is None else list(hand_force),
+                "objective": objective,
+                "previous": previous,
+            }
+        )
+        return self._call("POST", "/v1/plan", body, schemas.PlanResponse)
+
+    def plan_trajectory(
+        self,
+        points: Sequence[dict],
+        arm: str = "right",
+        frame: str | None = None,
+        objective: str = "min_pressure",
+    ) -> schemas.TrajectoryResponse:
+        """``points``: dicts with ``q``, ``target`` and optionally ``hand_force``."""
+        body = {
+            "arm": arm,
+            "frame": frame or self.frame,
+            "objective": objective,
+            "points": list(points),
+        }
+        return self._call("POST", "/v1/plan/trajectory", body, schemas.TrajectoryResponse)
+
+    def stream(self, timeout: float = 10.0) -> PlanStream:
+        """A WebSocket stream of plan requests (use as a context manager)."""
+        return PlanStream(self.base_url, self.api_key, timeout, self.frame)
+
+
+class PlanStream:
+    """``/v1/plan/stream``: one plan per message; errors come back as :class:`ServiceError`
+    and leave the connection open."""
+
+    def __init__(self, base_url: str, api_key: str | None, timeout: float, frame: str) -> None:
+        from websockets.sync.client import connect
+
+        url = base_url.replace("http://", "ws://").replace("https://", "wss://") + "/v1/plan/stream"
+        headers = {"X-API-Key": api_key} if api_key else None
+        self._ws = connect(
+            url,
+            additional_headers=headers,
+            open_timeout=timeout,
+            close_timeout=timeout,
+            max_size=2**22,
+        )
+        self._timeout = timeout
+        self.frame = frame
+        self._next_id = 0
+
+    def __enter__(self) -> PlanStream:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._ws.close()
+
+    def send_raw(self, text: str) -> dict[str, Any]:
+        """Send one message as is and return the decoded answer (for tests and tools)."""
+        self._ws.send(text)
+        return json.loads(self._ws.recv(timeout=self._timeout))
+
+    def plan(
+        self,
+        q: Vector,
+        target: dict,
+        hand_force: Vector | None = None,
+        arm: str = "right",
+        frame: str | None = None,
+        objective: str = "min_pressure",
+    ) -> schemas.StreamAnswer:
+        self._next_id += 1
+        msg = _drop_none(
+            {
+                "id": self._next_id,
+                "arm": arm,
+                "frame": frame or self.frame,
+                "q": list(q),
+                "target": target,
+                "objective": objective,
+                "hand_force": None if hand_force is None else list(hand_force),
+            }
+        )
+        answer = self.send_raw(json.dumps(msg))
+        if "error" in answer:
+            err = answer["error"]
+            raise ServiceError(answer.get("status_code", 422), err.get("detail"), err.get("errors"))
+        return schemas.StreamAnswer.model_validate(answer)

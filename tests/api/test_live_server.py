@@ -1,0 +1,125 @@
+"""A real `exoserve serve` process on a free loopback port, driven by the Python client."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import httpx
+import numpy as np
+import pytest
+
+from exoserve.client import Client, ServiceError, band, direction, matrix, min_stiffness
+from exoserve.frames import P_ROBOT_TO_UNITY as P
+from tests.api.conftest import start_server, stop_server
+
+Q = [0.7, 0.26, 0.78, 0.17]
+ANCHOR = [0.35, -0.25, -0.75]
+
+
+def test_client_round_trips_every_endpoint(client):
+    assert client.health().status == "ok"
+    model = client.model()
+    assert [a.name for a in model.arms] == ["right", "left"]
+    kin = client.kinematics(Q)
+    assert len(kin.jacobian) == 3 and len(kin.jacobian[0]) == 4
+    plan = client.plan(Q, band(ANCHOR, 80.0))
+    assert plan.status == "ok" and plan.achieved_stiffness == pytest.approx(80.0, rel=1e-6)
+    st = client.stiffness(Q, plan.pressure_a, plan.pressure_b)
+    np.testing.assert_allclose(st.joint_torque, kin.gravity_torque, atol=1e-8)
+    c = np.array(plan.direction)
+    assert 1.0 / (c @ np.array(st.cartesian_compliance) @ c) == pytest.approx(80.0, rel=1e-6)
+    for target in (
+        direction([1, 0, 0], 50.0),
+        matrix(np.diag([80.0, 90, 100]).tolist()),
+        min_stiffness([[1, 0, 0], [0, 0, 1]], [30.0, 30.0]),
+    ):
+        assert client.plan(Q, target).status in ("ok", "saturated_low", "saturated_high")
+    traj = client.plan_trajectory([{"q": Q, "target": band(ANCHOR, 60.0)}] * 5, objective="smooth")
+    assert len(traj.points) == 5
+    # The unity frame through the client.
+    ku = client.kinematics(Q, frame="unity")
+    np.testing.assert_allclose(ku.position, P @ np.array(kin.position), atol=1e-15)
+
+
+def test_client_surfaces_the_detail(client):
+    with pytest.raises(ServiceError) as info:
+        client.plan([0.7, 0.26, 1.7, 0.17], band(ANCHOR, 60.0))
+    assert info.value.status_code == 422 and "actuation range" in info.value.detail
+    assert client.health().status == "ok"
+
+
+def test_stream_round_trip_over_a_real_socket(client):
+    with client.stream() as s:
+        a = s.plan(Q, band(ANCHOR, 60.0))
+        assert a.status == "ok" and a.id == 1
+        with pytest.raises(ServiceError, match="finite"):
+            s.plan([float("inf"), 0, 0, 0], band(ANCHOR, 1.0))  # sent as the token Infinity
+        b = s.plan(Q, band(ANCHOR, 70.0))
+        assert b.achieved_stiffness == pytest.approx(70.0, rel=1e-6)
+
+
+def test_bounded_load_no_errors(server):
+    """8 concurrent clients x 500 plan requests on loopback: zero errors (bounded, stops itself)."""
+    errors: list[str] = []
+    done = []
+    body = {"q": Q, "target": {"kind": "band", "anchor": ANCHOR, "stiffness": 60.0}}
+
+    def worker(seed: int) -> None:
+        rng = np.random.default_rng(seed)
+        with httpx.Client(base_url=server, timeout=30) as c:
+            for _ in range(500):
+                q = [
+                    float(rng.uniform(0.1, 1.8)),
+                    float(rng.uniform(0.1, 1.8)),
+                    float(rng.uniform(0.2, 1.5)),
+                    float(rng.uniform(-0.3, 1.2)),
+                ]
+                r = c.post("/v1/plan", json={**body, "q": q})
+                if r.status_code != 200 or r.json()["status"] not in (
+                    "ok",
+                    "saturated_low",
+                    "saturated_high",
+                    "infeasible",
+                ):
+                    errors.append(f"{r.status_code} {r.text[:200]}")
+                done.append(1)
+
+    threads = [threading.Thread(target=worker, args=(i,)) for i in range(8)]
+    t0 = time.monotonic()
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=300)
+    assert not any(t.is_alive() for t in threads), "load test did not finish in 300 s"
+    assert len(done) == 4000 and errors == [], errors[:3]
+    assert time.monotonic() - t0 < 300
+
+
+def test_serve_with_api_key_and_two_workers():
+    proc, url = start_server("--workers", "2", "--api-key", "k3y")
+    try:
+        assert httpx.get(url + "/v1/health").status_code == 200
+        with Client(url) as anonymous:
+            with pytest.raises(ServiceError) as info:
+                anonymous.model()
+            assert info.value.status_code == 401
+        with Client(url, api_key="k3y") as c:
+            assert c.plan(Q, band(ANCHOR, 60.0)).status == "ok"
+    finally:
+        stop_server(proc)
+
+
+def test_serve_refuses_a_bad_config(tmp_path):
+    import subprocess
+    import sys
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[robot]\nname = 'x'\n")
+    r = subprocess.run(
+        [sys.executable, "-m", "exoserve.cli", "serve", "--config", str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2 and "error" in r.stderr and "bad.toml" in r.stderr
