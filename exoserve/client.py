@@ -12,6 +12,7 @@ radians; Cartesian quantities in the ``frame`` asked for (``robot`` or ``unity``
 
 from __future__ import annotations
 
+import contextlib
 import json
 from collections.abc import Sequence
 from typing import Any
@@ -184,12 +185,15 @@ class PlanStream:
 
         url = base_url.replace("http://", "ws://").replace("https://", "wss://") + "/v1/plan/stream"
         headers = {"X-API-Key": api_key} if api_key else None
-        self._ws = connect(
-            url,
-            additional_headers=headers,
-            open_timeout=timeout,
-            close_timeout=timeout,
-            max_size=2**22,
+        self._stack = contextlib.ExitStack()
+        self._ws = self._stack.enter_context(
+            connect(
+                url,
+                additional_headers=headers,
+                open_timeout=timeout,
+                close_timeout=timeout,
+                max_size=2**22,
+            )
         )
         self._timeout = timeout
         self.frame = frame
@@ -202,7 +206,7 @@ class PlanStream:
         self.close()
 
     def close(self) -> None:
-        self._ws.close()
+        self._stack.close()
 
     def send_raw(self, text: str) -> dict[str, Any]:
         """Send one message as is and return the decoded answer (for tests and tools)."""

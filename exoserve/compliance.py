@@ -106,10 +106,11 @@ def cartesian_stiffness(compliance: np.ndarray) -> np.ndarray:
 def unit_direction(direction: np.ndarray, name: str = "direction") -> np.ndarray:
     """``direction`` normalised to unit length; raise :class:`InvalidTarget` if it is ~zero."""
     d = np.asarray(direction, dtype=float)
-    n = math.sqrt(float(d @ d)) if d.shape == (3,) else float(np.linalg.norm(d))
-    if not np.isfinite(n) or n < 1e-9:
+    scale = float(np.abs(d).max()) if d.size else 0.0
+    if not math.isfinite(scale) or scale == 0.0:
         raise InvalidTarget(f"{name} must be a non-zero, finite 3-vector, got {d.tolist()}")
-    return d / n
+    u = d / scale  # scaled first: no overflow for huge entries, no underflow for tiny ones
+    return u / math.sqrt(float(u @ u))
 
 
 def stiffness_along(compliance: np.ndarray, direction: np.ndarray) -> float:

@@ -75,6 +75,20 @@ class PressureConfig(_Strict):
         return self
 
 
+class LimitsConfig(_Strict):
+    """Bounds on planner inputs (practical, assumed)."""
+
+    max_hand_force: Positive  # N
+    min_target_stiffness: Positive  # N/m
+    max_target_stiffness: Positive  # N/m
+
+    @model_validator(mode="after")
+    def _ordered(self) -> LimitsConfig:
+        if self.min_target_stiffness >= self.max_target_stiffness:
+            raise ValueError("min_target_stiffness must be below max_target_stiffness")
+        return self
+
+
 class JointConfig(_Strict):
     """One antagonistic joint (model.md §3). Angles in degrees."""
 
@@ -117,6 +131,7 @@ class ExoConfig(_Strict):
     robot: RobotConfig
     muscle: MuscleConfig
     pressure: PressureConfig
+    limits: LimitsConfig
     joints: list[JointConfig] = Field(min_length=4, max_length=4)
 
     @model_validator(mode="after")

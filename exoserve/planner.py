@@ -45,7 +45,14 @@ from typing import NamedTuple
 import numpy as np
 
 from exoserve.compliance import cartesian_compliance, cartesian_stiffness, torque_command
-from exoserve.errors import InputError, NonFiniteInput, ShapeError, SingularConfiguration
+from exoserve.config import LimitsConfig, load_config
+from exoserve.errors import (
+    InputError,
+    InvalidTarget,
+    NonFiniteInput,
+    ShapeError,
+    SingularConfiguration,
+)
 from exoserve.exoskeleton import Arm
 from exoserve.joint import JointInterval
 from exoserve.least_pressure import least_inverse_sum
@@ -147,12 +154,20 @@ class Planner:
 
     Args:
         arm: the arm (its chain and joints).
+        limits: accepted input ranges (hand force, target stiffness); default: the packaged ones.
         max_iterations: SQP iteration cap.
         tolerance: SQP stops when the scaled compliances move less than this.
     """
 
-    def __init__(self, arm: Arm, max_iterations: int = 60, tolerance: float = 1e-9) -> None:
+    def __init__(
+        self,
+        arm: Arm,
+        limits: LimitsConfig | None = None,
+        max_iterations: int = 60,
+        tolerance: float = 1e-9,
+    ) -> None:
         self.arm = arm
+        self.limits = limits or load_config().limits
         self.joints = arm.joints
         self.h = arm.joints.h
         self.max_iterations = max_iterations
@@ -184,6 +199,7 @@ class Planner:
             raise InputError(f"objective must be one of {list(OBJECTIVES)}, got {objective!r}")
         if previous is not None:
             self._check_previous(previous)
+        self._check_target(target)
         return self._plan(self._prepare(q, hand_force), target, objective, previous)
 
     def plan_trajectory(
@@ -202,6 +218,7 @@ class Planner:
         prepared = []
         for i, pt in enumerate(points):
             try:
+                self._check_target(pt.target)
                 prepared.append(self._prepare(pt.q, pt.hand_force))
                 if isinstance(pt.target, BandTarget):
                     pt.target.direction_from(prepared[-1].position)
@@ -222,9 +239,31 @@ class Planner:
         if previous.pressure_b is not None:
             self.joints.check_pressures(previous.pressure_b, "previous.pressure_b")
 
+    def _check_target(self, target: Target) -> None:
+        """Target stiffness within the configured range [N/m]."""
+        lo, hi = self.limits.min_target_stiffness, self.limits.max_target_stiffness
+        if isinstance(target, MatrixTarget):
+            values = np.linalg.eigvalsh(target.stiffness)
+            what = "target stiffness matrix eigenvalues"
+        else:
+            values = np.atleast_1d(target.stiffness)
+            what = "target.stiffness"
+        if float(values.min()) < lo or float(values.max()) > hi:
+            raise InvalidTarget(
+                f"{what} must lie in [{lo:g}, {hi:g}] N/m (limits in the parameter file), got "
+                f"{float(values.min()):.6g} .. {float(values.max()):.6g}"
+            )
+
     def _prepare(self, q, hand_force) -> _Point:
         ql = self.joints.check_angles(q)
         force = _hand_force(hand_force)
+        if force is not None:
+            magnitude = float(np.abs(force).max())
+            if magnitude > self.limits.max_hand_force:
+                raise InputError(
+                    f"hand_force components must be at most {self.limits.max_hand_force:g} N "
+                    f"in magnitude (limits in the parameter file), got {magnitude:.6g} N"
+                )
         kin = self.arm.chain.kinematics(np.array(ql))
         tau = torque_command(kin.gravity, kin.jacobian, force)
         ivs = self.joints.intervals(ql, tau)

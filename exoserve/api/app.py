@@ -58,14 +58,14 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
     return app
 
 
-def _ranges(settings: ServiceSettings) -> tuple[list, list, tuple[float, float]]:
-    """Per-joint URDF limits and actuation ranges [rad], and the supply range [kPa]."""
+def _ranges(settings: ServiceSettings):
+    """Per-joint URDF limits and actuation ranges [rad], the supply range [kPa], input limits."""
     import math
 
     cfg = load_config(settings.config)
     limits = [[math.radians(v) for v in j.limits_deg] for j in cfg.joints]
     actuation = [list(j.actuation_range_rad) for j in cfg.joints]
-    return limits, actuation, (cfg.pressure.min_kpa, cfg.pressure.max_kpa)
+    return limits, actuation, (cfg.pressure.min_kpa, cfg.pressure.max_kpa), cfg.limits
 
 
 def _bound_items(prop: dict, bounds: list[list[float]], slack: float = 0.0) -> None:
@@ -83,7 +83,7 @@ def _customise_openapi(app: FastAPI, settings: ServiceSettings) -> None:
 
     from exoserve.api.schemas import StreamAnswer, StreamError, StreamRequest
 
-    limits, actuation, (p_min, p_max) = _ranges(settings)
+    limits, actuation, (p_min, p_max), inputs = _ranges(settings)
 
     def openapi() -> dict:
         if app.openapi_schema:
@@ -115,6 +115,15 @@ def _customise_openapi(app: FastAPI, settings: ServiceSettings) -> None:
         for option in components["Previous"]["properties"]["pressure_b"].get("anyOf", []):
             if option.get("type") == "array":
                 _bound_items(option, pressure)
+        force = [[-inputs.max_hand_force, inputs.max_hand_force]] * 3
+        for name in ("PlanRequest", "StreamRequest", "TrajectoryPoint"):
+            for option in components[name]["properties"]["hand_force"].get("anyOf", []):
+                if option.get("type") == "array":
+                    _bound_items(option, force)
+        k_range = {"minimum": inputs.min_target_stiffness, "maximum": inputs.max_target_stiffness}
+        components["DirectionTarget"]["properties"]["stiffness"].update(k_range)
+        components["BandTarget"]["properties"]["stiffness"].update(k_range)
+        components["MinStiffnessTarget"]["properties"]["stiffness"]["items"].update(k_range)
         schema["x-websocket"] = {
             "/v1/plan/stream": {
                 "description": "one StreamRequest per text message; one StreamAnswer or "

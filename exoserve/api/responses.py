@@ -2,24 +2,29 @@
 
 from __future__ import annotations
 
-import json
 from typing import Any
 
+import orjson
 from starlette.responses import Response
 
 from exoserve.api.schemas import Error
 
-_dumps = json.JSONEncoder(ensure_ascii=False, allow_nan=False, separators=(",", ":")).encode
+_OPTIONS = orjson.OPT_SERIALIZE_NUMPY
+
+
+def dumps(content: Any) -> bytes:
+    """JSON bytes of plain data and NumPy arrays (orjson)."""
+    return orjson.dumps(content, option=_OPTIONS)
 
 
 class FastJSON(Response):
-    """JSON without FastAPI's re-validation of the response (tests check it against the
-    schema); NaN or Infinity raise instead of producing invalid JSON."""
+    """JSON without FastAPI's re-validation of the response (the contract tests check every
+    answer against its schema); NumPy arrays are written directly."""
 
     media_type = "application/json"
 
     def render(self, content: Any) -> bytes:
-        return _dumps(content).encode("utf-8")
+        return dumps(content)
 
 
 ERRORS: dict[int | str, dict[str, Any]] = {

@@ -160,6 +160,9 @@ class ActuatorInfo(_Response):
 class Limits(_Response):
     max_body_bytes: int
     max_trajectory_points: int
+    max_hand_force: float = Field(description="largest |hand_force| component [N]")
+    min_target_stiffness: float = Field(description="[N/m]")
+    max_target_stiffness: float = Field(description="[N/m]")
 
 
 class ModelInfo(_Response):

@@ -68,26 +68,27 @@ def to_previous(p: schemas.Previous | None) -> Previous | None:
 
 
 def plan_response(r: PlanResult, frame: str) -> dict:
-    """A :class:`PlanResult` as the v1 plan answer, Cartesian quantities in ``frame``."""
+    """A :class:`PlanResult` as the v1 plan answer, Cartesian quantities in ``frame`` (NumPy
+    arrays are written as JSON arrays by the response encoder)."""
     single = r.directions is not None and r.directions.shape[0] == 1
     return {
         "status": r.status,
         "message": r.message,
-        "pressure_a": r.pressure_a.tolist(),
-        "pressure_b": r.pressure_b.tolist(),
-        "joint_torque": r.joint_torque.tolist(),
-        "torque_command": r.torque_command.tolist(),
-        "joint_stiffness": r.joint_stiffness.tolist(),
-        "joint_stiffness_min": r.stiffness_min.tolist(),
-        "joint_stiffness_max": r.stiffness_max.tolist(),
-        "cartesian_stiffness": matrix_from_robot(r.cartesian_stiffness, frame).tolist(),
-        "cartesian_compliance": matrix_from_robot(r.cartesian_compliance, frame).tolist(),
-        "position": vector_from_robot(r.position, frame).tolist(),
+        "pressure_a": r.pressure_a,
+        "pressure_b": r.pressure_b,
+        "joint_torque": r.joint_torque,
+        "torque_command": r.torque_command,
+        "joint_stiffness": r.joint_stiffness,
+        "joint_stiffness_min": r.stiffness_min,
+        "joint_stiffness_max": r.stiffness_max,
+        "cartesian_stiffness": matrix_from_robot(r.cartesian_stiffness, frame),
+        "cartesian_compliance": matrix_from_robot(r.cartesian_compliance, frame),
+        "position": vector_from_robot(r.position, frame),
         "achieved_stiffness": float(r.achieved_along[0]) if single else None,
         "target_stiffness": float(r.target_along[0]) if single else None,
-        "direction": vector_from_robot(r.directions[0], frame).tolist() if single else None,
-        "achieved_along": None if r.achieved_along is None else r.achieved_along.tolist(),
-        "target_along": None if r.target_along is None else r.target_along.tolist(),
+        "direction": vector_from_robot(r.directions[0], frame) if single else None,
+        "achieved_along": r.achieved_along,
+        "target_along": r.target_along,
         "residual": r.residual,
         "infeasible_joints": list(r.infeasible_joints),
     }
@@ -99,7 +100,9 @@ class Service:
     def __init__(self, settings: ServiceSettings) -> None:
         self.settings = settings
         self.exo = Exoskeleton(load_config(settings.config))
-        self.planners = {name: Planner(arm) for name, arm in self.exo.arms.items()}
+        self.planners = {
+            name: Planner(arm, self.exo.config.limits) for name, arm in self.exo.arms.items()
+        }
         self.model_info = self._model_info()
 
     # -- endpoints ------------------------------------------------------------------------------
@@ -216,5 +219,8 @@ class Service:
             "limits": {
                 "max_body_bytes": self.settings.max_body_bytes,
                 "max_trajectory_points": self.settings.max_trajectory_points,
+                "max_hand_force": cfg.limits.max_hand_force,
+                "min_target_stiffness": cfg.limits.min_target_stiffness,
+                "max_target_stiffness": cfg.limits.max_target_stiffness,
             },
         }

@@ -18,7 +18,7 @@ from pydantic import ValidationError
 
 from exoserve.api.deps import key_matches
 from exoserve.api.errors import validation_errors
-from exoserve.api.responses import _dumps
+from exoserve.api.responses import dumps
 from exoserve.api.schemas import StreamRequest
 from exoserve.api.service import Service
 from exoserve.errors import InputError
@@ -28,9 +28,8 @@ router = APIRouter(tags=["planner"])
 
 
 def _error(msg_id, status: int, detail: str, errors=None) -> str:
-    return _dumps(
-        {"id": msg_id, "status_code": status, "error": {"detail": detail, "errors": errors}}
-    )
+    body = {"id": msg_id, "status_code": status, "error": {"detail": detail, "errors": errors}}
+    return dumps(body).decode()
 
 
 @router.websocket("/v1/plan/stream")
@@ -54,7 +53,7 @@ async def plan_stream(ws: WebSocket) -> None:
                 )
                 last[req.arm] = Previous(res.pressure_a, res.pressure_b)
                 answer["id"] = msg_id
-                await ws.send_text(_dumps(answer))
+                await ws.send_text(dumps(answer).decode())
             except ValidationError as exc:
                 detail, items = validation_errors(
                     exc.errors(include_url=False, include_input=False)
