@@ -9,6 +9,7 @@ from __future__ import annotations
 import http.client
 import json
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -30,9 +31,18 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start(port: int) -> subprocess.Popen:
+def start(port: int, pin: list[str]) -> subprocess.Popen:
     proc = subprocess.Popen(
-        [sys.executable, "-m", "exoserve.cli", "serve", "--port", str(port), "--no-access-log"],
+        [
+            *pin,
+            sys.executable,
+            "-m",
+            "exoserve.cli",
+            "serve",
+            "--port",
+            str(port),
+            "--no-access-log",
+        ],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
         env={**os.environ},
@@ -50,8 +60,19 @@ def start(port: int) -> subprocess.Popen:
 
 
 def main() -> None:
+    """Two placements: client and server on one core (request/response ping-pong without
+    cross-core wake-ups, the best case for a co-located haptic loop), then left to the OS."""
+    can_pin = bool(shutil.which("taskset"))
+    if can_pin:
+        os.sched_setaffinity(0, {0})
+        run(["taskset", "-c", "0"], "client and server pinned to CPU 0")
+        os.sched_setaffinity(0, set(range(os.cpu_count() or 1)))
+    run([], "client and server placed by the OS")
+
+
+def run(pin: list[str], placement: str) -> None:
     port = free_port()
-    proc = start(port)
+    proc = start(port, pin)
     try:
         conn = http.client.HTTPConnection("127.0.0.1", port)
         headers = {"Content-Type": "application/json"}
@@ -68,11 +89,25 @@ def main() -> None:
             data = r.read()
             assert r.status == 200, data
 
-        n = 3000
-        health = sample(get_health, n, warmup=200)
-        plan = sample(post_plan, n, warmup=200)
+        n = 4000
+        # Interleaved, so that both see the same machine: health, plan, health, plan, ...
+        for _ in range(300):
+            get_health()
+            post_plan()
+        health, plan = [], []
+        clock = time.perf_counter_ns
+        for _ in range(n):
+            t0 = clock()
+            get_health()
+            t1 = clock()
+            post_plan()
+            t2 = clock()
+            health.append(t1 - t0)
+            plan.append(t2 - t1)
+        health, plan = np.array(health) / 1e3, np.array(plan) / 1e3
         print(
-            "exoserve HTTP benchmark (loopback, 1 worker, access log off, http.client keep-alive)"
+            f"\nexoserve HTTP benchmark: loopback, 1 worker, access log off, http.client "
+            f"keep-alive; {placement}"
         )
         print(row("GET /v1/health", health))
         print(row("POST /v1/plan (band target)", plan))

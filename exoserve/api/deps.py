@@ -17,7 +17,7 @@ _api_key_header = APIKeyHeader(
 )
 
 
-def get_service(request: Request) -> Service:
+async def get_service(request: Request) -> Service:
     return request.app.state.service
 
 
@@ -28,7 +28,7 @@ def key_matches(service: Service, given: str | None) -> bool:
     return given is not None and hmac.compare_digest(given, expected.get_secret_value())
 
 
-def require_api_key(
+async def require_api_key(
     service: Annotated[Service, Depends(get_service)],
     key: Annotated[str | None, Security(_api_key_header)] = None,
 ) -> None:
