@@ -53,9 +53,7 @@ def main() -> None:
     print(row("Arm.kinematics (X, J, G, checked)", kin))
     print(row("Arm.stiffness (X,J + muscles + Bc, Kc, ellipsoid)", full))
     b, k, f = summary(base)["median_us"], summary(kin)["median_us"], summary(full)["median_us"]
-    print(
-        f"ratio kinematics / raw Pinocchio: {k / b:.2f}x;  full chain / raw Pinocchio: {f / b:.2f}x"
-    )
+    print(f"ratio kinematics / raw Pinocchio: {k / b:.2f}x;  full chain / raw Pinocchio: {f / b:.2f}x")
 
 
 if __name__ == "__main__":

@@ -102,9 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="exoserve", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
-    s = sub.add_parser(
-        "serve", help="run the HTTP service (settings also from EXOSERVE_* variables)"
-    )
+    s = sub.add_parser("serve", help="run the HTTP service (settings also from EXOSERVE_* variables)")
     s.add_argument("--host", help="interface to bind (default 127.0.0.1)")
     s.add_argument("--port", type=int, help="TCP port (default 8000)")
     s.add_argument("--workers", type=int, help="worker processes (default 1)")
@@ -126,21 +124,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", help="model parameter TOML")
     p.set_defaults(func=_pose)
 
-    g = sub.add_parser(
-        "gymnastics", help="the paper's virtual-gymnastics experiment: tables, figures"
-    )
+    g = sub.add_parser("gymnastics", help="the paper's virtual-gymnastics experiment: tables, figures")
     g.add_argument("--scene", help="scene TOML (default: the packaged scene of model.md §7)")
     g.add_argument("--out", help="folder for CSV, JSON and PNG outputs")
     g.add_argument("--config", help="model parameter TOML")
-    g.add_argument(
-        "--point", type=int, default=None, help="point of Table 2 (default: the middle one)"
-    )
+    g.add_argument("--point", type=int, default=None, help="point of Table 2 (default: the middle one)")
     g.add_argument("--no-figures", action="store_true", help="tables only")
     g.set_defaults(func=_gymnastics)
 
-    o = sub.add_parser(
-        "openapi", help="print the service's OpenAPI document (clients/openapi.json)"
-    )
+    o = sub.add_parser("openapi", help="print the service's OpenAPI document (clients/openapi.json)")
     o.add_argument("--out", help="write to this file instead of standard output")
     o.set_defaults(func=_openapi)
     return parser

@@ -32,9 +32,7 @@ class Ellipsoid(NamedTuple):
     axes: np.ndarray
 
 
-def torque_command(
-    gravity: np.ndarray, jacobian: np.ndarray, hand_force: np.ndarray | None
-) -> np.ndarray:
+def torque_command(gravity: np.ndarray, jacobian: np.ndarray, hand_force: np.ndarray | None) -> np.ndarray:
     """Q = G + J^T F_hand [N m]: gravity torques [N m] plus the hand force [N] mapped to joints."""
     if hand_force is None:
         return gravity

@@ -108,9 +108,7 @@ class JointConfig(_Strict):
         if qmin >= qmax:
             raise ValueError(f"actuation_range_deg: qmin ({qmin}) must be below qmax ({qmax})")
         if qmin < lo or qmax > hi:
-            raise ValueError(
-                f"actuation_range_deg [{qmin}, {qmax}] must lie within limits_deg [{lo}, {hi}]"
-            )
+            raise ValueError(f"actuation_range_deg [{qmin}, {qmax}] must lie within limits_deg [{lo}, {hi}]")
         return self
 
     @property

@@ -68,8 +68,7 @@ class OutOfJointLimits(OutOfActuationRange):
     def __init__(self, joint: str, index: int, q: float, lower: float, upper: float) -> None:
         InputError.__init__(
             self,
-            f"q[{index}] = {q:.6g} rad ({joint}) is outside its joint limits "
-            f"[{lower:.6g}, {upper:.6g}] rad",
+            f"q[{index}] = {q:.6g} rad ({joint}) is outside its joint limits [{lower:.6g}, {upper:.6g}] rad",
         )
         self.joint, self.index, self.q, self.qmin, self.qmax = joint, index, q, lower, upper
 

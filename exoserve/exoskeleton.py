@@ -66,9 +66,7 @@ class Arm:
         """Hand position [m], Jacobian [m/rad], gravity torques [N m] at q [rad] (joint limits)."""
         return self.chain.kinematics(self.check_limits(q))
 
-    def stiffness(
-        self, q: np.ndarray, pressure_a: np.ndarray, pressure_b: np.ndarray
-    ) -> StiffnessState:
+    def stiffness(self, q: np.ndarray, pressure_a: np.ndarray, pressure_b: np.ndarray) -> StiffnessState:
         """Forward model at angles q [rad] (within the actuation range) and pressures [kPa]."""
         q = self.joints.check_angles(q)
         pa = self.joints.check_pressures(pressure_a, "pressure_a")

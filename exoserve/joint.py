@@ -188,13 +188,9 @@ class AntagonisticJoint:
         ca, cb = self.contractions(q)
         if torque >= 0.0:
             fa = bundle_force(p_antagonist, ca, self.k0a, self.k1a, self.cmax)
-            return p_antagonist, bundle_pressure(
-                fa + torque / self.r, cb, self.k0b, self.k1b, self.cmax
-            )
+            return p_antagonist, bundle_pressure(fa + torque / self.r, cb, self.k0b, self.k1b, self.cmax)
         fb = bundle_force(p_antagonist, cb, self.k0b, self.k1b, self.cmax)
-        return bundle_pressure(
-            fb - torque / self.r, ca, self.k0a, self.k1a, self.cmax
-        ), p_antagonist
+        return bundle_pressure(fb - torque / self.r, ca, self.k0a, self.k1a, self.cmax), p_antagonist
 
     def closest_pressures(self, iv: JointInterval) -> tuple[float, float]:
         """Where no pressure holds the torque: (pa, pb) [kPa] closest to holding it, the
@@ -296,10 +292,7 @@ class AntagonisticJoints:
 
     def intervals(self, q, torque) -> list[JointInterval]:
         """Each joint's :class:`JointInterval` at angles q [rad] and torques [N m]."""
-        return [
-            j.interval(qi, ti)
-            for j, qi, ti in zip(self.joints, _list(q), _list(torque), strict=True)
-        ]
+        return [j.interval(qi, ti) for j, qi, ti in zip(self.joints, _list(q), _list(torque), strict=True)]
 
 
 def _list(x) -> list[float]:

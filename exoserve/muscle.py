@@ -18,24 +18,18 @@ import numpy as np
 ArrayLike = np.ndarray | float
 
 
-def bundle_force(
-    p: ArrayLike, c: ArrayLike, k0: ArrayLike, k1: ArrayLike, cmax: float
-) -> ArrayLike:
+def bundle_force(p: ArrayLike, c: ArrayLike, k0: ArrayLike, k1: ArrayLike, cmax: float) -> ArrayLike:
     """Pulling force F(p, C) [N] of a bundle at pressure p [kPa] and contraction c [m] (eq. 20)."""
     d = cmax - c
     return (k0 + k1 * p) * d * d
 
 
-def bundle_stiffness(
-    p: ArrayLike, c: ArrayLike, k0: ArrayLike, k1: ArrayLike, cmax: float
-) -> ArrayLike:
+def bundle_stiffness(p: ArrayLike, c: ArrayLike, k0: ArrayLike, k1: ArrayLike, cmax: float) -> ArrayLike:
     """Bundle stiffness k = -dF/dC = 2 (k0 + k1 p)(Cmax - C) [N/m] (eq. 22)."""
     return 2.0 * (k0 + k1 * p) * (cmax - c)
 
 
-def bundle_pressure(
-    force: ArrayLike, c: ArrayLike, k0: ArrayLike, k1: ArrayLike, cmax: float
-) -> ArrayLike:
+def bundle_pressure(force: ArrayLike, c: ArrayLike, k0: ArrayLike, k1: ArrayLike, cmax: float) -> ArrayLike:
     """Pressure p(F, C) = (F / (Cmax - C)^2 - k0) / k1 [kPa] giving ``force`` [N] at ``c`` [m].
 
     Requires c < Cmax (a fully contracted bundle pulls with no force at any pressure).

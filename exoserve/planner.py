@@ -297,23 +297,15 @@ class Planner:
         return np.where(w < ZERO_WEIGHT * wmax[:, None], 0.0, w)
 
     # -- solving ----------------------------------------------------------------------------------
-    def _plan(
-        self, p: _Point, target: Target, objective: str, previous: Previous | None
-    ) -> PlanResult:
+    def _plan(self, p: _Point, target: Target, objective: str, previous: Previous | None) -> PlanResult:
         smooth = objective == "smooth" and previous is not None
         residual = None
         iters = 0
         if isinstance(target, _DIRECTIONAL):
-            c = (
-                target.direction
-                if isinstance(target, DirectionTarget)
-                else target.direction_from(p.position)
-            )
+            c = target.direction if isinstance(target, DirectionTarget) else target.direction_from(p.position)
             dirs = c[None, :]
             k_target = np.array([target.stiffness])
-            s, status, message, iters = self._solve_direction(
-                p, dirs, target.stiffness, smooth, previous
-            )
+            s, status, message, iters = self._solve_direction(p, dirs, target.stiffness, smooth, previous)
         elif isinstance(target, MinStiffnessTarget):
             dirs, k_target = target.directions, target.stiffness
             s, status, message, iters = self._solve_lower_bounds(
@@ -335,16 +327,12 @@ class Planner:
         b_max = sum(wi * si for wi, si in zip(w, p.s_hi, strict=True))
         if b < b_min * (1.0 - EDGE_TOLERANCE):
             status = "saturated_high"
-            message = (
-                f"target {k:.6g} N/m is above the most this pose reaches, {1.0 / b_min:.6g} N/m"
-            )
+            message = f"target {k:.6g} N/m is above the most this pose reaches, {1.0 / b_min:.6g} N/m"
             s_lo = [lo if wi > 0 else lo for wi, lo in zip(w, p.s_lo, strict=True)]
             s_hi = [lo if wi > 0 else hi for wi, lo, hi in zip(w, p.s_lo, p.s_hi, strict=True)]
         elif b > b_max * (1.0 + EDGE_TOLERANCE):
             status = "saturated_low"
-            message = (
-                f"target {k:.6g} N/m is below the least this pose reaches, {1.0 / b_max:.6g} N/m"
-            )
+            message = f"target {k:.6g} N/m is below the least this pose reaches, {1.0 / b_max:.6g} N/m"
             s_lo = [hi if wi > 0 else lo for wi, lo, hi in zip(w, p.s_lo, p.s_hi, strict=True)]
             s_hi = list(p.s_hi)
         else:
@@ -442,10 +430,7 @@ class Planner:
         x_lo, x_hi = np.array(p.s_lo) / scale, np.ones(self.h)
         jac = p.jacobian
         b_t = target.compliance
-        M = (
-            np.array([w * jac[i] * jac[j] for w, (i, j) in zip(_TRIU_W, _TRIU, strict=True)])
-            * scale
-        )
+        M = np.array([w * jac[i] * jac[j] for w, (i, j) in zip(_TRIU_W, _TRIU, strict=True)]) * scale
         t = np.array([w * b_t[i, j] for w, (i, j) in zip(_TRIU_W, _TRIU, strict=True)])
         norm = float(np.linalg.norm(t))
         Ms, ts = M / norm, t / norm

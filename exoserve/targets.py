@@ -66,9 +66,7 @@ class BandTarget:
 
     def direction_from(self, hand: np.ndarray) -> np.ndarray:
         """Unit vector from the hand position [m] to the anchor."""
-        return unit_direction(
-            self.anchor - hand, "anchor - hand position (the band has zero length)"
-        )
+        return unit_direction(self.anchor - hand, "anchor - hand position (the band has zero length)")
 
 
 @dataclass(frozen=True)
@@ -92,9 +90,7 @@ class MatrixTarget:
         except np.linalg.LinAlgError:
             lam = np.array([np.nan, np.nan, np.nan])
         if not np.all(np.isfinite(lam)):
-            raise InvalidTarget(
-                "stiffness matrix entries are too large to decompose; use N/m values"
-            )
+            raise InvalidTarget("stiffness matrix entries are too large to decompose; use N/m values")
         if lam[0] > 0.0 and lam[-1] > MAX_CONDITION * lam[0]:
             raise InvalidTarget(
                 f"stiffness matrix is too ill-conditioned (eigenvalues {lam[0]:.3g} .. "
@@ -102,8 +98,7 @@ class MatrixTarget:
             )
         if lam[0] <= 0.0:
             raise InvalidTarget(
-                "stiffness matrix must be positive definite; its smallest eigenvalue is "
-                f"{lam[0]:.6g} N/m"
+                f"stiffness matrix must be positive definite; its smallest eigenvalue is {lam[0]:.6g} N/m"
             )
         object.__setattr__(self, "stiffness", k)
 
@@ -124,9 +119,7 @@ class MinStiffnessTarget:
     def __post_init__(self) -> None:
         d = np.asarray(self.directions, dtype=float)
         if d.ndim != 2 or d.shape[1] != 3 or d.shape[0] < 1:
-            raise ShapeError(
-                f"directions must be a non-empty list of 3-vectors, got shape {d.shape}"
-            )
+            raise ShapeError(f"directions must be a non-empty list of 3-vectors, got shape {d.shape}")
         k = np.asarray(self.stiffness, dtype=float).reshape(-1)
         if k.shape[0] != d.shape[0]:
             raise ShapeError(f"{d.shape[0]} directions but {k.shape[0]} stiffness values")

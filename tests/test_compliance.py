@@ -35,9 +35,7 @@ def _equilibrium(arm, q0, pa, pb, tau0, force):
     for _ in range(50):
 
         def resid(qq):
-            return (
-                arm.joints.torque(qq, pa, pb) - tau0 + arm.chain.kinematics(qq).jacobian.T @ force
-            )
+            return arm.joints.torque(qq, pa, pb) - tau0 + arm.chain.kinematics(qq).jacobian.T @ force
 
         r = resid(q)
         if np.max(np.abs(r)) < 1e-13:
@@ -88,9 +86,7 @@ def test_stiffness_along_is_one_over_compliance_not_cKc(right):
         assert stiffness_along(st.cartesian_compliance, axis) == pytest.approx(ki, rel=1e-9)
         np.testing.assert_allclose(st.cartesian_stiffness @ axis, ki * axis, rtol=1e-8, atol=1e-8)
     assert list(e.stiffness) == sorted(e.stiffness)
-    np.testing.assert_allclose(
-        st.cartesian_stiffness @ st.cartesian_compliance, np.eye(3), atol=1e-9
-    )
+    np.testing.assert_allclose(st.cartesian_stiffness @ st.cartesian_compliance, np.eye(3), atol=1e-9)
 
 
 def test_compliance_is_linear_in_joint_compliances(right):
@@ -109,9 +105,7 @@ def test_compliance_is_linear_in_joint_compliances(right):
 def test_torque_command_adds_hand_force(right):
     kin = right.kinematics(np.array([0.5, 0.2, 0.7, 0.1]))
     f = np.array([1.0, -2.0, 3.0])
-    np.testing.assert_allclose(
-        torque_command(kin.gravity, kin.jacobian, f), kin.gravity + kin.jacobian.T @ f
-    )
+    np.testing.assert_allclose(torque_command(kin.gravity, kin.jacobian, f), kin.gravity + kin.jacobian.T @ f)
     assert torque_command(kin.gravity, kin.jacobian, None) is kin.gravity
 
 
@@ -133,6 +127,4 @@ def test_closed_form_inverse_equals_numpy():
         bc = a @ a.T + 1e-3 * np.eye(3)
         np.testing.assert_allclose(cartesian_stiffness(bc), np.linalg.inv(bc), rtol=1e-8, atol=1e-8)
         e = ellipsoid_from_compliance(bc)
-        np.testing.assert_allclose(
-            (e.axes.T * e.stiffness) @ e.axes, np.linalg.inv(bc), rtol=1e-8, atol=1e-8
-        )
+        np.testing.assert_allclose((e.axes.T * e.stiffness) @ e.axes, np.linalg.inv(bc), rtol=1e-8, atol=1e-8)

@@ -26,9 +26,7 @@ def test_bundle_values_from_model_md():
 @given(p=st.floats(0, 600), c=st.floats(0, CMAX * 0.99))
 def test_bundle_stiffness_is_minus_dF_dC(p, c):
     eps = 1e-7
-    num = -(bundle_force(p, c + eps, K0, K1, CMAX) - bundle_force(p, c - eps, K0, K1, CMAX)) / (
-        2 * eps
-    )
+    num = -(bundle_force(p, c + eps, K0, K1, CMAX) - bundle_force(p, c - eps, K0, K1, CMAX)) / (2 * eps)
     assert bundle_stiffness(p, c, K0, K1, CMAX) == pytest.approx(num, rel=1e-6, abs=1e-6)
 
 
@@ -52,9 +50,7 @@ def test_joint_stiffness_is_minus_dQ_dq(arm):
                 for j, qi, a, b in zip(arm.joints.joints, q, pa, pb, strict=True)
             ]
         )
-        np.testing.assert_allclose(
-            fused[:, 0], arm.joints.torque(q, pa, pb), rtol=1e-12, atol=1e-12
-        )
+        np.testing.assert_allclose(fused[:, 0], arm.joints.torque(q, pa, pb), rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(fused[:, 1], arm.joints.stiffness(q, pa, pb), rtol=1e-12)
 
 

@@ -45,9 +45,7 @@ def test_random_reachable_targets_are_met_exactly(planner, right):
             k_min, k_max, _ = reachable_range(right, q, c, force)
         except ZeroDivisionError:
             continue
-        ivs_ok = all(
-            iv.feasible for iv in right.joints.intervals(q, reachable_range(right, q, c, force)[2])
-        )
+        ivs_ok = all(iv.feasible for iv in right.joints.intervals(q, reachable_range(right, q, c, force)[2]))
         if not ivs_ok or not k_max > k_min * 1.001:
             continue
         k = math.exp(rng.uniform(math.log(k_min), math.log(k_max)))
@@ -146,16 +144,10 @@ def test_closed_form_equals_proxsuite_sqp():
 
 
 def test_smooth_changes_pressure_less_over_a_trajectory(planner, right):
-    qs = [
-        np.radians(v)
-        for v in ((15, 10, 20, 0), (40, 15, 45, 10), (65, 20, 65, 20), (90, 25, 80, 30))
-    ]
+    qs = [np.radians(v) for v in ((15, 10, 20, 0), (40, 15, 45, 10), (65, 20, 65, 20), (90, 25, 80, 30))]
     path = [qs[0] + t * (qs[-1] - qs[0]) for t in np.linspace(0, 1, 25)]
     anchor = np.array([0.35, -0.25, -0.75])
-    points = [
-        TrajectoryPoint(q, BandTarget(anchor, 60.0 + 30 * math.sin(i / 3)))
-        for i, q in enumerate(path)
-    ]
+    points = [TrajectoryPoint(q, BandTarget(anchor, 60.0 + 30 * math.sin(i / 3))) for i, q in enumerate(path)]
 
     def change(results):
         p = np.array([np.concatenate([r.pressure_a, r.pressure_b]) for r in results])
@@ -241,10 +233,7 @@ def test_lower_bounds_hold_with_least_pressure(planner, right):
             assert np.all(np.array(achieved) >= bounds * (1 - 1e-6))
         # Removing either bound cannot need more pressure (the objective is least pressure).
         single = planner.plan(q, MinStiffnessTarget(dirs[:1], bounds[:1]))
-        assert (
-            np.sum(single.pressure_a + single.pressure_b)
-            <= np.sum(res.pressure_a + res.pressure_b) + 1e-6
-        )
+        assert np.sum(single.pressure_a + single.pressure_b) <= np.sum(res.pressure_a + res.pressure_b) + 1e-6
 
 
 def test_lower_bound_out_of_reach_saturates(planner, right):
@@ -296,9 +285,7 @@ def test_bad_plan_inputs(planner):
     with pytest.raises(InvalidTarget, match="zero length"):
         planner.plan(q, BandTarget(planner.arm.kinematics(q).position, 50.0))
     with pytest.raises(InputError, match="point 1"):
-        planner.plan_trajectory(
-            [TrajectoryPoint(q, t), TrajectoryPoint(np.array([9.0, 0, 0, 0]), t)]
-        )
+        planner.plan_trajectory([TrajectoryPoint(q, t), TrajectoryPoint(np.array([9.0, 0, 0, 0]), t)])
 
 
 def test_left_arm_mirrors_right(exo):
@@ -308,6 +295,4 @@ def test_left_arm_mirrors_right(exo):
     r = Planner(exo.arm("right")).plan(q, BandTarget(anchor, 60.0))
     lft = Planner(exo.arm("left")).plan(q, BandTarget(m @ anchor, 60.0))
     np.testing.assert_allclose(lft.pressure_a, r.pressure_a, atol=1e-9)
-    np.testing.assert_allclose(
-        lft.cartesian_stiffness, m @ r.cartesian_stiffness @ m, rtol=1e-9, atol=1e-9
-    )
+    np.testing.assert_allclose(lft.cartesian_stiffness, m @ r.cartesian_stiffness @ m, rtol=1e-9, atol=1e-9)

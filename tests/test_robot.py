@@ -102,9 +102,7 @@ def test_exo_gravity_by_hand_two_poses(exo):
     lever_upper = math.sin(q1)  # horizontal lever per metre along the upper arm
     lever_fore = math.sin(q1 + q3)
     g1 = g * (
-        m2 * l2 / 2 * lever_upper
-        + m3 * l2 * lever_upper
-        + m4 * (l2 * lever_upper + l4 / 2 * lever_fore)
+        m2 * l2 / 2 * lever_upper + m3 * l2 * lever_upper + m4 * (l2 * lever_upper + l4 / 2 * lever_fore)
     )
     g3 = g * m4 * l4 / 2 * lever_fore
     np.testing.assert_allclose(tau, [g1, 0.0, g3, 0.0], atol=1e-12)
@@ -119,11 +117,7 @@ def test_double_pendulum_gravity_closed_form():
     com_z = lambda n: float(link[n].find("inertial/origin").get("xyz").split()[2])  # noqa: E731
     m1, m2, c1, c2 = mass("link1"), mass("link2"), com_z("link1"), com_z("link2")
     l1 = float(joint["joint2"].find("origin").get("xyz").split()[2])
-    assert (
-        joint["joint1"].find("axis").get("xyz")
-        == "1 0 0"
-        == joint["joint2"].find("axis").get("xyz")
-    )
+    assert joint["joint1"].find("axis").get("xyz") == "1 0 0" == joint["joint2"].find("axis").get("xyz")
     robot = RobotModel.from_urdf_file(path)
     chain = robot.chain(["joint1", "joint2"], "link3")
     rng = np.random.default_rng(4)
@@ -132,9 +126,7 @@ def test_double_pendulum_gravity_closed_form():
         # V = g (m1 c1 cos t1 + m2 (l1 cos t1 + c2 cos(t1 + t2))); G = dV/dq.
         g1 = -G * (m1 * c1 * math.sin(t1) + m2 * (l1 * math.sin(t1) + c2 * math.sin(t1 + t2)))
         g2 = -G * m2 * c2 * math.sin(t1 + t2)
-        np.testing.assert_allclose(
-            chain.kinematics(np.array([t1, t2])).gravity, [g1, g2], atol=1e-12
-        )
+        np.testing.assert_allclose(chain.kinematics(np.array([t1, t2])).gravity, [g1, g2], atol=1e-12)
 
 
 GENERIC = [
@@ -164,16 +156,12 @@ def test_generic_urdf_kinematics(rel, joints, frame):
         q = rng.uniform(lo, hi)
         kin = chain.kinematics(q)
         assert kin.jacobian.shape == (3, chain.nq) and kin.gravity.shape == (chain.nq,)
-        np.testing.assert_allclose(
-            kin.jacobian, fd_jacobian(chain.position, q), rtol=1e-6, atol=1e-8
-        )
+        np.testing.assert_allclose(kin.jacobian, fd_jacobian(chain.position, q), rtol=1e-6, atol=1e-8)
         cfg = dict(zip(chain.joint_names, q, strict=True))
         urdf.update_cfg(cfg)
         np.testing.assert_allclose(kin.position, urdf.get_transform(frame, base)[:3, 3], atol=1e-9)
         # Gravity torques are the gradient of the potential energy: check by finite differences.
-        np.testing.assert_allclose(
-            kin.gravity, _potential_gradient(robot, chain, q), rtol=1e-5, atol=1e-7
-        )
+        np.testing.assert_allclose(kin.gravity, _potential_gradient(robot, chain, q), rtol=1e-5, atol=1e-7)
 
 
 def _potential_gradient(robot, chain, q, eps=1e-6):
@@ -201,9 +189,7 @@ def test_robot_errors_are_named():
     with pytest.raises(InputError, match="not in the model"):
         robot.chain(["r_elbow_flexion", "nope"], "r_hand")
     with pytest.raises(InputError, match="cannot parse URDF"):
-        RobotModel.from_urdf_string(
-            "<robot name='x'><link name='a'/><joint name='j' type='revolute'>"
-        )
+        RobotModel.from_urdf_string("<robot name='x'><link name='a'/><joint name='j' type='revolute'>")
 
 
 def test_arm_input_checks(right):

@@ -48,9 +48,7 @@ def test_urdf_agrees_with_parameters(prefix, side):
     assert _xyz(joints[names[0]].find("origin")) == pytest.approx(
         [0, side * cfg.robot.shoulder_half_width, 0]
     )
-    assert _xyz(joints[names[2]].find("origin")) == pytest.approx(
-        [0, 0, -cfg.robot.upper_arm_length]
-    )
+    assert _xyz(joints[names[2]].find("origin")) == pytest.approx([0, 0, -cfg.robot.upper_arm_length])
     assert _xyz(joints[prefix + "hand_fixed"].find("origin")) == pytest.approx(
         [0, 0, -cfg.robot.forearm_length]
     )

@@ -62,9 +62,7 @@ class BandTarget(_Request):
 
 class MatrixTarget(_Request):
     kind: Literal["matrix"]
-    stiffness: Mat3 = Field(
-        description="full Cartesian stiffness, symmetric positive definite [N/m]"
-    )
+    stiffness: Mat3 = Field(description="full Cartesian stiffness, symmetric positive definite [N/m]")
 
 
 class MinStiffnessTarget(_Request):
@@ -216,12 +214,8 @@ class PlanResponse(_Response):
     achieved_stiffness: float | None = Field(
         None, description="stiffness along the target direction reached [N/m] (direction, band)"
     )
-    target_stiffness: float | None = Field(
-        None, description="stiffness asked for [N/m] (direction, band)"
-    )
-    direction: list[float] | None = Field(
-        None, description="unit target direction (direction, band)"
-    )
+    target_stiffness: float | None = Field(None, description="stiffness asked for [N/m] (direction, band)")
+    direction: list[float] | None = Field(None, description="unit target direction (direction, band)")
     achieved_along: list[float] | None = Field(None, description="per target direction [N/m]")
     target_along: list[float] | None = Field(None, description="per target direction [N/m]")
     residual: float | None = Field(None, description="relative compliance error (matrix)")

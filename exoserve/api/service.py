@@ -62,9 +62,7 @@ def _to_target(t: schemas.Target, frame: str) -> targets.Target:
 def to_previous(p: schemas.Previous | None) -> Previous | None:
     if p is None:
         return None
-    return Previous(
-        np.array(p.pressure_a), None if p.pressure_b is None else np.array(p.pressure_b)
-    )
+    return Previous(np.array(p.pressure_a), None if p.pressure_b is None else np.array(p.pressure_b))
 
 
 def plan_response(r: PlanResult, frame: str) -> dict:
@@ -100,9 +98,7 @@ class Service:
     def __init__(self, settings: ServiceSettings) -> None:
         self.settings = settings
         self.exo = Exoskeleton(load_config(settings.config))
-        self.planners = {
-            name: Planner(arm, self.exo.config.limits) for name, arm in self.exo.arms.items()
-        }
+        self.planners = {name: Planner(arm, self.exo.config.limits) for name, arm in self.exo.arms.items()}
         self.model_info = self._model_info()
 
     # -- endpoints ------------------------------------------------------------------------------
@@ -121,11 +117,7 @@ class Service:
         bundle_k = arm.joints.bundle_stiffnesses(req.q, req.pressure_a, req.pressure_b)
         ell = st.ellipsoid
         frame = req.frame
-        axes = (
-            ell.axes
-            if frame == "robot"
-            else np.array([vector_from_robot(a, frame) for a in ell.axes])
-        )
+        axes = ell.axes if frame == "robot" else np.array([vector_from_robot(a, frame) for a in ell.axes])
         return {
             "joint_torque": st.joint_torque.tolist(),
             "joint_stiffness": st.joint_stiffness.tolist(),
@@ -138,9 +130,7 @@ class Service:
             "bundle_stiffness_b": bundle_k[:, 1].tolist(),
         }
 
-    def plan(
-        self, req: schemas.PlanRequest, previous: Previous | None = None
-    ) -> tuple[dict, PlanResult]:
+    def plan(self, req: schemas.PlanRequest, previous: Previous | None = None) -> tuple[dict, PlanResult]:
         """The plan answer, and the raw result (the stream keeps it for ``smooth``)."""
         planner = self._planner(req.arm)
         res = planner.plan(
@@ -170,9 +160,7 @@ class Service:
             except InputError as exc:
                 exc.args = (f"point {i}: {exc}",)
                 raise
-        results = self._planner(req.arm).plan_trajectory(
-            pts, req.objective, to_previous(req.previous)
-        )
+        results = self._planner(req.arm).plan_trajectory(pts, req.objective, to_previous(req.previous))
         return {"points": [plan_response(r, req.frame) for r in results]}
 
     def _planner(self, arm: str) -> Planner:

@@ -24,13 +24,9 @@ class ServiceSettings(BaseSettings):
     cors_origins: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="comma-separated origins allowed by CORS (Unity WebGL)"
     )
-    max_body_bytes: int = Field(
-        4 * 1024 * 1024, ge=1024, description="largest request body [bytes]"
-    )
+    max_body_bytes: int = Field(4 * 1024 * 1024, ge=1024, description="largest request body [bytes]")
     max_trajectory_points: int = Field(10_000, ge=1, description="most points in one trajectory")
-    access_log: bool = Field(
-        True, description="one JSON line per request on the exoserve.access logger"
-    )
+    access_log: bool = Field(True, description="one JSON line per request on the exoserve.access logger")
     log_level: str = Field("info", description="uvicorn log level")
 
     @field_validator("cors_origins", mode="before")

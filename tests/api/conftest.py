@@ -19,9 +19,7 @@ from exoserve.client import Client
 
 @pytest.fixture(scope="session")
 def app():
-    return create_app(
-        ServiceSettings(access_log=False, max_body_bytes=256 * 1024, max_trajectory_points=500)
-    )
+    return create_app(ServiceSettings(access_log=False, max_body_bytes=256 * 1024, max_trajectory_points=500))
 
 
 @pytest.fixture(scope="session")

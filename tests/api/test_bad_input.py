@@ -20,8 +20,7 @@ CASES = [
     # (path, raw body or dict, expected status, words the detail must contain)
     (
         "/v1/plan",
-        '{"q": [NaN, 0.26, 0.78, 0.17], '
-        '"target": {"kind": "band", "anchor": [0, 0, 0], "stiffness": 1}}',
+        '{"q": [NaN, 0.26, 0.78, 0.17], "target": {"kind": "band", "anchor": [0, 0, 0], "stiffness": 1}}',
         422,
         ["q.0", "finite"],
     ),
@@ -128,9 +127,7 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize(
-    ("path", "body", "status", "words"), CASES, ids=[f"{i}" for i in range(len(CASES))]
-)
+@pytest.mark.parametrize(("path", "body", "status", "words"), CASES, ids=[f"{i}" for i in range(len(CASES))])
 def test_bad_input_is_a_clear_4xx(http, path, body, status, words):
     if isinstance(body, dict):
         r = http.post(path, json=body)

@@ -60,9 +60,7 @@ def test_contract_names_of_api_md_are_in_the_schema():
         "/v1/plan/trajectory",
     ):
         assert path in doc["paths"]
-    assert {"position", "jacobian", "gravity_torque"} <= set(
-        comp["KinematicsResponse"]["properties"]
-    )
+    assert {"position", "jacobian", "gravity_torque"} <= set(comp["KinematicsResponse"]["properties"])
     assert {
         "joint_torque",
         "joint_stiffness",

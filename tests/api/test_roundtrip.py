@@ -40,8 +40,7 @@ def test_plan_then_stiffness_reproduces_torque_and_stiffness(http):
         c = np.array(plan["direction"])
         np.testing.assert_allclose(
             c,
-            (np.array(ANCHOR) - kin["position"])
-            / np.linalg.norm(np.array(ANCHOR) - kin["position"]),
+            (np.array(ANCHOR) - kin["position"]) / np.linalg.norm(np.array(ANCHOR) - kin["position"]),
             atol=1e-12,
         )
         along = 1.0 / (c @ np.array(st["cartesian_compliance"]) @ c)
@@ -68,12 +67,8 @@ def test_unity_frame_is_the_robot_frame_conjugated(http):
     body = {"q": Q, "pressure_a": [300, 200, 250, 100], "pressure_b": [200, 100, 300, 150]}
     robot, unity = _both(http, "/v1/stiffness", body)
     for key in ("cartesian_compliance", "cartesian_stiffness"):
-        np.testing.assert_allclose(
-            unity[key], P @ np.array(robot[key]) @ P.T, rtol=1e-12, atol=1e-12
-        )
-    np.testing.assert_allclose(
-        unity["ellipsoid"]["stiffness"], robot["ellipsoid"]["stiffness"], rtol=1e-12
-    )
+        np.testing.assert_allclose(unity[key], P @ np.array(robot[key]) @ P.T, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(unity["ellipsoid"]["stiffness"], robot["ellipsoid"]["stiffness"], rtol=1e-12)
     for a_u, a_r in zip(unity["ellipsoid"]["axes"], robot["ellipsoid"]["axes"], strict=True):
         np.testing.assert_allclose(np.abs(a_u), np.abs(P @ a_r), atol=1e-9)  # up to sign
     # Inputs convert too: the same physical band given in Unity coordinates plans the same.
@@ -109,9 +104,7 @@ def test_unity_frame_is_the_robot_frame_conjugated(http):
     assert r["status"] == "ok"
     k_r = np.diag([100.0, 200.0, 300.0])
     k_u = (P @ k_r @ P.T).tolist()
-    mr = http.post(
-        "/v1/plan", json={"q": Q, "target": {"kind": "matrix", "stiffness": k_r.tolist()}}
-    ).json()
+    mr = http.post("/v1/plan", json={"q": Q, "target": {"kind": "matrix", "stiffness": k_r.tolist()}}).json()
     mu = http.post(
         "/v1/plan", json={"q": Q, "frame": "unity", "target": {"kind": "matrix", "stiffness": k_u}}
     ).json()
@@ -132,13 +125,9 @@ def test_trajectory_equals_single_plans(http):
     for p, t in zip(pts, traj, strict=True):
         single = http.post("/v1/plan", json=p).json()
         assert single == t
-    smooth = http.post("/v1/plan/trajectory", json={"points": pts, "objective": "smooth"}).json()[
-        "points"
-    ]
+    smooth = http.post("/v1/plan/trajectory", json={"points": pts, "objective": "smooth"}).json()["points"]
     assert all(
-        s["achieved_stiffness"] == pytest.approx(50.0, rel=1e-6)
-        for s in smooth
-        if s["status"] == "ok"
+        s["achieved_stiffness"] == pytest.approx(50.0, rel=1e-6) for s in smooth if s["status"] == "ok"
     )
 
 

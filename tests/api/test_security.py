@@ -15,9 +15,7 @@ PLAN = {"q": Q, "target": {"kind": "band", "anchor": [0.35, -0.25, -0.75], "stif
 
 @pytest.fixture(scope="module")
 def keyed():
-    app = create_app(
-        ServiceSettings(api_key="s3cret", cors_origins=["https://lab.example"], access_log=True)
-    )
+    app = create_app(ServiceSettings(api_key="s3cret", cors_origins=["https://lab.example"], access_log=True))
     with TestClient(app) as c:
         yield c
 
@@ -83,6 +81,4 @@ def test_stream_answers_errors_and_stays_open(http):
         # smooth without previous: chained to this connection's last answer
         ws.send_json({**PLAN, "id": 9, "objective": "smooth"})
         again = ws.receive_json()
-        assert again["id"] == 9 and again["pressure_a"] == pytest.approx(
-            first["pressure_a"], abs=1e-6
-        )
+        assert again["id"] == 9 and again["pressure_a"] == pytest.approx(first["pressure_a"], abs=1e-6)

@@ -48,16 +48,12 @@ async def plan_stream(ws: WebSocket) -> None:
             try:
                 req = StreamRequest.model_validate_json(text)
                 msg_id = req.id
-                answer, res = service.plan(
-                    req, last.get(req.arm) if req.objective == "smooth" else None
-                )
+                answer, res = service.plan(req, last.get(req.arm) if req.objective == "smooth" else None)
                 last[req.arm] = Previous(res.pressure_a, res.pressure_b)
                 answer["id"] = msg_id
                 await ws.send_text(dumps(answer).decode())
             except ValidationError as exc:
-                detail, items = validation_errors(
-                    exc.errors(include_url=False, include_input=False)
-                )
+                detail, items = validation_errors(exc.errors(include_url=False, include_input=False))
                 await ws.send_text(_error(_peek_id(text), 422, detail, items))
             except InputError as exc:
                 await ws.send_text(_error(msg_id, 422, str(exc)))

@@ -1,0 +1,305 @@
+"""The paper's virtual-gymnastics experiment (model.md §7): tables and figures.
+
+At each point of a scene (arm, band anchor N, band stiffness, joint angles), three cases:
+
+* (a) antagonists at their lowest pressure: the least natural stiffness along the band;
+* (b) pressures planned so that the stiffness along the band equals the band's stiffness
+  (saturating at (a) or (c) when out of reach);
+* (c) agonists at the top of the supply range: the most natural stiffness along the band.
+
+:func:`run` returns the tables as data; :func:`write_outputs` writes CSV, JSON and PNG files.
+Units: metres, N/m, kPa, N; angles in degrees in the scene file and the tables.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import tomllib
+from dataclasses import asdict, dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from exoserve.compliance import cartesian_compliance, ellipsoid_from_compliance
+from exoserve.config import ExoConfig, load_config
+from exoserve.errors import ConfigError, InputError, OutOfActuationRange
+from exoserve.exoskeleton import Arm, Exoskeleton
+from exoserve.planner import Planner
+from exoserve.targets import BandTarget
+
+CASES = ("a", "b", "c")
+CASE_LABELS = {
+    "a": "(a) antagonists at their lowest pressure",
+    "b": "(b) planned: band stiffness",
+    "c": "(c) agonists at the supply maximum",
+}
+
+_Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class Scene(BaseModel):
+    """A gymnastics scene (the TOML file), validated on load."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: str = "scene"
+    arm: Literal["right", "left"] = "right"
+    anchor: Annotated[list[_Finite], Field(min_length=3, max_length=3)]  # m, base frame
+    band_stiffness: Annotated[float, Field(gt=0, allow_inf_nan=False)]  # N/m
+    points: Annotated[
+        list[Annotated[list[_Finite], Field(min_length=4, max_length=4)]], Field(min_length=1)
+    ]  # degrees
+
+
+def load_scene(path: str | Path | None = None, config: ExoConfig | None = None) -> Scene:
+    """Load and check a scene file (default: the packaged paper scene).
+
+    Raises:
+        ConfigError: naming the field, for a malformed scene or a point outside the
+            actuation range of the configured exoskeleton.
+    """
+    if path is None:
+        text = resources.files("exoserve.data").joinpath("gymnastics.toml").read_text("utf-8")
+        source = "exoserve/data/gymnastics.toml"
+    else:
+        try:
+            text = Path(path).read_text("utf-8")
+        except OSError as exc:
+            raise ConfigError("<file>", f"cannot read {path}: {exc.strerror}") from None
+        source = str(path)
+    try:
+        scene = Scene.model_validate(tomllib.loads(text))
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("<file>", f"not valid TOML ({exc}) in {source}") from None
+    except ValidationError as exc:
+        err = exc.errors(include_url=False, include_input=False)[0]
+        loc = ".".join(str(p) for p in err["loc"]) or "<root>"
+        raise ConfigError(loc, f"{err['msg']} (in {source})") from None
+    cfg = config or load_config()
+    for i, q_deg in enumerate(scene.points):
+        for j, (v, jc) in enumerate(zip(q_deg, cfg.joints, strict=True)):
+            lo, hi = jc.actuation_range_deg
+            if not lo - 1e-9 <= v <= hi + 1e-9:
+                raise ConfigError(
+                    f"points.{i}.{j}",
+                    f"{v} deg is outside the actuation range [{lo}, {hi}] deg of {jc.name} (in {source})",
+                )
+    return scene
+
+
+@dataclass
+class CaseResult:
+    """One case at one point: pressures [kPa], bundle forces [N] and stiffnesses [N/m], joint
+    stiffness [N m/rad], stiffness along the band [N/m], ellipsoid [N/m] with unit axes."""
+
+    pressure_a: list[float]
+    pressure_b: list[float]
+    force_a: list[float]
+    force_b: list[float]
+    bundle_stiffness_a: list[float]
+    bundle_stiffness_b: list[float]
+    joint_stiffness: list[float]
+    along_band: float
+    ellipsoid_stiffness: list[float]
+    ellipsoid_axes: list[list[float]]
+    status: str = "ok"
+
+
+@dataclass
+class PointResult:
+    index: int
+    q_deg: list[float]
+    hand: list[float]  # m
+    joints: list[list[float]]  # m, joint origins then the hand
+    band_length: float  # m
+    cases: dict[str, CaseResult] = field(default_factory=dict)
+
+
+@dataclass
+class Report:
+    """The experiment's results: Table 1 (every point), Table 2 (one point, per joint)."""
+
+    scene: Scene
+    joint_names: list[str]
+    points: list[PointResult]
+    table2_point: int
+
+    def table1(self) -> list[dict]:
+        rows = []
+        for p in self.points:
+            rows.append(
+                {
+                    "point": p.index,
+                    **{f"q{i + 1}_deg": round(v, 6) for i, v in enumerate(p.q_deg)},
+                    "band_length_m": p.band_length,
+                    **{f"k_{c}_N_per_m": p.cases[c].along_band for c in CASES},
+                    "status_b": p.cases["b"].status,
+                }
+            )
+        return rows
+
+    def table2(self) -> list[dict]:
+        p = self.points[self.table2_point]
+        rows = []
+        for c in CASES:
+            r = p.cases[c]
+            for j, name in enumerate(self.joint_names):
+                rows.append(
+                    {
+                        "case": c,
+                        "joint": name,
+                        "pa_kPa": r.pressure_a[j],
+                        "pb_kPa": r.pressure_b[j],
+                        "Fa_N": r.force_a[j],
+                        "Fb_N": r.force_b[j],
+                        "ka_N_per_m": r.bundle_stiffness_a[j],
+                        "kb_N_per_m": r.bundle_stiffness_b[j],
+                        "Kq_Nm_per_rad": r.joint_stiffness[j],
+                    }
+                )
+        return rows
+
+    def to_json(self) -> dict:
+        return {
+            "scene": self.scene.model_dump(),
+            "table1": self.table1(),
+            "table2": {"point": self.table2_point, "rows": self.table2()},
+            "points": [asdict(p) for p in self.points],
+        }
+
+    def format_tables(self) -> str:
+        s = self.scene
+        out = io.StringIO()
+        out.write(
+            f"Virtual gymnastics: scene {s.name!r}, {s.arm} arm, band anchor N = "
+            f"{s.anchor} m, band stiffness {s.band_stiffness:g} N/m\n\n"
+        )
+        out.write("Table 1. Stiffness along the band [N/m] per point: (a) least, (b) planned, (c) most\n")
+        head = (
+            f"{'pt':>3} {'q1':>7} {'q2':>7} {'q3':>7} {'q4':>7} {'l [m]':>7} "
+            f"{'k(a)':>9} {'k(b)':>9} {'k(c)':>9}  status(b)\n"
+        )
+        out.write(head)
+        for row in self.table1():
+            out.write(
+                f"{row['point']:>3} "
+                + " ".join(f"{row[f'q{i}_deg']:7.1f}" for i in range(1, 5))
+                + f" {row['band_length_m']:7.3f} {row['k_a_N_per_m']:9.2f} "
+                f"{row['k_b_N_per_m']:9.2f} {row['k_c_N_per_m']:9.2f}  {row['status_b']}\n"
+            )
+        p = self.points[self.table2_point]
+        out.write(
+            f"\nTable 2. Actuators at point {self.table2_point} (q = {[round(v, 1) for v in p.q_deg]} deg)\n"
+        )
+        out.write(
+            f"{'case':>4} {'joint':<22} {'pa kPa':>8} {'pb kPa':>8} {'Fa N':>8} {'Fb N':>8} "
+            f"{'ka N/m':>9} {'kb N/m':>9} {'Kq Nm/rad':>10}\n"
+        )
+        for r in self.table2():
+            out.write(
+                f"{r['case']:>4} {r['joint']:<22} {r['pa_kPa']:8.1f} {r['pb_kPa']:8.1f} "
+                f"{r['Fa_N']:8.1f} {r['Fb_N']:8.1f} {r['ka_N_per_m']:9.1f} "
+                f"{r['kb_N_per_m']:9.1f} {r['Kq_Nm_per_rad']:10.2f}\n"
+            )
+        return out.getvalue()
+
+
+def _case(arm: Arm, q: np.ndarray, jac: np.ndarray, c: np.ndarray, pa, pb, status: str) -> CaseResult:
+    forces = arm.joints.forces(q, pa, pb)
+    bundle_k = arm.joints.bundle_stiffnesses(q, pa, pb)
+    kq = arm.joints.stiffness(q, pa, pb)
+    bc = cartesian_compliance(jac, 1.0 / kq)
+    ell = ellipsoid_from_compliance(bc)
+    return CaseResult(
+        list(map(float, pa)),
+        list(map(float, pb)),
+        forces[:, 0].tolist(),
+        forces[:, 1].tolist(),
+        bundle_k[:, 0].tolist(),
+        bundle_k[:, 1].tolist(),
+        kq.tolist(),
+        float(1.0 / (c @ bc @ c)),
+        ell.stiffness.tolist(),
+        ell.axes.tolist(),
+        status,
+    )
+
+
+def run(
+    scene: Scene,
+    config_path: str | Path | None = None,
+    table2_point: int | None = None,
+    exo: Exoskeleton | None = None,
+) -> Report:
+    """Run cases (a), (b), (c) at every point of ``scene``; the library form of the command."""
+    exo = exo or Exoskeleton(load_config(config_path))
+    arm = exo.arm(scene.arm)
+    planner = Planner(arm, exo.config.limits)
+    anchor = np.array(scene.anchor)
+    target = BandTarget(anchor, scene.band_stiffness)
+    n = len(scene.points)
+    t2 = n // 2 if table2_point is None else table2_point
+    if not 0 <= t2 < n:
+        raise InputError(f"table 2 point must be in [0, {n - 1}], got {t2}")
+    points = []
+    for i, q_deg in enumerate(scene.points):
+        q = np.radians(q_deg)
+        try:
+            kin = arm.kinematics(q)
+        except OutOfActuationRange as exc:
+            raise InputError(f"point {i}: {exc}") from None
+        c = target.direction_from(kin.position)
+        pr = PointResult(
+            i,
+            list(q_deg),
+            kin.position.tolist(),
+            arm.chain.joint_positions(q).tolist(),
+            float(np.linalg.norm(anchor - kin.position)),
+        )
+        ivs = arm.joints.intervals(q, kin.gravity)
+        if not all(iv.feasible for iv in ivs):
+            raise InputError(f"point {i}: gravity cannot be held at this pose")
+        low = [iv.pressures(iv.p_low) for iv in ivs]
+        high = [iv.pressures(iv.p_high) for iv in ivs]
+        pr.cases["a"] = _case(arm, q, kin.jacobian, c, [p[0] for p in low], [p[1] for p in low], "min")
+        planned = planner.plan(q, target)
+        pr.cases["b"] = _case(arm, q, kin.jacobian, c, planned.pressure_a, planned.pressure_b, planned.status)
+        pr.cases["c"] = _case(arm, q, kin.jacobian, c, [p[0] for p in high], [p[1] for p in high], "max")
+        points.append(pr)
+    return Report(scene, arm.joint_names, points, t2)
+
+
+def write_outputs(report: Report, out_dir: str | Path, figures: bool = True) -> list[Path]:
+    """Write table1.csv, table2.csv, gymnastics.json and (figures) the two PNGs into out_dir."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name, rows in (("table1.csv", report.table1()), ("table2.csv", report.table2())):
+        path = out / name
+        with path.open("w", newline="", encoding="utf-8") as f:
+            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+        paths.append(path)
+    path = out / "gymnastics.json"
+    path.write_text(json.dumps(report.to_json(), indent=2), encoding="utf-8")
+    paths.append(path)
+    if figures:
+        from exoserve.gymnastics_figures import draw_along_band, draw_figure7
+
+        paths.append(draw_figure7(report, out / "figure7.png"))
+        paths.append(draw_along_band(report, out / "stiffness_along_band.png"))
+    return paths
+
+
+def band_direction_deg(report: Report, i: int) -> float:
+    """Elevation of the band at point i [deg] (for captions)."""
+    p = report.points[i]
+    d = np.array(report.scene.anchor) - np.array(p.hand)
+    return math.degrees(math.atan2(d[2], math.hypot(d[0], d[1])))
