@@ -11,7 +11,7 @@ import pytest
 
 from exoserve.client import Client, ServiceError, band, direction, matrix, min_stiffness
 from exoserve.frames import P_ROBOT_TO_UNITY as P
-from tests.api.conftest import start_server, stop_server
+from tests.conftest import start_server, stop_server
 
 Q = [0.7, 0.26, 0.78, 0.17]
 ANCHOR = [0.35, -0.25, -0.75]

@@ -1,0 +1,188 @@
+// Console harness: drives ExoserveClient against a running service and checks real results.
+// Usage: mono harness.exe http://127.0.0.1:8000 [api-key]. Exit code 0 only if every check passes.
+// (mcs rejects `async Task Main`, so Main blocks on each task.)
+using System;
+using System.Collections.Generic;
+using System.Linq;
+using Exoserve;
+
+public static class Harness
+{
+    static int failures;
+    static readonly double[] Q = { 0.7, 0.26, 0.78, 0.17 };
+    static readonly double[] AnchorRobot = { 0.35, -0.25, -0.75 };
+
+    static void Check(string name, bool ok, string why = "")
+    {
+        Console.WriteLine((ok ? "PASS " : "FAIL ") + name + (ok || why == "" ? "" : ": " + why));
+        if (!ok) failures++;
+    }
+
+    static bool Close(double a, double b, double rel = 1e-6, double abs = 1e-9)
+    {
+        return Math.Abs(a - b) <= abs + rel * Math.Max(Math.Abs(a), Math.Abs(b));
+    }
+
+    static bool Close(double[] a, double[] b, double rel = 1e-6, double abs = 1e-9)
+    {
+        return a.Length == b.Length && a.Zip(b, (x, y) => Close(x, y, rel, abs)).All(v => v);
+    }
+
+    // Robot (x, y, z) -> Unity (-y, z, x).
+    static double[] ToUnity(double[] v) { return new[] { -v[1], v[2], v[0] }; }
+
+    static double Along(double[][] compliance, double[] c)
+    {
+        double n = Math.Sqrt(c.Sum(x => x * x));
+        var u = c.Select(x => x / n).ToArray();
+        double s = 0;
+        for (int i = 0; i < 3; i++)
+            for (int j = 0; j < 3; j++)
+                s += u[i] * compliance[i][j] * u[j];
+        return 1.0 / s;
+    }
+
+    public static int Main(string[] args)
+    {
+        string url = args.Length > 0 ? args[0] : "http://127.0.0.1:8000";
+        string key = args.Length > 1 ? args[1] : null;
+        try { Run(url, key); }
+        catch (Exception e)
+        {
+            Console.WriteLine("FAIL unexpected exception: " + e);
+            failures++;
+        }
+        Console.WriteLine(failures == 0 ? "ALL PASSED" : failures + " FAILED");
+        return failures == 0 ? 0 : 1;
+    }
+
+    static void Run(string url, string key)
+    {
+        using (var client = new ExoserveClient(url, key, 10.0))
+        {
+            Check("health", client.HealthAsync().Result.Status == "ok");
+
+            var model = client.ModelAsync().Result;
+            Check("model arms", model.Arms.Count == 2 && model.Arms[0].Joints.Count == 4,
+                  model.Arms.Count + " arms");
+            Check("model actuation range", model.Arms[0].Joints[2].ActuationRange.Length == 2 &&
+                  model.Actuator.PressureMax == 600.0);
+
+            var kr = client.KinematicsAsync(new KinematicsRequest { Frame = Frames.Robot, Q = Q }).Result;
+            var ku = client.KinematicsAsync(new KinematicsRequest { Q = Q }).Result;  // unity is the default
+            Check("kinematics unity position = P robot", Close(ku.Position, ToUnity(kr.Position), 1e-12, 1e-12));
+            bool rows = true;
+            for (int j = 0; j < 4; j++)
+            {
+                var col = new[] { kr.Jacobian[0][j], kr.Jacobian[1][j], kr.Jacobian[2][j] };
+                var cu = ToUnity(col);
+                for (int i = 0; i < 3; i++) rows &= Close(ku.Jacobian[i][j], cu[i], 1e-12, 1e-12);
+            }
+            Check("kinematics unity Jacobian rows = P J", rows);
+
+            // Plan a band target in Unity coordinates, then check it with /v1/stiffness.
+            var anchorU = ToUnity(AnchorRobot);
+            var plan = client.PlanAsync(new PlanRequest
+            {
+                Q = Q, Target = new BandTarget { Anchor = anchorU, Stiffness = 90.0 },
+            }).Result;
+            Check("plan status ok", plan.Status == "ok", plan.Status + " " + plan.Message);
+            Check("plan achieved = target", plan.AchievedStiffness.HasValue && Close(plan.AchievedStiffness.Value, 90.0));
+            var st = client.StiffnessAsync(new StiffnessRequest { Q = Q, PressureA = plan.PressureA, PressureB = plan.PressureB }).Result;
+            Check("stiffness torque = torque command", Close(st.JointTorque, plan.TorqueCommand, 1e-6, 1e-8));
+            Check("stiffness torque = gravity", Close(st.JointTorque, kr.GravityTorque, 1e-6, 1e-8));
+            var band = plan.Position.Zip(anchorU, (x, a) => a - x).ToArray();
+            Check("stiffness along the band = achieved", Close(Along(st.CartesianCompliance, band), 90.0, 1e-6));
+
+            // The same plan asked in the robot frame: same pressures, conjugated matrices.
+            var planR = client.PlanAsync(new PlanRequest
+            {
+                Frame = Frames.Robot, Q = Q, Target = new BandTarget { Anchor = AnchorRobot, Stiffness = 90.0 },
+            }).Result;
+            Check("robot and unity plans agree", Close(planR.PressureA, plan.PressureA, 1e-9, 1e-9));
+            // K_unity = P K_robot P^T, i.e. K_u[i][j] = K_r[p(i)][p(j)] with signs.
+            int[] perm = { 1, 2, 0 };
+            double[] sign = { -1, 1, 1 };
+            bool conj = true;
+            for (int i = 0; i < 3; i++)
+                for (int j = 0; j < 3; j++)
+                    conj &= Close(plan.CartesianStiffness[i][j],
+                                  sign[i] * sign[j] * planR.CartesianStiffness[perm[i]][perm[j]], 1e-9, 1e-7);
+            Check("unity stiffness = P K P^T", conj);
+
+            // Other target kinds.
+            var m = client.PlanAsync(new PlanRequest
+            {
+                Q = Q,
+                Target = new MatrixTarget { Stiffness = new[] { new[] { 80.0, 0, 0 }, new[] { 0, 90.0, 0 }, new[] { 0, 0, 100.0 } } },
+            }).Result;
+            Check("matrix target answered", m.Residual.HasValue && m.PressureA.Length == 4);
+            var d = client.PlanAsync(new PlanRequest
+            {
+                Q = Q, Target = new DirectionTarget { Direction = new[] { 0.0, 1.0, 0.0 }, Stiffness = 50.0 },
+            }).Result;
+            Check("direction target", d.Status.StartsWith("ok") || d.Status.StartsWith("saturated"));
+            var lb = client.PlanAsync(new PlanRequest
+            {
+                Q = Q,
+                Target = new MinStiffnessTarget { Directions = new[] { new[] { 1.0, 0, 0 }, new[] { 0, 0, 1.0 } }, Stiffness = new[] { 30.0, 30.0 } },
+            }).Result;
+            Check("min_stiffness target", lb.PressureB.Length == 4);
+
+            // A trajectory, smooth.
+            var points = new List<TrajectoryPoint>();
+            for (int i = 0; i < 10; i++)
+                points.Add(new TrajectoryPoint
+                {
+                    Q = new[] { 0.5 + 0.02 * i, 0.2, 0.6 + 0.02 * i, 0.1 },
+                    Target = new BandTarget { Anchor = anchorU, Stiffness = 60.0 },
+                });
+            var traj = client.PlanTrajectoryAsync(new TrajectoryRequest { Objective = "smooth", Points = points }).Result;
+            Check("trajectory length", traj.Points.Count == 10);
+            Check("trajectory meets the band", traj.Points.All(p => p.Status != "ok" || Close(p.AchievedStiffness.Value, 60.0)));
+
+            // A bad request surfaces the service's detail.
+            try
+            {
+                client.PlanAsync(new PlanRequest { Q = new[] { 0.7, 0.26, 1.7, 0.17 }, Target = new BandTarget { Anchor = anchorU, Stiffness = 60 } }).Wait();
+                Check("bad request raises", false, "no exception");
+            }
+            catch (AggregateException e)
+            {
+                var ex = e.InnerException as ExoserveException;
+                Check("bad request raises ExoserveException with detail",
+                      ex != null && ex.StatusCode == 422 && ex.Detail.Contains("actuation range"),
+                      e.InnerException.Message);
+            }
+            try
+            {
+                client.PlanAsync(new PlanRequest { Q = new[] { double.NaN, 0, 0, 0 }, Target = new BandTarget { Anchor = anchorU, Stiffness = 60 } }).Wait();
+                Check("NaN raises", false, "no exception");
+            }
+            catch (AggregateException e)
+            {
+                var ex = e.InnerException as ExoserveException;
+                Check("NaN gets a 422", ex != null && ex.StatusCode == 422, e.InnerException.Message);
+            }
+
+            // The WebSocket stream: answers, an error that keeps the connection, answers again.
+            using (var stream = client.OpenStreamAsync().Result)
+            {
+                var a1 = stream.PlanAsync(new StreamRequest { Q = Q, Target = new BandTarget { Anchor = anchorU, Stiffness = 90.0 } }).Result;
+                Check("stream answer", a1.Status == "ok" && a1.Id == 1 && Close(a1.PressureA, plan.PressureA, 1e-9, 1e-9));
+                try
+                {
+                    stream.PlanAsync(new StreamRequest { Q = new[] { 0.7, 0.26, 1.7, 0.17 }, Target = new BandTarget { Anchor = anchorU, Stiffness = 90.0 } }).Wait();
+                    Check("stream error raises", false, "no exception");
+                }
+                catch (AggregateException e)
+                {
+                    var ex = e.InnerException as ExoserveException;
+                    Check("stream error carries the detail", ex != null && ex.Detail.Contains("actuation range"), e.InnerException.Message);
+                }
+                var a3 = stream.PlanAsync(new StreamRequest { Q = Q, Target = new BandTarget { Anchor = anchorU, Stiffness = 70.0 } }).Result;
+                Check("stream open after an error", a3.Status == "ok" && Close(a3.AchievedStiffness.Value, 70.0));
+            }
+        }
+    }
+}

@@ -1,0 +1,112 @@
+"""The clients against the committed OpenAPI document and a live server (the C# harness)."""
+
+from __future__ import annotations
+
+import glob
+import json
+import re
+import shutil
+import subprocess
+
+import httpx
+import pytest
+
+from exoserve.api import schemas
+from exoserve.client import Client, band
+from tests.conftest import ROOT, start_server, stop_server
+
+UNITY = ROOT / "clients" / "unity"
+OPENAPI = json.loads((ROOT / "clients" / "openapi.json").read_text())
+COMPONENTS = OPENAPI["components"]["schemas"]
+
+
+def _csharp_fields() -> dict[str, tuple[str | None, set[str]]]:
+    """C# class -> (base class, JSON names of its fields) from Runtime/Models.cs."""
+    text = (UNITY / "Runtime" / "Models.cs").read_text()
+    classes: dict[str, tuple[str | None, set[str]]] = {}
+    for m in re.finditer(r"class (\w+)(?:\s*:\s*(\w+))?\s*\{(.*?)\n    \}", text, re.S):
+        classes[m.group(1)] = (m.group(2), set(re.findall(r'JsonProperty\("(\w+)"', m.group(3))))
+    return classes
+
+
+def test_csharp_models_use_only_contract_fields():
+    classes = _csharp_fields()
+    checked = 0
+    for name, (base, fields) in classes.items():
+        if name not in COMPONENTS:
+            assert name == "Target" or not fields, f"C# class {name} has no OpenAPI schema"
+            continue
+        inherited = classes.get(base, (None, set()))[1] if base else set()
+        props = set(COMPONENTS[name].get("properties", {}))
+        missing = (fields | inherited) - props
+        assert not missing, f"C# {name} uses {missing}, not in clients/openapi.json"
+        checked += 1
+    assert checked >= 15
+
+
+def test_python_client_sends_and_reads_only_contract_fields():
+    sent: list[tuple[str, dict]] = []
+
+    def capture(request: httpx.Request) -> httpx.Response:
+        sent.append((request.url.path, json.loads(request.content or b"null")))
+        return httpx.Response(500, json={"detail": "captured"})
+
+    c = Client("http://test")
+    c._http = httpx.Client(base_url="http://test", transport=httpx.MockTransport(capture))
+    for call in (
+        lambda: c.kinematics([0.1] * 4),
+        lambda: c.stiffness([0.1] * 4, [0] * 4, [0] * 4),
+        lambda: c.plan([0.1] * 4, band([0, 0, 0], 1.0), hand_force=[0, 0, 1], objective="smooth",
+                       previous={"pressure_a": [0] * 4}),
+        lambda: c.plan_trajectory([{"q": [0.1] * 4, "target": band([0, 0, 0], 1.0)}]),
+    ):
+        with pytest.raises(Exception, match="captured"):
+            call()
+    request_schema = {"/v1/kinematics": "KinematicsRequest", "/v1/stiffness": "StiffnessRequest",
+                      "/v1/plan": "PlanRequest", "/v1/plan/trajectory": "TrajectoryRequest"}
+    for path, body in sent:
+        props = set(COMPONENTS[request_schema[path]]["properties"])
+        assert set(body) <= props, (path, set(body) - props)
+    for model in (schemas.Health, schemas.ModelInfo, schemas.KinematicsResponse,
+                  schemas.StiffnessResponse, schemas.PlanResponse, schemas.TrajectoryResponse,
+                  schemas.StreamAnswer):
+        assert set(model.model_fields) <= set(COMPONENTS[model.__name__]["properties"]), model
+
+
+@pytest.fixture(scope="module")
+def harness(tmp_path_factory) -> str:
+    mcs = shutil.which("mcs")
+    assert mcs, "mcs not found: run scripts/ensure-mono (Debian's mono-mcs) first"
+    dlls = glob.glob("/usr/lib/cli/Newtonsoft.Json-*/Newtonsoft.Json.dll")
+    assert dlls, "Json.NET not found: run scripts/ensure-mono (libnewtonsoft-json-cil-dev)"
+    exe = tmp_path_factory.mktemp("csharp") / "harness.exe"
+    sources = [str(p) for folder in ("Runtime", "Samples") for p in sorted((UNITY / folder).glob("*.cs"))]
+    sources.append(str(UNITY / "Harness" / "Harness.cs"))
+    r = subprocess.run([mcs, "-nologo", "-warnaserror+", f"-out:{exe}", f"-r:{dlls[0]}",
+                        "-r:System.Net.Http.dll", *sources], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    # The sample MonoBehaviour and the Vector3 helpers compile away without Unity.
+    return str(exe)
+
+
+def test_csharp_harness_against_a_live_server(harness, server):
+    r = subprocess.run(["mono", harness, server], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "ALL PASSED" in r.stdout and "FAIL" not in r.stdout
+    assert r.stdout.count("PASS ") >= 20
+
+
+def test_csharp_harness_fails_when_the_service_refuses_it(harness):
+    proc, url = start_server("--api-key", "not-given-to-the-harness")
+    try:
+        r = subprocess.run(["mono", harness, url], capture_output=True, text=True, timeout=300)
+    finally:
+        stop_server(proc)
+    assert r.returncode == 1 and "FAIL" in r.stdout
+    r_ok = None
+    proc, url = start_server("--api-key", "k")
+    try:
+        r_ok = subprocess.run(["mono", harness, url, "k"], capture_output=True, text=True, timeout=300)
+    finally:
+        stop_server(proc)
+    assert r_ok.returncode == 0, r_ok.stdout
