@@ -1,0 +1,39 @@
+# exoserve: the robot-model service in a container (Debian's Python, the project in a venv).
+# Build: docker build -t exoserve .      Run: docker run -p 127.0.0.1:8000:8000 exoserve
+ARG BASE=debian:bookworm-slim
+
+FROM ${BASE} AS build
+ENV DEBIAN_FRONTEND=noninteractive PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_CACHE_DIR=1 \
+    PIP_CERT=/etc/ssl/certs/ca-certificates.crt
+# hadolint ignore=DL3008
+RUN apt-get update \
+    && apt-get install -y --no-install-recommends python3 python3-venv ca-certificates \
+    && rm -rf /var/lib/apt/lists/*
+COPY docker/ca-certificates/ /usr/local/share/ca-certificates/
+RUN update-ca-certificates && python3 -m venv /opt/exoserve
+WORKDIR /src
+COPY pyproject.toml README.md ./
+COPY exoserve ./exoserve
+# C++ headers and CMake files of the cmeel wheels are build-time only.
+RUN /opt/exoserve/bin/pip install --no-compile . \
+    && rm -rf /opt/exoserve/lib/python3*/site-packages/cmeel.prefix/include \
+              /opt/exoserve/lib/python3*/site-packages/cmeel.prefix/share/cmake \
+              /opt/exoserve/lib/python3*/site-packages/cmeel.prefix/share/doc \
+    && find /opt/exoserve -name '__pycache__' -prune -exec rm -rf {} +
+
+FROM ${BASE}
+ENV DEBIAN_FRONTEND=noninteractive PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 \
+    PATH=/opt/exoserve/bin:$PATH \
+    EXOSERVE_HOST=0.0.0.0 EXOSERVE_PORT=8000 EXOSERVE_WORKERS=1
+# hadolint ignore=DL3008
+RUN apt-get update \
+    && apt-get install -y --no-install-recommends python3 libgomp1 \
+    && rm -rf /var/lib/apt/lists/* \
+    && useradd --system --uid 10001 --no-create-home --shell /usr/sbin/nologin exoserve
+COPY --from=build /opt/exoserve /opt/exoserve
+USER 10001
+WORKDIR /tmp
+EXPOSE 8000
+HEALTHCHECK --interval=2s --timeout=3s --start-period=30s --retries=5 \
+    CMD ["python3", "-c", "import os, urllib.request as u; u.urlopen('http://127.0.0.1:%s/v1/health' % os.environ.get('EXOSERVE_PORT', '8000'), timeout=2)"]
+CMD ["exoserve", "serve", "--host", "0.0.0.0"]
