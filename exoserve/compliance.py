@@ -77,12 +77,20 @@ def stiffness_from_ellipsoid(e: Ellipsoid) -> np.ndarray:
 
 
 def cartesian_stiffness(compliance: np.ndarray) -> np.ndarray:
-    """Kc = Bc^-1 [N/m] from one 3x3 Bc [m/N], symmetric by construction.
+    """Kc = Bc^-1 [N/m] from a 3x3 Bc [m/N] (or a stack of them), symmetric by construction.
 
     Raises:
         SingularConfiguration: if det(Bc) <= SINGULAR_RATIO * trace(Bc)^3, which bounds
             lambda_min / lambda_max from below by the same ratio (so Kc is well defined).
     """
+    if compliance.ndim == 3:  # a batch: the same test, NumPy's inverse
+        det = np.linalg.det(compliance)
+        trace = np.trace(compliance, axis1=1, axis2=2)
+        bad = ~(trace > 0.0) | (det <= SINGULAR_RATIO * trace**3)
+        if np.any(bad):
+            raise SingularConfiguration(_SINGULAR + f" (point {int(np.flatnonzero(bad)[0])})")
+        inv = np.linalg.inv(compliance)
+        return 0.5 * (inv + np.swapaxes(inv, 1, 2))
     (a, b, c), (_, d, e), (_, _, f) = compliance.tolist()
     det = a * (d * f - e * e) - b * (b * f - c * e) + c * (b * e - c * d)
     trace = a + d + f

@@ -64,7 +64,8 @@ class JointInterval(NamedTuple):
     def pressures(self, p_antagonist: float) -> tuple[float, float]:
         """(pressure_a, pressure_b) [kPa] for the antagonist at ``p_antagonist`` (Φ, eq. 39)."""
         p_ag = self.u + self.v * p_antagonist
-        return (p_antagonist, p_ag) if self.antagonist_is_a else (p_ag, p_antagonist)
+        ant_a = self.antagonist_is_a
+        return _pick(ant_a, p_antagonist, p_ag), _pick(ant_a, p_ag, p_antagonist)
 
     def pressures_for_stiffness(self, kq: float) -> tuple[float, float]:
         """(pressure_a, pressure_b) [kPa] that hold Q with joint stiffness ``kq`` [N m/rad]."""
@@ -77,8 +78,12 @@ class JointInterval(NamedTuple):
     def bundle_pressure_maps(self) -> tuple[tuple[float, float], tuple[float, float]]:
         """((alpha_a, gamma_a), (alpha_b, gamma_b)): p_x = alpha_x + gamma_x Kq [kPa]."""
         a_ant, g_ant = -self.kq0 / self.sigma, 1.0 / self.sigma
-        ag = (self.u + self.v * a_ant, self.v * g_ant)
-        return ((a_ant, g_ant), ag) if self.antagonist_is_a else (ag, (a_ant, g_ant))
+        a_ag, g_ag = self.u + self.v * a_ant, self.v * g_ant
+        ant_a = self.antagonist_is_a
+        return (
+            (_pick(ant_a, a_ant, a_ag), _pick(ant_a, g_ant, g_ag)),
+            (_pick(ant_a, a_ag, a_ant), _pick(ant_a, g_ag, g_ant)),
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,7 +105,7 @@ class AntagonisticJoint:
     p_max: float
 
     def __post_init__(self) -> None:
-        if not self.r * (self.qmax - self.qmin) < self.cmax:
+        if not np.all(self.r * (self.qmax - self.qmin) < self.cmax):
             raise ValueError(f"{self.name}: r*(qmax - qmin) must be below Cmax (eq. 25)")
 
     def contractions(self, q: float) -> tuple[float, float]:
@@ -147,15 +152,21 @@ class AntagonisticJoint:
 
         The antagonist's pressure p ranges over [max(p_min, p where the agonist needs p_min),
         min(p_max, p where the agonist reaches p_max)]; Kq is affine increasing in p.
+        Works on floats, and element-wise on arrays (a stacked joint, see
+        :meth:`AntagonisticJoints.stacked`).
         """
         r = self.r
         d_a = self.cmax - r * (self.qmax - q)
         d_b = self.cmax - r * (q - self.qmin)
         ant_a = torque >= 0.0  # Q >= 0: b is the agonist, a the antagonist
-        if ant_a:
-            d_ant, d_ag, k0n, k1n, k0g, k1g = d_a, d_b, self.k0a, self.k1a, self.k0b, self.k1b
+        # Antagonist's (n) and agonist's (g) distances to full contraction and coefficients.
+        a_side = (d_a, self.k0a, self.k1a)
+        b_side = (d_b, self.k0b, self.k1b)
+        if isinstance(ant_a, bool):  # one joint: a plain choice (the hot path)
+            (d_ant, k0n, k1n), (d_ag, k0g, k1g) = (a_side, b_side) if ant_a else (b_side, a_side)
         else:
-            d_ant, d_ag, k0n, k1n, k0g, k1g = d_b, d_a, self.k0b, self.k1b, self.k0a, self.k1a
+            (d_ant, k0n, k1n) = (np.where(ant_a, x, y) for x, y in zip(a_side, b_side, strict=True))
+            (d_ag, k0g, k1g) = (np.where(ant_a, y, x) for x, y in zip(a_side, b_side, strict=True))
         load = abs(torque) / r  # [N] the agonist pulls this much more than the antagonist
         # Agonist force F_ag = (k0n + k1n p) d_ant^2 + load, so p_ag = u + v p.
         dd_ag = d_ag * d_ag
@@ -166,19 +177,11 @@ class AntagonisticJoint:
         r2 = 2.0 * r * r
         kq0 = r2 * (k0n * d_ant + (k0n * d_ant * d_ant + load) / d_ag)
         sigma = r2 * k1n * (d_ant + d_ant * d_ant / d_ag)
-        p_low = max(self.p_min, (self.p_min - u) / v)
-        p_high = min(self.p_max, (self.p_max - u) / v)
+        low, high = (self.p_min - u) / v, (self.p_max - u) / v
+        p_low = _pick(low > self.p_min, low, self.p_min)
+        p_high = _pick(high < self.p_max, high, self.p_max)
         return JointInterval(
-            kq0 + sigma * p_low,
-            kq0 + sigma * p_high,
-            p_low,
-            p_high,
-            p_low <= p_high,
-            ant_a,
-            kq0,
-            sigma,
-            u,
-            v,
+            kq0 + sigma * p_low, kq0 + sigma * p_high, p_low, p_high, p_low <= p_high, ant_a, kq0, sigma, u, v
         )
 
     def controller(self, q: float, torque: float, p_antagonist: float) -> tuple[float, float]:
@@ -195,9 +198,9 @@ class AntagonisticJoint:
     def closest_pressures(self, iv: JointInterval) -> tuple[float, float]:
         """Where no pressure holds the torque: (pa, pb) [kPa] closest to holding it, the
         agonist and the antagonist each at the supply limit that helps."""
-        agonist_short = iv.u + iv.v * self.p_min > self.p_max
-        p_ant, p_ag = (self.p_min, self.p_max) if agonist_short else (self.p_max, self.p_min)
-        return (p_ant, p_ag) if iv.antagonist_is_a else (p_ag, p_ant)
+        short = iv.u + iv.v * self.p_min > self.p_max  # the agonist would need more than p_max
+        p_ant, p_ag = _pick(short, self.p_min, self.p_max), _pick(short, self.p_max, self.p_min)
+        return _pick(iv.antagonist_is_a, p_ant, p_ag), _pick(iv.antagonist_is_a, p_ag, p_ant)
 
 
 class AntagonisticJoints:
@@ -212,6 +215,13 @@ class AntagonisticJoints:
         self.r = np.array([j.r for j in joints])
         self.cmax = joints[0].cmax
         self.p_min, self.p_max = joints[0].p_min, joints[0].p_max
+
+    def stacked(self) -> AntagonisticJoint:
+        """One joint whose parameters are (h,) arrays: its methods then evaluate every joint
+        of the arm at once, element-wise on (..., h) arrays (N trajectory points)."""
+        fields = ("r", "qmin", "qmax", "k0a", "k1a", "k0b", "k1b")
+        params = {f: np.array([getattr(j, f) for j in self.joints]) for f in fields}
+        return AntagonisticJoint(name="*", cmax=self.cmax, p_min=self.p_min, p_max=self.p_max, **params)
 
     @classmethod
     def from_config(cls, cfg: ExoConfig, names: list[str]) -> AntagonisticJoints:
@@ -293,6 +303,13 @@ class AntagonisticJoints:
     def intervals(self, q, torque) -> list[JointInterval]:
         """Each joint's :class:`JointInterval` at angles q [rad] and torques [N m]."""
         return [j.interval(qi, ti) for j, qi, ti in zip(self.joints, _list(q), _list(torque), strict=True)]
+
+
+def _pick(cond, a, b):
+    """``a`` where ``cond`` else ``b``: a plain conditional on floats, np.where on arrays."""
+    if isinstance(cond, bool | np.bool_):
+        return a if cond else b
+    return np.where(cond, a, b)
 
 
 def _list(x) -> list[float]:

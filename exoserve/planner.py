@@ -57,6 +57,7 @@ from exoserve.exoskeleton import Arm
 from exoserve.joint import JointInterval
 from exoserve.least_pressure import least_inverse_sum
 from exoserve.qp import InverseSum, Objective, QPSolvers, SquaredResiduals
+from exoserve.robot import Kinematics
 from exoserve.targets import BandTarget, DirectionTarget, MatrixTarget, MinStiffnessTarget, Target
 
 OBJECTIVES = ("min_pressure", "smooth")
@@ -173,6 +174,7 @@ class Planner:
         self.max_iterations = max_iterations
         self.tolerance = tolerance
         self._qp = QPSolvers(self.h)
+        self._stacked = arm.joints.stacked()
 
     # -- public ---------------------------------------------------------------------------------
     def plan(
@@ -215,6 +217,14 @@ class Planner:
             raise InputError(f"objective must be one of {list(OBJECTIVES)}, got {objective!r}")
         if previous is not None:
             self._check_previous(previous)
+        if (
+            objective == "min_pressure"
+            and len(points) > 1
+            and all(isinstance(pt.target, _DIRECTIONAL) for pt in points)
+        ):
+            batch = self._plan_directions_batch(points)
+            if batch is not None:
+                return batch
         prepared = []
         for i, pt in enumerate(points):
             try:
@@ -254,7 +264,8 @@ class Planner:
                 f"{float(values.min()):.6g} .. {float(values.max()):.6g}"
             )
 
-    def _prepare(self, q, hand_force) -> _Point:
+    def _pose(self, q, hand_force) -> tuple[list[float], Kinematics, np.ndarray]:
+        """Checked angles [rad], kinematics, and the torque command Q = G + J^T F [N m]."""
         ql = self.joints.check_angles(q)
         force = _hand_force(hand_force)
         if force is not None:
@@ -265,7 +276,10 @@ class Planner:
                     f"in magnitude (limits in the parameter file), got {magnitude:.6g} N"
                 )
         kin = self.arm.chain.kinematics(np.array(ql))
-        tau = torque_command(kin.gravity, kin.jacobian, force)
+        return ql, kin, torque_command(kin.gravity, kin.jacobian, force)
+
+    def _prepare(self, q, hand_force) -> _Point:
+        ql, kin, tau = self._pose(q, hand_force)
         ivs = self.joints.intervals(ql, tau)
         clamp: dict[int, tuple[float, float]] = {}
         s_lo, s_hi = [], []
@@ -296,6 +310,84 @@ class Planner:
             raise SingularConfiguration(_SINGULAR_DIRECTION)
         return np.where(w < ZERO_WEIGHT * wmax[:, None], 0.0, w)
 
+    # -- direction / band, least pressure, many points at once ----------------------------------------
+    def _plan_directions_batch(self, points: Sequence[TrajectoryPoint]) -> list[PlanResult] | None:
+        """``min_pressure`` for N direction/band points: the joint algebra element-wise on
+        (N, h) arrays (the stacked joint), the closed form per point, the forward model on the
+        batch. The same equations as :meth:`_plan`; None if a point cannot hold its torque
+        (the point-by-point path then reports it)."""
+        n, h = len(points), self.h
+        q, pos, jac, tau = np.empty((n, h)), np.empty((n, 3)), np.empty((n, 3, h)), np.empty((n, h))
+        dirs, k = np.empty((n, 3)), np.empty(n)
+        for i, pt in enumerate(points):
+            try:
+                self._check_target(pt.target)
+                ql, kin, t = self._pose(pt.q, pt.hand_force)
+                target = pt.target
+                dirs[i] = (
+                    target.direction
+                    if isinstance(target, DirectionTarget)
+                    else target.direction_from(kin.position)
+                )
+            except InputError as exc:
+                exc.args = (f"point {i}: {exc}",)
+                raise
+            q[i], pos[i], jac[i], tau[i], k[i] = ql, kin.position, kin.jacobian, t, target.stiffness
+        joint = self._stacked
+        iv = joint.interval(q, tau)
+        if not np.all(iv.feasible):
+            return None
+        w = np.einsum("nk,nkh->nh", dirs, jac) ** 2
+        wmax = w.max(axis=1)
+        if np.any(wmax <= 0.0):
+            raise SingularConfiguration(f"point {int(np.argmin(wmax))}: {_SINGULAR_DIRECTION}")
+        w = np.where(w < ZERO_WEIGHT * wmax[:, None], 0.0, w)
+        s_lo, s_hi = 1.0 / iv.kq_max, 1.0 / iv.kq_min
+        b = 1.0 / k
+        b_min, b_max = (w * s_lo).sum(axis=1), (w * s_hi).sum(axis=1)
+        high = b < b_min * (1.0 - EDGE_TOLERANCE)
+        low = b > b_max * (1.0 + EDGE_TOLERANCE)
+        s = np.where(high[:, None] & (w > 0.0), s_lo, s_hi)
+        beta = iv.total_pressure_slope()
+        for i in np.flatnonzero(~(high | low)):
+            bi = min(max(float(b[i]), float(b_min[i])), float(b_max[i]))
+            s[i] = least_inverse_sum(beta[i].tolist(), w[i].tolist(), bi, s_lo[i].tolist(), s_hi[i].tolist())
+        pa, pb = iv.pressures_for_stiffness(1.0 / s)
+        pmin, pmax = self.joints.p_min, self.joints.p_max
+        pa, pb = np.clip(pa, pmin, pmax), np.clip(pb, pmin, pmax)
+        torque, kq = joint.torque_and_stiffness(q, pa, pb)  # the forward model, recomputed
+        bc = cartesian_compliance(jac, 1.0 / kq)
+        kc = cartesian_stiffness(bc)
+        achieved = 1.0 / np.einsum("ni,nij,nj->n", dirs, bc, dirs)
+        out = []
+        for i in range(n):
+            status, message = _direction_status(
+                bool(high[i]), bool(low[i]), float(k[i]), float(1.0 / b_min[i]), float(1.0 / b_max[i])
+            )
+            out.append(
+                PlanResult(
+                    status,
+                    pa[i],
+                    pb[i],
+                    torque[i],
+                    tau[i],
+                    kq[i],
+                    iv.kq_min[i],
+                    iv.kq_max[i],
+                    bc[i],
+                    kc[i],
+                    pos[i],
+                    dirs[i : i + 1],
+                    achieved[i : i + 1],
+                    k[i : i + 1],
+                    None,
+                    (),
+                    message,
+                    0,
+                )
+            )
+        return out
+
     # -- solving ----------------------------------------------------------------------------------
     def _plan(self, p: _Point, target: Target, objective: str, previous: Previous | None) -> PlanResult:
         smooth = objective == "smooth" and previous is not None
@@ -325,18 +417,15 @@ class Planner:
         b = 1.0 / k  # target compliance along c [m/N]
         b_min = sum(wi * si for wi, si in zip(w, p.s_lo, strict=True))
         b_max = sum(wi * si for wi, si in zip(w, p.s_hi, strict=True))
-        if b < b_min * (1.0 - EDGE_TOLERANCE):
-            status = "saturated_high"
-            message = f"target {k:.6g} N/m is above the most this pose reaches, {1.0 / b_min:.6g} N/m"
-            s_lo = [lo if wi > 0 else lo for wi, lo in zip(w, p.s_lo, strict=True)]
+        high, low = b < b_min * (1.0 - EDGE_TOLERANCE), b > b_max * (1.0 + EDGE_TOLERANCE)
+        status, message = _direction_status(high, low, k, 1.0 / b_min, 1.0 / b_max)
+        if high:  # the joints acting along c pinned at their stiffest
+            s_lo = list(p.s_lo)
             s_hi = [lo if wi > 0 else hi for wi, lo, hi in zip(w, p.s_lo, p.s_hi, strict=True)]
-        elif b > b_max * (1.0 + EDGE_TOLERANCE):
-            status = "saturated_low"
-            message = f"target {k:.6g} N/m is below the least this pose reaches, {1.0 / b_max:.6g} N/m"
+        elif low:  # ... at their softest
             s_lo = [hi if wi > 0 else lo for wi, lo, hi in zip(w, p.s_lo, p.s_hi, strict=True)]
             s_hi = list(p.s_hi)
         else:
-            status, message = "ok", ""
             b = min(max(b, b_min), b_max)
             beta = [iv.total_pressure_slope() for iv in p.intervals]
             s = least_inverse_sum(beta, w, b, p.s_lo, p.s_hi)
@@ -507,6 +596,16 @@ class Planner:
             message,
             iters,
         )
+
+
+def _direction_status(high: bool, low: bool, k: float, k_max: float, k_min: float) -> tuple[str, str]:
+    """Status and message of a direction/band target of ``k`` [N/m] against the reachable
+    [k_min, k_max] [N/m]."""
+    if high:
+        return "saturated_high", f"target {k:.6g} N/m is above the most this pose reaches, {k_max:.6g} N/m"
+    if low:
+        return "saturated_low", f"target {k:.6g} N/m is below the least this pose reaches, {k_min:.6g} N/m"
+    return "ok", ""
 
 
 def _hand_force(force) -> np.ndarray | None:

@@ -56,20 +56,35 @@ def test_python_client_sends_and_reads_only_contract_fields():
     for call in (
         lambda: c.kinematics([0.1] * 4),
         lambda: c.stiffness([0.1] * 4, [0] * 4, [0] * 4),
-        lambda: c.plan([0.1] * 4, band([0, 0, 0], 1.0), hand_force=[0, 0, 1], objective="smooth",
-                       previous={"pressure_a": [0] * 4}),
+        lambda: c.plan(
+            [0.1] * 4,
+            band([0, 0, 0], 1.0),
+            hand_force=[0, 0, 1],
+            objective="smooth",
+            previous={"pressure_a": [0] * 4},
+        ),
         lambda: c.plan_trajectory([{"q": [0.1] * 4, "target": band([0, 0, 0], 1.0)}]),
     ):
         with pytest.raises(Exception, match="captured"):
             call()
-    request_schema = {"/v1/kinematics": "KinematicsRequest", "/v1/stiffness": "StiffnessRequest",
-                      "/v1/plan": "PlanRequest", "/v1/plan/trajectory": "TrajectoryRequest"}
+    request_schema = {
+        "/v1/kinematics": "KinematicsRequest",
+        "/v1/stiffness": "StiffnessRequest",
+        "/v1/plan": "PlanRequest",
+        "/v1/plan/trajectory": "TrajectoryRequest",
+    }
     for path, body in sent:
         props = set(COMPONENTS[request_schema[path]]["properties"])
         assert set(body) <= props, (path, set(body) - props)
-    for model in (schemas.Health, schemas.ModelInfo, schemas.KinematicsResponse,
-                  schemas.StiffnessResponse, schemas.PlanResponse, schemas.TrajectoryResponse,
-                  schemas.StreamAnswer):
+    for model in (
+        schemas.Health,
+        schemas.ModelInfo,
+        schemas.KinematicsResponse,
+        schemas.StiffnessResponse,
+        schemas.PlanResponse,
+        schemas.TrajectoryResponse,
+        schemas.StreamAnswer,
+    ):
         assert set(model.model_fields) <= set(COMPONENTS[model.__name__]["properties"]), model
 
 
@@ -82,8 +97,12 @@ def harness(tmp_path_factory) -> str:
     exe = tmp_path_factory.mktemp("csharp") / "harness.exe"
     sources = [str(p) for folder in ("Runtime", "Samples") for p in sorted((UNITY / folder).glob("*.cs"))]
     sources.append(str(UNITY / "Harness" / "Harness.cs"))
-    r = subprocess.run([mcs, "-nologo", "-warnaserror+", f"-out:{exe}", f"-r:{dlls[0]}",
-                        "-r:System.Net.Http.dll", *sources], capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [mcs, "-nologo", "-warnaserror+", f"-out:{exe}", f"-r:{dlls[0]}", "-r:System.Net.Http.dll", *sources],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     # The sample MonoBehaviour and the Vector3 helpers compile away without Unity.
     return str(exe)

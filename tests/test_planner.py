@@ -163,17 +163,49 @@ def test_smooth_changes_pressure_less_over_a_trajectory(planner, right):
     assert change(smooth) < change(lazy)
 
 
-def test_trajectory_equals_point_by_point(planner, right):
+def test_trajectory_batch_equals_point_by_point(planner, right):
+    """The batched trajectory path (stacked joint, N points at once) against single plans."""
     rng = np.random.default_rng(36)
+    pts = []
+    for i in range(60):
+        q = random_q(right, rng)
+        k = float(np.exp(rng.uniform(np.log(2.0), np.log(500.0))))  # some saturate either way
+        target = (
+            DirectionTarget(unit(rng.normal(size=3)), k)
+            if i % 2
+            else BandTarget(right.kinematics(q).position + rng.normal(scale=0.5, size=3), k)
+        )
+        force = rng.normal(scale=3.0, size=3) if i % 3 == 0 else None
+        pts.append(TrajectoryPoint(q, target, force))
+    traj = planner.plan_trajectory(pts)
+    assert {r.status for r in traj} >= {"ok", "saturated_low", "saturated_high"}
+    for pt, r in zip(pts, traj, strict=True):
+        one = planner.plan(pt.q, pt.target, pt.hand_force)
+        assert r.status == one.status and r.message == one.message
+        for field in (
+            "pressure_a",
+            "pressure_b",
+            "joint_torque",
+            "joint_stiffness",
+            "cartesian_stiffness",
+            "achieved_along",
+            "position",
+            "stiffness_min",
+            "stiffness_max",
+        ):
+            np.testing.assert_allclose(getattr(r, field), getattr(one, field), rtol=1e-10, atol=1e-10)
+
+
+def test_trajectory_with_an_infeasible_point_is_planned_point_by_point(planner, right):
+    q = np.radians([40, 15, 45, 10])
     pts = [
-        TrajectoryPoint(random_q(right, rng), DirectionTarget(unit(rng.normal(size=3)), 40.0))
-        for _ in range(10)
+        TrajectoryPoint(q, DirectionTarget([1, 0, 0], 50.0)),
+        TrajectoryPoint(q, DirectionTarget([1, 0, 0], 50.0), np.array([0, 0, -200.0])),
     ]
     traj = planner.plan_trajectory(pts)
-    for pt, r in zip(pts, traj, strict=True):
-        one = planner.plan(pt.q, pt.target)
-        np.testing.assert_allclose(r.pressure_a, one.pressure_a, rtol=1e-12)
-        assert r.status == one.status
+    assert traj[1].status == "infeasible" and traj[0].status != "infeasible"
+    one = planner.plan(q, DirectionTarget([1, 0, 0], 50.0))
+    np.testing.assert_allclose(traj[0].pressure_a, one.pressure_a, rtol=1e-12)
 
 
 def test_matrix_target_reachable_is_reached(planner, right):

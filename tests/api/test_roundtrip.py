@@ -124,7 +124,9 @@ def test_trajectory_equals_single_plans(http):
     assert len(traj) == 20
     for p, t in zip(pts, traj, strict=True):
         single = http.post("/v1/plan", json=p).json()
-        assert single == t
+        assert single.keys() == t.keys() and single["status"] == t["status"]
+        for key in ("pressure_a", "pressure_b", "joint_stiffness", "cartesian_stiffness"):
+            np.testing.assert_allclose(t[key], single[key], rtol=1e-10, atol=1e-10)
     smooth = http.post("/v1/plan/trajectory", json={"points": pts, "objective": "smooth"}).json()["points"]
     assert all(
         s["achieved_stiffness"] == pytest.approx(50.0, rel=1e-6) for s in smooth if s["status"] == "ok"

@@ -29,8 +29,14 @@ def url():
 
 def test_openapi_lists_the_contract(url):
     doc = httpx.get(url + "/openapi.json", timeout=10).json()
-    assert {"/v1/health", "/v1/model", "/v1/kinematics", "/v1/stiffness", "/v1/plan",
-            "/v1/plan/trajectory"} <= set(doc["paths"])
+    assert {
+        "/v1/health",
+        "/v1/model",
+        "/v1/kinematics",
+        "/v1/stiffness",
+        "/v1/plan",
+        "/v1/plan/trajectory",
+    } <= set(doc["paths"])
 
 
 def test_plan_round_trip(url):
@@ -45,8 +51,12 @@ def test_plan_round_trip(url):
         with pytest.raises(ServiceError) as info:
             c.kinematics([0.0, 0.0, 3.0, 0.0])
         assert info.value.status_code == 422 and "joint limits" in info.value.detail
-        r = httpx.post(url + "/v1/kinematics", content='{"q": [0, 0, NaN, 0]}', timeout=10,
-                       headers={"content-type": "application/json"})
+        r = httpx.post(
+            url + "/v1/kinematics",
+            content='{"q": [0, 0, NaN, 0]}',
+            timeout=10,
+            headers={"content-type": "application/json"},
+        )
         assert r.status_code == 422 and "finite" in r.json()["detail"]
         with c.stream() as s:
             assert s.plan(Q, band(ANCHOR, 60.0)).achieved_stiffness == pytest.approx(60.0, rel=1e-6)
