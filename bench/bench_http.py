@@ -127,9 +127,9 @@ def run(pin: list[str], placement: str) -> None:
             t0 = time.perf_counter()
             conn.request("POST", "/v1/plan/trajectory", traj_body, headers)
             r = conn.getresponse()
-            assert r.status == 200
-            assert len(json.loads(r.read())["points"]) == 1000
+            data = r.read()
             traj_times.append(time.perf_counter() - t0)
+            assert r.status == 200 and len(json.loads(data)["points"]) == 1000  # checked, not timed
             t0 = time.perf_counter()
             for body in singles:
                 conn.request("POST", "/v1/plan", body, headers)
