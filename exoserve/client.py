@@ -60,7 +60,20 @@ def _drop_none(d: dict) -> dict:
     return {k: v for k, v in d.items() if v is not None}
 
 
-class Client:
+class _Closing:
+    """Context-manager plumbing: ``with X(...) as x:`` closes x at the end."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+
+class Client(_Closing):
     """A synchronous client; use it as a context manager (one connection pool).
 
     Args:
@@ -82,12 +95,6 @@ class Client:
         self.frame = frame
         headers = {"X-API-Key": api_key} if api_key else {}
         self._http = httpx.Client(base_url=self.base_url, headers=headers, timeout=timeout)
-
-    def __enter__(self) -> Client:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def close(self) -> None:
         self._http.close()
@@ -176,7 +183,7 @@ class Client:
         return PlanStream(self.base_url, self.api_key, timeout, self.frame)
 
 
-class PlanStream:
+class PlanStream(_Closing):
     """``/v1/plan/stream``: one plan per message; errors come back as :class:`ServiceError`
     and leave the connection open."""
 
@@ -198,12 +205,6 @@ class PlanStream:
         self._timeout = timeout
         self.frame = frame
         self._next_id = 0
-
-    def __enter__(self) -> PlanStream:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def close(self) -> None:
         self._stack.close()

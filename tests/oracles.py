@@ -27,6 +27,19 @@ def reachable_range(arm, q, c, hand_force=None):
     return 1.0 / sum(w / [iv.kq_min for iv in ivs]), 1.0 / sum(w / [iv.kq_max for iv in ivs]), tau
 
 
+def reachable_problems(arm, rng, count, random_q):
+    """``count`` random (q, unit c, k) with every joint able to hold gravity and k at the
+    geometric mean of the reachable range along c [N/m]."""
+    found = 0
+    while found < count:
+        q = random_q(arm, rng, margin=0.1)
+        c = unit(rng.normal(size=3))
+        k_min, k_max, tau = reachable_range(arm, q, c)
+        if all(iv.feasible for iv in arm.joints.intervals(q, tau)):
+            found += 1
+            yield q, c, float(np.sqrt(k_min * k_max))
+
+
 def extreme_pressures(arm, q, tau, case):
     """Independent of the interval algebra: root-find the torque balance per joint.
 

@@ -14,7 +14,14 @@ from exoserve.planner import Planner, Previous, TrajectoryPoint
 from exoserve.qp import InverseSum, QPSolvers
 from exoserve.targets import BandTarget, DirectionTarget, MatrixTarget, MinStiffnessTarget
 from tests.conftest import random_q
-from tests.oracles import along, extreme_pressures, reachable_range, slsqp_pressure_space, unit
+from tests.oracles import (
+    along,
+    extreme_pressures,
+    reachable_problems,
+    reachable_range,
+    slsqp_pressure_space,
+    unit,
+)
 
 
 def check_plan_against_forward_model(arm, q, res, c, hand_force=None):
@@ -76,38 +83,22 @@ def test_saturation_equals_independent_bounds(planner, right, case):
 
 
 def test_least_pressure_matches_slsqp(planner, right):
-    rng = np.random.default_rng(33)
-    compared = 0
-    while compared < 12:
-        q = random_q(right, rng, margin=0.1)
-        c = unit(rng.normal(size=3))
-        k_min, k_max, tau = reachable_range(right, q, c)
-        if not all(iv.feasible for iv in right.joints.intervals(q, tau)):
-            continue
-        k = math.sqrt(k_min * k_max)
+    total = lambda pa, pb: float(np.sum(pa) + np.sum(pb))  # noqa: E731
+    for q, c, k in reachable_problems(right, np.random.default_rng(33), 12, random_q):
         res = planner.plan(q, DirectionTarget(c, k))
-        total = lambda pa, pb: float(np.sum(pa) + np.sum(pb))  # noqa: E731
         pa, pb, k_ref, f_ref = slsqp_pressure_space(right, q, c, k, total)
         assert k_ref == pytest.approx(res.achieved_along[0], rel=1e-6)
         ours = total(res.pressure_a, res.pressure_b)
         assert ours <= f_ref + 1e-6 * f_ref, (ours, f_ref)
-        compared += 1
 
 
 def test_smooth_matches_slsqp(planner, right):
     rng = np.random.default_rng(34)
-    compared = 0
-    while compared < 8:
-        q = random_q(right, rng, margin=0.1)
-        c = unit(rng.normal(size=3))
-        k_min, k_max, tau = reachable_range(right, q, c)
-        if not all(iv.feasible for iv in right.joints.intervals(q, tau)):
-            continue
-        k = math.sqrt(k_min * k_max)
+    for q, c, k in reachable_problems(right, rng, 8, random_q):
         prev = Previous(rng.uniform(0, 600, 4), rng.uniform(0, 600, 4))
         res = planner.plan(q, DirectionTarget(c, k), objective="smooth", previous=prev)
 
-        def dist(pa, pb):
+        def dist(pa, pb, prev=prev):
             return float(np.sum((pa - prev.pressure_a) ** 2) + np.sum((pb - prev.pressure_b) ** 2))
 
         _, _, k_ref, f_ref = slsqp_pressure_space(right, q, c, k, dist)
@@ -115,7 +106,6 @@ def test_smooth_matches_slsqp(planner, right):
         assert k_ref == pytest.approx(k, rel=1e-5)
         ours = dist(res.pressure_a, res.pressure_b)
         assert ours <= f_ref * (1 + 1e-6) + 1e-6, (ours, f_ref)
-        compared += 1
 
 
 def test_closed_form_equals_proxsuite_sqp():
