@@ -16,7 +16,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import math
 import tomllib
 from dataclasses import asdict, dataclass, field
 from importlib import resources
@@ -296,10 +295,3 @@ def write_outputs(report: Report, out_dir: str | Path, figures: bool = True) -> 
         paths.append(draw_figure7(report, out / "figure7.png"))
         paths.append(draw_along_band(report, out / "stiffness_along_band.png"))
     return paths
-
-
-def band_direction_deg(report: Report, i: int) -> float:
-    """Elevation of the band at point i [deg] (for captions)."""
-    p = report.points[i]
-    d = np.array(report.scene.anchor) - np.array(p.hand)
-    return math.degrees(math.atan2(d[2], math.hypot(d[0], d[1])))

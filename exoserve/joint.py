@@ -57,10 +57,6 @@ class JointInterval(NamedTuple):
     u: float
     v: float
 
-    def antagonist_pressure(self, kq: float) -> float:
-        """Antagonist pressure [kPa] giving joint stiffness ``kq`` [N m/rad]."""
-        return (kq - self.kq0) / self.sigma
-
     def pressures(self, p_antagonist: float) -> tuple[float, float]:
         """(pressure_a, pressure_b) [kPa] for the antagonist at ``p_antagonist`` (Φ, eq. 39)."""
         p_ag = self.u + self.v * p_antagonist
