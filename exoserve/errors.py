@@ -47,30 +47,31 @@ class NonFiniteInput(InputError):
     """An input contains NaN or +-Infinity."""
 
 
-class OutOfActuationRange(InputError):
-    """A joint angle lies outside the range its muscles can hold (model.md §3).
+class AngleOutOfRange(InputError):
+    """A joint angle outside a range. Attributes: joint (name), index, q [rad], qmin, qmax [rad]."""
 
-    Attributes:
-        joint: joint name; ``q``: the angle [rad]; ``qmin``, ``qmax``: the actuation range [rad].
-    """
+    kind = "range"
+    consequence = ""
 
     def __init__(self, joint: str, index: int, q: float, qmin: float, qmax: float) -> None:
         self.joint, self.index, self.q, self.qmin, self.qmax = joint, index, q, qmin, qmax
         super().__init__(
-            f"q[{index}] = {q:.6g} rad ({joint}) is outside its actuation range "
-            f"[{qmin:.6g}, {qmax:.6g}] rad; the muscles cannot hold it there"
+            f"q[{index}] = {q:.6g} rad ({joint}) is outside its {self.kind} "
+            f"[{qmin:.6g}, {qmax:.6g}] rad{self.consequence}"
         )
 
 
-class OutOfJointLimits(OutOfActuationRange):
-    """A joint angle lies outside the URDF joint limits."""
+class OutOfActuationRange(AngleOutOfRange):
+    """A joint angle outside the range its muscles can hold (model.md §3)."""
 
-    def __init__(self, joint: str, index: int, q: float, lower: float, upper: float) -> None:
-        InputError.__init__(
-            self,
-            f"q[{index}] = {q:.6g} rad ({joint}) is outside its joint limits [{lower:.6g}, {upper:.6g}] rad",
-        )
-        self.joint, self.index, self.q, self.qmin, self.qmax = joint, index, q, lower, upper
+    kind = "actuation range"
+    consequence = "; the muscles cannot hold it there"
+
+
+class OutOfJointLimits(AngleOutOfRange):
+    """A joint angle outside the URDF joint limits."""
+
+    kind = "joint limits"
 
 
 class SingularConfiguration(InputError):

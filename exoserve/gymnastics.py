@@ -27,7 +27,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from exoserve.compliance import cartesian_compliance, ellipsoid_from_compliance
 from exoserve.config import ExoConfig, load_config
-from exoserve.errors import ConfigError, InputError, OutOfActuationRange
+from exoserve.errors import AngleOutOfRange, ConfigError, InputError
 from exoserve.exoskeleton import Arm, Exoskeleton
 from exoserve.planner import Planner
 from exoserve.targets import BandTarget
@@ -251,7 +251,7 @@ def run(
         q = np.radians(q_deg)
         try:
             kin = arm.kinematics(q)
-        except OutOfActuationRange as exc:
+        except AngleOutOfRange as exc:
             raise InputError(f"point {i}: {exc}") from None
         c = target.direction_from(kin.position)
         pr = PointResult(

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yourdfpy
 
-from exoserve.errors import FrameNotFound, InputError, OutOfActuationRange, ShapeError
+from exoserve.errors import FrameNotFound, InputError, OutOfActuationRange, OutOfJointLimits, ShapeError
 from exoserve.robot import RobotModel
 from tests.conftest import ROOT, erd_robots_dir, random_q
 
@@ -195,7 +195,7 @@ def test_robot_errors_are_named():
 def test_arm_input_checks(right):
     with pytest.raises(ShapeError):
         right.kinematics(np.zeros(3))
-    with pytest.raises(OutOfActuationRange, match=r"q\[2\].*elbow_flexion.*joint limits"):
+    with pytest.raises(OutOfJointLimits, match=r"q\[2\].*elbow_flexion.*joint limits"):
         right.kinematics(np.array([0.1, 0.1, 3.0, 0.0]))
     with pytest.raises(OutOfActuationRange):
         right.stiffness(np.array([0.1, 0.1, math.radians(120), 0.0]), np.zeros(4), np.zeros(4))
