@@ -15,13 +15,15 @@ from __future__ import annotations
 import contextlib
 import json
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, TypeVar
 
 import httpx
+from pydantic import BaseModel
 
 from exoserve.api import schemas
 
 Vector = Sequence[float]
+_M = TypeVar("_M", bound=BaseModel)
 
 
 class ServiceError(Exception):
@@ -99,7 +101,7 @@ class Client(_Closing):
     def close(self) -> None:
         self._http.close()
 
-    def _call(self, method: str, path: str, body: dict | None, model: type):
+    def _call(self, method: str, path: str, body: dict | None, model: type[_M]) -> _M:
         r = self._http.request(method, path, json=body)
         if r.status_code >= 400:
             try:

@@ -27,6 +27,9 @@ from exoserve.config import ExoConfig
 from exoserve.errors import InvalidPressure, NonFiniteInput, OutOfActuationRange, ShapeError
 from exoserve.muscle import bundle_force, bundle_pressure, bundle_stiffness
 
+# A joint quantity: a float for one joint, an array for a stacked joint (see stacked()).
+Value = float | np.ndarray
+
 # Slack [rad] on the actuation-range check, for angles that went through degrees <-> radians.
 RANGE_TOLERANCE = 1e-9
 
@@ -46,32 +49,32 @@ class JointInterval(NamedTuple):
         kq0 [N m/rad], sigma [N m/(rad kPa)], u [kPa], v [-]: the affine maps above.
     """
 
-    kq_min: float
-    kq_max: float
-    p_low: float
-    p_high: float
-    feasible: bool
-    antagonist_is_a: bool
-    kq0: float
-    sigma: float
-    u: float
-    v: float
+    kq_min: Value
+    kq_max: Value
+    p_low: Value
+    p_high: Value
+    feasible: bool | np.ndarray
+    antagonist_is_a: bool | np.ndarray
+    kq0: Value
+    sigma: Value
+    u: Value
+    v: Value
 
-    def pressures(self, p_antagonist: float) -> tuple[float, float]:
+    def pressures(self, p_antagonist: Value) -> tuple[Value, Value]:
         """(pressure_a, pressure_b) [kPa] for the antagonist at ``p_antagonist`` (Φ, eq. 39)."""
         p_ag = self.u + self.v * p_antagonist
         ant_a = self.antagonist_is_a
         return _pick(ant_a, p_antagonist, p_ag), _pick(ant_a, p_ag, p_antagonist)
 
-    def pressures_for_stiffness(self, kq: float) -> tuple[float, float]:
+    def pressures_for_stiffness(self, kq: Value) -> tuple[Value, Value]:
         """(pressure_a, pressure_b) [kPa] that hold Q with joint stiffness ``kq`` [N m/rad]."""
         return self.pressures((kq - self.kq0) / self.sigma)
 
-    def total_pressure_slope(self) -> float:
+    def total_pressure_slope(self) -> Value:
         """d(pa + pb)/dKq [kPa per N m/rad] (> 0): the pressures' sum is affine in Kq."""
         return (1.0 + self.v) / self.sigma
 
-    def bundle_pressure_maps(self) -> tuple[tuple[float, float], tuple[float, float]]:
+    def bundle_pressure_maps(self) -> tuple[tuple[Value, Value], tuple[Value, Value]]:
         """((alpha_a, gamma_a), (alpha_b, gamma_b)): p_x = alpha_x + gamma_x Kq [kPa]."""
         a_ant, g_ant = -self.kq0 / self.sigma, 1.0 / self.sigma
         a_ag, g_ag = self.u + self.v * a_ant, self.v * g_ant
@@ -89,26 +92,26 @@ class AntagonisticJoint:
     contraction cmax [m] and supply range [p_min, p_max] [kPa]."""
 
     name: str
-    r: float
-    qmin: float
-    qmax: float
-    k0a: float
-    k1a: float
-    k0b: float
-    k1b: float
-    cmax: float
-    p_min: float
-    p_max: float
+    r: Value
+    qmin: Value
+    qmax: Value
+    k0a: Value
+    k1a: Value
+    k0b: Value
+    k1b: Value
+    cmax: Value
+    p_min: Value
+    p_max: Value
 
     def __post_init__(self) -> None:
         if not np.all(self.r * (self.qmax - self.qmin) < self.cmax):
             raise ValueError(f"{self.name}: r*(qmax - qmin) must be below Cmax (eq. 25)")
 
-    def contractions(self, q: float) -> tuple[float, float]:
+    def contractions(self, q: Value) -> tuple[Value, Value]:
         """(Ca, Cb) = (r (qmax - q), r (q - qmin)) [m] at angle q [rad] (eqs. 23-24)."""
         return self.r * (self.qmax - q), self.r * (q - self.qmin)
 
-    def forces(self, q: float, pa: float, pb: float) -> tuple[float, float]:
+    def forces(self, q: Value, pa: Value, pb: Value) -> tuple[Value, Value]:
         """(Fa, Fb) [N] at angle q [rad] and pressures pa, pb [kPa] (eqs. 26-27)."""
         ca, cb = self.contractions(q)
         return (
@@ -116,7 +119,7 @@ class AntagonisticJoint:
             bundle_force(pb, cb, self.k0b, self.k1b, self.cmax),
         )
 
-    def bundle_stiffnesses(self, q: float, pa: float, pb: float) -> tuple[float, float]:
+    def bundle_stiffnesses(self, q: Value, pa: Value, pb: Value) -> tuple[Value, Value]:
         """(ka, kb) [N/m] (eqs. 28-29)."""
         ca, cb = self.contractions(q)
         return (
@@ -124,17 +127,17 @@ class AntagonisticJoint:
             bundle_stiffness(pb, cb, self.k0b, self.k1b, self.cmax),
         )
 
-    def torque(self, q: float, pa: float, pb: float) -> float:
+    def torque(self, q: Value, pa: Value, pb: Value) -> Value:
         """Q = r (Fb - Fa) [N m] (eq. 31)."""
         fa, fb = self.forces(q, pa, pb)
         return self.r * (fb - fa)
 
-    def stiffness(self, q: float, pa: float, pb: float) -> float:
+    def stiffness(self, q: Value, pa: Value, pb: Value) -> Value:
         """Kq = r^2 (ka + kb) [N m/rad] (eq. 37)."""
         ka, kb = self.bundle_stiffnesses(q, pa, pb)
         return self.r * self.r * (ka + kb)
 
-    def torque_and_stiffness(self, q: float, pa: float, pb: float) -> tuple[float, float]:
+    def torque_and_stiffness(self, q: Value, pa: Value, pb: Value) -> tuple[Value, Value]:
         """(Q [N m], Kq [N m/rad]) in one pass: eqs. 26-31 and 37 inlined."""
         r = self.r
         d_a = self.cmax - r * (self.qmax - q)
@@ -143,7 +146,7 @@ class AntagonisticJoint:
         eb = self.k0b + self.k1b * pb
         return r * (eb * d_b * d_b - ea * d_a * d_a), 2.0 * r * r * (ea * d_a + eb * d_b)
 
-    def interval(self, q: float, torque: float) -> JointInterval:
+    def interval(self, q: Value, torque: Value) -> JointInterval:
         """Reachable stiffness at angle q [rad] holding ``torque`` [N m].
 
         The antagonist's pressure p ranges over [max(p_min, p where the agonist needs p_min),
@@ -180,7 +183,7 @@ class AntagonisticJoint:
             kq0 + sigma * p_low, kq0 + sigma * p_high, p_low, p_high, p_low <= p_high, ant_a, kq0, sigma, u, v
         )
 
-    def controller(self, q: float, torque: float, p_antagonist: float) -> tuple[float, float]:
+    def controller(self, q: Value, torque: Value, p_antagonist: Value) -> tuple[Value, Value]:
         """Joint controller Φ (eq. 39): (pressure_a, pressure_b) [kPa] holding ``torque`` [N m]
         at q [rad] with the antagonist at ``p_antagonist`` [kPa] (the agonist's pressure is
         not clipped to the supply range: use :meth:`interval` for that)."""
@@ -191,7 +194,7 @@ class AntagonisticJoint:
         fb = bundle_force(p_antagonist, cb, self.k0b, self.k1b, self.cmax)
         return bundle_pressure(fb - torque / self.r, ca, self.k0a, self.k1a, self.cmax), p_antagonist
 
-    def closest_pressures(self, iv: JointInterval) -> tuple[float, float]:
+    def closest_pressures(self, iv: JointInterval) -> tuple[Value, Value]:
         """Where no pressure holds the torque: (pa, pb) [kPa] closest to holding it, the
         agonist and the antagonist each at the supply limit that helps."""
         short = iv.u + iv.v * self.p_min > self.p_max  # the agonist would need more than p_max

@@ -16,6 +16,7 @@ problem shape and warm-started with the previous result.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import proxsuite
@@ -44,6 +45,10 @@ class Objective:
     def nonconvex(self, x: np.ndarray) -> bool:
         """True if some variable sits where the objective is not locally convex."""
         return False
+
+    def unconstrained_minimiser(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """A start point: the per-variable minimiser on the box (default: the upper bound)."""
+        return hi.copy()
 
 
 class InverseSum(Objective):
@@ -113,7 +118,7 @@ class QPSolvers:
 
     n: int
     eps: float = 1e-12
-    solvers: dict[tuple[int, int], object] = field(default_factory=dict)
+    solvers: dict[tuple[int, int], Any] = field(default_factory=dict)
 
     def solve(self, H, g, A, b, C, u, lo, hi, same_constraints: bool = False) -> np.ndarray:
         """Minimiser of 1/2 x'Hx + g'x s.t. Ax = b, Cx <= u, lo <= x <= hi.

@@ -8,6 +8,8 @@ messages only.
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -27,7 +29,7 @@ def _loc(loc: tuple) -> str:
     return ".".join(parts) or "body"
 
 
-def validation_errors(errors: list[dict]) -> tuple[str, list[dict]]:
+def validation_errors(errors: Sequence[Mapping[str, Any]]) -> tuple[str, list[dict]]:
     """(detail, errors) from pydantic error dicts, without their inputs."""
     items = []
     for e in errors:
@@ -59,21 +61,25 @@ def error_body(status: int, detail: str, errors: list[dict] | None = None) -> JS
     return JSONResponse(status_code=status, content=body)
 
 
-async def _request_validation(_: Request, exc: RequestValidationError) -> JSONResponse:
+async def _request_validation(_: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, RequestValidationError)
     detail, items = validation_errors(list(exc.errors()))
     return error_body(422, detail, items)
 
 
-async def _pydantic_validation(_: Request, exc: ValidationError) -> JSONResponse:
+async def _pydantic_validation(_: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, ValidationError)
     detail, items = validation_errors(exc.errors(include_url=False, include_input=False))
     return error_body(422, detail, items)
 
 
-async def _input_error(_: Request, exc: InputError) -> JSONResponse:
+async def _input_error(_: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, InputError)
     return error_body(422, str(exc))
 
 
-async def _http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:
+async def _http_error(_: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, StarletteHTTPException)
     detail = exc.detail if isinstance(exc.detail, str) else json.dumps(exc.detail)
     if exc.status_code == 400 and detail == "There was an error parsing the body":
         # FastAPI's answer to a body it cannot decode (e.g. not UTF-8): one status, 422, for

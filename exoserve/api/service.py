@@ -28,8 +28,12 @@ class TooManyPoints(InputError):
     """A trajectory longer than the configured maximum."""
 
 
-def _vec(v: list[float] | None, frame: str) -> np.ndarray | None:
-    return None if v is None else vector_to_robot(np.array(v), frame)
+def _vec(v: list[float], frame: str) -> np.ndarray:
+    return vector_to_robot(np.array(v), frame)
+
+
+def _optional_vec(v: list[float] | None, frame: str) -> np.ndarray | None:
+    return None if v is None else _vec(v, frame)
 
 
 def to_target(t: schemas.Target, frame: str) -> targets.Target:
@@ -69,6 +73,8 @@ def plan_response(r: PlanResult, frame: str) -> dict:
     """A :class:`PlanResult` as the v1 plan answer, Cartesian quantities in ``frame`` (NumPy
     arrays are written as JSON arrays by the response encoder)."""
     single = r.directions is not None and r.directions.shape[0] == 1
+    if single:
+        assert r.directions is not None and r.achieved_along is not None and r.target_along is not None
     return {
         "status": r.status,
         "message": r.message,
@@ -136,7 +142,7 @@ class Service:
         res = planner.plan(
             np.array(req.q),
             to_target(req.target, req.frame),
-            _vec(req.hand_force, req.frame),
+            _optional_vec(req.hand_force, req.frame),
             req.objective,
             to_previous(req.previous) or previous,
         )
@@ -154,7 +160,7 @@ class Service:
             try:
                 pts.append(
                     TrajectoryPoint(
-                        np.array(p.q), to_target(p.target, req.frame), _vec(p.hand_force, req.frame)
+                        np.array(p.q), to_target(p.target, req.frame), _optional_vec(p.hand_force, req.frame)
                     )
                 )
             except InputError as exc:
