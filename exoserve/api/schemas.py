@@ -49,24 +49,24 @@ class StiffnessRequest(PoseRequest):
 
 
 class DirectionTarget(_Request):
-    kind: Literal["direction"]
+    kind: Literal["direction"] = Field(description="stiffness along a direction")
     direction: Vec3 = Field(description="direction the hand is pushed along (any non-zero length)")
     stiffness: PositiveFinite = Field(description="stiffness felt along it [N/m]")
 
 
 class BandTarget(_Request):
-    kind: Literal["band"]
+    kind: Literal["band"] = Field(description="a rubber band from the hand to an anchor")
     anchor: Vec3 = Field(description="the band's anchor point N [m]; the band runs hand -> N")
     stiffness: PositiveFinite = Field(description="the band's stiffness [N/m]")
 
 
 class MatrixTarget(_Request):
-    kind: Literal["matrix"]
+    kind: Literal["matrix"] = Field(description="a full 3x3 Cartesian stiffness")
     stiffness: Mat3 = Field(description="full Cartesian stiffness, symmetric positive definite [N/m]")
 
 
 class MinStiffnessTarget(_Request):
-    kind: Literal["min_stiffness"]
+    kind: Literal["min_stiffness"] = Field(description="lower bounds along directions, least pressure")
     directions: list[Vec3] = Field(min_length=1, max_length=16, description="non-zero directions")
     stiffness: list[PositiveFinite] = Field(
         min_length=1, max_length=16, description="least stiffness along each direction [N/m]"
@@ -108,16 +108,19 @@ class TrajectoryPoint(_Request):
 
 
 class TrajectoryRequest(_Request):
-    arm: ArmName = "right"
-    frame: FrameName = "robot"
-    objective: Objective = "min_pressure"
+    arm: ArmName = Field("right", description="which arm")
+    frame: FrameName = Field("robot", description="frame of every Cartesian input and output")
+    objective: Objective = Field(
+        "min_pressure",
+        description="min_pressure: least total pressure; smooth: least change from the point before",
+    )
     previous: Previous | None = Field(None, description="the point before the first, for smooth")
     points: list[TrajectoryPoint] = Field(min_length=1, description="points in order")
 
 
 # -- responses ----------------------------------------------------------------------------------
 class Health(_Response):
-    status: Literal["ok"]
+    status: Literal["ok"] = Field(description="always ok when the service answers")
 
 
 class Error(_Response):
@@ -126,19 +129,19 @@ class Error(_Response):
 
 
 class JointInfo(_Response):
-    name: str
+    name: str = Field(description="URDF joint name")
     lower: float = Field(description="URDF lower limit [rad]")
     upper: float = Field(description="URDF upper limit [rad]")
     actuation_range: list[float] = Field(description="[qmin, qmax] the muscles can hold [rad]")
     pulley_radius: float = Field(description="[m]")
-    muscles_a: int
-    muscles_b: int
+    muscles_a: int = Field(description="muscles in bundle a")
+    muscles_b: int = Field(description="muscles in bundle b")
 
 
 class ArmInfo(_Response):
-    name: ArmName
+    name: ArmName = Field(description="right or left")
     end_effector: str = Field(description="hand frame name in the URDF")
-    joints: list[JointInfo]
+    joints: list[JointInfo] = Field(description="J1..J4, in the order of q")
 
 
 class MuscleInfo(_Response):
@@ -152,27 +155,27 @@ class MuscleInfo(_Response):
 class ActuatorInfo(_Response):
     pressure_min: float = Field(description="[kPa]")
     pressure_max: float = Field(description="[kPa]")
-    muscle: MuscleInfo
+    muscle: MuscleInfo = Field(description="one muscle's parameters")
 
 
 class Limits(_Response):
-    max_body_bytes: int
-    max_trajectory_points: int
+    max_body_bytes: int = Field(description="largest request body [bytes] (413 above)")
+    max_trajectory_points: int = Field(description="most points per trajectory request")
     max_hand_force: float = Field(description="largest |hand_force| component [N]")
     min_target_stiffness: float = Field(description="[N/m]")
     max_target_stiffness: float = Field(description="[N/m]")
 
 
 class ModelInfo(_Response):
-    name: str
-    version: str
-    base_frame: str
+    name: str = Field(description="robot name (URDF)")
+    version: str = Field(description="exoserve version")
+    base_frame: str = Field(description="URDF base link: origin midway between the shoulders")
     arms: list[ArmInfo]
-    actuator: ActuatorInfo
-    frames: list[FrameName]
-    objectives: list[Objective]
-    target_kinds: list[str]
-    limits: Limits
+    actuator: ActuatorInfo = Field(description="supply pressure range [kPa] and muscle parameters")
+    frames: list[FrameName] = Field(description="accepted values of frame")
+    objectives: list[Objective] = Field(description="accepted values of objective")
+    target_kinds: list[str] = Field(description="accepted values of target.kind")
+    limits: Limits = Field(description="input limits of this service")
 
 
 class KinematicsResponse(_Response):
@@ -223,14 +226,14 @@ class PlanResponse(_Response):
 
 
 class StreamAnswer(PlanResponse):
-    id: str | int | None = None
+    id: str | int | None = Field(None, description="the request's id")
 
 
 class StreamError(_Response):
-    id: str | int | None = None
-    error: Error
-    status_code: int
+    id: str | int | None = Field(None, description="the request's id, when it could be read")
+    error: Error = Field(description="what is wrong and how to fix it")
+    status_code: int = Field(description="the HTTP status the same request would get")
 
 
 class TrajectoryResponse(_Response):
-    points: list[PlanResponse]
+    points: list[PlanResponse] = Field(description="one plan answer per point, in order")

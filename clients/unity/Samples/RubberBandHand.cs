@@ -1,6 +1,7 @@
 // Sample: a hand pulled by a virtual rubber band. Each frame it sends the arm's joint angles and
-// the band's anchor (Unity coordinates, metres) over the WebSocket stream and applies the
-// returned muscle pressures to the valve controller (here: logged and shown in the inspector).
+// the band's anchor (relative to the exoskeleton's base, Unity axes, metres) over the WebSocket
+// stream and applies the returned muscle pressures to the valve controller (here: shown in the
+// inspector).
 #if UNITY_5_3_OR_NEWER
 using System.Threading.Tasks;
 using UnityEngine;
@@ -11,6 +12,9 @@ namespace Exoserve.Samples
     {
         public string serviceUrl = "http://127.0.0.1:8000";
         public string apiKey = "";
+        [Tooltip("Placed at the exoskeleton's torso frame (midway between the shoulders), "
+                 + "Unity axes: the service's 'unity' frame is this Transform's local frame")]
+        public Transform robotBase;
         public Transform anchor;                       // the band's fixed end
         public float bandStiffness = 100f;             // N/m
         [Tooltip("Joint angles J1..J4 in radians, e.g. from the exoskeleton's encoders")]
@@ -31,7 +35,7 @@ namespace Exoserve.Samples
 
         void Update()
         {
-            if (stream == null || anchor == null) return;
+            if (stream == null || anchor == null || robotBase == null) return;
             if (pending != null)
             {
                 if (!pending.IsCompleted) return;       // one request in flight at a time
@@ -42,7 +46,8 @@ namespace Exoserve.Samples
             {
                 Frame = Frames.Unity,
                 Q = jointAngles,
-                Target = UnityExtensions.Band(anchor.position, bandStiffness),
+                // Positions relative to the robot base, in Unity axes (metres).
+                Target = UnityExtensions.Band(robotBase.InverseTransformPoint(anchor.position), bandStiffness),
                 Objective = "smooth",                   // small pressure steps for slow valves
             });
         }
