@@ -58,8 +58,26 @@ def min_stiffness(directions: Sequence[Vector], stiffness: Sequence[float]) -> d
     }
 
 
-def _drop_none(d: dict) -> dict:
-    return {k: v for k, v in d.items() if v is not None}
+def plan_body(
+    q: Vector,
+    target: dict,
+    hand_force: Vector | None,
+    arm: str,
+    frame: str,
+    objective: str,
+    previous: dict | None,
+) -> dict:
+    """The JSON body of a plan request (also one stream message); unset options left out."""
+    body = {
+        "arm": arm,
+        "frame": frame,
+        "q": list(q),
+        "target": target,
+        "objective": objective,
+        "hand_force": None if hand_force is None else list(hand_force),
+        "previous": previous,
+    }
+    return {k: v for k, v in body.items() if v is not None}
 
 
 class _Closing:
@@ -151,17 +169,7 @@ class Client(_Closing):
         objective: str = "min_pressure",
         previous: dict | None = None,
     ) -> schemas.PlanResponse:
-        body = _drop_none(
-            {
-                "arm": arm,
-                "frame": frame or self.frame,
-                "q": list(q),
-                "target": target,
-                "hand_force": None if hand_force is None else list(hand_force),
-                "objective": objective,
-                "previous": previous,
-            }
-        )
+        body = plan_body(q, target, hand_force, arm, frame or self.frame, objective, previous)
         return self._call("POST", "/v1/plan", body, schemas.PlanResponse)
 
     def plan_trajectory(
@@ -226,17 +234,8 @@ class PlanStream(_Closing):
         objective: str = "min_pressure",
     ) -> schemas.StreamAnswer:
         self._next_id += 1
-        msg = _drop_none(
-            {
-                "id": self._next_id,
-                "arm": arm,
-                "frame": frame or self.frame,
-                "q": list(q),
-                "target": target,
-                "objective": objective,
-                "hand_force": None if hand_force is None else list(hand_force),
-            }
-        )
+        msg = plan_body(q, target, hand_force, arm, frame or self.frame, objective, None)
+        msg["id"] = self._next_id
         answer = self.send_raw(json.dumps(msg))
         if "error" in answer:
             err = answer["error"]

@@ -18,6 +18,15 @@ from exoserve.exoskeleton import Exoskeleton
 from exoserve.planner import Planner
 
 ROOT = Path(__file__).resolve().parents[1]
+# The HTTP paths of the v1 contract (../shared/docs/api.md).
+CONTRACT_PATHS = (
+    "/v1/health",
+    "/v1/model",
+    "/v1/kinematics",
+    "/v1/stiffness",
+    "/v1/plan",
+    "/v1/plan/trajectory",
+)
 
 
 def erd_robots_dir() -> Path:

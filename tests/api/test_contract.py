@@ -11,7 +11,7 @@ from schemathesis import checks
 
 from exoserve.api import create_app
 from exoserve.api.settings import ServiceSettings
-from tests.conftest import ROOT
+from tests.conftest import CONTRACT_PATHS, ROOT
 
 APP = create_app(ServiceSettings(access_log=False))
 with TestClient(APP):  # run the lifespan once: the model is built before the first case
@@ -51,14 +51,7 @@ def test_committed_openapi_matches_the_app():
 def test_contract_names_of_api_md_are_in_the_schema():
     doc = json.loads((ROOT / "clients" / "openapi.json").read_text())
     comp = doc["components"]["schemas"]
-    for path in (
-        "/v1/health",
-        "/v1/model",
-        "/v1/kinematics",
-        "/v1/stiffness",
-        "/v1/plan",
-        "/v1/plan/trajectory",
-    ):
+    for path in CONTRACT_PATHS:
         assert path in doc["paths"]
     assert {"position", "jacobian", "gravity_torque"} <= set(comp["KinematicsResponse"]["properties"])
     assert {

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from exoserve.client import Client, ServiceError, band
-from tests.conftest import start_server, stop_server
+from tests.conftest import CONTRACT_PATHS, start_server, stop_server
 
 Q = [0.7, 0.26, 0.78, 0.17]
 ANCHOR = [0.35, -0.25, -0.75]
@@ -29,14 +29,7 @@ def url():
 
 def test_openapi_lists_the_contract(url):
     doc = httpx.get(url + "/openapi.json", timeout=10).json()
-    assert {
-        "/v1/health",
-        "/v1/model",
-        "/v1/kinematics",
-        "/v1/stiffness",
-        "/v1/plan",
-        "/v1/plan/trajectory",
-    } <= set(doc["paths"])
+    assert set(CONTRACT_PATHS) <= set(doc["paths"])
 
 
 def test_plan_round_trip(url):
