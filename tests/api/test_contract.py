@@ -33,7 +33,7 @@ CHECKS = [
 
 
 @schema.parametrize()
-@settings(max_examples=60, deadline=None, suppress_health_check=list(HealthCheck))
+@settings(max_examples=80, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
 def test_api_contract(case):
     """No 5xx, every status documented, every body matching its schema, and schema-violating
     requests rejected."""
