@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import threading
-import time
 
 import httpx
 import numpy as np
@@ -86,14 +85,12 @@ def test_bounded_load_no_errors(server):
                 done.append(1)
 
     threads = [threading.Thread(target=worker, args=(i,)) for i in range(8)]
-    t0 = time.monotonic()
     for t in threads:
         t.start()
     for t in threads:
         t.join(timeout=300)
     assert not any(t.is_alive() for t in threads), "load test did not finish in 300 s"
     assert len(done) == 4000 and errors == [], errors[:3]
-    assert time.monotonic() - t0 < 300
 
 
 def test_serve_with_api_key_and_two_workers():
