@@ -120,7 +120,11 @@ class Client(_Closing):
         self._http.close()
 
     def _call(self, method: str, path: str, body: dict | None, model: type[_M]) -> _M:
-        r = self._http.request(method, path, json=body)
+        # json.dumps writes NaN/Infinity as tokens: the service answers 422 with a detail,
+        # as it does for every other bad value (httpx's own encoder would refuse them here).
+        content = None if body is None else json.dumps(body)
+        headers = None if body is None else {"Content-Type": "application/json"}
+        r = self._http.request(method, path, content=content, headers=headers)
         if r.status_code >= 400:
             try:
                 data = r.json()
