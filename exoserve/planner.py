@@ -40,10 +40,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
 
 import numpy as np
 
+from exoserve.batch_planner import plan_directions_batch
 from exoserve.compliance import cartesian_compliance, cartesian_stiffness, torque_command
 from exoserve.config import LimitsConfig, load_config
 from exoserve.errors import (
@@ -56,84 +56,27 @@ from exoserve.errors import (
 from exoserve.exoskeleton import Arm
 from exoserve.joint import JointInterval
 from exoserve.least_pressure import least_inverse_sum
+from exoserve.plans import (
+    EDGE_TOLERANCE,
+    MATRIX_TOLERANCE,
+    OBJECTIVES,
+    SINGULAR_DIRECTION,
+    STATUSES,
+    ZERO_WEIGHT,
+    PlanResult,
+    Previous,
+    TrajectoryPoint,
+    direction_status,
+)
 from exoserve.qp import InverseSum, Objective, QPSolvers, SquaredResiduals
 from exoserve.robot import Kinematics
 from exoserve.targets import BandTarget, DirectionTarget, MatrixTarget, MinStiffnessTarget, Target
 
-OBJECTIVES = ("min_pressure", "smooth")
-_DIRECTIONAL = (DirectionTarget, BandTarget)
-STATUSES = ("ok", "saturated_low", "saturated_high", "infeasible")
+__all__ = ["OBJECTIVES", "STATUSES", "PlanResult", "Planner", "Previous", "TrajectoryPoint"]
 
-# Relative tolerance under which a target on the edge of the reachable range counts as reached.
-EDGE_TOLERANCE = 1e-9
-# A joint whose weight along a direction is below this fraction of the largest is ignored.
-ZERO_WEIGHT = 1e-12
-# Relative Frobenius compliance error under which a matrix target counts as reached.
-MATRIX_TOLERANCE = 1e-6
-_SINGULAR_DIRECTION = (
-    "the arm cannot move the hand along the target direction at this configuration (the "
-    "stiffness along it is unbounded); choose another direction or move the elbow"
-)
+_DIRECTIONAL = (DirectionTarget, BandTarget)
 _TRIU = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
 _TRIU_W = np.array([1.0, 1.0, 1.0, np.sqrt(2.0), np.sqrt(2.0), np.sqrt(2.0)])
-
-
-class PlanResult(NamedTuple):
-    """One planned point (robot frame).
-
-    Attributes:
-        status: ``ok``, ``saturated_low``, ``saturated_high`` or ``infeasible``.
-        pressure_a, pressure_b: (4,) bundle pressures [kPa].
-        joint_torque: (4,) torque the pressures produce [N m] (= torque_command unless infeasible).
-        torque_command: (4,) Q = G + J^T F_hand [N m].
-        joint_stiffness: (4,) Kq at the pressures [N m/rad].
-        stiffness_min, stiffness_max: (4,) each joint's reachable Kq interval [N m/rad].
-        cartesian_compliance, cartesian_stiffness: (3, 3) Bc [m/N] and Kc [N/m] (the
-            ellipsoid: :func:`exoserve.compliance.ellipsoid_from_compliance`).
-        position: (3,) hand position [m].
-        directions: (n, 3) unit directions of a direction-like target, else None.
-        achieved_along, target_along: (n,) stiffness along those directions [N/m], else None.
-        residual: relative Frobenius compliance error for a matrix target, else None.
-        infeasible_joints: names of the joints that cannot hold their torque.
-        message: a sentence explaining a status other than ``ok``.
-        iterations: SQP iterations (0 for the closed form).
-    """
-
-    status: str
-    pressure_a: np.ndarray
-    pressure_b: np.ndarray
-    joint_torque: np.ndarray
-    torque_command: np.ndarray
-    joint_stiffness: np.ndarray
-    stiffness_min: np.ndarray
-    stiffness_max: np.ndarray
-    cartesian_compliance: np.ndarray
-    cartesian_stiffness: np.ndarray
-    position: np.ndarray
-    directions: np.ndarray | None
-    achieved_along: np.ndarray | None
-    target_along: np.ndarray | None
-    residual: float | None
-    infeasible_joints: tuple[str, ...]
-    message: str
-    iterations: int
-
-
-@dataclass(frozen=True)
-class Previous:
-    """The previous point's pressures [kPa], for ``smooth`` (pressure_b optional)."""
-
-    pressure_a: np.ndarray
-    pressure_b: np.ndarray | None = None
-
-
-@dataclass(frozen=True)
-class TrajectoryPoint:
-    """One point of a trajectory: angles q [rad], a target, an optional hand force [N]."""
-
-    q: np.ndarray
-    target: Target
-    hand_force: np.ndarray | None = None
 
 
 @dataclass
@@ -174,7 +117,7 @@ class Planner:
         self.max_iterations = max_iterations
         self.tolerance = tolerance
         self._qp = QPSolvers(self.h)
-        self._stacked = arm.joints.stacked()
+        self.stacked_joint = arm.joints.stacked()  # the joints on (N, h) arrays (batch plans)
 
     # -- public ---------------------------------------------------------------------------------
     def plan(
@@ -201,7 +144,7 @@ class Planner:
             raise InputError(f"objective must be one of {list(OBJECTIVES)}, got {objective!r}")
         if previous is not None:
             self._check_previous(previous)
-        self._check_target(target)
+        self.check_target(target)
         return self._plan(self._prepare(q, hand_force), target, objective, previous)
 
     def plan_trajectory(
@@ -222,13 +165,13 @@ class Planner:
             and len(points) > 1
             and all(isinstance(pt.target, _DIRECTIONAL) for pt in points)
         ):
-            batch = self._plan_directions_batch(points)
+            batch = plan_directions_batch(self, points)
             if batch is not None:
                 return batch
         prepared = []
         for i, pt in enumerate(points):
             try:
-                self._check_target(pt.target)
+                self.check_target(pt.target)
                 prepared.append(self._prepare(pt.q, pt.hand_force))
                 if isinstance(pt.target, BandTarget):
                     pt.target.direction_from(prepared[-1].position)
@@ -249,7 +192,7 @@ class Planner:
         if previous.pressure_b is not None:
             self.joints.check_pressures(previous.pressure_b, "previous.pressure_b")
 
-    def _check_target(self, target: Target) -> None:
+    def check_target(self, target: Target) -> None:
         """Target stiffness within the configured range [N/m]."""
         lo, hi = self.limits.min_target_stiffness, self.limits.max_target_stiffness
         if isinstance(target, MatrixTarget):
@@ -264,7 +207,7 @@ class Planner:
                 f"{float(values.min()):.6g} .. {float(values.max()):.6g}"
             )
 
-    def _pose(self, q, hand_force) -> tuple[list[float], Kinematics, np.ndarray]:
+    def pose(self, q, hand_force) -> tuple[list[float], Kinematics, np.ndarray]:
         """Checked angles [rad], kinematics, and the torque command Q = G + J^T F [N m]."""
         ql = self.joints.check_angles(q)
         force = _hand_force(hand_force)
@@ -279,7 +222,7 @@ class Planner:
         return ql, kin, torque_command(kin.gravity, kin.jacobian, force)
 
     def _prepare(self, q, hand_force) -> _Point:
-        ql, kin, tau = self._pose(q, hand_force)
+        ql, kin, tau = self.pose(q, hand_force)
         ivs = self.joints.intervals(ql, tau)
         clamp: dict[int, tuple[float, float]] = {}
         s_lo, s_hi = [], []
@@ -299,7 +242,7 @@ class Planner:
         w = ((c @ p.jacobian) ** 2).tolist()
         wmax = max(w)
         if not wmax > 0.0:
-            raise SingularConfiguration(_SINGULAR_DIRECTION)
+            raise SingularConfiguration(SINGULAR_DIRECTION)
         return [0.0 if wi < ZERO_WEIGHT * wmax else wi for wi in w]
 
     def _weights(self, p: _Point, dirs: np.ndarray) -> np.ndarray:
@@ -307,86 +250,8 @@ class Planner:
         w = (dirs @ p.jacobian) ** 2
         wmax = w.max(axis=1)
         if np.any(wmax <= 0.0):
-            raise SingularConfiguration(_SINGULAR_DIRECTION)
+            raise SingularConfiguration(SINGULAR_DIRECTION)
         return np.where(w < ZERO_WEIGHT * wmax[:, None], 0.0, w)
-
-    # -- direction / band, least pressure, many points at once ----------------------------------------
-    def _plan_directions_batch(self, points: Sequence[TrajectoryPoint]) -> list[PlanResult] | None:
-        """``min_pressure`` for N direction/band points: the joint algebra element-wise on
-        (N, h) arrays (the stacked joint), the closed form per point, the forward model on the
-        batch. The same equations as :meth:`_plan`; None if a point cannot hold its torque
-        (the point-by-point path then reports it)."""
-        n, h = len(points), self.h
-        q, pos, jac, tau = np.empty((n, h)), np.empty((n, 3)), np.empty((n, 3, h)), np.empty((n, h))
-        dirs, k = np.empty((n, 3)), np.empty(n)
-        for i, pt in enumerate(points):
-            try:
-                self._check_target(pt.target)
-                ql, kin, t = self._pose(pt.q, pt.hand_force)
-                target = pt.target
-                dirs[i] = (
-                    target.direction
-                    if isinstance(target, DirectionTarget)
-                    else target.direction_from(kin.position)
-                )
-            except InputError as exc:
-                exc.args = (f"point {i}: {exc}",)
-                raise
-            q[i], pos[i], jac[i], tau[i], k[i] = ql, kin.position, kin.jacobian, t, target.stiffness
-        joint = self._stacked
-        iv = joint.interval(q, tau)
-        if not np.all(iv.feasible):
-            return None
-        w = np.einsum("nk,nkh->nh", dirs, jac) ** 2
-        wmax = w.max(axis=1)
-        if np.any(wmax <= 0.0):
-            raise SingularConfiguration(f"point {int(np.argmin(wmax))}: {_SINGULAR_DIRECTION}")
-        w = np.where(w < ZERO_WEIGHT * wmax[:, None], 0.0, w)
-        s_lo, s_hi = 1.0 / iv.kq_max, 1.0 / iv.kq_min
-        b = 1.0 / k
-        b_min, b_max = (w * s_lo).sum(axis=1), (w * s_hi).sum(axis=1)
-        high = b < b_min * (1.0 - EDGE_TOLERANCE)
-        low = b > b_max * (1.0 + EDGE_TOLERANCE)
-        s = np.where(high[:, None] & (w > 0.0), s_lo, s_hi)
-        beta = iv.total_pressure_slope()
-        for i in np.flatnonzero(~(high | low)):
-            bi = min(max(float(b[i]), float(b_min[i])), float(b_max[i]))
-            s[i] = least_inverse_sum(beta[i].tolist(), w[i].tolist(), bi, s_lo[i].tolist(), s_hi[i].tolist())
-        pa, pb = iv.pressures_for_stiffness(1.0 / s)
-        pmin, pmax = self.joints.p_min, self.joints.p_max
-        pa, pb = np.clip(pa, pmin, pmax), np.clip(pb, pmin, pmax)
-        torque, kq = joint.torque_and_stiffness(q, pa, pb)  # the forward model, recomputed
-        bc = cartesian_compliance(jac, 1.0 / kq)
-        kc = cartesian_stiffness(bc)
-        achieved = 1.0 / np.einsum("ni,nij,nj->n", dirs, bc, dirs)
-        out = []
-        for i in range(n):
-            status, message = _direction_status(
-                bool(high[i]), bool(low[i]), float(k[i]), float(1.0 / b_min[i]), float(1.0 / b_max[i])
-            )
-            out.append(
-                PlanResult(
-                    status,
-                    pa[i],
-                    pb[i],
-                    torque[i],
-                    tau[i],
-                    kq[i],
-                    iv.kq_min[i],
-                    iv.kq_max[i],
-                    bc[i],
-                    kc[i],
-                    pos[i],
-                    dirs[i : i + 1],
-                    achieved[i : i + 1],
-                    k[i : i + 1],
-                    None,
-                    (),
-                    message,
-                    0,
-                )
-            )
-        return out
 
     # -- solving ----------------------------------------------------------------------------------
     def _plan(self, p: _Point, target: Target, objective: str, previous: Previous | None) -> PlanResult:
@@ -418,7 +283,7 @@ class Planner:
         b_min = sum(wi * si for wi, si in zip(w, p.s_lo, strict=True))
         b_max = sum(wi * si for wi, si in zip(w, p.s_hi, strict=True))
         high, low = b < b_min * (1.0 - EDGE_TOLERANCE), b > b_max * (1.0 + EDGE_TOLERANCE)
-        status, message = _direction_status(high, low, k, 1.0 / b_min, 1.0 / b_max)
+        status, message = direction_status(high, low, k, 1.0 / b_min, 1.0 / b_max)
         if high:  # the joints acting along c pinned at their stiffest
             s_lo = list(p.s_lo)
             s_hi = [lo if wi > 0 else hi for wi, lo, hi in zip(w, p.s_lo, p.s_hi, strict=True)]
@@ -596,16 +461,6 @@ class Planner:
             message,
             iters,
         )
-
-
-def _direction_status(high: bool, low: bool, k: float, k_max: float, k_min: float) -> tuple[str, str]:
-    """Status and message of a direction/band target of ``k`` [N/m] against the reachable
-    [k_min, k_max] [N/m]."""
-    if high:
-        return "saturated_high", f"target {k:.6g} N/m is above the most this pose reaches, {k_max:.6g} N/m"
-    if low:
-        return "saturated_low", f"target {k:.6g} N/m is below the least this pose reaches, {k_min:.6g} N/m"
-    return "ok", ""
 
 
 def _hand_force(force) -> np.ndarray | None:

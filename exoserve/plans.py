@@ -1,0 +1,96 @@
+"""What a plan is: its result, the previous point, a trajectory point, statuses and tolerances.
+
+Units: pressures in kPa, torques in N m, joint stiffness in N m/rad, Cartesian stiffness in N/m,
+compliance in m/N, positions in metres; vectors and matrices in the robot base frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from exoserve.targets import Target
+
+OBJECTIVES = ("min_pressure", "smooth")
+STATUSES = ("ok", "saturated_low", "saturated_high", "infeasible")
+
+# Relative tolerance under which a target on the edge of the reachable range counts as reached.
+EDGE_TOLERANCE = 1e-9
+# A joint whose weight along a direction is below this fraction of the largest is ignored.
+ZERO_WEIGHT = 1e-12
+# Relative Frobenius compliance error under which a matrix target counts as reached.
+MATRIX_TOLERANCE = 1e-6
+SINGULAR_DIRECTION = (
+    "the arm cannot move the hand along the target direction at this configuration (the "
+    "stiffness along it is unbounded); choose another direction or move the elbow"
+)
+
+
+class PlanResult(NamedTuple):
+    """One planned point (robot frame).
+
+    Attributes:
+        status: ``ok``, ``saturated_low``, ``saturated_high`` or ``infeasible``.
+        pressure_a, pressure_b: (4,) bundle pressures [kPa].
+        joint_torque: (4,) torque the pressures produce [N m] (= torque_command unless infeasible).
+        torque_command: (4,) Q = G + J^T F_hand [N m].
+        joint_stiffness: (4,) Kq at the pressures [N m/rad].
+        stiffness_min, stiffness_max: (4,) each joint's reachable Kq interval [N m/rad].
+        cartesian_compliance, cartesian_stiffness: (3, 3) Bc [m/N] and Kc [N/m] (the
+            ellipsoid: :func:`exoserve.compliance.ellipsoid_from_compliance`).
+        position: (3,) hand position [m].
+        directions: (n, 3) unit directions of a direction-like target, else None.
+        achieved_along, target_along: (n,) stiffness along those directions [N/m], else None.
+        residual: relative Frobenius compliance error for a matrix target, else None.
+        infeasible_joints: names of the joints that cannot hold their torque.
+        message: a sentence explaining a status other than ``ok``.
+        iterations: SQP iterations (0 for the closed form).
+    """
+
+    status: str
+    pressure_a: np.ndarray
+    pressure_b: np.ndarray
+    joint_torque: np.ndarray
+    torque_command: np.ndarray
+    joint_stiffness: np.ndarray
+    stiffness_min: np.ndarray
+    stiffness_max: np.ndarray
+    cartesian_compliance: np.ndarray
+    cartesian_stiffness: np.ndarray
+    position: np.ndarray
+    directions: np.ndarray | None
+    achieved_along: np.ndarray | None
+    target_along: np.ndarray | None
+    residual: float | None
+    infeasible_joints: tuple[str, ...]
+    message: str
+    iterations: int
+
+
+@dataclass(frozen=True)
+class Previous:
+    """The previous point's pressures [kPa], for ``smooth`` (pressure_b optional)."""
+
+    pressure_a: np.ndarray
+    pressure_b: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class TrajectoryPoint:
+    """One point of a trajectory: angles q [rad], a target, an optional hand force [N]."""
+
+    q: np.ndarray
+    target: Target
+    hand_force: np.ndarray | None = None
+
+
+def direction_status(high: bool, low: bool, k: float, k_max: float, k_min: float) -> tuple[str, str]:
+    """Status and message of a direction/band target of ``k`` [N/m] against the reachable
+    [k_min, k_max] [N/m]."""
+    if high:
+        return "saturated_high", f"target {k:.6g} N/m is above the most this pose reaches, {k_max:.6g} N/m"
+    if low:
+        return "saturated_low", f"target {k:.6g} N/m is below the least this pose reaches, {k_min:.6g} N/m"
+    return "ok", ""
