@@ -127,3 +127,15 @@ def server():
     proc, url = start_server()
     yield url
     stop_server(proc)
+
+
+def check_band_round_trip(client, q, anchor, k):
+    """Plan a band of stiffness k [N/m] through ``client``, then ask /v1/stiffness at the
+    returned pressures: the torque equals the command and the stiffness along the band is k."""
+    plan = client.plan(q, {"kind": "band", "anchor": list(anchor), "stiffness": k})
+    assert plan.status == "ok" and plan.achieved_stiffness == pytest.approx(k, rel=1e-6)
+    st = client.stiffness(q, plan.pressure_a, plan.pressure_b)
+    np.testing.assert_allclose(st.joint_torque, plan.torque_command, atol=1e-8)
+    c = np.array(plan.direction)
+    assert 1.0 / (c @ np.array(st.cartesian_compliance) @ c) == pytest.approx(k, rel=1e-6)
+    return plan, st

@@ -10,7 +10,7 @@ import pytest
 
 from exoserve.client import Client, ServiceError, band, direction, matrix, min_stiffness
 from exoserve.frames import P_ROBOT_TO_UNITY as P
-from tests.conftest import start_server, stop_server
+from tests.conftest import check_band_round_trip, start_server, stop_server
 
 Q = [0.7, 0.26, 0.78, 0.17]
 ANCHOR = [0.35, -0.25, -0.75]
@@ -22,12 +22,8 @@ def test_client_round_trips_every_endpoint(client):
     assert [a.name for a in model.arms] == ["right", "left"]
     kin = client.kinematics(Q)
     assert len(kin.jacobian) == 3 and len(kin.jacobian[0]) == 4
-    plan = client.plan(Q, band(ANCHOR, 80.0))
-    assert plan.status == "ok" and plan.achieved_stiffness == pytest.approx(80.0, rel=1e-6)
-    st = client.stiffness(Q, plan.pressure_a, plan.pressure_b)
+    plan, st = check_band_round_trip(client, Q, ANCHOR, 80.0)
     np.testing.assert_allclose(st.joint_torque, kin.gravity_torque, atol=1e-8)
-    c = np.array(plan.direction)
-    assert 1.0 / (c @ np.array(st.cartesian_compliance) @ c) == pytest.approx(80.0, rel=1e-6)
     for target in (
         direction([1, 0, 0], 50.0),
         matrix(np.diag([80.0, 90, 100]).tolist()),

@@ -6,11 +6,10 @@ from __future__ import annotations
 import os
 
 import httpx
-import numpy as np
 import pytest
 
 from exoserve.client import Client, ServiceError, band
-from tests.conftest import CONTRACT_PATHS, start_server, stop_server
+from tests.conftest import CONTRACT_PATHS, check_band_round_trip, start_server, stop_server
 
 Q = [0.7, 0.26, 0.78, 0.17]
 ANCHOR = [0.35, -0.25, -0.75]
@@ -35,12 +34,7 @@ def test_openapi_lists_the_contract(url):
 def test_plan_round_trip(url):
     with Client(url, api_key=os.environ.get("EXOSERVE_API_KEY")) as c:
         assert c.health().status == "ok"
-        plan = c.plan(Q, band(ANCHOR, 100.0))
-        assert plan.status == "ok" and plan.achieved_stiffness == pytest.approx(100.0, rel=1e-6)
-        st = c.stiffness(Q, plan.pressure_a, plan.pressure_b)
-        np.testing.assert_allclose(st.joint_torque, plan.torque_command, atol=1e-8)
-        d = np.array(plan.direction)
-        assert 1.0 / (d @ np.array(st.cartesian_compliance) @ d) == pytest.approx(100.0, rel=1e-6)
+        check_band_round_trip(c, Q, ANCHOR, 100.0)
         with pytest.raises(ServiceError) as info:
             c.kinematics([0.0, 0.0, 3.0, 0.0])
         assert info.value.status_code == 422 and "joint limits" in info.value.detail
