@@ -13,8 +13,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from exoserve.along_direction import least_pressure
 from exoserve.compliance import cartesian_compliance, cartesian_stiffness
 from exoserve.errors import InputError, SingularConfiguration
+from exoserve.joint_space import compliance_along, is_stable, joint_space_state
 from exoserve.least_pressure import least_inverse_sum
 from exoserve.plans import (
     EDGE_TOLERANCE,
@@ -30,19 +32,24 @@ if TYPE_CHECKING:
     from exoserve.planner import Planner
 
 
-def plan_directions_batch(planner: Planner, points: Sequence[TrajectoryPoint]) -> list[PlanResult] | None:
+def plan_directions_batch(
+    planner: Planner, points: Sequence[TrajectoryPoint], stiffness_model: str = "full"
+) -> list[PlanResult] | None:
     """``min_pressure`` for N direction/band points: the joint algebra element-wise on
-    (N, h) arrays (the stacked joint), the closed form per point, the forward model on the
-    batch. The same equations as :meth:`_plan`; None if a point cannot hold its torque
-    (the point-by-point path then reports it)."""
+    (N, h) arrays (the stacked joint), the closed form (joints) or the exact active set (full)
+    per point, the forward model on the batch. The same equations as the single-point path;
+    None if a point cannot hold its torque or is unstable (the point-by-point path then
+    reports it)."""
     n, h = len(points), planner.h
     q, pos, jac, tau = np.empty((n, h)), np.empty((n, 3)), np.empty((n, 3, h)), np.empty((n, h))
     dirs, k = np.empty((n, 3)), np.empty(n)
+    coupling = np.zeros((n, h, h))
+    bands: list[np.ndarray | None] = []
     for i, pt in enumerate(points):
         try:
             planner.check_target(pt.target)
-            ql, kin, t = planner.pose(pt.q, pt.hand_force)
             target = pt.target
+            ql, kin, t, hh, band = planner.pose(pt.q, pt.hand_force, target, stiffness_model)
             dirs[i] = (
                 target.direction
                 if isinstance(target, DirectionTarget)
@@ -52,30 +59,64 @@ def plan_directions_batch(planner: Planner, points: Sequence[TrajectoryPoint]) -
             exc.args = (f"point {i}: {exc}",)
             raise
         q[i], pos[i], jac[i], tau[i], k[i] = ql, kin.position, kin.jacobian, t, target.stiffness
+        coupling[i] = hh
+        bands.append(band)
     joint = planner.stacked_joint
     iv = joint.interval(q, tau)
     if not np.all(iv.feasible):
         return None
-    w = np.einsum("nk,nkh->nh", dirs, jac) ** 2
+    wj = np.einsum("nk,nkh->nh", dirs, jac)
+    w = wj**2
     wmax = w.max(axis=1)
     if np.any(wmax <= 0.0):
         raise SingularConfiguration(f"point {int(np.argmin(wmax))}: {SINGULAR_DIRECTION}")
     w = np.where(w < ZERO_WEIGHT * wmax[:, None], 0.0, w)
     s_lo, s_hi = 1.0 / iv.kq_max, 1.0 / iv.kq_min
-    b = 1.0 / k
-    b_min, b_max = (w * s_lo).sum(axis=1), (w * s_hi).sum(axis=1)
-    high = b < b_min * (1.0 - EDGE_TOLERANCE)
-    low = b > b_max * (1.0 + EDGE_TOLERANCE)
-    s = np.where(high[:, None] & (w > 0.0), s_lo, s_hi)
     beta = iv.total_pressure_slope()
-    for i in np.flatnonzero(~(high | low)):
-        bi = min(max(float(b[i]), float(b_min[i])), float(b_max[i]))
-        s[i] = least_inverse_sum(beta[i].tolist(), w[i].tolist(), bi, s_lo[i].tolist(), s_hi[i].tolist())
-    pa, pb = iv.pressures_for_stiffness(1.0 / s)
+    b = 1.0 / k
+    if stiffness_model == "joints":
+        b_min, b_max = (w * s_lo).sum(axis=1), (w * s_hi).sum(axis=1)
+        high = b < b_min * (1.0 - EDGE_TOLERANCE)
+        low = b > b_max * (1.0 + EDGE_TOLERANCE)
+        s = np.where(high[:, None] & (w > 0.0), s_lo, s_hi)
+        for i in np.flatnonzero(~(high | low)):
+            bi = min(max(float(b[i]), float(b_min[i])), float(b_max[i]))
+            s[i] = least_inverse_sum(beta[i].tolist(), w[i].tolist(), bi, s_lo[i].tolist(), s_hi[i].tolist())
+        kq_plan = 1.0 / s
+    else:
+        kq_plan = np.empty((n, h))
+        b_min, b_max = np.empty(n), np.full(n, np.inf)
+        high, low = np.zeros(n, bool), np.zeros(n, bool)
+        for i in range(n):
+            lo_i, hi_i, h_i = iv.kq_min[i], iv.kq_max[i], coupling[i]
+            if not is_stable(hi_i, h_i):
+                return None
+            b_min[i] = compliance_along(hi_i, h_i, wj[i])[0]
+            if is_stable(lo_i, h_i):
+                b_max[i] = compliance_along(lo_i, h_i, wj[i])[0]
+            high[i] = b[i] < b_min[i] * (1.0 - EDGE_TOLERANCE)
+            low[i] = b[i] > b_max[i] * (1.0 + EDGE_TOLERANCE)
+            if high[i]:
+                kq_plan[i] = hi_i
+            elif low[i]:
+                kq_plan[i] = lo_i
+            else:
+                sol = least_pressure(beta[i], wj[i], h_i, float(b[i]), lo_i, hi_i)
+                if not sol.converged:
+                    return None
+                kq_plan[i] = sol.d
+    pa, pb = iv.pressures_for_stiffness(kq_plan)
     pmin, pmax = planner.joints.p_min, planner.joints.p_max
     pa, pb = np.clip(pa, pmin, pmax), np.clip(pb, pmin, pmax)
     torque, kq = joint.torque_and_stiffness(q, pa, pb)  # the forward model, recomputed
-    bc = cartesian_compliance(jac, 1.0 / kq)
+    if stiffness_model == "joints":
+        bc = cartesian_compliance(jac, 1.0 / kq)
+        states = None
+    else:
+        states = [joint_space_state(jac[i], kq[i], coupling[i]) for i in range(n)]
+        if any(st.compliance is None for st in states):
+            return None
+        bc = np.array([st.compliance for st in states])
     kc = cartesian_stiffness(bc)
     achieved = 1.0 / np.einsum("ni,nij,nj->n", dirs, bc, dirs)
     out = []
@@ -83,26 +124,32 @@ def plan_directions_batch(planner: Planner, points: Sequence[TrajectoryPoint]) -
         status, message = direction_status(
             bool(high[i]), bool(low[i]), float(k[i]), float(1.0 / b_min[i]), float(1.0 / b_max[i])
         )
+        k_space = np.diag(kq[i]) + coupling[i] if states is None else states[i].stiffness
         out.append(
             PlanResult(
-                status,
-                pa[i],
-                pb[i],
-                torque[i],
-                tau[i],
-                kq[i],
-                iv.kq_min[i],
-                iv.kq_max[i],
-                bc[i],
-                kc[i],
-                pos[i],
-                dirs[i : i + 1],
-                achieved[i : i + 1],
-                k[i : i + 1],
-                None,
-                (),
-                message,
-                0,
+                status=status,
+                pressure_a=pa[i],
+                pressure_b=pb[i],
+                joint_torque=torque[i],
+                torque_command=tau[i],
+                joint_stiffness=kq[i],
+                stiffness_min=iv.kq_min[i],
+                stiffness_max=iv.kq_max[i],
+                cartesian_compliance=bc[i],
+                cartesian_stiffness=kc[i],
+                position=pos[i],
+                directions=dirs[i : i + 1],
+                achieved_along=achieved[i : i + 1],
+                target_along=k[i : i + 1],
+                residual=None,
+                infeasible_joints=(),
+                message=message,
+                iterations=0,
+                stiffness_model=stiffness_model,
+                along="force",
+                joint_space_stiffness=k_space,
+                min_eigenvalue=float(np.min(kq[i])) if states is None else states[i].min_eigenvalue,
+                band_force=bands[i],
             )
         )
     return out

@@ -75,11 +75,23 @@ def _pose(args: argparse.Namespace) -> int:
 
 
 def _gymnastics(args: argparse.Namespace) -> int:
-    from exoserve.gymnastics import load_scene, run, write_outputs
+    from exoserve.config import load_config
+    from exoserve.exoskeleton import Exoskeleton
+    from exoserve.gymnastics import load_scene, model_comparison, run, write_outputs
 
-    scene = load_scene(args.scene)
-    report = run(scene, config_path=args.config, table2_point=args.point)
+    exo = Exoskeleton(load_config(args.config))
+    scene = load_scene(args.scene, exo.config)
+    report = run(
+        scene, table2_point=args.point, exo=exo, stiffness_model=args.stiffness_model, preload=args.preload
+    )
+    print(f"stiffness model: {args.stiffness_model}; band preload: {'on' if args.preload else 'off'}")
     print(report.format_tables())
+    print("\nStiffness along the band [N/m] by model and preload (joints: the paper's; full: felt)")
+    print(f"{'model':>6} {'preload':>7} {'pt':>3} {'k(a)':>9} {'k(b)':>9} {'k(c)':>9}  status(b)")
+    for row in model_comparison(scene, exo):
+        ks = [row[f"k_{c}_N_per_m"] for c in "abc"]
+        cells = " ".join("unstable".rjust(9) if k is None else f"{k:9.2f}" for k in ks)
+        print(f"{row['model']:>6} {str(row['preload']):>7} {row['point']:>3} {cells}  {row['status_b']}")
     if args.out:
         paths = write_outputs(report, args.out, figures=not args.no_figures)
         print("\nwrote " + ", ".join(str(p) for p in paths))
@@ -130,6 +142,13 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--config", help="model parameter TOML")
     g.add_argument("--point", type=int, default=None, help="point of Table 2 (default: the middle one)")
     g.add_argument("--no-figures", action="store_true", help="tables only")
+    g.add_argument(
+        "--stiffness-model",
+        choices=["joints", "full"],
+        default="joints",
+        help="joints: the paper's tables (default); full: the stiffness the hand feels",
+    )
+    g.add_argument("--preload", action="store_true", help="the band pulls (the scene's rest_length)")
     g.set_defaults(func=_gymnastics)
 
     o = sub.add_parser("openapi", help="print the service's OpenAPI document (clients/openapi.json)")

@@ -89,6 +89,20 @@ class LimitsConfig(_Strict):
         return self
 
 
+class PlanningConfig(_Strict):
+    """Planner settings (assumed)."""
+
+    # kPa: weight rho of the total pressure in the smooth objective
+    # sum (p - p_prev)^2 [kPa^2] + rho sum p [kPa^2]: pulls chained plans back toward less air.
+    smooth_pressure_weight: NonNegative = 0.0
+    # N m/rad: every plan of the full model keeps the smallest eigenvalue of
+    # K = diag(Kq) + H at least this large (a stable equilibrium with a margin).
+    stability_margin: NonNegative = 0.0
+    # Cross-check the closed-form active set with the convex SQP and keep the cheaper plan
+    # (the active set alone has been seen to stop at a non-optimal point: see the changelog).
+    verify_active_set: bool = True
+
+
 class JointConfig(_Strict):
     """One antagonistic joint (model.md §3). Angles in degrees."""
 
@@ -130,6 +144,7 @@ class ExoConfig(_Strict):
     muscle: MuscleConfig
     pressure: PressureConfig
     limits: LimitsConfig
+    planning: PlanningConfig = Field(default_factory=PlanningConfig)
     joints: list[JointConfig] = Field(min_length=4, max_length=4)
 
     @model_validator(mode="after")

@@ -18,28 +18,41 @@ from exoserve.compliance import (
     stiffness_from_ellipsoid,
 )
 from exoserve.config import ExoConfig, load_config
-from exoserve.errors import OutOfJointLimits, UnknownArm
+from exoserve.errors import InputError, OutOfJointLimits, UnknownArm
 from exoserve.joint import RANGE_TOLERANCE, AntagonisticJoints, floats
-from exoserve.robot import Chain, Kinematics, RobotModel
+from exoserve.joint_space import STIFFNESS_MODELS, joint_space_state
+from exoserve.robot import Chain, Kinematics, RobotModel, load_stiffness
 from exoserve.urdf_builder import ARMS, build_urdf, hand_frame, joint_names
 
 
 class StiffnessState(NamedTuple):
-    """The forward model at given pressures (model.md §3-5).
+    """The forward model at given pressures (docs/model.md §3-5b).
 
     Attributes:
         joint_torque: (4,) Q = r (Fb - Fa) [N m].
         joint_stiffness: (4,) Kq [N m/rad].
-        cartesian_compliance: (3, 3) Bc [m/N].
-        cartesian_stiffness: (3, 3) Kc [N/m].
-        ellipsoid: principal stiffnesses [N/m] and unit axes of Kc.
+        cartesian_compliance: (3, 3) Bc = J K^-1 J^T [m/N]; None when unstable.
+        cartesian_stiffness: (3, 3) Kc [N/m]; None when unstable.
+        ellipsoid: principal stiffnesses [N/m] and unit axes of Kc; None when unstable.
+        stiffness_model: ``full`` (K = diag(Kq) + H) or ``joints`` (H = 0).
+        joint_space_stiffness: (4, 4) K [N m/rad].
+        gravity_stiffness: (4, 4) dG/dq [N m/rad] (zero in ``joints``).
+        load_stiffness: (4, 4) d(J^T F_hand)/dq [N m/rad] (zero in ``joints``).
+        min_eigenvalue: smallest eigenvalue of K [N m/rad].
+        stable: K is positive definite.
     """
 
     joint_torque: np.ndarray
     joint_stiffness: np.ndarray
-    cartesian_compliance: np.ndarray
-    cartesian_stiffness: np.ndarray
-    ellipsoid: Ellipsoid
+    cartesian_compliance: np.ndarray | None
+    cartesian_stiffness: np.ndarray | None
+    ellipsoid: Ellipsoid | None
+    stiffness_model: str = "joints"
+    joint_space_stiffness: np.ndarray | None = None
+    gravity_stiffness: np.ndarray | None = None
+    load_stiffness: np.ndarray | None = None
+    min_eigenvalue: float | None = None
+    stable: bool = True
 
 
 class Arm:
@@ -66,22 +79,85 @@ class Arm:
         """Hand position [m], Jacobian [m/rad], gravity torques [N m] at q [rad] (joint limits)."""
         return self.chain.kinematics(self.check_limits(q))
 
-    def stiffness(self, q: np.ndarray, pressure_a: np.ndarray, pressure_b: np.ndarray) -> StiffnessState:
-        """Forward model at angles q [rad] (within the actuation range) and pressures [kPa]."""
+    def stiffness(
+        self,
+        q: np.ndarray,
+        pressure_a: np.ndarray,
+        pressure_b: np.ndarray,
+        hand_force: np.ndarray | None = None,
+        stiffness_model: str = "full",
+    ) -> StiffnessState:
+        """Forward model at angles q [rad] (within the actuation range), pressures [kPa] and the
+        force the device applies to the hand [N] (the load term; default none).
+
+        ``full``: K = diag(Kq) + dG/dq + d(J^T F)/dq, what the hand feels; ``joints``: the
+        paper's K = diag(Kq). Where K is not positive definite the state is unstable and has
+        no Cartesian compliance, stiffness or ellipsoid.
+        """
+        if stiffness_model not in STIFFNESS_MODELS:
+            raise InputError(
+                f"stiffness_model must be one of {list(STIFFNESS_MODELS)}, got {stiffness_model!r}"
+            )
         q = self.joints.check_angles(q)
         pa = self.joints.check_pressures(pressure_a, "pressure_a")
         pb = self.joints.check_pressures(pressure_b, "pressure_b")
-        jacobian = self.chain.kinematics(np.array(q)).jacobian
         fused = [
             j.torque_and_stiffness(qi, a, b)
             for j, qi, a, b in zip(self.joints.joints, q, pa, pb, strict=True)
         ]
         torque = np.array([t for t, _ in fused])
         kq = np.array([k for _, k in fused])
-        bc = cartesian_compliance(jacobian, 1.0 / kq)
-        ell = ellipsoid_from_compliance(bc)
-        kc = stiffness_from_ellipsoid(ell)
-        return StiffnessState(torque, kq, bc, kc, ell)
+        if stiffness_model == "joints":
+            jacobian = self.chain.kinematics(np.array(q)).jacobian
+            bc = cartesian_compliance(jacobian, 1.0 / kq)
+            ell = ellipsoid_from_compliance(bc)
+            zero = np.zeros((self.joints.h, self.joints.h))
+            return StiffnessState(
+                torque,
+                kq,
+                bc,
+                stiffness_from_ellipsoid(ell),
+                ell,
+                "joints",
+                np.diag(kq),
+                zero,
+                zero,
+                float(kq.min()),
+                True,
+            )
+        statics = self.chain.statics(np.array(q))
+        jacobian = statics.kinematics.jacobian
+        load = load_stiffness(jacobian, statics.axes, hand_force)
+        h = statics.gravity_stiffness + load
+        state = joint_space_state(jacobian, kq, h)
+        if state.compliance is None:
+            return StiffnessState(
+                torque,
+                kq,
+                None,
+                None,
+                None,
+                "full",
+                state.stiffness,
+                statics.gravity_stiffness,
+                load,
+                state.min_eigenvalue,
+                False,
+            )
+        ell = ellipsoid_from_compliance(state.compliance)
+        return StiffnessState(
+            torque,
+            kq,
+            state.compliance,
+            stiffness_from_ellipsoid(ell),
+            ell,
+            "full",
+            state.stiffness,
+            statics.gravity_stiffness,
+            load,
+            state.min_eigenvalue,
+            True,
+        )
 
 
 class Exoskeleton:

@@ -25,7 +25,6 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from exoserve.compliance import cartesian_compliance, ellipsoid_from_compliance
 from exoserve.config import ExoConfig, load_config
 from exoserve.errors import AngleOutOfRange, ConfigError, InputError
 from exoserve.exoskeleton import Arm, Exoskeleton
@@ -51,6 +50,7 @@ class Scene(BaseModel):
     arm: Literal["right", "left"] = "right"
     anchor: Annotated[list[_Finite], Field(min_length=3, max_length=3)]  # m, base frame
     band_stiffness: Annotated[float, Field(gt=0, allow_inf_nan=False)]  # N/m
+    rest_length: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None  # m
     points: Annotated[
         list[Annotated[list[_Finite], Field(min_length=4, max_length=4)]], Field(min_length=1)
     ]  # degrees
@@ -104,7 +104,7 @@ class CaseResult:
     bundle_stiffness_a: list[float]
     bundle_stiffness_b: list[float]
     joint_stiffness: list[float]
-    along_band: float
+    along_band: float | None  # None where the equilibrium is unstable
     ellipsoid_stiffness: list[float]
     ellipsoid_axes: list[list[float]]
     status: str = "ok"
@@ -209,12 +209,31 @@ class Report:
         return out.getvalue()
 
 
-def _case(arm: Arm, q: np.ndarray, jac: np.ndarray, c: np.ndarray, pa, pb, status: str) -> CaseResult:
+def _case(
+    arm: Arm, q: np.ndarray, c: np.ndarray, pa, pb, status: str, model: str, force: np.ndarray | None
+) -> CaseResult:
+    p_min, p_max = arm.joints.p_min, arm.joints.p_max
+    pa, pb = np.clip(pa, p_min, p_max), np.clip(pb, p_min, p_max)  # rounding at the supply ends
     forces = arm.joints.forces(q, pa, pb)
     bundle_k = arm.joints.bundle_stiffnesses(q, pa, pb)
-    kq = arm.joints.stiffness(q, pa, pb)
-    bc = cartesian_compliance(jac, 1.0 / kq)
-    ell = ellipsoid_from_compliance(bc)
+    st = arm.stiffness(q, pa, pb, force, model)
+    kq = st.joint_stiffness
+    if st.cartesian_compliance is None or st.ellipsoid is None:  # no stiffness to report
+        return CaseResult(
+            list(map(float, pa)),
+            list(map(float, pb)),
+            forces[:, 0].tolist(),
+            forces[:, 1].tolist(),
+            bundle_k[:, 0].tolist(),
+            bundle_k[:, 1].tolist(),
+            kq.tolist(),
+            None,
+            [],
+            [],
+            "unstable",
+        )
+    bc = st.cartesian_compliance
+    ell = st.ellipsoid
     return CaseResult(
         list(map(float, pa)),
         list(map(float, pb)),
@@ -235,13 +254,21 @@ def run(
     config_path: str | Path | None = None,
     table2_point: int | None = None,
     exo: Exoskeleton | None = None,
+    stiffness_model: str = "joints",
+    preload: bool = False,
 ) -> Report:
-    """Run cases (a), (b), (c) at every point of ``scene``; the library form of the command."""
+    """Run cases (a), (b), (c) at every point of ``scene``; the library form of the command.
+
+    ``stiffness_model``: ``joints`` (the paper's tables) or ``full`` (what the hand feels);
+    ``preload``: the band pulls with k max(0, l - rest_length) (the scene's rest length), a
+    force the device renders, so it enters the torque command and the load stiffness."""
     exo = exo or Exoskeleton(load_config(config_path))
     arm = exo.arm(scene.arm)
-    planner = Planner(arm, exo.config.limits)
+    planner = Planner(arm, exo.config.limits, exo.config.planning, stiffness_model=stiffness_model)
     anchor = np.array(scene.anchor)
-    target = BandTarget(anchor, scene.band_stiffness)
+    if preload and scene.rest_length is None:
+        raise InputError("the scene has no rest_length: preload needs one")
+    target = BandTarget(anchor, scene.band_stiffness, scene.rest_length if preload else None)
     n = len(scene.points)
     t2 = n // 2 if table2_point is None else table2_point
     if not 0 <= t2 < n:
@@ -261,17 +288,40 @@ def run(
             arm.chain.joint_positions(q).tolist(),
             float(np.linalg.norm(anchor - kin.position)),
         )
-        ivs = arm.joints.intervals(q, kin.gravity)
+        pull = target.pull(kin.position)
+        tau = kin.gravity if pull is None else kin.gravity + kin.jacobian.T @ pull
+        ivs = arm.joints.intervals(q, tau)
         if not all(iv.feasible for iv in ivs):
-            raise InputError(f"point {i}: gravity cannot be held at this pose")
+            raise InputError(f"point {i}: the torque command cannot be held at this pose")
         low = [iv.pressures(iv.p_low) for iv in ivs]
         high = [iv.pressures(iv.p_high) for iv in ivs]
-        pr.cases["a"] = _case(arm, q, kin.jacobian, c, [p[0] for p in low], [p[1] for p in low], "min")
+        m = stiffness_model
+        pr.cases["a"] = _case(arm, q, c, [p[0] for p in low], [p[1] for p in low], "min", m, pull)
         planned = planner.plan(q, target)
-        pr.cases["b"] = _case(arm, q, kin.jacobian, c, planned.pressure_a, planned.pressure_b, planned.status)
-        pr.cases["c"] = _case(arm, q, kin.jacobian, c, [p[0] for p in high], [p[1] for p in high], "max")
+        pr.cases["b"] = _case(arm, q, c, planned.pressure_a, planned.pressure_b, planned.status, m, pull)
+        pr.cases["c"] = _case(arm, q, c, [p[0] for p in high], [p[1] for p in high], "max", m, pull)
         points.append(pr)
     return Report(scene, arm.joint_names, points, t2)
+
+
+def model_comparison(scene: Scene, exo: Exoskeleton) -> list[dict]:
+    """Table 1's stiffness along the band [N/m] for both stiffness models, without and with the
+    band's preload, per point: one row per (model, preload, point)."""
+    rows = []
+    for model in ("joints", "full"):
+        for preload in (False, True) if scene.rest_length is not None else (False,):
+            report = run(scene, exo=exo, stiffness_model=model, preload=preload)
+            for p in report.points:
+                rows.append(
+                    {
+                        "model": model,
+                        "preload": preload,
+                        "point": p.index,
+                        **{f"k_{c}_N_per_m": p.cases[c].along_band for c in CASES},
+                        "status_b": p.cases["b"].status,
+                    }
+                )
+    return rows
 
 
 def write_outputs(report: Report, out_dir: str | Path, figures: bool = True) -> list[Path]:
@@ -289,7 +339,8 @@ def write_outputs(report: Report, out_dir: str | Path, figures: bool = True) -> 
     path = out / "gymnastics.json"
     path.write_text(json.dumps(report.to_json(), indent=2), encoding="utf-8")
     paths.append(path)
-    if figures:
+    stable = all(c.along_band is not None for p in report.points for c in p.cases.values())
+    if figures and stable:  # an unstable case has no ellipsoid to draw
         from exoserve.gymnastics_figures import draw_along_band, draw_figure7
 
         paths.append(draw_figure7(report, out / "figure7.png"))

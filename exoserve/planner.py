@@ -32,6 +32,14 @@ where a joint must soften a lot; there a second start (the least-pressure point)
 better optimum kept. Pressures are then recovered in closed form from s (joint controller Φ),
 and every reported torque and stiffness is recomputed from those pressures by the forward model.
 
+**Stiffness models.** ``joints`` is the paper's chain above (H = 0). ``full`` (the default) is
+the stiffness the hand feels: K = diag(Kq) + H with H the gravity and hand-load Hessians
+(:mod:`exoserve.joint_space`), planned in the joint stiffnesses D = diag(Kq) themselves
+(:mod:`exoserve.along_direction` for one direction: exact least pressure by an active set, least
+change by multi-start KKT-Newton; :func:`exoserve.qp.sqp_convex` for lower bounds and motion
+targets; Gauss-Newton QPs for matrices). ``smooth`` on a direction or band target uses the
+multi-start KKT-Newton method in both models.
+
 ``infeasible``: where no pressure holds a joint's torque, that joint gets the pressures
 closest to holding it (agonist at the limit that helps), the others are planned as usual.
 """
@@ -43,9 +51,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from exoserve import along_direction
 from exoserve.batch_planner import plan_directions_batch
-from exoserve.compliance import cartesian_compliance, cartesian_stiffness, torque_command
-from exoserve.config import LimitsConfig, load_config
+from exoserve.compliance import cartesian_stiffness, ellipsoid_from_compliance
+from exoserve.config import LimitsConfig, PlanningConfig, load_config
 from exoserve.errors import (
     InputError,
     InvalidTarget,
@@ -55,6 +64,14 @@ from exoserve.errors import (
 )
 from exoserve.exoskeleton import Arm
 from exoserve.joint import JointInterval
+from exoserve.joint_space import (
+    ALONG,
+    STIFFNESS_MODELS,
+    compliance_along,
+    is_stable,
+    joint_space_state,
+    motion_stiffness_along,
+)
 from exoserve.least_pressure import least_inverse_sum
 from exoserve.plans import (
     EDGE_TOLERANCE,
@@ -68,8 +85,8 @@ from exoserve.plans import (
     TrajectoryPoint,
     direction_status,
 )
-from exoserve.qp import InverseSum, Objective, QPSolvers, SquaredResiduals
-from exoserve.robot import Kinematics
+from exoserve.qp import InverseSum, Objective, QPSolvers, SolverError, SquaredResiduals, sqp_convex
+from exoserve.robot import Kinematics, load_stiffness
 from exoserve.targets import BandTarget, DirectionTarget, MatrixTarget, MinStiffnessTarget, Target
 
 __all__ = ["OBJECTIVES", "STATUSES", "PlanResult", "Planner", "Previous", "TrajectoryPoint"]
@@ -91,6 +108,23 @@ class _Point:
     clamp: dict[int, tuple[float, float]]  # infeasible joint -> its closest pressures
     s_lo: list[float]  # joint compliance box [rad/(N m)]
     s_hi: list[float]
+    coupling: np.ndarray  # H [N m/rad] of the stiffness model (zero for "joints")
+    model: str
+    band_force: np.ndarray | None
+
+    @property
+    def d_lo(self) -> np.ndarray:
+        """Joint stiffness box, lower ends [N m/rad]."""
+        return 1.0 / np.array(self.s_hi)
+
+    @property
+    def d_hi(self) -> np.ndarray:
+        return 1.0 / np.array(self.s_lo)
+
+    @property
+    def beta(self) -> np.ndarray:
+        """d(pa + pb)/dKq per joint [kPa per N m/rad]."""
+        return np.array([iv.total_pressure_slope() for iv in self.intervals])
 
 
 class Planner:
@@ -99,19 +133,28 @@ class Planner:
     Args:
         arm: the arm (its chain and joints).
         limits: accepted input ranges (hand force, target stiffness); default: the packaged ones.
+        planning: planner settings (smooth's pressure weight); default: the packaged ones.
         max_iterations: SQP iteration cap.
         tolerance: SQP stops when the scaled compliances move less than this.
+        stiffness_model: the model used when a call does not name one (``full`` or ``joints``).
     """
 
     def __init__(
         self,
         arm: Arm,
         limits: LimitsConfig | None = None,
+        planning: PlanningConfig | None = None,
         max_iterations: int = 60,
         tolerance: float = 1e-9,
+        stiffness_model: str = "full",
     ) -> None:
+        if stiffness_model not in STIFFNESS_MODELS:
+            raise InputError(f"stiffness_model must be one of {list(STIFFNESS_MODELS)}")
+        self.stiffness_model = stiffness_model
+        cfg = None if limits is not None and planning is not None else load_config()
         self.arm = arm
-        self.limits = limits or load_config().limits
+        self.limits = limits or cfg.limits  # type: ignore[union-attr]
+        self.planning = planning or cfg.planning  # type: ignore[union-attr]
         self.joints = arm.joints
         self.h = arm.joints.h
         self.max_iterations = max_iterations
@@ -127,6 +170,8 @@ class Planner:
         hand_force: np.ndarray | None = None,
         objective: str = "min_pressure",
         previous: Previous | None = None,
+        stiffness_model: str | None = None,
+        pressure_weight: float | None = None,
     ) -> PlanResult:
         """Plan pressures at joint angles q [rad] for ``target`` (robot frame).
 
@@ -136,57 +181,88 @@ class Planner:
             hand_force: (3,) force the device applies to the hand [N]; default zero.
             objective: ``min_pressure`` or ``smooth``.
             previous: the previous point's pressures [kPa], for ``smooth``.
+            stiffness_model: ``full`` (muscles + gravity + load: what the hand feels) or
+                ``joints`` (the paper's joints-only chain); default: the planner's.
+            pressure_weight: smooth only: weight rho [kPa] of the total pressure added to the
+                squared change [kPa^2]; default from the parameter file.
 
         Raises:
             InputError and its children, before any solve.
         """
-        if objective not in OBJECTIVES:
-            raise InputError(f"objective must be one of {list(OBJECTIVES)}, got {objective!r}")
+        stiffness_model = stiffness_model or self.stiffness_model
+        self._check_options(objective, stiffness_model, pressure_weight, target)
         if previous is not None:
             self._check_previous(previous)
         self.check_target(target)
-        return self._plan(self._prepare(q, hand_force), target, objective, previous)
+        prep = self._prepare(q, hand_force, target, stiffness_model)
+        return self._plan(prep, target, objective, previous, self._rho(pressure_weight))
 
     def plan_trajectory(
         self,
         points: Sequence[TrajectoryPoint],
         objective: str = "min_pressure",
         previous: Previous | None = None,
+        stiffness_model: str | None = None,
+        pressure_weight: float | None = None,
     ) -> list[PlanResult]:
         """Plan points in order. With ``smooth`` each point is planned relative to the one before
         (the first relative to ``previous``, if given). Every point is checked before any solve;
         an error names the point's index."""
-        if objective not in OBJECTIVES:
-            raise InputError(f"objective must be one of {list(OBJECTIVES)}, got {objective!r}")
+        stiffness_model = stiffness_model or self.stiffness_model
+        for i, pt in enumerate(points):
+            try:
+                self._check_options(objective, stiffness_model, pressure_weight, pt.target)
+            except InputError as exc:
+                exc.args = (f"point {i}: {exc}",)
+                raise
         if previous is not None:
             self._check_previous(previous)
         if (
             objective == "min_pressure"
             and len(points) > 1
-            and all(isinstance(pt.target, _DIRECTIONAL) for pt in points)
+            and all(isinstance(pt.target, _DIRECTIONAL) and pt.target.along == "force" for pt in points)
         ):
-            batch = plan_directions_batch(self, points)
+            batch = plan_directions_batch(self, points, stiffness_model)
             if batch is not None:
                 return batch
         prepared = []
         for i, pt in enumerate(points):
             try:
                 self.check_target(pt.target)
-                prepared.append(self._prepare(pt.q, pt.hand_force))
-                if isinstance(pt.target, BandTarget):
-                    pt.target.direction_from(prepared[-1].position)
+                prepared.append(self._prepare(pt.q, pt.hand_force, pt.target, stiffness_model))
             except InputError as exc:
                 exc.args = (f"point {i}: {exc}",)
                 raise
+        rho = self._rho(pressure_weight)
         out: list[PlanResult] = []
         for pt, prep in zip(points, prepared, strict=True):
-            res = self._plan(prep, pt.target, objective, previous)
+            res = self._plan(prep, pt.target, objective, previous, rho)
             out.append(res)
             if objective == "smooth":
                 previous = Previous(res.pressure_a, res.pressure_b)
         return out
 
     # -- preparation ----------------------------------------------------------------------------
+    def _check_options(self, objective, stiffness_model, pressure_weight, target) -> None:
+        if objective not in OBJECTIVES:
+            raise InputError(f"objective must be one of {list(OBJECTIVES)}, got {objective!r}")
+        if stiffness_model not in STIFFNESS_MODELS:
+            raise InputError(
+                f"stiffness_model must be one of {list(STIFFNESS_MODELS)}, got {stiffness_model!r}"
+            )
+        if pressure_weight is not None and not (np.isfinite(pressure_weight) and pressure_weight >= 0.0):
+            raise InputError(f"pressure_weight must be a finite number >= 0 kPa, got {pressure_weight!r}")
+        along = getattr(target, "along", "force")
+        if along not in ALONG:
+            raise InvalidTarget(f"along must be one of {list(ALONG)}, got {along!r}")
+        if along == "motion" and objective == "smooth":
+            raise InvalidTarget(
+                "along 'motion' is planned with objective min_pressure only; use along 'force' with smooth"
+            )
+
+    def _rho(self, pressure_weight: float | None) -> float:
+        return self.planning.smooth_pressure_weight if pressure_weight is None else float(pressure_weight)
+
     def _check_previous(self, previous: Previous) -> None:
         self.joints.check_pressures(previous.pressure_a, "previous.pressure_a")
         if previous.pressure_b is not None:
@@ -207,9 +283,8 @@ class Planner:
                 f"{float(values.min()):.6g} .. {float(values.max()):.6g}"
             )
 
-    def pose(self, q, hand_force) -> tuple[list[float], Kinematics, np.ndarray]:
-        """Checked angles [rad], kinematics, and the torque command Q = G + J^T F [N m]."""
-        ql = self.joints.check_angles(q)
+    def check_hand_force(self, hand_force) -> np.ndarray | None:
+        """The hand force [N] as an array (or None), within the configured limit."""
         force = _hand_force(hand_force)
         if force is not None:
             magnitude = float(np.abs(force).max())
@@ -218,11 +293,37 @@ class Planner:
                     f"hand_force components must be at most {self.limits.max_hand_force:g} N "
                     f"in magnitude (limits in the parameter file), got {magnitude:.6g} N"
                 )
-        kin = self.arm.chain.kinematics(np.array(ql))
-        return ql, kin, torque_command(kin.gravity, kin.jacobian, force)
+        return force
 
-    def _prepare(self, q, hand_force) -> _Point:
-        ql, kin, tau = self.pose(q, hand_force)
+    def pose(
+        self, q, hand_force, target: Target | None = None, stiffness_model: str = "joints"
+    ) -> tuple[list[float], Kinematics, np.ndarray, np.ndarray, np.ndarray | None]:
+        """Checked angles [rad], kinematics, the torque command Q = G + J^T F_dev [N m], the
+        coupling H [N m/rad] of ``stiffness_model`` and the band's pull [N] (F_dev = hand_force
+        + band pull)."""
+        ql = self.joints.check_angles(q)
+        force = self.check_hand_force(hand_force)
+        statics = self.arm.chain.statics(np.array(ql))
+        kin = statics.kinematics
+        band = target.pull(kin.position) if isinstance(target, BandTarget) else None
+        device = band if force is None else (force if band is None else force + band)
+        if band is not None and float(np.abs(device).max()) > self.limits.max_hand_force:
+            raise InvalidTarget(
+                f"the band's pull ({float(np.linalg.norm(band)):.6g} N, plus any hand_force) exceeds "
+                f"{self.limits.max_hand_force:g} N per component (limits in the parameter file): "
+                "lower the stiffness, raise rest_length or move the anchor closer"
+            )
+        tau = kin.gravity if device is None else kin.gravity + kin.jacobian.T @ device
+        if stiffness_model == "full":
+            h = statics.gravity_stiffness + load_stiffness(kin.jacobian, statics.axes, device)
+        else:
+            h = np.zeros((self.h, self.h))
+        return ql, kin, tau, h, band
+
+    def _prepare(self, q, hand_force, target: Target | None = None, stiffness_model: str = "full") -> _Point:
+        ql, kin, tau, h, band = self.pose(q, hand_force, target, stiffness_model)
+        if isinstance(target, BandTarget):
+            target.direction_from(kin.position)  # a zero-length band is an input error
         ivs = self.joints.intervals(ql, tau)
         clamp: dict[int, tuple[float, float]] = {}
         s_lo, s_hi = [], []
@@ -235,7 +336,7 @@ class Planner:
                 s = 1.0 / joint.stiffness(ql[i], *clamp[i])
                 s_lo.append(s)
                 s_hi.append(s)
-        return _Point(ql, kin.position, kin.jacobian, tau, ivs, clamp, s_lo, s_hi)
+        return _Point(ql, kin.position, kin.jacobian, tau, ivs, clamp, s_lo, s_hi, h, stiffness_model, band)
 
     def _weights_along(self, p: _Point, c: np.ndarray) -> list[float]:
         """w_i = (j_i . c)^2 [m^2/rad^2] for one unit direction c (see :meth:`_weights`)."""
@@ -254,30 +355,58 @@ class Planner:
         return np.where(w < ZERO_WEIGHT * wmax[:, None], 0.0, w)
 
     # -- solving ----------------------------------------------------------------------------------
-    def _plan(self, p: _Point, target: Target, objective: str, previous: Previous | None) -> PlanResult:
+    def _plan(
+        self, p: _Point, target: Target, objective: str, previous: Previous | None, rho: float = 0.0
+    ) -> PlanResult:
         smooth = objective == "smooth" and previous is not None
         residual = None
         iters = 0
+        along = getattr(target, "along", "force")
+        joints_model = p.model == "joints"
         if isinstance(target, _DIRECTIONAL):
             c = target.direction if isinstance(target, DirectionTarget) else target.direction_from(p.position)
             dirs = c[None, :]
             k_target = np.array([target.stiffness])
-            s, status, message, iters = self._solve_direction(p, dirs, target.stiffness, smooth, previous)
+            if along == "motion":
+                d, status, message, iters = self._solve_motion(p, c, target.stiffness)
+                s = (1.0 / d).tolist()
+            elif smooth:
+                d, status, message, iters = self._solve_direction_smooth(
+                    p, c, target.stiffness, previous, rho
+                )
+                s = (1.0 / d).tolist()
+            elif joints_model:
+                s, status, message, iters = self._solve_direction(p, dirs, target.stiffness)
+            else:
+                d, status, message, iters = self._solve_direction_full(p, c, target.stiffness)
+                s = (1.0 / d).tolist()
         elif isinstance(target, MinStiffnessTarget):
             dirs, k_target = target.directions, target.stiffness
-            s, status, message, iters = self._solve_lower_bounds(
-                p, target, self._objective(p, previous if smooth else None)
-            )
+            if joints_model:
+                s, status, message, iters = self._solve_lower_bounds(
+                    p, target, self._objective(p, previous if smooth else None)
+                )
+            else:
+                d, status, message, iters = self._solve_lower_bounds_full(
+                    p, target, previous if smooth else None, rho
+                )
+                s = (1.0 / d).tolist()
         elif isinstance(target, MatrixTarget):
             dirs = k_target = None
             s, status, message, iters, residual = self._solve_matrix(
                 p, target, self._objective(p, previous if smooth else None)
             )
+            if not joints_model:
+                d, status, message, more, residual = self._solve_matrix_full(p, target, 1.0 / np.array(s))
+                s = (1.0 / d).tolist()
+                iters += more
         else:  # pragma: no cover - guarded by the type
             raise InputError(f"unknown target type {type(target).__name__}")
-        return self._finish(p, s, dirs, k_target, status, message, residual, iters)
+        return self._finish(p, s, dirs, k_target, status, message, residual, iters, along, target)
 
-    def _solve_direction(self, p: _Point, dirs, k: float, smooth: bool, previous):
+    # -- direction / band -------------------------------------------------------------------------
+    def _solve_direction(self, p: _Point, dirs, k: float):
+        """Joints model, least pressure: the exact closed form in the compliances s."""
         w = self._weights_along(p, dirs[0])
         b = 1.0 / k  # target compliance along c [m/N]
         b_min = sum(wi * si for wi, si in zip(w, p.s_lo, strict=True))
@@ -285,61 +414,278 @@ class Planner:
         high, low = b < b_min * (1.0 - EDGE_TOLERANCE), b > b_max * (1.0 + EDGE_TOLERANCE)
         status, message = direction_status(high, low, k, 1.0 / b_min, 1.0 / b_max)
         if high:  # the joints acting along c pinned at their stiffest
-            s_lo = list(p.s_lo)
-            s_hi = [lo if wi > 0 else hi for wi, lo, hi in zip(w, p.s_lo, p.s_hi, strict=True)]
-        elif low:  # ... at their softest
-            s_lo = [hi if wi > 0 else lo for wi, lo, hi in zip(w, p.s_lo, p.s_hi, strict=True)]
-            s_hi = list(p.s_hi)
-        else:
-            b = min(max(b, b_min), b_max)
-            beta = [iv.total_pressure_slope() for iv in p.intervals]
-            s = least_inverse_sum(beta, w, b, p.s_lo, p.s_hi)
-            if not smooth:
-                return s, status, message, 0
-            scale = np.array(p.s_hi)
-            A = (np.array(w) * scale / b)[None, :]
-            obj = self._objective(p, previous)
-            x_lo, x_hi = np.array(p.s_lo) / scale, np.ones(self.h)
-            # Start at the previous pressures' compliances, scaled onto the target.
-            x0 = obj.unconstrained_minimiser(x_lo, x_hi)
-            x0 = np.minimum(np.maximum(x0 / float(A[0] @ x0), x_lo), x_hi)
-            x, iters = self._qp.sqp(
-                obj, A, np.ones(1), None, None, x_lo, x_hi, x0, self.max_iterations, self.tolerance
+            return (
+                [lo if wi > 0 else hi for wi, lo, hi in zip(w, p.s_lo, p.s_hi, strict=True)],
+                status,
+                message,
+                0,
             )
-            if obj.nonconvex(x):  # a local optimum is possible there: also try the other end
-                x2, more = self._qp.sqp(
-                    obj,
-                    A,
-                    np.ones(1),
-                    None,
-                    None,
-                    x_lo,
-                    x_hi,
-                    np.array(s) / scale,
-                    self.max_iterations,
-                    self.tolerance,
+        if low:  # ... at their softest
+            return list(p.s_hi), status, message, 0
+        b = min(max(b, b_min), b_max)
+        beta = [iv.total_pressure_slope() for iv in p.intervals]
+        return least_inverse_sum(beta, w, b, p.s_lo, p.s_hi), status, message, 0
+
+    def _direction_range(self, p: _Point, w: np.ndarray, k: float):
+        """Reachable range along c with coupling: (status, message, d_saturated or None)."""
+        if not float(np.abs(w).max()) > 0.0:
+            raise SingularConfiguration(SINGULAR_DIRECTION)
+        lo, hi, h = p.d_lo, p.d_hi, p.coupling
+        if not is_stable(hi, h):
+            return "unstable", _UNSTABLE, hi
+        b = 1.0 / k
+        phi_hi = compliance_along(hi, h, w)[0]
+        if b < phi_hi * (1.0 - EDGE_TOLERANCE):
+            status, message = direction_status(True, False, k, 1.0 / phi_hi, 0.0)
+            return status, message, hi
+        if is_stable(lo, h):
+            phi_lo = compliance_along(lo, h, w)[0]
+            if b > phi_lo * (1.0 + EDGE_TOLERANCE):
+                status, message = direction_status(False, True, k, 1.0 / phi_hi, 1.0 / phi_lo)
+                return status, message, lo
+        return "ok", "", None
+
+    def _solve_direction_full(self, p: _Point, c: np.ndarray, k: float):
+        """Full model, least pressure: exact active set, KKT-Newton where it does not settle."""
+        w = c @ p.jacobian
+        status, message, d_sat = self._direction_range(p, w, k)
+        if d_sat is not None:
+            return d_sat, status, message, 0
+        beta = p.beta
+        sol = along_direction.least_pressure(beta, w, p.coupling, 1.0 / k, p.d_lo, p.d_hi)
+        if sol.converged and self._margin_ok(sol.d, p) and self.planning.verify_active_set is False:
+            return sol.d, status, message, sol.iterations
+        d, st, msg, iters = self._least_pressure_with_margin(p, w, k, status, message)
+        if sol.converged and self._margin_ok(sol.d, p) and float(beta @ sol.d) <= float(beta @ d):
+            return sol.d, status, message, sol.iterations
+        return d, st, msg, iters
+
+    def _margin_ok(self, d: np.ndarray, p: _Point) -> bool:
+        return p.model == "joints" or is_stable(d, p.coupling, self.planning.stability_margin)
+
+    def _least_pressure_with_margin(self, p: _Point, w: np.ndarray, k: float, status: str, message: str):
+        """Least pressure with phi(D) <= 1/k and lambda_min(D + H) >= margin (both convex):
+        :func:`~exoserve.qp.sqp_convex`. A target the margin keeps out of reach is reported
+        ``saturated_low`` (the softest plan with the margin is stiffer than the target)."""
+        lo, hi, h = p.d_lo, p.d_hi, p.coupling
+        margin = self.planning.stability_margin if p.model == "full" else 0.0
+        if not is_stable(hi, h, margin):
+            return hi, "unstable", _UNSTABLE, 0
+        beta = p.beta
+        scale = float(beta @ hi)
+        b = 1.0 / k
+        unit = max(margin, 1e-9)
+
+        def value(d):
+            return float(beta @ d) / scale, beta / scale, np.zeros((self.h, self.h))
+
+        def along(d):
+            phi, y, inv = compliance_along(d, h, w)
+            return phi / b - 1.0, -(y * y) / b, 2.0 * np.outer(y, y) * inv / b
+
+        def stability(d):  # margin - lambda_min(D + H) <= 0, convex (lambda_min is concave)
+            lam, vec = np.linalg.eigh(h + np.diag(d))
+            v = vec[:, 0]
+            return (margin - float(lam[0])) / unit, -(v * v) / unit, np.zeros((self.h, self.h))
+
+        def admissible(d):
+            return is_stable(d, h, 0.5 * margin)
+
+        d, ok, iters = sqp_convex(value, [along, stability], lo, hi, admissible, hi)
+        achieved = 1.0 / compliance_along(d, h, w)[0]
+        if achieved > k * (1.0 + 1e-7):
+            status = "saturated_low"
+            message = (
+                f"target {k:.6g} N/m is below the softest plan that keeps the stability margin "
+                f"({margin:g} N m/rad): {achieved:.6g} N/m"
+            )
+        elif not ok:
+            message = (message + "; " if message else "") + "the solver stopped before its tolerance"
+        return d, status, message, iters
+
+    def _direction_starts(self, p: _Point, w, b, preferred) -> list[np.ndarray]:
+        """Deterministic starts for the KKT-Newton method: the preferred point, the stiffest
+        point, and each joint alone softened (from the preferred point) until phi = b."""
+        starts = [np.minimum(np.maximum(preferred, p.d_lo), p.d_hi), p.d_hi.copy()]
+        base = starts[0] if compliance_along_safe(starts[0], p.coupling, w) < b else p.d_hi
+        for j in range(self.h):
+            d = along_direction.soften_one(j, base, w, p.coupling, b, p.d_lo)
+            if d is not None:
+                starts.append(d)
+        return starts
+
+    def _smooth_terms(self, p: _Point, previous: Previous, rho: float):
+        """Smooth's objective in D: sum c_i (D_i - t_i)^2 + beta_rho . D (+ const) [kPa^2]."""
+        maps = [iv.bundle_pressure_maps() for iv in p.intervals]  # p_x = alpha_x + gamma_x Kq
+        has_b = previous.pressure_b is not None
+        pa_prev = np.asarray(previous.pressure_a, float)
+        pb_prev = np.asarray(previous.pressure_b, float) if has_b else np.zeros(self.h)
+        ga = np.array([m[0][1] for m in maps])
+        gb = np.array([m[1][1] for m in maps]) * (1.0 if has_b else 0.0)
+        aa = np.array([m[0][0] for m in maps])
+        ab = np.array([m[1][0] for m in maps])
+        cc = ga * ga + gb * gb
+        t = (ga * (pa_prev - aa) + gb * (pb_prev - ab)) / np.where(cc > 0, cc, 1.0)
+        beta_rho = rho * p.beta
+        for i in p.clamp:  # pinned joints take no part
+            cc[i] = 0.0
+            beta_rho[i] = 0.0
+        return cc, t, beta_rho
+
+    def _solve_direction_smooth(self, p: _Point, c: np.ndarray, k: float, previous: Previous, rho: float):
+        """Least change from ``previous`` (plus rho times the total pressure), either model."""
+        w = c @ p.jacobian
+        if not float(np.abs(w).max()) > 0.0:
+            raise SingularConfiguration(SINGULAR_DIRECTION)
+        status, message, d_sat = self._direction_range(p, w, k)
+        if d_sat is not None:
+            return d_sat, status, message, 0
+        cc, t, beta_rho = self._smooth_terms(p, previous, rho)
+        b = 1.0 / k
+        lp = along_direction.least_pressure(p.beta, w, p.coupling, b, p.d_lo, p.d_hi)
+        preferred = np.minimum(np.maximum(t - beta_rho / np.where(cc > 0, 2.0 * cc, 1.0), p.d_lo), p.d_hi)
+        starts = self._direction_starts(p, w, b, preferred)
+        if lp.converged:
+            starts.insert(1, lp.d)
+        sol = along_direction.least_change(cc, t, beta_rho, w, p.coupling, b, p.d_lo, p.d_hi, starts)
+        if not sol.converged or not self._margin_ok(sol.d, p):
+            # No stable least-change point with the margin: the least-pressure plan with it.
+            d, status, message, iters = self._solve_direction_full(p, c, k)
+            note = "smooth: no plan closer to the previous point keeps the stability margin"
+            return d, status, (message + "; " if message else "") + note, iters
+        return sol.d, status, message, sol.iterations
+
+    def _solve_motion(self, p: _Point, c: np.ndarray, k: float):
+        """Least pressure with c^T Kc c = k (a hand moved along c), a convex problem (psi is
+        concave in D): :func:`~exoserve.qp.sqp_convex`."""
+        lo, hi, h, jac = p.d_lo, p.d_hi, p.coupling, p.jacobian
+        self._weights_along(p, c)  # raises where the arm cannot move along c
+        if not is_stable(hi, h):
+            return hi, "unstable", _UNSTABLE, 0
+        stiffest = joint_space_state(jac, hi, h).compliance
+        assert stiffest is not None
+        cartesian_stiffness(stiffest)  # raises SingularConfiguration where Kc is unbounded
+        psi_hi = motion_stiffness_along(hi, h, jac, c)[0]
+        if k > psi_hi * (1.0 + EDGE_TOLERANCE):
+            status, message = direction_status(True, False, k, psi_hi, 0.0)
+            return hi, status, message, 0
+        if is_stable(lo, h):
+            psi_lo = motion_stiffness_along(lo, h, jac, c)[0]
+            if k < psi_lo * (1.0 - EDGE_TOLERANCE):
+                status, message = direction_status(False, True, k, psi_hi, psi_lo)
+                return lo, status, message, 0
+        beta = p.beta
+        scale = float(beta @ hi)
+
+        def value(d):
+            return float(beta @ d) / scale, beta / scale, np.zeros((self.h, self.h))
+
+        def g(d):
+            psi, grad, hess = motion_stiffness_along(d, h, jac, c)
+            return 1.0 - psi / k, -grad / k, -hess / k
+
+        d, ok, iters = sqp_convex(value, [g], lo, hi, lambda x: is_stable(x, h), hi)
+        return d, "ok", "", iters
+
+    # -- lower bounds, full model -----------------------------------------------------------------
+    def _solve_lower_bounds_full(self, p: _Point, target: MinStiffnessTarget, previous, rho: float):
+        lo, hi, h = p.d_lo, p.d_hi, p.coupling
+        if not is_stable(hi, h):
+            return hi, "unstable", _UNSTABLE, 0
+        ws = target.directions @ p.jacobian  # (n, h) rows w_j = J^T c_j
+        if np.any(np.abs(ws).max(axis=1) <= 0.0):
+            raise SingularConfiguration(SINGULAR_DIRECTION)
+        bounds = 1.0 / target.stiffness
+        reach = np.array([compliance_along(hi, h, wj)[0] for wj in ws])  # least compliance
+        unmet = reach > bounds * (1.0 + EDGE_TOLERANCE)
+        status, message = "ok", ""
+        if unmet.any():
+            status = "saturated_high"
+            message = "stiffness lower bounds above what this pose reaches: " + ", ".join(
+                f"#{j}: {target.stiffness[j]:.6g} -> {1.0 / reach[j]:.6g} N/m" for j in np.flatnonzero(unmet)
+            )
+            bounds = np.maximum(bounds, reach)
+        beta = p.beta
+        if previous is None:
+            scale = float(beta @ hi)
+
+            def value(d):
+                return float(beta @ d) / scale, beta / scale, np.zeros((self.h, self.h))
+        else:
+            cc, t, beta_rho = self._smooth_terms(p, previous, rho)
+            scale = max(float(cc @ (hi - lo) ** 2), 1e-12)
+
+            def value(d):
+                e = d - t
+                return (
+                    (float(cc @ (e * e)) + float(beta_rho @ d)) / scale,
+                    (2.0 * cc * e + beta_rho) / scale,
+                    np.diag(2.0 * cc / scale),
                 )
-                iters += more
-                if obj.value(x2) < obj.value(x):
-                    x = x2
-            return (x * scale).tolist(), status, message, iters
-        # Saturated: the joints that act along c are pinned; the others follow the objective.
-        if not smooth:
-            return s_hi, status, message, 0
-        scale = np.array(p.s_hi)
-        x, iters = self._qp.sqp(
-            self._objective(p, previous),
-            None,
-            None,
-            None,
-            None,
-            np.array(s_lo) / scale,
-            np.array(s_hi) / scale,
-            np.array(s_hi) / scale,
-            self.max_iterations,
-            self.tolerance,
-        )
-        return (x * scale).tolist(), status, message, iters
+
+        def bound(wj, bj):
+            def g(d):
+                phi, y, inv = compliance_along(d, h, wj)
+                return phi / bj - 1.0, -(y * y) / bj, 2.0 * np.outer(y, y) * inv / bj
+
+            return g
+
+        cons = [bound(wj, bj) for wj, bj in zip(ws, bounds, strict=True)]
+        d, ok, iters = sqp_convex(value, cons, lo, hi, lambda x: is_stable(x, h), hi)
+        if not ok:
+            message = (message + "; " if message else "") + "the solver stopped before its tolerance"
+        return d, status, message, iters
+
+    # -- matrix, full model -----------------------------------------------------------------------
+    def _solve_matrix_full(self, p: _Point, target: MatrixTarget, d0: np.ndarray):
+        """Gauss-Newton on the weighted compliance entries of J (D + H)^-1 J^T, from the joints
+        model's optimum; a local least-squares match (each step a proxsuite QP)."""
+        lo, hi, h, jac = p.d_lo, p.d_hi, p.coupling, p.jacobian
+        if not is_stable(hi, h):
+            return hi, "unstable", _UNSTABLE, 0, None
+        b_t = target.compliance
+        t = np.array([w * b_t[i, j] for w, (i, j) in zip(_TRIU_W, _TRIU, strict=True)])
+        norm = float(np.linalg.norm(t))
+
+        def resid(d):
+            inv = np.linalg.inv(h + np.diag(d))
+            g = jac @ inv  # column i: J M^-1 e_i
+            bc = g @ jac.T
+            r = np.array([w * bc[i, j] for w, (i, j) in zip(_TRIU_W, _TRIU, strict=True)]) - t
+            a = -np.array([w * g[i] * g[j] for w, (i, j) in zip(_TRIU_W, _TRIU, strict=True)])
+            return r / norm, a / norm
+
+        d = np.minimum(np.maximum(d0, lo), hi)
+        if not is_stable(d, h):
+            d = hi.copy()
+        iters = 0
+        r, a = resid(d)
+        while iters < self.max_iterations:
+            iters += 1
+            try:
+                step = self._qp.solve(a.T @ a, a.T @ r, None, None, None, None, lo - d, hi - d)
+            except SolverError:
+                break
+            f0 = float(r @ r)
+            alpha = 1.0
+            while alpha > 1e-8:
+                trial = np.minimum(np.maximum(d + alpha * step, lo), hi)
+                if is_stable(trial, h):
+                    r_t, a_t = resid(trial)
+                    if float(r_t @ r_t) <= f0:
+                        break
+                alpha *= 0.5
+            else:
+                break
+            moved = float(np.abs(trial - d).max())
+            d, r, a = trial, r_t, a_t
+            if moved <= 1e-12 * float(np.abs(d).max()):
+                break
+        residual = float(np.linalg.norm(r))
+        status, message = "ok", ""
+        if residual > MATRIX_TOLERANCE:
+            status, message = _approximate(residual, d, lo, hi)
+        return d, status, message, iters, residual
 
     def _objective(self, p: _Point, previous: Previous | None) -> Objective:
         """The secondary objective in scaled compliances x = s / s_hi."""
@@ -401,18 +747,13 @@ class Planner:
         residual = float(np.linalg.norm(Ms @ x - ts))
         status, message = "ok", ""
         if residual > MATRIX_TOLERANCE:
-            if np.any(x <= x_lo + 1e-9):
-                status = "saturated_high"
-            elif np.any(x >= x_hi - 1e-9):
-                status = "saturated_low"
-            message = (
-                "the target matrix is not reachable at this pose; least-squares compliance "
-                f"error {residual:.3g} (relative, Frobenius)"
-            )
+            status, message = _approximate(residual, 1.0 / (x * scale), 1.0 / scale, 1.0 / (x_lo * scale))
         return (x * scale).tolist(), status, message, iters, residual
 
     # -- pressures and the forward model ---------------------------------------------------------
-    def _finish(self, p: _Point, s, dirs, k_target, status, message, residual, iters) -> PlanResult:
+    def _finish(
+        self, p: _Point, s, dirs, k_target, status, message, residual, iters, along="force", target=None
+    ) -> PlanResult:
         joints = self.joints
         pmin, pmax = joints.p_min, joints.p_max
         pa, pb, torque, kq = [], [], [], []
@@ -427,9 +768,22 @@ class Planner:
             kq.append(kk)
         kq_arr = np.array(kq)
         torque_arr = np.array(torque)
-        bc = cartesian_compliance(p.jacobian, 1.0 / kq_arr)
-        kc = cartesian_stiffness(bc)
-        achieved = None if dirs is None else 1.0 / np.sum((dirs @ bc) * dirs, axis=1)
+        state = joint_space_state(p.jacobian, kq_arr, p.coupling)
+        bc = state.compliance
+        kc = achieved = principal = target_principal = None
+        if bc is not None:
+            kc = cartesian_stiffness(bc)
+            if dirs is not None:
+                if along == "motion":
+                    achieved = np.sum((dirs @ kc) * dirs, axis=1)
+                else:
+                    achieved = 1.0 / np.sum((dirs @ bc) * dirs, axis=1)
+            if isinstance(target, MatrixTarget):
+                principal = ellipsoid_from_compliance(bc).stiffness
+        elif status != "unstable":
+            status, message = "unstable", _UNSTABLE
+        if isinstance(target, MatrixTarget):
+            target_principal = np.linalg.eigvalsh(target.stiffness)
         names: tuple[str, ...] = ()
         if p.clamp:
             bad = sorted(p.clamp)
@@ -442,25 +796,60 @@ class Planner:
                 "get the pressures closest to holding it"
             )
         return PlanResult(
-            status,
-            np.array(pa),
-            np.array(pb),
-            torque_arr,
-            p.tau,
-            kq_arr,
-            np.array([iv.kq_min for iv in p.intervals]),
-            np.array([iv.kq_max for iv in p.intervals]),
-            bc,
-            kc,
-            p.position,
-            dirs,
-            achieved,
-            k_target,
-            residual,
-            names,
-            message,
-            iters,
+            status=status,
+            pressure_a=np.array(pa),
+            pressure_b=np.array(pb),
+            joint_torque=torque_arr,
+            torque_command=p.tau,
+            joint_stiffness=kq_arr,
+            stiffness_min=np.array([iv.kq_min for iv in p.intervals]),
+            stiffness_max=np.array([iv.kq_max for iv in p.intervals]),
+            cartesian_compliance=bc,
+            cartesian_stiffness=kc,
+            position=p.position,
+            directions=dirs,
+            achieved_along=achieved,
+            target_along=k_target,
+            residual=residual,
+            infeasible_joints=names,
+            message=message,
+            iterations=iters,
+            stiffness_model=p.model,
+            along=along,
+            joint_space_stiffness=state.stiffness,
+            min_eigenvalue=state.min_eigenvalue,
+            band_force=p.band_force,
+            principal_stiffness=principal,
+            target_principal_stiffness=target_principal,
         )
+
+
+_UNSTABLE = (
+    "no pressures give a stable equilibrium here: gravity and the hand load soften the arm more "
+    "than the stiffest muscles stiffen it (K = diag(Kq) + H is not positive definite); the "
+    "stiffest pressures are returned and no Cartesian stiffness is reported"
+)
+
+
+def _approximate(residual: float, d, lo, hi) -> tuple[str, str]:
+    at = []
+    if np.any(d >= hi * (1.0 - 1e-9)):
+        at.append("some joints at their stiffest")
+    if np.any(d <= lo * (1.0 + 1e-9)):
+        at.append("some joints at their softest")
+    where = f" ({', '.join(at)})" if at else ""
+    return "approximate", (
+        "the target matrix is matched in the least-squares sense only: relative compliance "
+        f"error {residual:.3g} (Frobenius){where}; a 4-joint arm sets only 4 of the 6 entries "
+        "of a 3x3 stiffness; compare principal_stiffness with target_principal_stiffness"
+    )
+
+
+def compliance_along_safe(d: np.ndarray, h: np.ndarray, w: np.ndarray) -> float:
+    """phi(D) [m/N], or +inf where D + H is not positive definite."""
+    if not is_stable(d, h):
+        return float("inf")
+    return compliance_along(d, h, w)[0]
 
 
 def _hand_force(force) -> np.ndarray | None:

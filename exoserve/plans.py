@@ -14,7 +14,16 @@ import numpy as np
 from exoserve.targets import Target
 
 OBJECTIVES = ("min_pressure", "smooth")
-STATUSES = ("ok", "saturated_low", "saturated_high", "infeasible")
+STATUSES = ("ok", "saturated_low", "saturated_high", "infeasible", "approximate", "unstable")
+STATUS_MEANINGS = {
+    "ok": "the target is met (direction/band: to 1e-9 relative; matrix: compliance error <= 1e-6)",
+    "saturated_low": "the target is softer than the softest stable plan: the softest is returned",
+    "saturated_high": "the target is stiffer than the stiffest plan: the stiffest is returned",
+    "infeasible": "some joint cannot hold its torque command at any pressure: closest pressures",
+    "approximate": "a matrix target is matched only in the least-squares sense (see residual and "
+    "the principal stiffnesses)",
+    "unstable": "no pressures give a stable equilibrium (K = diag(Kq) + H is not positive definite)",
+}
 
 # Relative tolerance under which a target on the edge of the reachable range counts as reached.
 EDGE_TOLERANCE = 1e-9
@@ -29,24 +38,30 @@ SINGULAR_DIRECTION = (
 
 
 class PlanResult(NamedTuple):
-    """One planned point (robot frame).
+    """One planned point (robot frame). Build it with keywords.
 
     Attributes:
-        status: ``ok``, ``saturated_low``, ``saturated_high`` or ``infeasible``.
+        status: one of :data:`STATUSES` (see :data:`STATUS_MEANINGS`).
         pressure_a, pressure_b: (4,) bundle pressures [kPa].
         joint_torque: (4,) torque the pressures produce [N m] (= torque_command unless infeasible).
-        torque_command: (4,) Q = G + J^T F_hand [N m].
+        torque_command: (4,) Q = G + J^T F_dev [N m], F_dev = hand_force + band_force.
         joint_stiffness: (4,) Kq at the pressures [N m/rad].
         stiffness_min, stiffness_max: (4,) each joint's reachable Kq interval [N m/rad].
-        cartesian_compliance, cartesian_stiffness: (3, 3) Bc [m/N] and Kc [N/m] (the
-            ellipsoid: :func:`exoserve.compliance.ellipsoid_from_compliance`).
+        cartesian_compliance, cartesian_stiffness: (3, 3) Bc [m/N] and Kc [N/m] of the chosen
+            stiffness model; None when the equilibrium is unstable.
         position: (3,) hand position [m].
         directions: (n, 3) unit directions of a direction-like target, else None.
         achieved_along, target_along: (n,) stiffness along those directions [N/m], else None.
         residual: relative Frobenius compliance error for a matrix target, else None.
         infeasible_joints: names of the joints that cannot hold their torque.
         message: a sentence explaining a status other than ``ok``.
-        iterations: SQP iterations (0 for the closed form).
+        iterations: solver iterations (0 for a closed form).
+        stiffness_model: ``full`` or ``joints``.
+        along: ``force`` or ``motion``: how ``achieved_along`` is measured.
+        joint_space_stiffness: (4, 4) K = diag(Kq) + H [N m/rad].
+        min_eigenvalue: smallest eigenvalue of K [N m/rad] (> 0: stable).
+        band_force: (3,) the band's pull F = k max(0, l - rest_length) (N - X)/l [N], or None.
+        principal_stiffness, target_principal_stiffness: (3,) ascending [N/m], matrix targets.
     """
 
     status: str
@@ -57,8 +72,8 @@ class PlanResult(NamedTuple):
     joint_stiffness: np.ndarray
     stiffness_min: np.ndarray
     stiffness_max: np.ndarray
-    cartesian_compliance: np.ndarray
-    cartesian_stiffness: np.ndarray
+    cartesian_compliance: np.ndarray | None
+    cartesian_stiffness: np.ndarray | None
     position: np.ndarray
     directions: np.ndarray | None
     achieved_along: np.ndarray | None
@@ -67,6 +82,13 @@ class PlanResult(NamedTuple):
     infeasible_joints: tuple[str, ...]
     message: str
     iterations: int
+    stiffness_model: str = "full"
+    along: str = "force"
+    joint_space_stiffness: np.ndarray | None = None
+    min_eigenvalue: float | None = None
+    band_force: np.ndarray | None = None
+    principal_stiffness: np.ndarray | None = None
+    target_principal_stiffness: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

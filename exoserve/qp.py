@@ -15,8 +15,8 @@ problem shape and warm-started with the previous result.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Any
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import proxsuite
@@ -114,59 +114,38 @@ class SquaredResiduals(Objective):
 
 @dataclass
 class QPSolvers:
-    """Warm-started proxsuite dense QPs, one per (n_eq, n_in), for n variables with a box."""
+    """proxsuite dense QPs for n variables with a box. Every solve starts cold from a fresh
+    solver, so a result depends on its problem only, never on earlier solves."""
 
     n: int
     eps: float = 1e-12
-    solvers: dict[tuple[int, int], Any] = field(default_factory=dict)
+    max_iter: int = 10_000
 
     def solve(self, H, g, A, b, C, u, lo, hi, same_constraints: bool = False) -> np.ndarray:
         """Minimiser of 1/2 x'Hx + g'x s.t. Ax = b, Cx <= u, lo <= x <= hi.
 
-        ``same_constraints``: A, b, C, u, lo, hi are those of the previous call of this shape
-        (an SQP step), so only H and g are sent to the solver.
+        Raises:
+            SolverError: proxsuite did not solve the QP (e.g. primal infeasible); callers turn
+                it into an honest status, never an HTTP 500.
         """
-        key = (0 if A is None else A.shape[0], 0 if C is None else C.shape[0])
-        l_in = None if C is None else np.full(C.shape[0], -_INF)
+        del same_constraints  # kept for callers; every solve is cold
+        n_eq = 0 if A is None else A.shape[0]
+        n_in = 0 if C is None else C.shape[0]
+        l_in = None if C is None else np.full(n_in, -_INF)
         # Scale the objective to a unit Hessian: the minimiser is unchanged, the tolerance
         # eps_abs becomes meaningful whatever the objective's units.
         scale = float(np.abs(H).max())
         if scale > 0.0:
             H, g = H / scale, g / scale
-        qp = self.solvers.get(key)
-        if qp is None:
-            qp = _proxqp.dense.QP(self.n, key[0], key[1], True)
-            qp.settings.eps_abs = self.eps
-            qp.settings.eps_rel = 0.0
-            qp.settings.max_iter = 10_000
-            qp.init(H, g, A, b, C, l_in, u, lo, hi, compute_preconditioner=False)
-            qp.solve()  # the first solve is cold: there is no previous result to start from
-            qp.settings.initial_guess = _proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-            self.solvers[key] = qp
-        else:
-            if same_constraints:
-                qp.update(H=H, g=g, update_preconditioner=False)
-            else:
-                qp.update(
-                    H=H,
-                    g=g,
-                    A=A,
-                    b=b,
-                    C=C,
-                    l=l_in,
-                    u=u,
-                    l_box=lo,
-                    u_box=hi,
-                    update_preconditioner=False,
-                )
-            qp.solve()
+        qp = _proxqp.dense.QP(self.n, n_eq, n_in, True)
+        qp.settings.eps_abs = self.eps
+        qp.settings.eps_rel = 0.0
+        qp.settings.max_iter = self.max_iter
+        qp.init(H, g, A, b, C, l_in, u, lo, hi, compute_preconditioner=False)
+        qp.solve()
         if qp.results.info.status != _proxqp.QPSolverOutput.PROXQP_SOLVED:
-            # A stale warm start can stall: retry cold once before giving up.
-            qp.settings.initial_guess = _proxqp.InitialGuess.NO_INITIAL_GUESS
-            qp.solve()
-            qp.settings.initial_guess = _proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-            if qp.results.info.status != _proxqp.QPSolverOutput.PROXQP_SOLVED:
-                raise SolverError(f"proxsuite: {qp.results.info.status}")
+            raise SolverError(f"proxsuite: {qp.results.info.status}")
+        self.last_duals = np.array(qp.results.z[:n_in]) if n_in else np.zeros(0)
         return np.minimum(np.maximum(qp.results.x, lo), hi)
 
     def sqp(
@@ -212,3 +191,82 @@ class QPSolvers:
             if alpha * size < tolerance:
                 return x, it
         return x, max_iterations
+
+
+# A convex constraint g(x) <= 0: x -> (g, gradient, PSD Hessian).
+ConvexConstraint = Callable[[np.ndarray], tuple[float, np.ndarray, np.ndarray]]
+
+
+def sqp_convex(
+    value: Callable[[np.ndarray], tuple[float, np.ndarray, np.ndarray]],
+    constraints: Sequence[ConvexConstraint],
+    lo: np.ndarray,
+    hi: np.ndarray,
+    admissible: Callable[[np.ndarray], bool],
+    x0: np.ndarray,
+    max_iterations: int = 60,
+    tolerance: float = 1e-11,
+) -> tuple[np.ndarray, bool, int]:
+    r"""Minimise a convex f s.t. convex g_j(x) <= 0 and lo <= x <= hi, from a feasible x0.
+
+    ``value(x)`` returns (f, gradient, Hessian). Each step solves with proxsuite the QP
+
+    .. math::
+
+        \min_p \tfrac12 p^T (\nabla^2 f + \textstyle\sum_j \mu_j \nabla^2 g_j) p + \nabla f^T p
+        \quad\text{s.t.}\quad g_j + \nabla g_j^T p \le 0,\ lo \le x + p \le hi,
+
+    whose constraints are outer approximations of the convex g_j (so the QP is feasible
+    whenever the problem is), then backtracks on the merit f + nu sum_j max(0, g_j) and
+    ``admissible`` (the equilibrium's stability). Returns (x, converged, iterations).
+    """
+    x = np.minimum(np.maximum(np.asarray(x0, float), lo), hi)
+    n = x.size
+    qp = QPSolvers(n)
+    mu = np.zeros(len(constraints))
+    nu = 1.0
+
+    def merit(z: np.ndarray) -> float:
+        viol = sum(max(0.0, g(z)[0]) for g in constraints)
+        return value(z)[0] + nu * viol
+
+    for it in range(1, max_iterations + 1):
+        f, grad, hess = value(x)
+        evals = [g(x) for g in constraints]
+        B = np.array(hess, float)
+        for m, (_, _, hg) in zip(mu, evals, strict=True):
+            B = B + m * hg
+        # A proximal term keeps the QP well posed where f is linear and no constraint is curved
+        # yet; it changes the step's length, not the fixed points (KKT points) of the method.
+        span = max(float(np.max(hi - lo)), 1e-12)
+        prox = 1e-2 * float(np.abs(grad).max()) / span + 1e-12 * max(1.0, float(np.abs(B).max()))
+        B = 0.5 * (B + B.T) + prox * np.eye(n)
+        if evals:
+            C = np.array([e[1] for e in evals])
+            u = np.array([-e[0] for e in evals])
+            cs = np.maximum(np.abs(C).max(axis=1), 1e-300)  # scale each row to unit size
+            C, u = C / cs[:, None], u / cs
+        else:
+            C = u = None
+            cs = np.zeros(0)
+        try:
+            p = qp.solve(B, grad, None, None, C, u, lo - x, hi - x)
+        except SolverError:
+            return x, False, it
+        mu = qp.last_duals / cs if evals else mu
+        nu = max(nu, 2.0 * float(np.max(mu, initial=0.0)) + 1.0)
+        size = float(np.abs(p).max())
+        if size <= tolerance * (1.0 + float(np.abs(x).max())):
+            viol = max((e[0] for e in evals), default=0.0)
+            return x, viol <= 1e-10, it
+        alpha, m0 = 1.0, merit(x)
+        slope = float(grad @ p) - nu * sum(max(0.0, e[0]) for e in evals)
+        while alpha > 1e-10:
+            trial = np.minimum(np.maximum(x + alpha * p, lo), hi)
+            if admissible(trial) and merit(trial) <= m0 + 1e-4 * alpha * min(slope, 0.0) + 1e-15 * abs(m0):
+                break
+            alpha *= 0.5
+        else:
+            return x, False, it
+        x = trial
+    return x, False, max_iterations

@@ -5,9 +5,19 @@ This is the only module that imports Pinocchio. It works for any fixed-base URDF
 that keeps only the chain's joints (the others locked at a reference configuration) with its
 own ``pinocchio.Data``, so that a per-point query is three Pinocchio calls on an ``nq``-vector.
 
-Conventions (model.md §1): positions in metres in the base frame; the Jacobian is the 3 x nq
-block of translational rows of the frame Jacobian in ``LOCAL_WORLD_ALIGNED`` [m/rad];
+Conventions (docs/model.md §1): positions in metres in the base frame; the Jacobian is the
+3 x nq block of translational rows of the frame Jacobian in ``LOCAL_WORLD_ALIGNED`` [m/rad];
 gravity torques G(q) [N m] are those that hold the chain still (``computeGeneralizedGravity``).
+
+For the stiffness the hand feels (docs/model.md §5b), :meth:`Chain.statics` also gives the
+Hessians of the two potentials at q: gravity's, :math:`\\partial G/\\partial q`
+(``computeGeneralizedGravityDerivatives``), and that of a constant force F applied at the hand,
+:math:`\\partial (J(q)^T F)/\\partial q`. Pinocchio's ``computeStaticTorqueDerivatives`` holds
+external forces fixed in the *joint* frames (a follower load, whose derivative is not
+symmetric), so the dead-load term is computed here from the frame Jacobian: for joints a <= b in
+chain order, :math:`\\partial j_b/\\partial q_a = \\partial j_a/\\partial q_b = \\omega_a \times j_b`
+(:math:`\\omega` the joint axes, zero for prismatic joints, j the translational columns), so
+:math:`H_F[a, b] = F \\cdot (\\omega_{\\min(a,b)} \times j_{\\max(a,b)})`.
 """
 
 from __future__ import annotations
@@ -37,6 +47,43 @@ class Kinematics(NamedTuple):
     position: np.ndarray
     jacobian: np.ndarray
     gravity: np.ndarray
+
+
+class Statics(NamedTuple):
+    """Kinematics plus the Hessians of the gravity and hand-load potentials at q.
+
+    Attributes:
+        kinematics: position [m], Jacobian [m/rad], gravity torques [N m].
+        gravity_stiffness: (nq, nq) dG/dq [N m/rad], symmetric.
+        axes: (3, nq) unit joint axes in the base frame (zero columns for prismatic joints);
+            with the Jacobian they give :func:`load_stiffness` for any hand force.
+    """
+
+    kinematics: Kinematics
+    gravity_stiffness: np.ndarray
+    axes: np.ndarray
+
+
+def load_stiffness(jacobian: np.ndarray, axes: np.ndarray, force: np.ndarray | None) -> np.ndarray:
+    """d(J(q)^T F)/dq [N m/rad] for a constant hand force F [N] (base frame), symmetric (nq, nq).
+
+    ``jacobian`` (3, nq) [m/rad] and ``axes`` (3, nq) are in chain order (parents first).
+    Zero when F is None.
+    """
+    n = jacobian.shape[1]
+    if force is None:
+        return np.zeros((n, n))
+    # cross[a, b] = F . (axes_a x j_b) = j_b . (F x axes_a) = ([F]x axes)_a . j_b
+    fx, fy, fz = force.tolist()
+    skew = np.array([[0.0, -fz, fy], [fz, 0.0, -fx], [-fy, fx, 0.0]])
+    cross = (skew @ axes).T @ jacobian
+    upper = cross * _UPPER[n] if n in _UPPER else np.triu(cross)
+    strict = cross * _STRICT[n] if n in _STRICT else np.triu(cross, 1)
+    return upper + strict.T
+
+
+_UPPER = {n: np.triu(np.ones((n, n))) for n in range(1, 9)}
+_STRICT = {n: np.triu(np.ones((n, n)), 1) for n in range(1, 9)}
 
 
 class RobotModel:
@@ -131,6 +178,7 @@ class Chain:
         self.frame_id = self.model.getFrameId(self.frame)
         self.nq = len(self.joint_names)
         self._identity = bool(np.all(self.order == np.arange(self.nq)))
+        self._chain_order = bool(np.all(np.diff(self.order) > 0))
         self._q = np.zeros(self.model.nq)
         lower = np.asarray(self.model.lowerPositionLimit)[self.order]
         upper = np.asarray(self.model.upperPositionLimit)[self.order]
@@ -155,6 +203,30 @@ class Chain:
             jac = jac[:, self.order]
             gravity = gravity[self.order]
         return Kinematics(position, np.ascontiguousarray(jac), np.array(gravity))
+
+    def statics(self, q: np.ndarray) -> Statics:
+        """Kinematics at q [rad], dG/dq [N m/rad] and the joint axes (see :class:`Statics`).
+
+        Requires the chain's joints in chain order (parents first), as every arm lists them.
+        """
+        if not self._chain_order:
+            raise InputError("statics needs the chain's joints listed parents first")
+        model, data = self.model, self.data
+        mq = self._model_q(q)
+        pin.computeJointJacobians(model, data, mq)
+        pin.updateFramePlacement(model, data, self.frame_id)
+        jac6 = pin.getFrameJacobian(model, data, self.frame_id, _LWA)
+        position = data.oMf[self.frame_id].translation.copy()
+        gravity = pin.computeGeneralizedGravity(model, data, mq).copy()
+        dg = pin.computeGeneralizedGravityDerivatives(model, data, mq)
+        jac, axes = jac6[:3], jac6[3:]
+        if not self._identity:
+            jac, axes, gravity = jac[:, self.order], axes[:, self.order], gravity[self.order]
+            dg = dg[np.ix_(self.order, self.order)]
+        dg = 0.5 * (dg + dg.T)  # symmetric up to rounding (a Hessian)
+        return Statics(
+            Kinematics(position, np.ascontiguousarray(jac), gravity), dg, np.ascontiguousarray(axes)
+        )
 
     def position(self, q: np.ndarray) -> np.ndarray:
         """Hand position X(q) in the base frame [m]."""

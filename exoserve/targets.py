@@ -13,6 +13,7 @@ import numpy as np
 
 from exoserve.compliance import unit_direction
 from exoserve.errors import InvalidTarget, NonFiniteInput, ShapeError
+from exoserve.joint_space import ALONG
 
 # A symmetric target may differ from its transpose by this much (relative to its largest entry).
 SYMMETRY_TOLERANCE = 1e-9
@@ -41,32 +42,72 @@ def _stiffness(k: object, name: str = "stiffness") -> float:
     return value
 
 
+def _along(value: object) -> str:
+    if value not in ALONG:
+        raise InvalidTarget(f"along must be one of {list(ALONG)}, got {value!r}")
+    return str(value)
+
+
 @dataclass(frozen=True)
 class DirectionTarget:
-    """Stiffness ``stiffness`` [N/m] felt when the hand is pushed along ``direction``."""
+    """Stiffness ``stiffness`` [N/m] along ``direction``.
+
+    ``along="force"`` (default): the stiffness a force-controlled push along c meets,
+    1/(c^T Bc c); ``"motion"``: the force per metre along c when the hand is moved along c,
+    c^T Kc c (larger or equal, docs/model.md §5c).
+    """
 
     direction: np.ndarray
     stiffness: float
+    along: str = "force"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "direction", unit_direction(_vector3(self.direction, "direction")))
         object.__setattr__(self, "stiffness", _stiffness(self.stiffness))
+        object.__setattr__(self, "along", _along(self.along))
 
 
 @dataclass(frozen=True)
 class BandTarget:
-    """A rubber band from the hand to ``anchor`` [m], of stiffness ``stiffness`` [N/m] (eq. 53)."""
+    """A rubber band from the hand to ``anchor`` [m], of stiffness ``stiffness`` [N/m] (eq. 53).
+
+    With ``rest_length`` [m] the band also pulls: F = k max(0, l - rest_length) toward the
+    anchor (l the band length), a force the device renders (it enters the torque command).
+    ``along`` as for :class:`DirectionTarget`.
+    """
 
     anchor: np.ndarray
     stiffness: float
+    rest_length: float | None = None
+    along: str = "force"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "anchor", _vector3(self.anchor, "anchor"))
         object.__setattr__(self, "stiffness", _stiffness(self.stiffness))
+        object.__setattr__(self, "along", _along(self.along))
+        if self.rest_length is not None:
+            try:
+                rest = float(self.rest_length)
+            except (TypeError, ValueError):
+                raise InvalidTarget(f"rest_length must be a number in m, got {self.rest_length!r}") from None
+            if not np.isfinite(rest):
+                raise NonFiniteInput("rest_length must be finite")
+            if rest < 0.0:
+                raise InvalidTarget(f"rest_length must be at least 0 m, got {rest}")
+            object.__setattr__(self, "rest_length", rest)
 
     def direction_from(self, hand: np.ndarray) -> np.ndarray:
         """Unit vector from the hand position [m] to the anchor."""
         return unit_direction(self.anchor - hand, "anchor - hand position (the band has zero length)")
+
+    def pull(self, hand: np.ndarray) -> np.ndarray | None:
+        """The band's pull on the hand [N] at hand position [m]: k max(0, l - rest) toward the
+        anchor; None without a rest length."""
+        if self.rest_length is None:
+            return None
+        c = self.direction_from(hand)
+        length = float(np.linalg.norm(self.anchor - hand))
+        return self.stiffness * max(0.0, length - self.rest_length) * c
 
 
 @dataclass(frozen=True)

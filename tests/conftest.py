@@ -59,7 +59,8 @@ def right(exo):
 
 @pytest.fixture(scope="session")
 def planner(right) -> Planner:
-    return Planner(right)
+    """The paper's joints-only planner (the full model is tested in test_full_model.py)."""
+    return Planner(right, stiffness_model="joints")
 
 
 def random_q(arm, rng: np.random.Generator, margin: float = 0.02) -> np.ndarray:

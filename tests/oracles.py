@@ -95,7 +95,13 @@ def slsqp_pressure_space(arm, q, c, k, objective, starts=(300.0, 100.0, 500.0)):
 
     def compliance_along(p_ant):
         pa, pb = pressures(p_ant)
-        return c @ arm.stiffness(q, np.clip(pa, 0, 600), np.clip(pb, 0, 600)).cartesian_compliance @ c
+        return (
+            c
+            @ arm.stiffness(
+                q, np.clip(pa, 0, 600), np.clip(pb, 0, 600), stiffness_model="joints"
+            ).cartesian_compliance
+            @ c
+        )
 
     cons = [
         {"type": "eq", "fun": lambda p: (compliance_along(p) - 1.0 / k) * k},

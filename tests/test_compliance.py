@@ -55,7 +55,7 @@ def test_hand_moves_by_compliance_times_force(arm):
     for _ in range(10):
         q0 = random_q(arm, rng, margin=0.15)
         pa, pb = _holding_pressures(arm, q0, rng)
-        st = arm.stiffness(q0, pa, pb)
+        st = arm.stiffness(q0, pa, pb, stiffness_model="joints")
         kin = arm.kinematics(q0)
         np.testing.assert_allclose(st.joint_torque, kin.gravity, atol=1e-9)
         errors = []
@@ -73,7 +73,7 @@ def test_hand_moves_by_compliance_times_force(arm):
 def test_stiffness_along_is_one_over_compliance_not_cKc(right):
     rng = np.random.default_rng(21)
     q = random_q(right, rng)
-    st = right.stiffness(q, np.full(4, 300.0), np.full(4, 300.0))
+    st = right.stiffness(q, np.full(4, 300.0), np.full(4, 300.0), stiffness_model="joints")
     c = rng.normal(size=3)
     c /= np.linalg.norm(c)
     k = stiffness_along(st.cartesian_compliance, 3.0 * c)  # direction need not be unit

@@ -44,7 +44,7 @@ def test_a_and_c_equal_independent_forward_model_values(report, exo):
         c /= np.linalg.norm(c)
         for case in ("a", "c"):
             pa, pb = extreme_pressures(arm, q, kin.gravity, case)
-            expected = along(arm.stiffness(q, pa, pb).cartesian_compliance, c)
+            expected = along(arm.stiffness(q, pa, pb, stiffness_model="joints").cartesian_compliance, c)
             assert p.cases[case].along_band == pytest.approx(expected, rel=1e-9)
         assert p.band_length == pytest.approx(np.linalg.norm(np.array(report.scene.anchor) - kin.position))
 

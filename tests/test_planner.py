@@ -25,7 +25,7 @@ from tests.oracles import (
 
 
 def check_plan_against_forward_model(arm, q, res, c, hand_force=None):
-    st = arm.stiffness(q, res.pressure_a, res.pressure_b)
+    st = arm.stiffness(q, res.pressure_a, res.pressure_b, stiffness_model="joints")
     kin = arm.kinematics(q)
     tau = kin.gravity + (0 if hand_force is None else kin.jacobian.T @ hand_force)
     np.testing.assert_allclose(st.joint_torque, tau, atol=1e-9)
@@ -73,7 +73,7 @@ def test_saturation_equals_independent_bounds(planner, right, case):
         kin = right.kinematics(q)
         c = unit(rng.normal(size=3))
         pa, pb = extreme_pressures(right, q, kin.gravity, case)
-        bound = along(right.stiffness(q, pa, pb).cartesian_compliance, c)
+        bound = along(right.stiffness(q, pa, pb, stiffness_model="joints").cartesian_compliance, c)
         k = bound * (0.2 if case == "a" else 5.0)
         res = planner.plan(q, DirectionTarget(c, k))
         assert res.status == ("saturated_low" if case == "a" else "saturated_high")
@@ -96,7 +96,7 @@ def test_smooth_matches_slsqp(planner, right):
     rng = np.random.default_rng(34)
     for q, c, k in reachable_problems(right, rng, 8, random_q):
         prev = Previous(rng.uniform(0, 600, 4), rng.uniform(0, 600, 4))
-        res = planner.plan(q, DirectionTarget(c, k), objective="smooth", previous=prev)
+        res = planner.plan(q, DirectionTarget(c, k), objective="smooth", previous=prev, pressure_weight=0.0)
 
         def dist(pa, pb, prev=prev):
             return float(np.sum((pa - prev.pressure_a) ** 2) + np.sum((pb - prev.pressure_b) ** 2))
@@ -237,7 +237,7 @@ def test_matrix_target_unreachable_is_least_squares(planner, right):
         assert ours == pytest.approx(ref_err, rel=1e-4, abs=1e-9)
         assert res.residual == pytest.approx(ours, rel=1e-4, abs=1e-9)
         if ours > 1e-6:
-            assert res.status in ("ok", "saturated_low", "saturated_high") and res.message
+            assert res.status == "approximate" and res.message
 
 
 def test_lower_bounds_hold_with_least_pressure(planner, right):
@@ -249,7 +249,7 @@ def test_lower_bounds_hold_with_least_pressure(planner, right):
         k_hi = np.array([reachable_range(right, q, c)[1] for c in dirs])
         bounds = k_lo + 0.3 * (k_hi - k_lo)
         res = planner.plan(q, MinStiffnessTarget(dirs, bounds))
-        st = right.stiffness(q, res.pressure_a, res.pressure_b)
+        st = right.stiffness(q, res.pressure_a, res.pressure_b, stiffness_model="joints")
         achieved = [along(st.cartesian_compliance, c) for c in dirs]
         if res.status == "ok":
             assert np.all(np.array(achieved) >= bounds * (1 - 1e-6))
@@ -314,7 +314,7 @@ def test_left_arm_mirrors_right(exo):
     q = np.radians([40, 15, 45, 10])
     m = np.diag([1.0, -1.0, 1.0])
     anchor = np.array([0.35, -0.25, -0.75])
-    r = Planner(exo.arm("right")).plan(q, BandTarget(anchor, 60.0))
-    lft = Planner(exo.arm("left")).plan(q, BandTarget(m @ anchor, 60.0))
+    r = Planner(exo.arm("right"), stiffness_model="joints").plan(q, BandTarget(anchor, 60.0))
+    lft = Planner(exo.arm("left"), stiffness_model="joints").plan(q, BandTarget(m @ anchor, 60.0))
     np.testing.assert_allclose(lft.pressure_a, r.pressure_a, atol=1e-9)
     np.testing.assert_allclose(lft.cartesian_stiffness, m @ r.cartesian_stiffness @ m, rtol=1e-9, atol=1e-9)

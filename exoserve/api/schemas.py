@@ -1,4 +1,4 @@
-"""Request and response bodies of the v1 HTTP contract (../shared/docs/api.md; names fixed).
+"""Request and response bodies of the v1 HTTP contract (docs/api.md; names fixed).
 
 Units: SI; pressures in kPa; angles in radians. Every Cartesian quantity is in the request's
 ``frame``: ``robot`` (x forward, y left, z up) or ``unity`` (x right, y up, z forward).
@@ -20,7 +20,17 @@ Mat3 = Annotated[list[Vec3], Field(min_length=3, max_length=3)]
 ArmName = Literal["right", "left"]
 FrameName = Literal["robot", "unity"]
 Objective = Literal["min_pressure", "smooth"]
-Status = Literal["ok", "saturated_low", "saturated_high", "infeasible"]
+Status = Literal["ok", "saturated_low", "saturated_high", "infeasible", "approximate", "unstable"]
+StiffnessModelName = Literal["full", "joints"]
+AlongName = Literal["force", "motion"]
+_MODEL_DOC = (
+    "full (default): muscles + gravity + hand load, the stiffness the hand feels; "
+    "joints: the paper's joints-only chain"
+)
+_ALONG_DOC = (
+    "force (default): 1/(c^T Bc c), met by a force-controlled push along c; "
+    "motion: c^T Kc c, met when the hand is moved along c"
+)
 
 
 class _Request(BaseModel):
@@ -46,18 +56,29 @@ class StiffnessRequest(PoseRequest):
 
     pressure_a: Vec4 = Field(description="pressures of bundles a [kPa], within the supply range")
     pressure_b: Vec4 = Field(description="pressures of bundles b [kPa], within the supply range")
+    hand_force: Vec3 | None = Field(
+        None, description="force the device applies to the hand [N] (its load stiffness term)"
+    )
+    stiffness_model: StiffnessModelName = Field("full", description=_MODEL_DOC)
 
 
 class DirectionTarget(_Request):
     kind: Literal["direction"] = Field(description="stiffness along a direction")
     direction: Vec3 = Field(description="direction the hand is pushed along (any non-zero length)")
     stiffness: PositiveFinite = Field(description="stiffness felt along it [N/m]")
+    along: AlongName = Field("force", description=_ALONG_DOC)
 
 
 class BandTarget(_Request):
     kind: Literal["band"] = Field(description="a rubber band from the hand to an anchor")
     anchor: Vec3 = Field(description="the band's anchor point N [m]; the band runs hand -> N")
     stiffness: PositiveFinite = Field(description="the band's stiffness [N/m]")
+    rest_length: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = Field(
+        None,
+        description="band rest length [m]: its pull k max(0, l - rest_length) toward the anchor "
+        "enters the torque command",
+    )
+    along: AlongName = Field("force", description=_ALONG_DOC)
 
 
 class MatrixTarget(_Request):
@@ -93,6 +114,12 @@ class PlanRequest(PoseRequest):
         description="min_pressure: least total pressure; smooth: least change from previous",
     )
     previous: Previous | None = Field(None, description="the previous point, for objective smooth")
+    stiffness_model: StiffnessModelName = Field("full", description=_MODEL_DOC)
+    pressure_weight: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = Field(
+        None,
+        description="smooth only: weight rho [kPa] of the total pressure added to the squared "
+        "change; default from the parameter file (see /v1/model)",
+    )
 
 
 class StreamRequest(PlanRequest):
@@ -115,6 +142,10 @@ class TrajectoryRequest(_Request):
         description="min_pressure: least total pressure; smooth: least change from the point before",
     )
     previous: Previous | None = Field(None, description="the point before the first, for smooth")
+    stiffness_model: StiffnessModelName = Field("full", description=_MODEL_DOC)
+    pressure_weight: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = Field(
+        None, description="smooth only: weight rho [kPa] of the total pressure (see /v1/plan)"
+    )
     points: list[TrajectoryPoint] = Field(min_length=1, description="points in order")
 
 
@@ -175,6 +206,12 @@ class ModelInfo(_Response):
     frames: list[FrameName] = Field(description="accepted values of frame")
     objectives: list[Objective] = Field(description="accepted values of objective")
     target_kinds: list[str] = Field(description="accepted values of target.kind")
+    stiffness_models: list[StiffnessModelName] = Field(description="accepted values of stiffness_model")
+    along: list[AlongName] = Field(description="accepted values of target.along")
+    statuses: dict[str, str] = Field(description="every plan status and what it means")
+    planning: dict[str, float] = Field(
+        description="planner settings: smooth_pressure_weight [kPa], stability_margin [N m/rad]"
+    )
     limits: Limits = Field(description="input limits of this service")
 
 
@@ -190,11 +227,18 @@ class EllipsoidOut(_Response):
 
 
 class StiffnessResponse(_Response):
+    status: Literal["ok", "unstable"] = Field(description="unstable: K is not positive definite")
+    stable: bool = Field(description="the equilibrium is stable (K positive definite)")
+    stiffness_model: StiffnessModelName = Field(description="the model that gave the stiffness")
     joint_torque: list[float] = Field(description="Q = r (Fb - Fa) [N m]")
     joint_stiffness: list[float] = Field(description="Kq = r^2 (ka + kb) [N m/rad]")
-    cartesian_compliance: list[list[float]] = Field(description="Bc = J Kq^-1 J^T [m/N]")
-    cartesian_stiffness: list[list[float]] = Field(description="Kc = Bc^-1 [N/m]")
-    ellipsoid: EllipsoidOut
+    joint_space_stiffness: list[list[float]] = Field(description="K = diag(Kq) + H [N m/rad]")
+    gravity_stiffness: list[list[float]] = Field(description="dG/dq [N m/rad] (zero in joints)")
+    load_stiffness: list[list[float]] = Field(description="d(J^T hand_force)/dq [N m/rad]")
+    min_eigenvalue: float = Field(description="smallest eigenvalue of K [N m/rad]")
+    cartesian_compliance: list[list[float]] | None = Field(description="Bc = J K^-1 J^T [m/N]")
+    cartesian_stiffness: list[list[float]] | None = Field(description="Kc = Bc^-1 [N/m]")
+    ellipsoid: EllipsoidOut | None
     bundle_force_a: list[float] = Field(description="[N]")
     bundle_force_b: list[float] = Field(description="[N]")
     bundle_stiffness_a: list[float] = Field(description="[N/m]")
@@ -202,17 +246,25 @@ class StiffnessResponse(_Response):
 
 
 class PlanResponse(_Response):
-    status: Status = Field(description="ok, saturated_low/high (target out of reach), infeasible")
+    status: Status = Field(description="see /v1/model statuses")
+    stiffness_model: StiffnessModelName = Field(description="the model that gave every stiffness")
+    along: AlongName = Field(description="how achieved/target stiffness along c are measured")
+    stable: bool = Field(description="the planned equilibrium is stable")
+    min_eigenvalue: float = Field(description="smallest eigenvalue of K [N m/rad]")
+    joint_space_stiffness: list[list[float]] = Field(description="K = diag(Kq) + H [N m/rad]")
+    band_force: list[float] | None = Field(None, description="the band's pull [N] (rest_length)")
+    principal_stiffness: list[float] | None = Field(None, description="reached, ascending [N/m]")
+    target_principal_stiffness: list[float] | None = Field(None, description="asked, ascending [N/m]")
     message: str = Field(description="why the status is not ok (empty when ok)")
     pressure_a: list[float] = Field(description="bundle-a pressures [kPa]")
     pressure_b: list[float] = Field(description="bundle-b pressures [kPa]")
     joint_torque: list[float] = Field(description="torque the pressures produce [N m]")
-    torque_command: list[float] = Field(description="gravity + J^T hand_force [N m]")
+    torque_command: list[float] = Field(description="gravity + J^T (hand_force + band_force) [N m]")
     joint_stiffness: list[float] = Field(description="[N m/rad]")
     joint_stiffness_min: list[float] = Field(description="least reachable per joint [N m/rad]")
     joint_stiffness_max: list[float] = Field(description="most reachable per joint [N m/rad]")
-    cartesian_stiffness: list[list[float]] = Field(description="[N/m]")
-    cartesian_compliance: list[list[float]] = Field(description="[m/N]")
+    cartesian_stiffness: list[list[float]] | None = Field(description="[N/m]; null when unstable")
+    cartesian_compliance: list[list[float]] | None = Field(description="[m/N]; null when unstable")
     position: list[float] = Field(description="hand position [m]")
     achieved_stiffness: float | None = Field(
         None, description="stiffness along the target direction reached [N/m] (direction, band)"

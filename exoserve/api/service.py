@@ -21,7 +21,9 @@ from exoserve.frames import (
     vector_from_robot,
     vector_to_robot,
 )
+from exoserve.joint_space import ALONG, STIFFNESS_MODELS
 from exoserve.planner import OBJECTIVES, Planner, PlanResult, Previous, TrajectoryPoint
+from exoserve.plans import STATUS_MEANINGS
 
 
 class TooManyPoints(InputError):
@@ -47,9 +49,9 @@ def to_target(t: schemas.Target, frame: str) -> targets.Target:
 
 def _to_target(t: schemas.Target, frame: str) -> targets.Target:
     if isinstance(t, schemas.DirectionTarget):
-        return targets.DirectionTarget(_vec(t.direction, frame), t.stiffness)
+        return targets.DirectionTarget(_vec(t.direction, frame), t.stiffness, t.along)
     if isinstance(t, schemas.BandTarget):
-        return targets.BandTarget(_vec(t.anchor, frame), t.stiffness)
+        return targets.BandTarget(_vec(t.anchor, frame), t.stiffness, t.rest_length, t.along)
     if isinstance(t, schemas.MatrixTarget):
         return targets.MatrixTarget(matrix_to_robot(np.array(t.stiffness), frame))
     if len(t.directions) != len(t.stiffness):
@@ -63,6 +65,10 @@ def _to_target(t: schemas.Target, frame: str) -> targets.Target:
     return targets.MinStiffnessTarget(dirs, np.array(t.stiffness))
 
 
+def _matrix(m: np.ndarray | None, frame: str) -> np.ndarray | None:
+    return None if m is None else matrix_from_robot(m, frame)
+
+
 def to_previous(p: schemas.Previous | None) -> Previous | None:
     if p is None:
         return None
@@ -73,10 +79,17 @@ def plan_response(r: PlanResult, frame: str) -> dict:
     """A :class:`PlanResult` as the v1 plan answer, Cartesian quantities in ``frame`` (NumPy
     arrays are written as JSON arrays by the response encoder)."""
     single = r.directions is not None and r.directions.shape[0] == 1
-    if single:
-        assert r.directions is not None and r.achieved_along is not None and r.target_along is not None
+    achieved = r.achieved_along
     return {
         "status": r.status,
+        "stiffness_model": r.stiffness_model,
+        "along": r.along,
+        "stable": r.cartesian_compliance is not None,
+        "min_eigenvalue": r.min_eigenvalue,
+        "joint_space_stiffness": r.joint_space_stiffness,
+        "band_force": None if r.band_force is None else vector_from_robot(r.band_force, frame),
+        "principal_stiffness": r.principal_stiffness,
+        "target_principal_stiffness": r.target_principal_stiffness,
         "message": r.message,
         "pressure_a": r.pressure_a,
         "pressure_b": r.pressure_b,
@@ -85,12 +98,14 @@ def plan_response(r: PlanResult, frame: str) -> dict:
         "joint_stiffness": r.joint_stiffness,
         "joint_stiffness_min": r.stiffness_min,
         "joint_stiffness_max": r.stiffness_max,
-        "cartesian_stiffness": matrix_from_robot(r.cartesian_stiffness, frame),
-        "cartesian_compliance": matrix_from_robot(r.cartesian_compliance, frame),
+        "cartesian_stiffness": _matrix(r.cartesian_stiffness, frame),
+        "cartesian_compliance": _matrix(r.cartesian_compliance, frame),
         "position": vector_from_robot(r.position, frame),
-        "achieved_stiffness": float(r.achieved_along[0]) if single else None,
-        "target_stiffness": float(r.target_along[0]) if single else None,
-        "direction": vector_from_robot(r.directions[0], frame) if single else None,
+        "achieved_stiffness": float(achieved[0]) if single and achieved is not None else None,
+        "target_stiffness": float(r.target_along[0]) if single and r.target_along is not None else None,
+        "direction": vector_from_robot(r.directions[0], frame)
+        if single and r.directions is not None
+        else None,
         "achieved_along": r.achieved_along,
         "target_along": r.target_along,
         "residual": r.residual,
@@ -104,7 +119,8 @@ class Service:
     def __init__(self, settings: ServiceSettings) -> None:
         self.settings = settings
         self.exo = Exoskeleton(load_config(settings.config))
-        self.planners = {name: Planner(arm, self.exo.config.limits) for name, arm in self.exo.arms.items()}
+        cfg = self.exo.config
+        self.planners = {name: Planner(arm, cfg.limits, cfg.planning) for name, arm in self.exo.arms.items()}
         self.model_info = self._model_info()
 
     # -- endpoints ------------------------------------------------------------------------------
@@ -118,18 +134,29 @@ class Service:
 
     def stiffness(self, req: schemas.StiffnessRequest) -> dict:
         arm = self.exo.arm(req.arm)
-        st = arm.stiffness(req.q, req.pressure_a, req.pressure_b)
+        frame = req.frame
+        force = self.planners[req.arm].check_hand_force(_optional_vec(req.hand_force, frame))
+        st = arm.stiffness(req.q, req.pressure_a, req.pressure_b, force, req.stiffness_model)
         forces = arm.joints.forces(req.q, req.pressure_a, req.pressure_b)
         bundle_k = arm.joints.bundle_stiffnesses(req.q, req.pressure_a, req.pressure_b)
         ell = st.ellipsoid
-        frame = req.frame
-        axes = ell.axes if frame == "robot" else np.array([vector_from_robot(a, frame) for a in ell.axes])
+        ellipsoid = None
+        if ell is not None:
+            axes = ell.axes if frame == "robot" else np.array([vector_from_robot(a, frame) for a in ell.axes])
+            ellipsoid = {"stiffness": ell.stiffness.tolist(), "axes": axes.tolist()}
         return {
+            "status": "ok" if st.stable else "unstable",
+            "stable": st.stable,
+            "stiffness_model": st.stiffness_model,
+            "joint_space_stiffness": st.joint_space_stiffness,
+            "gravity_stiffness": st.gravity_stiffness,
+            "load_stiffness": st.load_stiffness,
+            "min_eigenvalue": st.min_eigenvalue,
             "joint_torque": st.joint_torque.tolist(),
             "joint_stiffness": st.joint_stiffness.tolist(),
-            "cartesian_compliance": matrix_from_robot(st.cartesian_compliance, frame).tolist(),
-            "cartesian_stiffness": matrix_from_robot(st.cartesian_stiffness, frame).tolist(),
-            "ellipsoid": {"stiffness": ell.stiffness.tolist(), "axes": axes.tolist()},
+            "cartesian_compliance": _matrix(st.cartesian_compliance, frame),
+            "cartesian_stiffness": _matrix(st.cartesian_stiffness, frame),
+            "ellipsoid": ellipsoid,
             "bundle_force_a": forces[:, 0].tolist(),
             "bundle_force_b": forces[:, 1].tolist(),
             "bundle_stiffness_a": bundle_k[:, 0].tolist(),
@@ -145,6 +172,8 @@ class Service:
             _optional_vec(req.hand_force, req.frame),
             req.objective,
             to_previous(req.previous) or previous,
+            req.stiffness_model,
+            req.pressure_weight,
         )
         return plan_response(res, req.frame), res
 
@@ -166,7 +195,9 @@ class Service:
             except InputError as exc:
                 exc.args = (f"point {i}: {exc}",)
                 raise
-        results = self._planner(req.arm).plan_trajectory(pts, req.objective, to_previous(req.previous))
+        results = self._planner(req.arm).plan_trajectory(
+            pts, req.objective, to_previous(req.previous), req.stiffness_model, req.pressure_weight
+        )
         return {"points": [plan_response(r, req.frame) for r in results]}
 
     def _planner(self, arm: str) -> Planner:
@@ -210,6 +241,13 @@ class Service:
             "frames": list(FRAMES),
             "objectives": list(OBJECTIVES),
             "target_kinds": ["direction", "band", "matrix", "min_stiffness"],
+            "stiffness_models": list(STIFFNESS_MODELS),
+            "along": list(ALONG),
+            "statuses": dict(STATUS_MEANINGS),
+            "planning": {
+                "smooth_pressure_weight": cfg.planning.smooth_pressure_weight,
+                "stability_margin": cfg.planning.stability_margin,
+            },
             "limits": {
                 "max_body_bytes": self.settings.max_body_bytes,
                 "max_trajectory_points": self.settings.max_trajectory_points,

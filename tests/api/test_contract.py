@@ -74,9 +74,9 @@ def test_contract_names_of_api_md_are_in_the_schema():
     assert {"arm", "frame", "q", "target", "hand_force", "objective", "previous"} <= set(
         comp["PlanRequest"]["properties"]
     )
-    assert set(comp["PlanResponse"]["properties"]["status"]["enum"]) == {
+    assert set(comp["PlanResponse"]["properties"]["status"]["enum"]) >= {
         "ok",
         "saturated_low",
         "saturated_high",
         "infeasible",
-    }
+    }  # the contract lets statuses grow (approximate, unstable: see /v1/model statuses)

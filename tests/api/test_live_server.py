@@ -29,7 +29,7 @@ def test_client_round_trips_every_endpoint(client):
         matrix(np.diag([80.0, 90, 100]).tolist()),
         min_stiffness([[1, 0, 0], [0, 0, 1]], [30.0, 30.0]),
     ):
-        assert client.plan(Q, target).status in ("ok", "saturated_low", "saturated_high")
+        assert client.plan(Q, target).status in ("ok", "saturated_low", "saturated_high", "approximate")
     traj = client.plan_trajectory([{"q": Q, "target": band(ANCHOR, 60.0)}] * 5, objective="smooth")
     assert len(traj.points) == 5
     # The unity frame through the client.

@@ -27,11 +27,20 @@ def test_plan_then_stiffness_reproduces_torque_and_stiffness(http):
             "hand_force": force,
         }
         plan = http.post("/v1/plan", json=body).json()
-        assert plan["status"] in ("ok", "saturated_low", "saturated_high", "infeasible")
+        assert plan["status"] in ("ok", "saturated_low", "saturated_high", "infeasible", "unstable")
         st = http.post(
             "/v1/stiffness",
-            json={"q": q, "pressure_a": plan["pressure_a"], "pressure_b": plan["pressure_b"]},
+            json={
+                "q": q,
+                "pressure_a": plan["pressure_a"],
+                "pressure_b": plan["pressure_b"],
+                "hand_force": force,
+            },
         ).json()
+        assert st["stiffness_model"] == plan["stiffness_model"] == "full"
+        if plan["status"] == "unstable":
+            assert st["cartesian_compliance"] is None and plan["cartesian_compliance"] is None
+            continue
         kin = http.post("/v1/kinematics", json={"q": q}).json()
         command = np.array(kin["gravity_torque"]) + np.array(kin["jacobian"]).T @ np.array(force)
         np.testing.assert_allclose(plan["torque_command"], command, atol=1e-9)

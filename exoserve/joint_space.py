@@ -1,0 +1,123 @@
+r"""The joint-space static stiffness K = diag(Kq) + H and the compliances it gives (docs/model.md §5b).
+
+At fixed pressures the arm is in static equilibrium where the muscles' torques balance gravity
+and the hand load. Linearising that equilibrium gives the joint-space stiffness
+
+.. math::
+
+    K = \mathrm{diag}(K_q) + H, \qquad
+    H = \frac{\partial G}{\partial q} + \frac{\partial (J^T F_{dev})}{\partial q} \quad [N\,m/rad]
+
+(``full`` model; H = 0 is the paper's ``joints`` model). The hand's Cartesian compliance is
+:math:`B_c = J K^{-1} J^T` [m/N] only where K is positive definite; elsewhere the equilibrium
+is unstable and no stiffness is reported.
+
+The planner treats D = diag(Kq) as its variables (each :math:`D_i` in the joint's reachable
+interval) with H fixed by the pose and the torque command. For a unit direction c and
+:math:`w = J^T c`:
+
+* compliance along c (a push along c, force-controlled hand):
+  :math:`\varphi(D) = w^T (D + H)^{-1} w` [m/N], convex and non-increasing in D on the stable set;
+  with :math:`y = (D + H)^{-1} w`: :math:`\partial\varphi/\partial D_i = -y_i^2`,
+  :math:`\partial^2\varphi/\partial D_i \partial D_j = 2 y_i y_j [(D+H)^{-1}]_{ij}`;
+* stiffness along c under an imposed motion along c: :math:`\psi(D) = c^T K_c c` [N/m], concave
+  and non-decreasing in D; with :math:`z = K_c c`, :math:`u = (D+H)^{-1} J^T z`:
+  :math:`\partial\psi/\partial D_i = u_i^2`.
+"""
+
+from __future__ import annotations
+
+from typing import Literal, NamedTuple
+
+import numpy as np
+
+StiffnessModel = Literal["full", "joints"]
+STIFFNESS_MODELS: tuple[StiffnessModel, ...] = ("full", "joints")
+Along = Literal["force", "motion"]
+ALONG: tuple[Along, ...] = ("force", "motion")
+
+
+class Coupling(NamedTuple):
+    """The fixed part H of the joint-space stiffness at one pose and torque command.
+
+    Attributes:
+        gravity: (h, h) dG/dq [N m/rad] (zero in the ``joints`` model).
+        load: (h, h) d(J^T F_dev)/dq [N m/rad] for the hand force F_dev (zero in ``joints``).
+        total: gravity + load [N m/rad].
+    """
+
+    gravity: np.ndarray
+    load: np.ndarray
+    total: np.ndarray
+
+
+def coupling(gravity: np.ndarray, load: np.ndarray, model: StiffnessModel) -> Coupling:
+    """H for ``model``: both terms for ``full``, zeros for ``joints`` (shapes (h, h), N m/rad)."""
+    if model == "joints":
+        zero = np.zeros_like(gravity)
+        return Coupling(zero, zero, zero)
+    return Coupling(gravity, load, gravity + load)
+
+
+class JointSpaceState(NamedTuple):
+    """K = diag(Kq) + H at given joint stiffnesses, and whether the equilibrium is stable.
+
+    Attributes:
+        stiffness: (h, h) K [N m/rad].
+        min_eigenvalue: the smallest eigenvalue of K [N m/rad] (> 0: stable).
+        stable: K is positive definite (by a Cholesky factorisation).
+        compliance: (3, 3) Bc = J K^-1 J^T [m/N] when stable, else None.
+    """
+
+    stiffness: np.ndarray
+    min_eigenvalue: float
+    stable: bool
+    compliance: np.ndarray | None
+
+
+def joint_space_state(jacobian: np.ndarray, kq: np.ndarray, h: np.ndarray) -> JointSpaceState:
+    """K, its smallest eigenvalue, stability and Bc from J (3, n) [m/rad], Kq (n,) [N m/rad] and
+    H (n, n) [N m/rad]."""
+    k = h + np.diag(kq)
+    lam = float(np.linalg.eigvalsh(k)[0])
+    try:
+        chol = np.linalg.cholesky(k)
+    except np.linalg.LinAlgError:
+        return JointSpaceState(k, lam, False, None)
+    if not lam > 0.0:
+        return JointSpaceState(k, lam, False, None)
+    half = np.linalg.solve(chol, jacobian.T)  # L^-1 J^T
+    bc = half.T @ half
+    return JointSpaceState(k, lam, True, 0.5 * (bc + bc.T))
+
+
+def is_stable(d: np.ndarray, h: np.ndarray, margin: float = 0.0) -> bool:
+    """Whether diag(d) + H - margin I is positive definite (d, margin in N m/rad)."""
+    try:
+        np.linalg.cholesky(h + np.diag(d - margin))
+    except np.linalg.LinAlgError:
+        return False
+    return True
+
+
+def compliance_along(d: np.ndarray, h: np.ndarray, w: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """(phi [m/N], y [rad/N], (D + H)^-1) for w = J^T c [m/rad], D = diag(d) [N m/rad]; the
+    caller has checked stability."""
+    inv = np.linalg.inv(h + np.diag(d))
+    y = inv @ w
+    return float(w @ y), y, inv
+
+
+def motion_stiffness_along(
+    d: np.ndarray, h: np.ndarray, jacobian: np.ndarray, c: np.ndarray
+) -> tuple[float, np.ndarray, np.ndarray]:
+    """psi = c^T Kc c [N/m] at D = diag(d) (stable), its gradient u^2 and its Hessian
+    -2 (u u^T o Q) in D, Q = M^-1 - M^-1 J^T Bc^-1 J M^-1 (positive semi-definite, so psi is
+    concave)."""
+    inv = np.linalg.inv(h + np.diag(d))
+    pj = inv @ jacobian.T
+    bc = jacobian @ pj
+    z = np.linalg.solve(bc, c)
+    u = pj @ z
+    q_mat = inv - pj @ np.linalg.solve(bc, pj.T)
+    return float(c @ z), u * u, -2.0 * np.outer(u, u) * q_mat

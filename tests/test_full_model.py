@@ -1,0 +1,303 @@
+"""The full stiffness model (muscles + gravity + hand load) against independent oracles.
+
+The oracle of the stiffness the hand feels is a nonlinear static equilibrium written here from
+the equations: forward kinematics by hand (rotation matrices of the joint table), gravity from
+the bodies' potential energy, the muscles' quadratic forces; Newton on the joint torques at
+fixed pressures, then central differences of the hand displacement under +-0.01 N pushes.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+
+import cvxpy as cp
+import numpy as np
+import pytest
+
+from exoserve.gymnastics import load_scene, run
+from exoserve.joint_space import joint_space_state
+from exoserve.planner import Planner, Previous
+from exoserve.robot import load_stiffness
+from exoserve.targets import BandTarget, DirectionTarget, MatrixTarget
+from tests.conftest import ROOT, random_q
+from tests.oracles import unit
+
+AXES = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [1.0, 0.0, 0.0]])  # right arm
+
+
+def _rot(axis, angle):
+    x, y, z = axis
+    k = np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])
+    return np.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * k @ k
+
+
+class HandStatics:
+    """The right arm's statics written from its description (no Pinocchio, no URDF)."""
+
+    def __init__(self, exo):
+        r = exo.config.robot
+        self.g = r.gravity
+        self.w = r.shoulder_half_width
+        self.l2, self.l4 = r.upper_arm_length, r.forearm_length
+        self.m = (r.shoulder_mass, r.upper_arm_mass, r.elbow_mass, r.forearm_mass)
+        self.joints = exo.arm("right").joints.joints
+        m = exo.config.muscle
+        self.cmax = m.max_contraction
+
+    def points(self, q):
+        """CoMs of bodies 1-4 and the hand [m]."""
+        shoulder = np.array([0.0, -self.w, 0.0])
+        r1 = _rot(AXES[0], q[0])
+        r2 = r1 @ _rot(AXES[1], q[1])
+        elbow = shoulder + r2 @ np.array([0, 0, -self.l2])
+        r4 = r2 @ _rot(AXES[2], q[2]) @ _rot(AXES[3], q[3])
+        hand = elbow + r4 @ np.array([0, 0, -self.l4])
+        return [shoulder, 0.5 * (shoulder + elbow), elbow, 0.5 * (elbow + hand)], hand
+
+    def hand(self, q):
+        return self.points(q)[1]
+
+    def potential(self, q):
+        coms, _ = self.points(q)
+        return self.g * sum(mi * c[2] for mi, c in zip(self.m, coms, strict=True))
+
+    def muscle_torque(self, q, pa, pb):
+        out = []
+        for j, qi, a, b in zip(self.joints, q, pa, pb, strict=True):
+            fa = (j.k0a + j.k1a * a) * (self.cmax - j.r * (j.qmax - qi)) ** 2
+            fb = (j.k0b + j.k1b * b) * (self.cmax - j.r * (qi - j.qmin)) ** 2
+            out.append(j.r * (fb - fa))
+        return np.array(out)
+
+    def residual(self, q, pa, pb, user_force, eps=1e-6):
+        e = np.eye(4) * eps
+        grad_v = np.array([(self.potential(q + d) - self.potential(q - d)) / (2 * eps) for d in e])
+        jtf = np.array([user_force @ (self.hand(q + d) - self.hand(q - d)) / (2 * eps) for d in e])
+        return self.muscle_torque(q, pa, pb) - grad_v + jtf
+
+    def equilibrium(self, q0, pa, pb, user_force):
+        q = np.array(q0, float)
+        for _ in range(30):
+            r = self.residual(q, pa, pb, user_force)
+            if np.max(np.abs(r)) < 1e-12:
+                break
+            e = np.eye(4) * 1e-5
+            jac = np.array(
+                [
+                    (self.residual(q + d, pa, pb, user_force) - self.residual(q - d, pa, pb, user_force))
+                    / 2e-5
+                    for d in e
+                ]
+            ).T
+            q = q - np.linalg.solve(jac, r)
+        return q
+
+    def compliance_along(self, q0, pa, pb, device_force, c, push=0.01):
+        """c . dX / dF [m/N] for pushes of +-push [N] along c at fixed pressures."""
+        base = -np.zeros(3) if device_force is None else -np.asarray(device_force)
+        xp = self.hand(self.equilibrium(q0, pa, pb, base + push * c))
+        xm = self.hand(self.equilibrium(q0, pa, pb, base - push * c))
+        return float(c @ (xp - xm)) / (2 * push)
+
+
+@pytest.fixture(scope="module")
+def oracle(exo):
+    return HandStatics(exo)
+
+
+@pytest.fixture(scope="module")
+def full(right):
+    return Planner(right)
+
+
+def test_gravity_and_load_stiffness_match_finite_differences(arm):
+    rng = np.random.default_rng(7)
+    for _ in range(10):
+        q = random_q(arm, rng)
+        f = rng.normal(scale=20.0, size=3)
+        st = arm.chain.statics(q)
+        eps = 1e-6
+        e = np.eye(4) * eps
+        dg = np.array(
+            [(arm.kinematics(q + d).gravity - arm.kinematics(q - d).gravity) / (2 * eps) for d in e]
+        ).T
+        np.testing.assert_allclose(st.gravity_stiffness, dg, atol=1e-7)
+        jtf = np.array(
+            [
+                (arm.kinematics(q + d).jacobian.T @ f - arm.kinematics(q - d).jacobian.T @ f) / (2 * eps)
+                for d in e
+            ]
+        ).T
+        np.testing.assert_allclose(load_stiffness(st.kinematics.jacobian, st.axes, f), jtf, atol=1e-7)
+
+
+def test_hand_statics_oracle_agrees_with_pinocchio_positions(right, oracle):
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q = random_q(right, rng)
+        np.testing.assert_allclose(oracle.hand(q), right.kinematics(q).position, atol=1e-12)
+
+
+def _feasible_cases(right, rng, count):
+    """(q, target, hand_force) with a reachable band or direction target, some with a load."""
+    found = 0
+    while found < count:
+        q = random_q(right, rng, margin=0.05)
+        x = right.kinematics(q).position
+        force = rng.normal(scale=8.0, size=3) if found % 3 == 1 else None
+        if found % 2:
+            target = DirectionTarget(unit(rng.normal(size=3)), float(rng.uniform(30, 200)))
+        else:
+            anchor = x + unit(rng.normal(size=3)) * rng.uniform(0.3, 0.9)
+            rest = float(rng.uniform(0.2, 0.5)) if found % 4 == 0 else None
+            target = BandTarget(anchor, float(rng.uniform(30, 200)), rest)
+        found += 1
+        yield q, target, force
+
+
+def test_planned_full_stiffness_is_what_the_nonlinear_statics_feel(right, full, oracle):
+    rng = np.random.default_rng(11)
+    checked = 0
+    for q, target, force in _feasible_cases(right, rng, 230):
+        res = full.plan(q, target, hand_force=force)
+        if res.status not in ("ok", "saturated_low", "saturated_high"):
+            continue
+        device = (
+            force if res.band_force is None else (res.band_force if force is None else force + res.band_force)
+        )
+        c = res.directions[0]
+        felt = 1.0 / oracle.compliance_along(q, res.pressure_a, res.pressure_b, device, c)
+        assert felt == pytest.approx(float(res.achieved_along[0]), rel=5e-3)
+        # the forward model at the returned pressures, every direction
+        st = right.stiffness(q, res.pressure_a, res.pressure_b, device)
+        for axis in np.eye(3) if checked % 10 == 0 else ():
+            got = oracle.compliance_along(q, res.pressure_a, res.pressure_b, device, axis)
+            assert got == pytest.approx(float(axis @ st.cartesian_compliance @ axis), rel=5e-3)
+        checked += 1
+    assert checked >= 200
+
+
+def test_gymnastics_points_plan_what_the_hand_feels(exo, full, oracle):
+    scene = load_scene()
+    for preload in (None, scene.rest_length):
+        for q_deg in scene.points:
+            q = np.radians(q_deg)
+            res = full.plan(q, BandTarget(np.array(scene.anchor), scene.band_stiffness, preload))
+            if res.cartesian_compliance is None:
+                continue
+            c = res.directions[0]
+            felt = 1.0 / oracle.compliance_along(q, res.pressure_a, res.pressure_b, res.band_force, c)
+            assert felt == pytest.approx(float(res.achieved_along[0]), rel=5e-3)
+
+
+def test_joints_model_reproduces_the_published_table1(exo):
+    """docs/gymnastics/table1.csv was written by the joints-only model before the full model."""
+    report = run(load_scene(), exo=exo, stiffness_model="joints")
+    with (ROOT / "docs" / "gymnastics" / "table1.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    for row, got in zip(rows, report.table1(), strict=True):
+        for key in ("k_a_N_per_m", "k_b_N_per_m", "k_c_N_per_m"):
+            assert got[key] == pytest.approx(float(row[key]), rel=1e-9)
+
+
+def test_least_pressure_matches_cvxpy_in_pressure_space(right, full):
+    """min sum(pa + pb) over the antagonists' pressures with the stiffness along c >= k:
+    matrix_frac(w, diag(Kq(p)) + H) <= 1/k is convex in p (Kq affine in p)."""
+    rng = np.random.default_rng(5)
+    compared = 0
+    for q, target, force in _feasible_cases(right, rng, 60):
+        if not isinstance(target, DirectionTarget):
+            continue
+        res = full.plan(q, target, hand_force=force)
+        if res.status != "ok":
+            continue
+        p = full._prepare(q, force, target, "full")
+        c = target.direction
+        w = c @ p.jacobian
+        ivs = p.intervals
+        x = cp.Variable(4)
+        kq = cp.hstack([iv.kq0 + iv.sigma * x[i] for i, iv in enumerate(ivs)])
+        total = cp.sum(cp.hstack([(1 + iv.v) * x[i] + iv.u for i, iv in enumerate(ivs)]))
+        cons = [x >= [iv.p_low for iv in ivs], x <= [iv.p_high for iv in ivs]]
+        cons.append(cp.matrix_frac(w, cp.diag(kq) + p.coupling) <= 1.0 / target.stiffness)
+        k_sym = cp.diag(kq) + p.coupling - full.planning.stability_margin * np.eye(4)
+        cons.append(0.5 * (k_sym + k_sym.T) >> 0)  # the planner's stability margin
+        prob = cp.Problem(cp.Minimize(total), cons)
+        prob.solve(solver=cp.CLARABEL)
+        ours = float(np.sum(res.pressure_a + res.pressure_b))
+        assert ours <= prob.value * (1 + 1e-5) + 1e-4
+        assert ours == pytest.approx(prob.value, rel=1e-4, abs=1e-2)
+        compared += 1
+    assert compared >= 10
+
+
+def test_smooth_is_the_global_optimum_against_brute_force(right):
+    """Least squared pressure change (plus rho times total pressure) on the target's level set,
+    against a dense scan of three joints with the fourth solved for the target (bisection)."""
+    planner = Planner(right)
+    rng = np.random.default_rng(9)
+    done = 0
+    while done < 3:
+        q = random_q(right, rng, margin=0.1)
+        c = unit(rng.normal(size=3))
+        prev = Previous(rng.uniform(0, 600, 4), rng.uniform(0, 600, 4))
+        target = DirectionTarget(c, float(rng.uniform(40, 150)))
+        res = planner.plan(q, target, objective="smooth", previous=prev, pressure_weight=0.0)
+        if res.status != "ok":
+            continue
+        p = planner._prepare(q, None, target, "full")
+        w = c @ p.jacobian
+        cc, t, _ = planner._smooth_terms(p, prev, 0.0)
+        value = lambda d: float(cc @ (d - t) ** 2)  # noqa: E731
+        ours = value(res.joint_stiffness)
+        best = math.inf
+        grid = [np.linspace(lo, hi, 13) for lo, hi in zip(p.d_lo, p.d_hi, strict=True)]
+        pivot = int(np.argmax(np.abs(w)))
+        others = [i for i in range(4) if i != pivot]
+        for a in grid[others[0]]:
+            for b in grid[others[1]]:
+                for e in grid[others[2]]:
+                    d = np.empty(4)
+                    d[others] = (a, b, e)
+                    lo, hi = p.d_lo[pivot], p.d_hi[pivot]
+
+                    def phi(x, d=d):
+                        d[pivot] = x
+                        st = joint_space_state(p.jacobian, d, p.coupling)
+                        return math.inf if st.compliance is None else float(c @ st.compliance @ c)
+
+                    target_b = 1.0 / target.stiffness
+                    if not phi(hi) <= target_b <= phi(lo):
+                        continue
+                    for _ in range(40):
+                        mid = 0.5 * (lo + hi)
+                        lo, hi = (mid, hi) if phi(mid) > target_b else (lo, mid)
+                    d[pivot] = hi
+                    best = min(best, value(d))
+        assert ours <= best * (1 + 1e-2) + 1e-6, (ours, best)  # the coarse scan bounds the optimum
+        done += 1
+
+
+def test_instability_under_load_is_detected_and_avoided(right):
+    """A hand pulled hard upward: the joints-only plan is statically unstable in the full
+    model; the full plan is stable or says it cannot be."""
+    q = np.radians([60.0, 10.0, 40.0, 10.0])
+    force = np.array([0.0, 0.0, 60.0])
+    target = DirectionTarget(np.array([1.0, 0.0, 0.0]), 20.0)
+    joints = Planner(right, stiffness_model="joints").plan(q, target, hand_force=force)
+    st = right.stiffness(q, joints.pressure_a, joints.pressure_b, force)
+    assert not st.stable and st.cartesian_compliance is None
+    full = Planner(right).plan(q, target, hand_force=force)
+    if full.status == "unstable":
+        assert full.cartesian_compliance is None
+    else:
+        assert full.min_eigenvalue >= 0.2 - 1e-9
+        assert right.stiffness(q, full.pressure_a, full.pressure_b, force).stable
+
+
+def test_matrix_target_out_of_reach_is_approximate(right, full):
+    q = np.radians([65.0, 20.0, 65.0, 20.0])
+    res = full.plan(q, MatrixTarget(np.eye(3) * 100.0))
+    assert res.status == "approximate" and res.residual > 1e-6
+    assert res.principal_stiffness is not None and res.target_principal_stiffness is not None
