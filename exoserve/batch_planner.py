@@ -13,10 +13,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from exoserve.along_direction import least_pressure
+from exoserve.along_direction import least_pressure, reach
 from exoserve.compliance import cartesian_compliance, cartesian_stiffness
 from exoserve.errors import InputError, SingularConfiguration
-from exoserve.joint_space import compliance_along, is_stable, joint_space_state
+from exoserve.joint_space import joint_space_state
 from exoserve.least_pressure import least_inverse_sum
 from exoserve.plans import (
     EDGE_TOLERANCE,
@@ -85,15 +85,14 @@ def plan_directions_batch(
         kq_plan = 1.0 / s
     else:
         kq_plan = np.empty((n, h))
+        margin = planner.planning.stability_margin
         b_min, b_max = np.empty(n), np.full(n, np.inf)
         high, low = np.zeros(n, bool), np.zeros(n, bool)
         for i in range(n):
             lo_i, hi_i, h_i = iv.kq_min[i], iv.kq_max[i], coupling[i]
-            if not is_stable(hi_i, h_i):
+            b_min[i], b_max[i] = reach(lo_i, hi_i, h_i, wj[i])
+            if b_min[i] == np.inf:  # unstable even at the stiffest: the point-by-point path says so
                 return None
-            b_min[i] = compliance_along(hi_i, h_i, wj[i])[0]
-            if is_stable(lo_i, h_i):
-                b_max[i] = compliance_along(lo_i, h_i, wj[i])[0]
             high[i] = b[i] < b_min[i] * (1.0 - EDGE_TOLERANCE)
             low[i] = b[i] > b_max[i] * (1.0 + EDGE_TOLERANCE)
             if high[i]:
@@ -101,7 +100,7 @@ def plan_directions_batch(
             elif low[i]:
                 kq_plan[i] = lo_i
             else:
-                sol = least_pressure(beta[i], wj[i], h_i, float(b[i]), lo_i, hi_i)
+                sol = least_pressure(beta[i], wj[i], h_i, float(b[i]), lo_i, hi_i, margin)
                 if not sol.converged:
                     return None
                 kq_plan[i] = sol.d

@@ -98,9 +98,6 @@ class PlanningConfig(_Strict):
     # N m/rad: every plan of the full model keeps the smallest eigenvalue of
     # K = diag(Kq) + H at least this large (a stable equilibrium with a margin).
     stability_margin: NonNegative = 0.0
-    # Cross-check the closed-form active set with the convex SQP and keep the cheaper plan
-    # (the active set alone has been seen to stop at a non-optimal point: see the changelog).
-    verify_active_set: bool = True
 
 
 class JointConfig(_Strict):

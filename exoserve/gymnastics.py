@@ -217,23 +217,8 @@ def _case(
     forces = arm.joints.forces(q, pa, pb)
     bundle_k = arm.joints.bundle_stiffnesses(q, pa, pb)
     st = arm.stiffness(q, pa, pb, force, model)
-    kq = st.joint_stiffness
-    if st.cartesian_compliance is None or st.ellipsoid is None:  # no stiffness to report
-        return CaseResult(
-            list(map(float, pa)),
-            list(map(float, pb)),
-            forces[:, 0].tolist(),
-            forces[:, 1].tolist(),
-            bundle_k[:, 0].tolist(),
-            bundle_k[:, 1].tolist(),
-            kq.tolist(),
-            None,
-            [],
-            [],
-            "unstable",
-        )
-    bc = st.cartesian_compliance
-    ell = st.ellipsoid
+    bc, ell = st.cartesian_compliance, st.ellipsoid
+    stable = bc is not None and ell is not None  # an unstable equilibrium has no stiffness
     return CaseResult(
         list(map(float, pa)),
         list(map(float, pb)),
@@ -241,11 +226,11 @@ def _case(
         forces[:, 1].tolist(),
         bundle_k[:, 0].tolist(),
         bundle_k[:, 1].tolist(),
-        kq.tolist(),
-        float(1.0 / (c @ bc @ c)),
-        ell.stiffness.tolist(),
-        ell.axes.tolist(),
-        status,
+        st.joint_stiffness.tolist(),
+        float(1.0 / (c @ bc @ c)) if stable else None,
+        ell.stiffness.tolist() if stable else [],
+        ell.axes.tolist() if stable else [],
+        status if stable else "unstable",
     )
 
 

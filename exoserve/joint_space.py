@@ -30,6 +30,10 @@ from __future__ import annotations
 from typing import Literal, NamedTuple
 
 import numpy as np
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dpotri as _potri
+from scipy.linalg.lapack import dpotrs as _potrs
+from scipy.linalg.lapack import dtrtrs as _trtrs
 
 StiffnessModel = Literal["full", "joints"]
 STIFFNESS_MODELS: tuple[StiffnessModel, ...] = ("full", "joints")
@@ -75,37 +79,51 @@ class JointSpaceState(NamedTuple):
     compliance: np.ndarray | None
 
 
+def _factor(d: np.ndarray, h: np.ndarray, margin: float = 0.0) -> np.ndarray | None:
+    """Lower Cholesky factor of diag(d - margin) + H, or None where it is not positive definite
+    (LAPACK's dpotrf: a 4x4 factor costs about a microsecond, a third of numpy.linalg's)."""
+    m = h.copy()
+    m.flat[:: m.shape[0] + 1] += d - margin if margin else d
+    chol, info = _potrf(m, lower=1, clean=0)
+    return chol if info == 0 else None
+
+
 def joint_space_state(jacobian: np.ndarray, kq: np.ndarray, h: np.ndarray) -> JointSpaceState:
     """K, its smallest eigenvalue, stability and Bc from J (3, n) [m/rad], Kq (n,) [N m/rad] and
     H (n, n) [N m/rad]."""
     k = h + np.diag(kq)
     lam = float(np.linalg.eigvalsh(k)[0])
-    try:
-        chol = np.linalg.cholesky(k)
-    except np.linalg.LinAlgError:
+    chol = _factor(kq, h)
+    if chol is None or not lam > 0.0:
         return JointSpaceState(k, lam, False, None)
-    if not lam > 0.0:
-        return JointSpaceState(k, lam, False, None)
-    half = np.linalg.solve(chol, jacobian.T)  # L^-1 J^T
+    half = _trtrs(chol, jacobian.T, lower=1)[0]  # L^-1 J^T
     bc = half.T @ half
     return JointSpaceState(k, lam, True, 0.5 * (bc + bc.T))
 
 
 def is_stable(d: np.ndarray, h: np.ndarray, margin: float = 0.0) -> bool:
     """Whether diag(d) + H - margin I is positive definite (d, margin in N m/rad)."""
-    try:
-        np.linalg.cholesky(h + np.diag(d - margin))
-    except np.linalg.LinAlgError:
-        return False
-    return True
+    return _factor(d, h, margin) is not None
 
 
 def compliance_along(d: np.ndarray, h: np.ndarray, w: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     """(phi [m/N], y [rad/N], (D + H)^-1) for w = J^T c [m/rad], D = diag(d) [N m/rad]; the
     caller has checked stability."""
-    inv = np.linalg.inv(h + np.diag(d))
-    y = inv @ w
+    chol = _factor(d, h)
+    if chol is None:
+        raise np.linalg.LinAlgError("D + H is not positive definite")
+    y = _potrs(chol, w, lower=1)[0]
+    inv_lower = _potri(chol, lower=1)[0]
+    inv = np.tril(inv_lower) + np.tril(inv_lower, -1).T
     return float(w @ y), y, inv
+
+
+def compliance_only(d: np.ndarray, h: np.ndarray, w: np.ndarray) -> float:
+    """phi = w^T (D + H)^-1 w [m/N], or +inf where D + H is not positive definite."""
+    chol = _factor(d, h)
+    if chol is None:
+        return float("inf")
+    return float(w @ _potrs(chol, w, lower=1)[0])
 
 
 def motion_stiffness_along(

@@ -36,8 +36,9 @@ and every reported torque and stiffness is recomputed from those pressures by th
 the stiffness the hand feels: K = diag(Kq) + H with H the gravity and hand-load Hessians
 (:mod:`exoserve.joint_space`), planned in the joint stiffnesses D = diag(Kq) themselves
 (:mod:`exoserve.along_direction` for one direction: exact least pressure by an active set, least
-change by multi-start KKT-Newton; :func:`exoserve.qp.sqp_convex` for lower bounds and motion
-targets; Gauss-Newton QPs for matrices). ``smooth`` on a direction or band target uses the
+change by multi-start KKT-Newton; a log-barrier interior-point method
+(:mod:`exoserve.barrier`) for lower bounds, motion targets and a binding stability margin;
+Gauss-Newton QPs for matrices). ``smooth`` on a direction or band target uses the
 multi-start KKT-Newton method in both models.
 
 ``infeasible``: where no pressure holds a joint's torque, that joint gets the pressures
@@ -46,14 +47,15 @@ closest to holding it (agonist at the limit that helps), the others are planned 
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from exoserve import along_direction
+from exoserve import along_direction, barrier
 from exoserve.batch_planner import plan_directions_batch
-from exoserve.compliance import cartesian_stiffness, ellipsoid_from_compliance
+from exoserve.compliance import cartesian_compliance, cartesian_stiffness, ellipsoid_from_compliance
 from exoserve.config import LimitsConfig, PlanningConfig, load_config
 from exoserve.errors import (
     InputError,
@@ -67,7 +69,9 @@ from exoserve.joint import JointInterval
 from exoserve.joint_space import (
     ALONG,
     STIFFNESS_MODELS,
+    JointSpaceState,
     compliance_along,
+    compliance_only,
     is_stable,
     joint_space_state,
     motion_stiffness_along,
@@ -85,7 +89,7 @@ from exoserve.plans import (
     TrajectoryPoint,
     direction_status,
 )
-from exoserve.qp import InverseSum, Objective, QPSolvers, SolverError, SquaredResiduals, sqp_convex
+from exoserve.qp import InverseSum, Objective, QPSolvers, SolverError, SquaredResiduals
 from exoserve.robot import Kinematics, load_stiffness
 from exoserve.targets import BandTarget, DirectionTarget, MatrixTarget, MinStiffnessTarget, Target
 
@@ -112,19 +116,11 @@ class _Point:
     model: str
     band_force: np.ndarray | None
 
-    @property
-    def d_lo(self) -> np.ndarray:
-        """Joint stiffness box, lower ends [N m/rad]."""
-        return 1.0 / np.array(self.s_hi)
-
-    @property
-    def d_hi(self) -> np.ndarray:
-        return 1.0 / np.array(self.s_lo)
-
-    @property
-    def beta(self) -> np.ndarray:
-        """d(pa + pb)/dKq per joint [kPa per N m/rad]."""
-        return np.array([iv.total_pressure_slope() for iv in self.intervals])
+    def __post_init__(self) -> None:
+        self.d_lo = 1.0 / np.array(self.s_hi)  # joint stiffness box [N m/rad]
+        self.d_hi = 1.0 / np.array(self.s_lo)
+        # d(pa + pb)/dKq per joint [kPa per N m/rad]
+        self.beta = np.array([iv.total_pressure_slope() for iv in self.intervals])
 
 
 class Planner:
@@ -303,8 +299,9 @@ class Planner:
         + band pull)."""
         ql = self.joints.check_angles(q)
         force = self.check_hand_force(hand_force)
-        statics = self.arm.chain.statics(np.array(ql))
-        kin = statics.kinematics
+        full = stiffness_model == "full"
+        statics = self.arm.chain.statics(np.array(ql)) if full else None
+        kin = statics.kinematics if statics is not None else self.arm.chain.kinematics(np.array(ql))
         band = target.pull(kin.position) if isinstance(target, BandTarget) else None
         device = band if force is None else (force if band is None else force + band)
         if band is not None and float(np.abs(device).max()) > self.limits.max_hand_force:
@@ -314,7 +311,7 @@ class Planner:
                 "lower the stiffness, raise rest_length or move the anchor closer"
             )
         tau = kin.gravity if device is None else kin.gravity + kin.jacobian.T @ device
-        if stiffness_model == "full":
+        if statics is not None:
             h = statics.gravity_stiffness + load_stiffness(kin.jacobian, statics.axes, device)
         else:
             h = np.zeros((self.h, self.h))
@@ -382,15 +379,8 @@ class Planner:
                 s = (1.0 / d).tolist()
         elif isinstance(target, MinStiffnessTarget):
             dirs, k_target = target.directions, target.stiffness
-            if joints_model:
-                s, status, message, iters = self._solve_lower_bounds(
-                    p, target, self._objective(p, previous if smooth else None)
-                )
-            else:
-                d, status, message, iters = self._solve_lower_bounds_full(
-                    p, target, previous if smooth else None, rho
-                )
-                s = (1.0 / d).tolist()
+            d, status, message, iters = self._solve_lower_bounds(p, target, previous if smooth else None, rho)
+            s = (1.0 / d).tolist()
         elif isinstance(target, MatrixTarget):
             dirs = k_target = None
             s, status, message, iters, residual = self._solve_matrix(
@@ -431,18 +421,16 @@ class Planner:
         if not float(np.abs(w).max()) > 0.0:
             raise SingularConfiguration(SINGULAR_DIRECTION)
         lo, hi, h = p.d_lo, p.d_hi, p.coupling
-        if not is_stable(hi, h):
+        phi_hi, phi_lo = along_direction.reach(lo, hi, h, w)  # +inf: unstable there
+        if phi_hi == np.inf:
             return "unstable", _UNSTABLE, hi
         b = 1.0 / k
-        phi_hi = compliance_along(hi, h, w)[0]
         if b < phi_hi * (1.0 - EDGE_TOLERANCE):
             status, message = direction_status(True, False, k, 1.0 / phi_hi, 0.0)
             return status, message, hi
-        if is_stable(lo, h):
-            phi_lo = compliance_along(lo, h, w)[0]
-            if b > phi_lo * (1.0 + EDGE_TOLERANCE):
-                status, message = direction_status(False, True, k, 1.0 / phi_hi, 1.0 / phi_lo)
-                return status, message, lo
+        if phi_lo < np.inf and b > phi_lo * (1.0 + EDGE_TOLERANCE):
+            status, message = direction_status(False, True, k, 1.0 / phi_hi, 1.0 / phi_lo)
+            return status, message, lo
         return "ok", "", None
 
     def _solve_direction_full(self, p: _Point, c: np.ndarray, k: float):
@@ -452,20 +440,23 @@ class Planner:
         if d_sat is not None:
             return d_sat, status, message, 0
         beta = p.beta
-        sol = along_direction.least_pressure(beta, w, p.coupling, 1.0 / k, p.d_lo, p.d_hi)
-        if sol.converged and self._margin_ok(sol.d, p) and self.planning.verify_active_set is False:
+        margin = self.planning.stability_margin if p.model == "full" else 0.0
+        sol = along_direction.least_pressure(beta, w, p.coupling, 1.0 / k, p.d_lo, p.d_hi, margin)
+        if not sol.converged:  # the active set did not settle: Newton on the KKT conditions
+            zero = np.zeros(self.h)
+            sol = along_direction.least_change(
+                zero, zero, beta, w, p.coupling, 1.0 / k, p.d_lo, p.d_hi, [p.d_hi.copy()], always=1
+            )
+        if sol.converged and is_stable(sol.d, p.coupling, margin):
             return sol.d, status, message, sol.iterations
-        d, st, msg, iters = self._least_pressure_with_margin(p, w, k, status, message)
-        if sol.converged and self._margin_ok(sol.d, p) and float(beta @ sol.d) <= float(beta @ d):
-            return sol.d, status, message, sol.iterations
-        return d, st, msg, iters
+        return self._least_pressure_with_margin(p, w, k, status, message)
 
     def _margin_ok(self, d: np.ndarray, p: _Point) -> bool:
         return p.model == "joints" or is_stable(d, p.coupling, self.planning.stability_margin)
 
     def _least_pressure_with_margin(self, p: _Point, w: np.ndarray, k: float, status: str, message: str):
         """Least pressure with phi(D) <= 1/k and lambda_min(D + H) >= margin (both convex):
-        :func:`~exoserve.qp.sqp_convex`. A target the margin keeps out of reach is reported
+        :func:`exoserve.barrier.solve`. A target the margin keeps out of reach is reported
         ``saturated_low`` (the softest plan with the margin is stiffer than the target)."""
         lo, hi, h = p.d_lo, p.d_hi, p.coupling
         margin = self.planning.stability_margin if p.model == "full" else 0.0
@@ -474,44 +465,31 @@ class Planner:
         beta = p.beta
         scale = float(beta @ hi)
         b = 1.0 / k
-        unit = max(margin, 1e-9)
 
         def value(d):
             return float(beta @ d) / scale, beta / scale, np.zeros((self.h, self.h))
 
-        def along(d):
+        def along(d):  # k phi(D) - 1 <= 0: the stiffness along c at least k
             phi, y, inv = compliance_along(d, h, w)
             return phi / b - 1.0, -(y * y) / b, 2.0 * np.outer(y, y) * inv / b
 
-        def stability(d):  # margin - lambda_min(D + H) <= 0, convex (lambda_min is concave)
-            lam, vec = np.linalg.eigh(h + np.diag(d))
-            v = vec[:, 0]
-            return (margin - float(lam[0])) / unit, -(v * v) / unit, np.zeros((self.h, self.h))
-
-        def admissible(d):
-            return is_stable(d, h, 0.5 * margin)
-
-        d, ok, iters = sqp_convex(value, [along, stability], lo, hi, admissible, hi)
+        sol = barrier.solve(value, [along], lo, hi, h, margin, hi)
+        d = sol.d if sol.iterations else hi  # no step: the target is (just) the stiffest plan
         achieved = 1.0 / compliance_along(d, h, w)[0]
-        if achieved > k * (1.0 + 1e-7):
-            status = "saturated_low"
-            message = (
-                f"target {k:.6g} N/m is below the softest plan that keeps the stability margin "
-                f"({margin:g} N m/rad): {achieved:.6g} N/m"
-            )
-        elif not ok:
-            message = (message + "; " if message else "") + "the solver stopped before its tolerance"
-        return d, status, message, iters
+        status, message = _honest_status(achieved, k, sol.converged, margin)
+        return d, status, message, sol.iterations
 
     def _direction_starts(self, p: _Point, w, b, preferred) -> list[np.ndarray]:
         """Deterministic starts for the KKT-Newton method: the preferred point, the stiffest
-        point, and each joint alone softened (from the preferred point) until phi = b."""
+        point, and every subset of joints softened together (from the preferred point, or from
+        the stiffest where the preferred point is already too soft) until phi = b."""
         starts = [np.minimum(np.maximum(preferred, p.d_lo), p.d_hi), p.d_hi.copy()]
-        base = starts[0] if compliance_along_safe(starts[0], p.coupling, w) < b else p.d_hi
-        for j in range(self.h):
-            d = along_direction.soften_one(j, base, w, p.coupling, b, p.d_lo)
-            if d is not None:
-                starts.append(d)
+        base = starts[0] if compliance_only(starts[0], p.coupling, w) < b else p.d_hi
+        for size in range(1, self.h + 1):
+            for subset in itertools.combinations(range(self.h), size):
+                d = along_direction.soften_set(subset, base, w, p.coupling, b, p.d_lo)
+                if d is not None:
+                    starts.append(d)
         return starts
 
     def _smooth_terms(self, p: _Point, previous: Previous, rho: float):
@@ -544,7 +522,12 @@ class Planner:
         b = 1.0 / k
         lp = along_direction.least_pressure(p.beta, w, p.coupling, b, p.d_lo, p.d_hi)
         preferred = np.minimum(np.maximum(t - beta_rho / np.where(cc > 0, 2.0 * cc, 1.0), p.d_lo), p.d_hi)
-        starts = self._direction_starts(p, w, b, preferred)
+        if compliance_only(preferred, p.coupling, w) > b:
+            # The preferred point is too soft: the optimum is where phi <= b first holds, a
+            # convex problem (phi convex, the objective convex), so one start finds it.
+            starts = [preferred]
+        else:  # too stiff: softening is not convex; every start of the fixed list
+            starts = self._direction_starts(p, w, b, preferred)
         if lp.converged:
             starts.insert(1, lp.d)
         sol = along_direction.least_change(cc, t, beta_rho, w, p.coupling, b, p.d_lo, p.d_hi, starts)
@@ -556,8 +539,8 @@ class Planner:
         return sol.d, status, message, sol.iterations
 
     def _solve_motion(self, p: _Point, c: np.ndarray, k: float):
-        """Least pressure with c^T Kc c = k (a hand moved along c), a convex problem (psi is
-        concave in D): :func:`~exoserve.qp.sqp_convex`."""
+        """Least pressure with c^T Kc c >= k (a hand moved along c), a convex problem (psi is
+        concave in D; the bound is active at the optimum): :func:`exoserve.barrier.solve`."""
         lo, hi, h, jac = p.d_lo, p.d_hi, p.coupling, p.jacobian
         self._weights_along(p, c)  # raises where the arm cannot move along c
         if not is_stable(hi, h):
@@ -584,11 +567,19 @@ class Planner:
             psi, grad, hess = motion_stiffness_along(d, h, jac, c)
             return 1.0 - psi / k, -grad / k, -hess / k
 
-        d, ok, iters = sqp_convex(value, [g], lo, hi, lambda x: is_stable(x, h), hi)
-        return d, "ok", "", iters
+        margin = self.planning.stability_margin if p.model == "full" else 0.0
+        if not is_stable(hi, h, margin):
+            return hi, "unstable", _UNSTABLE, 0
+        sol = barrier.solve(value, [g], lo, hi, h, margin, hi)
+        d = sol.d if sol.iterations else hi  # no step: the target is (just) the stiffest plan
+        return (
+            d,
+            *_honest_status(motion_stiffness_along(d, h, jac, c)[0], k, sol.converged, margin),
+            sol.iterations,
+        )
 
-    # -- lower bounds, full model -----------------------------------------------------------------
-    def _solve_lower_bounds_full(self, p: _Point, target: MinStiffnessTarget, previous, rho: float):
+    # -- lower bounds ------------------------------------------------------------------------------
+    def _solve_lower_bounds(self, p: _Point, target: MinStiffnessTarget, previous, rho: float):
         lo, hi, h = p.d_lo, p.d_hi, p.coupling
         if not is_stable(hi, h):
             return hi, "unstable", _UNSTABLE, 0
@@ -604,7 +595,7 @@ class Planner:
             message = "stiffness lower bounds above what this pose reaches: " + ", ".join(
                 f"#{j}: {target.stiffness[j]:.6g} -> {1.0 / reach[j]:.6g} N/m" for j in np.flatnonzero(unmet)
             )
-            bounds = np.maximum(bounds, reach)
+            bounds = np.maximum(bounds, reach * (1.0 + 1e-9))  # met, just, by the stiffest plan
         beta = p.beta
         if previous is None:
             scale = float(beta @ hi)
@@ -631,10 +622,13 @@ class Planner:
             return g
 
         cons = [bound(wj, bj) for wj, bj in zip(ws, bounds, strict=True)]
-        d, ok, iters = sqp_convex(value, cons, lo, hi, lambda x: is_stable(x, h), hi)
-        if not ok:
+        margin = self.planning.stability_margin if p.model == "full" else 0.0
+        if not is_stable(hi, h, margin):
+            return hi, "unstable", _UNSTABLE, 0
+        sol = barrier.solve(value, cons, lo, hi, h, margin, hi)
+        if not sol.converged:
             message = (message + "; " if message else "") + "the solver stopped before its tolerance"
-        return d, status, message, iters
+        return sol.d, status, message, sol.iterations
 
     # -- matrix, full model -----------------------------------------------------------------------
     def _solve_matrix_full(self, p: _Point, target: MatrixTarget, d0: np.ndarray):
@@ -703,28 +697,6 @@ class Planner:
             mask[:, i] = 0.0
         return SquaredResiduals(alpha, gam, ref, mask, 1.0)  # residuals in kPa
 
-    def _solve_lower_bounds(self, p: _Point, target: MinStiffnessTarget, obj: Objective):
-        scale = np.array(p.s_hi)
-        x_lo, x_hi = np.array(p.s_lo) / scale, np.ones(self.h)
-        C = self._weights(p, target.directions) * scale * target.stiffness[:, None]  # C x <= 1
-        reach = C @ x_lo
-        unmet = reach > 1.0 + EDGE_TOLERANCE
-        status, message = "ok", ""
-        if unmet.any():
-            status = "saturated_high"
-            message = "stiffness lower bounds above what this pose reaches: " + ", ".join(
-                f"#{j}: {target.stiffness[j]:.6g} -> {target.stiffness[j] / reach[j]:.6g} N/m"
-                for j in np.flatnonzero(unmet)
-            )
-            x_hi = np.where(np.any(C[unmet] > 0.0, axis=0), x_lo, x_hi)
-        keep = ~unmet
-        Ck = C[keep] if keep.any() else None
-        u = np.ones(int(keep.sum())) if keep.any() else None
-        x, iters = self._qp.sqp(
-            obj, None, None, Ck, u, x_lo, x_hi, x_hi.copy(), self.max_iterations, self.tolerance
-        )
-        return (x * scale).tolist(), status, message, iters
-
     def _solve_matrix(self, p: _Point, target: MatrixTarget, obj: Objective):
         scale = np.array(p.s_hi)
         x_lo, x_hi = np.array(p.s_lo) / scale, np.ones(self.h)
@@ -768,7 +740,12 @@ class Planner:
             kq.append(kk)
         kq_arr = np.array(kq)
         torque_arr = np.array(torque)
-        state = joint_space_state(p.jacobian, kq_arr, p.coupling)
+        if p.model == "joints":  # K = diag(Kq): always stable, Bc = J diag(1/Kq) J^T
+            state = JointSpaceState(
+                np.diag(kq_arr), float(kq_arr.min()), True, cartesian_compliance(p.jacobian, 1.0 / kq_arr)
+            )
+        else:
+            state = joint_space_state(p.jacobian, kq_arr, p.coupling)
         bc = state.compliance
         kc = achieved = principal = target_principal = None
         if bc is not None:
@@ -831,6 +808,23 @@ _UNSTABLE = (
 )
 
 
+def _honest_status(achieved: float, k: float, converged: bool, margin: float) -> tuple[str, str]:
+    """Status of a least-pressure plan along one direction whose stiffness is at least k [N/m]:
+    ``ok`` when it meets k; ``saturated_low`` when the stability margin [N m/rad] keeps every
+    plan stiffer; ``approximate`` when the solver stopped before its tolerance."""
+    if not converged:
+        return "approximate", (
+            f"the solver stopped before its tolerance: {achieved:.6g} N/m along the target "
+            f"direction for a target of {k:.6g} N/m"
+        )
+    if achieved > k * (1.0 + 1e-7):
+        return "saturated_low", (
+            f"target {k:.6g} N/m is below the softest plan that keeps the stability margin "
+            f"({margin:g} N m/rad): {achieved:.6g} N/m"
+        )
+    return "ok", ""
+
+
 def _approximate(residual: float, d, lo, hi) -> tuple[str, str]:
     at = []
     if np.any(d >= hi * (1.0 - 1e-9)):
@@ -843,13 +837,6 @@ def _approximate(residual: float, d, lo, hi) -> tuple[str, str]:
         f"error {residual:.3g} (Frobenius){where}; a 4-joint arm sets only 4 of the 6 entries "
         "of a 3x3 stiffness; compare principal_stiffness with target_principal_stiffness"
     )
-
-
-def compliance_along_safe(d: np.ndarray, h: np.ndarray, w: np.ndarray) -> float:
-    """phi(D) [m/N], or +inf where D + H is not positive definite."""
-    if not is_stable(d, h):
-        return float("inf")
-    return compliance_along(d, h, w)[0]
 
 
 def _hand_force(force) -> np.ndarray | None:

@@ -20,8 +20,9 @@ STATUS_MEANINGS = {
     "saturated_low": "the target is softer than the softest stable plan: the softest is returned",
     "saturated_high": "the target is stiffer than the stiffest plan: the stiffest is returned",
     "infeasible": "some joint cannot hold its torque command at any pressure: closest pressures",
-    "approximate": "a matrix target is matched only in the least-squares sense (see residual and "
-    "the principal stiffnesses)",
+    "approximate": "the target is matched only approximately: a matrix target in the least-squares "
+    "sense (see residual and the principal stiffnesses), or a solver stopped before its tolerance "
+    "(see message)",
     "unstable": "no pressures give a stable equilibrium (K = diag(Kq) + H is not positive definite)",
 }
 

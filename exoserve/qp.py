@@ -15,6 +15,7 @@ problem shape and warm-started with the previous result.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -195,6 +196,9 @@ class QPSolvers:
 
 # A convex constraint g(x) <= 0: x -> (g, gradient, PSD Hessian).
 ConvexConstraint = Callable[[np.ndarray], tuple[float, np.ndarray, np.ndarray]]
+# A cut generator for a convex constraint g(x) = max_v l_v(x) <= 0 over linear l_v: x ->
+# (g(x), a, b), the linear piece a.x <= b active at x (exact for every x, not only near it).
+CutGenerator = Callable[[np.ndarray], tuple[float, np.ndarray, float]]
 
 
 def sqp_convex(
@@ -204,69 +208,133 @@ def sqp_convex(
     hi: np.ndarray,
     admissible: Callable[[np.ndarray], bool],
     x0: np.ndarray,
-    max_iterations: int = 60,
+    max_iterations: int = 80,
     tolerance: float = 1e-11,
+    cuts: Sequence[CutGenerator] = (),
 ) -> tuple[np.ndarray, bool, int]:
-    r"""Minimise a convex f s.t. convex g_j(x) <= 0 and lo <= x <= hi, from a feasible x0.
+    r"""Minimise a convex f s.t. convex g_j(x) <= 0, cut-generated constraints and
+    lo <= x <= hi, from a feasible x0.
 
     ``value(x)`` returns (f, gradient, Hessian). Each step solves with proxsuite the QP
 
     .. math::
 
-        \min_p \tfrac12 p^T (\nabla^2 f + \textstyle\sum_j \mu_j \nabla^2 g_j) p + \nabla f^T p
-        \quad\text{s.t.}\quad g_j + \nabla g_j^T p \le 0,\ lo \le x + p \le hi,
+        \min_p \tfrac12 p^T (\nabla^2 f + \textstyle\sum_j \mu_j \nabla^2 g_j + \rho I) p
+        + \nabla f^T p \quad\text{s.t.}\quad g_j + \nabla g_j^T p \le 0,\
+        a_k^T (x + p) \le b_k,\ lo \le x + p \le hi,
 
     whose constraints are outer approximations of the convex g_j (so the QP is feasible
-    whenever the problem is), then backtracks on the merit f + nu sum_j max(0, g_j) and
-    ``admissible`` (the equilibrium's stability). Returns (x, converged, iterations).
+    whenever the problem is); the cuts (a_k, b_k) of every ``cuts`` generator, collected at every
+    iterate, are kept (for the stability margin they are exact: v^T (D + H) v >= margin is
+    linear in D for each v). ``x0`` must be feasible: every iterate stays feasible (a trial step
+    that leaves the convex feasible set gets second-order corrections, else is pulled back
+    toward x0), so steps
+    backtrack (Armijo) on f alone and on ``admissible`` (the equilibrium's stability), and no
+    merit function can stall near the optimum. Returns (x, converged, iterations).
     """
-    x = np.minimum(np.maximum(np.asarray(x0, float), lo), hi)
+    x = x0 = np.minimum(np.maximum(np.asarray(x0, float), lo), hi)
     n = x.size
     qp = QPSolvers(n)
     mu = np.zeros(len(constraints))
-    nu = 1.0
+    kept_a: list[np.ndarray] = []
+    kept_b: list[float] = []
 
-    def merit(z: np.ndarray) -> float:
-        viol = sum(max(0.0, g(z)[0]) for g in constraints)
-        return value(z)[0] + nu * viol
+    def violation(z: np.ndarray) -> float:
+        """Constraint violation; +inf where ``admissible`` fails (the constraints need not be
+        defined there: an unstable D has no compliance)."""
+        if not admissible(z):
+            return math.inf
+        return sum(max(0.0, g(z)[0]) for g in constraints) + sum(max(0.0, c(z)[0]) for c in cuts)
+
+    def pieces(z: np.ndarray) -> list[tuple[float, np.ndarray]]:
+        """(value, gradient) of every constraint and cut at z (an admissible point)."""
+        out = [(e[0], e[1]) for e in (g(z) for g in constraints)]
+        for cut in cuts:
+            value_c, a, _ = cut(z)
+            out.append((value_c, a))
+        return out
+
+    if violation(x0) > 0.0:
+        return x0, False, 0
 
     for it in range(1, max_iterations + 1):
         f, grad, hess = value(x)
         evals = [g(x) for g in constraints]
+        for c in cuts:
+            _, a, b = c(x)
+            scale = max(float(np.abs(a).max()), 1e-300)
+            kept_a.append(a / scale)
+            kept_b.append(b / scale)
         B = np.array(hess, float)
         for m, (_, _, hg) in zip(mu, evals, strict=True):
             B = B + m * hg
-        # A proximal term keeps the QP well posed where f is linear and no constraint is curved
-        # yet; it changes the step's length, not the fixed points (KKT points) of the method.
+        # A proximal term keeps the QP well posed where f is linear and no constraint's
+        # curvature has entered B yet (no multiplier): it changes the step's length, not the
+        # fixed points (KKT points) of the method; once B is curved it is a mere regulariser.
         span = max(float(np.max(hi - lo)), 1e-12)
-        prox = 1e-2 * float(np.abs(grad).max()) / span + 1e-12 * max(1.0, float(np.abs(B).max()))
+        weight = 1e-2 if not np.any(mu > 0.0) else 1e-9
+        prox = weight * float(np.abs(grad).max()) / span + 1e-12 * max(1.0, float(np.abs(B).max()))
         B = 0.5 * (B + B.T) + prox * np.eye(n)
-        if evals:
-            C = np.array([e[1] for e in evals])
-            u = np.array([-e[0] for e in evals])
-            cs = np.maximum(np.abs(C).max(axis=1), 1e-300)  # scale each row to unit size
-            C, u = C / cs[:, None], u / cs
+        rows = [e[1] for e in evals]
+        rhs = [-e[0] for e in evals]
+        cs = np.array([max(float(np.abs(r).max()), 1e-300) for r in rows])  # unit-size rows
+        rows += [a for a in kept_a]
+        rhs += [b - float(a @ x) for a, b in zip(kept_a, kept_b, strict=True)]
+        if rows:
+            C = np.array(rows)
+            u = np.array(rhs)
+            C[: len(evals)] /= cs[:, None]
+            u[: len(evals)] /= cs
         else:
             C = u = None
-            cs = np.zeros(0)
         try:
             p = qp.solve(B, grad, None, None, C, u, lo - x, hi - x)
         except SolverError:
             return x, False, it
-        mu = qp.last_duals / cs if evals else mu
-        nu = max(nu, 2.0 * float(np.max(mu, initial=0.0)) + 1.0)
+        if evals:
+            mu = qp.last_duals[: len(evals)] / cs
         size = float(np.abs(p).max())
         if size <= tolerance * (1.0 + float(np.abs(x).max())):
-            viol = max((e[0] for e in evals), default=0.0)
-            return x, viol <= 1e-10, it
-        alpha, m0 = 1.0, merit(x)
-        slope = float(grad @ p) - nu * sum(max(0.0, e[0]) for e in evals)
+            return x, violation(x) <= 1e-10, it
+        alpha = 1.0
+        slope = float(grad @ p)
         while alpha > 1e-10:
-            trial = np.minimum(np.maximum(x + alpha * p, lo), hi)
-            if admissible(trial) and merit(trial) <= m0 + 1e-4 * alpha * min(slope, 0.0) + 1e-15 * abs(m0):
+            trial = _restore(np.minimum(np.maximum(x + alpha * p, lo), hi), x0, violation, pieces, lo, hi)
+            if value(trial)[0] <= f + 1e-4 * alpha * min(slope, 0.0) + 1e-15 * abs(f):
                 break
             alpha *= 0.5
-        else:
-            return x, False, it
+        else:  # no decrease: converged if the step was negligible
+            return x, size <= 1e-7 * (1.0 + float(np.abs(x).max())), it
         x = trial
     return x, False, max_iterations
+
+
+def _restore(
+    z: np.ndarray,
+    anchor: np.ndarray,
+    violation: Callable[[np.ndarray], float],
+    pieces: Callable[[np.ndarray], list[tuple[float, np.ndarray]]],
+    lo: np.ndarray,
+    hi: np.ndarray,
+) -> np.ndarray:
+    """A feasible point near the trial z: second-order corrections first (z moved along the
+    most violated constraint's gradient onto its zero level, the remedy for steps that follow
+    a curved constraint's tangent), then bisection on the segment z -> anchor (a feasible
+    point; the feasible set is convex)."""
+    for _ in range(4):
+        if violation(z) <= 0.0:
+            return z
+        if violation(z) == math.inf:
+            break
+        g, grad = max(pieces(z), key=lambda e: e[0])
+        z = np.minimum(np.maximum(z - (g * (1.0 + 1e-9) + 1e-15) * grad / float(grad @ grad), lo), hi)
+    if violation(z) <= 0.0:
+        return z
+    low, high = 0.0, 1.0  # fraction of the way to the anchor
+    for _ in range(40):
+        mid = 0.5 * (low + high)
+        if violation(z + mid * (anchor - z)) <= 0.0:
+            high = mid
+        else:
+            low = mid
+    return z + high * (anchor - z)

@@ -18,7 +18,7 @@ from exoserve.exoskeleton import Exoskeleton
 from exoserve.planner import Planner
 
 ROOT = Path(__file__).resolve().parents[1]
-# The HTTP paths of the v1 contract (../shared/docs/api.md).
+# The HTTP paths of the v1 contract (docs/api.md).
 CONTRACT_PATHS = (
     "/v1/health",
     "/v1/model",

@@ -58,10 +58,6 @@ class HandStatics:
     def hand(self, q):
         return self.points(q)[1]
 
-    def potential(self, q):
-        coms, _ = self.points(q)
-        return self.g * sum(mi * c[2] for mi, c in zip(self.m, coms, strict=True))
-
     def muscle_torque(self, q, pa, pb):
         out = []
         for j, qi, a, b in zip(self.joints, q, pa, pb, strict=True):
@@ -70,11 +66,18 @@ class HandStatics:
             out.append(j.r * (fb - fa))
         return np.array(out)
 
+    def _energy(self, q, user_force):
+        """Gravity's potential minus the work of the user's constant hand force [J]."""
+        coms, hand = self.points(q)
+        return self.g * sum(mi * c[2] for mi, c in zip(self.m, coms, strict=True)) - user_force @ hand
+
     def residual(self, q, pa, pb, user_force, eps=1e-6):
+        """Muscle torques minus the gradient of the potential [N m]: zero at equilibrium."""
         e = np.eye(4) * eps
-        grad_v = np.array([(self.potential(q + d) - self.potential(q - d)) / (2 * eps) for d in e])
-        jtf = np.array([user_force @ (self.hand(q + d) - self.hand(q - d)) / (2 * eps) for d in e])
-        return self.muscle_torque(q, pa, pb) - grad_v + jtf
+        grad = np.array(
+            [(self._energy(q + d, user_force) - self._energy(q - d, user_force)) / (2 * eps) for d in e]
+        )
+        return self.muscle_torque(q, pa, pb) - grad
 
     def equilibrium(self, q0, pa, pb, user_force):
         q = np.array(q0, float)
@@ -93,9 +96,13 @@ class HandStatics:
             q = q - np.linalg.solve(jac, r)
         return q
 
-    def compliance_along(self, q0, pa, pb, device_force, c, push=0.01):
-        """c . dX / dF [m/N] for pushes of +-push [N] along c at fixed pressures."""
-        base = -np.zeros(3) if device_force is None else -np.asarray(device_force)
+    def compliance_along(self, q0, pa, pb, device_force, c, push=0.01, expected=None):
+        """c . dX / dF [m/N] for pushes of +-push [N] along c at fixed pressures; with an
+        ``expected`` compliance [m/N], the push is reduced so that the hand moves at most
+        0.1 mm (a tangent stiffness, not the secant of a centimetre-long push)."""
+        if expected is not None:
+            push = min(push, 1e-4 / expected)
+        base = np.zeros(3) if device_force is None else -np.asarray(device_force)
         xp = self.hand(self.equilibrium(q0, pa, pb, base + push * c))
         xm = self.hand(self.equilibrium(q0, pa, pb, base - push * c))
         return float(c @ (xp - xm)) / (2 * push)
@@ -172,8 +179,9 @@ def test_planned_full_stiffness_is_what_the_nonlinear_statics_feel(right, full, 
         # the forward model at the returned pressures, every direction
         st = right.stiffness(q, res.pressure_a, res.pressure_b, device)
         for axis in np.eye(3) if checked % 10 == 0 else ():
-            got = oracle.compliance_along(q, res.pressure_a, res.pressure_b, device, axis)
-            assert got == pytest.approx(float(axis @ st.cartesian_compliance @ axis), rel=5e-3)
+            want = float(axis @ st.cartesian_compliance @ axis)
+            got = oracle.compliance_along(q, res.pressure_a, res.pressure_b, device, axis, expected=want)
+            assert got == pytest.approx(want, rel=5e-3)
         checked += 1
     assert checked >= 200
 
@@ -280,20 +288,21 @@ def test_smooth_is_the_global_optimum_against_brute_force(right):
 
 
 def test_instability_under_load_is_detected_and_avoided(right):
-    """A hand pulled hard upward: the joints-only plan is statically unstable in the full
-    model; the full plan is stable or says it cannot be."""
-    q = np.radians([60.0, 10.0, 40.0, 10.0])
-    force = np.array([0.0, 0.0, 60.0])
-    target = DirectionTarget(np.array([1.0, 0.0, 0.0]), 20.0)
+    """A pose and hand load (found by a random search) where the joints-only plan is statically
+    unstable once gravity and load are counted; the full plan meets the target stably."""
+    q = np.radians([4.2, 33.8, 8.0, 52.6])
+    force = np.array([3.0, 18.0, -13.3])
+    target = DirectionTarget(np.array([-0.618, 0.142, -0.774]), 23.3)
     joints = Planner(right, stiffness_model="joints").plan(q, target, hand_force=force)
+    assert joints.status == "ok"
     st = right.stiffness(q, joints.pressure_a, joints.pressure_b, force)
-    assert not st.stable and st.cartesian_compliance is None
-    full = Planner(right).plan(q, target, hand_force=force)
-    if full.status == "unstable":
-        assert full.cartesian_compliance is None
-    else:
-        assert full.min_eigenvalue >= 0.2 - 1e-9
-        assert right.stiffness(q, full.pressure_a, full.pressure_b, force).stable
+    assert not st.stable
+    assert st.cartesian_compliance is None and st.ellipsoid is None and st.min_eigenvalue < 0
+    full = Planner(right)
+    res = full.plan(q, target, hand_force=force)
+    assert res.status == "ok" and res.achieved_along[0] == pytest.approx(23.3, rel=1e-9)
+    assert res.min_eigenvalue >= full.planning.stability_margin - 1e-9
+    assert right.stiffness(q, res.pressure_a, res.pressure_b, force).stable
 
 
 def test_matrix_target_out_of_reach_is_approximate(right, full):
