@@ -60,7 +60,8 @@ def main() -> None:
     s_joints = sample(lambda: joints.plan(q_path[next(it) % 1000], band), 20_000)
     print("  " + row("full model", s_full))
     print("  " + row("joints model (the paper's)", s_joints))
-    print(f"  full / joints median ratio: {summary(s_full)['median_us'] / summary(s_joints)['median_us']:.2f}")
+    ratio = summary(s_full)["median_us"] / summary(s_joints)["median_us"]
+    print(f"  full / joints median ratio: {ratio:.2f}")
 
     pts = [TrajectoryPoint(q, band) for q in q_path]
     print("\n1000-point trajectory along the gymnastics path (median of 5 runs):")

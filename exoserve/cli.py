@@ -87,11 +87,18 @@ def _gymnastics(args: argparse.Namespace) -> int:
     print(f"stiffness model: {args.stiffness_model}; band preload: {'on' if args.preload else 'off'}")
     print(report.format_tables())
     print("\nStiffness along the band [N/m] by model and preload (joints: the paper's; full: felt)")
-    print(f"{'model':>6} {'preload':>7} {'pt':>3} {'k(a)':>9} {'k(b)':>9} {'k(c)':>9}  status(b)")
+    print("(push: how far the hand can be pushed along the band before the felt stiffness of plan b")
+    print(" leaves +-5 % of k(b), nonlinear statics; 0 = not even 1 mm)")
+    print(
+        f"{'model':>6} {'preload':>7} {'pt':>3} {'k(a)':>9} {'k(b)':>9} {'k(c)':>9} {'push cm':>8}  status(b)"
+    )
     for row in model_comparison(scene, exo):
         ks = [row[f"k_{c}_N_per_m"] for c in "abc"]
         cells = " ".join("unstable".rjust(9) if k is None else f"{k:9.2f}" for k in ks)
-        print(f"{row['model']:>6} {str(row['preload']):>7} {row['point']:>3} {cells}  {row['status_b']}")
+        push = row["push_range_m"]
+        push_cell = "-".rjust(8) if push is None else f"{100.0 * push:8.2f}"
+        head = f"{row['model']:>6} {str(row['preload']):>7} {row['point']:>3}"
+        print(f"{head} {cells} {push_cell}  {row['status_b']}")
     if args.out:
         paths = write_outputs(report, args.out, figures=not args.no_figures)
         print("\nwrote " + ", ".join(str(p) for p in paths))

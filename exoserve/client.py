@@ -34,14 +34,19 @@ class ServiceError(Exception):
         super().__init__(f"{status_code}: {detail}")
 
 
-def direction(vector: Vector, stiffness: float) -> dict:
-    """Target: ``stiffness`` [N/m] along ``vector``."""
-    return {"kind": "direction", "direction": list(vector), "stiffness": stiffness}
+def direction(vector: Vector, stiffness: float, along: str = "force") -> dict:
+    """Target: ``stiffness`` [N/m] along ``vector``; ``along``: ``force`` (a push along it,
+    the default) or ``motion`` (the hand moved along it)."""
+    return {"kind": "direction", "direction": list(vector), "stiffness": stiffness, "along": along}
 
 
-def band(anchor: Vector, stiffness: float) -> dict:
-    """Target: a rubber band of ``stiffness`` [N/m] from the hand to ``anchor`` [m]."""
-    return {"kind": "band", "anchor": list(anchor), "stiffness": stiffness}
+def band(anchor: Vector, stiffness: float, rest_length: float | None = None, along: str = "force") -> dict:
+    """Target: a rubber band of ``stiffness`` [N/m] from the hand to ``anchor`` [m]; with
+    ``rest_length`` [m] the band also pulls (that force enters the torque command)."""
+    out: dict = {"kind": "band", "anchor": list(anchor), "stiffness": stiffness, "along": along}
+    if rest_length is not None:
+        out["rest_length"] = rest_length
+    return out
 
 
 def matrix(stiffness: Sequence[Vector]) -> dict:
@@ -66,6 +71,8 @@ def plan_body(
     frame: str,
     objective: str,
     previous: dict | None,
+    stiffness_model: str = "full",
+    pressure_weight: float | None = None,
 ) -> dict:
     """The JSON body of a plan request (also one stream message); unset options left out."""
     body = {
@@ -76,6 +83,8 @@ def plan_body(
         "objective": objective,
         "hand_force": None if hand_force is None else list(hand_force),
         "previous": previous,
+        "stiffness_model": stiffness_model,
+        "pressure_weight": pressure_weight,
     }
     return {k: v for k, v in body.items() if v is not None}
 
@@ -153,14 +162,20 @@ class Client(_Closing):
         pressure_b: Vector,
         arm: str = "right",
         frame: str | None = None,
+        hand_force: Vector | None = None,
+        stiffness_model: str = "full",
     ) -> schemas.StiffnessResponse:
-        body = {
+        """The forward model at pressures [kPa]; ``hand_force`` [N] for the load term."""
+        body: dict = {
             "arm": arm,
             "frame": frame or self.frame,
             "q": list(q),
             "pressure_a": list(pressure_a),
             "pressure_b": list(pressure_b),
+            "stiffness_model": stiffness_model,
         }
+        if hand_force is not None:
+            body["hand_force"] = list(hand_force)
         return self._call("POST", "/v1/stiffness", body, schemas.StiffnessResponse)
 
     def plan(
@@ -172,8 +187,20 @@ class Client(_Closing):
         frame: str | None = None,
         objective: str = "min_pressure",
         previous: dict | None = None,
+        stiffness_model: str = "full",
+        pressure_weight: float | None = None,
     ) -> schemas.PlanResponse:
-        body = plan_body(q, target, hand_force, arm, frame or self.frame, objective, previous)
+        body = plan_body(
+            q,
+            target,
+            hand_force,
+            arm,
+            frame or self.frame,
+            objective,
+            previous,
+            stiffness_model,
+            pressure_weight,
+        )
         return self._call("POST", "/v1/plan", body, schemas.PlanResponse)
 
     def plan_trajectory(
@@ -182,14 +209,19 @@ class Client(_Closing):
         arm: str = "right",
         frame: str | None = None,
         objective: str = "min_pressure",
+        stiffness_model: str = "full",
+        pressure_weight: float | None = None,
     ) -> schemas.TrajectoryResponse:
         """``points``: dicts with ``q``, ``target`` and optionally ``hand_force``."""
-        body = {
+        body: dict = {
             "arm": arm,
             "frame": frame or self.frame,
             "objective": objective,
+            "stiffness_model": stiffness_model,
             "points": list(points),
         }
+        if pressure_weight is not None:
+            body["pressure_weight"] = pressure_weight
         return self._call("POST", "/v1/plan/trajectory", body, schemas.TrajectoryResponse)
 
     def stream(self, timeout: float = 10.0) -> PlanStream:
@@ -236,9 +268,10 @@ class PlanStream(_Closing):
         arm: str = "right",
         frame: str | None = None,
         objective: str = "min_pressure",
+        stiffness_model: str = "full",
     ) -> schemas.StreamAnswer:
         self._next_id += 1
-        msg = plan_body(q, target, hand_force, arm, frame or self.frame, objective, None)
+        msg = plan_body(q, target, hand_force, arm, frame or self.frame, objective, None, stiffness_model)
         msg["id"] = self._next_id
         answer = self.send_raw(json.dumps(msg))
         if "error" in answer:

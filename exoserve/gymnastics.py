@@ -29,6 +29,7 @@ from exoserve.config import ExoConfig, load_config
 from exoserve.errors import AngleOutOfRange, ConfigError, InputError
 from exoserve.exoskeleton import Arm, Exoskeleton
 from exoserve.planner import Planner
+from exoserve.statics import push_range
 from exoserve.targets import BandTarget
 
 CASES = ("a", "b", "c")
@@ -291,12 +292,27 @@ def run(
 
 def model_comparison(scene: Scene, exo: Exoskeleton) -> list[dict]:
     """Table 1's stiffness along the band [N/m] for both stiffness models, without and with the
-    band's preload, per point: one row per (model, preload, point)."""
+    band's preload, per point: one row per (model, preload, point), with how far [m] the hand
+    can be pushed along the band before the plan's stiffness (case b) is off by more than 5 %
+    in the nonlinear statics (:func:`exoserve.statics.push_range`)."""
     rows = []
     for model in ("joints", "full"):
         for preload in (False, True) if scene.rest_length is not None else (False,):
             report = run(scene, exo=exo, stiffness_model=model, preload=preload)
+            arm = exo.arm(scene.arm)
+            target = BandTarget(
+                np.array(scene.anchor), scene.band_stiffness, scene.rest_length if preload else None
+            )
             for p in report.points:
+                b = p.cases["b"]
+                q = np.radians(p.q_deg)
+                c = target.direction_from(np.array(p.hand))
+                push = None
+                if b.along_band is not None:
+                    pull = target.pull(np.array(p.hand))
+                    push = push_range(
+                        arm, q, np.array(b.pressure_a), np.array(b.pressure_b), pull, c, b.along_band
+                    )
                 rows.append(
                     {
                         "model": model,
@@ -304,6 +320,9 @@ def model_comparison(scene: Scene, exo: Exoskeleton) -> list[dict]:
                         "point": p.index,
                         **{f"k_{c}_N_per_m": p.cases[c].along_band for c in CASES},
                         "status_b": p.cases["b"].status,
+                        # how far [m] the hand can be pushed along the band (case b) before the
+                        # secant stiffness of the nonlinear statics leaves +-5 % of k(b)
+                        "push_range_m": None if push is None else push.displacement,
                     }
                 )
     return rows

@@ -15,6 +15,7 @@ import cvxpy as cp
 import numpy as np
 import pytest
 
+from exoserve import statics
 from exoserve.gymnastics import load_scene, run
 from exoserve.joint_space import joint_space_state
 from exoserve.planner import Planner, Previous
@@ -310,3 +311,48 @@ def test_matrix_target_out_of_reach_is_approximate(right, full):
     res = full.plan(q, MatrixTarget(np.eye(3) * 100.0))
     assert res.status == "approximate" and res.residual > 1e-6
     assert res.principal_stiffness is not None and res.target_principal_stiffness is not None
+
+
+def test_library_equilibrium_matches_the_hand_oracle(right, full, oracle):
+    """exoserve.statics.equilibrium (Pinocchio) against the hand-written statics."""
+    rng = np.random.default_rng(21)
+    for q, target, force in list(_feasible_cases(right, rng, 12)):
+        res = full.plan(q, target, hand_force=force)
+        if res.cartesian_compliance is None:
+            continue
+        push = -(np.zeros(3) if force is None else force) + rng.normal(scale=0.5, size=3)
+        if res.band_force is not None:
+            push = push - res.band_force
+        ours = statics.equilibrium(right, q, res.pressure_a, res.pressure_b, push)
+        theirs = oracle.equilibrium(q, res.pressure_a, res.pressure_b, push)
+        assert ours.converged
+        np.testing.assert_allclose(ours.q, theirs, atol=1e-8)
+
+
+def test_push_range_brackets_the_five_percent_band(right, full):
+    """At the reported push the secant stiffness is within 5 % of the plan's; a push 30 % larger
+    (a third further) leaves the band. Gymnastics point 1, full model."""
+    scene = load_scene()
+    q = np.radians(scene.points[1])
+    res = full.plan(q, BandTarget(np.array(scene.anchor), scene.band_stiffness))
+    c, k = res.directions[0], float(res.achieved_along[0])
+    pr = statics.push_range(right, q, res.pressure_a, res.pressure_b, None, c, k)
+    assert pr.displacement > 0.01 and not pr.limited
+    x0 = statics.equilibrium(right, q, res.pressure_a, res.pressure_b, np.zeros(3)).position
+
+    def secant(force):
+        best = np.inf
+        for sign in (1.0, -1.0):
+            eq = statics.equilibrium(right, q, res.pressure_a, res.pressure_b, sign * force * c)
+            travel = sign * c @ (eq.position - x0)
+            best = min(best, abs(force / travel / k - 1.0)) if eq.converged else best
+        return best
+
+    assert secant(0.5 * pr.force) <= 0.05
+    worst = max(
+        abs(f / (s * c @ (e.position - x0)) / k - 1.0)
+        for s in (1.0, -1.0)
+        for f in (1.3 * pr.force,)
+        for e in (statics.equilibrium(right, q, res.pressure_a, res.pressure_b, s * f * c),)
+    )
+    assert worst > 0.05

@@ -124,6 +124,54 @@ CASES = [
         422,
         ["point 1", "q[0]"],
     ),
+    # The full-model fields (stiffness_model, hand_force on /v1/stiffness, rest_length, along).
+    ("/v1/plan", plan_body(stiffness_model="exact"), 422, ["stiffness_model", "full", "joints"]),
+    (
+        "/v1/stiffness",
+        {"q": Q, "pressure_a": [0] * 4, "pressure_b": [0] * 4, "stiffness_model": "both"},
+        422,
+        ["stiffness_model"],
+    ),
+    (
+        "/v1/stiffness",
+        '{"q": [0.7, 0.26, 0.78, 0.17], "pressure_a": [0, 0, 0, 0], "pressure_b": [0, 0, 0, 0], '
+        '"hand_force": [0, NaN, 0]}',
+        422,
+        ["hand_force.1", "finite"],
+    ),
+    (
+        "/v1/stiffness",
+        {"q": Q, "pressure_a": [0] * 4, "pressure_b": [0] * 4, "hand_force": [0, 0, 5000]},
+        422,
+        ["hand_force", "1000 N"],
+    ),
+    (
+        "/v1/plan",
+        plan_body(target={**BAND, "rest_length": -0.1}),
+        422,
+        ["rest_length", "greater than or equal"],
+    ),
+    (
+        "/v1/plan",
+        '{"q": [0.7, 0.26, 0.78, 0.17], "target": {"kind": "band", "anchor": [0.35, -0.25, -0.75], '
+        '"stiffness": 60, "rest_length": Infinity}}',
+        422,
+        ["rest_length", "finite"],
+    ),
+    (
+        "/v1/plan",
+        plan_body(target={"kind": "band", "anchor": [50.0, 0, 0], "stiffness": 1e5, "rest_length": 0.0}),
+        422,
+        ["band's pull", "rest_length"],
+    ),
+    ("/v1/plan", plan_body(target={**BAND, "along": "sideways"}), 422, ["along", "force", "motion"]),
+    (
+        "/v1/plan",
+        plan_body(target={**BAND, "along": "motion"}, objective="smooth", previous={"pressure_a": [0] * 4}),
+        422,
+        ["motion", "min_pressure"],
+    ),
+    ("/v1/plan", plan_body(pressure_weight=-1.0), 422, ["pressure_weight", "greater than or equal"]),
 ]
 
 

@@ -37,6 +37,56 @@ def test_client_round_trips_every_endpoint(client):
     np.testing.assert_allclose(ku.position, P @ np.array(kin.position), atol=1e-15)
 
 
+def test_full_model_answers_over_a_real_server(client):
+    """Both stiffness models, the load term, the band's preload, motion targets and an unstable
+    equilibrium, through a live server: each answer says which model gave it."""
+    kin = client.kinematics(Q)
+    force = [2.0, -5.0, 10.0]
+    full = client.plan(Q, band(ANCHOR, 80.0), hand_force=force)
+    joints = client.plan(Q, band(ANCHOR, 80.0), hand_force=force, stiffness_model="joints")
+    assert (full.stiffness_model, joints.stiffness_model) == ("full", "joints")
+    assert full.status == joints.status == "ok" and full.stable
+    assert not np.allclose(full.pressure_a, joints.pressure_a)  # gravity and load change the plan
+    # The forward model at the full plan's pressures, with the same load, gives 80 N/m back;
+    # without the load term it does not.
+    st = client.stiffness(Q, full.pressure_a, full.pressure_b, hand_force=force)
+    c = np.array(full.direction)
+    assert 1.0 / (c @ np.array(st.cartesian_compliance) @ c) == pytest.approx(80.0, rel=1e-9)
+    st0 = client.stiffness(Q, full.pressure_a, full.pressure_b)
+    assert 1.0 / (c @ np.array(st0.cartesian_compliance) @ c) != pytest.approx(80.0, rel=1e-3)
+    assert st.stiffness_model == "full" and st.status == "ok"
+    np.testing.assert_allclose(
+        np.array(st.joint_space_stiffness),
+        np.diag(st.joint_stiffness) + np.array(st.gravity_stiffness) + np.array(st.load_stiffness),
+        atol=1e-9,
+    )
+    # Preload: the band pulls k (l - rest) toward the anchor; that force is in the command.
+    pre = client.plan(Q, band(ANCHOR, 80.0, rest_length=0.3))
+    x = np.array(kin.position)
+    length = float(np.linalg.norm(np.array(ANCHOR) - x))
+    expected = 80.0 * (length - 0.3) * (np.array(ANCHOR) - x) / length
+    np.testing.assert_allclose(pre.band_force, expected, atol=1e-9)
+    np.testing.assert_allclose(
+        pre.torque_command, np.array(kin.gravity_torque) + np.array(kin.jacobian).T @ expected, atol=1e-9
+    )
+    # Motion: c^T Kc c equals the target.
+    mot = client.plan(Q, direction([1, 0, 0], 1000.0, along="motion"))
+    e = np.array([1.0, 0, 0])
+    assert mot.along == "motion" and mot.status == "ok"
+    assert e @ np.array(mot.cartesian_stiffness) @ e == pytest.approx(1000.0, rel=1e-6)
+    # An unstable equilibrium: the joints-only plan under a strong load (docs/model.md §5b).
+    q_u = np.radians([4.2, 33.8, 8.0, 52.6]).tolist()
+    load = [3.0, 18.0, -13.3]
+    plan_u = client.plan(
+        q_u, direction([-0.618, 0.142, -0.774], 23.3), hand_force=load, stiffness_model="joints"
+    )
+    st_u = client.stiffness(q_u, plan_u.pressure_a, plan_u.pressure_b, hand_force=load)
+    assert st_u.status == "unstable" and not st_u.stable and st_u.min_eigenvalue < 0
+    assert st_u.cartesian_compliance is None and st_u.ellipsoid is None
+    info = client.model()
+    assert info.stiffness_models == ["full", "joints"] and {"approximate", "unstable"} <= set(info.statuses)
+
+
 def test_client_surfaces_the_detail(client):
     with pytest.raises(ServiceError) as info:
         client.plan([0.7, 0.26, 1.7, 0.17], band(ANCHOR, 60.0))
