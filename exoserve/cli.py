@@ -77,7 +77,7 @@ def _pose(args: argparse.Namespace) -> int:
 def _gymnastics(args: argparse.Namespace) -> int:
     from exoserve.config import load_config
     from exoserve.exoskeleton import Exoskeleton
-    from exoserve.gymnastics import load_scene, model_comparison, run, write_outputs
+    from exoserve.gymnastics import load_scene, model_comparison, run, write_model_comparison, write_outputs
 
     exo = Exoskeleton(load_config(args.config))
     scene = load_scene(args.scene, exo.config)
@@ -92,7 +92,8 @@ def _gymnastics(args: argparse.Namespace) -> int:
     print(
         f"{'model':>6} {'preload':>7} {'pt':>3} {'k(a)':>9} {'k(b)':>9} {'k(c)':>9} {'push cm':>8}  status(b)"
     )
-    for row in model_comparison(scene, exo):
+    rows = model_comparison(scene, exo)
+    for row in rows:
         ks = [row[f"k_{c}_N_per_m"] for c in "abc"]
         cells = " ".join("unstable".rjust(9) if k is None else f"{k:9.2f}" for k in ks)
         push = row["push_range_m"]
@@ -101,6 +102,7 @@ def _gymnastics(args: argparse.Namespace) -> int:
         print(f"{head} {cells} {push_cell}  {row['status_b']}")
     if args.out:
         paths = write_outputs(report, args.out, figures=not args.no_figures)
+        paths.append(write_model_comparison(rows, args.out))
         print("\nwrote " + ", ".join(str(p) for p in paths))
     return 0
 

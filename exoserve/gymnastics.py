@@ -328,6 +328,18 @@ def model_comparison(scene: Scene, exo: Exoskeleton) -> list[dict]:
     return rows
 
 
+def write_model_comparison(rows: list[dict], out_dir: str | Path) -> Path:
+    """Write :func:`model_comparison`'s rows as table1_models.csv into out_dir (stiffness in
+    N/m, push range in m; empty cells where a case is unstable)."""
+    path = Path(out_dir) / "table1_models.csv"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="", encoding="utf-8") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    return path
+
+
 def write_outputs(report: Report, out_dir: str | Path, figures: bool = True) -> list[Path]:
     """Write table1.csv, table2.csv, gymnastics.json and (figures) the two PNGs into out_dir."""
     out = Path(out_dir)
