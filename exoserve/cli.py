@@ -47,6 +47,7 @@ def _serve(args: argparse.Namespace) -> int:
         access_log=False,  # exoserve.access writes structured lines instead
         log_config=log_config,
         ws_max_size=settings.max_body_bytes,
+        timeout_graceful_shutdown=2,  # SIGTERM: at most ~2 s for requests in flight
     )
     return 0
 

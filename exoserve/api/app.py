@@ -11,9 +11,9 @@ from fastapi.middleware.cors import CORSMiddleware
 from exoserve import __version__
 from exoserve.api import errors
 from exoserve.api.deps import require_api_key
+from exoserve.api.lanes import Lanes
 from exoserve.api.middleware import AccessLog, BodyLimit
 from exoserve.api.routes import health, kinematics, model, plan, stiffness, stream
-from exoserve.api.service import Service
 from exoserve.api.settings import ServiceSettings
 from exoserve.config import load_config
 from exoserve.joint import RANGE_TOLERANCE
@@ -32,9 +32,14 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        if getattr(app.state, "service", None) is None:  # built once, even if restarted
-            app.state.service = Service(settings)
-        yield
+        if getattr(app.state, "lanes", None) is None:  # built once, even if restarted
+            app.state.lanes = Lanes(settings)
+            app.state.service = app.state.lanes.interactive.service  # settings, model info
+        try:
+            yield
+        finally:
+            app.state.lanes.close()
+            app.state.lanes = None
 
     app = FastAPI(title="exoserve", version=__version__, description=DESCRIPTION, lifespan=lifespan)
     errors.install(app)
@@ -81,7 +86,7 @@ def _customise_openapi(app: FastAPI, settings: ServiceSettings) -> None:
     from fastapi.openapi.utils import get_openapi
     from pydantic.json_schema import models_json_schema
 
-    from exoserve.api.schemas import StreamAnswer, StreamError, StreamRequest
+    from exoserve.api.schemas import StreamAnswer, StreamError, StreamRequest, TrajectoryRequest
 
     limits, actuation, (p_min, p_max), inputs = _ranges(settings)
 
@@ -91,10 +96,12 @@ def _customise_openapi(app: FastAPI, settings: ServiceSettings) -> None:
         schema = get_openapi(
             title=app.title, version=app.version, description=app.description, routes=app.routes
         )
+        # The trajectory route validates its body on the bulk lane (not as a FastAPI body
+        # parameter), so its schema is added here like the stream's messages.
         _, defs = models_json_schema(
             [
-                (m, "validation" if m is StreamRequest else "serialization")
-                for m in (StreamRequest, StreamAnswer, StreamError)
+                (m, "validation" if m in (StreamRequest, TrajectoryRequest) else "serialization")
+                for m in (StreamRequest, StreamAnswer, StreamError, TrajectoryRequest)
             ],
             ref_template="#/components/schemas/{model}",
         )

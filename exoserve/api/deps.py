@@ -8,6 +8,7 @@ from typing import Annotated
 from fastapi import Depends, HTTPException, Request, Security
 from fastapi.security import APIKeyHeader
 
+from exoserve.api.lanes import Lanes
 from exoserve.api.service import Service
 
 _api_key_header = APIKeyHeader(
@@ -19,6 +20,10 @@ _api_key_header = APIKeyHeader(
 
 async def get_service(request: Request) -> Service:
     return request.app.state.service
+
+
+async def get_lanes(request: Request) -> Lanes:
+    return request.app.state.lanes
 
 
 def key_matches(service: Service, given: str | None) -> bool:
@@ -41,3 +46,4 @@ async def require_api_key(
 
 
 ServiceDep = Annotated[Service, Depends(get_service)]
+LanesDep = Annotated[Lanes, Depends(get_lanes)]

@@ -8,6 +8,7 @@ messages only.
 from __future__ import annotations
 
 import json
+import logging
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -96,8 +97,15 @@ async def _http_error(_: Request, exc: Exception) -> JSONResponse:
     )
 
 
+async def _unexpected(_: Request, exc: Exception) -> JSONResponse:
+    """A bug, not bad input: logged with its traceback, answered as JSON without the input."""
+    logging.getLogger("exoserve.errors").error("unhandled error", exc_info=exc)
+    return error_body(500, "internal error (logged); the request was valid or this is a bug to report")
+
+
 def install(app: FastAPI) -> None:
     app.add_exception_handler(RequestValidationError, _request_validation)
     app.add_exception_handler(ValidationError, _pydantic_validation)
     app.add_exception_handler(InputError, _input_error)
     app.add_exception_handler(StarletteHTTPException, _http_error)
+    app.add_exception_handler(Exception, _unexpected)

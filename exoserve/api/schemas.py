@@ -192,6 +192,10 @@ class ActuatorInfo(_Response):
 class Limits(_Response):
     max_body_bytes: int = Field(description="largest request body [bytes] (413 above)")
     max_trajectory_points: int = Field(description="most points per trajectory request")
+    max_request_cost: float = Field(description="most planning work per trajectory request [units]")
+    point_costs: dict[str, float] = Field(
+        description="work units per point: by target kind; smooth multiplies; motion targets"
+    )
     max_hand_force: float = Field(description="largest |hand_force| component [N]")
     min_target_stiffness: float = Field(description="[N/m]")
     max_target_stiffness: float = Field(description="[N/m]")

@@ -30,6 +30,64 @@ class TooManyPoints(InputError):
     """A trajectory longer than the configured maximum."""
 
 
+class TooMuchWork(InputError):
+    """A request whose planning cost is above the configured budget."""
+
+
+# Work units of one point (about 0.1-0.2 ms of one core each): a min_pressure direction or
+# band point costs 1; the other kinds and objectives cost these multiples.
+SMOOTH_COST = 10.0
+POINT_COSTS = {"direction": 1.0, "band": 1.0, "matrix": 10.0, "min_stiffness": 10.0}
+MOTION_COST = 10.0
+
+
+def point_cost(target: schemas.Target, objective: str) -> float:
+    """Work units of planning one point (see :data:`POINT_COSTS`)."""
+    cost = POINT_COSTS[target.kind]
+    if getattr(target, "along", "force") == "motion":
+        cost = max(cost, MOTION_COST)
+    if isinstance(target, schemas.MinStiffnessTarget):
+        cost += len(target.directions)
+    return cost * (SMOOTH_COST if objective == "smooth" else 1.0)
+
+
+class TrajectoryJob:
+    """A checked trajectory, planned in chunks (so that the route can stop between them)."""
+
+    CHUNK = 128  # points per chunk: ~15-200 ms of work
+
+    def __init__(
+        self, planner: Planner, points: list[TrajectoryPoint], req: schemas.TrajectoryRequest
+    ) -> None:
+        self.planner = planner
+        self.points = points
+        self.req = req
+        self.previous = to_previous(req.previous)
+
+    def chunks(self) -> list[slice]:
+        n = len(self.points)
+        return [slice(i, min(i + self.CHUNK, n)) for i in range(0, n, self.CHUNK)]
+
+    def plan_chunk(self, chunk: slice) -> list[dict]:
+        """Plan one chunk; with ``smooth`` it continues from the previous chunk's last answer.
+        Errors name the point's index in the whole trajectory."""
+        req = self.req
+        try:
+            results = self.planner.plan_trajectory(
+                self.points[chunk], req.objective, self.previous, req.stiffness_model, req.pressure_weight
+            )
+        except InputError as exc:
+            msg = str(exc)
+            if msg.startswith("point "):
+                index, _, rest = msg[len("point ") :].partition(":")
+                if index.isdigit():
+                    exc.args = (f"point {int(index) + chunk.start}:{rest}",)
+            raise
+        if req.objective == "smooth" and results:
+            self.previous = Previous(results[-1].pressure_a, results[-1].pressure_b)
+        return [plan_response(r, req.frame) for r in results]
+
+
 def _vec(v: list[float], frame: str) -> np.ndarray:
     return vector_to_robot(np.array(v), frame)
 
@@ -178,11 +236,28 @@ class Service:
         return plan_response(res, req.frame), res
 
     def trajectory(self, req: schemas.TrajectoryRequest) -> dict:
+        """The whole trajectory answer at once (the library form; the route plans in chunks)."""
+        job = self.trajectory_job(req)
+        return {"points": [a for chunk in job.chunks() for a in job.plan_chunk(chunk)]}
+
+    def trajectory_job(self, req: schemas.TrajectoryRequest) -> TrajectoryJob:
+        """Check a trajectory request (length, budget, every point) and prepare its points."""
         limit = self.settings.max_trajectory_points
         if len(req.points) > limit:
             raise TooManyPoints(
                 f"points: {len(req.points)} points, at most {limit} per request "
                 "(EXOSERVE_MAX_TRAJECTORY_POINTS); split the trajectory"
+            )
+        cost = sum(point_cost(p.target, req.objective) for p in req.points)
+        budget = self.settings.max_request_cost
+        if cost > budget:
+            per_point = cost / len(req.points)
+            raise TooMuchWork(
+                f"points: this trajectory costs {cost:.0f} work units, at most {budget:.0f} per "
+                f"request (EXOSERVE_MAX_REQUEST_COST; a min_pressure band or direction point costs "
+                f"1, smooth x{SMOOTH_COST:g}, see /v1/model): split it into requests of at most "
+                f"{max(1, int(budget // per_point))} points (with objective smooth, pass the last "
+                "answer's pressures as the next request's previous)"
             )
         pts = []
         for i, p in enumerate(req.points):
@@ -195,10 +270,7 @@ class Service:
             except InputError as exc:
                 exc.args = (f"point {i}: {exc}",)
                 raise
-        results = self._planner(req.arm).plan_trajectory(
-            pts, req.objective, to_previous(req.previous), req.stiffness_model, req.pressure_weight
-        )
-        return {"points": [plan_response(r, req.frame) for r in results]}
+        return TrajectoryJob(self._planner(req.arm), pts, req)
 
     def _planner(self, arm: str) -> Planner:
         self.exo.arm(arm)  # raises UnknownArm
@@ -251,6 +323,8 @@ class Service:
             "limits": {
                 "max_body_bytes": self.settings.max_body_bytes,
                 "max_trajectory_points": self.settings.max_trajectory_points,
+                "max_request_cost": self.settings.max_request_cost,
+                "point_costs": {**POINT_COSTS, "smooth_factor": SMOOTH_COST, "motion": MOTION_COST},
                 "max_hand_force": cfg.limits.max_hand_force,
                 "min_target_stiffness": cfg.limits.min_target_stiffness,
                 "max_target_stiffness": cfg.limits.max_target_stiffness,

@@ -26,6 +26,12 @@ class ServiceSettings(BaseSettings):
     )
     max_body_bytes: int = Field(4 * 1024 * 1024, ge=1024, description="largest request body [bytes]")
     max_trajectory_points: int = Field(10_000, ge=1, description="most points in one trajectory")
+    max_request_cost: float = Field(
+        20_000.0,
+        gt=0,
+        description="most planning work in one trajectory request, in work units (a min_pressure "
+        "band point is 1, about 0.1-0.2 ms; smooth x10): bounds how long one request computes",
+    )
     access_log: bool = Field(True, description="one JSON line per request on the exoserve.access logger")
     log_level: str = Field("info", description="uvicorn log level")
 

@@ -1,6 +1,6 @@
 from fastapi import APIRouter
 
-from exoserve.api.deps import ServiceDep
+from exoserve.api.deps import LanesDep
 from exoserve.api.responses import ERRORS, FastJSON
 from exoserve.api.schemas import KinematicsRequest, KinematicsResponse
 
@@ -13,5 +13,6 @@ router = APIRouter(tags=["model"])
     responses=ERRORS,
     summary="Hand position [m], Jacobian [m/rad] and gravity torques [N m] at q",
 )
-async def kinematics(req: KinematicsRequest, service: ServiceDep) -> FastJSON:
-    return FastJSON(service.kinematics(req))
+async def kinematics(req: KinematicsRequest, lanes: LanesDep) -> FastJSON:
+    lane = lanes.interactive
+    return FastJSON(await lane.run(lane.service.kinematics, req))

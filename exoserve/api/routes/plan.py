@@ -1,8 +1,11 @@
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
+from starlette.responses import Response
 
-from exoserve.api.deps import ServiceDep
+from exoserve.api.bulk import BulkError
+from exoserve.api.deps import LanesDep
+from exoserve.api.errors import error_body
 from exoserve.api.responses import ERRORS, FastJSON
-from exoserve.api.schemas import PlanRequest, PlanResponse, TrajectoryRequest, TrajectoryResponse
+from exoserve.api.schemas import PlanRequest, PlanResponse, TrajectoryResponse
 
 router = APIRouter(tags=["planner"])
 
@@ -13,8 +16,9 @@ router = APIRouter(tags=["planner"])
     responses=ERRORS,
     summary="Pressures [kPa] giving a target natural stiffness at one point",
 )
-async def plan(req: PlanRequest, service: ServiceDep) -> FastJSON:
-    return FastJSON(service.plan(req)[0])
+async def plan(req: PlanRequest, lanes: LanesDep) -> FastJSON:
+    lane = lanes.interactive
+    return FastJSON((await lane.run(lane.service.plan, req))[0])
 
 
 @router.post(
@@ -22,6 +26,28 @@ async def plan(req: PlanRequest, service: ServiceDep) -> FastJSON:
     response_model=TrajectoryResponse,
     responses=ERRORS,
     summary="One plan per point, in order (smooth: each relative to the one before)",
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {"application/json": {"schema": {"$ref": "#/components/schemas/TrajectoryRequest"}}},
+        }
+    },
 )
-async def plan_trajectory(req: TrajectoryRequest, service: ServiceDep) -> FastJSON:
-    return FastJSON(service.trajectory(req))
+async def plan_trajectory(request: Request, lanes: LanesDep) -> Response:
+    """Everything heavy runs in the bulk process (:mod:`exoserve.api.bulk`): decoding and
+    validating the body, planning chunk by chunk (a client that has gone away stops the work)
+    and writing the answer; the event loop only moves bytes."""
+    bulk = lanes.bulk
+    raw = await request.body()
+    async with bulk.lock:
+        try:
+            n_chunks = await bulk.call("start", raw)
+            for i in range(n_chunks):
+                if await request.is_disconnected():
+                    await bulk.call("drop")
+                    return Response(status_code=499)  # nobody to answer: no more work
+                await bulk.call("chunk", i)
+            body = await bulk.call("finish")
+        except BulkError as exc:
+            return error_body(exc.status, exc.detail, exc.errors)
+    return Response(body, media_type="application/json")

@@ -1,6 +1,6 @@
 from fastapi import APIRouter
 
-from exoserve.api.deps import ServiceDep
+from exoserve.api.deps import LanesDep
 from exoserve.api.responses import ERRORS, FastJSON
 from exoserve.api.schemas import StiffnessRequest, StiffnessResponse
 
@@ -13,5 +13,6 @@ router = APIRouter(tags=["model"])
     responses=ERRORS,
     summary="Forward model at given pressures: torques, joint and Cartesian stiffness",
 )
-async def stiffness(req: StiffnessRequest, service: ServiceDep) -> FastJSON:
-    return FastJSON(service.stiffness(req))
+async def stiffness(req: StiffnessRequest, lanes: LanesDep) -> FastJSON:
+    lane = lanes.interactive
+    return FastJSON(await lane.run(lane.service.stiffness, req))

@@ -12,6 +12,7 @@ same connection and arm. The API key, when configured, goes in the ``X-API-Key``
 from __future__ import annotations
 
 import json
+import logging
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
@@ -25,6 +26,7 @@ from exoserve.errors import InputError
 from exoserve.planner import Previous
 
 router = APIRouter(tags=["planner"])
+logger = logging.getLogger("exoserve.stream")
 
 
 def _error(msg_id, status: int, detail: str, errors=None) -> str:
@@ -34,7 +36,8 @@ def _error(msg_id, status: int, detail: str, errors=None) -> str:
 
 @router.websocket("/v1/plan/stream")
 async def plan_stream(ws: WebSocket) -> None:
-    service: Service = ws.app.state.service
+    lane = ws.app.state.lanes.interactive
+    service: Service = lane.service
     key = ws.headers.get("x-api-key") or ws.query_params.get("api_key")
     if not key_matches(service, key):
         await ws.close(code=4401, reason="missing or wrong API key")
@@ -43,28 +46,48 @@ async def plan_stream(ws: WebSocket) -> None:
     last: dict[str, Previous] = {}
     try:
         while True:
-            text = await ws.receive_text()
-            msg_id = None
-            try:
-                req = StreamRequest.model_validate_json(text)
-                msg_id = req.id
-                answer, res = service.plan(req, last.get(req.arm) if req.objective == "smooth" else None)
-                last[req.arm] = Previous(res.pressure_a, res.pressure_b)
-                answer["id"] = msg_id
-                await ws.send_text(dumps(answer).decode())
-            except ValidationError as exc:
-                detail, items = validation_errors(exc.errors(include_url=False, include_input=False))
-                await ws.send_text(_error(_peek_id(text), 422, detail, items))
-            except InputError as exc:
-                await ws.send_text(_error(msg_id, 422, str(exc)))
+            message = await ws.receive()
+            if message["type"] == "websocket.disconnect":
+                return
+            text = message.get("text")
+            if text is None:  # a binary frame: answer, keep the connection
+                await ws.send_text(_error(None, 422, "send each plan request as a text frame of JSON"))
+                continue
+            await ws.send_text(await _answer(lane, text, last))
     except WebSocketDisconnect:
         return
+
+
+async def _answer(lane, text: str, last: dict[str, Previous]) -> str:
+    """One message's answer (a plan or an error); never raises, so the stream stays open."""
+    msg_id = None
+    try:
+        req = StreamRequest.model_validate_json(text)
+        msg_id = req.id
+        answer, res = await lane.run(
+            lane.service.plan, req, last.get(req.arm) if req.objective == "smooth" else None
+        )
+        last[req.arm] = Previous(res.pressure_a, res.pressure_b)
+        answer["id"] = msg_id
+        return dumps(answer).decode()
+    except ValidationError as exc:
+        detail, items = validation_errors(exc.errors(include_url=False, include_input=False))
+        return _error(_peek_id(text), 422, detail, items)
+    except InputError as exc:
+        return _error(msg_id, 422, str(exc))
+    except (RecursionError, ValueError) as exc:  # e.g. JSON nested too deep for the parser
+        return _error(
+            None, 422, f"the message is not a plan request ({type(exc).__name__}); send one JSON object"
+        )
+    except Exception:  # a bug: logged, answered, and the stream goes on
+        logger.exception("stream message failed")
+        return _error(msg_id, 500, "internal error (logged); the stream stays open")
 
 
 def _peek_id(text: str):
     """The id of a message that failed validation, if it can be read at all."""
     try:
         value = json.loads(text).get("id")
-    except (ValueError, AttributeError):
+    except (ValueError, AttributeError, RecursionError):  # not JSON, not an object, too deep
         return None
     return value if isinstance(value, str | int) and not isinstance(value, bool) else None

@@ -1,0 +1,149 @@
+"""Whole trajectories in a process of their own, so that they share no GIL with the event loop.
+
+A thread that plans holds Python's interpreter lock most of the time; the event loop and the
+interactive lane then wait for it at every hand-over (tens of milliseconds at the 99th
+percentile). The bulk process has its own interpreter and its own
+:class:`~exoserve.api.service.Service`; the server talks to it over a pipe, one job at a time:
+
+* ``start(raw body)``: decode, validate, check the budget, prepare -> number of chunks;
+* ``chunk(i)``: plan chunk i (the route checks for a disconnected client between chunks);
+* ``finish()``: the JSON answer as bytes (written in the bulk process too);
+* ``drop()``: forget the job (the client went away).
+
+Every message carries a sequence number, so an answer to a call whose request was cancelled is
+recognised and dropped. Errors come back as (status, detail, errors) and are answered like any
+other error. At shutdown the process is terminated: a long job never delays a SIGTERM.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import multiprocessing
+import threading
+from multiprocessing.connection import Connection
+from typing import Any
+
+from pydantic import ValidationError
+
+from exoserve.api.settings import ServiceSettings
+
+logger = logging.getLogger("exoserve.bulk")
+
+
+class BulkError(Exception):
+    """An error answer from the bulk process: HTTP status, detail, validation items."""
+
+    def __init__(self, status: int, detail: str, errors: list | None = None) -> None:
+        super().__init__(detail)
+        self.status, self.detail, self.errors = status, detail, errors
+
+
+def _serve(conn: Connection, settings: ServiceSettings) -> None:
+    """The bulk process's loop (runs in the child)."""
+    from exoserve.api.errors import validation_errors
+    from exoserve.api.responses import dumps
+    from exoserve.api.schemas import TrajectoryRequest
+    from exoserve.api.service import Service
+    from exoserve.errors import InputError
+
+    service = Service(settings)
+    job = None
+    points: list[dict] = []
+    conn.send((0, "ok", "ready"))
+    while True:
+        try:
+            seq, op, arg = conn.recv()
+        except (EOFError, OSError):
+            return
+        try:
+            if op == "start":
+                job = service.trajectory_job(TrajectoryRequest.model_validate_json(arg))
+                points = []
+                result: Any = len(job.chunks())
+            elif op == "chunk":
+                assert job is not None
+                points.extend(job.plan_chunk(job.chunks()[arg]))
+                result = None
+            elif op == "finish":
+                result = dumps({"points": points})
+                job, points = None, []
+            elif op == "drop":
+                job, points = None, []
+                result = None
+            else:
+                raise ValueError(f"unknown operation {op!r}")
+            conn.send((seq, "ok", result))
+        except ValidationError as exc:
+            detail, items = validation_errors(exc.errors(include_url=False, include_input=False))
+            conn.send((seq, "error", (422, detail, items)))
+        except InputError as exc:
+            conn.send((seq, "error", (422, str(exc), None)))
+        except Exception:
+            logging.getLogger("exoserve.bulk").exception("bulk job failed")
+            job, points = None, []
+            conn.send((seq, "error", (500, "internal error (logged) in a trajectory plan", None)))
+
+
+class BulkProcess:
+    """The server's side: starts the process, runs one job at a time, terminates it."""
+
+    def __init__(self, settings: ServiceSettings) -> None:
+        ctx = multiprocessing.get_context("spawn")  # a fresh interpreter: no inherited threads
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_serve, args=(child, settings), name="exoserve-bulk", daemon=True)
+        self._proc.start()
+        child.close()
+        self._seq = 0
+        self._pending: dict[int, asyncio.Future] = {}
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._reader: threading.Thread | None = None
+        self.lock = asyncio.Lock()  # one job at a time
+
+    def _read_forever(self) -> None:
+        """The one reader of the pipe: each answer resolves the future of its sequence number
+        (an answer nobody waits for any more, its request cancelled, is dropped)."""
+        assert self._loop is not None
+        while True:
+            try:
+                seq, kind, value = self._conn.recv()
+            except (EOFError, OSError):
+                break
+            self._loop.call_soon_threadsafe(self._resolve, seq, kind, value)
+        self._loop.call_soon_threadsafe(self._fail_all)
+
+    def _resolve(self, seq: int, kind: str, value: Any) -> None:
+        fut = self._pending.pop(seq, None)
+        if fut is None or fut.done():
+            return
+        if kind == "error":
+            fut.set_exception(BulkError(*value))
+        else:
+            fut.set_result(value)
+
+    def _fail_all(self) -> None:
+        for fut in self._pending.values():
+            if not fut.done():
+                fut.set_exception(BulkError(503, "the trajectory process stopped; retry"))
+        self._pending.clear()
+
+    async def call(self, op: str, arg: Any = None) -> Any:
+        """One operation on the bulk process (callers hold :attr:`lock` for a whole job)."""
+        loop = asyncio.get_running_loop()
+        if self._reader is None:
+            self._loop = loop
+            ready = loop.create_future()
+            self._pending[0] = ready  # the child's "ready" (it builds the model first)
+            self._reader = threading.Thread(target=self._read_forever, name="exoserve-bulk-pipe", daemon=True)
+            self._reader.start()
+            await ready
+        self._seq += 1
+        fut = loop.create_future()
+        self._pending[self._seq] = fut
+        self._conn.send((self._seq, op, arg))
+        return await fut
+
+    def close(self) -> None:
+        self._proc.terminate()
+        self._proc.join(timeout=2)
+        self._conn.close()

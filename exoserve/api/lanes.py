@@ -1,0 +1,64 @@
+"""CPU work off the event loop: two single-thread lanes per worker process.
+
+Planning is CPU work (microseconds for one band point, up to seconds for a long ``smooth``
+trajectory) and the Pinocchio ``Data`` inside a model is not thread-safe. Each worker process
+therefore has two lanes, each with its own :class:`~exoserve.api.service.Service` (its own model and
+planners):
+
+* ``interactive``: single plans, the WebSocket stream, kinematics and stiffness — what a game
+  engine asks per frame;
+* ``bulk``: whole trajectories, in a process of its own (:mod:`exoserve.api.bulk`: no GIL
+  shared with the loop), run in chunks so that the work stops when the client goes away.
+
+The event loop only parses, validates and answers, so ``/v1/health`` and ``/v1/model`` answer
+within milliseconds while a lane computes; a long trajectory does not queue a frame's plan
+behind it. Python's GIL is shared: the switch interval is set to 1 ms so the loop's thread gets
+the interpreter at least that often while a lane computes.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import sys
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any, TypeVar
+
+from exoserve.api.bulk import BulkProcess
+from exoserve.api.service import Service
+from exoserve.api.settings import ServiceSettings
+
+_T = TypeVar("_T")
+
+# Seconds between the interpreter's thread switches while a lane computes (Python's default is
+# 5 ms): a bound on how long the event loop waits for the GIL.
+SWITCH_INTERVAL = 0.001
+
+
+class Lane:
+    """One thread and the service it alone uses."""
+
+    def __init__(self, name: str, service: Service) -> None:
+        self.name = name
+        self.service = service
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"exoserve-{name}")
+
+    async def run(self, fn: Callable[..., _T], *args: Any) -> _T:
+        """``fn(*args)`` on this lane's thread; the caller awaits without blocking the loop."""
+        return await asyncio.get_running_loop().run_in_executor(self._pool, fn, *args)
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+
+class Lanes:
+    """The interactive lane (a thread) and the bulk process of one worker process."""
+
+    def __init__(self, settings: ServiceSettings) -> None:
+        sys.setswitchinterval(SWITCH_INTERVAL)
+        self.interactive = Lane("interactive", Service(settings))
+        self.bulk = BulkProcess(settings)
+
+    def close(self) -> None:
+        self.interactive.close()
+        self.bulk.close()

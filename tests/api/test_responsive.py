@@ -1,0 +1,145 @@
+"""The service stays responsive: heavy work off the event loop, a budget, cancellation on
+disconnect, a stream that survives bad messages, a quick shutdown. A real server each time."""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import threading
+import time
+
+import httpx
+from websockets.sync.client import connect
+
+from tests.conftest import start_server, stop_server
+
+Q = [0.7, 0.26, 0.78, 0.17]
+ANCHOR = [0.35, -0.25, -0.75]
+# The issue's reproducer of proxsuite's PRIMAL_INFEASIBLE (a 500 before): 16 lower bounds.
+REPRODUCER = {
+    "q": [0.132, 0.955, 0.878, -0.035],
+    "target": {
+        "kind": "min_stiffness",
+        "directions": [
+            [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [1, 0, 1], [0, 1, 1], [1, 1, 1], [1, -1, 0],
+            [1, 0, -1], [0, 1, -1], [1, -1, 1], [-1, 1, 1], [1, 1, -1], [2, 1, 0], [0, 2, 1], [1, 0, 2],
+        ],
+        "stiffness": [100] * 16,
+    },
+}  # fmt: skip
+
+
+def heavy_body(n: int = 2000) -> dict:
+    """A smooth band trajectory at the default budget (2000 points x 10 units)."""
+    return {
+        "objective": "smooth",
+        "points": [
+            {"q": Q, "target": {"kind": "band", "anchor": ANCHOR, "stiffness": 60.0 + i % 50}}
+            for i in range(n)
+        ],
+    }
+
+
+def test_health_answers_while_the_heaviest_allowed_request_runs(server):
+    result: dict = {}
+
+    def heavy():
+        result["status"] = httpx.post(
+            server + "/v1/plan/trajectory", json=heavy_body(), timeout=300
+        ).status_code
+
+    worker = threading.Thread(target=heavy)
+    worker.start()
+    time.sleep(0.3)
+    worst, polls = 0.0, 0
+    with httpx.Client(base_url=server, timeout=30) as c:
+        while worker.is_alive() and polls < 400:
+            t0 = time.perf_counter()
+            assert c.get("/v1/health").status_code == 200
+            worst = max(worst, time.perf_counter() - t0)
+            polls += 1
+            time.sleep(0.01)
+    worker.join()
+    assert result["status"] == 200 and polls > 5
+    assert worst < 2.0  # a generous bound: the loop is never blocked (it was, for seconds)
+
+
+def test_a_request_over_the_budget_says_how_to_split(server):
+    r = httpx.post(server + "/v1/plan/trajectory", json=heavy_body(2500), timeout=60)
+    assert r.status_code == 422
+    detail = r.json()["detail"]
+    assert "work units" in detail and "split" in detail and "2000 points" in detail
+    limits = httpx.get(server + "/v1/model").json()["limits"]
+    assert limits["max_request_cost"] == 20000 and limits["point_costs"]["smooth_factor"] == 10
+
+
+def test_the_reproducers_of_500s_get_honest_answers(server):
+    for model in ("full", "joints"):
+        r = httpx.post(server + "/v1/plan", json={**REPRODUCER, "stiffness_model": model}, timeout=30)
+        assert r.status_code == 200, r.text
+        assert r.json()["status"] in ("ok", "saturated_high", "approximate")
+
+
+def test_work_stops_when_the_client_goes_away(server):
+    """A heavy trajectory whose client disconnects does not keep the bulk process busy: a small
+    trajectory sent right after it is answered long before the heavy one would have finished."""
+    t0 = time.perf_counter()
+    assert httpx.post(server + "/v1/plan/trajectory", json=heavy_body(), timeout=300).status_code == 200
+    full_run = time.perf_counter() - t0
+    payload = json.dumps(heavy_body()).encode()
+    host, port = server.removeprefix("http://").split(":")
+    with socket.create_connection((host, int(port))) as sock:
+        sock.sendall(
+            b"POST /v1/plan/trajectory HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+            + f"Content-Length: {len(payload)}\r\n\r\n".encode()
+            + payload
+        )
+        time.sleep(0.3)  # the job has started
+    t1 = time.perf_counter()
+    small = {"points": [{"q": Q, "target": {"kind": "band", "anchor": ANCHOR, "stiffness": 60.0}}]}
+    assert httpx.post(server + "/v1/plan/trajectory", json=small, timeout=300).status_code == 200
+    assert time.perf_counter() - t1 < 0.6 * full_run
+
+
+def test_the_stream_survives_bad_messages(server):
+    url = server.replace("http://", "ws://") + "/v1/plan/stream"
+    good = json.dumps(
+        {"id": "frame-1", "q": Q, "target": {"kind": "band", "anchor": ANCHOR, "stiffness": 60.0}}
+    )
+    with connect(url) as ws:
+        for bad in (
+            b"\x00\x01binary",
+            "[" * 1000 + "]" * 1000,
+            "not json",
+            json.dumps({"q": Q}),
+            json.dumps(REPRODUCER),
+        ):
+            ws.send(bad)
+            answer = json.loads(ws.recv(timeout=30))
+            assert "error" in answer or answer.get("status"), answer
+            if "error" in answer:
+                assert answer["status_code"] == 422 and answer["error"]["detail"]
+        ws.send(good)
+        answer = json.loads(ws.recv(timeout=30))
+        assert answer["id"] == "frame-1" and answer["status"] == "ok"
+
+
+def test_sigterm_shuts_down_quickly_during_a_heavy_request():
+    proc, url = start_server()
+
+    def heavy() -> None:
+        try:  # answered or cut off by the shutdown: either is fine, it must not hold it up
+            httpx.post(url + "/v1/plan/trajectory", json=heavy_body(), timeout=60)
+        except httpx.HTTPError:
+            pass
+
+    try:
+        threading.Thread(target=heavy, daemon=True).start()
+        time.sleep(0.5)
+        t0 = time.perf_counter()
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=15)
+        assert time.perf_counter() - t0 < 5.0  # uvicorn's graceful timeout is 2 s
+    finally:
+        stop_server(proc)
