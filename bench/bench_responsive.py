@@ -1,0 +1,99 @@
+"""Latency of /v1/health and of the WebSocket stream while the heaviest allowed request runs.
+
+Run: python bench/bench_responsive.py
+
+Starts a real `exoserve serve` (1 worker) on a free loopback port. Measures, in the same run,
+health and stream round trips (median, p99, max) on an idle server, then again while a
+trajectory at the full work budget (2000 smooth band points) is being planned, over and over,
+by another client; and the time of that trajectory. Bounded: it stops by itself.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+from websockets.sync.client import connect
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from tests.conftest import start_server, stop_server  # noqa: E402
+
+Q = [0.7, 0.26, 0.78, 0.17]
+ANCHOR = [0.35, -0.25, -0.75]
+HEAVY = {
+    "objective": "smooth",
+    "points": [
+        {"q": Q, "target": {"kind": "band", "anchor": ANCHOR, "stiffness": 60.0 + i % 50}} for i in range(2000)
+    ],
+}
+PLAN = json.dumps({"q": Q, "target": {"kind": "band", "anchor": ANCHOR, "stiffness": 60.0}})
+
+
+def measure(url: str, seconds: float) -> tuple[np.ndarray, np.ndarray]:
+    """Health and stream round trips [ms] for about ``seconds``, alternating."""
+    health, stream = [], []
+    ws_url = url.replace("http://", "ws://") + "/v1/plan/stream"
+    with httpx.Client(base_url=url) as c, connect(ws_url) as ws:
+        c.get("/v1/health")
+        ws.send(PLAN)
+        ws.recv()
+        end = time.perf_counter() + seconds
+        while time.perf_counter() < end:
+            t0 = time.perf_counter()
+            c.get("/v1/health")
+            t1 = time.perf_counter()
+            ws.send(PLAN)
+            ws.recv()
+            t2 = time.perf_counter()
+            health.append((t1 - t0) * 1e3)
+            stream.append((t2 - t1) * 1e3)
+            time.sleep(0.002)
+    return np.array(health), np.array(stream)
+
+
+def line(name: str, ms: np.ndarray) -> str:
+    return (
+        f"  {name:<28} median {np.median(ms):7.2f} ms   p99 {np.percentile(ms, 99):7.2f} ms   "
+        f"max {ms.max():7.2f} ms   (n={ms.size})"
+    )
+
+
+def main() -> None:
+    proc, url = start_server()
+    try:
+        idle_h, idle_s = measure(url, 3.0)
+        stop = threading.Event()
+        durations: list[float] = []
+
+        def heavy() -> None:
+            with httpx.Client(base_url=url, timeout=300) as c:
+                while not stop.is_set() and len(durations) < 10:
+                    t0 = time.perf_counter()
+                    assert c.post("/v1/plan/trajectory", json=HEAVY).status_code == 200
+                    durations.append(time.perf_counter() - t0)
+
+        worker = threading.Thread(target=heavy)
+        worker.start()
+        time.sleep(0.5)
+        busy_h, busy_s = measure(url, 12.0)
+        stop.set()
+        worker.join()
+        print("Idle server:")
+        print(line("GET /v1/health", idle_h))
+        print(line("stream plan round trip", idle_s))
+        print("While 2000-point smooth trajectories (the full budget) run back to back:")
+        print(line("GET /v1/health", busy_h))
+        print(line("stream plan round trip", busy_s))
+        print(f"  the heavy trajectory: median {np.median(durations):.2f} s over {len(durations)} runs")
+    finally:
+        stop_server(proc)
+
+
+if __name__ == "__main__":
+    main()
