@@ -235,13 +235,9 @@ class Service:
         )
         return plan_response(res, req.frame), res
 
-    def trajectory(self, req: schemas.TrajectoryRequest) -> dict:
-        """The whole trajectory answer at once (the library form; the route plans in chunks)."""
-        job = self.trajectory_job(req)
-        return {"points": [a for chunk in job.chunks() for a in job.plan_chunk(chunk)]}
-
     def trajectory_job(self, req: schemas.TrajectoryRequest) -> TrajectoryJob:
-        """Check a trajectory request (length, budget, every point) and prepare its points."""
+        """Check a trajectory request (length, budget, every point) and prepare its points;
+        :mod:`exoserve.api.bulk` plans the job chunk by chunk."""
         limit = self.settings.max_trajectory_points
         if len(req.points) > limit:
             raise TooManyPoints(
