@@ -29,7 +29,8 @@ ANCHOR = [0.35, -0.25, -0.75]
 HEAVY = {
     "objective": "smooth",
     "points": [
-        {"q": Q, "target": {"kind": "band", "anchor": ANCHOR, "stiffness": 60.0 + i % 50}} for i in range(2000)
+        {"q": Q, "target": {"kind": "band", "anchor": ANCHOR, "stiffness": 60.0 + i % 50}}
+        for i in range(2000)
     ],
 }
 PLAN = json.dumps({"q": Q, "target": {"kind": "band", "anchor": ANCHOR, "stiffness": 60.0}})

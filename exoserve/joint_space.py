@@ -33,6 +33,7 @@ import numpy as np
 from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.linalg.lapack import dpotri as _potri
 from scipy.linalg.lapack import dpotrs as _potrs
+from scipy.linalg.lapack import dsyevr as _syevr
 from scipy.linalg.lapack import dtrtrs as _trtrs
 
 StiffnessModel = Literal["full", "joints"]
@@ -92,11 +93,13 @@ def joint_space_state(jacobian: np.ndarray, kq: np.ndarray, h: np.ndarray) -> Jo
     """K, its smallest eigenvalue, stability and Bc from J (3, n) [m/rad], Kq (n,) [N m/rad] and
     H (n, n) [N m/rad]."""
     k = h + np.diag(kq)
-    lam = float(np.linalg.eigvalsh(k)[0])
+    lam = float(_syevr(k, compute_v=0, range="I", il=1, iu=1)[0][0])  # the smallest eigenvalue
     chol = _factor(kq, h)
     if chol is None or not lam > 0.0:
         return JointSpaceState(k, lam, False, None)
-    half = _trtrs(chol, jacobian.T, lower=1)[0]  # L^-1 J^T
+    # L^-1 J^T; J^T as its own Fortran-ordered array (a transposed view costs LAPACK's wrapper
+    # some 100 us of copying, a contiguous one 4 us)
+    half = _trtrs(chol, np.array(jacobian.T, order="F"), lower=1)[0]
     bc = half.T @ half
     return JointSpaceState(k, lam, True, 0.5 * (bc + bc.T))
 
