@@ -28,7 +28,7 @@ stiff the feasible side :math:`\varphi \ge b` is not convex and local optima exi
 softened a lot can be cheaper than all softened a little). :func:`least_change` runs a damped
 Newton method on the KKT conditions, with box active sets, from every start in a fixed list
 (the preferred point, the stiffest and the least-pressure points, and every subset of joints
-softened together from the preferred point) and keeps
+softened together from the preferred point; every start is polished) and keeps
 the best; the result depends on the input only.
 """
 
@@ -236,8 +236,6 @@ def least_change(
     lo: np.ndarray,
     hi: np.ndarray,
     starts: list[np.ndarray],
-    always: int = 3,
-    screen: int = 4,
 ) -> DirectionSolution:
     """Best local minimiser over ``starts`` of sum c_i (D_i - target_d_i)^2 + beta.D with
     phi(D) = b, lo <= D <= hi, D + H > 0 (c >= 0 [kPa^2 per (N m/rad)^2], beta [kPa per N m/rad]).
@@ -245,15 +243,12 @@ def least_change(
     Each start is a stable point in the box; the Newton method keeps every iterate stable.
     """
     best: DirectionSolution | None = None
-    # The first ``always`` starts are always polished; of the rest (points on the level set),
-    # only the ``screen`` with the lowest objective.
-    ranked = sorted(starts[always:], key=lambda d: _objective(c, target_d, beta, d))[:screen]
     seen: list[np.ndarray] = []
-    for start in [*starts[:always], *ranked]:
+    for start in starts:
         if any(float(np.abs(start - s0).max()) <= 1e-6 * float(np.abs(s0).max()) for s0 in seen):
             continue  # the same start twice
         seen.append(start)
-        sol = _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start, math.inf if best is None else best.value)
+        sol = _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start)
         if sol.converged and (best is None or sol.value < best.value * (1.0 - 1e-12) - 1e-15):
             best = sol
     if best is None:
@@ -266,13 +261,11 @@ def _objective(c, target_d, beta, d) -> float:
     return float(c @ (e * e) + beta @ d)
 
 
-def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start, bound: float = math.inf) -> DirectionSolution:
+def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start) -> DirectionSolution:
     """A local SQP for :func:`least_change`: Newton steps on the KKT system of the free joints
     (the Lagrangian's Hessian shifted until the KKT matrix has the inertia of a minimum), an
     l1 exact-penalty merit f + nu |phi - b| / b with Armijo backtracking, and a box active set
-    (a joint that reaches a bound is held there until its multiplier asks to leave). A run that
-    is feasible but no better than ``bound`` (the best plan so far) stops: the merit decreases,
-    so while feasible its objective does not fall below that."""
+    (a joint that reaches a bound is held there until its multiplier asks to leave)."""
     n = len(w)
     d = np.minimum(np.maximum(np.asarray(start, float), lo), hi)
     if not is_stable(d, h):
@@ -295,8 +288,6 @@ def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start, bound: float = math.i
         mu = float(grad_f[free] @ y2[free]) / den if den > 0 else 0.0
         res_c = (phi - b) / b
         res_f = grad_f - mu * y2
-        if it > 1 and abs(res_c) <= 1e-6 and _objective(c, target_d, beta, d) > bound * (1.0 + 1e-9):
-            return DirectionSolution(d, math.inf, False, it)
         if abs(res_c) <= KKT_TOLERANCE and (m == 0 or float(np.abs(res_f[idx]).max()) <= 1e-9 * scale_f):
             # Stationary on this face: release a bound whose multiplier has the wrong sign.
             wrong = np.where(status == -1, -res_f, np.where(status == 1, res_f, -np.inf))
@@ -313,15 +304,16 @@ def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start, bound: float = math.i
         kkt = np.zeros((m + 1, m + 1))
         kkt[m, :m] = a
         kkt[:m, m] = a
-        # Inertia (m, 1) means a minimum on the constraint's tangent space {a.p = 0}. Start from
-        # twice the reduced Hessian's deficit (a damped step, not a nearly singular one).
+        # Inertia (m, 1) means a minimum on the constraint's tangent space {a.p = 0}: the reduced
+        # Hessian Z^T W Z must be positive definite. Start from twice what it lacks (a damped
+        # step; the bare deficit leaves it nearly singular and the steps huge).
         shift = 0.0
         if m > 1:
             z = _null_space_of_row(a)
             low = float(np.linalg.eigvalsh(z.T @ hess @ z)[0])
             if low <= 0.0:
                 shift = 2.0 * (-low) + 1e-8 * (float(np.abs(hess).max()) + 1e-300)
-        for _ in range(60):
+        for _ in range(60):  # make sure: raise the shift until the inertia is (m, 1)
             kkt[:m, :m] = hess + shift * np.eye(m)
             lam = np.linalg.eigvalsh(kkt)
             if int(np.sum(lam > 0.0)) == m and int(np.sum(lam < 0.0)) == 1:

@@ -31,10 +31,11 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 from scipy.linalg.lapack import dpotrf as _potrf
-from scipy.linalg.lapack import dpotri as _potri
 from scipy.linalg.lapack import dpotrs as _potrs
 from scipy.linalg.lapack import dsyevr as _syevr
 from scipy.linalg.lapack import dtrtrs as _trtrs
+
+_EYE = {n: np.asfortranarray(np.eye(n)) for n in range(1, 9)}
 
 StiffnessModel = Literal["full", "joints"]
 STIFFNESS_MODELS: tuple[StiffnessModel, ...] = ("full", "joints")
@@ -116,8 +117,7 @@ def compliance_along(d: np.ndarray, h: np.ndarray, w: np.ndarray) -> tuple[float
     if chol is None:
         raise np.linalg.LinAlgError("D + H is not positive definite")
     y = _potrs(chol, w, lower=1)[0]
-    inv_lower = _potri(chol, lower=1)[0]
-    inv = np.tril(inv_lower) + np.tril(inv_lower, -1).T
+    inv = _potrs(chol, _EYE[w.size], lower=1)[0]  # the full inverse in one triangular solve pair
     return float(w @ y), y, inv
 
 

@@ -445,7 +445,7 @@ class Planner:
         if not sol.converged:  # the active set did not settle: Newton on the KKT conditions
             zero = np.zeros(self.h)
             sol = along_direction.least_change(
-                zero, zero, beta, w, p.coupling, 1.0 / k, p.d_lo, p.d_hi, [p.d_hi.copy()], always=1
+                zero, zero, beta, w, p.coupling, 1.0 / k, p.d_lo, p.d_hi, [p.d_hi.copy()]
             )
         if sol.converged and is_stable(sol.d, p.coupling, margin):
             return sol.d, status, message, sol.iterations
