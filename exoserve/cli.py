@@ -10,18 +10,25 @@ import sys
 
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
+    from pydantic import ValidationError
     from uvicorn.config import LOGGING_CONFIG
 
     from exoserve.api.settings import ServiceSettings
 
     # Settings reach every worker process through the environment.
-    for name in ("host", "port", "workers", "config", "api_key", "cors_origins"):
+    for name in ("host", "port", "workers", "config", "api_key", "api_key_file", "cors_origins"):
         value = getattr(args, name)
         if value is not None:
             os.environ[f"EXOSERVE_{name.upper()}"] = str(value)
     if args.no_access_log:
         os.environ["EXOSERVE_ACCESS_LOG"] = "false"
-    settings = ServiceSettings()
+    try:
+        settings = ServiceSettings()
+    except ValidationError as exc:
+        err = exc.errors(include_url=False, include_input=False)[0]
+        where = ".".join(str(x) for x in err.get("loc", ())) or "settings"
+        print(f"exoserve: error: {where}: {err['msg']}", file=sys.stderr)
+        return 2
     from exoserve.api.service import Service
 
     Service(settings)  # fail fast on a bad parameter file, before binding the port
@@ -32,6 +39,10 @@ def _serve(args: argparse.Namespace) -> int:
         "formatter": "plain",
         "stream": "ext://sys.stdout",
     }
+    # No API key reaches a log: uvicorn's own lines show the stream's URL with ?api_key=.
+    log_config["filters"] = {"redact_keys": {"()": "exoserve.api.middleware.RedactKeys"}}
+    for handler in log_config["handlers"].values():
+        handler.setdefault("filters", []).append("redact_keys")
     log_config["loggers"]["exoserve.access"] = {
         "handlers": ["exoserve.access"],
         "level": "INFO",
@@ -48,6 +59,7 @@ def _serve(args: argparse.Namespace) -> int:
         log_config=log_config,
         ws_max_size=settings.max_body_bytes,
         timeout_graceful_shutdown=2,  # SIGTERM: at most ~2 s for requests in flight
+        limit_concurrency=settings.max_connections,
     )
     return 0
 
@@ -130,6 +142,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=int, help="worker processes (default 1)")
     s.add_argument("--config", help="model parameter TOML (default: the packaged one)")
     s.add_argument("--api-key", dest="api_key", help="require this X-API-Key (default: none)")
+    s.add_argument(
+        "--api-key-file",
+        dest="api_key_file",
+        help="read the required X-API-Key from this file (not shown by ps)",
+    )
     s.add_argument("--cors-origins", dest="cors_origins", help="comma-separated CORS origins")
     s.add_argument("--no-access-log", action="store_true", help="no per-request log lines")
     s.set_defaults(func=_serve)

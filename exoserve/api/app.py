@@ -49,6 +49,8 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
     for module in (model, kinematics, stiffness, plan):
         app.include_router(module.router, dependencies=secured)
     app.include_router(stream.router)
+    # The body limit sits inside CORS, so its 413 carries the CORS headers a browser needs.
+    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
     if settings.cors_origins:
         app.add_middleware(
             CORSMiddleware,
@@ -56,7 +58,6 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
             allow_methods=["GET", "POST"],
             allow_headers=["*"],
         )
-    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
     if settings.access_log:
         app.add_middleware(AccessLog)
     _customise_openapi(app, settings)

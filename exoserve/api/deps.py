@@ -27,10 +27,16 @@ async def get_lanes(request: Request) -> Lanes:
 
 
 def key_matches(service: Service, given: str | None) -> bool:
+    """Whether ``given`` is the configured key (always, with no key configured). Compared as
+    UTF-8 bytes in constant time: any header value, ASCII or not, is just a wrong key."""
     expected = service.settings.api_key
     if expected is None:
         return True
-    return given is not None and hmac.compare_digest(given, expected.get_secret_value())
+    if given is None:
+        return False
+    return hmac.compare_digest(
+        given.encode("utf-8", "surrogatepass"), expected.get_secret_value().encode("utf-8", "surrogatepass")
+    )
 
 
 async def require_api_key(

@@ -20,11 +20,15 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from exoserve.errors import InputError
 
-MAX_LISTED = 8
+MAX_LISTED = 8  # errors spelled out in detail
+MAX_ITEMS = 32  # errors listed in errors
+MAX_NAME = 40  # characters of a field name in a location
 
 
 def _loc(loc: tuple) -> str:
-    parts = [str(p) for p in loc]
+    # Field names come from the request: each is cut to MAX_NAME characters (an unknown field
+    # is named so that it can be fixed, but a body of huge names is not echoed back).
+    parts = [str(p) if len(str(p)) <= MAX_NAME else str(p)[:MAX_NAME] + "..." for p in loc]
     if parts and parts[0] == "body":
         parts = parts[1:]
     return ".".join(parts) or "body"
@@ -49,9 +53,12 @@ def validation_errors(errors: Sequence[Mapping[str, Any]]) -> tuple[str, list[di
         elif e.get("type") == "union_tag_invalid":
             msg = "kind must be one of 'direction', 'band', 'matrix', 'min_stiffness'"
         items.append({"loc": _loc(tuple(e.get("loc", ()))), "msg": msg, "type": str(e.get("type"))})
+        if len(items) >= MAX_ITEMS:  # a bounded answer, whatever the body
+            break
     shown = "; ".join(f"{i['loc']}: {i['msg']}" for i in items[:MAX_LISTED])
-    if len(items) > MAX_LISTED:
-        shown += f"; and {len(items) - MAX_LISTED} more"
+    more = len(errors) - MAX_LISTED
+    if more > 0:
+        shown += f"; and {more} more"
     return shown or "invalid request", items
 
 

@@ -4,11 +4,24 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 import time
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 access_logger = logging.getLogger("exoserve.access")
+_KEY_IN_QUERY = re.compile(r"(api_key=)[^&\s\"']*", re.IGNORECASE)
+
+
+class RedactKeys(logging.Filter):
+    """Replace the value of any ``api_key=`` in a log line by ``***`` (uvicorn logs the
+    stream's URL with its query string)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        message = record.getMessage()
+        if "api_key=" in message.lower():
+            record.msg, record.args = _KEY_IN_QUERY.sub(r"\1***", message), ()
+        return True
 
 
 async def _send_json(send: Send, status: int, body: dict) -> None:

@@ -8,7 +8,7 @@ arrays have exact lengths; unknown fields are refused.
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -145,6 +145,13 @@ class TrajectoryRequest(_Request):
     stiffness_model: StiffnessModelName = Field("full", description=_MODEL_DOC)
     pressure_weight: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = Field(
         None, description="smooth only: weight rho [kPa] of the total pressure (see /v1/plan)"
+    )
+    fields: list[str] | None = Field(
+        None,
+        min_length=1,
+        max_length=64,
+        description="compact answers: only these fields of each plan answer (e.g. status, "
+        "pressure_a, pressure_b); default: every field",
     )
     points: list[TrajectoryPoint] = Field(min_length=1, description="points in order")
 
@@ -292,4 +299,6 @@ class StreamError(_Response):
 
 
 class TrajectoryResponse(_Response):
-    points: list[PlanResponse] = Field(description="one plan answer per point, in order")
+    points: list[PlanResponse | dict[str, Any]] = Field(
+        description="one plan answer per point, in order (only the requested fields with fields)"
+    )

@@ -25,6 +25,8 @@ from exoserve.joint_space import ALONG, STIFFNESS_MODELS
 from exoserve.planner import OBJECTIVES, Planner, PlanResult, Previous, TrajectoryPoint
 from exoserve.plans import STATUS_MEANINGS
 
+PLAN_FIELDS = frozenset(schemas.PlanResponse.model_fields)
+
 
 class TooManyPoints(InputError):
     """A trajectory longer than the configured maximum."""
@@ -85,7 +87,11 @@ class TrajectoryJob:
             raise
         if req.objective == "smooth" and results:
             self.previous = Previous(results[-1].pressure_a, results[-1].pressure_b)
-        return [plan_response(r, req.frame) for r in results]
+        answers = [plan_response(r, req.frame) for r in results]
+        if req.fields is not None:
+            keep = req.fields
+            answers = [{k: a[k] for k in keep} for a in answers]
+        return answers
 
 
 def _vec(v: list[float], frame: str) -> np.ndarray:
@@ -255,6 +261,13 @@ class Service:
                 f"{max(1, int(budget // per_point))} points (with objective smooth, pass the last "
                 "answer's pressures as the next request's previous)"
             )
+        if req.fields is not None:
+            unknown = sorted(set(req.fields) - PLAN_FIELDS)
+            if unknown:
+                raise InputError(
+                    f"fields: {len(unknown)} unknown field name(s); use names of the plan answer: "
+                    f"{sorted(PLAN_FIELDS)}"
+                )
         pts = []
         for i, p in enumerate(req.points):
             try:

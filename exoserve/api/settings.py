@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated
 
-from pydantic import Field, SecretStr, field_validator
+from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 
@@ -21,6 +21,12 @@ class ServiceSettings(BaseSettings):
     api_key: SecretStr | None = Field(
         None, description="if set, every endpoint but /v1/health needs header X-API-Key"
     )
+    api_key_file: Path | None = Field(
+        None, description="read the API key from this file (first line; keeps it out of ps and env)"
+    )
+    max_connections: int = Field(
+        512, ge=1, description="most concurrent connections per worker; beyond, new requests get 503"
+    )
     cors_origins: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="comma-separated origins allowed by CORS (Unity WebGL)"
     )
@@ -34,6 +40,20 @@ class ServiceSettings(BaseSettings):
     )
     access_log: bool = Field(True, description="one JSON line per request on the exoserve.access logger")
     log_level: str = Field("info", description="uvicorn log level")
+
+    @model_validator(mode="after")
+    def _key(self) -> ServiceSettings:
+        if self.api_key_file is not None:
+            if self.api_key is not None:
+                raise ValueError("give api_key or api_key_file, not both")
+            try:
+                text = self.api_key_file.read_text("utf-8").splitlines()
+            except OSError as exc:
+                raise ValueError(f"cannot read api_key_file {self.api_key_file}: {exc.strerror}") from None
+            self.api_key = SecretStr(text[0].strip() if text else "")
+        if self.api_key is not None and not self.api_key.get_secret_value():
+            raise ValueError("the API key is empty: unset EXOSERVE_API_KEY (no key) or give a non-empty key")
+        return self
 
     @field_validator("cors_origins", mode="before")
     @classmethod

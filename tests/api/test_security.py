@@ -82,3 +82,97 @@ def test_stream_answers_errors_and_stays_open(http):
         ws.send_json({**PLAN, "id": 9, "objective": "smooth"})
         again = ws.receive_json()
         assert again["id"] == 9 and again["pressure_a"] == pytest.approx(first["pressure_a"], abs=1e-6)
+
+
+def test_odd_keys_are_wrong_keys_not_errors(keyed):
+    """A key that is not ASCII (or is empty) is a 401 on HTTP and close 4401 on the stream."""
+    for key in ("s\xe9cret", "\xff" * 300, ""):
+        r = keyed.post("/v1/plan", json=PLAN, headers={"X-API-Key": key.encode("latin-1")})
+        assert r.status_code == 401, (key, r.text)
+        with pytest.raises(WebSocketDisconnect) as info:
+            with keyed.websocket_connect(
+                "/v1/plan/stream", headers={"X-API-Key": key.encode("latin-1")}
+            ) as ws:
+                ws.receive_text()
+        assert info.value.code == 4401
+
+
+def test_stream_checks_the_origin_against_the_cors_origins(keyed):
+    headers = {"X-API-Key": "s3cret", "Origin": "https://evil.example"}
+    with pytest.raises(WebSocketDisconnect) as info:
+        with keyed.websocket_connect("/v1/plan/stream", headers=headers) as ws:
+            ws.receive_text()
+    assert info.value.code == 4403
+    with keyed.websocket_connect(
+        "/v1/plan/stream", headers={**headers, "Origin": "https://lab.example"}
+    ) as ws:
+        ws.send_json(PLAN)
+        assert ws.receive_json()["status"] == "ok"
+
+
+def test_the_413_carries_cors_headers(keyed):
+    r = keyed.post(
+        "/v1/plan",
+        content=b"{}",
+        headers={"Origin": "https://lab.example", "content-length": str(10**9), "X-API-Key": "s3cret"},
+    )
+    assert r.status_code == 413 and r.headers["access-control-allow-origin"] == "https://lab.example"
+    assert "EXOSERVE_MAX_BODY_BYTES" in r.json()["detail"]
+
+
+def test_error_answers_are_bounded_and_do_not_echo_long_names(keyed):
+    body = {**PLAN, **{f"x{'y' * 300}{i}": 1 for i in range(3000)}}
+    r = keyed.post("/v1/plan", json=body, headers={"X-API-Key": "s3cret"})
+    assert r.status_code == 422
+    assert len(r.content) < 20_000 and "y" * 100 not in r.text
+    assert "and 2992 more" in r.json()["detail"] and len(r.json()["errors"]) == 32
+
+
+def test_compact_trajectory_answers(http):
+    points = [PLAN] * 3
+    r = http.post(
+        "/v1/plan/trajectory", json={"fields": ["status", "pressure_a", "pressure_b"], "points": points}
+    )
+    assert r.status_code == 200
+    assert [set(p) for p in r.json()["points"]] == [{"status", "pressure_a", "pressure_b"}] * 3
+    full = http.post("/v1/plan/trajectory", json={"points": points}).json()["points"]
+    assert r.json()["points"][0]["pressure_a"] == full[0]["pressure_a"]
+    bad = http.post("/v1/plan/trajectory", json={"fields": ["status", "pressures"], "points": points})
+    assert bad.status_code == 422 and "unknown field name" in bad.json()["detail"]
+
+
+def test_settings_errors_are_one_line_and_the_key_can_come_from_a_file(tmp_path):
+    import subprocess
+    import sys
+
+    run = [sys.executable, "-m", "exoserve.cli", "serve", "--port", "0"]
+    out = subprocess.run(
+        run, env={"EXOSERVE_API_KEY": "", "PATH": ""}, capture_output=True, text=True, timeout=60
+    )
+    assert out.returncode == 2 and out.stderr.strip().startswith("exoserve: error:")
+    assert "API key is empty" in out.stderr and len(out.stderr.strip().splitlines()) == 1
+    key_file = tmp_path / "key"
+    key_file.write_text("from-a-file\n")
+    settings = ServiceSettings(api_key_file=key_file)
+    assert settings.api_key is not None and settings.api_key.get_secret_value() == "from-a-file"
+
+
+def test_keys_never_reach_a_log():
+    import logging
+
+    from exoserve.api.middleware import RedactKeys
+
+    record = logging.LogRecord(
+        "uvicorn.error",
+        logging.INFO,
+        "",
+        0,
+        '%s - "WebSocket %s" [accepted]',
+        ("1.2.3.4:5", "/x?api_key=s3cret&y=1"),
+        None,
+    )
+    assert (
+        RedactKeys().filter(record)
+        and "s3cret" not in record.getMessage()
+        and "api_key=***" in record.getMessage()
+    )

@@ -6,7 +6,9 @@ with that ``id``) or a :class:`~exoserve.api.schemas.StreamError` (``{"id", "sta
 "error": {"detail", "errors"}}``); the connection stays open after an error. With objective
 ``smooth`` and no ``previous``, each answer is planned relative to the previous answer on the
 same connection and arm. The API key, when configured, goes in the ``X-API-Key`` header or the
-``api_key`` query parameter (browsers cannot set WebSocket headers).
+``api_key`` query parameter (browsers cannot set WebSocket headers). Close codes: 4401 for a
+missing or wrong key, 4403 for an ``Origin`` not among the configured CORS origins, 1009 for a
+message above the body limit.
 """
 
 from __future__ import annotations
@@ -39,10 +41,17 @@ async def plan_stream(ws: WebSocket) -> None:
     lane = ws.app.state.lanes.interactive
     service: Service = lane.service
     key = ws.headers.get("x-api-key") or ws.query_params.get("api_key")
+    origin = ws.headers.get("origin")
+    allowed = service.settings.cors_origins
+    # Accept first, then close with the documented code (a close before accepting is an HTTP
+    # 403 that a client cannot tell apart from any other refusal).
+    await ws.accept()
     if not key_matches(service, key):
         await ws.close(code=4401, reason="missing or wrong API key")
         return
-    await ws.accept()
+    if allowed and origin is not None and origin not in allowed and "*" not in allowed:
+        await ws.close(code=4403, reason="origin not allowed (EXOSERVE_CORS_ORIGINS)")
+        return
     last: dict[str, Previous] = {}
     try:
         while True:
