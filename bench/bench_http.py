@@ -127,7 +127,7 @@ def run(pin: list[str], placement: str) -> None:
             t0 = time.perf_counter()
             conn.request("POST", "/v1/plan/trajectory", traj_body, headers)
             r = conn.getresponse()
-            data = r.read()
+            data = data_full = r.read()
             traj_times.append(time.perf_counter() - t0)
             assert r.status == 200 and len(json.loads(data)["points"]) == 1000  # checked, not timed
             t0 = time.perf_counter()
@@ -141,6 +141,28 @@ def run(pin: list[str], placement: str) -> None:
             f"1000-point /v1/plan/trajectory: median {t_traj:.1f} ms;  1000 single /v1/plan: "
             f"median {t_single:.1f} ms;  speed-up {t_single / t_traj:.1f}x"
         )
+        # Compact answers (only status and pressures) and the joints-only model, same path.
+        for name, extra in (
+            ("compact (fields)", {"fields": ["status", "pressure_a", "pressure_b"]}),
+            (
+                "joints model, compact",
+                {"fields": ["status", "pressure_a", "pressure_b"], "stiffness_model": "joints"},
+            ),
+        ):
+            body = json.dumps({"points": points, **extra})
+            times, size = [], 0
+            for _ in range(5):
+                t0 = time.perf_counter()
+                conn.request("POST", "/v1/plan/trajectory", body, headers)
+                r = conn.getresponse()
+                data = r.read()
+                times.append(time.perf_counter() - t0)
+                size = len(data)
+                assert r.status == 200
+            print(
+                f"1000-point trajectory, {name}: median {np.median(times) * 1e3:.1f} ms, "
+                f"{size / 1e3:.0f} kB (full answer {len(data_full) / 1e3:.0f} kB)"
+            )
 
         from websockets.sync.client import connect
 
