@@ -13,10 +13,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from exoserve.along_direction import least_pressure, reach
+from exoserve.along_direction import least_pressure
 from exoserve.compliance import cartesian_compliance, cartesian_stiffness
 from exoserve.errors import InputError, SingularConfiguration
-from exoserve.joint_space import joint_space_state
+from exoserve.joint_space import compliances_along, joint_space_states
 from exoserve.least_pressure import least_inverse_sum
 from exoserve.plans import (
     EDGE_TOLERANCE,
@@ -86,24 +86,19 @@ def plan_directions_batch(
     else:
         kq_plan = np.empty((n, h))
         margin = planner.planning.stability_margin
-        b_min, b_max = np.empty(n), np.full(n, np.inf)
-        high, low = np.zeros(n, bool), np.zeros(n, bool)
-        for i in range(n):
-            lo_i, hi_i, h_i = iv.kq_min[i], iv.kq_max[i], coupling[i]
-            b_min[i], b_max[i] = reach(lo_i, hi_i, h_i, wj[i])
-            if b_min[i] == np.inf:  # unstable even at the stiffest: the point-by-point path says so
+        # The reachable range of every point in two batched solves (docs/model.md §6b).
+        b_min = compliances_along(iv.kq_max, coupling, wj)  # +inf: unstable even at the stiffest
+        b_max = compliances_along(iv.kq_min, coupling, wj)
+        if np.any(b_min == np.inf):  # the point-by-point path says which point and why
+            return None
+        high = b < b_min * (1.0 - EDGE_TOLERANCE)
+        low = b > b_max * (1.0 + EDGE_TOLERANCE)
+        kq_plan = np.where(high[:, None], iv.kq_max, iv.kq_min)
+        for i in np.flatnonzero(~(high | low)):
+            sol = least_pressure(beta[i], wj[i], coupling[i], float(b[i]), iv.kq_min[i], iv.kq_max[i], margin)
+            if not sol.converged:
                 return None
-            high[i] = b[i] < b_min[i] * (1.0 - EDGE_TOLERANCE)
-            low[i] = b[i] > b_max[i] * (1.0 + EDGE_TOLERANCE)
-            if high[i]:
-                kq_plan[i] = hi_i
-            elif low[i]:
-                kq_plan[i] = lo_i
-            else:
-                sol = least_pressure(beta[i], wj[i], h_i, float(b[i]), lo_i, hi_i, margin)
-                if not sol.converged:
-                    return None
-                kq_plan[i] = sol.d
+            kq_plan[i] = sol.d
     pa, pb = iv.pressures_for_stiffness(kq_plan)
     pmin, pmax = planner.joints.p_min, planner.joints.p_max
     pa, pb = np.clip(pa, pmin, pmax), np.clip(pb, pmin, pmax)
@@ -112,10 +107,10 @@ def plan_directions_batch(
         bc = cartesian_compliance(jac, 1.0 / kq)
         states = None
     else:
-        states = [joint_space_state(jac[i], kq[i], coupling[i]) for i in range(n)]
-        if any(st.compliance is None for st in states):
+        k_space, lam_min, bc = joint_space_states(jac, kq, coupling)
+        if np.any(np.isnan(bc)):
             return None
-        bc = np.array([st.compliance for st in states])
+        states = (k_space, lam_min)
     kc = cartesian_stiffness(bc)
     achieved = 1.0 / np.einsum("ni,nij,nj->n", dirs, bc, dirs)
     out = []
@@ -123,7 +118,7 @@ def plan_directions_batch(
         status, message = direction_status(
             bool(high[i]), bool(low[i]), float(k[i]), float(1.0 / b_min[i]), float(1.0 / b_max[i])
         )
-        k_space = np.diag(kq[i]) + coupling[i] if states is None else states[i].stiffness
+        k_space_i = np.diag(kq[i]) + coupling[i] if states is None else states[0][i]
         out.append(
             PlanResult(
                 status=status,
@@ -146,8 +141,8 @@ def plan_directions_batch(
                 iterations=0,
                 stiffness_model=stiffness_model,
                 along="force",
-                joint_space_stiffness=k_space,
-                min_eigenvalue=float(np.min(kq[i])) if states is None else states[i].min_eigenvalue,
+                joint_space_stiffness=k_space_i,
+                min_eigenvalue=float(np.min(kq[i])) if states is None else float(states[1][i]),
                 band_force=bands[i],
             )
         )

@@ -142,3 +142,32 @@ def motion_stiffness_along(
     u = pj @ z
     q_mat = inv - pj @ np.linalg.solve(bc, pj.T)
     return float(c @ z), u * u, -2.0 * np.outer(u, u) * q_mat
+
+
+def compliances_along(d: np.ndarray, h: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """phi = w^T (D + H)^-1 w [m/N] for N points at once (d, w: (N, n); h: (N, n, n)); +inf
+    where D + H is not positive definite. One batched eigen-decomposition and solve."""
+    m = h + d[:, :, None] * np.eye(d.shape[1])
+    stable = np.linalg.eigvalsh(m)[:, 0] > 0.0
+    out = np.full(d.shape[0], np.inf)
+    if stable.any():
+        y = np.linalg.solve(m[stable], w[stable][:, :, None])[:, :, 0]
+        out[stable] = np.einsum("ni,ni->n", w[stable], y)
+    return out
+
+
+def joint_space_states(
+    jacobian: np.ndarray, kq: np.ndarray, h: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For N points at once (J (N, 3, n) [m/rad], Kq (N, n), H (N, n, n) [N m/rad]): K,
+    its smallest eigenvalues (N,) and Bc (N, 3, 3) [m/N], NaN where K is not positive definite
+    (the batched :func:`joint_space_state`)."""
+    k = h + kq[:, :, None] * np.eye(kq.shape[1])
+    lam = np.linalg.eigvalsh(k)[:, 0]
+    bc = np.full((kq.shape[0], 3, 3), np.nan)
+    stable = lam > 0.0
+    if stable.any():
+        half = np.linalg.solve(k[stable], np.swapaxes(jacobian[stable], 1, 2))  # K^-1 J^T
+        b = jacobian[stable] @ half
+        bc[stable] = 0.5 * (b + np.swapaxes(b, 1, 2))
+    return k, lam, bc
