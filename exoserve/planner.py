@@ -466,14 +466,7 @@ class Planner:
         scale = float(beta @ hi)
         b = 1.0 / k
 
-        def value(d):
-            return float(beta @ d) / scale, beta / scale, np.zeros((self.h, self.h))
-
-        def along(d):  # k phi(D) - 1 <= 0: the stiffness along c at least k
-            phi, y, inv = compliance_along(d, h, w)
-            return phi / b - 1.0, -(y * y) / b, 2.0 * np.outer(y, y) * inv / b
-
-        sol = barrier.solve(value, [along], lo, hi, h, margin, hi)
+        sol = barrier.solve(_total_pressure(beta, scale), [_at_least(h, w, b)], lo, hi, h, margin, hi)
         d = sol.d if sol.iterations else hi  # no step: the target is (just) the stiffest plan
         achieved = 1.0 / compliance_along(d, h, w)[0]
         status, message = _honest_status(achieved, k, sol.converged, margin)
@@ -560,8 +553,7 @@ class Planner:
         beta = p.beta
         scale = float(beta @ hi)
 
-        def value(d):
-            return float(beta @ d) / scale, beta / scale, np.zeros((self.h, self.h))
+        value = _total_pressure(beta, scale)
 
         def g(d):
             psi, grad, hess = motion_stiffness_along(d, h, jac, c)
@@ -600,8 +592,7 @@ class Planner:
         if previous is None:
             scale = float(beta @ hi)
 
-            def value(d):
-                return float(beta @ d) / scale, beta / scale, np.zeros((self.h, self.h))
+            value = _total_pressure(beta, scale)
         else:
             cc, t, beta_rho = self._smooth_terms(p, previous, rho)
             scale = max(float(cc @ (hi - lo) ** 2), 1e-12)
@@ -614,14 +605,7 @@ class Planner:
                     np.diag(2.0 * cc / scale),
                 )
 
-        def bound(wj, bj):
-            def g(d):
-                phi, y, inv = compliance_along(d, h, wj)
-                return phi / bj - 1.0, -(y * y) / bj, 2.0 * np.outer(y, y) * inv / bj
-
-            return g
-
-        cons = [bound(wj, bj) for wj, bj in zip(ws, bounds, strict=True)]
+        cons = [_at_least(h, wj, bj) for wj, bj in zip(ws, bounds, strict=True)]
         margin = self.planning.stability_margin if p.model == "full" else 0.0
         if not is_stable(hi, h, margin):
             return hi, "unstable", _UNSTABLE, 0
@@ -806,6 +790,27 @@ _UNSTABLE = (
     "than the stiffest muscles stiffen it (K = diag(Kq) + H is not positive definite); the "
     "stiffest pressures are returned and no Cartesian stiffness is reported"
 )
+
+
+def _total_pressure(beta: np.ndarray, scale: float):
+    """The total pressure beta.D / scale as a barrier objective: (value, gradient, Hessian)."""
+    zero = np.zeros((beta.size, beta.size))
+
+    def value(d: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        return float(beta @ d) / scale, beta / scale, zero
+
+    return value
+
+
+def _at_least(h: np.ndarray, w: np.ndarray, b: float):
+    """The constraint phi(D)/b - 1 <= 0 (stiffness along w = J^T c at least 1/b [N/m]) with
+    its gradient -y^2/b and Hessian 2 (y y^T o (D + H)^-1)/b (docs/model.md §5b)."""
+
+    def g(d: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        phi, y, inv = compliance_along(d, h, w)
+        return phi / b - 1.0, -(y * y) / b, 2.0 * np.outer(y, y) * inv / b
+
+    return g
 
 
 def _honest_status(achieved: float, k: float, converged: bool, margin: float) -> tuple[str, str]:
