@@ -50,6 +50,7 @@ from __future__ import annotations
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -115,12 +116,23 @@ class _Point:
     coupling: np.ndarray  # H [N m/rad] of the stiffness model (zero for "joints")
     model: str
     band_force: np.ndarray | None
+    band_direction: np.ndarray | None = None  # unit hand -> anchor, for a band target
 
-    def __post_init__(self) -> None:
-        self.d_lo = 1.0 / np.array(self.s_hi)  # joint stiffness box [N m/rad]
-        self.d_hi = 1.0 / np.array(self.s_lo)
-        # d(pa + pb)/dKq per joint [kPa per N m/rad]
-        self.beta = np.array([iv.total_pressure_slope() for iv in self.intervals])
+    # Built when first used (the joints model's closed form works in s and needs none of them).
+    @cached_property
+    def d_lo(self) -> np.ndarray:
+        """Joint stiffness box, lower ends [N m/rad]."""
+        return 1.0 / np.array(self.s_hi)
+
+    @cached_property
+    def d_hi(self) -> np.ndarray:
+        """Joint stiffness box, upper ends [N m/rad]."""
+        return 1.0 / np.array(self.s_lo)
+
+    @cached_property
+    def beta(self) -> np.ndarray:
+        """d(pa + pb)/dKq per joint [kPa per N m/rad]."""
+        return np.array([iv.total_pressure_slope() for iv in self.intervals])
 
 
 class Planner:
@@ -319,8 +331,8 @@ class Planner:
 
     def _prepare(self, q, hand_force, target: Target | None = None, stiffness_model: str = "full") -> _Point:
         ql, kin, tau, h, band = self.pose(q, hand_force, target, stiffness_model)
-        if isinstance(target, BandTarget):
-            target.direction_from(kin.position)  # a zero-length band is an input error
+        # A band's unit direction [-], once (a zero-length band is an input error here).
+        direction = target.direction_from(kin.position) if isinstance(target, BandTarget) else None
         ivs = self.joints.intervals(ql, tau)
         clamp: dict[int, tuple[float, float]] = {}
         s_lo, s_hi = [], []
@@ -333,7 +345,9 @@ class Planner:
                 s = 1.0 / joint.stiffness(ql[i], *clamp[i])
                 s_lo.append(s)
                 s_hi.append(s)
-        return _Point(ql, kin.position, kin.jacobian, tau, ivs, clamp, s_lo, s_hi, h, stiffness_model, band)
+        return _Point(
+            ql, kin.position, kin.jacobian, tau, ivs, clamp, s_lo, s_hi, h, stiffness_model, band, direction
+        )
 
     def _weights_along(self, p: _Point, c: np.ndarray) -> list[float]:
         """w_i = (j_i . c)^2 [m^2/rad^2] for one unit direction c (see :meth:`_weights`)."""
@@ -361,7 +375,9 @@ class Planner:
         along = getattr(target, "along", "force")
         joints_model = p.model == "joints"
         if isinstance(target, _DIRECTIONAL):
-            c = target.direction if isinstance(target, DirectionTarget) else target.direction_from(p.position)
+            c = target.direction if isinstance(target, DirectionTarget) else p.band_direction
+            if c is None:  # a point prepared without its target
+                c = target.direction_from(p.position)
             dirs = c[None, :]
             k_target = np.array([target.stiffness])
             if along == "motion":
