@@ -40,7 +40,6 @@ from typing import NamedTuple
 import numpy as np
 
 from exoserve.joint_space import compliance_along, compliance_only, is_stable
-from exoserve.least_pressure import least_inverse_sum
 
 # Relative tolerance of the KKT checks (bounds, multipliers, the constraint).
 KKT_TOLERANCE = 1e-9
@@ -56,6 +55,13 @@ class DirectionSolution(NamedTuple):
     value: float
     converged: bool
     iterations: int
+
+
+def _floats(x) -> list:
+    """An array (or nested sequence) as Python floats; a list is taken as it is."""
+    if isinstance(x, list):
+        return x
+    return x.tolist() if isinstance(x, np.ndarray) else np.asarray(x, float).tolist()
 
 
 def reach(lo: np.ndarray, hi: np.ndarray, h: np.ndarray, w: np.ndarray) -> tuple[float, float]:
@@ -89,37 +95,93 @@ def _solve_small(a: list[list[float]], rhs: list[float]) -> list[float] | None:
     return x
 
 
+def _solve_fixed(a, r1, r2):
+    """x1, x2 with a x1 = r1 and a x2 = r2 for the 1-3 joints held at a bound (a is their block
+    of D + H): explicit formulas, floats (a tenth of a general elimination's cost at these
+    sizes); None where a is singular."""
+    m = len(r1)
+    if m == 1:
+        d = a[0][0]
+        if d == 0.0:
+            return None
+        return [r1[0] / d], [r2[0] / d]
+    if m == 2:
+        (p, q), (r, s) = a
+        det = p * s - q * r
+        if det == 0.0:
+            return None
+        inv = 1.0 / det
+        return (
+            [(s * r1[0] - q * r1[1]) * inv, (p * r1[1] - r * r1[0]) * inv],
+            [(s * r2[0] - q * r2[1]) * inv, (p * r2[1] - r * r2[0]) * inv],
+        )
+    if m == 3:
+        (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = a
+        c00 = a11 * a22 - a12 * a21
+        c01 = a12 * a20 - a10 * a22
+        c02 = a10 * a21 - a11 * a20
+        det = a00 * c00 + a01 * c01 + a02 * c02
+        if det == 0.0:
+            return None
+        inv = 1.0 / det
+        # the inverse's rows from the cofactors (adjugate / det)
+        i0 = (c00 * inv, (a02 * a21 - a01 * a22) * inv, (a01 * a12 - a02 * a11) * inv)
+        i1 = (c01 * inv, (a00 * a22 - a02 * a20) * inv, (a02 * a10 - a00 * a12) * inv)
+        i2 = (c02 * inv, (a01 * a20 - a00 * a21) * inv, (a00 * a11 - a01 * a10) * inv)
+        return (
+            [r[0] * r1[0] + r[1] * r1[1] + r[2] * r1[2] for r in (i0, i1, i2)],
+            [r[0] * r2[0] + r[1] * r2[1] + r[2] * r2[2] for r in (i0, i1, i2)],
+        )
+    x1 = _solve_small(a, r1)
+    x2 = _solve_small(a, r2)
+    return None if x1 is None or x2 is None else (x1, x2)
+
+
 def _candidate(free, fixed, d_fixed, sigma, beta, w, h, b):
     """The KKT candidate for a free set (lists of joint indices; floats and lists of floats):
     (y, D, t), or None where t <= 0 or a system is singular."""
     n = len(w)
-    v = {i: sigma[i] * math.sqrt(beta[i]) for i in free}
+    v = [0.0] * n
+    den = 0.0
+    for i in free:
+        vi = sigma[i] * math.sqrt(beta[i])
+        v[i] = vi
+        den += w[i] * vi
+    num = b
     if fixed:
-        a = [[h[i][j] + (d_fixed[i] if i == j else 0.0) for j in fixed] for i in fixed]
-        p = _solve_small(a, [w[i] for i in fixed])
-        q = _solve_small(a, [sum(h[i][j] * v[j] for j in free) for i in fixed])
-        if p is None or q is None:
+        a = []
+        r1 = []
+        r2 = []
+        for i in fixed:
+            hi_row = h[i]
+            row = [hi_row[j] for j in fixed]
+            a.append(row)
+            r1.append(w[i])
+            r2.append(sum(hi_row[j] * v[j] for j in free))
+        for k, i in enumerate(fixed):
+            a[k][k] += d_fixed[i]
+        sol = _solve_fixed(a, r1, r2)
+        if sol is None:
             return None
-        r = [-x for x in q]
-        den = sum(w[i] * v[i] for i in free) + sum(w[i] * ri for i, ri in zip(fixed, r, strict=True))
-        num = b - sum(w[i] * pi for i, pi in zip(fixed, p, strict=True))
-    else:
-        p = r = []
-        den = sum(w[i] * v[i] for i in free)
-        num = b
+        p, q = sol
+        for k, i in enumerate(fixed):
+            den -= w[i] * q[k]
+            num -= w[i] * p[k]
     if not den != 0.0:
         return None
     t = num / den
     if not t > 0.0:
         return None
-    y = [0.0] * n
-    for i in free:
-        y[i] = t * v[i]
-    for i, pi, ri in zip(fixed, p, r, strict=True):
-        y[i] = pi + t * ri
+    y = [t * vi for vi in v]
+    if fixed:
+        for k, i in enumerate(fixed):
+            y[i] = p[k] - t * q[k]
     d = list(d_fixed)
     for i in free:
-        hy = sum(h[i][j] * y[j] for j in range(n))
+        hi_row = h[i]
+        hy = 0.0
+        for j in range(n):
+            hy += hi_row[j] * y[j]
         d[i] = (w[i] - hy) / y[i]
     return y, d, t
 
@@ -143,39 +205,31 @@ def least_pressure(
     KKT point (the caller then solves the convex problem by SQP). Python floats: n is 4.
     """
     n = len(w)
-    bl, wl, hl, lol, hil = (np.asarray(x, float).tolist() for x in (beta, w, h, lo, hi))
-    # Start from the active set of the same problem without coupling (H = 0), whose closed form
-    # (exoserve.least_pressure, in s = 1/D) is cheap and usually has the final pattern.
+    bl, wl, hl, lol, hil = (_floats(x) for x in (beta, w, h, lo, hi))
+    # Start with every joint that acts along c free: the first candidate usually clamps the
+    # joints that leave their box, and the second is the optimum (warm-starting from the
+    # closed form without coupling took longer than the step it saves).
     status = [0 if wi != 0.0 else -1 for wi in wl]  # 0 free, -1 at lo, +1 at hi
-    w2 = [wi * wi for wi in wl]
-    s_lo, s_hi = [1.0 / x for x in hil], [1.0 / x for x in lol]
-    b_lo, b_hi = (
-        sum(a * x for a, x in zip(w2, s_lo, strict=True)),
-        sum(a * x for a, x in zip(w2, s_hi, strict=True)),
-    )
-    if b_lo <= b <= b_hi:
-        s0 = least_inverse_sum(bl, w2, b, s_lo, s_hi)
-        for i in range(n):
-            if wl[i] != 0.0:
-                status[i] = 1 if s0[i] <= s_lo[i] else -1 if s0[i] >= s_hi[i] else 0
     sigma = [1.0 if wi >= 0.0 else -1.0 for wi in wl]
     visited: set[tuple[int, ...]] = set()
+    joints = range(n)
     for it in range(1, _MAX_ACTIVE_SET + 1):
-        free = [i for i in range(n) if status[i] == 0]
-        fixed = [i for i in range(n) if status[i] != 0]
-        d_fixed = [hil[i] if status[i] == 1 else lol[i] for i in range(n)]
         key = tuple(status)
         if key in visited:  # the active set came back: stop (the caller's fallback solves it)
             break
         visited.add(key)
+        free = [i for i in joints if status[i] == 0]
+        fixed = [i for i in joints if status[i] != 0]
+        d_fixed = [hil[i] if status[i] == 1 else lol[i] for i in joints]
         if not free:
             # Every joint at a bound: a KKT point only if phi equals b there.
             d_arr = np.array(d_fixed)
             if not is_stable(d_arr, h):
                 break
-            phi, y_arr, _ = compliance_along(d_arr, h, w)
+            phi, y_arr, _ = compliance_along(d_arr, h, np.array(wl))
             if abs(phi - b) <= KKT_TOLERANCE * b and is_stable(d_arr, h, margin):
-                return DirectionSolution(d_arr, float(beta @ d_arr), True, it)
+                value = sum(x * y for x, y in zip(bl, d_fixed, strict=True))
+                return DirectionSolution(d_arr, value, True, it)
             # At a KKT point the joints held stiffest have the largest y^2/beta, those held
             # softest the smallest: too soft, free the softest-held joint with the largest
             # ratio; too stiff, the stiffest-held one with the smallest.
@@ -207,7 +261,8 @@ def least_pressure(
         if worst >= 0:
             status[worst] = side
             continue
-        d = [min(max(di, lo_i), hi_i) for di, lo_i, hi_i in zip(d, lol, hil, strict=True)]
+        for i in free:  # within the tolerance: onto the box
+            d[i] = lol[i] if d[i] < lol[i] else hil[i] if d[i] > hil[i] else d[i]
         # Bound multipliers: at lo, y_i^2 <= beta_i t^2; at hi, y_i^2 >= beta_i t^2.
         worst, worst_by = -1, KKT_TOLERANCE
         for i in fixed:
@@ -222,8 +277,10 @@ def least_pressure(
         d_arr = np.array(d)
         if not is_stable(d_arr, h, margin):
             break
-        return DirectionSolution(d_arr, float(beta @ d_arr), True, it)
-    return DirectionSolution(np.asarray(hi, float).copy(), float(beta @ hi), False, _MAX_ACTIVE_SET)
+        return DirectionSolution(d_arr, sum(x * y for x, y in zip(bl, d, strict=True)), True, it)
+    return DirectionSolution(
+        np.array(hil), sum(x * y for x, y in zip(bl, hil, strict=True)), False, _MAX_ACTIVE_SET
+    )
 
 
 def least_change(
@@ -254,6 +311,230 @@ def least_change(
     if best is None:
         return DirectionSolution(np.asarray(starts[0], float), math.inf, False, 0)
     return best
+
+
+def _cholesky(m: list[list[float]], diag: list[float] | None = None) -> list[list[float]] | None:
+    """Lower Cholesky factor of a small symmetric matrix m (+ diag(``diag``)), lists of floats,
+    or None where it is not positive definite."""
+    n = len(m)
+    chol: list[list[float]] = []
+    for j in range(n):
+        m_j = m[j]
+        row_j = [0.0] * n
+        for i in range(j):  # row j below the diagonal, from the rows above
+            row_i = chol[i]
+            s = m_j[i]
+            for k in range(i):
+                s -= row_j[k] * row_i[k]
+            row_j[i] = s / row_i[i]
+        s = m_j[j] if diag is None else m_j[j] + diag[j]
+        for k in range(j):
+            s -= row_j[k] * row_j[k]
+        if not s > 0.0:
+            return None
+        row_j[j] = math.sqrt(s)
+        chol.append(row_j)
+    return chol
+
+
+def _chol_solve(chol: list[list[float]], rhs: list[float]) -> list[float]:
+    """x with L L^T x = rhs."""
+    n = len(rhs)
+    z = [0.0] * n
+    for i in range(n):
+        row = chol[i]
+        s = rhs[i]
+        for k in range(i):
+            s -= row[k] * z[k]
+        z[i] = s / row[i]
+    x = [0.0] * n
+    for i in range(n - 1, -1, -1):
+        s = z[i]
+        for k in range(i + 1, n):
+            s -= chol[k][i] * x[k]
+        x[i] = s / chol[i][i]
+    return x
+
+
+def _chol_inverse(chol: list[list[float]]) -> list[list[float]]:
+    """(L L^T)^-1 from L: L^-1 by forward substitution, then L^-T L^-1."""
+    n = len(chol)
+    linv = [[0.0] * n for _ in range(n)]
+    for j in range(n):
+        linv[j][j] = 1.0 / chol[j][j]
+        for i in range(j + 1, n):
+            row = chol[i]
+            s = 0.0
+            for k in range(j, i):
+                s -= row[k] * linv[k][j]
+            linv[i][j] = s / row[i]
+    inv = [[0.0] * n for _ in range(n)]
+    for i in range(n):
+        for j in range(i + 1):
+            s = 0.0
+            for k in range(i, n):
+                s += linv[k][i] * linv[k][j]
+            inv[i][j] = s
+            inv[j][i] = s
+    return inv
+
+
+def _phi_floats(
+    d: list[float], h: list[list[float]], w: list[float]
+) -> tuple[float, list[list[float]] | None, list[float]]:
+    """(phi [m/N], the Cholesky factor of D + H, y = (D + H)^-1 w) on floats; (+inf, None, [])
+    where D + H is not positive definite."""
+    chol = _cholesky(h, d)
+    if chol is None:
+        return math.inf, None, []
+    y = _chol_solve(chol, w)
+    return sum(a * x for a, x in zip(w, y, strict=True)), chol, y
+
+
+def least_change_convex(
+    c: np.ndarray,
+    target_d: np.ndarray,
+    beta: np.ndarray,
+    w: np.ndarray,
+    h: np.ndarray,
+    b: float,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    start: np.ndarray,
+) -> DirectionSolution:
+    """The global minimiser of sum c_i (D_i - target_d_i)^2 + beta.D [kPa^2] with
+    phi(D) <= b [m/N], lo <= D <= hi [N m/rad], D + H > 0, where the objective's own minimiser
+    in the box is too soft (phi > b there), so the constraint is active at the optimum.
+
+    Convex (phi convex on the stable set, the objective convex), so the KKT point this finds is
+    the global optimum. A primal-dual Newton method on the free joints and the multiplier
+    lambda >= 0 of phi <= b: the Lagrangian's Hessian diag(2 c) + 2 lambda (y y^T o (D + H)^-1)
+    is positive definite (c > 0 plus a Hadamard product of two positive semi-definite
+    matrices), so each Newton step is two Cholesky solves and no inertia correction is needed.
+    A free joint whose step leaves the box is held at the bound it crosses and the step solved
+    again; l1-merit backtracking keeps every iterate stable. Python floats (n is 4: several
+    times quicker than NumPy on 4-element arrays). ``converged`` is False (the caller then
+    falls back to :func:`least_change`) where it does not settle within its iteration cap, or
+    the multiplier comes out negative (the constraint would not be active: a wrong premise).
+    """
+    cl, tl, bl, wl, hl, lol, hil = (_floats(x) for x in (c, target_d, beta, w, h, lo, hi))
+    n = len(wl)
+    joints = range(n)
+    d = [
+        lo_i if x < lo_i else hi_i if x > hi_i else x
+        for x, lo_i, hi_i in zip(_floats(start), lol, hil, strict=True)
+    ]
+
+    def objective(z: list[float]) -> float:
+        total = 0.0
+        for i in joints:
+            e = z[i] - tl[i]
+            total += cl[i] * e * e + bl[i] * z[i]
+        return total
+
+    def fail(it: int) -> DirectionSolution:
+        return DirectionSolution(np.array(d), math.inf, False, it)
+
+    phi, chol, y = _phi_floats(d, hl, wl)
+    if chol is None:
+        return fail(0)
+    status = [-1 if d[i] <= lol[i] else 1 if d[i] >= hil[i] else 0 for i in joints]
+    two_c = [2.0 * x for x in cl]
+    scale_f = (
+        max(map(abs, bl)) + max(abs(tc * (u - v)) for tc, u, v in zip(two_c, hil, lol, strict=True)) + 1e-300
+    )
+    g_tol = 1e-9 * scale_f
+    lam = -1.0  # estimated at the first iterate
+    nu = 0.0
+    for it in range(1, _MAX_NEWTON + 1):
+        # phi, y and the factor of D + H at d come from the last line search (or the start)
+        y2 = [x * x for x in y]
+        grad_f = [bl[i] + two_c[i] * (d[i] - tl[i]) for i in joints]
+        free = [i for i in joints if status[i] == 0]
+        if lam < 0.0:  # the least-squares multiplier on the free joints
+            pool = free or list(joints)
+            den = sum(y2[i] * y2[i] for i in pool)
+            lam = max(sum(grad_f[i] * y2[i] for i in pool) / den if den > 0.0 else 0.0, 0.0)
+        g = [grad_f[i] - lam * y2[i] for i in joints]
+        res_c = (phi - b) / b
+        if abs(res_c) <= KKT_TOLERANCE and all(abs(g[i]) <= g_tol for i in free):
+            # Stationary on this face: a bound whose multiplier has the wrong sign is released.
+            j, worst = -1, g_tol
+            for i in joints:
+                bad = -g[i] if status[i] == -1 else g[i] if status[i] == 1 else -math.inf
+                if bad > worst:
+                    j, worst = i, bad
+            if j >= 0:
+                status[j] = 0
+                continue
+            return DirectionSolution(np.array(d), objective(d), True, it)
+        if not free:  # every joint at a bound and phi != b: free the most effective one
+            status[max(joints, key=lambda i: y2[i] * (hil[i] - lol[i]))] = 0
+            continue
+        # The Newton step of the box-constrained subproblem, the free joints' Hessian block
+        # W = diag(2c) + 2 lambda (y y^T o inv) by Cholesky: W p - y^2 dl = -g, -y^2.p = b - phi.
+        # A free joint whose step leaves the box is held at that bound (its step prescribed).
+        inv = _chol_inverse(chol)
+        two_lam = 2.0 * lam
+        hess = [[two_lam * y[i] * y[j] * inv[i][j] for j in joints] for i in joints]
+        for i in joints:
+            hess[i][i] += two_c[i]
+        step = [0.0] * n
+        held: list[int] = []
+        while True:
+            rhs_g = [-g[i] - sum(hess[i][j] * step[j] for j in held) for i in free]
+            rhs_c = b - phi + sum(y2[j] * step[j] for j in held)
+            w_chol = _cholesky([[hess[i][j] for j in free] for i in free])
+            if w_chol is None:
+                return fail(it)
+            x1 = _chol_solve(w_chol, rhs_g)
+            a_f = [y2[i] for i in free]
+            x2 = _chol_solve(w_chol, a_f)
+            den = sum(a * x for a, x in zip(a_f, x2, strict=True))
+            if not den > 0.0:
+                return fail(it)
+            d_lam = -(rhs_c + sum(a * x for a, x in zip(a_f, x1, strict=True))) / den
+            p_f = [u + d_lam * v for u, v in zip(x1, x2, strict=True)]
+            k_bad, worst, side = -1, KKT_TOLERANCE, 0
+            for k, i in enumerate(free):
+                new = d[i] + p_f[k]
+                over, under = (new - hil[i]) / hil[i], (lol[i] - new) / lol[i]
+                if over > worst:
+                    k_bad, worst, side = k, over, 1
+                if under > worst:
+                    k_bad, worst, side = k, under, -1
+            if k_bad < 0 or len(free) == 1:
+                for k, i in enumerate(free):
+                    step[i] = p_f[k]
+                break
+            j = free.pop(k_bad)  # held at the bound it crossed, for this step and after
+            status[j] = side
+            step[j] = (hil[j] if side == 1 else lol[j]) - d[j]
+            held.append(j)
+        nu = max(nu, 2.0 * abs(lam + d_lam) * b + 1e-12 * scale_f)
+        viol = abs(phi - b) / b
+        m0 = objective(d) + nu * viol
+        slope = sum(grad_f[i] * step[i] for i in joints) - nu * viol
+        alpha = 1.0
+        while True:
+            trial = [d[i] + alpha * step[i] for i in joints]
+            trial = [
+                lo_i if x < lo_i else hi_i if x > hi_i else x
+                for x, lo_i, hi_i in zip(trial, lol, hil, strict=True)
+            ]
+            phi_t, chol_t, y_t = _phi_floats(trial, hl, wl)
+            if chol_t is not None:
+                m_t = objective(trial) + nu * abs(phi_t - b) / b
+                if m_t <= m0 + 1e-4 * alpha * min(slope, 0.0) + 1e-14 * abs(m0):
+                    break
+            alpha *= 0.5
+            if alpha < 1e-12:
+                return fail(it)
+        lam += alpha * d_lam
+        if lam < 0.0:
+            return fail(it)
+        d, chol, phi, y = trial, chol_t, phi_t, y_t
+    return fail(_MAX_NEWTON)
 
 
 def _objective(c, target_d, beta, d) -> float:

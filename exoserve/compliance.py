@@ -112,11 +112,14 @@ def cartesian_stiffness(compliance: np.ndarray) -> np.ndarray:
 def unit_direction(direction: np.ndarray, name: str = "direction") -> np.ndarray:
     """``direction`` normalised to unit length; raise :class:`InvalidTarget` if it is ~zero."""
     d = np.asarray(direction, dtype=float)
-    scale = float(np.abs(d).max()) if d.size else 0.0
-    if not math.isfinite(scale) or scale == 0.0:
+    values = d.tolist() if d.ndim == 1 else []
+    scale = max(map(abs, values)) if values else 0.0
+    if scale == 0.0 or not all(map(math.isfinite, values)):
         raise InvalidTarget(f"{name} must be a non-zero, finite 3-vector, got {d.tolist()}")
-    u = d / scale  # scaled first: no overflow for huge entries, no underflow for tiny ones
-    return u / math.sqrt(float(u @ u))
+    # scaled first: no overflow for huge entries, no underflow for tiny ones
+    u = [v / scale for v in values]
+    norm = math.sqrt(math.fsum(v * v for v in u))
+    return np.array([v / norm for v in u])
 
 
 def stiffness_along(compliance: np.ndarray, direction: np.ndarray) -> float:

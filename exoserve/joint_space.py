@@ -30,6 +30,7 @@ from __future__ import annotations
 from typing import Literal, NamedTuple
 
 import numpy as np
+from scipy.linalg.lapack import dposv as _posv
 from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.linalg.lapack import dpotrs as _potrs
 from scipy.linalg.lapack import dsyevr as _syevr
@@ -93,16 +94,17 @@ def _factor(d: np.ndarray, h: np.ndarray, margin: float = 0.0) -> np.ndarray | N
 def joint_space_state(jacobian: np.ndarray, kq: np.ndarray, h: np.ndarray) -> JointSpaceState:
     """K, its smallest eigenvalue, stability and Bc from J (3, n) [m/rad], Kq (n,) [N m/rad] and
     H (n, n) [N m/rad]."""
-    k = h + np.diag(kq)
+    k = h.copy()
+    k.flat[:: k.shape[0] + 1] += kq
     lam = float(_syevr(k, compute_v=0, range="I", il=1, iu=1)[0][0])  # the smallest eigenvalue
-    chol = _factor(kq, h)
-    if chol is None or not lam > 0.0:
+    chol, info = _potrf(k, lower=1, clean=0)
+    if info != 0 or not lam > 0.0:
         return JointSpaceState(k, lam, False, None)
     # L^-1 J^T; J^T as its own Fortran-ordered array (a transposed view costs LAPACK's wrapper
     # some 100 us of copying, a contiguous one 4 us)
     half = _trtrs(chol, np.array(jacobian.T, order="F"), lower=1)[0]
-    bc = half.T @ half
-    return JointSpaceState(k, lam, True, 0.5 * (bc + bc.T))
+    # half^T half: NumPy computes a product with its own transpose by BLAS syrk, exactly symmetric
+    return JointSpaceState(k, lam, True, half.T @ half)
 
 
 def is_stable(d: np.ndarray, h: np.ndarray, margin: float = 0.0) -> bool:
@@ -122,11 +124,14 @@ def compliance_along(d: np.ndarray, h: np.ndarray, w: np.ndarray) -> tuple[float
 
 
 def compliance_only(d: np.ndarray, h: np.ndarray, w: np.ndarray) -> float:
-    """phi = w^T (D + H)^-1 w [m/N], or +inf where D + H is not positive definite."""
-    chol = _factor(d, h)
-    if chol is None:
+    """phi = w^T (D + H)^-1 w [m/N], or +inf where D + H is not positive definite (one LAPACK
+    dposv: factor and solve)."""
+    m = h.copy()
+    m.flat[:: m.shape[0] + 1] += d
+    _, y, info = _posv(m, w, lower=1, overwrite_a=1)
+    if info != 0:
         return float("inf")
-    return float(w @ _potrs(chol, w, lower=1)[0])
+    return float(w @ y)
 
 
 def motion_stiffness_along(

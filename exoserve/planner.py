@@ -50,12 +50,11 @@ from __future__ import annotations
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 
 from exoserve import along_direction, barrier
-from exoserve.batch_planner import plan_directions_batch
+from exoserve.batch_planner import plan_directions_batch, plan_smooth_batch
 from exoserve.compliance import cartesian_compliance, cartesian_stiffness, ellipsoid_from_compliance
 from exoserve.config import LimitsConfig, PlanningConfig, load_config
 from exoserve.errors import (
@@ -118,21 +117,32 @@ class _Point:
     band_force: np.ndarray | None
     band_direction: np.ndarray | None = None  # unit hand -> anchor, for a band target
 
-    # Built when first used (the joints model's closed form works in s and needs none of them).
-    @cached_property
+    # Built when first used (the joints model's closed form works in s and needs none of them;
+    # plain properties: functools.cached_property takes a lock when it first computes, in 3.11).
+    _d_lo: np.ndarray | None = None
+    _d_hi: np.ndarray | None = None
+    _beta: np.ndarray | None = None
+
+    @property
     def d_lo(self) -> np.ndarray:
         """Joint stiffness box, lower ends [N m/rad]."""
-        return 1.0 / np.array(self.s_hi)
+        if self._d_lo is None:
+            self._d_lo = 1.0 / np.array(self.s_hi)
+        return self._d_lo
 
-    @cached_property
+    @property
     def d_hi(self) -> np.ndarray:
         """Joint stiffness box, upper ends [N m/rad]."""
-        return 1.0 / np.array(self.s_lo)
+        if self._d_hi is None:
+            self._d_hi = 1.0 / np.array(self.s_lo)
+        return self._d_hi
 
-    @cached_property
+    @property
     def beta(self) -> np.ndarray:
         """d(pa + pb)/dKq per joint [kPa per N m/rad]."""
-        return np.array([iv.total_pressure_slope() for iv in self.intervals])
+        if self._beta is None:
+            self._beta = np.array([(1.0 + iv.v) / iv.sigma for iv in self.intervals])
+        return self._beta
 
 
 class Planner:
@@ -233,6 +243,15 @@ class Planner:
             batch = plan_directions_batch(self, points, stiffness_model)
             if batch is not None:
                 return batch
+        if (
+            objective == "smooth"
+            and stiffness_model == "full"
+            and len(points) > 1
+            and all(isinstance(pt.target, _DIRECTIONAL) and pt.target.along == "force" for pt in points)
+        ):
+            batch = plan_smooth_batch(self, points, previous, self._rho(pressure_weight))
+            if batch is not None:
+                return batch
         prepared = []
         for i, pt in enumerate(points):
             try:
@@ -244,7 +263,12 @@ class Planner:
         rho = self._rho(pressure_weight)
         out: list[PlanResult] = []
         for pt, prep in zip(points, prepared, strict=True):
-            res = self._plan(prep, pt.target, objective, previous, rho)
+            # smooth: the two last plans, extrapolated, start the convex solve (a start only:
+            # that problem has one optimum, so the answer does not depend on it)
+            start = None
+            if len(out) >= 2:
+                start = 2.0 * out[-1].joint_stiffness - out[-2].joint_stiffness
+            res = self._plan(prep, pt.target, objective, previous, rho, start)
             out.append(res)
             if objective == "smooth":
                 previous = Previous(res.pressure_a, res.pressure_b)
@@ -282,6 +306,10 @@ class Planner:
         if isinstance(target, MatrixTarget):
             values = np.linalg.eigvalsh(target.stiffness)
             what = "target stiffness matrix eigenvalues"
+        elif isinstance(target.stiffness, float):  # one direction or a band: no arrays
+            if lo <= target.stiffness <= hi:
+                return
+            values, what = np.array([target.stiffness]), "target.stiffness"
         else:
             values = np.atleast_1d(target.stiffness)
             what = "target.stiffness"
@@ -367,7 +395,13 @@ class Planner:
 
     # -- solving ----------------------------------------------------------------------------------
     def _plan(
-        self, p: _Point, target: Target, objective: str, previous: Previous | None, rho: float = 0.0
+        self,
+        p: _Point,
+        target: Target,
+        objective: str,
+        previous: Previous | None,
+        rho: float = 0.0,
+        start: np.ndarray | None = None,
     ) -> PlanResult:
         smooth = objective == "smooth" and previous is not None
         residual = None
@@ -385,7 +419,7 @@ class Planner:
                 s = (1.0 / d).tolist()
             elif smooth:
                 d, status, message, iters = self._solve_direction_smooth(
-                    p, c, target.stiffness, previous, rho
+                    p, c, target.stiffness, previous, rho, start
                 )
                 s = (1.0 / d).tolist()
             elif joints_model:
@@ -434,7 +468,7 @@ class Planner:
 
     def _direction_range(self, p: _Point, w: np.ndarray, k: float):
         """Reachable range along c with coupling: (status, message, d_saturated or None)."""
-        if not float(np.abs(w).max()) > 0.0:
+        if not w.any():
             raise SingularConfiguration(SINGULAR_DIRECTION)
         lo, hi, h = p.d_lo, p.d_hi, p.coupling
         phi_hi, phi_lo = along_direction.reach(lo, hi, h, w)  # +inf: unstable there
@@ -450,22 +484,36 @@ class Planner:
         return "ok", "", None
 
     def _solve_direction_full(self, p: _Point, c: np.ndarray, k: float):
-        """Full model, least pressure: exact active set, KKT-Newton where it does not settle."""
+        """Full model, least pressure: exact active set, KKT-Newton where it does not settle.
+
+        The softest plan's compliance is computed only where the active set finds no optimum
+        (a target softer than every plan is one such case), not on the common path."""
         w = c @ p.jacobian
-        status, message, d_sat = self._direction_range(p, w, k)
-        if d_sat is not None:
-            return d_sat, status, message, 0
+        if not w.any():
+            raise SingularConfiguration(SINGULAR_DIRECTION)
+        lo, hi, h = p.d_lo, p.d_hi, p.coupling
+        phi_hi = compliance_only(hi, h, w)  # +inf: the stiffest plan is unstable
+        if phi_hi == np.inf:
+            return hi, "unstable", _UNSTABLE, 0
+        b = 1.0 / k
+        if b < phi_hi * (1.0 - EDGE_TOLERANCE):
+            status, message = direction_status(True, False, k, 1.0 / phi_hi, 0.0)
+            return hi, status, message, 0
         beta = p.beta
         margin = self.planning.stability_margin if p.model == "full" else 0.0
-        sol = along_direction.least_pressure(beta, w, p.coupling, 1.0 / k, p.d_lo, p.d_hi, margin)
-        if not sol.converged:  # the active set did not settle: Newton on the KKT conditions
-            zero = np.zeros(self.h)
-            sol = along_direction.least_change(
-                zero, zero, beta, w, p.coupling, 1.0 / k, p.d_lo, p.d_hi, [p.d_hi.copy()]
-            )
-        if sol.converged and is_stable(sol.d, p.coupling, margin):
-            return sol.d, status, message, sol.iterations
-        return self._least_pressure_with_margin(p, w, k, status, message)
+        sol = along_direction.least_pressure(beta, w, h, b, lo, hi, margin)
+        if sol.converged:  # (the active set checks the margin itself)
+            return sol.d, "ok", "", sol.iterations
+        phi_lo = compliance_only(lo, h, w)
+        if phi_lo < np.inf and b > phi_lo * (1.0 + EDGE_TOLERANCE):
+            status, message = direction_status(False, True, k, 1.0 / phi_hi, 1.0 / phi_lo)
+            return lo, status, message, 0
+        # the active set did not settle: Newton on the KKT conditions
+        zero = np.zeros(self.h)
+        sol = along_direction.least_change(zero, zero, beta, w, h, b, lo, hi, [hi.copy()])
+        if sol.converged and is_stable(sol.d, h, margin):
+            return sol.d, "ok", "", sol.iterations
+        return self._least_pressure_with_margin(p, w, k, "ok", "")
 
     def _margin_ok(self, d: np.ndarray, p: _Point) -> bool:
         return p.model == "joints" or is_stable(d, p.coupling, self.planning.stability_margin)
@@ -502,25 +550,62 @@ class Planner:
         return starts
 
     def _smooth_terms(self, p: _Point, previous: Previous, rho: float):
-        """Smooth's objective in D: sum c_i (D_i - t_i)^2 + beta_rho . D (+ const) [kPa^2]."""
-        maps = [iv.bundle_pressure_maps() for iv in p.intervals]  # p_x = alpha_x + gamma_x Kq
-        has_b = previous.pressure_b is not None
-        pa_prev = np.asarray(previous.pressure_a, float)
-        pb_prev = np.asarray(previous.pressure_b, float) if has_b else np.zeros(self.h)
-        ga = np.array([m[0][1] for m in maps])
-        gb = np.array([m[1][1] for m in maps]) * (1.0 if has_b else 0.0)
-        aa = np.array([m[0][0] for m in maps])
-        ab = np.array([m[1][0] for m in maps])
-        cc = ga * ga + gb * gb
-        t = (ga * (pa_prev - aa) + gb * (pb_prev - ab)) / np.where(cc > 0, cc, 1.0)
-        beta_rho = rho * p.beta
-        for i in p.clamp:  # pinned joints take no part
-            cc[i] = 0.0
-            beta_rho[i] = 0.0
-        return cc, t, beta_rho
+        """Smooth's objective in D: sum c_i (D_i - t_i)^2 + beta_rho . D (+ const) [kPa^2].
 
-    def _solve_direction_smooth(self, p: _Point, c: np.ndarray, k: float, previous: Previous, rho: float):
-        """Least change from ``previous`` (plus rho times the total pressure), either model."""
+        Each bundle's pressure is affine in its joint's stiffness, p_x = alpha_x + gamma_x Kq
+        (:meth:`JointInterval.bundle_pressure_maps`), so the squared change from the previous
+        pressures is c_i (Kq_i - t_i)^2 + const per joint. Python floats (4 joints)."""
+        pa_prev = np.asarray(previous.pressure_a, float).tolist()
+        has_b = previous.pressure_b is not None
+        pb_prev = np.asarray(previous.pressure_b, float).tolist() if has_b else None
+        cc, t, beta_rho = [], [], []
+        for i, iv in enumerate(p.intervals):
+            if i in p.clamp:  # pinned joints take no part
+                cc.append(0.0)
+                t.append(0.0)
+                beta_rho.append(0.0)
+                continue
+            a_ant, g_ant = -iv.kq0 / iv.sigma, 1.0 / iv.sigma  # the antagonist's map
+            a_ag, g_ag = iv.u + iv.v * a_ant, iv.v * g_ant  # the agonist's (the controller)
+            (aa, ga), (ab, gb) = (
+                ((a_ant, g_ant), (a_ag, g_ag)) if iv.antagonist_is_a else ((a_ag, g_ag), (a_ant, g_ant))
+            )
+            num = ga * (pa_prev[i] - aa)
+            if pb_prev is not None:
+                num += gb * (pb_prev[i] - ab)
+            else:
+                gb = 0.0
+            ci = ga * ga + gb * gb
+            cc.append(ci)
+            t.append(num / ci if ci > 0.0 else num)
+            beta_rho.append(rho * (1.0 + iv.v) / iv.sigma)
+        return np.array(cc), np.array(t), np.array(beta_rho)
+
+    def smooth_convex(self, cc, t, beta_rho, w, h, b, lo, hi, model, start=None):
+        """Smooth's convex case (docs/model.md §6): (the preferred point [N m/rad], whether it
+        is too soft, the solution or None). Where the preferred point (the objective's own
+        minimiser in the box) is too soft, the optimum is where phi <= b [m/N] first holds:
+        a convex problem (phi convex, the objective convex) whose KKT point is global. The
+        solve starts at ``start`` (a trajectory's guess), then at the previous plan held at
+        this pose, then at the stiffest plan (stable: the caller checked). None where no start
+        converges or the stability margin does not hold there (the caller's general method)."""
+        preferred = np.minimum(np.maximum(t - beta_rho / np.where(cc > 0, 2.0 * cc, 1.0), lo), hi)
+        if not compliance_only(preferred, h, w) > b:
+            return preferred, False, None
+        for d0 in ([] if start is None else [start]) + [None, hi]:
+            if d0 is None:
+                d0 = np.minimum(np.maximum(t, lo), hi)
+            sol = along_direction.least_change_convex(cc, t, beta_rho, w, h, b, lo, hi, d0)
+            if sol.converged:
+                margin = self.planning.stability_margin if model == "full" else 0.0
+                return preferred, True, sol if is_stable(sol.d, h, margin) else None
+        return preferred, True, None
+
+    def _solve_direction_smooth(
+        self, p: _Point, c: np.ndarray, k: float, previous: Previous, rho: float, start=None
+    ):
+        """Least change from ``previous`` (plus rho times the total pressure), either model;
+        ``start`` [N m/rad]: where the convex case's solve starts first (a trajectory's guess)."""
         w = c @ p.jacobian
         if not float(np.abs(w).max()) > 0.0:
             raise SingularConfiguration(SINGULAR_DIRECTION)
@@ -529,11 +614,12 @@ class Planner:
             return d_sat, status, message, 0
         cc, t, beta_rho = self._smooth_terms(p, previous, rho)
         b = 1.0 / k
-        lp = along_direction.least_pressure(p.beta, w, p.coupling, b, p.d_lo, p.d_hi)
-        preferred = np.minimum(np.maximum(t - beta_rho / np.where(cc > 0, 2.0 * cc, 1.0), p.d_lo), p.d_hi)
-        if compliance_only(preferred, p.coupling, w) > b:
-            # The preferred point is too soft: the optimum is where phi <= b first holds, a
-            # convex problem (phi convex, the objective convex), so one start finds it.
+        lo, hi, h = p.d_lo, p.d_hi, p.coupling
+        preferred, convex, sol = self.smooth_convex(cc, t, beta_rho, w, h, b, lo, hi, p.model, start)
+        if sol is not None:
+            return sol.d, status, message, sol.iterations
+        lp = along_direction.least_pressure(p.beta, w, h, b, lo, hi)
+        if convex:  # the general method from the preferred point (a fallback)
             starts = [preferred]
         else:  # too stiff: softening is not convex; every start of the fixed list
             starts = self._direction_starts(p, w, b, preferred)
@@ -728,9 +814,14 @@ class Planner:
     ) -> PlanResult:
         joints = self.joints
         pmin, pmax = joints.p_min, joints.p_max
-        pa, pb, torque, kq = [], [], [], []
+        pa, pb, torque, kq, kq_lo, kq_hi = [], [], [], [], [], []
         for i, (joint, iv, si) in enumerate(zip(joints.joints, p.intervals, s, strict=True)):
-            a, b = p.clamp[i] if i in p.clamp else iv.pressures_for_stiffness(1.0 / si)
+            if i in p.clamp:
+                a, b = p.clamp[i]
+            else:  # the antagonist's pressure for Kq = 1/s, the agonist's by the controller
+                p_ant = (1.0 / si - iv.kq0) / iv.sigma
+                p_ag = iv.u + iv.v * p_ant
+                a, b = (p_ant, p_ag) if iv.antagonist_is_a else (p_ag, p_ant)
             a = pmin if a < pmin else pmax if a > pmax else a
             b = pmin if b < pmin else pmax if b > pmax else b
             pa.append(a)
@@ -738,6 +829,8 @@ class Planner:
             tq, kk = joint.torque_and_stiffness(p.q[i], a, b)  # the forward model, recomputed
             torque.append(tq)
             kq.append(kk)
+            kq_lo.append(iv.kq_min)
+            kq_hi.append(iv.kq_max)
         kq_arr = np.array(kq)
         torque_arr = np.array(torque)
         if p.model == "joints":  # K = diag(Kq): always stable, Bc = J diag(1/Kq) J^T
@@ -753,6 +846,8 @@ class Planner:
             if dirs is not None:
                 if along == "motion":
                     achieved = np.sum((dirs @ kc) * dirs, axis=1)
+                elif len(dirs) == 1:
+                    achieved = np.array([1.0 / float(dirs[0] @ bc @ dirs[0])])
                 else:
                     achieved = 1.0 / np.sum((dirs @ bc) * dirs, axis=1)
             if isinstance(target, MatrixTarget):
@@ -779,8 +874,8 @@ class Planner:
             joint_torque=torque_arr,
             torque_command=p.tau,
             joint_stiffness=kq_arr,
-            stiffness_min=np.array([iv.kq_min for iv in p.intervals]),
-            stiffness_max=np.array([iv.kq_max for iv in p.intervals]),
+            stiffness_min=np.array(kq_lo),
+            stiffness_max=np.array(kq_hi),
             cartesian_compliance=bc,
             cartesian_stiffness=kc,
             position=p.position,

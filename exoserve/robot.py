@@ -217,8 +217,8 @@ class Chain:
         pin.updateFramePlacement(model, data, self.frame_id)
         jac6 = pin.getFrameJacobian(model, data, self.frame_id, _LWA)
         position = data.oMf[self.frame_id].translation.copy()
-        gravity = pin.computeGeneralizedGravity(model, data, mq).copy()
         dg = pin.computeGeneralizedGravityDerivatives(model, data, mq)
+        gravity = data.g.copy()  # G(q), which the derivatives' pass computes too
         jac, axes = jac6[:3], jac6[3:]
         if not self._identity:
             jac, axes, gravity = jac[:, self.order], axes[:, self.order], gravity[self.order]

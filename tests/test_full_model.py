@@ -288,6 +288,80 @@ def test_smooth_is_the_global_optimum_against_brute_force(right):
         done += 1
 
 
+def test_smooth_with_pressure_weight_matches_cvxpy_in_pressure_space(right, full):
+    """smooth with rho > 0 where the preferred point is too soft (the convex case): the squared
+    pressure change plus rho times the total pressure, against cvxpy over the antagonists'
+    pressures (each bundle's pressure is affine in the antagonist's; the stiffness bound is a
+    matrix_frac constraint, convex in the pressures)."""
+    rng = np.random.default_rng(11)
+    compared = 0
+    rho = full.planning.smooth_pressure_weight
+    for q, target, force in _feasible_cases(right, rng, 80):
+        if not isinstance(target, DirectionTarget):
+            continue
+        base = full.plan(q, target, hand_force=force)
+        if base.status != "ok":
+            continue
+        # a previous plan a little softer: the preferred point is softer than the target
+        prev = Previous(
+            np.clip(base.pressure_a * rng.uniform(0.6, 0.9), 0, 600),
+            np.clip(base.pressure_b * rng.uniform(0.6, 0.9), 0, 600),
+        )
+        res = full.plan(q, target, hand_force=force, objective="smooth", previous=prev)
+        if res.status != "ok":
+            continue
+        p = full._prepare(q, force, target, "full")
+        w = target.direction @ p.jacobian
+        x = cp.Variable(4)  # the antagonists' pressures [kPa]
+        kq = cp.hstack([iv.kq0 + iv.sigma * x[i] for i, iv in enumerate(p.intervals)])
+        ag = [iv.u + iv.v * x[i] for i, iv in enumerate(p.intervals)]
+        pa = cp.hstack([x[i] if iv.antagonist_is_a else ag[i] for i, iv in enumerate(p.intervals)])
+        pb = cp.hstack([ag[i] if iv.antagonist_is_a else x[i] for i, iv in enumerate(p.intervals)])
+        ivs = p.intervals
+        cons = [x >= [iv.p_low for iv in ivs], x <= [iv.p_high for iv in ivs]]
+        cons.append(cp.matrix_frac(w, cp.diag(kq) + p.coupling) <= 1.0 / target.stiffness)
+        change = cp.sum_squares(pa - prev.pressure_a) + cp.sum_squares(pb - prev.pressure_b)
+        prob = cp.Problem(cp.Minimize(change + rho * cp.sum(pa + pb)), cons)
+        prob.solve(solver=cp.CLARABEL)
+
+        def value(r):
+            return float(
+                np.sum((r.pressure_a - prev.pressure_a) ** 2 + (r.pressure_b - prev.pressure_b) ** 2)
+                + rho * np.sum(r.pressure_a + r.pressure_b)
+            )
+
+        assert value(res) <= prob.value * (1 + 1e-5) + 1e-3
+        assert value(res) == pytest.approx(prob.value, rel=1e-4, abs=1e-2)
+        compared += 1
+    assert compared >= 8
+
+
+def test_smooth_trajectory_batch_matches_point_by_point(exo):
+    """plan_trajectory(smooth) prepares and evaluates the points as a batch and starts each
+    convex solve from the last two plans: the same plans as chaining single plans, to the
+    solvers' tolerance, with and without the pressure weight."""
+    from exoserve.planner import TrajectoryPoint
+
+    arm = exo.arm("right")
+    planner = Planner(arm)
+    scene = load_scene()
+    pts = np.radians(np.array(scene.points))
+    s = np.linspace(0.0, len(pts) - 1.0, 120)
+    qs = np.array([np.interp(s, np.arange(len(pts)), pts[:, j]) for j in range(4)]).T
+    band = BandTarget(np.array(scene.anchor), scene.band_stiffness)
+    points = [TrajectoryPoint(q, band) for q in qs]
+    for rho in (None, 0.0):
+        batch = planner.plan_trajectory(points, "smooth", pressure_weight=rho)
+        prev = None
+        for pt, got in zip(points, batch, strict=True):
+            one = planner.plan(pt.q, pt.target, objective="smooth", previous=prev, pressure_weight=rho)
+            assert got.status == one.status
+            np.testing.assert_allclose(got.pressure_a, one.pressure_a, atol=1e-4)
+            np.testing.assert_allclose(got.pressure_b, one.pressure_b, atol=1e-4)
+            assert float(got.achieved_along[0]) == pytest.approx(float(one.achieved_along[0]), rel=1e-8)
+            prev = Previous(one.pressure_a, one.pressure_b)
+
+
 def test_instability_under_load_is_detected_and_avoided(right):
     """A pose and hand load (found by a random search) where the joints-only plan is statically
     unstable once gravity and load are counted; the full plan meets the target stably."""
