@@ -60,6 +60,8 @@ def _serve(args: argparse.Namespace) -> int:
         ws_max_size=settings.max_body_bytes,
         timeout_graceful_shutdown=2,  # SIGTERM: at most ~2 s for requests in flight
         limit_concurrency=settings.max_connections,
+        # head and body timeouts, a head size limit, JSON errors (exoserve/api/protocol.py)
+        http="exoserve.api.protocol:GuardedHttpToolsProtocol",
     )
     return 0
 

@@ -27,6 +27,18 @@ class ServiceSettings(BaseSettings):
     max_connections: int = Field(
         512, ge=1, description="most concurrent connections per worker; beyond, new requests get 503"
     )
+    head_timeout: float = Field(
+        10.0,
+        gt=0,
+        description="seconds a client has to send a request's line and headers, from connecting "
+        "or from the previous answer; then 408 and the connection closes (slow clients)",
+    )
+    body_timeout: float = Field(
+        30.0, gt=0, description="seconds a client has to send the body it announced; then 408"
+    )
+    max_head_bytes: int = Field(
+        16 * 1024, ge=1024, description="largest request line + headers [bytes]; over it, 431"
+    )
     cors_origins: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="comma-separated origins allowed by CORS (Unity WebGL)"
     )
