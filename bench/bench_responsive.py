@@ -66,6 +66,10 @@ def line(name: str, ms: np.ndarray) -> str:
 
 
 def main() -> None:
+    # The websockets sync client hands each message from its reader thread to this one: with
+    # Python's default 5 ms switch interval that hand-off alone put 5-10 ms into the client's
+    # p99 (measured against the same server, 2026-12-13). Measure the server, not the client.
+    sys.setswitchinterval(0.001)
     proc, url = start_server()
     try:
         idle_h, idle_s = measure(url, 3.0)

@@ -18,6 +18,7 @@ other error. At shutdown the process is terminated: a long job never delays a SI
 from __future__ import annotations
 
 import asyncio
+import os
 import logging
 import multiprocessing
 import threading
@@ -29,6 +30,10 @@ from pydantic import ValidationError
 from exoserve.api.settings import ServiceSettings
 
 logger = logging.getLogger("exoserve.bulk")
+
+
+# How much lower the bulk process's CPU priority is (Unix nice increment).
+BULK_NICENESS = 10
 
 
 class BulkError(Exception):
@@ -47,6 +52,12 @@ def _serve(conn: Connection, settings: ServiceSettings) -> None:
     from exoserve.api.service import Service
     from exoserve.errors import InputError
 
+    # Below the server's priority: where the interactive lane and the bulk process share a
+    # core, the scheduler serves the interactive one first (health, plans, the stream).
+    try:
+        os.nice(BULK_NICENESS)
+    except OSError:  # not permitted here: the same priority, as before
+        pass
     service = Service(settings)
     job = None
     points: list[dict] = []
