@@ -134,6 +134,28 @@ def _openapi(args: argparse.Namespace) -> int:
     return 0
 
 
+def _calibrate(args: argparse.Namespace) -> int:
+    from exoserve.calibration import report
+
+    if args.kind == "muscle":
+        text = report.muscle_command(
+            args.data, args.out, args.config, args.drop_outliers, args.units_ok, not args.no_figures
+        )
+    elif args.kind == "arm":
+        text = report.arm_command(
+            args.data, args.arm, args.out, args.config, args.drop_outliers, args.units_ok
+        )
+    else:
+        if not args.joint:
+            print("exoserve: error: calibrate joint needs --joint NAME", file=sys.stderr)
+            return 2
+        text = report.joint_command(
+            args.data, args.joint, args.out, args.config, args.friction, args.drop_outliers, args.units_ok
+        )
+    print(text)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="exoserve", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -179,6 +201,29 @@ def build_parser() -> argparse.ArgumentParser:
     )
     g.add_argument("--preload", action="store_true", help="the band pulls (the scene's rest_length)")
     g.set_defaults(func=_gymnastics)
+
+    c = sub.add_parser(
+        "calibrate", help="fit muscle or joint parameters to measurements; write a parameter TOML"
+    )
+    c.add_argument(
+        "kind",
+        choices=["muscle", "joint", "arm"],
+        help="muscle: a test rig; joint: one joint's torques; arm: hand displacements under pushes",
+    )
+    c.add_argument("data", help="the CSV (formats in docs/calibration.md)")
+    c.add_argument("--joint", help="joint: which joint (its name in the parameter file)")
+    c.add_argument("--arm", default="right", choices=["right", "left"], help="arm: which arm was measured")
+    c.add_argument("--config", help="base parameter TOML (default: the packaged one)")
+    c.add_argument("--out", default="calibration", help="folder for calibrated.toml and the plot")
+    c.add_argument("--friction", action="store_true", help="joint: fit a friction band (needs direction)")
+    c.add_argument(
+        "--drop-outliers", action="store_true", help="refit without rows beyond 4 robust sigmas (listed)"
+    )
+    c.add_argument(
+        "--units-ok", action="store_true", help="accept low pressures / small angle spans as given"
+    )
+    c.add_argument("--no-figures", action="store_true", help="no plot")
+    c.set_defaults(func=_calibrate)
 
     o = sub.add_parser("openapi", help="print the service's OpenAPI document (clients/openapi.json)")
     o.add_argument("--out", help="write to this file instead of standard output")

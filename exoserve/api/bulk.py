@@ -18,9 +18,9 @@ other error. At shutdown the process is terminated: a long job never delays a SI
 from __future__ import annotations
 
 import asyncio
-import os
 import logging
 import multiprocessing
+import os
 import threading
 from multiprocessing.connection import Connection
 from typing import Any

@@ -1,0 +1,205 @@
+"""What ``exoserve calibrate`` does: fit, write the marked parameter file, compare Table 1.
+
+The command-line layer only parses arguments and calls :func:`muscle_command` or
+:func:`joint_command`; both return the report text and write their files to ``out``.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from exoserve.calibration import joint as cal_joint
+from exoserve.calibration import muscle as cal_muscle
+from exoserve.calibration import params_file
+from exoserve.config import load_config
+from exoserve.errors import ConfigError, InputError
+
+
+def _header(kind: str, source: str, sha256: str, base: str | Path | None, fitted: list[str]) -> str:
+    return (
+        f"exoserve parameter file, {kind} calibration (exoserve calibrate {kind}).\n"
+        f"Fitted from {source} (sha256 {sha256}): {', '.join(fitted)} (marked CALIBRATED below).\n"
+        f"Every other value is that of {base or 'the packaged default'} (marked ASSUMED where assumed)."
+    )
+
+
+def _write(out: str | Path, text: str) -> Path:
+    """``out``/calibrated.toml (the folder made if needed), parsed back."""
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "calibrated.toml"
+    params_file.write(path, text)
+    return path
+
+
+def table1_comparison(old: str | Path | None, new: str | Path) -> str:
+    """Gymnastics Table 1 (full model, stiffness along the band [N/m]) under both files."""
+    from exoserve.gymnastics import load_scene, run
+
+    lines = ["gymnastics Table 1, full model, stiffness along the band [N/m] (before -> after):"]
+    reports = []
+    for path in (old, new):
+        try:
+            cfg = load_config(path)
+            reports.append(run(load_scene(config=cfg), config_path=path, stiffness_model="full"))
+        except (ConfigError, InputError) as exc:
+            reports.append(None)
+            lines.append(f"  {'before' if path is old else 'after'}: not comparable ({exc})")
+    if None in reports:
+        return "\n".join(lines)
+    before, after = (r.table1() for r in reports)  # type: ignore[union-attr]
+    for a, b in zip(before, after, strict=True):
+        cells = []
+        for case in ("a", "b", "c"):
+            x, y = a[f"k_{case}_N_per_m"], b[f"k_{case}_N_per_m"]
+            change = f"{100 * (y - x) / x:+.1f} %" if x and math.isfinite(x) and math.isfinite(y) else ""
+            cells.append(f"k_{case} {x:8.2f} -> {y:8.2f} ({change})")
+        lines.append(f"  point {a['point']}: " + "; ".join(cells))
+    return "\n".join(lines)
+
+
+def muscle_command(
+    csv: str | Path,
+    out: str | Path,
+    config: str | Path | None = None,
+    drop_outliers: bool = False,
+    units_ok: bool = False,
+    figures: bool = True,
+) -> str:
+    """Fit the muscle law to ``csv``; write ``out``/calibrated.toml (and muscle_fit.png)."""
+    cfg = load_config(config)
+    table = cal_muscle.read(csv, cfg, units_ok)
+    cal = cal_muscle.calibrate(table, cfg, drop_outliers)
+    f = cal.fit
+    quality = f"fit RMS {f.rms:.3g} N over {len(cal.table)} rows"
+    src, sha = cal.table.source, cal.table.sha256
+    ratio_half = f.interval("max_contraction") / cfg.muscle.nominal_length
+    changes = [
+        params_file.Change(
+            "muscle",
+            "kappa0",
+            f"{f.value('kappa0'):.6g}",
+            params_file.mark(src, sha, f"+-{f.interval('kappa0'):.3g} N/m^2 per muscle (95 %)", quality),
+        ),
+        params_file.Change(
+            "muscle",
+            "kappa1",
+            f"{f.value('kappa1'):.6g}",
+            params_file.mark(
+                src, sha, f"+-{f.interval('kappa1'):.3g} N/(kPa m^2) per muscle (95 %)", quality
+            ),
+        ),
+        params_file.Change(
+            "muscle",
+            "min_length_ratio",
+            f"{cal.min_length_ratio:.6g}",
+            params_file.mark(
+                src, sha, f"+-{ratio_half:.3g} (95 %; Cmax {f.value('max_contraction'):.5g} m)", quality
+            ),
+        ),
+    ]
+    text = params_file.apply(
+        params_file.base_text(config),
+        changes,
+        _header("muscle", src, sha, config, ["kappa0", "kappa1", "min_length_ratio"]),
+    )
+    toml_path = _write(out, text)
+    parts = [cal.summary(), f"wrote {toml_path} (load it with --config)"]
+    if figures:
+        png = toml_path.parent / "muscle_fit.png"
+        cal_muscle.plot(cal, png)
+        parts.append(f"wrote {png}")
+    parts.append(table1_comparison(config, toml_path))
+    return "\n".join(parts)
+
+
+def joint_command(
+    csv: str | Path,
+    joint: str,
+    out: str | Path,
+    config: str | Path | None = None,
+    friction: bool = False,
+    drop_outliers: bool = False,
+    units_ok: bool = False,
+) -> str:
+    """Fit ``joint``'s pulley radius and actuation range (and friction) to ``csv``; write
+    ``out``/calibrated.toml."""
+    cfg = load_config(config)
+    table = cal_joint.read(csv, cfg, joint, units_ok)
+    cal = cal_joint.calibrate(table, cfg, joint, friction, drop_outliers)
+    f = cal.fit
+    src, sha = cal.table.source, cal.table.sha256
+    quality = f"fit RMS {f.rms:.3g} N m over {len(cal.table)} rows"
+    lo, hi = cal.actuation_range_deg
+    changes = [
+        params_file.Change(
+            joint,
+            "pulley_radius",
+            f"{f.value('pulley_radius'):.6g}",
+            params_file.mark(src, sha, f"+-{f.interval('pulley_radius'):.3g} m (95 %)", quality),
+        ),
+        params_file.Change(
+            joint,
+            "actuation_range_deg",
+            f"[{lo:.6g}, {hi:.6g}]",
+            params_file.mark(
+                src,
+                sha,
+                f"+-[{math.degrees(f.interval('qmin')):.3g}, "
+                f"{math.degrees(f.interval('qmax')):.3g}] deg (95 %)",
+                quality,
+            ),
+        ),
+    ]
+    fitted = [f"{joint}.pulley_radius", f"{joint}.actuation_range_deg"]
+    header = _header("joint", src, sha, config, fitted)
+    if friction:
+        header += (
+            f"\nFriction band of {joint}: +-{abs(f.value('friction')):.4g} N m "
+            "(not a model parameter: the planner does not use it)."
+        )
+    text = params_file.apply(params_file.base_text(config), changes, header)
+    toml_path = _write(out, text)
+    return "\n".join(
+        [cal.summary(), f"wrote {toml_path} (load it with --config)", table1_comparison(config, toml_path)]
+    )
+
+
+def arm_command(
+    csv: str | Path,
+    arm: str,
+    out: str | Path,
+    config: str | Path | None = None,
+    drop_outliers: bool = False,
+    units_ok: bool = False,
+) -> str:
+    """Fit the arm's four pulley radii to hand displacements under force increments in
+    ``csv``; write ``out``/calibrated.toml (the parameter file's joints serve both arms)."""
+    from exoserve.calibration import arm as cal_arm
+    from exoserve.exoskeleton import Exoskeleton
+
+    exo = Exoskeleton(load_config(config))
+    table = cal_arm.read(csv, exo, units_ok)
+    cal = cal_arm.calibrate(table, exo, arm, drop_outliers)
+    f = cal.fit
+    src, sha = cal.table.source, cal.table.sha256
+    quality = f"fit RMS {f.rms * 1e3:.3g} mm over {len(cal.table)} rows"
+    changes = [
+        params_file.Change(
+            name,
+            "pulley_radius",
+            f"{f.value(f'pulley_radius.{name}'):.6g}",
+            params_file.mark(
+                src, sha, f"+-{f.interval(f'pulley_radius.{name}'):.3g} m (95 %, arm fit)", quality
+            ),
+        )
+        for name in cal.joint_names
+    ]
+    header = _header("arm", src, sha, config, [f"{n}.pulley_radius" for n in cal.joint_names])
+    header += f"\nMeasured on the {arm} arm; the file's joints serve both arms."
+    text = params_file.apply(params_file.base_text(config), changes, header)
+    toml_path = _write(out, text)
+    return "\n".join(
+        [cal.summary(), f"wrote {toml_path} (load it with --config)", table1_comparison(config, toml_path)]
+    )
