@@ -16,12 +16,23 @@ def _serve(args: argparse.Namespace) -> int:
     from exoserve.api.settings import ServiceSettings
 
     # Settings reach every worker process through the environment.
-    for name in ("host", "port", "workers", "config", "api_key", "api_key_file", "cors_origins"):
+    for name in (
+        "host",
+        "port",
+        "workers",
+        "config",
+        "api_key",
+        "api_key_file",
+        "cors_origins",
+        "viewer_port",
+    ):
         value = getattr(args, name)
         if value is not None:
             os.environ[f"EXOSERVE_{name.upper()}"] = str(value)
     if args.no_access_log:
         os.environ["EXOSERVE_ACCESS_LOG"] = "false"
+    if args.viewer:
+        os.environ["EXOSERVE_VIEWER"] = "true"
     try:
         settings = ServiceSettings()
     except ValidationError as exc:
@@ -156,6 +167,29 @@ def _calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _view(args: argparse.Namespace) -> int:
+    from exoserve.config import load_config
+    from exoserve.exoskeleton import Exoskeleton
+    from exoserve.viewer.app import Viewer, gymnastics_points, load_trajectory_file
+
+    exo = Exoskeleton(load_config(args.config))
+    viewer = Viewer(exo, host=args.host, port=args.port, arm=args.arm)
+    if args.replay:
+        arm, objective, points = load_trajectory_file(args.replay)
+        viewer.load_replay(arm, points, objective)
+    elif args.gymnastics:
+        arm, points = gymnastics_points()
+        viewer.load_replay(arm, points)
+    print(f"exoserve view: open http://{args.host}:{args.port} (Ctrl-C stops)", flush=True)
+    try:
+        viewer.play()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        viewer.close()
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="exoserve", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -173,6 +207,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--cors-origins", dest="cors_origins", help="comma-separated CORS origins")
     s.add_argument("--no-access-log", action="store_true", help="no per-request log lines")
+    s.add_argument(
+        "--viewer", action="store_true", help="also serve the browser viewer of the last plans (1 worker)"
+    )
+    s.add_argument("--viewer-port", dest="viewer_port", type=int, help="the viewer's port (default 8080)")
     s.set_defaults(func=_serve)
 
     p = sub.add_parser("pose", help="print the hand position and gravity torques at a pose")
@@ -201,6 +239,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     g.add_argument("--preload", action="store_true", help="the band pulls (the scene's rest_length)")
     g.set_defaults(func=_gymnastics)
+
+    v = sub.add_parser("view", help="a browser view of the arm, the band and the stiffness (viser)")
+    v.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1)")
+    v.add_argument("--port", type=int, default=8080, help="TCP port (default 8080)")
+    v.add_argument("--arm", default="right", choices=["right", "left"])
+    v.add_argument("--config", help="model parameter TOML")
+    v.add_argument("--replay", help="a /v1/plan/trajectory request body (JSON) to play")
+    v.add_argument("--gymnastics", action="store_true", help="play the gymnastics scene's path")
+    v.set_defaults(func=_view)
 
     c = sub.add_parser(
         "calibrate", help="fit muscle or joint parameters to measurements; write a parameter TOML"

@@ -36,6 +36,13 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         if getattr(app.state, "lanes", None) is None:  # built once, even if restarted
             app.state.lanes = Lanes(settings)
             app.state.service = app.state.lanes.interactive.service  # settings, model info
+            app.state.viewer = None
+            if settings.viewer:  # the browser viewer of the last plans, in its own process
+                from exoserve.viewer.live import LiveViewer
+
+                viewer = LiveViewer(settings.config, settings.host, settings.viewer_port)
+                app.state.lanes.interactive.service.tap = viewer.tap
+                app.state.viewer = viewer
         # Everything built so far (Pinocchio, the planners, FastAPI's routes) lives as long as
         # the worker: out of the cyclic collector's sight, so that its full passes stay short
         # (one took 18 ms on the 80,000 objects of a service; frozen, well under 1 ms).
@@ -44,6 +51,9 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         try:
             yield
         finally:
+            if getattr(app.state, "viewer", None) is not None:
+                app.state.viewer.close()
+                app.state.viewer = None
             app.state.lanes.close()
             app.state.lanes = None
 

@@ -6,6 +6,8 @@ library results into response dictionaries (the request's frame).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from exoserve import __version__, targets
@@ -186,6 +188,8 @@ class Service:
         cfg = self.exo.config
         self.planners = {name: Planner(arm, cfg.limits, cfg.planning) for name, arm in self.exo.arms.items()}
         self.model_info = self._model_info()
+        # called with (arm, q [rad], target, PlanResult) after each single plan: the live viewer
+        self.tap: Callable[[str, np.ndarray, targets.Target, PlanResult], None] | None = None
 
     # -- endpoints ------------------------------------------------------------------------------
     def kinematics(self, req: schemas.KinematicsRequest) -> dict:
@@ -230,15 +234,18 @@ class Service:
     def plan(self, req: schemas.PlanRequest, previous: Previous | None = None) -> tuple[dict, PlanResult]:
         """The plan answer, and the raw result (the stream keeps it for ``smooth``)."""
         planner = self._planner(req.arm)
+        target = to_target(req.target, req.frame)
         res = planner.plan(
             np.array(req.q),
-            to_target(req.target, req.frame),
+            target,
             _optional_vec(req.hand_force, req.frame),
             req.objective,
             to_previous(req.previous) or previous,
             req.stiffness_model,
             req.pressure_weight,
         )
+        if self.tap is not None:  # the live viewer: it stores a reference, draws elsewhere
+            self.tap(req.arm, np.array(req.q), target, res)
         return plan_response(res, req.frame), res
 
     def trajectory_job(self, req: schemas.TrajectoryRequest) -> TrajectoryJob:

@@ -50,6 +50,10 @@ class ServiceSettings(BaseSettings):
         description="most planning work in one trajectory request, in work units (a min_pressure "
         "band point is 1, about 0.1-0.2 ms; smooth x10): bounds how long one request computes",
     )
+    viewer: bool = Field(
+        False, description="also serve the browser viewer (exoserve view) of the last plan per arm"
+    )
+    viewer_port: int = Field(8080, ge=0, le=65535, description="the viewer's TCP port")
     access_log: bool = Field(True, description="one JSON line per request on the exoserve.access logger")
     log_level: str = Field("info", description="uvicorn log level")
 
@@ -63,6 +67,8 @@ class ServiceSettings(BaseSettings):
             except OSError as exc:
                 raise ValueError(f"cannot read api_key_file {self.api_key_file}: {exc.strerror}") from None
             self.api_key = SecretStr(text[0].strip() if text else "")
+        if self.viewer and self.workers > 1:
+            raise ValueError("the viewer runs in one worker: use --workers 1 with --viewer")
         if self.api_key is not None and not self.api_key.get_secret_value():
             raise ValueError("the API key is empty: unset EXOSERVE_API_KEY (no key) or give a non-empty key")
         return self

@@ -1,0 +1,351 @@
+"""The browser viewer (viser): both arms from the project's URDF (through yourdfpy), the hand,
+the band to its anchor, the stiffness ellipsoid, the bundles' pressures and the plan's status.
+
+Three uses:
+
+* **interactive** (``exoserve view``): joint sliders within the actuation ranges and the target's
+  settings; every change re-plans in-process (about 0.1 ms) and redraws;
+* **replay** (``exoserve view --replay traj.json`` or ``--gymnastics``): a trajectory (the JSON
+  body of ``/v1/plan/trajectory``) planned once, played, paused and scrubbed, its pressures
+  plotted;
+* **live** (``exoserve serve --viewer``): the last plan of each arm that a client asked the
+  service for, drawn by a process of its own (:mod:`exoserve.viewer.live`).
+
+viser serves its client from the files in its wheel: the viewer works offline.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import viser
+import yourdfpy
+from viser.extras import ViserUrdf
+
+from exoserve.exoskeleton import Exoskeleton
+from exoserve.planner import Planner, Previous, TrajectoryPoint
+from exoserve.plans import PlanResult
+from exoserve.targets import BandTarget, DirectionTarget, Target
+from exoserve.urdf_builder import build_urdf
+from exoserve.viewer import view_model
+
+ARMS = ("right", "left")
+
+
+class Viewer:
+    """A viser server showing the exoskeleton and its plans.
+
+    Args:
+        exo: the exoskeleton (its parameter file sets the URDF, the ranges, the planner).
+        host, port: where the viewer listens (open http://host:port in a browser).
+        arm: the arm the controls start on.
+        live: show plans handed to :meth:`show` (controls disabled) instead of planning.
+    """
+
+    def __init__(
+        self,
+        exo: Exoskeleton,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        arm: str = "right",
+        live: bool = False,
+    ) -> None:
+        self.exo = exo
+        self.live = live
+        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.planners = {name: Planner(exo.arm(name)) for name in ARMS}
+        self.q = {name: self._middle(name) for name in ARMS}
+        self.results: dict[str, PlanResult | None] = {name: None for name in ARMS}
+        self.replay: list[tuple[np.ndarray, Target, PlanResult]] = []
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        with tempfile.NamedTemporaryFile("w", suffix=".urdf", delete=False) as f:
+            f.write(build_urdf(exo.config))
+        self.urdf = ViserUrdf(
+            self.server,
+            yourdfpy.URDF.load(f.name),
+            root_node_name="/exo",
+            mesh_color_override=(120, 125, 140),
+        )
+        # looking at both arms from the front right, slightly above the shoulders
+        self.server.initial_camera.position = (1.3, -1.5, 0.35)
+        self.server.initial_camera.look_at = (0.1, -0.05, -0.35)
+        self.server.initial_camera.up = (0.0, 0.0, 1.0)
+        Path(f.name).unlink(missing_ok=True)
+        self._urdf_names = list(self.urdf.get_actuated_joint_names())
+        self.joint_names = [c.name for c in exo.config.joints]
+        self.ellipsoid: view_model.EllipsoidMesh | None = None
+        self.bar_items: list[view_model.Bar] = []
+        self._nodes: dict[str, viser.SceneNodeHandle] = {}
+        self._build_gui(arm)
+        self.server.scene.add_grid("/grid", width=2.0, height=2.0, position=(0.0, 0.0, -1.1))
+        if live:
+            self.redraw()
+        else:
+            self.on_controls()
+
+    # -- set-up ---------------------------------------------------------------------------------
+    def _middle(self, arm: str) -> np.ndarray:
+        j = self.exo.arm(arm).joints
+        return 0.5 * (j.qmin + j.qmax)
+
+    def _build_gui(self, arm: str) -> None:
+        gui = self.server.gui
+        gui.configure_theme(control_width="large")
+        self.status_md = gui.add_markdown("")
+        with gui.add_folder("Pose"):
+            self.arm_dd = gui.add_dropdown("arm", ARMS, initial_value=arm)
+            joints = self.exo.arm(arm).joints
+            self.sliders = [
+                gui.add_slider(
+                    name,
+                    min=math.degrees(j.qmin),
+                    max=math.degrees(j.qmax),
+                    step=0.5,
+                    initial_value=math.degrees(float(self.q[arm][i])),
+                )
+                for i, (name, j) in enumerate(zip(self.joint_names, joints.joints, strict=True))
+            ]
+        with gui.add_folder("Target"):
+            self.kind_dd = gui.add_dropdown("kind", ("band", "direction"), initial_value="band")
+            self.stiffness_in = gui.add_number("stiffness [N/m]", 100.0, min=1.0, max=5000.0, step=1.0)
+            self.anchor_in = gui.add_vector3("band anchor [m]", (0.35, -0.25, -0.75), step=0.01)
+            self.rest_in = gui.add_number("rest length [m] (0: no pull)", 0.0, min=0.0, max=2.0, step=0.01)
+            self.direction_in = gui.add_vector3("direction", (1.0, 0.0, 0.0), step=0.1)
+            self.objective_dd = gui.add_dropdown(
+                "objective", ("min_pressure", "smooth"), initial_value="min_pressure"
+            )
+            self.model_dd = gui.add_dropdown("stiffness model", ("full", "joints"), initial_value="full")
+        with gui.add_folder("Stiffness and pressures"):
+            self.legend_md = gui.add_markdown("")
+            self.bars = [gui.add_progress_bar(0.0) for _ in range(2 * len(self.sliders))]
+            self.bars_md = gui.add_markdown("")
+        self.replay_folder = gui.add_folder("Replay", visible=False)
+        with self.replay_folder:
+            self.play_cb = gui.add_checkbox("play", False)
+            self.step_sl = gui.add_slider("step", min=0, max=1, step=1, initial_value=0)
+            self.plot = None
+        if self.live:
+            for h in (
+                *self.sliders,
+                self.kind_dd,
+                self.stiffness_in,
+                self.anchor_in,
+                self.rest_in,
+                self.direction_in,
+                self.objective_dd,
+                self.model_dd,
+            ):
+                h.disabled = True
+        for h in (
+            *self.sliders,
+            self.kind_dd,
+            self.stiffness_in,
+            self.anchor_in,
+            self.rest_in,
+            self.direction_in,
+            self.objective_dd,
+            self.model_dd,
+        ):
+            h.on_update(lambda _: self.on_controls())
+        self.arm_dd.on_update(lambda _: self._arm_changed())
+        self.step_sl.on_update(lambda _: self.show_step(int(self.step_sl.value)))
+
+    # -- interactive ----------------------------------------------------------------------------
+    def target(self) -> Target:
+        """The target set by the controls."""
+        k = float(self.stiffness_in.value)
+        if self.kind_dd.value == "direction":
+            return DirectionTarget(np.array(self.direction_in.value, float), k)
+        rest = float(self.rest_in.value)
+        return BandTarget(np.array(self.anchor_in.value, float), k, rest if rest > 0 else None)
+
+    def on_controls(self) -> None:
+        """Re-plan from the controls (not in live mode) and redraw."""
+        if self.live or self.replay:
+            return
+        arm = self.arm_dd.value
+        self.q[arm] = np.radians([s.value for s in self.sliders])
+        self.plan_and_show(arm, self.q[arm], self.target())
+
+    def plan_and_show(self, arm: str, q: np.ndarray, target: Target) -> PlanResult:
+        previous = None
+        last = self.results[arm]
+        if self.objective_dd.value == "smooth" and last is not None:
+            previous = Previous(last.pressure_a, last.pressure_b)
+        try:
+            res = self.planners[arm].plan(
+                q,
+                target,
+                objective=self.objective_dd.value,
+                previous=previous,
+                stiffness_model=self.model_dd.value,
+            )
+        except Exception as exc:  # noqa: BLE001 - an input error is shown, not raised in the GUI
+            self.status_md.content = f"**cannot plan**: {exc}"
+            return None  # type: ignore[return-value]
+        self.show(arm, q, target, res)
+        return res
+
+    def _arm_changed(self) -> None:
+        arm = self.arm_dd.value
+        for s, v in zip(self.sliders, np.degrees(self.q[arm]), strict=True):
+            s.value = float(v)
+        self.on_controls()
+
+    # -- drawing --------------------------------------------------------------------------------
+    def show(self, arm: str, q: np.ndarray, target: Target, res: PlanResult) -> None:
+        """Draw a plan of ``arm`` at angles q [rad] for ``target``."""
+        with self._lock:
+            self.q[arm] = np.asarray(q, float)
+            self.results[arm] = res
+            self.redraw(arm, target)
+
+    def redraw(self, arm: str | None = None, target: Target | None = None) -> None:
+        cfg = np.zeros(len(self._urdf_names))
+        for name in ARMS:
+            for jn, v in zip(self.exo.arm(name).joint_names, self.q[name], strict=True):
+                cfg[self._urdf_names.index(jn)] = v
+        self.urdf.update_cfg(cfg)
+        if arm is None:
+            return
+        res = self.results[arm]
+        hand = np.asarray(res.position, float)
+        mesh = None
+        if res.cartesian_compliance is not None:
+            mesh = view_model.ellipsoid_mesh(hand, np.asarray(res.cartesian_compliance))
+        self._draw_scene(hand, target, mesh)
+        self.ellipsoid = mesh
+        self.legend_md.content = view_model.legend_text(mesh)
+        forces = self.exo.arm(arm).joints.forces(self.q[arm], res.pressure_a, res.pressure_b)
+        items = view_model.bars(self.joint_names, res, forces, self.exo.config.pressure.max_kpa)
+        for bar, item in zip(self.bars, items, strict=True):
+            bar.value = 100.0 * min(max(item.fraction, 0.0), 1.0)
+        self.bar_items = items
+        self.bars_md.content = view_model.bars_text(items)
+        head = f"**{arm} arm**" + (" — live: the last plan a client asked for" if self.live else "")
+        self.status_md.content = head + "\n\n" + view_model.status_text(res)
+
+    def _draw_scene(self, hand: np.ndarray, target: Target | None, mesh) -> None:
+        """The hand, the band, the ellipsoid and its axes: nodes made once, then only their
+        properties updated (making a node costs about 1 ms of viser's bookkeeping)."""
+        scene, nodes = self.server.scene, self._nodes
+        if "hand" not in nodes:
+            nodes["hand"] = scene.add_icosphere("/hand", radius=0.02, color=(30, 30, 30))
+            nodes["anchor"] = scene.add_icosphere("/anchor", radius=0.015, color=(220, 120, 0))
+            nodes["band"] = scene.add_line_segments(
+                "/band", points=np.zeros((1, 2, 3), np.float32), colors=(220, 120, 0), line_width=4.0
+            )
+        nodes["hand"].position = tuple(hand)
+        band = isinstance(target, BandTarget)
+        nodes["band"].visible = nodes["anchor"].visible = band
+        if band:
+            nodes["anchor"].position = tuple(target.anchor)
+            nodes["band"].points = np.array([[hand, target.anchor]], dtype=np.float32)
+        if mesh is None:
+            for key in ("ellipsoid", "axes"):
+                if key in nodes:
+                    nodes[key].visible = False
+            return
+        ends = np.array(
+            [[hand - s * a, hand + s * a] for s, a in zip(mesh.semi_axes, mesh.axes, strict=True)], np.float32
+        )
+        if "ellipsoid" not in nodes:
+            nodes["ellipsoid"] = scene.add_mesh_simple(
+                "/ellipsoid",
+                vertices=mesh.vertices.astype(np.float32),
+                faces=mesh.faces,
+                color=(40, 120, 230),
+                opacity=0.45,
+            )
+            colors = np.array([[[220, 40, 40]] * 2, [[40, 160, 40]] * 2, [[40, 40, 220]] * 2], dtype=np.uint8)
+            nodes["axes"] = scene.add_line_segments(
+                "/ellipsoid_axes", points=ends, colors=colors, line_width=3.0
+            )
+        else:
+            nodes["ellipsoid"].vertices = mesh.vertices.astype(np.float32)
+            nodes["axes"].points = ends
+        nodes["ellipsoid"].visible = nodes["axes"].visible = True
+
+    # -- replay -----------------------------------------------------------------------------------
+    def load_replay(self, arm: str, points: list[TrajectoryPoint], objective: str = "min_pressure") -> None:
+        """Plan ``points`` once and offer them to play, pause and scrub, with a pressure plot."""
+        results = self.planners[arm].plan_trajectory(points, objective, stiffness_model=self.model_dd.value)
+        self.replay = [(np.asarray(p.q, float), p.target, r) for p, r in zip(points, results, strict=True)]
+        self.arm_dd.value = arm
+        self.replay_folder.visible = True
+        self.step_sl.max = len(self.replay) - 1
+        x = np.arange(len(self.replay), dtype=float)
+        data = [x]
+        series = [{"label": "step"}]
+        colors = ["#d62728", "#1f77b4", "#2ca02c", "#9467bd"]
+        for i, name in enumerate(self.joint_names):
+            for side, key in (("a", "pressure_a"), ("b", "pressure_b")):
+                data.append(np.array([getattr(r, key)[i] for _, _, r in self.replay]))
+                series.append(
+                    {
+                        "label": f"{name} {side} [kPa]",
+                        "stroke": colors[i % 4],
+                        "width": 1.5 if side == "a" else 0.8,
+                    }
+                )
+        with self.replay_folder:
+            self.plot = self.server.gui.add_uplot(
+                tuple(data), tuple(series), title="pressures along the trajectory", aspect=1.6
+            )
+        self.show_step(0)
+
+    def show_step(self, i: int) -> None:
+        if not self.replay:
+            return
+        i = min(max(i, 0), len(self.replay) - 1)
+        q, target, res = self.replay[i]
+        for slider, v in zip(self.sliders, np.degrees(q), strict=True):
+            slider.value = float(v)  # the controls follow (no re-plan while replaying)
+        self.show(self.arm_dd.value, q, target, res)
+
+    def play(self, fps: float = 30.0) -> None:
+        """Advance the replay while ``play`` is ticked (blocks: the command's main loop)."""
+        while not self._stop.is_set():
+            if self.replay and self.play_cb.value:
+                nxt = (int(self.step_sl.value) + 1) % len(self.replay)
+                self.step_sl.value = nxt
+            time.sleep(1.0 / fps)
+
+    def close(self) -> None:
+        self._stop.set()
+        self.server.stop()
+
+
+def load_trajectory_file(path: str | Path) -> tuple[str, str, list[TrajectoryPoint]]:
+    """(arm, objective, points) from a ``/v1/plan/trajectory`` request body (JSON)."""
+    from exoserve.api.schemas import TrajectoryRequest
+    from exoserve.api.service import to_target
+
+    req = TrajectoryRequest.model_validate_json(Path(path).read_text("utf-8"))
+    points = [
+        TrajectoryPoint(
+            np.array(p.q),
+            to_target(p.target, req.frame),
+            None if p.hand_force is None else np.array(p.hand_force),
+        )
+        for p in req.points
+    ]
+    return req.arm, req.objective, points
+
+
+def gymnastics_points(frames: int = 120) -> tuple[str, list[TrajectoryPoint]]:
+    """The gymnastics scene's four points, interpolated into ``frames`` steps, with its band."""
+    from exoserve.gymnastics import load_scene
+
+    scene = load_scene()
+    pts = np.radians(np.array(scene.points))
+    s = np.linspace(0.0, len(pts) - 1.0, frames)
+    q = np.array([np.interp(s, np.arange(len(pts)), pts[:, j]) for j in range(pts.shape[1])]).T
+    band = BandTarget(np.array(scene.anchor), scene.band_stiffness)
+    return scene.arm, [TrajectoryPoint(qi, band) for qi in q]

@@ -1,0 +1,117 @@
+r"""What the viewer draws, from a plan: the stiffness ellipsoid, the bundles' bars, the texts.
+
+The ellipsoid is the *energy ellipsoid* of the hand's Cartesian stiffness Kc: the hand
+displacements x with :math:`\tfrac12 x^T K_c x = E`, whose semi-axes along the principal
+directions are :math:`\sqrt{2E/k_i}`: a soft direction is a long axis. Drawn with the longest
+semi-axis ``length`` [m] (so the others are ``length`` :math:`\sqrt{k_{min}/k_i}`).
+NumPy only: no viser here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from exoserve.compliance import ellipsoid_from_compliance
+from exoserve.plans import PlanResult
+
+# Longest semi-axis of the drawn ellipsoid [m].
+ELLIPSOID_LENGTH = 0.12
+
+
+@dataclass(frozen=True)
+class EllipsoidMesh:
+    """A triangle mesh (vertices (V, 3) [m], faces (F, 3)) and what it shows: principal
+    stiffnesses (3,) [N/m], ascending, their unit axes (3, 3) (rows) and semi-axes (3,) [m]."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    stiffness: np.ndarray
+    axes: np.ndarray
+    semi_axes: np.ndarray
+
+
+def _unit_sphere(rings: int = 12, segments: int = 24) -> tuple[np.ndarray, np.ndarray]:
+    """A latitude-longitude unit sphere: vertices (V, 3), faces (F, 3)."""
+    theta = np.linspace(0.0, np.pi, rings + 1)
+    phi = np.linspace(0.0, 2.0 * np.pi, segments, endpoint=False)
+    t, p = np.meshgrid(theta, phi, indexing="ij")
+    v = np.stack([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)], axis=-1).reshape(-1, 3)
+    faces = []
+    for i in range(rings):
+        for j in range(segments):
+            a, b = i * segments + j, i * segments + (j + 1) % segments
+            c, d = a + segments, b + segments
+            faces += [(a, c, b), (b, c, d)]
+    return v, np.array(faces, dtype=np.uint32)
+
+
+_SPHERE = _unit_sphere()
+
+
+def ellipsoid_mesh(
+    center: np.ndarray, compliance: np.ndarray, length: float = ELLIPSOID_LENGTH
+) -> EllipsoidMesh:
+    """The energy ellipsoid of Kc = Bc^-1 at ``center`` [m] from the compliance Bc [m/N]."""
+    e = ellipsoid_from_compliance(compliance)
+    semi = length * np.sqrt(e.stiffness[0] / e.stiffness)
+    v, f = _SPHERE
+    # principal frame: column i of axes.T is unit axis i; scale, rotate, move
+    verts = center + (v * semi) @ e.axes
+    return EllipsoidMesh(verts, f, e.stiffness, e.axes, semi)
+
+
+@dataclass(frozen=True)
+class Bar:
+    """One bundle's bar: a label, its pressure [kPa], the fraction of the supply range [0, 1]
+    and its pulling force [N]."""
+
+    label: str
+    pressure: float
+    fraction: float
+    force: float
+
+
+def bars(joint_names: list[str], result: PlanResult, forces: np.ndarray, p_max: float) -> list[Bar]:
+    """Two bars per joint (bundles a and b), in joint order; ``forces`` (h, 2) [N]."""
+    out = []
+    for i, name in enumerate(joint_names):
+        for side, p in (("a", result.pressure_a[i]), ("b", result.pressure_b[i])):
+            f = forces[i, 0 if side == "a" else 1]
+            out.append(Bar(f"{name} {side}", float(p), float(p) / p_max, float(f)))
+    return out
+
+
+def status_text(result: PlanResult) -> str:
+    """The plan's status, model and message, as Markdown."""
+    text = (
+        f"**status: `{result.status}`** (stiffness model `{result.stiffness_model}`, along `{result.along}`)"
+    )
+    if result.achieved_along is not None and result.target_along is not None:
+        text += (
+            f"\n\nalong the target: **{float(result.achieved_along[0]):.1f} N/m** "
+            f"for a target of {float(result.target_along[0]):.1f} N/m"
+        )
+    if result.message:
+        text += f"\n\n{result.message}"
+    return text
+
+
+def legend_text(mesh: EllipsoidMesh | None) -> str:
+    """The ellipsoid's legend: principal stiffnesses [N/m] and what the lengths mean."""
+    if mesh is None:
+        return "no Cartesian stiffness: the equilibrium is unstable (see the status)"
+    k = mesh.stiffness
+    return (
+        "**stiffness ellipsoid at the hand** (energy ellipsoid: semi-axes ∝ 1/√k, soft = long)\n\n"
+        f"principal stiffnesses: **{k[0]:.1f}** (longest axis, {mesh.semi_axes[0] * 100:.1f} cm), "
+        f"**{k[1]:.1f}**, **{k[2]:.1f}** N/m; anisotropy {k[2] / k[0]:.0f}×"
+    )
+
+
+def bars_text(items: list[Bar]) -> str:
+    """The bars' numbers as a Markdown table (the bars draw the fractions)."""
+    rows = ["| bundle | pressure | force |", "|---|---|---|"]
+    rows += [f"| {b.label} | {b.pressure:.0f} kPa | {b.force:.1f} N |" for b in items]
+    return "\n".join(rows)
