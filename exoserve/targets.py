@@ -125,7 +125,7 @@ class MatrixTarget:
         scale = float(np.max(np.abs(k)))
         if np.max(np.abs(k - k.T)) > SYMMETRY_TOLERANCE * max(scale, 1.0):
             raise InvalidTarget("stiffness matrix must be symmetric (K[i][j] == K[j][i])")
-        k = 0.5 * (k + k.T)
+        k = 0.5 * k + 0.5 * k.T  # halves first: no overflow near the float maximum
         try:
             lam = np.linalg.eigvalsh(k)
         except np.linalg.LinAlgError:

@@ -239,7 +239,11 @@ class Viewer:
             nodes["hand"] = scene.add_icosphere("/hand", radius=0.02, color=(30, 30, 30))
             nodes["anchor"] = scene.add_icosphere("/anchor", radius=0.015, color=(220, 120, 0))
             nodes["band"] = scene.add_line_segments(
-                "/band", points=np.zeros((1, 2, 3), np.float32), colors=(220, 120, 0), line_width=4.0
+                "/band",
+                points=np.zeros((1, 2, 3), np.float32),
+                colors=(220, 120, 0),
+                thickness=4.0,
+                thickness_units="screen",
             )
         nodes["hand"].position = tuple(hand)
         band = isinstance(target, BandTarget)
@@ -265,7 +269,7 @@ class Viewer:
             )
             colors = np.array([[[220, 40, 40]] * 2, [[40, 160, 40]] * 2, [[40, 40, 220]] * 2], dtype=np.uint8)
             nodes["axes"] = scene.add_line_segments(
-                "/ellipsoid_axes", points=ends, colors=colors, line_width=3.0
+                "/ellipsoid_axes", points=ends, colors=colors, thickness=3.0, thickness_units="screen"
             )
         else:
             nodes["ellipsoid"].vertices = mesh.vertices.astype(np.float32)
