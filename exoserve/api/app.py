@@ -36,6 +36,11 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         if getattr(app.state, "lanes", None) is None:  # built once, even if restarted
             app.state.lanes = Lanes(settings)
             app.state.service = app.state.lanes.interactive.service  # settings, model info
+            app.state.health = {
+                "status": "ok",
+                "version": __version__,
+                "parameters_sha256": app.state.service.parameters_sha256,
+            }
             app.state.viewer = None
             if settings.viewer:  # the browser viewer of the last plans, in its own process
                 from exoserve.viewer.live import LiveViewer

@@ -159,6 +159,8 @@ class TrajectoryRequest(_Request):
 # -- responses ----------------------------------------------------------------------------------
 class Health(_Response):
     status: Literal["ok"] = Field(description="always ok when the service answers")
+    version: str = Field(description="exoserve version")
+    parameters_sha256: str = Field(description="SHA-256 of the parameter file the service loaded")
 
 
 class Error(_Response):
@@ -211,6 +213,7 @@ class Limits(_Response):
 class ModelInfo(_Response):
     name: str = Field(description="robot name (URDF)")
     version: str = Field(description="exoserve version")
+    parameters_sha256: str = Field(description="SHA-256 of the parameter file the service loaded")
     base_frame: str = Field(description="URDF base link: origin midway between the shoulders")
     arms: list[ArmInfo]
     actuator: ActuatorInfo = Field(description="supply pressure range [kPa] and muscle parameters")

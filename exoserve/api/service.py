@@ -6,14 +6,17 @@ library results into response dictionaries (the request's frame).
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Callable
+from importlib import resources
+from pathlib import Path
 
 import numpy as np
 
 from exoserve import __version__, targets
 from exoserve.api import schemas
 from exoserve.api.settings import ServiceSettings
-from exoserve.config import load_config
+from exoserve.config import DEFAULT_CONFIG, load_config
 from exoserve.errors import InputError, ShapeError
 from exoserve.exoskeleton import Exoskeleton
 from exoserve.frames import (
@@ -179,12 +182,22 @@ def plan_response(r: PlanResult, frame: str) -> dict:
     }
 
 
+def parameters_sha256(path) -> str:
+    """SHA-256 of the parameter file's bytes (the packaged default when ``path`` is None)."""
+    if path is None:
+        data = resources.files("exoserve.data").joinpath(DEFAULT_CONFIG).read_bytes()
+    else:
+        data = Path(path).read_bytes()
+    return hashlib.sha256(data).hexdigest()
+
+
 class Service:
     """The exoskeleton and one planner per arm, built once per process."""
 
     def __init__(self, settings: ServiceSettings) -> None:
         self.settings = settings
         self.exo = Exoskeleton(load_config(settings.config))
+        self.parameters_sha256 = parameters_sha256(settings.config)
         cfg = self.exo.config
         self.planners = {name: Planner(arm, cfg.limits, cfg.planning) for name, arm in self.exo.arms.items()}
         self.model_info = self._model_info()
@@ -313,6 +326,7 @@ class Service:
         return {
             "name": self.exo.name,
             "version": __version__,
+            "parameters_sha256": self.parameters_sha256,
             "base_frame": cfg.robot.base_link,
             "arms": arms,
             "actuator": {

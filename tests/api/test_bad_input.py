@@ -188,7 +188,7 @@ def test_bad_input_is_a_clear_4xx(http, path, body, status, words):
         assert w in data["detail"], (w, data["detail"])
     assert "NaN" not in r.text.replace("NaN and Infinity", "")  # no input echoed back
     # And the service still answers.
-    assert http.get("/v1/health").json() == {"status": "ok"}
+    assert http.get("/v1/health").json()["status"] == "ok"
 
 
 def test_oversized_body_is_413(http):

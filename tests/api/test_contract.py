@@ -80,3 +80,19 @@ def test_contract_names_of_api_md_are_in_the_schema():
         "saturated_high",
         "infeasible",
     }  # the contract lets statuses grow (approximate, unstable: see /v1/model statuses)
+
+
+def test_health_and_model_name_the_version_and_the_parameter_file(http):
+    """Which build and which parameter file answer (a lab with a calibrated file can check)."""
+    import hashlib
+    from importlib import resources
+
+    from exoserve import __version__
+
+    packaged = hashlib.sha256(
+        resources.files("exoserve.data").joinpath("default.toml").read_bytes()
+    ).hexdigest()
+    health = http.get("/v1/health").json()
+    model = http.get("/v1/model").json()
+    assert health == {"status": "ok", "version": __version__, "parameters_sha256": packaged}
+    assert model["version"] == __version__ and model["parameters_sha256"] == packaged
