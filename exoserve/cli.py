@@ -33,6 +33,12 @@ def _serve(args: argparse.Namespace) -> int:
         os.environ["EXOSERVE_ACCESS_LOG"] = "false"
     if args.viewer:
         os.environ["EXOSERVE_VIEWER"] = "true"
+    from exoserve.api.settings import unknown_variables
+
+    unknown = unknown_variables(dict(os.environ))
+    if unknown:
+        print(f"exoserve: error: unknown setting variable {', '.join(unknown)}", file=sys.stderr)
+        return 2
     try:
         settings = ServiceSettings()
     except ValidationError as exc:
@@ -190,6 +196,15 @@ def _view(args: argparse.Namespace) -> int:
     return 0
 
 
+def _config_show(args: argparse.Namespace) -> int:
+    from exoserve.calibration.params_file import base_text
+    from exoserve.config import load_config
+
+    load_config(args.config)  # a file that does not load is an error, not a listing
+    sys.stdout.write(base_text(args.config))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="exoserve", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -271,6 +286,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     c.add_argument("--no-figures", action="store_true", help="no plot")
     c.set_defaults(func=_calibrate)
+
+    cf = sub.add_parser("config", help="the model parameter file")
+    cf_sub = cf.add_subparsers(dest="action", required=True)
+    show = cf_sub.add_parser("show", help="print the packaged defaults (or --config FILE), checked")
+    show.add_argument("--config", help="a parameter TOML instead of the packaged one")
+    show.set_defaults(func=_config_show)
 
     o = sub.add_parser("openapi", help="print the service's OpenAPI document (clients/openapi.json)")
     o.add_argument("--out", help="write to this file instead of standard output")

@@ -196,4 +196,42 @@ def load_config(path: str | Path | None = None) -> ExoConfig:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("<file>", f"not valid TOML ({exc}) in {source}") from None
+    if path is not None:  # a lab's file holds what it changes; the rest is the packaged default
+        default = tomllib.loads(resources.files("exoserve.data").joinpath(DEFAULT_CONFIG).read_text("utf-8"))
+        data = overlay(default, data, source)
     return parse_config(data, source)
+
+
+def overlay(base: dict, changes: dict, source: str = "<dict>") -> dict:
+    """``base`` with ``changes`` laid over it: tables key by key, ``[[joints]]`` entries by
+    their ``name`` (or, without names, by position); other values replaced.
+
+    Raises:
+        ConfigError: a joint entry whose name is not one of the base's joints.
+    """
+    out = dict(base)
+    for key, value in changes.items():
+        if key == "joints" and isinstance(value, list) and isinstance(base.get(key), list):
+            joints = [dict(j) for j in base[key]]
+            names = [j.get("name") for j in joints]
+            for i, entry in enumerate(value):
+                if not isinstance(entry, dict):
+                    raise ConfigError(f"joints.{i}", f"must be a table (in {source})")
+                if "name" in entry and entry["name"] in names:
+                    k = names.index(entry["name"])
+                elif "name" not in entry and i < len(joints):
+                    k = i
+                elif len(value) == len(joints):  # a whole list of joints, renamed ones included
+                    k = i
+                else:
+                    raise ConfigError(
+                        f"joints.{i}.name",
+                        f"no joint {entry.get('name')!r} to change; the defaults have {names} (in {source})",
+                    )
+                joints[k] = {**joints[k], **entry}
+            out[key] = joints
+        elif isinstance(value, dict) and isinstance(base.get(key), dict):
+            out[key] = overlay(base[key], value, source)
+        else:
+            out[key] = value
+    return out

@@ -79,3 +79,18 @@ def test_unreadable_and_malformed_files(tmp_path):
     bad.write_text("[robot\nname = 1")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_config(bad)
+
+
+def test_a_partial_file_overlays_the_defaults(tmp_path):
+    path = tmp_path / "lab.toml"
+    path.write_text('[muscle]\nkappa1 = 50.0\n\n[[joints]]\nname = "elbow_flexion"\npulley_radius = 0.031\n')
+    cfg, default = load_config(path), load_config()
+    assert cfg.muscle.kappa1 == 50.0 and cfg.muscle.kappa0 == default.muscle.kappa0
+    assert [j.pulley_radius for j in cfg.joints] == [0.035, 0.035, 0.031, 0.035]
+    assert cfg.robot == default.robot
+    path.write_text('[[joints]]\nname = "knee"\npulley_radius = 0.03\n')
+    with pytest.raises(ConfigError, match="no joint 'knee' to change"):
+        load_config(path)
+    path.write_text("[muscle]\nkappa9 = 1.0\n")
+    with pytest.raises(ConfigError, match="muscle.kappa9"):  # still strict: a typo is named
+        load_config(path)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
@@ -55,7 +55,9 @@ class ServiceSettings(BaseSettings):
     )
     viewer_port: int = Field(8080, ge=0, le=65535, description="the viewer's TCP port")
     access_log: bool = Field(True, description="one JSON line per request on the exoserve.access logger")
-    log_level: str = Field("info", description="uvicorn log level")
+    log_level: Literal["critical", "error", "warning", "info", "debug", "trace"] = Field(
+        "info", description="uvicorn log level"
+    )
 
     @model_validator(mode="after")
     def _key(self) -> ServiceSettings:
@@ -79,3 +81,21 @@ class ServiceSettings(BaseSettings):
         if isinstance(v, str):
             return [o.strip() for o in v.split(",") if o.strip()]
         return v
+
+
+# EXOSERVE_* variables that are not service settings: read by clients and tests (a deployed
+# service's URL for the smoke test and the C# harness).
+CLIENT_VARIABLES = frozenset({"EXOSERVE_URL"})
+
+
+def unknown_variables(environ: dict[str, str]) -> list[str]:
+    """EXOSERVE_* variables in ``environ`` that name no setting, each with the nearest setting
+    (a misspelt EXOSERVE_WORKER would otherwise be ignored silently)."""
+    import difflib
+
+    known = {f"EXOSERVE_{name.upper()}" for name in ServiceSettings.model_fields} | CLIENT_VARIABLES
+    out = []
+    for var in sorted(v for v in environ if v.startswith("EXOSERVE_") and v not in known):
+        near = difflib.get_close_matches(var, sorted(known), n=1)
+        out.append(f"{var} (did you mean {near[0]}?)" if near else var)
+    return out

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import threading
 
 import httpx
@@ -166,3 +167,33 @@ def test_serve_refuses_a_bad_config(tmp_path):
         timeout=60,
     )
     assert r.returncode == 2 and "error" in r.stderr and "bad.toml" in r.stderr
+
+
+@pytest.mark.parametrize(
+    ("env", "args", "message"),
+    [
+        (
+            {"EXOSERVE_WORKER": "4"},
+            [],
+            "unknown setting variable EXOSERVE_WORKER (did you mean EXOSERVE_WORKERS?)",
+        ),
+        ({"EXOSERVE_PORT": "abc"}, [], "port: Input should be a valid integer"),
+        ({"EXOSERVE_LOG_LEVEL": "loud"}, [], "log_level: Input should be"),
+        ({}, ["--workers", "0"], "workers: Input should be greater than or equal to 1"),
+        ({}, ["--viewer", "--workers", "2"], "the viewer runs in one worker"),
+    ],
+)
+def test_serve_refuses_bad_settings_in_one_line(env, args, message):
+    import subprocess
+    import sys
+
+    res = subprocess.run(
+        [sys.executable, "-m", "exoserve.cli", "serve", *args],
+        env={**os.environ, **env},
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert res.returncode == 2
+    assert res.stderr.startswith("exoserve: error: ") and res.stderr.count("\n") == 1, res.stderr
+    assert message in res.stderr
