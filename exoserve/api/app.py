@@ -6,13 +6,15 @@ import gc
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
-from fastapi import Depends, FastAPI
+from fastapi import Depends, FastAPI, Response
 from fastapi.middleware.cors import CORSMiddleware
 
 from exoserve import __version__
 from exoserve.api import errors
 from exoserve.api.deps import require_api_key
 from exoserve.api.lanes import Lanes
+from exoserve.api.metrics import CONTENT_TYPE as METRICS_CONTENT_TYPE
+from exoserve.api.metrics import Metrics, MetricsMiddleware
 from exoserve.api.middleware import AccessLog, BodyLimit
 from exoserve.api.routes import health, kinematics, model, plan, stiffness, stream
 from exoserve.api.settings import ServiceSettings
@@ -79,6 +81,14 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
             allow_methods=["GET", "POST"],
             allow_headers=["*"],
         )
+    metrics = Metrics()
+    app.state.metrics = metrics
+    app.add_middleware(MetricsMiddleware, metrics=metrics)
+
+    @app.get("/metrics", include_in_schema=False)
+    async def prometheus() -> Response:  # per worker; needs no key, like /v1/health
+        return Response(metrics.exposition(), media_type=METRICS_CONTENT_TYPE)
+
     if settings.access_log:
         app.add_middleware(AccessLog)
     _customise_openapi(app, settings)

@@ -76,8 +76,9 @@ def _serve(conn: Connection, settings: ServiceSettings) -> None:
                 assert job is not None
                 points.extend(job.plan_chunk(job.chunks()[arg]))
                 result = None
-            elif op == "finish":
-                result = dumps({"points": points})
+            elif op == "finish":  # the answer, and the statuses for the server's metrics
+                assert job is not None
+                result = (dumps({"points": points}), dict(job.statuses), job.req.stiffness_model)
                 job, points = None, []
             elif op == "drop":
                 job, points = None, []

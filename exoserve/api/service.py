@@ -6,6 +6,7 @@ library results into response dictionaries (the request's frame).
 
 from __future__ import annotations
 
+import collections
 import hashlib
 from collections.abc import Callable
 from importlib import resources
@@ -70,6 +71,7 @@ class TrajectoryJob:
         self.points = points
         self.req = req
         self.previous = to_previous(req.previous)
+        self.statuses: collections.Counter[str] = collections.Counter()  # of the points planned
 
     def chunks(self) -> list[slice]:
         n = len(self.points)
@@ -92,6 +94,7 @@ class TrajectoryJob:
             raise
         if req.objective == "smooth" and results:
             self.previous = Previous(results[-1].pressure_a, results[-1].pressure_b)
+        self.statuses.update(r.status for r in results)
         answers = [plan_response(r, req.frame) for r in results]
         if req.fields is not None:
             keep = req.fields

@@ -159,14 +159,14 @@ def test_serve_refuses_a_bad_config(tmp_path):
     import sys
 
     bad = tmp_path / "bad.toml"
-    bad.write_text("[robot]\nname = 'x'\n")
+    bad.write_text("[muscle]\nkappa1 = -1.0\n")  # a partial file is fine; a bad value is not
     r = subprocess.run(
         [sys.executable, "-m", "exoserve.cli", "serve", "--config", str(bad)],
         capture_output=True,
         text=True,
         timeout=60,
     )
-    assert r.returncode == 2 and "error" in r.stderr and "bad.toml" in r.stderr
+    assert r.returncode == 2 and "muscle.kappa1" in r.stderr and "bad.toml" in r.stderr
 
 
 @pytest.mark.parametrize(

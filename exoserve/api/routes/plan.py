@@ -16,9 +16,11 @@ router = APIRouter(tags=["planner"])
     responses=ERRORS,
     summary="Pressures [kPa] giving a target natural stiffness at one point",
 )
-async def plan(req: PlanRequest, lanes: LanesDep) -> FastJSON:
+async def plan(req: PlanRequest, request: Request, lanes: LanesDep) -> FastJSON:
     lane = lanes.interactive
-    return FastJSON((await lane.run(lane.service.plan, req))[0])
+    answer, res = await lane.run(lane.service.plan, req)
+    request.app.state.metrics.count_plan(res.status, res.stiffness_model, "plan")
+    return FastJSON(answer)
 
 
 @router.post(
@@ -47,7 +49,9 @@ async def plan_trajectory(request: Request, lanes: LanesDep) -> Response:
                     await bulk.call("drop")
                     return Response(status_code=499)  # nobody to answer: no more work
                 await bulk.call("chunk", i)
-            body = await bulk.call("finish")
+            body, statuses, model = await bulk.call("finish")
         except BulkError as exc:
             return error_body(exc.status, exc.detail, exc.errors)
+    for status, n in statuses.items():
+        request.app.state.metrics.count_plan(status, model, "trajectory", n)
     return Response(body, media_type="application/json")

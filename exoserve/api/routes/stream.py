@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import logging
+import time
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
@@ -26,6 +27,7 @@ from exoserve.api.schemas import StreamRequest
 from exoserve.api.service import Service
 from exoserve.errors import InputError
 from exoserve.planner import Previous
+from exoserve.plans import PlanResult
 
 router = APIRouter(tags=["planner"])
 logger = logging.getLogger("exoserve.stream")
@@ -53,6 +55,7 @@ async def plan_stream(ws: WebSocket) -> None:
         await ws.close(code=4403, reason="origin not allowed (EXOSERVE_CORS_ORIGINS)")
         return
     last: dict[str, Previous] = {}
+    metrics = ws.app.state.metrics
     try:
         while True:
             message = await ws.receive()
@@ -62,13 +65,19 @@ async def plan_stream(ws: WebSocket) -> None:
             if text is None:  # a binary frame: answer, keep the connection
                 await ws.send_text(_error(None, 422, "send each plan request as a text frame of JSON"))
                 continue
-            await ws.send_text(await _answer(lane, text, last))
+            t0 = time.perf_counter()
+            answer, res = await _answer(lane, text, last)
+            await ws.send_text(answer)
+            metrics.stream.labels("error" if res is None else "plan").observe(time.perf_counter() - t0)
+            if res is not None:
+                metrics.count_plan(res.status, res.stiffness_model, "stream")
     except WebSocketDisconnect:
         return
 
 
-async def _answer(lane, text: str, last: dict[str, Previous]) -> str:
-    """One message's answer (a plan or an error); never raises, so the stream stays open."""
+async def _answer(lane, text: str, last: dict[str, Previous]) -> tuple[str, PlanResult | None]:
+    """One message's answer (a plan, or an error and None); never raises, so the stream stays
+    open."""
     msg_id = None
     try:
         req = StreamRequest.model_validate_json(text)
@@ -78,19 +87,19 @@ async def _answer(lane, text: str, last: dict[str, Previous]) -> str:
         )
         last[req.arm] = Previous(res.pressure_a, res.pressure_b)
         answer["id"] = msg_id
-        return dumps(answer).decode()
+        return dumps(answer).decode(), res
     except ValidationError as exc:
         detail, items = validation_errors(exc.errors(include_url=False, include_input=False))
-        return _error(_peek_id(text), 422, detail, items)
+        return _error(_peek_id(text), 422, detail, items), None
     except InputError as exc:
-        return _error(msg_id, 422, str(exc))
+        return _error(msg_id, 422, str(exc)), None
     except (RecursionError, ValueError) as exc:  # e.g. JSON nested too deep for the parser
         return _error(
             None, 422, f"the message is not a plan request ({type(exc).__name__}); send one JSON object"
-        )
+        ), None
     except Exception:  # a bug: logged, answered, and the stream goes on
         logger.exception("stream message failed")
-        return _error(msg_id, 500, "internal error (logged); the stream stays open")
+        return _error(msg_id, 500, "internal error (logged); the stream stays open"), None
 
 
 def _peek_id(text: str):

@@ -1,0 +1,57 @@
+"""GET /metrics (Prometheus): latency histograms per route and per stream message, plan
+statuses by source; parsed with prometheus-client's own text parser."""
+
+from __future__ import annotations
+
+import httpx
+from prometheus_client.parser import text_string_to_metric_families
+from websockets.sync.client import connect
+
+PLAN = {"q": [0.3, 0.9, 0.5, 0.4], "target": {"kind": "direction", "direction": [1, 0, 0], "stiffness": 80}}
+
+
+def _samples(text: str) -> dict:
+    out = {}
+    for family in text_string_to_metric_families(text):
+        for s in family.samples:
+            out[(s.name, tuple(sorted(s.labels.items())))] = s.value
+    return out
+
+
+def test_metrics_count_what_the_service_did(server):
+    before = _samples(httpx.get(server + "/metrics").text)
+    with httpx.Client(base_url=server) as c:
+        for _ in range(3):
+            assert c.post("/v1/plan", json=PLAN).status_code == 200
+        assert c.post("/v1/plan", json={"q": [9, 9, 9, 9], "target": PLAN["target"]}).status_code == 422
+        traj = {"points": [PLAN] * 5, "fields": ["pressure_a"]}
+        assert c.post("/v1/plan/trajectory", json=traj).status_code == 200
+    with connect(server.replace("http://", "ws://") + "/v1/plan/stream") as ws:
+        import json
+
+        ws.send(json.dumps({"id": 1, **PLAN}))
+        ws.recv()
+        ws.send("not json")
+        ws.recv()
+    r = httpx.get(server + "/metrics")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/plain")
+    after = _samples(r.text)
+
+    def grew(name, **labels):
+        key = (name, tuple(sorted(labels.items())))
+        return after.get(key, 0.0) - before.get(key, 0.0)
+
+    ok = {"status": "ok", "stiffness_model": "full"}
+    assert grew("exoserve_plans_total", source="plan", **ok) == 3
+    assert grew("exoserve_plans_total", source="trajectory", **ok) == 5
+    assert grew("exoserve_plans_total", source="stream", **ok) == 1
+    route = {"route": "/v1/plan", "method": "POST"}
+    assert grew("exoserve_http_request_seconds_count", status="200", **route) == 3
+    assert grew("exoserve_http_request_seconds_count", status="422", **route) == 1
+    assert grew("exoserve_stream_message_seconds_count", outcome="plan") == 1
+    assert grew("exoserve_stream_message_seconds_count", outcome="error") == 1
+    # an unknown path is one label, not one per path
+    httpx.get(server + "/no/such/path/123")
+    again = _samples(httpx.get(server + "/metrics").text)
+    routes = {dict(k[1]).get("route") for k in again if k[0] == "exoserve_http_request_seconds_count"}
+    assert "/no/such/path/123" not in routes and "unmatched" in routes
