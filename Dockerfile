@@ -34,6 +34,7 @@ COPY --from=build /opt/exoserve /opt/exoserve
 USER 10001
 WORKDIR /tmp
 EXPOSE 8000
-HEALTHCHECK --interval=2s --timeout=3s --start-period=30s --retries=5 \
-    CMD ["python3", "-c", "import os, urllib.request as u; u.urlopen('http://127.0.0.1:%s/v1/health' % os.environ.get('EXOSERVE_PORT', '8000'), timeout=2)"]
+# A cheap check (bash's /dev/tcp, no new Python every time): GET /v1/health answers 200.
+HEALTHCHECK --interval=10s --timeout=3s --start-period=30s --retries=3 \
+    CMD ["bash", "-c", "exec 3<>/dev/tcp/127.0.0.1/${EXOSERVE_PORT:-8000} && printf 'GET /v1/health HTTP/1.0\\r\\n\\r\\n' >&3 && head -c 12 <&3 | grep -q ' 200'"]
 CMD ["exoserve", "serve", "--host", "0.0.0.0"]
