@@ -78,9 +78,12 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_server(*args: str, env: dict | None = None) -> tuple[subprocess.Popen, str]:
-    """Start `exoserve serve` on a free loopback port; wait until /v1/health answers."""
-    port = free_port()
+def start_server(
+    *args: str, env: dict | None = None, port: int | None = None
+) -> tuple[subprocess.Popen, str]:
+    """Start `exoserve serve` on a free loopback port (or ``port``); wait until /v1/health
+    answers."""
+    port = port or free_port()
     cmd = [
         sys.executable,
         "-m",

@@ -1,0 +1,397 @@
+"""Sync and async clients of the exoserve v1 HTTP API, and streams that reconnect.
+
+Vectors may be any array-like (lists, tuples, NumPy arrays of any dtype): they are sent as
+JSON numbers. Every failure raises an :class:`~exoserve_client.errors.ExoserveError` subclass.
+The HTTP transport and the timeouts can be injected (``transport=httpx.MockTransport(...)``,
+``timeout=httpx.Timeout(...)``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+from collections.abc import Iterable, Sequence
+from typing import Any, Self, TypeVar
+
+import httpx
+from pydantic import BaseModel
+
+from exoserve_client import errors, models
+from exoserve_client.targets import Target, vector
+
+_M = TypeVar("_M", bound=BaseModel)
+STREAM_PATH = "/v1/plan/stream"
+
+
+def _json(body: dict | None) -> tuple[bytes | None, dict | None]:
+    # json.dumps writes NaN/Infinity as tokens: the service answers 422 with a detail, as it
+    # does for every other bad value.
+    if body is None:
+        return None, None
+    return json.dumps(body).encode(), {"Content-Type": "application/json"}
+
+
+def _answer(r: httpx.Response, model: type[_M]) -> _M:
+    if r.status_code >= 400:
+        try:
+            data = r.json()
+        except ValueError:
+            data = {"detail": r.text}
+        raise errors.from_status(r.status_code, str(data.get("detail")), data.get("errors"))
+    return model.model_validate(r.json())
+
+
+def plan_body(
+    q: Iterable[float],
+    target: Target,
+    *,
+    arm: models.Arm = "right",
+    frame: models.Frame = "robot",
+    objective: models.Objective = "min_pressure",
+    stiffness_model: models.StiffnessModel = "full",
+    hand_force: Iterable[float] | None = None,
+    previous: dict | None = None,
+    pressure_weight: float | None = None,
+) -> dict:
+    """The JSON body of a plan request (also one stream message); unset options left out."""
+    body: dict[str, Any] = {
+        "arm": arm,
+        "frame": frame,
+        "q": vector(q, 4, "q"),
+        "target": dict(target),
+        "objective": objective,
+        "stiffness_model": stiffness_model,
+    }
+    if hand_force is not None:
+        body["hand_force"] = vector(hand_force, 3, "hand_force")
+    if previous is not None:
+        body["previous"] = previous
+    if pressure_weight is not None:
+        body["pressure_weight"] = float(pressure_weight)
+    return body
+
+
+class _Base:
+    def __init__(self, base_url: str, api_key: str | None) -> None:
+        self.base_url = base_url.rstrip("/")
+        self.api_key = api_key
+        self.headers = {"X-API-Key": api_key} if api_key else {}
+
+    @property
+    def stream_url(self) -> str:
+        return self.base_url.replace("http://", "ws://").replace("https://", "wss://") + STREAM_PATH
+
+
+class Client(_Base):
+    """A synchronous client (one connection pool; use ``with Client(...) as c``).
+
+    Args:
+        base_url: e.g. ``http://127.0.0.1:8000``.
+        api_key: sent as ``X-API-Key`` when the service needs one.
+        timeout: seconds (or an ``httpx.Timeout``) for each request.
+        transport: an ``httpx`` transport to use instead of the network's.
+    """
+
+    def __init__(
+        self,
+        base_url: str = "http://127.0.0.1:8000",
+        api_key: str | None = None,
+        timeout: float | httpx.Timeout = 10.0,
+        transport: httpx.BaseTransport | None = None,
+    ) -> None:
+        super().__init__(base_url, api_key)
+        self.timeout = timeout
+        self._http = httpx.Client(
+            base_url=self.base_url, headers=self.headers, timeout=timeout, transport=transport
+        )
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._http.close()
+
+    def _call(self, method: str, path: str, body: dict | None, model: type[_M]) -> _M:
+        content, headers = _json(body)
+        try:
+            r = self._http.request(method, path, content=content, headers=headers)
+        except httpx.TransportError as exc:
+            raise errors.Unavailable(0, f"no answer from {self.base_url}: {exc}") from exc
+        return _answer(r, model)
+
+    def health(self) -> models.Health:
+        return self._call("GET", "/v1/health", None, models.Health)
+
+    def model(self) -> models.ModelInfo:
+        return self._call("GET", "/v1/model", None, models.ModelInfo)
+
+    def kinematics(
+        self, q: Iterable[float], arm: models.Arm = "right", frame: models.Frame = "robot"
+    ) -> models.Kinematics:
+        return self._call(
+            "POST", "/v1/kinematics", {"arm": arm, "frame": frame, "q": vector(q, 4, "q")}, models.Kinematics
+        )
+
+    def stiffness(
+        self,
+        q: Iterable[float],
+        pressure_a: Iterable[float],
+        pressure_b: Iterable[float],
+        arm: models.Arm = "right",
+        frame: models.Frame = "robot",
+        stiffness_model: models.StiffnessModel = "full",
+    ) -> models.Stiffness:
+        body = {
+            "arm": arm,
+            "frame": frame,
+            "q": vector(q, 4, "q"),
+            "pressure_a": vector(pressure_a, 4, "pressure_a"),
+            "pressure_b": vector(pressure_b, 4, "pressure_b"),
+            "stiffness_model": stiffness_model,
+        }
+        return self._call("POST", "/v1/stiffness", body, models.Stiffness)
+
+    def plan(self, q: Iterable[float], target: Target, **options: Any) -> models.Plan:
+        """Pressures [kPa] for ``target`` at angles q [rad]; options as :func:`plan_body`."""
+        return self._call("POST", "/v1/plan", plan_body(q, target, **options), models.Plan)
+
+    def plan_trajectory(
+        self,
+        points: Sequence[tuple[Iterable[float], Target]],
+        fields: Sequence[str] | None = None,
+        **options: Any,
+    ) -> models.Trajectory:
+        """One plan per (q, target) point, in order; ``fields``: answer only these."""
+        body = _trajectory_body(points, fields, options)
+        return self._call("POST", "/v1/plan/trajectory", body, models.Trajectory)
+
+    def stream(self, max_retries: int = 5) -> Stream:
+        """A WebSocket stream of plans that reconnects (use ``with client.stream() as s``)."""
+        return Stream(self.stream_url, self.headers, _seconds(self.timeout), max_retries)
+
+
+class AsyncClient(_Base):
+    """The asynchronous client (``async with AsyncClient(...) as c``); the same calls,
+    awaited."""
+
+    def __init__(
+        self,
+        base_url: str = "http://127.0.0.1:8000",
+        api_key: str | None = None,
+        timeout: float | httpx.Timeout = 10.0,
+        transport: httpx.AsyncBaseTransport | None = None,
+    ) -> None:
+        super().__init__(base_url, api_key)
+        self.timeout = timeout
+        self._http = httpx.AsyncClient(
+            base_url=self.base_url, headers=self.headers, timeout=timeout, transport=transport
+        )
+
+    async def __aenter__(self) -> Self:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.aclose()
+
+    async def aclose(self) -> None:
+        await self._http.aclose()
+
+    async def _call(self, method: str, path: str, body: dict | None, model: type[_M]) -> _M:
+        content, headers = _json(body)
+        try:
+            r = await self._http.request(method, path, content=content, headers=headers)
+        except httpx.TransportError as exc:
+            raise errors.Unavailable(0, f"no answer from {self.base_url}: {exc}") from exc
+        return _answer(r, model)
+
+    async def health(self) -> models.Health:
+        return await self._call("GET", "/v1/health", None, models.Health)
+
+    async def plan(self, q: Iterable[float], target: Target, **options: Any) -> models.Plan:
+        return await self._call("POST", "/v1/plan", plan_body(q, target, **options), models.Plan)
+
+    async def plan_trajectory(
+        self,
+        points: Sequence[tuple[Iterable[float], Target]],
+        fields: Sequence[str] | None = None,
+        **options: Any,
+    ) -> models.Trajectory:
+        body = _trajectory_body(points, fields, options)
+        return await self._call("POST", "/v1/plan/trajectory", body, models.Trajectory)
+
+    def stream(self, max_retries: int = 5) -> AsyncStream:
+        return AsyncStream(self.stream_url, self.headers, _seconds(self.timeout), max_retries)
+
+
+def _seconds(timeout: float | httpx.Timeout) -> float:
+    return float(timeout.read or 10.0) if isinstance(timeout, httpx.Timeout) else float(timeout)
+
+
+def _trajectory_body(points, fields, options: dict) -> dict:
+    body = plan_body([0.0] * 4, {"kind": "direction", "direction": [1, 0, 0], "stiffness": 1.0}, **options)
+    for key in ("q", "target", "hand_force", "previous"):
+        body.pop(key, None)
+    body["points"] = [{"q": vector(q, 4, "q"), "target": dict(t)} for q, t in points]
+    if fields is not None:
+        body["fields"] = list(fields)
+    return body
+
+
+def _stream_error(answer: dict) -> errors.ExoserveError:
+    err = answer["error"]
+    return errors.from_status(int(answer.get("status_code", 422)), str(err.get("detail")), err.get("errors"))
+
+
+class _StreamBase:
+    """Shared state: a connection that reconnects with doubling back-off (0.1 s to 2 s) and
+    resends the message it was sending."""
+
+    BACKOFF = (0.1, 2.0)
+
+    def __init__(self, url: str, headers: dict, timeout: float, max_retries: int) -> None:
+        self.url, self.headers, self.timeout, self.max_retries = url, headers, timeout, max_retries
+        self.reconnects = 0  # how many times the connection was made again
+        self.last_answer_at: float | None = None  # time.monotonic() of the last answer
+        self._next_id = 0
+
+    def _message(self, q, target, options: dict) -> tuple[str, int]:
+        self._next_id += 1
+        msg = plan_body(q, target, **options)
+        msg["id"] = self._next_id
+        return json.dumps(msg), self._next_id
+
+    def _backoff(self, attempt: int) -> float:
+        return min(self.BACKOFF[0] * 2**attempt, self.BACKOFF[1])
+
+    @property
+    def age(self) -> float | None:
+        """Seconds since the last answer (None before the first)."""
+        return None if self.last_answer_at is None else time.monotonic() - self.last_answer_at
+
+
+class Stream(_StreamBase):
+    """``/v1/plan/stream``, synchronous. Errors in an answer raise and leave the stream open;
+    a lost connection is made again (up to ``max_retries`` times a call), else
+    :class:`~exoserve_client.errors.Unavailable`."""
+
+    def __init__(self, url: str, headers: dict, timeout: float, max_retries: int) -> None:
+        super().__init__(url, headers, timeout, max_retries)
+        self._ws: Any = None
+
+    def __enter__(self) -> Self:
+        try:
+            self._connect()
+        except OSError as exc:
+            raise errors.Unavailable(0, f"no stream at {self.url}: {exc}") from exc
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _connect(self) -> None:
+        from websockets.exceptions import InvalidStatus
+        from websockets.sync.client import connect
+
+        try:
+            self._ws = connect(
+                self.url, additional_headers=self.headers or None, open_timeout=self.timeout, max_size=2**22
+            )
+        except InvalidStatus as exc:
+            raise errors.from_status(exc.response.status_code, "the stream was refused") from exc
+
+    def close(self) -> None:
+        if self._ws is not None:
+            self._ws.close()
+            self._ws = None
+
+    def plan(self, q: Iterable[float], target: Target, **options: Any) -> models.StreamPlan:
+        from websockets.exceptions import ConnectionClosed
+
+        text, _ = self._message(q, target, options)
+        for attempt in range(self.max_retries + 1):
+            try:
+                if self._ws is None:
+                    self._connect()
+                    self.reconnects += 1
+                self._ws.send(text)
+                answer = json.loads(self._ws.recv(timeout=self.timeout))
+                break
+            except (ConnectionClosed, OSError, TimeoutError) as exc:
+                code = getattr(getattr(exc, "rcvd", None), "code", None)
+                if code == 4401:
+                    raise errors.AuthError(401, "missing or wrong API key") from exc
+                self.close()
+                if attempt == self.max_retries:
+                    raise errors.Unavailable(
+                        0, f"the stream did not answer after {attempt + 1} tries: {exc}"
+                    ) from exc
+                time.sleep(self._backoff(attempt))
+        self.last_answer_at = time.monotonic()
+        if "error" in answer:
+            raise _stream_error(answer)
+        return models.StreamPlan.model_validate(answer)
+
+
+class AsyncStream(_StreamBase):
+    """``/v1/plan/stream`` for asyncio (``async with client.stream() as s``)."""
+
+    def __init__(self, url: str, headers: dict, timeout: float, max_retries: int) -> None:
+        super().__init__(url, headers, timeout, max_retries)
+        self._ws: Any = None
+
+    async def __aenter__(self) -> Self:
+        try:
+            await self._connect()
+        except OSError as exc:
+            raise errors.Unavailable(0, f"no stream at {self.url}: {exc}") from exc
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.aclose()
+
+    async def _connect(self) -> None:
+        from websockets.asyncio.client import connect
+        from websockets.exceptions import InvalidStatus
+
+        try:
+            self._ws = await connect(
+                self.url, additional_headers=self.headers or None, open_timeout=self.timeout, max_size=2**22
+            )
+        except InvalidStatus as exc:
+            raise errors.from_status(exc.response.status_code, "the stream was refused") from exc
+
+    async def aclose(self) -> None:
+        if self._ws is not None:
+            await self._ws.close()
+            self._ws = None
+
+    async def plan(self, q: Iterable[float], target: Target, **options: Any) -> models.StreamPlan:
+        from websockets.exceptions import ConnectionClosed
+
+        text, _ = self._message(q, target, options)
+        for attempt in range(self.max_retries + 1):
+            try:
+                if self._ws is None:
+                    await self._connect()
+                    self.reconnects += 1
+                await self._ws.send(text)
+                answer = json.loads(await asyncio.wait_for(self._ws.recv(), self.timeout))
+                break
+            except (ConnectionClosed, OSError, TimeoutError) as exc:
+                code = getattr(getattr(exc, "rcvd", None), "code", None)
+                if code == 4401:
+                    raise errors.AuthError(401, "missing or wrong API key") from exc
+                await self.aclose()
+                if attempt == self.max_retries:
+                    raise errors.Unavailable(
+                        0, f"the stream did not answer after {attempt + 1} tries: {exc}"
+                    ) from exc
+                await asyncio.sleep(self._backoff(attempt))
+        self.last_answer_at = time.monotonic()
+        if "error" in answer:
+            raise _stream_error(answer)
+        return models.StreamPlan.model_validate(answer)

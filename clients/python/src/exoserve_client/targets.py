@@ -1,0 +1,93 @@
+"""Typed targets (what the hand should feel) and array-like vectors."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from typing import Literal, NotRequired, TypedDict
+
+Along = Literal["force", "motion"]
+
+
+class DirectionTarget(TypedDict):
+    kind: Literal["direction"]
+    direction: list[float]
+    stiffness: float
+    along: NotRequired[Along]
+
+
+class BandTarget(TypedDict):
+    kind: Literal["band"]
+    anchor: list[float]
+    stiffness: float
+    rest_length: NotRequired[float]
+    along: NotRequired[Along]
+
+
+class MatrixTarget(TypedDict):
+    kind: Literal["matrix"]
+    stiffness: list[list[float]]
+
+
+class MinStiffnessTarget(TypedDict):
+    kind: Literal["min_stiffness"]
+    directions: list[list[float]]
+    stiffness: list[float]
+
+
+Target = DirectionTarget | BandTarget | MatrixTarget | MinStiffnessTarget
+
+
+def vector(values: Iterable[float], n: int | None = None, name: str = "vector") -> list[float]:
+    """Any array-like (list, tuple, a NumPy array of any dtype) as a list of Python floats;
+    ``n``: the length it must have. NaN and Infinity are kept: the service refuses them
+    with a detail saying which field."""
+    items = values.tolist() if hasattr(values, "tolist") else list(values)
+    out = [float(v) for v in items]
+    if n is not None and len(out) != n:
+        raise ValueError(f"{name} must have {n} numbers, got {len(out)}")
+    return out
+
+
+def direction(vector_: Iterable[float], stiffness: float, along: Along = "force") -> DirectionTarget:
+    """``stiffness`` [N/m] along a direction (pushed along it: ``force``; moved: ``motion``)."""
+    return {
+        "kind": "direction",
+        "direction": vector(vector_, 3, "direction"),
+        "stiffness": float(stiffness),
+        "along": along,
+    }
+
+
+def band(
+    anchor: Iterable[float], stiffness: float, rest_length: float | None = None, along: Along = "force"
+) -> BandTarget:
+    """A rubber band of ``stiffness`` [N/m] from the hand to ``anchor`` [m]; with
+    ``rest_length`` [m] it also pulls."""
+    out: BandTarget = {
+        "kind": "band",
+        "anchor": vector(anchor, 3, "anchor"),
+        "stiffness": float(stiffness),
+        "along": along,
+    }
+    if rest_length is not None:
+        out["rest_length"] = float(rest_length)
+    return out
+
+
+def matrix(stiffness: Sequence[Iterable[float]]) -> MatrixTarget:
+    """A full 3x3 Cartesian stiffness [N/m]."""
+    rows = stiffness.tolist() if hasattr(stiffness, "tolist") else list(stiffness)
+    return {"kind": "matrix", "stiffness": [vector(r, 3, "stiffness row") for r in rows]}
+
+
+def min_stiffness(directions: Sequence[Iterable[float]], stiffness: Iterable[float]) -> MinStiffnessTarget:
+    """At least ``stiffness[j]`` [N/m] along each ``directions[j]``, least pressure."""
+    rows = directions.tolist() if hasattr(directions, "tolist") else list(directions)
+    return {
+        "kind": "min_stiffness",
+        "directions": [vector(d, 3, "direction") for d in rows],
+        "stiffness": vector(stiffness),
+    }
+
+
+__all__ = ["Target", "band", "direction", "matrix", "min_stiffness", "vector"]
