@@ -15,24 +15,13 @@ def _serve(args: argparse.Namespace) -> int:
 
     from exoserve.api.settings import ServiceSettings
 
-    # Settings reach every worker process through the environment.
-    for name in (
-        "host",
-        "port",
-        "workers",
-        "config",
-        "api_key",
-        "api_key_file",
-        "cors_origins",
-        "viewer_port",
-    ):
-        value = getattr(args, name)
+    # Settings reach every worker process through the environment: every flag is a variable.
+    for name in ServiceSettings.model_fields:
+        value = getattr(args, name, None)
         if value is not None:
-            os.environ[f"EXOSERVE_{name.upper()}"] = str(value)
-    if args.no_access_log:
-        os.environ["EXOSERVE_ACCESS_LOG"] = "false"
-    if args.viewer:
-        os.environ["EXOSERVE_VIEWER"] = "true"
+            os.environ[f"EXOSERVE_{name.upper()}"] = (
+                str(value).lower() if isinstance(value, bool) else str(value)
+            )
     from exoserve.api.settings import unknown_variables
 
     unknown = unknown_variables(dict(os.environ))
@@ -205,27 +194,31 @@ def _config_show(args: argparse.Namespace) -> int:
     return 0
 
 
+def _setting_flags(parser: argparse.ArgumentParser) -> None:
+    """One flag per service setting (``--max-body-bytes`` for EXOSERVE_MAX_BODY_BYTES, …),
+    with the setting's own description; values are checked by the settings, in one line."""
+    from exoserve.api.settings import ServiceSettings
+
+    for name, field in ServiceSettings.model_fields.items():
+        flag = "--" + name.replace("_", "-")
+        default = field.default if field.default is not None and not callable(field.default) else None
+        text = f"{field.description} (EXOSERVE_{name.upper()}" + (
+            f"; default {default})" if default not in (None, [], "") else ")"
+        )
+        if field.annotation is bool:
+            parser.add_argument(
+                flag, dest=name, action=argparse.BooleanOptionalAction, default=None, help=text
+            )
+        else:
+            parser.add_argument(flag, dest=name, default=None, metavar=name.upper(), help=text)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="exoserve", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("serve", help="run the HTTP service (settings also from EXOSERVE_* variables)")
-    s.add_argument("--host", help="interface to bind (default 127.0.0.1)")
-    s.add_argument("--port", type=int, help="TCP port (default 8000)")
-    s.add_argument("--workers", type=int, help="worker processes (default 1)")
-    s.add_argument("--config", help="model parameter TOML (default: the packaged one)")
-    s.add_argument("--api-key", dest="api_key", help="require this X-API-Key (default: none)")
-    s.add_argument(
-        "--api-key-file",
-        dest="api_key_file",
-        help="read the required X-API-Key from this file (not shown by ps)",
-    )
-    s.add_argument("--cors-origins", dest="cors_origins", help="comma-separated CORS origins")
-    s.add_argument("--no-access-log", action="store_true", help="no per-request log lines")
-    s.add_argument(
-        "--viewer", action="store_true", help="also serve the browser viewer of the last plans (1 worker)"
-    )
-    s.add_argument("--viewer-port", dest="viewer_port", type=int, help="the viewer's port (default 8080)")
+    _setting_flags(s)
     s.set_defaults(func=_serve)
 
     p = sub.add_parser("pose", help="print the hand position and gravity torques at a pose")

@@ -197,3 +197,14 @@ def test_serve_refuses_bad_settings_in_one_line(env, args, message):
     assert res.returncode == 2
     assert res.stderr.startswith("exoserve: error: ") and res.stderr.count("\n") == 1, res.stderr
     assert message in res.stderr
+
+
+def test_every_setting_is_a_flag_and_a_variable():
+    from exoserve.api.settings import ServiceSettings
+    from exoserve.cli import build_parser
+
+    serve = build_parser()._subparsers._group_actions[0].choices["serve"]  # noqa: SLF001
+    flags = {opt for action in serve._actions for opt in action.option_strings}  # noqa: SLF001
+    for name in ServiceSettings.model_fields:
+        assert "--" + name.replace("_", "-") in flags, name
+        assert f"EXOSERVE_{name.upper()}" in serve.format_help(), name  # the help names the variable

@@ -1,0 +1,60 @@
+"""The repository stands on its own: nothing refers to files outside it, and the wheel carries
+its licence and its one version."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+import zipfile
+
+from tests.conftest import ROOT
+
+OUTSIDE = re.compile(r"\.\./shared|\.\./\.\./|/work/")
+
+
+def test_nothing_refers_to_files_outside_the_repository():
+    files = subprocess.run(
+        ["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout.split()
+    hits = []
+    for name in files:
+        path = ROOT / name
+        if path.suffix in {".png", ".whl", ".gz", ".zip"} or not path.is_file():
+            continue
+        try:
+            text = path.read_text("utf-8")
+        except UnicodeDecodeError:
+            continue
+        for i, line in enumerate(text.splitlines(), 1):
+            if OUTSIDE.search(line) and name != "tests/test_repository.py":
+                hits.append(f"{name}:{i}: {line.strip()[:100]}")
+    assert hits == []
+
+
+def test_the_wheel_has_the_licence_and_one_version(tmp_path):
+    from exoserve import __version__
+
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--quiet",
+            "--disable-pip-version-check",
+            "-w",
+            str(tmp_path),
+            str(ROOT),
+        ],
+        check=True,
+        timeout=300,
+    )
+    (wheel,) = tmp_path.glob("exoserve-*.whl")
+    assert wheel.name.startswith(f"exoserve-{__version__}-")
+    with zipfile.ZipFile(wheel) as z:
+        names = z.namelist()
+        assert any(n.endswith("licenses/LICENSE") or n.endswith("/LICENSE") for n in names), names
+        meta = z.read(next(n for n in names if n.endswith("METADATA"))).decode()
+    assert f"Version: {__version__}" in meta and "Classifier: Typing :: Typed" in meta
