@@ -11,7 +11,6 @@ import sys
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
     from pydantic import ValidationError
-    from uvicorn.config import LOGGING_CONFIG
 
     from exoserve.api.settings import ServiceSettings
 
@@ -38,22 +37,8 @@ def _serve(args: argparse.Namespace) -> int:
     from exoserve.api.service import Service
 
     Service(settings)  # fail fast on a bad parameter file, before binding the port
-    log_config = json.loads(json.dumps(LOGGING_CONFIG))
-    log_config["formatters"]["plain"] = {"format": "%(message)s"}
-    log_config["handlers"]["exoserve.access"] = {
-        "class": "logging.StreamHandler",
-        "formatter": "plain",
-        "stream": "ext://sys.stdout",
-    }
-    # No API key reaches a log: uvicorn's own lines show the stream's URL with ?api_key=.
-    log_config["filters"] = {"redact_keys": {"()": "exoserve.api.middleware.RedactKeys"}}
-    for handler in log_config["handlers"].values():
-        handler.setdefault("filters", []).append("redact_keys")
-    log_config["loggers"]["exoserve.access"] = {
-        "handlers": ["exoserve.access"],
-        "level": "INFO",
-        "propagate": False,
-    }
+    from exoserve.api.logs import log_config
+
     uvicorn.run(
         "exoserve.api.app:create_app",
         factory=True,
@@ -62,7 +47,7 @@ def _serve(args: argparse.Namespace) -> int:
         workers=settings.workers,
         log_level=settings.log_level,
         access_log=False,  # exoserve.access writes structured lines instead
-        log_config=log_config,
+        log_config=log_config(settings.log_level),
         ws_max_size=settings.max_body_bytes,
         timeout_graceful_shutdown=2,  # SIGTERM: at most ~2 s for requests in flight
         limit_concurrency=settings.max_connections,

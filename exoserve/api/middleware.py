@@ -6,6 +6,7 @@ import json
 import logging
 import re
 import time
+import uuid
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -94,7 +95,9 @@ class _TooLarge(Exception):
 
 
 class AccessLog:
-    """One JSON line per HTTP request or WebSocket session on the ``exoserve.access`` logger."""
+    """One structured line per HTTP request or WebSocket session on the ``exoserve.access``
+    logger, and a request id: the client's ``X-Request-Id`` (up to 64 letters, digits and
+    ``-_.:``) or a new one, sent back in the answer's ``X-Request-Id``."""
 
     def __init__(self, app: ASGIApp) -> None:
         self.app = app
@@ -105,11 +108,16 @@ class AccessLog:
             return
         t0 = time.perf_counter()
         status = 0
+        request_id = _request_id(scope)
 
         async def send_status(message: Message) -> None:
             nonlocal status
             if message["type"] == "http.response.start":
                 status = message["status"]
+                message = {
+                    **message,
+                    "headers": [*message.get("headers", []), (b"x-request-id", request_id.encode())],
+                }
             elif message["type"] == "websocket.accept":
                 status = 101
             await send(message)
@@ -119,13 +127,26 @@ class AccessLog:
         finally:
             client = scope.get("client")
             access_logger.info(
-                json.dumps(
-                    {
-                        "method": scope.get("method", "WS"),
-                        "path": scope.get("path"),
-                        "status": status,
-                        "duration_ms": round((time.perf_counter() - t0) * 1e3, 3),
-                        "client": f"{client[0]}:{client[1]}" if client else None,
-                    }
-                )
+                "request",
+                extra={
+                    "request_id": request_id,
+                    "method": scope.get("method", "WS"),
+                    "path": scope.get("path"),
+                    "status": status,
+                    "duration_ms": round((time.perf_counter() - t0) * 1e3, 3),
+                    "client": f"{client[0]}:{client[1]}" if client else None,
+                },
             )
+
+
+_REQUEST_ID = re.compile(r"^[A-Za-z0-9._:-]{1,64}$")
+
+
+def _request_id(scope: Scope) -> str:
+    for name, value in scope.get("headers", ()):
+        if name == b"x-request-id":
+            text = value.decode("latin-1")
+            if _REQUEST_ID.match(text):
+                return text
+            break
+    return uuid.uuid4().hex[:16]

@@ -56,13 +56,20 @@ def test_cors_preflight(keyed):
     assert "access-control-allow-origin" not in r.headers
 
 
-def test_access_log_lines_are_json(keyed, caplog):
+def test_access_log_lines_are_json_with_time_and_request_id(keyed, caplog):
     import json
 
+    from exoserve.api.logs import JsonFormatter
+
     with caplog.at_level("INFO", logger="exoserve.access"):
-        keyed.get("/v1/health")
-    line = json.loads(caplog.records[-1].getMessage())
+        r = keyed.get("/v1/health", headers={"X-Request-Id": "unity-frame-42"})
+        other = keyed.get("/v1/health", headers={"X-Request-Id": "bad id with spaces"})
+    assert r.headers["x-request-id"] == "unity-frame-42"
+    assert other.headers["x-request-id"] != "bad id with spaces"  # replaced, not echoed
+    line = json.loads(JsonFormatter().format(caplog.records[-2]))
     assert line["path"] == "/v1/health" and line["status"] == 200 and line["duration_ms"] >= 0
+    assert line["request_id"] == "unity-frame-42" and line["logger"] == "exoserve.access"
+    assert line["time"].endswith("Z") and line["level"] == "info"
 
 
 def test_stream_answers_errors_and_stays_open(http):
