@@ -28,7 +28,7 @@ from exoserve.plans import (
     TrajectoryPoint,
     direction_status,
 )
-from exoserve.targets import DirectionTarget
+from exoserve.targets import BandTarget, DirectionTarget
 
 if TYPE_CHECKING:
     from exoserve.planner import Planner
@@ -70,11 +70,12 @@ def _prepare_batch(
             planner.check_target(pt.target)
             target = pt.target
             ql, kin, t, hh, band = planner.pose(pt.q, pt.hand_force, target, stiffness_model)
-            dirs[i] = (
-                target.direction
-                if isinstance(target, DirectionTarget)
-                else target.direction_from(kin.position)
-            )
+            if isinstance(target, DirectionTarget):
+                dirs[i] = target.direction
+            elif isinstance(target, BandTarget):
+                dirs[i] = target.direction_from(kin.position)
+            else:  # pragma: no cover - the caller passes direction and band targets only
+                raise InputError("a batch plans direction and band targets only")
         except InputError as exc:
             exc.args = (f"point {i}: {exc}",)
             raise
@@ -121,13 +122,13 @@ def plan_directions_batch(
         w = np.where(w < ZERO_WEIGHT * w.max(axis=1)[:, None], 0.0, w)
         s_lo, s_hi = 1.0 / iv.kq_max, 1.0 / iv.kq_min
         s = np.where(high[:, None] & (w > 0.0), s_lo, s_hi)
-        for i in np.flatnonzero(~(high | low)):
+        for i in np.flatnonzero(~(high | low)).tolist():
             bi = min(max(float(b[i]), float(b_min[i])), float(b_max[i]))
             s[i] = least_inverse_sum(beta[i].tolist(), w[i].tolist(), bi, s_lo[i].tolist(), s_hi[i].tolist())
         kq_plan = 1.0 / s
     else:
         margin = planner.planning.stability_margin
-        kq_plan = np.where(high[:, None], iv.kq_max, iv.kq_min)
+        kq_plan = np.where(high[:, None], np.asarray(iv.kq_max), np.asarray(iv.kq_min))
         rows = [x.tolist() for x in (beta, bt.wj, iv.kq_min, iv.kq_max, b)]  # floats, once
         for i in np.flatnonzero(~(high | low)).tolist():
             sol = least_pressure(
@@ -172,7 +173,7 @@ def plan_smooth_batch(
     # the previous plan; t does (the previous pressures, in this point's maps)
     cc_a, cc_ab = ga * ga, ga * ga + gb * gb
     beta_rho = rho * beta
-    kq_plan = np.where(high[:, None], iv.kq_max, iv.kq_min)
+    kq_plan = np.where(high[:, None], np.asarray(iv.kq_max), np.asarray(iv.kq_min))
     statuses: list[tuple[str, str]] = []
     single: dict[int, PlanResult] = {}  # points planned one by one
     prev_a = prev_b = None
@@ -213,7 +214,7 @@ def plan_smooth_batch(
             kq_plan[i] = sol.d
         p_ant = (kq_plan[i] - iv.kq0[i]) / iv.sigma[i]
         p_ag = iv.u[i] + iv.v[i] * p_ant
-        ant_a = iv.antagonist_is_a[i]
+        ant_a = np.asarray(iv.antagonist_is_a)[i]
         prev_a = np.clip(np.where(ant_a, p_ant, p_ag), pmin, pmax)
         prev_b = np.clip(np.where(ant_a, p_ag, p_ant), pmin, pmax)
     out = _results(planner, bt, kq_plan, statuses, "full")

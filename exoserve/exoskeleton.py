@@ -81,9 +81,9 @@ class Arm:
 
     def stiffness(
         self,
-        q: np.ndarray,
-        pressure_a: np.ndarray,
-        pressure_b: np.ndarray,
+        q: np.ndarray | list[float],
+        pressure_a: np.ndarray | list[float],
+        pressure_b: np.ndarray | list[float],
         hand_force: np.ndarray | None = None,
         stiffness_model: str = "full",
     ) -> StiffnessState:
@@ -98,17 +98,17 @@ class Arm:
             raise InputError(
                 f"stiffness_model must be one of {list(STIFFNESS_MODELS)}, got {stiffness_model!r}"
             )
-        q = self.joints.check_angles(q)
+        ql = self.joints.check_angles(q)
         pa = self.joints.check_pressures(pressure_a, "pressure_a")
         pb = self.joints.check_pressures(pressure_b, "pressure_b")
         fused = [
             j.torque_and_stiffness(qi, a, b)
-            for j, qi, a, b in zip(self.joints.joints, q, pa, pb, strict=True)
+            for j, qi, a, b in zip(self.joints.joints, ql, pa, pb, strict=True)
         ]
         torque = np.array([t for t, _ in fused])
         kq = np.array([k for _, k in fused])
         if stiffness_model == "joints":
-            jacobian = self.chain.kinematics(np.array(q)).jacobian
+            jacobian = self.chain.kinematics(np.array(ql)).jacobian
             bc = cartesian_compliance(jacobian, 1.0 / kq)
             ell = ellipsoid_from_compliance(bc)
             zero = np.zeros((self.joints.h, self.joints.h))
@@ -125,7 +125,7 @@ class Arm:
                 float(kq.min()),
                 True,
             )
-        statics = self.chain.statics(np.array(q))
+        statics = self.chain.statics(np.array(ql))
         jacobian = statics.kinematics.jacobian
         load = load_stiffness(jacobian, statics.axes, hand_force)
         h = statics.gravity_stiffness + load

@@ -228,9 +228,9 @@ def _case(
         bundle_k[:, 0].tolist(),
         bundle_k[:, 1].tolist(),
         st.joint_stiffness.tolist(),
-        float(1.0 / (c @ bc @ c)) if stable else None,
-        ell.stiffness.tolist() if stable else [],
-        ell.axes.tolist() if stable else [],
+        float(1.0 / (c @ bc @ c)) if bc is not None else None,
+        ell.stiffness.tolist() if ell is not None else [],
+        ell.axes.tolist() if ell is not None else [],
         status if stable else "unstable",
     )
 

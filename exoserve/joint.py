@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -27,8 +27,10 @@ from exoserve.config import ExoConfig
 from exoserve.errors import InvalidPressure, NonFiniteInput, OutOfActuationRange, ShapeError
 from exoserve.muscle import bundle_force, bundle_pressure, bundle_stiffness
 
-# A joint quantity: a float for one joint, an array for a stacked joint (see stacked()).
-Value = float | np.ndarray
+# A joint quantity: a float for one joint, an (N, h) or (h,) array for a stacked joint (see
+# stacked()). Typed Any: the two share every operator used here, and a union would make every
+# caller of a one-joint method narrow a float it already has.
+Value = Any
 
 # Slack [rad] on the actuation-range check, for angles that went through degrees <-> radians.
 RANGE_TOLERANCE = 1e-9

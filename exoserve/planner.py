@@ -344,7 +344,8 @@ class Planner:
         kin = statics.kinematics if statics is not None else self.arm.chain.kinematics(np.array(ql))
         band = target.pull(kin.position) if isinstance(target, BandTarget) else None
         device = band if force is None else (force if band is None else force + band)
-        if band is not None and float(np.abs(device).max()) > self.limits.max_hand_force:
+        over = device is not None and float(np.abs(device).max()) > self.limits.max_hand_force
+        if band is not None and over:
             raise InvalidTarget(
                 f"the band's pull ({float(np.linalg.norm(band)):.6g} N, plus any hand_force) exceeds "
                 f"{self.limits.max_hand_force:g} N per component (limits in the parameter file): "
@@ -411,6 +412,7 @@ class Planner:
         if isinstance(target, _DIRECTIONAL):
             c = target.direction if isinstance(target, DirectionTarget) else p.band_direction
             if c is None:  # a point prepared without its target
+                assert isinstance(target, BandTarget)
                 c = target.direction_from(p.position)
             dirs = c[None, :]
             k_target = np.array([target.stiffness])
@@ -418,6 +420,7 @@ class Planner:
                 d, status, message, iters = self._solve_motion(p, c, target.stiffness)
                 s = (1.0 / d).tolist()
             elif smooth:
+                assert previous is not None  # (smooth means a previous plan)
                 d, status, message, iters = self._solve_direction_smooth(
                     p, c, target.stiffness, previous, rho, start
                 )
@@ -432,7 +435,7 @@ class Planner:
             d, status, message, iters = self._solve_lower_bounds(p, target, previous if smooth else None, rho)
             s = (1.0 / d).tolist()
         elif isinstance(target, MatrixTarget):
-            dirs = k_target = None
+            dirs = k_target = None  # type: ignore[assignment]  # (no directions: a matrix)
             s, status, message, iters, residual = self._solve_matrix(
                 p, target, self._objective(p, previous if smooth else None)
             )

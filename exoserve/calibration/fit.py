@@ -56,8 +56,8 @@ def least_squares(
     residual: Callable[[np.ndarray], np.ndarray],
     x0: Sequence[float],
     names: Sequence[str],
-    lower: Sequence[float],
-    upper: Sequence[float],
+    lower: Sequence[float] | np.ndarray,
+    upper: Sequence[float] | np.ndarray,
     what: str,
     typical: Sequence[float] | None = None,
 ) -> Fit:
@@ -68,8 +68,8 @@ def least_squares(
         CalibrationDataError: the solver did not converge, or the fit is badly conditioned
             (the message names the parameters the data do not determine).
     """
-    x0 = np.asarray(x0, float)
-    scale = np.maximum(np.abs(x0), 1e-12 if typical is None else np.asarray(typical, float))
+    start = np.asarray(x0, float)
+    scale = np.maximum(np.abs(start), 1e-12 if typical is None else np.asarray(typical, float))
     sol = optimize.least_squares(
         lambda z: residual(z * scale),
         x0 / scale,
@@ -89,7 +89,7 @@ def least_squares(
     jac = sol.jac  # d residual / d (x / scale)
     norms = np.linalg.norm(jac, axis=0)
     if np.any(norms == 0.0):
-        dead = [names[i] for i in np.flatnonzero(norms == 0.0)]
+        dead = [names[int(i)] for i in np.flatnonzero(norms == 0.0)]
         raise CalibrationDataError(
             f"{what}: the data do not depend on {dead}; vary the conditions that set them"
         )

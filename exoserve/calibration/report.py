@@ -38,7 +38,7 @@ def table1_comparison(old: str | Path | None, new: str | Path) -> str:
     from exoserve.gymnastics import load_scene, run
 
     lines = ["gymnastics Table 1, full model, stiffness along the band [N/m] (before -> after):"]
-    reports = []
+    reports: list = []
     for path in (old, new):
         try:
             cfg = load_config(path)

@@ -21,6 +21,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import viser
@@ -81,7 +82,7 @@ class Viewer:
         self.joint_names = [c.name for c in exo.config.joints]
         self.ellipsoid: view_model.EllipsoidMesh | None = None
         self.bar_items: list[view_model.Bar] = []
-        self._nodes: dict[str, viser.SceneNodeHandle] = {}
+        self._nodes: dict[str, Any] = {}  # scene handles of several kinds
         self._build_gui(arm)
         self.server.scene.add_grid("/grid", width=2.0, height=2.0, position=(0.0, 0.0, -1.1))
         if live:
@@ -93,6 +94,21 @@ class Viewer:
     def _middle(self, arm: str) -> np.ndarray:
         j = self.exo.arm(arm).joints
         return 0.5 * (j.qmin + j.qmax)
+
+    # viser's handles are typed per kind; the GUI code treats them alike (value, on_update)
+    sliders: list[Any]
+    bars: list[Any]
+    arm_dd: Any
+    kind_dd: Any
+    stiffness_in: Any
+    anchor_in: Any
+    rest_in: Any
+    direction_in: Any
+    objective_dd: Any
+    model_dd: Any
+    play_cb: Any
+    step_sl: Any
+    plot: Any
 
     def _build_gui(self, arm: str) -> None:
         gui = self.server.gui
@@ -215,6 +231,7 @@ class Viewer:
         if arm is None:
             return
         res = self.results[arm]
+        assert res is not None  # (drawn after it was stored)
         hand = np.asarray(res.position, float)
         mesh = None
         if res.cartesian_compliance is not None:
@@ -248,7 +265,7 @@ class Viewer:
         nodes["hand"].position = tuple(hand)
         band = isinstance(target, BandTarget)
         nodes["band"].visible = nodes["anchor"].visible = band
-        if band:
+        if isinstance(target, BandTarget):
             nodes["anchor"].position = tuple(target.anchor)
             nodes["band"].points = np.array([[hand, target.anchor]], dtype=np.float32)
         if mesh is None:
@@ -286,7 +303,7 @@ class Viewer:
         self.step_sl.max = len(self.replay) - 1
         x = np.arange(len(self.replay), dtype=float)
         data = [x]
-        series = [{"label": "step"}]
+        series: list[Any] = [{"label": "step"}]
         colors = ["#d62728", "#1f77b4", "#2ca02c", "#9467bd"]
         for i, name in enumerate(self.joint_names):
             for side, key in (("a", "pressure_a"), ("b", "pressure_b")):
