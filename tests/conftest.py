@@ -18,6 +18,20 @@ from exoserve.exoskeleton import Exoskeleton
 from exoserve.planner import Planner
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """With REQUIRE_EVERY_TEST=1 (CI) a skipped test fails the run: a machine without Mono or
+    a browser skips the C# and page tests, CI's must not."""
+    reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+    skipped = reporter.stats.get("skipped", []) if reporter else []
+    if os.environ.get("REQUIRE_EVERY_TEST") == "1" and skipped and exitstatus == 0:
+        reporter.write_line(
+            f"REQUIRE_EVERY_TEST: {len(skipped)} test(s) skipped; CI runs every test", red=True
+        )
+        session.exitstatus = 1
+
+
 # The HTTP paths of the v1 contract (docs/api.md).
 CONTRACT_PATHS = (
     "/v1/health",

@@ -91,9 +91,12 @@ def test_python_client_sends_and_reads_only_contract_fields():
 @pytest.fixture(scope="module")
 def harness(tmp_path_factory) -> str:
     mcs = shutil.which("mcs")
-    assert mcs, "mcs not found: run scripts/ensure-mono (Debian's mono-mcs) first"
     dlls = glob.glob("/usr/lib/cli/Newtonsoft.Json-*/Newtonsoft.Json.dll")
-    assert dlls, "Json.NET not found: run scripts/ensure-mono (libnewtonsoft-json-cil-dev)"
+    if not (mcs and dlls and shutil.which("mono")):
+        pytest.skip(
+            "the C# harness needs Mono (mcs, mono) and Json.NET: scripts/ensure-mono installs "
+            "Debian's packages; elsewhere install Mono (macOS: brew install mono)"
+        )
     exe = tmp_path_factory.mktemp("csharp") / "harness.exe"
     sources = [str(p) for folder in ("Runtime", "Samples") for p in sorted((UNITY / folder).glob("*.cs"))]
     sources.append(str(UNITY / "Harness" / "Harness.cs"))

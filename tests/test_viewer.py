@@ -83,7 +83,10 @@ def _browser():
     from selenium.webdriver.chrome.service import Service
 
     if not (shutil.which("chromium") and shutil.which("chromedriver")):
-        pytest.fail("chromium and chromedriver are missing: run scripts/ensure-browser")
+        pytest.skip(
+            "the page tests need chromium and chromedriver: scripts/ensure-browser installs "
+            "Debian's; elsewhere install Chrome or Chromium with its driver"
+        )
     options = Options()
     for arg in (
         "--headless=new",
