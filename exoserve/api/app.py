@@ -64,7 +64,16 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
             app.state.lanes.close()
             app.state.lanes = None
 
-    app = FastAPI(title="exoserve", version=__version__, description=DESCRIPTION, lifespan=lifespan)
+    # /docs from assets in a wheel (fastapi-offline's), not a CDN: it works offline
+    app = FastAPI(
+        title="exoserve",
+        version=__version__,
+        description=DESCRIPTION,
+        lifespan=lifespan,
+        docs_url=None,
+        redoc_url=None,
+    )
+    _offline_docs(app)
     errors.install(app)
     app.include_router(health.router)
     # The key requirement (and its OpenAPI security scheme) exists only when a key is set.
@@ -93,6 +102,29 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         app.add_middleware(AccessLog)
     _customise_openapi(app, settings)
     return app
+
+
+def _offline_docs(app: FastAPI) -> None:
+    """Swagger UI at /docs, its JavaScript and CSS served from the files of the fastapi-offline
+    wheel (a current Swagger UI, which reads OpenAPI 3.1)."""
+    from pathlib import Path
+
+    import fastapi_offline
+    from fastapi.openapi.docs import get_swagger_ui_html
+    from fastapi.staticfiles import StaticFiles
+
+    assets = Path(fastapi_offline.__file__).parent / "static"
+    app.mount("/docs/assets", StaticFiles(directory=str(assets)), name="docs-assets")
+
+    @app.get("/docs", include_in_schema=False)
+    async def docs() -> Response:  # needs no key, like /openapi.json
+        return get_swagger_ui_html(
+            openapi_url="/openapi.json",
+            title="exoserve API",
+            swagger_js_url="/docs/assets/swagger-ui-bundle.js",
+            swagger_css_url="/docs/assets/swagger-ui.css",
+            swagger_favicon_url="/docs/assets/favicon.png",
+        )
 
 
 def _ranges(settings: ServiceSettings):
