@@ -84,3 +84,18 @@ class InvalidTarget(InputError):
 
 class InvalidPressure(InputError):
     """A pressure is outside the supply range."""
+
+
+def require_matplotlib():
+    """matplotlib.pyplot on the Agg backend, or an InputError saying how to get it (figures
+    are an optional extra: the service does not need them)."""
+    try:
+        import matplotlib
+    except ImportError:
+        raise InputError(
+            "figures need matplotlib: pip install 'exoserve[figures]', or pass --no-figures"
+        ) from None
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt

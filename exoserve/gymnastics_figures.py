@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from exoserve.errors import require_matplotlib
 from exoserve.gymnastics import CASE_LABELS, CASES, Report
 
 COLOURS = {"a": "tab:blue", "b": "tab:green", "c": "tab:red"}
@@ -16,10 +17,7 @@ ELLIPSOID_SIZE = 0.12
 
 
 def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = require_matplotlib()
 
     return plt
 

@@ -58,3 +58,19 @@ def test_the_wheel_has_the_licence_and_one_version(tmp_path):
         assert any(n.endswith("licenses/LICENSE") or n.endswith("/LICENSE") for n in names), names
         meta = z.read(next(n for n in names if n.endswith("METADATA"))).decode()
     assert f"Version: {__version__}" in meta and "Classifier: Typing :: Typed" in meta
+
+
+def test_figures_without_matplotlib_say_how_to_get_it(monkeypatch):
+    """matplotlib is the `figures` extra: without it the commands say what to install."""
+    import pytest
+
+    from exoserve.errors import InputError, require_matplotlib
+
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # as if not installed
+    with pytest.raises(InputError, match=r"pip install 'exoserve\[figures\]', or pass --no-figures"):
+        require_matplotlib()
+
+
+def test_the_service_imports_no_matplotlib():
+    code = "import sys, exoserve.api.app, exoserve.cli; sys.exit('matplotlib' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], timeout=120).returncode == 0

@@ -19,6 +19,7 @@ from exoserve.calibration import data as cal_data
 from exoserve.calibration.data import CalibrationDataError, Table
 from exoserve.calibration.fit import Fit, least_squares, outliers
 from exoserve.config import ExoConfig
+from exoserve.errors import require_matplotlib
 
 PARAMETERS = ("kappa0", "kappa1", "max_contraction")
 
@@ -174,10 +175,7 @@ def calibrate(table: Table, config: ExoConfig, drop_outliers: bool = False) -> M
 
 def plot(cal: MuscleCalibration, path: str | Path) -> None:
     """Measured against fitted force, and the residuals against pressure (PNG)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = require_matplotlib()
 
     force = cal.table.columns["force_n"]
     pred = cal.predicted()
