@@ -98,8 +98,7 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
     async def prometheus() -> Response:  # per worker; needs no key, like /v1/health
         return Response(metrics.exposition(), media_type=METRICS_CONTENT_TYPE)
 
-    if settings.access_log:
-        app.add_middleware(AccessLog)
+    app.add_middleware(AccessLog, log=settings.access_log)  # request ids always, lines if asked
     _customise_openapi(app, settings)
     return app
 

@@ -99,8 +99,9 @@ class AccessLog:
     logger, and a request id: the client's ``X-Request-Id`` (up to 64 letters, digits and
     ``-_.:``) or a new one, sent back in the answer's ``X-Request-Id``."""
 
-    def __init__(self, app: ASGIApp) -> None:
+    def __init__(self, app: ASGIApp, log: bool = True) -> None:
         self.app = app
+        self.log = log  # False: the request id only (EXOSERVE_ACCESS_LOG=false)
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] not in ("http", "websocket"):
@@ -125,18 +126,23 @@ class AccessLog:
         try:
             await self.app(scope, receive, send_status)
         finally:
-            client = scope.get("client")
-            access_logger.info(
-                "request",
-                extra={
-                    "request_id": request_id,
-                    "method": scope.get("method", "WS"),
-                    "path": scope.get("path"),
-                    "status": status,
-                    "duration_ms": round((time.perf_counter() - t0) * 1e3, 3),
-                    "client": f"{client[0]}:{client[1]}" if client else None,
-                },
-            )
+            if self.log:
+                self._write(scope, request_id, status, t0)
+
+    @staticmethod
+    def _write(scope: Scope, request_id: str, status: int, t0: float) -> None:
+        client = scope.get("client")
+        access_logger.info(
+            "request",
+            extra={
+                "request_id": request_id,
+                "method": scope.get("method", "WS"),
+                "path": scope.get("path"),
+                "status": status,
+                "duration_ms": round((time.perf_counter() - t0) * 1e3, 3),
+                "client": f"{client[0]}:{client[1]}" if client else None,
+            },
+        )
 
 
 _REQUEST_ID = re.compile(r"^[A-Za-z0-9._:-]{1,64}$")

@@ -1,0 +1,8 @@
+apiVersion: v1
+kind: Service
+metadata:
+  name: exoserve
+spec:
+  selector: {app: exoserve}
+  ports:
+    - {name: http, port: 8000, targetPort: http}
