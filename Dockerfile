@@ -12,7 +12,7 @@ RUN apt-get update \
 COPY docker/ca-certificates/ /usr/local/share/ca-certificates/
 RUN update-ca-certificates && python3 -m venv /opt/exoserve
 WORKDIR /src
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md LICENSE ./
 COPY exoserve ./exoserve
 # C++ headers and CMake files of the cmeel wheels are build-time only.
 RUN /opt/exoserve/bin/pip install --no-compile . \
