@@ -15,7 +15,7 @@ from __future__ import annotations
 import contextlib
 import json
 from collections.abc import Sequence
-from typing import Any, TypeVar
+from typing import Any, Self, TypeVar
 
 import httpx
 from pydantic import BaseModel
@@ -24,6 +24,24 @@ from exoserve.api import schemas
 
 Vector = Sequence[float]
 _M = TypeVar("_M", bound=BaseModel)
+
+
+def _floats(values) -> list:
+    """Any array-like (lists, tuples, NumPy arrays of any dtype, nested) as plain floats;
+    a value that is not a number is sent as it is (the service says what is wrong)."""
+    items = values.tolist() if hasattr(values, "tolist") else list(values)
+    out = []
+    for v in items:
+        nested = isinstance(v, list | tuple) or int(getattr(v, "ndim", 0)) > 0  # a row of a matrix
+        out.append(_floats(v) if nested else _number(v))
+    return out
+
+
+def _number(v):
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return v
 
 
 class ServiceError(Exception):
@@ -37,13 +55,13 @@ class ServiceError(Exception):
 def direction(vector: Vector, stiffness: float, along: str = "force") -> dict:
     """Target: ``stiffness`` [N/m] along ``vector``; ``along``: ``force`` (a push along it,
     the default) or ``motion`` (the hand moved along it)."""
-    return {"kind": "direction", "direction": list(vector), "stiffness": stiffness, "along": along}
+    return {"kind": "direction", "direction": _floats(vector), "stiffness": stiffness, "along": along}
 
 
 def band(anchor: Vector, stiffness: float, rest_length: float | None = None, along: str = "force") -> dict:
     """Target: a rubber band of ``stiffness`` [N/m] from the hand to ``anchor`` [m]; with
     ``rest_length`` [m] the band also pulls (that force enters the torque command)."""
-    out: dict = {"kind": "band", "anchor": list(anchor), "stiffness": stiffness, "along": along}
+    out: dict = {"kind": "band", "anchor": _floats(anchor), "stiffness": stiffness, "along": along}
     if rest_length is not None:
         out["rest_length"] = rest_length
     return out
@@ -51,15 +69,15 @@ def band(anchor: Vector, stiffness: float, rest_length: float | None = None, alo
 
 def matrix(stiffness: Sequence[Vector]) -> dict:
     """Target: a full 3x3 Cartesian stiffness [N/m]."""
-    return {"kind": "matrix", "stiffness": [list(r) for r in stiffness]}
+    return {"kind": "matrix", "stiffness": [_floats(r) for r in stiffness]}
 
 
 def min_stiffness(directions: Sequence[Vector], stiffness: Sequence[float]) -> dict:
     """Target: at least ``stiffness[j]`` [N/m] along each ``directions[j]``, least pressure."""
     return {
         "kind": "min_stiffness",
-        "directions": [list(d) for d in directions],
-        "stiffness": list(stiffness),
+        "directions": [_floats(d) for d in directions],
+        "stiffness": _floats(stiffness),
     }
 
 
@@ -78,10 +96,10 @@ def plan_body(
     body = {
         "arm": arm,
         "frame": frame,
-        "q": list(q),
+        "q": _floats(q),
         "target": target,
         "objective": objective,
-        "hand_force": None if hand_force is None else list(hand_force),
+        "hand_force": None if hand_force is None else _floats(hand_force),
         "previous": previous,
         "stiffness_model": stiffness_model,
         "pressure_weight": pressure_weight,
@@ -92,7 +110,7 @@ def plan_body(
 class _Closing:
     """Context-manager plumbing: ``with X(...) as x:`` closes x at the end."""
 
-    def __enter__(self):
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -133,7 +151,10 @@ class Client(_Closing):
         # as it does for every other bad value (httpx's own encoder would refuse them here).
         content = None if body is None else json.dumps(body)
         headers = None if body is None else {"Content-Type": "application/json"}
-        r = self._http.request(method, path, content=content, headers=headers)
+        try:
+            r = self._http.request(method, path, content=content, headers=headers)
+        except httpx.TransportError as exc:  # no answer at all: status 0
+            raise ServiceError(0, f"no answer from {self.base_url}: {exc}") from exc
         if r.status_code >= 400:
             try:
                 data = r.json()
@@ -152,7 +173,7 @@ class Client(_Closing):
     def kinematics(
         self, q: Vector, arm: str = "right", frame: str | None = None
     ) -> schemas.KinematicsResponse:
-        body = {"arm": arm, "frame": frame or self.frame, "q": list(q)}
+        body = {"arm": arm, "frame": frame or self.frame, "q": _floats(q)}
         return self._call("POST", "/v1/kinematics", body, schemas.KinematicsResponse)
 
     def stiffness(
@@ -169,13 +190,13 @@ class Client(_Closing):
         body: dict = {
             "arm": arm,
             "frame": frame or self.frame,
-            "q": list(q),
-            "pressure_a": list(pressure_a),
-            "pressure_b": list(pressure_b),
+            "q": _floats(q),
+            "pressure_a": _floats(pressure_a),
+            "pressure_b": _floats(pressure_b),
             "stiffness_model": stiffness_model,
         }
         if hand_force is not None:
-            body["hand_force"] = list(hand_force)
+            body["hand_force"] = _floats(hand_force)
         return self._call("POST", "/v1/stiffness", body, schemas.StiffnessResponse)
 
     def plan(

@@ -132,3 +132,19 @@ def test_csharp_harness_fails_when_the_service_refuses_it(harness):
     finally:
         stop_server(proc)
     assert r_ok.returncode == 0, r_ok.stdout
+
+
+def test_the_python_client_takes_numpy_arrays_of_any_dtype_and_types_its_context(server):
+    """float32 and int arrays work as vectors; a service that does not answer raises the
+    client's own error (status 0), not httpx's."""
+    import numpy as np
+
+    from exoserve.client import Client, ServiceError, band
+
+    q = np.array([0.7, 0.26, 0.78, 0.17], dtype=np.float32)
+    anchor = np.array([0, 0, -1], dtype=np.int64)
+    with Client(server) as c:
+        assert c.plan(q, band(anchor, 100)).status in ("ok", "saturated_low", "saturated_high")
+    with Client("http://127.0.0.1:9", timeout=1) as dead, pytest.raises(ServiceError) as info:
+        dead.health()
+    assert info.value.status_code == 0
