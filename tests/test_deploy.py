@@ -38,8 +38,33 @@ def test_the_deployment_probes_the_health_endpoint():
     assert compose["services"]["exoserve"]["deploy"]["replicas"] >= 2
 
 
+def nginx_config(folder, upstreams: list[str], port: int):
+    """A whole nginx.conf in ``folder`` around the committed deploy/nginx/exoserve.conf, with
+    only its upstream servers (host:port) and its listening port replaced."""
+    conf = (DEPLOY / "nginx" / "exoserve.conf").read_text()
+    servers = "\n".join(f"    server {u};" for u in upstreams)
+    conf = re.sub(r"    server exoserve:8000;.*\n", servers + "\n", conf)
+    conf = conf.replace("listen 8000;", f"listen 127.0.0.1:{port};")
+    for d in ("logs", "tmp"):
+        (folder / d).mkdir(exist_ok=True)
+    kinds = ("client_body", "proxy", "fastcgi", "uwsgi", "scgi")
+    temps = "".join(f" {kind}_temp_path {folder}/tmp;\n" for kind in kinds)
+    main = folder / "nginx.conf"
+    main.write_text(
+        f"worker_processes 1;\npid {folder}/nginx.pid;\nerror_log {folder}/logs/error.log;\n"
+        "events { worker_connections 1024; }\n"
+        f"http {{\n access_log off;\n{temps}{conf}\n}}\n"
+    )
+    return main
+
+
+def nginx_binary() -> str | None:
+    """Debian's nginx, on PATH or in /usr/sbin."""
+    return shutil.which("nginx") or ("/usr/sbin/nginx" if shutil.os.path.exists("/usr/sbin/nginx") else None)
+
+
 def _nginx() -> str:
-    found = shutil.which("nginx") or ("/usr/sbin/nginx" if shutil.os.path.exists("/usr/sbin/nginx") else None)
+    found = nginx_binary()
     if not found:
         pytest.skip("nginx is missing: scripts/ensure-nginx installs Debian's")
     return found
@@ -49,22 +74,7 @@ def test_two_replicas_behind_nginx_carry_http_and_the_stream(tmp_path):
     nginx = _nginx()
     replicas = [start_server() for _ in range(2)]
     port = free_port()
-    conf = (DEPLOY / "nginx" / "exoserve.conf").read_text()
-    servers = "\n".join(f"    server {url.removeprefix('http://')};" for _, url in replicas)
-    conf = re.sub(r"    server exoserve:8000;.*\n", servers + "\n", conf)
-    conf = conf.replace("listen 8000;", f"listen 127.0.0.1:{port};")
-    for d in ("logs", "tmp"):
-        (tmp_path / d).mkdir()
-    main = tmp_path / "nginx.conf"
-    temps = "".join(
-        f" {kind}_temp_path {tmp_path}/tmp;\n"
-        for kind in ("client_body", "proxy", "fastcgi", "uwsgi", "scgi")
-    )
-    main.write_text(
-        f"worker_processes 1;\npid {tmp_path}/nginx.pid;\nerror_log {tmp_path}/logs/error.log;\n"
-        "events { worker_connections 256; }\n"
-        f"http {{\n access_log off;\n{temps}{conf}\n}}\n"
-    )
+    main = nginx_config(tmp_path, [url.removeprefix("http://") for _, url in replicas], port)
     proc = subprocess.Popen(
         [nginx, "-p", str(tmp_path), "-c", str(main), "-g", "daemon off;"], stderr=subprocess.PIPE
     )
