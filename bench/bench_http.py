@@ -31,7 +31,8 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start(port: int, pin: list[str]) -> subprocess.Popen:
+def start(port: int, pin: list[str], extra: list[str] | None = None) -> subprocess.Popen:
+    """`exoserve serve` on ``port`` (under ``pin``, e.g. taskset), once /v1/health answers."""
     proc = subprocess.Popen(
         [
             *pin,
@@ -42,6 +43,7 @@ def start(port: int, pin: list[str]) -> subprocess.Popen:
             "--port",
             str(port),
             "--no-access-log",
+            *(extra or []),
         ],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,

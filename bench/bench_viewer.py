@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import http.client
 import json
-import os
-import socket
 import subprocess
 import sys
 import time
@@ -20,6 +18,8 @@ import numpy as np
 from websockets.sync.client import connect
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_http import free_port  # noqa: E402
+from bench_http import start as start_server  # noqa: E402
 from timing import row, summary  # noqa: E402
 
 PLAN = json.dumps(
@@ -30,30 +30,10 @@ PLAN = json.dumps(
 )
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def start(*extra: str) -> tuple[subprocess.Popen, int]:
+    """`exoserve serve` on a free port (bench_http's starter), healthy: (process, port)."""
     port = free_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "exoserve.cli", "serve", "--port", str(port), "--no-access-log", *extra],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        env={**os.environ},
-    )
-    for _ in range(600):
-        try:
-            c = http.client.HTTPConnection("127.0.0.1", port, timeout=1)
-            c.request("GET", "/v1/health")
-            if c.getresponse().status == 200:
-                return proc, port
-        except OSError:
-            time.sleep(0.1)
-    proc.kill()
-    raise RuntimeError("server did not start")
+    return start_server(port, [], list(extra)), port
 
 
 def round_trips(port: int, n: int) -> tuple[list[float], list[float]]:

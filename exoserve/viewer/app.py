@@ -146,19 +146,7 @@ class Viewer:
             self.play_cb = gui.add_checkbox("play", False)
             self.step_sl = gui.add_slider("step", min=0, max=1, step=1, initial_value=0)
             self.plot = None
-        if self.live:
-            for h in (
-                *self.sliders,
-                self.kind_dd,
-                self.stiffness_in,
-                self.anchor_in,
-                self.rest_in,
-                self.direction_in,
-                self.objective_dd,
-                self.model_dd,
-            ):
-                h.disabled = True
-        for h in (
+        controls = (
             *self.sliders,
             self.kind_dd,
             self.stiffness_in,
@@ -167,7 +155,9 @@ class Viewer:
             self.direction_in,
             self.objective_dd,
             self.model_dd,
-        ):
+        )
+        for h in controls:
+            h.disabled = self.live  # live mode shows the clients' plans, not the controls'
             h.on_update(lambda _: self.on_controls())
         self.arm_dd.on_update(lambda _: self._arm_changed())
         self.step_sl.on_update(lambda _: self.show_step(int(self.step_sl.value)))
