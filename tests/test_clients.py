@@ -98,8 +98,9 @@ def harness(tmp_path_factory) -> str:
             "Debian's packages; elsewhere install Mono (macOS: brew install mono)"
         )
     exe = tmp_path_factory.mktemp("csharp") / "harness.exe"
-    sources = [str(p) for folder in ("Runtime", "Samples") for p in sorted((UNITY / folder).glob("*.cs"))]
-    sources.append(str(UNITY / "Harness" / "Harness.cs"))
+    folders = ("Runtime", "Samples~/RubberBand")
+    sources = [str(p) for folder in folders for p in sorted((UNITY / folder).glob("*.cs"))]
+    sources.append(str(UNITY / "Tests~" / "Harness" / "Harness.cs"))
     r = subprocess.run(
         [mcs, "-nologo", "-warnaserror+", f"-out:{exe}", f"-r:{dlls[0]}", "-r:System.Net.Http.dll", *sources],
         capture_output=True,
