@@ -29,7 +29,7 @@ def _csharp_fields() -> dict[str, tuple[str | None, set[str]]]:
     return classes
 
 
-def test_csharp_models_use_only_contract_fields():
+def test_csharp_models_match_the_contract_both_ways():
     classes = _csharp_fields()
     checked = 0
     for name, (base, fields) in classes.items():
@@ -40,8 +40,11 @@ def test_csharp_models_use_only_contract_fields():
         props = set(COMPONENTS[name].get("properties", {}))
         missing = (fields | inherited) - props
         assert not missing, f"C# {name} uses {missing}, not in clients/openapi.json"
+        lacking = props - (fields | inherited)
+        assert not lacking, f"clients/openapi.json's {name} has {lacking}, which the C# model lacks"
         checked += 1
     assert checked >= 15
+    assert set(COMPONENTS) - set(classes) <= {"HTTPValidationError", "ValidationError"}
 
 
 def test_python_client_sends_and_reads_only_contract_fields():

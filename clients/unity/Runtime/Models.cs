@@ -18,14 +18,57 @@ namespace Exoserve
         public const string Left = "left";
     }
 
+    public static class StiffnessModels
+    {
+        public const string Full = "full";      // muscles + gravity + load: what the hand feels
+        public const string Joints = "joints";  // the paper's joints-only chain
+    }
+
+    public static class Along
+    {
+        public const string Force = "force";    // 1 / (c^T Bc c): the hand pushed along c
+        public const string Motion = "motion";  // c^T Kc c: the hand moved along c
+    }
+
     public class Health
     {
         [JsonProperty("status")] public string Status;
+        [JsonProperty("version")] public string Version;
+        [JsonProperty("parameters_sha256")] public string ParametersSha256;
     }
 
     public class Error
     {
         [JsonProperty("detail")] public string Detail;
+        [JsonProperty("errors")] public List<Dictionary<string, object>> Errors;
+    }
+
+    /// <summary>A stream message that could not be planned: the connection stays open.</summary>
+    public class StreamError
+    {
+        [JsonProperty("id")] public object Id;  // the message's id (string or integer), or null
+        [JsonProperty("status_code")] public int StatusCode;
+        [JsonProperty("error")] public Error Error;
+    }
+
+    public class MuscleInfo
+    {
+        [JsonProperty("diameter")] public double Diameter;              // m
+        [JsonProperty("nominal_length")] public double NominalLength;   // m
+        [JsonProperty("max_contraction")] public double MaxContraction; // m
+        [JsonProperty("kappa0")] public double Kappa0;                  // N/m^2 per muscle
+        [JsonProperty("kappa1")] public double Kappa1;                  // N/(kPa m^2) per muscle
+    }
+
+    public class Limits
+    {
+        [JsonProperty("max_body_bytes")] public long MaxBodyBytes;
+        [JsonProperty("max_trajectory_points")] public int MaxTrajectoryPoints;
+        [JsonProperty("max_request_cost")] public double MaxRequestCost;
+        [JsonProperty("point_costs")] public Dictionary<string, double> PointCosts;
+        [JsonProperty("max_hand_force")] public double MaxHandForce;              // N
+        [JsonProperty("min_target_stiffness")] public double MinTargetStiffness;  // N/m
+        [JsonProperty("max_target_stiffness")] public double MaxTargetStiffness;  // N/m
     }
 
     public class JointInfo
@@ -50,6 +93,7 @@ namespace Exoserve
     {
         [JsonProperty("pressure_min")] public double PressureMin;
         [JsonProperty("pressure_max")] public double PressureMax;
+        [JsonProperty("muscle")] public MuscleInfo Muscle;
     }
 
     public class ModelInfo
@@ -59,6 +103,15 @@ namespace Exoserve
         [JsonProperty("base_frame")] public string BaseFrame;
         [JsonProperty("arms")] public List<ArmInfo> Arms;
         [JsonProperty("actuator")] public ActuatorInfo Actuator;
+        [JsonProperty("parameters_sha256")] public string ParametersSha256;
+        [JsonProperty("frames")] public List<string> Frames;
+        [JsonProperty("objectives")] public List<string> Objectives;
+        [JsonProperty("target_kinds")] public List<string> TargetKinds;
+        [JsonProperty("stiffness_models")] public List<string> StiffnessModels;
+        [JsonProperty("along")] public List<string> Along;
+        [JsonProperty("statuses")] public Dictionary<string, string> Statuses;  // status -> meaning
+        [JsonProperty("planning")] public Dictionary<string, double> Planning;
+        [JsonProperty("limits")] public Limits Limits;
     }
 
     public class KinematicsRequest
@@ -82,6 +135,8 @@ namespace Exoserve
         [JsonProperty("q")] public double[] Q;
         [JsonProperty("pressure_a")] public double[] PressureA;
         [JsonProperty("pressure_b")] public double[] PressureB;
+        [JsonProperty("hand_force", NullValueHandling = NullValueHandling.Ignore)] public double[] HandForce;
+        [JsonProperty("stiffness_model")] public string StiffnessModel = StiffnessModels.Full;
     }
 
     public class EllipsoidOut
@@ -92,6 +147,17 @@ namespace Exoserve
 
     public class StiffnessResponse
     {
+        [JsonProperty("status")] public string Status;  // ok, or unstable (no Cartesian stiffness)
+        [JsonProperty("stable")] public bool Stable;
+        [JsonProperty("stiffness_model")] public string StiffnessModel;
+        [JsonProperty("joint_space_stiffness")] public double[][] JointSpaceStiffness;  // N m/rad
+        [JsonProperty("gravity_stiffness")] public double[][] GravityStiffness;
+        [JsonProperty("load_stiffness")] public double[][] LoadStiffness;
+        [JsonProperty("min_eigenvalue")] public double MinEigenvalue;
+        [JsonProperty("bundle_force_a")] public double[] BundleForceA;          // N
+        [JsonProperty("bundle_force_b")] public double[] BundleForceB;
+        [JsonProperty("bundle_stiffness_a")] public double[] BundleStiffnessA;  // N/m
+        [JsonProperty("bundle_stiffness_b")] public double[] BundleStiffnessB;
         [JsonProperty("joint_torque")] public double[] JointTorque;
         [JsonProperty("joint_stiffness")] public double[] JointStiffness;
         [JsonProperty("cartesian_compliance")] public double[][] CartesianCompliance;
@@ -110,6 +176,7 @@ namespace Exoserve
         public override string Kind { get { return "direction"; } }
         [JsonProperty("direction")] public double[] Direction;
         [JsonProperty("stiffness")] public double Stiffness;  // N/m
+        [JsonProperty("along")] public string Along = Exoserve.Along.Force;
     }
 
     public class BandTarget : Target
@@ -117,6 +184,8 @@ namespace Exoserve
         public override string Kind { get { return "band"; } }
         [JsonProperty("anchor")] public double[] Anchor;  // m
         [JsonProperty("stiffness")] public double Stiffness;  // N/m
+        [JsonProperty("rest_length", NullValueHandling = NullValueHandling.Ignore)] public double? RestLength;  // m: the band pulls
+        [JsonProperty("along")] public string Along = Exoserve.Along.Force;
     }
 
     public class MatrixTarget : Target
@@ -147,6 +216,8 @@ namespace Exoserve
         [JsonProperty("hand_force", NullValueHandling = NullValueHandling.Ignore)] public double[] HandForce;
         [JsonProperty("objective")] public string Objective = "min_pressure";
         [JsonProperty("previous", NullValueHandling = NullValueHandling.Ignore)] public Previous Previous;
+        [JsonProperty("stiffness_model")] public string StiffnessModel = StiffnessModels.Full;
+        [JsonProperty("pressure_weight", NullValueHandling = NullValueHandling.Ignore)] public double? PressureWeight;  // kPa
     }
 
     public class StreamRequest : PlanRequest
@@ -156,7 +227,19 @@ namespace Exoserve
 
     public class PlanResponse
     {
-        [JsonProperty("status")] public string Status;  // ok, saturated_low, saturated_high, infeasible
+        [JsonProperty("status")] public string Status;  // ok, saturated_low/high, infeasible, approximate, unstable
+        [JsonProperty("stiffness_model")] public string StiffnessModel;
+        [JsonProperty("along")] public string Along;
+        [JsonProperty("stable")] public bool? Stable;
+        [JsonProperty("min_eigenvalue")] public double? MinEigenvalue;
+        [JsonProperty("joint_space_stiffness")] public double[][] JointSpaceStiffness;
+        [JsonProperty("joint_stiffness_min")] public double[] JointStiffnessMin;  // N m/rad
+        [JsonProperty("joint_stiffness_max")] public double[] JointStiffnessMax;
+        [JsonProperty("achieved_along")] public double[] AchievedAlong;  // N/m, per direction
+        [JsonProperty("target_along")] public double[] TargetAlong;
+        [JsonProperty("band_force")] public double[] BandForce;  // N, with a rest length
+        [JsonProperty("principal_stiffness")] public double[] PrincipalStiffness;  // matrix targets
+        [JsonProperty("target_principal_stiffness")] public double[] TargetPrincipalStiffness;
         [JsonProperty("message")] public string Message;
         [JsonProperty("pressure_a")] public double[] PressureA;
         [JsonProperty("pressure_b")] public double[] PressureB;
@@ -191,6 +274,10 @@ namespace Exoserve
         [JsonProperty("frame")] public string Frame = Frames.Unity;
         [JsonProperty("objective")] public string Objective = "min_pressure";
         [JsonProperty("points")] public List<TrajectoryPoint> Points;
+        [JsonProperty("stiffness_model")] public string StiffnessModel = StiffnessModels.Full;
+        [JsonProperty("pressure_weight", NullValueHandling = NullValueHandling.Ignore)] public double? PressureWeight;
+        [JsonProperty("previous", NullValueHandling = NullValueHandling.Ignore)] public Previous Previous;
+        [JsonProperty("fields", NullValueHandling = NullValueHandling.Ignore)] public List<string> Fields;  // compact answers
     }
 
     public class TrajectoryResponse
