@@ -66,6 +66,14 @@ def ellipsoid_from_compliance(compliance: np.ndarray) -> Ellipsoid:
         raise SingularConfiguration(_SINGULAR + where)
     stiffness = 1.0 / lam[..., ::-1]  # ascending stiffness
     axes = np.swapaxes(vec[..., ::-1], -1, -2).copy()
+    # A right-handed basis (det +1), so that the rows make a proper rotation (a client builds
+    # a quaternion from them): the eigenvectors' signs are free, so flip the third axis if needed.
+    mirrored = np.linalg.det(axes) < 0.0
+    if axes.ndim == 2:
+        if mirrored:
+            axes[2] = -axes[2]
+    else:
+        axes[mirrored, 2] *= -1.0
     return Ellipsoid(stiffness, axes)
 
 

@@ -128,3 +128,21 @@ def test_closed_form_inverse_equals_numpy():
         np.testing.assert_allclose(cartesian_stiffness(bc), np.linalg.inv(bc), rtol=1e-8, atol=1e-8)
         e = ellipsoid_from_compliance(bc)
         np.testing.assert_allclose((e.axes.T * e.stiffness) @ e.axes, np.linalg.inv(bc), rtol=1e-8, atol=1e-8)
+
+
+def test_ellipsoid_axes_are_a_proper_rotation(right):
+    """The principal axes come back right-handed (det +1), one pose or a batch: a client can
+    build a rotation (a Unity Quaternion) from them; each still an eigenvector of Kc."""
+    rng = np.random.default_rng(21)
+    comps = []
+    for _ in range(40):
+        q = np.array([rng.uniform(j.qmin + 0.05, j.qmax - 0.05) for j in right.joints.joints])
+        st = right.stiffness(q, rng.uniform(50, 550, 4), rng.uniform(50, 550, 4), stiffness_model="joints")
+        comps.append(st.cartesian_compliance)
+        e = ellipsoid_from_compliance(st.cartesian_compliance)
+        assert np.linalg.det(e.axes) == pytest.approx(1.0, abs=1e-9)
+        kc = np.linalg.inv(st.cartesian_compliance)
+        for k, a in zip(e.stiffness, e.axes, strict=True):
+            np.testing.assert_allclose(kc @ a, k * a, rtol=1e-6, atol=1e-9 * k)
+    batch = ellipsoid_from_compliance(np.array(comps))
+    np.testing.assert_allclose(np.linalg.det(batch.axes), 1.0, atol=1e-9)

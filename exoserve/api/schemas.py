@@ -237,7 +237,9 @@ class KinematicsResponse(_Response):
 
 class EllipsoidOut(_Response):
     stiffness: list[float] = Field(description="principal stiffnesses, ascending [N/m]")
-    axes: list[list[float]] = Field(description="axes[i]: unit axis of stiffness[i]")
+    axes: list[list[float]] = Field(
+        description="axes[i]: unit axis of stiffness[i]; the rows are a right-handed basis (det +1)"
+    )
 
 
 class StiffnessResponse(_Response):
