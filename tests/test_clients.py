@@ -152,3 +152,45 @@ def test_the_python_client_takes_numpy_arrays_of_any_dtype_and_types_its_context
     with Client("http://127.0.0.1:9", timeout=1) as dead, pytest.raises(ServiceError) as info:
         dead.health()
     assert info.value.status_code == 0
+
+
+def test_the_unity_code_compiles_against_a_unityengine_stub(tmp_path):
+    """Runtime/ and Samples~/ with UNITY_5_3_OR_NEWER defined (the Unity-only helpers and the
+    sample MonoBehaviour) against Tests~/UnityStub: exactly the UnityEngine surface they use."""
+    mcs = shutil.which("mcs")
+    dlls = glob.glob("/usr/lib/cli/Newtonsoft.Json-*/Newtonsoft.Json.dll")
+    if not (mcs and dlls):
+        pytest.skip("needs Mono's mcs and Json.NET: scripts/ensure-mono")
+    stub = tmp_path / "UnityEngine.dll"
+    r = subprocess.run(
+        [
+            mcs,
+            "-nologo",
+            "-target:library",
+            f"-out:{stub}",
+            str(UNITY / "Tests~" / "UnityStub" / "UnityEngine.cs"),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    sources = [
+        str(p) for folder in ("Runtime", "Samples~/RubberBand") for p in sorted((UNITY / folder).glob("*.cs"))
+    ]
+    r = subprocess.run(
+        [
+            mcs,
+            "-nologo",
+            "-warnaserror+",
+            "-target:library",
+            "-define:UNITY_5_3_OR_NEWER",
+            f"-out:{tmp_path / 'Exoserve.dll'}",
+            f"-r:{stub}",
+            f"-r:{dlls[0]}",
+            "-r:System.Net.Http.dll",
+            *sources,
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
