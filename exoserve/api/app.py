@@ -14,7 +14,7 @@ from exoserve.api import errors
 from exoserve.api.deps import require_api_key
 from exoserve.api.lanes import Lanes
 from exoserve.api.metrics import CONTENT_TYPE as METRICS_CONTENT_TYPE
-from exoserve.api.metrics import Metrics, MetricsMiddleware
+from exoserve.api.metrics import Metrics
 from exoserve.api.middleware import AccessLog, BodyLimit
 from exoserve.api.routes import health, kinematics, model, plan, stiffness, stream
 from exoserve.api.settings import ServiceSettings
@@ -92,13 +92,13 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         )
     metrics = Metrics()
     app.state.metrics = metrics
-    app.add_middleware(MetricsMiddleware, metrics=metrics)
 
     @app.get("/metrics", include_in_schema=False)
     async def prometheus() -> Response:  # per worker; needs no key, like /v1/health
         return Response(metrics.exposition(), media_type=METRICS_CONTENT_TYPE)
 
-    app.add_middleware(AccessLog, log=settings.access_log)  # request ids always, lines if asked
+    # request ids and latency metrics always, access lines if asked
+    app.add_middleware(AccessLog, log=settings.access_log, metrics=metrics)
     _customise_openapi(app, settings)
     return app
 

@@ -7,17 +7,16 @@
 * ``exoserve_plans_total{status, stiffness_model, source}``: plan statuses of single plans, stream
   messages and trajectory points.
 
-Each worker process keeps its own registry: with several workers a scrape sees the worker it
-reached (scrape each, or run one worker per replica; docs/deploy.md).
+The HTTP latencies are recorded by :class:`exoserve.api.middleware.AccessLog` (with the request
+id and the access line, from the same timing). Each worker process keeps its own registry: with
+several workers a scrape sees the worker it reached (scrape each, or run one worker per replica;
+docs/deploy.md).
 """
 
 from __future__ import annotations
 
-import time
-
 from prometheus_client import CollectorRegistry, Counter, Histogram, generate_latest
 from prometheus_client.exposition import CONTENT_TYPE_LATEST
-from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 # Latency buckets [s]: a plan is about a millisecond over HTTP, a trajectory up to seconds.
 BUCKETS = (0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 30.0)
@@ -55,34 +54,3 @@ class Metrics:
 
     def exposition(self) -> bytes:
         return generate_latest(self.registry)
-
-
-class MetricsMiddleware:
-    """Times every HTTP request into :attr:`Metrics.http` (WebSocket sessions are timed per
-    message by the stream route)."""
-
-    def __init__(self, app: ASGIApp, metrics: Metrics) -> None:
-        self.app = app
-        self.metrics = metrics
-
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
-            await self.app(scope, receive, send)
-            return
-        t0 = time.perf_counter()
-        status = 500
-
-        async def send_status(message: Message) -> None:
-            nonlocal status
-            if message["type"] == "http.response.start":
-                status = message["status"]
-            await send(message)
-
-        try:
-            await self.app(scope, receive, send_status)
-        finally:
-            route = scope.get("route")
-            template = getattr(route, "path", None) or "unmatched"
-            self.metrics.http.labels(template, scope.get("method", ""), str(status)).observe(
-                time.perf_counter() - t0
-            )

@@ -10,6 +10,8 @@ import uuid
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from exoserve.api.metrics import Metrics
+
 access_logger = logging.getLogger("exoserve.access")
 _KEY_IN_QUERY = re.compile(r"(api_key=)[^&\s\"']*", re.IGNORECASE)
 
@@ -95,13 +97,16 @@ class _TooLarge(Exception):
 
 
 class AccessLog:
-    """One structured line per HTTP request or WebSocket session on the ``exoserve.access``
-    logger, and a request id: the client's ``X-Request-Id`` (up to 64 letters, digits and
-    ``-_.:``) or a new one, sent back in the answer's ``X-Request-Id``."""
+    """Per HTTP request or WebSocket session: a request id (the client's ``X-Request-Id`` of up
+    to 64 letters, digits and ``-_.:``, or a new one, sent back in the answer's
+    ``X-Request-Id``), the request's latency in ``metrics`` (HTTP, by route template; see
+    :mod:`exoserve.api.metrics`), and, with ``log``, one structured line on the
+    ``exoserve.access`` logger: one timing and one wrapped ``send`` serve all three."""
 
-    def __init__(self, app: ASGIApp, log: bool = True) -> None:
+    def __init__(self, app: ASGIApp, log: bool = True, metrics: Metrics | None = None) -> None:
         self.app = app
-        self.log = log  # False: the request id only (EXOSERVE_ACCESS_LOG=false)
+        self.log = log  # False: no lines (EXOSERVE_ACCESS_LOG=false); ids and metrics still
+        self.metrics = metrics
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] not in ("http", "websocket"):
@@ -126,6 +131,12 @@ class AccessLog:
         try:
             await self.app(scope, receive, send_status)
         finally:
+            if self.metrics is not None and scope["type"] == "http":
+                route = getattr(scope.get("route"), "path", None) or "unmatched"
+                # no answer started: an exception escaped, which the client sees as a 500
+                self.metrics.http.labels(route, scope.get("method", ""), str(status or 500)).observe(
+                    time.perf_counter() - t0
+                )
             if self.log:
                 self._write(scope, request_id, status, t0)
 
