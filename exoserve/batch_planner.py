@@ -51,6 +51,7 @@ class _Batch(NamedTuple):
     bands: list
     iv: JointInterval
     wj: np.ndarray
+    w: np.ndarray  # (N, h) (j_i . c)^2 [m^2/rad^2], the smallest zeroed for the joints model
     b_min: np.ndarray
     b_max: np.ndarray
 
@@ -98,7 +99,7 @@ def _prepare_batch(
         b_max = compliances_along(iv.kq_min, coupling, wj)
         if np.any(b_min == np.inf):
             return None
-    return _Batch(q, pos, jac, tau, coupling, dirs, k, bands, iv, wj, b_min, b_max)
+    return _Batch(q, pos, jac, tau, coupling, dirs, k, bands, iv, wj, w, b_min, b_max)
 
 
 def plan_directions_batch(
@@ -118,8 +119,7 @@ def plan_directions_batch(
     low = b > b_max * (1.0 + EDGE_TOLERANCE)
     beta = iv.total_pressure_slope()
     if stiffness_model == "joints":
-        w = bt.wj**2
-        w = np.where(w < ZERO_WEIGHT * w.max(axis=1)[:, None], 0.0, w)
+        w = bt.w
         s_lo, s_hi = 1.0 / iv.kq_max, 1.0 / iv.kq_min
         s = np.where(high[:, None] & (w > 0.0), s_lo, s_hi)
         for i in np.flatnonzero(~(high | low)).tolist():

@@ -266,7 +266,7 @@ class Planner:
             # smooth: the two last plans, extrapolated, start the convex solve (a start only:
             # that problem has one optimum, so the answer does not depend on it)
             start = None
-            if len(out) >= 2:
+            if objective == "smooth" and len(out) >= 2:
                 start = 2.0 * out[-1].joint_stiffness - out[-2].joint_stiffness
             res = self._plan(prep, pt.target, objective, previous, rho, start)
             out.append(res)
