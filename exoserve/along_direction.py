@@ -589,6 +589,8 @@ def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start) -> DirectionSolution:
         # Hessian Z^T W Z must be positive definite. Start from twice what it lacks (a damped
         # step; the bare deficit leaves it nearly singular and the steps huge).
         shift = 0.0
+        if not (np.all(np.isfinite(hess)) and np.all(np.isfinite(a))):
+            return DirectionSolution(d, math.inf, False, it)  # overflowed: no Newton step here
         if m > 1:
             z = _null_space_of_row(a)
             low = float(np.linalg.eigvalsh(z.T @ hess @ z)[0])

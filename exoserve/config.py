@@ -81,6 +81,7 @@ class LimitsConfig(_Strict):
     max_hand_force: Positive  # N
     min_target_stiffness: Positive  # N/m
     max_target_stiffness: Positive  # N/m
+    max_pressure_weight: Positive = 1e4  # kPa, smooth's pressure_weight (far above any useful one)
 
     @model_validator(mode="after")
     def _ordered(self) -> LimitsConfig:

@@ -282,8 +282,14 @@ class Planner:
             raise InputError(
                 f"stiffness_model must be one of {list(STIFFNESS_MODELS)}, got {stiffness_model!r}"
             )
-        if pressure_weight is not None and not (np.isfinite(pressure_weight) and pressure_weight >= 0.0):
-            raise InputError(f"pressure_weight must be a finite number >= 0 kPa, got {pressure_weight!r}")
+        top = self.limits.max_pressure_weight
+        if pressure_weight is not None and not (
+            np.isfinite(pressure_weight) and 0.0 <= pressure_weight <= top
+        ):
+            raise InputError(
+                f"pressure_weight must lie in [0, {top:g}] kPa (limits in the parameter file), "
+                f"got {pressure_weight!r}"
+            )
         along = getattr(target, "along", "force")
         if along not in ALONG:
             raise InvalidTarget(f"along must be one of {list(ALONG)}, got {along!r}")

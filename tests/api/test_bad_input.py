@@ -172,6 +172,13 @@ CASES = [
         ["motion", "min_pressure"],
     ),
     ("/v1/plan", plan_body(pressure_weight=-1.0), 422, ["pressure_weight", "greater than or equal"]),
+    # a weight so large that smooth's objective overflowed (a 500 before the limit)
+    (
+        "/v1/plan",
+        plan_body(objective="smooth", pressure_weight=1e308, previous={"pressure_a": [0, 0, 0, 0]}),
+        422,
+        ["pressure_weight must lie in [0, 10000] kPa"],
+    ),
 ]
 
 
