@@ -54,3 +54,37 @@ def test_every_asset_has_a_meta_with_a_stable_unique_guid():
     orphans = [p for p in metas if not p.exists()]
     assert orphans == []  # no .meta left behind by a removed asset
     assert not list((PACKAGE / "Tests~").rglob("*.meta"))  # outside Unity's import
+
+
+def test_the_sample_scene_references_resolve():
+    """Samples~/RubberBand/RubberBand.unity (written by hand, not by the Editor): its component
+    script is RubberBandHand by the GUID of that script's .meta, every local reference names an
+    object of the file, the hierarchy is consistent, and every field it sets exists in the script
+    (Unity drops unknown ones silently)."""
+    folder = PACKAGE / "Samples~" / "RubberBand"
+    scene = (folder / "RubberBand.unity").read_text()
+    assert scene.startswith("%YAML 1.1\n%TAG !u! tag:unity3d.com,2011:\n")
+    objects = {fid: kind for kind, fid in re.findall(r"^--- !u!(\d+) &(\d+)\n", scene, re.M)}
+    script_guid = re.search(r"^guid: (\w+)$", (folder / "RubberBandHand.cs.meta").read_text(), re.M).group(1)
+    assert re.findall(r"m_Script: \{fileID: 11500000, guid: (\w+), type: 3\}", scene) == [script_guid]
+    local = [r for r in re.findall(r"\{fileID: (\d+)\}", scene) if r != "0"]
+    assert local and all(r in objects for r in local), set(local) - set(objects)
+    blocks = {
+        m.group(1): m.group(2)
+        for m in re.finditer(r"^--- !u!\d+ &(\d+)\n(.*?)(?=^--- |\Z)", scene, re.M | re.S)
+    }
+    for fid, body in blocks.items():
+        if objects[fid] == "4":  # a Transform: its children name it as their father
+            for child in re.findall(r"^  - \{fileID: (\d+)\}$", body, re.M):
+                assert f"m_Father: {{fileID: {fid}}}" in blocks[child]
+    behaviour = next(body for body in blocks.values() if "m_Script:" in body)
+    fields = re.findall(r"^  ([a-z]\w*):", behaviour.split("m_EditorClassIdentifier:")[1], re.M)
+    assert len(fields) >= 8
+    source = (folder / "RubberBandHand.cs").read_text()
+    for name in fields:
+        assert re.search(rf"public [\w<>\[\]]+ {name}\b", source), (
+            f"the scene sets {name}, which the script lacks"
+        )
+    # The three Transforms the sample needs are wired.
+    for name in ("robotBase", "hand", "anchor"):
+        assert re.search(rf"^  {name}: \{{fileID: [1-9]\d*\}}$", behaviour, re.M), name

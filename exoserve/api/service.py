@@ -22,6 +22,7 @@ from exoserve.errors import InputError, ShapeError
 from exoserve.exoskeleton import Exoskeleton
 from exoserve.frames import (
     FRAMES,
+    P_ROBOT_TO_UNITY,
     matrix_from_robot,
     matrix_to_robot,
     vector_from_robot,
@@ -226,7 +227,12 @@ class Service:
         ell = st.ellipsoid
         ellipsoid = None
         if ell is not None:
-            axes = ell.axes if frame == "robot" else np.array([vector_from_robot(a, frame) for a in ell.axes])
+            axes = ell.axes
+            if frame != "robot":
+                # P is a reflection (det -1): the converted rows are a left-handed basis, so the
+                # third axis (whose sign is free) flips back to a proper rotation in this frame.
+                axes = ell.axes @ P_ROBOT_TO_UNITY.T
+                axes[2] = -axes[2]
             ellipsoid = {"stiffness": ell.stiffness.tolist(), "axes": axes.tolist()}
         return {
             "status": "ok" if st.stable else "unstable",

@@ -80,6 +80,9 @@ def test_unity_frame_is_the_robot_frame_conjugated(http):
     np.testing.assert_allclose(unity["ellipsoid"]["stiffness"], robot["ellipsoid"]["stiffness"], rtol=1e-12)
     for a_u, a_r in zip(unity["ellipsoid"]["axes"], robot["ellipsoid"]["axes"], strict=True):
         np.testing.assert_allclose(np.abs(a_u), np.abs(P @ a_r), atol=1e-9)  # up to sign
+    # A proper rotation in each frame's own components (P itself is a reflection).
+    for answer in (robot, unity):
+        assert np.linalg.det(answer["ellipsoid"]["axes"]) == pytest.approx(1.0, abs=1e-9)
     # Inputs convert too: the same physical band given in Unity coordinates plans the same.
     anchor_u = (P @ np.array(ANCHOR)).tolist()
     r = http.post(

@@ -1,8 +1,9 @@
 // exoserve C# client: every endpoint of the v1 contract and the WebSocket stream.
-// Core code needs only .NET (System.Net.Http, System.Net.WebSockets) and Newtonsoft.Json, so it
-// compiles without Unity; Unity helpers live in UnityExtensions.cs behind UNITY_5_3_OR_NEWER.
+// HTTP goes through an IHttpTransport (Transport.cs: UnityWebRequest in Unity, HttpClient
+// elsewhere); the stream uses System.Net.WebSockets (desktop and mobile; not WebGL). The core
+// compiles without Unity; Unity-only code is behind UNITY_5_3_OR_NEWER.
 using System;
-using System.Net.Http;
+using System.Collections.Generic;
 using System.Net.WebSockets;
 using System.Text;
 using System.Threading;
@@ -26,12 +27,18 @@ namespace Exoserve
         }
     }
 
+    /// <summary>Every endpoint of the v1 contract. Each call takes an optional CancellationToken
+    /// (e.g. cancelled in OnDestroy) and fails after the client's timeout with TimeoutException;
+    /// an error answer raises ExoserveException with the service's detail; StatusCode 0 means no
+    /// answer came (refused, reset). From Unity, call on the main thread.</summary>
     public class ExoserveClient : IDisposable
     {
-        readonly HttpClient http;
+        readonly IHttpTransport transport;
+        readonly bool ownsTransport;
         readonly string baseUrl;
         readonly string apiKey;
-        readonly TimeSpan timeout;
+        readonly Dictionary<string, string> headers;
+        public readonly TimeSpan Timeout;
         static readonly JsonSerializerSettings Json = new JsonSerializerSettings
         {
             NullValueHandling = NullValueHandling.Include,
@@ -40,63 +47,115 @@ namespace Exoserve
 
         /// <param name="baseUrl">e.g. http://127.0.0.1:8000</param>
         /// <param name="apiKey">sent as X-API-Key when not null</param>
-        /// <param name="timeoutSeconds">per request</param>
+        /// <param name="timeoutSeconds">per request [s]</param>
+        /// <param name="transport">HTTP implementation; default: UnityWebRequest inside Unity,
+        /// HttpClient elsewhere. The client disposes only a transport it made.</param>
         public ExoserveClient(string baseUrl = "http://127.0.0.1:8000", string apiKey = null,
-                              double timeoutSeconds = 10.0)
+                              double timeoutSeconds = 10.0, IHttpTransport transport = null)
         {
+            if (!(timeoutSeconds > 0)) throw new ArgumentOutOfRangeException("timeoutSeconds", "must be > 0 s");
             this.baseUrl = baseUrl.TrimEnd('/');
             this.apiKey = apiKey;
-            timeout = TimeSpan.FromSeconds(timeoutSeconds);
-            http = new HttpClient { BaseAddress = new Uri(this.baseUrl + "/"), Timeout = timeout };
-            if (apiKey != null) http.DefaultRequestHeaders.Add("X-API-Key", apiKey);
+            Timeout = TimeSpan.FromSeconds(timeoutSeconds);
+            ownsTransport = transport == null;
+            this.transport = transport ?? DefaultTransport();
+            if (apiKey != null) headers = new Dictionary<string, string> { { "X-API-Key", apiKey } };
         }
 
-        public void Dispose() { http.Dispose(); }
-
-        public Task<Health> HealthAsync() { return Send<Health>(HttpMethod.Get, "v1/health", null); }
-        public Task<ModelInfo> ModelAsync() { return Send<ModelInfo>(HttpMethod.Get, "v1/model", null); }
-
-        public Task<KinematicsResponse> KinematicsAsync(KinematicsRequest request)
+        static IHttpTransport DefaultTransport()
         {
-            return Send<KinematicsResponse>(HttpMethod.Post, "v1/kinematics", request);
+#if UNITY_5_3_OR_NEWER
+            return new UnityWebRequestTransport();
+#else
+            return new HttpClientTransport();
+#endif
         }
 
-        public Task<StiffnessResponse> StiffnessAsync(StiffnessRequest request)
+        public string BaseUrl { get { return baseUrl; } }
+
+        public void Dispose() { if (ownsTransport) transport.Dispose(); }
+
+        public Task<Health> HealthAsync(CancellationToken cancel = default(CancellationToken))
         {
-            return Send<StiffnessResponse>(HttpMethod.Post, "v1/stiffness", request);
+            return Send<Health>("GET", "v1/health", null, cancel);
         }
 
-        public Task<PlanResponse> PlanAsync(PlanRequest request)
+        public Task<ModelInfo> ModelAsync(CancellationToken cancel = default(CancellationToken))
         {
-            return Send<PlanResponse>(HttpMethod.Post, "v1/plan", request);
+            return Send<ModelInfo>("GET", "v1/model", null, cancel);
         }
 
-        public Task<TrajectoryResponse> PlanTrajectoryAsync(TrajectoryRequest request)
+        public Task<KinematicsResponse> KinematicsAsync(KinematicsRequest request,
+                                                        CancellationToken cancel = default(CancellationToken))
         {
-            return Send<TrajectoryResponse>(HttpMethod.Post, "v1/plan/trajectory", request);
+            return Send<KinematicsResponse>("POST", "v1/kinematics", request, cancel);
+        }
+
+        public Task<StiffnessResponse> StiffnessAsync(StiffnessRequest request,
+                                                      CancellationToken cancel = default(CancellationToken))
+        {
+            return Send<StiffnessResponse>("POST", "v1/stiffness", request, cancel);
+        }
+
+        public Task<PlanResponse> PlanAsync(PlanRequest request, CancellationToken cancel = default(CancellationToken))
+        {
+            return Send<PlanResponse>("POST", "v1/plan", request, cancel);
+        }
+
+        public Task<TrajectoryResponse> PlanTrajectoryAsync(TrajectoryRequest request,
+                                                            CancellationToken cancel = default(CancellationToken))
+        {
+            return Send<TrajectoryResponse>("POST", "v1/plan/trajectory", request, cancel);
+        }
+
+        /// <summary>Whether this platform has the WebSocket stream: not WebGL builds, where
+        /// ClientWebSocket has no network (PlanSession then plans over HTTP).</summary>
+        public static bool StreamSupported
+        {
+            get
+            {
+#if UNITY_WEBGL && !UNITY_EDITOR
+                return false;
+#else
+                return true;
+#endif
+            }
         }
 
         /// <summary>Open the WebSocket stream (one plan per message).</summary>
-        public async Task<PlanStream> OpenStreamAsync()
+        public async Task<PlanStream> OpenStreamAsync(CancellationToken cancel = default(CancellationToken))
         {
-            var stream = new PlanStream(baseUrl, apiKey, timeout);
-            await stream.ConnectAsync().ConfigureAwait(false);
+            if (!StreamSupported)
+                throw new PlatformNotSupportedException("the plan stream needs WebSockets, which WebGL builds "
+                                                        + "lack here: plan over HTTP (PlanAsync or PlanSession)");
+            var stream = new PlanStream(baseUrl, apiKey, Timeout);
+            try
+            {
+                await stream.ConnectAsync(cancel).ConfigureAwait(false);
+            }
+            catch (Exception)
+            {
+                stream.Dispose();
+                throw;
+            }
             return stream;
         }
 
-        async Task<T> Send<T>(HttpMethod method, string path, object body)
+        /// <summary>Serialise now (on the caller's thread: the request may change after), then
+        /// send.</summary>
+        Task<T> Send<T>(string method, string path, object body, CancellationToken cancel)
         {
-            var message = new HttpRequestMessage(method, path);
-            if (body != null)
-                message.Content = new StringContent(JsonConvert.SerializeObject(body, Json), Encoding.UTF8,
-                                                    "application/json");
-            using (var response = await http.SendAsync(message).ConfigureAwait(false))
-            {
-                var text = await response.Content.ReadAsStringAsync().ConfigureAwait(false);
-                int status = (int)response.StatusCode;
-                if (status >= 400) throw new ExoserveException(status, DetailOf(text));
-                return JsonConvert.DeserializeObject<T>(text);
-            }
+            string text = body == null ? null : Serialize(body);
+            var exchange = transport.SendAsync(method, baseUrl + "/" + path, text, headers, Timeout, cancel);
+            return Read<T>(exchange);
+        }
+
+        static async Task<T> Read<T>(Task<HttpAnswer> exchange)
+        {
+            var answer = await exchange.ConfigureAwait(false);
+            if (answer.StatusCode >= 400 || answer.StatusCode < 200)
+                throw new ExoserveException(answer.StatusCode, DetailOf(answer.Text));
+            return JsonConvert.DeserializeObject<T>(answer.Text, Json);
         }
 
         internal static string DetailOf(string text)
@@ -109,16 +168,20 @@ namespace Exoserve
             catch (JsonException) { return text; }
         }
 
-        internal static string Serialize(object body) { return JsonConvert.SerializeObject(body, Json); }
+        /// <summary>The request's JSON exactly as the client sends it.</summary>
+        public static string Serialize(object body) { return JsonConvert.SerializeObject(body, Json); }
     }
 
-    /// <summary>/v1/plan/stream: send a StreamRequest, receive its StreamAnswer. An error answer
-    /// raises ExoserveException and leaves the connection open.</summary>
+    /// <summary>/v1/plan/stream: send a StreamRequest, receive its StreamAnswer, one message at
+    /// a time. An error answer raises ExoserveException and leaves the connection open; a
+    /// timeout or a cancellation aborts the socket (IsOpen turns false: open a new stream).
+    /// </summary>
     public class PlanStream : IDisposable
     {
         readonly ClientWebSocket socket = new ClientWebSocket();
         readonly Uri uri;
         readonly TimeSpan timeout;
+        readonly byte[] buffer = new byte[64 * 1024];
         long nextId;
 
         internal PlanStream(string baseUrl, string apiKey, TimeSpan timeout)
@@ -129,16 +192,55 @@ namespace Exoserve
             if (apiKey != null) socket.Options.SetRequestHeader("X-API-Key", apiKey);
         }
 
-        internal async Task ConnectAsync()
+        /// <summary>Open, and neither closed nor aborted.</summary>
+        public bool IsOpen { get { return socket.State == WebSocketState.Open; } }
+
+        internal async Task ConnectAsync(CancellationToken cancel)
         {
-            using (var cts = new CancellationTokenSource(timeout))
-                await socket.ConnectAsync(uri, cts.Token).ConfigureAwait(false);
+            using (var limit = CancellationTokenSource.CreateLinkedTokenSource(cancel))
+            {
+                limit.CancelAfter(timeout);
+                try
+                {
+                    await socket.ConnectAsync(uri, limit.Token).ConfigureAwait(false);
+                }
+                catch (OperationCanceledException)
+                {
+                    if (cancel.IsCancellationRequested) throw;
+                    throw new TimeoutException("stream " + uri + ": not open within " + timeout.TotalSeconds + " s");
+                }
+                catch (WebSocketException e)
+                {
+                    throw new ExoserveException(StatusOf(e), "stream " + uri + ": " + e.Message);
+                }
+            }
         }
 
-        public async Task<StreamAnswer> PlanAsync(StreamRequest request)
+        static int StatusOf(WebSocketException e)
+        {
+            var text = e.Message + (e.InnerException == null ? "" : e.InnerException.Message);
+            foreach (var code in new[] { 401, 403, 404, 503 })
+                if (text.Contains(code.ToString())) return code;
+            return 0;
+        }
+
+        /// <summary>Plan one message. Without an id the stream numbers the messages.</summary>
+        public async Task<StreamAnswer> PlanAsync(StreamRequest request,
+                                                  CancellationToken cancel = default(CancellationToken))
         {
             if (request.Id == null) request.Id = ++nextId;
-            var text = await SendRawAsync(ExoserveClient.Serialize(request)).ConfigureAwait(false);
+            var text = await SendRawAsync(ExoserveClient.Serialize(request), cancel).ConfigureAwait(false);
+            return Read(text);
+        }
+
+        /// <summary>Plan a message already serialised (ExoserveClient.Serialize).</summary>
+        public async Task<StreamAnswer> PlanJsonAsync(string json, CancellationToken cancel = default(CancellationToken))
+        {
+            return Read(await SendRawAsync(json, cancel).ConfigureAwait(false));
+        }
+
+        static StreamAnswer Read(string text)
+        {
             var json = JObject.Parse(text);
             var error = json["error"];
             if (error != null)
@@ -150,37 +252,70 @@ namespace Exoserve
         }
 
         /// <summary>Send one text message as is and return the answer's text.</summary>
-        public async Task<string> SendRawAsync(string text)
+        public async Task<string> SendRawAsync(string text, CancellationToken cancel = default(CancellationToken))
         {
-            using (var cts = new CancellationTokenSource(timeout))
+            using (var limit = CancellationTokenSource.CreateLinkedTokenSource(cancel))
             {
-                var bytes = Encoding.UTF8.GetBytes(text);
-                await socket.SendAsync(new ArraySegment<byte>(bytes), WebSocketMessageType.Text, true, cts.Token)
-                    .ConfigureAwait(false);
-                var buffer = new byte[64 * 1024];
-                var answer = new StringBuilder();
-                WebSocketReceiveResult result;
-                do
+                limit.CancelAfter(timeout);
+                try
                 {
-                    result = await socket.ReceiveAsync(new ArraySegment<byte>(buffer), cts.Token).ConfigureAwait(false);
-                    if (result.MessageType == WebSocketMessageType.Close)
-                        throw new ExoserveException(result.CloseStatus.HasValue ? (int)result.CloseStatus.Value : 1006,
-                                                    "stream closed: " + result.CloseStatusDescription);
-                    answer.Append(Encoding.UTF8.GetString(buffer, 0, result.Count));
-                } while (!result.EndOfMessage);
-                return answer.ToString();
+                    var bytes = Encoding.UTF8.GetBytes(text);
+                    await socket.SendAsync(new ArraySegment<byte>(bytes), WebSocketMessageType.Text, true, limit.Token)
+                        .ConfigureAwait(false);
+                    var answer = new StringBuilder();
+                    WebSocketReceiveResult result;
+                    do
+                    {
+                        result = await socket.ReceiveAsync(new ArraySegment<byte>(buffer), limit.Token)
+                            .ConfigureAwait(false);
+                        if (result.MessageType == WebSocketMessageType.Close)
+                            throw new ExoserveException(
+                                result.CloseStatus.HasValue ? (int)result.CloseStatus.Value : 1006,
+                                "stream closed: " + result.CloseStatusDescription);
+                        answer.Append(Encoding.UTF8.GetString(buffer, 0, result.Count));
+                    } while (!result.EndOfMessage);
+                    return answer.ToString();
+                }
+                catch (OperationCanceledException)
+                {
+                    socket.Abort();
+                    if (cancel.IsCancellationRequested) throw;
+                    throw new TimeoutException("stream: no answer within " + timeout.TotalSeconds + " s");
+                }
+                catch (WebSocketException e)
+                {
+                    throw new ExoserveException(0, "stream: " + e.Message);
+                }
             }
         }
 
+        /// <summary>Closes without waiting: a close frame is sent if the socket is open, and the
+        /// socket is released when that ends (never blocks the caller, e.g. Unity's main thread).
+        /// </summary>
         public void Dispose()
         {
+            if (socket.State != WebSocketState.Open)
+            {
+                socket.Dispose();
+                return;
+            }
+            var closing = new CancellationTokenSource(TimeSpan.FromSeconds(1));
+            Task close;
             try
             {
-                if (socket.State == WebSocketState.Open)
-                    socket.CloseAsync(WebSocketCloseStatus.NormalClosure, "bye", CancellationToken.None).Wait(1000);
+                close = socket.CloseOutputAsync(WebSocketCloseStatus.NormalClosure, "bye", closing.Token);
             }
-            catch (Exception) { }
-            socket.Dispose();
+            catch (Exception)
+            {
+                socket.Dispose();
+                closing.Dispose();
+                return;
+            }
+            close.ContinueWith(_ =>
+            {
+                socket.Dispose();
+                closing.Dispose();
+            }, TaskScheduler.Default);
         }
     }
 }

@@ -6,30 +6,6 @@ using Newtonsoft.Json;
 
 namespace Exoserve
 {
-    public static class Frames
-    {
-        public const string Robot = "robot";
-        public const string Unity = "unity";
-    }
-
-    public static class Arms
-    {
-        public const string Right = "right";
-        public const string Left = "left";
-    }
-
-    public static class StiffnessModels
-    {
-        public const string Full = "full";      // muscles + gravity + load: what the hand feels
-        public const string Joints = "joints";  // the paper's joints-only chain
-    }
-
-    public static class Along
-    {
-        public const string Force = "force";    // 1 / (c^T Bc c): the hand pushed along c
-        public const string Motion = "motion";  // c^T Kc c: the hand moved along c
-    }
-
     public class Health
     {
         [JsonProperty("status")] public string Status;
@@ -46,7 +22,7 @@ namespace Exoserve
     /// <summary>A stream message that could not be planned: the connection stays open.</summary>
     public class StreamError
     {
-        [JsonProperty("id")] public object Id;  // the message's id (string or integer), or null
+        [JsonProperty("id")] public MessageId? Id;  // the message's id, or null when it could not be read
         [JsonProperty("status_code")] public int StatusCode;
         [JsonProperty("error")] public Error Error;
     }
@@ -116,8 +92,8 @@ namespace Exoserve
 
     public class KinematicsRequest
     {
-        [JsonProperty("arm")] public string Arm = Exoserve.Arms.Right;
-        [JsonProperty("frame")] public string Frame = Frames.Unity;
+        [JsonProperty("arm")] public Arm Arm = Arm.Right;
+        [JsonProperty("frame")] public Frame Frame = Frame.Unity;
         [JsonProperty("q")] public double[] Q;
     }
 
@@ -130,13 +106,13 @@ namespace Exoserve
 
     public class StiffnessRequest
     {
-        [JsonProperty("arm")] public string Arm = Exoserve.Arms.Right;
-        [JsonProperty("frame")] public string Frame = Frames.Unity;
+        [JsonProperty("arm")] public Arm Arm = Arm.Right;
+        [JsonProperty("frame")] public Frame Frame = Frame.Unity;
         [JsonProperty("q")] public double[] Q;
         [JsonProperty("pressure_a")] public double[] PressureA;
         [JsonProperty("pressure_b")] public double[] PressureB;
         [JsonProperty("hand_force", NullValueHandling = NullValueHandling.Ignore)] public double[] HandForce;
-        [JsonProperty("stiffness_model")] public string StiffnessModel = StiffnessModels.Full;
+        [JsonProperty("stiffness_model")] public StiffnessModel StiffnessModel = StiffnessModel.Full;
     }
 
     public class EllipsoidOut
@@ -147,9 +123,9 @@ namespace Exoserve
 
     public class StiffnessResponse
     {
-        [JsonProperty("status")] public string Status;  // ok, or unstable (no Cartesian stiffness)
+        [JsonProperty("status")] public PlanStatus Status;  // Ok, or Unstable (no Cartesian stiffness)
         [JsonProperty("stable")] public bool Stable;
-        [JsonProperty("stiffness_model")] public string StiffnessModel;
+        [JsonProperty("stiffness_model")] public StiffnessModel StiffnessModel;
         [JsonProperty("joint_space_stiffness")] public double[][] JointSpaceStiffness;  // N m/rad
         [JsonProperty("gravity_stiffness")] public double[][] GravityStiffness;
         [JsonProperty("load_stiffness")] public double[][] LoadStiffness;
@@ -176,7 +152,7 @@ namespace Exoserve
         public override string Kind { get { return "direction"; } }
         [JsonProperty("direction")] public double[] Direction;
         [JsonProperty("stiffness")] public double Stiffness;  // N/m
-        [JsonProperty("along")] public string Along = Exoserve.Along.Force;
+        [JsonProperty("along")] public Along Along = Along.Force;
     }
 
     public class BandTarget : Target
@@ -185,7 +161,7 @@ namespace Exoserve
         [JsonProperty("anchor")] public double[] Anchor;  // m
         [JsonProperty("stiffness")] public double Stiffness;  // N/m
         [JsonProperty("rest_length", NullValueHandling = NullValueHandling.Ignore)] public double? RestLength;  // m: the band pulls
-        [JsonProperty("along")] public string Along = Exoserve.Along.Force;
+        [JsonProperty("along")] public Along Along = Along.Force;
     }
 
     public class MatrixTarget : Target
@@ -209,27 +185,27 @@ namespace Exoserve
 
     public class PlanRequest
     {
-        [JsonProperty("arm")] public string Arm = Exoserve.Arms.Right;
-        [JsonProperty("frame")] public string Frame = Frames.Unity;
+        [JsonProperty("arm")] public Arm Arm = Arm.Right;
+        [JsonProperty("frame")] public Frame Frame = Frame.Unity;
         [JsonProperty("q")] public double[] Q;
         [JsonProperty("target")] public Target Target;
         [JsonProperty("hand_force", NullValueHandling = NullValueHandling.Ignore)] public double[] HandForce;
-        [JsonProperty("objective")] public string Objective = "min_pressure";
+        [JsonProperty("objective")] public Objective Objective = Objective.MinPressure;
         [JsonProperty("previous", NullValueHandling = NullValueHandling.Ignore)] public Previous Previous;
-        [JsonProperty("stiffness_model")] public string StiffnessModel = StiffnessModels.Full;
+        [JsonProperty("stiffness_model")] public StiffnessModel StiffnessModel = StiffnessModel.Full;
         [JsonProperty("pressure_weight", NullValueHandling = NullValueHandling.Ignore)] public double? PressureWeight;  // kPa
     }
 
     public class StreamRequest : PlanRequest
     {
-        [JsonProperty("id", NullValueHandling = NullValueHandling.Ignore)] public long? Id;
+        [JsonProperty("id", NullValueHandling = NullValueHandling.Ignore)] public MessageId? Id;  // a string or an integer
     }
 
     public class PlanResponse
     {
-        [JsonProperty("status")] public string Status;  // ok, saturated_low/high, infeasible, approximate, unstable
-        [JsonProperty("stiffness_model")] public string StiffnessModel;
-        [JsonProperty("along")] public string Along;
+        [JsonProperty("status")] public PlanStatus Status;
+        [JsonProperty("stiffness_model")] public StiffnessModel StiffnessModel;
+        [JsonProperty("along")] public Along? Along;  // null without a direction
         [JsonProperty("stable")] public bool? Stable;
         [JsonProperty("min_eigenvalue")] public double? MinEigenvalue;
         [JsonProperty("joint_space_stiffness")] public double[][] JointSpaceStiffness;
@@ -258,7 +234,7 @@ namespace Exoserve
 
     public class StreamAnswer : PlanResponse
     {
-        [JsonProperty("id")] public long? Id;
+        [JsonProperty("id")] public MessageId? Id;
     }
 
     public class TrajectoryPoint
@@ -270,11 +246,11 @@ namespace Exoserve
 
     public class TrajectoryRequest
     {
-        [JsonProperty("arm")] public string Arm = Exoserve.Arms.Right;
-        [JsonProperty("frame")] public string Frame = Frames.Unity;
-        [JsonProperty("objective")] public string Objective = "min_pressure";
+        [JsonProperty("arm")] public Arm Arm = Arm.Right;
+        [JsonProperty("frame")] public Frame Frame = Frame.Unity;
+        [JsonProperty("objective")] public Objective Objective = Objective.MinPressure;
         [JsonProperty("points")] public List<TrajectoryPoint> Points;
-        [JsonProperty("stiffness_model")] public string StiffnessModel = StiffnessModels.Full;
+        [JsonProperty("stiffness_model")] public StiffnessModel StiffnessModel = StiffnessModel.Full;
         [JsonProperty("pressure_weight", NullValueHandling = NullValueHandling.Ignore)] public double? PressureWeight;
         [JsonProperty("previous", NullValueHandling = NullValueHandling.Ignore)] public Previous Previous;
         [JsonProperty("fields", NullValueHandling = NullValueHandling.Ignore)] public List<string> Fields;  // compact answers

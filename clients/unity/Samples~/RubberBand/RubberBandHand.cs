@@ -1,68 +1,177 @@
 // Sample: a hand pulled by a virtual rubber band. Each frame it sends the arm's joint angles and
-// the band's anchor (relative to the exoskeleton's base, Unity axes, metres) over the WebSocket
-// stream and applies the returned muscle pressures to the valve controller (here: shown in the
-// inspector).
+// the band's anchor (relative to the exoskeleton's base, Unity axes, metres) over the plan
+// stream, and commands the returned muscle pressures: PressureA / PressureB below, which a valve
+// controller reads. When answers stop it says so and ramps to the safe command (PlanSession).
+// The hand Transform follows /v1/kinematics (over HTTP: UnityWebRequest), and the band and the
+// stiffness ellipsoid the plan gives are drawn with Gizmos (Scene view, or Game view with Gizmos on).
 #if UNITY_5_3_OR_NEWER
-using System.Threading.Tasks;
+using System;
+using System.Threading;
 using UnityEngine;
 
 namespace Exoserve.Samples
 {
     public class RubberBandHand : MonoBehaviour
     {
+        [Header("Service")]
         public string serviceUrl = "http://127.0.0.1:8000";
         public string apiKey = "";
+        [Tooltip("Per message [s]: past it the stream is reopened")]
+        public float timeoutSeconds = 0.5f;
+        public SessionOptions session = new SessionOptions();
+
+        [Header("Exoskeleton")]
+        public Arm arm = Arm.Right;
         [Tooltip("Placed at the exoskeleton's torso frame (midway between the shoulders), "
                  + "Unity axes: the service's 'unity' frame is this Transform's local frame")]
         public Transform robotBase;
+        [Tooltip("Follows the hand position of /v1/kinematics")]
+        public Transform hand;
+        [Tooltip("Joint angles J1..J4 [rad], e.g. from the exoskeleton's encoders")]
+        public double[] jointAngles = { 0.7, 0.26, 0.78, 0.17 };
+
+        [Header("Band")]
         public Transform anchor;                       // the band's fixed end
         public float bandStiffness = 100f;             // N/m
-        [Tooltip("Joint angles J1..J4 in radians, e.g. from the exoskeleton's encoders")]
-        public double[] jointAngles = { 0.7, 0.26, 0.78, 0.17 };
-        public double[] pressureA = new double[4];     // kPa, last answer
-        public double[] pressureB = new double[4];     // kPa, last answer
-        public string status;
+        public Objective objective = Objective.Smooth; // small pressure steps for slow valves
+        [Tooltip("Softest semi-axis of the drawn ellipsoid [m]")]
+        public float ellipsoidSize = 0.1f;
+
+        [Header("Command (read by the valve controller)")]
+        public double[] pressureA = new double[4];     // kPa
+        public double[] pressureB = new double[4];     // kPa
+        public CommandKind command;
+        public ConnectionState connection;
+        public string status = "not started";
 
         ExoserveClient client;
-        PlanStream stream;
-        Task<StreamAnswer> pending;
-
-        async void Start()
+        PlanSession planner;
+        InFlight<KinematicsResponse> kinematics;
+        CancellationTokenSource lifetime;
+        // Made once and updated in place: no request objects per frame.
+        readonly StreamRequest request = new StreamRequest
         {
-            client = new ExoserveClient(serviceUrl, string.IsNullOrEmpty(apiKey) ? null : apiKey, 2.0);
-            stream = await client.OpenStreamAsync();
+            Frame = Frame.Unity,
+            Q = new double[4],
+            Target = new BandTarget { Anchor = new double[3] },
+        };
+        readonly KinematicsRequest kinematicsRequest = new KinematicsRequest { Frame = Frame.Unity, Q = new double[4] };
+        readonly double[] kinematicsSent = new double[4];
+        EllipsoidOut ellipsoid;
+        PlanResponse drawn;
+        string hud = "";
+
+        /// <summary>The session (state, answer age, counters), null before Start.</summary>
+        public PlanSession Planner { get { return planner; } }
+
+        void Start()
+        {
+            lifetime = new CancellationTokenSource();
+            client = new ExoserveClient(serviceUrl, string.IsNullOrEmpty(apiKey) ? null : apiKey, timeoutSeconds);
+            planner = new PlanSession(client, session, Debug.LogWarning);
+            kinematics = new InFlight<KinematicsResponse>(() => Time.realtimeSinceStartup);
+            for (int i = 0; i < 4; i++) pressureA[i] = pressureB[i] = session.SafePressure;
         }
 
         void Update()
         {
-            if (stream == null || anchor == null || robotBase == null) return;
-            if (pending != null)
-            {
-                if (!pending.IsCompleted) return;       // one request in flight at a time
-                if (pending.IsFaulted) Debug.LogWarning(pending.Exception.InnerException.Message);
-                else Apply(pending.Result);
-            }
-            pending = stream.PlanAsync(new StreamRequest
-            {
-                Frame = Frames.Unity,
-                Q = jointAngles,
-                // Positions relative to the robot base, in Unity axes (metres).
-                Target = UnityExtensions.Band(robotBase.InverseTransformPoint(anchor.position), bandStiffness),
-                Objective = "smooth",                   // small pressure steps for slow valves
-            });
+            if (planner == null || robotBase == null || anchor == null) return;
+            Array.Copy(jointAngles, request.Q, 4);
+            request.Arm = arm;
+            request.Objective = objective;
+            request.Id = null;  // the session numbers the messages
+            var band = (BandTarget)request.Target;
+            // Positions relative to the robot base, in Unity axes (metres).
+            robotBase.InverseTransformPoint(anchor.position).CopyTo(band.Anchor);
+            band.Stiffness = bandStiffness;
+            planner.Tick(request);
+
+            Array.Copy(planner.PressureA, pressureA, 4);
+            Array.Copy(planner.PressureB, pressureB, 4);
+            command = planner.Command;
+            connection = planner.State;
+            status = Describe();
+            // Send pressureA / pressureB to the valve controller here.
+
+            FollowHand();
         }
 
-        void Apply(StreamAnswer answer)
+        string Describe()
         {
-            pressureA = answer.PressureA;
-            pressureB = answer.PressureB;
-            status = answer.Status;
-            // Send pressureA / pressureB to the valve controller here.
+            var answer = planner.LastAnswer;
+            switch (planner.Command)
+            {
+                case CommandKind.Plan: return ContractEnumConverter.Wire(answer.Status);
+                case CommandKind.Hold: return "stale: holding the last plan (" + Age() + ")";
+                default:
+                    return "safe: ramping to " + session.SafePressure + " kPa ("
+                           + (answer == null ? "no answer yet" : Age()) + ")";
+            }
+        }
+
+        string Age() { return "no answer for " + planner.AnswerAge.ToString("0.00") + " s"; }
+
+        void FollowHand()
+        {
+            if (kinematics.Busy)
+            {
+                if (kinematics.Poll())
+                {
+                    if (hand != null) hand.position = robotBase.TransformPoint(kinematics.Value.PositionVector());
+                }
+                else if (!kinematics.Busy && !(kinematics.Error is OperationCanceledException))
+                    planner.Log.Write("kinematics", "exoserve kinematics: " + kinematics.Error.Message);
+                return;
+            }
+            bool moved = kinematics.Value == null;
+            for (int i = 0; i < 4; i++) moved |= jointAngles[i] != kinematicsSent[i];
+            // While the link is down the hand stays where it was (no request per frame).
+            if (!moved || planner.State == ConnectionState.Disconnected) return;
+            Array.Copy(jointAngles, kinematicsRequest.Q, 4);
+            Array.Copy(jointAngles, kinematicsSent, 4);
+            kinematicsRequest.Arm = arm;
+            var token = lifetime.Token;
+            kinematics.TryStart(() => client.KinematicsAsync(kinematicsRequest, token));
+        }
+
+        void OnDrawGizmos()
+        {
+            if (robotBase == null || anchor == null) return;
+            var handAt = hand != null ? hand.position : robotBase.position;
+            Gizmos.matrix = Matrix4x4.identity;
+            Gizmos.color = command == CommandKind.Plan ? Color.yellow : Color.red;
+            Gizmos.DrawLine(handAt, anchor.position);
+            var answer = planner == null ? null : planner.LastAnswer;
+            if (answer == null || answer.CartesianStiffness == null || command == CommandKind.Safe) return;
+            if (!ReferenceEquals(answer, drawn))
+            {
+                ellipsoid = Ellipsoid.FromStiffness(answer.CartesianStiffness);
+                drawn = answer;
+            }
+            Matrix4x4 local;
+            if (!ellipsoid.TryEllipsoidMatrix(robotBase.InverseTransformPoint(handAt), ellipsoidSize, out local)) return;
+            Gizmos.matrix = robotBase.localToWorldMatrix * local;
+            Gizmos.color = Color.cyan;
+            Gizmos.DrawWireSphere(Vector3.zero, 1f);
+            Gizmos.matrix = Matrix4x4.identity;
+        }
+
+        void OnGUI()
+        {
+            if (planner == null) return;
+            hud = "exoserve " + serviceUrl + " (" + (planner.UsesStream ? "stream" : "HTTP") + ", " + arm + ")\n"
+                  + "link: " + planner.State + ", answer age "
+                  + (double.IsInfinity(planner.AnswerAge) ? "-" : planner.AnswerAge.ToString("0.000") + " s") + "\n"
+                  + "command: " + command + ": " + status
+                  + (planner.LastError == null ? "" : "\nlast error: " + planner.LastError);
+            GUI.Label(new Rect(10, 10, 640, 90), hud);
         }
 
         void OnDestroy()
         {
-            if (stream != null) stream.Dispose();
+            // Cancels what is in flight; closes the stream without waiting (nothing blocks).
+            if (lifetime != null) lifetime.Cancel();
+            if (planner != null) planner.Dispose();
             if (client != null) client.Dispose();
         }
     }

@@ -5,6 +5,7 @@ using System;
 using System.Collections.Generic;
 using System.Linq;
 using Exoserve;
+using Newtonsoft.Json;
 
 public static class Harness
 {
@@ -68,7 +69,7 @@ public static class Harness
             Check("model actuation range", model.Arms[0].Joints[2].ActuationRange.Length == 2 &&
                   model.Actuator.PressureMax == 600.0);
 
-            var kr = client.KinematicsAsync(new KinematicsRequest { Frame = Frames.Robot, Q = Q }).Result;
+            var kr = client.KinematicsAsync(new KinematicsRequest { Frame = Frame.Robot, Q = Q }).Result;
             var ku = client.KinematicsAsync(new KinematicsRequest { Q = Q }).Result;  // unity is the default
             Check("kinematics unity position = P robot", Close(ku.Position, ToUnity(kr.Position), 1e-12, 1e-12));
             bool rows = true;
@@ -86,7 +87,7 @@ public static class Harness
             {
                 Q = Q, Target = new BandTarget { Anchor = anchorU, Stiffness = 90.0 },
             }).Result;
-            Check("plan status ok", plan.Status == "ok", plan.Status + " " + plan.Message);
+            Check("plan status ok", plan.Status == PlanStatus.Ok, plan.Status + " " + plan.Message);
             Check("plan achieved = target", plan.AchievedStiffness.HasValue && Close(plan.AchievedStiffness.Value, 90.0));
             var st = client.StiffnessAsync(new StiffnessRequest { Q = Q, PressureA = plan.PressureA, PressureB = plan.PressureB }).Result;
             Check("stiffness torque = torque command", Close(st.JointTorque, plan.TorqueCommand, 1e-6, 1e-8));
@@ -97,7 +98,7 @@ public static class Harness
             // The same plan asked in the robot frame: same pressures, conjugated matrices.
             var planR = client.PlanAsync(new PlanRequest
             {
-                Frame = Frames.Robot, Q = Q, Target = new BandTarget { Anchor = AnchorRobot, Stiffness = 90.0 },
+                Frame = Frame.Robot, Q = Q, Target = new BandTarget { Anchor = AnchorRobot, Stiffness = 90.0 },
             }).Result;
             Check("robot and unity plans agree", Close(planR.PressureA, plan.PressureA, 1e-9, 1e-9));
             // K_unity = P K_robot P^T, i.e. K_u[i][j] = K_r[p(i)][p(j)] with signs.
@@ -121,7 +122,7 @@ public static class Harness
             {
                 Q = Q, Target = new DirectionTarget { Direction = new[] { 0.0, 1.0, 0.0 }, Stiffness = 50.0 },
             }).Result;
-            Check("direction target", d.Status.StartsWith("ok") || d.Status.StartsWith("saturated"));
+            Check("direction target", d.Status == PlanStatus.Ok || d.Status == PlanStatus.SaturatedLow || d.Status == PlanStatus.SaturatedHigh);
             var lb = client.PlanAsync(new PlanRequest
             {
                 Q = Q,
@@ -137,9 +138,9 @@ public static class Harness
                     Q = new[] { 0.5 + 0.02 * i, 0.2, 0.6 + 0.02 * i, 0.1 },
                     Target = new BandTarget { Anchor = anchorU, Stiffness = 60.0 },
                 });
-            var traj = client.PlanTrajectoryAsync(new TrajectoryRequest { Objective = "smooth", Points = points }).Result;
+            var traj = client.PlanTrajectoryAsync(new TrajectoryRequest { Objective = Objective.Smooth, Points = points }).Result;
             Check("trajectory length", traj.Points.Count == 10);
-            Check("trajectory meets the band", traj.Points.All(p => p.Status != "ok" || Close(p.AchievedStiffness.Value, 60.0)));
+            Check("trajectory meets the band", traj.Points.All(p => p.Status != PlanStatus.Ok || Close(p.AchievedStiffness.Value, 60.0)));
 
             // A bad request surfaces the service's detail.
             try
@@ -169,7 +170,7 @@ public static class Harness
             using (var stream = client.OpenStreamAsync().Result)
             {
                 var a1 = stream.PlanAsync(new StreamRequest { Q = Q, Target = new BandTarget { Anchor = anchorU, Stiffness = 90.0 } }).Result;
-                Check("stream answer", a1.Status == "ok" && a1.Id == 1 && Close(a1.PressureA, plan.PressureA, 1e-9, 1e-9));
+                Check("stream answer", a1.Status == PlanStatus.Ok && a1.Id == 1 && Close(a1.PressureA, plan.PressureA, 1e-9, 1e-9));
                 try
                 {
                     stream.PlanAsync(new StreamRequest { Q = new[] { 0.7, 0.26, 1.7, 0.17 }, Target = new BandTarget { Anchor = anchorU, Stiffness = 90.0 } }).Wait();
@@ -181,8 +182,84 @@ public static class Harness
                     Check("stream error carries the detail", ex != null && ex.Detail.Contains("actuation range"), e.InnerException.Message);
                 }
                 var a3 = stream.PlanAsync(new StreamRequest { Q = Q, Target = new BandTarget { Anchor = anchorU, Stiffness = 70.0 } }).Result;
-                Check("stream open after an error", a3.Status == "ok" && Close(a3.AchievedStiffness.Value, 70.0));
+                Check("stream open after an error", a3.Status == PlanStatus.Ok && Close(a3.AchievedStiffness.Value, 70.0));
+            }
+
+            // Ids: a string comes back as the same string; an integer as the integer.
+            using (var stream = client.OpenStreamAsync().Result)
+            {
+                var s1 = stream.PlanAsync(new StreamRequest { Id = "frame-7", Q = Q, Target = new BandTarget { Anchor = anchorU, Stiffness = 90.0 } }).Result;
+                Check("string id echoed", s1.Id.HasValue && !s1.Id.Value.IsNumber && s1.Id.Value.Text == "frame-7");
+                var s2 = stream.PlanAsync(new StreamRequest { Id = 1234567890123L, Q = Q, Target = new BandTarget { Anchor = anchorU, Stiffness = 90.0 } }).Result;
+                Check("integer id echoed", s2.Id == 1234567890123L);
+                var raw = stream.SendRawAsync("{\"id\": \"x\", \"q\": [0.7, 0.26]}").Result;
+                var error = JsonConvert.DeserializeObject<StreamError>(raw);
+                Check("StreamError reads a stream error", error.Id == "x" && error.StatusCode == 422
+                      && error.Error != null && error.Error.Detail.Length > 0, raw);
+            }
+
+            // Enums on the wire: the contract's strings both ways; an unknown status reads Unknown.
+            var wire = ExoserveClient.Serialize(new PlanRequest { Arm = Arm.Left, Objective = Objective.MinPressure, StiffnessModel = StiffnessModel.Joints, Q = Q, Target = new DirectionTarget { Direction = new[] { 0.0, 1, 0 }, Stiffness = 50, Along = Exoserve.Along.Motion } });
+            Check("enums serialise as the contract's strings", wire.Contains("\"arm\":\"left\"") && wire.Contains("\"objective\":\"min_pressure\"")
+                  && wire.Contains("\"stiffness_model\":\"joints\"") && wire.Contains("\"along\":\"motion\"") && wire.Contains("\"frame\":\"unity\""), wire);
+            var future = JsonConvert.DeserializeObject<PlanResponse>("{\"status\": \"some_new_status\", \"stiffness_model\": \"full\"}");
+            Check("an unknown status reads Unknown", future.Status == PlanStatus.Unknown && future.StiffnessModel == StiffnessModel.Full);
+            var model2 = client.ModelAsync().Result;
+            bool known = model2.Statuses.Keys.All(k => ContractEnumConverter.FromWire(typeof(PlanStatus), k) is PlanStatus
+                                                   && (PlanStatus)ContractEnumConverter.FromWire(typeof(PlanStatus), k) != PlanStatus.Unknown);
+            Check("every status of /v1/model is a PlanStatus", known, string.Join(",", model2.Statuses.Keys));
+            Check("every objective of /v1/model is an Objective", model2.Objectives.All(k => (Objective)ContractEnumConverter.FromWire(typeof(Objective), k) != Objective.Unknown));
+            Check("every stiffness model of /v1/model is a StiffnessModel", model2.StiffnessModels.All(k => (StiffnessModel)ContractEnumConverter.FromWire(typeof(StiffnessModel), k) != StiffnessModel.Unknown));
+
+            // Ellipsoid.FromStiffness on a plan's K = the service's ellipsoid for the same pressures.
+            var e1 = Ellipsoid.FromStiffness(plan.CartesianStiffness);
+            var e2 = st.Ellipsoid;
+            bool same = Close(e1.Stiffness, e2.Stiffness, 1e-6, 1e-6);
+            for (int i = 0; i < 3; i++)
+            {
+                double dot = 0;
+                for (int k = 0; k < 3; k++) dot += e1.Axes[i][k] * e2.Axes[i][k];
+                same &= Math.Abs(Math.Abs(dot) - 1) < 1e-6;
+            }
+            Check("Ellipsoid.FromStiffness = /v1/stiffness's ellipsoid", same);
+            Check("both ellipsoids are right-handed", Det(e1.Axes) > 0.999999 && Det(e2.Axes) > 0.999999);
+            var qa = Ellipsoid.Quaternion(e2.Axes);
+            Check("the quaternion of the axes rotates x, y, z onto them",
+                  Close(Rotate(qa, new[] { 1.0, 0, 0 }), e2.Axes[0], 1e-9, 1e-9) && Close(Rotate(qa, new[] { 0, 1.0, 0 }), e2.Axes[1], 1e-9, 1e-9)
+                  && Close(Rotate(qa, new[] { 0, 0, 1.0 }), e2.Axes[2], 1e-9, 1e-9));
+
+            // Cancellation: a cancelled token ends the call with OperationCanceledException.
+            using (var cts = new System.Threading.CancellationTokenSource())
+            {
+                cts.Cancel();
+                try
+                {
+                    client.HealthAsync(cts.Token).Wait();
+                    Check("a cancelled call is cancelled", false, "it answered");
+                }
+                catch (AggregateException e)
+                {
+                    Check("a cancelled call is cancelled", e.InnerException is OperationCanceledException, e.InnerException.GetType().Name);
+                }
             }
         }
+    }
+
+    static double Det(double[][] a)
+    {
+        return a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1]) - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
+               + a[0][2] * (a[1][0] * a[2][1] - a[1][1] * a[2][0]);
+    }
+
+    /// <summary>q v q* with q = (x, y, z, w), written out from the Hamilton product.</summary>
+    static double[] Rotate(double[] q, double[] v)
+    {
+        double x = q[0], y = q[1], z = q[2], w = q[3];
+        var r = new double[3][] {
+            new[] { 1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w) },
+            new[] { 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w) },
+            new[] { 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y) } };
+        return new[] { r[0][0] * v[0] + r[0][1] * v[1] + r[0][2] * v[2], r[1][0] * v[0] + r[1][1] * v[1] + r[1][2] * v[2],
+                       r[2][0] * v[0] + r[2][1] * v[1] + r[2][2] * v[2] };
     }
 }

@@ -1,7 +1,13 @@
 // A stand-in for UnityEngine.dll with exactly the API surface the package uses, so that
-// Runtime/ and Samples~/ compile under Mono with UNITY_5_3_OR_NEWER defined (tests/test_clients.py).
-// Behaviour is the minimum the harness needs; it is not Unity.
+// Runtime/ and Samples~/ compile under Mono with UNITY_5_3_OR_NEWER defined and the sample's
+// lifecycle runs outside Unity (tests/test_clients.py). The maths follows Unity's documented
+// conventions (column vectors, Hamilton quaternions, TRS = T * R * S); UnityWebRequest does real
+// HTTP through HttpClient and finishes on a pool thread (there is no main loop here). It records
+// what the tests look at (GUI labels, Gizmos calls, log lines, requests). It is not Unity.
 using System;
+using System.Collections.Generic;
+using System.Threading;
+using System.Threading.Tasks;
 
 namespace UnityEngine
 {
@@ -9,7 +15,122 @@ namespace UnityEngine
     {
         public float x, y, z;
         public Vector3(float x, float y, float z) { this.x = x; this.y = y; this.z = z; }
+        public static Vector3 zero { get { return new Vector3(0, 0, 0); } }
+        public static Vector3 one { get { return new Vector3(1, 1, 1); } }
+        public static Vector3 right { get { return new Vector3(1, 0, 0); } }
+        public static Vector3 up { get { return new Vector3(0, 1, 0); } }
+        public static Vector3 forward { get { return new Vector3(0, 0, 1); } }
+        public static Vector3 operator +(Vector3 a, Vector3 b) { return new Vector3(a.x + b.x, a.y + b.y, a.z + b.z); }
         public static Vector3 operator -(Vector3 a, Vector3 b) { return new Vector3(a.x - b.x, a.y - b.y, a.z - b.z); }
+        public static Vector3 operator *(Vector3 a, float s) { return new Vector3(a.x * s, a.y * s, a.z * s); }
+        public override string ToString() { return "(" + x + ", " + y + ", " + z + ")"; }
+    }
+
+    public struct Vector4
+    {
+        public float x, y, z, w;
+        public Vector4(float x, float y, float z, float w) { this.x = x; this.y = y; this.z = z; this.w = w; }
+    }
+
+    public struct Quaternion
+    {
+        public float x, y, z, w;
+        public Quaternion(float x, float y, float z, float w) { this.x = x; this.y = y; this.z = z; this.w = w; }
+        public static Quaternion identity { get { return new Quaternion(0, 0, 0, 1); } }
+
+        /// <summary>Rotate v: q v q*.</summary>
+        public static Vector3 operator *(Quaternion q, Vector3 v)
+        {
+            // v + 2 w (u x v) + 2 u x (u x v), u = (x, y, z)
+            float cx = q.y * v.z - q.z * v.y, cy = q.z * v.x - q.x * v.z, cz = q.x * v.y - q.y * v.x;
+            float dx = q.y * cz - q.z * cy, dy = q.z * cx - q.x * cz, dz = q.x * cy - q.y * cx;
+            return new Vector3(v.x + 2 * (q.w * cx + dx), v.y + 2 * (q.w * cy + dy), v.z + 2 * (q.w * cz + dz));
+        }
+    }
+
+    public struct Matrix4x4
+    {
+        readonly float[] m;  // row-major
+
+        Matrix4x4(float[] m) { this.m = m; }
+
+        float[] M { get { return m ?? new float[16]; } }
+
+        public float this[int row, int column]
+        {
+            get { return M[row * 4 + column]; }
+            set
+            {
+                if (m == null) throw new InvalidOperationException("use Matrix4x4.identity");
+                m[row * 4 + column] = value;
+            }
+        }
+
+        public static Matrix4x4 identity
+        {
+            get { return new Matrix4x4(new float[] { 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1 }); }
+        }
+
+        public Vector4 GetColumn(int j) { return new Vector4(this[0, j], this[1, j], this[2, j], this[3, j]); }
+
+        public Vector3 MultiplyPoint3x4(Vector3 p)
+        {
+            return new Vector3(this[0, 0] * p.x + this[0, 1] * p.y + this[0, 2] * p.z + this[0, 3],
+                               this[1, 0] * p.x + this[1, 1] * p.y + this[1, 2] * p.z + this[1, 3],
+                               this[2, 0] * p.x + this[2, 1] * p.y + this[2, 2] * p.z + this[2, 3]);
+        }
+
+        public Vector3 MultiplyVector(Vector3 v)
+        {
+            return new Vector3(this[0, 0] * v.x + this[0, 1] * v.y + this[0, 2] * v.z,
+                               this[1, 0] * v.x + this[1, 1] * v.y + this[1, 2] * v.z,
+                               this[2, 0] * v.x + this[2, 1] * v.y + this[2, 2] * v.z);
+        }
+
+        public static Matrix4x4 operator *(Matrix4x4 a, Matrix4x4 b)
+        {
+            var r = new float[16];
+            for (int i = 0; i < 4; i++)
+                for (int j = 0; j < 4; j++)
+                {
+                    float s = 0;
+                    for (int k = 0; k < 4; k++) s += a[i, k] * b[k, j];
+                    r[i * 4 + j] = s;
+                }
+            return new Matrix4x4(r);
+        }
+
+        /// <summary>Translation * rotation * scale.</summary>
+        public static Matrix4x4 TRS(Vector3 pos, Quaternion q, Vector3 s)
+        {
+            var ex = q * Vector3.right;
+            var ey = q * Vector3.up;
+            var ez = q * Vector3.forward;
+            var r = identity;
+            r[0, 0] = ex.x * s.x; r[1, 0] = ex.y * s.x; r[2, 0] = ex.z * s.x;
+            r[0, 1] = ey.x * s.y; r[1, 1] = ey.y * s.y; r[2, 1] = ey.z * s.y;
+            r[0, 2] = ez.x * s.z; r[1, 2] = ez.y * s.z; r[2, 2] = ez.z * s.z;
+            r[0, 3] = pos.x; r[1, 3] = pos.y; r[2, 3] = pos.z;
+            return r;
+        }
+    }
+
+    public struct Color
+    {
+        public float r, g, b, a;
+        public Color(float r, float g, float b, float a) { this.r = r; this.g = g; this.b = b; this.a = a; }
+        public static Color yellow { get { return new Color(1, 0.92f, 0.016f, 1); } }
+        public static Color red { get { return new Color(1, 0, 0, 1); } }
+        public static Color cyan { get { return new Color(0, 1, 1, 1); } }
+    }
+
+    public struct Rect
+    {
+        public float x, y, width, height;
+        public Rect(float x, float y, float width, float height)
+        {
+            this.x = x; this.y = y; this.width = width; this.height = height;
+        }
     }
 
     public class Object { }
@@ -19,22 +140,220 @@ namespace UnityEngine
     public class Transform : Component
     {
         public Vector3 position;
-        /// <summary>World to local: a translation only in this stand-in.</summary>
-        public Vector3 InverseTransformPoint(Vector3 p) { return p - position; }
+        public Quaternion rotation = Quaternion.identity;
+
+        public Matrix4x4 localToWorldMatrix { get { return Matrix4x4.TRS(position, rotation, Vector3.one); } }
+
+        public Vector3 TransformPoint(Vector3 p) { return localToWorldMatrix.MultiplyPoint3x4(p); }
+
+        /// <summary>World to local: R' (p - position).</summary>
+        public Vector3 InverseTransformPoint(Vector3 p)
+        {
+            var inverse = new Quaternion(-rotation.x, -rotation.y, -rotation.z, rotation.w);
+            return inverse * (p - position);
+        }
     }
 
     public class Behaviour : Component { }
 
     public class MonoBehaviour : Behaviour { }
 
+    public class PropertyAttribute : Attribute { }
+
     [AttributeUsage(AttributeTargets.Field)]
-    public class TooltipAttribute : Attribute
+    public class TooltipAttribute : PropertyAttribute
     {
         public TooltipAttribute(string tooltip) { }
     }
 
+    [AttributeUsage(AttributeTargets.Field)]
+    public class HeaderAttribute : PropertyAttribute
+    {
+        public HeaderAttribute(string header) { }
+    }
+
+    public static class Time
+    {
+        static readonly System.Diagnostics.Stopwatch Watch = System.Diagnostics.Stopwatch.StartNew();
+        public static float realtimeSinceStartup { get { return (float)Watch.Elapsed.TotalSeconds; } }
+    }
+
     public static class Debug
     {
-        public static void LogWarning(object message) { Console.Error.WriteLine("warning: " + message); }
+        public static readonly List<string> Warnings = new List<string>();
+
+        public static void LogWarning(object message)
+        {
+            lock (Warnings) Warnings.Add(message.ToString());
+            Console.Error.WriteLine("warning: " + message);
+        }
+    }
+
+    public static class GUI
+    {
+        public static string LastLabel;
+        public static int Labels;
+
+        public static void Label(Rect position, string text)
+        {
+            LastLabel = text;
+            Labels++;
+        }
+    }
+
+    public static class Gizmos
+    {
+        public static Color color;
+        public static Matrix4x4 matrix = Matrix4x4.identity;
+        public static readonly List<string> Calls = new List<string>();
+        public static Matrix4x4 LastSphereMatrix;
+        public static Vector3 LastLineFrom, LastLineTo;
+
+        public static void DrawLine(Vector3 from, Vector3 to)
+        {
+            Calls.Add("line");
+            LastLineFrom = from;
+            LastLineTo = to;
+        }
+
+        public static void DrawWireSphere(Vector3 center, float radius)
+        {
+            Calls.Add("sphere");
+            LastSphereMatrix = matrix;
+        }
+    }
+
+    public class AsyncOperation
+    {
+        readonly object gate = new object();
+        Action<AsyncOperation> handlers;
+        public bool isDone { get; private set; }
+
+        /// <summary>Like Unity: a handler added after the end runs at once.</summary>
+        public event Action<AsyncOperation> completed
+        {
+            add
+            {
+                bool now;
+                lock (gate)
+                {
+                    now = isDone;
+                    if (!now) handlers += value;
+                }
+                if (now) value(this);
+            }
+            remove { lock (gate) handlers -= value; }
+        }
+
+        internal void Finish()
+        {
+            Action<AsyncOperation> run;
+            lock (gate)
+            {
+                isDone = true;
+                run = handlers;
+                handlers = null;
+            }
+            if (run != null) run(this);
+        }
+    }
+}
+
+namespace UnityEngine.Networking
+{
+    public class UploadHandler : IDisposable
+    {
+        internal byte[] data;
+        public void Dispose() { }
+    }
+
+    public class UploadHandlerRaw : UploadHandler
+    {
+        public UploadHandlerRaw(byte[] data) { this.data = data; }
+    }
+
+    public class DownloadHandler : IDisposable
+    {
+        public string text { get; internal set; }
+        public void Dispose() { }
+    }
+
+    public class DownloadHandlerBuffer : DownloadHandler { }
+
+    public class UnityWebRequestAsyncOperation : AsyncOperation { }
+
+    public class UnityWebRequest : IDisposable
+    {
+        public enum Result { InProgress, Success, ConnectionError, ProtocolError, DataProcessingError }
+
+        static readonly System.Net.Http.HttpClient Http =
+            new System.Net.Http.HttpClient { Timeout = System.Threading.Timeout.InfiniteTimeSpan };
+        public static int Created, Disposed, Aborted;
+
+        readonly string url, method;
+        readonly Dictionary<string, string> headers = new Dictionary<string, string>();
+        readonly CancellationTokenSource abort = new CancellationTokenSource();
+
+        public UploadHandler uploadHandler;
+        public DownloadHandler downloadHandler;
+        /// <summary>Seconds; 0: none.</summary>
+        public int timeout;
+        public Result result { get; private set; }
+        public long responseCode { get; private set; }
+        public string error { get; private set; }
+
+        public UnityWebRequest(string url, string method)
+        {
+            this.url = url;
+            this.method = method;
+            Interlocked.Increment(ref Created);
+        }
+
+        public void SetRequestHeader(string name, string value) { headers[name] = value; }
+
+        public UnityWebRequestAsyncOperation SendWebRequest()
+        {
+            var operation = new UnityWebRequestAsyncOperation();
+            if (timeout > 0) abort.CancelAfter(TimeSpan.FromSeconds(timeout));
+            Task.Run(async () =>
+            {
+                try
+                {
+                    var message = new System.Net.Http.HttpRequestMessage(new System.Net.Http.HttpMethod(method), url);
+                    if (uploadHandler != null)
+                    {
+                        message.Content = new System.Net.Http.ByteArrayContent(uploadHandler.data);
+                        string type;
+                        if (headers.TryGetValue("Content-Type", out type))
+                            message.Content.Headers.TryAddWithoutValidation("Content-Type", type);
+                    }
+                    foreach (var h in headers)
+                        if (h.Key != "Content-Type") message.Headers.TryAddWithoutValidation(h.Key, h.Value);
+                    using (var response = await Http.SendAsync(message, abort.Token))
+                    {
+                        var text = await response.Content.ReadAsStringAsync();
+                        responseCode = (long)response.StatusCode;
+                        if (downloadHandler != null) downloadHandler.text = text;
+                        result = responseCode >= 400 ? Result.ProtocolError : Result.Success;
+                        if (result == Result.ProtocolError) error = "HTTP/1.1 " + responseCode;
+                    }
+                }
+                catch (Exception e)
+                {
+                    result = Result.ConnectionError;
+                    error = abort.IsCancellationRequested ? "Request aborted" : e.GetBaseException().Message;
+                }
+                operation.Finish();
+            });
+            return operation;
+        }
+
+        public void Abort()
+        {
+            Interlocked.Increment(ref Aborted);
+            abort.Cancel();
+        }
+
+        public void Dispose() { Interlocked.Increment(ref Disposed); }
     }
 }
