@@ -5,14 +5,15 @@ Run: python bench/bench_responsive.py
 Starts a real `exoserve serve` (1 worker) on a free loopback port. Measures, in the same run,
 health and stream round trips (median, p99, max) on an idle server, then again while a
 trajectory at the full work budget (2000 smooth band points) is being planned, over and over,
-by another client; and the time of that trajectory. Bounded: it stops by itself.
+by another client process; and the time of that trajectory. Steady state: the idle figures are
+taken after the trajectory process is up. Bounded: it stops by itself.
 """
 
 from __future__ import annotations
 
 import json
+import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -33,6 +34,18 @@ HEAVY = {
         for i in range(2000)
     ],
 }
+# Posts the body it reads on stdin back to back until terminated; prints each duration [s].
+HEAVY_CLIENT = """
+import signal, sys, time, httpx
+signal.signal(signal.SIGTERM, lambda *a: sys.exit(0))
+body = sys.stdin.buffer.read()
+with httpx.Client(base_url=sys.argv[1], timeout=300) as c:
+    while True:
+        t0 = time.perf_counter()
+        r = c.post("/v1/plan/trajectory", content=body, headers={"content-type": "application/json"})
+        assert r.status_code == 200, r.text
+        print(time.perf_counter() - t0, flush=True)
+"""
 PLAN = json.dumps({"q": Q, "target": {"kind": "band", "anchor": ANCHOR, "stiffness": 60.0}})
 
 
@@ -72,23 +85,26 @@ def main() -> None:
     sys.setswitchinterval(0.001)
     proc, url = start_server()
     try:
+        # Steady state: the trajectory process builds its model after /v1/health first answers
+        # (a second or two of CPU on this machine's two cores); one small trajectory waits for it.
+        small = {"points": HEAVY["points"][:2]}
+        assert httpx.post(url + "/v1/plan/trajectory", json=small, timeout=120).status_code == 200
         idle_h, idle_s = measure(url, 3.0)
-        stop = threading.Event()
-        durations: list[float] = []
-
-        def heavy() -> None:
-            with httpx.Client(base_url=url, timeout=300) as c:
-                while not stop.is_set() and len(durations) < 10:
-                    t0 = time.perf_counter()
-                    assert c.post("/v1/plan/trajectory", json=HEAVY).status_code == 200
-                    durations.append(time.perf_counter() - t0)
-
-        worker = threading.Thread(target=heavy)
-        worker.start()
-        time.sleep(0.5)
+        # The heavy client is a process of its own: its JSON encoding and decoding (MBs) must not
+        # take this process's GIL from the measuring client.
+        heavy = subprocess.Popen(
+            [sys.executable, "-c", HEAVY_CLIENT, url],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        heavy.stdin.write(json.dumps(HEAVY))
+        heavy.stdin.close()
+        time.sleep(1.0)
         busy_h, busy_s = measure(url, 12.0)
-        stop.set()
-        worker.join()
+        heavy.terminate()
+        durations = [float(x) for x in heavy.stdout.read().split()]
+        heavy.wait(timeout=60)
         print("Idle server:")
         print(line("GET /v1/health", idle_h))
         print(line("stream plan round trip", idle_s))

@@ -3,6 +3,7 @@ its licence and its one version."""
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -74,3 +75,19 @@ def test_figures_without_matplotlib_say_how_to_get_it(monkeypatch):
 def test_the_service_imports_no_matplotlib():
     code = "import sys, exoserve.api.app, exoserve.cli; sys.exit('matplotlib' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code], timeout=120).returncode == 0
+
+
+def test_the_maths_runs_on_one_blas_thread_unless_told_otherwise():
+    """Importing exoserve before NumPy keeps OpenBLAS to one thread (a second only spins on the
+    other core for these 3x3-4x8 matrices: see exoserve/__init__.py); a value already in the
+    environment wins."""
+    probe = (
+        "import os, exoserve, numpy as np; np.linalg.solve(np.eye(64), np.ones(64)); "
+        "print(os.environ['OPENBLAS_NUM_THREADS'], len(os.listdir('/proc/self/task')))"
+    )
+    env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
+    out = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["1", "1"]
+    env["OPENBLAS_NUM_THREADS"] = "2"
+    out = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["2", "2"]  # the caller's choice, and it is real: two threads
