@@ -21,7 +21,9 @@ namespace Exoserve
                                           IDictionary<string, string> headers, TimeSpan timeout,
                                           CancellationToken cancel)
         {
-            var done = new TaskCompletionSource<HttpAnswer>();
+            // Continuations (reading the JSON: 1.9 MB for a full 1000-point trajectory) run on the
+            // thread pool, not inside Unity's completed callback on the main thread.
+            var done = new TaskCompletionSource<HttpAnswer>(TaskCreationOptions.RunContinuationsAsynchronously);
             if (cancel.IsCancellationRequested)
             {
                 done.SetCanceled();

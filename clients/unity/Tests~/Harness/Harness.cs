@@ -228,6 +228,18 @@ public static class Harness
                   Close(Rotate(qa, new[] { 1.0, 0, 0 }), e2.Axes[0], 1e-9, 1e-9) && Close(Rotate(qa, new[] { 0, 1.0, 0 }), e2.Axes[1], 1e-9, 1e-9)
                   && Close(Rotate(qa, new[] { 0, 0, 1.0 }), e2.Axes[2], 1e-9, 1e-9));
 
+            // RateLimitedLog on a clock of our own: one line per key per interval, with a count.
+            double now = 0;
+            var lines = new List<string>();
+            var log = new RateLimitedLog(lines.Add, 5.0, () => now);
+            for (int i = 0; i < 5; i++, now += 1) log.Write("link", "down");
+            log.Write("other", "refused");
+            now = 5.5;
+            log.Write("link", "down");
+            Check("RateLimitedLog holds back and counts", lines.Count == 3 && lines[0] == "down" && lines[1] == "refused"
+                  && lines[2] == "down (4 more like this in the last 5.5 s)" && log.Suppressed == 4,
+                  string.Join(" | ", lines));
+
             // Cancellation: a cancelled token ends the call with OperationCanceledException.
             using (var cts = new System.Threading.CancellationTokenSource())
             {
