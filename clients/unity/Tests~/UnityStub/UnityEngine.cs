@@ -20,9 +20,7 @@ namespace UnityEngine
         public static Vector3 right { get { return new Vector3(1, 0, 0); } }
         public static Vector3 up { get { return new Vector3(0, 1, 0); } }
         public static Vector3 forward { get { return new Vector3(0, 0, 1); } }
-        public static Vector3 operator +(Vector3 a, Vector3 b) { return new Vector3(a.x + b.x, a.y + b.y, a.z + b.z); }
         public static Vector3 operator -(Vector3 a, Vector3 b) { return new Vector3(a.x - b.x, a.y - b.y, a.z - b.z); }
-        public static Vector3 operator *(Vector3 a, float s) { return new Vector3(a.x * s, a.y * s, a.z * s); }
         public override string ToString() { return "(" + x + ", " + y + ", " + z + ")"; }
     }
 
@@ -78,13 +76,6 @@ namespace UnityEngine
             return new Vector3(this[0, 0] * p.x + this[0, 1] * p.y + this[0, 2] * p.z + this[0, 3],
                                this[1, 0] * p.x + this[1, 1] * p.y + this[1, 2] * p.z + this[1, 3],
                                this[2, 0] * p.x + this[2, 1] * p.y + this[2, 2] * p.z + this[2, 3]);
-        }
-
-        public Vector3 MultiplyVector(Vector3 v)
-        {
-            return new Vector3(this[0, 0] * v.x + this[0, 1] * v.y + this[0, 2] * v.z,
-                               this[1, 0] * v.x + this[1, 1] * v.y + this[1, 2] * v.z,
-                               this[2, 0] * v.x + this[2, 1] * v.y + this[2, 2] * v.z);
         }
 
         public static Matrix4x4 operator *(Matrix4x4 a, Matrix4x4 b)
