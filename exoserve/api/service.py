@@ -63,20 +63,31 @@ def point_cost(target: schemas.Target, objective: str) -> float:
 class TrajectoryJob:
     """A checked trajectory, planned in chunks (so that the route can stop between them)."""
 
-    CHUNK = 128  # points per chunk: ~15-200 ms of work
+    # Work units per chunk (a min_pressure band point is 1 unit, about 45 us): ~25 ms of work
+    # between two checks for a disconnected client; at least CHUNK_MIN points (the batch
+    # planner's fixed cost per call is ~0.5 ms).
+    CHUNK_WORK = 512.0
+    CHUNK_MIN = 128
 
     def __init__(
-        self, planner: Planner, points: list[TrajectoryPoint], req: schemas.TrajectoryRequest
+        self,
+        planner: Planner,
+        points: list[TrajectoryPoint],
+        req: schemas.TrajectoryRequest,
+        cost: float | None = None,
     ) -> None:
         self.planner = planner
         self.points = points
         self.req = req
+        self.cost = float(len(points)) if cost is None else cost  # work units of the whole job
         self.previous = to_previous(req.previous)
         self.statuses: collections.Counter[str] = collections.Counter()  # of the points planned
 
     def chunks(self) -> list[slice]:
         n = len(self.points)
-        return [slice(i, min(i + self.CHUNK, n)) for i in range(0, n, self.CHUNK)]
+        per_point = self.cost / n if n else 1.0
+        size = max(self.CHUNK_MIN, int(self.CHUNK_WORK / per_point))
+        return [slice(i, min(i + size, n)) for i in range(0, n, size)]
 
     def plan_chunk(self, chunk: slice) -> list[dict]:
         """Plan one chunk; with ``smooth`` it continues from the previous chunk's last answer.
@@ -96,11 +107,13 @@ class TrajectoryJob:
         if req.objective == "smooth" and results:
             self.previous = Previous(results[-1].pressure_a, results[-1].pressure_b)
         self.statuses.update(r.status for r in results)
-        answers = [plan_response(r, req.frame) for r in results]
-        if req.fields is not None:
-            keep = req.fields
-            answers = [{k: a[k] for k in keep} for a in answers]
-        return answers
+        keep = req.fields
+        if keep is None:
+            return [plan_response(r, req.frame) for r in results]
+        if all(k in _PLAN_ATTRIBUTES for k in keep):  # compact answers: no frame conversions
+            names = [(k, _PLAN_ATTRIBUTES[k]) for k in keep]
+            return [{k: getattr(r, a) for k, a in names} for r in results]
+        return [{k: a[k] for k in keep} for a in (plan_response(r, req.frame) for r in results)]
 
 
 def _vec(v: list[float], frame: str) -> np.ndarray:
@@ -118,6 +131,16 @@ def to_target(t: schemas.Target, frame: str) -> targets.Target:
     except InputError as exc:
         exc.args = (f"target.{exc}",)
         raise
+
+
+def _target_key(t: schemas.Target) -> tuple | None:
+    """A band or direction target's values, as a key: a trajectory's points often share one
+    target (the band's anchor stays put), converted and checked once. None for the others."""
+    if isinstance(t, schemas.BandTarget):
+        return ("band", *t.anchor, t.stiffness, t.rest_length, t.along)
+    if isinstance(t, schemas.DirectionTarget):
+        return ("direction", *t.direction, t.stiffness, t.along)
+    return None
 
 
 def _to_target(t: schemas.Target, frame: str) -> targets.Target:
@@ -146,6 +169,29 @@ def to_previous(p: schemas.Previous | None) -> Previous | None:
     if p is None:
         return None
     return Previous(np.array(p.pressure_a), None if p.pressure_b is None else np.array(p.pressure_b))
+
+
+# Answer fields that are a PlanResult attribute as they are (no frame, no derived value).
+_PLAN_ATTRIBUTES = {
+    "status": "status",
+    "stiffness_model": "stiffness_model",
+    "along": "along",
+    "min_eigenvalue": "min_eigenvalue",
+    "joint_space_stiffness": "joint_space_stiffness",
+    "principal_stiffness": "principal_stiffness",
+    "target_principal_stiffness": "target_principal_stiffness",
+    "message": "message",
+    "pressure_a": "pressure_a",
+    "pressure_b": "pressure_b",
+    "joint_torque": "joint_torque",
+    "torque_command": "torque_command",
+    "joint_stiffness": "joint_stiffness",
+    "joint_stiffness_min": "stiffness_min",
+    "joint_stiffness_max": "stiffness_max",
+    "achieved_along": "achieved_along",
+    "target_along": "target_along",
+    "residual": "residual",
+}
 
 
 def plan_response(r: PlanResult, frame: str) -> dict:
@@ -298,17 +344,20 @@ class Service:
                     f"{sorted(PLAN_FIELDS)}"
                 )
         pts = []
+        converted: dict[tuple, targets.Target] = {}  # one conversion per distinct target (frozen)
         for i, p in enumerate(req.points):
             try:
-                pts.append(
-                    TrajectoryPoint(
-                        np.array(p.q), to_target(p.target, req.frame), _optional_vec(p.hand_force, req.frame)
-                    )
-                )
+                key = _target_key(p.target)
+                target = converted.get(key) if key is not None else None
+                if target is None:
+                    target = to_target(p.target, req.frame)
+                    if key is not None:
+                        converted[key] = target
+                pts.append(TrajectoryPoint(np.array(p.q), target, _optional_vec(p.hand_force, req.frame)))
             except InputError as exc:
                 exc.args = (f"point {i}: {exc}",)
                 raise
-        return TrajectoryJob(self._planner(req.arm), pts, req)
+        return TrajectoryJob(self._planner(req.arm), pts, req, cost)
 
     def _planner(self, arm: str) -> Planner:
         self.exo.arm(arm)  # raises UnknownArm

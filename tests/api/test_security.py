@@ -148,6 +148,28 @@ def test_compact_trajectory_answers(http):
     assert bad.status_code == 422 and "unknown field name" in bad.json()["detail"]
 
 
+def test_every_compact_field_equals_the_full_answers(http):
+    """Each field alone, and all of them at once, in both frames, for band, matrix and
+    min_stiffness points: a compact answer is the full answer with fewer keys."""
+    from exoserve.api.service import PLAN_FIELDS
+
+    points = [
+        PLAN,
+        {"q": PLAN["q"], "target": {"kind": "matrix", "stiffness": [[80, 0, 0], [0, 90, 0], [0, 0, 100]]}},
+        {
+            "q": PLAN["q"],
+            "target": {"kind": "min_stiffness", "directions": [[1, 0, 0], [0, 0, 1]], "stiffness": [30, 30]},
+        },
+    ]
+    for frame in ("robot", "unity"):
+        full = http.post("/v1/plan/trajectory", json={"points": points, "frame": frame}).json()["points"]
+        every = sorted(PLAN_FIELDS)
+        for fields in [[f] for f in every] + [every]:
+            r = http.post("/v1/plan/trajectory", json={"points": points, "frame": frame, "fields": fields})
+            assert r.status_code == 200, r.text
+            assert r.json()["points"] == [{k: p[k] for k in fields} for p in full], (frame, fields)
+
+
 def test_settings_errors_are_one_line_and_the_key_can_come_from_a_file(tmp_path):
     import subprocess
     import sys
