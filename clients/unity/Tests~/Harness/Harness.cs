@@ -141,6 +141,13 @@ public static class Harness
             var traj = client.PlanTrajectoryAsync(new TrajectoryRequest { Objective = Objective.Smooth, Points = points }).Result;
             Check("trajectory length", traj.Points.Count == 10);
             Check("trajectory meets the band", traj.Points.All(p => p.Status != PlanStatus.Ok || Close(p.AchievedStiffness.Value, 60.0)));
+            var compact = client.PlanTrajectoryAsync(new TrajectoryRequest
+            {
+                Objective = Objective.Smooth, Points = points, Fields = new List<string> { "status", "pressure_a", "pressure_b" },
+            }).Result;
+            Check("compact trajectory: the fields asked, the same pressures", compact.Points.Count == 10
+                  && compact.Points.Zip(traj.Points, (c, f) => c.Status == f.Status && Close(c.PressureA, f.PressureA, 1e-12, 1e-12)
+                                                              && c.CartesianStiffness == null && c.Position == null).All(v => v));
 
             // A bad request surfaces the service's detail.
             try
