@@ -225,3 +225,24 @@ def test_the_sample_over_http_as_on_webgl_survives_a_restart(unity_build):
     assert summary["web_requests"] >= summary["sent"] > 100, summary
     assert summary["web_requests"] - summary["web_requests_disposed"] <= 1, summary
     assert summary["gizmo_checks"] > 50 and summary["gizmo_failures"] == 0, summary["gizmo_why"]
+
+
+@pytest.mark.parametrize("transport", ["stream", "http"])
+def test_the_sample_with_a_refused_key_stays_safe_and_backs_off(unity_build, transport):
+    """The service wants a key the sample does not send: every attempt is refused (401/403), the
+    command stays safe, and the sample backs off instead of asking every frame."""
+    proc, url = start_server("--api-key", "not-the-samples")
+    run = _Run(unity_build / "lifecycle.exe", url, *(["http"] if transport == "http" else []))
+    try:
+        run.wait_for("a first state", 30, event="change")
+        time.sleep(4.0)  # ~350 frames
+        summary = run.finish()
+    finally:
+        stop_server(proc)
+        if run.proc.poll() is None:
+            run.proc.kill()
+    assert summary["exceptions"] == 0, summary["last_exception"]
+    assert summary["plan_frames"] == 0 and summary["answered"] == 0, summary
+    assert summary["frames"] > 200 and summary["sent"] <= 12, summary  # backoff, not per frame
+    assert 1 <= summary["warnings"] <= 6, summary["warning_lines"]
+    assert any("401" in w or "403" in w or "key" in w.lower() for w in summary["warning_lines"]), summary

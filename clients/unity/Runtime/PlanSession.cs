@@ -177,9 +177,12 @@ namespace Exoserve
                     var e = planning.Error;
                     var refused = e as ExoserveException;
                     if (refused != null && refused.StatusCode >= 400 && refused.StatusCode < 500
+                        && refused.StatusCode != 401 && refused.StatusCode != 403
                         && (stream == null || stream.IsOpen))
                     {
                         // The service read the request and said what to fix; the link is fine.
+                        // (A refused key is a link failure: it backs off instead of asking
+                        // again every frame.)
                         LastError = refused.Detail;
                         log.Write("refused", "exoserve refused the request: " + refused.Detail);
                     }
