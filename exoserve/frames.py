@@ -34,3 +34,16 @@ def matrix_to_robot(m: np.ndarray, frame: str) -> np.ndarray:
 def matrix_from_robot(m: np.ndarray, frame: str) -> np.ndarray:
     """A robot-frame 3x3 tensor expressed in ``frame``: P M P^T."""
     return m if frame == "robot" else P_ROBOT_TO_UNITY @ m @ P_UNITY_TO_ROBOT
+
+
+def axes_from_robot(axes: np.ndarray, frame: str) -> np.ndarray:
+    """Principal axes (rows, a right-handed basis, det +1) in ``frame``, still right-handed.
+
+    P is a reflection (det -1), so the converted rows alone would be a left-handed basis in
+    Unity's components; an axis's sign is free, so the third one flips back to a proper rotation.
+    """
+    if frame == "robot":
+        return axes
+    out = axes @ P_ROBOT_TO_UNITY.T
+    out[2] = -out[2]
+    return out

@@ -22,7 +22,7 @@ from exoserve.errors import InputError, ShapeError
 from exoserve.exoskeleton import Exoskeleton
 from exoserve.frames import (
     FRAMES,
-    P_ROBOT_TO_UNITY,
+    axes_from_robot,
     matrix_from_robot,
     matrix_to_robot,
     vector_from_robot,
@@ -74,12 +74,12 @@ class TrajectoryJob:
         planner: Planner,
         points: list[TrajectoryPoint],
         req: schemas.TrajectoryRequest,
-        cost: float | None = None,
+        cost: float,
     ) -> None:
         self.planner = planner
         self.points = points
         self.req = req
-        self.cost = float(len(points)) if cost is None else cost  # work units of the whole job
+        self.cost = cost  # work units of the whole job (point_cost summed)
         self.previous = to_previous(req.previous)
         self.statuses: collections.Counter[str] = collections.Counter()  # of the points planned
 
@@ -171,7 +171,8 @@ def to_previous(p: schemas.Previous | None) -> Previous | None:
     return Previous(np.array(p.pressure_a), None if p.pressure_b is None else np.array(p.pressure_b))
 
 
-# Answer fields that are a PlanResult attribute as they are (no frame, no derived value).
+# Answer fields that are a PlanResult attribute as they are (no frame, no derived value); the
+# others are written by plan_response.
 _PLAN_ATTRIBUTES = {
     "status": "status",
     "stiffness_model": "stiffness_model",
@@ -199,37 +200,19 @@ def plan_response(r: PlanResult, frame: str) -> dict:
     arrays are written as JSON arrays by the response encoder)."""
     single = r.directions is not None and r.directions.shape[0] == 1
     achieved = r.achieved_along
-    return {
-        "status": r.status,
-        "stiffness_model": r.stiffness_model,
-        "along": r.along,
-        "stable": r.cartesian_compliance is not None,
-        "min_eigenvalue": r.min_eigenvalue,
-        "joint_space_stiffness": r.joint_space_stiffness,
-        "band_force": None if r.band_force is None else vector_from_robot(r.band_force, frame),
-        "principal_stiffness": r.principal_stiffness,
-        "target_principal_stiffness": r.target_principal_stiffness,
-        "message": r.message,
-        "pressure_a": r.pressure_a,
-        "pressure_b": r.pressure_b,
-        "joint_torque": r.joint_torque,
-        "torque_command": r.torque_command,
-        "joint_stiffness": r.joint_stiffness,
-        "joint_stiffness_min": r.stiffness_min,
-        "joint_stiffness_max": r.stiffness_max,
-        "cartesian_stiffness": _matrix(r.cartesian_stiffness, frame),
-        "cartesian_compliance": _matrix(r.cartesian_compliance, frame),
-        "position": vector_from_robot(r.position, frame),
-        "achieved_stiffness": float(achieved[0]) if single and achieved is not None else None,
-        "target_stiffness": float(r.target_along[0]) if single and r.target_along is not None else None,
-        "direction": vector_from_robot(r.directions[0], frame)
-        if single and r.directions is not None
-        else None,
-        "achieved_along": r.achieved_along,
-        "target_along": r.target_along,
-        "residual": r.residual,
-        "infeasible_joints": list(r.infeasible_joints),
-    }
+    answer = {k: getattr(r, a) for k, a in _PLAN_ATTRIBUTES.items()}
+    answer.update(
+        stable=r.cartesian_compliance is not None,
+        band_force=None if r.band_force is None else vector_from_robot(r.band_force, frame),
+        cartesian_stiffness=_matrix(r.cartesian_stiffness, frame),
+        cartesian_compliance=_matrix(r.cartesian_compliance, frame),
+        position=vector_from_robot(r.position, frame),
+        achieved_stiffness=float(achieved[0]) if single and achieved is not None else None,
+        target_stiffness=float(r.target_along[0]) if single and r.target_along is not None else None,
+        direction=vector_from_robot(r.directions[0], frame) if single and r.directions is not None else None,
+        infeasible_joints=list(r.infeasible_joints),
+    )
+    return answer
 
 
 def parameters_sha256(path) -> str:
@@ -273,12 +256,7 @@ class Service:
         ell = st.ellipsoid
         ellipsoid = None
         if ell is not None:
-            axes = ell.axes
-            if frame != "robot":
-                # P is a reflection (det -1): the converted rows are a left-handed basis, so the
-                # third axis (whose sign is free) flips back to a proper rotation in this frame.
-                axes = ell.axes @ P_ROBOT_TO_UNITY.T
-                axes[2] = -axes[2]
+            axes = axes_from_robot(ell.axes, frame)
             ellipsoid = {"stiffness": ell.stiffness.tolist(), "axes": axes.tolist()}
         return {
             "status": "ok" if st.stable else "unstable",
