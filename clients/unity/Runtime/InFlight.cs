@@ -6,6 +6,15 @@ using System.Threading.Tasks;
 
 namespace Exoserve
 {
+    /// <summary>What InFlight.Poll found.</summary>
+    public enum Outcome
+    {
+        Idle,
+        Running,
+        Answered,
+        Failed,
+    }
+
     public sealed class InFlight<T> where T : class
     {
         readonly Func<double> clock;
@@ -43,11 +52,12 @@ namespace Exoserve
             return true;
         }
 
-        /// <summary>Collect a finished request: the answer (true), or its failure in Error (false);
-        /// false while it runs or when none was started.</summary>
-        public bool Poll()
+        /// <summary>Collect a finished request: Answered (in Value) or Failed (in Error); Running
+        /// while it runs; Idle when none was started.</summary>
+        public Outcome Poll()
         {
-            if (pending == null || !pending.IsCompleted) return false;
+            if (pending == null) return Outcome.Idle;
+            if (!pending.IsCompleted) return Outcome.Running;
             var done = pending;
             pending = null;
             if (done.Status == TaskStatus.RanToCompletion)
@@ -55,14 +65,11 @@ namespace Exoserve
                 Value = done.Result;
                 answeredAt = clock();
                 Error = null;
-                return true;
+                return Outcome.Answered;
             }
             Error = done.IsCanceled ? new OperationCanceledException() : Unwrap(done.Exception);
-            return false;
+            return Outcome.Failed;
         }
-
-        /// <summary>Forget a running request: its task may still finish, unseen.</summary>
-        public void Drop() { pending = null; }
 
         static Exception Unwrap(AggregateException e)
         {

@@ -73,7 +73,6 @@ namespace Exoserve
         int failures;
         double lastTick = double.NaN;
         bool linkUp;
-        long nextId;
 
         /// <summary>The command's pressures [kPa], 4 per side; updated by Tick, read each frame.
         /// They start at SafePressure.</summary>
@@ -150,20 +149,20 @@ namespace Exoserve
 
         void Collect(double now)
         {
-            if (connecting.Busy)
+            switch (connecting.Poll())
             {
-                if (connecting.Poll())
-                {
+                case Outcome.Answered:
                     stream = connecting.Value;
                     Connections++;
                     linkUp = true;
-                }
-                else if (!connecting.Busy) Failed(connecting.Error, now);
+                    break;
+                case Outcome.Failed:
+                    Failed(connecting.Error, now);
+                    break;
             }
-            if (planning.Busy)
+            switch (planning.Poll())
             {
-                if (planning.Poll())
-                {
+                case Outcome.Answered:
                     Answered++;
                     failures = 0;
                     linkUp = true;
@@ -171,9 +170,8 @@ namespace Exoserve
                     if (!string.IsNullOrEmpty(planning.Value.Message) && planning.Value.Status != PlanStatus.Ok)
                         log.Write("status:" + planning.Value.Status,
                                   "exoserve: " + planning.Value.Status + ": " + planning.Value.Message);
-                }
-                else if (!planning.Busy)
-                {
+                    break;
+                case Outcome.Failed:
                     var e = planning.Error;
                     var refused = e as ExoserveException;
                     if (refused != null && refused.StatusCode >= 400 && refused.StatusCode < 500
@@ -188,7 +186,7 @@ namespace Exoserve
                     }
                     else if (!(e is OperationCanceledException) || !lifetime.IsCancellationRequested)
                         Failed(e, now);
-                }
+                    break;
             }
         }
 
@@ -226,22 +224,9 @@ namespace Exoserve
                     }
                     return;
                 }
-                var message = request as StreamRequest;
-                string json;
-                if (message != null)
-                {
-                    var id = message.Id;
-                    if (id == null) message.Id = ++nextId;
-                    json = ExoserveClient.Serialize(message);
-                    message.Id = id;
-                }
-                else
-                {
-                    // A PlanRequest: the stream numbers it.
-                    var wrapped = Newtonsoft.Json.Linq.JObject.Parse(ExoserveClient.Serialize(request));
-                    wrapped["id"] = ++nextId;
-                    json = wrapped.ToString(Newtonsoft.Json.Formatting.None);
-                }
+                // One message in flight: the answer needs no id to be matched (a caller's id is
+                // sent as given).
+                var json = ExoserveClient.Serialize(request);
                 var open = stream;
                 var cancel = lifetime.Token;
                 if (planning.TryStart(() => Cast(open.PlanJsonAsync(json, cancel)))) Sent++;

@@ -79,7 +79,6 @@ namespace Exoserve.Samples
             Array.Copy(jointAngles, request.Q, 4);
             request.Arm = arm;
             request.Objective = objective;
-            request.Id = null;  // the session numbers the messages
             var band = (BandTarget)request.Target;
             // Positions relative to the robot base, in Unity axes (metres).
             robotBase.InverseTransformPoint(anchor.position).CopyTo(band.Anchor);
@@ -113,15 +112,17 @@ namespace Exoserve.Samples
 
         void FollowHand()
         {
-            if (kinematics.Busy)
+            switch (kinematics.Poll())
             {
-                if (kinematics.Poll())
-                {
+                case Outcome.Running:
+                    return;
+                case Outcome.Answered:
                     if (hand != null) hand.position = robotBase.TransformPoint(kinematics.Value.PositionVector());
-                }
-                else if (!kinematics.Busy && !(kinematics.Error is OperationCanceledException))
-                    planner.Log.Write("kinematics", "exoserve kinematics: " + kinematics.Error.Message);
-                return;
+                    return;
+                case Outcome.Failed:
+                    if (!(kinematics.Error is OperationCanceledException))
+                        planner.Log.Write("kinematics", "exoserve kinematics: " + kinematics.Error.Message);
+                    return;
             }
             bool moved = kinematics.Value == null;
             for (int i = 0; i < 4; i++) moved |= jointAngles[i] != kinematicsSent[i];

@@ -69,7 +69,7 @@ public static class Lifecycle
         sample.session.UseStream = !(args.Length > 1 && args[1] == "http");
 
         int frames = 0, exceptions = 0, changes = 0;
-        double worstFrame = 0, worstSafeRate = 0, worstTick = 0;
+        double worstFrame = 0, worstSafeRate = 0;
         string lastException = null;
         var last = (ConnectionState?)null;
         var lastCommand = (CommandKind?)null;
@@ -78,6 +78,7 @@ public static class Lifecycle
         int gizmoChecks = 0, gizmoFailures = 0, planFrames = 0, safeFrames = 0, holdFrames = 0;
         string gizmoWhy = "";
         bool frozen = false;
+        var centre0 = new[] { 0.7, 0.26, 0.78, 0.17 };
         try { Call(sample, "Start"); }
         catch (Exception e) { exceptions++; lastException = e.ToString(); }
 
@@ -86,7 +87,7 @@ public static class Lifecycle
             double t = Clock.Elapsed.TotalSeconds;
             // The encoders: a slow motion of every joint, within the actuation ranges.
             if (!frozen)
-                for (int j = 0; j < 4; j++) sample.jointAngles[j] = new[] { 0.7, 0.26, 0.78, 0.17 }[j] + 0.05 * Math.Sin(0.7 * t + j);
+                for (int j = 0; j < 4; j++) sample.jointAngles[j] = centre0[j] + 0.05 * Math.Sin(0.7 * t + j);
             var frameStart = Clock.Elapsed.TotalSeconds;
             try
             {
@@ -118,7 +119,6 @@ public static class Lifecycle
             if (sample.command == CommandKind.Plan) planFrames++;
             else if (sample.command == CommandKind.Hold) holdFrames++;
             else safeFrames++;
-            worstTick = Math.Max(worstTick, spent);
 
             if (sample.command == CommandKind.Plan && Gizmos.Calls.Contains("sphere"))
             {
