@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import glob
 import math
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -157,3 +159,15 @@ def check_band_round_trip(client, q, anchor, k):
     c = np.array(plan.direction)
     assert 1.0 / (c @ np.array(st.cartesian_compliance) @ c) == pytest.approx(k, rel=1e-6)
     return plan, st
+
+
+def mono_tools() -> tuple[str, str]:
+    """(mcs, Json.NET's DLL) for the C# tests; skips, saying how to get them, when missing."""
+    mcs = shutil.which("mcs")
+    dlls = glob.glob("/usr/lib/cli/Newtonsoft.Json-*/Newtonsoft.Json.dll")
+    if not (mcs and dlls and shutil.which("mono")):
+        pytest.skip(
+            "the C# tests need Mono (mcs, mono) and Json.NET: scripts/ensure-mono installs "
+            "Debian's packages; elsewhere install Mono (macOS: brew install mono)"
+        )
+    return mcs, dlls[0]

@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import glob
 import json
 import re
-import shutil
 import subprocess
 
 import httpx
@@ -13,7 +11,7 @@ import pytest
 
 from exoserve.api import schemas
 from exoserve.client import Client, band
-from tests.conftest import ROOT, start_server, stop_server
+from tests.conftest import ROOT, mono_tools, start_server, stop_server
 
 UNITY = ROOT / "clients" / "unity"
 OPENAPI = json.loads((ROOT / "clients" / "openapi.json").read_text())
@@ -93,19 +91,14 @@ def test_python_client_sends_and_reads_only_contract_fields():
 
 @pytest.fixture(scope="module")
 def harness(tmp_path_factory) -> str:
-    mcs = shutil.which("mcs")
-    dlls = glob.glob("/usr/lib/cli/Newtonsoft.Json-*/Newtonsoft.Json.dll")
-    if not (mcs and dlls and shutil.which("mono")):
-        pytest.skip(
-            "the C# harness needs Mono (mcs, mono) and Json.NET: scripts/ensure-mono installs "
-            "Debian's packages; elsewhere install Mono (macOS: brew install mono)"
-        )
+    mcs, json_dll = mono_tools()
     exe = tmp_path_factory.mktemp("csharp") / "harness.exe"
     folders = ("Runtime", "Samples~/RubberBand")
     sources = [str(p) for folder in folders for p in sorted((UNITY / folder).glob("*.cs"))]
     sources.append(str(UNITY / "Tests~" / "Harness" / "Harness.cs"))
     r = subprocess.run(
-        [mcs, "-nologo", "-warnaserror+", f"-out:{exe}", f"-r:{dlls[0]}", "-r:System.Net.Http.dll", *sources],
+        [mcs, "-nologo", "-warnaserror+", f"-out:{exe}", f"-r:{json_dll}", "-r:System.Net.Http.dll"]
+        + sources,
         capture_output=True,
         text=True,
         timeout=300,

@@ -5,7 +5,6 @@ that is down at Start, stops answering (a forced timeout), dies and comes back."
 
 from __future__ import annotations
 
-import glob
 import json
 import os
 import queue
@@ -18,17 +17,9 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import ROOT, free_port, start_server, stop_server
+from tests.conftest import ROOT, free_port, mono_tools, start_server, stop_server
 
 UNITY = ROOT / "clients" / "unity"
-
-
-def _mono() -> tuple[str, str]:
-    mcs = shutil.which("mcs")
-    dlls = glob.glob("/usr/lib/cli/Newtonsoft.Json-*/Newtonsoft.Json.dll")
-    if not (mcs and dlls and shutil.which("mono")):
-        pytest.skip("needs Mono (mcs, mono) and Json.NET: scripts/ensure-mono")
-    return mcs, dlls[0]
 
 
 def _compile(mcs: str, out: Path, *args: str) -> None:
@@ -40,7 +31,7 @@ def _compile(mcs: str, out: Path, *args: str) -> None:
 def unity_build(tmp_path_factory) -> Path:
     """UnityEngine.dll (the stand-in) and Exoserve.dll (Runtime + the sample, as Unity builds
     them: UNITY_5_3_OR_NEWER, warnings as errors) in one folder, with Json.NET beside them."""
-    mcs, json_dll = _mono()
+    mcs, json_dll = mono_tools()
     out = tmp_path_factory.mktemp("unity")
     shutil.copy(json_dll, out / "Newtonsoft.Json.dll")
     _compile(
