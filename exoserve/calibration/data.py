@@ -132,6 +132,19 @@ def parse_rows(rows: list[list[str]], header: list[str], source: str = "<memory>
     )
 
 
+def reject_first(table: Table, bad: np.ndarray, values: np.ndarray, message: str) -> None:
+    """Raise naming the first row where ``bad`` holds: ``"<file> line N: " + message``, with
+    that row's value formatted into ``message``'s ``{}`` if it has one.
+
+    Raises:
+        CalibrationDataError: when any row is bad.
+    """
+    rows = np.flatnonzero(bad)
+    if rows.size:
+        i = int(rows[0])
+        raise CalibrationDataError(f"{table.source} line {table.lines[i]}: {message.format(values[i])}")
+
+
 def check_pressures(table: Table, names: tuple[str, ...], p_max: float, units_ok: bool) -> None:
     """Pressures [kPa] >= 0, within 1.5x the supply maximum, and not bar or psi in disguise.
 
@@ -140,12 +153,8 @@ def check_pressures(table: Table, names: tuple[str, ...], p_max: float, units_ok
     """
     for name in names:
         v = table.columns[name]
-        bad = np.flatnonzero(v < 0.0)
-        if bad.size:
-            raise CalibrationDataError(
-                f"{table.source} line {table.lines[bad[0]]}: {name} = {v[bad[0]]:g} kPa is negative; "
-                "give gauge pressure in kPa (0 = atmospheric)"
-            )
+        advice = "give gauge pressure in kPa (0 = atmospheric)"
+        reject_first(table, v < 0.0, v, f"{name} = {{:g}} kPa is negative; {advice}")
         top = float(v.max()) if v.size else 0.0
         if top > 1.5 * p_max:
             raise CalibrationDataError(
@@ -167,12 +176,8 @@ def check_contractions(table: Table, name: str, nominal_length: float) -> None:
         CalibrationDataError: mm given as m, negative or beyond the physical range.
     """
     v = table.columns[name]
-    bad = np.flatnonzero(v < 0.0)
-    if bad.size:
-        raise CalibrationDataError(
-            f"{table.source} line {table.lines[bad[0]]}: {name} = {v[bad[0]]:g} m is negative: "
-            "contraction is the shortening from the nominal length"
-        )
+    advice = "contraction is the shortening from the nominal length"
+    reject_first(table, v < 0.0, v, f"{name} = {{:g}} m is negative: {advice}")
     top = float(v.max()) if v.size else 0.0
     if top >= 1.0:
         raise CalibrationDataError(f"{table.source}: {name} reaches {top:g}: mm given as m? (divide by 1000)")

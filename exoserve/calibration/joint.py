@@ -90,12 +90,12 @@ def check(table: Table, config: ExoConfig, joint: str, units_ok: bool = False) -
     cal_data.check_pressures(table, ("pa_kpa", "pb_kpa"), config.pressure.max_kpa, units_ok)
     q = table.columns["q_deg"]
     lo, hi = jc.limits_deg
-    bad = np.flatnonzero((q < lo - 5.0) | (q > hi + 5.0))
-    if bad.size:
-        raise CalibrationDataError(
-            f"{table.source} line {table.lines[bad[0]]}: q_deg = {q[bad[0]]:g} is outside the joint's "
-            f"limits [{lo:g}, {hi:g}] deg"
-        )
+    cal_data.reject_first(
+        table,
+        (q < lo - 5.0) | (q > hi + 5.0),
+        q,
+        f"q_deg = {{:g}} is outside the joint's limits [{lo:g}, {hi:g}] deg",
+    )
     if not units_ok and q.size and float(np.ptp(q)) < 0.05 * (hi - lo) and float(np.abs(q).max()) < math.pi:
         raise CalibrationDataError(
             f"{table.source}: q_deg spans only {float(np.ptp(q)):.3g} deg: radians given as degrees? "
@@ -103,11 +103,7 @@ def check(table: Table, config: ExoConfig, joint: str, units_ok: bool = False) -
         )
     if "direction" in table.columns:
         d = table.columns["direction"]
-        bad = np.flatnonzero(np.abs(d) != 1.0)
-        if bad.size:
-            raise CalibrationDataError(
-                f"{table.source} line {table.lines[bad[0]]}: direction must be +1 or -1, got {d[bad[0]]:g}"
-            )
+        cal_data.reject_first(table, np.abs(d) != 1.0, d, "direction must be +1 or -1, got {:g}")
     return table
 
 

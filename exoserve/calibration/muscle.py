@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from exoserve.calibration import data as cal_data
-from exoserve.calibration.data import CalibrationDataError, Table
+from exoserve.calibration.data import Table
 from exoserve.calibration.fit import Fit, least_squares, outliers
 from exoserve.config import ExoConfig
 from exoserve.errors import require_matplotlib
@@ -110,19 +110,15 @@ def check(table: Table, config: ExoConfig, units_ok: bool = False) -> Table:
     force = table.columns["force_n"]
     # A muscle only pulls: a force below zero by more than a load cell's noise near zero
     # (10 % of the largest force) is a sign or column error.
-    bad = np.flatnonzero(force < -0.1 * float(np.abs(force).max(initial=0.0)))
-    if bad.size:
-        raise CalibrationDataError(
-            f"{table.source} line {table.lines[bad[0]]}: force_n = {force[bad[0]]:g} N is negative: "
-            "a muscle only pulls (give the pulling force as positive)"
-        )
+    cal_data.reject_first(
+        table,
+        force < -0.1 * float(np.abs(force).max(initial=0.0)),
+        force,
+        "force_n = {:g} N is negative: a muscle only pulls (give the pulling force as positive)",
+    )
     if "muscles" in table.columns:
         m = table.columns["muscles"]
-        bad = np.flatnonzero((m < 1) | (m != np.round(m)))
-        if bad.size:
-            raise CalibrationDataError(
-                f"{table.source} line {table.lines[bad[0]]}: muscles must be a whole number >= 1"
-            )
+        cal_data.reject_first(table, (m < 1) | (m != np.round(m)), m, "muscles must be a whole number >= 1")
     cal_data.check_enough(table, len(PARAMETERS), "kappa0, kappa1, max_contraction")
     return table
 
