@@ -9,6 +9,7 @@ algebra evaluated element-wise on (N, h) arrays by the arm's stacked joint
 from __future__ import annotations
 
 from collections.abc import Sequence
+from itertools import repeat
 from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
@@ -16,9 +17,10 @@ import numpy as np
 from exoserve.along_direction import least_pressure
 from exoserve.compliance import cartesian_compliance, cartesian_stiffness
 from exoserve.errors import InputError, SingularConfiguration
-from exoserve.joint import JointInterval
+from exoserve.joint import RANGE_TOLERANCE, JointInterval
 from exoserve.joint_space import compliances_along, joint_space_states
 from exoserve.least_pressure import least_inverse_sum
+from exoserve.least_pressure_batch import least_pressures
 from exoserve.plans import (
     EDGE_TOLERANCE,
     SINGULAR_DIRECTION,
@@ -28,6 +30,7 @@ from exoserve.plans import (
     TrajectoryPoint,
     direction_status,
 )
+from exoserve.robot import load_stiffnesses
 from exoserve.targets import BandTarget, DirectionTarget
 
 if TYPE_CHECKING:
@@ -54,13 +57,19 @@ class _Batch(NamedTuple):
     w: np.ndarray  # (N, h) (j_i . c)^2 [m^2/rad^2], the smallest zeroed for the joints model
     b_min: np.ndarray
     b_max: np.ndarray
+    ok: np.ndarray  # (N,) the points the batch plans (the others: the point-by-point path)
+
+    def take(self, idx: np.ndarray) -> _Batch:
+        """The points ``idx`` (indices) of the batch."""
+        iv = JointInterval(*(np.asarray(x)[idx] for x in self.iv))
+        bands = [self.bands[i] for i in idx.tolist()]
+        arrays = {f: getattr(self, f)[idx] for f in self._fields if f not in ("bands", "iv")}
+        return _Batch(**arrays, bands=bands, iv=iv)
 
 
-def _prepare_batch(
-    planner: Planner, points: Sequence[TrajectoryPoint], stiffness_model: str
-) -> _Batch | None:
-    """Every point's pose, torque command, intervals and reachable range; None where a joint
-    cannot hold its torque or a plan is unstable (the point-by-point path then reports it)."""
+def _poses_one_by_one(planner: Planner, points: Sequence[TrajectoryPoint], stiffness_model: str):
+    """Every point's checked angles, pose, torque command, coupling, direction, stiffness and
+    band pull, one point at a time (the error path: it names the first bad point)."""
     n, h = len(points), planner.h
     q, pos, jac, tau = np.empty((n, h)), np.empty((n, 3)), np.empty((n, 3, h)), np.empty((n, h))
     dirs, k = np.empty((n, 3)), np.empty(n)
@@ -83,65 +92,156 @@ def _prepare_batch(
         q[i], pos[i], jac[i], tau[i], k[i] = ql, kin.position, kin.jacobian, t, target.stiffness
         coupling[i] = hh
         bands.append(band)
+    return q, pos, jac, tau, coupling, dirs, k, bands
+
+
+def _poses(planner: Planner, points: Sequence[TrajectoryPoint], stiffness_model: str):
+    """What :func:`_poses_one_by_one` returns, on the whole batch: the Pinocchio calls per
+    point, the checks, band pulls, torque commands and couplings on (N, ...) arrays. Where a
+    check fails, the one-by-one path runs and raises the error that names the point."""
+    n, joint, limits = len(points), planner.stacked_joint, planner.limits
+    try:
+        q = np.array([pt.q for pt in points], dtype=float)
+    except (TypeError, ValueError):
+        q = None
+    if q is None or q.shape != (n, planner.h) or not np.all(np.isfinite(q)):
+        return _poses_one_by_one(planner, points, stiffness_model)
+    lo, hi = np.asarray(joint.qmin), np.asarray(joint.qmax)
+    if np.any(q < lo - RANGE_TOLERANCE) or np.any(q > hi + RANGE_TOLERANCE):
+        return _poses_one_by_one(planner, points, stiffness_model)
+    q = np.clip(q, lo, hi)
+    groups: dict[int, list[int]] = {}  # points by target (shared targets are one object)
+    for i, pt in enumerate(points):
+        groups.setdefault(id(pt.target), []).append(i)
+    force = np.zeros((n, 3))
+    try:
+        for i, pt in enumerate(points):
+            if pt.hand_force is not None:
+                f = planner.check_hand_force(pt.hand_force)
+                if f is not None:
+                    force[i] = f
+        for members in groups.values():
+            planner.check_target(points[members[0]].target)
+    except InputError:
+        return _poses_one_by_one(planner, points, stiffness_model)
+    st = planner.arm.chain.statics_batch(q)
+    dirs, k = np.empty((n, 3)), np.empty(n)
+    pull = np.zeros((n, 3))
+    pulled = np.zeros(n, bool)
+    for members in groups.values():
+        target, idx = points[members[0]].target, np.array(members)
+        k[idx] = target.stiffness
+        if isinstance(target, DirectionTarget):
+            dirs[idx] = target.direction
+        elif isinstance(target, BandTarget):
+            to_anchor = target.anchor - st.position[idx]
+            scale = np.abs(to_anchor).max(axis=1)
+            if not np.all(scale > 0.0):  # a band of zero length: the error names the point
+                return _poses_one_by_one(planner, points, stiffness_model)
+            unit = to_anchor / scale[:, None]  # scaled first, as unit_direction does
+            dirs[idx] = unit / np.sqrt(np.einsum("ni,ni->n", unit, unit))[:, None]
+            if target.rest_length is not None:
+                length = np.sqrt(np.einsum("ni,ni->n", to_anchor, to_anchor))
+                pull[idx] = (target.stiffness * np.maximum(0.0, length - target.rest_length))[:, None] * dirs[
+                    idx
+                ]
+                pulled[idx] = True
+        else:  # pragma: no cover - the caller passes direction and band targets only
+            raise InputError("a batch plans direction and band targets only")
+    device = force + pull
+    if np.any(np.abs(device).max(axis=1) > limits.max_hand_force):  # the band's pull is too strong
+        return _poses_one_by_one(planner, points, stiffness_model)
+    tau = st.gravity + np.einsum("nki,nk->ni", st.jacobian, device)
+    if stiffness_model == "full":
+        coupling = st.gravity_stiffness + load_stiffnesses(st.jacobian, st.axes, device)
+    else:
+        coupling = np.zeros((n, planner.h, planner.h))
+    bands = [pull[i] if pulled[i] else None for i in range(n)]
+    return q, st.position, st.jacobian, tau, coupling, dirs, k, bands
+
+
+def _prepare_batch(planner: Planner, points: Sequence[TrajectoryPoint], stiffness_model: str) -> _Batch:
+    """Every point's pose, torque command, intervals and reachable range. ``ok`` is False
+    where a joint cannot hold its torque or even the stiffest plan is unstable: the
+    point-by-point path plans (and reports) those points."""
+    q, pos, jac, tau, coupling, dirs, k, bands = _poses(planner, points, stiffness_model)
     iv = planner.stacked_joint.interval(q, tau)
-    if not np.all(iv.feasible):
-        return None
+    ok = np.all(iv.feasible, axis=1)
     wj = np.einsum("nk,nkh->nh", dirs, jac)
     w = wj**2
     wmax = w.max(axis=1)
-    if np.any(wmax <= 0.0):
-        raise SingularConfiguration(f"point {int(np.argmin(wmax))}: {SINGULAR_DIRECTION}")
+    if np.any(ok & (wmax <= 0.0)):
+        raise SingularConfiguration(f"point {int(np.argmax(ok & (wmax <= 0.0)))}: {SINGULAR_DIRECTION}")
     if stiffness_model == "joints":
         w = np.where(w < ZERO_WEIGHT * wmax[:, None], 0.0, w)
         b_min, b_max = (w * (1.0 / iv.kq_max)).sum(axis=1), (w * (1.0 / iv.kq_min)).sum(axis=1)
     else:  # the reachable range of every point in two batched solves (docs/model.md §6b)
         b_min = compliances_along(iv.kq_max, coupling, wj)  # +inf: unstable even at the stiffest
         b_max = compliances_along(iv.kq_min, coupling, wj)
-        if np.any(b_min == np.inf):
-            return None
-    return _Batch(q, pos, jac, tau, coupling, dirs, k, bands, iv, wj, w, b_min, b_max)
+        ok &= b_min < np.inf
+    return _Batch(q, pos, jac, tau, coupling, dirs, k, bands, iv, wj, w, b_min, b_max, ok)
 
 
 def plan_directions_batch(
     planner: Planner, points: Sequence[TrajectoryPoint], stiffness_model: str = "full"
-) -> list[PlanResult] | None:
+) -> list[PlanResult | None]:
     """``min_pressure`` for N direction/band points: the joint algebra element-wise on
-    (N, h) arrays (the stacked joint), the closed form (joints) or the exact active set (full)
-    per point, the forward model on the batch. The same equations as the single-point path;
-    None if a point cannot hold its torque or is unstable (the point-by-point path then
-    reports it)."""
-    bt = _prepare_batch(planner, points, stiffness_model)
-    if bt is None:
-        return None
+    (N, h) arrays (the stacked joint), the active set on the batch (with H = 0 it is the
+    closed form of the joints model), the forward model on the batch. The same equations as
+    the single-point path. An entry is None where a joint cannot hold its torque, even the
+    stiffest plan is unstable, the stability margin binds or a plan comes out unstable: the
+    point-by-point path plans and reports those points."""
+    whole = _prepare_batch(planner, points, stiffness_model)
+    kept = np.flatnonzero(whole.ok)
+    if kept.size == 0:
+        return [None] * len(points)
+    bt = whole if kept.size == len(points) else whole.take(kept)
     iv, b_min, b_max = bt.iv, bt.b_min, bt.b_max
     b = 1.0 / bt.k
     high = b < b_min * (1.0 - EDGE_TOLERANCE)
     low = b > b_max * (1.0 + EDGE_TOLERANCE)
     beta = iv.total_pressure_slope()
-    if stiffness_model == "joints":
-        w = bt.w
-        s_lo, s_hi = 1.0 / iv.kq_max, 1.0 / iv.kq_min
-        s = np.where(high[:, None] & (w > 0.0), s_lo, s_hi)
-        for i in np.flatnonzero(~(high | low)).tolist():
-            bi = min(max(float(b[i]), float(b_min[i])), float(b_max[i]))
-            s[i] = least_inverse_sum(beta[i].tolist(), w[i].tolist(), bi, s_lo[i].tolist(), s_hi[i].tolist())
-        kq_plan = 1.0 / s
+    kq_min, kq_max = np.asarray(iv.kq_min), np.asarray(iv.kq_max)
+    mid = np.flatnonzero(~(high | low))
+    if stiffness_model == "joints":  # H = 0: the active set is the closed form
+        acting = bt.w > 0.0  # the joints that act along c (negligible weights zeroed)
+        kq_plan = np.where(high[:, None] & acting, kq_max, kq_min)
+        w_along, coupling, margin = np.where(acting, bt.wj, 0.0), bt.coupling, 0.0
+        b_mid = np.clip(b[mid], b_min[mid], b_max[mid])  # within the edge tolerance: onto the range
     else:
-        margin = planner.planning.stability_margin
-        kq_plan = np.where(high[:, None], np.asarray(iv.kq_max), np.asarray(iv.kq_min))
-        rows = [x.tolist() for x in (beta, bt.wj, iv.kq_min, iv.kq_max, b)]  # floats, once
-        for i in np.flatnonzero(~(high | low)).tolist():
-            sol = least_pressure(
-                rows[0][i], rows[1][i], bt.coupling[i], rows[4][i], rows[2][i], rows[3][i], margin
-            )
-            if not sol.converged:
-                return None
-            kq_plan[i] = sol.d
+        kq_plan = np.where(high[:, None], kq_max, kq_min)
+        w_along, coupling, margin = bt.wj, bt.coupling, planner.planning.stability_margin
+        b_mid = b[mid]
+    unsolved: list[int] = []
+    if mid.size:  # the active set on the batch; the points it hands back, one by one
+        sol = least_pressures(beta[mid], w_along[mid], coupling[mid], b_mid, kq_min[mid], kq_max[mid], margin)
+        kq_plan[mid] = sol.d
+        for k in np.flatnonzero(~sol.solved).tolist():
+            i = int(mid[k])
+            if stiffness_model == "joints":
+                s_lo, s_hi = (1.0 / kq_max[i]).tolist(), (1.0 / kq_min[i]).tolist()
+                kq_plan[i] = 1.0 / np.array(
+                    least_inverse_sum(beta[i].tolist(), bt.w[i].tolist(), float(b_mid[k]), s_lo, s_hi)
+                )
+                continue
+            one = least_pressure(beta[i], bt.wj[i], coupling[i], float(b[i]), kq_min[i], kq_max[i], margin)
+            if one.converged:
+                kq_plan[i] = one.d
+            else:  # the margin binds: the point-by-point path solves it (by SQP)
+                unsolved.append(i)
     statuses = [
         direction_status(bool(hi_), bool(lo_), float(ki), float(1.0 / bmin), float(1.0 / bmax))
         for hi_, lo_, ki, bmin, bmax in zip(high, low, bt.k, b_min, b_max, strict=True)
     ]
-    return _results(planner, bt, kq_plan, statuses, stiffness_model)
+    plans = _results(planner, bt, kq_plan, statuses, stiffness_model)
+    for i in unsolved:
+        plans[i] = None
+    if kept.size == len(points):
+        return plans
+    out: list[PlanResult | None] = [None] * len(points)
+    for i, plan in zip(kept.tolist(), plans, strict=True):
+        out[i] = plan
+    return out
 
 
 def plan_smooth_batch(
@@ -154,11 +254,10 @@ def plan_smooth_batch(
     the forward model on the batch, the solve per point (it needs the previous point's plan).
     Each point's convex case (docs/model.md §6) is solved here; a point that needs the
     general method is planned by the point-by-point path, and the batch goes on from its
-    pressures. The same answers as planning the points one by one; None where the batch
-    cannot prepare (the point-by-point path then reports it)."""
+    pressures, as it does for a point where a joint cannot hold its torque or even the
+    stiffest plan is unstable. The same answers as planning the points one by one; None where
+    a plan comes out unstable (the point-by-point path then plans them all)."""
     bt = _prepare_batch(planner, points, "full")
-    if bt is None:
-        return None
     iv, b_min, b_max = bt.iv, bt.b_min, bt.b_max
     n = len(points)
     b = 1.0 / bt.k
@@ -185,8 +284,10 @@ def plan_smooth_batch(
             direction_status(bool(high[i]), bool(low[i]), float(bt.k[i]), 1.0 / b_min[i], 1.0 / b_max[i])
         )
         lo, hi, h = iv.kq_min[i], iv.kq_max[i], bt.coupling[i]
-        if not (high[i] or low[i]):
-            if prev_a is None:  # the first point without a previous plan: least pressure
+        if not bt.ok[i] or not (high[i] or low[i]):
+            if not bt.ok[i]:  # infeasible or unstable: the point-by-point path reports it
+                sol = None
+            elif prev_a is None:  # the first point without a previous plan: least pressure
                 sol = least_pressure(beta[i], bt.wj[i], h, float(b[i]), lo, hi, margin)
             else:
                 if prev_b is None:
@@ -217,20 +318,26 @@ def plan_smooth_batch(
         ant_a = np.asarray(iv.antagonist_is_a)[i]
         prev_a = np.clip(np.where(ant_a, p_ant, p_ag), pmin, pmax)
         prev_b = np.clip(np.where(ant_a, p_ag, p_ant), pmin, pmax)
-    out = _results(planner, bt, kq_plan, statuses, "full")
-    if out is None:
+    kept = np.flatnonzero(bt.ok)
+    plans = (
+        _results(planner, bt.take(kept), kq_plan[kept], [statuses[i] for i in kept.tolist()], "full")
+        if kept.size
+        else []
+    )
+    if any(plan is None for plan in plans):  # a plan came out unstable: the later points chain from it
         return None
-    for i, res in single.items():
-        out[i] = res
-    return out
+    out = [single.get(i) for i in range(n)]
+    for i, plan in zip(kept.tolist(), plans, strict=True):
+        out[i] = single.get(i, plan)
+    return out  # type: ignore[return-value]
 
 
 def _results(
     planner: Planner, bt: _Batch, kq_plan: np.ndarray, statuses, stiffness_model: str
-) -> list[PlanResult] | None:
+) -> list[PlanResult | None]:
     """The forward model on the batch at the planned joint stiffnesses [N m/rad], as plans;
-    None where a plan comes out unstable (the point-by-point path then reports it)."""
-    iv, joint, n = bt.iv, planner.stacked_joint, len(kq_plan)
+    None for a plan that comes out unstable (the point-by-point path then reports it)."""
+    iv, joint = bt.iv, planner.stacked_joint
     q, jac, coupling, dirs, k = bt.q, bt.jac, bt.coupling, bt.dirs, bt.k
     pa, pb = iv.pressures_for_stiffness(kq_plan)
     pmin, pmax = planner.joints.p_min, planner.joints.p_max
@@ -241,40 +348,47 @@ def _results(
         states = None
     else:
         k_space, lam_min, bc = joint_space_states(jac, kq, coupling)
-        if np.any(np.isnan(bc)):
-            return None
+        unstable = np.isnan(bc[:, 0, 0])
+        bc[unstable] = np.eye(3)  # placeholders: those points' answers are None
         states = (k_space, lam_min)
     kc = cartesian_stiffness(bc)
     achieved = 1.0 / np.einsum("ni,nij,nj->n", dirs, bc, dirs)
-    out = []
-    for i in range(n):
-        status, message = statuses[i]
-        k_space_i = np.diag(kq[i]) + coupling[i] if states is None else states[0][i]
-        out.append(
-            PlanResult(
-                status=status,
-                pressure_a=pa[i],
-                pressure_b=pb[i],
-                joint_torque=torque[i],
-                torque_command=bt.tau[i],
-                joint_stiffness=kq[i],
-                stiffness_min=iv.kq_min[i],
-                stiffness_max=iv.kq_max[i],
-                cartesian_compliance=bc[i],
-                cartesian_stiffness=kc[i],
-                position=bt.pos[i],
-                directions=dirs[i : i + 1],
-                achieved_along=achieved[i : i + 1],
-                target_along=k[i : i + 1],
-                residual=None,
-                infeasible_joints=(),
-                message=message,
-                iterations=0,
-                stiffness_model=stiffness_model,
-                along="force",
-                joint_space_stiffness=k_space_i,
-                min_eigenvalue=float(np.min(kq[i])) if states is None else float(states[1][i]),
-                band_force=bt.bands[i],
-            )
-        )
-    return out
+    if states is None:
+        k_space, lam_min = kq[:, :, None] * np.eye(kq.shape[1]) + coupling, kq.min(axis=1)
+    else:
+        k_space, lam_min = states
+    # every field as a column of N values, zipped in PlanResult's own field order
+    columns = {
+        "status": [st for st, _ in statuses],
+        "pressure_a": pa,
+        "pressure_b": pb,
+        "joint_torque": torque,
+        "torque_command": bt.tau,
+        "joint_stiffness": kq,
+        "stiffness_min": np.asarray(iv.kq_min),
+        "stiffness_max": np.asarray(iv.kq_max),
+        "cartesian_compliance": bc,
+        "cartesian_stiffness": kc,
+        "position": bt.pos,
+        "directions": dirs[:, None, :],
+        "achieved_along": achieved[:, None],
+        "target_along": k[:, None],
+        "residual": repeat(None),
+        "infeasible_joints": repeat(()),
+        "message": [msg for _, msg in statuses],
+        "iterations": repeat(0),
+        "stiffness_model": repeat(stiffness_model),
+        "along": repeat("force"),
+        "joint_space_stiffness": k_space,
+        "min_eigenvalue": lam_min.tolist(),
+        "band_force": bt.bands,
+        "principal_stiffness": repeat(None),
+        "target_principal_stiffness": repeat(None),
+    }
+    plans: list[PlanResult | None] = list(
+        map(PlanResult._make, zip(*(columns[f] for f in PlanResult._fields), strict=False))
+    )
+    if states is not None:
+        for i in np.flatnonzero(unstable).tolist():
+            plans[i] = None
+    return plans

@@ -37,6 +37,7 @@ from scipy.linalg.lapack import dsyevr as _syevr
 from scipy.linalg.lapack import dtrtrs as _trtrs
 
 _EYE = {n: np.asfortranarray(np.eye(n)) for n in range(1, 9)}
+_EYE_C = {n: np.eye(n) for n in range(1, 9)}
 
 StiffnessModel = Literal["full", "joints"]
 STIFFNESS_MODELS: tuple[StiffnessModel, ...] = ("full", "joints")
@@ -112,6 +113,26 @@ def is_stable(d: np.ndarray, h: np.ndarray, margin: float = 0.0) -> bool:
     return _factor(d, h, margin) is not None
 
 
+def are_stable(d: np.ndarray, h: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """:func:`is_stable` of N points at once (d (N, n), H (N, n, n) [N m/rad]): whether each
+    diag(d) + H - margin I is positive definite, by a Cholesky factorisation on the batch (the
+    same test as LAPACK's: every pivot positive; NaN fails)."""
+    m = h + (d - margin)[:, :, None] * _EYE_C[d.shape[1]]
+    n = m.shape[1]
+    chol = np.zeros_like(m)
+    ok = np.ones(m.shape[0], bool)
+    for j in range(n):
+        row = chol[:, j, :j]
+        s = m[:, j, j] - np.einsum("ni,ni->n", row, row)
+        ok &= s > 0.0
+        pivot = np.sqrt(np.where(s > 0.0, s, 1.0))
+        chol[:, j, j] = pivot
+        if j + 1 < n:
+            below = m[:, j + 1 :, j] - np.einsum("nik,nk->ni", chol[:, j + 1 :, :j], row)
+            chol[:, j + 1 :, j] = below / pivot[:, None]
+    return ok
+
+
 def compliance_along(d: np.ndarray, h: np.ndarray, w: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     """(phi [m/N], y [rad/N], (D + H)^-1) for w = J^T c [m/rad], D = diag(d) [N m/rad]; the
     caller has checked stability."""
@@ -151,9 +172,9 @@ def motion_stiffness_along(
 
 def compliances_along(d: np.ndarray, h: np.ndarray, w: np.ndarray) -> np.ndarray:
     """phi = w^T (D + H)^-1 w [m/N] for N points at once (d, w: (N, n); h: (N, n, n)); +inf
-    where D + H is not positive definite. One batched eigen-decomposition and solve."""
-    m = h + d[:, :, None] * np.eye(d.shape[1])
-    stable = np.linalg.eigvalsh(m)[:, 0] > 0.0
+    where D + H is not positive definite. A batched Cholesky test and one batched solve."""
+    m = h + d[:, :, None] * _EYE_C[d.shape[1]]
+    stable = are_stable(d, h)
     out = np.full(d.shape[0], np.inf)
     if stable.any():
         y = np.linalg.solve(m[stable], w[stable][:, :, None])[:, :, 0]

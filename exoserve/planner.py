@@ -241,17 +241,24 @@ class Planner:
             and all(isinstance(pt.target, _DIRECTIONAL) and pt.target.along == "force" for pt in points)
         ):
             batch = plan_directions_batch(self, points, stiffness_model)
-            if batch is not None:
-                return batch
+            # the points the batch leaves (infeasible, unstable, margin binding): one by one
+            return [
+                r
+                if r is not None
+                else self._plan(
+                    self._prepare(pt.q, pt.hand_force, pt.target, stiffness_model), pt.target, objective, None
+                )
+                for pt, r in zip(points, batch, strict=True)
+            ]
         if (
             objective == "smooth"
             and stiffness_model == "full"
             and len(points) > 1
             and all(isinstance(pt.target, _DIRECTIONAL) and pt.target.along == "force" for pt in points)
         ):
-            batch = plan_smooth_batch(self, points, previous, self._rho(pressure_weight))
-            if batch is not None:
-                return batch
+            chained = plan_smooth_batch(self, points, previous, self._rho(pressure_weight))
+            if chained is not None:
+                return chained
         prepared = []
         for i, pt in enumerate(points):
             try:

@@ -64,6 +64,18 @@ class Statics(NamedTuple):
     axes: np.ndarray
 
 
+class StaticsBatch(NamedTuple):
+    """:class:`Statics` of N configurations, stacked: positions (N, 3) [m], Jacobians
+    (N, 3, nq) [m/rad], gravity torques (N, nq) [N m], dG/dq (N, nq, nq) [N m/rad] (symmetric)
+    and joint axes (N, 3, nq)."""
+
+    position: np.ndarray
+    jacobian: np.ndarray
+    gravity: np.ndarray
+    gravity_stiffness: np.ndarray
+    axes: np.ndarray
+
+
 def load_stiffness(jacobian: np.ndarray, axes: np.ndarray, force: np.ndarray | None) -> np.ndarray:
     """d(J(q)^T F)/dq [N m/rad] for a constant hand force F [N] (base frame), symmetric (nq, nq).
 
@@ -80,6 +92,16 @@ def load_stiffness(jacobian: np.ndarray, axes: np.ndarray, force: np.ndarray | N
     upper = cross * _UPPER[n] if n in _UPPER else np.triu(cross)
     strict = cross * _STRICT[n] if n in _STRICT else np.triu(cross, 1)
     return upper + strict.T
+
+
+def load_stiffnesses(jacobian: np.ndarray, axes: np.ndarray, force: np.ndarray) -> np.ndarray:
+    """:func:`load_stiffness` of N points at once: J and axes (N, 3, nq), forces (N, 3) [N]
+    (zero rows for no force) -> (N, nq, nq) [N m/rad]."""
+    n = jacobian.shape[2]
+    # (F x axes_a) . j_b for every a, b
+    cross = np.einsum("nka,nkb->nab", np.cross(force[:, :, None], axes, axis=1), jacobian)
+    upper, strict = np.triu(np.ones((n, n))), np.triu(np.ones((n, n)), 1)
+    return cross * upper + np.swapaxes(cross * strict, 1, 2)
 
 
 _UPPER = {n: np.triu(np.ones((n, n))) for n in range(1, 9)}
@@ -227,6 +249,32 @@ class Chain:
         return Statics(
             Kinematics(position, np.ascontiguousarray(jac), gravity), dg, np.ascontiguousarray(axes)
         )
+
+    def statics_batch(self, q: np.ndarray) -> StaticsBatch:
+        """:meth:`statics` at N configurations q (N, nq) [rad] (checked by the caller), stacked:
+        the Pinocchio calls per point, everything else on the whole batch.
+
+        The chain's joints in chain order are the reduced model's own order (it keeps only
+        them), so no reordering is needed.
+        """
+        if not self._chain_order:
+            raise InputError("statics needs the chain's joints listed parents first")
+        model, data, fid = self.model, self.data, self.frame_id
+        mq = np.ascontiguousarray(q, dtype=float)
+        n, nq = mq.shape
+        jac6, pos = np.empty((n, 6, nq)), np.empty((n, 3))
+        dg, grav = np.empty((n, nq, nq)), np.empty((n, nq))
+        frame = data.oMf[fid]  # a reference: updateFramePlacement writes into it
+        for i in range(n):
+            qi = mq[i]
+            pin.computeJointJacobians(model, data, qi)
+            pin.updateFramePlacement(model, data, fid)
+            jac6[i] = pin.getFrameJacobian(model, data, fid, _LWA)
+            pos[i] = frame.translation
+            dg[i] = pin.computeGeneralizedGravityDerivatives(model, data, qi)
+            grav[i] = data.g
+        dg = 0.5 * (dg + np.swapaxes(dg, 1, 2))
+        return StaticsBatch(pos, jac6[:, :3].copy(), grav, dg, jac6[:, 3:].copy())
 
     def position(self, q: np.ndarray) -> np.ndarray:
         """Hand position X(q) in the base frame [m]."""
