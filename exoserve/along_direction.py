@@ -43,7 +43,7 @@ from exoserve.joint_space import compliance_along, compliance_only, is_stable
 
 # Relative tolerance of the KKT checks (bounds, multipliers, the constraint).
 KKT_TOLERANCE = 1e-9
-_MAX_ACTIVE_SET = 16
+MAX_ACTIVE_SET = 16  # most active-set steps of one least-pressure solve
 _MAX_NEWTON = 60
 
 
@@ -213,7 +213,7 @@ def least_pressure(
     sigma = [1.0 if wi >= 0.0 else -1.0 for wi in wl]
     visited: set[tuple[int, ...]] = set()
     joints = range(n)
-    for it in range(1, _MAX_ACTIVE_SET + 1):
+    for it in range(1, MAX_ACTIVE_SET + 1):
         key = tuple(status)
         if key in visited:  # the active set came back: stop (the caller's fallback solves it)
             break
@@ -279,7 +279,7 @@ def least_pressure(
             break
         return DirectionSolution(d_arr, sum(x * y for x, y in zip(bl, d, strict=True)), True, it)
     return DirectionSolution(
-        np.array(hil), sum(x * y for x, y in zip(bl, hil, strict=True)), False, _MAX_ACTIVE_SET
+        np.array(hil), sum(x * y for x, y in zip(bl, hil, strict=True)), False, MAX_ACTIVE_SET
     )
 
 

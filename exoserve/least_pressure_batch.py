@@ -14,8 +14,9 @@ free joint outside its box, else free the held joint with the worst multiplier, 
 D + H - margin I is positive definite. Every point takes the same steps as it would alone, so
 the answers agree with the single-point solver to rounding. Points that leave the common path
 (every joint held at a bound, an active set seen before, an unstable optimum, no KKT point
-within the step limit; all of them where one block is singular) are handed back to the
-caller, which solves them one by one with :func:`~exoserve.along_direction.least_pressure`.
+within the step limit; all of them where one block is singular), and the last few still
+iterating (:data:`FEW`), are handed back to the caller, which solves them one by one with
+:func:`~exoserve.along_direction.least_pressure`.
 """
 
 from __future__ import annotations
@@ -24,8 +25,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from exoserve.along_direction import _MAX_ACTIVE_SET, KKT_TOLERANCE
+from exoserve.along_direction import KKT_TOLERANCE, MAX_ACTIVE_SET
 from exoserve.joint_space import are_stable
+
+# Below this many points still iterating, the rest are handed to the single-point solver.
+FEW = 12
 
 
 class BatchSolution(NamedTuple):
@@ -59,8 +63,9 @@ def least_pressures(
     left_over = np.zeros(n, bool)  # for the single-point solver
     eye = np.eye(nj)
     work = np.arange(n)  # the points still iterating
-    for _ in range(_MAX_ACTIVE_SET):
-        if work.size == 0:
+    for _ in range(MAX_ACTIVE_SET):
+        if work.size < FEW:  # an iteration on the batch costs what ~FEW single solves do
+            left_over[work] = True
             break
         st = status[work]
         key = (st.astype(np.intp) + 1) @ powers

@@ -16,7 +16,7 @@ from exoserve import batch_planner
 from exoserve.along_direction import least_pressure
 from exoserve.errors import InputError
 from exoserve.joint_space import are_stable, is_stable
-from exoserve.least_pressure_batch import least_pressures
+from exoserve.least_pressure_batch import FEW, least_pressures
 from exoserve.planner import Planner, TrajectoryPoint
 from exoserve.plans import EDGE_TOLERANCE
 from exoserve.robot import load_stiffness, load_stiffnesses
@@ -143,7 +143,7 @@ def test_least_pressures_take_the_single_point_steps(right, margin):
     # the points the single solver does not converge on either (a binding margin: the planner
     # solves those by SQP) are the ones handed back, up to the rare all-held case
     assert converged.sum() > 0.8 * len(b)
-    assert np.sum(converged & ~sol.solved) <= 0.02 * len(b)
+    assert np.sum(converged & ~sol.solved) <= FEW + 0.02 * len(b)  # and the last few iterating
 
 
 def test_least_pressures_hand_back_what_they_cannot_solve(right):

@@ -5,8 +5,9 @@ interactive lane then wait for it at every hand-over (tens of milliseconds at th
 percentile). The bulk process has its own interpreter and its own
 :class:`~exoserve.api.service.Service`; the server talks to it over a pipe, one job at a time:
 
-* ``start(raw body)``: decode, validate, check the budget, prepare -> number of chunks;
-* ``chunk(i)``: plan chunk i (the route checks for a disconnected client between chunks);
+* ``start(raw body)``: decode, validate, check the budget, prepare -> number of points;
+* ``slice()``: plan the next slice of points (about 25 ms of work) -> points planned so far
+  (the route checks for a disconnected client and the time limit between slices);
 * ``finish()``: the JSON answer as bytes (written in the bulk process too);
 * ``drop()``: forget the job (the client went away).
 
@@ -71,11 +72,11 @@ def _serve(conn: Connection, settings: ServiceSettings) -> None:
             if op == "start":
                 job = service.trajectory_job(TrajectoryRequest.model_validate_json(arg))
                 points = []
-                result: Any = len(job.chunks())
-            elif op == "chunk":
+                result: Any = len(job.points)
+            elif op == "slice":
                 assert job is not None
-                points.extend(job.plan_chunk(job.chunks()[arg]))
-                result = None
+                points.extend(job.plan_next())
+                result = job.done
             elif op == "finish":  # the answer, and the statuses for the server's metrics
                 assert job is not None
                 result = (dumps({"points": points}), dict(job.statuses), job.req.stiffness_model)

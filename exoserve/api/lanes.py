@@ -56,6 +56,7 @@ class Lanes:
 
     def __init__(self, settings: ServiceSettings) -> None:
         sys.setswitchinterval(SWITCH_INTERVAL)
+        self.settings = settings
         self.interactive = Lane("interactive", Service(settings))
         self.bulk = BulkProcess(settings)
 

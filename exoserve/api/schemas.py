@@ -203,7 +203,12 @@ class Limits(_Response):
     max_trajectory_points: int = Field(description="most points per trajectory request")
     max_request_cost: float = Field(description="most planning work per trajectory request [units]")
     point_costs: dict[str, float] = Field(
-        description="work units per point: by target kind; smooth multiplies; motion targets"
+        description="work units per point: by target kind, plus per_direction for each direction "
+        "of a min_stiffness target; motion: a target along motion; smooth_factor: smooth "
+        "multiplies direction and band points"
+    )
+    max_request_seconds: float = Field(
+        description="longest a trajectory request may plan [s]; then 422 (split it)"
     )
     max_hand_force: float = Field(description="largest |hand_force| component [N]")
     min_target_stiffness: float = Field(description="[N/m]")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import collections
 import hashlib
+import time
 from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
@@ -43,11 +44,17 @@ class TooMuchWork(InputError):
     """A request whose planning cost is above the configured budget."""
 
 
-# Work units of one point (about 0.1-0.2 ms of one core each): a min_pressure direction or
-# band point costs 1; the other kinds and objectives cost these multiples.
+# Work units of one point. One unit is about 0.1 ms of one core of the reference machine (a
+# 2-core VM), an upper bound measured by bench/bench_costs.py for every kind: a min_pressure
+# direction or band point costs 1 (0.015-0.07 ms batched), a matrix point 15 (1.3 ms), a motion
+# target 150 (6-17 ms), a min_stiffness point 150 plus 25 per direction (16-47 ms). ``smooth``
+# multiplies direction and band points by 10 (0.2-1 ms along a continuous path; a point far
+# from the one before can take 30 ms: the request's time limit catches those); the other
+# kinds plan smooth at their min_pressure cost.
+POINT_COSTS = {"direction": 1.0, "band": 1.0, "matrix": 15.0, "min_stiffness": 150.0}
+PER_DIRECTION_COST = 25.0
+MOTION_COST = 150.0
 SMOOTH_COST = 10.0
-POINT_COSTS = {"direction": 1.0, "band": 1.0, "matrix": 10.0, "min_stiffness": 10.0}
-MOTION_COST = 10.0
 
 
 def point_cost(target: schemas.Target, objective: str) -> float:
@@ -56,18 +63,21 @@ def point_cost(target: schemas.Target, objective: str) -> float:
     if getattr(target, "along", "force") == "motion":
         cost = max(cost, MOTION_COST)
     if isinstance(target, schemas.MinStiffnessTarget):
-        cost += len(target.directions)
-    return cost * (SMOOTH_COST if objective == "smooth" else 1.0)
+        cost += PER_DIRECTION_COST * len(target.directions)
+    if objective == "smooth" and target.kind in ("direction", "band"):
+        cost *= SMOOTH_COST
+    return cost
 
 
 class TrajectoryJob:
     """A checked trajectory, planned in chunks (so that the route can stop between them)."""
 
-    # Work units per chunk (a min_pressure band point is 1 unit, about 45 us): ~25 ms of work
-    # between two checks for a disconnected client; at least CHUNK_MIN points (the batch
-    # planner's fixed cost per call is ~0.5 ms).
-    CHUNK_WORK = 512.0
-    CHUNK_MIN = 128
+    # Planned in slices, so that the route can stop between them (a client gone, the time
+    # limit): the first slice is FIRST_SLICE_WORK units (1000 min_pressure band points, ~15 ms,
+    # in one slice), each later one sized from the time its points took so far to last about
+    # SLICE_SECONDS.
+    FIRST_SLICE_WORK = 1024.0
+    SLICE_SECONDS = 0.025
 
     def __init__(
         self,
@@ -82,12 +92,21 @@ class TrajectoryJob:
         self.cost = cost  # work units of the whole job (point_cost summed)
         self.previous = to_previous(req.previous)
         self.statuses: collections.Counter[str] = collections.Counter()  # of the points planned
+        self.done = 0  # points planned so far
+        self.seconds = 0.0  # planning time so far [s]
+        per_point = cost / len(points) if points else 1.0
+        self._size = max(1, int(self.FIRST_SLICE_WORK / per_point))
 
-    def chunks(self) -> list[slice]:
-        n = len(self.points)
-        per_point = self.cost / n if n else 1.0
-        size = max(self.CHUNK_MIN, int(self.CHUNK_WORK / per_point))
-        return [slice(i, min(i + size, n)) for i in range(0, n, size)]
+    def plan_next(self) -> list[dict]:
+        """Plan the next slice (see :attr:`SLICE_SECONDS`); :attr:`done` counts the points."""
+        chunk = slice(self.done, min(self.done + self._size, len(self.points)))
+        t0 = time.perf_counter()
+        answers = self.plan_chunk(chunk)
+        elapsed = time.perf_counter() - t0
+        self.done, self.seconds = chunk.stop, self.seconds + elapsed
+        per_point = self.seconds / self.done
+        self._size = max(1, int(self.SLICE_SECONDS / max(per_point, 1e-7)))
+        return answers
 
     def plan_chunk(self, chunk: slice) -> list[dict]:
         """Plan one chunk; with ``smooth`` it continues from the previous chunk's last answer.
@@ -310,7 +329,8 @@ class Service:
             raise TooMuchWork(
                 f"points: this trajectory costs {cost:.0f} work units, at most {budget:.0f} per "
                 f"request (EXOSERVE_MAX_REQUEST_COST; a min_pressure band or direction point costs "
-                f"1, smooth x{SMOOTH_COST:g}, see /v1/model): split it into requests of at most "
+                f"1, smooth x{SMOOTH_COST:g}, the other kinds more, see /v1/model): split it into "
+                "requests of at most "
                 f"{max(1, int(budget // per_point))} points (with objective smooth, pass the last "
                 "answer's pressures as the next request's previous)"
             )
@@ -390,7 +410,13 @@ class Service:
                 "max_body_bytes": self.settings.max_body_bytes,
                 "max_trajectory_points": self.settings.max_trajectory_points,
                 "max_request_cost": self.settings.max_request_cost,
-                "point_costs": {**POINT_COSTS, "smooth_factor": SMOOTH_COST, "motion": MOTION_COST},
+                "point_costs": {
+                    **POINT_COSTS,
+                    "per_direction": PER_DIRECTION_COST,
+                    "motion": MOTION_COST,
+                    "smooth_factor": SMOOTH_COST,
+                },
+                "max_request_seconds": self.settings.max_request_seconds,
                 "max_hand_force": cfg.limits.max_hand_force,
                 "min_target_stiffness": cfg.limits.min_target_stiffness,
                 "max_target_stiffness": cfg.limits.max_target_stiffness,

@@ -47,8 +47,16 @@ class ServiceSettings(BaseSettings):
     max_request_cost: float = Field(
         20_000.0,
         gt=0,
-        description="most planning work in one trajectory request, in work units (a min_pressure "
-        "band point is 1, about 0.1-0.2 ms; smooth x10): bounds how long one request computes",
+        description="most planning work in one trajectory request, in work units (one unit is "
+        "about 0.1 ms of one core, an assumed upper bound measured by bench/bench_costs.py; a "
+        "min_pressure band point is 1, see /v1/model's point_costs): checked before planning",
+    )
+    max_request_seconds: float = Field(
+        10.0,
+        gt=0,
+        description="longest one trajectory request may plan [s] (assumed; some points cost more "
+        "than their work units, e.g. smooth points far from the one before); then 422 saying "
+        "how far it got and how to split",
     )
     viewer: bool = Field(
         False, description="also serve the browser viewer (exoserve view) of the last plan per arm"

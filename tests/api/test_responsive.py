@@ -10,6 +10,7 @@ import threading
 import time
 
 import httpx
+import numpy as np
 from websockets.sync.client import connect
 
 from tests.conftest import start_server, stop_server
@@ -72,6 +73,49 @@ def test_a_request_over_the_budget_says_how_to_split(server):
     assert "work units" in detail and "split" in detail and "2000 points" in detail
     limits = httpx.get(server + "/v1/model").json()["limits"]
     assert limits["max_request_cost"] == 20000 and limits["point_costs"]["smooth_factor"] == 10
+    assert limits["point_costs"]["per_direction"] > 0 and limits["max_request_seconds"] == 10
+    # a min_stiffness point costs by its directions: 16 of them, 550 units, 36 points at most
+    many = {"points": [REPRODUCER] * 40}
+    r = httpx.post(server + "/v1/plan/trajectory", json=many, timeout=60)
+    assert r.status_code == 422 and "at most 36 points" in r.json()["detail"]
+
+
+def jumping_smooth_body(n: int) -> dict:
+    """A smooth band trajectory whose points jump across the actuation range: each plan is far
+    from the one before (the non-convex case, ~15 ms a point against its 10 work units)."""
+    rng = np.random.default_rng(7)
+    lo, hi = np.radians([0.0, 0.0, 8.0, 0.0]), np.radians([90.0, 25.0, 80.0, 30.0])
+    return {
+        "objective": "smooth",
+        "points": [
+            {
+                "q": rng.uniform(lo, hi).tolist(),
+                "target": {"kind": "band", "anchor": ANCHOR, "stiffness": 60.0},
+            }
+            for _ in range(n)
+        ],
+    }
+
+
+def test_a_trajectory_over_its_time_limit_is_stopped_and_says_how_to_split():
+    proc, url = start_server(env={"EXOSERVE_MAX_REQUEST_SECONDS": "0.3"})
+    try:
+        with httpx.Client(base_url=url, timeout=60) as c:
+            assert c.get("/v1/model").json()["limits"]["max_request_seconds"] == 0.3
+            r = c.post("/v1/plan/trajectory", json=jumping_smooth_body(400))  # 4000 units: in budget
+            assert r.status_code == 422, r.text
+            detail = r.json()["detail"]
+            assert detail.startswith("points: planning stopped after ") and "of 400 points" in detail
+            assert "EXOSERVE_MAX_REQUEST_SECONDS" in detail and "split it into requests of at most" in detail
+            done = int(detail.removeprefix("points: planning stopped after ").split()[0])
+            assert 0 < done < 400
+            small = {
+                "points": [{"q": Q, "target": {"kind": "band", "anchor": ANCHOR, "stiffness": 60.0}}] * 3
+            }
+            r = c.post("/v1/plan/trajectory", json=small)  # the stopped job is gone
+            assert r.status_code == 200 and len(r.json()["points"]) == 3
+    finally:
+        stop_server(proc)
 
 
 def test_the_reproducers_of_500s_get_honest_answers(server):

@@ -42,6 +42,7 @@ namespace Exoserve
         [JsonProperty("max_trajectory_points")] public int MaxTrajectoryPoints;
         [JsonProperty("max_request_cost")] public double MaxRequestCost;
         [JsonProperty("point_costs")] public Dictionary<string, double> PointCosts;
+        [JsonProperty("max_request_seconds")] public double MaxRequestSeconds;   // s
         [JsonProperty("max_hand_force")] public double MaxHandForce;              // N
         [JsonProperty("min_target_stiffness")] public double MinTargetStiffness;  // N/m
         [JsonProperty("max_target_stiffness")] public double MaxTargetStiffness;  // N/m

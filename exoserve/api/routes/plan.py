@@ -1,3 +1,5 @@
+import time
+
 from fastapi import APIRouter, Request
 from starlette.responses import Response
 
@@ -8,6 +10,19 @@ from exoserve.api.responses import ERRORS, FastJSON
 from exoserve.api.schemas import PlanRequest, PlanResponse, TrajectoryResponse
 
 router = APIRouter(tags=["planner"])
+
+
+def over_time(done: int, n: int, elapsed: float, limit: float) -> str:
+    """The 422 detail of a trajectory stopped at its time limit [s], with the points per request
+    that would take about half of it."""
+    per_request = max(1, int(0.5 * limit * done / elapsed))
+    return (
+        f"points: planning stopped after {done} of {n} points: this trajectory took more than "
+        f"{limit:g} s (EXOSERVE_MAX_REQUEST_SECONDS; its points cost more than their work units, "
+        "as smooth points far from the one before do): split it into requests of at most "
+        f"{per_request} points (with objective smooth, pass the last answer's pressures as the "
+        "next request's previous)"
+    )
 
 
 @router.post(
@@ -40,15 +55,21 @@ async def plan_trajectory(request: Request, lanes: LanesDep) -> Response:
     validating the body, planning chunk by chunk (a client that has gone away stops the work)
     and writing the answer; the event loop only moves bytes."""
     bulk = lanes.bulk
+    limit = lanes.settings.max_request_seconds
     raw = await request.body()
     async with bulk.lock:
         try:
-            n_chunks = await bulk.call("start", raw)
-            for i in range(n_chunks):
+            n = await bulk.call("start", raw)
+            t0, done = time.monotonic(), 0
+            while done < n:
                 if await request.is_disconnected():
                     await bulk.call("drop")
                     return Response(status_code=499)  # nobody to answer: no more work
-                await bulk.call("chunk", i)
+                elapsed = time.monotonic() - t0
+                if done and elapsed > limit:
+                    await bulk.call("drop")
+                    return error_body(422, over_time(done, n, elapsed, limit))
+                done = await bulk.call("slice")
             body, statuses, model = await bulk.call("finish")
         except BulkError as exc:
             return error_body(exc.status, exc.detail, exc.errors)
