@@ -153,7 +153,7 @@ def run(pin: list[str], placement: str) -> None:
         ):
             body = json.dumps({"points": points, **extra})
             times, size = [], 0
-            for _ in range(5):
+            for _ in range(15):
                 t0 = time.perf_counter()
                 conn.request("POST", "/v1/plan/trajectory", body, headers)
                 r = conn.getresponse()

@@ -187,3 +187,43 @@ def test_sigterm_shuts_down_quickly_during_a_heavy_request():
         assert time.perf_counter() - t0 < 5.0  # uvicorn's graceful timeout is 2 s
     finally:
         stop_server(proc)
+
+
+def test_plans_the_loop_refuses_are_planned_on_the_lane(server):
+    """The event loop plans only what its quick planner takes; a point whose active set does
+    not settle (found here by search) is answered by the interactive lane, over HTTP and the
+    stream, with the library's plan."""
+    from exoserve.exoskeleton import Exoskeleton
+    from exoserve.planner import NotQuick, Planner
+    from exoserve.targets import DirectionTarget
+
+    arm = Exoskeleton.default().arm("right")
+    quick, ordinary = Planner(arm, quick=True), Planner(arm)
+    js = arm.joints.stacked()
+    rng = np.random.default_rng(121)
+    body = want = None
+    for _ in range(5000):
+        q = js.qmin + (js.qmax - js.qmin) * rng.random(4)
+        d, k = rng.normal(size=3), float(np.exp(rng.uniform(0.0, np.log(2000.0))))
+        force = rng.normal(scale=10.0, size=3)
+        try:
+            quick.plan(q, DirectionTarget(d, k), force)
+        except NotQuick:
+            want = ordinary.plan(q, DirectionTarget(d, k), force)
+            body = {
+                "q": q.tolist(),
+                "target": {"kind": "direction", "direction": d.tolist(), "stiffness": k},
+                "hand_force": force.tolist(),
+            }
+            break
+        except Exception:
+            continue
+    assert body is not None and want is not None
+    r = httpx.post(server + "/v1/plan", json=body, timeout=30)
+    assert r.status_code == 200, r.text
+    np.testing.assert_allclose(r.json()["pressure_a"], want.pressure_a, rtol=1e-9, atol=1e-9)
+    with connect(server.replace("http://", "ws://") + "/v1/plan/stream") as ws:
+        ws.send(json.dumps({**body, "id": 7}))
+        answer = json.loads(ws.recv(timeout=30))
+    assert answer["id"] == 7 and answer["status"] == want.status
+    np.testing.assert_allclose(answer["pressure_b"], want.pressure_b, rtol=1e-9, atol=1e-9)
