@@ -5,10 +5,12 @@ interactive lane then wait for it at every hand-over (tens of milliseconds at th
 percentile). The bulk process has its own interpreter and its own
 :class:`~exoserve.api.service.Service`; the server talks to it over a pipe, one job at a time:
 
-* ``start(raw body)``: decode, validate, check the budget, prepare -> number of points;
-* ``slice()``: plan the next slice of points (about 25 ms of work) -> points planned so far
-  (the route checks for a disconnected client and the time limit between slices);
-* ``finish()``: the JSON answer as bytes (written in the bulk process too);
+* ``start(raw body)``: decode, validate, check the budget, prepare, plan the first slice;
+* ``slice()``: plan the next slice (about 25 ms of work; the route checks for a disconnected
+  client and the time limit between slices);
+* both answer ``("planning", points done, points)``, or, once every point is planned,
+  ``("done", the JSON answer as bytes, statuses, stiffness model)``: a trajectory of one slice
+  (1000 ``min_pressure`` band points) takes one round trip;
 * ``drop()``: forget the job (the client went away).
 
 Every message carries a sequence number, so an answer to a call whose request was cancelled is
@@ -69,18 +71,16 @@ def _serve(conn: Connection, settings: ServiceSettings) -> None:
         except (EOFError, OSError):
             return
         try:
-            if op == "start":
-                job = service.trajectory_job(TrajectoryRequest.model_validate_json(arg))
-                points = []
-                result: Any = len(job.points)
-            elif op == "slice":
+            if op in ("start", "slice"):
+                if op == "start":
+                    job = service.trajectory_job(TrajectoryRequest.model_validate_json(arg))
+                    points = []
                 assert job is not None
                 points.extend(job.plan_next())
-                result = job.done
-            elif op == "finish":  # the answer, and the statuses for the server's metrics
-                assert job is not None
-                result = (dumps({"points": points}), dict(job.statuses), job.req.stiffness_model)
-                job, points = None, []
+                result: Any = ("planning", job.done, len(job.points))
+                if job.done == len(job.points):  # the answer, and the statuses for the metrics
+                    result = ("done", dumps({"points": points}), dict(job.statuses), job.req.stiffness_model)
+                    job, points = None, []
             elif op == "drop":
                 job, points = None, []
                 result = None

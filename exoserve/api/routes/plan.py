@@ -58,18 +58,19 @@ async def plan_trajectory(request: Request, lanes: LanesDep) -> Response:
     raw = await request.body()
     async with bulk.lock:
         try:
-            n = await bulk.call("start", raw)
-            t0, done = time.monotonic(), 0
-            while done < n:
+            t0 = time.monotonic()
+            progress = await bulk.call("start", raw)
+            while progress[0] == "planning":
+                _, done, n = progress
                 if await request.is_disconnected():
                     await bulk.call("drop")
                     return Response(status_code=499)  # nobody to answer: no more work
                 elapsed = time.monotonic() - t0
-                if done and elapsed > limit:
+                if elapsed > limit:
                     await bulk.call("drop")
                     return error_body(422, over_time(done, n, elapsed, limit))
-                done = await bulk.call("slice")
-            body, statuses, model = await bulk.call("finish")
+                progress = await bulk.call("slice")
+            _, body, statuses, model = progress
         except BulkError as exc:
             return error_body(exc.status, exc.detail, exc.errors)
     for status, n in statuses.items():
