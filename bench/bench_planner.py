@@ -43,7 +43,9 @@ def scene(arm, rng, n):
 
 def main() -> None:
     arm = Exoskeleton.default().arm("right")
-    planner = Planner(arm)
+    # the SLSQP baseline plans the joints model (the paper's): compare like with like (the
+    # full model's single points and trajectories: bench/bench_full_model.py)
+    planner = Planner(arm, stiffness_model="joints")
     rng = np.random.default_rng(1)
     points = scene(arm, rng, 64)
     targets = [BandTarget(ANCHOR, k) for _, _, k in points]
@@ -63,13 +65,13 @@ def main() -> None:
         pa, pb, k_ref, f_ref = slsqp_pressure_space(arm, q, c, k, total, starts=(300.0,))
         ref_times.append((time.perf_counter_ns() - t0) / 1e3)
         res = planner.plan(q, t)
-        st = arm.stiffness(q, res.pressure_a, res.pressure_b)
+        st = arm.stiffness(q, res.pressure_a, res.pressure_b, stiffness_model="joints")
         errs_ours.append(abs(1.0 / (c @ st.cartesian_compliance @ c) - k) / k)
         errs_ref.append(abs(k_ref - k) / k)
         worse += total(res.pressure_a, res.pressure_b) > f_ref * (1 + 1e-9)
     ref = np.array(ref_times)
 
-    print("exoserve planner benchmark: band target, min_pressure, right arm, one process")
+    print("exoserve planner benchmark: band target, min_pressure, right arm, joints model, one process")
     print(row("planner (closed form + forward model)", ours))
     print(row("baseline: SciPy SLSQP in pressure space", ref))
     print(f"speed-up (median): {summary(ref)['median_us'] / summary(ours)['median_us']:.0f}x")
@@ -84,7 +86,8 @@ def main() -> None:
     u = 3.0 * (0.5 - 0.5 * np.cos(2 * np.pi * np.linspace(0, 1, 1000)))
     seg = np.minimum(u.astype(int), 2)
     path = poses[seg] + (u - seg)[:, None] * (poses[seg + 1] - poses[seg])
-    traj = [TrajectoryPoint(q, BandTarget(ANCHOR, 100.0)) for q in path]
+    traj = [TrajectoryPoint(q, BandTarget(ANCHOR, 100.0)) for q in path]  # a target per point
+    planner = Planner(arm)  # the default, full model
     for objective in ("min_pressure", "smooth"):
         times = []
         for _ in range(5):
@@ -92,7 +95,7 @@ def main() -> None:
             planner.plan_trajectory(traj, objective)
             times.append(time.perf_counter() - t0)
         print(
-            f"1000-point trajectory, {objective:<12}: median {np.median(times) * 1e3:7.1f} ms "
+            f"1000-point trajectory (full model), {objective:<12}: median {np.median(times) * 1e3:7.1f} ms "
             f"(best {min(times) * 1e3:.1f} ms of 5)"
         )
 

@@ -110,44 +110,44 @@ def _poses(planner: Planner, points: Sequence[TrajectoryPoint], stiffness_model:
     if np.any(q < lo - RANGE_TOLERANCE) or np.any(q > hi + RANGE_TOLERANCE):
         return _poses_one_by_one(planner, points, stiffness_model)
     q = np.clip(q, lo, hi)
-    groups: dict[int, list[int]] = {}  # points by target (shared targets are one object)
-    for i, pt in enumerate(points):
-        groups.setdefault(id(pt.target), []).append(i)
+    # the distinct targets (a trajectory's points often share one object), and each point's
+    index: dict[int, int] = {}
+    distinct: list = []
+    which = np.empty(n, np.intp)
     force = np.zeros((n, 3))
     try:
         for i, pt in enumerate(points):
+            t = pt.target
+            j = index.get(id(t))
+            if j is None:
+                j = index[id(t)] = len(distinct)
+                distinct.append(t)
+                planner.check_target(t)
+            which[i] = j
             if pt.hand_force is not None:
                 f = planner.check_hand_force(pt.hand_force)
                 if f is not None:
                     force[i] = f
-        for members in groups.values():
-            planner.check_target(points[members[0]].target)
     except InputError:
         return _poses_one_by_one(planner, points, stiffness_model)
+    if not all(isinstance(t, DirectionTarget | BandTarget) for t in distinct):  # pragma: no cover
+        raise InputError("a batch plans direction and band targets only")
+    is_band = np.array([isinstance(t, BandTarget) for t in distinct])[which]
+    k = np.array([t.stiffness for t in distinct])[which]
+    vec = np.array([t.anchor if isinstance(t, BandTarget) else t.direction for t in distinct])[which]
+    rest = np.array([getattr(t, "rest_length", None) for t in distinct], dtype=float)[which]  # NaN: none
     st = planner.arm.chain.statics_batch(q)
-    dirs, k = np.empty((n, 3)), np.empty(n)
-    pull = np.zeros((n, 3))
-    pulled = np.zeros(n, bool)
-    for members in groups.values():
-        target, idx = points[members[0]].target, np.array(members)
-        k[idx] = target.stiffness
-        if isinstance(target, DirectionTarget):
-            dirs[idx] = target.direction
-        elif isinstance(target, BandTarget):
-            to_anchor = target.anchor - st.position[idx]
-            scale = np.abs(to_anchor).max(axis=1)
-            if not np.all(scale > 0.0):  # a band of zero length: the error names the point
-                return _poses_one_by_one(planner, points, stiffness_model)
-            unit = to_anchor / scale[:, None]  # scaled first, as unit_direction does
-            dirs[idx] = unit / np.sqrt(np.einsum("ni,ni->n", unit, unit))[:, None]
-            if target.rest_length is not None:
-                length = np.sqrt(np.einsum("ni,ni->n", to_anchor, to_anchor))
-                pull[idx] = (target.stiffness * np.maximum(0.0, length - target.rest_length))[:, None] * dirs[
-                    idx
-                ]
-                pulled[idx] = True
-        else:  # pragma: no cover - the caller passes direction and band targets only
-            raise InputError("a batch plans direction and band targets only")
+    # a band's direction: from the hand to its anchor, scaled first as unit_direction does
+    to_anchor = np.where(is_band[:, None], vec - st.position, vec)
+    scale = np.abs(to_anchor).max(axis=1)
+    if not np.all(scale > 0.0):  # a band of zero length: the error names the point
+        return _poses_one_by_one(planner, points, stiffness_model)
+    unit = to_anchor / scale[:, None]
+    dirs = np.where(is_band[:, None], unit / np.sqrt(np.einsum("ni,ni->n", unit, unit))[:, None], vec)
+    pulled = is_band & ~np.isnan(rest)
+    length = np.sqrt(np.einsum("ni,ni->n", to_anchor, to_anchor))
+    stretch = np.where(pulled, np.maximum(0.0, length - np.where(pulled, rest, 0.0)), 0.0)
+    pull = (k * stretch)[:, None] * dirs
     device = force + pull
     if np.any(np.abs(device).max(axis=1) > limits.max_hand_force):  # the band's pull is too strong
         return _poses_one_by_one(planner, points, stiffness_model)
@@ -156,7 +156,7 @@ def _poses(planner: Planner, points: Sequence[TrajectoryPoint], stiffness_model:
         coupling = st.gravity_stiffness + load_stiffnesses(st.jacobian, st.axes, device)
     else:
         coupling = np.zeros((n, planner.h, planner.h))
-    bands = [pull[i] if pulled[i] else None for i in range(n)]
+    bands = [p if on else None for p, on in zip(pull, pulled.tolist(), strict=True)]
     return q, st.position, st.jacobian, tau, coupling, dirs, k, bands
 
 
