@@ -70,7 +70,7 @@ def point_cost(target: schemas.Target, objective: str) -> float:
 
 
 class TrajectoryJob:
-    """A checked trajectory, planned in chunks (so that the route can stop between them)."""
+    """A checked trajectory, planned in slices (so that the route can stop between them)."""
 
     # Planned in slices, so that the route can stop between them (a client gone, the time
     # limit): the first slice is FIRST_SLICE_WORK units (1000 min_pressure band points, ~15 ms,
@@ -109,7 +109,7 @@ class TrajectoryJob:
         return answers
 
     def plan_chunk(self, chunk: slice) -> list[dict]:
-        """Plan one chunk; with ``smooth`` it continues from the previous chunk's last answer.
+        """Plan the points of ``chunk``; with ``smooth`` from the previous slice's last answer.
         Errors name the point's index in the whole trajectory."""
         req = self.req
         try:
@@ -318,7 +318,7 @@ class Service:
 
     def trajectory_job(self, req: schemas.TrajectoryRequest) -> TrajectoryJob:
         """Check a trajectory request (length, budget, every point) and prepare its points;
-        :mod:`exoserve.api.bulk` plans the job chunk by chunk."""
+        :mod:`exoserve.api.bulk` plans the job slice by slice."""
         limit = self.settings.max_trajectory_points
         if len(req.points) > limit:
             raise TooManyPoints(
