@@ -1,9 +1,12 @@
 """``min_pressure`` plans of direction/band targets at many points at once (trajectories).
 
-The same equations as the single-point path of :class:`exoserve.planner.Planner`: the joint
-algebra evaluated element-wise on (N, h) arrays by the arm's stacked joint
-(:meth:`exoserve.joint.AntagonisticJoints.stacked`), the exact closed form
-(:mod:`exoserve.least_pressure`) per point, the forward model on the whole batch.
+The same equations as the single-point path of :class:`exoserve.planner.Planner`, on (N, ...)
+arrays: Pinocchio's statics per point into stacked arrays, the input checks, band pulls,
+torque commands and couplings on the batch, the joint algebra element-wise by the arm's
+stacked joint (:meth:`exoserve.joint.AntagonisticJoints.stacked`), the least-pressure active
+set on the batch (:mod:`exoserve.least_pressure_batch`; with H = 0 it is the joints model's
+closed form), the forward model and the answers on the batch. Points the batch cannot finish
+(infeasible, unstable, a binding stability margin) are left to the single-point path.
 """
 
 from __future__ import annotations
