@@ -145,11 +145,6 @@ class _Point:
         return self._beta
 
 
-class NotQuick(Exception):
-    """A quick planner's refusal: the plan needs a method without a small time bound (the
-    caller plans it with an ordinary planner). Not an input error."""
-
-
 class Planner:
     """Plans pressures for one arm. Build once; not thread-safe (one per thread or process).
 
@@ -160,9 +155,6 @@ class Planner:
         max_iterations: SQP iteration cap.
         tolerance: SQP stops when the scaled compliances move less than this.
         stiffness_model: the model used when a call does not name one (``full`` or ``joints``).
-        quick: plan only what takes bounded time (a ``min_pressure`` direction or band target
-            along force, solved by the closed form or the active set: well under a
-            millisecond); raise :class:`NotQuick` for anything else, before any slow solve.
     """
 
     def __init__(
@@ -173,7 +165,6 @@ class Planner:
         max_iterations: int = 60,
         tolerance: float = 1e-9,
         stiffness_model: str = "full",
-        quick: bool = False,
     ) -> None:
         if stiffness_model not in STIFFNESS_MODELS:
             raise InputError(f"stiffness_model must be one of {list(STIFFNESS_MODELS)}")
@@ -188,7 +179,6 @@ class Planner:
         self.tolerance = tolerance
         self._qp = QPSolvers(self.h)
         self.stacked_joint = arm.joints.stacked()  # the joints on (N, h) arrays (batch plans)
-        self.quick = quick
 
     # -- public ---------------------------------------------------------------------------------
     def plan(
@@ -218,10 +208,6 @@ class Planner:
             InputError and its children, before any solve.
         """
         stiffness_model = stiffness_model or self.stiffness_model
-        if self.quick and not (
-            objective == "min_pressure" and isinstance(target, _DIRECTIONAL) and target.along == "force"
-        ):
-            raise NotQuick("only min_pressure direction and band targets along force are quick")
         self._check_options(objective, stiffness_model, pressure_weight, target)
         if previous is not None:
             self._check_previous(previous)
@@ -538,8 +524,6 @@ class Planner:
         if phi_lo < np.inf and b > phi_lo * (1.0 + EDGE_TOLERANCE):
             status, message = direction_status(False, True, k, 1.0 / phi_hi, 1.0 / phi_lo)
             return lo, status, message, 0
-        if self.quick:  # what follows (Newton, the barrier method) can take tens of ms
-            raise NotQuick("the active set did not settle")
         # the active set did not settle: Newton on the KKT conditions
         zero = np.zeros(self.h)
         sol = along_direction.least_change(zero, zero, beta, w, h, b, lo, hi, [hi.copy()])

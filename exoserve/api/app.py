@@ -49,7 +49,6 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
 
                 viewer = LiveViewer(settings.config, settings.host, settings.viewer_port)
                 app.state.lanes.interactive.service.tap = viewer.tap
-                app.state.lanes.quick.tap = viewer.tap
                 app.state.viewer = viewer
         # Everything built so far (Pinocchio, the planners, FastAPI's routes) lives as long as
         # the worker: out of the cyclic collector's sight, so that its full passes stay short

@@ -1,25 +1,19 @@
-"""CPU work off the event loop: a lane thread, a bulk process, and what the loop may do itself.
+"""CPU work off the event loop: two single-thread lanes per worker process.
 
 Planning is CPU work (microseconds for one band point, up to seconds for a long ``smooth``
 trajectory) and the Pinocchio ``Data`` inside a model is not thread-safe. Each worker process
-therefore has its own :class:`~exoserve.api.service.Service` (its own model and planners) per
-place where work runs:
+therefore has two lanes, each with its own :class:`~exoserve.api.service.Service` (its own model and
+planners):
 
-* the event loop's **quick** planners: single ``min_pressure`` plans of direction and band
-  targets along force, where the closed form or the active set settles: 0.07-0.12 ms, at
-  most 0.7 ms over 20,000 random inputs. That is less than the 1 ms the loop may wait for the
-  interpreter while the lane computes, and it saves two thread hand-overs per plan (about a
-  fifth of a single plan's cost over HTTP). Anything else, and every point whose active set
-  does not settle, is refused before any slow solve (:class:`~exoserve.planner.NotQuick`) and
-  goes to the lane;
-* ``interactive``: the other single plans, the stream's, kinematics and stiffness;
+* ``interactive``: single plans, the WebSocket stream, kinematics and stiffness — what a game
+  engine asks per frame;
 * ``bulk``: whole trajectories, in a process of its own (:mod:`exoserve.api.bulk`: no GIL
   shared with the loop), run in slices so that the work stops when the client goes away.
 
-The event loop otherwise only parses, validates and answers, so ``/v1/health`` and
-``/v1/model`` answer within milliseconds while a lane computes; a long trajectory does not
-queue a frame's plan behind it. Python's GIL is shared: the switch interval is set to 1 ms so
-the loop's thread gets the interpreter at least that often while a lane computes.
+The event loop only parses, validates and answers, so ``/v1/health`` and ``/v1/model`` answer
+within milliseconds while a lane computes; a long trajectory does not queue a frame's plan
+behind it. Python's GIL is shared: the switch interval is set to 1 ms so the loop's thread gets
+the interpreter at least that often while a lane computes.
 """
 
 from __future__ import annotations
@@ -32,10 +26,8 @@ from collections.abc import Callable
 from typing import Any, TypeVar
 
 from exoserve.api.bulk import BulkProcess
-from exoserve.api.schemas import PlanRequest
 from exoserve.api.service import Service
 from exoserve.api.settings import ServiceSettings
-from exoserve.planner import NotQuick, PlanResult, Previous
 
 _T = TypeVar("_T")
 
@@ -100,25 +92,13 @@ def _resolve(fut: asyncio.Future, result: Any, error: BaseException | None) -> N
 
 
 class Lanes:
-    """The interactive lane (a thread), the bulk process, and the loop's own quick planners,
-    of one worker process."""
+    """The interactive lane (a thread) and the bulk process of one worker process."""
 
     def __init__(self, settings: ServiceSettings) -> None:
         sys.setswitchinterval(SWITCH_INTERVAL)
         self.settings = settings
         self.interactive = Lane("interactive", Service(settings))
-        self.quick = Service(settings, quick=True)  # used on the event loop's thread only
         self.bulk = BulkProcess(settings)
-
-    async def plan(self, req: PlanRequest, previous: Previous | None = None) -> tuple[dict, PlanResult]:
-        """A single plan: on the loop where the quick planner takes it (bounded, well under the
-        1 ms the loop may wait for the interpreter while the lane computes anyway), else on the
-        interactive lane."""
-        try:
-            return self.quick.plan(req, previous)
-        except NotQuick:
-            lane = self.interactive
-            return await lane.run(lane.service.plan, req, previous)
 
     def close(self) -> None:
         self.interactive.close()

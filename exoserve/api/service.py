@@ -244,17 +244,14 @@ def parameters_sha256(path) -> str:
 
 
 class Service:
-    """The exoskeleton and one planner per arm, built once per process (``quick``: planners
-    that refuse work without a small time bound, :class:`~exoserve.planner.NotQuick`)."""
+    """The exoskeleton and one planner per arm, built once per process."""
 
-    def __init__(self, settings: ServiceSettings, quick: bool = False) -> None:
+    def __init__(self, settings: ServiceSettings) -> None:
         self.settings = settings
         self.exo = Exoskeleton(load_config(settings.config))
         self.parameters_sha256 = parameters_sha256(settings.config)
         cfg = self.exo.config
-        self.planners = {
-            name: Planner(arm, cfg.limits, cfg.planning, quick=quick) for name, arm in self.exo.arms.items()
-        }
+        self.planners = {name: Planner(arm, cfg.limits, cfg.planning) for name, arm in self.exo.arms.items()}
         self.model_info = self._model_info()
         # called with (arm, q [rad], target, PlanResult) after each single plan: the live viewer
         self.tap: Callable[[str, np.ndarray, targets.Target, PlanResult], None] | None = None

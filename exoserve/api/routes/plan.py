@@ -32,7 +32,8 @@ def over_time(done: int, n: int, elapsed: float, limit: float) -> str:
     summary="Pressures [kPa] giving a target natural stiffness at one point",
 )
 async def plan(req: PlanRequest, request: Request, lanes: LanesDep) -> FastJSON:
-    answer, res = await lanes.plan(req)
+    lane = lanes.interactive
+    answer, res = await lane.run(lane.service.plan, req)
     request.app.state.metrics.count_plan(res.status, res.stiffness_model, "plan")
     return FastJSON(answer)
 
