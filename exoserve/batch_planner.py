@@ -309,8 +309,12 @@ def plan_smooth_batch(
             if sol is None or not sol.converged:
                 pt = points[i]
                 prev = None if prev_a is None else Previous(prev_a, prev_b)
-                prep = planner._prepare(pt.q, pt.hand_force, pt.target, "full")
-                res = planner._plan(prep, pt.target, "smooth", prev, rho)
+                try:
+                    prep = planner._prepare(pt.q, pt.hand_force, pt.target, "full")
+                    res = planner._plan(prep, pt.target, "smooth", prev, rho)
+                except InputError as exc:
+                    exc.args = (f"point {i}: {exc}",)
+                    raise
                 single[i] = res
                 kq_plan[i] = res.joint_stiffness
                 prev_a, prev_b = res.pressure_a, res.pressure_b

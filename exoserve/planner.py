@@ -241,15 +241,16 @@ class Planner:
             and all(isinstance(pt.target, _DIRECTIONAL) and pt.target.along == "force" for pt in points)
         ):
             batch = plan_directions_batch(self, points, stiffness_model)
-            # the points the batch leaves (infeasible, unstable, margin binding): one by one
-            return [
-                r
-                if r is not None
-                else self._plan(
-                    self._prepare(pt.q, pt.hand_force, pt.target, stiffness_model), pt.target, objective, None
-                )
-                for pt, r in zip(points, batch, strict=True)
-            ]
+            for i, (pt, r) in enumerate(zip(points, batch, strict=True)):
+                if r is not None:
+                    continue
+                try:  # a point the batch leaves (infeasible, unstable, margin binding): alone
+                    prep = self._prepare(pt.q, pt.hand_force, pt.target, stiffness_model)
+                    batch[i] = self._plan(prep, pt.target, objective, None)
+                except InputError as exc:
+                    exc.args = (f"point {i}: {exc}",)
+                    raise
+            return batch  # type: ignore[return-value]  # (no None left)
         if (
             objective == "smooth"
             and stiffness_model == "full"

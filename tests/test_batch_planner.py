@@ -225,3 +225,30 @@ def test_batch_errors_name_the_point_as_single_plans_do(right, bad):
     got = _error(lambda: planner.plan_trajectory(points))
     single = _error(lambda: planner.plan(bad_point.q, bad_point.target, bad_point.hand_force))
     assert got == f"point 23: {single}"
+
+
+def test_smooth_batch_plans_an_infeasible_point_alone_and_chains_on(right):
+    """A smooth trajectory with a point no pressure can hold (a heavy hand load): that point is
+    planned by the point-by-point path, the others on the batch, each from the one before; the
+    same plans as chaining single plans."""
+    from exoserve.gymnastics import load_scene
+    from exoserve.planner import Previous
+
+    planner = Planner(right)
+    scene = load_scene()
+    poses = np.radians(np.array(scene.points))
+    s = np.linspace(0.0, len(poses) - 1.0, 60)
+    qs = np.array([np.interp(s, np.arange(len(poses)), poses[:, j]) for j in range(4)]).T
+    band = BandTarget(np.array(scene.anchor), scene.band_stiffness)
+    points = [TrajectoryPoint(q, band) for q in qs]
+    points[30] = TrajectoryPoint(qs[30], band, np.array([0.0, 0.0, -200.0]))
+    assert not batch_planner._prepare_batch(planner, points, "full").ok[30]
+    chained = planner.plan_trajectory(points, "smooth")
+    assert chained[30].status == "infeasible"
+    prev = None
+    for pt, got in zip(points, chained, strict=True):
+        one = planner.plan(pt.q, pt.target, pt.hand_force, objective="smooth", previous=prev)
+        assert got.status == one.status
+        np.testing.assert_allclose(got.pressure_a, one.pressure_a, atol=1e-4)
+        np.testing.assert_allclose(got.pressure_b, one.pressure_b, atol=1e-4)
+        prev = Previous(one.pressure_a, one.pressure_b)

@@ -40,9 +40,9 @@ class Lane:
     """One thread and the service it alone uses.
 
     The loop hands work over through a C-implemented queue and the thread answers each item
-    with one ``call_soon_threadsafe``: half the hand-over cost of ``run_in_executor`` (no
-    ``concurrent.futures`` future, condition variable or wrapper callbacks), which is most of
-    a single plan's overhead besides the plan itself. An item whose caller has gone (its
+    with one ``call_soon_threadsafe``: less work per hand-over than ``run_in_executor`` (no
+    ``concurrent.futures`` future, condition variable or wrapper callbacks), worth about 12 %
+    more single plans per second (docs/performance.md). An item whose caller has gone (its
     future cancelled) is skipped.
     """
 

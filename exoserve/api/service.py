@@ -72,10 +72,9 @@ def point_cost(target: schemas.Target, objective: str) -> float:
 class TrajectoryJob:
     """A checked trajectory, planned in slices (so that the route can stop between them)."""
 
-    # Planned in slices, so that the route can stop between them (a client gone, the time
-    # limit): the first slice is FIRST_SLICE_WORK units (1000 min_pressure band points, ~15 ms,
-    # in one slice), each later one sized from the time its points took so far to last about
-    # SLICE_SECONDS.
+    # The first slice is FIRST_SLICE_WORK units (1000 min_pressure band points, ~15 ms, in
+    # one slice); each later one is sized from the time the points took so far to last about
+    # SLICE_SECONDS (the route checks for a client gone and the time limit between slices).
     FIRST_SLICE_WORK = 1024.0
     SLICE_SECONDS = 0.025
 

@@ -52,8 +52,8 @@ async def plan(req: PlanRequest, request: Request, lanes: LanesDep) -> FastJSON:
 )
 async def plan_trajectory(request: Request, lanes: LanesDep) -> Response:
     """Everything heavy runs in the bulk process (:mod:`exoserve.api.bulk`): decoding and
-    validating the body, planning chunk by chunk (a client that has gone away stops the work)
-    and writing the answer; the event loop only moves bytes."""
+    validating the body, planning slice by slice (a client that has gone away, or the time
+    limit, stops the work) and writing the answer; the event loop only moves bytes."""
     bulk = lanes.bulk
     limit = lanes.settings.max_request_seconds
     raw = await request.body()
