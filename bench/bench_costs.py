@@ -40,10 +40,7 @@ def poses(arm, n: int, kind: str) -> np.ndarray:
         q = js.qmin + 0.02 + (js.qmax - js.qmin - 0.04) * rng.random((n, 4))
         q[:, 2] = np.maximum(q[:, 2], np.radians(8.0))
         return q
-    scene = load_scene()
-    pts = np.radians(np.array(scene.points))
-    s = np.linspace(0.0, len(pts) - 1.0, n)
-    return np.array([np.interp(s, np.arange(len(pts)), pts[:, j]) for j in range(4)]).T
+    return load_scene().path(n)
 
 
 def cases(anchor: np.ndarray):

@@ -31,10 +31,7 @@ from exoserve.targets import BandTarget  # noqa: E402
 def gymnastics_path(n: int) -> tuple[np.ndarray, BandTarget]:
     """n joint configurations [rad] interpolating the gymnastics scene's four points, and its band."""
     scene = load_scene()
-    pts = np.radians(np.array(scene.points))
-    s = np.linspace(0.0, len(pts) - 1.0, n)
-    q = np.array([np.interp(s, np.arange(len(pts)), pts[:, j]) for j in range(4)]).T
-    return q, BandTarget(np.array(scene.anchor), scene.band_stiffness)
+    return scene.path(n), BandTarget(np.array(scene.anchor), scene.band_stiffness)
 
 
 def timed(fn, repeats: int = 5) -> float:

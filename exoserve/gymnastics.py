@@ -56,6 +56,13 @@ class Scene(BaseModel):
         list[Annotated[list[_Finite], Field(min_length=4, max_length=4)]], Field(min_length=1)
     ]  # degrees
 
+    def path(self, n: int) -> np.ndarray:
+        """(n, 4) joint angles [rad]: the scene's points in order, joined by straight lines in
+        joint space, at n evenly spaced steps (the first and last are the first and last point)."""
+        pts = np.radians(np.array(self.points))
+        s = np.linspace(0.0, len(pts) - 1.0, n)
+        return np.array([np.interp(s, np.arange(len(pts)), pts[:, j]) for j in range(pts.shape[1])]).T
+
 
 def load_scene(path: str | Path | None = None, config: ExoConfig | None = None) -> Scene:
     """Load and check a scene file (default: the packaged paper scene).

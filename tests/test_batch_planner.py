@@ -236,9 +236,7 @@ def test_smooth_batch_plans_an_infeasible_point_alone_and_chains_on(right):
 
     planner = Planner(right)
     scene = load_scene()
-    poses = np.radians(np.array(scene.points))
-    s = np.linspace(0.0, len(poses) - 1.0, 60)
-    qs = np.array([np.interp(s, np.arange(len(poses)), poses[:, j]) for j in range(4)]).T
+    qs = scene.path(60)
     band = BandTarget(np.array(scene.anchor), scene.band_stiffness)
     points = [TrajectoryPoint(q, band) for q in qs]
     points[30] = TrajectoryPoint(qs[30], band, np.array([0.0, 0.0, -200.0]))

@@ -345,11 +345,8 @@ def test_smooth_trajectory_batch_matches_point_by_point(exo):
     arm = exo.arm("right")
     planner = Planner(arm)
     scene = load_scene()
-    pts = np.radians(np.array(scene.points))
-    s = np.linspace(0.0, len(pts) - 1.0, 120)
-    qs = np.array([np.interp(s, np.arange(len(pts)), pts[:, j]) for j in range(4)]).T
     band = BandTarget(np.array(scene.anchor), scene.band_stiffness)
-    points = [TrajectoryPoint(q, band) for q in qs]
+    points = [TrajectoryPoint(q, band) for q in scene.path(120)]
     for rho in (None, 0.0):
         batch = planner.plan_trajectory(points, "smooth", pressure_weight=rho)
         prev = None

@@ -121,3 +121,13 @@ def test_library_call_returns_data(report):
     assert isinstance(report.scene, Scene)
     assert report.to_json()["table1"] == report.table1()
     assert "Table 1" in report.format_tables()
+
+
+def test_scene_path_runs_through_the_points_in_order():
+    scene = load_scene()
+    pts = np.radians(np.array(scene.points))
+    steps = 10  # per segment
+    path = scene.path(steps * (len(pts) - 1) + 1)
+    np.testing.assert_allclose(path[::steps], pts, atol=1e-12)
+    mid = path[steps // 2]  # halfway along the first segment
+    np.testing.assert_allclose(mid, 0.5 * (pts[0] + pts[1]), atol=1e-12)

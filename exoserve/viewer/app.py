@@ -355,8 +355,5 @@ def gymnastics_points(frames: int = 120) -> tuple[str, list[TrajectoryPoint]]:
     from exoserve.gymnastics import load_scene
 
     scene = load_scene()
-    pts = np.radians(np.array(scene.points))
-    s = np.linspace(0.0, len(pts) - 1.0, frames)
-    q = np.array([np.interp(s, np.arange(len(pts)), pts[:, j]) for j in range(pts.shape[1])]).T
     band = BandTarget(np.array(scene.anchor), scene.band_stiffness)
-    return scene.arm, [TrajectoryPoint(qi, band) for qi in q]
+    return scene.arm, [TrajectoryPoint(qi, band) for qi in scene.path(frames)]
