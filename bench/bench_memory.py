@@ -3,8 +3,8 @@
 Run: python bench/bench_memory.py [--rounds 10] [--seconds 12]
 
 Starts a real `exoserve serve` (1 worker) and sends, from 16 keep-alive connections, a mix of
-requests round after round: single band plans (the loop's quick planner), single plans the
-lane takes (a matrix target), kinematics, stiffness, a 4xx (a NaN angle) and, from one
+requests round after round: single band plans and single matrix plans (both on the
+interactive lane), kinematics, stiffness, a 4xx (a NaN angle) and, from one
 connection, compact 200-point trajectories (the bulk process). After each round it prints
 the requests so far and the resident memory [MiB] of the worker and of its bulk process
 (/proc/<pid>/status, VmRSS). The first round warms up (caches, allocator pools); a leak shows
