@@ -98,14 +98,14 @@ def least_pressures(
         with np.errstate(divide="ignore", invalid="ignore"):
             t = num / den
         no_multiplier = ~(den != 0.0) | ~(t > 0.0)
-        if no_multiplier.any():  # the coupling changed a sign: every acting joint free again
-            idx = work[no_multiplier]
-            status[idx] = np.where(free0[idx], 0, -1)
-            sigma[idx] = np.where(w[idx] >= 0.0, 1.0, -1.0)
         reset = work[no_multiplier]
+        if reset.size:  # the coupling changed a sign: every acting joint free again
+            status[reset] = np.where(free0[reset], 0, -1)
+            sigma[reset] = np.where(w[reset] >= 0.0, 1.0, -1.0)
         ok = ~no_multiplier
-        work, st, free, held, d_held, v, p, q, t = (x[ok] for x in (work, st, free, held, d_held, v, p, q, t))
-        wk, hk, lok, hik = w[work], h[work], lo[work], hi[work]
+        work, st, free, held, d_held, v, p, q, t, wk, hk, lok, hik = (
+            x[ok] for x in (work, st, free, held, d_held, v, p, q, t, wk, hk, lok, hik)
+        )
         y = np.where(free, t[:, None] * v, p - t[:, None] * q)
         with np.errstate(divide="ignore", invalid="ignore"):
             d = np.where(free, (wk - np.einsum("nij,nj->ni", hk, y)) / y, d_held)
