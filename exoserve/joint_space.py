@@ -117,7 +117,12 @@ def are_stable(d: np.ndarray, h: np.ndarray, margin: float = 0.0) -> np.ndarray:
     """:func:`is_stable` of N points at once (d (N, n), H (N, n, n) [N m/rad]): whether each
     diag(d) + H - margin I is positive definite, by a Cholesky factorisation on the batch (the
     same test as LAPACK's: every pivot positive; NaN fails)."""
-    m = h + (d - margin)[:, :, None] * _EYE_C[d.shape[1]]
+    return _positive_definite(h + (d - margin)[:, :, None] * _EYE_C[d.shape[1]])
+
+
+def _positive_definite(m: np.ndarray) -> np.ndarray:
+    """(N,) whether each symmetric m[i] (N, n, n) is positive definite: a Cholesky
+    factorisation on the batch, every pivot positive (NaN fails)."""
     n = m.shape[1]
     chol = np.zeros_like(m)
     ok = np.ones(m.shape[0], bool)
@@ -174,7 +179,7 @@ def compliances_along(d: np.ndarray, h: np.ndarray, w: np.ndarray) -> np.ndarray
     """phi = w^T (D + H)^-1 w [m/N] for N points at once (d, w: (N, n); h: (N, n, n)); +inf
     where D + H is not positive definite. A batched Cholesky test and one batched solve."""
     m = h + d[:, :, None] * _EYE_C[d.shape[1]]
-    stable = are_stable(d, h)
+    stable = _positive_definite(m)
     out = np.full(d.shape[0], np.inf)
     if stable.any():
         y = np.linalg.solve(m[stable], w[stable][:, :, None])[:, :, 0]
