@@ -88,12 +88,11 @@ class TrajectoryJob:
         self.planner = planner
         self.points = points
         self.req = req
-        self.cost = cost  # work units of the whole job (point_cost summed)
         self.previous = to_previous(req.previous)
         self.statuses: collections.Counter[str] = collections.Counter()  # of the points planned
         self.done = 0  # points planned so far
         self.seconds = 0.0  # planning time so far [s]
-        per_point = cost / len(points) if points else 1.0
+        per_point = cost / len(points) if points else 1.0  # cost: work units of the whole job
         self._size = max(1, int(self.FIRST_SLICE_WORK / per_point))
 
     def plan_next(self) -> list[dict]:
