@@ -39,6 +39,16 @@ def _serve(args: argparse.Namespace) -> int:
     Service(settings)  # fail fast on a bad parameter file, before binding the port
     from exoserve.api.logs import log_config
 
+    files = _raise_open_file_limit()
+    needed = settings.max_connections + settings.max_streams + SPARE_FILES
+    if files is not None and files < needed:
+        print(
+            f"exoserve: warning: the open-file limit is {files} (ulimit -n), fewer than "
+            f"max_connections + max_streams + {SPARE_FILES} = {needed}: beyond it new connections, "
+            "the health probe's included, are refused; raise the hard limit (ulimit -Hn, "
+            "LimitNOFILE=, docker --ulimit nofile=)",
+            file=sys.stderr,
+        )
     uvicorn.run(
         "exoserve.api.app:create_app",
         factory=True,
@@ -48,13 +58,54 @@ def _serve(args: argparse.Namespace) -> int:
         log_level=settings.log_level,
         access_log=False,  # exoserve.access writes structured lines instead
         log_config=log_config(settings.log_level),
-        ws_max_size=settings.max_body_bytes,
-        timeout_graceful_shutdown=2,  # SIGTERM: at most ~2 s for requests in flight
-        limit_concurrency=settings.max_connections,
+        ws_max_size=settings.max_message_bytes,  # a larger stream message: close 1009
+        # SIGTERM: open streams are closed at once (1012), requests in flight get this long
+        # [s], then are cancelled; the bulk process is terminated (docs/api.md: within 2 s)
+        timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S,
+        # No uvicorn limit_concurrency: it counts every connection (half-open ones, idle
+        # streams) and answers the health probe 503. HTTP requests and streams have limits of
+        # their own, health and metrics exempt (exoserve/api/middleware.py: Limits).
+        limit_concurrency=None,
+        backlog=BACKLOG,
         # head and body timeouts, a head size limit, JSON errors (exoserve/api/protocol.py)
         http="exoserve.api.protocol:GuardedHttpToolsProtocol",
     )
     return 0
+
+
+# Seconds SIGTERM leaves requests in flight before they are cancelled (uvicorn's graceful
+# shutdown; the stop takes about 0.1 s more plus the lifespan's close).
+GRACEFUL_SHUTDOWN_S = 1
+# Connections the kernel may queue before the server accepts them (uvicorn's default; Linux
+# caps it at net.core.somaxconn).
+BACKLOG = 2048
+# Open files beyond the connection and stream limits: slow connections until their head
+# timeout, the model's files, pipes, the log.
+SPARE_FILES = 1024
+
+
+def _raise_open_file_limit() -> int | None:
+    """Raise this process's soft limit of open files to its hard limit (worker processes
+    inherit it): each connection is a file, and at the default soft limit of many systems
+    (1024) a few hundred slow connections would make even the health probe's connection fail.
+    Returns the soft limit now (None where there is no such limit)."""
+    try:
+        import resource
+    except ImportError:  # Windows
+        return None
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if soft == resource.RLIM_INFINITY:
+        return None
+    wanted = hard if hard != resource.RLIM_INFINITY else 1 << 20
+    for limit in (wanted, 1 << 16, 10240):  # macOS refuses more than its OPEN_MAX
+        if limit <= soft:
+            break
+        try:
+            resource.setrlimit(resource.RLIMIT_NOFILE, (limit, hard))
+            return limit
+        except (ValueError, OSError):
+            continue
+    return soft
 
 
 def _pose(args: argparse.Namespace) -> int:

@@ -15,7 +15,7 @@ from exoserve.api.deps import require_api_key
 from exoserve.api.lanes import Lanes
 from exoserve.api.metrics import CONTENT_TYPE as METRICS_CONTENT_TYPE
 from exoserve.api.metrics import Metrics
-from exoserve.api.middleware import AccessLog, BodyLimit
+from exoserve.api.middleware import AccessLog, BodyLimit, Limits, OriginGuard, QuietEnds
 from exoserve.api.routes import health, kinematics, model, plan, stiffness, stream
 from exoserve.api.settings import ServiceSettings
 from exoserve.config import load_config
@@ -81,8 +81,15 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
     for module in (model, kinematics, stiffness, plan):
         app.include_router(module.router, dependencies=secured)
     app.include_router(stream.router)
-    # The body limit sits inside CORS, so its 413 carries the CORS headers a browser needs.
-    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+    # Middleware, the last added outermost: AccessLog > QuietEnds > CORS > Limits > OriginGuard >
+    # BodyLimit.
+    # The limits, the Origin check and the body limit sit inside CORS, so that their 503, 403
+    # and 413 carry the CORS headers a browser needs (exoserve/api/middleware.py).
+    app.add_middleware(
+        BodyLimit, max_body_bytes=settings.max_body_bytes, max_message_bytes=settings.max_message_bytes
+    )
+    app.add_middleware(OriginGuard, allowed=settings.cors_origins)
+    app.add_middleware(Limits, max_requests=settings.max_connections, max_streams=settings.max_streams)
     if settings.cors_origins:
         app.add_middleware(
             CORSMiddleware,
@@ -97,6 +104,8 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
     async def prometheus() -> Response:  # per worker; needs no key, like /v1/health
         return Response(metrics.exposition(), media_type=METRICS_CONTENT_TYPE)
 
+    # a client gone mid-body, a request cut by the shutdown: 499 / 503 without a traceback
+    app.add_middleware(QuietEnds)
     # request ids and latency metrics always, access lines if asked
     app.add_middleware(AccessLog, log=settings.access_log, metrics=metrics)
     _customise_openapi(app, settings)

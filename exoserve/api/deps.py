@@ -1,9 +1,12 @@
-"""Shared route dependencies: the service built at start-up, and the optional API key."""
+"""Shared route dependencies: the service built at start-up, the optional API key, and the
+browser Origin check (HTTP routes that act: exoserve/api/middleware.py; the stream: its
+handshake)."""
 
 from __future__ import annotations
 
 import hmac
 from typing import Annotated
+from urllib.parse import urlsplit
 
 from fastapi import Depends, HTTPException, Request, Security
 from fastapi.security import APIKeyHeader
@@ -49,6 +52,52 @@ async def require_api_key(
             detail="missing or wrong X-API-Key header",
             headers={"WWW-Authenticate": "APIKey"},
         )
+
+
+_DEFAULT_PORTS = {"http": 80, "https": 443, "ws": 80, "wss": 443}
+
+
+def _origin(text: str) -> tuple[str, str, int] | None:
+    """(scheme, host, port) of an origin such as ``https://lab.example`` or
+    ``http://127.0.0.1:8000``, case-folded, the port filled in from the scheme; None for the
+    opaque origin ``null`` or anything that is not an origin."""
+    try:
+        url = urlsplit(text.strip())
+        port = url.port
+    except ValueError:
+        return None
+    scheme = url.scheme.lower()
+    if scheme not in _DEFAULT_PORTS or not url.hostname:
+        return None
+    return scheme, url.hostname.lower(), port if port is not None else _DEFAULT_PORTS[scheme]
+
+
+def _host(text: str, scheme: str) -> tuple[str, int] | None:
+    """(host, port) of a ``Host`` header (``lab.example``, ``127.0.0.1:8000``, ``[::1]:8000``),
+    the port from ``scheme`` when it carries none."""
+    try:
+        url = urlsplit("//" + text.strip())
+        port = url.port
+    except ValueError:
+        return None
+    if not url.hostname:
+        return None
+    return url.hostname.lower(), port if port is not None else _DEFAULT_PORTS[scheme]
+
+
+def origin_allowed(origin: str, host: str | None, allowed: list[str]) -> bool:
+    """Whether a browser page of ``origin`` may use the service: ``allowed`` (the CORS origins)
+    holds ``*`` or that origin, or the origin is the service's own (its host and port are the
+    request's ``Host``: Swagger UI at /docs, served by the service itself)."""
+    if "*" in allowed or origin in allowed:
+        return True
+    parsed = _origin(origin)
+    if parsed is None:
+        return False
+    if any(_origin(a) == parsed for a in allowed):
+        return True
+    scheme, name, port = parsed
+    return host is not None and _host(host, scheme) == (name, port)
 
 
 ServiceDep = Annotated[Service, Depends(get_service)]

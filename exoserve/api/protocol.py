@@ -1,8 +1,8 @@
 """uvicorn's HTTP protocol (httptools) with the limits a service on a lab network needs.
 
-uvicorn bounds idle keep-alive connections and concurrent connections, but not a client that
-sends its request slowly: a connection that trickles its headers, or never sends the body it
-announced, holds a slot forever, and a request head of any size is accepted. This protocol adds:
+uvicorn bounds idle keep-alive connections, but not a client that sends its request slowly: a
+connection that trickles its headers, or never sends the body it announced, stays open forever,
+and a request head of any size is accepted. This protocol adds:
 
 * a **head timeout** [s]: the request line and headers must arrive within it, counted from the
   connection opening or the previous answer (``EXOSERVE_HEAD_TIMEOUT``); else 408;
@@ -12,7 +12,10 @@ announced, holds a slot forever, and a request head of any size is accepted. Thi
 * JSON error bodies with a ``detail`` for these and for uvicorn's own 400 (a malformed request),
   which uvicorn answers in plain text.
 
-Each answer closes the connection. Select it with ``uvicorn.run(...,
+Each answer closes the connection. These timeouts are what bounds slow connections: the
+server sets no limit on open connections (uvicorn's ``limit_concurrency`` counted half-open
+ones and made the health probe answer 503); HTTP requests in flight and streams have limits of
+their own (:class:`exoserve.api.middleware.Limits`). Select it with ``uvicorn.run(...,
 http="exoserve.api.protocol:GuardedHttpToolsProtocol")`` (``exoserve serve`` does); its
 limits are read once per process from the ``EXOSERVE_*`` environment (the service settings).
 """
@@ -28,7 +31,12 @@ from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
 
 from exoserve.api.settings import ServiceSettings
 
-_REASONS = {400: b"Bad Request", 408: b"Request Timeout", 431: b"Request Header Fields Too Large"}
+_REASONS = {
+    400: b"Bad Request",
+    408: b"Request Timeout",
+    431: b"Request Header Fields Too Large",
+    503: b"Service Unavailable",
+}
 
 
 @functools.lru_cache(maxsize=1)
@@ -118,6 +126,17 @@ class GuardedHttpToolsProtocol(HttpToolsProtocol):
     def handle_websocket_upgrade(self) -> None:
         self._disarm()  # the WebSocket protocol takes over the connection
         super().handle_websocket_upgrade()
+
+    def shutdown(self) -> None:
+        """The server is stopping (SIGTERM): a request whose body is still arriving (a slow
+        client) is answered 503 and closed now, rather than holding the shutdown for its whole
+        grace period; everything else as uvicorn does (an idle or half-open connection closes,
+        an answer under way may finish)."""
+        cycle = self.cycle
+        if cycle is not None and cycle.more_body and not cycle.response_started:
+            self._send_error(503, "the service is stopping (SIGTERM): send the request again")
+            return
+        super().shutdown()
 
     def send_400_response(self, msg: str) -> None:
         self._send_error(400, f"malformed HTTP request ({msg.rstrip('.')}); send a valid HTTP/1.1 request")

@@ -25,7 +25,16 @@ class ServiceSettings(BaseSettings):
         None, description="read the API key from this file (first line; keeps it out of ps and env)"
     )
     max_connections: int = Field(
-        512, ge=1, description="most concurrent connections per worker; beyond, new requests get 503"
+        512,
+        ge=1,
+        description="most HTTP requests in flight per worker (/v1/health, /metrics and streams not "
+        "counted); beyond, 503 with Retry-After",
+    )
+    max_streams: int = Field(
+        512,
+        ge=1,
+        description="most WebSocket streams open per worker (not counted in max_connections); "
+        "beyond, a new stream is closed with code 1013 (try again later)",
     )
     head_timeout: float = Field(
         10.0,
@@ -42,7 +51,15 @@ class ServiceSettings(BaseSettings):
     cors_origins: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="comma-separated origins allowed by CORS (Unity WebGL)"
     )
-    max_body_bytes: int = Field(4 * 1024 * 1024, ge=1024, description="largest request body [bytes]")
+    max_body_bytes: int = Field(
+        4 * 1024 * 1024, ge=1024, description="largest /v1/plan/trajectory body [bytes]; over it, 413"
+    )
+    max_message_bytes: int = Field(
+        64 * 1024,
+        ge=1024,
+        description="largest body of /v1/plan, /v1/kinematics and /v1/stiffness and largest stream "
+        "message [bytes] (one request is well under 2 KiB); over it, 413 or close code 1009",
+    )
     max_trajectory_points: int = Field(10_000, ge=1, description="most points in one trajectory")
     max_request_cost: float = Field(
         20_000.0,

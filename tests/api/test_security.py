@@ -1,4 +1,5 @@
-"""Optional API key, CORS origins, and the WebSocket stream on the in-process app."""
+"""Optional API key, browser Origins, log redaction, per-route body limits and the WebSocket
+stream on the in-process app (the real server's own log: tests/api/test_limits.py)."""
 
 from __future__ import annotations
 
@@ -124,15 +125,15 @@ def test_the_413_carries_cors_headers(keyed):
         headers={"Origin": "https://lab.example", "content-length": str(10**9), "X-API-Key": "s3cret"},
     )
     assert r.status_code == 413 and r.headers["access-control-allow-origin"] == "https://lab.example"
-    assert "EXOSERVE_MAX_BODY_BYTES" in r.json()["detail"]
+    assert "EXOSERVE_MAX_MESSAGE_BYTES" in r.json()["detail"]
 
 
 def test_error_answers_are_bounded_and_do_not_echo_long_names(keyed):
-    body = {**PLAN, **{f"x{'y' * 300}{i}": 1 for i in range(3000)}}
+    body = {**PLAN, **{f"x{'y' * 300}{i}": 1 for i in range(180)}}  # under the 64 KiB limit
     r = keyed.post("/v1/plan", json=body, headers={"X-API-Key": "s3cret"})
     assert r.status_code == 422
     assert len(r.content) < 20_000 and "y" * 100 not in r.text
-    assert "and 2992 more" in r.json()["detail"] and len(r.json()["errors"]) == 32
+    assert "and 172 more" in r.json()["detail"] and len(r.json()["errors"]) == 32
 
 
 def test_compact_trajectory_answers(http):
@@ -186,9 +187,27 @@ def test_settings_errors_are_one_line_and_the_key_can_come_from_a_file(tmp_path)
     assert settings.api_key is not None and settings.api_key.get_secret_value() == "from-a-file"
 
 
-def test_keys_never_reach_a_log():
+KEY_QUERIES = [
+    "api_key=s3cret",
+    "api%5Fkey=s3cret",
+    "api%5fkey=s3cret",
+    "API_KEY=s3cret",
+    "%61%70%69%5F%6B%65%79=s3cret",
+    "api%255Fkey=s3cret",  # encoded twice
+    "api_key%3Ds3cret",  # the "=" encoded too
+    "x=1&Api-Key=s3cret&y=2",
+    "api+key=s3cret",
+    "api_key=s3cret,more'quotes;and?marks",
+]
+
+
+@pytest.mark.parametrize("query", KEY_QUERIES)
+def test_keys_never_reach_a_log(query):
+    """uvicorn's WebSocket line carries the raw query string: the key's value is redacted
+    after percent-decoding the parameter's name, and the rest of the line is kept."""
     import logging
 
+    from exoserve.api.logs import JsonFormatter
     from exoserve.api.middleware import RedactKeys
 
     record = logging.LogRecord(
@@ -197,11 +216,147 @@ def test_keys_never_reach_a_log():
         "",
         0,
         '%s - "WebSocket %s" [accepted]',
-        ("1.2.3.4:5", "/x?api_key=s3cret&y=1"),
+        ("1.2.3.4:5", f"/v1/plan/stream?{query}&frame=unity"),
         None,
     )
-    assert (
-        RedactKeys().filter(record)
-        and "s3cret" not in record.getMessage()
-        and "api_key=***" in record.getMessage()
-    )
+    assert RedactKeys().filter(record)
+    for text in (record.getMessage(), JsonFormatter().format(record)):
+        assert "s3cret" not in text and "***" in text, text
+        assert "frame=unity" in text and "[accepted]" in text
+
+
+def test_redaction_keeps_other_lines_as_they_are():
+    from exoserve.api.logs import redact
+
+    for line in (
+        "missing or wrong X-API-Key header",
+        '1.2.3.4:5 - "WebSocket /v1/plan/stream?monkey=1&keys=2&a=%20" [accepted]',
+        "did you mean EXOSERVE_API_KEY? yes",
+    ):
+        assert redact(line) == line
+
+
+def test_exception_text_is_redacted_too():
+    import logging
+
+    from exoserve.api.logs import JsonFormatter
+
+    try:
+        raise ValueError("bad url ws://h/v1/plan/stream?api%5Fkey=s3cret")
+    except ValueError:
+        import sys
+
+        record = logging.LogRecord("exoserve", logging.ERROR, "", 0, "failed", (), sys.exc_info())
+    assert "s3cret" not in JsonFormatter().format(record)
+
+
+def test_http_routes_take_the_key_from_the_header_only(keyed):
+    """A query-string key is for the stream only (browsers cannot set WebSocket headers)."""
+    for query in ("api_key=s3cret", "api%5Fkey=s3cret"):
+        assert keyed.post(f"/v1/plan?{query}", json=PLAN).status_code == 401
+        assert keyed.get(f"/v1/model?{query}").status_code == 401
+    with keyed.websocket_connect("/v1/plan/stream?api%5Fkey=s3cret") as ws:  # decoded: api_key
+        ws.send_json(PLAN)
+        assert ws.receive_json()["status"] == "ok"
+
+
+# -- browser Origins ------------------------------------------------------------------------
+
+
+def test_a_foreign_origin_cannot_act_with_the_default_settings(http):
+    """No CORS origins configured: a web page of another origin is refused (403 on a POST,
+    4403 on the stream); requests without an Origin (game engines, scripts) and reads work."""
+    foreign = {"Origin": "https://evil.example"}
+    for path, body in (
+        ("/v1/plan", PLAN),
+        ("/v1/kinematics", {"q": Q}),
+        ("/v1/plan/trajectory", {"points": [PLAN]}),
+    ):
+        r = http.post(path, json=body, headers=foreign)
+        assert r.status_code == 403, (path, r.text)
+        assert "EXOSERVE_CORS_ORIGINS" in r.json()["detail"]
+        assert http.post(path, json=body).status_code == 200, path  # no Origin: as before
+    for origin in ("null", "file://", "http://testserver.evil.example", "http://testserver:8001"):
+        assert http.post("/v1/plan", json=PLAN, headers={"Origin": origin}).status_code == 403, origin
+    assert http.get("/v1/model", headers=foreign).status_code == 200  # reading: CORS guards it
+    assert http.get("/v1/health", headers=foreign).status_code == 200
+    with pytest.raises(WebSocketDisconnect) as info:
+        with http.websocket_connect("/v1/plan/stream", headers=foreign) as ws:
+            ws.receive_text()
+    assert info.value.code == 4403
+
+
+def test_the_services_own_origin_is_allowed(http):
+    """Swagger UI at /docs posts with the Origin of the page, the service's own address: the
+    Host the request went to (the test client's is ``testserver``)."""
+    for origin in ("http://testserver", "http://TESTSERVER:80", "https://testserver"):
+        headers = {"Origin": origin, **({"Host": "testserver:443"} if origin.startswith("https") else {})}
+        r = http.post("/v1/plan", json=PLAN, headers=headers)
+        assert r.status_code == 200, (origin, r.text)
+    with http.websocket_connect("/v1/plan/stream", headers={"Origin": "http://testserver"}) as ws:
+        ws.send_json(PLAN)
+        assert ws.receive_json()["status"] == "ok"
+
+
+def test_configured_origins_are_allowed_and_others_refused(keyed):
+    key = {"X-API-Key": "s3cret"}
+    r = keyed.post("/v1/plan", json=PLAN, headers={**key, "Origin": "https://lab.example"})
+    assert r.status_code == 200 and r.headers["access-control-allow-origin"] == "https://lab.example"
+    r = keyed.post("/v1/plan", json=PLAN, headers={**key, "Origin": "https://evil.example"})
+    assert r.status_code == 403 and "access-control-allow-origin" not in r.headers
+    # a page of another origin is refused before the key is looked at: no key oracle
+    with pytest.raises(WebSocketDisconnect) as info:
+        with keyed.websocket_connect(
+            "/v1/plan/stream", headers={"Origin": "https://evil.example", "X-API-Key": "wrong"}
+        ) as ws:
+            ws.receive_text()
+    assert info.value.code == 4403
+
+
+def test_any_origin_with_a_star():
+    app = create_app(ServiceSettings(cors_origins=["*"], access_log=False))
+    with TestClient(app) as c:
+        r = c.post("/v1/plan", json=PLAN, headers={"Origin": "https://anywhere.example"})
+        assert r.status_code == 200
+
+
+# -- per-route body limits ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("path", ["/v1/plan", "/v1/kinematics", "/v1/stiffness"])
+def test_single_point_bodies_over_64_kib_are_refused_before_parsing(http, path):
+    """Not JSON at all, so a 422 would mean it was parsed: the 413 comes first, on the
+    declared length and on a chunked upload, and says the limit and what to do."""
+    junk = b"[" * (64 * 1024 + 1)
+    for content in (junk, iter([junk[:40_000], junk[40_000:]])):
+        r = http.post(path, content=content, headers={"content-type": "application/json"})
+        assert r.status_code == 413, r.text
+        detail = r.json()["detail"]
+        assert "65536 bytes" in detail and "EXOSERVE_MAX_MESSAGE_BYTES" in detail
+        assert path in detail and "/v1/plan/trajectory" in detail
+    # just under the limit: parsed, and refused for what it is
+    r = http.post(path, content=b" " * 60_000 + b"[", headers={"content-type": "application/json"})
+    assert r.status_code == 422
+
+
+def test_the_trajectory_keeps_its_own_larger_limit(http):
+    """The test app's max_body_bytes is 256 KiB (tests/api/conftest.py): a 160 KiB trajectory
+    is planned, a larger one is refused with the trajectory's own setting."""
+    import json
+
+    body = json.dumps({"points": [PLAN] * 450, "fields": ["status"]}, indent=4)
+    assert 64 * 1024 < len(body) < 256 * 1024
+    r = http.post("/v1/plan/trajectory", content=body, headers={"content-type": "application/json"})
+    assert r.status_code == 200 and len(r.json()["points"]) == 450
+    r = http.post("/v1/plan/trajectory", content=b"[" * (256 * 1024 + 1))
+    assert r.status_code == 413 and "EXOSERVE_MAX_BODY_BYTES" in r.json()["detail"]
+
+
+def test_a_stream_message_over_the_limit_closes_with_1009(http):
+    with http.websocket_connect("/v1/plan/stream") as ws:
+        ws.send_json(PLAN)
+        assert ws.receive_json()["status"] == "ok"
+        ws.send_text(" " * (64 * 1024 + 1))
+        with pytest.raises(WebSocketDisconnect) as info:
+            ws.receive_text()
+    assert info.value.code == 1009

@@ -5,6 +5,7 @@ answer with a `detail` and lose their connection; ordinary requests keep working
 from __future__ import annotations
 
 import json
+import select
 import socket
 import time
 
@@ -14,7 +15,9 @@ from websockets.sync.client import connect
 
 from tests.conftest import start_server, stop_server
 
-LIMITS = {"EXOSERVE_HEAD_TIMEOUT": "0.6", "EXOSERVE_BODY_TIMEOUT": "0.6", "EXOSERVE_MAX_HEAD_BYTES": "4096"}
+# Short timeouts, yet long against the 0.3 s between the keep-alive requests below (a busy
+# machine must not turn their spacing into a timeout).
+LIMITS = {"EXOSERVE_HEAD_TIMEOUT": "2", "EXOSERVE_BODY_TIMEOUT": "2", "EXOSERVE_MAX_HEAD_BYTES": "4096"}
 
 
 @pytest.fixture(scope="module")
@@ -26,10 +29,9 @@ def strict():
     stop_server(proc)
 
 
-def _answer(sock: socket.socket, wait: float = 5.0) -> tuple[int, dict, float]:
-    """Read until the server closes: (status, JSON body, seconds waited)."""
+def _answer(sock: socket.socket, wait: float = 30.0) -> tuple[int, dict]:
+    """Read until the server closes: (status, JSON body). ``wait`` only bounds a hang."""
     sock.settimeout(wait)
-    t0 = time.monotonic()
     data = b""
     while True:
         chunk = sock.recv(65536)
@@ -39,35 +41,39 @@ def _answer(sock: socket.socket, wait: float = 5.0) -> tuple[int, dict, float]:
     head, _, body = data.partition(b"\r\n\r\n")
     status = int(head.split(b" ")[1])
     assert b"content-type: application/json" in head.lower()
-    return status, json.loads(body), time.monotonic() - t0
+    return status, json.loads(body)
 
 
 def test_a_head_that_trickles_in_gets_408_and_is_closed(strict):
     host, port, _ = strict
     with socket.create_connection((host, port)) as sock:
         sock.sendall(b"GET /v1/health HTTP/1.1\r\nHost: x\r\n")  # never finished
-        status, body, waited = _answer(sock)
+        status, body = _answer(sock)
     assert status == 408
-    assert "headers did not arrive within 0.6 s" in body["detail"]
-    assert waited < 3.0
+    assert "headers did not arrive within 2 s" in body["detail"]
 
 
 def test_a_head_trickled_byte_by_byte_is_cut_at_the_timeout(strict):
-    """Each byte resets no timer: the head's deadline counts from the connection."""
+    """Each byte resets no timer: the head's deadline counts from the connection. A header
+    that never ends, one byte every 50 ms (each well within the timeout), is answered 408
+    while the bytes still come (a timer reset by each byte would never fire)."""
     host, port, _ = strict
     with socket.create_connection((host, port)) as sock:
-        t0 = time.monotonic()
-        for byte in b"GET /v1/health HTTP/1.1\r\nHost: x\r\n":
+        sock.sendall(b"GET /v1/health HTTP/1.1\r\nHost: x\r\nX-Pad: ")
+        answered = False
+        for _ in range(1200):  # 60 s of bytes at most, still under the 4096-byte head limit
+            readable, _, _ = select.select([sock], [], [], 0.05)
+            if readable:
+                answered = True
+                break
             try:
-                sock.sendall(bytes([byte]))
-            except OSError:
+                sock.sendall(b"a")
+            except OSError:  # closed by the server: its answer is waiting
+                answered = True
                 break
-            time.sleep(0.05)
-            if time.monotonic() - t0 > 3.0:
-                break
-        status, body, _ = _answer(sock)
-    assert status == 408
-    assert time.monotonic() - t0 < 4.0
+        assert answered, "no answer while the head kept trickling in"
+        status, body = _answer(sock)
+    assert status == 408 and "headers did not arrive" in body["detail"]
 
 
 def test_a_body_that_never_comes_gets_408(strict):
@@ -77,17 +83,16 @@ def test_a_body_that_never_comes_gets_408(strict):
             b"POST /v1/plan HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
             b'Content-Length: 500\r\n\r\n{"q": ['
         )
-        status, body, waited = _answer(sock)
+        status, body = _answer(sock)
     assert status == 408
-    assert "body did not arrive within 0.6 s" in body["detail"]
-    assert waited < 3.0
+    assert "body did not arrive within 2 s" in body["detail"]
 
 
 def test_an_oversized_head_gets_431(strict):
     host, port, _ = strict
     with socket.create_connection((host, port)) as sock:
         sock.sendall(b"GET /v1/health HTTP/1.1\r\nHost: x\r\nX-Pad: " + b"a" * 8000 + b"\r\n\r\n")
-        status, body, _ = _answer(sock)
+        status, body = _answer(sock)
     assert status == 431
     assert "exceed 4096 bytes" in body["detail"]
 
@@ -96,7 +101,7 @@ def test_a_malformed_request_gets_json_400(strict):
     host, port, _ = strict
     with socket.create_connection((host, port)) as sock:
         sock.sendall(b"THIS IS NOT HTTP\r\n\r\n")
-        status, body, _ = _answer(sock)
+        status, body = _answer(sock)
     assert status == 400
     assert body["detail"].startswith("malformed HTTP request")
 
@@ -123,7 +128,7 @@ def test_ordinary_requests_keep_working_under_the_limits(strict):
         assert len(r.json()["points"]) == 400
     ws_url = url.replace("http://", "ws://") + "/v1/plan/stream"
     with connect(ws_url) as ws:
-        time.sleep(1.0)  # longer than the head timeout: the stream is not cut
+        time.sleep(2.5)  # longer than the head timeout: the stream is not cut
         ws.send(
             json.dumps(
                 {

@@ -6,9 +6,12 @@ with that ``id``) or a :class:`~exoserve.api.schemas.StreamError` (``{"id", "sta
 "error": {"detail", "errors"}}``); the connection stays open after an error. With objective
 ``smooth`` and no ``previous``, each answer is planned relative to the previous answer on the
 same connection and arm. The API key, when configured, goes in the ``X-API-Key`` header or the
-``api_key`` query parameter (browsers cannot set WebSocket headers). Close codes: 4401 for a
-missing or wrong key, 4403 for an ``Origin`` not among the configured CORS origins, 1009 for a
-message above the body limit.
+``api_key`` query parameter (browsers cannot set WebSocket headers; the log redacts it). Close
+codes: 4403 for an ``Origin`` header that is neither among the CORS origins
+(``EXOSERVE_CORS_ORIGINS``) nor the service's own address (clients that send no Origin are not
+checked), 4401 for a missing or wrong key, 1009 for a message above ``EXOSERVE_MAX_MESSAGE_BYTES``,
+1013 when ``EXOSERVE_MAX_STREAMS`` streams are open (exoserve/api/middleware.py), 1012 when the
+server stops.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ import time
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
-from exoserve.api.deps import key_matches
+from exoserve.api.deps import key_matches, origin_allowed
 from exoserve.api.errors import validation_errors
 from exoserve.api.responses import dumps
 from exoserve.api.schemas import StreamRequest
@@ -46,13 +49,14 @@ async def plan_stream(ws: WebSocket) -> None:
     origin = ws.headers.get("origin")
     allowed = service.settings.cors_origins
     # Accept first, then close with the documented code (a close before accepting is an HTTP
-    # 403 that a client cannot tell apart from any other refusal).
+    # 403 that a client cannot tell apart from any other refusal). The Origin first: a page of
+    # another site learns nothing about the key.
     await ws.accept()
+    if origin is not None and not origin_allowed(origin, ws.headers.get("host"), allowed):
+        await ws.close(code=4403, reason="origin not allowed (EXOSERVE_CORS_ORIGINS, --cors-origins)")
+        return
     if not key_matches(service, key):
         await ws.close(code=4401, reason="missing or wrong API key")
-        return
-    if allowed and origin is not None and origin not in allowed and "*" not in allowed:
-        await ws.close(code=4403, reason="origin not allowed (EXOSERVE_CORS_ORIGINS)")
         return
     last: dict[str, Previous] = {}
     metrics = ws.app.state.metrics

@@ -1,0 +1,139 @@
+"""SIGTERM to exit of a loaded `exoserve serve` [s]: median, p99 and max over several runs.
+
+Each run starts a server, loads it — streams planning back to back, half-open slow connections,
+a request whose body never comes, a smooth trajectory in flight, and with ``--worst`` the
+issue's worst valid single plan (a matrix target with a hand force) posted back to back — then
+sends SIGTERM and times the process's exit. Run it on a quiet machine; the figure belongs in a
+closing note, not in a test (tests/api/test_shutdown.py only checks that it exits).
+
+    python bench/bench_shutdown.py [--runs 20] [--streams 32] [--slow 300] [--worst]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import socket
+import statistics
+import sys
+import threading
+import time
+from pathlib import Path
+
+import httpx
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import connect
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from tests.conftest import start_server  # noqa: E402
+
+PLAN = {"q": [0.3, 0.9, 0.5, 0.4], "target": {"kind": "direction", "direction": [1, 0, 0], "stiffness": 80}}
+BAND = {
+    "q": [0.7, 0.26, 0.78, 0.17],
+    "target": {"kind": "band", "anchor": [0.35, -0.25, -0.75], "stiffness": 60.0},
+}
+# issue 21: proxsuite's dense solve() ran 60-90 s on this one, holding the GIL
+WORST = {
+    "q": [0.373827, 1.734422, 1.478462, -0.071316],
+    "arm": "left",
+    "target": {
+        "kind": "matrix",
+        "stiffness": [
+            [4.511281, 1.035364, 2.311062],
+            [1.035364, 5.754182, -3.086749],
+            [2.311062, -3.086749, 3.906478],
+        ],
+    },
+    "hand_force": [2.470826, 26.575709, -28.32224],
+}
+
+
+def one_run(streams: int, slow: int, worst: bool, settle: float) -> tuple[float, dict]:
+    proc, url = start_server(env={"EXOSERVE_HEAD_TIMEOUT": "300", "EXOSERVE_BODY_TIMEOUT": "300"})
+    host, port = url.removeprefix("http://").split(":")
+    stop = threading.Event()
+    codes: list = []
+    socks = []
+
+    def chatty() -> None:
+        try:
+            with connect(url.replace("http://", "ws://") + "/v1/plan/stream", open_timeout=30) as ws:
+                while not stop.is_set():
+                    ws.send(json.dumps(PLAN))
+                    ws.recv(timeout=120)
+        except ConnectionClosed as exc:
+            codes.append(exc.rcvd.code if exc.rcvd is not None else None)
+        except Exception as exc:  # noqa: BLE001  - a figure, not a test
+            codes.append(type(exc).__name__)
+
+    def trajectory() -> None:
+        body = {"objective": "smooth", "points": [BAND] * 2000, "fields": ["status"]}
+        while not stop.is_set():
+            try:
+                httpx.post(url + "/v1/plan/trajectory", json=body, timeout=120)
+            except httpx.HTTPError:
+                return
+
+    def worst_plans() -> None:
+        while not stop.is_set():
+            try:
+                httpx.post(url + "/v1/plan", json=WORST, timeout=120)
+            except httpx.HTTPError:
+                return
+
+    threads = [threading.Thread(target=chatty, daemon=True) for _ in range(streams)]
+    threads.append(threading.Thread(target=trajectory, daemon=True))
+    if worst:
+        threads.append(threading.Thread(target=worst_plans, daemon=True))
+    for t in threads:
+        t.start()
+    for _ in range(slow):
+        s = socket.create_connection((host, int(port)))
+        s.sendall(b"GET /v1/hea")
+        socks.append(s)
+    s = socket.create_connection((host, int(port)))
+    s.sendall(b"POST /v1/plan HTTP/1.1\r\nHost: x\r\nContent-Length: 500\r\n\r\n{")
+    socks.append(s)
+    time.sleep(settle)  # the load is on
+    t0 = time.perf_counter()
+    proc.send_signal(signal.SIGTERM)
+    proc.wait()
+    seconds = time.perf_counter() - t0
+    stop.set()
+    for t in threads:
+        t.join(timeout=10)
+    for s in socks:
+        s.close()
+    log = proc.stdout.read()
+    notes = {
+        "close_codes": sorted({str(c) for c in codes}),
+        "cancelled": "timeout graceful shutdown exceeded" in log,
+    }
+    return seconds, notes
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=20)
+    ap.add_argument("--streams", type=int, default=32, help="streams planning back to back")
+    ap.add_argument("--slow", type=int, default=300, help="half-open slow connections")
+    ap.add_argument("--worst", action="store_true", help="also post the issue's worst plan back to back")
+    ap.add_argument("--settle", type=float, default=1.5, help="seconds of load before SIGTERM")
+    args = ap.parse_args()
+    times = []
+    for i in range(args.runs):
+        seconds, notes = one_run(args.streams, args.slow, args.worst, args.settle)
+        times.append(seconds)
+        print(f"run {i + 1:2d}: {seconds * 1e3:7.1f} ms  {notes}", flush=True)
+    times.sort()
+    p99 = times[min(len(times) - 1, round(0.99 * (len(times) - 1)))]
+    print(
+        f"SIGTERM to exit over {len(times)} runs ({args.streams} streams, {args.slow} slow "
+        f"connections, a trajectory{', the worst plan' if args.worst else ''}): median "
+        f"{statistics.median(times) * 1e3:.0f} ms, p99 {p99 * 1e3:.0f} ms, max {times[-1] * 1e3:.0f} ms"
+    )
+
+
+if __name__ == "__main__":
+    main()
