@@ -39,6 +39,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from exoserve import deadline
 from exoserve.joint_space import compliance_along, compliance_only, is_stable
 
 # Relative tolerance of the KKT checks (bounds, multipliers, the constraint).
@@ -214,6 +215,7 @@ def least_pressure(
     visited: set[tuple[int, ...]] = set()
     joints = range(n)
     for it in range(1, MAX_ACTIVE_SET + 1):
+        deadline.check()  # the active set's candidates need not be stable: no best yet
         key = tuple(status)
         if key in visited:  # the active set came back: stop (the caller's fallback solves it)
             break
@@ -447,6 +449,7 @@ def least_change_convex(
     lam = -1.0  # estimated at the first iterate
     nu = 0.0
     for it in range(1, _MAX_NEWTON + 1):
+        deadline.check(np.array(d))  # every iterate is stable (its factor exists)
         # phi, y and the factor of D + H at d come from the last line search (or the start)
         y2 = [x * x for x in y]
         grad_f = [bl[i] + two_c[i] * (d[i] - tl[i]) for i in joints]
@@ -559,6 +562,7 @@ def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start) -> DirectionSolution:
         return _objective(c, target_d, beta, z) + penalty * abs(compliance_only(z, h, w) - b) / b
 
     for it in range(1, _MAX_NEWTON + 1):
+        deadline.check(d)  # every iterate is stable
         phi, y, inv = compliance_along(d, h, w)
         grad_f = beta + 2.0 * c * (d - target_d)
         y2 = y * y
@@ -589,8 +593,9 @@ def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start) -> DirectionSolution:
         # Hessian Z^T W Z must be positive definite. Start from twice what it lacks (a damped
         # step; the bare deficit leaves it nearly singular and the steps huge).
         shift = 0.0
-        if not (np.all(np.isfinite(hess)) and np.all(np.isfinite(a))):
-            return DirectionSolution(d, math.inf, False, it)  # overflowed: no Newton step here
+        if not (np.all(np.isfinite(hess)) and np.all(np.isfinite(a))) or not np.any(a):
+            # overflowed, or the free joints do not move phi: no Newton step here
+            return DirectionSolution(d, math.inf, False, it)
         if m > 1:
             z = _null_space_of_row(a)
             low = float(np.linalg.eigvalsh(z.T @ hess @ z)[0])

@@ -26,6 +26,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from exoserve import deadline
+
 # (value, gradient, Hessian) of a smooth function of D.
 Smooth = Callable[[np.ndarray], tuple[float, np.ndarray, np.ndarray]]
 
@@ -108,6 +110,7 @@ def solve(
     gap = n_terms / t
     for _ in range(_MAX_OUTER):
         for _ in range(_MAX_NEWTON):  # centring: Newton on t f + barrier
+            deadline.check(d)  # strictly feasible and stable with the margin
             f, fg, fh = objective(d)
             b = terms(d)
             assert b is not None

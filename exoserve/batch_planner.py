@@ -19,6 +19,7 @@ import numpy as np
 
 from exoserve.along_direction import least_pressure
 from exoserve.compliance import cartesian_compliance, cartesian_stiffness
+from exoserve.deadline import TimedOut
 from exoserve.errors import InputError, SingularConfiguration
 from exoserve.joint import RANGE_TOLERANCE, JointInterval
 from exoserve.joint_space import compliances_along, joint_space_states
@@ -27,6 +28,7 @@ from exoserve.least_pressure_batch import least_pressures
 from exoserve.plans import (
     EDGE_TOLERANCE,
     SINGULAR_DIRECTION,
+    SINGULAR_WEIGHT,
     ZERO_WEIGHT,
     PlanResult,
     Previous,
@@ -173,8 +175,9 @@ def _prepare_batch(planner: Planner, points: Sequence[TrajectoryPoint], stiffnes
     wj = np.einsum("nk,nkh->nh", dirs, jac)
     w = wj**2
     wmax = w.max(axis=1)
-    if np.any(ok & (wmax <= 0.0)):
-        raise SingularConfiguration(f"point {int(np.argmax(ok & (wmax <= 0.0)))}: {SINGULAR_DIRECTION}")
+    singular = ok & (wmax <= (SINGULAR_WEIGHT * np.abs(jac).max(axis=(1, 2))) ** 2)
+    if np.any(singular):
+        raise SingularConfiguration(f"point {int(np.argmax(singular))}: {SINGULAR_DIRECTION}")
     if stiffness_model == "joints":
         w = np.where(w < ZERO_WEIGHT * wmax[:, None], 0.0, w)
         b_min, b_max = (w * (1.0 / iv.kq_max)).sum(axis=1), (w * (1.0 / iv.kq_min)).sum(axis=1)
@@ -252,6 +255,7 @@ def plan_smooth_batch(
     points: Sequence[TrajectoryPoint],
     previous: Previous | None,
     rho: float,
+    point_seconds: float | None = None,
 ) -> list[PlanResult] | None:
     """``smooth`` for N direction/band points of the full model, in order: the preparation and
     the forward model on the batch, the solve per point (it needs the previous point's plan).
@@ -259,7 +263,8 @@ def plan_smooth_batch(
     general method is planned by the point-by-point path, and the batch goes on from its
     pressures, as it does for a point where a joint cannot hold its torque or even the
     stiffest plan is unstable. The same answers as planning the points one by one; None where
-    a plan comes out unstable (the point-by-point path then plans them all)."""
+    a plan comes out unstable (the point-by-point path then plans them all). ``point_seconds``:
+    the deadline [s] of each point planned one by one (see :meth:`Planner.plan_point`)."""
     bt = _prepare_batch(planner, points, "full")
     iv, b_min, b_max = bt.iv, bt.b_min, bt.b_max
     n = len(points)
@@ -282,49 +287,55 @@ def plan_smooth_batch(
     if previous is not None:
         prev_a = np.asarray(previous.pressure_a, float)
         prev_b = None if previous.pressure_b is None else np.asarray(previous.pressure_b, float)
-    for i in range(n):
-        statuses.append(
-            direction_status(bool(high[i]), bool(low[i]), float(bt.k[i]), 1.0 / b_min[i], 1.0 / b_max[i])
-        )
-        lo, hi, h = iv.kq_min[i], iv.kq_max[i], bt.coupling[i]
-        if not bt.ok[i] or not (high[i] or low[i]):
-            if not bt.ok[i]:  # infeasible or unstable: the point-by-point path reports it
-                sol = None
-            elif prev_a is None:  # the first point without a previous plan: least pressure
-                sol = least_pressure(beta[i], bt.wj[i], h, float(b[i]), lo, hi, margin)
-            else:
-                if prev_b is None:
-                    cc, t = cc_a[i], ga[i] * (prev_a - aa[i]) / cc_a[i]
+    i = 0
+    try:
+        for i in range(n):
+            statuses.append(
+                direction_status(bool(high[i]), bool(low[i]), float(bt.k[i]), 1.0 / b_min[i], 1.0 / b_max[i])
+            )
+            lo, hi, h = iv.kq_min[i], iv.kq_max[i], bt.coupling[i]
+            if not bt.ok[i] or not (high[i] or low[i]):
+                if not bt.ok[i]:  # infeasible or unstable: the point-by-point path reports it
+                    sol = None
+                elif prev_a is None:  # the first point without a previous plan: least pressure
+                    sol = least_pressure(beta[i], bt.wj[i], h, float(b[i]), lo, hi, margin)
                 else:
-                    cc = cc_ab[i]
-                    t = (ga[i] * (prev_a - aa[i]) + gb[i] * (prev_b - ab[i])) / cc
-                start = (
-                    2.0 * kq_plan[i - 1] - kq_plan[i - 2]
-                    if i >= 2 and i - 1 not in single and i - 2 not in single
-                    else None
-                )
-                sol = planner.smooth_convex(
-                    cc, t, beta_rho[i], bt.wj[i], h, float(b[i]), lo, hi, "full", start
-                )[2]
-            if sol is None or not sol.converged:
-                pt = points[i]
-                prev = None if prev_a is None else Previous(prev_a, prev_b)
-                try:
-                    prep = planner._prepare(pt.q, pt.hand_force, pt.target, "full")
-                    res = planner._plan(prep, pt.target, "smooth", prev, rho)
-                except InputError as exc:
-                    exc.args = (f"point {i}: {exc}",)
-                    raise
-                single[i] = res
-                kq_plan[i] = res.joint_stiffness
-                prev_a, prev_b = res.pressure_a, res.pressure_b
-                continue
-            kq_plan[i] = sol.d
-        p_ant = (kq_plan[i] - iv.kq0[i]) / iv.sigma[i]
-        p_ag = iv.u[i] + iv.v[i] * p_ant
-        ant_a = np.asarray(iv.antagonist_is_a)[i]
-        prev_a = np.clip(np.where(ant_a, p_ant, p_ag), pmin, pmax)
-        prev_b = np.clip(np.where(ant_a, p_ag, p_ant), pmin, pmax)
+                    if prev_b is None:
+                        cc, t = cc_a[i], ga[i] * (prev_a - aa[i]) / cc_a[i]
+                    else:
+                        cc = cc_ab[i]
+                        t = (ga[i] * (prev_a - aa[i]) + gb[i] * (prev_b - ab[i])) / cc
+                    start = (
+                        2.0 * kq_plan[i - 1] - kq_plan[i - 2]
+                        if i >= 2 and i - 1 not in single and i - 2 not in single
+                        else None
+                    )
+                    sol = planner.smooth_convex(
+                        cc, t, beta_rho[i], bt.wj[i], h, float(b[i]), lo, hi, "full", start
+                    )[2]
+                if sol is None or not sol.converged:
+                    pt = points[i]
+                    prev = None if prev_a is None else Previous(prev_a, prev_b)
+                    try:
+                        prep = planner._prepare(pt.q, pt.hand_force, pt.target, "full")
+                        res = planner.plan_point(point_seconds, prep, pt.target, "smooth", prev, rho)
+                    except InputError as exc:
+                        exc.args = (f"point {i}: {exc}",)
+                        raise
+                    single[i] = res
+                    kq_plan[i] = res.joint_stiffness
+                    prev_a, prev_b = res.pressure_a, res.pressure_b
+                    continue
+                kq_plan[i] = sol.d
+            p_ant = (kq_plan[i] - iv.kq0[i]) / iv.sigma[i]
+            p_ag = iv.u[i] + iv.v[i] * p_ant
+            ant_a = np.asarray(iv.antagonist_is_a)[i]
+            prev_a = np.clip(np.where(ant_a, p_ant, p_ag), pmin, pmax)
+            prev_b = np.clip(np.where(ant_a, p_ag, p_ant), pmin, pmax)
+    except TimedOut as exc:  # the trajectory's time limit, at point i
+        exc.done = exc.done or i
+        raise
+
     kept = np.flatnonzero(bt.ok)
     plans = (
         _results(planner, bt.take(kept), kq_plan[kept], [statuses[i] for i in kept.tolist()], "full")

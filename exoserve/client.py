@@ -91,8 +91,11 @@ def plan_body(
     previous: dict | None,
     stiffness_model: str = "full",
     pressure_weight: float | None = None,
+    deadline_ms: float | None = None,
 ) -> dict:
-    """The JSON body of a plan request (also one stream message); unset options left out."""
+    """The JSON body of a plan request (also one stream message); unset options left out.
+    ``deadline_ms``: the plan's wall-clock limit [ms], at most the service's (a plan stopped
+    at it has status ``timed_out``)."""
     body = {
         "arm": arm,
         "frame": frame,
@@ -103,6 +106,7 @@ def plan_body(
         "previous": previous,
         "stiffness_model": stiffness_model,
         "pressure_weight": pressure_weight,
+        "deadline_ms": deadline_ms,
     }
     return {k: v for k, v in body.items() if v is not None}
 
@@ -210,6 +214,7 @@ class Client(_Closing):
         previous: dict | None = None,
         stiffness_model: str = "full",
         pressure_weight: float | None = None,
+        deadline_ms: float | None = None,
     ) -> schemas.PlanResponse:
         body = plan_body(
             q,
@@ -221,6 +226,7 @@ class Client(_Closing):
             previous,
             stiffness_model,
             pressure_weight,
+            deadline_ms,
         )
         return self._call("POST", "/v1/plan", body, schemas.PlanResponse)
 
@@ -232,8 +238,10 @@ class Client(_Closing):
         objective: str = "min_pressure",
         stiffness_model: str = "full",
         pressure_weight: float | None = None,
+        deadline_ms: float | None = None,
     ) -> schemas.TrajectoryResponse:
-        """``points``: dicts with ``q``, ``target`` and optionally ``hand_force``."""
+        """``points``: dicts with ``q``, ``target`` and optionally ``hand_force``;
+        ``deadline_ms``: each point's wall-clock limit [ms] (see :func:`plan_body`)."""
         body: dict = {
             "arm": arm,
             "frame": frame or self.frame,
@@ -243,6 +251,8 @@ class Client(_Closing):
         }
         if pressure_weight is not None:
             body["pressure_weight"] = pressure_weight
+        if deadline_ms is not None:
+            body["deadline_ms"] = deadline_ms
         return self._call("POST", "/v1/plan/trajectory", body, schemas.TrajectoryResponse)
 
     def stream(self, timeout: float = 10.0) -> PlanStream:
@@ -290,9 +300,13 @@ class PlanStream(_Closing):
         frame: str | None = None,
         objective: str = "min_pressure",
         stiffness_model: str = "full",
+        deadline_ms: float | None = None,
     ) -> schemas.StreamAnswer:
         self._next_id += 1
-        msg = plan_body(q, target, hand_force, arm, frame or self.frame, objective, None, stiffness_model)
+        frame = frame or self.frame
+        msg = plan_body(
+            q, target, hand_force, arm, frame, objective, None, stiffness_model, None, deadline_ms
+        )
         msg["id"] = self._next_id
         answer = self.send_raw(json.dumps(msg))
         if "error" in answer:

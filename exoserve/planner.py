@@ -53,10 +53,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from exoserve import along_direction, barrier
+from exoserve import along_direction, barrier, deadline
 from exoserve.batch_planner import plan_directions_batch, plan_smooth_batch
 from exoserve.compliance import cartesian_compliance, cartesian_stiffness, ellipsoid_from_compliance
 from exoserve.config import LimitsConfig, PlanningConfig, load_config
+from exoserve.deadline import Deadline, TimedOut
+from exoserve.deadline import within as deadline_within
 from exoserve.errors import (
     InputError,
     InvalidTarget,
@@ -82,6 +84,7 @@ from exoserve.plans import (
     MATRIX_TOLERANCE,
     OBJECTIVES,
     SINGULAR_DIRECTION,
+    SINGULAR_WEIGHT,
     STATUSES,
     ZERO_WEIGHT,
     PlanResult,
@@ -190,6 +193,7 @@ class Planner:
         previous: Previous | None = None,
         stiffness_model: str | None = None,
         pressure_weight: float | None = None,
+        deadline: Deadline | float | None = None,
     ) -> PlanResult:
         """Plan pressures at joint angles q [rad] for ``target`` (robot frame).
 
@@ -203,6 +207,10 @@ class Planner:
                 ``joints`` (the paper's joints-only chain); default: the planner's.
             pressure_weight: smooth only: weight rho [kPa] of the total pressure added to the
                 squared change [kPa^2]; default from the parameter file.
+            deadline: wall-clock limit of this plan, seconds from now or a
+                :class:`~exoserve.deadline.Deadline`; default: the calling thread's (none
+                outside :func:`exoserve.deadline.within`). A plan stopped at it has status
+                ``timed_out`` and the best stable plan found by then.
 
         Raises:
             InputError and its children, before any solve.
@@ -212,8 +220,12 @@ class Planner:
         if previous is not None:
             self._check_previous(previous)
         self.check_target(target)
-        prep = self._prepare(q, hand_force, target, stiffness_model)
-        return self._plan(prep, target, objective, previous, self._rho(pressure_weight))
+        if deadline is None:
+            prep = self._prepare(q, hand_force, target, stiffness_model)
+            return self._plan(prep, target, objective, previous, self._rho(pressure_weight))
+        with deadline_within(deadline):
+            prep = self._prepare(q, hand_force, target, stiffness_model)
+            return self._plan(prep, target, objective, previous, self._rho(pressure_weight))
 
     def plan_trajectory(
         self,
@@ -222,10 +234,16 @@ class Planner:
         previous: Previous | None = None,
         stiffness_model: str | None = None,
         pressure_weight: float | None = None,
+        deadline: float | None = None,
     ) -> list[PlanResult]:
         """Plan points in order. With ``smooth`` each point is planned relative to the one before
         (the first relative to ``previous``, if given). Every point is checked before any solve;
-        an error names the point's index."""
+        an error names the point's index.
+
+        ``deadline`` [s]: each point's wall-clock limit (a point stopped at it has status
+        ``timed_out``); default none. The calling thread's deadline
+        (:func:`exoserve.deadline.within`) bounds the whole trajectory: once it passes,
+        :class:`~exoserve.deadline.TimedOut` is raised (within one point's deadline)."""
         stiffness_model = stiffness_model or self.stiffness_model
         for i, pt in enumerate(points):
             try:
@@ -246,7 +264,7 @@ class Planner:
                     continue
                 try:  # a point the batch leaves (infeasible, unstable, margin binding): alone
                     prep = self._prepare(pt.q, pt.hand_force, pt.target, stiffness_model)
-                    batch[i] = self._plan(prep, pt.target, objective, None)
+                    batch[i] = self.plan_point(deadline, prep, pt.target, objective, None)
                 except InputError as exc:
                     exc.args = (f"point {i}: {exc}",)
                     raise
@@ -257,7 +275,7 @@ class Planner:
             and len(points) > 1
             and all(isinstance(pt.target, _DIRECTIONAL) and pt.target.along == "force" for pt in points)
         ):
-            chained = plan_smooth_batch(self, points, previous, self._rho(pressure_weight))
+            chained = plan_smooth_batch(self, points, previous, self._rho(pressure_weight), deadline)
             if chained is not None:
                 return chained
         prepared = []
@@ -276,11 +294,29 @@ class Planner:
             start = None
             if objective == "smooth" and len(out) >= 2:
                 start = 2.0 * out[-1].joint_stiffness - out[-2].joint_stiffness
-            res = self._plan(prep, pt.target, objective, previous, rho, start)
+            try:
+                res = self.plan_point(deadline, prep, pt.target, objective, previous, rho, start)
+            except TimedOut as exc:  # the trajectory's time limit, after this point
+                exc.done = len(out) + 1
+                raise
             out.append(res)
             if objective == "smooth":
                 previous = Previous(res.pressure_a, res.pressure_b)
         return out
+
+    def plan_point(self, seconds: float | None, p: _Point, *args) -> PlanResult:
+        """One prepared point of a trajectory (``_plan(p, *args)``) within ``seconds`` [s] (None:
+        the thread's deadline alone), never past the thread's deadline; raises
+        :class:`~exoserve.deadline.TimedOut` after the point if the thread's deadline has passed
+        (the trajectory's time limit)."""
+        if seconds is None:
+            res = self._plan(p, *args)
+        else:
+            outer = deadline.current()
+            with deadline_within(Deadline(min(seconds, outer.remaining()))):
+                res = self._plan(p, *args)
+        deadline.check()
+        return res
 
     # -- preparation ----------------------------------------------------------------------------
     def _check_options(self, objective, stiffness_model, pressure_weight, target) -> None:
@@ -396,7 +432,7 @@ class Planner:
         """w_i = (j_i . c)^2 [m^2/rad^2] for one unit direction c (see :meth:`_weights`)."""
         w = ((c @ p.jacobian) ** 2).tolist()
         wmax = max(w)
-        if not wmax > 0.0:
+        if not wmax > (SINGULAR_WEIGHT * float(np.abs(p.jacobian).max())) ** 2:
             raise SingularConfiguration(SINGULAR_DIRECTION)
         return [0.0 if wi < ZERO_WEIGHT * wmax else wi for wi in w]
 
@@ -404,7 +440,7 @@ class Planner:
         """(n, h): w_ji = (j_i . c_j)^2 [m^2/rad^2], compliance along c_j per unit s_i."""
         w = (dirs @ p.jacobian) ** 2
         wmax = w.max(axis=1)
-        if np.any(wmax <= 0.0):
+        if np.any(wmax <= (SINGULAR_WEIGHT * float(np.abs(p.jacobian).max())) ** 2):
             raise SingularConfiguration(SINGULAR_DIRECTION)
         return np.where(w < ZERO_WEIGHT * wmax[:, None], 0.0, w)
 
@@ -418,16 +454,21 @@ class Planner:
         rho: float = 0.0,
         start: np.ndarray | None = None,
     ) -> PlanResult:
+        """The plan of a prepared point; one stopped at the thread's deadline is answered
+        with the best stable plan found by then (:meth:`_timed_out`)."""
+        try:
+            return self._solve(p, target, objective, previous, rho, start)
+        except TimedOut as exc:
+            return self._timed_out(p, exc.best, target)
+
+    def _solve(self, p: _Point, target: Target, objective: str, previous, rho: float, start) -> PlanResult:
         smooth = objective == "smooth" and previous is not None
         residual = None
         iters = 0
         along = getattr(target, "along", "force")
         joints_model = p.model == "joints"
         if isinstance(target, _DIRECTIONAL):
-            c = target.direction if isinstance(target, DirectionTarget) else p.band_direction
-            if c is None:  # a point prepared without its target
-                assert isinstance(target, BandTarget)
-                c = target.direction_from(p.position)
+            c = self._direction_of(p, target)
             dirs = c[None, :]
             k_target = np.array([target.stiffness])
             if along == "motion":
@@ -461,6 +502,58 @@ class Planner:
             raise InputError(f"unknown target type {type(target).__name__}")
         return self._finish(p, s, dirs, k_target, status, message, residual, iters, along, target)
 
+    @staticmethod
+    def _direction_of(p: _Point, target: DirectionTarget | BandTarget) -> np.ndarray:
+        """The unit direction [-] of a direction or band target at the prepared point."""
+        c = target.direction if isinstance(target, DirectionTarget) else p.band_direction
+        if c is None:  # a point prepared without its target
+            assert isinstance(target, BandTarget)
+            c = target.direction_from(p.position)
+        return c
+
+    def _timed_out(self, p: _Point, best: np.ndarray | None, target: Target) -> PlanResult:
+        """The answer of a plan stopped at its deadline: the solver's last iterate where it is
+        stable (with the margin, in the full model), else the stiffest plan; pressures from the
+        joint controller, so the torque command is held; every stiffness reported is the one
+        these pressures give. Never ``ok``: status ``timed_out`` (``unstable`` where no plan is
+        stable)."""
+        lo, hi, h = p.d_lo, p.d_hi, p.coupling
+        margin = self.planning.stability_margin if p.model == "full" else 0.0
+        what = "the solver's last stable iterate"
+        if best is None or not np.all(np.isfinite(best)):
+            d = hi
+        else:
+            d = np.minimum(np.maximum(best, lo), hi)
+        # The matrix solver keeps its iterates stable without the margin (as its answers);
+        # the others' answers keep the margin, and so must this one.
+        if isinstance(target, MatrixTarget):
+            margin = 0.0
+        if d is hi or not (p.model == "joints" or is_stable(d, h, margin)):
+            d, what = hi, "the stiffest plan"
+        status = "timed_out"
+        ms = deadline.current().seconds * 1e3
+        message = (
+            f"planning stopped at its deadline ({ms:.4g} ms) before the target was met: these "
+            f"pressures are {what}, holding the torque command; the stiffness reported is the "
+            "one they give (a longer deadline_ms, up to the service's plan_deadline_ms, may reach "
+            "the target)"
+        )
+        if p.model == "full" and not is_stable(hi, h):
+            status, message = "unstable", _UNSTABLE
+        if isinstance(target, _DIRECTIONAL):
+            dirs, k_target = self._direction_of(p, target)[None, :], np.array([target.stiffness])
+        elif isinstance(target, MinStiffnessTarget):
+            dirs, k_target = target.directions, target.stiffness
+        else:
+            dirs = k_target = None
+        along = getattr(target, "along", "force")
+        res = self._finish(p, (1.0 / d).tolist(), dirs, k_target, status, message, None, 0, along, target)
+        if isinstance(target, MatrixTarget) and res.cartesian_compliance is not None:
+            b_t = target.compliance
+            residual = float(np.linalg.norm(res.cartesian_compliance - b_t) / np.linalg.norm(b_t))
+            res = res._replace(residual=residual)
+        return res
+
     # -- direction / band -------------------------------------------------------------------------
     def _solve_direction(self, p: _Point, dirs, k: float):
         """Joints model, least pressure: the exact closed form in the compliances s."""
@@ -485,7 +578,7 @@ class Planner:
 
     def _direction_range(self, p: _Point, w: np.ndarray, k: float):
         """Reachable range along c with coupling: (status, message, d_saturated or None)."""
-        if not w.any():
+        if not _moves_along(w, p.jacobian):
             raise SingularConfiguration(SINGULAR_DIRECTION)
         lo, hi, h = p.d_lo, p.d_hi, p.coupling
         phi_hi, phi_lo = along_direction.reach(lo, hi, h, w)  # +inf: unstable there
@@ -506,7 +599,7 @@ class Planner:
         The softest plan's compliance is computed only where the active set finds no optimum
         (a target softer than every plan is one such case), not on the common path."""
         w = c @ p.jacobian
-        if not w.any():
+        if not _moves_along(w, p.jacobian):
             raise SingularConfiguration(SINGULAR_DIRECTION)
         lo, hi, h = p.d_lo, p.d_hi, p.coupling
         phi_hi = compliance_only(hi, h, w)  # +inf: the stiffest plan is unstable
@@ -624,7 +717,7 @@ class Planner:
         """Least change from ``previous`` (plus rho times the total pressure), either model;
         ``start`` [N m/rad]: where the convex case's solve starts first (a trajectory's guess)."""
         w = c @ p.jacobian
-        if not float(np.abs(w).max()) > 0.0:
+        if not _moves_along(w, p.jacobian):
             raise SingularConfiguration(SINGULAR_DIRECTION)
         status, message, d_sat = self._direction_range(p, w, k)
         if d_sat is not None:
@@ -695,7 +788,7 @@ class Planner:
         if not is_stable(hi, h):
             return hi, "unstable", _UNSTABLE, 0
         ws = target.directions @ p.jacobian  # (n, h) rows w_j = J^T c_j
-        if np.any(np.abs(ws).max(axis=1) <= 0.0):
+        if not all(_moves_along(wj, p.jacobian) for wj in ws):
             raise SingularConfiguration(SINGULAR_DIRECTION)
         bounds = 1.0 / target.stiffness
         reach = np.array([compliance_along(hi, h, wj)[0] for wj in ws])  # least compliance
@@ -758,6 +851,7 @@ class Planner:
         iters = 0
         r, a = resid(d)
         while iters < self.max_iterations:
+            deadline.check(d)  # d is stable
             iters += 1
             try:
                 step = self._qp.solve(a.T @ a, a.T @ r, None, None, None, None, lo - d, hi - d)
@@ -809,20 +903,33 @@ class Planner:
         t = np.array([w * b_t[i, j] for w, (i, j) in zip(_TRIU_W, _TRIU, strict=True)])
         norm = float(np.linalg.norm(t))
         Ms, ts = M / norm, t / norm
-        x = self._qp.solve(Ms.T @ Ms, -Ms.T @ ts, None, None, None, None, x_lo, x_hi)
+        notes = []
+        try:
+            x = self._qp.solve(Ms.T @ Ms, -Ms.T @ ts, None, None, None, None, x_lo, x_hi)
+        except SolverError:  # rounding made proxsuite fail: the box-clipped least squares
+            x = np.minimum(np.maximum(np.linalg.lstsq(Ms, ts, rcond=None)[0], x_lo), x_hi)
+            notes.append("the QP solver failed: the clipped least-squares plan")
         iters = 1
         _, sv, vt = np.linalg.svd(Ms)
         rank = int(np.sum(sv > 1e-9 * sv[0]))
         if rank < self.h:  # the least-squares optima form a set: pick by the secondary objective
             E = vt[:rank]
-            x, more = self._qp.sqp(
-                obj, E, E @ x, None, None, x_lo, x_hi, x, self.max_iterations, self.tolerance
-            )
-            iters += more
+            try:
+                x, more = self._qp.sqp(
+                    obj, E, E @ x, None, None, x_lo, x_hi, x, self.max_iterations, self.tolerance
+                )
+            except TimedOut as exc:  # every point of the box is stable in the joints model
+                raise TimedOut(None if exc.best is None else 1.0 / (exc.best * scale)) from None
+            except SolverError:  # the least-squares point found first, without the objective
+                notes.append("the secondary objective was not optimised (the QP solver failed)")
+            else:
+                iters += more
         residual = float(np.linalg.norm(Ms @ x - ts))
-        status, message = "ok", ""
+        # a solver that failed leaves the plan unoptimised: approximate, never a quiet ok
+        status, message = ("approximate" if notes else "ok"), "; ".join(notes)
         if residual > MATRIX_TOLERANCE:
             status, message = _approximate(residual, 1.0 / (x * scale), 1.0 / scale, 1.0 / (x_lo * scale))
+            message = "; ".join([message, *notes])
         return (x * scale).tolist(), status, message, iters, residual
 
     # -- pressures and the forward model ---------------------------------------------------------
@@ -911,6 +1018,11 @@ class Planner:
             principal_stiffness=principal,
             target_principal_stiffness=target_principal,
         )
+
+
+def _moves_along(w: np.ndarray, jacobian: np.ndarray) -> bool:
+    """Whether the hand can move along c, given w = J^T c [m/rad] (see SINGULAR_WEIGHT)."""
+    return float(np.abs(w).max()) > SINGULAR_WEIGHT * float(np.abs(jacobian).max())
 
 
 _UNSTABLE = (

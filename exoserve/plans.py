@@ -14,7 +14,7 @@ import numpy as np
 from exoserve.targets import Target
 
 OBJECTIVES = ("min_pressure", "smooth")
-STATUSES = ("ok", "saturated_low", "saturated_high", "infeasible", "approximate", "unstable")
+STATUSES = ("ok", "saturated_low", "saturated_high", "infeasible", "approximate", "unstable", "timed_out")
 STATUS_MEANINGS = {
     "ok": "the target is met (direction/band: to 1e-9 relative; matrix: compliance error <= 1e-6)",
     "saturated_low": "the target is softer than the softest stable plan: the softest is returned",
@@ -24,6 +24,9 @@ STATUS_MEANINGS = {
     "sense (see residual and the principal stiffnesses), or a solver stopped before its tolerance "
     "(see message)",
     "unstable": "no pressures give a stable equilibrium (K = diag(Kq) + H is not positive definite)",
+    "timed_out": "planning stopped at its deadline (plan_deadline_ms, or the request's deadline_ms): "
+    "the solver's last stable iterate, or the stiffest plan, holding the torque command; the "
+    "stiffness reported is the one these pressures give, not the target (see message)",
 }
 
 # Relative tolerance under which a target on the edge of the reachable range counts as reached.
@@ -32,6 +35,10 @@ EDGE_TOLERANCE = 1e-9
 ZERO_WEIGHT = 1e-12
 # Relative Frobenius compliance error under which a matrix target counts as reached.
 MATRIX_TOLERANCE = 1e-6
+# A direction c whose largest joint weight |j_i . c| [m/rad] is at most this fraction of the
+# Jacobian's largest entry is one the hand cannot move along: its stiffness there would exceed
+# any target by a factor ~1e24 (and its compliance underflows in double precision).
+SINGULAR_WEIGHT = 1e-12
 SINGULAR_DIRECTION = (
     "the arm cannot move the hand along the target direction at this configuration (the "
     "stiffness along it is unbounded); choose another direction or move the elbow"

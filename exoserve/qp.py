@@ -20,16 +20,30 @@ from dataclasses import dataclass
 import numpy as np
 import proxsuite
 
+from exoserve import deadline
 from exoserve.errors import ExoserveError
 
 _proxqp = proxsuite.proxqp
 _INF = 1e20
+# proxsuite's iteration caps: outer (proximal) iterations and inner (semi-smooth Newton) ones
+# per outer iteration. Each inner iteration of these 4-variable problems costs a few
+# microseconds; uncapped (10,000 x 1,500), an ill-conditioned least-squares step (condition
+# number ~1e13) once ran 1.7 s in one native call, holding the GIL. Capped, one call stays
+# below about a millisecond (bench/bench_bounded.py), so a plan's deadline is checked at least
+# that often; a capped solve returns its last iterate, projected on the box (an inexact step
+# that the callers' line searches and residual checks judge).
+MAX_OUTER_ITERATIONS = 100
+MAX_INNER_ITERATIONS = 10
 # SQP steps (in scaled compliance) shorter than this are taken without a line search.
 FULL_STEP = 1e-3
 
 
 class SolverError(ExoserveError):
     """The QP solver failed on a problem that should be solvable (a bug, not bad input)."""
+
+
+_SOLVED = _proxqp.QPSolverOutput.PROXQP_SOLVED
+_MAX_ITER = _proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED
 
 
 class Objective:
@@ -114,18 +128,24 @@ class SquaredResiduals(Objective):
 @dataclass
 class QPSolvers:
     """proxsuite dense QPs for n variables with a box. Every solve starts cold from a fresh
-    solver, so a result depends on its problem only, never on earlier solves."""
+    solver, so a result depends on its problem only, never on earlier solves. ``exact`` says
+    whether the last solve met its tolerance (False: it stopped at the iteration caps)."""
 
     n: int
     eps: float = 1e-12
-    max_iter: int = 10_000
+    max_iter: int = MAX_OUTER_ITERATIONS
+    max_iter_in: int = MAX_INNER_ITERATIONS
+    exact: bool = True
 
     def solve(self, H, g, A, b, C, u, lo, hi, same_constraints: bool = False) -> np.ndarray:
         """Minimiser of 1/2 x'Hx + g'x s.t. Ax = b, Cx <= u, lo <= x <= hi.
 
+        At the iteration caps the last iterate, projected on the box, is returned and
+        :attr:`exact` is False.
+
         Raises:
-            SolverError: proxsuite did not solve the QP (e.g. primal infeasible); callers turn
-                it into an honest status, never an HTTP 500.
+            SolverError: proxsuite did not solve the QP (e.g. primal infeasible) or gave a
+                non-finite iterate; callers turn it into an honest status, never an HTTP 500.
         """
         del same_constraints  # kept for callers; every solve is cold
         n_eq = 0 if A is None else A.shape[0]
@@ -140,12 +160,21 @@ class QPSolvers:
         qp.settings.eps_abs = self.eps
         qp.settings.eps_rel = 0.0
         qp.settings.max_iter = self.max_iter
+        qp.settings.max_iter_in = self.max_iter_in
         qp.init(H, g, A, b, C, l_in, u, lo, hi, compute_preconditioner=False)
         qp.solve()
-        if qp.results.info.status != _proxqp.QPSolverOutput.PROXQP_SOLVED:
-            raise SolverError(f"proxsuite: {qp.results.info.status}")
+        status = qp.results.info.status
+        if status == _SOLVED:
+            self.exact = True
+        elif status == _MAX_ITER:
+            self.exact = False
+        else:
+            raise SolverError(f"proxsuite: {status}")
+        x = np.asarray(qp.results.x)
+        if not np.all(np.isfinite(x)):
+            raise SolverError(f"proxsuite: a non-finite iterate ({status})")
         self.last_duals = np.array(qp.results.z[:n_in]) if n_in else np.zeros(0)
-        return np.minimum(np.maximum(qp.results.x, lo), hi)
+        return np.minimum(np.maximum(x, lo), hi)
 
     def sqp(
         self,
@@ -166,10 +195,15 @@ class QPSolvers:
         shortened by Armijo backtracking (every point between two feasible points is feasible,
         the constraints being linear), so the objective decreases monotonically.
         Returns (x, iterations).
+
+        Raises:
+            deadline.TimedOut: the plan's deadline passed; ``best`` is the current iterate x
+                (feasible for the box, in this solver's scaled variables).
         """
         x = x0
         f = obj.value(x)
         for it in range(1, max_iterations + 1):
+            deadline.check(x)
             grad, hess = obj.derivatives(x)
             x_qp = self.solve(np.diag(hess), grad - hess * x, A, b, C, u, lo, hi, same_constraints=it > 1)
             d = x_qp - x

@@ -88,6 +88,17 @@ def random_q(arm, rng: np.random.Generator, margin: float = 0.02) -> np.ndarray:
     return q
 
 
+# The servers tests start plan with a deadline and a trajectory time limit no test machine
+# reaches, so that an answer never depends on how busy the machine is; tests of the deadline
+# and the limit themselves set short ones (deadline_ms, or the variables in ``env``).
+GENEROUS_DEADLINE_MS = 60_000.0
+GENEROUS_SECONDS = 3600.0
+GENEROUS_DEADLINE = {
+    "EXOSERVE_PLAN_DEADLINE_MS": str(GENEROUS_DEADLINE_MS),
+    "EXOSERVE_MAX_REQUEST_SECONDS": str(GENEROUS_SECONDS),
+}
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -114,7 +125,7 @@ def start_server(
     ]
     proc = subprocess.Popen(
         cmd,
-        env={**os.environ, **(env or {})},
+        env={**os.environ, **GENEROUS_DEADLINE, **(env or {})},
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,

@@ -48,7 +48,7 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
                 from exoserve.viewer.live import LiveViewer
 
                 viewer = LiveViewer(settings.config, settings.host, settings.viewer_port)
-                app.state.lanes.interactive.service.tap = viewer.tap
+                app.state.lanes.set_tap(viewer.tap)
                 app.state.viewer = viewer
         # Everything built so far (Pinocchio, the planners, FastAPI's routes) lives as long as
         # the worker: out of the cyclic collector's sight, so that its full passes stay short

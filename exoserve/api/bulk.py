@@ -1,11 +1,16 @@
-"""Whole trajectories in a process of their own, so that they share no GIL with the event loop.
+"""Whole trajectories in processes of their own, so that they share no GIL with the event loop.
 
 A thread that plans holds Python's interpreter lock most of the time; the event loop and the
 interactive lane then wait for it at every hand-over (tens of milliseconds at the 99th
-percentile). The bulk process has its own interpreter and its own
-:class:`~exoserve.api.service.Service`; the server talks to it over a pipe, one job at a time:
+percentile). Each bulk process has its own interpreter and its own
+:class:`~exoserve.api.service.Service`; the server talks to it over a pipe, one job at a time.
+:class:`BulkPool` holds up to ``bulk_processes`` of them (started as they are first needed) and
+hands a request the first free one; a request that would wait past the time limit is refused
+at once (:class:`PoolBusy`: 503 with Retry-After). The operations:
 
-* ``start(raw body)``: decode, validate, check the budget, prepare, plan the first slice;
+* ``start((raw body, seconds left))``: decode, validate, check the budget, prepare, plan the
+  first slice (every point within its deadline, the job within the seconds left: past them,
+  a 422 saying how far it got);
 * ``slice()``: plan the next slice (about 25 ms of work; the route checks for a disconnected
   client and the time limit between slices);
 * both answer ``("planning", points done, points)``, or, once every point is planned,
@@ -73,7 +78,8 @@ def _serve(conn: Connection, settings: ServiceSettings) -> None:
         try:
             if op in ("start", "slice"):
                 if op == "start":
-                    job = service.trajectory_job(TrajectoryRequest.model_validate_json(arg))
+                    raw, seconds = arg
+                    job = service.trajectory_job(TrajectoryRequest.model_validate_json(raw), seconds)
                     points = []
                 assert job is not None
                 points.extend(job.plan_next())
@@ -91,6 +97,7 @@ def _serve(conn: Connection, settings: ServiceSettings) -> None:
             detail, items = validation_errors(exc.errors(include_url=False, include_input=False))
             conn.send((seq, "error", (422, detail, items)))
         except InputError as exc:
+            job, points = None, []
             conn.send((seq, "error", (422, str(exc), None)))
         except Exception:
             logging.getLogger("exoserve.bulk").exception("bulk job failed")
@@ -111,7 +118,11 @@ class BulkProcess:
         self._pending: dict[int, asyncio.Future] = {}
         self._loop: asyncio.AbstractEventLoop | None = None
         self._reader: threading.Thread | None = None
-        self.lock = asyncio.Lock()  # one job at a time
+
+    @property
+    def alive(self) -> bool:
+        """Whether the process still runs (a crashed one is replaced by the pool)."""
+        return self._proc.is_alive()
 
     def _read_forever(self) -> None:
         """The one reader of the pipe: each answer resolves the future of its sequence number
@@ -141,7 +152,8 @@ class BulkProcess:
         self._pending.clear()
 
     async def call(self, op: str, arg: Any = None) -> Any:
-        """One operation on the bulk process (callers hold :attr:`lock` for a whole job)."""
+        """One operation on the bulk process (its caller holds it for a whole job: see
+        :meth:`BulkPool.acquire`)."""
         loop = asyncio.get_running_loop()
         if self._reader is None:
             self._loop = loop
@@ -156,7 +168,77 @@ class BulkProcess:
         self._conn.send((self._seq, op, arg))
         return await fut
 
+    def terminate(self) -> None:
+        """Ask the process to stop (SIGTERM); :meth:`close` waits for it."""
+        self._proc.terminate()
+
     def close(self) -> None:
         self._proc.terminate()
-        self._proc.join(timeout=2)
+        self._proc.join(timeout=0.5)
+        if self._proc.is_alive():  # a long native call ignores SIGTERM's handler: kill it
+            self._proc.kill()
+            self._proc.join(timeout=0.5)
         self._conn.close()
+
+
+class PoolBusy(Exception):
+    """Every bulk process is busy and as many requests already wait: one more would wait past
+    the time limit."""
+
+
+class BulkPool:
+    """Up to ``settings.bulk_processes`` bulk processes, the first started at once, the others
+    when every started one is busy. :meth:`acquire` gives a free one; a request waits only
+    while fewer requests wait than there are processes (each running job ends within its time
+    limit plus one plan deadline, so a waiting request gets one within about that long), and
+    never longer than the limit."""
+
+    def __init__(self, settings: ServiceSettings) -> None:
+        self.settings = settings
+        self.size = settings.bulk_processes
+        self.processes = [BulkProcess(settings)]
+        self._free: asyncio.Queue[BulkProcess] | None = None
+        self._waiting = 0
+
+    def _queue(self) -> asyncio.Queue[BulkProcess]:
+        if self._free is None:  # made on the event loop, at the first request
+            self._free = asyncio.Queue()
+            for proc in self.processes:
+                self._free.put_nowait(proc)
+        return self._free
+
+    async def acquire(self, timeout: float) -> BulkProcess:
+        """A free process (release it after the job).
+
+        Raises:
+            PoolBusy: one more waiting request would wait past ``timeout`` [s]."""
+        free = self._queue()
+        if not free.empty():
+            return free.get_nowait()
+        if len(self.processes) < self.size:
+            proc = BulkProcess(self.settings)
+            self.processes.append(proc)
+            return proc
+        if self._waiting >= len(self.processes) or timeout <= 0.0:
+            raise PoolBusy
+        self._waiting += 1
+        try:
+            return await asyncio.wait_for(free.get(), timeout)
+        except TimeoutError:
+            raise PoolBusy from None
+        finally:
+            self._waiting -= 1
+
+    def release(self, proc: BulkProcess) -> None:
+        if not proc.alive:  # it crashed (its requests got a 503): a new one in its place
+            proc.close()
+            self.processes.remove(proc)
+            proc = BulkProcess(self.settings)
+            self.processes.append(proc)
+        self._queue().put_nowait(proc)
+
+    def close(self) -> None:
+        for proc in self.processes:  # all at once, then wait: shutdown within about a second
+            proc.terminate()
+        for proc in self.processes:
+            proc.close()

@@ -62,11 +62,13 @@ def validation_errors(errors: Sequence[Mapping[str, Any]]) -> tuple[str, list[di
     return shown or "invalid request", items
 
 
-def error_body(status: int, detail: str, errors: list[dict] | None = None) -> JSONResponse:
+def error_body(
+    status: int, detail: str, errors: list[dict] | None = None, headers: dict[str, str] | None = None
+) -> JSONResponse:
     body: dict = {"detail": detail}
     if errors is not None:
         body["errors"] = errors
-    return JSONResponse(status_code=status, content=body)
+    return JSONResponse(status_code=status, content=body, headers=headers)
 
 
 async def _request_validation(_: Request, exc: Exception) -> JSONResponse:

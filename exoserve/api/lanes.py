@@ -1,19 +1,25 @@
-"""CPU work off the event loop: two single-thread lanes per worker process.
+"""CPU work off the event loop: single-thread lanes per worker process.
 
-Planning is CPU work (microseconds for one band point, up to seconds for a long ``smooth``
-trajectory) and the Pinocchio ``Data`` inside a model is not thread-safe. Each worker process
-therefore has two lanes, each with its own :class:`~exoserve.api.service.Service` (its own model and
-planners):
+Planning is CPU work (microseconds for one band point, up to one plan deadline for the worst
+point) and the Pinocchio ``Data`` inside a model is not thread-safe. Each worker process
+therefore has lanes, each with its own :class:`~exoserve.api.service.Service` (its own model
+and planners):
 
-* ``interactive``: single plans, the WebSocket stream, kinematics and stiffness — what a game
-  engine asks per frame;
-* ``bulk``: whole trajectories, in a process of its own (:mod:`exoserve.api.bulk`: no GIL
+* ``interactive``: single HTTP plans, kinematics and stiffness;
+* ``streams``: ``stream_lanes`` lanes for the WebSocket stream's frames, each frame on the
+  lane with the least work queued, so that a frame never waits behind an HTTP plan, and
+  behind another client's slow frame only when every stream lane is busy (for at most one
+  plan deadline each);
+* ``bulk``: whole trajectories, in processes of their own (:mod:`exoserve.api.bulk`: no GIL
   shared with the loop), run in slices so that the work stops when the client goes away.
 
-The event loop only parses, validates and answers, so ``/v1/health`` and ``/v1/model`` answer
-within milliseconds while a lane computes; a long trajectory does not queue a frame's plan
-behind it. Python's GIL is shared: the switch interval is set to 1 ms so the loop's thread gets
-the interpreter at least that often while a lane computes.
+Every plan has a deadline (:mod:`exoserve.deadline`) started when its request arrived, so a
+plan that waited in a lane's queue answers at once (``timed_out``) rather than late, and one
+whose client hung up is cancelled. The event loop only parses, validates and answers, so
+``/v1/health`` and ``/v1/model`` answer within milliseconds while a lane computes. Python's GIL
+is shared: the switch interval is set to 1 ms so the loop's thread gets the interpreter at
+least that often while a lane computes (every native call a plan makes is bounded: see
+:mod:`exoserve.qp`).
 """
 
 from __future__ import annotations
@@ -25,7 +31,7 @@ import threading
 from collections.abc import Callable
 from typing import Any, TypeVar
 
-from exoserve.api.bulk import BulkProcess
+from exoserve.api.bulk import BulkPool
 from exoserve.api.service import Service
 from exoserve.api.settings import ServiceSettings
 
@@ -49,16 +55,27 @@ class Lane:
     def __init__(self, name: str, service: Service) -> None:
         self.name = name
         self.service = service
+        self.pending = 0  # items handed over and not answered yet (counted on the loop)
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._thread = threading.Thread(target=self._work, name=f"exoserve-{name}", daemon=True)
         self._thread.start()
 
-    async def run(self, fn: Callable[..., _T], *args: Any) -> _T:
-        """``fn(*args)`` on this lane's thread; the caller awaits without blocking the loop."""
+    def submit(self, fn: Callable[..., _T], *args: Any) -> asyncio.Future[_T]:
+        """``fn(*args)`` on this lane's thread: the future of its result (cancel it to skip the
+        work if it has not started)."""
         loop = asyncio.get_running_loop()
         fut: asyncio.Future[_T] = loop.create_future()
+        self.pending += 1
+        fut.add_done_callback(self._done)
         self._queue.put((loop, fut, fn, args))
-        return await fut
+        return fut
+
+    def _done(self, _: asyncio.Future) -> None:
+        self.pending -= 1
+
+    async def run(self, fn: Callable[..., _T], *args: Any) -> _T:
+        """``fn(*args)`` on this lane's thread; the caller awaits without blocking the loop."""
+        return await self.submit(fn, *args)
 
     def _work(self) -> None:
         get = self._queue.get
@@ -92,14 +109,31 @@ def _resolve(fut: asyncio.Future, result: Any, error: BaseException | None) -> N
 
 
 class Lanes:
-    """The interactive lane (a thread) and the bulk process of one worker process."""
+    """The interactive lane, the stream lanes (threads) and the bulk processes of one worker
+    process."""
 
     def __init__(self, settings: ServiceSettings) -> None:
         sys.setswitchinterval(SWITCH_INTERVAL)
         self.settings = settings
         self.interactive = Lane("interactive", Service(settings))
-        self.bulk = BulkProcess(settings)
+        self.streams = [Lane(f"stream-{i}", Service(settings)) for i in range(settings.stream_lanes)]
+        self.bulk = BulkPool(settings)
+
+    def stream_lane(self) -> Lane:
+        """The stream lane with the least work queued (an idle one where there is one)."""
+        return min(self.streams, key=_pending)
+
+    def set_tap(self, tap: Callable | None) -> None:
+        """Call ``tap(arm, q, target, result)`` after every single plan (the live viewer)."""
+        for lane in (self.interactive, *self.streams):
+            lane.service.tap = tap
 
     def close(self) -> None:
         self.interactive.close()
+        for lane in self.streams:
+            lane.close()
         self.bulk.close()
+
+
+def _pending(lane: Lane) -> int:
+    return lane.pending

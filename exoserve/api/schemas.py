@@ -20,7 +20,9 @@ Mat3 = Annotated[list[Vec3], Field(min_length=3, max_length=3)]
 ArmName = Literal["right", "left"]
 FrameName = Literal["robot", "unity"]
 Objective = Literal["min_pressure", "smooth"]
-Status = Literal["ok", "saturated_low", "saturated_high", "infeasible", "approximate", "unstable"]
+Status = Literal[
+    "ok", "saturated_low", "saturated_high", "infeasible", "approximate", "unstable", "timed_out"
+]
 StiffnessModelName = Literal["full", "joints"]
 AlongName = Literal["force", "motion"]
 _MODEL_DOC = (
@@ -120,6 +122,12 @@ class PlanRequest(PoseRequest):
         description="smooth only: weight rho [kPa] of the total pressure added to the squared "
         "change; default from the parameter file (see /v1/model)",
     )
+    deadline_ms: PositiveFinite | None = Field(
+        None,
+        description="wall-clock limit of this plan [ms], counted from its arrival; at most, and "
+        "by default, the service's plan_deadline_ms (see /v1/model limits). A plan stopped at "
+        "it answers at once with status timed_out",
+    )
 
 
 class StreamRequest(PlanRequest):
@@ -145,6 +153,12 @@ class TrajectoryRequest(_Request):
     stiffness_model: StiffnessModelName = Field("full", description=_MODEL_DOC)
     pressure_weight: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = Field(
         None, description="smooth only: weight rho [kPa] of the total pressure (see /v1/plan)"
+    )
+    deadline_ms: PositiveFinite | None = Field(
+        None,
+        description="wall-clock limit of each point's plan [ms]; at most, and by default, the "
+        "service's plan_deadline_ms (see /v1/model limits); a point stopped at it has status "
+        "timed_out",
     )
     fields: list[str] | None = Field(
         None,
@@ -209,6 +223,10 @@ class Limits(_Response):
     )
     max_request_seconds: float = Field(
         description="longest a trajectory request may plan [s]; then 422 (split it)"
+    )
+    plan_deadline_ms: float = Field(
+        description="wall-clock limit of every plan [ms] (a request may ask for less with "
+        "deadline_ms); a plan stopped at it has status timed_out"
     )
     max_hand_force: float = Field(description="largest |hand_force| component [N]")
     min_target_stiffness: float = Field(description="[N/m]")

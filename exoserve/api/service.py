@@ -19,6 +19,7 @@ from exoserve import __version__, targets
 from exoserve.api import schemas
 from exoserve.api.settings import ServiceSettings
 from exoserve.config import DEFAULT_CONFIG, load_config
+from exoserve.deadline import Deadline, TimedOut, within
 from exoserve.errors import InputError, ShapeError
 from exoserve.exoskeleton import Exoskeleton
 from exoserve.frames import (
@@ -42,6 +43,27 @@ class TooManyPoints(InputError):
 
 class TooMuchWork(InputError):
     """A request whose planning cost is above the configured budget."""
+
+
+class OverTime(InputError):
+    """A trajectory that passed its time limit (``max_request_seconds``)."""
+
+
+def over_time(done: int, n: int, elapsed: float, limit: float) -> str:
+    """The 422 detail of a trajectory stopped at its time limit [s] after ``done`` of ``n``
+    points and ``elapsed`` [s], with the points per request that would take about half of it."""
+    per_request = max(1, int(0.5 * limit * done / max(elapsed, 1e-9)))
+    split = (
+        f"split it into requests of at most {per_request} points"
+        if done
+        else "no point was planned within it: send fewer points per request, or raise the limit"
+    )
+    return (
+        f"points: planning stopped after {done} of {n} points: this trajectory took more than "
+        f"{limit:g} s (EXOSERVE_MAX_REQUEST_SECONDS; its points cost more than their work units, "
+        f"as smooth points far from the one before do): {split} (with objective smooth, pass the "
+        "last answer's pressures as the next request's previous)"
+    )
 
 
 # Work units of one point. One unit is about 0.1 ms of one core of the reference machine (a
@@ -84,8 +106,15 @@ class TrajectoryJob:
         points: list[TrajectoryPoint],
         req: schemas.TrajectoryRequest,
         cost: float,
+        point_seconds: float,
+        seconds: float,
     ) -> None:
+        """``point_seconds``: each point's deadline [s]; ``seconds``: the time left of the
+        request's limit [s] (counted from its arrival)."""
         self.planner = planner
+        self.point_seconds = point_seconds
+        self.limit = seconds
+        self.until = Deadline(seconds)
         self.points = points
         self.req = req
         self.previous = to_previous(req.previous)
@@ -99,7 +128,12 @@ class TrajectoryJob:
         """Plan the next slice (see :attr:`SLICE_SECONDS`); :attr:`done` counts the points."""
         chunk = slice(self.done, min(self.done + self._size, len(self.points)))
         t0 = time.perf_counter()
-        answers = self.plan_chunk(chunk)
+        try:
+            with within(self.until):  # every point also within its own deadline
+                answers = self.plan_chunk(chunk)
+        except TimedOut as exc:
+            done, elapsed = self.done + exc.done, self.seconds + time.perf_counter() - t0
+            raise OverTime(over_time(done, len(self.points), elapsed, self.limit)) from None
         elapsed = time.perf_counter() - t0
         self.done, self.seconds = chunk.stop, self.seconds + elapsed
         per_point = self.seconds / self.done
@@ -112,7 +146,12 @@ class TrajectoryJob:
         req = self.req
         try:
             results = self.planner.plan_trajectory(
-                self.points[chunk], req.objective, self.previous, req.stiffness_model, req.pressure_weight
+                self.points[chunk],
+                req.objective,
+                self.previous,
+                req.stiffness_model,
+                req.pressure_weight,
+                self.point_seconds,
             )
         except InputError as exc:
             msg = str(exc)
@@ -294,8 +333,33 @@ class Service:
             "bundle_stiffness_b": bundle_k[:, 1].tolist(),
         }
 
-    def plan(self, req: schemas.PlanRequest, previous: Previous | None = None) -> tuple[dict, PlanResult]:
-        """The plan answer, and the raw result (the stream keeps it for ``smooth``)."""
+    def deadline_seconds(self, deadline_ms: float | None) -> float:
+        """A request's plan deadline [s]: its ``deadline_ms``, at most the service's
+        ``plan_deadline_ms`` (the default).
+
+        Raises:
+            InputError: a ``deadline_ms`` above the service's."""
+        limit = self.settings.plan_deadline_ms
+        if deadline_ms is None:
+            return limit * 1e-3
+        if deadline_ms > limit:
+            raise InputError(
+                f"deadline_ms must be at most {limit:g} ms, the service's plan_deadline_ms "
+                f"(EXOSERVE_PLAN_DEADLINE_MS; see /v1/model limits), got {deadline_ms:g}"
+            )
+        return deadline_ms * 1e-3
+
+    def deadline(self, deadline_ms: float | None) -> Deadline:
+        """A plan's :class:`~exoserve.deadline.Deadline`, counted from now (see
+        :meth:`deadline_seconds`)."""
+        return Deadline(self.deadline_seconds(deadline_ms))
+
+    def plan(
+        self, req: schemas.PlanRequest, previous: Previous | None = None, deadline: Deadline | None = None
+    ) -> tuple[dict, PlanResult]:
+        """The plan answer, and the raw result (the stream keeps it for ``smooth``).
+        ``deadline``: the plan's, started when the request arrived; default: from now, of the
+        request's ``deadline_ms`` or the service's ``plan_deadline_ms``."""
         planner = self._planner(req.arm)
         target = to_target(req.target, req.frame)
         res = planner.plan(
@@ -306,14 +370,17 @@ class Service:
             to_previous(req.previous) or previous,
             req.stiffness_model,
             req.pressure_weight,
+            deadline if deadline is not None else self.deadline(req.deadline_ms),
         )
         if self.tap is not None:  # the live viewer: it stores a reference, draws elsewhere
             self.tap(req.arm, np.array(req.q), target, res)
         return plan_response(res, req.frame), res
 
-    def trajectory_job(self, req: schemas.TrajectoryRequest) -> TrajectoryJob:
+    def trajectory_job(self, req: schemas.TrajectoryRequest, seconds: float | None = None) -> TrajectoryJob:
         """Check a trajectory request (length, budget, every point) and prepare its points;
-        :mod:`exoserve.api.bulk` plans the job slice by slice."""
+        :mod:`exoserve.api.bulk` plans the job slice by slice. ``seconds``: the time left of its
+        limit [s]; default ``max_request_seconds``."""
+        point_seconds = self.deadline_seconds(req.deadline_ms)
         limit = self.settings.max_trajectory_points
         if len(req.points) > limit:
             raise TooManyPoints(
@@ -353,7 +420,8 @@ class Service:
             except InputError as exc:
                 exc.args = (f"point {i}: {exc}",)
                 raise
-        return TrajectoryJob(self._planner(req.arm), pts, req, cost)
+        left = self.settings.max_request_seconds if seconds is None else seconds
+        return TrajectoryJob(self._planner(req.arm), pts, req, cost, point_seconds, left)
 
     def _planner(self, arm: str) -> Planner:
         self.exo.arm(arm)  # raises UnknownArm
@@ -415,6 +483,7 @@ class Service:
                     "smooth_factor": SMOOTH_COST,
                 },
                 "max_request_seconds": self.settings.max_request_seconds,
+                "plan_deadline_ms": self.settings.plan_deadline_ms,
                 "max_hand_force": cfg.limits.max_hand_force,
                 "min_target_stiffness": cfg.limits.min_target_stiffness,
                 "max_target_stiffness": cfg.limits.max_target_stiffness,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -69,11 +70,34 @@ class ServiceSettings(BaseSettings):
         "min_pressure band point is 1, see /v1/model's point_costs): checked before planning",
     )
     max_request_seconds: float = Field(
-        10.0,
+        5.0,
         gt=0,
-        description="longest one trajectory request may plan [s] (assumed; some points cost more "
-        "than their work units, e.g. smooth points far from the one before); then 422 saying "
-        "how far it got and how to split",
+        description="longest one trajectory request may plan [s] (assumed: what a haptic client "
+        "waits for; some points cost more than their work units, e.g. smooth points far from "
+        "the one before); then 422 saying how far it got and how to split. It holds to within "
+        "one plan_deadline_ms",
+    )
+    plan_deadline_ms: float = Field(
+        50.0,
+        gt=0,
+        le=60_000,
+        description="wall-clock limit of every plan [ms] (a single plan, a stream message, each "
+        "trajectory point; assumed: a few frames of a 90 Hz headset); a request may ask for a "
+        "shorter one (deadline_ms). A plan stopped at it answers at once with status timed_out",
+    )
+    stream_lanes: int = Field(
+        2,
+        ge=1,
+        le=16,
+        description="threads planning the WebSocket stream's frames per worker, apart from the "
+        "HTTP plans' (each frame goes to the least busy; each builds its own model)",
+    )
+    bulk_processes: int = Field(
+        default_factory=lambda: max(1, min(4, os.cpu_count() or 1)),
+        ge=1,
+        le=16,
+        description="trajectory processes per worker (default: one per core, at most 4; each "
+        "plans one trajectory at a time at a lower CPU priority than the interactive lanes)",
     )
     viewer: bool = Field(
         False, description="also serve the browser viewer (exoserve view) of the last plan per arm"

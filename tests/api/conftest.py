@@ -8,11 +8,19 @@ from fastapi.testclient import TestClient
 from exoserve.api import create_app
 from exoserve.api.settings import ServiceSettings
 from exoserve.client import Client
+from tests.conftest import GENEROUS_DEADLINE_MS
 
 
 @pytest.fixture(scope="session")
 def app():
-    return create_app(ServiceSettings(access_log=False, max_body_bytes=256 * 1024, max_trajectory_points=500))
+    return create_app(
+        ServiceSettings(
+            access_log=False,
+            max_body_bytes=256 * 1024,
+            max_trajectory_points=500,
+            plan_deadline_ms=GENEROUS_DEADLINE_MS,  # statuses independent of the machine's load
+        )
+    )
 
 
 @pytest.fixture(scope="session")

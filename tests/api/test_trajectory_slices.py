@@ -9,13 +9,15 @@ import pytest
 from exoserve.api.schemas import TrajectoryRequest
 from exoserve.api.service import Service, TrajectoryJob
 from exoserve.api.settings import ServiceSettings
+from tests.conftest import GENEROUS_DEADLINE_MS
 
 ANCHOR = [0.35, -0.25, -0.75]
 
 
 @pytest.fixture(scope="module")
 def service() -> Service:
-    return Service(ServiceSettings())
+    # limits no test machine reaches: the answers must not depend on how busy it is
+    return Service(ServiceSettings(plan_deadline_ms=GENEROUS_DEADLINE_MS, max_request_seconds=3600))
 
 
 def path_request(objective: str, n: int = 240) -> TrajectoryRequest:

@@ -1,28 +1,18 @@
+import asyncio
+import math
 import time
 
 from fastapi import APIRouter, Request
 from starlette.responses import Response
 
-from exoserve.api.bulk import BulkError
+from exoserve.api.bulk import BulkError, PoolBusy
 from exoserve.api.deps import LanesDep
 from exoserve.api.errors import error_body
 from exoserve.api.responses import ERRORS, FastJSON
 from exoserve.api.schemas import PlanRequest, PlanResponse, TrajectoryResponse
+from exoserve.api.service import over_time
 
 router = APIRouter(tags=["planner"])
-
-
-def over_time(done: int, n: int, elapsed: float, limit: float) -> str:
-    """The 422 detail of a trajectory stopped at its time limit [s], with the points per request
-    that would take about half of it."""
-    per_request = max(1, int(0.5 * limit * done / elapsed))
-    return (
-        f"points: planning stopped after {done} of {n} points: this trajectory took more than "
-        f"{limit:g} s (EXOSERVE_MAX_REQUEST_SECONDS; its points cost more than their work units, "
-        "as smooth points far from the one before do): split it into requests of at most "
-        f"{per_request} points (with objective smooth, pass the last answer's pressures as the "
-        "next request's previous)"
-    )
 
 
 @router.post(
@@ -31,9 +21,21 @@ def over_time(done: int, n: int, elapsed: float, limit: float) -> str:
     responses=ERRORS,
     summary="Pressures [kPa] giving a target natural stiffness at one point",
 )
-async def plan(req: PlanRequest, request: Request, lanes: LanesDep) -> FastJSON:
+async def plan(req: PlanRequest, request: Request, lanes: LanesDep) -> Response:
+    """Planned on the interactive lane within the plan's deadline (counted from here); a client
+    that hangs up cancels its plan (skipped if it has not started, stopped at its next check if
+    it has)."""
     lane = lanes.interactive
-    answer, res = await lane.run(lane.service.plan, req)
+    deadline = lane.service.deadline(req.deadline_ms)  # a deadline_ms above the service's: 422
+    fut = lane.submit(lane.service.plan, req, None, deadline)
+    gone = asyncio.ensure_future(request.receive())  # the body is read: the next is a disconnect
+    await asyncio.wait((fut, gone), return_when=asyncio.FIRST_COMPLETED)
+    if not fut.done():
+        deadline.cancel()
+        fut.cancel()
+        return Response(status_code=499)  # nobody to answer
+    gone.cancel()
+    answer, res = fut.result()
     request.app.state.metrics.count_plan(res.status, res.stiffness_model, "plan")
     return FastJSON(answer)
 
@@ -51,29 +53,42 @@ async def plan(req: PlanRequest, request: Request, lanes: LanesDep) -> FastJSON:
     },
 )
 async def plan_trajectory(request: Request, lanes: LanesDep) -> Response:
-    """Everything heavy runs in the bulk process (:mod:`exoserve.api.bulk`): decoding and
+    """Everything heavy runs in a bulk process (:mod:`exoserve.api.bulk`): decoding and
     validating the body, planning slice by slice (a client that has gone away, or the time
-    limit, stops the work) and writing the answer; the event loop only moves bytes."""
-    bulk = lanes.bulk
+    limit, stops the work; every point within its deadline) and writing the answer; the event
+    loop only moves bytes. With every bulk process busy and as many requests waiting, a 503
+    with Retry-After."""
     limit = lanes.settings.max_request_seconds
+    t0 = time.monotonic()
     raw = await request.body()
-    async with bulk.lock:
-        try:
-            t0 = time.monotonic()
-            progress = await bulk.call("start", raw)
-            while progress[0] == "planning":
-                _, done, n = progress
-                if await request.is_disconnected():
-                    await bulk.call("drop")
-                    return Response(status_code=499)  # nobody to answer: no more work
-                elapsed = time.monotonic() - t0
-                if elapsed > limit:
-                    await bulk.call("drop")
-                    return error_body(422, over_time(done, n, elapsed, limit))
-                progress = await bulk.call("slice")
-            _, body, statuses, model = progress
-        except BulkError as exc:
-            return error_body(exc.status, exc.detail, exc.errors)
+    try:
+        bulk = await lanes.bulk.acquire(limit - (time.monotonic() - t0))
+    except PoolBusy:
+        return error_body(
+            503,
+            "every trajectory process is busy and as many requests wait: this one would wait "
+            f"past the time limit ({limit:g} s, EXOSERVE_MAX_REQUEST_SECONDS); retry "
+            "after Retry-After seconds, or send fewer or shorter trajectories at once "
+            "(EXOSERVE_BULK_PROCESSES sets how many plan at once)",
+            headers={"Retry-After": str(max(1, math.ceil(limit)))},
+        )
+    try:
+        progress = await bulk.call("start", (raw, limit - (time.monotonic() - t0)))
+        while progress[0] == "planning":
+            _, done, n = progress
+            if await request.is_disconnected():
+                await bulk.call("drop")
+                return Response(status_code=499)  # nobody to answer: no more work
+            elapsed = time.monotonic() - t0
+            if elapsed > limit:
+                await bulk.call("drop")
+                return error_body(422, over_time(done, n, elapsed, limit))
+            progress = await bulk.call("slice")
+        _, body, statuses, model = progress
+    except BulkError as exc:
+        return error_body(exc.status, exc.detail, exc.errors)
+    finally:
+        lanes.bulk.release(bulk)
     for status, n in statuses.items():
         request.app.state.metrics.count_plan(status, model, "trajectory", n)
     return Response(body, media_type="application/json")

@@ -25,6 +25,7 @@ from pydantic import ValidationError
 
 from exoserve.api.deps import key_matches, origin_allowed
 from exoserve.api.errors import validation_errors
+from exoserve.api.lanes import Lanes
 from exoserve.api.responses import dumps
 from exoserve.api.schemas import StreamRequest
 from exoserve.api.service import Service
@@ -43,8 +44,8 @@ def _error(msg_id, status: int, detail: str, errors=None) -> str:
 
 @router.websocket("/v1/plan/stream")
 async def plan_stream(ws: WebSocket) -> None:
-    lane = ws.app.state.lanes.interactive
-    service: Service = lane.service
+    lanes = ws.app.state.lanes
+    service: Service = lanes.interactive.service  # its settings
     key = ws.headers.get("x-api-key") or ws.query_params.get("api_key")
     origin = ws.headers.get("origin")
     allowed = service.settings.cors_origins
@@ -70,7 +71,7 @@ async def plan_stream(ws: WebSocket) -> None:
                 await ws.send_text(_error(None, 422, "send each plan request as a text frame of JSON"))
                 continue
             t0 = time.perf_counter()
-            answer, res = await _answer(lane, text, last)
+            answer, res = await _answer(lanes, text, last)
             await ws.send_text(answer)
             metrics.stream.labels("error" if res is None else "plan").observe(time.perf_counter() - t0)
             if res is not None:
@@ -79,15 +80,18 @@ async def plan_stream(ws: WebSocket) -> None:
         return
 
 
-async def _answer(lane, text: str, last: dict[str, Previous]) -> tuple[str, PlanResult | None]:
+async def _answer(lanes: Lanes, text: str, last: dict[str, Previous]) -> tuple[str, PlanResult | None]:
     """One message's answer (a plan, or an error and None); never raises, so the stream stays
-    open."""
+    open. Planned on the least busy stream lane, within the message's deadline (counted from
+    its arrival)."""
     msg_id = None
     try:
         req = StreamRequest.model_validate_json(text)
         msg_id = req.id
+        lane = lanes.stream_lane()
+        deadline = lane.service.deadline(req.deadline_ms)
         answer, res = await lane.run(
-            lane.service.plan, req, last.get(req.arm) if req.objective == "smooth" else None
+            lane.service.plan, req, last.get(req.arm) if req.objective == "smooth" else None, deadline
         )
         last[req.arm] = Previous(res.pressure_a, res.pressure_b)
         answer["id"] = msg_id

@@ -53,8 +53,11 @@ def plan_body(
     hand_force: Iterable[float] | None = None,
     previous: dict | None = None,
     pressure_weight: float | None = None,
+    deadline_ms: float | None = None,
 ) -> dict:
-    """The JSON body of a plan request (also one stream message); unset options left out."""
+    """The JSON body of a plan request (also one stream message); unset options left out.
+    ``deadline_ms``: the plan's wall-clock limit [ms], at most the service's (a plan stopped
+    at it has status ``timed_out``)."""
     body: dict[str, Any] = {
         "arm": arm,
         "frame": frame,
@@ -69,6 +72,8 @@ def plan_body(
         body["previous"] = previous
     if pressure_weight is not None:
         body["pressure_weight"] = float(pressure_weight)
+    if deadline_ms is not None:
+        body["deadline_ms"] = float(deadline_ms)
     return body
 
 

@@ -8,7 +8,9 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict
 
-Status = Literal["ok", "saturated_low", "saturated_high", "infeasible", "approximate", "unstable"]
+Status = Literal[
+    "ok", "saturated_low", "saturated_high", "infeasible", "approximate", "unstable", "timed_out"
+]
 StiffnessModel = Literal["full", "joints"]
 Arm = Literal["right", "left"]
 Frame = Literal["robot", "unity"]
