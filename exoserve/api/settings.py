@@ -93,7 +93,7 @@ class ServiceSettings(BaseSettings):
         "HTTP plans' (each frame goes to the least busy; each builds its own model)",
     )
     bulk_processes: int = Field(
-        default_factory=lambda: max(1, min(4, os.cpu_count() or 1)),
+        max(1, min(4, os.cpu_count() or 1)),
         ge=1,
         le=16,
         description="trajectory processes per worker (default: one per core, at most 4; each "
