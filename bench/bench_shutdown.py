@@ -6,7 +6,7 @@ issue's worst valid single plan (a matrix target with a hand force) posted back 
 sends SIGTERM and times the process's exit. Run it on a quiet machine; the figure belongs in a
 closing note, not in a test (tests/api/test_shutdown.py only checks that it exits).
 
-    python bench/bench_shutdown.py [--runs 20] [--streams 32] [--slow 300] [--worst]
+    python bench/bench_shutdown.py [--runs 20] [--streams 32] [--slow 300] [--worst] [--cap 120]
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import json
 import signal
 import socket
 import statistics
+import subprocess
 import sys
 import threading
 import time
@@ -49,8 +50,22 @@ WORST = {
 }
 
 
-def one_run(streams: int, slow: int, worst: bool, settle: float) -> tuple[float, dict]:
-    proc, url = start_server(env={"EXOSERVE_HEAD_TIMEOUT": "300", "EXOSERVE_BODY_TIMEOUT": "300"})
+def _default_deadline() -> dict:
+    """The service's own plan deadline (the test servers of tests/conftest.py plan with a
+    generous one, so that no test depends on the machine's speed): the figure is the default's."""
+    from exoserve.api.settings import ServiceSettings
+
+    field = ServiceSettings.model_fields.get("plan_deadline_ms")
+    return {} if field is None else {"EXOSERVE_PLAN_DEADLINE_MS": str(field.default)}
+
+
+DEFAULT_DEADLINE = _default_deadline()
+
+
+def one_run(streams: int, slow: int, worst: bool, settle: float, cap: float) -> tuple[float, dict]:
+    proc, url = start_server(
+        env={**DEFAULT_DEADLINE, "EXOSERVE_HEAD_TIMEOUT": "300", "EXOSERVE_BODY_TIMEOUT": "300"}
+    )
     host, port = url.removeprefix("http://").split(":")
     stop = threading.Event()
     codes: list = []
@@ -98,7 +113,11 @@ def one_run(streams: int, slow: int, worst: bool, settle: float) -> tuple[float,
     time.sleep(settle)  # the load is on
     t0 = time.perf_counter()
     proc.send_signal(signal.SIGTERM)
-    proc.wait()
+    try:
+        proc.wait(timeout=cap)
+    except subprocess.TimeoutExpired:  # reported as the cap; the figure is "more than"
+        proc.kill()
+        proc.wait()
     seconds = time.perf_counter() - t0
     stop.set()
     for t in threads:
@@ -120,10 +139,11 @@ def main() -> None:
     ap.add_argument("--slow", type=int, default=300, help="half-open slow connections")
     ap.add_argument("--worst", action="store_true", help="also post the issue's worst plan back to back")
     ap.add_argument("--settle", type=float, default=1.5, help="seconds of load before SIGTERM")
+    ap.add_argument("--cap", type=float, default=120.0, help="kill a server still running after this [s]")
     args = ap.parse_args()
     times = []
     for i in range(args.runs):
-        seconds, notes = one_run(args.streams, args.slow, args.worst, args.settle)
+        seconds, notes = one_run(args.streams, args.slow, args.worst, args.settle, args.cap)
         times.append(seconds)
         print(f"run {i + 1:2d}: {seconds * 1e3:7.1f} ms  {notes}", flush=True)
     times.sort()
