@@ -88,3 +88,33 @@ def test_the_sample_scene_references_resolve():
     # The three Transforms the sample needs are wired.
     for name in ("robotBase", "hand", "anchor"):
         assert re.search(rf"^  {name}: \{{fileID: [1-9]\d*\}}$", behaviour, re.M), name
+
+
+def test_the_json_models_survive_il2cpp_stripping():
+    """Json.NET creates the models and their converters by reflection, which the Unity linker
+    cannot follow: Runtime/link.xml preserves the runtime assembly (where Unity reads link.xml
+    files), and every model, enum converter and id type carries [Preserve] (the linker honours
+    any attribute named PreserveAttribute, however the package is installed)."""
+    import xml.etree.ElementTree as ET
+
+    runtime = json.loads((PACKAGE / "Runtime" / "Exoserve.Client.asmdef").read_text())
+    linker = ET.parse(PACKAGE / "Runtime" / "link.xml").getroot()
+    assert linker.tag == "linker"
+    kept = {a.get("fullname"): a.get("preserve") for a in linker.findall("assembly")}
+    assert kept.get(runtime["name"]) == "all", kept
+    assert (PACKAGE / "Runtime" / "link.xml.meta").is_file()
+    preserve = (PACKAGE / "Runtime" / "Preserve.cs").read_text()
+    assert re.search(r"class PreserveAttribute\s*:\s*Attribute", preserve)
+    assert "[assembly: Exoserve.Preserve]" in preserve
+    for name in ("Models.cs", "Enums.cs", "MessageId.cs"):
+        text = (PACKAGE / "Runtime" / name).read_text()
+        types = re.findall(r"((?:^    \[[^\n]*\]\n)*)^    public (?:abstract )?(?:class|struct) (\w+)", text, re.M)
+        assert types, name
+        lacking = [t for attributes, t in types if "[Preserve]" not in attributes]
+        assert lacking == [], f"{name}: {lacking} lack [Preserve]"
+
+
+def test_the_readme_says_how_to_allow_plain_http_to_a_lan_host():
+    readme = (PACKAGE / "README.md").read_text()
+    assert "Allow downloads over HTTP" in readme and "insecureHttpOption" in readme
+    assert "Always allowed" in readme and "Insecure connection not allowed" in readme

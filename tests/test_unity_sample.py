@@ -1,7 +1,13 @@
 """The Unity package's Unity-only code (UNITY_5_3_OR_NEWER): Runtime/ and the RubberBand sample
 compiled with Mono against Tests~/UnityStub (exactly the UnityEngine surface they use, with a
-UnityWebRequest that does real HTTP), and the sample's lifecycle driven against a live service
-that is down at Start, stops answering (a forced timeout), dies and comes back."""
+UnityWebRequest that does real HTTP), as a desktop build and as a WebGL build; PlanSession's
+exact behaviour on a clock and a transport of its own (Tests~/Session); and the sample's
+lifecycle driven against a live service that is down at Start, stops answering (a forced
+timeout), dies and comes back, while its frame code fails and its frame loop pauses.
+
+No check here depends on timing: the harnesses report what happened (events, counts, the ramp
+against the clock it ran on), each phase waits for the event it needs with a generous limit, and
+nothing asserts a duration or a rate of frames."""
 
 from __future__ import annotations
 
@@ -20,6 +26,10 @@ import pytest
 from tests.conftest import ROOT, free_port, mono_tools, start_server, stop_server
 
 UNITY = ROOT / "clients" / "unity"
+# Statuses whose pressures the session commands when fresh (timed_out: a busy machine may hit the
+# service's plan deadline).
+PLANNED = ("ok", "saturated_low", "saturated_high", "approximate", "timed_out")
+WAIT = 90.0  # the limit of every wait for an event [s]: generous, so a busy machine only waits longer
 
 
 def _compile(mcs: str, out: Path, *args: str) -> None:
@@ -27,12 +37,10 @@ def _compile(mcs: str, out: Path, *args: str) -> None:
     assert r.returncode == 0, r.stdout + r.stderr
 
 
-@pytest.fixture(scope="module")
-def unity_build(tmp_path_factory) -> Path:
-    """UnityEngine.dll (the stand-in) and Exoserve.dll (Runtime + the sample, as Unity builds
-    them: UNITY_5_3_OR_NEWER, warnings as errors) in one folder, with Json.NET beside them."""
+def _build(out: Path, defines: str) -> Path:
+    """UnityEngine.dll (the stand-in), Exoserve.dll (Runtime + the sample, as Unity builds them:
+    ``defines``, warnings as errors) and lifecycle.exe in ``out``, with Json.NET beside them."""
     mcs, json_dll = mono_tools()
-    out = tmp_path_factory.mktemp("unity")
     shutil.copy(json_dll, out / "Newtonsoft.Json.dll")
     _compile(
         mcs,
@@ -49,7 +57,7 @@ def unity_build(tmp_path_factory) -> Path:
         out / "Exoserve.dll",
         "-warnaserror+",
         "-target:library",
-        "-define:UNITY_5_3_OR_NEWER",
+        f"-define:{defines}",
         f"-r:{out / 'UnityEngine.dll'}",
         f"-r:{out / 'Newtonsoft.Json.dll'}",
         "-r:System.Net.Http.dll",
@@ -68,21 +76,58 @@ def unity_build(tmp_path_factory) -> Path:
     return out
 
 
-def test_the_unity_code_compiles_against_a_unityengine_stub(unity_build):
-    """Runtime/ and Samples~/ with UNITY_5_3_OR_NEWER: the UnityWebRequest transport, the Vector3
-    / Matrix4x4 / Quaternion helpers and the sample MonoBehaviour."""
+@pytest.fixture(scope="module")
+def unity_build(tmp_path_factory) -> Path:
+    """A desktop player's build (UNITY_5_3_OR_NEWER)."""
+    return _build(tmp_path_factory.mktemp("unity"), "UNITY_5_3_OR_NEWER")
+
+
+@pytest.fixture(scope="module")
+def webgl_build(tmp_path_factory) -> Path:
+    """A WebGL player's build (UNITY_WEBGL too): no stream, no timers, continuations on the main
+    thread."""
+    return _build(tmp_path_factory.mktemp("webgl"), "UNITY_5_3_OR_NEWER;UNITY_WEBGL")
+
+
+def test_the_unity_code_compiles_against_a_unityengine_stub(unity_build, webgl_build):
+    """Runtime/ and Samples~/ with UNITY_5_3_OR_NEWER, and as a WebGL player: the UnityWebRequest
+    transport, the Vector3 / Matrix4x4 / Quaternion helpers and the sample MonoBehaviour."""
     assert (unity_build / "Exoserve.dll").stat().st_size > 10_000
+    assert (webgl_build / "Exoserve.dll").stat().st_size > 10_000
+
+
+def test_the_session_on_a_clock_and_a_transport_of_its_own(tmp_path):
+    """Tests~/Session: PlanSession's ramp up and down, staleness read from the clock, the fault,
+    `previous`, the statuses (timed_out, unknown), the backoff, to the kPa and the millisecond of
+    a fake clock."""
+    mcs, json_dll = mono_tools()
+    exe = tmp_path / "session.exe"
+    sources = [str(p) for p in sorted((UNITY / "Runtime").glob("*.cs"))]
+    _compile(
+        mcs,
+        exe,
+        "-warnaserror+",
+        f"-r:{json_dll}",
+        "-r:System.Net.Http.dll",
+        *sources,
+        str(UNITY / "Tests~" / "Session" / "SessionChecks.cs"),
+    )
+    shutil.copy(json_dll, tmp_path / "Newtonsoft.Json.dll")
+    r = subprocess.run(["mono", str(exe)], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert r.returncode == 0 and "ALL PASSED" in r.stdout, r.stdout + r.stderr
+    assert "FAIL" not in r.stdout and r.stdout.count("PASS ") >= 40
 
 
 class _Run:
-    """The lifecycle harness as a process: its JSON lines arrive on a queue."""
+    """The lifecycle harness as a process: its JSON lines arrive on a queue; commands go to its
+    stdin."""
 
     def __init__(self, exe: Path, url: str, *args: str):
         self.proc = subprocess.Popen(
             ["mono", str(exe), url, *args],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
             text=True,
             cwd=exe.parent,
         )
@@ -94,25 +139,84 @@ class _Run:
         for line in self.proc.stdout:
             self.lines.put(json.loads(line))
 
-    def wait_for(self, what: str, timeout: float, **match: str) -> dict:
-        """The first change line (from now on) whose fields equal ``match``."""
+    def send(self, command: str) -> None:
+        self.proc.stdin.write(command + "\n")
+        self.proc.stdin.flush()
+
+    def drain(self) -> None:
+        """Take what arrived so far as seen: the next wait looks at what comes after."""
+        while True:
+            try:
+                self.seen.append(self.lines.get_nowait())
+            except queue.Empty:
+                return
+
+    def wait_until(self, what: str, predicate, timeout: float = WAIT) -> dict:
+        """The first line (from now on) that ``predicate`` accepts."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             try:
                 line = self.lines.get(timeout=0.1)
             except queue.Empty:
+                if self.proc.poll() is not None and self.lines.empty():
+                    break
                 continue
             self.seen.append(line)
-            if all(line.get(k) == v for k, v in match.items()):
+            if predicate(line):
                 return line
-        raise AssertionError(f"no {what} within {timeout} s; seen: {self.seen[-12:]}")
+        raise AssertionError(f"no {what} (waited up to {timeout} s); seen last: {self.seen[-12:]}")
+
+    def saw_or_wait(self, what: str, predicate, since: int, timeout: float = WAIT) -> dict:
+        """The first line from ``seen[since]`` on that ``predicate`` accepts, waiting for it if
+        none came yet."""
+        for line in self.seen[since:]:
+            if predicate(line):
+                return line
+        return self.wait_until(what, predicate, timeout)
+
+    def wait_for(self, what: str, timeout: float = WAIT, **match) -> dict:
+        """The first change line (from now on) whose fields equal ``match``."""
+        match.setdefault("event", "change")
+        return self.wait_until(what, lambda line: all(line.get(k) == v for k, v in match.items()), timeout)
 
     def finish(self) -> dict:
-        self.proc.stdin.write("quit\n")
-        self.proc.stdin.flush()
-        summary = self.wait_for("summary", 30, event="summary")
-        self.proc.wait(timeout=30)
+        self.send("quit")
+        summary = self.wait_for("summary", 180, event="summary")
+        self.proc.wait(timeout=60)
         return summary
+
+    def commands(self) -> list[str]:
+        """The command kinds of the change lines seen, consecutive repeats merged."""
+        out: list[str] = []
+        for line in self.seen:
+            if line.get("event") == "change" and (not out or out[-1] != line["command"]):
+                out.append(line["command"])
+        return out
+
+
+def _check_ramps(run: _Run, summary: dict, ramps_to_plans: int) -> None:
+    """The command never steps, up or down: the harness checked every frame against the clock it
+    ran on (no pressure moved by more than 300 kPa/s times the time between two reads, except to
+    a new plan while following plans: worst_ramp_excess_kpa <= 0), and it reached plans through
+    Ramp at least ``ramps_to_plans`` times (the first plan, and after each outage long enough for
+    the safe ramp to take the command away from the plan)."""
+    assert summary["ramp_checks"] >= summary["frames"] - 1, summary
+    assert summary["worst_ramp_excess_kpa"] <= 0, summary
+    assert summary["ramp_up_frames"] > 0 and summary["ramp_down_frames"] > 0, summary
+    assert summary["plan_mismatches"] == 0, summary  # Plan: exactly the plan followed
+    kinds = run.commands()
+    # The first plan is ramped to. (A slow first answer may read Hold on arrival: a plan's age
+    # counts from when its request went out. Hold approaches its plan at the ramp rate too.)
+    assert kinds[0] == "Safe" and "Plan" in kinds and "Ramp" in kinds[: kinds.index("Plan")], kinds
+    steps = list(zip(kinds, kinds[1:]))
+    assert steps.count(("Ramp", "Plan")) >= ramps_to_plans, kinds
+
+
+def _check_logging(summary: dict) -> None:
+    """Bounded logging: at most one line per kind of trouble per LogEverySeconds (5 s), whatever
+    the run's length, and something was held back."""
+    assert summary["warnings"] <= summary["log_keys"] * (1 + summary["run_seconds"] / 5), summary["warning_lines"]
+    assert summary["log_suppressed"] > 0, summary
 
 
 def test_the_sample_survives_a_service_that_is_down_stops_dies_and_returns(unity_build):
@@ -122,38 +226,66 @@ def test_the_sample_survives_a_service_that_is_down_stops_dies_and_returns(unity
     proc = None
     try:
         # Down at Start: the sample says so, commands the safe pressures and keeps trying.
-        first = run.wait_for("a first state", 30, event="change")
+        first = run.wait_for("a first state")
         assert first["command"] == "Safe" and first["state"] in ("Disconnected", "Connecting"), first
-        time.sleep(2.0)
+        run.wait_until("a refused connection", lambda line: line.get("state") == "Disconnected")
         proc, _ = start_server(port=port)
-        up = run.wait_for("fresh plans", 30, state="Connected", command="Plan")
-        assert up["status"] in ("ok", "saturated_low", "saturated_high", "approximate"), up
-        time.sleep(1.5)
+        # Up: the first plan is reached through a ramp (the change lines say Ramp, then Plan).
+        up = run.wait_for("fresh plans", state="Connected", command="Plan")
+        assert up["status"] in PLANNED, up
+        run.wait_until("plans for a while", lambda line: line["event"] == "progress" and line["answered"] >= up["answered"] + 40)
 
-        # A forced timeout: the process stops answering but its sockets stay open.
+        # A forced timeout: the process stops answering but its sockets stay open. The frame loop
+        # goes on while a request waits (a span line: the same request in flight at the end of
+        # three frames), the command holds, then turns safe and ramps down.
+        run.drain()
+        stopped = len(run.seen)
         os.kill(proc.pid, signal.SIGSTOP)
         try:
-            hold = run.wait_for("a stale hold", 5, command="Hold")
+            hold = run.wait_for("a stale hold", command="Hold")
             assert hold["state"] in ("Stale", "Disconnected", "Connecting"), hold
-            safe = run.wait_for("the safe command", 5, command="Safe")
+            safe = run.wait_for("the safe command", command="Safe")
             assert safe["status"].startswith("safe"), safe
-            time.sleep(2.0)
+            run.saw_or_wait("a request in flight across frames", lambda line: line["event"] == "span", stopped)
+            # The stop surfaces as a timeout (of the plan message, or of reopening the stream).
+            run.saw_or_wait("a timeout", lambda line: "within 1 s" in str(line.get("error")), stopped)
+            run.saw_or_wait("a stream that does not open", lambda line: "not open within" in str(line.get("error")), stopped)
         finally:
             os.kill(proc.pid, signal.SIGCONT)
-        back = run.wait_for("plans after the stop", 30, state="Connected", command="Plan")
+        back = run.wait_for("plans after the stop", state="Connected", command="Plan")
         assert back["connections"] >= 2, back  # the timed-out stream was dropped and reopened
-        time.sleep(1.5)
+
+        # The frame code fails (a 3-entry jointAngles from an inspector edit): Safe at once.
+        run.send("bad-angles")
+        fault = run.wait_until(
+            "the safe command after a fault",
+            lambda line: line["event"] == "change" and line["command"] == "Safe" and "jointAngles" in str(line["error"]),
+        )
+        assert "this script failed" in fault["status"], fault
+        run.send("good-angles")
+        run.wait_for("plans after the fault", command="Plan")
+
+        # The frame loop stops ticking: the session itself, read from the clock, says Hold and
+        # then Safe (no Tick ran meanwhile).
+        run.send("pause")
+        hold = run.wait_for("a hold read from the clock", source="session", command="Hold")
+        safe = run.wait_for("a safe command read from the clock", source="session", command="Safe")
+        assert hold["ticks_since_pause"] == 0 and safe["ticks_since_pause"] == 0, (hold, safe)
+        run.send("resume")
+        run.wait_for("plans after the pause", source="sample", command="Plan")
 
         # Killed and restarted on the same port.
+        run.drain()
+        killed = len(run.seen)
         proc.kill()
-        proc.wait(timeout=10)
-        dead = run.wait_for("the safe command after the kill", 10, command="Safe")
+        proc.wait(timeout=30)
+        dead = run.wait_for("the safe command after the kill", command="Safe")
         assert dead["state"] in ("Disconnected", "Connecting", "Stale"), dead
-        time.sleep(3.0)
+        run.saw_or_wait("a failed reconnection", lambda line: line.get("state") == "Disconnected", killed)
         proc, _ = start_server(port=port)
-        again = run.wait_for("plans after the restart", 40, state="Connected", command="Plan")
+        again = run.wait_for("plans after the restart", state="Connected", command="Plan")
         assert again["connections"] > back["connections"], again
-        time.sleep(1.5)
+        run.wait_until("plans for a while", lambda line: line["event"] == "progress" and line["answered"] >= again["answered"] + 40)
         summary = run.finish()
     finally:
         if proc is not None and proc.poll() is None:
@@ -161,48 +293,45 @@ def test_the_sample_survives_a_service_that_is_down_stops_dies_and_returns(unity
         if run.proc.poll() is None:
             run.proc.kill()
 
-    errors = " ".join(str(line.get("error")) for line in run.seen)
-    assert "no answer within" in errors  # the stop surfaced as a timeout, not a hang
     assert summary["exceptions"] == 0, summary["last_exception"]
-    assert summary["plan_frames"] > 200 and summary["safe_frames"] > 100, summary
-    # Bounded logging over ~20 s of outages at ~90 frames/s: a handful of lines, not one per frame.
-    assert summary["warnings"] <= 20, summary["warning_lines"]
-    assert summary["log_suppressed"] > 0 or summary["warnings"] < 10
-    # The safe command ramps (300 kPa/s by default), it does not jump.
-    # (Two clocks sample the ramp, hence the margin; a step would be ~100 times the rate.)
-    assert summary["worst_safe_rate"] <= 300 * 1.5, summary
-    # Nothing blocks the frame: connects, timeouts and reconnects happen off the main thread. A
-    # frame that waited on the network would last the 0.5 s timeout at least (this bound is that
-    # detector, not a speed figure: first calls JIT-compile, ~0.1 s under Mono); OnDestroy's close
-    # would wait up to 1 s.
-    assert summary["worst_frame_ms"] < 400, summary
-    assert summary["destroy_ms"] < 400, summary
+    assert summary["plan_frames"] > 0 and summary["safe_frames"] > 0 and summary["hold_frames"] > 0, summary
+    # Up and down without a step: the first plan, after the stop and after the restart at least.
+    _check_ramps(run, summary, ramps_to_plans=3)
+    # After each (re)connection the stream's first message carried the command as `previous`
+    # (the sample plans smooth), and only the first: the stream remembers its answers after it.
+    assert summary["first_messages"] >= 3 and summary["first_with_previous"] == summary["first_messages"], summary
+    assert summary["later_with_previous"] == 0 and summary["worst_previous_excess_kpa"] <= 0, summary
+    assert summary["faults"] > 0 and summary["updates_while_paused"] == 0, summary
+    _check_logging(summary)
+    # Nothing waits in the frame: requests stayed in flight across frame ends.
+    assert summary["longest_span_frames"] >= 3, summary
     # The hand follows /v1/kinematics through UnityWebRequest; every request was disposed.
-    assert summary["web_requests"] > 50, summary
-    assert summary["web_requests"] - summary["web_requests_disposed"] <= 1, summary
+    assert summary["web_requests"] > 0, summary
+    assert summary["web_requests"] == summary["web_requests_disposed"], summary
     assert summary["hand_error_m"] < 1e-5, summary
     # The Gizmo ellipsoid is the energy ellipsoid of the plan's K (M' K M = c I) at the hand.
-    assert summary["gizmo_checks"] > 100 and summary["gizmo_failures"] == 0, summary["gizmo_why"]
-    assert "link: Connected" in summary["hud"], summary["hud"]
+    assert summary["gizmo_checks"] > 0 and summary["gizmo_failures"] == 0, summary["gizmo_why"]
+    assert "link: Connected" in summary["hud_connected"], summary["hud_connected"]
 
 
 def test_the_sample_over_http_as_on_webgl_survives_a_restart(unity_build):
-    """WebGL builds have no WebSocket: the session plans over HTTP (UnityWebRequest) with the same
-    states, safe command and reconnection."""
+    """Over HTTP (what WebGL builds do, here asked for on a desktop build): the same states, safe
+    command, ramps and reconnection; every smooth request carries the command as `previous`."""
     proc, url = start_server()
     port = int(url.rsplit(":", 1)[1])
     run = _Run(unity_build / "lifecycle.exe", url, "http")
     try:
-        run.wait_for("fresh plans", 30, state="Connected", command="Plan")
-        time.sleep(1.0)
+        up = run.wait_for("fresh plans", state="Connected", command="Plan")
+        run.wait_until("plans for a while", lambda line: line["event"] == "progress" and line["answered"] >= up["answered"] + 40)
+        run.drain()
+        killed = len(run.seen)
         proc.kill()
-        proc.wait(timeout=10)
-        dead = run.wait_for("the safe command after the kill", 10, command="Safe")
+        proc.wait(timeout=30)
+        dead = run.wait_for("the safe command after the kill", command="Safe")
         assert dead["state"] in ("Disconnected", "Stale"), dead
-        time.sleep(2.0)
+        run.saw_or_wait("a failed request", lambda line: line.get("state") == "Disconnected", killed)
         proc, _ = start_server(port=port)
-        run.wait_for("plans after the restart", 40, state="Connected", command="Plan")
-        time.sleep(1.0)
+        run.wait_for("plans after the restart", state="Connected", command="Plan")
         summary = run.finish()
     finally:
         if proc.poll() is None:
@@ -211,22 +340,81 @@ def test_the_sample_over_http_as_on_webgl_survives_a_restart(unity_build):
             run.proc.kill()
     assert summary["uses_stream"] is False and summary["connections"] == 0, summary
     assert summary["exceptions"] == 0, summary["last_exception"]
-    assert summary["warnings"] <= 12, summary["warning_lines"]
-    # Plans and kinematics both went through UnityWebRequest.
-    assert summary["web_requests"] >= summary["sent"] > 100, summary
-    assert summary["web_requests"] - summary["web_requests_disposed"] <= 1, summary
-    assert summary["gizmo_checks"] > 50 and summary["gizmo_failures"] == 0, summary["gizmo_why"]
+    _check_ramps(run, summary, ramps_to_plans=2)
+    assert summary["sends_seen"] > 0 and summary["sent_with_previous"] == summary["sends_seen"], summary
+    assert summary["worst_previous_excess_kpa"] <= 0, summary
+    _check_logging(summary)
+    # Plans and kinematics both went through UnityWebRequest, and every one was disposed.
+    assert summary["web_requests"] >= summary["sent"] > 0, summary
+    assert summary["web_requests"] == summary["web_requests_disposed"], summary
+    assert summary["gizmo_checks"] > 0 and summary["gizmo_failures"] == 0, summary["gizmo_why"]
+
+
+def test_a_webgl_build_plans_over_http_and_times_out_through_unitywebrequest(webgl_build):
+    """The WebGL build has no stream and no timers: a service that stops answering times out
+    through UnityWebRequest.timeout (the error says so), the command holds, turns safe, and
+    ramps back up when the service answers again."""
+    proc, url = start_server()
+    run = _Run(webgl_build / "lifecycle.exe", url)
+    try:
+        up = run.wait_for("fresh plans", state="Connected", command="Plan")
+        assert up["status"] in PLANNED, up
+        run.drain()
+        stopped = len(run.seen)
+        os.kill(proc.pid, signal.SIGSTOP)
+        try:
+            run.wait_for("a stale hold", command="Hold")
+            run.wait_for("the safe command", command="Safe")
+            run.saw_or_wait(
+                "the request's own timeout", lambda line: "(UnityWebRequest.timeout)" in str(line.get("error")), stopped
+            )
+        finally:
+            os.kill(proc.pid, signal.SIGCONT)
+        run.wait_for("plans after the stop", state="Connected", command="Plan")
+        summary = run.finish()
+    finally:
+        if proc.poll() is None:
+            stop_server(proc)
+        if run.proc.poll() is None:
+            run.proc.kill()
+    assert summary["uses_stream"] is False and summary["connections"] == 0, summary
+    assert summary["exceptions"] == 0, summary["last_exception"]
+    _check_ramps(run, summary, ramps_to_plans=2)
+    assert summary["web_requests"] == summary["web_requests_disposed"], summary
+
+
+def test_plain_http_to_a_lan_host_says_which_player_setting_allows_it(unity_build):
+    """Unity 2022.1+ refuses plain http:// to a host other than localhost by default (the stub
+    does as Unity does): the session stays safe and its error names the Player setting."""
+    run = _Run(unity_build / "lifecycle.exe", "http://192.0.2.10:8000", "http")  # TEST-NET-1: never answers
+    try:
+        line = run.wait_until("the insecure-http error", lambda line: "Allow downloads over HTTP" in str(line.get("error")))
+        assert "insecureHttpOption" in line["error"] and line["command"] == "Safe", line
+        run.wait_until("its warning", lambda line: line["event"] == "warning" and "Allow downloads over HTTP" in line["line"])
+        summary = run.finish()
+    finally:
+        if run.proc.poll() is None:
+            run.proc.kill()
+    assert summary["exceptions"] == 0 and summary["answered"] == 0, summary
 
 
 @pytest.mark.parametrize("transport", ["stream", "http"])
 def test_the_sample_with_a_refused_key_stays_safe_and_backs_off(unity_build, transport):
     """The service wants a key the sample does not send: every attempt is refused (401/403), the
-    command stays safe, and the sample backs off instead of asking every frame."""
+    command stays safe, the refusal is logged, and the sample backs off instead of asking every
+    frame (a backoff line: ten frames passed between two attempts)."""
     proc, url = start_server("--api-key", "not-the-samples")
     run = _Run(unity_build / "lifecycle.exe", url, *(["http"] if transport == "http" else []))
     try:
-        run.wait_for("a first state", 30, event="change")
-        time.sleep(4.0)  # ~350 frames
+        run.wait_for("a first state")
+        run.wait_until(
+            "the session's warning of the refusal",
+            lambda line: line["event"] == "warning"
+            and line["line"].startswith("exoserve: no answer")
+            and "retrying with backoff" in line["line"]
+            and any(word in line["line"].lower() for word in ("401", "403", "4401", "key")),
+        )
+        run.saw_or_wait("a backoff", lambda line: line["event"] == "backoff", 0)
         summary = run.finish()
     finally:
         stop_server(proc)
@@ -234,6 +422,5 @@ def test_the_sample_with_a_refused_key_stays_safe_and_backs_off(unity_build, tra
             run.proc.kill()
     assert summary["exceptions"] == 0, summary["last_exception"]
     assert summary["plan_frames"] == 0 and summary["answered"] == 0, summary
-    assert summary["frames"] > 200 and summary["sent"] <= 12, summary  # backoff, not per frame
-    assert 1 <= summary["warnings"] <= 6, summary["warning_lines"]
-    assert any("401" in w or "403" in w or "key" in w.lower() for w in summary["warning_lines"]), summary
+    assert summary["widest_attempt_gap_frames"] >= 10, summary
+    assert summary["warnings"] <= summary["log_keys"] * (1 + summary["run_seconds"] / 5), summary["warning_lines"]

@@ -25,6 +25,11 @@ namespace Exoserve
         Approximate,
         /// <summary>The arm is not statically stable at this pose and load.</summary>
         Unstable,
+        /// <summary>Planning stopped at the service's deadline (plan_deadline_ms, or the request's
+        /// deadline_ms): the pressures are the best stable, torque-balanced plan found by then
+        /// (the stiffness reported is the one they give, not the target), or none. Never ok.
+        /// </summary>
+        TimedOut,
     }
 
     /// <summary>What a plan minimises.</summary>
@@ -81,6 +86,7 @@ namespace Exoserve
     }
 
     /// <summary>Reads and writes the enums above as the contract's snake_case strings.</summary>
+    [Preserve]
     public class ContractEnumConverter : JsonConverter
     {
         static readonly Dictionary<Type, Dictionary<string, object>> Parse =

@@ -47,7 +47,8 @@ namespace Exoserve
 
         /// <param name="baseUrl">e.g. http://127.0.0.1:8000</param>
         /// <param name="apiKey">sent as X-API-Key when not null</param>
-        /// <param name="timeoutSeconds">per request [s]</param>
+        /// <param name="timeoutSeconds">per request [s] (in a WebGL player rounded up to whole
+        /// seconds: there UnityWebRequest.timeout is the only timer)</param>
         /// <param name="transport">HTTP implementation; default: UnityWebRequest inside Unity,
         /// HttpClient elsewhere. The client disposes only a transport it made.</param>
         public ExoserveClient(string baseUrl = "http://127.0.0.1:8000", string apiKey = null,
@@ -102,6 +103,15 @@ namespace Exoserve
             return Send<PlanResponse>("POST", "v1/plan", request, cancel);
         }
 
+        /// <summary>POST /v1/plan with a body already serialised (Serialize): PlanSession
+        /// serialises each request once, for the log of what it sent and for the wire.</summary>
+        public Task<PlanResponse> PlanJsonAsync(string json, CancellationToken cancel = default(CancellationToken))
+        {
+            if (json == null) throw new ArgumentNullException("json");
+            var exchange = transport.SendAsync("POST", baseUrl + "/v1/plan", json, headers, Timeout, cancel);
+            return Read<PlanResponse>(exchange);
+        }
+
         public Task<TrajectoryResponse> PlanTrajectoryAsync(TrajectoryRequest request,
                                                             CancellationToken cancel = default(CancellationToken))
         {
@@ -131,7 +141,7 @@ namespace Exoserve
             var stream = new PlanStream(baseUrl, apiKey, Timeout);
             try
             {
-                await stream.ConnectAsync(cancel).ConfigureAwait(false);
+                await stream.ConnectAsync(cancel).ConfigureAwait(Continuations.OnContext);
             }
             catch (Exception)
             {
@@ -152,7 +162,7 @@ namespace Exoserve
 
         static async Task<T> Read<T>(Task<HttpAnswer> exchange)
         {
-            var answer = await exchange.ConfigureAwait(false);
+            var answer = await exchange.ConfigureAwait(Continuations.OnContext);
             if (answer.StatusCode >= 400 || answer.StatusCode < 200)
                 throw new ExoserveException(answer.StatusCode, DetailOf(answer.Text));
             return JsonConvert.DeserializeObject<T>(answer.Text, Json);
@@ -202,7 +212,7 @@ namespace Exoserve
                 limit.CancelAfter(timeout);
                 try
                 {
-                    await socket.ConnectAsync(uri, limit.Token).ConfigureAwait(false);
+                    await Bounded(socket.ConnectAsync(uri, limit.Token), limit.Token).ConfigureAwait(Continuations.OnContext);
                 }
                 catch (OperationCanceledException)
                 {
@@ -214,6 +224,46 @@ namespace Exoserve
                     throw new ExoserveException(StatusOf(e), "stream " + uri + ": " + e.Message);
                 }
             }
+        }
+
+        /// <summary>Await <paramref name="work"/>, but end at <paramref name="token"/> (the
+        /// timeout or a cancellation) even where the socket does not watch it: Mono's
+        /// ClientWebSocket (seen with Mono 6.8; Unity's runtime is Mono-based) waits for the
+        /// handshake answer of a service that stopped without looking at the token. The socket
+        /// is aborted then.</summary>
+        async Task Bounded(Task work, CancellationToken token)
+        {
+            await Bounded(Wrap(work), token).ConfigureAwait(Continuations.OnContext);
+        }
+
+        async Task<T> Bounded<T>(Task<T> work, CancellationToken token)
+        {
+            if (!work.IsCompleted)
+            {
+                var ended = new TaskCompletionSource<bool>();
+                using (token.Register(() => ended.TrySetResult(true)))
+                {
+                    if (await Task.WhenAny(work, ended.Task).ConfigureAwait(Continuations.OnContext) != work)
+                    {
+                        try { socket.Abort(); } catch (Exception) { }
+                        Observe(work);
+                        throw new OperationCanceledException(token);
+                    }
+                }
+            }
+            return await work.ConfigureAwait(Continuations.OnContext);
+        }
+
+        /// <summary>An abandoned task's failure is read, so it is not reported unobserved.</summary>
+        static void Observe(Task work)
+        {
+            work.ContinueWith(t => t.Exception, TaskContinuationOptions.OnlyOnFaulted);
+        }
+
+        static async Task<bool> Wrap(Task work)
+        {
+            await work.ConfigureAwait(Continuations.OnContext);
+            return true;
         }
 
         static int StatusOf(WebSocketException e)
@@ -229,14 +279,14 @@ namespace Exoserve
                                                   CancellationToken cancel = default(CancellationToken))
         {
             if (request.Id == null) request.Id = ++nextId;
-            var text = await SendRawAsync(ExoserveClient.Serialize(request), cancel).ConfigureAwait(false);
+            var text = await SendRawAsync(ExoserveClient.Serialize(request), cancel).ConfigureAwait(Continuations.OnContext);
             return Read(text);
         }
 
         /// <summary>Plan a message already serialised (ExoserveClient.Serialize).</summary>
         public async Task<StreamAnswer> PlanJsonAsync(string json, CancellationToken cancel = default(CancellationToken))
         {
-            return Read(await SendRawAsync(json, cancel).ConfigureAwait(false));
+            return Read(await SendRawAsync(json, cancel).ConfigureAwait(Continuations.OnContext));
         }
 
         static StreamAnswer Read(string text)
@@ -260,14 +310,14 @@ namespace Exoserve
                 try
                 {
                     var bytes = Encoding.UTF8.GetBytes(text);
-                    await socket.SendAsync(new ArraySegment<byte>(bytes), WebSocketMessageType.Text, true, limit.Token)
-                        .ConfigureAwait(false);
+                    await Bounded(socket.SendAsync(new ArraySegment<byte>(bytes), WebSocketMessageType.Text, true, limit.Token),
+                                  limit.Token).ConfigureAwait(Continuations.OnContext);
                     var answer = new StringBuilder();
                     WebSocketReceiveResult result;
                     do
                     {
-                        result = await socket.ReceiveAsync(new ArraySegment<byte>(buffer), limit.Token)
-                            .ConfigureAwait(false);
+                        result = await Bounded(socket.ReceiveAsync(new ArraySegment<byte>(buffer), limit.Token), limit.Token)
+                            .ConfigureAwait(Continuations.OnContext);
                         if (result.MessageType == WebSocketMessageType.Close)
                             throw new ExoserveException(
                                 result.CloseStatus.HasValue ? (int)result.CloseStatus.Value : 1006,

@@ -36,20 +36,29 @@ namespace Exoserve
         /// <summary>A request is running.</summary>
         public bool Busy { get { return pending != null; } }
 
-        /// <summary>Start <paramref name="start"/> unless one is running; false if one is.</summary>
+        /// <summary>Start <paramref name="start"/> unless one is running; false if one is. A
+        /// synchronous failure (a request that cannot be serialised, a disposed client, Unity
+        /// refusing a plain http:// URL) counts as started: the next Poll reports it as Failed,
+        /// like any other failure, instead of it being lost.</summary>
         public bool TryStart(Func<Task<T>> start)
         {
             if (pending != null) return false;
             try
             {
-                pending = start();
+                pending = start() ?? Failed(new InvalidOperationException("the request started no task"));
             }
-            catch (Exception e)  // a synchronous failure (a bad request, a disposed client)
+            catch (Exception e)
             {
-                Error = e;
-                return false;
+                pending = Failed(e);
             }
             return true;
+        }
+
+        static Task<T> Failed(Exception e)
+        {
+            var failed = new TaskCompletionSource<T>();
+            failed.SetException(e);
+            return failed.Task;
         }
 
         /// <summary>Collect a finished request: Answered (in Value) or Failed (in Error); Running

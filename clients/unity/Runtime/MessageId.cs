@@ -7,6 +7,7 @@ namespace Exoserve
     /// <summary>A stream message id: an integer or a string (the contract's two kinds).
     /// <c>request.Id = 7;</c> and <c>request.Id = "frame-7";</c> both work.</summary>
     [JsonConverter(typeof(MessageIdConverter))]
+    [Preserve]
     public struct MessageId : IEquatable<MessageId>
     {
         public readonly long? Number;
@@ -40,6 +41,7 @@ namespace Exoserve
         public override string ToString() { return Number.HasValue ? Number.Value.ToString() : Text; }
     }
 
+    [Preserve]
     public class MessageIdConverter : JsonConverter
     {
         public override bool CanConvert(Type objectType)

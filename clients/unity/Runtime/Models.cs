@@ -6,6 +6,7 @@ using Newtonsoft.Json;
 
 namespace Exoserve
 {
+    [Preserve]
     public class Health
     {
         [JsonProperty("status")] public string Status;
@@ -13,6 +14,7 @@ namespace Exoserve
         [JsonProperty("parameters_sha256")] public string ParametersSha256;
     }
 
+    [Preserve]
     public class Error
     {
         [JsonProperty("detail")] public string Detail;
@@ -20,6 +22,7 @@ namespace Exoserve
     }
 
     /// <summary>A stream message that could not be planned: the connection stays open.</summary>
+    [Preserve]
     public class StreamError
     {
         [JsonProperty("id")] public MessageId? Id;  // the message's id, or null when it could not be read
@@ -27,6 +30,7 @@ namespace Exoserve
         [JsonProperty("error")] public Error Error;
     }
 
+    [Preserve]
     public class MuscleInfo
     {
         [JsonProperty("diameter")] public double Diameter;              // m
@@ -36,6 +40,7 @@ namespace Exoserve
         [JsonProperty("kappa1")] public double Kappa1;                  // N/(kPa m^2) per muscle
     }
 
+    [Preserve]
     public class Limits
     {
         [JsonProperty("max_body_bytes")] public long MaxBodyBytes;
@@ -43,11 +48,13 @@ namespace Exoserve
         [JsonProperty("max_request_cost")] public double MaxRequestCost;
         [JsonProperty("point_costs")] public Dictionary<string, double> PointCosts;
         [JsonProperty("max_request_seconds")] public double MaxRequestSeconds;   // s
+        [JsonProperty("plan_deadline_ms")] public double PlanDeadlineMs;         // ms: every plan's wall-clock limit
         [JsonProperty("max_hand_force")] public double MaxHandForce;              // N
         [JsonProperty("min_target_stiffness")] public double MinTargetStiffness;  // N/m
         [JsonProperty("max_target_stiffness")] public double MaxTargetStiffness;  // N/m
     }
 
+    [Preserve]
     public class JointInfo
     {
         [JsonProperty("name")] public string Name;
@@ -59,6 +66,7 @@ namespace Exoserve
         [JsonProperty("muscles_b")] public int MusclesB;
     }
 
+    [Preserve]
     public class ArmInfo
     {
         [JsonProperty("name")] public string Name;
@@ -66,6 +74,7 @@ namespace Exoserve
         [JsonProperty("joints")] public List<JointInfo> Joints;
     }
 
+    [Preserve]
     public class ActuatorInfo
     {
         [JsonProperty("pressure_min")] public double PressureMin;
@@ -73,6 +82,7 @@ namespace Exoserve
         [JsonProperty("muscle")] public MuscleInfo Muscle;
     }
 
+    [Preserve]
     public class ModelInfo
     {
         [JsonProperty("name")] public string Name;
@@ -91,6 +101,7 @@ namespace Exoserve
         [JsonProperty("limits")] public Limits Limits;
     }
 
+    [Preserve]
     public class KinematicsRequest
     {
         [JsonProperty("arm")] public Arm Arm = Arm.Right;
@@ -98,6 +109,7 @@ namespace Exoserve
         [JsonProperty("q")] public double[] Q;
     }
 
+    [Preserve]
     public class KinematicsResponse
     {
         [JsonProperty("position")] public double[] Position;
@@ -105,6 +117,7 @@ namespace Exoserve
         [JsonProperty("gravity_torque")] public double[] GravityTorque;
     }
 
+    [Preserve]
     public class StiffnessRequest
     {
         [JsonProperty("arm")] public Arm Arm = Arm.Right;
@@ -116,12 +129,14 @@ namespace Exoserve
         [JsonProperty("stiffness_model")] public StiffnessModel StiffnessModel = StiffnessModel.Full;
     }
 
+    [Preserve]
     public class EllipsoidOut
     {
         [JsonProperty("stiffness")] public double[] Stiffness;
         [JsonProperty("axes")] public double[][] Axes;
     }
 
+    [Preserve]
     public class StiffnessResponse
     {
         [JsonProperty("status")] public PlanStatus Status;  // Ok, or Unstable (no Cartesian stiffness)
@@ -143,11 +158,13 @@ namespace Exoserve
     }
 
     /// <summary>Base of the four target kinds (serialised with their own fields).</summary>
+    [Preserve]
     public abstract class Target
     {
         [JsonProperty("kind")] public abstract string Kind { get; }
     }
 
+    [Preserve]
     public class DirectionTarget : Target
     {
         public override string Kind { get { return "direction"; } }
@@ -156,6 +173,7 @@ namespace Exoserve
         [JsonProperty("along")] public Along Along = Along.Force;
     }
 
+    [Preserve]
     public class BandTarget : Target
     {
         public override string Kind { get { return "band"; } }
@@ -165,12 +183,14 @@ namespace Exoserve
         [JsonProperty("along")] public Along Along = Along.Force;
     }
 
+    [Preserve]
     public class MatrixTarget : Target
     {
         public override string Kind { get { return "matrix"; } }
         [JsonProperty("stiffness")] public double[][] Stiffness;  // N/m, symmetric positive definite
     }
 
+    [Preserve]
     public class MinStiffnessTarget : Target
     {
         public override string Kind { get { return "min_stiffness"; } }
@@ -178,12 +198,14 @@ namespace Exoserve
         [JsonProperty("stiffness")] public double[] Stiffness;  // N/m, one per direction
     }
 
+    [Preserve]
     public class Previous
     {
         [JsonProperty("pressure_a")] public double[] PressureA;
         [JsonProperty("pressure_b", NullValueHandling = NullValueHandling.Ignore)] public double[] PressureB;
     }
 
+    [Preserve]
     public class PlanRequest
     {
         [JsonProperty("arm")] public Arm Arm = Arm.Right;
@@ -195,13 +217,17 @@ namespace Exoserve
         [JsonProperty("previous", NullValueHandling = NullValueHandling.Ignore)] public Previous Previous;
         [JsonProperty("stiffness_model")] public StiffnessModel StiffnessModel = StiffnessModel.Full;
         [JsonProperty("pressure_weight", NullValueHandling = NullValueHandling.Ignore)] public double? PressureWeight;  // kPa
+        // ms: a shorter wall-clock limit than the service's plan_deadline_ms; past it: timed_out
+        [JsonProperty("deadline_ms", NullValueHandling = NullValueHandling.Ignore)] public double? DeadlineMs;
     }
 
+    [Preserve]
     public class StreamRequest : PlanRequest
     {
         [JsonProperty("id", NullValueHandling = NullValueHandling.Ignore)] public MessageId? Id;  // a string or an integer
     }
 
+    [Preserve]
     public class PlanResponse
     {
         [JsonProperty("status")] public PlanStatus Status;
@@ -233,11 +259,13 @@ namespace Exoserve
         [JsonProperty("infeasible_joints")] public List<string> InfeasibleJoints;
     }
 
+    [Preserve]
     public class StreamAnswer : PlanResponse
     {
         [JsonProperty("id")] public MessageId? Id;
     }
 
+    [Preserve]
     public class TrajectoryPoint
     {
         [JsonProperty("q")] public double[] Q;
@@ -245,6 +273,7 @@ namespace Exoserve
         [JsonProperty("hand_force", NullValueHandling = NullValueHandling.Ignore)] public double[] HandForce;
     }
 
+    [Preserve]
     public class TrajectoryRequest
     {
         [JsonProperty("arm")] public Arm Arm = Arm.Right;
@@ -253,10 +282,12 @@ namespace Exoserve
         [JsonProperty("points")] public List<TrajectoryPoint> Points;
         [JsonProperty("stiffness_model")] public StiffnessModel StiffnessModel = StiffnessModel.Full;
         [JsonProperty("pressure_weight", NullValueHandling = NullValueHandling.Ignore)] public double? PressureWeight;
+        [JsonProperty("deadline_ms", NullValueHandling = NullValueHandling.Ignore)] public double? DeadlineMs;  // ms, per point
         [JsonProperty("previous", NullValueHandling = NullValueHandling.Ignore)] public Previous Previous;
         [JsonProperty("fields", NullValueHandling = NullValueHandling.Ignore)] public List<string> Fields;  // compact answers
     }
 
+    [Preserve]
     public class TrajectoryResponse
     {
         [JsonProperty("points")] public List<PlanResponse> Points;

@@ -1,7 +1,10 @@
 // A planning link for a frame loop (a MonoBehaviour's Update): one plan in flight at a time over
 // the WebSocket stream (HTTP on WebGL, or when asked), reconnection with backoff, a connection
-// state, the age of the last answer, and a pressure command that never shows a stale plan as
-// fresh: past SafeAfterSeconds without an answer it ramps to a documented safe command.
+// state, the age of the last answer, and a pressure command that is safe in both directions: it
+// never shows a stale plan as fresh (the age is read from the clock whenever the command is
+// read), past SafeAfterSeconds without an answer it ramps to a documented safe command, and it
+// ramps up to a plan from wherever it is (on the first answer, after a reconnect, a hold or a
+// fault) instead of stepping.
 using System;
 using System.Diagnostics;
 using System.Threading;
@@ -20,14 +23,21 @@ namespace Exoserve
         Stale,
     }
 
-    /// <summary>Where the command's pressures come from. Plan: the last answer, fresh. Hold: the
-    /// last answer, older than StaleAfterSeconds. Safe: no answer for SafeAfterSeconds, so the
-    /// pressures ramp to SafePressure.</summary>
+    /// <summary>Where the command's pressures come from.</summary>
     public enum CommandKind
     {
+        /// <summary>No plan to follow: no answer with pressures for SafeAfterSeconds, none yet,
+        /// or the frame code failed (Fault). The pressures ramp to SafePressure.</summary>
         Safe,
+        /// <summary>The last plan, older than StaleAfterSeconds: held (and still approached at
+        /// the ramp rate if the command had not reached it yet).</summary>
         Hold,
+        /// <summary>The last plan, fresh, commanded as it is.</summary>
         Plan,
+        /// <summary>A fresh plan that the pressures are moving to at the ramp rate, from where
+        /// they were (the first answer, the first after a reconnect, a hold or a fault); then
+        /// Plan.</summary>
+        Ramp,
     }
 
     /// <summary>PlanSession's settings; times in seconds, pressures in kPa. The defaults are
@@ -36,15 +46,19 @@ namespace Exoserve
     [Serializable]
     public class SessionOptions
     {
-        /// <summary>Answer age after which the state is Stale and the command Hold [s].</summary>
+        /// <summary>Plan age after which the state is Stale and the command Hold [s]. A plan's age
+        /// counts from when its request was sent: the pose it was planned for is that old.</summary>
         public double StaleAfterSeconds = 0.25;
-        /// <summary>Answer age after which the command ramps to SafePressure [s].</summary>
+        /// <summary>Plan age after which the command ramps to SafePressure [s].</summary>
         public double SafeAfterSeconds = 0.5;
         /// <summary>The safe command: both bundles of every joint at this pressure [kPa]. The
         /// default 0 vents the muscles: the arm goes limp and the wearer's own arm carries it.
         /// </summary>
         public double SafePressure = 0.0;
-        /// <summary>How fast the command moves to SafePressure [kPa/s]: no pressure step.</summary>
+        /// <summary>How fast the command's pressures move whenever they are not following a fresh
+        /// plan as it is [kPa/s], in both directions: down (or up) to SafePressure, and up (or
+        /// down) to a plan on the first answer, the first after a reconnect, and after a hold or
+        /// a fault. No pressure step either way.</summary>
         public double SafeRampKPaPerSecond = 300.0;
         /// <summary>First reconnect delay [s]; doubles per failure up to ReconnectMaxSeconds, with
         /// jitter (each delay is drawn from [d/2, d]).</summary>
@@ -57,6 +71,10 @@ namespace Exoserve
         public bool UseStream = true;
     }
 
+    /// <summary>Call Tick once per frame from the main thread; read the command with
+    /// ReadCommand (or Command, PressureA, PressureB), from the main thread or another one (the
+    /// session locks). Every read works the command out from the clock first, so a frame loop
+    /// that stopped calling Tick still sees Hold, then Safe and the ramp.</summary>
     public sealed class PlanSession : IDisposable
     {
         readonly ExoserveClient client;
@@ -68,16 +86,28 @@ namespace Exoserve
         readonly InFlight<PlanStream> connecting;
         readonly InFlight<PlanResponse> planning;
         readonly bool useStream;
+        readonly object gate = new object();
+        readonly double[] pressureA = new double[4];
+        readonly double[] pressureB = new double[4];
+        // The `previous` sent with smooth requests: the command's pressures when sent.
+        readonly Previous commanded = new Previous { PressureA = new double[4], PressureB = new double[4] };
         PlanStream stream;
+        bool streamUsed;           // a plan went out on this stream
+        bool rampToNext;           // the next plan is approached at the ramp rate (a new link)
         double retryAt = double.NegativeInfinity;
         int failures;
-        double lastTick = double.NaN;
         bool linkUp;
-
-        /// <summary>The command's pressures [kPa], 4 per side; updated by Tick, read each frame.
-        /// They start at SafePressure.</summary>
-        public readonly double[] PressureA = new double[4];
-        public readonly double[] PressureB = new double[4];
+        bool disposed;
+        long sequence;             // requests sent so far; the one in flight is number `sequence`
+        double sentAt;             // when the one in flight went out
+        double answerAskedAt = double.NegativeInfinity;  // when the latest answer's request went out
+        PlanResponse plan;         // the answer the command follows (it has pressures)
+        double planAskedAt = double.NegativeInfinity;
+        long faultFloor;           // answers to requests up to this number are not commanded
+        bool tracking;             // the pressures are the plan's, and follow it as it changes
+        double lastUpdate = double.NaN;
+        CommandKind command;
+        ConnectionState state;
 
         /// <param name="client">the client: its timeout bounds each plan and each attempt to open
         /// the stream; past it the stream is dropped and reopened (0.5 s suits a frame loop)</param>
@@ -89,6 +119,8 @@ namespace Exoserve
         {
             this.client = client;
             this.options = options ?? new SessionOptions();
+            if (double.IsNaN(this.options.SafePressure) || double.IsInfinity(this.options.SafePressure))
+                throw new ArgumentOutOfRangeException("options", "SafePressure must be a finite pressure [kPa]");
             if (clock == null)
             {
                 var watch = Stopwatch.StartNew();
@@ -99,52 +131,194 @@ namespace Exoserve
             connecting = new InFlight<PlanStream>(clock);
             planning = new InFlight<PlanResponse>(clock);
             useStream = this.options.UseStream && ExoserveClient.StreamSupported;
-            for (int i = 0; i < 4; i++) PressureA[i] = PressureB[i] = this.options.SafePressure;
+            for (int i = 0; i < 4; i++) pressureA[i] = pressureB[i] = this.options.SafePressure;
+            command = CommandKind.Safe;
+            state = ConnectionState.Disconnected;
         }
 
-        public ConnectionState State { get; private set; }
+        /// <summary>The link, worked out from the clock now.</summary>
+        public ConnectionState State
+        {
+            get
+            {
+                lock (gate)
+                {
+                    Refresh(clock());
+                    return state;
+                }
+            }
+        }
 
-        public CommandKind Command { get; private set; }
+        /// <summary>The command's kind, worked out from the clock now.</summary>
+        public CommandKind Command
+        {
+            get
+            {
+                lock (gate)
+                {
+                    Refresh(clock());
+                    return command;
+                }
+            }
+        }
+
+        /// <summary>The command's bundle-a pressures [kPa], 4, worked out from the clock now (the
+        /// session's own array: copy it, or use ReadCommand). They start at SafePressure.</summary>
+        public double[] PressureA
+        {
+            get
+            {
+                lock (gate)
+                {
+                    Refresh(clock());
+                    return pressureA;
+                }
+            }
+        }
+
+        /// <summary>The command's bundle-b pressures [kPa], 4 (see PressureA).</summary>
+        public double[] PressureB
+        {
+            get
+            {
+                lock (gate)
+                {
+                    Refresh(clock());
+                    return pressureB;
+                }
+            }
+        }
+
+        /// <summary>Work the command out from the clock now and copy its pressures [kPa] into
+        /// <paramref name="a"/> and <paramref name="b"/> (4 each), all at one instant: what a
+        /// valve controller sends. Returns the command's kind.</summary>
+        public CommandKind ReadCommand(double[] a, double[] b)
+        {
+            if (a == null || a.Length < 4 || b == null || b.Length < 4)
+                throw new ArgumentException("ReadCommand needs two arrays of 4 pressures");
+            lock (gate)
+            {
+                Refresh(clock());
+                Array.Copy(pressureA, a, 4);
+                Array.Copy(pressureB, b, 4);
+                return command;
+            }
+        }
 
         /// <summary>The last answer (null before the first); its status is the plan's, so read
         /// Command and State for whether it still holds.</summary>
         public PlanResponse LastAnswer { get { return planning.Value; } }
 
-        /// <summary>Seconds since the last answer; +Infinity before the first.</summary>
-        public double AnswerAge { get { return planning.Age; } }
+        /// <summary>The answer whose pressures the command follows (Plan, Ramp, Hold), or null
+        /// (Safe). Its Status may be other than Ok: saturated_*, approximate and timed_out answers
+        /// carry a stable, torque-balanced plan, infeasible the closest pressures; an answer
+        /// without 4 finite pressures per side is never followed (the command keeps the plan
+        /// before it, which ages).</summary>
+        public PlanResponse CommandPlan
+        {
+            get
+            {
+                lock (gate)
+                {
+                    Refresh(clock());
+                    return command == CommandKind.Safe ? null : plan;
+                }
+            }
+        }
 
-        /// <summary>The last failure's message (a refused request's detail, a timeout), or null.
-        /// </summary>
+        /// <summary>Seconds since the request of the last answer was sent (the age of the pose it
+        /// was planned for); +Infinity before the first.</summary>
+        public double AnswerAge
+        {
+            get
+            {
+                lock (gate) return planning.Value == null ? double.PositiveInfinity : clock() - answerAskedAt;
+            }
+        }
+
+        /// <summary>The last failure's message (a refused request's detail, a timeout, a fault of
+        /// the frame code), or null.</summary>
         public string LastError { get; private set; }
 
         /// <summary>Over the stream (true) or HTTP (false).</summary>
         public bool UsesStream { get { return useStream; } }
 
+        /// <summary>A plan or an attempt to open the stream is in flight.</summary>
+        public bool Waiting { get { return planning.Busy || connecting.Busy; } }
+
+        /// <summary>The JSON of the last plan request sent, exactly as sent (null before the
+        /// first).</summary>
+        public string LastSentJson { get; private set; }
+
         public int Sent { get; private set; }
         public int Answered { get; private set; }
         /// <summary>Streams opened so far (1 + the reconnections).</summary>
         public int Connections { get; private set; }
+        /// <summary>Attempts to open the stream so far.</summary>
+        public int ConnectAttempts { get; private set; }
+        /// <summary>Calls of Tick so far.</summary>
+        public long Ticks { get; private set; }
+        /// <summary>Calls of Fault so far.</summary>
+        public int Faults { get; private set; }
         public RateLimitedLog Log { get { return log; } }
 
         /// <summary>Once per frame, from the main thread: collect what finished, reconnect when
         /// due, send <paramref name="request"/> if nothing is in flight (it is serialised here, so
-        /// the caller may change it afterwards), and update State, Command and the pressures.
-        /// Never throws and never blocks.</summary>
+        /// the caller may change it afterwards; with objective smooth and no Previous of its own,
+        /// the command's pressures go as its `previous` over HTTP and on the first message of
+        /// each stream), and update State, Command and the pressures. Never throws and never
+        /// blocks.</summary>
         public void Tick(PlanRequest request)
         {
-            if (lifetime.IsCancellationRequested) return;
-            double now = clock();
-            try
+            lock (gate)
             {
-                Collect(now);
-                if (request != null) Send(request, now);
+                double now = clock();
+                if (disposed)
+                {
+                    Refresh(now);
+                    return;
+                }
+                Ticks++;
+                try
+                {
+                    Collect(now);
+                    Refresh(now);
+                    if (request != null) Send(request, now);
+                }
+                catch (Exception e)  // a bug of ours must not stop the frame loop either
+                {
+                    LastError = e.Message;
+                    log.Write("tick", "exoserve: " + e);
+                }
+                Refresh(now);
             }
-            catch (Exception e)  // a bug of ours must not stop the frame loop either
+        }
+
+        /// <summary>The frame code around the session failed (its request could not be built, a
+        /// Transform is missing, an exception in Update): call this instead of Tick. The command
+        /// turns Safe at once and ramps to SafePressure; answers to requests sent before now are
+        /// not commanded, so the pressures of a pose the frame code no longer vouches for are
+        /// dropped. The next Tick with a request plans again, and the command ramps up to that
+        /// plan. Never throws.</summary>
+        public void Fault(Exception error)
+        {
+            lock (gate)
             {
-                LastError = e.Message;
-                log.Write("tick", "exoserve: " + e);
+                double now = clock();
+                faultFloor = sequence;
+                plan = null;
+                tracking = false;
+                Faults++;
+                if (!disposed)
+                {
+                    try { Collect(now); }
+                    catch (Exception e) { log.Write("tick", "exoserve: " + e); }
+                }
+                var why = error == null ? "unknown error" : error.GetType().Name + ": " + error.Message;
+                LastError = "the frame code failed (" + why + "): commanding the safe pressures";
+                log.Write("fault", "exoserve: " + LastError);
+                Refresh(now);
             }
-            UpdateCommand(now);
         }
 
         void Collect(double now)
@@ -153,11 +327,14 @@ namespace Exoserve
             {
                 case Outcome.Answered:
                     stream = connecting.Value;
+                    streamUsed = false;
+                    rampToNext = true;
                     Connections++;
                     linkUp = true;
                     break;
                 case Outcome.Failed:
-                    Failed(connecting.Error, now);
+                    if (!(connecting.Error is OperationCanceledException) || !lifetime.IsCancellationRequested)
+                        Failed(connecting.Error, now);
                     break;
             }
             switch (planning.Poll())
@@ -167,9 +344,23 @@ namespace Exoserve
                     failures = 0;
                     linkUp = true;
                     LastError = null;
-                    if (!string.IsNullOrEmpty(planning.Value.Message) && planning.Value.Status != PlanStatus.Ok)
-                        log.Write("status:" + planning.Value.Status,
-                                  "exoserve: " + planning.Value.Status + ": " + planning.Value.Message);
+                    answerAskedAt = sentAt;
+                    var answer = planning.Value;
+                    var status = answer == null ? PlanStatus.Unknown : answer.Status;
+                    if (answer != null && status != PlanStatus.Ok && !string.IsNullOrEmpty(answer.Message))
+                        log.Write("status:" + status, "exoserve: " + ContractEnumConverter.Wire(status) + ": " + answer.Message);
+                    if (!HasPressures(answer))
+                    {
+                        log.Write("no pressures", "exoserve: a " + ContractEnumConverter.Wire(status)
+                                                  + " answer without 4 finite pressures per side: not commanded");
+                    }
+                    else if (sequence > faultFloor)
+                    {
+                        plan = answer;
+                        planAskedAt = sentAt;
+                        if (rampToNext) tracking = false;
+                        rampToNext = false;
+                    }
                     break;
                 case Outcome.Failed:
                     var e = planning.Error;
@@ -190,11 +381,24 @@ namespace Exoserve
             }
         }
 
+        static bool HasPressures(PlanResponse answer)
+        {
+            if (answer == null || answer.PressureA == null || answer.PressureB == null
+                || answer.PressureA.Length != 4 || answer.PressureB.Length != 4)
+                return false;
+            for (int i = 0; i < 4; i++)
+                if (double.IsNaN(answer.PressureA[i]) || double.IsInfinity(answer.PressureA[i])
+                    || double.IsNaN(answer.PressureB[i]) || double.IsInfinity(answer.PressureB[i]))
+                    return false;
+            return true;
+        }
+
         void Failed(Exception e, double now)
         {
             LastError = e == null ? "unknown failure" : e.Message;
             log.Write("link", "exoserve: no answer (" + LastError + "); retrying with backoff");
             linkUp = false;
+            rampToNext = true;
             if (stream != null)
             {
                 stream.Dispose();
@@ -220,50 +424,105 @@ namespace Exoserve
                     if (!connecting.Busy)
                     {
                         var token = lifetime.Token;
+                        ConnectAttempts++;
                         connecting.TryStart(() => client.OpenStreamAsync(token));
                     }
                     return;
                 }
                 // One message in flight: the answer needs no id to be matched (a caller's id is
-                // sent as given).
-                var json = ExoserveClient.Serialize(request);
+                // sent as given). The stream plans smooth from its last answer, which a new
+                // connection lacks: its first message carries the command as `previous`.
+                var json = Serialize(request, !streamUsed);
                 var open = stream;
                 var cancel = lifetime.Token;
-                if (planning.TryStart(() => Cast(open.PlanJsonAsync(json, cancel)))) Sent++;
+                if (Start(() => Cast(open.PlanJsonAsync(json, cancel)), json, now)) streamUsed = true;
             }
             else
             {
+                // Each HTTP plan stands alone: smooth needs the command as `previous` every time.
+                var json = Serialize(request, true);
                 var cancel = lifetime.Token;
-                if (planning.TryStart(() => client.PlanAsync(request, cancel))) Sent++;
+                Start(() => client.PlanJsonAsync(json, cancel), json, now);
             }
         }
 
-        static async Task<PlanResponse> Cast(Task<StreamAnswer> answer) { return await answer.ConfigureAwait(false); }
-
-        void UpdateCommand(double now)
+        bool Start(Func<Task<PlanResponse>> start, string json, double now)
         {
-            double dt = double.IsNaN(lastTick) ? 0.0 : Math.Max(0.0, now - lastTick);
-            lastTick = now;
-            double age = planning.Age;
-            var answer = planning.Value;
-            bool fresh = answer != null && age <= options.StaleAfterSeconds;
-            if (connecting.Busy || (!linkUp && failures == 0 && planning.Busy)) State = ConnectionState.Connecting;
-            else if (!linkUp) State = ConnectionState.Disconnected;
-            else State = fresh ? ConnectionState.Connected : ConnectionState.Stale;
-            if (answer != null && answer.PressureA != null && age <= options.SafeAfterSeconds)
+            if (!planning.TryStart(start)) return false;
+            sequence++;
+            sentAt = now;
+            Sent++;
+            LastSentJson = json;
+            return true;
+        }
+
+        /// <summary>The request's JSON; with <paramref name="withPrevious"/>, objective smooth
+        /// and no Previous of the caller's, the command's pressures go as `previous` (the
+        /// caller's object is left as it was).</summary>
+        string Serialize(PlanRequest request, bool withPrevious)
+        {
+            if (!withPrevious || request.Objective != Objective.Smooth || request.Previous != null)
+                return ExoserveClient.Serialize(request);
+            Array.Copy(pressureA, commanded.PressureA, 4);
+            Array.Copy(pressureB, commanded.PressureB, 4);
+            request.Previous = commanded;
+            try
             {
-                Command = fresh ? CommandKind.Plan : CommandKind.Hold;
-                Array.Copy(answer.PressureA, PressureA, 4);
-                Array.Copy(answer.PressureB, PressureB, 4);
+                return ExoserveClient.Serialize(request);
+            }
+            finally
+            {
+                request.Previous = null;
+            }
+        }
+
+        static async Task<PlanResponse> Cast(Task<StreamAnswer> answer)
+        {
+            return await answer.ConfigureAwait(Continuations.OnContext);
+        }
+
+        /// <summary>State, Command and the pressures at <paramref name="now"/>: from the ages
+        /// of the latest answer and of the plan, and the time since the last update (the ramp).
+        /// </summary>
+        void Refresh(double now)
+        {
+            double dt = double.IsNaN(lastUpdate) ? 0.0 : Math.Max(0.0, now - lastUpdate);
+            lastUpdate = now;
+            bool fresh = planning.Value != null && now - answerAskedAt <= options.StaleAfterSeconds;
+            if (connecting.Busy || (!linkUp && failures == 0 && planning.Busy)) state = ConnectionState.Connecting;
+            else if (!linkUp) state = ConnectionState.Disconnected;
+            else state = fresh ? ConnectionState.Connected : ConnectionState.Stale;
+
+            double age = plan == null ? double.PositiveInfinity : now - planAskedAt;
+            CommandKind kind = plan != null && age <= options.SafeAfterSeconds
+                ? (age <= options.StaleAfterSeconds ? CommandKind.Plan : CommandKind.Hold)
+                : CommandKind.Safe;
+            bool safe = kind == CommandKind.Safe;
+            if (kind != CommandKind.Plan) tracking = false;
+            if (tracking)
+            {
+                Array.Copy(plan.PressureA, pressureA, 4);
+                Array.Copy(plan.PressureB, pressureB, 4);
+                command = CommandKind.Plan;
                 return;
             }
-            Command = CommandKind.Safe;
-            double step = options.SafeRampKPaPerSecond * dt;
+            double rate = options.SafeRampKPaPerSecond;
+            double step = dt > 0 && rate > 0 ? rate * dt : 0.0;  // a NaN or negative rate: no motion
+            bool reached = true;
             for (int i = 0; i < 4; i++)
             {
-                PressureA[i] = Toward(PressureA[i], options.SafePressure, step);
-                PressureB[i] = Toward(PressureB[i], options.SafePressure, step);
+                double goalA = safe ? options.SafePressure : plan.PressureA[i];
+                double goalB = safe ? options.SafePressure : plan.PressureB[i];
+                pressureA[i] = Toward(pressureA[i], goalA, step);
+                pressureB[i] = Toward(pressureB[i], goalB, step);
+                reached &= pressureA[i] == goalA && pressureB[i] == goalB;
             }
+            if (kind == CommandKind.Plan)
+            {
+                tracking = reached;
+                command = reached ? CommandKind.Plan : CommandKind.Ramp;
+            }
+            else command = kind;
         }
 
         static double Toward(double value, double goal, double step)
@@ -271,14 +530,18 @@ namespace Exoserve
             return value > goal ? Math.Max(goal, value - step) : Math.Min(goal, value + step);
         }
 
-        /// <summary>Cancels what is in flight and closes the stream without waiting.</summary>
+        /// <summary>Cancels what is in flight and closes the stream without waiting. The command
+        /// then ages as it would without answers: Hold, then Safe and the ramp.</summary>
         public void Dispose()
         {
-            if (lifetime.IsCancellationRequested) return;
-            lifetime.Cancel();
-            if (stream != null) stream.Dispose();
-            stream = null;
-            lifetime.Dispose();
+            lock (gate)
+            {
+                if (disposed) return;
+                disposed = true;
+                lifetime.Cancel();
+                if (stream != null) stream.Dispose();
+                stream = null;
+            }
         }
     }
 }

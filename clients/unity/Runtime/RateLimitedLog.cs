@@ -29,6 +29,9 @@ namespace Exoserve
         /// <summary>Lines held back so far.</summary>
         public int Suppressed { get; private set; }
 
+        /// <summary>Kinds of trouble (keys) written so far.</summary>
+        public int Keys { get { return lastAt.Count; } }
+
         /// <summary>Write <paramref name="message"/> unless a line of the same key went out less
         /// than the interval ago; then count it, and name the count in the next line.</summary>
         public void Write(string key, string message)

@@ -37,6 +37,39 @@ namespace Exoserve
                                    CancellationToken cancel);
     }
 
+    /// <summary>Where the package's awaits continue. A WebGL player has one thread and no
+    /// working thread pool, so there they continue on Unity's main thread (its
+    /// SynchronizationContext); elsewhere on the thread pool, so that reading a large answer
+    /// never runs inside a frame.</summary>
+    internal static class Continuations
+    {
+#if UNITY_WEBGL && !UNITY_EDITOR
+        internal const bool OnContext = true;
+#else
+        internal const bool OnContext = false;
+#endif
+    }
+
+    /// <summary>What a transport's failure means, in words that say what to do.</summary>
+    internal static class TransportErrors
+    {
+        /// <summary>What to do when Unity refuses a plain http:// URL.</summary>
+        internal const string InsecureHttpHint =
+            "Unity 2022.1 and newer refuse plain http:// by default. To reach the service on a LAN host, set "
+            + "Edit > Project Settings > Player > Other Settings > Allow downloads over HTTP to 'Always allowed' "
+            + "(PlayerSettings.insecureHttpOption = InsecureHttpOption.AlwaysAllowed; 'Allowed in development "
+            + "builds' covers development builds only), or serve the service over https.";
+
+        /// <summary>The error text, with what to do appended when it is Unity's "Insecure
+        /// connection not allowed".</summary>
+        internal static string Explain(string error)
+        {
+            if (error != null && error.IndexOf("Insecure connection", StringComparison.OrdinalIgnoreCase) >= 0)
+                return error + ". " + InsecureHttpHint;
+            return error;
+        }
+    }
+
 #if !(UNITY_WEBGL && !UNITY_EDITOR)
     /// <summary>IHttpTransport over System.Net.Http.HttpClient: the console harness, servers and
     /// desktop players. Not in WebGL builds, where HttpClient has no network.</summary>

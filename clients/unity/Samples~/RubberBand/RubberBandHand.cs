@@ -1,7 +1,9 @@
 // Sample: a hand pulled by a virtual rubber band. Each frame it sends the arm's joint angles and
 // the band's anchor (relative to the exoskeleton's base, Unity axes, metres) over the plan
 // stream, and commands the returned muscle pressures: PressureA / PressureB below, which a valve
-// controller reads. When answers stop it says so and ramps to the safe command (PlanSession).
+// controller reads. When answers stop it says so and ramps to the safe command (PlanSession);
+// when this script's own frame code fails (say a 3-entry jointAngles after an inspector edit) the
+// command turns safe at once; from safe, it ramps back up to the next plan.
 // The hand Transform follows /v1/kinematics (over HTTP: UnityWebRequest), and the band and the
 // stiffness ellipsoid the plan gives are drawn with Gizmos (Scene view, or Game view with Gizmos on).
 #if UNITY_5_3_OR_NEWER
@@ -59,6 +61,7 @@ namespace Exoserve.Samples
         readonly double[] kinematicsSent = new double[4];
         EllipsoidOut ellipsoid;
         PlanResponse drawn;
+        string fault;  // what failed in the last Update, or null
         string hud = "";
 
         /// <summary>The session (state, answer age, counters), null before Start.</summary>
@@ -75,37 +78,58 @@ namespace Exoserve.Samples
 
         void Update()
         {
-            if (planner == null || robotBase == null || anchor == null) return;
-            Array.Copy(jointAngles, request.Q, 4);
-            request.Arm = arm;
-            request.Objective = objective;
-            var band = (BandTarget)request.Target;
-            // Positions relative to the robot base, in Unity axes (metres).
-            robotBase.InverseTransformPoint(anchor.position).CopyTo(band.Anchor);
-            band.Stiffness = bandStiffness;
-            planner.Tick(request);
-
-            Array.Copy(planner.PressureA, pressureA, 4);
-            Array.Copy(planner.PressureB, pressureB, 4);
-            command = planner.Command;
+            if (planner == null) return;
+            try
+            {
+                if (robotBase == null || anchor == null)
+                    throw new InvalidOperationException("robotBase and anchor must both be set");
+                if (jointAngles == null || jointAngles.Length != 4)
+                    throw new InvalidOperationException("jointAngles has " + (jointAngles == null ? 0 : jointAngles.Length)
+                                                        + " entries; it needs 4 (J1..J4, rad)");
+                Array.Copy(jointAngles, request.Q, 4);
+                request.Arm = arm;
+                request.Objective = objective;
+                var band = (BandTarget)request.Target;
+                // Positions relative to the robot base, in Unity axes (metres).
+                robotBase.InverseTransformPoint(anchor.position).CopyTo(band.Anchor);
+                band.Stiffness = bandStiffness;
+                planner.Tick(request);
+                FollowHand();
+                fault = null;
+            }
+            catch (Exception e)
+            {
+                // Whatever failed (an inspector edit, a missing Transform), the plans in hand are
+                // for a pose this frame no longer vouches for: the command turns safe and ramps.
+                fault = e.Message;
+                planner.Fault(e);
+            }
+            if (pressureA == null || pressureA.Length != 4) pressureA = new double[4];
+            if (pressureB == null || pressureB.Length != 4) pressureB = new double[4];
+            command = planner.ReadCommand(pressureA, pressureB);
             connection = planner.State;
             status = Describe();
             // Send pressureA / pressureB to the valve controller here.
-
-            FollowHand();
         }
 
         string Describe()
         {
-            var answer = planner.LastAnswer;
-            switch (planner.Command)
+            var followed = planner.CommandPlan;
+            switch (command)
             {
-                case CommandKind.Plan: return ContractEnumConverter.Wire(answer.Status);
+                case CommandKind.Plan: return StatusOf(followed);
+                case CommandKind.Ramp: return "ramping to the plan (" + StatusOf(followed) + ")";
                 case CommandKind.Hold: return "stale: holding the last plan (" + Age() + ")";
                 default:
                     return "safe: ramping to " + session.SafePressure + " kPa ("
-                           + (answer == null ? "no answer yet" : Age()) + ")";
+                           + (fault != null ? "this script failed: " + fault
+                                            : planner.LastAnswer == null ? "no answer yet" : Age()) + ")";
             }
+        }
+
+        static string StatusOf(PlanResponse plan)
+        {
+            return plan == null ? "no plan" : ContractEnumConverter.Wire(plan.Status);
         }
 
         string Age() { return "no answer for " + planner.AnswerAge.ToString("0.00") + " s"; }
@@ -142,7 +166,7 @@ namespace Exoserve.Samples
             Gizmos.matrix = Matrix4x4.identity;
             Gizmos.color = command == CommandKind.Plan ? Color.yellow : Color.red;
             Gizmos.DrawLine(handAt, anchor.position);
-            var answer = planner == null ? null : planner.LastAnswer;
+            var answer = planner == null ? null : planner.CommandPlan;
             if (answer == null || answer.CartesianStiffness == null || command == CommandKind.Safe) return;
             if (!ReferenceEquals(answer, drawn))
             {
@@ -160,12 +184,15 @@ namespace Exoserve.Samples
         void OnGUI()
         {
             if (planner == null) return;
+            var followed = planner.CommandPlan;
             hud = "exoserve " + serviceUrl + " (" + (planner.UsesStream ? "stream" : "HTTP") + ", " + arm + ")\n"
                   + "link: " + planner.State + ", answer age "
                   + (double.IsInfinity(planner.AnswerAge) ? "-" : planner.AnswerAge.ToString("0.000") + " s") + "\n"
                   + "command: " + command + ": " + status
+                  + (followed != null && followed.Status != PlanStatus.Ok && !string.IsNullOrEmpty(followed.Message)
+                         ? "\nplan: " + followed.Message : "")
                   + (planner.LastError == null ? "" : "\nlast error: " + planner.LastError);
-            GUI.Label(new Rect(10, 10, 640, 90), hud);
+            GUI.Label(new Rect(10, 10, 640, 110), hud);
         }
 
         void OnDestroy()

@@ -66,6 +66,7 @@ public static class Harness
             var model = client.ModelAsync().Result;
             Check("model arms", model.Arms.Count == 2 && model.Arms[0].Joints.Count == 4,
                   model.Arms.Count + " arms");
+            Check("model limits carry the plan deadline", model.Limits.PlanDeadlineMs > 0, model.Limits.PlanDeadlineMs + " ms");
             Check("model actuation range", model.Arms[0].Joints[2].ActuationRange.Length == 2 &&
                   model.Actuator.PressureMax == 600.0);
 
@@ -94,6 +95,13 @@ public static class Harness
             Check("stiffness torque = gravity", Close(st.JointTorque, kr.GravityTorque, 1e-6, 1e-8));
             var band = plan.Position.Zip(anchorU, (x, a) => a - x).ToArray();
             Check("stiffness along the band = achieved", Close(Along(st.CartesianCompliance, band), 90.0, 1e-6));
+
+            // The same request already serialised (what PlanSession sends): the same plan.
+            var planJson = client.PlanJsonAsync(ExoserveClient.Serialize(new PlanRequest
+            {
+                Q = Q, Target = new BandTarget { Anchor = anchorU, Stiffness = 90.0 },
+            })).Result;
+            Check("PlanJsonAsync = PlanAsync", planJson.Status == plan.Status && Close(planJson.PressureA, plan.PressureA, 1e-9, 1e-9));
 
             // The same plan asked in the robot frame: same pressures, conjugated matrices.
             var planR = client.PlanAsync(new PlanRequest
@@ -211,6 +219,8 @@ public static class Harness
                   && wire.Contains("\"stiffness_model\":\"joints\"") && wire.Contains("\"along\":\"motion\"") && wire.Contains("\"frame\":\"unity\""), wire);
             var future = JsonConvert.DeserializeObject<PlanResponse>("{\"status\": \"some_new_status\", \"stiffness_model\": \"full\"}");
             Check("an unknown status reads Unknown", future.Status == PlanStatus.Unknown && future.StiffnessModel == StiffnessModel.Full);
+            var timedOut = JsonConvert.DeserializeObject<PlanResponse>("{\"status\": \"timed_out\", \"pressure_a\": [1, 2, 3, 4]}");
+            Check("timed_out reads TimedOut", timedOut.Status == PlanStatus.TimedOut && timedOut.PressureA.Length == 4);
             var model2 = client.ModelAsync().Result;
             bool known = model2.Statuses.Keys.All(k => ContractEnumConverter.FromWire(typeof(PlanStatus), k) is PlanStatus
                                                    && (PlanStatus)ContractEnumConverter.FromWire(typeof(PlanStatus), k) != PlanStatus.Unknown);

@@ -1,30 +1,102 @@
 // Drives the RubberBand sample the way Unity would (Start, then Update / OnGUI / OnDrawGizmos
-// each frame, OnDestroy at the end) against a live service, compiled against Tests~/UnityStub.
-// tests/test_clients.py starts this before the service, then stops (SIGSTOP: a forced timeout),
-// kills and restarts the service, reading the events printed here.
-// Usage: mono lifecycle.exe http://127.0.0.1:PORT [http]; "quit" on stdin ends the run; "http"
-// plans over HTTP instead of the stream (what WebGL builds do).
-// Output: one JSON object per line: {"event": "change", ...} whenever the link state or the
-// command kind changes, then {"event": "summary", ...}.
+// each frame, OnDestroy at the end; what is posted to the main thread runs at the start of the
+// next frame, as in Unity's player loop) against a live service, compiled against
+// Tests~/UnityStub. tests/test_unity_sample.py starts it, stops (SIGSTOP: a forced timeout),
+// kills and restarts the service, and sends commands on stdin, reading the events printed here.
+// Nothing here measures a duration to judge it: the checks are on what happened, frame by frame.
+//
+// Usage: mono lifecycle.exe http://127.0.0.1:PORT [http]; "http" plans over HTTP instead of the
+// stream (what WebGL builds do). Commands on stdin, one a line:
+//   quit          end the run (then the hand check, OnDestroy and the summary)
+//   bad-angles    jointAngles gets 3 entries, as an inspector edit would leave it
+//   good-angles   4 entries again
+//   pause         stop calling Update, OnGUI and OnDrawGizmos (a frame loop that stopped
+//                 ticking); the command is then read from the session itself every 10 ms
+//   resume        call them again
+// Output: one JSON object per line:
+//   {"event": "change", ...}    whenever the link state or the command kind changes
+//   {"event": "warning", ...}   each new warning line (Debug.LogWarning)
+//   {"event": "progress", ...}  every 25 frames: the counters
+//   {"event": "span", ...}      a plan or connection attempt was still in flight at the end of 3
+//                               consecutive frames (once per request): the frame loop did not wait
+//   {"event": "backoff", ...}   10 frames passed between two attempts
+//   {"event": "summary", ...}   at the end.
 using System;
+using System.Collections.Concurrent;
 using System.Collections.Generic;
 using System.Diagnostics;
-using UnityEngine.Networking;
-using Debug = UnityEngine.Debug;
 using System.Reflection;
 using System.Threading;
+using System.Threading.Tasks;
 using Exoserve;
 using Exoserve.Samples;
 using Newtonsoft.Json;
+using Newtonsoft.Json.Linq;
 using UnityEngine;
+using UnityEngine.Networking;
+using Debug = UnityEngine.Debug;
+
+/// <summary>Unity's main-thread SynchronizationContext in miniature: what is posted runs when the
+/// frame loop pumps it (once per frame, before Update).</summary>
+sealed class FrameContext : SynchronizationContext
+{
+    readonly ConcurrentQueue<KeyValuePair<SendOrPostCallback, object>> posted =
+        new ConcurrentQueue<KeyValuePair<SendOrPostCallback, object>>();
+
+    public override void Post(SendOrPostCallback d, object state)
+    {
+        posted.Enqueue(new KeyValuePair<SendOrPostCallback, object>(d, state));
+    }
+
+    readonly Thread main = Thread.CurrentThread;
+
+    /// <summary>As Unity's: at once on the main thread; from another thread, posted, and the
+    /// caller waits until the main thread ran it (Mono's ClientWebSocket cancels through it).
+    /// </summary>
+    public override void Send(SendOrPostCallback d, object state)
+    {
+        if (Thread.CurrentThread == main)
+        {
+            d(state);
+            return;
+        }
+        using (var ran = new ManualResetEventSlim())
+        {
+            Exception error = null;
+            Post(_ =>
+            {
+                try { d(state); }
+                catch (Exception e) { error = e; }
+                finally { ran.Set(); }
+            }, null);
+            ran.Wait();
+            if (error != null) throw error;
+        }
+    }
+
+    public override SynchronizationContext CreateCopy() { return this; }
+
+    public int Pump()
+    {
+        int n = 0;
+        KeyValuePair<SendOrPostCallback, object> item;
+        while (posted.TryDequeue(out item))
+        {
+            item.Key(item.Value);
+            n++;
+        }
+        return n;
+    }
+}
 
 public static class Lifecycle
 {
     static readonly Stopwatch Clock = Stopwatch.StartNew();
+    static double Now { get { return Clock.Elapsed.TotalSeconds; } }
 
     static void Emit(Dictionary<string, object> line)
     {
-        line["t"] = Math.Round(Clock.Elapsed.TotalSeconds, 3);
+        line["t"] = Math.Round(Now, 3);  // for a reader of the log; no check uses it
         Console.WriteLine(JsonConvert.SerializeObject(line));
         Console.Out.Flush();
     }
@@ -36,18 +108,64 @@ public static class Lifecycle
         method.Invoke(target, null);
     }
 
+    static double MaxDiff(double[] a, double[] b)
+    {
+        double d = 0;
+        for (int i = 0; i < 8; i++) d = Math.Max(d, Math.Abs(a[i] - b[i]));
+        return d;
+    }
+
+    static double[] Eight(double[] a, double[] b)
+    {
+        var r = new double[8];
+        Array.Copy(a, r, 4);
+        Array.Copy(b, 0, r, 4, 4);
+        return r;
+    }
+
+    static double[] PressuresOf(PlanResponse answer)
+    {
+        if (answer == null || answer.PressureA == null || answer.PressureB == null
+            || answer.PressureA.Length != 4 || answer.PressureB.Length != 4)
+            return null;
+        return Eight(answer.PressureA, answer.PressureB);
+    }
+
+    /// <summary>The hand position the service gives for q, in world space: asked with a plain
+    /// HttpClient (not the package), off the main thread.</summary>
+    static Vector3 ExpectedHand(string url, Transform robotBase, double[] q)
+    {
+        using (var http = new System.Net.Http.HttpClient { Timeout = TimeSpan.FromSeconds(10) })
+        {
+            var body = JsonConvert.SerializeObject(new Dictionary<string, object> { { "frame", "unity" }, { "q", q } });
+            var text = Task.Run(async () =>
+            {
+                var content = new System.Net.Http.StringContent(body, System.Text.Encoding.UTF8, "application/json");
+                var response = await http.PostAsync(url + "/v1/kinematics", content).ConfigureAwait(false);
+                return await response.Content.ReadAsStringAsync().ConfigureAwait(false);
+            }).Result;
+            var p = JObject.Parse(text)["position"].ToObject<double[]>();
+            return robotBase.TransformPoint(p.ToVector3());
+        }
+    }
+
     public static int Main(string[] args)
     {
         string url = args.Length > 0 ? args[0] : "http://127.0.0.1:8000";
-        bool quit = false;
+        var commands = new ConcurrentQueue<string>();
         var reader = new Thread(() =>
         {
             string line;
             while ((line = Console.In.ReadLine()) != null)
-                if (line.Trim() == "quit") break;
-            quit = true;
+            {
+                commands.Enqueue(line.Trim());
+                if (line.Trim() == "quit") return;
+            }
+            commands.Enqueue("quit");
         }) { IsBackground = true };
         reader.Start();
+        var context = new FrameContext();
+        SynchronizationContext.SetSynchronizationContext(context);
 
         var robotBase = new Transform
         {
@@ -64,63 +182,201 @@ public static class Lifecycle
             anchor = anchor,
             hand = hand,
             bandStiffness = 90f,
-            timeoutSeconds = 0.5f,
+            // Long enough that a request to a stopped service stays in flight over many frames
+            // (the span events), short enough that the test runs quickly.
+            timeoutSeconds = 1.0f,
         };
         sample.session.UseStream = !(args.Length > 1 && args[1] == "http");
+        double rate = sample.session.SafeRampKPaPerSecond;
 
-        int frames = 0, exceptions = 0, changes = 0;
-        double worstFrame = 0, worstSafeRate = 0;
+        int frames = 0, exceptions = 0, changes = 0, warningsSeen = 0;
         string lastException = null;
         var last = (ConnectionState?)null;
         var lastCommand = (CommandKind?)null;
-        var previous = new double[8];
-        double previousT = 0;
-        int gizmoChecks = 0, gizmoFailures = 0, planFrames = 0, safeFrames = 0, holdFrames = 0;
-        string gizmoWhy = "";
-        bool frozen = false;
+        bool paused = false, frozen = false, quit = false;
+        long ticksAtPause = 0;
+        int updatesWhilePaused = 0;
         var centre0 = new[] { 0.7, 0.26, 0.78, 0.17 };
+
+        // The ramp oracle (see Check below) and its counters.
+        double[] prevP = null, prevPlan = null;
+        double prevT0 = 0;
+        double worstRampExcess = double.NegativeInfinity;
+        int rampChecks = 0, rampUpFrames = 0, rampDownFrames = 0, planMismatches = 0;
+        int planFrames = 0, holdFrames = 0, safeFrames = 0, rampFrames = 0;
+        // What went out: `previous` on the first message of each stream, checked against the command.
+        int firstMessages = 0, firstWithPrevious = 0, laterWithPrevious = 0, sentWithPrevious = 0, sendsSeen = 0;
+        double worstPreviousExcess = double.NegativeInfinity;
+        int lastSent = 0, connectionOfLastSend = -1;
+        // The frame loop never waits: requests in flight across frame ends, attempts apart.
+        int span = 0, longestSpan = 0, attemptsSeen = 0, framesSinceAttempt = 0, widestGap = 0;
+        bool wasWaiting = false, backoffEmitted = false;
+        long waitingKey = -1;
+        int gizmoChecks = 0, gizmoFailures = 0;
+        string gizmoWhy = "", hudConnected = null;
+
         try { Call(sample, "Start"); }
         catch (Exception e) { exceptions++; lastException = e.ToString(); }
 
-        while (!quit && Clock.Elapsed.TotalSeconds < 600)
+        while (!quit)
         {
-            double t = Clock.Elapsed.TotalSeconds;
-            // The encoders: a slow motion of every joint, within the actuation ranges.
-            if (!frozen)
-                for (int j = 0; j < 4; j++) sample.jointAngles[j] = centre0[j] + 0.05 * Math.Sin(0.7 * t + j);
-            var frameStart = Clock.Elapsed.TotalSeconds;
-            try
+            string command;
+            while (commands.TryDequeue(out command))
             {
-                Call(sample, "Update");
-                Call(sample, "OnGUI");
-                Gizmos.Calls.Clear();
-                Call(sample, "OnDrawGizmos");
-            }
-            catch (Exception e)
-            {
-                exceptions++;
-                lastException = e.ToString();
-            }
-            double spent = Clock.Elapsed.TotalSeconds - frameStart;
-            worstFrame = Math.Max(worstFrame, spent);
-            frames++;
-            var session = sample.Planner;
-            if (session == null) { Thread.Sleep(10); continue; }
-            if (sample.command == CommandKind.Safe && t - previousT > 0 && frames > 1)
-            {
-                for (int i = 0; i < 4; i++)
+                switch (command)
                 {
-                    worstSafeRate = Math.Max(worstSafeRate, Math.Abs(sample.pressureA[i] - previous[i]) / (t - previousT));
-                    worstSafeRate = Math.Max(worstSafeRate, Math.Abs(sample.pressureB[i] - previous[4 + i]) / (t - previousT));
+                    case "quit": quit = true; break;
+                    case "bad-angles": sample.jointAngles = new[] { 0.7, 0.26, 0.78 }; break;
+                    case "good-angles": sample.jointAngles = (double[])centre0.Clone(); break;
+                    case "pause":
+                        paused = true;
+                        ticksAtPause = sample.Planner.Ticks;
+                        break;
+                    case "resume": paused = false; break;
                 }
             }
-            for (int i = 0; i < 4; i++) { previous[i] = sample.pressureA[i]; previous[4 + i] = sample.pressureB[i]; }
-            previousT = t;
-            if (sample.command == CommandKind.Plan) planFrames++;
-            else if (sample.command == CommandKind.Hold) holdFrames++;
-            else safeFrames++;
+            if (quit) break;
+            var session = sample.Planner;
+            if (session == null)  // Start failed (counted above): nothing to drive
+            {
+                Thread.Sleep(10);
+                continue;
+            }
+            double t0, t1;
+            CommandKind kind;
+            var pa = new double[4];
+            var pb = new double[4];
+            int faultsBefore = session.Faults;
+            if (!paused)
+            {
+                double t = Now;
+                // The encoders: a slow motion of every joint, within the actuation ranges.
+                if (!frozen && sample.jointAngles != null && sample.jointAngles.Length == 4)
+                    for (int j = 0; j < 4; j++) sample.jointAngles[j] = centre0[j] + 0.05 * Math.Sin(0.7 * t + j);
+                t0 = Now;
+                try
+                {
+                    context.Pump();
+                    Call(sample, "Update");
+                    Call(sample, "OnGUI");
+                    Gizmos.Calls.Clear();
+                    Call(sample, "OnDrawGizmos");
+                }
+                catch (Exception e)
+                {
+                    exceptions++;
+                    lastException = e.ToString();
+                }
+                t1 = Now;
+                kind = sample.command;
+                Array.Copy(sample.pressureA, pa, 4);
+                Array.Copy(sample.pressureB, pb, 4);
+            }
+            else
+            {
+                context.Pump();
+                t0 = Now;
+                kind = session.ReadCommand(pa, pb);
+                t1 = Now;
+                if (session.Ticks != ticksAtPause) updatesWhilePaused++;
+            }
+            frames++;
+            var p = Eight(pa, pb);
+            var followed = session.CommandPlan;
+            var followedP = PressuresOf(followed);
 
-            if (sample.command == CommandKind.Plan && Gizmos.Calls.Contains("sphere"))
+            // The ramp oracle. Between two samples the command may move by at most rate * dt
+            // from where it was, both ways, with one exception: while it follows a plan it takes a
+            // new plan as it comes. So it is within rate * (t1 - prevT0) of the previous sample,
+            // or of a plan answered since, when the previous sample was at (or within reach of)
+            // the plan it was approaching. Bounds use the frame's outer times: the session reads
+            // its own clock inside them.
+            if (prevP != null)
+            {
+                double bound = rate * (t1 - prevT0) + 1e-6;
+                double fromPrev = MaxDiff(p, prevP);
+                double excess = fromPrev - bound;
+                var answeredP = session.Faults == faultsBefore ? PressuresOf(session.LastAnswer) : null;
+                if (answeredP != null && prevPlan != null && MaxDiff(prevPlan, prevP) <= bound)
+                    excess = Math.Min(excess, MaxDiff(p, answeredP) - bound);
+                worstRampExcess = Math.Max(worstRampExcess, excess);
+                rampChecks++;
+                bool up = false, down = false;
+                for (int i = 0; i < 8; i++)
+                {
+                    up |= p[i] > prevP[i];
+                    down |= p[i] < prevP[i];
+                }
+                if (kind == CommandKind.Ramp && up) rampUpFrames++;
+                if (kind == CommandKind.Safe && down) rampDownFrames++;
+            }
+            if (kind == CommandKind.Plan && (followedP == null || MaxDiff(p, followedP) != 0)) planMismatches++;
+            prevP = p;
+            prevPlan = followedP;
+            prevT0 = t0;
+            switch (kind)
+            {
+                case CommandKind.Plan: planFrames++; break;
+                case CommandKind.Hold: holdFrames++; break;
+                case CommandKind.Ramp: rampFrames++; break;
+                default: safeFrames++; break;
+            }
+
+            // What went out this frame: a smooth request carries the command as `previous` on
+            // the first message of each stream (every message over HTTP), equal to the command
+            // of this frame up to the ramp between the send and the read.
+            if (!paused && session.Sent != lastSent && session.LastSentJson != null)
+            {
+                lastSent = session.Sent;
+                var sent = JObject.Parse(session.LastSentJson);
+                var previous = sent["previous"] as JObject;
+                sendsSeen++;
+                if (previous != null)
+                {
+                    sentWithPrevious++;
+                    var prevSent = Eight(previous["pressure_a"].ToObject<double[]>(), previous["pressure_b"].ToObject<double[]>());
+                    worstPreviousExcess = Math.Max(worstPreviousExcess, MaxDiff(prevSent, p) - (rate * (t1 - t0) + 1e-6));
+                }
+                if (session.UsesStream)
+                {
+                    if (session.Connections != connectionOfLastSend)
+                    {
+                        firstMessages++;
+                        if (previous != null) firstWithPrevious++;
+                        connectionOfLastSend = session.Connections;
+                    }
+                    else if (previous != null) laterWithPrevious++;
+                }
+            }
+
+            // The frame loop did not wait on the network: the same request (by its number) was
+            // still in flight at the end of consecutive frames.
+            long key = session.Sent * 100000L + session.ConnectAttempts;
+            bool waiting = session.Waiting;
+            span = waiting ? (wasWaiting && key == waitingKey ? span + 1 : 1) : 0;
+            wasWaiting = waiting;
+            waitingKey = key;
+            longestSpan = Math.Max(longestSpan, span);
+            if (span == 3)
+                Emit(new Dictionary<string, object>
+                {
+                    { "event", "span" }, { "frames", span }, { "sent", session.Sent }, { "connect_attempts", session.ConnectAttempts },
+                });
+            int attempts = session.Sent + session.ConnectAttempts;
+            if (attempts != attemptsSeen)
+            {
+                if (attemptsSeen > 0) widestGap = Math.Max(widestGap, framesSinceAttempt);
+                attemptsSeen = attempts;
+                framesSinceAttempt = 0;
+                if (widestGap >= 10 && !backoffEmitted)
+                {
+                    backoffEmitted = true;
+                    Emit(new Dictionary<string, object> { { "event", "backoff" }, { "frames_between", widestGap }, { "attempts", attempts } });
+                }
+            }
+            else framesSinceAttempt++;
+
+            if (!paused && kind == CommandKind.Plan && Gizmos.Calls.Contains("sphere") && followed != null)
             {
                 // The drawn ellipsoid is the energy ellipsoid of the plan's K: with M the Gizmo
                 // matrix in the robot base's frame, M' K M is a multiple of the identity.
@@ -134,7 +390,7 @@ public static class Lifecycle
                     var local = inv * new Vector3(c.x, c.y, c.z);
                     m[0, j] = local.x; m[1, j] = local.y; m[2, j] = local.z;
                 }
-                var k = session.LastAnswer.CartesianStiffness;
+                var k = followed.CartesianStiffness;
                 var q = new double[3, 3];
                 for (int a = 0; a < 3; a++)
                     for (int b = 0; b < 3; b++)
@@ -155,61 +411,107 @@ public static class Lifecycle
                     gizmoWhy = "M'KM/scale off identity by " + worst + ", centre off by " + d;
                 }
             }
+            var state = session.State;
+            if (!paused && state == ConnectionState.Connected && kind == CommandKind.Plan) hudConnected = GUI.LastLabel;
 
-            if (last != session.State || lastCommand != sample.command)
+            if (last != state || lastCommand != kind)
             {
                 changes++;
-                last = session.State;
-                lastCommand = sample.command;
+                last = state;
+                lastCommand = kind;
                 Emit(new Dictionary<string, object>
                 {
-                    { "event", "change" }, { "state", session.State.ToString() }, { "command", sample.command.ToString() },
-                    { "status", sample.status }, { "error", session.LastError }, { "answered", session.Answered },
-                    { "connections", session.Connections }, { "warnings", Debug.Warnings.Count },
+                    { "event", "change" }, { "state", state.ToString() }, { "command", kind.ToString() },
+                    { "status", paused ? null : sample.status }, { "error", session.LastError },
+                    { "answered", session.Answered }, { "connections", session.Connections },
+                    { "warnings", Debug.Warnings.Count }, { "source", paused ? "session" : "sample" },
+                    { "ticks_since_pause", paused ? session.Ticks - ticksAtPause : -1 },
+                    { "pressure_max", Math.Round(Max(p), 3) },
                 });
             }
+            lock (Debug.Warnings)
+            {
+                for (; warningsSeen < Debug.Warnings.Count; warningsSeen++)
+                    Emit(new Dictionary<string, object> { { "event", "warning" }, { "line", Debug.Warnings[warningsSeen] } });
+            }
+            if (frames % 25 == 0)
+                Emit(new Dictionary<string, object>
+                {
+                    { "event", "progress" }, { "frames", frames }, { "answered", session.Answered }, { "sent", session.Sent },
+                    { "plan_frames", planFrames }, { "safe_frames", safeFrames }, { "ramp_up_frames", rampUpFrames },
+                    { "gizmo_checks", gizmoChecks }, { "web_requests", UnityWebRequest.Created },
+                    { "attempts", attempts },
+                });
             Thread.Sleep(10);  // ~ 90 frames per second with the work above
         }
 
-        // Hold still, let the hand settle, and compare it with a kinematics answer of our own.
+        // Hold still and let the hand settle on the service's answer for the frozen angles
+        // (waiting for the event, with a generous limit; nothing is judged by how long it took).
         frozen = true;
-        for (int i = 0; i < 50; i++)
-        {
-            try { Call(sample, "Update"); } catch (Exception e) { exceptions++; lastException = e.ToString(); }
-            Thread.Sleep(10);
-        }
         double handError = double.NaN;
         try
         {
-            using (var check = new ExoserveClient(url, null, 5.0, new HttpClientTransport()))
+            if (sample.jointAngles == null || sample.jointAngles.Length != 4) sample.jointAngles = (double[])centre0.Clone();
+            Vector3 expected = ExpectedHand(url, robotBase, (double[])sample.jointAngles.Clone());
+            var settle = Stopwatch.StartNew();
+            do
             {
-                var k = check.KinematicsAsync(new KinematicsRequest { Frame = Exoserve.Frame.Unity, Q = (double[])sample.jointAngles.Clone() }).Result;
-                var expected = robotBase.TransformPoint(k.Position.ToVector3());
+                try
+                {
+                    context.Pump();
+                    Call(sample, "Update");
+                }
+                catch (Exception e) { exceptions++; lastException = e.ToString(); }
                 var d = expected - hand.position;
                 handError = Math.Sqrt(d.x * d.x + d.y * d.y + d.z * d.z);
-            }
+                Thread.Sleep(10);
+            } while (!(handError < 1e-5) && settle.Elapsed.TotalSeconds < 60);
         }
         catch (Exception e) { lastException = "kinematics check: " + e.Message; }
 
-        var destroyStart = Clock.Elapsed.TotalSeconds;
         try { Call(sample, "OnDestroy"); } catch (Exception e) { exceptions++; lastException = e.ToString(); }
-        double destroySeconds = Clock.Elapsed.TotalSeconds - destroyStart;
-        try { Call(sample, "Update"); } catch (Exception e) { exceptions++; lastException = "Update after OnDestroy: " + e; }
-        Thread.Sleep(1500);  // what was in flight ends; its UnityWebRequests are disposed
+        try
+        {
+            context.Pump();
+            Call(sample, "Update");
+        }
+        catch (Exception e) { exceptions++; lastException = "Update after OnDestroy: " + e; }
+        // What was in flight ends and its UnityWebRequests are disposed (on the main thread, as
+        // Unity does): pump until they all are, with a generous limit.
+        var drain = Stopwatch.StartNew();
+        while (UnityWebRequest.Created != UnityWebRequest.Disposed && drain.Elapsed.TotalSeconds < 60)
+        {
+            try { context.Pump(); } catch (Exception e) { exceptions++; lastException = e.ToString(); }
+            Thread.Sleep(10);
+        }
         var s2 = sample.Planner;
         Emit(new Dictionary<string, object>
         {
             { "event", "summary" }, { "frames", frames }, { "exceptions", exceptions }, { "last_exception", lastException },
-            { "changes", changes }, { "worst_frame_ms", Math.Round(1000 * worstFrame, 3) },
-            { "worst_safe_rate", Math.Round(worstSafeRate, 1) }, { "plan_frames", planFrames },
-            { "hold_frames", holdFrames }, { "safe_frames", safeFrames },
+            { "changes", changes }, { "plan_frames", planFrames }, { "hold_frames", holdFrames },
+            { "safe_frames", safeFrames }, { "ramp_frames", rampFrames },
+            { "ramp_checks", rampChecks }, { "worst_ramp_excess_kpa", worstRampExcess },
+            { "ramp_up_frames", rampUpFrames }, { "ramp_down_frames", rampDownFrames }, { "plan_mismatches", planMismatches },
+            { "first_messages", firstMessages }, { "first_with_previous", firstWithPrevious },
+            { "later_with_previous", laterWithPrevious }, { "sent_with_previous", sentWithPrevious }, { "sends_seen", sendsSeen },
+            { "worst_previous_excess_kpa", worstPreviousExcess },
+            { "longest_span_frames", longestSpan }, { "widest_attempt_gap_frames", widestGap },
+            { "updates_while_paused", updatesWhilePaused }, { "faults", s2.Faults },
             { "warnings", Debug.Warnings.Count }, { "warning_lines", Debug.Warnings },
+            { "log_keys", s2.Log.Keys }, { "log_suppressed", s2.Log.Suppressed }, { "run_seconds", Math.Round(Now, 3) },
             { "sent", s2.Sent }, { "answered", s2.Answered }, { "connections", s2.Connections },
-            { "log_suppressed", s2.Log.Suppressed },
             { "web_requests", UnityWebRequest.Created }, { "web_requests_disposed", UnityWebRequest.Disposed },
             { "gizmo_checks", gizmoChecks }, { "gizmo_failures", gizmoFailures }, { "gizmo_why", gizmoWhy },
-            { "uses_stream", s2.UsesStream }, { "hand_error_m", handError }, { "hud", GUI.LastLabel }, { "destroy_ms", Math.Round(1000 * destroySeconds, 3) },
+            { "uses_stream", s2.UsesStream }, { "hand_error_m", handError }, { "hud", GUI.LastLabel },
+            { "hud_connected", hudConnected },
         });
         return 0;
+    }
+
+    static double Max(double[] a)
+    {
+        double m = double.NegativeInfinity;
+        foreach (var x in a) m = Math.Max(m, x);
+        return m;
     }
 }

@@ -1,9 +1,14 @@
 // A stand-in for UnityEngine.dll with exactly the API surface the package uses, so that
 // Runtime/ and Samples~/ compile under Mono with UNITY_5_3_OR_NEWER defined and the sample's
-// lifecycle runs outside Unity (tests/test_clients.py). The maths follows Unity's documented
-// conventions (column vectors, Hamilton quaternions, TRS = T * R * S); UnityWebRequest does real
-// HTTP through HttpClient and finishes on a pool thread (there is no main loop here). It records
-// what the tests look at (GUI labels, Gizmos calls, log lines, requests). It is not Unity.
+// lifecycle runs outside Unity (tests/test_unity_sample.py). The maths follows Unity's documented
+// conventions (column vectors, Hamilton quaternions, TRS = T * R * S). UnityWebRequest does real
+// HTTP through HttpClient and behaves as Unity's does where the package depends on it: its
+// completed event runs on the thread that sent it when that thread has a SynchronizationContext
+// (the lifecycle driver's frame loop pumps one, as Unity's player loop does), else on a pool
+// thread; its timeout (whole seconds) ends the request with "Request timeout"; and, like Unity
+// 2022.1+ with the default Player setting, SendWebRequest throws "Insecure connection not
+// allowed" for plain http:// to a host other than localhost. It records what the tests look at
+// (GUI labels, Gizmos calls, log lines, requests). It is not Unity.
 using System;
 using System.Collections.Generic;
 using System.Threading;
@@ -236,6 +241,12 @@ namespace UnityEngine
             remove { lock (gate) handlers -= value; }
         }
 
+        internal void Finish(SynchronizationContext context)
+        {
+            if (context != null) context.Post(_ => Finish(null), null);
+            else Finish();
+        }
+
         internal void Finish()
         {
             Action<AsyncOperation> run;
@@ -304,8 +315,14 @@ namespace UnityEngine.Networking
 
         public UnityWebRequestAsyncOperation SendWebRequest()
         {
+            Uri uri;
+            if (Uri.TryCreate(url, UriKind.Absolute, out uri) && uri.Scheme == "http" && !uri.IsLoopback)
+                throw new InvalidOperationException("Insecure connection not allowed");
             var operation = new UnityWebRequestAsyncOperation();
-            if (timeout > 0) abort.CancelAfter(TimeSpan.FromSeconds(timeout));
+            var context = SynchronizationContext.Current;
+            var limit = new CancellationTokenSource();
+            if (timeout > 0) limit.CancelAfter(TimeSpan.FromSeconds(timeout));
+            var ended = CancellationTokenSource.CreateLinkedTokenSource(abort.Token, limit.Token);
             Task.Run(async () =>
             {
                 try
@@ -320,7 +337,7 @@ namespace UnityEngine.Networking
                     }
                     foreach (var h in headers)
                         if (h.Key != "Content-Type") message.Headers.TryAddWithoutValidation(h.Key, h.Value);
-                    using (var response = await Http.SendAsync(message, abort.Token))
+                    using (var response = await Http.SendAsync(message, ended.Token))
                     {
                         var text = await response.Content.ReadAsStringAsync();
                         responseCode = (long)response.StatusCode;
@@ -332,9 +349,13 @@ namespace UnityEngine.Networking
                 catch (Exception e)
                 {
                     result = Result.ConnectionError;
-                    error = abort.IsCancellationRequested ? "Request aborted" : e.GetBaseException().Message;
+                    error = abort.IsCancellationRequested ? "Request aborted"
+                            : limit.IsCancellationRequested ? "Request timeout"
+                            : e.GetBaseException().Message;
                 }
-                operation.Finish();
+                ended.Dispose();
+                limit.Dispose();
+                operation.Finish(context);
             });
             return operation;
         }
