@@ -1,15 +1,16 @@
 """Is the command path bounded? The figures of issue 21, in one run, against this run's baselines.
 
-Run: python bench/bench_bounded.py [--n 100000] [--parts 1,2,3] [--seconds 10] [--sigterm-runs 5]
+Run: python bench/bench_bounded.py [--n 100000] [--parts 1,2,3] [--seconds 20] [--sigterm-runs 5]
 The full run takes 15-25 minutes (part 2): nohup python bench/bench_bounded.py > bounded.log 2>&1 &
 
 1. Health and stream round trips (median, p99, max) on an idle `exoserve serve` (1 worker), then
    while the worst valid single plan known (WORST, a matrix target with a hand force) is posted
    back to back by another client process. Two placements, as bench/bench_http.py: client and
    server pinned to CPU 0 (the figure; the load client on CPU 1), then placed by the OS. The
-   stream is one ordinary band plan per message, one at a time. Requests go on a schedule (200
-   health requests and 200 stream messages per second), each timed from when it was due, so a
-   stall counts for every request it delays. Aim: p99 <= 5 ms.
+   stream is one ordinary band plan per message, one at a time. Requests go on a schedule (50
+   health requests and 50 stream messages per second, well within what a loaded server answers),
+   each timed from when it was due, so a stall counts for every request it delays. Aim: p99 <= 5
+   ms.
 2. The slowest of N random valid single plans in this process (Service.plan on
    PlanRequest.model_validate(body), validation included, pinned to one core): every target kind
    (direction and band along force or motion, band with or without rest_length, matrix,
@@ -129,21 +130,26 @@ def load_requests(proc: subprocess.Popen) -> list[tuple[float, float | None, str
 
 
 # -- 1. health and stream under the worst plan --------------------------------------------------
-def measure(url: str, seconds: float, period: float = 0.005) -> tuple[np.ndarray, np.ndarray]:
+def measure(url: str, seconds: float, period: float = 0.02) -> tuple[np.ndarray, np.ndarray, int]:
     """Health and stream round trips [ms] for ``seconds``, alternating as in
     bench_responsive.measure, but on a schedule: a health request every ``period`` s, a stream
     message half a period later. A round trip counts from its send, or from its scheduled time
     when the one before made it late, so that a stall counts once per request a client would
     have sent meanwhile (not as one sample among hundreds). No client timeout below 15 min
-    (httpx's default is 5 s; today's worst plan stalls the loop longer)."""
+    (httpx's default is 5 s; a stalled loop may take longer). Also returns how many requests
+    went late (if most do, the schedule is above what the server answers: the figures then
+    grow with the run's length)."""
     health, stream = [], []
+    late = 0
     ws_url = url.replace("http://", "ws://") + "/v1/plan/stream"
     body = json.dumps(PLAN)
     clock = time.perf_counter
 
     def start_at(at: float) -> float:
+        nonlocal late
         now = clock()
         if now >= at:
+            late += 1
             return at  # late: the wait for the one before is this one's too
         time.sleep(at - now)
         return clock()
@@ -161,7 +167,16 @@ def measure(url: str, seconds: float, period: float = 0.005) -> tuple[np.ndarray
             ws.send(body)
             ws.recv()
             stream.append((clock() - t) * 1e3)
-    return np.array(health), np.array(stream)
+    return np.array(health), np.array(stream), late
+
+
+def warm(url: str) -> None:
+    """Steady state, as bench_responsive: a small trajectory waits for the bulk process the server
+    starts on its first one (its model build would land in the idle figures), then a second of
+    health and stream requests, not kept."""
+    small = {"points": [{"q": PLAN["q"], "target": PLAN["target"]}] * 2}
+    assert httpx.post(url + "/v1/plan/trajectory", json=small, timeout=120).status_code == 200
+    measure(url, 1.0)
 
 
 def responsive(seconds: float, pinned: bool) -> dict:
@@ -177,10 +192,11 @@ def responsive(seconds: float, pinned: bool) -> dict:
     proc = start(port, pin)
     load = None
     try:
-        idle_h, idle_s = measure(url, seconds)
+        warm(url)
+        idle_h, idle_s, idle_late = measure(url, seconds)
         load, _ = load_client(url, 0, load_pin)
         time.sleep(0.5)
-        busy_h, busy_s = measure(url, seconds)
+        busy_h, busy_s, busy_late = measure(url, seconds)
     finally:
         reqs = load_requests(load) if load is not None else []
         t0 = time.perf_counter()
@@ -194,9 +210,11 @@ def responsive(seconds: float, pinned: bool) -> dict:
     print("Idle server:")
     print(line("GET /v1/health", idle_h))
     print(line("stream plan round trip", idle_s))
+    print(f"  sent late (behind schedule): {idle_late} of {idle_h.size + idle_s.size}")
     print("While the worst valid single plan runs back to back on another connection:")
     print(line("GET /v1/health", busy_h))
     print(line("stream plan round trip", busy_s))
+    print(f"  sent late (behind schedule): {busy_late} of {busy_h.size + busy_s.size}")
     worst = (
         f"median {np.median(done) * 1e3:.1f} ms, max {max(done) * 1e3:.1f} ms" if done else "none answered"
     )
@@ -589,7 +607,7 @@ def main() -> None:
     ap.add_argument(
         "--parts", default="1,2,3", help="which figures: 1 health/stream, 2 random plans, 3 SIGTERM"
     )
-    ap.add_argument("--seconds", type=float, default=10.0, help="part 1: seconds per measurement")
+    ap.add_argument("--seconds", type=float, default=20.0, help="part 1: seconds per measurement")
     ap.add_argument("--n", type=int, default=100_000, help="part 2: random plans")
     ap.add_argument("--seed", type=int, default=21, help="part 2: the generator's seed")
     ap.add_argument("--sigterm-runs", type=int, default=5)
