@@ -64,5 +64,6 @@ def test_the_light_client_alone_against_a_live_service(light_python):
     assert "sync plan ok" in out and "invalid 422 True" in out
     assert "trajectory 3 ['pressure_a', 'status']" in out
     assert re.search(r"stream again ok reconnects 1", out), out
+    assert "too large 413 reconnects 1" in out and "after too large ok" in out, out
     assert "async plans {'ok'}" in out and "async stream ok" in out
     assert "unavailable 0" in out

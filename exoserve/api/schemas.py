@@ -213,7 +213,12 @@ class ActuatorInfo(_Response):
 
 
 class Limits(_Response):
-    max_body_bytes: int = Field(description="largest request body [bytes] (413 above)")
+    max_body_bytes: int = Field(description="largest trajectory request body [bytes] (413 above)")
+    max_message_bytes: int = Field(
+        description="largest body of every other request and of a stream message [bytes] (413 "
+        "above; the stream closes with 1009)"
+    )
+    max_streams: int = Field(description="most open streams per worker (then close code 1013)")
     max_trajectory_points: int = Field(description="most points per trajectory request")
     max_request_cost: float = Field(description="most planning work per trajectory request [units]")
     point_costs: dict[str, float] = Field(

@@ -474,6 +474,8 @@ class Service:
             },
             "limits": {
                 "max_body_bytes": self.settings.max_body_bytes,
+                "max_message_bytes": self.settings.max_message_bytes,
+                "max_streams": self.settings.max_streams,
                 "max_trajectory_points": self.settings.max_trajectory_points,
                 "max_request_cost": self.settings.max_request_cost,
                 "point_costs": {

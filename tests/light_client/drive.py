@@ -36,6 +36,13 @@ with ec.Client(url, timeout=10) as c:
         print("restart please", flush=True)
         sys.stdin.readline()  # the test restarts the service on the same port
         print("stream again", s.plan(Q, BAND).status, "reconnects", s.reconnects)
+        # a message over the service's message limit is closed with 1009: no retry helps
+        huge = ec.min_stiffness([[1.0, 0.0, 0.0]] * 4000, [10.0] * 4000)
+        try:
+            s.plan(Q, huge)
+        except ec.TooLarge as exc:
+            print("too large", exc.status_code, "reconnects", s.reconnects)
+        print("after too large", s.plan(Q, BAND).status)
 
 
 async def main() -> None:

@@ -246,6 +246,23 @@ def _trajectory_body(points, fields, options: dict) -> dict:
     return body
 
 
+# Close codes of a refusal that asking again cannot change: the error each becomes.
+_FINAL_CLOSES = {
+    4401: (401, "missing or wrong API key"),
+    4403: (403, "this Origin is not allowed: add it to the service's EXOSERVE_CORS_ORIGINS"),
+    1009: (413, "the message is larger than the service's EXOSERVE_MAX_MESSAGE_BYTES"),
+}
+
+
+def _final_close(exc: BaseException) -> errors.ExoserveError | None:
+    """The error of a stream closed for a reason a retry cannot change (else None: reconnect)."""
+    code = getattr(getattr(exc, "rcvd", None), "code", None)
+    if code not in _FINAL_CLOSES:
+        return None
+    status, detail = _FINAL_CLOSES[code]
+    return errors.from_status(status, detail)
+
+
 def _stream_error(answer: dict) -> errors.ExoserveError:
     err = answer["error"]
     return errors.from_status(int(answer.get("status_code", 422)), str(err.get("detail")), err.get("errors"))
@@ -326,10 +343,10 @@ class Stream(_StreamBase):
                 answer = json.loads(self._ws.recv(timeout=self.timeout))
                 break
             except (ConnectionClosed, OSError, TimeoutError) as exc:
-                code = getattr(getattr(exc, "rcvd", None), "code", None)
-                if code == 4401:
-                    raise errors.AuthError(401, "missing or wrong API key") from exc
+                final = _final_close(exc)
                 self.close()
+                if final is not None:  # asking again gets the same refusal
+                    raise final from exc
                 if attempt == self.max_retries:
                     raise errors.Unavailable(
                         0, f"the stream did not answer after {attempt + 1} tries: {exc}"
@@ -387,10 +404,10 @@ class AsyncStream(_StreamBase):
                 answer = json.loads(await asyncio.wait_for(self._ws.recv(), self.timeout))
                 break
             except (ConnectionClosed, OSError, TimeoutError) as exc:
-                code = getattr(getattr(exc, "rcvd", None), "code", None)
-                if code == 4401:
-                    raise errors.AuthError(401, "missing or wrong API key") from exc
+                final = _final_close(exc)
                 await self.aclose()
+                if final is not None:  # asking again gets the same refusal
+                    raise final from exc
                 if attempt == self.max_retries:
                     raise errors.Unavailable(
                         0, f"the stream did not answer after {attempt + 1} tries: {exc}"
