@@ -15,9 +15,10 @@ The full run takes 15-25 minutes (part 2): nohup python bench/bench_bounded.py >
    PlanRequest.model_validate(body), validation included, pinned to one core): every target kind
    (direction and band along force or motion, band with or without rest_length, matrix,
    min_stiffness with 1-16 directions), both objectives, both models, both arms, both frames,
-   with or without hand_force and previous. Prints max, p99.99, p99 and median, the deadline in
-   force (EXOSERVE_PLAN_DEADLINE_MS), how many answered timed_out, and the body of every plan
-   over the deadline + 2 ms (the aim). The bodies come from a seeded generator (--seed).
+   with or without hand_force and previous. Prints max, p99.99, p99 and median wall time, the
+   deadline in force (EXOSERVE_PLAN_DEADLINE_MS), how many answered timed_out, and the body of
+   every plan over the deadline + 2 ms (the aim), planned again. The same calls' CPU time tells a
+   busy machine (wall >> CPU) from a slow plan. The bodies come from a seeded generator (--seed).
 3. SIGTERM to exit of a real `exoserve serve` (the console script) while WORST is posted back to
    back and a few streams (--streams) plan band targets back to back; against an idle server in
    the same run. Median and max over --sigterm-runs runs, for the main process and for the last
@@ -336,8 +337,10 @@ def random_plans(n: int, seed: int) -> dict:
     outcome: list[str] = []  # per timed plan: its status, "refused" (4xx) or "error" (5xx)
     errors: list[tuple[int, str, dict]] = []
     refusals: collections.Counter[str] = collections.Counter()  # 4xx, by error class
+    cpu: list[int] = []  # per call: this thread's CPU time [ns] (wall time beyond it: the load)
 
     def plan(body: dict) -> str:
+        c0 = time.thread_time_ns()
         try:
             answer, _ = service.plan(PlanRequest.model_validate(body))
             return answer["status"]
@@ -347,11 +350,14 @@ def random_plans(n: int, seed: int) -> dict:
         except Exception as exc:  # a 5xx: pydantic's ValidationError would be a generator bug
             errors.append((len(outcome), f"{type(exc).__name__}: {exc}"[:300], body))
             return "error"
+        finally:
+            cpu.append(time.thread_time_ns() - c0)
 
     for _ in range(50):  # warm up on bodies of their own
         plan(random_body(rng, service.model_info)[1])
     errors.clear()
     refusals.clear()
+    cpu.clear()
     times, labels, t_start = [], [], time.perf_counter()
     chunk = 1000  # bodies made per chunk, out of the timed calls (sample() times each call)
     for start_i in range(0, n, chunk):
@@ -366,8 +372,8 @@ def random_plans(n: int, seed: int) -> dict:
                 f"slowest so far {done.max() / 1e3:.1f} ms",
                 flush=True,
             )
-    os.sched_setaffinity(0, cpus)
     ms = np.concatenate(times) / 1e3
+    cpu_ms = np.array(cpu) / 1e6
     statuses = collections.Counter(outcome)
     planned = np.array([o not in ("refused", "error") for o in outcome])
     planned_ms = ms[planned]
@@ -382,6 +388,11 @@ def random_plans(n: int, seed: int) -> dict:
                 f"  {name:<24} max {a.max():9.2f} ms   p99.99 {np.percentile(a, 99.99):9.2f} ms   "
                 f"p99 {np.percentile(a, 99):7.2f} ms   median {np.median(a):6.3f} ms   (n={a.size})"
             )
+    print(
+        f"  {'CPU time of the same':<24} max {cpu_ms.max():9.2f} ms   p99.99 "
+        f"{np.percentile(cpu_ms, 99.99):9.2f} ms   p99 {np.percentile(cpu_ms, 99):7.2f} ms   median "
+        f"{np.median(cpu_ms):6.3f} ms   (all; wall time above it is time the core ran other work)"
+    )
     print("  by case (answered plans):")
     by_case: dict[str, list[int]] = collections.defaultdict(list)  # objectives together
     for i, lab in enumerate(labels):
@@ -399,12 +410,29 @@ def random_plans(n: int, seed: int) -> dict:
     if aim_ms is not None:
         keep |= set(np.nonzero(ms > aim_ms)[0][:20].tolist())
     bodies = _bodies_at(seed, keep, service.model_info)
-    over = int((ms > aim_ms).sum()) if aim_ms is not None else None
+    over = over_cpu = None
     if aim_ms is not None:
-        print(f"  plans over the deadline + {AIM_OVER_DEADLINE_MS:g} ms ({aim_ms:g} ms): {over}")
-    print("  the slowest (and up to 20 over the aim):")
+        over, over_cpu = int((ms > aim_ms).sum()), int((cpu_ms > aim_ms).sum())
+        print(
+            f"  over the deadline + {AIM_OVER_DEADLINE_MS:g} ms ({aim_ms:g} ms): {over} in wall time, "
+            f"{over_cpu} in CPU time"
+        )
+    n_errors = len(errors)
+    print(
+        "  the slowest (and up to 20 over the aim): wall [CPU] time, then planned 5 times again "
+        "(min / median wall [min CPU]):"
+    )
     for i in sorted(keep, key=lambda i: -ms[i]):
-        print(f"    {ms[i]:10.2f} ms  {outcome[i]:<15} {labels[i]}\n      {json.dumps(bodies[i])}")
+        k = len(cpu)
+        again = sample(lambda body=bodies[i]: plan(body), 5, warmup=0) / 1e3
+        again_cpu = min(cpu[k:]) / 1e6
+        del cpu[k:]
+        print(
+            f"    {ms[i]:9.2f} [{cpu_ms[i]:7.2f}] ms  {outcome[i]:<13} {labels[i]};  again "
+            f"{again.min():.2f} / {np.median(again):.2f} [{again_cpu:.2f}] ms\n      {json.dumps(bodies[i])}"
+        )
+    del errors[n_errors:]  # the repeats' (the same bodies)
+    os.sched_setaffinity(0, cpus)
     if errors:
         print(f"  {len(errors)} 5xx (the first 10):")
         for i, msg, body in errors[:10]:
@@ -414,6 +442,7 @@ def random_plans(n: int, seed: int) -> dict:
         "deadline_ms": deadline_ms,
         "max": float(ms.max()),  # refused requests (422) included: a valid request all the same
         "max_planned": float(planned_ms.max()) if planned_ms.size else float("nan"),
+        "max_cpu": float(cpu_ms.max()),
         "p9999": float(np.percentile(planned_ms, 99.99)) if planned_ms.size else float("nan"),
         "p99": float(np.percentile(planned_ms, 99)) if planned_ms.size else float("nan"),
         "median": float(np.median(planned_ms)) if planned_ms.size else float("nan"),
@@ -421,6 +450,7 @@ def random_plans(n: int, seed: int) -> dict:
         "errors": len(errors),
         "refused": statuses.get("refused", 0),
         "over": over,
+        "over_cpu": over_cpu,
     }
 
 
@@ -590,9 +620,10 @@ def table(figs: dict, at: str) -> None:
         print(
             f"| slowest of {r['n']:,} random valid single plans (deadline "
             f"{'none' if dl is None else f'{dl:g} ms'}) | - | max {r['max']:.2f} ms (plans only "
-            f"{r['max_planned']:.2f}), p99.99 {r['p9999']:.2f}, p99 {r['p99']:.2f}, median "
-            f"{r['median']:.3f} ms; timed_out "
-            f"{r['timed_out']}, refused {r['refused']}, 5xx {r['errors']} | {aim} | {met} |"
+            f"{r['max_planned']:.2f}; CPU time {r['max_cpu']:.2f}), p99.99 {r['p9999']:.2f}, p99 "
+            f"{r['p99']:.2f}, median {r['median']:.3f} ms; over the aim {r['over']} (CPU time "
+            f"{r['over_cpu']}); timed_out {r['timed_out']}, refused {r['refused']}, 5xx {r['errors']} "
+            f"| {aim} | {met} |"
         )
     s = figs.get("sigterm")
     if s is not None:
