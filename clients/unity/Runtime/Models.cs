@@ -43,7 +43,9 @@ namespace Exoserve
     [Preserve]
     public class Limits
     {
-        [JsonProperty("max_body_bytes")] public long MaxBodyBytes;
+        [JsonProperty("max_body_bytes")] public long MaxBodyBytes;                // bytes: a trajectory request
+        [JsonProperty("max_message_bytes")] public long MaxMessageBytes;          // bytes: any other request, a stream message
+        [JsonProperty("max_streams")] public int MaxStreams;                      // open streams per worker
         [JsonProperty("max_trajectory_points")] public int MaxTrajectoryPoints;
         [JsonProperty("max_request_cost")] public double MaxRequestCost;
         [JsonProperty("point_costs")] public Dictionary<string, double> PointCosts;
