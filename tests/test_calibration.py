@@ -46,16 +46,16 @@ def write_csv(path, header, rows):
     return path
 
 
-def joint_rows(rng, n=80, sigma=0.02, friction=0.0):
-    """Torques of the first joint: Q = r (Fb - Fa) (+ friction x direction) + noise."""
-    jc = CFG.joints[0]
+def joint_rows(rng, n=80, sigma=0.02, friction=0.0, joint=0, truth=TRUE_JOINT, q_deg=(5.0, 105.0)):
+    """Torques of a joint (the first by default): Q = r (Fb - Fa) (+ friction x direction) + noise."""
+    jc = CFG.joints[joint]
     m = CFG.muscle
-    q = np.radians(rng.uniform(5.0, 105.0, n))
+    q = np.radians(rng.uniform(*q_deg, n))
     pa, pb = rng.uniform(0, 600, n), rng.uniform(0, 600, n)
     r, qmin, qmax = (
-        TRUE_JOINT["pulley_radius"],
-        math.radians(TRUE_JOINT["qmin_deg"]),
-        math.radians(TRUE_JOINT["qmax_deg"]),
+        truth["pulley_radius"],
+        math.radians(truth["qmin_deg"]),
+        math.radians(truth["qmax_deg"]),
     )
     fa = jc.muscles_a * (m.kappa0 + m.kappa1 * pa) * (m.max_contraction - r * (qmax - q)) ** 2
     fb = jc.muscles_b * (m.kappa0 + m.kappa1 * pb) * (m.max_contraction - r * (q - qmin)) ** 2
@@ -167,6 +167,40 @@ def test_joint_fit_recovers_radius_range_and_friction_and_round_trips(tmp_path):
     )
     resid = data[:, 3] - model - f.value("friction") * data[:, 4]
     assert np.sqrt(np.mean(resid**2)) < 0.03  # the noise: 0.02 N m
+
+
+def test_a_fitted_range_outside_the_joint_limits_is_refused_at_once_with_the_limits_to_set(tmp_path, capsys):
+    """A sound elbow fit whose range [-2.99, 93.07] deg leaves the limits [0, 150] deg: the
+    command says so right after the fit, names the limits to set, and writes nothing; with
+    those limits in the base file the same data are written, the fitted range kept."""
+    from exoserve.cli import main
+
+    truth = {"pulley_radius": 0.034, "qmin_deg": -2.99, "qmax_deg": 93.07}
+    elbow = [j.name for j in CFG.joints].index("elbow_flexion")
+    rows = joint_rows(np.random.default_rng(21), n=60, joint=elbow, truth=truth, q_deg=(0.0, 90.0))
+    csv = write_csv(tmp_path / "elbow.csv", *rows)
+    table = cal_joint.read(csv, CFG, "elbow_flexion")
+    with pytest.raises(CalibrationDataError, match=r"qmin -[23]\.\d+ deg lies [23]\.\d+ deg below") as exc:
+        cal_joint.calibrate(table, CFG, "elbow_flexion")
+    assert "qmax" not in str(exc.value).split("but its")[1]  # the upper end is within its limit
+
+    args = ["calibrate", "joint", str(csv), "--joint", "elbow_flexion", "--out", str(tmp_path / "o")]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "the fit converged" in err, err
+    assert "set limits_deg = [-3.1, 150] for elbow_flexion in the base file" in err, err
+    assert not (tmp_path / "o" / "calibrated.toml").exists()
+
+    # the advice, followed: the packaged file with the elbow's limits widened
+    from exoserve.calibration.params_file import base_text
+
+    text = base_text(None).replace("limits_deg = [0.0, 150.0]", "limits_deg = [-3.1, 150]")
+    (tmp_path / "base.toml").write_text(text)
+    assert main([*args, "--config", str(tmp_path / "base.toml")]) == 0
+    got = load_config(tmp_path / "o" / "calibrated.toml").joints[elbow]
+    assert got.limits_deg == (-3.1, 150.0)
+    assert got.actuation_range_deg == pytest.approx((-2.99, 93.07), abs=0.05)
+    assert got.pulley_radius == pytest.approx(0.034, rel=1e-3)
 
 
 @pytest.mark.parametrize(

@@ -27,6 +27,10 @@ from exoserve.calibration.data import CalibrationDataError, Table
 from exoserve.calibration.fit import Fit, least_squares, outliers
 from exoserve.config import ExoConfig, JointConfig
 
+# deg: a fitted actuation range that leaves the joint's limits is refused with new limits to
+# set, rounded outward to this step (ASSUMED: a tenth of a degree, finer than a lab's stops).
+LIMIT_ROUNDING_DEG = 0.1
+
 
 @dataclass(frozen=True)
 class JointCalibration:
@@ -152,8 +156,10 @@ def calibrate(
     """Fit the joint's pulley radius and actuation range (and friction) to checked rows.
 
     Raises:
-        CalibrationDataError: too few rows, no convergence, badly conditioned, or contractions
-            beyond the muscle's maximum at the fitted parameters.
+        CalibrationDataError: too few rows, no convergence, badly conditioned, contractions
+            beyond the muscle's maximum at the fitted parameters, or a fitted actuation range
+            outside the joint's limits (said at once, naming the limits to set: nothing is
+            written).
     """
     _, jc = joint_config(config, joint)
     fit = _fit(table, config, jc, friction)
@@ -173,5 +179,43 @@ def calibrate(
             f"{worst:.4g} m, beyond its maximum {config.muscle.max_contraction:.4g} m: calibrate the "
             "muscles first, or check the angles"
         )
+    check_range_within_limits(fit, jc, table.source)
     before = (jc.pulley_radius, *(math.radians(x) for x in jc.actuation_range_deg))
     return JointCalibration(joint, fit, table, dropped, before)  # type: ignore[arg-type]
+
+
+def check_range_within_limits(fit: Fit, jc: JointConfig, source: str) -> None:
+    """Refuse, right after the fit, a fitted actuation range [deg] that leaves the joint's
+    ``limits_deg`` [deg]: a parameter file must hold its range within its limits.
+
+    The message gives the fit, which end crosses and by how much [deg], and the change to make
+    (the limits, rounded outward to LIMIT_ROUNDING_DEG, in the base file; or the angles' zero).
+    The range is not clipped to the limits: its ends are the bundles' zero offsets, and moving
+    one changes that bundle's contraction r (q - qmin) or r (qmax - q) [m] at every angle.
+
+    Raises:
+        CalibrationDataError: an end of the fitted range lies outside the limits.
+    """
+    lo, hi = (math.degrees(fit.value(k)) for k in ("qmin", "qmax"))
+    lim_lo, lim_hi = jc.limits_deg
+    if lim_lo <= lo and hi <= lim_hi:
+        return
+    step = LIMIT_ROUNDING_DEG
+    crossing = []
+    if lo < lim_lo:
+        crossing.append(f"qmin {lo:.4f} deg lies {lim_lo - lo:.4f} deg below the lower limit {lim_lo:g}")
+    if hi > lim_hi:
+        crossing.append(f"qmax {hi:.4f} deg lies {hi - lim_hi:.4f} deg above the upper limit {lim_hi:g}")
+    new_lo = min(lim_lo, math.floor(lo / step) * step)
+    new_hi = max(lim_hi, math.ceil(hi / step) * step)
+    raise CalibrationDataError(
+        f"joint fit of {source}: the fit converged (pulley_radius {fit.value('pulley_radius'):.6g} m, "
+        f"actuation range [{lo:.4f}, {hi:.4f}] +- [{math.degrees(fit.interval('qmin')):.3g}, "
+        f"{math.degrees(fit.interval('qmax')):.3g}] deg, RMS {fit.rms:.4g} N m), but its "
+        f"{' and '.join(crossing)} of {jc.name}'s limits_deg [{lim_lo:g}, {lim_hi:g}], and a "
+        "parameter file's actuation range must lie within its limits; nothing was written. If the "
+        f"joint does reach there (or its limits are ASSUMED), set limits_deg = [{new_lo:g}, "
+        f"{new_hi:g}] for {jc.name} in the base file (--config; a whole parameter file: "
+        "'exoserve config show > base.toml' writes the packaged one) and run again; if it does not, "
+        "check the zero of q_deg (an offset of the angle sensor shifts the whole range)"
+    )
