@@ -179,20 +179,28 @@ def _openapi(args: argparse.Namespace) -> int:
 def _calibrate(args: argparse.Namespace) -> int:
     from exoserve.calibration import report
 
+    loss = {"loss": args.loss, "f_scale": args.f_scale}
     if args.kind == "muscle":
         text = report.muscle_command(
-            args.data, args.out, args.config, args.drop_outliers, args.units_ok, not args.no_figures
+            args.data, args.out, args.config, args.drop_outliers, args.units_ok, not args.no_figures, **loss
         )
     elif args.kind == "arm":
         text = report.arm_command(
-            args.data, args.arm, args.out, args.config, args.drop_outliers, args.units_ok
+            args.data, args.arm, args.out, args.config, args.drop_outliers, args.units_ok, **loss
         )
     else:
         if not args.joint:
             print("exoserve: error: calibrate joint needs --joint NAME", file=sys.stderr)
             return 2
         text = report.joint_command(
-            args.data, args.joint, args.out, args.config, args.friction, args.drop_outliers, args.units_ok
+            args.data,
+            args.joint,
+            args.out,
+            args.config,
+            args.friction,
+            args.drop_outliers,
+            args.units_ok,
+            **loss,
         )
     print(text)
     return 0
@@ -309,6 +317,20 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--friction", action="store_true", help="joint: fit a friction band (needs direction)")
     c.add_argument(
         "--drop-outliers", action="store_true", help="refit without rows beyond 4 robust sigmas (listed)"
+    )
+    c.add_argument(
+        "--loss",
+        default="linear",
+        choices=["linear", "soft_l1", "huber", "cauchy", "arctan"],
+        help="linear: least squares (default); the others weigh residuals beyond --f-scale less "
+        "(a few gross errors, kept)",
+    )
+    c.add_argument(
+        "--f-scale",
+        type=float,
+        metavar="F",
+        help="a robust loss's margin in the data's units (muscle N, joint N m, arm m); "
+        "default 1.345 robust SD of the residuals",
     )
     c.add_argument(
         "--units-ok", action="store_true", help="accept low pressures / small angle spans as given"

@@ -83,12 +83,14 @@ def test_muscle_fit_recovers_the_parameters_within_its_intervals():
     assert cal.min_length_ratio == pytest.approx(1 - 0.091 / CFG.muscle.nominal_length, abs=0.01)
 
 
-def test_muscle_intervals_cover_the_truth_at_their_stated_rate():
-    """95 % intervals over 300 seeds: coverage within the binomial spread of 0.95."""
+@pytest.mark.parametrize("loss", ["linear", "soft_l1"])
+def test_muscle_intervals_cover_the_truth_at_their_stated_rate(loss):
+    """95 % intervals over 300 seeds (200 for the robust loss, whose covariance is Huber's):
+    coverage within the binomial spread of 0.95."""
     hits = {k: 0 for k in TRUE_MUSCLE}
-    runs = 300
+    runs = 300 if loss == "linear" else 200
     for seed in range(runs):
-        cal = fit_muscle(*muscle_rows(np.random.default_rng(100 + seed), n=30, sigma=3.0))
+        cal = fit_muscle(*muscle_rows(np.random.default_rng(100 + seed), n=30, sigma=3.0), loss=loss)
         for name, truth in TRUE_MUSCLE.items():
             hits[name] += abs(cal.fit.value(name) - truth) <= cal.fit.interval(name)
     for name, h in hits.items():
@@ -125,6 +127,62 @@ def test_drop_outliers_is_explicit_and_lists_what_it_dropped():
     assert cal.dropped.lines.tolist() == [9]  # line 9: the header is line 1
     assert "dropped 1 row(s), lines 9" in cal.summary()
     assert abs(cal.fit.value("kappa1") - TRUE_MUSCLE["kappa1"]) <= cal.fit.interval("kappa1")
+
+
+def spiked_muscle_rows(seed, n=200, share=0.05):
+    """Rig rows (noise 1 N) of which ``share`` read a gross error, +50 to +150 N (a load cell's
+    spike); returns header, rows and the spiked rows' CSV lines."""
+    rng = np.random.default_rng(seed)
+    header, rows = muscle_rows(rng, n=n, sigma=1.0)
+    spiked = rng.choice(n, int(round(share * n)), replace=False)
+    for i in spiked:
+        rows[i][2] = f"{float(rows[i][2]) + rng.uniform(50.0, 150.0):.6f}"
+    return header, rows, sorted(int(i) + 2 for i in spiked)  # line 1 is the header
+
+
+@pytest.mark.parametrize("seed", [31, 32, 33])
+def test_a_robust_loss_recovers_kappa1_despite_five_percent_gross_outliers(seed):
+    """Least squares is pulled far off by 5 % spikes (no --drop-outliers); soft_l1, with its
+    default f_scale or a given one, recovers kappa1 within 2 %, keeps every row and names the
+    spiked ones."""
+    header, rows, spiked = spiked_muscle_rows(seed)
+    truth = TRUE_MUSCLE["kappa1"]
+    linear = fit_muscle(header, rows)
+    assert abs(linear.fit.value("kappa1") / truth - 1) > 0.04  # 4.8-18.8 % at these seeds
+    # the hint names every spiked row (and clean rows the pulled fit misses by as much)
+    hint = next(x for x in linear.summary().splitlines() if "they pull a least-squares fit" in x)
+    assert "--loss soft_l1" in hint
+    assert set(spiked) <= {int(x) for x in hint.split("lines ")[1].split(":")[0].split(", ")}
+    for f_scale in (None, 1.5):
+        robust = fit_muscle(header, rows, loss="soft_l1", f_scale=f_scale)
+        assert abs(robust.fit.value("kappa1") / truth - 1) < 0.02, (f_scale, robust.fit.value("kappa1"))
+        assert len(robust.table) == len(rows) and robust.fit.loss == "soft_l1"
+        assert robust.fit.f_scale_given == (f_scale is not None)
+        assert f"weighed less by the soft_l1 loss: lines {', '.join(map(str, spiked))}" in robust.summary()
+
+
+def test_the_loss_flags_reach_the_fit_and_the_file(tmp_path, capsys):
+    from exoserve.calibration.fit import LOSSES
+    from exoserve.cli import build_parser, main
+
+    for loss in LOSSES:  # the flag offers every loss of the library
+        assert build_parser().parse_args(["calibrate", "muscle", "x.csv", "--loss", loss]).loss == loss
+    header, rows, _ = spiked_muscle_rows(34)
+    csv = write_csv(tmp_path / "rig.csv", header, rows)
+    run = ["calibrate", "muscle", str(csv), "--no-figures", "--out", str(tmp_path / "o")]
+    assert main([*run, "--loss", "soft_l1"]) == 0
+    assert "loss soft_l1, f_scale" in capsys.readouterr().out
+    toml = (tmp_path / "o" / "calibrated.toml").read_text()
+    line = next(x for x in toml.splitlines() if x.startswith("kappa1"))
+    assert "loss soft_l1 (f_scale" in line
+    assert load_config(tmp_path / "o" / "calibrated.toml").muscle.kappa1 == pytest.approx(47.0, rel=0.02)
+    assert main([*run, "--f-scale", "2"]) == 2  # a margin without a robust loss: said at once
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--f-scale is the margin of a robust loss" in err
+    joint = write_csv(tmp_path / "joint.csv", *joint_rows(np.random.default_rng(35), n=60))
+    args = ["calibrate", "joint", str(joint), "--joint", JOINT, "--out", str(tmp_path / "j")]
+    assert main([*args, "--loss", "huber", "--f-scale", "0.03"]) == 0
+    assert "loss huber, f_scale 0.03 N m (given)" in capsys.readouterr().out
 
 
 def test_muscle_round_trip_through_the_parameter_file(tmp_path):

@@ -20,7 +20,7 @@ import numpy as np
 
 from exoserve.calibration import data as cal_data
 from exoserve.calibration.data import CalibrationDataError, Table
-from exoserve.calibration.fit import Fit, least_squares, outliers
+from exoserve.calibration.fit import Fit, least_squares, outlier_note, outliers
 from exoserve.errors import InputError
 from exoserve.exoskeleton import Arm, Exoskeleton
 from exoserve.joint_space import joint_space_state
@@ -64,6 +64,10 @@ class ArmCalibration:
             f"  residuals: RMS {f.rms * 1e3:.4g} mm ({100 * f.rms / max(scale, 1e-300):.3g} % of the mean "
             f"displacement), worst {f.worst * 1e3:.4g} mm; condition number {f.condition:.3g}"
         )
+        per_row = np.linalg.norm(f.residuals.reshape(-1, 3), axis=1)
+        for extra in (f.loss_line("m"), outlier_note(f, self.table.lines, per_row, self.dropped is not None)):
+            if extra:
+                lines.append(extra)
         if self.dropped is not None and len(self.dropped):
             rows = ", ".join(str(x) for x in self.dropped.lines.tolist())
             lines.append(
@@ -145,9 +149,18 @@ def model_displacement(rows: _Rows, base: Arm, radii: np.ndarray) -> np.ndarray:
 
 
 def calibrate(
-    table: Table, exo: Exoskeleton, arm: str = "right", drop_outliers: bool = False
+    table: Table,
+    exo: Exoskeleton,
+    arm: str = "right",
+    drop_outliers: bool = False,
+    loss: str = "linear",
+    f_scale: float | None = None,
 ) -> ArmCalibration:
     """Fit the arm's pulley radii to checked rows.
+
+    ``loss``: ``linear`` (least squares) or a robust loss of :data:`~exoserve.calibration.fit.LOSSES`
+    on each displacement component; ``f_scale``: its margin [m] (default: 1.345 robust standard
+    deviations of the residuals).
 
     Raises:
         CalibrationDataError: a pose outside the actuation range, too few rows, no
@@ -174,6 +187,8 @@ def calibrate(
             lower=np.full(H, 1e-3),
             upper=top,
             what=f"arm fit of {t.source}",
+            loss=loss,
+            f_scale=f_scale,
         )
 
     fit = run(table, disp)

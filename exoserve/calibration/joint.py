@@ -24,7 +24,7 @@ import numpy as np
 
 from exoserve.calibration import data as cal_data
 from exoserve.calibration.data import CalibrationDataError, Table
-from exoserve.calibration.fit import Fit, least_squares, outliers
+from exoserve.calibration.fit import Fit, least_squares, outlier_note, outliers
 from exoserve.config import ExoConfig, JointConfig
 
 # deg: a fitted actuation range that leaves the joint's limits is refused with new limits to
@@ -68,6 +68,12 @@ class JointCalibration:
             "|torque|), "
             f"worst {f.worst:.4g} N m; condition number {f.condition:.3g}"
         )
+        for extra in (
+            f.loss_line("N m"),
+            outlier_note(f, self.table.lines, f.residuals, self.dropped is not None),
+        ):
+            if extra:
+                lines.append(extra)
         if self.dropped is not None and len(self.dropped):
             rows = ", ".join(str(x) for x in self.dropped.lines.tolist())
             lines.append(f"  --drop-outliers dropped {len(self.dropped)} row(s), lines {rows}")
@@ -126,7 +132,14 @@ def model_torque(
     return r * (fb - fa)
 
 
-def _fit(table: Table, config: ExoConfig, jc: JointConfig, friction: bool) -> Fit:
+def _fit(
+    table: Table,
+    config: ExoConfig,
+    jc: JointConfig,
+    friction: bool,
+    loss: str = "linear",
+    f_scale: float | None = None,
+) -> Fit:
     q0 = [math.radians(x) for x in jc.actuation_range_deg]
     names = ["pulley_radius", "qmin", "qmax"]
     x0 = [jc.pulley_radius, q0[0], q0[1]]
@@ -147,13 +160,24 @@ def _fit(table: Table, config: ExoConfig, jc: JointConfig, friction: bool) -> Fi
 
     cal_data.check_enough(table, len(names), ", ".join(names))
     typical = [0.01, 1.0, 1.0, 0.1][: len(names)]  # m, rad, rad, N m
-    return least_squares(residual, x0, names, lower, upper, f"joint fit of {table.source}", typical)
+    return least_squares(
+        residual, x0, names, lower, upper, f"joint fit of {table.source}", typical, loss, f_scale
+    )
 
 
 def calibrate(
-    table: Table, config: ExoConfig, joint: str, friction: bool = False, drop_outliers: bool = False
+    table: Table,
+    config: ExoConfig,
+    joint: str,
+    friction: bool = False,
+    drop_outliers: bool = False,
+    loss: str = "linear",
+    f_scale: float | None = None,
 ) -> JointCalibration:
     """Fit the joint's pulley radius and actuation range (and friction) to checked rows.
+
+    ``loss``: ``linear`` (least squares) or a robust loss of :data:`~exoserve.calibration.fit.LOSSES`;
+    ``f_scale``: its margin [N m] (default: 1.345 robust standard deviations of the residuals).
 
     Raises:
         CalibrationDataError: too few rows, no convergence, badly conditioned, contractions
@@ -162,14 +186,14 @@ def calibrate(
             written).
     """
     _, jc = joint_config(config, joint)
-    fit = _fit(table, config, jc, friction)
+    fit = _fit(table, config, jc, friction, loss, f_scale)
     dropped = None
     if drop_outliers:
         mask = outliers(fit.residuals)
         dropped = table.subset(mask)
         if mask.any():
             table = table.subset(~mask)
-            fit = _fit(table, config, jc, friction)
+            fit = _fit(table, config, jc, friction, loss, f_scale)
     r, qmin, qmax = fit.values[:3]
     q = np.radians(table.columns["q_deg"])
     worst = float(max(np.max(r * (qmax - q)), np.max(r * (q - qmin))))

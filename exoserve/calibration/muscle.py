@@ -17,7 +17,7 @@ import numpy as np
 
 from exoserve.calibration import data as cal_data
 from exoserve.calibration.data import Table
-from exoserve.calibration.fit import Fit, least_squares, outliers
+from exoserve.calibration.fit import Fit, least_squares, outlier_note, outliers
 from exoserve.config import ExoConfig
 from exoserve.errors import require_matplotlib
 
@@ -72,6 +72,12 @@ class MuscleCalibration:
             f"{f.worst:.4g} N ({worst_pct:.3g} % of its row's force, line {self.table.lines[worst_i]})",
             f"  condition number {f.condition:.3g}, {f.dof} degrees of freedom",
         ]
+        for extra in (
+            f.loss_line("N"),
+            outlier_note(f, self.table.lines, f.residuals, self.dropped is not None),
+        ):
+            if extra:
+                lines.append(extra)
         for name, bf in self.branches.items():
             lines.append(
                 f"  {name:<8} branch: kappa0 {bf.value('kappa0'):.6g}, kappa1 {bf.value('kappa1'):.6g}, "
@@ -123,7 +129,7 @@ def check(table: Table, config: ExoConfig, units_ok: bool = False) -> Table:
     return table
 
 
-def _fit(table: Table, config: ExoConfig) -> Fit:
+def _fit(table: Table, config: ExoConfig, loss: str = "linear", f_scale: float | None = None) -> Fit:
     c = table.columns["contraction_m"]
     ln = config.muscle.nominal_length
     c_top = float(c.max())
@@ -135,24 +141,35 @@ def _fit(table: Table, config: ExoConfig) -> Fit:
         lower=[0.0, 1e-9, c_top * (1.0 + 1e-9) + 1e-12],
         upper=[np.inf, np.inf, 0.5 * ln],
         what=f"muscle fit of {table.source}",
+        loss=loss,
+        f_scale=f_scale,
     )
 
 
-def calibrate(table: Table, config: ExoConfig, drop_outliers: bool = False) -> MuscleCalibration:
+def calibrate(
+    table: Table,
+    config: ExoConfig,
+    drop_outliers: bool = False,
+    loss: str = "linear",
+    f_scale: float | None = None,
+) -> MuscleCalibration:
     """Fit kappa0, kappa1 and Cmax to checked muscle rows (:func:`read`).
+
+    ``loss``: ``linear`` (least squares) or a robust loss of :data:`~exoserve.calibration.fit.LOSSES`;
+    ``f_scale``: its margin [N] (default: 1.345 robust standard deviations of the residuals).
 
     Raises:
         CalibrationDataError: too few rows, no convergence, badly conditioned.
     """
     dropped = None
-    fit = _fit(table, config)
+    fit = _fit(table, config, loss, f_scale)
     if drop_outliers:
         mask = outliers(fit.residuals)
         if mask.any():
             dropped = table.subset(mask)
             table = table.subset(~mask)
             cal_data.check_enough(table, len(PARAMETERS), "kappa0, kappa1, max_contraction")
-            fit = _fit(table, config)
+            fit = _fit(table, config, loss, f_scale)
         else:
             dropped = table.subset(mask)
     branches: dict[str, Fit] = {}
@@ -161,7 +178,7 @@ def calibrate(table: Table, config: ExoConfig, drop_outliers: bool = False) -> M
         b = table.columns["branch"]
         parts = {"rising": b > 0, "falling": b < 0}
         if all(int(mask.sum()) >= 3 * len(PARAMETERS) for mask in parts.values()):
-            branches = {name: _fit(table.subset(mask), config) for name, mask in parts.items()}
+            branches = {name: _fit(table.subset(mask), config, loss, f_scale) for name, mask in parts.items()}
             diff = model_force(table, *branches["rising"].values) - model_force(
                 table, *branches["falling"].values
             )

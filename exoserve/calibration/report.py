@@ -12,6 +12,7 @@ from pathlib import Path
 from exoserve.calibration import joint as cal_joint
 from exoserve.calibration import muscle as cal_muscle
 from exoserve.calibration import params_file
+from exoserve.calibration.fit import check_loss
 from exoserve.config import load_config
 from exoserve.errors import ConfigError, InputError
 
@@ -66,13 +67,19 @@ def muscle_command(
     drop_outliers: bool = False,
     units_ok: bool = False,
     figures: bool = True,
+    loss: str = "linear",
+    f_scale: float | None = None,
 ) -> str:
-    """Fit the muscle law to ``csv``; write ``out``/calibrated.toml (and muscle_fit.png)."""
+    """Fit the muscle law to ``csv``; write ``out``/calibrated.toml (and muscle_fit.png).
+
+    ``loss``/``f_scale``: least squares, or a robust loss with its margin [N] (fit.LOSSES).
+    """
+    check_loss(loss, f_scale)
     cfg = load_config(config)
     table = cal_muscle.read(csv, cfg, units_ok)
-    cal = cal_muscle.calibrate(table, cfg, drop_outliers)
+    cal = cal_muscle.calibrate(table, cfg, drop_outliers, loss, f_scale)
     f = cal.fit
-    quality = f"fit RMS {f.rms:.3g} N over {len(cal.table)} rows"
+    quality = f"fit RMS {f.rms:.3g} N over {len(cal.table)} rows{f.loss_note('N')}"
     src, sha = cal.table.source, cal.table.sha256
     ratio_half = f.interval("max_contraction") / cfg.muscle.nominal_length
     changes = [
@@ -122,15 +129,19 @@ def joint_command(
     friction: bool = False,
     drop_outliers: bool = False,
     units_ok: bool = False,
+    loss: str = "linear",
+    f_scale: float | None = None,
 ) -> str:
     """Fit ``joint``'s pulley radius and actuation range (and friction) to ``csv``; write
-    ``out``/calibrated.toml."""
+    ``out``/calibrated.toml. ``loss``/``f_scale``: least squares, or a robust loss with its
+    margin [N m] (fit.LOSSES)."""
+    check_loss(loss, f_scale)
     cfg = load_config(config)
     table = cal_joint.read(csv, cfg, joint, units_ok)
-    cal = cal_joint.calibrate(table, cfg, joint, friction, drop_outliers)
+    cal = cal_joint.calibrate(table, cfg, joint, friction, drop_outliers, loss, f_scale)
     f = cal.fit
     src, sha = cal.table.source, cal.table.sha256
-    quality = f"fit RMS {f.rms:.3g} N m over {len(cal.table)} rows"
+    quality = f"fit RMS {f.rms:.3g} N m over {len(cal.table)} rows{f.loss_note('N m')}"
     lo, hi = cal.actuation_range_deg
     changes = [
         params_file.Change(
@@ -173,18 +184,22 @@ def arm_command(
     config: str | Path | None = None,
     drop_outliers: bool = False,
     units_ok: bool = False,
+    loss: str = "linear",
+    f_scale: float | None = None,
 ) -> str:
     """Fit the arm's four pulley radii to hand displacements under force increments in
-    ``csv``; write ``out``/calibrated.toml (the parameter file's joints serve both arms)."""
+    ``csv``; write ``out``/calibrated.toml (the parameter file's joints serve both arms).
+    ``loss``/``f_scale``: least squares, or a robust loss with its margin [m] (fit.LOSSES)."""
     from exoserve.calibration import arm as cal_arm
     from exoserve.exoskeleton import Exoskeleton
 
+    check_loss(loss, f_scale)
     exo = Exoskeleton(load_config(config))
     table = cal_arm.read(csv, exo, units_ok)
-    cal = cal_arm.calibrate(table, exo, arm, drop_outliers)
+    cal = cal_arm.calibrate(table, exo, arm, drop_outliers, loss, f_scale)
     f = cal.fit
     src, sha = cal.table.source, cal.table.sha256
-    quality = f"fit RMS {f.rms * 1e3:.3g} mm over {len(cal.table)} rows"
+    quality = f"fit RMS {f.rms * 1e3:.3g} mm over {len(cal.table)} rows{f.loss_note('m')}"
     changes = [
         params_file.Change(
             name,
