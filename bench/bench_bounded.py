@@ -17,7 +17,7 @@ The full run takes 15-25 minutes (part 2): nohup python bench/bench_bounded.py >
    min_stiffness with 1-16 directions), both objectives, both models, both arms, both frames,
    with or without hand_force and previous. Prints max, p99.99, p99 and median wall time, the
    deadline in force (EXOSERVE_PLAN_DEADLINE_MS), how many answered timed_out, and the body of
-   every plan over the deadline + 2 ms (the aim), planned again. The same calls' CPU time tells a
+   the plans over the deadline + 2 ms (the aim), planned again. The same calls' CPU time tells a
    busy machine (wall >> CPU) from a slow plan. The bodies come from a seeded generator (--seed).
 3. SIGTERM to exit of a real `exoserve serve` (the console script) while WORST is posted back to
    back and a few streams (--streams) plan band targets back to back; against an idle server in
@@ -405,10 +405,10 @@ def random_plans(n: int, seed: int) -> dict:
             f"    {lab:<36} n {a.size:6d}   median {np.median(a):7.3f}   p99 {np.percentile(a, 99):8.2f}   "
             f"max {a.max():9.2f} ms   timed_out {tos}"
         )
-    order = np.argsort(ms)[::-1]
-    keep = set(order[:5].tolist())
-    if aim_ms is not None:
-        keep |= set(np.nonzero(ms > aim_ms)[0][:20].tolist())
+    keep = set(np.argsort(ms)[::-1][:5].tolist()) | set(np.argsort(cpu_ms)[::-1][:5].tolist())
+    if aim_ms is not None:  # over the aim in CPU time first: those would be over on any machine
+        keep |= set(np.nonzero(cpu_ms > aim_ms)[0][:20].tolist())
+        keep |= set(np.nonzero(ms > aim_ms)[0][: max(0, 30 - len(keep))].tolist())
     bodies = _bodies_at(seed, keep, service.model_info)
     over = over_cpu = None
     if aim_ms is not None:
@@ -419,8 +419,9 @@ def random_plans(n: int, seed: int) -> dict:
         )
     n_errors = len(errors)
     print(
-        "  the slowest (and up to 20 over the aim): wall [CPU] time, then planned 5 times again "
-        "(min / median wall [min CPU]):"
+        "  the 5 slowest in wall and in CPU time, up to 20 over the aim in CPU time, then others over "
+        "it in wall time, up to 30: wall [CPU] time, then planned 5 times again (min / median wall "
+        "[min CPU]):"
     )
     for i in sorted(keep, key=lambda i: -ms[i]):
         k = len(cpu)
