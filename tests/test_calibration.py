@@ -378,3 +378,76 @@ def test_arm_fit_recovers_the_pulley_radii_from_the_hand_statics_oracle(tmp_path
     assert "pulley_radius" in text
     got = load_config(tmp_path / "out" / "calibrated.toml")
     assert [j.pulley_radius for j in got.joints] == pytest.approx(truth, rel=0.02)
+
+
+def documented_chain():
+    """The command lines of docs/calibration.md's first code block, split as a shell would."""
+    import shlex
+
+    from tests.conftest import ROOT
+
+    text = (ROOT / "docs" / "calibration.md").read_text("utf-8")
+    block = text.split("```\n")[1]
+    return [shlex.split(line, comments=True) for line in block.splitlines() if line.strip()]
+
+
+def test_the_documented_chain_runs_on_the_examples_and_its_last_file_keeps_every_fit(
+    tmp_path, monkeypatch, capsys
+):
+    """docs/calibration.md's commands, as written, on a copy of the example data: each step
+    reads the file the step before wrote, and the last file holds the muscle step's law, the
+    joint step's actuation range and the arm step's radii (the documented winner for the pulley
+    radius), which recover the examples' known parameters (docs/calibration/make_examples.py)."""
+    import shutil
+    from pathlib import Path
+
+    from exoserve.calibration.params_file import notes
+    from exoserve.cli import main
+    from tests.conftest import ROOT
+
+    shutil.copytree(ROOT / "docs" / "calibration", tmp_path / "docs" / "calibration")
+    monkeypatch.chdir(tmp_path)
+    steps = documented_chain()
+    assert [s[:3] for s in steps[:3]] == [["exoserve", "calibrate", k] for k in ("muscle", "joint", "arm")]
+    assert steps[3][:2] == ["exoserve", "serve"] and len(steps) == 4
+
+    def flag(argv, name):
+        return argv[argv.index(name) + 1]
+
+    files = [Path(flag(s, "--out")) / "calibrated.toml" for s in steps[:3]]
+    for i, argv in enumerate(steps[:3]):
+        if i:
+            assert Path(flag(argv, "--config")) == files[i - 1], argv  # the file the step before wrote
+        assert main(argv[1:]) == 0, capsys.readouterr().err
+    arm_report = capsys.readouterr().out
+    assert Path(flag(steps[3], "--config")) == files[2]  # the service loads the last file
+
+    muscle, joint, last = (load_config(f) for f in files)
+    elbow = [j.name for j in CFG.joints].index("elbow_flexion")
+    for key in ("kappa0", "kappa1", "min_length_ratio"):
+        assert getattr(last.muscle, key) == getattr(muscle.muscle, key), key
+    # the joint fit's range survives the arm step, and is the examples' [3, 92] deg
+    assert last.joints[elbow].actuation_range_deg == joint.joints[elbow].actuation_range_deg
+    assert joint.joints[elbow].actuation_range_deg == pytest.approx((3.0, 92.0), abs=0.05)
+    assert joint.joints[elbow].pulley_radius == pytest.approx(0.033, abs=3e-5)
+    # the pulley radius: the arm fit's wins, and names the joint fit's that it replaces
+    r_joint = joint.joints[elbow].pulley_radius
+    assert last.joints[elbow].pulley_radius != r_joint
+    note = notes(files[2].read_text())[("elbow_flexion", "pulley_radius")][1]
+    assert f"arm fit; replaces {r_joint:g} +-" in note
+    assert f"replaces the joint fit's {r_joint:g} +- " in arm_report
+    truth = (0.032, 0.037, 0.033, 0.030)
+    assert [j.pulley_radius for j in last.joints] == pytest.approx(truth, abs=1e-4)
+    # the radii not fitted by the joint step name no joint fit
+    written = notes(files[2].read_text())
+    assert [j.name for j in last.joints if "of the joint fit" in written[(j.name, "pulley_radius")][1]] == [
+        "elbow_flexion"
+    ]
+    # a joint fit that the arm fit contradicts is said to disagree
+    text = files[1].read_text().replace(f"pulley_radius = {r_joint:g}  #", "pulley_radius = 0.0335  #")
+    (tmp_path / "far.toml").write_text(text)
+    arm = steps[2][1:]
+    arm[arm.index("--config") + 1], arm[arm.index("--out") + 1] = str(tmp_path / "far.toml"), "far"
+    assert main(arm) == 0
+    assert "replaces the joint fit's 0.0335 +- " in (out := capsys.readouterr().out)
+    assert "apart; they disagree: check both data sets" in out

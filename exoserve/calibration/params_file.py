@@ -52,8 +52,19 @@ def apply(text: str, changes: list[Change], header: str) -> str:
     """
     out = [f"# {line}" if line else "#" for line in header.splitlines()]
     out.append("#")
-    table = ""
     pending = {(c.table, c.key): c for c in changes}
+    out.extend(_rewrite(line, table, pending) for table, line in _tables(text))
+    if pending:
+        missing = [f"{t}.{k}" for t, k in pending]
+        raise InputError(f"the base parameter file has no {missing}")
+    return "\n".join(out) + "\n"
+
+
+def _tables(text: str) -> list[tuple[str, str]]:
+    """(table, line) for every line of a parameter file's text: the table is ``muscle`` and
+    the like, a [[joints]] entry's ``name``, or ``""`` above the first table."""
+    out: list[tuple[str, str]] = []
+    table = ""
     joint_lines: list[str] = []  # the current [[joints]] entry, held until its name is known
 
     def flush() -> None:
@@ -62,8 +73,7 @@ def apply(text: str, changes: list[Change], header: str) -> str:
             m = _KEY.match(line)
             if m and m.group(2) == "name":
                 name = m.group(4).strip().strip('"')
-        for line in joint_lines:
-            out.append(_rewrite(line, name or "", pending))
+        out.extend((name or "", line) for line in joint_lines)
         joint_lines.clear()
 
     for line in text.splitlines():
@@ -74,17 +84,25 @@ def apply(text: str, changes: list[Change], header: str) -> str:
             if table == "joints":
                 joint_lines.append(line)
             else:
-                out.append(line)
+                out.append((table, line))
             continue
         if table == "joints":
             joint_lines.append(line)
         else:
-            out.append(_rewrite(line, table, pending))
+            out.append((table, line))
     flush()
-    if pending:
-        missing = [f"{t}.{k}" for t, k in pending]
-        raise InputError(f"the base parameter file has no {missing}")
-    return "\n".join(out) + "\n"
+    return out
+
+
+def notes(text: str) -> dict[tuple[str, str], tuple[str, str]]:
+    """(table, key) -> (value as written, its comment without ``#``) of every key of a
+    parameter file's text; the table as in :class:`Change`."""
+    found = {}
+    for table, line in _tables(text):
+        m = _KEY.match(line)
+        if m:
+            found[(table, m.group(2))] = (m.group(4).strip(), (m.group(6) or "").lstrip("#").strip())
+    return found
 
 
 def _rewrite(line: str, table: str, pending: dict) -> str:

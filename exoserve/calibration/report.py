@@ -7,6 +7,7 @@ The command-line layer only parses arguments and calls :func:`muscle_command` or
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 from exoserve.calibration import joint as cal_joint
@@ -200,21 +201,51 @@ def arm_command(
     f = cal.fit
     src, sha = cal.table.source, cal.table.sha256
     quality = f"fit RMS {f.rms * 1e3:.3g} mm over {len(cal.table)} rows{f.loss_note('m')}"
-    changes = [
-        params_file.Change(
-            name,
-            "pulley_radius",
-            f"{f.value(f'pulley_radius.{name}'):.6g}",
-            params_file.mark(
-                src, sha, f"+-{f.interval(f'pulley_radius.{name}'):.3g} m (95 %, arm fit)", quality
-            ),
+    base = params_file.base_text(config)
+    earlier = earlier_joint_radii(base)
+    changes, replaced = [], []
+    for name in cal.joint_names:
+        r, half = f.value(f"pulley_radius.{name}"), f.interval(f"pulley_radius.{name}")
+        interval = f"+-{half:.3g} m (95 %, arm fit)"
+        if name in earlier:
+            r0, half0, source = earlier[name]
+            apart = abs(r - r0) / math.hypot(half, half0)
+            interval = f"+-{half:.3g} m (95 %, arm fit; replaces {r0:g} +-{half0:.3g} m of the joint fit)"
+            replaced.append(
+                f"  {name}: the arm fit's pulley_radius {r:.6g} +- {half:.3g} m replaces the joint fit's "
+                f"{r0:g} +- {half0:.3g} m (from {source}): {apart:.2g} of their combined 95 % half-widths "
+                "apart"
+                + ("" if apart <= 1.0 else "; they disagree: check both data sets before using either")
+            )
+        changes.append(
+            params_file.Change(
+                name, "pulley_radius", f"{r:.6g}", params_file.mark(src, sha, interval, quality)
+            )
         )
-        for name in cal.joint_names
-    ]
     header = _header("arm", src, sha, config, [f"{n}.pulley_radius" for n in cal.joint_names])
     header += f"\nMeasured on the {arm} arm; the file's joints serve both arms."
-    text = params_file.apply(params_file.base_text(config), changes, header)
+    text = params_file.apply(base, changes, header)
     toml_path = _write(out, text)
     return "\n".join(
-        [cal.summary(), f"wrote {toml_path} (load it with --config)", table1_comparison(config, toml_path)]
+        [
+            cal.summary(),
+            *replaced,
+            f"wrote {toml_path} (load it with --config)",
+            table1_comparison(config, toml_path),
+        ]
     )
+
+
+# The note params_file.mark gives a joint fit's pulley radius (an arm fit's says "arm fit").
+_JOINT_FIT_RADIUS = re.compile(r"^CALIBRATED \S+ from (.+?) \(sha256 [0-9a-f]+\), \+-(\S+) m \(95 %\)")
+
+
+def earlier_joint_radii(text: str) -> dict[str, tuple[float, float, str]]:
+    """Joint name -> (pulley radius [m], its 95 % half-width [m], the data file's name) of
+    each radius that a joint fit wrote into the parameter file's ``text``."""
+    found = {}
+    for (table, key), (value, note) in params_file.notes(text).items():
+        m = _JOINT_FIT_RADIUS.match(note) if key == "pulley_radius" else None
+        if m:
+            found[table] = (float(value), float(m.group(2)), m.group(1))
+    return found
