@@ -540,6 +540,8 @@ class Planner:
         )
         if p.model == "full" and not is_stable(hi, h):
             status, message = "unstable", _UNSTABLE
+        dirs: np.ndarray | None
+        k_target: np.ndarray | None
         if isinstance(target, _DIRECTIONAL):
             dirs, k_target = self._direction_of(p, target)[None, :], np.array([target.stiffness])
         elif isinstance(target, MinStiffnessTarget):
