@@ -1,5 +1,6 @@
 # exoserve: the robot-model service in a container (Debian's Python, the project in a venv).
-# Build: docker build -t exoserve .      Run: docker run -p 127.0.0.1:8000:8000 exoserve
+# Build: docker build -t exoserve:0.1.0 .   (the package version: compose and deploy/k8s name it)
+# Run:   docker run -p 127.0.0.1:8000:8000 exoserve:0.1.0
 ARG BASE=debian:bookworm-slim
 
 FROM ${BASE} AS build
@@ -29,9 +30,12 @@ ENV DEBIAN_FRONTEND=noninteractive PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 
 RUN apt-get update \
     && apt-get install -y --no-install-recommends python3 libgomp1 \
     && rm -rf /var/lib/apt/lists/* \
-    && useradd --system --uid 10001 --no-create-home --shell /usr/sbin/nologin exoserve
+    && groupadd --system --gid 10001 exoserve \
+    && useradd --system --uid 10001 --gid 10001 --no-create-home --shell /usr/sbin/nologin exoserve
 COPY --from=build /opt/exoserve /opt/exoserve
-USER 10001
+# uid and gid 10001, as deploy/k8s/deployment.yaml's runAsUser and runAsGroup. Nothing is
+# written outside /tmp: the image runs with a read-only root filesystem (compose read_only).
+USER 10001:10001
 WORKDIR /tmp
 EXPOSE 8000
 # A cheap check (bash's /dev/tcp, no new Python every time): GET /v1/health answers 200.

@@ -1,8 +1,9 @@
-# docker compose up -d        (one replica; see docs/deploy.md for several behind a load balancer)
+# One container: docker compose up -d --build. Several behind a load balancer, with the key as
+# a Docker secret: deploy/compose.yaml (docs/deploy.md). The health check is the image's.
 services:
   exoserve:
     build: .
-    image: exoserve:latest
+    image: exoserve:0.1.0  # exoserve.__version__ (tests/test_deploy.py)
     ports:
       - "127.0.0.1:8000:8000"
     environment:
@@ -12,10 +13,8 @@ services:
       # EXOSERVE_CONFIG: /config/lab.toml             # with the volume below
     # volumes:
     #   - ./lab-config:/config:ro
-    healthcheck:
-      test: ["CMD", "python3", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:8000/v1/health', timeout=2)"]
-      interval: 2s
-      timeout: 3s
-      retries: 5
-      start_period: 30s
+    read_only: true  # as the Kubernetes manifests: nothing written but /tmp, no capabilities
+    tmpfs: [/tmp]
+    cap_drop: [ALL]
+    security_opt: [no-new-privileges:true]
     restart: unless-stopped

@@ -1,43 +1,400 @@
-"""deploy/: the Kubernetes manifests validate against the API's schemas, and two real replicas
-behind Debian's nginx, configured by the committed deploy/nginx/exoserve.conf, carry HTTP and
-stream traffic (both replicas serve)."""
+"""deploy/, compose.yaml and the Dockerfile run as written.
+
+- The Kubernetes manifests validate strictly against the API's schemas; every container is
+  restricted (non-root, read-only root filesystem, no capabilities, seccomp RuntimeDefault,
+  no privilege escalation) and its image is tagged with the package version; the probes, the
+  grace period, the PodDisruptionBudget, the Ingress and the ConfigMap agree with the service.
+- The service starts with exactly the command and environment the compose files give it, with
+  and without an API key (a Docker secret), and as the Deployment's pod (the ConfigMap's
+  parameter file, the Secret's key), as the user they name on a read-only root filesystem
+  (tests/deploy_run.py imitates the container where no engine runs); the image's health check
+  passes against it.
+- Two real replicas behind Debian's nginx, configured by the committed deploy/nginx/exoserve.conf,
+  carry HTTP and stream traffic (both replicas serve)."""
 
 from __future__ import annotations
 
+import copy
+import hashlib
 import json
 import re
+import secrets
 import shutil
 import subprocess
 import time
+from importlib import resources
+from pathlib import Path
 
 import httpx
 import pytest
 import yaml
 from websockets.sync.client import connect
 
+import exoserve
+from exoserve.cli import GRACEFUL_SHUTDOWN_S
+from tests import deploy_run
 from tests.conftest import ROOT, free_port, start_server, stop_server
 
 DEPLOY = ROOT / "deploy"
+K8S = DEPLOY / "k8s"
 PLAN = {"q": [0.3, 0.9, 0.5, 0.4], "target": {"kind": "direction", "direction": [1, 0, 0], "stiffness": 80}}
+SHUTDOWN_S = 2.0  # SIGTERM to exit under any load, at most (docs/deploy.md, bench/bench_shutdown.py)
 
 
-@pytest.mark.parametrize("name", ["deployment.yaml", "service.yaml", "hpa.yaml"])
+def k8s_docs() -> list[dict]:
+    return [d for f in sorted(K8S.glob("*.yaml")) for d in yaml.safe_load_all(f.read_text()) if d]
+
+
+def k8s(kind: str) -> list[dict]:
+    return [d for d in k8s_docs() if d["kind"] == kind]
+
+
+def deployment() -> dict:
+    (dep,) = k8s("Deployment")
+    return dep
+
+
+# -- the manifests ------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", sorted(f.name for f in K8S.glob("*.yaml")))
 def test_kubernetes_manifests_are_valid(name):
     import kubernetes_validate
 
-    for doc in yaml.safe_load_all((DEPLOY / "k8s" / name).read_text()):
+    for doc in yaml.safe_load_all((K8S / name).read_text()):
         kubernetes_validate.validate(doc, kubernetes_validate.latest_version(), strict=True)
 
 
-def test_the_deployment_probes_the_health_endpoint():
-    doc = yaml.safe_load((DEPLOY / "k8s" / "deployment.yaml").read_text())
-    (container,) = doc["spec"]["template"]["spec"]["containers"]
-    for probe in ("readinessProbe", "livenessProbe"):
-        assert container[probe]["httpGet"]["path"] == "/v1/health"
-    compose = yaml.safe_load((DEPLOY / "compose.yaml").read_text())
-    assert compose["services"]["exoserve"]["deploy"]["replicas"] >= 2
+def test_strict_validation_refuses_a_misspelt_field():
+    import kubernetes_validate
+
+    doc = deployment()
+    doc["spec"]["template"]["spec"]["containers"][0]["securityContext"]["readOnlyRootFileSystem"] = True
+    with pytest.raises(kubernetes_validate.ValidationError):
+        kubernetes_validate.validate(doc, kubernetes_validate.latest_version(), strict=True)
 
 
+def restriction_problems(docs: list[dict]) -> list[str]:
+    """What keeps the workloads in ``docs`` from Kubernetes' "restricted" Pod Security Standard
+    (as far as they say) or from a versioned image: one line per problem."""
+    problems = []
+    for doc in docs:
+        pod = doc.get("spec", {}).get("template", {}).get("spec")
+        if pod is None:
+            continue
+        where = f"{doc['kind']} {doc['metadata']['name']}"
+        psc = pod.get("securityContext") or {}
+        for c in pod.get("initContainers", []) + pod["containers"]:
+            csc = c.get("securityContext") or {}
+            at = f"{where}, container {c['name']}"
+            name, _, tag = c["image"].rpartition(":")
+            if not name or "/" in tag or tag in ("", "latest"):
+                problems.append(f"{at}: image {c['image']!r} has no version tag")
+            elif name.rsplit("/", 1)[-1] == "exoserve" and tag != exoserve.__version__:
+                problems.append(f"{at}: image tag {tag} is not the package version {exoserve.__version__}")
+            if not csc.get("runAsNonRoot", psc.get("runAsNonRoot")):
+                problems.append(f"{at}: runAsNonRoot is not true")
+            if csc.get("runAsUser", psc.get("runAsUser")) == 0:
+                problems.append(f"{at}: runs as uid 0")
+            if csc.get("allowPrivilegeEscalation") is not False:
+                problems.append(f"{at}: allowPrivilegeEscalation is not false")
+            if csc.get("privileged"):
+                problems.append(f"{at}: privileged")
+            if csc.get("readOnlyRootFilesystem") is not True:
+                problems.append(f"{at}: readOnlyRootFilesystem is not true")
+            caps = csc.get("capabilities") or {}
+            if caps.get("drop") != ["ALL"] or caps.get("add"):
+                problems.append(f"{at}: capabilities are not drop [ALL] with none added")
+            seccomp = (csc.get("seccompProfile") or psc.get("seccompProfile") or {}).get("type")
+            if seccomp not in ("RuntimeDefault", "Localhost"):
+                problems.append(f"{at}: seccompProfile is {seccomp or 'unset'}, not RuntimeDefault")
+        for v in pod.get("volumes", []):
+            if not {"configMap", "secret", "emptyDir", "projected", "downwardAPI"} & set(v):
+                problems.append(f"{where}: volume {v['name']} is of a kind the standard refuses")
+    return problems
+
+
+def test_every_container_is_restricted_and_versioned():
+    assert restriction_problems(k8s_docs()) == []
+
+
+SPOILT = {
+    "latest": (lambda c, pod: c.update(image="exoserve:latest"), "no version tag"),
+    "no-tag": (lambda c, pod: c.update(image="exoserve"), "no version tag"),
+    "old-version": (lambda c, pod: c.update(image="exoserve:0.0.1"), "not the package version"),
+    "no-container-context": (lambda c, pod: c.pop("securityContext"), "readOnlyRootFilesystem is not true"),
+    "no-context": (lambda c, pod: (c.pop("securityContext"), pod.pop("securityContext")), "runAsNonRoot"),
+    "root": (lambda c, pod: pod["securityContext"].update(runAsUser=0), "uid 0"),
+    "seccomp": (lambda c, pod: c["securityContext"].pop("seccompProfile"), None),
+    "capabilities": (
+        lambda c, pod: c["securityContext"]["capabilities"].update(drop=["NET_RAW"]),
+        "capabilities",
+    ),
+    "escalation": (lambda c, pod: c["securityContext"].update(allowPrivilegeEscalation=True), "Escalation"),
+    "hostPath": (lambda c, pod: pod["volumes"].append({"name": "h", "hostPath": {"path": "/"}}), "volume h"),
+}
+
+
+@pytest.mark.parametrize("spoilt", SPOILT)
+def test_the_restriction_check_fails_on(spoilt):
+    """The check above is not vacuous: it names what is wrong in each spoilt manifest."""
+    spoil, problem = SPOILT[spoilt]
+    dep = copy.deepcopy(deployment())
+    pod = dep["spec"]["template"]["spec"]
+    spoil(pod["containers"][0], pod)
+    if problem is None:  # the pod's own seccomp profile still holds
+        assert restriction_problems([dep]) == []
+        pod["securityContext"].pop("seccompProfile")
+        problem = "seccompProfile"
+    found = restriction_problems([dep])
+    assert any(problem in line for line in found), found
+
+
+IMAGE_REF = re.compile(r"(?<![\w.-])exoserve:(latest|\d+\.\d+[\w.+-]*)")
+
+
+def test_every_image_reference_is_the_package_version():
+    """The compose files' images, and every exoserve:<tag> written in deploy/, the Dockerfile,
+    compose.yaml and docs/deploy.md: the version, never latest."""
+    composes = [ROOT / "compose.yaml", DEPLOY / "compose.yaml"]
+    for f in composes:
+        assert (
+            yaml.safe_load(f.read_text())["services"]["exoserve"]["image"]
+            == f"exoserve:{exoserve.__version__}"
+        )
+    texts = [*composes, ROOT / "Dockerfile", ROOT / "docs" / "deploy.md", *DEPLOY.rglob("*.yaml")]
+    seen = {(f.relative_to(ROOT), tag) for f in texts for tag in IMAGE_REF.findall(f.read_text())}
+    assert seen and all(tag == exoserve.__version__ for _, tag in seen), sorted(seen)
+
+
+def test_the_probes_and_the_grace_period_fit_the_service():
+    pod = deployment()["spec"]["template"]["spec"]
+    (c,) = pod["containers"]
+    ports = {p["name"] for p in c["ports"]}
+    for kind in ("startupProbe", "readinessProbe", "livenessProbe"):
+        probe = c[kind]
+        assert probe["httpGet"]["path"] == "/v1/health" and probe["httpGet"]["port"] in ports
+        assert probe.get("timeoutSeconds", 1) >= 3, f"{kind}: a busy node answers later than 1 s"
+    # the liveness probe only starts once the startup probe has passed
+    assert c["startupProbe"]["periodSeconds"] * c["startupProbe"]["failureThreshold"] >= 30
+    pause = 0
+    if "lifecycle" in c:
+        command = c["lifecycle"]["preStop"]["exec"]["command"]
+        assert command[0] == "sleep"
+        pause = float(command[1])
+    assert GRACEFUL_SHUTDOWN_S < SHUTDOWN_S
+    assert pod["terminationGracePeriodSeconds"] >= 2 * (pause + SHUTDOWN_S)
+
+
+def test_the_disruption_budget_and_the_autoscaler_fit_the_deployment():
+    dep = deployment()
+    labels = dep["spec"]["template"]["metadata"]["labels"]
+    (pdb,) = k8s("PodDisruptionBudget")
+    assert pdb["spec"]["selector"]["matchLabels"].items() <= labels.items()
+    (hpa,) = k8s("HorizontalPodAutoscaler")
+    assert hpa["spec"]["scaleTargetRef"]["name"] == dep["metadata"]["name"]
+    fewest = min(dep["spec"]["replicas"], hpa["spec"]["minReplicas"])
+    assert 1 <= pdb["spec"]["minAvailable"] < fewest  # a drain can always move one pod
+    (svc,) = k8s("Service")
+    assert svc["spec"]["selector"].items() <= labels.items()
+
+
+def nginx_locations() -> dict[str, dict[str, str]]:
+    """deploy/nginx/exoserve.conf's server settings ("") and each location's."""
+    conf = (DEPLOY / "nginx" / "exoserve.conf").read_text()
+    server = conf[conf.index("server {") :]
+    out = {"": dict(re.findall(r"^    (\w+) ([^;]+);", server, re.M))}
+    for path, body in re.findall(r"location (\S+) \{(.*?)\n    \}", server, re.S):
+        out[path] = dict(re.findall(r"^        (\w+) ([^;]+);", body, re.M))
+    return out
+
+
+def test_the_ingress_has_the_timeouts_and_body_size_of_the_nginx_config():
+    nginx = nginx_locations()
+    (svc,) = k8s("Service")
+    port_names = {p["name"] for p in svc["spec"]["ports"]}
+    by_path = {}
+    for ing in k8s("Ingress"):
+        for rule in ing["spec"]["rules"]:
+            for p in rule["http"]["paths"]:
+                backend = p["backend"]["service"]
+                assert backend["name"] == svc["metadata"]["name"] and backend["port"]["name"] in port_names
+                by_path[p["path"]] = ing["metadata"].get("annotations", {})
+    assert set(by_path) == set(nginx) - {""}, (sorted(by_path), sorted(nginx))
+    prefix = "nginx.ingress.kubernetes.io/"
+    for path, notes in by_path.items():
+        assert notes[prefix + "proxy-read-timeout"] + "s" == nginx[path]["proxy_read_timeout"], path
+        assert int(notes.get(prefix + "proxy-send-timeout", "60")) >= 60
+    stream = by_path["/v1/plan/stream"]
+    assert int(stream[prefix + "proxy-send-timeout"]) == int(stream[prefix + "proxy-read-timeout"])
+    assert by_path["/"][prefix + "proxy-body-size"] == nginx[""]["client_max_body_size"] == "4m"
+    from exoserve.api.settings import ServiceSettings
+
+    assert ServiceSettings.model_fields["max_body_bytes"].default == 4 * 1024 * 1024
+
+
+def test_the_configmap_is_the_packaged_parameter_file():
+    (cm,) = k8s("ConfigMap")
+    packaged = resources.files("exoserve.data").joinpath("default.toml").read_text("utf-8")
+    assert cm["data"]["params.toml"] == packaged, (
+        "deploy/k8s/configmap.yaml differs from exoserve/data/default.toml: copy the file into it "
+        "(indented under params.toml: |)"
+    )
+
+
+def test_the_compose_files_use_the_image_health_check_and_pass_no_empty_key():
+    image = deploy_run.dockerfile_image()
+    assert image.healthcheck[0] == "bash"  # no new Python every few seconds
+    for f in (ROOT / "compose.yaml", DEPLOY / "compose.yaml", DEPLOY / "compose.key.yaml"):
+        for name, svc in yaml.safe_load(f.read_text())["services"].items():
+            assert "healthcheck" not in svc, f"{f.name}: {name} overrides the Dockerfile's health check"
+            env = deploy_run._environment(svc.get("environment"))
+            assert "EXOSERVE_API_KEY" not in env, f"{f.name}: the key goes in a secret file"
+
+
+def test_the_settings_table_names_every_setting_with_its_default():
+    """docs/deploy.md's table: a row per setting, and the numeric defaults are the settings'."""
+    from exoserve.api.settings import ServiceSettings
+
+    text = (ROOT / "docs" / "deploy.md").read_text()
+    rows = dict(re.findall(r"^\| `EXOSERVE_(\w+)` \| ([^|]+) \|", text, re.M))
+    assert set(rows) == {name.upper() for name in ServiceSettings.model_fields}
+    for name, field in ServiceSettings.model_fields.items():
+        cell = rows[name.upper()].strip()
+        if re.fullmatch(r"[\d.]+", cell) and name != "bulk_processes":
+            assert float(cell) == field.default, (name, cell, field.default)
+        elif isinstance(field.default, bool):
+            assert cell == str(field.default).lower(), (name, cell)
+
+
+# -- the service as the containers run it -------------------------------------------------------
+def _can_run():
+    reason = deploy_run.cannot_run()
+    if reason:
+        pytest.skip(f"cannot imitate a container here: {reason}")
+
+
+def _checks(run: deploy_run.Running, key: str | None) -> dict:
+    """/v1/health open; the other routes need ``key`` when there is one; the stream too."""
+    health = httpx.get(run.url + "/v1/health", timeout=30)
+    assert health.status_code == 200 and health.json()["version"] == exoserve.__version__
+    headers = {"X-API-Key": key} if key else {}
+    plan = httpx.post(run.url + "/v1/plan", json=PLAN, headers=headers, timeout=60)
+    assert plan.status_code == 200 and "status" in plan.json(), plan.text
+    if key:
+        assert httpx.post(run.url + "/v1/plan", json=PLAN, timeout=60).status_code == 401
+        wrong = {"X-API-Key": key + "x"}
+        assert httpx.post(run.url + "/v1/plan", json=PLAN, headers=wrong, timeout=60).status_code == 401
+    with connect(run.url.replace("http://", "ws://") + "/v1/plan/stream", additional_headers=headers) as ws:
+        ws.send(json.dumps({"id": 1, **PLAN}))
+        assert json.loads(ws.recv(timeout=60))["id"] == 1
+    # the image's health check (Docker runs it in the container, with its environment)
+    image = deploy_run.dockerfile_image()
+    assert subprocess.run(image.healthcheck, env=run.env, timeout=60).returncode == 0
+    # and the harness did what it says: the service's user, a read-only root
+    status = Path(f"/proc/{run.proc.pid}/status").read_text()
+    assert re.search(r"^Uid:\s+10001\s", status, re.M), status
+    root = next(
+        line
+        for line in Path(f"/proc/{run.proc.pid}/mountinfo").read_text().splitlines()
+        if line.split()[4] == "/"
+    )
+    assert "ro" in root.split()[5].split(","), root
+    return health.json()
+
+
+@pytest.mark.parametrize("compose", ["compose.yaml", "deploy/compose.yaml"])
+def test_compose_starts_without_a_key(compose, tmp_path):
+    """`docker compose up` with no key anywhere: the service is open (the file used to pass
+    EXOSERVE_API_KEY="", which the service refuses: both replicas exited)."""
+    _can_run()
+    image = deploy_run.dockerfile_image()
+    box = deploy_run.compose_container([ROOT / compose], "exoserve", {}, image)
+    assert "EXOSERVE_API_KEY" not in box.env and "EXOSERVE_API_KEY_FILE" not in box.env
+    assert box.read_only and "/tmp" in box.tmpfs
+    run = deploy_run.start(box, tmp_path / "box")
+    try:
+        _checks(run, key=None)
+    finally:
+        deploy_run.stop(run.proc)
+    # the image's check also fails when nothing answers
+    closed = {**run.env, "EXOSERVE_PORT": str(free_port())}
+    assert subprocess.run(image.healthcheck, env=closed, timeout=60).returncode != 0
+
+
+def test_compose_starts_with_a_key_secret(tmp_path):
+    """deploy/compose.yaml with deploy/compose.key.yaml: the key from a Docker secret, set up as
+    the file's header says (first line of api-key beside the compose file, group 10001, 0640)."""
+    _can_run()
+    project = tmp_path / "deploy"
+    project.mkdir()
+    for name in ("compose.yaml", "compose.key.yaml"):
+        shutil.copy(DEPLOY / name, project / name)
+    key = secrets.token_urlsafe(24)
+    (project / "api-key").write_text(key + "\n")
+    shutil.chown(project / "api-key", group=10001)
+    (project / "api-key").chmod(0o640)
+    files = [project / "compose.yaml", project / "compose.key.yaml"]
+    box = deploy_run.compose_container(files, "exoserve", {}, deploy_run.dockerfile_image())
+    assert box.env["EXOSERVE_API_KEY_FILE"] == "/run/secrets/exoserve_api_key"
+    assert key not in json.dumps(box.env) + " ".join(box.command)
+    run = deploy_run.start(box, tmp_path / "box")
+    try:
+        _checks(run, key=key)
+    finally:
+        deploy_run.stop(run.proc)
+
+
+def test_an_empty_key_from_compose_is_refused(tmp_path):
+    """What the old deploy/compose.yaml did (EXOSERVE_API_KEY: "${EXOSERVE_API_KEY:-}"): exit 2."""
+    _can_run()
+    f = tmp_path / "compose.yaml"
+    doc = yaml.safe_load((DEPLOY / "compose.yaml").read_text())
+    doc["services"]["exoserve"]["environment"]["EXOSERVE_API_KEY"] = "${EXOSERVE_API_KEY:-}"
+    f.write_text(yaml.safe_dump(doc))
+    box = deploy_run.compose_container([f], "exoserve", {}, deploy_run.dockerfile_image())
+    code, out = deploy_run.exits(box, tmp_path / "box")
+    assert code == 2 and "the API key is empty" in out, out
+
+
+def _pod(deployment_doc: dict, key: str) -> deploy_run.Container:
+    (cm,) = k8s("ConfigMap")
+    return deploy_run.k8s_container(
+        deployment_doc,
+        {cm["metadata"]["name"]: cm},
+        # as docs/deploy.md makes it: kubectl create secret generic ... --from-file=api-key=./api-key
+        {"exoserve-api-key": {"api-key": key + "\n"}},
+        k8s("Service"),
+        deploy_run.dockerfile_image(),
+    )
+
+
+def test_the_kubernetes_pod_starts_with_its_configmap_and_secret(tmp_path):
+    """The Deployment's container as the kubelet starts it: its command and args, its env and
+    the image's, the Service's link variables unless the pod turns them off, uid/gid/fsGroup
+    10001, a read-only root with the emptyDir on /tmp, the ConfigMap and the Secret mounted."""
+    _can_run()
+    key = secrets.token_urlsafe(24)
+    box = _pod(deployment(), key)
+    assert box.read_only and box.tmpfs == ("/tmp",) and box.uid == 10001 and 10001 in box.groups
+    run = deploy_run.start(box, tmp_path / "box")
+    try:
+        health = _checks(run, key=key)
+        (cm,) = k8s("ConfigMap")  # the mounted parameter file is the one the service read
+        assert health["parameters_sha256"] == hashlib.sha256(cm["data"]["params.toml"].encode()).hexdigest()
+    finally:
+        deploy_run.stop(run.proc)
+
+
+def test_without_enable_service_links_false_the_pod_would_not_start(tmp_path):
+    """Kubernetes gives a pod EXOSERVE_PORT=tcp://...:8000, EXOSERVE_SERVICE_HOST, ... for the
+    Service named exoserve: the service refuses them (exit 2), so the pods would crash-loop."""
+    _can_run()
+    dep = copy.deepcopy(deployment())
+    assert dep["spec"]["template"]["spec"].pop("enableServiceLinks") is False
+    code, out = deploy_run.exits(_pod(dep, "k"), tmp_path / "box")
+    assert code == 2 and "EXOSERVE_SERVICE_HOST" in out, out
+
+
+# -- nginx in front of two replicas -------------------------------------------------------------
 def nginx_config(folder, upstreams: list[str], port: int):
     """A whole nginx.conf in ``folder`` around the committed deploy/nginx/exoserve.conf, with
     only its upstream servers (host:port) and its listening port replaced."""

@@ -2,6 +2,7 @@ apiVersion: v1
 kind: Service
 metadata:
   name: exoserve
+  labels: {app: exoserve}
 spec:
   selector: {app: exoserve}
   ports:

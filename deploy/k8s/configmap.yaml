@@ -1,0 +1,94 @@
+# The model parameter file, mounted at /etc/exoserve/params.toml (deployment.yaml: --config).
+# These are the packaged defaults (exoserve/data/default.toml; tests/test_deploy.py checks they
+# match). A lab's own file instead:
+#   kubectl create configmap exoserve-params --from-file=params.toml=lab.toml \
+#     --dry-run=client -o yaml | kubectl apply -f -
+# then restart the pods (kubectl rollout restart deployment/exoserve): the file is read at start.
+apiVersion: v1
+kind: ConfigMap
+metadata:
+  name: exoserve-params
+  labels: {app: exoserve}
+data:
+  params.toml: |
+    # exoserve default parameters: the two-armed pneumatic-muscle exoskeleton of the source paper.
+    #
+    # Units: metres, kilograms, newtons, kPa; angles in DEGREES in this file (keys end in _deg),
+    # radians everywhere else (API, library). Values marked ASSUMED are the project's own choice,
+    # not the paper's (see docs/model.md); change them here, never in code.
+
+    [robot]
+    name = "exoserve-exo-2arm"
+    base_link = "torso"
+    gravity = 9.81                 # m/s^2, magnitude, along -z of the base frame
+    shoulder_half_width = 0.20     # m, ASSUMED: shoulder centres at y = -0.20 (right), +0.20 (left)
+    upper_arm_length = 0.286       # m, paper: shoulder centre -> elbow centre
+    forearm_length = 0.370         # m, paper: elbow centre -> hand point E
+    shoulder_mass = 0.437          # kg, paper: body 1
+    upper_arm_mass = 0.594         # kg, paper: body 2
+    elbow_mass = 0.364             # kg, paper: body 3
+    forearm_mass = 0.434           # kg, paper: body 4
+    joint_piece_radius = 0.04      # m, ASSUMED: bodies 1 and 3 are solid spheres of this radius (inertia only)
+    effort_limit = 30.0            # N m, ASSUMED: URDF <limit effort>, informative only
+    velocity_limit = 3.0           # rad/s, ASSUMED: URDF <limit velocity>, informative only
+
+    [muscle]
+    diameter = 0.016               # m, paper: maximum diameter D0
+    nominal_length = 0.390         # m, paper: Ln
+    min_length_ratio = 0.75        # ASSUMED: Lmin = 0.75 Ln (25 % maximum contraction)
+    kappa0 = 1052.0                # N/m^2 per muscle, ASSUMED (about 10 N per muscle at p = 0, C = 0)
+    kappa1 = 52.6                  # N/(kPa m^2) per muscle, ASSUMED (about 300 N per muscle at 600 kPa, C = 0)
+
+    [pressure]
+    min_kpa = 0.0                  # kPa, paper: supply range 0 ... 600 kPa
+    max_kpa = 600.0                # kPa
+
+    [limits]
+    # What the planner accepts as input (requests outside get a 4xx). ASSUMED, practical bounds:
+    max_hand_force = 1000.0        # N, largest |hand_force| (a bundle at 600 kPa pulls about 2 kN)
+    min_target_stiffness = 1e-3    # N/m, softest stiffness a target may ask for
+    max_target_stiffness = 1e7     # N/m, stiffest stiffness a target may ask for
+    max_pressure_weight = 1e4      # kPa, largest pressure_weight of smooth (20 is the default; 1e4 is least pressure)
+
+    [planning]
+    # ASSUMED: weight rho [kPa] of the total pressure in the smooth objective
+    # sum (p - p_prev)^2 + rho * sum p (kPa^2): without it, chained smooth plans drift to high
+    # co-contraction (docs/model.md §6c gives the figures). 0 is the plain least change.
+    smooth_pressure_weight = 20.0
+    # ASSUMED: N m/rad, the least eigenvalue of the joint-space stiffness K = diag(Kq) + H that a
+    # plan of the full model keeps (about 0.5 N/m at the hand): no plan sits on the edge of
+    # instability, where the hand would be soft in some other direction.
+    stability_margin = 0.2
+
+    # One entry per joint, in the order J1 ... J4 (the same for both arms; the left arm mirrors the right).
+    [[joints]]
+    name = "shoulder_flexion"          # J1, axis -y: q1 > 0 raises the arm forward
+    limits_deg = [0.0, 110.0]          # ASSUMED from the paper's span of 110 deg
+    actuation_range_deg = [0.0, 110.0] # paper's gymnastics pretension set-up [qmin, qmax]
+    pulley_radius = 0.035              # m, ASSUMED
+    muscles_a = 7                      # paper: bundles of seven PAMs
+    muscles_b = 7
+
+    [[joints]]
+    name = "shoulder_abduction"        # J2, axis -x (right arm): q2 > 0 moves the arm away from the body
+    limits_deg = [-10.0, 110.0]        # ASSUMED from the paper's span of 120 deg
+    actuation_range_deg = [0.0, 110.0]
+    pulley_radius = 0.035
+    muscles_a = 7
+    muscles_b = 7
+
+    [[joints]]
+    name = "elbow_flexion"             # J3, axis -y of the upper arm
+    limits_deg = [0.0, 150.0]          # ASSUMED from the paper's span of 150 deg
+    actuation_range_deg = [0.0, 90.0]
+    pulley_radius = 0.035
+    muscles_a = 7
+    muscles_b = 7
+
+    [[joints]]
+    name = "humeral_rotation"          # J4, fixed in the elbow piece, orthogonal to J3 and the forearm
+    limits_deg = [-45.0, 90.0]         # ASSUMED from the paper's span of 135 deg
+    actuation_range_deg = [-20.0, 70.0]
+    pulley_radius = 0.035
+    muscles_a = 7
+    muscles_b = 7
