@@ -1,4 +1,5 @@
-"""Command line: ``exoserve serve | pose | gymnastics``. It only parses arguments."""
+"""Command line: ``exoserve serve | pose | gymnastics | view | calibrate | config | openapi``.
+It only parses arguments and prints; the work is in the library."""
 
 from __future__ import annotations
 
@@ -6,6 +7,8 @@ import argparse
 import json
 import os
 import sys
+import typing
+from typing import Literal
 
 
 def _serve(args: argparse.Namespace) -> int:
@@ -121,14 +124,19 @@ def _pose(args: argparse.Namespace) -> int:
         json.dumps(
             {
                 "arm": args.arm,
-                "q_rad": q.tolist(),
-                "hand_position_m": kin.position.round(6).tolist(),
-                "gravity_torque_Nm": kin.gravity.round(6).tolist(),
+                "q_rad": _numbers(q),
+                "hand_position_m": _numbers(kin.position.round(6)),
+                "gravity_torque_Nm": _numbers(kin.gravity.round(6)),
             },
             indent=2,
         )
     )
     return 0
+
+
+def _numbers(values) -> list[float]:
+    """Floats to print: a negative zero (what rounding a tiny negative value gives) as 0.0."""
+    return [float(v) + 0.0 for v in values]  # -0.0 + 0.0 is 0.0; every other value unchanged
 
 
 def _gymnastics(args: argparse.Namespace) -> int:
@@ -245,28 +253,70 @@ def _setting_flags(parser: argparse.ArgumentParser) -> None:
 
     for name, field in ServiceSettings.model_fields.items():
         flag = "--" + name.replace("_", "-")
-        default = field.default if field.default is not None and not callable(field.default) else None
-        text = f"{field.description} (EXOSERVE_{name.upper()}" + (
-            f"; default {default})" if default not in (None, [], "") else ")"
-        )
+        help_text = f"{field.description} (EXOSERVE_{name.upper()}{_default_text(field)})"
         if field.annotation is bool:
             parser.add_argument(
-                flag, dest=name, action=argparse.BooleanOptionalAction, default=None, help=text
+                flag, dest=name, action=argparse.BooleanOptionalAction, default=None, help=help_text
             )
         else:
-            parser.add_argument(flag, dest=name, default=None, metavar=name.upper(), help=text)
+            choices = (
+                typing.get_args(field.annotation) if typing.get_origin(field.annotation) is Literal else ()
+            )
+            metavar = "{" + ",".join(choices) + "}" if choices else name.upper()
+            parser.add_argument(flag, dest=name, default=None, metavar=metavar, help=help_text)
+
+
+def _default_text(field) -> str:
+    """'; default X' for a flag's help: none where the description already says it or there is
+    none (None, an empty list); booleans as on/off."""
+    if "default" in (field.description or ""):
+        return ""
+    value = field.get_default(call_default_factory=True)
+    if value is None or value in ([], ""):
+        return ""
+    if isinstance(value, bool):
+        return "; default " + ("on" if value else "off")
+    return f"; default {value}"
+
+
+DESCRIPTION = (
+    "exoserve: robot model and natural-stiffness planner of a pneumatic-muscle exoskeleton arm, "
+    "as a service (HTTP and a WebSocket stream) and as tools. "
+    "'exoserve COMMAND --help' gives a command's options."
+)
+
+
+def _command(sub, name: str, summary: str, details: str = ""):
+    """A sub-command: ``summary`` in the list of commands, with ``details`` in its own help."""
+    return sub.add_parser(name, help=summary, description=summary + (f". {details}" if details else ""))
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="exoserve", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
+    from exoserve import __version__
 
-    s = sub.add_parser("serve", help="run the HTTP service (settings also from EXOSERVE_* variables)")
+    parser = argparse.ArgumentParser(prog="exoserve", description=DESCRIPTION)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = _command(
+        sub,
+        "serve",
+        "run the service: /v1 over HTTP and the WebSocket stream (docs/api.md)",
+        "Every flag is also an EXOSERVE_* variable (--max-body-bytes: EXOSERVE_MAX_BODY_BYTES); a "
+        "flag wins over its variable. An unknown EXOSERVE_* variable or a bad value stops it with "
+        "exit code 2, before the port is bound.",
+    )
     _setting_flags(s)
     s.set_defaults(func=_serve)
 
-    p = sub.add_parser("pose", help="print the hand position and gravity torques at a pose")
-    p.add_argument("--arm", default="right", choices=["right", "left"])
+    p = _command(
+        sub,
+        "pose",
+        "print the hand position and the gravity torques at joint angles, as JSON",
+        "Keys: arm, q_rad, hand_position_m (the base frame, to 1 µm) and gravity_torque_Nm (per "
+        "joint, to 1 µN m). Angles outside a joint's limits are an error (exit code 2).",
+    )
+    p.add_argument("--arm", default="right", choices=["right", "left"], help="which arm (default right)")
     p.add_argument(
         "--q-deg",
         type=float,
@@ -274,15 +324,24 @@ def build_parser() -> argparse.ArgumentParser:
         metavar=("Q1", "Q2", "Q3", "Q4"),
         help="joint angles in degrees (default all zero)",
     )
-    p.add_argument("--config", help="model parameter TOML")
+    p.add_argument("--config", help="model parameter TOML (default: the packaged one)")
     p.set_defaults(func=_pose)
 
-    g = sub.add_parser("gymnastics", help="the paper's virtual-gymnastics experiment: tables, figures")
-    g.add_argument("--scene", help="scene TOML (default: the packaged scene of model.md §7)")
-    g.add_argument("--out", help="folder for CSV, JSON and PNG outputs")
-    g.add_argument("--config", help="model parameter TOML")
+    g = _command(
+        sub,
+        "gymnastics",
+        "the paper's virtual-gymnastics experiment (docs/model.md §7): tables and figures",
+        "Prints Table 1 (the stiffness along the band at each point: least, planned, most), "
+        "Table 2 (the actuators at one point) and the stiffness by model and preload with how "
+        "far the hand can be pushed; --out also writes them as CSV and JSON, with the figures.",
+    )
+    g.add_argument("--scene", help="scene TOML (default: the packaged scene of docs/model.md §7)")
+    g.add_argument(
+        "--out", help="folder for table1.csv, table2.csv, table1_models.csv, gymnastics.json, the PNGs"
+    )
+    g.add_argument("--config", help="model parameter TOML (default: the packaged one)")
     g.add_argument("--point", type=int, default=None, help="point of Table 2 (default: the middle one)")
-    g.add_argument("--no-figures", action="store_true", help="tables only")
+    g.add_argument("--no-figures", action="store_true", help="no PNGs in --out (tables only)")
     g.add_argument(
         "--stiffness-model",
         choices=["joints", "full"],
@@ -292,11 +351,23 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--preload", action="store_true", help="the band pulls (the scene's rest_length)")
     g.set_defaults(func=_gymnastics)
 
-    v = sub.add_parser("view", help="a browser view of the arm, the band and the stiffness (viser)")
+    v = _command(
+        sub,
+        "view",
+        "the browser viewer (viser, offline): the arms, the band, the stiffness ellipsoid, pressures",
+        "Joint sliders and the target's settings re-plan in-process on every change; --replay or "
+        "--gymnastics plays a trajectory instead (play, pause, scrub). The service's live view "
+        "is 'exoserve serve --viewer'.",
+    )
     v.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1)")
     v.add_argument("--port", type=int, default=8080, help="TCP port (default 8080)")
-    v.add_argument("--arm", default="right", choices=["right", "left"])
-    v.add_argument("--config", help="model parameter TOML")
+    v.add_argument(
+        "--arm",
+        default="right",
+        choices=["right", "left"],
+        help="the arm the controls start on (default right)",
+    )
+    v.add_argument("--config", help="model parameter TOML (default: the packaged one)")
     v.add_argument("--replay", help="a /v1/plan/trajectory request body (JSON) to play")
     v.add_argument("--gymnastics", action="store_true", help="play the gymnastics scene's path")
     v.set_defaults(func=_view)
@@ -338,13 +409,22 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--no-figures", action="store_true", help="no plot")
     c.set_defaults(func=_calibrate)
 
-    cf = sub.add_parser("config", help="the model parameter file")
-    cf_sub = cf.add_subparsers(dest="action", required=True)
-    show = cf_sub.add_parser("show", help="print the packaged defaults (or --config FILE), checked")
+    cf = _command(sub, "config", "the model parameter file")
+    cf_sub = cf.add_subparsers(dest="action", required=True, metavar="ACTION")
+    show = _command(
+        cf_sub,
+        "show",
+        "print the packaged parameter file (or --config FILE) once it loads",
+        "A file that does not load is an error naming the field (exit code 2), not a listing.",
+    )
     show.add_argument("--config", help="a parameter TOML instead of the packaged one")
     show.set_defaults(func=_config_show)
 
-    o = sub.add_parser("openapi", help="print the service's OpenAPI document (clients/openapi.json)")
+    o = _command(
+        sub,
+        "openapi",
+        "print the service's OpenAPI document (the contract, committed as clients/openapi.json)",
+    )
     o.add_argument("--out", help="write to this file instead of standard output")
     o.set_defaults(func=_openapi)
     return parser

@@ -1,0 +1,138 @@
+"""The command line's own surface: --version, the help of every command and flag (current, no
+"PydanticUndefined", the settings' real defaults), and numbers printed without a negative zero."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import exoserve
+from exoserve import cli
+from exoserve.api.settings import ServiceSettings
+from exoserve.exoskeleton import Exoskeleton
+
+
+def commands(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    """Every sub-command's parser, nested ones as "config show"."""
+    out = {}
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                out[name] = sub
+                out.update({f"{name} {k}": v for k, v in commands(sub).items()})
+    return out
+
+
+def summaries(parser: argparse.ArgumentParser) -> dict[str, str | None]:
+    """Each sub-command's line in its parent's list of commands."""
+    out = {}
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for choice in action._choices_actions:
+                out[choice.dest] = choice.help
+                out.update(
+                    {f"{choice.dest} {k}": v for k, v in summaries(action.choices[choice.dest]).items()}
+                )
+    return out
+
+
+def test_version_prints_the_package_version():
+    done = subprocess.run(
+        [sys.executable, "-m", "exoserve.cli", "--version"], capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 0 and done.stdout == f"exoserve {exoserve.__version__}\n", done
+
+
+def test_every_command_has_a_summary_and_a_description_and_every_flag_a_help():
+    parser = cli.build_parser()
+    subs, lines = commands(parser), summaries(parser)
+    assert set(subs) >= {
+        "serve",
+        "pose",
+        "gymnastics",
+        "view",
+        "calibrate",
+        "config",
+        "config show",
+        "openapi",
+    }
+    assert set(lines) == set(subs)
+    for name, sub in subs.items():
+        assert lines[name], f"{name}: no line in the list of commands"
+        if name != "calibrate":  # calibrate's own help goes with its code, changed apart
+            assert sub.description and sub.description.startswith(lines[name]), name
+        for action in sub._actions:
+            if action.option_strings and action.dest != "help":
+                assert action.help, f"exoserve {name} {action.option_strings[0]}: no help"
+    # the top-level help and the module's docstring name every command
+    top = parser.format_help()
+    for name in (n for n in subs if " " not in n):
+        assert re.search(rf"^\s+{name}\b", top, re.M), name
+        assert name in cli.__doc__, f"cli.py's docstring does not name {name}"
+    assert "--version" in top
+
+
+@pytest.mark.parametrize(
+    "name", ["serve", "pose", "gymnastics", "view", "calibrate", "config", "config show", "openapi"]
+)
+def test_every_help_prints(name, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        cli.build_parser().parse_args([*name.split(), "--help"])
+    assert exit_.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"usage: exoserve {name}") and "PydanticUndefined" not in out
+
+
+def _help(parser: argparse.ArgumentParser, flag: str) -> str:
+    (action,) = [a for a in parser._actions if flag in a.option_strings]
+    return action.help
+
+
+def test_serve_flags_name_their_variable_and_the_settings_defaults():
+    serve = commands(cli.build_parser())["serve"]
+    text = serve.format_help()
+    assert "PydanticUndefined" not in text and "Undefined" not in text
+    for name, field in ServiceSettings.model_fields.items():
+        flag = "--" + name.replace("_", "-")
+        help_text = _help(serve, flag)
+        assert f"(EXOSERVE_{name.upper()}" in help_text and help_text.startswith(field.description)
+        shown = re.search(r"; default ([^)]+)\)$", help_text)
+        value = field.get_default(call_default_factory=True)
+        if shown:
+            want = ("on" if value else "off") if isinstance(value, bool) else str(value)
+            assert shown.group(1) == want, (flag, shown.group(1), want)
+        else:  # no default printed: there is none, or the description says it
+            assert value in (None, []) or "default" in field.description, flag
+    assert "{critical,error,warning,info,debug,trace}" in text  # --log-level's values
+    assert "; default" not in _help(serve, "--cors-origins")  # an empty list: no default to show
+    assert _help(serve, "--access-log").endswith("default on)")
+
+
+def test_pose_prints_no_negative_zero(capsys):
+    """The left arm abducted 90 deg: its hand's z rounds to -0.0, and q 0 given as -0 is -0.0."""
+    q_deg = [-0.0, 90.0, 0.0, 0.0]
+    raw = Exoskeleton.default().arm("left").kinematics(np.radians(q_deg))
+    values = [*np.radians(q_deg), *raw.position.round(6), *raw.gravity.round(6)]
+    assert any(v == 0 and math.copysign(1, v) < 0 for v in values)  # the case arises
+    assert cli.main(["pose", "--arm", "left", "--q-deg", *map(str, q_deg)]) == 0
+    out = capsys.readouterr().out
+    assert "-0.0" not in out
+    answer = json.loads(out)
+    numbers = answer["q_rad"] + answer["hand_position_m"] + answer["gravity_torque_Nm"]
+    assert all(math.copysign(1, v) > 0 for v in numbers if v == 0)
+    assert answer["hand_position_m"] == pytest.approx(raw.position, abs=1e-6)
+    assert answer["gravity_torque_Nm"] == pytest.approx(raw.gravity, abs=1e-6)
+
+
+def test_numbers_change_only_a_negative_zero():
+    values = [-0.0, 0.0, -1.5, 2.25, -1e-300, 1e300, float("inf")]
+    out = cli._numbers(np.array(values))
+    assert [math.copysign(1, v) for v in out[:2]] == [1, 1]
+    assert out[2:] == values[2:] and all(type(v) is float for v in out)
