@@ -60,6 +60,7 @@ from tests.conftest import stop_server  # noqa: E402
 AIM_MS = 5.0  # health and stream p99
 AIM_OVER_DEADLINE_MS = 2.0  # slowest single plan: at most the deadline plus this
 AIM_SIGTERM_S = 2.0
+OBJECTIVES = ["min_pressure", "smooth"]
 
 # Posts the body it reads on stdin to /v1/plan back to back, after opening argv[2] streams that
 # plan argv[3] back to back; prints "ready <streams answering>", then per request
@@ -273,7 +274,7 @@ def random_body(rng: np.random.Generator, info: dict) -> tuple[str, dict]:
     q = lo + rng.random(4) * (hi - lo)
     edge = rng.random(4) < 0.05  # some joints at an end of their range (q3 = 0 among them)
     q[edge] = np.where(rng.random(int(edge.sum())) < 0.5, lo[edge], hi[edge])
-    q = np.clip(np.round(q, 6), lo, hi)
+    q = np.clip(np.round(q, 6), lo, hi)  # an end stays exact: rounded, it can fall outside
     kind = str(rng.choice(["direction", "band", "matrix", "min_stiffness"]))
     label = kind
     if kind == "direction":
@@ -297,16 +298,19 @@ def random_body(rng: np.random.Generator, info: dict) -> tuple[str, dict]:
             "stiffness": [_stiffness(rng, lo_k, hi_k) for _ in range(n)],
         }
         label += f" {'1-4' if n <= 4 else '5-16'} dirs"
+    motion = False
     if kind in ("direction", "band"):
         along = str(rng.choice(["force", "motion"]))
         target["along"] = along
         label += f" {along}"
+        motion = along == "motion"
     body = {
         "arm": arm,
         "frame": str(rng.choice(["robot", "unity"])),
-        "q": _r(q),
+        "q": q.tolist(),
         "target": target,
-        "objective": str(rng.choice(["min_pressure", "smooth"])),
+        # along motion is planned min_pressure only (smooth: a clear 422), so mostly that
+        "objective": "min_pressure" if motion and rng.random() < 0.95 else str(rng.choice(OBJECTIVES)),
         "stiffness_model": str(rng.choice(["full", "joints"])),
     }
     if rng.random() < 0.5:
