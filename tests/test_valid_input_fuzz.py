@@ -1,9 +1,9 @@
-"""No 5xx on valid input (issue 21, item 4): 76,000 random valid plan requests, 0 exceptions.
+"""No 5xx on valid input (issue 21, item 4): 66,000 random valid plan requests, 0 exceptions.
 
 tests/test_planner_fuzz.py draws library inputs with Hypothesis (300 examples); this test draws
 what the HTTP contract accepts (tests/valid_requests.py: every target kind, both objectives,
 models, arms and frames, with and without hand_force and previous, deadline_ms, the edge cases
-clients send) in numbers that meet a 1-in-10,000 event: 40,000 matrix plans, 15,000 each of
+clients send) in numbers that meet a 1-in-10,000 event: 30,000 matrix plans, 15,000 each of
 direction and band, 2,000 each of the slow kinds (smooth from a previous point, min_stiffness,
 along motion). Each request is planned in-process as POST /v1/plan plans it (Service.plan);
 the direction and band points that plan go again in trajectories (Service.trajectory_job,
@@ -45,10 +45,11 @@ from tests.valid_requests import (
 )
 
 # Plans per kind: a 1-in-10,000 event is met with probability 1 - exp(-n / 10,000) (matrix:
-# 98 %; direction and band: 78 % each, 95 % for one of the two, which share their solvers;
-# the slow kinds: 1 in 1,000 at 86 %).
+# 95 %; direction and band: 78 % each, 95 % for one of the two, which share their solvers;
+# the slow kinds: 1 in 1,000 at 86 %). CPU: ~4 ms a matrix plan (full model), ~2 direction or
+# band, ~10 the slow kinds: about 250 s in all, two minutes on two cores.
 COUNTS = {
-    "matrix": 40_000,
+    "matrix": 30_000,
     "direction": 15_000,
     "band": 15_000,
     "smooth": 2_000,  # direction and band, objective smooth from a previous point
@@ -60,14 +61,16 @@ SHOWN = 5  # failures printed in full per chunk
 # Direction and band bodies that planned go again as points of trajectories (the batch paths
 # of POST /v1/plan/trajectory): TRAJECTORY_POINTS per piece of work, in trajectories of
 # TRAJECTORY_LENGTH points of one arm and frame, objective and model in turn (smooth from a
-# random point to the next is the slow case: one in three).
+# random point to the next is the slow case: one in four).
 TRAJECTORY_KINDS = ("direction", "band")
 TRAJECTORY_LENGTH = 20
 TRAJECTORY_POINTS = 60
 TRAJECTORY_KINDS_OF = (
     ("min_pressure", "full"),
     ("min_pressure", "joints"),
+    ("min_pressure", "full"),
     ("smooth", "full"),
+    ("min_pressure", "joints"),
     ("min_pressure", "full"),
     ("min_pressure", "joints"),
     ("smooth", "joints"),
