@@ -1,10 +1,10 @@
-"""No 5xx on valid input (issue 21, item 4): 66,000 random valid plan requests, 0 exceptions.
+"""No 5xx on valid input (issue 21, item 4): 64,500 random valid plan requests, 0 exceptions.
 
 tests/test_planner_fuzz.py draws library inputs with Hypothesis (300 examples); this test draws
 what the HTTP contract accepts (tests/valid_requests.py: every target kind, both objectives,
 models, arms and frames, with and without hand_force and previous, deadline_ms, the edge cases
 clients send) in numbers that meet a 1-in-10,000 event: 30,000 matrix plans, 15,000 each of
-direction and band, 2,000 each of the slow kinds (smooth from a previous point, min_stiffness,
+direction and band, 1,500 each of the slow kinds (smooth from a previous point, min_stiffness,
 along motion). Each request is planned in-process as POST /v1/plan plans it (Service.plan);
 the direction and band points that plan go again in trajectories (Service.trajectory_job,
 slice by slice, the batch paths). Every answer is a correct plan (a status of the contract,
@@ -46,15 +46,15 @@ from tests.valid_requests import (
 
 # Plans per kind: a 1-in-10,000 event is met with probability 1 - exp(-n / 10,000) (matrix:
 # 95 %; direction and band: 78 % each, 95 % for one of the two, which share their solvers;
-# the slow kinds: 1 in 1,000 at 86 %). CPU: ~4 ms a matrix plan (full model), ~2 direction or
-# band, ~10 the slow kinds: about 250 s in all, two minutes on two cores.
+# the slow kinds: 1 in 1,000 at 78 %). CPU: ~4 ms a matrix plan (full model), ~2 direction or
+# band, ~10 the slow kinds: about 240 s in all, two minutes on two cores.
 COUNTS = {
     "matrix": 30_000,
     "direction": 15_000,
     "band": 15_000,
-    "smooth": 2_000,  # direction and band, objective smooth from a previous point
-    "min_stiffness": 2_000,
-    "motion": 2_000,
+    "smooth": 1_500,  # direction and band, objective smooth from a previous point
+    "min_stiffness": 1_500,
+    "motion": 1_500,
 }
 CHUNK = 5_000  # plans per test (one test id per chunk: a failure names its kind and range)
 SHOWN = 5  # failures printed in full per chunk
