@@ -602,6 +602,7 @@ def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start) -> DirectionSolution:
             if low <= 0.0:
                 shift = 2.0 * (-low) + 1e-8 * (float(np.abs(hess).max()) + 1e-300)
         for _ in range(60):  # make sure: raise the shift until the inertia is (m, 1)
+            deadline.check(d)
             kkt[:m, :m] = hess + shift * np.eye(m)
             lam = np.linalg.eigvalsh(kkt)
             if int(np.sum(lam > 0.0)) == m and int(np.sum(lam < 0.0)) == 1:

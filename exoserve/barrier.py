@@ -131,6 +131,7 @@ def solve(
                 break
             alpha = 1.0
             while alpha > 1e-14:
+                deadline.check(d)  # each trial evaluates every constraint: up to ~50 of them
                 trial = d + alpha * step
                 bt = terms(trial)
                 if bt is not None and t * objective(trial)[0] + bt[0] <= value - 0.25 * alpha * decrement:

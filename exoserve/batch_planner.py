@@ -173,9 +173,11 @@ def _prepare_batch(planner: Planner, points: Sequence[TrajectoryPoint], stiffnes
     iv = planner.stacked_joint.interval(q, tau)
     ok = np.all(iv.feasible, axis=1)
     wj = np.einsum("nk,nkh->nh", dirs, jac)
+    tiny = SINGULAR_WEIGHT * np.abs(jac).max(axis=(1, 2))
+    wj = np.where(np.abs(wj) <= tiny[:, None], 0.0, wj)  # joints that cannot move the hand along c
     w = wj**2
     wmax = w.max(axis=1)
-    singular = ok & (wmax <= (SINGULAR_WEIGHT * np.abs(jac).max(axis=(1, 2))) ** 2)
+    singular = ok & (wmax <= tiny**2)
     if np.any(singular):
         raise SingularConfiguration(f"point {int(np.argmax(singular))}: {SINGULAR_DIRECTION}")
     if stiffness_model == "joints":

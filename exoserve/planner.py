@@ -600,9 +600,7 @@ class Planner:
 
         The softest plan's compliance is computed only where the active set finds no optimum
         (a target softer than every plan is one such case), not on the common path."""
-        w = c @ p.jacobian
-        if not _moves_along(w, p.jacobian):
-            raise SingularConfiguration(SINGULAR_DIRECTION)
+        w = _acting(c @ p.jacobian, p.jacobian)
         lo, hi, h = p.d_lo, p.d_hi, p.coupling
         phi_hi = compliance_only(hi, h, w)  # +inf: the stiffest plan is unstable
         if phi_hi == np.inf:
@@ -718,9 +716,7 @@ class Planner:
     ):
         """Least change from ``previous`` (plus rho times the total pressure), either model;
         ``start`` [N m/rad]: where the convex case's solve starts first (a trajectory's guess)."""
-        w = c @ p.jacobian
-        if not _moves_along(w, p.jacobian):
-            raise SingularConfiguration(SINGULAR_DIRECTION)
+        w = _acting(c @ p.jacobian, p.jacobian)
         status, message, d_sat = self._direction_range(p, w, k)
         if d_sat is not None:
             return d_sat, status, message, 0
@@ -789,9 +785,7 @@ class Planner:
         lo, hi, h = p.d_lo, p.d_hi, p.coupling
         if not is_stable(hi, h):
             return hi, "unstable", _UNSTABLE, 0
-        ws = target.directions @ p.jacobian  # (n, h) rows w_j = J^T c_j
-        if not all(_moves_along(wj, p.jacobian) for wj in ws):
-            raise SingularConfiguration(SINGULAR_DIRECTION)
+        ws = np.array([_acting(wj, p.jacobian) for wj in target.directions @ p.jacobian])  # w_j = J^T c_j
         bounds = 1.0 / target.stiffness
         reach = np.array([compliance_along(hi, h, wj)[0] for wj in ws])  # least compliance
         unmet = reach > bounds * (1.0 + EDGE_TOLERANCE)
@@ -1025,6 +1019,18 @@ class Planner:
 def _moves_along(w: np.ndarray, jacobian: np.ndarray) -> bool:
     """Whether the hand can move along c, given w = J^T c [m/rad] (see SINGULAR_WEIGHT)."""
     return float(np.abs(w).max()) > SINGULAR_WEIGHT * float(np.abs(jacobian).max())
+
+
+def _acting(w: np.ndarray, jacobian: np.ndarray) -> np.ndarray:
+    """w = J^T c [m/rad] with the joints that cannot move the hand along c zeroed (|w_i| at
+    most SINGULAR_WEIGHT of the Jacobian's largest entry: subnormal weights made NaN plans).
+
+    Raises:
+        SingularConfiguration: no joint moves the hand along c."""
+    tiny = SINGULAR_WEIGHT * float(np.abs(jacobian).max())
+    if not float(np.abs(w).max()) > tiny:
+        raise SingularConfiguration(SINGULAR_DIRECTION)
+    return np.where(np.abs(w) <= tiny, 0.0, w)
 
 
 _UNSTABLE = (
