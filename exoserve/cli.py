@@ -169,6 +169,8 @@ def _gymnastics(args: argparse.Namespace) -> int:
         paths = write_outputs(report, args.out, figures=not args.no_figures)
         paths.append(write_model_comparison(rows, args.out))
         print("\nwrote " + ", ".join(str(p) for p in paths))
+        if not args.no_figures and not any(p.suffix == ".png" for p in paths):
+            print("(no figures: a case is unstable here, and an unstable case has no ellipsoid to draw)")
     return 0
 
 

@@ -194,11 +194,11 @@ class Report:
         )
         out.write(head)
         for row in self.table1():
+            ks = " ".join(_stiffness_cell(row[f"k_{c}_N_per_m"]) for c in CASES)
             out.write(
                 f"{row['point']:>3} "
                 + " ".join(f"{row[f'q{i}_deg']:7.1f}" for i in range(1, 5))
-                + f" {row['band_length_m']:7.3f} {row['k_a_N_per_m']:9.2f} "
-                f"{row['k_b_N_per_m']:9.2f} {row['k_c_N_per_m']:9.2f}  {row['status_b']}\n"
+                + f" {row['band_length_m']:7.3f} {ks}  {row['status_b']}\n"
             )
         p = self.points[self.table2_point]
         out.write(
@@ -215,6 +215,12 @@ class Report:
                 f"{r['kb_N_per_m']:9.1f} {r['Kq_Nm_per_rad']:10.2f}\n"
             )
         return out.getvalue()
+
+
+def _stiffness_cell(k: float | None) -> str:
+    """A stiffness [N/m] for the text tables, 9 wide; ``unstable`` where there is none (the
+    equilibrium of that case is unstable)."""
+    return "unstable".rjust(9) if k is None else f"{k:9.2f}"
 
 
 def _case(

@@ -131,3 +131,40 @@ def test_scene_path_runs_through_the_points_in_order():
     np.testing.assert_allclose(path[::steps], pts, atol=1e-12)
     mid = path[steps // 2]  # halfway along the first segment
     np.testing.assert_allclose(mid, 0.5 * (pts[0] + pts[1]), atol=1e-12)
+
+
+def test_cli_full_model_with_preload_reports_unstable_cases(tmp_path):
+    """With the band's preload, case (a) of the full model is unstable at points 1 and 2 (no
+    stiffness along the band): the tables say so instead of failing, and the files are written
+    (no figures: an unstable case has no ellipsoid to draw)."""
+    out = tmp_path / "out"
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "exoserve.cli",
+            "gymnastics",
+            "--stiffness-model",
+            "full",
+            "--preload",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr
+    table1 = r.stdout.split("Table 1.")[1].split("Table 2.")[0]
+    rows = [line.split() for line in table1.splitlines()[2:] if line.strip()]
+    assert len(rows) == 4
+    data = json.loads((out / "gymnastics.json").read_text())
+    for row, want in zip(rows, data["table1"], strict=True):
+        got_a = row[6]
+        if want["k_a_N_per_m"] is None:
+            assert got_a == "unstable"
+        else:
+            assert float(got_a) == pytest.approx(want["k_a_N_per_m"], abs=0.01)
+    assert [w["k_a_N_per_m"] is None for w in data["table1"]] == [False, True, True, False]
+    assert (out / "table1.csv").exists() and (out / "table2.csv").exists()
+    assert not (out / "figure7.png").exists()
