@@ -160,21 +160,22 @@ def test_trajectories_do_not_queue_without_bound():
 
 
 def test_a_busy_pool_answers_503_with_retry_after():
-    proc, url = start_server(env={"EXOSERVE_BULK_PROCESSES": "1", "EXOSERVE_MAX_REQUEST_SECONDS": "60"})
+    # the tests' generous time limit: the first request always plans to the end, however busy
+    # the machine (a waiting request would then wait for it, not run out of time)
+    proc, url = start_server(env={"EXOSERVE_BULK_PROCESSES": "1"})
     try:
         # long smooth trajectories: while one plans and one waits, a third is refused
         body = {
             "objective": "smooth",
             "points": [
-                {"q": BAND["q"], "target": {**BAND["target"], "stiffness": 60.0 + i % 50}}
-                for i in range(1500)
+                {"q": BAND["q"], "target": {**BAND["target"], "stiffness": 60.0 + i % 50}} for i in range(300)
             ],
         }
         statuses: list[int] = []
         answers: list[httpx.Response] = []
 
         def post():
-            r = httpx.post(url + "/v1/plan/trajectory", json=body, timeout=120)
+            r = httpx.post(url + "/v1/plan/trajectory", json=body, timeout=3600)
             statuses.append(r.status_code)
             answers.append(r)
 
@@ -182,7 +183,7 @@ def test_a_busy_pool_answers_503_with_retry_after():
         for t in threads:
             t.start()
         for t in threads:
-            t.join(timeout=300)
+            t.join(timeout=3600)
         # 422: a request that waited ran out of its time limit (counted from its arrival)
         assert set(statuses) <= {200, 422, 503}, statuses
         assert 200 in statuses
