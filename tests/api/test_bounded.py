@@ -54,7 +54,8 @@ def default_server():
 def test_the_deadline_is_a_limit_of_the_model(default_server):
     limits = httpx.get(default_server + "/v1/model", timeout=30).json()["limits"]
     assert limits["plan_deadline_ms"] == 50
-    assert limits["max_request_seconds"] <= 5
+    # the default time limit fits a haptic client (at most 5 s): a setting, not a timing
+    assert limits["max_request_seconds"] == ServiceSettings.model_fields["max_request_seconds"].default == 5
 
 
 def test_a_plan_stopped_at_its_deadline_says_so(default_server):
