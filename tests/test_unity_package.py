@@ -108,7 +108,9 @@ def test_the_json_models_survive_il2cpp_stripping():
     assert "[assembly: Exoserve.Preserve]" in preserve
     for name in ("Models.cs", "Enums.cs", "MessageId.cs"):
         text = (PACKAGE / "Runtime" / name).read_text()
-        types = re.findall(r"((?:^    \[[^\n]*\]\n)*)^    public (?:abstract )?(?:class|struct) (\w+)", text, re.M)
+        types = re.findall(
+            r"((?:^    \[[^\n]*\]\n)*)^    public (?:abstract )?(?:class|struct) (\w+)", text, re.M
+        )
         assert types, name
         lacking = [t for attributes, t in types if "[Preserve]" not in attributes]
         assert lacking == [], f"{name}: {lacking} lack [Preserve]"

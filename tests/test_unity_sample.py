@@ -208,14 +208,16 @@ def _check_ramps(run: _Run, summary: dict, ramps_to_plans: int) -> None:
     # The first plan is ramped to. (A slow first answer may read Hold on arrival: a plan's age
     # counts from when its request went out. Hold approaches its plan at the ramp rate too.)
     assert kinds[0] == "Safe" and "Plan" in kinds and "Ramp" in kinds[: kinds.index("Plan")], kinds
-    steps = list(zip(kinds, kinds[1:]))
+    steps = list(zip(kinds, kinds[1:], strict=False))
     assert steps.count(("Ramp", "Plan")) >= ramps_to_plans, kinds
 
 
 def _check_logging(summary: dict) -> None:
     """Bounded logging: at most one line per kind of trouble per LogEverySeconds (5 s), whatever
     the run's length, and something was held back."""
-    assert summary["warnings"] <= summary["log_keys"] * (1 + summary["run_seconds"] / 5), summary["warning_lines"]
+    assert summary["warnings"] <= summary["log_keys"] * (1 + summary["run_seconds"] / 5), summary[
+        "warning_lines"
+    ]
     assert summary["log_suppressed"] > 0, summary
 
 
@@ -233,7 +235,10 @@ def test_the_sample_survives_a_service_that_is_down_stops_dies_and_returns(unity
         # Up: the first plan is reached through a ramp (the change lines say Ramp, then Plan).
         up = run.wait_for("fresh plans", state="Connected", command="Plan")
         assert up["status"] in PLANNED, up
-        run.wait_until("plans for a while", lambda line: line["event"] == "progress" and line["answered"] >= up["answered"] + 40)
+        run.wait_until(
+            "plans for a while",
+            lambda line: line["event"] == "progress" and line["answered"] >= up["answered"] + 40,
+        )
 
         # A forced timeout: the process stops answering but its sockets stay open. The frame loop
         # goes on while a request waits (a span line: the same request in flight at the end of
@@ -246,10 +251,16 @@ def test_the_sample_survives_a_service_that_is_down_stops_dies_and_returns(unity
             assert hold["state"] in ("Stale", "Disconnected", "Connecting"), hold
             safe = run.wait_for("the safe command", command="Safe")
             assert safe["status"].startswith("safe"), safe
-            run.saw_or_wait("a request in flight across frames", lambda line: line["event"] == "span", stopped)
+            run.saw_or_wait(
+                "a request in flight across frames", lambda line: line["event"] == "span", stopped
+            )
             # The stop surfaces as a timeout (of the plan message, or of reopening the stream).
             run.saw_or_wait("a timeout", lambda line: "within 1 s" in str(line.get("error")), stopped)
-            run.saw_or_wait("a stream that does not open", lambda line: "not open within" in str(line.get("error")), stopped)
+            run.saw_or_wait(
+                "a stream that does not open",
+                lambda line: "not open within" in str(line.get("error")),
+                stopped,
+            )
         finally:
             os.kill(proc.pid, signal.SIGCONT)
         back = run.wait_for("plans after the stop", state="Connected", command="Plan")
@@ -259,7 +270,11 @@ def test_the_sample_survives_a_service_that_is_down_stops_dies_and_returns(unity
         run.send("bad-angles")
         fault = run.wait_until(
             "the safe command after a fault",
-            lambda line: line["event"] == "change" and line["command"] == "Safe" and "jointAngles" in str(line["error"]),
+            lambda line: (
+                line["event"] == "change"
+                and line["command"] == "Safe"
+                and "jointAngles" in str(line["error"])
+            ),
         )
         assert "this script failed" in fault["status"], fault
         run.send("good-angles")
@@ -285,7 +300,10 @@ def test_the_sample_survives_a_service_that_is_down_stops_dies_and_returns(unity
         proc, _ = start_server(port=port)
         again = run.wait_for("plans after the restart", state="Connected", command="Plan")
         assert again["connections"] > back["connections"], again
-        run.wait_until("plans for a while", lambda line: line["event"] == "progress" and line["answered"] >= again["answered"] + 40)
+        run.wait_until(
+            "plans for a while",
+            lambda line: line["event"] == "progress" and line["answered"] >= again["answered"] + 40,
+        )
         summary = run.finish()
     finally:
         if proc is not None and proc.poll() is None:
@@ -299,7 +317,9 @@ def test_the_sample_survives_a_service_that_is_down_stops_dies_and_returns(unity
     _check_ramps(run, summary, ramps_to_plans=3)
     # After each (re)connection the stream's first message carried the command as `previous`
     # (the sample plans smooth), and only the first: the stream remembers its answers after it.
-    assert summary["first_messages"] >= 3 and summary["first_with_previous"] == summary["first_messages"], summary
+    assert summary["first_messages"] >= 3 and summary["first_with_previous"] == summary["first_messages"], (
+        summary
+    )
     assert summary["later_with_previous"] == 0 and summary["worst_previous_excess_kpa"] <= 0, summary
     assert summary["faults"] > 0 and summary["updates_while_paused"] == 0, summary
     _check_logging(summary)
@@ -322,7 +342,10 @@ def test_the_sample_over_http_as_on_webgl_survives_a_restart(unity_build):
     run = _Run(unity_build / "lifecycle.exe", url, "http")
     try:
         up = run.wait_for("fresh plans", state="Connected", command="Plan")
-        run.wait_until("plans for a while", lambda line: line["event"] == "progress" and line["answered"] >= up["answered"] + 40)
+        run.wait_until(
+            "plans for a while",
+            lambda line: line["event"] == "progress" and line["answered"] >= up["answered"] + 40,
+        )
         run.drain()
         killed = len(run.seen)
         proc.kill()
@@ -366,7 +389,9 @@ def test_a_webgl_build_plans_over_http_and_times_out_through_unitywebrequest(web
             run.wait_for("a stale hold", command="Hold")
             run.wait_for("the safe command", command="Safe")
             run.saw_or_wait(
-                "the request's own timeout", lambda line: "(UnityWebRequest.timeout)" in str(line.get("error")), stopped
+                "the request's own timeout",
+                lambda line: "(UnityWebRequest.timeout)" in str(line.get("error")),
+                stopped,
             )
         finally:
             os.kill(proc.pid, signal.SIGCONT)
@@ -388,9 +413,14 @@ def test_plain_http_to_a_lan_host_says_which_player_setting_allows_it(unity_buil
     does as Unity does): the session stays safe and its error names the Player setting."""
     run = _Run(unity_build / "lifecycle.exe", "http://192.0.2.10:8000", "http")  # TEST-NET-1: never answers
     try:
-        line = run.wait_until("the insecure-http error", lambda line: "Allow downloads over HTTP" in str(line.get("error")))
+        line = run.wait_until(
+            "the insecure-http error", lambda line: "Allow downloads over HTTP" in str(line.get("error"))
+        )
         assert "insecureHttpOption" in line["error"] and line["command"] == "Safe", line
-        run.wait_until("its warning", lambda line: line["event"] == "warning" and "Allow downloads over HTTP" in line["line"])
+        run.wait_until(
+            "its warning",
+            lambda line: line["event"] == "warning" and "Allow downloads over HTTP" in line["line"],
+        )
         summary = run.finish()
     finally:
         if run.proc.poll() is None:
@@ -409,10 +439,12 @@ def test_the_sample_with_a_refused_key_stays_safe_and_backs_off(unity_build, tra
         run.wait_for("a first state")
         run.wait_until(
             "the session's warning of the refusal",
-            lambda line: line["event"] == "warning"
-            and line["line"].startswith("exoserve: no answer")
-            and "retrying with backoff" in line["line"]
-            and any(word in line["line"].lower() for word in ("401", "403", "4401", "key")),
+            lambda line: (
+                line["event"] == "warning"
+                and line["line"].startswith("exoserve: no answer")
+                and "retrying with backoff" in line["line"]
+                and any(word in line["line"].lower() for word in ("401", "403", "4401", "key"))
+            ),
         )
         run.saw_or_wait("a backoff", lambda line: line["event"] == "backoff", 0)
         summary = run.finish()
@@ -423,4 +455,6 @@ def test_the_sample_with_a_refused_key_stays_safe_and_backs_off(unity_build, tra
     assert summary["exceptions"] == 0, summary["last_exception"]
     assert summary["plan_frames"] == 0 and summary["answered"] == 0, summary
     assert summary["widest_attempt_gap_frames"] >= 10, summary
-    assert summary["warnings"] <= summary["log_keys"] * (1 + summary["run_seconds"] / 5), summary["warning_lines"]
+    assert summary["warnings"] <= summary["log_keys"] * (1 + summary["run_seconds"] / 5), summary[
+        "warning_lines"
+    ]
