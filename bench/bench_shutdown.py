@@ -27,26 +27,12 @@ from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from tests.conftest import start_server  # noqa: E402
+from tests.conftest import WORST, start_server  # noqa: E402
 
 PLAN = {"q": [0.3, 0.9, 0.5, 0.4], "target": {"kind": "direction", "direction": [1, 0, 0], "stiffness": 80}}
 BAND = {
     "q": [0.7, 0.26, 0.78, 0.17],
     "target": {"kind": "band", "anchor": [0.35, -0.25, -0.75], "stiffness": 60.0},
-}
-# issue 21: proxsuite's dense solve() ran 60-90 s on this one, holding the GIL
-WORST = {
-    "q": [0.373827, 1.734422, 1.478462, -0.071316],
-    "arm": "left",
-    "target": {
-        "kind": "matrix",
-        "stiffness": [
-            [4.511281, 1.035364, 2.311062],
-            [1.035364, 5.754182, -3.086749],
-            [2.311062, -3.086749, 3.906478],
-        ],
-    },
-    "hand_force": [2.470826, 26.575709, -28.32224],
 }
 
 

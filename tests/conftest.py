@@ -99,6 +99,23 @@ GENEROUS_DEADLINE = {
 }
 
 
+# The worst valid single plan known (issue 21): one 350-byte request whose matrix target with a
+# hand force ran proxsuite's dense solve() 60-100 s, holding the GIL. Tests and benches share it.
+WORST = {
+    "q": [0.373827, 1.734422, 1.478462, -0.071316],
+    "arm": "left",
+    "target": {
+        "kind": "matrix",
+        "stiffness": [
+            [4.511281, 1.035364, 2.311062],
+            [1.035364, 5.754182, -3.086749],
+            [2.311062, -3.086749, 3.906478],
+        ],
+    },
+    "hand_force": [2.470826, 26.575709, -28.32224],
+}
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -15,22 +15,8 @@ from websockets.sync.client import connect
 
 from exoserve.api.bulk import BulkPool, PoolBusy
 from exoserve.api.settings import ServiceSettings
-from tests.conftest import start_server, stop_server
+from tests.conftest import WORST, start_server, stop_server
 
-# The reproducer: one valid 350-byte request that froze a worker for a minute.
-WORST = {
-    "q": [0.373827, 1.734422, 1.478462, -0.071316],
-    "arm": "left",
-    "target": {
-        "kind": "matrix",
-        "stiffness": [
-            [4.511281, 1.035364, 2.311062],
-            [1.035364, 5.754182, -3.086749],
-            [2.311062, -3.086749, 3.906478],
-        ],
-    },
-    "hand_force": [2.470826, 26.575709, -28.32224],
-}
 BAND = {
     "q": [0.7, 0.26, 0.78, 0.17],
     "target": {"kind": "band", "anchor": [0.35, -0.25, -0.75], "stiffness": 100},
