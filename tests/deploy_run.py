@@ -409,9 +409,19 @@ def _script(box: Container, work: Path) -> str:
             "for m in $(awk '{print $5}' /proc/self/mountinfo); do case $m in /proc*|/sys*|/dev*) ;; "
             '*) mount -o remount,bind,ro "$m";; esac; done'
         )
+    # The checkout (and its venv, the image's) stays visible where a tmpfs covers it (a clone
+    # under /tmp): held on /mnt while the tmpfs is mounted, then moved back, read-only.
+    keep = str(Path(sys.prefix).resolve().parent)
     for target in box.tmpfs:
         assert os.path.isdir(target), f"tmpfs {target}: the folder must exist here"
+        covered = keep == target or keep.startswith(target.rstrip("/") + "/")
+        if covered:
+            lines.append(f"mount -n --bind {q(keep)} /mnt")
         lines.append(f"mount -t tmpfs -o mode=1777,nosuid,nodev tmpfs {q(target)}")
+        if covered:
+            lines.append(f"mkdir -p {q(keep)} && mount -n --move /mnt {q(keep)}")
+            if box.read_only:
+                lines.append(f"mount -n -o remount,bind,ro {q(keep)}")
     lines.append(f"cd {q(box.workdir)}")
     priv = [f"--reuid={box.uid}", f"--regid={box.gid}"]
     priv.append("--groups=" + ",".join(map(str, box.groups)) if box.groups else "--clear-groups")
