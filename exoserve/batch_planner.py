@@ -22,7 +22,7 @@ from exoserve.compliance import cartesian_compliance, cartesian_stiffness
 from exoserve.deadline import TimedOut
 from exoserve.errors import InputError, SingularConfiguration
 from exoserve.joint import RANGE_TOLERANCE, JointInterval
-from exoserve.joint_space import compliances_along, joint_space_states
+from exoserve.joint_space import are_stable, compliances_along, is_stable, joint_space_states
 from exoserve.least_pressure import least_inverse_sum
 from exoserve.least_pressure_batch import least_pressures
 from exoserve.plans import (
@@ -221,6 +221,11 @@ def plan_directions_batch(
         w_along, coupling, margin = bt.wj, bt.coupling, planner.planning.stability_margin
         b_mid = b[mid]
     unsolved: list[int] = []
+    if stiffness_model == "full":  # softer than every plan, whose softest breaks the margin
+        soft = np.flatnonzero(low)
+        if soft.size:
+            keeps = are_stable(kq_min[soft], coupling[soft], margin)
+            unsolved.extend(soft[~keeps].tolist())  # the point-by-point path plans them
     if mid.size:  # the active set on the batch; the points it hands back, one by one
         sol = least_pressures(beta[mid], w_along[mid], coupling[mid], b_mid, kq_min[mid], kq_max[mid], margin)
         kq_plan[mid] = sol.d
@@ -296,8 +301,10 @@ def plan_smooth_batch(
                 direction_status(bool(high[i]), bool(low[i]), float(bt.k[i]), 1.0 / b_min[i], 1.0 / b_max[i])
             )
             lo, hi, h = iv.kq_min[i], iv.kq_max[i], bt.coupling[i]
-            if not bt.ok[i] or not (high[i] or low[i]):
-                if not bt.ok[i]:  # infeasible or unstable: the point-by-point path reports it
+            # softer than every plan, whose softest breaks the margin: planned one by one
+            soft_alone = bool(low[i]) and bool(bt.ok[i]) and not is_stable(lo, h, margin)
+            if not bt.ok[i] or not (high[i] or low[i]) or soft_alone:
+                if not bt.ok[i] or soft_alone:  # the point-by-point path plans and reports it
                     sol = None
                 elif prev_a is None:  # the first point without a previous plan: least pressure
                     sol = least_pressure(beta[i], bt.wj[i], h, float(b[i]), lo, hi, margin)

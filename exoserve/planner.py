@@ -37,9 +37,10 @@ the stiffness the hand feels: K = diag(Kq) + H with H the gravity and hand-load 
 (:mod:`exoserve.joint_space`), planned in the joint stiffnesses D = diag(Kq) themselves
 (:mod:`exoserve.along_direction` for one direction: exact least pressure by an active set, least
 change by multi-start KKT-Newton; a log-barrier interior-point method
-(:mod:`exoserve.barrier`) for lower bounds, motion targets and a binding stability margin;
-Gauss-Newton QPs for matrices). ``smooth`` on a direction or band target uses the
-multi-start KKT-Newton method in both models.
+(:mod:`exoserve.barrier`) for lower bounds, motion targets and a binding stability margin,
+where a global search finds the softest plan with the margin and a local barrier method plans
+a target only plans on the margin reach (docs/model.md §6b); Gauss-Newton QPs for matrices).
+``smooth`` on a direction or band target uses the multi-start KKT-Newton method in both models.
 
 ``infeasible``: where no pressure holds a joint's torque, that joint gets the pressures
 closest to holding it (agonist at the limit that helps), the others are planned as usual.
@@ -591,6 +592,9 @@ class Planner:
             status, message = direction_status(True, False, k, 1.0 / phi_hi, 0.0)
             return status, message, hi
         if phi_lo < np.inf and b > phi_lo * (1.0 + EDGE_TOLERANCE):
+            if p.model == "full" and not is_stable(lo, h, self.planning.stability_margin):
+                d, status, message, _ = self._softest_with_margin(p, w, k)  # lo breaks the margin
+                return status, message, d
             status, message = direction_status(False, True, k, 1.0 / phi_hi, 1.0 / phi_lo)
             return status, message, lo
         return "ok", "", None
@@ -616,8 +620,11 @@ class Planner:
             return sol.d, "ok", "", sol.iterations
         phi_lo = compliance_only(lo, h, w)
         if phi_lo < np.inf and b > phi_lo * (1.0 + EDGE_TOLERANCE):
-            status, message = direction_status(False, True, k, 1.0 / phi_hi, 1.0 / phi_lo)
-            return lo, status, message, 0
+            if is_stable(lo, h, margin):
+                status, message = direction_status(False, True, k, 1.0 / phi_hi, 1.0 / phi_lo)
+                return lo, status, message, 0
+            # softer than every plan, and the softest plans break the margin: the softest with it
+            return self._softest_with_margin(p, w, k)
         # the active set did not settle: Newton on the KKT conditions
         zero = np.zeros(self.h)
         sol = along_direction.least_change(zero, zero, beta, w, h, b, lo, hi, [hi.copy()])
@@ -630,8 +637,13 @@ class Planner:
 
     def _least_pressure_with_margin(self, p: _Point, w: np.ndarray, k: float, status: str, message: str):
         """Least pressure with phi(D) <= 1/k and lambda_min(D + H) >= margin (both convex):
-        :func:`exoserve.barrier.solve`. A target the margin keeps out of reach is reported
-        ``saturated_low`` (the softest plan with the margin is stiffer than the target)."""
+        :func:`exoserve.barrier.solve`. Where that plan comes out stiffer than the target (the
+        margin binds, and softening costs pressure), the softest plan with the margin
+        (:func:`exoserve.along_direction.softest_with_margin`) says whether any plan reaches
+        the target: if none does, that softest plan is returned, ``saturated_low``; if one
+        does, the target is planned on the margin
+        (:func:`exoserve.along_direction.least_pressure_reaching`, a local optimum: that
+        problem is not convex)."""
         lo, hi, h = p.d_lo, p.d_hi, p.coupling
         margin = self.planning.stability_margin if p.model == "full" else 0.0
         if not is_stable(hi, h, margin):
@@ -644,7 +656,32 @@ class Planner:
         d = sol.d if sol.iterations else hi  # no step: the target is (just) the stiffest plan
         achieved = 1.0 / compliance_along(d, h, w)[0]
         status, message = _honest_status(achieved, k, sol.converged, margin)
-        return d, status, message, sol.iterations
+        if status != "saturated_low":
+            return d, status, message, sol.iterations
+        # The least-pressure plan with the margin is stiffer than the target: a softer plan
+        # costs more pressure, and the softest plan with the margin says whether one reaches it.
+        soft = along_direction.softest_with_margin(w, h, lo, hi, margin)
+        if soft.value * (1.0 + 1e-7) < b:  # even the softest with the margin is stiffer
+            status, message = _honest_status(1.0 / soft.value, k, True, margin)
+            return soft.d, status, message, sol.iterations + soft.iterations
+        if soft.value <= b:  # the softest plan is (just) the target
+            return soft.d, "ok", "", sol.iterations + soft.iterations
+        reach = along_direction.least_pressure_reaching(beta, w, h, b, lo, hi, margin, soft.d, d)
+        iters = sol.iterations + soft.iterations + reach.iterations
+        if not reach.converged:
+            return reach.d, "approximate", _REACHED_UNOPTIMISED, iters
+        return reach.d, "ok", _REACHED_ON_MARGIN, iters
+
+    def _softest_with_margin(self, p: _Point, w: np.ndarray, k: float):
+        """A target softer than every plan in the box, where the softest plans break the
+        stability margin: the softest plan that keeps it, ``saturated_low``."""
+        lo, hi, h = p.d_lo, p.d_hi, p.coupling
+        margin = self.planning.stability_margin
+        if not is_stable(hi, h, margin):
+            return hi, "unstable", _UNSTABLE, 0
+        soft = along_direction.softest_with_margin(w, h, lo, hi, margin)
+        status, message = _honest_status(1.0 / soft.value, k, True, margin)
+        return soft.d, status, message, soft.iterations
 
     def _direction_starts(self, p: _Point, w, b, preferred) -> list[np.ndarray]:
         """Deterministic starts for the KKT-Newton method: the preferred point, the stiffest
@@ -1037,6 +1074,17 @@ _UNSTABLE = (
     "no pressures give a stable equilibrium here: gravity and the hand load soften the arm more "
     "than the stiffest muscles stiffen it (K = diag(Kq) + H is not positive definite); the "
     "stiffest pressures are returned and no Cartesian stiffness is reported"
+)
+
+
+_REACHED_ON_MARGIN = (
+    "the stability margin binds: the least-pressure plan that keeps it is stiffer than the "
+    "target, so the target is planned on the margin, where least pressure is not a convex "
+    "problem: these pressures are a local optimum"
+)
+_REACHED_UNOPTIMISED = (
+    "the stability margin binds: the target is met on the margin, but the total pressure was "
+    "not minimised (no strictly feasible start for the local solver)"
 )
 
 

@@ -123,3 +123,51 @@ def slsqp_pressure_space(arm, q, c, k, objective, starts=(300.0, 100.0, 500.0)):
     assert best is not None
     pa, pb = pressures(best.x)
     return pa, pb, 1.0 / compliance_along(best.x), best.fun
+
+
+def softest_with_margin(w, h, lo, hi, margin, rng, samples=1500, polish=3):
+    """Brute force for the softest plan along c that keeps the stability margin: the largest
+    phi = w^T (D + H)^-1 w [m/N] over lo <= D <= hi [N m/rad] with lambda_min(D + H) >= margin
+    [N m/rad], and its D. NumPy and SciPy only.
+
+    phi decreases in every D_i, so its maximum lies on the stable set's lower boundary, and
+    every point of that boundary is min(lo + t u, hi) for some u >= 0, t the least with the
+    margin kept: a dense random scan of u (t by bisection), then SLSQP from the best few."""
+    n = w.size
+    eye = np.eye(n)
+
+    def lam_min(d):
+        return np.linalg.eigvalsh(h + d[:, :, None] * eye)[:, 0]
+
+    def phi(d):
+        y = np.linalg.solve(h + d[:, :, None] * eye, np.broadcast_to(w, d.shape)[:, :, None])[:, :, 0]
+        return y @ w
+
+    if lam_min(lo[None])[0] >= margin:
+        return float(phi(lo[None])[0]), lo
+    u = np.vstack([np.abs(rng.normal(size=(samples, n))), eye, np.ones((1, n))]) * (hi - lo)
+    t_out, t_in = np.zeros(len(u)), np.max((hi - lo) / np.maximum(u, 1e-300), axis=1)
+    for _ in range(48):
+        mid = 0.5 * (t_out + t_in)
+        ok = lam_min(np.minimum(lo + mid[:, None] * u, hi)) >= margin
+        t_out, t_in = np.where(ok, t_out, mid), np.where(ok, mid, t_in)
+    d = np.minimum(lo + t_in[:, None] * u, hi)
+    d = d[lam_min(d) >= margin]  # (a ray whose far end breaks the margin too gives nothing)
+    values = phi(d)
+    best = (float(values.max()), d[int(values.argmax())])
+    cons = [{"type": "ineq", "fun": lambda x: np.linalg.eigvalsh(h + np.diag(x * hi))[0] - margin}]
+    for i in np.argsort(-values)[:polish]:
+        r = minimize(
+            lambda x: -float(w @ np.linalg.solve(h + np.diag(x * hi), w)),
+            d[i] / hi,
+            method="SLSQP",
+            bounds=list(zip(lo / hi, np.ones(n), strict=True)),
+            constraints=cons,
+            options={"ftol": 1e-15, "maxiter": 400},
+        )
+        x = np.minimum(np.maximum(r.x * hi, lo), hi)
+        if np.linalg.eigvalsh(h + np.diag(x))[0] >= margin * (1.0 - 1e-9):
+            value = float(w @ np.linalg.solve(h + np.diag(x), w))
+            if value > best[0]:
+                best = (value, x)
+    return best

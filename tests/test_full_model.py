@@ -16,11 +16,13 @@ import numpy as np
 import pytest
 
 from exoserve import statics
+from exoserve.errors import InputError
 from exoserve.gymnastics import load_scene, run
-from exoserve.joint_space import joint_space_state
-from exoserve.planner import Planner, Previous
+from exoserve.joint_space import compliance_only, is_stable, joint_space_state
+from exoserve.planner import Planner, Previous, TrajectoryPoint
 from exoserve.robot import load_stiffness
 from exoserve.targets import BandTarget, DirectionTarget, MatrixTarget
+from tests import oracles
 from tests.conftest import ROOT, random_q
 from tests.oracles import unit
 
@@ -427,3 +429,110 @@ def test_push_range_brackets_the_five_percent_band(right, full):
         for e in (statics.equilibrium(right, q, res.pressure_a, res.pressure_b, s * f * c),)
     )
     assert worst > 0.05
+
+
+def _margin_cases(right, planner, rng, count):
+    """(q, target, hand_force, prepared point, w = J^T c) for direction and band targets of
+    20-200 N/m under random hand loads (10 N per component) where the stability margin can
+    bind: the stiffest plan keeps it, the softest of the box (every joint at its least
+    stiffness) does not, and the target is not stiffer than the stiffest plan."""
+    margin = planner.planning.stability_margin
+    found = 0
+    while found < count:
+        q = random_q(right, rng, margin=0.05)
+        x = right.kinematics(q).position
+        force = rng.normal(scale=10.0, size=3)
+        k = float(rng.uniform(20.0, 200.0))
+        if found % 2:
+            target = DirectionTarget(unit(rng.normal(size=3)), k)
+        else:
+            target = BandTarget(x + unit(rng.normal(size=3)) * rng.uniform(0.3, 0.9), k)
+        try:
+            p = planner._prepare(q, force, target, "full")
+        except InputError:
+            continue
+        if p.clamp or not is_stable(p.d_hi, p.coupling, margin) or is_stable(p.d_lo, p.coupling, margin):
+            continue
+        c = target.direction if isinstance(target, DirectionTarget) else p.band_direction
+        w = c @ p.jacobian
+        if k > 1.0 / compliance_only(p.d_hi, p.coupling, w):
+            continue
+        found += 1
+        yield q, target, force, p, w
+
+
+def test_saturated_low_is_the_softest_plan_with_the_margin(right, full):
+    """175 direction and band plans where the stability margin can bind. A saturated_low plan
+    is the softest plan that keeps the margin (against a brute-force search, NumPy and SciPy
+    only), and where a plan with the margin reaches the target, the target is met. Before the
+    softest plan was searched for, 11 of these 175 were saturated_low with a softer plan
+    with the margin, 6 of those reaching the target."""
+    margin = full.planning.stability_margin
+    rng, search = np.random.default_rng(3), np.random.default_rng(0)
+    wrong, below, saturated, reached = [], [], 0, 0
+    for q, target, force, p, w in _margin_cases(right, full, rng, 175):
+        res = full.plan(q, target, hand_force=force)
+        k, got = target.stiffness, float(res.achieved_along[0])
+        if res.min_eigenvalue < margin * (1.0 - 1e-9):
+            below.append((round(k, 1), round(got, 1), res.status, round(res.min_eigenvalue, 3)))
+        if res.status in ("ok", "approximate"):
+            assert got == pytest.approx(k, rel=1e-6)
+            reached += res.message.startswith("the stability margin binds")
+            continue
+        assert res.status == "saturated_low", res.status
+        saturated += 1
+        phi, _ = oracles.softest_with_margin(w, p.coupling, p.d_lo, p.d_hi, margin, search)
+        if got > (1.0 / phi) * (1.0 + 1e-6):  # a softer plan keeps the margin
+            # (target, returned, the softest with the margin [N/m], whether that reaches the target)
+            wrong.append((round(k, 1), round(got, 1), round(1.0 / phi, 1), 1.0 / phi <= k))
+    assert (wrong, below) == ([], [])
+    assert saturated >= 3 and reached >= 3  # both cases are exercised
+
+
+def test_a_target_softer_than_every_plan_gets_the_softest_with_the_margin(right, full):
+    """Where the box's softest plan is stable but breaks the margin and the target is softer
+    still, the plan is the softest with the margin (brute force), not the box's softest, in
+    single plans, smooth plans and both trajectory paths."""
+    margin = full.planning.stability_margin
+    rng, search = np.random.default_rng(4), np.random.default_rng(0)
+    points = []
+    for q, target, force, p, w in _margin_cases(right, full, rng, 400):
+        phi_lo = compliance_only(p.d_lo, p.coupling, w)
+        if phi_lo == np.inf:
+            continue
+        k = 0.5 / phi_lo  # half the box's softest plan [N/m]
+        if isinstance(target, DirectionTarget):
+            soft = DirectionTarget(target.direction, k)
+        else:
+            soft = BandTarget(target.anchor, k)
+        phi, _ = oracles.softest_with_margin(w, p.coupling, p.d_lo, p.d_hi, margin, search)
+        points.append((TrajectoryPoint(q, soft, force), 1.0 / phi))
+        if len(points) == 8:
+            break
+    assert len(points) == 8
+    batch = full.plan_trajectory([pt for pt, _ in points])
+    chained = full.plan_trajectory([pt for pt, _ in points], "smooth")
+    for (pt, k_soft), traj, smooth in zip(points, batch, chained, strict=True):
+        one = full.plan(pt.q, pt.target, hand_force=pt.hand_force)
+        for res in (one, traj, smooth):
+            assert res.status == "saturated_low"
+            assert res.min_eigenvalue >= margin * (1.0 - 1e-9)
+            assert float(res.achieved_along[0]) == pytest.approx(k_soft, rel=1e-6)
+
+
+def test_gymnastics_point_2_with_preload_is_the_softest_with_the_margin(right, full):
+    """With the band's preload, point 2 of the gymnastics scene cannot reach the band's
+    100 N/m with the margin: its plan is the softest that keeps it (168.6 N/m; 185.3 before
+    the softest plan was searched for)."""
+    scene = load_scene()
+    q = np.radians(scene.points[2])
+    target = BandTarget(np.array(scene.anchor), scene.band_stiffness, scene.rest_length)
+    res = full.plan(q, target)
+    p = full._prepare(q, None, target, "full")
+    margin = full.planning.stability_margin
+    phi, _ = oracles.softest_with_margin(
+        p.band_direction @ p.jacobian, p.coupling, p.d_lo, p.d_hi, margin, np.random.default_rng(0)
+    )
+    assert res.status == "saturated_low" and res.min_eigenvalue >= margin * (1.0 - 1e-9)
+    assert float(res.achieved_along[0]) == pytest.approx(1.0 / phi, rel=1e-6)
+    assert float(res.achieved_along[0]) == pytest.approx(168.64, abs=0.01)
