@@ -9,6 +9,7 @@ Small limits keep it cheap; no test measures a duration (each wait only bounds a
 from __future__ import annotations
 
 import json
+import re
 import resource
 import select
 import socket
@@ -175,6 +176,27 @@ def test_http_requests_over_their_limit_get_503_and_health_still_answers(small):
             s.close()
 
 
+def _response(sock: socket.socket) -> bytes:
+    """One whole HTTP response read from sock: its head, then as many body bytes as its
+    Content-Length says (a recv may return the head alone: the body can come in a later
+    segment, as it did on a loaded CI machine)."""
+    data = b""
+    while b"\r\n\r\n" not in data:
+        chunk = sock.recv(65536)
+        if not chunk:
+            return data
+        data += chunk
+    head, _, body = data.partition(b"\r\n\r\n")
+    length = re.search(rb"(?im)^content-length:\s*(\d+)", head)
+    want = int(length.group(1)) if length else 0
+    while len(body) < want:
+        chunk = sock.recv(65536)
+        if not chunk:
+            break
+        body += chunk
+    return head + b"\r\n\r\n" + body
+
+
 def test_bodies_and_messages_over_their_route_limit_are_refused(small):
     """A 3.5 MB body to /v1/plan (issue 21: validated on the event loop for about 1 s) is a 413
     on its Content-Length, unread; a stream message over 64 KiB closes the stream with 1009
@@ -185,8 +207,8 @@ def test_bodies_and_messages_over_their_route_limit_are_refused(small):
             b"POST /v1/plan HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
             b"Content-Length: 3500000\r\n\r\n" + b"[" * 1000
         )
-        head = s.recv(65536)
-    assert head.startswith(b"HTTP/1.1 413") and b"EXOSERVE_MAX_MESSAGE_BYTES" in head
+        answer = _response(s)
+    assert answer.startswith(b"HTTP/1.1 413") and b"EXOSERVE_MAX_MESSAGE_BYTES" in answer
     with connect(url.replace("http://", "ws://") + "/v1/plan/stream", open_timeout=HANG) as ws:
         ws.send(" " * (64 * 1024 + 1))
         with pytest.raises(ConnectionClosed) as info:

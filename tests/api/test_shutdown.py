@@ -86,7 +86,9 @@ def test_sigterm_under_load_exits_and_closes_the_streams_with_1012():
             assert exc.rcvd is None or exc.rcvd.code in (1012, 1001), exc
         # the request whose body was still coming is told to send it again; the half-open
         # connections are just closed
-        answer = slow_body.recv(65536)
+        answer = b""  # head and body may come in separate segments: read until the close
+        while chunk := slow_body.recv(65536):
+            answer += chunk
         assert answer.startswith(b"HTTP/1.1 503") and b"stopping" in answer, answer
         assert socks[0].recv(65536) == b""
         # nothing was logged as a failure: no traceback of a cancelled task or a gone client
