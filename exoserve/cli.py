@@ -153,18 +153,24 @@ def _gymnastics(args: argparse.Namespace) -> int:
     print(report.format_tables())
     print("\nStiffness along the band [N/m] by model and preload (joints: the paper's; full: felt)")
     print("(push: how far the hand can be pushed along the band before the felt stiffness of plan b")
-    print(" leaves +-5 % of k(b), nonlinear statics; 0 = not even 1 mm)")
+    print(" leaves +-5 % of k(b), nonlinear statics, or * its equilibrium is lost; 0 = not even 1 mm;")
+    print(" lost: the push at which the equilibrium is first lost, > toward the anchor, < away;")
+    print(" - none within 200 N or the joint ranges)")
     print(
-        f"{'model':>6} {'preload':>7} {'pt':>3} {'k(a)':>9} {'k(b)':>9} {'k(c)':>9} {'push cm':>8}  status(b)"
+        f"{'model':>6} {'preload':>7} {'pt':>3} {'k(a)':>9} {'k(b)':>9} {'k(c)':>9} {'push cm':>8} "
+        f"{'lost cm':>8}  status(b)"
     )
     rows = model_comparison(scene, exo)
     for row in rows:
         ks = [row[f"k_{c}_N_per_m"] for c in "abc"]
         cells = " ".join("unstable".rjust(9) if k is None else f"{k:9.2f}" for k in ks)
-        push = row["push_range_m"]
-        push_cell = "-".rjust(8) if push is None else f"{100.0 * push:8.2f}"
+        push, lost = row["push_range_m"], row["equilibrium_lost_m"]
+        mark = "*" if row["push_limit"] == "lost" else " "
+        push_cell = "-".rjust(8) + " " if push is None else f"{100.0 * push:8.2f}{mark}"
+        sense = ">" if row["equilibrium_lost_toward"] == "anchor" else "<"
+        lost_cell = "-".rjust(8) if lost is None else f"{100.0 * lost:7.2f}{sense}"
         head = f"{row['model']:>6} {str(row['preload']):>7} {row['point']:>3}"
-        print(f"{head} {cells} {push_cell}  {row['status_b']}")
+        print(f"{head} {cells} {push_cell}{lost_cell}  {row['status_b']}")
     if args.out:
         paths = write_outputs(report, args.out, figures=not args.no_figures)
         paths.append(write_model_comparison(rows, args.out))

@@ -307,7 +307,9 @@ def model_comparison(scene: Scene, exo: Exoskeleton) -> list[dict]:
     """Table 1's stiffness along the band [N/m] for both stiffness models, without and with the
     band's preload, per point: one row per (model, preload, point), with how far [m] the hand
     can be pushed along the band before the plan's stiffness (case b) is off by more than 5 %
-    in the nonlinear statics (:func:`exoserve.statics.push_range`)."""
+    in the nonlinear statics, or its equilibrium is lost (``push_limit``: ``band``, ``lost`` or
+    ``none`` within the search), and the push [m] at which the equilibrium is first lost,
+    toward the anchor or away from it (:func:`exoserve.statics.push_range`)."""
     rows = []
     for model in ("joints", "full"):
         for preload in (False, True) if scene.rest_length is not None else (False,):
@@ -334,11 +336,24 @@ def model_comparison(scene: Scene, exo: Exoskeleton) -> list[dict]:
                         **{f"k_{c}_N_per_m": p.cases[c].along_band for c in CASES},
                         "status_b": p.cases["b"].status,
                         # how far [m] the hand can be pushed along the band (case b) before the
-                        # secant stiffness of the nonlinear statics leaves +-5 % of k(b)
+                        # secant stiffness of the nonlinear statics leaves +-5 % of k(b), or
+                        # the equilibrium is lost (push_limit says which)
                         "push_range_m": None if push is None else push.displacement,
+                        "push_limit": None if push is None else _push_limit(push),
+                        # the first loss of equilibrium, pushing either way
+                        "equilibrium_lost_m": None if push is None or push.lost_sign == 0 else push.lost_at,
+                        "equilibrium_lost_toward": None
+                        if push is None or push.lost_sign == 0
+                        else ("anchor" if push.lost_sign > 0 else "away"),
                     }
                 )
     return rows
+
+
+def _push_limit(push) -> str:
+    """What ends a push range: ``lost`` (the equilibrium), ``band`` (the secant stiffness
+    leaves it) or ``none`` (neither within the search's limits)."""
+    return "lost" if push.lost else "none" if push.limited else "band"
 
 
 def write_model_comparison(rows: list[dict], out_dir: str | Path) -> Path:

@@ -431,6 +431,80 @@ def test_push_range_brackets_the_five_percent_band(right, full):
     assert worst > 0.05
 
 
+def _branch_lost(oracle, q0, pa, pb, base, direction, f_max, step=0.02):
+    """The hand-written statics followed along a growing push [N] base + f direction from the
+    equilibrium at f = 0, in steps of ``step`` N (each Newton solve from the last point, then a
+    bisection on the last step): (the largest push with a stable equilibrium on that branch,
+    its hand position [m], the position at f = 0), or f = None where the branch holds to f_max.
+    Stable: the tangent stiffness -dr/dq (central differences) positive definite; a step whose
+    Newton solve fails, or jumps more than 0.02 rad, leaves the branch."""
+
+    def jac(q, user):
+        e = np.eye(4) * 1e-6
+        return np.array(
+            [(oracle.residual(q + d, pa, pb, user) - oracle.residual(q - d, pa, pb, user)) / 2e-6 for d in e]
+        ).T
+
+    def stable_near(q0, f):
+        user = base + f * direction
+        q = np.array(q0, float)
+        for _ in range(12):
+            r = oracle.residual(q, pa, pb, user)
+            if np.max(np.abs(r)) < 1e-8:  # (the residual is a central difference: ~1e-9 noise)
+                break
+            q = q - np.linalg.solve(jac(q, user), r)
+        else:
+            return None
+        if np.max(np.abs(q - q0)) > 0.02:
+            return None
+        k = -jac(q, user)
+        return q if np.linalg.eigvalsh(0.5 * (k + k.T))[0] > 0.0 else None
+
+    q = stable_near(q0, 0.0)
+    x0 = oracle.hand(q)
+    f = 0.0
+    while f < f_max:
+        nxt = stable_near(q, f + step)
+        if nxt is None:
+            good, bad = f, f + step
+            for _ in range(14):
+                mid = 0.5 * (good + bad)
+                trial = stable_near(q, mid)
+                if trial is None:
+                    bad = mid
+                else:
+                    good, q = mid, trial
+            return good, oracle.hand(q), x0
+        q, f = nxt, f + step
+    return None, oracle.hand(q), x0
+
+
+def test_push_range_stops_where_the_equilibrium_is_lost(right, full, oracle):
+    """Gymnastics point 2 with the band's pull as the hand load, planned to 186 N/m along the
+    band (just stiffer than the least-pressure plan that keeps the stability margin there,
+    185.3 N/m, the plan the band got before the softest plan was searched for). Pushed toward
+    the anchor, its equilibrium folds after 0.58 cm (the hand-written statics, followed in
+    0.02 N steps): a Newton solve from the planned pose lands on another branch past it, where
+    the secant stiffness stays within 5 % up to 1.9 cm, the range reported before. The push
+    range now ends before the fold, and the fold is reported, toward the anchor; so is the
+    fold of the band's own plan there (the softest plan with the margin, 168.6 N/m)."""
+    scene = load_scene()
+    q = np.radians(scene.points[2])
+    band = BandTarget(np.array(scene.anchor), scene.band_stiffness, scene.rest_length)
+    x = right.kinematics(q).position
+    c, pull = band.direction_from(x), band.pull(x)
+    for target in (DirectionTarget(c, 186.0), band):
+        res = full.plan(q, target, hand_force=pull if target is not band else None)
+        k = float(res.achieved_along[0])
+        pr = statics.push_range(right, q, res.pressure_a, res.pressure_b, pull, c, k)
+        fold, x_fold, x0 = _branch_lost(oracle, q, res.pressure_a, res.pressure_b, -pull, c, 2.0)
+        assert fold is not None  # the branch folds within a 2 N push toward the anchor
+        travel = float(c @ (x_fold - x0))
+        assert pr.displacement <= travel * (1.0 + 1e-3) and not pr.limited  # the range ends by then
+        assert pr.lost_sign == 1.0 and pr.lost_at == pytest.approx(travel, rel=1e-2)  # (a fold: steep)
+    assert travel < 0.003  # the band's plan: its equilibrium is lost after 2.8 mm
+
+
 def _margin_cases(right, planner, rng, count):
     """(q, target, hand_force, prepared point, w = J^T c) for direction and band targets of
     20-200 N/m under random hand loads (10 N per component) where the stability margin can
