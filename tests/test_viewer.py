@@ -15,7 +15,10 @@ from fastapi.testclient import TestClient
 
 from exoserve.api import create_app
 from exoserve.api.settings import ServiceSettings
-from exoserve.viewer.app import Viewer, gymnastics_points
+from exoserve.planner import Planner
+from exoserve.targets import BandTarget, DirectionTarget, MinStiffnessTarget
+from exoserve.viewer import view_model
+from exoserve.viewer.app import REPLAY_FPS, Viewer, gymnastics_points
 from tests.conftest import free_port, start_server, stop_server
 
 
@@ -56,7 +59,28 @@ def test_the_scene_shows_the_plan_and_its_stiffness_as_the_service_answers(viewe
     want = np.ravel(np.column_stack([res.pressure_a, res.pressure_b]))
     np.testing.assert_allclose([b.pressure for b in viewer.bar_items], want)
     np.testing.assert_allclose([b.value for b in viewer.bars], 100 * want / 600.0)
+    # each bar has its caption: the joint, the muscle (a or b), the pressure in kPa
+    names = [j.name for j in viewer.exo.config.joints]
+    captions = [c.content for c in viewer.bar_captions]
+    assert len(captions) == len(viewer.bars) == 8
+    for i, name in enumerate(names):
+        for k, (side, p) in enumerate((("a", res.pressure_a[i]), ("b", res.pressure_b[i]))):
+            assert captions[2 * i + k].startswith(f"{name}, muscle {side}: **{p:.0f} kPa**"), captions
     assert "`ok`" in viewer.status_md.content
+
+
+def test_both_arms_are_drawn_each_from_its_own_plan(viewer):
+    """Each arm has its hand, band and ellipsoid, at the hand of its own last plan."""
+    hands = {}
+    for arm in ("right", "left"):
+        res = viewer.results[arm]
+        assert res is not None, arm
+        nodes = viewer._nodes[arm]
+        np.testing.assert_allclose(nodes["hand"].position, res.position, atol=1e-6)
+        assert nodes["ellipsoid"].visible
+        np.testing.assert_allclose(viewer.ellipsoids[arm].vertices.mean(axis=0), res.position, atol=1e-9)
+        hands[arm] = np.asarray(res.position)
+    assert np.linalg.norm(hands["right"] - hands["left"]) > 0.1  # two arms, not one drawn twice
 
 
 def test_a_slider_replans(viewer):
@@ -70,9 +94,61 @@ def test_replay_of_the_gymnastics_path(viewer):
     arm, points = gymnastics_points(40)
     viewer.load_replay(arm, points)
     assert viewer.plot is not None and viewer.step_sl.max == 39
+    # the plot's x axis is seconds from the start at the replay's rate, not a clock (1970)
+    np.testing.assert_allclose(viewer.plot.data[0], np.arange(40) / REPLAY_FPS)
+    assert viewer.plot.scales["x"]["time"] is False
+    assert viewer.plot.series[0]["label"] == "time from the start [s]"
     viewer.step_sl.value = 39
     np.testing.assert_allclose(viewer.q[arm], points[39].q)
     viewer.replay = []  # back to the controls for the other tests
+
+
+def test_the_view_model_panel_is_the_plan_it_describes(exo):
+    """view_model.panel: the controls' values for a plan (what live mode shows)."""
+    planner = Planner(exo.arm("left"))
+    q = np.array([0.3, 0.9, 0.5, 0.4])
+    band = BandTarget(np.array([0.3, 0.25, -0.7]), 80.0, 0.2)
+    p = view_model.panel("left", q, band, planner.plan(q, band))
+    assert (p.arm, p.kind, p.stiffness, p.rest_length, p.direction) == ("left", "band", 80.0, 0.2, None)
+    np.testing.assert_allclose(p.anchor, band.anchor)
+    np.testing.assert_allclose(p.q_deg, np.degrees(q))
+    assert "80.0 N/m" in p.summary and "rest length 0.20 m" in p.summary
+    d = DirectionTarget(np.array([0.0, 0.0, 1.0]), 90.0)
+    p = view_model.panel("right", q, d, planner.plan(q, d, stiffness_model="joints"))
+    assert (p.kind, p.stiffness, p.anchor, p.stiffness_model) == ("direction", 90.0, None, "joints")
+    np.testing.assert_allclose(p.direction, (0.0, 0.0, 1.0))
+    m = MinStiffnessTarget(np.array([[1.0, 0.0, 0.0]]), np.array([50.0]))
+    assert view_model.panel("left", q, m, planner.plan(q, m)).kind == "min_stiffness"
+    np.testing.assert_allclose(view_model.replay_seconds(4, 2.0), [0.0, 0.5, 1.0, 1.5])
+    with pytest.raises(ValueError):
+        view_model.replay_seconds(3, 0.0)
+
+
+def test_live_mode_the_panel_follows_the_plan_made_last(exo):
+    """A live viewer (controls disabled) shown a right-arm plan and then a left-arm one: both
+    arms are drawn, and the arm, the joint sliders and the target controls are the left plan's
+    (they stayed on the right arm, the defaults and 100 N/m before)."""
+    v = Viewer(exo, port=free_port(), live=True)
+    try:
+        qr, ql = np.array([0.6, 0.3, 0.8, 0.2]), np.array([0.3, 0.9, 0.5, 0.4])
+        band = BandTarget(np.array([0.35, -0.25, -0.75]), 120.0)
+        direction = DirectionTarget(np.array([0.0, 0.0, 1.0]), 80.0)
+        v.show("right", qr, band, Planner(exo.arm("right")).plan(qr, band))
+        assert v.arm_dd.value == "right" and v.stiffness_in.value == 120.0 and v.kind_dd.value == "band"
+        res = Planner(exo.arm("left")).plan(ql, direction, stiffness_model="joints")
+        v.show("left", ql, direction, res)
+        assert v.arm_dd.value == "left" and v.kind_dd.value == "direction"
+        assert v.stiffness_in.value == 80.0 and v.model_dd.value == "joints"
+        np.testing.assert_allclose(v.direction_in.value, (0.0, 0.0, 1.0))
+        np.testing.assert_allclose([s.value for s in v.sliders], np.degrees(ql), atol=1e-9)
+        assert v.status_md.content.startswith("**left arm**")
+        assert "direction (0.00, 0.00, 1.00), 80.0 N/m" in v.target_md.content
+        np.testing.assert_allclose(v._nodes["right"]["hand"].position, v.results["right"].position, atol=1e-6)
+        np.testing.assert_allclose(v._nodes["left"]["hand"].position, res.position, atol=1e-6)
+        assert v._nodes["right"]["anchor"].visible and not v._nodes["left"]["anchor"].visible
+        assert all(s.disabled for s in v.sliders)
+    finally:
+        v.close()
 
 
 def _browser():
@@ -150,13 +226,27 @@ def test_the_page_renders_in_a_real_browser_and_follows_the_pose(exo):
         v.close()
 
 
-def test_live_mode_shows_the_plan_a_client_just_made():
-    """A real `exoserve serve --viewer`; an HTTP client plans for the left arm; the viewer's
-    page, in the browser, shows that plan's status and target."""
+def _inputs(driver) -> list[str]:
+    """The values of the page's input fields (the panel's numbers, sliders' boxes, dropdowns)."""
+    return [e.get_attribute("value") or "" for e in driver.find_elements("tag name", "input")]
+
+
+def test_live_mode_shows_the_plan_a_client_just_made(exo):
+    """A real `exoserve serve --viewer`; an HTTP client plans for the right arm, then for the
+    left; the viewer's page, in the browser, shows the left plan's status and target, its panel
+    shows the left arm, that target's kind and 90 N/m (not the defaults' 100), and each bar is
+    labelled with its joint, muscle and pressure in kPa."""
     port = free_port()
     proc, url = start_server("--viewer", "--viewer-port", str(port))
     driver = _browser()
     try:
+        right = {
+            "q": [0.6, 0.3, 0.8, 0.2],
+            "target": {"kind": "band", "anchor": [0.35, -0.25, -0.75], "stiffness": 130},
+        }
+        assert httpx.post(url + "/v1/plan", json=right).status_code == 200
+        _wait_page(port)
+        # (the two plans may reach the viewer in one batch or two: either way in this order)
         body = {
             "q": [0.3, 0.9, 0.5, 0.4],
             "arm": "left",
@@ -164,17 +254,24 @@ def test_live_mode_shows_the_plan_a_client_just_made():
         }
         answer = httpx.post(url + "/v1/plan", json=body).json()
         assert answer["status"] == "ok"
-        _wait_page(port)
         driver.get(f"http://127.0.0.1:{port}")
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:
             text = driver.find_element("tag name", "body").text
-            if "left arm" in text:
+            if "left arm" in text and "90.0 N/m" in text:
                 break
             time.sleep(0.2)
         assert "left arm" in text and "live" in text
         assert "for a target of 90.0 N/m" in text
         assert f"{answer['achieved_stiffness']:.1f} N/m" in text
+        assert "target: direction (0.00, 0.00, 1.00), 90.0 N/m" in text
+        values = _inputs(driver)
+        assert "left" in values and "direction" in values, values
+        assert "90" in values and "100" not in values, values
+        for i, name in enumerate(c.name for c in exo.config.joints):
+            for side, key in (("a", "pressure_a"), ("b", "pressure_b")):
+                label = f"muscle {side}: {answer[key][i]:.0f} kPa"
+                assert any(name in line and label in line for line in text.splitlines()), (label, text)
     finally:
         driver.quit()
         stop_server(proc)

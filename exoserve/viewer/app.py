@@ -6,10 +6,14 @@ Three uses:
 * **interactive** (``exoserve view``): joint sliders within the actuation ranges and the target's
   settings; every change re-plans in-process (about 0.1 ms) and redraws;
 * **replay** (``exoserve view --replay traj.json`` or ``--gymnastics``): a trajectory (the JSON
-  body of ``/v1/plan/trajectory``) planned once, played, paused and scrubbed, its pressures
-  plotted;
+  body of ``/v1/plan/trajectory``) planned once, played at ``REPLAY_FPS`` steps a second, paused
+  and scrubbed, its pressures plotted against the seconds from its start;
 * **live** (``exoserve serve --viewer``): the last plan of each arm that a client asked the
-  service for, drawn by a process of its own (:mod:`exoserve.viewer.live`).
+  service for, drawn by a process of its own (:mod:`exoserve.viewer.live`); the panel (arm,
+  joint angles, target) follows the plan the service made last.
+
+Both arms are drawn, each with its hand, band and ellipsoid from its own last plan; the panel
+(status, legend, bars) describes the arm planned last.
 
 viser serves its client from the files in its wheel: the viewer works offline.
 """
@@ -36,6 +40,10 @@ from exoserve.urdf_builder import build_urdf
 from exoserve.viewer import view_model
 
 ARMS = ("right", "left")
+# Replay steps a second: a trajectory body has no times, so the plot's time axis is step / this [s].
+REPLAY_FPS = 30.0
+# Target kinds the panel can show (the controls make the first two; live mode shows any).
+KINDS = ("band", "direction", "matrix", "min_stiffness")
 
 
 class Viewer:
@@ -62,6 +70,11 @@ class Viewer:
         self.planners = {name: Planner(exo.arm(name)) for name in ARMS}
         self.q = {name: self._middle(name) for name in ARMS}
         self.results: dict[str, PlanResult | None] = {name: None for name in ARMS}
+        self.targets: dict[str, Target | None] = {name: None for name in ARMS}
+        self.ellipsoids: dict[str, view_model.EllipsoidMesh | None] = {name: None for name in ARMS}
+        self.panel: view_model.Panel | None = None  # what the controls show (live mode)
+        self.replay_fps = REPLAY_FPS
+        self.replay_x = np.zeros(0)  # the plot's x: seconds from the start [s]
         self.replay: list[tuple[np.ndarray, Target, PlanResult]] = []
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -82,12 +95,14 @@ class Viewer:
         self.joint_names = [c.name for c in exo.config.joints]
         self.ellipsoid: view_model.EllipsoidMesh | None = None
         self.bar_items: list[view_model.Bar] = []
-        self._nodes: dict[str, Any] = {}  # scene handles of several kinds
+        self._nodes: dict[str, dict[str, Any]] = {}  # per arm: scene handles of several kinds
         self._build_gui(arm)
         self.server.scene.add_grid("/grid", width=2.0, height=2.0, position=(0.0, 0.0, -1.1))
         if live:
             self.redraw()
         else:
+            other = ARMS[1] if arm == ARMS[0] else ARMS[0]
+            self.plan_and_show(other, self.q[other], self._mirrored(self.target()))
             self.on_controls()
 
     # -- set-up ---------------------------------------------------------------------------------
@@ -95,9 +110,20 @@ class Viewer:
         j = self.exo.arm(arm).joints
         return 0.5 * (j.qmin + j.qmax)
 
+    @staticmethod
+    def _mirrored(target: Target) -> Target:
+        """The target mirrored left to right (y -> -y): the other arm's start."""
+        flip = np.array([1.0, -1.0, 1.0])
+        if isinstance(target, BandTarget):
+            return BandTarget(target.anchor * flip, target.stiffness, target.rest_length)
+        if isinstance(target, DirectionTarget):
+            return DirectionTarget(target.direction * flip, target.stiffness)
+        return target
+
     # viser's handles are typed per kind; the GUI code treats them alike (value, on_update)
     sliders: list[Any]
     bars: list[Any]
+    bar_captions: list[Any]
     arm_dd: Any
     kind_dd: Any
     stiffness_in: Any
@@ -128,7 +154,8 @@ class Viewer:
                 for i, (name, j) in enumerate(zip(self.joint_names, joints.joints, strict=True))
             ]
         with gui.add_folder("Target"):
-            self.kind_dd = gui.add_dropdown("kind", ("band", "direction"), initial_value="band")
+            kinds = KINDS if self.live else KINDS[:2]
+            self.kind_dd = gui.add_dropdown("kind", kinds, initial_value="band")
             self.stiffness_in = gui.add_number("stiffness [N/m]", 100.0, min=1.0, max=5000.0, step=1.0)
             self.anchor_in = gui.add_vector3("band anchor [m]", (0.35, -0.25, -0.75), step=0.01)
             self.rest_in = gui.add_number("rest length [m] (0: no pull)", 0.0, min=0.0, max=2.0, step=0.01)
@@ -137,9 +164,15 @@ class Viewer:
                 "objective", ("min_pressure", "smooth"), initial_value="min_pressure"
             )
             self.model_dd = gui.add_dropdown("stiffness model", ("full", "joints"), initial_value="full")
+            self.target_md = gui.add_markdown("")
         with gui.add_folder("Stiffness and pressures"):
             self.legend_md = gui.add_markdown("")
-            self.bars = [gui.add_progress_bar(0.0) for _ in range(2 * len(self.sliders))]
+            # each bar under its caption: joint, muscle a or b, pressure [kPa]
+            self.bar_captions, self.bars = [], []
+            for name in self.joint_names:
+                for side in ("a", "b"):
+                    self.bar_captions.append(gui.add_markdown(f"{name}, muscle {side}"))
+                    self.bars.append(gui.add_progress_bar(0.0))
             self.bars_md = gui.add_markdown("")
         self.replay_folder = gui.add_folder("Replay", visible=False)
         with self.replay_folder:
@@ -206,11 +239,32 @@ class Viewer:
 
     # -- drawing --------------------------------------------------------------------------------
     def show(self, arm: str, q: np.ndarray, target: Target, res: PlanResult) -> None:
-        """Draw a plan of ``arm`` at angles q [rad] for ``target``."""
+        """Draw a plan of ``arm`` at angles q [rad] for ``target``; in live mode the controls
+        follow it (arm, joint angles, target), so the panel shows the plan the header names."""
         with self._lock:
             self.q[arm] = np.asarray(q, float)
             self.results[arm] = res
+            self.targets[arm] = target
+            if self.live:
+                self._follow(view_model.panel(arm, q, target, res))
             self.redraw(arm, target)
+
+    def _follow(self, panel: view_model.Panel) -> None:
+        """Set the (disabled) controls to ``panel``; their callbacks do not re-plan in live mode."""
+        self.panel = panel
+        self.arm_dd.value = panel.arm
+        for slider, v in zip(self.sliders, panel.q_deg, strict=True):
+            slider.value = float(min(max(v, slider.min), slider.max))
+        self.kind_dd.value = panel.kind
+        if panel.stiffness is not None:
+            self.stiffness_in.value = panel.stiffness
+        if panel.anchor is not None:
+            self.anchor_in.value = panel.anchor
+        if panel.rest_length is not None:
+            self.rest_in.value = panel.rest_length
+        if panel.direction is not None:
+            self.direction_in.value = panel.direction
+        self.model_dd.value = panel.stiffness_model
 
     def redraw(self, arm: str | None = None, target: Target | None = None) -> None:
         cfg = np.zeros(len(self._urdf_names))
@@ -226,27 +280,33 @@ class Viewer:
         mesh = None
         if res.cartesian_compliance is not None:
             mesh = view_model.ellipsoid_mesh(hand, np.asarray(res.cartesian_compliance))
-        self._draw_scene(hand, target, mesh)
-        self.ellipsoid = mesh
+        self._draw_scene(arm, hand, target, mesh)
+        self.ellipsoid = self.ellipsoids[arm] = mesh
+        self.target_md.content = (
+            "" if target is None else "target: " + view_model.panel(arm, self.q[arm], target, res).summary
+        )
         self.legend_md.content = view_model.legend_text(mesh)
         forces = self.exo.arm(arm).joints.forces(self.q[arm], res.pressure_a, res.pressure_b)
         items = view_model.bars(self.joint_names, res, forces, self.exo.config.pressure.max_kpa)
-        for bar, item in zip(self.bars, items, strict=True):
+        for bar, caption, item in zip(self.bars, self.bar_captions, items, strict=True):
             bar.value = 100.0 * min(max(item.fraction, 0.0), 1.0)
+            caption.content = item.caption
         self.bar_items = items
         self.bars_md.content = view_model.bars_text(items)
         head = f"**{arm} arm**" + (" — live: the last plan a client asked for" if self.live else "")
         self.status_md.content = head + "\n\n" + view_model.status_text(res)
 
-    def _draw_scene(self, hand: np.ndarray, target: Target | None, mesh) -> None:
-        """The hand, the band, the ellipsoid and its axes: nodes made once, then only their
-        properties updated (making a node costs about 1 ms of viser's bookkeeping)."""
-        scene, nodes = self.server.scene, self._nodes
+    def _draw_scene(self, arm: str, hand: np.ndarray, target: Target | None, mesh) -> None:
+        """``arm``'s hand, band, ellipsoid and its axes (under ``/<arm>``; the other arm's stay as
+        its last plan left them): nodes made once, then only their properties updated (making a
+        node costs about 1 ms of viser's bookkeeping)."""
+        scene = self.server.scene
+        nodes = self._nodes.setdefault(arm, {})
         if "hand" not in nodes:
-            nodes["hand"] = scene.add_icosphere("/hand", radius=0.02, color=(30, 30, 30))
-            nodes["anchor"] = scene.add_icosphere("/anchor", radius=0.015, color=(220, 120, 0))
+            nodes["hand"] = scene.add_icosphere(f"/{arm}/hand", radius=0.02, color=(30, 30, 30))
+            nodes["anchor"] = scene.add_icosphere(f"/{arm}/anchor", radius=0.015, color=(220, 120, 0))
             nodes["band"] = scene.add_line_segments(
-                "/band",
+                f"/{arm}/band",
                 points=np.zeros((1, 2, 3), np.float32),
                 colors=(220, 120, 0),
                 thickness=4.0,
@@ -268,7 +328,7 @@ class Viewer:
         )
         if "ellipsoid" not in nodes:
             nodes["ellipsoid"] = scene.add_mesh_simple(
-                "/ellipsoid",
+                f"/{arm}/ellipsoid",
                 vertices=mesh.vertices.astype(np.float32),
                 faces=mesh.faces,
                 color=(40, 120, 230),
@@ -276,7 +336,7 @@ class Viewer:
             )
             colors = np.array([[[220, 40, 40]] * 2, [[40, 160, 40]] * 2, [[40, 40, 220]] * 2], dtype=np.uint8)
             nodes["axes"] = scene.add_line_segments(
-                "/ellipsoid_axes", points=ends, colors=colors, thickness=3.0, thickness_units="screen"
+                f"/{arm}/ellipsoid_axes", points=ends, colors=colors, thickness=3.0, thickness_units="screen"
             )
         else:
             nodes["ellipsoid"].vertices = mesh.vertices.astype(np.float32)
@@ -284,16 +344,24 @@ class Viewer:
         nodes["ellipsoid"].visible = nodes["axes"].visible = True
 
     # -- replay -----------------------------------------------------------------------------------
-    def load_replay(self, arm: str, points: list[TrajectoryPoint], objective: str = "min_pressure") -> None:
-        """Plan ``points`` once and offer them to play, pause and scrub, with a pressure plot."""
+    def load_replay(
+        self,
+        arm: str,
+        points: list[TrajectoryPoint],
+        objective: str = "min_pressure",
+        fps: float = REPLAY_FPS,
+    ) -> None:
+        """Plan ``points`` once and offer them to play (``fps`` steps a second), pause and scrub,
+        with their pressures [kPa] plotted against the seconds from the start."""
         results = self.planners[arm].plan_trajectory(points, objective, stiffness_model=self.model_dd.value)
         self.replay = [(np.asarray(p.q, float), p.target, r) for p, r in zip(points, results, strict=True)]
+        self.replay_fps = float(fps)
         self.arm_dd.value = arm
         self.replay_folder.visible = True
         self.step_sl.max = len(self.replay) - 1
-        x = np.arange(len(self.replay), dtype=float)
-        data = [x]
-        series: list[Any] = [{"label": "step"}]
+        self.replay_x = view_model.replay_seconds(len(self.replay), self.replay_fps)
+        data = [self.replay_x]
+        series: list[Any] = [{"label": "time from the start [s]"}]
         colors = ["#d62728", "#1f77b4", "#2ca02c", "#9467bd"]
         for i, name in enumerate(self.joint_names):
             for side, key in (("a", "pressure_a"), ("b", "pressure_b")):
@@ -306,8 +374,14 @@ class Viewer:
                     }
                 )
         with self.replay_folder:
+            # not a clock: seconds from the start (uPlot's default x scale reads UNIX times)
             self.plot = self.server.gui.add_uplot(
-                tuple(data), tuple(series), title="pressures along the trajectory", aspect=1.6
+                tuple(data),
+                tuple(series),
+                title="pressures along the trajectory",
+                scales={"x": {"time": False}},
+                axes=({"label": "time from the start [s]"}, {"label": "pressure [kPa]"}),
+                aspect=1.6,
             )
         self.show_step(0)
 
@@ -320,13 +394,14 @@ class Viewer:
             slider.value = float(v)  # the controls follow (no re-plan while replaying)
         self.show(self.arm_dd.value, q, target, res)
 
-    def play(self, fps: float = 30.0) -> None:
-        """Advance the replay while ``play`` is ticked (blocks: the command's main loop)."""
+    def play(self) -> None:
+        """Advance the replay at ``replay_fps`` steps a second while ``play`` is ticked (blocks:
+        the command's main loop)."""
         while not self._stop.is_set():
             if self.replay and self.play_cb.value:
                 nxt = (int(self.step_sl.value) + 1) % len(self.replay)
                 self.step_sl.value = nxt
-            time.sleep(1.0 / fps)
+            time.sleep(1.0 / self.replay_fps)
 
     def close(self) -> None:
         self._stop.set()

@@ -4,11 +4,13 @@ plan of each arm.
 The request path only stores a reference (:meth:`LiveViewer.tap`, a dictionary assignment);
 a thread of the server wakes at most ``LIVE_HZ`` times a second and sends the newest plans
 through a pipe to the viewer's process, which draws them (viser, the browser's socket, the
-scene's bookkeeping: milliseconds a frame, none of it sharing the server's interpreter).
+scene's bookkeeping: milliseconds a frame, none of it sharing the server's interpreter). They go
+in the order the service made them, so the viewer's panel ends on the arm planned last.
 """
 
 from __future__ import annotations
 
+import itertools
 import multiprocessing
 import threading
 from multiprocessing.connection import Connection
@@ -62,7 +64,9 @@ class LiveViewer:
         )
         self._proc.start()
         child.close()
-        self._latest: dict[str, tuple[str, np.ndarray, Target, PlanResult]] = {}
+        # per arm: (the plan's number, the plan); the numbers order what is sent
+        self._latest: dict[str, tuple[int, tuple[str, np.ndarray, Target, PlanResult]]] = {}
+        self._count = itertools.count()
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._forward, name="exoserve-viewer-feed", daemon=True)
@@ -70,7 +74,7 @@ class LiveViewer:
 
     def tap(self, arm: str, q: np.ndarray, target: Target, res: PlanResult) -> None:
         """Hand over a plan the service just made (on the request path: one assignment)."""
-        self._latest[arm] = (arm, q, target, res)
+        self._latest[arm] = (next(self._count), (arm, q, target, res))  # next(): atomic
         self._wake.set()
 
     def _forward(self) -> None:
@@ -84,7 +88,8 @@ class LiveViewer:
             if not self._wake.wait(0.5):
                 continue
             self._wake.clear()
-            items = [self._latest.pop(arm) for arm in list(self._latest)]
+            taken = [self._latest.pop(arm, None) for arm in list(self._latest)]
+            items = [item for _, item in sorted(t for t in taken if t is not None)]
             try:
                 self._conn.send(items)
             except (OSError, ValueError):  # the viewer's process is gone

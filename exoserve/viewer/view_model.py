@@ -15,6 +15,7 @@ import numpy as np
 
 from exoserve.compliance import ellipsoid_from_compliance
 from exoserve.plans import PlanResult
+from exoserve.targets import BandTarget, DirectionTarget, MatrixTarget, MinStiffnessTarget, Target
 
 # Longest semi-axis of the drawn ellipsoid [m].
 ELLIPSOID_LENGTH = 0.12
@@ -64,23 +65,84 @@ def ellipsoid_mesh(
 
 @dataclass(frozen=True)
 class Bar:
-    """One bundle's bar: a label, its pressure [kPa], the fraction of the supply range [0, 1]
-    and its pulling force [N]."""
+    """One bundle's bar: a label (joint and bundle), its pressure [kPa], the fraction of the
+    supply range [0, 1], its pulling force [N] and the caption drawn above the bar (joint,
+    muscle a or b, pressure in kPa)."""
 
     label: str
     pressure: float
     fraction: float
     force: float
+    caption: str = ""
 
 
 def bars(joint_names: list[str], result: PlanResult, forces: np.ndarray, p_max: float) -> list[Bar]:
-    """Two bars per joint (bundles a and b), in joint order; ``forces`` (h, 2) [N]."""
+    """Two bars per joint (bundles a and b), in joint order; ``forces`` (h, 2) [N], ``p_max``
+    the supply pressure [kPa] (a full bar)."""
     out = []
     for i, name in enumerate(joint_names):
         for side, p in (("a", result.pressure_a[i]), ("b", result.pressure_b[i])):
             f = forces[i, 0 if side == "a" else 1]
-            out.append(Bar(f"{name} {side}", float(p), float(p) / p_max, float(f)))
+            caption = f"{name}, muscle {side}: **{float(p):.0f} kPa** (of {p_max:.0f})"
+            out.append(Bar(f"{name} {side}", float(p), float(p) / p_max, float(f), caption))
     return out
+
+
+@dataclass(frozen=True)
+class Panel:
+    """What the viewer's controls show for a plan: the arm, the joint angles [deg], the
+    target's kind and stiffness [N/m], a band's anchor [m] and rest length [m] (0: no pull), a
+    direction target's direction, and the stiffness model. ``kind`` is ``band``,
+    ``direction``, ``matrix`` or ``min_stiffness``; fields a kind lacks are None."""
+
+    arm: str
+    q_deg: tuple[float, ...]
+    kind: str
+    stiffness: float | None
+    anchor: tuple[float, float, float] | None
+    rest_length: float | None
+    direction: tuple[float, float, float] | None
+    stiffness_model: str
+    summary: str
+
+
+def _vec(v: np.ndarray) -> tuple[float, float, float]:
+    a = np.asarray(v, float).ravel()
+    return (float(a[0]), float(a[1]), float(a[2]))
+
+
+def panel(arm: str, q: np.ndarray, target: Target, result: PlanResult) -> Panel:
+    """The controls' values for the plan of ``arm`` at angles ``q`` [rad] for ``target``: what
+    live mode shows, so that the panel and the header describe the same plan."""
+    q_deg = tuple(float(x) for x in np.degrees(np.asarray(q, float)))
+    model = str(result.stiffness_model)
+    if isinstance(target, BandTarget):
+        rest = 0.0 if target.rest_length is None else float(target.rest_length)
+        k = float(target.stiffness)
+        anchor = _vec(target.anchor)
+        pull = "no pull" if target.rest_length is None else f"rest length {rest:.2f} m"
+        summary = f"band, {k:.1f} N/m, anchor ({anchor[0]:.2f}, {anchor[1]:.2f}, {anchor[2]:.2f}) m, {pull}"
+        return Panel(arm, q_deg, "band", k, anchor, rest, None, model, summary)
+    if isinstance(target, DirectionTarget):
+        k = float(target.stiffness)
+        d = _vec(target.direction)
+        summary = f"direction ({d[0]:.2f}, {d[1]:.2f}, {d[2]:.2f}), {k:.1f} N/m"
+        return Panel(arm, q_deg, "direction", k, None, None, d, model, summary)
+    if isinstance(target, MatrixTarget):
+        return Panel(arm, q_deg, "matrix", None, None, None, None, model, "a 3x3 stiffness matrix [N/m]")
+    if isinstance(target, MinStiffnessTarget):
+        ks = ", ".join(f"{float(k):.1f}" for k in np.ravel(target.stiffness))
+        summary = f"at least {ks} N/m along {len(np.ravel(target.stiffness))} direction(s)"
+        return Panel(arm, q_deg, "min_stiffness", None, None, None, None, model, summary)
+    raise TypeError(f"not a target: {target!r}")
+
+
+def replay_seconds(steps: int, fps: float) -> np.ndarray:
+    """The time of each replay step from the start [s], played at ``fps`` steps a second (a
+    trajectory body has no times of its own)."""
+    if not fps > 0:
+        raise ValueError(f"fps must be > 0, got {fps}")
+    return np.arange(steps, dtype=float) / float(fps)
 
 
 def status_text(result: PlanResult) -> str:
