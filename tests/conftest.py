@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import glob
 import math
 import os
 import shutil
@@ -190,12 +189,15 @@ def check_band_round_trip(client, q, anchor, k):
 
 
 def mono_tools() -> tuple[str, str]:
-    """(mcs, Json.NET's DLL) for the C# tests; skips, saying how to get them, when missing."""
+    """(mcs, Json.NET's DLL) for the C# tests, found as Mono installs lay them out
+    (tests/mono_env.py: pkg-config, the GAC, MONO_PATH, Homebrew's prefixes, NuGet's cache);
+    skips, naming what to install, only when one is missing (CI: REQUIRE_EVERY_TEST fails it)."""
+    from tests.mono_env import JSON_NET, find_assembly, missing_message
+
     mcs = shutil.which("mcs")
-    dlls = glob.glob("/usr/lib/cli/Newtonsoft.Json-*/Newtonsoft.Json.dll")
-    if not (mcs and dlls and shutil.which("mono")):
-        pytest.skip(
-            "the C# tests need Mono (mcs, mono) and Json.NET: scripts/ensure-mono installs "
-            "Debian's packages; elsewhere install Mono (macOS: brew install mono)"
-        )
-    return mcs, dlls[0]
+    if not (mcs and shutil.which("mono")):
+        pytest.skip(missing_message("Mono's compiler and runtime (mcs, mono)"))
+    dll = find_assembly(JSON_NET)
+    if dll is None:
+        pytest.skip(missing_message("Json.NET (Newtonsoft.Json.dll)"))
+    return mcs, str(dll)

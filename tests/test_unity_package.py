@@ -4,7 +4,10 @@ and a .meta file with a stable, unique GUID for every asset Unity imports."""
 from __future__ import annotations
 
 import json
+import os
 import re
+import shutil
+from pathlib import Path
 
 from exoserve import __version__
 from tests.conftest import ROOT
@@ -120,3 +123,50 @@ def test_the_readme_says_how_to_allow_plain_http_to_a_lan_host():
     readme = (PACKAGE / "README.md").read_text()
     assert "Allow downloads over HTTP" in readme and "insecureHttpOption" in readme
     assert "Always allowed" in readme and "Insecure connection not allowed" in readme
+
+
+def _copy_json_net(to: Path) -> Path:
+    from tests.mono_env import JSON_NET, find_assembly
+
+    real = find_assembly(JSON_NET)
+    if real is None:  # (the C# tests would skip with mono_env's message; CI has it)
+        import pytest
+
+        from tests.mono_env import missing_message
+
+        pytest.skip(missing_message("Json.NET (Newtonsoft.Json.dll)"))
+    to.mkdir(parents=True, exist_ok=True)
+    shutil.copy(real, to / "Newtonsoft.Json.dll")
+    return to / "Newtonsoft.Json.dll"
+
+
+def test_json_net_is_found_where_mono_installs_put_it(tmp_path):
+    """tests/mono_env.py finds Json.NET as Mono installs lay it out, not only under Debian's
+    /usr/lib/cli: on MONO_PATH, through a pkg-config file, and in the GAC of the prefix the
+    ``mono`` on PATH belongs to (Homebrew's layout: <prefix>/bin/mono, <prefix>/lib/mono/gac)."""
+    from tests.mono_env import JSON_NET, find_assembly, missing_message
+
+    base = {"PATH": str(tmp_path / "nothing"), "HOME": str(tmp_path / "home")}
+    on_path = _copy_json_net(tmp_path / "mono_path")
+    assert find_assembly(JSON_NET, {**base, "MONO_PATH": str(on_path.parent)}) == on_path
+
+    pc_dll = _copy_json_net(tmp_path / "pc" / "lib" / "cli" / "Newtonsoft.Json-13.0")
+    (tmp_path / "pc" / "newtonsoft-json.pc").write_text(
+        f"prefix={tmp_path / 'pc'}\nlibdir=${{prefix}}/lib\n\nName: Newtonsoft.Json\nDescription: x\n"
+        "Version: 13.0.3\nLibs: -r:${libdir}/cli/Newtonsoft.Json-13.0/Newtonsoft.Json.dll\n"
+    )
+    env = {**base, "PATH": os.environ["PATH"], "PKG_CONFIG_PATH": str(tmp_path / "pc")}
+    if shutil.which("pkg-config"):
+        assert find_assembly(JSON_NET, env) == pc_dll
+
+    brew = tmp_path / "homebrew"
+    (brew / "bin").mkdir(parents=True)
+    (brew / "bin" / "mono").write_text("#!/bin/sh\n")
+    (brew / "bin" / "mono").chmod(0o755)
+    gac = _copy_json_net(brew / "lib" / "mono" / "gac" / "Newtonsoft.Json" / "13.0.0.0__30ad4fe6b2a6aeed")
+    assert find_assembly(JSON_NET, {**base, "PATH": str(brew / "bin")}) == gac
+
+    explicit = _copy_json_net(tmp_path / "explicit")
+    assert find_assembly(JSON_NET, {**base, "EXOSERVE_JSON_NET": str(explicit)}) == explicit
+    text = missing_message("Json.NET (Newtonsoft.Json.dll)")
+    assert "brew install mono" in text and "Newtonsoft.Json" in text and "MONO_PATH" in text
