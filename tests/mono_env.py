@@ -111,3 +111,8 @@ def missing_message(what: str) -> str:
         "NUnit -Version 3.5.0`, into ~/.nuget/packages) or set EXOSERVE_JSON_NET / EXOSERVE_NUNIT "
         "to the DLL, or put its folder on MONO_PATH"
     )
+
+
+def nunit_dll(env: Mapping[str, str] | None = None) -> Path | None:
+    """NUnit's framework assembly (Debian: libnunit-framework2.6.3-cil), or None."""
+    return find_assembly(NUNIT, env)

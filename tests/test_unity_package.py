@@ -57,6 +57,7 @@ def test_every_asset_has_a_meta_with_a_stable_unique_guid():
     orphans = [p for p in metas if not p.exists()]
     assert orphans == []  # no .meta left behind by a removed asset
     assert not list((PACKAGE / "Tests~").rglob("*.meta"))  # outside Unity's import
+    assert not list((PACKAGE / "Documentation~").rglob("*.meta"))
 
 
 def test_the_sample_scene_references_resolve():
@@ -170,3 +171,75 @@ def test_json_net_is_found_where_mono_installs_put_it(tmp_path):
     assert find_assembly(JSON_NET, {**base, "EXOSERVE_JSON_NET": str(explicit)}) == explicit
     text = missing_message("Json.NET (Newtonsoft.Json.dll)")
     assert "brew install mono" in text and "Newtonsoft.Json" in text and "MONO_PATH" in text
+
+
+def test_the_unity_test_framework_tests_are_declared_as_unity_expects():
+    """Tests/Runtime: an assembly definition that references the runtime, UnityEngine.TestRunner
+    and NUnit, compiled only with tests enabled (UNITY_INCLUDE_TESTS); the package depends on
+    the Unity Test Framework; the tests' folder has .meta files (Unity imports it) and
+    Documentation~ has none (Unity hides it)."""
+    m = json.loads((PACKAGE / "package.json").read_text())
+    assert "com.unity.test-framework" in m["dependencies"]
+    tests = json.loads((PACKAGE / "Tests" / "Runtime" / "Exoserve.Client.Tests.asmdef").read_text())
+    assert tests["name"] == "Exoserve.Client.Tests"
+    assert {"Exoserve.Client", "UnityEngine.TestRunner"} <= set(tests["references"])
+    assert tests["overrideReferences"] is True and "nunit.framework.dll" in tests["precompiledReferences"]
+    assert tests["defineConstraints"] == ["UNITY_INCLUDE_TESTS"] and tests["autoReferenced"] is False
+    assert (PACKAGE / "Tests" / "Runtime" / "Exoserve.Client.Tests.asmdef.meta").is_file()
+    assert (PACKAGE / "Documentation~" / "index.md").is_file()
+    assert not list((PACKAGE / "Documentation~").rglob("*.meta"))
+    # plain C#: the tests compile outside Unity (no UnityEngine in them)
+    for source in (PACKAGE / "Tests" / "Runtime").glob("*.cs"):
+        assert "using UnityEngine" not in source.read_text(), source.name
+
+
+def test_the_unity_test_framework_tests_pass_under_mono(tmp_path):
+    """Tests/Runtime's NUnit tests (ramp, staleness, statuses, settings, the runtime ellipsoid)
+    compiled with mcs against Runtime/ and NUnit, and run by Tests~/NUnitRunner: every test
+    passes (the runner fails on any failure and on none run)."""
+    import subprocess
+
+    from tests.conftest import mono_tools
+    from tests.mono_env import missing_message, nunit_dll
+
+    mcs, json_dll = mono_tools()
+    nunit = nunit_dll()
+    if nunit is None:
+        import pytest
+
+        pytest.skip(missing_message("NUnit (nunit.framework.dll)"))
+    for dll in (json_dll, nunit):
+        shutil.copy(dll, tmp_path / Path(dll).name)
+
+    def build(out: str, *args: str) -> None:
+        r = subprocess.run(
+            [mcs, "-nologo", "-warnaserror+", f"-out:{tmp_path / out}", *args],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert r.returncode == 0, r.stdout + r.stderr
+
+    refs = [f"-r:{tmp_path / 'Newtonsoft.Json.dll'}", "-r:System.Net.Http.dll"]
+    runtime = [str(p) for p in sorted((PACKAGE / "Runtime").glob("*.cs"))]
+    build("Exoserve.Client.dll", "-target:library", *refs, *runtime)
+    build(
+        "Exoserve.Client.Tests.dll",
+        "-target:library",
+        f"-r:{tmp_path / 'Exoserve.Client.dll'}",
+        f"-r:{tmp_path / 'nunit.framework.dll'}",
+        *refs,
+        *map(str, sorted((PACKAGE / "Tests" / "Runtime").glob("*.cs"))),
+    )
+    build("runner.exe", str(PACKAGE / "Tests~" / "NUnitRunner" / "Runner.cs"))
+    r = subprocess.run(
+        ["mono", str(tmp_path / "runner.exe"), str(tmp_path / "Exoserve.Client.Tests.dll")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+    )
+    assert r.returncode == 0 and " 0 failed" in r.stdout, r.stdout + r.stderr
+    assert r.stdout.count("PASS ") >= 15 and "FAIL" not in r.stdout, r.stdout
+    for fixture in ("RampTests", "StalenessTests", "StatusTests", "SettingsTests", "DrawingTests"):
+        assert f"PASS {fixture}." in r.stdout, fixture

@@ -212,6 +212,17 @@ def _check_ramps(run: _Run, summary: dict, ramps_to_plans: int) -> None:
     assert steps.count(("Ramp", "Plan")) >= ramps_to_plans, kinds
 
 
+def _check_visuals(summary: dict) -> None:
+    """The runtime drawing (what a build and a headset show; Gizmos do not): every frame the
+    band's LineRenderer ran from the hand to the anchor, yellow only while the command was Plan;
+    the sphere under the robot base was the plan's energy ellipsoid (M'KM = cI) and hid while the
+    command was Safe; OnDestroy destroyed both."""
+    assert summary["visual_checks"] >= summary["frames"] // 2, summary
+    assert summary["visual_failures"] == 0, summary["visual_why"]
+    assert summary["ellipsoid_checks"] > 0 and summary["hidden_when_safe"] > 0, summary
+    assert summary["visuals_destroyed"] is True, summary
+
+
 def _check_logging(summary: dict) -> None:
     """Bounded logging: at most one line per kind of trouble per LogEverySeconds (5 s), whatever
     the run's length, and something was held back."""
@@ -332,6 +343,8 @@ def test_the_sample_survives_a_service_that_is_down_stops_dies_and_returns(unity
     # The Gizmo ellipsoid is the energy ellipsoid of the plan's K (M' K M = c I) at the hand.
     assert summary["gizmo_checks"] > 0 and summary["gizmo_failures"] == 0, summary["gizmo_why"]
     assert "link: Connected" in summary["hud_connected"], summary["hud_connected"]
+    _check_visuals(summary)
+    assert summary["transport_note"] is None, summary  # the stream exists here
 
 
 def test_the_sample_over_http_as_on_webgl_survives_a_restart(unity_build):
@@ -371,6 +384,8 @@ def test_the_sample_over_http_as_on_webgl_survives_a_restart(unity_build):
     assert summary["web_requests"] >= summary["sent"] > 0, summary
     assert summary["web_requests"] == summary["web_requests_disposed"], summary
     assert summary["gizmo_checks"] > 0 and summary["gizmo_failures"] == 0, summary["gizmo_why"]
+    _check_visuals(summary)
+    assert summary["transport_note"] is None, summary  # HTTP was asked for: nothing to say
 
 
 def test_a_webgl_build_plans_over_http_and_times_out_through_unitywebrequest(webgl_build):
@@ -380,6 +395,17 @@ def test_a_webgl_build_plans_over_http_and_times_out_through_unitywebrequest(web
     proc, url = start_server()
     run = _Run(webgl_build / "lifecycle.exe", url)
     try:
+        # It says, once and plainly, that WebGL plans over HTTP (the sample asked for the stream).
+        run.saw_or_wait(
+            "the WebGL transport note",
+            lambda line: (
+                line["event"] == "warning"
+                and "WebGL" in line["line"]
+                and "over HTTP" in line["line"]
+                and "System.Net.WebSockets" in line["line"]
+            ),
+            0,
+        )
         up = run.wait_for("fresh plans", state="Connected", command="Plan")
         assert up["status"] in PLANNED, up
         run.drain()
@@ -406,6 +432,61 @@ def test_a_webgl_build_plans_over_http_and_times_out_through_unitywebrequest(web
     assert summary["exceptions"] == 0, summary["last_exception"]
     _check_ramps(run, summary, ramps_to_plans=2)
     assert summary["web_requests"] == summary["web_requests_disposed"], summary
+    assert "WebGL" in summary["transport_note"], summary
+    assert sum("WebGL" in w for w in summary["warning_lines"]) == 1, summary["warning_lines"]
+
+
+@pytest.mark.parametrize("transport", ["stream", "http"])
+def test_the_drop_in_component_with_a_settings_asset_survives_a_restart(unity_build, transport):
+    """ExoserveHaptics, its settings on an ExoserveSettings asset (30 plans a second at most):
+    plans, ramps up, goes safe when the service is killed and ramps back up when it returns;
+    the band and the ellipsoid drawn at runtime are the plan's, every frame."""
+    proc, url = start_server()
+    port = int(url.rsplit(":", 1)[1])
+    run = _Run(unity_build / "lifecycle.exe", url, *(["http"] if transport == "http" else []), "dropin")
+    try:
+        up = run.wait_for("fresh plans", state="Connected", command="Plan")
+        assert up["status"] in PLANNED, up
+        run.wait_until(
+            "plans for a while",
+            lambda line: line["event"] == "progress" and line["answered"] >= up["answered"] + 30,
+        )
+        proc.kill()
+        proc.wait(timeout=30)
+        run.wait_for("the safe command after the kill", command="Safe")
+        proc, _ = start_server(port=port)
+        run.wait_for("plans after the restart", state="Connected", command="Plan")
+        summary = run.finish()
+    finally:
+        if proc.poll() is None:
+            stop_server(proc)
+        if run.proc.poll() is None:
+            run.proc.kill()
+    assert summary["component"] == "ExoserveHaptics", summary
+    assert summary["exceptions"] == 0 and summary["errors"] == [], summary
+    assert summary["uses_stream"] is (transport == "stream"), summary
+    _check_ramps(run, summary, ramps_to_plans=2)
+    _check_visuals(summary)
+    assert summary["gizmo_checks"] > 0 and summary["gizmo_failures"] == 0, summary["gizmo_why"]
+    assert summary["hand_error_m"] < 1e-5, summary
+
+
+def test_the_drop_in_component_refuses_settings_that_defeat_the_safety_rules(unity_build):
+    """A plan rate (2 Hz) slower than StaleAfterSeconds allows: ExoserveHaptics logs an error that
+    says what to change, sends nothing and its command stays at the safe pressure."""
+    proc, url = start_server()
+    run = _Run(unity_build / "lifecycle.exe", url, "dropin", "bad-settings")
+    try:
+        line = run.wait_until("the settings error", lambda line: line["event"] == "error")
+        assert "planRateHz" in line["line"] and "StaleAfterSeconds" in line["line"], line
+        summary = run.finish()
+    finally:
+        stop_server(proc)
+        if run.proc.poll() is None:
+            run.proc.kill()
+    assert summary["no_session"] is True and summary["exceptions"] == 0, summary
+    assert summary["web_requests"] == 0 and summary["command"] == "Safe", summary
+    assert summary["pressure_max"] == 0 and "not planning" in summary["status"], summary
 
 
 def test_plain_http_to_a_lan_host_says_which_player_setting_allows_it(unity_build):

@@ -131,6 +131,12 @@ namespace Exoserve
             connecting = new InFlight<PlanStream>(clock);
             planning = new InFlight<PlanResponse>(clock);
             useStream = this.options.UseStream && ExoserveClient.StreamSupported;
+            if (this.options.UseStream && !ExoserveClient.StreamSupported)
+            {
+                // Said once, plainly: a WebGL build plans over HTTP (see Documentation~).
+                TransportNote = HttpOnlyNote;
+                this.log.Write("transport", "exoserve: " + HttpOnlyNote);
+            }
             for (int i = 0; i < 4; i++) pressureA[i] = pressureB[i] = this.options.SafePressure;
             command = CommandKind.Safe;
             state = ConnectionState.Disconnected;
@@ -242,6 +248,18 @@ namespace Exoserve
 
         /// <summary>Over the stream (true) or HTTP (false).</summary>
         public bool UsesStream { get { return useStream; } }
+
+        /// <summary>What a session that asked for the stream says where there is none (WebGL).
+        /// </summary>
+        public const string HttpOnlyNote =
+            "this platform (WebGL) has no plan stream: System.Net.WebSockets does not work in a browser, and this "
+            + "package has no JavaScript WebSocket transport, so plans go over HTTP (UnityWebRequest, the browser's "
+            + "fetch): one request at a time, at most one per frame, each a full HTTP round trip; expect answers "
+            + "older than over the stream, and the same Hold and Safe rules when they are late";
+
+        /// <summary>HttpOnlyNote when the stream was asked for and the platform has none (it is
+        /// also logged once); null otherwise.</summary>
+        public string TransportNote { get; private set; }
 
         /// <summary>A plan or an attempt to open the stream is in flight.</summary>
         public bool Waiting { get { return planning.Busy || connecting.Busy; } }

@@ -5,7 +5,9 @@
 // when this script's own frame code fails (say a 3-entry jointAngles after an inspector edit) the
 // command turns safe at once; from safe, it ramps back up to the next plan.
 // The hand Transform follows /v1/kinematics (over HTTP: UnityWebRequest), and the band and the
-// stiffness ellipsoid the plan gives are drawn with Gizmos (Scene view, or Game view with Gizmos on).
+// stiffness ellipsoid the plan gives are drawn at runtime (a LineRenderer and a scaled sphere:
+// PlanVisuals, seen in a build and in a headset) and as Gizmos in the Editor.
+// For a component that takes its settings from an asset, see ExoserveHaptics (Runtime/).
 #if UNITY_5_3_OR_NEWER
 using System;
 using System.Threading;
@@ -38,6 +40,11 @@ namespace Exoserve.Samples
         public Objective objective = Objective.Smooth; // small pressure steps for slow valves
         [Tooltip("Softest semi-axis of the drawn ellipsoid [m]")]
         public float ellipsoidSize = 0.1f;
+        [Tooltip("Draw the band (LineRenderer) and the ellipsoid (a sphere mesh) at runtime: builds "
+                 + "and headsets show no Gizmos")]
+        public bool drawAtRuntime = true;
+        public Material bandMaterial;                  // optional; else an unlit one
+        public Material ellipsoidMaterial;             // optional; a transparent one suits it
 
         [Header("Command (read by the valve controller)")]
         public double[] pressureA = new double[4];     // kPa
@@ -48,6 +55,7 @@ namespace Exoserve.Samples
 
         ExoserveClient client;
         PlanSession planner;
+        PlanVisuals visuals;
         InFlight<KinematicsResponse> kinematics;
         CancellationTokenSource lifetime;
         // Made once and updated in place: no request objects per frame.
@@ -67,6 +75,9 @@ namespace Exoserve.Samples
         /// <summary>The session (state, answer age, counters), null before Start.</summary>
         public PlanSession Planner { get { return planner; } }
 
+        /// <summary>The runtime drawing (null when drawAtRuntime is off, or before Start).</summary>
+        public PlanVisuals Visuals { get { return visuals; } }
+
         void Start()
         {
             lifetime = new CancellationTokenSource();
@@ -74,6 +85,7 @@ namespace Exoserve.Samples
             planner = new PlanSession(client, session, Debug.LogWarning);
             kinematics = new InFlight<KinematicsResponse>(() => Time.realtimeSinceStartup);
             for (int i = 0; i < 4; i++) pressureA[i] = pressureB[i] = session.SafePressure;
+            if (drawAtRuntime) visuals = new PlanVisuals(robotBase, bandMaterial, ellipsoidMaterial);
         }
 
         void Update()
@@ -109,7 +121,26 @@ namespace Exoserve.Samples
             command = planner.ReadCommand(pressureA, pressureB);
             connection = planner.State;
             status = Describe();
+            Draw();
             // Send pressureA / pressureB to the valve controller here.
+        }
+
+        void Draw()
+        {
+            if (visuals == null) return;
+            if (robotBase == null || anchor == null)
+            {
+                visuals.Hide();
+                return;
+            }
+            var handAt = hand != null ? hand.position : robotBase.position;
+            visuals.Update(robotBase, command, planner.CommandPlan, handAt, anchor.position,
+                           robotBase.InverseTransformPoint(handAt), ellipsoidSize);
+        }
+
+        void OnDisable()
+        {
+            if (visuals != null) visuals.Hide();  // the session ages to Safe on its own
         }
 
         string Describe()
@@ -201,6 +232,7 @@ namespace Exoserve.Samples
             if (lifetime != null) lifetime.Cancel();
             if (planner != null) planner.Dispose();
             if (client != null) client.Dispose();
+            if (visuals != null) visuals.Dispose();
         }
     }
 }

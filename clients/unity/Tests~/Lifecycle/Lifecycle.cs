@@ -5,8 +5,12 @@
 // kills and restarts the service, and sends commands on stdin, reading the events printed here.
 // Nothing here measures a duration to judge it: the checks are on what happened, frame by frame.
 //
-// Usage: mono lifecycle.exe http://127.0.0.1:PORT [http]; "http" plans over HTTP instead of the
-// stream (what WebGL builds do). Commands on stdin, one a line:
+// Usage: mono lifecycle.exe http://127.0.0.1:PORT [http] [dropin] [bad-settings]; "http" plans
+// over HTTP instead of the stream (what WebGL builds do); "dropin" drives ExoserveHaptics (the
+// drop-in component, its settings on an ExoserveSettings asset, 30 plans a second at most)
+// instead of the sample; "bad-settings" gives it settings SettingsCheck refuses. Every frame the
+// runtime drawing (PlanVisuals: the band's LineRenderer, the ellipsoid's sphere) is checked
+// against the plan the command follows. Commands on stdin, one a line:
 //   quit          end the run (then the hand check, OnDestroy and the summary)
 //   bad-angles    jointAngles gets 3 entries, as an inspector edit would leave it
 //   good-angles   4 entries again
@@ -89,6 +93,35 @@ sealed class FrameContext : SynchronizationContext
     }
 }
 
+/// <summary>The component driven (the sample or the drop-in one), by the names of its fields
+/// and properties, as Unity's inspector and messages see them.</summary>
+sealed class Driven
+{
+    readonly object target;
+    readonly Type type;
+
+    public Driven(object target)
+    {
+        this.target = target;
+        type = target.GetType();
+    }
+
+    object Field(string name) { return type.GetField(name).GetValue(target); }
+
+    public double[] JointAngles
+    {
+        get { return (double[])Field("jointAngles"); }
+        set { type.GetField("jointAngles").SetValue(target, value); }
+    }
+
+    public CommandKind Command { get { return (CommandKind)Field("command"); } }
+    public double[] PressureA { get { return (double[])Field("pressureA"); } }
+    public double[] PressureB { get { return (double[])Field("pressureB"); } }
+    public string Status { get { return (string)Field("status"); } }
+    public PlanSession Planner { get { return (PlanSession)type.GetProperty("Planner").GetValue(target, null); } }
+    public PlanVisuals Visuals { get { return (PlanVisuals)type.GetProperty("Visuals").GetValue(target, null); } }
+}
+
 public static class Lifecycle
 {
     static readonly Stopwatch Clock = Stopwatch.StartNew();
@@ -103,9 +136,48 @@ public static class Lifecycle
 
     static void Call(object target, string message)
     {
-        // Unity calls its messages by name, whatever their access.
+        // Unity calls its messages by name, whatever their access, when the component has them.
         var method = target.GetType().GetMethod(message, BindingFlags.Instance | BindingFlags.Public | BindingFlags.NonPublic);
-        method.Invoke(target, null);
+        if (method != null) method.Invoke(target, null);
+    }
+
+    /// <summary>Null when the unit sphere of radius <paramref name="radius"/> drawn under
+    /// <paramref name="world"/> is the energy ellipsoid of K at <paramref name="hand"/>: with M
+    /// the matrix in the robot base's frame, M' K M is a multiple of the identity. Else why not.
+    /// </summary>
+    static string EllipsoidError(Matrix4x4 world, double radius, Transform robotBase, double[][] k, Vector3 hand)
+    {
+        var inv = new UnityEngine.Quaternion(-robotBase.rotation.x, -robotBase.rotation.y, -robotBase.rotation.z, robotBase.rotation.w);
+        var m = new double[3, 3];
+        for (int j = 0; j < 3; j++)
+        {
+            var c = world.GetColumn(j);
+            var local = inv * new Vector3(c.x, c.y, c.z);
+            m[0, j] = local.x * radius; m[1, j] = local.y * radius; m[2, j] = local.z * radius;
+        }
+        var q = new double[3, 3];
+        for (int a = 0; a < 3; a++)
+            for (int b = 0; b < 3; b++)
+            {
+                double s = 0;
+                for (int i = 0; i < 3; i++)
+                    for (int j = 0; j < 3; j++) s += m[i, a] * k[i][j] * m[j, b];
+                q[a, b] = s;
+            }
+        double scale = (q[0, 0] + q[1, 1] + q[2, 2]) / 3, worst = 0;
+        for (int a = 0; a < 3; a++)
+            for (int b = 0; b < 3; b++) worst = Math.Max(worst, Math.Abs(q[a, b] / scale - (a == b ? 1 : 0)));
+        var centre = world.GetColumn(3);
+        var d = new Vector3(centre.x, centre.y, centre.z) - hand;
+        if (worst > 1e-3 || Math.Sqrt(d.x * d.x + d.y * d.y + d.z * d.z) > 1e-5 || !(scale > 0))
+            return "M'KM/scale off identity by " + worst + ", centre off by " + d;
+        return null;
+    }
+
+    static double Distance(Vector3 a, Vector3 b)
+    {
+        var d = a - b;
+        return Math.Sqrt(d.x * d.x + d.y * d.y + d.z * d.z);
     }
 
     static double MaxDiff(double[] a, double[] b)
@@ -175,21 +247,44 @@ public static class Lifecycle
         var anchor = new Transform();
         anchor.position = robotBase.TransformPoint(new Vector3(0.25f, -0.75f, 0.35f));
         var hand = new Transform();
-        var sample = new RubberBandHand
+        bool overHttp = Array.IndexOf(args, "http", 1) > 0;
+        bool dropIn = Array.IndexOf(args, "dropin", 1) > 0;
+        MonoBehaviour component;
+        SessionOptions options;
+        if (dropIn)
         {
-            serviceUrl = url,
-            robotBase = robotBase,
-            anchor = anchor,
-            hand = hand,
-            bandStiffness = 90f,
-            // Long enough that a request to a stopped service stays in flight over many frames
-            // (the span events), short enough that the test runs quickly.
-            timeoutSeconds = 1.0f,
-        };
-        sample.session.UseStream = !(args.Length > 1 && args[1] == "http");
-        double rate = sample.session.SafeRampKPaPerSecond;
+            var settings = ScriptableObject.CreateInstance<ExoserveSettings>();
+            settings.serviceUrl = url;
+            settings.timeoutSeconds = 1.0f;
+            settings.planRateHz = Array.IndexOf(args, "bad-settings", 1) > 0 ? 2f : 30f;
+            settings.session.UseStream = !overHttp;
+            component = new ExoserveHaptics
+            {
+                settings = settings, robotBase = robotBase, anchor = anchor, hand = hand, bandStiffness = 90f,
+            };
+            options = settings.session;
+        }
+        else
+        {
+            var rubberBand = new RubberBandHand
+            {
+                serviceUrl = url,
+                robotBase = robotBase,
+                anchor = anchor,
+                hand = hand,
+                bandStiffness = 90f,
+                // Long enough that a request to a stopped service stays in flight over many frames
+                // (the span events), short enough that the test runs quickly.
+                timeoutSeconds = 1.0f,
+            };
+            rubberBand.session.UseStream = !overHttp;
+            component = rubberBand;
+            options = rubberBand.session;
+        }
+        var sample = new Driven(component);
+        double rate = options.SafeRampKPaPerSecond;
 
-        int frames = 0, exceptions = 0, changes = 0, warningsSeen = 0;
+        int frames = 0, exceptions = 0, changes = 0, warningsSeen = 0, errorsSeen = 0;
         string lastException = null;
         var last = (ConnectionState?)null;
         var lastCommand = (CommandKind?)null;
@@ -214,8 +309,11 @@ public static class Lifecycle
         long waitingKey = -1;
         int gizmoChecks = 0, gizmoFailures = 0;
         string gizmoWhy = "", hudConnected = null;
+        // The runtime drawing: the band from the hand to the anchor, the ellipsoid of the plan.
+        int visualChecks = 0, visualFailures = 0, ellipsoidChecks = 0, hiddenWhenSafe = 0;
+        string visualWhy = "";
 
-        try { Call(sample, "Start"); }
+        try { Call(component, "Start"); }
         catch (Exception e) { exceptions++; lastException = e.ToString(); }
 
         while (!quit)
@@ -226,8 +324,8 @@ public static class Lifecycle
                 switch (command)
                 {
                     case "quit": quit = true; break;
-                    case "bad-angles": sample.jointAngles = new[] { 0.7, 0.26, 0.78 }; break;
-                    case "good-angles": sample.jointAngles = (double[])centre0.Clone(); break;
+                    case "bad-angles": sample.JointAngles = new[] { 0.7, 0.26, 0.78 }; break;
+                    case "good-angles": sample.JointAngles = (double[])centre0.Clone(); break;
                     case "pause":
                         paused = true;
                         ticksAtPause = sample.Planner.Ticks;
@@ -237,8 +335,20 @@ public static class Lifecycle
             }
             if (quit) break;
             var session = sample.Planner;
-            if (session == null)  // Start failed (counted above): nothing to drive
+            if (session == null)  // Start failed or refused the settings: frames without a session
             {
+                try
+                {
+                    context.Pump();
+                    Call(component, "Update");
+                }
+                catch (Exception e) { exceptions++; lastException = e.ToString(); }
+                frames++;
+                lock (Debug.Errors)
+                {
+                    for (; errorsSeen < Debug.Errors.Count; errorsSeen++)
+                        Emit(new Dictionary<string, object> { { "event", "error" }, { "line", Debug.Errors[errorsSeen] } });
+                }
                 Thread.Sleep(10);
                 continue;
             }
@@ -251,16 +361,17 @@ public static class Lifecycle
             {
                 double t = Now;
                 // The encoders: a slow motion of every joint, within the actuation ranges.
-                if (!frozen && sample.jointAngles != null && sample.jointAngles.Length == 4)
-                    for (int j = 0; j < 4; j++) sample.jointAngles[j] = centre0[j] + 0.05 * Math.Sin(0.7 * t + j);
+                var angles = sample.JointAngles;
+                if (!frozen && angles != null && angles.Length == 4)
+                    for (int j = 0; j < 4; j++) angles[j] = centre0[j] + 0.05 * Math.Sin(0.7 * t + j);
                 t0 = Now;
                 try
                 {
                     context.Pump();
-                    Call(sample, "Update");
-                    Call(sample, "OnGUI");
+                    Call(component, "Update");
+                    Call(component, "OnGUI");
                     Gizmos.Calls.Clear();
-                    Call(sample, "OnDrawGizmos");
+                    Call(component, "OnDrawGizmos");
                 }
                 catch (Exception e)
                 {
@@ -268,9 +379,9 @@ public static class Lifecycle
                     lastException = e.ToString();
                 }
                 t1 = Now;
-                kind = sample.command;
-                Array.Copy(sample.pressureA, pa, 4);
-                Array.Copy(sample.pressureB, pb, 4);
+                kind = sample.Command;
+                Array.Copy(sample.PressureA, pa, 4);
+                Array.Copy(sample.PressureB, pb, 4);
             }
             else
             {
@@ -381,34 +492,48 @@ public static class Lifecycle
                 // The drawn ellipsoid is the energy ellipsoid of the plan's K: with M the Gizmo
                 // matrix in the robot base's frame, M' K M is a multiple of the identity.
                 gizmoChecks++;
-                var world = Gizmos.LastSphereMatrix;
-                var inv = new UnityEngine.Quaternion(-robotBase.rotation.x, -robotBase.rotation.y, -robotBase.rotation.z, robotBase.rotation.w);
-                var m = new double[3, 3];
-                for (int j = 0; j < 3; j++)
-                {
-                    var c = world.GetColumn(j);
-                    var local = inv * new Vector3(c.x, c.y, c.z);
-                    m[0, j] = local.x; m[1, j] = local.y; m[2, j] = local.z;
-                }
-                var k = followed.CartesianStiffness;
-                var q = new double[3, 3];
-                for (int a = 0; a < 3; a++)
-                    for (int b = 0; b < 3; b++)
-                    {
-                        double s = 0;
-                        for (int i = 0; i < 3; i++)
-                            for (int j = 0; j < 3; j++) s += m[i, a] * k[i][j] * m[j, b];
-                        q[a, b] = s;
-                    }
-                double scale = (q[0, 0] + q[1, 1] + q[2, 2]) / 3, worst = 0;
-                for (int a = 0; a < 3; a++)
-                    for (int b = 0; b < 3; b++) worst = Math.Max(worst, Math.Abs(q[a, b] / scale - (a == b ? 1 : 0)));
-                var centre = world.GetColumn(3);
-                var d = new Vector3(centre.x, centre.y, centre.z) - hand.position;
-                if (worst > 1e-3 || Math.Sqrt(d.x * d.x + d.y * d.y + d.z * d.z) > 1e-5 || !(scale > 0))
+                var why = EllipsoidError(Gizmos.LastSphereMatrix, 1.0, robotBase, followed.CartesianStiffness, hand.position);
+                if (why != null)
                 {
                     gizmoFailures++;
-                    gizmoWhy = "M'KM/scale off identity by " + worst + ", centre off by " + d;
+                    gizmoWhy = why;
+                }
+            }
+            var visuals = sample.Visuals;
+            if (!paused && visuals != null)
+            {
+                // What a build and a headset show: the band's two ends are the hand and the
+                // anchor, yellow only while the command is Plan; the sphere mesh (radius 0.5),
+                // a child of the robot base, is the plan's energy ellipsoid; nothing when Safe.
+                visualChecks++;
+                var line = visuals.Band;
+                string why = null;
+                if (!line.gameObject.activeSelf || line.positionCount != 2
+                    || Distance(line.GetPosition(0), hand.position) > 1e-6 || Distance(line.GetPosition(1), anchor.position) > 1e-6)
+                    why = "the band is not from the hand to the anchor";
+                else if ((kind == CommandKind.Plan) != (line.startColor.g > 0.5f && line.startColor.r > 0.5f))
+                    why = "the band's colour does not say whether the plan is fresh (" + kind + ")";
+                var sphere = visuals.EllipsoidObject;
+                if (why == null && kind == CommandKind.Safe)
+                {
+                    if (sphere.activeSelf) why = "the ellipsoid shows while the command is Safe";
+                    else hiddenWhenSafe++;
+                }
+                if (why == null && kind == CommandKind.Plan && followed != null && followed.CartesianStiffness != null
+                    && ReferenceEquals(visuals.Drawing.Drawn, followed))
+                {
+                    ellipsoidChecks++;
+                    if (!sphere.activeSelf || sphere.Primitive != PrimitiveType.Sphere || sphere.transform.parent != robotBase)
+                        why = "no sphere under the robot base for the plan";
+                    else if (sphere.GetComponent<Collider>() != null)
+                        why = "the ellipsoid has a collider";
+                    else
+                        why = EllipsoidError(sphere.transform.localToWorldMatrix, 0.5, robotBase, followed.CartesianStiffness, hand.position);
+                }
+                if (why != null)
+                {
+                    visualFailures++;
+                    visualWhy = why;
                 }
             }
             var state = session.State;
@@ -422,7 +547,7 @@ public static class Lifecycle
                 Emit(new Dictionary<string, object>
                 {
                     { "event", "change" }, { "state", state.ToString() }, { "command", kind.ToString() },
-                    { "status", paused ? null : sample.status }, { "error", session.LastError },
+                    { "status", paused ? null : sample.Status }, { "error", session.LastError },
                     { "answered", session.Answered }, { "connections", session.Connections },
                     { "warnings", Debug.Warnings.Count }, { "source", paused ? "session" : "sample" },
                     { "ticks_since_pause", paused ? session.Ticks - ticksAtPause : -1 },
@@ -449,17 +574,29 @@ public static class Lifecycle
         // (waiting for the event, with a generous limit; nothing is judged by how long it took).
         frozen = true;
         double handError = double.NaN;
+        if (sample.Planner == null)
+        {
+            try { Call(component, "OnDestroy"); } catch (Exception e) { exceptions++; lastException = e.ToString(); }
+            Emit(new Dictionary<string, object>
+            {
+                { "event", "summary" }, { "frames", frames }, { "exceptions", exceptions }, { "last_exception", lastException },
+                { "component", component.GetType().Name }, { "errors", Debug.Errors }, { "status", sample.Status },
+                { "command", sample.Command.ToString() }, { "pressure_max", Math.Max(Max(sample.PressureA), Max(sample.PressureB)) },
+                { "web_requests", UnityWebRequest.Created }, { "no_session", true },
+            });
+            return 0;
+        }
         try
         {
-            if (sample.jointAngles == null || sample.jointAngles.Length != 4) sample.jointAngles = (double[])centre0.Clone();
-            Vector3 expected = ExpectedHand(url, robotBase, (double[])sample.jointAngles.Clone());
+            if (sample.JointAngles == null || sample.JointAngles.Length != 4) sample.JointAngles = (double[])centre0.Clone();
+            Vector3 expected = ExpectedHand(url, robotBase, (double[])sample.JointAngles.Clone());
             var settle = Stopwatch.StartNew();
             do
             {
                 try
                 {
                     context.Pump();
-                    Call(sample, "Update");
+                    Call(component, "Update");
                 }
                 catch (Exception e) { exceptions++; lastException = e.ToString(); }
                 var d = expected - hand.position;
@@ -469,11 +606,13 @@ public static class Lifecycle
         }
         catch (Exception e) { lastException = "kinematics check: " + e.Message; }
 
-        try { Call(sample, "OnDestroy"); } catch (Exception e) { exceptions++; lastException = e.ToString(); }
+        var drawnObjects = sample.Visuals == null ? null : new UnityEngine.Object[] { sample.Visuals.Band.gameObject, sample.Visuals.EllipsoidObject };
+        try { Call(component, "OnDestroy"); } catch (Exception e) { exceptions++; lastException = e.ToString(); }
+        bool visualsDestroyed = drawnObjects != null && Array.TrueForAll(drawnObjects, o => UnityEngine.Object.Destroyed.Contains(o));
         try
         {
             context.Pump();
-            Call(sample, "Update");
+            Call(component, "Update");
         }
         catch (Exception e) { exceptions++; lastException = "Update after OnDestroy: " + e; }
         // What was in flight ends and its UnityWebRequests are disposed (on the main thread, as
@@ -504,6 +643,10 @@ public static class Lifecycle
             { "gizmo_checks", gizmoChecks }, { "gizmo_failures", gizmoFailures }, { "gizmo_why", gizmoWhy },
             { "uses_stream", s2.UsesStream }, { "hand_error_m", handError }, { "hud", GUI.LastLabel },
             { "hud_connected", hudConnected },
+            { "visual_checks", visualChecks }, { "visual_failures", visualFailures }, { "visual_why", visualWhy },
+            { "ellipsoid_checks", ellipsoidChecks }, { "hidden_when_safe", hiddenWhenSafe },
+            { "visuals_destroyed", visualsDestroyed }, { "transport_note", s2 == null ? null : s2.TransportNote },
+            { "errors", Debug.Errors }, { "component", component.GetType().Name },
         });
         return 0;
     }

@@ -129,16 +129,168 @@ namespace UnityEngine
         }
     }
 
-    public class Object { }
+    public class Object
+    {
+        public string name { get; set; }
+        public static readonly List<Object> Destroyed = new List<Object>();
 
-    public class Component : Object { }
+        /// <summary>Records what was destroyed (Unity destroys it at the end of the frame).</summary>
+        public static void Destroy(Object obj)
+        {
+            lock (Destroyed) Destroyed.Add(obj);
+            var go = obj as GameObject;
+            if (go != null) go.SetActive(false);
+        }
+    }
+
+    public class Component : Object
+    {
+        public GameObject gameObject { get; internal set; }
+        public Transform transform { get { return gameObject != null ? gameObject.transform : this as Transform; } }
+    }
+
+    public enum PrimitiveType { Sphere, Capsule, Cylinder, Cube, Plane, Quad }
+
+    /// <summary>A GameObject with its Transform and components; CreatePrimitive(Sphere) gives a
+    /// MeshRenderer and a SphereCollider, as Unity's (its mesh has radius 0.5).</summary>
+    public class GameObject : Object
+    {
+        readonly List<Component> components = new List<Component>();
+        public static readonly List<GameObject> Created = new List<GameObject>();
+        public readonly Transform transform;
+        public PrimitiveType? Primitive { get; private set; }
+        public bool activeSelf { get; private set; }
+
+        public GameObject(string name)
+        {
+            this.name = name;
+            activeSelf = true;
+            transform = new Transform { gameObject = this };
+            components.Add(transform);
+            lock (Created) Created.Add(this);
+        }
+
+        public static GameObject CreatePrimitive(PrimitiveType type)
+        {
+            var go = new GameObject(type.ToString()) { Primitive = type };
+            go.AddComponent<MeshRenderer>();
+            if (type == PrimitiveType.Sphere) go.AddComponent<SphereCollider>();
+            return go;
+        }
+
+        public T AddComponent<T>() where T : Component, new()
+        {
+            var c = new T { gameObject = this };
+            components.Add(c);
+            return c;
+        }
+
+        public T GetComponent<T>() where T : class
+        {
+            foreach (var c in components)
+                if (c is T && !Destroyed.Contains(c)) return c as T;
+            return null;
+        }
+
+        public void SetActive(bool value) { activeSelf = value; }
+    }
+
+    public class Shader : Object
+    {
+        /// <summary>The shaders this "build" contains.</summary>
+        public static readonly List<string> Included = new List<string> { "Unlit/Color", "Sprites/Default", "Standard" };
+
+        public static Shader Find(string name) { return Included.Contains(name) ? new Shader { name = name } : null; }
+    }
+
+    public class Material : Object
+    {
+        readonly Dictionary<string, Color> colours = new Dictionary<string, Color>();
+        public readonly Shader shader;
+
+        public Material(Shader shader) { this.shader = shader; }
+
+        public Color color
+        {
+            get { return colours.ContainsKey("_Color") ? colours["_Color"] : new Color(1, 1, 1, 1); }
+            set { colours["_Color"] = value; }
+        }
+
+        public bool HasProperty(string property) { return property == "_Color" || (property == "_BaseColor" && shader != null && shader.name.StartsWith("Universal")); }
+
+        public void SetColor(string property, Color value) { colours[property] = value; }
+    }
+
+    public class Renderer : Component
+    {
+        public bool enabled = true;
+        public Material sharedMaterial;
+        public Material material { get { return sharedMaterial; } set { sharedMaterial = value; } }
+    }
+
+    public class MeshRenderer : Renderer { }
+
+    public class LineRenderer : Renderer
+    {
+        Vector3[] points = new Vector3[2];
+        public bool useWorldSpace = true;
+        public float startWidth, endWidth;
+        public Color startColor, endColor;
+
+        public int positionCount
+        {
+            get { return points.Length; }
+            set { Array.Resize(ref points, value); }
+        }
+
+        public void SetPosition(int index, Vector3 position) { points[index] = position; }
+
+        public Vector3 GetPosition(int index) { return points[index]; }
+    }
+
+    public class Collider : Component { }
+
+    public class SphereCollider : Collider { }
+
+    public class ScriptableObject : Object
+    {
+        public static T CreateInstance<T>() where T : ScriptableObject, new() { return new T { name = typeof(T).Name }; }
+    }
+
+    [AttributeUsage(AttributeTargets.Class)]
+    public sealed class CreateAssetMenuAttribute : Attribute
+    {
+        public string fileName { get; set; }
+        public string menuName { get; set; }
+        public int order { get; set; }
+    }
 
     public class Transform : Component
     {
+        /// <summary>World position and rotation of a root Transform (the driver sets them).</summary>
         public Vector3 position;
         public Quaternion rotation = Quaternion.identity;
+        public Vector3 localPosition;
+        public Quaternion localRotation = Quaternion.identity;
+        public Vector3 localScale = Vector3.one;
+        public Transform parent { get; private set; }
 
-        public Matrix4x4 localToWorldMatrix { get { return Matrix4x4.TRS(position, rotation, Vector3.one); } }
+        /// <summary>With worldPositionStays false, as the package calls it: the local values are kept.</summary>
+        public void SetParent(Transform p, bool worldPositionStays)
+        {
+            if (worldPositionStays) throw new NotSupportedException("the stub keeps local values only");
+            parent = p;
+        }
+
+        /// <summary>A child: parent's matrix * TRS(local); a root: TRS(position, rotation, localScale).</summary>
+        public Matrix4x4 localToWorldMatrix
+        {
+            get
+            {
+                return parent != null ? parent.localToWorldMatrix * Matrix4x4.TRS(localPosition, localRotation, localScale)
+                                      : Matrix4x4.TRS(position, rotation, localScale);
+            }
+        }
 
         public Vector3 TransformPoint(Vector3 p) { return localToWorldMatrix.MultiplyPoint3x4(p); }
 
@@ -177,6 +329,13 @@ namespace UnityEngine
     public static class Debug
     {
         public static readonly List<string> Warnings = new List<string>();
+        public static readonly List<string> Errors = new List<string>();
+
+        public static void LogError(object message)
+        {
+            lock (Errors) Errors.Add(message.ToString());
+            Console.Error.WriteLine("error: " + message);
+        }
 
         public static void LogWarning(object message)
         {

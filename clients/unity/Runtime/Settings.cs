@@ -1,0 +1,80 @@
+// The checks of a set of session settings and the pacing of plan requests: plain C# (no
+// UnityEngine), used by ExoserveSettings (a ScriptableObject) and ExoserveHaptics, and tested
+// outside Unity.
+using System;
+using System.Collections.Generic;
+
+namespace Exoserve
+{
+    /// <summary>What is wrong with a set of settings, in words that say what to change. An empty
+    /// list: they are usable. The checks keep the session's safety rules meaningful: a plan rate
+    /// too low for StaleAfterSeconds would make every plan stale, a ramp rate of 0 would never
+    /// reach the safe pressure.</summary>
+    public static class SettingsCheck
+    {
+        /// <param name="serviceUrl">the service, http:// or https://</param>
+        /// <param name="timeoutSeconds">per request [s]</param>
+        /// <param name="planRateHz">plans asked per second at most [Hz]; 0: one per frame</param>
+        /// <param name="session">the session's settings (staleness [s], ramp [kPa/s], ...)</param>
+        public static List<string> Problems(string serviceUrl, double timeoutSeconds, double planRateHz,
+                                            SessionOptions session)
+        {
+            var problems = new List<string>();
+            Uri uri;
+            if (string.IsNullOrEmpty(serviceUrl) || !Uri.TryCreate(serviceUrl, UriKind.Absolute, out uri)
+                || (uri.Scheme != "http" && uri.Scheme != "https"))
+                problems.Add("serviceUrl must be an http:// or https:// URL, e.g. http://192.168.1.20:8000 (got '"
+                         + serviceUrl + "')");
+            if (!(timeoutSeconds > 0) || double.IsInfinity(timeoutSeconds))
+                problems.Add("timeoutSeconds must be > 0 s (0.5 s suits a frame loop)");
+            if (session == null)
+            {
+                problems.Add("the session settings are missing");
+                return problems;
+            }
+            if (double.IsNaN(planRateHz) || planRateHz < 0 || double.IsInfinity(planRateHz))
+                problems.Add("planRateHz must be >= 0 Hz (0: a plan per frame)");
+            else if (planRateHz > 0 && 1.0 / planRateHz >= session.StaleAfterSeconds)
+                problems.Add("planRateHz " + planRateHz + " Hz asks a plan every " + (1.0 / planRateHz).ToString("0.###")
+                         + " s, not sooner than StaleAfterSeconds (" + session.StaleAfterSeconds
+                         + " s): every plan would be stale; raise it above " + (1.0 / session.StaleAfterSeconds).ToString("0.#") + " Hz");
+            if (!(session.StaleAfterSeconds > 0))
+                problems.Add("StaleAfterSeconds must be > 0 s");
+            if (!(session.SafeAfterSeconds >= session.StaleAfterSeconds))
+                problems.Add("SafeAfterSeconds must be >= StaleAfterSeconds");
+            if (!(session.SafeRampKPaPerSecond > 0) || double.IsInfinity(session.SafeRampKPaPerSecond))
+                problems.Add("SafeRampKPaPerSecond must be a finite rate > 0 kPa/s: at 0 the command never reaches "
+                         + "the safe pressure nor a plan");
+            if (double.IsNaN(session.SafePressure) || double.IsInfinity(session.SafePressure) || session.SafePressure < 0)
+                problems.Add("SafePressure must be a finite pressure >= 0 kPa (0: vented)");
+            if (!(session.ReconnectMinSeconds > 0) || !(session.ReconnectMaxSeconds >= session.ReconnectMinSeconds))
+                problems.Add("ReconnectMinSeconds must be > 0 s and ReconnectMaxSeconds >= it");
+            if (!(session.LogEverySeconds >= 0))
+                problems.Add("LogEverySeconds must be >= 0 s");
+            return problems;
+        }
+    }
+
+    /// <summary>At most RateHz plan requests a second (0: every frame). Ask Due before a Tick
+    /// and call Sent when the session sent one (PlanSession.Sent went up): a frame where the
+    /// session could not send (a plan in flight, a backoff) does not use the turn.</summary>
+    public sealed class PlanPacer
+    {
+        double next = double.NegativeInfinity;
+
+        /// <param name="rateHz">requests per second at most [Hz]; 0 or less: no limit</param>
+        public PlanPacer(double rateHz) { RateHz = rateHz; }
+
+        public double RateHz { get; private set; }
+
+        /// <summary>Whether a request may go out at <paramref name="now"/> [s].</summary>
+        public bool Due(double now) { return !(RateHz > 0) || now >= next; }
+
+        /// <summary>A request went out at <paramref name="now"/> [s]: the next is due a period
+        /// later.</summary>
+        public void Sent(double now)
+        {
+            if (RateHz > 0) next = now + 1.0 / RateHz;
+        }
+    }
+}
