@@ -198,6 +198,25 @@ def _changed(a: np.ndarray, b: np.ndarray) -> float:
     return float((np.abs(a - b).sum(axis=2) > 30).mean())
 
 
+def _hover_plot(driver) -> str:
+    """The replay plot's legend with the cursor over the plot (uPlot shows the x value there)."""
+    from selenium.webdriver.common.action_chains import ActionChains
+
+    deadline = time.monotonic() + 30
+    while not driver.find_elements("css selector", ".u-over") and time.monotonic() < deadline:
+        time.sleep(0.2)
+    over = driver.find_element("css selector", ".u-over")
+    driver.execute_script("arguments[0].scrollIntoView({block: 'center'})", over)
+    text = ""
+    while time.monotonic() < deadline:
+        ActionChains(driver).move_to_element_with_offset(over, 20, 5).perform()
+        text = driver.find_element("css selector", ".u-legend").text
+        if re.search(r"\[s\]\s*-?[0-9]", text):  # a value, not "--" (no cursor yet)
+            return text
+        time.sleep(0.2)
+    return text
+
+
 def _settled(driver, wait: float = 1.5) -> np.ndarray:
     time.sleep(wait)
     return _shot(driver)
@@ -221,6 +240,11 @@ def test_the_page_renders_in_a_real_browser_and_follows_the_pose(exo):
         v.step_sl.value = 19  # a replay step
         third = _settled(driver)
         assert _changed(second, third) > 0.005
+        # the plot's cursor reads seconds from the start (uPlot's default x is a clock: 1970)
+        legend = _hover_plot(driver)
+        seconds = re.search(r"time from the start \[s\]\s*(-?[0-9.]+)\b", legend)
+        assert seconds and "1970" not in legend, legend
+        assert 0.0 <= float(seconds.group(1)) <= 19 / REPLAY_FPS + 1e-9, legend
     finally:
         driver.quit()
         v.close()
