@@ -26,8 +26,10 @@ KNOWN_PREFIXES = (
     "/Library/Frameworks/Mono.framework/Versions/Current",
 )
 
-JSON_NET = ("Newtonsoft.Json", ("newtonsoft-json", "Newtonsoft.Json", "newtonsoft.json"))
-NUNIT = ("nunit.framework", ("nunit", "mono-nunit"))
+# (assembly name, pkg-config names, NuGet package id)
+Assembly = tuple[str, tuple[str, ...], str]
+JSON_NET: Assembly = ("Newtonsoft.Json", ("newtonsoft-json", "Newtonsoft.Json"), "Newtonsoft.Json")
+NUNIT: Assembly = ("nunit.framework", ("nunit", "mono-nunit"), "NUnit")
 
 
 def _prefixes(env: Mapping[str, str]) -> list[Path]:
@@ -69,12 +71,12 @@ def _pkg_config(names: tuple[str, ...], dll: str, env: Mapping[str, str]) -> lis
     return out
 
 
-def find_assembly(kind: tuple[str, tuple[str, ...]], env: Mapping[str, str] | None = None) -> Path | None:
+def find_assembly(kind: Assembly, env: Mapping[str, str] | None = None) -> Path | None:
     """The path of the assembly ``kind`` (``JSON_NET`` or ``NUNIT``), or None: looked for in
     the order an explicit variable, MONO_PATH, pkg-config, the GAC of each prefix,
     ``<prefix>/lib/cli``, NuGet's caches."""
     env = os.environ if env is None else env
-    dll, pc_names = kind
+    dll, pc_names, package = kind
     explicit = env.get("EXOSERVE_JSON_NET" if dll == "Newtonsoft.Json" else "EXOSERVE_NUNIT")
     candidates: list[Path] = []
     if explicit:
@@ -93,7 +95,8 @@ def find_assembly(kind: tuple[str, tuple[str, ...]], env: Mapping[str, str] | No
     home = env.get("HOME")
     nuget = [env.get("NUGET_PACKAGES", ""), str(Path(home) / ".nuget" / "packages") if home else ""]
     for root in filter(None, nuget):
-        for pattern in (f"{dll.lower()}/*/lib/net45/{dll}.dll", f"{dll}.*/lib/net45/{dll}.dll"):
+        # the global cache (<id lowercased>/<version>/) and `nuget install`'s layout (<id>.<version>/)
+        for pattern in (f"{package.lower()}/*/lib/net45/{dll}.dll", f"{package}.*/lib/net45/{dll}.dll"):
             candidates += [Path(p) for p in sorted(glob.glob(str(Path(root) / pattern)), reverse=True)]
     for c in candidates:
         if c.is_file():
@@ -107,9 +110,9 @@ def missing_message(what: str) -> str:
         f"the C# tests need {what}: scripts/ensure-mono installs Debian's packages (mono-mcs, "
         "mono-runtime, libnewtonsoft-json-cil-dev, libnunit-framework2.6.3-cil); on macOS "
         "`brew install mono` brings mcs and mono but neither Json.NET nor NUnit: get "
-        "Newtonsoft.Json and NUnit from NuGet (`nuget install Newtonsoft.Json` / `nuget install "
-        "NUnit -Version 3.5.0`, into ~/.nuget/packages) or set EXOSERVE_JSON_NET / EXOSERVE_NUNIT "
-        "to the DLL, or put its folder on MONO_PATH"
+        "Newtonsoft.Json and NUnit from NuGet (`nuget install Newtonsoft.Json -OutputDirectory "
+        "~/.nuget/packages`, likewise `NUnit -Version 3.5.0`), or set EXOSERVE_JSON_NET / "
+        "EXOSERVE_NUNIT to the DLL, or put its folder on MONO_PATH"
     )
 
 
