@@ -49,6 +49,7 @@ namespace Exoserve
         readonly KinematicsRequest kinematicsRequest = new KinematicsRequest { Frame = Frame.Unity, Q = new double[4] };
         readonly double[] kinematicsSent = new double[4];
         string fault;
+        readonly PlanDrawing gizmo = new PlanDrawing();  // the Editor's Gizmos, with or without PlanVisuals
 
         /// <summary>The session (state, answer age, counters); null before Start or when the
         /// settings have problems.</summary>
@@ -126,6 +127,7 @@ namespace Exoserve
 
         void Draw()
         {
+            gizmo.Update(command, planner.CommandPlan, settings.ellipsoidSize);
             if (visuals == null) return;
             if (robotBase == null || anchor == null)
             {
@@ -190,10 +192,9 @@ namespace Exoserve
             Gizmos.matrix = Matrix4x4.identity;
             Gizmos.color = command == CommandKind.Plan ? Color.yellow : Color.red;
             Gizmos.DrawLine(handAt, anchor.position);
-            var drawn = visuals == null ? null : visuals.Drawing;
-            if (drawn == null || !drawn.EllipsoidVisible) return;
-            var r = drawn.Rotation;
-            var s = drawn.SemiAxes;
+            if (!gizmo.EllipsoidVisible) return;
+            var r = gizmo.Rotation;
+            var s = gizmo.SemiAxes;
             Gizmos.matrix = robotBase.localToWorldMatrix * Matrix4x4.TRS(
                 robotBase.InverseTransformPoint(handAt), new Quaternion((float)r[0], (float)r[1], (float)r[2], (float)r[3]),
                 new Vector3((float)s[0], (float)s[1], (float)s[2]));
