@@ -13,14 +13,23 @@ RUN apt-get update \
 COPY docker/ca-certificates/ /usr/local/share/ca-certificates/
 RUN update-ca-certificates && python3 -m venv /opt/exoserve
 WORKDIR /src
+# The dependencies first, at the versions the tests ran (requirements/service.txt, made by
+# scripts/lock), each checked against its hash, nothing resolved: this layer is rebuilt only
+# when the lock changes. Then the project itself, with the pinned build backend.
+COPY requirements/service.txt requirements/
+RUN /opt/exoserve/bin/python -m pip install --no-compile --require-hashes --no-deps -r requirements/service.txt
 COPY pyproject.toml README.md LICENSE ./
 COPY exoserve ./exoserve
-# C++ headers and CMake files of the cmeel wheels are build-time only.
-RUN /opt/exoserve/bin/pip install --no-compile . \
-    && rm -rf /opt/exoserve/lib/python3*/site-packages/cmeel.prefix/include \
-              /opt/exoserve/lib/python3*/site-packages/cmeel.prefix/share/cmake \
-              /opt/exoserve/lib/python3*/site-packages/cmeel.prefix/share/doc \
-    && find /opt/exoserve -name '__pycache__' -prune -exec rm -rf {} +
+COPY docker/slim-venv docker/
+# Then only what the service runs (docker/slim-venv: no C++ headers, CMake files, static or
+# unlinked libraries, third-party test suites, pip), checked to import; then byte-compiled
+# once: on the read-only root no .pyc can be written, and compiling every module at each
+# start took seconds. unchecked-hash: the .pyc files do not depend on the files' times.
+RUN /opt/exoserve/bin/python -m pip install --no-compile --no-deps --no-build-isolation . \
+    && /opt/exoserve/bin/python -m pip check \
+    && bash docker/slim-venv /opt/exoserve \
+    && find /opt/exoserve -name '__pycache__' -prune -exec rm -rf {} + \
+    && /opt/exoserve/bin/python -m compileall -q -j 0 --invalidation-mode unchecked-hash /opt/exoserve/lib >/dev/null
 
 FROM ${BASE}
 ENV DEBIAN_FRONTEND=noninteractive PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 \
@@ -39,6 +48,10 @@ USER 10001:10001
 WORKDIR /tmp
 EXPOSE 8000
 # A cheap check (bash's /dev/tcp, no new Python every time): GET /v1/health answers 200.
-HEALTHCHECK --interval=10s --timeout=3s --start-period=30s --retries=3 \
+# Every second, so that the first check comes about a second after the start (healthy within
+# about 2-3 s of docker run, not at the first 10 s tick): Debian 12's docker.io (20.10, the
+# engine CI installs) refuses HEALTHCHECK --start-interval (Docker 25), which would check
+# often only while starting. docs/deploy.md: the figures.
+HEALTHCHECK --interval=1s --timeout=3s --start-period=30s --retries=3 \
     CMD ["bash", "-c", "exec 3<>/dev/tcp/127.0.0.1/${EXOSERVE_PORT:-8000} && printf 'GET /v1/health HTTP/1.0\\r\\n\\r\\n' >&3 && head -c 12 <&3 | grep -q ' 200'"]
 CMD ["exoserve", "serve", "--host", "0.0.0.0"]

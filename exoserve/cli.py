@@ -37,6 +37,8 @@ def _serve(args: argparse.Namespace) -> int:
         where = ".".join(str(x) for x in err.get("loc", ())) or "settings"
         print(f"exoserve: error: {where}: {err['msg']}", file=sys.stderr)
         return 2
+    if settings.viewer and _no_viewer("exoserve serve --viewer"):
+        return 2
     from exoserve.api.service import Service
 
     Service(settings)  # fail fast on a bad parameter file, before binding the port
@@ -222,7 +224,23 @@ def _calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _no_viewer(command: str) -> bool:
+    """True (and a one-line error) when the viewer extra is not installed."""
+    from importlib.util import find_spec
+
+    missing = [name for name in ("viser", "yourdfpy") if find_spec(name) is None]
+    if missing:
+        print(
+            f"exoserve: error: {command} needs the viewer ({', '.join(missing)} not installed): "
+            "pip install 'exoserve[viewer]'",
+            file=sys.stderr,
+        )
+    return bool(missing)
+
+
 def _view(args: argparse.Namespace) -> int:
+    if _no_viewer("exoserve view"):
+        return 2
     from exoserve.config import load_config
     from exoserve.exoskeleton import Exoskeleton
     from exoserve.viewer.app import Viewer, gymnastics_points, load_trajectory_file
