@@ -1,46 +1,66 @@
 """The light Python client (clients/python) installed alone in a fresh venv: it needs no
-robotics stack, and drives a live service (sync, async, errors, a stream that reconnects
-across a service restart)."""
+robotics stack, and drives a live service (sync, async with the same calls, errors, a stream
+that reconnects across a service restart, answers typed from the contract that keep what a
+newer service adds). Installed twice: at the versions the tests pin (requirements/test.txt)
+and at the lowest its pyproject.toml allows (websockets 12 lacked the asyncio client).
+Its models are what clients/python/generate_models.py makes of clients/openapi.json, and its
+example (clients/python/examples/band.py) runs against a live service."""
 
 from __future__ import annotations
 
+import re
 import subprocess
+import sys
+import tomllib
 import venv
 from pathlib import Path
 
 import pytest
+from packaging.requirements import Requirement
 
 from tests.conftest import ROOT, start_server, stop_server
 
+CLIENT = ROOT / "clients" / "python"
 
-@pytest.fixture(scope="module")
-def light_python(tmp_path_factory) -> Path:
-    env = tmp_path_factory.mktemp("light") / "venv"
+
+def _constraints(kind: str) -> str:
+    """name==version lines: the test lock's pins (without hashes: a hashed constraint puts pip
+    in hash-checking mode for the client's own directory too), or each dependency's floor."""
+    if kind == "locked":
+        text = (ROOT / "requirements" / "test.txt").read_text()
+        return "\n".join(re.findall(r"^[A-Za-z0-9._-]+==\S+", text, flags=re.M))
+    meta = tomllib.loads((CLIENT / "pyproject.toml").read_text())["project"]
+    reqs = [Requirement(r) for r in [*meta["dependencies"], *meta["optional-dependencies"]["numpy"]]]
+    floors = []
+    for req in reqs:
+        low = [s.version for s in req.specifier if s.operator == ">="]
+        assert low, f"{req} has no lower bound"
+        floors.append(f"{req.name}=={low[0]}")
+    return "\n".join(floors)
+
+
+@pytest.fixture(scope="module", params=["locked", "floor"])
+def light_python(request, tmp_path_factory) -> Path:
+    work = tmp_path_factory.mktemp(f"light-{request.param}")
+    env = work / "venv"
     venv.EnvBuilder(with_pip=True).create(env)
     py = env / "bin" / "python"
-    subprocess.run(
-        [
-            str(py),
-            "-m",
-            "pip",
-            "install",
-            "--quiet",
-            "--disable-pip-version-check",
-            f"{ROOT / 'clients' / 'python'}[numpy]",
-        ],
-        check=True,
-        timeout=600,
-    )
+    (work / "constraints.txt").write_text(_constraints(request.param) + "\n")
+    pip = [str(py), "-m", "pip", "install", "--quiet", "--disable-pip-version-check"]
+    subprocess.run([*pip, "-c", str(work / "constraints.txt"), f"{CLIENT}[numpy]"], check=True, timeout=600)
     return py
 
 
 def test_the_light_client_alone_against_a_live_service(light_python):
-    import re
-
     proc, url = start_server()
     port = url.rsplit(":", 1)[1]
     drive = subprocess.Popen(
-        [str(light_python), str(ROOT / "tests" / "light_client" / "drive.py"), url],
+        [
+            str(light_python),
+            str(ROOT / "tests" / "light_client" / "drive.py"),
+            url,
+            str(ROOT / "clients" / "openapi.json"),
+        ],
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -61,9 +81,46 @@ def test_the_light_client_alone_against_a_live_service(light_python):
         stop_server(proc)
     out = "\n".join(lines)
     assert "no pinocchio" in out
+    assert "contract literals ok" in out and "parity ok" in out, out
+    assert "model typed ArmInfo JointInfo 2" in out, out
+    assert "stiffness ok full 4" in out, out
+    assert (
+        "newer status held_by_a_newer_service str sideways [1, 2] held_by_a_newer_service degraded" in out
+    ), out
     assert "sync plan ok" in out and "invalid 422 True" in out
     assert "trajectory 3 ['pressure_a', 'status']" in out
+    assert "full trajectory ['PlanResponse', 'PlanResponse']" in out, out
     assert re.search(r"stream again ok reconnects 1", out), out
     assert "too large 413 reconnects 1" in out and "after too large ok" in out, out
     assert "async plans {'ok'}" in out and "async stream ok" in out
+    assert "async model kinematics stiffness same" in out, out
     assert "unavailable 0" in out
+
+
+def test_the_example_plans_a_band_against_a_live_service(light_python):
+    proc, url = start_server()
+    try:
+        r = subprocess.run(
+            [str(light_python), str(CLIENT / "examples" / "band.py"), url],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+    finally:
+        stop_server(proc)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "plan ok: 100.000 N/m asked 100" in r.stdout, r.stdout
+    assert "stiffness along the band at those pressures: 100.000 N/m" in r.stdout, r.stdout
+    assert len(re.findall(r"^frame \d: ok 100\.0 N/m", r.stdout, flags=re.M)) == 5, r.stdout
+
+
+def test_the_models_are_what_the_contract_generates():
+    """clients/python/src/exoserve_client/_generated.py is generate_models.py's output for
+    clients/openapi.json as committed (regenerate after a contract change)."""
+    r = subprocess.run(
+        [sys.executable, str(CLIENT / "generate_models.py"), "--check"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr

@@ -10,7 +10,17 @@ Depends on httpx, websockets and pydantic only (NumPy arrays are accepted, not r
 
 from exoserve_client.client import AsyncClient, AsyncStream, Client, Stream, plan_body
 from exoserve_client.errors import AuthError, ExoserveError, InvalidRequest, TooLarge, Unavailable
-from exoserve_client.models import Health, Kinematics, ModelInfo, Plan, Stiffness, StreamPlan, Trajectory
+from exoserve_client.models import (
+    Health,
+    Kinematics,
+    ModelInfo,
+    Plan,
+    Status,
+    Stiffness,
+    StreamError,
+    StreamPlan,
+    Trajectory,
+)
 from exoserve_client.targets import Target, band, direction, matrix, min_stiffness, vector
 
 __version__ = "0.1.0"
@@ -25,8 +35,10 @@ __all__ = [
     "Kinematics",
     "ModelInfo",
     "Plan",
+    "Status",
     "Stiffness",
     "Stream",
+    "StreamError",
     "StreamPlan",
     "Target",
     "TooLarge",

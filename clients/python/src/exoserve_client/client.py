@@ -129,17 +129,18 @@ class Client(_Base):
         return _answer(r, model)
 
     def health(self) -> models.Health:
+        """``GET /v1/health``: the service answers (no API key needed)."""
         return self._call("GET", "/v1/health", None, models.Health)
 
     def model(self) -> models.ModelInfo:
+        """``GET /v1/model``: the arms, joints [rad], actuator [kPa] and the service's limits."""
         return self._call("GET", "/v1/model", None, models.ModelInfo)
 
     def kinematics(
         self, q: Iterable[float], arm: models.Arm = "right", frame: models.Frame = "robot"
     ) -> models.Kinematics:
-        return self._call(
-            "POST", "/v1/kinematics", {"arm": arm, "frame": frame, "q": vector(q, 4, "q")}, models.Kinematics
-        )
+        """Hand position [m], Jacobian [m/rad] and gravity torques [N m] at angles q [rad]."""
+        return self._call("POST", "/v1/kinematics", _kinematics_body(q, arm, frame), models.Kinematics)
 
     def stiffness(
         self,
@@ -149,15 +150,11 @@ class Client(_Base):
         arm: models.Arm = "right",
         frame: models.Frame = "robot",
         stiffness_model: models.StiffnessModel = "full",
+        hand_force: Iterable[float] | None = None,
     ) -> models.Stiffness:
-        body = {
-            "arm": arm,
-            "frame": frame,
-            "q": vector(q, 4, "q"),
-            "pressure_a": vector(pressure_a, 4, "pressure_a"),
-            "pressure_b": vector(pressure_b, 4, "pressure_b"),
-            "stiffness_model": stiffness_model,
-        }
+        """The stiffness [N/m] the hand feels at angles q [rad] with these bundle pressures
+        [kPa] (and a hand load [N])."""
+        body = _stiffness_body(q, pressure_a, pressure_b, arm, frame, stiffness_model, hand_force)
         return self._call("POST", "/v1/stiffness", body, models.Stiffness)
 
     def plan(self, q: Iterable[float], target: Target, **options: Any) -> models.Plan:
@@ -214,9 +211,36 @@ class AsyncClient(_Base):
         return _answer(r, model)
 
     async def health(self) -> models.Health:
+        """``GET /v1/health``: the service answers (no API key needed)."""
         return await self._call("GET", "/v1/health", None, models.Health)
 
+    async def model(self) -> models.ModelInfo:
+        """``GET /v1/model``: the arms, joints [rad], actuator [kPa] and the service's limits."""
+        return await self._call("GET", "/v1/model", None, models.ModelInfo)
+
+    async def kinematics(
+        self, q: Iterable[float], arm: models.Arm = "right", frame: models.Frame = "robot"
+    ) -> models.Kinematics:
+        """Hand position [m], Jacobian [m/rad] and gravity torques [N m] at angles q [rad]."""
+        return await self._call("POST", "/v1/kinematics", _kinematics_body(q, arm, frame), models.Kinematics)
+
+    async def stiffness(
+        self,
+        q: Iterable[float],
+        pressure_a: Iterable[float],
+        pressure_b: Iterable[float],
+        arm: models.Arm = "right",
+        frame: models.Frame = "robot",
+        stiffness_model: models.StiffnessModel = "full",
+        hand_force: Iterable[float] | None = None,
+    ) -> models.Stiffness:
+        """The stiffness [N/m] the hand feels at angles q [rad] with these bundle pressures
+        [kPa] (and a hand load [N])."""
+        body = _stiffness_body(q, pressure_a, pressure_b, arm, frame, stiffness_model, hand_force)
+        return await self._call("POST", "/v1/stiffness", body, models.Stiffness)
+
     async def plan(self, q: Iterable[float], target: Target, **options: Any) -> models.Plan:
+        """Pressures [kPa] for ``target`` at angles q [rad]; options as :func:`plan_body`."""
         return await self._call("POST", "/v1/plan", plan_body(q, target, **options), models.Plan)
 
     async def plan_trajectory(
@@ -225,15 +249,43 @@ class AsyncClient(_Base):
         fields: Sequence[str] | None = None,
         **options: Any,
     ) -> models.Trajectory:
+        """One plan per (q, target) point, in order; ``fields``: answer only these."""
         body = _trajectory_body(points, fields, options)
         return await self._call("POST", "/v1/plan/trajectory", body, models.Trajectory)
 
     def stream(self, max_retries: int = 5) -> AsyncStream:
+        """A WebSocket stream of plans that reconnects (``async with client.stream() as s``)."""
         return AsyncStream(self.stream_url, self.headers, _seconds(self.timeout), max_retries)
 
 
 def _seconds(timeout: float | httpx.Timeout) -> float:
     return float(timeout.read or 10.0) if isinstance(timeout, httpx.Timeout) else float(timeout)
+
+
+def _kinematics_body(q: Iterable[float], arm: models.Arm, frame: models.Frame) -> dict:
+    return {"arm": arm, "frame": frame, "q": vector(q, 4, "q")}
+
+
+def _stiffness_body(
+    q: Iterable[float],
+    pressure_a: Iterable[float],
+    pressure_b: Iterable[float],
+    arm: models.Arm,
+    frame: models.Frame,
+    stiffness_model: models.StiffnessModel,
+    hand_force: Iterable[float] | None,
+) -> dict:
+    body: dict[str, Any] = {
+        "arm": arm,
+        "frame": frame,
+        "q": vector(q, 4, "q"),
+        "pressure_a": vector(pressure_a, 4, "pressure_a"),
+        "pressure_b": vector(pressure_b, 4, "pressure_b"),
+        "stiffness_model": stiffness_model,
+    }
+    if hand_force is not None:
+        body["hand_force"] = vector(hand_force, 3, "hand_force")
+    return body
 
 
 def _trajectory_body(points, fields, options: dict) -> dict:

@@ -1,13 +1,38 @@
-"""The answers' types: pydantic models of the fields a client reads, open to new fields (a
-newer service may add some; they are kept as attributes too). Units: SI, pressures in kPa,
-angles in radians; Cartesian quantities in the frame asked for."""
+"""The answers' types: pydantic models generated from the service's contract
+(clients/openapi.json, by clients/python/generate_models.py into :mod:`exoserve_client._generated`),
+every field typed and described with its unit. They are read-only and open to a newer service:
+a field the contract does not name is kept as an attribute too, and an enum value the client
+does not know (a new ``status``) is kept as the plain string, never a validation error.
+Units: SI, pressures in kPa, angles in radians; Cartesian quantities in the frame asked for.
+
+The ``Literal`` types below are the values a request may use (and the statuses this client
+knows); tests/test_light_client.py checks them against the contract.
+"""
 
 from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict
+from exoserve_client._generated import (
+    ActuatorInfo,
+    ArmInfo,
+    EllipsoidOut,
+    Error,
+    Health,
+    JointInfo,
+    Limits,
+    ModelInfo,
+    MuscleInfo,
+    StreamError,
+)
+from exoserve_client._generated import KinematicsResponse as Kinematics
+from exoserve_client._generated import PlanResponse as Plan
+from exoserve_client._generated import StiffnessResponse as Stiffness
+from exoserve_client._generated import StreamAnswer as StreamPlan
+from exoserve_client._generated import TrajectoryResponse as Trajectory
 
+# The statuses of a plan this client knows (docs/api.md; GET /v1/model's ``statuses`` says what
+# each means). A newer service may answer another: Plan.status is then that string.
 Status = Literal[
     "ok", "saturated_low", "saturated_high", "infeasible", "approximate", "unstable", "timed_out"
 ]
@@ -16,55 +41,25 @@ Arm = Literal["right", "left"]
 Frame = Literal["robot", "unity"]
 Objective = Literal["min_pressure", "smooth"]
 
-
-class _Answer(BaseModel):
-    model_config = ConfigDict(extra="allow", frozen=True)
-
-
-class Health(_Answer):
-    status: Literal["ok"]
-    version: str | None = None
-    parameters_sha256: str | None = None
-
-
-class ModelInfo(_Answer):
-    name: str
-    version: str
-    base_frame: str
-    arms: list[dict]
-
-
-class Kinematics(_Answer):
-    position: list[float]
-    jacobian: list[list[float]]
-    gravity_torque: list[float]
-
-
-class Stiffness(_Answer):
-    stiffness_model: StiffnessModel
-    stable: bool
-    joint_stiffness: list[float]
-    cartesian_stiffness: list[list[float]] | None = None
-    cartesian_compliance: list[list[float]] | None = None
-
-
-class Plan(_Answer):
-    """One plan: ``status`` says whether the target is met (never a quiet ``ok``)."""
-
-    status: Status
-    stiffness_model: StiffnessModel
-    pressure_a: list[float]
-    pressure_b: list[float]
-    message: str = ""
-    achieved_stiffness: float | None = None
-    target_stiffness: float | None = None
-
-
-class StreamPlan(Plan):
-    id: int | str | None = None
-
-
-class Trajectory(_Answer):
-    """One answer per point, in order (with ``fields``, only those fields)."""
-
-    points: list[dict]
+__all__ = [
+    "ActuatorInfo",
+    "Arm",
+    "ArmInfo",
+    "EllipsoidOut",
+    "Error",
+    "Frame",
+    "Health",
+    "JointInfo",
+    "Kinematics",
+    "Limits",
+    "ModelInfo",
+    "MuscleInfo",
+    "Objective",
+    "Plan",
+    "Status",
+    "Stiffness",
+    "StiffnessModel",
+    "StreamError",
+    "StreamPlan",
+    "Trajectory",
+]
