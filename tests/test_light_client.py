@@ -4,10 +4,11 @@ that reconnects across a service restart, answers typed from the contract that k
 newer service adds). Installed twice: at the versions the tests pin (requirements/test.txt)
 and at the lowest its pyproject.toml allows (websockets 12 lacked the asyncio client).
 Its models are what clients/python/generate_models.py makes of clients/openapi.json, and its
-example (clients/python/examples/band.py) runs against a live service."""
+examples (clients/python/examples/band.py, gymnastics.py) run against a live service."""
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -112,6 +113,34 @@ def test_the_example_plans_a_band_against_a_live_service(light_python):
     assert "plan ok: 100.000 N/m asked 100" in r.stdout, r.stdout
     assert "stiffness along the band at those pressures: 100.000 N/m" in r.stdout, r.stdout
     assert len(re.findall(r"^frame \d: ok 100\.0 N/m", r.stdout, flags=re.M)) == 5, r.stdout
+
+
+def test_the_gymnastics_example_plans_the_trajectory_and_plots_it(light_python, tmp_path):
+    """clients/python/examples/gymnastics.py plans the shipped scene's trajectory (its 4 points
+    and 4 steps between each two: 16) in one request and prints a line per point; with --plot
+    (matplotlib, here from the test venv, the client from its source) it draws the pressures
+    and the stiffness along the band."""
+    proc, url = start_server()
+    example = str(CLIENT / "examples" / "gymnastics.py")
+    try:
+        light = subprocess.run([str(light_python), example, url], capture_output=True, text=True, timeout=120)
+        figure = tmp_path / "gymnastics.png"
+        plotted = subprocess.run(
+            [sys.executable, example, url, "--steps", "1", "--plot", str(figure)],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            env={**os.environ, "PYTHONPATH": str(CLIENT / "src")},
+        )
+    finally:
+        stop_server(proc)
+    assert light.returncode == 0, light.stdout + light.stderr
+    rows = re.findall(r"^\s*(\d+)\s+(\w+)\s+([\d.]+)\s", light.stdout, flags=re.M)
+    assert [int(i) for i, _, _ in rows] == list(range(16)), light.stdout
+    assert rows[0][1:] == ("ok", "100.00"), light.stdout  # the first point is met exactly
+    assert {status for _, status, _ in rows} <= {"ok", "saturated_low", "saturated_high"}, light.stdout
+    assert plotted.returncode == 0, plotted.stdout + plotted.stderr
+    assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and figure.stat().st_size > 10_000
 
 
 def test_the_models_are_what_the_contract_generates():
