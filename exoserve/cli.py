@@ -353,8 +353,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument(
         "--stiffness-model",
         choices=["joints", "full"],
-        default="joints",
-        help="joints: the paper's tables (default); full: the stiffness the hand feels",
+        default="full",
+        help="full: the stiffness the hand feels (default, as the service); joints: the paper's "
+        "tables (Table 1 shows plan (b) in the joints model as a column either way)",
     )
     g.add_argument("--preload", action="store_true", help="the band pulls (the scene's rest_length)")
     g.set_defaults(func=_gymnastics)

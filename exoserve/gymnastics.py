@@ -116,6 +116,9 @@ class CaseResult:
     ellipsoid_stiffness: list[float]
     ellipsoid_axes: list[list[float]]
     status: str = "ok"
+    # the paper's joints-only model's stiffness along the band [N/m] at the same pressures
+    # (K = diag(Kq)); equal to along_band when the run's model is ``joints``
+    along_band_joints: float | None = None
 
 
 @dataclass
@@ -136,6 +139,7 @@ class Report:
     joint_names: list[str]
     points: list[PointResult]
     table2_point: int
+    stiffness_model: str = "full"  # the model of k(a), k(b), k(c): ``full`` or ``joints``
 
     def table1(self) -> list[dict]:
         rows = []
@@ -146,6 +150,7 @@ class Report:
                     **{f"q{i + 1}_deg": round(v, 6) for i, v in enumerate(p.q_deg)},
                     "band_length_m": p.band_length,
                     **{f"k_{c}_N_per_m": p.cases[c].along_band for c in CASES},
+                    "k_b_joints_N_per_m": p.cases["b"].along_band_joints,
                     "status_b": p.cases["b"].status,
                 }
             )
@@ -175,6 +180,7 @@ class Report:
     def to_json(self) -> dict:
         return {
             "scene": self.scene.model_dump(),
+            "stiffness_model": self.stiffness_model,
             "table1": self.table1(),
             "table2": {"point": self.table2_point, "rows": self.table2()},
             "points": [asdict(p) for p in self.points],
@@ -187,14 +193,19 @@ class Report:
             f"Virtual gymnastics: scene {s.name!r}, {s.arm} arm, band anchor N = "
             f"{s.anchor} m, band stiffness {s.band_stiffness:g} N/m\n\n"
         )
-        out.write("Table 1. Stiffness along the band [N/m] per point: (a) least, (b) planned, (c) most\n")
+        out.write(
+            f"Table 1. Stiffness along the band [N/m] per point ({self.stiffness_model} model): "
+            "(a) least, (b) planned, (c) most;\n"
+            "k(b) joints: plan (b) in the paper's joints-only model\n"
+        )
         head = (
             f"{'pt':>3} {'q1':>7} {'q2':>7} {'q3':>7} {'q4':>7} {'l [m]':>7} "
-            f"{'k(a)':>9} {'k(b)':>9} {'k(c)':>9}  status(b)\n"
+            f"{'k(a)':>9} {'k(b)':>9} {'k(c)':>9} {'k(b) joints':>11}  status(b)\n"
         )
         out.write(head)
         for row in self.table1():
             ks = " ".join(_stiffness_cell(row[f"k_{c}_N_per_m"]) for c in CASES)
+            ks += "  " + _stiffness_cell(row["k_b_joints_N_per_m"])
             out.write(
                 f"{row['point']:>3} "
                 + " ".join(f"{row[f'q{i}_deg']:7.1f}" for i in range(1, 5))
@@ -233,18 +244,23 @@ def _case(
     st = arm.stiffness(q, pa, pb, force, model)
     bc, ell = st.cartesian_compliance, st.ellipsoid
     stable = bc is not None and ell is not None  # an unstable equilibrium has no stiffness
+    if model == "joints":
+        bc_joints = bc
+    else:  # the paper's chain at the same pressures: always stable (diag(Kq) > 0)
+        bc_joints = arm.stiffness(q, pa, pb, force, "joints").cartesian_compliance
     return CaseResult(
-        list(map(float, pa)),
-        list(map(float, pb)),
-        forces[:, 0].tolist(),
-        forces[:, 1].tolist(),
-        bundle_k[:, 0].tolist(),
-        bundle_k[:, 1].tolist(),
-        st.joint_stiffness.tolist(),
-        float(1.0 / (c @ bc @ c)) if bc is not None else None,
-        ell.stiffness.tolist() if ell is not None else [],
-        ell.axes.tolist() if ell is not None else [],
-        status if stable else "unstable",
+        pressure_a=list(map(float, pa)),
+        pressure_b=list(map(float, pb)),
+        force_a=forces[:, 0].tolist(),
+        force_b=forces[:, 1].tolist(),
+        bundle_stiffness_a=bundle_k[:, 0].tolist(),
+        bundle_stiffness_b=bundle_k[:, 1].tolist(),
+        joint_stiffness=st.joint_stiffness.tolist(),
+        along_band=float(1.0 / (c @ bc @ c)) if bc is not None else None,
+        ellipsoid_stiffness=ell.stiffness.tolist() if ell is not None else [],
+        ellipsoid_axes=ell.axes.tolist() if ell is not None else [],
+        status=status if stable else "unstable",
+        along_band_joints=float(1.0 / (c @ bc_joints @ c)) if bc_joints is not None else None,
     )
 
 
@@ -253,12 +269,13 @@ def run(
     config_path: str | Path | None = None,
     table2_point: int | None = None,
     exo: Exoskeleton | None = None,
-    stiffness_model: str = "joints",
+    stiffness_model: str = "full",
     preload: bool = False,
 ) -> Report:
     """Run cases (a), (b), (c) at every point of ``scene``; the library form of the command.
 
-    ``stiffness_model``: ``joints`` (the paper's tables) or ``full`` (what the hand feels);
+    ``stiffness_model``: ``full`` (what the hand feels, the default, as in the service) or
+    ``joints`` (the paper's tables); Table 1 carries the joints model's k(b) either way;
     ``preload``: the band pulls with k max(0, l - rest_length) (the scene's rest length), a
     force the device renders, so it enters the torque command and the load stiffness."""
     exo = exo or Exoskeleton(load_config(config_path))
@@ -300,7 +317,13 @@ def run(
         pr.cases["b"] = _case(arm, q, c, planned.pressure_a, planned.pressure_b, planned.status, m, pull)
         pr.cases["c"] = _case(arm, q, c, [p[0] for p in high], [p[1] for p in high], "max", m, pull)
         points.append(pr)
-    return Report(scene, arm.joint_names, points, t2)
+    return Report(
+        scene=scene,
+        joint_names=arm.joint_names,
+        points=points,
+        table2_point=t2,
+        stiffness_model=stiffness_model,
+    )
 
 
 def model_comparison(scene: Scene, exo: Exoskeleton) -> list[dict]:

@@ -203,10 +203,12 @@ def test_gymnastics_points_plan_what_the_hand_feels(exo, full, oracle):
 
 
 def test_joints_model_reproduces_the_published_table1(exo):
-    """docs/gymnastics/table1.csv was written by the joints-only model before the full model."""
+    """The joints-only rows without preload of docs/gymnastics/table1_models.csv are the
+    paper's Table 1 (docs/gymnastics/table1.csv held them until the command's default became the
+    full model)."""
     report = run(load_scene(), exo=exo, stiffness_model="joints")
-    with (ROOT / "docs" / "gymnastics" / "table1.csv").open() as f:
-        rows = list(csv.DictReader(f))
+    with (ROOT / "docs" / "gymnastics" / "table1_models.csv").open() as f:
+        rows = [r for r in csv.DictReader(f) if r["model"] == "joints" and r["preload"] == "False"]
     for row, got in zip(rows, report.table1(), strict=True):
         for key in ("k_a_N_per_m", "k_b_N_per_m", "k_c_N_per_m"):
             assert got[key] == pytest.approx(float(row[key]), rel=1e-9)

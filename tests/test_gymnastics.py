@@ -19,7 +19,7 @@ from tests.oracles import along, extreme_pressures
 
 @pytest.fixture(scope="module")
 def report(exo):
-    return run(load_scene(), exo=exo)
+    return run(load_scene(), exo=exo, stiffness_model="joints")
 
 
 def test_cases_are_ordered_and_b_meets_the_band(report):
@@ -133,6 +133,39 @@ def test_scene_path_runs_through_the_points_in_order():
     np.testing.assert_allclose(mid, 0.5 * (pts[0] + pts[1]), atol=1e-12)
 
 
+def test_cli_defaults_to_the_full_model_with_the_papers_as_a_column(tmp_path, exo):
+    """Like the service, ``exoserve gymnastics`` plans with the stiffness the hand feels unless
+    told otherwise; Table 1 also gives plan (b) in the paper's joints-only model."""
+    out = tmp_path / "out"
+    r = subprocess.run(
+        [sys.executable, "-m", "exoserve.cli", "gymnastics", "--no-figures", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith("stiffness model: full;")
+    data = json.loads((out / "gymnastics.json").read_text())
+    assert data["stiffness_model"] == "full"
+    scene = load_scene()
+    arm = exo.arm(scene.arm)
+    table1 = r.stdout.split("Table 1.")[1].split("Table 2.")[0]
+    printed = [line.split() for line in table1.splitlines()[3:] if line.strip()]
+    for row, point, shown in zip(data["table1"], data["points"], printed, strict=True):
+        q = np.radians(point["q_deg"])
+        c = np.array(scene.anchor) - np.array(point["hand"])
+        c /= np.linalg.norm(c)
+        b = point["cases"]["b"]
+        pa, pb = np.array(b["pressure_a"]), np.array(b["pressure_b"])
+        felt = along(arm.stiffness(q, pa, pb, stiffness_model="full").cartesian_compliance, c)
+        paper = along(arm.stiffness(q, pa, pb, stiffness_model="joints").cartesian_compliance, c)
+        assert row["k_b_N_per_m"] == pytest.approx(felt, rel=1e-9)
+        assert row["k_b_N_per_m"] == pytest.approx(scene.band_stiffness, rel=1e-6)
+        assert row["k_b_joints_N_per_m"] == pytest.approx(paper, rel=1e-9)
+        assert abs(paper - felt) > 0.1  # the two models differ at these points
+        assert float(shown[9]) == pytest.approx(paper, abs=0.01)
+
+
 def test_cli_full_model_with_preload_reports_unstable_cases(tmp_path):
     """With the band's preload, case (a) of the full model is unstable at points 1 and 2 (no
     stiffness along the band): the tables say so instead of failing, and the files are written
@@ -156,7 +189,7 @@ def test_cli_full_model_with_preload_reports_unstable_cases(tmp_path):
     )
     assert r.returncode == 0, r.stderr
     table1 = r.stdout.split("Table 1.")[1].split("Table 2.")[0]
-    rows = [line.split() for line in table1.splitlines()[2:] if line.strip()]
+    rows = [line.split() for line in table1.splitlines()[3:] if line.strip()]
     assert len(rows) == 4
     data = json.loads((out / "gymnastics.json").read_text())
     for row, want in zip(rows, data["table1"], strict=True):
