@@ -26,10 +26,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from exoserve.api import schemas  # noqa: E402
 from exoserve.api.service import point_cost  # noqa: E402
-from exoserve.exoskeleton import Exoskeleton  # noqa: E402
-from exoserve.gymnastics import load_scene  # noqa: E402
-from exoserve.planner import Planner, TrajectoryPoint  # noqa: E402
-from exoserve.targets import BandTarget, DirectionTarget, MatrixTarget, MinStiffnessTarget  # noqa: E402
+from exoserve.experiments.gymnastics import load_scene  # noqa: E402
+from exoserve.planning.planner import Planner, TrajectoryPoint  # noqa: E402
+from exoserve.planning.targets import BandTarget, DirectionTarget, MatrixTarget, MinStiffnessTarget  # noqa: E402
+from exoserve.stiffness.exoskeleton import Exoskeleton  # noqa: E402
 
 
 def poses(arm, n: int, kind: str) -> np.ndarray:

@@ -22,10 +22,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from timing import row, sample, summary  # noqa: E402
 
-from exoserve.exoskeleton import Exoskeleton  # noqa: E402
-from exoserve.gymnastics import load_scene  # noqa: E402
-from exoserve.planner import Planner, TrajectoryPoint  # noqa: E402
-from exoserve.targets import BandTarget  # noqa: E402
+from exoserve.experiments.gymnastics import load_scene  # noqa: E402
+from exoserve.planning.planner import Planner, TrajectoryPoint  # noqa: E402
+from exoserve.planning.targets import BandTarget  # noqa: E402
+from exoserve.stiffness.exoskeleton import Exoskeleton  # noqa: E402
 
 
 def gymnastics_path(n: int) -> tuple[np.ndarray, BandTarget]:

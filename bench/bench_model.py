@@ -15,7 +15,7 @@ import pinocchio as pin
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from timing import row, sample, summary  # noqa: E402
 
-from exoserve.exoskeleton import Exoskeleton  # noqa: E402
+from exoserve.stiffness.exoskeleton import Exoskeleton  # noqa: E402
 
 N = 20_000
 

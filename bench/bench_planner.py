@@ -19,9 +19,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(ROOT))
 from timing import row, sample, summary  # noqa: E402
 
-from exoserve.exoskeleton import Exoskeleton  # noqa: E402
-from exoserve.planner import Planner, TrajectoryPoint  # noqa: E402
-from exoserve.targets import BandTarget  # noqa: E402
+from exoserve.planning.planner import Planner, TrajectoryPoint  # noqa: E402
+from exoserve.planning.targets import BandTarget  # noqa: E402
+from exoserve.stiffness.exoskeleton import Exoskeleton  # noqa: E402
 from tests.oracles import reachable_range, slsqp_pressure_space, unit  # noqa: E402
 
 ANCHOR = np.array([0.35, -0.25, -0.75])

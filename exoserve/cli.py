@@ -114,8 +114,8 @@ def _raise_open_file_limit() -> int | None:
 def _pose(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from exoserve.config import load_config
-    from exoserve.exoskeleton import Exoskeleton
+    from exoserve.model.config import load_config
+    from exoserve.stiffness.exoskeleton import Exoskeleton
 
     arm = Exoskeleton(load_config(args.config)).arm(args.arm)
     q = np.radians(args.q_deg) if args.q_deg is not None else np.zeros(4)
@@ -140,9 +140,15 @@ def _numbers(values) -> list[float]:
 
 
 def _gymnastics(args: argparse.Namespace) -> int:
-    from exoserve.config import load_config
-    from exoserve.exoskeleton import Exoskeleton
-    from exoserve.gymnastics import load_scene, model_comparison, run, write_model_comparison, write_outputs
+    from exoserve.experiments.gymnastics import (
+        load_scene,
+        model_comparison,
+        run,
+        write_model_comparison,
+        write_outputs,
+    )
+    from exoserve.model.config import load_config
+    from exoserve.stiffness.exoskeleton import Exoskeleton
 
     exo = Exoskeleton(load_config(args.config))
     scene = load_scene(args.scene, exo.config)
@@ -223,8 +229,8 @@ def _calibrate(args: argparse.Namespace) -> int:
 
 
 def _view(args: argparse.Namespace) -> int:
-    from exoserve.config import load_config
-    from exoserve.exoskeleton import Exoskeleton
+    from exoserve.model.config import load_config
+    from exoserve.stiffness.exoskeleton import Exoskeleton
     from exoserve.viewer.app import Viewer, gymnastics_points, load_trajectory_file
 
     exo = Exoskeleton(load_config(args.config))
@@ -247,7 +253,7 @@ def _view(args: argparse.Namespace) -> int:
 
 def _config_show(args: argparse.Namespace) -> int:
     from exoserve.calibration.params_file import base_text
-    from exoserve.config import load_config
+    from exoserve.model.config import load_config
 
     load_config(args.config)  # a file that does not load is an error, not a listing
     sys.stdout.write(base_text(args.config))

@@ -16,8 +16,8 @@ import httpx
 import numpy as np
 import pytest
 
-from exoserve.exoskeleton import Exoskeleton
-from exoserve.planner import Planner
+from exoserve.planning.planner import Planner
+from exoserve.stiffness.exoskeleton import Exoskeleton
 
 ROOT = Path(__file__).resolve().parents[1]
 

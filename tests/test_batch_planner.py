@@ -12,15 +12,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from exoserve import batch_planner
-from exoserve.along_direction import least_pressure
 from exoserve.errors import InputError
-from exoserve.joint_space import are_stable, is_stable
-from exoserve.least_pressure_batch import FEW, least_pressures
-from exoserve.planner import Planner, TrajectoryPoint
-from exoserve.plans import EDGE_TOLERANCE
-from exoserve.robot import load_stiffness, load_stiffnesses
-from exoserve.targets import BandTarget, DirectionTarget
+from exoserve.model.robot import load_stiffness, load_stiffnesses
+from exoserve.planning import batch_planner
+from exoserve.planning.along_direction import least_pressure
+from exoserve.planning.least_pressure_batch import FEW, least_pressures
+from exoserve.planning.planner import Planner, TrajectoryPoint
+from exoserve.planning.plans import EDGE_TOLERANCE
+from exoserve.planning.targets import BandTarget, DirectionTarget
+from exoserve.stiffness.joint_space import are_stable, is_stable
 from tests.conftest import random_q
 from tests.oracles import unit
 
@@ -231,8 +231,8 @@ def test_smooth_batch_plans_an_infeasible_point_alone_and_chains_on(right):
     """A smooth trajectory with a point no pressure can hold (a heavy hand load): that point is
     planned by the point-by-point path, the others on the batch, each from the one before; the
     same plans as chaining single plans."""
-    from exoserve.gymnastics import load_scene
-    from exoserve.planner import Previous
+    from exoserve.experiments.gymnastics import load_scene
+    from exoserve.planning.planner import Previous
 
     planner = Planner(right)
     scene = load_scene()

@@ -14,8 +14,8 @@ from exoserve.calibration import joint as cal_joint
 from exoserve.calibration import muscle as cal_muscle
 from exoserve.calibration import report
 from exoserve.calibration.data import CalibrationDataError, parse_rows
-from exoserve.config import load_config
-from exoserve.exoskeleton import Exoskeleton
+from exoserve.model.config import load_config
+from exoserve.stiffness.exoskeleton import Exoskeleton
 
 CFG = load_config()
 TRUE_MUSCLE = {"kappa0": 1250.0, "kappa1": 47.0, "max_contraction": 0.091}
@@ -335,8 +335,8 @@ def test_arm_fit_recovers_the_pulley_radii_from_the_hand_statics_oracle(tmp_path
     recovers them within its intervals, and the file round-trips."""
     from exoserve.calibration import arm as cal_arm
     from exoserve.calibration import params_file
-    from exoserve.planner import Planner
-    from exoserve.targets import DirectionTarget
+    from exoserve.planning.planner import Planner
+    from exoserve.planning.targets import DirectionTarget
     from tests.test_full_model import HandStatics
 
     truth = [0.032, 0.037, 0.033, 0.030]

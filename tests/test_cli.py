@@ -16,7 +16,7 @@ import pytest
 import exoserve
 from exoserve import cli
 from exoserve.api.settings import ServiceSettings
-from exoserve.exoskeleton import Exoskeleton
+from exoserve.stiffness.exoskeleton import Exoskeleton
 
 
 def commands(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:

@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from exoserve.compliance import (
+from exoserve.errors import InvalidTarget, SingularConfiguration
+from exoserve.stiffness.compliance import (
     cartesian_compliance,
     cartesian_stiffness,
     ellipsoid_from_compliance,
     stiffness_along,
     torque_command,
 )
-from exoserve.errors import InvalidTarget, SingularConfiguration
 from tests.conftest import random_q
 
 

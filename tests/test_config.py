@@ -7,8 +7,8 @@ import math
 import pytest
 import tomli_w
 
-from exoserve.config import load_config, parse_config
 from exoserve.errors import ConfigError
+from exoserve.model.config import load_config, parse_config
 
 
 @pytest.fixture()

@@ -15,9 +15,9 @@ import pytest
 from exoserve import deadline
 from exoserve.deadline import Deadline, TimedOut
 from exoserve.errors import InputError
-from exoserve.plans import STATUSES, Previous
-from exoserve.qp import MAX_INNER_ITERATIONS, MAX_OUTER_ITERATIONS, QPSolvers
-from exoserve.targets import BandTarget, DirectionTarget, MatrixTarget, MinStiffnessTarget
+from exoserve.planning.plans import STATUSES, Previous
+from exoserve.planning.qp import MAX_INNER_ITERATIONS, MAX_OUTER_ITERATIONS, QPSolvers
+from exoserve.planning.targets import BandTarget, DirectionTarget, MatrixTarget, MinStiffnessTarget
 
 # The reproducer: proxsuite ran 60-100 s on its Gauss-Newton steps (left arm).
 WORST_Q = np.array([0.373827, 1.734422, 1.478462, -0.071316])
@@ -39,7 +39,7 @@ def passed() -> Deadline:
 
 @pytest.fixture(scope="module")
 def left_planner(exo):
-    from exoserve.planner import Planner
+    from exoserve.planning.planner import Planner
 
     return Planner(exo.arm("left"))
 
@@ -145,7 +145,7 @@ def test_timed_out_is_a_status_of_the_contract():
 
 
 def test_a_cancelled_deadline_stops_a_trajectory_within_one_point(planner):
-    from exoserve.plans import TrajectoryPoint
+    from exoserve.planning.plans import TrajectoryPoint
 
     pts = [TrajectoryPoint(Q, MatrixTarget(np.diag([150.0, 200.0, 250.0]))) for _ in range(5)]
     with deadline.within(passed()), pytest.raises(TimedOut):

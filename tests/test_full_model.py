@@ -15,13 +15,13 @@ import cvxpy as cp
 import numpy as np
 import pytest
 
-from exoserve import statics
 from exoserve.errors import InputError
-from exoserve.gymnastics import load_scene, run
-from exoserve.joint_space import compliance_only, is_stable, joint_space_state
-from exoserve.planner import Planner, Previous, TrajectoryPoint
-from exoserve.robot import load_stiffness
-from exoserve.targets import BandTarget, DirectionTarget, MatrixTarget
+from exoserve.experiments.gymnastics import load_scene, run
+from exoserve.model.robot import load_stiffness
+from exoserve.planning.planner import Planner, Previous, TrajectoryPoint
+from exoserve.planning.targets import BandTarget, DirectionTarget, MatrixTarget
+from exoserve.stiffness import statics
+from exoserve.stiffness.joint_space import compliance_only, is_stable, joint_space_state
 from tests import oracles
 from tests.conftest import ROOT, random_q
 from tests.oracles import unit
@@ -344,7 +344,7 @@ def test_smooth_trajectory_batch_matches_point_by_point(exo):
     """plan_trajectory(smooth) prepares and evaluates the points as a batch and starts each
     convex solve from the last two plans: the same plans as chaining single plans, to the
     solvers' tolerance, with and without the pressure weight."""
-    from exoserve.planner import TrajectoryPoint
+    from exoserve.planning.planner import TrajectoryPoint
 
     arm = exo.arm("right")
     planner = Planner(arm)

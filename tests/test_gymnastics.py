@@ -12,8 +12,8 @@ import tomli_w
 from matplotlib.image import imread
 
 from exoserve.errors import ConfigError
-from exoserve.gymnastics import Scene, load_scene, run
-from exoserve.gymnastics_figures import DPI, FIGSIZE
+from exoserve.experiments.gymnastics import Scene, load_scene, run
+from exoserve.experiments.gymnastics_figures import DPI, FIGSIZE
 from tests.oracles import along, extreme_pressures
 
 

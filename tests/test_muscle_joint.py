@@ -10,7 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from exoserve.errors import InvalidPressure, NonFiniteInput, OutOfActuationRange, ShapeError
-from exoserve.muscle import bundle_force, bundle_pressure, bundle_stiffness
+from exoserve.model.muscle import bundle_force, bundle_pressure, bundle_stiffness
 from tests.conftest import random_q
 
 K0, K1, CMAX = 7 * 1052.0, 7 * 52.6, 0.0975

@@ -9,10 +9,10 @@ import pytest
 from scipy.optimize import lsq_linear
 
 from exoserve.errors import InputError, InvalidTarget, NonFiniteInput, ShapeError
-from exoserve.least_pressure import least_inverse_sum
-from exoserve.planner import Planner, Previous, TrajectoryPoint
-from exoserve.qp import InverseSum, QPSolvers
-from exoserve.targets import BandTarget, DirectionTarget, MatrixTarget, MinStiffnessTarget
+from exoserve.planning.least_pressure import least_inverse_sum
+from exoserve.planning.planner import Planner, Previous, TrajectoryPoint
+from exoserve.planning.qp import InverseSum, QPSolvers
+from exoserve.planning.targets import BandTarget, DirectionTarget, MatrixTarget, MinStiffnessTarget
 from tests.conftest import random_q
 from tests.oracles import (
     along,

@@ -7,8 +7,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from exoserve.errors import InputError
-from exoserve.planner import STATUSES, Previous
-from exoserve.targets import BandTarget, DirectionTarget, MatrixTarget, MinStiffnessTarget
+from exoserve.planning.planner import STATUSES, Previous
+from exoserve.planning.targets import BandTarget, DirectionTarget, MatrixTarget, MinStiffnessTarget
 
 finite = st.floats(-1e3, 1e3, allow_nan=False)
 vec3 = st.lists(finite, min_size=3, max_size=3)

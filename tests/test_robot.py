@@ -10,7 +10,7 @@ import pytest
 import yourdfpy
 
 from exoserve.errors import FrameNotFound, InputError, OutOfActuationRange, OutOfJointLimits, ShapeError
-from exoserve.robot import RobotModel
+from exoserve.model.robot import RobotModel
 from tests.conftest import ROOT, erd_robots_dir, random_q
 
 G = 9.81

@@ -7,8 +7,8 @@ import xml.etree.ElementTree as ET
 
 import pytest
 
-from exoserve.config import load_config
-from exoserve.urdf_builder import build_urdf
+from exoserve.model.config import load_config
+from exoserve.model.urdf_builder import build_urdf
 from tests.conftest import ROOT
 
 URDF = ROOT / "urdf" / "exo.urdf"
@@ -16,7 +16,7 @@ URDF = ROOT / "urdf" / "exo.urdf"
 
 def test_committed_urdf_is_generated_from_default_parameters():
     assert URDF.read_text() == build_urdf(load_config()), (
-        "urdf/exo.urdf is stale: run `python -m exoserve.urdf_builder > urdf/exo.urdf`"
+        "urdf/exo.urdf is stale: run `python -m exoserve.model.urdf_builder > urdf/exo.urdf`"
     )
 
 

@@ -30,8 +30,8 @@ import os
 import httpx
 import pytest
 
-from exoserve import plans
 from exoserve.api.schemas import PlanResponse
+from exoserve.planning import plans
 from tests.conftest import GENEROUS_DEADLINE_MS, GENEROUS_SECONDS
 from tests.valid_requests import (
     KINDS,

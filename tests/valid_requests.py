@@ -31,12 +31,12 @@ from dataclasses import dataclass
 import numpy as np
 import orjson
 
-from exoserve import plans
 from exoserve.api.schemas import PlanRequest, PlanResponse, TrajectoryRequest
 from exoserve.api.service import Service
-from exoserve.compliance import unit_direction
 from exoserve.errors import InputError
-from exoserve.frames import matrix_from_robot, matrix_to_robot, vector_from_robot, vector_to_robot
+from exoserve.model.frames import matrix_from_robot, matrix_to_robot, vector_from_robot, vector_to_robot
+from exoserve.planning import plans
+from exoserve.stiffness.compliance import unit_direction
 
 SEED = 20_021  # issue 21
 KINDS = ("direction", "band", "matrix", "min_stiffness", "motion", "smooth")

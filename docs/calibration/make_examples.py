@@ -30,10 +30,10 @@ sys.path.insert(0, str(ROOT))
 
 from exoserve.calibration import arm as cal_arm  # noqa: E402
 from exoserve.calibration import params_file, report  # noqa: E402
-from exoserve.config import load_config  # noqa: E402
-from exoserve.exoskeleton import Exoskeleton  # noqa: E402
-from exoserve.planner import Planner  # noqa: E402
-from exoserve.targets import DirectionTarget  # noqa: E402
+from exoserve.model.config import load_config  # noqa: E402
+from exoserve.planning.planner import Planner  # noqa: E402
+from exoserve.planning.targets import DirectionTarget  # noqa: E402
+from exoserve.stiffness.exoskeleton import Exoskeleton  # noqa: E402
 from tests.test_full_model import HandStatics  # noqa: E402
 
 JOINT = "elbow_flexion"

@@ -18,8 +18,8 @@ from exoserve.api.metrics import Metrics
 from exoserve.api.middleware import AccessLog, BodyLimit, Limits, OriginGuard, QuietEnds
 from exoserve.api.routes import health, kinematics, model, plan, stiffness, stream
 from exoserve.api.settings import ServiceSettings
-from exoserve.config import load_config
-from exoserve.joint import RANGE_TOLERANCE
+from exoserve.model.config import load_config
+from exoserve.model.joint import RANGE_TOLERANCE
 
 DESCRIPTION = """Robot model and natural-stiffness planner of a pneumatic-muscle exoskeleton arm.
 

@@ -15,14 +15,13 @@ from pathlib import Path
 
 import numpy as np
 
-from exoserve import __version__, targets
+from exoserve import __version__
 from exoserve.api import schemas
 from exoserve.api.settings import ServiceSettings
-from exoserve.config import DEFAULT_CONFIG, load_config
 from exoserve.deadline import Deadline, TimedOut, within
 from exoserve.errors import InputError, ShapeError
-from exoserve.exoskeleton import Exoskeleton
-from exoserve.frames import (
+from exoserve.model.config import DEFAULT_CONFIG, load_config
+from exoserve.model.frames import (
     FRAMES,
     axes_from_robot,
     matrix_from_robot,
@@ -30,9 +29,11 @@ from exoserve.frames import (
     vector_from_robot,
     vector_to_robot,
 )
-from exoserve.joint_space import ALONG, STIFFNESS_MODELS
-from exoserve.planner import OBJECTIVES, Planner, PlanResult, Previous, TrajectoryPoint
-from exoserve.plans import STATUS_MEANINGS
+from exoserve.planning import targets
+from exoserve.planning.planner import OBJECTIVES, Planner, PlanResult, Previous, TrajectoryPoint
+from exoserve.planning.plans import STATUS_MEANINGS
+from exoserve.stiffness.exoskeleton import Exoskeleton
+from exoserve.stiffness.joint_space import ALONG, STIFFNESS_MODELS
 
 PLAN_FIELDS = frozenset(schemas.PlanResponse.model_fields)
 

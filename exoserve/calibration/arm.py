@@ -22,8 +22,8 @@ from exoserve.calibration import data as cal_data
 from exoserve.calibration.data import CalibrationDataError, Table
 from exoserve.calibration.fit import Fit, least_squares, outlier_note, outliers
 from exoserve.errors import InputError
-from exoserve.exoskeleton import Arm, Exoskeleton
-from exoserve.joint_space import joint_space_state
+from exoserve.stiffness.exoskeleton import Arm, Exoskeleton
+from exoserve.stiffness.joint_space import joint_space_state
 
 H = 4
 ARM_COLUMNS = (

@@ -25,7 +25,7 @@ import numpy as np
 from exoserve.calibration import data as cal_data
 from exoserve.calibration.data import CalibrationDataError, Table
 from exoserve.calibration.fit import Fit, least_squares, outlier_note, outliers
-from exoserve.config import ExoConfig, JointConfig
+from exoserve.model.config import ExoConfig, JointConfig
 
 # deg: a fitted actuation range that leaves the joint's limits is refused with new limits to
 # set, rounded outward to this step (ASSUMED: a tenth of a degree, finer than a lab's stops).

@@ -18,8 +18,8 @@ import numpy as np
 from exoserve.calibration import data as cal_data
 from exoserve.calibration.data import Table
 from exoserve.calibration.fit import Fit, least_squares, outlier_note, outliers
-from exoserve.config import ExoConfig
 from exoserve.errors import require_matplotlib
+from exoserve.model.config import ExoConfig
 
 PARAMETERS = ("kappa0", "kappa1", "max_contraction")
 

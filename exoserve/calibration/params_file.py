@@ -14,8 +14,8 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-from exoserve.config import DEFAULT_CONFIG, ExoConfig, load_config
 from exoserve.errors import InputError
+from exoserve.model.config import DEFAULT_CONFIG, ExoConfig, load_config
 
 _KEY = re.compile(r"^(\s*)([A-Za-z_][A-Za-z0-9_]*)(\s*=\s*)([^#]*?)(\s*)(#.*)?$")
 

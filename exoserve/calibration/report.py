@@ -14,8 +14,8 @@ from exoserve.calibration import joint as cal_joint
 from exoserve.calibration import muscle as cal_muscle
 from exoserve.calibration import params_file
 from exoserve.calibration.fit import check_loss
-from exoserve.config import load_config
 from exoserve.errors import ConfigError, InputError
+from exoserve.model.config import load_config
 
 
 def _header(kind: str, source: str, sha256: str, base: str | Path | None, fitted: list[str]) -> str:
@@ -37,7 +37,7 @@ def _write(out: str | Path, text: str) -> Path:
 
 def table1_comparison(old: str | Path | None, new: str | Path) -> str:
     """Gymnastics Table 1 (full model, stiffness along the band [N/m]) under both files."""
-    from exoserve.gymnastics import load_scene, run
+    from exoserve.experiments.gymnastics import load_scene, run
 
     lines = ["gymnastics Table 1, full model, stiffness along the band [N/m] (before -> after):"]
     reports: list = []
@@ -192,7 +192,7 @@ def arm_command(
     ``csv``; write ``out``/calibrated.toml (the parameter file's joints serve both arms).
     ``loss``/``f_scale``: least squares, or a robust loss with its margin [m] (fit.LOSSES)."""
     from exoserve.calibration import arm as cal_arm
-    from exoserve.exoskeleton import Exoskeleton
+    from exoserve.stiffness.exoskeleton import Exoskeleton
 
     check_loss(loss, f_scale)
     exo = Exoskeleton(load_config(config))

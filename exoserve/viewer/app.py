@@ -28,11 +28,11 @@ import viser
 import yourdfpy
 from viser.extras import ViserUrdf
 
-from exoserve.exoskeleton import Exoskeleton
-from exoserve.planner import Planner, Previous, TrajectoryPoint
-from exoserve.plans import PlanResult
-from exoserve.targets import BandTarget, DirectionTarget, Target
-from exoserve.urdf_builder import build_urdf
+from exoserve.model.urdf_builder import build_urdf
+from exoserve.planning.planner import Planner, Previous, TrajectoryPoint
+from exoserve.planning.plans import PlanResult
+from exoserve.planning.targets import BandTarget, DirectionTarget, Target
+from exoserve.stiffness.exoskeleton import Exoskeleton
 from exoserve.viewer import view_model
 
 ARMS = ("right", "left")
@@ -352,7 +352,7 @@ def load_trajectory_file(path: str | Path) -> tuple[str, str, list[TrajectoryPoi
 
 def gymnastics_points(frames: int = 120) -> tuple[str, list[TrajectoryPoint]]:
     """The gymnastics scene's four points, interpolated into ``frames`` steps, with its band."""
-    from exoserve.gymnastics import load_scene
+    from exoserve.experiments.gymnastics import load_scene
 
     scene = load_scene()
     band = BandTarget(np.array(scene.anchor), scene.band_stiffness)

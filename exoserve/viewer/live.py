@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from exoserve.plans import PlanResult
-from exoserve.targets import Target
+from exoserve.planning.plans import PlanResult
+from exoserve.planning.targets import Target
 
 # Plans forwarded to the viewer per second, at most (per arm, the newest).
 LIVE_HZ = 10.0
@@ -25,8 +25,8 @@ LIVE_HZ = 10.0
 
 def _run(conn: Connection, config: str | None, host: str, port: int) -> None:
     """The viewer's process: draw every plan that arrives, until the pipe closes."""
-    from exoserve.config import load_config
-    from exoserve.exoskeleton import Exoskeleton
+    from exoserve.model.config import load_config
+    from exoserve.stiffness.exoskeleton import Exoskeleton
     from exoserve.viewer.app import Viewer
 
     viewer = Viewer(Exoskeleton(load_config(config)), host=host, port=port, live=True)

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from exoserve.compliance import ellipsoid_from_compliance
-from exoserve.plans import PlanResult
+from exoserve.planning.plans import PlanResult
+from exoserve.stiffness.compliance import ellipsoid_from_compliance
 
 # Longest semi-axis of the drawn ellipsoid [m].
 ELLIPSOID_LENGTH = 0.12

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from exoserve.client import Client, ServiceError, band, direction, matrix, min_stiffness
-from exoserve.frames import P_ROBOT_TO_UNITY as P
+from exoserve.model.frames import P_ROBOT_TO_UNITY as P
 from tests.conftest import check_band_round_trip, start_server, stop_server
 
 Q = [0.7, 0.26, 0.78, 0.17]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from exoserve.frames import P_ROBOT_TO_UNITY as P
+from exoserve.model.frames import P_ROBOT_TO_UNITY as P
 
 Q = [0.7, 0.26, 0.78, 0.17]
 ANCHOR = [0.35, -0.25, -0.75]

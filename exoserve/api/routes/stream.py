@@ -30,8 +30,8 @@ from exoserve.api.responses import dumps
 from exoserve.api.schemas import StreamRequest
 from exoserve.api.service import Service
 from exoserve.errors import InputError
-from exoserve.planner import Previous
-from exoserve.plans import PlanResult
+from exoserve.planning.planner import Previous
+from exoserve.planning.plans import PlanResult
 
 router = APIRouter(tags=["planner"])
 logger = logging.getLogger("exoserve.stream")

@@ -1,0 +1,238 @@
+"""Model parameters: the TOML file, validated on load.
+
+Every assumed number of ``docs/model.md`` lives in ``exoserve/data/default.toml``; another file
+with the same layout can be loaded with :func:`load_config`. Angles are degrees in the file and
+radians on the loaded objects (``*_rad`` properties). Invalid values raise
+:class:`~exoserve.errors.ConfigError` naming the field.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Annotated
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from exoserve.errors import ConfigError
+
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+DEFAULT_CONFIG = "default.toml"
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class RobotConfig(_Strict):
+    """Geometry and masses [m, kg]; see model.md §1."""
+
+    name: str = Field(min_length=1)
+    base_link: str = Field(min_length=1)
+    gravity: Positive  # m/s^2
+    shoulder_half_width: Positive  # m
+    upper_arm_length: Positive  # m
+    forearm_length: Positive  # m
+    shoulder_mass: Positive  # kg
+    upper_arm_mass: Positive  # kg
+    elbow_mass: Positive  # kg
+    forearm_mass: Positive  # kg
+    joint_piece_radius: Positive  # m
+    effort_limit: Positive  # N m
+    velocity_limit: Positive  # rad/s
+
+
+class MuscleConfig(_Strict):
+    """One pneumatic artificial muscle (model.md §2)."""
+
+    diameter: Positive  # m
+    nominal_length: Positive  # m
+    min_length_ratio: float = Field(gt=0, lt=1)  # Lmin / Ln
+    kappa0: Positive  # N/m^2 per muscle
+    kappa1: Positive  # N/(kPa m^2) per muscle
+
+    @property
+    def max_contraction(self) -> float:
+        """Cmax = Ln - Lmin [m]."""
+        return self.nominal_length * (1.0 - self.min_length_ratio)
+
+
+class PressureConfig(_Strict):
+    """Supply pressure range [kPa]."""
+
+    min_kpa: NonNegative
+    max_kpa: Positive
+
+    @model_validator(mode="after")
+    def _ordered(self) -> PressureConfig:
+        if self.min_kpa >= self.max_kpa:
+            raise ValueError(f"min_kpa ({self.min_kpa}) must be below max_kpa ({self.max_kpa})")
+        return self
+
+
+class LimitsConfig(_Strict):
+    """Bounds on planner inputs (practical, assumed)."""
+
+    max_hand_force: Positive  # N
+    min_target_stiffness: Positive  # N/m
+    max_target_stiffness: Positive  # N/m
+    max_pressure_weight: Positive = 1e4  # kPa, smooth's pressure_weight (far above any useful one)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> LimitsConfig:
+        if self.min_target_stiffness >= self.max_target_stiffness:
+            raise ValueError("min_target_stiffness must be below max_target_stiffness")
+        return self
+
+
+class PlanningConfig(_Strict):
+    """Planner settings (assumed)."""
+
+    # kPa: weight rho of the total pressure in the smooth objective
+    # sum (p - p_prev)^2 [kPa^2] + rho sum p [kPa^2]: pulls chained plans back toward less air.
+    smooth_pressure_weight: NonNegative = 0.0
+    # N m/rad: every plan of the full model keeps the smallest eigenvalue of
+    # K = diag(Kq) + H at least this large (a stable equilibrium with a margin).
+    stability_margin: NonNegative = 0.0
+
+
+class JointConfig(_Strict):
+    """One antagonistic joint (model.md §3). Angles in degrees."""
+
+    name: str = Field(min_length=1, pattern=r"^[A-Za-z_][A-Za-z0-9_]*$")
+    limits_deg: tuple[Finite, Finite]
+    actuation_range_deg: tuple[Finite, Finite]
+    pulley_radius: Positive  # m
+    muscles_a: int = Field(gt=0, strict=True)
+    muscles_b: int = Field(gt=0, strict=True)
+
+    @model_validator(mode="after")
+    def _ranges(self) -> JointConfig:
+        lo, hi = self.limits_deg
+        if lo >= hi:
+            raise ValueError(f"limits_deg: lower ({lo}) must be below upper ({hi})")
+        qmin, qmax = self.actuation_range_deg
+        if qmin >= qmax:
+            raise ValueError(f"actuation_range_deg: qmin ({qmin}) must be below qmax ({qmax})")
+        if qmin < lo or qmax > hi:
+            raise ValueError(f"actuation_range_deg [{qmin}, {qmax}] must lie within limits_deg [{lo}, {hi}]")
+        return self
+
+    @property
+    def limits_rad(self) -> tuple[float, float]:
+        return (math.radians(self.limits_deg[0]), math.radians(self.limits_deg[1]))
+
+    @property
+    def actuation_range_rad(self) -> tuple[float, float]:
+        return (
+            math.radians(self.actuation_range_deg[0]),
+            math.radians(self.actuation_range_deg[1]),
+        )
+
+
+class ExoConfig(_Strict):
+    """The whole parameter file."""
+
+    robot: RobotConfig
+    muscle: MuscleConfig
+    pressure: PressureConfig
+    limits: LimitsConfig
+    planning: PlanningConfig = Field(default_factory=PlanningConfig)
+    joints: list[JointConfig] = Field(min_length=4, max_length=4)
+
+    @model_validator(mode="after")
+    def _pretension(self) -> ExoConfig:
+        cmax = self.muscle.max_contraction
+        names = [j.name for j in self.joints]
+        if len(set(names)) != len(names):
+            raise ValueError(f"joint names must be unique, got {names}")
+        for i, j in enumerate(self.joints):
+            qmin, qmax = j.actuation_range_rad
+            total = j.pulley_radius * (qmax - qmin)
+            if total >= cmax:
+                raise ConfigError(
+                    f"joints.{i}.pulley_radius",
+                    f"r*(qmax - qmin) = {total:.6g} m must be below Cmax = Ln - Lmin = "
+                    f"{cmax:.6g} m (eq. 25): shrink the pulley radius or the actuation range",
+                )
+        return self
+
+
+def _field_path(loc: tuple[int | str, ...]) -> str:
+    return ".".join(str(p) for p in loc) or "<root>"
+
+
+def parse_config(data: dict, source: str = "<dict>") -> ExoConfig:
+    """Validate a parameter mapping; raise :class:`ConfigError` naming the first bad field."""
+    try:
+        return ExoConfig.model_validate(data)
+    except ConfigError as exc:
+        raise ConfigError(exc.field, f"{str(exc).split(': ', 1)[1]} (in {source})") from None
+    except ValidationError as exc:
+        err = exc.errors(include_url=False, include_input=False)[0]
+        ctx_error = (err.get("ctx") or {}).get("error")
+        if isinstance(ctx_error, ConfigError):
+            raise ConfigError(ctx_error.field, f"{ctx_error} (in {source})") from None
+        raise ConfigError(_field_path(err["loc"]), f"{err['msg']} (in {source})") from None
+
+
+def load_config(path: str | Path | None = None) -> ExoConfig:
+    """Load the parameter file at ``path``, or the packaged default when ``path`` is None."""
+    if path is None:
+        text = resources.files("exoserve.data").joinpath(DEFAULT_CONFIG).read_text("utf-8")
+        source = f"exoserve/data/{DEFAULT_CONFIG}"
+    else:
+        p = Path(path)
+        try:
+            text = p.read_text("utf-8")
+        except OSError as exc:
+            raise ConfigError("<file>", f"cannot read {p}: {exc.strerror}") from None
+        source = str(p)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("<file>", f"not valid TOML ({exc}) in {source}") from None
+    if path is not None:  # a lab's file holds what it changes; the rest is the packaged default
+        default = tomllib.loads(resources.files("exoserve.data").joinpath(DEFAULT_CONFIG).read_text("utf-8"))
+        data = overlay(default, data, source)
+    return parse_config(data, source)
+
+
+def overlay(base: dict, changes: dict, source: str = "<dict>") -> dict:
+    """``base`` with ``changes`` laid over it: tables key by key, ``[[joints]]`` entries by
+    their ``name`` (or, without names, by position); other values replaced.
+
+    Raises:
+        ConfigError: a joint entry whose name is not one of the base's joints.
+    """
+    out = dict(base)
+    for key, value in changes.items():
+        if key == "joints" and isinstance(value, list) and isinstance(base.get(key), list):
+            joints = [dict(j) for j in base[key]]
+            names = [j.get("name") for j in joints]
+            for i, entry in enumerate(value):
+                if not isinstance(entry, dict):
+                    raise ConfigError(f"joints.{i}", f"must be a table (in {source})")
+                if "name" in entry and entry["name"] in names:
+                    k = names.index(entry["name"])
+                elif "name" not in entry and i < len(joints):
+                    k = i
+                elif len(value) == len(joints):  # a whole list of joints, renamed ones included
+                    k = i
+                else:
+                    raise ConfigError(
+                        f"joints.{i}.name",
+                        f"no joint {entry.get('name')!r} to change; the defaults have {names} (in {source})",
+                    )
+                joints[k] = {**joints[k], **entry}
+            out[key] = joints
+        elif isinstance(value, dict) and isinstance(base.get(key), dict):
+            out[key] = overlay(base[key], value, source)
+        else:
+            out[key] = value
+    return out

@@ -1,0 +1,6 @@
+"""The planning layer: targets, plans (results, statuses), the planner facade (planner), its
+tasks per target kind and objectives, the batch path of trajectories (batch_planner) and the
+solvers (least_pressure, least_pressure_batch, along_direction, barrier, qp).
+
+It imports the stiffness and model layers and the base modules only. Units: kPa, N/m, N m/rad.
+"""

@@ -1,0 +1,147 @@
+r"""A log-barrier interior-point method for the full model's small convex planning problems.
+
+Solves, for joint stiffnesses D (n of them, a few) [N m/rad],
+
+.. math::
+
+    \min_D f(D) \quad\text{s.t.}\quad g_j(D) \le 0,\quad D + H - m I \succeq 0,\quad
+    \ell \le D \le u,
+
+with f convex (linear: total pressure; or a separable quadratic) and each :math:`g_j` convex
+and smooth on the stable set (e.g. :math:`k\,w^T (D+H)^{-1} w - 1`: a stiffness lower bound
+along a direction). The stability margin m enters as the barrier :math:`-\log\det(D + H - mI)`,
+so every iterate is strictly stable and the margin is met exactly where it binds. Newton's
+method minimises :math:`t f - \sum_j \log(-g_j) - \log\det(\cdot) - \sum_i \log(D_i - \ell_i)
+- \sum_i \log(u_i - D_i)` for increasing t; the duality gap after each centring is at most
+(number of barrier terms)/t, so the answer is optimal to a stated relative tolerance
+(Boyd & Vandenberghe, *Convex Optimization*, §11.3). Joints whose box is a single point (an
+infeasible joint pinned at its closest pressures) are held fixed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
+
+import numpy as np
+
+from exoserve import deadline
+
+# (value, gradient, Hessian) of a smooth function of D.
+Smooth = Callable[[np.ndarray], tuple[float, np.ndarray, np.ndarray]]
+
+_MAX_NEWTON = 60
+_MAX_OUTER = 40
+
+
+class BarrierSolution(NamedTuple):
+    """D [N m/rad], whether the gap tolerance was reached, Newton steps taken, final gap bound."""
+
+    d: np.ndarray
+    converged: bool
+    iterations: int
+    gap: float
+
+
+def _margin_factor(d: np.ndarray, h: np.ndarray, margin: float) -> np.ndarray | None:
+    """Cholesky factor of D + H - margin I, or None outside the stable-with-margin set."""
+    try:
+        return np.linalg.cholesky(h + np.diag(d - margin))
+    except np.linalg.LinAlgError:
+        return None
+
+
+def solve(
+    objective: Smooth,
+    constraints: Sequence[Smooth],
+    lo: np.ndarray,
+    hi: np.ndarray,
+    h: np.ndarray,
+    margin: float,
+    start: np.ndarray,
+    tolerance: float = 1e-11,
+) -> BarrierSolution:
+    """Minimise ``objective`` under ``constraints`` (each g(D) <= 0), the stability margin
+    [N m/rad] and the box; ``start`` must be strictly feasible for the constraints and strictly
+    stable with the margin (a point inside the box is found from it). ``tolerance`` bounds the
+    duality gap relative to max(1, |f|)."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    free = hi - lo > 1e-12 * np.maximum(np.abs(hi), 1.0)
+    d = np.where(free, np.minimum(np.maximum(start, lo), hi), lo).astype(float)
+    # Strictly inside the box: pull the start a little toward the box's centre.
+    centre = 0.5 * (lo + hi)
+    d = np.where(free, d + 1e-3 * (centre - d), d)
+    n_terms = len(constraints) + 2 * int(free.sum()) + d.size
+
+    def terms(x: np.ndarray) -> tuple[float, np.ndarray, np.ndarray] | None:
+        """The barrier part's value, gradient, Hessian at x; None outside the domain."""
+        chol = _margin_factor(x, h, margin)
+        if chol is None:
+            return None
+        inv_l = np.linalg.inv(chol)
+        n_inv = inv_l.T @ inv_l
+        value = -2.0 * float(np.sum(np.log(np.diag(chol))))
+        grad = -np.diag(n_inv).copy()
+        hess = n_inv * n_inv
+        below, above = x[free] - lo[free], hi[free] - x[free]
+        if np.any(below <= 0.0) or np.any(above <= 0.0):
+            return None
+        value -= float(np.sum(np.log(below)) + np.sum(np.log(above)))
+        g_box = np.zeros_like(x)
+        g_box[free] = -1.0 / below + 1.0 / above
+        grad += g_box
+        hess[free, free] += 1.0 / below**2 + 1.0 / above**2
+        for g in constraints:
+            val, gr, he = g(x)
+            if not val < 0.0:
+                return None
+            value -= math.log(-val)
+            grad += gr / (-val)
+            hess += he / (-val) + np.outer(gr, gr) / (val * val)
+        return value, grad, hess
+
+    first = terms(d)
+    if first is None:
+        return BarrierSolution(d, False, 0, math.inf)
+    f0 = objective(d)[0]
+    t = max(1.0, n_terms / max(abs(f0), 1e-12))
+    steps = 0
+    gap = n_terms / t
+    for _ in range(_MAX_OUTER):
+        for _ in range(_MAX_NEWTON):  # centring: Newton on t f + barrier
+            deadline.check(d)  # strictly feasible and stable with the margin
+            f, fg, fh = objective(d)
+            b = terms(d)
+            assert b is not None
+            value = t * f + b[0]
+            grad = t * fg + b[1]
+            hess = t * fh + b[2]
+            grad[~free] = 0.0
+            hess[~free, :] = 0.0
+            hess[:, ~free] = 0.0
+            hess[~free, ~free] = 1.0
+            try:
+                step = -np.linalg.solve(hess, grad)
+            except np.linalg.LinAlgError:
+                return BarrierSolution(d, False, steps, gap)
+            decrement = -float(grad @ step)
+            steps += 1
+            if decrement <= 1e-14 * max(1.0, abs(value)):
+                break
+            alpha = 1.0
+            while alpha > 1e-14:
+                deadline.check(d)  # each trial evaluates every constraint: up to ~50 of them
+                trial = d + alpha * step
+                bt = terms(trial)
+                if bt is not None and t * objective(trial)[0] + bt[0] <= value - 0.25 * alpha * decrement:
+                    break
+                alpha *= 0.5
+            else:
+                break  # no progress in double precision: centred as far as it goes
+            d = trial
+        gap = n_terms / t
+        if gap <= tolerance * max(1.0, abs(objective(d)[0])):
+            return BarrierSolution(d, True, steps, gap)
+        t *= 20.0
+    return BarrierSolution(d, False, steps, gap)

@@ -1,0 +1,189 @@
+"""The two-armed exoskeleton: per arm, the Pinocchio chain and the antagonistic joints.
+
+This module ties :mod:`exoserve.robot` (kinematics, gravity) to :mod:`exoserve.joint`
+(muscles) and :mod:`exoserve.compliance` (stiffness chain). Build one :class:`Exoskeleton` per
+process (or per thread: the Pinocchio ``Data`` inside is reused by every call).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from exoserve.errors import InputError, OutOfJointLimits, UnknownArm
+from exoserve.model.config import ExoConfig, load_config
+from exoserve.model.joint import RANGE_TOLERANCE, AntagonisticJoints, floats
+from exoserve.model.robot import Chain, Kinematics, RobotModel, load_stiffness
+from exoserve.model.urdf_builder import ARMS, build_urdf, hand_frame, joint_names
+from exoserve.stiffness.compliance import (
+    Ellipsoid,
+    cartesian_compliance,
+    ellipsoid_from_compliance,
+    stiffness_from_ellipsoid,
+)
+from exoserve.stiffness.joint_space import STIFFNESS_MODELS, joint_space_state
+
+
+class StiffnessState(NamedTuple):
+    """The forward model at given pressures (docs/model.md §3-5b).
+
+    Attributes:
+        joint_torque: (4,) Q = r (Fb - Fa) [N m].
+        joint_stiffness: (4,) Kq [N m/rad].
+        cartesian_compliance: (3, 3) Bc = J K^-1 J^T [m/N]; None when unstable.
+        cartesian_stiffness: (3, 3) Kc [N/m]; None when unstable.
+        ellipsoid: principal stiffnesses [N/m] and unit axes of Kc; None when unstable.
+        stiffness_model: ``full`` (K = diag(Kq) + H) or ``joints`` (H = 0).
+        joint_space_stiffness: (4, 4) K [N m/rad].
+        gravity_stiffness: (4, 4) dG/dq [N m/rad] (zero in ``joints``).
+        load_stiffness: (4, 4) d(J^T F_hand)/dq [N m/rad] (zero in ``joints``).
+        min_eigenvalue: smallest eigenvalue of K [N m/rad].
+        stable: K is positive definite.
+    """
+
+    joint_torque: np.ndarray
+    joint_stiffness: np.ndarray
+    cartesian_compliance: np.ndarray | None
+    cartesian_stiffness: np.ndarray | None
+    ellipsoid: Ellipsoid | None
+    stiffness_model: str = "joints"
+    joint_space_stiffness: np.ndarray | None = None
+    gravity_stiffness: np.ndarray | None = None
+    load_stiffness: np.ndarray | None = None
+    min_eigenvalue: float | None = None
+    stable: bool = True
+
+
+class Arm:
+    """One arm: its chain (X, J, G) and its antagonistic joints."""
+
+    def __init__(self, name: str, chain: Chain, joints: AntagonisticJoints) -> None:
+        self.name = name
+        self.chain = chain
+        self.joints = joints
+        self.joint_names = chain.joint_names
+        self.hand_frame = chain.frame
+        self._lower = chain.lower.tolist()
+        self._upper = chain.upper.tolist()
+
+    def check_limits(self, q) -> np.ndarray:
+        """q [rad] as an array, checked against shape, finiteness and the URDF joint limits."""
+        values = floats(q, self.joints.h, "q", "joint angles")
+        for i, (v, lo, hi) in enumerate(zip(values, self._lower, self._upper, strict=True)):
+            if v < lo - RANGE_TOLERANCE or v > hi + RANGE_TOLERANCE:
+                raise OutOfJointLimits(self.joint_names[i], i, v, lo, hi)
+        return np.array(values)
+
+    def kinematics(self, q: np.ndarray) -> Kinematics:
+        """Hand position [m], Jacobian [m/rad], gravity torques [N m] at q [rad] (joint limits)."""
+        return self.chain.kinematics(self.check_limits(q))
+
+    def stiffness(
+        self,
+        q: np.ndarray | list[float],
+        pressure_a: np.ndarray | list[float],
+        pressure_b: np.ndarray | list[float],
+        hand_force: np.ndarray | None = None,
+        stiffness_model: str = "full",
+    ) -> StiffnessState:
+        """Forward model at angles q [rad] (within the actuation range), pressures [kPa] and the
+        force the device applies to the hand [N] (the load term; default none).
+
+        ``full``: K = diag(Kq) + dG/dq + d(J^T F)/dq, what the hand feels; ``joints``: the
+        paper's K = diag(Kq). Where K is not positive definite the state is unstable and has
+        no Cartesian compliance, stiffness or ellipsoid.
+        """
+        if stiffness_model not in STIFFNESS_MODELS:
+            raise InputError(
+                f"stiffness_model must be one of {list(STIFFNESS_MODELS)}, got {stiffness_model!r}"
+            )
+        ql = self.joints.check_angles(q)
+        pa = self.joints.check_pressures(pressure_a, "pressure_a")
+        pb = self.joints.check_pressures(pressure_b, "pressure_b")
+        fused = [
+            j.torque_and_stiffness(qi, a, b)
+            for j, qi, a, b in zip(self.joints.joints, ql, pa, pb, strict=True)
+        ]
+        torque = np.array([t for t, _ in fused])
+        kq = np.array([k for _, k in fused])
+        if stiffness_model == "joints":
+            jacobian = self.chain.kinematics(np.array(ql)).jacobian
+            bc = cartesian_compliance(jacobian, 1.0 / kq)
+            ell = ellipsoid_from_compliance(bc)
+            zero = np.zeros((self.joints.h, self.joints.h))
+            return StiffnessState(
+                torque,
+                kq,
+                bc,
+                stiffness_from_ellipsoid(ell),
+                ell,
+                "joints",
+                np.diag(kq),
+                zero,
+                zero,
+                float(kq.min()),
+                True,
+            )
+        statics = self.chain.statics(np.array(ql))
+        jacobian = statics.kinematics.jacobian
+        load = load_stiffness(jacobian, statics.axes, hand_force)
+        h = statics.gravity_stiffness + load
+        state = joint_space_state(jacobian, kq, h)
+        if state.compliance is None:
+            return StiffnessState(
+                torque,
+                kq,
+                None,
+                None,
+                None,
+                "full",
+                state.stiffness,
+                statics.gravity_stiffness,
+                load,
+                state.min_eigenvalue,
+                False,
+            )
+        ell = ellipsoid_from_compliance(state.compliance)
+        return StiffnessState(
+            torque,
+            kq,
+            state.compliance,
+            stiffness_from_ellipsoid(ell),
+            ell,
+            "full",
+            state.stiffness,
+            statics.gravity_stiffness,
+            load,
+            state.min_eigenvalue,
+            True,
+        )
+
+
+class Exoskeleton:
+    """The exoskeleton built from a parameter set: ``arms["right"]``, ``arms["left"]``."""
+
+    def __init__(self, config: ExoConfig) -> None:
+        self.config = config
+        self.urdf = build_urdf(config)
+        self.robot = RobotModel.from_urdf_string(self.urdf, gravity=config.robot.gravity)
+        self.arms: dict[str, Arm] = {}
+        for arm in ARMS:
+            names = joint_names(config, arm)
+            chain = self.robot.chain(names, hand_frame(arm))
+            self.arms[arm] = Arm(arm, chain, AntagonisticJoints.from_config(config, names))
+
+    @classmethod
+    def default(cls) -> Exoskeleton:
+        """The exoskeleton of the packaged default parameters."""
+        return cls(load_config())
+
+    @property
+    def name(self) -> str:
+        return self.config.robot.name
+
+    def arm(self, name: str) -> Arm:
+        try:
+            return self.arms[name]
+        except KeyError:
+            raise UnknownArm(name, list(self.arms)) from None
