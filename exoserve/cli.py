@@ -204,11 +204,23 @@ def _calibrate(args: argparse.Namespace) -> int:
     loss = {"loss": args.loss, "f_scale": args.f_scale}
     if args.kind == "muscle":
         text = report.muscle_command(
-            args.data, args.out, args.config, args.drop_outliers, args.units_ok, not args.no_figures, **loss
+            args.data,
+            args.out,
+            args.config,
+            drop_outliers=args.drop_outliers,
+            units_ok=args.units_ok,
+            figures=not args.no_figures,
+            **loss,
         )
     elif args.kind == "arm":
         text = report.arm_command(
-            args.data, args.arm, args.out, args.config, args.drop_outliers, args.units_ok, **loss
+            args.data,
+            args.arm,
+            args.out,
+            config=args.config,
+            drop_outliers=args.drop_outliers,
+            units_ok=args.units_ok,
+            **loss,
         )
     else:
         if not args.joint:
@@ -218,10 +230,10 @@ def _calibrate(args: argparse.Namespace) -> int:
             args.data,
             args.joint,
             args.out,
-            args.config,
-            args.friction,
-            args.drop_outliers,
-            args.units_ok,
+            config=args.config,
+            friction=args.friction,
+            drop_outliers=args.drop_outliers,
+            units_ok=args.units_ok,
             **loss,
         )
     print(text)

@@ -220,13 +220,13 @@ class Client(_Closing):
             q,
             target,
             hand_force,
-            arm,
-            frame or self.frame,
-            objective,
-            previous,
-            stiffness_model,
-            pressure_weight,
-            deadline_ms,
+            arm=arm,
+            frame=frame or self.frame,
+            objective=objective,
+            previous=previous,
+            stiffness_model=stiffness_model,
+            pressure_weight=pressure_weight,
+            deadline_ms=deadline_ms,
         )
         return self._call("POST", "/v1/plan", body, schemas.PlanResponse)
 
@@ -305,7 +305,16 @@ class PlanStream(_Closing):
         self._next_id += 1
         frame = frame or self.frame
         msg = plan_body(
-            q, target, hand_force, arm, frame, objective, None, stiffness_model, None, deadline_ms
+            q,
+            target,
+            hand_force,
+            arm=arm,
+            frame=frame,
+            objective=objective,
+            previous=None,
+            stiffness_model=stiffness_model,
+            pressure_weight=None,
+            deadline_ms=deadline_ms,
         )
         msg["id"] = self._next_id
         answer = self.send_raw(json.dumps(msg))

@@ -5,7 +5,7 @@ A plan runs within one deadline (``with within(seconds):``); the solvers' loops 
 (or the plan was cancelled, e.g. its client hung up). The exception carries the solver's last
 iterate that is known to be stable, where it has one, so that the planner can answer at once
 with the best plan found so far (status ``timed_out``). Native calls are bounded by iteration
-caps (:mod:`exoserve.qp`), so one iteration never runs unbounded between two checks.
+caps (:mod:`exoserve.planning.qp`), so one iteration never runs unbounded between two checks.
 
 The deadline is per thread (each lane of the service plans on its own thread), so nothing is
 passed through the solvers' signatures. Outside ``within`` there is no deadline: library calls

@@ -18,6 +18,7 @@ import pytest
 from exoserve.errors import InputError
 from exoserve.experiments.gymnastics import load_scene, run
 from exoserve.model.robot import load_stiffness
+from exoserve.planning.objectives import LeastChange, smooth_terms
 from exoserve.planning.planner import Planner, Previous, TrajectoryPoint
 from exoserve.planning.targets import BandTarget, DirectionTarget, MatrixTarget
 from exoserve.stiffness import statics
@@ -225,7 +226,7 @@ def test_least_pressure_matches_cvxpy_in_pressure_space(right, full):
         res = full.plan(q, target, hand_force=force)
         if res.status != "ok":
             continue
-        p = full._prepare(q, force, target, "full")
+        p = full.prepare(q, force, target, "full")
         c = target.direction
         w = c @ p.jacobian
         ivs = p.intervals
@@ -259,9 +260,10 @@ def test_smooth_is_the_global_optimum_against_brute_force(right):
         res = planner.plan(q, target, objective="smooth", previous=prev, pressure_weight=0.0)
         if res.status != "ok":
             continue
-        p = planner._prepare(q, None, target, "full")
+        p = planner.prepare(q, None, target, "full")
         w = c @ p.jacobian
-        cc, t, _ = planner._smooth_terms(p, prev, 0.0)
+        terms = smooth_terms(p, LeastChange(previous=prev, rho=0.0))
+        cc, t = terms.cc, terms.t
         value = lambda d: float(cc @ (d - t) ** 2)  # noqa: E731
         ours = value(res.joint_stiffness)
         best = math.inf
@@ -314,7 +316,7 @@ def test_smooth_with_pressure_weight_matches_cvxpy_in_pressure_space(right, full
         res = full.plan(q, target, hand_force=force, objective="smooth", previous=prev)
         if res.status != "ok":
             continue
-        p = full._prepare(q, force, target, "full")
+        p = full.prepare(q, force, target, "full")
         w = target.direction @ p.jacobian
         x = cp.Variable(4)  # the antagonists' pressures [kPa]
         kq = cp.hstack([iv.kq0 + iv.sigma * x[i] for i, iv in enumerate(p.intervals)])
@@ -524,7 +526,7 @@ def _margin_cases(right, planner, rng, count):
         else:
             target = BandTarget(x + unit(rng.normal(size=3)) * rng.uniform(0.3, 0.9), k)
         try:
-            p = planner._prepare(q, force, target, "full")
+            p = planner.prepare(q, force, target, "full")
         except InputError:
             continue
         if p.clamp or not is_stable(p.d_hi, p.coupling, margin) or is_stable(p.d_lo, p.coupling, margin):
@@ -604,7 +606,7 @@ def test_gymnastics_point_2_with_preload_is_the_softest_with_the_margin(right, f
     q = np.radians(scene.points[2])
     target = BandTarget(np.array(scene.anchor), scene.band_stiffness, scene.rest_length)
     res = full.plan(q, target)
-    p = full._prepare(q, None, target, "full")
+    p = full.prepare(q, None, target, "full")
     margin = full.planning.stability_margin
     phi, _ = oracles.softest_with_margin(
         p.band_direction @ p.jacobian, p.coupling, p.d_lo, p.d_hi, margin, np.random.default_rng(0)

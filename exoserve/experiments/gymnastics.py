@@ -166,10 +166,23 @@ def run(
         low = [iv.pressures(iv.p_low) for iv in ivs]
         high = [iv.pressures(iv.p_high) for iv in ivs]
         m = stiffness_model
-        pr.cases["a"] = _case(arm, q, c, [p[0] for p in low], [p[1] for p in low], "min", m, pull)
+        pr.cases["a"] = _case(
+            arm, q, c, pa=[p[0] for p in low], pb=[p[1] for p in low], status="min", model=m, force=pull
+        )
         planned = planner.plan(q, target)
-        pr.cases["b"] = _case(arm, q, c, planned.pressure_a, planned.pressure_b, planned.status, m, pull)
-        pr.cases["c"] = _case(arm, q, c, [p[0] for p in high], [p[1] for p in high], "max", m, pull)
+        pr.cases["b"] = _case(
+            arm,
+            q,
+            c,
+            pa=planned.pressure_a,
+            pb=planned.pressure_b,
+            status=planned.status,
+            model=m,
+            force=pull,
+        )
+        pr.cases["c"] = _case(
+            arm, q, c, pa=[p[0] for p in high], pb=[p[1] for p in high], status="max", model=m, force=pull
+        )
         points.append(pr)
     return Report(
         scene=scene,
@@ -186,7 +199,7 @@ def model_comparison(scene: Scene, exo: Exoskeleton) -> list[dict]:
     can be pushed along the band before the plan's stiffness (case b) is off by more than 5 %
     in the nonlinear statics, or its equilibrium is lost (``push_limit``: ``band``, ``lost`` or
     ``none`` within the search), and the push [m] at which the equilibrium is first lost,
-    toward the anchor or away from it (:func:`exoserve.statics.push_range`)."""
+    toward the anchor or away from it (:func:`exoserve.stiffness.statics.push_range`)."""
     rows = []
     for model in ("joints", "full"):
         for preload in (False, True) if scene.rest_length is not None else (False,):
@@ -203,7 +216,13 @@ def model_comparison(scene: Scene, exo: Exoskeleton) -> list[dict]:
                 if b.along_band is not None:
                     pull = target.pull(np.array(p.hand))
                     push = push_range(
-                        arm, q, np.array(b.pressure_a), np.array(b.pressure_b), pull, c, b.along_band
+                        arm,
+                        q,
+                        np.array(b.pressure_a),
+                        pb=np.array(b.pressure_b),
+                        device_force=pull,
+                        c=c,
+                        stiffness=b.along_band,
                     )
                 rows.append(
                     {

@@ -182,7 +182,16 @@ class AntagonisticJoint:
         p_low = _pick(low > self.p_min, low, self.p_min)
         p_high = _pick(high < self.p_max, high, self.p_max)
         return JointInterval(
-            kq0 + sigma * p_low, kq0 + sigma * p_high, p_low, p_high, p_low <= p_high, ant_a, kq0, sigma, u, v
+            kq_min=kq0 + sigma * p_low,
+            kq_max=kq0 + sigma * p_high,
+            p_low=p_low,
+            p_high=p_high,
+            feasible=p_low <= p_high,
+            antagonist_is_a=ant_a,
+            kq0=kq0,
+            sigma=sigma,
+            u=u,
+            v=v,
         )
 
     def controller(self, q: Value, torque: Value, p_antagonist: Value) -> tuple[Value, Value]:

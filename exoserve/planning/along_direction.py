@@ -3,7 +3,7 @@ r"""One stiffness along one direction with the gravity/load coupling H (docs/mod
 Variables: the joint stiffnesses :math:`D_i = K_{q,i}` [N m/rad] in their reachable boxes
 :math:`[\ell_i, u_i]`; H (n x n) [N m/rad] is fixed by the pose and the torque command. With
 :math:`w = J^T c` [m/rad] and :math:`y = (D + H)^{-1} w`, the compliance along c is
-:math:`\varphi(D) = w^T y` [m/N] (:mod:`exoserve.joint_space`). Both problems below ask for
+:math:`\varphi(D) = w^T y` [m/N] (:mod:`exoserve.stiffness.joint_space`). Both problems below ask for
 :math:`\varphi(D) = b` (b = 1/k, the target compliance along c) on the stable set D + H > 0.
 
 **Least pressure** (:func:`least_pressure`). The total pressure is :math:`\beta^T D` + const
@@ -19,7 +19,7 @@ joints held at a bound (set B) the rows of :math:`(D + H) y = w` give
 :math:`D_i = (w_i - (H y)_i) / y_i`. An active-set loop moves joints between the free set and
 their bounds until every KKT condition holds (bounds, multiplier signs
 :math:`\beta_i t^2 \gtrless y_i^2`, t > 0, D + H > 0); with H = 0 it is the closed form of
-:mod:`exoserve.least_pressure`.
+:mod:`exoserve.planning.least_pressure`.
 
 **Least change** (:func:`least_change`, objective ``smooth``): :math:`\min \sum_i c_i (D_i -
 d_i)^2 + \beta_\rho^T D` s.t. :math:`\varphi(D) = b`, box, stable. Where the preferred point d is
@@ -256,7 +256,7 @@ def least_pressure(
             status[j] = 0
             sigma[j] = 1.0 if y_arr[j] >= 0.0 else -1.0
             continue
-        cand = _candidate(free, fixed, d_fixed, sigma, bl, wl, hl, b)
+        cand = _candidate(free, fixed, d_fixed, sigma=sigma, beta=bl, w=wl, h=hl, b=b)
         if cand is None:  # no multiplier for this set (the coupling changed a sign): all free
             status = [0 if wi != 0.0 else -1 for wi in wl]
             sigma = [1.0 if wi >= 0.0 else -1.0 for wi in wl]
@@ -317,7 +317,7 @@ def least_change(
         if any(float(np.abs(start - s0).max()) <= 1e-6 * float(np.abs(s0).max()) for s0 in seen):
             continue  # the same start twice
         seen.append(start)
-        sol = _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start)
+        sol = _kkt_newton(c, target_d, beta, w=w, h=h, b=b, lo=lo, hi=hi, start=start)
         if sol.converged and (best is None or sol.value < best.value * (1.0 - 1e-12) - 1e-15):
             best = sol
     if best is None:

@@ -1,19 +1,20 @@
 """``min_pressure`` plans of direction/band targets at many points at once (trajectories).
 
-The same equations as the single-point path of :class:`exoserve.planner.Planner`, on (N, ...)
+The same equations as the single-point path of :class:`exoserve.planning.planner.Planner` (the
+direction task, :mod:`exoserve.planning.direction`), on (N, ...)
 arrays: Pinocchio's statics per point into stacked arrays, the input checks, band pulls,
 torque commands and couplings on the batch, the joint algebra element-wise by the arm's
-stacked joint (:meth:`exoserve.joint.AntagonisticJoints.stacked`), the least-pressure active
-set on the batch (:mod:`exoserve.least_pressure_batch`; with H = 0 it is the joints model's
+stacked joint (:meth:`exoserve.model.joint.AntagonisticJoints.stacked`), the least-pressure active
+set on the batch (:mod:`exoserve.planning.least_pressure_batch`; with H = 0 it is the joints model's
 closed form), the forward model and the answers on the batch. Points the batch cannot finish
 (infeasible, unstable, a binding stability margin) are left to the single-point path.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from itertools import repeat
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
@@ -22,8 +23,11 @@ from exoserve.errors import InputError, SingularConfiguration
 from exoserve.model.joint import RANGE_TOLERANCE, JointInterval
 from exoserve.model.robot import load_stiffnesses
 from exoserve.planning.along_direction import least_pressure
+from exoserve.planning.context import PlanContext
+from exoserve.planning.direction import AlongProblem, smooth_convex
 from exoserve.planning.least_pressure import least_inverse_sum
 from exoserve.planning.least_pressure_batch import least_pressures
+from exoserve.planning.objectives import SmoothTerms
 from exoserve.planning.plans import (
     EDGE_TOLERANCE,
     SINGULAR_DIRECTION,
@@ -35,11 +39,9 @@ from exoserve.planning.plans import (
     direction_status,
 )
 from exoserve.planning.targets import BandTarget, DirectionTarget
+from exoserve.planning.tasks import check_target
 from exoserve.stiffness.compliance import cartesian_compliance, cartesian_stiffness
 from exoserve.stiffness.joint_space import are_stable, compliances_along, is_stable, joint_space_states
-
-if TYPE_CHECKING:
-    from exoserve.planning.planner import Planner
 
 
 class _Batch(NamedTuple):
@@ -72,7 +74,7 @@ class _Batch(NamedTuple):
         return _Batch(**arrays, bands=bands, iv=iv)
 
 
-def _poses_one_by_one(planner: Planner, points: Sequence[TrajectoryPoint], stiffness_model: str):
+def _poses_one_by_one(planner: PlanContext, points: Sequence[TrajectoryPoint], stiffness_model: str):
     """Every point's checked angles, pose, torque command, coupling, direction, stiffness and
     band pull, one point at a time (the error path: it names the first bad point)."""
     n, h = len(points), planner.h
@@ -82,7 +84,7 @@ def _poses_one_by_one(planner: Planner, points: Sequence[TrajectoryPoint], stiff
     bands: list[np.ndarray | None] = []
     for i, pt in enumerate(points):
         try:
-            planner.check_target(pt.target)
+            check_target(planner, pt.target)
             target = pt.target
             ql, kin, t, hh, band = planner.pose(pt.q, pt.hand_force, target, stiffness_model)
             if isinstance(target, DirectionTarget):
@@ -100,7 +102,7 @@ def _poses_one_by_one(planner: Planner, points: Sequence[TrajectoryPoint], stiff
     return q, pos, jac, tau, coupling, dirs, k, bands
 
 
-def _poses(planner: Planner, points: Sequence[TrajectoryPoint], stiffness_model: str):
+def _poses(planner: PlanContext, points: Sequence[TrajectoryPoint], stiffness_model: str):
     """What :func:`_poses_one_by_one` returns, on the whole batch: the Pinocchio calls per
     point, the checks, band pulls, torque commands and couplings on (N, ...) arrays. Where a
     check fails, the one-by-one path runs and raises the error that names the point."""
@@ -127,7 +129,7 @@ def _poses(planner: Planner, points: Sequence[TrajectoryPoint], stiffness_model:
             if j is None:
                 j = index[id(t)] = len(distinct)
                 distinct.append(t)
-                planner.check_target(t)
+                check_target(planner, t)
             which[i] = j
             if pt.hand_force is not None:
                 f = planner.check_hand_force(pt.hand_force)
@@ -165,7 +167,7 @@ def _poses(planner: Planner, points: Sequence[TrajectoryPoint], stiffness_model:
     return q, st.position, st.jacobian, tau, coupling, dirs, k, bands
 
 
-def _prepare_batch(planner: Planner, points: Sequence[TrajectoryPoint], stiffness_model: str) -> _Batch:
+def _prepare_batch(planner: PlanContext, points: Sequence[TrajectoryPoint], stiffness_model: str) -> _Batch:
     """Every point's pose, torque command, intervals and reachable range. ``ok`` is False
     where a joint cannot hold its torque or even the stiffest plan is unstable: the
     point-by-point path plans (and reports) those points."""
@@ -187,11 +189,26 @@ def _prepare_batch(planner: Planner, points: Sequence[TrajectoryPoint], stiffnes
         b_min = compliances_along(iv.kq_max, coupling, wj)  # +inf: unstable even at the stiffest
         b_max = compliances_along(iv.kq_min, coupling, wj)
         ok &= b_min < np.inf
-    return _Batch(q, pos, jac, tau, coupling, dirs, k, bands, iv, wj, w, b_min, b_max, ok)
+    return _Batch(
+        q=q,
+        pos=pos,
+        jac=jac,
+        tau=tau,
+        coupling=coupling,
+        dirs=dirs,
+        k=k,
+        bands=bands,
+        iv=iv,
+        wj=wj,
+        w=w,
+        b_min=b_min,
+        b_max=b_max,
+        ok=ok,
+    )
 
 
 def plan_directions_batch(
-    planner: Planner, points: Sequence[TrajectoryPoint], stiffness_model: str = "full"
+    planner: PlanContext, points: Sequence[TrajectoryPoint], stiffness_model: str = "full"
 ) -> list[PlanResult | None]:
     """``min_pressure`` for N direction/band points: the joint algebra element-wise on
     (N, h) arrays (the stacked joint), the active set on the batch (with H = 0 it is the
@@ -227,7 +244,9 @@ def plan_directions_batch(
             keeps = are_stable(kq_min[soft], coupling[soft], margin)
             unsolved.extend(soft[~keeps].tolist())  # the point-by-point path plans them
     if mid.size:  # the active set on the batch; the points it hands back, one by one
-        sol = least_pressures(beta[mid], w_along[mid], coupling[mid], b_mid, kq_min[mid], kq_max[mid], margin)
+        sol = least_pressures(
+            beta[mid], w_along[mid], coupling[mid], b=b_mid, lo=kq_min[mid], hi=kq_max[mid], margin=margin
+        )
         kq_plan[mid] = sol.d
         for k in np.flatnonzero(~sol.solved).tolist():
             i = int(mid[k])
@@ -237,7 +256,9 @@ def plan_directions_batch(
                     least_inverse_sum(beta[i].tolist(), bt.w[i].tolist(), float(b_mid[k]), s_lo, s_hi)
                 )
                 continue
-            one = least_pressure(beta[i], bt.wj[i], coupling[i], float(b[i]), kq_min[i], kq_max[i], margin)
+            one = least_pressure(
+                beta[i], bt.wj[i], coupling[i], b=float(b[i]), lo=kq_min[i], hi=kq_max[i], margin=margin
+            )
             if one.converged:
                 kq_plan[i] = one.d
             else:  # the margin binds: the point-by-point path solves it (by SQP)
@@ -258,11 +279,11 @@ def plan_directions_batch(
 
 
 def plan_smooth_batch(
-    planner: Planner,
+    planner: PlanContext,
     points: Sequence[TrajectoryPoint],
     previous: Previous | None,
     rho: float,
-    point_seconds: float | None = None,
+    alone: Callable[[int, Previous | None], PlanResult],
 ) -> list[PlanResult] | None:
     """``smooth`` for N direction/band points of the full model, in order: the preparation and
     the forward model on the batch, the solve per point (it needs the previous point's plan).
@@ -270,8 +291,9 @@ def plan_smooth_batch(
     general method is planned by the point-by-point path, and the batch goes on from its
     pressures, as it does for a point where a joint cannot hold its torque or even the
     stiffest plan is unstable. The same answers as planning the points one by one; None where
-    a plan comes out unstable (the point-by-point path then plans them all). ``point_seconds``:
-    the deadline [s] of each point planned one by one (see :meth:`Planner.plan_point`)."""
+    a plan comes out unstable (the point-by-point path then plans them all). ``alone(i,
+    previous)``: the plan of point i by itself, after ``previous`` (the single-point path, with
+    each point's deadline; it names the point in an input error)."""
     bt = _prepare_batch(planner, points, "full")
     iv, b_min, b_max = bt.iv, bt.b_min, bt.b_max
     n = len(points)
@@ -307,7 +329,7 @@ def plan_smooth_batch(
                 if not bt.ok[i] or soft_alone:  # the point-by-point path plans and reports it
                     sol = None
                 elif prev_a is None:  # the first point without a previous plan: least pressure
-                    sol = least_pressure(beta[i], bt.wj[i], h, float(b[i]), lo, hi, margin)
+                    sol = least_pressure(beta[i], bt.wj[i], h, b=float(b[i]), lo=lo, hi=hi, margin=margin)
                 else:
                     if prev_b is None:
                         cc, t = cc_a[i], ga[i] * (prev_a - aa[i]) / cc_a[i]
@@ -319,18 +341,11 @@ def plan_smooth_batch(
                         if i >= 2 and i - 1 not in single and i - 2 not in single
                         else None
                     )
-                    sol = planner.smooth_convex(
-                        cc, t, beta_rho[i], bt.wj[i], h, float(b[i]), lo, hi, "full", start
-                    )[2]
+                    terms = SmoothTerms(cc=cc, t=t, beta_rho=beta_rho[i])
+                    problem = AlongProblem(w=bt.wj[i], h=h, b=float(b[i]), lo=lo, hi=hi, margin=margin)
+                    sol = smooth_convex(terms, problem, start).solution
                 if sol is None or not sol.converged:
-                    pt = points[i]
-                    prev = None if prev_a is None else Previous(prev_a, prev_b)
-                    try:
-                        prep = planner._prepare(pt.q, pt.hand_force, pt.target, "full")
-                        res = planner.plan_point(point_seconds, prep, pt.target, "smooth", prev, rho)
-                    except InputError as exc:
-                        exc.args = (f"point {i}: {exc}",)
-                        raise
+                    res = alone(i, None if prev_a is None else Previous(prev_a, prev_b))
                     single[i] = res
                     kq_plan[i] = res.joint_stiffness
                     prev_a, prev_b = res.pressure_a, res.pressure_b
@@ -360,7 +375,7 @@ def plan_smooth_batch(
 
 
 def _results(
-    planner: Planner, bt: _Batch, kq_plan: np.ndarray, statuses, stiffness_model: str
+    planner: PlanContext, bt: _Batch, kq_plan: np.ndarray, statuses, stiffness_model: str
 ) -> list[PlanResult | None]:
     """The forward model on the batch at the planned joint stiffnesses [N m/rad], as plans;
     None for a plan that comes out unstable (the point-by-point path then reports it)."""
@@ -384,7 +399,7 @@ def _results(
         k_space, lam_min = kq[:, :, None] * np.eye(kq.shape[1]) + coupling, kq.min(axis=1)
     else:
         k_space, lam_min = states
-    # every field as a column of N values, zipped in PlanResult's own field order
+    # every field as a column of N values; each plan built by keyword
     columns = {
         "status": [st for st, _ in statuses],
         "pressure_a": pa,
@@ -412,9 +427,9 @@ def _results(
         "principal_stiffness": repeat(None),
         "target_principal_stiffness": repeat(None),
     }
-    plans: list[PlanResult | None] = list(
-        map(PlanResult._make, zip(*(columns[f] for f in PlanResult._fields), strict=False))
-    )
+    names = PlanResult._fields
+    rows = zip(*(columns[f] for f in names), strict=False)  # (the repeat() columns are endless)
+    plans: list[PlanResult | None] = [PlanResult(**dict(zip(names, row, strict=True))) for row in rows]
     if states is not None:
         for i in np.flatnonzero(unstable).tolist():
             plans[i] = None

@@ -205,7 +205,9 @@ class QPSolvers:
         for it in range(1, max_iterations + 1):
             deadline.check(x)
             grad, hess = obj.derivatives(x)
-            x_qp = self.solve(np.diag(hess), grad - hess * x, A, b, C, u, lo, hi, same_constraints=it > 1)
+            x_qp = self.solve(
+                np.diag(hess), grad - hess * x, A, b=b, C=C, u=u, lo=lo, hi=hi, same_constraints=it > 1
+            )
             d = x_qp - x
             size = float(np.abs(d).max())
             if size < tolerance:

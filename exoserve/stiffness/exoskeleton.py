@@ -1,7 +1,7 @@
 """The two-armed exoskeleton: per arm, the Pinocchio chain and the antagonistic joints.
 
-This module ties :mod:`exoserve.robot` (kinematics, gravity) to :mod:`exoserve.joint`
-(muscles) and :mod:`exoserve.compliance` (stiffness chain). Build one :class:`Exoskeleton` per
+This module ties :mod:`exoserve.model.robot` (kinematics, gravity) to :mod:`exoserve.model.joint`
+(muscles) and :mod:`exoserve.stiffness.compliance` (stiffness chain). Build one :class:`Exoskeleton` per
 process (or per thread: the Pinocchio ``Data`` inside is reused by every call).
 """
 
@@ -113,17 +113,17 @@ class Arm:
             ell = ellipsoid_from_compliance(bc)
             zero = np.zeros((self.joints.h, self.joints.h))
             return StiffnessState(
-                torque,
-                kq,
-                bc,
-                stiffness_from_ellipsoid(ell),
-                ell,
-                "joints",
-                np.diag(kq),
-                zero,
-                zero,
-                float(kq.min()),
-                True,
+                joint_torque=torque,
+                joint_stiffness=kq,
+                cartesian_compliance=bc,
+                cartesian_stiffness=stiffness_from_ellipsoid(ell),
+                ellipsoid=ell,
+                stiffness_model="joints",
+                joint_space_stiffness=np.diag(kq),
+                gravity_stiffness=zero,
+                load_stiffness=zero,
+                min_eigenvalue=float(kq.min()),
+                stable=True,
             )
         statics = self.chain.statics(np.array(ql))
         jacobian = statics.kinematics.jacobian
@@ -132,31 +132,31 @@ class Arm:
         state = joint_space_state(jacobian, kq, h)
         if state.compliance is None:
             return StiffnessState(
-                torque,
-                kq,
-                None,
-                None,
-                None,
-                "full",
-                state.stiffness,
-                statics.gravity_stiffness,
-                load,
-                state.min_eigenvalue,
-                False,
+                joint_torque=torque,
+                joint_stiffness=kq,
+                cartesian_compliance=None,
+                cartesian_stiffness=None,
+                ellipsoid=None,
+                stiffness_model="full",
+                joint_space_stiffness=state.stiffness,
+                gravity_stiffness=statics.gravity_stiffness,
+                load_stiffness=load,
+                min_eigenvalue=state.min_eigenvalue,
+                stable=False,
             )
         ell = ellipsoid_from_compliance(state.compliance)
         return StiffnessState(
-            torque,
-            kq,
-            state.compliance,
-            stiffness_from_ellipsoid(ell),
-            ell,
-            "full",
-            state.stiffness,
-            statics.gravity_stiffness,
-            load,
-            state.min_eigenvalue,
-            True,
+            joint_torque=torque,
+            joint_stiffness=kq,
+            cartesian_compliance=state.compliance,
+            cartesian_stiffness=stiffness_from_ellipsoid(ell),
+            ellipsoid=ell,
+            stiffness_model="full",
+            joint_space_stiffness=state.stiffness,
+            gravity_stiffness=statics.gravity_stiffness,
+            load_stiffness=load,
+            min_eigenvalue=state.min_eigenvalue,
+            stable=True,
         )
 
 

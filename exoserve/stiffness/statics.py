@@ -150,7 +150,7 @@ def follow(
     while f != f_to:
         nxt = f_to if abs(f_to - f) <= abs(step) else f + step
         user = base + nxt * direction
-        trial = equilibrium(arm, q, pa, pb, user, BRANCH_NEWTON)
+        trial = equilibrium(arm, q, pa, pb=pb, user_force=user, iterations=BRANCH_NEWTON)
         if (
             trial.converged
             and float(np.abs(trial.q - q).max()) <= BRANCH_STEP
@@ -198,7 +198,9 @@ def push_range(
         def reach(force: float, direction=direction, held=held, far=far, gone=gone) -> Branch:
             """The branch at this push, followed from the furthest point known below it."""
             known = held if force < far.force else far
-            branch = follow(arm, known.equilibrium, known.force, force, pa, pb, base, direction)
+            branch = follow(
+                arm, known.equilibrium, known.force, f_to=force, pa=pa, pb=pb, base=base, direction=direction
+            )
             if branch.equilibrium is not None and force > far.force:
                 far.force, far.equilibrium = force, branch.equilibrium
             elif branch.equilibrium is None and not branch.at_range_end:

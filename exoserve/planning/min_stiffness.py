@@ -1,0 +1,79 @@
+r"""The ``min_stiffness`` target: lower bounds k_j [N/m] along several unit directions c_j.
+
+Its piece of the problem, in the joint stiffnesses D [N m/rad]: for each j,
+:math:`\varphi_j(D) = w_j^T (D + H)^{-1} w_j \le 1/k_j` with w_j = J^T c_j (convex in D), with
+the stability margin; a bound that even the stiffest joints cannot meet is relaxed to what they
+reach (``saturated_high``). Solved by the log-barrier method (:mod:`exoserve.planning.barrier`)
+with either objective.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from exoserve.planning import barrier
+from exoserve.planning.context import PlanContext
+from exoserve.planning.objectives import PlanObjective, smooth_terms
+from exoserve.planning.plans import EDGE_TOLERANCE
+from exoserve.planning.problem import UNSTABLE, Point, Solution, acting, at_least, total_pressure
+from exoserve.planning.targets import MinStiffnessTarget
+from exoserve.stiffness.joint_space import compliance_along, is_stable
+
+
+class MinStiffnessTask:
+    """Stiffness at least k_j along each direction c_j."""
+
+    keeps_margin_when_stopped = True
+
+    @staticmethod
+    def check(ctx: PlanContext, target: MinStiffnessTarget) -> None:
+        """Every bound [N/m] within the configured range."""
+        ctx.check_stiffness(np.atleast_1d(target.stiffness), "target.stiffness")
+
+    @staticmethod
+    def directions(p: Point, target: MinStiffnessTarget) -> tuple[np.ndarray, np.ndarray]:
+        """(n, 3) unit directions and (n,) lower bounds [N/m]."""
+        return target.directions, target.stiffness
+
+    @staticmethod
+    def solve(ctx: PlanContext, p: Point, target: MinStiffnessTarget, objective: PlanObjective) -> Solution:
+        lo, hi, h = p.d_lo, p.d_hi, p.coupling
+        if not is_stable(hi, h):
+            return Solution.of_stiffness(hi, "unstable", UNSTABLE)
+        ws = np.array([acting(wj, p.jacobian) for wj in target.directions @ p.jacobian])  # w_j = J^T c_j
+        bounds = 1.0 / target.stiffness
+        reach = np.array([compliance_along(hi, h, wj)[0] for wj in ws])  # least compliance
+        unmet = reach > bounds * (1.0 + EDGE_TOLERANCE)
+        status, message = "ok", ""
+        if unmet.any():
+            status = "saturated_high"
+            message = "stiffness lower bounds above what this pose reaches: " + ", ".join(
+                f"#{j}: {target.stiffness[j]:.6g} -> {1.0 / reach[j]:.6g} N/m" for j in np.flatnonzero(unmet)
+            )
+            bounds = np.maximum(bounds, reach * (1.0 + 1e-9))  # met, just, by the stiffest plan
+        beta = p.beta
+        if objective.previous is None:
+            scale = float(beta @ hi)
+
+            value = total_pressure(beta, scale)
+        else:
+            terms = smooth_terms(p, objective)  # type: ignore[arg-type]  # (a previous: LeastChange)
+            cc, t, beta_rho = terms.cc, terms.t, terms.beta_rho
+            scale = max(float(cc @ (hi - lo) ** 2), 1e-12)
+
+            def value(d):
+                e = d - t
+                return (
+                    (float(cc @ (e * e)) + float(beta_rho @ d)) / scale,
+                    (2.0 * cc * e + beta_rho) / scale,
+                    np.diag(2.0 * cc / scale),
+                )
+
+        cons = [at_least(h, wj, bj) for wj, bj in zip(ws, bounds, strict=True)]
+        margin = ctx.margin(p.model)
+        if not is_stable(hi, h, margin):
+            return Solution.of_stiffness(hi, "unstable", UNSTABLE)
+        sol = barrier.solve(value, cons, lo, hi, h=h, margin=margin, start=hi)
+        if not sol.converged:
+            message = (message + "; " if message else "") + "the solver stopped before its tolerance"
+        return Solution.of_stiffness(sol.d, status, message, sol.iterations)

@@ -1,0 +1,112 @@
+"""The package in layers (docs/architecture.md): the old module names, the planner's table of
+tasks, and calls that name their arguments. The import contract itself (layers, no cycles, no
+web framework outside exoserve.api) is `lint-imports`, run by scripts/check."""
+
+from __future__ import annotations
+
+import ast
+import importlib
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import exoserve
+from exoserve.errors import InputError
+
+ROOT = Path(__file__).resolve().parents[1]
+
+MOVED = {
+    "config": "model",
+    "urdf_builder": "model",
+    "robot": "model",
+    "muscle": "model",
+    "joint": "model",
+    "frames": "model",
+    "compliance": "stiffness",
+    "joint_space": "stiffness",
+    "statics": "stiffness",
+    "exoskeleton": "stiffness",
+    "targets": "planning",
+    "plans": "planning",
+    "planner": "planning",
+    "batch_planner": "planning",
+    "least_pressure": "planning",
+    "least_pressure_batch": "planning",
+    "along_direction": "planning",
+    "barrier": "planning",
+    "qp": "planning",
+    "gymnastics": "experiments",
+    "gymnastics_figures": "experiments",
+}
+
+
+@pytest.mark.parametrize(("name", "layer"), sorted(MOVED.items()))
+def test_every_old_module_name_is_its_new_module(name, layer):
+    old = importlib.import_module(f"exoserve.{name}")
+    new = importlib.import_module(f"exoserve.{layer}.{name}")
+    assert old is new and getattr(exoserve, name) is new
+
+
+def test_old_names_users_import_are_the_same_objects():
+    from exoserve.exoskeleton import Exoskeleton
+    from exoserve.planner import Planner, PlanResult
+    from exoserve.planning.planner import Planner as NewPlanner
+    from exoserve.planning.plans import PlanResult as NewPlanResult
+    from exoserve.stiffness.exoskeleton import Exoskeleton as NewExoskeleton
+    from exoserve.targets import BandTarget
+
+    assert Planner is NewPlanner and PlanResult is NewPlanResult and Exoskeleton is NewExoskeleton
+    assert BandTarget.__module__ == "exoserve.planning.targets"
+
+
+def test_the_old_urdf_command_still_writes_the_urdf():
+    command = [sys.executable, "-m", "exoserve.urdf_builder"]
+    out = subprocess.run(command, capture_output=True, text=True, timeout=120, check=True).stdout
+    assert out == (ROOT / "urdf" / "exo.urdf").read_text()
+
+
+def test_every_target_kind_has_a_task_and_an_unknown_one_is_an_input_error(planner):
+    from exoserve.planning import targets
+    from exoserve.planning.tasks import TASKS, task_for
+
+    assert set(TASKS) == set(targets.Target.__args__)  # type: ignore[attr-defined]
+
+    class Wider(targets.DirectionTarget):  # a subclass plans as its kind
+        pass
+
+    assert task_for(Wider(np.array([0.0, 0.0, 1.0]), 50.0)) is TASKS[targets.DirectionTarget]
+    with pytest.raises(InputError, match="unknown target type"):
+        planner.plan(np.zeros(4), object())
+
+
+def _calls_with_many_positional_arguments():
+    """Calls in the maths, experiments and command modules that pass more than 5 arguments
+    by position (proxsuite's own ``init`` is not ours to name)."""
+    skip = {"api", "viewer", "calibration"}
+    found = []
+    for path in sorted((ROOT / "exoserve").rglob("*.py")):
+        if skip & set(path.relative_to(ROOT / "exoserve").parts):
+            continue
+        for node in ast.walk(ast.parse(path.read_text("utf-8"))):
+            if isinstance(node, ast.Call) and len(node.args) > 5 and ast.unparse(node.func) != "qp.init":
+                found.append(f"{path.relative_to(ROOT)}:{node.lineno} {ast.unparse(node.func)}")
+    return found
+
+
+def test_no_call_passes_more_than_five_arguments_by_position():
+    assert _calls_with_many_positional_arguments() == []
+
+
+def test_plan_results_are_built_by_keyword():
+    """PlanResult is never built positionally (nor by _make): a new field cannot shift others."""
+    found = []
+    for path in sorted((ROOT / "exoserve").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text("utf-8"))):
+            if isinstance(node, ast.Call):
+                name = ast.unparse(node.func)
+                if name.endswith("PlanResult._make") or (name.endswith("PlanResult") and node.args):
+                    found.append(f"{path.relative_to(ROOT)}:{node.lineno}")
+    assert found == []
