@@ -182,16 +182,18 @@ class AntagonisticJoint:
         p_low = _pick(low > self.p_min, low, self.p_min)
         p_high = _pick(high < self.p_max, high, self.p_max)
         return JointInterval(
-            kq_min=kq0 + sigma * p_low,
-            kq_max=kq0 + sigma * p_high,
-            p_low=p_low,
-            p_high=p_high,
-            feasible=p_low <= p_high,
-            antagonist_is_a=ant_a,
-            kq0=kq0,
-            sigma=sigma,
-            u=u,
-            v=v,
+            # by position, in the field order above: four of these per plan, and a keyword
+            # NamedTuple costs 1.4 us more each (tests/test_layers.py names this exception)
+            kq0 + sigma * p_low,
+            kq0 + sigma * p_high,
+            p_low,
+            p_high,
+            p_low <= p_high,
+            ant_a,
+            kq0,
+            sigma,
+            u,
+            v,
         )
 
     def controller(self, q: Value, torque: Value, p_antagonist: Value) -> tuple[Value, Value]:

@@ -399,7 +399,7 @@ def _results(
         k_space, lam_min = kq[:, :, None] * np.eye(kq.shape[1]) + coupling, kq.min(axis=1)
     else:
         k_space, lam_min = states
-    # every field as a column of N values; each plan built by keyword
+    # every field as a column of N values
     columns = {
         "status": [st for st, _ in statuses],
         "pressure_a": pa,
@@ -427,9 +427,12 @@ def _results(
         "principal_stiffness": repeat(None),
         "target_principal_stiffness": repeat(None),
     }
-    names = PlanResult._fields
-    rows = zip(*(columns[f] for f in names), strict=False)  # (the repeat() columns are endless)
-    plans: list[PlanResult | None] = [PlanResult(**dict(zip(names, row, strict=True))) for row in rows]
+    # By name, not by position: the columns are keyed by field, zipped in PlanResult's own field
+    # order, and one missing or extra raises (a keyword call per plan costs 8 us a point).
+    if columns.keys() != set(PlanResult._fields):  # pragma: no cover - a field added to one only
+        raise AssertionError(f"batch columns {sorted(columns)} are not PlanResult's fields")
+    rows = zip(*(columns[f] for f in PlanResult._fields), strict=False)  # (repeat() columns are endless)
+    plans: list[PlanResult | None] = list(map(PlanResult._make, rows))
     if states is not None:
         for i in np.flatnonzero(unstable).tolist():
             plans[i] = None

@@ -18,8 +18,7 @@ feels, K = diag(Kq) + H) and ``joints`` (the paper's chain, H = 0).
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -107,18 +106,25 @@ class Planner(PlanContext):
         (:func:`exoserve.deadline.within`) bounds the whole trajectory: once it passes,
         :class:`~exoserve.deadline.TimedOut` is raised (within one point's deadline)."""
         model = stiffness_model or self.stiffness_model
-        for i, pt in enumerate(points):
-            with _naming(i):
+        i = 0
+        try:  # (one try for the loop: a context manager per point costs 5 us)
+            for i, pt in enumerate(points):  # noqa: B007 (i names the point in the error)
                 self.check_options(objective, model, pressure_weight, pt.target)
+        except InputError as exc:
+            _name(exc, i)
+            raise
         if previous is not None:
             self.check_previous(previous)
         rho = self.rho(pressure_weight)
 
         def alone(i: int, prev: Previous | None) -> PlanResult:  # one point, checked, in its deadline
             pt = points[i]
-            with _naming(i):
+            try:
                 prep = self.prepare(pt.q, pt.hand_force, pt.target, model)
-            return self.plan_point(deadline, prep, pt.target, _objective(objective, prev, rho))
+                return self.plan_point(deadline, prep, pt.target, _objective(objective, prev, rho))
+            except InputError as exc:
+                _name(exc, i)
+                raise
 
         if len(points) > 1 and all(_directional_force(pt.target) for pt in points):
             if objective == "min_pressure":
@@ -130,10 +136,13 @@ class Planner(PlanContext):
                 if chained is not None:
                     return chained
         prepared = []
-        for i, pt in enumerate(points):
-            with _naming(i):
+        try:
+            for i, pt in enumerate(points):  # noqa: B007 (i names the point in the error)
                 self.check_target(pt.target)
                 prepared.append(self.prepare(pt.q, pt.hand_force, pt.target, model))
+        except InputError as exc:
+            _name(exc, i)
+            raise
         out: list[PlanResult] = []
         for pt, prep in zip(points, prepared, strict=True):
             # smooth: the two last plans, extrapolated, start the convex solve (a start only:
@@ -182,7 +191,10 @@ def _objective(
     """``smooth`` with a previous point is least change; anything else least pressure."""
     if name == "smooth" and previous is not None:
         return LeastChange(previous=previous, rho=rho, start=start)
-    return LeastPressure()
+    return _LEAST_PRESSURE
+
+
+_LEAST_PRESSURE = LeastPressure()
 
 
 def _directional_force(target: Target) -> bool:
@@ -190,11 +202,6 @@ def _directional_force(target: Target) -> bool:
     return isinstance(target, DirectionTarget | BandTarget) and target.along == "force"
 
 
-@contextmanager
-def _naming(i: int) -> Iterator[None]:
-    """Prefix an InputError raised within with ``point i:``."""
-    try:
-        yield
-    except InputError as exc:
-        exc.args = (f"point {i}: {exc}",)
-        raise
+def _name(exc: InputError, i: int) -> None:
+    """Prefix the message of ``exc`` with ``point i:``."""
+    exc.args = (f"point {i}: {exc}",)

@@ -19,7 +19,7 @@ from exoserve.planning.plans import SINGULAR_DIRECTION, SINGULAR_WEIGHT
 from exoserve.stiffness.joint_space import compliance_along
 
 
-@dataclass
+@dataclass(slots=True)
 class Point:
     """What every solve needs at one point: angles, kinematics, torque command, joint boxes."""
 
@@ -64,7 +64,7 @@ class Point:
         return self._beta
 
 
-@dataclass
+@dataclass(slots=True)
 class Solution:
     """A task's answer: the joint compliances s [rad/(N m)], its status and message, the
     solver's iterations and (matrix targets) the relative compliance residual."""
