@@ -1,19 +1,12 @@
 r"""Natural-stiffness planner: muscle pressures from a target stiffness (model.md §6, eqs. 46-52).
 
-For one arm at q holding the torque command :math:`Q = G(q) + J^T F_{hand}`, each joint's
-stiffness :math:`K_{q,i}` ranges over an interval fixed by the pressure limits; a target is
-met first (lexicographic), then a secondary objective over its optima: least total pressure
-[kPa] (``min_pressure``) or least squared change from the previous point [kPa^2] (``smooth``).
-
-This module is the facade: it checks the input and dispatches to the task of the target's
-kind through a table (:mod:`exoserve.planning.tasks`): ``direction`` / ``band``
-(:mod:`~exoserve.planning.direction`), ``min_stiffness`` (:mod:`~exoserve.planning.min_stiffness`),
-``matrix`` (:mod:`~exoserve.planning.matrix`), each taking an objective object
-(:mod:`~exoserve.planning.objectives`). Pressures are recovered from the joint stiffnesses by
-the joint controller and every reported torque and stiffness is recomputed by the forward model
-(:mod:`~exoserve.planning.forward`). Trajectories of direction/band targets take the batch path
-(:mod:`~exoserve.planning.batch_planner`). Stiffness models: ``full`` (default; what the hand
-feels, K = diag(Kq) + H) and ``joints`` (the paper's chain, H = 0).
+The facade: it checks the input, prepares the point (the torque command Q = G + J^T F [N m],
+the joint stiffness boxes [N m/rad]) and hands it to the task of the target's kind through the
+table of :mod:`exoserve.planning.tasks` (``direction``/``band``, ``min_stiffness``, ``matrix``)
+with an objective object (:mod:`~exoserve.planning.objectives`: least total pressure [kPa] or
+least squared change [kPa^2]); :mod:`~exoserve.planning.forward` recovers the pressures and
+recomputes every torque and stiffness by the forward model. Trajectories of direction and band
+targets take the batch path (:mod:`~exoserve.planning.batch_planner`). docs/architecture.md.
 """
 
 from __future__ import annotations
