@@ -116,8 +116,8 @@ def _raise_open_file_limit() -> int | None:
 def _pose(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from exoserve.config import load_config
-    from exoserve.exoskeleton import Exoskeleton
+    from exoserve.model.config import load_config
+    from exoserve.stiffness.exoskeleton import Exoskeleton
 
     arm = Exoskeleton(load_config(args.config)).arm(args.arm)
     q = np.radians(args.q_deg) if args.q_deg is not None else np.zeros(4)
@@ -142,9 +142,15 @@ def _numbers(values) -> list[float]:
 
 
 def _gymnastics(args: argparse.Namespace) -> int:
-    from exoserve.config import load_config
-    from exoserve.exoskeleton import Exoskeleton
-    from exoserve.gymnastics import load_scene, model_comparison, run, write_model_comparison, write_outputs
+    from exoserve.experiments.gymnastics import (
+        load_scene,
+        model_comparison,
+        run,
+        write_model_comparison,
+        write_outputs,
+    )
+    from exoserve.model.config import load_config
+    from exoserve.stiffness.exoskeleton import Exoskeleton
 
     exo = Exoskeleton(load_config(args.config))
     scene = load_scene(args.scene, exo.config)
@@ -200,11 +206,23 @@ def _calibrate(args: argparse.Namespace) -> int:
     loss = {"loss": args.loss, "f_scale": args.f_scale}
     if args.kind == "muscle":
         text = report.muscle_command(
-            args.data, args.out, args.config, args.drop_outliers, args.units_ok, not args.no_figures, **loss
+            args.data,
+            args.out,
+            args.config,
+            drop_outliers=args.drop_outliers,
+            units_ok=args.units_ok,
+            figures=not args.no_figures,
+            **loss,
         )
     elif args.kind == "arm":
         text = report.arm_command(
-            args.data, args.arm, args.out, args.config, args.drop_outliers, args.units_ok, **loss
+            args.data,
+            args.arm,
+            args.out,
+            config=args.config,
+            drop_outliers=args.drop_outliers,
+            units_ok=args.units_ok,
+            **loss,
         )
     else:
         if not args.joint:
@@ -214,10 +232,10 @@ def _calibrate(args: argparse.Namespace) -> int:
             args.data,
             args.joint,
             args.out,
-            args.config,
-            args.friction,
-            args.drop_outliers,
-            args.units_ok,
+            config=args.config,
+            friction=args.friction,
+            drop_outliers=args.drop_outliers,
+            units_ok=args.units_ok,
             **loss,
         )
     print(text)
@@ -241,8 +259,8 @@ def _no_viewer(command: str) -> bool:
 def _view(args: argparse.Namespace) -> int:
     if _no_viewer("exoserve view"):
         return 2
-    from exoserve.config import load_config
-    from exoserve.exoskeleton import Exoskeleton
+    from exoserve.model.config import load_config
+    from exoserve.stiffness.exoskeleton import Exoskeleton
     from exoserve.viewer.app import Viewer, gymnastics_points, load_trajectory_file
 
     exo = Exoskeleton(load_config(args.config))
@@ -265,7 +283,7 @@ def _view(args: argparse.Namespace) -> int:
 
 def _config_show(args: argparse.Namespace) -> int:
     from exoserve.calibration.params_file import base_text
-    from exoserve.config import load_config
+    from exoserve.model.config import load_config
 
     load_config(args.config)  # a file that does not load is an error, not a listing
     sys.stdout.write(base_text(args.config))
@@ -371,8 +389,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument(
         "--stiffness-model",
         choices=["joints", "full"],
-        default="joints",
-        help="joints: the paper's tables (default); full: the stiffness the hand feels",
+        default="full",
+        help="full: the stiffness the hand feels (default, as the service); joints: the paper's "
+        "tables (Table 1 shows plan (b) in the joints model as a column either way)",
     )
     g.add_argument("--preload", action="store_true", help="the band pulls (the scene's rest_length)")
     g.set_defaults(func=_gymnastics)

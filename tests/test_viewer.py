@@ -15,8 +15,8 @@ from fastapi.testclient import TestClient
 
 from exoserve.api import create_app
 from exoserve.api.settings import ServiceSettings
-from exoserve.planner import Planner
-from exoserve.targets import BandTarget, DirectionTarget, MinStiffnessTarget
+from exoserve.planning.planner import Planner
+from exoserve.planning.targets import BandTarget, DirectionTarget, MinStiffnessTarget
 from exoserve.viewer import view_model
 from exoserve.viewer.app import REPLAY_FPS, Viewer, gymnastics_points
 from tests.conftest import free_port, start_server, stop_server

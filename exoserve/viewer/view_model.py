@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from exoserve.compliance import ellipsoid_from_compliance
-from exoserve.plans import PlanResult
-from exoserve.targets import BandTarget, DirectionTarget, MatrixTarget, MinStiffnessTarget, Target
+from exoserve.planning.plans import PlanResult
+from exoserve.planning.targets import BandTarget, DirectionTarget, MatrixTarget, MinStiffnessTarget, Target
+from exoserve.stiffness.compliance import ellipsoid_from_compliance
 
 # Longest semi-axis of the drawn ellipsoid [m].
 ELLIPSOID_LENGTH = 0.12
