@@ -4,6 +4,8 @@ Run: python bench/bench_full_model.py
 
 Prints, in one process (so the ratios compare like with like):
 * one band point, ``min_pressure``: full vs joints (median, p99, ratio);
+* the band with its pull: poses where the stability margin binds (the softest plan with the
+  margin is searched for) against the others;
 * 1000-point trajectories along the gymnastics path: ``min_pressure`` (full, joints) and
   ``smooth`` (full, with and without the total-pressure weight rho);
 * the drift of chained ``smooth`` plans: mean total pressure and peak pressure rate against
@@ -59,6 +61,22 @@ def main() -> None:
     print("  " + row("joints model (the paper's)", s_joints))
     ratio = summary(s_full)["median_us"] / summary(s_joints)["median_us"]
     print(f"  full / joints median ratio: {ratio:.2f}")
+
+    print("\nThe band with its pull (rest length), 40 poses of the gymnastics path, cycled:")
+    scene = load_scene()
+    pulled = BandTarget(np.array(scene.anchor), scene.band_stiffness, scene.rest_length)
+    q40 = scene.path(40)
+    kinds: dict[str, list[np.ndarray]] = {}
+    for q in q40:
+        res = full.plan(q, pulled)
+        margin_bound = res.status == "saturated_low" and "stability margin" in res.message
+        kinds.setdefault("where the stability margin binds" if margin_bound else "elsewhere", []).append(q)
+    for name, qs in sorted(kinds.items()):
+        it = iter(range(10**9))
+        s = sample(lambda qs=qs, it=it: full.plan(qs[next(it) % len(qs)], pulled), 400, warmup=20)
+        print(f"  {row(f'{name} ({len(qs)} poses)', s)}")
+        ratio = summary(s)["median_us"] / summary(s_full)["median_us"]
+        print(f"    / one band point (above) median ratio: {ratio:.1f}")
 
     pts = [TrajectoryPoint(q, band) for q in q_path]
     print("\n1000-point trajectory along the gymnastics path (median of 5 runs):")

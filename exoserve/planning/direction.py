@@ -205,11 +205,11 @@ def solve_full(ctx: PlanContext, p: Point, c: np.ndarray, k: float) -> Solution:
 
 def _least_pressure_with_margin(ctx: PlanContext, p: Point, w: np.ndarray, k: float) -> Solution:
     """Least pressure with phi(D) <= 1/k and lambda_min(D + H) >= margin (both convex):
-    :func:`exoserve.planning.barrier.solve`. Where that plan comes out stiffer than the target
-    (the margin binds, and softening costs pressure), the softest plan with the margin
+    :func:`exoserve.planning.barrier.solve`. The softest plan with the margin
     (:func:`exoserve.planning.along_direction.softest_with_margin`) says whether any plan
-    reaches the target: if none does, that softest plan is returned, ``saturated_low``; if one
-    does, the target is planned on the margin
+    reaches the target: if none does, that softest plan is returned, ``saturated_low``, with no
+    barrier solve. Where the barrier's plan comes out stiffer than a reachable target (the
+    margin binds, and softening costs pressure), the target is planned on the margin
     (:func:`exoserve.planning.along_direction.least_pressure_reaching`, a local optimum: that
     problem is not convex)."""
     lo, hi, h = p.d_lo, p.d_hi, p.coupling
@@ -219,6 +219,13 @@ def _least_pressure_with_margin(ctx: PlanContext, p: Point, w: np.ndarray, k: fl
     beta = p.beta
     scale = float(beta @ hi)
     b = 1.0 / k
+    # The softest plan with the margin first (a few ms): where even it is stiffer than the
+    # target, no plan with the margin reaches it, and it is the answer, saturated_low; the
+    # barrier (tens of ms: about 200 evaluations) is solved only where a plan may reach it.
+    soft = along_direction.softest_with_margin(w, h, lo, hi, margin)
+    if soft.value * (1.0 + 1e-7) < b:  # even the softest with the margin is stiffer
+        status, message = _honest_status(1.0 / soft.value, k, True, margin)
+        return Solution.of_stiffness(soft.d, status, message, soft.iterations)
 
     sol = barrier.solve(
         total_pressure(beta, scale), [at_least(h, w, b)], lo, hi, h=h, margin=margin, start=hi
@@ -229,11 +236,7 @@ def _least_pressure_with_margin(ctx: PlanContext, p: Point, w: np.ndarray, k: fl
     if status != "saturated_low":
         return Solution.of_stiffness(d, status, message, sol.iterations)
     # The least-pressure plan with the margin is stiffer than the target: a softer plan
-    # costs more pressure, and the softest plan with the margin says whether one reaches it.
-    soft = along_direction.softest_with_margin(w, h, lo, hi, margin)
-    if soft.value * (1.0 + 1e-7) < b:  # even the softest with the margin is stiffer
-        status, message = _honest_status(1.0 / soft.value, k, True, margin)
-        return Solution.of_stiffness(soft.d, status, message, sol.iterations + soft.iterations)
+    # costs more pressure, and the softest plan with the margin reaches it.
     if soft.value <= b:  # the softest plan is (just) the target
         return Solution.of_stiffness(soft.d, "ok", "", sol.iterations + soft.iterations)
     reach = along_direction.least_pressure_reaching(
