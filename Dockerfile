@@ -8,7 +8,7 @@ ENV DEBIAN_FRONTEND=noninteractive PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_CACHE_
     PIP_CERT=/etc/ssl/certs/ca-certificates.crt
 # hadolint ignore=DL3008
 RUN apt-get update \
-    && apt-get install -y --no-install-recommends python3 python3-venv ca-certificates \
+    && apt-get install -y --no-install-recommends python3 python3-venv ca-certificates libgomp1 \
     && rm -rf /var/lib/apt/lists/*
 COPY docker/ca-certificates/ /usr/local/share/ca-certificates/
 RUN update-ca-certificates && python3 -m venv /opt/exoserve
@@ -21,6 +21,8 @@ RUN /opt/exoserve/bin/python -m pip install --no-compile --require-hashes --no-d
 COPY pyproject.toml README.md LICENSE ./
 COPY exoserve ./exoserve
 COPY docker/slim-venv docker/
+# (libgomp1 above: Pinocchio's and proxsuite's extension modules link the system's OpenMP
+# library, and docker/slim-venv checks every link and imports them here.)
 # Then only what the service runs (docker/slim-venv: no C++ headers, CMake files, static or
 # unlinked libraries, third-party test suites, pip), checked to import; then byte-compiled
 # once: on the read-only root no .pyc can be written, and compiling every module at each
