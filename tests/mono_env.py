@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import glob
 import os
+import re
 import shlex
 import shutil
 import subprocess
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 # Homebrew's prefixes (Apple silicon, Intel, Linuxbrew) and the Mono framework of mono-project's
@@ -32,13 +33,13 @@ JSON_NET: Assembly = ("Newtonsoft.Json", ("newtonsoft-json", "Newtonsoft.Json"),
 NUNIT: Assembly = ("nunit.framework", ("nunit", "mono-nunit"), "NUnit")
 
 
-def _prefixes(env: Mapping[str, str]) -> list[Path]:
-    """Mono's own prefix (from where ``mono`` is) first, then the known ones."""
+def _prefixes(env: Mapping[str, str], known: Sequence[str] = KNOWN_PREFIXES) -> list[Path]:
+    """Mono's own prefix (from where ``mono`` is) first, then the ``known`` ones."""
     out: list[Path] = []
     mono = shutil.which("mono", path=env.get("PATH"))
     if mono:
         out.append(Path(os.path.realpath(mono)).parent.parent)
-    out += [Path(p) for p in KNOWN_PREFIXES]
+    out += [Path(p) for p in known]
     seen: list[Path] = []
     for p in out:
         if p not in seen:
@@ -46,14 +47,26 @@ def _prefixes(env: Mapping[str, str]) -> list[Path]:
     return seen
 
 
-def _pkg_config(names: tuple[str, ...], dll: str, env: Mapping[str, str]) -> list[Path]:
+def _newest_first(paths: list[str]) -> list[Path]:
+    """``paths`` that differ in a version (a NuGet cache's 9.0.1/ and 13.0.3/, a GAC's
+    13.0.0.0__...), the highest version first: numbers compare as numbers, not as text."""
+
+    def key(p: str) -> list:
+        return [int(part) if i % 2 else part for i, part in enumerate(re.split(r"(\d+)", p))]
+
+    return [Path(p) for p in sorted(paths, key=key, reverse=True)]
+
+
+def _pkg_config(
+    names: tuple[str, ...], dll: str, env: Mapping[str, str], known: Sequence[str] = KNOWN_PREFIXES
+) -> list[Path]:
     """The ``-r:`` paths pkg-config gives for any of ``names`` (PKG_CONFIG_PATH, plus each
     prefix's lib/pkgconfig)."""
     exe = shutil.which("pkg-config", path=env.get("PATH"))
     if not exe:
         return []
     dirs = [d for d in env.get("PKG_CONFIG_PATH", "").split(os.pathsep) if d]
-    for prefix in _prefixes(env):
+    for prefix in _prefixes(env, known):
         dirs += [str(prefix / "lib" / "pkgconfig"), str(prefix / "share" / "pkgconfig")]
     run_env = {**env, "PKG_CONFIG_PATH": os.pathsep.join(dirs)}
     out: list[Path] = []
@@ -71,10 +84,13 @@ def _pkg_config(names: tuple[str, ...], dll: str, env: Mapping[str, str]) -> lis
     return out
 
 
-def find_assembly(kind: Assembly, env: Mapping[str, str] | None = None) -> Path | None:
+def find_assembly(
+    kind: Assembly, env: Mapping[str, str] | None = None, prefixes: Sequence[str] = KNOWN_PREFIXES
+) -> Path | None:
     """The path of the assembly ``kind`` (``JSON_NET`` or ``NUNIT``), or None: looked for in
-    the order an explicit variable, MONO_PATH, pkg-config, the GAC of each prefix,
-    ``<prefix>/lib/cli``, NuGet's caches."""
+    the order an explicit variable, MONO_PATH, pkg-config, the GAC of each prefix (the one of
+    the ``mono`` on ``env``'s PATH, then ``prefixes``), ``<prefix>/lib/cli``, NuGet's caches
+    (NUGET_PACKAGES, ~/.nuget/packages); the highest version where several are installed."""
     env = os.environ if env is None else env
     dll, pc_names, package = kind
     explicit = env.get("EXOSERVE_JSON_NET" if dll == "Newtonsoft.Json" else "EXOSERVE_NUNIT")
@@ -84,20 +100,20 @@ def find_assembly(kind: Assembly, env: Mapping[str, str] | None = None) -> Path 
     for d in env.get("MONO_PATH", "").split(os.pathsep):
         if d:
             candidates.append(Path(d) / f"{dll}.dll")
-    candidates += _pkg_config(pc_names, dll, env)
-    for prefix in _prefixes(env):
+    candidates += _pkg_config(pc_names, dll, env, prefixes)
+    for prefix in _prefixes(env, prefixes):
         for pattern in (
             f"lib/mono/gac/{dll}/*/{dll}.dll",
             f"lib/cli/{dll}-*/{dll}.dll",
             f"lib/mono/4.5/{dll}.dll",
         ):
-            candidates += [Path(p) for p in sorted(glob.glob(str(prefix / pattern)), reverse=True)]
+            candidates += _newest_first(glob.glob(str(prefix / pattern)))
     home = env.get("HOME")
     nuget = [env.get("NUGET_PACKAGES", ""), str(Path(home) / ".nuget" / "packages") if home else ""]
     for root in filter(None, nuget):
         # the global cache (<id lowercased>/<version>/) and `nuget install`'s layout (<id>.<version>/)
         for pattern in (f"{package.lower()}/*/lib/net45/{dll}.dll", f"{package}.*/lib/net45/{dll}.dll"):
-            candidates += [Path(p) for p in sorted(glob.glob(str(Path(root) / pattern)), reverse=True)]
+            candidates += _newest_first(glob.glob(str(Path(root) / pattern)))
     for c in candidates:
         if c.is_file():
             return c

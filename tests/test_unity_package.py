@@ -173,6 +173,65 @@ def test_json_net_is_found_where_mono_installs_put_it(tmp_path):
     assert "brew install mono" in text and "Newtonsoft.Json" in text and "MONO_PATH" in text
 
 
+def test_json_net_is_found_in_nugets_caches_and_loads_from_there(tmp_path):
+    """NuGet's caches: where Json.NET is on a Mac whose Mono came from `brew install mono` (no
+    Json.NET with it). No Mono on PATH and no known prefix, so that no GAC, lib/cli or
+    pkg-config file (this machine's) is found first: then a copy of the real
+    Newtonsoft.Json.dll is found in a fake HOME's global cache (~/.nuget/packages/
+    newtonsoft.json/<version>/lib/net45/), the highest of two versions (9.0.1 sorts above
+    13.0.3 as text); before the one in $NUGET_PACKAGES in `nuget install`'s layout
+    (<id>.<version>/). A C# program compiled against the DLL found runs under mono with it."""
+    import subprocess
+
+    import pytest
+
+    from tests.mono_env import JSON_NET, find_assembly
+
+    home = tmp_path / "home"
+    base = {"PATH": str(tmp_path / "nothing"), "HOME": str(home)}
+    assert find_assembly(JSON_NET, base, prefixes=()) is None  # nothing of this machine's leaks in
+    cache = home / ".nuget" / "packages" / "newtonsoft.json"
+    _copy_json_net(cache / "9.0.1" / "lib" / "net45")
+    new = _copy_json_net(cache / "13.0.3" / "lib" / "net45")
+    assert find_assembly(JSON_NET, base, prefixes=()) == new
+    installed = _copy_json_net(tmp_path / "packages" / "Newtonsoft.Json.12.0.3" / "lib" / "net45")
+    env = {**base, "NUGET_PACKAGES": str(tmp_path / "packages")}
+    assert find_assembly(JSON_NET, env, prefixes=()) == installed
+
+    mcs, mono = shutil.which("mcs"), shutil.which("mono")
+    if not (mcs and mono):
+        from tests.mono_env import missing_message
+
+        pytest.skip(missing_message("Mono's compiler and runtime (mcs, mono)"))
+    program = tmp_path / "uses_json_net.cs"
+    program.write_text(
+        "using Newtonsoft.Json;\n"
+        "public static class P { public static void Main() {\n"
+        "  System.Console.WriteLine(JsonConvert.SerializeObject(new { a = 1 }));\n"
+        "  System.Console.WriteLine(typeof(JsonConvert).Assembly.Location);\n"
+        "} }\n"
+    )
+    exe = tmp_path / "out" / "uses_json_net.exe"
+    exe.parent.mkdir()
+    found = find_assembly(JSON_NET, base, prefixes=())
+    assert found is not None
+    subprocess.run(
+        [mcs, "-nologo", f"-r:{found}", f"-out:{exe}", str(program)],
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
+    r = subprocess.run(
+        [mono, str(exe)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "MONO_PATH": str(found.parent)},
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert r.stdout.splitlines() == ['{"a":1}', str(found)], r.stdout
+
+
 def test_the_unity_test_framework_tests_are_declared_as_unity_expects():
     """Tests/Runtime: an assembly definition that references the runtime, UnityEngine.TestRunner
     and NUnit, compiled only with tests enabled (UNITY_INCLUDE_TESTS); the package depends on
