@@ -8,7 +8,7 @@ ENV DEBIAN_FRONTEND=noninteractive PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_CACHE_
     PIP_CERT=/etc/ssl/certs/ca-certificates.crt
 # hadolint ignore=DL3008
 RUN apt-get update \
-    && apt-get install -y --no-install-recommends python3 python3-venv ca-certificates libgomp1 \
+    && apt-get install -y --no-install-recommends python3 python3-venv ca-certificates libgomp1 binutils \
     && rm -rf /var/lib/apt/lists/*
 COPY docker/ca-certificates/ /usr/local/share/ca-certificates/
 RUN update-ca-certificates && python3 -m venv /opt/exoserve
@@ -22,9 +22,9 @@ COPY pyproject.toml README.md LICENSE ./
 COPY exoserve ./exoserve
 COPY docker/slim-venv docker/
 # (libgomp1 above: Pinocchio's and proxsuite's extension modules link the system's OpenMP
-# library, and docker/slim-venv checks every link and imports them here.)
+# library, and docker/slim-venv checks every link and imports them here; binutils: its strip.)
 # Then only what the service runs (docker/slim-venv: no C++ headers, CMake files, static or
-# unlinked libraries, third-party test suites, pip), checked to import; then byte-compiled
+# unlinked libraries, debug symbols, third-party test suites, pip), checked to import; then byte-compiled
 # once: on the read-only root no .pyc can be written, and compiling every module at each
 # start took seconds. unchecked-hash: the .pyc files do not depend on the files' times.
 RUN /opt/exoserve/bin/python -m pip install --no-compile --no-deps --no-build-isolation . \
@@ -40,7 +40,7 @@ ENV DEBIAN_FRONTEND=noninteractive PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 
 # hadolint ignore=DL3008
 RUN apt-get update \
     && apt-get install -y --no-install-recommends python3 libgomp1 \
-    && rm -rf /var/lib/apt/lists/* \
+    && apt-get clean && rm -rf /var/lib/apt/lists/* \
     && groupadd --system --gid 10001 exoserve \
     && useradd --system --uid 10001 --gid 10001 --no-create-home --shell /usr/sbin/nologin exoserve
 COPY --from=build /opt/exoserve /opt/exoserve
