@@ -54,6 +54,8 @@ def _serve(args: argparse.Namespace) -> int:
             "LimitNOFILE=, docker --ulimit nofile=)",
             file=sys.stderr,
         )
+    if settings.workers > 1 and sys.platform == "linux":  # (macOS: fork is unsafe; Windows: none)
+        _fork_workers()
     uvicorn.run(
         "exoserve.api.app:create_app",
         factory=True,
@@ -76,6 +78,41 @@ def _serve(args: argparse.Namespace) -> int:
         http="exoserve.api.protocol:GuardedHttpToolsProtocol",
     )
     return 0
+
+
+def _fork_workers() -> None:
+    """Have uvicorn start its workers by fork from this process instead of spawning fresh
+    interpreters: this process has imported the application and built the model once (the
+    check above), so each worker starts with all of it imported instead of importing it again
+    after this process did (two workers on the 2-core VM: the first answer after 3.3-3.8 s
+    before, 1.2-1.4 s after; docs/deploy.md). Memory pages the workers do not write stay
+    shared.
+
+    Safe because nothing here has started a thread or an OpenMP team by then (the model is
+    built, never planned with; OpenBLAS runs one thread: exoserve/__init__.py); each worker
+    starts its lanes' threads and spawns its bulk processes after the fork, in its lifespan.
+    A forked worker gets the default signal handlers back: it would inherit the supervisor's,
+    which only queue a signal for the supervisor's loop, and would ignore a SIGTERM until its
+    server installs its own.
+
+    uvicorn has no setting for it: its supervisor takes the start method from
+    ``uvicorn._subprocess.spawn``. tests/api/test_live_server.py checks that the workers are
+    forked, so an uvicorn that moves it fails that test instead of starting slower."""
+    import multiprocessing
+    import signal
+
+    from uvicorn import _subprocess
+
+    import exoserve.api.app  # noqa: F401  (what each worker's server loads)
+    import exoserve.api.protocol  # noqa: F401
+
+    def default_signals() -> None:  # the signals uvicorn's supervisor handles
+        for name in ("TERM", "HUP", "QUIT", "TTIN", "TTOU", "USR1", "USR2", "WINCH"):
+            signal.signal(getattr(signal, f"SIG{name}"), signal.SIG_DFL)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    os.register_at_fork(after_in_child=default_signals)
+    _subprocess.spawn = multiprocessing.get_context("fork")  # type: ignore[assignment]
 
 
 # Seconds SIGTERM leaves requests in flight before they are cancelled (uvicorn's graceful

@@ -54,18 +54,20 @@ class BulkError(Exception):
 
 def _serve(conn: Connection, settings: ServiceSettings) -> None:
     """The bulk process's loop (runs in the child)."""
+    # Below the server's priority: where the interactive lane and the bulk process share a
+    # core, the scheduler serves the interactive one first (health, plans, the stream). First
+    # of all: the imports and the model below take about a second of CPU, which the workers
+    # starting beside it (each spawns its bulk process as it starts) need more.
+    try:
+        os.nice(BULK_NICENESS)
+    except OSError:  # not permitted here: the same priority, as before
+        pass
     from exoserve.api.errors import validation_errors
     from exoserve.api.responses import dumps
     from exoserve.api.schemas import TrajectoryRequest
     from exoserve.api.service import Service
     from exoserve.errors import InputError
 
-    # Below the server's priority: where the interactive lane and the bulk process share a
-    # core, the scheduler serves the interactive one first (health, plans, the stream).
-    try:
-        os.nice(BULK_NICENESS)
-    except OSError:  # not permitted here: the same priority, as before
-        pass
     service = Service(settings)
     job = None
     points: list[dict] = []

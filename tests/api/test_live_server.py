@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import os
+import signal
+import sys
 import threading
+import time
 
 import httpx
 import numpy as np
@@ -150,6 +153,86 @@ def test_serve_with_api_key_and_two_workers():
             assert info.value.status_code == 401
         with Client(url, api_key="k3y") as c:
             assert c.plan(Q, band(ANCHOR, 60.0)).status == "ok"
+    finally:
+        stop_server(proc)
+
+
+def _children(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (Linux: /proc)."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                stat = open(f"/proc/{entry}/stat").read()  # noqa: SIM115
+            except OSError:  # it ended meanwhile
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(entry))
+    return out
+
+
+def _workers(proc, count: int, timeout: float = 60.0, besides: frozenset[int] = frozenset()) -> list[int]:
+    """Wait until uvicorn's supervisor ``proc`` has ``count`` live children not in ``besides``."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        kids = [k for k in _children(proc.pid) if k not in besides]
+        if len(kids) >= count:
+            return kids
+        time.sleep(0.1)
+    raise AssertionError(f"the supervisor has {_children(proc.pid)}, not {count} workers besides {besides}")
+
+
+def _running(pid: int) -> bool:
+    try:
+        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"  # noqa: SIM115
+    except OSError:
+        return False
+
+
+def _caught(pid: int) -> int:
+    """The bit mask of the signals ``pid`` has handlers for (/proc/PID/status SigCgt)."""
+    for line in open(f"/proc/{pid}/status"):  # noqa: SIM115
+        if line.startswith("SigCgt:"):
+            return int(line.split()[1], 16)
+    raise AssertionError("no SigCgt")
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="workers are forked on Linux only (/proc)")
+def test_two_workers_are_forked_replaced_and_stop_on_sigterm():
+    """`--workers 2` forks its workers from the supervisor, which has imported the service
+    (each spawned worker imported everything again: seconds more to start). A forked worker
+    answers SIGTERM and SIGHUP as a spawned one did, not with the supervisor's handlers; one
+    that dies is replaced; SIGTERM stops the supervisor and its workers."""
+    proc, url = start_server("--workers", "2")
+    try:
+        workers = _workers(proc, 2)
+        parent_cmd = open(f"/proc/{proc.pid}/cmdline").read()  # noqa: SIM115
+        for pid in workers:
+            # A spawned worker runs "python -c 'from multiprocessing.spawn import spawn_main ...'".
+            assert open(f"/proc/{pid}/cmdline").read() == parent_cmd, "the worker was not forked"  # noqa: SIM115
+        # Both serve (uvicorn's server in each has set its SIGTERM and SIGINT handlers); SIGHUP,
+        # which the supervisor catches, has its default action in them again.
+        deadline = time.monotonic() + 60
+        while not all(_caught(pid) & (1 << (signal.SIGTERM - 1)) for pid in workers):
+            assert time.monotonic() < deadline, "a worker never set its SIGTERM handler"
+            time.sleep(0.1)
+        for pid in workers:
+            assert not _caught(pid) & (1 << (signal.SIGHUP - 1)), "a worker kept the supervisor's handlers"
+        assert _caught(proc.pid) & (1 << (signal.SIGHUP - 1))
+        # A worker that dies is replaced by a new fork, and the service answers throughout.
+        os.kill(workers[0], signal.SIGKILL)
+        new = _workers(proc, 1, besides=frozenset(workers))
+        assert open(f"/proc/{new[0]}/cmdline").read() == parent_cmd  # noqa: SIM115
+        with Client(url) as c:
+            for _ in range(20):
+                assert c.plan(Q, band(ANCHOR, 60.0)).status == "ok"
+        everyone = [workers[1], new[0]]
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=60) == 0
+        deadline = time.monotonic() + 60
+        while any(_running(pid) for pid in everyone):
+            assert time.monotonic() < deadline, "a worker outlived the supervisor"
+            time.sleep(0.1)
     finally:
         stop_server(proc)
 
