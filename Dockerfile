@@ -50,10 +50,13 @@ USER 10001:10001
 WORKDIR /tmp
 EXPOSE 8000
 # A cheap check (bash's /dev/tcp, no new Python every time): GET /v1/health answers 200.
-# Every second, so that the first check comes about a second after the start (healthy within
-# about 2-3 s of docker run, not at the first 10 s tick): Debian 12's docker.io (20.10, the
-# engine CI installs) refuses HEALTHCHECK --start-interval (Docker 25), which would check
-# often only while starting. docs/deploy.md: the figures.
+# Every second, so that the first check comes a second after the start, not at the first 10 s
+# tick. While the container is young (PID 1 started under 30 s ago, the start period) a check
+# that finds the port closed tries again every 0.1 s for about 2 s, so the container is healthy
+# as soon as the service answers, not up to a second later: what HEALTHCHECK --start-interval
+# (Docker 25) is for, which Debian 12's docker.io (20.10, the engine CI installs) refuses. Later
+# checks try once, as before: a closed port fails at once. (/proc/1/stat's field 22: PID 1's
+# start in 1/100 s since boot.) docs/deploy.md: the figures.
 HEALTHCHECK --interval=1s --timeout=3s --start-period=30s --retries=3 \
-    CMD ["bash", "-c", "exec 3<>/dev/tcp/127.0.0.1/${EXOSERVE_PORT:-8000} && printf 'GET /v1/health HTTP/1.0\\r\\n\\r\\n' >&3 && head -c 12 <&3 | grep -q ' 200'"]
+    CMD ["bash", "-c", "read -r up _ </proc/uptime; s=$(</proc/1/stat); set -- ${s##*) }; n=1; (( ${up%.*} - ${20} / 100 < 30 )) && n=20; for ((i = 1; ; i++)); do { exec 3<>/dev/tcp/127.0.0.1/${EXOSERVE_PORT:-8000}; } 2>/dev/null && break; (( i < n )) || exit 1; sleep 0.1; done; printf 'GET /v1/health HTTP/1.0\\r\\n\\r\\n' >&3 && head -c 12 <&3 | grep -q ' 200'"]
 CMD ["exoserve", "serve", "--host", "0.0.0.0"]

@@ -250,6 +250,51 @@ def test_the_compose_files_use_the_image_health_check_and_pass_no_empty_key():
             assert "EXOSERVE_API_KEY" not in env, f"{f.name}: the key goes in a secret file"
 
 
+def _young_check(port: int) -> subprocess.Popen:
+    """The image's health check, run as in a container that has just started: in a new PID
+    namespace, where PID 1 (the check's bash itself) is seconds old."""
+    image = deploy_run.dockerfile_image()
+    env = {"PATH": deploy_run.BASE_PATH, "EXOSERVE_PORT": str(port)}
+    return subprocess.Popen(["unshare", "--pid", "--fork", "--mount-proc", *image.healthcheck], env=env)
+
+
+def test_the_health_check_waits_for_the_port_only_while_the_container_is_young():
+    """Healthy as soon as the service answers, not at the next check a second later: during
+    the start period a check that finds the port closed tries again (every 0.1 s, about 2 s),
+    and passes once the port answers 200; after it (here: this machine's PID 1, started long
+    ago) a closed port fails the check at once, as before. The port is opened by the test (a
+    socket that answers the check's request with a 200 status line): what is tested is the
+    check, and when the real service answers is not up to the test (the compose tests run the
+    check against the real service)."""
+    import os
+    import socket
+
+    if os.geteuid() != 0 or not shutil.which("unshare"):
+        pytest.skip("a new PID namespace needs root and unshare")
+    image = deploy_run.dockerfile_image()
+    port = free_port()
+    old = subprocess.run(
+        image.healthcheck, env={"PATH": deploy_run.BASE_PATH, "EXOSERVE_PORT": str(port)}, timeout=60
+    )
+    assert old.returncode != 0
+    # Young, nothing ever listening: it tries for a while, then fails.
+    check = _young_check(port)
+    time.sleep(0.5)
+    assert check.poll() is None, "the young check gave up on the closed port at once"
+    assert check.wait(timeout=60) != 0
+    # Young, the port opens while it tries: it passes.
+    check = _young_check(port)
+    time.sleep(0.3)
+    with socket.create_server(("127.0.0.1", port)) as server:
+        server.settimeout(60)
+        conn, _ = server.accept()
+        with conn:
+            conn.settimeout(60)
+            assert conn.recv(1024).startswith(b"GET /v1/health HTTP/1.0")
+            conn.sendall(b"HTTP/1.0 200 OK\r\ncontent-length: 0\r\n\r\n")
+        assert check.wait(timeout=60) == 0
+
+
 def test_the_settings_table_names_every_setting_with_its_default():
     """docs/deploy.md's table: a row per setting, and the numeric defaults are the settings'."""
     from exoserve.api.settings import ServiceSettings
