@@ -1,7 +1,12 @@
 """Is the command path bounded? The figures of issue 21, in one run, against this run's baselines.
 
-Run: python bench/bench_bounded.py [--n 100000] [--parts 1,2,3] [--seconds 20] [--sigterm-runs 5]
+Run: python bench/bench_bounded.py [--n 100000] [--parts 1,2,3,5] [--seconds 20] [--sigterm-runs 5]
+                                   [--rounds 1] [--against PATH] [--wait-quiet 0.9]
 The full run takes 15-25 minutes (part 2): nohup python bench/bench_bounded.py > bounded.log 2>&1 &
+A/B in one session: ``--against /tmp/base`` (another checkout, e.g. ``git worktree add /tmp/base
+<commit>``) runs parts 1 and 5 on both, round by round (``--rounds``), so that both see the same
+machine; the table then gives each checkout's median over the rounds and their range. On a
+shared machine ``--wait-quiet 0.9`` starts each measurement once the CPUs are 90 % idle.
 
 1. Health and stream round trips (median, p99, max) on an idle `exoserve serve` (1 worker), then
    while the worst valid single plan known (WORST, a matrix target with a hand force) is posted
@@ -12,7 +17,8 @@ The full run takes 15-25 minutes (part 2): nohup python bench/bench_bounded.py >
    each timed from when it was due, so a stall counts for every request it delays. Aim: p99 <= 5
    ms.
 2. The slowest of N random valid single plans in this process (Service.plan on
-   PlanRequest.model_validate(body), validation included, pinned to one core): every target kind
+   PlanRequest.model_validate(body), validation included, pinned to one core, the long-lived
+   objects frozen out of the cyclic collector's sight as in a lane process): every target kind
    (direction and band along force or motion, band with or without rest_length, matrix,
    min_stiffness with 1-16 directions), both objectives, both models, both arms, both frames,
    with or without hand_force and previous. Prints max, p99.99, p99 and median wall time, the
@@ -24,6 +30,8 @@ The full run takes 15-25 minutes (part 2): nohup python bench/bench_bounded.py >
    the same run. Median and max over --sigterm-runs runs, for the main process and for the last
    of its processes to go. Aim: <= 2 s.
 4. The figures in one table, with the commit they were measured on.
+5. Memory: RSS, PSS and private memory of the server and each of its processes (the lane
+   processes name themselves exo-<lane>), after some plans, stream messages and a trajectory.
 
 Bounded: every wait has a limit (a server that does not stop is killed and reported as such).
 """
@@ -32,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import gc
 import json
 import math
 import os
@@ -362,6 +371,11 @@ def random_plans(n: int, seed: int) -> dict:
     errors.clear()
     refusals.clear()
     cpu.clear()
+    # As a lane process does after its warm-up (exoserve/api/lane_process.py): the long-lived
+    # objects out of the cyclic collector's sight, so that a full collection inside a timed
+    # plan is not tens of milliseconds of this script's own objects.
+    gc.collect()
+    gc.freeze()
     times, labels, t_start = [], [], time.perf_counter()
     chunk = 1000  # bodies made per chunk, out of the timed calls (sample() times each call)
     for start_i in range(0, n, chunk):
@@ -584,16 +598,107 @@ def sigterm(runs: int, streams: int, limit: float) -> dict:
     }
 
 
+def cpu_idle(sample: float = 3.0) -> float:
+    """The machine's idle fraction over ``sample`` seconds (/proc/stat)."""
+
+    def read() -> tuple[int, int]:
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:]]
+        return v[3] + v[4], sum(v)
+
+    i0, t0 = read()
+    time.sleep(sample)
+    i1, t1 = read()
+    return (i1 - i0) / max(1, t1 - t0)
+
+
+def wait_quiet(want: float | None, limit: float = 300.0) -> str:
+    """With ``want`` (a fraction), wait until the machine is at least that idle (other work
+    skews every latency figure), at most ``limit`` seconds; what was found, for the record."""
+    if not want:
+        return ""
+    end = time.monotonic() + limit
+    while True:
+        got = cpu_idle()
+        if got >= want:
+            return f"started at {got:.0%} idle"
+        if time.monotonic() > end:
+            return f"not {want:.0%} idle within {limit:g} s ({got:.0%}): started anyway"
+
+
 def load_average() -> str:
     """The machine's load (other work skews every figure here)."""
     return "load average {:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
 
 
+# -- 5. memory ------------------------------------------------------------------------------------
+def _smaps(pid: int) -> tuple[str, dict[str, float]]:
+    """(the process's name, its RSS, PSS and private memory [MiB]) from /proc."""
+    out = {"Rss": 0.0, "Pss": 0.0, "Private": 0.0}
+    with open(f"/proc/{pid}/smaps_rollup") as f:
+        for ln in f:
+            k, _, rest = ln.partition(":")
+            if k in ("Rss", "Pss"):
+                out[k] = int(rest.split()[0]) / 1024
+            elif k in ("Private_Clean", "Private_Dirty"):
+                out["Private"] += int(rest.split()[0]) / 1024
+    with open(f"/proc/{pid}/comm") as f:
+        name = f.read().strip()
+    with open(f"/proc/{pid}/cmdline") as f:
+        cmdline = f.read()
+    if "multiprocessing.forkserver" in cmdline:
+        name = "the lanes' fork server"
+    elif "multiprocessing.resource_tracker" in cmdline:
+        name = "multiprocessing's resource tracker"
+    elif "spawn_main" in cmdline:
+        name = "a spawned process (bulk, before it was named)"
+    return name, out
+
+
+def memory(checkout: str) -> None:
+    """The server's processes after some of every kind of work: what each costs."""
+    port = free_port()
+    url = f"http://127.0.0.1:{port}"
+    proc = start(port, [])
+    try:
+        warm(url)
+        with httpx.Client(base_url=url, timeout=120) as c:
+            for _ in range(500):
+                c.post("/v1/plan", json=PLAN)
+            c.post("/v1/plan", json=WORST)
+            c.post("/v1/plan/trajectory", json={"points": [PLAN] * 1000})
+        with connect(url.replace("http://", "ws://") + "/v1/plan/stream", open_timeout=120) as ws:
+            for _ in range(500):
+                ws.send(json.dumps(PLAN))
+                ws.recv()
+        rows = []
+        for pid in [proc.pid, *descendants(proc.pid)]:
+            try:
+                rows.append((pid, *_smaps(pid)))
+            except OSError:
+                pass
+    finally:
+        stop_server(proc)
+    print(f"\n5. Memory of `exoserve serve` (1 worker) and its processes, {checkout} ({load_average()})")
+    print("| process | RSS | PSS | private |")
+    print("|---|---|---|---|")
+    total = {"Rss": 0.0, "Pss": 0.0, "Private": 0.0}
+    for pid, name, m in rows:
+        what = "the worker" if pid == proc.pid else name
+        print(f"| {what} | {m['Rss']:.0f} MiB | {m['Pss']:.0f} MiB | {m['Private']:.0f} MiB |")
+        for k in total:
+            total[k] += m[k]
+    print(
+        f"| all {len(rows)} (the RSS counts shared pages once per process; PSS shares them out) | "
+        f"{total['Rss']:.0f} MiB | **{total['Pss']:.0f} MiB** | {total['Private']:.0f} MiB |"
+    )
+
+
 # -- 4. the table ---------------------------------------------------------------------------------
-def commit() -> str:
-    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True)
+def commit(root: Path = ROOT) -> str:
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True)
     dirty = subprocess.run(
-        ["git", "status", "--porcelain", "--", "exoserve"], cwd=ROOT, capture_output=True, text=True
+        ["git", "status", "--porcelain", "--", "exoserve"], cwd=root, capture_output=True, text=True
     ).stdout.splitlines()
     return head.stdout.strip() + (f" + {len(dirty)} uncommitted file(s) in exoserve/" if dirty else "")
 
@@ -606,16 +711,23 @@ def table(figs: dict, at: str) -> None:
     def ok(v: float, aim: float) -> str:
         return "yes" if v <= aim else "**no**"
 
-    for key, label in (("pinned", "pinned to CPU 0"), ("os", "placed by the OS")):
-        f = figs.get(key)
-        if f is None:
-            continue
+    for (checkout, key), rounds in figs.get("responsive", {}).items():
+        label = "pinned to CPU 0" if key == "pinned" else "placed by the OS"
+        who = f" ({checkout})" if len({c for c, _ in figs["responsive"]}) > 1 else ""
         for what in ("health", "stream"):
-            idle, busy, mx = f[what]
+            idle = [r[what][0] for r in rounds]
+            busy = [r[what][1] for r in rounds]
+            mx = max(r[what][2] for r in rounds)
             name = "`/v1/health`" if what == "health" else "stream round trip"
+            if len(rounds) == 1:
+                idle_s, busy_s = f"{idle[0]:.2f} ms", f"{busy[0]:.2f} ms ({busy[0] / idle[0]:.1f}x idle; "
+            else:
+                idle_s = f"{np.median(idle):.2f} ms ({min(idle):.2f}-{max(idle):.2f})"
+                busy_s = f"median {np.median(busy):.2f} ms ({min(busy):.2f}-{max(busy):.2f}; "
             print(
-                f"| {name} p99 under the worst plan, {label} | {idle:.2f} ms | {busy:.2f} ms "
-                f"({busy / idle:.1f}x idle; max {mx:.1f} ms) | <= {AIM_MS:g} ms | {ok(busy, AIM_MS)} |"
+                f"| {name} p99 under the worst plan, {label}{who} | {idle_s} | {busy_s}max "
+                f"{mx:.1f} ms; {len(rounds)} round(s)) | <= {AIM_MS:g} ms | "
+                f"{ok(float(np.median(busy)), AIM_MS)} |"
             )
     r = figs.get("random")
     if r is not None:
@@ -641,9 +753,24 @@ def table(figs: dict, at: str) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument(
-        "--parts", default="1,2,3", help="which figures: 1 health/stream, 2 random plans, 3 SIGTERM"
+        "--parts",
+        default="1,2,3,5",
+        help="which figures: 1 health/stream, 2 random plans, 3 SIGTERM, 5 memory",
     )
     ap.add_argument("--seconds", type=float, default=20.0, help="part 1: seconds per measurement")
+    ap.add_argument("--rounds", type=int, default=1, help="part 1: rounds (each checkout in turn)")
+    ap.add_argument(
+        "--against",
+        default=None,
+        help="another checkout (a baseline worktree): parts 1 and 5 run on it too, interleaved",
+    )
+    ap.add_argument(
+        "--wait-quiet",
+        type=float,
+        default=None,
+        metavar="FRACTION",
+        help="part 1: before each measurement wait (up to 5 min) until the CPUs are this idle",
+    )
     ap.add_argument("--n", type=int, default=100_000, help="part 2: random plans")
     ap.add_argument("--seed", type=int, default=21, help="part 2: the generator's seed")
     ap.add_argument("--sigterm-runs", type=int, default=5)
@@ -652,24 +779,53 @@ def main() -> None:
     args = ap.parse_args()
     parts = {int(p) for p in args.parts.split(",")}
     # Every server this script starts runs this checkout's exoserve (the venv's editable install
-    # may point at another one): PYTHONPATH comes before the editable finder.
-    os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))
+    # may point at another one), or the --against one's: PYTHONPATH comes before the editable
+    # finder.
+    checkouts = {commit(ROOT): ROOT}
+    if args.against:
+        other = Path(args.against).resolve()
+        checkouts[commit(other)] = other
+    base_path = os.environ.get("PYTHONPATH")
+    os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), base_path]))
+    os.chdir(ROOT)
     # As bench_responsive: the websockets client's reader-thread hand-off, not the server, would
     # otherwise put 5-10 ms into the client's p99.
     sys.setswitchinterval(0.001)
     signal.signal(signal.SIGTERM, lambda *a: sys.exit(143))  # stop the servers started (finally)
-    at = commit()
+    at = " against ".join(checkouts)
     print(f"bench_bounded on {at}, {os.cpu_count()} CPUs; {load_average()}", flush=True)
     figs: dict = {}
+
+    def on(checkout: Path) -> None:
+        """The servers started next run this checkout (``python -m`` puts the working
+        directory first on their path, then PYTHONPATH)."""
+        os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [str(checkout), base_path]))
+        os.chdir(checkout)
+
     if 1 in parts:
-        if (os.cpu_count() or 1) > 1 and shutil.which("taskset"):
-            figs["pinned"] = responsive(args.seconds, True)
-        figs["os"] = responsive(args.seconds, False)
+        placements = ["pinned"] if (os.cpu_count() or 1) > 1 and shutil.which("taskset") else []
+        placements.append("os")
+        figs["responsive"] = {}
+        for r in range(args.rounds):
+            for name, checkout in checkouts.items():
+                on(checkout)
+                for key in placements:
+                    quiet = wait_quiet(args.wait_quiet)
+                    if len(checkouts) > 1 or args.rounds > 1 or quiet:
+                        print(f"\n[round {r + 1} of {args.rounds}: {name}; {quiet}]", flush=True)
+                    got = responsive(args.seconds, key == "pinned")
+                    figs["responsive"].setdefault((name, key), []).append(got)
+        on(ROOT)
     if 2 in parts:
         figs["random"] = random_plans(args.n, args.seed)
     if 3 in parts:
         figs["sigterm"] = sigterm(args.sigterm_runs, args.streams, args.sigterm_limit)
     table(figs, at)
+    if 5 in parts:
+        for name, checkout in checkouts.items():
+            on(checkout)
+            memory(name)
+        on(ROOT)
 
 
 if __name__ == "__main__":

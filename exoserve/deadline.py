@@ -7,16 +7,20 @@ iterate that is known to be stable, where it has one, so that the planner can an
 with the best plan found so far (status ``timed_out``). Native calls are bounded by iteration
 caps (:mod:`exoserve.planning.qp`), so one iteration never runs unbounded between two checks.
 
-The deadline is per thread (each lane of the service plans on its own thread), so nothing is
-passed through the solvers' signatures. Outside ``within`` there is no deadline: library calls
-run to their iteration caps, as before.
+The deadline is per thread (a lane of the service plans on one thread of its process), so
+nothing is passed through the solvers' signatures. Outside ``within`` there is no deadline:
+library calls run to their iteration caps, as before.
 
-Units: seconds (``time.perf_counter`` clock).
+Units: seconds of ``time.monotonic``. On Linux that is CLOCK_MONOTONIC, one clock for every
+process of the machine, so a deadline can be handed to another process as an absolute time
+(:meth:`Deadline.until`): the server's event loop starts it when a request arrives and the lane
+process that plans it stops at the same instant, time spent queued included.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from collections.abc import Iterator
@@ -26,7 +30,7 @@ import numpy as np
 
 from exoserve.errors import ExoserveError
 
-_clock = time.perf_counter
+_clock = time.monotonic  # system-wide on Linux (CLOCK_MONOTONIC): see Deadline.until
 
 
 class TimedOut(ExoserveError):
@@ -46,14 +50,24 @@ class TimedOut(ExoserveError):
 
 
 class Deadline:
-    """One plan's deadline: ``at`` [s, perf_counter clock]; :meth:`cancel` ends it now (from
-    any thread: a client that hung up)."""
+    """One plan's deadline: ``at`` [s, ``time.monotonic`` clock]; ``seconds``: its length as
+    asked for (what a ``timed_out`` answer reports); :meth:`cancel` ends it now (from any
+    thread: a client that hung up)."""
 
     __slots__ = ("at", "seconds")
 
     def __init__(self, seconds: float | None) -> None:
         self.seconds = math.inf if seconds is None else float(seconds)
         self.at = _clock() + self.seconds
+
+    @classmethod
+    def until(cls, at: float, seconds: float) -> Deadline:
+        """The deadline that ends at ``at`` [s, ``time.monotonic``; taken in this or another
+        process of the machine], ``seconds`` long as asked for."""
+        d = cls.__new__(cls)
+        d.at = float(at)
+        d.seconds = float(seconds)
+        return d
 
     def cancel(self) -> None:
         """End the plan at its next check."""
@@ -95,11 +109,45 @@ def current() -> Deadline:
     return _current.deadline
 
 
-def check(best: np.ndarray | None = None) -> None:
+def _check(best: np.ndarray | None = None) -> None:
     """Raise :class:`TimedOut` (carrying ``best``, joint stiffnesses [N m/rad] known to be
     stable, or None) if this thread's deadline has passed."""
     if _clock() > _current.deadline.at:
         raise TimedOut(best)
+
+
+check = _check
+
+# share_the_core(): at most one yield of the core per this many seconds [s]
+_yield_every = 0.0
+_next_yield = 0.0
+
+
+def _check_sharing(best: np.ndarray | None = None) -> None:
+    """:func:`check`, and at most once every ``_yield_every`` seconds, the core handed to any
+    process that waits for it (``os.sched_yield``; a few hundred nanoseconds when none does)."""
+    global _next_yield
+    now = _clock()
+    if now > _current.deadline.at:
+        raise TimedOut(best)
+    if now >= _next_yield:
+        _next_yield = now + _yield_every
+        os.sched_yield()
+
+
+def share_the_core(every: float | None = 0.0005) -> None:
+    """In a process that plans beside latency-bound ones on the same core (a lane process
+    beside the event loop and a co-located client): every deadline check also yields the core,
+    at most once every ``every`` seconds, to a process woken meanwhile. Without it a woken
+    process waits until the scheduler preempts the planner, up to a whole time slice (Linux's
+    EEVDF: milliseconds), once per wake-up: a health round trip beside the worst plan on one
+    core waited several of them. None: checks only check (the default)."""
+    global check, _yield_every
+    if every is None or not hasattr(os, "sched_yield"):
+        check = _check
+        return
+    _yield_every = float(every)
+    check = _check_sharing
 
 
 def expired() -> bool:

@@ -179,3 +179,38 @@ def test_the_service_refuses_a_longer_deadline_than_its_own():
     with pytest.raises(InputError, match="deadline_ms must be at most 20 ms"):
         svc.deadline_seconds(21)
     assert svc.model_info["limits"]["plan_deadline_ms"] == 20
+
+
+def test_a_deadline_handed_to_another_process_ends_at_the_same_instant(left_planner):
+    """A lane process gets the deadline as an absolute time.monotonic() (one clock for the
+    machine's processes on Linux): one that passed while the request was queued stops the plan
+    at once, and the answer reports the deadline asked for, not the time that was left."""
+    import time
+
+    d = Deadline.until(time.monotonic() - 1.0, 0.05)
+    assert d.expired() and d.seconds == 0.05 and d.remaining() < -0.9
+    r = left_planner.plan(WORST_Q, MatrixTarget(WORST_K), WORST_FORCE, deadline=d)
+    assert_honest_timed_out(r)
+    assert "(50 ms)" in r.message
+    later = Deadline.until(time.monotonic() + 3600.0, 3600.0)
+    assert not later.expired() and 3599.0 < later.remaining() <= 3600.0
+    later.cancel()  # from any thread: a client that hung up
+    assert later.expired()
+
+
+def test_a_planner_that_shares_the_core_still_stops_at_its_deadline(left_planner):
+    """Lane processes yield the core at their deadline checks (deadline.share_the_core): the
+    checks still raise at a passed deadline, the plans are the same, and it can be undone."""
+    try:
+        deadline.share_the_core(0.0)  # yield at every check
+        assert deadline.check is not deadline._check
+        with deadline.within(passed()), pytest.raises(TimedOut):
+            deadline.check()
+        deadline.check()  # no deadline: nothing to raise
+        shared = left_planner.plan(Q, MatrixTarget(np.diag([150.0, 200.0, 250.0])))
+    finally:
+        deadline.share_the_core(None)
+    assert deadline.check is deadline._check
+    alone = left_planner.plan(Q, MatrixTarget(np.diag([150.0, 200.0, 250.0])))
+    np.testing.assert_array_equal(shared.pressure_a, alone.pressure_a)
+    assert shared.status == alone.status

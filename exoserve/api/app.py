@@ -6,13 +6,15 @@ import gc
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
-from fastapi import Depends, FastAPI, Response
+from fastapi import Depends, FastAPI, Request, Response
 from fastapi.middleware.cors import CORSMiddleware
 
 from exoserve import __version__
 from exoserve.api import errors
 from exoserve.api.deps import require_api_key
-from exoserve.api.lanes import Lanes
+from exoserve.api.errors import error_body
+from exoserve.api.lane_work import LaneUnavailable
+from exoserve.api.lanes import LaneMetrics, Lanes
 from exoserve.api.metrics import CONTENT_TYPE as METRICS_CONTENT_TYPE
 from exoserve.api.metrics import Metrics
 from exoserve.api.middleware import AccessLog, BodyLimit, Limits, OriginGuard, QuietEnds
@@ -36,8 +38,14 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         if getattr(app.state, "lanes", None) is None:  # built once, even if restarted
-            app.state.lanes = Lanes(settings)
-            app.state.service = app.state.lanes.interactive.service  # settings, model info
+            app.state.lanes = Lanes(settings, app.state.lane_metrics)
+            try:  # serving once every lane has built its model and planned a point of each kind
+                await app.state.lanes.start()
+            except BaseException:
+                app.state.lanes.close()
+                app.state.lanes = None
+                raise
+            app.state.service = app.state.lanes.service  # settings, model info
             app.state.health = {
                 "status": "ok",
                 "version": __version__,
@@ -99,6 +107,8 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         )
     metrics = Metrics()
     app.state.metrics = metrics
+    app.state.lane_metrics = LaneMetrics(metrics.registry)  # cancelled plans, lane restarts
+    app.add_exception_handler(LaneUnavailable, _lane_unavailable)
 
     @app.get("/metrics", include_in_schema=False)
     async def prometheus() -> Response:  # per worker; needs no key, like /v1/health
@@ -110,6 +120,13 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
     app.add_middleware(AccessLog, log=settings.access_log, metrics=metrics)
     _customise_openapi(app, settings)
     return app
+
+
+async def _lane_unavailable(_: Request, exc: Exception) -> Response:
+    """A lane whose process stopped (its replacement is starting), or the service stopping:
+    503 with Retry-After, never a hang or a 500."""
+    assert isinstance(exc, LaneUnavailable)
+    return error_body(503, str(exc), headers={"Retry-After": str(exc.retry_after)})
 
 
 def _offline_docs(app: FastAPI) -> None:

@@ -55,11 +55,13 @@ class BulkError(Exception):
 def _serve(conn: Connection, settings: ServiceSettings) -> None:
     """The bulk process's loop (runs in the child)."""
     from exoserve.api.errors import validation_errors
+    from exoserve.api.lane_process import name_process
     from exoserve.api.responses import dumps
     from exoserve.api.schemas import TrajectoryRequest
     from exoserve.api.service import Service
     from exoserve.errors import InputError
 
+    name_process("bulk")  # exo-bulk in ps; killed by the kernel if the worker dies (Linux)
     # Below the server's priority: where the interactive lane and the bulk process share a
     # core, the scheduler serves the interactive one first (health, plans, the stream).
     try:
@@ -128,13 +130,16 @@ class BulkProcess:
         """The one reader of the pipe: each answer resolves the future of its sequence number
         (an answer nobody waits for any more, its request cancelled, is dropped)."""
         assert self._loop is not None
-        while True:
-            try:
-                seq, kind, value = self._conn.recv()
-            except (EOFError, OSError):
-                break
-            self._loop.call_soon_threadsafe(self._resolve, seq, kind, value)
-        self._loop.call_soon_threadsafe(self._fail_all)
+        try:
+            while True:
+                try:
+                    seq, kind, value = self._conn.recv()
+                except (EOFError, OSError):
+                    break
+                self._loop.call_soon_threadsafe(self._resolve, seq, kind, value)
+            self._loop.call_soon_threadsafe(self._fail_all)
+        except RuntimeError:  # the loop has closed (the server stopped): nobody waits any more
+            pass
 
     def _resolve(self, seq: int, kind: str, value: Any) -> None:
         fut = self._pending.pop(seq, None)

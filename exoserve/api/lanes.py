@@ -1,4 +1,4 @@
-"""CPU work off the event loop: single-thread lanes per worker process.
+"""CPU work off the event loop: lanes per worker process.
 
 Planning is CPU work (microseconds for one band point, up to one plan deadline for the worst
 point) and the Pinocchio ``Data`` inside a model is not thread-safe. Each worker process
@@ -10,72 +10,138 @@ and planners):
   lane with the least work queued, so that a frame never waits behind an HTTP plan, and
   behind another client's slow frame only when every stream lane is busy (for at most one
   plan deadline each);
-* ``bulk``: whole trajectories, in processes of their own (:mod:`exoserve.api.bulk`: no GIL
-  shared with the loop), run in slices so that the work stops when the client goes away.
+* ``bulk``: whole trajectories, in processes of their own (:mod:`exoserve.api.bulk`), run in
+  slices so that the work stops when the client goes away.
+
+With ``lanes = "processes"`` (the default, ``EXOSERVE_LANES``) the interactive and stream
+lanes are processes too (:mod:`exoserve.api.lane_process`): no planning shares the event
+loop's interpreter lock, so ``/v1/health`` and the stream answer within milliseconds however
+heavy the plans on the other lanes are (docs/performance.md). With ``"threads"`` they are
+threads of the worker, as before: less memory (no fork server, no ~10 MB of its own per lane
+process), but a heavy plan holds the interpreter lock the loop needs (tens to hundreds of
+milliseconds at the 99th percentile, placed by the OS on two cores).
 
 Every plan has a deadline (:mod:`exoserve.deadline`) started when its request arrived, so a
 plan that waited in a lane's queue answers at once (``timed_out``) rather than late, and one
-whose client hung up is cancelled. The event loop only parses, validates and answers, so
-``/v1/health`` and ``/v1/model`` answer within milliseconds while a lane computes. Python's GIL
-is shared: the switch interval is set to 1 ms so the loop's thread gets the interpreter at
-least that often while a lane computes (every native call a plan makes is bounded: see
-:mod:`exoserve.qp`).
+whose caller has gone (an HTTP client that hung up, a stream that closed) is cancelled: skipped
+if it is still queued, stopped at its next deadline check if it runs. Both are counted
+(``exoserve_plans_cancelled_total``).
 """
 
 from __future__ import annotations
 
 import asyncio
+import functools
 import queue
 import sys
 import threading
 from collections.abc import Callable
-from typing import Any, TypeVar
+from typing import Any
+
+from prometheus_client import CollectorRegistry, Counter, Gauge
 
 from exoserve.api.bulk import BulkPool
+from exoserve.api.lane_process import ProcessLane, stop_fork_server
+from exoserve.api.lane_work import LaneUnavailable, PlanOutcome, Work, execute
 from exoserve.api.service import Service
 from exoserve.api.settings import ServiceSettings
 
-_T = TypeVar("_T")
-
-# Seconds between the interpreter's thread switches while a lane computes (Python's default is
-# 5 ms): a bound on how long the event loop waits for the GIL.
+# Seconds between the interpreter's thread switches (Python's default is 5 ms): with lanes as
+# threads, a bound on how long the event loop waits for the GIL while a lane computes.
 SWITCH_INTERVAL = 0.001
+# How much lower a lane process's CPU priority is than the worker's (Unix nice increment; the
+# bulk processes' is 10): not lower. At nice 5 or 15 the interactive lane did not shorten the
+# health and stream round trips beside the worst plan on one core, and it gave single plans
+# less of a core shared with a client (docs/performance.md). The lanes yield the core at their
+# deadline checks instead (exoserve.deadline.share_the_core).
+LANE_NICENESS = 0
 
 
-class Lane:
-    """One thread and the service it alone uses.
+class LaneMetrics:
+    """The lanes' instruments, in the application's registry (made once per application)."""
+
+    def __init__(self, registry: CollectorRegistry) -> None:
+        self.cancelled = Counter(
+            "exoserve_plans_cancelled",
+            "single plans and stream frames whose caller had gone (client hung up, stream "
+            "closed): skipped in a lane's queue (queued) or stopped at the next deadline "
+            "check (running)",
+            ("where",),
+            registry=registry,
+        )
+        self.restarts = Counter(
+            "exoserve_lane_restarts",
+            "lane processes that stopped (crashed, killed, stuck) and were replaced",
+            ("lane",),
+            registry=registry,
+        )
+        self.pending = Gauge(
+            "exoserve_lane_pending",
+            "requests handed to a lane and not answered yet",
+            ("lane",),
+            registry=registry,
+        )
+
+    def count_cancelled(self, where: str) -> None:
+        self.cancelled.labels(where).inc()
+
+    def count_restart(self, lane: str) -> None:
+        self.restarts.labels(lane).inc()
+
+
+class ThreadLane:
+    """One thread and the service it alone uses (``lanes = "threads"``).
 
     The loop hands work over through a C-implemented queue and the thread answers each item
     with one ``call_soon_threadsafe``: less work per hand-over than ``run_in_executor`` (no
     ``concurrent.futures`` future, condition variable or wrapper callbacks), worth about 12 %
     more single plans per second (docs/performance.md). An item whose caller has gone (its
-    future cancelled) is skipped.
+    future cancelled) is skipped; a plan in progress whose caller goes is stopped at its next
+    deadline check.
     """
 
-    def __init__(self, name: str, service: Service) -> None:
+    kind = "thread"
+    retry_after = 1
+
+    def __init__(
+        self, name: str, service: Service, on_cancelled: Callable[[str], None] | None = None
+    ) -> None:
         self.name = name
         self.service = service
+        self.on_cancelled = on_cancelled
+        self.tap: Callable | None = None
         self.pending = 0  # items handed over and not answered yet (counted on the loop)
+        self.ready = True
+        self.closing = False
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._lock = threading.Lock()
+        self._running: tuple[asyncio.Future, Any] | None = None  # (future, its Deadline)
         self._thread = threading.Thread(target=self._work, name=f"exoserve-{name}", daemon=True)
         self._thread.start()
 
-    def submit(self, fn: Callable[..., _T], *args: Any) -> asyncio.Future[_T]:
-        """``fn(*args)`` on this lane's thread: the future of its result (cancel it to skip the
-        work if it has not started)."""
+    async def start(self) -> None:
+        """Nothing to wait for (the service was built with the lane)."""
+
+    def submit(self, work: Work) -> asyncio.Future:
+        """``work`` on this lane's thread: the future of its answer (cancel it when the caller
+        has gone)."""
         loop = asyncio.get_running_loop()
-        fut: asyncio.Future[_T] = loop.create_future()
+        fut: asyncio.Future = loop.create_future()
         self.pending += 1
         fut.add_done_callback(self._done)
-        self._queue.put((loop, fut, fn, args))
+        self._queue.put((loop, fut, work))
         return fut
 
-    def _done(self, _: asyncio.Future) -> None:
+    def _done(self, fut: asyncio.Future) -> None:
         self.pending -= 1
-
-    async def run(self, fn: Callable[..., _T], *args: Any) -> _T:
-        """``fn(*args)`` on this lane's thread; the caller awaits without blocking the loop."""
-        return await self.submit(fn, *args)
+        if fut.cancelled():
+            with self._lock:
+                running = self._running
+                if running is not None and running[0] is fut:
+                    running[1].cancel()  # the plan stops at its next deadline check
+                    self._running = None
+                    if self.on_cancelled is not None:
+                        self.on_cancelled("running")
 
     def _work(self) -> None:
         get = self._queue.get
@@ -83,57 +149,117 @@ class Lane:
             item = get()
             if item is None:
                 return
-            loop, fut, fn, args = item
-            if fut.cancelled():
+            loop, fut, work = item
+            deadline = work.deadline()
+            with self._lock:
+                skip = fut.cancelled()
+                if not skip:
+                    self._running = (fut, deadline)
+            if skip:
+                if self.on_cancelled is not None:
+                    self.on_cancelled("queued")
                 continue
             try:
-                result, error = fn(*args), None
+                result = execute(
+                    self.service,
+                    work.op,
+                    work.req,
+                    work.raw,
+                    deadline,
+                    work.stream,
+                    work.msg_id,
+                    work.previous,
+                    self.tap is not None,
+                )
+                error = None
             except BaseException as exc:  # handed to the awaiting route, which answers it
                 result, error = None, exc
+            with self._lock:
+                self._running = None
             try:
-                loop.call_soon_threadsafe(_resolve, fut, result, error)
+                loop.call_soon_threadsafe(self._resolve, fut, result, error)
             except RuntimeError:  # the loop has closed: nobody waits any more
                 return
 
-    def close(self) -> None:
+    def _resolve(self, fut: asyncio.Future, result: Any, error: BaseException | None) -> None:
+        if fut.done():  # cancelled meanwhile
+            return
+        if error is not None:
+            fut.set_exception(error)
+            return
+        fut.set_result(result)
+        if self.tap is not None and isinstance(result, PlanOutcome) and result.tap is not None:
+            self.tap(*result.tap)
+
+    def terminate(self) -> None:
+        self.ready, self.closing = False, True
         self._queue.put(None)
 
-
-def _resolve(fut: asyncio.Future, result: Any, error: BaseException | None) -> None:
-    if fut.done():  # cancelled meanwhile
-        return
-    if error is not None:
-        fut.set_exception(error)
-    else:
-        fut.set_result(result)
+    def close(self) -> None:
+        self.terminate()
 
 
 class Lanes:
-    """The interactive lane, the stream lanes (threads) and the bulk processes of one worker
-    process."""
+    """The interactive lane, the stream lanes and the bulk processes of one worker process.
 
-    def __init__(self, settings: ServiceSettings) -> None:
+    ``service`` is the worker's own (settings, limits, model information, deadline checks);
+    with lanes as processes it never plans."""
+
+    def __init__(self, settings: ServiceSettings, metrics: LaneMetrics | None = None) -> None:
         sys.setswitchinterval(SWITCH_INTERVAL)
         self.settings = settings
-        self.interactive = Lane("interactive", Service(settings))
-        self.streams = [Lane(f"stream-{i}", Service(settings)) for i in range(settings.stream_lanes)]
+        self.service = Service(settings)
+        self.metrics = metrics
+        cancelled = metrics.count_cancelled if metrics is not None else None
+        names = ["interactive", *(f"stream-{i}" for i in range(settings.stream_lanes))]
+        lanes: list[ProcessLane | ThreadLane]
+        if settings.lanes == "processes":
+            restart = metrics.count_restart if metrics is not None else None
+            lanes = [ProcessLane(n, settings, LANE_NICENESS, cancelled, restart) for n in names]
+        else:
+            lanes = [ThreadLane(n, Service(settings), cancelled) for n in names]
+        self.interactive = lanes[0]
+        self.streams = lanes[1:]
+        if metrics is not None:
+            for lane in lanes:
+                metrics.pending.labels(lane.name).set_function(functools.partial(_pending, lane))
         self.bulk = BulkPool(settings)
 
-    def stream_lane(self) -> Lane:
-        """The stream lane with the least work queued (an idle one where there is one)."""
-        return min(self.streams, key=_pending)
+    @property
+    def all(self) -> list[ProcessLane | ThreadLane]:
+        return [self.interactive, *self.streams]
+
+    async def start(self) -> None:
+        """Start every lane; return once each has built its model and warmed up (a process
+        lane plans a point of every kind first, so that the first real plans meet their
+        deadlines)."""
+        await asyncio.gather(*(lane.start() for lane in self.all))
+
+    def stream_lane(self) -> ProcessLane | ThreadLane:
+        """The serving stream lane with the least work queued (an idle one where there is one).
+
+        Raises:
+            LaneUnavailable: every stream lane's process is being replaced."""
+        ready = [lane for lane in self.streams if lane.ready]
+        if not ready:
+            lane = self.streams[0]
+            raise LaneUnavailable("stream", lane.retry_after, lane.closing)
+        return min(ready, key=_pending)
 
     def set_tap(self, tap: Callable | None) -> None:
         """Call ``tap(arm, q, target, result)`` after every single plan (the live viewer)."""
-        for lane in (self.interactive, *self.streams):
-            lane.service.tap = tap
+        for lane in self.all:
+            lane.tap = tap
 
     def close(self) -> None:
-        self.interactive.close()
-        for lane in self.streams:
-            lane.close()
+        for lane in self.all:  # all at once, then wait: shutdown within about a second
+            lane.terminate()
+        if self.settings.lanes == "processes":
+            stop_fork_server()
         self.bulk.close()
+        for lane in self.all:
+            lane.close()
 
 
-def _pending(lane: Lane) -> int:
+def _pending(lane: ProcessLane | ThreadLane) -> float:
     return lane.pending

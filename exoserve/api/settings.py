@@ -89,8 +89,16 @@ class ServiceSettings(BaseSettings):
         2,
         ge=1,
         le=16,
-        description="threads planning the WebSocket stream's frames per worker, apart from the "
+        description="lanes planning the WebSocket stream's frames per worker, apart from the "
         "HTTP plans' (each frame goes to the least busy; each builds its own model)",
+    )
+    lanes: Literal["processes", "threads"] = Field(
+        "processes",
+        description="where the interactive lane (single plans, kinematics, stiffness) and the "
+        "stream lanes plan: processes of their own (no interpreter lock shared with the event "
+        "loop, so health and the stream answer within milliseconds whatever plans; ~10 MB of "
+        "its own each, forked from a server that imported the service once) or threads of the "
+        "worker (less memory; a heavy plan then delays health and the stream)",
     )
     bulk_processes: int = Field(
         max(1, min(4, os.cpu_count() or 1)),

@@ -7,10 +7,16 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
+import signal
+import socket
+import sys
 import threading
+import time
 
 import httpx
 import pytest
+from prometheus_client.parser import text_string_to_metric_families
 from websockets.sync.client import connect
 
 from exoserve.api.bulk import BulkPool, PoolBusy
@@ -200,3 +206,223 @@ def test_a_direction_the_hand_cannot_move_along_is_a_clear_422(default_server):
                 assert r.status_code in (200, 422), r.text
                 if r.status_code == 422:
                     assert "move" in r.json()["detail"]
+
+
+# -- lanes in processes of their own (issue 21: planning off the event loop's interpreter) ------
+HANG = 120.0  # seconds that only bound a hang
+
+
+def _descendants(pid: int) -> list[int]:
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            for task in os.listdir(f"/proc/{p}/task"):
+                with open(f"/proc/{p}/task/{task}/children") as f:
+                    kids = [int(x) for x in f.read().split()]
+                out += kids
+                todo += kids
+        except OSError:
+            pass
+    return out
+
+
+def lane_pids(server_pid: int) -> dict[str, int]:
+    """The server's lane and bulk processes by name (each names itself ``exo-<name>``)."""
+    out = {}
+    for pid in _descendants(server_pid):
+        try:
+            with open(f"/proc/{pid}/comm") as f:
+                comm = f.read().strip()
+        except OSError:
+            continue
+        if comm.startswith("exo-"):
+            out[comm.removeprefix("exo-")] = pid
+    return out
+
+
+def metric(url: str, name: str, **labels: str) -> float:
+    """One sample of the server's /metrics (0 when it has none yet)."""
+    for family in text_string_to_metric_families(httpx.get(url + "/metrics", timeout=HANG).text):
+        for s in family.samples:
+            if s.name == name and all(s.labels.get(k) == v for k, v in labels.items()):
+                return s.value
+    return 0.0
+
+
+def wait_for(event, what: str) -> None:
+    """Poll ``event()`` until it holds; the limit only bounds a hang."""
+    end = time.monotonic() + HANG
+    while not event():
+        assert time.monotonic() < end, f"waited {HANG:g} s for {what}"
+        time.sleep(0.05)
+
+
+@pytest.fixture(scope="module")
+def lane_server():
+    """A server whose lane processes the tests stop and kill (the tests' generous deadline)."""
+    if not sys.platform.startswith("linux"):
+        pytest.skip("finds the lane processes in /proc")
+    proc, url = start_server()
+    yield proc, url
+    stop_server(proc)
+
+
+def test_the_lanes_are_processes_of_their_own(lane_server):
+    proc, _ = lane_server
+    pids = lane_pids(proc.pid)  # and the trajectory process, exo-bulk
+    assert set(pids) == {"interactive", "stream-0", "stream-1", "bulk"}, pids
+    assert proc.pid not in pids.values()
+
+
+def _hang_up_after_sending(url: str, body: dict) -> None:
+    host, port = url.removeprefix("http://").split(":")
+    payload = json.dumps(body).encode()
+    with socket.create_connection((host, int(port))) as sock:
+        sock.sendall(
+            b"POST /v1/plan HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+            + f"Content-Length: {len(payload)}\r\n\r\n".encode()
+            + payload
+        )
+
+
+def test_a_client_that_hangs_up_cancels_its_plan_in_the_lane_process(lane_server):
+    """The interactive lane's process is stopped (SIGSTOP), three clients send the worst plan
+    and hang up (the event: three 499s), then it goes on: each request is skipped in its queue
+    or stopped at its next deadline check, and counted in /metrics, none planned to the end."""
+    proc, url = lane_server
+    pid = lane_pids(proc.pid)["interactive"]
+    cancelled = lambda: sum(  # noqa: E731
+        metric(url, "exoserve_plans_cancelled_total", where=w) for w in ("queued", "running")
+    )
+    hung_up = lambda: metric(  # noqa: E731
+        url, "exoserve_http_request_seconds_count", route="/v1/plan", method="POST", status="499"
+    )
+    before, before_499 = cancelled(), hung_up()
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        for _ in range(3):
+            _hang_up_after_sending(url, WORST)
+        wait_for(lambda: hung_up() >= before_499 + 3, "the three 499s")
+    finally:
+        os.kill(pid, signal.SIGCONT)
+    wait_for(lambda: cancelled() >= before + 3, "three cancellations in the lane process")
+    assert cancelled() == before + 3
+    r = httpx.post(url + "/v1/plan", json=BAND, timeout=HANG)  # the lane serves on
+    assert r.status_code == 200 and r.json()["status"] == "ok"
+
+
+def test_a_killed_lane_process_is_replaced_and_its_request_gets_503(lane_server):
+    """The interactive lane's process is killed while it holds a request (stopped first, so
+    that the request is surely in it): that request is answered 503 with Retry-After, never a
+    500 or a hang; a new process takes its place and plans."""
+    proc, url = lane_server
+    pid = lane_pids(proc.pid)["interactive"]
+    restarts = metric(url, "exoserve_lane_restarts_total", lane="interactive")
+    answers: list[httpx.Response] = []
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        post = threading.Thread(
+            target=lambda: answers.append(httpx.post(url + "/v1/plan", json=WORST, timeout=HANG))
+        )
+        post.start()
+        wait_for(
+            lambda: metric(url, "exoserve_lane_pending", lane="interactive") >= 1, "the request in the lane"
+        )
+    finally:
+        os.kill(pid, signal.SIGKILL)
+    post.join(HANG)
+    (r,) = answers
+    assert r.status_code == 503, r.text
+    assert int(r.headers["retry-after"]) >= 1 and "replaced" in r.json()["detail"]
+    statuses = []
+
+    def planned() -> bool:
+        statuses.append(httpx.post(url + "/v1/plan", json=BAND, timeout=HANG).status_code)
+        return statuses[-1] == 200
+
+    wait_for(planned, "a plan on the new process")
+    assert set(statuses) <= {200, 503}, statuses  # 503 while the new one starts, never 500
+    assert lane_pids(proc.pid)["interactive"] != pid
+    assert metric(url, "exoserve_lane_restarts_total", lane="interactive") == restarts + 1
+    assert httpx.post(url + "/v1/kinematics", json={"q": BAND["q"]}, timeout=HANG).status_code == 200
+
+
+def test_a_stream_whose_lane_processes_die_answers_503_and_goes_on(lane_server):
+    proc, url = lane_server
+    pids = lane_pids(proc.pid)
+    streams = [pids["stream-0"], pids["stream-1"]]
+    with connect(url.replace("http", "ws") + "/v1/plan/stream", open_timeout=HANG) as ws:
+        ws.send(json.dumps({**BAND, "id": 0}))
+        assert json.loads(ws.recv(timeout=HANG))["status"] == "ok"
+        for pid in streams:
+            os.kill(pid, signal.SIGSTOP)
+        try:
+            ws.send(json.dumps({**BAND, "id": 1}))
+            wait_for(
+                lambda: sum(metric(url, "exoserve_lane_pending", lane=f"stream-{i}") for i in (0, 1)) >= 1,
+                "the frame in a stream lane",
+            )
+        finally:
+            for pid in streams:
+                os.kill(pid, signal.SIGKILL)
+        answer = json.loads(ws.recv(timeout=HANG))
+        assert answer["id"] == 1 and answer["status_code"] == 503, answer
+        codes = []
+        end = time.monotonic() + HANG
+        while time.monotonic() < end:  # the stream stays open: 503s until a new process serves
+            ws.send(json.dumps({**BAND, "id": 2}))
+            answer = json.loads(ws.recv(timeout=HANG))
+            codes.append(answer.get("status_code", 200))
+            if codes[-1] == 200:
+                break
+            time.sleep(0.05)
+        assert codes[-1] == 200 and set(codes) <= {200, 503}, codes
+    assert {"stream-0", "stream-1"} <= set(lane_pids(proc.pid))
+    assert not set(lane_pids(proc.pid).values()) & set(streams)
+
+
+def test_lanes_as_threads_still_serve():
+    """EXOSERVE_LANES=threads: the lanes of before (less memory), the same answers."""
+    from fastapi.testclient import TestClient
+
+    from exoserve.api import create_app
+
+    app = create_app(ServiceSettings(access_log=False, lanes="threads", plan_deadline_ms=60_000))
+    with TestClient(app) as c:
+        assert all(lane.kind == "thread" for lane in app.state.lanes.all)
+        r = c.post("/v1/plan", json=BAND)
+        assert r.status_code == 200 and r.json()["status"] == "ok"
+        assert c.post("/v1/kinematics", json={"q": BAND["q"]}).status_code == 200
+        with c.websocket_connect("/v1/plan/stream") as ws:
+            ws.send_text(json.dumps({**BAND, "id": "a", "objective": "smooth"}))
+            assert ws.receive_json()["id"] == "a"
+            ws.send_text(json.dumps({**BAND, "id": "b", "objective": "smooth"}))
+            assert ws.receive_json()["status"] == "ok"
+
+
+def test_a_stream_that_closes_cancels_the_frame_it_is_planning(lane_server):
+    """Both stream lanes stopped, a frame sent, the stream closed (the event: the frame in a
+    lane, then the close): when the lanes go on, the frame is skipped or stopped, and counted."""
+    proc, url = lane_server
+    pids = lane_pids(proc.pid)
+    streams = [pids["stream-0"], pids["stream-1"]]
+    cancelled = lambda: sum(  # noqa: E731
+        metric(url, "exoserve_plans_cancelled_total", where=w) for w in ("queued", "running")
+    )
+    in_stream_lanes = lambda: sum(  # noqa: E731
+        metric(url, "exoserve_lane_pending", lane=f"stream-{i}") for i in (0, 1)
+    )
+    before = cancelled()
+    for pid in streams:
+        os.kill(pid, signal.SIGSTOP)
+    try:
+        with connect(url.replace("http", "ws") + "/v1/plan/stream", open_timeout=HANG) as ws:
+            ws.send(json.dumps({**WORST, "id": 1}))
+            wait_for(lambda: in_stream_lanes() >= 1, "the frame in a stream lane")
+        wait_for(lambda: in_stream_lanes() == 0, "the frame given up when the stream closed")
+    finally:
+        for pid in streams:
+            os.kill(pid, signal.SIGCONT)
+    wait_for(lambda: cancelled() >= before + 1, "the cancellation in the lane process")
+    assert cancelled() == before + 1

@@ -8,7 +8,8 @@ from starlette.responses import Response
 from exoserve.api.bulk import BulkError, PoolBusy
 from exoserve.api.deps import LanesDep
 from exoserve.api.errors import error_body
-from exoserve.api.responses import ERRORS, FastJSON
+from exoserve.api.lane_work import PLAN, PlanOutcome, Work
+from exoserve.api.responses import ERRORS
 from exoserve.api.schemas import PlanRequest, PlanResponse, TrajectoryResponse
 from exoserve.api.service import over_time
 
@@ -25,19 +26,22 @@ async def plan(req: PlanRequest, request: Request, lanes: LanesDep) -> Response:
     """Planned on the interactive lane within the plan's deadline (counted from here); a client
     that hangs up cancels its plan (skipped if it has not started, stopped at its next check if
     it has)."""
-    lane = lanes.interactive
-    deadline = lane.service.deadline(req.deadline_ms)  # a deadline_ms above the service's: 422
-    fut = lane.submit(lane.service.plan, req, None, deadline)
+    # The lane writes the answer's JSON; a lane whose process stopped: 503 with Retry-After
+    # (LaneUnavailable, exoserve/api/app.py). The docstring is the OpenAPI description.
+    seconds = lanes.service.deadline_seconds(req.deadline_ms)  # above the service's: 422
+    work = Work(PLAN, req, await request.body(), time.monotonic() + seconds, seconds)
+    fut = lanes.interactive.submit(work)
     gone = asyncio.ensure_future(request.receive())  # the body is read: the next is a disconnect
-    await asyncio.wait((fut, gone), return_when=asyncio.FIRST_COMPLETED)
-    if not fut.done():
-        deadline.cancel()
-        fut.cancel()
+    try:
+        await asyncio.wait((fut, gone), return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        fut.cancel()  # if unanswered: the client hung up, or the server stops (this task cancelled)
+        gone.cancel()
+    if fut.cancelled():
         return Response(status_code=499)  # nobody to answer
-    gone.cancel()
-    answer, res = fut.result()
-    request.app.state.metrics.count_plan(res.status, res.stiffness_model, "plan")
-    return FastJSON(answer)
+    out: PlanOutcome = fut.result()  # LaneUnavailable: 503 (exoserve/api/app.py)
+    request.app.state.metrics.count_plan(out.status, out.stiffness_model, "plan")
+    return Response(out.body, media_type="application/json")
 
 
 @router.post(

@@ -16,6 +16,7 @@ server stops.
 
 from __future__ import annotations
 
+import asyncio
 import json
 import logging
 import time
@@ -25,13 +26,12 @@ from pydantic import ValidationError
 
 from exoserve.api.deps import key_matches, origin_allowed
 from exoserve.api.errors import validation_errors
+from exoserve.api.lane_work import PLAN, LaneUnavailable, PlanOutcome, Work
 from exoserve.api.lanes import Lanes
 from exoserve.api.responses import dumps
 from exoserve.api.schemas import StreamRequest
 from exoserve.api.service import Service
 from exoserve.errors import InputError
-from exoserve.planning.planner import Previous
-from exoserve.planning.plans import PlanResult
 
 router = APIRouter(tags=["planner"])
 logger = logging.getLogger("exoserve.stream")
@@ -44,8 +44,8 @@ def _error(msg_id, status: int, detail: str, errors=None) -> str:
 
 @router.websocket("/v1/plan/stream")
 async def plan_stream(ws: WebSocket) -> None:
-    lanes = ws.app.state.lanes
-    service: Service = lanes.interactive.service  # its settings
+    lanes: Lanes = ws.app.state.lanes
+    service: Service = lanes.service  # its settings
     key = ws.headers.get("x-api-key") or ws.query_params.get("api_key")
     origin = ws.headers.get("origin")
     allowed = service.settings.cors_origins
@@ -59,48 +59,70 @@ async def plan_stream(ws: WebSocket) -> None:
     if not key_matches(service, key):
         await ws.close(code=4401, reason="missing or wrong API key")
         return
-    last: dict[str, Previous] = {}
+    last: dict[str, tuple[list[float], list[float]]] = {}
     metrics = ws.app.state.metrics
+    # The next message (or the disconnect) is read while a frame plans, so that a stream that
+    # closes cancels the plan in progress; a message that arrives meanwhile waits its turn.
+    incoming = asyncio.ensure_future(ws.receive())
     try:
         while True:
-            message = await ws.receive()
+            message = await incoming
             if message["type"] == "websocket.disconnect":
                 return
+            incoming = asyncio.ensure_future(ws.receive())
             text = message.get("text")
             if text is None:  # a binary frame: answer, keep the connection
                 await ws.send_text(_error(None, 422, "send each plan request as a text frame of JSON"))
                 continue
             t0 = time.perf_counter()
-            answer, res = await _answer(lanes, text, last)
+            answer, out = await _answer(lanes, text, last, incoming)
+            if answer is None:  # the stream closed while its frame planned: the plan is cancelled
+                return
             await ws.send_text(answer)
-            metrics.stream.labels("error" if res is None else "plan").observe(time.perf_counter() - t0)
-            if res is not None:
-                metrics.count_plan(res.status, res.stiffness_model, "stream")
+            metrics.stream.labels("error" if out is None else "plan").observe(time.perf_counter() - t0)
+            if out is not None:
+                metrics.count_plan(out.status, out.stiffness_model, "stream")
     except WebSocketDisconnect:
         return
+    finally:
+        incoming.cancel()
 
 
-async def _answer(lanes: Lanes, text: str, last: dict[str, Previous]) -> tuple[str, PlanResult | None]:
+async def _answer(
+    lanes: Lanes, text: str, last: dict[str, tuple[list[float], list[float]]], incoming: asyncio.Future
+) -> tuple[str | None, PlanOutcome | None]:
     """One message's answer (a plan, or an error and None); never raises, so the stream stays
     open. Planned on the least busy stream lane, within the message's deadline (counted from
-    its arrival)."""
+    its arrival). (None, None) when the stream closed meanwhile (``incoming`` is the
+    disconnect): the plan was cancelled."""
     msg_id = None
     try:
         req = StreamRequest.model_validate_json(text)
         msg_id = req.id
-        lane = lanes.stream_lane()
-        deadline = lane.service.deadline(req.deadline_ms)
-        answer, res = await lane.run(
-            lane.service.plan, req, last.get(req.arm) if req.objective == "smooth" else None, deadline
-        )
-        last[req.arm] = Previous(res.pressure_a, res.pressure_b)
-        answer["id"] = msg_id
-        return dumps(answer).decode(), res
+        seconds = lanes.service.deadline_seconds(req.deadline_ms)
+        previous = last.get(req.arm) if req.objective == "smooth" else None
+        work = Work(PLAN, req, text.encode(), time.monotonic() + seconds, seconds, True, msg_id, previous)
+        fut = lanes.stream_lane().submit(work)
+        try:
+            while not fut.done():
+                await asyncio.wait((fut, incoming), return_when=asyncio.FIRST_COMPLETED)
+                if not fut.done() and incoming.done():
+                    if _closed(incoming):
+                        fut.cancel()
+                        return None, None
+                    await asyncio.wait((fut,))  # the next message waits for this answer
+        finally:
+            fut.cancel()  # if unanswered (this task cancelled: the server stops)
+        out: PlanOutcome = fut.result()
+        last[req.arm] = (out.pressure_a, out.pressure_b)
+        return out.body.decode(), out
     except ValidationError as exc:
         detail, items = validation_errors(exc.errors(include_url=False, include_input=False))
         return _error(_peek_id(text), 422, detail, items), None
     except InputError as exc:
         return _error(msg_id, 422, str(exc)), None
+    except LaneUnavailable as exc:
+        return _error(msg_id, 503, str(exc)), None
     except (RecursionError, ValueError) as exc:  # e.g. JSON nested too deep for the parser
         return _error(
             None, 422, f"the message is not a plan request ({type(exc).__name__}); send one JSON object"
@@ -108,6 +130,13 @@ async def _answer(lanes: Lanes, text: str, last: dict[str, Previous]) -> tuple[s
     except Exception:  # a bug: logged, answered, and the stream goes on
         logger.exception("stream message failed")
         return _error(msg_id, 500, "internal error (logged); the stream stays open"), None
+
+
+def _closed(incoming: asyncio.Future) -> bool:
+    """Whether the message read meanwhile is the stream's end (or reading it failed)."""
+    if incoming.cancelled() or incoming.exception() is not None:
+        return True
+    return incoming.result()["type"] == "websocket.disconnect"
 
 
 def _peek_id(text: str):

@@ -1,0 +1,559 @@
+"""A lane in a process of its own: single plans and stream frames share no interpreter lock with
+the event loop.
+
+A planning thread holds Python's interpreter lock most of the time (Python and NumPy calls too
+short to release it), so while it planned the event loop waited for the lock at every turn:
+``/v1/health`` and stream round trips of ~150 ms at the 99th percentile while the worst valid
+plan ran back to back (docs/performance.md). A :class:`ProcessLane` plans in a child process
+(forked from a fork server: a fresh interpreter) that builds its
+:class:`~exoserve.api.service.Service` once, plans a point of every kind
+(:func:`~exoserve.api.lane_work.warm_up`) and then serves requests over Unix socket pairs:
+
+* the server's side is an asyncio protocol on the event loop (no thread of its own): a request
+  is one write, an answer one read, each a length-prefixed pickle;
+* the child's main thread reads the requests and plans them in order (no hand-over between
+  threads on the way); a second socket carries cancellations, which a listener thread acts on
+  at once: a request not read yet is skipped, the plan in progress is stopped at its next
+  deadline check (its :class:`~exoserve.deadline.Deadline` is cancelled);
+* each request carries its deadline as an absolute ``time.monotonic`` time (one clock for the
+  machine's processes on Linux), so time queued counts, as on a thread;
+* the answer is JSON bytes written in the child (:mod:`exoserve.api.lane_work`): the loop
+  only moves bytes;
+* the child yields its core at each deadline check, at most every 0.5 ms, to a process woken
+  meanwhile (:func:`exoserve.deadline.share_the_core`): where it shares a core with the event
+  loop or a client, they wait for the planner's next check rather than for the end of its
+  time slice.
+
+A child that dies (crash, OOM kill, a signal) closes its sockets: every request it held is
+answered 503 with ``Retry-After`` (:class:`~exoserve.api.lane_work.LaneUnavailable`) and a new
+process is started, serving once it is warm (new requests get 503 until then). A child that
+stops answering (a plan past its deadline by :data:`STUCK_AFTER_S`) is killed and replaced the
+same way. The child dies with the server: it exits when its sockets close, and on Linux the
+kernel kills it when its parent, the fork server, ends (``PR_SET_PDEATHSIG``; the fork server
+ends with the worker); at shutdown it is terminated (SIGTERM; it installs no handler, so a long
+native call does not delay it).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import contextlib
+import ctypes
+import ctypes.util
+import functools
+import gc
+import importlib
+import logging
+import multiprocessing
+import os
+import pickle
+import signal
+import socket
+import struct
+import sys
+import threading
+import time
+import traceback
+from collections.abc import Callable, Iterator
+from typing import Any
+
+from exoserve.api.lane_work import LaneUnavailable, PlanOutcome, Work
+
+logger = logging.getLogger("exoserve.lanes")
+
+_HEAD = struct.Struct("<I")
+_CANCEL = "cancel"
+_READY = 0  # the sequence number of the child's first message
+# A plan still unanswered this long [s] after its deadline: its process is stuck (a native call
+# that does not return) and is replaced. Deadline checks stop every plan within milliseconds.
+STUCK_AFTER_S = 10.0
+# How long a lane process may take to build its model and warm up [s] before the start fails.
+START_TIMEOUT_S = 120.0
+# Lane processes are forked from a fork server (one per worker, started with the first lane): a
+# fresh single-threaded interpreter that has imported the service's modules once. A lane then
+# starts in a fraction of a second instead of importing everything again (~1.4 s of CPU each),
+# shares those modules' memory with its siblings until it writes to it, and inherits no thread
+# or lock of the worker (which a plain fork of the running server would).
+# (Where there is no fork server, as on Windows: spawn, which imports everything per lane.)
+if "forkserver" in multiprocessing.get_all_start_methods():
+    _CTX: Any = multiprocessing.get_context("forkserver")
+    _CTX.set_forkserver_preload(["exoserve.api.lane_work"])
+else:
+    _CTX = multiprocessing.get_context("spawn")
+
+
+_STARTER: concurrent.futures.ThreadPoolExecutor | None = None
+
+
+def _starter() -> concurrent.futures.ThreadPoolExecutor:
+    """The one thread that starts lane processes, one at a time, off the event loop."""
+    global _STARTER
+    if _STARTER is None:
+        _STARTER = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="exoserve-lane-start")
+    return _STARTER
+
+
+def stop_fork_server() -> None:
+    """Terminate the lanes' fork server (SIGTERM: it installs no handler for it, so it ends at
+    once). Left to notice the worker's exit, it would first finalise everything it imported,
+    a few tenths of a second at shutdown. A later lane start begins a new one."""
+    from multiprocessing import forkserver
+
+    pid = getattr(getattr(forkserver, "_forkserver", None), "_forkserver_pid", None)
+    if pid:
+        with contextlib.suppress(OSError):
+            os.kill(pid, signal.SIGTERM)
+
+
+def _frame(msg: Any) -> bytes:
+    payload = pickle.dumps(msg, protocol=pickle.HIGHEST_PROTOCOL)
+    return _HEAD.pack(len(payload)) + payload
+
+
+# -- the child ------------------------------------------------------------------------------------
+def name_process(name: str) -> None:
+    """Name this process (``ps``, ``top``: ``exo-<name>``) and have the kernel kill it when its
+    parent ends (a lane's parent is the fork server, which ends with the worker; the bulk
+    process's is the worker). Linux only; everywhere a lane also exits when its sockets to the
+    worker close."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc.prctl(15, ctypes.c_char_p(f"exo-{name}"[:15].encode()), 0, 0, 0)  # PR_SET_NAME
+        libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+class _Child:
+    """The lane process's two threads: the main thread reads requests from the request socket
+    and plans them in order (a request is one read away from its plan: no hand-over between
+    threads); the listener reads the control socket and cancels (a plan in progress at its
+    next deadline check, a request not read yet when it is read)."""
+
+    def __init__(self, sock: socket.socket, control: socket.socket, service: Any) -> None:
+        self.sock = sock
+        self.control = control
+        self.service = service
+        self.lock = threading.Lock()
+        self.started = 0  # the last sequence number read
+        self.running = 0  # the one being planned (0: none)
+        self.deadline: Any = None  # its Deadline
+        self.stopped = False  # the one being planned was cancelled
+        self.cancelled: set[int] = set()  # ones not read yet whose callers have gone
+
+    def send(self, msg: tuple) -> None:
+        self.sock.sendall(_frame(msg))
+
+    def listen(self) -> None:
+        """Read cancellations until the server closes the socket, then end the process
+        (nobody waits for an answer any more; the main thread may be inside a native call)."""
+        try:
+            for msg in _frames(self.control):
+                self.cancel(msg[1])
+        except Exception:  # a broken socket or message: the server's side is gone or wrong
+            logger.exception("lane process: reading from the server failed")
+        finally:
+            os._exit(0)
+
+    def cancel(self, seq: int) -> None:
+        with self.lock:
+            if seq == self.running:
+                self.deadline.cancel()  # the plan stops at its next deadline check
+                self.stopped = True
+            elif seq > self.started:  # not read yet (else answered already: nothing to do)
+                self.cancelled.add(seq)
+
+    def serve(self) -> None:
+        from exoserve.api.lane_work import execute
+        from exoserve.deadline import Deadline
+        from exoserve.errors import InputError
+
+        service = self.service
+        for seq, (op, raw, until, seconds, stream, msg_id, previous, want_tap) in _frames(self.sock):
+            deadline = Deadline.until(until, seconds)
+            with self.lock:
+                self.started = seq
+                skip = seq in self.cancelled
+                if skip:
+                    self.cancelled.discard(seq)
+                else:
+                    self.running, self.deadline, self.stopped = seq, deadline, False
+            if skip:
+                self.send((seq, "cancelled", None, "queued"))
+                continue
+            kind, value = "ok", None
+            try:
+                value = execute(service, op, None, raw, deadline, stream, msg_id, previous, want_tap)
+            except BaseException as exc:  # handed to the awaiting route, which answers it
+                kind = "error"
+                if not isinstance(exc, InputError):  # a bug: its traceback goes with it
+                    exc.add_note(f"in lane process {os.getpid()}:\n{traceback.format_exc()}")
+                value = _pickled_error(exc)
+            with self.lock:
+                stopped = self.stopped
+                self.running, self.deadline = 0, None
+            if stopped:  # its caller has gone: no answer to send, only the count
+                self.send((seq, "cancelled", None, "running"))
+            else:
+                self.send((seq, kind, value, None))
+        os._exit(0)  # the server closed the socket
+
+
+def _frames(sock: socket.socket) -> Iterator[Any]:
+    """The messages read from ``sock`` until it closes."""
+    rfile = sock.makefile("rb")
+    read = rfile.read
+    size = _HEAD.size
+    while True:
+        head = read(size)
+        if len(head) < size:
+            return
+        (n,) = _HEAD.unpack(head)
+        data = read(n)
+        if len(data) < n:
+            return
+        yield pickle.loads(data)
+
+
+def _pickled_error(exc: BaseException) -> bytes:
+    """The exception as the server rebuilds it (:func:`_rebuilt_error`): its class by name, its
+    ``args`` and attributes. Pickling the exception itself would call its class with ``args``,
+    which fails for errors with their own ``__init__`` (``OutOfJointLimits(name, i, v, lo,
+    hi)``). Anything unpicklable in it: a RuntimeError with its text."""
+    cls = type(exc)
+    try:
+        return pickle.dumps((cls.__module__, cls.__qualname__, exc.args, dict(vars(exc))))
+    except Exception:
+        text = "".join(traceback.format_exception(exc))
+        return pickle.dumps(("builtins", "RuntimeError", (f"{cls.__name__}: {exc}\n{text}",), {}))
+
+
+def _rebuilt_error(data: bytes) -> BaseException:
+    """The exception :func:`_pickled_error` sent, without calling its ``__init__``."""
+    module, qualname, args, state = pickle.loads(data)
+    cls: Any = importlib.import_module(module)
+    for part in qualname.split("."):
+        cls = getattr(cls, part)
+    if not (isinstance(cls, type) and issubclass(cls, BaseException)):
+        raise TypeError(f"{module}.{qualname} is not an exception")
+    exc = cls.__new__(cls, *args)
+    exc.args = args
+    vars(exc).update(state)
+    return exc
+
+
+def serve(sock: socket.socket, control: socket.socket, settings: Any, name: str, niceness: int) -> None:
+    """The lane process (runs in the child): build, warm up, say ready, serve."""
+    # What the fork server imported is shared with it until written: out of the collector's
+    # sight at once, so that a collection does not touch (and so copy) every page of it.
+    gc.freeze()
+    name_process(name)
+    if niceness:
+        with contextlib.suppress(OSError):  # not permitted here: the server's priority
+            os.nice(niceness)
+    from exoserve import deadline
+    from exoserve.api.lane_work import warm_up
+    from exoserve.api.service import Service
+
+    # A woken event loop or co-located client gets the core at the plan's next deadline check
+    # (every 1-2 ms in the worst plan) rather than when the scheduler's time slice ends.
+    deadline.share_the_core()
+
+    t0 = time.monotonic()
+    service = Service(settings)
+    warm_up(service)
+    # the model and planners live as long as the process: out of the cyclic collector's sight
+    gc.collect()
+    gc.freeze()
+    child = _Child(sock, control, service)
+    child.send((_READY, "ready", {"pid": os.getpid(), "seconds": time.monotonic() - t0}, None))
+    threading.Thread(target=child.listen, name="exoserve-lane-control", daemon=True).start()
+    child.serve()
+
+
+# -- the server's side ----------------------------------------------------------------------------
+class _Protocol(asyncio.Protocol):
+    """One lane process's request socket on the event loop: frames in, one callback per
+    message. ``gen`` tells a process replaced since from the current one."""
+
+    def __init__(self, lane: ProcessLane, gen: int) -> None:
+        self.lane = lane
+        self.gen = gen
+        self.buf = bytearray()
+        self.control: asyncio.BaseTransport | None = None  # its control socket's transport
+
+    def data_received(self, data: bytes) -> None:
+        buf = self.buf
+        buf += data
+        start = 0
+        size = len(buf)
+        while size - start >= _HEAD.size:
+            (n,) = _HEAD.unpack_from(buf, start)
+            end = start + _HEAD.size + n
+            if end > size:
+                break
+            self.lane._message(self.gen, bytes(buf[start + _HEAD.size : end]))
+            start = end
+        if start:
+            del buf[:start]
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        if self.control is not None:
+            self.control.close()
+        self.lane._lost(self.gen)
+
+
+class ProcessLane:
+    """The server's side of one lane process (made and used on the event loop).
+
+    Args:
+        name: the lane's name (``interactive``, ``stream-0``, ...): logs, metrics, ``ps``.
+        settings: the service's settings (the child builds its service from them).
+        niceness: how much lower the child's CPU priority is (Unix nice increment).
+        on_cancelled: called with ``"queued"`` or ``"running"`` for each request whose caller
+            had gone: skipped in the child's queue, or its plan stopped.
+        on_restart: called with the lane's name when its process is replaced.
+    """
+
+    kind = "process"
+
+    def __init__(
+        self,
+        name: str,
+        settings: Any,
+        niceness: int = 0,
+        on_cancelled: Callable[[str], None] | None = None,
+        on_restart: Callable[[str], None] | None = None,
+    ) -> None:
+        self.name = name
+        self.settings = settings
+        self.niceness = niceness
+        self.on_cancelled = on_cancelled
+        self.on_restart = on_restart
+        self.tap: Callable | None = None
+        self.pending = 0  # requests handed over and not answered yet
+        self.ready = False
+        self.pid: int | None = None
+        self.start_seconds = 2.0  # how long the last start took (Retry-After while restarting)
+        self.closing = False
+        self._seq = _READY
+        self._futures: dict[int, asyncio.Future] = {}
+        self._inflight: dict[int, float] = {}  # seq -> deadline, until the child answers it
+        self._proc: Any = None
+        self._transport: asyncio.Transport | None = None  # requests and answers
+        self._control: asyncio.Transport | None = None  # cancellations
+        self._started: asyncio.Future | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._restart: asyncio.Task | None = None
+        self._watch: asyncio.TimerHandle | None = None
+        self._gen = 0  # which process is the current one (each start makes a new one)
+
+    # -- life -----------------------------------------------------------------------------------
+    async def start(self, timeout: float = START_TIMEOUT_S) -> None:
+        """Start the process; return once it has built its model and warmed up."""
+        loop = self._loop = asyncio.get_running_loop()
+        t0 = time.monotonic()
+        self._gen += 1
+        gen = self._gen
+        mine, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+        control, their_control = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+        proc = _CTX.Process(
+            target=serve,
+            args=(theirs, their_control, self.settings, self.name, self.niceness),
+            name=f"exoserve-{self.name}",
+            daemon=True,
+        )
+        try:
+            # off the loop: the first start waits for the fork server to import the service
+            await loop.run_in_executor(_starter(), proc.start)
+        except BaseException:
+            for sock in (mine, theirs, control, their_control):
+                sock.close()
+            raise
+        theirs.close()
+        their_control.close()
+        self._proc = proc
+        if self.closing:  # the service stopped meanwhile
+            proc.kill()
+            mine.close()
+            control.close()
+            return
+        self._started = loop.create_future()
+        protocol = _Protocol(self, gen)
+        self._transport, _ = await loop.create_unix_connection(lambda: protocol, sock=mine)
+        self._control, _ = await loop.create_unix_connection(asyncio.Protocol, sock=control)
+        protocol.control = self._control
+        try:
+            info = await asyncio.wait_for(self._started, timeout)
+        except BaseException:
+            self._kill()
+            raise
+        if self.closing:
+            self._kill()
+            return
+        self.pid = info["pid"]
+        self.start_seconds = time.monotonic() - t0
+        self.ready = True
+        if self._watch is None:
+            self._watch = loop.call_later(1.0, self._watchdog)
+
+    def terminate(self) -> None:
+        """Stop serving and ask the process to stop (SIGTERM); :meth:`close` waits for it."""
+        self.closing = True
+        self.ready = False
+        if self._watch is not None:
+            self._watch.cancel()
+        if self._restart is not None:
+            self._restart.cancel()
+        if self._proc is not None and self._proc.is_alive():
+            self._proc.terminate()
+
+    def close(self) -> None:
+        self.terminate()
+        proc = self._proc
+        if proc is not None:
+            proc.join(timeout=0.5)
+            if proc.is_alive():
+                proc.kill()
+                proc.join(timeout=0.5)
+        for transport in (self._transport, self._control):
+            if transport is not None:
+                transport.close()
+
+    def _kill(self) -> None:
+        if self._proc is not None and self._proc.is_alive():
+            self._proc.kill()
+
+    # -- requests -------------------------------------------------------------------------------
+    def submit(self, work: Work) -> asyncio.Future:
+        """Hand ``work`` to the process: the future of its answer (cancel it when the caller
+        has gone: the child skips it, or stops its plan).
+
+        Raises:
+            LaneUnavailable: the process is being replaced (or the service is stopping)."""
+        if not self.ready or self._transport is None or self._loop is None:
+            raise LaneUnavailable(self.name, self.retry_after, self.closing)
+        self._seq += 1
+        seq = self._seq
+        fut = self._loop.create_future()
+        self._futures[seq] = fut
+        self._inflight[seq] = work.until
+        self.pending += 1
+        fut.add_done_callback(functools.partial(self._done, seq))
+        self._transport.write(_frame((seq, work.message(self.tap is not None))))
+        return fut
+
+    @property
+    def retry_after(self) -> int:
+        """Seconds a client should wait while the process is replaced (its last start time)."""
+        return max(1, int(self.start_seconds + 0.999))
+
+    def _done(self, seq: int, fut: asyncio.Future) -> None:
+        self.pending -= 1
+        if fut.cancelled() and self._futures.pop(seq, None) is not None and self._control is not None:
+            self._control.write(_frame((_CANCEL, seq)))
+
+    def _message(self, gen: int, data: bytes) -> None:
+        if gen != self._gen:  # a process replaced since (killed while it answered)
+            return
+        try:
+            seq, kind, value, cancelled = pickle.loads(data)
+        except Exception:
+            logger.exception("lane %s: an answer could not be read", self.name)
+            return
+        if seq == _READY:
+            if self._started is not None and not self._started.done():
+                self._started.set_result(value)
+            return
+        self._inflight.pop(seq, None)
+        if cancelled is not None and self.on_cancelled is not None:
+            self.on_cancelled(cancelled)
+        fut = self._futures.pop(seq, None)
+        if fut is None or fut.done():
+            return
+        if kind == "ok":
+            fut.set_result(value)
+            if self.tap is not None and isinstance(value, PlanOutcome) and value.tap is not None:
+                self.tap(*value.tap)
+        elif kind == "error":
+            try:
+                exc = _rebuilt_error(value)
+            except Exception as load_error:
+                exc = RuntimeError(f"lane {self.name}: an error could not be read: {load_error!r}")
+            fut.set_exception(exc)
+        else:  # "cancelled", though the caller still waits (cannot happen): answer it anyway
+            fut.set_exception(LaneUnavailable(self.name, self.retry_after, self.closing))
+
+    # -- failures -------------------------------------------------------------------------------
+    def _lost(self, gen: int) -> None:
+        """The socket closed: the process has gone. Its callers get 503; a new one starts (if
+        it had been serving: one that fails while starting fails its start)."""
+        if gen != self._gen:  # a process replaced already (a start that failed)
+            return
+        serving, self.ready = self.ready, False
+        self._transport = self._control = None
+        futures, self._futures = self._futures, {}
+        self._inflight.clear()
+        for fut in futures.values():
+            if not fut.done():
+                fut.set_exception(LaneUnavailable(self.name, self.retry_after, self.closing))
+        if self._started is not None and not self._started.done():
+            self._started.set_exception(RuntimeError(f"the {self.name} lane's process exited while starting"))
+            self._started.exception()  # retrieved: start() raises it, if anyone still waits
+        if not serving or self.closing or self._loop is None or self._loop.is_closed():
+            return
+        if self._restart is None or self._restart.done():
+            self._restart = self._loop.create_task(self._replace(len(futures)))
+
+    async def _replace(self, lost: int) -> None:
+        proc = self._proc
+        for _ in range(100):  # its exit code, for the log (it exits as its socket closes)
+            if proc is None or proc.exitcode is not None:
+                break
+            await asyncio.sleep(0.01)
+        if proc is not None and proc.exitcode is None:
+            proc.kill()
+            await asyncio.sleep(0.05)
+        code = None if proc is None else proc.exitcode
+        logger.warning(
+            "lane %s: its process (pid %s) exited with code %s; %d request(s) answered 503; "
+            "starting a new one",
+            self.name,
+            self.pid,
+            code,
+            lost,
+        )
+        if self.on_restart is not None:
+            self.on_restart(self.name)
+        while not self.closing:
+            try:
+                await self.start()
+                logger.warning("lane %s: new process (pid %s) serving", self.name, self.pid)
+                return
+            except asyncio.CancelledError:
+                raise
+            except Exception:
+                logger.exception("lane %s: a new process did not start; trying again in 1 s", self.name)
+                await asyncio.sleep(1.0)
+
+    def _watchdog(self) -> None:
+        """Once a second: a process whose oldest unanswered request is past its deadline by
+        :data:`STUCK_AFTER_S` is stuck; it is killed (and so replaced)."""
+        self._watch = None
+        if self.closing or self._loop is None:
+            return
+        if self.ready and self._inflight:
+            seq, until = next(iter(self._inflight.items()))
+            if time.monotonic() > until + STUCK_AFTER_S:
+                logger.error(
+                    "lane %s: request %d is %.0f s past its deadline: killing the process (pid %s)",
+                    self.name,
+                    seq,
+                    time.monotonic() - until,
+                    self.pid,
+                )
+                self._kill()
+        self._watch = self._loop.call_later(1.0, self._watchdog)
