@@ -39,6 +39,10 @@ def _serve(args: argparse.Namespace) -> int:
         return 2
     if settings.viewer and _no_viewer("exoserve serve --viewer"):
         return 2
+    if settings.lanes == "processes" and settings.workers == 1:  # this process is the worker:
+        from exoserve.api import fork_server  # its lanes' service builds on the other core
+
+        fork_server.start(settings)
     from exoserve.api.service import Service
 
     Service(settings)  # fail fast on a bad parameter file, before binding the port
@@ -55,7 +59,7 @@ def _serve(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     uvicorn.run(
-        "exoserve.api.app:create_app",
+        "exoserve.api.factory:create_app",
         factory=True,
         host=settings.host,
         port=settings.port,

@@ -84,8 +84,15 @@ class Deadline:
 _NONE = Deadline(None)
 
 
+# A check stops the plan when the next check, one interval like the last one away (at most
+# this long [s]), would come after the deadline: the plan then ends just before its deadline
+# rather than up to one interval (1-3 ms in the heaviest plans) after it.
+LOOKAHEAD_MAX = 0.003
+
+
 class _Current(threading.local):
     deadline: Deadline = _NONE
+    last: float = 0.0  # when this thread last checked (or entered ``within``) [s]
 
 
 _current = _Current()
@@ -96,12 +103,12 @@ def within(deadline: Deadline | float | None) -> Iterator[Deadline]:
     """Run the block with ``deadline`` (a :class:`Deadline`, seconds from now, or None for no
     deadline) as this thread's; the one before is restored after."""
     d = deadline if isinstance(deadline, Deadline) else Deadline(deadline)
-    before = _current.deadline
-    _current.deadline = d
+    before, last = _current.deadline, _current.last
+    _current.deadline, _current.last = d, _clock()
     try:
         yield d
     finally:
-        _current.deadline = before
+        _current.deadline, _current.last = before, last
 
 
 def current() -> Deadline:
@@ -111,9 +118,13 @@ def current() -> Deadline:
 
 def _check(best: np.ndarray | None = None) -> None:
     """Raise :class:`TimedOut` (carrying ``best``, joint stiffnesses [N m/rad] known to be
-    stable, or None) if this thread's deadline has passed."""
-    if _clock() > _current.deadline.at:
+    stable, or None) if this thread's deadline has passed, or would have by the next check
+    (expected one interval like the last one away, at most :data:`LOOKAHEAD_MAX`)."""
+    now = _clock()
+    cur = _current
+    if now + min(now - cur.last, LOOKAHEAD_MAX) > cur.deadline.at:
         raise TimedOut(best)
+    cur.last = now
 
 
 check = _check
@@ -128,8 +139,10 @@ def _check_sharing(best: np.ndarray | None = None) -> None:
     process that waits for it (``os.sched_yield``; a few hundred nanoseconds when none does)."""
     global _next_yield
     now = _clock()
-    if now > _current.deadline.at:
+    cur = _current
+    if now + min(now - cur.last, LOOKAHEAD_MAX) > cur.deadline.at:
         raise TimedOut(best)
+    cur.last = now
     if now >= _next_yield:
         _next_yield = now + _yield_every
         os.sched_yield()

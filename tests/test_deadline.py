@@ -214,3 +214,21 @@ def test_a_planner_that_shares_the_core_still_stops_at_its_deadline(left_planner
     alone = left_planner.plan(Q, MatrixTarget(np.diag([150.0, 200.0, 250.0])))
     np.testing.assert_array_equal(shared.pressure_a, alone.pressure_a)
     assert shared.status == alone.status
+
+
+def test_a_check_stops_when_the_next_check_would_come_too_late():
+    """A check looks one interval ahead (the last one, at most LOOKAHEAD_MAX): a plan whose
+    next check would come after its deadline stops now, just before it, not one interval
+    after; a deadline far away is never cut short by more than LOOKAHEAD_MAX."""
+    import time
+
+    with deadline.within(Deadline.until(time.monotonic() + 3600.0, 3600.0)):
+        deadline._current.last = time.monotonic() - 10.0  # a long interval: capped
+        deadline.check()  # 1 h left: no raise
+        # the next check is due about as long after this one as this one after the last
+        deadline._current.last = time.monotonic() - 2.0
+        deadline.check()
+    soon = Deadline.until(time.monotonic() + deadline.LOOKAHEAD_MAX / 2, 1.0)
+    with deadline.within(soon), pytest.raises(TimedOut):
+        deadline._current.last = time.monotonic() - 1.0  # intervals longer than what is left
+        deadline.check()

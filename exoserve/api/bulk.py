@@ -54,11 +54,11 @@ class BulkError(Exception):
 
 def _serve(conn: Connection, settings: ServiceSettings) -> None:
     """The bulk process's loop (runs in the child)."""
-    from exoserve.api.errors import validation_errors
+    from exoserve.api.encoding import dumps
     from exoserve.api.lane_process import name_process
-    from exoserve.api.responses import dumps
     from exoserve.api.schemas import TrajectoryRequest
     from exoserve.api.service import Service
+    from exoserve.api.validation import validation_errors
     from exoserve.errors import InputError
 
     name_process("bulk")  # exo-bulk in ps; killed by the kernel if the worker dies (Linux)

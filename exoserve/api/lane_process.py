@@ -45,7 +45,6 @@ import functools
 import gc
 import importlib
 import logging
-import multiprocessing
 import os
 import pickle
 import signal
@@ -58,6 +57,7 @@ import traceback
 from collections.abc import Callable, Iterator
 from typing import Any
 
+from exoserve.api import fork_server
 from exoserve.api.lane_work import LaneUnavailable, PlanOutcome, Work
 
 logger = logging.getLogger("exoserve.lanes")
@@ -70,17 +70,12 @@ _READY = 0  # the sequence number of the child's first message
 STUCK_AFTER_S = 10.0
 # How long a lane process may take to build its model and warm up [s] before the start fails.
 START_TIMEOUT_S = 120.0
-# Lane processes are forked from a fork server (one per worker, started with the first lane): a
-# fresh single-threaded interpreter that has imported the service's modules once. A lane then
-# starts in a fraction of a second instead of importing everything again (~1.4 s of CPU each),
-# shares those modules' memory with its siblings until it writes to it, and inherits no thread
-# or lock of the worker (which a plain fork of the running server would).
-# (Where there is no fork server, as on Windows: spawn, which imports everything per lane.)
-if "forkserver" in multiprocessing.get_all_start_methods():
-    _CTX: Any = multiprocessing.get_context("forkserver")
-    _CTX.set_forkserver_preload(["exoserve.api.lane_work"])
-else:
-    _CTX = multiprocessing.get_context("spawn")
+# Lane processes are forked from a fork server (one per worker: exoserve.api.fork_server), a
+# fresh single-threaded interpreter that has imported the service's modules and built a warm
+# service once. A lane then starts in milliseconds instead of importing everything again
+# (~1.4 s of CPU each), shares that memory with its siblings until it writes to it, and
+# inherits no thread or lock of the worker (which a plain fork of the running server would).
+_CTX = fork_server.CONTEXT
 
 
 _STARTER: concurrent.futures.ThreadPoolExecutor | None = None
@@ -94,16 +89,42 @@ def _starter() -> concurrent.futures.ThreadPoolExecutor:
     return _STARTER
 
 
+_USERS = 0  # Lanes of this process that use the fork server (tests build several apps)
+
+
+def use_fork_server() -> None:
+    """Count one more user of the fork server (a :class:`~exoserve.api.lanes.Lanes` with
+    process lanes): it is stopped only when the last one closes (its lanes die with it)."""
+    global _USERS
+    _USERS += 1
+
+
+def release_fork_server() -> None:
+    """One user fewer; the last one stops the fork server (:func:`stop_fork_server`)."""
+    global _USERS
+    _USERS = max(0, _USERS - 1)
+    if _USERS == 0:
+        stop_fork_server()
+
+
 def stop_fork_server() -> None:
     """Terminate the lanes' fork server (SIGTERM: it installs no handler for it, so it ends at
-    once). Left to notice the worker's exit, it would first finalise everything it imported,
-    a few tenths of a second at shutdown. A later lane start begins a new one."""
+    once) and reap it, so that a later lane start begins a new one rather than forking from
+    the dying one (whose children the kernel kills as it exits). Left to notice the worker's
+    exit, it would first finalise everything it imported, a few tenths of a second at
+    shutdown."""
     from multiprocessing import forkserver
 
-    pid = getattr(getattr(forkserver, "_forkserver", None), "_forkserver_pid", None)
-    if pid:
-        with contextlib.suppress(OSError):
-            os.kill(pid, signal.SIGTERM)
+    server = getattr(forkserver, "_forkserver", None)
+    pid = getattr(server, "_forkserver_pid", None)
+    if not pid:
+        return
+    with contextlib.suppress(OSError):
+        os.kill(pid, signal.SIGTERM)
+    stop = getattr(server, "_stop", None)  # closes its pipe, waits for it, forgets it
+    if stop is not None:
+        with contextlib.suppress(OSError, ChildProcessError):
+            stop()
 
 
 def _frame(msg: Any) -> bytes:
@@ -263,8 +284,13 @@ def serve(sock: socket.socket, control: socket.socket, settings: Any, name: str,
     deadline.share_the_core()
 
     t0 = time.monotonic()
-    service = Service(settings)
-    warm_up(service)
+    preloaded = sys.modules.get(fork_server.PRELOAD)  # the fork server's warm service
+    key = fork_server.settings_key(settings)
+    if preloaded is not None and preloaded.SERVICE is not None and preloaded.KEY == key:
+        service = preloaded.SERVICE
+    else:  # other settings (or no fork server): build and warm up here
+        service = Service(settings)
+        warm_up(service)
     # the model and planners live as long as the process: out of the cyclic collector's sight
     gc.collect()
     gc.freeze()
@@ -360,6 +386,7 @@ class ProcessLane:
         gen = self._gen
         mine, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
         control, their_control = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+        fork_server.start(self.settings)  # (if none runs yet: its preload builds the service)
         proc = _CTX.Process(
             target=serve,
             args=(theirs, their_control, self.settings, self.name, self.niceness),

@@ -24,12 +24,12 @@ import numpy as np
 from pydantic import BaseModel, ValidationError
 
 from exoserve.api import schemas
-from exoserve.api.errors import validation_errors
-from exoserve.api.responses import dumps
+from exoserve.api.encoding import dumps
 from exoserve.api.service import Service
+from exoserve.api.validation import validation_errors
 from exoserve.deadline import Deadline
 from exoserve.errors import InputError
-from exoserve.planner import Previous
+from exoserve.planning.planner import Previous
 
 PLAN = "plan"
 KINEMATICS = "kinematics"

@@ -40,8 +40,9 @@ from typing import Any
 
 from prometheus_client import CollectorRegistry, Counter, Gauge
 
+from exoserve.api import fork_server
 from exoserve.api.bulk import BulkPool
-from exoserve.api.lane_process import ProcessLane, stop_fork_server
+from exoserve.api.lane_process import ProcessLane, release_fork_server, use_fork_server
 from exoserve.api.lane_work import LaneUnavailable, PlanOutcome, Work, execute
 from exoserve.api.service import Service
 from exoserve.api.settings import ServiceSettings
@@ -208,6 +209,8 @@ class Lanes:
     def __init__(self, settings: ServiceSettings, metrics: LaneMetrics | None = None) -> None:
         sys.setswitchinterval(SWITCH_INTERVAL)
         self.settings = settings
+        if settings.lanes == "processes":  # its preload builds the lanes' service meanwhile
+            fork_server.start(settings)
         self.service = Service(settings)
         self.metrics = metrics
         cancelled = metrics.count_cancelled if metrics is not None else None
@@ -215,6 +218,7 @@ class Lanes:
         lanes: list[ProcessLane | ThreadLane]
         if settings.lanes == "processes":
             restart = metrics.count_restart if metrics is not None else None
+            use_fork_server()
             lanes = [ProcessLane(n, settings, LANE_NICENESS, cancelled, restart) for n in names]
         else:
             lanes = [ThreadLane(n, Service(settings), cancelled) for n in names]
@@ -224,6 +228,7 @@ class Lanes:
             for lane in lanes:
                 metrics.pending.labels(lane.name).set_function(functools.partial(_pending, lane))
         self.bulk = BulkPool(settings)
+        self._released = False
 
     @property
     def all(self) -> list[ProcessLane | ThreadLane]:
@@ -254,8 +259,9 @@ class Lanes:
     def close(self) -> None:
         for lane in self.all:  # all at once, then wait: shutdown within about a second
             lane.terminate()
-        if self.settings.lanes == "processes":
-            stop_fork_server()
+        if self.settings.lanes == "processes" and not self._released:
+            self._released = True
+            release_fork_server()
         self.bulk.close()
         for lane in self.all:
             lane.close()

@@ -4,17 +4,10 @@ from __future__ import annotations
 
 from typing import Any
 
-import orjson
 from starlette.responses import Response
 
+from exoserve.api.encoding import dumps
 from exoserve.api.schemas import Error
-
-_OPTIONS = orjson.OPT_SERIALIZE_NUMPY
-
-
-def dumps(content: Any) -> bytes:
-    """JSON bytes of plain data and NumPy arrays (orjson)."""
-    return orjson.dumps(content, option=_OPTIONS)
 
 
 class FastJSON(Response):
