@@ -286,7 +286,8 @@ def serve(sock: socket.socket, control: socket.socket, settings: Any, name: str,
     t0 = time.monotonic()
     preloaded = sys.modules.get(fork_server.PRELOAD)  # the fork server's warm service
     key = fork_server.settings_key(settings)
-    if preloaded is not None and preloaded.SERVICE is not None and preloaded.KEY == key:
+    warm = preloaded is not None and preloaded.SERVICE is not None and preloaded.KEY == key
+    if warm:
         service = preloaded.SERVICE
     else:  # other settings (or no fork server): build and warm up here
         service = Service(settings)
@@ -295,7 +296,8 @@ def serve(sock: socket.socket, control: socket.socket, settings: Any, name: str,
     gc.collect()
     gc.freeze()
     child = _Child(sock, control, service)
-    child.send((_READY, "ready", {"pid": os.getpid(), "seconds": time.monotonic() - t0}, None))
+    info = {"pid": os.getpid(), "seconds": time.monotonic() - t0, "preloaded": warm}
+    child.send((_READY, "ready", info, None))
     threading.Thread(target=child.listen, name="exoserve-lane-control", daemon=True).start()
     child.serve()
 
@@ -363,6 +365,7 @@ class ProcessLane:
         self.pending = 0  # requests handed over and not answered yet
         self.ready = False
         self.pid: int | None = None
+        self.preloaded = False
         self.start_seconds = 2.0  # how long the last start took (Retry-After while restarting)
         self.closing = False
         self._seq = _READY
@@ -422,6 +425,7 @@ class ProcessLane:
             self._kill()
             return
         self.pid = info["pid"]
+        self.preloaded = bool(info.get("preloaded"))  # forked with the fork server's service
         self.start_seconds = time.monotonic() - t0
         self.ready = True
         if self._watch is None:

@@ -10,6 +10,7 @@ import json
 import os
 import signal
 import socket
+import subprocess
 import sys
 import threading
 import time
@@ -21,7 +22,7 @@ from websockets.sync.client import connect
 
 from exoserve.api.bulk import BulkPool, PoolBusy
 from exoserve.api.settings import ServiceSettings
-from tests.conftest import WORST, start_server, stop_server
+from tests.conftest import ROOT, WORST, start_server, stop_server
 
 BAND = {
     "q": [0.7, 0.26, 0.78, 0.17],
@@ -270,7 +271,9 @@ def lane_server():
 
 def test_the_lanes_are_processes_of_their_own(lane_server):
     proc, _ = lane_server
-    pids = lane_pids(proc.pid)  # and the trajectory process, exo-bulk
+    # and the trajectory process, exo-bulk, which names itself once it has imported the service
+    wait_for(lambda: "bulk" in lane_pids(proc.pid), "the trajectory process")
+    pids = lane_pids(proc.pid)
     assert set(pids) == {"interactive", "stream-0", "stream-1", "bulk"}, pids
     assert proc.pid not in pids.values()
 
@@ -426,3 +429,56 @@ def test_a_stream_that_closes_cancels_the_frame_it_is_planning(lane_server):
             os.kill(pid, signal.SIGCONT)
     wait_for(lambda: cancelled() >= before + 1, "the cancellation in the lane process")
     assert cancelled() == before + 1
+
+
+FORK_SERVER_SCRIPT = """
+import json
+from fastapi.testclient import TestClient
+from exoserve.api import create_app, fork_server
+from exoserve.api.settings import ServiceSettings
+
+def lanes(app):
+    return [(lane.preloaded, lane.ready) for lane in app.state.lanes.all]
+
+body = {"q": [0.7, 0.26, 0.78, 0.17], "target": {"kind": "band", "anchor": [0.35, -0.25, -0.75], "stiffness": 60.0}}
+out = {}
+a = create_app(ServiceSettings(access_log=False, plan_deadline_ms=1000))
+with TestClient(a) as ca:
+    out["a"] = lanes(a)
+    b = create_app(ServiceSettings(access_log=False, plan_deadline_ms=900))
+    with TestClient(b) as cb:
+        out["b"] = lanes(b)
+        out["b_plan"] = cb.post("/v1/plan", json=body).json()["status"]
+    out["a_after_b"] = lanes(a)
+    out["a_plan"] = ca.post("/v1/plan", json=body).json()["status"]
+out["server_left"] = fork_server.running()
+c = create_app(ServiceSettings(access_log=False, plan_deadline_ms=800))
+with TestClient(c) as cc:
+    out["c"] = lanes(c)
+    out["c_plan"] = cc.post("/v1/plan", json=body).json()["status"]
+print(json.dumps(out))
+"""
+
+
+def test_lanes_fork_from_the_fork_server_s_warm_service_and_outlive_other_apps():
+    """In a fresh interpreter: the first app's lanes fork from the fork server's preloaded
+    service; a second app with other settings builds its own in its lanes; closing it leaves
+    the first app's lanes serving (the fork server stops with its last user only); after the
+    last app a new one gets a new fork server (not the dying one: its lanes would die with it)."""
+    if not sys.platform.startswith("linux"):
+        pytest.skip("the fork server is Linux's (and macOS's) multiprocessing start method")
+    done = subprocess.run(
+        [sys.executable, "-c", FORK_SERVER_SCRIPT],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=HANG * 4,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    assert out["a"] == [[True, True]] * 3, out
+    assert out["b"] == [[False, True]] * 3 and out["b_plan"] == "ok", out
+    assert out["a_after_b"] == [[True, True]] * 3 and out["a_plan"] == "ok", out
+    assert out["server_left"] is False, out
+    assert out["c"] == [[True, True]] * 3 and out["c_plan"] == "ok", out
