@@ -101,6 +101,48 @@ class PlanningConfig(_Strict):
     stability_margin: NonNegative = 0.0
 
 
+class DynamicsConfig(_Strict):
+    """The arm in motion (docs/simulation.md), assumed."""
+
+    joint_damping: NonNegative = 0.3  # N m s/rad, viscous, each joint
+    step: Positive = 0.001  # s, the simulation's fixed integration step
+
+
+class ValvesConfig(_Strict):
+    """Each bundle's pressure follows its command: dp/dt = clip((p_cmd - p)/tau, +-rate)."""
+
+    time_constant: Positive = 0.03  # s, the first-order lag tau_v
+    max_rate: Positive = 3000.0  # kPa/s, the rate limit
+
+    @model_validator(mode="after")
+    def _small(self) -> ValvesConfig:
+        if self.time_constant > 10.0:
+            raise ValueError(f"time_constant ({self.time_constant} s) must be at most 10 s")
+        return self
+
+
+class UserConfig(_Strict):
+    """The user's hand coupled to the device's: F_u = K (X_u - X) + D (dX_u/dt - dX/dt)."""
+
+    stiffness: Positive = 2000.0  # N/m, K_u, a human arm's impedance
+    damping: NonNegative = 30.0  # N s/m, D_u
+
+
+class ControllerConfig(_Strict):
+    """The planning loop of a simulation."""
+
+    frame_rate: Positive = 90.0  # Hz, plans per second
+    sensor_delay: NonNegative = 0.0  # s, how old the sensed pose is when a plan starts
+
+    @model_validator(mode="after")
+    def _rates(self) -> ControllerConfig:
+        if self.frame_rate > 10000.0:
+            raise ValueError(f"frame_rate ({self.frame_rate} Hz) must be at most 10000 Hz")
+        if self.sensor_delay > 1.0:
+            raise ValueError(f"sensor_delay ({self.sensor_delay} s) must be at most 1 s")
+        return self
+
+
 class JointConfig(_Strict):
     """One antagonistic joint (model.md §3). Angles in degrees."""
 
@@ -143,10 +185,20 @@ class ExoConfig(_Strict):
     pressure: PressureConfig
     limits: LimitsConfig
     planning: PlanningConfig = Field(default_factory=PlanningConfig)
+    dynamics: DynamicsConfig = Field(default_factory=DynamicsConfig)
+    valves: ValvesConfig = Field(default_factory=ValvesConfig)
+    user: UserConfig = Field(default_factory=UserConfig)
+    controller: ControllerConfig = Field(default_factory=ControllerConfig)
     joints: list[JointConfig] = Field(min_length=4, max_length=4)
 
     @model_validator(mode="after")
     def _pretension(self) -> ExoConfig:
+        if self.controller.frame_rate * self.dynamics.step > 1.0:
+            raise ConfigError(
+                "controller.frame_rate",
+                f"{self.controller.frame_rate:g} Hz is faster than the simulation step "
+                f"dynamics.step = {self.dynamics.step:g} s allows (one plan per step at most)",
+            )
         cmax = self.muscle.max_contraction
         names = [j.name for j in self.joints]
         if len(set(names)) != len(names):

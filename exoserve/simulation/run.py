@@ -1,0 +1,186 @@
+r"""The closed loop: arm, valves, user and a controller, stepped at a fixed step (1 kHz default).
+
+Each step (dt [s], from the parameter file's ``[dynamics].step``):
+
+1. at a frame (every 1/frame_rate s) the controller plans from the pose sensed
+   ``sensor_delay`` s ago; its pressures become the valves' command;
+2. the user's coupling force F_u [N] from the hand's position and velocity;
+3. ABA for q'' under tau_m(q, p) - D q' + J^T F_u, then the semi-implicit (symplectic) Euler
+   step v += dt q'', q += dt v; or, with ``integrator="rk4"``, a classical Runge-Kutta step at
+   the step's pressures;
+4. the valves advance toward their command (:mod:`exoserve.simulation.valves`).
+
+Everything is deterministic: no clocks, no random numbers. :class:`Simulator` holds what is
+built once (the exoskeleton, the dynamics, the planner); :meth:`Simulator.run` one run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from exoserve.model.config import ExoConfig, load_config
+from exoserve.planning.planner import Planner
+from exoserve.simulation.controllers import Controller, make_controller
+from exoserve.simulation.dynamics import ArmDynamics
+from exoserve.simulation.scenario import Scenario
+from exoserve.simulation.user import HandCoupling
+from exoserve.simulation.valves import Valves
+from exoserve.stiffness.exoskeleton import Exoskeleton
+
+INTEGRATORS = ("semi_implicit", "rk4")
+
+
+@dataclass
+class Trace:
+    """A run's samples, one row per step (N rows), robot frame.
+
+    Attributes:
+        t: (N,) time [s]; q: (N, 4) joint angles [rad]; x: (N, 3) hand position [m];
+        x_user: (N, 3) the user's hand [m]; p_cmd, p: (N, 8) commanded and actual pressures
+        [kPa], pa1..pa4 then pb1..pb4; force: (N, 3) the force the device applies to the hand
+        (-F_u) [N]; ideal: (N, 3) the ideal band's pull at the hand [N]; power: (N,) the
+        device's power into the user (-F_u . dX/dt) [W].
+    """
+
+    controller: str
+    scenario: Scenario
+    t: np.ndarray
+    q: np.ndarray
+    x: np.ndarray
+    x_user: np.ndarray
+    p_cmd: np.ndarray
+    p: np.ndarray
+    force: np.ndarray
+    ideal: np.ndarray
+    power: np.ndarray
+    statuses: dict[str, int] = field(default_factory=dict)
+    dt: float = 0.001
+    valve_time_constant: float = 0.0
+    frame_rate: float = 0.0
+
+
+class Simulator:
+    """What a run needs, built once: the exoskeleton of ``config`` (default: the packaged
+    parameters), one arm's dynamics and planner, the valves, the user's coupling.
+
+    Args:
+        config: the parameter file.
+        arm: ``right`` or ``left``.
+        valve_time_constant: overrides ``[valves].time_constant`` [s].
+        damping: overrides ``[dynamics].joint_damping`` [N m s/rad].
+        user: overrides ``[user]`` (a :class:`HandCoupling`).
+    """
+
+    def __init__(
+        self,
+        config: ExoConfig | None = None,
+        arm: str = "right",
+        valve_time_constant: float | None = None,
+        damping: float | None = None,
+        user: HandCoupling | None = None,
+    ) -> None:
+        self.config = cfg = config or load_config()
+        self.exo = Exoskeleton(cfg)
+        self.arm = self.exo.arm(arm)
+        jd = cfg.dynamics.joint_damping if damping is None else float(damping)
+        self.dynamics = ArmDynamics(self.arm, jd)
+        self.planner = Planner(self.arm, cfg.limits, cfg.planning)
+        self.valves = Valves.from_config(cfg, valve_time_constant)
+        self.user = user or HandCoupling(cfg.user.stiffness, cfg.user.damping)
+        self.dt = cfg.dynamics.step
+        self.frame_rate = cfg.controller.frame_rate
+        self.sensor_delay = cfg.controller.sensor_delay
+
+    def controller(self, name: str, scenario: Scenario, objective: str = "min_pressure") -> Controller:
+        """A controller of :data:`~exoserve.simulation.controllers.CONTROLLERS` on the scenario's
+        band; ``predict`` looks ahead by the valve time constant, the sensor delay and half a frame."""
+        horizon = self.valves.time_constant + self.sensor_delay + 0.5 / self.frame_rate
+        return make_controller(name, self.planner, scenario.band.target(), scenario.start, horizon, objective)
+
+    def run(
+        self, scenario: Scenario, controller: str | Controller, integrator: str = "semi_implicit"
+    ) -> Trace:
+        """Simulate ``scenario`` under ``controller`` (a name or a built one) [see module doc]."""
+        if integrator not in INTEGRATORS:
+            raise ValueError(f"integrator must be one of {list(INTEGRATORS)}, got {integrator!r}")
+        ctl = self.controller(controller, scenario) if isinstance(controller, str) else controller
+        dyn, valves, user, dt = self.dynamics, self.valves, self.user, self.dt
+        n = int(round(scenario.path.duration / dt)) + 1
+        t = np.arange(n) * dt
+        xu, vu = scenario.path.at(t)
+        frame = 1.0 / self.frame_rate
+        delay = int(round(self.sensor_delay / dt))
+        q_hist = np.empty((n, dyn.h))
+        v_hist = np.empty((n, dyn.h))
+        x_out, f_out = np.empty((n, 3)), np.empty((n, 3))
+        p_cmd_out, p_out, power = np.empty((n, 8)), np.empty((n, 8)), np.empty(n)
+        pa, pb = ctl.initial()
+        p = np.concatenate([pa, pb])
+        p_cmd = p.copy()
+        q = scenario.start.copy()
+        v = np.zeros(dyn.h)
+        next_frame = 0.0
+        h = dyn.h
+        for k in range(n):
+            q_hist[k], v_hist[k] = q, v
+            if t[k] >= next_frame - 1e-12:
+                ks = max(k - delay, 0)
+                pa, pb = ctl.command(q_hist[ks], v_hist[ks])
+                p_cmd = np.concatenate([pa, pb])
+                next_frame += frame
+            x, jac = dyn.hand(q)
+            fu = user.force(xu[k], vu[k], x, jac @ v)
+            x_out[k], f_out[k] = x, -fu
+            power[k] = -fu @ (jac @ v)
+            p_cmd_out[k], p_out[k] = p_cmd, p
+            if k == n - 1:
+                break
+            if integrator == "semi_implicit":
+                tau = dyn.torque(q, v, p[:h], p[h:], jac, fu)
+                v = v + dt * dyn.acceleration(q, v, tau)
+                q = q + dt * v
+            else:
+                q, v = self._rk4(q, v, p, xu[k], vu[k], xu[k + 1], vu[k + 1])
+            p = valves.step(p, p_cmd, dt)
+        ideal = scenario.band.force(x_out)
+        return Trace(
+            controller=ctl.name,
+            scenario=scenario,
+            t=t,
+            q=q_hist,
+            x=x_out,
+            x_user=xu,
+            p_cmd=p_cmd_out,
+            p=p_out,
+            force=f_out,
+            ideal=ideal,
+            power=power,
+            statuses=dict(ctl.statuses),
+            dt=dt,
+            valve_time_constant=valves.time_constant,
+            frame_rate=self.frame_rate,
+        )
+
+    def _rk4(self, q, v, p, xu0, vu0, xu1, vu1) -> tuple[np.ndarray, np.ndarray]:
+        """One classical Runge-Kutta step of (q, v) [rad, rad/s] at pressures p [kPa], the
+        user's hand interpolated linearly over the step."""
+        dyn, user, dt, h = self.dynamics, self.user, self.dt, self.dynamics.h
+        pa, pb = p[:h], p[h:]
+
+        def f(qq: np.ndarray, vv: np.ndarray, s: float) -> np.ndarray:
+            x, jac = dyn.hand(qq)
+            fu = user.force(xu0 + s * (xu1 - xu0), vu0 + s * (vu1 - vu0), x, jac @ vv)
+            return dyn.acceleration(qq, vv, dyn.torque(qq, vv, pa, pb, jac, fu))
+
+        a1 = f(q, v, 0.0)
+        q2, v2 = q + 0.5 * dt * v, v + 0.5 * dt * a1
+        a2 = f(q2, v2, 0.5)
+        q3, v3 = q + 0.5 * dt * v2, v + 0.5 * dt * a2
+        a3 = f(q3, v3, 0.5)
+        q4, v4 = q + dt * v3, v + dt * a3
+        a4 = f(q4, v4, 1.0)
+        q_new = q + dt / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
+        v_new = v + dt / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        return q_new, v_new

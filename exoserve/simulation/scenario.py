@@ -1,0 +1,157 @@
+"""Scenarios: the gymnastics band stretched from a start posture and back, and their scene file.
+
+A scene file (TOML; the packaged one is ``exoserve/data/band_stretch.toml``) names the arm, the
+band (anchor [m], stiffness [N/m], rest length [m]), the start posture [deg], the stretch [m]
+along the band's line away from its anchor, the speeds [m/s], the user's acceleration [m/s^2]
+and the pause [s] before and after. :func:`scenarios` turns it into one :class:`Scenario` per
+speed; :func:`reachable_stretch` caps the stretch where the arm can no longer follow the line
+(the hand's reach, or a joint at the end of its actuation range).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from exoserve.errors import ConfigError
+from exoserve.model.config import ExoConfig
+from exoserve.simulation.band import Band
+from exoserve.simulation.posture import ReferencePosture
+from exoserve.simulation.user import StretchPath
+from exoserve.stiffness.exoskeleton import Arm
+
+SCENE_FILE = "band_stretch.toml"
+# The IK's largest miss [m] of a point of the line before the stretch counts as out of reach.
+REACH_TOLERANCE = 1e-4
+# The step [m] along the line at which the reach is searched.
+REACH_STEP = 0.002
+
+
+class SceneFile(BaseModel):
+    """The scene file's fields (units in :mod:`exoserve.simulation.scenario`)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: str = Field(min_length=1)
+    arm: str = Field(pattern="^(right|left)$")
+    anchor: tuple[float, float, float]
+    band_stiffness: float = Field(gt=0, allow_inf_nan=False)  # N/m
+    rest_length: float = Field(ge=0, allow_inf_nan=False)  # m
+    start_deg: tuple[float, float, float, float]
+    stretch: float = Field(gt=0, le=2.0, allow_inf_nan=False)  # m
+    speeds: list[float] = Field(min_length=1)  # m/s
+    acceleration: float = Field(gt=0, allow_inf_nan=False)  # m/s^2
+    pause: float = Field(ge=0, le=10.0, allow_inf_nan=False)  # s
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One run: the band, the arm, the start posture [rad], the user's path, and the stretch
+    asked for [m] (the path's own may be less: capped at the reach)."""
+
+    name: str
+    arm: str
+    band: Band
+    start: np.ndarray
+    path: StretchPath
+    stretch_asked: float
+
+    @property
+    def capped(self) -> bool:
+        """Whether the stretch was cut at the arm's reach."""
+        return self.path.stretch < self.stretch_asked - 1e-12
+
+
+def load_scene_file(path: str | Path | None = None) -> SceneFile:
+    """Read and check a scene file (default: the packaged one).
+
+    Raises:
+        ConfigError: naming the field, for unreadable or malformed files.
+    """
+    if path is None:
+        text = resources.files("exoserve.data").joinpath(SCENE_FILE).read_text("utf-8")
+        source = f"exoserve/data/{SCENE_FILE}"
+    else:
+        try:
+            text = Path(path).read_text("utf-8")
+        except OSError as exc:
+            raise ConfigError("<file>", f"cannot read {path}: {exc.strerror}") from None
+        source = str(path)
+    try:
+        scene = SceneFile.model_validate(tomllib.loads(text))
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("<file>", f"not valid TOML ({exc}) in {source}") from None
+    except ValidationError as exc:
+        err = exc.errors(include_url=False, include_input=False)[0]
+        loc = ".".join(str(p) for p in err["loc"]) or "<root>"
+        raise ConfigError(loc, f"{err['msg']} (in {source})") from None
+    for i, v in enumerate(scene.speeds):
+        if not (math.isfinite(v) and 0.0 < v <= 10.0):
+            raise ConfigError(f"speeds.{i}", f"must lie in (0, 10] m/s, got {v} (in {source})")
+    return scene
+
+
+def check_start(scene: SceneFile, cfg: ExoConfig) -> np.ndarray:
+    """The start posture [rad], checked against the actuation ranges."""
+    for j, (v, jc) in enumerate(zip(scene.start_deg, cfg.joints, strict=True)):
+        lo, hi = jc.actuation_range_deg
+        if not lo <= v <= hi:
+            raise ConfigError(
+                f"start_deg.{j}", f"{v} deg is outside the actuation range [{lo}, {hi}] deg of {jc.name}"
+            )
+    return np.radians(np.array(scene.start_deg, float))
+
+
+def reachable_stretch(arm: Arm, start: np.ndarray, direction: np.ndarray, stretch: float) -> float:
+    """How far [m] (at most ``stretch``) the hand can follow the line from its position at
+    ``start`` [rad] along unit ``direction``: the IK with the start as the preferred posture
+    stays within the actuation ranges and on the line (:data:`REACH_TOLERANCE`)."""
+    ik = ReferencePosture(arm, start, iterations=6)
+    x0 = arm.chain.position(start)
+    q = start
+    done = 0.0
+    for s in np.arange(REACH_STEP, stretch + REACH_STEP, REACH_STEP):
+        s = min(float(s), stretch)
+        q, miss = ik.solve(x0 + s * direction, q)
+        if miss > REACH_TOLERANCE:
+            return done
+        done = s
+    return done
+
+
+def scenarios(
+    scene: SceneFile,
+    arm: Arm,
+    cfg: ExoConfig,
+    coupling_stiffness: float,
+    speeds: list[float] | None = None,
+) -> list[Scenario]:
+    """One :class:`Scenario` per speed [m/s] (default: the scene's). The user's hand starts
+    where it holds the arm still against the band's pull at the start posture (the coupling of
+    stiffness ``coupling_stiffness`` [N/m] stretched by pull / K_u) and moves along the band's
+    line away from the anchor."""
+    start = check_start(scene, cfg)
+    band = Band(np.array(scene.anchor, float), scene.band_stiffness, scene.rest_length)
+    x0 = arm.chain.position(start)
+    away = -band.directions(x0)
+    stretch = reachable_stretch(arm, start, away, scene.stretch)
+    if stretch <= 0.0:
+        raise ConfigError("start_deg", "the arm cannot move the hand away from the anchor from this posture")
+    hold = x0 - band.force(x0) / coupling_stiffness  # F_u = -pull at the start
+    return [
+        Scenario(
+            scene.name,
+            scene.arm,
+            band,
+            start,
+            StretchPath(hold, away, stretch, float(v), scene.acceleration, scene.pause),
+            scene.stretch,
+        )
+        for v in (scene.speeds if speeds is None else speeds)
+    ]

@@ -1,0 +1,106 @@
+r"""The user: a hand moved along a path, coupled to the device's hand by a human arm's impedance.
+
+.. math::
+
+    F_u = K_u (X_u - X) + D_u (\dot X_u - \dot X)
+
+F_u [N] is the force the user applies to the device's hand; the device applies -F_u to the
+user. K_u [N/m] and D_u [N s/m] are assumed (the parameter file's ``[user]``).
+:class:`StretchPath` moves the user's hand from a start point along a unit direction by a
+stretch and back, each way at a constant speed reached and left with a constant acceleration,
+with a pause before and after.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class HandCoupling:
+    """The user's arm impedance: stiffness K_u [N/m], damping D_u [N s/m]."""
+
+    stiffness: float
+    damping: float
+
+    def force(self, x_user: np.ndarray, v_user: np.ndarray, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """F_u [N] on the device's hand at X [m], dX/dt [m/s] from the user's hand X_u [m],
+        dX_u/dt [m/s]."""
+        return self.stiffness * (x_user - x) + self.damping * (v_user - v)
+
+
+@dataclass(frozen=True)
+class _Leg:
+    """Distance [m] at a top speed [m/s] with an acceleration [m/s^2]: a trapezoid (or a
+    triangle where the distance is too short to reach the speed)."""
+
+    distance: float
+    speed: float
+    acceleration: float
+
+    @property
+    def ramp(self) -> float:
+        """Time [s] to reach the top speed (or the peak of a triangle)."""
+        return min(self.speed / self.acceleration, math.sqrt(self.distance / self.acceleration))
+
+    @property
+    def duration(self) -> float:
+        """Time [s] of the whole leg."""
+        top = self.acceleration * self.ramp
+        cruise = (self.distance - top * self.ramp) / top
+        return 2.0 * self.ramp + cruise
+
+    def at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(distance [m], speed [m/s]) covered at times t [s] into the leg (clipped to it)."""
+        a, ramp, total = self.acceleration, self.ramp, self.duration
+        top = a * ramp
+        t = np.clip(t, 0.0, total)
+        s = np.where(
+            t < ramp,
+            0.5 * a * t * t,
+            np.where(
+                t <= total - ramp,
+                0.5 * a * ramp * ramp + top * (t - ramp),
+                self.distance - 0.5 * a * (total - t) ** 2,
+            ),
+        )
+        v = np.where(t < ramp, a * t, np.where(t <= total - ramp, top, a * (total - t)))
+        return s, v
+
+
+@dataclass(frozen=True)
+class StretchPath:
+    """The user's hand from ``start`` [m] along unit ``direction`` by ``stretch`` [m] and back,
+    at ``speed`` [m/s] (``acceleration`` [m/s^2] to reach it), still for ``pause`` [s] before
+    and after."""
+
+    start: np.ndarray
+    direction: np.ndarray
+    stretch: float
+    speed: float
+    acceleration: float
+    pause: float
+
+    @property
+    def leg(self) -> _Leg:
+        return _Leg(self.stretch, self.speed, self.acceleration)
+
+    @property
+    def duration(self) -> float:
+        """The whole run [s]: pause, out, back, pause."""
+        return 2.0 * self.pause + 2.0 * self.leg.duration
+
+    def at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The user's hand position (N, 3) [m] and velocity (N, 3) [m/s] at times t (N,) [s]."""
+        t = np.asarray(t, float)
+        leg = self.leg
+        out_t = t - self.pause
+        s_out, v_out = leg.at(out_t)
+        s_back, v_back = leg.at(out_t - leg.duration)
+        s = s_out - s_back
+        v = np.where(out_t < leg.duration, v_out, -v_back)
+        v = np.where((out_t < 0.0) | (out_t > 2.0 * leg.duration), 0.0, v)
+        return self.start + s[:, None] * self.direction, v[:, None] * self.direction
