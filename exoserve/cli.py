@@ -1,4 +1,4 @@
-"""Command line: ``exoserve serve | pose | gymnastics | view | calibrate | config | openapi``.
+"""Command line: ``exoserve serve | pose | gymnastics | simulate | view | calibrate | config | openapi``.
 It only parses arguments and prints; the work is in the library."""
 
 from __future__ import annotations
@@ -185,6 +185,42 @@ def _gymnastics(args: argparse.Namespace) -> int:
         print("\nwrote " + ", ".join(str(p) for p in paths))
         if not args.no_figures and not any(p.suffix == ".png" for p in paths):
             print("(no figures: a case is unstable here, and an unstable case has no ellipsoid to draw)")
+    return 0
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    from exoserve.model.config import load_config
+    from exoserve.simulation.scenario import load_scene_file
+    from exoserve.simulation.study import format_table, run_table, valve_sweep
+
+    cfg = load_config(args.config)
+    scene = load_scene_file(args.scene)
+    if args.stretch is not None:
+        scene = scene.model_copy(update={"stretch": args.stretch})
+    controllers = args.controller.split(",")
+    speeds = None if args.speed is None else _numbers(args.speed.split(","))
+    if args.sweep:
+        taus = [t / 1e3 for t in _numbers(args.sweep.split(","))]
+        summaries = valve_sweep(scene, taus, cfg, controllers, speeds)
+        paths: list = []
+    else:
+        summaries, paths = run_table(
+            scene,
+            cfg,
+            controllers,
+            speeds,
+            valve_time_constant=None if args.valve_ms is None else args.valve_ms / 1e3,
+            out=args.out,
+            figures=not args.no_figures,
+        )
+    if args.json:
+        print(json.dumps([s.as_dict() for s in summaries], indent=2))
+    else:
+        print(format_table(summaries))
+        if any(s.stretch_capped for s in summaries):
+            print(f"* the stretch asked for ({scene.stretch} m) is cut at the arm's reach")
+        if paths:
+            print("wrote " + ", ".join(str(p) for p in paths))
     return 0
 
 
@@ -395,6 +431,26 @@ def build_parser() -> argparse.ArgumentParser:
     )
     g.add_argument("--preload", action="store_true", help="the band pulls (the scene's rest_length)")
     g.set_defaults(func=_gymnastics)
+
+    sm = _command(
+        sub,
+        "simulate",
+        "the band stretched and released in a closed-loop simulation (docs/simulation.md)",
+        "Each controller (held, replan, predict) at each speed: the arm's dynamics, the valves, "
+        "the user's hand and the service's planner at the frame rate. Prints the table (--json: the "
+        "summaries); --out writes a CSV per run, a figure per speed and summary.json.",
+    )
+    sm.add_argument("--scene", help="scene TOML (default: the packaged band_stretch.toml)")
+    sm.add_argument("--config", help="model parameter TOML (default: the packaged one)")
+    sm.add_argument("--controller", default="held,replan,predict", help="comma-separated controllers")
+    sm.add_argument("--speed", help="comma-separated speeds [m/s] (default: the scene's)")
+    sm.add_argument("--stretch", type=float, help="stretch [m] (default: the scene's; capped at the reach)")
+    sm.add_argument("--valve-ms", type=float, help="valve time constant [ms] (default: the parameter file's)")
+    sm.add_argument("--sweep", help="comma-separated valve time constants [ms]: the table at each (no files)")
+    sm.add_argument("--out", help="folder for the CSVs, the figures and summary.json")
+    sm.add_argument("--no-figures", action="store_true", help="no PNGs in --out")
+    sm.add_argument("--json", action="store_true", help="print the summaries as JSON")
+    sm.set_defaults(func=_simulate)
 
     v = _command(
         sub,

@@ -111,14 +111,8 @@ class DynamicsConfig(_Strict):
 class ValvesConfig(_Strict):
     """Each bundle's pressure follows its command: dp/dt = clip((p_cmd - p)/tau, +-rate)."""
 
-    time_constant: Positive = 0.03  # s, the first-order lag tau_v
+    time_constant: float = Field(0.03, gt=0, le=10.0, allow_inf_nan=False)  # s, the first-order lag tau_v
     max_rate: Positive = 3000.0  # kPa/s, the rate limit
-
-    @model_validator(mode="after")
-    def _small(self) -> ValvesConfig:
-        if self.time_constant > 10.0:
-            raise ValueError(f"time_constant ({self.time_constant} s) must be at most 10 s")
-        return self
 
 
 class UserConfig(_Strict):
@@ -131,16 +125,9 @@ class UserConfig(_Strict):
 class ControllerConfig(_Strict):
     """The planning loop of a simulation."""
 
-    frame_rate: Positive = 90.0  # Hz, plans per second
-    sensor_delay: NonNegative = 0.0  # s, how old the sensed pose is when a plan starts
-
-    @model_validator(mode="after")
-    def _rates(self) -> ControllerConfig:
-        if self.frame_rate > 10000.0:
-            raise ValueError(f"frame_rate ({self.frame_rate} Hz) must be at most 10000 Hz")
-        if self.sensor_delay > 1.0:
-            raise ValueError(f"sensor_delay ({self.sensor_delay} s) must be at most 1 s")
-        return self
+    frame_rate: float = Field(90.0, gt=0, le=10000.0, allow_inf_nan=False)  # Hz, plans per second
+    # s, how old the sensed pose is when a plan starts
+    sensor_delay: float = Field(0.0, ge=0, le=1.0, allow_inf_nan=False)
 
 
 class JointConfig(_Strict):

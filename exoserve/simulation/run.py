@@ -16,6 +16,7 @@ built once (the exoskeleton, the dynamics, the planner); :meth:`Simulator.run` o
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -97,7 +98,9 @@ class Simulator:
         """A controller of :data:`~exoserve.simulation.controllers.CONTROLLERS` on the scenario's
         band; ``predict`` looks ahead by the valve time constant, the sensor delay and half a frame."""
         horizon = self.valves.time_constant + self.sensor_delay + 0.5 / self.frame_rate
-        return make_controller(name, self.planner, scenario.band.target(), scenario.start, horizon, objective)
+        return make_controller(
+            name, self.planner, scenario.band.target(), scenario.start, horizon=horizon, objective=objective
+        )
 
     def run(
         self, scenario: Scenario, controller: str | Controller, integrator: str = "semi_implicit"
@@ -138,11 +141,13 @@ class Simulator:
             if k == n - 1:
                 break
             if integrator == "semi_implicit":
-                tau = dyn.torque(q, v, p[:h], p[h:], jac, fu)
+                tau = dyn.torque(q, v, p[:h], p[h:], jac=jac, user=fu)
                 v = v + dt * dyn.acceleration(q, v, tau)
                 q = q + dt * v
             else:
-                q, v = self._rk4(q, v, p, xu[k], vu[k], xu[k + 1], vu[k + 1])
+                q, v = rk4_step(
+                    dyn, q, v, p, dt=dt, user_force=_Coupled(user, xu[k], vu[k], xu[k + 1], vu[k + 1])
+                )
             p = valves.step(p, p_cmd, dt)
         ideal = scenario.band.force(x_out)
         return Trace(
@@ -163,24 +168,41 @@ class Simulator:
             frame_rate=self.frame_rate,
         )
 
-    def _rk4(self, q, v, p, xu0, vu0, xu1, vu1) -> tuple[np.ndarray, np.ndarray]:
-        """One classical Runge-Kutta step of (q, v) [rad, rad/s] at pressures p [kPa], the
-        user's hand interpolated linearly over the step."""
-        dyn, user, dt, h = self.dynamics, self.user, self.dt, self.dynamics.h
-        pa, pb = p[:h], p[h:]
 
-        def f(qq: np.ndarray, vv: np.ndarray, s: float) -> np.ndarray:
-            x, jac = dyn.hand(qq)
-            fu = user.force(xu0 + s * (xu1 - xu0), vu0 + s * (vu1 - vu0), x, jac @ vv)
-            return dyn.acceleration(qq, vv, dyn.torque(qq, vv, pa, pb, jac, fu))
+class _Coupled:
+    """The user's force F_u [N] over one step, the user's hand interpolated linearly."""
 
-        a1 = f(q, v, 0.0)
-        q2, v2 = q + 0.5 * dt * v, v + 0.5 * dt * a1
-        a2 = f(q2, v2, 0.5)
-        q3, v3 = q + 0.5 * dt * v2, v + 0.5 * dt * a2
-        a3 = f(q3, v3, 0.5)
-        q4, v4 = q + dt * v3, v + dt * a3
-        a4 = f(q4, v4, 1.0)
-        q_new = q + dt / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
-        v_new = v + dt / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-        return q_new, v_new
+    def __init__(self, user: HandCoupling, x0, v0, x1, v1) -> None:
+        self.user, self.x0, self.v0, self.dx, self.dv = user, x0, v0, x1 - x0, v1 - v0
+
+    def __call__(self, x: np.ndarray, xdot: np.ndarray, s: float) -> np.ndarray:
+        return self.user.force(self.x0 + s * self.dx, self.v0 + s * self.dv, x, xdot)
+
+
+def rk4_step(
+    dyn: ArmDynamics,
+    q: np.ndarray,
+    v: np.ndarray,
+    p: np.ndarray,
+    dt: float,
+    user_force: Callable[[np.ndarray, np.ndarray, float], np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One classical Runge-Kutta step dt [s] of (q [rad], v [rad/s]) at fixed pressures p (8,)
+    [kPa] (pa then pb); ``user_force(X [m], dX/dt [m/s], s)`` [N] is the user's force on the
+    hand at the fraction s in [0, 1] of the step (None: no user)."""
+    h = dyn.h
+    pa, pb = p[:h], p[h:]
+
+    def f(qq: np.ndarray, vv: np.ndarray, s: float) -> np.ndarray:
+        x, jac = dyn.hand(qq)
+        fu = np.zeros(3) if user_force is None else user_force(x, jac @ vv, s)
+        return dyn.acceleration(qq, vv, dyn.torque(qq, vv, pa, pb, jac=jac, user=fu))
+
+    a1 = f(q, v, 0.0)
+    q2, v2 = q + 0.5 * dt * v, v + 0.5 * dt * a1
+    a2 = f(q2, v2, 0.5)
+    q3, v3 = q + 0.5 * dt * v2, v + 0.5 * dt * a2
+    a3 = f(q3, v3, 0.5)
+    q4, v4 = q + dt * v3, v + dt * a3
+    a4 = f(q4, v4, 1.0)
+    return q + dt / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4), v + dt / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)

@@ -146,12 +146,19 @@ def scenarios(
     hold = x0 - band.force(x0) / coupling_stiffness  # F_u = -pull at the start
     return [
         Scenario(
-            scene.name,
-            scene.arm,
-            band,
-            start,
-            StretchPath(hold, away, stretch, float(v), scene.acceleration, scene.pause),
-            scene.stretch,
+            name=scene.name,
+            arm=scene.arm,
+            band=band,
+            start=start,
+            path=StretchPath(
+                start=hold,
+                direction=away,
+                stretch=stretch,
+                speed=float(v),
+                acceleration=scene.acceleration,
+                pause=scene.pause,
+            ),
+            stretch_asked=scene.stretch,
         )
         for v in (scene.speeds if speeds is None else speeds)
     ]

@@ -1,0 +1,97 @@
+"""Runs by the table: controllers x speeds of a scene, their files, and the valve sweep.
+
+:func:`run_table` simulates each controller at each speed of a scene and, with ``out``, writes
+``<controller>_<speed>mps.csv`` per run, ``force_<speed>mps.png`` per speed and
+``summary.json``. :func:`valve_sweep` repeats runs over valve time constants [s]. Units as in
+:mod:`exoserve.simulation.summary`.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+from exoserve.model.config import ExoConfig
+from exoserve.simulation.controllers import CONTROLLERS
+from exoserve.simulation.output import write_csv, write_figure
+from exoserve.simulation.run import Simulator, Trace
+from exoserve.simulation.scenario import SceneFile, scenarios
+from exoserve.simulation.summary import Summary, summarize
+
+
+def _tag(speed: float) -> str:
+    return f"{speed:g}mps"
+
+
+def run_table(
+    scene: SceneFile,
+    config: ExoConfig | None = None,
+    controllers: Sequence[str] = CONTROLLERS,
+    speeds: Sequence[float] | None = None,
+    valve_time_constant: float | None = None,
+    out: str | Path | None = None,
+    figures: bool = True,
+) -> tuple[list[Summary], list[Path]]:
+    """Each controller at each speed [m/s] (default: the scene's) with the valves of ``config``
+    (``valve_time_constant`` [s] overrides); the summaries and the files written to ``out``."""
+    bad = [c for c in controllers if c not in CONTROLLERS]
+    if bad:
+        raise ValueError(f"controllers must be among {list(CONTROLLERS)}, got {bad}")
+    sim = Simulator(config, scene.arm, valve_time_constant=valve_time_constant)
+    runs = scenarios(scene, sim.arm, sim.config, sim.user.stiffness, None if speeds is None else list(speeds))
+    folder = None if out is None else Path(out)
+    if folder is not None:
+        folder.mkdir(parents=True, exist_ok=True)
+    summaries: list[Summary] = []
+    paths: list[Path] = []
+    for sc in runs:
+        traces: list[Trace] = []
+        for name in controllers:
+            trace = sim.run(sc, name)
+            traces.append(trace)
+            summaries.append(summarize(trace))
+            if folder is not None:
+                paths.append(write_csv(trace, folder / f"{name}_{_tag(sc.path.speed)}.csv"))
+        if folder is not None and figures:
+            title = (
+                f"{sc.name}: {100 * sc.path.stretch:.0f} cm at {sc.path.speed:g} m/s, "
+                f"valves {1e3 * sim.valves.time_constant:g} ms"
+            )
+            paths.append(write_figure(traces, folder / f"force_{_tag(sc.path.speed)}.png", title))
+    if folder is not None:
+        summary_path = folder / "summary.json"
+        summary_path.write_text(json.dumps([s.as_dict() for s in summaries], indent=2) + "\n", "utf-8")
+        paths.append(summary_path)
+    return summaries, paths
+
+
+def valve_sweep(
+    scene: SceneFile,
+    time_constants: Sequence[float],
+    config: ExoConfig | None = None,
+    controllers: Sequence[str] = ("replan", "predict"),
+    speeds: Sequence[float] | None = None,
+) -> list[Summary]:
+    """:func:`run_table` (no files) at each valve time constant [s]."""
+    out: list[Summary] = []
+    for tau in time_constants:
+        out.extend(run_table(scene, config, controllers, speeds, valve_time_constant=tau)[0])
+    return out
+
+
+def format_table(summaries: Sequence[Summary]) -> str:
+    """The summaries as a text table (one row per run)."""
+    head = (
+        f"{'controller':>10} {'speed m/s':>9} {'valve ms':>8} {'stretch cm':>10} {'rms %':>7} "
+        f"{'max %':>7} {'energy J':>9} {'lag ms':>7}"
+    )
+    rows = [head]
+    for s in summaries:
+        cap = "*" if s.stretch_capped else " "
+        rows.append(
+            f"{s.controller:>10} {s.speed_m_s:9.2f} {1e3 * s.valve_time_constant_s:8.1f} "
+            f"{100 * s.stretch_m:9.1f}{cap} {s.rms_error_percent:7.2f} {s.max_error_percent:7.2f} "
+            f"{s.injected_energy_j:9.4f} {s.lag_ms:7.0f}"
+        )
+    return "\n".join(rows)
