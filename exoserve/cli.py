@@ -190,18 +190,18 @@ def _gymnastics(args: argparse.Namespace) -> int:
 
 def _simulate(args: argparse.Namespace) -> int:
     from exoserve.model.config import load_config
-    from exoserve.simulation.scenario import load_scene_file
+    from exoserve.simulation.scenario import load_scene_file, with_changes
     from exoserve.simulation.study import format_table, run_table, valve_sweep
 
     cfg = load_config(args.config)
     scene = load_scene_file(args.scene)
-    if args.stretch is not None:
-        scene = scene.model_copy(update={"stretch": args.stretch})
+    changes = {"stretch": args.stretch, "acceleration": args.acceleration}
+    scene = with_changes(scene, **{k: v for k, v in changes.items() if v is not None})
     controllers = args.controller.split(",")
     speeds = None if args.speed is None else _numbers(args.speed.split(","))
     if args.sweep:
         taus = [t / 1e3 for t in _numbers(args.sweep.split(","))]
-        summaries = valve_sweep(scene, taus, cfg, controllers, speeds)
+        summaries = valve_sweep(scene, taus, cfg, controllers, speeds, objective=args.objective)
         paths: list = []
     else:
         summaries, paths = run_table(
@@ -212,6 +212,7 @@ def _simulate(args: argparse.Namespace) -> int:
             valve_time_constant=None if args.valve_ms is None else args.valve_ms / 1e3,
             out=args.out,
             figures=not args.no_figures,
+            objective=args.objective,
         )
     if args.json:
         print(json.dumps([s.as_dict() for s in summaries], indent=2))
@@ -445,6 +446,15 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument("--controller", default="held,replan,predict", help="comma-separated controllers")
     sm.add_argument("--speed", help="comma-separated speeds [m/s] (default: the scene's)")
     sm.add_argument("--stretch", type=float, help="stretch [m] (default: the scene's; capped at the reach)")
+    sm.add_argument(
+        "--acceleration", type=float, help="the user's acceleration [m/s^2] (default: the scene's)"
+    )
+    sm.add_argument(
+        "--objective",
+        default="min_pressure",
+        choices=["min_pressure", "smooth"],
+        help="the plans' secondary objective (smooth: least change from the last command)",
+    )
     sm.add_argument("--valve-ms", type=float, help="valve time constant [ms] (default: the parameter file's)")
     sm.add_argument("--sweep", help="comma-separated valve time constants [ms]: the table at each (no files)")
     sm.add_argument("--out", help="folder for the CSVs, the figures and summary.json")

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
@@ -17,11 +18,14 @@ from exoserve.errors import ConfigError
 from exoserve.model.config import load_config, parse_config
 from exoserve.simulation.dynamics import ArmDynamics
 from exoserve.simulation.output import COLUMNS, read_csv
+from exoserve.simulation.posture import ReferencePosture
 from exoserve.simulation.run import Simulator, rk4_step
-from exoserve.simulation.scenario import load_scene_file, scenarios
+from exoserve.simulation.scenario import load_scene_file, scenarios, with_changes
 from exoserve.simulation.summary import along_band
 from exoserve.simulation.valves import Valves
 from exoserve.stiffness.statics import equilibrium
+
+ROOT_DATA = Path(__file__).resolve().parents[1] / "exoserve" / "data"
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +34,7 @@ def sim() -> Simulator:
 
 
 def _scenario(sim: Simulator, **changes):
-    scene = load_scene_file().model_copy(update=changes)
+    scene = with_changes(load_scene_file(), **changes)
     return scenarios(scene, sim.arm, sim.config, sim.user.stiffness)[0]
 
 
@@ -221,3 +225,38 @@ def test_cli_writes_the_time_series_the_figure_and_the_summary(tmp_path, capsys)
 def test_cli_refuses_an_unknown_controller(capsys):
     with pytest.raises(ValueError, match="controllers"):
         main(["simulate", "--controller", "telepathy", "--speed", "1"])
+
+
+@pytest.mark.parametrize(
+    ("args", "field"),
+    [
+        (["--stretch", "-0.1"], "stretch"),
+        (["--speed", "0"], "speeds.0"),
+        (["--acceleration", "0"], "acceleration"),
+    ],
+)
+def test_cli_names_a_bad_scene_value(args, field, capsys):
+    assert main(["simulate", *args]) == 2
+    assert field in capsys.readouterr().err
+
+
+def test_a_scene_file_of_ones_own(tmp_path):
+    path = tmp_path / "scene.toml"
+    text = (ROOT_DATA / "band_stretch.toml").read_text("utf-8").replace("stretch = 0.20", "stretch = 0.04")
+    path.write_text(text, "utf-8")
+    assert load_scene_file(path).stretch == 0.04
+    path.write_text(text.replace("pause = 0.2", "pause = -1.0"), "utf-8")
+    with pytest.raises(ConfigError, match="pause"):
+        load_scene_file(path)
+
+
+def test_the_stretch_stops_at_the_reach_and_says_so(sim):
+    sc = _scenario(sim, stretch=0.6)  # beyond the arm's reach along the band's line
+    assert sc.capped and 0.1 < sc.path.stretch < 0.6
+    q, miss = ReferencePosture(sim.arm, sc.start, iterations=6).solve(
+        sc.path.start
+        + sc.path.stretch * sc.path.direction
+        + sc.band.force(sim.arm.chain.position(sc.start)) / sim.user.stiffness,
+        sc.start,
+    )
+    assert miss < 1e-3

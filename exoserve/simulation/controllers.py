@@ -20,7 +20,7 @@ from abc import ABC, abstractmethod
 import numpy as np
 
 from exoserve.planning.planner import Planner
-from exoserve.planning.plans import PlanResult
+from exoserve.planning.plans import PlanResult, Previous
 from exoserve.planning.targets import BandTarget
 from exoserve.simulation.posture import ReferencePosture
 
@@ -43,7 +43,10 @@ class Controller(ABC):
         self.last: PlanResult = self._plan(self.start)
 
     def _plan(self, q: np.ndarray) -> PlanResult:
-        res = self.planner.plan(q, self.target, objective=self.objective)
+        previous = None
+        if self.objective == "smooth" and hasattr(self, "last"):
+            previous = Previous(self.last.pressure_a, self.last.pressure_b)
+        res = self.planner.plan(q, self.target, objective=self.objective, previous=previous)
         self.statuses[res.status] = self.statuses.get(res.status, 0) + 1
         self.last = res
         return res

@@ -84,17 +84,37 @@ def load_scene_file(path: str | Path | None = None) -> SceneFile:
             raise ConfigError("<file>", f"cannot read {path}: {exc.strerror}") from None
         source = str(path)
     try:
-        scene = SceneFile.model_validate(tomllib.loads(text))
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("<file>", f"not valid TOML ({exc}) in {source}") from None
+    return _validated(data, source)
+
+
+def _validated(data: dict, source: str) -> SceneFile:
+    try:
+        scene = SceneFile.model_validate(data)
     except ValidationError as exc:
         err = exc.errors(include_url=False, include_input=False)[0]
         loc = ".".join(str(p) for p in err["loc"]) or "<root>"
         raise ConfigError(loc, f"{err['msg']} (in {source})") from None
-    for i, v in enumerate(scene.speeds):
+    _check_speeds(scene.speeds, source)
+    return scene
+
+
+def _check_speeds(speeds: list[float], source: str) -> None:
+    for i, v in enumerate(speeds):
         if not (math.isfinite(v) and 0.0 < v <= 10.0):
             raise ConfigError(f"speeds.{i}", f"must lie in (0, 10] m/s, got {v} (in {source})")
-    return scene
+
+
+def with_changes(scene: SceneFile, **changes: object) -> SceneFile:
+    """``scene`` with some fields changed (stretch [m], speeds [m/s], acceleration [m/s^2],
+    ...), checked as the file's are.
+
+    Raises:
+        ConfigError: naming the field.
+    """
+    return _validated({**scene.model_dump(), **changes}, "the changes to the scene")
 
 
 def check_start(scene: SceneFile, cfg: ExoConfig) -> np.ndarray:
@@ -137,6 +157,8 @@ def scenarios(
     stiffness ``coupling_stiffness`` [N/m] stretched by pull / K_u) and moves along the band's
     line away from the anchor."""
     start = check_start(scene, cfg)
+    if speeds is not None:
+        _check_speeds(list(speeds), "speeds")
     band = Band(np.array(scene.anchor, float), scene.band_stiffness, scene.rest_length)
     x0 = arm.chain.position(start)
     away = -band.directions(x0)

@@ -32,9 +32,12 @@ def run_table(
     valve_time_constant: float | None = None,
     out: str | Path | None = None,
     figures: bool = True,
+    objective: str = "min_pressure",
 ) -> tuple[list[Summary], list[Path]]:
     """Each controller at each speed [m/s] (default: the scene's) with the valves of ``config``
-    (``valve_time_constant`` [s] overrides); the summaries and the files written to ``out``."""
+    (``valve_time_constant`` [s] overrides), planned with ``objective`` (``min_pressure``, or
+    ``smooth``: the least change from the last command); the summaries and the files written
+    to ``out``."""
     bad = [c for c in controllers if c not in CONTROLLERS]
     if bad:
         raise ValueError(f"controllers must be among {list(CONTROLLERS)}, got {bad}")
@@ -48,7 +51,7 @@ def run_table(
     for sc in runs:
         traces: list[Trace] = []
         for name in controllers:
-            trace = sim.run(sc, name)
+            trace = sim.run(sc, sim.controller(name, sc, objective))
             traces.append(trace)
             summaries.append(summarize(trace))
             if folder is not None:
@@ -72,11 +75,14 @@ def valve_sweep(
     config: ExoConfig | None = None,
     controllers: Sequence[str] = ("replan", "predict"),
     speeds: Sequence[float] | None = None,
+    objective: str = "min_pressure",
 ) -> list[Summary]:
     """:func:`run_table` (no files) at each valve time constant [s]."""
     out: list[Summary] = []
     for tau in time_constants:
-        out.extend(run_table(scene, config, controllers, speeds, valve_time_constant=tau)[0])
+        out.extend(
+            run_table(scene, config, controllers, speeds, valve_time_constant=tau, objective=objective)[0]
+        )
     return out
 
 

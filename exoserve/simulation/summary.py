@@ -76,7 +76,7 @@ def summarize(trace: Trace) -> Summary:
     peak = float(ideal.max())
     error = (rendered - ideal) / peak * 100.0
     band = trace.scenario.band
-    work = float(np.sum(trace.power[:-1]) * trace.dt)
+    work = float(np.sum(trace.power[1:] + trace.power[:-1]) * 0.5 * trace.dt)  # trapezoids
     potential = band.potential(trace.x)
     injected = work + float(potential[-1] - potential[0])
     path = trace.scenario.path
