@@ -55,8 +55,10 @@ class ArmDynamics:
 
     def muscle_torque(self, q: np.ndarray, pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
         """tau_m = r (F_b - F_a) [N m] at angles q [rad] and pressures pa, pb [kPa]."""
-        d_a, d_b = self.lengths_left(q)
-        return self.r * ((self.k0b + self.k1b * pb) * d_b * d_b - (self.k0a + self.k1a * pa) * d_a * d_a)
+        r = self.r
+        d_a = np.maximum(self.cmax - r * (self.qmax - q), 0.0)
+        d_b = np.maximum(self.cmax - r * (q - self.qmin), 0.0)
+        return r * ((self.k0b + self.k1b * pb) * d_b * d_b - (self.k0a + self.k1a * pa) * d_a * d_a)
 
     def muscle_energy(self, q: np.ndarray, pa: np.ndarray, pb: np.ndarray) -> float:
         """The muscles' potential [J] at fixed pressures: sum of (k0 + k1 p) d^3 / 3, whose

@@ -11,36 +11,51 @@ posture of that hand position an equilibrium, and the redundant motion drifts
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 
 from exoserve.stiffness.exoskeleton import Arm
 
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 # Damping [m^2/rad^2] of the least-squares inverse J^T (J J^T + lambda I)^-1 (near singularities).
 DAMPING = 1e-8
 
 
 class ReferencePosture:
-    """IK toward a preferred posture ``preferred`` [rad] on ``arm``'s chain."""
+    """IK toward a preferred posture ``preferred`` [rad] on ``arm``'s chain (its own Pinocchio
+    ``Data``); ``iterations`` Gauss-Newton steps per solve (warm-started: 2 are plenty when the
+    hand moves a few millimetres between solves)."""
 
-    def __init__(self, arm: Arm, preferred: np.ndarray, iterations: int = 3) -> None:
-        self.chain = arm.chain
+    def __init__(self, arm: Arm, preferred: np.ndarray, iterations: int = 2) -> None:
+        chain = arm.chain
+        if not chain._identity:
+            raise ValueError("the arm's chain must list its joints in the model's order")
+        self.model, self.frame_id = chain.model, chain.frame_id
+        self.data = self.model.createData()
         self.preferred = np.asarray(preferred, float).copy()
         self.lower, self.upper = arm.joints.qmin, arm.joints.qmax
         self.iterations = iterations
+        self._eye_q, self._damp = np.eye(self.preferred.size), DAMPING * np.eye(3)
+
+    def hand(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Hand position [m] and translational Jacobian (3, nq) [m/rad] at q [rad]."""
+        model, data = self.model, self.data
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacement(model, data, self.frame_id)
+        jac = pin.getFrameJacobian(model, data, self.frame_id, _LWA)[:3]
+        return data.oMf[self.frame_id].translation, jac
 
     def solve(self, x: np.ndarray, start: np.ndarray) -> tuple[np.ndarray, float]:
         """(q_ref [rad], residual |X(q_ref) - x| [m]) from ``start`` [rad] for hand position x [m]."""
-        q = np.clip(np.asarray(start, float), self.lower, self.upper)
+        q = np.minimum(np.maximum(np.asarray(start, float), self.lower), self.upper)
         free = np.ones(q.size, bool)
         for _ in range(self.iterations):
-            kin = self.chain.kinematics(q)
-            err = x - kin.position
-            jac = kin.jacobian * free  # joints held at a range end take no part
-            pinv = jac.T @ np.linalg.inv(jac @ jac.T + DAMPING * np.eye(3))
-            null = (np.eye(q.size) - pinv @ jac) * free
-            step = pinv @ err + null @ (self.preferred - q)
-            q_new = q + step
+            position, jac = self.hand(q)
+            jac = jac * free  # joints held at a range end take no part
+            pinv = jac.T @ np.linalg.inv(jac @ jac.T + self._damp)
+            null = (self._eye_q - pinv @ jac) * free
+            q_new = q + pinv @ (x - position) + null @ (self.preferred - q)
             out = (q_new < self.lower) | (q_new > self.upper)
-            q = np.clip(q_new, self.lower, self.upper)
+            q = np.minimum(np.maximum(q_new, self.lower), self.upper)
             free &= ~out  # a joint that hits a range end stays there (an active set)
-        residual = float(np.linalg.norm(x - self.chain.position(q)))
-        return q, residual
+        position, _ = self.hand(q)
+        return q, float(np.linalg.norm(x - position))

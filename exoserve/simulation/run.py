@@ -126,6 +126,7 @@ class Simulator:
         v = np.zeros(dyn.h)
         next_frame = 0.0
         h = dyn.h
+        ku, du, damping = user.stiffness, user.damping, dyn.damping
         for k in range(n):
             q_hist[k], v_hist[k] = q, v
             if t[k] >= next_frame - 1e-12:
@@ -134,14 +135,15 @@ class Simulator:
                 p_cmd = np.concatenate([pa, pb])
                 next_frame += frame
             x, jac = dyn.hand(q)
-            fu = user.force(xu[k], vu[k], x, jac @ v)
+            xdot = jac @ v
+            fu = ku * (xu[k] - x) + du * (vu[k] - xdot)  # HandCoupling.force, inlined
             x_out[k], f_out[k] = x, -fu
-            power[k] = -fu @ (jac @ v)
+            power[k] = -fu @ xdot
             p_cmd_out[k], p_out[k] = p_cmd, p
             if k == n - 1:
                 break
             if integrator == "semi_implicit":
-                tau = dyn.torque(q, v, p[:h], p[h:], jac=jac, user=fu)
+                tau = dyn.muscle_torque(q, p[:h], p[h:]) - damping * v + jac.T @ fu
                 v = v + dt * dyn.acceleration(q, v, tau)
                 q = q + dt * v
             else:

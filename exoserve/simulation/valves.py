@@ -37,10 +37,10 @@ class Valves:
 
     def step(self, p: np.ndarray, command: np.ndarray, dt: float) -> np.ndarray:
         """Pressures [kPa] after dt [s] from ``p`` [kPa] toward ``command`` [kPa]."""
-        lag = 1.0 - math.exp(-dt / self.time_constant)
+        lag = -math.expm1(-dt / self.time_constant)
         cap = self.max_rate * dt
-        change = np.clip((command - p) * lag, -cap, cap)
-        return np.clip(p + change, self.p_min, self.p_max)
+        change = np.minimum(np.maximum((command - p) * lag, -cap), cap)
+        return np.minimum(np.maximum(p + change, self.p_min), self.p_max)
 
     def reachable(self, p: np.ndarray, horizon: float) -> tuple[np.ndarray, np.ndarray]:
         """(lowest, highest) pressures [kPa] the valves can reach from ``p`` within ``horizon``
