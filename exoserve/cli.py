@@ -298,11 +298,20 @@ def _view(args: argparse.Namespace) -> int:
         return 2
     from exoserve.model.config import load_config
     from exoserve.stiffness.exoskeleton import Exoskeleton
-    from exoserve.viewer.app import Viewer, gymnastics_points, load_trajectory_file
+    from exoserve.viewer.app import (
+        REPLAY_FPS,
+        Viewer,
+        gymnastics_points,
+        load_simulation_file,
+        load_trajectory_file,
+    )
 
     exo = Exoskeleton(load_config(args.config))
     viewer = Viewer(exo, host=args.host, port=args.port, arm=args.arm)
-    if args.replay:
+    if args.replay and args.replay.endswith(".csv"):
+        arm, points = load_simulation_file(args.replay, exo, REPLAY_FPS)
+        viewer.load_replay(arm, points, fps=REPLAY_FPS)
+    elif args.replay:
         arm, objective, points = load_trajectory_file(args.replay)
         viewer.load_replay(arm, points, objective)
     elif args.gymnastics:
@@ -479,7 +488,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="the arm the controls start on (default right)",
     )
     v.add_argument("--config", help="model parameter TOML (default: the packaged one)")
-    v.add_argument("--replay", help="a /v1/plan/trajectory request body (JSON) to play")
+    v.add_argument(
+        "--replay",
+        help="a /v1/plan/trajectory request body (JSON) to play, or a CSV of 'exoserve simulate' "
+        "(played in its own time)",
+    )
     v.add_argument("--gymnastics", action="store_true", help="play the gymnastics scene's path")
     v.set_defaults(func=_view)
 

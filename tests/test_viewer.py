@@ -18,7 +18,7 @@ from exoserve.api.settings import ServiceSettings
 from exoserve.planning.planner import Planner
 from exoserve.planning.targets import BandTarget, DirectionTarget, MinStiffnessTarget
 from exoserve.viewer import view_model
-from exoserve.viewer.app import REPLAY_FPS, Viewer, gymnastics_points
+from exoserve.viewer.app import REPLAY_FPS, Viewer, gymnastics_points, load_simulation_file
 from tests.conftest import free_port, start_server, stop_server
 
 
@@ -101,6 +101,36 @@ def test_replay_of_the_gymnastics_path(viewer):
     viewer.step_sl.value = 39
     np.testing.assert_allclose(viewer.q[arm], points[39].q)
     viewer.replay = []  # back to the controls for the other tests
+
+
+def test_replay_of_a_simulation_file(viewer, exo, tmp_path):
+    from exoserve.cli import main
+
+    assert (
+        main(
+            [
+                "simulate",
+                "--controller",
+                "replan",
+                "--speed",
+                "1",
+                "--stretch",
+                "0.05",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
+    path = tmp_path / "replan_1mps.csv"
+    arm, points = load_simulation_file(path, exo, fps=30.0)
+    rows = np.loadtxt(path, delimiter=",", skiprows=2)
+    assert arm == "right" and len(points) == int(rows[-1, 0] * 30.0 + 1e-9) + 1
+    np.testing.assert_allclose(points[3].q, rows[100, 1:5])  # t = 0.1 s
+    assert points[0].target.rest_length == 0.15
+    viewer.load_replay(arm, points, fps=30.0)
+    assert viewer.step_sl.max == len(points) - 1
+    viewer.replay = []
 
 
 def test_the_view_model_panel_is_the_plan_it_describes(exo):

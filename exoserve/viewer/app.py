@@ -7,7 +7,9 @@ Three uses:
   settings; every change re-plans in-process (about 0.1 ms) and redraws;
 * **replay** (``exoserve view --replay traj.json`` or ``--gymnastics``): a trajectory (the JSON
   body of ``/v1/plan/trajectory``) planned once, played at ``REPLAY_FPS`` steps a second, paused
-  and scrubbed, its pressures plotted against the seconds from its start;
+  and scrubbed, its pressures plotted against the seconds from its start; ``--replay sim.csv``
+  plays a file of ``exoserve simulate`` in its own time (:func:`load_simulation_file`: the
+  simulated postures, each with the band's plan there);
 * **live** (``exoserve serve --viewer``): the last plan of each arm that a client asked the
   service for, drawn by a process of its own (:mod:`exoserve.viewer.live`); the panel (arm,
   joint angles, target) follows the plan the service made last.
@@ -432,3 +434,25 @@ def gymnastics_points(frames: int = 120) -> tuple[str, list[TrajectoryPoint]]:
     scene = load_scene()
     band = BandTarget(np.array(scene.anchor), scene.band_stiffness)
     return scene.arm, [TrajectoryPoint(qi, band) for qi in scene.path(frames)]
+
+
+def load_simulation_file(
+    path: str | Path, exo: Exoskeleton, fps: float = REPLAY_FPS
+) -> tuple[str, list[TrajectoryPoint]]:
+    """(arm, points) from a CSV of ``exoserve simulate``: the simulated joint angles [rad] every
+    1/``fps`` s of simulated time (clipped onto the actuation ranges, as a plan needs), each with
+    the run's band (its pull included). The viewer shows the plan at each posture; the simulated
+    pressures and forces are in the CSV."""
+    from exoserve.simulation.output import read_csv
+
+    sim = read_csv(path)
+    cols, meta = sim.columns, sim.meta
+    t = cols["t"]
+    times = np.arange(0.0, float(t[-1]) + 1e-9, 1.0 / fps)
+    rows = np.minimum(np.searchsorted(t, times - 1e-9), t.size - 1)
+    joints = exo.arm(str(meta["arm"])).joints
+    q = np.clip(np.column_stack([cols[f"q{i}"] for i in range(1, 5)])[rows], joints.qmin, joints.qmax)
+    band = BandTarget(
+        np.array(meta["anchor"], float), float(meta["band_stiffness"]), float(meta["rest_length"])
+    )
+    return str(meta["arm"]), [TrajectoryPoint(qi, band) for qi in q]
