@@ -12,6 +12,7 @@ targets take the batch path (:mod:`~exoserve.planning.batch_planner`). docs/arch
 from __future__ import annotations
 
 from collections.abc import Sequence
+from contextlib import nullcontext
 
 import numpy as np
 
@@ -25,6 +26,7 @@ from exoserve.planning.forward import finish, timed_out
 from exoserve.planning.objectives import LeastChange, LeastPressure, PlanObjective
 from exoserve.planning.plans import OBJECTIVES, STATUSES, PlanResult, Previous, TrajectoryPoint
 from exoserve.planning.problem import Point
+from exoserve.planning.rate_limit import RateLimit, plan_rate_limited
 from exoserve.planning.targets import BandTarget, DirectionTarget, Target
 from exoserve.planning.tasks import check_target, task_for
 
@@ -49,6 +51,7 @@ class Planner(PlanContext):
         stiffness_model: str | None = None,
         pressure_weight: float | None = None,
         deadline: Deadline | float | None = None,
+        rate_limit: RateLimit | None = None,
     ) -> PlanResult:
         """Plan pressures at joint angles q [rad] for ``target`` (robot frame).
 
@@ -66,6 +69,10 @@ class Planner(PlanContext):
                 :class:`~exoserve.deadline.Deadline`; default: the calling thread's (none
                 outside :func:`exoserve.deadline.within`). A plan stopped at it has status
                 ``timed_out`` and the best stable plan found by then.
+            rate_limit: the valves' reach by the next frame (previous commanded pressures
+                [kPa], dt [s], rate [kPa/s]): where the plan needs more change, the reachable
+                plan closest to the target, status ``rate_limited``
+                (:mod:`exoserve.planning.rate_limit`).
 
         Raises:
             InputError and its children, before any solve.
@@ -76,6 +83,11 @@ class Planner(PlanContext):
             self.check_previous(previous)
         self.check_target(target)
         goal = _objective(objective, previous, self.rho(pressure_weight))
+        if rate_limit is not None:
+            self.check_previous(rate_limit.previous)
+            with deadline_within(deadline) if deadline is not None else nullcontext():
+                prep = self.prepare(q, hand_force, target, stiffness_model)
+                return plan_rate_limited(self, prep, rate_limit, lambda p: self._plan(p, target, goal))
         if deadline is None:
             return self._plan(self.prepare(q, hand_force, target, stiffness_model), target, goal)
         with deadline_within(deadline):

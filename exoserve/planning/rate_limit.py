@@ -1,0 +1,140 @@
+r"""Plans that keep up with the valves: no bundle asked for more change than it can make by the
+next frame.
+
+With the valves' rate limit :math:`\dot p_{max}` [kPa/s], the previous commanded pressures
+:math:`p_{prev}` [kPa] and the time to the next frame dt [s], each bundle can reach
+:math:`[p_{prev} - \dot p_{max} dt,\ p_{prev} + \dot p_{max} dt]` within the supply range.
+:func:`plan_rate_limited` plans as usual; where that plan leaves the box, it plans again with
+each joint's stiffness box cut to the stiffnesses the reachable pressures give while holding
+the joint's torque (the antagonist's pressure p gives the agonist's u + v p, docs/model.md §3).
+A joint that cannot hold its torque with reachable pressures is pinned at the reachable
+pressures closest to holding it (the agonist as far as it can go toward what it needs, the
+antagonist the other way). That plan is the reachable one closest to the target by the
+target's own task; its status is ``rate_limited``, it reports the stiffness it achieves
+(``achieved_along``, ``cartesian_stiffness``) and the torque left unbalanced is
+:func:`unbalanced_torque` (``torque_command - joint_torque``, N m; also in its message).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from exoserve.errors import InputError
+from exoserve.planning.context import PlanContext
+from exoserve.planning.plans import PlanResult, Previous
+from exoserve.planning.problem import Point
+
+RATE_LIMITED = "rate_limited"
+RATE_LIMITED_MEANING = (
+    "the target's plan needs more pressure change than the valves can make by the next frame: "
+    "the reachable plan closest to the target; the stiffness reported is the one it achieves, "
+    "torque_command - joint_torque is the torque left unbalanced (see message)"
+)
+# Pressures [kPa] within this of the reachable box count as inside it (rounding).
+BOX_TOLERANCE = 1e-9
+
+
+@dataclass(frozen=True)
+class RateLimit:
+    """The valves' reach by the next frame.
+
+    Attributes:
+        previous: the previous commanded pressures (both bundles) [kPa].
+        dt: time to the next frame [s] (> 0).
+        max_rate: the valves' rate limit [kPa/s] (> 0).
+    """
+
+    previous: Previous
+    dt: float
+    max_rate: float
+
+    def __post_init__(self) -> None:
+        for name in ("dt", "max_rate"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
+                raise InputError(f"rate limit: {name} must be a positive number, got {value!r}")
+        if self.previous.pressure_b is None:
+            raise InputError("rate limit: previous needs both bundles' pressures (pressure_b)")
+
+    def bounds(self, p_min: float, p_max: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(lo_a, hi_a, lo_b, hi_b) [kPa]: each bundle's reachable pressures by the next frame."""
+        step = self.max_rate * self.dt
+        pa, pb = np.asarray(self.previous.pressure_a, float), np.asarray(self.previous.pressure_b, float)
+        return (
+            np.maximum(pa - step, p_min),
+            np.minimum(pa + step, p_max),
+            np.maximum(pb - step, p_min),
+            np.minimum(pb + step, p_max),
+        )
+
+
+def unbalanced_torque(res: PlanResult) -> np.ndarray:
+    """The torque command the pressures do not hold [N m] (zero where it is held)."""
+    return res.torque_command - res.joint_torque
+
+
+def _inside(res: PlanResult, box: tuple[np.ndarray, ...]) -> bool:
+    lo_a, hi_a, lo_b, hi_b = box
+    tol = BOX_TOLERANCE
+    return bool(
+        np.all(res.pressure_a >= lo_a - tol)
+        and np.all(res.pressure_a <= hi_a + tol)
+        and np.all(res.pressure_b >= lo_b - tol)
+        and np.all(res.pressure_b <= hi_b + tol)
+    )
+
+
+def limited_point(ctx: PlanContext, p: Point, box: tuple[np.ndarray, ...]) -> Point:
+    """``p`` with each joint's compliance box [rad/(N m)] cut to what the reachable pressures
+    ``box`` = (lo_a, hi_a, lo_b, hi_b) [kPa] give while holding its torque, or pinned at the
+    reachable pressures closest to holding it."""
+    lo_a, hi_a, lo_b, hi_b = (b.tolist() for b in box)
+    s_lo, s_hi, clamp = list(p.s_lo), list(p.s_hi), {}
+    for i, (joint, iv) in enumerate(zip(ctx.joints.joints, p.intervals, strict=True)):
+        if iv.antagonist_is_a:
+            (ant_lo, ant_hi), (ag_lo, ag_hi) = (lo_a[i], hi_a[i]), (lo_b[i], hi_b[i])
+        else:
+            (ant_lo, ant_hi), (ag_lo, ag_hi) = (lo_b[i], hi_b[i]), (lo_a[i], hi_a[i])
+        # the antagonist's pressures at which the agonist's, u + v p (v > 0), is reachable too
+        low = max(ant_lo, (ag_lo - iv.u) / iv.v)
+        high = min(ant_hi, (ag_hi - iv.u) / iv.v)
+        if low <= high:
+            s_lo[i] = 1.0 / (iv.kq0 + iv.sigma * high)
+            s_hi[i] = 1.0 / (iv.kq0 + iv.sigma * low)
+            continue
+        if iv.u + iv.v * ant_lo > ag_hi:  # the agonist cannot rise far enough
+            ant, ag = ant_lo, ag_hi
+        else:  # it cannot fall far enough
+            ant, ag = ant_hi, ag_lo
+        a, b = (ant, ag) if iv.antagonist_is_a else (ag, ant)
+        clamp[i] = (a, b)
+        s_lo[i] = s_hi[i] = 1.0 / joint.stiffness(p.q[i], a, b)
+    return replace(p, s_lo=s_lo, s_hi=s_hi, clamp=clamp, _d_lo=None, _d_hi=None)
+
+
+def plan_rate_limited(
+    ctx: PlanContext, p: Point, limit: RateLimit, solve: Callable[[Point], PlanResult]
+) -> PlanResult:
+    """``solve(p)`` where its pressures are reachable under ``limit``; else the reachable plan
+    closest to the target (``solve`` of :func:`limited_point`), status ``rate_limited``."""
+    res = solve(p)
+    box = limit.bounds(ctx.joints.p_min, ctx.joints.p_max)
+    if _inside(res, box):
+        return res
+    capped = solve(limited_point(ctx, p, box))
+    short = unbalanced_torque(capped)
+    achieved = (
+        ""
+        if capped.achieved_along is None
+        else f"; stiffness along the target {capped.achieved_along.round(4).tolist()} N/m"
+    )
+    message = (
+        f"the plan was capped at the valves' reach ({limit.max_rate:g} kPa/s over {limit.dt:g} s)"
+        f"{achieved}; torque left unbalanced {np.round(short, 6).tolist()} N m"
+        f" (the capped plan: {capped.status}: {capped.message or 'target met'})"
+    )
+    return capped._replace(status=RATE_LIMITED, message=message)
