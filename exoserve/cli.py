@@ -201,7 +201,9 @@ def _simulate(args: argparse.Namespace) -> int:
     speeds = None if args.speed is None else _numbers(args.speed.split(","))
     if args.sweep:
         taus = [t / 1e3 for t in _numbers(args.sweep.split(","))]
-        summaries = valve_sweep(scene, taus, cfg, controllers, speeds, objective=args.objective)
+        summaries = valve_sweep(
+            scene, taus, cfg, controllers, speeds, objective=args.objective, rate_limited=args.rate_limited
+        )
         paths: list = []
     else:
         summaries, paths = run_table(
@@ -213,6 +215,7 @@ def _simulate(args: argparse.Namespace) -> int:
             out=args.out,
             figures=not args.no_figures,
             objective=args.objective,
+            rate_limited=args.rate_limited,
         )
     if args.json:
         print(json.dumps([s.as_dict() for s in summaries], indent=2))
@@ -463,6 +466,11 @@ def build_parser() -> argparse.ArgumentParser:
         default="min_pressure",
         choices=["min_pressure", "smooth"],
         help="the plans' secondary objective (smooth: least change from the last command)",
+    )
+    sm.add_argument(
+        "--rate-limited",
+        action="store_true",
+        help="cap each plan at what the valves' rate can make by the next frame (status rate_limited)",
     )
     sm.add_argument("--valve-ms", type=float, help="valve time constant [ms] (default: the parameter file's)")
     sm.add_argument("--sweep", help="comma-separated valve time constants [ms]: the table at each (no files)")

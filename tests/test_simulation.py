@@ -260,3 +260,13 @@ def test_the_stretch_stops_at_the_reach_and_says_so(sim):
         sc.start,
     )
     assert miss < 1e-3
+
+
+def test_rate_limited_plans_in_the_loop_keep_the_command_within_the_valves_rate(sim):
+    sc = _scenario(sim, stretch=0.10, speeds=[1.0], pause=0.05)
+    trace = sim.run(sc, sim.controller("predict", sc, rate_limited=True))
+    assert trace.statuses.get("rate_limited", 0) > 0
+    frames = np.flatnonzero(np.any(np.diff(trace.p_cmd, axis=0) != 0.0, axis=1)) + 1
+    commands = trace.p_cmd[np.concatenate([[0], frames])]
+    per_frame = sim.valves.max_rate / sim.frame_rate
+    assert np.abs(np.diff(commands, axis=0)).max() <= per_frame + 1e-9

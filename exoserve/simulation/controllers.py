@@ -21,6 +21,7 @@ import numpy as np
 
 from exoserve.planning.planner import Planner
 from exoserve.planning.plans import PlanResult, Previous
+from exoserve.planning.rate_limit import RateLimit
 from exoserve.planning.targets import BandTarget
 from exoserve.simulation.posture import ReferencePosture
 
@@ -31,6 +32,8 @@ class Controller(ABC):
     """The planner on a band from a start posture [rad]; ``objective`` as the planner's."""
 
     name = "controller"
+
+    rate_limit: tuple[float, float] | None = None  # (frame [s], the valves' rate [kPa/s])
 
     def __init__(self, planner: Planner, target: BandTarget, start: np.ndarray, objective: str) -> None:
         self.planner = planner
@@ -43,10 +46,13 @@ class Controller(ABC):
         self.last: PlanResult = self._plan(self.start)
 
     def _plan(self, q: np.ndarray) -> PlanResult:
-        previous = None
-        if self.objective == "smooth" and hasattr(self, "last"):
-            previous = Previous(self.last.pressure_a, self.last.pressure_b)
-        res = self.planner.plan(q, self.target, objective=self.objective, previous=previous)
+        previous = limit = None
+        if hasattr(self, "last"):
+            last = Previous(self.last.pressure_a, self.last.pressure_b)
+            previous = last if self.objective == "smooth" else None
+            if self.rate_limit is not None:
+                limit = RateLimit(last, *self.rate_limit)
+        res = self.planner.plan(q, self.target, objective=self.objective, previous=previous, rate_limit=limit)
         self.statuses[res.status] = self.statuses.get(res.status, 0) + 1
         self.last = res
         return res
@@ -102,8 +108,11 @@ def make_controller(
     start: np.ndarray,
     horizon: float = 0.0,
     objective: str = "min_pressure",
+    rate_limit: tuple[float, float] | None = None,
 ) -> Controller:
-    """A controller by name (:data:`CONTROLLERS`); ``horizon`` [s] is ``predict``'s look-ahead."""
+    """A controller by name (:data:`CONTROLLERS`); ``horizon`` [s] is ``predict``'s look-ahead;
+    ``rate_limit`` (frame [s], the valves' rate [kPa/s]): each plan capped at what the valves can
+    make by the next frame from the last command (status ``rate_limited`` where that binds)."""
     kinds: dict[str, type[Held] | type[Replan] | type[Predict]] = {
         "held": Held,
         "replan": Replan,
@@ -114,4 +123,5 @@ def make_controller(
     ctl = kinds[name](planner, target, start, objective)
     if isinstance(ctl, Predict):
         ctl.horizon = float(horizon)
+    ctl.rate_limit = rate_limit
     return ctl

@@ -94,12 +94,22 @@ class Simulator:
         self.frame_rate = cfg.controller.frame_rate
         self.sensor_delay = cfg.controller.sensor_delay
 
-    def controller(self, name: str, scenario: Scenario, objective: str = "min_pressure") -> Controller:
+    def controller(
+        self, name: str, scenario: Scenario, objective: str = "min_pressure", rate_limited: bool = False
+    ) -> Controller:
         """A controller of :data:`~exoserve.simulation.controllers.CONTROLLERS` on the scenario's
-        band; ``predict`` looks ahead by the valve time constant, the sensor delay and half a frame."""
+        band; ``predict`` looks ahead by the valve time constant, the sensor delay and half a
+        frame; ``rate_limited``: plans capped at the valves' rate over a frame."""
         horizon = self.valves.time_constant + self.sensor_delay + 0.5 / self.frame_rate
+        limit = (1.0 / self.frame_rate, self.valves.max_rate) if rate_limited else None
         return make_controller(
-            name, self.planner, scenario.band.target(), scenario.start, horizon=horizon, objective=objective
+            name,
+            self.planner,
+            scenario.band.target(),
+            scenario.start,
+            horizon=horizon,
+            objective=objective,
+            rate_limit=limit,
         )
 
     def run(

@@ -33,11 +33,12 @@ def run_table(
     out: str | Path | None = None,
     figures: bool = True,
     objective: str = "min_pressure",
+    rate_limited: bool = False,
 ) -> tuple[list[Summary], list[Path]]:
     """Each controller at each speed [m/s] (default: the scene's) with the valves of ``config``
     (``valve_time_constant`` [s] overrides), planned with ``objective`` (``min_pressure``, or
-    ``smooth``: the least change from the last command); the summaries and the files written
-    to ``out``."""
+    ``smooth``: the least change from the last command), capped at the valves' rate over a frame
+    where ``rate_limited``; the summaries and the files written to ``out``."""
     bad = [c for c in controllers if c not in CONTROLLERS]
     if bad:
         raise ValueError(f"controllers must be among {list(CONTROLLERS)}, got {bad}")
@@ -51,7 +52,7 @@ def run_table(
     for sc in runs:
         traces: list[Trace] = []
         for name in controllers:
-            trace = sim.run(sc, sim.controller(name, sc, objective))
+            trace = sim.run(sc, sim.controller(name, sc, objective, rate_limited))
             traces.append(trace)
             summaries.append(summarize(trace))
             if folder is not None:
@@ -76,13 +77,21 @@ def valve_sweep(
     controllers: Sequence[str] = ("replan", "predict"),
     speeds: Sequence[float] | None = None,
     objective: str = "min_pressure",
+    rate_limited: bool = False,
 ) -> list[Summary]:
     """:func:`run_table` (no files) at each valve time constant [s]."""
     out: list[Summary] = []
     for tau in time_constants:
-        out.extend(
-            run_table(scene, config, controllers, speeds, valve_time_constant=tau, objective=objective)[0]
+        table = run_table(
+            scene,
+            config,
+            controllers,
+            speeds,
+            valve_time_constant=tau,
+            objective=objective,
+            rate_limited=rate_limited,
         )
+        out.extend(table[0])
     return out
 
 
