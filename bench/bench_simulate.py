@@ -3,7 +3,8 @@
 Run: python bench/bench_simulate.py
 
 Prints, in one process (so the ratios compare like with like):
-* 10 s of simulated time at 1 kHz with the planner at 90 Hz (``replan`` and ``predict``) against
+* 10 s of simulated time at 1 kHz with the planner at 90 Hz (``replan``, ``predict``, and
+  ``predict`` with plans capped at the valves' rate) against
   the same run with held pressures (the dynamics alone, the baseline): wall time per 10 s
   simulated (median and p99 of the repeats), the ratio to the baseline and the speed-up over
   real time (the aim: 10 s simulated in at most 1 s, 10x faster than real time);
@@ -36,12 +37,13 @@ def ten_seconds(sim: Simulator):
     return scenarios(with_changes(scene, speeds=[speed]), sim.arm, sim.config, sim.user.stiffness)[0]
 
 
-def runs(sim: Simulator, sc, name: str) -> np.ndarray:
+def runs(sim: Simulator, sc, name: str, rate_limited: bool = False) -> np.ndarray:
     """Wall time [s] per 10 s simulated, one per repeat."""
     out = []
     for _ in range(REPEATS):
+        ctl = sim.controller(name, sc, rate_limited=rate_limited)
         t0 = time.perf_counter()
-        trace = sim.run(sc, name)
+        trace = sim.run(sc, ctl)
         out.append((time.perf_counter() - t0) * SIMULATED / trace.t[-1])
     return np.array(out)
 
@@ -54,10 +56,11 @@ def main() -> None:
         f"(stretch {sc.path.stretch} m at {sc.path.speed:.4f} m/s); wall time per {SIMULATED:g} s simulated:"
     )
     base = runs(sim, sc, "held")
-    for name in ("held", "replan", "predict"):
-        t = base if name == "held" else runs(sim, sc, name)
+    for name, limited in (("held", False), ("replan", False), ("predict", False), ("predict", True)):
+        t = base if name == "held" else runs(sim, sc, name, limited)
+        name = name + (" (rate-limited plans)" if limited else "")
         print(
-            f"  {name:<8} median {np.median(t):6.3f} s   p99 {np.percentile(t, 99):6.3f} s   "
+            f"  {name:<29} median {np.median(t):6.3f} s   p99 {np.percentile(t, 99):6.3f} s   "
             f"x{np.median(t) / np.median(base):5.2f} of held   {SIMULATED / np.median(t):5.1f}x real time"
         )
     dyn, h = sim.dynamics, sim.dynamics.h

@@ -189,11 +189,15 @@ def _gymnastics(args: argparse.Namespace) -> int:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from exoserve.model.config import load_config
+    from exoserve.model.config import load_config, parse_config
     from exoserve.simulation.scenario import load_scene_file, with_changes
     from exoserve.simulation.study import format_table, run_table, valve_sweep
 
     cfg = load_config(args.config)
+    if args.valve_rate is not None:
+        data = cfg.model_dump()
+        data["valves"]["max_rate"] = args.valve_rate
+        cfg = parse_config(data, "--valve-rate")
     scene = load_scene_file(args.scene)
     changes = {"stretch": args.stretch, "acceleration": args.acceleration}
     scene = with_changes(scene, **{k: v for k, v in changes.items() if v is not None})
@@ -471,6 +475,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--rate-limited",
         action="store_true",
         help="cap each plan at what the valves' rate can make by the next frame (status rate_limited)",
+    )
+    sm.add_argument(
+        "--valve-rate", type=float, help="valve rate limit [kPa/s] (default: the parameter file's)"
     )
     sm.add_argument("--valve-ms", type=float, help="valve time constant [ms] (default: the parameter file's)")
     sm.add_argument("--sweep", help="comma-separated valve time constants [ms]: the table at each (no files)")

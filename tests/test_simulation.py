@@ -216,6 +216,7 @@ def test_cli_writes_the_time_series_the_figure_and_the_summary(tmp_path, capsys)
     assert [s["controller"] for s in summaries] == ["held", "predict"]
     for s in summaries:
         assert {"rms_error_percent", "max_error_percent", "injected_energy_j", "lag_ms"} <= set(s)
+        assert s["valve_time_constant_s"] == 0.03 and s["valve_max_rate_kpa_s"] == 3000.0
     assert (out / "force_1mps.png").stat().st_size > 1000
     sim_file = read_csv(out / "predict_1mps.csv")
     assert sim_file.meta["controller"] == "predict" and list(sim_file.columns) == COLUMNS
@@ -227,12 +228,20 @@ def test_cli_refuses_an_unknown_controller(capsys):
         main(["simulate", "--controller", "telepathy", "--speed", "1"])
 
 
+def test_cli_valve_overrides_reach_the_summary(capsys):
+    args = ["simulate", "--speed", "1", "--stretch", "0.03", "--controller", "replan", "--json"]
+    assert main([*args, "--valve-ms", "10", "--valve-rate", "5000"]) == 0
+    (summary,) = json.loads(capsys.readouterr().out)
+    assert summary["valve_time_constant_s"] == 0.01 and summary["valve_max_rate_kpa_s"] == 5000.0
+
+
 @pytest.mark.parametrize(
     ("args", "field"),
     [
         (["--stretch", "-0.1"], "stretch"),
         (["--speed", "0"], "speeds.0"),
         (["--acceleration", "0"], "acceleration"),
+        (["--valve-rate", "-5"], "valves.max_rate"),
     ],
 )
 def test_cli_names_a_bad_scene_value(args, field, capsys):

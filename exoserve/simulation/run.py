@@ -59,6 +59,7 @@ class Trace:
     statuses: dict[str, int] = field(default_factory=dict)
     dt: float = 0.001
     valve_time_constant: float = 0.0
+    valve_max_rate: float = 0.0
     frame_rate: float = 0.0
 
 
@@ -177,6 +178,7 @@ class Simulator:
             statuses=dict(ctl.statuses),
             dt=dt,
             valve_time_constant=valves.time_constant,
+            valve_max_rate=valves.max_rate,
             frame_rate=self.frame_rate,
         )
 

@@ -98,7 +98,7 @@ def valve_sweep(
 def format_table(summaries: Sequence[Summary]) -> str:
     """The summaries as a text table (one row per run)."""
     head = (
-        f"{'controller':>10} {'speed m/s':>9} {'valve ms':>8} {'stretch cm':>10} {'rms %':>7} "
+        f"{'controller':>10} {'speed m/s':>9} {'valve ms':>8} {'kPa/s':>6} {'stretch cm':>10} {'rms %':>7} "
         f"{'max %':>7} {'energy J':>9} {'lag ms':>7}"
     )
     rows = [head]
@@ -106,6 +106,7 @@ def format_table(summaries: Sequence[Summary]) -> str:
         cap = "*" if s.stretch_capped else " "
         rows.append(
             f"{s.controller:>10} {s.speed_m_s:9.2f} {1e3 * s.valve_time_constant_s:8.1f} "
+            f"{s.valve_max_rate_kpa_s:6.0f} "
             f"{100 * s.stretch_m:9.1f}{cap} {s.rms_error_percent:7.2f} {s.max_error_percent:7.2f} "
             f"{s.injected_energy_j:9.4f} {s.lag_ms:7.0f}"
         )

@@ -23,13 +23,14 @@ MAX_LAG = 0.3
 
 @dataclass(frozen=True)
 class Summary:
-    """A run's figures (see the module doc). Units in the names: %, J, ms, m, m/s, s."""
+    """A run's figures (see the module doc). Units in the names: %, J, ms, m, m/s, s, kPa/s."""
 
     controller: str
     speed_m_s: float
     stretch_m: float
     stretch_capped: bool
     valve_time_constant_s: float
+    valve_max_rate_kpa_s: float
     frame_rate_hz: float
     peak_ideal_force_n: float
     rms_error_percent: float
@@ -86,6 +87,7 @@ def summarize(trace: Trace) -> Summary:
         stretch_m=path.stretch,
         stretch_capped=trace.scenario.capped,
         valve_time_constant_s=trace.valve_time_constant,
+        valve_max_rate_kpa_s=trace.valve_max_rate,
         frame_rate_hz=trace.frame_rate,
         peak_ideal_force_n=peak,
         rms_error_percent=float(np.sqrt(np.mean(error**2))),
