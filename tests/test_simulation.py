@@ -63,6 +63,9 @@ def test_muscle_torque_is_the_joint_model_and_the_gradient_of_its_energy(sim):
         q, pa, pb = _q_inside(rng, dyn), rng.uniform(0, 600, 4), rng.uniform(0, 600, 4)
         tau = dyn.muscle_torque(q, pa, pb)
         assert np.allclose(tau, joints.torque(q, pa, pb), rtol=1e-12, atol=1e-12)
+        assert np.allclose(
+            dyn.muscle_torque_stacked(q, np.concatenate([pa, pb])), tau, rtol=1e-12, atol=1e-12
+        )
         eps = 1e-6
         fd = [
             -(dyn.muscle_energy(q + eps * e, pa, pb) - dyn.muscle_energy(q - eps * e, pa, pb)) / (2 * eps)

@@ -45,6 +45,11 @@ class ArmDynamics:
         self.r, self.qmin, self.qmax, self.cmax = j.r, j.qmin, j.qmax, j.cmax
         self.k0a, self.k1a, self.k0b, self.k1b = j.k0a, j.k1a, j.k0b, j.k1b
         self.h = arm.joints.h
+        # both bundles at once, rows (a, b): d = offset + sign r q, e = k0 + k1 p, F = e d^2
+        self._offset = np.array([self.cmax - self.r * self.qmax, self.cmax + self.r * self.qmin])
+        self._slope = np.array([self.r, -self.r])
+        self._k0 = np.array([self.k0a, self.k0b])
+        self._k1 = np.array([self.k1a, self.k1b])
 
     # -- the muscles --------------------------------------------------------------------------
     def lengths_left(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -52,6 +57,12 @@ class ArmDynamics:
         d_a = np.maximum(self.cmax - self.r * (self.qmax - q), 0.0)
         d_b = np.maximum(self.cmax - self.r * (q - self.qmin), 0.0)
         return d_a, d_b
+
+    def muscle_torque_stacked(self, q: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """:meth:`muscle_torque` [N m] with p (8,) = (pa, pb) [kPa] (the loop's layout)."""
+        d = np.maximum(self._offset + self._slope * q, 0.0)
+        f = (self._k0 + self._k1 * p.reshape(2, -1)) * d * d
+        return self.r * (f[1] - f[0])
 
     def muscle_torque(self, q: np.ndarray, pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
         """tau_m = r (F_b - F_a) [N m] at angles q [rad] and pressures pa, pb [kPa]."""

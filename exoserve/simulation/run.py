@@ -136,7 +136,6 @@ class Simulator:
         q = scenario.start.copy()
         v = np.zeros(dyn.h)
         next_frame = 0.0
-        h = dyn.h
         ku, du, damping = user.stiffness, user.damping, dyn.damping
         for k in range(n):
             q_hist[k], v_hist[k] = q, v
@@ -154,7 +153,7 @@ class Simulator:
             if k == n - 1:
                 break
             if integrator == "semi_implicit":
-                tau = dyn.muscle_torque(q, p[:h], p[h:]) - damping * v + jac.T @ fu
+                tau = dyn.muscle_torque_stacked(q, p) - damping * v + jac.T @ fu
                 v = v + dt * dyn.acceleration(q, v, tau)
                 q = q + dt * v
             else:
