@@ -159,8 +159,13 @@ def test_valve_step_response_lag_and_rate():
 def test_runs_are_deterministic(sim):
     sc = _scenario(sim, stretch=0.05, speeds=[1.0], pause=0.05)
     a, b = sim.run(sc, "predict"), sim.run(sc, "predict")
+    ctl = sim.controller("predict", sc)
+    c, d = sim.run(sc, ctl), sim.run(sc, ctl)  # one controller, two runs
     for name in ("q", "x", "p", "p_cmd", "force"):
         assert np.array_equal(getattr(a, name), getattr(b, name))
+        assert np.array_equal(getattr(a, name), getattr(c, name))
+        assert np.array_equal(getattr(a, name), getattr(d, name))
+    assert a.statuses == d.statuses
 
 
 def test_replan_plans_once_a_frame_with_the_services_planner(sim):

@@ -41,17 +41,19 @@ class Controller(ABC):
         self.start = np.asarray(start, float)
         self.objective = objective
         self.posture = ReferencePosture(planner.arm, self.start)
+        self.first = self.planner.plan(self.start, self.target, objective=self.objective)
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the start posture's plan (a run starts here: runs do not depend on earlier ones)."""
         self.q_ref = self.start.copy()
-        self.statuses: dict[str, int] = {}
-        self.last: PlanResult = self._plan(self.start)
+        self.statuses: dict[str, int] = {self.first.status: 1}
+        self.last = self.first
 
     def _plan(self, q: np.ndarray) -> PlanResult:
-        previous = limit = None
-        if hasattr(self, "last"):
-            last = Previous(self.last.pressure_a, self.last.pressure_b)
-            previous = last if self.objective == "smooth" else None
-            if self.rate_limit is not None:
-                limit = RateLimit(last, *self.rate_limit)
+        last = Previous(self.last.pressure_a, self.last.pressure_b)
+        previous = last if self.objective == "smooth" else None
+        limit = None if self.rate_limit is None else RateLimit(last, *self.rate_limit)
         res = self.planner.plan(q, self.target, objective=self.objective, previous=previous, rate_limit=limit)
         self.statuses[res.status] = self.statuses.get(res.status, 0) + 1
         self.last = res
@@ -59,7 +61,7 @@ class Controller(ABC):
 
     def initial(self) -> tuple[np.ndarray, np.ndarray]:
         """The start posture's plan (pa, pb) [kPa]: the valves' state at the start."""
-        return self.last.pressure_a, self.last.pressure_b
+        return self.first.pressure_a, self.first.pressure_b
 
     @abstractmethod
     def command(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

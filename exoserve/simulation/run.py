@@ -120,6 +120,7 @@ class Simulator:
         if integrator not in INTEGRATORS:
             raise ValueError(f"integrator must be one of {list(INTEGRATORS)}, got {integrator!r}")
         ctl = self.controller(controller, scenario) if isinstance(controller, str) else controller
+        ctl.reset()
         dyn, valves, user, dt = self.dynamics, self.valves, self.user, self.dt
         n = int(round(scenario.path.duration / dt)) + 1
         t = np.arange(n) * dt
