@@ -287,3 +287,23 @@ def test_rate_limited_plans_in_the_loop_keep_the_command_within_the_valves_rate(
     commands = trace.p_cmd[np.concatenate([[0], frames])]
     per_frame = sim.valves.max_rate / sim.frame_rate
     assert np.abs(np.diff(commands, axis=0)).max() <= per_frame + 1e-9
+
+
+def test_the_sensor_delay_plans_from_the_pose_that_old():
+    data = load_config().model_dump()
+    data["controller"] = {"frame_rate": 90.0, "sensor_delay": 0.02}
+    sim = Simulator(parse_config(data))
+    sc = _scenario(sim, stretch=0.05, speeds=[1.0], pause=0.05)
+    trace = sim.run(sc, "replan")
+    # replay the controller by hand: at each frame, the pose of 20 steps before (or the first)
+    ctl = sim.controller("replan", sc)
+    v = np.gradient(trace.q, trace.dt, axis=0)  # unused by replan; any velocity will do
+    frame, k_frames = 1.0 / sim.frame_rate, []
+    t_next = 0.0
+    for k, t in enumerate(trace.t):
+        if t >= t_next - 1e-12:
+            k_frames.append(k)
+            t_next += frame
+    for k in k_frames[:20]:
+        pa, pb = ctl.command(trace.q[max(k - 20, 0)], v[max(k - 20, 0)])
+        np.testing.assert_array_equal(trace.p_cmd[k], np.concatenate([pa, pb]))
