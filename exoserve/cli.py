@@ -1,4 +1,4 @@
-"""Command line: ``exoserve serve | pose | gymnastics | view | calibrate | config | openapi``.
+"""Command line: ``exoserve serve | pose | gymnastics | simulate | view | calibrate | config | openapi``.
 It only parses arguments and prints; the work is in the library."""
 
 from __future__ import annotations
@@ -229,6 +229,50 @@ def _gymnastics(args: argparse.Namespace) -> int:
     return 0
 
 
+def _simulate(args: argparse.Namespace) -> int:
+    from exoserve.model.config import load_config, parse_config
+    from exoserve.simulation.scenario import load_scene_file, with_changes
+    from exoserve.simulation.study import format_table, run_table, valve_sweep
+
+    cfg = load_config(args.config)
+    if args.valve_rate is not None:
+        data = cfg.model_dump()
+        data["valves"]["max_rate"] = args.valve_rate
+        cfg = parse_config(data, "--valve-rate")
+    scene = load_scene_file(args.scene)
+    changes = {"stretch": args.stretch, "acceleration": args.acceleration}
+    scene = with_changes(scene, **{k: v for k, v in changes.items() if v is not None})
+    controllers = args.controller.split(",")
+    speeds = None if args.speed is None else _numbers(args.speed.split(","))
+    if args.sweep:
+        taus = [t / 1e3 for t in _numbers(args.sweep.split(","))]
+        summaries = valve_sweep(
+            scene, taus, cfg, controllers, speeds, objective=args.objective, rate_limited=args.rate_limited
+        )
+        paths: list = []
+    else:
+        summaries, paths = run_table(
+            scene,
+            cfg,
+            controllers,
+            speeds,
+            valve_time_constant=None if args.valve_ms is None else args.valve_ms / 1e3,
+            out=args.out,
+            figures=not args.no_figures,
+            objective=args.objective,
+            rate_limited=args.rate_limited,
+        )
+    if args.json:
+        print(json.dumps([s.as_dict() for s in summaries], indent=2))
+    else:
+        print(format_table(summaries))
+        if any(s.stretch_capped for s in summaries):
+            print(f"* the stretch asked for ({scene.stretch} m) is cut at the arm's reach")
+        if paths:
+            print("wrote " + ", ".join(str(p) for p in paths))
+    return 0
+
+
 def _openapi(args: argparse.Namespace) -> int:
     from exoserve.api import create_app
 
@@ -302,11 +346,20 @@ def _view(args: argparse.Namespace) -> int:
         return 2
     from exoserve.model.config import load_config
     from exoserve.stiffness.exoskeleton import Exoskeleton
-    from exoserve.viewer.app import Viewer, gymnastics_points, load_trajectory_file
+    from exoserve.viewer.app import (
+        REPLAY_FPS,
+        Viewer,
+        gymnastics_points,
+        load_simulation_file,
+        load_trajectory_file,
+    )
 
     exo = Exoskeleton(load_config(args.config))
     viewer = Viewer(exo, host=args.host, port=args.port, arm=args.arm)
-    if args.replay:
+    if args.replay and args.replay.endswith(".csv"):
+        arm, points = load_simulation_file(args.replay, exo, REPLAY_FPS)
+        viewer.load_replay(arm, points, fps=REPLAY_FPS)
+    elif args.replay:
         arm, objective, points = load_trajectory_file(args.replay)
         viewer.load_replay(arm, points, objective)
     elif args.gymnastics:
@@ -437,6 +490,43 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--preload", action="store_true", help="the band pulls (the scene's rest_length)")
     g.set_defaults(func=_gymnastics)
 
+    sm = _command(
+        sub,
+        "simulate",
+        "the band stretched and released in a closed-loop simulation (docs/simulation.md)",
+        "Each controller (held, replan, predict) at each speed: the arm's dynamics, the valves, "
+        "the user's hand and the service's planner at the frame rate. Prints the table (--json: the "
+        "summaries); --out writes a CSV per run, a figure per speed and summary.json.",
+    )
+    sm.add_argument("--scene", help="scene TOML (default: the packaged band_stretch.toml)")
+    sm.add_argument("--config", help="model parameter TOML (default: the packaged one)")
+    sm.add_argument("--controller", default="held,replan,predict", help="comma-separated controllers")
+    sm.add_argument("--speed", help="comma-separated speeds [m/s] (default: the scene's)")
+    sm.add_argument("--stretch", type=float, help="stretch [m] (default: the scene's; capped at the reach)")
+    sm.add_argument(
+        "--acceleration", type=float, help="the user's acceleration [m/s^2] (default: the scene's)"
+    )
+    sm.add_argument(
+        "--objective",
+        default="min_pressure",
+        choices=["min_pressure", "smooth"],
+        help="the plans' secondary objective (smooth: least change from the last command)",
+    )
+    sm.add_argument(
+        "--rate-limited",
+        action="store_true",
+        help="cap each plan at what the valves' rate can make by the next frame (status rate_limited)",
+    )
+    sm.add_argument(
+        "--valve-rate", type=float, help="valve rate limit [kPa/s] (default: the parameter file's)"
+    )
+    sm.add_argument("--valve-ms", type=float, help="valve time constant [ms] (default: the parameter file's)")
+    sm.add_argument("--sweep", help="comma-separated valve time constants [ms]: the table at each (no files)")
+    sm.add_argument("--out", help="folder for the CSVs, the figures and summary.json")
+    sm.add_argument("--no-figures", action="store_true", help="no PNGs in --out")
+    sm.add_argument("--json", action="store_true", help="print the summaries as JSON")
+    sm.set_defaults(func=_simulate)
+
     v = _command(
         sub,
         "view",
@@ -454,7 +544,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="the arm the controls start on (default right)",
     )
     v.add_argument("--config", help="model parameter TOML (default: the packaged one)")
-    v.add_argument("--replay", help="a /v1/plan/trajectory request body (JSON) to play")
+    v.add_argument(
+        "--replay",
+        help="a /v1/plan/trajectory request body (JSON) to play, or a CSV of 'exoserve simulate' "
+        "(played in its own time)",
+    )
     v.add_argument("--gymnastics", action="store_true", help="play the gymnastics scene's path")
     v.set_defaults(func=_view)
 

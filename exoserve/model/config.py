@@ -101,6 +101,35 @@ class PlanningConfig(_Strict):
     stability_margin: NonNegative = 0.0
 
 
+class DynamicsConfig(_Strict):
+    """The arm in motion (docs/simulation.md), assumed."""
+
+    joint_damping: NonNegative = 0.3  # N m s/rad, viscous, each joint
+    step: Positive = 0.001  # s, the simulation's fixed integration step
+
+
+class ValvesConfig(_Strict):
+    """Each bundle's pressure follows its command: dp/dt = clip((p_cmd - p)/tau, +-rate)."""
+
+    time_constant: float = Field(0.03, gt=0, le=10.0, allow_inf_nan=False)  # s, the first-order lag tau_v
+    max_rate: Positive = 3000.0  # kPa/s, the rate limit
+
+
+class UserConfig(_Strict):
+    """The user's hand coupled to the device's: F_u = K (X_u - X) + D (dX_u/dt - dX/dt)."""
+
+    stiffness: Positive = 2000.0  # N/m, K_u, a human arm's impedance
+    damping: NonNegative = 30.0  # N s/m, D_u
+
+
+class ControllerConfig(_Strict):
+    """The planning loop of a simulation."""
+
+    frame_rate: float = Field(90.0, gt=0, le=10000.0, allow_inf_nan=False)  # Hz, plans per second
+    # s, how old the sensed pose is when a plan starts
+    sensor_delay: float = Field(0.0, ge=0, le=1.0, allow_inf_nan=False)
+
+
 class JointConfig(_Strict):
     """One antagonistic joint (model.md §3). Angles in degrees."""
 
@@ -143,10 +172,20 @@ class ExoConfig(_Strict):
     pressure: PressureConfig
     limits: LimitsConfig
     planning: PlanningConfig = Field(default_factory=PlanningConfig)
+    dynamics: DynamicsConfig = Field(default_factory=DynamicsConfig)
+    valves: ValvesConfig = Field(default_factory=ValvesConfig)
+    user: UserConfig = Field(default_factory=UserConfig)
+    controller: ControllerConfig = Field(default_factory=ControllerConfig)
     joints: list[JointConfig] = Field(min_length=4, max_length=4)
 
     @model_validator(mode="after")
     def _pretension(self) -> ExoConfig:
+        if self.controller.frame_rate * self.dynamics.step > 1.0:
+            raise ConfigError(
+                "controller.frame_rate",
+                f"{self.controller.frame_rate:g} Hz is faster than the simulation step "
+                f"dynamics.step = {self.dynamics.step:g} s allows (one plan per step at most)",
+            )
         cmax = self.muscle.max_contraction
         names = [j.name for j in self.joints]
         if len(set(names)) != len(names):
