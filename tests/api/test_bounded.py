@@ -440,7 +440,8 @@ from exoserve.api.settings import ServiceSettings
 def lanes(app):
     return [(lane.preloaded, lane.ready) for lane in app.state.lanes.all]
 
-body = {"q": [0.7, 0.26, 0.78, 0.17], "target": {"kind": "band", "anchor": [0.35, -0.25, -0.75], "stiffness": 60.0}}
+band = {"kind": "band", "anchor": [0.35, -0.25, -0.75], "stiffness": 60.0}
+body = {"q": [0.7, 0.26, 0.78, 0.17], "target": band}
 out = {}
 a = create_app(ServiceSettings(access_log=False, plan_deadline_ms=1000))
 with TestClient(a) as ca:
