@@ -284,12 +284,13 @@ def serve(sock: socket.socket, control: socket.socket, settings: Any, name: str,
     deadline.share_the_core()
 
     t0 = time.monotonic()
-    preloaded = sys.modules.get(fork_server.PRELOAD)  # the fork server's warm service
+    preloaded: Any = sys.modules.get(fork_server.PRELOAD)  # the fork server's warm service
     key = fork_server.settings_key(settings)
-    warm = preloaded is not None and preloaded.SERVICE is not None and preloaded.KEY == key
-    if warm:
+    service = None
+    if preloaded is not None and preloaded.KEY == key:
         service = preloaded.SERVICE
-    else:  # other settings (or no fork server): build and warm up here
+    warm = service is not None
+    if service is None:  # other settings (or no fork server): build and warm up here
         service = Service(settings)
         warm_up(service)
     # the model and planners live as long as the process: out of the cyclic collector's sight
