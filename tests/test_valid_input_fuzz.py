@@ -127,7 +127,8 @@ def _run(kind: str, start: int, stop: int) -> tuple[collections.Counter, list[st
                 if left < TRAJECTORY_LENGTH:
                     break
                 objective, model = TRAJECTORY_KINDS_OF[n % len(TRAJECTORY_KINDS_OF)]
-                traj = trajectory_body(bodies[a : a + TRAJECTORY_LENGTH], objective, model)
+                timed = (n // len(TRAJECTORY_KINDS_OF)) % 2 == 1  # every other cycle: points with t
+                traj = trajectory_body(bodies[a : a + TRAJECTORY_LENGTH], objective, model, timed)
                 n += 1
                 left -= TRAJECTORY_LENGTH
                 try:

@@ -417,13 +417,19 @@ def check_plan(space: Space, req: PlanRequest, answer: dict) -> None:
             raise Failure(f"{name} is not 4 finite numbers: {p.tolist()}")
         if np.any(p < space.p_min) or np.any(p > space.p_max):
             raise Failure(f"{name} {p.tolist()} is outside [{space.p_min:g}, {space.p_max:g}] kPa")
-    if (status == "infeasible") != bool(answer["infeasible_joints"]):
+    if status != "rate_limited" and (status == "infeasible") != bool(answer["infeasible_joints"]):
+        # (rate_limited names the joints whose torque the reachable pressures leave unbalanced)
         raise Failure(f"status {status} with infeasible_joints {answer['infeasible_joints']}")
     if status != "ok" and not answer["message"]:
         raise Failure(f"status {status} without a message")
-    if status not in ("unstable", "infeasible") and not (answer["stable"] and answer["min_eigenvalue"] > 0):
+    unstable_said = status == "rate_limited" and "not give a stable equilibrium" in answer["message"]
+    if (
+        status not in ("unstable", "infeasible")
+        and not unstable_said
+        and not (answer["stable"] and answer["min_eigenvalue"] > 0)
+    ):
         raise Failure(f"status {status} but unstable (min eigenvalue {answer['min_eigenvalue']:.6g} N m/rad)")
-    if not answer["infeasible_joints"]:  # every joint holds its torque command
+    if not answer["infeasible_joints"] and status != "rate_limited":  # every joint holds its torque
         tq, tc = np.asarray(answer["joint_torque"]), np.asarray(answer["torque_command"])
         if np.any(np.abs(tq - tc) > TORQUE_ATOL * (1.0 + np.abs(tc))):
             raise Failure(f"status {status} but the torque {tq.tolist()} is not the command {tc.tolist()}")
@@ -498,15 +504,21 @@ def plan_one(space: Space, body: dict) -> str:
     return f"plan {answer['status']}"
 
 
-def trajectory_body(bodies: list[dict], objective: str, model: str) -> dict:
+FRAME_S = 1 / 90  # s: the points' t in a timed trajectory, one frame apart
+
+
+def trajectory_body(bodies: list[dict], objective: str, model: str, timed: bool = False) -> dict:
     """A trajectory request of the points of ``bodies`` (one arm and frame: the first's), its
-    previous and pressure weight the first body's."""
+    previous and pressure weight the first body's; ``timed``: the points one frame apart in
+    ``t`` (each within the valves' reach from the one before)."""
     first = bodies[0]
     points = []
-    for b in bodies:
+    for i, b in enumerate(bodies):
         pt = {"q": b["q"], "target": b["target"]}
         if "hand_force" in b:
             pt["hand_force"] = b["hand_force"]
+        if timed:
+            pt["t"] = i * FRAME_S
         points.append(pt)
     t: dict = {
         "arm": first.get("arm", "right"),
@@ -542,11 +554,23 @@ def plan_trajectory(space: Space, body: dict) -> str:
     if len(answers) != len(req.points):
         raise Failure(f"{len(answers)} answers to {len(req.points)} points")
     shared = {"arm": req.arm, "frame": req.frame, "stiffness_model": req.stiffness_model}
+    reach = space.svc.exo.config.valves.max_rate * FRAME_S
     for i, (pt, answer) in enumerate(zip(body["points"], answers, strict=True)):
         try:
-            check_plan(space, PlanRequest.model_validate({**pt, **shared}), answer)
+            check_plan(
+                space, PlanRequest.model_validate({k: v for k, v in pt.items() if k != "t"} | shared), answer
+            )
         except Failure as exc:
             raise Failure(f"point {i}: {exc}") from None
+        if i and "t" in pt:  # within the valves' reach from the point before
+            before = answers[i - 1]
+            step = max(
+                float(np.max(np.abs(np.subtract(answer[k], before[k])))) for k in ("pressure_a", "pressure_b")
+            )
+            if step > reach + 1e-6:
+                raise Failure(f"point {i}: {step:.6g} kPa of change in one frame, the valves make {reach:g}")
+        elif answer["status"] == "rate_limited":
+            raise Failure(f"point {i}: rate_limited without t")
     return f"trajectory of {len(answers)}"
 
 

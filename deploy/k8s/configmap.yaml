@@ -60,6 +60,27 @@ data:
     # instability, where the hand would be soft in some other direction.
     stability_margin = 0.2
 
+    # The arm in motion, for `exoserve simulate` (docs/simulation.md). Every value here is ASSUMED:
+    # no measurement of the device's friction, valves or users stands behind them.
+    [dynamics]
+    joint_damping = 0.3            # N m s/rad, ASSUMED: viscous damping of each joint (cables, bearings)
+    step = 0.001                   # s: the simulation's fixed integration step (1 kHz)
+
+    [valves]
+    # Each bundle's pressure follows its command: dp/dt = clip((p_cmd - p)/time_constant, -max_rate, max_rate),
+    # p kept in the supply range.
+    time_constant = 0.03           # s, ASSUMED: a proportional valve on a bundle of seven muscles (tens of ms)
+    max_rate = 3000.0              # kPa/s, ASSUMED: the fastest pressure change (a few thousand kPa/s)
+
+    [user]
+    # The user's hand X_u is coupled to the device's hand X: F_u = stiffness (X_u - X) + damping (dX_u - dX)/dt.
+    stiffness = 2000.0             # N/m, ASSUMED: a human arm's impedance (1 ... 3 kN/m)
+    damping = 30.0                 # N s/m, ASSUMED
+
+    [controller]
+    frame_rate = 90.0              # Hz, ASSUMED: one plan per VR frame
+    sensor_delay = 0.0             # s, ASSUMED: age of the sensed pose when a plan starts
+
     # One entry per joint, in the order J1 ... J4 (the same for both arms; the left arm mirrors the right).
     [[joints]]
     name = "shoulder_flexion"          # J1, axis -y: q1 > 0 raises the arm forward

@@ -60,6 +60,8 @@ class Work:
         stream: a stream message (its answer carries ``id``).
         msg_id: the stream message's id.
         previous: ``smooth`` on a stream: the last answer's (pressure_a, pressure_b) [kPa].
+        since: a stream message with ``t``: the last answer's (pressure_a, pressure_b) [kPa]
+            and the time from its ``t`` to this one's [s] (the valves' reach).
     """
 
     op: str
@@ -70,6 +72,7 @@ class Work:
     stream: bool = False
     msg_id: Any = None
     previous: tuple[list[float], list[float]] | None = None
+    since: tuple[list[float], list[float], float] | None = None
 
     def message(self, want_tap: bool) -> tuple:
         """What is sent to a lane process (picklable, without the model): the arguments of
@@ -83,6 +86,7 @@ class Work:
             self.msg_id,
             self.previous,
             want_tap,
+            self.since,
         )
 
     def deadline(self) -> Deadline:
@@ -153,6 +157,7 @@ def execute(
     msg_id: Any = None,
     previous: tuple | None = None,
     want_tap: bool = False,
+    since: tuple | None = None,
 ) -> PlanOutcome | bytes:
     """Run one request on ``service`` (see the module's docstring); a plan within
     ``deadline``, which the lane keeps so that it can cancel it (the client went away)."""
@@ -170,9 +175,13 @@ def execute(
     if previous is not None:
         a, b = previous
         prev = Previous(np.asarray(a, dtype=float), None if b is None else np.asarray(b, dtype=float))
+    reach = None
+    if since is not None:
+        a, b, dt = since
+        reach = (Previous(np.asarray(a, dtype=float), np.asarray(b, dtype=float)), float(dt))
     catch = _Catch() if want_tap else None
     service.tap = catch
-    answer, res = service.plan(req, prev, deadline)  # type: ignore[arg-type]
+    answer, res = service.plan(req, prev, deadline, reach)  # type: ignore[arg-type]
     if stream:
         answer["id"] = msg_id
     return PlanOutcome(

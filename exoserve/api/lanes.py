@@ -171,6 +171,7 @@ class ThreadLane:
                     work.msg_id,
                     work.previous,
                     self.tap is not None,
+                    work.since,
                 )
                 error = None
             except BaseException as exc:  # handed to the awaiting route, which answers it

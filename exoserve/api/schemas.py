@@ -21,7 +21,14 @@ ArmName = Literal["right", "left"]
 FrameName = Literal["robot", "unity"]
 Objective = Literal["min_pressure", "smooth"]
 Status = Literal[
-    "ok", "saturated_low", "saturated_high", "infeasible", "approximate", "unstable", "timed_out"
+    "ok",
+    "saturated_low",
+    "saturated_high",
+    "infeasible",
+    "approximate",
+    "unstable",
+    "timed_out",
+    "rate_limited",
 ]
 StiffnessModelName = Literal["full", "joints"]
 AlongName = Literal["force", "motion"]
@@ -130,16 +137,26 @@ class PlanRequest(PoseRequest):
     )
 
 
+_T_DOC = (
+    "the client's clock when these pressures are to apply [s]. With the previous {what}'s t, the "
+    "plan asks for no more pressure change from the previous {what}'s pressures than the valves "
+    "make in between (/v1/model actuator.valve_max_rate); where that binds the status is "
+    "rate_limited. t must increase from one {what} to the next"
+)
+
+
 class StreamRequest(PlanRequest):
     """One WebSocket message: a plan request with an optional id echoed in the answer."""
 
     id: str | int | None = Field(None, description="echoed back in the answer")
+    t: Finite | None = Field(None, description=_T_DOC.format(what="message on this arm"))
 
 
 class TrajectoryPoint(_Request):
     q: Vec4 = Field(description="joint angles [rad]")
     target: Target
     hand_force: Vec3 | None = Field(None, description="force the device applies to the hand [N]")
+    t: Finite | None = Field(None, description=_T_DOC.format(what="point"))
 
 
 class TrajectoryRequest(_Request):
@@ -210,6 +227,13 @@ class ActuatorInfo(_Response):
     pressure_min: float = Field(description="[kPa]")
     pressure_max: float = Field(description="[kPa]")
     muscle: MuscleInfo = Field(description="one muscle's parameters")
+    valve_time_constant: float = Field(
+        description="[s] each bundle's pressure follows its command with this first-order lag (assumed)"
+    )
+    valve_max_rate: float = Field(
+        description="[kPa/s] the fastest pressure change of a bundle's valve (assumed): with t, "
+        "stream messages and trajectory points never ask for more"
+    )
 
 
 class Limits(_Response):
@@ -224,7 +248,8 @@ class Limits(_Response):
     point_costs: dict[str, float] = Field(
         description="work units per point: by target kind, plus per_direction for each direction "
         "of a min_stiffness target; motion: a target along motion; smooth_factor: smooth "
-        "multiplies direction and band points"
+        "multiplies direction and band points; with_t_at_least: a point with t (planned alone, "
+        "within the valves' reach) costs at least this"
     )
     max_request_seconds: float = Field(
         description="longest a trajectory request may plan [s]; then 422 (split it)"

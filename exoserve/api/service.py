@@ -32,6 +32,7 @@ from exoserve.model.frames import (
 from exoserve.planning import targets
 from exoserve.planning.planner import OBJECTIVES, Planner, PlanResult, Previous, TrajectoryPoint
 from exoserve.planning.plans import STATUS_MEANINGS
+from exoserve.planning.rate_limit import RateLimit
 from exoserve.stiffness.exoskeleton import Exoskeleton
 from exoserve.stiffness.joint_space import ALONG, STIFFNESS_MODELS
 
@@ -78,6 +79,9 @@ POINT_COSTS = {"direction": 1.0, "band": 1.0, "matrix": 15.0, "min_stiffness": 1
 PER_DIRECTION_COST = 25.0
 MOTION_COST = 150.0
 SMOOTH_COST = 10.0
+# A point with t is planned alone (within the valves' reach from the point before), not in a
+# batch: at least this many units (a band point alone, 0.2-0.4 ms).
+IN_REACH_COST = 5.0
 
 
 def point_cost(target: schemas.Target, objective: str) -> float:
@@ -109,10 +113,17 @@ class TrajectoryJob:
         cost: float,
         point_seconds: float,
         seconds: float,
+        max_rate: float | None = None,
     ) -> None:
         """``point_seconds``: each point's deadline [s]; ``seconds``: the time left of the
-        request's limit [s] (counted from its arrival)."""
+        request's limit [s] (counted from its arrival); ``max_rate``: the valves' rate limit
+        [kPa/s], for points with ``t``."""
         self.planner = planner
+        self.max_rate = max_rate
+        self.times = [p.t for p in req.points]
+        self.timed = any(t is not None for t in self.times)  # planned point by point, in reach
+        self.command: Previous | None = None  # the last point's pressures [kPa] ...
+        self.command_t: float | None = None  # ... and its t [s]
         self.point_seconds = point_seconds
         self.limit = seconds
         self.until = Deadline(seconds)
@@ -145,6 +156,8 @@ class TrajectoryJob:
         """Plan the points of ``chunk``; with ``smooth`` from the previous slice's last answer.
         Errors name the point's index in the whole trajectory."""
         req = self.req
+        if self.timed:
+            return self._answers(self._plan_in_reach(chunk))
         try:
             results = self.planner.plan_trajectory(
                 self.points[chunk],
@@ -163,6 +176,45 @@ class TrajectoryJob:
             raise
         if req.objective == "smooth" and results:
             self.previous = Previous(results[-1].pressure_a, results[-1].pressure_b)
+        return self._answers(results)
+
+    def _plan_in_reach(self, chunk: slice) -> list[PlanResult]:
+        """The points of ``chunk`` one by one: a point with ``t`` after a point with ``t`` asks
+        for no more change from that point's pressures than the valves make in between
+        (status ``rate_limited`` where that binds)."""
+        req = self.req
+        results = []
+        for i in range(chunk.start, chunk.stop):
+            if self.until.expired():  # the request's time limit, between points
+                raise TimedOut(done=i - chunk.start)
+            pt, t = self.points[i], self.times[i]
+            reach = None
+            if t is not None and self.command is not None and self.command_t is not None:
+                assert self.max_rate is not None
+                reach = RateLimit(self.command, t - self.command_t, self.max_rate)
+            try:
+                res = self.planner.plan(
+                    pt.q,
+                    pt.target,
+                    pt.hand_force,
+                    req.objective,
+                    self.previous if req.objective == "smooth" else None,
+                    req.stiffness_model,
+                    req.pressure_weight,
+                    self.point_seconds,
+                    reach,
+                )
+            except InputError as exc:
+                exc.args = (f"point {i}: {exc}",)
+                raise
+            self.command, self.command_t = Previous(res.pressure_a, res.pressure_b), t
+            if req.objective == "smooth":
+                self.previous = self.command
+            results.append(res)
+        return results
+
+    def _answers(self, results: list[PlanResult]) -> list[dict]:
+        req = self.req
         self.statuses.update(r.status for r in results)
         keep = req.fields
         if keep is None:
@@ -356,11 +408,18 @@ class Service:
         return Deadline(self.deadline_seconds(deadline_ms))
 
     def plan(
-        self, req: schemas.PlanRequest, previous: Previous | None = None, deadline: Deadline | None = None
+        self,
+        req: schemas.PlanRequest,
+        previous: Previous | None = None,
+        deadline: Deadline | None = None,
+        since: tuple[Previous, float] | None = None,
     ) -> tuple[dict, PlanResult]:
         """The plan answer, and the raw result (the stream keeps it for ``smooth``).
         ``deadline``: the plan's, started when the request arrived; default: from now, of the
-        request's ``deadline_ms`` or the service's ``plan_deadline_ms``."""
+        request's ``deadline_ms`` or the service's ``plan_deadline_ms``. ``since``: the last
+        commanded pressures [kPa] and the time until these apply [s]: the plan asks for no
+        more change than the valves make in that time (status ``rate_limited`` where that
+        binds)."""
         planner = self._planner(req.arm)
         target = to_target(req.target, req.frame)
         res = planner.plan(
@@ -372,10 +431,16 @@ class Service:
             req.stiffness_model,
             req.pressure_weight,
             deadline if deadline is not None else self.deadline(req.deadline_ms),
+            None if since is None else self.rate_limit(*since),
         )
         if self.tap is not None:  # the live viewer: it stores a reference, draws elsewhere
             self.tap(req.arm, np.array(req.q), target, res)
         return plan_response(res, req.frame), res
+
+    def rate_limit(self, previous: Previous, dt: float) -> RateLimit:
+        """The valves' reach in ``dt`` [s] from the ``previous`` commanded pressures [kPa]
+        (the parameter file's ``[valves] max_rate``)."""
+        return RateLimit(previous, dt, self.exo.config.valves.max_rate)
 
     def trajectory_job(self, req: schemas.TrajectoryRequest, seconds: float | None = None) -> TrajectoryJob:
         """Check a trajectory request (length, budget, every point) and prepare its points;
@@ -388,7 +453,12 @@ class Service:
                 f"points: {len(req.points)} points, at most {limit} per request "
                 "(EXOSERVE_MAX_TRAJECTORY_POINTS); split the trajectory"
             )
-        cost = sum(point_cost(p.target, req.objective) for p in req.points)
+        cost = sum(
+            point_cost(p.target, req.objective)
+            if p.t is None
+            else max(IN_REACH_COST, point_cost(p.target, req.objective))
+            for p in req.points
+        )
         budget = self.settings.max_request_cost
         if cost > budget:
             per_point = cost / len(req.points)
@@ -407,6 +477,15 @@ class Service:
                     f"fields: {len(unknown)} unknown field name(s); use names of the plan answer: "
                     f"{sorted(PLAN_FIELDS)}"
                 )
+        last_t = None
+        for i, p in enumerate(req.points):  # t increases (points without t are not limited)
+            if p.t is not None:
+                if last_t is not None and not p.t > last_t[1]:
+                    raise InputError(
+                        f"points[{i}].t: {p.t:g} s is not after points[{last_t[0]}].t = "
+                        f"{last_t[1]:g} s: t must increase along the trajectory"
+                    )
+                last_t = (i, p.t)
         pts = []
         converted: dict[tuple, targets.Target] = {}  # one conversion per distinct target (frozen)
         for i, p in enumerate(req.points):
@@ -422,7 +501,8 @@ class Service:
                 exc.args = (f"point {i}: {exc}",)
                 raise
         left = self.settings.max_request_seconds if seconds is None else seconds
-        return TrajectoryJob(self._planner(req.arm), pts, req, cost, point_seconds, left)
+        max_rate = self.exo.config.valves.max_rate
+        return TrajectoryJob(self._planner(req.arm), pts, req, cost, point_seconds, left, max_rate)
 
     def _planner(self, arm: str) -> Planner:
         self.exo.arm(arm)  # raises UnknownArm
@@ -455,6 +535,8 @@ class Service:
             "actuator": {
                 "pressure_min": cfg.pressure.min_kpa,
                 "pressure_max": cfg.pressure.max_kpa,
+                "valve_time_constant": cfg.valves.time_constant,
+                "valve_max_rate": cfg.valves.max_rate,
                 "muscle": {
                     "diameter": m.diameter,
                     "nominal_length": m.nominal_length,
@@ -484,6 +566,7 @@ class Service:
                     "per_direction": PER_DIRECTION_COST,
                     "motion": MOTION_COST,
                     "smooth_factor": SMOOTH_COST,
+                    "with_t_at_least": IN_REACH_COST,
                 },
                 "max_request_seconds": self.settings.max_request_seconds,
                 "plan_deadline_ms": self.settings.plan_deadline_ms,

@@ -14,7 +14,16 @@ import numpy as np
 from exoserve.planning.targets import Target
 
 OBJECTIVES = ("min_pressure", "smooth")
-STATUSES = ("ok", "saturated_low", "saturated_high", "infeasible", "approximate", "unstable", "timed_out")
+STATUSES = (
+    "ok",
+    "saturated_low",
+    "saturated_high",
+    "infeasible",
+    "approximate",
+    "unstable",
+    "timed_out",
+    "rate_limited",
+)
 STATUS_MEANINGS = {
     "ok": "the target is met (direction/band: to 1e-9 relative; matrix: compliance error <= 1e-6)",
     "saturated_low": "the target is softer than the softest stable plan: the softest is returned",
@@ -27,6 +36,10 @@ STATUS_MEANINGS = {
     "timed_out": "planning stopped at its deadline (plan_deadline_ms, or the request's deadline_ms): "
     "the solver's last stable iterate, or the stiffest plan, holding the torque command; the "
     "stiffness reported is the one these pressures give, not the target (see message)",
+    "rate_limited": "the target's plan needs more pressure change than the valves can make by the "
+    "next frame (the message's t): the reachable plan closest to the target; the stiffness "
+    "reported is the one it achieves, torque_command - joint_torque is the torque left "
+    "unbalanced (see message)",
 }
 
 # Relative tolerance under which a target on the edge of the reachable range counts as reached.

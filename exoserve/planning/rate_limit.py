@@ -25,15 +25,11 @@ import numpy as np
 
 from exoserve.errors import InputError
 from exoserve.planning.context import PlanContext
-from exoserve.planning.plans import PlanResult, Previous
+from exoserve.planning.plans import STATUS_MEANINGS, PlanResult, Previous
 from exoserve.planning.problem import Point
 
 RATE_LIMITED = "rate_limited"
-RATE_LIMITED_MEANING = (
-    "the target's plan needs more pressure change than the valves can make by the next frame: "
-    "the reachable plan closest to the target; the stiffness reported is the one it achieves, "
-    "torque_command - joint_torque is the torque left unbalanced (see message)"
-)
+RATE_LIMITED_MEANING = STATUS_MEANINGS[RATE_LIMITED]
 # Pressures [kPa] within this of the reachable box count as inside it (rounding).
 BOX_TOLERANCE = 1e-9
 
@@ -137,4 +133,6 @@ def plan_rate_limited(
         f"{achieved}; torque left unbalanced {np.round(short, 6).tolist()} N m"
         f" (the capped plan: {capped.status}: {capped.message or 'target met'})"
     )
+    if capped.cartesian_compliance is None:  # said first-hand: the answer's stable is false
+        message += "; the reachable pressures do not give a stable equilibrium (stable: false)"
     return capped._replace(status=RATE_LIMITED, message=message)

@@ -30,6 +30,11 @@ namespace Exoserve
         /// (the stiffness reported is the one they give, not the target), or none. Never ok.
         /// </summary>
         TimedOut,
+        /// <summary>The target's plan needs more pressure change than the valves make by this
+        /// message's t (from the previous message's t on this arm): the reachable plan closest to
+        /// the target. The stiffness reported is the one it achieves; TorqueCommand - JointTorque
+        /// is the torque left unbalanced. Never ok.</summary>
+        RateLimited,
     }
 
     /// <summary>What a plan minimises.</summary>

@@ -82,6 +82,8 @@ namespace Exoserve
         [JsonProperty("pressure_min")] public double PressureMin;
         [JsonProperty("pressure_max")] public double PressureMax;
         [JsonProperty("muscle")] public MuscleInfo Muscle;
+        [JsonProperty("valve_time_constant")] public double ValveTimeConstant;  // s, assumed
+        [JsonProperty("valve_max_rate")] public double ValveMaxRate;  // kPa/s, assumed
     }
 
     [Preserve]
@@ -227,6 +229,9 @@ namespace Exoserve
     public class StreamRequest : PlanRequest
     {
         [JsonProperty("id", NullValueHandling = NullValueHandling.Ignore)] public MessageId? Id;  // a string or an integer
+        // s, the client's clock: with the previous message's t on this arm, no more pressure
+        // change than the valves make in between (status rate_limited where that binds)
+        [JsonProperty("t", NullValueHandling = NullValueHandling.Ignore)] public double? T;
     }
 
     [Preserve]
@@ -273,6 +278,9 @@ namespace Exoserve
         [JsonProperty("q")] public double[] Q;
         [JsonProperty("target")] public Target Target;
         [JsonProperty("hand_force", NullValueHandling = NullValueHandling.Ignore)] public double[] HandForce;
+        // s, the client's clock: with the previous point's t, no more pressure change than the
+        // valves make in between (status rate_limited where that binds)
+        [JsonProperty("t", NullValueHandling = NullValueHandling.Ignore)] public double? T;
     }
 
     [Preserve]

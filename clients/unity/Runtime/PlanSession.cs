@@ -217,7 +217,8 @@ namespace Exoserve
 
         /// <summary>The answer whose pressures the command follows (Plan, Ramp, Hold), or null
         /// (Safe). Its Status may be other than Ok: saturated_*, approximate and timed_out answers
-        /// carry a stable, torque-balanced plan, infeasible the closest pressures; an answer
+        /// carry a stable, torque-balanced plan, infeasible the closest pressures, rate_limited
+        /// the reachable plan closest to the target (torque left unbalanced); an answer
         /// without 4 finite pressures per side is never followed (the command keeps the plan
         /// before it, which ages).</summary>
         public PlanResponse CommandPlan

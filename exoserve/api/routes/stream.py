@@ -60,6 +60,7 @@ async def plan_stream(ws: WebSocket) -> None:
         await ws.close(code=4401, reason="missing or wrong API key")
         return
     last: dict[str, tuple[list[float], list[float]]] = {}
+    clock: dict[str, float] = {}  # per arm: the t of the message that gave the last answer [s]
     metrics = ws.app.state.metrics
     # The next message (or the disconnect) is read while a frame plans, so that a stream that
     # closes cancels the plan in progress; a message that arrives meanwhile waits its turn.
@@ -75,7 +76,7 @@ async def plan_stream(ws: WebSocket) -> None:
                 await ws.send_text(_error(None, 422, "send each plan request as a text frame of JSON"))
                 continue
             t0 = time.perf_counter()
-            answer, out = await _answer(lanes, text, last, incoming)
+            answer, out = await _answer(lanes, text, last, clock, incoming)
             if answer is None:  # the stream closed while its frame planned: the plan is cancelled
                 return
             await ws.send_text(answer)
@@ -89,19 +90,34 @@ async def plan_stream(ws: WebSocket) -> None:
 
 
 async def _answer(
-    lanes: Lanes, text: str, last: dict[str, tuple[list[float], list[float]]], incoming: asyncio.Future
+    lanes: Lanes,
+    text: str,
+    last: dict[str, tuple[list[float], list[float]]],
+    clock: dict[str, float],
+    incoming: asyncio.Future,
 ) -> tuple[str | None, PlanOutcome | None]:
     """One message's answer (a plan, or an error and None); never raises, so the stream stays
     open. Planned on the least busy stream lane, within the message's deadline (counted from
     its arrival). (None, None) when the stream closed meanwhile (``incoming`` is the
-    disconnect): the plan was cancelled."""
+    disconnect): the plan was cancelled. A message with ``t`` after one with ``t`` on the same
+    arm is planned within the valves' reach from that one's answer (``rate_limited``)."""
     msg_id = None
     try:
         req = StreamRequest.model_validate_json(text)
         msg_id = req.id
         seconds = lanes.service.deadline_seconds(req.deadline_ms)
         previous = last.get(req.arm) if req.objective == "smooth" else None
-        work = Work(PLAN, req, text.encode(), time.monotonic() + seconds, seconds, True, msg_id, previous)
+        since = None
+        if req.t is not None and req.arm in clock and req.arm in last:
+            dt = req.t - clock[req.arm]
+            if not dt > 0.0:
+                raise InputError(
+                    f"t: {req.t:g} s is not after the previous message's t on the {req.arm} arm "
+                    f"({clock[req.arm]:g} s): t must increase from one message to the next"
+                )
+            since = (*last[req.arm], dt)
+        until = time.monotonic() + seconds
+        work = Work(PLAN, req, text.encode(), until, seconds, True, msg_id, previous, since)
         fut = lanes.stream_lane().submit(work)
         try:
             while not fut.done():
@@ -115,6 +131,10 @@ async def _answer(
             fut.cancel()  # if unanswered (this task cancelled: the server stops)
         out: PlanOutcome = fut.result()
         last[req.arm] = (out.pressure_a, out.pressure_b)
+        if req.t is None:
+            clock.pop(req.arm, None)  # the next message's t has nothing to count from
+        else:
+            clock[req.arm] = req.t
         return out.body.decode(), out
     except ValidationError as exc:
         detail, items = validation_errors(exc.errors(include_url=False, include_input=False))

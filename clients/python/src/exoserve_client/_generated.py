@@ -154,7 +154,7 @@ class Limits(Answer):
     """
     point_costs: Annotated[dict[str, float], Field(title="Point Costs")]
     """
-    work units per point: by target kind, plus per_direction for each direction of a min_stiffness target; motion: a target along motion; smooth_factor: smooth multiplies direction and band points
+    work units per point: by target kind, plus per_direction for each direction of a min_stiffness target; motion: a target along motion; smooth_factor: smooth multiplies direction and band points; with_t_at_least: a point with t (planned alone, within the valves' reach) costs at least this
     """
 
 
@@ -281,6 +281,7 @@ class PlanResponse(Answer):
             "approximate",
             "unstable",
             "timed_out",
+            "rate_limited",
         ]
         | str,
         Field(title="Status"),
@@ -480,6 +481,7 @@ class StreamAnswer(Answer):
             "approximate",
             "unstable",
             "timed_out",
+            "rate_limited",
         ]
         | str,
         Field(title="Status"),
@@ -554,6 +556,14 @@ class ActuatorInfo(Answer):
     pressure_min: Annotated[float, Field(title="Pressure Min")]
     """
     [kPa]
+    """
+    valve_max_rate: Annotated[float, Field(title="Valve Max Rate")]
+    """
+    [kPa/s] the fastest pressure change of a bundle's valve (assumed): with t, stream messages and trajectory points never ask for more
+    """
+    valve_time_constant: Annotated[float, Field(title="Valve Time Constant")]
+    """
+    [s] each bundle's pressure follows its command with this first-order lag (assumed)
     """
 
 

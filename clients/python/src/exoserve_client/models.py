@@ -34,7 +34,14 @@ from exoserve_client._generated import TrajectoryResponse as Trajectory
 # The statuses of a plan this client knows (docs/api.md; GET /v1/model's ``statuses`` says what
 # each means). A newer service may answer another: Plan.status is then that string.
 Status = Literal[
-    "ok", "saturated_low", "saturated_high", "infeasible", "approximate", "unstable", "timed_out"
+    "ok",
+    "saturated_low",
+    "saturated_high",
+    "infeasible",
+    "approximate",
+    "unstable",
+    "timed_out",
+    "rate_limited",
 ]
 StiffnessModel = Literal["full", "joints"]
 Arm = Literal["right", "left"]

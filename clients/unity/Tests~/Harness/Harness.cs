@@ -221,6 +221,8 @@ public static class Harness
             Check("an unknown status reads Unknown", future.Status == PlanStatus.Unknown && future.StiffnessModel == StiffnessModel.Full);
             var timedOut = JsonConvert.DeserializeObject<PlanResponse>("{\"status\": \"timed_out\", \"pressure_a\": [1, 2, 3, 4]}");
             Check("timed_out reads TimedOut", timedOut.Status == PlanStatus.TimedOut && timedOut.PressureA.Length == 4);
+            var rateLimited = JsonConvert.DeserializeObject<PlanResponse>("{\"status\": \"rate_limited\"}");
+            Check("rate_limited reads RateLimited", rateLimited.Status == PlanStatus.RateLimited);
             var model2 = client.ModelAsync().Result;
             bool known = model2.Statuses.Keys.All(k => ContractEnumConverter.FromWire(typeof(PlanStatus), k) is PlanStatus
                                                    && (PlanStatus)ContractEnumConverter.FromWire(typeof(PlanStatus), k) != PlanStatus.Unknown);
