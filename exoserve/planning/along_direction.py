@@ -836,6 +836,7 @@ def _corank2_candidates(w: np.ndarray, h: np.ndarray, lo: np.ndarray, hi: np.nda
     rows = np.repeat(pivots, _CORANK2_SCAN, axis=0)
     d = _corank2_curve(grids.ravel(), rows, h, margin)
     f = _compliances_in_box(d, h, w, lo, hi).reshape(len(pivots), _CORANK2_SCAN)
+    deadline.check()  # (no candidate is known to keep the margin yet) the scan: ~1,000 solves
     left = np.concatenate([np.full((len(pivots), 1), -math.inf), f[:, :-1]], axis=1)
     right = np.concatenate([f[:, 1:], np.full((len(pivots), 1), -math.inf)], axis=1)
     curve, at = np.nonzero(np.isfinite(f) & (f >= left) & (f >= right))  # the scan's local maxima
@@ -852,6 +853,7 @@ def _corank2_candidates(w: np.ndarray, h: np.ndarray, lo: np.ndarray, hi: np.nda
         best = x[idx, np.argmax(vals.reshape(curve.size, _ZOOM_POINTS), axis=1)]
         width = (top - low) / (_ZOOM_POINTS - 1)
         low, top = np.maximum(best - width, low), np.minimum(best + width, top)
+        deadline.check()  # each zoom step: B x 17 solves
     out = _corank2_curve(0.5 * (low + top), pivots[curve], h, margin)
     return out[np.isfinite(_compliances_in_box(out, h, w, lo, hi))]
 
