@@ -244,6 +244,18 @@ def _simulate(args: argparse.Namespace) -> int:
     scene = with_changes(scene, **{k: v for k, v in changes.items() if v is not None})
     controllers = args.controller.split(",")
     speeds = None if args.speed is None else _numbers(args.speed.split(","))
+    push = None
+    if args.push is not None:
+        from exoserve.simulation.user import load_force_profile
+
+        try:
+            push = load_force_profile(args.push)
+        except ValueError as exc:
+            print(f"exoserve: error: --push: {exc}", file=sys.stderr)
+            return 2
+        if args.sweep:
+            print("exoserve: error: --push and --sweep: choose one", file=sys.stderr)
+            return 2
     if args.sweep:
         taus = [t / 1e3 for t in _numbers(args.sweep.split(","))]
         summaries = valve_sweep(
@@ -261,6 +273,7 @@ def _simulate(args: argparse.Namespace) -> int:
             figures=not args.no_figures,
             objective=args.objective,
             rate_limited=args.rate_limited,
+            push=push,
         )
     if args.json:
         print(json.dumps([s.as_dict() for s in summaries], indent=2))
@@ -522,6 +535,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sm.add_argument("--valve-ms", type=float, help="valve time constant [ms] (default: the parameter file's)")
     sm.add_argument("--sweep", help="comma-separated valve time constants [ms]: the table at each (no files)")
+    sm.add_argument(
+        "--push",
+        help="CSV t,fx,fy,fz [s, N, robot frame]: the user pushes with this force instead of moving "
+        "along the stretch (from the scene's start posture; no coupling)",
+    )
     sm.add_argument("--out", help="folder for the CSVs, the figures and summary.json")
     sm.add_argument("--no-figures", action="store_true", help="no PNGs in --out")
     sm.add_argument("--json", action="store_true", help="print the summaries as JSON")

@@ -307,3 +307,50 @@ def test_the_sensor_delay_plans_from_the_pose_that_old():
     for k in k_frames[:20]:
         pa, pb = ctl.command(trace.q[max(k - 20, 0)], v[max(k - 20, 0)])
         np.testing.assert_array_equal(trace.p_cmd[k], np.concatenate([pa, pb]))
+
+
+def test_a_push_with_held_pressures_settles_at_the_nonlinear_statics(sim):
+    """The user pushes (a force profile, no coupling): from holding the band's pull at the
+    start, 6 N more along a diagonal, ramped in over 0.5 s and held. With the pressures held,
+    the damped arm settles where the nonlinear statics put it under that force."""
+    from exoserve.simulation.user import ForceProfile
+
+    sc = _scenario(sim)
+    x0 = sim.arm.kinematics(sc.start).position
+    hold = -sc.band.force(x0[None, :])[0]  # the user's force that holds the band's pull
+    extra = 6.0 * np.array([0.6, -0.48, 0.64])
+    profile = ForceProfile(np.array([0.0, 0.5, 6.0]), np.stack([hold, hold + extra, hold + extra]))
+    trace = sim.run(sc, "held", push=profile)
+    h = sim.dynamics.h
+    pa, pb = trace.p[0, :h], trace.p[0, h:]
+    assert np.all(trace.p == trace.p[0])  # held
+    assert np.allclose(trace.force[-1], -(hold + extra))  # the force on the user is -F_u
+    start = equilibrium(sim.arm, sc.start, pa, pb, hold)
+    end = equilibrium(sim.arm, trace.q[-1], pa, pb, hold + extra)
+    assert start.converged and end.converged
+    np.testing.assert_allclose(trace.x[0], start.position, atol=1e-6)  # it held still at first
+    moved = np.linalg.norm(end.position - start.position)
+    assert moved > 0.005  # the push moves the hand (millimetres at least)
+    np.testing.assert_allclose(trace.x[-1], end.position, atol=0.005 * moved)
+    np.testing.assert_allclose(trace.x_user, trace.x)  # no user's hand: the hand itself
+    with pytest.raises(ValueError, match="start at 0 s and increase"):
+        ForceProfile(np.array([0.0, 0.0]), np.zeros((2, 3)))
+
+
+def test_cli_plays_a_force_profile_and_names_a_bad_one(tmp_path, capsys):
+    push = tmp_path / "push.csv"
+    push.write_text("t,fx,fy,fz\n0,0,0,0\n0.3,3,0,-2\n0.6,3,0,-2\n")
+    out = tmp_path / "sim"
+    args = ["simulate", "--push", str(push), "--controller", "held,replan", "--out", str(out), "--json"]
+    assert main(args) == 0
+    summaries = json.loads(capsys.readouterr().out)
+    assert [s["controller"] for s in summaries] == ["held", "replan"]
+    held = read_csv(out / "held_push.csv")
+    assert held.meta["controller"] == "held" and (out / "force_push.png").stat().st_size > 1000
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,fx,fy,fz\n0.5,0,0,0\n")
+    assert main(["simulate", "--push", str(bad)]) == 2
+    assert "start at 0 s" in capsys.readouterr().err
+    bad.write_text("time,fx,fy,fz\n0,0,0,0\n")
+    assert main(["simulate", "--push", str(bad)]) == 2
+    assert "t,fx,fy,fz" in capsys.readouterr().err

@@ -26,7 +26,7 @@ from exoserve.planning.planner import Planner
 from exoserve.simulation.controllers import Controller, make_controller
 from exoserve.simulation.dynamics import ArmDynamics
 from exoserve.simulation.scenario import Scenario
-from exoserve.simulation.user import HandCoupling
+from exoserve.simulation.user import ForceProfile, HandCoupling
 from exoserve.simulation.valves import Valves
 from exoserve.stiffness.exoskeleton import Exoskeleton
 
@@ -114,17 +114,29 @@ class Simulator:
         )
 
     def run(
-        self, scenario: Scenario, controller: str | Controller, integrator: str = "semi_implicit"
+        self,
+        scenario: Scenario,
+        controller: str | Controller,
+        integrator: str = "semi_implicit",
+        push: ForceProfile | None = None,
     ) -> Trace:
-        """Simulate ``scenario`` under ``controller`` (a name or a built one) [see module doc]."""
+        """Simulate ``scenario`` under ``controller`` (a name or a built one) [see module doc].
+        ``push``: the user pushes with this force profile instead of moving along the
+        scenario's path (no coupling; the run lasts the profile; ``x_user`` is then the hand)."""
         if integrator not in INTEGRATORS:
             raise ValueError(f"integrator must be one of {list(INTEGRATORS)}, got {integrator!r}")
         ctl = self.controller(controller, scenario) if isinstance(controller, str) else controller
         ctl.reset()
         dyn, valves, user, dt = self.dynamics, self.valves, self.user, self.dt
-        n = int(round(scenario.path.duration / dt)) + 1
+        duration = scenario.path.duration if push is None else push.duration
+        n = int(round(duration / dt)) + 1
         t = np.arange(n) * dt
-        xu, vu = scenario.path.at(t)
+        if push is None:
+            xu, vu = scenario.path.at(t)
+            pushed = None
+        else:  # no coupling: ku = du = 0 below, and F_u is the profile's
+            xu, vu = np.zeros((n, 3)), np.zeros((n, 3))
+            pushed = push.at(t)
         frame = 1.0 / self.frame_rate
         delay = int(round(self.sensor_delay / dt))
         q_hist = np.empty((n, dyn.h))
@@ -138,6 +150,8 @@ class Simulator:
         v = np.zeros(dyn.h)
         next_frame = 0.0
         ku, du, damping = user.stiffness, user.damping, dyn.damping
+        if pushed is not None:
+            ku = du = 0.0
         for k in range(n):
             q_hist[k], v_hist[k] = q, v
             if t[k] >= next_frame - 1e-12:
@@ -147,7 +161,11 @@ class Simulator:
                 next_frame += frame
             x, jac = dyn.hand(q)
             xdot = jac @ v
-            fu = ku * (xu[k] - x) + du * (vu[k] - xdot)  # HandCoupling.force, inlined
+            if pushed is None:
+                fu = ku * (xu[k] - x) + du * (vu[k] - xdot)  # HandCoupling.force, inlined
+            else:
+                fu = pushed[k]
+                xu[k] = x
             x_out[k], f_out[k] = x, -fu
             power[k] = -fu @ xdot
             p_cmd_out[k], p_out[k] = p_cmd, p
@@ -158,9 +176,12 @@ class Simulator:
                 v = v + dt * dyn.acceleration(q, v, tau)
                 q = q + dt * v
             else:
-                q, v = rk4_step(
-                    dyn, q, v, p, dt=dt, user_force=_Coupled(user, xu[k], vu[k], xu[k + 1], vu[k + 1])
-                )
+                force: Callable[[np.ndarray, np.ndarray, float], np.ndarray]
+                if pushed is None:
+                    force = _Coupled(user, xu[k], vu[k], xu[k + 1], vu[k + 1])
+                else:
+                    force = _Pushed(pushed[k], pushed[k + 1])
+                q, v = rk4_step(dyn, q, v, p, dt=dt, user_force=force)
             p = valves.step(p, p_cmd, dt)
         ideal = scenario.band.force(x_out)
         return Trace(
@@ -191,6 +212,16 @@ class _Coupled:
 
     def __call__(self, x: np.ndarray, xdot: np.ndarray, s: float) -> np.ndarray:
         return self.user.force(self.x0 + s * self.dx, self.v0 + s * self.dv, x, xdot)
+
+
+class _Pushed:
+    """The user's pushing force F_u [N] over one step, linear between its ends."""
+
+    def __init__(self, f0: np.ndarray, f1: np.ndarray) -> None:
+        self.f0, self.df = f0, f1 - f0
+
+    def __call__(self, x: np.ndarray, xdot: np.ndarray, s: float) -> np.ndarray:
+        return self.f0 + s * self.df
 
 
 def rk4_step(

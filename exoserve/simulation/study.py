@@ -18,6 +18,7 @@ from exoserve.simulation.output import write_csv, write_figure
 from exoserve.simulation.run import Simulator, Trace
 from exoserve.simulation.scenario import SceneFile, scenarios
 from exoserve.simulation.summary import Summary, summarize
+from exoserve.simulation.user import ForceProfile
 
 
 def _tag(speed: float) -> str:
@@ -34,16 +35,21 @@ def run_table(
     figures: bool = True,
     objective: str = "min_pressure",
     rate_limited: bool = False,
+    push: ForceProfile | None = None,
 ) -> tuple[list[Summary], list[Path]]:
     """Each controller at each speed [m/s] (default: the scene's) with the valves of ``config``
     (``valve_time_constant`` [s] overrides), planned with ``objective`` (``min_pressure``, or
     ``smooth``: the least change from the last command), capped at the valves' rate over a frame
-    where ``rate_limited``; the summaries and the files written to ``out``."""
+    where ``rate_limited``; the summaries and the files written to ``out``. ``push``: the user
+    pushes with this force profile instead of moving along the path (one run per controller,
+    from the scene's start posture; files tagged ``push``)."""
     bad = [c for c in controllers if c not in CONTROLLERS]
     if bad:
         raise ValueError(f"controllers must be among {list(CONTROLLERS)}, got {bad}")
     sim = Simulator(config, scene.arm, valve_time_constant=valve_time_constant)
     runs = scenarios(scene, sim.arm, sim.config, sim.user.stiffness, None if speeds is None else list(speeds))
+    if push is not None:
+        runs = runs[:1]  # the speed is the profile's
     folder = None if out is None else Path(out)
     if folder is not None:
         folder.mkdir(parents=True, exist_ok=True)
@@ -52,17 +58,20 @@ def run_table(
     for sc in runs:
         traces: list[Trace] = []
         for name in controllers:
-            trace = sim.run(sc, sim.controller(name, sc, objective, rate_limited))
+            trace = sim.run(sc, sim.controller(name, sc, objective, rate_limited), push=push)
             traces.append(trace)
             summaries.append(summarize(trace))
+            tag = "push" if push is not None else _tag(sc.path.speed)
             if folder is not None:
-                paths.append(write_csv(trace, folder / f"{name}_{_tag(sc.path.speed)}.csv"))
+                paths.append(write_csv(trace, folder / f"{name}_{tag}.csv"))
         if folder is not None and figures:
             title = (
                 f"{sc.name}: {100 * sc.path.stretch:.0f} cm at {sc.path.speed:g} m/s, "
                 f"valves {1e3 * sim.valves.time_constant:g} ms"
             )
-            paths.append(write_figure(traces, folder / f"force_{_tag(sc.path.speed)}.png", title))
+            if push is not None:
+                title = f"{sc.name}: the user's force profile, valves {1e3 * sim.valves.time_constant:g} ms"
+            paths.append(write_figure(traces, folder / f"force_{tag}.png", title))
     if folder is not None:
         summary_path = folder / "summary.json"
         summary_path.write_text(json.dumps([s.as_dict() for s in summaries], indent=2) + "\n", "utf-8")

@@ -8,7 +8,9 @@ F_u [N] is the force the user applies to the device's hand; the device applies -
 user. K_u [N/m] and D_u [N s/m] are assumed (the parameter file's ``[user]``).
 :class:`StretchPath` moves the user's hand from a start point along a unit direction by a
 stretch and back, each way at a constant speed reached and left with a constant acceleration,
-with a pause before and after.
+with a pause before and after. Or the user pushes with a given force instead:
+:class:`ForceProfile` is F_u(t) itself, piecewise linear between samples (no coupling: the
+hand goes where that force and the device take it).
 """
 
 from __future__ import annotations
@@ -104,3 +106,52 @@ class StretchPath:
         v = np.where(out_t < leg.duration, v_out, -v_back)
         v = np.where((out_t < 0.0) | (out_t > 2.0 * leg.duration), 0.0, v)
         return self.start + s[:, None] * self.direction, v[:, None] * self.direction
+
+
+@dataclass(frozen=True)
+class ForceProfile:
+    """The user's force on the device's hand F_u [N] (robot frame) against time: ``times``
+    (N,) [s], increasing from 0, and ``forces`` (N, 3) [N], linear in between and the last
+    sample's after."""
+
+    times: np.ndarray
+    forces: np.ndarray
+
+    def __post_init__(self) -> None:
+        t, f = np.asarray(self.times, float), np.asarray(self.forces, float)
+        if t.ndim != 1 or t.size < 1 or f.shape != (t.size, 3):
+            raise ValueError(f"a force profile needs N times and (N, 3) forces, got {t.shape} and {f.shape}")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(f))):
+            raise ValueError("a force profile's times and forces must be finite")
+        if t[0] != 0.0 or np.any(np.diff(t) <= 0.0):
+            raise ValueError("a force profile's times must start at 0 s and increase")
+        object.__setattr__(self, "times", t)
+        object.__setattr__(self, "forces", f)
+
+    @property
+    def duration(self) -> float:
+        """The last sample's time [s]."""
+        return float(self.times[-1])
+
+    def at(self, t: np.ndarray) -> np.ndarray:
+        """F_u (N, 3) [N] at times t (N,) [s]."""
+        t = np.asarray(t, float)
+        return np.stack([np.interp(t, self.times, self.forces[:, i]) for i in range(3)], axis=1)
+
+
+def load_force_profile(path: str) -> ForceProfile:
+    """A force profile from a CSV file with the header ``t,fx,fy,fz`` ([s], [N], robot frame)."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            header = f.readline().strip().replace(" ", "").split(",")
+            if header != ["t", "fx", "fy", "fz"]:
+                raise ValueError(f"{path}: the first line must be t,fx,fy,fz, got {','.join(header)}")
+            rows = np.loadtxt(f, delimiter=",", ndmin=2)
+    except OSError as exc:
+        raise ValueError(f"cannot read {path}: {exc.strerror}") from None
+    if rows.shape[1:] != (4,):
+        raise ValueError(f"{path}: each line needs 4 numbers (t, fx, fy, fz), got {rows.shape[1:]}")
+    try:
+        return ForceProfile(rows[:, 0], rows[:, 1:])
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
