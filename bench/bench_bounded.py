@@ -646,7 +646,9 @@ def _smaps(pid: int) -> tuple[str, dict[str, float]]:
         name = f.read().strip()
     with open(f"/proc/{pid}/cmdline") as f:
         cmdline = f.read()
-    if "multiprocessing.forkserver" in cmdline:
+    if name.startswith("exo-"):  # a lane or bulk process names itself (forked, it keeps the cmdline)
+        name = f"{name.removeprefix('exo-')} (lane or bulk process)"
+    elif "multiprocessing.forkserver" in cmdline:
         name = "the lanes' fork server"
     elif "multiprocessing.resource_tracker" in cmdline:
         name = "multiprocessing's resource tracker"
