@@ -243,6 +243,16 @@ def _simulate(args: argparse.Namespace) -> int:
     changes = {"stretch": args.stretch, "acceleration": args.acceleration}
     scene = with_changes(scene, **{k: v for k, v in changes.items() if v is not None})
     controllers = args.controller.split(",")
+    from exoserve.simulation.controllers import CONTROLLERS
+
+    unknown = [c for c in controllers if c not in CONTROLLERS]
+    if unknown:
+        print(
+            f"exoserve: error: --controller: {', '.join(unknown)} unknown; "
+            f"choose among {', '.join(CONTROLLERS)}",
+            file=sys.stderr,
+        )
+        return 2
     speeds = None if args.speed is None else _numbers(args.speed.split(","))
     push = None
     if args.push is not None:

@@ -232,8 +232,9 @@ def test_cli_writes_the_time_series_the_figure_and_the_summary(tmp_path, capsys)
 
 
 def test_cli_refuses_an_unknown_controller(capsys):
-    with pytest.raises(ValueError, match="controllers"):
-        main(["simulate", "--controller", "telepathy", "--speed", "1"])
+    assert main(["simulate", "--controller", "held,telepathy", "--speed", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "telepathy unknown" in err and "held, replan, predict" in err
 
 
 def test_cli_valve_overrides_reach_the_summary(capsys):

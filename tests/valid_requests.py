@@ -422,6 +422,10 @@ def check_plan(space: Space, req: PlanRequest, answer: dict) -> None:
         raise Failure(f"status {status} with infeasible_joints {answer['infeasible_joints']}")
     if status != "ok" and not answer["message"]:
         raise Failure(f"status {status} without a message")
+    if status == "rate_limited" and (
+        "pressure limits" in answer["message"] or "valves" not in answer["message"]
+    ):
+        raise Failure(f"a rate_limited message that does not say the valves bind: {answer['message']}")
     unstable_said = status == "rate_limited" and "not give a stable equilibrium" in answer["message"]
     if (
         status not in ("unstable", "infeasible")

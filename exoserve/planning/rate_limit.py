@@ -128,10 +128,13 @@ def plan_rate_limited(
         if capped.achieved_along is None
         else f"; stiffness along the target {capped.achieved_along.round(4).tolist()} N/m"
     )
+    inner = (capped.message or "target met").replace(
+        "even at the pressure limits", "within the valves' reach"
+    )
     message = (
         f"the plan was capped at the valves' reach ({limit.max_rate:g} kPa/s over {limit.dt:g} s)"
         f"{achieved}; torque left unbalanced {np.round(short, 6).tolist()} N m"
-        f" (the capped plan: {capped.status}: {capped.message or 'target met'})"
+        f" (the capped plan: {capped.status}: {inner})"
     )
     if capped.cartesian_compliance is None:  # said first-hand: the answer's stable is false
         message += "; the reachable pressures do not give a stable equilibrium (stable: false)"
