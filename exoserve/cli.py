@@ -239,6 +239,10 @@ def _simulate(args: argparse.Namespace) -> int:
         data = cfg.model_dump()
         data["valves"]["max_rate"] = args.valve_rate
         cfg = parse_config(data, "--valve-rate")
+    if args.lookahead is not None:
+        data = cfg.model_dump()
+        data["controller"]["predict_lookahead"] = args.lookahead
+        cfg = parse_config(data, "--lookahead")
     scene = load_scene_file(args.scene)
     changes = {"stretch": args.stretch, "acceleration": args.acceleration}
     scene = with_changes(scene, **{k: v for k, v in changes.items() if v is not None})
@@ -542,6 +546,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sm.add_argument(
         "--valve-rate", type=float, help="valve rate limit [kPa/s] (default: the parameter file's)"
+    )
+    sm.add_argument(
+        "--lookahead",
+        type=float,
+        help="predict's look-ahead as a fraction of (valve time constant + sensor delay + half a "
+        "frame) (default: the parameter file's [controller] predict_lookahead)",
     )
     sm.add_argument("--valve-ms", type=float, help="valve time constant [ms] (default: the parameter file's)")
     sm.add_argument("--sweep", help="comma-separated valve time constants [ms]: the table at each (no files)")

@@ -251,6 +251,7 @@ def test_cli_valve_overrides_reach_the_summary(capsys):
         (["--speed", "0"], "speeds.0"),
         (["--acceleration", "0"], "acceleration"),
         (["--valve-rate", "-5"], "valves.max_rate"),
+        (["--lookahead", "-1"], "controller.predict_lookahead"),
     ],
 )
 def test_cli_names_a_bad_scene_value(args, field, capsys):

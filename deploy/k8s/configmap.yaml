@@ -80,6 +80,8 @@ data:
     [controller]
     frame_rate = 90.0              # Hz, ASSUMED: one plan per VR frame
     sensor_delay = 0.0             # s, ASSUMED: age of the sensed pose when a plan starts
+    predict_lookahead = 0.25       # 1, CHOSEN from the sweep in docs/simulation.md: predict looks ahead by this
+                                   # fraction of (valve time constant + sensor delay + half a frame); 1: the whole lag
 
     # One entry per joint, in the order J1 ... J4 (the same for both arms; the left arm mirrors the right).
     [[joints]]

@@ -128,6 +128,8 @@ class ControllerConfig(_Strict):
     frame_rate: float = Field(90.0, gt=0, le=10000.0, allow_inf_nan=False)  # Hz, plans per second
     # s, how old the sensed pose is when a plan starts
     sensor_delay: float = Field(0.0, ge=0, le=1.0, allow_inf_nan=False)
+    # predict looks ahead by this fraction of (valve time constant + sensor delay + half a frame)
+    predict_lookahead: float = Field(0.25, ge=0, le=4.0, allow_inf_nan=False)
 
 
 class JointConfig(_Strict):

@@ -6,7 +6,8 @@ the bundles' commanded pressures (pa, pb) [kPa]:
 * :class:`Held`: the start posture's plan, held (the paper's natural stiffness alone);
 * :class:`Replan`: re-planned every frame at the reference posture of the sensed hand position;
 * :class:`Predict`: re-planned every frame for where the hand will be when the air arrives:
-  :math:`X + \dot X\,h` with the horizon h = valve time constant + sensor delay + half a frame.
+  :math:`X + \dot X\,h` with the horizon h a fraction (``[controller] predict_lookahead``) of the
+  valve time constant + sensor delay + half a frame.
 
 The plans are :class:`exoserve.planning.planner.Planner`'s (the service's), band target with its
 pull in the torque command. The reference posture (:mod:`exoserve.simulation.posture`) keeps the

@@ -99,9 +99,11 @@ class Simulator:
         self, name: str, scenario: Scenario, objective: str = "min_pressure", rate_limited: bool = False
     ) -> Controller:
         """A controller of :data:`~exoserve.simulation.controllers.CONTROLLERS` on the scenario's
-        band; ``predict`` looks ahead by the valve time constant, the sensor delay and half a
-        frame; ``rate_limited``: plans capped at the valves' rate over a frame."""
-        horizon = self.valves.time_constant + self.sensor_delay + 0.5 / self.frame_rate
+        band; ``predict`` looks ahead by ``[controller] predict_lookahead`` times (the valve time
+        constant + the sensor delay + half a frame) [s]; ``rate_limited``: plans capped at the
+        valves' rate over a frame."""
+        lag = self.valves.time_constant + self.sensor_delay + 0.5 / self.frame_rate
+        horizon = self.config.controller.predict_lookahead * lag
         limit = (1.0 / self.frame_rate, self.valves.max_rate) if rate_limited else None
         return make_controller(
             name,
