@@ -50,12 +50,16 @@ from exoserve.api.settings import ServiceSettings
 # Seconds between the interpreter's thread switches (Python's default is 5 ms): with lanes as
 # threads, a bound on how long the event loop waits for the GIL while a lane computes.
 SWITCH_INTERVAL = 0.001
-# How much lower a lane process's CPU priority is than the worker's (Unix nice increment; the
-# bulk processes' is 10): not lower. At nice 5 or 15 the interactive lane did not shorten the
-# health and stream round trips beside the worst plan on one core, and it gave single plans
-# less of a core shared with a client (docs/performance.md). The lanes yield the core at their
-# deadline checks instead (exoserve.deadline.share_the_core).
-LANE_NICENESS = 0
+# How much lower a lane process's CPU priority is than the worker's (Unix nice increments; the
+# bulk processes' is 10). The stream lanes plan per-frame haptics at the worker's priority; the
+# interactive lane (single HTTP plans, the heaviest of them tens of ms) is 5 lower, so that on a
+# shared core the event loop (health, metrics, every answer) and the stream's frames come first:
+# beside the worst plan on one core, health p99 5.0 -> 3.7 ms and the stream's 6.6 -> 4.4 ms,
+# with the same single plans per second (docs/performance.md). Where other work fills every
+# core, single plans then get less of it (more of the heaviest answer timed_out). All lanes also
+# yield the core at their deadline checks (exoserve.deadline.share_the_core).
+INTERACTIVE_NICENESS = 5
+STREAM_NICENESS = 0
 
 
 class LaneMetrics:
@@ -220,7 +224,16 @@ class Lanes:
         if settings.lanes == "processes":
             restart = metrics.count_restart if metrics is not None else None
             use_fork_server()
-            lanes = [ProcessLane(n, settings, LANE_NICENESS, cancelled, restart) for n in names]
+            lanes = [
+                ProcessLane(
+                    n,
+                    settings,
+                    INTERACTIVE_NICENESS if n == "interactive" else STREAM_NICENESS,
+                    cancelled,
+                    restart,
+                )
+                for n in names
+            ]
         else:
             lanes = [ThreadLane(n, Service(settings), cancelled) for n in names]
         self.interactive = lanes[0]

@@ -276,6 +276,13 @@ def test_the_lanes_are_processes_of_their_own(lane_server):
     pids = lane_pids(proc.pid)
     assert set(pids) == {"interactive", "stream-0", "stream-1", "bulk"}, pids
     assert proc.pid not in pids.values()
+    # single HTTP plans yield a shared core to the loop and the stream's frames (nice 5 lower)
+    from exoserve.api.lanes import INTERACTIVE_NICENESS, STREAM_NICENESS
+
+    base = os.getpriority(os.PRIO_PROCESS, proc.pid)
+    lower = {name: os.getpriority(os.PRIO_PROCESS, pid) - base for name, pid in pids.items()}
+    assert lower["interactive"] == INTERACTIVE_NICENESS == 5, lower
+    assert lower["stream-0"] == lower["stream-1"] == STREAM_NICENESS == 0, lower
 
 
 def _hang_up_after_sending(url: str, body: dict) -> None:
