@@ -88,6 +88,10 @@ _NONE = Deadline(None)
 # this long [s]), would come after the deadline: the plan then ends just before its deadline
 # rather than up to one interval (1-3 ms in the heaviest plans) after it.
 LOOKAHEAD_MAX = 0.003
+# ... and leaves this long [s] for the answer after the last check (the stopped plan's stiffness
+# and statics at its best iterate): two in 200,000 random plans had ended 0.06-0.28 ms past the
+# deadline + 2 ms without it.
+ANSWER_RESERVE = 0.001
 
 
 class _Current(threading.local):
@@ -119,10 +123,11 @@ def current() -> Deadline:
 def _check(best: np.ndarray | None = None) -> None:
     """Raise :class:`TimedOut` (carrying ``best``, joint stiffnesses [N m/rad] known to be
     stable, or None) if this thread's deadline has passed, or would have by the next check
-    (expected one interval like the last one away, at most :data:`LOOKAHEAD_MAX`)."""
+    (expected one interval like the last one away, at most :data:`LOOKAHEAD_MAX`), with
+    :data:`ANSWER_RESERVE` left for the answer."""
     now = _clock()
     cur = _current
-    if now + min(now - cur.last, LOOKAHEAD_MAX) > cur.deadline.at:
+    if now + min(now - cur.last, LOOKAHEAD_MAX) + ANSWER_RESERVE > cur.deadline.at:
         raise TimedOut(best)
     cur.last = now
 
@@ -140,7 +145,7 @@ def _check_sharing(best: np.ndarray | None = None) -> None:
     global _next_yield
     now = _clock()
     cur = _current
-    if now + min(now - cur.last, LOOKAHEAD_MAX) > cur.deadline.at:
+    if now + min(now - cur.last, LOOKAHEAD_MAX) + ANSWER_RESERVE > cur.deadline.at:
         raise TimedOut(best)
     cur.last = now
     if now >= _next_yield:
