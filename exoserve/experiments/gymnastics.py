@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import csv
 import json
-import tomllib
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +29,7 @@ from exoserve.experiments.gymnastics_report import (
     Report,
     Scene,
 )
-from exoserve.model.config import ExoConfig, load_config
+from exoserve.model.config import ExoConfig, load_config, read_toml
 from exoserve.planning.planner import Planner
 from exoserve.planning.targets import BandTarget
 from exoserve.stiffness.exoskeleton import Arm, Exoskeleton
@@ -59,19 +57,9 @@ def load_scene(path: str | Path | None = None, config: ExoConfig | None = None) 
         ConfigError: naming the field, for a malformed scene or a point outside the
             actuation range of the configured exoskeleton.
     """
-    if path is None:
-        text = resources.files("exoserve.data").joinpath("gymnastics.toml").read_text("utf-8")
-        source = "exoserve/data/gymnastics.toml"
-    else:
-        try:
-            text = Path(path).read_text("utf-8")
-        except OSError as exc:
-            raise ConfigError("<file>", f"cannot read {path}: {exc.strerror}") from None
-        source = str(path)
+    data, source = read_toml(path, "gymnastics.toml")
     try:
-        scene = Scene.model_validate(tomllib.loads(text))
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("<file>", f"not valid TOML ({exc}) in {source}") from None
+        scene = Scene.model_validate(data)
     except ValidationError as exc:
         err = exc.errors(include_url=False, include_input=False)[0]
         loc = ".".join(str(p) for p in err["loc"]) or "<root>"

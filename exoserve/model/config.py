@@ -222,22 +222,31 @@ def parse_config(data: dict, source: str = "<dict>") -> ExoConfig:
         raise ConfigError(_field_path(err["loc"]), f"{err['msg']} (in {source})") from None
 
 
-def load_config(path: str | Path | None = None) -> ExoConfig:
-    """Load the parameter file at ``path``, or the packaged default when ``path`` is None."""
+def read_toml(path: str | Path | None, packaged: str) -> tuple[dict, str]:
+    """The TOML file at ``path``, or the packaged ``exoserve/data/<packaged>`` when ``path`` is
+    None, as a dict, with the name errors and later checks give it.
+
+    Raises:
+        ConfigError: the file cannot be read or is not valid TOML.
+    """
     if path is None:
-        text = resources.files("exoserve.data").joinpath(DEFAULT_CONFIG).read_text("utf-8")
-        source = f"exoserve/data/{DEFAULT_CONFIG}"
+        text = resources.files("exoserve.data").joinpath(packaged).read_text("utf-8")
+        source = f"exoserve/data/{packaged}"
     else:
-        p = Path(path)
         try:
-            text = p.read_text("utf-8")
+            text = Path(path).read_text("utf-8")
         except OSError as exc:
-            raise ConfigError("<file>", f"cannot read {p}: {exc.strerror}") from None
-        source = str(p)
+            raise ConfigError("<file>", f"cannot read {path}: {exc.strerror}") from None
+        source = str(path)
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text), source
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("<file>", f"not valid TOML ({exc}) in {source}") from None
+
+
+def load_config(path: str | Path | None = None) -> ExoConfig:
+    """Load the parameter file at ``path``, or the packaged default when ``path`` is None."""
+    data, source = read_toml(path, DEFAULT_CONFIG)
     if path is not None:  # a lab's file holds what it changes; the rest is the packaged default
         default = tomllib.loads(resources.files("exoserve.data").joinpath(DEFAULT_CONFIG).read_text("utf-8"))
         data = overlay(default, data, source)

@@ -11,16 +11,14 @@ speed; :func:`reachable_stretch` caps the stretch where the arm can no longer fo
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from exoserve.errors import ConfigError
-from exoserve.model.config import ExoConfig
+from exoserve.model.config import ExoConfig, read_toml
 from exoserve.simulation.band import Band
 from exoserve.simulation.posture import ReferencePosture
 from exoserve.simulation.user import StretchPath
@@ -74,19 +72,7 @@ def load_scene_file(path: str | Path | None = None) -> SceneFile:
     Raises:
         ConfigError: naming the field, for unreadable or malformed files.
     """
-    if path is None:
-        text = resources.files("exoserve.data").joinpath(SCENE_FILE).read_text("utf-8")
-        source = f"exoserve/data/{SCENE_FILE}"
-    else:
-        try:
-            text = Path(path).read_text("utf-8")
-        except OSError as exc:
-            raise ConfigError("<file>", f"cannot read {path}: {exc.strerror}") from None
-        source = str(path)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("<file>", f"not valid TOML ({exc}) in {source}") from None
+    data, source = read_toml(path, SCENE_FILE)
     return _validated(data, source)
 
 
