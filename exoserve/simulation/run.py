@@ -136,7 +136,7 @@ class Simulator:
         if push is None:
             xu, vu = scenario.path.at(t)
             pushed = None
-        else:  # no coupling: ku = du = 0 below, and F_u is the profile's
+        else:  # no coupling: F_u is the profile's
             xu, vu = np.zeros((n, 3)), np.zeros((n, 3))
             pushed = push.at(t)
         frame = 1.0 / self.frame_rate
@@ -152,8 +152,6 @@ class Simulator:
         v = np.zeros(dyn.h)
         next_frame = 0.0
         ku, du, damping = user.stiffness, user.damping, dyn.damping
-        if pushed is not None:
-            ku = du = 0.0
         for k in range(n):
             q_hist[k], v_hist[k] = q, v
             if t[k] >= next_frame - 1e-12:
