@@ -34,9 +34,12 @@ RUN /opt/exoserve/bin/python -m pip install --no-compile --no-deps --no-build-is
     && /opt/exoserve/bin/python -m compileall -q -j 0 --invalidation-mode unchecked-hash /opt/exoserve/lib >/dev/null
 
 FROM ${BASE}
+# The source commit, reported by /metrics as exoserve_build_info{commit} (scripts/docker-smoke
+# passes git's HEAD: --build-arg COMMIT=...).
+ARG COMMIT=unknown
 ENV DEBIAN_FRONTEND=noninteractive PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 \
     PATH=/opt/exoserve/bin:$PATH \
-    EXOSERVE_HOST=0.0.0.0 EXOSERVE_PORT=8000 EXOSERVE_WORKERS=1
+    EXOSERVE_HOST=0.0.0.0 EXOSERVE_PORT=8000 EXOSERVE_WORKERS=1 EXOSERVE_BUILD_COMMIT=${COMMIT}
 # hadolint ignore=DL3008
 RUN apt-get update \
     && apt-get install -y --no-install-recommends python3 libgomp1 \

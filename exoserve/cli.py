@@ -60,9 +60,17 @@ def _serve(args: argparse.Namespace) -> int:
         )
     if settings.workers > 1 and sys.platform == "linux":  # (macOS: fork is unsafe; Windows: none)
         _fork_workers()
+    # The live viewer (one worker only, checked by the settings) is injected here, so that the
+    # service never imports the viewer: this process is then the worker, built from the app.
+    app: typing.Any = "exoserve.api.factory:create_app"
+    if settings.viewer:
+        from exoserve.api.app import create_app
+        from exoserve.viewer.live import LiveViewer
+
+        app = create_app(settings, lambda: LiveViewer(settings.config, settings.host, settings.viewer_port))
     uvicorn.run(
-        "exoserve.api.factory:create_app",
-        factory=True,
+        app,
+        factory=not settings.viewer,
         host=settings.host,
         port=settings.port,
         workers=settings.workers,

@@ -1,4 +1,4 @@
-"""The package in layers (docs/architecture.md): the old module names, the planner's table of
+"""The package in layers (docs/architecture.md): the old module names are gone, the planner's table of
 tasks, and calls that name their arguments. The import contract itself (layers, no cycles, no
 web framework outside exoserve.api) is `lint-imports`, run by scripts/check."""
 
@@ -13,7 +13,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import exoserve
 from exoserve.errors import InputError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -43,27 +42,25 @@ MOVED = {
 }
 
 
-@pytest.mark.parametrize(("name", "layer"), sorted(MOVED.items()))
-def test_every_old_module_name_is_its_new_module(name, layer):
-    old = importlib.import_module(f"exoserve.{name}")
-    new = importlib.import_module(f"exoserve.{layer}.{name}")
-    assert old is new and getattr(exoserve, name) is new
+@pytest.mark.parametrize("name", sorted(MOVED))
+def test_the_old_module_names_are_gone(name):
+    """The one-version aliases of the move to sub-packages are removed : an old name fails to
+    import (rather than quietly being another module), and the new one is there."""
+    with pytest.raises(ModuleNotFoundError):
+        importlib.import_module(f"exoserve.{name}")
+    assert (
+        importlib.import_module(f"exoserve.{MOVED[name]}.{name}").__name__ == f"exoserve.{MOVED[name]}.{name}"
+    )
 
 
-def test_old_names_users_import_are_the_same_objects():
-    from exoserve.exoskeleton import Exoskeleton
-    from exoserve.planner import Planner, PlanResult
-    from exoserve.planning.planner import Planner as NewPlanner
-    from exoserve.planning.plans import PlanResult as NewPlanResult
-    from exoserve.stiffness.exoskeleton import Exoskeleton as NewExoskeleton
-    from exoserve.targets import BandTarget
-
-    assert Planner is NewPlanner and PlanResult is NewPlanResult and Exoskeleton is NewExoskeleton
-    assert BandTarget.__module__ == "exoserve.planning.targets"
+def test_the_package_top_holds_only_the_layers_and_the_base():
+    """No module at the top of exoserve/ but the commands, the client and the base layer."""
+    top = sorted(p.stem for p in (ROOT / "exoserve").glob("*.py"))
+    assert top == ["__init__", "cli", "client", "deadline", "errors"], top
 
 
-def test_the_old_urdf_command_still_writes_the_urdf():
-    command = [sys.executable, "-m", "exoserve.urdf_builder"]
+def test_the_urdf_command_writes_the_urdf():
+    command = [sys.executable, "-m", "exoserve.model.urdf_builder"]
     out = subprocess.run(command, capture_output=True, text=True, timeout=120, check=True).stdout
     assert out == (ROOT / "urdf" / "exo.urdf").read_text()
 

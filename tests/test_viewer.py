@@ -352,3 +352,38 @@ def test_serve_with_the_viewer_serves_its_page_offline():
         )
     finally:
         stop_server(proc)
+
+
+def test_serve_with_the_viewer_keeps_stdout_for_the_json_log():
+    """`exoserve serve --viewer`: viser's start banner (the page's address) goes to stderr; every
+    line on stdout is one of the service's JSON log records."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    port, viewer_port = free_port(), free_port()
+    cmd = [sys.executable, "-m", "exoserve.cli", "serve", "--host", "127.0.0.1", "--port", str(port)]
+    cmd += ["--viewer", "--viewer-port", str(viewer_port)]
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ)
+    )
+    try:
+        _wait_page(viewer_port)
+        deadline = time.monotonic() + 60
+        while True:  # the service answers too (it started before the viewer's page)
+            try:
+                httpx.get(f"http://127.0.0.1:{port}/v1/health", timeout=5).raise_for_status()
+                break
+            except httpx.TransportError:
+                assert time.monotonic() < deadline, "the service did not answer"
+                time.sleep(0.2)
+    finally:
+        proc.terminate()
+        out, err = proc.communicate(timeout=30)
+    lines = [line for line in out.splitlines() if line.strip()]
+    assert lines, "the service logged nothing on stdout"
+    for line in lines:
+        record = json.loads(line)  # not JSON: something printed on the log's stream
+        assert {"time", "level", "logger", "message"} <= set(record), line
+    assert f"http://127.0.0.1:{viewer_port}" in err and "viser" in err

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import gc
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
+from typing import Any, Protocol
 
 from fastapi import Depends, FastAPI, Request, Response
 from fastapi.middleware.cors import CORSMiddleware
@@ -31,9 +32,27 @@ Every 4xx answer is JSON with a `detail` saying what to fix. WebSocket stream:
 `/v1/plan/stream` (one plan request per message, one answer per message)."""
 
 
-def create_app(settings: ServiceSettings | None = None) -> FastAPI:
-    """The application; the model and planners are built when it starts (lifespan)."""
+class LiveTap(Protocol):
+    """What the service feeds the last plan per arm to (the live viewer of ``exoserve serve
+    --viewer``, :class:`exoserve.viewer.live.LiveViewer`, injected by the command line)."""
+
+    def tap(self, arm: str, q: Any, target: Any, result: Any) -> None: ...
+
+    def close(self) -> None: ...
+
+
+def create_app(
+    settings: ServiceSettings | None = None, live_viewer: Callable[[], LiveTap] | None = None
+) -> FastAPI:
+    """The application; the model and planners are built when it starts (lifespan).
+    ``live_viewer``: builds the viewer that each plan is tapped to, started with the lanes
+    (``settings.viewer`` needs it: the command line passes it)."""
     settings = settings or ServiceSettings()
+    if settings.viewer and live_viewer is None:
+        raise ValueError(
+            "the live viewer (EXOSERVE_VIEWER) is started by `exoserve serve --viewer`, which "
+            "passes it to create_app; an application built otherwise has none"
+        )
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -52,10 +71,8 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
                 "parameters_sha256": app.state.service.parameters_sha256,
             }
             app.state.viewer = None
-            if settings.viewer:  # the browser viewer of the last plans, in its own process
-                from exoserve.viewer.live import LiveViewer
-
-                viewer = LiveViewer(settings.config, settings.host, settings.viewer_port)
+            if live_viewer is not None:  # the browser viewer of the last plans, in its own process
+                viewer = live_viewer()
                 app.state.lanes.set_tap(viewer.tap)
                 app.state.viewer = viewer
         # Everything built so far (Pinocchio, the planners, FastAPI's routes) lives as long as

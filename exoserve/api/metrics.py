@@ -5,7 +5,14 @@
 * ``exoserve_stream_message_seconds{outcome}``: time to answer one stream message
   (``plan`` or ``error``);
 * ``exoserve_plans_total{status, stiffness_model, source}``: plan statuses of single plans, stream
-  messages and trajectory points.
+  messages and trajectory points;
+* ``exoserve_build_info{version, commit}``: always 1, the version and the source commit
+  (:func:`build_commit`);
+* the standard ``process_*`` series (CPU seconds, resident memory, open files, start time) of
+  this worker.
+
+Following the Prometheus conventions, no ``*_created`` series are exported (prometheus-client's
+``disable_created_metrics``: they double the series for a timestamp nobody scrapes for).
 
 The HTTP latencies are recorded by :class:`exoserve.api.middleware.AccessLog` (with the request
 id and the access line, from the same timing). Each worker process keeps its own registry: with
@@ -15,8 +22,30 @@ docs/deploy.md).
 
 from __future__ import annotations
 
-from prometheus_client import CollectorRegistry, Counter, Histogram, generate_latest
+import os
+import subprocess
+from functools import cache
+from pathlib import Path
+
+from prometheus_client import (
+    CollectorRegistry,
+    Counter,
+    Histogram,
+    Info,
+    ProcessCollector,
+    disable_created_metrics,
+    generate_latest,
+)
 from prometheus_client.exposition import CONTENT_TYPE_LATEST
+
+from exoserve import __version__
+
+# Process-wide in prometheus-client: no *_created series (Prometheus conventions).
+disable_created_metrics()
+
+# The variable that names the source commit of a build (the Docker image sets it from its
+# COMMIT build argument); elsewhere the commit comes from git, where the package is a checkout.
+COMMIT_VARIABLE = "EXOSERVE_BUILD_COMMIT"
 
 # Latency buckets [s]: a plan is about a millisecond over HTTP, a trajectory up to seconds.
 BUCKETS = (0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 30.0)
@@ -28,6 +57,10 @@ class Metrics:
 
     def __init__(self) -> None:
         self.registry = CollectorRegistry()
+        ProcessCollector(registry=self.registry)
+        Info("exoserve_build", "version and source commit of this service", registry=self.registry).info(
+            {"version": __version__, "commit": build_commit()}
+        )
         self.http = Histogram(
             "exoserve_http_request_seconds",
             "HTTP request latency [s] by route template, method and status",
@@ -54,3 +87,26 @@ class Metrics:
 
     def exposition(self) -> bytes:
         return generate_latest(self.registry)
+
+
+@cache
+def build_commit() -> str:
+    """The source commit this service runs: ``EXOSERVE_BUILD_COMMIT`` where set (the Docker
+    image's), else ``git rev-parse HEAD`` of the checkout the package is in, else ``unknown``."""
+    commit = os.environ.get(COMMIT_VARIABLE, "").strip()
+    if commit:
+        return commit
+    root = Path(__file__).resolve().parents[2]
+    if not (root / ".git").exists():
+        return "unknown"
+    try:
+        out = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return out.stdout.strip() or "unknown"

@@ -141,8 +141,9 @@ class ServiceSettings(BaseSettings):
 
 
 # EXOSERVE_* variables that are not service settings: read by clients and tests (a deployed
-# service's URL for the smoke test and the C# harness).
-CLIENT_VARIABLES = frozenset({"EXOSERVE_URL"})
+# service's URL for the smoke test and the C# harness), and the build's source commit (the
+# Docker image's, reported by /metrics' exoserve_build_info).
+CLIENT_VARIABLES = frozenset({"EXOSERVE_URL", "EXOSERVE_BUILD_COMMIT"})
 
 
 def unknown_variables(environ: dict[str, str]) -> list[str]:

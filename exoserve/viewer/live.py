@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import itertools
 import multiprocessing
+import os
+import sys
 import threading
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -26,7 +28,11 @@ LIVE_HZ = 10.0
 
 
 def _run(conn: Connection, config: str | None, host: str, port: int) -> None:
-    """The viewer's process: draw every plan that arrives, until the pipe closes."""
+    """The viewer's process: draw every plan that arrives, until the pipe closes. Its standard
+    output goes to standard error: the service's stdout carries only its JSON log lines, and
+    viser prints a banner (the page's address) when it starts."""
+    os.dup2(2, 1)  # what native code writes to fd 1
+    sys.stdout = sys.stderr  # what Python code (viser's rich console) prints
     from exoserve.model.config import load_config
     from exoserve.stiffness.exoskeleton import Exoskeleton
     from exoserve.viewer.app import Viewer

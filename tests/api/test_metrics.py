@@ -55,3 +55,27 @@ def test_metrics_count_what_the_service_did(server):
     again = _samples(httpx.get(server + "/metrics").text)
     routes = {dict(k[1]).get("route") for k in again if k[0] == "exoserve_http_request_seconds_count"}
     assert "/no/such/path/123" not in routes and "unmatched" in routes
+
+
+def test_metrics_follow_the_prometheus_conventions(server):
+    """No *_created series; the process collector's series; exoserve_build_info{version, commit}
+    = 1 with this checkout's commit (git's HEAD: the server runs from this source tree)."""
+    import subprocess
+    from pathlib import Path
+
+    from exoserve import __version__
+
+    text = httpx.get(server + "/metrics").text
+    names = {s.name for f in text_string_to_metric_families(text) for s in f.samples}
+    assert not [n for n in names if n.endswith("_created")]
+    assert {
+        "process_cpu_seconds_total",
+        "process_resident_memory_bytes",
+        "process_start_time_seconds",
+    } <= names
+    root = Path(__file__).resolve().parents[2]
+    head = subprocess.run(
+        ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True
+    ).stdout.strip()
+    info = _samples(text)[("exoserve_build_info", (("commit", head or "unknown"), ("version", __version__)))]
+    assert info == 1.0

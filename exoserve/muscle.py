@@ -1,9 +1,0 @@
-"""Moved to :mod:`exoserve.model.muscle`
-(the package in layers, docs/architecture.md): this name
-is that module, re-exported for one version; import the new path."""
-
-import sys
-
-from exoserve.model import muscle as _moved
-
-sys.modules[__name__] = _moved
