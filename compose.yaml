@@ -8,7 +8,7 @@ services:
       - "127.0.0.1:8000:8000"
     environment:
       EXOSERVE_WORKERS: "2"
-      # EXOSERVE_API_KEY: "change-me"                # then every endpoint but /v1/health needs X-API-Key
+      # EXOSERVE_API_KEY: "change-me"                # then every endpoint but /v1/health, /metrics, /docs needs X-API-Key
       # EXOSERVE_CORS_ORIGINS: "https://lab.example"  # Unity WebGL builds
       # EXOSERVE_CONFIG: /config/lab.toml             # with the volume below
     # volumes:

@@ -1,6 +1,7 @@
-# With an API key: every endpoint but /v1/health needs header X-API-Key (the stream: the header
-# or ?api_key=). The key is a Docker secret, read from deploy/api-key (first line), so it is in
-# no environment (docker inspect) and no command line:
+# With an API key: every endpoint but /v1/health, /metrics and /docs needs header X-API-Key (the
+# stream: the header or ?api_key=; EXOSERVE_OPEN_ENDPOINTS="" closes /metrics and /docs too).
+# The key is a Docker secret, read from deploy/api-key (first line), so it is in no environment
+# (docker inspect) and no command line:
 #   docker compose -f deploy/compose.yaml -f deploy/compose.key.yaml up -d --build
 services:
   exoserve:

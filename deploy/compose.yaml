@@ -22,5 +22,7 @@ services:
   nginx:
     build: ./nginx
     ports: ["8000:8000"]
-    depends_on: [exoserve]
+    depends_on:  # nginx starts once a replica answers its health check (the image's)
+      exoserve:
+        condition: service_healthy
     restart: unless-stopped

@@ -339,12 +339,15 @@ def cannot_run() -> str | None:
     return None
 
 
-def on_loopback(command: list[str], env: dict[str, str], port: int) -> tuple[list[str], dict[str, str]]:
-    """The container's 0.0.0.0:8000 as 127.0.0.1:``port``; any other host or port kept."""
+def on_loopback(
+    command: list[str], env: dict[str, str], port: int, host: str = "127.0.0.1"
+) -> tuple[list[str], dict[str, str]]:
+    """The container's 0.0.0.0:8000 as ``host``:``port`` (the address compose publishes it on:
+    loopback unless a test publishes it as a LAN file does); any other host or port kept."""
     cmd, env = list(command), dict(env)
     for i, arg in enumerate(cmd):
         for flag, was, now in (
-            ("--host", CONTAINER_HOST, "127.0.0.1"),
+            ("--host", CONTAINER_HOST, host),
             ("--port", CONTAINER_PORT, str(port)),
         ):
             if arg == flag and i + 1 < len(cmd) and cmd[i + 1] == was:
@@ -352,7 +355,7 @@ def on_loopback(command: list[str], env: dict[str, str], port: int) -> tuple[lis
             elif arg == f"{flag}={was}":
                 cmd[i] = f"{flag}={now}"
     for var, was, now in (
-        ("EXOSERVE_HOST", CONTAINER_HOST, "127.0.0.1"),
+        ("EXOSERVE_HOST", CONTAINER_HOST, host),
         ("EXOSERVE_PORT", CONTAINER_PORT, str(port)),
     ):
         if env.get(var, was) == was:
@@ -405,9 +408,13 @@ def _script(box: Container, work: Path) -> str:
         opts = f"lowerdir={directory},upperdir={up},workdir={work / f'work{i}'}"
         lines.append(f"mount -t overlay overlay -o {q(opts)} {q(directory)}")
     if box.read_only:
+        # Every mount read-only but the kernel's own and the network namespaces' handles (nsfs
+        # mounts under /run/netns or /run/docker/netns, which `ip netns` or Docker leave on the
+        # host — scripts/docker-smoke's /run/docker/netns/default — and which cannot be remounted).
         lines.append(
-            "for m in $(awk '{print $5}' /proc/self/mountinfo); do case $m in /proc*|/sys*|/dev*) ;; "
-            '*) mount -o remount,bind,ro "$m";; esac; done'
+            "awk '{for (i = 7; i <= NF; i++) if ($i == \"-\") {print $5, $(i + 1); break}}' /proc/self/mountinfo "
+            "| while read -r m fs; do case $m in /proc*|/sys*|/dev*|/run/netns*|/run/docker/netns*) continue;; esac; "
+            '[ "$fs" = nsfs ] && continue; mount -o remount,bind,ro "$m"; done'
         )
     # The checkout (and its venv, the image's) stays visible where a tmpfs covers it (a clone
     # under /tmp): held on /mnt while the tmpfs is mounted, then moved back, read-only.
@@ -441,11 +448,12 @@ class Running:
     port: int
 
 
-def start(box: Container, work: Path, timeout: float = 120.0) -> Running:
+def start(box: Container, work: Path, timeout: float = 120.0, publish: str = "127.0.0.1") -> Running:
     """Start ``box`` and wait until /v1/health answers 200 (AssertionError with the service's
-    output if it exits first)."""
+    output if it exits first). ``publish``: the host address its port is published on
+    (``0.0.0.0``: every interface, as compose's ``"0.0.0.0:8000:8000"``)."""
     port = free_port()
-    command, env = on_loopback(box.command, box.env, port)
+    command, env = on_loopback(box.command, box.env, port, publish)
     work.mkdir(parents=True, exist_ok=True)
     proc = subprocess.Popen(
         ["unshare", "-m", "--propagation", "private", "sh", "-c", _script(box, work), "sh", *command],
@@ -454,7 +462,7 @@ def start(box: Container, work: Path, timeout: float = 120.0) -> Running:
         stderr=subprocess.STDOUT,
         text=True,
     )
-    url = f"http://127.0.0.1:{port}"
+    url = f"http://{'127.0.0.1' if publish in ('0.0.0.0', '127.0.0.1') else publish}:{port}"
     deadline = time.monotonic() + timeout
     while True:
         if proc.poll() is not None:

@@ -16,11 +16,14 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import ipaddress
 import json
+import os
 import re
 import secrets
 import shutil
 import subprocess
+import sys
 import time
 from importlib import resources
 from pathlib import Path
@@ -243,7 +246,12 @@ def test_the_configmap_is_the_packaged_parameter_file():
 def test_the_compose_files_use_the_image_health_check_and_pass_no_empty_key():
     image = deploy_run.dockerfile_image()
     assert image.healthcheck[0] == "bash"  # no new Python every few seconds
-    for f in (ROOT / "compose.yaml", DEPLOY / "compose.yaml", DEPLOY / "compose.key.yaml"):
+    for f in (
+        ROOT / "compose.yaml",
+        DEPLOY / "compose.yaml",
+        DEPLOY / "compose.key.yaml",
+        DEPLOY / "compose.lan.yaml",
+    ):
         for name, svc in yaml.safe_load(f.read_text())["services"].items():
             assert "healthcheck" not in svc, f"{f.name}: {name} overrides the Dockerfile's health check"
             env = deploy_run._environment(svc.get("environment"))
@@ -398,6 +406,154 @@ def test_an_empty_key_from_compose_is_refused(tmp_path):
     box = deploy_run.compose_container([f], "exoserve", {}, deploy_run.dockerfile_image())
     code, out = deploy_run.exits(box, tmp_path / "box")
     assert code == 2 and "the API key is empty" in out, out
+
+
+def test_compose_publishes_on_loopback_and_the_lan_file_on_every_interface():
+    """compose.yaml is for the lab PC itself (127.0.0.1); deploy/compose.lan.yaml publishes on
+    every interface (or LAN_ADDRESS) for a headset; nginx waits for a healthy replica."""
+    ports = yaml.safe_load((ROOT / "compose.yaml").read_text())["services"]["exoserve"]["ports"]
+    assert ports == ["127.0.0.1:8000:8000"]
+    lan = deploy_run._interpolate(yaml.safe_load((DEPLOY / "compose.lan.yaml").read_text()), {})
+    assert lan["services"]["exoserve"]["ports"] == ["0.0.0.0:8000:8000"]
+    one = deploy_run._interpolate(
+        yaml.safe_load((DEPLOY / "compose.lan.yaml").read_text()), {"LAN_ADDRESS": "198.51.100.20"}
+    )
+    assert one["services"]["exoserve"]["ports"] == ["198.51.100.20:8000:8000"]
+    nginx = yaml.safe_load((DEPLOY / "compose.yaml").read_text())["services"]["nginx"]
+    assert nginx["depends_on"] == {"exoserve": {"condition": "service_healthy"}}
+
+
+class _Lan:
+    """A network namespace joined to this one by a veth pair: a 'headset' that reaches the lab
+    PC at the host end's address, a non-loopback address of this machine. The pair takes a /30
+    of 198.18.0.0/15 (RFC 2544's benchmarking range) that no address or route here overlaps (the
+    machine's own network may be any range: this one's is TEST-NET-1), so nothing is routed
+    elsewhere and the traffic never leaves the machine. Removed on exit (with the namespace)."""
+
+    def __init__(self) -> None:
+        tag = f"{os.getpid() % 100000}"
+        self.ns, self.here, self.there = f"exo-lan-{tag}", f"exoh{tag}", f"exon{tag}"
+        self.net = _free_subnet()
+        self.HOST, self.PEER = (str(a) for a in list(self.net.hosts())[:2])
+
+    def __enter__(self) -> _Lan:
+        def ip(*args: str) -> None:
+            subprocess.run(["ip", *args], check=True, capture_output=True, timeout=30)
+
+        bits = self.net.prefixlen
+        ip("netns", "add", self.ns)
+        try:
+            ip("link", "add", self.here, "type", "veth", "peer", "name", self.there)
+            ip("link", "set", self.there, "netns", self.ns)
+            ip("addr", "add", f"{self.HOST}/{bits}", "dev", self.here)
+            ip("link", "set", self.here, "up")
+            ip("netns", "exec", self.ns, "ip", "addr", "add", f"{self.PEER}/{bits}", "dev", self.there)
+            ip("netns", "exec", self.ns, "ip", "link", "set", self.there, "up")
+            ip("netns", "exec", self.ns, "ip", "link", "set", "lo", "up")
+        except BaseException:
+            self.__exit__()
+            raise
+        return self
+
+    def run(self, code: str, *args: str) -> subprocess.CompletedProcess:
+        """Python ``code`` run in the namespace (the 'headset'), with this interpreter."""
+        cmd = ["ip", "netns", "exec", self.ns, sys.executable, "-c", code, *args]
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+
+    def __exit__(self, *exc: object) -> None:
+        subprocess.run(["ip", "netns", "delete", self.ns], capture_output=True, timeout=30)
+        subprocess.run(["ip", "link", "delete", self.here], capture_output=True, timeout=30)
+
+
+def _free_subnet() -> ipaddress.IPv4Network:
+    """A /30 of 198.18.0.0/15 that overlaps no IPv4 address or route of this machine."""
+    taken = []
+    for cmd in (["ip", "-4", "-o", "addr", "show"], ["ip", "-4", "route", "show", "table", "all"]):
+        text = subprocess.run(cmd, capture_output=True, text=True, timeout=30, check=True).stdout
+        for word in re.findall(r"\b(\d+\.\d+\.\d+\.\d+(?:/\d+)?)\b", text):
+            taken.append(ipaddress.ip_network(word, strict=False))
+    for net in ipaddress.ip_network("198.18.0.0/15").subnets(new_prefix=30):
+        if not any(net.overlaps(t) for t in taken):
+            return net
+    raise AssertionError("no free /30 in 198.18.0.0/15 for the LAN test")
+
+
+_HEADSET = """
+import json, sys
+import httpx
+from websockets.sync.client import connect
+from websockets.exceptions import ConnectionClosed
+url, key, origin = sys.argv[1:4]
+plan = json.loads(sys.argv[4])
+out = {"health": httpx.get(url + "/v1/health", timeout=30).status_code}
+out["model_without_key"] = httpx.get(url + "/v1/model", timeout=30).status_code
+out["model_with_key"] = httpx.get(url + "/v1/model", headers={"X-API-Key": key}, timeout=30).status_code
+out["metrics_without_key"] = httpx.get(url + "/metrics", timeout=30).status_code
+out["docs_without_key"] = httpx.get(url + "/openapi.json", timeout=30).status_code
+ws_url = url.replace("http://", "ws://") + "/v1/plan/stream?api_key=" + key
+with connect(ws_url, origin=origin) as ws:  # the WebGL page's origin, allowed by the profile
+    ws.send(json.dumps({"id": 7, **plan}))
+    out["stream"] = json.loads(ws.recv(timeout=60))["status"]
+try:
+    with connect(ws_url, origin="http://elsewhere.example") as ws:
+        ws.recv(timeout=60)
+except ConnectionClosed as exc:
+    out["foreign_origin_close"] = exc.rcvd.code
+print(json.dumps(out))
+"""
+
+
+def test_the_lan_profile_is_reached_from_another_host_with_its_key(tmp_path):
+    """deploy/compose.lan.yaml run as compose runs it, published on every interface, the key a
+    Docker secret and a WebGL page's origin in EXOSERVE_CORS_ORIGINS; a 'headset' in a network
+    namespace of its own reaches it over the lab PC's non-loopback address: health open, the
+    rest (metrics and docs too) only with the key, the stream from the allowed origin only."""
+    _can_run()
+    project = tmp_path / "deploy"
+    project.mkdir()
+    shutil.copy(DEPLOY / "compose.lan.yaml", project / "compose.lan.yaml")
+    key = secrets.token_urlsafe(24)
+    (project / "api-key").write_text(key + "\n")
+    shutil.chown(project / "api-key", group=10001)
+    (project / "api-key").chmod(0o640)
+    lan = _Lan()
+    origin = f"http://{lan.HOST}:8080"  # a WebGL page on the lab PC
+    shell = {"EXOSERVE_CORS_ORIGINS": origin}
+    box = deploy_run.compose_container(
+        [project / "compose.lan.yaml"], "exoserve", shell, deploy_run.dockerfile_image()
+    )
+    assert box.env["EXOSERVE_OPEN_ENDPOINTS"] == "" and box.env["EXOSERVE_CORS_ORIGINS"] == origin
+    with lan:
+        run = deploy_run.start(box, tmp_path / "box", publish="0.0.0.0")
+        try:
+            done = lan.run(_HEADSET, f"http://{lan.HOST}:{run.port}", key, origin, json.dumps(PLAN))
+        finally:
+            deploy_run.stop(run.proc)
+    assert done.returncode == 0, done.stderr
+    seen = json.loads(done.stdout)
+    assert seen == {
+        "health": 200,
+        "model_without_key": 401,
+        "model_with_key": 200,
+        "metrics_without_key": 401,
+        "docs_without_key": 401,
+        "stream": "ok",
+        "foreign_origin_close": 4403,
+    }, seen
+
+
+def test_the_lan_profile_does_not_start_without_its_key(tmp_path):
+    """No deploy/api-key beside the file: the service refuses to start (exit 2, naming the file)."""
+    _can_run()
+    project = tmp_path / "deploy"
+    project.mkdir()
+    shutil.copy(DEPLOY / "compose.lan.yaml", project / "compose.lan.yaml")
+    (project / "api-key").write_text("")  # compose mounts what is there: here an empty file
+    box = deploy_run.compose_container(
+        [project / "compose.lan.yaml"], "exoserve", {}, deploy_run.dockerfile_image()
+    )
+    code, out = deploy_run.exits(box, tmp_path / "box")
+    assert code == 2 and "key" in out, out
 
 
 def _pod(deployment_doc: dict, key: str) -> deploy_run.Container:

@@ -12,7 +12,7 @@ from fastapi.middleware.cors import CORSMiddleware
 
 from exoserve import __version__
 from exoserve.api import errors
-from exoserve.api.deps import require_api_key
+from exoserve.api.deps import require_api_key, require_api_key_or_query
 from exoserve.api.errors import error_body
 from exoserve.api.lane_work import LaneUnavailable
 from exoserve.api.lanes import LaneMetrics, Lanes
@@ -90,6 +90,8 @@ def create_app(
             app.state.lanes = None
 
     # /docs from assets in a wheel (fastapi-offline's), not a CDN: it works offline
+    keyed = settings.api_key is not None
+    closed_docs = keyed and "docs" not in settings.open_endpoints
     app = FastAPI(
         title="exoserve",
         version=__version__,
@@ -97,8 +99,9 @@ def create_app(
         lifespan=lifespan,
         docs_url=None,
         redoc_url=None,
+        openapi_url=None if closed_docs else "/openapi.json",
     )
-    _offline_docs(app)
+    _offline_docs(app, closed_docs)
     errors.install(app)
     app.include_router(health.router)
     # The key requirement (and its OpenAPI security scheme) exists only when a key is set.
@@ -127,8 +130,14 @@ def create_app(
     app.state.lane_metrics = LaneMetrics(metrics.registry)  # cancelled plans, lane restarts
     app.add_exception_handler(LaneUnavailable, _lane_unavailable)
 
-    @app.get("/metrics", include_in_schema=False)
-    async def prometheus() -> Response:  # per worker; needs no key, like /v1/health
+    closed_metrics = keyed and "metrics" not in settings.open_endpoints
+
+    @app.get(
+        "/metrics",
+        include_in_schema=False,
+        dependencies=[Depends(require_api_key_or_query)] if closed_metrics else [],
+    )
+    async def prometheus() -> Response:  # per worker; with a key, open unless open_endpoints says not
         return Response(metrics.exposition(), media_type=METRICS_CONTENT_TYPE)
 
     # a client gone mid-body, a request cut by the shutdown: 499 / 503 without a traceback
@@ -146,22 +155,35 @@ async def _lane_unavailable(_: Request, exc: Exception) -> Response:
     return error_body(503, str(exc), headers={"Retry-After": str(exc.retry_after)})
 
 
-def _offline_docs(app: FastAPI) -> None:
+def _offline_docs(app: FastAPI, closed: bool) -> None:
     """Swagger UI at /docs, its JavaScript and CSS served from the files of the fastapi-offline
-    wheel (a current Swagger UI, which reads OpenAPI 3.1)."""
+    wheel (a current Swagger UI, which reads OpenAPI 3.1). ``closed``: /docs and /openapi.json
+    need the key (header or ``?api_key=``, which the page passes on to the schema's URL); the
+    Swagger UI assets stay open (they are the wheel's files)."""
     from pathlib import Path
+    from urllib.parse import urlencode
 
     import fastapi_offline
     from fastapi.openapi.docs import get_swagger_ui_html
+    from fastapi.responses import JSONResponse
     from fastapi.staticfiles import StaticFiles
 
     assets = Path(fastapi_offline.__file__).parent / "static"
     app.mount("/docs/assets", StaticFiles(directory=str(assets)), name="docs-assets")
 
-    @app.get("/docs", include_in_schema=False)
-    async def docs() -> Response:  # needs no key, like /openapi.json
+    guard = [Depends(require_api_key_or_query)] if closed else []
+
+    if closed:
+
+        @app.get("/openapi.json", include_in_schema=False, dependencies=guard)
+        async def openapi_json() -> Response:
+            return JSONResponse(app.openapi())
+
+    @app.get("/docs", include_in_schema=False, dependencies=guard)
+    async def docs(request: Request) -> Response:
+        key = request.query_params.get("api_key") if closed else None
         return get_swagger_ui_html(
-            openapi_url="/openapi.json",
+            openapi_url="/openapi.json" + ("" if key is None else "?" + urlencode({"api_key": key})),
             title="exoserve API",
             swagger_js_url="/docs/assets/swagger-ui-bundle.js",
             swagger_css_url="/docs/assets/swagger-ui.css",

@@ -54,6 +54,20 @@ async def require_api_key(
         )
 
 
+async def require_api_key_or_query(request: Request) -> None:
+    """The key for an endpoint a browser page or a scraper opens (/docs, /openapi.json,
+    /metrics, when settings.open_endpoints leaves them closed): X-API-Key or ``?api_key=``."""
+    service: Service = request.app.state.service
+    given = request.headers.get("x-api-key") or request.query_params.get("api_key")
+    if not key_matches(service, given):
+        raise HTTPException(
+            status_code=401,
+            detail="missing or wrong API key: send header X-API-Key or ?api_key= (this endpoint is "
+            "not in the service's open_endpoints, EXOSERVE_OPEN_ENDPOINTS)",
+            headers={"WWW-Authenticate": "APIKey"},
+        )
+
+
 _DEFAULT_PORTS = {"http": 80, "https": 443, "ws": 80, "wss": 443}
 
 

@@ -9,6 +9,10 @@ from typing import Annotated, Literal
 from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+# Endpoints that may answer without the API key (settings.open_endpoints); /v1/health always does.
+OpenEndpoint = Literal["metrics", "docs"]
+OPEN_ENDPOINTS: tuple[OpenEndpoint, ...] = ("metrics", "docs")
+
 
 class ServiceSettings(BaseSettings):
     """How the HTTP service runs. Every field can be set as ``EXOSERVE_<NAME>``."""
@@ -20,7 +24,15 @@ class ServiceSettings(BaseSettings):
     workers: int = Field(1, ge=1, le=64, description="worker processes (each builds its own model)")
     config: Path | None = Field(None, description="model parameter TOML; default: the packaged one")
     api_key: SecretStr | None = Field(
-        None, description="if set, every endpoint but /v1/health needs header X-API-Key"
+        None,
+        description="if set, every endpoint needs header X-API-Key (the stream: or ?api_key=) but "
+        "/v1/health and those named in open_endpoints",
+    )
+    open_endpoints: Annotated[list[OpenEndpoint], NoDecode] = Field(
+        default_factory=lambda: list(OPEN_ENDPOINTS),
+        description="with an api_key, the endpoints that still answer without it (comma-separated, "
+        "empty for none): metrics (/metrics, for a scraper inside the network) and docs (/docs and "
+        "/openapi.json: the schema holds no secret). Closed ones take X-API-Key or ?api_key=",
     )
     api_key_file: Path | None = Field(
         None, description="read the API key from this file (first line; keeps it out of ps and env)"
@@ -132,7 +144,7 @@ class ServiceSettings(BaseSettings):
             raise ValueError("the API key is empty: unset EXOSERVE_API_KEY (no key) or give a non-empty key")
         return self
 
-    @field_validator("cors_origins", mode="before")
+    @field_validator("cors_origins", "open_endpoints", mode="before")
     @classmethod
     def _split(cls, v: object) -> object:
         if isinstance(v, str):

@@ -360,3 +360,41 @@ def test_a_stream_message_over_the_limit_closes_with_1009(http):
         with pytest.raises(WebSocketDisconnect) as info:
             ws.receive_text()
     assert info.value.code == 1009
+
+
+def test_with_a_key_metrics_and_docs_are_open_by_default():
+    """The default open_endpoints: a scraper inside the network and the schema need no key."""
+    app = create_app(ServiceSettings(api_key="s3cret"))
+    with TestClient(app) as c:
+        assert c.get("/metrics").status_code == 200
+        assert c.get("/openapi.json").status_code == 200
+        assert c.get("/docs").status_code == 200
+        assert c.get("/v1/model").status_code == 401
+
+
+def test_open_endpoints_empty_closes_metrics_and_docs_but_not_health():
+    app = create_app(ServiceSettings(api_key="s3cret", open_endpoints=[]))
+    with TestClient(app) as c:
+        assert c.get("/v1/health").status_code == 200
+        for path in ("/metrics", "/openapi.json", "/docs"):
+            r = c.get(path)
+            assert r.status_code == 401 and "open_endpoints" in r.json()["detail"], path
+            assert c.get(path, headers={"X-API-Key": "wrong"}).status_code == 401
+            assert c.get(path, headers={"X-API-Key": "s3cret"}).status_code == 200, path
+            assert c.get(path, params={"api_key": "s3cret"}).status_code == 200, path
+        assert "exoserve_plans_total" in c.get("/metrics?api_key=s3cret").text
+        page = c.get("/docs?api_key=s3cret").text  # the page fetches the schema with the key
+        assert "/openapi.json?api_key=s3cret" in page
+        assert c.get("/openapi.json", headers={"X-API-Key": "s3cret"}).json()["info"]["title"] == "exoserve"
+
+
+def test_open_endpoints_from_the_environment(monkeypatch):
+    from pydantic import ValidationError
+
+    monkeypatch.setenv("EXOSERVE_OPEN_ENDPOINTS", "metrics")
+    assert ServiceSettings().open_endpoints == ["metrics"]
+    monkeypatch.setenv("EXOSERVE_OPEN_ENDPOINTS", "")
+    assert ServiceSettings().open_endpoints == []
+    monkeypatch.setenv("EXOSERVE_OPEN_ENDPOINTS", "metrics,plans")
+    with pytest.raises(ValidationError, match="metrics"):
+        ServiceSettings()
