@@ -67,7 +67,10 @@ def _serve(args: argparse.Namespace) -> int:
         from exoserve.api.app import create_app
         from exoserve.viewer.live import LiveViewer
 
-        app = create_app(settings, lambda: LiveViewer(settings.config, settings.host, settings.viewer_port))
+        app = create_app(
+            settings,
+            lambda: LiveViewer(settings.config, settings.host, settings.viewer_port, settings.viewer_stale_s),
+        )
     uvicorn.run(
         app,
         factory=not settings.viewer,
@@ -392,8 +395,7 @@ def _view(args: argparse.Namespace) -> int:
     exo = Exoskeleton(load_config(args.config))
     viewer = Viewer(exo, host=args.host, port=args.port, arm=args.arm)
     if args.replay and args.replay.endswith(".csv"):
-        arm, points = load_simulation_file(args.replay, exo, REPLAY_FPS)
-        viewer.load_replay(arm, points, fps=REPLAY_FPS)
+        viewer.load_simulation(load_simulation_file(args.replay, REPLAY_FPS), fps=REPLAY_FPS)
     elif args.replay:
         arm, objective, points = load_trajectory_file(args.replay)
         viewer.load_replay(arm, points, objective)

@@ -54,19 +54,19 @@ def test_the_scene_shows_the_plan_and_its_stiffness_as_the_service_answers(viewe
     np.testing.assert_allclose(
         e.semi_axes[0] / e.semi_axes, np.sqrt(e.stiffness / e.stiffness[0]), rtol=1e-12
     )
-    assert "principal stiffnesses" in viewer.legend_md.content
+    assert "principal stiffnesses" in viewer.controls.legend_md.content
     # bars: two per joint, in joint order, a fraction of the 600 kPa supply range
     want = np.ravel(np.column_stack([res.pressure_a, res.pressure_b]))
-    np.testing.assert_allclose([b.pressure for b in viewer.bar_items], want)
-    np.testing.assert_allclose([b.value for b in viewer.bars], 100 * want / 600.0)
+    np.testing.assert_allclose([b.pressure for b in viewer.controls.bar_items], want)
+    np.testing.assert_allclose([b.value for b in viewer.controls.bars], 100 * want / 600.0)
     # each bar has its caption: the joint, the muscle (a or b), the pressure in kPa
     names = [j.name for j in viewer.exo.config.joints]
-    captions = [c.content for c in viewer.bar_captions]
-    assert len(captions) == len(viewer.bars) == 8
+    captions = [c.content for c in viewer.controls.bar_captions]
+    assert len(captions) == len(viewer.controls.bars) == 8
     for i, name in enumerate(names):
         for k, (side, p) in enumerate((("a", res.pressure_a[i]), ("b", res.pressure_b[i]))):
             assert captions[2 * i + k].startswith(f"{name}, muscle {side}: **{p:.0f} kPa**"), captions
-    assert "`ok`" in viewer.status_md.content
+    assert "`ok`" in viewer.controls.status_md.content
 
 
 def test_both_arms_are_drawn_each_from_its_own_plan(viewer):
@@ -75,7 +75,7 @@ def test_both_arms_are_drawn_each_from_its_own_plan(viewer):
     for arm in ("right", "left"):
         res = viewer.results[arm]
         assert res is not None, arm
-        nodes = viewer._nodes[arm]
+        nodes = viewer.scenes[arm].nodes
         np.testing.assert_allclose(nodes["hand"].position, res.position, atol=1e-6)
         assert nodes["ellipsoid"].visible
         np.testing.assert_allclose(viewer.ellipsoids[arm].vertices.mean(axis=0), res.position, atol=1e-9)
@@ -85,7 +85,7 @@ def test_both_arms_are_drawn_each_from_its_own_plan(viewer):
 
 def test_a_slider_replans(viewer):
     before = viewer.results["right"].pressure_a.copy()
-    viewer.sliders[2].value = 70.0  # re-plans at once (bench: 2-6 ms with the redraw)
+    viewer.controls.sliders[2].value = 70.0  # re-plans at once (bench: 2-6 ms with the redraw)
     assert viewer.q["right"][2] == pytest.approx(np.radians(70.0))
     assert not np.allclose(viewer.results["right"].pressure_a, before)
 
@@ -93,44 +93,103 @@ def test_a_slider_replans(viewer):
 def test_replay_of_the_gymnastics_path(viewer):
     arm, points = gymnastics_points(40)
     viewer.load_replay(arm, points)
-    assert viewer.plot is not None and viewer.step_sl.max == 39
+    assert viewer.plot is not None and viewer.controls.step_sl.max == 39
     # the plot's x axis is seconds from the start at the replay's rate, not a clock (1970)
     np.testing.assert_allclose(viewer.plot.data[0], np.arange(40) / REPLAY_FPS)
     assert viewer.plot.scales["x"]["time"] is False
     assert viewer.plot.series[0]["label"] == "time from the start [s]"
-    viewer.step_sl.value = 39
+    viewer.controls.step_sl.value = 39
     np.testing.assert_allclose(viewer.q[arm], points[39].q)
     viewer.replay = []  # back to the controls for the other tests
 
 
-def test_replay_of_a_simulation_file(viewer, exo, tmp_path):
+def test_replay_of_a_simulation_file_shows_the_run_s_own_numbers(viewer, exo, tmp_path):
+    """`exoserve view --replay run.csv`: each step shows the CSV's own columns (its posture, hand,
+    actual pressures in the bars with the commanded ones in the captions, the force on the hand
+    against the ideal band's) and the band of its header (the rest length box reads 0.15 m, not
+    0); nothing is planned again. The ellipsoid is the forward model's at those pressures."""
     from exoserve.cli import main
 
-    assert (
-        main(
-            [
-                "simulate",
-                "--controller",
-                "replan",
-                "--speed",
-                "1",
-                "--stretch",
-                "0.05",
-                "--out",
-                str(tmp_path),
-            ]
-        )
-        == 0
-    )
+    args = ["simulate", "--controller", "replan", "--speed", "1", "--stretch", "0.05", "--out", str(tmp_path)]
+    assert main(args) == 0
     path = tmp_path / "replan_1mps.csv"
-    arm, points = load_simulation_file(path, exo, fps=30.0)
+    run = load_simulation_file(path, fps=30.0)
     rows = np.loadtxt(path, delimiter=",", skiprows=2)
-    assert arm == "right" and len(points) == int(rows[-1, 0] * 30.0 + 1e-9) + 1
-    np.testing.assert_allclose(points[3].q, rows[100, 1:5])  # t = 0.1 s
-    assert points[0].target.rest_length == 0.15
-    viewer.load_replay(arm, points, fps=30.0)
-    assert viewer.step_sl.max == len(points) - 1
-    viewer.replay = []
+    header = __import__("json").loads(path.read_text().splitlines()[0].removeprefix("# exoserve simulate "))
+    assert run.arm == "right" and len(run) == int(rows[-1, 0] * 30.0 + 1e-9) + 1
+    np.testing.assert_allclose(run.q[3], rows[100, 1:5])  # t = 0.1 s
+    assert run.band.rest_length == header["rest_length"] == 0.15
+    planned = viewer.planners["right"].plan
+    calls = []
+    viewer.planners["right"].plan = lambda *a, **k: calls.append(a) or planned(*a, **k)  # type: ignore[method-assign]
+    try:
+        viewer.load_simulation(run, fps=30.0)
+        c = viewer.controls
+        assert c.step_sl.max == len(run) - 1
+        assert c.rest_in.value == pytest.approx(0.15) and c.stiffness_in.value == header["band_stiffness"]
+        c.step_sl.value = 3  # the step slider shows step 3: the CSV's row at t = 0.1 s
+        row = rows[100]
+        names = ["t", "q1", "q2", "q3", "q4", "x", "y", "z", "xu", "yu", "zu"]
+        names += [f"p{s}{i}_cmd" for s in "ab" for i in range(1, 5)] + [
+            f"p{s}{i}" for s in "ab" for i in range(1, 5)
+        ]
+        names += ["fx", "fy", "fz", "band_fx", "band_fy", "band_fz", "force_along", "ideal_along", "stretch"]
+        col = dict(zip(names, row, strict=True))
+        np.testing.assert_allclose(viewer.q["right"], row[1:5])
+        np.testing.assert_allclose(viewer.scenes["right"].nodes["hand"].position, row[5:8], atol=1e-6)
+        actual = [col[f"p{s}{i}"] for i in range(1, 5) for s in "ab"]
+        commanded = [col[f"p{s}{i}_cmd"] for i in range(1, 5) for s in "ab"]
+        np.testing.assert_allclose([b.pressure for b in c.bar_items], actual)
+        for caption, cmd in zip([x.content for x in c.bar_captions], commanded, strict=True):
+            assert f"commanded {cmd:.0f}," in caption, caption
+        text = c.status_md.content
+        assert f"{col['force_along']:.2f} N" in text and f"{col['ideal_along']:.2f} N" in text, text
+        assert "nothing is planned again" in text
+        assert not calls, "the replay planned again"
+        force = [col["fx"], col["fy"], col["fz"]]
+        state = exo.arm("right").stiffness(row[1:5], actual[0::2], actual[1::2], np.array(force))
+        np.testing.assert_allclose(
+            viewer.ellipsoid.stiffness, np.linalg.eigvalsh(state.cartesian_stiffness), rtol=1e-9
+        )
+        # the plots: the force the run rendered against the ideal band's, and its pressures
+        force_plot = viewer.plots[0]
+        np.testing.assert_allclose(force_plot.data[0], run.t)
+        np.testing.assert_allclose(force_plot.data[1], run.force_along)
+        np.testing.assert_allclose(force_plot.data[2], run.ideal_along)
+    finally:
+        viewer.planners["right"].plan = planned  # type: ignore[method-assign]
+        viewer.run = None
+        viewer.controls.lock(False)
+
+
+def test_live_mode_greys_out_a_stale_plan_and_shows_its_age(exo):
+    """No plan for longer than stale_after: the view says so (stale, the plan's age) and the
+    arm's band and ellipsoid turn grey; the next plan brings it back."""
+    from exoserve.viewer import arm_scene
+
+    v = Viewer(exo, port=free_port(), live=True, stale_after=0.3)
+    try:
+        q = np.array([0.6, 0.3, 0.8, 0.2])
+        band = BandTarget(np.array([0.35, -0.25, -0.75]), 120.0)
+        v.show("right", q, band, v.planners["right"].plan(q, band))
+        assert not v.stale and "live" in v.controls.status_md.content
+        nodes = v.scenes["right"].nodes
+        assert tuple(nodes["ellipsoid"].color) == arm_scene.ELLIPSOID
+        assert v.went_stale.wait(30), "the view never turned stale"
+        assert "stale" in v.controls.status_md.content
+        assert tuple(nodes["ellipsoid"].color) == arm_scene.STALE
+        assert nodes["ellipsoid"].opacity == arm_scene.STALE_OPACITY
+        np.testing.assert_array_equal(nodes["band"].colors, [[arm_scene.STALE] * 2])
+        deadline = time.monotonic() + 30
+        while "plan age" not in v.controls.age_md.content and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert re.search(r"plan age: \*\*\d+\.\d s\*\*", v.controls.age_md.content)
+        v.show("right", q, band, v.planners["right"].plan(q, band))  # a client plans again
+        assert not v.stale and not v.went_stale.is_set()
+        assert tuple(nodes["ellipsoid"].color) == arm_scene.ELLIPSOID
+        assert "live" in v.controls.status_md.content and "stale" not in v.controls.status_md.content
+    finally:
+        v.close()
 
 
 def test_the_view_model_panel_is_the_plan_it_describes(exo):
@@ -164,19 +223,19 @@ def test_live_mode_the_panel_follows_the_plan_made_last(exo):
         band = BandTarget(np.array([0.35, -0.25, -0.75]), 120.0)
         direction = DirectionTarget(np.array([0.0, 0.0, 1.0]), 80.0)
         v.show("right", qr, band, Planner(exo.arm("right")).plan(qr, band))
-        assert v.arm_dd.value == "right" and v.stiffness_in.value == 120.0 and v.kind_dd.value == "band"
+        assert v.controls.arm_dd.value == "right" and v.controls.stiffness_in.value == 120.0 and v.controls.kind_dd.value == "band"
         res = Planner(exo.arm("left")).plan(ql, direction, stiffness_model="joints")
         v.show("left", ql, direction, res)
-        assert v.arm_dd.value == "left" and v.kind_dd.value == "direction"
-        assert v.stiffness_in.value == 80.0 and v.model_dd.value == "joints"
-        np.testing.assert_allclose(v.direction_in.value, (0.0, 0.0, 1.0))
-        np.testing.assert_allclose([s.value for s in v.sliders], np.degrees(ql), atol=1e-9)
-        assert v.status_md.content.startswith("**left arm**")
-        assert "direction (0.00, 0.00, 1.00), 80.0 N/m" in v.target_md.content
-        np.testing.assert_allclose(v._nodes["right"]["hand"].position, v.results["right"].position, atol=1e-6)
-        np.testing.assert_allclose(v._nodes["left"]["hand"].position, res.position, atol=1e-6)
-        assert v._nodes["right"]["anchor"].visible and not v._nodes["left"]["anchor"].visible
-        assert all(s.disabled for s in v.sliders)
+        assert v.controls.arm_dd.value == "left" and v.controls.kind_dd.value == "direction"
+        assert v.controls.stiffness_in.value == 80.0 and v.controls.model_dd.value == "joints"
+        np.testing.assert_allclose(v.controls.direction_in.value, (0.0, 0.0, 1.0))
+        np.testing.assert_allclose([s.value for s in v.controls.sliders], np.degrees(ql), atol=1e-9)
+        assert v.controls.status_md.content.startswith("**left arm**")
+        assert "direction (0.00, 0.00, 1.00), 80.0 N/m" in v.controls.target_md.content
+        np.testing.assert_allclose(v.scenes["right"].nodes["hand"].position, v.results["right"].position, atol=1e-6)
+        np.testing.assert_allclose(v.scenes["left"].nodes["hand"].position, res.position, atol=1e-6)
+        assert v.scenes["right"].nodes["anchor"].visible and not v.scenes["left"].nodes["anchor"].visible
+        assert all(s.disabled for s in v.controls.sliders)
     finally:
         v.close()
 
@@ -262,12 +321,12 @@ def test_the_page_renders_in_a_real_browser_and_follows_the_pose(exo):
             time.sleep(0.2)
         first = _settled(driver, 3.0)
         assert first.std() > 10.0  # not a blank page
-        v.sliders[1].value = 90.0  # a slider: the arm swings out
+        v.controls.sliders[1].value = 90.0  # a slider: the arm swings out
         second = _settled(driver)
         assert _changed(first, second) > 0.005  # the arm moved on screen
         arm, points = gymnastics_points(20)
         v.load_replay(arm, points)
-        v.step_sl.value = 19  # a replay step
+        v.controls.step_sl.value = 19  # a replay step
         third = _settled(driver)
         assert _changed(second, third) > 0.005
         # the plot's cursor reads seconds from the start (uPlot's default x is a clock: 1970)
@@ -291,7 +350,7 @@ def test_live_mode_shows_the_plan_a_client_just_made(exo):
     shows the left arm, that target's kind and 90 N/m (not the defaults' 100), and each bar is
     labelled with its joint, muscle and pressure in kPa."""
     port = free_port()
-    proc, url = start_server("--viewer", "--viewer-port", str(port))
+    proc, url = start_server("--viewer", "--viewer-port", str(port), "--viewer-stale-s", "3600")
     driver = _browser()
     try:
         right = {
@@ -334,7 +393,7 @@ def test_live_mode_shows_the_plan_a_client_just_made(exo):
 def test_serve_with_the_viewer_serves_its_page_offline():
     """A real `exoserve serve --viewer`: the viewer's page (viser's client, from its wheel)."""
     port = free_port()
-    proc, url = start_server("--viewer", "--viewer-port", str(port))
+    proc, url = start_server("--viewer", "--viewer-port", str(port), "--viewer-stale-s", "3600")
     try:
         page = _wait_page(port)
         assert page.status_code == 200 and "<html" in page.text.lower()

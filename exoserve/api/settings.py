@@ -123,6 +123,12 @@ class ServiceSettings(BaseSettings):
         False, description="also serve the browser viewer (exoserve view) of the last plan per arm"
     )
     viewer_port: int = Field(8080, ge=0, le=65535, description="the viewer's TCP port")
+    viewer_stale_s: float = Field(
+        1.0,
+        gt=0,
+        description="the viewer shows the last plan as stale (grey, with its age) once no plan has "
+        "come for this long [s] (assumed: a VR client plans every frame)",
+    )
     access_log: bool = Field(True, description="one JSON line per request on the exoserve.access logger")
     log_level: Literal["critical", "error", "warning", "info", "debug", "trace"] = Field(
         "info", description="uvicorn log level"

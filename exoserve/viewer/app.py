@@ -8,11 +8,18 @@ Three uses:
 * **replay** (``exoserve view --replay traj.json`` or ``--gymnastics``): a trajectory (the JSON
   body of ``/v1/plan/trajectory``) planned once, played at ``REPLAY_FPS`` steps a second, paused
   and scrubbed, its pressures plotted against the seconds from its start; ``--replay sim.csv``
-  plays a file of ``exoserve simulate`` in its own time (:func:`load_simulation_file`: the
-  simulated postures, each with the band's plan there);
+  plays a run of ``exoserve simulate`` in its own time from its own columns
+  (:mod:`exoserve.viewer.simulation_replay`: its postures, commanded and actual pressures, the
+  force on the hand against the ideal band's, the band from the file's header; nothing is
+  planned again);
 * **live** (``exoserve serve --viewer``): the last plan of each arm that a client asked the
   service for, drawn by a process of its own (:mod:`exoserve.viewer.live`); the panel (arm,
-  joint angles, target) follows the plan the service made last.
+  joint angles, target) follows the plan the service made last, and shows its age: once no
+  plan has come for ``stale_after`` seconds the view turns grey and says so.
+
+The pieces: :mod:`~exoserve.viewer.controls` (the panel), :mod:`~exoserve.viewer.arm_scene`
+(each arm's drawn things), :mod:`~exoserve.viewer.view_model` (what is drawn, NumPy) and
+:mod:`~exoserve.viewer.simulation_replay` (a run read back); this module ties them together.
 
 Both arms are drawn, each with its hand, band and ellipsoid from its own last plan; the panel
 (status, legend, bars) describes the arm planned last.
@@ -22,7 +29,6 @@ viser serves its client from the files in its wheel: the viewer works offline.
 
 from __future__ import annotations
 
-import math
 import tempfile
 import threading
 import time
@@ -40,12 +46,17 @@ from exoserve.planning.plans import PlanResult
 from exoserve.planning.targets import BandTarget, DirectionTarget, Target
 from exoserve.stiffness.exoskeleton import Exoskeleton
 from exoserve.viewer import view_model
+from exoserve.viewer.arm_scene import ArmScene
+from exoserve.viewer.controls import ARMS, Controls, slider_ranges
+from exoserve.viewer.simulation_replay import SimulationRun, load_simulation_run, step_text
 
-ARMS = ("right", "left")
 # Replay steps a second: a trajectory body has no times, so the plot's time axis is step / this [s].
 REPLAY_FPS = 30.0
-# Target kinds the panel can show (the controls make the first two; live mode shows any).
-KINDS = ("band", "direction", "matrix", "min_stiffness")
+# Live mode: a plan older than this [s] is stale (ASSUMED: a VR client plans every frame, tens
+# of times a second; a second without a plan means it stopped). exoserve serve's viewer_stale_s.
+STALE_AFTER_S = 1.0
+# How often live mode refreshes the plan's age [s].
+AGE_TICK_S = 0.25
 
 
 class Viewer:
@@ -56,6 +67,7 @@ class Viewer:
         host, port: where the viewer listens (open http://host:port in a browser).
         arm: the arm the controls start on.
         live: show plans handed to :meth:`show` (controls disabled) instead of planning.
+        stale_after: live mode: the age [s] at which the last plan is shown as stale.
     """
 
     def __init__(
@@ -65,19 +77,28 @@ class Viewer:
         port: int = 8080,
         arm: str = "right",
         live: bool = False,
+        stale_after: float = STALE_AFTER_S,
     ) -> None:
         self.exo = exo
         self.live = live
+        self.stale_after = float(stale_after)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.planners = {name: Planner(exo.arm(name)) for name in ARMS}
         self.q = {name: self._middle(name) for name in ARMS}
         self.results: dict[str, PlanResult | None] = {name: None for name in ARMS}
         self.targets: dict[str, Target | None] = {name: None for name in ARMS}
         self.ellipsoids: dict[str, view_model.EllipsoidMesh | None] = {name: None for name in ARMS}
+        self.ellipsoid: view_model.EllipsoidMesh | None = None
         self.panel: view_model.Panel | None = None  # what the controls show (live mode)
         self.replay_fps = REPLAY_FPS
         self.replay_x = np.zeros(0)  # the plot's x: seconds from the start [s]
         self.replay: list[tuple[np.ndarray, Target, PlanResult]] = []
+        self.run: SimulationRun | None = None  # a replayed run of exoserve simulate
+        self.plot: Any = None
+        self.plots: list[Any] = []
+        self.last_plan: float | None = None  # live mode: when the last plan came [s, monotonic]
+        self.stale = False
+        self.went_stale = threading.Event()  # set when the view turns stale (tests wait on it)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         with tempfile.NamedTemporaryFile("w", suffix=".urdf", delete=False) as f:
@@ -95,16 +116,24 @@ class Viewer:
         Path(f.name).unlink(missing_ok=True)
         self._urdf_names = list(self.urdf.get_actuated_joint_names())
         self.joint_names = [c.name for c in exo.config.joints]
-        self.ellipsoid: view_model.EllipsoidMesh | None = None
-        self.bar_items: list[view_model.Bar] = []
-        self._nodes: dict[str, dict[str, Any]] = {}  # per arm: scene handles of several kinds
-        self._build_gui(arm)
+        joints = exo.arm(arm).joints
+        self.controls = Controls(
+            self.server.gui,
+            self.joint_names,
+            slider_ranges(joints.qmin, joints.qmax),
+            arm,
+            np.degrees(self.q[arm]),
+            locked=live,
+        )
+        self.controls.on_change(self.on_controls, self._arm_changed, self.show_step)
+        self.scenes = {name: ArmScene(self.server.scene, name) for name in ARMS}
         self.server.scene.add_grid("/grid", width=2.0, height=2.0, position=(0.0, 0.0, -1.1))
         if live:
             self.redraw()
+            threading.Thread(target=self._watch_age, name="exoserve-viewer-age", daemon=True).start()
         else:
             other = ARMS[1] if arm == ARMS[0] else ARMS[0]
-            self.plan_and_show(other, self.q[other], self._mirrored(self.target()))
+            self.plan_and_show(other, self.q[other], self._mirrored(self.controls.target()))
             self.on_controls()
 
     # -- set-up ---------------------------------------------------------------------------------
@@ -122,121 +151,35 @@ class Viewer:
             return DirectionTarget(target.direction * flip, target.stiffness)
         return target
 
-    # viser's handles are typed per kind; the GUI code treats them alike (value, on_update)
-    sliders: list[Any]
-    bars: list[Any]
-    bar_captions: list[Any]
-    arm_dd: Any
-    kind_dd: Any
-    stiffness_in: Any
-    anchor_in: Any
-    rest_in: Any
-    direction_in: Any
-    objective_dd: Any
-    model_dd: Any
-    play_cb: Any
-    step_sl: Any
-    plot: Any
-
-    def _build_gui(self, arm: str) -> None:
-        gui = self.server.gui
-        gui.configure_theme(control_width="large")
-        self.status_md = gui.add_markdown("")
-        with gui.add_folder("Pose"):
-            self.arm_dd = gui.add_dropdown("arm", ARMS, initial_value=arm)
-            joints = self.exo.arm(arm).joints
-            self.sliders = [
-                gui.add_slider(
-                    name,
-                    min=math.degrees(j.qmin),
-                    max=math.degrees(j.qmax),
-                    step=0.5,
-                    initial_value=math.degrees(float(self.q[arm][i])),
-                )
-                for i, (name, j) in enumerate(zip(self.joint_names, joints.joints, strict=True))
-            ]
-        with gui.add_folder("Target"):
-            kinds = KINDS if self.live else KINDS[:2]
-            self.kind_dd = gui.add_dropdown("kind", kinds, initial_value="band")
-            self.stiffness_in = gui.add_number("stiffness [N/m]", 100.0, min=1.0, max=5000.0, step=1.0)
-            self.anchor_in = gui.add_vector3("band anchor [m]", (0.35, -0.25, -0.75), step=0.01)
-            self.rest_in = gui.add_number("rest length [m] (0: no pull)", 0.0, min=0.0, max=2.0, step=0.01)
-            self.direction_in = gui.add_vector3("direction", (1.0, 0.0, 0.0), step=0.1)
-            self.objective_dd = gui.add_dropdown(
-                "objective", ("min_pressure", "smooth"), initial_value="min_pressure"
-            )
-            self.model_dd = gui.add_dropdown("stiffness model", ("full", "joints"), initial_value="full")
-            self.target_md = gui.add_markdown("")
-        with gui.add_folder("Stiffness and pressures"):
-            self.legend_md = gui.add_markdown("")
-            # each bar under its caption: joint, muscle a or b, pressure [kPa]
-            self.bar_captions, self.bars = [], []
-            for name in self.joint_names:
-                for side in ("a", "b"):
-                    self.bar_captions.append(gui.add_markdown(f"{name}, muscle {side}"))
-                    self.bars.append(gui.add_progress_bar(0.0))
-            self.bars_md = gui.add_markdown("")
-        self.replay_folder = gui.add_folder("Replay", visible=False)
-        with self.replay_folder:
-            self.play_cb = gui.add_checkbox("play", False)
-            self.step_sl = gui.add_slider("step", min=0, max=1, step=1, initial_value=0)
-            self.plot = None
-        controls = (
-            *self.sliders,
-            self.kind_dd,
-            self.stiffness_in,
-            self.anchor_in,
-            self.rest_in,
-            self.direction_in,
-            self.objective_dd,
-            self.model_dd,
-        )
-        for h in controls:
-            h.disabled = self.live  # live mode shows the clients' plans, not the controls'
-            h.on_update(lambda _: self.on_controls())
-        self.arm_dd.on_update(lambda _: self._arm_changed())
-        self.step_sl.on_update(lambda _: self.show_step(int(self.step_sl.value)))
-
     # -- interactive ----------------------------------------------------------------------------
-    def target(self) -> Target:
-        """The target set by the controls."""
-        k = float(self.stiffness_in.value)
-        if self.kind_dd.value == "direction":
-            return DirectionTarget(np.array(self.direction_in.value, float), k)
-        rest = float(self.rest_in.value)
-        return BandTarget(np.array(self.anchor_in.value, float), k, rest if rest > 0 else None)
-
     def on_controls(self) -> None:
-        """Re-plan from the controls (not in live mode) and redraw."""
-        if self.live or self.replay:
+        """Re-plan from the controls (not in live mode, nor during a replay) and redraw."""
+        if self.live or self.replay or self.run is not None:
             return
-        arm = self.arm_dd.value
-        self.q[arm] = np.radians([s.value for s in self.sliders])
-        self.plan_and_show(arm, self.q[arm], self.target())
+        c = self.controls
+        arm = c.arm_dd.value
+        self.q[arm] = np.radians([s.value for s in c.sliders])
+        self.plan_and_show(arm, self.q[arm], c.target())
 
     def plan_and_show(self, arm: str, q: np.ndarray, target: Target) -> PlanResult:
         previous = None
         last = self.results[arm]
-        if self.objective_dd.value == "smooth" and last is not None:
+        c = self.controls
+        if c.objective_dd.value == "smooth" and last is not None:
             previous = Previous(last.pressure_a, last.pressure_b)
         try:
             res = self.planners[arm].plan(
-                q,
-                target,
-                objective=self.objective_dd.value,
-                previous=previous,
-                stiffness_model=self.model_dd.value,
+                q, target, objective=c.objective_dd.value, previous=previous, stiffness_model=c.model_dd.value
             )
         except Exception as exc:  # noqa: BLE001 - an input error is shown, not raised in the GUI
-            self.status_md.content = f"**cannot plan**: {exc}"
+            c.status_md.content = f"**cannot plan**: {exc}"
             return None  # type: ignore[return-value]
         self.show(arm, q, target, res)
         return res
 
     def _arm_changed(self) -> None:
-        arm = self.arm_dd.value
-        for s, v in zip(self.sliders, np.degrees(self.q[arm]), strict=True):
-            s.value = float(v)
+        arm = self.controls.arm_dd.value
+        self.controls.set_pose(self.q[arm])
         self.on_controls()
 
     # -- drawing --------------------------------------------------------------------------------
@@ -248,102 +191,85 @@ class Viewer:
             self.results[arm] = res
             self.targets[arm] = target
             if self.live:
-                self._follow(view_model.panel(arm, q, target, res))
+                self.panel = view_model.panel(arm, q, target, res)
+                self.controls.follow(self.panel)
+                self.last_plan = time.monotonic()
+                self._set_stale(False)
             self.redraw(arm, target)
 
-    def _follow(self, panel: view_model.Panel) -> None:
-        """Set the (disabled) controls to ``panel``; their callbacks do not re-plan in live mode."""
-        self.panel = panel
-        self.arm_dd.value = panel.arm
-        for slider, v in zip(self.sliders, panel.q_deg, strict=True):
-            slider.value = float(min(max(v, slider.min), slider.max))
-        self.kind_dd.value = panel.kind
-        if panel.stiffness is not None:
-            self.stiffness_in.value = panel.stiffness
-        if panel.anchor is not None:
-            self.anchor_in.value = panel.anchor
-        if panel.rest_length is not None:
-            self.rest_in.value = panel.rest_length
-        if panel.direction is not None:
-            self.direction_in.value = panel.direction
-        self.model_dd.value = panel.stiffness_model
-
-    def redraw(self, arm: str | None = None, target: Target | None = None) -> None:
+    def _pose(self) -> None:
         cfg = np.zeros(len(self._urdf_names))
         for name in ARMS:
             for jn, v in zip(self.exo.arm(name).joint_names, self.q[name], strict=True):
                 cfg[self._urdf_names.index(jn)] = v
         self.urdf.update_cfg(cfg)
+
+    def redraw(self, arm: str | None = None, target: Target | None = None) -> None:
+        self._pose()
         if arm is None:
             return
         res = self.results[arm]
         assert res is not None  # (drawn after it was stored)
+        c = self.controls
         hand = np.asarray(res.position, float)
-        mesh = None
-        if res.cartesian_compliance is not None:
-            mesh = view_model.ellipsoid_mesh(hand, np.asarray(res.cartesian_compliance))
-        self._draw_scene(arm, hand, target, mesh)
-        self.ellipsoid = self.ellipsoids[arm] = mesh
-        self.target_md.content = (
+        self._draw(arm, hand, target, res.cartesian_compliance)
+        c.target_md.content = (
             "" if target is None else "target: " + view_model.panel(arm, self.q[arm], target, res).summary
         )
-        self.legend_md.content = view_model.legend_text(mesh)
         forces = self.exo.arm(arm).joints.forces(self.q[arm], res.pressure_a, res.pressure_b)
-        items = view_model.bars(self.joint_names, res, forces, self.exo.config.pressure.max_kpa)
-        for bar, caption, item in zip(self.bars, self.bar_captions, items, strict=True):
-            bar.value = 100.0 * min(max(item.fraction, 0.0), 1.0)
-            caption.content = item.caption
-        self.bar_items = items
-        self.bars_md.content = view_model.bars_text(items)
-        head = f"**{arm} arm**" + (" — live: the last plan a client asked for" if self.live else "")
-        self.status_md.content = head + "\n\n" + view_model.status_text(res)
+        c.show_bars(view_model.bars(self.joint_names, res, forces, self.exo.config.pressure.max_kpa))
+        c.status_md.content = self._head(arm) + "\n\n" + view_model.status_text(res)
 
-    def _draw_scene(self, arm: str, hand: np.ndarray, target: Target | None, mesh) -> None:
-        """``arm``'s hand, band, ellipsoid and its axes (under ``/<arm>``; the other arm's stay as
-        its last plan left them): nodes made once, then only their properties updated (making a
-        node costs about 1 ms of viser's bookkeeping)."""
-        scene = self.server.scene
-        nodes = self._nodes.setdefault(arm, {})
-        if "hand" not in nodes:
-            nodes["hand"] = scene.add_icosphere(f"/{arm}/hand", radius=0.02, color=(30, 30, 30))
-            nodes["anchor"] = scene.add_icosphere(f"/{arm}/anchor", radius=0.015, color=(220, 120, 0))
-            nodes["band"] = scene.add_line_segments(
-                f"/{arm}/band",
-                points=np.zeros((1, 2, 3), np.float32),
-                colors=(220, 120, 0),
-                thickness=4.0,
-                thickness_units="screen",
+    def _draw(self, arm: str, hand: np.ndarray, target: Target | None, compliance: Any) -> None:
+        """``arm``'s hand [m], band and ellipsoid (of the compliance [m/N]; None: unstable)."""
+        mesh = None if compliance is None else view_model.ellipsoid_mesh(hand, np.asarray(compliance))
+        anchor = target.anchor if isinstance(target, BandTarget) else None
+        self.scenes[arm].draw(hand, anchor, mesh)
+        self.ellipsoid = self.ellipsoids[arm] = mesh
+        self.controls.legend_md.content = view_model.legend_text(mesh)
+
+    def _head(self, arm: str) -> str:
+        if not self.live:
+            return f"**{arm} arm**"
+        if self.stale:
+            return (
+                f"**{arm} arm** — **stale**: no plan for over {self.stale_after:g} s "
+                "(has the client stopped?)"
             )
-        nodes["hand"].position = tuple(hand)
-        band = isinstance(target, BandTarget)
-        nodes["band"].visible = nodes["anchor"].visible = band
-        if isinstance(target, BandTarget):
-            nodes["anchor"].position = tuple(target.anchor)
-            nodes["band"].points = np.array([[hand, target.anchor]], dtype=np.float32)
-        if mesh is None:
-            for key in ("ellipsoid", "axes"):
-                if key in nodes:
-                    nodes[key].visible = False
+        return f"**{arm} arm** — live: the last plan a client asked for"
+
+    # -- live: the plan's age -----------------------------------------------------------------------
+    def plan_age(self) -> float | None:
+        """Seconds since the last plan came (live mode; None before the first)."""
+        return None if self.last_plan is None else time.monotonic() - self.last_plan
+
+    def _watch_age(self) -> None:
+        while not self._stop.wait(AGE_TICK_S):
+            age = self.plan_age()
+            with self._lock:
+                if age is None:
+                    self.controls.age_md.content = "no plan yet: waiting for a client"
+                    continue
+                mark = " (stale)" if self.stale else ""
+                self.controls.age_md.content = f"plan age: **{age:.1f} s**{mark}"
+                if age > self.stale_after and not self.stale:
+                    self._set_stale(True)
+
+    def _set_stale(self, stale: bool) -> None:
+        """Grey the view out (``stale``) or bring its colours back; the header says which."""
+        if stale == self.stale:
             return
-        ends = np.array(
-            [[hand - s * a, hand + s * a] for s, a in zip(mesh.semi_axes, mesh.axes, strict=True)], np.float32
-        )
-        if "ellipsoid" not in nodes:
-            nodes["ellipsoid"] = scene.add_mesh_simple(
-                f"/{arm}/ellipsoid",
-                vertices=mesh.vertices.astype(np.float32),
-                faces=mesh.faces,
-                color=(40, 120, 230),
-                opacity=0.45,
-            )
-            colors = np.array([[[220, 40, 40]] * 2, [[40, 160, 40]] * 2, [[40, 40, 220]] * 2], dtype=np.uint8)
-            nodes["axes"] = scene.add_line_segments(
-                f"/{arm}/ellipsoid_axes", points=ends, colors=colors, thickness=3.0, thickness_units="screen"
-            )
+        self.stale = stale
+        for scene in self.scenes.values():
+            scene.grey(stale)
+        arm = self.panel.arm if self.panel is not None else None
+        res = None if arm is None else self.results[arm]
+        if arm is not None and res is not None:
+            self.controls.status_md.content = self._head(arm) + "\n\n" + view_model.status_text(res)
+        if stale:
+            self.went_stale.set()
         else:
-            nodes["ellipsoid"].vertices = mesh.vertices.astype(np.float32)
-            nodes["axes"].points = ends
-        nodes["ellipsoid"].visible = nodes["axes"].visible = True
+            self.went_stale.clear()
 
     # -- replay -----------------------------------------------------------------------------------
     def load_replay(
@@ -355,19 +281,67 @@ class Viewer:
     ) -> None:
         """Plan ``points`` once and offer them to play (``fps`` steps a second), pause and scrub,
         with their pressures [kPa] plotted against the seconds from the start."""
-        results = self.planners[arm].plan_trajectory(points, objective, stiffness_model=self.model_dd.value)
+        c = self.controls
+        results = self.planners[arm].plan_trajectory(points, objective, stiffness_model=c.model_dd.value)
         self.replay = [(np.asarray(p.q, float), p.target, r) for p, r in zip(points, results, strict=True)]
+        self.run = None
         self.replay_fps = float(fps)
-        self.arm_dd.value = arm
-        self.replay_folder.visible = True
-        self.step_sl.max = len(self.replay) - 1
-        self.replay_x = view_model.replay_seconds(len(self.replay), self.replay_fps)
+        self._open_replay(arm, len(self.replay))
+        a = np.array([r.pressure_a for _, _, r in self.replay])
+        b = np.array([r.pressure_b for _, _, r in self.replay])
+        self.plot = self._pressure_plot(a, b, "pressures along the trajectory")
+        self.show_step(0)
+
+    def load_simulation(self, run: SimulationRun, fps: float = REPLAY_FPS) -> None:
+        """Offer a run of ``exoserve simulate`` to play in its own time (its steps, 1/``fps`` s of
+        simulated time apart): its own postures, pressures and forces, nothing planned again,
+        with the force on the hand against the ideal band's and the actual pressures plotted."""
+        self.replay = []
+        self.run = run
+        self.replay_fps = float(fps)
+        self._open_replay(run.arm, len(run))
+        self.replay_x = np.asarray(run.t, float)
+        c = self.controls
+        c.lock(True)  # the run's band and postures, not the controls'
+        c.kind_dd.value = "band"
+        c.stiffness_in.value = float(run.band.stiffness)
+        c.anchor_in.value = tuple(float(x) for x in run.band.anchor)
+        c.rest_in.value = 0.0 if run.band.rest_length is None else float(run.band.rest_length)
+        with c.replay_folder:
+            force_plot = self.server.gui.add_uplot(
+                (self.replay_x, np.asarray(run.force_along, float), np.asarray(run.ideal_along, float)),
+                (
+                    {"label": "simulated time [s]"},
+                    {"label": "force on the hand along the band [N]", "stroke": "#1f77b4", "width": 1.5},
+                    {"label": "the ideal band's [N]", "stroke": "#d62728", "width": 1.0, "dash": (6.0, 4.0)},
+                ),
+                title="the force the run rendered against the ideal band's",
+                scales={"x": {"time": False}},
+                axes=({"label": "simulated time [s]"}, {"label": "force [N]"}),
+                aspect=1.6,
+            )
+        self.plots.append(force_plot)
+        self.plot = self._pressure_plot(run.pressure_a, run.pressure_b, "actual pressures of the run")
+        self.show_step(0)
+
+    def _open_replay(self, arm: str, n: int) -> None:
+        c = self.controls
+        c.arm_dd.value = arm
+        c.replay_folder.visible = True
+        c.step_sl.max = n - 1
+        self.replay_x = view_model.replay_seconds(n, self.replay_fps)
+        for plot in self.plots:
+            plot.remove()
+        self.plots = []
+
+    def _pressure_plot(self, a: np.ndarray, b: np.ndarray, title: str) -> Any:
+        """The bundles' pressures (n, 4) [kPa] against the replay's time [s]."""
         data = [self.replay_x]
         series: list[Any] = [{"label": "time from the start [s]"}]
         colors = ["#d62728", "#1f77b4", "#2ca02c", "#9467bd"]
         for i, name in enumerate(self.joint_names):
-            for side, key in (("a", "pressure_a"), ("b", "pressure_b")):
-                data.append(np.array([getattr(r, key)[i] for _, _, r in self.replay]))
+            for side, p in (("a", a), ("b", b)):
+                data.append(np.asarray(p, float)[:, i])
                 series.append(
                     {
                         "label": f"{name} {side} [kPa]",
@@ -375,34 +349,66 @@ class Viewer:
                         "width": 1.5 if side == "a" else 0.8,
                     }
                 )
-        with self.replay_folder:
+        with self.controls.replay_folder:
             # not a clock: seconds from the start (uPlot's default x scale reads UNIX times)
-            self.plot = self.server.gui.add_uplot(
+            plot = self.server.gui.add_uplot(
                 tuple(data),
                 tuple(series),
-                title="pressures along the trajectory",
+                title=title,
                 scales={"x": {"time": False}},
                 axes=({"label": "time from the start [s]"}, {"label": "pressure [kPa]"}),
                 aspect=1.6,
             )
-        self.show_step(0)
+        self.plots.append(plot)
+        return plot
 
     def show_step(self, i: int) -> None:
+        if self.run is not None:
+            self._show_run_step(i)
+            return
         if not self.replay:
             return
         i = min(max(i, 0), len(self.replay) - 1)
         q, target, res = self.replay[i]
-        for slider, v in zip(self.sliders, np.degrees(q), strict=True):
-            slider.value = float(v)  # the controls follow (no re-plan while replaying)
-        self.show(self.arm_dd.value, q, target, res)
+        self.controls.set_pose(q)  # the controls follow (no re-plan while replaying)
+        self.show(self.controls.arm_dd.value, q, target, res)
+
+    def _show_run_step(self, i: int) -> None:
+        """Step ``i`` of the replayed run: its own posture, hand, pressures and forces."""
+        run = self.run
+        assert run is not None
+        i = min(max(i, 0), len(run) - 1)
+        arm, c = run.arm, self.controls
+        with self._lock:
+            self.q[arm] = np.asarray(run.q[i], float)
+            self.controls.set_pose(run.q[i])
+            self._pose()
+            state = run.stiffness(self.exo, i)
+            self._draw(arm, np.asarray(run.hand[i], float), run.band, state.cartesian_compliance)
+            joints = self.exo.arm(arm).joints
+            forces = joints.forces(
+                np.clip(run.q[i], joints.qmin, joints.qmax), run.pressure_a[i], run.pressure_b[i]
+            )
+            c.show_bars(
+                view_model.pressure_bars(
+                    self.joint_names,
+                    (run.pressure_a[i], run.pressure_b[i]),
+                    forces,
+                    self.exo.config.pressure.max_kpa,
+                    commanded=(run.commanded_a[i], run.commanded_b[i]),
+                )
+            )
+            c.target_md.content = "target: " + view_model.panel(arm, run.q[i], run.band, None).summary
+            c.status_md.content = f"**{arm} arm**\n\n" + step_text(run, i)
 
     def play(self) -> None:
         """Advance the replay at ``replay_fps`` steps a second while ``play`` is ticked (blocks:
         the command's main loop)."""
+        c = self.controls
         while not self._stop.is_set():
-            if self.replay and self.play_cb.value:
-                nxt = (int(self.step_sl.value) + 1) % len(self.replay)
-                self.step_sl.value = nxt
+            n = len(self.run) if self.run is not None else len(self.replay)
+            if n and c.play_cb.value:
+                c.step_sl.value = (int(c.step_sl.value) + 1) % n
             time.sleep(1.0 / self.replay_fps)
 
     def close(self) -> None:
@@ -436,23 +442,7 @@ def gymnastics_points(frames: int = 120) -> tuple[str, list[TrajectoryPoint]]:
     return scene.arm, [TrajectoryPoint(qi, band) for qi in scene.path(frames)]
 
 
-def load_simulation_file(
-    path: str | Path, exo: Exoskeleton, fps: float = REPLAY_FPS
-) -> tuple[str, list[TrajectoryPoint]]:
-    """(arm, points) from a CSV of ``exoserve simulate``: the simulated joint angles [rad] every
-    1/``fps`` s of simulated time (clipped onto the actuation ranges, as a plan needs), each with
-    the run's band (its pull included). The viewer shows the plan at each posture; the simulated
-    pressures and forces are in the CSV."""
-    from exoserve.simulation.output import read_csv
-
-    sim = read_csv(path)
-    cols, meta = sim.columns, sim.meta
-    t = cols["t"]
-    times = np.arange(0.0, float(t[-1]) + 1e-9, 1.0 / fps)
-    rows = np.minimum(np.searchsorted(t, times - 1e-9), t.size - 1)
-    joints = exo.arm(str(meta["arm"])).joints
-    q = np.clip(np.column_stack([cols[f"q{i}"] for i in range(1, 5)])[rows], joints.qmin, joints.qmax)
-    band = BandTarget(
-        np.array(meta["anchor"], float), float(meta["band_stiffness"]), float(meta["rest_length"])
-    )
-    return str(meta["arm"]), [TrajectoryPoint(qi, band) for qi in q]
+def load_simulation_file(path: str | Path, fps: float = REPLAY_FPS) -> SimulationRun:
+    """The run in a CSV of ``exoserve simulate``, sampled every 1/``fps`` s of simulated time
+    (:func:`exoserve.viewer.simulation_replay.load_simulation_run`)."""
+    return load_simulation_run(path, fps)

@@ -27,7 +27,7 @@ from exoserve.planning.targets import Target
 LIVE_HZ = 10.0
 
 
-def _run(conn: Connection, config: str | None, host: str, port: int) -> None:
+def _run(conn: Connection, config: str | None, host: str, port: int, stale_after: float) -> None:
     """The viewer's process: draw every plan that arrives, until the pipe closes. Its standard
     output goes to standard error: the service's stdout carries only its JSON log lines, and
     viser prints a banner (the page's address) when it starts."""
@@ -37,7 +37,9 @@ def _run(conn: Connection, config: str | None, host: str, port: int) -> None:
     from exoserve.stiffness.exoskeleton import Exoskeleton
     from exoserve.viewer.app import Viewer
 
-    viewer = Viewer(Exoskeleton(load_config(config)), host=host, port=port, live=True)
+    viewer = Viewer(
+        Exoskeleton(load_config(config)), host=host, port=port, live=True, stale_after=stale_after
+    )
     conn.send("ready")
     try:
         while True:
@@ -57,14 +59,15 @@ class LiveViewer:
     Args:
         config: the parameter file of the service (None: the packaged one).
         host, port: where the viewer's page is served.
+        stale_after: the age [s] at which the viewer shows the last plan as stale.
     """
 
-    def __init__(self, config: str | Path | None, host: str, port: int) -> None:
+    def __init__(self, config: str | Path | None, host: str, port: int, stale_after: float = 1.0) -> None:
         ctx = multiprocessing.get_context("spawn")  # a fresh interpreter: no inherited threads
         self._conn, child = ctx.Pipe()
         self._proc = ctx.Process(
             target=_run,
-            args=(child, None if config is None else str(config), host, port),
+            args=(child, None if config is None else str(config), host, port, float(stale_after)),
             name="exoserve-viewer",
             daemon=True,
         )

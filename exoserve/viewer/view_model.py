@@ -79,12 +79,26 @@ class Bar:
 def bars(joint_names: list[str], result: PlanResult, forces: np.ndarray, p_max: float) -> list[Bar]:
     """Two bars per joint (bundles a and b), in joint order; ``forces`` (h, 2) [N], ``p_max``
     the supply pressure [kPa] (a full bar)."""
+    return pressure_bars(joint_names, (result.pressure_a, result.pressure_b), forces, p_max)
+
+
+def pressure_bars(
+    joint_names: list[str],
+    pressures: tuple[np.ndarray, np.ndarray],
+    forces: np.ndarray,
+    p_max: float,
+    commanded: tuple[np.ndarray, np.ndarray] | None = None,
+) -> list[Bar]:
+    """Two bars per joint for the bundles' ``pressures`` (a, b) [kPa], in joint order;
+    ``forces`` (h, 2) [N]; ``p_max`` the supply pressure [kPa] (a full bar); ``commanded``
+    (a, b) [kPa], where known (a simulated run's valve commands), named in the captions."""
     out = []
     for i, name in enumerate(joint_names):
-        for side, p in (("a", result.pressure_a[i]), ("b", result.pressure_b[i])):
-            f = forces[i, 0 if side == "a" else 1]
-            caption = f"{name}, muscle {side}: **{float(p):.0f} kPa** (of {p_max:.0f})"
-            out.append(Bar(f"{name} {side}", float(p), float(p) / p_max, float(f), caption))
+        for k, side in enumerate("ab"):
+            p = float(pressures[k][i])
+            extra = "" if commanded is None else f"commanded {float(commanded[k][i]):.0f}, "
+            caption = f"{name}, muscle {side}: **{p:.0f} kPa** ({extra}of {p_max:.0f})"
+            out.append(Bar(f"{name} {side}", p, p / p_max, float(forces[i, k]), caption))
     return out
 
 
@@ -111,11 +125,12 @@ def _vec(v: np.ndarray) -> tuple[float, float, float]:
     return (float(a[0]), float(a[1]), float(a[2]))
 
 
-def panel(arm: str, q: np.ndarray, target: Target, result: PlanResult) -> Panel:
+def panel(arm: str, q: np.ndarray, target: Target, result: PlanResult | None) -> Panel:
     """The controls' values for the plan of ``arm`` at angles ``q`` [rad] for ``target``: what
-    live mode shows, so that the panel and the header describe the same plan."""
+    live mode shows, so that the panel and the header describe the same plan (``result`` None:
+    no plan, a replayed run's step, in the ``full`` model)."""
     q_deg = tuple(float(x) for x in np.degrees(np.asarray(q, float)))
-    model = str(result.stiffness_model)
+    model = "full" if result is None else str(result.stiffness_model)
     if isinstance(target, BandTarget):
         rest = 0.0 if target.rest_length is None else float(target.rest_length)
         k = float(target.stiffness)
