@@ -412,8 +412,9 @@ def _script(box: Container, work: Path) -> str:
         # mounts under /run/netns or /run/docker/netns, which `ip netns` or Docker leave on the
         # host — scripts/docker-smoke's /run/docker/netns/default — and which cannot be remounted).
         lines.append(
-            "awk '{for (i = 7; i <= NF; i++) if ($i == \"-\") {print $5, $(i + 1); break}}' /proc/self/mountinfo "
-            "| while read -r m fs; do case $m in /proc*|/sys*|/dev*|/run/netns*|/run/docker/netns*) continue;; esac; "
+            "awk '{for (i = 7; i <= NF; i++) if ($i == \"-\") {print $5, $(i + 1); break}}' "
+            "/proc/self/mountinfo | while read -r m fs; do "
+            "case $m in /proc*|/sys*|/dev*|/run/netns*|/run/docker/netns*) continue;; esac; "
             '[ "$fs" = nsfs ] && continue; mount -o remount,bind,ro "$m"; done'
         )
     # The checkout (and its venv, the image's) stays visible where a tmpfs covers it (a clone

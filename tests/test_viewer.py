@@ -223,7 +223,8 @@ def test_live_mode_the_panel_follows_the_plan_made_last(exo):
         band = BandTarget(np.array([0.35, -0.25, -0.75]), 120.0)
         direction = DirectionTarget(np.array([0.0, 0.0, 1.0]), 80.0)
         v.show("right", qr, band, Planner(exo.arm("right")).plan(qr, band))
-        assert v.controls.arm_dd.value == "right" and v.controls.stiffness_in.value == 120.0 and v.controls.kind_dd.value == "band"
+        c = v.controls
+        assert c.arm_dd.value == "right" and c.stiffness_in.value == 120.0 and c.kind_dd.value == "band"
         res = Planner(exo.arm("left")).plan(ql, direction, stiffness_model="joints")
         v.show("left", ql, direction, res)
         assert v.controls.arm_dd.value == "left" and v.controls.kind_dd.value == "direction"
@@ -232,7 +233,8 @@ def test_live_mode_the_panel_follows_the_plan_made_last(exo):
         np.testing.assert_allclose([s.value for s in v.controls.sliders], np.degrees(ql), atol=1e-9)
         assert v.controls.status_md.content.startswith("**left arm**")
         assert "direction (0.00, 0.00, 1.00), 80.0 N/m" in v.controls.target_md.content
-        np.testing.assert_allclose(v.scenes["right"].nodes["hand"].position, v.results["right"].position, atol=1e-6)
+        right = v.scenes["right"].nodes["hand"].position
+        np.testing.assert_allclose(right, v.results["right"].position, atol=1e-6)
         np.testing.assert_allclose(v.scenes["left"].nodes["hand"].position, res.position, atol=1e-6)
         assert v.scenes["right"].nodes["anchor"].visible and not v.scenes["left"].nodes["anchor"].visible
         assert all(s.disabled for s in v.controls.sliders)
