@@ -60,9 +60,20 @@ def _serve(args: argparse.Namespace) -> int:
         )
     if settings.workers > 1 and sys.platform == "linux":  # (macOS: fork is unsafe; Windows: none)
         _fork_workers()
+    # The live viewer (one worker only, checked by the settings) is injected here, so that the
+    # service never imports the viewer: this process is then the worker, built from the app.
+    app: typing.Any = "exoserve.api.factory:create_app"
+    if settings.viewer:
+        from exoserve.api.app import create_app
+        from exoserve.viewer.live import LiveViewer
+
+        app = create_app(
+            settings,
+            lambda: LiveViewer(settings.config, settings.host, settings.viewer_port, settings.viewer_stale_s),
+        )
     uvicorn.run(
-        "exoserve.api.factory:create_app",
-        factory=True,
+        app,
+        factory=not settings.viewer,
         host=settings.host,
         port=settings.port,
         workers=settings.workers,
@@ -384,8 +395,7 @@ def _view(args: argparse.Namespace) -> int:
     exo = Exoskeleton(load_config(args.config))
     viewer = Viewer(exo, host=args.host, port=args.port, arm=args.arm)
     if args.replay and args.replay.endswith(".csv"):
-        arm, points = load_simulation_file(args.replay, exo, REPLAY_FPS)
-        viewer.load_replay(arm, points, fps=REPLAY_FPS)
+        viewer.load_simulation(load_simulation_file(args.replay, REPLAY_FPS), fps=REPLAY_FPS)
     elif args.replay:
         arm, objective, points = load_trajectory_file(args.replay)
         viewer.load_replay(arm, points, objective)

@@ -9,6 +9,10 @@ from typing import Annotated, Literal
 from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+# Endpoints that may answer without the API key (settings.open_endpoints); /v1/health always does.
+OpenEndpoint = Literal["metrics", "docs"]
+OPEN_ENDPOINTS: tuple[OpenEndpoint, ...] = ("metrics", "docs")
+
 
 class ServiceSettings(BaseSettings):
     """How the HTTP service runs. Every field can be set as ``EXOSERVE_<NAME>``."""
@@ -20,7 +24,15 @@ class ServiceSettings(BaseSettings):
     workers: int = Field(1, ge=1, le=64, description="worker processes (each builds its own model)")
     config: Path | None = Field(None, description="model parameter TOML; default: the packaged one")
     api_key: SecretStr | None = Field(
-        None, description="if set, every endpoint but /v1/health needs header X-API-Key"
+        None,
+        description="if set, every endpoint needs header X-API-Key (the stream: or ?api_key=) but "
+        "/v1/health and those named in open_endpoints",
+    )
+    open_endpoints: Annotated[list[OpenEndpoint], NoDecode] = Field(
+        default_factory=lambda: list(OPEN_ENDPOINTS),
+        description="with an api_key, the endpoints that still answer without it (comma-separated, "
+        "empty for none): metrics (/metrics, for a scraper inside the network) and docs (/docs and "
+        "/openapi.json: the schema holds no secret). Closed ones take X-API-Key or ?api_key=",
     )
     api_key_file: Path | None = Field(
         None, description="read the API key from this file (first line; keeps it out of ps and env)"
@@ -111,6 +123,12 @@ class ServiceSettings(BaseSettings):
         False, description="also serve the browser viewer (exoserve view) of the last plan per arm"
     )
     viewer_port: int = Field(8080, ge=0, le=65535, description="the viewer's TCP port")
+    viewer_stale_s: float = Field(
+        1.0,
+        gt=0,
+        description="the viewer shows the last plan as stale (grey, with its age) once no plan has "
+        "come for this long [s] (assumed: a VR client plans every frame)",
+    )
     access_log: bool = Field(True, description="one JSON line per request on the exoserve.access logger")
     log_level: Literal["critical", "error", "warning", "info", "debug", "trace"] = Field(
         "info", description="uvicorn log level"
@@ -132,7 +150,7 @@ class ServiceSettings(BaseSettings):
             raise ValueError("the API key is empty: unset EXOSERVE_API_KEY (no key) or give a non-empty key")
         return self
 
-    @field_validator("cors_origins", mode="before")
+    @field_validator("cors_origins", "open_endpoints", mode="before")
     @classmethod
     def _split(cls, v: object) -> object:
         if isinstance(v, str):
@@ -141,8 +159,9 @@ class ServiceSettings(BaseSettings):
 
 
 # EXOSERVE_* variables that are not service settings: read by clients and tests (a deployed
-# service's URL for the smoke test and the C# harness).
-CLIENT_VARIABLES = frozenset({"EXOSERVE_URL"})
+# service's URL for the smoke test and the C# harness), and the build's source commit (the
+# Docker image's, reported by /metrics' exoserve_build_info).
+CLIENT_VARIABLES = frozenset({"EXOSERVE_URL", "EXOSERVE_BUILD_COMMIT"})
 
 
 def unknown_variables(environ: dict[str, str]) -> list[str]:

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import itertools
 import multiprocessing
+import os
+import sys
 import threading
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -25,13 +27,19 @@ from exoserve.planning.targets import Target
 LIVE_HZ = 10.0
 
 
-def _run(conn: Connection, config: str | None, host: str, port: int) -> None:
-    """The viewer's process: draw every plan that arrives, until the pipe closes."""
+def _run(conn: Connection, config: str | None, host: str, port: int, stale_after: float) -> None:
+    """The viewer's process: draw every plan that arrives, until the pipe closes. Its standard
+    output goes to standard error: the service's stdout carries only its JSON log lines, and
+    viser prints a banner (the page's address) when it starts."""
+    os.dup2(2, 1)  # what native code writes to fd 1
+    sys.stdout = sys.stderr  # what Python code (viser's rich console) prints
     from exoserve.model.config import load_config
     from exoserve.stiffness.exoskeleton import Exoskeleton
     from exoserve.viewer.app import Viewer
 
-    viewer = Viewer(Exoskeleton(load_config(config)), host=host, port=port, live=True)
+    viewer = Viewer(
+        Exoskeleton(load_config(config)), host=host, port=port, live=True, stale_after=stale_after
+    )
     conn.send("ready")
     try:
         while True:
@@ -51,14 +59,15 @@ class LiveViewer:
     Args:
         config: the parameter file of the service (None: the packaged one).
         host, port: where the viewer's page is served.
+        stale_after: the age [s] at which the viewer shows the last plan as stale.
     """
 
-    def __init__(self, config: str | Path | None, host: str, port: int) -> None:
+    def __init__(self, config: str | Path | None, host: str, port: int, stale_after: float = 1.0) -> None:
         ctx = multiprocessing.get_context("spawn")  # a fresh interpreter: no inherited threads
         self._conn, child = ctx.Pipe()
         self._proc = ctx.Process(
             target=_run,
-            args=(child, None if config is None else str(config), host, port),
+            args=(child, None if config is None else str(config), host, port, float(stale_after)),
             name="exoserve-viewer",
             daemon=True,
         )
