@@ -341,7 +341,10 @@ class Service:
         self.exo = Exoskeleton(load_config(settings.config))
         self.parameters_sha256 = parameters_sha256(settings.config)
         cfg = self.exo.config
-        self.planners = {name: Planner(arm, cfg.limits, cfg.planning) for name, arm in self.exo.arms.items()}
+        self.planners = {
+            name: Planner(arm, cfg.limits, cfg.planning, valves=cfg.valves, controller=cfg.controller)
+            for name, arm in self.exo.arms.items()
+        }
         self.model_info = self._model_info()
         # called with (arm, q [rad], target, PlanResult) after each single plan: the live viewer
         self.tap: Callable[[str, np.ndarray, targets.Target, PlanResult], None] | None = None
@@ -435,6 +438,35 @@ class Service:
         )
         if self.tap is not None:  # the live viewer: it stores a reference, draws elsewhere
             self.tap(req.arm, np.array(req.q), target, res)
+        return plan_response(res, req.frame), res
+
+    def plan_fallback(
+        self,
+        req: schemas.PlanRequest,
+        previous: Previous | None = None,
+        since: tuple[Previous, float] | None = None,
+    ) -> tuple[dict, PlanResult]:
+        """The answer for a plan whose lane missed its deadline, computed here with no solver
+        and no deadline check (a fraction of a millisecond): status ``timed_out``, one frame
+        of the valves from the known previous command toward the least-pressure holding plan,
+        or that plan where none is known (:meth:`~exoserve.planning.planner.Planner.fallback`).
+        ``previous`` and ``since`` mean what they mean for :meth:`plan`: the request's
+        ``previous`` [kPa], else ``previous`` (the stream's last answer on the arm), over one
+        frame; ``since`` (the last commanded pressures [kPa], the time until these apply [s])
+        first.
+
+        Raises:
+            InputError and its children (as :meth:`plan`)."""
+        planner = self._planner(req.arm)
+        res = planner.fallback(
+            np.array(req.q),
+            to_target(req.target, req.frame),
+            _optional_vec(req.hand_force, req.frame),
+            req.objective,
+            to_previous(req.previous) or previous,
+            req.stiffness_model,
+            None if since is None else self.rate_limit(*since),
+        )
         return plan_response(res, req.frame), res
 
     def rate_limit(self, previous: Previous, dt: float) -> RateLimit:

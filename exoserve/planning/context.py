@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from exoserve.errors import InputError, InvalidTarget, NonFiniteInput, ShapeError, SingularConfiguration
-from exoserve.model.config import LimitsConfig, PlanningConfig, load_config
+from exoserve.model.config import ControllerConfig, LimitsConfig, PlanningConfig, ValvesConfig, load_config
 from exoserve.model.robot import Kinematics, load_stiffness
 from exoserve.planning.plans import OBJECTIVES, SINGULAR_DIRECTION, SINGULAR_WEIGHT, ZERO_WEIGHT, Previous
 from exoserve.planning.problem import Point
@@ -32,6 +32,10 @@ class PlanContext:
         max_iterations: SQP iteration cap.
         tolerance: SQP stops when the scaled compliances move less than this.
         stiffness_model: the model used when a call does not name one (``full`` or ``joints``).
+        valves: the valves' rate limit (``[valves] max_rate`` [kPa/s]); default: the packaged one.
+        controller: the frame rate (``[controller] frame_rate`` [Hz]); default: the packaged one.
+            With ``valves``, they give one frame's reach of a bundle [kPa]: how far an answer cut
+            short moves from a known previous command (:mod:`exoserve.planning.frame_step`).
     """
 
     def __init__(
@@ -42,16 +46,21 @@ class PlanContext:
         max_iterations: int = 60,
         tolerance: float = 1e-9,
         stiffness_model: str = "full",
+        valves: ValvesConfig | None = None,
+        controller: ControllerConfig | None = None,
     ) -> None:
         if stiffness_model not in STIFFNESS_MODELS:
             raise InputError(f"stiffness_model must be one of {list(STIFFNESS_MODELS)}")
         self.stiffness_model = stiffness_model
-        cfg = None if limits is not None and planning is not None else load_config()
+        given = (limits, planning, valves, controller)
+        cfg = None if all(c is not None for c in given) else load_config()
         self.arm = arm
         self.limits = limits or cfg.limits  # type: ignore[union-attr]
         self.planning = planning or cfg.planning  # type: ignore[union-attr]
         self.joints = arm.joints
         self.h = arm.joints.h
+        self.max_rate = (valves or cfg.valves).max_rate  # type: ignore[union-attr]  # kPa/s
+        self.frame_seconds = 1.0 / (controller or cfg.controller).frame_rate  # type: ignore[union-attr]  # s
         self.max_iterations = max_iterations
         self.tolerance = tolerance
         self.qp = QPSolvers(self.h)

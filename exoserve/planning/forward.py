@@ -1,7 +1,9 @@
 """From a task's solution to a plan: pressures by the joint controller, then the forward model.
 
-Every reported torque and stiffness is recomputed from the pressures (docs/model.md §6);
-:func:`timed_out` is the honest answer of a plan stopped at its deadline.
+Every reported torque and stiffness is recomputed from the pressures (docs/model.md §6).
+A plan stopped before it finished (status ``timed_out``) keeps that status whatever its
+pressures are: a joint that cannot hold its torque, or pressures that are not stable, are said
+in its message (:mod:`exoserve.planning.frame_step` builds those answers).
 Units: kPa, N m, N m/rad, N/m, m/N; the robot base frame.
 """
 
@@ -9,18 +11,30 @@ from __future__ import annotations
 
 import numpy as np
 
-from exoserve import deadline
 from exoserve.planning.context import PlanContext
 from exoserve.planning.plans import PlanResult
 from exoserve.planning.problem import UNSTABLE, Point, Solution
 from exoserve.planning.targets import MatrixTarget, Target
 from exoserve.planning.tasks import task_for
 from exoserve.stiffness.compliance import cartesian_compliance, cartesian_stiffness, ellipsoid_from_compliance
-from exoserve.stiffness.joint_space import JointSpaceState, is_stable, joint_space_state
+from exoserve.stiffness.joint_space import JointSpaceState, joint_space_state
+
+TIMED_OUT = "timed_out"
 
 
-def finish(ctx: PlanContext, p: Point, solution: Solution, target: Target) -> PlanResult:
-    """The plan of ``solution`` (joint compliances [rad/(N m)]) at the prepared point."""
+def finish(
+    ctx: PlanContext,
+    p: Point,
+    solution: Solution,
+    target: Target,
+    short_of: str = "even at the pressure limits",
+) -> PlanResult:
+    """The plan of ``solution`` (joint compliances [rad/(N m)]) at the prepared point.
+
+    A joint pinned at the pressures closest to holding its torque makes the status
+    ``infeasible`` (``short_of``: where those pressures lie, for the message), and pressures
+    with no stable equilibrium ``unstable``, except for a ``timed_out`` solution: that status
+    stays and the message says both."""
     dirs, k_target = task_for(target).directions(p, target)
     along = getattr(target, "along", "force")
     status, message = solution.status, solution.message
@@ -65,6 +79,8 @@ def finish(ctx: PlanContext, p: Point, solution: Solution, target: Target) -> Pl
                 achieved = 1.0 / np.sum((dirs @ bc) * dirs, axis=1)
         if is_matrix:
             principal = ellipsoid_from_compliance(bc).stiffness
+    elif status == TIMED_OUT:
+        message += "; these pressures give no stable equilibrium (stable: false)"
     elif status != "unstable":
         status, message = "unstable", UNSTABLE
     if is_matrix:
@@ -74,12 +90,15 @@ def finish(ctx: PlanContext, p: Point, solution: Solution, target: Target) -> Pl
         bad = sorted(p.clamp)
         names = tuple(joints.names[i] for i in bad)
         short = np.abs(p.tau - torque_arr)[bad]
-        status = "infeasible"
-        message = (
+        held = (
             f"the muscles cannot hold the torque command at {list(names)}: short by "
-            f"{np.round(short, 4).tolist()} N m even at the pressure limits; those joints "
+            f"{np.round(short, 4).tolist()} N m {short_of}; those joints "
             "get the pressures closest to holding it"
         )
+        if status == TIMED_OUT:  # a plan cut short stays timed_out, and says this too
+            message = f"{message}; {held}"
+        else:
+            status, message = "infeasible", held
     return PlanResult(
         status=status,
         pressure_a=np.array(pa),
@@ -107,41 +126,3 @@ def finish(ctx: PlanContext, p: Point, solution: Solution, target: Target) -> Pl
         principal_stiffness=principal,
         target_principal_stiffness=target_principal,
     )
-
-
-def timed_out(ctx: PlanContext, p: Point, best: np.ndarray | None, target: Target) -> PlanResult:
-    """The answer of a plan stopped at its deadline: the solver's last iterate [N m/rad] where
-    it is stable (with the margin, in the full model, for tasks whose answers keep it), else
-    the stiffest plan; pressures from the joint controller, so the torque command is held;
-    every stiffness reported is the one these pressures give. Never ``ok``: status
-    ``timed_out`` (``unstable`` where no plan is stable)."""
-    task = task_for(target)
-    lo, hi, h = p.d_lo, p.d_hi, p.coupling
-    margin = ctx.margin(p.model)
-    what = "the solver's last stable iterate"
-    if best is None or not np.all(np.isfinite(best)):
-        d = hi
-    else:
-        d = np.minimum(np.maximum(best, lo), hi)
-    # The matrix solver keeps its iterates stable without the margin (as its answers);
-    # the others' answers keep the margin, and so must this one.
-    if not task.keeps_margin_when_stopped:
-        margin = 0.0
-    if d is hi or not (p.model == "joints" or is_stable(d, h, margin)):
-        d, what = hi, "the stiffest plan"
-    status = "timed_out"
-    ms = deadline.current().seconds * 1e3
-    message = (
-        f"planning stopped at its deadline ({ms:.4g} ms) before the target was met: these "
-        f"pressures are {what}, holding the torque command; the stiffness reported is the "
-        "one they give (a longer deadline_ms, up to the service's plan_deadline_ms, may reach "
-        "the target)"
-    )
-    if p.model == "full" and not is_stable(hi, h):
-        status, message = "unstable", UNSTABLE
-    res = finish(ctx, p, Solution.of_stiffness(d, status, message), target)
-    if isinstance(target, MatrixTarget) and res.cartesian_compliance is not None:
-        b_t = target.compliance
-        residual = float(np.linalg.norm(res.cartesian_compliance - b_t) / np.linalg.norm(b_t))
-        res = res._replace(residual=residual)
-    return res

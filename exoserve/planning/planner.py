@@ -22,7 +22,8 @@ from exoserve.deadline import within as deadline_within
 from exoserve.errors import InputError
 from exoserve.planning.batch_planner import plan_directions_batch, plan_smooth_batch
 from exoserve.planning.context import PlanContext
-from exoserve.planning.forward import finish, timed_out
+from exoserve.planning.forward import finish
+from exoserve.planning.frame_step import LANE_MISSED, Reach, cut_answer, reach_of, stopped_why
 from exoserve.planning.objectives import LeastChange, LeastPressure, PlanObjective
 from exoserve.planning.plans import OBJECTIVES, STATUSES, PlanResult, Previous, TrajectoryPoint
 from exoserve.planning.problem import Point
@@ -60,15 +61,21 @@ class Planner(PlanContext):
             target: a :mod:`exoserve.planning.targets` target.
             hand_force: (3,) force the device applies to the hand [N]; default zero.
             objective: ``min_pressure`` or ``smooth``.
-            previous: the previous point's pressures [kPa], for ``smooth``.
+            previous: the previous point's pressures [kPa]: ``smooth``'s reference, and with
+                either objective the command a ``timed_out`` answer stays within one frame of.
             stiffness_model: ``full`` (muscles + gravity + load: what the hand feels) or
                 ``joints`` (the paper's joints-only chain); default: the planner's.
             pressure_weight: smooth only: weight rho [kPa] of the total pressure added to the
                 squared change [kPa^2]; default from the parameter file.
             deadline: wall-clock limit of this plan, seconds from now or a
-                :class:`~exoserve.deadline.Deadline`; default: the calling thread's (none
-                outside :func:`exoserve.deadline.within`). A plan stopped at it has status
-                ``timed_out`` and the best stable plan found by then.
+                :class:`~exoserve.deadline.Deadline` (:meth:`~exoserve.deadline.Deadline.after_checks`:
+                a work budget); default: the calling thread's (none outside
+                :func:`exoserve.deadline.within`). A plan stopped at it has status
+                ``timed_out``, whatever happened before (a clamped joint, a rate limit): one
+                frame of the valves from the known previous command (``rate_limit``'s, else
+                ``previous``, for either objective) toward the best stable plan found by then,
+                or with none known the least-pressure holding plan
+                (:mod:`exoserve.planning.frame_step`).
             rate_limit: the valves' reach by the next frame (previous commanded pressures
                 [kPa], dt [s], rate [kPa/s]): where the plan needs more change, the reachable
                 plan closest to the target, status ``rate_limited``
@@ -83,15 +90,47 @@ class Planner(PlanContext):
             self.check_previous(previous)
         self.check_target(target)
         goal = _objective(objective, previous, self.rho(pressure_weight))
+        reach = reach_of(self, previous, rate_limit)
         if rate_limit is not None:
             self.check_previous(rate_limit.previous)
             with deadline_within(deadline) if deadline is not None else nullcontext():
                 prep = self.prepare(q, hand_force, target, stiffness_model)
-                return plan_rate_limited(self, prep, rate_limit, lambda p: self._plan(p, target, goal))
+                return plan_rate_limited(self, prep, rate_limit, lambda p: self._plan(p, target, goal, reach))
         if deadline is None:
-            return self._plan(self.prepare(q, hand_force, target, stiffness_model), target, goal)
+            return self._plan(self.prepare(q, hand_force, target, stiffness_model), target, goal, reach)
         with deadline_within(deadline):
-            return self._plan(self.prepare(q, hand_force, target, stiffness_model), target, goal)
+            return self._plan(self.prepare(q, hand_force, target, stiffness_model), target, goal, reach)
+
+    def fallback(
+        self,
+        q: np.ndarray,
+        target: Target,
+        hand_force: np.ndarray | None = None,
+        objective: str = "min_pressure",
+        previous: Previous | None = None,
+        stiffness_model: str | None = None,
+        rate_limit: RateLimit | None = None,
+        why: str = LANE_MISSED,
+    ) -> PlanResult:
+        """The answer :meth:`plan` gives when it is stopped before its solver's first stable
+        iterate, computed with no solver and no deadline check (closed form, a fraction of a
+        millisecond): status ``timed_out``; one frame of the valves from the known previous
+        command (``rate_limit``'s [kPa, s], else ``previous`` [kPa] over one frame at
+        ``[controller] frame_rate``) toward the least-pressure holding plan, or that plan
+        where none is known (:mod:`exoserve.planning.frame_step`). ``why``: the message's
+        first words. The arguments are :meth:`plan`'s, checked the same way.
+
+        Raises:
+            InputError and its children."""
+        stiffness_model = stiffness_model or self.stiffness_model
+        self.check_options(objective, stiffness_model, None, target)
+        if previous is not None:
+            self.check_previous(previous)
+        if rate_limit is not None:
+            self.check_previous(rate_limit.previous)
+        self.check_target(target)
+        p = self.prepare(q, hand_force, target, stiffness_model)
+        return cut_answer(self, p, None, target, reach_of(self, previous, rate_limit), why)
 
     def plan_trajectory(
         self,
@@ -123,10 +162,11 @@ class Planner(PlanContext):
         rho = self.rho(pressure_weight)
 
         def alone(i: int, prev: Previous | None) -> PlanResult:  # one point, checked, in its deadline
-            pt = points[i]
+            pt = points[i]  # (prev: the point before's pressures, smooth's and the reach's)
             try:
                 prep = self.prepare(pt.q, pt.hand_force, pt.target, model)
-                return self.plan_point(deadline, prep, pt.target, _objective(objective, prev, rho))
+                goal = _objective(objective, prev, rho)
+                return self.plan_point(deadline, prep, pt.target, goal, reach_of(self, prev, None))
             except InputError as exc:
                 _name(exc, i)
                 raise
@@ -134,8 +174,13 @@ class Planner(PlanContext):
         if len(points) > 1 and all(_directional_force(pt.target) for pt in points):
             if objective == "min_pressure":
                 batch = plan_directions_batch(self, points, model)
-                # a point the batch leaves (infeasible, unstable, margin binding): alone
-                return [alone(i, None) if r is None else r for i, r in enumerate(batch)]
+                # a point the batch leaves (infeasible, unstable, margin binding): alone, within
+                # the valves' reach of the point before if it is cut short
+                planned: list[PlanResult] = []
+                for i, r in enumerate(batch):
+                    before = Previous(planned[-1].pressure_a, planned[-1].pressure_b) if planned else previous
+                    planned.append(alone(i, before) if r is None else r)
+                return planned
             if model == "full":
                 chained = plan_smooth_batch(self, points, previous, rho, alone)
                 if chained is not None:
@@ -155,8 +200,10 @@ class Planner(PlanContext):
             start = None
             if objective == "smooth" and len(out) >= 2:
                 start = 2.0 * out[-1].joint_stiffness - out[-2].joint_stiffness
+            before = Previous(out[-1].pressure_a, out[-1].pressure_b) if out else previous
             try:
-                res = self.plan_point(deadline, prep, pt.target, _objective(objective, previous, rho, start))
+                goal = _objective(objective, previous, rho, start)
+                res = self.plan_point(deadline, prep, pt.target, goal, reach_of(self, before, None))
             except TimedOut as exc:  # the trajectory's time limit, after this point
                 exc.done = len(out) + 1
                 raise
@@ -166,28 +213,38 @@ class Planner(PlanContext):
         return out
 
     def plan_point(
-        self, seconds: float | None, p: Point, target: Target, objective: PlanObjective
+        self,
+        seconds: float | None,
+        p: Point,
+        target: Target,
+        objective: PlanObjective,
+        reach: Reach | None = None,
     ) -> PlanResult:
         """One prepared point of a trajectory within ``seconds`` [s] (None: the thread's
-        deadline alone), never past the thread's deadline; raises
+        deadline alone; ``reach``: the previous point's, for an answer cut short), never past
+        the thread's deadline; raises
         :class:`~exoserve.deadline.TimedOut` after the point if the thread's deadline has passed
         (the trajectory's time limit)."""
         if seconds is None:
-            res = self._plan(p, target, objective)
+            res = self._plan(p, target, objective, reach)
         else:
             outer = deadline.current()
             with deadline_within(Deadline(min(seconds, outer.remaining()))):
-                res = self._plan(p, target, objective)
+                res = self._plan(p, target, objective, reach)
         deadline.check()
         return res
 
-    def _plan(self, p: Point, target: Target, objective: PlanObjective) -> PlanResult:
+    def _plan(
+        self, p: Point, target: Target, objective: PlanObjective, reach: Reach | None = None
+    ) -> PlanResult:
         """The plan of a prepared point by its target's task; one stopped at the thread's
-        deadline is answered with the best stable plan found by then (:func:`timed_out`)."""
+        deadline is answered within ``reach`` of the known previous command, toward the best
+        stable plan found by then (:func:`~exoserve.planning.frame_step.cut_answer`)."""
         try:
             return finish(self, p, task_for(target).solve(self, p, target, objective), target)
         except TimedOut as exc:
-            return timed_out(self, p, exc.best, target)
+            why = stopped_why(deadline.current().seconds)
+            return cut_answer(self, p, exc.best, target, reach, why)
 
 
 def _objective(

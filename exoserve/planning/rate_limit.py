@@ -116,12 +116,19 @@ def plan_rate_limited(
     ctx: PlanContext, p: Point, limit: RateLimit, solve: Callable[[Point], PlanResult]
 ) -> PlanResult:
     """``solve(p)`` where its pressures are reachable under ``limit``; else the reachable plan
-    closest to the target (``solve`` of :func:`limited_point`), status ``rate_limited``."""
+    closest to the target (``solve`` of :func:`limited_point`), status ``rate_limited``;
+    a capped plan stopped at its deadline stays ``timed_out``."""
     res = solve(p)
     box = limit.bounds(ctx.joints.p_min, ctx.joints.p_max)
     if _inside(res, box):
         return res
     capped = solve(limited_point(ctx, p, box))
+    if capped.status == "timed_out":  # cut short: it stays timed_out (already within reach)
+        return capped._replace(
+            message="the plan needed more change than the valves make by the next frame "
+            f"({limit.max_rate:g} kPa/s over {limit.dt:g} s), and the capped plan was cut short: "
+            + capped.message
+        )
     short = unbalanced_torque(capped)
     achieved = (
         ""
