@@ -69,6 +69,16 @@ class Deadline:
         d.seconds = float(seconds)
         return d
 
+    @classmethod
+    def after_checks(cls, n: int) -> Deadline:
+        """A work budget: a deadline that lets ``n`` deadline checks pass and stops the plan
+        at the next one, whatever the clock says (deterministic cuts for tests and benches;
+        ``seconds`` is inf). Its checks cost what a clock deadline's do: the budget is counted
+        where :func:`check` reads :attr:`at`."""
+        if not (isinstance(n, int) and n >= 0):
+            raise ValueError(f"a work budget is a number of checks >= 0, got {n!r}")
+        return _Budget(n)
+
     def cancel(self) -> None:
         """End the plan at its next check."""
         self.at = -math.inf
@@ -79,6 +89,32 @@ class Deadline:
     def remaining(self) -> float:
         """Seconds left (negative once passed)."""
         return self.at - _clock()
+
+
+class _Budget(Deadline):
+    """A deadline of ``n`` checks (:meth:`Deadline.after_checks`): each read of :attr:`at`
+    (one per check) spends one; once none is left :attr:`at` is -inf."""
+
+    __slots__ = ("left",)
+
+    def __init__(self, n: int) -> None:  # noqa: D107 (see after_checks)
+        self.seconds = math.inf
+        self.left = n
+
+    @property  # type: ignore[override]
+    def at(self) -> float:  # type: ignore[override]
+        self.left -= 1
+        return math.inf if self.left >= 0 else -math.inf
+
+    @at.setter
+    def at(self, value: float) -> None:  # cancel(): no check left
+        self.left = -1 if value == -math.inf else self.left
+
+    def expired(self) -> bool:
+        return self.left <= 0
+
+    def remaining(self) -> float:
+        return math.inf if self.left > 0 else -math.inf
 
 
 _NONE = Deadline(None)

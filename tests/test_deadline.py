@@ -44,12 +44,26 @@ def left_planner(exo):
     return Planner(exo.arm("left"))
 
 
-def assert_honest_timed_out(r, model="full"):
+# one frame of the valves [kPa]: [valves] max_rate / [controller] frame_rate (packaged file)
+FRAME_STEP = 3000.0 / 90.0
+
+
+def assert_honest_timed_out(r, model="full", previous=None):
     assert r.status == "timed_out", (r.status, r.message)
     assert "deadline" in r.message
     for arr in (r.pressure_a, r.pressure_b, r.joint_torque, r.joint_stiffness):
         assert np.all(np.isfinite(arr))
     assert np.all((r.pressure_a >= 0) & (r.pressure_a <= 600) & (r.pressure_b >= 0) & (r.pressure_b <= 600))
+    if previous is not None:  # within one frame of the valves from the previous command
+        assert np.abs(r.pressure_a - previous.pressure_a).max() <= FRAME_STEP + 1e-9
+        assert np.abs(r.pressure_b - previous.pressure_b).max() <= FRAME_STEP + 1e-9
+        # torque held where the reach allows; what is not held is said
+        short = r.torque_command - r.joint_torque
+        if np.abs(short).max() > 1e-7:
+            assert "torque left unbalanced" in r.message
+        stable = r.cartesian_compliance is not None
+        assert stable == (r.min_eigenvalue > 0) or model == "joints"
+        return
     # torque-balanced: the pressures hold the torque command
     np.testing.assert_allclose(r.joint_torque, r.torque_command, atol=1e-7)
     if model == "full":  # stable: what the hand feels is a spring, not a fall
@@ -80,7 +94,7 @@ def test_a_passed_deadline_answers_timed_out_with_a_stable_balanced_plan(planner
     models = ("full",) if case in ("direction", "band", "matrix", "matrix_smooth") else ("full", "joints")
     for model in models:
         r = planner.plan(Q, make(), None, objective, previous, model, deadline=passed())
-        assert_honest_timed_out(r, model)
+        assert_honest_timed_out(r, model, previous)
         # what is reported is what these pressures give (the forward model)
         if r.achieved_along is not None and model == "full":
             st = planner.arm.stiffness(Q, r.pressure_a, r.pressure_b, r.band_force, model)
@@ -134,7 +148,7 @@ def test_the_iterate_is_kept_where_it_is_stable(left_planner):
         deadline.check = real_check
         worker.join()
     assert_honest_timed_out(r)
-    assert "last stable iterate" in r.message
+    assert "best stable iterate" in r.message
 
 
 def test_timed_out_is_a_status_of_the_contract():

@@ -59,7 +59,9 @@ class Work:
         seconds: the deadline's length as asked for [s] (``timed_out`` answers report it).
         stream: a stream message (its answer carries ``id``).
         msg_id: the stream message's id.
-        previous: ``smooth`` on a stream: the last answer's (pressure_a, pressure_b) [kPa].
+        previous: on a stream, the last answer's (pressure_a, pressure_b) [kPa] on the arm
+            (``smooth``'s reference; for either objective, a cut answer stays within one
+            frame of the valves of it).
         since: a stream message with ``t``: the last answer's (pressure_a, pressure_b) [kPa]
             and the time from its ``t`` to this one's [s] (the valves' reach).
     """

@@ -122,7 +122,12 @@ class PlanRequest(PoseRequest):
         "min_pressure",
         description="min_pressure: least total pressure; smooth: least change from previous",
     )
-    previous: Previous | None = Field(None, description="the previous point, for objective smooth")
+    previous: Previous | None = Field(
+        None,
+        description="the previous point: objective smooth's reference; with either objective, an "
+        "answer cut at its deadline (timed_out) moves no bundle further from it than the valves go "
+        "in one frame",
+    )
     stiffness_model: StiffnessModelName = Field("full", description=_MODEL_DOC)
     pressure_weight: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = Field(
         None,

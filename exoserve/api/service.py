@@ -198,7 +198,8 @@ class TrajectoryJob:
                     pt.target,
                     pt.hand_force,
                     req.objective,
-                    self.previous if req.objective == "smooth" else None,
+                    # smooth's reference; for either objective what a cut answer stays near
+                    self.previous if req.objective == "smooth" else (self.command or self.previous),
                     req.stiffness_model,
                     req.pressure_weight,
                     self.point_seconds,

@@ -33,9 +33,15 @@ STATUS_MEANINGS = {
     "sense (see residual and the principal stiffnesses), or a solver stopped before its tolerance "
     "(see message)",
     "unstable": "no pressures give a stable equilibrium (K = diag(Kq) + H is not positive definite)",
-    "timed_out": "planning stopped at its deadline (plan_deadline_ms, or the request's deadline_ms): "
-    "the solver's last stable iterate, or the stiffest plan, holding the torque command; the "
-    "stiffness reported is the one these pressures give, not the target (see message)",
+    "timed_out": "planning stopped at its deadline (plan_deadline_ms, or the request's deadline_ms), "
+    "whatever happened before (a clamped joint, a rate limit): where the previous command is known "
+    "(previous, the stream's last answer on the arm, a trajectory's point before, t), no bundle moves "
+    "further from it than the valves go in one frame (valve_max_rate times the time since t, else one "
+    "frame at the controller's frame_rate), toward the best stable plan found so far, else toward "
+    "the least-pressure plan that holds the torque command; with none known, that least-pressure "
+    "plan (each joint at its softest, stiffened only as far as stability with the margin needs), "
+    "never the stiffest plan; the stiffness reported is the one these pressures give, "
+    "torque_command - joint_torque the torque left unbalanced (see message)",
     "rate_limited": "the target's plan needs more pressure change than the valves can make by the "
     "next frame (the message's t): the reachable plan closest to the target; the stiffness "
     "reported is the one it achieves, torque_command - joint_torque is the torque left "

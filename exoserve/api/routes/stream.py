@@ -5,7 +5,9 @@ with an optional ``id``); receive a :class:`~exoserve.api.schemas.StreamAnswer` 
 with that ``id``) or a :class:`~exoserve.api.schemas.StreamError` (``{"id", "status_code",
 "error": {"detail", "errors"}}``); the connection stays open after an error. With objective
 ``smooth`` and no ``previous``, each answer is planned relative to the previous answer on the
-same connection and arm. The API key, when configured, goes in the ``X-API-Key`` header or the
+same connection and arm; with either objective, an answer cut at its deadline (``timed_out``)
+moves no bundle further from that previous answer than the valves go in one frame (the
+message's ``t`` gives the time, else one frame at ``[controller] frame_rate``). The API key, when configured, goes in the ``X-API-Key`` header or the
 ``api_key`` query parameter (browsers cannot set WebSocket headers; the log redacts it). Close
 codes: 4403 for an ``Origin`` header that is neither among the CORS origins
 (``EXOSERVE_CORS_ORIGINS``) nor the service's own address (clients that send no Origin are not
@@ -106,7 +108,9 @@ async def _answer(
         req = StreamRequest.model_validate_json(text)
         msg_id = req.id
         seconds = lanes.service.deadline_seconds(req.deadline_ms)
-        previous = last.get(req.arm) if req.objective == "smooth" else None
+        # the last answer on the arm: smooth's reference, and for every objective the command
+        # that an answer cut at its deadline stays within one frame of the valves of
+        previous = last.get(req.arm)
         since = None
         if req.t is not None and req.arm in clock and req.arm in last:
             dt = req.t - clock[req.arm]
