@@ -118,8 +118,8 @@ def test_the_worst_reported_plan_is_bounded_and_honest(left_planner):
 
 def test_the_iterate_is_kept_where_it_is_stable(left_planner):
     """A plan stopped mid-way keeps its iterate: with a deadline cancelled from another thread
-    after the solver has started (the event: its first deadline check), the answer is the
-    solver's iterate, not the stiffest plan."""
+    after the solver has started (the event: its first deadline check), the answer moves from
+    the previous command toward the solver's iterate, not toward the stiffest plan."""
     started = threading.Event()
     cancel_now = threading.Event()
     d = Deadline(None)
@@ -143,12 +143,12 @@ def test_the_iterate_is_kept_where_it_is_stable(left_planner):
     worker.start()
     try:
         deadline.check = check  # the module's function, as every solver calls it
-        r = left_planner.plan(WORST_Q, MatrixTarget(WORST_K), WORST_FORCE, deadline=d)
+        r = left_planner.plan(WORST_Q, MatrixTarget(WORST_K), WORST_FORCE, previous=PREVIOUS, deadline=d)
     finally:
         deadline.check = real_check
         worker.join()
-    assert_honest_timed_out(r)
-    assert "best stable iterate" in r.message
+    assert_honest_timed_out(r, previous=PREVIOUS)
+    assert "best stable iterate" in r.message  # moved toward (no previous: least pressure)
 
 
 def test_timed_out_is_a_status_of_the_contract():

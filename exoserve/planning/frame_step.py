@@ -4,8 +4,9 @@ A plan stopped at its deadline (or one the service answers without planning, whe
 missed the deadline) has no finished plan to return. Its answer, status ``timed_out``, is built
 here in closed form, with no solver:
 
-1. **The goal**: the solver's best stable iterate D [N m/rad] where it has one (stable with the
-   margin for the tasks whose answers keep it), else the *least-pressure holding plan*
+1. **The goal**: where the previous command is known, the solver's best stable iterate D
+   [N m/rad] where it has one (stable with the margin for the tasks whose answers keep it),
+   else (and always where no previous command is known) the *least-pressure holding plan*
    (:func:`least_pressure_holding`): each joint at the softest stiffness of its box (the box of
    stiffnesses whose pressures hold the joint's torque command), raised along the segment from
    the softest D_lo toward the stiffest D_hi, :math:`D(\lambda) = D_{lo} + \lambda (D_{hi} -
@@ -184,7 +185,8 @@ def cut_answer(
     Args:
         ctx: the arm's planning context.
         p: the prepared point.
-        best: the solver's best stable iterate D [N m/rad], or None (none yet; no solver).
+        best: the solver's best stable iterate D [N m/rad], or None (none yet; no solver); used
+            only with a ``reach`` (with none, the answer is the least-pressure holding plan).
         target: the plan's target (its directions and stiffness are reported against it).
         reach: the known previous command's reach, or None.
         why: the first words of the message: why no finished plan is returned.
@@ -196,7 +198,9 @@ def cut_answer(
     # the others' answers keep the margin, and so must this one.
     keep = margin if task.keeps_margin_when_stopped else 0.0
     goal = None
-    if best is not None and np.all(np.isfinite(best)):
+    # with no previous command known the answer is the documented least-pressure plan: a
+    # solver stopped early may hold an iterate still at its start (often the stiffest plan)
+    if reach is not None and best is not None and np.all(np.isfinite(best)):
         d = np.minimum(np.maximum(best, lo), hi)
         if p.model == "joints" or is_stable(d, h, keep):
             goal, what = d, "the solver's best stable iterate"

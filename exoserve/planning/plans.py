@@ -38,7 +38,7 @@ STATUS_MEANINGS = {
     "(previous, the stream's last answer on the arm, a trajectory's point before, t), no bundle moves "
     "further from it than the valves go in one frame (valve_max_rate times the time since t, else one "
     "frame at the controller's frame_rate), toward the best stable plan found so far, else toward "
-    "the least-pressure plan that holds the torque command; with none known, that least-pressure "
+    "the least-pressure plan that holds the torque command; with none known, always that least-pressure "
     "plan (each joint at its softest, stiffened only as far as stability with the margin needs), "
     "never the stiffest plan; the stiffness reported is the one these pressures give, "
     "torque_command - joint_torque the torque left unbalanced (see message)",
