@@ -259,6 +259,30 @@ def test_fallback_with_a_previous_command_moves_one_frame(svc):
     assert step(res, only_a)[0] <= FRAME_STEP + TOL
 
 
+@pytest.mark.parametrize("objective", ("min_pressure", "smooth"))
+def test_a_trajectory_cut_point_by_point_moves_one_frame_a_point(svc, objective):
+    """Every point of a trajectory cut at its own deadline (passed) stays within one frame of
+    the point before (the first: of previous) while the poses jump. (Direction and band
+    trajectories plan in batches without per-point checks; the valid-input fuzz checks their
+    points planned alone.)"""
+    from exoserve.planning.plans import TrajectoryPoint
+    from exoserve.planning.targets import MatrixTarget
+
+    planner = svc.planners["right"]
+    poses = [np.array([0.7, 0.26, 0.78, 0.17]), np.array([0.2, 1.2, 1.4, -0.3])]
+    target = MatrixTarget(np.diag([150.0, 200.0, 250.0]))
+    points = [TrajectoryPoint(poses[(i // 4) % 2], target) for i in range(16)]
+    first = Previous(np.full(4, 300.0), np.full(4, 300.0))
+    out = planner.plan_trajectory(points, objective, first, "full", deadline=-1.0)
+    cut = 0
+    for i, res in enumerate(out):
+        before = first if i == 0 else Previous(out[i - 1].pressure_a, out[i - 1].pressure_b)
+        if res.status == "timed_out":
+            cut += 1
+            assert max(step(res, before)) <= FRAME_STEP + TOL, (i, step(res, before))
+    assert cut >= 8, [r.status for r in out]
+
+
 # -- a chain of cut plans ------------------------------------------------------------------------------
 def _chain(planner, target, q, budget, frames):
     """Smooth plans from previous all 0 kPa (the Unity package's old default), each cut by

@@ -417,8 +417,11 @@ def check_plan(space: Space, req: PlanRequest, answer: dict) -> None:
             raise Failure(f"{name} is not 4 finite numbers: {p.tolist()}")
         if np.any(p < space.p_min) or np.any(p > space.p_max):
             raise Failure(f"{name} {p.tolist()} is outside [{space.p_min:g}, {space.p_max:g}] kPa")
-    if status != "rate_limited" and (status == "infeasible") != bool(answer["infeasible_joints"]):
-        # (rate_limited names the joints whose torque the reachable pressures leave unbalanced)
+    if status not in ("rate_limited", "timed_out") and (status == "infeasible") != bool(
+        answer["infeasible_joints"]
+    ):
+        # (rate_limited and timed_out name the joints whose torque their pressures leave
+        # unbalanced: a cut plan stays timed_out whatever it met)
         raise Failure(f"status {status} with infeasible_joints {answer['infeasible_joints']}")
     if status != "ok" and not answer["message"]:
         raise Failure(f"status {status} without a message")
@@ -426,7 +429,9 @@ def check_plan(space: Space, req: PlanRequest, answer: dict) -> None:
         "pressure limits" in answer["message"] or "valves" not in answer["message"]
     ):
         raise Failure(f"a rate_limited message that does not say the valves bind: {answer['message']}")
-    unstable_said = status == "rate_limited" and "not give a stable equilibrium" in answer["message"]
+    unstable_said = (status == "rate_limited" and "not give a stable equilibrium" in answer["message"]) or (
+        status == "timed_out" and "stable: false" in answer["message"]
+    )
     if (
         status not in ("unstable", "infeasible")
         and not unstable_said
@@ -437,8 +442,22 @@ def check_plan(space: Space, req: PlanRequest, answer: dict) -> None:
         tq, tc = np.asarray(answer["joint_torque"]), np.asarray(answer["torque_command"])
         if np.any(np.abs(tq - tc) > TORQUE_ATOL * (1.0 + np.abs(tc))):
             raise Failure(f"status {status} but the torque {tq.tolist()} is not the command {tc.tolist()}")
+    if status == "timed_out" and req.previous is not None:  # one frame of the valves from it
+        _check_within_a_frame(space, answer, req.previous.pressure_a, req.previous.pressure_b, "previous")
     if status == "ok":
         _check_met(space, req, answer, pa, pb)
+
+
+def _check_within_a_frame(space: Space, answer: dict, prev_a, prev_b, what: str) -> None:
+    """A timed_out answer moves no bundle further from ``prev_a``/``prev_b`` [kPa] (b: None,
+    unknown) than the valves go in one frame ([valves] max_rate / [controller] frame_rate)."""
+    cfg = space.svc.exo.config
+    reach = cfg.valves.max_rate / cfg.controller.frame_rate
+    step = float(np.max(np.abs(np.subtract(answer["pressure_a"], prev_a))))
+    if prev_b is not None:
+        step = max(step, float(np.max(np.abs(np.subtract(answer["pressure_b"], prev_b)))))
+    if step > reach + 1e-6:
+        raise Failure(f"a timed_out answer {step:.6g} kPa from {what}: one frame of the valves is {reach:g}")
 
 
 def _check_met(space: Space, req: PlanRequest, answer: dict, pa: np.ndarray, pb: np.ndarray) -> None:
@@ -575,6 +594,18 @@ def plan_trajectory(space: Space, body: dict) -> str:
                 raise Failure(f"point {i}: {step:.6g} kPa of change in one frame, the valves make {reach:g}")
         elif answer["status"] == "rate_limited":
             raise Failure(f"point {i}: rate_limited without t")
+        elif answer["status"] == "timed_out":  # within one frame of the point before
+            if i:
+                before = answers[i - 1]
+                prev_a, prev_b = before["pressure_a"], before["pressure_b"]
+            elif req.previous is not None:
+                prev_a, prev_b = req.previous.pressure_a, req.previous.pressure_b
+            else:
+                continue
+            try:
+                _check_within_a_frame(space, answer, prev_a, prev_b, "the point before")
+            except Failure as exc:
+                raise Failure(f"point {i}: {exc}") from None
     return f"trajectory of {len(answers)}"
 
 

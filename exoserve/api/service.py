@@ -174,7 +174,7 @@ class TrajectoryJob:
                 if index.isdigit():
                     exc.args = (f"point {int(index) + chunk.start}:{rest}",)
             raise
-        if req.objective == "smooth" and results:
+        if results:  # smooth's reference; for either objective what a cut point stays near
             self.previous = Previous(results[-1].pressure_a, results[-1].pressure_b)
         return self._answers(results)
 
@@ -420,10 +420,13 @@ class Service:
     ) -> tuple[dict, PlanResult]:
         """The plan answer, and the raw result (the stream keeps it for ``smooth``).
         ``deadline``: the plan's, started when the request arrived; default: from now, of the
-        request's ``deadline_ms`` or the service's ``plan_deadline_ms``. ``since``: the last
-        commanded pressures [kPa] and the time until these apply [s]: the plan asks for no
-        more change than the valves make in that time (status ``rate_limited`` where that
-        binds)."""
+        request's ``deadline_ms`` or the service's ``plan_deadline_ms``. ``previous``: the last
+        answer's pressures [kPa] (a stream's, on the arm), used where the request has no
+        ``previous``: smooth's reference, and for either objective the command a plan cut at
+        its deadline stays within one frame of the valves of. ``since``: the last commanded
+        pressures [kPa] and the time until these apply [s]: the plan asks for no more change
+        than the valves make in that time (status ``rate_limited`` where that binds; a cut
+        plan stays within that reach, status ``timed_out``)."""
         planner = self._planner(req.arm)
         target = to_target(req.target, req.frame)
         res = planner.plan(
