@@ -5,16 +5,16 @@ Run: python bench/bench_partial.py [N]   (N random valid plans per kind, default
 
 For each kind of tests/valid_requests.py, N bodies, each planned through the service's
 ``Service.plan`` with a deadline that has already passed (every solver stops at its first
-deadline check, as under a tiny ``deadline_ms``: a check keeps 1 ms for the answer), once with
-a previous command (both bundles; drawn where the body has none) and once without. Printed per
+deadline check, as under a tiny ``deadline_ms``: a check keeps 1 ms for the answer), once with a
+previous command (both bundles; drawn where the body has none) and once without. Printed per
 kind: how many answers were cut (timed_out) and, among them, the step from previous [kPa]
 (median, p99, max over both bundles), how many have a bundle at the supply pressure (600 kPa)
 with previous (and how many of those rose there from below) and without (and how many of those
 have a joint that cannot hold its torque: pinned at the pressure limits), and the statuses of
-the plans that were not cut (they ran no deadline check: closed forms, saturated targets). Then the issue's
-reproducer's status at deadlines of 1, 2, 5, 10 and 20 ms (20 plans each), and the cost of one
-deadline check [ns] (median, p99). Runs on any version of exoserve on the path (set PYTHONPATH
-to another checkout to compare).
+the plans that were not cut (they ran no deadline check: closed forms, saturated targets). Then
+the issue's reproducer's status at deadlines of 1, 2, 5, 10 and 20 ms (20 plans each), the cost
+of one deadline check [ns] (median, p99) and of Service.plan_fallback [us] (median, p99, max).
+Runs on any version of exoserve on the path (set PYTHONPATH to another checkout to compare).
 """
 
 from __future__ import annotations
@@ -151,6 +151,36 @@ def check_cost() -> None:
     print(f"deadline.check: median {np.median(per):.1f} ns, p99 {np.percentile(per, 99):.1f} ns")
 
 
+def fallback_cost(svc: Service, space: Space, n: int = 2000) -> None:
+    """Service.plan_fallback's wall time [us] (median, p99, max) on random valid bodies of each
+    kind, with the body's previous where it has one (versions that have it)."""
+    if not hasattr(svc, "plan_fallback"):
+        print("Service.plan_fallback: not in this version")
+        return
+    for kind in KINDS:
+        reqs = []
+        for i in range(n):
+            body = make_body(space, kind, 200_000 + i)
+            body.pop("deadline_ms", None)
+            reqs.append(schemas.PlanRequest.model_validate(body))
+        wall, cpu = [], []
+        for req in reqs:
+            t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
+            try:
+                svc.plan_fallback(req, None, None)
+            except InputError:
+                continue
+            cpu.append((time.thread_time_ns() - c0) / 1e3)
+            wall.append((time.perf_counter_ns() - t0) / 1e3)
+        w, c = np.array(wall), np.array(cpu)
+        print(
+            f"plan_fallback {kind:14s} CPU median {np.median(c):5.0f} us, p99 {np.percentile(c, 99):5.0f}, "
+            f"max {c.max():5.0f}; wall median {np.median(w):5.0f} us, p99 {np.percentile(w, 99):6.0f}, "
+            f"max {w.max():6.0f} ({w.size} plans)",
+            flush=True,
+        )
+
+
 def main() -> None:
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 10_000
     import exoserve
@@ -159,6 +189,7 @@ def main() -> None:
     svc = Service(ServiceSettings(access_log=False, plan_deadline_ms=60_000.0))
     space = Space(svc)
     check_cost()
+    fallback_cost(svc, space)
     repro_statuses(svc)
     for kind in KINDS:
         kind_figures(svc, space, kind, n)

@@ -212,7 +212,7 @@ def cut_answer(
         says = f"these pressures are {what}"
     else:
         point, d = _within_reach(ctx, p, goal, reach, keep)
-        reached = bool(np.allclose(d, goal, rtol=1e-9, atol=1e-9))
+        reached = float(np.max(np.abs(d - goal))) <= 1e-9 * (1.0 + float(np.max(goal)))
         says = (
             f"these pressures move each bundle at most {reach.step:.4g} kPa from the previous "
             f"command (the valves' {reach.max_rate:g} kPa/s over {reach.dt:.4g} s) toward {what}"
