@@ -174,7 +174,7 @@ class TrajectoryJob:
                 if index.isdigit():
                     exc.args = (f"point {int(index) + chunk.start}:{rest}",)
             raise
-        if req.objective == "smooth" and results:
+        if results:  # smooth's reference; for either objective what a cut point stays near
             self.previous = Previous(results[-1].pressure_a, results[-1].pressure_b)
         return self._answers(results)
 
@@ -198,7 +198,8 @@ class TrajectoryJob:
                     pt.target,
                     pt.hand_force,
                     req.objective,
-                    self.previous if req.objective == "smooth" else None,
+                    # smooth's reference; for either objective what a cut answer stays near
+                    self.previous if req.objective == "smooth" else (self.command or self.previous),
                     req.stiffness_model,
                     req.pressure_weight,
                     self.point_seconds,
@@ -341,7 +342,10 @@ class Service:
         self.exo = Exoskeleton(load_config(settings.config))
         self.parameters_sha256 = parameters_sha256(settings.config)
         cfg = self.exo.config
-        self.planners = {name: Planner(arm, cfg.limits, cfg.planning) for name, arm in self.exo.arms.items()}
+        self.planners = {
+            name: Planner(arm, cfg.limits, cfg.planning, valves=cfg.valves, controller=cfg.controller)
+            for name, arm in self.exo.arms.items()
+        }
         self.model_info = self._model_info()
         # called with (arm, q [rad], target, PlanResult) after each single plan: the live viewer
         self.tap: Callable[[str, np.ndarray, targets.Target, PlanResult], None] | None = None
@@ -416,10 +420,13 @@ class Service:
     ) -> tuple[dict, PlanResult]:
         """The plan answer, and the raw result (the stream keeps it for ``smooth``).
         ``deadline``: the plan's, started when the request arrived; default: from now, of the
-        request's ``deadline_ms`` or the service's ``plan_deadline_ms``. ``since``: the last
-        commanded pressures [kPa] and the time until these apply [s]: the plan asks for no
-        more change than the valves make in that time (status ``rate_limited`` where that
-        binds)."""
+        request's ``deadline_ms`` or the service's ``plan_deadline_ms``. ``previous``: the last
+        answer's pressures [kPa] (a stream's, on the arm), used where the request has no
+        ``previous``: smooth's reference, and for either objective the command a plan cut at
+        its deadline stays within one frame of the valves of. ``since``: the last commanded
+        pressures [kPa] and the time until these apply [s]: the plan asks for no more change
+        than the valves make in that time (status ``rate_limited`` where that binds; a cut
+        plan stays within that reach, status ``timed_out``)."""
         planner = self._planner(req.arm)
         target = to_target(req.target, req.frame)
         res = planner.plan(
@@ -435,6 +442,35 @@ class Service:
         )
         if self.tap is not None:  # the live viewer: it stores a reference, draws elsewhere
             self.tap(req.arm, np.array(req.q), target, res)
+        return plan_response(res, req.frame), res
+
+    def plan_fallback(
+        self,
+        req: schemas.PlanRequest,
+        previous: Previous | None = None,
+        since: tuple[Previous, float] | None = None,
+    ) -> tuple[dict, PlanResult]:
+        """The answer for a plan whose lane missed its deadline, computed here with no solver
+        and no deadline check (a fraction of a millisecond): status ``timed_out``, one frame
+        of the valves from the known previous command toward the least-pressure holding plan,
+        or that plan where none is known (:meth:`~exoserve.planning.planner.Planner.fallback`).
+        ``previous`` and ``since`` mean what they mean for :meth:`plan`: the request's
+        ``previous`` [kPa], else ``previous`` (the stream's last answer on the arm), over one
+        frame; ``since`` (the last commanded pressures [kPa], the time until these apply [s])
+        first.
+
+        Raises:
+            InputError and its children (as :meth:`plan`)."""
+        planner = self._planner(req.arm)
+        res = planner.fallback(
+            np.array(req.q),
+            to_target(req.target, req.frame),
+            _optional_vec(req.hand_force, req.frame),
+            req.objective,
+            to_previous(req.previous) or previous,
+            req.stiffness_model,
+            None if since is None else self.rate_limit(*since),
+        )
         return plan_response(res, req.frame), res
 
     def rate_limit(self, previous: Previous, dt: float) -> RateLimit:
