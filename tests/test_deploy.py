@@ -202,7 +202,7 @@ def nginx_locations() -> dict[str, dict[str, str]]:
     conf = (DEPLOY / "nginx" / "exoserve.conf").read_text()
     server = conf[conf.index("server {") :]
     out = {"": dict(re.findall(r"^    (\w+) ([^;]+);", server, re.M))}
-    for path, body in re.findall(r"location (\S+) \{(.*?)\n    \}", server, re.S):
+    for path, body in re.findall(r"location (/\S*) \{(.*?)\n    \}", server, re.S):  # not @named ones
         out[path] = dict(re.findall(r"^        (\w+) ([^;]+);", body, re.M))
     return out
 
@@ -440,10 +440,14 @@ def test_without_enable_service_links_false_the_pod_would_not_start(tmp_path):
 
 
 # -- nginx in front of two replicas -------------------------------------------------------------
-def nginx_config(folder, upstreams: list[str], port: int):
+def nginx_config(folder, upstreams: list[str], port: int, read_timeout: str | None = None):
     """A whole nginx.conf in ``folder`` around the committed deploy/nginx/exoserve.conf, with
-    only its upstream servers (host:port) and its listening port replaced."""
+    only its upstream servers (host:port) and its listening port replaced (and, given
+    ``read_timeout``, the HTTP location's proxy_read_timeout)."""
     conf = (DEPLOY / "nginx" / "exoserve.conf").read_text()
+    if read_timeout is not None:
+        conf, n = re.subn(r"proxy_read_timeout 120s;", f"proxy_read_timeout {read_timeout};", conf)
+        assert n == 1
     servers = "\n".join(f"    server {u};" for u in upstreams)
     conf = re.sub(r"    server exoserve:8000;.*\n", servers + "\n", conf)
     conf = conf.replace("listen 8000;", f"listen 127.0.0.1:{port};")
@@ -519,3 +523,109 @@ def test_two_replicas_behind_nginx_carry_http_and_the_stream(tmp_path):
         proc.wait(timeout=10)
         for p, _ in replicas:
             stop_server(p)
+
+
+def _start_nginx(nginx: str, folder, main, url: str) -> subprocess.Popen:
+    """nginx in the foreground on ``main``; waits until it accepts connections at ``url``."""
+    proc = subprocess.Popen(
+        [nginx, "-p", str(folder), "-c", str(main), "-g", "daemon off;"], stderr=subprocess.PIPE
+    )
+    deadline = time.monotonic() + 20
+    while True:
+        try:
+            httpx.get(url + "/v1/health", timeout=2)
+            return proc
+        except httpx.TransportError:
+            pass
+        assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else "nginx exited"
+        assert time.monotonic() < deadline, "nginx did not answer"
+        time.sleep(0.1)
+
+
+def _check_json_error(r: httpx.Response, status: int) -> None:
+    """nginx's own error: the API's JSON body {"detail": ...}, with Retry-After, not HTML."""
+    assert r.status_code == status, (r.status_code, r.text)
+    assert r.headers["content-type"].startswith("application/json"), r.headers
+    body = r.json()
+    assert set(body) == {"detail"} and isinstance(body["detail"], str) and "exoserve" in body["detail"], body
+    assert int(r.headers["retry-after"]) >= 1, r.headers
+    assert "<html" not in r.text.lower()
+
+
+def test_nginx_answers_502_and_504_as_the_apis_json_error_body(tmp_path):
+    """Behind the committed exoserve.conf: a replica that is gone (killed: nothing listens on
+    its port) gives 502, one that accepts but never answers gives 504 (the read timeout made
+    short here), both as the API's JSON error body with Retry-After, for HTTP and for the
+    stream's upgrade; a replica's own answers pass through unchanged (its 422 JSON). 503 has
+    the same handler (checked in the file: nginx only says 503 where it refuses)."""
+    import socket
+
+    nginx = _nginx()
+    conf = (DEPLOY / "nginx" / "exoserve.conf").read_text()
+    for code in (502, 503, 504):
+        assert re.search(rf"^    error_page {code} @exoserve_{code};$", conf, re.M), code
+        block = conf[conf.index(f"location @exoserve_{code} {{") :]
+        block = block[: block.index("\n    }")]
+        assert "default_type application/json;" in block and "Retry-After" in block, block
+        body = re.search(rf"return {code} '(.*)\\n';", block).group(1)
+        assert set(json.loads(body)) == {"detail"}, body
+    # The replicas' own errors pass as they are.
+    assert not re.search(r"^\s*proxy_intercept_errors\s+on", conf, re.M)
+
+    # 502: the replica was killed (its port is free: nothing listens there).
+    dead = free_port()
+    port = free_port()
+    url = f"http://127.0.0.1:{port}"
+    folder = tmp_path / "dead"
+    folder.mkdir()
+    proc = _start_nginx(nginx, folder, nginx_config(folder, [f"127.0.0.1:{dead}"], port), url)
+    try:
+        _check_json_error(httpx.post(url + "/v1/plan", json=PLAN, timeout=30), 502)
+        _check_json_error(httpx.get(url + "/v1/model", timeout=30), 502)
+        # The stream's upgrade request gets the same JSON answer (no WebSocket is opened).
+        upgrade = httpx.get(
+            url + "/v1/plan/stream",
+            headers={
+                "Upgrade": "websocket",
+                "Connection": "Upgrade",
+                "Sec-WebSocket-Version": "13",
+                "Sec-WebSocket-Key": "dGhlIHNhbXBsZSBub25jZQ==",
+            },
+            timeout=30,
+        )
+        _check_json_error(upgrade, 502)
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+
+    # 504: the replica accepts the connection and never answers (a hung process).
+    with socket.socket() as hung:
+        hung.bind(("127.0.0.1", 0))
+        hung.listen(16)
+        port = free_port()
+        url = f"http://127.0.0.1:{port}"
+        folder = tmp_path / "hung"
+        folder.mkdir()
+        main = nginx_config(folder, [f"127.0.0.1:{hung.getsockname()[1]}"], port, read_timeout="1s")
+        proc = _start_nginx(nginx, folder, main, url)
+        try:
+            _check_json_error(httpx.post(url + "/v1/plan", json=PLAN, timeout=60), 504)
+        finally:
+            proc.terminate()
+            proc.wait(timeout=10)
+
+    # A live replica's own error answers pass through nginx as the service wrote them.
+    server, replica = start_server()
+    port = free_port()
+    url = f"http://127.0.0.1:{port}"
+    folder = tmp_path / "live"
+    folder.mkdir()
+    proc = _start_nginx(nginx, folder, nginx_config(folder, [replica.removeprefix("http://")], port), url)
+    try:
+        bad = httpx.post(url + "/v1/plan", json={**PLAN, "q": [0.3, 0.9, 0.5]}, timeout=30)
+        direct = httpx.post(replica + "/v1/plan", json={**PLAN, "q": [0.3, 0.9, 0.5]}, timeout=30)
+        assert bad.status_code == direct.status_code == 422 and bad.json() == direct.json()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+        stop_server(server)
