@@ -147,6 +147,7 @@ namespace Exoserve
             {
                 case CommandKind.Plan: return plan;
                 case CommandKind.Ramp: return "ramping to the plan (" + plan + ")";
+                case CommandKind.Slewing: return "slewing to the plan at " + planner.MaxRate + " kPa/s (" + plan + ")";
                 case CommandKind.Hold: return "stale: holding the last plan";
                 default:
                     return "safe: ramping to " + settings.session.SafePressure + " kPa"

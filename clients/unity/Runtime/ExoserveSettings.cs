@@ -26,7 +26,7 @@ namespace Exoserve
                  + "sooner than session.StaleAfterSeconds")]
         public float planRateHz = 0f;
 
-        [Header("Safety (PlanSession): staleness [s], safe pressure [kPa], ramp [kPa/s], reconnects [s]")]
+        [Header("Safety (PlanSession): staleness [s], safe pressure [kPa], ramp and MaxRate [kPa/s], reconnects [s]")]
         public SessionOptions session = new SessionOptions();
 
         [Header("Drawing (in builds and headsets)")]

@@ -2,9 +2,10 @@
 // the WebSocket stream (HTTP on WebGL, or when asked), reconnection with backoff, a connection
 // state, the age of the last answer, and a pressure command that is safe in both directions: it
 // never shows a stale plan as fresh (the age is read from the clock whenever the command is
-// read), past SafeAfterSeconds without an answer it ramps to a documented safe command, and it
-// ramps up to a plan from wherever it is (on the first answer, after a reconnect, a hold or a
-// fault) instead of stepping.
+// read), past SafeAfterSeconds without an answer it ramps to a documented safe command, and no
+// bundle ever moves faster than MaxRate (the valves' rate, from /v1/model) in any command kind:
+// a fresh answer far from the command is slewed to (Slewing), leaving Safe is a gentler ramp
+// (SafeRampKPaPerSecond, Ramp).
 using System;
 using System.Diagnostics;
 using System.Threading;
@@ -30,14 +31,21 @@ namespace Exoserve
         /// or the frame code failed (Fault). The pressures ramp to SafePressure.</summary>
         Safe,
         /// <summary>The last plan, older than StaleAfterSeconds: held (and still approached at
-        /// the ramp rate if the command had not reached it yet).</summary>
+        /// MaxRate, or at the ramp rate when leaving Safe, if the command had not reached it).
+        /// </summary>
         Hold,
-        /// <summary>The last plan, fresh, commanded as it is.</summary>
+        /// <summary>The last plan, fresh, commanded as it is (the command equals its pressures).
+        /// </summary>
         Plan,
-        /// <summary>A fresh plan that the pressures are moving to at the ramp rate, from where
-        /// they were (the first answer, the first after a reconnect, a hold or a fault); then
-        /// Plan.</summary>
+        /// <summary>Leaving Safe: a fresh plan that the pressures move to at
+        /// SafeRampKPaPerSecond from where they were (the first answer, the first after an outage
+        /// or a fault that made the command Safe), until the command is within one frame of
+        /// MaxRate of the plan; then Plan (or Slewing).</summary>
         Ramp,
+        /// <summary>A fresh plan further from the command than MaxRate allows in this frame (an
+        /// answer far from the last one, a plan moving faster than the valves): the pressures
+        /// move to it at MaxRate [kPa/s]; Plan once they reach it.</summary>
+        Slewing,
     }
 
     /// <summary>PlanSession's settings; times in seconds, pressures in kPa. The defaults are
@@ -55,11 +63,25 @@ namespace Exoserve
         /// default 0 vents the muscles: the arm goes limp and the wearer's own arm carries it.
         /// </summary>
         public double SafePressure = 0.0;
-        /// <summary>How fast the command's pressures move whenever they are not following a fresh
-        /// plan as it is [kPa/s], in both directions: down (or up) to SafePressure, and up (or
-        /// down) to a plan on the first answer, the first after a reconnect, and after a hold or
-        /// a fault. No pressure step either way.</summary>
+        /// <summary>The gentle ramp for Safe [kPa/s]: down (or up) to SafePressure, and, leaving
+        /// Safe, up (or down) to a plan (the first answer, the first after an outage or a fault
+        /// that made the command Safe). Never faster than MaxRate. No pressure step either way.
+        /// </summary>
+#if UNITY_5_3_OR_NEWER
+        [UnityEngine.Tooltip("The gentle ramp [kPa/s]: down to SafePressure, and up to a plan when leaving Safe; "
+                             + "never faster than MaxRate")]
+#endif
         public double SafeRampKPaPerSecond = 300.0;
+        /// <summary>The most any bundle's command moves per second [kPa/s], in every command kind
+        /// (Plan included): a plan further away than MaxRate x the frame's time is approached at
+        /// this rate (Slewing). 0 (the default): the service's valve rate, GET /v1/model's
+        /// actuator.valve_max_rate, fetched once before the first plan (3000 kPa/s with the
+        /// packaged parameters, ASSUMED there). A value > 0 is used as set.</summary>
+#if UNITY_5_3_OR_NEWER
+        [UnityEngine.Tooltip("The most a bundle's command moves per second, in every state [kPa/s]; 0: the service's "
+                             + "valve rate (/v1/model actuator.valve_max_rate, fetched on connect). A value > 0 wins")]
+#endif
+        public double MaxRate = 0.0;
         /// <summary>First reconnect delay [s]; doubles per failure up to ReconnectMaxSeconds, with
         /// jitter (each delay is drawn from [d/2, d]).</summary>
         public double ReconnectMinSeconds = 0.25;
@@ -85,6 +107,9 @@ namespace Exoserve
         readonly Random jitter = new Random();
         readonly InFlight<PlanStream> connecting;
         readonly InFlight<PlanResponse> planning;
+        readonly InFlight<ModelInfo> modelFetch;
+        double maxRate = double.NaN;  // kPa/s: options.MaxRate, or the service's once fetched
+        double lastT = double.NegativeInfinity;  // the last `t` sent [s]
         readonly bool useStream;
         readonly object gate = new object();
         readonly double[] pressureA = new double[4];
@@ -93,7 +118,7 @@ namespace Exoserve
         readonly Previous commanded = new Previous { PressureA = new double[4], PressureB = new double[4] };
         PlanStream stream;
         bool streamUsed;           // a plan went out on this stream
-        bool rampToNext;           // the next plan is approached at the ramp rate (a new link)
+        bool leavingSafe = true;   // the command was Safe since it last reached a plan: gentle ramp
         double retryAt = double.NegativeInfinity;
         int failures;
         bool linkUp;
@@ -104,7 +129,6 @@ namespace Exoserve
         PlanResponse plan;         // the answer the command follows (it has pressures)
         double planAskedAt = double.NegativeInfinity;
         long faultFloor;           // answers to requests up to this number are not commanded
-        bool tracking;             // the pressures are the plan's, and follow it as it changes
         double lastUpdate = double.NaN;
         CommandKind command;
         ConnectionState state;
@@ -130,6 +154,10 @@ namespace Exoserve
             this.log = new RateLimitedLog(log, this.options.LogEverySeconds, clock);
             connecting = new InFlight<PlanStream>(clock);
             planning = new InFlight<PlanResponse>(clock);
+            modelFetch = new InFlight<ModelInfo>(clock);
+            if (double.IsNaN(this.options.MaxRate) || double.IsInfinity(this.options.MaxRate) || this.options.MaxRate < 0)
+                throw new ArgumentOutOfRangeException("options", "MaxRate must be a finite rate >= 0 kPa/s (0: the service's valve rate)");
+            if (this.options.MaxRate > 0) maxRate = this.options.MaxRate;
             useStream = this.options.UseStream && ExoserveClient.StreamSupported;
             if (this.options.UseStream && !ExoserveClient.StreamSupported)
             {
@@ -243,6 +271,14 @@ namespace Exoserve
             }
         }
 
+        /// <summary>The most a bundle's command moves per second now [kPa/s]: SessionOptions.MaxRate
+        /// if set (> 0), else the service's valve rate (GET /v1/model's actuator.valve_max_rate)
+        /// once fetched; NaN before (no plan is asked for until it is known).</summary>
+        public double MaxRate { get { lock (gate) return maxRate; } }
+
+        /// <summary>MaxRate came from the service's /v1/model (not from the settings).</summary>
+        public bool MaxRateFromService { get; private set; }
+
         /// <summary>The last failure's message (a refused request's detail, a timeout, a fault of
         /// the frame code), or null.</summary>
         public string LastError { get; private set; }
@@ -285,8 +321,11 @@ namespace Exoserve
         /// due, send <paramref name="request"/> if nothing is in flight (it is serialised here, so
         /// the caller may change it afterwards; with objective smooth and no Previous of its own,
         /// the command's pressures go as its `previous` over HTTP and on the first message of
-        /// each stream), and update State, Command and the pressures. Never throws and never
-        /// blocks.</summary>
+        /// each stream, when the command is a plan's (Plan, Slewing, Hold; never Safe's 0 kPa);
+        /// on the stream every message carries `t`, the session's clock, unless the caller's
+        /// StreamRequest has its own), and update State, Command and the pressures. Before the
+        /// first plan it fetches GET /v1/model once for MaxRate (unless set). Never throws and
+        /// never blocks.</summary>
         public void Tick(PlanRequest request)
         {
             lock (gate)
@@ -326,7 +365,7 @@ namespace Exoserve
                 double now = clock();
                 faultFloor = sequence;
                 plan = null;
-                tracking = false;
+                leavingSafe = true;
                 Faults++;
                 if (!disposed)
                 {
@@ -347,13 +386,31 @@ namespace Exoserve
                 case Outcome.Answered:
                     stream = connecting.Value;
                     streamUsed = false;
-                    rampToNext = true;
                     Connections++;
                     linkUp = true;
                     break;
                 case Outcome.Failed:
                     if (!(connecting.Error is OperationCanceledException) || !lifetime.IsCancellationRequested)
                         Failed(connecting.Error, now);
+                    break;
+            }
+            switch (modelFetch.Poll())
+            {
+                case Outcome.Answered:
+                    var model = modelFetch.Value;
+                    double rate = model == null || model.Actuator == null ? double.NaN : model.Actuator.ValveMaxRate;
+                    if (rate > 0 && !double.IsInfinity(rate))
+                    {
+                        maxRate = rate;
+                        MaxRateFromService = true;
+                    }
+                    else
+                        Failed(new Exception("GET /v1/model gave no valve rate (actuator.valve_max_rate = " + rate
+                                             + "): set SessionOptions.MaxRate [kPa/s]"), now);
+                    break;
+                case Outcome.Failed:
+                    if (!(modelFetch.Error is OperationCanceledException) || !lifetime.IsCancellationRequested)
+                        Failed(modelFetch.Error, now);
                     break;
             }
             switch (planning.Poll())
@@ -377,8 +434,6 @@ namespace Exoserve
                     {
                         plan = answer;
                         planAskedAt = sentAt;
-                        if (rampToNext) tracking = false;
-                        rampToNext = false;
                     }
                     break;
                 case Outcome.Failed:
@@ -417,7 +472,6 @@ namespace Exoserve
             LastError = e == null ? "unknown failure" : e.Message;
             log.Write("link", "exoserve: no answer (" + LastError + "); retrying with backoff");
             linkUp = false;
-            rampToNext = true;
             if (stream != null)
             {
                 stream.Dispose();
@@ -431,6 +485,17 @@ namespace Exoserve
         void Send(PlanRequest request, double now)
         {
             if (planning.Busy || now < retryAt) return;
+            if (!(maxRate > 0))
+            {
+                // The valves' rate first (once): no plan is commanded without the slew's limit.
+                if (!modelFetch.Busy)
+                {
+                    var token = lifetime.Token;
+                    ConnectAttempts++;
+                    modelFetch.TryStart(() => client.ModelAsync(token));
+                }
+                return;
+            }
             if (useStream)
             {
                 if (stream == null || !stream.IsOpen)
@@ -450,16 +515,20 @@ namespace Exoserve
                 }
                 // One message in flight: the answer needs no id to be matched (a caller's id is
                 // sent as given). The stream plans smooth from its last answer, which a new
-                // connection lacks: its first message carries the command as `previous`.
-                var json = Serialize(request, !streamUsed);
+                // connection lacks (a reconnect, or a failover to another replica): its first
+                // message carries the command as `previous` when the command is a plan's (not
+                // Safe: never 0 kPa); every message carries `t`, the session's clock.
+                var json = Serialize(request, !streamUsed, true, now);
                 var open = stream;
                 var cancel = lifetime.Token;
                 if (Start(() => Cast(open.PlanJsonAsync(json, cancel)), json, now)) streamUsed = true;
             }
             else
             {
-                // Each HTTP plan stands alone: smooth needs the command as `previous` every time.
-                var json = Serialize(request, true);
+                // Each HTTP plan stands alone: smooth needs the command as `previous` every time
+                // (when the command is a plan's; leaving Safe, none: the service plans least
+                // pressure instead of the change from 0 kPa).
+                var json = Serialize(request, true, false, now);
                 var cancel = lifetime.Token;
                 Start(() => client.PlanJsonAsync(json, cancel), json, now);
             }
@@ -475,24 +544,43 @@ namespace Exoserve
             return true;
         }
 
-        /// <summary>The request's JSON; with <paramref name="withPrevious"/>, objective smooth
-        /// and no Previous of the caller's, the command's pressures go as `previous` (the
-        /// caller's object is left as it was).</summary>
-        string Serialize(PlanRequest request, bool withPrevious)
+        /// <summary>Whether the command's pressures are a plan's (Plan, Slewing, Hold): what
+        /// `previous` may say. Safe and the ramp leaving it are not (never a 0-kPa previous).
+        /// </summary>
+        bool CommandIsAPlan
         {
-            if (!withPrevious || request.Objective != Objective.Smooth || request.Previous != null)
-                return ExoserveClient.Serialize(request);
-            Array.Copy(pressureA, commanded.PressureA, 4);
-            Array.Copy(pressureB, commanded.PressureB, 4);
-            request.Previous = commanded;
-            try
+            get { return command == CommandKind.Plan || command == CommandKind.Slewing || command == CommandKind.Hold; }
+        }
+
+        /// <summary>The request's JSON; with <paramref name="withPrevious"/>, objective smooth,
+        /// no Previous of the caller's and a command that is a plan's, the command's pressures go
+        /// as `previous`; with <paramref name="withT"/> and no T of the caller's, `t` is the
+        /// session's clock (increasing). The caller's object is left as it was.</summary>
+        string Serialize(PlanRequest request, bool withPrevious, bool withT, double now)
+        {
+            string json;
+            if (!withPrevious || request.Objective != Objective.Smooth || request.Previous != null || !CommandIsAPlan)
+                json = ExoserveClient.Serialize(request);
+            else
             {
-                return ExoserveClient.Serialize(request);
+                Array.Copy(pressureA, commanded.PressureA, 4);
+                Array.Copy(pressureB, commanded.PressureB, 4);
+                request.Previous = commanded;
+                try
+                {
+                    json = ExoserveClient.Serialize(request);
+                }
+                finally
+                {
+                    request.Previous = null;
+                }
             }
-            finally
-            {
-                request.Previous = null;
-            }
+            var own = request as StreamRequest;
+            if (!withT || (own != null && own.T != null) || json.Length < 2 || json[0] != '{') return json;
+            double t = Math.Max(now, lastT + 1e-6);  // the service wants t to increase
+            lastT = t;
+            return "{\"t\":" + t.ToString("R", System.Globalization.CultureInfo.InvariantCulture)
+                   + (json.Length > 2 ? "," : "") + json.Substring(1);
         }
 
         static async Task<PlanResponse> Cast(Task<StreamAnswer> answer)
@@ -508,7 +596,8 @@ namespace Exoserve
             double dt = double.IsNaN(lastUpdate) ? 0.0 : Math.Max(0.0, now - lastUpdate);
             lastUpdate = now;
             bool fresh = planning.Value != null && now - answerAskedAt <= options.StaleAfterSeconds;
-            if (connecting.Busy || (!linkUp && failures == 0 && planning.Busy)) state = ConnectionState.Connecting;
+            if (connecting.Busy || modelFetch.Busy || (!linkUp && failures == 0 && planning.Busy))
+                state = ConnectionState.Connecting;
             else if (!linkUp) state = ConnectionState.Disconnected;
             else state = fresh ? ConnectionState.Connected : ConnectionState.Stale;
 
@@ -517,16 +606,26 @@ namespace Exoserve
                 ? (age <= options.StaleAfterSeconds ? CommandKind.Plan : CommandKind.Hold)
                 : CommandKind.Safe;
             bool safe = kind == CommandKind.Safe;
-            if (kind != CommandKind.Plan) tracking = false;
-            if (tracking)
+            if (safe) leavingSafe = true;
+            // MaxRate bounds every kind; the gentle ramp (never faster) is Safe's and leaving it.
+            double max = maxRate > 0 ? maxRate : 0.0;  // unknown: no plan yet, only Safe moves
+            double gentle = options.SafeRampKPaPerSecond > 0 ? options.SafeRampKPaPerSecond : 0.0;  // NaN: no motion
+            if (max > 0) gentle = Math.Min(gentle, max);
+            double fullStep = dt > 0 ? max * dt : 0.0;
+            double gentleStep = dt > 0 ? gentle * dt : 0.0;
+            double step = safe || leavingSafe ? gentleStep : fullStep;
+            if (!safe && leavingSafe)
             {
-                Array.Copy(plan.PressureA, pressureA, 4);
-                Array.Copy(plan.PressureB, pressureB, 4);
-                command = CommandKind.Plan;
-                return;
+                // Within one frame of MaxRate of the plan: the ramp is over, follow at MaxRate.
+                double gap = 0;
+                for (int i = 0; i < 4; i++)
+                    gap = Math.Max(gap, Math.Max(Math.Abs(pressureA[i] - plan.PressureA[i]), Math.Abs(pressureB[i] - plan.PressureB[i])));
+                if (gap <= fullStep)
+                {
+                    leavingSafe = false;
+                    step = fullStep;
+                }
             }
-            double rate = options.SafeRampKPaPerSecond;
-            double step = dt > 0 && rate > 0 ? rate * dt : 0.0;  // a NaN or negative rate: no motion
             bool reached = true;
             for (int i = 0; i < 4; i++)
             {
@@ -537,10 +636,7 @@ namespace Exoserve
                 reached &= pressureA[i] == goalA && pressureB[i] == goalB;
             }
             if (kind == CommandKind.Plan)
-            {
-                tracking = reached;
-                command = reached ? CommandKind.Plan : CommandKind.Ramp;
-            }
+                command = reached ? CommandKind.Plan : leavingSafe ? CommandKind.Ramp : CommandKind.Slewing;
             else command = kind;
         }
 

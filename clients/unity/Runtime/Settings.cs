@@ -45,6 +45,8 @@ namespace Exoserve
             if (!(session.SafeRampKPaPerSecond > 0) || double.IsInfinity(session.SafeRampKPaPerSecond))
                 problems.Add("SafeRampKPaPerSecond must be a finite rate > 0 kPa/s: at 0 the command never reaches "
                          + "the safe pressure nor a plan");
+            if (double.IsNaN(session.MaxRate) || double.IsInfinity(session.MaxRate) || session.MaxRate < 0)
+                problems.Add("MaxRate must be a finite rate >= 0 kPa/s (0: the service's valve rate from /v1/model)");
             if (double.IsNaN(session.SafePressure) || double.IsInfinity(session.SafePressure) || session.SafePressure < 0)
                 problems.Add("SafePressure must be a finite pressure >= 0 kPa (0: vented)");
             if (!(session.ReconnectMinSeconds > 0) || !(session.ReconnectMaxSeconds >= session.ReconnectMinSeconds))

@@ -150,6 +150,7 @@ namespace Exoserve.Samples
             {
                 case CommandKind.Plan: return StatusOf(followed);
                 case CommandKind.Ramp: return "ramping to the plan (" + StatusOf(followed) + ")";
+                case CommandKind.Slewing: return "slewing to the plan at the valves' rate (" + StatusOf(followed) + ")";
                 case CommandKind.Hold: return "stale: holding the last plan (" + Age() + ")";
                 default:
                     return "safe: ramping to " + session.SafePressure + " kPa ("

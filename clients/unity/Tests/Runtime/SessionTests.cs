@@ -1,6 +1,7 @@
-// PlanSession's safety rules, exactly: the command never steps up (the first answer, a
-// reconnect, a hold ramp at SafeRampKPaPerSecond), ages to Hold and then Safe from the clock
-// alone, ramps down to SafePressure, and maps the service's statuses to what is commanded.
+// PlanSession's safety rules, exactly: the command never steps up (leaving Safe it ramps at
+// SafeRampKPaPerSecond, and no bundle ever moves faster than MaxRate: a far answer is slewed
+// to), ages to Hold and then Safe from the clock alone, ramps down to SafePressure, and maps the
+// service's statuses to what is commanded.
 using System;
 using NUnit.Framework;
 
@@ -57,8 +58,9 @@ namespace Exoserve.Tests
                     steps++;
                 }
                 Assert.AreEqual(CommandKind.Plan, r.Read(), "never reached the plan");
-                Assert.LessOrEqual(worst, 3.0 + 1e-9, "a step larger than 300 kPa/s x 10 ms");
-                Assert.GreaterOrEqual(steps, 200, "600 kPa at 300 kPa/s takes 2 s (200 steps of 10 ms)");
+                // 300 kPa/s until within one frame of MaxRate (3000 kPa/s x 10 ms = 30 kPa).
+                Assert.LessOrEqual(worst, 30.0 + 1e-9, "a step larger than MaxRate x 10 ms");
+                Assert.GreaterOrEqual(steps, 190, "570 kPa at 300 kPa/s takes 1.9 s (190 steps of 10 ms)");
                 for (int i = 0; i < 4; i++)
                 {
                     Assert.AreEqual(PA[i], r.A[i], 0.0);
@@ -83,6 +85,60 @@ namespace Exoserve.Tests
                 Assert.AreEqual(Math.Max(0, top - 300.0), r.Max(), 1e-9, "300 kPa/s down");
                 r.Now += 10.0;
                 Assert.AreEqual(0.0, r.Max(), 0.0);
+            }
+        }
+    }
+
+    [TestFixture]
+    public class SlewTests
+    {
+        static readonly double[] P = { 100, 100, 100, 100 };
+        static readonly double[] Far = { 600, 600, 600, 600 };
+
+        [Test]
+        public void AFarAnswerWhileFollowingIsSlewedToAtMaxRate()
+        {
+            using (var r = new TestRig())
+            {
+                for (int i = 0; i < 300 && r.Read() != CommandKind.Plan; i++) r.Step(P, P, 0.01);
+                Assert.AreEqual(CommandKind.Plan, r.Read());
+                int frames = 0;
+                double before = r.Max(), worst = 0;
+                while (r.Read() != CommandKind.Plan || frames == 0)
+                {
+                    r.Step(Far, Far, 0.01);
+                    Assert.AreNotEqual(CommandKind.Ramp, r.Read(), "the gentle ramp is only for leaving Safe");
+                    if (r.Read() != CommandKind.Plan) Assert.AreEqual(CommandKind.Slewing, r.Read());
+                    worst = Math.Max(worst, Math.Abs(r.Max() - before));
+                    before = r.Max();
+                    frames++;
+                    Assert.Less(frames, 100);
+                }
+                Assert.LessOrEqual(worst, 30.0 + 1e-9, "3000 kPa/s x 10 ms");
+                Assert.AreEqual(500.0 / 30.0, frames, 1.0, "500 kPa at 30 kPa a frame");
+            }
+        }
+
+        [Test]
+        public void MaxRateIsTheServicesValveRateWhenNotSet()
+        {
+            using (var r = new TestRig(new SessionOptions { MaxRate = 0 }))
+            {
+                r.Session.Tick(r.Request);
+                StringAssert.EndsWith("/v1/model", r.Http.Last.Url, "the model first: no plan before the rate is known");
+                Assert.IsNaN(r.Session.MaxRate);
+                r.Http.Last.Answer("{\"actuator\": {\"valve_max_rate\": 1500.0}}");
+                r.Now += 0.01;
+                r.Session.Tick(r.Request);
+                Assert.AreEqual(1500.0, r.Session.MaxRate, 0.0);
+                Assert.IsTrue(r.Session.MaxRateFromService);
+                StringAssert.EndsWith("/v1/plan", r.Http.Last.Url);
+            }
+            using (var r = new TestRig(new SessionOptions { MaxRate = 800 }))
+            {
+                r.Session.Tick(r.Request);
+                StringAssert.EndsWith("/v1/plan", r.Http.Last.Url, "a rate set in the settings wins: no fetch");
+                Assert.AreEqual(800.0, r.Session.MaxRate, 0.0);
             }
         }
     }

@@ -65,6 +65,9 @@ namespace Exoserve.Tests
         {
             Options = options ?? new SessionOptions();
             Options.UseStream = false;
+            // The valves' rate as the packaged parameters give it; a rig with MaxRate 0 fetches it
+            // from GET /v1/model (the test answers that exchange).
+            if (options == null) Options.MaxRate = 3000;
             var client = new ExoserveClient("http://test.invalid", null, 0.5, Http);
             Session = new PlanSession(client, Options, Log.Add, () => Now);
         }

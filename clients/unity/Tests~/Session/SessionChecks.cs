@@ -79,6 +79,8 @@ public static class SessionChecks
 
     static double[] Add(double[] a, double d) { return a.Select(x => x + d).ToArray(); }
 
+    static double[] Eight(double[] a, double[] b) { return a.Concat(b).ToArray(); }
+
     /// <summary>A session over HTTP on the fake transport and a fake clock.</summary>
     sealed class Rig
     {
@@ -97,7 +99,9 @@ public static class SessionChecks
         public Rig(SessionOptions options = null)
         {
             Http.Clock = () => Now;
-            options = options ?? new SessionOptions();
+            // The valves' rate of the packaged parameters (3000 kPa/s: 30 kPa in a 10-ms frame);
+            // a rig given options with MaxRate 0 fetches it from GET /v1/model.
+            options = options ?? new SessionOptions { MaxRate = 3000 };
             options.UseStream = false;
             var client = new ExoserveClient("http://fake", null, 0.5, Http);
             Session = new PlanSession(client, options, Lines.Add, () => Now);
@@ -204,16 +208,49 @@ public static class SessionChecks
             }
             if (kind == CommandKind.Plan) planAt = r.Now;
         }
-        Check("the up-ramp never steps more than rate x dt, never goes down", worst <= 3 + 1e-9, worst.ToString());
-        Check("Plan once every pressure reached the plan (600 kPa at 300 kPa/s: 2 s)",
-              Math.Abs(planAt - 2.0) < 0.011 && Same(r.A, PA, 0) && Same(r.B, PB, 0), planAt + " " + Show(r.A));
+        Check("the up-ramp never steps more than MaxRate x dt (the last step), never goes down", worst <= 30 + 1e-9, worst.ToString());
+        Check("Plan once every pressure is within one frame of MaxRate (30 kPa) of the plan, then on it "
+              + "(570 kPa at 300 kPa/s: 1.9 s)",
+              Math.Abs(planAt - 1.9) < 0.011 && Same(r.A, PA, 0) && Same(r.B, PB, 0), planAt + " " + Show(r.A));
         Check("CommandPlan is the answer followed", s.CommandPlan != null && Same(s.CommandPlan.PressureA, PA));
-        // Following: a new plan is commanded as it comes (no rate limit while tracking).
-        var a2 = Add(PA, 40);
+        // Following: a new plan within MaxRate x dt is commanded as it is; one further is slewed to.
+        var a1 = Add(PA, 25);
+        r.Http.Last.Answer(Answer("ok", a1, PB));
+        r.Now += 0.01;
+        s.Tick(r.Request);
+        Check("while following, a plan within MaxRate x dt (25 of 30 kPa) is commanded as it is",
+              r.Read() == CommandKind.Plan && Same(r.A, a1, 0), Show(r.A));
+        var a2 = Add(PA, 65);
         r.Http.Last.Answer(Answer("ok", a2, PB));
         r.Now += 0.01;
         s.Tick(r.Request);
-        Check("while following, a new plan is commanded as it is", r.Read() == CommandKind.Plan && Same(r.A, a2, 0), Show(r.A));
+        kind = r.Read();
+        Check("a plan 40 kPa away is slewed to at MaxRate (30 kPa in 10 ms): Slewing, not Ramp",
+              kind == CommandKind.Slewing && Same(r.A, Add(PA, 55)) && Same(r.B, PB, 0), kind + " " + Show(r.A));
+        r.Http.Last.Answer(Answer("ok", a2, PB));
+        r.Now += 0.01;
+        s.Tick(r.Request);
+        Check("and reached the frame after: Plan", r.Read() == CommandKind.Plan && Same(r.A, a2, 0), Show(r.A));
+        // A timed-out answer at supply pressure while following: slewed to, never stepped.
+        var far = new[] { 600.0, 600, 600, 600 };
+        double worstSlew = 0;
+        int slewing = 0;
+        var prev = Eight(r.A, r.B);
+        for (int i = 0; i < 100; i++)
+        {
+            r.Http.Last.Answer(Answer("timed_out", far, far, "stopped at its deadline"));
+            r.Now += 0.01;
+            s.Tick(r.Request);
+            kind = r.Read();
+            var now = Eight(r.A, r.B);
+            for (int j = 0; j < 8; j++) worstSlew = Math.Max(worstSlew, Math.Abs(now[j] - prev[j]));
+            prev = now;
+            if (kind == CommandKind.Slewing) slewing++;
+            else if (kind != CommandKind.Plan) slewing = -1000;
+            if (kind == CommandKind.Plan) break;
+        }
+        Check("an answer at 600 kPa is slewed to: no bundle moves more than 30 kPa a frame, state Slewing until there",
+              worstSlew <= 30 + 1e-9 && slewing > 10 && Same(r.A, far, 0), worstSlew + " " + slewing + " " + Show(r.A));
     }
 
     static void StalenessIsReadFromTheClock()
@@ -279,7 +316,7 @@ public static class SessionChecks
         Check("after the hold, the next plan is approached at the rate from where the command was",
               kind == CommandKind.Ramp && ramped, kind + " " + Show(before) + " -> " + Show(r.A));
         var worst = r.RunToPlan(far, far);
-        Check("and reached without a step", worst <= 3 + 1e-9 && Same(r.A, far, 0), worst.ToString());
+        Check("and reached without a step (at most MaxRate x dt, the last one)", worst <= 30 + 1e-9 && Same(r.A, far, 0), worst.ToString());
     }
 
     static void AFaultMakesTheCommandSafe()
@@ -311,7 +348,20 @@ public static class SessionChecks
         r.Now += 0.01;
         s.Tick(r.Request);
         kind = r.Read();
-        Check("and ramps back up to the plan", kind == CommandKind.Ramp && Same(r.A, Add(PA, -3 - 3 + 3)), kind + " " + Show(r.A));
+        Check("and is back on the plan: 6 kPa away, within one frame of MaxRate (30 kPa), the ramp leaving Safe ends",
+              kind == CommandKind.Plan && Same(r.A, PA, 0), kind + " " + Show(r.A));
+        r.Http.Last.Answer(Answer("ok", PA, PB));  // in flight: answered, then not commanded
+        s.Fault(new InvalidOperationException("3 entries again"));
+        r.Now += 0.2;  // 60 kPa down at 300 kPa/s
+        s.Fault(new InvalidOperationException("3 entries again"));
+        r.Now += 0.01;
+        s.Tick(r.Request);
+        r.Http.Last.Answer(Answer("ok", PA, PB));
+        r.Now += 0.01;
+        s.Tick(r.Request);
+        kind = r.Read();
+        Check("from further below (63 kPa), the way back up is the gentle ramp (Ramp, 3 kPa a frame)",
+              kind == CommandKind.Ramp && Same(r.A, PA.Select(x => Math.Max(0, x - 63) + 3).ToArray()), kind + " " + Show(r.A));
     }
 
     static void Statuses()
@@ -365,10 +415,15 @@ public static class SessionChecks
         var s = r.Session;
         s.Tick(r.Request);
         var first = r.Http.Last.Json["previous"];
-        Check("smooth over HTTP: the first request sends the command (SafePressure) as previous",
-              first != null && Same(first["pressure_a"].ToObject<double[]>(), new double[4], 0)
-              && Same(first["pressure_b"].ToObject<double[]>(), new double[4], 0), r.Http.Last.Body);
+        Check("smooth: the first request, the command Safe at 0 kPa, sends no previous (never a 0-kPa one)",
+              first == null && r.Http.Last.Json["t"] == null, r.Http.Last.Body);
         r.Http.Last.Answer(Answer("ok", PA, PB));
+        r.Now += 0.01;
+        s.Tick(r.Request);
+        Check("nor while the command ramps up from Safe", r.Read() == CommandKind.Ramp && r.Http.Last.Json["previous"] == null, r.Http.Last.Body);
+        r.Http.Last.Answer(Answer("ok", PA, PB));
+        r.RunToPlan(PA, PB);
+        var moving = PA;
         for (int i = 0; i < 20; i++)
         {
             r.Now += 0.01;
@@ -380,9 +435,10 @@ public static class SessionChecks
                 Check("each smooth request carries the command at the time it went out", false, kind + " " + r.Http.Last.Body + " vs " + Show(r.A));
                 return;
             }
-            r.Http.Last.Answer(Answer("ok", PA, PB));
+            moving = Add(moving, 50);  // faster than the valves: the command slews behind it
+            r.Http.Last.Answer(Answer("ok", moving, PB));
         }
-        Check("each smooth request carries the command at the time it went out (20 ramping frames)", true);
+        Check("each smooth request carries the command at the time it went out (20 slewing frames)", true);
         Check("the caller's request is left without previous", r.Request.Previous == null);
         Check("LastSentJson is what went out", s.LastSentJson == r.Http.Last.Body);
         r.Request.Objective = Objective.MinPressure;
@@ -470,6 +526,31 @@ public static class SessionChecks
         try { new Rig(new SessionOptions { SafePressure = double.NaN }); }
         catch (ArgumentOutOfRangeException) { threw = true; }
         Check("a NaN SafePressure is refused", threw);
+        var m = new Rig(new SessionOptions());
+        m.Session.Tick(m.Request);
+        Check("MaxRate 0: GET /v1/model goes first, no plan before the valves' rate is known",
+              m.Http.Sent.Count == 1 && m.Http.Last.Url.EndsWith("/v1/model") && double.IsNaN(m.Session.MaxRate)
+              && m.Session.State == ConnectionState.Connecting, m.Http.Last.Url + " " + m.Session.State);
+        m.Http.Last.Answer("{\"actuator\": {\"valve_max_rate\": 1000.0}}");
+        m.Now += 0.01;
+        m.Session.Tick(m.Request);
+        Check("its actuator.valve_max_rate is MaxRate, and the plan goes out",
+              m.Session.MaxRate == 1000 && m.Session.MaxRateFromService && m.Http.Last.Url.EndsWith("/v1/plan"), m.Session.MaxRate.ToString());
+        var worstM = m.RunToPlan(PA, PB);
+        Check("and bounds the last step (1000 kPa/s x 10 ms)", worstM <= 10 + 1e-9 && worstM > 3, worstM.ToString());
+        var none = new Rig(new SessionOptions());
+        none.Session.Tick(none.Request);
+        none.Http.Last.Answer("{\"actuator\": {}}");
+        none.Now += 0.01;
+        none.Session.Tick(none.Request);
+        Check("a model without a valve rate: no plan, the error says to set MaxRate, and it backs off",
+              none.Http.Sent.Count == 1 && none.Session.LastError != null && none.Session.LastError.Contains("MaxRate")
+              && none.Session.State == ConnectionState.Disconnected, none.Session.LastError);
+        bool refused = false;
+        try { new Rig(new SessionOptions { MaxRate = double.NaN }); }
+        catch (ArgumentOutOfRangeException) { refused = true; }
+        Check("a NaN MaxRate is refused", refused && SettingsCheck.Problems("http://h:1", 0.5, 0, new SessionOptions { MaxRate = -1 })
+              .Any(x => x.Contains("MaxRate")));
         var d = new Rig();
         d.RunToPlan(PA, PB);
         d.Session.Dispose();
