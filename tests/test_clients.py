@@ -145,3 +145,96 @@ def test_the_python_client_takes_numpy_arrays_of_any_dtype_and_types_its_context
     with Client("http://127.0.0.1:9", timeout=1) as dead, pytest.raises(ServiceError) as info:
         dead.health()
     assert info.value.status_code == 0
+
+
+def _light_client_on_path() -> None:
+    """clients/python/src importable (the light client needs only httpx, websockets and
+    pydantic, all in the service's environment; tests/test_light_client.py installs it apart)."""
+    import sys
+
+    src = str(ROOT / "clients" / "python" / "src")
+    if src not in sys.path:
+        sys.path.insert(0, src)
+
+
+def test_the_light_clients_slew_moves_no_bundle_faster_than_its_rate():
+    """exoserve_client.Slew: toward each plan by at most max_rate x the time between the
+    messages' t, per bundle; the first plan is the command as it is unless a start is given; a
+    t not after the last moves nothing; bad rates and pressures are refused with what to fix."""
+    _light_client_on_path()
+    from exoserve_client import Slew
+
+    s = Slew(1000.0)
+    assert not s.known and s.previous() is None
+    assert s.follow([100, 100, 100, 100], [0, 0, 0, 0], t=1.0) and not s.slewing
+    assert not s.follow([600, 100, 100, 100], [0, 0, 0, 300], t=1.01)  # 10 kPa in 10 ms
+    assert s.slewing and s.pressure_a == pytest.approx([110, 100, 100, 100])
+    assert s.pressure_b == pytest.approx([0, 0, 0, 10])
+    assert not s.follow([600, 100, 100, 100], [0, 0, 0, 300], t=1.01)  # no time: no motion
+    assert s.pressure_a[0] == pytest.approx(110)
+    assert s.follow([115, 100, 100, 100], [0, 0, 0, 15], t=1.02) and s.previous() == {
+        "pressure_a": [115, 100, 100, 100],
+        "pressure_b": [0, 0, 0, 15],
+    }
+    assert s.largest_step == pytest.approx(10)
+    started = Slew(500.0, start=([0] * 4, [0] * 4))
+    started.follow([600] * 4, [600] * 4, t=0.0)
+    assert started.pressure_a == [0] * 4  # from the start: the first plan is approached
+    started.follow([600] * 4, [600] * 4, t=0.1)
+    assert started.pressure_a == pytest.approx([50] * 4) and started.slewing
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="max_rate"):
+            Slew(bad)
+    with pytest.raises(ValueError, match="4 finite pressures"):
+        s.follow([1, 2, 3], [0] * 4, t=2.0)
+
+
+def test_the_light_clients_stream_slews_sends_t_and_resends_previous_after_a_restart():
+    """client.stream(slew=True) against a live service: the rate is /v1/model's valve rate;
+    with a slow rate of its own the command lags moving plans (slewing) and never moves a
+    bundle faster than that rate between two messages' t; every message carries t, increasing;
+    the service is killed and restarted on its port: the first message on the new connection
+    carries the command as `previous` (and t), the next ones do not."""
+    _light_client_on_path()
+    from exoserve_client import Client as Light
+    from exoserve_client import band as light_band
+
+    from tests.conftest import free_port
+
+    port = free_port()
+    proc, url = start_server(port=port)
+    try:
+        with Light(url) as c:
+            rate = c.model().actuator.valve_max_rate
+            with c.stream(slew=True) as s:
+                assert s.command is not None and s.command.max_rate == rate > 0
+            with c.stream(max_retries=30, slew=True, max_rate=200.0) as s:
+                q = [0.7, 0.26, 0.78, 0.17]
+                ts, commands, slewing = [], [], 0
+                for i in range(30):
+                    k = 60.0 if i % 10 < 5 else 600.0  # a band that changes: plans far apart
+                    s.plan(q, light_band([0.25, -0.75, 0.35], k), frame="unity", objective="smooth")
+                    sent = json.loads(s.last_sent)
+                    ts.append(sent["t"])
+                    commands.append(s.command.pressure_a + s.command.pressure_b)
+                    slewing += s.command.slewing
+                    assert ("previous" in sent) is False or i == 0
+                assert all(b > a for a, b in zip(ts, ts[1:], strict=False))
+                for (t0, c0), (t1, c1) in zip(
+                    zip(ts, commands, strict=True), zip(ts[1:], commands[1:], strict=True), strict=False
+                ):
+                    assert max(abs(x - y) for x, y in zip(c0, c1, strict=True)) <= 200.0 * (t1 - t0) + 1e-9
+                assert slewing > 0, "the command never lagged the plans"
+                before = s.command.previous()
+                proc.kill()
+                proc.wait(timeout=30)
+                proc, _ = start_server(port=port)
+                s.plan(q, light_band([0.25, -0.75, 0.35], 60.0), frame="unity", objective="smooth")
+                first = json.loads(s.last_sent)
+                assert s.reconnects >= 1
+                assert first["previous"] == before and first["t"] > ts[-1], first
+                s.plan(q, light_band([0.25, -0.75, 0.35], 60.0), frame="unity", objective="smooth")
+                assert "previous" not in json.loads(s.last_sent)
+    finally:
+        if proc.poll() is None:
+            stop_server(proc)

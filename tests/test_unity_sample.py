@@ -196,12 +196,15 @@ class _Run:
 
 def _check_ramps(run: _Run, summary: dict, ramps_to_plans: int) -> None:
     """The command never steps, up or down: the harness checked every frame against the clock it
-    ran on (no pressure moved by more than 300 kPa/s times the time between two reads, except to
-    a new plan while following plans: worst_ramp_excess_kpa <= 0), and it reached plans through
-    Ramp at least ``ramps_to_plans`` times (the first plan, and after each outage long enough for
-    the safe ramp to take the command away from the plan)."""
+    ran on (no pressure moved by more than MaxRate, the service's valve rate from /v1/model,
+    times the time between two reads, in any command kind, Plan included; in Safe by no more
+    than the gentle 300 kPa/s: worst_ramp_excess_kpa <= 0), and it reached plans through Ramp at
+    least ``ramps_to_plans`` times (the first plan, and after each outage long enough for the
+    safe ramp to take the command away from the plan)."""
+    assert summary["max_rate"] > 0 and summary["max_rate_from_service"] is True, summary
     assert summary["ramp_checks"] >= summary["frames"] - 1, summary
     assert summary["worst_ramp_excess_kpa"] <= 0, summary
+    assert summary["zero_previous"] == 0, summary  # never a 0-kPa previous
     assert summary["ramp_up_frames"] > 0 and summary["ramp_down_frames"] > 0, summary
     assert summary["plan_mismatches"] == 0, summary  # Plan: exactly the plan followed
     kinds = run.commands()
@@ -209,7 +212,7 @@ def _check_ramps(run: _Run, summary: dict, ramps_to_plans: int) -> None:
     # counts from when its request went out. Hold approaches its plan at the ramp rate too.)
     assert kinds[0] == "Safe" and "Plan" in kinds and "Ramp" in kinds[: kinds.index("Plan")], kinds
     steps = list(zip(kinds, kinds[1:], strict=False))
-    assert steps.count(("Ramp", "Plan")) >= ramps_to_plans, kinds
+    assert steps.count(("Ramp", "Plan")) + steps.count(("Ramp", "Slewing")) >= ramps_to_plans, kinds
 
 
 def _check_visuals(summary: dict) -> None:
@@ -327,11 +330,11 @@ def test_the_sample_survives_a_service_that_is_down_stops_dies_and_returns(unity
     # Up and down without a step: the first plan, after the stop and after the restart at least.
     _check_ramps(run, summary, ramps_to_plans=3)
     # After each (re)connection the stream's first message carried the command as `previous`
-    # (the sample plans smooth), and only the first: the stream remembers its answers after it.
-    assert summary["first_messages"] >= 3 and summary["first_with_previous"] == summary["first_messages"], (
-        summary
-    )
-    assert summary["later_with_previous"] == 0 and summary["worst_previous_excess_kpa"] <= 0, summary
+    # only when the command was a plan's (here each outage outlasted SafeAfterSeconds: Safe, so
+    # none, never a 0-kPa one), and no later message did: the stream remembers its answers.
+    # Every stream message carried `t`.
+    assert summary["first_messages"] >= 3 and summary["zero_previous"] == 0, summary
+    assert summary["later_with_previous"] == 0 and summary["stream_sends_without_t"] == 0, summary
     assert summary["faults"] > 0 and summary["updates_while_paused"] == 0, summary
     _check_logging(summary)
     # Nothing waits in the frame: requests stayed in flight across frame ends.
@@ -377,8 +380,10 @@ def test_the_sample_over_http_as_on_webgl_survives_a_restart(unity_build):
     assert summary["uses_stream"] is False and summary["connections"] == 0, summary
     assert summary["exceptions"] == 0, summary["last_exception"]
     _check_ramps(run, summary, ramps_to_plans=2)
-    assert summary["sends_seen"] > 0 and summary["sent_with_previous"] == summary["sends_seen"], summary
-    assert summary["worst_previous_excess_kpa"] <= 0, summary
+    # Smooth over HTTP: `previous` is the command whenever the command is a plan's (never when
+    # Safe: no 0-kPa previous).
+    assert summary["sends_seen"] > summary["sent_with_previous"] > 0, summary
+    assert summary["worst_previous_excess_kpa"] <= 0 and summary["zero_previous"] == 0, summary
     _check_logging(summary)
     # Plans and kinematics both went through UnityWebRequest, and every one was disposed.
     assert summary["web_requests"] >= summary["sent"] > 0, summary
@@ -539,3 +544,85 @@ def test_the_sample_with_a_refused_key_stays_safe_and_backs_off(unity_build, tra
     assert summary["warnings"] <= summary["log_keys"] * (1 + summary["run_seconds"] / 5), summary[
         "warning_lines"
     ]
+
+
+def _slew_figures(summary: dict) -> dict:
+    """The phases' counts summed, the worst excesses the worst of any phase."""
+    out: dict = {}
+    for figures in summary["phases"].values():
+        for key, value in figures.items():
+            if key.startswith("worst_"):
+                value = float(value)  # Json.NET writes -Infinity (no frame of that kind) as a string
+                out[key] = max(out.get(key, float("-inf")), value)
+            elif isinstance(value, int):
+                out[key] = out.get(key, 0) + value
+    return out
+
+
+def test_the_session_slews_in_every_state_over_forced_timeouts_a_stop_a_kill_and_a_restart(tmp_path):
+    """Tests~/Slew: PlanSession over the stream with the package's defaults (smooth, SafePressure
+    0 kPa, MaxRate from /v1/model), the hand moving, against a service whose 3-ms plan deadline
+    times plans out; the service is stopped (SIGSTOP) until the stream times out and reconnects
+    while the command holds, then killed and restarted on its port. Every frame no bundle moved
+    more than MaxRate x the time between two reads (Safe: the gentle ramp's rate), in every
+    command kind; every message carried `t`, increasing; no `previous` was ever 0 kPa; the first
+    message after the reconnect while the command held a plan carried it as `previous`, and no
+    first message sent while the command was Safe did."""
+    from tests.unity_slew import SlewProcess, build
+
+    exe = build(tmp_path)
+    port = free_port()
+    proc, url = start_server("--plan-deadline-ms", "3", port=port)
+    run = SlewProcess(exe, url, "safe-after", "5")  # a long Hold: the reconnect happens inside it
+    try:
+        run.wait_until("plans", lambda line: line.get("event") == "progress" and line["answered"] >= 40)
+        # Stopped: the message in flight times out (0.5 s), the stream is dropped and reopened
+        # once the service runs again, while the command still holds the last plan.
+        run.send("phase stopped")
+        os.kill(proc.pid, signal.SIGSTOP)
+        try:
+            run.wait_until("a hold", lambda line: line.get("command") == "Hold")
+            run.wait_until(
+                "the dropped stream", lambda line: line.get("state") in ("Disconnected", "Connecting")
+            )
+        finally:
+            os.kill(proc.pid, signal.SIGCONT)
+        run.wait_until(
+            "plans on a new stream",
+            lambda line: (
+                line.get("event") == "change" and line["connections"] >= 2 and line["command"] == "Plan"
+            ),
+        )
+        # Killed and restarted on the same port: Safe meanwhile, then plans again.
+        run.send("phase killed")
+        proc.kill()
+        proc.wait(timeout=30)
+        run.wait_until("the safe command", lambda line: line.get("command") == "Safe")
+        proc, _ = start_server("--plan-deadline-ms", "3", port=port)
+        run.send("phase restarted")
+        run.wait_until(
+            "plans after the restart",
+            lambda line: (
+                line.get("event") == "change"
+                and line["connections"] >= 3
+                and line["command"] in ("Plan", "Slewing")
+            ),
+        )
+        run.frames(100)
+        summary = run.finish()
+    finally:
+        run.kill()
+        if proc.poll() is None:
+            stop_server(proc)
+    f = _slew_figures(summary)
+    assert summary["max_rate"] > 0 and summary["max_rate_from_service"] is True, summary
+    assert f["worst_excess_kpa"] <= 0 and f["worst_gentle_excess_kpa"] <= 0, summary
+    for kind in ("plan", "hold", "safe", "ramp"):
+        assert f[kind] > 0, (kind, summary)
+    assert f["timed_out"] > 0, summary  # the deadline cut plans: the slew held through them
+    assert f["sent"] > 0 and f["without_t"] == 0 and f["t_not_increasing"] == 0, summary
+    assert f["zero_previous"] == 0 and f["first_with_previous_while_not_plan"] == 0, summary
+    assert f["first_messages"] >= 3, summary
+    stopped = summary["phases"]["stopped"]
+    assert stopped["first_messages"] >= 1 and stopped["first_with_previous"] >= 1, stopped
+    assert summary["phases"]["restarted"]["first_with_previous"] == 0, summary  # Safe by then

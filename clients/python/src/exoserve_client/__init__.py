@@ -21,6 +21,7 @@ from exoserve_client.models import (
     StreamPlan,
     Trajectory,
 )
+from exoserve_client.slew import Slew
 from exoserve_client.targets import Target, band, direction, matrix, min_stiffness, vector
 
 __version__ = "0.1.0"
@@ -35,6 +36,7 @@ __all__ = [
     "Kinematics",
     "ModelInfo",
     "Plan",
+    "Slew",
     "Status",
     "Stiffness",
     "Stream",

@@ -18,6 +18,7 @@ import httpx
 from pydantic import BaseModel
 
 from exoserve_client import errors, models
+from exoserve_client.slew import Slew
 from exoserve_client.targets import Target, vector
 
 _M = TypeVar("_M", bound=BaseModel)
@@ -171,9 +172,20 @@ class Client(_Base):
         body = _trajectory_body(points, fields, options)
         return self._call("POST", "/v1/plan/trajectory", body, models.Trajectory)
 
-    def stream(self, max_retries: int = 5) -> Stream:
-        """A WebSocket stream of plans that reconnects (use ``with client.stream() as s``)."""
-        return Stream(self.stream_url, self.headers, _seconds(self.timeout), max_retries)
+    def stream(
+        self, max_retries: int = 5, *, slew: bool | Slew = False, max_rate: float | None = None
+    ) -> Stream:
+        """A WebSocket stream of plans that reconnects (use ``with client.stream() as s``).
+
+        ``slew=True`` (opt-in): ``stream.command`` (a :class:`~exoserve_client.slew.Slew`)
+        follows the answers no faster than ``max_rate`` [kPa/s] per bundle, by default the
+        service's valve rate (``GET /v1/model``'s ``actuator.valve_max_rate``, asked here);
+        every message then carries ``t`` (the stream's clock [s], increasing) and the first
+        message of each connection (a reconnect, a failover) carries the command as
+        ``previous`` with objective smooth. A :class:`Slew` of your own (with ``start``) may be
+        passed instead of True."""
+        command = _slew(slew, max_rate, lambda: self.model().actuator.valve_max_rate)
+        return Stream(self.stream_url, self.headers, _seconds(self.timeout), max_retries, command)
 
 
 class AsyncClient(_Base):
@@ -253,9 +265,18 @@ class AsyncClient(_Base):
         body = _trajectory_body(points, fields, options)
         return await self._call("POST", "/v1/plan/trajectory", body, models.Trajectory)
 
-    def stream(self, max_retries: int = 5) -> AsyncStream:
-        """A WebSocket stream of plans that reconnects (``async with client.stream() as s``)."""
-        return AsyncStream(self.stream_url, self.headers, _seconds(self.timeout), max_retries)
+    def stream(
+        self, max_retries: int = 5, *, slew: bool | Slew = False, max_rate: float | None = None
+    ) -> AsyncStream:
+        """A WebSocket stream of plans that reconnects (``async with client.stream() as s``);
+        ``slew`` and ``max_rate`` as :meth:`Client.stream` (the valve rate is asked when the
+        stream opens)."""
+        stream = AsyncStream(self.stream_url, self.headers, _seconds(self.timeout), max_retries)
+        if isinstance(slew, Slew) or max_rate is not None and slew:
+            stream.command = _slew(slew, max_rate, lambda: 0.0)
+        elif slew:
+            stream._rate_from = self.model  # asked in __aenter__
+        return stream
 
 
 def _seconds(timeout: float | httpx.Timeout) -> float:
@@ -306,6 +327,16 @@ _FINAL_CLOSES = {
 }
 
 
+def _slew(slew: bool | Slew, max_rate: float | None, valve_rate) -> Slew | None:
+    """The stream's Slew: the one given, else (slew=True) one at ``max_rate`` or the valve rate
+    ``valve_rate()`` [kPa/s]; None without slew."""
+    if isinstance(slew, Slew):
+        return slew
+    if not slew:
+        return None
+    return Slew(max_rate if max_rate is not None else valve_rate())
+
+
 def _final_close(exc: BaseException) -> errors.ExoserveError | None:
     """The error of a stream closed for a reason a retry cannot change (else None: reconnect)."""
     code = getattr(getattr(exc, "rcvd", None), "code", None)
@@ -322,21 +353,62 @@ def _stream_error(answer: dict) -> errors.ExoserveError:
 
 class _StreamBase:
     """Shared state: a connection that reconnects with doubling back-off (0.1 s to 2 s) and
-    resends the message it was sending."""
+    resends the message it was sending; with a slew (``command``), ``t`` on every message and
+    ``previous`` on the first of each connection."""
 
     BACKOFF = (0.1, 2.0)
 
-    def __init__(self, url: str, headers: dict, timeout: float, max_retries: int) -> None:
+    def __init__(
+        self, url: str, headers: dict, timeout: float, max_retries: int, command: Slew | None = None
+    ) -> None:
         self.url, self.headers, self.timeout, self.max_retries = url, headers, timeout, max_retries
         self.reconnects = 0  # how many times the connection was made again
         self.last_answer_at: float | None = None  # time.monotonic() of the last answer
         self._next_id = 0
+        # The slewed command (None: the answers as they are, no t added).
+        self.command: Slew | None = command
+        self._rate_from: Any = None  # AsyncStream: the coroutine that asks /v1/model
+        self._clock0 = time.monotonic()
+        self._last_t = float("-inf")
+        self._fresh = True  # the connection is new: its first message carries `previous`
+        self.last_sent: str | None = None  # the JSON of the last message sent, as sent
 
-    def _message(self, q, target, options: dict) -> tuple[str, int]:
+    def _message(self, q, target, options: dict) -> tuple[dict, int]:
         self._next_id += 1
+        options = dict(options)
+        t = options.pop("t", None)
         msg = plan_body(q, target, **options)
         msg["id"] = self._next_id
-        return json.dumps(msg), self._next_id
+        if t is not None:
+            msg["t"] = float(t)
+        return msg, self._next_id
+
+    def _text(self, msg: dict) -> tuple[str, float | None]:
+        """What goes out on this attempt, and its t [s]: with a slew, ``t`` (the caller's, or
+        the stream's clock, increasing) and, on a new connection with objective smooth and no
+        previous of the caller's, the command as ``previous`` (the service's memory of this
+        stream is gone after a reconnect or a failover)."""
+        if self.command is None:
+            self.last_sent = json.dumps(msg)
+            return self.last_sent, msg.get("t")
+        out = dict(msg)
+        if "t" not in out:
+            out["t"] = max(time.monotonic() - self._clock0, self._last_t + 1e-6)
+            self._last_t = out["t"]
+        if self._fresh and out.get("objective") == "smooth" and "previous" not in out and self.command.known:
+            out["previous"] = self.command.previous()
+        self.last_sent = json.dumps(out)
+        return self.last_sent, float(out["t"])
+
+    def _answered(self, answer: dict, t: float | None) -> None:
+        self._fresh = False
+        self.last_answer_at = time.monotonic()
+        pa, pb = answer.get("pressure_a"), answer.get("pressure_b")
+        if self.command is not None and t is not None and pa is not None and pb is not None:
+            try:
+                self.command.follow(pa, pb, t)
+            except ValueError:  # not 4 finite pressures a side: not followed
+                pass
 
     def _backoff(self, attempt: int) -> float:
         return min(self.BACKOFF[0] * 2**attempt, self.BACKOFF[1])
@@ -352,8 +424,10 @@ class Stream(_StreamBase):
     a lost connection is made again (up to ``max_retries`` times a call), else
     :class:`~exoserve_client.errors.Unavailable`."""
 
-    def __init__(self, url: str, headers: dict, timeout: float, max_retries: int) -> None:
-        super().__init__(url, headers, timeout, max_retries)
+    def __init__(
+        self, url: str, headers: dict, timeout: float, max_retries: int, command: Slew | None = None
+    ) -> None:
+        super().__init__(url, headers, timeout, max_retries, command)
         self._ws: Any = None
 
     def __enter__(self) -> Self:
@@ -374,6 +448,7 @@ class Stream(_StreamBase):
             self._ws = connect(
                 self.url, additional_headers=self.headers or None, open_timeout=self.timeout, max_size=2**22
             )
+            self._fresh = True
         except InvalidStatus as exc:
             raise errors.from_status(exc.response.status_code, "the stream was refused") from exc
 
@@ -385,12 +460,14 @@ class Stream(_StreamBase):
     def plan(self, q: Iterable[float], target: Target, **options: Any) -> models.StreamPlan:
         from websockets.exceptions import ConnectionClosed
 
-        text, _ = self._message(q, target, options)
+        msg, _ = self._message(q, target, options)
+        t = None
         for attempt in range(self.max_retries + 1):
             try:
                 if self._ws is None:
                     self._connect()
                     self.reconnects += 1
+                text, t = self._text(msg)
                 self._ws.send(text)
                 answer = json.loads(self._ws.recv(timeout=self.timeout))
                 break
@@ -404,20 +481,25 @@ class Stream(_StreamBase):
                         0, f"the stream did not answer after {attempt + 1} tries: {exc}"
                     ) from exc
                 time.sleep(self._backoff(attempt))
-        self.last_answer_at = time.monotonic()
         if "error" in answer:
+            self.last_answer_at = time.monotonic()
             raise _stream_error(answer)
+        self._answered(answer, t)
         return models.StreamPlan.model_validate(answer)
 
 
 class AsyncStream(_StreamBase):
     """``/v1/plan/stream`` for asyncio (``async with client.stream() as s``)."""
 
-    def __init__(self, url: str, headers: dict, timeout: float, max_retries: int) -> None:
-        super().__init__(url, headers, timeout, max_retries)
+    def __init__(
+        self, url: str, headers: dict, timeout: float, max_retries: int, command: Slew | None = None
+    ) -> None:
+        super().__init__(url, headers, timeout, max_retries, command)
         self._ws: Any = None
 
     async def __aenter__(self) -> Self:
+        if self.command is None and self._rate_from is not None:
+            self.command = Slew((await self._rate_from()).actuator.valve_max_rate)
         try:
             await self._connect()
         except OSError as exc:
@@ -435,6 +517,7 @@ class AsyncStream(_StreamBase):
             self._ws = await connect(
                 self.url, additional_headers=self.headers or None, open_timeout=self.timeout, max_size=2**22
             )
+            self._fresh = True
         except InvalidStatus as exc:
             raise errors.from_status(exc.response.status_code, "the stream was refused") from exc
 
@@ -446,12 +529,14 @@ class AsyncStream(_StreamBase):
     async def plan(self, q: Iterable[float], target: Target, **options: Any) -> models.StreamPlan:
         from websockets.exceptions import ConnectionClosed
 
-        text, _ = self._message(q, target, options)
+        msg, _ = self._message(q, target, options)
+        t = None
         for attempt in range(self.max_retries + 1):
             try:
                 if self._ws is None:
                     await self._connect()
                     self.reconnects += 1
+                text, t = self._text(msg)
                 await self._ws.send(text)
                 answer = json.loads(await asyncio.wait_for(self._ws.recv(), self.timeout))
                 break
@@ -465,7 +550,8 @@ class AsyncStream(_StreamBase):
                         0, f"the stream did not answer after {attempt + 1} tries: {exc}"
                     ) from exc
                 await asyncio.sleep(self._backoff(attempt))
-        self.last_answer_at = time.monotonic()
         if "error" in answer:
+            self.last_answer_at = time.monotonic()
             raise _stream_error(answer)
+        self._answered(answer, t)
         return models.StreamPlan.model_validate(answer)

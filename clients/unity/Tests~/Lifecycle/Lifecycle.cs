@@ -294,11 +294,13 @@ public static class Lifecycle
         var centre0 = new[] { 0.7, 0.26, 0.78, 0.17 };
 
         // The ramp oracle (see Check below) and its counters.
-        double[] prevP = null, prevPlan = null;
+        double[] prevP = null;
+        CommandKind prevKind = CommandKind.Safe;
         double prevT0 = 0;
         double worstRampExcess = double.NegativeInfinity;
         int rampChecks = 0, rampUpFrames = 0, rampDownFrames = 0, planMismatches = 0;
-        int planFrames = 0, holdFrames = 0, safeFrames = 0, rampFrames = 0;
+        int planFrames = 0, holdFrames = 0, safeFrames = 0, rampFrames = 0, slewingFrames = 0;
+        int zeroPrevious = 0, streamSendsWithoutT = 0;
         // What went out: `previous` on the first message of each stream, checked against the command.
         int firstMessages = 0, firstWithPrevious = 0, laterWithPrevious = 0, sentWithPrevious = 0, sendsSeen = 0;
         double worstPreviousExcess = double.NegativeInfinity;
@@ -356,7 +358,6 @@ public static class Lifecycle
             CommandKind kind;
             var pa = new double[4];
             var pb = new double[4];
-            int faultsBefore = session.Faults;
             if (!paused)
             {
                 double t = Now;
@@ -396,20 +397,18 @@ public static class Lifecycle
             var followed = session.CommandPlan;
             var followedP = PressuresOf(followed);
 
-            // The ramp oracle. Between two samples the command may move by at most rate * dt
-            // from where it was, both ways, with one exception: while it follows a plan it takes a
-            // new plan as it comes. So it is within rate * (t1 - prevT0) of the previous sample,
-            // or of a plan answered since, when the previous sample was at (or within reach of)
-            // the plan it was approaching. Bounds use the frame's outer times: the session reads
-            // its own clock inside them.
+            // The slew oracle. Between two samples no bundle moves by more than MaxRate * dt
+            // from where it was, in any command kind (Plan included: a new plan further away is
+            // slewed to), and in Safe by no more than the gentle ramp's rate * dt. Bounds use the
+            // frame's outer times: the session reads its own clock inside them.
+            double maxRate = session.MaxRate;
             if (prevP != null)
             {
-                double bound = rate * (t1 - prevT0) + 1e-6;
+                double dtOuter = t1 - prevT0;
                 double fromPrev = MaxDiff(p, prevP);
-                double excess = fromPrev - bound;
-                var answeredP = session.Faults == faultsBefore ? PressuresOf(session.LastAnswer) : null;
-                if (answeredP != null && prevPlan != null && MaxDiff(prevPlan, prevP) <= bound)
-                    excess = Math.Min(excess, MaxDiff(p, answeredP) - bound);
+                double excess = maxRate > 0 ? fromPrev - (maxRate * dtOuter + 1e-6) : (fromPrev > 0 ? fromPrev : -1);
+                if (kind == CommandKind.Safe && prevKind == CommandKind.Safe)
+                    excess = Math.Max(excess, fromPrev - (Math.Min(rate, maxRate > 0 ? maxRate : rate) * dtOuter + 1e-6));
                 worstRampExcess = Math.Max(worstRampExcess, excess);
                 rampChecks++;
                 bool up = false, down = false;
@@ -423,13 +422,14 @@ public static class Lifecycle
             }
             if (kind == CommandKind.Plan && (followedP == null || MaxDiff(p, followedP) != 0)) planMismatches++;
             prevP = p;
-            prevPlan = followedP;
+            prevKind = kind;
             prevT0 = t0;
             switch (kind)
             {
                 case CommandKind.Plan: planFrames++; break;
                 case CommandKind.Hold: holdFrames++; break;
                 case CommandKind.Ramp: rampFrames++; break;
+                case CommandKind.Slewing: slewingFrames++; break;
                 default: safeFrames++; break;
             }
 
@@ -446,10 +446,12 @@ public static class Lifecycle
                 {
                     sentWithPrevious++;
                     var prevSent = Eight(previous["pressure_a"].ToObject<double[]>(), previous["pressure_b"].ToObject<double[]>());
-                    worstPreviousExcess = Math.Max(worstPreviousExcess, MaxDiff(prevSent, p) - (rate * (t1 - t0) + 1e-6));
+                    worstPreviousExcess = Math.Max(worstPreviousExcess, MaxDiff(prevSent, p) - ((maxRate > 0 ? maxRate : rate) * (t1 - t0) + 1e-6));
+                    if (Max(prevSent) == 0) zeroPrevious++;
                 }
                 if (session.UsesStream)
                 {
+                    if (sent["t"] == null) streamSendsWithoutT++;
                     if (session.Connections != connectionOfLastSend)
                     {
                         firstMessages++;
@@ -628,7 +630,9 @@ public static class Lifecycle
         {
             { "event", "summary" }, { "frames", frames }, { "exceptions", exceptions }, { "last_exception", lastException },
             { "changes", changes }, { "plan_frames", planFrames }, { "hold_frames", holdFrames },
-            { "safe_frames", safeFrames }, { "ramp_frames", rampFrames },
+            { "safe_frames", safeFrames }, { "ramp_frames", rampFrames }, { "slewing_frames", slewingFrames },
+            { "zero_previous", zeroPrevious }, { "stream_sends_without_t", streamSendsWithoutT },
+            { "max_rate", s2.MaxRate }, { "max_rate_from_service", s2.MaxRateFromService },
             { "ramp_checks", rampChecks }, { "worst_ramp_excess_kpa", worstRampExcess },
             { "ramp_up_frames", rampUpFrames }, { "ramp_down_frames", rampDownFrames }, { "plan_mismatches", planMismatches },
             { "first_messages", firstMessages }, { "first_with_previous", firstWithPrevious },
