@@ -61,7 +61,7 @@ class Slew:
 
     def previous(self) -> dict | None:
         """The command as a request's ``previous`` (None before there is one)."""
-        if self.pressure_a is None:
+        if self.pressure_a is None or self.pressure_b is None:
             return None
         return {"pressure_a": list(self.pressure_a), "pressure_b": list(self.pressure_b)}
 
