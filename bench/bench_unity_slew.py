@@ -9,6 +9,8 @@ unless said):
   kill        4 s, kill -9, restart on the same port, 8 s more ("restarted")
   stop        SafeAfterSeconds 2 s: SIGSTOP 0.8 s (the stream times out and reconnects while
               the command holds: the first message after it carries previous and t), 6 s more
+  nginx       two replicas behind deploy/nginx/exoserve.conf, SafeAfterSeconds 5 s: 4 s, the
+              replica carrying the stream killed (-9), 6 s more ("failover")
 
 Per phase: frames, the share following the plan (Plan or Slewing) after the phase's first
 second, the worst step against MaxRate x dt (excess <= 0: never faster), the largest step and
@@ -110,7 +112,38 @@ def stop(exe: Path, port: int) -> dict:
         stop_server(proc)
 
 
-SCENARIOS = {"healthy": healthy, "deadline-3": deadline_3, "kill": kill, "stop": stop}
+def failover(exe: Path, port: int) -> dict:
+    from tests.test_deploy import _start_nginx, nginx_binary, nginx_config
+    from tests.test_unity_sample import _stream_plans
+
+    nginx = nginx_binary()
+    assert nginx, "nginx is missing: scripts/ensure-nginx installs Debian's"
+    replicas = [start_server(env=_default_deadline_env(), port=port + 1 + i) for i in range(2)]
+    url = f"http://127.0.0.1:{port}"
+    with tempfile.TemporaryDirectory() as folder:
+        main = nginx_config(Path(folder), [u.removeprefix("http://") for _, u in replicas], port)
+        gateway = _start_nginx(nginx, Path(folder), main, url)
+        run = SlewProcess(exe, url, "safe-after", "5")
+        try:
+            _sleep_frames(run, 3)
+            before = [_stream_plans(u) for _, u in replicas]
+            _sleep_frames(run, 1)
+            after = [_stream_plans(u) for _, u in replicas]
+            carrying = next(i for i in range(2) if after[i] > before[i])
+            run.send("phase failover")
+            replicas[carrying][0].kill()
+            _sleep_frames(run, 6)
+            return run.finish()
+        finally:
+            run.kill()
+            gateway.terminate()
+            gateway.wait(timeout=10)
+            for proc, _ in replicas:
+                if proc.poll() is None:
+                    stop_server(proc)
+
+
+SCENARIOS = {"healthy": healthy, "deadline-3": deadline_3, "kill": kill, "stop": stop, "nginx": failover}
 
 
 def main() -> None:

@@ -626,3 +626,64 @@ def test_the_session_slews_in_every_state_over_forced_timeouts_a_stop_a_kill_and
     stopped = summary["phases"]["stopped"]
     assert stopped["first_messages"] >= 1 and stopped["first_with_previous"] >= 1, stopped
     assert summary["phases"]["restarted"]["first_with_previous"] == 0, summary  # Safe by then
+
+
+def _stream_plans(replica: str) -> float:
+    """How many stream plans ``replica`` answered so far (its own /metrics)."""
+    import re
+
+    import httpx
+
+    text = httpx.get(replica + "/metrics", timeout=10).text
+    return sum(float(x) for x in re.findall(r'exoserve_plans_total\{[^}]*source="stream"[^}]*\} (\S+)', text))
+
+
+def test_the_session_fails_over_behind_nginx_resending_its_command_as_previous(tmp_path):
+    """Two replicas behind the committed nginx config: the replica carrying the session's stream
+    is killed (-9). The stream reconnects through nginx to the other replica while the command
+    holds the last plan, and its first message there carries the command as `previous` and `t`
+    (the dead replica's memory of the stream is gone); no frame moved a bundle faster than
+    MaxRate across it."""
+    from tests.test_deploy import _start_nginx, nginx_binary, nginx_config
+    from tests.unity_slew import SlewProcess, build
+
+    nginx = nginx_binary()
+    if nginx is None:
+        pytest.skip("nginx is missing: scripts/ensure-nginx installs Debian's")
+    exe = build(tmp_path)
+    replicas = [start_server() for _ in range(2)]
+    port = free_port()
+    url = f"http://127.0.0.1:{port}"
+    main = nginx_config(tmp_path, [u.removeprefix("http://") for _, u in replicas], port)
+    gateway = _start_nginx(nginx, tmp_path, main, url)
+    run = SlewProcess(exe, url, "safe-after", "5")
+    try:
+        run.wait_until("plans", lambda line: line.get("event") == "progress" and line["answered"] >= 40)
+        before = [_stream_plans(u) for _, u in replicas]
+        run.frames(50)
+        after = [_stream_plans(u) for _, u in replicas]
+        carrying = next(i for i in range(2) if after[i] > before[i])
+        run.send("phase failover")
+        victim = replicas[carrying][0]
+        victim.kill()
+        victim.wait(timeout=30)
+        run.wait_until(
+            "plans on the other replica",
+            lambda line: (
+                line.get("event") == "change" and line["connections"] >= 2 and line["command"] == "Plan"
+            ),
+        )
+        run.frames(50)
+        summary = run.finish()
+    finally:
+        run.kill()
+        gateway.terminate()
+        gateway.wait(timeout=10)
+        for proc, _ in replicas:
+            if proc.poll() is None:
+                stop_server(proc)
+    f = _slew_figures(summary)
+    assert f["worst_excess_kpa"] <= 0 and f["zero_previous"] == 0 and f["without_t"] == 0, summary
+    failover = summary["phases"]["failover"]
+    assert failover["first_messages"] >= 1 and failover["first_with_previous"] >= 1, failover
+    assert failover["safe"] == 0, failover  # it held the plan through the failover, never went safe

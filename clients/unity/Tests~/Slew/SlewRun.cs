@@ -33,7 +33,7 @@ sealed class Phase
     public double WorstExcessKPa = double.NegativeInfinity;   // step - MaxRate x dt, worst frame
     public double WorstGentleExcessKPa = double.NegativeInfinity;  // Safe and Ramp: step - SafeRamp x dt
     public double WorstStepKPa, WorstStepBoundKPa;            // the largest step and its bound then
-    public int Sent, Answered, TimedOut, RateLimited, OtherStatus, Refused;
+    public int Sent, Answered, TimedOut, RateLimited, OtherStatus, FramesWithARefusal;
     public int FirstMessages, FirstWithPrevious, FirstWithoutPreviousWhilePlan, FirstWithPreviousWhileNotPlan;
     public int ZeroPrevious, WithoutT, TNotIncreasing;
     public double WorstPreviousOffKPa = double.NegativeInfinity;  // previous sent vs the command read then, less the slew
@@ -49,7 +49,7 @@ sealed class Phase
             { "worst_excess_kpa", WorstExcessKPa }, { "worst_gentle_excess_kpa", WorstGentleExcessKPa },
             { "worst_step_kpa", WorstStepKPa }, { "worst_step_bound_kpa", WorstStepBoundKPa },
             { "sent", Sent }, { "answered", Answered }, { "timed_out", TimedOut }, { "rate_limited", RateLimited },
-            { "other_status", OtherStatus }, { "refused", Refused },
+            { "other_status", OtherStatus }, { "frames_with_a_refusal", FramesWithARefusal },
             { "first_messages", FirstMessages }, { "first_with_previous", FirstWithPrevious },
             { "first_without_previous_while_plan", FirstWithoutPreviousWhilePlan },
             { "first_with_previous_while_not_plan", FirstWithPreviousWhileNotPlan },
@@ -233,7 +233,7 @@ public static class SlewRun
                 }
                 lastAnswer = answer;
             }
-            if (session.LastError != null && session.LastError.Contains("refused")) phase.Refused++;
+            if (session.LastError != null && session.LastError.Contains("refused")) phase.FramesWithARefusal++;
 
             var state = session.State;
             var change = state + "/" + kind;
