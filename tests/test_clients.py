@@ -238,3 +238,29 @@ def test_the_light_clients_stream_slews_sends_t_and_resends_previous_after_a_res
     finally:
         if proc.poll() is None:
             stop_server(proc)
+
+
+def test_the_light_clients_async_stream_slews_at_the_valve_rate(server):
+    """AsyncClient.stream(slew=True): the valve rate is asked from /v1/model when the stream
+    opens; every message carries t, increasing; the command follows the answers."""
+    import asyncio
+
+    _light_client_on_path()
+    from exoserve_client import AsyncClient
+    from exoserve_client import band as light_band
+
+    async def run() -> tuple[float, float, list[float], list[float]]:
+        async with AsyncClient(server) as c:
+            rate = (await c.model()).actuator.valve_max_rate
+            async with c.stream(slew=True) as s:
+                assert s.command is not None
+                ts = []
+                for k in (60.0, 600.0, 60.0):
+                    plan = await s.plan(
+                        [0.7, 0.26, 0.78, 0.17], light_band([0.25, -0.75, 0.35], k), frame="unity"
+                    )
+                    ts.append(json.loads(s.last_sent)["t"])
+                return rate, s.command.max_rate, ts, plan.pressure_a
+
+    rate, used, ts, _ = asyncio.run(run())
+    assert used == rate > 0 and ts == sorted(ts) and len(set(ts)) == 3
