@@ -234,11 +234,12 @@ def test_json_net_is_found_in_nugets_caches_and_loads_from_there(tmp_path):
 
 def test_the_unity_test_framework_tests_are_declared_as_unity_expects():
     """Tests/Runtime: an assembly definition that references the runtime, UnityEngine.TestRunner
-    and NUnit, compiled only with tests enabled (UNITY_INCLUDE_TESTS); the package depends on
-    the Unity Test Framework; the tests' folder has .meta files (Unity imports it) and
-    Documentation~ has none (Unity hides it)."""
+    and NUnit, compiled only with tests enabled (UNITY_INCLUDE_TESTS); the package does not
+    depend on the Unity Test Framework (a project that runs the tests lists the package in
+    its manifest's testables and has the framework itself); the tests' folder has .meta files
+    (Unity imports it) and Documentation~ has none (Unity hides it)."""
     m = json.loads((PACKAGE / "package.json").read_text())
-    assert "com.unity.test-framework" in m["dependencies"]
+    assert set(m["dependencies"]) == {"com.unity.nuget.newtonsoft-json"}
     tests = json.loads((PACKAGE / "Tests" / "Runtime" / "Exoserve.Client.Tests.asmdef").read_text())
     assert tests["name"] == "Exoserve.Client.Tests"
     assert {"Exoserve.Client", "UnityEngine.TestRunner"} <= set(tests["references"])

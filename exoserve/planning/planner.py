@@ -130,7 +130,7 @@ class Planner(PlanContext):
             self.check_previous(rate_limit.previous)
         self.check_target(target)
         p = self.prepare(q, hand_force, target, stiffness_model)
-        return cut_answer(self, p, None, target, reach_of(self, previous, rate_limit), why)
+        return cut_answer(self, p, None, target, reach_of(self, previous, rate_limit), why=why)
 
     def plan_trajectory(
         self,
@@ -244,7 +244,7 @@ class Planner(PlanContext):
             return finish(self, p, task_for(target).solve(self, p, target, objective), target)
         except TimedOut as exc:
             why = stopped_why(deadline.current().seconds)
-            return cut_answer(self, p, exc.best, target, reach, why)
+            return cut_answer(self, p, exc.best, target, reach, why=why)
 
 
 def _objective(

@@ -26,9 +26,11 @@ namespace Exoserve
         /// <summary>The arm is not statically stable at this pose and load.</summary>
         Unstable,
         /// <summary>Planning stopped at the service's deadline (plan_deadline_ms, or the request's
-        /// deadline_ms): the pressures are the best stable, torque-balanced plan found by then
-        /// (the stiffness reported is the one they give, not the target), or none. Never ok.
-        /// </summary>
+        /// deadline_ms), whatever happened inside it: where the previous command was known
+        /// (previous, the stream's last answer, t), the pressures moved from it by at most one
+        /// frame of the valves' rate toward the best plan found; where none was, the
+        /// least-pressure plan that holds the torque command. The stiffness reported is the one
+        /// these pressures give, not the target. Never ok.</summary>
         TimedOut,
         /// <summary>The target's plan needs more pressure change than the valves make by this
         /// message's t (from the previous message's t on this arm): the reachable plan closest to

@@ -66,12 +66,13 @@ namespace Exoserve
         /// <summary>The gentle ramp for Safe [kPa/s]: down (or up) to SafePressure, and, leaving
         /// Safe, up (or down) to a plan (the first answer, the first after an outage or a fault
         /// that made the command Safe). Never faster than MaxRate. No pressure step either way.
-        /// </summary>
+        /// The default 600 kPa/s (a fifth of the packaged valve rate) brings a plan anywhere in
+        /// the 0-600 kPa supply range within a second of the first answer.</summary>
 #if UNITY_5_3_OR_NEWER
         [UnityEngine.Tooltip("The gentle ramp [kPa/s]: down to SafePressure, and up to a plan when leaving Safe; "
                              + "never faster than MaxRate")]
 #endif
-        public double SafeRampKPaPerSecond = 300.0;
+        public double SafeRampKPaPerSecond = 600.0;
         /// <summary>The most any bundle's command moves per second [kPa/s], in every command kind
         /// (Plan included): a plan further away than MaxRate x the frame's time is approached at
         /// this rate (Slewing). 0 (the default): the service's valve rate, GET /v1/model's

@@ -67,7 +67,11 @@ namespace Exoserve.Tests
             Options.UseStream = false;
             // The valves' rate as the packaged parameters give it; a rig with MaxRate 0 fetches it
             // from GET /v1/model (the test answers that exchange).
-            if (options == null) Options.MaxRate = 3000;
+            if (options == null)
+            {
+                Options.MaxRate = 3000;
+                Options.SafeRampKPaPerSecond = 300;  // half the default: the tests' numbers use it
+            }
             var client = new ExoserveClient("http://test.invalid", null, 0.5, Http);
             Session = new PlanSession(client, Options, Log.Add, () => Now);
         }

@@ -101,7 +101,8 @@ public static class SessionChecks
             Http.Clock = () => Now;
             // The valves' rate of the packaged parameters (3000 kPa/s: 30 kPa in a 10-ms frame);
             // a rig given options with MaxRate 0 fetches it from GET /v1/model.
-            options = options ?? new SessionOptions { MaxRate = 3000 };
+            // (and the gentle ramp at 300 kPa/s, half the default, which the checks' numbers use)
+            options = options ?? new SessionOptions { MaxRate = 3000, SafeRampKPaPerSecond = 300 };
             options.UseStream = false;
             var client = new ExoserveClient("http://fake", null, 0.5, Http);
             Session = new PlanSession(client, options, Lines.Add, () => Now);
@@ -143,6 +144,7 @@ public static class SessionChecks
         {
             Enums();
             UpRampOnTheFirstAnswer();
+            TheDefaultRampReachesAnyPlanWithinASecond();
             StalenessIsReadFromTheClock();
             AfterAHoldAndALateAnswer();
             AFaultMakesTheCommandSafe();
@@ -251,6 +253,18 @@ public static class SessionChecks
         }
         Check("an answer at 600 kPa is slewed to: no bundle moves more than 30 kPa a frame, state Slewing until there",
               worstSlew <= 30 + 1e-9 && slewing > 10 && Same(r.A, far, 0), worstSlew + " " + slewing + " " + Show(r.A));
+    }
+
+    static void TheDefaultRampReachesAnyPlanWithinASecond()
+    {
+        // The default SafeRampKPaPerSecond: a plan at the top of the 600 kPa supply range, from
+        // the safe 0 kPa, is followed (Plan) within one second of the first answer.
+        Check("the default gentle ramp is 600 kPa/s", new SessionOptions().SafeRampKPaPerSecond == 600.0);
+        var r = new Rig(new SessionOptions { MaxRate = 3000 });
+        var top = new double[] { 600, 600, 600, 600 };
+        double worst = r.RunToPlan(top, top);
+        Check("from 0 kPa to a 600 kPa plan: Plan within 1 s, never more than MaxRate x dt a frame",
+              r.Now <= 1.0 + 1e-9 && worst <= 30 + 1e-9 && r.A.All(x => x == 600), r.Now + " s, worst " + worst);
     }
 
     static void StalenessIsReadFromTheClock()
