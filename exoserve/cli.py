@@ -525,7 +525,11 @@ def build_parser() -> argparse.ArgumentParser:
         "the user's hand and the service's planner at the frame rate. Prints the table (--json: the "
         "summaries); --out writes a CSV per run, a figure per speed and summary.json.",
     )
-    sm.add_argument("--scene", help="scene TOML (default: the packaged band_stretch.toml)")
+    sm.add_argument(
+        "--scene",
+        help="scene TOML, or a packaged scene's name: band_stretch (the default: 2 cm past the band's "
+        "rest length) or band_stretch_preloaded (the gymnastics scene's start, 38.8 N of preload)",
+    )
     sm.add_argument("--config", help="model parameter TOML (default: the packaged one)")
     sm.add_argument("--controller", default="held,replan,predict", help="comma-separated controllers")
     sm.add_argument("--speed", help="comma-separated speeds [m/s] (default: the scene's)")

@@ -5,9 +5,11 @@ Each step (dt [s], from the parameter file's ``[dynamics].step``):
 1. at a frame (every 1/frame_rate s) the controller plans from the pose sensed
    ``sensor_delay`` s ago; its pressures become the valves' command;
 2. the user's coupling force F_u [N] from the hand's position and velocity;
-3. ABA for q'' under tau_m(q, p) - D q' + J^T F_u, then the semi-implicit (symplectic) Euler
-   step v += dt q'', q += dt v; or, with ``integrator="rk4"``, a classical Runge-Kutta step at
-   the step's pressures;
+3. ABA for q'' under tau_m(q, p) - D q' + J^T F_u, integrated by a classical Runge-Kutta step
+   (``integrator="rk4"``, the default) at the step's pressures, the user's hand interpolated
+   linearly over the step; its energy error at the runs' 1 ms step is tested
+   (tests/test_simulation.py: 8e-6 J over a 1 s undamped swing, where the semi-implicit Euler
+   step, ``integrator="semi_implicit"``, v += dt q'', q += dt v, gains 0.4 J);
 4. the valves advance toward their command (:mod:`exoserve.simulation.valves`).
 
 Everything is deterministic: no clocks, no random numbers. :class:`Simulator` holds what is
@@ -30,7 +32,7 @@ from exoserve.simulation.user import ForceProfile, HandCoupling
 from exoserve.simulation.valves import Valves
 from exoserve.stiffness.exoskeleton import Exoskeleton
 
-INTEGRATORS = ("semi_implicit", "rk4")
+INTEGRATORS = ("rk4", "semi_implicit")
 
 
 @dataclass
@@ -119,7 +121,7 @@ class Simulator:
         self,
         scenario: Scenario,
         controller: str | Controller,
-        integrator: str = "semi_implicit",
+        integrator: str = "rk4",
         push: ForceProfile | None = None,
     ) -> Trace:
         """Simulate ``scenario`` under ``controller`` (a name or a built one) [see module doc].
@@ -235,13 +237,14 @@ def rk4_step(
     """One classical Runge-Kutta step dt [s] of (q [rad], v [rad/s]) at fixed pressures p (8,)
     [kPa] (pa then pb); ``user_force(X [m], dX/dt [m/s], s)`` [N] is the user's force on the
     hand at the fraction s in [0, 1] of the step (None: no user)."""
-    h = dyn.h
-    pa, pb = p[:h], p[h:]
+    damping = dyn.damping
 
     def f(qq: np.ndarray, vv: np.ndarray, s: float) -> np.ndarray:
-        x, jac = dyn.hand(qq)
-        fu = np.zeros(3) if user_force is None else user_force(x, jac @ vv, s)
-        return dyn.acceleration(qq, vv, dyn.torque(qq, vv, pa, pb, jac=jac, user=fu))
+        tau = dyn.muscle_torque_stacked(qq, p) - damping * vv
+        if user_force is not None:
+            x, jac = dyn.hand(qq)
+            tau = tau + jac.T @ user_force(x, jac @ vv, s)
+        return dyn.acceleration(qq, vv, tau)
 
     a1 = f(q, v, 0.0)
     q2, v2 = q + 0.5 * dt * v, v + 0.5 * dt * a1

@@ -1,6 +1,7 @@
 """Scenarios: the gymnastics band stretched from a start posture and back, and their scene file.
 
-A scene file (TOML; the packaged one is ``exoserve/data/band_stretch.toml``) names the arm, the
+A scene file (TOML; the packaged default ``exoserve/data/band_stretch.toml`` starts 2 cm past the
+band's rest length, ``band_stretch_preloaded.toml`` at the gymnastics scene's preloaded start) names the arm, the
 band (anchor [m], stiffness [N/m], rest length [m]), the start posture [deg], the stretch [m]
 along the band's line away from its anchor, the speeds [m/s], the user's acceleration [m/s^2]
 and the pause [s] before and after. :func:`scenarios` turns it into one :class:`Scenario` per
@@ -25,6 +26,8 @@ from exoserve.simulation.user import StretchPath
 from exoserve.stiffness.exoskeleton import Arm
 
 SCENE_FILE = "band_stretch.toml"
+# The packaged scenes, by the name ``--scene`` also takes: near the rest length, and preloaded.
+PACKAGED_SCENES = ("band_stretch", "band_stretch_preloaded")
 # The IK's largest miss [m] of a point of the line before the stretch counts as out of reach.
 REACH_TOLERANCE = 1e-4
 # The step [m] along the line at which the reach is searched.
@@ -67,12 +70,16 @@ class Scenario:
 
 
 def load_scene_file(path: str | Path | None = None) -> SceneFile:
-    """Read and check a scene file (default: the packaged one).
+    """Read and check a scene file (default: the packaged one; a name of
+    :data:`PACKAGED_SCENES` is that packaged scene).
 
     Raises:
         ConfigError: naming the field, for unreadable or malformed files.
     """
-    data, source = read_toml(path, SCENE_FILE)
+    if path is not None and str(path).removesuffix(".toml") in PACKAGED_SCENES and not Path(path).exists():
+        data, source = read_toml(None, str(path).removesuffix(".toml") + ".toml")
+    else:
+        data, source = read_toml(path, SCENE_FILE)
     return _validated(data, source)
 
 

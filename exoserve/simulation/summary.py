@@ -1,8 +1,12 @@
 r"""A run's figures: the force along the band against the ideal, the energy, the lag.
 
 Along the band (c = (N - X)/l at the device's hand X): the rendered force :math:`(-F_u)\cdot c`
-and the ideal :math:`k \max(0, l - l_0)` [N]; their difference as % of the run's largest ideal
-force (RMS and worst). The energy the device puts into the user [J]:
+and the ideal :math:`k \max(0, l - l_0)` [N]; their difference in N (RMS), as % of the swing
+k * stretch (the force the stretch itself adds: RMS and worst, the headline) and as % of the
+run's largest ideal force (RMS and worst; a preloaded band makes these small). The felt slope
+[N/m]: the least-squares slope of the rendered force against the band's length during each
+cruise (the user at constant speed, out and back), against the ideal k. The share of the plans
+whose status is ``saturated_*`` (the target out of the plans' reach). The energy the device puts into the user [J]:
 :math:`\int (-F_u)\cdot\dot X\,dt + U(X_{end}) - U(X_0)`, the work at the hand in excess of the
 ideal band's (U its potential): positive where the rendering injects energy (not passive).
 The lag [ms]: the shift of the ideal force that best matches the rendered one (least RMS); the
@@ -23,7 +27,8 @@ MAX_LAG = 0.3
 
 @dataclass(frozen=True)
 class Summary:
-    """A run's figures (see the module doc). Units in the names: %, J, ms, m, m/s, s, kPa/s."""
+    """A run's figures (see the module doc). Units in the names: %, N, N/m, J, ms, m, m/s, s, kPa/s;
+    ``saturated_share`` is a fraction [0, 1]."""
 
     controller: str
     speed_m_s: float
@@ -33,14 +38,23 @@ class Summary:
     valve_max_rate_kpa_s: float
     frame_rate_hz: float
     peak_ideal_force_n: float
+    swing_n: float
+    rms_error_n: float
+    rms_error_swing_percent: float
+    max_error_swing_percent: float
     rms_error_percent: float
     max_error_percent: float
+    band_stiffness_n_per_m: float
+    slope_out_n_per_m: float
+    slope_back_n_per_m: float
+    saturated_share: float
     injected_energy_j: float
     lag_ms: float
     plan_statuses: dict[str, int]
 
     def as_dict(self) -> dict:
-        return asdict(self)
+        """The fields, NaN (a slope with no cruise) as None (JSON has no NaN)."""
+        return {k: (None if isinstance(v, float) and v != v else v) for k, v in asdict(self).items()}
 
 
 def along_band(trace: Trace) -> tuple[np.ndarray, np.ndarray]:
@@ -71,11 +85,44 @@ def lag(t: np.ndarray, rendered: np.ndarray, ideal: np.ndarray, dt: float) -> fl
     return best * dt
 
 
+def cruise_slopes(trace: Trace, rendered: np.ndarray) -> tuple[float, float]:
+    """(out, back) [N/m]: the least-squares slope of ``rendered`` [N] against the band's length
+    [m] while the user's hand is at its constant speed, going out and coming back (the middle
+    half of each leg where the leg never reaches its speed; NaN for a run with no path)."""
+    path = trace.scenario.path
+    leg = path.leg
+    ramp, dur = leg.ramp, leg.duration
+    if dur - 2.0 * ramp < 0.25 * dur:  # a triangle or a short cruise: the middle half
+        a, b = 0.25 * dur, 0.75 * dur
+    else:
+        a, b = ramp, dur - ramp
+    length = trace.scenario.band.lengths(trace.x)
+    out = []
+    for start in (path.pause, path.pause + dur):
+        sel = (trace.t >= start + a) & (trace.t <= start + b)
+        if sel.sum() < 3 or np.ptp(length[sel]) <= 0.0:
+            out.append(float("nan"))
+            continue
+        out.append(float(np.polyfit(length[sel], rendered[sel], 1)[0]))
+    return out[0], out[1]
+
+
+def saturated_share(statuses: dict[str, int]) -> float:
+    """The share [0, 1] of the plans whose status is ``saturated_low`` or ``saturated_high``."""
+    total = sum(statuses.values())
+    sat = sum(n for s, n in statuses.items() if s.startswith("saturated"))
+    return sat / total if total else 0.0
+
+
 def summarize(trace: Trace) -> Summary:
     """The :class:`Summary` of a run."""
     rendered, ideal = along_band(trace)
     peak = float(ideal.max())
     error = (rendered - ideal) / peak * 100.0
+    k = trace.scenario.band.stiffness
+    swing = k * trace.scenario.path.stretch
+    error_n = rendered - ideal
+    slope_out, slope_back = cruise_slopes(trace, rendered)
     band = trace.scenario.band
     work = float(np.sum(trace.power[1:] + trace.power[:-1]) * 0.5 * trace.dt)  # trapezoids
     potential = band.potential(trace.x)
@@ -90,6 +137,14 @@ def summarize(trace: Trace) -> Summary:
         valve_max_rate_kpa_s=trace.valve_max_rate,
         frame_rate_hz=trace.frame_rate,
         peak_ideal_force_n=peak,
+        swing_n=swing,
+        rms_error_n=float(np.sqrt(np.mean(error_n**2))),
+        rms_error_swing_percent=float(np.sqrt(np.mean(error_n**2)) / swing * 100.0),
+        max_error_swing_percent=float(np.abs(error_n).max() / swing * 100.0),
+        band_stiffness_n_per_m=k,
+        slope_out_n_per_m=slope_out,
+        slope_back_n_per_m=slope_back,
+        saturated_share=saturated_share(trace.statuses),
         rms_error_percent=float(np.sqrt(np.mean(error**2))),
         max_error_percent=float(np.abs(error).max()),
         injected_energy_j=injected,
