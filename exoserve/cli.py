@@ -258,6 +258,23 @@ def _simulate(args: argparse.Namespace) -> int:
         )
         return 2
     speeds = None if args.speed is None else _numbers(args.speed.split(","))
+    if args.random is not None:
+        from exoserve.simulation.random_scenes import format_random, random_study
+
+        if args.random < 1:
+            print("exoserve: error: --random: give at least 1 scene", file=sys.stderr)
+            return 2
+        runs = random_study(args.random, args.seed, speeds or [0.3], controllers, cfg)
+        if args.json:
+            rows = [
+                {"scene": r.scene, "preloaded": r.preloaded, "posture_drift_deg": r.posture_drift_deg}
+                | r.summary.as_dict()
+                for r in runs
+            ]
+            print(json.dumps(rows, indent=2))
+        else:
+            print(format_random(runs, args.random, args.seed))
+        return 0
     push = None
     if args.push is not None:
         from exoserve.simulation.user import load_force_profile
@@ -273,7 +290,15 @@ def _simulate(args: argparse.Namespace) -> int:
     if args.sweep:
         taus = [t / 1e3 for t in _numbers(args.sweep.split(","))]
         summaries = valve_sweep(
-            scene, taus, cfg, controllers, speeds, objective=args.objective, rate_limited=args.rate_limited
+            scene,
+            taus,
+            cfg,
+            controllers,
+            speeds,
+            objective=args.objective,
+            rate_limited=args.rate_limited,
+            feedforward=not args.no_feedforward,
+            valve_lead=not args.no_valve_lead,
         )
         paths: list = []
     else:
@@ -288,6 +313,8 @@ def _simulate(args: argparse.Namespace) -> int:
             objective=args.objective,
             rate_limited=args.rate_limited,
             push=push,
+            feedforward=not args.no_feedforward,
+            valve_lead=not args.no_valve_lead,
         )
     if args.json:
         print(json.dumps([s.as_dict() for s in summaries], indent=2))
@@ -521,7 +548,7 @@ def build_parser() -> argparse.ArgumentParser:
         sub,
         "simulate",
         "the band stretched and released in a closed-loop simulation (docs/simulation.md)",
-        "Each controller (held, replan, predict) at each speed: the arm's dynamics, the valves, "
+        "Each controller (held, replan, predict, render) at each speed: the arm's dynamics, the valves, "
         "the user's hand and the service's planner at the frame rate. Prints the table (--json: the "
         "summaries); --out writes a CSV per run, a figure per speed and summary.json.",
     )
@@ -531,7 +558,7 @@ def build_parser() -> argparse.ArgumentParser:
         "rest length) or band_stretch_preloaded (the gymnastics scene's start, 38.8 N of preload)",
     )
     sm.add_argument("--config", help="model parameter TOML (default: the packaged one)")
-    sm.add_argument("--controller", default="held,replan,predict", help="comma-separated controllers")
+    sm.add_argument("--controller", default="held,replan,predict,render", help="comma-separated controllers")
     sm.add_argument("--speed", help="comma-separated speeds [m/s] (default: the scene's)")
     sm.add_argument("--stretch", type=float, help="stretch [m] (default: the scene's; capped at the reach)")
     sm.add_argument(
@@ -564,6 +591,22 @@ def build_parser() -> argparse.ArgumentParser:
         help="CSV t,fx,fy,fz [s, N, robot frame]: the user pushes with this force instead of moving "
         "along the stretch (from the scene's start posture; no coupling)",
     )
+    sm.add_argument(
+        "--no-feedforward",
+        action="store_true",
+        help="render: no inverse dynamics of the intended motion in the torque command",
+    )
+    sm.add_argument(
+        "--no-valve-lead", action="store_true", help="render: command the plan itself, not the valves' lead"
+    )
+    sm.add_argument(
+        "--random",
+        type=int,
+        metavar="N",
+        help="N random reachable scenes (postures, bands, preloads, users, valves; docs/simulation.md): "
+        "each controller's median, p90 and worst, and the runs that inject energy (default speed 0.3 m/s)",
+    )
+    sm.add_argument("--seed", type=int, default=0, help="the random scenes' seed (default 0)")
     sm.add_argument("--out", help="folder for the CSVs, the figures and summary.json")
     sm.add_argument("--no-figures", action="store_true", help="no PNGs in --out")
     sm.add_argument("--json", action="store_true", help="print the summaries as JSON")

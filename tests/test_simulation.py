@@ -33,8 +33,8 @@ def sim() -> Simulator:
     return Simulator()
 
 
-def _scenario(sim: Simulator, **changes):
-    scene = with_changes(load_scene_file(), **changes)
+def _scenario(sim: Simulator, scene_name: str | None = None, **changes):
+    scene = with_changes(load_scene_file(scene_name), **changes)
     return scenarios(scene, sim.arm, sim.config, sim.user.stiffness)[0]
 
 
@@ -282,7 +282,8 @@ def test_the_stretch_stops_at_the_reach_and_says_so(sim):
 
 
 def test_rate_limited_plans_in_the_loop_keep_the_command_within_the_valves_rate(sim):
-    sc = _scenario(sim, stretch=0.10, speeds=[1.0], pause=0.05)
+    # the preloaded start: its plans need more change per frame than the valves make
+    sc = _scenario(sim, "band_stretch_preloaded", stretch=0.10, speeds=[1.0], pause=0.05)
     trace = sim.run(sc, sim.controller("predict", sc, rate_limited=True))
     assert trace.statuses.get("rate_limited", 0) > 0
     frames = np.flatnonzero(np.any(np.diff(trace.p_cmd, axis=0) != 0.0, axis=1)) + 1

@@ -2,7 +2,9 @@
 
 :class:`PlanContext` holds the arm, the limits and planning settings, the QP solvers and the
 SQP settings; it checks options and inputs and prepares a :class:`~exoserve.planning.problem.Point`
-(the torque command Q = G + J^T F_dev [N m], the joint boxes, the coupling H [N m/rad]).
+(the torque command Q = G + J^T F_dev [N m], plus a feedforward torque [N m] where one is given
+(the arm's inverse dynamics, :mod:`exoserve.stiffness.inverse_dynamics`), the joint boxes, the
+coupling H [N m/rad]).
 The planner facade (:class:`exoserve.planning.planner.Planner`) and the batch path
 (:mod:`exoserve.planning.batch_planner`) both stand on it.
 """
@@ -117,14 +119,34 @@ class PlanContext:
                 )
         return force
 
+    def check_torque_feedforward(self, torque) -> np.ndarray | None:
+        """A feedforward torque [N m]: one finite number per joint (a torque the muscles cannot
+        hold makes the plan ``infeasible``, which says so, like any torque command)."""
+        if torque is None:
+            return None
+        t = np.asarray(torque, dtype=float)
+        if t.shape != (self.h,):
+            raise ShapeError(
+                f"torque_feedforward must have {self.h} entries (N m, one per joint), got {t.shape}"
+            )
+        if not np.all(np.isfinite(t)):
+            raise NonFiniteInput("torque_feedforward contains NaN or Infinity")
+        return t
+
     # -- preparation ------------------------------------------------------------------------------
     def pose(
-        self, q, hand_force, target: Target | None = None, stiffness_model: str = "joints"
+        self,
+        q,
+        hand_force,
+        target: Target | None = None,
+        stiffness_model: str = "joints",
+        torque_feedforward=None,
     ) -> tuple[list[float], Kinematics, np.ndarray, np.ndarray, np.ndarray | None]:
-        """Checked angles [rad], kinematics, the torque command Q = G + J^T F_dev [N m], the
-        coupling H [N m/rad] of ``stiffness_model`` and the band's pull [N] (F_dev = hand_force
-        + band pull)."""
+        """Checked angles [rad], kinematics, the torque command Q = G + J^T F_dev (+ the
+        ``torque_feedforward`` [N m], one per joint, where given) [N m], the coupling H [N m/rad]
+        of ``stiffness_model`` and the band's pull [N] (F_dev = hand_force + band pull)."""
         ql = self.joints.check_angles(q)
+        feedforward = self.check_torque_feedforward(torque_feedforward)
         force = self.check_hand_force(hand_force)
         full = stiffness_model == "full"
         statics = self.arm.chain.statics(np.array(ql)) if full else None
@@ -139,15 +161,25 @@ class PlanContext:
                 "lower the stiffness, raise rest_length or move the anchor closer"
             )
         tau = kin.gravity if device is None else kin.gravity + kin.jacobian.T @ device
+        if feedforward is not None:
+            tau = tau + feedforward
         if statics is not None:
             h = statics.gravity_stiffness + load_stiffness(kin.jacobian, statics.axes, device)
         else:
             h = np.zeros((self.h, self.h))
         return ql, kin, tau, h, band
 
-    def prepare(self, q, hand_force, target: Target | None = None, stiffness_model: str = "full") -> Point:
-        """The :class:`~exoserve.planning.problem.Point` at angles q [rad] with ``hand_force`` [N]."""
-        ql, kin, tau, h, band = self.pose(q, hand_force, target, stiffness_model)
+    def prepare(
+        self,
+        q,
+        hand_force,
+        target: Target | None = None,
+        stiffness_model: str = "full",
+        torque_feedforward=None,
+    ) -> Point:
+        """The :class:`~exoserve.planning.problem.Point` at angles q [rad] with ``hand_force`` [N]
+        and ``torque_feedforward`` [N m] (added to the torque command; None: quasi-static)."""
+        ql, kin, tau, h, band = self.pose(q, hand_force, target, stiffness_model, torque_feedforward)
         # A band's unit direction [-], once (a zero-length band is an input error here).
         direction = target.direction_from(kin.position) if isinstance(target, BandTarget) else None
         ivs = self.joints.intervals(ql, tau)

@@ -52,6 +52,7 @@ class Planner(PlanContext):
         pressure_weight: float | None = None,
         deadline: Deadline | float | None = None,
         rate_limit: RateLimit | None = None,
+        torque_feedforward: np.ndarray | None = None,
     ) -> PlanResult:
         """Plan pressures at joint angles q [rad] for ``target`` (robot frame).
 
@@ -73,6 +74,9 @@ class Planner(PlanContext):
                 [kPa], dt [s], rate [kPa/s]): where the plan needs more change, the reachable
                 plan closest to the target, status ``rate_limited``
                 (:mod:`exoserve.planning.rate_limit`).
+            torque_feedforward: (4,) torque [N m] added to the torque command, e.g. the arm's
+                inverse dynamics M q'' + C q' + D q' of the intended motion
+                (:mod:`exoserve.stiffness.inverse_dynamics`); default none (quasi-static).
 
         Raises:
             InputError and its children, before any solve.
@@ -86,12 +90,13 @@ class Planner(PlanContext):
         if rate_limit is not None:
             self.check_previous(rate_limit.previous)
             with deadline_within(deadline) if deadline is not None else nullcontext():
-                prep = self.prepare(q, hand_force, target, stiffness_model)
+                prep = self.prepare(q, hand_force, target, stiffness_model, torque_feedforward)
                 return plan_rate_limited(self, prep, rate_limit, lambda p: self._plan(p, target, goal))
+        ff = torque_feedforward
         if deadline is None:
-            return self._plan(self.prepare(q, hand_force, target, stiffness_model), target, goal)
+            return self._plan(self.prepare(q, hand_force, target, stiffness_model, ff), target, goal)
         with deadline_within(deadline):
-            return self._plan(self.prepare(q, hand_force, target, stiffness_model), target, goal)
+            return self._plan(self.prepare(q, hand_force, target, stiffness_model, ff), target, goal)
 
     def plan_trajectory(
         self,

@@ -7,7 +7,15 @@ the bundles' commanded pressures (pa, pb) [kPa]:
 * :class:`Replan`: re-planned every frame at the reference posture of the sensed hand position;
 * :class:`Predict`: re-planned every frame for where the hand will be when the air arrives:
   :math:`X + \dot X\,h` with the horizon h a fraction (``[controller] predict_lookahead``) of the
-  valve time constant + sensor delay + half a frame.
+  valve time constant + sensor delay + half a frame;
+* :class:`Render`: the rendering controller. It plans for where the scene's *intended* motion
+  (the user's hand path, known to a VR scene) takes the sensed hand by the next frame, adds the
+  arm's inverse dynamics of that motion to the torque command (M q'' + C q' + D q',
+  :mod:`exoserve.stiffness.inverse_dynamics`; never the measured acceleration) and leads the
+  valves: it keeps a model of the valves' state from its own commands and commands the pressure
+  that the valves' first-order lag turns into the plan by the next frame, within the rate (the
+  command stays within rate * tau_v of the valves' state, where the rate never binds) and the
+  supply range.
 
 The plans are :class:`exoserve.planning.planner.Planner`'s (the service's), band target with its
 pull in the torque command. The reference posture (:mod:`exoserve.simulation.posture`) keeps the
@@ -16,7 +24,9 @@ redundant joint near the start posture; planning at the sensed q would let it dr
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 
 import numpy as np
 
@@ -25,8 +35,17 @@ from exoserve.planning.plans import PlanResult, Previous
 from exoserve.planning.rate_limit import RateLimit
 from exoserve.planning.targets import BandTarget
 from exoserve.simulation.posture import ReferencePosture
+from exoserve.simulation.valves import Valves
+from exoserve.stiffness.inverse_dynamics import InverseDynamics
 
-CONTROLLERS = ("held", "replan", "predict")
+# The valve lead's aim: 1 (the default), the frame's mean pressure at the plan of the frame's
+# middle; 0, the plan reached by the next frame (chosen on 12 random scenes, seed 11: median RMS
+# 16.2 against 19.2 % of the swing; on the default scene 0 does better with 30 ms valves).
+MEAN_OVER_FRAME = 1
+CONTROLLERS = ("held", "replan", "predict", "render")
+
+# The intended motion at a time [s]: the hand's position [m], velocity [m/s], acceleration [m/s^2].
+Intent = Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
 
 class Controller(ABC):
@@ -51,11 +70,18 @@ class Controller(ABC):
         self.statuses: dict[str, int] = {self.first.status: 1}
         self.last = self.first
 
-    def _plan(self, q: np.ndarray) -> PlanResult:
+    def _plan(self, q: np.ndarray, torque_feedforward: np.ndarray | None = None) -> PlanResult:
         last = Previous(self.last.pressure_a, self.last.pressure_b)
         previous = last if self.objective == "smooth" else None
         limit = None if self.rate_limit is None else RateLimit(last, *self.rate_limit)
-        res = self.planner.plan(q, self.target, objective=self.objective, previous=previous, rate_limit=limit)
+        res = self.planner.plan(
+            q,
+            self.target,
+            objective=self.objective,
+            previous=previous,
+            rate_limit=limit,
+            torque_feedforward=torque_feedforward,
+        )
         self.statuses[res.status] = self.statuses.get(res.status, 0) + 1
         self.last = res
         return res
@@ -65,8 +91,9 @@ class Controller(ABC):
         return self.first.pressure_a, self.first.pressure_b
 
     @abstractmethod
-    def command(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(pa, pb) [kPa] from the sensed angles q [rad] and velocities v [rad/s]."""
+    def command(self, q: np.ndarray, v: np.ndarray, t: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """(pa, pb) [kPa] from the sensed angles q [rad] and velocities v [rad/s] at the frame's
+        time t [s]."""
 
     def _at(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The plan at the reference posture of hand position x [m]."""
@@ -80,7 +107,7 @@ class Held(Controller):
 
     name = "held"
 
-    def command(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def command(self, q: np.ndarray, v: np.ndarray, t: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         return self.initial()
 
 
@@ -89,7 +116,7 @@ class Replan(Controller):
 
     name = "replan"
 
-    def command(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def command(self, q: np.ndarray, v: np.ndarray, t: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         return self._at(self.planner.arm.chain.position(q))
 
 
@@ -99,9 +126,79 @@ class Predict(Controller):
     name = "predict"
     horizon = 0.0
 
-    def command(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def command(self, q: np.ndarray, v: np.ndarray, t: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         kin = self.planner.arm.chain.kinematics(q)
         return self._at(kin.position + kin.jacobian @ v * self.horizon)
+
+
+def _still(t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return np.zeros(3), np.zeros(3), np.zeros(3)
+
+
+class Render(Controller):
+    """The rendering controller (module doc): intended-motion prediction, feedforward of the
+    arm's inverse dynamics, valve lead. Set up by :meth:`configure` (else: no intended motion,
+    no lead)."""
+
+    name = "render"
+    intent: Intent = staticmethod(_still)
+    frame = 0.0
+    valves: Valves | None = None
+    sensor_delay = 0.0
+    dynamics: InverseDynamics | None = None
+
+    def configure(
+        self,
+        intent: Intent | None,
+        frame: float,
+        valves: Valves | None,
+        sensor_delay: float,
+        dynamics: InverseDynamics | None,
+    ) -> None:
+        """``intent``: the intended hand motion by time [s] (None: still); ``frame`` [s]: the
+        time to the next frame; ``valves``: the valves' model to lead (None: no lead);
+        ``sensor_delay`` [s]: the sensed pose's age; ``dynamics``: the feedforward's inverse
+        dynamics (None: quasi-static)."""
+        self.intent = intent or _still
+        self.frame, self.valves, self.sensor_delay, self.dynamics = frame, valves, sensor_delay, dynamics
+        self.reset()
+
+    def reset(self) -> None:
+        super().reset()
+        self.p_model = np.concatenate(self.initial())  # the valves' state [kPa], by the model
+        self.c_last = self.p_model.copy()
+        self.t_last: float | None = None
+        self.last_feedforward = np.zeros(self.planner.h)
+
+    def command(self, q: np.ndarray, v: np.ndarray, t: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        h, valves, intent, frame = self.planner.h, self.valves, self.intent, self.frame
+        if valves is not None and self.t_last is not None:  # the valves since the last frame
+            decay = math.exp(-(t - self.t_last) / valves.time_constant)
+            self.p_model = self.c_last + (self.p_model - self.c_last) * decay
+        arrive = t + MEAN_OVER_FRAME * 0.5 * frame + (1 - MEAN_OVER_FRAME) * frame
+        x_sensed, _, _ = intent(t - self.sensor_delay)
+        x_then, v_then, a_then = intent(arrive)
+        x = self.planner.arm.chain.position(q) + (x_then - x_sensed)
+        self.q_ref, _ = self.posture.solve(x, self.q_ref)
+        dyn = self.dynamics
+        ff = None if dyn is None else dyn.feedforward_for_hand(self.q_ref, v_then, a_then)
+        self.last_feedforward = np.zeros(h) if ff is None else ff
+        res = self._plan(self.q_ref, ff)
+        want = np.concatenate([res.pressure_a, res.pressure_b])
+        if valves is None:
+            command = want
+        else:  # the command whose lag reaches `want` in a frame, within the rate and the supply
+            tau_v = valves.time_constant
+            if MEAN_OVER_FRAME:
+                reach = 1.0 + tau_v / frame * math.expm1(-frame / tau_v)
+            else:
+                reach = -math.expm1(-frame / tau_v)
+            command = self.p_model + (want - self.p_model) / reach
+            span = valves.max_rate * valves.time_constant
+            command = np.clip(command, self.p_model - span, self.p_model + span)
+            command = np.clip(command, valves.p_min, valves.p_max)
+        self.c_last, self.t_last = command, t
+        return command[:h], command[h:]
 
 
 def make_controller(
@@ -116,10 +213,11 @@ def make_controller(
     """A controller by name (:data:`CONTROLLERS`); ``horizon`` [s] is ``predict``'s look-ahead;
     ``rate_limit`` (frame [s], the valves' rate [kPa/s]): each plan capped at what the valves can
     make by the next frame from the last command (status ``rate_limited`` where that binds)."""
-    kinds: dict[str, type[Held] | type[Replan] | type[Predict]] = {
+    kinds: dict[str, type[Controller]] = {
         "held": Held,
         "replan": Replan,
         "predict": Predict,
+        "render": Render,
     }
     if name not in kinds:
         raise ValueError(f"controller must be one of {list(CONTROLLERS)}, got {name!r}")

@@ -95,7 +95,7 @@ def write_figure(traces: list[Trace], path: str | Path, title: str = "") -> Path
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
-    colors = {"held": "#7f7f7f", "replan": "#1f77b4", "predict": "#d62728"}
+    colors = {"held": "#7f7f7f", "replan": "#1f77b4", "predict": "#d62728", "render": "#2ca02c"}
     lo, hi = np.inf, -np.inf
     for tr in traces:
         rendered, _ = along_band(tr)

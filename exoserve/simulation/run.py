@@ -25,12 +25,13 @@ import numpy as np
 
 from exoserve.model.config import ExoConfig, load_config
 from exoserve.planning.planner import Planner
-from exoserve.simulation.controllers import Controller, make_controller
+from exoserve.simulation.controllers import Controller, Render, _still, make_controller
 from exoserve.simulation.dynamics import ArmDynamics
 from exoserve.simulation.scenario import Scenario
 from exoserve.simulation.user import ForceProfile, HandCoupling
 from exoserve.simulation.valves import Valves
 from exoserve.stiffness.exoskeleton import Exoskeleton
+from exoserve.stiffness.inverse_dynamics import InverseDynamics
 
 INTEGRATORS = ("rk4", "semi_implicit")
 
@@ -90,6 +91,7 @@ class Simulator:
         self.arm = self.exo.arm(arm)
         jd = cfg.dynamics.joint_damping if damping is None else float(damping)
         self.dynamics = ArmDynamics(self.arm, jd)
+        self.inverse_dynamics = InverseDynamics(self.arm.chain, jd)
         self.planner = Planner(self.arm, cfg.limits, cfg.planning)
         self.valves = Valves.from_config(cfg, valve_time_constant)
         self.user = user or HandCoupling(cfg.user.stiffness, cfg.user.damping)
@@ -98,16 +100,24 @@ class Simulator:
         self.sensor_delay = cfg.controller.sensor_delay
 
     def controller(
-        self, name: str, scenario: Scenario, objective: str = "min_pressure", rate_limited: bool = False
+        self,
+        name: str,
+        scenario: Scenario,
+        objective: str = "min_pressure",
+        rate_limited: bool = False,
+        feedforward: bool = True,
+        valve_lead: bool = True,
     ) -> Controller:
         """A controller of :data:`~exoserve.simulation.controllers.CONTROLLERS` on the scenario's
         band; ``predict`` looks ahead by ``[controller] predict_lookahead`` times (the valve time
         constant + the sensor delay + half a frame) [s]; ``rate_limited``: plans capped at the
-        valves' rate over a frame."""
+        valves' rate over a frame. ``render`` follows the scenario's path as the intended motion,
+        with the arm's inverse dynamics fed forward (``feedforward``) and the valves led
+        (``valve_lead``)."""
         lag = self.valves.time_constant + self.sensor_delay + 0.5 / self.frame_rate
         horizon = self.config.controller.predict_lookahead * lag
         limit = (1.0 / self.frame_rate, self.valves.max_rate) if rate_limited else None
-        return make_controller(
+        ctl = make_controller(
             name,
             self.planner,
             scenario.band.target(),
@@ -116,6 +126,15 @@ class Simulator:
             objective=objective,
             rate_limit=limit,
         )
+        if isinstance(ctl, Render):
+            ctl.configure(
+                scenario.intent.motion,
+                1.0 / self.frame_rate,
+                self.valves if valve_lead else None,
+                self.sensor_delay,
+                self.inverse_dynamics if feedforward else None,
+            )
+        return ctl
 
     def run(
         self,
@@ -130,6 +149,8 @@ class Simulator:
         if integrator not in INTEGRATORS:
             raise ValueError(f"integrator must be one of {list(INTEGRATORS)}, got {integrator!r}")
         ctl = self.controller(controller, scenario) if isinstance(controller, str) else controller
+        if push is not None and isinstance(ctl, Render):
+            ctl.intent = _still  # a push has no intended path
         ctl.reset()
         dyn, valves, user, dt = self.dynamics, self.valves, self.user, self.dt
         duration = scenario.path.duration if push is None else push.duration
@@ -158,7 +179,7 @@ class Simulator:
             q_hist[k], v_hist[k] = q, v
             if t[k] >= next_frame - 1e-12:
                 ks = max(k - delay, 0)
-                pa, pb = ctl.command(q_hist[ks], v_hist[ks])
+                pa, pb = ctl.command(q_hist[ks], v_hist[ks], float(t[k]))
                 p_cmd = np.concatenate([pa, pb])
                 next_frame += frame
             x, jac = dyn.hand(q)

@@ -1,7 +1,8 @@
 """Scenarios: the gymnastics band stretched from a start posture and back, and their scene file.
 
-A scene file (TOML; the packaged default ``exoserve/data/band_stretch.toml`` starts 2 cm past the
-band's rest length, ``band_stretch_preloaded.toml`` at the gymnastics scene's preloaded start) names the arm, the
+A scene file (TOML; the packaged default ``exoserve/data/band_stretch.toml`` starts 2 cm past
+the band's rest length, ``band_stretch_preloaded.toml`` at the gymnastics scene's preloaded
+start) names the arm, the
 band (anchor [m], stiffness [N/m], rest length [m]), the start posture [deg], the stretch [m]
 along the band's line away from its anchor, the speeds [m/s], the user's acceleration [m/s^2]
 and the pause [s] before and after. :func:`scenarios` turns it into one :class:`Scenario` per
@@ -62,6 +63,12 @@ class Scenario:
     start: np.ndarray
     path: StretchPath
     stretch_asked: float
+    intended: StretchPath | None = None  # the motion the scene intends (None: the user's path)
+
+    @property
+    def intent(self) -> StretchPath:
+        """The intended motion (the ``render`` controller's): ``intended``, else the path."""
+        return self.path if self.intended is None else self.intended
 
     @property
     def capped(self) -> bool:

@@ -36,13 +36,16 @@ def run_table(
     objective: str = "min_pressure",
     rate_limited: bool = False,
     push: ForceProfile | None = None,
+    feedforward: bool = True,
+    valve_lead: bool = True,
 ) -> tuple[list[Summary], list[Path]]:
     """Each controller at each speed [m/s] (default: the scene's) with the valves of ``config``
     (``valve_time_constant`` [s] overrides), planned with ``objective`` (``min_pressure``, or
     ``smooth``: the least change from the last command), capped at the valves' rate over a frame
     where ``rate_limited``; the summaries and the files written to ``out``. ``push``: the user
     pushes with this force profile instead of moving along the path (one run per controller,
-    from the scene's start posture; files tagged ``push``)."""
+    from the scene's start posture; files tagged ``push``). ``feedforward``, ``valve_lead``:
+    the ``render`` controller's parts (:meth:`Simulator.controller`)."""
     bad = [c for c in controllers if c not in CONTROLLERS]
     if bad:
         raise ValueError(f"controllers must be among {list(CONTROLLERS)}, got {bad}")
@@ -58,7 +61,9 @@ def run_table(
     for sc in runs:
         traces: list[Trace] = []
         for name in controllers:
-            trace = sim.run(sc, sim.controller(name, sc, objective, rate_limited), push=push)
+            trace = sim.run(
+                sc, sim.controller(name, sc, objective, rate_limited, feedforward, valve_lead), push=push
+            )
             traces.append(trace)
             summaries.append(summarize(trace))
             tag = "push" if push is not None else _tag(sc.path.speed)
@@ -83,10 +88,12 @@ def valve_sweep(
     scene: SceneFile,
     time_constants: Sequence[float],
     config: ExoConfig | None = None,
-    controllers: Sequence[str] = ("replan", "predict"),
+    controllers: Sequence[str] = ("replan", "predict", "render"),
     speeds: Sequence[float] | None = None,
     objective: str = "min_pressure",
     rate_limited: bool = False,
+    feedforward: bool = True,
+    valve_lead: bool = True,
 ) -> list[Summary]:
     """:func:`run_table` (no files) at each valve time constant [s]."""
     out: list[Summary] = []
@@ -99,6 +106,8 @@ def valve_sweep(
             valve_time_constant=tau,
             objective=objective,
             rate_limited=rate_limited,
+            feedforward=feedforward,
+            valve_lead=valve_lead,
         )
         out.extend(table[0])
     return out

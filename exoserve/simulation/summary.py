@@ -6,7 +6,8 @@ k * stretch (the force the stretch itself adds: RMS and worst, the headline) and
 run's largest ideal force (RMS and worst; a preloaded band makes these small). The felt slope
 [N/m]: the least-squares slope of the rendered force against the band's length during each
 cruise (the user at constant speed, out and back), against the ideal k. The share of the plans
-whose status is ``saturated_*`` (the target out of the plans' reach). The energy the device puts into the user [J]:
+whose status is ``saturated_*`` (the target out of the plans' reach).
+The energy the device puts into the user [J]:
 :math:`\int (-F_u)\cdot\dot X\,dt + U(X_{end}) - U(X_0)`, the work at the hand in excess of the
 ideal band's (U its potential): positive where the rendering injects energy (not passive).
 The lag [ms]: the shift of the ideal force that best matches the rendered one (least RMS); the

@@ -107,6 +107,23 @@ class StretchPath:
         v = np.where((out_t < 0.0) | (out_t > 2.0 * leg.duration), 0.0, v)
         return self.start + s[:, None] * self.direction, v[:, None] * self.direction
 
+    def motion(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The intended motion at time t [s]: the user's hand position (3,) [m], velocity (3,)
+        [m/s] and acceleration (3,) [m/s^2] (the acceleration of the path's ramps; zero while
+        cruising or still)."""
+        x, v = self.at(np.array([t]))
+        leg = self.leg
+        ramp, dur = leg.ramp, leg.duration
+        u = t - self.pause
+        a = 0.0
+        for start, sign in ((0.0, 1.0), (dur, -1.0)):
+            w = u - start
+            if 0.0 <= w < ramp:
+                a = sign * leg.acceleration
+            elif dur - ramp < w <= dur:
+                a = -sign * leg.acceleration
+        return x[0], v[0], a * self.direction
+
 
 @dataclass(frozen=True)
 class ForceProfile:

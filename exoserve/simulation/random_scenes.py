@@ -1,0 +1,197 @@
+r"""Random reachable scenes: how the controllers generalise (``exoserve simulate --random N``).
+
+Each scene is drawn from a seeded generator (``numpy.random.default_rng(seed)``), so a seed gives
+the same scenes on every machine:
+
+* a start posture uniform within the actuation ranges (the middle 80 % of each);
+* a band of 50-200 N/m whose anchor lies in a random direction from the hand, 0.3-0.8 m away;
+  half the scenes start near the rest length (0-3 cm past it), half preloaded (15-40 cm past);
+* a stretch of 5-25 cm asked for, cut where the arm can no longer follow the band's line (a
+  scene with less than 3 cm within reach is drawn again, as is one whose pull the planner's
+  limits refuse);
+* a user of 1-3 kN/m (damping 30 N s/m), valves of 10-80 ms (the parameter file's rate);
+* the user moves at the speeds asked for; the motion the scene *intends* (the ``render``
+  controller's) is the same path at a speed off by up to 15 % either way, drawn per scene (a
+  VR scene's nominal motion is not what the user does).
+
+:func:`random_study` runs each controller on each scene and :func:`format_random` prints each
+controller's median, p90 and worst of the RMS and worst errors (% of the swing k * stretch),
+the felt slopes' largest miss of k [%], the runs that inject energy and the largest drift of
+the redundant joint [deg] (the posture's distance from the reference posture of the hand's
+position, at the frames).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from exoserve.errors import InputError
+from exoserve.model.config import ExoConfig, load_config, parse_config
+from exoserve.simulation.band import Band
+from exoserve.simulation.controllers import CONTROLLERS
+from exoserve.simulation.posture import ReferencePosture
+from exoserve.simulation.run import Simulator
+from exoserve.simulation.scenario import Scenario, reachable_stretch
+from exoserve.simulation.summary import Summary, summarize
+from exoserve.simulation.user import HandCoupling, StretchPath
+
+# The smallest stretch within reach [m] a drawn scene keeps.
+MIN_STRETCH = 0.03
+# The intended motion's speed is the user's times 1 + U(-INTENT_SPEED_ERROR, +INTENT_SPEED_ERROR).
+INTENT_SPEED_ERROR = 0.15
+
+
+@dataclass(frozen=True)
+class RandomScene:
+    """One drawn scene: the scenario per speed, the user's stiffness [N/m], the valves' time
+    constant [s] and whether it starts preloaded."""
+
+    scenarios: list[Scenario]
+    user_stiffness: float
+    valve_time_constant: float
+    preloaded: bool
+
+
+@dataclass(frozen=True)
+class RandomRun:
+    """One controller on one scene at one speed: its summary, the redundant joint's largest
+    drift [deg], the scene's index."""
+
+    scene: int
+    summary: Summary
+    posture_drift_deg: float
+    preloaded: bool
+
+
+def draw_scenes(
+    n: int, seed: int, speeds: Sequence[float], config: ExoConfig | None = None
+) -> list[RandomScene]:
+    """``n`` reachable scenes from ``seed`` (module doc), one scenario per speed [m/s] each."""
+    cfg = config or load_config()
+    rng = np.random.default_rng(seed)
+    sim = Simulator(cfg)
+    arm, planner = sim.arm, sim.planner
+    lo = np.radians([j.actuation_range_deg[0] for j in cfg.joints])
+    hi = np.radians([j.actuation_range_deg[1] for j in cfg.joints])
+    out: list[RandomScene] = []
+    while len(out) < n:
+        start = lo + (hi - lo) * rng.uniform(0.1, 0.9, lo.size)
+        k = float(rng.uniform(50.0, 200.0))
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        length = float(rng.uniform(0.3, 0.8))
+        preloaded = bool(rng.uniform() < 0.5)
+        past = float(rng.uniform(0.15, 0.40) if preloaded else rng.uniform(0.0, 0.03))
+        stretch = float(rng.uniform(0.05, 0.25))
+        ku = float(rng.uniform(1000.0, 3000.0))
+        tau = float(rng.uniform(0.010, 0.080))
+        intent_factor = 1.0 + float(rng.uniform(-INTENT_SPEED_ERROR, INTENT_SPEED_ERROR))
+        x0 = arm.chain.position(start)
+        band = Band(x0 + length * direction, k, max(length - past, 0.0))
+        reach = reachable_stretch(arm, start, -direction, stretch)
+        if reach < MIN_STRETCH:
+            continue
+        try:  # the planner must take the band's pull at the start and at the far end
+            for x in (x0, x0 - reach * direction):
+                planner.check_hand_force(band.force(x))
+            planner.plan(start, band.target())
+        except InputError:
+            continue
+        hold = x0 - band.force(x0) / ku
+        scs = []
+        for v in speeds:
+            path = StretchPath(hold, -direction, reach, float(v), 10.0, 0.2)
+            scs.append(
+                Scenario(
+                    name=f"random-{seed}-{len(out)}",
+                    arm="right",
+                    band=band,
+                    start=start,
+                    path=path,
+                    stretch_asked=stretch,
+                    intended=replace(path, speed=float(v) * intent_factor),
+                )
+            )
+        out.append(RandomScene(scs, ku, tau, preloaded))
+    return out
+
+
+def posture_drift(
+    sim: Simulator, trace_q: np.ndarray, trace_x: np.ndarray, start: np.ndarray, every: int
+) -> float:
+    """The largest distance [deg] of the posture from the reference posture of the hand's
+    position (the redundant motion), at every ``every``-th sample."""
+    ik = ReferencePosture(sim.arm, start, iterations=8)
+    q_ref = start.copy()
+    worst = 0.0
+    for k in range(0, trace_q.shape[0], every):
+        q_ref, _ = ik.solve(trace_x[k], q_ref)
+        worst = max(worst, float(np.degrees(np.abs(trace_q[k] - q_ref).max())))
+    return worst
+
+
+def random_study(
+    n: int,
+    seed: int,
+    speeds: Sequence[float] = (0.3,),
+    controllers: Sequence[str] = CONTROLLERS,
+    config: ExoConfig | None = None,
+) -> list[RandomRun]:
+    """Each controller on ``n`` random scenes (:func:`draw_scenes`) at each speed [m/s]."""
+    cfg = config or load_config()
+    runs: list[RandomRun] = []
+    for i, scene in enumerate(draw_scenes(n, seed, speeds, cfg)):
+        data = cfg.model_dump()
+        data["valves"]["time_constant"] = scene.valve_time_constant
+        sim = Simulator(
+            parse_config(data, "random scene"), user=HandCoupling(scene.user_stiffness, cfg.user.damping)
+        )
+        for sc in scene.scenarios:
+            for name in controllers:
+                trace = sim.run(sc, sim.controller(name, sc))
+                drift = posture_drift(sim, trace.q, trace.x, sc.start, every=10)
+                runs.append(RandomRun(i, summarize(trace), drift, scene.preloaded))
+    return runs
+
+
+def _stats(values: list[float]) -> tuple[float, float, float]:
+    a = np.asarray(values, float)
+    return float(np.median(a)), float(np.percentile(a, 90)), float(a.max())
+
+
+def format_random(runs: Sequence[RandomRun], n: int, seed: int) -> str:
+    """Per controller and speed: median / p90 / worst of the RMS and worst errors [% of the
+    swing], the slopes' largest miss of k [%], runs injecting energy, the largest posture drift."""
+    rows = [
+        f"{n} random scenes, seed {seed} (errors as % of the swing k * stretch: median / p90 / worst)",
+        f"{'controller':>10} {'speed':>5} {'rms %':>20} {'worst %':>20} {'slope miss %':>20} "
+        f"{'inject':>6} {'drift deg':>9} {'sat>10%':>7}",
+    ]
+    keys = sorted({(r.summary.controller, r.summary.speed_m_s) for r in runs}, key=lambda k: (k[1], k[0]))
+    order = {c: i for i, c in enumerate(CONTROLLERS)}
+    keys.sort(key=lambda k: (k[1], order.get(k[0], 99)))
+    for name, speed in keys:
+        sel = [r for r in runs if r.summary.controller == name and r.summary.speed_m_s == speed]
+        rms = _stats([r.summary.rms_error_swing_percent for r in sel])
+        worst = _stats([r.summary.max_error_swing_percent for r in sel])
+        miss = []
+        for r in sel:
+            s, k = r.summary, r.summary.band_stiffness_n_per_m
+            slopes = [x for x in (s.slope_out_n_per_m, s.slope_back_n_per_m) if x == x]
+            miss.append(max((abs(x / k - 1.0) * 100.0 for x in slopes), default=float("nan")))
+        slope = _stats([m for m in miss if m == m] or [float("nan")])
+        inject = sum(1 for r in sel if r.summary.injected_energy_j > 0.0)
+        drift = max(r.posture_drift_deg for r in sel)
+        sat = sum(1 for r in sel if r.summary.saturated_share > 0.1)
+
+        def fmt(t: tuple[float, float, float]) -> str:
+            return f"{t[0]:6.2f} {t[1]:6.2f} {t[2]:6.1f}"
+
+        rows.append(
+            f"{name:>10} {speed:5.2f} {fmt(rms):>20} {fmt(worst):>20} {fmt(slope):>20} "
+            f"{inject:>3}/{len(sel):<2} {drift:9.1f} {sat:>7}"
+        )
+    return "\n".join(rows)

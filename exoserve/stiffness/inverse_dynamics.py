@@ -1,0 +1,85 @@
+r"""The torque the arm's own motion needs: inverse dynamics for a feedforward (docs/simulation.md).
+
+The planner's torque command is quasi-static: :math:`Q = G(q) + J^T F_{dev}` holds the arm still
+against gravity and the device's force on the hand. An arm that moves also needs
+
+.. math::
+
+    \tau_{ff} = M(q)\,\ddot q + C(q, \dot q)\,\dot q + D\,\dot q
+
+(the inertia, the Coriolis and centrifugal terms and the joints' viscous damping D [N m s/rad]);
+without it the user feels the arm's mass and damping on top of the rendered force. With
+:math:`\tau_m = Q + \tau_{ff}` the muscles cancel those terms, as the paper's feedforward does
+for gravity. :math:`\ddot q` must be the motion the scene *intends* (a trajectory, or a hand
+acceleration a client knows); the measured acceleration fed back makes an algebraic loop.
+
+:func:`inertia_coriolis_damping_torque` is RNEA(q, v, a) - G(q) + D v (Pinocchio);
+:func:`joint_motion_for_hand` turns an intended hand velocity [m/s] and acceleration [m/s^2]
+into joint ones at q: :math:`\dot q = J^+ \dot X`, :math:`\ddot q = J^+(\ddot X - \dot J \dot q)`
+(least-norm, damped pseudo-inverse: the redundant joint is given no motion of its own).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from exoserve.model.robot import Chain
+
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+# Damping [m^2/rad^2] of the least-squares inverse J^T (J J^T + lambda I)^-1 (near singularities).
+PSEUDO_INVERSE_DAMPING = 1e-9
+
+
+class InverseDynamics:
+    """One arm chain's inverse dynamics with its own Pinocchio ``Data`` (not thread-safe).
+
+    Args:
+        chain: the arm's chain (joints in the model's order).
+        damping: the joints' viscous damping D [N m s/rad] (a number, or one per joint).
+    """
+
+    def __init__(self, chain: Chain, damping: float | np.ndarray) -> None:
+        if not chain._identity:
+            raise ValueError("the arm's chain must list its joints in the model's order")
+        self.model, self.frame_id = chain.model, chain.frame_id
+        self.data = self.model.createData()
+        self.damping = np.broadcast_to(np.asarray(damping, float), (chain.nq,)).copy()
+        self.nq = chain.nq
+
+    def inertia_coriolis_damping_torque(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """M(q) a + C(q, v) v + D v [N m] at angles q [rad], velocities v [rad/s] and
+        accelerations a [rad/s^2] (RNEA less the gravity torque; gravity is the planner's)."""
+        q, v, a = (np.asarray(x, float) for x in (q, v, a))
+        for name, x in (("q", q), ("v", v), ("a", a)):
+            if x.shape != (self.nq,) or not np.all(np.isfinite(x)):
+                raise ValueError(f"{name} must be {self.nq} finite numbers, got {x!r}")
+        model, data = self.model, self.data
+        tau = pin.rnea(model, data, q, v, a) - pin.computeGeneralizedGravity(model, data, q)
+        return np.asarray(tau) + self.damping * v
+
+    def joint_motion_for_hand(
+        self, q: np.ndarray, hand_velocity: np.ndarray, hand_acceleration: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(v [rad/s], a [rad/s^2]): the least-norm joint motion at q [rad] whose hand moves at
+        ``hand_velocity`` [m/s] with ``hand_acceleration`` [m/s^2] (robot frame)."""
+        model, data, fid = self.model, self.data, self.frame_id
+        q = np.asarray(q, float)
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacement(model, data, fid)
+        jac = pin.getFrameJacobian(model, data, fid, _LWA)[:3]
+        pinv = jac.T @ np.linalg.inv(jac @ jac.T + PSEUDO_INVERSE_DAMPING * np.eye(3))
+        v = pinv @ np.asarray(hand_velocity, float)
+        pin.forwardKinematics(model, data, q, v, np.zeros(self.nq))
+        bias = pin.getFrameClassicalAcceleration(model, data, fid, _LWA).linear  # Jdot v
+        a = pinv @ (np.asarray(hand_acceleration, float) - bias)
+        return v, a
+
+    def feedforward_for_hand(
+        self, q: np.ndarray, hand_velocity: np.ndarray, hand_acceleration: np.ndarray
+    ) -> np.ndarray:
+        """:meth:`inertia_coriolis_damping_torque` [N m] of :meth:`joint_motion_for_hand`: the
+        torque that moves the arm at q [rad] with the hand's intended velocity [m/s] and
+        acceleration [m/s^2]."""
+        v, a = self.joint_motion_for_hand(q, hand_velocity, hand_acceleration)
+        return self.inertia_coriolis_damping_torque(q, v, a)
