@@ -136,9 +136,11 @@ def test_the_summary_in_the_haptics_engineers_terms(sim):
     rms_n = float(np.sqrt(np.mean((rendered - ideal) ** 2)))
     assert s.rms_error_n == pytest.approx(rms_n)
     assert s.rms_error_swing_percent == pytest.approx(100 * rms_n / (100.0 * sc.path.stretch))
-    assert s.saturated_share in (0.0, 1.0)  # held: one plan
-    # held's natural stiffness is what the user feels: stiffer than the band (docs)
-    assert s.slope_out_n_per_m > 100.0 and s.slope_back_n_per_m > 100.0
+    assert s.saturated_share == 0.0 and s.plan_statuses == {"ok": 1}  # held: one plan, 100 N/m met
+    # held's natural stiffness (its plan reaches the band's 100 N/m) is what the user feels
+    # going out near the start; coming back the arm's damping and mass add to it
+    assert s.slope_out_n_per_m == pytest.approx(100.0, rel=0.1)
+    assert np.isfinite(s.slope_back_n_per_m)
 
 
 def test_the_table_says_worst_and_flags_saturated_runs(capsys):
