@@ -264,7 +264,9 @@ def _simulate(args: argparse.Namespace) -> int:
         if args.random < 1:
             print("exoserve: error: --random: give at least 1 scene", file=sys.stderr)
             return 2
-        runs = random_study(args.random, args.seed, speeds or [0.3], controllers, cfg)
+        runs = random_study(
+            args.random, args.seed, speeds or [0.3], controllers, cfg, not args.no_passivity_observer
+        )
         if args.json:
             rows = [
                 {"scene": r.scene, "preloaded": r.preloaded, "posture_drift_deg": r.posture_drift_deg}
@@ -299,6 +301,7 @@ def _simulate(args: argparse.Namespace) -> int:
             rate_limited=args.rate_limited,
             feedforward=not args.no_feedforward,
             valve_lead=not args.no_valve_lead,
+            passivity_observer=not args.no_passivity_observer,
         )
         paths: list = []
     else:
@@ -315,6 +318,7 @@ def _simulate(args: argparse.Namespace) -> int:
             push=push,
             feedforward=not args.no_feedforward,
             valve_lead=not args.no_valve_lead,
+            passivity_observer=not args.no_passivity_observer,
         )
     if args.json:
         print(json.dumps([s.as_dict() for s in summaries], indent=2))
@@ -598,6 +602,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sm.add_argument(
         "--no-valve-lead", action="store_true", help="render: command the plan itself, not the valves' lead"
+    )
+    sm.add_argument(
+        "--no-passivity-observer",
+        action="store_true",
+        help="render: keep the feedforward and the lead when the device puts energy into the user",
     )
     sm.add_argument(
         "--random",

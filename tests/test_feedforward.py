@@ -109,13 +109,14 @@ def test_with_near_ideal_valves_the_feedforward_cancels_the_arms_dynamics():
     sim = Simulator(_near_ideal(load_config()))
     scene = with_changes(load_scene_file(), stretch=0.02, pause=0.1)
     fast, slow = (scenarios(scene, sim.arm, sim.config, sim.user.stiffness, [v])[0] for v in (0.3, 0.01))
-    quasi = sim.run(slow, sim.controller("render", slow))
+    # the feedforward alone (the observer off: it would back off on this run's +0.01 J)
+    quasi = sim.run(slow, sim.controller("render", slow, passivity_observer=False))
     f_slow, _ = along_band(quasi)
     s_slow = stretch(quasi)
     out = np.argmax(s_slow)  # the slow run's way out: its force against its stretch
     order = np.argsort(s_slow[:out])
     for name, ff in (("render", True), ("predict", False)):
-        run = sim.run(fast, sim.controller(name, fast, feedforward=ff))
+        run = sim.run(fast, sim.controller(name, fast, feedforward=ff, passivity_observer=False))
         f_fast, _ = along_band(run)
         s_fast = stretch(run)
         moving = s_fast > 0.001  # where the slow run has samples on both sides
@@ -165,3 +166,14 @@ def test_random_scenes_are_drawn_reachable_and_reproducible():
         assert 50.0 <= sx.band.stiffness <= 200.0
         assert 0.010 <= x.valve_time_constant <= 0.080
         assert 1000.0 <= x.user_stiffness <= 3000.0
+
+
+def test_the_passivity_observer_backs_off_on_a_run_that_injects_energy(sim):
+    scene = with_changes(load_scene_file(), stretch=0.08, pause=0.1)
+    sc = scenarios(scene, sim.arm, sim.config, sim.user.stiffness, [0.3])[0]
+    free = sim.run(sc, sim.controller("render", sc, passivity_observer=False))
+    assert summarize(free).injected_energy_j > 0.0  # without the observer this run injects
+    ctl = sim.controller("render", sc)
+    observed = sim.run(sc, ctl)
+    assert ctl.observer.backed_off > 0  # type: ignore[attr-defined]
+    assert summarize(observed).injected_energy_j <= 0.0  # and with it, the run is passive

@@ -15,7 +15,8 @@ the bundles' commanded pressures (pa, pb) [kPa]:
   valves: it keeps a model of the valves' state from its own commands and commands the pressure
   that the valves' first-order lag turns into the plan by the next frame, within the rate (the
   command stays within rate * tau_v of the valves' state, where the rate never binds) and the
-  supply range.
+  supply range. A passivity observer (:class:`PassivityObserver`) scales the feedforward and
+  the lead down while the energy the device has put into the user exceeds the ideal band's.
 
 The plans are :class:`exoserve.planning.planner.Planner`'s (the service's), band target with its
 pull in the torque command. The reference posture (:mod:`exoserve.simulation.posture`) keeps the
@@ -27,6 +28,7 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -91,9 +93,12 @@ class Controller(ABC):
         return self.first.pressure_a, self.first.pressure_b
 
     @abstractmethod
-    def command(self, q: np.ndarray, v: np.ndarray, t: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    def command(
+        self, q: np.ndarray, v: np.ndarray, t: float = 0.0, injected: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(pa, pb) [kPa] from the sensed angles q [rad] and velocities v [rad/s] at the frame's
-        time t [s]."""
+        time t [s]; ``injected`` [J]: the energy the device has put into the user so far beyond
+        the ideal band's (its passivity observer's input; None: not measured)."""
 
     def _at(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The plan at the reference posture of hand position x [m]."""
@@ -107,7 +112,9 @@ class Held(Controller):
 
     name = "held"
 
-    def command(self, q: np.ndarray, v: np.ndarray, t: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    def command(
+        self, q: np.ndarray, v: np.ndarray, t: float = 0.0, injected: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         return self.initial()
 
 
@@ -116,7 +123,9 @@ class Replan(Controller):
 
     name = "replan"
 
-    def command(self, q: np.ndarray, v: np.ndarray, t: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    def command(
+        self, q: np.ndarray, v: np.ndarray, t: float = 0.0, injected: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         return self._at(self.planner.arm.chain.position(q))
 
 
@@ -126,13 +135,40 @@ class Predict(Controller):
     name = "predict"
     horizon = 0.0
 
-    def command(self, q: np.ndarray, v: np.ndarray, t: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    def command(
+        self, q: np.ndarray, v: np.ndarray, t: float = 0.0, injected: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         kin = self.planner.arm.chain.kinematics(q)
         return self._at(kin.position + kin.jacobian @ v * self.horizon)
 
 
 def _still(t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.zeros(3), np.zeros(3), np.zeros(3)
+
+
+@dataclass
+class PassivityObserver:
+    """Time-domain passivity: the compensation's share alpha in [0, 1] backs off (to 0 within
+    ``back_off`` s) while the energy the device has put into the user beyond the ideal band's is
+    above ``threshold`` [J], and comes back (to 1 within ``recover`` s) while it is not.
+    ASSUMED times; the energy is measured at the hand (the device's power, -F_u . X')."""
+
+    threshold: float = 0.0
+    back_off: float = 0.05
+    recover: float = 0.5
+    alpha: float = 1.0
+    backed_off: int = 0  # frames at which it backed off
+
+    def update(self, injected: float | None, dt: float) -> float:
+        """The share alpha after a frame of dt [s] with ``injected`` [J] (None: unchanged)."""
+        if injected is None:
+            return self.alpha
+        if injected > self.threshold:
+            self.alpha = max(0.0, self.alpha - dt / self.back_off)
+            self.backed_off += 1
+        else:
+            self.alpha = min(1.0, self.alpha + dt / self.recover)
+        return self.alpha
 
 
 class Render(Controller):
@@ -146,6 +182,7 @@ class Render(Controller):
     valves: Valves | None = None
     sensor_delay = 0.0
     dynamics: InverseDynamics | None = None
+    observe: bool = True  # the passivity observer scales the feedforward and the lead
 
     def configure(
         self,
@@ -169,9 +206,13 @@ class Render(Controller):
         self.c_last = self.p_model.copy()
         self.t_last: float | None = None
         self.last_feedforward = np.zeros(self.planner.h)
+        self.observer = PassivityObserver()
 
-    def command(self, q: np.ndarray, v: np.ndarray, t: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    def command(
+        self, q: np.ndarray, v: np.ndarray, t: float = 0.0, injected: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         h, valves, intent, frame = self.planner.h, self.valves, self.intent, self.frame
+        alpha = self.observer.update(injected, frame) if self.observe else 1.0
         if valves is not None and self.t_last is not None:  # the valves since the last frame
             decay = math.exp(-(t - self.t_last) / valves.time_constant)
             self.p_model = self.c_last + (self.p_model - self.c_last) * decay
@@ -181,7 +222,7 @@ class Render(Controller):
         x = self.planner.arm.chain.position(q) + (x_then - x_sensed)
         self.q_ref, _ = self.posture.solve(x, self.q_ref)
         dyn = self.dynamics
-        ff = None if dyn is None else dyn.feedforward_for_hand(self.q_ref, v_then, a_then)
+        ff = None if dyn is None else alpha * dyn.feedforward_for_hand(self.q_ref, v_then, a_then)
         self.last_feedforward = np.zeros(h) if ff is None else ff
         res = self._plan(self.q_ref, ff)
         want = np.concatenate([res.pressure_a, res.pressure_b])
@@ -193,7 +234,7 @@ class Render(Controller):
                 reach = 1.0 + tau_v / frame * math.expm1(-frame / tau_v)
             else:
                 reach = -math.expm1(-frame / tau_v)
-            command = self.p_model + (want - self.p_model) / reach
+            command = want + alpha * (self.p_model + (want - self.p_model) / reach - want)
             span = valves.max_rate * valves.time_constant
             command = np.clip(command, self.p_model - span, self.p_model + span)
             command = np.clip(command, valves.p_min, valves.p_max)

@@ -139,8 +139,10 @@ def random_study(
     speeds: Sequence[float] = (0.3,),
     controllers: Sequence[str] = CONTROLLERS,
     config: ExoConfig | None = None,
+    passivity_observer: bool = True,
 ) -> list[RandomRun]:
-    """Each controller on ``n`` random scenes (:func:`draw_scenes`) at each speed [m/s]."""
+    """Each controller on ``n`` random scenes (:func:`draw_scenes`) at each speed [m/s]
+    (``passivity_observer``: the ``render`` controller's)."""
     cfg = config or load_config()
     runs: list[RandomRun] = []
     for i, scene in enumerate(draw_scenes(n, seed, speeds, cfg)):
@@ -151,7 +153,7 @@ def random_study(
         )
         for sc in scene.scenarios:
             for name in controllers:
-                trace = sim.run(sc, sim.controller(name, sc))
+                trace = sim.run(sc, sim.controller(name, sc, passivity_observer=passivity_observer))
                 drift = posture_drift(sim, trace.q, trace.x, sc.start, every=10)
                 runs.append(RandomRun(i, summarize(trace), drift, scene.preloaded))
     return runs

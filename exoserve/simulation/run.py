@@ -107,13 +107,14 @@ class Simulator:
         rate_limited: bool = False,
         feedforward: bool = True,
         valve_lead: bool = True,
+        passivity_observer: bool = True,
     ) -> Controller:
         """A controller of :data:`~exoserve.simulation.controllers.CONTROLLERS` on the scenario's
         band; ``predict`` looks ahead by ``[controller] predict_lookahead`` times (the valve time
         constant + the sensor delay + half a frame) [s]; ``rate_limited``: plans capped at the
         valves' rate over a frame. ``render`` follows the scenario's path as the intended motion,
         with the arm's inverse dynamics fed forward (``feedforward``) and the valves led
-        (``valve_lead``)."""
+        (``valve_lead``), both backed off by its passivity observer (``passivity_observer``)."""
         lag = self.valves.time_constant + self.sensor_delay + 0.5 / self.frame_rate
         horizon = self.config.controller.predict_lookahead * lag
         limit = (1.0 / self.frame_rate, self.valves.max_rate) if rate_limited else None
@@ -134,6 +135,7 @@ class Simulator:
                 self.sensor_delay,
                 self.inverse_dynamics if feedforward else None,
             )
+            ctl.observe = passivity_observer
         return ctl
 
     def run(
@@ -175,11 +177,19 @@ class Simulator:
         v = np.zeros(dyn.h)
         next_frame = 0.0
         ku, du, damping = user.stiffness, user.damping, dyn.damping
+        band = scenario.band
+        work = np.zeros(n)  # the device's work on the user so far [J] (trapezoids), for observers
+        u0 = float(band.potential(dyn.hand(q)[0]))
         for k in range(n):
             q_hist[k], v_hist[k] = q, v
             if t[k] >= next_frame - 1e-12:
                 ks = max(k - delay, 0)
-                pa, pb = ctl.command(q_hist[ks], v_hist[ks], float(t[k]))
+                if ks < k:
+                    injected = work[ks] + float(band.potential(x_out[ks])) - u0
+                else:  # this step's work is not in yet
+                    injected = work[k - 1] if k > 0 else 0.0
+                    injected += float(band.potential(dyn.hand(q)[0])) - u0
+                pa, pb = ctl.command(q_hist[ks], v_hist[ks], float(t[k]), injected)
                 p_cmd = np.concatenate([pa, pb])
                 next_frame += frame
             x, jac = dyn.hand(q)
@@ -191,6 +201,8 @@ class Simulator:
                 xu[k] = x
             x_out[k], f_out[k] = x, -fu
             power[k] = -fu @ xdot
+            if k > 0:
+                work[k] = work[k - 1] + 0.5 * dt * (power[k] + power[k - 1])
             p_cmd_out[k], p_out[k] = p_cmd, p
             if k == n - 1:
                 break

@@ -38,6 +38,7 @@ def run_table(
     push: ForceProfile | None = None,
     feedforward: bool = True,
     valve_lead: bool = True,
+    passivity_observer: bool = True,
 ) -> tuple[list[Summary], list[Path]]:
     """Each controller at each speed [m/s] (default: the scene's) with the valves of ``config``
     (``valve_time_constant`` [s] overrides), planned with ``objective`` (``min_pressure``, or
@@ -62,7 +63,11 @@ def run_table(
         traces: list[Trace] = []
         for name in controllers:
             trace = sim.run(
-                sc, sim.controller(name, sc, objective, rate_limited, feedforward, valve_lead), push=push
+                sc,
+                sim.controller(
+                    name, sc, objective, rate_limited, feedforward, valve_lead, passivity_observer
+                ),
+                push=push,
             )
             traces.append(trace)
             summaries.append(summarize(trace))
@@ -94,6 +99,7 @@ def valve_sweep(
     rate_limited: bool = False,
     feedforward: bool = True,
     valve_lead: bool = True,
+    passivity_observer: bool = True,
 ) -> list[Summary]:
     """:func:`run_table` (no files) at each valve time constant [s]."""
     out: list[Summary] = []
@@ -108,6 +114,7 @@ def valve_sweep(
             rate_limited=rate_limited,
             feedforward=feedforward,
             valve_lead=valve_lead,
+            passivity_observer=passivity_observer,
         )
         out.extend(table[0])
     return out
