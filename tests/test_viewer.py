@@ -127,7 +127,7 @@ def test_replay_of_a_simulation_file(viewer, exo, tmp_path):
     rows = np.loadtxt(path, delimiter=",", skiprows=2)
     assert arm == "right" and len(points) == int(rows[-1, 0] * 30.0 + 1e-9) + 1
     np.testing.assert_allclose(points[3].q, rows[100, 1:5])  # t = 0.1 s
-    assert points[0].target.rest_length == 0.15
+    assert points[0].target.rest_length == 0.518  # the default scene: 2 cm past its rest length
     viewer.load_replay(arm, points, fps=30.0)
     assert viewer.step_sl.max == len(points) - 1
     viewer.replay = []
