@@ -106,8 +106,8 @@ def test_replay_of_the_gymnastics_path(viewer):
 def test_replay_of_a_simulation_file_shows_the_run_s_own_numbers(viewer, exo, tmp_path):
     """`exoserve view --replay run.csv`: each step shows the CSV's own columns (its posture, hand,
     actual pressures in the bars with the commanded ones in the captions, the force on the hand
-    against the ideal band's) and the band of its header (the rest length box reads 0.15 m, not
-    0); nothing is planned again. The ellipsoid is the forward model's at those pressures."""
+    against the ideal band's) and the band of its header (the rest length box reads the run's
+    0.518 m, not 0); nothing is planned again. The ellipsoid is the forward model's at those pressures."""
     from exoserve.cli import main
 
     args = ["simulate", "--controller", "replan", "--speed", "1", "--stretch", "0.05", "--out", str(tmp_path)]
@@ -118,7 +118,7 @@ def test_replay_of_a_simulation_file_shows_the_run_s_own_numbers(viewer, exo, tm
     header = __import__("json").loads(path.read_text().splitlines()[0].removeprefix("# exoserve simulate "))
     assert run.arm == "right" and len(run) == int(rows[-1, 0] * 30.0 + 1e-9) + 1
     np.testing.assert_allclose(run.q[3], rows[100, 1:5])  # t = 0.1 s
-    assert run.band.rest_length == header["rest_length"] == 0.15
+    assert run.band.rest_length == header["rest_length"] == 0.518  # the default scene: 2 cm past its rest
     planned = viewer.planners["right"].plan
     calls = []
     viewer.planners["right"].plan = lambda *a, **k: calls.append(a) or planned(*a, **k)  # type: ignore[method-assign]
@@ -126,7 +126,7 @@ def test_replay_of_a_simulation_file_shows_the_run_s_own_numbers(viewer, exo, tm
         viewer.load_simulation(run, fps=30.0)
         c = viewer.controls
         assert c.step_sl.max == len(run) - 1
-        assert c.rest_in.value == pytest.approx(0.15) and c.stiffness_in.value == header["band_stiffness"]
+        assert c.rest_in.value == pytest.approx(0.518) and c.stiffness_in.value == header["band_stiffness"]
         c.step_sl.value = 3  # the step slider shows step 3: the CSV's row at t = 0.1 s
         row = rows[100]
         names = ["t", "q1", "q2", "q3", "q4", "x", "y", "z", "xu", "yu", "zu"]

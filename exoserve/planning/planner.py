@@ -53,6 +53,7 @@ class Planner(PlanContext):
         pressure_weight: float | None = None,
         deadline: Deadline | float | None = None,
         rate_limit: RateLimit | None = None,
+        torque_feedforward: np.ndarray | None = None,
     ) -> PlanResult:
         """Plan pressures at joint angles q [rad] for ``target`` (robot frame).
 
@@ -80,6 +81,9 @@ class Planner(PlanContext):
                 [kPa], dt [s], rate [kPa/s]): where the plan needs more change, the reachable
                 plan closest to the target, status ``rate_limited``
                 (:mod:`exoserve.planning.rate_limit`).
+            torque_feedforward: (4,) torque [N m] added to the torque command, e.g. the arm's
+                inverse dynamics M q'' + C q' + D q' of the intended motion
+                (:mod:`exoserve.stiffness.inverse_dynamics`); default none (quasi-static).
 
         Raises:
             InputError and its children, before any solve.
@@ -94,12 +98,13 @@ class Planner(PlanContext):
         if rate_limit is not None:
             self.check_previous(rate_limit.previous)
             with deadline_within(deadline) if deadline is not None else nullcontext():
-                prep = self.prepare(q, hand_force, target, stiffness_model)
+                prep = self.prepare(q, hand_force, target, stiffness_model, torque_feedforward)
                 return plan_rate_limited(self, prep, rate_limit, lambda p: self._plan(p, target, goal, reach))
+        ff = torque_feedforward
         if deadline is None:
-            return self._plan(self.prepare(q, hand_force, target, stiffness_model), target, goal, reach)
+            return self._plan(self.prepare(q, hand_force, target, stiffness_model, ff), target, goal, reach)
         with deadline_within(deadline):
-            return self._plan(self.prepare(q, hand_force, target, stiffness_model), target, goal, reach)
+            return self._plan(self.prepare(q, hand_force, target, stiffness_model, ff), target, goal, reach)
 
     def fallback(
         self,

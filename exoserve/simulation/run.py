@@ -5,9 +5,11 @@ Each step (dt [s], from the parameter file's ``[dynamics].step``):
 1. at a frame (every 1/frame_rate s) the controller plans from the pose sensed
    ``sensor_delay`` s ago; its pressures become the valves' command;
 2. the user's coupling force F_u [N] from the hand's position and velocity;
-3. ABA for q'' under tau_m(q, p) - D q' + J^T F_u, then the semi-implicit (symplectic) Euler
-   step v += dt q'', q += dt v; or, with ``integrator="rk4"``, a classical Runge-Kutta step at
-   the step's pressures;
+3. ABA for q'' under tau_m(q, p) - D q' + J^T F_u, integrated by a classical Runge-Kutta step
+   (``integrator="rk4"``, the default) at the step's pressures, the user's hand interpolated
+   linearly over the step; its energy error at the runs' 1 ms step is tested
+   (tests/test_simulation.py: 8e-6 J over a 1 s undamped swing, where the semi-implicit Euler
+   step, ``integrator="semi_implicit"``, v += dt q'', q += dt v, gains 0.4 J);
 4. the valves advance toward their command (:mod:`exoserve.simulation.valves`).
 
 Everything is deterministic: no clocks, no random numbers. :class:`Simulator` holds what is
@@ -23,14 +25,15 @@ import numpy as np
 
 from exoserve.model.config import ExoConfig, load_config
 from exoserve.planning.planner import Planner
-from exoserve.simulation.controllers import Controller, make_controller
+from exoserve.simulation.controllers import Controller, Render, _still, make_controller
 from exoserve.simulation.dynamics import ArmDynamics
 from exoserve.simulation.scenario import Scenario
 from exoserve.simulation.user import ForceProfile, HandCoupling
 from exoserve.simulation.valves import Valves
 from exoserve.stiffness.exoskeleton import Exoskeleton
+from exoserve.stiffness.inverse_dynamics import InverseDynamics
 
-INTEGRATORS = ("semi_implicit", "rk4")
+INTEGRATORS = ("rk4", "semi_implicit")
 
 
 @dataclass
@@ -88,6 +91,7 @@ class Simulator:
         self.arm = self.exo.arm(arm)
         jd = cfg.dynamics.joint_damping if damping is None else float(damping)
         self.dynamics = ArmDynamics(self.arm, jd)
+        self.inverse_dynamics = InverseDynamics(self.arm.chain, jd)
         self.planner = Planner(self.arm, cfg.limits, cfg.planning)
         self.valves = Valves.from_config(cfg, valve_time_constant)
         self.user = user or HandCoupling(cfg.user.stiffness, cfg.user.damping)
@@ -96,16 +100,25 @@ class Simulator:
         self.sensor_delay = cfg.controller.sensor_delay
 
     def controller(
-        self, name: str, scenario: Scenario, objective: str = "min_pressure", rate_limited: bool = False
+        self,
+        name: str,
+        scenario: Scenario,
+        objective: str = "min_pressure",
+        rate_limited: bool = False,
+        feedforward: bool = True,
+        valve_lead: bool = True,
+        passivity_observer: bool = True,
     ) -> Controller:
         """A controller of :data:`~exoserve.simulation.controllers.CONTROLLERS` on the scenario's
         band; ``predict`` looks ahead by ``[controller] predict_lookahead`` times (the valve time
         constant + the sensor delay + half a frame) [s]; ``rate_limited``: plans capped at the
-        valves' rate over a frame."""
+        valves' rate over a frame. ``render`` follows the scenario's path as the intended motion,
+        with the arm's inverse dynamics fed forward (``feedforward``) and the valves led
+        (``valve_lead``), both backed off by its passivity observer (``passivity_observer``)."""
         lag = self.valves.time_constant + self.sensor_delay + 0.5 / self.frame_rate
         horizon = self.config.controller.predict_lookahead * lag
         limit = (1.0 / self.frame_rate, self.valves.max_rate) if rate_limited else None
-        return make_controller(
+        ctl = make_controller(
             name,
             self.planner,
             scenario.band.target(),
@@ -114,12 +127,22 @@ class Simulator:
             objective=objective,
             rate_limit=limit,
         )
+        if isinstance(ctl, Render):
+            ctl.configure(
+                scenario.intent.motion,
+                1.0 / self.frame_rate,
+                self.valves if valve_lead else None,
+                self.sensor_delay,
+                self.inverse_dynamics if feedforward else None,
+            )
+            ctl.observe = passivity_observer
+        return ctl
 
     def run(
         self,
         scenario: Scenario,
         controller: str | Controller,
-        integrator: str = "semi_implicit",
+        integrator: str = "rk4",
         push: ForceProfile | None = None,
     ) -> Trace:
         """Simulate ``scenario`` under ``controller`` (a name or a built one) [see module doc].
@@ -128,6 +151,8 @@ class Simulator:
         if integrator not in INTEGRATORS:
             raise ValueError(f"integrator must be one of {list(INTEGRATORS)}, got {integrator!r}")
         ctl = self.controller(controller, scenario) if isinstance(controller, str) else controller
+        if push is not None and isinstance(ctl, Render):
+            ctl.intent = _still  # a push has no intended path
         ctl.reset()
         dyn, valves, user, dt = self.dynamics, self.valves, self.user, self.dt
         duration = scenario.path.duration if push is None else push.duration
@@ -152,11 +177,19 @@ class Simulator:
         v = np.zeros(dyn.h)
         next_frame = 0.0
         ku, du, damping = user.stiffness, user.damping, dyn.damping
+        band = scenario.band
+        work = np.zeros(n)  # the device's work on the user so far [J] (trapezoids), for observers
+        u0 = float(band.potential(dyn.hand(q)[0]))
         for k in range(n):
             q_hist[k], v_hist[k] = q, v
             if t[k] >= next_frame - 1e-12:
                 ks = max(k - delay, 0)
-                pa, pb = ctl.command(q_hist[ks], v_hist[ks])
+                if ks < k:
+                    injected = work[ks] + float(band.potential(x_out[ks])) - u0
+                else:  # this step's work is not in yet
+                    injected = work[k - 1] if k > 0 else 0.0
+                    injected += float(band.potential(dyn.hand(q)[0])) - u0
+                pa, pb = ctl.command(q_hist[ks], v_hist[ks], float(t[k]), injected)
                 p_cmd = np.concatenate([pa, pb])
                 next_frame += frame
             x, jac = dyn.hand(q)
@@ -168,6 +201,8 @@ class Simulator:
                 xu[k] = x
             x_out[k], f_out[k] = x, -fu
             power[k] = -fu @ xdot
+            if k > 0:
+                work[k] = work[k - 1] + 0.5 * dt * (power[k] + power[k - 1])
             p_cmd_out[k], p_out[k] = p_cmd, p
             if k == n - 1:
                 break
@@ -235,13 +270,14 @@ def rk4_step(
     """One classical Runge-Kutta step dt [s] of (q [rad], v [rad/s]) at fixed pressures p (8,)
     [kPa] (pa then pb); ``user_force(X [m], dX/dt [m/s], s)`` [N] is the user's force on the
     hand at the fraction s in [0, 1] of the step (None: no user)."""
-    h = dyn.h
-    pa, pb = p[:h], p[h:]
+    damping = dyn.damping
 
     def f(qq: np.ndarray, vv: np.ndarray, s: float) -> np.ndarray:
-        x, jac = dyn.hand(qq)
-        fu = np.zeros(3) if user_force is None else user_force(x, jac @ vv, s)
-        return dyn.acceleration(qq, vv, dyn.torque(qq, vv, pa, pb, jac=jac, user=fu))
+        tau = dyn.muscle_torque_stacked(qq, p) - damping * vv
+        if user_force is not None:
+            x, jac = dyn.hand(qq)
+            tau = tau + jac.T @ user_force(x, jac @ vv, s)
+        return dyn.acceleration(qq, vv, tau)
 
     a1 = f(q, v, 0.0)
     q2, v2 = q + 0.5 * dt * v, v + 0.5 * dt * a1
