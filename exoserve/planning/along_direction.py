@@ -60,12 +60,15 @@ _EYE_F = {n: np.asfortranarray(np.eye(n)) for n in range(1, 9)}
 
 class DirectionSolution(NamedTuple):
     """A stiffness plan along one direction: D [N m/rad], the objective value, and whether
-    every KKT condition was met (``converged``); ``iterations`` counts active-set or Newton steps."""
+    every KKT condition was met (``converged``); ``iterations`` counts active-set or Newton steps;
+    ``margin_binds``: (least pressure) the optimum without the stability margin was found and
+    breaks the margin, so the problem with it is the caller's."""
 
     d: np.ndarray
     value: float
     converged: bool
     iterations: int
+    margin_binds: bool = False
 
 
 def _floats(x) -> list:
@@ -220,15 +223,32 @@ def least_pressure(
     # Start with every joint that acts along c free: the first candidate usually clamps the
     # joints that leave their box, and the second is the optimum (warm-starting from the
     # closed form without coupling took longer than the step it saves).
-    status = [0 if wi != 0.0 else -1 for wi in wl]  # 0 free, -1 at lo, +1 at hi
+    # a joint whose box is one point (infeasible, pinned at its closest pressures) stays held:
+    # both its bounds are active, so its multiplier has no sign to check (freed, it cycled)
+    pinned = [u - v <= 1e-12 * max(abs(u), 1.0) for u, v in zip(hil, lol, strict=True)]
+    all_free = [0 if wi != 0.0 and not pin else -1 for wi, pin in zip(wl, pinned, strict=True)]
+    status = list(all_free)  # 0 free, -1 at lo, +1 at hi
     sigma = [1.0 if wi >= 0.0 else -1.0 for wi in wl]
     visited: set[tuple[int, ...]] = set()
     joints = range(n)
-    for it in range(1, MAX_ACTIVE_SET + 1):
+    retried = False
+
+    def coupled() -> tuple[list[int], list[float]]:
+        """The second start: every joint free, the joints that do not act along c too (with
+        coupling they may have to leave their bound), signs from the stiffest plan."""
+        y_hi = compliance_along(np.array(hil), h, np.array(wl))[1].tolist()
+        st = [0 if not pin and yi != 0.0 else -1 for yi, pin in zip(y_hi, pinned, strict=True)]
+        return st, [1.0 if yi >= 0.0 else -1.0 for yi in y_hi]
+
+    for it in range(1, 2 * MAX_ACTIVE_SET + 1):
         deadline.check()  # the active set's candidates need not be stable: no best yet
         key = tuple(status)
-        if key in visited:  # the active set came back: stop (the caller's fallback solves it)
-            break
+        if key in visited or it == MAX_ACTIVE_SET + 1 or status[0] == 2:  # came back, stuck or too long:
+            if retried or not is_stable(np.array(hil), h):  # the second start, then the caller's
+                break
+            (status, sigma), retried = coupled(), True
+            visited.clear()
+            key = tuple(status)
         visited.add(key)
         free = [i for i in joints if status[i] == 0]
         fixed = [i for i in joints if status[i] != 0]
@@ -237,7 +257,8 @@ def least_pressure(
             # Every joint at a bound: a KKT point only if phi equals b there.
             d_arr = np.array(d_fixed)
             if not is_stable(d_arr, h):
-                break
+                status = [2] * n  # no KKT point here: the second start (next step)
+                continue
             phi, y_arr, _ = compliance_along(d_arr, h, np.array(wl))
             if abs(phi - b) <= KKT_TOLERANCE * b and is_stable(d_arr, h, margin):
                 value = sum(x * y for x, y in zip(bl, d_fixed, strict=True))
@@ -247,19 +268,23 @@ def least_pressure(
             # ratio; too stiff, the stiffest-held one with the smallest.
             ratio = [yi * yi / bi for yi, bi in zip(y_arr.tolist(), bl, strict=True)]
             side = -1 if phi > b else 1
-            pool = [i for i in range(n) if status[i] == side and wl[i] != 0.0] or [
-                i for i in range(n) if status[i] == side
+            pool = [i for i in range(n) if status[i] == side and wl[i] != 0.0 and not pinned[i]] or [
+                i for i in range(n) if status[i] == side and not pinned[i]
             ]
             if not pool:
-                break
+                status = [2] * n  # the second start (next step)
+                continue
             j = max(pool, key=lambda i: ratio[i]) if side == -1 else min(pool, key=lambda i: ratio[i])
             status[j] = 0
             sigma[j] = 1.0 if y_arr[j] >= 0.0 else -1.0
             continue
         cand = _candidate(free, fixed, d_fixed, sigma=sigma, beta=bl, w=wl, h=hl, b=b)
         if cand is None:  # no multiplier for this set (the coupling changed a sign): all free
-            status = [0 if wi != 0.0 else -1 for wi in wl]
-            sigma = [1.0 if wi >= 0.0 else -1.0 for wi in wl]
+            if status == all_free:  # ... already: the second start (next step)
+                status = [2] * n
+            else:
+                status = list(all_free)
+                sigma = [1.0 if wi >= 0.0 else -1.0 for wi in wl]
             continue
         y, d, t = cand
         # Free joints outside their box: clamp the worst offender.
@@ -278,6 +303,8 @@ def least_pressure(
         # Bound multipliers: at lo, y_i^2 <= beta_i t^2; at hi, y_i^2 >= beta_i t^2.
         worst, worst_by = -1, KKT_TOLERANCE
         for i in fixed:
+            if pinned[i]:
+                continue
             ratio = y[i] * y[i] / (bl[i] * t * t)
             bad = ratio - 1.0 if status[i] == -1 else 1.0 - ratio
             if bad > worst_by:
@@ -287,9 +314,10 @@ def least_pressure(
             sigma[worst] = 1.0 if y[worst] >= 0.0 else -1.0
             continue
         d_arr = np.array(d)
-        if not is_stable(d_arr, h, margin):
-            break
-        return DirectionSolution(d_arr, sum(x * y for x, y in zip(bl, d, strict=True)), True, it)
+        value = sum(x * y for x, y in zip(bl, d, strict=True))
+        if not is_stable(d_arr, h, margin):  # the optimum without the margin breaks it
+            return DirectionSolution(d_arr, value, False, it, is_stable(d_arr, h))
+        return DirectionSolution(d_arr, value, True, it)
     return DirectionSolution(
         np.array(hil), sum(x * y for x, y in zip(bl, hil, strict=True)), False, MAX_ACTIVE_SET
     )
@@ -317,7 +345,12 @@ def least_change(
         if any(float(np.abs(start - s0).max()) <= 1e-6 * float(np.abs(s0).max()) for s0 in seen):
             continue  # the same start twice
         seen.append(start)
-        sol = _kkt_newton(c, target_d, beta, w=w, h=h, b=b, lo=lo, hi=hi, start=start)
+        try:
+            sol = _kkt_newton(c, target_d, beta, w=w, h=h, b=b, lo=lo, hi=hi, start=start)
+        except deadline.TimedOut:  # stopped: the best local optimum of the starts before, if any
+            if best is not None:
+                raise deadline.TimedOut(best.d) from None
+            raise
         if sol.converged and (best is None or sol.value < best.value * (1.0 - 1e-12) - 1e-15):
             best = sol
     if best is None:
@@ -413,6 +446,7 @@ def least_change_convex(
     lo: np.ndarray,
     hi: np.ndarray,
     start: np.ndarray,
+    margin: float = 0.0,
 ) -> DirectionSolution:
     """The global minimiser of sum c_i (D_i - target_d_i)^2 + beta.D [kPa^2] with
     phi(D) <= b [m/N], lo <= D <= hi [N m/rad], D + H > 0, where the objective's own minimiser
@@ -426,8 +460,13 @@ def least_change_convex(
     A free joint whose step leaves the box is held at the bound it crosses and the step solved
     again; l1-merit backtracking keeps every iterate stable. Python floats (n is 4: several
     times quicker than NumPy on 4-element arrays). ``converged`` is False (the caller then
-    falls back to :func:`least_change`) where it does not settle within its iteration cap, or
-    the multiplier comes out negative (the constraint would not be active: a wrong premise).
+    falls back to :func:`least_change`) where it does not settle within its iteration cap.
+
+    Anytime: each iterate lowers the l1 merit (the objective plus the penalised violation of
+    phi = b); one stopped at the deadline raises :class:`~exoserve.deadline.TimedOut` with the
+    last iterate that keeps the stability ``margin`` [N m/rad] (lambda_min(D + H) >= margin),
+    or None before the first such iterate. Start at a plan that meets the target (the
+    least-pressure plan) and every iterate stays close to it.
     """
     cl, tl, bl, wl, hl, lol, hil = (_floats(x) for x in (c, target_d, beta, w, h, lo, hi))
     n = len(wl)
@@ -458,8 +497,13 @@ def least_change_convex(
     g_tol = 1e-9 * scale_f
     lam = -1.0  # estimated at the first iterate
     nu = 0.0
+    best = None  # the last iterate that keeps the margin
+    shifted = [hl[i][i] - margin for i in joints]
+    h_shift = [[hl[i][j] if i != j else shifted[i] for j in joints] for i in joints]
     for it in range(1, _MAX_NEWTON + 1):
-        deadline.check(np.array(d))  # every iterate is stable (its factor exists)
+        if margin <= 0.0 or _cholesky(h_shift, d) is not None:
+            best = d
+        deadline.check(None if best is None else np.array(best))  # stable, with the margin
         # phi, y and the factor of D + H at d come from the last line search (or the start)
         y2 = [x * x for x in y]
         grad_f = [bl[i] + two_c[i] * (d[i] - tl[i]) for i in joints]
@@ -481,8 +525,13 @@ def least_change_convex(
                 status[j] = 0
                 continue
             return DirectionSolution(np.array(d), objective(d), True, it)
-        if not free:  # every joint at a bound and phi != b: free the most effective one
-            status[max(joints, key=lambda i: y2[i] * (hil[i] - lol[i]))] = 0
+        if not free:  # every joint at a bound and phi != b: free those that move phi toward b
+            side = -1 if phi > b else 1  # too soft: the joints at lo may stiffen; too stiff: at hi
+            pool = [i for i in joints if status[i] == side and y2[i] > 0.0]
+            if not pool:
+                return fail(it)
+            for i in pool:
+                status[i] = 0
             continue
         # The Newton step of the box-constrained subproblem, the free joints' Hessian block
         # W = diag(2c) + 2 lambda (y y^T o inv) by Cholesky: W p - y^2 dl = -g, -y^2.p = b - phi.
@@ -516,7 +565,7 @@ def least_change_convex(
                     k_bad, worst, side = k, over, 1
                 if under > worst:
                     k_bad, worst, side = k, under, -1
-            if k_bad < 0 or len(free) == 1:
+            if k_bad < 0:
                 for k, i in enumerate(free):
                     step[i] = p_f[k]
                 break
@@ -524,6 +573,9 @@ def least_change_convex(
             status[j] = side
             step[j] = (hil[j] if side == 1 else lol[j]) - d[j]
             held.append(j)
+            if not free:  # the last free joint: the step to its bound (the next frees others)
+                d_lam = 0.0
+                break
         nu = max(nu, 2.0 * abs(lam + d_lam) * b + 1e-12 * scale_f)
         viol = abs(phi - b) / b
         m0 = objective(d) + nu * viol
@@ -543,10 +595,13 @@ def least_change_convex(
             alpha *= 0.5
             if alpha < 1e-12:
                 return fail(it)
-        lam += alpha * d_lam
-        if lam < 0.0:
-            return fail(it)
+        # lambda > 0 at the optimum (the constraint is active there): a step that would make
+        # it negative is cut short (its Newton estimate far from the optimum)
+        lam = max(lam + alpha * d_lam, 0.1 * lam)
         d, chol, phi, y = trial, chol_t, phi_t, y_t
+        for j in held:  # a shortened step left a joint short of the bound it was held at
+            if d[j] != (hil[j] if status[j] == 1 else lol[j]):
+                status[j] = 0
     return fail(_MAX_NEWTON)
 
 

@@ -143,5 +143,5 @@ def solve(
         gap = n_terms / t
         if gap <= tolerance * max(1.0, abs(objective(d)[0])):
             return BarrierSolution(d, True, steps, gap)
-        t *= 20.0
+        t *= 100.0
     return BarrierSolution(d, False, steps, gap)

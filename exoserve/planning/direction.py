@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from exoserve.deadline import TimedOut
 from exoserve.errors import SingularConfiguration
 from exoserve.planning import along_direction, barrier
 from exoserve.planning.along_direction import DirectionSolution
@@ -195,6 +196,8 @@ def solve_full(ctx: PlanContext, p: Point, c: np.ndarray, k: float) -> Solution:
         # softer than every plan, and the softest plans break the margin: the softest with it
         d, status, message, iterations = _softest_with_margin(ctx, p, w, k)
         return Solution.of_stiffness(d, status, message, iterations)
+    if sol.margin_binds:  # the optimum without the margin breaks it (Newton would find it too)
+        return _least_pressure_with_margin(ctx, p, w, k)
     # the active set did not settle: Newton on the KKT conditions
     zero = np.zeros(ctx.h)
     sol = along_direction.least_change(zero, zero, beta, w, h=h, b=b, lo=lo, hi=hi, starts=[hi.copy()])
@@ -278,22 +281,31 @@ def _starts(ctx: PlanContext, p: Point, problem: AlongProblem, preferred: np.nda
     return starts
 
 
-def smooth_convex(terms: SmoothTerms, problem: AlongProblem, start: np.ndarray | None = None) -> ConvexCase:
+def smooth_convex(
+    terms: SmoothTerms, problem: AlongProblem, starts: list[np.ndarray] | np.ndarray | None = None
+) -> ConvexCase:
     """Smooth's convex case (docs/model.md §6). Where the preferred point (the objective's own
     minimiser in the box) is too soft, the optimum is where phi <= b [m/N] first holds: a
     convex problem (phi convex, the objective convex) whose KKT point is global. The solve
-    starts at ``start`` [N m/rad] (a trajectory's guess), then at the previous plan held at
-    this pose, then at the stiffest plan (stable: the caller checked). No solution where no
-    start converges or the stability margin does not hold there (the caller's general method)."""
+    starts at each of ``starts`` [N m/rad] (a trajectory's guess, the least-pressure plan), then
+    at the previous plan held at this pose, then at the stiffest plan (stable: the caller
+    checked); the starts change the work, not the answer. No solution where no start converges
+    or the stability margin does not hold there (the caller's general method)."""
     cc, t, beta_rho = terms.cc, terms.t, terms.beta_rho
     w, h, b, lo, hi = problem.w, problem.h, problem.b, problem.lo, problem.hi
     preferred = np.minimum(np.maximum(t - beta_rho / np.where(cc > 0, 2.0 * cc, 1.0), lo), hi)
     if not compliance_only(preferred, h, w) > b:
         return ConvexCase(preferred=preferred, convex=False, solution=None)
-    for d0 in ([] if start is None else [start]) + [None, hi]:
+    if starts is None:
+        starts = []
+    elif isinstance(starts, np.ndarray):
+        starts = [starts]
+    for d0 in [*starts, None, hi]:
         if d0 is None:
             d0 = np.minimum(np.maximum(t, lo), hi)
-        sol = along_direction.least_change_convex(cc, t, beta_rho, w, h=h, b=b, lo=lo, hi=hi, start=d0)
+        sol = along_direction.least_change_convex(
+            cc, t, beta_rho, w, h=h, b=b, lo=lo, hi=hi, start=d0, margin=problem.margin
+        )
         if sol.converged:
             kept = sol if is_stable(sol.d, h, problem.margin) else None
             return ConvexCase(preferred=preferred, convex=True, solution=kept)
@@ -310,11 +322,31 @@ def solve_smooth(ctx: PlanContext, p: Point, c: np.ndarray, k: float, objective:
     terms = smooth_terms(p, objective)
     b = 1.0 / k
     lo, hi, h = p.d_lo, p.d_hi, p.coupling
-    problem = AlongProblem(w=w, h=h, b=b, lo=lo, hi=hi, margin=ctx.margin(p.model))
-    case = smooth_convex(terms, problem, objective.start)
+    margin = ctx.margin(p.model)
+    problem = AlongProblem(w=w, h=h, b=b, lo=lo, hi=hi, margin=margin)
+    # The least-pressure plan first (tens of microseconds): it meets the target, so it is the
+    # convex solve's best start (from a far previous point, e.g. every bundle at 0 kPa, the
+    # preferred point and the stiffest plan took up to 60 damped steps each), and it is the
+    # plan a stopped solve answers with until an iterate improves on it (see _anytime).
+    lp = along_direction.least_pressure(p.beta, w, h, b, lo=lo, hi=hi)
+    fallback = lp.d if lp.converged and is_stable(lp.d, h, margin) else None
+    try:
+        return _solve_smooth(ctx, p, c, k, objective, terms, problem, lp, status, message)
+    except TimedOut as exc:
+        if exc.best is None or not is_stable(exc.best, h, margin):
+            raise TimedOut(fallback) from None
+        raise
+
+
+def _solve_smooth(ctx, p, c, k, objective, terms, problem, lp, status, message) -> Solution:
+    """:func:`solve_smooth` past its range checks, with the least-pressure plan ``lp``."""
+    w, b = problem.w, problem.b
+    starts0 = [] if objective.start is None else [objective.start]
+    if lp.converged:
+        starts0.append(lp.d)
+    case = smooth_convex(terms, problem, starts0)
     if case.solution is not None:
         return Solution.of_stiffness(case.solution.d, status, message, case.solution.iterations)
-    lp = along_direction.least_pressure(p.beta, w, h, b, lo=lo, hi=hi)
     if case.convex:  # the general method from the preferred point (a fallback)
         starts = [case.preferred]
     else:  # too stiff: softening is not convex; every start of the fixed list
