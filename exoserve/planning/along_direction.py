@@ -55,6 +55,12 @@ from exoserve.stiffness.joint_space import compliance_along, compliance_only, is
 KKT_TOLERANCE = 1e-9
 MAX_ACTIVE_SET = 16  # most active-set steps of one least-pressure solve
 _MAX_NEWTON = 60
+# least change's Newton method gives a start up after successive steps that its line search cut
+# below a fraction of the longest: 6 below 1e-3 or 10 below 5e-3. Such starts crept (toward the
+# edge of stability, or away from phi = b under a large inertia shift) for all their 60 steps,
+# up to 40 ms each, and never converged; over 410 starts that converged (600 random smooth
+# plans of each of direction, band, band with rest_length) the longest such runs were 2 and 7.
+_CRAWLS = ((1e-3, 6), (5e-3, 10))
 _EYE_F = {n: np.asfortranarray(np.eye(n)) for n in range(1, 9)}
 
 
@@ -626,6 +632,7 @@ def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start) -> DirectionSolution:
     def merit(z: np.ndarray, penalty: float) -> float:
         return _objective(c, target_d, beta, z) + penalty * abs(compliance_only(z, h, w) - b) / b
 
+    crawling = [0] * len(_CRAWLS)  # successive steps cut below each _CRAWLS fraction
     for it in range(1, _MAX_NEWTON + 1):
         deadline.check(d)  # every iterate is stable
         phi, y, inv = compliance_along(d, h, w)
@@ -717,6 +724,10 @@ def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start) -> DirectionSolution:
             return DirectionSolution(d, math.inf, False, it)
         if alpha == alpha_max and alpha_max < 1.0:
             status[blocking] = -1 if step[blocking] < 0 else 1
+        for j, (cut, steps) in enumerate(_CRAWLS):
+            crawling[j] = crawling[j] + 1 if alpha < cut * alpha_max else 0
+            if crawling[j] >= steps:  # crawling: this start does not converge; the next may
+                return DirectionSolution(trial, math.inf, False, it)
         d = trial
     return DirectionSolution(d, math.inf, False, _MAX_NEWTON)
 
@@ -919,7 +930,25 @@ _PIVOTS = np.array(
 )
 
 
+_SOFTEST: list = [None, None]  # the last call's key and answer (a plan asks twice at most)
+
+
 def softest_with_margin(
+    w: np.ndarray, h: np.ndarray, lo: np.ndarray, hi: np.ndarray, margin: float
+) -> DirectionSolution:
+    """The softest plan along c that keeps the stability margin (:func:`_softest_with_margin`);
+    the last answer is kept, so a plan that needs it twice (smooth's check whether the target
+    is reachable with the margin, then its least-pressure fallback) searches once."""
+    key = (w.tobytes(), h.tobytes(), lo.tobytes(), hi.tobytes(), float(margin))
+    if _SOFTEST[0] == key:
+        sol = _SOFTEST[1]
+        return sol._replace(d=sol.d.copy())
+    sol = _softest_with_margin(w, h, lo, hi, margin)
+    _SOFTEST[0], _SOFTEST[1] = key, sol._replace(d=sol.d.copy())
+    return sol
+
+
+def _softest_with_margin(
     w: np.ndarray, h: np.ndarray, lo: np.ndarray, hi: np.ndarray, margin: float
 ) -> DirectionSolution:
     """The softest plan along c that keeps the stability margin: D [N m/rad] maximising

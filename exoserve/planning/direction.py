@@ -350,6 +350,13 @@ def _solve_smooth(ctx, p, c, k, objective, terms, problem, lp, status, message) 
     if case.convex:  # the general method from the preferred point (a fallback)
         starts = [case.preferred]
     else:  # too stiff: softening is not convex; every start of the fixed list
+        if p.model == "full" and not is_stable(p.d_lo, p.coupling, problem.margin):
+            # Where even the softest plan with the margin is stiffer than the target, no plan
+            # that meets it keeps the margin: the least-change solves would all be rejected
+            # (near the edge of stability, where they crawl), so the fallback at once.
+            soft = along_direction.softest_with_margin(w, p.coupling, p.d_lo, p.d_hi, problem.margin)
+            if soft.value * (1.0 + 1e-7) < b and is_stable(p.d_hi, p.coupling, problem.margin):
+                return _margin_fallback(ctx, p, c, k)
         starts = _starts(ctx, p, problem, case.preferred)
     if lp.converged:
         starts.insert(1, lp.d)
@@ -357,12 +364,16 @@ def _solve_smooth(ctx, p, c, k, objective, terms, problem, lp, status, message) 
         terms.cc, terms.t, terms.beta_rho, w, h=p.coupling, b=b, lo=p.d_lo, hi=p.d_hi, starts=starts
     )
     if not sol.converged or not _margin_ok(ctx, p, sol.d):
-        # No stable least-change point with the margin: the least-pressure plan with it.
-        lp_sol = solve_full(ctx, p, c, k)
-        note = "smooth: no plan closer to the previous point keeps the stability margin"
-        lp_sol.message = (lp_sol.message + "; " if lp_sol.message else "") + note
-        return lp_sol
+        return _margin_fallback(ctx, p, c, k)
     return Solution.of_stiffness(sol.d, status, message, sol.iterations)
+
+
+def _margin_fallback(ctx: PlanContext, p: Point, c: np.ndarray, k: float) -> Solution:
+    """No stable least-change point with the margin: the least-pressure plan with it."""
+    lp_sol = solve_full(ctx, p, c, k)
+    note = "smooth: no plan closer to the previous point keeps the stability margin"
+    lp_sol.message = (lp_sol.message + "; " if lp_sol.message else "") + note
+    return lp_sol
 
 
 def _margin_ok(ctx: PlanContext, p: Point, d: np.ndarray) -> bool:
