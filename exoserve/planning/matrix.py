@@ -15,6 +15,7 @@ import numpy as np
 
 from exoserve import deadline
 from exoserve.deadline import TimedOut
+from exoserve.planning.along_direction import _solve_small
 from exoserve.planning.context import PlanContext
 from exoserve.planning.objectives import PlanObjective, in_scaled_compliances
 from exoserve.planning.plans import MATRIX_TOLERANCE
@@ -25,6 +26,9 @@ from exoserve.stiffness.joint_space import is_stable
 
 _TRIU = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
 _TRIU_W = np.array([1.0, 1.0, 1.0, np.sqrt(2.0), np.sqrt(2.0), np.sqrt(2.0)])
+# The full model's match stops after three steps in a row that lower the squared residual by
+# less than this fraction (the residual is then settled to about 1e-10 of itself).
+_STALL = 1e-10
 
 
 class MatrixTask:
@@ -103,39 +107,56 @@ def solve_joints(ctx: PlanContext, p: Point, target: MatrixTarget, obj: Objectiv
 
 
 def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray) -> Solution:
-    """Gauss-Newton on the weighted compliance entries of J (D + H)^-1 J^T, from the joints
-    model's optimum d0 [N m/rad]; a local least-squares match (each step a proxsuite QP)."""
+    """Gauss-Newton (Levenberg-Marquardt damped) on the weighted compliance entries of
+    J (D + H)^-1 J^T, in the joint compliances s = 1/D [rad/(N m)], from the joints model's
+    optimum d0 [N m/rad]; a local least-squares match (each step a proxsuite QP in the box).
+
+    In s the match is linear where H = 0 (the joints model's convex QP) and nearly so where the
+    coupling is small, so the steps are nearly exact; in D, ill-conditioned matches crawled
+    along a curved valley for all 60 iterations (steps cut to 1/1000). Anytime: each iterate
+    is stable and lowers the residual; one stopped at the deadline carries the last."""
     lo, hi, h, jac = p.d_lo, p.d_hi, p.coupling, p.jacobian
     if not is_stable(hi, h):
         return Solution.of_stiffness(hi, "unstable", UNSTABLE)
     b_t = target.compliance
     t = np.array([w * b_t[i, j] for w, (i, j) in zip(_TRIU_W, _TRIU, strict=True)])
     norm = float(np.linalg.norm(t))
+    s_lo, s_hi = 1.0 / hi, 1.0 / lo
+    rows, cols = np.array(_TRIU).T
+    wn = _TRIU_W / norm
 
     def resid(d):
-        inv = np.linalg.inv(h + np.diag(d))
-        g = jac @ inv  # column i: J M^-1 e_i
+        """The residual (6,) and its Jacobian in s (6, n) at stiffnesses d."""
+        g = jac @ np.linalg.inv(h + np.diag(d))  # column i: J M^-1 e_i
         bc = g @ jac.T
-        r = np.array([w * bc[i, j] for w, (i, j) in zip(_TRIU_W, _TRIU, strict=True)]) - t
-        a = -np.array([w * g[i] * g[j] for w, (i, j) in zip(_TRIU_W, _TRIU, strict=True)])
-        return r / norm, a / norm
+        r = wn * bc[rows, cols] - t / norm
+        # d(M^-1)/ds_i = M^-1 e_i e_i^T M^-1 D_i^2 (D_i = 1/s_i)
+        a = (wn[:, None] * g[rows] * g[cols]) * (d * d)
+        return r, a
 
     d = np.minimum(np.maximum(d0, lo), hi)
     if not is_stable(d, h):
         d = hi.copy()
+    s = 1.0 / d
     iters = 0
     r, a = resid(d)
+    mu = 0.0  # Levenberg-Marquardt damping, relative to the largest curvature
+    stalled = 0  # successive steps that lowered the squared residual by less than _STALL
+    eye = np.eye(d.size)
     while iters < ctx.max_iterations:
-        deadline.check(d)  # d is stable
+        deadline.check(d)  # d is stable; each iterate lowers the residual
         iters += 1
+        ata = a.T @ a
+        damped = ata + (mu * float(np.max(np.diag(ata)))) * eye if mu > 0.0 else ata
         try:
-            step = ctx.qp.solve(a.T @ a, a.T @ r, A=None, b=None, C=None, u=None, lo=lo - d, hi=hi - d)
-        except SolverError:
+            step = box_qp(damped, a.T @ r, s_lo - s, s_hi - s)
+        except np.linalg.LinAlgError:
             break
         f0 = float(r @ r)
         alpha = 1.0
         while alpha > 1e-8:
-            trial = np.minimum(np.maximum(d + alpha * step, lo), hi)
+            s_t = np.minimum(np.maximum(s + alpha * step, s_lo), s_hi)
+            trial = np.minimum(np.maximum(1.0 / s_t, lo), hi)
             if is_stable(trial, h):
                 r_t, a_t = resid(trial)
                 if float(r_t @ r_t) <= f0:
@@ -143,15 +164,102 @@ def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray)
             alpha *= 0.5
         else:
             break
+        # A step cut short says the Gauss-Newton model is poor this far out: damp the next
+        # (shorter steps, better aimed); a whole step, less damping.
+        mu = max(10.0 * mu, 1e-8) if alpha < 0.5 else (0.1 * mu if mu > 1e-14 else 0.0)
         moved = float(np.abs(trial - d).max())
-        d, r, a = trial, r_t, a_t
-        if moved <= 1e-12 * float(np.abs(d).max()):
+        f1 = float(r_t @ r_t)
+        stalled = stalled + 1 if f0 - f1 <= _STALL * f0 else 0
+        d, s, r, a = trial, s_t, r_t, a_t
+        if moved <= 1e-12 * float(np.abs(d).max()) or stalled >= 3:
             break
     residual = float(np.linalg.norm(r))
     status, message = "ok", ""
     if residual > MATRIX_TOLERANCE:
         status, message = _approximate(residual, d, lo, hi)
     return Solution.of_stiffness(d, status, message, iters, residual)
+
+
+def _faces(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every face of an n-box: (F, n) roles (-1 at lo, 0 free, +1 at hi) and (F, n, n) masks of
+    the free rows."""
+    cached = _FACES.get(n)
+    if cached is None:
+        roles = np.array(np.meshgrid(*([[-1, 0, 1]] * n), indexing="ij")).reshape(n, -1).T
+        cached = _FACES[n] = (roles, np.broadcast_to((roles == 0)[:, :, None], (roles.shape[0], n, n)))
+    return cached
+
+
+_FACES: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def box_qp(hess: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The minimiser of 1/2 x^T hess x + g^T x over lo <= x <= hi (hess positive
+    semi-definite; a few variables): the stationary point of every face of the box at once
+    (3^n small systems, one batched solve), the best one inside the box. Exact, where
+    proxsuite at its iteration caps was not, and a tenth of its time at these sizes.
+
+    First a few steps of an active set (the free joints' system solved, those that leave the
+    box held at the bound they cross, a held one whose multiplier asks to leave freed): most
+    steps settle in one to three solves; the enumeration of every face is the fallback.
+
+    Raises:
+        numpy.linalg.LinAlgError: no face's system is regular."""
+    n = g.size
+    hl, gl, lol, hil = hess.tolist(), g.tolist(), lo.tolist(), hi.tolist()
+    ridge = 1e-13 * max(max(abs(hl[i][i]) for i in range(n)), 1e-300)
+    for i in range(n):
+        hl[i][i] += ridge
+    g_tol = 1e-12 * (max(map(abs, gl)) + 1e-300)
+    held = [0] * n  # -1 at lo, +1 at hi, 0 free
+    seen = set()
+    for _ in range(8):  # Python floats: a few variables
+        key = tuple(held)
+        if key in seen:
+            break
+        seen.add(key)
+        free = [i for i in range(n) if held[i] == 0]
+        x = [hil[i] if held[i] == 1 else lol[i] for i in range(n)]
+        if free:
+            fixed = [j for j in range(n) if held[j] != 0]
+            rhs = [-gl[i] - sum(hl[i][j] * x[j] for j in fixed) for i in free]
+            sol = _solve_small([[hl[i][j] for j in free] for i in free], rhs)
+            if sol is None:
+                break
+            for k, i in enumerate(free):
+                x[i] = sol[k]
+        moved = False
+        for i in free:
+            slack = 1e-12 * max(hil[i] - lol[i], 1e-300)
+            if x[i] > hil[i] + slack:
+                held[i], moved = 1, True
+            elif x[i] < lol[i] - slack:
+                held[i], moved = -1, True
+        if moved:
+            continue
+        wrong = False
+        for i in range(n):  # at lo the multiplier is the gradient (>= 0), at hi its negative
+            if held[i] != 0:
+                grad = sum(hl[i][j] * x[j] for j in range(n)) + gl[i]
+                if grad * held[i] > g_tol:
+                    held[i], wrong = 0, True
+        if not wrong:
+            return np.minimum(np.maximum(np.array(x), lo), hi)
+    ridge = 1e-13 * max(float(np.max(np.abs(np.diag(hess)))), 1e-300)
+    h = hess + ridge * np.eye(n)
+    roles, free_rows = _faces(n)
+    eye = np.eye(n)
+    sys_ = np.where(free_rows, h, eye)
+    bound = np.where(roles == 1, hi, lo)
+    rhs = np.where(roles == 0, -g, bound)
+    x = np.linalg.solve(sys_, rhs[:, :, None])[:, :, 0]
+    slack = 1e-12 * np.maximum(hi - lo, 1e-300)
+    inside = np.all((x >= lo - slack) & (x <= hi + slack), axis=1) & np.all(np.isfinite(x), axis=1)
+    if not inside.any():
+        raise np.linalg.LinAlgError("no face of the box has a stationary point in it")
+    x = np.minimum(np.maximum(x[inside], lo), hi)
+    value = 0.5 * np.einsum("ki,ij,kj->k", x, hess, x) + x @ g
+    return x[int(np.argmin(value))]
 
 
 def _approximate(residual: float, d, lo, hi) -> tuple[str, str]:
