@@ -31,6 +31,17 @@ from exoserve import deadline
 # (value, gradient, Hessian) of a smooth function of D.
 Smooth = Callable[[np.ndarray], tuple[float, np.ndarray, np.ndarray]]
 
+
+class Batched:
+    """Several constraints evaluated together: ``count`` of them; a call at D gives their
+    values (m,), gradients (m, n) and Hessians (m, n, n) (e.g. stiffness lower bounds along
+    several directions from one inverse of D + H, where one call each factored it m times)."""
+
+    count: int
+
+    def __call__(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
 _MAX_NEWTON = 60
 _MAX_OUTER = 40
 
@@ -54,7 +65,7 @@ def _margin_factor(d: np.ndarray, h: np.ndarray, margin: float) -> np.ndarray | 
 
 def solve(
     objective: Smooth,
-    constraints: Sequence[Smooth],
+    constraints: Sequence[Smooth] | Batched,
     lo: np.ndarray,
     hi: np.ndarray,
     h: np.ndarray,
@@ -72,10 +83,15 @@ def solve(
     # Strictly inside the box: pull the start a little toward the box's centre.
     centre = 0.5 * (lo + hi)
     d = np.where(free, d + 1e-3 * (centre - d), d)
-    n_terms = len(constraints) + 2 * int(free.sum()) + d.size
+    batched = isinstance(constraints, Batched)
+    n_cons = constraints.count if isinstance(constraints, Batched) else len(constraints)
+    n_terms = n_cons + 2 * int(free.sum()) + d.size
 
     def terms(x: np.ndarray) -> tuple[float, np.ndarray, np.ndarray] | None:
         """The barrier part's value, gradient, Hessian at x; None outside the domain."""
+        below, above = x[free] - lo[free], hi[free] - x[free]
+        if np.any(below <= 0.0) or np.any(above <= 0.0):  # (the cheap test first)
+            return None
         chol = _margin_factor(x, h, margin)
         if chol is None:
             return None
@@ -84,14 +100,20 @@ def solve(
         value = -2.0 * float(np.sum(np.log(np.diag(chol))))
         grad = -np.diag(n_inv).copy()
         hess = n_inv * n_inv
-        below, above = x[free] - lo[free], hi[free] - x[free]
-        if np.any(below <= 0.0) or np.any(above <= 0.0):
-            return None
         value -= float(np.sum(np.log(below)) + np.sum(np.log(above)))
         g_box = np.zeros_like(x)
         g_box[free] = -1.0 / below + 1.0 / above
         grad += g_box
         hess[free, free] += 1.0 / below**2 + 1.0 / above**2
+        if isinstance(constraints, Batched):
+            vals, grs, hes = constraints(x)
+            if not np.all(vals < 0.0):
+                return None
+            inv_neg = -1.0 / vals
+            value -= float(np.sum(np.log(-vals)))
+            grad += inv_neg @ grs
+            hess += np.tensordot(inv_neg, hes, axes=1) + (grs.T * (inv_neg * inv_neg)) @ grs
+            return value, grad, hess
         for g in constraints:
             val, gr, he = g(x)
             if not val < 0.0:
@@ -129,7 +151,13 @@ def solve(
             steps += 1
             if decrement <= 1e-14 * max(1.0, abs(value)):
                 break
-            alpha = 1.0
+            # the longest step that stays inside the box (99 % of it): the line search starts
+            # there rather than halving its way back in (up to 40 evaluations a step)
+            room = np.where(step < 0.0, (lo - d) / np.where(step < 0.0, step, -1.0), np.inf)
+            room = np.where(step > 0.0, (hi - d) / np.where(step > 0.0, step, 1.0), room)
+            alpha = min(1.0, 0.99 * float(np.min(np.where(free, room, np.inf))))
+            if alpha * float(np.abs(step).max()) <= 1e-13 * float(np.abs(d).max()):
+                break  # no progress in double precision: centred as far as it goes
             while alpha > 1e-14:
                 deadline.check(d)  # each trial evaluates every constraint: up to ~50 of them
                 trial = d + alpha * step
@@ -139,7 +167,10 @@ def solve(
                 alpha *= 0.5
             else:
                 break  # no progress in double precision: centred as far as it goes
+            moved = alpha * float(np.abs(step).max())
             d = trial
+            if moved <= 1e-13 * float(np.abs(d).max()):
+                break  # (as above)
         gap = n_terms / t
         if gap <= tolerance * max(1.0, abs(objective(d)[0])):
             return BarrierSolution(d, True, steps, gap)

@@ -15,7 +15,7 @@ from exoserve.planning import barrier
 from exoserve.planning.context import PlanContext
 from exoserve.planning.objectives import PlanObjective, smooth_terms
 from exoserve.planning.plans import EDGE_TOLERANCE
-from exoserve.planning.problem import UNSTABLE, Point, Solution, acting, at_least, total_pressure
+from exoserve.planning.problem import UNSTABLE, AtLeastAlong, Point, Solution, acting, total_pressure
 from exoserve.planning.targets import MinStiffnessTarget
 from exoserve.stiffness.joint_space import compliance_along, is_stable
 
@@ -69,7 +69,7 @@ class MinStiffnessTask:
                     np.diag(2.0 * cc / scale),
                 )
 
-        cons = [at_least(h, wj, bj) for wj, bj in zip(ws, bounds, strict=True)]
+        cons = AtLeastAlong(h, ws, bounds)  # every bound from one inverse of D + H
         margin = ctx.margin(p.model)
         if not is_stable(hi, h, margin):
             return Solution.of_stiffness(hi, "unstable", UNSTABLE)

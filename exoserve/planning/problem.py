@@ -15,6 +15,7 @@ import numpy as np
 
 from exoserve.errors import SingularConfiguration
 from exoserve.model.joint import JointInterval
+from exoserve.planning.barrier import Batched
 from exoserve.planning.plans import SINGULAR_DIRECTION, SINGULAR_WEIGHT
 from exoserve.stiffness.joint_space import compliance_along
 
@@ -128,3 +129,22 @@ def at_least(h: np.ndarray, w: np.ndarray, b: float):
         return phi / b - 1.0, -(y * y) / b, 2.0 * np.outer(y, y) * inv / b
 
     return g
+
+
+class AtLeastAlong(Batched):
+    """The constraints phi_j(D)/b_j - 1 <= 0 along every row w_j of ``ws`` (m, n) [m/rad],
+    b_j [m/N] (:func:`at_least` for each, from one inverse of D + H): a
+    :class:`exoserve.planning.barrier.Batched` of values (m,), gradients (m, n), Hessians
+    (m, n, n)."""
+
+    def __init__(self, h: np.ndarray, ws: np.ndarray, bs: np.ndarray) -> None:
+        self.h, self.ws, self.bs = h, ws, np.asarray(bs, float)
+        self.count = int(ws.shape[0])
+
+    def __call__(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        inv = np.linalg.inv(self.h + np.diag(d))
+        y = self.ws @ inv  # (m, n): row j is (D + H)^-1 w_j (inv is symmetric)
+        phi = np.einsum("ij,ij->i", self.ws, y)
+        scale = 1.0 / self.bs
+        hess = (2.0 * scale)[:, None, None] * (y[:, :, None] * y[:, None, :]) * inv
+        return phi * scale - 1.0, -(y * y) * scale[:, None], hess
