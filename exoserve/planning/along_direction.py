@@ -347,16 +347,19 @@ def least_change(
     """
     best: DirectionSolution | None = None
     seen: list[np.ndarray] = []
+    found: list[np.ndarray] = []  # the local optima found so far
     for start in starts:
         if any(float(np.abs(start - s0).max()) <= 1e-6 * float(np.abs(s0).max()) for s0 in seen):
             continue  # the same start twice
         seen.append(start)
         try:
-            sol = _kkt_newton(c, target_d, beta, w=w, h=h, b=b, lo=lo, hi=hi, start=start)
+            sol = _kkt_newton(c, target_d, beta, w=w, h=h, b=b, lo=lo, hi=hi, start=start, known=found)
         except deadline.TimedOut:  # stopped: the best local optimum of the starts before, if any
             if best is not None:
                 raise deadline.TimedOut(best.d) from None
             raise
+        if sol.converged:
+            found.append(sol.d)
         if sol.converged and (best is None or sol.value < best.value * (1.0 - 1e-12) - 1e-15):
             best = sol
     if best is None:
@@ -616,11 +619,14 @@ def _objective(c, target_d, beta, d) -> float:
     return float(c @ (e * e) + beta @ d)
 
 
-def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start) -> DirectionSolution:
+def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start, known=()) -> DirectionSolution:
     """A local SQP for :func:`least_change`: Newton steps on the KKT system of the free joints
     (the Lagrangian's Hessian shifted until the KKT matrix has the inertia of a minimum), an
     l1 exact-penalty merit f + nu |phi - b| / b with Armijo backtracking, and a box active set
-    (a joint that reaches a bound is held there until its multiplier asks to leave)."""
+    (a joint that reaches a bound is held there until its multiplier asks to leave).
+
+    ``known``: local optima found from other starts; a start whose iterate comes within 1e-4
+    (relative) of one is given up (unconverged): it would converge to that optimum."""
     n = len(w)
     d = np.minimum(np.maximum(np.asarray(start, float), lo), hi)
     if not is_stable(d, h):
@@ -635,6 +641,9 @@ def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start) -> DirectionSolution:
     crawling = [0] * len(_CRAWLS)  # successive steps cut below each _CRAWLS fraction
     for it in range(1, _MAX_NEWTON + 1):
         deadline.check(d)  # every iterate is stable
+        for k in known:
+            if float(np.abs(d - k).max()) <= 1e-4 * float(np.abs(k).max()):
+                return DirectionSolution(d, math.inf, False, it)  # the basin of a known optimum
         phi, y, inv = compliance_along(d, h, w)
         grad_f = beta + 2.0 * c * (d - target_d)
         y2 = y * y
@@ -719,6 +728,18 @@ def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start) -> DirectionSolution:
             m_t = merit(trial, nu) if is_stable(trial, h) else math.inf
             if m_t <= m0 + 1e-4 * alpha * min(slope, 0.0) + 1e-14 * abs(m0):
                 break
+            if alpha == 1.0 and math.isfinite(m_t):
+                # A second-order correction (the Maratos effect: near a curved phi = b the l1
+                # merit refuses whole Newton steps, which then crept at 1/16 of their length
+                # for all 60 iterations): back onto phi = b along its gradient, then judged.
+                phi_t = compliance_only(trial, h, w)
+                corr = np.zeros(n)
+                corr[idx] = -((phi_t - b) / b) * a / float(a @ a)
+                soc = np.minimum(np.maximum(trial + corr, lo), hi)
+                m_s = merit(soc, nu) if is_stable(soc, h) else math.inf
+                if m_s <= m0 + 1e-4 * min(slope, 0.0) + 1e-14 * abs(m0):
+                    trial = soc
+                    break
             alpha *= 0.5
         else:
             return DirectionSolution(d, math.inf, False, it)
@@ -789,7 +810,7 @@ def soften_set(
 
 _CORANK2_SCAN = 96  # points per parametrised curve
 _ZOOM_POINTS = 17  # points per zoom step of a curve's maximum
-_ZOOM_STEPS = 10  # each step narrows the bracket eightfold
+_ZOOM_STEPS = 6  # each step narrows the bracket eightfold (6: phi to 15 digits, as 10 did)
 
 
 def _rank1_patterns(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -1091,7 +1112,10 @@ def least_pressure_reaching(
             steps += 1
             if decrement <= 1e-14 * max(1.0, abs(current)):
                 break
-            alpha = 1.0
+            # from 99 % of the room left in the box (not halving back into it)
+            room = np.where(step < 0.0, (lo - d) / np.where(step < 0.0, step, -1.0), np.inf)
+            room = np.where(step > 0.0, (hi - d) / np.where(step > 0.0, step, 1.0), room)
+            alpha = min(1.0, 0.99 * float(np.min(np.where(free, room, np.inf))))
             while alpha > 1e-14:
                 trial = d + alpha * step
                 v_trial = t * float(g_obj @ trial) + barrier_value(trial)
@@ -1100,7 +1124,10 @@ def least_pressure_reaching(
                 alpha *= 0.5
             else:
                 break
+            moved = alpha * float(np.abs(step).max())
             d, current = trial, v_trial
+            if moved <= 1e-13 * float(np.abs(d).max()):
+                break  # no progress in double precision: centred as far as it goes
         if n_terms / t <= 1e-10 * max(1.0, float(g_obj @ d)):
             converged = True
             break
