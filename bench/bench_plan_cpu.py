@@ -64,7 +64,11 @@ def make_body(space, kind: str, index: int) -> dict:
     frame = "robot" if rng.random() < 0.6 else "unity"
     q = vr.draw_q(rng, space, arm)
     if kind == "direction":
-        target: dict = {"kind": "direction", "direction": vr.draw_vector(rng), "stiffness": vr.draw_stiffness(rng, space)}
+        target: dict = {
+            "kind": "direction",
+            "direction": vr.draw_vector(rng),
+            "stiffness": vr.draw_stiffness(rng, space),
+        }
     elif kind in ("band", "band_rest"):
         target = {
             "kind": "band",
@@ -166,7 +170,9 @@ def main() -> None:
 
     service = Service(ServiceSettings(plan_deadline_ms=60_000))
     space = Space(service)
-    print(f"exoserve from {Path(exoserve.__file__).parent.parent}; pinned to {sorted(os.sched_getaffinity(0))}")
+    print(
+        f"exoserve from {Path(exoserve.__file__).parent.parent}; pinned to {sorted(os.sched_getaffinity(0))}"
+    )
 
     if args.replay:
         kind, index = args.replay.split(":")
@@ -176,8 +182,12 @@ def main() -> None:
         for _ in range(3):
             c0 = time.thread_time_ns()
             answer, _ = service.plan(req)
-            print(f"  {(time.thread_time_ns() - c0) / 1e6:.3f} ms CPU  {answer['status']}  {answer['message']}")
-        print(json.dumps({k: answer[k] for k in ("pressure_a", "pressure_b", "joint_stiffness")}, default=list))
+            print(
+                f"  {(time.thread_time_ns() - c0) / 1e6:.3f} ms CPU  {answer['status']}  {answer['message']}"
+            )
+        print(
+            json.dumps({k: answer[k] for k in ("pressure_a", "pressure_b", "joint_stiffness")}, default=list)
+        )
         return
 
     kinds = args.kinds.split(",")
@@ -229,7 +239,8 @@ def main() -> None:
         slow = np.argsort(ms)[::-1][: args.slowest]
         print("  slowest (replay: --replay KIND:INDEX):")
         for k in slow:
-            print(f"    {kind}:{k + args.start}  {ms[k]:.2f} ms  {json.dumps(make_body(space, kind, int(k + args.start)))}")
+            body = json.dumps(make_body(space, kind, int(k + args.start)))
+            print(f"    {kind}:{k + args.start}  {ms[k]:.2f} ms  {body}")
         results[kind] = ms
     print("\nSummary (CPU ms per plan):")
     for kind, ms in results.items():

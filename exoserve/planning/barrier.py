@@ -42,6 +42,7 @@ class Batched:
     def __call__(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         raise NotImplementedError
 
+
 _MAX_NEWTON = 60
 _MAX_OUTER = 40
 
@@ -83,7 +84,6 @@ def solve(
     # Strictly inside the box: pull the start a little toward the box's centre.
     centre = 0.5 * (lo + hi)
     d = np.where(free, d + 1e-3 * (centre - d), d)
-    batched = isinstance(constraints, Batched)
     n_cons = constraints.count if isinstance(constraints, Batched) else len(constraints)
     n_terms = n_cons + 2 * int(free.sum()) + d.size
 

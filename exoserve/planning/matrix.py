@@ -251,15 +251,15 @@ def box_qp(hess: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> n
     eye = np.eye(n)
     sys_ = np.where(free_rows, h, eye)
     bound = np.where(roles == 1, hi, lo)
-    rhs = np.where(roles == 0, -g, bound)
-    x = np.linalg.solve(sys_, rhs[:, :, None])[:, :, 0]
+    face_rhs = np.where(roles == 0, -g, bound)
+    xs = np.linalg.solve(sys_, face_rhs[:, :, None])[:, :, 0]
     slack = 1e-12 * np.maximum(hi - lo, 1e-300)
-    inside = np.all((x >= lo - slack) & (x <= hi + slack), axis=1) & np.all(np.isfinite(x), axis=1)
+    inside = np.all((xs >= lo - slack) & (xs <= hi + slack), axis=1) & np.all(np.isfinite(xs), axis=1)
     if not inside.any():
         raise np.linalg.LinAlgError("no face of the box has a stationary point in it")
-    x = np.minimum(np.maximum(x[inside], lo), hi)
-    value = 0.5 * np.einsum("ki,ij,kj->k", x, hess, x) + x @ g
-    return x[int(np.argmin(value))]
+    xs = np.minimum(np.maximum(xs[inside], lo), hi)
+    value = 0.5 * np.einsum("ki,ij,kj->k", xs, hess, xs) + xs @ g
+    return xs[int(np.argmin(value))]
 
 
 def _approximate(residual: float, d, lo, hi) -> tuple[str, str]:
