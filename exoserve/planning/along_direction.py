@@ -61,6 +61,9 @@ _MAX_NEWTON = 60
 # up to 40 ms each, and never converged; over 410 starts that converged (600 random smooth
 # plans of each of direction, band, band with rest_length) the longest such runs were 2 and 7.
 _CRAWLS = ((1e-3, 6), (5e-3, 10))
+# ... and gives a start up once its iterate is this close (relative) to an optimum found from
+# another start: it would converge there
+_BASIN = 1e-4
 _EYE_F = {n: np.asfortranarray(np.eye(n)) for n in range(1, 9)}
 
 
@@ -625,8 +628,8 @@ def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start, known=()) -> Directio
     l1 exact-penalty merit f + nu |phi - b| / b with Armijo backtracking, and a box active set
     (a joint that reaches a bound is held there until its multiplier asks to leave).
 
-    ``known``: local optima found from other starts; a start whose iterate comes within 1e-4
-    (relative) of one is given up (unconverged): it would converge to that optimum."""
+    ``known``: local optima found from other starts; a start whose iterate comes within
+    (relative, :data:`_BASIN`) of one is given up (unconverged): it would converge there."""
     n = len(w)
     d = np.minimum(np.maximum(np.asarray(start, float), lo), hi)
     if not is_stable(d, h):
@@ -642,7 +645,7 @@ def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start, known=()) -> Directio
     for it in range(1, _MAX_NEWTON + 1):
         deadline.check(d)  # every iterate is stable
         for k in known:
-            if float(np.abs(d - k).max()) <= 1e-4 * float(np.abs(k).max()):
+            if float(np.abs(d - k).max()) <= _BASIN * float(np.abs(k).max()):
                 return DirectionSolution(d, math.inf, False, it)  # the basin of a known optimum
         phi, y, inv = compliance_along(d, h, w)
         grad_f = beta + 2.0 * c * (d - target_d)
