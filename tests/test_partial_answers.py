@@ -319,13 +319,10 @@ def test_a_chain_of_cut_plans_settles_within_the_valves_travel(svc):
         assert settled and settled[0] <= travel, settled[:1]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="today's smooth solver needs ~200 deadline checks from a far previous and its early "
-    "iterates walk toward the stiffest plan: a chain cut at 10 checks settles timed_out (issue 28 "
-    "item 5, the anytime solvers, makes it converge; then remove this mark)",
-)
 def test_a_chain_of_cut_smooth_plans_from_0_kpa_reaches_the_plan(svc):
+    """The smooth solve starts at the least-pressure plan and a cut one carries its best stable
+    iterate: the chain moves toward the plan and reaches it (the whole plan takes 13 checks
+    here, 23 links of 10; ~200 checks before issue 28 item 5, and the chain never settled)."""
     planner = svc.planners["right"]
     answers = _chain(planner, CHAIN_BAND, CHAIN_Q, 10, 60)
     uncut = planner.plan(CHAIN_Q, CHAIN_BAND, None, "smooth", Previous(np.zeros(4), np.zeros(4)))
