@@ -2,10 +2,11 @@
 
 Run: python bench/bench_plan_cpu.py [--n 100000] [--kinds direction,band,...] [--cpu 1]
                                     [--checkout PATH] [--slowest 5] [--replay KIND:INDEX]
-A quick look: ``--n 2000``. The full run (100,000 plans of each of five kinds) takes about
-ten minutes per checkout on one quiet core: ``nice python bench/bench_plan_cpu.py --cpu 1 >
-cpu.log``. ``--checkout PATH`` plans with another checkout's ``exoserve`` (e.g. ``git worktree
-add /tmp/base <commit>``) on the same bodies, for a before/after in one session.
+A quick look: ``--n 2000``. The full run (100,000 plans of each of five kinds) takes 20-40
+minutes per checkout on one quiet core (hours on a loaded one):
+``nice python bench/bench_plan_cpu.py --cpu 1 > cpu.log``. ``--checkout PATH`` plans with
+another checkout's ``exoserve`` (e.g. ``git worktree add /tmp/base <commit>``) on the same
+bodies, for a before/after in one session.
 
 What is timed: ``Service.plan`` (the target translated, the plan, its answer built) of a body
 already validated by ``PlanRequest``, CPU time of this thread (``time.thread_time_ns``),
