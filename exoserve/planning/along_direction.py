@@ -55,17 +55,29 @@ from exoserve.stiffness.joint_space import compliance_along, compliance_only, is
 KKT_TOLERANCE = 1e-9
 MAX_ACTIVE_SET = 16  # most active-set steps of one least-pressure solve
 _MAX_NEWTON = 60
+# least change's Newton method gives a start up after successive steps that its line search cut
+# below a fraction of the longest: 6 below 1e-3 or 10 below 5e-3. Such starts crept (toward the
+# edge of stability, or away from phi = b under a large inertia shift) for all their 60 steps,
+# up to 40 ms each, and never converged; over 410 starts that converged (600 random smooth
+# plans of each of direction, band, band with rest_length) the longest such runs were 2 and 7.
+_CRAWLS = ((1e-3, 6), (5e-3, 10))
+# ... and gives a start up once its iterate is this close (relative) to an optimum found from
+# another start: it would converge there
+_BASIN = 1e-4
 _EYE_F = {n: np.asfortranarray(np.eye(n)) for n in range(1, 9)}
 
 
 class DirectionSolution(NamedTuple):
     """A stiffness plan along one direction: D [N m/rad], the objective value, and whether
-    every KKT condition was met (``converged``); ``iterations`` counts active-set or Newton steps."""
+    every KKT condition was met (``converged``); ``iterations`` counts active-set or Newton steps;
+    ``margin_binds``: (least pressure) the optimum without the stability margin was found and
+    breaks the margin, so the problem with it is the caller's."""
 
     d: np.ndarray
     value: float
     converged: bool
     iterations: int
+    margin_binds: bool = False
 
 
 def _floats(x) -> list:
@@ -220,15 +232,32 @@ def least_pressure(
     # Start with every joint that acts along c free: the first candidate usually clamps the
     # joints that leave their box, and the second is the optimum (warm-starting from the
     # closed form without coupling took longer than the step it saves).
-    status = [0 if wi != 0.0 else -1 for wi in wl]  # 0 free, -1 at lo, +1 at hi
+    # a joint whose box is one point (infeasible, pinned at its closest pressures) stays held:
+    # both its bounds are active, so its multiplier has no sign to check (freed, it cycled)
+    pinned = [u - v <= 1e-12 * max(abs(u), 1.0) for u, v in zip(hil, lol, strict=True)]
+    all_free = [0 if wi != 0.0 and not pin else -1 for wi, pin in zip(wl, pinned, strict=True)]
+    status = list(all_free)  # 0 free, -1 at lo, +1 at hi
     sigma = [1.0 if wi >= 0.0 else -1.0 for wi in wl]
     visited: set[tuple[int, ...]] = set()
     joints = range(n)
-    for it in range(1, MAX_ACTIVE_SET + 1):
+    retried = False
+
+    def coupled() -> tuple[list[int], list[float]]:
+        """The second start: every joint free, the joints that do not act along c too (with
+        coupling they may have to leave their bound), signs from the stiffest plan."""
+        y_hi = compliance_along(np.array(hil), h, np.array(wl))[1].tolist()
+        st = [0 if not pin and yi != 0.0 else -1 for yi, pin in zip(y_hi, pinned, strict=True)]
+        return st, [1.0 if yi >= 0.0 else -1.0 for yi in y_hi]
+
+    for it in range(1, 2 * MAX_ACTIVE_SET + 1):
         deadline.check()  # the active set's candidates need not be stable: no best yet
         key = tuple(status)
-        if key in visited:  # the active set came back: stop (the caller's fallback solves it)
-            break
+        if key in visited or it == MAX_ACTIVE_SET + 1 or status[0] == 2:  # came back, stuck or too long:
+            if retried or not is_stable(np.array(hil), h):  # the second start, then the caller's
+                break
+            (status, sigma), retried = coupled(), True
+            visited.clear()
+            key = tuple(status)
         visited.add(key)
         free = [i for i in joints if status[i] == 0]
         fixed = [i for i in joints if status[i] != 0]
@@ -237,7 +266,8 @@ def least_pressure(
             # Every joint at a bound: a KKT point only if phi equals b there.
             d_arr = np.array(d_fixed)
             if not is_stable(d_arr, h):
-                break
+                status = [2] * n  # no KKT point here: the second start (next step)
+                continue
             phi, y_arr, _ = compliance_along(d_arr, h, np.array(wl))
             if abs(phi - b) <= KKT_TOLERANCE * b and is_stable(d_arr, h, margin):
                 value = sum(x * y for x, y in zip(bl, d_fixed, strict=True))
@@ -247,19 +277,23 @@ def least_pressure(
             # ratio; too stiff, the stiffest-held one with the smallest.
             ratio = [yi * yi / bi for yi, bi in zip(y_arr.tolist(), bl, strict=True)]
             side = -1 if phi > b else 1
-            pool = [i for i in range(n) if status[i] == side and wl[i] != 0.0] or [
-                i for i in range(n) if status[i] == side
+            pool = [i for i in range(n) if status[i] == side and wl[i] != 0.0 and not pinned[i]] or [
+                i for i in range(n) if status[i] == side and not pinned[i]
             ]
             if not pool:
-                break
+                status = [2] * n  # the second start (next step)
+                continue
             j = max(pool, key=lambda i: ratio[i]) if side == -1 else min(pool, key=lambda i: ratio[i])
             status[j] = 0
             sigma[j] = 1.0 if y_arr[j] >= 0.0 else -1.0
             continue
         cand = _candidate(free, fixed, d_fixed, sigma=sigma, beta=bl, w=wl, h=hl, b=b)
         if cand is None:  # no multiplier for this set (the coupling changed a sign): all free
-            status = [0 if wi != 0.0 else -1 for wi in wl]
-            sigma = [1.0 if wi >= 0.0 else -1.0 for wi in wl]
+            if status == all_free:  # ... already: the second start (next step)
+                status = [2] * n
+            else:
+                status = list(all_free)
+                sigma = [1.0 if wi >= 0.0 else -1.0 for wi in wl]
             continue
         y, d, t = cand
         # Free joints outside their box: clamp the worst offender.
@@ -278,6 +312,8 @@ def least_pressure(
         # Bound multipliers: at lo, y_i^2 <= beta_i t^2; at hi, y_i^2 >= beta_i t^2.
         worst, worst_by = -1, KKT_TOLERANCE
         for i in fixed:
+            if pinned[i]:
+                continue
             ratio = y[i] * y[i] / (bl[i] * t * t)
             bad = ratio - 1.0 if status[i] == -1 else 1.0 - ratio
             if bad > worst_by:
@@ -287,9 +323,10 @@ def least_pressure(
             sigma[worst] = 1.0 if y[worst] >= 0.0 else -1.0
             continue
         d_arr = np.array(d)
-        if not is_stable(d_arr, h, margin):
-            break
-        return DirectionSolution(d_arr, sum(x * y for x, y in zip(bl, d, strict=True)), True, it)
+        value = sum(x * y for x, y in zip(bl, d, strict=True))
+        if not is_stable(d_arr, h, margin):  # the optimum without the margin breaks it
+            return DirectionSolution(d_arr, value, False, it, is_stable(d_arr, h))
+        return DirectionSolution(d_arr, value, True, it)
     return DirectionSolution(
         np.array(hil), sum(x * y for x, y in zip(bl, hil, strict=True)), False, MAX_ACTIVE_SET
     )
@@ -313,11 +350,19 @@ def least_change(
     """
     best: DirectionSolution | None = None
     seen: list[np.ndarray] = []
+    found: list[np.ndarray] = []  # the local optima found so far
     for start in starts:
         if any(float(np.abs(start - s0).max()) <= 1e-6 * float(np.abs(s0).max()) for s0 in seen):
             continue  # the same start twice
         seen.append(start)
-        sol = _kkt_newton(c, target_d, beta, w=w, h=h, b=b, lo=lo, hi=hi, start=start)
+        try:
+            sol = _kkt_newton(c, target_d, beta, w=w, h=h, b=b, lo=lo, hi=hi, start=start, known=found)
+        except deadline.TimedOut:  # stopped: the best local optimum of the starts before, if any
+            if best is not None:
+                raise deadline.TimedOut(best.d) from None
+            raise
+        if sol.converged:
+            found.append(sol.d)
         if sol.converged and (best is None or sol.value < best.value * (1.0 - 1e-12) - 1e-15):
             best = sol
     if best is None:
@@ -413,6 +458,7 @@ def least_change_convex(
     lo: np.ndarray,
     hi: np.ndarray,
     start: np.ndarray,
+    margin: float = 0.0,
 ) -> DirectionSolution:
     """The global minimiser of sum c_i (D_i - target_d_i)^2 + beta.D [kPa^2] with
     phi(D) <= b [m/N], lo <= D <= hi [N m/rad], D + H > 0, where the objective's own minimiser
@@ -426,8 +472,13 @@ def least_change_convex(
     A free joint whose step leaves the box is held at the bound it crosses and the step solved
     again; l1-merit backtracking keeps every iterate stable. Python floats (n is 4: several
     times quicker than NumPy on 4-element arrays). ``converged`` is False (the caller then
-    falls back to :func:`least_change`) where it does not settle within its iteration cap, or
-    the multiplier comes out negative (the constraint would not be active: a wrong premise).
+    falls back to :func:`least_change`) where it does not settle within its iteration cap.
+
+    Anytime: each iterate lowers the l1 merit (the objective plus the penalised violation of
+    phi = b); one stopped at the deadline raises :class:`~exoserve.deadline.TimedOut` with the
+    last iterate that keeps the stability ``margin`` [N m/rad] (lambda_min(D + H) >= margin),
+    or None before the first such iterate. Start at a plan that meets the target (the
+    least-pressure plan) and every iterate stays close to it.
     """
     cl, tl, bl, wl, hl, lol, hil = (_floats(x) for x in (c, target_d, beta, w, h, lo, hi))
     n = len(wl)
@@ -458,8 +509,13 @@ def least_change_convex(
     g_tol = 1e-9 * scale_f
     lam = -1.0  # estimated at the first iterate
     nu = 0.0
+    best = None  # the last iterate that keeps the margin
+    shifted = [hl[i][i] - margin for i in joints]
+    h_shift = [[hl[i][j] if i != j else shifted[i] for j in joints] for i in joints]
     for it in range(1, _MAX_NEWTON + 1):
-        deadline.check(np.array(d))  # every iterate is stable (its factor exists)
+        if margin <= 0.0 or _cholesky(h_shift, d) is not None:
+            best = d
+        deadline.check(None if best is None else np.array(best))  # stable, with the margin
         # phi, y and the factor of D + H at d come from the last line search (or the start)
         y2 = [x * x for x in y]
         grad_f = [bl[i] + two_c[i] * (d[i] - tl[i]) for i in joints]
@@ -481,8 +537,13 @@ def least_change_convex(
                 status[j] = 0
                 continue
             return DirectionSolution(np.array(d), objective(d), True, it)
-        if not free:  # every joint at a bound and phi != b: free the most effective one
-            status[max(joints, key=lambda i: y2[i] * (hil[i] - lol[i]))] = 0
+        if not free:  # every joint at a bound and phi != b: free those that move phi toward b
+            side = -1 if phi > b else 1  # too soft: the joints at lo may stiffen; too stiff: at hi
+            pool = [i for i in joints if status[i] == side and y2[i] > 0.0]
+            if not pool:
+                return fail(it)
+            for i in pool:
+                status[i] = 0
             continue
         # The Newton step of the box-constrained subproblem, the free joints' Hessian block
         # W = diag(2c) + 2 lambda (y y^T o inv) by Cholesky: W p - y^2 dl = -g, -y^2.p = b - phi.
@@ -516,7 +577,7 @@ def least_change_convex(
                     k_bad, worst, side = k, over, 1
                 if under > worst:
                     k_bad, worst, side = k, under, -1
-            if k_bad < 0 or len(free) == 1:
+            if k_bad < 0:
                 for k, i in enumerate(free):
                     step[i] = p_f[k]
                 break
@@ -524,6 +585,9 @@ def least_change_convex(
             status[j] = side
             step[j] = (hil[j] if side == 1 else lol[j]) - d[j]
             held.append(j)
+            if not free:  # the last free joint: the step to its bound (the next frees others)
+                d_lam = 0.0
+                break
         nu = max(nu, 2.0 * abs(lam + d_lam) * b + 1e-12 * scale_f)
         viol = abs(phi - b) / b
         m0 = objective(d) + nu * viol
@@ -543,10 +607,13 @@ def least_change_convex(
             alpha *= 0.5
             if alpha < 1e-12:
                 return fail(it)
-        lam += alpha * d_lam
-        if lam < 0.0:
-            return fail(it)
+        # lambda > 0 at the optimum (the constraint is active there): a step that would make
+        # it negative is cut short (its Newton estimate far from the optimum)
+        lam = max(lam + alpha * d_lam, 0.1 * lam)
         d, chol, phi, y = trial, chol_t, phi_t, y_t
+        for j in held:  # a shortened step left a joint short of the bound it was held at
+            if d[j] != (hil[j] if status[j] == 1 else lol[j]):
+                status[j] = 0
     return fail(_MAX_NEWTON)
 
 
@@ -555,11 +622,14 @@ def _objective(c, target_d, beta, d) -> float:
     return float(c @ (e * e) + beta @ d)
 
 
-def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start) -> DirectionSolution:
+def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start, known=()) -> DirectionSolution:
     """A local SQP for :func:`least_change`: Newton steps on the KKT system of the free joints
     (the Lagrangian's Hessian shifted until the KKT matrix has the inertia of a minimum), an
     l1 exact-penalty merit f + nu |phi - b| / b with Armijo backtracking, and a box active set
-    (a joint that reaches a bound is held there until its multiplier asks to leave)."""
+    (a joint that reaches a bound is held there until its multiplier asks to leave).
+
+    ``known``: local optima found from other starts; a start whose iterate comes within
+    (relative, :data:`_BASIN`) of one is given up (unconverged): it would converge there."""
     n = len(w)
     d = np.minimum(np.maximum(np.asarray(start, float), lo), hi)
     if not is_stable(d, h):
@@ -571,8 +641,12 @@ def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start) -> DirectionSolution:
     def merit(z: np.ndarray, penalty: float) -> float:
         return _objective(c, target_d, beta, z) + penalty * abs(compliance_only(z, h, w) - b) / b
 
+    crawling = [0] * len(_CRAWLS)  # successive steps cut below each _CRAWLS fraction
     for it in range(1, _MAX_NEWTON + 1):
         deadline.check(d)  # every iterate is stable
+        for k in known:
+            if float(np.abs(d - k).max()) <= _BASIN * float(np.abs(k).max()):
+                return DirectionSolution(d, math.inf, False, it)  # the basin of a known optimum
         phi, y, inv = compliance_along(d, h, w)
         grad_f = beta + 2.0 * c * (d - target_d)
         y2 = y * y
@@ -657,11 +731,27 @@ def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start) -> DirectionSolution:
             m_t = merit(trial, nu) if is_stable(trial, h) else math.inf
             if m_t <= m0 + 1e-4 * alpha * min(slope, 0.0) + 1e-14 * abs(m0):
                 break
+            if alpha == 1.0 and math.isfinite(m_t):
+                # A second-order correction (the Maratos effect: near a curved phi = b the l1
+                # merit refuses whole Newton steps, which then crept at 1/16 of their length
+                # for all 60 iterations): back onto phi = b along its gradient, then judged.
+                phi_t = compliance_only(trial, h, w)
+                corr = np.zeros(n)
+                corr[idx] = -((phi_t - b) / b) * a / float(a @ a)
+                soc = np.minimum(np.maximum(trial + corr, lo), hi)
+                m_s = merit(soc, nu) if is_stable(soc, h) else math.inf
+                if m_s <= m0 + 1e-4 * min(slope, 0.0) + 1e-14 * abs(m0):
+                    trial = soc
+                    break
             alpha *= 0.5
         else:
             return DirectionSolution(d, math.inf, False, it)
         if alpha == alpha_max and alpha_max < 1.0:
             status[blocking] = -1 if step[blocking] < 0 else 1
+        for j, (cut, steps) in enumerate(_CRAWLS):
+            crawling[j] = crawling[j] + 1 if alpha < cut * alpha_max else 0
+            if crawling[j] >= steps:  # crawling: this start does not converge; the next may
+                return DirectionSolution(trial, math.inf, False, it)
         d = trial
     return DirectionSolution(d, math.inf, False, _MAX_NEWTON)
 
@@ -723,7 +813,7 @@ def soften_set(
 
 _CORANK2_SCAN = 96  # points per parametrised curve
 _ZOOM_POINTS = 17  # points per zoom step of a curve's maximum
-_ZOOM_STEPS = 10  # each step narrows the bracket eightfold
+_ZOOM_STEPS = 6  # each step narrows the bracket eightfold (6: phi to 15 digits, as 10 did)
 
 
 def _rank1_patterns(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -864,7 +954,25 @@ _PIVOTS = np.array(
 )
 
 
+_SOFTEST: list = [None, None]  # the last call's key and answer (a plan asks twice at most)
+
+
 def softest_with_margin(
+    w: np.ndarray, h: np.ndarray, lo: np.ndarray, hi: np.ndarray, margin: float
+) -> DirectionSolution:
+    """The softest plan along c that keeps the stability margin (:func:`_softest_with_margin`);
+    the last answer is kept, so a plan that needs it twice (smooth's check whether the target
+    is reachable with the margin, then its least-pressure fallback) searches once."""
+    key = (w.tobytes(), h.tobytes(), lo.tobytes(), hi.tobytes(), float(margin))
+    if _SOFTEST[0] == key:
+        sol = _SOFTEST[1]
+        return sol._replace(d=sol.d.copy())
+    sol = _softest_with_margin(w, h, lo, hi, margin)
+    _SOFTEST[0], _SOFTEST[1] = key, sol._replace(d=sol.d.copy())
+    return sol
+
+
+def _softest_with_margin(
     w: np.ndarray, h: np.ndarray, lo: np.ndarray, hi: np.ndarray, margin: float
 ) -> DirectionSolution:
     """The softest plan along c that keeps the stability margin: D [N m/rad] maximising
@@ -1007,7 +1115,10 @@ def least_pressure_reaching(
             steps += 1
             if decrement <= 1e-14 * max(1.0, abs(current)):
                 break
-            alpha = 1.0
+            # from 99 % of the room left in the box (not halving back into it)
+            room = np.where(step < 0.0, (lo - d) / np.where(step < 0.0, step, -1.0), np.inf)
+            room = np.where(step > 0.0, (hi - d) / np.where(step > 0.0, step, 1.0), room)
+            alpha = min(1.0, 0.99 * float(np.min(np.where(free, room, np.inf))))
             while alpha > 1e-14:
                 trial = d + alpha * step
                 v_trial = t * float(g_obj @ trial) + barrier_value(trial)
@@ -1016,7 +1127,10 @@ def least_pressure_reaching(
                 alpha *= 0.5
             else:
                 break
+            moved = alpha * float(np.abs(step).max())
             d, current = trial, v_trial
+            if moved <= 1e-13 * float(np.abs(d).max()):
+                break  # no progress in double precision: centred as far as it goes
         if n_terms / t <= 1e-10 * max(1.0, float(g_obj @ d)):
             converged = True
             break
