@@ -276,7 +276,12 @@ def _simulate(args: argparse.Namespace) -> int:
             print("exoserve: error: --random: give at least 1 scene", file=sys.stderr)
             return 2
         runs = random_study(
-            args.random, args.seed, speeds or [0.3], controllers, cfg, not args.no_passivity_observer
+            args.random,
+            args.seed,
+            speeds or [0.3],
+            controllers,
+            config=cfg,
+            passivity_observer=not args.no_passivity_observer,
         )
         if args.json:
             rows = [

@@ -331,7 +331,9 @@ def solve_smooth(ctx: PlanContext, p: Point, c: np.ndarray, k: float, objective:
     lp = along_direction.least_pressure(p.beta, w, h, b, lo=lo, hi=hi)
     fallback = lp.d if lp.converged and is_stable(lp.d, h, margin) else None
     try:
-        return _solve_smooth(ctx, p, c, k, objective, terms, problem, lp, status, message)
+        return _solve_smooth(
+            ctx, p, c, k, objective, terms=terms, problem=problem, lp=lp, status=status, message=message
+        )
     except TimedOut as exc:
         if exc.best is None or not is_stable(exc.best, h, margin):
             raise TimedOut(fallback) from None

@@ -103,7 +103,7 @@ def draw_scenes(
         hold = x0 - band.force(x0) / ku
         scs = []
         for v in speeds:
-            path = StretchPath(hold, -direction, reach, float(v), 10.0, 0.2)
+            path = StretchPath(hold, -direction, reach, float(v), acceleration=10.0, pause=0.2)
             scs.append(
                 Scenario(
                     name=f"random-{seed}-{len(out)}",

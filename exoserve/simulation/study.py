@@ -65,7 +65,13 @@ def run_table(
             trace = sim.run(
                 sc,
                 sim.controller(
-                    name, sc, objective, rate_limited, feedforward, valve_lead, passivity_observer
+                    name,
+                    sc,
+                    objective,
+                    rate_limited=rate_limited,
+                    feedforward=feedforward,
+                    valve_lead=valve_lead,
+                    passivity_observer=passivity_observer,
                 ),
                 push=push,
             )
