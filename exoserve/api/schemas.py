@@ -131,8 +131,9 @@ class PlanRequest(PoseRequest):
     )
     deadline_ms: PositiveFinite | None = Field(
         None,
-        description="wall-clock limit of this plan [ms], counted from its arrival; at most, and "
-        "by default, the service's plan_deadline_ms (see /v1/model limits). A plan stopped at "
+        description="wall-clock limit of this plan [ms], counted from its arrival; by default "
+        "the service's plan_deadline_ms, at most its max_deadline_ms (see /v1/model limits: a "
+        "longer one makes offline work independent of the machine's load). A plan stopped at "
         "it answers at once with status timed_out",
     )
 
@@ -173,9 +174,10 @@ class TrajectoryRequest(_Request):
     )
     deadline_ms: PositiveFinite | None = Field(
         None,
-        description="wall-clock limit of each point's plan [ms]; at most, and by default, the "
-        "service's plan_deadline_ms (see /v1/model limits); a point stopped at it has status "
-        "timed_out",
+        description="wall-clock limit of each point's plan [ms]; by default the service's "
+        "plan_deadline_ms, at most its max_deadline_ms (see /v1/model limits: trajectories "
+        "planned for later should ask for it, so that their answers do not depend on the "
+        "machine's load); a point stopped at it has status timed_out",
     )
     fields: list[str] | None = Field(
         None,
@@ -252,11 +254,22 @@ class Limits(_Response):
         "within the valves' reach) costs at least this"
     )
     max_request_seconds: float = Field(
-        description="longest a trajectory request may plan [s]; then 422 (split it)"
+        description="longest a trajectory request may plan [s], counted from its arrival; then "
+        "the answer holds the points planned so far (truncated, resume_from)"
     )
     plan_deadline_ms: float = Field(
-        description="wall-clock limit of every plan [ms] (a request may ask for less with "
-        "deadline_ms); a plan stopped at it has status timed_out"
+        description="wall-clock limit of every plan [ms] by default (a request may ask for "
+        "another with deadline_ms, up to max_deadline_ms); a plan stopped at it has status "
+        "timed_out"
+    )
+    max_deadline_ms: float = Field(
+        description="longest deadline_ms a request may ask for [ms] (offline work: a plan "
+        "that never reaches its deadline gives the same answer on an idle and a loaded machine)"
+    )
+    deadline_margin_ms: float = Field(
+        description="how long past a plan's deadline [ms] the service waits for the process "
+        "planning it before answering itself (status timed_out, within the valves' one-frame "
+        "reach of the known command)"
     )
     max_hand_force: float = Field(description="largest |hand_force| component [N]")
     min_target_stiffness: float = Field(description="[N/m]")
@@ -358,5 +371,20 @@ class StreamError(_Response):
 
 class TrajectoryResponse(_Response):
     points: list[PlanResponse | dict[str, Any]] = Field(
-        description="one plan answer per point, in order (only the requested fields with fields)"
+        description="one plan answer per point, in order (only the requested fields with "
+        "fields); when truncated, the points before resume_from only"
+    )
+    truncated: bool = Field(
+        False,
+        description="true when planning stopped at the request's time limit "
+        "(max_request_seconds, counted from its arrival): points holds the points planned "
+        "before it, each as it would be planned without the limit",
+    )
+    resume_from: int | None = Field(
+        None,
+        description="when truncated: the index of the first point not planned; send the "
+        "points from it again (with objective smooth, the last answer's pressures as previous)",
+    )
+    message: str | None = Field(
+        None, description="when truncated: how far planning got, and how to resume or split"
     )

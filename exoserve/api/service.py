@@ -47,24 +47,22 @@ class TooMuchWork(InputError):
     """A request whose planning cost is above the configured budget."""
 
 
-class OverTime(InputError):
-    """A trajectory that passed its time limit (``max_request_seconds``)."""
-
-
-def over_time(done: int, n: int, elapsed: float, limit: float) -> str:
-    """The 422 detail of a trajectory stopped at its time limit [s] after ``done`` of ``n``
-    points and ``elapsed`` [s], with the points per request that would take about half of it."""
+def truncated_message(done: int, n: int, elapsed: float, limit: float) -> str:
+    """The ``message`` of a trajectory stopped at its time limit [s] after ``done`` of ``n``
+    points and ``elapsed`` [s] of planning, with the points per request that would take about
+    half of the limit."""
     per_request = max(1, int(0.5 * limit * done / max(elapsed, 1e-9)))
     split = (
-        f"split it into requests of at most {per_request} points"
+        f"or send requests of at most {per_request} points"
         if done
         else "no point was planned within it: send fewer points per request, or raise the limit"
     )
     return (
-        f"points: planning stopped after {done} of {n} points: this trajectory took more than "
-        f"{limit:g} s (EXOSERVE_MAX_REQUEST_SECONDS; its points cost more than their work units, "
-        f"as smooth points far from the one before do): {split} (with objective smooth, pass the "
-        "last answer's pressures as the next request's previous)"
+        f"planning stopped at the time limit ({limit:g} s from the request's arrival, "
+        f"EXOSERVE_MAX_REQUEST_SECONDS) after {done} of {n} points: points holds those {done}, "
+        f"each as planned without the limit; to resume, send points[{done}:] again (with "
+        "objective smooth, the last answer's pressures as previous; its points cost more than "
+        f"their work units, as smooth points far from the one before do), {split}"
     )
 
 
@@ -97,13 +95,17 @@ def point_cost(target: schemas.Target, objective: str) -> float:
 
 
 class TrajectoryJob:
-    """A checked trajectory, planned in slices (so that the route can stop between them)."""
+    """A checked trajectory, planned in slices (so that the route can stop between them).
 
-    # The first slice is FIRST_SLICE_WORK units (1000 min_pressure band points, ~15 ms, in
-    # one slice); each later one is sized from the time the points took so far to last about
-    # SLICE_SECONDS (the route checks for a client gone and the time limit between slices).
-    FIRST_SLICE_WORK = 1024.0
-    SLICE_SECONDS = 0.025
+    The slices depend on the request alone (its points' work units), never on how long they
+    took: a trajectory's answers are the same on an idle and on a loaded machine (given a
+    ``deadline_ms`` its points do not reach). Past the request's time limit the job stops,
+    :attr:`truncated`, with the points of the slices it finished (a slice cut short is
+    dropped: its points would not be the ones planned without the limit)."""
+
+    # Each slice is SLICE_WORK units (1000 min_pressure band points, ~15 ms, in one slice;
+    # 100 smooth ones, ~20-100 ms): the route checks for a client gone between slices.
+    SLICE_WORK = 1024.0
 
     def __init__(
         self,
@@ -114,10 +116,12 @@ class TrajectoryJob:
         point_seconds: float,
         seconds: float,
         max_rate: float | None = None,
+        limit: float | None = None,
     ) -> None:
         """``point_seconds``: each point's deadline [s]; ``seconds``: the time left of the
         request's limit [s] (counted from its arrival); ``max_rate``: the valves' rate limit
-        [kPa/s], for points with ``t``."""
+        [kPa/s], for points with ``t``; ``limit``: the whole time limit [s] (its message),
+        default ``seconds``."""
         self.planner = planner
         self.max_rate = max_rate
         self.times = [p.t for p in req.points]
@@ -125,7 +129,7 @@ class TrajectoryJob:
         self.command: Previous | None = None  # the last point's pressures [kPa] ...
         self.command_t: float | None = None  # ... and its t [s]
         self.point_seconds = point_seconds
-        self.limit = seconds
+        self.limit = seconds if limit is None else limit
         self.until = Deadline(seconds)
         self.points = points
         self.req = req
@@ -133,31 +137,58 @@ class TrajectoryJob:
         self.statuses: collections.Counter[str] = collections.Counter()  # of the points planned
         self.done = 0  # points planned so far
         self.seconds = 0.0  # planning time so far [s]
+        self.truncated = False  # stopped at the time limit: done is where to resume
         per_point = cost / len(points) if points else 1.0  # cost: work units of the whole job
-        self._size = max(1, int(self.FIRST_SLICE_WORK / per_point))
+        self._size = max(1, int(self.SLICE_WORK / per_point))
+
+    @property
+    def finished(self) -> bool:
+        """Every point planned, or stopped at the time limit (:attr:`truncated`)."""
+        return self.truncated or self.done == len(self.points)
+
+    @property
+    def message(self) -> str | None:
+        """What a truncated answer says (None when not truncated)."""
+        if not self.truncated:
+            return None
+        return truncated_message(self.done, len(self.points), self.seconds, self.limit)
+
+    def answer(self, points: list[dict]) -> dict:
+        """The trajectory answer of ``points`` (the answers of every slice planned)."""
+        return {
+            "points": points,
+            "truncated": self.truncated,
+            "resume_from": self.done if self.truncated else None,
+            "message": self.message,
+        }
 
     def plan_next(self) -> list[dict]:
-        """Plan the next slice (see :attr:`SLICE_SECONDS`); :attr:`done` counts the points."""
+        """Plan the next slice (:attr:`SLICE_WORK` units); :attr:`done` counts the points.
+        At the time limit: no answers, :attr:`truncated` set (the slice cut short dropped,
+        but for points with ``t``: those planned whole before the limit are kept)."""
+        if self.until.expired():
+            self.truncated = True
+            return []
         chunk = slice(self.done, min(self.done + self._size, len(self.points)))
         t0 = time.perf_counter()
+        kept: list[PlanResult] = []  # points with t planned before the limit
         try:
             with within(self.until):  # every point also within its own deadline
-                answers = self.plan_chunk(chunk)
-        except TimedOut as exc:
-            done, elapsed = self.done + exc.done, self.seconds + time.perf_counter() - t0
-            raise OverTime(over_time(done, len(self.points), elapsed, self.limit)) from None
-        elapsed = time.perf_counter() - t0
-        self.done, self.seconds = chunk.stop, self.seconds + elapsed
-        per_point = self.seconds / self.done
-        self._size = max(1, int(self.SLICE_SECONDS / max(per_point, 1e-7)))
+                answers = self.plan_chunk(chunk, kept)
+        except TimedOut:
+            answers = self._answers(kept)
+            self.truncated = True
+        self.done += len(answers)
+        self.seconds += time.perf_counter() - t0
         return answers
 
-    def plan_chunk(self, chunk: slice) -> list[dict]:
+    def plan_chunk(self, chunk: slice, kept: list[PlanResult] | None = None) -> list[dict]:
         """Plan the points of ``chunk``; with ``smooth`` from the previous slice's last answer.
-        Errors name the point's index in the whole trajectory."""
+        Errors name the point's index in the whole trajectory. Points with ``t`` are planned
+        one by one into ``kept`` (what a time limit leaves of the slice)."""
         req = self.req
         if self.timed:
-            return self._answers(self._plan_in_reach(chunk))
+            return self._answers(self._plan_in_reach(chunk, [] if kept is None else kept))
         try:
             results = self.planner.plan_trajectory(
                 self.points[chunk],
@@ -178,12 +209,13 @@ class TrajectoryJob:
             self.previous = Previous(results[-1].pressure_a, results[-1].pressure_b)
         return self._answers(results)
 
-    def _plan_in_reach(self, chunk: slice) -> list[PlanResult]:
-        """The points of ``chunk`` one by one: a point with ``t`` after a point with ``t`` asks
-        for no more change from that point's pressures than the valves make in between
-        (status ``rate_limited`` where that binds)."""
+    def _plan_in_reach(self, chunk: slice, results: list[PlanResult]) -> list[PlanResult]:
+        """The points of ``chunk`` one by one, into ``results``: a point with ``t`` after a
+        point with ``t`` asks for no more change from that point's pressures than the valves
+        make in between (status ``rate_limited`` where that binds). Each point's deadline ends
+        with the request's time limit at the latest; a point that ends past it is dropped
+        (its plan may have been cut by the limit) and :class:`TimedOut` raised."""
         req = self.req
-        results = []
         for i in range(chunk.start, chunk.stop):
             if self.until.expired():  # the request's time limit, between points
                 raise TimedOut(done=i - chunk.start)
@@ -201,12 +233,14 @@ class TrajectoryJob:
                     self.previous if req.objective == "smooth" else None,
                     req.stiffness_model,
                     req.pressure_weight,
-                    self.point_seconds,
+                    min(self.point_seconds, max(self.until.remaining(), 0.0)),
                     reach,
                 )
             except InputError as exc:
                 exc.args = (f"point {i}: {exc}",)
                 raise
+            if self.until.expired():
+                raise TimedOut(done=i - chunk.start)
             self.command, self.command_t = Previous(res.pressure_a, res.pressure_b), t
             if req.objective == "smooth":
                 self.previous = self.command
@@ -387,18 +421,21 @@ class Service:
         }
 
     def deadline_seconds(self, deadline_ms: float | None) -> float:
-        """A request's plan deadline [s]: its ``deadline_ms``, at most the service's
-        ``plan_deadline_ms`` (the default).
+        """A request's plan deadline [s]: its ``deadline_ms`` [ms] (shorter or longer than the
+        service's ``plan_deadline_ms``, up to ``max_deadline_ms``), by default
+        ``plan_deadline_ms``.
 
         Raises:
-            InputError: a ``deadline_ms`` above the service's."""
-        limit = self.settings.plan_deadline_ms
+            InputError: a ``deadline_ms`` above ``max_deadline_ms``."""
+        settings = self.settings
         if deadline_ms is None:
-            return limit * 1e-3
+            return settings.plan_deadline_ms * 1e-3
+        limit = settings.deadline_limit_ms
         if deadline_ms > limit:
             raise InputError(
-                f"deadline_ms must be at most {limit:g} ms, the service's plan_deadline_ms "
-                f"(EXOSERVE_PLAN_DEADLINE_MS; see /v1/model limits), got {deadline_ms:g}"
+                f"deadline_ms must be at most {limit:g} ms, the service's max_deadline_ms "
+                f"(EXOSERVE_MAX_DEADLINE_MS; see /v1/model limits), got {deadline_ms:g}; the "
+                f"default is plan_deadline_ms ({settings.plan_deadline_ms:g} ms)"
             )
         return deadline_ms * 1e-3
 
@@ -500,9 +537,11 @@ class Service:
             except InputError as exc:
                 exc.args = (f"point {i}: {exc}",)
                 raise
-        left = self.settings.max_request_seconds if seconds is None else seconds
+        time_limit = self.settings.max_request_seconds
+        left = time_limit if seconds is None else seconds
         max_rate = self.exo.config.valves.max_rate
-        return TrajectoryJob(self._planner(req.arm), pts, req, cost, point_seconds, left, max_rate)
+        planner = self._planner(req.arm)
+        return TrajectoryJob(planner, pts, req, cost, point_seconds, left, max_rate, time_limit)
 
     def _planner(self, arm: str) -> Planner:
         self.exo.arm(arm)  # raises UnknownArm
@@ -570,6 +609,8 @@ class Service:
                 },
                 "max_request_seconds": self.settings.max_request_seconds,
                 "plan_deadline_ms": self.settings.plan_deadline_ms,
+                "max_deadline_ms": self.settings.deadline_limit_ms,
+                "deadline_margin_ms": self.settings.deadline_margin_ms,
                 "max_hand_force": cfg.limits.max_hand_force,
                 "min_target_stiffness": cfg.limits.min_target_stiffness,
                 "max_target_stiffness": cfg.limits.max_target_stiffness,

@@ -74,8 +74,9 @@ class ServiceSettings(BaseSettings):
         gt=0,
         description="longest one trajectory request may plan [s] (assumed: what a haptic client "
         "waits for; some points cost more than their work units, e.g. smooth points far from "
-        "the one before); then 422 saying how far it got and how to split. It holds to within "
-        "one plan_deadline_ms",
+        "the one before), counted from the request's arrival in the worker (reading its body and "
+        "handing it to a trajectory process included); then the answer holds the points planned so far, marked "
+        "truncated, with the index to resume from",
     )
     plan_deadline_ms: float = Field(
         50.0,
@@ -83,7 +84,28 @@ class ServiceSettings(BaseSettings):
         le=60_000,
         description="wall-clock limit of every plan [ms] (a single plan, a stream message, each "
         "trajectory point; assumed: a few frames of a 90 Hz headset); a request may ask for a "
-        "shorter one (deadline_ms). A plan stopped at it answers at once with status timed_out",
+        "shorter one, or a longer one up to max_deadline_ms (deadline_ms). A plan stopped at it "
+        "answers at once with status timed_out",
+    )
+    max_deadline_ms: float = Field(
+        10_000.0,
+        gt=0,
+        le=600_000,
+        description="longest deadline a request may ask for with deadline_ms [ms] (offline work: "
+        "trajectories planned for later, batch helpers; assumed: a plan that needs more than 10 s "
+        "is not worth waiting for). A plan given a deadline it never reaches gives the same "
+        "answer on an idle and on a loaded machine. Never below plan_deadline_ms (the larger of "
+        "the two counts)",
+    )
+    deadline_margin_ms: float = Field(
+        2.0,
+        ge=0,
+        le=1_000,
+        description="how long past a plan's deadline [ms] the worker waits for the lane planning "
+        "it (a single plan, a stream frame) before it answers at once itself with the "
+        "timed_out answer that moves no further than the valves do in one frame, and cancels "
+        "the lane's work (assumed: a few ms, what an answer built by the lane takes to reach "
+        "the worker on a busy machine)",
     )
     stream_lanes: int = Field(
         2,
@@ -115,6 +137,12 @@ class ServiceSettings(BaseSettings):
     log_level: Literal["critical", "error", "warning", "info", "debug", "trace"] = Field(
         "info", description="uvicorn log level"
     )
+
+    @property
+    def deadline_limit_ms(self) -> float:
+        """The longest ``deadline_ms`` a request may ask for [ms]: ``max_deadline_ms``, never
+        below ``plan_deadline_ms``."""
+        return max(self.max_deadline_ms, self.plan_deadline_ms)
 
     @model_validator(mode="after")
     def _key(self) -> ServiceSettings:
