@@ -18,6 +18,7 @@ from exoserve.api.lanes import LaneMetrics, Lanes
 from exoserve.api.metrics import CONTENT_TYPE as METRICS_CONTENT_TYPE
 from exoserve.api.metrics import Metrics
 from exoserve.api.middleware import AccessLog, BodyLimit, Limits, OriginGuard, QuietEnds
+from exoserve.api.on_time import OnTimeMetrics
 from exoserve.api.routes import health, kinematics, model, plan, stiffness, stream
 from exoserve.api.settings import ServiceSettings
 from exoserve.model.config import load_config
@@ -108,6 +109,7 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
     metrics = Metrics()
     app.state.metrics = metrics
     app.state.lane_metrics = LaneMetrics(metrics.registry)  # cancelled plans, lane restarts
+    app.state.on_time = OnTimeMetrics(metrics.registry)  # answers by the deadline
     app.add_exception_handler(LaneUnavailable, _lane_unavailable)
 
     @app.get("/metrics", include_in_schema=False)

@@ -41,15 +41,25 @@ def settings_key(settings: Any) -> str:
 
 
 def running() -> bool:
-    """Whether this process has a fork server (that has not been stopped)."""
+    """Whether this process has a fork server that runs (not stopped, not dead: one that was
+    killed is left for :func:`start` to replace)."""
     from multiprocessing import forkserver
 
-    return bool(getattr(getattr(forkserver, "_forkserver", None), "_forkserver_pid", None))
+    pid = getattr(getattr(forkserver, "_forkserver", None), "_forkserver_pid", None)
+    if not pid:
+        return False
+    waitid = getattr(os, "waitid", None)
+    if waitid is None:
+        return True
+    try:  # WNOWAIT: look without reaping it (multiprocessing reaps it when it starts a new one)
+        return waitid(os.P_PID, pid, os.WEXITED | os.WNOHANG | os.WNOWAIT) is None
+    except ChildProcessError:
+        return False
 
 
 def start(settings: Any) -> None:
-    """Spawn the fork server now, if this process has none, with ``settings`` for its
-    preload; returns at once (the preload runs in the server)."""
+    """Spawn the fork server now, if this process has none (or the one it had has died), with
+    ``settings`` for its preload; returns at once (the preload runs in the server)."""
     if not HAVE_FORK_SERVER or running():
         return
     from multiprocessing import forkserver

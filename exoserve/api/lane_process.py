@@ -133,19 +133,148 @@ def _frame(msg: Any) -> bytes:
 
 
 # -- the child ------------------------------------------------------------------------------------
-def name_process(name: str) -> None:
-    """Name this process (``ps``, ``top``: ``exo-<name>``) and have the kernel kill it when its
-    parent ends (a lane's parent is the fork server, which ends with the worker; the bulk
-    process's is the worker). Linux only; everywhere a lane also exits when its sockets to the
-    worker close."""
+def name_process(name: str, die_with_parent: bool = True) -> None:
+    """Name this process (``ps``, ``top``: ``exo-<name>``) and, with ``die_with_parent``, have
+    the kernel kill it when its parent ends (the bulk process's parent is the worker). A lane
+    does not die with its parent, the fork server: a fork server that dies (killed, the OOM
+    killer) leaves its lanes serving, and a new one is started for the next lane start
+    (:class:`ForkServerWatch`); a lane exits when its sockets to the worker close (the worker
+    ended). Linux only."""
     if not sys.platform.startswith("linux"):
         return
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
         libc.prctl(15, ctypes.c_char_p(f"exo-{name}"[:15].encode()), 0, 0, 0)  # PR_SET_NAME
-        libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+        if die_with_parent:
+            libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         pass
+
+
+class PidHandle:
+    """A process of the machine by a handle that outlives its parent's bookkeeping: a lane is
+    the fork server's child, so once the fork server has died, multiprocessing reports it dead
+    (exit code 255) though it still runs. On Linux a pidfd (never another process that reuses
+    the pid); elsewhere the pid."""
+
+    def __init__(self, pid: int) -> None:
+        self.pid = pid
+        self.fd: int | None = None
+        opener = getattr(os, "pidfd_open", None)
+        if opener is not None:
+            with contextlib.suppress(OSError):
+                self.fd = opener(pid)
+
+    def alive(self) -> bool:
+        """Whether the process has not exited yet."""
+        if self.fd is not None:
+            import select
+
+            readable, _, _ = select.select([self.fd], [], [], 0)
+            return not readable  # a pidfd turns readable when its process exits
+        try:
+            os.kill(self.pid, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:
+            return True
+        return True
+
+    def signal(self, sig: int) -> None:
+        """Send ``sig`` (if it still runs)."""
+        with contextlib.suppress(ProcessLookupError, OSError):
+            if self.fd is not None:
+                signal.pidfd_send_signal(self.fd, sig)
+            else:
+                os.kill(self.pid, sig)
+
+    def wait(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` [s] for the process to exit; whether it has."""
+        if self.fd is not None:
+            import select
+
+            readable, _, _ = select.select([self.fd], [], [], max(0.0, timeout))
+            return bool(readable)
+        end = time.monotonic() + timeout
+        while self.alive():
+            if time.monotonic() >= end:
+                return False
+            time.sleep(0.01)
+        return True
+
+    def close(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)
+            self.fd = None
+
+
+def fork_server_pid() -> int | None:
+    """The pid of this process's lanes' fork server (None: none started)."""
+    from multiprocessing import forkserver
+
+    return getattr(getattr(forkserver, "_forkserver", None), "_forkserver_pid", None)
+
+
+class ForkServerWatch:
+    """Watches the lanes' fork server from the event loop; when it exits (killed, the OOM
+    killer), a new one is started at once (its preload builds the lanes' warm service again),
+    so that the next lane that has to start forks from it. The lanes it forked keep serving
+    meanwhile (they do not die with it: :func:`name_process`)."""
+
+    def __init__(self, settings: Any, on_replaced: Callable[[], None] | None = None) -> None:
+        self.settings = settings
+        self.on_replaced = on_replaced
+        self._handle: PidHandle | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._closed = False
+        self.replaced = 0  # fork servers started in place of one that died
+
+    def watch(self, loop: asyncio.AbstractEventLoop) -> None:
+        """Watch the running fork server (none running: nothing to watch)."""
+        self._loop = loop
+        pid = fork_server_pid()
+        if pid is None or self._closed:
+            return
+        handle = PidHandle(pid)
+        if handle.fd is None:  # no pidfd: no watch (the next lane start starts a new server)
+            return
+        self._handle = handle
+        loop.add_reader(handle.fd, self._exited)
+
+    def _exited(self) -> None:
+        handle, self._handle = self._handle, None
+        if handle is None or self._loop is None:
+            return
+        if handle.fd is not None:
+            self._loop.remove_reader(handle.fd)
+        handle.close()
+        if self._closed:
+            return
+        logger.warning("the lanes' fork server (pid %s) exited: starting a new one", handle.pid)
+        self._loop.create_task(self._restart())
+
+    async def _restart(self) -> None:
+        assert self._loop is not None
+        try:  # (off the loop: it takes the fork server's lock, which a lane start may hold)
+            await self._loop.run_in_executor(_starter(), fork_server.start, self.settings)
+        except Exception:
+            logger.exception("a new fork server for the lanes did not start")
+            return
+        if self._closed:
+            return
+        self.replaced += 1
+        logger.warning("the lanes' new fork server (pid %s) is starting", fork_server_pid())
+        if self.on_replaced is not None:
+            self.on_replaced()
+        self.watch(self._loop)
+
+    def close(self) -> None:
+        self._closed = True
+        handle, self._handle = self._handle, None
+        if handle is not None and handle.fd is not None and self._loop is not None:
+            with contextlib.suppress(Exception):
+                self._loop.remove_reader(handle.fd)
+            handle.close()
 
 
 class _Child:
@@ -271,7 +400,7 @@ def serve(sock: socket.socket, control: socket.socket, settings: Any, name: str,
     # What the fork server imported is shared with it until written: out of the collector's
     # sight at once, so that a collection does not touch (and so copy) every page of it.
     gc.freeze()
-    name_process(name)
+    name_process(name, die_with_parent=False)  # a dead fork server leaves its lanes serving
     if niceness:
         with contextlib.suppress(OSError):  # not permitted here: the server's priority
             os.nice(niceness)
@@ -380,6 +509,7 @@ class ProcessLane:
         self._restart: asyncio.Task | None = None
         self._watch: asyncio.TimerHandle | None = None
         self._gen = 0  # which process is the current one (each start makes a new one)
+        self._handle: PidHandle | None = None  # the current process, once it said ready
 
     # -- life -----------------------------------------------------------------------------------
     async def start(self, timeout: float = START_TIMEOUT_S) -> None:
@@ -407,6 +537,9 @@ class ProcessLane:
         theirs.close()
         their_control.close()
         self._proc = proc
+        if self._handle is not None:  # the process this one replaces
+            self._handle.close()
+            self._handle = None
         if self.closing:  # the service stopped meanwhile
             proc.kill()
             mine.close()
@@ -426,6 +559,7 @@ class ProcessLane:
             self._kill()
             return
         self.pid = info["pid"]
+        self._handle = PidHandle(self.pid)  # signals reach it even once its fork server died
         self.preloaded = bool(info.get("preloaded"))  # forked with the fork server's service
         self.start_seconds = time.monotonic() - t0
         self.ready = True
@@ -440,14 +574,20 @@ class ProcessLane:
             self._watch.cancel()
         if self._restart is not None:
             self._restart.cancel()
-        if self._proc is not None and self._proc.is_alive():
-            self._proc.terminate()
+        self._signal(signal.SIGTERM)
 
     def close(self) -> None:
         self.terminate()
+        handle = self._handle
+        if handle is not None:
+            if not handle.wait(0.5):
+                handle.signal(signal.SIGKILL)
+                handle.wait(0.5)
+            handle.close()
+            self._handle = None
         proc = self._proc
         if proc is not None:
-            proc.join(timeout=0.5)
+            proc.join(timeout=0.5 if handle is None else 0.05)
             if proc.is_alive():
                 proc.kill()
                 proc.join(timeout=0.5)
@@ -455,9 +595,20 @@ class ProcessLane:
             if transport is not None:
                 transport.close()
 
+    def _signal(self, sig: int) -> None:
+        """``sig`` to the current process: by its pid handle once it has said ready (its
+        fork server may have died, and multiprocessing then takes it for dead), else through
+        multiprocessing (a process still starting)."""
+        if self._handle is not None:
+            self._handle.signal(sig)
+        elif self._proc is not None and self._proc.is_alive():
+            if sig == signal.SIGKILL:
+                self._proc.kill()
+            else:
+                self._proc.terminate()
+
     def _kill(self) -> None:
-        if self._proc is not None and self._proc.is_alive():
-            self._proc.kill()
+        self._signal(signal.SIGKILL)
 
     # -- requests -------------------------------------------------------------------------------
     def submit(self, work: Work) -> asyncio.Future:
@@ -541,15 +692,17 @@ class ProcessLane:
             self._restart = self._loop.create_task(self._replace(len(futures)))
 
     async def _replace(self, lost: int) -> None:
-        proc = self._proc
-        for _ in range(100):  # its exit code, for the log (it exits as its socket closes)
-            if proc is None or proc.exitcode is not None:
+        proc, handle = self._proc, self._handle
+        for _ in range(100):  # it exits as its socket closes (its exit code, for the log)
+            if handle is not None and not handle.alive():
+                break
+            if handle is None and (proc is None or proc.exitcode is not None):
                 break
             await asyncio.sleep(0.01)
-        if proc is not None and proc.exitcode is None:
-            proc.kill()
+        else:
+            self._kill()
             await asyncio.sleep(0.05)
-        code = None if proc is None else proc.exitcode
+        code = None if proc is None else proc.exitcode  # 255 where its fork server had died
         logger.warning(
             "lane %s: its process (pid %s) exited with code %s; %d request(s) answered 503; "
             "starting a new one",

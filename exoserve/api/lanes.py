@@ -42,7 +42,7 @@ from prometheus_client import CollectorRegistry, Counter, Gauge
 
 from exoserve.api import fork_server
 from exoserve.api.bulk import BulkPool
-from exoserve.api.lane_process import ProcessLane, release_fork_server, use_fork_server
+from exoserve.api.lane_process import ForkServerWatch, ProcessLane, release_fork_server, use_fork_server
 from exoserve.api.lane_work import LaneUnavailable, PlanOutcome, Work, execute
 from exoserve.api.service import Service
 from exoserve.api.settings import ServiceSettings
@@ -243,6 +243,10 @@ class Lanes:
                 metrics.pending.labels(lane.name).set_function(functools.partial(_pending, lane))
         self.bulk = BulkPool(settings)
         self._released = False
+        self.fork_watch: ForkServerWatch | None = None
+        if settings.lanes == "processes":  # a fork server that dies is replaced at once
+            replaced = None if metrics is None else functools.partial(metrics.count_restart, "fork-server")
+            self.fork_watch = ForkServerWatch(settings, replaced)
 
     @property
     def all(self) -> list[ProcessLane | ThreadLane]:
@@ -251,8 +255,11 @@ class Lanes:
     async def start(self) -> None:
         """Start every lane; return once each has built its model and warmed up (a process
         lane plans a point of every kind first, so that the first real plans meet their
-        deadlines)."""
-        await asyncio.gather(*(lane.start() for lane in self.all))
+        deadlines) and the first trajectory process has built its own (a trajectory that
+        finds no started process is refused at once)."""
+        await asyncio.gather(*(lane.start() for lane in self.all), self.bulk.start())
+        if self.fork_watch is not None:
+            self.fork_watch.watch(asyncio.get_running_loop())
 
     def stream_lane(self) -> ProcessLane | ThreadLane:
         """The serving stream lane with the least work queued (an idle one where there is one).
@@ -271,6 +278,8 @@ class Lanes:
             lane.tap = tap
 
     def close(self) -> None:
+        if self.fork_watch is not None:  # stopping it is no death to make up for
+            self.fork_watch.close()
         for lane in self.all:  # all at once, then wait: shutdown within about a second
             lane.terminate()
         if self.settings.lanes == "processes" and not self._released:

@@ -39,6 +39,12 @@ _REASONS = {
 }
 
 
+# How long an idle keep-alive connection stays open after SIGTERM [s]: a request already on its
+# way (sent as the signal came) is answered 503 rather than cut off by the connection's reset.
+STOP_GRACE_S = 0.05
+STOPPING = "the service is stopping (SIGTERM): send the request again (on another replica if there is one)"
+
+
 @functools.lru_cache(maxsize=1)
 def _limits() -> tuple[float, float, int]:
     """(head timeout [s], body timeout [s], head size limit [bytes]) of this process."""
@@ -56,6 +62,7 @@ class GuardedHttpToolsProtocol(HttpToolsProtocol):
         self._timer: asyncio.TimerHandle | None = None
         self._in_head = True
         self._head_bytes = 0
+        self._stopping = False  # SIGTERM came while the connection was idle
 
     # -- timers -----------------------------------------------------------------------------
     def _arm(self, seconds: float, detail: str) -> None:
@@ -94,6 +101,9 @@ class GuardedHttpToolsProtocol(HttpToolsProtocol):
         super().connection_lost(exc)
 
     def data_received(self, data: bytes) -> None:
+        if self._stopping:  # a request that was on its way as SIGTERM came
+            self._send_error(503, STOPPING)
+            return
         if self._in_head:
             end = data.find(b"\r\n\r\n")
             self._head_bytes += len(data) if end < 0 else end + 4
@@ -130,11 +140,19 @@ class GuardedHttpToolsProtocol(HttpToolsProtocol):
     def shutdown(self) -> None:
         """The server is stopping (SIGTERM): a request whose body is still arriving (a slow
         client) is answered 503 and closed now, rather than holding the shutdown for its whole
-        grace period; everything else as uvicorn does (an idle or half-open connection closes,
-        an answer under way may finish)."""
+        grace period; an idle or half-open connection closes after :data:`STOP_GRACE_S`, and
+        a request that arrives meanwhile (it was on its way) is answered 503; an answer under
+        way may finish (as uvicorn does)."""
         cycle = self.cycle
         if cycle is not None and cycle.more_body and not cycle.response_started:
-            self._send_error(503, "the service is stopping (SIGTERM): send the request again")
+            self._send_error(503, STOPPING)
+            return
+        if (cycle is None or cycle.response_complete) and not self.transport.is_closing():
+            # idle (or a head still arriving): open a moment longer, so that a request sent as
+            # the signal came is answered 503, not reset with the connection
+            self._stopping = True
+            self._disarm()
+            self._timer = self.loop.call_later(STOP_GRACE_S, self.transport.close)
             return
         super().shutdown()
 

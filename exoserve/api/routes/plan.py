@@ -1,17 +1,16 @@
 import asyncio
-import math
 import time
 
 from fastapi import APIRouter, Request
 from starlette.responses import Response
 
+from exoserve.api import on_time
 from exoserve.api.bulk import BulkError, PoolBusy
 from exoserve.api.deps import LanesDep
 from exoserve.api.errors import error_body
 from exoserve.api.lane_work import PLAN, PlanOutcome, Work
 from exoserve.api.responses import ERRORS
 from exoserve.api.schemas import PlanRequest, PlanResponse, TrajectoryResponse
-from exoserve.api.service import over_time
 
 router = APIRouter(tags=["planner"])
 
@@ -23,24 +22,33 @@ router = APIRouter(tags=["planner"])
     summary="Pressures [kPa] giving a target natural stiffness at one point",
 )
 async def plan(req: PlanRequest, request: Request, lanes: LanesDep) -> Response:
-    """Planned on the interactive lane within the plan's deadline (counted from here); a client
-    that hangs up cancels its plan (skipped if it has not started, stopped at its next check if
-    it has)."""
+    """Planned on the interactive lane within the plan's deadline (counted from here). A lane
+    that has not answered by the deadline plus the margin (deadline_margin_ms) is cancelled and
+    the service answers at once itself: status timed_out, within the valves' one-frame reach of
+    the request's previous (the least-pressure plan that holds the torque command without it).
+    A client that hangs up cancels its plan (skipped if it has not started, stopped at its next
+    check if it has)."""
     # The lane writes the answer's JSON; a lane whose process stopped: 503 with Retry-After
     # (LaneUnavailable, exoserve/api/app.py). The docstring is the OpenAPI description.
-    seconds = lanes.service.deadline_seconds(req.deadline_ms)  # above the service's: 422
-    work = Work(PLAN, req, await request.body(), time.monotonic() + seconds, seconds)
+    seconds = lanes.service.deadline_seconds(req.deadline_ms)  # above max_deadline_ms: 422
+    until = time.monotonic() + seconds
+    work = Work(PLAN, req, await request.body(), until, seconds)
     fut = lanes.interactive.submit(work)
     gone = asyncio.ensure_future(request.receive())  # the body is read: the next is a disconnect
+    margin = lanes.settings.deadline_margin_ms * 1e-3
     try:
-        await asyncio.wait((fut, gone), return_when=asyncio.FIRST_COMPLETED)
+        answered = await on_time.wait_for_lane(fut, until, margin, gone)
     finally:
-        fut.cancel()  # if unanswered: the client hung up, or the server stops (this task cancelled)
+        fut.cancel()  # if unanswered: late, the client hung up, or the server stops
         gone.cancel()
-    if fut.cancelled():
+    if answered:
+        out: PlanOutcome = fut.result()  # LaneUnavailable: 503 (exoserve/api/app.py)
+    elif gone.done() and not gone.cancelled() and gone.result().get("type") == "http.disconnect":
         return Response(status_code=499)  # nobody to answer
-    out: PlanOutcome = fut.result()  # LaneUnavailable: 503 (exoserve/api/app.py)
+    else:  # the lane is late: the answer that moves no bundle further than the valves in a frame
+        out = on_time.fallback(lanes.service, req, None, None)
     request.app.state.metrics.count_plan(out.status, out.stiffness_model, "plan")
+    request.app.state.on_time.answered("plan", until, not answered)
     return Response(out.body, media_type="application/json")
 
 
@@ -58,36 +66,32 @@ async def plan(req: PlanRequest, request: Request, lanes: LanesDep) -> Response:
 )
 async def plan_trajectory(request: Request, lanes: LanesDep) -> Response:
     """Everything heavy runs in a bulk process (:mod:`exoserve.api.bulk`): decoding and
-    validating the body, planning slice by slice (a client that has gone away, or the time
-    limit, stops the work; every point within its deadline) and writing the answer; the event
-    loop only moves bytes. With every bulk process busy and as many requests waiting, a 503
-    with Retry-After."""
+    validating the body, planning slice by slice (a client that has gone away stops the work;
+    every point within its deadline) and writing the answer; the event loop only moves bytes.
+    The time limit counts from the request's arrival here: a trajectory still planning at it
+    answers the points planned so far, truncated, with the index to resume from. With no
+    trajectory process free and started, a 503 with Retry-After at once."""
     limit = lanes.settings.max_request_seconds
-    t0 = time.monotonic()
-    raw = await request.body()
+    until = time.monotonic() + limit
     try:
-        bulk = await lanes.bulk.acquire(limit - (time.monotonic() - t0))
-    except PoolBusy:
+        bulk = lanes.bulk.take()
+    except PoolBusy as busy:
         return error_body(
             503,
-            "every trajectory process is busy and as many requests wait: this one would wait "
-            f"past the time limit ({limit:g} s, EXOSERVE_MAX_REQUEST_SECONDS); retry "
-            "after Retry-After seconds, or send fewer or shorter trajectories at once "
+            "every trajectory process is busy (or starting): this trajectory was not started; "
+            f"retry after {busy.retry_after} s (Retry-After), or send fewer trajectories at once "
             "(EXOSERVE_BULK_PROCESSES sets how many plan at once)",
-            headers={"Retry-After": str(max(1, math.ceil(limit)))},
+            headers={"Retry-After": str(busy.retry_after)},
         )
+    bulk.until = until
     try:
-        progress = await bulk.call("start", (raw, limit - (time.monotonic() - t0)))
+        raw = await request.body()
+        progress = await bulk.call("start", (raw, until))
         while progress[0] == "planning":
-            _, done, n = progress
             if await request.is_disconnected():
                 await bulk.call("drop")
                 return Response(status_code=499)  # nobody to answer: no more work
-            elapsed = time.monotonic() - t0
-            if elapsed > limit:
-                await bulk.call("drop")
-                return error_body(422, over_time(done, n, elapsed, limit))
-            progress = await bulk.call("slice")
+            progress = await bulk.call("slice")  # past the limit: the points so far, truncated
         _, body, statuses, model = progress
     except BulkError as exc:
         return error_body(exc.status, exc.detail, exc.errors)

@@ -24,6 +24,7 @@ import time
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
+from exoserve.api import on_time
 from exoserve.api.deps import key_matches, origin_allowed
 from exoserve.api.errors import validation_errors
 from exoserve.api.lane_work import PLAN, LaneUnavailable, PlanOutcome, Work
@@ -62,6 +63,7 @@ async def plan_stream(ws: WebSocket) -> None:
     last: dict[str, tuple[list[float], list[float]]] = {}
     clock: dict[str, float] = {}  # per arm: the t of the message that gave the last answer [s]
     metrics = ws.app.state.metrics
+    on_time_metrics = ws.app.state.on_time
     # The next message (or the disconnect) is read while a frame plans, so that a stream that
     # closes cancels the plan in progress; a message that arrives meanwhile waits its turn.
     incoming = asyncio.ensure_future(ws.receive())
@@ -76,7 +78,8 @@ async def plan_stream(ws: WebSocket) -> None:
                 await ws.send_text(_error(None, 422, "send each plan request as a text frame of JSON"))
                 continue
             t0 = time.perf_counter()
-            answer, out = await _answer(lanes, text, last, clock, incoming)
+            arrived = time.monotonic()  # the message's deadline counts from here
+            answer, out = await _answer(lanes, text, last, clock, incoming, arrived, on_time_metrics)
             if answer is None:  # the stream closed while its frame planned: the plan is cancelled
                 return
             await ws.send_text(answer)
@@ -95,12 +98,18 @@ async def _answer(
     last: dict[str, tuple[list[float], list[float]]],
     clock: dict[str, float],
     incoming: asyncio.Future,
+    arrived: float,
+    metrics: on_time.OnTimeMetrics | None = None,
 ) -> tuple[str | None, PlanOutcome | None]:
     """One message's answer (a plan, or an error and None); never raises, so the stream stays
     open. Planned on the least busy stream lane, within the message's deadline (counted from
-    its arrival). (None, None) when the stream closed meanwhile (``incoming`` is the
-    disconnect): the plan was cancelled. A message with ``t`` after one with ``t`` on the same
-    arm is planned within the valves' reach from that one's answer (``rate_limited``)."""
+    its arrival, ``arrived`` [s, ``time.monotonic``]). A lane that has not answered by the
+    deadline plus ``deadline_margin_ms`` is cancelled and the answer is the worker's own
+    (:mod:`exoserve.api.on_time`): ``timed_out``, within the valves' one-frame reach of the
+    stream's last answer on the arm (of the message's ``previous`` where it has one). (None,
+    None) when the stream closed meanwhile (``incoming`` is the disconnect): the plan was
+    cancelled. A message with ``t`` after one with ``t`` on the same arm is planned within the
+    valves' reach from that one's answer (``rate_limited``)."""
     msg_id = None
     try:
         req = StreamRequest.model_validate_json(text)
@@ -116,25 +125,34 @@ async def _answer(
                     f"({clock[req.arm]:g} s): t must increase from one message to the next"
                 )
             since = (*last[req.arm], dt)
-        until = time.monotonic() + seconds
+        until = arrived + seconds
+        margin = lanes.settings.deadline_margin_ms * 1e-3
         work = Work(PLAN, req, text.encode(), until, seconds, True, msg_id, previous, since)
         fut = lanes.stream_lane().submit(work)
         try:
-            while not fut.done():
-                await asyncio.wait((fut, incoming), return_when=asyncio.FIRST_COMPLETED)
-                if not fut.done() and incoming.done():
-                    if _closed(incoming):
-                        fut.cancel()
-                        return None, None
-                    await asyncio.wait((fut,))  # the next message waits for this answer
+            while not await on_time.wait_for_lane(fut, until, margin, incoming):
+                if not incoming.done():
+                    break  # past the deadline and the margin: the worker answers
+                if _closed(incoming):
+                    fut.cancel()
+                    return None, None
+                # the next message waits for this answer (by the deadline, as any)
+                if not await on_time.wait_for_lane(fut, until, margin):
+                    break
         finally:
-            fut.cancel()  # if unanswered (this task cancelled: the server stops)
-        out: PlanOutcome = fut.result()
+            fut.cancel()  # if unanswered: late, or this task cancelled (the server stops)
+        late = not fut.done() or fut.cancelled()
+        if late:
+            out = on_time.fallback(lanes.service, req, last.get(req.arm), since, msg_id, True)
+        else:
+            out = fut.result()
         last[req.arm] = (out.pressure_a, out.pressure_b)
         if req.t is None:
             clock.pop(req.arm, None)  # the next message's t has nothing to count from
         else:
             clock[req.arm] = req.t
+        if metrics is not None:
+            metrics.answered("stream", until, late)
         return out.body.decode(), out
     except ValidationError as exc:
         detail, items = validation_errors(exc.errors(include_url=False, include_input=False))
