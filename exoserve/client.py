@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import typing
 from collections.abc import Sequence
 from typing import Any, Self, TypeVar
 
@@ -94,8 +95,9 @@ def plan_body(
     deadline_ms: float | None = None,
 ) -> dict:
     """The JSON body of a plan request (also one stream message); unset options left out.
-    ``deadline_ms``: the plan's wall-clock limit [ms], at most the service's (a plan stopped
-    at it has status ``timed_out``)."""
+    ``deadline_ms``: the plan's wall-clock limit [ms] (default the service's
+    ``plan_deadline_ms``, at most its ``max_deadline_ms``; a plan stopped at it has status
+    ``timed_out``)."""
     body = {
         "arm": arm,
         "frame": frame,
@@ -109,6 +111,13 @@ def plan_body(
         "deadline_ms": deadline_ms,
     }
     return {k: v for k, v in body.items() if v is not None}
+
+
+def _pressures(answer: Any) -> dict:
+    """``previous`` from a plan answer (a model or a compact dict) [kPa]."""
+    if not isinstance(answer, dict):
+        answer = answer.model_dump()
+    return {"pressure_a": list(answer["pressure_a"]), "pressure_b": list(answer["pressure_b"])}
 
 
 class _Closing:
@@ -150,7 +159,11 @@ class Client(_Closing):
     def close(self) -> None:
         self._http.close()
 
-    def _call(self, method: str, path: str, body: dict | None, model: type[_M]) -> _M:
+    @typing.overload
+    def _call(self, method: str, path: str, body: dict | None, model: type[_M]) -> _M: ...
+    @typing.overload
+    def _call(self, method: str, path: str, body: dict | None, model: None) -> dict: ...
+    def _call(self, method: str, path: str, body: dict | None, model: type[_M] | None) -> _M | dict:
         # json.dumps writes NaN/Infinity as tokens: the service answers 422 with a detail,
         # as it does for every other bad value (httpx's own encoder would refuse them here).
         content = None if body is None else json.dumps(body)
@@ -165,7 +178,7 @@ class Client(_Closing):
             except ValueError:
                 data = {"detail": r.text}
             raise ServiceError(r.status_code, str(data.get("detail")), data.get("errors"))
-        return model.model_validate(r.json())
+        return r.json() if model is None else model.model_validate(r.json())
 
     # -- endpoints --------------------------------------------------------------------------------
     def health(self) -> schemas.Health:
@@ -230,6 +243,15 @@ class Client(_Closing):
         )
         return self._call("POST", "/v1/plan", body, schemas.PlanResponse)
 
+    def max_deadline_ms(self) -> float | None:
+        """The longest ``deadline_ms`` the service allows [ms] (``/v1/model`` limits, asked
+        once); None from a service that does not say."""
+        if not hasattr(self, "_max_deadline_ms"):
+            info = self._call("GET", "/v1/model", None, None)
+            value = info.get("limits", {}).get("max_deadline_ms")
+            self._max_deadline_ms: float | None = None if value is None else float(value)
+        return self._max_deadline_ms
+
     def plan_trajectory(
         self,
         points: Sequence[dict],
@@ -238,10 +260,21 @@ class Client(_Closing):
         objective: str = "min_pressure",
         stiffness_model: str = "full",
         pressure_weight: float | None = None,
-        deadline_ms: float | None = None,
+        deadline_ms: float | str | None = "max",
+        resume: bool = True,
     ) -> schemas.TrajectoryResponse:
-        """``points``: dicts with ``q``, ``target`` and optionally ``hand_force``;
-        ``deadline_ms``: each point's wall-clock limit [ms] (see :func:`plan_body`)."""
+        """``points``: dicts with ``q``, ``target`` and optionally ``hand_force`` (and ``t``).
+
+        ``deadline_ms``: each point's wall-clock limit [ms]; ``"max"`` (the default) asks for
+        the service's ``max_deadline_ms``: a trajectory planned for later then gets the same
+        answers on an idle and on a loaded machine; None: the service's ``plan_deadline_ms``
+        (a frame's). ``resume``: a request stopped at the service's time limit (``truncated``)
+        is sent again from its ``resume_from`` (with ``smooth``, from the last answer's
+        pressures) until every point is planned; False returns the truncated answer."""
+        if deadline_ms == "max":
+            deadline_ms = self.max_deadline_ms()
+        elif isinstance(deadline_ms, str):
+            raise ValueError(f"deadline_ms is a number of ms, None or 'max', got {deadline_ms!r}")
         body: dict = {
             "arm": arm,
             "frame": frame or self.frame,
@@ -253,7 +286,18 @@ class Client(_Closing):
             body["pressure_weight"] = pressure_weight
         if deadline_ms is not None:
             body["deadline_ms"] = deadline_ms
-        return self._call("POST", "/v1/plan/trajectory", body, schemas.TrajectoryResponse)
+        answer = self._call("POST", "/v1/plan/trajectory", body, schemas.TrajectoryResponse)
+        planned = list(answer.points)
+        while resume and answer.truncated and answer.resume_from:
+            body["points"] = body["points"][answer.resume_from :]
+            last = planned[-1]
+            if objective == "smooth":
+                body["previous"] = _pressures(last)
+            answer = self._call("POST", "/v1/plan/trajectory", body, schemas.TrajectoryResponse)
+            planned.extend(answer.points)
+        if resume and answer.truncated:  # not one point planned within the time limit
+            raise ServiceError(503, answer.message or "the trajectory was stopped at its time limit")
+        return answer.model_copy(update={"points": planned})
 
     def stream(self, timeout: float = 10.0) -> PlanStream:
         """A WebSocket stream of plan requests (use as a context manager)."""

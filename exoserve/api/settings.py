@@ -74,9 +74,9 @@ class ServiceSettings(BaseSettings):
         gt=0,
         description="longest one trajectory request may plan [s] (assumed: what a haptic client "
         "waits for; some points cost more than their work units, e.g. smooth points far from "
-        "the one before), counted from the request's arrival in the worker (reading its body and "
-        "handing it to a trajectory process included); then the answer holds the points planned so far, marked "
-        "truncated, with the index to resume from",
+        "the one before), counted from the request's arrival in the worker (reading its body "
+        "and handing it to a trajectory process included); then the answer holds the points "
+        "planned so far, marked truncated, with the index to resume from",
     )
     plan_deadline_ms: float = Field(
         50.0,

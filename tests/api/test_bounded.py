@@ -62,10 +62,16 @@ def test_a_plan_stopped_at_its_deadline_says_so(default_server):
         assert got == pytest.approx(want, abs=1e-6)  # holding the torque command
 
 
-def test_a_longer_deadline_than_the_service_s_is_refused(default_server):
-    r = httpx.post(default_server + "/v1/plan", json={**BAND, "deadline_ms": 51}, timeout=30)
+def test_a_deadline_above_max_deadline_ms_is_refused(default_server):
+    limits = httpx.get(default_server + "/v1/model", timeout=30).json()["limits"]
+    assert limits["max_deadline_ms"] == ServiceSettings.model_fields["max_deadline_ms"].default == 10_000
+    r = httpx.post(default_server + "/v1/plan", json={**BAND, "deadline_ms": 10_001}, timeout=30)
     assert r.status_code == 422
-    assert "deadline_ms must be at most 50 ms" in r.json()["detail"]
+    assert "deadline_ms must be at most 10000 ms" in r.json()["detail"]
+    assert "EXOSERVE_MAX_DEADLINE_MS" in r.json()["detail"]
+    # longer than plan_deadline_ms (50 ms) and up to max_deadline_ms: planned as asked
+    r = httpx.post(default_server + "/v1/plan", json={**BAND, "deadline_ms": 10_000}, timeout=30)
+    assert r.status_code == 200 and r.json()["status"] == "ok", r.text
     for bad in (0, -1, "NaN", "Infinity"):
         text = json.dumps({**BAND, "deadline_ms": 1}).replace('"deadline_ms": 1', f'"deadline_ms": {bad}')
         headers = {"content-type": "application/json"}
@@ -114,9 +120,12 @@ def test_a_trajectory_stops_at_its_time_limit():
     try:
         pts = [{"q": WORST["q"], "target": WORST["target"], "hand_force": WORST["hand_force"]}] * 20
         r = httpx.post(url + "/v1/plan/trajectory", json={"arm": "left", "points": pts}, timeout=60)
-        assert r.status_code == 422, r.text
-        assert "planning stopped after" in r.json()["detail"]
-        assert "EXOSERVE_MAX_REQUEST_SECONDS" in r.json()["detail"]
+        assert r.status_code == 200, r.text
+        body = r.json()
+        # the limit counts from the arrival: it has passed before the first slice
+        assert body["truncated"] is True and body["resume_from"] == 0 and body["points"] == []
+        assert "planning stopped at the time limit" in body["message"]
+        assert "EXOSERVE_MAX_REQUEST_SECONDS" in body["message"]
     finally:
         stop_server(proc)
 
@@ -127,25 +136,24 @@ def test_every_trajectory_point_has_a_deadline(default_server):
     r = httpx.post(default_server + "/v1/plan/trajectory", json=body, timeout=60)
     assert r.status_code == 200, r.text
     assert [p["status"] for p in r.json()["points"]] == ["timed_out"] * 3
-    r = httpx.post(default_server + "/v1/plan/trajectory", json={**body, "deadline_ms": 60}, timeout=60)
+    r = httpx.post(default_server + "/v1/plan/trajectory", json={**body, "deadline_ms": 10_001}, timeout=60)
     assert r.status_code == 422 and "deadline_ms must be at most" in r.json()["detail"]
 
 
-def test_trajectories_do_not_queue_without_bound():
-    """With every bulk process busy and as many requests waiting, one more is refused at once
-    (PoolBusy: 503 with Retry-After); a waiting one gets the process that is released."""
+def test_a_trajectory_that_cannot_start_at_once_is_refused_at_once():
+    """With no trajectory process free and started, a request is refused at once (PoolBusy:
+    503 with Retry-After): it never waits for a process, nor for one to start."""
 
     async def scenario():
         pool = BulkPool(ServiceSettings(bulk_processes=1))
         try:
-            first = await pool.acquire(30)
-            waiting = asyncio.ensure_future(pool.acquire(30))
-            while pool._waiting == 0:  # the event: the second request waits
-                await asyncio.sleep(0)
-            with pytest.raises(PoolBusy):
-                await pool.acquire(30)
+            await pool.start()  # the first process has built its service
+            first = pool.take()
+            with pytest.raises(PoolBusy) as busy:
+                pool.take()  # no waiting: refused now
+            assert busy.value.retry_after >= 1
             pool.release(first)
-            assert await asyncio.wait_for(waiting, 30) is first
+            assert pool.take() is first
             pool.release(first)
         finally:
             pool.close()
@@ -154,39 +162,45 @@ def test_trajectories_do_not_queue_without_bound():
 
 
 def test_a_busy_pool_answers_503_with_retry_after():
-    # the tests' generous time limit: the first request always plans to the end, however busy
-    # the machine (a waiting request would then wait for it, not run out of time)
-    proc, url = start_server(env={"EXOSERVE_BULK_PROCESSES": "1"})
+    proc, url = start_server(env={"EXOSERVE_BULK_PROCESSES": "1", "EXOSERVE_MAX_REQUEST_COST": "1000000"})
     try:
-        # long smooth trajectories: while one plans and one waits, a third is refused
-        body = {
+        # a long smooth trajectory holds the one process while others are sent: each is planned
+        # (after it) or refused at once
+        s = [i / 2999 for i in range(3000)]
+        long = {
             "objective": "smooth",
+            "deadline_ms": 10_000,
+            "fields": ["status"],
             "points": [
-                {"q": BAND["q"], "target": {**BAND["target"], "stiffness": 60.0 + i % 50}} for i in range(300)
+                {"q": [0.3 + 0.6 * x, 0.26, 0.78, 0.17], "target": {**BAND["target"], "stiffness": 60.0}}
+                for x in s
             ],
         }
-        statuses: list[int] = []
+        short = {"points": [{"q": BAND["q"], "target": BAND["target"]}], "fields": ["status"]}
         answers: list[httpx.Response] = []
+        refused: list[httpx.Response] = []
+        planning = threading.Event()
 
-        def post():
-            r = httpx.post(url + "/v1/plan/trajectory", json=body, timeout=3600)
-            statuses.append(r.status_code)
-            answers.append(r)
+        def hold() -> None:  # until the long one is planned (a short one may hold the process)
+            while not answers or answers[-1].status_code == 503:
+                planning.set()
+                answers.append(httpx.post(url + "/v1/plan/trajectory", json=long, timeout=3600))
 
-        threads = [threading.Thread(target=post) for _ in range(6)]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join(timeout=3600)
-        # 422: a request that waited ran out of its time limit (counted from its arrival)
-        assert set(statuses) <= {200, 422, 503}, statuses
-        assert 200 in statuses
-        for r in answers:
-            if r.status_code == 422:
-                assert "planning stopped after" in r.json()["detail"]
-            if r.status_code == 503:
-                assert int(r.headers["retry-after"]) >= 1
-                assert "EXOSERVE_BULK_PROCESSES" in r.json()["detail"]
+        holder = threading.Thread(target=hold)
+        holder.start()
+        assert planning.wait(60)
+        with httpx.Client(base_url=url, timeout=3600) as c:
+            while holder.is_alive() and not refused:  # the event: one is refused while it plans
+                r = c.post("/v1/plan/trajectory", json=short)
+                assert r.status_code in (200, 503), r.text
+                if r.status_code == 503 and r.headers.get("retry-after"):
+                    refused.append(r)
+        holder.join(timeout=3600)
+        assert answers[-1].status_code == 200, answers[-1].text
+        assert refused, "no request was refused while the one process planned"
+        r = refused[0]
+        assert int(r.headers["retry-after"]) >= 1
+        assert "EXOSERVE_BULK_PROCESSES" in r.json()["detail"]
     finally:
         stop_server(proc)
 

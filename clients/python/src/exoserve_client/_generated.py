@@ -112,9 +112,17 @@ class Limits(Answer):
     model_config = ConfigDict(
         extra="allow",
     )
+    deadline_margin_ms: Annotated[float, Field(title="Deadline Margin Ms")]
+    """
+    how long past a plan's deadline [ms] the service waits for the process planning it before answering itself (status timed_out, within the valves' one-frame reach of the known command)
+    """
     max_body_bytes: Annotated[int, Field(title="Max Body Bytes")]
     """
     largest trajectory request body [bytes] (413 above)
+    """
+    max_deadline_ms: Annotated[float, Field(title="Max Deadline Ms")]
+    """
+    longest deadline_ms a request may ask for [ms] (offline work: a plan that never reaches its deadline gives the same answer on an idle and a loaded machine)
     """
     max_hand_force: Annotated[float, Field(title="Max Hand Force")]
     """
@@ -130,7 +138,7 @@ class Limits(Answer):
     """
     max_request_seconds: Annotated[float, Field(title="Max Request Seconds")]
     """
-    longest a trajectory request may plan [s]; then 422 (split it)
+    longest a trajectory request may plan [s], counted from its arrival; then the answer holds the points planned so far (truncated, resume_from)
     """
     max_streams: Annotated[int, Field(title="Max Streams")]
     """
@@ -150,7 +158,7 @@ class Limits(Answer):
     """
     plan_deadline_ms: Annotated[float, Field(title="Plan Deadline Ms")]
     """
-    wall-clock limit of every plan [ms] (a request may ask for less with deadline_ms); a plan stopped at it has status timed_out
+    wall-clock limit of every plan [ms] by default (a request may ask for another with deadline_ms, up to max_deadline_ms); a plan stopped at it has status timed_out
     """
     point_costs: Annotated[dict[str, float], Field(title="Point Costs")]
     """
@@ -535,9 +543,21 @@ class TrajectoryResponse(Answer):
     model_config = ConfigDict(
         extra="allow",
     )
+    message: Annotated[str | None, Field(title="Message")] = None
+    """
+    when truncated: how far planning got, and how to resume or split
+    """
     points: Annotated[list[PlanResponse | dict[str, Any]], Field(title="Points")]
     """
-    one plan answer per point, in order (only the requested fields with fields)
+    one plan answer per point, in order (only the requested fields with fields); when truncated, the points before resume_from only
+    """
+    resume_from: Annotated[int | None, Field(title="Resume From")] = None
+    """
+    when truncated: the index of the first point not planned; send the points from it again (with objective smooth, the last answer's pressures as previous)
+    """
+    truncated: Annotated[bool | None, Field(title="Truncated")] = False
+    """
+    true when planning stopped at the request's time limit (max_request_seconds, counted from its arrival): points holds the points planned before it, each as it would be planned without the limit
     """
 
 

@@ -56,8 +56,9 @@ def plan_body(
     deadline_ms: float | None = None,
 ) -> dict:
     """The JSON body of a plan request (also one stream message); unset options left out.
-    ``deadline_ms``: the plan's wall-clock limit [ms], at most the service's (a plan stopped
-    at it has status ``timed_out``)."""
+    ``deadline_ms``: the plan's wall-clock limit [ms] (default the service's
+    ``plan_deadline_ms``, at most its ``max_deadline_ms``; a plan stopped at it has status
+    ``timed_out``)."""
     body: dict[str, Any] = {
         "arm": arm,
         "frame": frame,
@@ -165,11 +166,39 @@ class Client(_Base):
         self,
         points: Sequence[tuple[Iterable[float], Target]],
         fields: Sequence[str] | None = None,
+        *,
+        resume: bool = True,
         **options: Any,
     ) -> models.Trajectory:
-        """One plan per (q, target) point, in order; ``fields``: answer only these."""
+        """One plan per (q, target) point, in order; ``fields``: answer only these; options as
+        :func:`plan_body` (``previous`` for the first point included).
+
+        Offline work by default: ``deadline_ms="max"`` asks for the service's
+        ``max_deadline_ms`` (``/v1/model`` limits, asked once), so the answers do not depend on
+        how busy the service's machine is; pass a number [ms], or None for the service's
+        ``plan_deadline_ms`` (a frame's). ``resume``: a request stopped at the service's time
+        limit (``truncated``) is sent again from ``resume_from`` (with ``smooth``, from the
+        last answer's pressures) until every point is planned; False returns it as it is."""
+        if options.get("deadline_ms", "max") == "max":
+            options["deadline_ms"] = self.max_deadline_ms()
         body = _trajectory_body(points, fields, options)
-        return self._call("POST", "/v1/plan/trajectory", body, models.Trajectory)
+        answer = self._call("POST", "/v1/plan/trajectory", body, models.Trajectory)
+        planned = list(answer.points)
+        while (body := _resumed(body, answer, planned, resume)) is not None:
+            answer = self._call("POST", "/v1/plan/trajectory", body, models.Trajectory)
+            planned.extend(answer.points)
+        return _joined(answer, planned, resume)
+
+    def max_deadline_ms(self) -> float | None:
+        """The longest ``deadline_ms`` the service allows [ms] (asked once; None from a
+        service that does not say)."""
+        if not hasattr(self, "_max_deadline"):
+            try:
+                r = self._http.get("/v1/model")
+            except httpx.TransportError as exc:
+                raise errors.Unavailable(0, f"no answer from {self.base_url}: {exc}") from exc
+            self._max_deadline = _max_deadline(r)
+        return self._max_deadline
 
     def stream(self, max_retries: int = 5) -> Stream:
         """A WebSocket stream of plans that reconnects (use ``with client.stream() as s``)."""
@@ -247,11 +276,32 @@ class AsyncClient(_Base):
         self,
         points: Sequence[tuple[Iterable[float], Target]],
         fields: Sequence[str] | None = None,
+        *,
+        resume: bool = True,
         **options: Any,
     ) -> models.Trajectory:
-        """One plan per (q, target) point, in order; ``fields``: answer only these."""
+        """One plan per (q, target) point, in order (see :meth:`Client.plan_trajectory`:
+        ``deadline_ms="max"`` by default, ``resume``)."""
+        if options.get("deadline_ms", "max") == "max":
+            options["deadline_ms"] = await self.max_deadline_ms()
         body = _trajectory_body(points, fields, options)
-        return await self._call("POST", "/v1/plan/trajectory", body, models.Trajectory)
+        answer = await self._call("POST", "/v1/plan/trajectory", body, models.Trajectory)
+        planned = list(answer.points)
+        while (body := _resumed(body, answer, planned, resume)) is not None:
+            answer = await self._call("POST", "/v1/plan/trajectory", body, models.Trajectory)
+            planned.extend(answer.points)
+        return _joined(answer, planned, resume)
+
+    async def max_deadline_ms(self) -> float | None:
+        """The longest ``deadline_ms`` the service allows [ms] (asked once; None from a
+        service that does not say)."""
+        if not hasattr(self, "_max_deadline"):
+            try:
+                r = await self._http.get("/v1/model")
+            except httpx.TransportError as exc:
+                raise errors.Unavailable(0, f"no answer from {self.base_url}: {exc}") from exc
+            self._max_deadline = _max_deadline(r)
+        return self._max_deadline
 
     def stream(self, max_retries: int = 5) -> AsyncStream:
         """A WebSocket stream of plans that reconnects (``async with client.stream() as s``)."""
@@ -290,12 +340,46 @@ def _stiffness_body(
 
 def _trajectory_body(points, fields, options: dict) -> dict:
     body = plan_body([0.0] * 4, {"kind": "direction", "direction": [1, 0, 0], "stiffness": 1.0}, **options)
-    for key in ("q", "target", "hand_force", "previous"):
+    for key in ("q", "target", "hand_force"):
         body.pop(key, None)
     body["points"] = [{"q": vector(q, 4, "q"), "target": dict(t)} for q, t in points]
     if fields is not None:
         body["fields"] = list(fields)
     return body
+
+
+def _max_deadline(r: httpx.Response) -> float | None:
+    """``limits.max_deadline_ms`` [ms] of a ``/v1/model`` answer (None if it has none)."""
+    info = _answer(r, models.ModelInfo)
+    value = getattr(info.limits, "max_deadline_ms", None)
+    return None if value is None else float(value)
+
+
+def _resumed(body: dict, answer: models.Trajectory, planned: list, resume: bool) -> dict | None:
+    """The request that resumes a truncated ``answer`` (None: nothing to resume).
+
+    Raises:
+        Unavailable: not one point was planned within the service's time limit."""
+    if not resume or not answer.truncated:
+        return None
+    start = answer.resume_from or 0
+    if start <= 0:
+        raise errors.from_status(503, answer.message or "no point was planned within the time limit")
+    body = {**body, "points": body["points"][start:]}
+    if body.get("objective") == "smooth":
+        last = planned[-1]
+        last = last if isinstance(last, dict) else last.model_dump()
+        if "pressure_a" not in last or "pressure_b" not in last:
+            raise ValueError("to resume a smooth trajectory, fields must include pressure_a and pressure_b")
+        body["previous"] = {"pressure_a": list(last["pressure_a"]), "pressure_b": list(last["pressure_b"])}
+    return body
+
+
+def _joined(answer: models.Trajectory, planned: list, resume: bool) -> models.Trajectory:
+    """The last answer with every point planned (resumed requests joined)."""
+    if not resume:
+        return answer
+    return answer.model_copy(update={"points": planned})
 
 
 # Close codes of a refusal that asking again cannot change: the error each becomes.
