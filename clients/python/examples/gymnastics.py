@@ -1,18 +1,20 @@
 """The virtual-gymnastics trajectory through the light client: pressures and stiffness along it.
 
-    python examples/gymnastics.py [URL] [--scene FILE] [--steps N] [--deadline-ms MS] [--plot FILE.png]
+    python examples/gymnastics.py [URL] [--scene FILE] [--steps N] [--deadline-ms MS]
+                                  [--plot FILE.png]
 
 Reads a gymnastics scene (a TOML file: ``anchor`` [m], ``band_stiffness`` [N/m], optional
 ``rest_length`` [m], ``arm``, and ``points``: joint angles J1..J4 in degrees; default: the
 scene the service ships, exoserve/data/gymnastics.toml), goes through its points with N joint-
 space steps between each two (a trajectory as a game would sample it), and plans the whole
-trajectory in one request (/v1/plan/trajectory) for the band from the hand to the anchor.
-It is planned for later, not for a frame: each point with the service's longest deadline
+trajectory in one request (/v1/plan/trajectory) for the band from the hand to the anchor. It is
+planned for later, not for a frame: each point with the service's longest deadline
 (``max_deadline_ms``, ``--deadline-ms`` to choose another), so the same scene gives the same
-answers however busy the service's machine is. Prints one line per point: its status, the stiffness along the band the plan gives [N/m] and
-the muscle pressures [kPa]. With ``--plot`` it draws both along the trajectory (needs
-matplotlib). Exits 1 if a point is neither ``ok`` nor says why (``saturated_*``, ...), or if a
-point called ``ok`` is off its target by more than 0.1 %.
+answers however busy the service's machine is. Prints one line per point: its status, the
+stiffness along the band the plan gives [N/m] and the muscle pressures [kPa]. With ``--plot``
+it draws both along the trajectory (needs matplotlib). Exits 1 if a point is neither ``ok`` nor
+says why (``saturated_*``, ...), or if a point called ``ok`` is off its target by more than 0.1
+%.
 """
 
 from __future__ import annotations

@@ -1,19 +1,21 @@
 """WebSocket stream for per-frame use: one plan request per message, one answer per message.
 
 ``/v1/plan/stream``: send a JSON :class:`~exoserve.api.schemas.StreamRequest` (a plan request
-with an optional ``id``); receive a :class:`~exoserve.api.schemas.StreamAnswer` (the plan answer
-with that ``id``) or a :class:`~exoserve.api.schemas.StreamError` (``{"id", "status_code",
-"error": {"detail", "errors"}}``); the connection stays open after an error. With objective
-``smooth`` and no ``previous``, each answer is planned relative to the previous answer on the
-same connection and arm; with either objective, an answer cut at its deadline (``timed_out``)
-moves no bundle further from that previous answer than the valves go in one frame (the
-message's ``t`` gives the time, else one frame at ``[controller] frame_rate``). The API key, when configured, goes in the ``X-API-Key`` header or the
-``api_key`` query parameter (browsers cannot set WebSocket headers; the log redacts it). Close
-codes: 4403 for an ``Origin`` header that is neither among the CORS origins
-(``EXOSERVE_CORS_ORIGINS``) nor the service's own address (clients that send no Origin are not
-checked), 4401 for a missing or wrong key, 1009 for a message above ``EXOSERVE_MAX_MESSAGE_BYTES``,
-1013 when ``EXOSERVE_MAX_STREAMS`` streams are open (exoserve/api/middleware.py), 1012 when the
-server stops.
+with an optional ``id``); receive a :class:`~exoserve.api.schemas.StreamAnswer` (the plan
+answer with that ``id``) or a :class:`~exoserve.api.schemas.StreamError` (``{"id",
+"status_code", "error": {"detail", "errors"}}``); the connection stays open after an error.
+With objective ``smooth`` and no ``previous``, each answer is planned relative to the previous
+answer on the same connection and arm; with either objective, an answer cut at its deadline
+(``timed_out``) moves no bundle further from that previous answer than the valves go in one
+frame (the message's ``t`` gives the time, else one frame at ``[controller] frame_rate``), and
+so does the answer the worker gives itself when the lane has not answered by the deadline plus
+``deadline_margin_ms`` (:mod:`exoserve.api.on_time`). The API key, when configured, goes in the
+``X-API-Key`` header or the ``api_key`` query parameter (browsers cannot set WebSocket headers;
+the log redacts it). Close codes: 4403 for an ``Origin`` header that is neither among the CORS
+origins (``EXOSERVE_CORS_ORIGINS``) nor the service's own address (clients that send no Origin
+are not checked), 4401 for a missing or wrong key, 1009 for a message above
+``EXOSERVE_MAX_MESSAGE_BYTES``, 1013 when ``EXOSERVE_MAX_STREAMS`` streams are open
+(exoserve/api/middleware.py), 1012 when the server stops.
 """
 
 from __future__ import annotations
