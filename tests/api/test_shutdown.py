@@ -101,3 +101,105 @@ def test_sigterm_under_load_exits_and_closes_the_streams_with_1012():
             ws.close()
         if proc.poll() is None:
             stop_server(proc)
+
+
+def _answer(sock: socket.socket) -> tuple[int, bytes] | None:
+    """One HTTP/1.1 answer read from ``sock``: (status, body), or None if the connection ended
+    without one."""
+    data = b""
+    try:
+        while b"\r\n\r\n" not in data:
+            chunk = sock.recv(65536)
+            if not chunk:
+                return None
+            data += chunk
+        head, _, body = data.partition(b"\r\n\r\n")
+        length = 0
+        for line in head.split(b"\r\n")[1:]:
+            name, _, value = line.partition(b":")
+            if name.strip().lower() == b"content-length":
+                length = int(value)
+        while len(body) < length:
+            chunk = sock.recv(65536)
+            if not chunk:
+                return None
+            body += chunk
+        return int(head.split()[1]), body[:length]
+    except OSError:
+        return None
+
+
+def test_sigterm_answers_every_request_in_flight():
+    """Streams open and planning, single plans posted back to back on keep-alive connections,
+    a trajectory in flight: every HTTP request written before SIGTERM is answered, with its
+    plan or a 503 JSON saying the service is stopping (never a reset connection)."""
+    proc, url = start_server()
+    host, port = url.removeprefix("http://").split(":")
+    signalled = threading.Event()
+    outcomes: list[tuple[bool, object]] = []  # (written before SIGTERM, (status, body) or None)
+    started = threading.Barrier(5)
+
+    def plans(body: dict, path: str = "/v1/plan") -> None:
+        data = json.dumps(body).encode()
+        request = (
+            f"POST {path} HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+            f"Content-Length: {len(data)}\r\n\r\n"
+        ).encode() + data
+        first = True
+        try:
+            sock = socket.create_connection((host, int(port)), timeout=HANG)
+        except OSError:
+            return
+        with sock:
+            while True:
+                try:
+                    sock.sendall(request)
+                except OSError:
+                    return  # the server had closed it: nothing was in flight
+                before = not signalled.is_set()
+                answer = _answer(sock)
+                outcomes.append((before, answer))
+                if first:
+                    first = False
+                    started.wait(HANG)
+                if answer is None or not before:
+                    return
+
+    def chatty(ws) -> None:
+        try:
+            while True:
+                ws.send(json.dumps(PLAN))
+                ws.recv(timeout=HANG)
+        except (ConnectionClosed, TimeoutError):
+            pass
+
+    streams = [
+        connect(url.replace("http://", "ws://") + "/v1/plan/stream", open_timeout=HANG) for _ in range(4)
+    ]
+    trajectory = {"objective": "smooth", "points": [BAND] * 2000, "fields": ["status"]}
+    workers = [threading.Thread(target=chatty, args=(ws,), daemon=True) for ws in streams]
+    workers += [threading.Thread(target=plans, args=(BAND,), daemon=True) for _ in range(3)]
+    workers.append(threading.Thread(target=plans, args=(trajectory, "/v1/plan/trajectory"), daemon=True))
+    try:
+        for w in workers:
+            w.start()
+        started.wait(HANG)  # every HTTP client has had an answer: they are planning back to back
+        signalled.set()
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=HANG)
+        for w in workers:
+            w.join(timeout=HANG)
+        in_flight = [answer for before, answer in outcomes if before]
+        assert in_flight, outcomes
+        for answer in in_flight:
+            assert answer is not None, "a request written before SIGTERM got no answer"
+            status, body = answer
+            assert status in (200, 503), (status, body)
+            detail = json.loads(body)  # JSON, whichever
+            if status == 503:
+                assert "stopping" in detail["detail"], detail
+    finally:
+        for ws in streams:
+            ws.close()
+        if proc.poll() is None:
+            stop_server(proc)

@@ -1,0 +1,147 @@
+"""The deadline is the client's wall clock (issue 28, item 4): a lane that has not answered by
+the deadline plus ``deadline_margin_ms`` is cancelled and the worker answers at once itself,
+``timed_out``, within the valves' one-frame reach of the known command (the request's
+``previous``; on the stream its last answer on the arm, which the worker's answer then
+becomes). Driven deterministically on a real server: its lane processes are stopped (SIGSTOP),
+so they cannot answer; no test asserts a duration."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+from contextlib import contextmanager
+
+import httpx
+import numpy as np
+import pytest
+from prometheus_client.parser import text_string_to_metric_families
+from websockets.sync.client import connect
+
+from exoserve.api.settings import ServiceSettings
+from exoserve.model.config import load_config
+from tests.api.lane_procs import fork_server, lanes
+from tests.conftest import start_server, stop_server
+
+# The issue's reproducer: a smooth matrix plan far from its previous (a cut answer used to jump
+# a bundle from 31 to 600 kPa).
+REPRO = {
+    "q": [0.0, 0.2727, 1.551049, 1.028591],
+    "target": {
+        "kind": "matrix",
+        "stiffness": [
+            [711.72203, 529.239795, 12.476681],
+            [529.239795, 641.236483, -347.375562],
+            [12.476681, -347.375562, 667.116159],
+        ],
+    },
+    "frame": "robot",
+    "objective": "smooth",
+    "previous": {
+        "pressure_a": [368.554607, 448.39482, 68.232746, 34.010658],
+        "pressure_b": [177.440741, 466.563125, 564.096989, 419.243042],
+    },
+    "hand_force": [-28.675353, 22.026177, -23.039852],
+}
+BAND = {
+    "q": [0.7, 0.26, 0.78, 0.17],
+    "target": {"kind": "band", "anchor": [0.35, -0.25, -0.75], "stiffness": 100.0},
+}
+CFG = load_config()
+FRAME = 1.0 / CFG.controller.frame_rate  # one frame [s]
+TOL = 1e-6  # [kPa]
+
+
+@pytest.fixture(scope="module")
+def served():
+    """A server with the default deadline (50 ms) and margin, and its lane processes."""
+    fields = ServiceSettings.model_fields
+    proc, url = start_server(env={"EXOSERVE_PLAN_DEADLINE_MS": str(fields["plan_deadline_ms"].default)})
+    fs = fork_server(proc.pid)
+    assert fs is not None
+    yield proc, url, lanes(fs)
+    stop_server(proc)
+
+
+@contextmanager
+def stopped(*pids: int):
+    """The processes stopped (SIGSTOP) inside the block: they cannot answer."""
+    for pid in pids:
+        os.kill(pid, signal.SIGSTOP)
+    try:
+        yield
+    finally:
+        for pid in pids:
+            os.kill(pid, signal.SIGCONT)
+
+
+def step(answer: dict, previous: dict) -> float:
+    """The largest change of a bundle's pressure from ``previous`` [kPa]."""
+    return max(
+        float(np.max(np.abs(np.subtract(answer["pressure_a"], previous["pressure_a"])))),
+        float(np.max(np.abs(np.subtract(answer["pressure_b"], previous["pressure_b"])))),
+    )
+
+
+def fallbacks(url: str, route: str) -> float:
+    text = httpx.get(url + "/metrics", timeout=30).text
+    for family in text_string_to_metric_families(text):
+        if family.name == "exoserve_plan_fallbacks":
+            for sample in family.samples:
+                if sample.name.endswith("_total") and sample.labels.get("route") == route:
+                    return sample.value
+    return 0.0
+
+
+def test_a_single_plan_whose_lane_is_late_is_answered_by_the_worker(served):
+    _, url, names = served
+    before = fallbacks(url, "plan")
+    with stopped(names["exo-interactive"]):
+        r = httpx.post(url + "/v1/plan", json=REPRO, timeout=30)
+        free = httpx.post(url + "/v1/plan", json={**BAND, "previous": None}, timeout=30)
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert body["status"] == "timed_out"
+    assert "did not answer by its deadline" in body["message"]
+    # within one frame of the valves from the request's previous
+    assert step(body, REPRO["previous"]) <= CFG.valves.max_rate * FRAME + TOL
+    # without a previous: the least-pressure plan that holds the torque command, never supply
+    assert free.status_code == 200 and free.json()["status"] == "timed_out", free.text
+    assert max(free.json()["pressure_a"] + free.json()["pressure_b"]) < CFG.pressure.max_kpa
+    assert fallbacks(url, "plan") == before + 2
+    # the lane's cancelled work is skipped: it plans the next request itself
+    r = httpx.post(url + "/v1/plan", json=BAND, timeout=30)
+    assert r.status_code == 200 and r.json()["status"] == "ok", r.text
+
+
+def test_stream_frames_whose_lanes_are_late_stay_within_the_valves_reach(served):
+    _, url, names = served
+    streams = [pid for name, pid in names.items() if name.startswith("exo-stream-")]
+    assert streams
+    before = fallbacks(url, "stream")
+    dt = FRAME
+    reach = CFG.valves.max_rate * dt + TOL
+    with connect(url.replace("http", "ws") + "/v1/plan/stream", open_timeout=30) as ws:
+
+        def frame(i: int, stiffness: float) -> dict:
+            ws.send(
+                json.dumps(
+                    {**BAND, "target": {**BAND["target"], "stiffness": stiffness}, "id": i, "t": i * dt}
+                )
+            )
+            answer = json.loads(ws.recv(timeout=30))
+            assert answer["id"] == i and "error" not in answer, answer
+            return answer
+
+        last = frame(0, 100.0)
+        with stopped(*streams):
+            for i, k in ((1, 400.0), (2, 60.0), (3, 400.0)):  # far from the last: the reach binds
+                answer = frame(i, k)
+                assert answer["status"] == "timed_out", answer
+                assert "did not answer by its deadline" in answer["message"]
+                assert step(answer, last) <= reach  # from the stream's last answer ...
+                last = answer  # ... which the worker's answer becomes
+        answer = frame(4, 400.0)  # the lanes serve again, from the worker's last answer
+        assert answer["status"] in ("ok", "rate_limited", "timed_out"), answer
+        assert step(answer, last) <= reach
+    assert fallbacks(url, "stream") == before + 3
