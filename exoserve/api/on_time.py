@@ -14,17 +14,19 @@ lane's work is cancelled (skipped if it has not started, stopped at its next dea
 
 The metrics count those answers (``exoserve_plan_fallbacks_total{route}``) and how each plan's
 answer stood against its deadline (``exoserve_plan_answer_lateness_seconds{route}``: when the
-answer was handed to the connection, minus the deadline; negative before it).
+answer was handed to the connection, minus the deadline; negative before it), and the latest of
+them (``exoserve_plan_answer_lateness_max_seconds{route}``).
 """
 
 from __future__ import annotations
 
 import asyncio
+import math
 import time
 from typing import Any
 
 import numpy as np
-from prometheus_client import CollectorRegistry, Counter, Histogram
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 
 from exoserve.api import schemas
 from exoserve.api.encoding import dumps
@@ -79,11 +81,23 @@ class OnTimeMetrics:
             buckets=LATENESS_BUCKETS,
             registry=registry,
         )
+        self.latest = Gauge(
+            "exoserve_plan_answer_lateness_max_seconds",
+            "the latest a plan's answer was handed to the connection past its deadline since the "
+            "worker started [s] (negative: every answer came before it)",
+            ("route",),
+            registry=registry,
+        )
+        self._latest: dict[str, float] = {}
 
     def answered(self, route: str, until: float, fallback: bool) -> None:
         """A plan of ``route`` (``plan``, ``stream``) answered now; its deadline ``until`` [s,
         ``time.monotonic``]."""
-        self.lateness.labels(route).observe(time.monotonic() - until)
+        late = time.monotonic() - until
+        self.lateness.labels(route).observe(late)
+        if late > self._latest.get(route, -math.inf):
+            self._latest[route] = late
+            self.latest.labels(route).set(late)
         if fallback:
             self.fallbacks.labels(route).inc()
 
