@@ -66,6 +66,12 @@ REPRO = {
 ANCHOR = [0.35, -0.25, -0.75]
 
 
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process so far [s] (Linux)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def hog() -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-c", "while True: pass"])
 
@@ -104,7 +110,9 @@ class Record:
                 self.steps[route].append(stepped)
 
 
-def streamer(url: str, rec: Record, stop: threading.Event, rate: float, deadline: float, max_rate: float) -> None:
+def streamer(
+    url: str, rec: Record, stop: threading.Event, rate: float, deadline: float, max_rate: float
+) -> None:
     period = 1.0 / rate
     with connect(url.replace("http", "ws") + "/v1/plan/stream", open_timeout=60) as ws:
         t0 = time.perf_counter()
@@ -149,7 +157,7 @@ def planner(url: str, rec: Record, stop: threading.Event, deadline: float, reach
             got = time.perf_counter()
             i += 1
             if r.status_code != 200:
-                rec.errors.append(f"{r.status_code} {r.text[:200]}")
+                rec.errors.append(f"{r.status_code} {json.dumps(body)} {r.text[:200]}")
                 continue
             answer = r.json()
             stepped = (step(answer, body["previous"]), reach) if answer["status"] == "timed_out" else None
@@ -163,16 +171,20 @@ def server_lateness(url: str) -> dict[str, dict]:
     text = httpx.get(url + "/metrics", timeout=60).text
     for fam in text_string_to_metric_families(text):
         if fam.name == "exoserve_plan_answer_lateness_seconds":
-            for s in fam.samples:
+            for s in fam.samples:  # summed over who answered (lane, worker); each also apart
                 route = s.labels.get("route")
-                d = out.setdefault(route, {"buckets": {}, "count": 0.0, "max": None})
-                if s.name.endswith("_bucket"):
-                    d["buckets"][float(s.labels["le"])] = s.value
-                elif s.name.endswith("_count"):
-                    d["count"] = s.value
+                for key in (route, f"{route}/{s.labels.get('by')}"):
+                    d = out.setdefault(key, {"buckets": {}, "count": 0.0, "max": None})
+                    if s.name.endswith("_bucket"):
+                        le = float(s.labels["le"])
+                        d["buckets"][le] = d["buckets"].get(le, 0.0) + s.value
+                    elif s.name.endswith("_count"):
+                        d["count"] += s.value
         if fam.name == "exoserve_plan_answer_lateness_max_seconds":
             for s in fam.samples:
-                out.setdefault(s.labels.get("route"), {"buckets": {}, "count": 0.0, "max": None})["max"] = s.value
+                out.setdefault(s.labels.get("route"), {"buckets": {}, "count": 0.0, "max": None})["max"] = (
+                    s.value
+                )
         if fam.name == "exoserve_plan_fallbacks":
             for s in fam.samples:
                 if s.name.endswith("_total"):
@@ -211,9 +223,27 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=90.0, help="frames per second per stream")
     ap.add_argument("--hogs", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--port", type=int, default=18310)
+    ap.add_argument(
+        "--renice",
+        type=int,
+        default=None,
+        help="(experiment) add this to the nice of every thread of the server's processes",
+    )
     args = ap.parse_args()
     env = defaults()
     proc, url = start_server(env=env, port=args.port)
+    if args.renice is not None:  # every thread of the server's processes, lanes included
+        from tests.api.lane_procs import children
+
+        todo, tree = [proc.pid], []
+        while todo:
+            pid = todo.pop()
+            tree.append(pid)
+            todo += children(pid)
+        for pid in tree:
+            for tid in os.listdir(f"/proc/{pid}/task"):
+                now = os.getpriority(os.PRIO_PROCESS, int(tid))
+                os.setpriority(os.PRIO_PROCESS, int(tid), now + args.renice)
     hogs: list[subprocess.Popen] = []
     try:
         model = httpx.get(url + "/v1/model", timeout=60).json()
@@ -227,10 +257,13 @@ def main() -> None:
         hogs = [hog() for _ in range(args.hogs)]
         time.sleep(1.0)  # the hogs have the cores
         before = server_lateness(url)
+        cpu0, wall0 = cpu_seconds(proc.pid), time.perf_counter()
         rec = Record()
         stop = threading.Event()
         threads = [
-            threading.Thread(target=streamer, args=(url, rec, stop, args.rate, deadline, max_rate), daemon=True)
+            threading.Thread(
+                target=streamer, args=(url, rec, stop, args.rate, deadline, max_rate), daemon=True
+            )
             for _ in range(args.streams)
         ]
         threads += [
@@ -243,6 +276,7 @@ def main() -> None:
         stop.set()
         for t in threads:
             t.join(timeout=120)
+        worker_cpu = (cpu_seconds(proc.pid) - cpu0) / (time.perf_counter() - wall0)
         after = server_lateness(url)
     finally:
         for h in hogs:
@@ -252,7 +286,8 @@ def main() -> None:
     print(
         f"{args.hogs} CPU hog(s) at nice 0 on {os.cpu_count()} core(s); deadline {deadline * 1e3:g} ms, "
         f"margin {limits['deadline_margin_ms']:g} ms; {args.streams} stream(s) at {args.rate:g} Hz with t, "
-        f"{args.plans} single-plan client(s) with previous; {args.seconds:g} s"
+        f"{args.plans} single-plan client(s) with previous; {args.seconds:g} s; the worker used "
+        f"{worker_cpu:.0%} of a core; load average {Path('/proc/loadavg').read_text().split()[0]}"
     )
     for route in ("stream", "plan"):
         a, b = after.get(route, {}), before.get(route, {})
@@ -268,6 +303,18 @@ def main() -> None:
                 f"p99 {ms(quantile(buckets, count, 0.99))}, max {ms(a.get('max'))} (since start); "
                 f"later than deadline + 5 ms: {over / count:.2%} ({int(over)})"
             )
+            for by in ("lane", "worker"):
+                a2, b2 = after.get(f"{route}/{by}", {}), before.get(f"{route}/{by}", {})
+                n = a2.get("count", 0.0) - b2.get("count", 0.0)
+                if n:
+                    bk = {
+                        le: v - b2.get("buckets", {}).get(le, 0.0) for le, v in a2.get("buckets", {}).items()
+                    }
+                    print(
+                        f"    answered by the {by}: {int(n)}, p50 {ms(quantile(bk, n, 0.5))}, "
+                        f"p99 {ms(quantile(bk, n, 0.99))}, later than deadline + 5 ms: "
+                        f"{(n - bk.get(0.005, 0.0)) / n:.2%}"
+                    )
         print(
             f"  at the client: answer - deadline p50 {ms(float(np.percentile(late, 50)))}, "
             f"p99 {ms(float(np.percentile(late, 99)))}, max {ms(float(np.max(late)))}; "

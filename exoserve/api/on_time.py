@@ -76,8 +76,9 @@ class OnTimeMetrics:
         )
         self.lateness = Histogram(
             "exoserve_plan_answer_lateness_seconds",
-            "when a plan's answer was handed to the connection minus its deadline [s] (negative: before it)",
-            ("route",),
+            "when a plan's answer was handed to the connection minus its deadline [s] (negative: "
+            "before it), by route and by who answered (lane, or worker: the lane was late)",
+            ("route", "by"),
             buckets=LATENESS_BUCKETS,
             registry=registry,
         )
@@ -94,7 +95,7 @@ class OnTimeMetrics:
         """A plan of ``route`` (``plan``, ``stream``) answered now; its deadline ``until`` [s,
         ``time.monotonic``]."""
         late = time.monotonic() - until
-        self.lateness.labels(route).observe(late)
+        self.lateness.labels(route, "worker" if fallback else "lane").observe(late)
         if late > self._latest.get(route, -math.inf):
             self._latest[route] = late
             self.latest.labels(route).set(late)
@@ -110,6 +111,29 @@ async def wait_for_lane(fut: asyncio.Future, until: float, margin: float, *other
         if left > 0.0:
             await asyncio.wait((fut, *others), timeout=left, return_when=asyncio.FIRST_COMPLETED)
     return fut.done()
+
+
+class Spare:
+    """The worker's answer, computed ahead: at the deadline, when the lane has not answered yet,
+    so that at the deadline plus the margin it is sent at once (its CPU time, a fraction of a
+    millisecond on a quiet core, several on a busy one, is spent while the lane still may
+    answer). An error it raised is raised where it is used."""
+
+    __slots__ = ("error", "outcome")
+
+    def __init__(self, make: Any) -> None:
+        self.outcome: PlanOutcome | None = None
+        self.error: BaseException | None = None
+        try:
+            self.outcome = make()
+        except Exception as exc:  # (the request's own error: the lane would raise it too)
+            self.error = exc
+
+    def get(self) -> PlanOutcome:
+        if self.error is not None:
+            raise self.error
+        assert self.outcome is not None
+        return self.outcome
 
 
 def fallback(

@@ -36,17 +36,21 @@ async def plan(req: PlanRequest, request: Request, lanes: LanesDep) -> Response:
     fut = lanes.interactive.submit(work)
     gone = asyncio.ensure_future(request.receive())  # the body is read: the next is a disconnect
     margin = lanes.settings.deadline_margin_ms * 1e-3
+    spare = None
     try:
-        answered = await on_time.wait_for_lane(fut, until, margin, gone)
+        answered = await on_time.wait_for_lane(fut, until, 0.0, gone)  # to the deadline
+        if not answered and not gone.done():  # the worker's answer, ready before the margin ends
+            spare = on_time.Spare(lambda: on_time.fallback(lanes.service, req, None, None))
+            answered = await on_time.wait_for_lane(fut, until, margin, gone)
     finally:
         fut.cancel()  # if unanswered: late, the client hung up, or the server stops
         gone.cancel()
     if answered:
         out: PlanOutcome = fut.result()  # LaneUnavailable: 503 (exoserve/api/app.py)
-    elif gone.done() and not gone.cancelled() and gone.result().get("type") == "http.disconnect":
-        return Response(status_code=499)  # nobody to answer
+    elif spare is None or gone.done():
+        return Response(status_code=499)  # the client hung up: nobody to answer
     else:  # the lane is late: the answer that moves no bundle further than the valves in a frame
-        out = on_time.fallback(lanes.service, req, None, None)
+        out = spare.get()
     request.app.state.metrics.count_plan(out.status, out.stiffness_model, "plan")
     request.app.state.on_time.answered("plan", until, not answered)
     return Response(out.body, media_type="application/json")

@@ -135,21 +135,31 @@ async def _answer(
         margin = lanes.settings.deadline_margin_ms * 1e-3
         work = Work(PLAN, req, text.encode(), until, seconds, True, msg_id, previous, since)
         fut = lanes.stream_lane().submit(work)
+        spare = None
+        known = last.get(req.arm)
         try:
-            while not await on_time.wait_for_lane(fut, until, margin, incoming):
-                if not incoming.done():
-                    break  # past the deadline and the margin: the worker answers
-                if _closed(incoming):
-                    fut.cancel()
-                    return None, None
-                # the next message waits for this answer (by the deadline, as any)
-                if not await on_time.wait_for_lane(fut, until, margin):
+            for wait in (0.0, margin):  # to the deadline; then, the worker's answer ready, the margin
+                if wait:
+                    spare = on_time.Spare(
+                        lambda: on_time.fallback(lanes.service, req, known, since, msg_id, True)
+                    )
+                while not await on_time.wait_for_lane(fut, until, wait, incoming):
+                    if not incoming.done():
+                        break  # past this wait
+                    if _closed(incoming):
+                        fut.cancel()
+                        return None, None
+                    # the next message waits for this answer (by the deadline, as any)
+                    if not await on_time.wait_for_lane(fut, until, wait):
+                        break
+                if fut.done():
                     break
         finally:
             fut.cancel()  # if unanswered: late, or this task cancelled (the server stops)
         late = not fut.done() or fut.cancelled()
         if late:
-            out = on_time.fallback(lanes.service, req, last.get(req.arm), since, msg_id, True)
+            assert spare is not None
+            out = spare.get()
         else:
             out = fut.result()
         last[req.arm] = (out.pressure_a, out.pressure_b)
