@@ -64,7 +64,7 @@ def test_python_client_sends_and_reads_only_contract_fields():
             objective="smooth",
             previous={"pressure_a": [0] * 4},
         ),
-        lambda: c.plan_trajectory([{"q": [0.1] * 4, "target": band([0, 0, 0], 1.0)}]),
+        lambda: c.plan_trajectory([{"q": [0.1] * 4, "target": band([0, 0, 0], 1.0)}], deadline_ms=1000.0),
     ):
         with pytest.raises(Exception, match="captured"):
             call()

@@ -184,7 +184,8 @@ class Client(_Base):
         body = _trajectory_body(points, fields, options)
         answer = self._call("POST", "/v1/plan/trajectory", body, models.Trajectory)
         planned = list(answer.points)
-        while (body := _resumed(body, answer, planned, resume)) is not None:
+        while (more := _resumed(body, answer, planned, resume)) is not None:
+            body = more
             answer = self._call("POST", "/v1/plan/trajectory", body, models.Trajectory)
             planned.extend(answer.points)
         return _joined(answer, planned, resume)
@@ -287,7 +288,8 @@ class AsyncClient(_Base):
         body = _trajectory_body(points, fields, options)
         answer = await self._call("POST", "/v1/plan/trajectory", body, models.Trajectory)
         planned = list(answer.points)
-        while (body := _resumed(body, answer, planned, resume)) is not None:
+        while (more := _resumed(body, answer, planned, resume)) is not None:
+            body = more
             answer = await self._call("POST", "/v1/plan/trajectory", body, models.Trajectory)
             planned.extend(answer.points)
         return _joined(answer, planned, resume)
