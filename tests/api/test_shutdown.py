@@ -103,9 +103,9 @@ def test_sigterm_under_load_exits_and_closes_the_streams_with_1012():
             stop_server(proc)
 
 
-def _answer(sock: socket.socket) -> tuple[int, bytes] | None:
-    """One HTTP/1.1 answer read from ``sock``: (status, body), or None if the connection ended
-    without one."""
+def _answer(sock: socket.socket) -> tuple[int, bytes, bytes] | None:
+    """One HTTP/1.1 answer read from ``sock``: (status, body, head), or None if the connection
+    ended without one."""
     data = b""
     try:
         while b"\r\n\r\n" not in data:
@@ -124,7 +124,7 @@ def _answer(sock: socket.socket) -> tuple[int, bytes] | None:
             if not chunk:
                 return None
             body += chunk
-        return int(head.split()[1]), body[:length]
+        return int(head.split()[1]), body[:length], head
     except OSError:
         return None
 
@@ -136,16 +136,18 @@ def test_sigterm_answers_every_request_in_flight():
     proc, url = start_server()
     host, port = url.removeprefix("http://").split(":")
     signalled = threading.Event()
-    outcomes: list[tuple[bool, object]] = []  # (written before SIGTERM, (status, body) or None)
-    started = threading.Barrier(5)
+    outcomes: list[tuple[bool, str, tuple | None]] = []  # (written before SIGTERM, path, answer)
+    # each HTTP client has had an answer (they go on back to back: an idle keep-alive connection
+    # would be closed by the server's keep-alive timeout, and a request sent on it then is none
+    # the server had)
+    answered = [threading.Event() for _ in range(4)]
 
-    def plans(body: dict, path: str = "/v1/plan") -> None:
+    def plans(body: dict, path: str, started: threading.Event) -> None:
         data = json.dumps(body).encode()
         request = (
             f"POST {path} HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
             f"Content-Length: {len(data)}\r\n\r\n"
         ).encode() + data
-        first = True
         try:
             sock = socket.create_connection((host, int(port)), timeout=HANG)
         except OSError:
@@ -158,10 +160,8 @@ def test_sigterm_answers_every_request_in_flight():
                     return  # the server had closed it: nothing was in flight
                 before = not signalled.is_set()
                 answer = _answer(sock)
-                outcomes.append((before, answer))
-                if first:
-                    first = False
-                    started.wait(HANG)
+                outcomes.append((before, path, answer))
+                started.set()
                 if answer is None or not before:
                     return
 
@@ -178,22 +178,27 @@ def test_sigterm_answers_every_request_in_flight():
     ]
     trajectory = {"objective": "smooth", "points": [BAND] * 2000, "fields": ["status"]}
     workers = [threading.Thread(target=chatty, args=(ws,), daemon=True) for ws in streams]
-    workers += [threading.Thread(target=plans, args=(BAND,), daemon=True) for _ in range(3)]
-    workers.append(threading.Thread(target=plans, args=(trajectory, "/v1/plan/trajectory"), daemon=True))
+    workers += [
+        threading.Thread(target=plans, args=(BAND, "/v1/plan", answered[i]), daemon=True) for i in range(3)
+    ]
+    workers.append(
+        threading.Thread(target=plans, args=(trajectory, "/v1/plan/trajectory", answered[3]), daemon=True)
+    )
     try:
         for w in workers:
             w.start()
-        started.wait(HANG)  # every HTTP client has had an answer: they are planning back to back
+        for event in answered:  # every HTTP client has had an answer: they plan back to back
+            assert event.wait(HANG)
         signalled.set()
         proc.send_signal(signal.SIGTERM)
         proc.wait(timeout=HANG)
         for w in workers:
             w.join(timeout=HANG)
-        in_flight = [answer for before, answer in outcomes if before]
+        in_flight = [(path, answer) for before, path, answer in outcomes if before]
         assert in_flight, outcomes
-        for answer in in_flight:
-            assert answer is not None, "a request written before SIGTERM got no answer"
-            status, body = answer
+        for path, answer in in_flight:
+            assert answer is not None, f"a request to {path} written before SIGTERM got no answer"
+            status, body, _ = answer
             assert status in (200, 503), (status, body)
             detail = json.loads(body)  # JSON, whichever
             if status == 503:
