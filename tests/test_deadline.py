@@ -183,16 +183,20 @@ def test_proxsuite_is_capped():
     assert np.all(x >= lo) and np.all(x <= hi)
 
 
-def test_the_service_refuses_a_longer_deadline_than_its_own():
+def test_the_service_refuses_a_longer_deadline_than_its_max_deadline_ms():
     from exoserve.api.service import Service
     from exoserve.api.settings import ServiceSettings
 
-    svc = Service(ServiceSettings(plan_deadline_ms=20))
+    svc = Service(ServiceSettings(plan_deadline_ms=20, max_deadline_ms=100))
     assert svc.deadline_seconds(None) == pytest.approx(0.02)
     assert svc.deadline_seconds(5) == pytest.approx(0.005)
-    with pytest.raises(InputError, match="deadline_ms must be at most 20 ms"):
-        svc.deadline_seconds(21)
+    assert svc.deadline_seconds(100) == pytest.approx(0.1)  # longer than plan_deadline_ms: offline work
+    with pytest.raises(InputError, match="deadline_ms must be at most 100 ms"):
+        svc.deadline_seconds(101)
     assert svc.model_info["limits"]["plan_deadline_ms"] == 20
+    assert svc.model_info["limits"]["max_deadline_ms"] == 100
+    # never below plan_deadline_ms
+    assert Service(ServiceSettings(plan_deadline_ms=200, max_deadline_ms=100)).deadline_seconds(200) == 0.2
 
 
 def test_a_deadline_handed_to_another_process_ends_at_the_same_instant(left_planner):
