@@ -99,13 +99,14 @@ def test_a_trajectory_over_its_time_limit_is_stopped_and_says_how_to_split():
         with httpx.Client(base_url=url, timeout=60) as c:
             assert c.get("/v1/model").json()["limits"]["max_request_seconds"] == 0.3
             r = c.post("/v1/plan/trajectory", json=jumping_smooth_body(400))  # 4000 units: in budget
-            assert r.status_code == 422, r.text
-            detail = r.json()["detail"]
-            assert detail.startswith("points: planning stopped after ") and "of 400 points" in detail
-            assert "EXOSERVE_MAX_REQUEST_SECONDS" in detail
-            done = int(detail.removeprefix("points: planning stopped after ").split()[0])
-            assert 0 <= done < 400  # (0 on a machine too busy to plan a point in 0.3 s)
-            assert ("split it into requests of at most" in detail) == (done > 0)
+            assert r.status_code == 200, r.text
+            body = r.json()  # the points planned before the limit, and where to resume
+            assert body["truncated"] is True
+            done = body["resume_from"]
+            assert 0 <= done < 400 and len(body["points"]) == done  # (0: no slice within 0.3 s)
+            message = body["message"]
+            assert f"after {done} of 400 points" in message and "EXOSERVE_MAX_REQUEST_SECONDS" in message
+            assert ("send requests of at most" in message) == (done > 0)
             small = {
                 "points": [{"q": Q, "target": {"kind": "band", "anchor": ANCHOR, "stiffness": 60.0}}] * 3
             }
