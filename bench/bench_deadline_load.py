@@ -22,7 +22,16 @@ against one frame of the valves (``valve_max_rate / frame_rate``) from its ``pre
         [--hogs N (default: one per core)] [--port 18310]
 
 Server-side percentiles come from the histogram's buckets (interpolated within one bucket;
-0.5 ms wide around the deadline), the max is exact.
+0.5 ms wide around the deadline), the max is exact. ``--renice N`` adds N to the nice value of
+every thread of the server's processes once they run (an experiment: what ``Nice=`` in a
+systemd unit gives).
+
+On Linux with autogroups (``/proc/sys/kernel/sched_autogroup_enabled``: one scheduling group
+per session), work in other sessions shares the CPU with this bench group by group, whatever
+its nice value. To measure the hogs alone on a machine that runs other work, run the bench in a
+session of its own with a raised group priority (as root)::
+
+    setsid -w sh -c 'echo -10 > /proc/self/autogroup; exec python bench/bench_deadline_load.py'
 """
 
 from __future__ import annotations
