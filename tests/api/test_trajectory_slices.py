@@ -25,7 +25,14 @@ ANCHOR = [0.35, -0.25, -0.75]
 @pytest.fixture(scope="module")
 def service() -> Service:
     # limits no test machine reaches: the answers must not depend on how busy it is
-    return Service(ServiceSettings(plan_deadline_ms=GENEROUS_DEADLINE_MS, max_request_seconds=3600))
+    return Service(
+        ServiceSettings(
+            plan_deadline_ms=GENEROUS_DEADLINE_MS,
+            max_request_seconds=3600,
+            max_request_cost=1e9,
+            max_trajectory_points=100_000,
+        )
+    )
 
 
 def path_body(objective: str, n: int = 240, **extra) -> dict:
