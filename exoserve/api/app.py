@@ -19,6 +19,7 @@ from exoserve.api.lanes import LaneMetrics, Lanes
 from exoserve.api.metrics import CONTENT_TYPE as METRICS_CONTENT_TYPE
 from exoserve.api.metrics import Metrics
 from exoserve.api.middleware import AccessLog, BodyLimit, Limits, OriginGuard, QuietEnds
+from exoserve.api.on_time import OnTimeMetrics
 from exoserve.api.routes import health, kinematics, model, plan, stiffness, stream
 from exoserve.api.settings import ServiceSettings
 from exoserve.model.config import load_config
@@ -128,6 +129,7 @@ def create_app(
     metrics = Metrics()
     app.state.metrics = metrics
     app.state.lane_metrics = LaneMetrics(metrics.registry)  # cancelled plans, lane restarts
+    app.state.on_time = OnTimeMetrics(metrics.registry)  # answers by the deadline
     app.add_exception_handler(LaneUnavailable, _lane_unavailable)
 
     closed_metrics = keyed and "metrics" not in settings.open_endpoints
