@@ -51,6 +51,8 @@ namespace Exoserve
         [JsonProperty("point_costs")] public Dictionary<string, double> PointCosts;
         [JsonProperty("max_request_seconds")] public double MaxRequestSeconds;   // s
         [JsonProperty("plan_deadline_ms")] public double PlanDeadlineMs;         // ms: every plan's wall-clock limit
+        [JsonProperty("max_deadline_ms")] public double MaxDeadlineMs;           // ms: the longest deadline_ms a request may ask for (offline work)
+        [JsonProperty("deadline_margin_ms")] public double DeadlineMarginMs;     // ms: past its deadline the worker answers itself
         [JsonProperty("max_hand_force")] public double MaxHandForce;              // N
         [JsonProperty("min_target_stiffness")] public double MinTargetStiffness;  // N/m
         [JsonProperty("max_target_stiffness")] public double MaxTargetStiffness;  // N/m
@@ -301,5 +303,11 @@ namespace Exoserve
     public class TrajectoryResponse
     {
         [JsonProperty("points")] public List<PlanResponse> Points;
+        /// <summary>The trajectory reached its time limit (max_request_seconds): Points are the
+        /// points planned; send the rest again from ResumeFrom (with previous: the last point's
+        /// pressures, for smooth).</summary>
+        [JsonProperty("truncated")] public bool Truncated;
+        [JsonProperty("resume_from")] public int? ResumeFrom;   // the first point not planned, when truncated
+        [JsonProperty("message")] public string Message;        // why it was truncated, when it was
     }
 }
