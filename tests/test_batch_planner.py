@@ -2,7 +2,7 @@
 
 Every batched piece has its single-point twin as the oracle: Pinocchio's statics per call, the
 load Hessian, the Cholesky stability test, the active set of
-:func:`exoserve.along_direction.least_pressure`, the input checks and their messages, and
+:func:`exoserve.planning.along_direction.least_pressure`, the input checks and their messages, and
 finally whole plans (both stiffness models, hand forces, pulling bands, infeasible and unstable
 points mixed in).
 """

@@ -391,7 +391,7 @@ def test_matrix_target_out_of_reach_is_approximate(right, full):
 
 
 def test_library_equilibrium_matches_the_hand_oracle(right, full, oracle):
-    """exoserve.statics.equilibrium (Pinocchio) against the hand-written statics."""
+    """exoserve.stiffness.statics.equilibrium (Pinocchio) against the hand-written statics."""
     rng = np.random.default_rng(21)
     for q, target, force in list(_feasible_cases(right, rng, 12)):
         res = full.plan(q, target, hand_force=force)
