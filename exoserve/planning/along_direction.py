@@ -617,9 +617,44 @@ def least_change_convex(
     return fail(_MAX_NEWTON)
 
 
-def _objective(c, target_d, beta, d) -> float:
-    e = d - target_d
-    return float(c @ (e * e) + beta @ d)
+def _gauss_solve(a: list[list[float]], rhs: list[float]) -> list[float] | None:
+    """x with a x = rhs (a small square matrix, lists of floats) by Gaussian elimination with
+    partial pivoting, or None where a pivot is exactly zero (singular, as LAPACK's dgesv)."""
+    n = len(rhs)
+    m = [row[:] + [r] for row, r in zip(a, rhs, strict=True)]
+    for k in range(n):
+        p = max(range(k, n), key=lambda i: abs(m[i][k]))
+        if m[p][k] == 0.0 or not math.isfinite(m[p][k]):
+            return None
+        if p != k:
+            m[k], m[p] = m[p], m[k]
+        row_k = m[k]
+        piv = row_k[k]
+        for i in range(k + 1, n):
+            row_i = m[i]
+            f = row_i[k] / piv
+            if f != 0.0:
+                for j in range(k, n + 1):
+                    row_i[j] -= f * row_k[j]
+    x = [0.0] * n
+    for i in range(n - 1, -1, -1):
+        row = m[i]
+        s = row[n]
+        for j in range(i + 1, n):
+            s -= row[j] * x[j]
+        x[i] = s / row[i]
+    return x
+
+
+def _null_space_of_row(a: list[float]) -> list[list[float]]:
+    """(m, m - 1) orthonormal basis of {p : a.p = 0} (rows of lists): the columns of a
+    Householder reflection that maps e_1 onto the direction of a, but the first."""
+    norm = math.sqrt(sum(x * x for x in a))
+    v = [x / norm for x in a]
+    v[0] += 1.0 if v[0] >= 0.0 else -1.0
+    vv = sum(x * x for x in v)
+    m = len(a)
+    return [[(1.0 if i == j else 0.0) - 2.0 * v[i] * v[j] / vv for j in range(1, m)] for i in range(m)]
 
 
 def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start, known=()) -> DirectionSolution:
@@ -629,140 +664,191 @@ def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start, known=()) -> Directio
     (a joint that reaches a bound is held there until its multiplier asks to leave).
 
     ``known``: local optima found from other starts; a start whose iterate comes within
-    (relative, :data:`_BASIN`) of one is given up (unconverged): it would converge there."""
-    n = len(w)
-    d = np.minimum(np.maximum(np.asarray(start, float), lo), hi)
-    if not is_stable(d, h):
-        return DirectionSolution(d, math.inf, False, 0)
-    status = np.where(d <= lo, -1, np.where(d >= hi, 1, 0)).astype(np.int8)
-    nu = 0.0
-    scale_f = float(np.abs(beta).max() + np.abs(2.0 * c * (hi - lo)).max()) + 1e-300
+    (relative, :data:`_BASIN`) of one is given up (unconverged): it would converge there.
 
-    def merit(z: np.ndarray, penalty: float) -> float:
-        return _objective(c, target_d, beta, z) + penalty * abs(compliance_only(z, h, w) - b) / b
+    Python floats (n is 4: several times quicker than NumPy on 4-element arrays). The KKT
+    matrix [[W + s I, a], [a^T, 0]] (a != 0) has the inertia of a minimum exactly where the
+    reduced Hessian Z^T W Z + s I (Z an orthonormal basis of a's null space) is positive
+    definite, so the inertia is read from that matrix's Cholesky factorisation."""
+    cl, tl, bl, wl, hl, lol, hil = (_floats(x) for x in (c, target_d, beta, w, h, lo, hi))
+    n = len(wl)
+    joints = range(n)
+    d = [
+        lo_i if x < lo_i else hi_i if x > hi_i else x
+        for x, lo_i, hi_i in zip(_floats(start), lol, hil, strict=True)
+    ]
+    chol = _cholesky(hl, d)
+    if chol is None:
+        return DirectionSolution(np.array(d), math.inf, False, 0)
+    known_l = [(_floats(k), float(np.abs(k).max())) for k in known]
+    status = [-1 if d[i] <= lol[i] else 1 if d[i] >= hil[i] else 0 for i in joints]
+    nu = 0.0
+    two_c = [2.0 * x for x in cl]
+    scale_f = (
+        max(map(abs, bl)) + max(abs(tc * (u - v)) for tc, u, v in zip(two_c, hil, lol, strict=True)) + 1e-300
+    )
+    g_tol = 1e-9 * scale_f
+
+    def objective(z: list[float]) -> float:
+        total = 0.0
+        for i in joints:
+            e = z[i] - tl[i]
+            total += cl[i] * e * e + bl[i] * z[i]
+        return total
+
+    def clamp(z: list[float]) -> list[float]:
+        return [
+            lo_i if x < lo_i else hi_i if x > hi_i else x for x, lo_i, hi_i in zip(z, lol, hil, strict=True)
+        ]
+
+    def wrong_bound(res_f: list[float]) -> tuple[int, float]:
+        """The held joint whose multiplier has the most wrong sign (first of ties), and by how much."""
+        j, worst = 0, -math.inf
+        for i in joints:
+            bad = -res_f[i] if status[i] == -1 else res_f[i] if status[i] == 1 else -math.inf
+            if bad > worst:
+                j, worst = i, bad
+        return j, worst
 
     crawling = [0] * len(_CRAWLS)  # successive steps cut below each _CRAWLS fraction
     for it in range(1, _MAX_NEWTON + 1):
-        deadline.check(d)  # every iterate is stable
-        for k in known:
-            if float(np.abs(d - k).max()) <= _BASIN * float(np.abs(k).max()):
-                return DirectionSolution(d, math.inf, False, it)  # the basin of a known optimum
-        phi, y, inv = compliance_along(d, h, w)
-        grad_f = beta + 2.0 * c * (d - target_d)
-        y2 = y * y
-        free = status == 0
-        idx = np.flatnonzero(free)
-        m = idx.size
-        den = float(y2[free] @ y2[free])
-        mu = float(grad_f[free] @ y2[free]) / den if den > 0 else 0.0
+        try:
+            deadline.check()
+        except deadline.TimedOut:
+            raise deadline.TimedOut(np.array(d)) from None  # every iterate is stable
+        for optimum, optimum_max in known_l:
+            if max(abs(x - u) for x, u in zip(d, optimum, strict=True)) <= _BASIN * optimum_max:
+                return DirectionSolution(np.array(d), math.inf, False, it)  # a known optimum's basin
+        y = _chol_solve(chol, wl)
+        phi = sum(a * x for a, x in zip(wl, y, strict=True))
+        inv = _chol_inverse(chol)
+        grad_f = [bl[i] + two_c[i] * (d[i] - tl[i]) for i in joints]
+        y2 = [x * x for x in y]
+        idx = [i for i in joints if status[i] == 0]
+        m = len(idx)
+        den = sum(y2[i] * y2[i] for i in idx)
+        mu = sum(grad_f[i] * y2[i] for i in idx) / den if den > 0 else 0.0
         res_c = (phi - b) / b
-        res_f = grad_f - mu * y2
-        if abs(res_c) <= KKT_TOLERANCE and (m == 0 or float(np.abs(res_f[idx]).max()) <= 1e-9 * scale_f):
+        res_f = [grad_f[i] - mu * y2[i] for i in joints]
+        if abs(res_c) <= KKT_TOLERANCE and (m == 0 or max(abs(res_f[i]) for i in idx) <= g_tol):
             # Stationary on this face: release a bound whose multiplier has the wrong sign.
-            wrong = np.where(status == -1, -res_f, np.where(status == 1, res_f, -np.inf))
-            j = int(np.argmax(wrong))
-            if m < n and wrong[j] > 1e-9 * scale_f:
+            j, worst = wrong_bound(res_f)
+            if m < n and worst > g_tol:
                 status[j] = 0
                 continue
-            return DirectionSolution(d, _objective(c, target_d, beta, d), True, it)
+            return DirectionSolution(np.array(d), objective(d), True, it)
         if m == 0:  # every joint at a bound but the constraint unmet: free the most effective
-            status[int(np.argmax(y2 * (hi - lo)))] = 0
+            gain = [y2[i] * (hil[i] - lol[i]) for i in joints]
+            status[max(joints, key=lambda i: (gain[i], -i))] = 0
             continue
-        hess = np.diag(2.0 * c[idx]) + 2.0 * mu * np.outer(y[idx], y[idx]) * inv[np.ix_(idx, idx)]
-        a = -y2[idx] / b  # gradient of (phi - b)/b on the free joints
-        kkt = np.zeros((m + 1, m + 1))
-        kkt[m, :m] = a
-        kkt[:m, m] = a
+        two_mu = 2.0 * mu
+        hess = [[two_mu * y[i] * y[j] * inv[i][j] for j in idx] for i in idx]
+        for k, i in enumerate(idx):
+            hess[k][k] += two_c[i]
+        a = [-y2[i] / b for i in idx]  # gradient of (phi - b)/b on the free joints
+        if not (
+            all(math.isfinite(x) for row in hess for x in row) and all(math.isfinite(x) for x in a)
+        ) or not any(a):  # overflowed, or the free joints do not move phi: no Newton step here
+            return DirectionSolution(np.array(d), math.inf, False, it)
         # Inertia (m, 1) means a minimum on the constraint's tangent space {a.p = 0}: the reduced
         # Hessian Z^T W Z must be positive definite. Start from twice what it lacks (a damped
         # step; the bare deficit leaves it nearly singular and the steps huge).
+        h_max = max(abs(x) for row in hess for x in row) + 1e-300
         shift = 0.0
-        if not (np.all(np.isfinite(hess)) and np.all(np.isfinite(a))) or not np.any(a):
-            # overflowed, or the free joints do not move phi: no Newton step here
-            return DirectionSolution(d, math.inf, False, it)
+        reduced: list[list[float]] = []
         if m > 1:
             z = _null_space_of_row(a)
-            low = float(np.linalg.eigvalsh(z.T @ hess @ z)[0])
-            if low <= 0.0:
-                shift = 2.0 * (-low) + 1e-8 * (float(np.abs(hess).max()) + 1e-300)
+            hz = [[sum(hess[r][s] * z[s][q] for s in range(m)) for q in range(m - 1)] for r in range(m)]
+            reduced = [
+                [sum(z[r][p] * hz[r][q] for r in range(m)) for q in range(m - 1)] for p in range(m - 1)
+            ]
+            if _cholesky(reduced) is None:
+                low = float(np.linalg.eigvalsh(np.array(reduced))[0])
+                if low <= 0.0:
+                    shift = 2.0 * (-low) + 1e-8 * h_max
         for _ in range(60):  # make sure: raise the shift until the inertia is (m, 1)
-            deadline.check(d)
-            kkt[:m, :m] = hess + shift * np.eye(m)
-            lam = np.linalg.eigvalsh(kkt)
-            if int(np.sum(lam > 0.0)) == m and int(np.sum(lam < 0.0)) == 1:
+            try:
+                deadline.check()
+            except deadline.TimedOut:
+                raise deadline.TimedOut(np.array(d)) from None
+            if m == 1 or _cholesky(reduced, [shift] * (m - 1)) is not None:
                 break
-            shift = max(2.0 * shift, 1e-8 * (float(np.abs(hess).max()) + 1e-300))
-        rhs = -np.concatenate([grad_f[idx], [res_c]])
-        try:
-            sol = np.linalg.solve(kkt, rhs)
-        except np.linalg.LinAlgError:
-            return DirectionSolution(d, math.inf, False, it)
-        step = np.zeros(n)
-        step[idx] = sol[:m]
-        nu = max(nu, 2.0 * abs(float(sol[m])) + 1e-12 * scale_f)
+            shift = max(2.0 * shift, 1e-8 * h_max)
+        kkt = [[hess[r][s] + (shift if r == s else 0.0) for s in range(m)] + [a[r]] for r in range(m)]
+        kkt.append(a + [0.0])
+        sol = _gauss_solve(kkt, [-grad_f[i] for i in idx] + [-res_c])
+        if sol is None:
+            return DirectionSolution(np.array(d), math.inf, False, it)
+        step = [0.0] * n
+        for k, i in enumerate(idx):
+            step[i] = sol[k]
+        nu = max(nu, 2.0 * abs(sol[m]) + 1e-12 * scale_f)
         # Ratio test: the longest step that stays in the box, and the joint that stops it.
-        room = np.where(step < 0.0, (lo - d) / np.where(step < 0.0, step, -1.0), np.inf)
-        room = np.where(step > 0.0, (hi - d) / np.where(step > 0.0, step, 1.0), room)
-        room = np.where(free, room, np.inf)
-        blocking = int(np.argmin(room))
-        alpha_max = min(1.0, float(room[blocking]))
-        if float(np.abs(step).max()) * max(alpha_max, 1e-300) <= 1e-13 * float(np.abs(d).max()):
+        blocking, room_min = 0, math.inf
+        for i in idx:
+            s = step[i]
+            room = (lol[i] - d[i]) / s if s < 0.0 else (hil[i] - d[i]) / s if s > 0.0 else math.inf
+            if room < room_min:
+                blocking, room_min = i, room
+        alpha_max = min(1.0, room_min)
+        if max(map(abs, step)) * max(alpha_max, 1e-300) <= 1e-13 * max(map(abs, d)):
             if alpha_max < 1.0:  # pressed against a bound: hold it there
                 status[blocking] = -1 if step[blocking] < 0 else 1
                 continue
             # no progress possible on this face: stationary up to rounding
-            res_f_ok = True
-            wrong = np.where(status == -1, -res_f, np.where(status == 1, res_f, -np.inf))
-            j = int(np.argmax(wrong))
-            if m < n and wrong[j] > 1e-9 * scale_f:
+            j, worst = wrong_bound(res_f)
+            if m < n and worst > g_tol:
                 status[j] = 0
                 continue
-            if res_f_ok and abs(res_c) <= 1e-7:
-                return DirectionSolution(d, _objective(c, target_d, beta, d), True, it)
-            return DirectionSolution(d, math.inf, False, it)
-        m0 = merit(d, nu)
-        slope = float(grad_f[idx] @ sol[:m]) - nu * abs(res_c)
+            if abs(res_c) <= 1e-7:
+                return DirectionSolution(np.array(d), objective(d), True, it)
+            return DirectionSolution(np.array(d), math.inf, False, it)
+        m0 = objective(d) + nu * abs(phi - b) / b
+        slope = sum(grad_f[i] * sol[k] for k, i in enumerate(idx)) - nu * abs(res_c)
+        accept = m0 + 1e-4 * min(slope, 0.0) + 1e-14 * abs(m0)  # at alpha = 1
         alpha = alpha_max
         while alpha > 1e-12 * alpha_max:
-            trial = d + alpha * step
+            trial = [d[i] + alpha * step[i] for i in joints]
             if alpha == alpha_max and alpha_max < 1.0:
-                trial[blocking] = lo[blocking] if step[blocking] < 0 else hi[blocking]
-            trial = np.minimum(np.maximum(trial, lo), hi)
-            m_t = merit(trial, nu) if is_stable(trial, h) else math.inf
+                trial[blocking] = lol[blocking] if step[blocking] < 0 else hil[blocking]
+            trial = clamp(trial)
+            chol_t = _cholesky(hl, trial)
+            if chol_t is not None:
+                y_t = _chol_solve(chol_t, wl)
+                phi_t = sum(u * v for u, v in zip(wl, y_t, strict=True))
+                m_t = objective(trial) + nu * abs(phi_t - b) / b
+            else:
+                m_t = math.inf
             if m_t <= m0 + 1e-4 * alpha * min(slope, 0.0) + 1e-14 * abs(m0):
                 break
             if alpha == 1.0 and math.isfinite(m_t):
                 # A second-order correction (the Maratos effect: near a curved phi = b the l1
                 # merit refuses whole Newton steps, which then crept at 1/16 of their length
                 # for all 60 iterations): back onto phi = b along its gradient, then judged.
-                phi_t = compliance_only(trial, h, w)
-                corr = np.zeros(n)
-                corr[idx] = -((phi_t - b) / b) * a / float(a @ a)
-                soc = np.minimum(np.maximum(trial + corr, lo), hi)
-                m_s = merit(soc, nu) if is_stable(soc, h) else math.inf
-                if m_s <= m0 + 1e-4 * min(slope, 0.0) + 1e-14 * abs(m0):
-                    trial = soc
-                    break
+                aa = sum(x * x for x in a)
+                soc = trial[:]
+                for k, i in enumerate(idx):
+                    soc[i] -= ((phi_t - b) / b) * a[k] / aa
+                soc = clamp(soc)
+                chol_s = _cholesky(hl, soc)
+                if chol_s is not None:
+                    y_s = _chol_solve(chol_s, wl)
+                    phi_s = sum(u * v for u, v in zip(wl, y_s, strict=True))
+                    if objective(soc) + nu * abs(phi_s - b) / b <= accept:
+                        trial, chol_t = soc, chol_s
+                        break
             alpha *= 0.5
         else:
-            return DirectionSolution(d, math.inf, False, it)
+            return DirectionSolution(np.array(d), math.inf, False, it)
         if alpha == alpha_max and alpha_max < 1.0:
             status[blocking] = -1 if step[blocking] < 0 else 1
         for j, (cut, steps) in enumerate(_CRAWLS):
             crawling[j] = crawling[j] + 1 if alpha < cut * alpha_max else 0
             if crawling[j] >= steps:  # crawling: this start does not converge; the next may
-                return DirectionSolution(trial, math.inf, False, it)
-        d = trial
-    return DirectionSolution(d, math.inf, False, _MAX_NEWTON)
-
-
-def _null_space_of_row(a: np.ndarray) -> np.ndarray:
-    """(m, m - 1) orthonormal basis of {p : a.p = 0}: the columns of a Householder reflection
-    that maps e_1 onto the direction of a, but the first."""
-    v = a / float(np.linalg.norm(a))
-    v[0] += 1.0 if v[0] >= 0.0 else -1.0
-    house = np.eye(a.size) - 2.0 * np.outer(v, v) / float(v @ v)
-    return house[:, 1:]
+                return DirectionSolution(np.array(trial), math.inf, False, it)
+        assert chol_t is not None  # (the line search stops only at a stable point)
+        d, chol = trial, chol_t
+    return DirectionSolution(np.array(d), math.inf, False, _MAX_NEWTON)
 
 
 def soften_set(
