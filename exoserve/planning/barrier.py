@@ -123,8 +123,8 @@ def solve(
             hess += he / (-val) + np.outer(gr, gr) / (val * val)
         return value, grad, hess
 
-    first = terms(d)
-    if first is None:
+    current = terms(d)
+    if current is None:
         return BarrierSolution(d, False, 0, math.inf)
     f0 = objective(d)[0]
     t = max(1.0, n_terms / max(abs(f0), 1e-12))
@@ -134,8 +134,7 @@ def solve(
         for _ in range(_MAX_NEWTON):  # centring: Newton on t f + barrier
             deadline.check(d)  # strictly feasible and stable with the margin
             f, fg, fh = objective(d)
-            b = terms(d)
-            assert b is not None
+            b = current  # the barrier terms at d (kept from the line search that reached d)
             value = t * f + b[0]
             grad = t * fg + b[1]
             hess = t * fh + b[2]
@@ -168,7 +167,8 @@ def solve(
             else:
                 break  # no progress in double precision: centred as far as it goes
             moved = alpha * float(np.abs(step).max())
-            d = trial
+            assert bt is not None  # (the line search stops only at a point in the domain)
+            d, current = trial, bt
             if moved <= 1e-13 * float(np.abs(d).max()):
                 break  # (as above)
         gap = n_terms / t
