@@ -436,6 +436,40 @@ def _chol_inverse(chol: list[list[float]]) -> list[list[float]]:
     return inv
 
 
+def _phi_factor(
+    d: list[float], h: list[list[float]], w: list[float]
+) -> tuple[float, list[list[float]] | None]:
+    """(phi = w^T (D + H)^-1 w [m/N], the Cholesky factor L of D + H) on floats, phi as
+    |L^-1 w|^2 from the forward substitution done alongside the factorisation (no back
+    substitution); (+inf, None) where D + H is not positive definite."""
+    n = len(w)
+    chol: list[list[float]] = []
+    z = [0.0] * n
+    phi = 0.0
+    for j in range(n):
+        h_j = h[j]
+        row_j = [0.0] * n
+        for i in range(j):
+            row_i = chol[i]
+            s = h_j[i]
+            for k in range(i):
+                s -= row_j[k] * row_i[k]
+            row_j[i] = s / row_i[i]
+        s = h_j[j] + d[j]
+        t = w[j]
+        for k in range(j):
+            s -= row_j[k] * row_j[k]
+            t -= row_j[k] * z[k]
+        if not s > 0.0:
+            return math.inf, None
+        pivot = math.sqrt(s)
+        row_j[j] = pivot
+        z[j] = t / pivot
+        phi += z[j] * z[j]
+        chol.append(row_j)
+    return phi, chol
+
+
 def _phi_floats(
     d: list[float], h: list[list[float]], w: list[float]
 ) -> tuple[float, list[list[float]] | None, list[float]]:
@@ -812,13 +846,8 @@ def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start, known=()) -> Directio
             if alpha == alpha_max and alpha_max < 1.0:
                 trial[blocking] = lol[blocking] if step[blocking] < 0 else hil[blocking]
             trial = clamp(trial)
-            chol_t = _cholesky(hl, trial)
-            if chol_t is not None:
-                y_t = _chol_solve(chol_t, wl)
-                phi_t = sum(u * v for u, v in zip(wl, y_t, strict=True))
-                m_t = objective(trial) + nu * abs(phi_t - b) / b
-            else:
-                m_t = math.inf
+            phi_t, chol_t = _phi_factor(trial, hl, wl)
+            m_t = objective(trial) + nu * abs(phi_t - b) / b if chol_t is not None else math.inf
             if m_t <= m0 + 1e-4 * alpha * min(slope, 0.0) + 1e-14 * abs(m0):
                 break
             if alpha == 1.0 and math.isfinite(m_t):
@@ -830,10 +859,8 @@ def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start, known=()) -> Directio
                 for k, i in enumerate(idx):
                     soc[i] -= ((phi_t - b) / b) * a[k] / aa
                 soc = clamp(soc)
-                chol_s = _cholesky(hl, soc)
+                phi_s, chol_s = _phi_factor(soc, hl, wl)
                 if chol_s is not None:
-                    y_s = _chol_solve(chol_s, wl)
-                    phi_s = sum(u * v for u, v in zip(wl, y_s, strict=True))
                     if objective(soc) + nu * abs(phi_s - b) / b <= accept:
                         trial, chol_t = soc, chol_s
                         break
