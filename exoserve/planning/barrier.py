@@ -25,6 +25,8 @@ from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 import numpy as np
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dpotrs as _potrs
 
 from exoserve import deadline
 
@@ -56,12 +58,16 @@ class BarrierSolution(NamedTuple):
     gap: float
 
 
+_EYE = {n: np.asfortranarray(np.eye(n)) for n in range(1, 9)}
+
+
 def _margin_factor(d: np.ndarray, h: np.ndarray, margin: float) -> np.ndarray | None:
-    """Cholesky factor of D + H - margin I, or None outside the stable-with-margin set."""
-    try:
-        return np.linalg.cholesky(h + np.diag(d - margin))
-    except np.linalg.LinAlgError:
-        return None
+    """Lower Cholesky factor of D + H - margin I, or None outside the stable-with-margin set
+    (LAPACK's dpotrf: a few microseconds at 4 joints, where numpy.linalg's wrapper costs tens)."""
+    m = h.copy()
+    m.flat[:: m.shape[0] + 1] += d - margin
+    chol, info = _potrf(m, lower=1, clean=1)
+    return chol if info == 0 else None
 
 
 def solve(
@@ -95,8 +101,8 @@ def solve(
         chol = _margin_factor(x, h, margin)
         if chol is None:
             return None
-        inv_l = np.linalg.inv(chol)
-        n_inv = inv_l.T @ inv_l
+        n_inv = _potrs(chol, _EYE[x.size], lower=1)[0]  # (D + H - m I)^-1 from the factor
+        n_inv = 0.5 * (n_inv + n_inv.T)  # (symmetric to the last bit)
         value = -2.0 * float(np.sum(np.log(np.diag(chol))))
         grad = -np.diag(n_inv).copy()
         hess = n_inv * n_inv
