@@ -25,6 +25,8 @@ from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 import numpy as np
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dpotrs as _potrs
 
 from exoserve import deadline
 
@@ -56,12 +58,16 @@ class BarrierSolution(NamedTuple):
     gap: float
 
 
+_EYE = {n: np.asfortranarray(np.eye(n)) for n in range(1, 9)}
+
+
 def _margin_factor(d: np.ndarray, h: np.ndarray, margin: float) -> np.ndarray | None:
-    """Cholesky factor of D + H - margin I, or None outside the stable-with-margin set."""
-    try:
-        return np.linalg.cholesky(h + np.diag(d - margin))
-    except np.linalg.LinAlgError:
-        return None
+    """Lower Cholesky factor of D + H - margin I, or None outside the stable-with-margin set
+    (LAPACK's dpotrf: a few microseconds at 4 joints, where numpy.linalg's wrapper costs tens)."""
+    m = h.copy()
+    m.flat[:: m.shape[0] + 1] += d - margin
+    chol, info = _potrf(m, lower=1, clean=1)
+    return chol if info == 0 else None
 
 
 def solve(
@@ -95,8 +101,8 @@ def solve(
         chol = _margin_factor(x, h, margin)
         if chol is None:
             return None
-        inv_l = np.linalg.inv(chol)
-        n_inv = inv_l.T @ inv_l
+        n_inv = _potrs(chol, _EYE[x.size], lower=1)[0]  # (D + H - m I)^-1 from the factor
+        n_inv = 0.5 * (n_inv + n_inv.T)  # (symmetric to the last bit)
         value = -2.0 * float(np.sum(np.log(np.diag(chol))))
         grad = -np.diag(n_inv).copy()
         hess = n_inv * n_inv
@@ -123,8 +129,8 @@ def solve(
             hess += he / (-val) + np.outer(gr, gr) / (val * val)
         return value, grad, hess
 
-    first = terms(d)
-    if first is None:
+    current = terms(d)
+    if current is None:
         return BarrierSolution(d, False, 0, math.inf)
     f0 = objective(d)[0]
     t = max(1.0, n_terms / max(abs(f0), 1e-12))
@@ -134,8 +140,7 @@ def solve(
         for _ in range(_MAX_NEWTON):  # centring: Newton on t f + barrier
             deadline.check(d)  # strictly feasible and stable with the margin
             f, fg, fh = objective(d)
-            b = terms(d)
-            assert b is not None
+            b = current  # the barrier terms at d (kept from the line search that reached d)
             value = t * f + b[0]
             grad = t * fg + b[1]
             hess = t * fh + b[2]
@@ -168,7 +173,8 @@ def solve(
             else:
                 break  # no progress in double precision: centred as far as it goes
             moved = alpha * float(np.abs(step).max())
-            d = trial
+            assert bt is not None  # (the line search stops only at a point in the domain)
+            d, current = trial, bt
             if moved <= 1e-13 * float(np.abs(d).max()):
                 break  # (as above)
         gap = n_terms / t
