@@ -153,3 +153,45 @@ def test_the_models_are_what_the_contract_generates():
         timeout=300,
     )
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_a_wrong_argument_is_the_client_s_own_typed_error_before_anything_is_sent():
+    """plan_trajectory's and the targets' wrong arguments raise ArgumentError (an
+    ExoserveError and a ValueError) naming what to fix, before any request (the client points
+    at a port where nothing listens: a request would be Unavailable instead)."""
+    sys.path.insert(0, str(CLIENT / "src"))
+    try:
+        from exoserve_client import ArgumentError, Client, ExoserveError, band
+    finally:
+        sys.path.remove(str(CLIENT / "src"))
+    target = band([0.35, -0.25, -0.75], 100.0)
+    q = [0.7, 0.26, 0.78, 0.17]
+    with Client("http://127.0.0.1:9", timeout=2.0) as c:
+        cases = [
+            (([q, q],), "points[0] must be a (q, target) pair"),
+            (([(q, "band")],), "points[0]: the target must be a dict"),
+            (([(q[:3], target)],), "points[0].q must have 4 numbers, got 3"),
+            (([(["a", 0, 0, 0], target)],), "points[0].q must be numbers"),
+            ((42,), "points must be a sequence of (q, target) pairs"),
+            (([(q, target)], "pressure_a"), "fields must be a list of field names"),
+        ]
+        for args, words in cases:
+            with pytest.raises(ArgumentError) as info:
+                c.plan_trajectory(*args)
+            assert words in str(info.value) and info.value.status_code == 0, str(info.value)
+            assert isinstance(info.value, ValueError) and isinstance(info.value, ExoserveError)
+        with pytest.raises(ArgumentError, match=r"unknown option\(s\) \['deadline'\]"):
+            c.plan_trajectory([(q, target)], deadline=5)
+        points = ((q, target) for _ in range(2))  # a generator is read once, then sent
+        with pytest.raises(ExoserveError) as sent:
+            c.plan_trajectory(points, deadline_ms=100)
+        assert not isinstance(sent.value, ArgumentError) and sent.value.status_code == 0  # nothing listens
+    with pytest.raises(ArgumentError, match="anchor must have 3 numbers"):
+        band([0.35, -0.25], 100.0)
+
+
+def test_the_plot_extra_brings_matplotlib():
+    meta = tomllib.loads((CLIENT / "pyproject.toml").read_text())["project"]
+    assert [Requirement(r).name for r in meta["optional-dependencies"]["plot"]] == ["matplotlib"]
+    example = (CLIENT / "examples" / "gymnastics.py").read_text()
+    assert "pip install 'exoserve-client[plot]'" in example

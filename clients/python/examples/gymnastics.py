@@ -89,7 +89,7 @@ def plot(plans, asked: float, path: Path) -> None:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
-        sys.exit("--plot needs matplotlib: pip install matplotlib")
+        sys.exit("--plot needs matplotlib: pip install 'exoserve-client[plot]'")
     x = range(len(plans))
     fig, (top, bottom) = plt.subplots(2, 1, sharex=True, figsize=(7, 6))
     for j in range(len(plans[0].pressure_a)):

@@ -9,7 +9,14 @@ Depends on httpx, websockets and pydantic only (NumPy arrays are accepted, not r
 """
 
 from exoserve_client.client import AsyncClient, AsyncStream, Client, Stream, plan_body
-from exoserve_client.errors import AuthError, ExoserveError, InvalidRequest, TooLarge, Unavailable
+from exoserve_client.errors import (
+    ArgumentError,
+    AuthError,
+    ExoserveError,
+    InvalidRequest,
+    TooLarge,
+    Unavailable,
+)
 from exoserve_client.models import (
     Health,
     Kinematics,
@@ -26,6 +33,7 @@ from exoserve_client.targets import Target, band, direction, matrix, min_stiffne
 
 __version__ = "0.1.0"
 __all__ = [
+    "ArgumentError",
     "AsyncClient",
     "AsyncStream",
     "AuthError",

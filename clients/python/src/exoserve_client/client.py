@@ -180,6 +180,8 @@ class Client(_Base):
         ``plan_deadline_ms`` (a frame's). ``resume``: a request stopped at the service's time
         limit (``truncated``) is sent again from ``resume_from`` (with ``smooth``, from the
         last answer's pressures) until every point is planned; False returns it as it is."""
+        points = _listed(points)
+        _trajectory_body(points, fields, {**options, "deadline_ms": None})  # checked before any call
         if options.get("deadline_ms", "max") == "max":
             options["deadline_ms"] = self.max_deadline_ms()
         body = _trajectory_body(points, fields, options)
@@ -295,6 +297,8 @@ class AsyncClient(_Base):
     ) -> models.Trajectory:
         """One plan per (q, target) point, in order (see :meth:`Client.plan_trajectory`:
         ``deadline_ms="max"`` by default, ``resume``)."""
+        points = _listed(points)
+        _trajectory_body(points, fields, {**options, "deadline_ms": None})  # checked before any call
         if options.get("deadline_ms", "max") == "max":
             options["deadline_ms"] = await self.max_deadline_ms()
         body = _trajectory_body(points, fields, options)
@@ -362,13 +366,61 @@ def _stiffness_body(
 
 
 def _trajectory_body(points, fields, options: dict) -> dict:
+    """The body of a trajectory request; a wrong argument is an :class:`ArgumentError` naming
+    it (the point's index for a point)."""
+    unknown = sorted(set(options) - _PLAN_OPTIONS)
+    if unknown:
+        raise errors.ArgumentError(
+            f"plan_trajectory() got unknown option(s) {unknown}; the options are {sorted(_PLAN_OPTIONS)}"
+        )
     body = plan_body([0.0] * 4, {"kind": "direction", "direction": [1, 0, 0], "stiffness": 1.0}, **options)
     for key in ("q", "target", "hand_force"):
         body.pop(key, None)
-    body["points"] = [{"q": vector(q, 4, "q"), "target": dict(t)} for q, t in points]
+    if isinstance(points, str | bytes) or not hasattr(points, "__iter__"):
+        raise errors.ArgumentError(f"points must be a sequence of (q, target) pairs, got {points!r}")
+    body["points"] = []
+    for i, point in enumerate(points):
+        try:
+            q, target = point
+        except (TypeError, ValueError):
+            raise errors.ArgumentError(
+                f"points[{i}] must be a (q, target) pair: q 4 joint angles [rad], target a dict "
+                f"such as exoserve_client.targets.band(...); got {point!r}"
+            ) from None
+        if not isinstance(target, dict):
+            raise errors.ArgumentError(
+                f"points[{i}]: the target must be a dict such as exoserve_client.targets.band(...), "
+                f"got {target!r}"
+            )
+        body["points"].append({"q": vector(q, 4, f"points[{i}].q"), "target": dict(target)})
     if fields is not None:
+        if isinstance(fields, str):
+            raise errors.ArgumentError(f"fields must be a list of field names, not the string {fields!r}")
         body["fields"] = list(fields)
     return body
+
+
+def _listed(points: Any) -> Any:
+    """``points`` as a list when it is an iterable (a generator is read once), else as given
+    (:func:`_trajectory_body` says what is wrong with it)."""
+    if isinstance(points, str | bytes) or not hasattr(points, "__iter__"):
+        return points
+    return list(points)
+
+
+# plan_body's keyword options (what a trajectory takes besides its points and fields)
+_PLAN_OPTIONS = frozenset(
+    {
+        "arm",
+        "frame",
+        "objective",
+        "stiffness_model",
+        "hand_force",
+        "previous",
+        "pressure_weight",
+        "deadline_ms",
+    }
+)
 
 
 def _max_deadline(r: httpx.Response) -> float | None:
@@ -393,7 +445,9 @@ def _resumed(body: dict, answer: models.Trajectory, planned: list, resume: bool)
         last = planned[-1]
         last = last if isinstance(last, dict) else last.model_dump()
         if "pressure_a" not in last or "pressure_b" not in last:
-            raise ValueError("to resume a smooth trajectory, fields must include pressure_a and pressure_b")
+            raise errors.ArgumentError(
+                "to resume a smooth trajectory, fields must include pressure_a and pressure_b"
+            )
         body["previous"] = {"pressure_a": list(last["pressure_a"]), "pressure_b": list(last["pressure_b"])}
     return body
 

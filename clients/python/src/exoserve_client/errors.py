@@ -24,6 +24,14 @@ class InvalidRequest(ExoserveError):
     """422 (and other 4xx): the request is not valid; ``detail`` says what to fix."""
 
 
+class ArgumentError(ExoserveError, ValueError):
+    """A call's argument is wrong, found before anything was sent (``status_code`` 0):
+    ``detail`` names the argument and what to give instead. Also a ``ValueError``."""
+
+    def __init__(self, detail: str) -> None:
+        super().__init__(0, detail)
+
+
 class Unavailable(ExoserveError):
     """No answer: the service is down, overloaded (503) or did not answer in time."""
 

@@ -12,6 +12,8 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 
+from exoserve_client.errors import ArgumentError
+
 
 class Slew:
     """The command's bundle pressures [kPa] (4 per side) and the rate bounding their change.
@@ -23,7 +25,7 @@ class Slew:
 
     def __init__(self, max_rate: float, start: tuple[Iterable[float], Iterable[float]] | None = None) -> None:
         if not (isinstance(max_rate, int | float) and math.isfinite(max_rate) and max_rate > 0):
-            raise ValueError(f"max_rate must be a finite rate > 0 kPa/s, got {max_rate!r}")
+            raise ArgumentError(f"max_rate must be a finite rate > 0 kPa/s, got {max_rate!r}")
         self.max_rate = float(max_rate)
         self.pressure_a: list[float] | None = None
         self.pressure_b: list[float] | None = None
@@ -69,7 +71,7 @@ class Slew:
 def _four(values: Iterable[float], name: str) -> list[float]:
     out = [float(v) for v in values]
     if len(out) != 4 or not all(math.isfinite(v) for v in out):
-        raise ValueError(f"{name} must be 4 finite pressures [kPa], got {out}")
+        raise ArgumentError(f"{name} must be 4 finite pressures [kPa], got {out}")
     return out
 
 

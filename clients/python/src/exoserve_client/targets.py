@@ -5,6 +5,8 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from typing import Literal, NotRequired, TypedDict
 
+from exoserve_client.errors import ArgumentError
+
 Along = Literal["force", "motion"]
 
 
@@ -41,10 +43,13 @@ def vector(values: Iterable[float], n: int | None = None, name: str = "vector") 
     """Any array-like (list, tuple, a NumPy array of any dtype) as a list of Python floats;
     ``n``: the length it must have. NaN and Infinity are kept: the service refuses them
     with a detail saying which field."""
-    items = values.tolist() if hasattr(values, "tolist") else list(values)
-    out = [float(v) for v in items]
+    try:
+        items = values.tolist() if hasattr(values, "tolist") else list(values)
+        out = [float(v) for v in items]
+    except (TypeError, ValueError):
+        raise ArgumentError(f"{name} must be numbers (a list, a tuple or an array), got {values!r}") from None
     if n is not None and len(out) != n:
-        raise ValueError(f"{name} must have {n} numbers, got {len(out)}")
+        raise ArgumentError(f"{name} must have {n} numbers, got {len(out)}")
     return out
 
 
