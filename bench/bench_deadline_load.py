@@ -53,25 +53,8 @@ from prometheus_client.parser import text_string_to_metric_families
 from websockets.sync.client import connect
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from tests.conftest import WORST, start_server, stop_server  # noqa: E402
+from tests.conftest import REPRO, WORST, start_server, stop_server  # noqa: E402
 
-REPRO = {
-    "q": [0.0, 0.2727, 1.551049, 1.028591],
-    "target": {
-        "kind": "matrix",
-        "stiffness": [
-            [711.72203, 529.239795, 12.476681],
-            [529.239795, 641.236483, -347.375562],
-            [12.476681, -347.375562, 667.116159],
-        ],
-    },
-    "objective": "smooth",
-    "previous": {
-        "pressure_a": [368.554607, 448.39482, 68.232746, 34.010658],
-        "pressure_b": [177.440741, 466.563125, 564.096989, 419.243042],
-    },
-    "hand_force": [-28.675353, 22.026177, -23.039852],
-}
 ANCHOR = [0.35, -0.25, -0.75]
 
 

@@ -35,26 +35,8 @@ from exoserve.api.service import Service, to_previous  # noqa: E402
 from exoserve.api.settings import ServiceSettings  # noqa: E402
 from exoserve.deadline import Deadline  # noqa: E402
 from exoserve.errors import InputError  # noqa: E402
+from tests.conftest import REPRO  # noqa: E402
 from tests.valid_requests import KINDS, Space, draw_pressures, make_body  # noqa: E402
-
-REPRO = {
-    "q": [0.0, 0.2727, 1.551049, 1.028591],
-    "target": {
-        "kind": "matrix",
-        "stiffness": [
-            [711.72203, 529.239795, 12.476681],
-            [529.239795, 641.236483, -347.375562],
-            [12.476681, -347.375562, 667.116159],
-        ],
-    },
-    "frame": "robot",
-    "objective": "smooth",
-    "previous": {
-        "pressure_a": [368.554607, 448.39482, 68.232746, 34.010658],
-        "pressure_b": [177.440741, 466.563125, 564.096989, 419.243042],
-    },
-    "hand_force": [-28.675353, 22.026177, -23.039852],
-}
 
 
 def passed() -> Deadline:

@@ -114,6 +114,27 @@ WORST = {
     "hand_force": [2.470826, 26.575709, -28.32224],
 }
 
+# Issue 28's reproducer: a smooth matrix plan with a hand force and a far previous, whose cut
+# answer was labelled infeasible and stepped a bundle from 31 to 600 kPa. Tests and benches share it.
+REPRO = {
+    "q": [0.0, 0.2727, 1.551049, 1.028591],
+    "target": {
+        "kind": "matrix",
+        "stiffness": [
+            [711.72203, 529.239795, 12.476681],
+            [529.239795, 641.236483, -347.375562],
+            [12.476681, -347.375562, 667.116159],
+        ],
+    },
+    "frame": "robot",
+    "objective": "smooth",
+    "previous": {
+        "pressure_a": [368.554607, 448.39482, 68.232746, 34.010658],
+        "pressure_b": [177.440741, 466.563125, 564.096989, 419.243042],
+    },
+    "hand_force": [-28.675353, 22.026177, -23.039852],
+}
+
 
 def free_port() -> int:
     with socket.socket() as s:

@@ -24,7 +24,7 @@ from exoserve.errors import InputError
 from exoserve.model.config import load_config
 from exoserve.planning.plans import Previous
 from exoserve.planning.targets import BandTarget
-from tests.conftest import GENEROUS_DEADLINE_MS, start_server, stop_server
+from tests.conftest import GENEROUS_DEADLINE_MS, REPRO, start_server, stop_server
 from tests.valid_requests import KINDS, Space, draw_pressures, make_body
 
 CFG = load_config(None)
@@ -33,27 +33,6 @@ FRAME_S = 1.0 / CFG.controller.frame_rate  # s, one frame at [controller] frame_
 FRAME_STEP = MAX_RATE * FRAME_S  # kPa: how far a bundle moves in one frame
 TOL = 1e-9  # kPa
 P_MAX = CFG.pressure.max_kpa
-
-# The reproducer: its full plan clamps r_shoulder_flexion (infeasible), and a cut plan
-# was labelled infeasible with a bundle 31 -> 600 kPa from the full plan.
-REPRO = {
-    "q": [0.0, 0.2727, 1.551049, 1.028591],
-    "target": {
-        "kind": "matrix",
-        "stiffness": [
-            [711.72203, 529.239795, 12.476681],
-            [529.239795, 641.236483, -347.375562],
-            [12.476681, -347.375562, 667.116159],
-        ],
-    },
-    "frame": "robot",
-    "objective": "smooth",
-    "previous": {
-        "pressure_a": [368.554607, 448.39482, 68.232746, 34.010658],
-        "pressure_b": [177.440741, 466.563125, 564.096989, 419.243042],
-    },
-    "hand_force": [-28.675353, 22.026177, -23.039852],
-}
 
 
 @pytest.fixture(scope="module")

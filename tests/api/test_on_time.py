@@ -21,28 +21,8 @@ from websockets.sync.client import connect
 from exoserve.api.settings import ServiceSettings
 from exoserve.model.config import load_config
 from tests.api.lane_procs import fork_server, lanes
-from tests.conftest import start_server, stop_server
+from tests.conftest import REPRO, start_server, stop_server
 
-# The reproducer: a smooth matrix plan far from its previous (a cut answer used to jump
-# a bundle from 31 to 600 kPa).
-REPRO = {
-    "q": [0.0, 0.2727, 1.551049, 1.028591],
-    "target": {
-        "kind": "matrix",
-        "stiffness": [
-            [711.72203, 529.239795, 12.476681],
-            [529.239795, 641.236483, -347.375562],
-            [12.476681, -347.375562, 667.116159],
-        ],
-    },
-    "frame": "robot",
-    "objective": "smooth",
-    "previous": {
-        "pressure_a": [368.554607, 448.39482, 68.232746, 34.010658],
-        "pressure_b": [177.440741, 466.563125, 564.096989, 419.243042],
-    },
-    "hand_force": [-28.675353, 22.026177, -23.039852],
-}
 BAND = {
     "q": [0.7, 0.26, 0.78, 0.17],
     "target": {"kind": "band", "anchor": [0.35, -0.25, -0.75], "stiffness": 100.0},
