@@ -88,15 +88,12 @@ class Planner(PlanContext):
         Raises:
             InputError and its children, before any solve.
         """
-        stiffness_model = stiffness_model or self.stiffness_model
-        self.check_options(objective, stiffness_model, pressure_weight, target)
-        if previous is not None:
-            self.check_previous(previous)
-        self.check_target(target)
+        stiffness_model = self._checked(
+            objective, stiffness_model, pressure_weight, target, previous=previous, rate_limit=rate_limit
+        )
         goal = _objective(objective, previous, self.rho(pressure_weight))
         reach = reach_of(self, previous, rate_limit)
         if rate_limit is not None:
-            self.check_previous(rate_limit.previous)
             with deadline_within(deadline) if deadline is not None else nullcontext():
                 prep = self.prepare(q, hand_force, target, stiffness_model, torque_feedforward)
                 return plan_rate_limited(self, prep, rate_limit, lambda p: self._plan(p, target, goal, reach))
@@ -127,15 +124,35 @@ class Planner(PlanContext):
 
         Raises:
             InputError and its children."""
-        stiffness_model = stiffness_model or self.stiffness_model
-        self.check_options(objective, stiffness_model, None, target)
-        if previous is not None:
-            self.check_previous(previous)
-        if rate_limit is not None:
-            self.check_previous(rate_limit.previous)
-        self.check_target(target)
+        stiffness_model = self._checked(
+            objective, stiffness_model, None, target, previous=previous, rate_limit=rate_limit
+        )
         p = self.prepare(q, hand_force, target, stiffness_model)
         return cut_answer(self, p, None, target, reach_of(self, previous, rate_limit), why=why)
+
+    def _checked(
+        self,
+        objective: str,
+        stiffness_model: str | None,
+        pressure_weight: float | None,
+        target: Target,
+        previous: Previous | None,
+        rate_limit: RateLimit | None,
+    ) -> str:
+        """Check :meth:`plan`'s and :meth:`fallback`'s inputs (options, previous pressures
+        [kPa], the target, the rate limit's previous pressures [kPa]); the stiffness model to
+        use (the call's, else the planner's).
+
+        Raises:
+            InputError and its children."""
+        model = stiffness_model or self.stiffness_model
+        self.check_options(objective, model, pressure_weight, target)
+        if previous is not None:
+            self.check_previous(previous)
+        self.check_target(target)
+        if rate_limit is not None:
+            self.check_previous(rate_limit.previous)
+        return model
 
     def plan_trajectory(
         self,
