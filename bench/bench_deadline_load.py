@@ -186,6 +186,17 @@ def server_lateness(url: str) -> dict[str, dict]:
     return out
 
 
+def realtime_state(url: str) -> str:
+    """The server's event loop policy and why (exoserve_realtime_loop_state_info), or that it
+    reports none (a server from before the realtime_loop setting)."""
+    text = httpx.get(url + "/metrics", timeout=60).text
+    for fam in text_string_to_metric_families(text):
+        if fam.name in ("exoserve_realtime_loop_state", "exoserve_realtime_loop_state_info"):
+            for s in fam.samples:
+                return f"{s.labels.get('policy')} ({s.labels.get('reason')})"
+    return "not reported (normal policy)"
+
+
 def quantile(buckets: dict[float, float], count: float, q: float) -> float:
     """The q-quantile from cumulative buckets, interpolated linearly within its bucket [s]."""
     want = q * count
@@ -201,6 +212,14 @@ def quantile(buckets: dict[float, float], count: float, q: float) -> float:
             return prev_le + frac * (le - prev_le)
         prev_le, prev_n = le, n
     return prev_le
+
+
+def capped(route: dict, buckets: dict[float, float], count: float, q: float) -> float:
+    """:func:`quantile`, no later than the latest answer since the server started (the max
+    gauge; a quantile interpolated within a wide bucket can overshoot it) [s]."""
+    x = quantile(buckets, count, q)
+    top = route.get("max")
+    return x if top is None else min(x, top)
 
 
 def ms(x: float | None) -> str:
@@ -221,8 +240,16 @@ def main() -> None:
         default=None,
         help="(experiment) add this to the nice of every thread of the server's processes",
     )
+    ap.add_argument(
+        "--realtime-loop",
+        choices=("when_permitted", "off"),
+        default=None,
+        help="the server's realtime_loop setting (default: the server's default)",
+    )
     args = ap.parse_args()
     env = defaults()
+    if args.realtime_loop is not None:
+        env["EXOSERVE_REALTIME_LOOP"] = args.realtime_loop
     proc, url = start_server(env=env, port=args.port)
     if args.renice is not None:  # every thread of the server's processes, lanes included
         from tests.api.lane_procs import children
@@ -249,6 +276,7 @@ def main() -> None:
         hogs = [hog() for _ in range(args.hogs)]
         time.sleep(1.0)  # the hogs have the cores
         before = server_lateness(url)
+        loop_policy = realtime_state(url)
         cpu0, wall0 = cpu_seconds(proc.pid), time.perf_counter()
         rec = Record()
         stop = threading.Event()
@@ -279,7 +307,8 @@ def main() -> None:
         f"{args.hogs} CPU hog(s) at nice 0 on {os.cpu_count()} core(s); deadline {deadline * 1e3:g} ms, "
         f"margin {limits['deadline_margin_ms']:g} ms; {args.streams} stream(s) at {args.rate:g} Hz with t, "
         f"{args.plans} single-plan client(s) with previous; {args.seconds:g} s; the worker used "
-        f"{worker_cpu:.0%} of a core; load average {Path('/proc/loadavg').read_text().split()[0]}"
+        f"{worker_cpu:.0%} of a core; load average {Path('/proc/loadavg').read_text().split()[0]}; "
+        f"the event loop: {loop_policy}"
     )
     for route in ("stream", "plan"):
         a, b = after.get(route, {}), before.get(route, {})
@@ -291,8 +320,8 @@ def main() -> None:
         print(f"{route}: {int(count)} answers ({rec.statuses[route]}), {int(fb)} by the worker (lane late)")
         if count:
             print(
-                f"  at the server: answer - deadline p50 {ms(quantile(buckets, count, 0.5))}, "
-                f"p99 {ms(quantile(buckets, count, 0.99))}, max {ms(a.get('max'))} (since start); "
+                f"  at the server: answer - deadline p50 {ms(capped(a, buckets, count, 0.5))}, "
+                f"p99 {ms(capped(a, buckets, count, 0.99))}, max {ms(a.get('max'))} (since start); "
                 f"later than deadline + 5 ms: {over / count:.2%} ({int(over)})"
             )
             for by in ("lane", "worker"):
@@ -303,8 +332,8 @@ def main() -> None:
                         le: v - b2.get("buckets", {}).get(le, 0.0) for le, v in a2.get("buckets", {}).items()
                     }
                     print(
-                        f"    answered by the {by}: {int(n)}, p50 {ms(quantile(bk, n, 0.5))}, "
-                        f"p99 {ms(quantile(bk, n, 0.99))}, later than deadline + 5 ms: "
+                        f"    answered by the {by}: {int(n)}, p50 {ms(capped(a, bk, n, 0.5))}, "
+                        f"p99 {ms(capped(a, bk, n, 0.99))}, later than deadline + 5 ms: "
                         f"{(n - bk.get(0.005, 0.0)) / n:.2%}"
                     )
         print(

@@ -143,12 +143,13 @@ def free_port() -> int:
 
 
 def start_server(
-    *args: str, env: dict | None = None, port: int | None = None
+    *args: str, env: dict | None = None, port: int | None = None, prefix: tuple[str, ...] = ()
 ) -> tuple[subprocess.Popen, str]:
     """Start `exoserve serve` on a free loopback port (or ``port``); wait until /v1/health
-    answers."""
+    answers. ``prefix``: a command that runs it (e.g. ``setpriv`` with fewer capabilities)."""
     port = port or free_port()
     cmd = [
+        *prefix,
         sys.executable,
         "-m",
         "exoserve.cli",

@@ -11,7 +11,7 @@ from fastapi import Depends, FastAPI, Request, Response
 from fastapi.middleware.cors import CORSMiddleware
 
 from exoserve import __version__
-from exoserve.api import errors
+from exoserve.api import errors, realtime
 from exoserve.api.deps import require_api_key, require_api_key_or_query
 from exoserve.api.errors import error_body
 from exoserve.api.lane_work import LaneUnavailable
@@ -81,9 +81,16 @@ def create_app(
         # (one took 18 ms on the 80,000 objects of a service; frozen, well under 1 ms).
         gc.collect()
         gc.freeze()
+        # The loop's thread under SCHED_RR where permitted (exoserve/api/realtime.py): the
+        # answers by the deadline on a machine whose cores are all busy. Lanes keep the normal
+        # policy (started before, and reset on fork for every later thread and process).
+        app.state.realtime = realtime.start(
+            settings.realtime_loop, settings.realtime_loop_cpu_share, app.state.metrics.report_realtime
+        )
         try:
             yield
         finally:
+            app.state.realtime.stop()
             if getattr(app.state, "viewer", None) is not None:
                 app.state.viewer.close()
                 app.state.viewer = None

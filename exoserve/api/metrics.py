@@ -8,6 +8,10 @@
   messages and trajectory points;
 * ``exoserve_build_info{version, commit}``: always 1, the version and the source commit
   (:func:`build_commit`);
+* ``exoserve_realtime_loop``: 1 while the event loop's thread runs under the real-time policy
+  (:mod:`exoserve.api.realtime`), else 0; ``exoserve_realtime_loop_state_info{setting,
+  policy, reason}`` says why, and ``exoserve_realtime_loop_demotions`` how often its CPU budget put it
+  back to the normal policy;
 * the standard ``process_*`` series (CPU seconds, resident memory, open files, start time) of
   this worker.
 
@@ -30,6 +34,7 @@ from pathlib import Path
 from prometheus_client import (
     CollectorRegistry,
     Counter,
+    Gauge,
     Histogram,
     Info,
     ProcessCollector,
@@ -39,6 +44,7 @@ from prometheus_client import (
 from prometheus_client.exposition import CONTENT_TYPE_LATEST
 
 from exoserve import __version__
+from exoserve.api.realtime import RealtimeLoop
 
 # Process-wide in prometheus-client: no *_created series (Prometheus conventions).
 disable_created_metrics()
@@ -81,6 +87,29 @@ class Metrics:
             ("status", "stiffness_model", "source"),
             registry=self.registry,
         )
+
+        self.realtime = Gauge(
+            "exoserve_realtime_loop",
+            "1 while the event loop's thread runs SCHED_RR (realtime_loop), else 0",
+            registry=self.registry,
+        )
+        self.realtime_info = Info(
+            "exoserve_realtime_loop_state",
+            "the realtime_loop setting, the event loop thread's policy and why",
+            registry=self.registry,
+        )
+        self.realtime_demotions = Gauge(
+            "exoserve_realtime_loop_demotions",
+            "times the event loop went back to the normal policy over its CPU budget "
+            "(realtime_loop_cpu_share) since the worker started",
+            registry=self.registry,
+        )
+
+    def report_realtime(self, state: RealtimeLoop) -> None:
+        """The event loop's policy now (called at start-up and on every change)."""
+        self.realtime.set(1.0 if state.in_effect else 0.0)
+        self.realtime_info.info({"setting": state.setting, "policy": state.policy, "reason": state.reason})
+        self.realtime_demotions.set(state.demotions)
 
     def count_plan(self, status: str, model: str, source: str, n: int = 1) -> None:
         self.plans.labels(status, model, source).inc(n)

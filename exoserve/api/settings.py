@@ -119,6 +119,25 @@ class ServiceSettings(BaseSettings):
         "the lane's work (assumed: a few ms, what an answer built by the lane takes to reach "
         "the worker on a busy machine)",
     )
+    realtime_loop: Literal["when_permitted", "off"] = Field(
+        "when_permitted",
+        description="whether each worker's event loop thread (which parses requests and sends "
+        "every answer, the worker's own at the deadline included, but plans nothing) runs under "
+        "the real-time policy SCHED_RR at priority 1, so that a machine whose cores are all busy "
+        "does not delay answers: when_permitted (root, CAP_SYS_NICE, or RLIMIT_RTPRIO >= 1; "
+        "otherwise the normal policy, logged) or off. Lanes and every process or thread started "
+        "from the loop keep the normal policy; /metrics says whether it is in effect "
+        "(exoserve_realtime_loop)",
+    )
+    realtime_loop_cpu_share: float = Field(
+        0.5,
+        gt=0,
+        le=1,
+        description="the real-time event loop's CPU budget [fraction of one core over 0.25 s]: "
+        "above it (a flood of requests) the loop goes back to the normal policy until it has "
+        "stayed within it for 5 s (assumed: the loop of a busy worker used about 0.1 of a core "
+        "under 2 streams at 90 Hz and 2 clients of single plans)",
+    )
     stream_lanes: int = Field(
         2,
         ge=1,
