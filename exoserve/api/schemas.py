@@ -113,6 +113,48 @@ class Previous(_Request):
     pressure_b: Vec4 | None = Field(None, description="previous point's bundle-b pressures [kPa]")
 
 
+_WEARER_DOC = (
+    "the wearer's arm in the model: a profile name of the parameter file (see /v1/model "
+    "wearer.profiles; 'none' is the empty exo) or a wearer; default: the parameter file's "
+    "wearer.default (the packaged one is 'none'). With a wearer the plan holds support of its "
+    "arm's weight (gravity torques and gravity's stiffness) and the motion's inertia of the whole "
+    "arm"
+)
+
+
+class Wearer(_Request):
+    """A wearer: the fields given here over those of ``profile`` (every field is needed when
+    no profile is named)."""
+
+    profile: str | None = Field(None, description="profile whose values the fields given here replace")
+    sex: Literal["male", "female"] | None = Field(None, description="which row of de Leva's table")
+    body_mass: Annotated[float, Field(gt=0, le=300, allow_inf_nan=False)] | None = Field(
+        None, description="body mass [kg]"
+    )
+    height: Annotated[float, Field(gt=0, le=2.5, allow_inf_nan=False)] | None = Field(
+        None, description="standing height [m]"
+    )
+    support: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] | None = Field(
+        None,
+        description="share of the arm's weight the device carries, in [0, 1] (1: relaxed arm; 0: "
+        "the user holds their own arm, plans as for the empty exo)",
+    )
+    cuff_upper_arm: PositiveFinite | None = Field(
+        None, description="upper-arm cuff, from the shoulder joint centre along the link [m]"
+    )
+    cuff_forearm: PositiveFinite | None = Field(
+        None, description="forearm cuff, from the elbow joint centre along the link [m]"
+    )
+    com_reference: Literal["wearer", "link"] | None = Field(
+        None,
+        description="centres of mass by the wearer's own segment lengths (wearer) or by the exo's "
+        "link lengths (link)",
+    )
+
+
+WearerChoice = Annotated[str | Wearer, Field(description=_WEARER_DOC)]
+
+
 class PlanRequest(PoseRequest):
     """Plan pressures at q (within the actuation ranges) for a stiffness target."""
 
@@ -141,6 +183,7 @@ class PlanRequest(PoseRequest):
         "longer one makes offline work independent of the machine's load). A plan stopped at "
         "it answers at once with status timed_out",
     )
+    wearer: WearerChoice | None = None
 
 
 _T_DOC = (
@@ -191,6 +234,7 @@ class TrajectoryRequest(_Request):
         description="compact answers: only these fields of each plan answer (e.g. status, "
         "pressure_a, pressure_b); default: every field",
     )
+    wearer: WearerChoice | None = None
     points: list[TrajectoryPoint] = Field(min_length=1, description="points in order")
 
 
@@ -281,6 +325,33 @@ class Limits(_Response):
     max_target_stiffness: float = Field(description="[N/m]")
 
 
+class WearerSegmentInfo(_Response):
+    name: str = Field(description="upper_arm, forearm or hand")
+    link: str = Field(description="the exo link it is strapped to (without the arm's prefix)")
+    mass: float = Field(description="the whole segment's mass [kg] (the plan holds support of its weight)")
+    length: float = Field(description="segment length its centre and radii are scaled by [m]")
+    com: list[float] = Field(description="centre of mass in the link frame [m]")
+    inertia_diagonal: list[float] = Field(description="inertia about the centre, link axes [kg m^2]")
+
+
+class WearerInfo(_Response):
+    sex: Literal["male", "female"]
+    body_mass: float = Field(description="[kg]")
+    height: float = Field(description="[m]")
+    support: float = Field(description="share of the arm's weight the device carries [0, 1]")
+    cuff_upper_arm: float = Field(description="from the shoulder joint centre [m]")
+    cuff_forearm: float = Field(description="from the elbow joint centre [m]")
+    com_reference: Literal["wearer", "link"]
+    segments: list[WearerSegmentInfo]
+
+
+class WearersInfo(_Response):
+    default: str = Field(description="the profile a request without wearer gets ('none': the empty exo)")
+    profiles: dict[str, WearerInfo] = Field(description="the parameter file's named wearers")
+    support: str = Field(description="what support means")
+    source: str = Field(description="where the segment table comes from")
+
+
 class ModelInfo(_Response):
     name: str = Field(description="robot name (URDF)")
     version: str = Field(description="exoserve version")
@@ -298,6 +369,9 @@ class ModelInfo(_Response):
         description="planner settings: smooth_pressure_weight [kPa], stability_margin [N m/rad]"
     )
     limits: Limits = Field(description="input limits of this service")
+    wearer: WearersInfo | None = Field(
+        None, description="the wearers the service models (null: the parameter file has no [wearer])"
+    )
 
 
 class KinematicsResponse(_Response):

@@ -14,13 +14,14 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
+from pydantic import ValidationError
 
 from exoserve import __version__
 from exoserve.api import schemas
 from exoserve.api.settings import ServiceSettings
 from exoserve.deadline import Deadline, TimedOut, within
 from exoserve.errors import InputError, ShapeError
-from exoserve.model.config import DEFAULT_CONFIG, load_config
+from exoserve.model.config import DEFAULT_CONFIG, ExoConfig, WearerConfig, load_config
 from exoserve.model.frames import (
     FRAMES,
     axes_from_robot,
@@ -29,6 +30,7 @@ from exoserve.model.frames import (
     vector_from_robot,
     vector_to_robot,
 )
+from exoserve.model.wearer import SEGMENT_SOURCE, SUPPORT_MEANING, resolve_wearer, wearer_info
 from exoserve.planning import targets
 from exoserve.planning.planner import OBJECTIVES, Planner, PlanResult, Previous, TrajectoryPoint
 from exoserve.planning.plans import STATUS_MEANINGS
@@ -309,6 +311,30 @@ def _matrix(m: np.ndarray | None, frame: str) -> np.ndarray | None:
     return None if m is None else matrix_from_robot(m, frame)
 
 
+def to_wearer(cfg: ExoConfig, w: str | schemas.Wearer | None) -> str | WearerConfig | None:
+    """A request's wearer as the model's: a profile name or None as they are; a wearer's fields
+    over its ``profile``'s, checked.
+
+    Raises:
+        InputError: an unknown profile, a missing field with no profile, or a value out of range."""
+    if w is None or isinstance(w, str):
+        return w
+    given = w.model_dump(exclude_none=True, exclude={"profile"})
+    base: dict = {}
+    if w.profile is not None:
+        profile = resolve_wearer(cfg, w.profile)
+        if profile is None:
+            raise InputError(f"wearer.profile: {w.profile!r} is the empty exo; name a wearer's profile")
+        base = profile.model_dump()
+    try:
+        return WearerConfig.model_validate({**base, **given})
+    except ValidationError as exc:
+        err = exc.errors(include_url=False, include_input=False)[0]
+        where = ".".join(str(p) for p in err["loc"])
+        hint = "" if w.profile is not None else " (name a profile, or give every field)"
+        raise InputError(f"wearer.{where}: {err['msg']}{hint}") from None
+
+
 def to_previous(p: schemas.Previous | None) -> Previous | None:
     if p is None:
         return None
@@ -369,17 +395,19 @@ def parameters_sha256(path) -> str:
 
 
 class Service:
-    """The exoskeleton and one planner per arm, built once per process."""
+    """The exoskeleton and one planner per arm, built once per process; with a wearer other than
+    the parameter file's default, its own exoskeleton and planners, built on first use and kept
+    (at most ``max_wearer_models``, least recently used dropped: a stream or trajectory with a
+    per-request wearer builds its models once, not per frame)."""
 
     def __init__(self, settings: ServiceSettings) -> None:
         self.settings = settings
-        self.exo = Exoskeleton(load_config(settings.config))
+        cfg = load_config(settings.config)
+        self.exo = Exoskeleton.with_wearer(cfg, None)  # the [wearer] default (none: the empty exo)
         self.parameters_sha256 = parameters_sha256(settings.config)
-        cfg = self.exo.config
-        self.planners = {
-            name: Planner(arm, cfg.limits, cfg.planning, valves=cfg.valves, controller=cfg.controller)
-            for name, arm in self.exo.arms.items()
-        }
+        self.planners = self._planners(self.exo)
+        self._by_wearer: collections.OrderedDict[WearerConfig, tuple[Exoskeleton, dict[str, Planner]]]
+        self._by_wearer = collections.OrderedDict()
         self.model_info = self._model_info()
         # called with (arm, q [rad], target, PlanResult) after each single plan: the live viewer
         self.tap: Callable[[str, np.ndarray, targets.Target, PlanResult], None] | None = None
@@ -464,7 +492,7 @@ class Service:
         pressures [kPa] and the time until these apply [s]: the plan asks for no more change
         than the valves make in that time (status ``rate_limited`` where that binds; a cut
         plan stays within that reach, status ``timed_out``)."""
-        planner = self._planner(req.arm)
+        planner = self._planner(req.arm, to_wearer(self.exo.config, req.wearer))
         target = to_target(req.target, req.frame)
         res = planner.plan(
             np.array(req.q),
@@ -498,7 +526,7 @@ class Service:
 
         Raises:
             InputError and its children (as :meth:`plan`)."""
-        planner = self._planner(req.arm)
+        planner = self._planner(req.arm, to_wearer(self.exo.config, req.wearer))
         res = planner.fallback(
             np.array(req.q),
             to_target(req.target, req.frame),
@@ -576,12 +604,43 @@ class Service:
         time_limit = self.settings.max_request_seconds
         left = time_limit if seconds is None else seconds
         max_rate = self.exo.config.valves.max_rate
-        planner = self._planner(req.arm)
+        planner = self._planner(req.arm, to_wearer(self.exo.config, req.wearer))
         return TrajectoryJob(planner, pts, req, cost, point_seconds, left, max_rate, time_limit)
 
-    def _planner(self, arm: str) -> Planner:
-        self.exo.arm(arm)  # raises UnknownArm
-        return self.planners[arm]
+    @staticmethod
+    def _planners(exo: Exoskeleton) -> dict[str, Planner]:
+        cfg = exo.config
+        return {
+            name: Planner(arm, cfg.limits, cfg.planning, valves=cfg.valves, controller=cfg.controller)
+            for name, arm in exo.arms.items()
+        }
+
+    def with_wearer(self, wearer: str | WearerConfig | None) -> tuple[Exoskeleton, dict[str, Planner]]:
+        """The exoskeleton and planners for ``wearer``: a profile name of the parameter file
+        (``none``: the empty exo), a wearer, or None for the parameter file's default. Built
+        once per distinct wearer and kept (``max_wearer_models``, least recently used dropped).
+
+        Raises:
+            InputError: an unknown profile or a cuff off its link."""
+        resolved = resolve_wearer(self.exo.config, wearer)
+        if resolved == self.exo.wearer:
+            return self.exo, self.planners
+        cache = self._by_wearer
+        hit = cache.get(resolved)  # type: ignore[arg-type]
+        if hit is not None:
+            cache.move_to_end(resolved)  # type: ignore[arg-type]
+            return hit
+        exo = Exoskeleton(self.exo.config, resolved)
+        built = (exo, self._planners(exo))
+        cache[resolved] = built  # type: ignore[index]
+        while len(cache) > self.settings.max_wearer_models:
+            cache.popitem(last=False)
+        return built
+
+    def _planner(self, arm: str, wearer: str | WearerConfig | None = None) -> Planner:
+        exo, planners = self.with_wearer(wearer)
+        exo.arm(arm)  # raises UnknownArm
+        return planners[arm]
 
     def _model_info(self) -> dict:
         cfg = self.exo.config
@@ -650,5 +709,13 @@ class Service:
                 "max_hand_force": cfg.limits.max_hand_force,
                 "min_target_stiffness": cfg.limits.min_target_stiffness,
                 "max_target_stiffness": cfg.limits.max_target_stiffness,
+            },
+            "wearer": None
+            if cfg.wearer is None
+            else {
+                "default": cfg.wearer.default,
+                "profiles": {name: wearer_info(cfg, w) for name, w in cfg.wearer.profiles.items()},
+                "support": SUPPORT_MEANING,
+                "source": SEGMENT_SOURCE,
             },
         }

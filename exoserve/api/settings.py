@@ -74,6 +74,13 @@ class ServiceSettings(BaseSettings):
         "message [bytes] (one request is well under 2 KiB); over it, 413 or close code 1009",
     )
     max_trajectory_points: int = Field(10_000, ge=1, description="most points in one trajectory")
+    max_wearer_models: int = Field(
+        8,
+        ge=1,
+        le=256,
+        description="models kept per process for requests with a wearer other than the default "
+        "(least recently used dropped; each is built once, a few milliseconds)",
+    )
     max_request_cost: float = Field(
         20_000.0,
         gt=0,

@@ -12,7 +12,7 @@ import math
 import tomllib
 from importlib import resources
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -23,6 +23,7 @@ NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 
 DEFAULT_CONFIG = "default.toml"
+NO_WEARER = "none"  # the wearer profile name of the empty exo
 
 
 class _Strict(BaseModel):
@@ -166,6 +167,70 @@ class JointConfig(_Strict):
         )
 
 
+# -- the wearer (exoserve.model.wearer turns these into segment bodies) ---------------------
+Fraction = Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)]
+Share = Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)]
+
+
+class SegmentRow(_Strict):
+    """One row of de Leva's table 4 (fractions of body mass and of segment length)."""
+
+    mass_fraction: Fraction  # of body mass
+    com_fraction: Fraction  # from the proximal joint centre, of the segment's length
+    gyration: tuple[Fraction, Fraction, Fraction]  # sagittal, transverse, longitudinal, of length
+    length: Positive  # m, the segment's length for the table's mean stature
+
+
+class SegmentTable(_Strict):
+    """de Leva's table for one sex: the arm's three segments and the sample's mean stature."""
+
+    reference_height: Positive  # m
+    upper_arm: SegmentRow  # shoulder joint centre -> elbow joint centre
+    forearm: SegmentRow  # elbow joint centre -> wrist joint centre
+    hand: SegmentRow  # wrist joint centre -> third metacarpale
+
+
+class WearerConfig(_Strict):
+    """One wearer (a named profile of the parameter file, or one request's).
+
+    Attributes:
+        sex: ``male`` or ``female`` (which table row).
+        body_mass: [kg], in (0, 300].
+        height: [m], in (0, 2.5].
+        support: [0, 1], the share of the arm's weight the device carries (1: relaxed).
+        cuff_upper_arm: [m] from the shoulder joint centre along the upper-arm link, where the
+            upper arm is strapped; within (0, upper_arm_length].
+        cuff_forearm: [m] from the elbow joint centre along the forearm link; within
+            (0, forearm_length].
+        com_reference: ``wearer`` (centres of mass by the wearer's own segment lengths) or
+            ``link`` (by the exo's link lengths); see the module docstring.
+    """
+
+    sex: Literal["male", "female"]
+    body_mass: float = Field(gt=0, le=300.0, allow_inf_nan=False)  # kg
+    height: float = Field(gt=0, le=2.5, allow_inf_nan=False)  # m
+    support: Share
+    cuff_upper_arm: float = Field(gt=0, allow_inf_nan=False)  # m
+    cuff_forearm: float = Field(gt=0, allow_inf_nan=False)  # m
+    com_reference: Literal["wearer", "link"] = "wearer"
+
+
+class WearerSection(_Strict):
+    """The parameter file's ``[wearer]``: the tables, the named profiles and the default one."""
+
+    default: str = NO_WEARER  # profile used when a request names none; "none": the empty exo
+    tables: dict[Literal["male", "female"], SegmentTable]
+    profiles: dict[str, WearerConfig] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _names(self) -> WearerSection:
+        if NO_WEARER in self.profiles:
+            raise ValueError(f"profile name {NO_WEARER!r} is reserved for the empty exo")
+        if self.default != NO_WEARER and self.default not in self.profiles:
+            raise ValueError(f"default {self.default!r} is not one of the profiles {sorted(self.profiles)}")
+        return self
+
+
 class ExoConfig(_Strict):
     """The whole parameter file."""
 
@@ -179,6 +244,7 @@ class ExoConfig(_Strict):
     user: UserConfig = Field(default_factory=UserConfig)
     controller: ControllerConfig = Field(default_factory=ControllerConfig)
     joints: list[JointConfig] = Field(min_length=4, max_length=4)
+    wearer: WearerSection | None = None  # None: no table, only the empty exo can be modelled
 
     @model_validator(mode="after")
     def _pretension(self) -> ExoConfig:

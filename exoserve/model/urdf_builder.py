@@ -21,7 +21,11 @@ from __future__ import annotations
 import sys
 import xml.etree.ElementTree as ET
 
-from exoserve.model.config import ExoConfig, load_config
+import numpy as np
+
+from exoserve.errors import InputError
+from exoserve.model.config import ExoConfig, WearerConfig, load_config
+from exoserve.model.wearer import wearer_segments
 
 ARMS = ("right", "left")
 PREFIX = {"right": "r_", "left": "l_"}
@@ -81,8 +85,34 @@ def _body(link: ET.Element, mass: float, length: float, radius: float) -> None:
         ET.SubElement(geom, "sphere", radius=_fmt(radius))
 
 
-def build_urdf(cfg: ExoConfig) -> str:
-    """URDF text of the exoskeleton described by ``cfg``."""
+def _full_inertial(link: ET.Element, mass: float, com: tuple[float, ...], diag: tuple[float, ...]) -> None:
+    inertial = ET.SubElement(link, "inertial")
+    ET.SubElement(inertial, "origin", xyz=_fmt(*com), rpy="0 0 0")
+    ET.SubElement(inertial, "mass", value=_fmt(mass))
+    ixx, iyy, izz = diag
+    ET.SubElement(inertial, "inertia", ixx=_fmt(ixx), ixy="0", ixz="0", iyy=_fmt(iyy), iyz="0", izz=_fmt(izz))
+
+
+def wearer_link(arm: str, segment: str) -> str:
+    """The URDF link of a wearer's segment on ``arm``, e.g. ``r_wearer_upper_arm``."""
+    return f"{PREFIX[arm]}wearer_{segment}"
+
+
+def build_urdf(cfg: ExoConfig, wearer: WearerConfig | None = None, share: float = 1.0) -> str:
+    """URDF text of the exoskeleton described by ``cfg``, with ``wearer``'s arm on both arms.
+
+    Each wearer segment (:func:`exoserve.model.wearer.wearer_segments`) is a link
+    ``<p>wearer_<segment>`` fixed to its exo link, its mass [kg] and inertia [kg m^2] times
+    ``share`` in [0, 1] (1: the whole arm, for M(q) and the dynamics; ``support``: the weight the
+    device carries, for G(q) and dG/dq). With no wearer or ``share`` 0 the text is the empty
+    exo's, byte for byte.
+
+    Raises:
+        InputError: a cuff off its link, or ``share`` outside [0, 1].
+    """
+    if not 0.0 <= share <= 1.0:
+        raise InputError(f"share must lie in [0, 1], got {share!r}")
+    segments = [] if wearer is None or share == 0.0 else wearer_segments(cfg, wearer)
     r = cfg.robot
     robot = ET.Element("robot", name=r.name)
     ET.SubElement(robot, "link", name=r.base_link)
@@ -117,6 +147,16 @@ def build_urdf(cfg: ExoConfig) -> str:
                 effort=_fmt(r.effort_limit),
                 velocity=_fmt(r.velocity_limit),
             )
+            for s in segments:
+                if s.link == link_name:
+                    seg = ET.SubElement(robot, "link", name=wearer_link(arm, s.name))
+                    _full_inertial(seg, share * s.mass, tuple(s.com), tuple(share * np.diag(s.inertia)))
+                    fixed = ET.SubElement(
+                        robot, "joint", name=f"{wearer_link(arm, s.name)}_fixed", type="fixed"
+                    )
+                    ET.SubElement(fixed, "origin", xyz="0 0 0", rpy="0 0 0")
+                    ET.SubElement(fixed, "parent", link=child)
+                    ET.SubElement(fixed, "child", link=wearer_link(arm, s.name))
             parent = child
         ET.SubElement(robot, "link", name=hand_frame(arm))
         hand = ET.SubElement(robot, "joint", name=f"{p}hand_fixed", type="fixed")

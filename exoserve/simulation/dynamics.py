@@ -33,7 +33,7 @@ class ArmDynamics:
     """
 
     def __init__(self, arm: Arm, damping: float) -> None:
-        chain = arm.chain
+        chain = arm.dynamics  # the whole arm (a wearer's full inertia and weight)
         if not chain._identity:
             raise ValueError("the arm's chain must list its joints in the model's order")
         self.arm = arm

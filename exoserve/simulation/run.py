@@ -91,7 +91,7 @@ class Simulator:
         self.arm = self.exo.arm(arm)
         jd = cfg.dynamics.joint_damping if damping is None else float(damping)
         self.dynamics = ArmDynamics(self.arm, jd)
-        self.inverse_dynamics = InverseDynamics(self.arm.chain, jd)
+        self.inverse_dynamics = InverseDynamics(self.arm.dynamics, jd)
         self.planner = Planner(self.arm, cfg.limits, cfg.planning)
         self.valves = Valves.from_config(cfg, valve_time_constant)
         self.user = user or HandCoupling(cfg.user.stiffness, cfg.user.damping)

@@ -12,10 +12,11 @@ from typing import NamedTuple
 import numpy as np
 
 from exoserve.errors import InputError, OutOfJointLimits, UnknownArm
-from exoserve.model.config import ExoConfig, load_config
+from exoserve.model.config import ExoConfig, WearerConfig, load_config
 from exoserve.model.joint import RANGE_TOLERANCE, AntagonisticJoints, floats
 from exoserve.model.robot import Chain, Kinematics, RobotModel, load_stiffness
 from exoserve.model.urdf_builder import ARMS, build_urdf, hand_frame, joint_names
+from exoserve.model.wearer import resolve_wearer
 from exoserve.stiffness.compliance import (
     Ellipsoid,
     cartesian_compliance,
@@ -58,9 +59,14 @@ class StiffnessState(NamedTuple):
 class Arm:
     """One arm: its chain (X, J, G) and its antagonistic joints."""
 
-    def __init__(self, name: str, chain: Chain, joints: AntagonisticJoints) -> None:
+    def __init__(
+        self, name: str, chain: Chain, joints: AntagonisticJoints, dynamics: Chain | None = None
+    ) -> None:
         self.name = name
         self.chain = chain
+        # the whole arm's inertia (M(q), RNEA, ABA): the chain itself unless a wearer's weight is
+        # only partly carried (support < 1), when the chain's gravity holds that share only
+        self.dynamics = chain if dynamics is None else dynamics
         self.joints = joints
         self.joint_names = chain.joint_names
         self.hand_frame = chain.frame
@@ -161,22 +167,55 @@ class Arm:
 
 
 class Exoskeleton:
-    """The exoskeleton built from a parameter set: ``arms["right"]``, ``arms["left"]``."""
+    """The exoskeleton built from a parameter set: ``arms["right"]``, ``arms["left"]``.
 
-    def __init__(self, config: ExoConfig) -> None:
+    With a ``wearer`` (:class:`~exoserve.model.config.WearerConfig`, see
+    :mod:`exoserve.model.wearer`) both arms carry the wearer's segments. Each arm's ``chain``
+    (what the planner and the forward model use: X, J, G(q), dG/dq) holds ``support`` of the
+    segments' weight; each arm's ``dynamics`` chain (M(q), RNEA, ABA) the whole arm. With
+    ``support`` 1 they are one chain; with ``support`` 0 the chain is the empty exo's exactly.
+    Building one costs a few milliseconds (two URDF parses when 0 < support < 1): build it once
+    per wearer and keep it (:class:`exoserve.api.service.Service` caches them).
+
+    Raises:
+        InputError: a wearer whose cuff is off its link, or a parameter file without
+            ``[wearer]`` tables.
+    """
+
+    def __init__(self, config: ExoConfig, wearer: WearerConfig | None = None) -> None:
         self.config = config
-        self.urdf = build_urdf(config)
+        self.wearer = wearer
+        support = 0.0 if wearer is None else wearer.support
+        self.urdf = build_urdf(config, wearer, support)
         self.robot = RobotModel.from_urdf_string(self.urdf, gravity=config.robot.gravity)
+        if wearer is None or support == 1.0:
+            self.dynamics_robot = self.robot
+        else:
+            full = build_urdf(config, wearer, 1.0)
+            self.dynamics_robot = RobotModel.from_urdf_string(full, gravity=config.robot.gravity)
         self.arms: dict[str, Arm] = {}
         for arm in ARMS:
             names = joint_names(config, arm)
             chain = self.robot.chain(names, hand_frame(arm))
-            self.arms[arm] = Arm(arm, chain, AntagonisticJoints.from_config(config, names))
+            dynamics = None
+            if self.dynamics_robot is not self.robot:
+                dynamics = self.dynamics_robot.chain(names, hand_frame(arm))
+            self.arms[arm] = Arm(arm, chain, AntagonisticJoints.from_config(config, names), dynamics)
 
     @classmethod
     def default(cls) -> Exoskeleton:
         """The exoskeleton of the packaged default parameters."""
         return cls(load_config())
+
+    @classmethod
+    def with_wearer(cls, config: ExoConfig, wearer: str | WearerConfig | None) -> Exoskeleton:
+        """The exoskeleton with a wearer named by profile (``none``: the empty exo), given, or
+        None for the parameter file's ``[wearer] default``
+        (:func:`~exoserve.model.wearer.resolve_wearer`).
+
+        Raises:
+            InputError: an unknown profile or a cuff off its link."""
+        return cls(config, resolve_wearer(config, wearer))
 
     @property
     def name(self) -> str:
