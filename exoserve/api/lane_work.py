@@ -206,6 +206,9 @@ def warm_up(service: Service) -> None:
         {"kind": "matrix", "stiffness": [[150.0, 0, 0], [0, 200.0, 0], [0, 0, 250.0]]},
         {"kind": "min_stiffness", "directions": [[1, 0, 0], [0, 1, 0]], "stiffness": [80.0, 80.0]},
     ]
+    wearer = service.exo.config.wearer
+    for name in [] if wearer is None else list(wearer.profiles)[: service.settings.max_wearer_models]:
+        service.with_wearer(name)  # the parameter file's wearers: built before the first plan
     for arm in service.planners:
         for target in targets:
             for objective in ("min_pressure", "smooth"):

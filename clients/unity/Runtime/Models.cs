@@ -105,6 +105,56 @@ namespace Exoserve
         [JsonProperty("statuses")] public Dictionary<string, string> Statuses;  // status -> meaning
         [JsonProperty("planning")] public Dictionary<string, double> Planning;
         [JsonProperty("limits")] public Limits Limits;
+        [JsonProperty("wearer")] public WearersInfo Wearer;  // null: the parameter file has no [wearer]
+    }
+
+    /// <summary>One segment of a wearer's arm, in its exo link's frame (de Leva 1996, scaled).</summary>
+    [Preserve]
+    public class WearerSegmentInfo
+    {
+        [JsonProperty("name")] public string Name;                 // upper_arm, forearm, hand
+        [JsonProperty("link")] public string Link;                 // the exo link it is strapped to
+        [JsonProperty("mass")] public double Mass;                 // kg, the whole segment
+        [JsonProperty("length")] public double Length;             // m
+        [JsonProperty("com")] public double[] Com;                 // m, link frame
+        [JsonProperty("inertia_diagonal")] public double[] InertiaDiagonal;  // kg m^2, about the centre
+    }
+
+    [Preserve]
+    public class WearerInfo
+    {
+        [JsonProperty("sex")] public string Sex;
+        [JsonProperty("body_mass")] public double BodyMass;         // kg
+        [JsonProperty("height")] public double Height;              // m
+        [JsonProperty("support")] public double Support;            // share of the arm's weight the device carries, [0, 1]
+        [JsonProperty("cuff_upper_arm")] public double CuffUpperArm; // m from the shoulder joint centre
+        [JsonProperty("cuff_forearm")] public double CuffForearm;    // m from the elbow joint centre
+        [JsonProperty("com_reference")] public string ComReference;  // wearer or link
+        [JsonProperty("segments")] public List<WearerSegmentInfo> Segments;
+    }
+
+    [Preserve]
+    public class WearersInfo
+    {
+        [JsonProperty("default")] public string Default;            // "none": the empty exo
+        [JsonProperty("profiles")] public Dictionary<string, WearerInfo> Profiles;
+        [JsonProperty("support")] public string Support;            // what support means
+        [JsonProperty("source")] public string Source;
+    }
+
+    /// <summary>A request's own wearer: the fields set here over those of Profile (every field
+    /// is needed when no profile is named). A request's Wearer may instead be a profile name.</summary>
+    [Preserve]
+    public class Wearer
+    {
+        [JsonProperty("profile", NullValueHandling = NullValueHandling.Ignore)] public string Profile;
+        [JsonProperty("sex", NullValueHandling = NullValueHandling.Ignore)] public string Sex;  // male or female
+        [JsonProperty("body_mass", NullValueHandling = NullValueHandling.Ignore)] public double? BodyMass;  // kg
+        [JsonProperty("height", NullValueHandling = NullValueHandling.Ignore)] public double? Height;       // m
+        [JsonProperty("support", NullValueHandling = NullValueHandling.Ignore)] public double? Support;     // [0, 1]
+        [JsonProperty("cuff_upper_arm", NullValueHandling = NullValueHandling.Ignore)] public double? CuffUpperArm;  // m
+        [JsonProperty("cuff_forearm", NullValueHandling = NullValueHandling.Ignore)] public double? CuffForearm;     // m
+        [JsonProperty("com_reference", NullValueHandling = NullValueHandling.Ignore)] public string ComReference;
     }
 
     [Preserve]
@@ -225,6 +275,8 @@ namespace Exoserve
         [JsonProperty("pressure_weight", NullValueHandling = NullValueHandling.Ignore)] public double? PressureWeight;  // kPa
         // ms: a shorter wall-clock limit than the service's plan_deadline_ms; past it: timed_out
         [JsonProperty("deadline_ms", NullValueHandling = NullValueHandling.Ignore)] public double? DeadlineMs;
+        // the wearer's arm in the model: a profile name (string, see ModelInfo.Wearer) or a Wearer; null: the default
+        [JsonProperty("wearer", NullValueHandling = NullValueHandling.Ignore)] public object Wearer;
     }
 
     [Preserve]
@@ -297,6 +349,8 @@ namespace Exoserve
         [JsonProperty("deadline_ms", NullValueHandling = NullValueHandling.Ignore)] public double? DeadlineMs;  // ms, per point
         [JsonProperty("previous", NullValueHandling = NullValueHandling.Ignore)] public Previous Previous;
         [JsonProperty("fields", NullValueHandling = NullValueHandling.Ignore)] public List<string> Fields;  // compact answers
+        // the wearer's arm in the model: a profile name (string, see ModelInfo.Wearer) or a Wearer; null: the default
+        [JsonProperty("wearer", NullValueHandling = NullValueHandling.Ignore)] public object Wearer;
     }
 
     [Preserve]

@@ -561,6 +561,36 @@ class TrajectoryResponse(Answer):
     """
 
 
+class WearerSegmentInfo(Answer):
+    model_config = ConfigDict(
+        extra="allow",
+    )
+    com: Annotated[list[float], Field(title="Com")]
+    """
+    centre of mass in the link frame [m]
+    """
+    inertia_diagonal: Annotated[list[float], Field(title="Inertia Diagonal")]
+    """
+    inertia about the centre, link axes [kg m^2]
+    """
+    length: Annotated[float, Field(title="Length")]
+    """
+    segment length its centre and radii are scaled by [m]
+    """
+    link: Annotated[str, Field(title="Link")]
+    """
+    the exo link it is strapped to (without the arm's prefix)
+    """
+    mass: Annotated[float, Field(title="Mass")]
+    """
+    the whole segment's mass [kg] (the plan holds support of its weight)
+    """
+    name: Annotated[str, Field(title="Name")]
+    """
+    upper_arm, forearm or hand
+    """
+
+
 class ActuatorInfo(Answer):
     model_config = ConfigDict(
         extra="allow",
@@ -602,6 +632,57 @@ class ArmInfo(Answer):
     name: Annotated[Literal["right", "left"] | str, Field(title="Name")]
     """
     right or left
+    """
+
+
+class WearerInfo(Answer):
+    model_config = ConfigDict(
+        extra="allow",
+    )
+    body_mass: Annotated[float, Field(title="Body Mass")]
+    """
+    [kg]
+    """
+    com_reference: Annotated[Literal["wearer", "link"] | str, Field(title="Com Reference")]
+    cuff_forearm: Annotated[float, Field(title="Cuff Forearm")]
+    """
+    from the elbow joint centre [m]
+    """
+    cuff_upper_arm: Annotated[float, Field(title="Cuff Upper Arm")]
+    """
+    from the shoulder joint centre [m]
+    """
+    height: Annotated[float, Field(title="Height")]
+    """
+    [m]
+    """
+    segments: Annotated[list[WearerSegmentInfo], Field(title="Segments")]
+    sex: Annotated[Literal["male", "female"] | str, Field(title="Sex")]
+    support: Annotated[float, Field(title="Support")]
+    """
+    share of the arm's weight the device carries [0, 1]
+    """
+
+
+class WearersInfo(Answer):
+    model_config = ConfigDict(
+        extra="allow",
+    )
+    default: Annotated[str, Field(title="Default")]
+    """
+    the profile a request without wearer gets ('none': the empty exo)
+    """
+    profiles: Annotated[dict[str, WearerInfo], Field(title="Profiles")]
+    """
+    the parameter file's named wearers
+    """
+    source: Annotated[str, Field(title="Source")]
+    """
+    where the segment table comes from
+    """
+    support: Annotated[str, Field(title="Support")]
+    """
+    what support means
     """
 
 
@@ -661,4 +742,8 @@ class ModelInfo(Answer):
     version: Annotated[str, Field(title="Version")]
     """
     exoserve version
+    """
+    wearer: WearersInfo | None = None
+    """
+    the wearers the service models (null: the parameter file has no [wearer])
     """
