@@ -204,8 +204,11 @@ def _gymnastics(args: argparse.Namespace) -> int:
     from exoserve.model.config import load_config
     from exoserve.stiffness.exoskeleton import Exoskeleton
 
-    exo = Exoskeleton(load_config(args.config))
+    cfg = load_config(args.config)
+    exo = Exoskeleton.with_wearer(cfg, args.wearer or "none")
     scene = load_scene(args.scene, exo.config)
+    if exo.wearer is not None:
+        print(f"wearer: {args.wearer} ({exo.wearer.body_mass:g} kg, support {exo.wearer.support:g})")
     report = run(
         scene, table2_point=args.point, exo=exo, stiffness_model=args.stiffness_model, preload=args.preload
     )
@@ -231,6 +234,11 @@ def _gymnastics(args: argparse.Namespace) -> int:
         lost_cell = "-".rjust(8) if lost is None else f"{100.0 * lost:7.2f}{sense}"
         head = f"{row['model']:>6} {str(row['preload']):>7} {row['point']:>3}"
         print(f"{head} {cells} {push_cell}{lost_cell}  {row['status_b']}")
+    if exo.wearer is not None:
+        from exoserve.experiments.wearer_stiffness import format_table, wearer_stiffness
+
+        print()
+        print(format_table(wearer_stiffness(scene, cfg, exo.wearer, args.preload), args.wearer))
     if args.out:
         paths = write_outputs(report, args.out, figures=not args.no_figures)
         paths.append(write_model_comparison(rows, args.out))
@@ -371,6 +379,20 @@ def _calibrate(args: argparse.Namespace) -> int:
             drop_outliers=args.drop_outliers,
             units_ok=args.units_ok,
             figures=not args.no_figures,
+            **loss,
+        )
+    elif args.kind == "wearer":
+        if not args.profile:
+            print("exoserve: error: calibrate wearer needs --profile NAME", file=sys.stderr)
+            return 2
+        text = report.wearer_command(
+            args.data,
+            args.profile,
+            args.arm,
+            args.out,
+            config=args.config,
+            drop_outliers=args.drop_outliers,
+            units_ok=args.units_ok,
             **loss,
         )
     elif args.kind == "arm":
@@ -561,6 +583,12 @@ def build_parser() -> argparse.ArgumentParser:
         "tables (Table 1 shows plan (b) in the joints model as a column either way)",
     )
     g.add_argument("--preload", action="store_true", help="the band pulls (the scene's rest_length)")
+    g.add_argument(
+        "--wearer",
+        metavar="PROFILE",
+        help="plan with this wearer profile of the parameter file in the model (support of its arm's "
+        "weight) and add a table of how it changes the felt stiffness against the empty exo",
+    )
     g.set_defaults(func=_gymnastics)
 
     sm = _command(
@@ -666,12 +694,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     c.add_argument(
         "kind",
-        choices=["muscle", "joint", "arm"],
-        help="muscle: a test rig; joint: one joint's torques; arm: hand displacements under pushes",
+        choices=["muscle", "joint", "arm", "wearer"],
+        help="muscle: a test rig; joint: one joint's torques; arm: hand displacements under pushes; "
+        "wearer: a profile's support from the torques holding the worn arm",
     )
     c.add_argument("data", help="the CSV (formats in docs/calibration.md)")
     c.add_argument("--joint", help="joint: which joint (its name in the parameter file)")
-    c.add_argument("--arm", default="right", choices=["right", "left"], help="arm: which arm was measured")
+    c.add_argument("--profile", help="wearer: which wearer profile (its name in [wearer.profiles])")
+    c.add_argument(
+        "--arm", default="right", choices=["right", "left"], help="arm, wearer: which arm was measured"
+    )
     c.add_argument("--config", help="base parameter TOML (default: the packaged one)")
     c.add_argument("--out", default="calibration", help="folder for calibrated.toml and the plot")
     c.add_argument("--friction", action="store_true", help="joint: fit a friction band (needs direction)")

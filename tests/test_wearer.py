@@ -279,3 +279,87 @@ def test_http_plans_with_a_wearer_and_refuses_bad_ones(server):
         )
         error = json.loads(ws.recv(timeout=30))
         assert error["status_code"] == 422 and "support" in error["error"]["detail"]
+
+
+# -- calibration: support from holding torques --------------------------------------------------
+def _torque_csv(path, support, noise, seed=3):
+    """Holding torques of the right arm with ``support`` of the 75 kg man's arm, from the hand
+    oracle (plus the empty exo's gravity), with Gaussian noise [N m]."""
+    rng = np.random.default_rng(seed)
+    rows = ["q1_deg,q2_deg,q3_deg,q4_deg,tau1_nm,tau2_nm,tau3_nm,tau4_nm"]
+    for _ in range(40):
+        deg = rng.uniform([0, 0, 0, -20], [100, 100, 90, 70])
+        q = np.radians(deg)
+        tau = EMPTY.arm("right").chain.kinematics(q).gravity + gravity_by_hand(CFG, MAN, "right", q, support)
+        tau = tau + rng.normal(0.0, noise, 4)
+        rows.append(",".join(f"{v:.9g}" for v in (*deg, *tau)))
+    path.write_text("\n".join(rows) + "\n")
+    return path
+
+
+def test_calibration_learns_support_with_an_interval(tmp_path):
+    from exoserve.calibration import report
+    from exoserve.calibration import wearer as cal_wearer
+
+    csv = _torque_csv(tmp_path / "held.csv", 0.62, noise=0.05)
+    cal = cal_wearer.calibrate(cal_wearer.read(csv, CFG), CFG, "male_75kg")
+    s, half = cal.fit.value("support"), cal.fit.interval("support")
+    assert 0.0 < half < 0.02 and abs(s - 0.62) < half
+    text = report.wearer_command(csv, "male_75kg", "right", tmp_path / "out")
+    assert "support = 0.6" in text
+    written = load_config(tmp_path / "out" / "calibrated.toml")
+    assert written.wearer.profiles["male_75kg"].support == pytest.approx(s, abs=1e-4)
+    assert written.wearer.profiles["female_62kg"] == CFG.wearer.profiles["female_62kg"]
+    heavy = _torque_csv(tmp_path / "heavy.csv", 1.4, noise=0.05)
+    with pytest.raises(InputError, match="above 1"):
+        cal_wearer.calibrate(cal_wearer.read(heavy, CFG), CFG, "male_75kg")
+    with pytest.raises(InputError, match="no profile"):
+        cal_wearer.calibrate(cal_wearer.read(csv, CFG), CFG, "giant")
+
+
+# -- item 4: band plans with a wearer -----------------------------------------------------------
+def test_band_plans_with_a_wearer_feel_the_band_and_support_zero_changes_nothing():
+    from exoserve.experiments.gymnastics import load_scene
+    from exoserve.experiments.wearer_stiffness import format_table, wearer_stiffness
+
+    scene = load_scene(None, CFG)
+    rows = wearer_stiffness(scene, CFG, MAN)
+    for r in rows:
+        if r["status_planned"] == "ok":  # the hand feels the band, not the arm
+            assert r["planned_along"] == pytest.approx(scene.band_stiffness, rel=1e-6)
+        else:  # out of reach: the softest plan is stiffer than the band, said so
+            assert r["status_planned"] == "saturated_low" and r["planned_along"] > scene.band_stiffness
+        assert r["same_pressures_along"] != pytest.approx(r["empty_along"], rel=1e-3)
+    assert "planned" in format_table(rows, "male_75kg")
+    for r in wearer_stiffness(scene, CFG, wearer(support=0.0)):
+        assert r["same_pressures_along"] == r["empty_along"] and r["planned_along"] == r["empty_along"]
+        assert r["planned_total_kpa"] == r["empty_total_kpa"]
+
+
+def test_the_cli_tables_the_wearers_stiffness_and_fits_support(tmp_path):
+    import subprocess
+    import sys
+
+    run = [sys.executable, "-m", "exoserve.cli"]
+    done = subprocess.run(
+        [*run, "gymnastics", "--wearer", "male_75kg"], capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 0, done.stderr
+    assert "wearer: male_75kg (75 kg, support 1)" in done.stdout
+    assert "Felt stiffness with the wearer male_75kg" in done.stdout
+    done = subprocess.run(
+        [*run, "gymnastics", "--wearer", "giant"], capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode != 0 and "no profile 'giant'" in done.stderr
+    csv = _torque_csv(tmp_path / "held.csv", 0.8, noise=0.05)
+    out = tmp_path / "cal"
+    done = subprocess.run(
+        [*run, "calibrate", "wearer", str(csv), "--profile", "male_75kg", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    assert load_config(out / "calibrated.toml").wearer.profiles["male_75kg"].support == pytest.approx(
+        0.8, abs=0.01
+    )

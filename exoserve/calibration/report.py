@@ -249,3 +249,44 @@ def earlier_joint_radii(text: str) -> dict[str, tuple[float, float, str]]:
         if m:
             found[table] = (float(value), float(m.group(2)), m.group(1))
     return found
+
+
+def wearer_command(
+    csv: str | Path,
+    profile: str,
+    arm: str,
+    out: str | Path,
+    config: str | Path | None = None,
+    drop_outliers: bool = False,
+    units_ok: bool = False,
+    loss: str = "linear",
+    f_scale: float | None = None,
+) -> str:
+    """Fit the wearer ``profile``'s ``support`` [0, 1] to the holding torques [N m] in ``csv``
+    measured on ``arm``; write ``out``/calibrated.toml. ``loss``/``f_scale``: least squares, or
+    a robust loss with its margin [N m] (fit.LOSSES)."""
+    from exoserve.calibration import wearer as cal_wearer
+
+    check_loss(loss, f_scale)
+    cfg = load_config(config)
+    table = cal_wearer.read(csv, cfg, units_ok)
+    cal = cal_wearer.calibrate(table, cfg, profile, arm, drop_outliers, loss, f_scale)
+    f = cal.fit
+    src, sha = cal.table.source, cal.table.sha256
+    quality = f"fit RMS {f.rms:.3g} N m over {len(cal.table)} rows{f.loss_note('N m')}"
+    s, half = f.value("support"), f.interval("support")
+    written = min(s, 1.0)
+    interval = f"+-{half:.3g} (95 %)" + ("" if s <= 1.0 else f"; the fit {s:.4f}, within its interval of 1")
+    changes = [
+        params_file.Change(
+            f"wearer.profiles.{profile}",
+            "support",
+            f"{written:.4g}",
+            params_file.mark(src, sha, interval, quality),
+        )
+    ]
+    header = _header("wearer", src, sha, config, [f"wearer.profiles.{profile}.support"])
+    header += f"\nMeasured on the {arm} arm."
+    text = params_file.apply(params_file.base_text(config), changes, header)
+    toml_path = _write(out, text)
+    return "\n".join([cal.summary(), f"wrote {toml_path} (load it with --config)"])
