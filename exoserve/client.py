@@ -93,11 +93,13 @@ def plan_body(
     stiffness_model: str = "full",
     pressure_weight: float | None = None,
     deadline_ms: float | None = None,
+    wearer: str | dict | None = None,
 ) -> dict:
     """The JSON body of a plan request (also one stream message); unset options left out.
     ``deadline_ms``: the plan's wall-clock limit [ms] (default the service's
     ``plan_deadline_ms``, at most its ``max_deadline_ms``; a plan stopped at it has status
-    ``timed_out``)."""
+    ``timed_out``). ``wearer``: a profile name of the service's parameter file or a dict of
+    wearer fields (see /v1/model wearer)."""
     body = {
         "arm": arm,
         "frame": frame,
@@ -109,6 +111,7 @@ def plan_body(
         "stiffness_model": stiffness_model,
         "pressure_weight": pressure_weight,
         "deadline_ms": deadline_ms,
+        "wearer": wearer,
     }
     return {k: v for k, v in body.items() if v is not None}
 
@@ -228,6 +231,7 @@ class Client(_Closing):
         stiffness_model: str = "full",
         pressure_weight: float | None = None,
         deadline_ms: float | None = None,
+        wearer: str | dict | None = None,
     ) -> schemas.PlanResponse:
         body = plan_body(
             q,
@@ -240,6 +244,7 @@ class Client(_Closing):
             stiffness_model=stiffness_model,
             pressure_weight=pressure_weight,
             deadline_ms=deadline_ms,
+            wearer=wearer,
         )
         return self._call("POST", "/v1/plan", body, schemas.PlanResponse)
 
@@ -262,6 +267,7 @@ class Client(_Closing):
         pressure_weight: float | None = None,
         deadline_ms: float | str | None = "max",
         resume: bool = True,
+        wearer: str | dict | None = None,
     ) -> schemas.TrajectoryResponse:
         """``points``: dicts with ``q``, ``target`` and optionally ``hand_force`` (and ``t``).
 
@@ -286,6 +292,8 @@ class Client(_Closing):
             body["pressure_weight"] = pressure_weight
         if deadline_ms is not None:
             body["deadline_ms"] = deadline_ms
+        if wearer is not None:  # a profile name or a dict of wearer fields (/v1/model wearer)
+            body["wearer"] = wearer
         answer = self._call("POST", "/v1/plan/trajectory", body, schemas.TrajectoryResponse)
         planned = list(answer.points)
         while resume and answer.truncated and answer.resume_from:

@@ -246,9 +246,11 @@ def test_http_plans_with_a_wearer_and_refuses_bad_ones(server):
         assert own.json()["pressure_a"] == man.json()["pressure_a"]
 
         traj = {"points": [{"q": q, "target": BAND}] * 2, "wearer": "male_75kg_half"}
-        r = http.post("/v1/plan/trajectory", json=traj)
-        assert r.status_code == 200, r.text
-        half = np.array(r.json()["points"][0]["torque_command"]) - np.array(none.json()["torque_command"])
+        traj_answer = http.post("/v1/plan/trajectory", json=traj)
+        assert traj_answer.status_code == 200, traj_answer.text
+        half = np.array(traj_answer.json()["points"][0]["torque_command"]) - np.array(
+            none.json()["torque_command"]
+        )
         np.testing.assert_allclose(half, 0.5 * diff, atol=1e-9)
 
         def refused(wearer_value, *words, raw=None):
@@ -268,6 +270,13 @@ def test_http_plans_with_a_wearer_and_refuses_bad_ones(server):
         bad_traj = {**traj, "wearer": {"profile": "male_75kg", "cuff_upper_arm": -0.1}}
         r = http.post("/v1/plan/trajectory", json=bad_traj)
         assert r.status_code == 422 and "cuff_upper_arm" in r.text
+
+    from exoserve.client import Client
+
+    with Client(server) as client:
+        assert client.plan(q, BAND, wearer="male_75kg").pressure_a == man.json()["pressure_a"]
+        planned = client.plan_trajectory([{"q": q, "target": BAND}], wearer="male_75kg_half")
+        assert planned.points[0].pressure_a == traj_answer.json()["points"][0]["pressure_a"]
 
     url = server.replace("http://", "ws://") + "/v1/plan/stream"
     with connect(url, open_timeout=30) as ws:

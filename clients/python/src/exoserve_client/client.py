@@ -55,11 +55,14 @@ def plan_body(
     previous: dict | None = None,
     pressure_weight: float | None = None,
     deadline_ms: float | None = None,
+    wearer: str | dict | None = None,
 ) -> dict:
     """The JSON body of a plan request (also one stream message); unset options left out.
     ``deadline_ms``: the plan's wall-clock limit [ms] (default the service's
     ``plan_deadline_ms``, at most its ``max_deadline_ms``; a plan stopped at it has status
-    ``timed_out``)."""
+    ``timed_out``). ``wearer``: the wearer's arm in the model, a profile name of the service's
+    parameter file (``/v1/model`` wearer; ``"none"``: the empty exo) or a dict of wearer fields
+    (body_mass [kg], height [m], support [0, 1], ...; over a ``profile``'s)."""
     body: dict[str, Any] = {
         "arm": arm,
         "frame": frame,
@@ -76,6 +79,12 @@ def plan_body(
         body["pressure_weight"] = float(pressure_weight)
     if deadline_ms is not None:
         body["deadline_ms"] = float(deadline_ms)
+    if wearer is not None:
+        if not isinstance(wearer, str | dict):
+            raise errors.ArgumentError(
+                f"wearer must be a profile name or a dict of wearer fields, got {wearer!r}"
+            )
+        body["wearer"] = wearer if isinstance(wearer, str) else dict(wearer)
     return body
 
 
@@ -419,6 +428,7 @@ _PLAN_OPTIONS = frozenset(
         "previous",
         "pressure_weight",
         "deadline_ms",
+        "wearer",
     }
 )
 
