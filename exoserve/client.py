@@ -191,9 +191,11 @@ class Client(_Closing):
         return self._call("GET", "/v1/model", None, schemas.ModelInfo)
 
     def kinematics(
-        self, q: Vector, arm: str = "right", frame: str | None = None
+        self, q: Vector, arm: str = "right", frame: str | None = None, wearer: str | dict | None = None
     ) -> schemas.KinematicsResponse:
-        body = {"arm": arm, "frame": frame or self.frame, "q": _floats(q)}
+        body: dict = {"arm": arm, "frame": frame or self.frame, "q": _floats(q)}
+        if wearer is not None:  # a profile name or a dict of wearer fields (/v1/model wearer)
+            body["wearer"] = wearer
         return self._call("POST", "/v1/kinematics", body, schemas.KinematicsResponse)
 
     def stiffness(
@@ -205,8 +207,10 @@ class Client(_Closing):
         frame: str | None = None,
         hand_force: Vector | None = None,
         stiffness_model: str = "full",
+        wearer: str | dict | None = None,
     ) -> schemas.StiffnessResponse:
-        """The forward model at pressures [kPa]; ``hand_force`` [N] for the load term."""
+        """The forward model at pressures [kPa]; ``hand_force`` [N] for the load term;
+        ``wearer``: a profile name or a dict of wearer fields (/v1/model wearer)."""
         body: dict = {
             "arm": arm,
             "frame": frame or self.frame,
@@ -217,6 +221,8 @@ class Client(_Closing):
         }
         if hand_force is not None:
             body["hand_force"] = _floats(hand_force)
+        if wearer is not None:
+            body["wearer"] = wearer
         return self._call("POST", "/v1/stiffness", body, schemas.StiffnessResponse)
 
     def plan(

@@ -274,7 +274,15 @@ def test_http_plans_with_a_wearer_and_refuses_bad_ones(server):
     from exoserve.client import Client
 
     with Client(server) as client:
-        assert client.plan(q, BAND, wearer="male_75kg").pressure_a == man.json()["pressure_a"]
+        plan = client.plan(q, BAND, wearer="male_75kg")
+        assert plan.pressure_a == man.json()["pressure_a"]
+        # the forward model with the same wearer: the muscles hold the command, the band is felt
+        st = client.stiffness(q, plan.pressure_a, plan.pressure_b, wearer="male_75kg")
+        np.testing.assert_allclose(st.joint_torque, plan.torque_command, atol=1e-6)
+        c = np.array(plan.direction)
+        assert 1.0 / (c @ np.array(st.cartesian_compliance) @ c) == pytest.approx(60.0, rel=1e-6)
+        kin, kin0 = client.kinematics(q, wearer="male_75kg"), client.kinematics(q)
+        np.testing.assert_allclose(np.subtract(kin.gravity_torque, kin0.gravity_torque), diff, atol=1e-9)
         planned = client.plan_trajectory([{"q": q, "target": BAND}], wearer="male_75kg_half")
         assert planned.points[0].pressure_a == traj_answer.json()["points"][0]["pressure_a"]
 

@@ -50,10 +50,52 @@ class _Response(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
+_WEARER_DOC = (
+    "the wearer's arm in the model: a profile name of the parameter file (see /v1/model "
+    "wearer.profiles; 'none' is the empty exo) or a wearer; default: the parameter file's "
+    "wearer.default (the packaged one is 'none'). With a wearer, gravity torques and gravity's "
+    "stiffness hold support of its arm's weight; the arm's inertia is the whole arm"
+)
+
+
+class Wearer(_Request):
+    """A wearer: the fields given here over those of ``profile`` (every field is needed when
+    no profile is named)."""
+
+    profile: str | None = Field(None, description="profile whose values the fields given here replace")
+    sex: Literal["male", "female"] | None = Field(None, description="which row of de Leva's table")
+    body_mass: Annotated[float, Field(gt=0, le=300, allow_inf_nan=False)] | None = Field(
+        None, description="body mass [kg]"
+    )
+    height: Annotated[float, Field(gt=0, le=2.5, allow_inf_nan=False)] | None = Field(
+        None, description="standing height [m]"
+    )
+    support: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] | None = Field(
+        None,
+        description="share of the arm's weight the device carries, in [0, 1] (1: relaxed arm; 0: "
+        "the user holds their own arm, as the empty exo)",
+    )
+    cuff_upper_arm: PositiveFinite | None = Field(
+        None, description="upper-arm cuff, from the shoulder joint centre along the link [m]"
+    )
+    cuff_forearm: PositiveFinite | None = Field(
+        None, description="forearm cuff, from the elbow joint centre along the link [m]"
+    )
+    com_reference: Literal["wearer", "link"] | None = Field(
+        None,
+        description="centres of mass by the wearer's own segment lengths (wearer) or by the exo's "
+        "link lengths (link)",
+    )
+
+
+WearerChoice = Annotated[str | Wearer, Field(description=_WEARER_DOC)]
+
+
 class PoseRequest(_Request):
     arm: ArmName = Field("right", description="which arm")
     frame: FrameName = Field("robot", description="frame of every Cartesian input and output")
     q: Vec4 = Field(description="joint angles J1..J4 [rad]")
+    wearer: WearerChoice | None = None
 
 
 class KinematicsRequest(PoseRequest):
@@ -113,48 +155,6 @@ class Previous(_Request):
     pressure_b: Vec4 | None = Field(None, description="previous point's bundle-b pressures [kPa]")
 
 
-_WEARER_DOC = (
-    "the wearer's arm in the model: a profile name of the parameter file (see /v1/model "
-    "wearer.profiles; 'none' is the empty exo) or a wearer; default: the parameter file's "
-    "wearer.default (the packaged one is 'none'). With a wearer the plan holds support of its "
-    "arm's weight (gravity torques and gravity's stiffness) and the motion's inertia of the whole "
-    "arm"
-)
-
-
-class Wearer(_Request):
-    """A wearer: the fields given here over those of ``profile`` (every field is needed when
-    no profile is named)."""
-
-    profile: str | None = Field(None, description="profile whose values the fields given here replace")
-    sex: Literal["male", "female"] | None = Field(None, description="which row of de Leva's table")
-    body_mass: Annotated[float, Field(gt=0, le=300, allow_inf_nan=False)] | None = Field(
-        None, description="body mass [kg]"
-    )
-    height: Annotated[float, Field(gt=0, le=2.5, allow_inf_nan=False)] | None = Field(
-        None, description="standing height [m]"
-    )
-    support: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] | None = Field(
-        None,
-        description="share of the arm's weight the device carries, in [0, 1] (1: relaxed arm; 0: "
-        "the user holds their own arm, plans as for the empty exo)",
-    )
-    cuff_upper_arm: PositiveFinite | None = Field(
-        None, description="upper-arm cuff, from the shoulder joint centre along the link [m]"
-    )
-    cuff_forearm: PositiveFinite | None = Field(
-        None, description="forearm cuff, from the elbow joint centre along the link [m]"
-    )
-    com_reference: Literal["wearer", "link"] | None = Field(
-        None,
-        description="centres of mass by the wearer's own segment lengths (wearer) or by the exo's "
-        "link lengths (link)",
-    )
-
-
-WearerChoice = Annotated[str | Wearer, Field(description=_WEARER_DOC)]
-
-
 class PlanRequest(PoseRequest):
     """Plan pressures at q (within the actuation ranges) for a stiffness target."""
 
@@ -183,7 +183,6 @@ class PlanRequest(PoseRequest):
         "longer one makes offline work independent of the machine's load). A plan stopped at "
         "it answers at once with status timed_out",
     )
-    wearer: WearerChoice | None = None
 
 
 _T_DOC = (

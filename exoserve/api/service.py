@@ -413,8 +413,12 @@ class Service:
         self.tap: Callable[[str, np.ndarray, targets.Target, PlanResult], None] | None = None
 
     # -- endpoints ------------------------------------------------------------------------------
+    def _exo(self, wearer: str | schemas.Wearer | None) -> Exoskeleton:
+        """The exoskeleton of a request's ``wearer`` (see :meth:`with_wearer`)."""
+        return self.with_wearer(to_wearer(self.exo.config, wearer))[0]
+
     def kinematics(self, req: schemas.KinematicsRequest) -> dict:
-        kin = self.exo.arm(req.arm).kinematics(np.array(req.q))
+        kin = self._exo(req.wearer).arm(req.arm).kinematics(np.array(req.q))
         return {
             "position": vector_from_robot(kin.position, req.frame).tolist(),
             "jacobian": vector_from_robot(kin.jacobian, req.frame).tolist(),
@@ -422,7 +426,7 @@ class Service:
         }
 
     def stiffness(self, req: schemas.StiffnessRequest) -> dict:
-        arm = self.exo.arm(req.arm)
+        arm = self._exo(req.wearer).arm(req.arm)
         frame = req.frame
         force = self.planners[req.arm].check_hand_force(_optional_vec(req.hand_force, frame))
         st = arm.stiffness(req.q, req.pressure_a, req.pressure_b, force, req.stiffness_model)

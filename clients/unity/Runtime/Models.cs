@@ -163,6 +163,8 @@ namespace Exoserve
         [JsonProperty("arm")] public Arm Arm = Arm.Right;
         [JsonProperty("frame")] public Frame Frame = Frame.Unity;
         [JsonProperty("q")] public double[] Q;
+        // the wearer's arm in the model: a profile name (string, see ModelInfo.Wearer) or a Wearer; null: the default
+        [JsonProperty("wearer", NullValueHandling = NullValueHandling.Ignore)] public object Wearer;
     }
 
     [Preserve]
@@ -183,6 +185,8 @@ namespace Exoserve
         [JsonProperty("pressure_b")] public double[] PressureB;
         [JsonProperty("hand_force", NullValueHandling = NullValueHandling.Ignore)] public double[] HandForce;
         [JsonProperty("stiffness_model")] public StiffnessModel StiffnessModel = StiffnessModel.Full;
+        // the wearer's arm in the model: a profile name (string, see ModelInfo.Wearer) or a Wearer; null: the default
+        [JsonProperty("wearer", NullValueHandling = NullValueHandling.Ignore)] public object Wearer;
     }
 
     [Preserve]
