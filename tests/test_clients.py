@@ -55,16 +55,19 @@ def test_python_client_sends_and_reads_only_contract_fields():
     c = Client("http://test")
     c._http = httpx.Client(base_url="http://test", transport=httpx.MockTransport(capture))
     for call in (
-        lambda: c.kinematics([0.1] * 4),
-        lambda: c.stiffness([0.1] * 4, [0] * 4, [0] * 4),
+        lambda: c.kinematics([0.1] * 4, wearer="male_75kg"),
+        lambda: c.stiffness([0.1] * 4, [0] * 4, [0] * 4, wearer={"profile": "male_75kg", "support": 0.5}),
         lambda: c.plan(
             [0.1] * 4,
             band([0, 0, 0], 1.0),
             hand_force=[0, 0, 1],
             objective="smooth",
             previous={"pressure_a": [0] * 4},
+            wearer="male_75kg",
         ),
-        lambda: c.plan_trajectory([{"q": [0.1] * 4, "target": band([0, 0, 0], 1.0)}], deadline_ms=1000.0),
+        lambda: c.plan_trajectory(
+            [{"q": [0.1] * 4, "target": band([0, 0, 0], 1.0)}], deadline_ms=1000.0, wearer="male_75kg"
+        ),
     ):
         with pytest.raises(Exception, match="captured"):
             call()
@@ -74,6 +77,7 @@ def test_python_client_sends_and_reads_only_contract_fields():
         "/v1/plan": "PlanRequest",
         "/v1/plan/trajectory": "TrajectoryRequest",
     }
+    assert len(sent) == 4 and all("wearer" in body for _, body in sent)
     for path, body in sent:
         props = set(COMPONENTS[request_schema[path]]["properties"])
         assert set(body) <= props, (path, set(body) - props)

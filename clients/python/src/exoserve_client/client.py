@@ -79,6 +79,11 @@ def plan_body(
         body["pressure_weight"] = float(pressure_weight)
     if deadline_ms is not None:
         body["deadline_ms"] = float(deadline_ms)
+    return _with_wearer(body, wearer)
+
+
+def _with_wearer(body: dict, wearer: str | dict | None) -> dict:
+    """``body`` with ``wearer`` (a profile name or a dict of wearer fields) when one is given."""
     if wearer is not None:
         if not isinstance(wearer, str | dict):
             raise errors.ArgumentError(
@@ -148,10 +153,16 @@ class Client(_Base):
         return self._call("GET", "/v1/model", None, models.ModelInfo)
 
     def kinematics(
-        self, q: Iterable[float], arm: models.Arm = "right", frame: models.Frame = "robot"
+        self,
+        q: Iterable[float],
+        arm: models.Arm = "right",
+        frame: models.Frame = "robot",
+        wearer: str | dict | None = None,
     ) -> models.Kinematics:
-        """Hand position [m], Jacobian [m/rad] and gravity torques [N m] at angles q [rad]."""
-        return self._call("POST", "/v1/kinematics", _kinematics_body(q, arm, frame), models.Kinematics)
+        """Hand position [m], Jacobian [m/rad] and gravity torques [N m] at angles q [rad]
+        (``wearer``: as :func:`plan_body`'s, its arm's weight in the gravity torques)."""
+        body = _with_wearer(_kinematics_body(q, arm, frame), wearer)
+        return self._call("POST", "/v1/kinematics", body, models.Kinematics)
 
     def stiffness(
         self,
@@ -162,10 +173,12 @@ class Client(_Base):
         frame: models.Frame = "robot",
         stiffness_model: models.StiffnessModel = "full",
         hand_force: Iterable[float] | None = None,
+        wearer: str | dict | None = None,
     ) -> models.Stiffness:
         """The stiffness [N/m] the hand feels at angles q [rad] with these bundle pressures
-        [kPa] (and a hand load [N])."""
+        [kPa] (and a hand load [N]; ``wearer``: as :func:`plan_body`'s)."""
         body = _stiffness_body(q, pressure_a, pressure_b, arm, frame, stiffness_model, hand_force)
+        body = _with_wearer(body, wearer)
         return self._call("POST", "/v1/stiffness", body, models.Stiffness)
 
     def plan(self, q: Iterable[float], target: Target, **options: Any) -> models.Plan:
@@ -272,10 +285,16 @@ class AsyncClient(_Base):
         return await self._call("GET", "/v1/model", None, models.ModelInfo)
 
     async def kinematics(
-        self, q: Iterable[float], arm: models.Arm = "right", frame: models.Frame = "robot"
+        self,
+        q: Iterable[float],
+        arm: models.Arm = "right",
+        frame: models.Frame = "robot",
+        wearer: str | dict | None = None,
     ) -> models.Kinematics:
-        """Hand position [m], Jacobian [m/rad] and gravity torques [N m] at angles q [rad]."""
-        return await self._call("POST", "/v1/kinematics", _kinematics_body(q, arm, frame), models.Kinematics)
+        """Hand position [m], Jacobian [m/rad] and gravity torques [N m] at angles q [rad]
+        (``wearer``: as :func:`plan_body`'s, its arm's weight in the gravity torques)."""
+        body = _with_wearer(_kinematics_body(q, arm, frame), wearer)
+        return await self._call("POST", "/v1/kinematics", body, models.Kinematics)
 
     async def stiffness(
         self,
@@ -286,10 +305,12 @@ class AsyncClient(_Base):
         frame: models.Frame = "robot",
         stiffness_model: models.StiffnessModel = "full",
         hand_force: Iterable[float] | None = None,
+        wearer: str | dict | None = None,
     ) -> models.Stiffness:
         """The stiffness [N/m] the hand feels at angles q [rad] with these bundle pressures
-        [kPa] (and a hand load [N])."""
+        [kPa] (and a hand load [N]; ``wearer``: as :func:`plan_body`'s)."""
         body = _stiffness_body(q, pressure_a, pressure_b, arm, frame, stiffness_model, hand_force)
+        body = _with_wearer(body, wearer)
         return await self._call("POST", "/v1/stiffness", body, models.Stiffness)
 
     async def plan(self, q: Iterable[float], target: Target, **options: Any) -> models.Plan:
