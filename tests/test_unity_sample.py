@@ -84,8 +84,8 @@ def unity_build(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def webgl_build(tmp_path_factory) -> Path:
-    """A WebGL player's build (UNITY_WEBGL too): no stream, no timers, continuations on the main
-    thread."""
+    """A WebGL player's build (UNITY_WEBGL too): the stream is the browser's WebSocket (the
+    .jslib; not loaded here), no timers, continuations on the main thread."""
     return _build(tmp_path_factory.mktemp("webgl"), "UNITY_5_3_OR_NEWER;UNITY_WEBGL")
 
 
@@ -347,7 +347,6 @@ def test_the_sample_survives_a_service_that_is_down_stops_dies_and_returns(unity
     assert summary["gizmo_checks"] > 0 and summary["gizmo_failures"] == 0, summary["gizmo_why"]
     assert "link: Connected" in summary["hud_connected"], summary["hud_connected"]
     _check_visuals(summary)
-    assert summary["transport_note"] is None, summary  # the stream exists here
 
 
 def test_the_sample_over_http_as_on_webgl_survives_a_restart(unity_build):
@@ -390,27 +389,16 @@ def test_the_sample_over_http_as_on_webgl_survives_a_restart(unity_build):
     assert summary["web_requests"] == summary["web_requests_disposed"], summary
     assert summary["gizmo_checks"] > 0 and summary["gizmo_failures"] == 0, summary["gizmo_why"]
     _check_visuals(summary)
-    assert summary["transport_note"] is None, summary  # HTTP was asked for: nothing to say
 
 
 def test_a_webgl_build_plans_over_http_and_times_out_through_unitywebrequest(webgl_build):
-    """The WebGL build has no stream and no timers: a service that stops answering times out
-    through UnityWebRequest.timeout (the error says so), the command holds, turns safe, and
-    ramps back up when the service answers again."""
+    """The WebGL build asked to plan over HTTP has no timers: a service that stops answering
+    times out through UnityWebRequest.timeout (the error says so), the command holds, turns
+    safe, and ramps back up when the service answers again. (Its stream, the browser's
+    WebSocket: tests/test_unity_webgl.py.)"""
     proc, url = start_server()
-    run = _Run(webgl_build / "lifecycle.exe", url)
+    run = _Run(webgl_build / "lifecycle.exe", url, "http")
     try:
-        # It says, once and plainly, that WebGL plans over HTTP (the sample asked for the stream).
-        run.saw_or_wait(
-            "the WebGL transport note",
-            lambda line: (
-                line["event"] == "warning"
-                and "WebGL" in line["line"]
-                and "over HTTP" in line["line"]
-                and "System.Net.WebSockets" in line["line"]
-            ),
-            0,
-        )
         up = run.wait_for("fresh plans", state="Connected", command="Plan")
         assert up["status"] in PLANNED, up
         run.drain()
@@ -437,8 +425,6 @@ def test_a_webgl_build_plans_over_http_and_times_out_through_unitywebrequest(web
     assert summary["exceptions"] == 0, summary["last_exception"]
     _check_ramps(run, summary, ramps_to_plans=2)
     assert summary["web_requests"] == summary["web_requests_disposed"], summary
-    assert "WebGL" in summary["transport_note"], summary
-    assert sum("WebGL" in w for w in summary["warning_lines"]) == 1, summary["warning_lines"]
 
 
 @pytest.mark.parametrize("transport", ["stream", "http"])

@@ -1,11 +1,10 @@
 // exoserve C# client: every endpoint of the v1 contract and the WebSocket stream.
 // HTTP goes through an IHttpTransport (Transport.cs: UnityWebRequest in Unity, HttpClient
-// elsewhere); the stream uses System.Net.WebSockets (desktop and mobile; not WebGL). The core
-// compiles without Unity; Unity-only code is behind UNITY_5_3_OR_NEWER.
+// elsewhere); the stream through an IStreamSocket (StreamSocket.cs: System.Net.WebSockets on
+// desktop and mobile, the browser's WebSocket in WebGL). The core compiles without Unity;
+// Unity-only code is behind UNITY_5_3_OR_NEWER.
 using System;
 using System.Collections.Generic;
-using System.Net.WebSockets;
-using System.Text;
 using System.Threading;
 using System.Threading.Tasks;
 using Newtonsoft.Json;
@@ -38,6 +37,7 @@ namespace Exoserve
         readonly string baseUrl;
         readonly string apiKey;
         readonly Dictionary<string, string> headers;
+        readonly Func<IStreamSocket> streamSocket;
         public readonly TimeSpan Timeout;
         static readonly JsonSerializerSettings Json = new JsonSerializerSettings
         {
@@ -51,9 +51,13 @@ namespace Exoserve
         /// seconds: there UnityWebRequest.timeout is the only timer)</param>
         /// <param name="transport">HTTP implementation; default: UnityWebRequest inside Unity,
         /// HttpClient elsewhere. The client disposes only a transport it made.</param>
+        /// <param name="streamSocket">makes the plan stream's socket; default: the browser's
+        /// WebSocket (the package's .jslib) in a WebGL player, ClientWebSocket elsewhere</param>
         public ExoserveClient(string baseUrl = "http://127.0.0.1:8000", string apiKey = null,
-                              double timeoutSeconds = 10.0, IHttpTransport transport = null)
+                              double timeoutSeconds = 10.0, IHttpTransport transport = null,
+                              Func<IStreamSocket> streamSocket = null)
         {
+            this.streamSocket = streamSocket ?? StreamSockets.Create;
             if (!(timeoutSeconds > 0)) throw new ArgumentOutOfRangeException("timeoutSeconds", "must be > 0 s");
             this.baseUrl = baseUrl.TrimEnd('/');
             this.apiKey = apiKey;
@@ -73,6 +77,9 @@ namespace Exoserve
         }
 
         public string BaseUrl { get { return baseUrl; } }
+
+        /// <summary>A key is sent (X-API-Key, or ?api_key= on a browser's stream).</summary>
+        public bool HasApiKey { get { return apiKey != null; } }
 
         public void Dispose() { if (ownsTransport) transport.Dispose(); }
 
@@ -118,27 +125,14 @@ namespace Exoserve
             return Send<TrajectoryResponse>("POST", "v1/plan/trajectory", request, cancel);
         }
 
-        /// <summary>Whether this platform has the WebSocket stream: not WebGL builds, where
-        /// ClientWebSocket has no network (PlanSession then plans over HTTP).</summary>
-        public static bool StreamSupported
-        {
-            get
-            {
-#if UNITY_WEBGL && !UNITY_EDITOR
-                return false;
-#else
-                return true;
-#endif
-            }
-        }
+        /// <summary>Whether this platform has the WebSocket stream: everywhere (ClientWebSocket;
+        /// in a WebGL player the browser's WebSocket, through the package's .jslib).</summary>
+        public static bool StreamSupported { get { return true; } }
 
         /// <summary>Open the WebSocket stream (one plan per message).</summary>
         public async Task<PlanStream> OpenStreamAsync(CancellationToken cancel = default(CancellationToken))
         {
-            if (!StreamSupported)
-                throw new PlatformNotSupportedException("the plan stream needs WebSockets, which WebGL builds "
-                                                        + "lack here: plan over HTTP (PlanAsync or PlanSession)");
-            var stream = new PlanStream(baseUrl, apiKey, Timeout);
+            var stream = new PlanStream(baseUrl, apiKey, Timeout, streamSocket());
             try
             {
                 await stream.ConnectAsync(cancel).ConfigureAwait(Continuations.OnContext);
@@ -183,95 +177,36 @@ namespace Exoserve
     }
 
     /// <summary>/v1/plan/stream: send a StreamRequest, receive its StreamAnswer, one message at
-    /// a time. An error answer raises ExoserveException and leaves the connection open; a
-    /// timeout or a cancellation aborts the socket (IsOpen turns false: open a new stream).
-    /// </summary>
+    /// a time, over an IStreamSocket (StreamSocket.cs: ClientWebSocket, or the browser's WebSocket
+    /// in a WebGL player). An error answer raises ExoserveException and leaves the connection
+    /// open; a timeout or a cancellation aborts the socket (IsOpen turns false: open a new
+    /// stream).</summary>
     public class PlanStream : IDisposable
     {
-        readonly ClientWebSocket socket = new ClientWebSocket();
+        readonly IStreamSocket socket;
         readonly Uri uri;
+        readonly string apiKey;
         readonly TimeSpan timeout;
-        readonly byte[] buffer = new byte[64 * 1024];
         long nextId;
 
-        internal PlanStream(string baseUrl, string apiKey, TimeSpan timeout)
+        internal PlanStream(string baseUrl, string apiKey, TimeSpan timeout, IStreamSocket socket)
         {
             var ws = baseUrl.Replace("https://", "wss://").Replace("http://", "ws://");
             uri = new Uri(ws + "/v1/plan/stream");
+            this.apiKey = apiKey;
             this.timeout = timeout;
-            if (apiKey != null) socket.Options.SetRequestHeader("X-API-Key", apiKey);
+            this.socket = socket;
         }
 
         /// <summary>Open, and neither closed nor aborted.</summary>
-        public bool IsOpen { get { return socket.State == WebSocketState.Open; } }
+        public bool IsOpen { get { return socket.IsOpen; } }
 
-        internal async Task ConnectAsync(CancellationToken cancel)
-        {
-            using (var limit = CancellationTokenSource.CreateLinkedTokenSource(cancel))
-            {
-                limit.CancelAfter(timeout);
-                try
-                {
-                    await Bounded(socket.ConnectAsync(uri, limit.Token), limit.Token).ConfigureAwait(Continuations.OnContext);
-                }
-                catch (OperationCanceledException)
-                {
-                    if (cancel.IsCancellationRequested) throw;
-                    throw new TimeoutException("stream " + uri + ": not open within " + timeout.TotalSeconds + " s");
-                }
-                catch (WebSocketException e)
-                {
-                    throw new ExoserveException(StatusOf(e), "stream " + uri + ": " + e.Message);
-                }
-            }
-        }
+        /// <summary>The socket under the stream.</summary>
+        public IStreamSocket Socket { get { return socket; } }
 
-        /// <summary>Await <paramref name="work"/>, but end at <paramref name="token"/> (the
-        /// timeout or a cancellation) even where the socket does not watch it: Mono's
-        /// ClientWebSocket (seen with Mono 6.8; Unity's runtime is Mono-based) waits for the
-        /// handshake answer of a service that stopped without looking at the token. The socket
-        /// is aborted then.</summary>
-        async Task Bounded(Task work, CancellationToken token)
+        internal Task ConnectAsync(CancellationToken cancel)
         {
-            await Bounded(Wrap(work), token).ConfigureAwait(Continuations.OnContext);
-        }
-
-        async Task<T> Bounded<T>(Task<T> work, CancellationToken token)
-        {
-            if (!work.IsCompleted)
-            {
-                var ended = new TaskCompletionSource<bool>();
-                using (token.Register(() => ended.TrySetResult(true)))
-                {
-                    if (await Task.WhenAny(work, ended.Task).ConfigureAwait(Continuations.OnContext) != work)
-                    {
-                        try { socket.Abort(); } catch (Exception) { }
-                        Observe(work);
-                        throw new OperationCanceledException(token);
-                    }
-                }
-            }
-            return await work.ConfigureAwait(Continuations.OnContext);
-        }
-
-        /// <summary>An abandoned task's failure is read, so it is not reported unobserved.</summary>
-        static void Observe(Task work)
-        {
-            work.ContinueWith(t => t.Exception, TaskContinuationOptions.OnlyOnFaulted);
-        }
-
-        static async Task<bool> Wrap(Task work)
-        {
-            await work.ConfigureAwait(Continuations.OnContext);
-            return true;
-        }
-
-        static int StatusOf(WebSocketException e)
-        {
-            var text = e.Message + (e.InnerException == null ? "" : e.InnerException.Message);
-            foreach (var code in new[] { 401, 403, 404, 503 })
-                if (text.Contains(code.ToString())) return code;
-            return 0;
+            return socket.ConnectAsync(uri, apiKey, timeout, cancel);
         }
 
         /// <summary>Plan one message. Without an id the stream numbers the messages.</summary>
@@ -301,71 +236,15 @@ namespace Exoserve
             return json.ToObject<StreamAnswer>();
         }
 
-        /// <summary>Send one text message as is and return the answer's text.</summary>
-        public async Task<string> SendRawAsync(string text, CancellationToken cancel = default(CancellationToken))
+        /// <summary>Send one text message as is and return the answer's text (within the
+        /// client's timeout).</summary>
+        public Task<string> SendRawAsync(string text, CancellationToken cancel = default(CancellationToken))
         {
-            using (var limit = CancellationTokenSource.CreateLinkedTokenSource(cancel))
-            {
-                limit.CancelAfter(timeout);
-                try
-                {
-                    var bytes = Encoding.UTF8.GetBytes(text);
-                    await Bounded(socket.SendAsync(new ArraySegment<byte>(bytes), WebSocketMessageType.Text, true, limit.Token),
-                                  limit.Token).ConfigureAwait(Continuations.OnContext);
-                    var answer = new StringBuilder();
-                    WebSocketReceiveResult result;
-                    do
-                    {
-                        result = await Bounded(socket.ReceiveAsync(new ArraySegment<byte>(buffer), limit.Token), limit.Token)
-                            .ConfigureAwait(Continuations.OnContext);
-                        if (result.MessageType == WebSocketMessageType.Close)
-                            throw new ExoserveException(
-                                result.CloseStatus.HasValue ? (int)result.CloseStatus.Value : 1006,
-                                "stream closed: " + result.CloseStatusDescription);
-                        answer.Append(Encoding.UTF8.GetString(buffer, 0, result.Count));
-                    } while (!result.EndOfMessage);
-                    return answer.ToString();
-                }
-                catch (OperationCanceledException)
-                {
-                    socket.Abort();
-                    if (cancel.IsCancellationRequested) throw;
-                    throw new TimeoutException("stream: no answer within " + timeout.TotalSeconds + " s");
-                }
-                catch (WebSocketException e)
-                {
-                    throw new ExoserveException(0, "stream: " + e.Message);
-                }
-            }
+            return socket.ExchangeAsync(text, timeout, cancel);
         }
 
-        /// <summary>Closes without waiting: a close frame is sent if the socket is open, and the
-        /// socket is released when that ends (never blocks the caller, e.g. Unity's main thread).
+        /// <summary>Closes without waiting (never blocks the caller, e.g. Unity's main thread).
         /// </summary>
-        public void Dispose()
-        {
-            if (socket.State != WebSocketState.Open)
-            {
-                socket.Dispose();
-                return;
-            }
-            var closing = new CancellationTokenSource(TimeSpan.FromSeconds(1));
-            Task close;
-            try
-            {
-                close = socket.CloseOutputAsync(WebSocketCloseStatus.NormalClosure, "bye", closing.Token);
-            }
-            catch (Exception)
-            {
-                socket.Dispose();
-                closing.Dispose();
-                return;
-            }
-            close.ContinueWith(_ =>
-            {
-                socket.Dispose();
-                closing.Dispose();
-            }, TaskScheduler.Default);
-        }
+        public void Dispose() { socket.Dispose(); }
     }
 }

@@ -1,5 +1,5 @@
 // A planning link for a frame loop (a MonoBehaviour's Update): one plan in flight at a time over
-// the WebSocket stream (HTTP on WebGL, or when asked), reconnection with backoff, a connection
+// the WebSocket stream (HTTP when asked), reconnection with backoff, a connection
 // state, the age of the last answer, and a pressure command that is safe in both directions: it
 // never shows a stale plan as fresh (the age is read from the clock whenever the command is
 // read), past SafeAfterSeconds without an answer it ramps to a documented safe command, and no
@@ -89,8 +89,9 @@ namespace Exoserve
         public double ReconnectMaxSeconds = 5.0;
         /// <summary>At most one log line per kind of trouble per this many seconds [s].</summary>
         public double LogEverySeconds = 5.0;
-        /// <summary>Plan over the WebSocket stream (false: over HTTP). Forced false where
-        /// the platform has no stream (WebGL).</summary>
+        /// <summary>Plan over the WebSocket stream (false: over HTTP). Every platform has the
+        /// stream; in a WebGL player it is the browser's WebSocket (Plugins/WebGL's .jslib).
+        /// </summary>
         public bool UseStream = true;
     }
 
@@ -159,13 +160,7 @@ namespace Exoserve
             if (double.IsNaN(this.options.MaxRate) || double.IsInfinity(this.options.MaxRate) || this.options.MaxRate < 0)
                 throw new ArgumentOutOfRangeException("options", "MaxRate must be a finite rate >= 0 kPa/s (0: the service's valve rate)");
             if (this.options.MaxRate > 0) maxRate = this.options.MaxRate;
-            useStream = this.options.UseStream && ExoserveClient.StreamSupported;
-            if (this.options.UseStream && !ExoserveClient.StreamSupported)
-            {
-                // Said once, plainly: a WebGL build plans over HTTP (see Documentation~).
-                TransportNote = HttpOnlyNote;
-                this.log.Write("transport", "exoserve: " + HttpOnlyNote);
-            }
+            useStream = this.options.UseStream;
             for (int i = 0; i < 4; i++) pressureA[i] = pressureB[i] = this.options.SafePressure;
             command = CommandKind.Safe;
             state = ConnectionState.Disconnected;
@@ -286,18 +281,6 @@ namespace Exoserve
 
         /// <summary>Over the stream (true) or HTTP (false).</summary>
         public bool UsesStream { get { return useStream; } }
-
-        /// <summary>What a session that asked for the stream says where there is none (WebGL).
-        /// </summary>
-        public const string HttpOnlyNote =
-            "this platform (WebGL) has no plan stream: System.Net.WebSockets does not work in a browser, and this "
-            + "package has no JavaScript WebSocket transport, so plans go over HTTP (UnityWebRequest, the browser's "
-            + "fetch): one request at a time, at most one per frame, each a full HTTP round trip; expect answers "
-            + "older than over the stream, and the same Hold and Safe rules when they are late";
-
-        /// <summary>HttpOnlyNote when the stream was asked for and the platform has none (it is
-        /// also logged once); null otherwise.</summary>
-        public string TransportNote { get; private set; }
 
         /// <summary>A plan or an attempt to open the stream is in flight.</summary>
         public bool Waiting { get { return planning.Busy || connecting.Busy; } }

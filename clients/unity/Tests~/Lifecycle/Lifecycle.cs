@@ -649,7 +649,7 @@ public static class Lifecycle
             { "hud_connected", hudConnected },
             { "visual_checks", visualChecks }, { "visual_failures", visualFailures }, { "visual_why", visualWhy },
             { "ellipsoid_checks", ellipsoidChecks }, { "hidden_when_safe", hiddenWhenSafe },
-            { "visuals_destroyed", visualsDestroyed }, { "transport_note", s2 == null ? null : s2.TransportNote },
+            { "visuals_destroyed", visualsDestroyed },
             { "errors", Debug.Errors }, { "component", component.GetType().Name },
         });
         return 0;

@@ -528,3 +528,14 @@ namespace UnityEngine.Networking
         public void Dispose() { Interlocked.Increment(ref Disposed); }
     }
 }
+
+namespace AOT
+{
+    /// <summary>As UnityEngine.dll's: marks a static method that native code (a WebGL player's
+    /// .jslib) calls through a function pointer.</summary>
+    [AttributeUsage(AttributeTargets.Method)]
+    public sealed class MonoPInvokeCallbackAttribute : Attribute
+    {
+        public MonoPInvokeCallbackAttribute(Type type) { }
+    }
+}
