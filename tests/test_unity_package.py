@@ -63,8 +63,9 @@ def test_every_asset_has_a_meta_with_a_stable_unique_guid():
 def test_the_sample_scene_references_resolve():
     """Samples~/RubberBand/RubberBand.unity (written by hand, not by the Editor): its component
     script is RubberBandHand by the GUID of that script's .meta, every local reference names an
-    object of the file, the hierarchy is consistent, and every field it sets exists in the script
-    (Unity drops unknown ones silently)."""
+    object of the file, the hierarchy is consistent, every field it sets exists in the script
+    (Unity drops unknown ones silently), and it has its render and lighting settings and a
+    directional light."""
     folder = PACKAGE / "Samples~" / "RubberBand"
     scene = (folder / "RubberBand.unity").read_text()
     assert scene.startswith("%YAML 1.1\n%TAG !u! tag:unity3d.com,2011:\n")
@@ -92,6 +93,22 @@ def test_the_sample_scene_references_resolve():
     # The three Transforms the sample needs are wired.
     for name in ("robotBase", "hand", "anchor"):
         assert re.search(rf"^  {name}: \{{fileID: [1-9]\d*\}}$", behaviour, re.M), name
+    # The scene's own settings, as the Editor writes them (fileIDs 1-4), and a light: a flat
+    # ambient (no skybox to load), no lightmaps to bake, a directional light that casts shadows
+    # and is the scene's sun.
+    kinds = {"29": "1", "104": "2", "157": "3", "196": "4"}
+    assert all(objects.get(fid) == kind for kind, fid in kinds.items()), objects
+    render = blocks["2"]
+    assert "m_AmbientMode: 1" in render and "m_SkyboxMaterial: {fileID: 0}" in render
+    assert "m_EnableBakedLightmaps: 0" in blocks["3"] and "m_EnableRealtimeLightmaps: 0" in blocks["3"]
+    lights = [fid for fid, kind in objects.items() if kind == "108"]
+    assert len(lights) == 1, lights
+    light = blocks[lights[0]]
+    assert "m_Type: 1" in light.split("m_Shape:")[0] and "m_Enabled: 1" in light  # directional, on
+    assert re.search(r"m_Shadows:\n    m_Type: [12]", light)  # hard or soft shadows
+    owner = re.search(r"m_GameObject: \{fileID: (\d+)\}", light).group(1)
+    assert f"- component: {{fileID: {lights[0]}}}" in blocks[owner]
+    assert f"m_Sun: {{fileID: {lights[0]}}}" in render
 
 
 def test_the_json_models_survive_il2cpp_stripping():
@@ -304,3 +321,34 @@ def test_the_unity_test_framework_tests_pass_under_mono(tmp_path):
     fixtures = ("RampTests", "SlewTests", "StalenessTests", "StatusTests", "SettingsTests", "DrawingTests")
     for fixture in fixtures:
         assert f"PASS {fixture}." in r.stdout, fixture
+
+
+def test_the_webgl_stream_s_two_halves_agree_and_the_jslib_is_a_webgl_plugin():
+    """Runtime/Plugins/WebGL/ExoserveWebSocket.jslib defines exactly the functions
+    Runtime/BrowserWebSocket.cs imports from ``__Internal`` (a name missing on either side
+    fails only when a WebGL player links), that C# file is compiled only into WebGL players,
+    and the jslib's .meta enables it for WebGL alone (not the Editor, not other players)."""
+    jslib = (PACKAGE / "Runtime" / "Plugins" / "WebGL" / "ExoserveWebSocket.jslib").read_text()
+    csharp = (PACKAGE / "Runtime" / "BrowserWebSocket.cs").read_text()
+    defined = set(re.findall(r"^  (ExoserveWs\w+): function", jslib, re.M))
+    imported = set(re.findall(r'\[DllImport\("__Internal"\)\]\s+static extern \w+ (\w+)\(', csharp))
+    assert defined == imported and len(imported) == 4, (defined, imported)
+    assert "#if UNITY_WEBGL && !UNITY_EDITOR" in csharp.split("namespace")[0]
+    assert jslib.rstrip().endswith("mergeInto(LibraryManager.library, ExoserveWebSocketLibrary);")
+    meta = (PACKAGE / "Runtime" / "Plugins" / "WebGL" / "ExoserveWebSocket.jslib.meta").read_text()
+    platforms = re.findall(r"- first:\n\s+(\w+):.*\n\s+second:\n\s+enabled: (\d)", meta)
+    assert dict(platforms) == {"Any": "0", "Editor": "0", "WebGL": "1"}, platforms
+
+
+def test_the_editor_window_is_an_editor_only_assembly_with_its_menu_item():
+    """Editor/: an assembly definition for the Editor alone (never in a player) that references
+    the runtime; the window is Window > Exoserve > Test connection and shows ConnectionCheck
+    (whose checks tests/test_unity_connection_check.py runs against live services)."""
+    editor = json.loads((PACKAGE / "Editor" / "Exoserve.Client.Editor.asmdef").read_text())
+    assert editor["includePlatforms"] == ["Editor"] and editor["references"] == ["Exoserve.Client"], editor
+    window = (PACKAGE / "Editor" / "ConnectionWindow.cs").read_text()
+    assert '[MenuItem("Window/Exoserve/Test connection")]' in window
+    assert re.search(r"class ConnectionWindow\s*:\s*EditorWindow", window)
+    assert "new ConnectionCheck(" in window and "check.Step()" in window
+    runtime = list((PACKAGE / "Runtime").rglob("*.cs"))
+    assert runtime and all("UnityEditor" not in p.read_text() for p in runtime)  # players have no Editor
