@@ -10,6 +10,7 @@ import shutil
 import subprocess
 
 from tests.conftest import ROOT, free_port, mono_tools, start_server, stop_server
+from tests.test_unity_sample import _compile
 
 UNITY = ROOT / "clients" / "unity"
 
@@ -19,24 +20,15 @@ def test_the_connection_check_against_live_services(tmp_path):
     shutil.copy(json_dll, tmp_path / "Newtonsoft.Json.dll")
     runtime = [str(p) for p in sorted((UNITY / "Runtime").glob("*.cs"))]
     refs = [f"-r:{tmp_path / 'Newtonsoft.Json.dll'}", "-r:System.Net.Http.dll"]
-    for out, args in (
-        ("Exoserve.Client.dll", ["-target:library", *refs, *runtime]),
-        (
-            "check.exe",
-            [
-                f"-r:{tmp_path / 'Exoserve.Client.dll'}",
-                *refs,
-                str(UNITY / "Tests~" / "ConnectionCheck" / "ConnectionChecks.cs"),
-            ],
-        ),
-    ):
-        r = subprocess.run(
-            [mcs, "-nologo", "-warnaserror+", f"-out:{tmp_path / out}", *args],
-            capture_output=True,
-            text=True,
-            timeout=300,
-        )
-        assert r.returncode == 0, r.stdout + r.stderr
+    _compile(mcs, tmp_path / "Exoserve.Client.dll", "-warnaserror+", "-target:library", *refs, *runtime)
+    _compile(
+        mcs,
+        tmp_path / "check.exe",
+        "-warnaserror+",
+        f"-r:{tmp_path / 'Exoserve.Client.dll'}",
+        *refs,
+        str(UNITY / "Tests~" / "ConnectionCheck" / "ConnectionChecks.cs"),
+    )
     open_proc, open_url = start_server()
     keyed_proc, keyed_url = start_server("--api-key", "the-key")
     try:

@@ -26,17 +26,13 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import ROOT, mono_tools, start_server, stop_server
+from tests.test_unity_sample import _compile
 
 UNITY = ROOT / "clients" / "unity"
 HERE = UNITY / "Tests~" / "WebGLStream"
 JSLIB = UNITY / "Runtime" / "Plugins" / "WebGL" / "ExoserveWebSocket.jslib"
 PLANNED = ("ok", "saturated_low", "saturated_high", "approximate", "timed_out")
 WAIT_MS = 60_000  # the limit of every wait for an event in the page [ms]: generous
-
-
-def _run(*cmd: str, cwd: Path | None = None) -> None:
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=cwd)
-    assert r.returncode == 0, r.stdout + r.stderr
 
 
 def test_the_csharp_side_through_a_stand_in_browser_and_a_session_against_a_live_service(tmp_path):
@@ -52,17 +48,30 @@ def test_the_csharp_side_through_a_stand_in_browser_and_a_session_against_a_live
     mcs, json_dll = mono_tools()
     shutil.copy(json_dll, tmp_path / "Newtonsoft.Json.dll")
     stub = tmp_path / "libbrowser.so"
-    _run(gcc, "-shared", "-fPIC", "-Wall", "-Werror", "-o", str(stub), str(HERE / "browser_stub.c"))
+    r = subprocess.run(
+        [gcc, "-shared", "-fPIC", "-Wall", "-Werror", "-o", str(stub), str(HERE / "browser_stub.c")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
     webgl = "-define:UNITY_5_3_OR_NEWER;UNITY_WEBGL"
     refs = [f"-r:{tmp_path / 'Newtonsoft.Json.dll'}", "-r:System.Net.Http.dll"]
-    _run(mcs, "-nologo", "-target:library", f"-out:{tmp_path / 'UnityEngine.dll'}", "-r:System.Net.Http.dll",
-         str(UNITY / "Tests~" / "UnityStub" / "UnityEngine.cs"))  # fmt: skip
-    unity = f"-r:{tmp_path / 'UnityEngine.dll'}"
+    unity = tmp_path / "UnityEngine.dll"
+    _compile(
+        mcs,
+        unity,
+        "-target:library",
+        "-r:System.Net.Http.dll",
+        str(UNITY / "Tests~" / "UnityStub" / "UnityEngine.cs"),
+    )
     runtime = [str(p) for p in sorted((UNITY / "Runtime").glob("*.cs"))]
-    _run(mcs, "-nologo", "-warnaserror+", "-target:library", webgl, unity, *refs,
-         f"-out:{tmp_path / 'Exoserve.dll'}", *runtime)  # fmt: skip
-    _run(mcs, "-nologo", "-warnaserror+", webgl, unity, f"-r:{tmp_path / 'Exoserve.dll'}", *refs,
-         f"-out:{tmp_path / 'browser.exe'}", str(HERE / "BrowserStreamChecks.cs"))  # fmt: skip
+    exoserve = tmp_path / "Exoserve.dll"
+    _compile(mcs, exoserve, "-warnaserror+", "-target:library", webgl, f"-r:{unity}", *refs, *runtime)
+    checks = str(HERE / "BrowserStreamChecks.cs")
+    _compile(
+        mcs, tmp_path / "browser.exe", "-warnaserror+", webgl, f"-r:{unity}", f"-r:{exoserve}", *refs, checks
+    )
     proc, url = start_server("--api-key", "webgl-key")
     try:
         r = subprocess.run(
