@@ -31,7 +31,9 @@ from tests.test_unity_sample import _compile
 UNITY = ROOT / "clients" / "unity"
 HERE = UNITY / "Tests~" / "WebGLStream"
 JSLIB = UNITY / "Runtime" / "Plugins" / "WebGL" / "ExoserveWebSocket.jslib"
-PLANNED = ("ok", "saturated_low", "saturated_high", "approximate", "timed_out")
+# Answers with a plan's pressures (the test is of the transport: a busy machine may cut plans at
+# their deadline, and a plan after a cut one may be beyond the valves' reach in one frame).
+PLANNED = ("ok", "saturated_low", "saturated_high", "approximate", "timed_out", "rate_limited")
 WAIT_MS = 60_000  # the limit of every wait for an event in the page [ms]: generous
 
 
