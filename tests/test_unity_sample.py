@@ -122,7 +122,7 @@ class _Run:
     """The lifecycle harness as a process: its JSON lines arrive on a queue; commands go to its
     stdin."""
 
-    def __init__(self, exe: Path, url: str, *args: str):
+    def __init__(self, exe: Path, url: str, *args: str, env: dict | None = None):
         self.proc = subprocess.Popen(
             ["mono", str(exe), url, *args],
             stdin=subprocess.PIPE,
@@ -130,6 +130,7 @@ class _Run:
             stderr=subprocess.DEVNULL,
             text=True,
             cwd=exe.parent,
+            env=None if env is None else {**os.environ, **env},
         )
         self.lines: queue.Queue[dict] = queue.Queue()
         self.seen: list[dict] = []

@@ -37,19 +37,16 @@ PLANNED = ("ok", "saturated_low", "saturated_high", "approximate", "timed_out", 
 WAIT_MS = 60_000  # the limit of every wait for an event in the page [ms]: generous
 
 
-def test_the_csharp_side_through_a_stand_in_browser_and_a_session_against_a_live_service(tmp_path):
-    """Tests~/WebGLStream/BrowserStreamChecks.cs: the URL with the key as ?api_key=, UTF-8 both
-    ways (the stub's buffer is overwritten when the callback returns), the close codes (4401
-    while idle, 1012 during an exchange, 1006 before open: status 0), the jslib's timeout (-1:
-    TimeoutException), cancel and Dispose (a close 1000), two sockets at once, nothing left
-    behind; then a PlanSession plans over it against a live service that wants a key: 40
-    answers, fresh plans commanded, `t` on every message, MaxRate from /v1/model."""
+def _build(out: Path, exe: str, program: Path, *defines: str) -> Path:
+    """In ``out``: the stand-in browser (browser_stub.c as a shared library: returned),
+    UnityEngine.dll (the stand-in), Exoserve.dll (Runtime and the sample, as a WebGL player
+    builds them) and ``exe`` from ``program`` with Bridge.cs, Json.NET beside them."""
     gcc = shutil.which("gcc") or shutil.which("cc")
     if gcc is None:
         pytest.skip("the stand-in browser is C: install gcc (Debian: build-essential)")
     mcs, json_dll = mono_tools()
-    shutil.copy(json_dll, tmp_path / "Newtonsoft.Json.dll")
-    stub = tmp_path / "libbrowser.so"
+    shutil.copy(json_dll, out / "Newtonsoft.Json.dll")
+    stub = out / "libbrowser.so"
     r = subprocess.run(
         [gcc, "-shared", "-fPIC", "-Wall", "-Werror", "-o", str(stub), str(HERE / "browser_stub.c")],
         capture_output=True,
@@ -57,23 +54,38 @@ def test_the_csharp_side_through_a_stand_in_browser_and_a_session_against_a_live
         timeout=300,
     )
     assert r.returncode == 0, r.stdout + r.stderr
-    webgl = "-define:UNITY_5_3_OR_NEWER;UNITY_WEBGL"
-    refs = [f"-r:{tmp_path / 'Newtonsoft.Json.dll'}", "-r:System.Net.Http.dll"]
-    unity = tmp_path / "UnityEngine.dll"
+    webgl = "-define:" + ";".join(("UNITY_5_3_OR_NEWER", "UNITY_WEBGL", *defines))
+    refs = [f"-r:{out / 'Newtonsoft.Json.dll'}", "-r:System.Net.Http.dll"]
+    unity = out / "UnityEngine.dll"
+    stand_in = str(UNITY / "Tests~" / "UnityStub" / "UnityEngine.cs")
+    _compile(mcs, unity, "-target:library", "-r:System.Net.Http.dll", stand_in)
+    sources = [
+        str(p) for folder in ("Runtime", "Samples~/RubberBand") for p in sorted((UNITY / folder).glob("*.cs"))
+    ]
+    exoserve = out / "Exoserve.dll"
+    _compile(mcs, exoserve, "-warnaserror+", "-target:library", webgl, f"-r:{unity}", *refs, *sources)
     _compile(
         mcs,
-        unity,
-        "-target:library",
-        "-r:System.Net.Http.dll",
-        str(UNITY / "Tests~" / "UnityStub" / "UnityEngine.cs"),
+        out / exe,
+        "-warnaserror+",
+        webgl,
+        f"-r:{unity}",
+        f"-r:{exoserve}",
+        *refs,
+        str(program),
+        str(HERE / "Bridge.cs"),
     )
-    runtime = [str(p) for p in sorted((UNITY / "Runtime").glob("*.cs"))]
-    exoserve = tmp_path / "Exoserve.dll"
-    _compile(mcs, exoserve, "-warnaserror+", "-target:library", webgl, f"-r:{unity}", *refs, *runtime)
-    checks = str(HERE / "BrowserStreamChecks.cs")
-    _compile(
-        mcs, tmp_path / "browser.exe", "-warnaserror+", webgl, f"-r:{unity}", f"-r:{exoserve}", *refs, checks
-    )
+    return stub
+
+
+def test_the_csharp_side_through_a_stand_in_browser_and_a_session_against_a_live_service(tmp_path):
+    """Tests~/WebGLStream/BrowserStreamChecks.cs: the URL with the key as ?api_key=, UTF-8 both
+    ways (the stub's buffer is overwritten when the callback returns), the close codes (4401
+    while idle, 1012 during an exchange, 1006 before open: status 0), the jslib's timeout (-1:
+    TimeoutException), cancel and Dispose (a close 1000), two sockets at once, nothing left
+    behind; then a PlanSession plans over it against a live service that wants a key: 40
+    answers, fresh plans commanded, `t` on every message, MaxRate from /v1/model."""
+    stub = _build(tmp_path, "browser.exe", HERE / "BrowserStreamChecks.cs")
     proc, url = start_server("--api-key", "webgl-key")
     try:
         r = subprocess.run(
@@ -235,3 +247,64 @@ def test_the_jslib_in_chromium_plans_over_a_live_service_s_stream(tmp_path):
         stop_server(proc)
         page.shutdown()
         other.shutdown()
+
+
+def test_the_sample_as_a_webgl_player_streams_through_the_browser_and_survives_a_stop_and_a_kill(tmp_path):
+    """Tests~/Lifecycle built as a WebGL player with the stand-in browser (EXOSERVE_BROWSER_STUB:
+    its events come between frames, its timer is the jslib's): the sample plans over the
+    browser's WebSocket, not HTTP; stopped (SIGSTOP), the jslib's timeout ends the message in
+    flight, the command holds, turns safe and, once the service runs again, plans on a new
+    stream; killed and restarted, the same. Every stream message carried `t`, no `previous` was
+    0 kPa, no pressure moved faster than MaxRate, and no frame threw."""
+    from tests.test_unity_sample import _check_ramps, _Run
+
+    lifecycle = UNITY / "Tests~" / "Lifecycle" / "Lifecycle.cs"
+    stub = _build(tmp_path, "lifecycle.exe", lifecycle, "EXOSERVE_BROWSER_STUB")
+    proc, url = start_server()
+    port = int(url.rsplit(":", 1)[1])
+    run = _Run(tmp_path / "lifecycle.exe", url, env={"LD_PRELOAD": str(stub)})
+    try:
+        up = run.wait_for("fresh plans", state="Connected", command="Plan")
+        assert up["status"] in PLANNED, up
+        run.drain()
+        stopped = len(run.seen)
+        os.kill(proc.pid, signal.SIGSTOP)
+        try:
+            run.wait_for("a stale hold", command="Hold")
+            run.wait_for("the safe command", command="Safe")
+            run.saw_or_wait(
+                "the jslib's timeout",
+                lambda line: "stream: no answer within" in str(line.get("error")),
+                stopped,
+            )
+        finally:
+            os.kill(proc.pid, signal.SIGCONT)
+        again = run.wait_until(
+            "plans on a new stream",
+            lambda line: (
+                line.get("event") == "change" and line["connections"] >= 2 and line["command"] == "Plan"
+            ),
+        )
+        proc.kill()
+        proc.wait(timeout=30)
+        run.wait_for("the safe command after the kill", command="Safe")
+        proc, _ = start_server(port=port)
+        run.wait_until(
+            "plans after the restart",
+            lambda line: (
+                line.get("event") == "change"
+                and line["connections"] > again["connections"]
+                and line["command"] == "Plan"
+            ),
+        )
+        summary = run.finish()
+    finally:
+        if proc.poll() is None:
+            stop_server(proc)
+        if run.proc.poll() is None:
+            run.proc.kill()
+    assert summary["uses_stream"] is True and summary["connections"] >= 3, summary
+    assert summary["exceptions"] == 0, summary["last_exception"]
+    assert summary["stream_sends_without_t"] == 0, summary
+    _check_ramps(run, summary, ramps_to_plans=2)
+    assert summary["web_requests"] == summary["web_requests_disposed"], summary

@@ -6,7 +6,8 @@
 // Nothing here measures a duration to judge it: the checks are on what happened, frame by frame.
 //
 // Usage: mono lifecycle.exe http://127.0.0.1:PORT [http] [dropin] [bad-settings]; "http" plans
-// over HTTP instead of the stream (what WebGL builds do); "dropin" drives ExoserveHaptics (the
+// over HTTP instead of the stream (compiled with EXOSERVE_BROWSER_STUB and UNITY_WEBGL, the
+// stream is the browser's WebSocket of Tests~/WebGLStream); "dropin" drives ExoserveHaptics (the
 // drop-in component, its settings on an ExoserveSettings asset, 30 plans a second at most)
 // instead of the sample; "bad-settings" gives it settings SettingsCheck refuses. Every frame the
 // runtime drawing (PlanVisuals: the band's LineRenderer, the ellipsoid's sphere) is checked
@@ -80,8 +81,17 @@ sealed class FrameContext : SynchronizationContext
 
     public override SynchronizationContext CreateCopy() { return this; }
 
+#if EXOSERVE_BROWSER_STUB
+    /// <summary>A WebGL player's browser (Tests~/WebGLStream): its events come between frames.
+    /// </summary>
+    public static readonly Bridge Browser = new Bridge();
+#endif
+
     public int Pump()
     {
+#if EXOSERVE_BROWSER_STUB
+        Browser.Pump();
+#endif
         int n = 0;
         KeyValuePair<SendOrPostCallback, object> item;
         while (posted.TryDequeue(out item))

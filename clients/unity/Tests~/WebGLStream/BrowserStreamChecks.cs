@@ -11,50 +11,10 @@
 using System;
 using System.Collections.Generic;
 using System.Linq;
-using System.Net.WebSockets;
-using System.Runtime.InteropServices;
-using System.Text;
 using System.Threading;
 using System.Threading.Tasks;
 using Exoserve;
 using Newtonsoft.Json.Linq;
-
-static class Browser
-{
-    [DllImport("__Internal")] public static extern IntPtr StubNextAction();
-    [DllImport("__Internal")] public static extern void StubRelease(IntPtr text);
-    [DllImport("__Internal")] public static extern void StubOpen(int id);
-    [DllImport("__Internal")] static extern void StubMessage(int id, byte[] utf8z);
-    [DllImport("__Internal")] static extern void StubClose(int id, int code, byte[] utf8z);
-    [DllImport("__Internal")] public static extern int StubInitCalls();
-    [DllImport("__Internal")] public static extern int StubLiveBuffers();
-
-    static byte[] Z(string text) { return Encoding.UTF8.GetBytes(text + "\0"); }
-    public static void Message(int id, string text) { StubMessage(id, Z(text)); }
-    public static void Close(int id, int code, string reason) { StubClose(id, code, Z(reason)); }
-
-    /// <summary>What the C# side asked of the browser: (kind, id, number, text), or null.</summary>
-    public static Tuple<string, int, int, string> Next()
-    {
-        var p = StubNextAction();
-        if (p == IntPtr.Zero) return null;
-        int n = 0;
-        while (Marshal.ReadByte(p, n) != 0) n++;
-        var bytes = new byte[n];
-        Marshal.Copy(p, bytes, 0, n);
-        StubRelease(p);
-        var parts = Encoding.UTF8.GetString(bytes).Split(new[] { ' ' }, 4);
-        return Tuple.Create(parts[0], int.Parse(parts[1]), int.Parse(parts[2]), parts.Length > 3 ? parts[3] : "");
-    }
-
-    public static Tuple<string, int, int, string> Expect(string kind)
-    {
-        var a = Next();
-        if (a == null || a.Item1 != kind)
-            throw new Exception("expected a " + kind + " action, got " + (a == null ? "none" : a.Item1 + " " + a.Item4));
-        return a;
-    }
-}
 
 public static class BrowserStreamChecks
 {
@@ -201,76 +161,6 @@ public static class BrowserStreamChecks
               BrowserWebSocket.LiveCount == 0 && Browser.StubLiveBuffers() == 0,
               BrowserWebSocket.LiveCount + " " + Browser.StubLiveBuffers());
         client.Dispose();
-    }
-
-    /// <summary>The stand-in browser's sockets: System.Net.WebSockets to the live service.</summary>
-    sealed class Bridge
-    {
-        readonly Dictionary<int, ClientWebSocket> sockets = new Dictionary<int, ClientWebSocket>();
-        readonly List<Tuple<int, Task<string>>> pending = new List<Tuple<int, Task<string>>>();
-        readonly List<Tuple<int, Task>> opening = new List<Tuple<int, Task>>();
-        public readonly List<string> Sent = new List<string>();
-        public readonly List<string> Urls = new List<string>();
-
-        static async Task<string> Exchange(ClientWebSocket ws, string text)
-        {
-            await ws.SendAsync(new ArraySegment<byte>(Encoding.UTF8.GetBytes(text)), WebSocketMessageType.Text, true,
-                               CancellationToken.None);
-            var buffer = new byte[65536];
-            var answer = new StringBuilder();
-            WebSocketReceiveResult r;
-            do
-            {
-                r = await ws.ReceiveAsync(new ArraySegment<byte>(buffer), CancellationToken.None);
-                if (r.MessageType == WebSocketMessageType.Close)
-                    throw new WebSocketException((int)(r.CloseStatus ?? WebSocketCloseStatus.Empty), r.CloseStatusDescription);
-                answer.Append(Encoding.UTF8.GetString(buffer, 0, r.Count));
-            } while (!r.EndOfMessage);
-            return answer.ToString();
-        }
-
-        /// <summary>One turn of the browser's event loop, on the frame loop's thread.</summary>
-        public void Pump()
-        {
-            Tuple<string, int, int, string> a;
-            while ((a = Browser.Next()) != null)
-            {
-                if (a.Item1 == "connect")
-                {
-                    var ws = new ClientWebSocket();  // no header: the key is in the URL, as from a browser
-                    sockets[a.Item2] = ws;
-                    Urls.Add(a.Item4);
-                    opening.Add(Tuple.Create(a.Item2, ws.ConnectAsync(new Uri(a.Item4), CancellationToken.None)));
-                }
-                else if (a.Item1 == "send")
-                {
-                    Sent.Add(a.Item4);
-                    pending.Add(Tuple.Create(a.Item2, Exchange(sockets[a.Item2], a.Item4)));
-                }
-                else if (a.Item1 == "close")
-                {
-                    sockets[a.Item2].Abort();
-                    sockets.Remove(a.Item2);
-                }
-            }
-            foreach (var o in opening.Where(o => o.Item2.IsCompleted).ToList())
-            {
-                opening.Remove(o);
-                if (o.Item2.IsFaulted) Browser.Close(o.Item1, 1006, "");
-                else Browser.StubOpen(o.Item1);
-            }
-            foreach (var p in pending.Where(p => p.Item2.IsCompleted).ToList())
-            {
-                pending.Remove(p);
-                if (!sockets.ContainsKey(p.Item1)) continue;
-                if (p.Item2.IsFaulted)
-                {
-                    var w = p.Item2.Exception.InnerException as WebSocketException;
-                    Browser.Close(p.Item1, w == null ? 1006 : w.ErrorCode, w == null ? "" : w.Message);
-                }
-                else Browser.Message(p.Item1, p.Item2.Result);
-            }
-        }
     }
 
     static void Live(string url, string key)
