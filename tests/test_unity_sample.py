@@ -195,6 +195,22 @@ class _Run:
         return out
 
 
+def plan_then_stop(run: _Run, proc: subprocess.Popen, what: str, error: str) -> None:
+    """Wait for fresh plans, then stop the service (SIGSTOP) until the command has held and
+    turned safe and an error containing ``error`` (``what``) was seen; then let it run again."""
+    up = run.wait_for("fresh plans", state="Connected", command="Plan")
+    assert up["status"] in PLANNED, up
+    run.drain()
+    stopped = len(run.seen)
+    os.kill(proc.pid, signal.SIGSTOP)
+    try:
+        run.wait_for("a stale hold", command="Hold")
+        run.wait_for("the safe command", command="Safe")
+        run.saw_or_wait(what, lambda line: error in str(line.get("error")), stopped)
+    finally:
+        os.kill(proc.pid, signal.SIGCONT)
+
+
 def _check_ramps(run: _Run, summary: dict, ramps_to_plans: int) -> None:
     """The command never steps, up or down: the harness checked every frame against the clock it
     ran on (no pressure moved by more than MaxRate, the service's valve rate from /v1/model,
@@ -400,21 +416,7 @@ def test_a_webgl_build_plans_over_http_and_times_out_through_unitywebrequest(web
     proc, url = start_server()
     run = _Run(webgl_build / "lifecycle.exe", url, "http")
     try:
-        up = run.wait_for("fresh plans", state="Connected", command="Plan")
-        assert up["status"] in PLANNED, up
-        run.drain()
-        stopped = len(run.seen)
-        os.kill(proc.pid, signal.SIGSTOP)
-        try:
-            run.wait_for("a stale hold", command="Hold")
-            run.wait_for("the safe command", command="Safe")
-            run.saw_or_wait(
-                "the request's own timeout",
-                lambda line: "(UnityWebRequest.timeout)" in str(line.get("error")),
-                stopped,
-            )
-        finally:
-            os.kill(proc.pid, signal.SIGCONT)
+        plan_then_stop(run, proc, "the request's own timeout", "(UnityWebRequest.timeout)")
         run.wait_for("plans after the stop", state="Connected", command="Plan")
         summary = run.finish()
     finally:

@@ -256,7 +256,7 @@ def test_the_sample_as_a_webgl_player_streams_through_the_browser_and_survives_a
     flight, the command holds, turns safe and, once the service runs again, plans on a new
     stream; killed and restarted, the same. Every stream message carried `t`, no `previous` was
     0 kPa, no pressure moved faster than MaxRate, and no frame threw."""
-    from tests.test_unity_sample import _check_ramps, _Run
+    from tests.test_unity_sample import _check_ramps, _Run, plan_then_stop
 
     lifecycle = UNITY / "Tests~" / "Lifecycle" / "Lifecycle.cs"
     stub = _build(tmp_path, "lifecycle.exe", lifecycle, "EXOSERVE_BROWSER_STUB")
@@ -264,21 +264,7 @@ def test_the_sample_as_a_webgl_player_streams_through_the_browser_and_survives_a
     port = int(url.rsplit(":", 1)[1])
     run = _Run(tmp_path / "lifecycle.exe", url, env={"LD_PRELOAD": str(stub)})
     try:
-        up = run.wait_for("fresh plans", state="Connected", command="Plan")
-        assert up["status"] in PLANNED, up
-        run.drain()
-        stopped = len(run.seen)
-        os.kill(proc.pid, signal.SIGSTOP)
-        try:
-            run.wait_for("a stale hold", command="Hold")
-            run.wait_for("the safe command", command="Safe")
-            run.saw_or_wait(
-                "the jslib's timeout",
-                lambda line: "stream: no answer within" in str(line.get("error")),
-                stopped,
-            )
-        finally:
-            os.kill(proc.pid, signal.SIGCONT)
+        plan_then_stop(run, proc, "the jslib's timeout", "stream: no answer within")
         again = run.wait_until(
             "plans on a new stream",
             lambda line: (
