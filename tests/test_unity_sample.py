@@ -84,8 +84,8 @@ def unity_build(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def webgl_build(tmp_path_factory) -> Path:
-    """A WebGL player's build (UNITY_WEBGL too): no stream, no timers, continuations on the main
-    thread."""
+    """A WebGL player's build (UNITY_WEBGL too): the stream is the browser's WebSocket (the
+    .jslib; not loaded here), no timers, continuations on the main thread."""
     return _build(tmp_path_factory.mktemp("webgl"), "UNITY_5_3_OR_NEWER;UNITY_WEBGL")
 
 
@@ -122,7 +122,7 @@ class _Run:
     """The lifecycle harness as a process: its JSON lines arrive on a queue; commands go to its
     stdin."""
 
-    def __init__(self, exe: Path, url: str, *args: str):
+    def __init__(self, exe: Path, url: str, *args: str, env: dict | None = None):
         self.proc = subprocess.Popen(
             ["mono", str(exe), url, *args],
             stdin=subprocess.PIPE,
@@ -130,6 +130,7 @@ class _Run:
             stderr=subprocess.DEVNULL,
             text=True,
             cwd=exe.parent,
+            env=None if env is None else {**os.environ, **env},
         )
         self.lines: queue.Queue[dict] = queue.Queue()
         self.seen: list[dict] = []
@@ -192,6 +193,22 @@ class _Run:
             if line.get("event") == "change" and (not out or out[-1] != line["command"]):
                 out.append(line["command"])
         return out
+
+
+def plan_then_stop(run: _Run, proc: subprocess.Popen, what: str, error: str) -> None:
+    """Wait for fresh plans, then stop the service (SIGSTOP) until the command has held and
+    turned safe and an error containing ``error`` (``what``) was seen; then let it run again."""
+    up = run.wait_for("fresh plans", state="Connected", command="Plan")
+    assert up["status"] in PLANNED, up
+    run.drain()
+    stopped = len(run.seen)
+    os.kill(proc.pid, signal.SIGSTOP)
+    try:
+        run.wait_for("a stale hold", command="Hold")
+        run.wait_for("the safe command", command="Safe")
+        run.saw_or_wait(what, lambda line: error in str(line.get("error")), stopped)
+    finally:
+        os.kill(proc.pid, signal.SIGCONT)
 
 
 def _check_ramps(run: _Run, summary: dict, ramps_to_plans: int) -> None:
@@ -347,7 +364,6 @@ def test_the_sample_survives_a_service_that_is_down_stops_dies_and_returns(unity
     assert summary["gizmo_checks"] > 0 and summary["gizmo_failures"] == 0, summary["gizmo_why"]
     assert "link: Connected" in summary["hud_connected"], summary["hud_connected"]
     _check_visuals(summary)
-    assert summary["transport_note"] is None, summary  # the stream exists here
 
 
 def test_the_sample_over_http_as_on_webgl_survives_a_restart(unity_build):
@@ -390,42 +406,17 @@ def test_the_sample_over_http_as_on_webgl_survives_a_restart(unity_build):
     assert summary["web_requests"] == summary["web_requests_disposed"], summary
     assert summary["gizmo_checks"] > 0 and summary["gizmo_failures"] == 0, summary["gizmo_why"]
     _check_visuals(summary)
-    assert summary["transport_note"] is None, summary  # HTTP was asked for: nothing to say
 
 
 def test_a_webgl_build_plans_over_http_and_times_out_through_unitywebrequest(webgl_build):
-    """The WebGL build has no stream and no timers: a service that stops answering times out
-    through UnityWebRequest.timeout (the error says so), the command holds, turns safe, and
-    ramps back up when the service answers again."""
+    """The WebGL build asked to plan over HTTP has no timers: a service that stops answering
+    times out through UnityWebRequest.timeout (the error says so), the command holds, turns
+    safe, and ramps back up when the service answers again. (Its stream, the browser's
+    WebSocket: tests/test_unity_webgl.py.)"""
     proc, url = start_server()
-    run = _Run(webgl_build / "lifecycle.exe", url)
+    run = _Run(webgl_build / "lifecycle.exe", url, "http")
     try:
-        # It says, once and plainly, that WebGL plans over HTTP (the sample asked for the stream).
-        run.saw_or_wait(
-            "the WebGL transport note",
-            lambda line: (
-                line["event"] == "warning"
-                and "WebGL" in line["line"]
-                and "over HTTP" in line["line"]
-                and "System.Net.WebSockets" in line["line"]
-            ),
-            0,
-        )
-        up = run.wait_for("fresh plans", state="Connected", command="Plan")
-        assert up["status"] in PLANNED, up
-        run.drain()
-        stopped = len(run.seen)
-        os.kill(proc.pid, signal.SIGSTOP)
-        try:
-            run.wait_for("a stale hold", command="Hold")
-            run.wait_for("the safe command", command="Safe")
-            run.saw_or_wait(
-                "the request's own timeout",
-                lambda line: "(UnityWebRequest.timeout)" in str(line.get("error")),
-                stopped,
-            )
-        finally:
-            os.kill(proc.pid, signal.SIGCONT)
+        plan_then_stop(run, proc, "the request's own timeout", "(UnityWebRequest.timeout)")
         run.wait_for("plans after the stop", state="Connected", command="Plan")
         summary = run.finish()
     finally:
@@ -437,8 +428,6 @@ def test_a_webgl_build_plans_over_http_and_times_out_through_unitywebrequest(web
     assert summary["exceptions"] == 0, summary["last_exception"]
     _check_ramps(run, summary, ramps_to_plans=2)
     assert summary["web_requests"] == summary["web_requests_disposed"], summary
-    assert "WebGL" in summary["transport_note"], summary
-    assert sum("WebGL" in w for w in summary["warning_lines"]) == 1, summary["warning_lines"]
 
 
 @pytest.mark.parametrize("transport", ["stream", "http"])
