@@ -16,9 +16,9 @@ import pytest
 from exoserve.cli import main
 from exoserve.errors import ConfigError
 from exoserve.model.config import load_config, parse_config
+from exoserve.planning.posture import ReferencePosture
 from exoserve.simulation.dynamics import ArmDynamics
 from exoserve.simulation.output import COLUMNS, read_csv
-from exoserve.simulation.posture import ReferencePosture
 from exoserve.simulation.run import Simulator, rk4_step
 from exoserve.simulation.scenario import load_scene_file, scenarios, with_changes
 from exoserve.simulation.summary import along_band

@@ -19,31 +19,27 @@ the bundles' commanded pressures (pa, pb) [kPa]:
   the lead down while the energy the device has put into the user exceeds the ideal band's.
 
 The plans are :class:`exoserve.planning.planner.Planner`'s (the service's), band target with its
-pull in the torque command. The reference posture (:mod:`exoserve.simulation.posture`) keeps the
+pull in the torque command. The reference posture (:mod:`exoserve.planning.posture`) keeps the
 redundant joint near the start posture; planning at the sensed q would let it drift.
 """
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
 from exoserve.planning.planner import Planner
 from exoserve.planning.plans import PlanResult, Previous
+from exoserve.planning.posture import ReferencePosture
 from exoserve.planning.rate_limit import RateLimit
+from exoserve.planning.render import MEAN_OVER_FRAME, Frame, PassivityObserver, Renderer, SessionState
+from exoserve.planning.render import Intent as RenderIntent
 from exoserve.planning.targets import BandTarget
-from exoserve.simulation.posture import ReferencePosture
 from exoserve.simulation.valves import Valves
 from exoserve.stiffness.inverse_dynamics import InverseDynamics
 
-# The valve lead's aim: 1 (the default), the frame's mean pressure at the plan of the frame's
-# middle; 0, the plan reached by the next frame (chosen on 12 random scenes, seed 11: median RMS
-# 16.2 against 19.2 % of the swing; on the default scene 0 does better with 30 ms valves).
-MEAN_OVER_FRAME = 1
 CONTROLLERS = ("held", "replan", "predict", "render")
 
 # The intended motion at a time [s]: the hand's position [m], velocity [m/s], acceleration [m/s^2].
@@ -146,35 +142,10 @@ def _still(t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.zeros(3), np.zeros(3), np.zeros(3)
 
 
-@dataclass
-class PassivityObserver:
-    """Time-domain passivity: the compensation's share alpha in [0, 1] backs off (to 0 within
-    ``back_off`` s) while the energy the device has put into the user beyond the ideal band's is
-    above ``threshold`` [J], and comes back (to 1 within ``recover`` s) while it is not.
-    ASSUMED times; the energy is measured at the hand (the device's power, -F_u . X')."""
-
-    threshold: float = 0.0
-    back_off: float = 0.05
-    recover: float = 0.5
-    alpha: float = 1.0
-    backed_off: int = 0  # frames at which it backed off
-
-    def update(self, injected: float | None, dt: float) -> float:
-        """The share alpha after a frame of dt [s] with ``injected`` [J] (None: unchanged)."""
-        if injected is None:
-            return self.alpha
-        if injected > self.threshold:
-            self.alpha = max(0.0, self.alpha - dt / self.back_off)
-            self.backed_off += 1
-        else:
-            self.alpha = min(1.0, self.alpha + dt / self.recover)
-        return self.alpha
-
-
 class Render(Controller):
-    """The rendering controller (module doc): intended-motion prediction, feedforward of the
-    arm's inverse dynamics, valve lead. Set up by :meth:`configure` (else: no intended motion,
-    no lead)."""
+    """The rendering controller (module doc): :class:`exoserve.planning.render.Renderer`, the
+    stream's rendering session's own step, fed each frame as a client would feed the session.
+    Set up by :meth:`configure` (else: no intended motion, no lead)."""
 
     name = "render"
     intent: Intent = staticmethod(_still)
@@ -200,46 +171,47 @@ class Render(Controller):
         self.frame, self.valves, self.sensor_delay, self.dynamics = frame, valves, sensor_delay, dynamics
         self.reset()
 
+    def renderer(self) -> Renderer:
+        """The session's step with this controller's parts."""
+        rate = None if self.rate_limit is None else self.rate_limit[1]
+        return Renderer(
+            self.planner,
+            self.frame,
+            self.valves,
+            sensor_delay=self.sensor_delay,
+            dynamics=self.dynamics,
+            observe=self.observe,
+            rate_limit=rate,
+        )
+
     def reset(self) -> None:
         super().reset()
-        self.p_model = np.concatenate(self.initial())  # the valves' state [kPa], by the model
-        self.c_last = self.p_model.copy()
-        self.t_last: float | None = None
+        self.session = self.renderer()
+        self.state = SessionState.at_start(self.start, (self.first.pressure_a, self.first.pressure_b))
         self.last_feedforward = np.zeros(self.planner.h)
-        self.observer = PassivityObserver()
+        self.frames: list[Frame] = []  # what a client would have sent the session, in order
+
+    @property
+    def observer(self) -> PassivityObserver:
+        return self.state.observer
+
+    def frame_input(self, q: np.ndarray, t: float, injected: float | None) -> Frame:
+        """The frame a client sends the session: the sensed q [rad] at t [s], the intended hand
+        motion at the frame's middle (where the plan is aimed), the injected energy [J]."""
+        aim = t + MEAN_OVER_FRAME * 0.5 * self.frame + (1 - MEAN_OVER_FRAME) * self.frame
+        _, v_then, a_then = self.intent(aim)
+        intent = RenderIntent(aim, np.asarray(v_then, float), np.asarray(a_then, float))
+        return Frame(float(t), np.asarray(q, float).copy(), None, intent, injected)
 
     def command(
         self, q: np.ndarray, v: np.ndarray, t: float = 0.0, injected: float | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
-        h, valves, intent, frame = self.planner.h, self.valves, self.intent, self.frame
-        alpha = self.observer.update(injected, frame) if self.observe else 1.0
-        if valves is not None and self.t_last is not None:  # the valves since the last frame
-            decay = math.exp(-(t - self.t_last) / valves.time_constant)
-            self.p_model = self.c_last + (self.p_model - self.c_last) * decay
-        arrive = t + MEAN_OVER_FRAME * 0.5 * frame + (1 - MEAN_OVER_FRAME) * frame
-        x_sensed, _, _ = intent(t - self.sensor_delay)
-        x_then, v_then, a_then = intent(arrive)
-        x = self.planner.arm.chain.position(q) + (x_then - x_sensed)
-        self.q_ref, _ = self.posture.solve(x, self.q_ref)
-        dyn = self.dynamics
-        ff = None if dyn is None else alpha * dyn.feedforward_for_hand(self.q_ref, v_then, a_then)
-        self.last_feedforward = np.zeros(h) if ff is None else ff
-        res = self._plan(self.q_ref, ff)
-        want = np.concatenate([res.pressure_a, res.pressure_b])
-        if valves is None:
-            command = want
-        else:  # the command whose lag reaches `want` in a frame, within the rate and the supply
-            tau_v = valves.time_constant
-            if MEAN_OVER_FRAME:
-                reach = 1.0 + tau_v / frame * math.expm1(-frame / tau_v)
-            else:
-                reach = -math.expm1(-frame / tau_v)
-            command = want + alpha * (self.p_model + (want - self.p_model) / reach - want)
-            span = valves.max_rate * valves.time_constant
-            command = np.clip(command, self.p_model - span, self.p_model + span)
-            command = np.clip(command, valves.p_min, valves.p_max)
-        self.c_last, self.t_last = command, t
-        return command[:h], command[h:]
+        frame = self.frame_input(q, t, injected)
+        self.frames.append(frame)
+        step = self.session.step(self.state, self.target, frame, objective=self.objective)
+        self.statuses[step.plan.status] = self.statuses.get(step.plan.status, 0) + 1
+        self.last, self.q_ref, self.last_feedforward = step.plan, step.q_ref, step.feedforward
+        return step.command_a, step.command_b
 
 
 def make_controller(

@@ -30,9 +30,9 @@ import numpy as np
 
 from exoserve.errors import InputError
 from exoserve.model.config import ExoConfig, load_config, parse_config
+from exoserve.planning.posture import ReferencePosture
 from exoserve.simulation.band import Band
 from exoserve.simulation.controllers import CONTROLLERS
-from exoserve.simulation.posture import ReferencePosture
 from exoserve.simulation.run import Simulator
 from exoserve.simulation.scenario import Scenario, reachable_stretch
 from exoserve.simulation.summary import Summary, summarize

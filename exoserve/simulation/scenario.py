@@ -21,8 +21,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from exoserve.errors import ConfigError
 from exoserve.model.config import ExoConfig, read_toml
+from exoserve.planning.posture import ReferencePosture
 from exoserve.simulation.band import Band
-from exoserve.simulation.posture import ReferencePosture
 from exoserve.simulation.user import StretchPath
 from exoserve.stiffness.exoskeleton import Arm
 

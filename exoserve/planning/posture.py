@@ -1,6 +1,7 @@
 r"""A reference posture for a hand position: inverse kinematics with a posture preference.
 
-With 4 joints for a 3-D hand position the posture is redundant. The controllers plan at
+With 4 joints for a 3-D hand position the posture is redundant. The controllers (and the
+stream's rendering session, :mod:`exoserve.planning.render`) plan at
 :math:`q_{ref} = \arg\min |q - q_{pref}|^2` subject to :math:`X(q) = X` (and q within the
 actuation ranges): Gauss-Newton steps :math:`\Delta q = J^+ (X - X(q)) + (I - J^+ J)(q_{pref} - q)`,
 clipped onto the ranges. Planning the torque command at the sensed q instead makes every
@@ -44,8 +45,12 @@ class ReferencePosture:
         jac = pin.getFrameJacobian(model, data, self.frame_id, _LWA)[:3]
         return data.oMf[self.frame_id].translation, jac
 
-    def solve(self, x: np.ndarray, start: np.ndarray) -> tuple[np.ndarray, float]:
-        """(q_ref [rad], residual |X(q_ref) - x| [m]) from ``start`` [rad] for hand position x [m]."""
+    def solve(
+        self, x: np.ndarray, start: np.ndarray, preferred: np.ndarray | None = None
+    ) -> tuple[np.ndarray, float]:
+        """(q_ref [rad], residual |X(q_ref) - x| [m]) from ``start`` [rad] for hand position x [m],
+        toward ``preferred`` [rad] (default: the one given at construction)."""
+        pref = self.preferred if preferred is None else preferred
         q = np.minimum(np.maximum(np.asarray(start, float), self.lower), self.upper)
         free = np.ones(q.size, bool)
         for _ in range(self.iterations):
@@ -53,7 +58,7 @@ class ReferencePosture:
             jac = jac * free  # joints held at a range end take no part
             pinv = jac.T @ np.linalg.inv(jac @ jac.T + self._damp)
             null = (self._eye_q - pinv @ jac) * free
-            q_new = q + pinv @ (x - position) + null @ (self.preferred - q)
+            q_new = q + pinv @ (x - position) + null @ (pref - q)
             out = (q_new < self.lower) | (q_new > self.upper)
             q = np.minimum(np.maximum(q_new, self.lower), self.upper)
             free &= ~out  # a joint that hits a range end stays there (an active set)

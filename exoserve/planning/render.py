@@ -1,0 +1,300 @@
+r"""The rendering controller's per-frame step: one implementation for the simulation and the stream.
+
+A :class:`Renderer` holds what is fixed (the arm's planner, the frame [s], the valves' model, the
+sensed pose's age [s], the arm's inverse dynamics); a :class:`SessionState` holds what one
+session keeps from frame to frame (the posture reference, the valves' commanded state, the last
+plan, the velocity estimate, the passivity observer). :meth:`Renderer.step` turns one
+:class:`Frame` (the time t [s], the sensed angles q [rad], optionally their velocities [rad/s],
+the intended hand motion and the energy the device has put into the user [J]) into the bundles'
+commanded pressures [kPa]:
+
+1. the passivity observer's share alpha in [0, 1] (:class:`PassivityObserver`);
+2. the valves' state by the model, decayed from the last command over the time since it;
+3. the hand position the plan is for: the sensed hand plus the intended motion from the pose's
+   time (t - ``sensor_delay``) to the middle of the frame (t + frame / 2). The intended motion
+   is the :class:`Intent` (a hand velocity [m/s] and acceleration [m/s^2] known at a time,
+   extrapolated at constant acceleration); where it gives no velocity, or there is none, the
+   hand velocity of the velocity estimate (the frame's q', else the difference of the last two
+   frames' q over their t) stands in, and without an intent there is no acceleration;
+4. the reference posture of that hand position (:mod:`exoserve.planning.posture`: IK toward
+   the session's preferred posture, so the redundant joint does not drift);
+5. the plan there (:class:`~exoserve.planning.planner.Planner`) with alpha times the arm's
+   inverse dynamics of the intended motion in the torque command (M q'' + C q' + D q',
+   :mod:`exoserve.stiffness.inverse_dynamics`; never the measured acceleration; without an
+   intent, none);
+6. the valve lead: the command whose first-order lag makes the frame's mean pressure the plan
+   (alpha of the way from the plan itself), within rate * tau_v of the valves' state and
+   within the supply range.
+
+``exoserve.simulation.controllers.Render`` drives this in the closed-loop simulation; the
+WebSocket stream's rendering session (``render`` in a stream message, docs/api.md) drives it
+on a lane, the session's state travelling with each frame. Plain NumPy and Pinocchio: no web
+imports.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any, Protocol
+
+import numpy as np
+
+from exoserve.planning.planner import Planner
+from exoserve.planning.plans import PlanResult, Previous
+from exoserve.planning.posture import ReferencePosture
+from exoserve.planning.rate_limit import RateLimit
+from exoserve.planning.targets import Target
+from exoserve.stiffness.inverse_dynamics import InverseDynamics
+
+# The valve lead's aim: 1 (the default), the frame's mean pressure at the plan of the frame's
+# middle; 0, the plan reached by the next frame (chosen on 12 random scenes, seed 11: median RMS
+# 16.2 against 19.2 % of the swing; on the default scene 0 does better with 30 ms valves).
+MEAN_OVER_FRAME = 1
+
+
+class ValveModel(Protocol):
+    """What the lead needs of the valves: time constant [s], rate [kPa/s], supply range [kPa]."""
+
+    @property
+    def time_constant(self) -> float: ...
+    @property
+    def max_rate(self) -> float: ...
+    @property
+    def p_min(self) -> float: ...
+    @property
+    def p_max(self) -> float: ...
+
+
+@dataclass(frozen=True)
+class ValveLead:
+    """The valves' model the lead inverts: time constant tau_v [s], rate limit [kPa/s] and
+    supply range [kPa] (the parameter file's ``[valves]`` and ``[pressure]``)."""
+
+    time_constant: float
+    max_rate: float
+    p_min: float = 0.0
+    p_max: float = 600.0
+
+
+@dataclass(frozen=True)
+class Intent:
+    """The intended hand motion known at time ``t`` [s]: velocity [m/s] (None: the session's
+    velocity estimate) and acceleration [m/s^2] (robot frame), extrapolated at constant
+    acceleration."""
+
+    t: float
+    velocity: np.ndarray | None
+    acceleration: np.ndarray
+
+    def at(self, s: float, velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(displacement from the hand at ``t`` [m], velocity [m/s], acceleration [m/s^2]) at s
+        [s]; ``velocity`` [m/s] stands in for a velocity of None."""
+        d = s - self.t
+        v = velocity if self.velocity is None else self.velocity
+        a = self.acceleration
+        return v * d + 0.5 * a * d * d, v + a * d, a
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One frame's input: time t [s] (increasing within a session), sensed joint angles q
+    [rad], their velocities ``qd`` [rad/s] (None: estimated from the last frame), the intended
+    hand motion (None: none known), and ``injected`` [J]: the energy the device has put into
+    the user beyond the ideal band's, if measured (the passivity observer's input; None: the
+    observer holds its share)."""
+
+    t: float
+    q: np.ndarray
+    qd: np.ndarray | None = None
+    intent: Intent | None = None
+    injected: float | None = None
+
+
+@dataclass
+class PassivityObserver:
+    """Time-domain passivity: the compensation's share alpha in [0, 1] backs off (to 0 within
+    ``back_off`` s) while the energy the device has put into the user beyond the ideal band's is
+    above ``threshold`` [J], and comes back (to 1 within ``recover`` s) while it is not.
+    ASSUMED times; the energy is measured at the hand (the device's power, -F_u . X')."""
+
+    threshold: float = 0.0
+    back_off: float = 0.05
+    recover: float = 0.5
+    alpha: float = 1.0
+    backed_off: int = 0  # frames at which it backed off
+
+    def update(self, injected: float | None, dt: float) -> float:
+        """The share alpha after a frame of dt [s] with ``injected`` [J] (None: unchanged)."""
+        if injected is None:
+            return self.alpha
+        if injected > self.threshold:
+            self.alpha = max(0.0, self.alpha - dt / self.back_off)
+            self.backed_off += 1
+        else:
+            self.alpha = min(1.0, self.alpha + dt / self.recover)
+        return self.alpha
+
+
+@dataclass
+class SessionState:
+    """What a rendering session keeps between frames (picklable: the stream sends it to a lane
+    with each frame). Angles [rad], pressures [kPa] (pa1..pa4 then pb1..pb4), times [s].
+
+    Attributes:
+        preferred: the posture reference of the redundant joint (the session's start posture).
+        q_ref: the last reference posture (the next IK's warm start).
+        first: the start posture's plan (pa, pb): the valves' state at the start.
+        last: the last plan (pa, pb): ``smooth``'s reference and the rate limit's origin.
+        p_model: the valves' state by the model at ``t_last``; c_last: the last command.
+        t_last: the last frame's t (None: no frame yet).
+        q_last: the last frame's q (the velocity estimate's other end).
+        observer: the passivity observer.
+    """
+
+    preferred: np.ndarray
+    q_ref: np.ndarray
+    first: tuple[np.ndarray, np.ndarray]
+    last: tuple[np.ndarray, np.ndarray]
+    p_model: np.ndarray
+    c_last: np.ndarray
+    t_last: float | None = None
+    q_last: np.ndarray | None = None
+    observer: PassivityObserver = field(default_factory=PassivityObserver)
+
+    @classmethod
+    def at_start(cls, start: np.ndarray, first: tuple[np.ndarray, np.ndarray]) -> SessionState:
+        """A session at its start posture [rad] whose plan (pa, pb) [kPa] is ``first``."""
+        start = np.asarray(start, float).copy()
+        p0 = np.concatenate(first)
+        return cls(start, start.copy(), first, first, p_model=p0, c_last=p0.copy())
+
+
+@dataclass(frozen=True)
+class Step:
+    """One frame's answer: the commanded pressures ``command_a``, ``command_b`` [kPa] (the
+    lead's), the plan they lead to (its status tells how it was planned), the reference
+    posture q_ref [rad] it was planned at, the feedforward torque [N m] in its torque command
+    and the observer's share alpha [1]."""
+
+    command_a: np.ndarray
+    command_b: np.ndarray
+    plan: PlanResult
+    q_ref: np.ndarray
+    feedforward: np.ndarray
+    alpha: float
+
+
+class Renderer:
+    """The rendering controller's fixed parts (module doc).
+
+    Args:
+        planner: the arm's planner.
+        frame: the time from one frame to the next [s] (the lead's and the observer's step).
+        valves: the valves' model to lead (None: the plan is commanded as it is).
+        sensor_delay: the sensed pose's age when a frame starts [s].
+        dynamics: the arm's inverse dynamics for the feedforward (None: quasi-static).
+        observe: whether the passivity observer scales the feedforward and the lead.
+        rate_limit: the valves' rate [kPa/s] each plan is capped at over a frame from the last
+            plan (status ``rate_limited`` where it binds); None: not capped.
+    """
+
+    def __init__(
+        self,
+        planner: Planner,
+        frame: float,
+        valves: ValveModel | None = None,
+        sensor_delay: float = 0.0,
+        dynamics: InverseDynamics | None = None,
+        observe: bool = True,
+        rate_limit: float | None = None,
+    ) -> None:
+        self.planner, self.frame, self.valves = planner, float(frame), valves
+        self.sensor_delay, self.dynamics, self.observe = float(sensor_delay), dynamics, observe
+        self.rate_limit = rate_limit
+        self.posture = ReferencePosture(planner.arm, np.zeros(planner.h))
+
+    def open(self, target: Target, start: np.ndarray, **options: Any) -> SessionState:
+        """A session from the start posture ``start`` [rad] (its posture reference): the start
+        posture's plan for ``target`` is the valves' state. ``options``: the planner's
+        (``objective``, ``hand_force``, ``stiffness_model``, ``deadline``, ...)."""
+        first = self.planner.plan(np.asarray(start, float), target, **options)
+        return SessionState.at_start(start, (first.pressure_a, first.pressure_b))
+
+    def step(self, state: SessionState, target: Target, frame: Frame, **options: Any) -> Step:
+        """One frame (module doc); updates ``state``. ``options``: the planner's, as for
+        :meth:`open` (``objective`` ``smooth`` plans relative to the last plan)."""
+        h, valves, t = self.planner.h, self.valves, float(frame.t)
+        q = np.asarray(frame.q, float)
+        alpha = state.observer.update(frame.injected, self.frame) if self.observe else 1.0
+        if valves is not None and state.t_last is not None:  # the valves since the last frame
+            decay = math.exp(-(t - state.t_last) / valves.time_constant)
+            state.p_model = state.c_last + (state.p_model - state.c_last) * decay
+        arrive = t + MEAN_OVER_FRAME * 0.5 * self.frame + (1 - MEAN_OVER_FRAME) * self.frame
+        intent, feed = frame.intent, True
+        if intent is None:  # the measured motion, for the prediction only
+            intent, feed = Intent(t - self.sensor_delay, None, np.zeros(3)), False
+        v_est = np.zeros(3) if intent.velocity is not None else self._hand_velocity(state, frame)
+        x_sensed, _, _ = intent.at(t - self.sensor_delay, v_est)
+        x_then, v_then, a_then = intent.at(arrive, v_est)
+        x = self.planner.arm.chain.position(q) + (x_then - x_sensed)
+        state.q_ref, _ = self.posture.solve(x, state.q_ref, state.preferred)
+        dyn = self.dynamics
+        ff = None
+        if dyn is not None and feed:
+            ff = alpha * dyn.feedforward_for_hand(state.q_ref, v_then, a_then)
+        res = self._plan(state, target, ff, options)
+        want = np.concatenate([res.pressure_a, res.pressure_b])
+        if valves is None:
+            command = want
+        else:  # the command whose lag reaches `want` in a frame, within the rate and the supply
+            tau_v, fr = valves.time_constant, self.frame
+            if MEAN_OVER_FRAME:
+                reach = 1.0 + tau_v / fr * math.expm1(-fr / tau_v)
+            else:
+                reach = -math.expm1(-fr / tau_v)
+            command = want + alpha * (state.p_model + (want - state.p_model) / reach - want)
+            span = valves.max_rate * valves.time_constant
+            command = np.clip(command, state.p_model - span, state.p_model + span)
+            command = np.clip(command, valves.p_min, valves.p_max)
+        state.c_last, state.t_last, state.q_last = command, t, q.copy()
+        feedforward = np.zeros(h) if ff is None else ff
+        return Step(command[:h], command[h:], res, state.q_ref.copy(), feedforward=feedforward, alpha=alpha)
+
+    def commanded(self, state: SessionState, command: np.ndarray, t: float, q: np.ndarray) -> None:
+        """Record a command [kPa] (8,) made at t [s] at the sensed q [rad] without
+        :meth:`step` (an answer given in its place, e.g. at a missed deadline): the valves'
+        model then follows it."""
+        if self.valves is not None and state.t_last is not None:
+            decay = math.exp(-(t - state.t_last) / self.valves.time_constant)
+            state.p_model = state.c_last + (state.p_model - state.c_last) * decay
+        state.c_last, state.t_last, state.q_last = np.asarray(command, float).copy(), float(t), q.copy()
+
+    def _hand_velocity(self, state: SessionState, frame: Frame) -> np.ndarray:
+        """The hand velocity [m/s] of the frame's q' [rad/s], else of the last two frames' q."""
+        q = np.asarray(frame.q, float)
+        qd = frame.qd
+        if qd is None:
+            if state.q_last is None or state.t_last is None or not frame.t > state.t_last:
+                return np.zeros(3)
+            qd = (q - state.q_last) / (frame.t - state.t_last)
+        kin = self.planner.arm.chain.kinematics(q)
+        return kin.jacobian @ np.asarray(qd, float)
+
+    def _plan(
+        self, state: SessionState, target: Target, ff: np.ndarray | None, options: dict[str, Any]
+    ) -> PlanResult:
+        last = Previous(*state.last)
+        opts = dict(options)
+        if opts.get("objective") == "smooth" and opts.get("previous") is None:
+            opts["previous"] = last
+        if self.rate_limit is not None:
+            opts["rate_limit"] = RateLimit(last, self.frame, self.rate_limit)
+        res = self.planner.plan(state.q_ref, target, torque_feedforward=ff, **opts)
+        state.last = (res.pressure_a, res.pressure_b)
+        return res
+
+
+def copy_state(state: SessionState) -> SessionState:
+    """An independent copy of ``state`` (its observer too)."""
+    return replace(state, observer=replace(state.observer))
