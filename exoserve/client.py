@@ -113,6 +113,33 @@ def plan_body(
     return {k: v for k, v in body.items() if v is not None}
 
 
+def render_frame(
+    qd: Vector | None = None,
+    hand_velocity: Vector | None = None,
+    hand_acceleration: Vector | None = None,
+    intent_t: float | None = None,
+    injected_energy: float | None = None,
+    posture: Vector | None = None,
+    restart: bool = False,
+) -> dict:
+    """A stream message's ``render`` part (plan it in the arm's rendering session; the message
+    needs ``t``): joint velocities ``qd`` [rad/s]; the intended hand velocity [m/s] and
+    acceleration [m/s^2] at ``intent_t`` [s] (default the message's t), in the message's frame;
+    ``injected_energy`` [J], the energy put into the user beyond the ideal band's, where
+    measured; ``posture`` [rad], the redundant joint's reference, read when the session opens;
+    ``restart``: open it anew. Unset options left out."""
+    body: dict[str, Any] = {
+        "qd": None if qd is None else _floats(qd),
+        "hand_velocity": None if hand_velocity is None else _floats(hand_velocity),
+        "hand_acceleration": None if hand_acceleration is None else _floats(hand_acceleration),
+        "intent_t": None if intent_t is None else float(intent_t),
+        "injected_energy": None if injected_energy is None else float(injected_energy),
+        "posture": None if posture is None else _floats(posture),
+        "restart": True if restart else None,
+    }
+    return {k: v for k, v in body.items() if v is not None}
+
+
 def _pressures(answer: Any) -> dict:
     """``previous`` from a plan answer (a model or a compact dict) [kPa]."""
     if not isinstance(answer, dict):
@@ -345,7 +372,13 @@ class PlanStream(_Closing):
         objective: str = "min_pressure",
         stiffness_model: str = "full",
         deadline_ms: float | None = None,
+        t: float | None = None,
+        render: dict | None = None,
     ) -> schemas.StreamAnswer:
+        """One plan; ``t`` [s]: the client's clock when the pressures apply (the valves' reach
+        from the last message with t); ``render``: plan in the arm's rendering session
+        (:func:`render_frame`; needs ``t``): the answer's pressures are then the valves' command
+        and its ``render`` the plan it leads to."""
         self._next_id += 1
         frame = frame or self.frame
         msg = plan_body(
@@ -361,8 +394,56 @@ class PlanStream(_Closing):
             deadline_ms=deadline_ms,
         )
         msg["id"] = self._next_id
+        if t is not None:
+            msg["t"] = float(t)
+        if render is not None:
+            msg["render"] = render
         answer = self.send_raw(json.dumps(msg))
         if "error" in answer:
             err = answer["error"]
             raise ServiceError(answer.get("status_code", 422), err.get("detail"), err.get("errors"))
         return schemas.StreamAnswer.model_validate(answer)
+
+
+class RenderSession:
+    """A rendering session on a :class:`PlanStream` for one band, fed the simulation's frames
+    (``exoserve simulate --service``; the ``RemoteSession`` of
+    :class:`exoserve.simulation.controllers.Render`): each frame is one message (robot frame)
+    and its answer's command (pa, pb) [kPa] comes back with the plan's status."""
+
+    def __init__(
+        self, stream: PlanStream, target: dict, arm: str = "right", deadline_ms: float | None = None
+    ) -> None:
+        self.stream, self.target, self.arm, self.deadline_ms = stream, target, arm, deadline_ms
+        self._start: list | None = None
+
+    def open(self, start: Any) -> None:
+        """The next frame opens the session anew at the start posture [rad]."""
+        self._start = _floats(start)
+
+    def step(self, frame: Any) -> tuple[Any, Any, str]:
+        """Send one :class:`exoserve.planning.render.Frame`; (pa, pb) [kPa] as NumPy arrays and
+        the status."""
+        import numpy as np
+
+        intent = frame.intent
+        part = render_frame(
+            qd=frame.qd,
+            hand_velocity=None if intent is None else intent.velocity,
+            hand_acceleration=None if intent is None else intent.acceleration,
+            intent_t=None if intent is None else intent.t,
+            injected_energy=frame.injected,
+            posture=self._start,
+            restart=self._start is not None,
+        )
+        self._start = None
+        answer = self.stream.plan(
+            frame.q,
+            self.target,
+            arm=self.arm,
+            frame="robot",
+            deadline_ms=self.deadline_ms,
+            t=frame.t,
+            render=part,
+        )
+        return np.array(answer.pressure_a), np.array(answer.pressure_b), answer.status

@@ -322,7 +322,8 @@ class _Child:
         from exoserve.errors import InputError
 
         service = self.service
-        for seq, (op, raw, until, seconds, stream, msg_id, previous, want_tap, since) in _frames(self.sock):
+        for seq, msg in _frames(self.sock):
+            op, raw, until, seconds, stream, msg_id, previous, want_tap, since, session = msg
             deadline = Deadline.until(until, seconds)
             with self.lock:
                 self.started = seq
@@ -336,7 +337,9 @@ class _Child:
                 continue
             kind, value = "ok", None
             try:
-                value = execute(service, op, None, raw, deadline, stream, msg_id, previous, want_tap, since)
+                value = execute(
+                    service, op, None, raw, deadline, stream, msg_id, previous, want_tap, since, session
+                )
             except BaseException as exc:  # handed to the awaiting route, which answers it
                 kind = "error"
                 if not isinstance(exc, InputError):  # a bug: its traceback goes with it

@@ -30,6 +30,7 @@ from exoserve.api.validation import validation_errors
 from exoserve.deadline import Deadline
 from exoserve.errors import InputError
 from exoserve.planning.planner import Previous
+from exoserve.planning.render import SessionState
 
 PLAN = "plan"
 KINEMATICS = "kinematics"
@@ -64,6 +65,10 @@ class Work:
             frame of the valves of it).
         since: a stream message with ``t``: the last answer's (pressure_a, pressure_b) [kPa]
             and the time from its ``t`` to this one's [s] (the valves' reach).
+        session: a rendering-session message: the arm's
+            :class:`~exoserve.planning.render.SessionState` before it (None: it opens the
+            session). The lane keeps no session: the state travels with each message and its
+            successor comes back in :attr:`PlanOutcome.session`.
     """
 
     op: str
@@ -75,6 +80,7 @@ class Work:
     msg_id: Any = None
     previous: tuple[list[float], list[float]] | None = None
     since: tuple[list[float], list[float], float] | None = None
+    session: SessionState | None = None
 
     def message(self, want_tap: bool) -> tuple:
         """What is sent to a lane process (picklable, without the model): the arguments of
@@ -89,6 +95,7 @@ class Work:
             self.previous,
             want_tap,
             self.since,
+            self.session,
         )
 
     def deadline(self) -> Deadline:
@@ -113,7 +120,8 @@ class LaneUnavailable(Exception):
 
 class PlanOutcome(NamedTuple):
     """A plan's answer: the JSON body, what the metrics and the stream keep (status, model,
-    pressures [kPa]), and for the live viewer (arm, q, target, PlanResult) when asked."""
+    pressures [kPa]: a rendering session's command), and for the live viewer (arm, q, target,
+    PlanResult) when asked."""
 
     body: bytes
     status: str
@@ -121,6 +129,7 @@ class PlanOutcome(NamedTuple):
     pressure_a: list[float]
     pressure_b: list[float]
     tap: tuple | None = None
+    session: SessionState | None = None  # a rendering-session message's state after it
 
 
 class _Catch:
@@ -160,6 +169,7 @@ def execute(
     previous: tuple | None = None,
     want_tap: bool = False,
     since: tuple | None = None,
+    session: SessionState | None = None,
 ) -> PlanOutcome | bytes:
     """Run one request on ``service`` (see the module's docstring); a plan within
     ``deadline``, which the lane keeps so that it can cancel it (the client went away)."""
@@ -183,16 +193,21 @@ def execute(
         reach = (Previous(np.asarray(a, dtype=float), np.asarray(b, dtype=float)), float(dt))
     catch = _Catch() if want_tap else None
     service.tap = catch
-    answer, res = service.plan(req, prev, deadline, reach)  # type: ignore[arg-type]
+    state = None
+    if stream and getattr(req, "render", None) is not None:  # the arm's rendering session
+        answer, res, state = service.render(req, session, deadline)  # type: ignore[arg-type]
+    else:
+        answer, res = service.plan(req, prev, deadline, reach)  # type: ignore[arg-type]
     if stream:
         answer["id"] = msg_id
     return PlanOutcome(
         dumps(answer),
         res.status,
         res.stiffness_model,
-        res.pressure_a.tolist(),
-        res.pressure_b.tolist(),
+        np.asarray(answer["pressure_a"], dtype=float).tolist(),
+        np.asarray(answer["pressure_b"], dtype=float).tolist(),
         None if catch is None else catch.last,
+        state,
     )
 
 

@@ -176,6 +176,7 @@ class ThreadLane:
                     work.previous,
                     self.tap is not None,
                     work.since,
+                    work.session,
                 )
                 error = None
             except BaseException as exc:  # handed to the awaiting route, which answers it

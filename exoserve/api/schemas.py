@@ -151,11 +151,58 @@ _T_DOC = (
 )
 
 
+class RenderFrame(_Request):
+    """A stream message's part that plans it in the arm's rendering session (docs/api.md)."""
+
+    qd: Vec4 | None = Field(
+        None,
+        description="joint velocities J1..J4 at q [rad/s]; default: estimated from the last two "
+        "session messages' q and t",
+    )
+    hand_velocity: Vec3 | None = Field(
+        None,
+        description="the intended hand velocity [m/s] at intent_t (message frame), e.g. the "
+        "exercise's nominal motion; default: the hand velocity of qd (or of its estimate)",
+    )
+    hand_acceleration: Vec3 | None = Field(
+        None,
+        description="the intended hand acceleration [m/s^2] at intent_t (message frame), never "
+        "the measured one; with it (or hand_velocity) the arm's inverse dynamics of the intended "
+        "motion is fed forward",
+    )
+    intent_t: Finite | None = Field(
+        None,
+        description="the time [s, the client's clock of t] at which hand_velocity and "
+        "hand_acceleration hold (extrapolated at constant acceleration); default: t",
+    )
+    injected_energy: Finite | None = Field(
+        None,
+        description="the energy [J] the device has put into the user beyond the ideal band's, "
+        "where the client measures it (the passivity observer's input: above 0 the feedforward "
+        "and the valve lead back off); default: not measured (the observer holds)",
+    )
+    posture: Vec4 | None = Field(
+        None,
+        description="the posture reference [rad] of the redundant joint, within the actuation "
+        "ranges: read when the session opens (default: that message's q)",
+    )
+    restart: bool = Field(
+        False, description="open the arm's session anew at this message (its valves' state forgotten)"
+    )
+
+
 class StreamRequest(PlanRequest):
     """One WebSocket message: a plan request with an optional id echoed in the answer."""
 
     id: str | int | None = Field(None, description="echoed back in the answer")
     t: Finite | None = Field(None, description=_T_DOC.format(what="message on this arm"))
+    render: RenderFrame | None = Field(
+        None,
+        description="plan in the arm's rendering session (opt-in; docs/api.md): the service keeps "
+        "the arm's state between messages (valves, posture reference, velocity estimate) and "
+        "answers the valves' command that leads to the plan, with the intended motion's inverse "
+        "dynamics fed forward. Needs t; the first such message on an arm opens the session",
+    )
 
 
 class TrajectoryPoint(_Request):
@@ -364,8 +411,30 @@ class PlanResponse(_Response):
     infeasible_joints: list[str] = Field(description="joints that cannot hold their torque")
 
 
+class RenderAnswer(_Response):
+    """What a rendering-session answer adds (its pressure_a, pressure_b are the command)."""
+
+    plan_pressure_a: list[float] = Field(
+        description="bundle-a pressures of the plan the command leads to [kPa]"
+    )
+    plan_pressure_b: list[float] = Field(
+        description="bundle-b pressures of the plan the command leads to [kPa]"
+    )
+    q_ref: list[float] = Field(description="the reference posture the plan is for [rad]")
+    feedforward_torque: list[float] = Field(
+        description="the intended motion's inverse dynamics in the torque command [N m]"
+    )
+    alpha: float = Field(description="the passivity observer's share of feedforward and lead [1]")
+    opened: bool = Field(description="this message opened the session")
+
+
 class StreamAnswer(PlanResponse):
     id: str | int | None = Field(None, description="the request's id")
+    render: RenderAnswer | None = Field(
+        None,
+        description="rendering-session messages only: pressure_a and pressure_b are then the "
+        "valves' command (the lead's), and this holds the plan it leads to",
+    )
 
 
 class StreamError(_Response):

@@ -33,10 +33,16 @@ from exoserve.planning import targets
 from exoserve.planning.planner import OBJECTIVES, Planner, PlanResult, Previous, TrajectoryPoint
 from exoserve.planning.plans import STATUS_MEANINGS
 from exoserve.planning.rate_limit import RateLimit
+from exoserve.planning.render import Frame, Intent, Renderer, SessionState, ValveLead, copy_state
 from exoserve.stiffness.exoskeleton import Exoskeleton
+from exoserve.stiffness.inverse_dynamics import InverseDynamics
 from exoserve.stiffness.joint_space import ALONG, STIFFNESS_MODELS
 
 PLAN_FIELDS = frozenset(schemas.PlanResponse.model_fields)
+RENDER_NEEDS_T = (
+    "render: a rendering-session message needs t, the client's clock [s] (the valves' model and "
+    "the velocity estimate count from it)"
+)
 
 
 class TooManyPoints(InputError):
@@ -380,6 +386,7 @@ class Service:
             name: Planner(arm, cfg.limits, cfg.planning, valves=cfg.valves, controller=cfg.controller)
             for name, arm in self.exo.arms.items()
         }
+        self.renderers: dict[str, Renderer] = {}  # built at an arm's first rendering session
         self.model_info = self._model_info()
         # called with (arm, q [rad], target, PlanResult) after each single plan: the live viewer
         self.tap: Callable[[str, np.ndarray, targets.Target, PlanResult], None] | None = None
@@ -509,6 +516,99 @@ class Service:
             None if since is None else self.rate_limit(*since),
         )
         return plan_response(res, req.frame), res
+
+    def renderer(self, arm: str) -> Renderer:
+        """The arm's rendering-session step (:mod:`exoserve.planning.render`), with the parameter
+        file's valves (``[valves]``, ``[pressure]``), frame (``[controller] frame_rate``), sensed
+        pose's age (``[controller] sensor_delay``) and joint damping (``[dynamics]``), as the
+        simulation's ``render`` controller has them."""
+        planner = self._planner(arm)
+        found = self.renderers.get(arm)
+        if found is None:
+            cfg = self.exo.config
+            lead = ValveLead(
+                cfg.valves.time_constant, cfg.valves.max_rate, cfg.pressure.min_kpa, cfg.pressure.max_kpa
+            )
+            dynamics = InverseDynamics(self.exo.arm(arm).chain, cfg.dynamics.joint_damping)
+            found = Renderer(
+                planner,
+                1.0 / cfg.controller.frame_rate,
+                lead,
+                sensor_delay=cfg.controller.sensor_delay,
+                dynamics=dynamics,
+            )
+            self.renderers[arm] = found
+        return found
+
+    def render(
+        self, req: schemas.StreamRequest, state: SessionState | None, deadline: Deadline | None = None
+    ) -> tuple[dict, PlanResult, SessionState]:
+        """A rendering-session message (``req.render`` set): the answer (pressure_a, pressure_b
+        the valves' command [kPa]; ``render`` the plan it leads to), the plan, and the session's
+        state after it. ``state``: the arm's session before it (None: this message opens it; it
+        is not changed). ``deadline``: as :meth:`plan` (both plans of an opening message).
+
+        Raises:
+            InputError: no t, t not after the session's last, a posture or q out of range, and
+                as :meth:`plan`."""
+        frame = req.render
+        if frame is None:
+            raise ValueError("Service.render needs a message with render")
+        if req.t is None:
+            raise InputError(RENDER_NEEDS_T)
+        renderer = self.renderer(req.arm)
+        target = to_target(req.target, req.frame)
+        options = {
+            "hand_force": _optional_vec(req.hand_force, req.frame),
+            "objective": req.objective,
+            "previous": to_previous(req.previous),
+            "stiffness_model": req.stiffness_model,
+            "pressure_weight": req.pressure_weight,
+            "deadline": deadline if deadline is not None else self.deadline(req.deadline_ms),
+        }
+        opened = state is None or frame.restart
+        if opened:
+            start = req.q if frame.posture is None else frame.posture
+            try:
+                state = renderer.open(target, np.array(start), **options)
+            except InputError as exc:
+                if frame.posture is not None:
+                    exc.args = (f"render.posture: {exc}",)
+                raise
+        else:
+            assert state is not None
+            if state.t_last is not None and not req.t > state.t_last:
+                raise InputError(
+                    f"t: {req.t:g} s is not after the rendering session's last t on the {req.arm} "
+                    f"arm ({state.t_last:g} s): t must increase from one message to the next "
+                    "(render.restart opens the session anew)"
+                )
+            state = copy_state(state)  # the caller's stays as it was if this one fails
+        intent = None
+        if frame.hand_velocity is not None or frame.hand_acceleration is not None:
+            acceleration = _optional_vec(frame.hand_acceleration, req.frame)
+            intent = Intent(
+                req.t if frame.intent_t is None else frame.intent_t,
+                _optional_vec(frame.hand_velocity, req.frame),
+                np.zeros(3) if acceleration is None else acceleration,
+            )
+        qd = None if frame.qd is None else np.array(frame.qd)
+        step = renderer.step(
+            state, target, Frame(req.t, np.array(req.q), qd, intent, frame.injected_energy), **options
+        )
+        answer = plan_response(step.plan, req.frame)
+        answer["pressure_a"], answer["pressure_b"] = step.command_a.tolist(), step.command_b.tolist()
+        answer["render"] = {
+            "plan_pressure_a": step.plan.pressure_a.tolist(),
+            "plan_pressure_b": step.plan.pressure_b.tolist(),
+            "q_ref": step.q_ref.tolist(),
+            "feedforward_torque": step.feedforward.tolist(),
+            "alpha": step.alpha,
+            "opened": opened,
+        }
+        if self.tap is not None:
+            self.tap(req.arm, step.q_ref, target, step.plan)
+        return answer, step.plan, state
 
     def rate_limit(self, previous: Previous, dt: float) -> RateLimit:
         """The valves' reach in ``dt`` [s] from the ``previous`` commanded pressures [kPa]

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Callable
+from typing import Protocol
 
 import numpy as np
 
@@ -142,6 +143,16 @@ def _still(t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.zeros(3), np.zeros(3), np.zeros(3)
 
 
+class RemoteSession(Protocol):
+    """A rendering session run elsewhere (a live service's stream, ``exoserve simulate
+    --service``): :meth:`open` makes the next frame open it anew at the start posture [rad];
+    :meth:`step` sends a frame and returns the commanded (pa, pb) [kPa] and the plan's status."""
+
+    def open(self, start: np.ndarray) -> None: ...
+
+    def step(self, frame: Frame) -> tuple[np.ndarray, np.ndarray, str]: ...
+
+
 class Render(Controller):
     """The rendering controller (module doc): :class:`exoserve.planning.render.Renderer`, the
     stream's rendering session's own step, fed each frame as a client would feed the session.
@@ -154,6 +165,7 @@ class Render(Controller):
     sensor_delay = 0.0
     dynamics: InverseDynamics | None = None
     observe: bool = True  # the passivity observer scales the feedforward and the lead
+    remote: RemoteSession | None = None  # the session run by a live service instead
 
     def configure(
         self,
@@ -190,6 +202,8 @@ class Render(Controller):
         self.state = SessionState.at_start(self.start, (self.first.pressure_a, self.first.pressure_b))
         self.last_feedforward = np.zeros(self.planner.h)
         self.frames: list[Frame] = []  # what a client would have sent the session, in order
+        if self.remote is not None:
+            self.remote.open(self.start)
 
     @property
     def observer(self) -> PassivityObserver:
@@ -208,6 +222,10 @@ class Render(Controller):
     ) -> tuple[np.ndarray, np.ndarray]:
         frame = self.frame_input(q, t, injected)
         self.frames.append(frame)
+        if self.remote is not None:
+            pa, pb, status = self.remote.step(frame)
+            self.statuses[status] = self.statuses.get(status, 0) + 1
+            return pa, pb
         step = self.session.step(self.state, self.target, frame, objective=self.objective)
         self.statuses[step.plan.status] = self.statuses.get(step.plan.status, 0) + 1
         self.last, self.q_ref, self.last_feedforward = step.plan, step.q_ref, step.feedforward

@@ -16,6 +16,11 @@ origins (``EXOSERVE_CORS_ORIGINS``) nor the service's own address (clients that 
 are not checked), 4401 for a missing or wrong key, 1009 for a message above
 ``EXOSERVE_MAX_MESSAGE_BYTES``, 1013 when ``EXOSERVE_MAX_STREAMS`` streams are open
 (exoserve/api/middleware.py), 1012 when the server stops.
+
+A message with ``render`` plans in the arm's *rendering session* (opt-in; without it a message
+plans as above): the connection keeps, per arm, the state of
+:class:`exoserve.planning.render.Renderer` (the simulation's ``render`` controller) and the
+answer's pressures are the valves' command that leads to the plan (docs/api.md).
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import json
 import logging
 import time
 
+import numpy as np
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
@@ -35,8 +41,9 @@ from exoserve.api.lane_work import PLAN, LaneUnavailable, PlanOutcome, Work
 from exoserve.api.lanes import Lanes
 from exoserve.api.responses import dumps
 from exoserve.api.schemas import StreamRequest
-from exoserve.api.service import Service
+from exoserve.api.service import RENDER_NEEDS_T, Service
 from exoserve.errors import InputError
+from exoserve.planning.render import SessionState, copy_state
 
 router = APIRouter(tags=["planner"])
 logger = logging.getLogger("exoserve.stream")
@@ -66,6 +73,7 @@ async def plan_stream(ws: WebSocket) -> None:
         return
     last: dict[str, tuple[list[float], list[float]]] = {}
     clock: dict[str, float] = {}  # per arm: the t of the message that gave the last answer [s]
+    sessions: dict[str, SessionState] = {}  # per arm: its rendering session's state
     metrics = ws.app.state.metrics
     on_time_metrics = ws.app.state.on_time
     # The next message (or the disconnect) is read while a frame plans, so that a stream that
@@ -83,7 +91,9 @@ async def plan_stream(ws: WebSocket) -> None:
                 continue
             t0 = time.perf_counter()
             arrived = time.monotonic()  # the message's deadline counts from here
-            answer, out = await _answer(lanes, text, last, clock, incoming, arrived, on_time_metrics)
+            answer, out = await _answer(
+                lanes, text, (last, clock, sessions), incoming, arrived, on_time_metrics
+            )
             if answer is None:  # the stream closed while its frame planned: the plan is cancelled
                 return
             await ws.send_text(answer)
@@ -99,8 +109,7 @@ async def plan_stream(ws: WebSocket) -> None:
 async def _answer(
     lanes: Lanes,
     text: str,
-    last: dict[str, tuple[list[float], list[float]]],
-    clock: dict[str, float],
+    kept: tuple[dict[str, tuple[list[float], list[float]]], dict[str, float], dict[str, SessionState]],
     incoming: asyncio.Future,
     arrived: float,
     metrics: on_time.OnTimeMetrics | None = None,
@@ -113,7 +122,12 @@ async def _answer(
     stream's last answer on the arm (of the message's ``previous`` where it has one). (None,
     None) when the stream closed meanwhile (``incoming`` is the disconnect): the plan was
     cancelled. A message with ``t`` after one with ``t`` on the same arm is planned within the
-    valves' reach from that one's answer (``rate_limited``)."""
+    valves' reach from that one's answer (``rate_limited``). ``kept``: the connection's last
+    answers, their t and the rendering sessions' states, per arm. A message with ``render``
+    plans in the arm's rendering session (:meth:`~exoserve.api.service.Service.render`): its
+    state goes to the lane with the message and comes back with the answer; a late answer
+    (the worker's own) is recorded in it as the valves' command."""
+    last, clock, sessions = kept
     msg_id = None
     try:
         req = StreamRequest.model_validate_json(text)
@@ -123,6 +137,9 @@ async def _answer(
         # that an answer cut at its deadline stays within one frame of the valves of
         previous = last.get(req.arm)
         since = None
+        rendering = req.render is not None
+        if rendering and req.t is None:
+            raise InputError(RENDER_NEEDS_T)
         if req.t is not None and req.arm in clock and req.arm in last:
             dt = req.t - clock[req.arm]
             if not dt > 0.0:
@@ -130,10 +147,11 @@ async def _answer(
                     f"t: {req.t:g} s is not after the previous message's t on the {req.arm} arm "
                     f"({clock[req.arm]:g} s): t must increase from one message to the next"
                 )
-            since = (*last[req.arm], dt)
+            since = None if rendering else (*last[req.arm], dt)  # a session leads within reach
+        session = sessions.get(req.arm) if rendering else None
         until = arrived + seconds
         margin = lanes.settings.deadline_margin_ms * 1e-3
-        work = Work(PLAN, req, text.encode(), until, seconds, True, msg_id, previous, since)
+        work = Work(PLAN, req, text.encode(), until, seconds, True, msg_id, previous, since, session)
         fut = lanes.stream_lane().submit(work)
         spare = None
         known = last.get(req.arm)
@@ -162,6 +180,8 @@ async def _answer(
             out = spare.get()
         else:
             out = fut.result()
+        if rendering:
+            _keep_session(lanes.service, req, sessions, out, late)
         last[req.arm] = (out.pressure_a, out.pressure_b)
         if req.t is None:
             clock.pop(req.arm, None)  # the next message's t has nothing to count from
@@ -184,6 +204,24 @@ async def _answer(
     except Exception:  # a bug: logged, answered, and the stream goes on
         logger.exception("stream message failed")
         return _error(msg_id, 500, "internal error (logged); the stream stays open"), None
+
+
+def _keep_session(
+    service: Service, req: StreamRequest, sessions: dict[str, SessionState], out: PlanOutcome, late: bool
+) -> None:
+    """The arm's session after a rendering message: the lane's, or for the worker's own (late)
+    answer the last one with that answer recorded as the valves' command (no session yet: none)."""
+    if not late:
+        if out.session is not None:
+            sessions[req.arm] = out.session
+        return
+    state = sessions.get(req.arm)
+    if state is None or (req.render is not None and req.render.restart):
+        return
+    state = copy_state(state)
+    command = np.concatenate([out.pressure_a, out.pressure_b])
+    service.renderer(req.arm).commanded(state, command, float(req.t or 0.0), np.array(req.q))
+    sessions[req.arm] = state
 
 
 def _closed(incoming: asyncio.Future) -> bool:

@@ -321,6 +321,40 @@ class PlanResponse(Answer):
     """
 
 
+class RenderAnswer(Answer):
+    """
+    What a rendering-session answer adds (its pressure_a, pressure_b are the command).
+    """
+
+    model_config = ConfigDict(
+        extra="allow",
+    )
+    alpha: Annotated[float, Field(title="Alpha")]
+    """
+    the passivity observer's share of feedforward and lead [1]
+    """
+    feedforward_torque: Annotated[list[float], Field(title="Feedforward Torque")]
+    """
+    the intended motion's inverse dynamics in the torque command [N m]
+    """
+    opened: Annotated[bool, Field(title="Opened")]
+    """
+    this message opened the session
+    """
+    plan_pressure_a: Annotated[list[float], Field(title="Plan Pressure A")]
+    """
+    bundle-a pressures of the plan the command leads to [kPa]
+    """
+    plan_pressure_b: Annotated[list[float], Field(title="Plan Pressure B")]
+    """
+    bundle-b pressures of the plan the command leads to [kPa]
+    """
+    q_ref: Annotated[list[float], Field(title="Q Ref")]
+    """
+    the reference posture the plan is for [rad]
+    """
+
+
 class StiffnessResponse(Answer):
     model_config = ConfigDict(
         extra="allow",
@@ -471,6 +505,10 @@ class StreamAnswer(Answer):
     principal_stiffness: Annotated[list[float] | None, Field(title="Principal Stiffness")] = None
     """
     reached, ascending [N/m]
+    """
+    render: RenderAnswer | None = None
+    """
+    rendering-session messages only: pressure_a and pressure_b are then the valves' command (the lead's), and this holds the plan it leads to
     """
     residual: Annotated[float | None, Field(title="Residual")] = None
     """
