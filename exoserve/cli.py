@@ -4,6 +4,7 @@ It only parses arguments and prints; the work is in the library."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -305,6 +306,51 @@ def _simulate(args: argparse.Namespace) -> int:
         if args.sweep:
             print("exoserve: error: --push and --sweep: choose one", file=sys.stderr)
             return 2
+    remote = None
+    if args.service is not None:
+        if args.sweep or args.random is not None:
+            print("exoserve: error: --service runs the table only (not --sweep)", file=sys.stderr)
+            return 2
+        if args.valve_ms is not None or args.valve_rate is not None:
+            print(
+                "exoserve: error: --service: the valves are the service's parameter file's", file=sys.stderr
+            )
+            return 2
+        if args.objective != "min_pressure" or args.rate_limited or args.no_feedforward or args.no_valve_lead:
+            print(
+                "exoserve: error: --service: the service's session plans min_pressure with the "
+                "feedforward and the lead (drop --objective, --rate-limited, --no-feedforward, "
+                "--no-valve-lead)",
+                file=sys.stderr,
+            )
+            return 2
+        from exoserve.client import Client, RenderSession, ServiceError, band
+
+        client = Client(args.service, api_key=os.environ.get("EXOSERVE_API_KEY") or None, timeout=60.0)
+        try:
+            theirs = client.model().parameters_sha256
+        except ServiceError as exc:
+            client.close()
+            print(f"exoserve: error: --service: {exc.detail}", file=sys.stderr)
+            return 2
+        from exoserve.api.service import parameters_sha256
+
+        if theirs != parameters_sha256(args.config):
+            client.close()
+            print(
+                "exoserve: error: --service: the service's parameter file is not --config's "
+                f"(SHA-256 {theirs[:12]}... against {parameters_sha256(args.config)[:12]}...): "
+                "simulate with the file the service loaded",
+                file=sys.stderr,
+            )
+            return 2
+        stream = client.stream(timeout=60.0)
+
+        def remote(sc):
+            b = sc.band.target()
+            target = band(b.anchor, b.stiffness, b.rest_length, b.along)
+            return RenderSession(stream, target, scene.arm, realtime=args.realtime)
+
     if args.sweep:
         taus = [t / 1e3 for t in _numbers(args.sweep.split(","))]
         summaries = valve_sweep(
@@ -321,21 +367,26 @@ def _simulate(args: argparse.Namespace) -> int:
         )
         paths: list = []
     else:
-        summaries, paths = run_table(
-            scene,
-            cfg,
-            controllers,
-            speeds,
-            valve_time_constant=None if args.valve_ms is None else args.valve_ms / 1e3,
-            out=args.out,
-            figures=not args.no_figures,
-            objective=args.objective,
-            rate_limited=args.rate_limited,
-            push=push,
-            feedforward=not args.no_feedforward,
-            valve_lead=not args.no_valve_lead,
-            passivity_observer=not args.no_passivity_observer,
-        )
+        with contextlib.ExitStack() as stack:
+            if remote is not None:
+                stack.callback(client.close)
+                stack.callback(stream.close)
+            summaries, paths = run_table(
+                scene,
+                cfg,
+                controllers,
+                speeds,
+                valve_time_constant=None if args.valve_ms is None else args.valve_ms / 1e3,
+                out=args.out,
+                figures=not args.no_figures,
+                objective=args.objective,
+                rate_limited=args.rate_limited,
+                push=push,
+                feedforward=not args.no_feedforward,
+                valve_lead=not args.no_valve_lead,
+                passivity_observer=not args.no_passivity_observer,
+                remote=remote,
+            )
     if args.json:
         print(json.dumps([s.as_dict() for s in summaries], indent=2))
     else:
@@ -631,6 +682,19 @@ def build_parser() -> argparse.ArgumentParser:
         "each controller's median, p90 and worst, and the runs that inject energy (default speed 0.3 m/s)",
     )
     sm.add_argument("--seed", type=int, default=0, help="the random scenes' seed (default 0)")
+    sm.add_argument(
+        "--service",
+        metavar="URL",
+        help="run the render controller in a live service's stream (its rendering session, "
+        "e.g. http://127.0.0.1:8000; the key from EXOSERVE_API_KEY): one message per frame, "
+        "the service's parameter file's valves and frame rate; the other controllers in process",
+    )
+    sm.add_argument(
+        "--realtime",
+        action="store_true",
+        help="with --service: send the frames at the frame rate of the wall clock (default: each "
+        "as soon as the last is answered)",
+    )
     sm.add_argument("--out", help="folder for the CSVs, the figures and summary.json")
     sm.add_argument("--no-figures", action="store_true", help="no PNGs in --out")
     sm.add_argument("--json", action="store_true", help="print the summaries as JSON")

@@ -412,14 +412,22 @@ class RenderSession:
     and its answer's command (pa, pb) [kPa] comes back with the plan's status."""
 
     def __init__(
-        self, stream: PlanStream, target: dict, arm: str = "right", deadline_ms: float | None = None
+        self,
+        stream: PlanStream,
+        target: dict,
+        arm: str = "right",
+        deadline_ms: float | None = None,
+        realtime: bool = False,
     ) -> None:
         self.stream, self.target, self.arm, self.deadline_ms = stream, target, arm, deadline_ms
+        self.realtime = realtime  # each frame leaves at its t on the wall clock (from the first)
         self._start: list | None = None
+        self._clock: float | None = None
 
     def open(self, start: Any) -> None:
         """The next frame opens the session anew at the start posture [rad]."""
         self._start = _floats(start)
+        self._clock = None
 
     def step(self, frame: Any) -> tuple[Any, Any, str]:
         """Send one :class:`exoserve.planning.render.Frame`; (pa, pb) [kPa] as NumPy arrays and
@@ -437,6 +445,15 @@ class RenderSession:
             restart=self._start is not None,
         )
         self._start = None
+        if self.realtime:
+            import time
+
+            now = time.monotonic()
+            if self._clock is None:
+                self._clock = now - frame.t
+            wait = self._clock + frame.t - now
+            if wait > 0:
+                time.sleep(wait)
         answer = self.stream.plan(
             frame.q,
             self.target,

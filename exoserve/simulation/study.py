@@ -9,14 +9,14 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from exoserve.model.config import ExoConfig
-from exoserve.simulation.controllers import CONTROLLERS
+from exoserve.simulation.controllers import CONTROLLERS, RemoteSession, Render
 from exoserve.simulation.output import write_csv, write_figure
 from exoserve.simulation.run import Simulator, Trace
-from exoserve.simulation.scenario import SceneFile, scenarios
+from exoserve.simulation.scenario import Scenario, SceneFile, scenarios
 from exoserve.simulation.summary import Summary, summarize
 from exoserve.simulation.user import ForceProfile
 
@@ -39,6 +39,7 @@ def run_table(
     feedforward: bool = True,
     valve_lead: bool = True,
     passivity_observer: bool = True,
+    remote: Callable[[Scenario], RemoteSession] | None = None,
 ) -> tuple[list[Summary], list[Path]]:
     """Each controller at each speed [m/s] (default: the scene's) with the valves of ``config``
     (``valve_time_constant`` [s] overrides), planned with ``objective`` (``min_pressure``, or
@@ -46,7 +47,9 @@ def run_table(
     where ``rate_limited``; the summaries and the files written to ``out``. ``push``: the user
     pushes with this force profile instead of moving along the path (one run per controller,
     from the scene's start posture; files tagged ``push``). ``feedforward``, ``valve_lead``:
-    the ``render`` controller's parts (:meth:`Simulator.controller`)."""
+    the ``render`` controller's parts (:meth:`Simulator.controller`). ``remote``: the
+    ``render`` controller's session for a scenario run elsewhere (``exoserve simulate
+    --service``: a live service's stream), fed the same frames."""
     bad = [c for c in controllers if c not in CONTROLLERS]
     if bad:
         raise ValueError(f"controllers must be among {list(CONTROLLERS)}, got {bad}")
@@ -62,19 +65,18 @@ def run_table(
     for sc in runs:
         traces: list[Trace] = []
         for name in controllers:
-            trace = sim.run(
+            ctl = sim.controller(
+                name,
                 sc,
-                sim.controller(
-                    name,
-                    sc,
-                    objective,
-                    rate_limited=rate_limited,
-                    feedforward=feedforward,
-                    valve_lead=valve_lead,
-                    passivity_observer=passivity_observer,
-                ),
-                push=push,
+                objective,
+                rate_limited=rate_limited,
+                feedforward=feedforward,
+                valve_lead=valve_lead,
+                passivity_observer=passivity_observer,
             )
+            if remote is not None and isinstance(ctl, Render):
+                ctl.remote = remote(sc)
+            trace = sim.run(sc, ctl, push=push)
             traces.append(trace)
             summaries.append(summarize(trace))
             tag = "push" if push is not None else _tag(sc.path.speed)

@@ -13,6 +13,7 @@ from websockets.sync.client import connect
 from exoserve.model.config import load_config
 from exoserve.simulation.run import Simulator
 from exoserve.simulation.scenario import load_scene_file, scenarios, with_changes
+from tests.conftest import free_port
 
 Q = [0.7, 0.26, 0.78, 0.17]
 BAND = {"kind": "band", "anchor": [0.35, -0.25, -0.75], "stiffness": 100.0}
@@ -204,3 +205,25 @@ def test_without_an_intent_the_velocity_estimate_predicts_but_feeds_nothing_forw
         np.testing.assert_allclose(np.array(estimated["position"]) - x2, want, atol=2e-5)
         fed = ask(q=q2, t=0.3, render={"hand_acceleration": [0.0, 0.0, 2.0]})
         assert max(abs(x) for x in fed["render"]["feedforward_torque"]) > 1e-3
+
+
+def test_simulate_with_service_drives_the_live_stream_and_gives_the_in_process_figures(server, capsys):
+    """`exoserve simulate --service URL`: the render controller's frames go to a real server's
+    rendering session; its summaries are the in-process run's (same parameter file); a
+    service that does not answer, or options the session cannot honour, are a clean exit 2."""
+    from exoserve.cli import main
+
+    args = ["simulate", "--controller", "render", "--speed", "0.3", "--stretch", "0.05", "--json"]
+    assert main(args) == 0
+    here = json.loads(capsys.readouterr().out)
+    assert main([*args, "--service", server]) == 0
+    there = json.loads(capsys.readouterr().out)
+    assert there == here
+    assert sum(here[0]["plan_statuses"].values()) > 20
+    assert main([*args, "--service", server, "--valve-ms", "10"]) == 2
+    assert "valves" in capsys.readouterr().err
+    assert main([*args, "--service", server, "--no-feedforward"]) == 2
+    assert "--no-feedforward" in capsys.readouterr().err
+    dead = f"http://127.0.0.1:{free_port()}"
+    assert main([*args, "--service", dead]) == 2
+    assert "no answer" in capsys.readouterr().err

@@ -140,7 +140,8 @@ async def _answer(
         rendering = req.render is not None
         if rendering and req.t is None:
             raise InputError(RENDER_NEEDS_T)
-        if req.t is not None and req.arm in clock and req.arm in last:
+        restart = rendering and req.render is not None and req.render.restart
+        if req.t is not None and req.arm in clock and req.arm in last and not restart:
             dt = req.t - clock[req.arm]
             if not dt > 0.0:
                 raise InputError(
