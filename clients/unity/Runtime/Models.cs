@@ -234,6 +234,36 @@ namespace Exoserve
         // s, the client's clock: with the previous message's t on this arm, no more pressure
         // change than the valves make in between (status rate_limited where that binds)
         [JsonProperty("t", NullValueHandling = NullValueHandling.Ignore)] public double? T;
+        // set: plan in the arm's rendering session (needs T; the answer's pressures are the
+        // valves' command that leads to the plan, Render holds the plan)
+        [JsonProperty("render", NullValueHandling = NullValueHandling.Ignore)] public RenderFrame Render;
+    }
+
+    // A stream message's rendering-session part; every field optional (frame: the message's).
+    [Preserve]
+    public class RenderFrame
+    {
+        [JsonProperty("qd", NullValueHandling = NullValueHandling.Ignore)] public double[] Qd;  // rad/s, J1..J4
+        // m/s and m/s^2: the intended hand motion at IntentT (default the message's t)
+        [JsonProperty("hand_velocity", NullValueHandling = NullValueHandling.Ignore)] public double[] HandVelocity;
+        [JsonProperty("hand_acceleration", NullValueHandling = NullValueHandling.Ignore)] public double[] HandAcceleration;
+        [JsonProperty("intent_t", NullValueHandling = NullValueHandling.Ignore)] public double? IntentT;  // s
+        // J, the energy put into the user beyond the ideal band's, where measured
+        [JsonProperty("injected_energy", NullValueHandling = NullValueHandling.Ignore)] public double? InjectedEnergy;
+        // rad: the redundant joint's reference, read when the session opens (default: q)
+        [JsonProperty("posture", NullValueHandling = NullValueHandling.Ignore)] public double[] Posture;
+        [JsonProperty("restart")] public bool Restart;  // open the session anew
+    }
+
+    [Preserve]
+    public class RenderAnswer
+    {
+        [JsonProperty("plan_pressure_a")] public double[] PlanPressureA;  // kPa, the plan led to
+        [JsonProperty("plan_pressure_b")] public double[] PlanPressureB;
+        [JsonProperty("q_ref")] public double[] QRef;  // rad, the posture planned at
+        [JsonProperty("feedforward_torque")] public double[] FeedforwardTorque;  // N m
+        [JsonProperty("alpha")] public double Alpha;  // the passivity observer's share
+        [JsonProperty("opened")] public bool Opened;  // this message opened the session
     }
 
     [Preserve]
@@ -272,6 +302,7 @@ namespace Exoserve
     public class StreamAnswer : PlanResponse
     {
         [JsonProperty("id")] public MessageId? Id;
+        [JsonProperty("render")] public RenderAnswer Render;  // rendering-session answers only
     }
 
     [Preserve]

@@ -92,6 +92,21 @@ namespace Exoserve
         /// <summary>Plan over the WebSocket stream (false: over HTTP). Forced false where
         /// the platform has no stream (WebGL).</summary>
         public bool UseStream = true;
+        /// <summary>Plan in the service's rendering session (docs/api.md): every stream message
+        /// carries `render` (the caller's StreamRequest.Render when it has one: its Qd [rad/s],
+        /// intended HandVelocity [m/s] and HandAcceleration [m/s^2]; else an empty one, and the
+        /// service estimates the joint velocities from q and t), and the service answers the
+        /// valves' command that leads to the plan, with the arm's inverse dynamics of the
+        /// intended motion fed forward; each new stream opens a new session. The command still
+        /// moves no faster than MaxRate, which can cap the lead's steps (MaxRate above the
+        /// valves' rate lets them through; the service keeps the lead within the valves' reach).
+        /// Needs the stream: over HTTP the plans are as without it (said once). Default false:
+        /// plans at the sensed pose, as before.</summary>
+#if UNITY_5_3_OR_NEWER
+        [UnityEngine.Tooltip("Plan in the service's rendering session (stream only): the service keeps the arm's state, "
+                             + "leads the valves and feeds the intended motion's dynamics forward")]
+#endif
+        public bool RenderingSession = false;
     }
 
     /// <summary>Call Tick once per frame from the main thread; read the command with
@@ -166,6 +181,8 @@ namespace Exoserve
                 TransportNote = HttpOnlyNote;
                 this.log.Write("transport", "exoserve: " + HttpOnlyNote);
             }
+            if (this.options.RenderingSession && !useStream)
+                this.log.Write("rendering", "exoserve: " + RenderingNeedsStreamNote);
             for (int i = 0; i < 4; i++) pressureA[i] = pressureB[i] = this.options.SafePressure;
             command = CommandKind.Safe;
             state = ConnectionState.Disconnected;
@@ -295,6 +312,15 @@ namespace Exoserve
             + "fetch): one request at a time, at most one per frame, each a full HTTP round trip; expect answers "
             + "older than over the stream, and the same Hold and Safe rules when they are late";
 
+        /// <summary>What a session that asked for the rendering session says over HTTP.</summary>
+        public const string RenderingNeedsStreamNote =
+            "the rendering session needs the plan stream; over HTTP each plan is at the sensed pose, with no valve "
+            + "lead and no feedforward";
+
+        /// <summary>The messages go to the service's rendering session (RenderingSession over the
+        /// stream).</summary>
+        public bool Rendering { get { return useStream && options.RenderingSession; } }
+
         /// <summary>HttpOnlyNote when the stream was asked for and the platform has none (it is
         /// also logged once); null otherwise.</summary>
         public string TransportNote { get; private set; }
@@ -324,7 +350,8 @@ namespace Exoserve
         /// the command's pressures go as its `previous` over HTTP and on the first message of
         /// each stream, when the command is a plan's (Plan, Slewing, Hold; never Safe's 0 kPa);
         /// on the stream every message carries `t`, the session's clock, unless the caller's
-        /// StreamRequest has its own), and update State, Command and the pressures. Before the
+        /// StreamRequest has its own, and with SessionOptions.RenderingSession a `render` part,
+        /// the caller's or an empty one), and update State, Command and the pressures. Before the
         /// first plan it fetches GET /v1/model once for MaxRate (unless set). Never throws and
         /// never blocks.</summary>
         public void Tick(PlanRequest request)
@@ -577,11 +604,19 @@ namespace Exoserve
                 }
             }
             var own = request as StreamRequest;
-            if (!withT || (own != null && own.T != null) || json.Length < 2 || json[0] != '{') return json;
-            double t = Math.Max(now, lastT + 1e-6);  // the service wants t to increase
-            lastT = t;
-            return "{\"t\":" + t.ToString("R", System.Globalization.CultureInfo.InvariantCulture)
-                   + (json.Length > 2 ? "," : "") + json.Substring(1);
+            if (!withT || json.Length < 2 || json[0] != '{') return json;
+            string head = "";
+            if (options.RenderingSession && (own == null || own.Render == null))
+                head = "\"render\":{}";  // the rendering session, with what the service estimates
+            if (own == null || own.T == null)
+            {
+                double t = Math.Max(now, lastT + 1e-6);  // the service wants t to increase
+                lastT = t;
+                head = "\"t\":" + t.ToString("R", System.Globalization.CultureInfo.InvariantCulture)
+                       + (head.Length > 0 ? "," + head : "");
+            }
+            if (head.Length == 0) return json;
+            return "{" + head + (json.Length > 2 ? "," : "") + json.Substring(1);
         }
 
         static async Task<PlanResponse> Cast(Task<StreamAnswer> answer)

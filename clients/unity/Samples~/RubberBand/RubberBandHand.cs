@@ -22,7 +22,8 @@ namespace Exoserve.Samples
         public string apiKey = "";
         [Tooltip("Per message [s]: past it the stream is reopened")]
         public float timeoutSeconds = 0.5f;
-        public SessionOptions session = new SessionOptions();
+        [Tooltip("RenderingSession (on here): the service keeps the arm's state, leads the valves and feeds the motion's dynamics forward")]
+        public SessionOptions session = new SessionOptions { RenderingSession = true };
 
         [Header("Exoskeleton")]
         public Arm arm = Arm.Right;

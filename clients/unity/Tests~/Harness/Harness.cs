@@ -200,6 +200,74 @@ public static class Harness
                 Check("stream open after an error", a3.Status == PlanStatus.Ok && Close(a3.AchievedStiffness.Value, 70.0));
             }
 
+            // The rendering session: t, qd, the intended hand motion and the energy go out; the
+            // answer's pressures are the valves' command, Render the plan it leads to.
+            using (var stream = client.OpenStreamAsync().Result)
+            {
+                var frame = new RenderFrame
+                {
+                    Qd = new[] { 0.1, 0.0, 0.0, 0.0 },
+                    HandVelocity = new[] { 0.0, 0.0, 0.2 },
+                    HandAcceleration = new[] { 0.0, 0.0, 1.5 },
+                    IntentT = 10.005,
+                    InjectedEnergy = -0.01,
+                    Posture = Q,
+                };
+                var r1 = stream.PlanAsync(new StreamRequest { Q = Q, T = 10.0, Target = new BandTarget { Anchor = anchorU, Stiffness = 90.0 }, Render = frame }).Result;
+                Check("render opens the session", r1.Render != null && r1.Render.Opened && r1.Render.QRef.Length == 4
+                      && r1.Render.PlanPressureA.Length == 4 && r1.Render.Alpha == 1.0, r1.Render == null ? "no render" : "");
+                Check("render feeds the intended motion forward", r1.Render != null
+                      && r1.Render.FeedforwardTorque.Any(x => Math.Abs(x) > 1e-3));
+                var r2 = stream.PlanAsync(new StreamRequest { Q = Q, T = 10.0 + 1.0 / 90, Target = new BandTarget { Anchor = anchorU, Stiffness = 90.0 }, Render = new RenderFrame() }).Result;
+                Check("render goes on in the session", r2.Render != null && !r2.Render.Opened && r2.PressureA.Length == 4);
+                try
+                {
+                    stream.PlanAsync(new StreamRequest { Q = Q, T = 10.0, Target = new BandTarget { Anchor = anchorU, Stiffness = 90.0 }, Render = new RenderFrame() }).Wait();
+                    Check("render t going back raises", false, "no exception");
+                }
+                catch (AggregateException e)
+                {
+                    var ex = e.InnerException as ExoserveException;
+                    Check("render t going back is a 422 saying t must increase", ex != null && ex.StatusCode == 422
+                          && ex.Detail.Contains("t must increase"), e.InnerException.Message);
+                }
+                try
+                {
+                    stream.PlanAsync(new StreamRequest { Q = Q, T = 11.0, Target = new BandTarget { Anchor = anchorU, Stiffness = 90.0 },
+                                                         Render = new RenderFrame { HandAcceleration = new[] { double.NaN, 0, 0 } } }).Wait();
+                    Check("render NaN raises", false, "no exception");
+                }
+                catch (AggregateException e)
+                {
+                    var ex = e.InnerException as ExoserveException;
+                    Check("render NaN is a 422", ex != null && ex.StatusCode == 422, e.InnerException.Message);
+                }
+                var r3 = stream.PlanAsync(new StreamRequest { Q = Q, T = 12.0, Target = new BandTarget { Anchor = anchorU, Stiffness = 90.0 }, Render = new RenderFrame { Restart = true } }).Result;
+                Check("render restart opens it anew", r3.Render != null && r3.Render.Opened);
+                var plain = stream.PlanAsync(new StreamRequest { Q = Q, Target = new BandTarget { Anchor = anchorU, Stiffness = 90.0 } }).Result;
+                Check("a message without render is planned as before", plain.Render == null && Close(plain.PressureA, plan.PressureA, 1e-9, 1e-9));
+            }
+
+            // PlanSession with RenderingSession: its stream messages carry t and render; the
+            // answers are the session's (the first opened it, the later ones did not).
+            using (var rendering = new PlanSession(client, new SessionOptions { RenderingSession = true, MaxRate = 3000 }))
+            {
+                var req = new StreamRequest { Q = Q, Target = new BandTarget { Anchor = anchorU, Stiffness = 90.0 }, Objective = Objective.MinPressure };
+                var until = DateTime.UtcNow.AddSeconds(60);
+                while (rendering.Answered < 3 && DateTime.UtcNow < until)
+                {
+                    rendering.Tick(req);
+                    System.Threading.Thread.Sleep(10);
+                }
+                var sent = rendering.LastSentJson ?? "";
+                Check("PlanSession's rendering messages carry t and render", rendering.Rendering
+                      && sent.StartsWith("{\"t\":") && sent.Contains("\"render\":{}"), sent);
+                var last = rendering.LastAnswer as StreamAnswer;
+                Check("PlanSession's rendering answers are the session's", rendering.Answered >= 3 && last != null
+                      && last.Render != null && !last.Render.Opened && req.Render == null,
+                      rendering.Answered + " answers; " + (rendering.LastError ?? ""));
+            }
+
             // Ids: a string comes back as the same string; an integer as the integer.
             using (var stream = client.OpenStreamAsync().Result)
             {

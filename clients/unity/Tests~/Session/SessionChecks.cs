@@ -153,6 +153,7 @@ public static class SessionChecks
             Backoff();
             SynchronousFailures();
             Settings();
+            RenderingSessionOverHttp();
         }
         catch (Exception e)
         {
@@ -160,6 +161,19 @@ public static class SessionChecks
         }
         Console.WriteLine(failures == 0 ? "ALL PASSED (" + passes + ")" : failures + " FAILED");
         return failures == 0 ? 0 : 1;
+    }
+
+    static void RenderingSessionOverHttp()
+    {
+        var r = new Rig(new SessionOptions { MaxRate = 3000, SafeRampKPaPerSecond = 300, RenderingSession = true });
+        Check("the rendering session over HTTP is said once, plainly",
+              r.Lines.Count(l => l.Contains(PlanSession.RenderingNeedsStreamNote)) == 1 && !r.Session.Rendering,
+              string.Join(" | ", r.Lines.ToArray()));
+        r.Session.Tick(r.Request);
+        r.Session.Tick(r.Request);
+        Check("over HTTP no render part goes out (the plan endpoint has none)",
+              r.Http.Sent.Count >= 1 && r.Http.Last.Json["render"] == null, r.Http.Sent.Count > 0 ? r.Http.Last.Body : "nothing sent");
+        Check("RenderingSession is off by default", !new SessionOptions().RenderingSession);
     }
 
     static void Enums()
