@@ -324,19 +324,26 @@ def _simulate(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
             return 2
-        from exoserve.client import Client, RenderSession, ServiceError, band
+        import httpx
 
-        client = Client(args.service, api_key=os.environ.get("EXOSERVE_API_KEY") or None, timeout=60.0)
-        try:
-            theirs = client.model().parameters_sha256
-        except ServiceError as exc:
-            client.close()
-            print(f"exoserve: error: --service: {exc.detail}", file=sys.stderr)
-            return 2
         from exoserve.api.service import parameters_sha256
+        from exoserve.simulation.remote import StreamSession
 
+        key = os.environ.get("EXOSERVE_API_KEY") or None
+        try:
+            with httpx.Client(timeout=60.0, headers={"X-API-Key": key} if key else None) as http:
+                r = http.get(args.service.rstrip("/") + "/v1/model")
+            theirs = r.json()["parameters_sha256"] if r.status_code == 200 else None
+        except (httpx.HTTPError, ValueError, KeyError) as exc:
+            print(f"exoserve: error: --service: no answer from {args.service}: {exc}", file=sys.stderr)
+            return 2
+        if theirs is None:
+            print(
+                f"exoserve: error: --service: GET /v1/model answered {r.status_code}: {r.text[:200]}",
+                file=sys.stderr,
+            )
+            return 2
         if theirs != parameters_sha256(args.config):
-            client.close()
             print(
                 "exoserve: error: --service: the service's parameter file is not --config's "
                 f"(SHA-256 {theirs[:12]}... against {parameters_sha256(args.config)[:12]}...): "
@@ -344,12 +351,12 @@ def _simulate(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
             return 2
-        stream = client.stream(timeout=60.0)
+        sessions: list = []
 
         def remote(sc):
-            b = sc.band.target()
-            target = band(b.anchor, b.stiffness, b.rest_length, b.along)
-            return RenderSession(stream, target, scene.arm, realtime=args.realtime)
+            session = StreamSession(args.service, sc.band.target(), scene.arm, key, realtime=args.realtime)
+            sessions.append(session)
+            return session
 
     if args.sweep:
         taus = [t / 1e3 for t in _numbers(args.sweep.split(","))]
@@ -367,26 +374,33 @@ def _simulate(args: argparse.Namespace) -> int:
         )
         paths: list = []
     else:
-        with contextlib.ExitStack() as stack:
-            if remote is not None:
-                stack.callback(client.close)
-                stack.callback(stream.close)
-            summaries, paths = run_table(
-                scene,
-                cfg,
-                controllers,
-                speeds,
-                valve_time_constant=None if args.valve_ms is None else args.valve_ms / 1e3,
-                out=args.out,
-                figures=not args.no_figures,
-                objective=args.objective,
-                rate_limited=args.rate_limited,
-                push=push,
-                feedforward=not args.no_feedforward,
-                valve_lead=not args.no_valve_lead,
-                passivity_observer=not args.no_passivity_observer,
-                remote=remote,
-            )
+        from exoserve.simulation.remote import SessionRefused
+
+        try:
+            with contextlib.ExitStack() as stack:
+                if remote is not None:
+                    stack.callback(lambda: [session.close() for session in sessions])
+                summaries, paths = run_table(
+                    scene,
+                    cfg,
+                    controllers,
+                    speeds,
+                    valve_time_constant=None if args.valve_ms is None else args.valve_ms / 1e3,
+                    out=args.out,
+                    figures=not args.no_figures,
+                    objective=args.objective,
+                    rate_limited=args.rate_limited,
+                    push=push,
+                    feedforward=not args.no_feedforward,
+                    valve_lead=not args.no_valve_lead,
+                    passivity_observer=not args.no_passivity_observer,
+                    remote=remote,
+                )
+        except (SessionRefused, OSError, TimeoutError) as exc:
+            if remote is None:
+                raise
+            print(f"exoserve: error: --service: {exc}", file=sys.stderr)
+            return 2
     if args.json:
         print(json.dumps([s.as_dict() for s in summaries], indent=2))
     else:

@@ -227,3 +227,43 @@ def test_simulate_with_service_drives_the_live_stream_and_gives_the_in_process_f
     dead = f"http://127.0.0.1:{free_port()}"
     assert main([*args, "--service", dead]) == 2
     assert "no answer" in capsys.readouterr().err
+
+
+LIGHT_SCRIPT = """
+import math, sys
+from exoserve_client import Client, InvalidRequest, band, render
+with Client(sys.argv[1]) as c, c.stream() as s:
+    q = [0.7, 0.26, 0.78, 0.17]
+    b = band([0.35, -0.25, -0.75], 100.0)
+    one = s.plan(q, b, render=render(posture=q, hand_acceleration=[0.0, 0.0, 1.0]))
+    two = s.plan(q, b, render=render(qd=[0.1, 0, 0, 0], hand_velocity=[0, 0, 0.1], intent_t=None))
+    sent = s.last_sent
+    print("opened", one.render.opened, two.render.opened, '"t":' in sent, '"render"' in sent)
+    print("fed", max(abs(x) for x in one.render.feedforward_torque) > 1e-3)
+    try:
+        s.plan(q, b, render=render(hand_acceleration=[math.nan, 0, 0]))
+    except InvalidRequest as exc:
+        print("nan", exc.status_code, "hand_acceleration" in str(exc))
+    plain = s.plan(q, b)
+    print("plain", plain.render is None)
+"""
+
+
+def test_the_light_client_sends_t_qd_and_the_intended_motion_to_the_session(server, tmp_path):
+    """clients/python (from its source, as a user runs it): ``render(...)`` opens and goes on in
+    the session, ``t`` is added from the stream's clock, a NaN is the service's 422."""
+    import os
+    import subprocess
+    import sys
+
+    from tests.conftest import ROOT
+
+    script = tmp_path / "light_render.py"
+    script.write_text(LIGHT_SCRIPT)
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "clients" / "python" / "src")}
+    r = subprocess.run(
+        [sys.executable, str(script), server], capture_output=True, text=True, timeout=120, env=env
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "opened True False True True" in r.stdout, r.stdout
+    assert "fed True" in r.stdout and "nan 422 True" in r.stdout and "plain True" in r.stdout, r.stdout

@@ -29,7 +29,7 @@ from exoserve_client.models import (
     Trajectory,
 )
 from exoserve_client.slew import Slew
-from exoserve_client.targets import Target, band, direction, matrix, min_stiffness, vector
+from exoserve_client.targets import Target, band, direction, matrix, min_stiffness, render, vector
 
 __version__ = "0.1.0"
 __all__ = [
@@ -58,6 +58,7 @@ __all__ = [
     "direction",
     "matrix",
     "min_stiffness",
+    "render",
     "plan_body",
     "vector",
 ]

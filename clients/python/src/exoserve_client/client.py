@@ -514,14 +514,27 @@ class _StreamBase:
         self.last_sent: str | None = None  # the JSON of the last message sent, as sent
 
     def _message(self, q, target, options: dict) -> tuple[dict, int]:
+        """The message of ``Stream.plan``'s arguments: ``plan_body``'s options, ``t`` [s] and
+        ``render`` (:func:`~exoserve_client.targets.render`: the arm's rendering session; it
+        needs t, so without the caller's the stream's clock is sent, increasing)."""
         self._next_id += 1
         options = dict(options)
         t = options.pop("t", None)
+        part = options.pop("render", None)
         msg = plan_body(q, target, **options)
         msg["id"] = self._next_id
+        if part is not None:
+            msg["render"] = dict(part)
+            if t is None:
+                t = self._clock()
         if t is not None:
             msg["t"] = float(t)
         return msg, self._next_id
+
+    def _clock(self) -> float:
+        """The stream's clock [s], increasing from one call to the next."""
+        self._last_t = max(time.monotonic() - self._clock0, self._last_t + 1e-6)
+        return self._last_t
 
     def _text(self, msg: dict) -> tuple[str, float | None]:
         """What goes out on this attempt, and its t [s]: with a slew, ``t`` (the caller's, or
@@ -533,8 +546,7 @@ class _StreamBase:
             return self.last_sent, msg.get("t")
         out = dict(msg)
         if "t" not in out:
-            out["t"] = max(time.monotonic() - self._clock0, self._last_t + 1e-6)
-            self._last_t = out["t"]
+            out["t"] = self._clock()
         if self._fresh and out.get("objective") == "smooth" and "previous" not in out and self.command.known:
             out["previous"] = self.command.previous()
         self.last_sent = json.dumps(out)

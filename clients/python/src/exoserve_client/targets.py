@@ -96,3 +96,37 @@ def min_stiffness(directions: Sequence[Iterable[float]], stiffness: Iterable[flo
 
 
 __all__ = ["Target", "band", "direction", "matrix", "min_stiffness", "vector"]
+
+
+def render(
+    qd: Iterable[float] | None = None,
+    hand_velocity: Iterable[float] | None = None,
+    hand_acceleration: Iterable[float] | None = None,
+    intent_t: float | None = None,
+    injected_energy: float | None = None,
+    posture: Iterable[float] | None = None,
+    restart: bool = False,
+) -> dict:
+    """A stream message's ``render`` part (``Stream.plan(..., render=render(...))``): plan in the
+    arm's rendering session. ``qd``: joint velocities [rad/s] (default: the service estimates
+    them from the messages' q and t); ``hand_velocity`` [m/s], ``hand_acceleration`` [m/s^2]:
+    the intended hand motion at ``intent_t`` [s] (default the message's t), in the message's
+    frame; ``injected_energy`` [J]: the energy put into the user beyond the ideal band's, where
+    measured; ``posture`` [rad]: the redundant joint's reference, read when the session opens;
+    ``restart``: open it anew. Unset options are left out."""
+    part: dict = {}
+    if qd is not None:
+        part["qd"] = vector(qd, 4, "qd")
+    if hand_velocity is not None:
+        part["hand_velocity"] = vector(hand_velocity, 3, "hand_velocity")
+    if hand_acceleration is not None:
+        part["hand_acceleration"] = vector(hand_acceleration, 3, "hand_acceleration")
+    if intent_t is not None:
+        part["intent_t"] = float(intent_t)
+    if injected_energy is not None:
+        part["injected_energy"] = float(injected_energy)
+    if posture is not None:
+        part["posture"] = vector(posture, 4, "posture")
+    if restart:
+        part["restart"] = True
+    return part
