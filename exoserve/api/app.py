@@ -264,7 +264,9 @@ def _customise_openapi(app: FastAPI, settings: ServiceSettings) -> None:
         schema["x-websocket"] = {
             "/v1/plan/stream": {
                 "description": "one StreamRequest per text message; one StreamAnswer or "
-                "StreamError per answer; the connection stays open after an error",
+                "StreamError per answer; the connection stays open after an error. A message "
+                "with render plans in the arm's rendering session (needs t): the answer's "
+                "pressures are then the valves' command and its render the plan it leads to",
                 "request": {"$ref": "#/components/schemas/StreamRequest"},
                 "answer": {"$ref": "#/components/schemas/StreamAnswer"},
                 "error": {"$ref": "#/components/schemas/StreamError"},
