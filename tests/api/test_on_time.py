@@ -125,3 +125,63 @@ def test_stream_frames_whose_lanes_are_late_stay_within_the_valves_reach(served)
         assert answer["status"] in ("ok", "rate_limited", "timed_out"), answer
         assert step(answer, last) <= reach
     assert fallbacks(url, "stream") == before + 3
+
+
+def test_a_rendering_session_keeps_its_valves_model_through_late_frames(served):
+    """Frames of a rendering session whose lanes are stopped get the worker's own timed_out
+    answers; the session survives them with those answers recorded as the valves' command:
+    once the lanes serve again its answer is the one an in-process session given the same
+    frames and the same late commands computes (exoserve.api.service.Service.render and
+    Renderer.commanded), bit for bit."""
+    from exoserve.api.schemas import StreamRequest
+    from exoserve.api.service import Service
+
+    _, url, names = served
+    streams = [pid for name, pid in names.items() if name.startswith("exo-stream-")]
+    oracle = Service(ServiceSettings(plan_deadline_ms=60_000.0))
+    renderer = oracle.renderer("right")
+    state = None
+    render = {"hand_velocity": [0.0, 0.0, 0.2], "hand_acceleration": [0.0, 0.0, 1.0]}
+    late = on_time = 0
+    with connect(url.replace("http", "ws") + "/v1/plan/stream", open_timeout=30) as ws:
+
+        def frame(i: int) -> tuple[dict, dict]:
+            msg = {**BAND, "id": i, "t": i * FRAME, "render": render}
+            ws.send(json.dumps(msg))
+            answer = json.loads(ws.recv(timeout=30))
+            assert answer["id"] == i and "error" not in answer, answer
+            return msg, answer
+
+        def follow(msg: dict, answer: dict) -> dict | None:
+            """The oracle's session after ``answer`` (None: the lane's answer, compared)."""
+            nonlocal state, late, on_time
+            if answer.get("render") is None:  # the worker's own answer
+                assert answer["status"] == "timed_out", answer
+                late += 1
+                if state is not None:
+                    command = np.array(answer["pressure_a"] + answer["pressure_b"])
+                    renderer.commanded(state, command, msg["t"], np.array(msg["q"]))
+                return None
+            on_time += 1
+            want, _, state = oracle.render(StreamRequest.model_validate(msg), state)
+            assert answer["render"]["opened"] == (on_time == 1)
+            return want
+
+        i = 0
+        while on_time == 0 and i < 20:  # the session opens at the first answer of a lane
+            follow(*frame(i))
+            i += 1
+        assert on_time == 1
+        with stopped(*streams):
+            for _ in range(3):
+                follow(*frame(i))
+                i += 1
+        assert late >= 3
+        want = answer = None
+        while want is None and i < 60:  # the first answer of a lane again
+            msg, answer = frame(i)
+            want = follow(msg, answer)
+            i += 1
+        assert want is not None and answer is not None
+        assert answer["pressure_a"] == want["pressure_a"] and answer["pressure_b"] == want["pressure_b"]
+        assert answer["render"] == want["render"]
