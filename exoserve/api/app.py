@@ -242,6 +242,9 @@ def _customise_openapi(app: FastAPI, settings: ServiceSettings) -> None:
         _bound_items(components["KinematicsRequest"]["properties"]["q"], limits, RANGE_TOLERANCE)
         for name in ("StiffnessRequest", "PlanRequest", "StreamRequest", "TrajectoryPoint"):
             _bound_items(components[name]["properties"]["q"], actuation, RANGE_TOLERANCE)
+        for option in components["RenderFrame"]["properties"]["posture"].get("anyOf", []):
+            if option.get("type") == "array":  # the rendering session's posture reference
+                _bound_items(option, actuation, RANGE_TOLERANCE)
         pressure = [[p_min, p_max]] * len(actuation)
         for name, field in (
             ("StiffnessRequest", "pressure_a"),
