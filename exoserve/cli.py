@@ -270,6 +270,18 @@ def _simulate(args: argparse.Namespace) -> int:
         )
         return 2
     speeds = None if args.speed is None else _numbers(args.speed.split(","))
+    if args.realtime and args.service is None:
+        print(
+            "exoserve: error: --realtime paces the frames sent with --service: give --service",
+            file=sys.stderr,
+        )
+        return 2
+    if args.service is not None and (args.sweep or args.random is not None or args.push is not None):
+        print(
+            "exoserve: error: --service runs the table only (not --sweep, --random or --push)",
+            file=sys.stderr,
+        )
+        return 2
     if args.random is not None:
         from exoserve.simulation.random_scenes import format_random, random_study
 
@@ -308,9 +320,6 @@ def _simulate(args: argparse.Namespace) -> int:
             return 2
     remote = None
     if args.service is not None:
-        if args.sweep or args.random is not None:
-            print("exoserve: error: --service runs the table only (not --sweep)", file=sys.stderr)
-            return 2
         if args.valve_ms is not None or args.valve_rate is not None:
             print(
                 "exoserve: error: --service: the valves are the service's parameter file's", file=sys.stderr

@@ -224,6 +224,10 @@ def test_simulate_with_service_drives_the_live_stream_and_gives_the_in_process_f
     assert "valves" in capsys.readouterr().err
     assert main([*args, "--service", server, "--no-feedforward"]) == 2
     assert "--no-feedforward" in capsys.readouterr().err
+    assert main([*args[:-1], "--random", "2", "--service", server]) == 2
+    assert "--random" in capsys.readouterr().err
+    assert main([*args, "--realtime"]) == 2
+    assert "--service" in capsys.readouterr().err
     dead = f"http://127.0.0.1:{free_port()}"
     assert main([*args, "--service", dead]) == 2
     assert "no answer" in capsys.readouterr().err
