@@ -223,8 +223,13 @@ class Renderer:
 
     def step(self, state: SessionState, target: Target, frame: Frame, **options: Any) -> Step:
         """One frame (module doc); updates ``state``. ``options``: the planner's, as for
-        :meth:`open` (``objective`` ``smooth`` plans relative to the last plan)."""
+        :meth:`open` (``objective`` ``smooth`` plans relative to the last plan).
+
+        Raises:
+            ValueError: t not after the session's last frame; and as the planner (InputError)."""
         h, valves, t = self.planner.h, self.valves, float(frame.t)
+        if state.t_last is not None and not t > state.t_last:
+            raise ValueError(f"frame t {t:g} s is not after the session's last ({state.t_last:g} s)")
         q = np.asarray(frame.q, float)
         alpha = state.observer.update(frame.injected, self.frame) if self.observe else 1.0
         if valves is not None and state.t_last is not None:  # the valves since the last frame
