@@ -116,6 +116,33 @@ def plan_body(
     return {k: v for k, v in body.items() if v is not None}
 
 
+def render_frame(
+    qd: Vector | None = None,
+    hand_velocity: Vector | None = None,
+    hand_acceleration: Vector | None = None,
+    intent_t: float | None = None,
+    injected_energy: float | None = None,
+    posture: Vector | None = None,
+    restart: bool = False,
+) -> dict:
+    """A stream message's ``render`` part (plan it in the arm's rendering session; the message
+    needs ``t``): joint velocities ``qd`` [rad/s]; the intended hand velocity [m/s] and
+    acceleration [m/s^2] at ``intent_t`` [s] (default the message's t), in the message's frame;
+    ``injected_energy`` [J], the energy put into the user beyond the ideal band's, where
+    measured; ``posture`` [rad], the redundant joint's reference, read when the session opens;
+    ``restart``: open it anew. Unset options left out."""
+    body: dict[str, Any] = {
+        "qd": None if qd is None else _floats(qd),
+        "hand_velocity": None if hand_velocity is None else _floats(hand_velocity),
+        "hand_acceleration": None if hand_acceleration is None else _floats(hand_acceleration),
+        "intent_t": None if intent_t is None else float(intent_t),
+        "injected_energy": None if injected_energy is None else float(injected_energy),
+        "posture": None if posture is None else _floats(posture),
+        "restart": True if restart else None,
+    }
+    return {k: v for k, v in body.items() if v is not None}
+
+
 def _pressures(answer: Any) -> dict:
     """``previous`` from a plan answer (a model or a compact dict) [kPa]."""
     if not isinstance(answer, dict):
@@ -359,7 +386,13 @@ class PlanStream(_Closing):
         objective: str = "min_pressure",
         stiffness_model: str = "full",
         deadline_ms: float | None = None,
+        t: float | None = None,
+        render: dict | None = None,
     ) -> schemas.StreamAnswer:
+        """One plan; ``t`` [s]: the client's clock when the pressures apply (the valves' reach
+        from the last message with t); ``render``: plan in the arm's rendering session
+        (:func:`render_frame`; needs ``t``): the answer's pressures are then the valves' command
+        and its ``render`` the plan it leads to."""
         self._next_id += 1
         frame = frame or self.frame
         msg = plan_body(
@@ -375,6 +408,10 @@ class PlanStream(_Closing):
             deadline_ms=deadline_ms,
         )
         msg["id"] = self._next_id
+        if t is not None:
+            msg["t"] = float(t)
+        if render is not None:
+            msg["render"] = render
         answer = self.send_raw(json.dumps(msg))
         if "error" in answer:
             err = answer["error"]
