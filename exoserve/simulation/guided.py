@@ -1,0 +1,289 @@
+r"""Guidance scenes: the robot in charge carries the arm along the gymnastics path (docs/simulation.md).
+
+The offline guided plan (:mod:`exoserve.planning.guidance`) of the gymnastics exercise's path,
+(40, 15, 45, 10) deg to (65, 20, 65, 20) deg and back by minimum jerk in ``leg`` s each way,
+sampled at the controller's frame rate, is played open loop by :class:`GuidedSchedule`: at
+each frame the command of the latest point at or before it. :meth:`Simulator.run
+<exoserve.simulation.run.Simulator.run>` (the same arm, valves and integrator as every other
+run) simulates it with one of three wearers, as the user's force on the hand F_u [N]:
+
+* ``relaxed``: no force of their own (F_u = 0; their arm's weight and inertia are the model's
+  where the model has a wearer);
+* ``resisting``: a spring of ``resist_stiffness`` [N/m] (500, ASSUMED) toward the hand's start
+  position (the wearer holds back);
+* ``leading``: the wearer's hand ``lead`` s (0.1, ASSUMED) ahead of the path, coupled by the
+  parameter file's ``[user]`` impedance (the wearer pulls the arm along).
+
+:func:`summarise` reports the tracking error (hand [m], joints [deg], RMS and worst), the force
+at the cuffs (F_u [N]), the peak pressures and pressure rates against the valves' limits, the
+joints' least margin to their actuation ranges [deg], the energy (the muscles' work against the
+path's: :math:`\int \tau_m \cdot \dot q\,dt` of the run against
+:math:`\int (M\ddot q + C\dot q + D\dot q + G)\cdot\dot q\,dt` along the path itself [J]) and the
+plan's statuses; for the resisting wearer, the error the plan's stiffness predicts,
+:math:`e = (K_c + K_w I)^{-1} K_w (X_{path} - X_w)` at each frame, against the measured one.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from exoserve.planning.guidance import Guide, GuidedPath, GuidedPlan, ValveModel, minimum_jerk
+from exoserve.planning.targets import DirectionTarget
+from exoserve.simulation.band import Band
+from exoserve.simulation.run import Simulator, Trace
+from exoserve.simulation.scenario import Scenario
+from exoserve.simulation.user import HandCoupling
+
+# The gymnastics exercise's path ends [deg] (exoserve/data/gymnastics.toml's middle points).
+PATH_FROM_DEG = (40.0, 15.0, 45.0, 10.0)
+PATH_TO_DEG = (65.0, 20.0, 65.0, 20.0)
+WEARERS = ("relaxed", "resisting", "leading")
+# ASSUMED scene numbers: the guidance stiffness along the path's chord [N/m] (within the
+# reachable 74-150 N/m along it at both ends), the still time before and after [s], the
+# resisting wearer's stiffness [N/m], the leading wearer's lead [s].
+GUIDE_STIFFNESS = 100.0
+PAUSE = 0.25
+RESIST_STIFFNESS = 500.0
+LEAD = 0.1
+
+
+class _Still:
+    """The still ``start`` [m] (a resisting wearer's hand, or no hand) as a path."""
+
+    def __init__(self, x: np.ndarray, duration: float) -> None:
+        self.x, self.duration = np.asarray(x, float), float(duration)
+
+    def at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n = np.asarray(t).size
+        return np.tile(self.x, (n, 1)), np.zeros((n, 3))
+
+
+class _Sampled:
+    """A hand path sampled at times [s] (positions [m], velocities [m/s]), linear between."""
+
+    def __init__(self, t: np.ndarray, x: np.ndarray, v: np.ndarray, duration: float) -> None:
+        self.t, self.x, self.v, self.duration = t, x, v, float(duration)
+
+    def at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        t = np.asarray(t, float)
+        cols = [np.interp(t, self.t, self.x[:, i]) for i in range(3)]
+        vels = [np.interp(t, self.t, self.v[:, i]) for i in range(3)]
+        return np.stack(cols, axis=1), np.stack(vels, axis=1)
+
+
+class GuidedSchedule:
+    """The guided plan played open loop: the controller interface :meth:`Simulator.run` calls
+    (``initial``, ``command``, ``reset``, ``statuses``), each frame the command [kPa] of the
+    latest point at or before the frame's time [s]."""
+
+    name = "guided"
+
+    def __init__(self, plan: GuidedPlan) -> None:
+        self.plan = plan
+        self.t = np.array([p.t for p in plan.points])
+        self.statuses = plan.statuses
+
+    def reset(self) -> None:
+        """Nothing to reset (the schedule has no state)."""
+
+    def initial(self) -> tuple[np.ndarray, np.ndarray]:
+        """The first point's plan [kPa]: the valves' state at the start."""
+        first = self.plan.points[0].plan
+        return first.pressure_a, first.pressure_b
+
+    def command(
+        self, q: np.ndarray, v: np.ndarray, t: float = 0.0, injected: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(pa, pb) [kPa] at time t [s]; the sensed pose is not used (open loop)."""
+        i = int(np.clip(np.searchsorted(self.t, t + 1e-9, side="right") - 1, 0, self.t.size - 1))
+        return self.plan.command_a[i], self.plan.command_b[i]
+
+
+def exercise(leg: float, frame_rate: float, pause: float = PAUSE) -> tuple[np.ndarray, np.ndarray]:
+    """The gymnastics path there and back, ``leg`` [s] each way, still ``pause`` [s] before and
+    after: (t (N,) [s] at ``frame_rate`` [Hz], q (N, 4) [rad])."""
+    a, b = np.radians(PATH_FROM_DEG), np.radians(PATH_TO_DEG)
+    duration = 2.0 * pause + 2.0 * leg
+    t = np.arange(int(round(duration * frame_rate)) + 1) / frame_rate
+    out = minimum_jerk(a, b, leg, t - pause)
+    back = minimum_jerk(b, a, leg, t - pause - leg)
+    q = np.where((t < pause + leg)[:, None], out, back)
+    return t, q
+
+
+@dataclass(frozen=True)
+class GuidedSummary:
+    """A guided run's figures (module doc); units in the names."""
+
+    wearer: str
+    leg_s: float
+    valve_lead: bool
+    feedforward: bool
+    guide_stiffness_n_per_m: float
+    hand_rms_error_m: float
+    hand_max_error_m: float
+    joint_rms_error_deg: float
+    joint_max_error_deg: float
+    cuff_rms_force_n: float
+    cuff_max_force_n: float
+    peak_pressure_kpa: float
+    least_pressure_kpa: float
+    peak_command_kpa: float
+    least_command_kpa: float
+    peak_rate_kpa_s: float
+    valve_max_rate_kpa_s: float
+    range_margin_deg: float
+    muscle_work_j: float
+    path_work_j: float
+    excess_work_j: float
+    predicted_rms_error_m: float | None
+    error_to_prediction: float | None
+    clipped_commands: int
+    plan_statuses: dict[str, int]
+
+    def as_dict(self) -> dict:
+        """The fields (JSON-ready)."""
+        return asdict(self)
+
+
+class GuidedScenes:
+    """Guided runs on a :class:`Simulator` (its arm, planner, dynamics and valves)."""
+
+    def __init__(self, sim: Simulator) -> None:
+        self.sim = sim
+        cfg = sim.config
+        self.valves = ValveModel(
+            sim.valves.time_constant, sim.valves.max_rate, cfg.pressure.min_kpa, cfg.pressure.max_kpa
+        )
+
+    def direction(self) -> np.ndarray:
+        """The path's chord (unit, robot frame): the guidance stiffness's direction."""
+        chain = self.sim.arm.chain
+        d = chain.position(np.radians(PATH_TO_DEG)) - chain.position(np.radians(PATH_FROM_DEG))
+        return d / np.linalg.norm(d)
+
+    def plan(
+        self, leg: float, stiffness: float = GUIDE_STIFFNESS, valve_lead: bool = True, feedforward: bool = True
+    ) -> tuple[GuidedPath, GuidedPlan]:
+        """The guided path and its offline plan at ``leg`` [s] per leg, ``stiffness`` [N/m]."""
+        t, q = exercise(leg, self.sim.frame_rate)
+        path = GuidedPath(t, q, DirectionTarget(self.direction(), stiffness))
+        guide = Guide(
+            self.sim.planner,
+            self.sim.inverse_dynamics,
+            self.valves,
+            path,
+            feedforward=feedforward,
+            valve_lead=valve_lead,
+        )
+        return path, guide.plan()
+
+    def run(
+        self,
+        wearer: str,
+        leg: float,
+        stiffness: float = GUIDE_STIFFNESS,
+        valve_lead: bool = True,
+        feedforward: bool = True,
+    ) -> tuple[Trace, GuidedSummary]:
+        """Simulate one guided scene (module doc) and summarise it."""
+        if wearer not in WEARERS:
+            raise ValueError(f"wearer must be one of {list(WEARERS)}, got {wearer!r}")
+        path, plan = self.plan(leg, stiffness, valve_lead, feedforward)
+        sim = copy.copy(self.sim)  # the same arm, dynamics and valves; the wearer's coupling
+        chain = sim.arm.chain
+        x_path = np.array([chain.position(q) for q in path.q])
+        duration = float(path.t[-1])
+        if wearer == "relaxed":
+            sim.user = HandCoupling(0.0, 0.0)
+            hand = _Still(x_path[0], duration)
+        elif wearer == "resisting":
+            sim.user = HandCoupling(RESIST_STIFFNESS, 0.0)
+            hand = _Still(x_path[0], duration)
+        else:
+            sim.user = self.sim.user
+            v_path = np.gradient(x_path, path.t, axis=0)
+            hand = _Sampled(path.t - LEAD, x_path, v_path, duration)
+        none = Band(x_path[0] + np.array([0.0, 0.0, 10.0]), 0.0, 0.0)  # no band: no pull, no potential
+        scene = Scenario("guided-" + wearer, sim.arm.name, none, path.q[0], hand, 0.0)  # type: ignore[arg-type]
+        trace = sim.run(scene, GuidedSchedule(plan))  # type: ignore[arg-type]
+        return trace, self.summarise(trace, path, plan, wearer, leg, stiffness, valve_lead, feedforward)
+
+    def summarise(
+        self,
+        trace: Trace,
+        path: GuidedPath,
+        plan: GuidedPlan,
+        wearer: str,
+        leg: float,
+        stiffness: float,
+        valve_lead: bool,
+        feedforward: bool,
+    ) -> GuidedSummary:
+        """The figures of a guided run (module doc)."""
+        sim, dt = self.sim, trace.dt
+        chain = sim.arm.chain
+        q_path = np.stack([np.interp(trace.t, path.t, path.q[:, j]) for j in range(path.q.shape[1])], axis=1)
+        x_path = np.array([chain.position(q) for q in q_path])
+        hand_err = np.linalg.norm(trace.x - x_path, axis=1)
+        joint_err = np.degrees(np.abs(trace.q - q_path))
+        cuff = np.linalg.norm(trace.force, axis=1)
+        rate = np.abs(np.diff(trace.p, axis=0)) / dt
+        joints = sim.arm.joints
+        margin = np.minimum(trace.q - joints.qmin, joints.qmax - trace.q)
+        # energy: the muscles' work on the arm, and the path's own need
+        dyn = sim.dynamics
+        v = np.gradient(trace.q, trace.t, axis=0)
+        power = np.array([dyn.muscle_torque_stacked(q, p) @ w for q, p, w in zip(trace.q, trace.p, v, strict=True)])
+        qd, qdd = path.motion()
+        inv = sim.inverse_dynamics
+        need = np.array(
+            [
+                (inv.inertia_coriolis_damping_torque(q, a, b) + chain.kinematics(q).gravity) @ a
+                for q, a, b in zip(path.q, qd, qdd, strict=True)
+            ]
+        )
+        muscle_work = float(np.trapezoid(power, trace.t))
+        path_work = float(np.trapezoid(need, path.t))
+        predicted = ratio = None
+        if wearer == "resisting":
+            x_w = x_path[0]
+            kc = [p.plan.cartesian_stiffness for p in plan.points]
+            if all(k is not None for k in kc):
+                k_at = np.array(kc)[np.clip(np.searchsorted(path.t, trace.t + 1e-9) - 1, 0, len(kc) - 1)]
+                kw = RESIST_STIFFNESS * np.eye(3)
+                e_pred = np.array(
+                    [np.linalg.solve(k + kw, kw @ (xp - x_w)) for k, xp in zip(k_at, x_path, strict=True)]
+                )
+                predicted = float(np.sqrt(np.mean(np.sum(e_pred**2, axis=1))))
+                ratio = float(np.sqrt(np.mean(hand_err**2))) / predicted
+        return GuidedSummary(
+            wearer=wearer,
+            leg_s=float(leg),
+            valve_lead=valve_lead,
+            feedforward=feedforward,
+            guide_stiffness_n_per_m=float(stiffness),
+            hand_rms_error_m=float(np.sqrt(np.mean(hand_err**2))),
+            hand_max_error_m=float(hand_err.max()),
+            joint_rms_error_deg=float(np.sqrt(np.mean(joint_err**2))),
+            joint_max_error_deg=float(joint_err.max()),
+            cuff_rms_force_n=float(np.sqrt(np.mean(cuff**2))),
+            cuff_max_force_n=float(cuff.max()),
+            peak_pressure_kpa=float(trace.p.max()),
+            least_pressure_kpa=float(trace.p.min()),
+            peak_command_kpa=float(trace.p_cmd.max()),
+            least_command_kpa=float(trace.p_cmd.min()),
+            peak_rate_kpa_s=float(rate.max()),
+            valve_max_rate_kpa_s=float(sim.valves.max_rate),
+            range_margin_deg=float(np.degrees(margin.min())),
+            muscle_work_j=muscle_work,
+            path_work_j=path_work,
+            excess_work_j=muscle_work - path_work,
+            predicted_rms_error_m=predicted,
+            error_to_prediction=ratio,
+            clipped_commands=plan.clipped,
+            plan_statuses=dict(plan.statuses),
+        )
