@@ -191,6 +191,22 @@ class TrajectoryRequest(_Request):
         description="compact answers: only these fields of each plan answer (e.g. status, "
         "pressure_a, pressure_b); default: every field",
     )
+    mode: Literal["plan", "guide"] = Field(
+        "plan",
+        description="plan (default): each point's plan on its own (patient in charge); guide: "
+        "robot in charge, planned offline: the points are a timed path (t on every point, at "
+        "least 3, no hand_force, direction, matrix or min_stiffness targets: the guidance "
+        "stiffness around each point); each point's pressures hold the arm at q with that "
+        "stiffness, with the path's own dynamic torque (M q'' + C q' + D q', q' and q'' from "
+        "the points' timing) fed forward, within the valves' reach from the point before; the "
+        "answer's guide holds the commands to send, leading the valves' lag",
+    )
+    valve_lead: bool = Field(
+        True,
+        description="guide only: true (default): each command leads the valves' first-order lag "
+        "so that they reach the next point's plan at its t; false: each point's plan is its "
+        "command",
+    )
     points: list[TrajectoryPoint] = Field(min_length=1, description="points in order")
 
 
@@ -374,6 +390,22 @@ class StreamError(_Response):
     status_code: int = Field(description="the HTTP status the same request would get")
 
 
+class GuideAnswer(_Response):
+    t: list[float] = Field(description="each point's t [s]")
+    command_a: list[list[float]] = Field(
+        description="each point's command for bundles a [kPa], to send at its t and hold until "
+        "the next point's (the last point: its own plan)"
+    )
+    command_b: list[list[float]] = Field(description="the same for bundles b [kPa]")
+    torque_feedforward: list[list[float]] = Field(
+        description="each point's dynamic torque fed forward, M q'' + C q' + D q' [N m] (in its "
+        "torque_command)"
+    )
+    valve_lead: bool = Field(description="whether the commands lead the valves' lag")
+    clipped_commands: int = Field(
+        description="commands the supply range clipped (there the valves miss the next plan a little)"
+    )
+
 class TrajectoryResponse(_Response):
     points: list[PlanResponse | dict[str, Any]] = Field(
         description="one plan answer per point, in order (only the requested fields with "
@@ -393,3 +425,7 @@ class TrajectoryResponse(_Response):
     message: str | None = Field(
         None, description="when truncated: how far planning got, and how to resume or split"
     )
+    guide: GuideAnswer | None = Field(
+        None, description="mode guide only: the commands to send, one per point planned"
+    )
+

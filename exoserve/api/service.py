@@ -30,10 +30,12 @@ from exoserve.model.frames import (
     vector_to_robot,
 )
 from exoserve.planning import targets
+from exoserve.planning.guidance import Guide, GuidedPath, ValveModel
 from exoserve.planning.planner import OBJECTIVES, Planner, PlanResult, Previous, TrajectoryPoint
 from exoserve.planning.plans import STATUS_MEANINGS
 from exoserve.planning.rate_limit import RateLimit
 from exoserve.stiffness.exoskeleton import Exoskeleton
+from exoserve.stiffness.inverse_dynamics import InverseDynamics
 from exoserve.stiffness.joint_space import ALONG, STIFFNESS_MODELS
 
 PLAN_FIELDS = frozenset(schemas.PlanResponse.model_fields)
@@ -117,12 +119,15 @@ class TrajectoryJob:
         seconds: float,
         max_rate: float | None = None,
         limit: float | None = None,
+        guide: Guide | None = None,
     ) -> None:
         """``point_seconds``: each point's deadline [s]; ``seconds``: the time left of the
         request's limit [s] (counted from its arrival); ``max_rate``: the valves' rate limit
         [kPa/s], for points with ``t``; ``limit``: the whole time limit [s] (its message),
-        default ``seconds``."""
+        default ``seconds``; ``guide``: mode ``guide``'s planner of the whole path
+        (:mod:`exoserve.planning.guidance`), point by point."""
         self.planner = planner
+        self.guide = guide
         self.max_rate = max_rate
         self.times = [p.t for p in req.points]
         self.timed = any(t is not None for t in self.times)  # planned point by point, in reach
@@ -155,12 +160,15 @@ class TrajectoryJob:
 
     def answer(self, points: list[dict]) -> dict:
         """The trajectory answer of ``points`` (the answers of every slice planned)."""
-        return {
+        out = {
             "points": points,
             "truncated": self.truncated,
             "resume_from": self.done if self.truncated else None,
             "message": self.message,
         }
+        if self.guide is not None:
+            out["guide"] = guide_answer(self.guide, self.done)
+        return out
 
     def plan_next(self) -> list[dict]:
         """Plan the next slice (:attr:`SLICE_WORK` units); :attr:`done` counts the points.
@@ -187,6 +195,8 @@ class TrajectoryJob:
         Errors name the point's index in the whole trajectory. Points with ``t`` are planned
         one by one into ``kept`` (what a time limit leaves of the slice)."""
         req = self.req
+        if self.guide is not None:
+            return self._answers(self._guided(chunk, [] if kept is None else kept))
         if self.timed:
             return self._answers(self._plan_in_reach(chunk, [] if kept is None else kept))
         try:
@@ -248,6 +258,17 @@ class TrajectoryJob:
             results.append(res)
         return results
 
+    def _guided(self, chunk: slice, results: list[PlanResult]) -> list[PlanResult]:
+        """Mode ``guide``: the points of ``chunk`` by the path's :class:`Guide` (each plan on
+        its work budget, never cut by the clock), into ``results``; the request's time limit
+        is checked between points (:class:`TimedOut`)."""
+        assert self.guide is not None
+        for i in range(chunk.start, chunk.stop):
+            if self.until.expired():
+                raise TimedOut(done=i - chunk.start)
+            results.append(self.guide.step().plan)
+        return results
+
     def _answers(self, results: list[PlanResult]) -> list[dict]:
         req = self.req
         self.statuses.update(r.status for r in results)
@@ -258,6 +279,20 @@ class TrajectoryJob:
             names = [(k, _PLAN_ATTRIBUTES[k]) for k in keep]
             return [{k: getattr(r, a) for k, a in names} for r in results]
         return [{k: a[k] for k in keep} for a in (plan_response(r, req.frame) for r in results)]
+
+
+def guide_answer(guide: Guide, n: int) -> dict:
+    """The ``guide`` part of a guided trajectory's answer for its first n points: times
+    [s], commands [kPa], the feedforward [N m] (the last point's command: its own plan)."""
+    a, b = guide.commands()
+    return {
+        "t": [p.t for p in guide.points[:n]],
+        "command_a": a[:n].tolist(),
+        "command_b": b[:n].tolist(),
+        "torque_feedforward": [p.feedforward.tolist() for p in guide.points[:n]],
+        "valve_lead": guide.valve_lead,
+        "clipped_commands": guide.clipped,
+    }
 
 
 def _vec(v: list[float], frame: str) -> np.ndarray:
@@ -381,6 +416,7 @@ class Service:
             for name, arm in self.exo.arms.items()
         }
         self.model_info = self._model_info()
+        self.dynamics: dict[str, InverseDynamics] = {}  # per arm, for guided trajectories
         # called with (arm, q [rad], target, PlanResult) after each single plan: the live viewer
         self.tap: Callable[[str, np.ndarray, targets.Target, PlanResult], None] | None = None
 
@@ -577,7 +613,38 @@ class Service:
         left = time_limit if seconds is None else seconds
         max_rate = self.exo.config.valves.max_rate
         planner = self._planner(req.arm)
-        return TrajectoryJob(planner, pts, req, cost, point_seconds, left, max_rate, time_limit)
+        guide = self._guide(req, pts, planner) if req.mode == "guide" else None
+        return TrajectoryJob(planner, pts, req, cost, point_seconds, left, max_rate, time_limit, guide)
+
+    def _guide(self, req: schemas.TrajectoryRequest, pts: list[TrajectoryPoint], planner: Planner) -> Guide:
+        """Mode ``guide``'s planner of the request's path (checked: t on every point, no
+        hand_force, at least three points, no band).
+
+        Raises:
+            InputError and its children."""
+        for i, p in enumerate(req.points):
+            if p.t is None:
+                raise InputError(f"points[{i}].t: mode guide needs t [s] on every point (a timed path)")
+            if p.hand_force is not None:
+                raise InputError(
+                    f"points[{i}].hand_force: mode guide holds the arm on the path; leave hand_force out"
+                )
+        cfg = self.exo.config
+        valves = ValveModel(cfg.valves.time_constant, cfg.valves.max_rate, cfg.pressure.min_kpa, cfg.pressure.max_kpa)
+        if req.arm not in self.dynamics:
+            self.dynamics[req.arm] = InverseDynamics(self.exo.arm(req.arm).chain, cfg.dynamics.joint_damping)
+        path = GuidedPath(
+            np.array([p.t for p in req.points], float), np.array([p.q for p in req.points]), [p.target for p in pts]
+        )
+        return Guide(
+            planner,
+            self.dynamics[req.arm],
+            valves,
+            path,
+            valve_lead=req.valve_lead,
+            stiffness_model=req.stiffness_model,
+            objective=req.objective,
+        )
 
     def _planner(self, arm: str) -> Planner:
         self.exo.arm(arm)  # raises UnknownArm

@@ -343,10 +343,16 @@ def plan_guidance(
     return Guide(planner, dynamics, valves, path, feedforward=feedforward, valve_lead=valve_lead).plan()
 
 
-def minimum_jerk(q0: np.ndarray, q1: np.ndarray, duration: float, t: np.ndarray) -> np.ndarray:
-    """Angles [rad] at times t [s] of the minimum-jerk move from q0 to q1 [rad] in ``duration``
-    [s]: q0 + (q1 - q0)(10 s^3 - 15 s^4 + 6 s^5), s = t / duration clipped to [0, 1]."""
-    s = np.clip(np.asarray(t, float) / float(duration), 0.0, 1.0)[:, None]
-    return np.asarray(q0, float) + (np.asarray(q1, float) - np.asarray(q0, float)) * (
-        10.0 * s**3 - 15.0 * s**4 + 6.0 * s**5
-    )
+def minimum_jerk(
+    q0: np.ndarray, q1: np.ndarray, duration: float, t: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The minimum-jerk move from q0 to q1 [rad] in ``duration`` [s] at times t (N,) [s]:
+    (q [rad], q' [rad/s], q'' [rad/s^2]), each (N, 4); q = q0 + (q1 - q0)(10 s^3 - 15 s^4 +
+    6 s^5), s = t / duration, still before 0 and after ``duration``."""
+    d = float(duration)
+    s = np.clip(np.asarray(t, float) / d, 0.0, 1.0)[:, None]
+    span = np.asarray(q1, float) - np.asarray(q0, float)
+    q = np.asarray(q0, float) + span * (10.0 * s**3 - 15.0 * s**4 + 6.0 * s**5)
+    qd = span * (30.0 * s**2 - 60.0 * s**3 + 30.0 * s**4) / d
+    qdd = span * (60.0 * s - 180.0 * s**2 + 120.0 * s**3) / d**2
+    return q, qd, qdd

@@ -102,16 +102,17 @@ class GuidedSchedule:
         return self.plan.command_a[i], self.plan.command_b[i]
 
 
-def exercise(leg: float, frame_rate: float, pause: float = PAUSE) -> tuple[np.ndarray, np.ndarray]:
+def exercise(leg: float, frame_rate: float, pause: float = PAUSE) -> tuple[np.ndarray, ...]:
     """The gymnastics path there and back, ``leg`` [s] each way, still ``pause`` [s] before and
-    after: (t (N,) [s] at ``frame_rate`` [Hz], q (N, 4) [rad])."""
+    after: (t (N,) [s] at ``frame_rate`` [Hz], q [rad], q' [rad/s], q'' [rad/s^2], each (N, 4))."""
     a, b = np.radians(PATH_FROM_DEG), np.radians(PATH_TO_DEG)
     duration = 2.0 * pause + 2.0 * leg
     t = np.arange(int(round(duration * frame_rate)) + 1) / frame_rate
     out = minimum_jerk(a, b, leg, t - pause)
     back = minimum_jerk(b, a, leg, t - pause - leg)
-    q = np.where((t < pause + leg)[:, None], out, back)
-    return t, q
+    first = (t < pause + leg)[:, None]
+    q, qd, qdd = (np.where(first, o, r) for o, r in zip(out, back, strict=True))
+    return t, q, qd, qdd
 
 
 @dataclass(frozen=True)
@@ -169,8 +170,8 @@ class GuidedScenes:
         self, leg: float, stiffness: float = GUIDE_STIFFNESS, valve_lead: bool = True, feedforward: bool = True
     ) -> tuple[GuidedPath, GuidedPlan]:
         """The guided path and its offline plan at ``leg`` [s] per leg, ``stiffness`` [N/m]."""
-        t, q = exercise(leg, self.sim.frame_rate)
-        path = GuidedPath(t, q, DirectionTarget(self.direction(), stiffness))
+        t, q, qd, qdd = exercise(leg, self.sim.frame_rate)  # the motion exact, not differentiated
+        path = GuidedPath(t, q, DirectionTarget(self.direction(), stiffness), qd, qdd)
         guide = Guide(
             self.sim.planner,
             self.sim.inverse_dynamics,

@@ -38,6 +38,36 @@ class Error(Answer):
     """
 
 
+class GuideAnswer(Answer):
+    model_config = ConfigDict(
+        extra="allow",
+    )
+    clipped_commands: Annotated[int, Field(title="Clipped Commands")]
+    """
+    commands the supply range clipped (there the valves miss the next plan a little)
+    """
+    command_a: Annotated[list[list[float]], Field(title="Command A")]
+    """
+    each point's command for bundles a [kPa], to send at its t and hold until the next point's (the last point: its own plan)
+    """
+    command_b: Annotated[list[list[float]], Field(title="Command B")]
+    """
+    the same for bundles b [kPa]
+    """
+    t: Annotated[list[float], Field(title="T")]
+    """
+    each point's t [s]
+    """
+    torque_feedforward: Annotated[list[list[float]], Field(title="Torque Feedforward")]
+    """
+    each point's dynamic torque fed forward, M q'' + C q' + D q' [N m] (in its torque_command)
+    """
+    valve_lead: Annotated[bool, Field(title="Valve Lead")]
+    """
+    whether the commands lead the valves' lag
+    """
+
+
 class Health(Answer):
     model_config = ConfigDict(
         extra="allow",
@@ -543,6 +573,10 @@ class TrajectoryResponse(Answer):
     model_config = ConfigDict(
         extra="allow",
     )
+    guide: GuideAnswer | None = None
+    """
+    mode guide only: the commands to send, one per point planned
+    """
     message: Annotated[str | None, Field(title="Message")] = None
     """
     when truncated: how far planning got, and how to resume or split

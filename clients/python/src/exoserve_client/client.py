@@ -193,6 +193,29 @@ class Client(_Base):
             planned.extend(answer.points)
         return _joined(answer, planned, resume)
 
+    def guide(
+        self,
+        t: Iterable[float],
+        q: Iterable[Iterable[float]],
+        target: Target | Sequence[Target],
+        *,
+        valve_lead: bool = True,
+        **options: Any,
+    ) -> models.Trajectory:
+        """Robot in charge, planned offline (``mode: "guide"``): a timed path of joint angles
+        q [rad] at times t [s] (increasing, at least 3 points) with the guidance stiffness
+        around each point (one direction or matrix target, or one per point); each point's
+        pressures hold the arm there with the path's dynamics fed forward, and the answer's
+        ``guide`` holds the commands to send (``valve_lead``: leading the valves' lag).
+        Options as :meth:`plan_trajectory` (``deadline_ms="max"`` by default). A guided path
+        is not resumed: an answer ``truncated`` at the service's time limit is returned as
+        it is (send fewer points)."""
+        body = _guide_body(t, q, target, valve_lead, {**options, "deadline_ms": None})
+        if options.get("deadline_ms", "max") == "max":
+            options["deadline_ms"] = self.max_deadline_ms()
+        body = _guide_body(t, q, target, valve_lead, options)
+        return self._call("POST", "/v1/plan/trajectory", body, models.Trajectory)
+
     def max_deadline_ms(self) -> float | None:
         """The longest ``deadline_ms`` the service allows [ms] (asked once; None from a
         service that does not say)."""
@@ -310,6 +333,22 @@ class AsyncClient(_Base):
             planned.extend(answer.points)
         return _joined(answer, planned, resume)
 
+    async def guide(
+        self,
+        t: Iterable[float],
+        q: Iterable[Iterable[float]],
+        target: Target | Sequence[Target],
+        *,
+        valve_lead: bool = True,
+        **options: Any,
+    ) -> models.Trajectory:
+        """Robot in charge, planned offline (see :meth:`Client.guide`)."""
+        body = _guide_body(t, q, target, valve_lead, {**options, "deadline_ms": None})
+        if options.get("deadline_ms", "max") == "max":
+            options["deadline_ms"] = await self.max_deadline_ms()
+        body = _guide_body(t, q, target, valve_lead, options)
+        return await self._call("POST", "/v1/plan/trajectory", body, models.Trajectory)
+
     async def max_deadline_ms(self) -> float | None:
         """The longest ``deadline_ms`` the service allows [ms] (asked once; None from a
         service that does not say)."""
@@ -397,6 +436,27 @@ def _trajectory_body(points, fields, options: dict) -> dict:
         if isinstance(fields, str):
             raise errors.ArgumentError(f"fields must be a list of field names, not the string {fields!r}")
         body["fields"] = list(fields)
+    return body
+
+
+def _guide_body(t: Any, q: Any, target: Any, valve_lead: bool, options: dict) -> dict:
+    """The body of a guided trajectory (``mode: "guide"``); a wrong argument is an
+    :class:`ArgumentError` naming it."""
+    q, times = _listed(q), _listed(t)
+    if not isinstance(times, list) or not isinstance(q, list):
+        raise errors.ArgumentError("t and q must be sequences: times [s] and joint angles [rad], one per point")
+    if len(times) != len(q):
+        raise errors.ArgumentError(f"t has {len(times)} times but q has {len(q)} points: give one t per point")
+    targets = list(target) if isinstance(target, list | tuple) else [target] * len(q)
+    if len(targets) != len(q):
+        raise errors.ArgumentError(f"{len(targets)} targets for {len(q)} points: give one, or one per point")
+    if not isinstance(valve_lead, bool):
+        raise errors.ArgumentError(f"valve_lead must be true or false, got {valve_lead!r}")
+    body = _trajectory_body(list(zip(q, targets, strict=True)), None, options)
+    for i, (point, ti) in enumerate(zip(body["points"], times, strict=True)):
+        point["t"] = vector([ti], 1, f"t[{i}]")[0]
+    body["mode"] = "guide"
+    body["valve_lead"] = valve_lead
     return body
 
 

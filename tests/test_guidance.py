@@ -1,0 +1,212 @@
+"""Robot-in-charge guidance planned offline (exoserve/planning/guidance.py, issue 30 items 2-3).
+
+Oracles: the nonlinear statics (exoserve/stiffness/statics.py) find each guided plan's
+equilibrium and its stiffness by pushing; the valves' own model (exoserve/simulation/valves.py)
+plays the commands; the closed-loop simulator carries the arm along the path; a real server
+answers bad input with 422.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import httpx
+import numpy as np
+import pytest
+
+from exoserve.errors import InputError, InvalidTarget, NonFiniteInput
+from exoserve.model.config import load_config
+from exoserve.planning.guidance import Guide, GuidedPath, ValveModel, minimum_jerk
+from exoserve.planning.planner import Planner
+from exoserve.planning.targets import BandTarget, DirectionTarget
+from exoserve.simulation.guided import GuidedScenes
+from exoserve.simulation.run import Simulator
+from exoserve.simulation.valves import Valves
+from exoserve.stiffness import statics
+from exoserve.stiffness.exoskeleton import Exoskeleton
+from exoserve.stiffness.inverse_dynamics import InverseDynamics
+from tests.conftest import start_server, stop_server
+
+A, B = np.radians([40.0, 15.0, 45.0, 10.0]), np.radians([65.0, 20.0, 65.0, 20.0])
+K = 100.0  # N/m along the path's chord
+
+
+@pytest.fixture(scope="module")
+def rig():
+    cfg = load_config()
+    arm = Exoskeleton(cfg).arm("right")
+    planner = Planner(arm, cfg.limits, cfg.planning, valves=cfg.valves, controller=cfg.controller)
+    dyn = InverseDynamics(arm.chain, cfg.dynamics.joint_damping)
+    valves = ValveModel(cfg.valves.time_constant, cfg.valves.max_rate, cfg.pressure.min_kpa, cfg.pressure.max_kpa)
+    chord = arm.chain.position(B) - arm.chain.position(A)
+    return arm, planner, dyn, valves, chord / np.linalg.norm(chord)
+
+
+def _path(leg: float, c: np.ndarray, rate: float = 90.0, exact: bool = False) -> GuidedPath:
+    """The minimum-jerk path A to B at ``rate`` [Hz]; ``exact``: with its own q' and q''
+    (else the timing's finite differences)."""
+    t = np.arange(int(round(leg * rate)) + 1) / rate
+    q, qd, qdd = minimum_jerk(A, B, leg, t)
+    return GuidedPath(t, q, DirectionTarget(c, K), *((qd, qdd) if exact else (None, None)))
+
+
+def _felt(arm, q, pa, pb, c, push=0.05) -> tuple[np.ndarray, float]:
+    """(the equilibrium's hand position [m], the stiffness along c [N/m]) by nonlinear statics:
+    pushes of +-push N along c at the plan's pressures (the arm's weight in the model)."""
+    rest = statics.equilibrium(arm, q, pa, pb, np.zeros(3))
+    plus = statics.equilibrium(arm, rest.q, pa, pb, push * c)
+    minus = statics.equilibrium(arm, rest.q, pa, pb, -push * c)
+    assert rest.converged and plus.converged and minus.converged
+    return rest.position, 2.0 * push / float(c @ (plus.position - minus.position))
+
+
+def test_a_guided_plan_rests_at_each_point_with_the_guidance_stiffness(rig):
+    """Quasi-static guidance (no feedforward): at each point the plan's natural equilibrium,
+    found by nonlinear statics with the arm's weight, is the point within 1 mm, and the
+    stiffness felt there is the guidance stiffness within 0.5 %."""
+    arm, planner, dyn, valves, c = rig
+    path = _path(1.0, c)
+    plan = Guide(planner, dyn, valves, path, feedforward=False).plan()
+    assert plan.statuses == {"ok": len(path)}
+    for i in range(0, len(path), 15):
+        p = plan.points[i].plan
+        x, k = _felt(arm, path.q[i], p.pressure_a, p.pressure_b, c)
+        assert np.linalg.norm(x - arm.chain.position(path.q[i])) <= 1e-3
+        assert abs(k / K - 1.0) <= 5e-3, (i, k)
+
+
+def test_the_fed_forward_plan_holds_the_path_s_dynamics_and_rests_at_its_ends(rig):
+    """With the path's dynamics fed forward: where the path is still (its ends) the plan rests
+    at the point with the guidance stiffness; in motion its muscles give G + M q'' + C q' + D q'
+    at the point (the RNEA of the timing's own q' and q'')."""
+    arm, planner, dyn, valves, c = rig
+    path = _path(1.0, c, exact=True)
+    plan = Guide(planner, dyn, valves, path).plan()
+    assert plan.statuses == {"ok": len(path)}
+    for i in (0, len(path) - 1):
+        p = plan.points[i].plan
+        assert np.abs(plan.points[i].feedforward).max() < 1e-3  # still at the ends (minimum jerk)
+        x, k = _felt(arm, path.q[i], p.pressure_a, p.pressure_b, c)
+        assert np.linalg.norm(x - arm.chain.position(path.q[i])) <= 1e-3
+        assert abs(k / K - 1.0) <= 5e-3
+    for i in (len(path) // 2, len(path) // 4):
+        p = plan.points[i].plan
+        want = arm.chain.kinematics(path.q[i]).gravity + dyn.inertia_coriolis_damping_torque(
+            path.q[i], path.qd[i], path.qdd[i]
+        )
+        got = arm.joints.stacked().torque_and_stiffness(path.q[i], p.pressure_a, p.pressure_b)[0]
+        assert np.allclose(got, want, rtol=0, atol=1e-9)
+    # the timing's own q' and q'' (finite differences) match the exact ones (O(h^2))
+    qd, qdd = _path(1.0, c).motion()
+    assert np.abs(qd - path.qd).max() < 3e-3 * np.abs(path.qd).max()
+    assert np.abs(qdd[5:-5] - path.qdd[5:-5]).max() < 1e-2 * np.abs(path.qdd).max()
+
+
+def test_the_valves_reach_every_plan_under_the_leading_commands(rig):
+    """The valves' own model (exoserve.simulation.valves), commanded each point's command from
+    its t to the next's, has each point's plan at its t (where no command was clipped), and no
+    plan asks for more change than the valves make."""
+    arm, planner, dyn, valves, c = rig
+    path = _path(1.0, c)
+    plan = Guide(planner, dyn, valves, path).plan()
+    real = Valves(valves.time_constant, valves.max_rate, valves.p_min, valves.p_max)
+    p = np.concatenate([plan.points[0].plan.pressure_a, plan.points[0].plan.pressure_b])
+    cmd = np.concatenate([plan.command_a, plan.command_b], axis=1)
+    worst = 0.0
+    for i in range(len(path) - 1):
+        dt = float(path.t[i + 1] - path.t[i])
+        assert np.abs(cmd[i] - p).max() <= valves.max_rate * valves.time_constant + 1e-6
+        for _ in range(10):
+            p = real.step(p, cmd[i], dt / 10)
+        want = np.concatenate([plan.points[i + 1].plan.pressure_a, plan.points[i + 1].plan.pressure_b])
+        inside = (cmd[i] > valves.p_min) & (cmd[i] < valves.p_max)
+        worst = max(worst, float(np.abs(p - want)[inside].max(initial=0.0)))
+        p = np.where(inside, want, p)  # a clipped bundle: compare the next from its plan
+    assert worst < 1e-6
+
+
+def test_a_guided_path_refuses_bad_input_before_any_plan(rig):
+    arm, planner, dyn, valves, c = rig
+    t, q = np.array([0.0, 0.1, 0.2]), np.stack([A, A, A])
+    target = DirectionTarget(c, K)
+    with pytest.raises(InputError, match=r"t\[2\] = 0.1 s is not after t\[1\] = 0.2 s"):
+        GuidedPath(np.array([0.0, 0.2, 0.1]), q, target)
+    with pytest.raises(InputError, match="at least 3 points"):
+        GuidedPath(t[:2], q[:2], target)
+    with pytest.raises(NonFiniteInput, match="q contains NaN"):
+        GuidedPath(t, np.where(np.eye(3, 4, dtype=bool), math.nan, q), target)
+    with pytest.raises(InvalidTarget, match="not a band"):
+        GuidedPath(t, q, BandTarget(np.array([0.3, -0.2, -0.7]), K))
+    bad = np.stack([A, A, np.radians([40.0, 15.0, 45.0, 170.0])])
+    with pytest.raises(InputError, match="point 2"):
+        Guide(planner, dyn, valves, GuidedPath(t, bad, target)).plan()
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    return GuidedScenes(Simulator())
+
+
+@pytest.mark.parametrize("leg", [2.0, 1.0])
+def test_the_simulated_relaxed_wearer_is_carried_along_the_path(scenes, leg):
+    """Issue 30's aims in the closed-loop simulator: at 2 s and 1 s per leg (with the valve
+    lead) the hand is within 1 cm RMS and 2 cm worst of the path, every joint stays in its
+    actuation range, and the muscles do no more work than the path needs beyond 10 %."""
+    _, s = scenes.run("relaxed", leg)
+    assert s.hand_rms_error_m <= 0.01 and s.hand_max_error_m <= 0.02, s
+    assert s.range_margin_deg > 0.0
+    assert s.peak_rate_kpa_s <= s.valve_max_rate_kpa_s
+    assert s.excess_work_j <= 0.1 * s.path_work_j, s
+
+
+def test_a_resisting_wearer_moves_the_hand_as_the_guidance_stiffness_predicts(scenes):
+    """Against a 500 N/m wearer holding back at the start, the hand's error is what the plans'
+    Cartesian stiffness and the wearer's spring predict, within 10 % (RMS over the run)."""
+    _, s = scenes.run("resisting", 2.0)
+    assert s.error_to_prediction is not None and abs(s.error_to_prediction - 1.0) <= 0.1, s
+    assert s.hand_rms_error_m > 0.05  # the wearer does hold the hand back
+
+
+@pytest.fixture(scope="module")
+def live():
+    proc, url = start_server(port=18417)
+    yield url
+    stop_server(proc)
+
+
+def _body(t, q, **extra):
+    target = {"kind": "direction", "direction": [0.0, 0.14, 0.99], "stiffness": K}
+    return {
+        "mode": "guide",
+        "deadline_ms": 10000,
+        "points": [{"q": list(map(float, qi)), "t": float(ti), "target": target} for ti, qi in zip(t, q)],
+        **extra,
+    }
+
+
+def test_a_real_server_answers_a_guided_trajectory_and_refuses_bad_ones_with_422(live, rig):
+    arm, planner, dyn, valves, _ = rig
+    t = np.arange(46) / 90.0
+    q = minimum_jerk(A, B, 0.5, t)[0]
+    r = httpx.post(live + "/v1/plan/trajectory", json=_body(t, q), timeout=120)
+    assert r.status_code == 200, r.text
+    got = r.json()
+    c = np.array([0.0, 0.14, 0.99])
+    local = Guide(planner, dyn, valves, GuidedPath(t, q, DirectionTarget(c, K))).plan()
+    assert got["guide"]["valve_lead"] is True and len(got["guide"]["command_a"]) == len(t)
+    assert np.allclose(got["guide"]["command_a"], local.command_a, atol=1e-9)
+    assert [p["status"] for p in got["points"]] == [p.plan.status for p in local.points]
+    for bad, says in (
+        (_body(t[::-1], q), "t must increase"),
+        (_body(t[:2], q[:2]), "at least 3 points"),
+        ({**_body(t, q), "points": [{k: v for k, v in p.items() if k != "t"} for p in _body(t, q)["points"]]}, "needs t"),
+    ):
+        r = httpx.post(live + "/v1/plan/trajectory", json=bad, timeout=60)
+        assert r.status_code == 422 and says in r.json()["detail"], r.text
+    text = json.dumps(_body(t, q)).replace('"t": 0.0', '"t": NaN', 1)  # JSON has no NaN
+    assert "NaN" in text
+    r = httpx.post(
+        live + "/v1/plan/trajectory", content=text, headers={"content-type": "application/json"}, timeout=60
+    )
+    assert r.status_code == 422 and "t" in r.json()["detail"], r.text
