@@ -1,4 +1,4 @@
-"""Command line: ``exoserve serve | pose | gymnastics | simulate | view | calibrate | config | openapi``.
+"""Command line: ``exoserve serve | pose | gymnastics | simulate | guide | view | calibrate | config | openapi``.
 It only parses arguments and prints; the work is in the library."""
 
 from __future__ import annotations
@@ -242,6 +242,9 @@ def _gymnastics(args: argparse.Namespace) -> int:
 
 def _simulate(args: argparse.Namespace) -> int:
     from exoserve.model.config import load_config, parse_config
+
+    if args.guide:
+        return _simulate_guided(args)
     from exoserve.simulation.scenario import load_scene_file, with_changes
     from exoserve.simulation.study import format_table, run_table, valve_sweep
 
@@ -344,6 +347,77 @@ def _simulate(args: argparse.Namespace) -> int:
             print(f"* the stretch asked for ({scene.stretch} m) is cut at the arm's reach")
         if paths:
             print("wrote " + ", ".join(str(p) for p in paths))
+    return 0
+
+
+def _simulate_guided(args: argparse.Namespace) -> int:
+    """``simulate --guide``: the guidance scenes (exoserve.simulation.guided)."""
+    from exoserve.model.config import load_config
+    from exoserve.simulation.guided import WEARERS, GuidedScenes, format_guided
+    from exoserve.simulation.run import Simulator
+
+    cfg = load_config(args.config)
+    wearers = args.wearer.split(",")
+    unknown = [w for w in wearers if w not in WEARERS]
+    if unknown:
+        print(f"exoserve: error: --wearer: {', '.join(unknown)} unknown; choose among {', '.join(WEARERS)}", file=sys.stderr)
+        return 2
+    legs = [float(v) for v in args.leg.split(",")]
+    if not all(0.05 <= v <= 60.0 for v in legs):
+        print("exoserve: error: --leg: each leg lasts 0.05 .. 60 s", file=sys.stderr)
+        return 2
+    valve_ms = None if args.valve_ms is None else args.valve_ms * 1e-3
+    sim = Simulator(cfg, valve_time_constant=valve_ms, wearer=args.wearer_profile)
+    planned_on = None
+    if args.plan_wearer is not None:
+        planned_on = Simulator(cfg, valve_time_constant=valve_ms, wearer=args.plan_wearer)
+    scenes = GuidedScenes(sim, planned_on)
+    rows = [
+        scenes.run(w, leg, args.guide_stiffness, not args.no_valve_lead, not args.no_feedforward)[1]
+        for leg in legs
+        for w in wearers
+    ]
+    if args.json:
+        print(json.dumps([r.as_dict() for r in rows], indent=2))
+    else:
+        print(format_guided(rows))
+    return 0
+
+
+def _guide(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from exoserve.api.guide_file import plan_guide, read_guide_request, write_guide
+    from exoserve.api.service import Service
+    from exoserve.api.settings import ServiceSettings
+
+    from exoserve.errors import InputError
+
+    direction = None
+    if args.direction is not None:
+        try:
+            direction = [float(v) for v in args.direction.split(",")]
+        except ValueError:
+            raise InputError(f"--direction: three numbers x,y,z expected, got {args.direction!r}") from None
+    options: dict = {}
+    for key in ("arm", "wearer"):
+        if getattr(args, key) is not None:
+            options[key] = getattr(args, key)
+    if args.no_valve_lead:
+        options["valve_lead"] = False
+    req = read_guide_request(args.trajectory, args.stiffness, direction, options)
+    answer = plan_guide(Service(ServiceSettings(config=args.config)), req)
+    prefix = args.out or str(Path(args.trajectory).with_suffix("")) + ".guided"
+    csv_path, json_path = write_guide(answer, prefix)
+    counts: dict[str, int] = {}
+    for point in answer["points"]:
+        counts[point["status"]] = counts.get(point["status"], 0) + 1
+    print(
+        f"{len(answer['points'])} points: "
+        + ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
+        + f"; {answer['guide']['clipped_commands']} commands clipped at the supply range; "
+        f"wrote {csv_path} and {json_path}"
+    )
     return 0
 
 
@@ -634,6 +708,28 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument("--out", help="folder for the CSVs, the figures and summary.json")
     sm.add_argument("--no-figures", action="store_true", help="no PNGs in --out")
     sm.add_argument("--json", action="store_true", help="print the summaries as JSON")
+    sm.add_argument(
+        "--guide",
+        action="store_true",
+        help="robot in charge: the guidance scenes instead (the gymnastics path by minimum jerk, "
+        "planned offline and played open loop; docs/simulation.md)",
+    )
+    sm.add_argument(
+        "--wearer", default="relaxed,resisting,leading", help="--guide: comma-separated wearers' behaviour"
+    )
+    sm.add_argument(
+        "--wearer-profile",
+        default="male_75kg",
+        help="--guide: the wearer's arm in the model (a [wearer] profile, or none; default male_75kg)",
+    )
+    sm.add_argument(
+        "--plan-wearer",
+        help="--guide: plan with this profile instead (none: a plan that ignores the wearer's arm)",
+    )
+    sm.add_argument("--leg", default="2,1", help="--guide: comma-separated seconds per leg (default 2,1)")
+    sm.add_argument(
+        "--guide-stiffness", type=float, default=100.0, help="--guide: stiffness along the path [N/m]"
+    )
     sm.set_defaults(func=_simulate)
 
     v = _command(
@@ -708,6 +804,25 @@ def build_parser() -> argparse.ArgumentParser:
     )
     show.add_argument("--config", help="a parameter TOML instead of the packaged one")
     show.set_defaults(func=_config_show)
+
+    gd = _command(
+        sub,
+        "guide",
+        "robot in charge, planned offline: a timed path's pressures and valve commands (CSV and JSON)",
+        "TRAJECTORY_FILE is a /v1/plan/trajectory body (JSON, mode guide) or a CSV t,q1,q2,q3,q4 "
+        "[s, rad] with --stiffness and --direction. Each point's pressures hold the arm there with "
+        "that stiffness, the path's dynamics fed forward; the commands lead the valves' lag "
+        "(docs/api.md, mode guide). Writes PREFIX.csv and PREFIX.json.",
+    )
+    gd.add_argument("trajectory", metavar="TRAJECTORY_FILE", help="the path (.json body, or .csv)")
+    gd.add_argument("--stiffness", type=float, help="CSV: the guidance stiffness [N/m] along --direction")
+    gd.add_argument("--direction", help="CSV: x,y,z of the stiffness's direction (robot frame)")
+    gd.add_argument("--arm", choices=["right", "left"], help="the arm (default: the body's, else right)")
+    gd.add_argument("--wearer", help="a [wearer] profile of the parameter file (default: the body's, else the file's default)")
+    gd.add_argument("--no-valve-lead", action="store_true", help="command each point's plan itself")
+    gd.add_argument("--config", help="model parameter TOML (default: the packaged one)")
+    gd.add_argument("--out", help="PREFIX of the outputs (default: the input's name + .guided)")
+    gd.set_defaults(func=_guide)
 
     o = _command(
         sub,

@@ -30,14 +30,16 @@ from tests.conftest import start_server, stop_server
 
 A, B = np.radians([40.0, 15.0, 45.0, 10.0]), np.radians([65.0, 20.0, 65.0, 20.0])
 K = 100.0  # N/m along the path's chord
+WEARER = "male_75kg"  # the parameter file's profile: 75 kg, 1.75 m, support 1
 
 
 @pytest.fixture(scope="module")
 def rig():
+    """The right arm with the 75 kg man's relaxed arm in the model (support 1: its whole weight)."""
     cfg = load_config()
-    arm = Exoskeleton(cfg).arm("right")
+    arm = Exoskeleton.with_wearer(cfg, WEARER).arm("right")
     planner = Planner(arm, cfg.limits, cfg.planning, valves=cfg.valves, controller=cfg.controller)
-    dyn = InverseDynamics(arm.chain, cfg.dynamics.joint_damping)
+    dyn = InverseDynamics(arm.dynamics, cfg.dynamics.joint_damping)
     valves = ValveModel(cfg.valves.time_constant, cfg.valves.max_rate, cfg.pressure.min_kpa, cfg.pressure.max_kpa)
     chord = arm.chain.position(B) - arm.chain.position(A)
     return arm, planner, dyn, valves, chord / np.linalg.norm(chord)
@@ -63,7 +65,7 @@ def _felt(arm, q, pa, pb, c, push=0.05) -> tuple[np.ndarray, float]:
 
 def test_a_guided_plan_rests_at_each_point_with_the_guidance_stiffness(rig):
     """Quasi-static guidance (no feedforward): at each point the plan's natural equilibrium,
-    found by nonlinear statics with the arm's weight, is the point within 1 mm, and the
+    found by nonlinear statics with the wearer's weight, is the point within 1 mm, and the
     stiffness felt there is the guidance stiffness within 0.5 %."""
     arm, planner, dyn, valves, c = rig
     path = _path(1.0, c)
@@ -145,19 +147,19 @@ def test_a_guided_path_refuses_bad_input_before_any_plan(rig):
 
 @pytest.fixture(scope="module")
 def scenes():
-    return GuidedScenes(Simulator())
+    return GuidedScenes(Simulator(wearer=WEARER))
 
 
 @pytest.mark.parametrize("leg", [2.0, 1.0])
 def test_the_simulated_relaxed_wearer_is_carried_along_the_path(scenes, leg):
     """Issue 30's aims in the closed-loop simulator: at 2 s and 1 s per leg (with the valve
     lead) the hand is within 1 cm RMS and 2 cm worst of the path, every joint stays in its
-    actuation range, and the muscles do no more work than the path needs beyond 10 %."""
+    actuation range, and the muscles do no more work than the path needs beyond 2 %."""
     _, s = scenes.run("relaxed", leg)
     assert s.hand_rms_error_m <= 0.01 and s.hand_max_error_m <= 0.02, s
     assert s.range_margin_deg > 0.0
     assert s.peak_rate_kpa_s <= s.valve_max_rate_kpa_s
-    assert s.excess_work_j <= 0.1 * s.path_work_j, s
+    assert s.excess_work_j <= 0.02 * s.path_work_j, s
 
 
 def test_a_resisting_wearer_moves_the_hand_as_the_guidance_stiffness_predicts(scenes):
@@ -170,7 +172,7 @@ def test_a_resisting_wearer_moves_the_hand_as_the_guidance_stiffness_predicts(sc
 
 @pytest.fixture(scope="module")
 def live():
-    proc, url = start_server(port=18417)
+    proc, url = start_server(port=18417)  # (this helper's port range)
     yield url
     stop_server(proc)
 
@@ -179,6 +181,7 @@ def _body(t, q, **extra):
     target = {"kind": "direction", "direction": [0.0, 0.14, 0.99], "stiffness": K}
     return {
         "mode": "guide",
+        "wearer": WEARER,
         "deadline_ms": 10000,
         "points": [{"q": list(map(float, qi)), "t": float(ti), "target": target} for ti, qi in zip(t, q)],
         **extra,
@@ -210,3 +213,31 @@ def test_a_real_server_answers_a_guided_trajectory_and_refuses_bad_ones_with_422
         live + "/v1/plan/trajectory", content=text, headers={"content-type": "application/json"}, timeout=60
     )
     assert r.status_code == 422 and "t" in r.json()["detail"], r.text
+
+
+def test_exoserve_guide_writes_the_service_s_answer_as_csv_and_json(tmp_path, rig):
+    """`exoserve guide PATH.csv` plans what the service plans (the same commands as the
+    in-process guide) and writes PREFIX.csv and PREFIX.json; a CSV without the stiffness is a
+    clear error (exit code 2)."""
+    import csv as csvlib
+    import subprocess
+    import sys
+
+    arm, planner, dyn, valves, c = rig
+    path = _path(0.5, c)
+    src = tmp_path / "path.csv"
+    src.write_text(
+        "t,q1,q2,q3,q4\n" + "".join(",".join(repr(float(v)) for v in [t, *q]) + "\n" for t, q in zip(path.t, path.q))
+    )
+    cmd = [sys.executable, "-m", "exoserve.cli", "guide", str(src), "--stiffness", "100", "--direction=" + ",".join(repr(float(v)) for v in c)]
+    r = subprocess.run([*cmd, "--wearer", WEARER, "--out", str(tmp_path / "g")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    answer = json.loads((tmp_path / "g.json").read_text())
+    rows = list(csvlib.DictReader((tmp_path / "g.csv").open()))
+    local = Guide(planner, dyn, valves, path).plan()
+    assert len(rows) == len(path) == len(answer["points"])
+    assert np.allclose(answer["guide"]["command_b"], local.command_b, atol=1e-9)
+    assert np.allclose([float(row["command_a_1"]) for row in rows], local.command_a[:, 0], atol=1e-5)
+    assert [row["status"] for row in rows] == [p.plan.status for p in local.points]
+    bad = subprocess.run(cmd[:5], capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "--stiffness K (N/m) and --direction" in bad.stderr

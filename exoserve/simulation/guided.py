@@ -151,10 +151,13 @@ class GuidedSummary:
 
 
 class GuidedScenes:
-    """Guided runs on a :class:`Simulator` (its arm, planner, dynamics and valves)."""
+    """Guided runs on a :class:`Simulator` (its arm, dynamics and valves; the wearer its
+    exoskeleton's). ``planned_on``: the simulator whose planner and inverse dynamics plan the
+    path (default ``sim``'s; e.g. the empty exo's, to show a plan that ignores the wearer)."""
 
-    def __init__(self, sim: Simulator) -> None:
+    def __init__(self, sim: Simulator, planned_on: Simulator | None = None) -> None:
         self.sim = sim
+        self.planned_on = planned_on or sim
         cfg = sim.config
         self.valves = ValveModel(
             sim.valves.time_constant, sim.valves.max_rate, cfg.pressure.min_kpa, cfg.pressure.max_kpa
@@ -173,8 +176,8 @@ class GuidedScenes:
         t, q, qd, qdd = exercise(leg, self.sim.frame_rate)  # the motion exact, not differentiated
         path = GuidedPath(t, q, DirectionTarget(self.direction(), stiffness), qd, qdd)
         guide = Guide(
-            self.sim.planner,
-            self.sim.inverse_dynamics,
+            self.planned_on.planner,
+            self.planned_on.inverse_dynamics,
             self.valves,
             path,
             feedforward=feedforward,
@@ -236,9 +239,9 @@ class GuidedScenes:
         joints = sim.arm.joints
         margin = np.minimum(trace.q - joints.qmin, joints.qmax - trace.q)
         # energy: the muscles' work on the arm, and the path's own need
-        dyn = sim.dynamics
-        v = np.gradient(trace.q, trace.t, axis=0)
-        power = np.array([dyn.muscle_torque_stacked(q, p) @ w for q, p, w in zip(trace.q, trace.p, v, strict=True)])
+        dyn = sim.dynamics  # each step at its own pressures (as the integrator holds them), mid-step angles
+        mid, dq = 0.5 * (trace.q[1:] + trace.q[:-1]), np.diff(trace.q, axis=0)
+        work = [dyn.muscle_torque_stacked(q, p) @ d for q, p, d in zip(mid, trace.p[:-1], dq, strict=True)]
         qd, qdd = path.motion()
         inv = sim.inverse_dynamics
         need = np.array(
@@ -247,7 +250,7 @@ class GuidedScenes:
                 for q, a, b in zip(path.q, qd, qdd, strict=True)
             ]
         )
-        muscle_work = float(np.trapezoid(power, trace.t))
+        muscle_work = float(np.sum(work))
         path_work = float(np.trapezoid(need, path.t))
         predicted = ratio = None
         if wearer == "resisting":
@@ -288,3 +291,27 @@ class GuidedScenes:
             clipped_commands=plan.clipped,
             plan_statuses=dict(plan.statuses),
         )
+
+
+def format_guided(rows: list[GuidedSummary]) -> str:
+    """The guided runs as a table (hand [mm], joints [deg], cuff force [N], pressures [kPa],
+    rates [kPa/s], energy [mJ])."""
+    head = (
+        "wearer     leg_s lead ff  hand_rms_mm hand_max_mm joint_rms_deg joint_max_deg cuff_rms_N "
+        "cuff_max_N p_min..p_max_kPa peak_rate/limit_kPa_s range_margin_deg muscle/path_mJ "
+        "err/predicted clipped statuses"
+    )
+    lines = [head]
+    for r in rows:
+        ratio = "-" if r.error_to_prediction is None else f"{r.error_to_prediction:.3f}"
+        lines.append(
+            f"{r.wearer:<10} {r.leg_s:5.2f} {'yes' if r.valve_lead else 'no':<4} "
+            f"{'yes' if r.feedforward else 'no':<3} {1e3 * r.hand_rms_error_m:11.3f} "
+            f"{1e3 * r.hand_max_error_m:11.3f} {r.joint_rms_error_deg:13.3f} {r.joint_max_error_deg:13.3f} "
+            f"{r.cuff_rms_force_n:10.2f} {r.cuff_max_force_n:10.2f} "
+            f"{r.least_pressure_kpa:6.1f}..{r.peak_pressure_kpa:6.1f} "
+            f"{r.peak_rate_kpa_s:8.0f}/{r.valve_max_rate_kpa_s:.0f} {r.range_margin_deg:16.2f} "
+            f"{1e3 * r.muscle_work_j:7.2f}/{1e3 * r.path_work_j:.2f} {ratio:>13} {r.clipped_commands:7d} "
+            + ",".join(f"{k}:{v}" for k, v in sorted(r.plan_statuses.items()))
+        )
+    return "\n".join(lines)
