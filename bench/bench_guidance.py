@@ -55,7 +55,9 @@ def main() -> None:
     arm = exo.arm("right")
     planner = Planner(arm, cfg.limits, cfg.planning, valves=cfg.valves, controller=cfg.controller)
     dyn = InverseDynamics(arm.dynamics, cfg.dynamics.joint_damping)
-    valves = ValveModel(cfg.valves.time_constant, cfg.valves.max_rate, cfg.pressure.min_kpa, cfg.pressure.max_kpa)
+    valves = ValveModel(
+        cfg.valves.time_constant, cfg.valves.max_rate, cfg.pressure.min_kpa, cfg.pressure.max_kpa
+    )
     chord = arm.chain.position(np.radians([65.0, 20.0, 65.0, 20.0])) - arm.chain.position(
         np.radians([40.0, 15.0, 45.0, 10.0])
     )
@@ -76,7 +78,10 @@ def main() -> None:
             f"{np.percentile(a, 99) * 1e3:.0f} ms, max {a.max() * 1e3:.0f} ms "
             f"({np.median(a) / args.points * 1e6:.0f} us per point at the median)"
         )
-    print(f"wearer {args.wearer}; statuses {plan.statuses}; commands clipped {plan.clipped}; load {os.getloadavg()[0]:.1f}")
+    print(
+        f"wearer {args.wearer}; statuses {plan.statuses}; commands clipped {plan.clipped}; "
+        f"load {os.getloadavg()[0]:.1f}"
+    )
 
 
 if __name__ == "__main__":

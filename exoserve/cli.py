@@ -1,4 +1,5 @@
-"""Command line: ``exoserve serve | pose | gymnastics | simulate | guide | view | calibrate | config | openapi``.
+"""Command line: ``exoserve serve | pose | gymnastics | simulate | guide | view | calibrate | config |
+openapi``.
 It only parses arguments and prints; the work is in the library."""
 
 from __future__ import annotations
@@ -360,7 +361,10 @@ def _simulate_guided(args: argparse.Namespace) -> int:
     wearers = args.wearer.split(",")
     unknown = [w for w in wearers if w not in WEARERS]
     if unknown:
-        print(f"exoserve: error: --wearer: {', '.join(unknown)} unknown; choose among {', '.join(WEARERS)}", file=sys.stderr)
+        print(
+            f"exoserve: error: --wearer: {', '.join(unknown)} unknown; choose among {', '.join(WEARERS)}",
+            file=sys.stderr,
+        )
         return 2
     legs = [float(v) for v in args.leg.split(",")]
     if not all(0.05 <= v <= 60.0 for v in legs):
@@ -390,7 +394,6 @@ def _guide(args: argparse.Namespace) -> int:
     from exoserve.api.guide_file import plan_guide, read_guide_request, write_guide
     from exoserve.api.service import Service
     from exoserve.api.settings import ServiceSettings
-
     from exoserve.errors import InputError
 
     direction = None
@@ -818,7 +821,10 @@ def build_parser() -> argparse.ArgumentParser:
     gd.add_argument("--stiffness", type=float, help="CSV: the guidance stiffness [N/m] along --direction")
     gd.add_argument("--direction", help="CSV: x,y,z of the stiffness's direction (robot frame)")
     gd.add_argument("--arm", choices=["right", "left"], help="the arm (default: the body's, else right)")
-    gd.add_argument("--wearer", help="a [wearer] profile of the parameter file (default: the body's, else the file's default)")
+    gd.add_argument(
+        "--wearer",
+        help="a [wearer] profile of the parameter file (default: the body's, else the file's default)",
+    )
     gd.add_argument("--no-valve-lead", action="store_true", help="command each point's plan itself")
     gd.add_argument("--config", help="model parameter TOML (default: the packaged one)")
     gd.add_argument("--out", help="PREFIX of the outputs (default: the input's name + .guided)")

@@ -40,7 +40,9 @@ def rig():
     arm = Exoskeleton.with_wearer(cfg, WEARER).arm("right")
     planner = Planner(arm, cfg.limits, cfg.planning, valves=cfg.valves, controller=cfg.controller)
     dyn = InverseDynamics(arm.dynamics, cfg.dynamics.joint_damping)
-    valves = ValveModel(cfg.valves.time_constant, cfg.valves.max_rate, cfg.pressure.min_kpa, cfg.pressure.max_kpa)
+    valves = ValveModel(
+        cfg.valves.time_constant, cfg.valves.max_rate, cfg.pressure.min_kpa, cfg.pressure.max_kpa
+    )
     chord = arm.chain.position(B) - arm.chain.position(A)
     return arm, planner, dyn, valves, chord / np.linalg.norm(chord)
 
@@ -183,7 +185,9 @@ def _body(t, q, **extra):
         "mode": "guide",
         "wearer": WEARER,
         "deadline_ms": 10000,
-        "points": [{"q": list(map(float, qi)), "t": float(ti), "target": target} for ti, qi in zip(t, q)],
+        "points": [
+            {"q": list(map(float, qi)), "t": float(ti), "target": target} for ti, qi in zip(t, q, strict=True)
+        ],
         **extra,
     }
 
@@ -203,7 +207,13 @@ def test_a_real_server_answers_a_guided_trajectory_and_refuses_bad_ones_with_422
     for bad, says in (
         (_body(t[::-1], q), "t must increase"),
         (_body(t[:2], q[:2]), "at least 3 points"),
-        ({**_body(t, q), "points": [{k: v for k, v in p.items() if k != "t"} for p in _body(t, q)["points"]]}, "needs t"),
+        (
+            {
+                **_body(t, q),
+                "points": [{k: v for k, v in p.items() if k != "t"} for p in _body(t, q)["points"]],
+            },
+            "needs t",
+        ),
     ):
         r = httpx.post(live + "/v1/plan/trajectory", json=bad, timeout=60)
         assert r.status_code == 422 and says in r.json()["detail"], r.text
@@ -227,10 +237,24 @@ def test_exoserve_guide_writes_the_service_s_answer_as_csv_and_json(tmp_path, ri
     path = _path(0.5, c)
     src = tmp_path / "path.csv"
     src.write_text(
-        "t,q1,q2,q3,q4\n" + "".join(",".join(repr(float(v)) for v in [t, *q]) + "\n" for t, q in zip(path.t, path.q))
+        "t,q1,q2,q3,q4\n"
+        + "".join(
+            ",".join(repr(float(v)) for v in [t, *q]) + "\n" for t, q in zip(path.t, path.q, strict=True)
+        )
     )
-    cmd = [sys.executable, "-m", "exoserve.cli", "guide", str(src), "--stiffness", "100", "--direction=" + ",".join(repr(float(v)) for v in c)]
-    r = subprocess.run([*cmd, "--wearer", WEARER, "--out", str(tmp_path / "g")], capture_output=True, text=True, timeout=300)
+    cmd = [
+        sys.executable,
+        "-m",
+        "exoserve.cli",
+        "guide",
+        str(src),
+        "--stiffness",
+        "100",
+        "--direction=" + ",".join(repr(float(v)) for v in c),
+    ]
+    r = subprocess.run(
+        [*cmd, "--wearer", WEARER, "--out", str(tmp_path / "g")], capture_output=True, text=True, timeout=300
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     answer = json.loads((tmp_path / "g.json").read_text())
     rows = list(csvlib.DictReader((tmp_path / "g.csv").open()))

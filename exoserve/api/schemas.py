@@ -480,6 +480,7 @@ class GuideAnswer(_Response):
         description="commands the supply range clipped (there the valves miss the next plan a little)"
     )
 
+
 class TrajectoryResponse(_Response):
     points: list[PlanResponse | dict[str, Any]] = Field(
         description="one plan answer per point, in order (only the requested fields with "
@@ -502,4 +503,3 @@ class TrajectoryResponse(_Response):
     guide: GuideAnswer | None = Field(
         None, description="mode guide only: the commands to send, one per point planned"
     )
-

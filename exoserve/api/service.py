@@ -657,9 +657,13 @@ class Service:
                     f"points[{i}].hand_force: mode guide holds the arm on the path; leave hand_force out"
                 )
         cfg = self.exo.config
-        valves = ValveModel(cfg.valves.time_constant, cfg.valves.max_rate, cfg.pressure.min_kpa, cfg.pressure.max_kpa)
+        valves = ValveModel(
+            cfg.valves.time_constant, cfg.valves.max_rate, cfg.pressure.min_kpa, cfg.pressure.max_kpa
+        )
         path = GuidedPath(
-            np.array([p.t for p in req.points], float), np.array([p.q for p in req.points]), [p.target for p in pts]
+            np.array([p.t for p in req.points], float),
+            np.array([p.q for p in req.points]),
+            [p.target for p in pts],
         )
         return Guide(
             planner,

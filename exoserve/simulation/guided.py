@@ -170,7 +170,11 @@ class GuidedScenes:
         return d / np.linalg.norm(d)
 
     def plan(
-        self, leg: float, stiffness: float = GUIDE_STIFFNESS, valve_lead: bool = True, feedforward: bool = True
+        self,
+        leg: float,
+        stiffness: float = GUIDE_STIFFNESS,
+        valve_lead: bool = True,
+        feedforward: bool = True,
     ) -> tuple[GuidedPath, GuidedPlan]:
         """The guided path and its offline plan at ``leg`` [s] per leg, ``stiffness`` [N/m]."""
         t, q, qd, qdd = exercise(leg, self.sim.frame_rate)  # the motion exact, not differentiated
@@ -201,6 +205,7 @@ class GuidedScenes:
         chain = sim.arm.chain
         x_path = np.array([chain.position(q) for q in path.q])
         duration = float(path.t[-1])
+        hand: _Still | _Sampled
         if wearer == "relaxed":
             sim.user = HandCoupling(0.0, 0.0)
             hand = _Still(x_path[0], duration)

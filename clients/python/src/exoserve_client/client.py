@@ -444,9 +444,13 @@ def _guide_body(t: Any, q: Any, target: Any, valve_lead: bool, options: dict) ->
     :class:`ArgumentError` naming it."""
     q, times = _listed(q), _listed(t)
     if not isinstance(times, list) or not isinstance(q, list):
-        raise errors.ArgumentError("t and q must be sequences: times [s] and joint angles [rad], one per point")
+        raise errors.ArgumentError(
+            "t and q must be sequences: times [s] and joint angles [rad], one per point"
+        )
     if len(times) != len(q):
-        raise errors.ArgumentError(f"t has {len(times)} times but q has {len(q)} points: give one t per point")
+        raise errors.ArgumentError(
+            f"t has {len(times)} times but q has {len(q)} points: give one t per point"
+        )
     targets = list(target) if isinstance(target, list | tuple) else [target] * len(q)
     if len(targets) != len(q):
         raise errors.ArgumentError(f"{len(targets)} targets for {len(q)} points: give one, or one per point")
