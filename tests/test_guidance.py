@@ -265,3 +265,28 @@ def test_exoserve_guide_writes_the_service_s_answer_as_csv_and_json(tmp_path, ri
     assert [row["status"] for row in rows] == [p.plan.status for p in local.points]
     bad = subprocess.run(cmd[:5], capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "--stiffness K (N/m) and --direction" in bad.stderr
+
+
+def test_the_light_client_s_guide_call_answers_what_the_service_plans(live, rig):
+    """exoserve_client's Client.guide sends mode guide and reads the answer's guide; a wrong
+    argument is its own ArgumentError before anything is sent."""
+    import sys
+
+    from tests.conftest import ROOT
+
+    src = str(ROOT / "clients" / "python" / "src")
+    sys.path.insert(0, src)
+    try:
+        from exoserve_client import ArgumentError, Client, direction
+    finally:
+        sys.path.remove(src)
+    arm, planner, dyn, valves, c = rig
+    path = _path(0.5, c)
+    local = Guide(planner, dyn, valves, path).plan()
+    with Client(live, timeout=120) as client:
+        answer = client.guide(path.t, path.q, direction(c, K), wearer=WEARER)
+        assert answer.guide is not None and answer.guide.valve_lead is True
+        assert np.allclose(answer.guide.command_a, local.command_a, atol=1e-9)
+        assert [p.status for p in answer.points] == [p.plan.status for p in local.points]
+        with pytest.raises(ArgumentError, match="t has 2 times but q has 3 points"):
+            client.guide([0.0, 0.1], path.q[:3], direction(c, K))

@@ -289,7 +289,12 @@ class Guide:
         want = np.concatenate([res.pressure_a, res.pressure_b])
         state = want if not self.points else self._lead(want, float(path.t[i] - path.t[i - 1]))
         point = GuidedPoint(
-            float(path.t[i]), res, np.zeros(h) if ff is None else ff, qd.copy(), qdd.copy(), state
+            t=float(path.t[i]),
+            plan=res,
+            feedforward=np.zeros(h) if ff is None else ff,
+            qd=qd.copy(),
+            qdd=qdd.copy(),
+            valves=state,
         )
         self.points.append(point)
         return point

@@ -150,6 +150,18 @@ class GuidedSummary:
         return asdict(self)
 
 
+@dataclass(frozen=True)
+class _Options:
+    """A guided run's settings: the wearer's behaviour, seconds per leg, the guidance stiffness
+    [N/m], the valve lead and the feedforward."""
+
+    wearer: str
+    leg: float
+    stiffness: float
+    valve_lead: bool
+    feedforward: bool
+
+
 class GuidedScenes:
     """Guided runs on a :class:`Simulator` (its arm, dynamics and valves; the wearer its
     exoskeleton's). ``planned_on``: the simulator whose planner and inverse dynamics plan the
@@ -217,22 +229,24 @@ class GuidedScenes:
             v_path = np.gradient(x_path, path.t, axis=0)
             hand = _Sampled(path.t - LEAD, x_path, v_path, duration)
         none = Band(x_path[0] + np.array([0.0, 0.0, 10.0]), 0.0, 0.0)  # no band: no pull, no potential
-        scene = Scenario("guided-" + wearer, sim.arm.name, none, path.q[0], hand, 0.0)  # type: ignore[arg-type]
+        scene = Scenario(
+            name="guided-" + wearer,
+            arm=sim.arm.name,
+            band=none,
+            start=path.q[0],
+            path=hand,  # type: ignore[arg-type]
+            stretch_asked=0.0,
+        )
         trace = sim.run(scene, GuidedSchedule(plan))  # type: ignore[arg-type]
-        return trace, self.summarise(trace, path, plan, wearer, leg, stiffness, valve_lead, feedforward)
+        options = _Options(
+            wearer=wearer, leg=leg, stiffness=stiffness, valve_lead=valve_lead, feedforward=feedforward
+        )
+        return trace, self.summarise(trace, path, plan, options)
 
-    def summarise(
-        self,
-        trace: Trace,
-        path: GuidedPath,
-        plan: GuidedPlan,
-        wearer: str,
-        leg: float,
-        stiffness: float,
-        valve_lead: bool,
-        feedforward: bool,
-    ) -> GuidedSummary:
+    def summarise(self, trace: Trace, path: GuidedPath, plan: GuidedPlan, options: _Options) -> GuidedSummary:
         """The figures of a guided run (module doc)."""
+        wearer, leg, stiffness = options.wearer, options.leg, options.stiffness
+        valve_lead, feedforward = options.valve_lead, options.feedforward
         sim, dt = self.sim, trace.dt
         chain = sim.arm.chain
         q_path = np.stack([np.interp(trace.t, path.t, path.q[:, j]) for j in range(path.q.shape[1])], axis=1)

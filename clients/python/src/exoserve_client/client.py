@@ -207,7 +207,8 @@ class Client(_Base):
         around each point (one direction or matrix target, or one per point); each point's
         pressures hold the arm there with the path's dynamics fed forward, and the answer's
         ``guide`` holds the commands to send (``valve_lead``: leading the valves' lag).
-        Options as :meth:`plan_trajectory` (``deadline_ms="max"`` by default). A guided path
+        Options as :meth:`plan_trajectory` (``deadline_ms="max"`` by default), and ``wearer``
+        (a profile name of the service's parameter file, or a dict of its fields). A guided path
         is not resumed: an answer ``truncated`` at the service's time limit is returned as
         it is (send fewer points)."""
         body = _guide_body(t, q, target, valve_lead, {**options, "deadline_ms": None})
@@ -456,7 +457,11 @@ def _guide_body(t: Any, q: Any, target: Any, valve_lead: bool, options: dict) ->
         raise errors.ArgumentError(f"{len(targets)} targets for {len(q)} points: give one, or one per point")
     if not isinstance(valve_lead, bool):
         raise errors.ArgumentError(f"valve_lead must be true or false, got {valve_lead!r}")
+    options = dict(options)
+    wearer = options.pop("wearer", None)  # the wearer's arm in the model: a profile name, or a dict
     body = _trajectory_body(list(zip(q, targets, strict=True)), None, options)
+    if wearer is not None:
+        body["wearer"] = wearer
     for i, (point, ti) in enumerate(zip(body["points"], times, strict=True)):
         point["t"] = vector([ti], 1, f"t[{i}]")[0]
     body["mode"] = "guide"
