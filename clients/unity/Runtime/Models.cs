@@ -351,6 +351,23 @@ namespace Exoserve
         [JsonProperty("fields", NullValueHandling = NullValueHandling.Ignore)] public List<string> Fields;  // compact answers
         // the wearer's arm in the model: a profile name (string, see ModelInfo.Wearer) or a Wearer; null: the default
         [JsonProperty("wearer", NullValueHandling = NullValueHandling.Ignore)] public object Wearer;
+        /// <summary>"plan" (default): each point on its own; "guide": robot in charge, the points a
+        /// timed path (t on every point, at least 3), the answer's Guide the commands to send.</summary>
+        [JsonProperty("mode")] public string Mode = "plan";
+        [JsonProperty("valve_lead")] public bool ValveLead = true;  // guide: the commands lead the valves' lag
+    }
+
+    /// <summary>A guided trajectory's commands (mode "guide"): per point, what to send at its t and
+    /// hold until the next point's [kPa], and the dynamic torque fed forward [N m].</summary>
+    [Preserve]
+    public class GuideAnswer
+    {
+        [JsonProperty("t")] public List<double> T;                        // s, each point's t
+        [JsonProperty("command_a")] public List<double[]> CommandA;       // kPa, 4 per point
+        [JsonProperty("command_b")] public List<double[]> CommandB;       // kPa, 4 per point
+        [JsonProperty("torque_feedforward")] public List<double[]> TorqueFeedforward;  // N m
+        [JsonProperty("valve_lead")] public bool ValveLead;
+        [JsonProperty("clipped_commands")] public int ClippedCommands;    // clipped at the supply range
     }
 
     [Preserve]
@@ -363,5 +380,6 @@ namespace Exoserve
         [JsonProperty("truncated")] public bool Truncated;
         [JsonProperty("resume_from")] public int? ResumeFrom;   // the first point not planned, when truncated
         [JsonProperty("message")] public string Message;        // why it was truncated, when it was
+        [JsonProperty("guide")] public GuideAnswer Guide;       // mode "guide" only: the commands
     }
 }
