@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import httpx
 import numpy as np
@@ -20,7 +21,7 @@ from exoserve.model.config import load_config
 from exoserve.planning.guidance import Guide, GuidedPath, ValveModel, minimum_jerk
 from exoserve.planning.planner import Planner
 from exoserve.planning.targets import BandTarget, DirectionTarget
-from exoserve.simulation.guided import GuidedScenes
+from exoserve.simulation.guided import GuidedScenes, exercise
 from exoserve.simulation.run import Simulator
 from exoserve.simulation.valves import Valves
 from exoserve.stiffness import statics
@@ -290,3 +291,106 @@ def test_the_light_client_s_guide_call_answers_what_the_service_plans(live, rig)
         assert [p.status for p in answer.points] == [p.plan.status for p in local.points]
         with pytest.raises(ArgumentError, match="t has 2 times but q has 3 points"):
             client.guide([0.0, 0.1], path.q[:3], direction(c, K))
+
+
+def test_the_unity_package_plays_the_service_s_guided_plan(live, rig, tmp_path):
+    """Runtime/GuidedExercise.cs under Mono against the live server: it plans the gymnastics
+    exercise in mode guide and plays at each 90 Hz frame the in-process plan's command (to
+    1e-6 kPa: the C# minimum-jerk path is its own); a two-point request is the service's 422."""
+    import shutil
+    import subprocess
+
+    from tests.conftest import ROOT, mono_tools
+
+    mcs, json_dll = mono_tools()
+    unity = ROOT / "clients" / "unity"
+    shutil.copy(json_dll, tmp_path / "Newtonsoft.Json.dll")
+    exe = tmp_path / "guide.exe"
+    sources = [str(p) for p in sorted((unity / "Runtime").glob("*.cs"))]
+    sources.append(str(unity / "Tests~" / "Guide" / "GuideRun.cs"))
+    build = [mcs, "-nologo", "-warnaserror+", f"-out:{exe}", f"-r:{tmp_path / 'Newtonsoft.Json.dll'}"]
+    r = subprocess.run(
+        [*build, "-r:System.Net.Http.dll", *sources], capture_output=True, text=True, timeout=300
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    arm, planner, dyn, valves, c = rig
+    args = ["mono", str(exe), live, "1.0", WEARER, *(repr(float(v)) for v in c)]
+    r = subprocess.run(args, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert r.returncode == 0, r.stdout + r.stderr
+    got = json.loads(r.stdout)
+    t, q, qd, qdd = exercise(1.0, 90.0)
+    assert got["count"] == len(t) and np.allclose(got["times"], t)
+    local = Guide(planner, dyn, valves, GuidedPath(t, q, DirectionTarget(c, K))).plan()
+    want = np.concatenate([local.command_a, local.command_b], axis=1)
+    assert np.abs(np.array(got["played"]) - want).max() < 1e-6
+    assert got["statuses"] == {"Ok": len(t)}
+    assert "at least 3 points" in got["refused"]
+
+
+def _sample_build(out) -> Path:
+    """guidesample.exe: UnityEngine's stand-in, Runtime/ and the sample (UNITY_5_3_OR_NEWER, as
+    Unity builds them, warnings as errors) and Tests~/Guide/GuideSample.cs, in ``out``."""
+    import shutil
+    import subprocess
+
+    from tests.conftest import ROOT, mono_tools
+
+    mcs, json_dll = mono_tools()
+    unity = ROOT / "clients" / "unity"
+    shutil.copy(json_dll, out / "Newtonsoft.Json.dll")
+    refs = [f"-r:{out / 'Newtonsoft.Json.dll'}", "-r:System.Net.Http.dll"]
+    stub = [mcs, "-nologo", "-target:library", f"-out:{out / 'UnityEngine.dll'}", "-r:System.Net.Http.dll"]
+    runs = [[*stub, str(unity / "Tests~" / "UnityStub" / "UnityEngine.cs")]]
+    sources = [str(p) for d in ("Runtime", "Samples~/RubberBand") for p in sorted((unity / d).glob("*.cs"))]
+    lib = [mcs, "-nologo", "-warnaserror+", "-target:library", "-define:UNITY_5_3_OR_NEWER"]
+    runs.append([*lib, f"-out:{out / 'Exoserve.dll'}", f"-r:{out / 'UnityEngine.dll'}", *refs, *sources])
+    exe = [
+        mcs,
+        "-nologo",
+        "-warnaserror+",
+        f"-out:{out / 'guidesample.exe'}",
+        f"-r:{out / 'UnityEngine.dll'}",
+    ]
+    runs.append(
+        [*exe, f"-r:{out / 'Exoserve.dll'}", *refs, str(unity / "Tests~" / "Guide" / "GuideSample.cs")]
+    )
+    for cmd in runs:
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stdout + r.stderr
+    return out / "guidesample.exe"
+
+
+def test_the_unity_sample_s_robot_in_charge_mode_plays_the_offline_plan(live, rig, tmp_path):
+    """The sample's GuidedExerciseHand, driven frame by frame as Unity would against the live
+    server: it ramps to the exercise's start, then every frame's command is one of the service's
+    commands, in the plan's order; a wearer the service does not know turns it safe, saying why."""
+    import subprocess
+
+    exe = _sample_build(tmp_path)
+    arm, planner, dyn, valves, c = rig
+    direction = [repr(float(v)) for v in c]
+    r = subprocess.run(
+        ["mono", str(exe), live, WEARER, "1.0", "60", *direction],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=tmp_path,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    got = json.loads(r.stdout)
+    assert got["phases"][-2:] == ["ramping to the exercise's start", "guiding"], got["phases"]
+    t, q, _, _ = exercise(1.0, 90.0)
+    local = Guide(planner, dyn, valves, GuidedPath(t, q, DirectionTarget(c, K))).plan()
+    want = np.concatenate([local.command_a, local.command_b], axis=1)
+    rows = [int(np.argmin(np.abs(want - p).max(axis=1))) for p in np.array(got["played"])]
+    assert all(np.abs(want[i] - p).max() < 1e-6 for i, p in zip(rows, got["played"], strict=True))
+    assert rows == sorted(rows) and len(got["played"]) == 60
+    r = subprocess.run(
+        ["mono", str(exe), live, "nobody", "1.0", "5", *direction],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=tmp_path,
+    )
+    got = json.loads(r.stdout)
+    assert got["phases"][-1] == "safe" and "422" in got["last_status"] and got["pressure_a"] == [0.0] * 4
