@@ -108,6 +108,9 @@ def write_guide(answer: dict, prefix: str | Path) -> tuple[Path, Path]:
     json_path, csv_path = base.with_name(base.name + ".json"), base.with_name(base.name + ".csv")
     json_path.write_bytes(dumps(answer) + b"\n")
     guide = answer["guide"]
+    needed = {"status", "pressure_a", "pressure_b"}
+    if any(not needed <= set(point) for point in answer["points"]):
+        raise InputError("fields: the CSV needs status, pressure_a and pressure_b in every point's answer")
     header = ["t", "status"]
     for name in ("pressure_a", "pressure_b", "command_a", "command_b", "torque_feedforward"):
         header += [f"{name}_{j}" for j in range(1, 5)]
