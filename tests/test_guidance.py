@@ -264,6 +264,17 @@ def test_exoserve_guide_writes_the_service_s_answer_as_csv_and_json(tmp_path, ri
     assert np.allclose(answer["guide"]["command_b"], local.command_b, atol=1e-9)
     assert np.allclose([float(row["command_a_1"]) for row in rows], local.command_a[:, 0], atol=1e-5)
     assert [row["status"] for row in rows] == [p.plan.status for p in local.points]
+    body = tmp_path / "path.json"  # the same path as a /v1/plan/trajectory body
+    target = {"kind": "direction", "direction": [float(v) for v in c], "stiffness": K}
+    points = [
+        {"t": float(t), "q": [float(v) for v in q], "target": target}
+        for t, q in zip(path.t, path.q, strict=True)
+    ]
+    body.write_text(json.dumps({"wearer": WEARER, "points": points}))
+    r = subprocess.run([*cmd[:4], str(body)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    again = json.loads((tmp_path / "path.guided.json").read_text())
+    assert again["guide"]["command_a"] == answer["guide"]["command_a"]
     bad = subprocess.run(cmd[:5], capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "--stiffness K (N/m) and --direction" in bad.stderr
 
