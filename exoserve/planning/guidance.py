@@ -64,6 +64,8 @@ MIN_POINTS = 3
 # smooth plan, a few hundred for the heaviest), so the budget never cuts a plan in practice,
 # and where it would, the cut is the same on every machine.
 POINT_CHECKS = 100_000
+# A command beyond the supply range by more than this [kPa] counts as clipped (less is rounding).
+CLIP_TOLERANCE = 1e-6
 
 
 @dataclass(frozen=True)
@@ -309,7 +311,7 @@ class Guide:
         else:
             command = want.copy()
         held = np.clip(command, v.p_min, v.p_max)
-        if np.any(np.abs(held - command) > 1e-9):
+        if np.any(np.abs(held - command) > CLIP_TOLERANCE):
             self.clipped += 1
         self._commands.append(held)
         # the valves after dt under that command: the lag (rate capped), within the supply
