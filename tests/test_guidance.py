@@ -16,7 +16,7 @@ import httpx
 import numpy as np
 import pytest
 
-from exoserve.errors import InputError, InvalidTarget, NonFiniteInput
+from exoserve.errors import InputError, InvalidTarget, NonFiniteInput, ShapeError
 from exoserve.model.config import load_config
 from exoserve.planning.guidance import Guide, GuidedPath, ValveModel, minimum_jerk
 from exoserve.planning.planner import Planner
@@ -143,6 +143,12 @@ def test_a_guided_path_refuses_bad_input_before_any_plan(rig):
         GuidedPath(t, np.where(np.eye(3, 4, dtype=bool), math.nan, q), target)
     with pytest.raises(InvalidTarget, match="not a band"):
         GuidedPath(t, q, BandTarget(np.array([0.3, -0.2, -0.7]), K))
+    with pytest.raises(InputError, match="too long a span"):
+        GuidedPath(np.array([-1e308, 0.0, 1e308]), q, target)
+    with pytest.raises(InputError, match="not finite .points too close in t"):
+        Guide(planner, dyn, valves, GuidedPath(np.array([0.0, 1e-300, 2e-300]), np.stack([A, B, A]), target))
+    with pytest.raises(ShapeError, match="qd must have one row per time"):
+        GuidedPath(t, q, target, np.zeros((3, 3)), np.zeros((3, 3)))
     bad = np.stack([A, A, np.radians([40.0, 15.0, 45.0, 170.0])])
     with pytest.raises(InputError, match="point 2"):
         Guide(planner, dyn, valves, GuidedPath(t, bad, target)).plan()

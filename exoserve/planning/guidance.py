@@ -103,14 +103,18 @@ class GuidedPath:
             raise InputError(
                 f"t[{i}] = {t[i]:g} s is not after t[{i - 1}] = {t[i - 1]:g} s: t must increase strictly"
             )
+        with np.errstate(over="ignore"):
+            span = t[-1] - t[0]
+        if not np.isfinite(span):
+            raise InputError(f"t spans {t[0]:g} .. {t[-1]:g} s: too long a span to difference; shift t")
         object.__setattr__(self, "t", t)
         for name in ("q", "qd", "qdd"):
             v = getattr(self, name)
             if v is None:
                 continue
             a = np.asarray(v, dtype=float)
-            if a.ndim != 2 or a.shape[0] != n:
-                raise ShapeError(f"{name} must have one row per time ({n}), got shape {a.shape}")
+            if a.ndim != 2 or a.shape[0] != n or (name != "q" and a.shape != self.q.shape):
+                raise ShapeError(f"{name} must have one row per time ({n}), as q, got shape {a.shape}")
             if not np.all(np.isfinite(a)):
                 raise NonFiniteInput(f"{name} contains NaN or Infinity")
             object.__setattr__(self, name, a)
@@ -150,8 +154,9 @@ def joint_motion(t: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Velocities [rad/s] and accelerations [rad/s^2] of samples q (N, 4) [rad] at times t (N,)
     [s]: second-order finite differences on the (possibly uneven) times, one-sided at the ends
     (numpy.gradient, edge_order 2), the acceleration the velocity's own differences."""
-    qd = np.gradient(q, t, axis=0, edge_order=2)
-    qdd = np.gradient(qd, t, axis=0, edge_order=2)
+    with np.errstate(all="ignore"):  # times too close give non-finite values: the caller says so
+        qd = np.gradient(q, t, axis=0, edge_order=2)
+        qdd = np.gradient(qd, t, axis=0, edge_order=2)
     return qd, qdd
 
 
@@ -251,6 +256,11 @@ class Guide:
         self.feedforward, self.valve_lead = bool(feedforward), bool(valve_lead)
         self.stiffness_model, self.objective = stiffness_model, objective
         self.qd, self.qdd = path.motion()
+        if not (np.all(np.isfinite(self.qd)) and np.all(np.isfinite(self.qdd))):
+            raise InputError(
+                "the path's joint velocities or accelerations are not finite (points too close in t "
+                "for their change in q): spread t, or give qd and qdd"
+            )
         self.points: list[GuidedPoint] = []
         self._commands: list[np.ndarray] = []  # (8,) command at each point but the last
         self.clipped = 0
