@@ -399,9 +399,12 @@ def test_the_unity_sample_s_robot_in_charge_mode_plays_the_offline_plan(live, ri
     t, q, _, _ = exercise(1.0, 90.0)
     local = Guide(planner, dyn, valves, GuidedPath(t, q, DirectionTarget(c, K))).plan()
     want = np.concatenate([local.command_a, local.command_b], axis=1)
-    rows = [int(np.argmin(np.abs(want - p).max(axis=1))) for p in np.array(got["played"])]
-    assert all(np.abs(want[i] - p).max() < 1e-6 for i, p in zip(rows, got["played"], strict=True))
-    assert rows == sorted(rows) and len(got["played"]) == 60
+    at = 0  # the plan's points it plays, in order (the still start's points share one command)
+    for p in np.array(got["played"]):
+        same = np.flatnonzero(np.abs(want - p).max(axis=1) < 1e-6)
+        assert same.size and same.max() >= at, (p, same, at)
+        at = int(same[same >= at].min())
+    assert len(got["played"]) == 60 and at > 0
     r = subprocess.run(
         ["mono", str(exe), live, "nobody", "1.0", "5", *direction],
         capture_output=True,
