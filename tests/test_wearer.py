@@ -380,3 +380,29 @@ def test_the_cli_tables_the_wearers_stiffness_and_fits_support(tmp_path):
     assert load_config(out / "calibrated.toml").wearer.profiles["male_75kg"].support == pytest.approx(
         0.8, abs=0.01
     )
+
+
+def test_a_rendering_session_plans_with_the_messages_wearer():
+    """A stream message with ``render`` and ``wearer`` plans in a session whose planner is the
+    wearer's and whose feedforward is the wearer's whole arm; without the wearer, the empty exo's."""
+    from exoserve.api import schemas
+    from exoserve.api.service import Service
+    from exoserve.api.settings import ServiceSettings
+
+    service = Service(ServiceSettings())
+    msg = {"q": list(Q_POINTS[0]), "target": BAND, "t": 0.0, "render": {"hand_acceleration": [0.5, 0.0, 0.0]}}
+    worn = service.renderer("right", "male_75kg")
+    assert worn.planner is service.with_wearer("male_75kg")[1]["right"]
+    assert worn.dynamics.model is service.with_wearer("male_75kg")[0].arm("right").dynamics.model
+    assert (
+        service.renderer("right") is not worn
+        and service.renderer("right").planner is service.planners["right"]
+    )
+    with_man, _, _ = service.render(
+        schemas.StreamRequest.model_validate({**msg, "wearer": "male_75kg"}), None
+    )
+    empty, _, _ = service.render(schemas.StreamRequest.model_validate(msg), None)
+    ff_man = np.array(with_man["render"]["feedforward_torque"])
+    ff_empty = np.array(empty["render"]["feedforward_torque"])
+    assert np.all(np.isfinite(ff_man)) and not np.allclose(ff_man, ff_empty)  # the man's arm is heavier
+    assert with_man["pressure_a"] != empty["pressure_a"]
