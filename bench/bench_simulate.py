@@ -1,18 +1,23 @@
-"""The closed-loop simulation (exoserve.simulation), in-process.
+"""The closed-loop simulation (exoserve.simulation), in-process: simulated seconds per second.
 
-Run: python bench/bench_simulate.py
+Run: python bench/bench_simulate.py [--repeats N]
 
-Prints, in one process (so the ratios compare like with like):
-* 10 s of simulated time at 1 kHz with the planner at 90 Hz (``replan``, ``predict``, and
-  ``predict`` with plans capped at the valves' rate) against
-  the same run with held pressures (the dynamics alone, the baseline): wall time per 10 s
-  simulated (median and p99 of the repeats), the ratio to the baseline and the speed-up over
-  real time (the aim: 10 s simulated in at most 1 s, 10x faster than real time);
+Prints, in one process (so the ratios compare like with like), for 10 s of simulated time at
+1 kHz on the packaged default scene (plans at 90 Hz where a controller plans):
+* ``held`` (no plans: the dynamics, valves and user alone), by the loop's scalar RK4
+  (exoserve.simulation.stepper, the runs' own) and by the plain NumPy ``rk4_step`` it replaced
+  (``plain=True``, the reference it is tested against);
+* ``replan``, ``predict`` and ``render`` (the loop with its plans);
+each as wall and CPU time per 10 s simulated (median and p99 of the repeats) and as simulated
+seconds per wall second (median; the aim: at least 10, i.e. 10 s simulated in at most 1 s),
+with the load average (the machine is shared: judge the CPU time too);
 * the per-step pieces: ABA, the hand's kinematics, the muscle torque, the valves, one plan.
 """
 
 from __future__ import annotations
 
+import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -26,7 +31,6 @@ from exoserve.simulation.run import Simulator  # noqa: E402
 from exoserve.simulation.scenario import load_scene_file, scenarios, with_changes  # noqa: E402
 
 SIMULATED = 10.0  # s
-REPEATS = 7
 
 
 def ten_seconds(sim: Simulator):
@@ -37,31 +41,44 @@ def ten_seconds(sim: Simulator):
     return scenarios(with_changes(scene, speeds=[speed]), sim.arm, sim.config, sim.user.stiffness)[0]
 
 
-def runs(sim: Simulator, sc, name: str, rate_limited: bool = False) -> np.ndarray:
-    """Wall time [s] per 10 s simulated, one per repeat."""
-    out = []
-    for _ in range(REPEATS):
-        ctl = sim.controller(name, sc, rate_limited=rate_limited)
-        t0 = time.perf_counter()
-        trace = sim.run(sc, ctl)
-        out.append((time.perf_counter() - t0) * SIMULATED / trace.t[-1])
-    return np.array(out)
+def runs(sim: Simulator, sc, name: str, repeats: int, plain: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(wall, CPU) time [s] per 10 s simulated, one of each per repeat."""
+    wall, cpu = [], []
+    for _ in range(repeats):
+        ctl = sim.controller(name, sc)
+        t0, c0 = time.perf_counter(), time.process_time()
+        trace = sim.run(sc, ctl, plain=plain)
+        scale = SIMULATED / trace.t[-1]
+        wall.append((time.perf_counter() - t0) * scale)
+        cpu.append((time.process_time() - c0) * scale)
+    return np.array(wall), np.array(cpu)
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=5, help="runs per row (default 5)")
+    repeats = parser.parse_args().repeats
     sim = Simulator()
     sc = ten_seconds(sim)
     print(
         f"{sc.path.duration:.2f} s simulated at {1 / sim.dt:.0f} Hz, plans at {sim.frame_rate:g} Hz "
-        f"(stretch {sc.path.stretch} m at {sc.path.speed:.4f} m/s); wall time per {SIMULATED:g} s simulated:"
+        f"(stretch {sc.path.stretch} m at {sc.path.speed:.4f} m/s), {repeats} repeats, "
+        f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; per {SIMULATED:g} s simulated:"
     )
-    base = runs(sim, sc, "held")
-    for name, limited in (("held", False), ("replan", False), ("predict", False), ("predict", True)):
-        t = base if name == "held" else runs(sim, sc, name, limited)
-        name = name + (" (rate-limited plans)" if limited else "")
+    for name, plain in (
+        ("held", True),
+        ("held", False),
+        ("replan", False),
+        ("predict", False),
+        ("render", False),
+    ):
+        wall, cpu = runs(sim, sc, name, repeats, plain)
+        label = name + (" (plain NumPy rk4_step)" if plain else "")
         print(
-            f"  {name:<29} median {np.median(t):6.3f} s   p99 {np.percentile(t, 99):6.3f} s   "
-            f"x{np.median(t) / np.median(base):5.2f} of held   {SIMULATED / np.median(t):5.1f}x real time"
+            f"  {label:<29} wall median {np.median(wall):6.3f} s p99 {np.percentile(wall, 99):6.3f} s   "
+            f"CPU median {np.median(cpu):6.3f} s p99 {np.percentile(cpu, 99):6.3f} s   "
+            f"{SIMULATED / np.median(wall):5.1f} simulated s per wall s "
+            f"({SIMULATED / np.median(cpu):5.1f} per CPU s)"
         )
     dyn, h = sim.dynamics, sim.dynamics.h
     q, v = sc.start.copy(), np.zeros(h)

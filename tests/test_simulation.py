@@ -168,6 +168,28 @@ def test_runs_are_deterministic(sim):
     assert a.statuses == d.statuses
 
 
+@pytest.mark.parametrize("controller", ["held", "replan", "predict", "render"])
+def test_the_scalar_rk4_loop_is_the_plain_rk4_step(sim, controller):
+    """The loop's scalar RK4 (exoserve.simulation.stepper, the fast one) against the plain
+    NumPy rk4_step it replaced, on the default scene at 1 m/s and on a push: whole runs, every
+    column, within 1e-9 (rounding only; a discontinuity in a controller, e.g. an energy
+    threshold at rest, would show here)."""
+    from exoserve.simulation.user import ForceProfile
+
+    sc = _scenario(sim, speeds=[1.0])
+    hold = -sc.band.force(sim.arm.kinematics(sc.start).position[None, :])[0]
+    push = ForceProfile(np.array([0.0, 0.2, 0.5]), np.stack([hold, hold + [4.0, 0.0, 3.0], hold]))
+    for kw in ({}, {"push": push}):
+        fast, plain = sim.run(sc, controller, **kw), sim.run(sc, controller, plain=True, **kw)
+        assert fast.t.size == plain.t.size > 400
+        assert np.ptp(fast.x, axis=0).max() > 1e-3  # the hand moves (mm at least)
+        for name in ("q", "x", "x_user", "p", "p_cmd", "force", "power"):
+            np.testing.assert_allclose(
+                getattr(fast, name), getattr(plain, name), rtol=0, atol=1e-9, err_msg=name
+            )
+        assert fast.statuses == plain.statuses
+
+
 def test_replan_plans_once_a_frame_with_the_services_planner(sim):
     sc = _scenario(sim, stretch=0.05, speeds=[1.0], pause=0.05)
     trace = sim.run(sc, "replan")

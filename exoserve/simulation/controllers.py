@@ -153,7 +153,7 @@ class PassivityObserver:
     above ``threshold`` [J], and comes back (to 1 within ``recover`` s) while it is not.
     ASSUMED times; the energy is measured at the hand (the device's power, -F_u . X')."""
 
-    threshold: float = 0.0
+    threshold: float = 1e-6  # J: above the rounding of the energy balance at rest (~1e-16 J)
     back_off: float = 0.05
     recover: float = 0.5
     alpha: float = 1.0

@@ -81,11 +81,15 @@ class ArmDynamics:
     # -- the chain ----------------------------------------------------------------------------
     def hand(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Hand position X [m] and translational Jacobian J (3, 4) [m/rad] at q [rad]."""
-        model, data = self.model, self.data
-        pin.computeJointJacobians(model, data, q)
-        pin.updateFramePlacement(model, data, self.frame_id)
-        jac = pin.getFrameJacobian(model, data, self.frame_id, _LWA)[:3]
-        return data.oMf[self.frame_id].translation.copy(), jac
+        x, jac = self.hand_view(q)
+        return x.copy(), jac
+
+    def hand_view(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`hand`, X as a view into this ``Data`` (valid until the next call): one Pinocchio
+        call (the frame's Jacobian, which places the frame on the way)."""
+        model, data, fid = self.model, self.data, self.frame_id
+        jac = pin.computeFrameJacobian(model, data, q, fid, _LWA)[:3]
+        return data.oMf[fid].translation, jac
 
     def acceleration(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """q'' [rad/s^2] from ABA at q [rad], v [rad/s] under joint torques tau [N m] (gravity

@@ -28,6 +28,7 @@ from exoserve.planning.planner import Planner
 from exoserve.simulation.controllers import Controller, Render, _still, make_controller
 from exoserve.simulation.dynamics import ArmDynamics
 from exoserve.simulation.scenario import Scenario
+from exoserve.simulation.stepper import ScalarRk4
 from exoserve.simulation.user import ForceProfile, HandCoupling
 from exoserve.simulation.valves import Valves
 from exoserve.stiffness.exoskeleton import Exoskeleton
@@ -144,10 +145,14 @@ class Simulator:
         controller: str | Controller,
         integrator: str = "rk4",
         push: ForceProfile | None = None,
+        plain: bool = False,
     ) -> Trace:
         """Simulate ``scenario`` under ``controller`` (a name or a built one) [see module doc].
         ``push``: the user pushes with this force profile instead of moving along the
-        scenario's path (no coupling; the run lasts the profile; ``x_user`` is then the hand)."""
+        scenario's path (no coupling; the run lasts the profile; ``x_user`` is then the hand).
+        ``plain``: RK4 by :func:`rk4_step` itself instead of its scalar copy
+        (:mod:`exoserve.simulation.stepper`; the reference the fast loop is tested against: the
+        same figures to rounding, slower)."""
         if integrator not in INTEGRATORS:
             raise ValueError(f"integrator must be one of {list(INTEGRATORS)}, got {integrator!r}")
         ctl = self.controller(controller, scenario) if isinstance(controller, str) else controller
@@ -180,6 +185,7 @@ class Simulator:
         band = scenario.band
         work = np.zeros(n)  # the device's work on the user so far [J] (trapezoids), for observers
         u0 = float(band.potential(dyn.hand(q)[0]))
+        stepper = ScalarRk4(dyn, dt, ku, du) if integrator == "rk4" and not plain else None
         for k in range(n):
             q_hist[k], v_hist[k] = q, v
             if t[k] >= next_frame - 1e-12:
@@ -192,21 +198,34 @@ class Simulator:
                 pa, pb = ctl.command(q_hist[ks], v_hist[ks], float(t[k]), injected)
                 p_cmd = np.concatenate([pa, pb])
                 next_frame += frame
-            x, jac = dyn.hand(q)
-            xdot = jac @ v
-            if pushed is None:
-                fu = ku * (xu[k] - x) + du * (vu[k] - xdot)  # HandCoupling.force, inlined
+            if stepper is not None:  # the step's first stage gives the sample's X, dX/dt, F_u
+                j = min(k + 1, n - 1)
+                ends = (xu[k], vu[k], xu[j], vu[j]) if pushed is None else (pushed[k], pushed[j])
+                xl, xdl, ful = stepper.begin(q, v, ends, pushed is not None)
+                x_out[k] = xl
+                f_out[k] = ful
+                f_out[k] *= -1.0
+                power[k] = -(ful[0] * xdl[0] + ful[1] * xdl[1] + ful[2] * xdl[2])
+                if pushed is not None:
+                    xu[k] = xl
             else:
-                fu = pushed[k]
-                xu[k] = x
-            x_out[k], f_out[k] = x, -fu
-            power[k] = -fu @ xdot
+                x, jac = dyn.hand(q)
+                xdot = jac @ v
+                if pushed is None:
+                    fu = ku * (xu[k] - x) + du * (vu[k] - xdot)  # HandCoupling.force, inlined
+                else:
+                    fu = pushed[k]
+                    xu[k] = x
+                x_out[k], f_out[k] = x, -fu
+                power[k] = -fu @ xdot
             if k > 0:
                 work[k] = work[k - 1] + 0.5 * dt * (power[k] + power[k - 1])
             p_cmd_out[k], p_out[k] = p_cmd, p
             if k == n - 1:
                 break
-            if integrator == "semi_implicit":
+            if stepper is not None:
+                q, v = stepper.finish(p)
+            elif integrator == "semi_implicit":
                 tau = dyn.muscle_torque_stacked(q, p) - damping * v + jac.T @ fu
                 v = v + dt * dyn.acceleration(q, v, tau)
                 q = q + dt * v
