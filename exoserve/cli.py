@@ -574,7 +574,8 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument(
         "--scene",
         help="scene TOML, or a packaged scene's name: band_stretch (the default: 2 cm past the band's "
-        "rest length) or band_stretch_preloaded (the gymnastics scene's start, 38.8 N of preload)",
+        "rest length), band_stretch_preloaded (the gymnastics scene's start, 38.8 N of preload) or "
+        "band_stretch_point1 (the gymnastics scene's first point, near a singularity, 200 N/m)",
     )
     sm.add_argument("--config", help="model parameter TOML (default: the packaged one)")
     sm.add_argument("--controller", default="held,replan,predict,render", help="comma-separated controllers")

@@ -245,7 +245,7 @@ def test_cli_writes_the_time_series_the_figure_and_the_summary(tmp_path, capsys)
     summaries = json.loads(capsys.readouterr().out)
     assert [s["controller"] for s in summaries] == ["held", "predict"]
     for s in summaries:
-        assert {"rms_error_percent", "max_error_percent", "injected_energy_j", "lag_ms"} <= set(s)
+        assert {"rms_error_percent", "worst_error_percent", "injected_energy_j", "lag_ms"} <= set(s)
         assert s["valve_time_constant_s"] == 0.03 and s["valve_max_rate_kpa_s"] == 3000.0
     assert (out / "force_1mps.png").stat().st_size > 1000
     sim_file = read_csv(out / "predict_1mps.csv")
@@ -379,3 +379,87 @@ def test_cli_plays_a_force_profile_and_names_a_bad_one(tmp_path, capsys):
     bad.write_text("time,fx,fy,fz\n0,0,0,0\n")
     assert main(["simulate", "--push", str(bad)]) == 2
     assert "t,fx,fy,fz" in capsys.readouterr().err
+
+
+def test_point_1_is_near_a_singularity_and_its_table_says_so(sim, capsys):
+    """The gymnastics scene's first point (packaged band_stretch_point1, 200 N/m): the band's
+    line runs near a singularity of the arm (elbow at 20 deg), so each metre of the stretch
+    takes 18 rad of joint motion, 12x the default scene's; the quasi-static plans cannot render
+    it (the joints' damping, inertia and the valves' lag all scale with that joint motion); the
+    render controller's feedforward and valve lead do far better; and the table says why."""
+    from exoserve.simulation.scenario import joint_motion_per_metre
+    from exoserve.simulation.summary import NEAR_SINGULAR, flags, summarize
+
+    sc = _scenario(sim, "band_stretch_point1", speeds=[0.1])
+    default = _scenario(sim)
+    rate = joint_motion_per_metre(sim.arm, sc.start, sc.path.direction)
+    assert rate > 10.0 * joint_motion_per_metre(sim.arm, default.start, default.path.direction)
+    # the stretch stops before J1 reaches the end of its range (it did at 5.8 cm, with J2, J4 too)
+    assert sc.capped and 0.04 <= sc.path.stretch < 0.058
+    replan, render = (summarize(sim.run(sc, name)) for name in ("replan", "render"))
+    assert replan.joint_motion_per_m > NEAR_SINGULAR and render.joint_motion_per_m > NEAR_SINGULAR
+    assert replan.rms_error_swing_percent > 50.0  # what issue 29 found (64-109 %)
+    assert render.rms_error_swing_percent < 0.5 * replan.rms_error_swing_percent
+    assert any(f.startswith("near-singular") for f in flags(replan))
+    assert any(f.startswith("saturated") for f in flags(replan))
+    assert not any(f.startswith("near-singular") for f in flags(summarize(sim.run(default, "held"))))
+    args = ["simulate", "--scene", "band_stretch_point1", "--speed", "0.1", "--controller", "replan"]
+    assert main(args) == 0
+    row = [line for line in capsys.readouterr().out.splitlines() if line.strip().startswith("replan")]
+    assert len(row) == 1 and "near-singular 18 rad/m" in row[0] and "saturated" in row[0]
+
+
+def test_plans_along_point_1s_line_tell_the_truth(sim):
+    """Every plan along point 1's line, out past the end of J1's range (where J2 and J4 reach
+    theirs too): an ``ok`` plan meets the band's stiffness and holds its torque; a plan with
+    every agonist (or antagonist) at the supply's maximum, or with a joint at a range end, is
+    never ``ok``. The statuses are true of the posture they are planned at; what a run adds
+    (its dynamics) the run's flags say."""
+    sc = _scenario(sim, "band_stretch_point1")
+    ik = ReferencePosture(sim.arm, sc.start, iterations=6)
+    x0, c = sim.arm.chain.position(sc.start), sc.path.direction
+    lo, hi, p_max = sim.arm.joints.qmin, sim.arm.joints.qmax, sim.config.pressure.max_kpa
+    q, seen = sc.start, set()
+    for s in np.arange(0.0, 0.07, 0.002):
+        q, _ = ik.solve(x0 + s * c, q)
+        plan = sim.planner.plan(q, sc.band.target())
+        seen.add(plan.status)
+        at_end = bool(np.any((q <= lo + 1e-9) | (q >= hi - 1e-9)))
+        all_max = bool(np.all(plan.pressure_a >= p_max - 1e-6) or np.all(plan.pressure_b >= p_max - 1e-6))
+        if plan.status == "ok":
+            assert not at_end and not all_max
+            np.testing.assert_allclose(plan.achieved_along, plan.target_along, rtol=1e-6)
+            np.testing.assert_allclose(plan.joint_torque, plan.torque_command, atol=1e-9)
+        if at_end or all_max:
+            assert plan.status in ("saturated_high", "infeasible"), (s, plan.status)
+    assert {"ok", "saturated_high"} <= seen
+
+
+def test_a_run_that_injects_energy_is_flagged_in_the_table_and_the_figure(sim, tmp_path):
+    """render without its passivity observer puts energy into the user on the default scene at
+    0.3 m/s (docs/simulation.md); predict takes energy out. The table and the figure say which,
+    and the figure's loop area is the energy balance (opposite to the summary's injected
+    energy, which counts all of the force at the hand, not only its part along the band)."""
+    from exoserve.simulation.output import figure_legend, loop_area, write_figure
+    from exoserve.simulation.study import format_table
+    from exoserve.simulation.summary import flags, summarize
+
+    sc = _scenario(sim, speeds=[0.3])
+    traces = [
+        sim.run(sc, sim.controller("predict", sc)),
+        sim.run(sc, sim.controller("render", sc, passivity_observer=False)),
+    ]
+    predict, render = (summarize(tr) for tr in traces)
+    assert render.injected_energy_j > 1e-3 and predict.injected_energy_j < -1e-3
+    assert any(f.startswith("injects energy") for f in flags(render))
+    assert not any(f.startswith("injects energy") for f in flags(predict))
+    rows = format_table([predict, render]).splitlines()
+    assert "worst %" in rows[0] and "max" not in rows[0]
+    assert "injects energy" in rows[2] and "injects energy" not in rows[1]
+    labels, note = figure_legend(traces)
+    assert "INJECTS" in labels[1] and "INJECTS" not in labels[0] and "render INJECTS" in note
+    area = loop_area(traces[0])
+    assert area > 0.0 and abs(area + predict.injected_energy_j) < 0.1 * abs(predict.injected_energy_j)
+    assert loop_area(traces[1]) < 0.0
+    png = write_figure(traces, tmp_path / "force.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000

@@ -18,7 +18,7 @@ import numpy as np
 
 from exoserve.errors import ConfigError
 from exoserve.simulation.run import Trace
-from exoserve.simulation.summary import along_band, stretch
+from exoserve.simulation.summary import along_band, injects_energy, stretch, summarize
 
 COLUMNS = (
     ["t"]
@@ -86,33 +86,91 @@ def read_csv(path: str | Path) -> SimulationFile:
     return SimulationFile(meta, {name: data[:, i] for i, name in enumerate(COLUMNS)})
 
 
+def loop_area(trace: Trace) -> float:
+    """The area [J] of the run's force-stretch loop, the closed integral of the force along the
+    band [N] over the band's length [m]: the work the user does against the rendered pull over
+    the cycle (positive: the device absorbs it; negative: the device gives energy back). The
+    summary's ``injected_energy_j`` is the same balance at the hand in 3-D (all of -F_u, not only
+    its part along the band), with the opposite sign."""
+    rendered, _ = along_band(trace)
+    length = trace.scenario.band.lengths(trace.x)
+    return float(np.sum(0.5 * (rendered[1:] + rendered[:-1]) * np.diff(length)))
+
+
+def _arrow(ax, s: np.ndarray, f: np.ndarray, i: int, color: object, text: str) -> None:
+    """An arrow along the curve (s [cm], f [N]) at sample i, pointing the way the run goes."""
+    j = min(i + max(3, s.size // 200), s.size - 1)
+    ax.annotate(
+        "", xy=(s[j], f[j]), xytext=(s[i], f[i]), arrowprops={"arrowstyle": "-|>", "color": color, "lw": 1.4}
+    )
+    if text:
+        ax.annotate(
+            text,
+            xy=(s[i], f[i]),
+            xytext=(4, 6 if text == "out" else -12),
+            textcoords="offset points",
+            fontsize=8,
+            color=color,
+        )
+
+
+def figure_legend(traces: list[Trace]) -> tuple[list[str], str]:
+    """The figure's words: one legend label per run (its loop's area [J], and ``INJECTS +E J``
+    for a run that injects energy) and the title's note."""
+    labels, injecting = [], []
+    for tr in traces:
+        label = f"{tr.controller}: loop area {loop_area(tr):+.3f} J"
+        summary = summarize(tr)
+        if injects_energy(summary):
+            injecting.append(tr.controller)
+            label += f", INJECTS {summary.injected_energy_j:+.3f} J"
+        labels.append(label)
+    note = "loop area: the energy the user puts in over the cycle (> 0: absorbed)"
+    if injecting:
+        note = f"{', '.join(injecting)} INJECTS energy (dashed)\n" + note
+    return labels, note
+
+
 def write_figure(traces: list[Trace], path: str | Path, title: str = "") -> Path:
-    """The force along the band [N] against the stretch [m], one line per run (controller),
-    with the ideal line k (l - rest); a PNG at ``path``."""
+    """The force along the band [N] against the stretch [m], one loop per run (controller), with
+    the ideal line k (l - rest); arrows show the way out and back, the legend gives each loop's
+    area as the energy [J] it takes from the user (:func:`loop_area`), and a run that injects
+    energy (:func:`~exoserve.simulation.summary.injects_energy`) is drawn dashed and named so in
+    the legend and the title; a PNG at ``path``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    fig, ax = plt.subplots(figsize=(6.8, 4.8))
     colors = {"held": "#7f7f7f", "replan": "#1f77b4", "predict": "#d62728", "render": "#2ca02c"}
     lo, hi = np.inf, -np.inf
-    for tr in traces:
+    labels, note = figure_legend(traces)
+    for tr, label in zip(traces, labels, strict=True):
         rendered, _ = along_band(tr)
-        s = stretch(tr)
-        ax.plot(s * 100.0, rendered, lw=1.2, color=colors.get(tr.controller), label=tr.controller)
-        lo, hi = min(lo, float(s.min())), max(hi, float(s.max()))
+        s = stretch(tr) * 100.0
+        color = colors.get(tr.controller)
+        style = "--" if "INJECTS" in label else "-"
+        (line,) = ax.plot(s, rendered, style, lw=1.2, color=color, label=label)
+        walk = tr.scenario.path
+        leg = walk.leg.duration
+        for start, text in ((walk.pause, "out"), (walk.pause + leg, "back")):
+            i = int(np.searchsorted(tr.t, start + 0.5 * leg))
+            if i < s.size - 1:
+                _arrow(ax, s, rendered, i, color=line.get_color(), text=text if tr is traces[0] else "")
+        lo, hi = min(lo, float(s.min()) / 100.0), max(hi, float(s.max()) / 100.0)
     if traces:
         band, tr = traces[0].scenario.band, traces[0]
         l0 = float(band.lengths(tr.x[0]))
-        s = np.linspace(lo, hi, 50)
-        ideal = band.stiffness * np.maximum(l0 + s - band.rest_length, 0.0)
-        ax.plot(s * 100.0, ideal, "k--", lw=1.0, label="ideal k (l - rest)")
+        grid = np.linspace(lo, hi, 50)
+        ideal = band.stiffness * np.maximum(l0 + grid - band.rest_length, 0.0)
+        ax.plot(grid * 100.0, ideal, "k:", lw=1.0, label="ideal k (l - rest)")
     ax.set_xlabel("stretch beyond the start [cm]")
     ax.set_ylabel("force along the band [N]")
-    ax.set_title(title or "force along the band against the stretch")
+    head = title or "force along the band against the stretch"
+    ax.set_title(f"{head}\n{note}", fontsize=9)
     ax.grid(alpha=0.3)
-    ax.legend()
+    ax.legend(fontsize=8)
     fig.tight_layout()
     out = Path(path)
     fig.savefig(out, dpi=110)

@@ -35,7 +35,7 @@ from exoserve.simulation.controllers import CONTROLLERS
 from exoserve.simulation.posture import ReferencePosture
 from exoserve.simulation.run import Simulator
 from exoserve.simulation.scenario import Scenario, reachable_stretch
-from exoserve.simulation.summary import Summary, summarize
+from exoserve.simulation.summary import SATURATED_FLAG, Summary, injects_energy, summarize
 from exoserve.simulation.user import HandCoupling, StretchPath
 
 # The smallest stretch within reach [m] a drawn scene keeps.
@@ -178,16 +178,16 @@ def format_random(runs: Sequence[RandomRun], n: int, seed: int) -> str:
     for name, speed in keys:
         sel = [r for r in runs if r.summary.controller == name and r.summary.speed_m_s == speed]
         rms = _stats([r.summary.rms_error_swing_percent for r in sel])
-        worst = _stats([r.summary.max_error_swing_percent for r in sel])
+        worst = _stats([r.summary.worst_error_swing_percent for r in sel])
         miss = []
         for r in sel:
             s, k = r.summary, r.summary.band_stiffness_n_per_m
             slopes = [x for x in (s.slope_out_n_per_m, s.slope_back_n_per_m) if x == x]
             miss.append(max((abs(x / k - 1.0) * 100.0 for x in slopes), default=float("nan")))
         slope = _stats([m for m in miss if m == m] or [float("nan")])
-        inject = sum(1 for r in sel if r.summary.injected_energy_j > 0.0)
+        inject = sum(1 for r in sel if injects_energy(r.summary))
         drift = max(r.posture_drift_deg for r in sel)
-        sat = sum(1 for r in sel if r.summary.saturated_share > 0.1)
+        sat = sum(1 for r in sel if r.summary.saturated_share > SATURATED_FLAG)
 
         def fmt(t: tuple[float, float, float]) -> str:
             return f"{t[0]:6.2f} {t[1]:6.2f} {t[2]:6.1f}"

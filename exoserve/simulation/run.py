@@ -27,7 +27,7 @@ from exoserve.model.config import ExoConfig, load_config
 from exoserve.planning.planner import Planner
 from exoserve.simulation.controllers import Controller, Render, _still, make_controller
 from exoserve.simulation.dynamics import ArmDynamics
-from exoserve.simulation.scenario import Scenario
+from exoserve.simulation.scenario import Scenario, joint_motion_per_metre
 from exoserve.simulation.stepper import ScalarRk4
 from exoserve.simulation.user import ForceProfile, HandCoupling
 from exoserve.simulation.valves import Valves
@@ -65,6 +65,7 @@ class Trace:
     valve_time_constant: float = 0.0
     valve_max_rate: float = 0.0
     frame_rate: float = 0.0
+    joint_motion_per_m: float = 0.0  # the largest |J^+ c| at the frames [rad/m] (scenario.py)
 
 
 class Simulator:
@@ -186,6 +187,7 @@ class Simulator:
         work = np.zeros(n)  # the device's work on the user so far [J] (trapezoids), for observers
         u0 = float(band.potential(dyn.hand(q)[0]))
         stepper = ScalarRk4(dyn, dt, ku, du) if integrator == "rk4" and not plain else None
+        motion = 0.0  # the largest joint motion per metre along the band [rad/m], at the frames
         for k in range(n):
             q_hist[k], v_hist[k] = q, v
             if t[k] >= next_frame - 1e-12:
@@ -198,6 +200,8 @@ class Simulator:
                 pa, pb = ctl.command(q_hist[ks], v_hist[ks], float(t[k]), injected)
                 p_cmd = np.concatenate([pa, pb])
                 next_frame += frame
+                c = band.directions(dyn.hand(q)[0])
+                motion = max(motion, joint_motion_per_metre(self.arm, q, c))
             if stepper is not None:  # the step's first stage gives the sample's X, dX/dt, F_u
                 j = min(k + 1, n - 1)
                 ends = (xu[k], vu[k], xu[j], vu[j]) if pushed is None else (pushed[k], pushed[j])
@@ -255,6 +259,7 @@ class Simulator:
             valve_time_constant=valves.time_constant,
             valve_max_rate=valves.max_rate,
             frame_rate=self.frame_rate,
+            joint_motion_per_m=motion,
         )
 
 

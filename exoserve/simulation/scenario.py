@@ -7,7 +7,8 @@ band (anchor [m], stiffness [N/m], rest length [m]), the start posture [deg], th
 along the band's line away from its anchor, the speeds [m/s], the user's acceleration [m/s^2]
 and the pause [s] before and after. :func:`scenarios` turns it into one :class:`Scenario` per
 speed; :func:`reachable_stretch` caps the stretch where the arm can no longer follow the line
-(the hand's reach, or a joint at the end of its actuation range).
+(the hand's reach, or a joint at the end of its actuation range); :func:`joint_motion_per_metre`
+says how near a singularity the line runs.
 """
 
 from __future__ import annotations
@@ -27,12 +28,15 @@ from exoserve.simulation.user import StretchPath
 from exoserve.stiffness.exoskeleton import Arm
 
 SCENE_FILE = "band_stretch.toml"
-# The packaged scenes, by the name ``--scene`` also takes: near the rest length, and preloaded.
-PACKAGED_SCENES = ("band_stretch", "band_stretch_preloaded")
+# The packaged scenes, by the name ``--scene`` also takes: near the rest length, preloaded, and the
+# gymnastics scene's first point (a posture near a singularity along the band's line).
+PACKAGED_SCENES = ("band_stretch", "band_stretch_preloaded", "band_stretch_point1")
 # The IK's largest miss [m] of a point of the line before the stretch counts as out of reach.
 REACH_TOLERANCE = 1e-4
 # The step [m] along the line at which the reach is searched.
 REACH_STEP = 0.002
+# A joint this close [rad] to an end of its actuation range is at that end (the IK clips onto it).
+RANGE_EDGE = 1e-9
 
 
 class SceneFile(BaseModel):
@@ -131,18 +135,32 @@ def check_start(scene: SceneFile, cfg: ExoConfig) -> np.ndarray:
 def reachable_stretch(arm: Arm, start: np.ndarray, direction: np.ndarray, stretch: float) -> float:
     """How far [m] (at most ``stretch``) the hand can follow the line from its position at
     ``start`` [rad] along unit ``direction``: the IK with the start as the preferred posture
-    stays within the actuation ranges and on the line (:data:`REACH_TOLERANCE`)."""
+    stays on the line (:data:`REACH_TOLERANCE`) with every joint inside its actuation range (a
+    joint that reaches an end of its range, where it did not start, ends the reach: from there
+    the others alone carry the hand, and the plans sit at the range's edge)."""
     ik = ReferencePosture(arm, start, iterations=6)
+    lower, upper = arm.joints.qmin, arm.joints.qmax
+    started_at_end = (start <= lower + RANGE_EDGE) | (start >= upper - RANGE_EDGE)
     x0 = arm.chain.position(start)
     q = start
     done = 0.0
     for s in np.arange(REACH_STEP, stretch + REACH_STEP, REACH_STEP):
         s = min(float(s), stretch)
         q, miss = ik.solve(x0 + s * direction, q)
-        if miss > REACH_TOLERANCE:
+        at_end = ((q <= lower + RANGE_EDGE) | (q >= upper - RANGE_EDGE)) & ~started_at_end
+        if miss > REACH_TOLERANCE or at_end.any():
             return done
         done = s
     return done
+
+
+def joint_motion_per_metre(arm: Arm, q: np.ndarray, direction: np.ndarray) -> float:
+    """|J^+ c| [rad/m]: the joint motion (least-norm) that moves the hand by 1 m along unit
+    ``direction`` c at ``q`` [rad]. Large near a singularity along c: the joints then move fast for
+    a slow hand, and their damping D and inertia reflect to the hand along c as about
+    D |J^+ c|^2 [N s/m] and more mass (docs/simulation.md, "Point 1")."""
+    jac = arm.chain.kinematics(q).jacobian
+    return float(np.linalg.norm(np.linalg.lstsq(jac, direction, rcond=None)[0]))
 
 
 def scenarios(

@@ -82,7 +82,7 @@ class ScalarRk4:
     def _stage(self, ql: list[float], vl: list[float], s: float) -> list[float]:
         q, v = np.array(ql), np.array(vl)
         x, xdot, jac = self._hand(q, v)
-        return self._acceleration(q, v, ql, vl, jac, self._force(x, xdot, s)).tolist()
+        return self._acceleration(q, v, ql, vl, jac=jac, fu=self._force(x, xdot, s)).tolist()
 
     # -- a step -------------------------------------------------------------------------------
     def begin(
@@ -116,7 +116,7 @@ class ScalarRk4:
         self.wa = [-r[j] * (self.k0a[j] + self.k1a[j] * pl[j]) for j in range(h)]
         self.wb = [r[j] * (self.k0b[j] + self.k1b[j] * pl[h + j]) for j in range(h)]
         ql, vl = self.ql, self.vl
-        a1 = self._acceleration(self.q, self.v, ql, vl, self.jac, self.fu).tolist()
+        a1 = self._acceleration(self.q, self.v, ql, vl, jac=self.jac, fu=self.fu).tolist()
         half = 0.5 * dt
         q2 = [ql[j] + half * vl[j] for j in range(h)]
         v2 = [vl[j] + half * a1[j] for j in range(h)]

@@ -17,7 +17,7 @@ from exoserve.simulation.controllers import CONTROLLERS
 from exoserve.simulation.output import write_csv, write_figure
 from exoserve.simulation.run import Simulator, Trace
 from exoserve.simulation.scenario import SceneFile, scenarios
-from exoserve.simulation.summary import Summary, summarize
+from exoserve.simulation.summary import Summary, flags, summarize
 from exoserve.simulation.user import ForceProfile
 
 
@@ -126,14 +126,11 @@ def valve_sweep(
     return out
 
 
-# A run with more than this share of its plans saturated says so in the table.
-SATURATED_FLAG = 0.1
-
-
 def format_table(summaries: Sequence[Summary]) -> str:
     """The summaries as a text table (one row per run): errors as % of the swing k * stretch
     (RMS and worst), the RMS error [N], the felt slope out and back [N/m], the injected energy
-    [J], the lag [ms]; ``saturated NN %`` where more than a tenth of the plans are saturated."""
+    [J], the lag [ms], then what :func:`~exoserve.simulation.summary.flags` says of the run
+    (injects energy, saturated, near-singular)."""
     head = (
         f"{'controller':>10} {'speed m/s':>9} {'valve ms':>8} {'kPa/s':>6} {'stretch cm':>10} {'rms N':>6} "
         f"{'rms %':>6} {'worst %':>7} {'out N/m':>7} {'back N/m':>8} {'energy J':>9} {'lag ms':>6}"
@@ -141,12 +138,13 @@ def format_table(summaries: Sequence[Summary]) -> str:
     rows = [head]
     for s in summaries:
         cap = "*" if s.stretch_capped else " "
-        sat = f"  saturated {100 * s.saturated_share:.0f} %" if s.saturated_share > SATURATED_FLAG else ""
+        said = flags(s)
+        note = "  " + ", ".join(said) if said else ""
         rows.append(
             f"{s.controller:>10} {s.speed_m_s:9.2f} {1e3 * s.valve_time_constant_s:8.1f} "
             f"{s.valve_max_rate_kpa_s:6.0f} "
             f"{100 * s.stretch_m:9.1f}{cap} {s.rms_error_n:6.2f} {s.rms_error_swing_percent:6.2f} "
-            f"{s.max_error_swing_percent:7.2f} {s.slope_out_n_per_m:7.1f} {s.slope_back_n_per_m:8.1f} "
-            f"{s.injected_energy_j:9.4f} {s.lag_ms:6.0f}{sat}"
+            f"{s.worst_error_swing_percent:7.2f} {s.slope_out_n_per_m:7.1f} {s.slope_back_n_per_m:8.1f} "
+            f"{s.injected_energy_j:9.4f} {s.lag_ms:6.0f}{note}"
         )
     return "\n".join(rows)

@@ -6,7 +6,11 @@ k * stretch (the force the stretch itself adds: RMS and worst, the headline) and
 run's largest ideal force (RMS and worst; a preloaded band makes these small). The felt slope
 [N/m]: the least-squares slope of the rendered force against the band's length during each
 cruise (the user at constant speed, out and back), against the ideal k. The share of the plans
-whose status is ``saturated_*`` (the target out of the plans' reach).
+whose status is ``saturated_*`` (the target out of the plans' reach). How near a singularity the
+run went: the largest joint motion per metre of hand motion along the band, |J^+ c| [rad/m] at
+the frames (:func:`exoserve.simulation.scenario.joint_motion_per_metre`); past
+:data:`NEAR_SINGULAR` the joints' own damping and inertia, which a quasi-static plan does not
+hold, dominate the force the user feels (docs/simulation.md, "Point 1").
 The energy the device puts into the user [J]:
 :math:`\int (-F_u)\cdot\dot X\,dt + U(X_{end}) - U(X_0)`, the work at the hand in excess of the
 ideal band's (U its potential): positive where the rendering injects energy (not passive).
@@ -24,12 +28,21 @@ from exoserve.simulation.run import Trace
 
 # The largest lag [s] searched, each way.
 MAX_LAG = 0.3
+# ASSUMED [rad/m]: a run whose joints move more than this per metre of the hand along the band is
+# near a singularity (the default scene reaches 4.3 at its far end; there the joint damping,
+# 0.3 N m s/rad, reflects to D |J^+ c|^2 = 5.6 N s/m along the band; at 8 rad/m, 19 N s/m).
+NEAR_SINGULAR = 8.0
+# A run with more than this share [0, 1] of its plans saturated says so.
+SATURATED_FLAG = 0.1
+# ASSUMED [J]: a run that puts more than this into the user beyond the ideal band's injects energy
+# (the RK4 step's own drift is 8e-6 J over a 1 s undamped swing, tests/test_feedforward.py).
+INJECTING = 1e-4
 
 
 @dataclass(frozen=True)
 class Summary:
-    """A run's figures (see the module doc). Units in the names: %, N, N/m, J, ms, m, m/s, s, kPa/s;
-    ``saturated_share`` is a fraction [0, 1]."""
+    """A run's figures (see the module doc). Units in the names: %, N, N/m, J, ms, m, m/s, s, kPa/s,
+    ``joint_motion_per_m`` rad/m; ``saturated_share`` is a fraction [0, 1]."""
 
     controller: str
     speed_m_s: float
@@ -42,13 +55,14 @@ class Summary:
     swing_n: float
     rms_error_n: float
     rms_error_swing_percent: float
-    max_error_swing_percent: float
+    worst_error_swing_percent: float
     rms_error_percent: float
-    max_error_percent: float
+    worst_error_percent: float
     band_stiffness_n_per_m: float
     slope_out_n_per_m: float
     slope_back_n_per_m: float
     saturated_share: float
+    joint_motion_per_m: float
     injected_energy_j: float
     lag_ms: float
     plan_statuses: dict[str, int]
@@ -141,14 +155,34 @@ def summarize(trace: Trace) -> Summary:
         swing_n=swing,
         rms_error_n=float(np.sqrt(np.mean(error_n**2))),
         rms_error_swing_percent=float(np.sqrt(np.mean(error_n**2)) / swing * 100.0),
-        max_error_swing_percent=float(np.abs(error_n).max() / swing * 100.0),
+        worst_error_swing_percent=float(np.abs(error_n).max() / swing * 100.0),
         band_stiffness_n_per_m=k,
         slope_out_n_per_m=slope_out,
         slope_back_n_per_m=slope_back,
         saturated_share=saturated_share(trace.statuses),
+        joint_motion_per_m=trace.joint_motion_per_m,
         rms_error_percent=float(np.sqrt(np.mean(error**2))),
-        max_error_percent=float(np.abs(error).max()),
+        worst_error_percent=float(np.abs(error).max()),
         injected_energy_j=injected,
         lag_ms=lag(trace.t, rendered, ideal, trace.dt) * 1e3,
         plan_statuses=dict(trace.statuses),
     )
+
+
+def injects_energy(summary: Summary) -> bool:
+    """Whether the run put more than :data:`INJECTING` [J] into the user beyond the ideal band's."""
+    return summary.injected_energy_j > INJECTING
+
+
+def flags(summary: Summary) -> list[str]:
+    """What the table and the figure say about a run: ``injects energy +E J`` (not passive),
+    ``saturated NN %`` (more than :data:`SATURATED_FLAG` of the plans), ``near-singular NN rad/m``
+    (past :data:`NEAR_SINGULAR`)."""
+    out = []
+    if injects_energy(summary):
+        out.append(f"injects energy {summary.injected_energy_j:+.3f} J")
+    if summary.saturated_share > SATURATED_FLAG:
+        out.append(f"saturated {100 * summary.saturated_share:.0f} %")
+    if summary.joint_motion_per_m > NEAR_SINGULAR:
+        out.append(f"near-singular {summary.joint_motion_per_m:.0f} rad/m")
+    return out
