@@ -495,3 +495,18 @@ def test_the_doc_tables_script_rewrites_each_block_and_names_itself(tmp_path):
     ours = (root / "docs" / "simulation.md").read_text("utf-8")
     for name in tables.TABLES:
         assert f"<!-- table {name}:" in ours and f"<!-- /table {name} -->" in ours
+
+
+def test_the_valve_lead_never_holds_fast_valves_short_of_the_plan():
+    """With 0.5 ms valves, rate * tau_v is 1.5 kPa: the lead's clip to that span of the valves'
+    state once held each command within 1.5 kPa of the last (28.8 % RMS at 0.3 m/s, against
+    1.55 % without the lead). The lead may overshoot the plan by at most that span, but never
+    stops short of the plan itself."""
+    from exoserve.simulation.summary import summarize
+
+    fast = Simulator(valve_time_constant=0.0005)
+    sc = _scenario(fast, speeds=[0.3])
+    led = summarize(fast.run(sc, fast.controller("render", sc)))
+    plain = summarize(fast.run(sc, fast.controller("render", sc, valve_lead=False)))
+    assert plain.rms_error_swing_percent < 3.0
+    assert led.rms_error_swing_percent < plain.rms_error_swing_percent + 0.5

@@ -235,8 +235,10 @@ class Render(Controller):
             else:
                 reach = -math.expm1(-frame / tau_v)
             command = want + alpha * (self.p_model + (want - self.p_model) / reach - want)
-            span = valves.max_rate * valves.time_constant
-            command = np.clip(command, self.p_model - span, self.p_model + span)
+            span = valves.max_rate * valves.time_constant  # the lead's reach, never short of the plan
+            command = np.clip(
+                command, np.minimum(want, self.p_model - span), np.maximum(want, self.p_model + span)
+            )
             command = np.clip(command, valves.p_min, valves.p_max)
         self.c_last, self.t_last = command, t
         return command[:h], command[h:]
