@@ -165,7 +165,7 @@ def test_the_simulated_relaxed_wearer_is_carried_along_the_path(scenes, leg):
     lead) the hand is within 1 cm RMS and 2 cm worst of the path, every joint stays in its
     actuation range, and the muscles do no more work than the path needs beyond 2 %."""
     _, s = scenes.run("relaxed", leg)
-    assert s.hand_rms_error_m <= 0.01 and s.hand_max_error_m <= 0.02, s
+    assert s.hand_rms_error_m <= 0.01 and s.hand_worst_error_m <= 0.02, s
     assert s.range_margin_deg > 0.0
     assert s.peak_rate_kpa_s <= s.valve_max_rate_kpa_s
     assert s.excess_work_j <= 0.02 * s.path_work_j, s

@@ -118,7 +118,7 @@ class PassivityObserver:
     above ``threshold`` [J], and comes back (to 1 within ``recover`` s) while it is not.
     ASSUMED times; the energy is measured at the hand (the device's power, -F_u . X')."""
 
-    threshold: float = 0.0
+    threshold: float = 1e-6  # J: above the rounding of the energy balance at rest (~1e-16 J)
     back_off: float = 0.05
     recover: float = 0.5
     alpha: float = 1.0
@@ -259,8 +259,10 @@ class Renderer:
             else:
                 reach = -math.expm1(-fr / tau_v)
             command = want + alpha * (state.p_model + (want - state.p_model) / reach - want)
-            span = valves.max_rate * valves.time_constant
-            command = np.clip(command, state.p_model - span, state.p_model + span)
+            span = valves.max_rate * valves.time_constant  # the lead's reach, never short of the plan
+            command = np.clip(
+                command, np.minimum(want, state.p_model - span), np.maximum(want, state.p_model + span)
+            )
             command = np.clip(command, valves.p_min, valves.p_max)
         state.c_last, state.t_last, state.q_last = command, t, q.copy()
         feedforward = np.zeros(h) if ff is None else ff

@@ -125,9 +125,9 @@ class GuidedSummary:
     feedforward: bool
     guide_stiffness_n_per_m: float
     hand_rms_error_m: float
-    hand_max_error_m: float
+    hand_worst_error_m: float
     joint_rms_error_deg: float
-    joint_max_error_deg: float
+    joint_worst_error_deg: float
     cuff_rms_force_n: float
     cuff_max_force_n: float
     peak_pressure_kpa: float
@@ -290,9 +290,9 @@ class GuidedScenes:
             feedforward=feedforward,
             guide_stiffness_n_per_m=float(stiffness),
             hand_rms_error_m=float(np.sqrt(np.mean(hand_err**2))),
-            hand_max_error_m=float(hand_err.max()),
+            hand_worst_error_m=float(hand_err.max()),
             joint_rms_error_deg=float(np.sqrt(np.mean(joint_err**2))),
-            joint_max_error_deg=float(joint_err.max()),
+            joint_worst_error_deg=float(joint_err.max()),
             cuff_rms_force_n=float(np.sqrt(np.mean(cuff**2))),
             cuff_max_force_n=float(cuff.max()),
             peak_pressure_kpa=float(trace.p.max()),
@@ -316,8 +316,8 @@ def format_guided(rows: list[GuidedSummary]) -> str:
     """The guided runs as a table (hand [mm], joints [deg], cuff force [N], pressures [kPa],
     rates [kPa/s], energy [mJ])."""
     head = (
-        "wearer     leg_s lead ff  hand_rms_mm hand_max_mm joint_rms_deg joint_max_deg cuff_rms_N "
-        "cuff_max_N p_min..p_max_kPa peak_rate/limit_kPa_s range_margin_deg muscle/path_mJ "
+        "wearer     leg_s lead ff  hand_rms_mm hand_worst_mm joint_rms_deg joint_worst_deg cuff_rms_N "
+        "cuff_worst_N p_min..p_max_kPa peak_rate/limit_kPa_s range_margin_deg muscle/path_mJ "
         "err/predicted clipped statuses"
     )
     lines = [head]
@@ -326,8 +326,9 @@ def format_guided(rows: list[GuidedSummary]) -> str:
         lines.append(
             f"{r.wearer:<10} {r.leg_s:5.2f} {'yes' if r.valve_lead else 'no':<4} "
             f"{'yes' if r.feedforward else 'no':<3} {1e3 * r.hand_rms_error_m:11.3f} "
-            f"{1e3 * r.hand_max_error_m:11.3f} {r.joint_rms_error_deg:13.3f} {r.joint_max_error_deg:13.3f} "
-            f"{r.cuff_rms_force_n:10.2f} {r.cuff_max_force_n:10.2f} "
+            f"{1e3 * r.hand_worst_error_m:12.3f} {r.joint_rms_error_deg:13.3f} "
+            f"{r.joint_worst_error_deg:15.3f} "
+            f"{r.cuff_rms_force_n:10.2f} {r.cuff_max_force_n:12.2f} "
             f"{r.least_pressure_kpa:6.1f}..{r.peak_pressure_kpa:6.1f} "
             f"{r.peak_rate_kpa_s:8.0f}/{r.valve_max_rate_kpa_s:.0f} {r.range_margin_deg:16.2f} "
             f"{1e3 * r.muscle_work_j:7.2f}/{1e3 * r.path_work_j:.2f} {ratio:>13} {r.clipped_commands:7d} "
