@@ -193,6 +193,30 @@ def _numbers(values) -> list[float]:
     return [float(v) + 0.0 for v in values]  # -0.0 + 0.0 is 0.0; every other value unchanged
 
 
+class _Bar:
+    """A progress bar (tqdm) on standard error while it is a terminal; nothing when it is
+    piped or redirected, or with ``--quiet``. Called as the library's ``progress(done,
+    total)``; use as a context manager (the bar is removed when the work is done)."""
+
+    def __init__(self, args: argparse.Namespace, what: str, unit: str) -> None:
+        from tqdm import tqdm
+
+        shown = not getattr(args, "quiet", False) and sys.stderr.isatty()
+        self._bar = tqdm(desc=what, unit=unit, file=sys.stderr, leave=False) if shown else None
+
+    def __call__(self, done: int, total: int) -> None:
+        if self._bar is not None:
+            self._bar.total = total
+            self._bar.update(done - self._bar.n)
+
+    def __enter__(self) -> _Bar:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._bar is not None:
+            self._bar.close()
+
+
 def _gymnastics(args: argparse.Namespace) -> int:
     from exoserve.experiments.gymnastics import (
         load_scene,
@@ -206,9 +230,15 @@ def _gymnastics(args: argparse.Namespace) -> int:
 
     exo = Exoskeleton(load_config(args.config))
     scene = load_scene(args.scene, exo.config)
-    report = run(
-        scene, table2_point=args.point, exo=exo, stiffness_model=args.stiffness_model, preload=args.preload
-    )
+    with _Bar(args, "gymnastics: plans", "point") as bar:
+        report = run(
+            scene,
+            table2_point=args.point,
+            exo=exo,
+            stiffness_model=args.stiffness_model,
+            preload=args.preload,
+            progress=bar,
+        )
     print(f"stiffness model: {args.stiffness_model}; band preload: {'on' if args.preload else 'off'}")
     print(report.format_tables())
     print("\nStiffness along the band [N/m] by model and preload (joints: the paper's; full: felt)")
@@ -220,7 +250,8 @@ def _gymnastics(args: argparse.Namespace) -> int:
         f"{'model':>6} {'preload':>7} {'pt':>3} {'k(a)':>9} {'k(b)':>9} {'k(c)':>9} {'push cm':>8} "
         f"{'lost cm':>8}  status(b)"
     )
-    rows = model_comparison(scene, exo)
+    with _Bar(args, "gymnastics: push ranges", "row") as bar:
+        rows = model_comparison(scene, exo, progress=bar)
     for row in rows:
         ks = [row[f"k_{c}_N_per_m"] for c in "abc"]
         cells = " ".join("unstable".rjust(9) if k is None else f"{k:9.2f}" for k in ks)
@@ -275,14 +306,16 @@ def _simulate(args: argparse.Namespace) -> int:
         if args.random < 1:
             print("exoserve: error: --random: give at least 1 scene", file=sys.stderr)
             return 2
-        runs = random_study(
-            args.random,
-            args.seed,
-            speeds or [0.3],
-            controllers,
-            config=cfg,
-            passivity_observer=not args.no_passivity_observer,
-        )
+        with _Bar(args, "simulate: random scenes", "run") as bar:
+            runs = random_study(
+                args.random,
+                args.seed,
+                speeds or [0.3],
+                controllers,
+                config=cfg,
+                passivity_observer=not args.no_passivity_observer,
+                progress=bar,
+            )
         if args.json:
             rows = [
                 {"scene": r.scene, "preloaded": r.preloaded, "posture_drift_deg": r.posture_drift_deg}
@@ -307,35 +340,39 @@ def _simulate(args: argparse.Namespace) -> int:
             return 2
     if args.sweep:
         taus = [t / 1e3 for t in _numbers(args.sweep.split(","))]
-        summaries = valve_sweep(
-            scene,
-            taus,
-            cfg,
-            controllers,
-            speeds,
-            objective=args.objective,
-            rate_limited=args.rate_limited,
-            feedforward=not args.no_feedforward,
-            valve_lead=not args.no_valve_lead,
-            passivity_observer=not args.no_passivity_observer,
-        )
+        with _Bar(args, "simulate: sweep", "run") as bar:
+            summaries = valve_sweep(
+                scene,
+                taus,
+                cfg,
+                controllers,
+                speeds,
+                objective=args.objective,
+                rate_limited=args.rate_limited,
+                feedforward=not args.no_feedforward,
+                valve_lead=not args.no_valve_lead,
+                passivity_observer=not args.no_passivity_observer,
+                progress=bar,
+            )
         paths: list = []
     else:
-        summaries, paths = run_table(
-            scene,
-            cfg,
-            controllers,
-            speeds,
-            valve_time_constant=None if args.valve_ms is None else args.valve_ms / 1e3,
-            out=args.out,
-            figures=not args.no_figures,
-            objective=args.objective,
-            rate_limited=args.rate_limited,
-            push=push,
-            feedforward=not args.no_feedforward,
-            valve_lead=not args.no_valve_lead,
-            passivity_observer=not args.no_passivity_observer,
-        )
+        with _Bar(args, "simulate", "run") as bar:
+            summaries, paths = run_table(
+                scene,
+                cfg,
+                controllers,
+                speeds,
+                valve_time_constant=None if args.valve_ms is None else args.valve_ms / 1e3,
+                out=args.out,
+                figures=not args.no_figures,
+                objective=args.objective,
+                rate_limited=args.rate_limited,
+                push=push,
+                feedforward=not args.no_feedforward,
+                valve_lead=not args.no_valve_lead,
+                passivity_observer=not args.no_passivity_observer,
+                progress=bar,
+            )
     if args.json:
         print(json.dumps([s.as_dict() for s in summaries], indent=2))
     else:
@@ -360,9 +397,19 @@ def _openapi(args: argparse.Namespace) -> int:
 
 
 def _calibrate(args: argparse.Namespace) -> int:
+    if args.kind == "joint" and not args.joint:
+        print("exoserve: error: calibrate joint needs --joint NAME", file=sys.stderr)
+        return 2
+    with _Bar(args, f"calibrate {args.kind}", "step") as bar:
+        text = _calibration(args, bar)
+    print(text)
+    return 0
+
+
+def _calibration(args: argparse.Namespace, progress: _Bar) -> str:
     from exoserve.calibration import report
 
-    loss = {"loss": args.loss, "f_scale": args.f_scale}
+    loss = {"loss": args.loss, "f_scale": args.f_scale, "progress": progress}
     if args.kind == "muscle":
         text = report.muscle_command(
             args.data,
@@ -384,9 +431,6 @@ def _calibrate(args: argparse.Namespace) -> int:
             **loss,
         )
     else:
-        if not args.joint:
-            print("exoserve: error: calibrate joint needs --joint NAME", file=sys.stderr)
-            return 2
         text = report.joint_command(
             args.data,
             args.joint,
@@ -397,8 +441,7 @@ def _calibrate(args: argparse.Namespace) -> int:
             units_ok=args.units_ok,
             **loss,
         )
-    print(text)
-    return 0
+    return text
 
 
 def _no_viewer(command: str) -> bool:
@@ -497,6 +540,14 @@ DESCRIPTION = (
 )
 
 
+def _quiet_flag(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--quiet",
+        action="store_true",
+        help="no progress bar (standard error shows one only while it is a terminal)",
+    )
+
+
 def _command(sub, name: str, summary: str, details: str = ""):
     """A sub-command: ``summary`` in the list of commands, with ``details`` in its own help."""
     return sub.add_parser(name, help=summary, description=summary + (f". {details}" if details else ""))
@@ -561,6 +612,7 @@ def build_parser() -> argparse.ArgumentParser:
         "tables (Table 1 shows plan (b) in the joints model as a column either way)",
     )
     g.add_argument("--preload", action="store_true", help="the band pulls (the scene's rest_length)")
+    _quiet_flag(g)
     g.set_defaults(func=_gymnastics)
 
     sm = _command(
@@ -634,6 +686,7 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument("--out", help="folder for the CSVs, the figures and summary.json")
     sm.add_argument("--no-figures", action="store_true", help="no PNGs in --out")
     sm.add_argument("--json", action="store_true", help="print the summaries as JSON")
+    _quiet_flag(sm)
     sm.set_defaults(func=_simulate)
 
     v = _command(
@@ -696,6 +749,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--units-ok", action="store_true", help="accept low pressures / small angle spans as given"
     )
     c.add_argument("--no-figures", action="store_true", help="no plot")
+    _quiet_flag(c)
     c.set_defaults(func=_calibrate)
 
     cf = _command(sub, "config", "the model parameter file")

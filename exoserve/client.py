@@ -15,7 +15,7 @@ from __future__ import annotations
 import contextlib
 import json
 import typing
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, Self, TypeVar
 
 import httpx
@@ -262,6 +262,7 @@ class Client(_Closing):
         pressure_weight: float | None = None,
         deadline_ms: float | str | None = "max",
         resume: bool = True,
+        progress: Callable[[int, int], None] | None = None,
     ) -> schemas.TrajectoryResponse:
         """``points``: dicts with ``q``, ``target`` and optionally ``hand_force`` (and ``t``).
 
@@ -270,7 +271,9 @@ class Client(_Closing):
         answers on an idle and on a loaded machine; None: the service's ``plan_deadline_ms``
         (a frame's). ``resume``: a request stopped at the service's time limit (``truncated``)
         is sent again from its ``resume_from`` (with ``smooth``, from the last answer's
-        pressures) until every point is planned; False returns the truncated answer."""
+        pressures) until every point is planned; False returns the truncated answer.
+        ``progress(done, total)``: called after each answer with the points planned so far and
+        the points asked for (once for a trajectory planned in one request)."""
         if deadline_ms == "max":
             deadline_ms = self.max_deadline_ms()
         elif isinstance(deadline_ms, str):
@@ -288,6 +291,9 @@ class Client(_Closing):
             body["deadline_ms"] = deadline_ms
         answer = self._call("POST", "/v1/plan/trajectory", body, schemas.TrajectoryResponse)
         planned = list(answer.points)
+        total = len(body["points"])
+        if progress is not None:
+            progress(len(planned), total)
         while resume and answer.truncated and answer.resume_from:
             body["points"] = body["points"][answer.resume_from :]
             last = planned[-1]
@@ -295,6 +301,8 @@ class Client(_Closing):
                 body["previous"] = _pressures(last)
             answer = self._call("POST", "/v1/plan/trajectory", body, schemas.TrajectoryResponse)
             planned.extend(answer.points)
+            if progress is not None:
+                progress(len(planned), total)
         if resume and answer.truncated:  # not one point planned within the time limit
             raise ServiceError(503, answer.message or "the trajectory was stopped at its time limit")
         return answer.model_copy(update={"points": planned})

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Callable
 from pathlib import Path
 
 from exoserve.calibration import joint as cal_joint
@@ -35,8 +36,25 @@ def _write(out: str | Path, text: str) -> Path:
     return path
 
 
-def table1_comparison(old: str | Path | None, new: str | Path) -> str:
-    """Gymnastics Table 1 (full model, stiffness along the band [N/m]) under both files."""
+Progress = Callable[[int, int], None]
+
+
+class _Steps:
+    """Counts a command's steps (the fit, the figure, Table 1 under each file) for a
+    ``progress(done, total)`` callback (None: no calls)."""
+
+    def __init__(self, progress: Progress | None, total: int) -> None:
+        self.progress, self.total, self.count = progress, total, 0
+
+    def done(self) -> None:
+        self.count += 1
+        if self.progress is not None:
+            self.progress(self.count, self.total)
+
+
+def table1_comparison(old: str | Path | None, new: str | Path, steps: _Steps | None = None) -> str:
+    """Gymnastics Table 1 (full model, stiffness along the band [N/m]) under both files
+    (``steps``: one step done after each file's table)."""
     from exoserve.experiments.gymnastics import load_scene, run
 
     lines = ["gymnastics Table 1, full model, stiffness along the band [N/m] (before -> after):"]
@@ -48,6 +66,8 @@ def table1_comparison(old: str | Path | None, new: str | Path) -> str:
         except (ConfigError, InputError) as exc:
             reports.append(None)
             lines.append(f"  {'before' if path is old else 'after'}: not comparable ({exc})")
+        if steps is not None:
+            steps.done()
     if None in reports:
         return "\n".join(lines)
     before, after = (r.table1() for r in reports)  # type: ignore[union-attr]
@@ -70,15 +90,20 @@ def muscle_command(
     figures: bool = True,
     loss: str = "linear",
     f_scale: float | None = None,
+    progress: Progress | None = None,
 ) -> str:
     """Fit the muscle law to ``csv``; write ``out``/calibrated.toml (and muscle_fit.png).
 
-    ``loss``/``f_scale``: least squares, or a robust loss with its margin [N] (fit.LOSSES).
+    ``loss``/``f_scale``: least squares, or a robust loss with its margin [N] (fit.LOSSES);
+    ``progress(done, total)``: called after each step (the fit, the figure, Table 1 before
+    and after).
     """
     check_loss(loss, f_scale)
+    steps = _Steps(progress, 4 if figures else 3)
     cfg = load_config(config)
     table = cal_muscle.read(csv, cfg, units_ok)
     cal = cal_muscle.calibrate(table, cfg, drop_outliers, loss, f_scale)
+    steps.done()
     f = cal.fit
     quality = f"fit RMS {f.rms:.3g} N over {len(cal.table)} rows{f.loss_note('N')}"
     src, sha = cal.table.source, cal.table.sha256
@@ -118,7 +143,8 @@ def muscle_command(
         png = toml_path.parent / "muscle_fit.png"
         cal_muscle.plot(cal, png)
         parts.append(f"wrote {png}")
-    parts.append(table1_comparison(config, toml_path))
+        steps.done()
+    parts.append(table1_comparison(config, toml_path, steps))
     return "\n".join(parts)
 
 
@@ -132,14 +158,18 @@ def joint_command(
     units_ok: bool = False,
     loss: str = "linear",
     f_scale: float | None = None,
+    progress: Progress | None = None,
 ) -> str:
     """Fit ``joint``'s pulley radius and actuation range (and friction) to ``csv``; write
     ``out``/calibrated.toml. ``loss``/``f_scale``: least squares, or a robust loss with its
-    margin [N m] (fit.LOSSES)."""
+    margin [N m] (fit.LOSSES); ``progress(done, total)``: after each step (the fit, Table 1
+    before and after)."""
     check_loss(loss, f_scale)
+    steps = _Steps(progress, 3)
     cfg = load_config(config)
     table = cal_joint.read(csv, cfg, joint, units_ok)
     cal = cal_joint.calibrate(table, cfg, joint, friction, drop_outliers, loss, f_scale)
+    steps.done()
     f = cal.fit
     src, sha = cal.table.source, cal.table.sha256
     quality = f"fit RMS {f.rms:.3g} N m over {len(cal.table)} rows{f.loss_note('N m')}"
@@ -174,7 +204,11 @@ def joint_command(
     text = params_file.apply(params_file.base_text(config), changes, header)
     toml_path = _write(out, text)
     return "\n".join(
-        [cal.summary(), f"wrote {toml_path} (load it with --config)", table1_comparison(config, toml_path)]
+        [
+            cal.summary(),
+            f"wrote {toml_path} (load it with --config)",
+            table1_comparison(config, toml_path, steps),
+        ]
     )
 
 
@@ -187,17 +221,21 @@ def arm_command(
     units_ok: bool = False,
     loss: str = "linear",
     f_scale: float | None = None,
+    progress: Progress | None = None,
 ) -> str:
     """Fit the arm's four pulley radii to hand displacements under force increments in
     ``csv``; write ``out``/calibrated.toml (the parameter file's joints serve both arms).
-    ``loss``/``f_scale``: least squares, or a robust loss with its margin [m] (fit.LOSSES)."""
+    ``loss``/``f_scale``: least squares, or a robust loss with its margin [m] (fit.LOSSES);
+    ``progress(done, total)``: after each step (the fit, Table 1 before and after)."""
     from exoserve.calibration import arm as cal_arm
     from exoserve.stiffness.exoskeleton import Exoskeleton
 
     check_loss(loss, f_scale)
+    steps = _Steps(progress, 3)
     exo = Exoskeleton(load_config(config))
     table = cal_arm.read(csv, exo, units_ok)
     cal = cal_arm.calibrate(table, exo, arm, drop_outliers, loss, f_scale)
+    steps.done()
     f = cal.fit
     src, sha = cal.table.source, cal.table.sha256
     quality = f"fit RMS {f.rms * 1e3:.3g} mm over {len(cal.table)} rows{f.loss_note('m')}"
@@ -231,7 +269,7 @@ def arm_command(
             cal.summary(),
             *replaced,
             f"wrote {toml_path} (load it with --config)",
-            table1_comparison(config, toml_path),
+            table1_comparison(config, toml_path, steps),
         ]
     )
 

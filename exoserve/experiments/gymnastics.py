@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import csv
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -113,13 +114,15 @@ def run(
     exo: Exoskeleton | None = None,
     stiffness_model: str = "full",
     preload: bool = False,
+    progress: Callable[[int, int], None] | None = None,
 ) -> Report:
     """Run cases (a), (b), (c) at every point of ``scene``; the library form of the command.
 
     ``stiffness_model``: ``full`` (what the hand feels, the default, as in the service) or
     ``joints`` (the paper's tables); Table 1 carries the joints model's k(b) either way;
     ``preload``: the band pulls with k max(0, l - rest_length) (the scene's rest length), a
-    force the device renders, so it enters the torque command and the load stiffness."""
+    force the device renders, so it enters the torque command and the load stiffness;
+    ``progress(done, total)``: called after each point (counts of points)."""
     exo = exo or Exoskeleton(load_config(config_path))
     arm = exo.arm(scene.arm)
     planner = Planner(arm, exo.config.limits, exo.config.planning, stiffness_model=stiffness_model)
@@ -172,6 +175,8 @@ def run(
             arm, q, c, pa=[p[0] for p in high], pb=[p[1] for p in high], status="max", model=m, force=pull
         )
         points.append(pr)
+        if progress is not None:
+            progress(i + 1, n)
     return Report(
         scene=scene,
         joint_names=arm.joint_names,
@@ -181,16 +186,21 @@ def run(
     )
 
 
-def model_comparison(scene: Scene, exo: Exoskeleton) -> list[dict]:
+def model_comparison(
+    scene: Scene, exo: Exoskeleton, progress: Callable[[int, int], None] | None = None
+) -> list[dict]:
     """Table 1's stiffness along the band [N/m] for both stiffness models, without and with the
     band's preload, per point: one row per (model, preload, point), with how far [m] the hand
     can be pushed along the band before the plan's stiffness (case b) is off by more than 5 %
     in the nonlinear statics, or its equilibrium is lost (``push_limit``: ``band``, ``lost`` or
     ``none`` within the search), and the push [m] at which the equilibrium is first lost,
-    toward the anchor or away from it (:func:`exoserve.stiffness.statics.push_range`)."""
-    rows = []
+    toward the anchor or away from it (:func:`exoserve.stiffness.statics.push_range`).
+    ``progress(done, total)``: called after each row (counts of rows)."""
+    rows: list[dict] = []
+    preloads = (False, True) if scene.rest_length is not None else (False,)
+    total = 2 * len(preloads) * len(scene.points)
     for model in ("joints", "full"):
-        for preload in (False, True) if scene.rest_length is not None else (False,):
+        for preload in preloads:
             report = run(scene, exo=exo, stiffness_model=model, preload=preload)
             arm = exo.arm(scene.arm)
             target = BandTarget(
@@ -231,6 +241,8 @@ def model_comparison(scene: Scene, exo: Exoskeleton) -> list[dict]:
                         else ("anchor" if push.lost_sign > 0 else "away"),
                     }
                 )
+                if progress is not None:
+                    progress(len(rows), total)
     return rows
 
 

@@ -23,7 +23,7 @@ position, at the frames).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -140,12 +140,16 @@ def random_study(
     controllers: Sequence[str] = CONTROLLERS,
     config: ExoConfig | None = None,
     passivity_observer: bool = True,
+    progress: Callable[[int, int], None] | None = None,
 ) -> list[RandomRun]:
     """Each controller on ``n`` random scenes (:func:`draw_scenes`) at each speed [m/s]
-    (``passivity_observer``: the ``render`` controller's)."""
+    (``passivity_observer``: the ``render`` controller's); ``progress(done, total)``: called
+    after each run (counts of runs)."""
     cfg = config or load_config()
     runs: list[RandomRun] = []
-    for i, scene in enumerate(draw_scenes(n, seed, speeds, cfg)):
+    scenes = draw_scenes(n, seed, speeds, cfg)
+    total = sum(len(s.scenarios) for s in scenes) * len(controllers)
+    for i, scene in enumerate(scenes):
         data = cfg.model_dump()
         data["valves"]["time_constant"] = scene.valve_time_constant
         sim = Simulator(
@@ -156,6 +160,8 @@ def random_study(
                 trace = sim.run(sc, sim.controller(name, sc, passivity_observer=passivity_observer))
                 drift = posture_drift(sim, trace.q, trace.x, sc.start, every=10)
                 runs.append(RandomRun(i, summarize(trace), drift, scene.preloaded))
+                if progress is not None:
+                    progress(len(runs), total)
     return runs
 
 

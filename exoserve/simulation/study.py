@@ -9,7 +9,7 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from exoserve.model.config import ExoConfig
@@ -39,6 +39,7 @@ def run_table(
     feedforward: bool = True,
     valve_lead: bool = True,
     passivity_observer: bool = True,
+    progress: Callable[[int, int], None] | None = None,
 ) -> tuple[list[Summary], list[Path]]:
     """Each controller at each speed [m/s] (default: the scene's) with the valves of ``config``
     (``valve_time_constant`` [s] overrides), planned with ``objective`` (``min_pressure``, or
@@ -46,7 +47,8 @@ def run_table(
     where ``rate_limited``; the summaries and the files written to ``out``. ``push``: the user
     pushes with this force profile instead of moving along the path (one run per controller,
     from the scene's start posture; files tagged ``push``). ``feedforward``, ``valve_lead``:
-    the ``render`` controller's parts (:meth:`Simulator.controller`)."""
+    the ``render`` controller's parts (:meth:`Simulator.controller`). ``progress(done,
+    total)``: called after each run (counts of runs: controllers times speeds)."""
     bad = [c for c in controllers if c not in CONTROLLERS]
     if bad:
         raise ValueError(f"controllers must be among {list(CONTROLLERS)}, got {bad}")
@@ -77,6 +79,8 @@ def run_table(
             )
             traces.append(trace)
             summaries.append(summarize(trace))
+            if progress is not None:
+                progress(len(summaries), len(runs) * len(controllers))
             tag = "push" if push is not None else _tag(sc.path.speed)
             if folder is not None:
                 paths.append(write_csv(trace, folder / f"{name}_{tag}.csv"))
@@ -106,10 +110,13 @@ def valve_sweep(
     feedforward: bool = True,
     valve_lead: bool = True,
     passivity_observer: bool = True,
+    progress: Callable[[int, int], None] | None = None,
 ) -> list[Summary]:
-    """:func:`run_table` (no files) at each valve time constant [s]."""
+    """:func:`run_table` (no files) at each valve time constant [s]; ``progress(done, total)``
+    after each run, counted over the whole sweep."""
     out: list[Summary] = []
-    for tau in time_constants:
+    for k, tau in enumerate(time_constants):
+        step = None if progress is None else _offset(progress, k, len(time_constants))
         table = run_table(
             scene,
             config,
@@ -121,9 +128,19 @@ def valve_sweep(
             feedforward=feedforward,
             valve_lead=valve_lead,
             passivity_observer=passivity_observer,
+            progress=step,
         )
         out.extend(table[0])
     return out
+
+
+def _offset(progress: Callable[[int, int], None], k: int, parts: int) -> Callable[[int, int], None]:
+    """``progress`` for the ``k``-th of ``parts`` equal parts of a sweep: counts over the whole."""
+
+    def step(done: int, total: int) -> None:
+        progress(k * total + done, parts * total)
+
+    return step
 
 
 # A run with more than this share of its plans saturated says so in the table.

@@ -11,7 +11,7 @@ from __future__ import annotations
 import asyncio
 import json
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any, Self, TypeVar
 
 import httpx
@@ -22,6 +22,8 @@ from exoserve_client.slew import Slew
 from exoserve_client.targets import Target, vector
 
 _M = TypeVar("_M", bound=BaseModel)
+# progress(done, total): points planned so far and points asked for, after each answer
+Progress = Callable[[int, int], None]
 STREAM_PATH = "/v1/plan/stream"
 
 
@@ -169,6 +171,7 @@ class Client(_Base):
         fields: Sequence[str] | None = None,
         *,
         resume: bool = True,
+        progress: Progress | None = None,
         **options: Any,
     ) -> models.Trajectory:
         """One plan per (q, target) point, in order; ``fields``: answer only these; options as
@@ -179,7 +182,10 @@ class Client(_Base):
         how busy the service's machine is; pass a number [ms], or None for the service's
         ``plan_deadline_ms`` (a frame's). ``resume``: a request stopped at the service's time
         limit (``truncated``) is sent again from ``resume_from`` (with ``smooth``, from the
-        last answer's pressures) until every point is planned; False returns it as it is."""
+        last answer's pressures) until every point is planned; False returns it as it is.
+        ``progress(done, total)``: called after each answer with the points planned so far and
+        the points asked for (a trajectory planned in one request calls it once, at the end;
+        one resumed after the service's time limit, after each part)."""
         points = _listed(points)
         _trajectory_body(points, fields, {**options, "deadline_ms": None})  # checked before any call
         if options.get("deadline_ms", "max") == "max":
@@ -187,10 +193,12 @@ class Client(_Base):
         body = _trajectory_body(points, fields, options)
         answer = self._call("POST", "/v1/plan/trajectory", body, models.Trajectory)
         planned = list(answer.points)
+        _report(progress, planned, points)
         while (more := _resumed(body, answer, planned, resume)) is not None:
             body = more
             answer = self._call("POST", "/v1/plan/trajectory", body, models.Trajectory)
             planned.extend(answer.points)
+            _report(progress, planned, points)
         return _joined(answer, planned, resume)
 
     def max_deadline_ms(self) -> float | None:
@@ -293,10 +301,11 @@ class AsyncClient(_Base):
         fields: Sequence[str] | None = None,
         *,
         resume: bool = True,
+        progress: Progress | None = None,
         **options: Any,
     ) -> models.Trajectory:
         """One plan per (q, target) point, in order (see :meth:`Client.plan_trajectory`:
-        ``deadline_ms="max"`` by default, ``resume``)."""
+        ``deadline_ms="max"`` by default, ``resume``, ``progress``)."""
         points = _listed(points)
         _trajectory_body(points, fields, {**options, "deadline_ms": None})  # checked before any call
         if options.get("deadline_ms", "max") == "max":
@@ -304,10 +313,12 @@ class AsyncClient(_Base):
         body = _trajectory_body(points, fields, options)
         answer = await self._call("POST", "/v1/plan/trajectory", body, models.Trajectory)
         planned = list(answer.points)
+        _report(progress, planned, points)
         while (more := _resumed(body, answer, planned, resume)) is not None:
             body = more
             answer = await self._call("POST", "/v1/plan/trajectory", body, models.Trajectory)
             planned.extend(answer.points)
+            _report(progress, planned, points)
         return _joined(answer, planned, resume)
 
     async def max_deadline_ms(self) -> float | None:
@@ -450,6 +461,12 @@ def _resumed(body: dict, answer: models.Trajectory, planned: list, resume: bool)
             )
         body["previous"] = {"pressure_a": list(last["pressure_a"]), "pressure_b": list(last["pressure_b"])}
     return body
+
+
+def _report(progress: Progress | None, planned: Sequence, points: Sequence) -> None:
+    """Tell ``progress`` how many of the trajectory's points are planned (None: no one)."""
+    if progress is not None:
+        progress(len(planned), len(points))
 
 
 def _joined(answer: models.Trajectory, planned: list, resume: bool) -> models.Trajectory:
