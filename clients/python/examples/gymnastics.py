@@ -82,14 +82,21 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def plot(plans, asked: float, path: Path) -> None:
-    """Pressures [kPa] per muscle and the stiffness along the band [N/m] against the point."""
+    """Write :func:`figure` to ``path`` (PNG)."""
     try:
         import matplotlib
 
         matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
     except ImportError:
         sys.exit("--plot needs matplotlib: pip install 'exoserve-client[plot]'")
+    figure(plans, asked).savefig(path, dpi=100)
+
+
+def figure(plans, asked: float):
+    """Pressures [kPa] per muscle and the stiffness along the band [N/m] against the point,
+    ``asked`` [N/m] as a line (a matplotlib Figure; the notebook trajectory.ipynb shows it)."""
+    import matplotlib.pyplot as plt
+
     x = range(len(plans))
     fig, (top, bottom) = plt.subplots(2, 1, sharex=True, figsize=(7, 6))
     for j in range(len(plans[0].pressure_a)):
@@ -104,7 +111,7 @@ def plot(plans, asked: float, path: Path) -> None:
     bottom.set_xlabel("trajectory point")
     bottom.legend(fontsize="small")
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    return fig
 
 
 if __name__ == "__main__":
