@@ -22,6 +22,7 @@ import os
 import re
 import secrets
 import shutil
+import ssl
 import subprocess
 import sys
 import time
@@ -251,6 +252,7 @@ def test_the_compose_files_use_the_image_health_check_and_pass_no_empty_key():
         DEPLOY / "compose.yaml",
         DEPLOY / "compose.key.yaml",
         DEPLOY / "compose.lan.yaml",
+        DEPLOY / "compose.tls.yaml",
     ):
         for name, svc in yaml.safe_load(f.read_text())["services"].items():
             assert "healthcheck" not in svc, f"{f.name}: {name} overrides the Dockerfile's health check"
@@ -596,11 +598,19 @@ def test_without_enable_service_links_false_the_pod_would_not_start(tmp_path):
 
 
 # -- nginx in front of two replicas -------------------------------------------------------------
-def nginx_config(folder, upstreams: list[str], port: int, read_timeout: str | None = None):
+TLS_INCLUDE = "include /etc/nginx/exoserve-tls/*.conf;"
+
+
+def nginx_config(
+    folder, upstreams: list[str], port: int, read_timeout: str | None = None, tls: str | None = None
+):
     """A whole nginx.conf in ``folder`` around the committed deploy/nginx/exoserve.conf, with
     only its upstream servers (host:port) and its listening port replaced (and, given
-    ``read_timeout``, the HTTP location's proxy_read_timeout)."""
+    ``read_timeout``, the HTTP location's proxy_read_timeout); ``tls``: the file to include
+    where exoserve.conf includes deploy/nginx/tls.conf (None: none, plain HTTP)."""
     conf = (DEPLOY / "nginx" / "exoserve.conf").read_text()
+    assert conf.count(TLS_INCLUDE) == 1
+    conf = conf.replace(TLS_INCLUDE, "" if tls is None else f"include {tls};")
     if read_timeout is not None:
         conf, n = re.subn(r"proxy_read_timeout 120s;", f"proxy_read_timeout {read_timeout};", conf)
         assert n == 1
@@ -681,7 +691,9 @@ def test_two_replicas_behind_nginx_carry_http_and_the_stream(tmp_path):
             stop_server(p)
 
 
-def _start_nginx(nginx: str, folder, main, url: str) -> subprocess.Popen:
+def _start_nginx(
+    nginx: str, folder, main, url: str, verify: ssl.SSLContext | bool = True
+) -> subprocess.Popen:
     """nginx in the foreground on ``main``; waits until it accepts connections at ``url``."""
     proc = subprocess.Popen(
         [nginx, "-p", str(folder), "-c", str(main), "-g", "daemon off;"], stderr=subprocess.PIPE
@@ -689,7 +701,7 @@ def _start_nginx(nginx: str, folder, main, url: str) -> subprocess.Popen:
     deadline = time.monotonic() + 20
     while True:
         try:
-            httpx.get(url + "/v1/health", timeout=2)
+            httpx.get(url + "/v1/health", timeout=2, verify=verify)
             return proc
         except httpx.TransportError:
             pass
@@ -785,3 +797,148 @@ def test_nginx_answers_502_and_504_as_the_apis_json_error_body(tmp_path):
         proc.terminate()
         proc.wait(timeout=10)
         stop_server(server)
+
+
+# -- TLS: nginx with deploy/nginx/tls.conf, the Ingress with cert-manager -----------------------
+def lab_cert(folder, *names: str) -> Path:
+    """scripts/lab-cert's CA and server certificate for ``names`` in ``folder``."""
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is missing (Debian's openssl package): scripts/lab-cert needs it")
+    r = subprocess.run(
+        [str(ROOT / "scripts" / "lab-cert"), "--out", str(folder), "--days", "2", *names],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    return folder
+
+
+def test_nginx_serves_https_and_wss_with_a_lab_certificate_and_refuses_plain_http(tmp_path):
+    """The committed tls.conf, included by exoserve.conf, with a certificate that scripts/lab-cert
+    makes at test time: over https with its CA pinned (and nothing else trusted), /v1/health and
+    a plan answer, and a stream plans over wss; a client that does not trust the lab CA is
+    refused in the handshake; plain HTTP to the same server gets 426 as the API's JSON error."""
+    nginx = _nginx()
+    certs = lab_cert(tmp_path / "tls", "127.0.0.1", "localhost")
+    tls_port, plain_port = free_port(), free_port()
+    tls = (DEPLOY / "nginx" / "tls.conf").read_text()
+    for old, new in (
+        ("listen 8443 ssl;", f"listen 127.0.0.1:{tls_port} ssl;"),
+        ("/run/secrets/exoserve_tls_crt", str(certs / "server.crt")),
+        ("/run/secrets/exoserve_tls_key", str(certs / "server.key")),
+    ):
+        assert tls.count(old) == 1, old
+        tls = tls.replace(old, new)
+    (tmp_path / "tls.conf").write_text(tls)
+    replica, upstream = start_server()
+    main = nginx_config(
+        tmp_path, [upstream.removeprefix("http://")], plain_port, tls=str(tmp_path / "tls.conf")
+    )
+    pinned = ssl.create_default_context(cafile=str(certs / "ca.crt"))  # the lab CA only
+    url = f"https://127.0.0.1:{tls_port}"
+    proc = _start_nginx(nginx, tmp_path, main, url, verify=pinned)
+    try:
+        with httpx.Client(base_url=url, verify=pinned) as c:
+            health = c.get("/v1/health")
+            assert health.status_code == 200 and health.json()["status"] == "ok", health.text
+            plan = c.post("/v1/plan", json=PLAN)
+            assert plan.status_code == 200 and plan.json()["status"] == "ok", plan.text
+        sys.path.insert(
+            0, str(ROOT / "clients" / "python" / "src")
+        )  # the light client, as docs/deploy.md says
+        import exoserve_client
+
+        with exoserve_client.Client(url, transport=httpx.HTTPTransport(verify=pinned)) as light:
+            assert light.health().status == "ok"
+        ws_url = url.replace("https://", "wss://") + "/v1/plan/stream"
+        with connect(ws_url, ssl=pinned, origin=None) as ws:
+            ws.send(json.dumps({"id": 1, **PLAN}))
+            answer = json.loads(ws.recv(timeout=10))
+            assert answer["id"] == 1 and answer["status"] == "ok", answer
+        with pytest.raises(httpx.ConnectError, match="CERTIFICATE_VERIFY_FAILED"):
+            httpx.get(url + "/v1/health", verify=ssl.create_default_context())  # the system's CAs
+        for path in ("/v1/health", "/v1/plan"):
+            r = httpx.get(f"http://127.0.0.1:{plain_port}{path}", timeout=10)
+            assert r.status_code == 426 and r.headers["content-type"].startswith("application/json"), r
+            assert "https://" in r.json()["detail"] and "<html" not in r.text.lower(), r.text
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+        stop_server(replica)
+
+
+def test_nginx_without_tls_conf_speaks_plain_http_only(tmp_path):
+    """exoserve.conf's include of tls.conf is a pattern: with no file there nginx starts and
+    serves plain HTTP, as compose.yaml alone runs it (the image has no such folder either)."""
+    nginx = _nginx()
+    empty = tmp_path / "exoserve-tls"  # not made
+    replica, upstream = start_server()
+    port = free_port()
+    main = nginx_config(tmp_path, [upstream.removeprefix("http://")], port, tls=f"{empty}/*.conf")
+    proc = _start_nginx(nginx, tmp_path, main, f"http://127.0.0.1:{port}")
+    try:
+        assert httpx.get(f"http://127.0.0.1:{port}/v1/health", timeout=10).status_code == 200
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+        stop_server(replica)
+
+
+TLS_K8S = K8S / "tls"
+
+
+def test_the_tls_ingresses_are_the_plain_ones_with_tls_and_the_lab_issuer():
+    """deploy/k8s/tls/ingress.yaml (applied after deploy/k8s/, it replaces the Ingresses of the
+    same names) is ingress.yaml plus a host, its TLS secret, cert-manager's annotation naming the
+    lab's Issuer and a redirect of plain HTTP; lab-issuer.yaml holds that Issuer (a CA whose own
+    certificate a self-signed Issuer makes). Every built-in kind validates strictly."""
+    import kubernetes_validate
+
+    plain = {d["metadata"]["name"]: d for d in k8s("Ingress")}
+    docs = [d for f in sorted(TLS_K8S.glob("*.yaml")) for d in yaml.safe_load_all(f.read_text()) if d]
+    tls = {d["metadata"]["name"]: d for d in docs if d["kind"] == "Ingress"}
+    assert set(tls) == set(plain), (sorted(tls), sorted(plain))
+    issuers = {d["metadata"]["name"]: d for d in docs if d["kind"] == "Issuer"}
+    for name, ing in tls.items():
+        kubernetes_validate.validate(ing, kubernetes_validate.latest_version(), strict=True)
+        notes = dict(ing["metadata"]["annotations"])
+        issuer = notes.pop("cert-manager.io/issuer")
+        assert issuer in issuers and "ca" in issuers[issuer]["spec"], (issuer, sorted(issuers))
+        assert notes.pop("nginx.ingress.kubernetes.io/force-ssl-redirect") == "true"
+        assert notes == plain[name]["metadata"].get("annotations", {}), name
+        ((entry),) = ing["spec"]["tls"]
+        (rule,) = ing["spec"]["rules"]
+        assert entry["hosts"] == [rule["host"]] and entry["secretName"] == "exoserve-tls", entry
+        bare = copy.deepcopy(ing["spec"])
+        del bare["tls"], bare["rules"][0]["host"]
+        assert bare == plain[name]["spec"], name
+    assert all(d["apiVersion"] == "cert-manager.io/v1" for d in docs if d["kind"] != "Ingress")
+    (ca,) = [d for d in docs if d["kind"] == "Certificate"]  # the lab CA, for the Ingresses' Issuer
+    assert ca["spec"]["isCA"] is True
+    assert {issuers[issuer]["spec"]["ca"]["secretName"]} == {ca["spec"]["secretName"]}
+    ref = ca["spec"]["issuerRef"]
+    assert ref["kind"] == "Issuer" and "selfSigned" in issuers[ref["name"]]["spec"], ref
+
+
+def test_compose_tls_mounts_tls_conf_where_exoserve_conf_includes_it_with_its_secrets():
+    """compose.tls.yaml puts tls.conf in the folder exoserve.conf includes, gives nginx the
+    certificate and key at the paths tls.conf reads, from the files scripts/lab-cert writes,
+    and publishes the port tls.conf listens on."""
+    overlay = yaml.safe_load((DEPLOY / "compose.tls.yaml").read_text())
+    nginx = overlay["services"]["nginx"]
+    ((volume),) = nginx["volumes"]
+    source, target, mode = volume.split(":")
+    assert (DEPLOY / source).resolve() == DEPLOY / "nginx" / "tls.conf" and mode == "ro"
+    folder = re.search(r"include (\S+)/\*\.conf;", (DEPLOY / "nginx" / "exoserve.conf").read_text())
+    assert folder and Path(target).parent == Path(folder.group(1)), (target, folder)
+    tls = (DEPLOY / "nginx" / "tls.conf").read_text()
+    read = dict(re.findall(r"^(ssl_certificate(?:_key)?) /run/secrets/(\S+);", tls, re.M))
+    assert sorted(nginx["secrets"]) == sorted(read.values()), (nginx["secrets"], read)
+    files = {name: overlay["secrets"][name]["file"] for name in nginx["secrets"]}
+    assert files == {
+        read["ssl_certificate"]: "./tls/server.crt",
+        read["ssl_certificate_key"]: "./tls/server.key",
+    }
+    (port,) = re.findall(r"^listen (\d+) ssl;", tls, re.M)
+    assert nginx["ports"] == [f"{port}:{port}"]

@@ -1,6 +1,7 @@
 # For the ingress-nginx controller: the same timeouts and body size as deploy/nginx/exoserve.conf
 # (tests/test_deploy.py compares them). Two Ingresses, as that file has two locations: an
-# annotation applies to every path of its Ingress. Add a host and TLS under spec for your site.
+# annotation applies to every path of its Ingress. TLS: deploy/k8s/tls/ (the same two, with a host
+# and a certificate from cert-manager; docs/deploy.md, "TLS").
 apiVersion: networking.k8s.io/v1
 kind: Ingress
 metadata:
