@@ -814,7 +814,7 @@ def lab_cert(folder, *names: str) -> Path:
     return folder
 
 
-def test_nginx_serves_https_and_wss_with_a_lab_certificate_and_refuses_plain_http(tmp_path):
+def test_nginx_serves_https_and_wss_with_a_lab_certificate_and_refuses_plain_http(tmp_path, server):
     """The committed tls.conf, included by exoserve.conf, with a certificate that scripts/lab-cert
     makes at test time: over https with its CA pinned (and nothing else trusted), /v1/health and
     a plan answer, and a stream plans over wss; a client that does not trust the lab CA is
@@ -831,7 +831,7 @@ def test_nginx_serves_https_and_wss_with_a_lab_certificate_and_refuses_plain_htt
         assert tls.count(old) == 1, old
         tls = tls.replace(old, new)
     (tmp_path / "tls.conf").write_text(tls)
-    replica, upstream = start_server()
+    upstream = server  # the tests' shared service
     main = nginx_config(
         tmp_path, [upstream.removeprefix("http://")], plain_port, tls=str(tmp_path / "tls.conf")
     )
@@ -865,15 +865,14 @@ def test_nginx_serves_https_and_wss_with_a_lab_certificate_and_refuses_plain_htt
     finally:
         proc.terminate()
         proc.wait(timeout=10)
-        stop_server(replica)
 
 
-def test_nginx_without_tls_conf_speaks_plain_http_only(tmp_path):
+def test_nginx_without_tls_conf_speaks_plain_http_only(tmp_path, server):
     """exoserve.conf's include of tls.conf is a pattern: with no file there nginx starts and
     serves plain HTTP, as compose.yaml alone runs it (the image has no such folder either)."""
     nginx = _nginx()
     empty = tmp_path / "exoserve-tls"  # not made
-    replica, upstream = start_server()
+    upstream = server  # the tests' shared service
     port = free_port()
     main = nginx_config(tmp_path, [upstream.removeprefix("http://")], port, tls=f"{empty}/*.conf")
     proc = _start_nginx(nginx, tmp_path, main, f"http://127.0.0.1:{port}")
@@ -882,7 +881,6 @@ def test_nginx_without_tls_conf_speaks_plain_http_only(tmp_path):
     finally:
         proc.terminate()
         proc.wait(timeout=10)
-        stop_server(replica)
 
 
 TLS_K8S = K8S / "tls"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -96,14 +97,22 @@ def test_bad_scene_files_name_the_field(tmp_path, over, field):
     assert r.returncode == 2 and field in r.stderr
 
 
-def test_cli_writes_tables_and_real_figures(tmp_path):
-    out = tmp_path / "out"
+@pytest.fixture(scope="module")
+def default_run(tmp_path_factory) -> tuple[subprocess.CompletedProcess, Path]:
+    """``exoserve gymnastics --out DIR`` with every default, run once for the tests that read it
+    (about half a minute of planning and push ranges): (the finished process, DIR)."""
+    out = tmp_path_factory.mktemp("gymnastics") / "out"
     r = subprocess.run(
         [sys.executable, "-m", "exoserve.cli", "gymnastics", "--out", str(out)],
         capture_output=True,
         text=True,
         timeout=300,
     )
+    return r, out
+
+
+def test_cli_writes_tables_and_real_figures(default_run):
+    r, out = default_run
     assert r.returncode == 0, r.stderr
     assert "Table 1" in r.stdout and "Table 2" in r.stdout
     data = json.loads((out / "gymnastics.json").read_text())
@@ -133,16 +142,10 @@ def test_scene_path_runs_through_the_points_in_order():
     np.testing.assert_allclose(mid, 0.5 * (pts[0] + pts[1]), atol=1e-12)
 
 
-def test_cli_defaults_to_the_full_model_with_the_papers_as_a_column(tmp_path, exo):
+def test_cli_defaults_to_the_full_model_with_the_papers_as_a_column(default_run, exo):
     """Like the service, ``exoserve gymnastics`` plans with the stiffness the hand feels unless
     told otherwise; Table 1 also gives plan (b) in the paper's joints-only model."""
-    out = tmp_path / "out"
-    r = subprocess.run(
-        [sys.executable, "-m", "exoserve.cli", "gymnastics", "--no-figures", "--out", str(out)],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    r, out = default_run
     assert r.returncode == 0, r.stderr
     assert r.stdout.startswith("stiffness model: full;")
     data = json.loads((out / "gymnastics.json").read_text())

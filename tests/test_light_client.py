@@ -98,42 +98,34 @@ def test_the_light_client_alone_against_a_live_service(light_python):
     assert "unavailable 0" in out
 
 
-def test_the_example_plans_a_band_against_a_live_service(light_python):
-    proc, url = start_server()
-    try:
-        r = subprocess.run(
-            [str(light_python), str(CLIENT / "examples" / "band.py"), url],
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-    finally:
-        stop_server(proc)
+def test_the_example_plans_a_band_against_a_live_service(light_python, server):
+    r = subprocess.run(
+        [str(light_python), str(CLIENT / "examples" / "band.py"), server],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     assert "plan ok: 100.000 N/m asked 100" in r.stdout, r.stdout
     assert "stiffness along the band at those pressures: 100.000 N/m" in r.stdout, r.stdout
     assert len(re.findall(r"^frame \d: ok 100\.0 N/m", r.stdout, flags=re.M)) == 5, r.stdout
 
 
-def test_the_gymnastics_example_plans_the_trajectory_and_plots_it(light_python, tmp_path):
+def test_the_gymnastics_example_plans_the_trajectory_and_plots_it(light_python, server, tmp_path):
     """clients/python/examples/gymnastics.py plans the shipped scene's trajectory (its 4 points
     and 4 steps between each two: 16) in one request and prints a line per point; with --plot
     (matplotlib, here from the test venv, the client from its source) it draws the pressures
     and the stiffness along the band."""
-    proc, url = start_server()
     example = str(CLIENT / "examples" / "gymnastics.py")
-    try:
-        light = subprocess.run([str(light_python), example, url], capture_output=True, text=True, timeout=120)
-        figure = tmp_path / "gymnastics.png"
-        plotted = subprocess.run(
-            [sys.executable, example, url, "--steps", "1", "--plot", str(figure)],
-            capture_output=True,
-            text=True,
-            timeout=120,
-            env={**os.environ, "PYTHONPATH": str(CLIENT / "src")},
-        )
-    finally:
-        stop_server(proc)
+    light = subprocess.run([str(light_python), example, server], capture_output=True, text=True, timeout=120)
+    figure = tmp_path / "gymnastics.png"
+    plotted = subprocess.run(
+        [sys.executable, example, server, "--steps", "1", "--plot", str(figure)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "PYTHONPATH": str(CLIENT / "src")},
+    )
     assert light.returncode == 0, light.stdout + light.stderr
     rows = re.findall(r"^\s*(\d+)\s+(\w+)\s+([\d.]+)\s", light.stdout, flags=re.M)
     assert [int(i) for i, _, _ in rows] == list(range(16)), light.stdout

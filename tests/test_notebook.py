@@ -1,5 +1,5 @@
 """The light client's notebook (clients/python/examples/trajectory.ipynb) runs top to bottom
-against a live service (started here) in a real Jupyter kernel: this test venv's own Python,
+against a live service (the tests' shared one) in a real Jupyter kernel: this test venv's own Python,
 through nbclient and ipykernel. It plans the gymnastics trajectory, prints a line per point,
 and draws the pressures and the stiffness along the band (an inline PNG)."""
 
@@ -13,7 +13,7 @@ import sys
 import nbformat
 from nbclient import NotebookClient
 
-from tests.conftest import ROOT, start_server, stop_server
+from tests.conftest import ROOT
 
 EXAMPLES = ROOT / "clients" / "python" / "examples"
 KERNEL = "exoserve-test"
@@ -38,7 +38,7 @@ def _text(cell) -> str:
     return "".join(o.get("text", "") for o in cell.get("outputs", []) if o.get("output_type") == "stream")
 
 
-def test_the_notebook_plots_a_trajectory_planned_by_a_live_service(tmp_path, monkeypatch):
+def test_the_notebook_plots_a_trajectory_planned_by_a_live_service(tmp_path, monkeypatch, server):
     _kernel(tmp_path)
     monkeypatch.setenv("JUPYTER_PATH", str(tmp_path))
     # the client from its source (the service's own environment holds its few dependencies)
@@ -46,14 +46,11 @@ def test_the_notebook_plots_a_trajectory_planned_by_a_live_service(tmp_path, mon
     monkeypatch.setenv("MPLBACKEND", "module://matplotlib_inline.backend_inline")
     nb = nbformat.read(EXAMPLES / "trajectory.ipynb", as_version=4)
     assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code"), "commit it without outputs"
-    proc, url = start_server()
-    try:
-        monkeypatch.setenv("EXOSERVE_URL", url)
-        NotebookClient(
-            nb, kernel_name=KERNEL, timeout=300, resources={"metadata": {"path": str(EXAMPLES)}}
-        ).execute()  # a cell that raises fails here (CellExecutionError), naming the cell
-    finally:
-        stop_server(proc)
+    url = server  # the tests' shared service
+    monkeypatch.setenv("EXOSERVE_URL", url)
+    NotebookClient(
+        nb, kernel_name=KERNEL, timeout=300, resources={"metadata": {"path": str(EXAMPLES)}}
+    ).execute()  # a cell that raises fails here (CellExecutionError), naming the cell
     code = [c for c in nb.cells if c.cell_type == "code"]
     text = "\n".join(_text(c) for c in code)
     assert f"{url} ok" in text, text

@@ -476,17 +476,16 @@ def test_the_drop_in_component_with_a_settings_asset_survives_a_restart(unity_bu
     assert summary["hand_error_m"] < 1e-5, summary
 
 
-def test_the_drop_in_component_refuses_settings_that_defeat_the_safety_rules(unity_build):
+def test_the_drop_in_component_refuses_settings_that_defeat_the_safety_rules(unity_build, server):
     """A plan rate (2 Hz) slower than StaleAfterSeconds allows: ExoserveHaptics logs an error that
-    says what to change, sends nothing and its command stays at the safe pressure."""
-    proc, url = start_server()
-    run = _Run(unity_build / "lifecycle.exe", url, "dropin", "bad-settings")
+    says what to change, sends nothing and its command stays at the safe pressure (the shared
+    service is there to be reached, and is not)."""
+    run = _Run(unity_build / "lifecycle.exe", server, "dropin", "bad-settings")
     try:
         line = run.wait_until("the settings error", lambda line: line["event"] == "error")
         assert "planRateHz" in line["line"] and "StaleAfterSeconds" in line["line"], line
         summary = run.finish()
     finally:
-        stop_server(proc)
         if run.proc.poll() is None:
             run.proc.kill()
     assert summary["no_session"] is True and summary["exceptions"] == 0, summary

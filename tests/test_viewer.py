@@ -346,13 +346,22 @@ def _inputs(driver) -> list[str]:
     return [e.get_attribute("value") or "" for e in driver.find_elements("tag name", "input")]
 
 
-def test_live_mode_shows_the_plan_a_client_just_made(exo):
+@pytest.fixture(scope="module")
+def live_viewer():
+    """A real `exoserve serve --viewer` (its plans never stale here), shared by the tests that
+    only plan through it and read its page: (the viewer's port, the service's URL)."""
+    port = free_port()
+    proc, url = start_server("--viewer", "--viewer-port", str(port), "--viewer-stale-s", "3600")
+    yield port, url
+    stop_server(proc)
+
+
+def test_live_mode_shows_the_plan_a_client_just_made(exo, live_viewer):
     """A real `exoserve serve --viewer`; an HTTP client plans for the right arm, then for the
     left; the viewer's page, in the browser, shows the left plan's status and target, its panel
     shows the left arm, that target's kind and 90 N/m (not the defaults' 100), and each bar is
     labelled with its joint, muscle and pressure in kPa."""
-    port = free_port()
-    proc, url = start_server("--viewer", "--viewer-port", str(port), "--viewer-stale-s", "3600")
+    port, url = live_viewer
     driver = _browser()
     try:
         right = {
@@ -389,30 +398,25 @@ def test_live_mode_shows_the_plan_a_client_just_made(exo):
                 assert any(name in line and label in line for line in text.splitlines()), (label, text)
     finally:
         driver.quit()
-        stop_server(proc)
 
 
-def test_serve_with_the_viewer_serves_its_page_offline():
+def test_serve_with_the_viewer_serves_its_page_offline(live_viewer):
     """A real `exoserve serve --viewer`: the viewer's page (viser's client, from its wheel)."""
-    port = free_port()
-    proc, url = start_server("--viewer", "--viewer-port", str(port), "--viewer-stale-s", "3600")
-    try:
-        page = _wait_page(port)
-        assert page.status_code == 200 and "<html" in page.text.lower()
-        external = re.findall(r"""(?:src|href)\s*=\s*["']https?://""", page.text)
-        assert external == []  # nothing loaded from the internet
-        assert (
-            httpx.post(
-                url + "/v1/plan",
-                json={
-                    "q": [0.3, 0.9, 0.5, 0.4],
-                    "target": {"kind": "direction", "direction": [1, 0, 0], "stiffness": 80},
-                },
-            ).status_code
-            == 200
-        )
-    finally:
-        stop_server(proc)
+    port, url = live_viewer
+    page = _wait_page(port)
+    assert page.status_code == 200 and "<html" in page.text.lower()
+    external = re.findall(r"""(?:src|href)\s*=\s*["']https?://""", page.text)
+    assert external == []  # nothing loaded from the internet
+    assert (
+        httpx.post(
+            url + "/v1/plan",
+            json={
+                "q": [0.3, 0.9, 0.5, 0.4],
+                "target": {"kind": "direction", "direction": [1, 0, 0], "stiffness": 80},
+            },
+        ).status_code
+        == 200
+    )
 
 
 def test_serve_with_the_viewer_keeps_stdout_for_the_json_log():
