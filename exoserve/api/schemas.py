@@ -50,10 +50,52 @@ class _Response(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
+_WEARER_DOC = (
+    "the wearer's arm in the model: a profile name of the parameter file (see /v1/model "
+    "wearer.profiles; 'none' is the empty exo) or a wearer; default: the parameter file's "
+    "wearer.default (the packaged one is 'none'). With a wearer, gravity torques and gravity's "
+    "stiffness hold support of its arm's weight; the arm's inertia is the whole arm"
+)
+
+
+class Wearer(_Request):
+    """A wearer: the fields given here over those of ``profile`` (every field is needed when
+    no profile is named)."""
+
+    profile: str | None = Field(None, description="profile whose values the fields given here replace")
+    sex: Literal["male", "female"] | None = Field(None, description="which row of de Leva's table")
+    body_mass: Annotated[float, Field(gt=0, le=300, allow_inf_nan=False)] | None = Field(
+        None, description="body mass [kg]"
+    )
+    height: Annotated[float, Field(gt=0, le=2.5, allow_inf_nan=False)] | None = Field(
+        None, description="standing height [m]"
+    )
+    support: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] | None = Field(
+        None,
+        description="share of the arm's weight the device carries, in [0, 1] (1: relaxed arm; 0: "
+        "the user holds their own arm, as the empty exo)",
+    )
+    cuff_upper_arm: PositiveFinite | None = Field(
+        None, description="upper-arm cuff, from the shoulder joint centre along the link [m]"
+    )
+    cuff_forearm: PositiveFinite | None = Field(
+        None, description="forearm cuff, from the elbow joint centre along the link [m]"
+    )
+    com_reference: Literal["wearer", "link"] | None = Field(
+        None,
+        description="centres of mass by the wearer's own segment lengths (wearer) or by the exo's "
+        "link lengths (link)",
+    )
+
+
+WearerChoice = Annotated[str | Wearer, Field(description=_WEARER_DOC)]
+
+
 class PoseRequest(_Request):
     arm: ArmName = Field("right", description="which arm")
     frame: FrameName = Field("robot", description="frame of every Cartesian input and output")
     q: Vec4 = Field(description="joint angles J1..J4 [rad]")
+    wearer: WearerChoice | None = None
 
 
 class KinematicsRequest(PoseRequest):
@@ -191,6 +233,7 @@ class TrajectoryRequest(_Request):
         description="compact answers: only these fields of each plan answer (e.g. status, "
         "pressure_a, pressure_b); default: every field",
     )
+    wearer: WearerChoice | None = None
     points: list[TrajectoryPoint] = Field(min_length=1, description="points in order")
 
 
@@ -281,6 +324,33 @@ class Limits(_Response):
     max_target_stiffness: float = Field(description="[N/m]")
 
 
+class WearerSegmentInfo(_Response):
+    name: str = Field(description="upper_arm, forearm or hand")
+    link: str = Field(description="the exo link it is strapped to (without the arm's prefix)")
+    mass: float = Field(description="the whole segment's mass [kg] (the plan holds support of its weight)")
+    length: float = Field(description="segment length its centre and radii are scaled by [m]")
+    com: list[float] = Field(description="centre of mass in the link frame [m]")
+    inertia_diagonal: list[float] = Field(description="inertia about the centre, link axes [kg m^2]")
+
+
+class WearerInfo(_Response):
+    sex: Literal["male", "female"]
+    body_mass: float = Field(description="[kg]")
+    height: float = Field(description="[m]")
+    support: float = Field(description="share of the arm's weight the device carries [0, 1]")
+    cuff_upper_arm: float = Field(description="from the shoulder joint centre [m]")
+    cuff_forearm: float = Field(description="from the elbow joint centre [m]")
+    com_reference: Literal["wearer", "link"]
+    segments: list[WearerSegmentInfo]
+
+
+class WearersInfo(_Response):
+    default: str = Field(description="the profile a request without wearer gets ('none': the empty exo)")
+    profiles: dict[str, WearerInfo] = Field(description="the parameter file's named wearers")
+    support: str = Field(description="what support means")
+    source: str = Field(description="where the segment table comes from")
+
+
 class ModelInfo(_Response):
     name: str = Field(description="robot name (URDF)")
     version: str = Field(description="exoserve version")
@@ -298,6 +368,9 @@ class ModelInfo(_Response):
         description="planner settings: smooth_pressure_weight [kPa], stability_margin [N m/rad]"
     )
     limits: Limits = Field(description="input limits of this service")
+    wearer: WearersInfo | None = Field(
+        None, description="the wearers the service models (null: the parameter file has no [wearer])"
+    )
 
 
 class KinematicsResponse(_Response):

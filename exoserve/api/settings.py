@@ -74,6 +74,13 @@ class ServiceSettings(BaseSettings):
         "message [bytes] (one request is well under 2 KiB); over it, 413 or close code 1009",
     )
     max_trajectory_points: int = Field(10_000, ge=1, description="most points in one trajectory")
+    max_wearer_models: int = Field(
+        8,
+        ge=1,
+        le=256,
+        description="models kept per process for requests with a wearer other than the default "
+        "(least recently used dropped; each is built once, a few milliseconds)",
+    )
     max_request_cost: float = Field(
         20_000.0,
         gt=0,
@@ -118,6 +125,25 @@ class ServiceSettings(BaseSettings):
         "timed_out answer that moves no further than the valves do in one frame, and cancels "
         "the lane's work (assumed: a few ms, what an answer built by the lane takes to reach "
         "the worker on a busy machine)",
+    )
+    realtime_loop: Literal["when_permitted", "off"] = Field(
+        "when_permitted",
+        description="whether each worker's event loop thread (which parses requests and sends "
+        "every answer, the worker's own at the deadline included, but plans nothing) runs under "
+        "the real-time policy SCHED_RR at priority 1, so that a machine whose cores are all busy "
+        "does not delay answers: when_permitted (root, CAP_SYS_NICE, or RLIMIT_RTPRIO >= 1; "
+        "otherwise the normal policy, logged) or off. Lanes and every process or thread started "
+        "from the loop keep the normal policy; /metrics says whether it is in effect "
+        "(exoserve_realtime_loop)",
+    )
+    realtime_loop_cpu_share: float = Field(
+        0.5,
+        gt=0,
+        le=1,
+        description="the real-time event loop's CPU budget [fraction of one core over 0.25 s]: "
+        "above it (a flood of requests) the loop goes back to the normal policy until it has "
+        "stayed within it for 5 s (assumed: the loop of a busy worker used about 0.1 of a core "
+        "under 2 streams at 90 Hz and 2 clients of single plans)",
     )
     stream_lanes: int = Field(
         2,

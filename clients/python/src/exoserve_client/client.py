@@ -57,11 +57,14 @@ def plan_body(
     previous: dict | None = None,
     pressure_weight: float | None = None,
     deadline_ms: float | None = None,
+    wearer: str | dict | None = None,
 ) -> dict:
     """The JSON body of a plan request (also one stream message); unset options left out.
     ``deadline_ms``: the plan's wall-clock limit [ms] (default the service's
     ``plan_deadline_ms``, at most its ``max_deadline_ms``; a plan stopped at it has status
-    ``timed_out``)."""
+    ``timed_out``). ``wearer``: the wearer's arm in the model, a profile name of the service's
+    parameter file (``/v1/model`` wearer; ``"none"``: the empty exo) or a dict of wearer fields
+    (body_mass [kg], height [m], support [0, 1], ...; over a ``profile``'s)."""
     body: dict[str, Any] = {
         "arm": arm,
         "frame": frame,
@@ -78,6 +81,17 @@ def plan_body(
         body["pressure_weight"] = float(pressure_weight)
     if deadline_ms is not None:
         body["deadline_ms"] = float(deadline_ms)
+    return _with_wearer(body, wearer)
+
+
+def _with_wearer(body: dict, wearer: str | dict | None) -> dict:
+    """``body`` with ``wearer`` (a profile name or a dict of wearer fields) when one is given."""
+    if wearer is not None:
+        if not isinstance(wearer, str | dict):
+            raise errors.ArgumentError(
+                f"wearer must be a profile name or a dict of wearer fields, got {wearer!r}"
+            )
+        body["wearer"] = wearer if isinstance(wearer, str) else dict(wearer)
     return body
 
 
@@ -141,10 +155,16 @@ class Client(_Base):
         return self._call("GET", "/v1/model", None, models.ModelInfo)
 
     def kinematics(
-        self, q: Iterable[float], arm: models.Arm = "right", frame: models.Frame = "robot"
+        self,
+        q: Iterable[float],
+        arm: models.Arm = "right",
+        frame: models.Frame = "robot",
+        wearer: str | dict | None = None,
     ) -> models.Kinematics:
-        """Hand position [m], Jacobian [m/rad] and gravity torques [N m] at angles q [rad]."""
-        return self._call("POST", "/v1/kinematics", _kinematics_body(q, arm, frame), models.Kinematics)
+        """Hand position [m], Jacobian [m/rad] and gravity torques [N m] at angles q [rad]
+        (``wearer``: as :func:`plan_body`'s, its arm's weight in the gravity torques)."""
+        body = _with_wearer(_kinematics_body(q, arm, frame), wearer)
+        return self._call("POST", "/v1/kinematics", body, models.Kinematics)
 
     def stiffness(
         self,
@@ -155,10 +175,12 @@ class Client(_Base):
         frame: models.Frame = "robot",
         stiffness_model: models.StiffnessModel = "full",
         hand_force: Iterable[float] | None = None,
+        wearer: str | dict | None = None,
     ) -> models.Stiffness:
         """The stiffness [N/m] the hand feels at angles q [rad] with these bundle pressures
-        [kPa] (and a hand load [N])."""
+        [kPa] (and a hand load [N]; ``wearer``: as :func:`plan_body`'s)."""
         body = _stiffness_body(q, pressure_a, pressure_b, arm, frame, stiffness_model, hand_force)
+        body = _with_wearer(body, wearer)
         return self._call("POST", "/v1/stiffness", body, models.Stiffness)
 
     def plan(self, q: Iterable[float], target: Target, **options: Any) -> models.Plan:
@@ -271,10 +293,16 @@ class AsyncClient(_Base):
         return await self._call("GET", "/v1/model", None, models.ModelInfo)
 
     async def kinematics(
-        self, q: Iterable[float], arm: models.Arm = "right", frame: models.Frame = "robot"
+        self,
+        q: Iterable[float],
+        arm: models.Arm = "right",
+        frame: models.Frame = "robot",
+        wearer: str | dict | None = None,
     ) -> models.Kinematics:
-        """Hand position [m], Jacobian [m/rad] and gravity torques [N m] at angles q [rad]."""
-        return await self._call("POST", "/v1/kinematics", _kinematics_body(q, arm, frame), models.Kinematics)
+        """Hand position [m], Jacobian [m/rad] and gravity torques [N m] at angles q [rad]
+        (``wearer``: as :func:`plan_body`'s, its arm's weight in the gravity torques)."""
+        body = _with_wearer(_kinematics_body(q, arm, frame), wearer)
+        return await self._call("POST", "/v1/kinematics", body, models.Kinematics)
 
     async def stiffness(
         self,
@@ -285,10 +313,12 @@ class AsyncClient(_Base):
         frame: models.Frame = "robot",
         stiffness_model: models.StiffnessModel = "full",
         hand_force: Iterable[float] | None = None,
+        wearer: str | dict | None = None,
     ) -> models.Stiffness:
         """The stiffness [N/m] the hand feels at angles q [rad] with these bundle pressures
-        [kPa] (and a hand load [N])."""
+        [kPa] (and a hand load [N]; ``wearer``: as :func:`plan_body`'s)."""
         body = _stiffness_body(q, pressure_a, pressure_b, arm, frame, stiffness_model, hand_force)
+        body = _with_wearer(body, wearer)
         return await self._call("POST", "/v1/stiffness", body, models.Stiffness)
 
     async def plan(self, q: Iterable[float], target: Target, **options: Any) -> models.Plan:
@@ -430,6 +460,7 @@ _PLAN_OPTIONS = frozenset(
         "previous",
         "pressure_weight",
         "deadline_ms",
+        "wearer",
     }
 )
 
