@@ -115,3 +115,59 @@ data:
     pulley_radius = 0.035
     muscles_a = 7
     muscles_b = 7
+
+    # The wearer's arm (docs/model.md "The wearer's arm"). The default is the empty exo ("none"), so
+    # every figure without a wearer stays as it was. A request names a profile below or gives its
+    # own wearer ({sex, body_mass, height, support, cuff_upper_arm, cuff_forearm, com_reference}).
+    [wearer]
+    default = "none"
+
+    # de Leva P. (1996) Adjustments to Zatsiorsky-Seluyanov's segment inertia parameters,
+    # J. Biomech. 29(9):1223-1230, table 4. Every value ASSUMED (a population mean, not a measured
+    # wearer): mass_fraction of body mass; com_fraction from the proximal joint centre, of the
+    # segment's length; gyration = radii of gyration about the sagittal (x), transverse (y) and
+    # longitudinal (z) axes, of the segment's length; length [m] for the sample's mean stature
+    # reference_height [m] (scaled by height / reference_height). Upper arm: shoulder joint centre
+    # -> elbow joint centre; forearm: elbow -> wrist joint centre; hand: wrist -> third metacarpale.
+    [wearer.tables.male]
+    reference_height = 1.741
+    upper_arm = { mass_fraction = 0.0271, com_fraction = 0.5772, gyration = [0.285, 0.269, 0.158], length = 0.2817 }
+    forearm = { mass_fraction = 0.0162, com_fraction = 0.4574, gyration = [0.276, 0.265, 0.121], length = 0.2689 }
+    hand = { mass_fraction = 0.0061, com_fraction = 0.7900, gyration = [0.628, 0.513, 0.401], length = 0.0862 }
+
+    [wearer.tables.female]
+    reference_height = 1.735
+    upper_arm = { mass_fraction = 0.0255, com_fraction = 0.5754, gyration = [0.278, 0.260, 0.148], length = 0.2751 }
+    forearm = { mass_fraction = 0.0138, com_fraction = 0.4559, gyration = [0.261, 0.257, 0.094], length = 0.2643 }
+    hand = { mass_fraction = 0.0056, com_fraction = 0.7474, gyration = [0.531, 0.454, 0.335], length = 0.0780 }
+
+    # Named profiles. Every value ASSUMED. support [0, 1]: the share of the arm's weight the device
+    # carries (1: relaxed; 0: the user holds their own arm); cuffs [m] from the joint centre along
+    # the upper-arm / forearm link; com_reference "wearer" (centres by the wearer's own segment
+    # lengths) or "link" (by the exo's link lengths).
+    [wearer.profiles.male_75kg]
+    sex = "male"
+    body_mass = 75.0
+    height = 1.75
+    support = 1.0
+    cuff_upper_arm = 0.15
+    cuff_forearm = 0.20
+    com_reference = "wearer"
+
+    [wearer.profiles.female_62kg]
+    sex = "female"
+    body_mass = 62.0
+    height = 1.65
+    support = 1.0
+    cuff_upper_arm = 0.15
+    cuff_forearm = 0.20
+    com_reference = "wearer"
+
+    [wearer.profiles.male_75kg_half]
+    sex = "male"
+    body_mass = 75.0
+    height = 1.75
+    support = 0.5
+    cuff_upper_arm = 0.15
+    cuff_forearm = 0.20
+    com_reference = "wearer"
