@@ -249,6 +249,9 @@ def _customise_openapi(app: FastAPI, settings: ServiceSettings) -> None:
         _bound_items(components["KinematicsRequest"]["properties"]["q"], limits, RANGE_TOLERANCE)
         for name in ("StiffnessRequest", "PlanRequest", "StreamRequest", "TrajectoryPoint"):
             _bound_items(components[name]["properties"]["q"], actuation, RANGE_TOLERANCE)
+        for option in components["RenderFrame"]["properties"]["posture"].get("anyOf", []):
+            if option.get("type") == "array":  # the rendering session's posture reference
+                _bound_items(option, actuation, RANGE_TOLERANCE)
         pressure = [[p_min, p_max]] * len(actuation)
         for name, field in (
             ("StiffnessRequest", "pressure_a"),
@@ -271,7 +274,9 @@ def _customise_openapi(app: FastAPI, settings: ServiceSettings) -> None:
         schema["x-websocket"] = {
             "/v1/plan/stream": {
                 "description": "one StreamRequest per text message; one StreamAnswer or "
-                "StreamError per answer; the connection stays open after an error",
+                "StreamError per answer; the connection stays open after an error. A message "
+                "with render plans in the arm's rendering session (needs t): the answer's "
+                "pressures are then the valves' command and its render the plan it leads to",
                 "request": {"$ref": "#/components/schemas/StreamRequest"},
                 "answer": {"$ref": "#/components/schemas/StreamAnswer"},
                 "error": {"$ref": "#/components/schemas/StreamError"},
