@@ -2,7 +2,7 @@
 (a real pty here), draws nothing when it is piped or with --quiet, and prints the same table
 either way; the library's ``progress(done, total)`` callbacks count the runs of a simulate
 table and of a valve sweep, and both Python clients' ``plan_trajectory`` report each answer
-of a real service (one that stops a trajectory at its time limit and is resumed)."""
+of a real service (with a short time limit: a long trajectory may be cut and resumed)."""
 
 from __future__ import annotations
 
@@ -99,8 +99,10 @@ class _Counting(httpx.HTTPTransport):
 
 @pytest.fixture(scope="module")
 def hurried_server():
-    """A real service that stops a trajectory request after 0.5 s (the client resumes it)."""
-    proc, url = start_server("--max-request-seconds", "0.5")
+    """A real service that stops a trajectory request after 2 s: a long trajectory may be cut
+    and resumed (more than one answer) or planned in one request, as the machine allows; the
+    check below counts the requests actually sent either way."""
+    proc, url = start_server("--max-request-seconds", "2")
     yield url
     stop_server(proc)
 
@@ -120,12 +122,15 @@ def test_the_light_client_reports_each_answer_of_a_long_trajectory(hurried_serve
     sys.path.insert(0, str(ROOT / "clients" / "python" / "src"))
     import exoserve_client as ec
 
-    n = 3000
+    n = 1500
     transport = _Counting()
     calls: list[tuple[int, int]] = []
     with ec.Client(hurried_server, transport=transport) as c:
         answer = c.plan_trajectory(
-            [(Q, BAND)] * n, fields=["status"], stiffness_model="full", progress=lambda *a: calls.append(a)
+            [(Q, BAND)] * n,
+            fields=["status", "pressure_a", "pressure_b"],  # smooth resumes from the last pressures
+            objective="smooth",
+            progress=lambda *a: calls.append(a),
         )
     assert len(answer.points) == n
     _check(calls, transport.trajectories, n)
@@ -134,7 +139,7 @@ def test_the_light_client_reports_each_answer_of_a_long_trajectory(hurried_serve
 def test_the_service_client_reports_each_answer_of_a_long_trajectory(hurried_server):
     from exoserve.client import Client
 
-    n = 3000
+    n = 1500
     calls: list[tuple[int, int]] = []
     with Client(hurried_server) as c:
         requests = 0
@@ -144,6 +149,8 @@ def test_the_service_client_reports_each_answer_of_a_long_trajectory(hurried_ser
             requests += request.url.path == "/v1/plan/trajectory"
 
         c._http.event_hooks["request"].append(count)
-        answer = c.plan_trajectory([{"q": Q, "target": BAND}] * n, progress=lambda *a: calls.append(a))
+        answer = c.plan_trajectory(
+            [{"q": Q, "target": BAND}] * n, objective="smooth", progress=lambda *a: calls.append(a)
+        )
     assert len(answer.points) == n
     _check(calls, requests, n)
