@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from exoserve.model.config import ExoConfig, load_config
+from exoserve.model.config import ExoConfig, WearerConfig, load_config
 from exoserve.planning.planner import Planner
 from exoserve.simulation.controllers import Controller, Render, _still, make_controller
 from exoserve.simulation.dynamics import ArmDynamics
@@ -76,6 +76,9 @@ class Simulator:
         valve_time_constant: overrides ``[valves].time_constant`` [s].
         damping: overrides ``[dynamics].joint_damping`` [N m s/rad].
         user: overrides ``[user]`` (a :class:`HandCoupling`).
+        wearer: a wearer's arm in the model (a profile name of the parameter file's
+            ``[wearer]``, ``none``, or a :class:`~exoserve.model.config.WearerConfig`); default:
+            the empty exoskeleton.
     """
 
     def __init__(
@@ -85,9 +88,10 @@ class Simulator:
         valve_time_constant: float | None = None,
         damping: float | None = None,
         user: HandCoupling | None = None,
+        wearer: str | WearerConfig | None = None,
     ) -> None:
         self.config = cfg = config or load_config()
-        self.exo = Exoskeleton(cfg)
+        self.exo = Exoskeleton(cfg) if wearer is None else Exoskeleton.with_wearer(cfg, wearer)
         self.arm = self.exo.arm(arm)
         jd = cfg.dynamics.joint_damping if damping is None else float(damping)
         self.dynamics = ArmDynamics(self.arm, jd)
