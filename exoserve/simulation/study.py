@@ -40,6 +40,7 @@ def run_table(
     valve_lead: bool = True,
     passivity_observer: bool = True,
     remote: Callable[[Scenario], RemoteSession] | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> tuple[list[Summary], list[Path]]:
     """Each controller at each speed [m/s] (default: the scene's) with the valves of ``config``
     (``valve_time_constant`` [s] overrides), planned with ``objective`` (``min_pressure``, or
@@ -49,7 +50,8 @@ def run_table(
     from the scene's start posture; files tagged ``push``). ``feedforward``, ``valve_lead``:
     the ``render`` controller's parts (:meth:`Simulator.controller`). ``remote``: the
     ``render`` controller's session for a scenario run elsewhere (``exoserve simulate
-    --service``: a live service's stream), fed the same frames."""
+    --service``: a live service's stream), fed the same frames. ``progress(done, total)``:
+    called after each run (counts of runs: controllers times speeds)."""
     bad = [c for c in controllers if c not in CONTROLLERS]
     if bad:
         raise ValueError(f"controllers must be among {list(CONTROLLERS)}, got {bad}")
@@ -79,6 +81,8 @@ def run_table(
             trace = sim.run(sc, ctl, push=push)
             traces.append(trace)
             summaries.append(summarize(trace))
+            if progress is not None:
+                progress(len(summaries), len(runs) * len(controllers))
             tag = "push" if push is not None else _tag(sc.path.speed)
             if folder is not None:
                 paths.append(write_csv(trace, folder / f"{name}_{tag}.csv"))
@@ -108,10 +112,13 @@ def valve_sweep(
     feedforward: bool = True,
     valve_lead: bool = True,
     passivity_observer: bool = True,
+    progress: Callable[[int, int], None] | None = None,
 ) -> list[Summary]:
-    """:func:`run_table` (no files) at each valve time constant [s]."""
+    """:func:`run_table` (no files) at each valve time constant [s]; ``progress(done, total)``
+    after each run, counted over the whole sweep."""
     out: list[Summary] = []
-    for tau in time_constants:
+    for k, tau in enumerate(time_constants):
+        step = None if progress is None else _offset(progress, k, len(time_constants))
         table = run_table(
             scene,
             config,
@@ -123,9 +130,19 @@ def valve_sweep(
             feedforward=feedforward,
             valve_lead=valve_lead,
             passivity_observer=passivity_observer,
+            progress=step,
         )
         out.extend(table[0])
     return out
+
+
+def _offset(progress: Callable[[int, int], None], k: int, parts: int) -> Callable[[int, int], None]:
+    """``progress`` for the ``k``-th of ``parts`` equal parts of a sweep: counts over the whole."""
+
+    def step(done: int, total: int) -> None:
+        progress(k * total + done, parts * total)
+
+    return step
 
 
 def format_table(summaries: Sequence[Summary]) -> str:
