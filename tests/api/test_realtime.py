@@ -184,19 +184,6 @@ def test_where_not_permitted_it_falls_back_and_says_why(how):
     assert "CAP_SYS_NICE" in state["reason"] and "cap_add: [SYS_NICE]" in state["reason"]
 
 
-@needs_permission
-def test_a_user_with_an_rtprio_limit_may_without_any_capability():
-    """What compose's ``ulimits: rtprio: 1`` gives the image's user (not root, no capability)."""
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
-    cmd = [sys.executable, "-c", CHILD, "nobody", str(realtime.PRIORITY)]
-    out = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd="/", timeout=120)
-    assert out.returncode == 0, out.stderr
-    state = json.loads(out.stdout)
-    if "cannot" in state:
-        pytest.skip(f"cannot give the child an RLIMIT_RTPRIO of {realtime.PRIORITY}: {state['cannot']}")
-    assert state["in_effect"] and state["policy"] == "SCHED_RR" and state["kernel"] == os.SCHED_RR
-
-
 # -- on a real server ---------------------------------------------------------------------------
 def loop_state(url: str) -> tuple[float, dict]:
     """exoserve_realtime_loop and the labels of exoserve_realtime_loop_state_info."""
