@@ -2,7 +2,7 @@
 
 Every batched piece has its single-point twin as the oracle: Pinocchio's statics per call, the
 load Hessian, the Cholesky stability test, the active set of
-:func:`exoserve.planning.along_direction.least_pressure`, the input checks and their messages, and
+:func:`exoserve.planning.least_pressure_coupled.least_pressure`, the input checks and their messages, and
 finally whole plans (both stiffness models, hand forces, pulling bands, infeasible and unstable
 points mixed in).
 """
@@ -15,8 +15,8 @@ import pytest
 from exoserve.errors import InputError
 from exoserve.model.robot import load_stiffness, load_stiffnesses
 from exoserve.planning import batch_planner
-from exoserve.planning.along_direction import least_pressure
 from exoserve.planning.least_pressure_batch import FEW, least_pressures
+from exoserve.planning.least_pressure_coupled import least_pressure
 from exoserve.planning.planner import Planner, TrajectoryPoint
 from exoserve.planning.plans import EDGE_TOLERANCE
 from exoserve.planning.targets import BandTarget, DirectionTarget

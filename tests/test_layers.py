@@ -34,7 +34,6 @@ MOVED = {
     "batch_planner": "planning",
     "least_pressure": "planning",
     "least_pressure_batch": "planning",
-    "along_direction": "planning",
     "barrier": "planning",
     "qp": "planning",
     "gymnastics": "experiments",
@@ -51,6 +50,15 @@ def test_the_old_module_names_are_gone(name):
     assert (
         importlib.import_module(f"exoserve.{MOVED[name]}.{name}").__name__ == f"exoserve.{MOVED[name]}.{name}"
     )
+
+
+def test_the_split_along_direction_module_is_gone():
+    """planning/along_direction.py was split into least_pressure_coupled, least_change and
+    stability_margin (one problem each): no shim is left under the old name."""
+    with pytest.raises(ModuleNotFoundError):
+        importlib.import_module("exoserve.planning.along_direction")
+    for name in ("least_pressure_coupled", "least_change", "stability_margin", "small_linalg"):
+        assert importlib.import_module(f"exoserve.planning.{name}").__doc__
 
 
 def test_the_package_top_holds_only_the_layers_and_the_base():

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from exoserve.deadline import Deadline, TimedOut, within
-from exoserve.planning import along_direction
+from exoserve.planning import least_change, least_pressure_coupled
 from exoserve.planning.direction import AlongProblem, solve_smooth
 from exoserve.planning.matrix import box_qp
 from exoserve.planning.objectives import LeastChange, smooth_terms
@@ -66,9 +66,9 @@ def test_the_convex_smooth_solve_reaches_one_optimum_from_every_start(full):
     problem has one optimum), where the solve converges from each."""
     compared = 0
     for terms, pr, beta in _smooth_problems(full, 25, 28):
-        lp = along_direction.least_pressure(beta, pr.w, pr.h, pr.b, pr.lo, pr.hi)
+        lp = least_pressure_coupled.least_pressure(beta, pr.w, pr.h, pr.b, pr.lo, pr.hi)
         sols = [
-            along_direction.least_change_convex(
+            least_change.least_change_convex(
                 terms.cc, terms.t, terms.beta_rho, pr.w, h=pr.h, b=pr.b, lo=pr.lo, hi=pr.hi, start=s
             )
             for s in ([lp.d] if lp.converged else []) + [pr.lo, pr.hi]

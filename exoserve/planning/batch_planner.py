@@ -22,11 +22,11 @@ from exoserve.deadline import TimedOut
 from exoserve.errors import InputError, SingularConfiguration
 from exoserve.model.joint import RANGE_TOLERANCE, JointInterval
 from exoserve.model.robot import load_stiffnesses
-from exoserve.planning.along_direction import least_pressure
 from exoserve.planning.context import PlanContext
 from exoserve.planning.direction import AlongProblem, smooth_convex
 from exoserve.planning.least_pressure import least_inverse_sum
 from exoserve.planning.least_pressure_batch import least_pressures
+from exoserve.planning.least_pressure_coupled import least_pressure
 from exoserve.planning.objectives import SmoothTerms
 from exoserve.planning.plans import (
     EDGE_TOLERANCE,

@@ -9,7 +9,7 @@ is planned on it (docs/model.md §6b).
 
 Least pressure (:class:`~exoserve.planning.objectives.LeastPressure`): the joints model's
 closed form (:mod:`exoserve.planning.least_pressure`), the full model's exact active set
-(:func:`exoserve.planning.along_direction.least_pressure`), the barrier method
+(:func:`exoserve.planning.least_pressure_coupled.least_pressure`), the barrier method
 (:mod:`exoserve.planning.barrier`) where the margin binds. Least change
 (:class:`~exoserve.planning.objectives.LeastChange`): its convex case, else multi-start
 KKT-Newton, in both models.
@@ -24,10 +24,10 @@ import numpy as np
 
 from exoserve.deadline import TimedOut
 from exoserve.errors import SingularConfiguration
-from exoserve.planning import along_direction, barrier
-from exoserve.planning.along_direction import DirectionSolution
+from exoserve.planning import barrier, least_change, least_pressure_coupled, stability_margin
 from exoserve.planning.context import PlanContext
 from exoserve.planning.least_pressure import least_inverse_sum
+from exoserve.planning.least_pressure_coupled import DirectionSolution
 from exoserve.planning.objectives import LeastChange, PlanObjective, SmoothTerms, smooth_terms
 from exoserve.planning.plans import EDGE_TOLERANCE, SINGULAR_DIRECTION, direction_status
 from exoserve.planning.problem import (
@@ -153,7 +153,7 @@ def _range(ctx: PlanContext, p: Point, w: np.ndarray, k: float) -> tuple[str, st
     if not moves_along(w, p.jacobian):
         raise SingularConfiguration(SINGULAR_DIRECTION)
     lo, hi, h = p.d_lo, p.d_hi, p.coupling
-    phi_hi, phi_lo = along_direction.reach(lo, hi, h, w)  # +inf: unstable there
+    phi_hi, phi_lo = least_pressure_coupled.reach(lo, hi, h, w)  # +inf: unstable there
     if phi_hi == np.inf:
         return "unstable", UNSTABLE, hi
     b = 1.0 / k
@@ -185,7 +185,7 @@ def solve_full(ctx: PlanContext, p: Point, c: np.ndarray, k: float) -> Solution:
         return Solution.of_stiffness(hi, status, message)
     beta = p.beta
     margin = ctx.margin(p.model)
-    sol = along_direction.least_pressure(beta, w, h, b, lo=lo, hi=hi, margin=margin)
+    sol = least_pressure_coupled.least_pressure(beta, w, h, b, lo=lo, hi=hi, margin=margin)
     if sol.converged:  # (the active set checks the margin itself)
         return Solution.of_stiffness(sol.d, "ok", "", sol.iterations)
     phi_lo = compliance_only(lo, h, w)
@@ -200,7 +200,7 @@ def solve_full(ctx: PlanContext, p: Point, c: np.ndarray, k: float) -> Solution:
         return _least_pressure_with_margin(ctx, p, w, k)
     # the active set did not settle: Newton on the KKT conditions
     zero = np.zeros(ctx.h)
-    sol = along_direction.least_change(zero, zero, beta, w, h=h, b=b, lo=lo, hi=hi, starts=[hi.copy()])
+    sol = least_change.least_change(zero, zero, beta, w, h=h, b=b, lo=lo, hi=hi, starts=[hi.copy()])
     if sol.converged and is_stable(sol.d, h, margin):
         return Solution.of_stiffness(sol.d, "ok", "", sol.iterations)
     return _least_pressure_with_margin(ctx, p, w, k)
@@ -209,11 +209,11 @@ def solve_full(ctx: PlanContext, p: Point, c: np.ndarray, k: float) -> Solution:
 def _least_pressure_with_margin(ctx: PlanContext, p: Point, w: np.ndarray, k: float) -> Solution:
     """Least pressure with phi(D) <= 1/k and lambda_min(D + H) >= margin (both convex):
     :func:`exoserve.planning.barrier.solve`. The softest plan with the margin
-    (:func:`exoserve.planning.along_direction.softest_with_margin`) says whether any plan
+    (:func:`exoserve.planning.stability_margin.softest_with_margin`) says whether any plan
     reaches the target: if none does, that softest plan is returned, ``saturated_low``, with no
     barrier solve. Where the barrier's plan comes out stiffer than a reachable target (the
     margin binds, and softening costs pressure), the target is planned on the margin
-    (:func:`exoserve.planning.along_direction.least_pressure_reaching`, a local optimum: that
+    (:func:`exoserve.planning.stability_margin.least_pressure_reaching`, a local optimum: that
     problem is not convex)."""
     lo, hi, h = p.d_lo, p.d_hi, p.coupling
     margin = ctx.margin(p.model)
@@ -225,7 +225,7 @@ def _least_pressure_with_margin(ctx: PlanContext, p: Point, w: np.ndarray, k: fl
     # The softest plan with the margin first (a few ms): where even it is stiffer than the
     # target, no plan with the margin reaches it, and it is the answer, saturated_low; the
     # barrier (tens of ms: about 200 evaluations) is solved only where a plan may reach it.
-    soft = along_direction.softest_with_margin(w, h, lo, hi, margin)
+    soft = stability_margin.softest_with_margin(w, h, lo, hi, margin)
     if soft.value * (1.0 + 1e-7) < b:  # even the softest with the margin is stiffer
         status, message = _honest_status(1.0 / soft.value, k, True, margin)
         return Solution.of_stiffness(soft.d, status, message, soft.iterations)
@@ -242,7 +242,7 @@ def _least_pressure_with_margin(ctx: PlanContext, p: Point, w: np.ndarray, k: fl
     # costs more pressure, and the softest plan with the margin reaches it.
     if soft.value <= b:  # the softest plan is (just) the target
         return Solution.of_stiffness(soft.d, "ok", "", sol.iterations + soft.iterations)
-    reach = along_direction.least_pressure_reaching(
+    reach = stability_margin.least_pressure_reaching(
         beta, w, h, b, lo=lo, hi=hi, margin=margin, soft=soft.d, cheap=d
     )
     iters = sol.iterations + soft.iterations + reach.iterations
@@ -261,7 +261,7 @@ def _softest_with_margin(
     margin = ctx.planning.stability_margin
     if not is_stable(hi, h, margin):
         return hi, "unstable", UNSTABLE, 0
-    soft = along_direction.softest_with_margin(w, h, lo, hi, margin)
+    soft = stability_margin.softest_with_margin(w, h, lo, hi, margin)
     status, message = _honest_status(1.0 / soft.value, k, True, margin)
     return soft.d, status, message, soft.iterations
 
@@ -275,7 +275,7 @@ def _starts(ctx: PlanContext, p: Point, problem: AlongProblem, preferred: np.nda
     base = starts[0] if compliance_only(starts[0], p.coupling, w) < b else p.d_hi
     for size in range(1, ctx.h + 1):
         for subset in itertools.combinations(range(ctx.h), size):
-            d = along_direction.soften_set(subset, base, w, h=p.coupling, b=b, lo=p.d_lo)
+            d = least_change.soften_set(subset, base, w, h=p.coupling, b=b, lo=p.d_lo)
             if d is not None:
                 starts.append(d)
     return starts
@@ -303,7 +303,7 @@ def smooth_convex(
     for d0 in [*starts, None, hi]:
         if d0 is None:
             d0 = np.minimum(np.maximum(t, lo), hi)
-        sol = along_direction.least_change_convex(
+        sol = least_change.least_change_convex(
             cc, t, beta_rho, w, h=h, b=b, lo=lo, hi=hi, start=d0, margin=problem.margin
         )
         if sol.converged:
@@ -328,7 +328,7 @@ def solve_smooth(ctx: PlanContext, p: Point, c: np.ndarray, k: float, objective:
     # convex solve's best start (from a far previous point, e.g. every bundle at 0 kPa, the
     # preferred point and the stiffest plan took up to 60 damped steps each), and it is the
     # plan a stopped solve answers with until an iterate improves on it (see _anytime).
-    lp = along_direction.least_pressure(p.beta, w, h, b, lo=lo, hi=hi)
+    lp = least_pressure_coupled.least_pressure(p.beta, w, h, b, lo=lo, hi=hi)
     fallback = lp.d if lp.converged and is_stable(lp.d, h, margin) else None
     try:
         return _solve_smooth(
@@ -356,13 +356,13 @@ def _solve_smooth(ctx, p, c, k, objective, terms, problem, lp, status, message) 
             # Where even the softest plan with the margin is stiffer than the target, no plan
             # that meets it keeps the margin: the least-change solves would all be rejected
             # (near the edge of stability, where they crawl), so the fallback at once.
-            soft = along_direction.softest_with_margin(w, p.coupling, p.d_lo, p.d_hi, problem.margin)
+            soft = stability_margin.softest_with_margin(w, p.coupling, p.d_lo, p.d_hi, problem.margin)
             if soft.value * (1.0 + 1e-7) < b and is_stable(p.d_hi, p.coupling, problem.margin):
                 return _margin_fallback(ctx, p, c, k)
         starts = _starts(ctx, p, problem, case.preferred)
     if lp.converged:
         starts.insert(1, lp.d)
-    sol = along_direction.least_change(
+    sol = least_change.least_change(
         terms.cc, terms.t, terms.beta_rho, w, h=p.coupling, b=b, lo=p.d_lo, hi=p.d_hi, starts=starts
     )
     if not sol.converged or not _margin_ok(ctx, p, sol.d):

@@ -1,4 +1,4 @@
-r"""The least-pressure active set of :func:`~exoserve.planning.along_direction.least_pressure` at N points.
+r"""The active set of :func:`~exoserve.planning.least_pressure_coupled.least_pressure` at N points.
 
 Each point solves
 
@@ -16,7 +16,7 @@ the answers agree with the single-point solver to rounding. Points that leave th
 (every joint held at a bound, an active set seen before, an unstable optimum, no KKT point
 within the step limit; all of them where one block is singular), and the last few still
 iterating (:data:`FEW`), are handed back to the caller, which solves them one by one with
-:func:`~exoserve.planning.along_direction.least_pressure`.
+:func:`~exoserve.planning.least_pressure_coupled.least_pressure`.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from exoserve.planning.along_direction import KKT_TOLERANCE, MAX_ACTIVE_SET
+from exoserve.planning.least_pressure_coupled import KKT_TOLERANCE, MAX_ACTIVE_SET
 from exoserve.stiffness.joint_space import are_stable
 
 # Below this many points still iterating, the rest are handed to the single-point solver.

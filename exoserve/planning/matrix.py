@@ -15,12 +15,12 @@ import numpy as np
 
 from exoserve import deadline
 from exoserve.deadline import TimedOut
-from exoserve.planning.along_direction import _solve_small
 from exoserve.planning.context import PlanContext
 from exoserve.planning.objectives import PlanObjective, in_scaled_compliances
 from exoserve.planning.plans import MATRIX_TOLERANCE
 from exoserve.planning.problem import UNSTABLE, Point, Solution
 from exoserve.planning.qp import Objective, SolverError
+from exoserve.planning.small_linalg import solve_small
 from exoserve.planning.targets import MatrixTarget
 from exoserve.stiffness.joint_space import is_stable
 
@@ -223,7 +223,7 @@ def box_qp(hess: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> n
         if free:
             fixed = [j for j in range(n) if held[j] != 0]
             rhs = [-gl[i] - sum(hl[i][j] * x[j] for j in fixed) for i in free]
-            sol = _solve_small([[hl[i][j] for j in free] for i in free], rhs)
+            sol = solve_small([[hl[i][j] for j in free] for i in free], rhs)
             if sol is None:
                 break
             for k, i in enumerate(free):

@@ -1,0 +1,465 @@
+r"""Least change along one direction with the coupling H (objective ``smooth``; docs/model.md §6).
+
+Variables and notation as in :mod:`exoserve.planning.least_pressure_coupled`: the joint
+stiffnesses D [N m/rad] in their boxes [lo, hi], H [N m/rad], w = J^T c [m/rad], the compliance
+along c phi(D) = w^T (D + H)^-1 w [m/N], b = 1/k [m/N]; c_i [kPa^2 per (N m/rad)^2] weigh the
+change from the preferred point d [N m/rad] and beta_rho [kPa per N m/rad] the pressure.
+
+**Least change** (:func:`least_change`, objective ``smooth``): :math:`\min \sum_i c_i (D_i -
+d_i)^2 + \beta_\rho^T D` s.t. :math:`\varphi(D) = b`, box, stable. Where the preferred point d is
+too soft this is convex (the constraint may be written :math:`\varphi \le b`); where d is too
+stiff the feasible side :math:`\varphi \ge b` is not convex and local optima exist (a joint
+softened a lot can be cheaper than all softened a little). :func:`least_change` runs a damped
+Newton method on the KKT conditions, with box active sets, from every start in a fixed list
+(the preferred point, the stiffest and the least-pressure points, and every subset of joints
+softened together from the preferred point; every start is polished) and keeps
+the best; the result depends on the input only.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from exoserve import deadline
+from exoserve.planning.least_pressure_coupled import KKT_TOLERANCE, DirectionSolution
+from exoserve.planning.small_linalg import (
+    chol_inverse,
+    chol_solve,
+    cholesky,
+    floats,
+    gauss_solve,
+    null_space_of_row,
+    phi_factor,
+    phi_floats,
+)
+from exoserve.stiffness.joint_space import compliance_only
+
+_MAX_NEWTON = 60
+# least change's Newton method gives a start up after successive steps that its line search cut
+# below a fraction of the longest: 6 below 1e-3 or 10 below 5e-3. Such starts crept (toward the
+# edge of stability, or away from phi = b under a large inertia shift) for all their 60 steps,
+# up to 40 ms each, and never converged; over 410 starts that converged (600 random smooth
+# plans of each of direction, band, band with rest_length) the longest such runs were 2 and 7.
+_CRAWLS = ((1e-3, 6), (5e-3, 10))
+# ... and gives a start up once its iterate is this close (relative) to an optimum found from
+# another start: it would converge there
+_BASIN = 1e-4
+
+
+def least_change(
+    c: np.ndarray,
+    target_d: np.ndarray,
+    beta: np.ndarray,
+    w: np.ndarray,
+    h: np.ndarray,
+    b: float,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    starts: list[np.ndarray],
+) -> DirectionSolution:
+    """Best local minimiser over ``starts`` of sum c_i (D_i - target_d_i)^2 + beta.D with
+    phi(D) = b, lo <= D <= hi, D + H > 0 (c >= 0 [kPa^2 per (N m/rad)^2], beta [kPa per N m/rad]).
+
+    Each start is a stable point in the box; the Newton method keeps every iterate stable.
+    """
+    best: DirectionSolution | None = None
+    seen: list[np.ndarray] = []
+    found: list[np.ndarray] = []  # the local optima found so far
+    for start in starts:
+        if any(float(np.abs(start - s0).max()) <= 1e-6 * float(np.abs(s0).max()) for s0 in seen):
+            continue  # the same start twice
+        seen.append(start)
+        try:
+            sol = _kkt_newton(c, target_d, beta, w=w, h=h, b=b, lo=lo, hi=hi, start=start, known=found)
+        except deadline.TimedOut:  # stopped: the best local optimum of the starts before, if any
+            if best is not None:
+                raise deadline.TimedOut(best.d) from None
+            raise
+        if sol.converged:
+            found.append(sol.d)
+        if sol.converged and (best is None or sol.value < best.value * (1.0 - 1e-12) - 1e-15):
+            best = sol
+    if best is None:
+        return DirectionSolution(np.asarray(starts[0], float), math.inf, False, 0)
+    return best
+
+
+def least_change_convex(
+    c: np.ndarray,
+    target_d: np.ndarray,
+    beta: np.ndarray,
+    w: np.ndarray,
+    h: np.ndarray,
+    b: float,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    start: np.ndarray,
+    margin: float = 0.0,
+) -> DirectionSolution:
+    """The global minimiser of sum c_i (D_i - target_d_i)^2 + beta.D [kPa^2] with
+    phi(D) <= b [m/N], lo <= D <= hi [N m/rad], D + H > 0, where the objective's own minimiser
+    in the box is too soft (phi > b there), so the constraint is active at the optimum.
+
+    Convex (phi convex on the stable set, the objective convex), so the KKT point this finds is
+    the global optimum. A primal-dual Newton method on the free joints and the multiplier
+    lambda >= 0 of phi <= b: the Lagrangian's Hessian diag(2 c) + 2 lambda (y y^T o (D + H)^-1)
+    is positive definite (c > 0 plus a Hadamard product of two positive semi-definite
+    matrices), so each Newton step is two Cholesky solves and no inertia correction is needed.
+    A free joint whose step leaves the box is held at the bound it crosses and the step solved
+    again; l1-merit backtracking keeps every iterate stable. Python floats (n is 4: several
+    times quicker than NumPy on 4-element arrays). ``converged`` is False (the caller then
+    falls back to :func:`least_change`) where it does not settle within its iteration cap.
+
+    Anytime: each iterate lowers the l1 merit (the objective plus the penalised violation of
+    phi = b); one stopped at the deadline raises :class:`~exoserve.deadline.TimedOut` with the
+    last iterate that keeps the stability ``margin`` [N m/rad] (lambda_min(D + H) >= margin),
+    or None before the first such iterate. Start at a plan that meets the target (the
+    least-pressure plan) and every iterate stays close to it.
+    """
+    cl, tl, bl, wl, hl, lol, hil = (floats(x) for x in (c, target_d, beta, w, h, lo, hi))
+    n = len(wl)
+    joints = range(n)
+    d = [
+        lo_i if x < lo_i else hi_i if x > hi_i else x
+        for x, lo_i, hi_i in zip(floats(start), lol, hil, strict=True)
+    ]
+
+    def objective(z: list[float]) -> float:
+        total = 0.0
+        for i in joints:
+            e = z[i] - tl[i]
+            total += cl[i] * e * e + bl[i] * z[i]
+        return total
+
+    def fail(it: int) -> DirectionSolution:
+        return DirectionSolution(np.array(d), math.inf, False, it)
+
+    phi, chol, y = phi_floats(d, hl, wl)
+    if chol is None:
+        return fail(0)
+    status = [-1 if d[i] <= lol[i] else 1 if d[i] >= hil[i] else 0 for i in joints]
+    two_c = [2.0 * x for x in cl]
+    scale_f = (
+        max(map(abs, bl)) + max(abs(tc * (u - v)) for tc, u, v in zip(two_c, hil, lol, strict=True)) + 1e-300
+    )
+    g_tol = 1e-9 * scale_f
+    lam = -1.0  # estimated at the first iterate
+    nu = 0.0
+    best = None  # the last iterate that keeps the margin
+    shifted = [hl[i][i] - margin for i in joints]
+    h_shift = [[hl[i][j] if i != j else shifted[i] for j in joints] for i in joints]
+    for it in range(1, _MAX_NEWTON + 1):
+        if margin <= 0.0 or cholesky(h_shift, d) is not None:
+            best = d
+        deadline.check(None if best is None else np.array(best))  # stable, with the margin
+        # phi, y and the factor of D + H at d come from the last line search (or the start)
+        y2 = [x * x for x in y]
+        grad_f = [bl[i] + two_c[i] * (d[i] - tl[i]) for i in joints]
+        free = [i for i in joints if status[i] == 0]
+        if lam < 0.0:  # the least-squares multiplier on the free joints
+            pool = free or list(joints)
+            den = sum(y2[i] * y2[i] for i in pool)
+            lam = max(sum(grad_f[i] * y2[i] for i in pool) / den if den > 0.0 else 0.0, 0.0)
+        g = [grad_f[i] - lam * y2[i] for i in joints]
+        res_c = (phi - b) / b
+        if abs(res_c) <= KKT_TOLERANCE and all(abs(g[i]) <= g_tol for i in free):
+            # Stationary on this face: a bound whose multiplier has the wrong sign is released.
+            j, worst = -1, g_tol
+            for i in joints:
+                bad = -g[i] if status[i] == -1 else g[i] if status[i] == 1 else -math.inf
+                if bad > worst:
+                    j, worst = i, bad
+            if j >= 0:
+                status[j] = 0
+                continue
+            return DirectionSolution(np.array(d), objective(d), True, it)
+        if not free:  # every joint at a bound and phi != b: free those that move phi toward b
+            side = -1 if phi > b else 1  # too soft: the joints at lo may stiffen; too stiff: at hi
+            pool = [i for i in joints if status[i] == side and y2[i] > 0.0]
+            if not pool:
+                return fail(it)
+            for i in pool:
+                status[i] = 0
+            continue
+        # The Newton step of the box-constrained subproblem, the free joints' Hessian block
+        # W = diag(2c) + 2 lambda (y y^T o inv) by Cholesky: W p - y^2 dl = -g, -y^2.p = b - phi.
+        # A free joint whose step leaves the box is held at that bound (its step prescribed).
+        inv = chol_inverse(chol)
+        two_lam = 2.0 * lam
+        hess = [[two_lam * y[i] * y[j] * inv[i][j] for j in joints] for i in joints]
+        for i in joints:
+            hess[i][i] += two_c[i]
+        step = [0.0] * n
+        held: list[int] = []
+        while True:
+            rhs_g = [-g[i] - sum(hess[i][j] * step[j] for j in held) for i in free]
+            rhs_c = b - phi + sum(y2[j] * step[j] for j in held)
+            w_chol = cholesky([[hess[i][j] for j in free] for i in free])
+            if w_chol is None:
+                return fail(it)
+            x1 = chol_solve(w_chol, rhs_g)
+            a_f = [y2[i] for i in free]
+            x2 = chol_solve(w_chol, a_f)
+            den = sum(a * x for a, x in zip(a_f, x2, strict=True))
+            if not den > 0.0:
+                return fail(it)
+            d_lam = -(rhs_c + sum(a * x for a, x in zip(a_f, x1, strict=True))) / den
+            p_f = [u + d_lam * v for u, v in zip(x1, x2, strict=True)]
+            k_bad, worst, side = -1, KKT_TOLERANCE, 0
+            for k, i in enumerate(free):
+                new = d[i] + p_f[k]
+                over, under = (new - hil[i]) / hil[i], (lol[i] - new) / lol[i]
+                if over > worst:
+                    k_bad, worst, side = k, over, 1
+                if under > worst:
+                    k_bad, worst, side = k, under, -1
+            if k_bad < 0:
+                for k, i in enumerate(free):
+                    step[i] = p_f[k]
+                break
+            j = free.pop(k_bad)  # held at the bound it crossed, for this step and after
+            status[j] = side
+            step[j] = (hil[j] if side == 1 else lol[j]) - d[j]
+            held.append(j)
+            if not free:  # the last free joint: the step to its bound (the next frees others)
+                d_lam = 0.0
+                break
+        nu = max(nu, 2.0 * abs(lam + d_lam) * b + 1e-12 * scale_f)
+        viol = abs(phi - b) / b
+        m0 = objective(d) + nu * viol
+        slope = sum(grad_f[i] * step[i] for i in joints) - nu * viol
+        alpha = 1.0
+        while True:
+            trial = [d[i] + alpha * step[i] for i in joints]
+            trial = [
+                lo_i if x < lo_i else hi_i if x > hi_i else x
+                for x, lo_i, hi_i in zip(trial, lol, hil, strict=True)
+            ]
+            phi_t, chol_t, y_t = phi_floats(trial, hl, wl)
+            if chol_t is not None:
+                m_t = objective(trial) + nu * abs(phi_t - b) / b
+                if m_t <= m0 + 1e-4 * alpha * min(slope, 0.0) + 1e-14 * abs(m0):
+                    break
+            alpha *= 0.5
+            if alpha < 1e-12:
+                return fail(it)
+        # lambda > 0 at the optimum (the constraint is active there): a step that would make
+        # it negative is cut short (its Newton estimate far from the optimum)
+        lam = max(lam + alpha * d_lam, 0.1 * lam)
+        d, chol, phi, y = trial, chol_t, phi_t, y_t
+        for j in held:  # a shortened step left a joint short of the bound it was held at
+            if d[j] != (hil[j] if status[j] == 1 else lol[j]):
+                status[j] = 0
+    return fail(_MAX_NEWTON)
+
+
+def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start, known=()) -> DirectionSolution:
+    """A local SQP for :func:`least_change`: Newton steps on the KKT system of the free joints
+    (the Lagrangian's Hessian shifted until the KKT matrix has the inertia of a minimum), an
+    l1 exact-penalty merit f + nu |phi - b| / b with Armijo backtracking, and a box active set
+    (a joint that reaches a bound is held there until its multiplier asks to leave).
+
+    ``known``: local optima found from other starts; a start whose iterate comes within
+    (relative, :data:`_BASIN`) of one is given up (unconverged): it would converge there.
+
+    Python floats (n is 4: several times quicker than NumPy on 4-element arrays). The KKT
+    matrix [[W + s I, a], [a^T, 0]] (a != 0) has the inertia of a minimum exactly where the
+    reduced Hessian Z^T W Z + s I (Z an orthonormal basis of a's null space) is positive
+    definite, so the inertia is read from that matrix's Cholesky factorisation."""
+    cl, tl, bl, wl, hl, lol, hil = (floats(x) for x in (c, target_d, beta, w, h, lo, hi))
+    n = len(wl)
+    joints = range(n)
+    d = [
+        lo_i if x < lo_i else hi_i if x > hi_i else x
+        for x, lo_i, hi_i in zip(floats(start), lol, hil, strict=True)
+    ]
+    chol = cholesky(hl, d)
+    if chol is None:
+        return DirectionSolution(np.array(d), math.inf, False, 0)
+    known_l = [(floats(k), float(np.abs(k).max())) for k in known]
+    status = [-1 if d[i] <= lol[i] else 1 if d[i] >= hil[i] else 0 for i in joints]
+    nu = 0.0
+    two_c = [2.0 * x for x in cl]
+    scale_f = (
+        max(map(abs, bl)) + max(abs(tc * (u - v)) for tc, u, v in zip(two_c, hil, lol, strict=True)) + 1e-300
+    )
+    g_tol = 1e-9 * scale_f
+
+    def objective(z: list[float]) -> float:
+        total = 0.0
+        for i in joints:
+            e = z[i] - tl[i]
+            total += cl[i] * e * e + bl[i] * z[i]
+        return total
+
+    def clamp(z: list[float]) -> list[float]:
+        return [
+            lo_i if x < lo_i else hi_i if x > hi_i else x for x, lo_i, hi_i in zip(z, lol, hil, strict=True)
+        ]
+
+    def wrong_bound(res_f: list[float]) -> tuple[int, float]:
+        """The held joint whose multiplier has the most wrong sign (first of ties), and by how much."""
+        j, worst = 0, -math.inf
+        for i in joints:
+            bad = -res_f[i] if status[i] == -1 else res_f[i] if status[i] == 1 else -math.inf
+            if bad > worst:
+                j, worst = i, bad
+        return j, worst
+
+    crawling = [0] * len(_CRAWLS)  # successive steps cut below each _CRAWLS fraction
+    for it in range(1, _MAX_NEWTON + 1):
+        try:
+            deadline.check()
+        except deadline.TimedOut:
+            raise deadline.TimedOut(np.array(d)) from None  # every iterate is stable
+        for optimum, optimum_max in known_l:
+            if max(abs(x - u) for x, u in zip(d, optimum, strict=True)) <= _BASIN * optimum_max:
+                return DirectionSolution(np.array(d), math.inf, False, it)  # a known optimum's basin
+        y = chol_solve(chol, wl)
+        phi = sum(a * x for a, x in zip(wl, y, strict=True))
+        inv = chol_inverse(chol)
+        grad_f = [bl[i] + two_c[i] * (d[i] - tl[i]) for i in joints]
+        y2 = [x * x for x in y]
+        idx = [i for i in joints if status[i] == 0]
+        m = len(idx)
+        den = sum(y2[i] * y2[i] for i in idx)
+        mu = sum(grad_f[i] * y2[i] for i in idx) / den if den > 0 else 0.0
+        res_c = (phi - b) / b
+        res_f = [grad_f[i] - mu * y2[i] for i in joints]
+        if abs(res_c) <= KKT_TOLERANCE and (m == 0 or max(abs(res_f[i]) for i in idx) <= g_tol):
+            # Stationary on this face: release a bound whose multiplier has the wrong sign.
+            j, worst = wrong_bound(res_f)
+            if m < n and worst > g_tol:
+                status[j] = 0
+                continue
+            return DirectionSolution(np.array(d), objective(d), True, it)
+        if m == 0:  # every joint at a bound but the constraint unmet: free the most effective
+            gain = [y2[i] * (hil[i] - lol[i]) for i in joints]
+            status[max(joints, key=lambda i: (gain[i], -i))] = 0
+            continue
+        two_mu = 2.0 * mu
+        hess = [[two_mu * y[i] * y[j] * inv[i][j] for j in idx] for i in idx]
+        for k, i in enumerate(idx):
+            hess[k][k] += two_c[i]
+        a = [-y2[i] / b for i in idx]  # gradient of (phi - b)/b on the free joints
+        if not (
+            all(math.isfinite(x) for row in hess for x in row) and all(math.isfinite(x) for x in a)
+        ) or not any(a):  # overflowed, or the free joints do not move phi: no Newton step here
+            return DirectionSolution(np.array(d), math.inf, False, it)
+        # Inertia (m, 1) means a minimum on the constraint's tangent space {a.p = 0}: the reduced
+        # Hessian Z^T W Z must be positive definite. Start from twice what it lacks (a damped
+        # step; the bare deficit leaves it nearly singular and the steps huge).
+        h_max = max(abs(x) for row in hess for x in row) + 1e-300
+        shift = 0.0
+        reduced: list[list[float]] = []
+        if m > 1:
+            z = null_space_of_row(a)
+            hz = [[sum(hess[r][s] * z[s][q] for s in range(m)) for q in range(m - 1)] for r in range(m)]
+            reduced = [
+                [sum(z[r][p] * hz[r][q] for r in range(m)) for q in range(m - 1)] for p in range(m - 1)
+            ]
+            if cholesky(reduced) is None:
+                low = float(np.linalg.eigvalsh(np.array(reduced))[0])
+                if low <= 0.0:
+                    shift = 2.0 * (-low) + 1e-8 * h_max
+        for _ in range(60):  # make sure: raise the shift until the inertia is (m, 1)
+            try:
+                deadline.check()
+            except deadline.TimedOut:
+                raise deadline.TimedOut(np.array(d)) from None
+            if m == 1 or cholesky(reduced, [shift] * (m - 1)) is not None:
+                break
+            shift = max(2.0 * shift, 1e-8 * h_max)
+        kkt = [[hess[r][s] + (shift if r == s else 0.0) for s in range(m)] + [a[r]] for r in range(m)]
+        kkt.append(a + [0.0])
+        sol = gauss_solve(kkt, [-grad_f[i] for i in idx] + [-res_c])
+        if sol is None:
+            return DirectionSolution(np.array(d), math.inf, False, it)
+        step = [0.0] * n
+        for k, i in enumerate(idx):
+            step[i] = sol[k]
+        nu = max(nu, 2.0 * abs(sol[m]) + 1e-12 * scale_f)
+        # Ratio test: the longest step that stays in the box, and the joint that stops it.
+        blocking, room_min = 0, math.inf
+        for i in idx:
+            s = step[i]
+            room = (lol[i] - d[i]) / s if s < 0.0 else (hil[i] - d[i]) / s if s > 0.0 else math.inf
+            if room < room_min:
+                blocking, room_min = i, room
+        alpha_max = min(1.0, room_min)
+        if max(map(abs, step)) * max(alpha_max, 1e-300) <= 1e-13 * max(map(abs, d)):
+            if alpha_max < 1.0:  # pressed against a bound: hold it there
+                status[blocking] = -1 if step[blocking] < 0 else 1
+                continue
+            # no progress possible on this face: stationary up to rounding
+            j, worst = wrong_bound(res_f)
+            if m < n and worst > g_tol:
+                status[j] = 0
+                continue
+            if abs(res_c) <= 1e-7:
+                return DirectionSolution(np.array(d), objective(d), True, it)
+            return DirectionSolution(np.array(d), math.inf, False, it)
+        m0 = objective(d) + nu * abs(phi - b) / b
+        slope = sum(grad_f[i] * sol[k] for k, i in enumerate(idx)) - nu * abs(res_c)
+        accept = m0 + 1e-4 * min(slope, 0.0) + 1e-14 * abs(m0)  # at alpha = 1
+        alpha = alpha_max
+        while alpha > 1e-12 * alpha_max:
+            trial = [d[i] + alpha * step[i] for i in joints]
+            if alpha == alpha_max and alpha_max < 1.0:
+                trial[blocking] = lol[blocking] if step[blocking] < 0 else hil[blocking]
+            trial = clamp(trial)
+            phi_t, chol_t = phi_factor(trial, hl, wl)
+            m_t = objective(trial) + nu * abs(phi_t - b) / b if chol_t is not None else math.inf
+            if m_t <= m0 + 1e-4 * alpha * min(slope, 0.0) + 1e-14 * abs(m0):
+                break
+            if alpha == 1.0 and math.isfinite(m_t):
+                # A second-order correction (the Maratos effect: near a curved phi = b the l1
+                # merit refuses whole Newton steps, which then crept at 1/16 of their length
+                # for all 60 iterations): back onto phi = b along its gradient, then judged.
+                aa = sum(x * x for x in a)
+                soc = trial[:]
+                for k, i in enumerate(idx):
+                    soc[i] -= ((phi_t - b) / b) * a[k] / aa
+                soc = clamp(soc)
+                phi_s, chol_s = phi_factor(soc, hl, wl)
+                if chol_s is not None:
+                    if objective(soc) + nu * abs(phi_s - b) / b <= accept:
+                        trial, chol_t = soc, chol_s
+                        break
+            alpha *= 0.5
+        else:
+            return DirectionSolution(np.array(d), math.inf, False, it)
+        if alpha == alpha_max and alpha_max < 1.0:
+            status[blocking] = -1 if step[blocking] < 0 else 1
+        for j, (cut, steps) in enumerate(_CRAWLS):
+            crawling[j] = crawling[j] + 1 if alpha < cut * alpha_max else 0
+            if crawling[j] >= steps:  # crawling: this start does not converge; the next may
+                return DirectionSolution(np.array(trial), math.inf, False, it)
+        assert chol_t is not None  # (the line search stops only at a stable point)
+        d, chol = trial, chol_t
+    return DirectionSolution(np.array(d), math.inf, False, _MAX_NEWTON)
+
+
+def soften_set(
+    joints: tuple[int, ...], base: np.ndarray, w: np.ndarray, h: np.ndarray, b: float, lo: np.ndarray
+) -> np.ndarray | None:
+    """``base`` with the given joints softened together, D_S = base_S - tau (base_S - lo_S), tau
+    in [0, 1] found by bisection so that phi = b [m/N]; None if even tau = 1 (or the edge of
+    stability) does not soften enough."""
+    sel = list(joints)
+    d = base.copy()
+    d[sel] = lo[sel]
+    if compliance_only(d, h, w) < b:
+        return None
+    low, top = 1.0, 0.0  # tau: phi grows with tau; a start needs no more than ~1e-6 in tau
+    for _ in range(20):
+        mid = 0.5 * (low + top)
+        d[sel] = base[sel] - mid * (base[sel] - lo[sel])
+        if compliance_only(d, h, w) > b:
+            low = mid
+        else:
+            top = mid
+    d[sel] = base[sel] - top * (base[sel] - lo[sel])
+    return d

@@ -1,0 +1,379 @@
+r"""Plans where the stability margin binds (docs/model.md §6b), along one direction with the coupling H.
+
+Notation as in :mod:`exoserve.planning.least_pressure_coupled`: D [N m/rad] in [lo, hi],
+H [N m/rad], w [m/rad], phi(D) [m/N], b = 1/k [m/N], beta [kPa per N m/rad]; the margin m
+[N m/rad].
+
+**Where the stability margin binds** (docs/model.md §6b), with S = {box, lambda_min(D + H) >=
+m}: :func:`softest_with_margin` finds the largest :math:`\varphi` over S (not convex: a
+convex function's maximum; a global search over every point where it can lie, see the comment
+above it), and :func:`least_pressure_reaching` the least pressure with :math:`\varphi = b` in
+S where the cheapest plan in S is stiffer than the target (not convex either: a local barrier
+method).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dpotrs as _potrs
+
+from exoserve import deadline
+from exoserve.planning.least_pressure_coupled import KKT_TOLERANCE, DirectionSolution
+from exoserve.stiffness.joint_space import compliance_along, compliance_only, is_stable
+
+_MAX_NEWTON = 60  # most Newton steps of one centring of the barrier method
+_EYE_F = {n: np.asfortranarray(np.eye(n)) for n in range(1, 9)}
+
+
+# -- the softest plan with the stability margin -------------------------------------------------
+#
+# The stable set with the margin, S = {lo <= D <= hi : D + H - m I >= 0}, is convex, but the
+# softest plan along c maximises the convex phi over it: not a convex problem (a convex
+# function's maximum over a convex set lies at one of its extreme points, and there may be many
+# local maxima). The maximum is found among every point where it can lie:
+#
+# * D = lo, where lo is in S (phi decreases in every D_i);
+# * the box's corners in S;
+# * the KKT points where lambda_min(D + H) = m is simple, with null vector v: every joint inside
+#   its box has y_i^2 = mu v_i^2 (y = (D + H)^-1 w). With u = t v and y_i = sigma_i u_i for the
+#   free joints (sigma_i a sign), every row of (D + H - m I) v = 0 and (D + H) y = w is linear in
+#   (u, y) once each joint is named free (D_i = m - (H u)_i / u_i) or held at a bound: one small
+#   linear system per choice of roles and signs (3^n 2^(n-1) at most, 120 for 4 joints);
+# * (4 joints) the points where lambda_min = m is double: there the multiplier is a 2 x 2 matrix
+#   and the linear trick no longer applies, but such points form curves. With the pivot block
+#   {i, j} of P = D + H - m I positive definite, its Schur complement vanishes: its off-diagonal
+#   entry gives D_j as a Moebius function of D_i, its diagonal the other two D's in closed form.
+#   phi is maximised along each curve (a scan, then a zoom), its ends on the box included.
+#
+# Checked against a brute-force search (a dense scan of the stable set's lower boundary, then
+# SciPy SLSQP) in tests/test_full_model.py.
+
+_CORANK2_SCAN = 96  # points per parametrised curve
+_ZOOM_POINTS = 17  # points per zoom step of a curve's maximum
+_ZOOM_STEPS = 6  # each step narrows the bracket eightfold (6: phi to 15 digits, as 10 did)
+
+
+def _rank1_patterns(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every choice of joint roles (-1 at lo, 0 free, +1 at hi; at least one free) and signs of
+    the free joints (the first free one +1): (roles (C, n) int8, signs (C, n))."""
+    cached = _PATTERNS.get(n)
+    if cached is not None:
+        return cached
+    roles, signs = [], []
+    for combo in np.ndindex(*(3,) * n):
+        role = np.array(combo, np.int8) - 1
+        free = np.flatnonzero(role == 0)
+        if free.size == 0:
+            continue
+        for flips in np.ndindex(*(2,) * (free.size - 1)):
+            sign = np.zeros(n)
+            sign[free] = np.concatenate([[1.0], 1.0 - 2.0 * np.array(flips, float)])
+            roles.append(role)
+            signs.append(sign)
+    out = (np.array(roles, np.int8), np.array(signs))
+    _PATTERNS[n] = out
+    return out
+
+
+_PATTERNS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _rank1_candidates(w: np.ndarray, h: np.ndarray, lo: np.ndarray, hi: np.ndarray, margin: float):
+    """(C, n) D of the KKT points with a simple lambda_min(D + H) = margin, one per choice of
+    roles and signs whose linear system is regular and whose D lies in the box (unchecked for
+    stability: the caller tests every candidate)."""
+    n = w.size
+    roles, sign = _rank1_patterns(n)
+    pinned = hi - lo <= 1e-12 * np.maximum(np.abs(hi), 1.0)
+    keep = ~np.any((roles == 0) & pinned, axis=1)
+    roles, sign = roles[keep], sign[keep]
+    count = roles.shape[0]
+    free = (roles == 0)[:, :, None]
+    held = np.where(roles == 1, hi, lo)  # (C, n): the stiffness of the joints at a bound
+    eye = np.eye(n)
+    sys_ = np.zeros((count, 2 * n, 2 * n))
+    # rows 0..n-1, unknowns (u, y): held joint i: (D_i - m) u_i + (H u)_i = 0;
+    # free joint i: y_i - sigma_i u_i = 0
+    sys_[:, :n, :n] = np.where(free, -sign[:, :, None] * eye, h + (held - margin)[:, :, None] * eye)
+    sys_[:, :n, n:] = np.where(free, eye, 0.0)
+    # rows n..2n-1: held i: D_i y_i + (H y)_i = w_i; free i: sigma_i (m u_i - (H u)_i) + (H y)_i = w_i
+    sys_[:, n:, :n] = np.where(free, sign[:, :, None] * (margin * eye - h), 0.0)
+    sys_[:, n:, n:] = h + np.where(free, 0.0, held[:, :, None] * eye)
+    rhs = np.concatenate([np.zeros(n), w])
+    try:
+        x = np.linalg.solve(sys_, np.broadcast_to(rhs, (count, 2 * n))[:, :, None])[:, :, 0]
+    except np.linalg.LinAlgError:  # one of them is singular: each alone, the singular ones left out
+        x = np.full((count, 2 * n), np.nan)
+        for i in range(count):
+            try:
+                x[i] = np.linalg.solve(sys_[i], rhs)
+            except np.linalg.LinAlgError:
+                pass
+    u = x[:, :n]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d = np.where(free[:, :, 0], margin - (u @ h.T) / u, held)
+    ok = np.all(np.isfinite(d), axis=1)
+    ok &= np.all(d >= lo * (1.0 - KKT_TOLERANCE), axis=1) & np.all(d <= hi * (1.0 + KKT_TOLERANCE), axis=1)
+    return np.minimum(np.maximum(d[ok], lo), hi)
+
+
+def _corank2_curve(x: np.ndarray, pivot: np.ndarray, h: np.ndarray, margin: float) -> np.ndarray:
+    """(N, 4) D where D + H - margin I has rank 2, at D_i = x (N,) for the pivots (N, 4) rows
+    (i, j, k, m): the block {i, j} positive definite, the Schur complement on {k, m} zero; NaN
+    rows where the block is not positive definite."""
+    i, j, k, q = pivot.T
+    a = x - margin + h[i, i]
+    c = h[i, j]
+    num = a * h[k, j] * h[j, q] - c * (h[k, i] * h[j, q] + h[k, j] * h[i, q]) + h[k, q] * c * c
+    den = h[k, q] * a - h[k, i] * h[i, q]
+    rows = np.arange(x.size)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        e = num / den  # the Schur complement's off-diagonal entry vanishes
+        det = a * e - c * c
+        inv_ii, inv_ij, inv_jj = e / det, -c / det, a / det
+        d = np.empty((x.size, 4))
+        d[rows, i] = x
+        d[rows, j] = e + margin - h[j, j]
+        for p in (k, q):  # the Schur complement's diagonal vanishes
+            hp_i, hp_j = h[p, i], h[p, j]
+            quad = inv_ii * hp_i * hp_i + 2.0 * inv_ij * hp_i * hp_j + inv_jj * hp_j * hp_j
+            d[rows, p] = margin - h[p, p] + quad
+    d[~((a > 0.0) & (e > 0.0) & (det > 0.0))] = np.nan
+    return d
+
+
+def _compliances_in_box(d: np.ndarray, h: np.ndarray, w: np.ndarray, lo, hi) -> np.ndarray:
+    """phi [m/N] at each row of d (N, n), -inf where a row is NaN or outside the box."""
+    out = np.full(d.shape[0], -math.inf)
+    ok = np.all(d >= lo * (1.0 - KKT_TOLERANCE), axis=1) & np.all(d <= hi * (1.0 + KKT_TOLERANCE), axis=1)
+    if ok.any():
+        m = h + d[ok][:, :, None] * np.eye(w.size)
+        y = np.linalg.solve(m, np.broadcast_to(w, (int(ok.sum()), w.size))[:, :, None])[:, :, 0]
+        out[ok] = y @ w
+    return out
+
+
+def _corank2_candidates(w: np.ndarray, h: np.ndarray, lo: np.ndarray, hi: np.ndarray, margin: float):
+    """(K, 4) D of the local maxima of phi along the curves where lambda_min(D + H) = margin is
+    double (every pivot block, each curve parametrised by either joint of its block), in the
+    box; each found by a scan of the curve, then refined by zooming in on it."""
+    pivots = _PIVOTS
+    scan = np.linspace(0.0, 1.0, _CORANK2_SCAN)
+    grids = lo[pivots[:, 0], None] + (hi - lo)[pivots[:, 0], None] * scan  # (12, S): D_i
+    rows = np.repeat(pivots, _CORANK2_SCAN, axis=0)
+    d = _corank2_curve(grids.ravel(), rows, h, margin)
+    f = _compliances_in_box(d, h, w, lo, hi).reshape(len(pivots), _CORANK2_SCAN)
+    deadline.check()  # (no candidate is known to keep the margin yet) the scan: ~1,000 solves
+    left = np.concatenate([np.full((len(pivots), 1), -math.inf), f[:, :-1]], axis=1)
+    right = np.concatenate([f[:, 1:], np.full((len(pivots), 1), -math.inf)], axis=1)
+    curve, at = np.nonzero(np.isfinite(f) & (f >= left) & (f >= right))  # the scan's local maxima
+    if curve.size == 0:
+        return np.empty((0, 4))
+    low = grids[curve, np.maximum(at - 1, 0)]
+    top = grids[curve, np.minimum(at + 1, _CORANK2_SCAN - 1)]
+    piv = np.repeat(pivots[curve], _ZOOM_POINTS, axis=0)
+    steps = np.linspace(0.0, 1.0, _ZOOM_POINTS)
+    idx = np.arange(curve.size)
+    for _ in range(_ZOOM_STEPS):
+        x = low[:, None] + (top - low)[:, None] * steps  # (B, P)
+        vals = _compliances_in_box(_corank2_curve(x.ravel(), piv, h, margin), h, w, lo, hi)
+        best = x[idx, np.argmax(vals.reshape(curve.size, _ZOOM_POINTS), axis=1)]
+        width = (top - low) / (_ZOOM_POINTS - 1)
+        low, top = np.maximum(best - width, low), np.minimum(best + width, top)
+        deadline.check()  # each zoom step: B x 17 solves
+    out = _corank2_curve(0.5 * (low + top), pivots[curve], h, margin)
+    return out[np.isfinite(_compliances_in_box(out, h, w, lo, hi))]
+
+
+# (i, j, k, m): the pivot block {i, j} of the 4 joints (either order), the rest {k, m}
+_PIVOTS = np.array(
+    [(i, j, *(p for p in range(4) if p not in (i, j))) for i in range(4) for j in range(4) if i != j]
+)
+
+
+_SOFTEST: list = [None, None]  # the last call's key and answer (a plan asks twice at most)
+
+
+def softest_with_margin(
+    w: np.ndarray, h: np.ndarray, lo: np.ndarray, hi: np.ndarray, margin: float
+) -> DirectionSolution:
+    """The softest plan along c that keeps the stability margin (:func:`_softest_with_margin`);
+    the last answer is kept, so a plan that needs it twice (smooth's check whether the target
+    is reachable with the margin, then its least-pressure fallback) searches once."""
+    key = (w.tobytes(), h.tobytes(), lo.tobytes(), hi.tobytes(), float(margin))
+    if _SOFTEST[0] == key:
+        sol = _SOFTEST[1]
+        return sol._replace(d=sol.d.copy())
+    sol = _softest_with_margin(w, h, lo, hi, margin)
+    _SOFTEST[0], _SOFTEST[1] = key, sol._replace(d=sol.d.copy())
+    return sol
+
+
+def _softest_with_margin(
+    w: np.ndarray, h: np.ndarray, lo: np.ndarray, hi: np.ndarray, margin: float
+) -> DirectionSolution:
+    """The softest plan along c that keeps the stability margin: D [N m/rad] maximising
+    phi(D) = w^T (D + H)^-1 w over lo <= D <= hi with lambda_min(D + H) >= ``margin``
+    [N m/rad], and phi there (``value``, m/N). The stiffest plan hi must keep the margin.
+
+    A global search among every point where the maximum can lie (see the comment above):
+    lo, the box's corners, the KKT points of a simple and (4 joints) of a double smallest
+    eigenvalue. ``iterations``: the candidates examined. The answer is strictly inside the
+    stable set: lambda_min(D + H) >= margin holds as computed."""
+    if is_stable(lo, h, margin):
+        return DirectionSolution(lo.copy(), compliance_only(lo, h, w), True, 1)
+    n = w.size
+    corners = np.array(np.meshgrid(*([[0.0, 1.0]] * n), indexing="ij")).reshape(n, -1).T
+    cands = [lo + corners * (hi - lo), _rank1_candidates(w, h, lo, hi, margin)]
+    if n == 4:
+        cands.append(_corank2_candidates(w, h, lo, hi, margin))
+    d = np.concatenate(cands)
+    deadline.check()  # (no candidate is known to keep the margin yet)
+    # stable with the margin to rounding (a candidate on the boundary may miss it by 1e-15)
+    slack = 1e-9 * max(margin, 1.0)
+    m = h + (d - (margin - slack))[:, :, None] * np.eye(n)
+    stable = np.linalg.eigvalsh(m)[:, 0] > 0.0
+    phi = _compliances_in_box(d[stable], h, w, lo, hi)
+    best = d[stable][int(np.argmax(phi))] if phi.size else hi.copy()
+    # onto the stable side: toward the stiffest plan, as little as it takes
+    for theta in (0.0, 1e-12, 1e-10, 1e-8, 1e-6, 1e-4, 1e-2, 1.0):
+        inner = best + theta * (hi - best)
+        if is_stable(inner, h, margin):
+            return DirectionSolution(inner, compliance_only(inner, h, w), True, d.shape[0])
+    return DirectionSolution(hi.copy(), compliance_only(hi, h, w), True, d.shape[0])
+
+
+def _toward(d_from: np.ndarray, d_to: np.ndarray, h: np.ndarray, w: np.ndarray, b: float) -> np.ndarray:
+    """The point of the segment from d_from (phi >= b [m/N]) to d_to (phi < b) where phi = b, on
+    the d_from side (bisection: phi is convex along the segment, so it crosses b once)."""
+    t_in, t_out = 0.0, 1.0
+    for _ in range(60):
+        mid = 0.5 * (t_in + t_out)
+        if compliance_only(d_from + mid * (d_to - d_from), h, w) >= b:
+            t_in = mid
+        else:
+            t_out = mid
+    return d_from + t_in * (d_to - d_from)
+
+
+def least_pressure_reaching(
+    beta: np.ndarray,
+    w: np.ndarray,
+    h: np.ndarray,
+    b: float,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    margin: float,
+    soft: np.ndarray,
+    cheap: np.ndarray,
+) -> DirectionSolution:
+    """Least beta.D [kPa + const] with phi(D) = b [m/N], lo <= D <= hi, lambda_min(D + H) >=
+    ``margin``, where the margin binds: ``cheap``, the least-pressure plan with the margin, is
+    stiffer than the target (phi(cheap) < b) and ``soft``, a plan with the margin, softer
+    (phi(soft) > b).
+
+    Not convex: phi >= b is the outside of a convex set. The optimum lies on both the margin
+    and phi = b. A log-barrier method, every iterate strictly inside (phi > b, the margin, the
+    box), each centring a Newton method whose Hessian (the constraint's part is not positive
+    semi-definite) is shifted until positive definite, started on the segment from ``soft`` to
+    ``cheap`` just softer than the target; the answer is a local optimum, moved along the
+    segment to ``cheap`` onto phi = b (which only lowers the pressure). Where no strictly
+    feasible start is found, that segment's point at phi = b is returned (``converged``
+    False). ``iterations``: Newton steps."""
+    n = w.size
+    free = hi - lo > 1e-12 * np.maximum(np.abs(hi), 1.0)
+    phi_soft = compliance_only(soft, h, w)
+    room = 1e-6 * (hi - lo)
+    start = _toward(soft, cheap, h, w, min(b * 1.01, 0.5 * (b + phi_soft)))
+    start = np.where(free, np.minimum(np.maximum(start, lo + room), hi - room), lo)
+    scale = float(beta @ hi)
+    g_obj = beta / scale
+    eye = np.eye(n)
+
+    def barrier_value(d: np.ndarray) -> float:
+        """The barrier's value at d; +inf outside its domain (the box, the margin, phi > b)."""
+        below, above = d[free] - lo[free], hi[free] - d[free]
+        if not (np.all(below > 0.0) and np.all(above > 0.0)):
+            return math.inf
+        chol, info = _potrf(h + np.diag(d - margin), lower=1, clean=0)
+        if info != 0:
+            return math.inf
+        r = compliance_only(d, h, w) / b - 1.0
+        if not r > 0.0:
+            return math.inf
+        return (
+            -math.log(r)
+            - 2.0 * float(np.sum(np.log(np.diag(chol))))
+            - float(np.sum(np.log(below)) + np.sum(np.log(above)))
+        )
+
+    def barrier_terms(d: np.ndarray):
+        """The barrier's gradient and Hessian at d (inside its domain)."""
+        below, above = d[free] - lo[free], hi[free] - d[free]
+        _, y, inv = compliance_along(d, h, w)
+        r = float(w @ y) / b - 1.0  # phi / b - 1 > 0
+        chol, _ = _potrf(h + np.diag(d - margin), lower=1, clean=0)
+        n_inv = _potrs(chol, _EYE_F[n], lower=1)[0]  # (D + H - m I)^-1
+        y2 = y * y
+        grad = y2 / (b * r) - np.diag(n_inv)
+        grad[free] += 1.0 / above - 1.0 / below
+        # -log(phi/b - 1): Hessian -phi''/(b r) + phi' phi'^T / (b r)^2, phi'' = 2 (y y^T o inv)
+        hess = np.outer(y2, y2) / (b * r) ** 2 - 2.0 * np.outer(y, y) * inv / (b * r) + n_inv * n_inv
+        hess[free, free] += 1.0 / below**2 + 1.0 / above**2
+        return grad, hess
+
+    value0 = barrier_value(start)
+    if value0 == math.inf:
+        seg = _toward(soft, cheap, h, w, b)
+        return DirectionSolution(seg, float(beta @ seg), False, 0)
+    d = start
+    n_terms = 2 + n + 2 * int(free.sum())
+    t = max(1.0, n_terms / max(float(g_obj @ d), 1e-12))
+    steps = 0
+    converged = False
+    for _ in range(40):
+        current = t * float(g_obj @ d) + barrier_value(d)
+        for _ in range(_MAX_NEWTON):
+            deadline.check(d)  # strictly inside: phi > b and the margin kept
+            b_grad, hess = barrier_terms(d)
+            grad = t * g_obj + b_grad
+            grad[~free] = 0.0
+            hess[~free, :] = 0.0
+            hess[:, ~free] = 0.0
+            hess[~free, ~free] = 1.0
+            shift = 0.0
+            while True:  # positive definite: shifted as little as it takes
+                chol, info = _potrf(hess + shift * eye, lower=1, clean=0)
+                if info == 0:
+                    break
+                shift = max(4.0 * shift, 1e-10 * float(np.abs(hess).max()))
+            step = -_potrs(chol, grad, lower=1)[0]
+            decrement = -float(grad @ step)
+            steps += 1
+            if decrement <= 1e-14 * max(1.0, abs(current)):
+                break
+            # from 99 % of the room left in the box (not halving back into it)
+            room = np.where(step < 0.0, (lo - d) / np.where(step < 0.0, step, -1.0), np.inf)
+            room = np.where(step > 0.0, (hi - d) / np.where(step > 0.0, step, 1.0), room)
+            alpha = min(1.0, 0.99 * float(np.min(np.where(free, room, np.inf))))
+            while alpha > 1e-14:
+                trial = d + alpha * step
+                v_trial = t * float(g_obj @ trial) + barrier_value(trial)
+                if v_trial <= current - 0.25 * alpha * decrement:
+                    break
+                alpha *= 0.5
+            else:
+                break
+            moved = alpha * float(np.abs(step).max())
+            d, current = trial, v_trial
+            if moved <= 1e-13 * float(np.abs(d).max()):
+                break  # no progress in double precision: centred as far as it goes
+        if n_terms / t <= 1e-10 * max(1.0, float(g_obj @ d)):
+            converged = True
+            break
+        t *= 50.0
+    d = _toward(d, cheap, h, w, b)
+    return DirectionSolution(d, float(beta @ d), converged, steps)
