@@ -134,3 +134,82 @@ def test_a_cut_smooth_plan_carries_a_plan_that_meets_the_target(full):
         else:
             break
     assert given and cut >= 5
+
+
+def test_the_plain_float_barrier_along_one_direction_equals_the_general_one(full):
+    """barrier.solve_along (floats, one bound along c) against barrier.solve with the
+    total-pressure objective and the at_least constraint: the same plan and the same verdict,
+    with the stability margin binding or not."""
+    from exoserve.planning import barrier
+    from exoserve.planning.problem import total_pressure
+
+    compared = binds = 0
+    for _, pr, beta in _smooth_problems(full, 30, 31):
+        top = float(np.linalg.eigvalsh(pr.h + np.diag(pr.hi))[0])  # the margin at the stiffest plan
+        for margin in (0.0, 0.2, 0.5 * top, 0.9 * top):
+            if not is_stable(pr.hi, pr.h, margin):
+                continue
+            general = barrier.solve(
+                total_pressure(beta, float(beta @ pr.hi)),
+                [at_least(pr.h, pr.w, pr.b)],
+                lo=pr.lo,
+                hi=pr.hi,
+                h=pr.h,
+                margin=margin,
+                start=pr.hi,
+            )
+            ours = barrier.solve_along(
+                beta, pr.w, pr.h, b=pr.b, lo=pr.lo, hi=pr.hi, margin=margin, start=pr.hi
+            )
+            assert ours.converged == general.converged
+            np.testing.assert_allclose(ours.d, general.d, rtol=1e-6, atol=1e-9)
+            assert float(beta @ ours.d) == pytest.approx(float(beta @ general.d), rel=1e-9)
+            compared += 1
+            binds += not is_stable(ours.d, pr.h, margin * 1.001)  # on the margin
+    assert compared >= 60 and binds >= 10, (compared, binds)
+
+
+def test_giving_up_starts_at_the_edge_of_stability_keeps_every_answer_that_keeps_the_margin(full):
+    """Smooth's non-convex case (the preferred point too stiff) from far previous pressures: the
+    search that gives up starts heading for the edge of stability from points that break the
+    margin (least_change with ``margin``) answers as the search without it wherever that one's
+    answer keeps the margin."""
+    from exoserve.planning.direction import _starts
+
+    rng = np.random.default_rng(32)
+    arm, margin = full.arm, 0.2
+    compared = 0
+    for _ in range(400):
+        if compared >= 25:
+            break
+        q = random_q(arm, rng)
+        band = BandTarget(
+            arm.kinematics(q).position + rng.normal(size=3) * 0.3, float(10 ** rng.uniform(0.0, 2.0))
+        )
+        try:
+            p = full.prepare(q, rng.normal(size=3) * 15.0, band, "full")  # a hand force [N]
+        except Exception:  # noqa: BLE001 - a pose the planner refuses: draw another
+            continue
+        if p.clamp or not is_stable(p.d_hi, p.coupling, margin):
+            continue
+        w = acting(p.band_direction @ p.jacobian, p.jacobian)
+        b = 1.0 / band.stiffness
+        if not compliance_only(p.d_hi, p.coupling, w) < b:
+            continue
+        previous = Previous(rng.choice([0.0, 600.0], 4), rng.choice([0.0, 600.0], 4))
+        terms = smooth_terms(p, LeastChange(previous, rho=0.0))
+        preferred = np.minimum(np.maximum(terms.t - terms.beta_rho / (2.0 * terms.cc), p.d_lo), p.d_hi)
+        if not compliance_only(preferred, p.coupling, w) < b:
+            continue  # the convex case
+        problem = AlongProblem(w=w, h=p.coupling, b=b, lo=p.d_lo, hi=p.d_hi, margin=margin)
+        starts = _starts(full, p, problem, preferred)
+        args = (terms.cc, terms.t, terms.beta_rho, w)
+        kw = {"h": p.coupling, "b": b, "lo": p.d_lo, "hi": p.d_hi, "starts": starts}
+        plain = least_change.least_change(*args, **kw)
+        if not (plain.converged and is_stable(plain.d, p.coupling, margin)):
+            continue
+        ours = least_change.least_change(*args, **kw, margin=margin)
+        assert ours.converged
+        np.testing.assert_allclose(ours.d, plain.d, rtol=1e-7)
+        compared += 1
+    assert compared >= 10, compared

@@ -29,6 +29,7 @@ from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.linalg.lapack import dpotrs as _potrs
 
 from exoserve import deadline
+from exoserve.planning.small_linalg import box_room, chol_inverse, cholesky, floats, gauss_solve, phi_floats
 
 # (value, gradient, Hessian) of a smooth function of D.
 Smooth = Callable[[np.ndarray], tuple[float, np.ndarray, np.ndarray]]
@@ -182,3 +183,134 @@ def solve(
             return BarrierSolution(d, True, steps, gap)
         t *= 100.0
     return BarrierSolution(d, False, steps, gap)
+
+
+def solve_along(
+    beta: np.ndarray,
+    w: np.ndarray,
+    h: np.ndarray,
+    b: float,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    margin: float,
+    start: np.ndarray,
+    tolerance: float = 1e-11,
+) -> BarrierSolution:
+    """:func:`solve` for least pressure along one direction: min beta.D [kPa + const] with
+    phi(D) = w^T (D + H)^-1 w <= b [m/N], the stability margin [N m/rad] and the box
+    lo <= D <= hi [N m/rad] (the objective :func:`~exoserve.planning.problem.total_pressure`
+    scaled by beta.hi, the constraint :func:`~exoserve.planning.problem.at_least`).
+
+    The same method, start, schedule of t, line search and stopping rules as :func:`solve`, on
+    Python floats (n is 4: each barrier evaluation is two 4 x 4 factorisations, several times
+    quicker than the NumPy and LAPACK calls of the general method); the answers agree to
+    rounding."""
+    bl, wl, hl, lol, hil = (floats(x) for x in (beta, w, h, lo, hi))
+    n = len(wl)
+    joints = range(n)
+    free = [u - v > 1e-12 * max(abs(u), 1.0) for u, v in zip(hil, lol, strict=True)]
+    free_j = [i for i in joints if free[i]]
+    scale = sum(x * y for x, y in zip(bl, hil, strict=True))
+    g_obj = [x / scale for x in bl]
+    d = [min(max(x, v), u) if f else v for f, x, v, u in zip(free, floats(start), lol, hil, strict=True)]
+    # strictly inside the box: pulled a little toward the box's centre
+    d = [x + 1e-3 * (0.5 * (v + u) - x) if f else x for f, x, v, u in zip(free, d, lol, hil, strict=True)]
+    n_terms = 1 + 2 * len(free_j) + n
+    h_margin = [[hl[i][j] - (margin if i == j else 0.0) for j in joints] for i in joints]
+
+    def obj(x: list[float]) -> float:
+        return sum(g * v for g, v in zip(g_obj, x, strict=True))
+
+    def terms(x: list[float], full: bool = True):
+        """The barrier part's value (and with ``full`` its gradient and Hessian) at x; None
+        outside the domain."""
+        value = 0.0
+        for i in free_j:
+            below, above = x[i] - lol[i], hil[i] - x[i]
+            if below <= 0.0 or above <= 0.0:  # (the cheap test first)
+                return None
+            value -= math.log(below) + math.log(above)
+        chol_m = cholesky(h_margin, x)
+        if chol_m is None:
+            return None
+        value -= 2.0 * sum(math.log(chol_m[i][i]) for i in joints)
+        phi, chol_d, y = phi_floats(x, hl, wl)
+        val = phi / b - 1.0
+        if not val < 0.0:
+            return None
+        value -= math.log(-val)
+        if not full:
+            return value, None, None
+        assert chol_d is not None  # (stable: D + H - m I is positive definite)
+        n_inv = chol_inverse(chol_m)  # (D + H - m I)^-1
+        inv = chol_inverse(chol_d)
+        # the constraint's gradient -y^2/b and Hessian 2 (y y^T o inv)/b, over -val > 0
+        gr = [-(v * v) / b for v in y]
+        grad = [-n_inv[i][i] + gr[i] / (-val) for i in joints]
+        hess = [
+            [
+                n_inv[i][j] ** 2 + (2.0 * y[i] * y[j] * inv[i][j] / b) / (-val) + gr[i] * gr[j] / (val * val)
+                for j in joints
+            ]
+            for i in joints
+        ]
+        for i in free_j:
+            below, above = x[i] - lol[i], hil[i] - x[i]
+            grad[i] += -1.0 / below + 1.0 / above
+            hess[i][i] += 1.0 / (below * below) + 1.0 / (above * above)
+        return value, grad, hess
+
+    current = terms(d)
+    if current is None:
+        return BarrierSolution(np.array(d), False, 0, math.inf)
+    t = max(1.0, n_terms / max(abs(obj(d)), 1e-12))
+    steps = 0
+    gap = n_terms / t
+
+    def check() -> None:
+        try:
+            deadline.check()
+        except deadline.TimedOut:
+            raise deadline.TimedOut(np.array(d)) from None  # strictly feasible, with the margin
+
+    for _ in range(_MAX_OUTER):
+        for _ in range(_MAX_NEWTON):  # centring: Newton on t f + barrier
+            check()
+            value = t * obj(d) + current[0]
+            grad = [t * g_obj[i] + current[1][i] if free[i] else 0.0 for i in joints]
+            hess = [[current[2][i][j] if free[i] and free[j] else 0.0 for j in joints] for i in joints]
+            for i in joints:
+                if not free[i]:
+                    hess[i][i] = 1.0
+            sol = gauss_solve(hess, grad)
+            if sol is None:
+                return BarrierSolution(np.array(d), False, steps, gap)
+            step = [-x for x in sol]
+            decrement = -sum(g * s for g, s in zip(grad, step, strict=True))
+            steps += 1
+            if decrement <= 1e-14 * max(1.0, abs(value)):
+                break
+            # the longest step that stays inside the box (99 % of it)
+            alpha = min(1.0, 0.99 * box_room(d, step, lol, hil, free_j))
+            if alpha * max(map(abs, step)) <= 1e-13 * max(map(abs, d)):
+                break  # no progress in double precision: centred as far as it goes
+            while alpha > 1e-14:
+                check()
+                trial = [x + alpha * s for x, s in zip(d, step, strict=True)]
+                bt = terms(trial, full=False)
+                if bt is not None and t * obj(trial) + bt[0] <= value - 0.25 * alpha * decrement:
+                    break
+                alpha *= 0.5
+            else:
+                break  # no progress in double precision: centred as far as it goes
+            moved = alpha * max(map(abs, step))
+            d = trial
+            current = terms(d)
+            assert current is not None  # (the line search stops only at a point in the domain)
+            if moved <= 1e-13 * max(map(abs, d)):
+                break  # (as above)
+        gap = n_terms / t
+        if gap <= tolerance * max(1.0, abs(obj(d))):
+            return BarrierSolution(np.array(d), True, steps, gap)
+        t *= 100.0
+    return BarrierSolution(np.array(d), False, steps, gap)

@@ -35,7 +35,6 @@ from exoserve.planning.problem import (
     Point,
     Solution,
     acting,
-    at_least,
     moves_along,
     total_pressure,
 )
@@ -200,7 +199,9 @@ def solve_full(ctx: PlanContext, p: Point, c: np.ndarray, k: float) -> Solution:
         return _least_pressure_with_margin(ctx, p, w, k)
     # the active set did not settle: Newton on the KKT conditions
     zero = np.zeros(ctx.h)
-    sol = least_change.least_change(zero, zero, beta, w, h=h, b=b, lo=lo, hi=hi, starts=[hi.copy()])
+    sol = least_change.least_change(
+        zero, zero, beta, w, h=h, b=b, lo=lo, hi=hi, starts=[hi.copy()], margin=margin
+    )
     if sol.converged and is_stable(sol.d, h, margin):
         return Solution.of_stiffness(sol.d, "ok", "", sol.iterations)
     return _least_pressure_with_margin(ctx, p, w, k)
@@ -220,7 +221,6 @@ def _least_pressure_with_margin(ctx: PlanContext, p: Point, w: np.ndarray, k: fl
     if not is_stable(hi, h, margin):
         return Solution.of_stiffness(hi, "unstable", UNSTABLE)
     beta = p.beta
-    scale = float(beta @ hi)
     b = 1.0 / k
     # The softest plan with the margin first (a few ms): where even it is stiffer than the
     # target, no plan with the margin reaches it, and it is the answer, saturated_low; the
@@ -230,9 +230,7 @@ def _least_pressure_with_margin(ctx: PlanContext, p: Point, w: np.ndarray, k: fl
         status, message = _honest_status(1.0 / soft.value, k, True, margin)
         return Solution.of_stiffness(soft.d, status, message, soft.iterations)
 
-    sol = barrier.solve(
-        total_pressure(beta, scale), [at_least(h, w, b)], lo, hi, h=h, margin=margin, start=hi
-    )
+    sol = barrier.solve_along(beta, w, h, b=b, lo=lo, hi=hi, margin=margin, start=hi)
     d = sol.d if sol.iterations else hi  # no step: the target is (just) the stiffest plan
     achieved = 1.0 / compliance_along(d, h, w)[0]
     status, message = _honest_status(achieved, k, sol.converged, margin)
@@ -363,7 +361,16 @@ def _solve_smooth(ctx, p, c, k, objective, terms, problem, lp, status, message) 
     if lp.converged:
         starts.insert(1, lp.d)
     sol = least_change.least_change(
-        terms.cc, terms.t, terms.beta_rho, w, h=p.coupling, b=b, lo=p.d_lo, hi=p.d_hi, starts=starts
+        terms.cc,
+        terms.t,
+        terms.beta_rho,
+        w,
+        h=p.coupling,
+        b=b,
+        lo=p.d_lo,
+        hi=p.d_hi,
+        starts=starts,
+        margin=problem.margin,
     )
     if not sol.converged or not _margin_ok(ctx, p, sol.d):
         return _margin_fallback(ctx, p, c, k)

@@ -34,18 +34,29 @@ from exoserve.planning.small_linalg import (
     phi_factor,
     phi_floats,
 )
-from exoserve.stiffness.joint_space import compliance_only
 
 _MAX_NEWTON = 60
 # least change's Newton method gives a start up after successive steps that its line search cut
-# below a fraction of the longest: 6 below 1e-3 or 10 below 5e-3. Such starts crept (toward the
-# edge of stability, or away from phi = b under a large inertia shift) for all their 60 steps,
-# up to 40 ms each, and never converged; over 410 starts that converged (600 random smooth
-# plans of each of direction, band, band with rest_length) the longest such runs were 2 and 7.
-_CRAWLS = ((1e-3, 6), (5e-3, 10))
+# below a fraction of the longest: 6 below 1e-3, 10 below 5e-3 or 10 below 0.1. Such starts crept
+# (toward the edge of stability, or away from phi = b under a large inertia shift, or along
+# phi = b at 1/16-1/32 of each step, the whole step refused by the merit) for all their 60
+# steps, up to 40 ms each, and never converged; over 410 starts that converged (600 random
+# smooth plans of each of direction, band, band with rest_length) the longest such runs were 2
+# and 7 (the first two), and the third changed no answer of 9,039 random smooth plans (issue 28)
+_CRAWLS = ((1e-3, 6), (5e-3, 10), (0.1, 10))
 # ... and gives a start up once its iterate is this close (relative) to an optimum found from
 # another start: it would converge there
 _BASIN = 1e-4
+# ... and gives a start up after this many successive Newton steps from an iterate that breaks
+# the stability margin whose whole step left the stable set: such a start heads for the edge of
+# stability (where phi = b runs into it), where every point breaks the margin. Such starts crept
+# along that edge at 1/8-1/32 of their steps for all 60 iterations, up to 10 ms each, and
+# rarely converged (issue 28: on 9,039 random smooth plans, 3 answers changed, each to a plan
+# that keeps the margin where the least-pressure fallback was answered before)
+_BLOCKED = 3
+# ... or after this many successive iterations that only moved joints on and off their bounds
+# (no step: the active set cycled, e.g. for all 60 iterations at the stiffest plan)
+_NO_STEP = 12
 
 
 def least_change(
@@ -58,11 +69,15 @@ def least_change(
     lo: np.ndarray,
     hi: np.ndarray,
     starts: list[np.ndarray],
+    margin: float = 0.0,
 ) -> DirectionSolution:
     """Best local minimiser over ``starts`` of sum c_i (D_i - target_d_i)^2 + beta.D with
     phi(D) = b, lo <= D <= hi, D + H > 0 (c >= 0 [kPa^2 per (N m/rad)^2], beta [kPa per N m/rad]).
 
-    Each start is a stable point in the box; the Newton method keeps every iterate stable.
+    Each start is a stable point in the box; the Newton method keeps every iterate stable. The
+    stability ``margin`` [N m/rad] (lambda_min(D + H) >= margin) only gives up starts that head
+    for the edge of stability from iterates that break it (see :func:`_kkt_newton`); the caller
+    checks the answer against it.
     """
     best: DirectionSolution | None = None
     seen: list[np.ndarray] = []
@@ -72,7 +87,9 @@ def least_change(
             continue  # the same start twice
         seen.append(start)
         try:
-            sol = _kkt_newton(c, target_d, beta, w=w, h=h, b=b, lo=lo, hi=hi, start=start, known=found)
+            sol = _kkt_newton(
+                c, target_d, beta, w=w, h=h, b=b, lo=lo, hi=hi, start=start, known=found, margin=margin
+            )
         except deadline.TimedOut:  # stopped: the best local optimum of the starts before, if any
             if best is not None:
                 raise deadline.TimedOut(best.d) from None
@@ -255,7 +272,7 @@ def least_change_convex(
     return fail(_MAX_NEWTON)
 
 
-def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start, known=()) -> DirectionSolution:
+def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start, known=(), margin=0.0) -> DirectionSolution:
     """A local SQP for :func:`least_change`: Newton steps on the KKT system of the free joints
     (the Lagrangian's Hessian shifted until the KKT matrix has the inertia of a minimum), an
     l1 exact-penalty merit f + nu |phi - b| / b with Armijo backtracking, and a box active set
@@ -263,6 +280,12 @@ def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start, known=()) -> Directio
 
     ``known``: local optima found from other starts; a start whose iterate comes within
     (relative, :data:`_BASIN`) of one is given up (unconverged): it would converge there.
+
+    ``margin`` [N m/rad]: a start whose iterate breaks the stability margin (lambda_min(D + H)
+    < margin) and whose whole Newton step leaves the stable set :data:`_BLOCKED` times in a row
+    is given up (it heads for the edge of stability, where every point breaks the margin); one
+    whose iterations only move joints on and off their bounds :data:`_NO_STEP` times in a row
+    too (the active set cycles).
 
     Python floats (n is 4: several times quicker than NumPy on 4-element arrays). The KKT
     matrix [[W + s I, a], [a^T, 0]] (a != 0) has the inertia of a minimum exactly where the
@@ -278,6 +301,7 @@ def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start, known=()) -> Directio
     chol = cholesky(hl, d)
     if chol is None:
         return DirectionSolution(np.array(d), math.inf, False, 0)
+    h_margin = [[hl[i][j] - (margin if i == j else 0.0) for j in joints] for i in joints]
     known_l = [(floats(k), float(np.abs(k).max())) for k in known]
     status = [-1 if d[i] <= lol[i] else 1 if d[i] >= hil[i] else 0 for i in joints]
     nu = 0.0
@@ -309,7 +333,12 @@ def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start, known=()) -> Directio
         return j, worst
 
     crawling = [0] * len(_CRAWLS)  # successive steps cut below each _CRAWLS fraction
+    blocked = 0  # successive steps from an iterate that breaks the margin out of the stable set
+    no_step = 0  # successive iterations without a step
     for it in range(1, _MAX_NEWTON + 1):
+        if no_step > _NO_STEP:
+            return DirectionSolution(np.array(d), math.inf, False, it)  # the active set cycles
+        no_step += 1
         try:
             deadline.check()
         except deadline.TimedOut:
@@ -405,12 +434,20 @@ def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start, known=()) -> Directio
         slope = sum(grad_f[i] * sol[k] for k, i in enumerate(idx)) - nu * abs(res_c)
         accept = m0 + 1e-4 * min(slope, 0.0) + 1e-14 * abs(m0)  # at alpha = 1
         alpha = alpha_max
+        no_step = 0
         while alpha > 1e-12 * alpha_max:
             trial = [d[i] + alpha * step[i] for i in joints]
             if alpha == alpha_max and alpha_max < 1.0:
                 trial[blocking] = lol[blocking] if step[blocking] < 0 else hil[blocking]
             trial = clamp(trial)
             phi_t, chol_t = phi_factor(trial, hl, wl)
+            if alpha == alpha_max:  # the whole step
+                if chol_t is None and margin > 0.0 and cholesky(h_margin, d) is None:
+                    blocked += 1
+                    if blocked >= _BLOCKED:  # heading for the edge of stability
+                        return DirectionSolution(np.array(d), math.inf, False, it)
+                else:
+                    blocked = 0
             m_t = objective(trial) + nu * abs(phi_t - b) / b if chol_t is not None else math.inf
             if m_t <= m0 + 1e-4 * alpha * min(slope, 0.0) + 1e-14 * abs(m0):
                 break
@@ -447,19 +484,22 @@ def soften_set(
 ) -> np.ndarray | None:
     """``base`` with the given joints softened together, D_S = base_S - tau (base_S - lo_S), tau
     in [0, 1] found by bisection so that phi = b [m/N]; None if even tau = 1 (or the edge of
-    stability) does not soften enough."""
-    sel = list(joints)
-    d = base.copy()
-    d[sel] = lo[sel]
-    if compliance_only(d, h, w) < b:
+    stability) does not soften enough. Python floats (20 factorisations of a 4 x 4 matrix)."""
+    sel = set(joints)
+    base_l, lo_l, wl, hl = floats(base), floats(lo), floats(w), floats(h)
+    gap = [u - v if i in sel else 0.0 for i, (u, v) in enumerate(zip(base_l, lo_l, strict=True))]
+
+    def softened(tau: float) -> list[float]:
+        return [u - tau * g if g else u for u, g in zip(base_l, gap, strict=True)]
+
+    d = [v if i in sel else u for i, (u, v) in enumerate(zip(base_l, lo_l, strict=True))]
+    if phi_factor(d, hl, wl)[0] < b:
         return None
     low, top = 1.0, 0.0  # tau: phi grows with tau; a start needs no more than ~1e-6 in tau
     for _ in range(20):
         mid = 0.5 * (low + top)
-        d[sel] = base[sel] - mid * (base[sel] - lo[sel])
-        if compliance_only(d, h, w) > b:
+        if phi_factor(softened(mid), hl, wl)[0] > b:
             low = mid
         else:
             top = mid
-    d[sel] = base[sel] - top * (base[sel] - lo[sel])
-    return d
+    return np.array(softened(top))

@@ -21,6 +21,19 @@ def floats(x) -> list:
     return x.tolist() if isinstance(x, np.ndarray) else np.asarray(x, float).tolist()
 
 
+def box_room(d: list[float], step: list[float], lo: list[float], hi: list[float], joints) -> float:
+    """The largest alpha >= 0 with lo_i <= d_i + alpha step_i <= hi_i for the given joints
+    (+inf where the step does not move them); d inside the box."""
+    room = math.inf
+    for i in joints:
+        s = step[i]
+        if s < 0.0:
+            room = min(room, (lo[i] - d[i]) / s)
+        elif s > 0.0:
+            room = min(room, (hi[i] - d[i]) / s)
+    return room
+
+
 def solve_small(a: list[list[float]], rhs: list[float]) -> list[float] | None:
     """x with a x = rhs by Gaussian elimination with partial pivoting (a few unknowns, floats:
     several times quicker than numpy.linalg on 1-3 unknowns); None if a is singular."""

@@ -17,15 +17,21 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.linalg.lapack import dpotrf as _potrf
-from scipy.linalg.lapack import dpotrs as _potrs
 
 from exoserve import deadline
 from exoserve.planning.least_pressure_coupled import KKT_TOLERANCE, DirectionSolution
-from exoserve.stiffness.joint_space import compliance_along, compliance_only, is_stable
+from exoserve.planning.small_linalg import (
+    box_room,
+    chol_inverse,
+    chol_solve,
+    cholesky,
+    floats,
+    phi_factor,
+    phi_floats,
+)
+from exoserve.stiffness.joint_space import compliance_only, is_stable
 
 _MAX_NEWTON = 60  # most Newton steps of one centring of the barrier method
-_EYE_F = {n: np.asfortranarray(np.eye(n)) for n in range(1, 9)}
 
 
 # -- the softest plan with the stability margin -------------------------------------------------
@@ -246,17 +252,20 @@ def _softest_with_margin(
     return DirectionSolution(hi.copy(), compliance_only(hi, h, w), True, d.shape[0])
 
 
-def _toward(d_from: np.ndarray, d_to: np.ndarray, h: np.ndarray, w: np.ndarray, b: float) -> np.ndarray:
+def _toward(d_from, d_to, h, w, b: float) -> list[float]:
     """The point of the segment from d_from (phi >= b [m/N]) to d_to (phi < b) where phi = b, on
-    the d_from side (bisection: phi is convex along the segment, so it crosses b once)."""
+    the d_from side (bisection: phi is convex along the segment, so it crosses b once). Python
+    floats (60 factorisations of a 4 x 4 matrix)."""
+    a, z, hl, wl = floats(d_from), floats(d_to), floats(h), floats(w)
+    gap = [v - u for u, v in zip(a, z, strict=True)]
     t_in, t_out = 0.0, 1.0
     for _ in range(60):
         mid = 0.5 * (t_in + t_out)
-        if compliance_only(d_from + mid * (d_to - d_from), h, w) >= b:
+        if phi_factor([u + mid * g for u, g in zip(a, gap, strict=True)], hl, wl)[0] >= b:
             t_in = mid
         else:
             t_out = mid
-    return d_from + t_in * (d_to - d_from)
+    return [u + t_in * g for u, g in zip(a, gap, strict=True)]
 
 
 def least_pressure_reaching(
@@ -284,96 +293,113 @@ def least_pressure_reaching(
     feasible start is found, that segment's point at phi = b is returned (``converged``
     False). ``iterations``: Newton steps."""
     n = w.size
-    free = hi - lo > 1e-12 * np.maximum(np.abs(hi), 1.0)
-    phi_soft = compliance_only(soft, h, w)
-    room = 1e-6 * (hi - lo)
+    bl, wl, hl, lol, hil = (floats(x) for x in (beta, w, h, lo, hi))
+    joints = range(n)
+    free = [u - v > 1e-12 * max(abs(u), 1.0) for u, v in zip(hil, lol, strict=True)]
+    free_j = [i for i in joints if free[i]]
+    h_margin = [[hl[i][j] - (margin if i == j else 0.0) for j in joints] for i in joints]
+    phi_soft = phi_factor(floats(soft), hl, wl)[0]
     start = _toward(soft, cheap, h, w, min(b * 1.01, 0.5 * (b + phi_soft)))
-    start = np.where(free, np.minimum(np.maximum(start, lo + room), hi - room), lo)
-    scale = float(beta @ hi)
-    g_obj = beta / scale
-    eye = np.eye(n)
+    start = [
+        min(max(x, v + 1e-6 * (u - v)), u - 1e-6 * (u - v)) if free[i] else v
+        for i, (x, v, u) in enumerate(zip(start, lol, hil, strict=True))
+    ]
+    scale = sum(x * y for x, y in zip(bl, hil, strict=True))
+    g_obj = [x / scale for x in bl]
 
-    def barrier_value(d: np.ndarray) -> float:
+    def obj(d: list[float]) -> float:
+        return sum(x * y for x, y in zip(g_obj, d, strict=True))
+
+    def barrier_value(d: list[float]) -> float:
         """The barrier's value at d; +inf outside its domain (the box, the margin, phi > b)."""
-        below, above = d[free] - lo[free], hi[free] - d[free]
-        if not (np.all(below > 0.0) and np.all(above > 0.0)):
+        total = 0.0
+        for i in free_j:
+            below, above = d[i] - lol[i], hil[i] - d[i]
+            if not (below > 0.0 and above > 0.0):
+                return math.inf
+            total -= math.log(below) + math.log(above)
+        chol = cholesky(h_margin, d)
+        if chol is None:
             return math.inf
-        chol, info = _potrf(h + np.diag(d - margin), lower=1, clean=0)
-        if info != 0:
-            return math.inf
-        r = compliance_only(d, h, w) / b - 1.0
+        r = phi_factor(d, hl, wl)[0] / b - 1.0
         if not r > 0.0:
             return math.inf
-        return (
-            -math.log(r)
-            - 2.0 * float(np.sum(np.log(np.diag(chol))))
-            - float(np.sum(np.log(below)) + np.sum(np.log(above)))
-        )
+        return total - math.log(r) - 2.0 * sum(math.log(chol[i][i]) for i in joints)
 
-    def barrier_terms(d: np.ndarray):
+    def barrier_terms(d: list[float]) -> tuple[list[float], list[list[float]]]:
         """The barrier's gradient and Hessian at d (inside its domain)."""
-        below, above = d[free] - lo[free], hi[free] - d[free]
-        _, y, inv = compliance_along(d, h, w)
-        r = float(w @ y) / b - 1.0  # phi / b - 1 > 0
-        chol, _ = _potrf(h + np.diag(d - margin), lower=1, clean=0)
-        n_inv = _potrs(chol, _EYE_F[n], lower=1)[0]  # (D + H - m I)^-1
-        y2 = y * y
-        grad = y2 / (b * r) - np.diag(n_inv)
-        grad[free] += 1.0 / above - 1.0 / below
+        phi, chol_d, y = phi_floats(d, hl, wl)
+        chol_m = cholesky(h_margin, d)
+        assert chol_d is not None and chol_m is not None  # (d is inside the domain)
+        inv = chol_inverse(chol_d)
+        n_inv = chol_inverse(chol_m)  # (D + H - m I)^-1
+        br = b * (phi / b - 1.0)  # b r, r = phi / b - 1 > 0
+        y2 = [x * x for x in y]
+        grad = [y2[i] / br - n_inv[i][i] for i in joints]
         # -log(phi/b - 1): Hessian -phi''/(b r) + phi' phi'^T / (b r)^2, phi'' = 2 (y y^T o inv)
-        hess = np.outer(y2, y2) / (b * r) ** 2 - 2.0 * np.outer(y, y) * inv / (b * r) + n_inv * n_inv
-        hess[free, free] += 1.0 / below**2 + 1.0 / above**2
+        hess = [
+            [
+                y2[i] * y2[j] / (br * br) - 2.0 * y[i] * y[j] * inv[i][j] / br + n_inv[i][j] ** 2
+                for j in joints
+            ]
+            for i in joints
+        ]
+        for i in free_j:
+            below, above = d[i] - lol[i], hil[i] - d[i]
+            grad[i] += 1.0 / above - 1.0 / below
+            hess[i][i] += 1.0 / (below * below) + 1.0 / (above * above)
         return grad, hess
 
     value0 = barrier_value(start)
     if value0 == math.inf:
-        seg = _toward(soft, cheap, h, w, b)
+        seg = np.array(_toward(soft, cheap, h, w, b))
         return DirectionSolution(seg, float(beta @ seg), False, 0)
     d = start
-    n_terms = 2 + n + 2 * int(free.sum())
-    t = max(1.0, n_terms / max(float(g_obj @ d), 1e-12))
+    n_terms = 2 + n + 2 * len(free_j)
+    t = max(1.0, n_terms / max(obj(d), 1e-12))
     steps = 0
     converged = False
     for _ in range(40):
-        current = t * float(g_obj @ d) + barrier_value(d)
+        current = t * obj(d) + barrier_value(d)
         for _ in range(_MAX_NEWTON):
-            deadline.check(d)  # strictly inside: phi > b and the margin kept
+            deadline.check(np.array(d))  # strictly inside: phi > b and the margin kept
             b_grad, hess = barrier_terms(d)
-            grad = t * g_obj + b_grad
-            grad[~free] = 0.0
-            hess[~free, :] = 0.0
-            hess[:, ~free] = 0.0
-            hess[~free, ~free] = 1.0
+            grad = [t * g_obj[i] + b_grad[i] if free[i] else 0.0 for i in joints]
+            for i in joints:
+                if not free[i]:
+                    hess[i] = [0.0] * n
+                    for row in hess:
+                        row[i] = 0.0
+                    hess[i][i] = 1.0
+            h_scale = max(abs(x) for row in hess for x in row)
             shift = 0.0
             while True:  # positive definite: shifted as little as it takes
-                chol, info = _potrf(hess + shift * eye, lower=1, clean=0)
-                if info == 0:
+                chol = cholesky(hess, [shift] * n)
+                if chol is not None:
                     break
-                shift = max(4.0 * shift, 1e-10 * float(np.abs(hess).max()))
-            step = -_potrs(chol, grad, lower=1)[0]
-            decrement = -float(grad @ step)
+                shift = max(4.0 * shift, 1e-10 * h_scale)
+            step = [-x for x in chol_solve(chol, grad)]
+            decrement = -sum(g * s for g, s in zip(grad, step, strict=True))
             steps += 1
             if decrement <= 1e-14 * max(1.0, abs(current)):
                 break
             # from 99 % of the room left in the box (not halving back into it)
-            room = np.where(step < 0.0, (lo - d) / np.where(step < 0.0, step, -1.0), np.inf)
-            room = np.where(step > 0.0, (hi - d) / np.where(step > 0.0, step, 1.0), room)
-            alpha = min(1.0, 0.99 * float(np.min(np.where(free, room, np.inf))))
+            alpha = min(1.0, 0.99 * box_room(d, step, lol, hil, free_j))
             while alpha > 1e-14:
-                trial = d + alpha * step
-                v_trial = t * float(g_obj @ trial) + barrier_value(trial)
+                trial = [x + alpha * s for x, s in zip(d, step, strict=True)]
+                v_trial = t * obj(trial) + barrier_value(trial)
                 if v_trial <= current - 0.25 * alpha * decrement:
                     break
                 alpha *= 0.5
             else:
                 break
-            moved = alpha * float(np.abs(step).max())
+            moved = alpha * max(map(abs, step))
             d, current = trial, v_trial
-            if moved <= 1e-13 * float(np.abs(d).max()):
+            if moved <= 1e-13 * max(map(abs, d)):
                 break  # no progress in double precision: centred as far as it goes
-        if n_terms / t <= 1e-10 * max(1.0, float(g_obj @ d)):
+        if n_terms / t <= 1e-10 * max(1.0, obj(d)):
             converged = True
             break
         t *= 50.0
-    d = _toward(d, cheap, h, w, b)
-    return DirectionSolution(d, float(beta @ d), converged, steps)
+    out = np.array(_toward(d, cheap, h, w, b))
+    return DirectionSolution(out, float(beta @ out), converged, steps)
