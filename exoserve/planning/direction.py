@@ -341,6 +341,13 @@ def solve_smooth(ctx: PlanContext, p: Point, c: np.ndarray, k: float, objective:
 def _solve_smooth(ctx, p, c, k, objective, terms, problem, lp, status, message) -> Solution:
     """:func:`solve_smooth` past its range checks, with the least-pressure plan ``lp``."""
     w, b = problem.w, problem.b
+    m = problem.margin
+    if p.model == "full" and m > 0.0 and b * m > float(w @ w) * (1.0 + 1e-6):
+        # No plan that keeps the margin is this soft: phi <= |w|^2 / lambda_min(D + H) <=
+        # |w|^2 / margin < b. Every least-change plan (phi = b) would be refused for the margin
+        # after its solves (up to 60 damped steps from each start near the edge of stability).
+        if is_stable(p.d_hi, p.coupling, m):
+            return _margin_fallback(ctx, p, c, k)
     starts0 = [] if objective.start is None else [objective.start]
     if lp.converged:
         starts0.append(lp.d)
