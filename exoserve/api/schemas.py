@@ -226,7 +226,8 @@ class RenderFrame(_Request):
     posture: Vec4 | None = Field(
         None,
         description="the posture reference [rad] of the redundant joint, within the actuation "
-        "ranges: read when the session opens (default: that message's q)",
+        "ranges: read when the session opens (default: that message's q); on a message that "
+        "does not open it (no restart), a 422",
     )
     restart: bool = Field(
         False, description="open the arm's session anew at this message (its valves' state forgotten)"

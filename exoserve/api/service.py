@@ -623,8 +623,9 @@ class Service:
         is not changed). ``deadline``: as :meth:`plan` (both plans of an opening message).
 
         Raises:
-            InputError: no t, t not after the session's last, a posture or q out of range, and
-                as :meth:`plan`."""
+            InputError: no t, t not after the session's last, a posture or q out of range, a
+                posture on a message that does not open the session, a hand motion that leaves
+                the workspace (:meth:`Renderer.step`), and as :meth:`plan`."""
         frame = req.render
         if frame is None:
             raise ValueError("Service.render needs a message with render")
@@ -651,6 +652,12 @@ class Service:
                 raise
         else:
             assert state is not None
+            if frame.posture is not None:  # it would be ignored: only an opening sets the reference
+                raise InputError(
+                    f"render.posture: the {req.arm} arm's session is open and keeps the reference "
+                    "posture it opened with; send render.restart: true to open it anew at this "
+                    "posture, or leave posture out"
+                )
             if state.t_last is not None and not req.t > state.t_last:
                 raise InputError(
                     f"t: {req.t:g} s is not after the rendering session's last t on the {req.arm} "

@@ -40,6 +40,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from exoserve.errors import InputError, NonFiniteInput
 from exoserve.planning.planner import Planner
 from exoserve.planning.plans import PlanResult, Previous
 from exoserve.planning.posture import ReferencePosture
@@ -213,6 +214,9 @@ class Renderer:
         self.sensor_delay, self.dynamics, self.observe = float(sensor_delay), dynamics, observe
         self.rate_limit = rate_limit
         self.posture = ReferencePosture(planner.arm, np.zeros(planner.h))
+        # The arm's reach [m]: the lengths of its chain, shoulder to hand (any posture's).
+        joints = planner.arm.chain.joint_positions(np.zeros(planner.h))
+        self.reach = float(np.sum(np.linalg.norm(np.diff(joints, axis=0), axis=1)))
 
     def open(self, target: Target, start: np.ndarray, **options: Any) -> SessionState:
         """A session from the start posture ``start`` [rad] (its posture reference): the start
@@ -226,28 +230,52 @@ class Renderer:
         :meth:`open` (``objective`` ``smooth`` plans relative to the last plan).
 
         Raises:
-            ValueError: t not after the session's last frame; and as the planner (InputError)."""
+            ValueError: t not after the session's last frame; InputError: the hand motion
+                extrapolated to the frame moves the hand farther than the arm's workspace is
+                across (2 ``reach``), or is not finite, or its feedforward is not (NonFiniteInput);
+                and as the planner."""
         h, valves, t = self.planner.h, self.valves, float(frame.t)
         if state.t_last is not None and not t > state.t_last:
             raise ValueError(f"frame t {t:g} s is not after the session's last ({state.t_last:g} s)")
         q = np.asarray(frame.q, float)
-        alpha = state.observer.update(frame.injected, self.frame) if self.observe else 1.0
-        if valves is not None and state.t_last is not None:  # the valves since the last frame
-            decay = math.exp(-(t - state.t_last) / valves.time_constant)
-            state.p_model = state.c_last + (state.p_model - state.c_last) * decay
         arrive = t + MEAN_OVER_FRAME * 0.5 * self.frame + (1 - MEAN_OVER_FRAME) * self.frame
         intent, feed = frame.intent, True
         if intent is None:  # the measured motion, for the prediction only
             intent, feed = Intent(t - self.sensor_delay, None, np.zeros(3)), False
-        v_est = np.zeros(3) if intent.velocity is not None else self._hand_velocity(state, frame)
-        x_sensed, _, _ = intent.at(t - self.sensor_delay, v_est)
-        x_then, v_then, a_then = intent.at(arrive, v_est)
-        x = self.planner.arm.chain.position(q) + (x_then - x_sensed)
+        with np.errstate(over="ignore", invalid="ignore"):  # overflow is answered below
+            v_est = np.zeros(3) if intent.velocity is not None else self._hand_velocity(state, frame)
+            x_sensed, _, _ = intent.at(t - self.sensor_delay, v_est)
+            x_then, v_then, a_then = intent.at(arrive, v_est)
+            shift = x_then - x_sensed
+            x = self.planner.arm.chain.position(q) + shift
+        finite = bool(np.isfinite(x).all() and np.isfinite(v_then).all() and np.isfinite(a_then).all())
+        if not finite or float(np.linalg.norm(shift)) > 2.0 * self.reach:
+            moved = float(np.linalg.norm(shift))
+            raise (InputError if finite else NonFiniteInput)(
+                f"render: the hand's motion extrapolated to t = {arrive:g} s moves it {moved:g} m "
+                f"(velocity {v_then.tolist()} m/s), beyond the arm's whole workspace "
+                f"({2.0 * self.reach:g} m across): hand_velocity [m/s], hand_acceleration [m/s^2] or "
+                "qd [rad/s] too large, or intent_t [s] too far from t; send the motion near t"
+            )
+        alpha = state.observer.update(frame.injected, self.frame) if self.observe else 1.0
+        if valves is not None and state.t_last is not None:  # the valves since the last frame
+            decay = math.exp(-(t - state.t_last) / valves.time_constant)
+            state.p_model = state.c_last + (state.p_model - state.c_last) * decay
         state.q_ref, _ = self.posture.solve(x, state.q_ref, state.preferred)
         dyn = self.dynamics
         ff = None
         if dyn is not None and feed:
-            ff = alpha * dyn.feedforward_for_hand(state.q_ref, v_then, a_then)
+            with np.errstate(over="ignore", invalid="ignore"):
+                try:
+                    ff = alpha * dyn.feedforward_for_hand(state.q_ref, v_then, a_then)
+                except ValueError:  # the joint motion of that hand motion overflows
+                    ff = np.full(h, np.nan)
+            if not np.all(np.isfinite(ff)):
+                raise NonFiniteInput(
+                    f"render: the intended hand motion (velocity {v_then.tolist()} m/s, acceleration "
+                    f"{a_then.tolist()} m/s^2 at t = {arrive:g} s) gives a non-finite feedforward "
+                    "torque: send hand_velocity [m/s] and hand_acceleration [m/s^2] a hand can make"
+                )
         res = self._plan(state, target, ff, options)
         want = np.concatenate([res.pressure_a, res.pressure_b])
         if valves is None:

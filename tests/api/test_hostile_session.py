@@ -1,0 +1,71 @@
+"""A hostile client against a real server's rendering session: every refused message is a 422
+that says what to fix, the session is as it was, and the stream goes on."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from websockets.sync.client import connect
+
+Q = [0.7, 0.26, 0.78, 0.17]
+BAND = {"kind": "band", "anchor": [0.35, -0.25, -0.75], "stiffness": 100.0}
+
+
+def _ws(server: str):
+    return connect(server.replace("http://", "ws://") + "/v1/plan/stream", open_timeout=60)
+
+
+def _ask(ws, **msg) -> dict:
+    ws.send(json.dumps({"q": Q, "target": BAND, **msg}))
+    return json.loads(ws.recv(timeout=120))
+
+
+@pytest.mark.parametrize(
+    ("render", "names"),
+    [
+        # finite inputs whose extrapolation overflows: the hand would leave the workspace
+        ({"hand_velocity": [1e308, 0.0, 0.0]}, "hand_velocity"),
+        (
+            {"hand_velocity": [0.1, 0.0, 0.0], "hand_acceleration": [1.0, 0.0, 0.0], "intent_t": -1e308},
+            "intent_t",
+        ),
+        ({"qd": [1e308, 1e308, 1e308, 1e308]}, "qd"),
+        # finite and no overflow, but metres in a few milliseconds
+        ({"qd": [1000.0, 0.0, 0.0, 0.0]}, "qd"),
+        ({"hand_velocity": [0.0, 0.0, 0.0], "hand_acceleration": [1e300, 0.0, 0.0]}, "hand_acceleration"),
+    ],
+)
+def test_a_hand_motion_beyond_the_workspace_is_a_422_and_the_session_is_unchanged(server, render, names):
+    """Before the fix these were a 422 "the message is not a plan request (ValueError)" (the
+    inverse dynamics refusing an overflowed velocity) or a 200 planned at a hand predicted
+    metres (up to 1e306 m) away, the posture reference at its range ends."""
+    with _ws(server) as bad_ws, _ws(server) as ref_ws:
+        for ws in (bad_ws, ref_ws):
+            assert _ask(ws, t=0.0, render={})["render"]["opened"]
+        bad = _ask(bad_ws, id=3, t=1 / 90, render=render)
+        assert bad["status_code"] == 422 and bad["id"] == 3, bad
+        detail = bad["error"]["detail"]
+        assert detail.startswith("render:") and names in detail and "workspace" in detail, detail
+        # the refused message changed nothing: the next frame is answered as without it
+        after = _ask(bad_ws, t=2 / 90, render={"hand_velocity": [0.05, 0.0, 0.0]})
+        same = _ask(ref_ws, t=2 / 90, render={"hand_velocity": [0.05, 0.0, 0.0]})
+        assert "error" not in after and not after["render"]["opened"], after
+        assert after["pressure_a"] == same["pressure_a"] and after["pressure_b"] == same["pressure_b"]
+        assert after["render"] == same["render"]
+
+
+def test_a_posture_on_a_message_that_does_not_open_the_session_is_a_422(server):
+    """Before the fix a posture on an open session's message was ignored with a 200, even one
+    outside the actuation ranges. It is the opening message's (or a restart's) only."""
+    with _ws(server) as ws:
+        assert _ask(ws, t=0.0, render={"posture": Q})["render"]["opened"]
+        for posture in ([9.0, 9.0, 9.0, 9.0], Q):
+            bad = _ask(ws, id=1, t=1 / 90, render={"posture": posture})
+            assert bad["status_code"] == 422, bad
+            assert "render.posture" in bad["error"]["detail"] and "restart" in bad["error"]["detail"]
+        assert not _ask(ws, t=1 / 90, render={})["render"]["opened"]  # the refusals kept no t
+        out = _ask(ws, t=2 / 90, render={"posture": [9.0, 9.0, 9.0, 9.0], "restart": True})
+        assert out["status_code"] == 422 and "render.posture" in out["error"]["detail"], out
+        again = _ask(ws, t=3 / 90, render={"posture": Q, "restart": True})
+        assert again["render"]["opened"], again
