@@ -22,9 +22,33 @@ def _loc(loc: tuple) -> str:
     return ".".join(parts) or "body"
 
 
+def _wearer_branches(errors: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
+    """A ``wearer`` (a profile's name | a Wearer object) told what is wrong with it once: the
+    name branch's "not a string" is dropped (the object's errors say more), the object branch's
+    name leaves the location, and a value that is neither is told what it may be."""
+    out: list[Mapping[str, Any]] = []
+    for e in errors:
+        loc = tuple(e.get("loc", ()))
+        i = next(
+            (k for k in range(len(loc) - 1) if loc[k] == "wearer" and loc[k + 1] in ("str", "Wearer")), None
+        )
+        if i is None:
+            out.append(e)
+            continue
+        if loc[i + 1] == "str" and e.get("type") == "string_type":
+            continue
+        rest = loc[i + 2 :]
+        fixed = {**e, "loc": loc[: i + 1] + rest}
+        if not rest and e.get("type") in ("model_type", "model_attributes_type", "dict_type"):
+            fixed["msg"] = "give a profile's name (see /v1/model wearer) or a wearer object"
+        out.append(fixed)
+    return out
+
+
 def validation_errors(errors: Sequence[Mapping[str, Any]]) -> tuple[str, list[dict]]:
     """(detail, errors) from pydantic error dicts, without their inputs."""
     items = []
+    errors = _wearer_branches(errors)
     for e in errors:
         if e.get("type") == "json_invalid":
             ctx = e.get("ctx") or {}

@@ -105,7 +105,7 @@ def resolve_wearer(cfg: ExoConfig, wearer: str | WearerConfig | None) -> WearerC
         profiles = {} if section is None else section.profiles
         if wearer not in profiles:
             raise InputError(
-                f"wearer: no profile {wearer!r}; the parameter file's profiles are "
+                f"wearer: no profile {_shown(wearer)}; the parameter file's profiles are "
                 f"{[NO_WEARER, *sorted(profiles)]} (see /v1/model wearer)"
             )
         wearer = profiles[wearer]
@@ -194,3 +194,9 @@ def wearer_info(cfg: ExoConfig, wearer: WearerConfig) -> dict:
             for s in wearer_segments(cfg, wearer)
         ],
     }
+
+
+def _shown(name: str, most: int = 40) -> str:
+    """A requested profile name as a message shows it: cut to ``most`` characters (a request's
+    megabyte of name is not echoed back)."""
+    return repr(name) if len(name) <= most else f"{name[:most]!r}... ({len(name)} characters)"
