@@ -256,10 +256,12 @@ class Guide:
         self.feedforward, self.valve_lead = bool(feedforward), bool(valve_lead)
         self.stiffness_model, self.objective = stiffness_model, objective
         self.qd, self.qdd = path.motion()
-        if not (np.all(np.isfinite(self.qd)) and np.all(np.isfinite(self.qdd))):
+        bad = np.flatnonzero(~(np.isfinite(self.qd).all(axis=1) & np.isfinite(self.qdd).all(axis=1)))
+        if bad.size:
+            i = int(bad[0])
             raise InputError(
-                "the path's joint velocities or accelerations are not finite (points too close in t "
-                "for their change in q): spread t, or give qd and qdd"
+                f"points[{i}]: the path's joint velocities or accelerations are not finite (points "
+                f"too close in t for their change in q, at t = {path.t[i]:g} s): spread t"
             )
         self.points: list[GuidedPoint] = []
         self._commands: list[np.ndarray] = []  # (8,) command at each point but the last

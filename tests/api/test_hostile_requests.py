@@ -1,5 +1,5 @@
-"""A hostile client's wearers against a real server: each bad one is a 422 that says what to fix
-in a few words, whatever it sends."""
+"""A hostile client's wearers and guided paths against a real server: each bad one is a 422 that
+says what to fix in a few words, whatever it sends."""
 
 from __future__ import annotations
 
@@ -49,3 +49,13 @@ def test_a_huge_unknown_profile_name_is_not_echoed_back(server):
         detail = r.json()["detail"]
         assert "no profile" in detail and "(3000000 characters)" in detail and len(r.content) < 1000, detail
     assert httpx.get(server + "/v1/health", timeout=60).json()["status"] == "ok"
+
+
+def test_a_guided_path_too_dense_in_t_names_the_point_and_asks_only_what_the_api_takes(server):
+    """Before the fix the 422 said "spread t, or give qd and qdd": the HTTP body has neither
+    field, and no point was named."""
+    points = [{"q": [0.1 + 0.002 * i, 0.5, 1.0, 0.2], "t": i * 1e-300, "target": TARGET} for i in range(4)]
+    r = httpx.post(server + "/v1/plan/trajectory", json={"mode": "guide", "points": points}, timeout=120)
+    assert r.status_code == 422, r.text
+    detail = r.json()["detail"]
+    assert detail.startswith("points[0]:") and "spread t" in detail and "qdd" not in detail, detail
