@@ -254,8 +254,7 @@ class Renderer:
             raise (InputError if finite else NonFiniteInput)(
                 f"render: the hand's motion extrapolated to t = {arrive:g} s moves it {moved:g} m "
                 f"(velocity {v_then.tolist()} m/s), beyond the arm's whole workspace "
-                f"({2.0 * self.reach:g} m across): hand_velocity [m/s], hand_acceleration [m/s^2] or "
-                "qd [rad/s] too large, or intent_t [s] too far from t; send the motion near t"
+                f"({2.0 * self.reach:g} m across): {self._motion_source(frame)}"
             )
         alpha = state.observer.update(frame.injected, self.frame) if self.observe else 1.0
         if valves is not None and state.t_last is not None:  # the valves since the last frame
@@ -302,6 +301,23 @@ class Renderer:
             decay = math.exp(-(t - state.t_last) / self.valves.time_constant)
             state.p_model = state.c_last + (state.p_model - state.c_last) * decay
         state.c_last, state.t_last, state.q_last = np.asarray(command, float).copy(), float(t), q.copy()
+
+    @staticmethod
+    def _motion_source(frame: Frame) -> str:
+        """What to fix when the frame's hand motion leaves the workspace: the fields it came from."""
+        intent = frame.intent
+        if intent is not None and intent.velocity is not None:
+            given = ["hand_velocity [m/s]"]
+        elif frame.qd is not None:
+            given = ["qd [rad/s]"]
+        else:
+            given = [
+                "the velocity estimated from this and the last message's q over their t (send qd "
+                "[rad/s], or t [s] as the poses' own times)"
+            ]
+        if intent is not None:
+            given += ["hand_acceleration [m/s^2]", "intent_t [s] (too far from t)"]
+        return f"check {', '.join(given)}"
 
     def _hand_velocity(self, state: SessionState, frame: Frame) -> np.ndarray:
         """The hand velocity [m/s] of the frame's q' [rad/s], else of the last two frames' q."""

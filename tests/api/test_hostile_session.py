@@ -69,3 +69,16 @@ def test_a_posture_on_a_message_that_does_not_open_the_session_is_a_422(server):
         assert out["status_code"] == 422 and "render.posture" in out["error"]["detail"], out
         again = _ask(ws, t=3 / 90, render={"posture": Q, "restart": True})
         assert again["render"]["opened"], again
+
+
+def test_a_velocity_estimate_beyond_the_workspace_is_a_422_that_says_where_it_came_from(server):
+    """Poses a radian apart 1 us apart, no qd: the session's own estimate (q over t) would
+    predict the hand metres away. Before the fix: a 200 planned there, the posture reference at
+    its range ends."""
+    with _ws(server) as ws:
+        assert _ask(ws, t=0.0, render={})["render"]["opened"]
+        bad = _ask(ws, t=1e-6, q=[1.7, 0.26, 0.78, 0.17], render={})
+        assert bad["status_code"] == 422, bad
+        assert "estimated" in bad["error"]["detail"] and "send qd" in bad["error"]["detail"], bad
+        ok = _ask(ws, t=1e-6, q=[0.7, 0.26, 0.78, 0.17], render={})
+        assert "error" not in ok and not ok["render"]["opened"], ok
