@@ -758,15 +758,24 @@ class Service:
         left = time_limit if seconds is None else seconds
         max_rate = self.exo.config.valves.max_rate
         planner = self._planner(req.arm, to_wearer(self.exo.config, req.wearer))
+        if req.mode != "guide" and "valve_lead" in req.model_fields_set:
+            raise InputError("valve_lead: only mode guide leads the valves; set mode: guide, or leave it out")
         guide = self._guide(req, pts, planner) if req.mode == "guide" else None
         return TrajectoryJob(planner, pts, req, cost, point_seconds, left, max_rate, time_limit, guide)
 
     def _guide(self, req: schemas.TrajectoryRequest, pts: list[TrajectoryPoint], planner: Planner) -> Guide:
         """Mode ``guide``'s planner of the request's path (checked: t on every point, no
-        hand_force, at least three points, no band).
+        hand_force, no previous or pressure_weight, at least three points, no band).
 
         Raises:
             InputError and its children."""
+        ignored = {  # fields a guided path does not use: refused, not silently dropped
+            "previous": "the first point's valves are taken to be at its plan (start from rest there)",
+            "pressure_weight": "a guided point is planned with the parameter file's weight",
+        }
+        for name, why in ignored.items():
+            if getattr(req, name) is not None:
+                raise InputError(f"{name}: mode guide does not take it ({why}); leave {name} out")
         for i, p in enumerate(req.points):
             if p.t is None:
                 raise InputError(f"points[{i}].t: mode guide needs t [s] on every point (a timed path)")

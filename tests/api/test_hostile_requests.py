@@ -59,3 +59,26 @@ def test_a_guided_path_too_dense_in_t_names_the_point_and_asks_only_what_the_api
     assert r.status_code == 422, r.text
     detail = r.json()["detail"]
     assert detail.startswith("points[0]:") and "spread t" in detail and "qdd" not in detail, detail
+
+
+@pytest.mark.parametrize(
+    ("extra", "names"),
+    [
+        ({"mode": "guide", "previous": {"pressure_a": [600.0] * 4, "pressure_b": [600.0] * 4}}, "previous"),
+        ({"mode": "guide", "objective": "smooth", "pressure_weight": 10000.0}, "pressure_weight"),
+        ({"valve_lead": False}, "valve_lead"),
+    ],
+)
+def test_a_field_the_trajectorys_mode_does_not_use_is_a_422(server, extra, names):
+    """Before the fix these were a 200 with the field silently dropped: a guided path's answer
+    was the same with or without previous or pressure_weight, and valve_lead without mode guide
+    gave plans and no commands."""
+    points = [{"q": [0.1 + 0.002 * i, 0.5, 1.0, 0.2], "t": i / 90, "target": TARGET} for i in range(4)]
+    r = httpx.post(server + "/v1/plan/trajectory", json={"points": points, **extra}, timeout=120)
+    assert r.status_code == 422, r.text[:300]
+    assert r.json()["detail"].startswith(f"{names}:") and "leave" in r.json()["detail"], r.text
+    fine = {k: v for k, v in extra.items() if k != names}
+    assert (
+        httpx.post(server + "/v1/plan/trajectory", json={"points": points, **fine}, timeout=120).status_code
+        == 200
+    )
