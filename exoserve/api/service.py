@@ -623,8 +623,9 @@ class Service:
         is not changed). ``deadline``: as :meth:`plan` (both plans of an opening message).
 
         Raises:
-            InputError: no t, t not after the session's last, a posture or q out of range, and
-                as :meth:`plan`."""
+            InputError: no t, t not after the session's last, a posture or q out of range, a
+                posture on a message that does not open the session, a hand motion that leaves
+                the workspace (:meth:`Renderer.step`), and as :meth:`plan`."""
         frame = req.render
         if frame is None:
             raise ValueError("Service.render needs a message with render")
@@ -651,6 +652,12 @@ class Service:
                 raise
         else:
             assert state is not None
+            if frame.posture is not None:  # it would be ignored: only an opening sets the reference
+                raise InputError(
+                    f"render.posture: the {req.arm} arm's session is open and keeps the reference "
+                    "posture it opened with; send render.restart: true to open it anew at this "
+                    "posture, or leave posture out"
+                )
             if state.t_last is not None and not req.t > state.t_last:
                 raise InputError(
                     f"t: {req.t:g} s is not after the rendering session's last t on the {req.arm} "
@@ -751,15 +758,24 @@ class Service:
         left = time_limit if seconds is None else seconds
         max_rate = self.exo.config.valves.max_rate
         planner = self._planner(req.arm, to_wearer(self.exo.config, req.wearer))
+        if req.mode != "guide" and "valve_lead" in req.model_fields_set:
+            raise InputError("valve_lead: only mode guide leads the valves; set mode: guide, or leave it out")
         guide = self._guide(req, pts, planner) if req.mode == "guide" else None
         return TrajectoryJob(planner, pts, req, cost, point_seconds, left, max_rate, time_limit, guide)
 
     def _guide(self, req: schemas.TrajectoryRequest, pts: list[TrajectoryPoint], planner: Planner) -> Guide:
         """Mode ``guide``'s planner of the request's path (checked: t on every point, no
-        hand_force, at least three points, no band).
+        hand_force, no previous or pressure_weight, at least three points, no band).
 
         Raises:
             InputError and its children."""
+        ignored = {  # fields a guided path does not use: refused, not silently dropped
+            "previous": "the first point's valves are taken to be at its plan (start from rest there)",
+            "pressure_weight": "a guided point is planned with the parameter file's weight",
+        }
+        for name, why in ignored.items():
+            if getattr(req, name) is not None:
+                raise InputError(f"{name}: mode guide does not take it ({why}); leave {name} out")
         for i, p in enumerate(req.points):
             if p.t is None:
                 raise InputError(f"points[{i}].t: mode guide needs t [s] on every point (a timed path)")
