@@ -485,6 +485,13 @@ def _guide(args: argparse.Namespace) -> int:
         except ValueError:
             raise InputError(f"--direction: three numbers x,y,z expected, got {args.direction!r}") from None
     options: dict = {}
+    if args.posture is not None:
+        try:
+            options["posture"] = [float(v) for v in args.posture.split(",")]
+        except ValueError:
+            raise InputError(
+                f"--posture: four angles q1,q2,q3,q4 [rad] expected, got {args.posture!r}"
+            ) from None
     for key in ("arm", "wearer"):
         if getattr(args, key) is not None:
             options[key] = getattr(args, key)
@@ -932,9 +939,10 @@ def build_parser() -> argparse.ArgumentParser:
         "guide",
         "robot in charge, planned offline: a timed path's pressures and valve commands (CSV and JSON)",
         "TRAJECTORY_FILE is a /v1/plan/trajectory body (JSON, mode guide) or a CSV t,q1,q2,q3,q4 "
-        "[s, rad] with --stiffness and --direction. Each point's pressures hold the arm there with "
-        "that stiffness, the path's dynamics fed forward; the commands lead the valves' lag "
-        "(docs/api.md, mode guide). Writes PREFIX.csv and PREFIX.json.",
+        "[s, rad] or t,x,y,z [s, m: hand positions, robot frame, turned into joint angles by the "
+        "inverse kinematics toward --posture] with --stiffness and --direction. Each point's "
+        "pressures hold the arm there with that stiffness, the path's dynamics fed forward; the "
+        "commands lead the valves' lag (docs/api.md, mode guide). Writes PREFIX.csv and PREFIX.json.",
     )
     gd.add_argument("trajectory", metavar="TRAJECTORY_FILE", help="the path (.json body, or .csv)")
     gd.add_argument("--stiffness", type=float, help="CSV: the guidance stiffness [N/m] along --direction")
@@ -943,6 +951,11 @@ def build_parser() -> argparse.ArgumentParser:
     gd.add_argument(
         "--wearer",
         help="a [wearer] profile of the parameter file (default: the body's, else the file's default)",
+    )
+    gd.add_argument(
+        "--posture",
+        help="CSV of hand positions: q1,q2,q3,q4 [rad], the preferred posture of the redundant joint "
+        "(default: the middle of the actuation ranges)",
     )
     gd.add_argument("--no-valve-lead", action="store_true", help="command each point's plan itself")
     gd.add_argument("--config", help="model parameter TOML (default: the packaged one)")

@@ -247,11 +247,16 @@ def _customise_openapi(app: FastAPI, settings: ServiceSettings) -> None:
             components.setdefault(name, body)
         # Angles within RANGE_TOLERANCE of a bound are accepted (degree round trips).
         _bound_items(components["KinematicsRequest"]["properties"]["q"], limits, RANGE_TOLERANCE)
-        for name in ("StiffnessRequest", "PlanRequest", "StreamRequest", "TrajectoryPoint"):
+        for name in ("StiffnessRequest", "PlanRequest", "StreamRequest"):
             _bound_items(components[name]["properties"]["q"], actuation, RANGE_TOLERANCE)
-        for option in components["RenderFrame"]["properties"]["posture"].get("anyOf", []):
-            if option.get("type") == "array":  # the rendering session's posture reference
-                _bound_items(option, actuation, RANGE_TOLERANCE)
+        for name, field in (
+            ("RenderFrame", "posture"),
+            ("TrajectoryPoint", "q"),
+            ("TrajectoryRequest", "posture"),
+        ):
+            for option in components[name]["properties"][field].get("anyOf", []):
+                if option.get("type") == "array":  # optional angles (a posture reference, mode guide's q)
+                    _bound_items(option, actuation, RANGE_TOLERANCE)
         pressure = [[p_min, p_max]] * len(actuation)
         for name, field in (
             ("StiffnessRequest", "pressure_a"),

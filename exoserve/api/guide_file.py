@@ -1,13 +1,15 @@
 """``exoserve guide``'s work: a trajectory file planned in guide mode, its answer as CSV and JSON.
 
 The file is a ``/v1/plan/trajectory`` body (JSON; ``mode`` guide implied) or a CSV of the
-path with the header ``t,q1,q2,q3,q4`` (times [s], joint angles [rad]) and the guidance
+path with the header ``t,q1,q2,q3,q4`` (times [s], joint angles [rad]) or ``t,x,y,z`` (times
+[s], hand positions [m], robot frame: the service's inverse kinematics gives their joint
+angles, toward the request's ``posture``) and the guidance
 stiffness given apart (a stiffness [N/m] along a direction, robot frame). Either is checked as
 the service checks a request (the same schema and the same messages), planned as the service
 plans it (:meth:`~exoserve.api.service.Service.trajectory_job`, with no time limit: the answer
 is the one the service gives with a long enough limit) and written as ``PREFIX.json`` (the
-answer) and ``PREFIX.csv`` (one row per point: t [s], status, the plan's pressures [kPa], the
-commands [kPa], the feedforward [N m]). Plain Python: no web framework.
+answer) and ``PREFIX.csv`` (one row per point: t [s], status, the joint angles [rad], the
+plan's pressures [kPa], the commands [kPa], the feedforward [N m]). Plain Python: no web framework.
 """
 
 from __future__ import annotations
@@ -26,8 +28,9 @@ from exoserve.api.service import Service
 from exoserve.api.validation import validation_errors
 from exoserve.errors import InputError
 
-# The CSV path's columns: times [s], joint angles [rad].
+# The CSV path's columns: times [s], joint angles [rad]; or times [s], hand positions [m].
 PATH_COLUMNS = ["t", "q1", "q2", "q3", "q4"]
+HAND_COLUMNS = ["t", "x", "y", "z"]
 # No time limit for offline work [s] (the request's, in the service).
 OFFLINE_SECONDS = 1e9
 
@@ -76,8 +79,13 @@ def _csv_points(text: str, name: str, stiffness: float | None, direction: list[f
     if stiffness is None or direction is None:
         raise InputError("a CSV path needs the guidance stiffness: --stiffness K (N/m) and --direction x,y,z")
     rows = list(csv.reader(io.StringIO(text)))
-    if not rows or [c.strip() for c in rows[0]] != PATH_COLUMNS:
-        raise InputError(f"{name}: the first line must be {','.join(PATH_COLUMNS)} (t [s], q [rad])")
+    header = [c.strip() for c in rows[0]] if rows else []
+    if header not in (PATH_COLUMNS, HAND_COLUMNS):
+        raise InputError(
+            f"{name}: the first line must be {','.join(PATH_COLUMNS)} (t [s], q [rad]) or "
+            f"{','.join(HAND_COLUMNS)} (t [s], hand position [m])"
+        )
+    key = "q" if header == PATH_COLUMNS else "hand"
     target = {"kind": "direction", "direction": [float(v) for v in direction], "stiffness": float(stiffness)}
     points = []
     for i, row in enumerate(rows[1:], start=2):
@@ -87,9 +95,9 @@ def _csv_points(text: str, name: str, stiffness: float | None, direction: list[f
             values = [float(v) for v in row]
         except ValueError:
             raise InputError(f"{name}: line {i}: numbers expected, got {','.join(row)}") from None
-        if len(values) != len(PATH_COLUMNS):
-            raise InputError(f"{name}: line {i}: {len(PATH_COLUMNS)} numbers expected, got {len(values)}")
-        points.append({"t": values[0], "q": values[1:], "target": target})
+        if len(values) != len(header):
+            raise InputError(f"{name}: line {i}: {len(header)} numbers expected, got {len(values)}")
+        points.append({"t": values[0], key: values[1:], "target": target})
     return points
 
 
@@ -112,7 +120,7 @@ def write_guide(answer: dict, prefix: str | Path) -> tuple[Path, Path]:
     if any(not needed <= set(point) for point in answer["points"]):
         raise InputError("fields: the CSV needs status, pressure_a and pressure_b in every point's answer")
     header = ["t", "status"]
-    for name in ("pressure_a", "pressure_b", "command_a", "command_b", "torque_feedforward"):
+    for name in ("q", "pressure_a", "pressure_b", "command_a", "command_b", "torque_feedforward"):
         header += [f"{name}_{j}" for j in range(1, 5)]
     out = io.StringIO()
     w = csv.writer(out, lineterminator="\n")
@@ -120,6 +128,7 @@ def write_guide(answer: dict, prefix: str | Path) -> tuple[Path, Path]:
     for i, point in enumerate(answer["points"]):
         row = [guide["t"][i], point["status"]]
         for values in (
+            guide["q"][i],
             point["pressure_a"],
             point["pressure_b"],
             guide["command_a"][i],

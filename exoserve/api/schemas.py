@@ -248,7 +248,17 @@ class StreamRequest(PlanRequest):
 
 
 class TrajectoryPoint(_Request):
-    q: Vec4 = Field(description="joint angles [rad]")
+    q: Vec4 | None = Field(
+        None, description="joint angles [rad]; required, except with mode guide, where hand may stand for it"
+    )
+    hand: Vec3 | None = Field(
+        None,
+        description="mode guide only, instead of q: the hand position [m] in the request's frame; "
+        "its joint angles are the inverse kinematics toward the request's posture, warm-started "
+        "from the point before (the redundant joint follows one branch). A point out of reach, "
+        "or a joint step between points beyond the parameter file's [planning] "
+        "guide_max_joint_step, is refused (422, naming the point)",
+    )
     target: Target
     hand_force: Vec3 | None = Field(None, description="force the device applies to the hand [N]")
     t: Finite | None = Field(None, description=_T_DOC.format(what="point"))
@@ -295,6 +305,12 @@ class TrajectoryRequest(_Request):
         description="guide only: true (default): each command leads the valves' first-order lag "
         "so that they reach the next point's plan at its t; false: each point's plan is its "
         "command",
+    )
+    posture: Vec4 | None = Field(
+        None,
+        description="guide only, for points given by hand: the preferred posture [rad] toward "
+        "which the inverse kinematics resolves the redundant joint; default: the first point's "
+        "q if it has one, else the middle of the actuation ranges",
     )
     wearer: WearerChoice | None = None
     points: list[TrajectoryPoint] = Field(min_length=1, description="points in order")
@@ -534,6 +550,10 @@ class StreamError(_Response):
 
 class GuideAnswer(_Response):
     t: list[float] = Field(description="each point's t [s]")
+    q: list[list[float]] = Field(
+        description="each point's joint angles [rad]: the given q, or the inverse kinematics of "
+        "the given hand position"
+    )
     command_a: list[list[float]] = Field(
         description="each point's command for bundles a [kPa], to send at its t and hold until "
         "the next point's (the last point: its own plan)"

@@ -33,8 +33,10 @@ from exoserve.model.frames import (
 from exoserve.model.wearer import SEGMENT_SOURCE, SUPPORT_MEANING, resolve_wearer, wearer_info
 from exoserve.planning import targets
 from exoserve.planning.guidance import Guide, GuidedPath, ValveModel
+from exoserve.planning.hand_path import joints_of_hand_path
 from exoserve.planning.planner import OBJECTIVES, Planner, PlanResult, Previous, TrajectoryPoint
 from exoserve.planning.plans import STATUS_MEANINGS
+from exoserve.planning.posture import ReferencePosture
 from exoserve.planning.rate_limit import RateLimit
 from exoserve.planning.render import Frame, Intent, Renderer, SessionState, ValveLead, copy_state
 from exoserve.stiffness.exoskeleton import Exoskeleton
@@ -294,6 +296,7 @@ def guide_answer(guide: Guide, n: int) -> dict:
     a, b = guide.commands()
     return {
         "t": [p.t for p in guide.points[:n]],
+        "q": guide.path.q[:n].tolist(),
         "command_a": a[:n].tolist(),
         "command_b": b[:n].tolist(),
         "torque_feedforward": [p.feedforward.tolist() for p in guide.points[:n]],
@@ -733,6 +736,8 @@ class Service:
                         f"{last_t[1]:g} s: t must increase along the trajectory"
                     )
                 last_t = (i, p.t)
+        planner = self._planner(req.arm, to_wearer(self.exo.config, req.wearer))
+        qs = self._joint_angles(req, planner)
         pts = []
         converted: dict[tuple, targets.Target] = {}  # one conversion per distinct target (frozen)
         for i, p in enumerate(req.points):
@@ -743,16 +748,61 @@ class Service:
                     target = to_target(p.target, req.frame)
                     if key is not None:
                         converted[key] = target
-                pts.append(TrajectoryPoint(np.array(p.q), target, _optional_vec(p.hand_force, req.frame)))
+                pts.append(TrajectoryPoint(qs[i], target, _optional_vec(p.hand_force, req.frame)))
             except InputError as exc:
                 exc.args = (f"point {i}: {exc}",)
                 raise
         time_limit = self.settings.max_request_seconds
         left = time_limit if seconds is None else seconds
         max_rate = self.exo.config.valves.max_rate
-        planner = self._planner(req.arm, to_wearer(self.exo.config, req.wearer))
         guide = self._guide(req, pts, planner) if req.mode == "guide" else None
         return TrajectoryJob(planner, pts, req, cost, point_seconds, left, max_rate, time_limit, guide)
+
+    def _joint_angles(self, req: schemas.TrajectoryRequest, planner: Planner) -> list[np.ndarray]:
+        """Each point's joint angles [rad]: its q, or (mode guide) the inverse kinematics of its
+        hand position toward the request's posture (:mod:`exoserve.planning.hand_path`).
+
+        Raises:
+            InputError: a point with neither q nor hand, or both, or hand outside mode guide; a
+                hand position out of reach; a jump between points."""
+        by_hand = [i for i, p in enumerate(req.points) if p.hand is not None]
+        for i, p in enumerate(req.points):
+            if p.hand is not None and req.mode != "guide":
+                raise InputError(f"points[{i}].hand: hand positions are for mode guide; give q [rad]")
+            if p.hand is not None and p.q is not None:
+                raise InputError(f"points[{i}]: give q [rad] or hand [m], not both")
+            if p.hand is None and p.q is None:
+                raise InputError(
+                    f"points[{i}].q: give the joint angles q [rad]"
+                    + (" or the hand position hand [m]" if req.mode == "guide" else "")
+                )
+        if req.posture is not None and req.mode != "guide":
+            raise InputError("posture: the preferred posture is for mode guide's hand positions")
+        if not by_hand:
+            return [np.array(p.q, float) for p in req.points]
+        joints = planner.arm.joints
+        if req.posture is not None:
+            preferred = np.array(req.posture, float)
+            if np.any(preferred < joints.qmin) or np.any(preferred > joints.qmax):
+                raise InputError(
+                    f"posture: {np.round(np.degrees(preferred), 3).tolist()} deg is outside the actuation "
+                    f"ranges {np.round(np.degrees(joints.qmin), 3).tolist()} .. "
+                    f"{np.round(np.degrees(joints.qmax), 3).tolist()} deg"
+                )
+        elif req.points[0].q is not None:
+            preferred = np.array(req.points[0].q, float)
+        else:
+            preferred = 0.5 * (joints.qmin + joints.qmax)
+        hands = np.array([_vec(p.hand, req.frame) if p.hand is not None else np.zeros(3) for p in req.points])
+        fixed = {i: np.array(p.q, float) for i, p in enumerate(req.points) if p.q is not None}
+        q = joints_of_hand_path(
+            ReferencePosture(planner.arm, preferred),
+            hands,
+            preferred,
+            self.exo.config.planning.guide_max_joint_step,
+            fixed,
+        )
+        return list(q)
 
     def _guide(self, req: schemas.TrajectoryRequest, pts: list[TrajectoryPoint], planner: Planner) -> Guide:
         """Mode ``guide``'s planner of the request's path (checked: t on every point, no
@@ -773,7 +823,7 @@ class Service:
         )
         path = GuidedPath(
             np.array([p.t for p in req.points], float),
-            np.array([p.q for p in req.points]),
+            np.array([p.q for p in pts]),
             [p.target for p in pts],
         )
         return Guide(

@@ -100,6 +100,9 @@ class PlanningConfig(_Strict):
     # N m/rad: every plan of the full model keeps the smallest eigenvalue of
     # K = diag(Kq) + H at least this large (a stable equilibrium with a margin).
     stability_margin: NonNegative = 0.0
+    # rad: a guided path of hand positions whose IK moves a joint by more than this from one
+    # point to the next is refused (a jump of the redundant joint, which no guidance follows).
+    guide_max_joint_step: Positive = 0.2
 
 
 class DynamicsConfig(_Strict):

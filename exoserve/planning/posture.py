@@ -46,21 +46,39 @@ class ReferencePosture:
         return data.oMf[self.frame_id].translation, jac
 
     def solve(
-        self, x: np.ndarray, start: np.ndarray, preferred: np.ndarray | None = None
+        self,
+        x: np.ndarray,
+        start: np.ndarray,
+        preferred: np.ndarray | None = None,
+        iterations: int | None = None,
+        step_tolerance: float = -1.0,
+        max_move: float | None = None,
     ) -> tuple[np.ndarray, float]:
         """(q_ref [rad], residual |X(q_ref) - x| [m]) from ``start`` [rad] for hand position x [m],
-        toward ``preferred`` [rad] (default: the one given at construction)."""
+        toward ``preferred`` [rad] (default: the one given at construction); at most
+        ``iterations`` steps (default: the construction's), fewer once a step moves no joint by
+        more than ``step_tolerance`` [rad] (default: never); ``max_move`` [rad]: each step
+        scaled down so that no joint moves more (a trust region for far starts; default: none)."""
         pref = self.preferred if preferred is None else preferred
         q = np.minimum(np.maximum(np.asarray(start, float), self.lower), self.upper)
         free = np.ones(q.size, bool)
-        for _ in range(self.iterations):
+        for _ in range(self.iterations if iterations is None else iterations):
             position, jac = self.hand(q)
             jac = jac * free  # joints held at a range end take no part
             pinv = jac.T @ np.linalg.inv(jac @ jac.T + self._damp)
             null = (self._eye_q - pinv @ jac) * free
-            q_new = q + pinv @ (x - position) + null @ (pref - q)
+            step = pinv @ (x - position) + null @ (pref - q)
+            if max_move is not None:
+                largest = float(np.max(np.abs(step)))
+                if largest > max_move:
+                    step *= max_move / largest
+            q_new = q + step
             out = (q_new < self.lower) | (q_new > self.upper)
-            q = np.minimum(np.maximum(q_new, self.lower), self.upper)
+            q_new = np.minimum(np.maximum(q_new, self.lower), self.upper)
             free &= ~out  # a joint that hits a range end stays there (an active set)
+            moved = float(np.max(np.abs(q_new - q)))
+            q = q_new
+            if moved <= step_tolerance:
+                break
         position, _ = self.hand(q)
         return q, float(np.linalg.norm(x - position))

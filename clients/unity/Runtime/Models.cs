@@ -364,7 +364,10 @@ namespace Exoserve
     [Preserve]
     public class TrajectoryPoint
     {
-        [JsonProperty("q")] public double[] Q;
+        [JsonProperty("q", NullValueHandling = NullValueHandling.Ignore)] public double[] Q;
+        // m, mode "guide" only, instead of Q: the hand position (request frame); the service's IK
+        // toward the request's Posture gives its joint angles (GuideAnswer.Q)
+        [JsonProperty("hand", NullValueHandling = NullValueHandling.Ignore)] public double[] Hand;
         [JsonProperty("target")] public Target Target;
         [JsonProperty("hand_force", NullValueHandling = NullValueHandling.Ignore)] public double[] HandForce;
         // s, the client's clock: with the previous point's t, no more pressure change than the
@@ -390,6 +393,8 @@ namespace Exoserve
         /// timed path (t on every point, at least 3), the answer's Guide the commands to send.</summary>
         [JsonProperty("mode")] public string Mode = "plan";
         [JsonProperty("valve_lead")] public bool ValveLead = true;  // guide: the commands lead the valves' lag
+        // rad, guide with Hand points: the preferred posture of the redundant joint (null: the service's default)
+        [JsonProperty("posture", NullValueHandling = NullValueHandling.Ignore)] public double[] Posture;
     }
 
     /// <summary>A guided trajectory's commands (mode "guide"): per point, what to send at its t and
@@ -398,6 +403,7 @@ namespace Exoserve
     public class GuideAnswer
     {
         [JsonProperty("t")] public List<double> T;                        // s, each point's t
+        [JsonProperty("q")] public List<double[]> Q;                      // rad, each point's joint angles (the IK's for Hand points)
         [JsonProperty("command_a")] public List<double[]> CommandA;       // kPa, 4 per point
         [JsonProperty("command_b")] public List<double[]> CommandB;       // kPa, 4 per point
         [JsonProperty("torque_feedforward")] public List<double[]> TorqueFeedforward;  // N m

@@ -54,6 +54,10 @@ class GuideAnswer(Answer):
     """
     the same for bundles b [kPa]
     """
+    q: Annotated[list[list[float]], Field(title="Q")]
+    """
+    each point's joint angles [rad]: the given q, or the inverse kinematics of the given hand position
+    """
     t: Annotated[list[float], Field(title="T")]
     """
     each point's t [s]

@@ -239,6 +239,30 @@ class Client(_Base):
         body = _guide_body(t, q, target, valve_lead, options)
         return self._call("POST", "/v1/plan/trajectory", body, models.Trajectory)
 
+    def guide_hand(
+        self,
+        t: Iterable[float],
+        hand: Iterable[Iterable[float]],
+        target: Target | Sequence[Target],
+        *,
+        posture: Iterable[float] | None = None,
+        valve_lead: bool = True,
+        **options: Any,
+    ) -> models.Trajectory:
+        """:meth:`guide` along a timed path of hand positions [m] (in the request's ``frame``)
+        instead of joint angles: the service turns them into joint angles by its inverse
+        kinematics toward ``posture`` [rad] (the redundant joint's preference; default the
+        middle of the actuation ranges), point after point, and answers them in
+        ``guide.q`` [rad]. A point out of reach, or a jump of the joints between points, is
+        refused (:class:`~exoserve_client.errors.InvalidRequest`, naming the point)."""
+        body = _guide_body(
+            t, hand, target, valve_lead, {**options, "deadline_ms": None}, posture=posture, by_hand=True
+        )
+        if options.get("deadline_ms", "max") == "max":
+            options["deadline_ms"] = self.max_deadline_ms()
+        body = _guide_body(t, hand, target, valve_lead, options, posture=posture, by_hand=True)
+        return self._call("POST", "/v1/plan/trajectory", body, models.Trajectory)
+
     def max_deadline_ms(self) -> float | None:
         """The longest ``deadline_ms`` the service allows [ms] (asked once; None from a
         service that does not say)."""
@@ -380,6 +404,25 @@ class AsyncClient(_Base):
         body = _guide_body(t, q, target, valve_lead, options)
         return await self._call("POST", "/v1/plan/trajectory", body, models.Trajectory)
 
+    async def guide_hand(
+        self,
+        t: Iterable[float],
+        hand: Iterable[Iterable[float]],
+        target: Target | Sequence[Target],
+        *,
+        posture: Iterable[float] | None = None,
+        valve_lead: bool = True,
+        **options: Any,
+    ) -> models.Trajectory:
+        """Guidance along hand positions [m] (see :meth:`Client.guide_hand`)."""
+        body = _guide_body(
+            t, hand, target, valve_lead, {**options, "deadline_ms": None}, posture=posture, by_hand=True
+        )
+        if options.get("deadline_ms", "max") == "max":
+            options["deadline_ms"] = await self.max_deadline_ms()
+        body = _guide_body(t, hand, target, valve_lead, options, posture=posture, by_hand=True)
+        return await self._call("POST", "/v1/plan/trajectory", body, models.Trajectory)
+
     async def max_deadline_ms(self) -> float | None:
         """The longest ``deadline_ms`` the service allows [ms] (asked once; None from a
         service that does not say)."""
@@ -435,9 +478,10 @@ def _stiffness_body(
     return body
 
 
-def _trajectory_body(points, fields, options: dict) -> dict:
+def _trajectory_body(points, fields, options: dict, by_hand: bool = False) -> dict:
     """The body of a trajectory request; a wrong argument is an :class:`ArgumentError` naming
-    it (the point's index for a point)."""
+    it (the point's index for a point). ``by_hand``: the points are (hand position [m],
+    target) pairs (mode guide)."""
     unknown = sorted(set(options) - _PLAN_OPTIONS)
     if unknown:
         raise errors.ArgumentError(
@@ -462,7 +506,10 @@ def _trajectory_body(points, fields, options: dict) -> dict:
                 f"points[{i}]: the target must be a dict such as exoserve_client.targets.band(...), "
                 f"got {target!r}"
             )
-        body["points"].append({"q": vector(q, 4, f"points[{i}].q"), "target": dict(target)})
+        if by_hand:
+            body["points"].append({"hand": vector(q, 3, f"points[{i}].hand"), "target": dict(target)})
+        else:
+            body["points"].append({"q": vector(q, 4, f"points[{i}].q"), "target": dict(target)})
     if fields is not None:
         if isinstance(fields, str):
             raise errors.ArgumentError(f"fields must be a list of field names, not the string {fields!r}")
@@ -470,28 +517,31 @@ def _trajectory_body(points, fields, options: dict) -> dict:
     return body
 
 
-def _guide_body(t: Any, q: Any, target: Any, valve_lead: bool, options: dict) -> dict:
+def _guide_body(
+    t: Any, q: Any, target: Any, valve_lead: bool, options: dict, posture: Any = None, by_hand: bool = False
+) -> dict:
     """The body of a guided trajectory (``mode: "guide"``); a wrong argument is an
-    :class:`ArgumentError` naming it."""
+    :class:`ArgumentError` naming it. ``by_hand``: q holds hand positions [m]."""
     q, times = _listed(q), _listed(t)
+    name, what = ("hand", "hand positions [m]") if by_hand else ("q", "joint angles [rad]")
     if not isinstance(times, list) or not isinstance(q, list):
-        raise errors.ArgumentError(
-            "t and q must be sequences: times [s] and joint angles [rad], one per point"
-        )
+        raise errors.ArgumentError(f"t and {name} must be sequences: times [s] and {what}, one per point")
     if len(times) != len(q):
         raise errors.ArgumentError(
-            f"t has {len(times)} times but q has {len(q)} points: give one t per point"
+            f"t has {len(times)} times but {name} has {len(q)} points: give one t per point"
         )
     targets = list(target) if isinstance(target, list | tuple) else [target] * len(q)
     if len(targets) != len(q):
         raise errors.ArgumentError(f"{len(targets)} targets for {len(q)} points: give one, or one per point")
     if not isinstance(valve_lead, bool):
         raise errors.ArgumentError(f"valve_lead must be true or false, got {valve_lead!r}")
-    body = _trajectory_body(list(zip(q, targets, strict=True)), None, options)
+    body = _trajectory_body(list(zip(q, targets, strict=True)), None, options, by_hand)
     for i, (point, ti) in enumerate(zip(body["points"], times, strict=True)):
         point["t"] = vector([ti], 1, f"t[{i}]")[0]
     body["mode"] = "guide"
     body["valve_lead"] = valve_lead
+    if posture is not None:
+        body["posture"] = vector(posture, 4, "posture")
     return body
 
 
