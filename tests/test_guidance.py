@@ -163,12 +163,15 @@ def scenes():
 def test_the_simulated_relaxed_wearer_is_carried_along_the_path(scenes, leg):
     """Issue 30's aims in the closed-loop simulator: at 2 s and 1 s per leg (with the valve
     lead) the hand is within 1 cm RMS and 2 cm worst of the path, every joint stays in its
-    actuation range, and the muscles do no more work than the path needs beyond 2 %."""
+    actuation range, and the muscles do no more work than the path needs beyond 2 %; of what they
+    do beyond it, none is dissipated: it is all left in the arm at the end (its potential and
+    kinetic energy against the start's), within 0.1 % of the path's work."""
     _, s = scenes.run("relaxed", leg)
     assert s.hand_rms_error_m <= 0.01 and s.hand_max_error_m <= 0.02, s
     assert s.range_margin_deg > 0.0
     assert s.peak_rate_kpa_s <= s.valve_max_rate_kpa_s
     assert s.excess_work_j <= 0.02 * s.path_work_j, s
+    assert s.excess_work_j - s.end_energy_j <= 1e-3 * s.path_work_j, s
 
 
 def test_a_resisting_wearer_moves_the_hand_as_the_guidance_stiffness_predicts(scenes):
@@ -181,7 +184,7 @@ def test_a_resisting_wearer_moves_the_hand_as_the_guidance_stiffness_predicts(sc
 
 @pytest.fixture(scope="module")
 def live():
-    proc, url = start_server(port=18417)  # (this helper's port range)
+    proc, url = start_server()  # a free loopback port
     yield url
     stop_server(proc)
 

@@ -18,8 +18,10 @@ run) simulates it with one of three wearers, as the user's force on the hand F_u
 at the cuffs (F_u [N]), the peak pressures and pressure rates against the valves' limits, the
 joints' least margin to their actuation ranges [deg], the energy (the muscles' work against the
 path's: :math:`\int \tau_m \cdot \dot q\,dt` of the run against
-:math:`\int (M\ddot q + C\dot q + D\dot q + G)\cdot\dot q\,dt` along the path itself [J]) and the
-plan's statuses; for the resisting wearer, the error the plan's stiffness predicts,
+:math:`\int (M\ddot q + C\dot q + D\dot q + G)\cdot\dot q\,dt` along the path itself [J],
+and what of the difference is left in the arm at the run's end: its potential and kinetic energy
+there against the start's [J], the path itself ending where it starts) and the plan's
+statuses; for the resisting wearer, the error the plan's stiffness predicts,
 :math:`e = (K_c + K_w I)^{-1} K_w (X_{path} - X_w)` at each frame, against the measured one.
 """
 
@@ -29,6 +31,7 @@ import copy
 from dataclasses import asdict, dataclass
 
 import numpy as np
+import pinocchio as pin
 
 from exoserve.planning.guidance import Guide, GuidedPath, GuidedPlan, ValveModel, minimum_jerk
 from exoserve.planning.targets import DirectionTarget
@@ -140,6 +143,7 @@ class GuidedSummary:
     muscle_work_j: float
     path_work_j: float
     excess_work_j: float
+    end_energy_j: float
     predicted_rms_error_m: float | None
     error_to_prediction: float | None
     clipped_commands: int
@@ -271,6 +275,15 @@ class GuidedScenes:
         )
         muscle_work = float(np.sum(work))
         path_work = float(np.trapezoid(need, path.t))
+        # what the excess left in the arm: its potential and kinetic energy at the run's end
+        # against its start (the path's own end is its start: none there)
+        v_end = (trace.q[-1] - trace.q[-2]) / dt
+        model, data = dyn.model, dyn.data
+        end_energy = float(
+            pin.computePotentialEnergy(model, data, trace.q[-1])
+            + pin.computeKineticEnergy(model, data, trace.q[-1], v_end)
+            - pin.computePotentialEnergy(model, data, trace.q[0])
+        )
         predicted = ratio = None
         if wearer == "resisting":
             x_w = x_path[0]
@@ -305,6 +318,7 @@ class GuidedScenes:
             muscle_work_j=muscle_work,
             path_work_j=path_work,
             excess_work_j=muscle_work - path_work,
+            end_energy_j=end_energy,
             predicted_rms_error_m=predicted,
             error_to_prediction=ratio,
             clipped_commands=plan.clipped,
@@ -317,7 +331,7 @@ def format_guided(rows: list[GuidedSummary]) -> str:
     rates [kPa/s], energy [mJ])."""
     head = (
         "wearer     leg_s lead ff  hand_rms_mm hand_max_mm joint_rms_deg joint_max_deg cuff_rms_N "
-        "cuff_max_N p_min..p_max_kPa peak_rate/limit_kPa_s range_margin_deg muscle/path_mJ "
+        "cuff_max_N p_min..p_max_kPa peak_rate/limit_kPa_s range_margin_deg muscle/path/left_mJ "
         "err/predicted clipped statuses"
     )
     lines = [head]
@@ -330,7 +344,8 @@ def format_guided(rows: list[GuidedSummary]) -> str:
             f"{r.cuff_rms_force_n:10.2f} {r.cuff_max_force_n:10.2f} "
             f"{r.least_pressure_kpa:6.1f}..{r.peak_pressure_kpa:6.1f} "
             f"{r.peak_rate_kpa_s:8.0f}/{r.valve_max_rate_kpa_s:.0f} {r.range_margin_deg:16.2f} "
-            f"{1e3 * r.muscle_work_j:7.2f}/{1e3 * r.path_work_j:.2f} {ratio:>13} {r.clipped_commands:7d} "
+            f"{1e3 * r.muscle_work_j:7.2f}/{1e3 * r.path_work_j:.2f}/{1e3 * r.end_energy_j:.2f} "
+            f"{ratio:>13} {r.clipped_commands:7d} "
             + ",".join(f"{k}:{v}" for k, v in sorted(r.plan_statuses.items()))
         )
     return "\n".join(lines)
