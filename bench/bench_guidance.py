@@ -1,13 +1,15 @@
 """Offline guidance of a long exercise in-process (issue 30: 1000 points <= 1 s is the aim).
 
-Run: python bench/bench_guidance.py [--points N] [--repeats R] [--wearer PROFILE] [--cpu K]
+Run: python bench/bench_guidance.py [--points N] [--repeats R] [--wearer PROFILE] [--cpu K] [--hand]
 
 The gymnastics path (40, 15, 45, 10) deg <-> (65, 20, 65, 20) deg by minimum jerk, 2 s per leg,
 repeated until N points at the controller's frame rate (90 Hz: 1000 points are 11.1 s), with
 100 N/m along the path's chord; planned R times by exoserve.planning.guidance.Guide (the
 feedforward and the valve lead on; every plan on its work budget). Prints the wall-clock and
 the CPU time of the whole plan (median, p99, max over the repeats) and per point, the statuses
-and the commands clipped at the supply range. ``--cpu K`` pins the process to core K.
+and the commands clipped at the supply range. ``--cpu K`` pins the process to core K. ``--hand``:
+the path given as hand positions [m] instead, each plan then including their inverse
+kinematics toward the path's first posture (exoserve.planning.hand_path).
 """
 
 from __future__ import annotations
@@ -25,7 +27,9 @@ sys.path.append(str(ROOT))
 
 from exoserve.model.config import load_config  # noqa: E402
 from exoserve.planning.guidance import Guide, GuidedPath, ValveModel, minimum_jerk  # noqa: E402
+from exoserve.planning.hand_path import joints_of_hand_path  # noqa: E402
 from exoserve.planning.planner import Planner  # noqa: E402
+from exoserve.planning.posture import ReferencePosture  # noqa: E402
 from exoserve.planning.targets import DirectionTarget  # noqa: E402
 from exoserve.stiffness.exoskeleton import Exoskeleton  # noqa: E402
 from exoserve.stiffness.inverse_dynamics import InverseDynamics  # noqa: E402
@@ -47,6 +51,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--wearer", default="male_75kg", help="a [wearer] profile, or none")
     ap.add_argument("--cpu", type=int, help="pin to this core")
+    ap.add_argument("--hand", action="store_true", help="give the path as hand positions (IK included)")
     args = ap.parse_args()
     if args.cpu is not None:
         os.sched_setaffinity(0, {args.cpu})
@@ -62,12 +67,22 @@ def main() -> None:
         np.radians([40.0, 15.0, 45.0, 10.0])
     )
     p = path(args.points, cfg.controller.frame_rate, chord / np.linalg.norm(chord))
-    Guide(planner, dyn, valves, p).plan()  # warm-up
+    hands = np.array([arm.chain.position(q) for q in p.q])
+    max_step = cfg.planning.guide_max_joint_step
+
+    def plan_once():
+        path_ = p
+        if args.hand:
+            q = joints_of_hand_path(ReferencePosture(arm, p.q[0]), hands, p.q[0], max_step)
+            path_ = GuidedPath(p.t, q, p.targets[0])
+        return Guide(planner, dyn, valves, path_).plan()
+
+    plan_once()  # warm-up
     wall, cpu = [], []
     plan = None
     for _ in range(args.repeats):
         w0, c0 = time.perf_counter(), time.process_time()
-        plan = Guide(planner, dyn, valves, p).plan()
+        plan = plan_once()
         wall.append(time.perf_counter() - w0)
         cpu.append(time.process_time() - c0)
     assert plan is not None
@@ -79,7 +94,8 @@ def main() -> None:
             f"({np.median(a) / args.points * 1e6:.0f} us per point at the median)"
         )
     print(
-        f"wearer {args.wearer}; statuses {plan.statuses}; commands clipped {plan.clipped}; "
+        f"{'hand positions (IK included)' if args.hand else 'joint angles'}; wearer {args.wearer}; "
+        f"statuses {plan.statuses}; commands clipped {plan.clipped}; "
         f"load {os.getloadavg()[0]:.1f}"
     )
 

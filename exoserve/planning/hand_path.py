@@ -25,15 +25,16 @@ from exoserve.errors import InputError
 from exoserve.planning.posture import ReferencePosture
 
 # The IK's residual [m] above which a hand position counts as out of reach (well below the
-# 1 mm the guided equilibria are checked to; the IK ends within nanometres where in reach).
+# 1 mm the guided equilibria are checked to; in reach the IK ends about 1e-8 m off, the
+# damped inverse's own residual).
 REACH_TOLERANCE = 1e-6
-# Gauss-Newton steps per solve [-]; the joint step [rad] below which a solve stops (1e-9 rad
-# moves the hand less than a nanometre); the largest step of any joint [rad] (a trust region,
-# for a start far from the solution); the solves per point [-] (each from the last one's
-# answer, with its range ends freed again, so a joint that touched a range end on the way
-# may leave it).
+# Gauss-Newton steps per solve [-]; the joint step [rad] below which a solve stops (1e-7 rad
+# moves the hand less than 0.1 um); the largest step of any joint [rad] (a trust region, for
+# a start far from the solution); the solves per point [-] (each from the last one's answer,
+# with its range ends freed again, so a joint that touched a range end on the way may leave
+# it).
 MAX_ITERATIONS = 100
-STEP_TOLERANCE = 1e-9
+STEP_TOLERANCE = 1e-7
 MAX_MOVE = 0.05
 ROUNDS = 5
 
