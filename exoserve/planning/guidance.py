@@ -320,14 +320,16 @@ class Guide:
             command = p + (want - p) / gain
         else:
             command = want.copy()
-        held = np.clip(command, v.p_min, v.p_max)
-        if np.any(np.abs(held - command) > CLIP_TOLERANCE):
+        # np.minimum / np.maximum: np.clip's result, at a fraction of its cost on 8 numbers
+        held = np.minimum(np.maximum(command, v.p_min), v.p_max)
+        if float(np.max(np.abs(held - command))) > CLIP_TOLERANCE:
             self.clipped += 1
         self._commands.append(held)
         # the valves after dt under that command: the lag (rate capped), within the supply
         decay = math.exp(-dt / v.time_constant)
-        change = np.clip((held - p) * (1.0 - decay), -v.max_rate * dt, v.max_rate * dt)
-        return np.clip(p + change, v.p_min, v.p_max)
+        reach = v.max_rate * dt
+        change = np.minimum(np.maximum((held - p) * (1.0 - decay), -reach), reach)
+        return np.minimum(np.maximum(p + change, v.p_min), v.p_max)
 
     def commands(self) -> tuple[np.ndarray, np.ndarray]:
         """(command_a, command_b) [kPa], (done, 4) each: each planned point's command, the

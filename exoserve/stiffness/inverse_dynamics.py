@@ -21,6 +21,8 @@ into joint ones at q: :math:`\dot q = J^+ \dot X`, :math:`\ddot q = J^+(\ddot X 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 
@@ -50,10 +52,14 @@ class InverseDynamics:
     def inertia_coriolis_damping_torque(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
         """M(q) a + C(q, v) v + D v [N m] at angles q [rad], velocities v [rad/s] and
         accelerations a [rad/s^2] (RNEA less the gravity torque; gravity is the planner's)."""
-        q, v, a = (np.asarray(x, float) for x in (q, v, a))
-        for name, x in (("q", q), ("v", v), ("a", a)):
-            if x.shape != (self.nq,) or not np.all(np.isfinite(x)):
-                raise ValueError(f"{name} must be {self.nq} finite numbers, got {x!r}")
+        q, v, a = np.asarray(q, float), np.asarray(v, float), np.asarray(a, float)
+        shape = (self.nq,)
+        # one cheap check first (a per-point call of offline guidance); the detailed one names
+        # what is wrong (a sum of huge finite numbers may overflow: then it finds nothing)
+        if not (q.shape == v.shape == a.shape == shape and math.isfinite(float(q.sum() + v.sum() + a.sum()))):
+            for name, x in (("q", q), ("v", v), ("a", a)):
+                if x.shape != shape or not np.all(np.isfinite(x)):
+                    raise ValueError(f"{name} must be {self.nq} finite numbers, got {x!r}")
         model, data = self.model, self.data
         tau = pin.rnea(model, data, q, v, a) - pin.computeGeneralizedGravity(model, data, q)
         return np.asarray(tau) + self.damping * v
