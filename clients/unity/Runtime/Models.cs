@@ -392,7 +392,9 @@ namespace Exoserve
         /// <summary>"plan" (default): each point on its own; "guide": robot in charge, the points a
         /// timed path (t on every point, at least 3), the answer's Guide the commands to send.</summary>
         [JsonProperty("mode")] public string Mode = "plan";
-        [JsonProperty("valve_lead")] public bool ValveLead = true;  // guide: the commands lead the valves' lag
+        // guide: the commands lead the valves' lag (null: the service's default, true); only mode
+        // "guide" takes it (the service refuses it on other modes), so it is sent only when set
+        [JsonProperty("valve_lead", NullValueHandling = NullValueHandling.Ignore)] public bool? ValveLead;
         // rad, guide with Hand points: the preferred posture of the redundant joint (null: the service's default)
         [JsonProperty("posture", NullValueHandling = NullValueHandling.Ignore)] public double[] Posture;
     }
