@@ -59,6 +59,9 @@ data:
     # plan of the full model keeps (about 0.5 N/m at the hand): no plan sits on the edge of
     # instability, where the hand would be soft in some other direction.
     stability_margin = 0.2
+    # ASSUMED: rad, the largest joint step between two points of a guided path of hand positions
+    # (mode guide with hand): a larger step of the IK is a jump of the redundant joint, refused.
+    guide_max_joint_step = 0.2
 
     # The arm in motion, for `exoserve simulate` (docs/simulation.md). Every value here is ASSUMED:
     # no measurement of the device's friction, valves or users stands behind them.
