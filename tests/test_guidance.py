@@ -18,7 +18,7 @@ import pytest
 
 from exoserve.errors import InputError, InvalidTarget, NonFiniteInput, ShapeError
 from exoserve.model.config import load_config
-from exoserve.planning.guidance import Guide, GuidedPath, ValveModel, minimum_jerk
+from exoserve.planning.guidance import Guide, GuidedPath, ValveModel, lead_share, minimum_jerk
 from exoserve.planning.planner import Planner
 from exoserve.planning.targets import BandTarget, DirectionTarget
 from exoserve.simulation.guided import GuidedScenes, exercise
@@ -66,6 +66,18 @@ def _felt(arm, q, pa, pb, c, push=0.05) -> tuple[np.ndarray, float]:
     return rest.position, 2.0 * push / float(c @ (plus.position - minus.position))
 
 
+def _on_target(plan, k=K) -> None:
+    """Every point's plan is ``ok`` or ``rate_limited`` (cut to the valves' reach: a bundle
+    falls toward the supply's floor no faster than the led lag lets it), and a cut plan still
+    holds its torque and gives the guidance stiffness along the target."""
+    assert set(plan.statuses) <= {"ok", "rate_limited"}, plan.statuses
+    for point in plan.points:
+        res = point.plan
+        if res.status == "rate_limited":
+            assert np.abs(res.torque_command - res.joint_torque).max() <= 1e-9
+            assert abs(float(res.achieved_along[0]) / k - 1.0) <= 1e-9
+
+
 def test_a_guided_plan_rests_at_each_point_with_the_guidance_stiffness(rig):
     """Quasi-static guidance (no feedforward): at each point the plan's natural equilibrium,
     found by nonlinear statics with the wearer's weight, is the point within 1 mm, and the
@@ -73,7 +85,7 @@ def test_a_guided_plan_rests_at_each_point_with_the_guidance_stiffness(rig):
     arm, planner, dyn, valves, c = rig
     path = _path(1.0, c)
     plan = Guide(planner, dyn, valves, path, feedforward=False).plan()
-    assert plan.statuses == {"ok": len(path)}
+    _on_target(plan)
     for i in range(0, len(path), 15):
         p = plan.points[i].plan
         x, k = _felt(arm, path.q[i], p.pressure_a, p.pressure_b, c)
@@ -88,7 +100,7 @@ def test_the_fed_forward_plan_holds_the_path_s_dynamics_and_rests_at_its_ends(ri
     arm, planner, dyn, valves, c = rig
     path = _path(1.0, c, exact=True)
     plan = Guide(planner, dyn, valves, path).plan()
-    assert plan.statuses == {"ok": len(path)}
+    _on_target(plan)
     for i in (0, len(path) - 1):
         p = plan.points[i].plan
         assert np.abs(plan.points[i].feedforward).max() < 1e-3  # still at the ends (minimum jerk)
@@ -108,27 +120,46 @@ def test_the_fed_forward_plan_holds_the_path_s_dynamics_and_rests_at_its_ends(ri
     assert np.abs(qdd[5:-5] - path.qdd[5:-5]).max() < 1e-2 * np.abs(path.qdd).max()
 
 
-def test_the_valves_reach_every_plan_under_the_leading_commands(rig):
-    """The valves' own model (exoserve.simulation.valves), commanded each point's command from
-    its t to the next's, has each point's plan at its t (where no command was clipped), and no
-    plan asks for more change than the valves make."""
+def test_the_valves_under_the_leading_commands_keep_each_interval_s_mean_on_the_plans(rig):
+    """The valves' own model (exoserve.simulation.valves, 200 steps an interval), commanded each
+    point's command from its t to the next's: it is at the guide's modelled state at every t,
+    that state is short of the plan by the lead's share a of the plan's change (no more), its
+    mean over each interval is the mean of the interval's two plans (to (a/2) of their second
+    difference), no command leaves the supply range or asks for more than the valves' rate.
+    Aimed at the plans themselves (the dead-beat lead), the mean would run ahead by a share a of
+    each change: the test can tell the two apart."""
     arm, planner, dyn, valves, c = rig
     path = _path(1.0, c)
     plan = Guide(planner, dyn, valves, path).plan()
+    assert plan.clipped == 0
     real = Valves(valves.time_constant, valves.max_rate, valves.p_min, valves.p_max)
-    p = np.concatenate([plan.points[0].plan.pressure_a, plan.points[0].plan.pressure_b])
+    plans = np.array([np.concatenate([p.plan.pressure_a, p.plan.pressure_b]) for p in plan.points])
     cmd = np.concatenate([plan.command_a, plan.command_b], axis=1)
-    worst = 0.0
+    assert np.all(cmd >= valves.p_min) and np.all(cmd <= valves.p_max)
+    p = plans[0].copy()
+    worst_state = worst_mean = 0.0
+    ahead = []
     for i in range(len(path) - 1):
         dt = float(path.t[i + 1] - path.t[i])
         assert np.abs(cmd[i] - p).max() <= valves.max_rate * valves.time_constant + 1e-6
-        for _ in range(10):
-            p = real.step(p, cmd[i], dt / 10)
-        want = np.concatenate([plan.points[i + 1].plan.pressure_a, plan.points[i + 1].plan.pressure_b])
-        inside = (cmd[i] > valves.p_min) & (cmd[i] < valves.p_max)
-        worst = max(worst, float(np.abs(p - want)[inside].max(initial=0.0)))
-        p = np.where(inside, want, p)  # a clipped bundle: compare the next from its plan
-    assert worst < 1e-6
+        a = lead_share(dt / valves.time_constant)
+        samples = [p]
+        for _ in range(200):
+            p = real.step(p, cmd[i], dt / 200)
+            samples.append(p)
+        mean = np.trapezoid(np.array(samples), dx=1.0 / 200, axis=0)
+        worst_state = max(worst_state, float(np.abs(p - plan.points[i + 1].valves).max()))
+        change = plans[i + 1] - plans[i]
+        assert np.all(np.abs(plans[i + 1] - p) <= a * np.abs(change) + 1e-6)
+        if i > 0:
+            second = np.abs(change - (plans[i] - plans[i - 1]))
+            miss = np.abs(mean - 0.5 * (plans[i] + plans[i + 1])) - (0.5 * a * second + 1e-4)
+            worst_mean = max(worst_mean, float(miss.max()))
+            big = np.abs(change) > 1.0  # kPa: where a share a of the change is well above 1e-4
+            ahead.extend(((mean - 0.5 * (plans[i] + plans[i + 1]))[big] / change[big]).tolist())
+    assert worst_state < 1e-6
+    assert worst_mean <= 0.0
+    assert abs(float(np.median(ahead))) < 0.1 * a  # the dead-beat lead's would be a, ahead
 
 
 def test_a_guided_path_refuses_bad_input_before_any_plan(rig):
@@ -163,14 +194,22 @@ def scenes():
 def test_the_simulated_relaxed_wearer_is_carried_along_the_path(scenes, leg):
     """Issue 30's aims in the closed-loop simulator: at 2 s and 1 s per leg (with the valve
     lead) the hand is within 1 cm RMS and 2 cm worst of the path, every joint stays in its
-    actuation range, and the muscles do no more work than the path needs beyond 2 %; of what they
-    do beyond it, none is dissipated: it is all left in the arm at the end (its potential and
-    kinetic energy against the start's), within 0.1 % of the path's work."""
+    actuation range, and no command leaves the supply range. Energy (docs/simulation.md): once
+    the arm is brought to rest under the end's pressures the muscles have done no work beyond the
+    path's need (10 uJ: the figure moves by 1 uJ from a 1 ms to a 0.1 ms step); at the run's end
+    at most 50 uJ beyond it (the arm's last small swing: the end figure moves by 36 uJ with the
+    step); at no step of the run more than 0.3 % of the path's work (the tracking error's
+    own energy); what there is at the end is left in the arm, not dissipated, within 0.1 %.
+    Before the plans kept the commands within the supply range and the lead aimed at each
+    interval's mean, the end figure was +1.1 / +3.8 mJ and the peak +2.9 / +3.3 %."""
     _, s = scenes.run("relaxed", leg)
     assert s.hand_rms_error_m <= 0.01 and s.hand_worst_error_m <= 0.02, s
     assert s.range_margin_deg > 0.0
     assert s.peak_rate_kpa_s <= s.valve_max_rate_kpa_s
-    assert s.excess_work_j <= 0.02 * s.path_work_j, s
+    assert s.clipped_commands == 0, s
+    assert s.rest_excess_work_j <= 1e-5, s
+    assert s.excess_work_j <= 5e-5, s
+    assert 0.0 <= s.peak_excess_work_j <= 3e-3 * s.path_work_j, s
     assert s.excess_work_j - s.end_energy_j <= 1e-3 * s.path_work_j, s
 
 
@@ -343,7 +382,8 @@ def test_the_unity_package_plays_the_service_s_guided_plan(live, rig, tmp_path):
     local = Guide(planner, dyn, valves, GuidedPath(t, q, DirectionTarget(c, K))).plan()
     want = np.concatenate([local.command_a, local.command_b], axis=1)
     assert np.abs(np.array(got["played"]) - want).max() < 1e-6
-    assert got["statuses"] == {"Ok": len(t)}
+    assert set(got["statuses"]) <= {"Ok", "RateLimited"} and sum(got["statuses"].values()) == len(t)
+    assert got["statuses"] == {"Ok" if k == "ok" else "RateLimited": v for k, v in local.statuses.items()}
     assert "at least 3 points" in got["refused"]
 
 

@@ -65,7 +65,10 @@ def test_a_hand_path_s_guided_equilibria_sit_at_its_hand_positions(rig):
     assert np.degrees(np.abs(np.diff(q, axis=0))).max() < 1.0
     assert np.all(q >= arm.joints.qmin) and np.all(q <= arm.joints.qmax)
     plan = Guide(planner, dyn, valves, GuidedPath(t, q, DirectionTarget(C, K)), feedforward=False).plan()
-    assert plan.statuses == {"ok": len(t)}
+    assert set(plan.statuses) <= {"ok", "rate_limited"}, plan.statuses
+    for point in plan.points:  # a plan cut to the valves' reach still holds the target
+        if point.plan.status == "rate_limited":
+            assert abs(float(point.plan.achieved_along[0]) / K - 1.0) <= 1e-9
     push = 0.05  # N
     for i in range(0, len(t), 15):
         p = plan.points[i].plan

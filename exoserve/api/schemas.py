@@ -304,8 +304,8 @@ class TrajectoryRequest(_Request):
     valve_lead: bool = Field(
         True,
         description="guide only: true (default): each command leads the valves' first-order lag "
-        "so that they reach the next point's plan at its t; false: each point's plan is its "
-        "command",
+        "so that their mean over each interval is the mean of its two points' plans (docs/api.md); "
+        "false: each point's plan is its command",
     )
     posture: Vec4 | None = Field(
         None,

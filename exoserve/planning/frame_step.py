@@ -47,7 +47,7 @@ from exoserve.planning.context import PlanContext
 from exoserve.planning.forward import TIMED_OUT, finish
 from exoserve.planning.plans import PlanResult, Previous
 from exoserve.planning.problem import Point, Solution
-from exoserve.planning.rate_limit import RateLimit, limited_point
+from exoserve.planning.rate_limit import RateLimit, limited_point, reachable
 from exoserve.planning.targets import MatrixTarget, Target
 from exoserve.planning.tasks import task_for
 from exoserve.stiffness.joint_space import is_stable
@@ -67,11 +67,14 @@ class Reach:
             left free in the supply range).
         dt: time to the next frame [s] (> 0).
         max_rate: the valves' rate limit [kPa/s] (> 0).
+        decay: a led plan's lag over dt (:class:`~exoserve.planning.rate_limit.RateLimit`'s;
+            0: none).
     """
 
     previous: Previous
     dt: float
     max_rate: float
+    decay: float = 0.0
 
     @property
     def step(self) -> float:
@@ -79,21 +82,22 @@ class Reach:
         return self.max_rate * self.dt
 
     def box(self, p_min: float, p_max: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(lo_a, hi_a, lo_b, hi_b) [kPa]: each bundle's reachable pressures."""
+        """(lo_a, hi_a, lo_b, hi_b) [kPa]: each bundle's reachable pressures (a led plan's
+        ``decay``: :class:`~exoserve.planning.rate_limit.RateLimit`'s)."""
         step = self.step
         pa = np.asarray(self.previous.pressure_a, float)
-        lo_a, hi_a = np.maximum(pa - step, p_min), np.minimum(pa + step, p_max)
+        lo_a, hi_a = reachable(pa, step, self.decay, p_min, p_max)
         if self.previous.pressure_b is None:
             return lo_a, hi_a, np.full_like(pa, p_min), np.full_like(pa, p_max)
         pb = np.asarray(self.previous.pressure_b, float)
-        return lo_a, hi_a, np.maximum(pb - step, p_min), np.minimum(pb + step, p_max)
+        return (lo_a, hi_a, *reachable(pb, step, self.decay, p_min, p_max))
 
 
 def reach_of(ctx: PlanContext, previous: Previous | None, rate_limit: RateLimit | None) -> Reach | None:
     """The known previous command's reach: the rate limit's (its dt [s]), else ``previous``'s
     over one frame (``1 / [controller] frame_rate`` [s]); None where neither is given."""
     if rate_limit is not None:
-        return Reach(rate_limit.previous, rate_limit.dt, rate_limit.max_rate)
+        return Reach(rate_limit.previous, rate_limit.dt, rate_limit.max_rate, rate_limit.decay)
     if previous is not None:
         return Reach(previous, ctx.frame_seconds, ctx.max_rate)
     return None

@@ -19,21 +19,39 @@ second-order finite differences of the given samples on their (possibly uneven) 
 
 **Valves.** Each bundle's pressure follows its command with a first-order lag
 :math:`\tau_v` [s] and a rate limit [kPa/s] (the parameter file's ``[valves]``). The plan
-:math:`P_i` is the pressure the valves must *have* at :math:`t_i`. With the valve lead, the
-command sent at :math:`t_i` and held until :math:`t_{i+1}` is the one whose lag brings the
-valves from their state :math:`p_i` to :math:`P_{i+1}` exactly at :math:`t_{i+1}`:
+:math:`P_i` is the pressure the path needs at :math:`t_i`. With the valve lead, the command
+sent at :math:`t_i` and held until :math:`t_{i+1}` is the one whose lag brings the valves from
+their state :math:`p_i` to a state :math:`s_{i+1}` exactly at :math:`t_{i+1}` (dead-beat: no
+ringing):
 
 .. math::
 
-    c_i = p_i + (P_{i+1} - p_i) / (1 - e^{-\Delta_i/\tau_v}), \qquad \Delta_i = t_{i+1} - t_i
+    c_i = p_i + (s_{i+1} - p_i) / (1 - e^{-x}), \qquad x = \Delta_i/\tau_v, \quad
+    \Delta_i = t_{i+1} - t_i
 
-(dead-beat: no ringing). Each point is planned within the reach that keeps
-:math:`|c_i - p_i| \le \dot p_{max}\,\tau_v` (where the valves' own rate limit never binds:
-a change of at most :math:`\dot p_{max}\,\tau_v\,(1 - e^{-\Delta/\tau_v})` per interval), through
-the planner's ``rate_limit`` (status ``rate_limited`` where that binds). Without the lead, the
-command is the plan itself and the reach is :math:`\dot p_{max}\,\Delta`. The first point's
-valves are assumed at its plan (the exercise starts at rest there); a command beyond the supply
-range is clipped, and the valves' modelled state then follows the clipped command.
+Aimed at the plan itself (:math:`s_{i+1} = P_{i+1}`), the lag's curve runs ahead of the plan
+between the points: its mean over the interval is a share :math:`\bar f = 1/(1 - e^{-x}) - 1/x`
+(0.53 at 90 Hz and 30 ms) of the change, not a half, the pressure about
+:math:`\Delta^2/(12\tau_v)` (0.34 ms) early, and the arm, which follows the torque's mean, runs
+ahead of the path. So the lead aims short by :math:`a = \bar f - 1/2` of the interval's change,
+
+.. math::
+
+    s_{i+1} = P_{i+1} - a\,(P_{i+1} - P_i),
+
+and the valves' mean over each interval is then the mean of its two plans, to
+:math:`(a/2 - a^2)` of the plans' second difference. Each point is planned within the reach that
+keeps :math:`|c_i - p_i| \le \dot p_{max}\,\tau_v` (where the valves' own rate limit never binds:
+a change of at most :math:`\dot p_{max}\,\tau_v\,(1 - e^{-x})` per interval) and the command
+inside the supply range (a bundle falls toward the supply's floor no faster than
+:math:`p_{min} + (p_i - p_{min})e^{-x}`, and rises no faster toward its ceiling), through the
+planner's ``rate_limit`` (status ``rate_limited`` where that binds; the plan then holds its
+torque and its target where the reachable pressures allow, as it reports). :math:`s_{i+1}` is
+kept inside the same reach. A command beyond the supply range (rounding only, counted in
+``clipped`` beyond :data:`CLIP_TOLERANCE`) is clipped, and the valves' modelled state then
+follows the clipped command. Without the lead, the command is the plan itself and the reach is
+:math:`\dot p_{max}\,\Delta`. The first point's valves are assumed at its plan (the exercise
+starts at rest there).
 
 **Deterministic.** No wall clock: each point's plan gets a work budget of
 :data:`POINT_CHECKS` deadline checks (:meth:`~exoserve.deadline.Deadline.after_checks`), so the
@@ -54,7 +72,7 @@ from exoserve.deadline import Deadline
 from exoserve.errors import InputError, InvalidTarget, NonFiniteInput, ShapeError
 from exoserve.planning.planner import Planner
 from exoserve.planning.plans import PlanResult, Previous
-from exoserve.planning.rate_limit import RateLimit
+from exoserve.planning.rate_limit import RateLimit, reachable
 from exoserve.planning.targets import BandTarget, Target
 from exoserve.stiffness.inverse_dynamics import InverseDynamics
 
@@ -189,7 +207,8 @@ class GuidedPoint:
             status, stiffness, torque command including the feedforward [N m]).
         feedforward: (4,) the path's dynamic torque fed forward [N m] (zeros without it).
         qd, qdd: (4,) the joint velocity [rad/s] and acceleration [rad/s^2] used.
-        valves: (8,) the valves' modelled state at t [kPa] (pa then pb).
+        valves: (8,) the valves' modelled state at t [kPa] (pa then pb): with the lead, the
+            plan less :func:`lead_share` of its change from the point before (module doc).
         command_a, command_b: (4,) the command to send at t and hold until the next point [kPa]
             (the lead toward the next point's plan; the last point: its own plan). Known once
             the next point is planned (:meth:`Guide.commands`).
@@ -285,7 +304,8 @@ class Guide:
             before = self.points[-1].valves
             previous = Previous(before[:h].copy(), before[h:].copy())
             dt = float(path.t[i] - path.t[i - 1])
-            limit = RateLimit(previous, dt, self.valves.reach_rate(dt, self.valve_lead))
+            decay = math.exp(-dt / self.valves.time_constant) if self.valve_lead else 0.0
+            limit = RateLimit(previous, dt, self.valves.reach_rate(dt, self.valve_lead), decay)
         try:
             res = self.planner.plan(
                 path.q[i],
@@ -314,12 +334,17 @@ class Guide:
         return point
 
     def _lead(self, want: np.ndarray, dt: float) -> np.ndarray:
-        """Append the command of the point before (toward ``want`` [kPa] in dt [s]) and return
-        the valves' modelled state [kPa] this point then has."""
-        v, p = self.valves, self.points[-1].valves
+        """Append the command of the point before (toward the plan ``want`` [kPa] in dt [s])
+        and return the valves' modelled state [kPa] this point then has."""
+        v, before = self.valves, self.points[-1]
+        p = before.valves
         if self.valve_lead:
-            gain = -math.expm1(-dt / v.time_constant)  # 1 - exp(-dt / tau)
-            command = p + (want - p) / gain
+            x = dt / v.time_constant
+            gain = -math.expm1(-x)  # 1 - exp(-dt / tau)
+            plan = np.concatenate([before.plan.pressure_a, before.plan.pressure_b])
+            aim = want - lead_share(x) * (want - plan)
+            lo, hi = reachable(p, v.max_rate * v.time_constant * gain, math.exp(-x), v.p_min, v.p_max)
+            command = p + (np.minimum(np.maximum(aim, lo), hi) - p) / gain
         else:
             command = want.copy()
         # np.minimum / np.maximum: np.clip's result, at a fraction of its cost on 8 numbers
@@ -350,6 +375,14 @@ class Guide:
             self.step()
         a, b = self.commands()
         return GuidedPlan(list(self.points), a, b, self.clipped)
+
+
+def lead_share(x: float) -> float:
+    """The share a of an interval's change by which the valve lead aims short (module doc):
+    :math:`1/(1 - e^{-x}) - 1/x - 1/2` for x = dt / tau_v (dimensionless, > 0), about x / 12."""
+    if x < 1e-3:  # the closed form cancels; its series to x^3
+        return x / 12.0 - x**3 / 720.0
+    return 1.0 / -math.expm1(-x) - 1.0 / x - 0.5
 
 
 def plan_guidance(

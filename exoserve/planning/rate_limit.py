@@ -4,6 +4,12 @@ next frame.
 With the valves' rate limit :math:`\dot p_{max}` [kPa/s], the previous commanded pressures
 :math:`p_{prev}` [kPa] and the time to the next frame dt [s], each bundle can reach
 :math:`[p_{prev} - \dot p_{max} dt,\ p_{prev} + \dot p_{max} dt]` within the supply range.
+A plan that leads the valves' lag (offline guidance, :mod:`exoserve.planning.guidance`) also
+gives the lag's ``decay`` :math:`e^{-dt/\tau_v}`: a command inside the supply range
+:math:`[p_{min}, p_{max}]` then takes a bundle no further than
+:math:`[p_{min} + (p_{prev} - p_{min})\,e^{-dt/\tau_v},\ p_{max} - (p_{max} - p_{prev})\,e^{-dt/\tau_v}]`
+by dt (a bundle falls toward the supply's floor no faster than the lag lets it), and the box
+is cut to that too.
 :func:`plan_rate_limited` plans as usual; where that plan leaves the box, it plans again with
 each joint's stiffness box cut to the stiffnesses the reachable pressures give while holding
 the joint's torque (the antagonist's pressure p gives the agonist's u + v p, docs/model.md §3).
@@ -39,20 +45,26 @@ class RateLimit:
     """The valves' reach by the next frame.
 
     Attributes:
-        previous: the previous commanded pressures (both bundles) [kPa].
+        previous: the previous commanded pressures (both bundles) [kPa]; for a led plan, the
+            valves' modelled state.
         dt: time to the next frame [s] (> 0).
         max_rate: the valves' rate limit [kPa/s] (> 0).
+        decay: the valves' lag over dt, :math:`e^{-dt/\tau_v}` in [0, 1), for a plan whose
+            command leads the lag (module doc); 0 (default): the supply range alone bounds it.
     """
 
     previous: Previous
     dt: float
     max_rate: float
+    decay: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("dt", "max_rate"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
                 raise InputError(f"rate limit: {name} must be a positive number, got {value!r}")
+        if not (isinstance(self.decay, int | float) and 0.0 <= self.decay < 1.0):
+            raise InputError(f"rate limit: decay must be in [0, 1), got {self.decay!r}")
         if self.previous.pressure_b is None:
             raise InputError("rate limit: previous needs both bundles' pressures (pressure_b)")
 
@@ -60,12 +72,21 @@ class RateLimit:
         """(lo_a, hi_a, lo_b, hi_b) [kPa]: each bundle's reachable pressures by the next frame."""
         step = self.max_rate * self.dt
         pa, pb = np.asarray(self.previous.pressure_a, float), np.asarray(self.previous.pressure_b, float)
-        return (
-            np.maximum(pa - step, p_min),
-            np.minimum(pa + step, p_max),
-            np.maximum(pb - step, p_min),
-            np.minimum(pb + step, p_max),
-        )
+        decay = self.decay
+        return (*reachable(pa, step, decay, p_min, p_max), *reachable(pb, step, decay, p_min, p_max))
+
+
+def reachable(
+    p: np.ndarray, step: float, decay: float, p_min: float, p_max: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(lowest, highest) pressures [kPa] bundles at p [kPa] reach by the next frame: at most
+    ``step`` [kPa] away, inside the supply range [p_min, p_max] [kPa], and no further than a
+    command inside it takes them through a lag that keeps ``decay`` of the way (module doc)."""
+    lo, hi = np.maximum(p - step, p_min), np.minimum(p + step, p_max)
+    if decay > 0.0:
+        lo = np.maximum(lo, p_min + (p - p_min) * decay)
+        hi = np.minimum(hi, p_max - (p_max - p) * decay)
+    return lo, hi
 
 
 def unbalanced_torque(res: PlanResult) -> np.ndarray:

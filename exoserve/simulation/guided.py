@@ -14,15 +14,24 @@ run) simulates it with one of three wearers, as the user's force on the hand F_u
 * ``leading``: the wearer's hand ``lead`` s (0.1, ASSUMED) ahead of the path, coupled by the
   parameter file's ``[user]`` impedance (the wearer pulls the arm along).
 
+The path is sampled at the frames as the loop plays them: a 90 Hz frame falls on the first
+1 ms step at or after its time (:func:`~exoserve.simulation.run.frame_steps`: 0, 12, 23, 34 ms
+...), so each point's plan is for the time its command takes effect.
+
 :func:`summarise` reports the tracking error (hand [m], joints [deg], RMS and worst), the force
 at the cuffs (F_u [N]), the peak pressures and pressure rates against the valves' limits, the
 joints' least margin to their actuation ranges [deg], the energy (the muscles' work against the
 path's: :math:`\int \tau_m \cdot \dot q\,dt` of the run against
 :math:`\int (M\ddot q + C\dot q + D\dot q + G)\cdot\dot q\,dt` along the path itself [J],
 and what of the difference is left in the arm at the run's end: its potential and kinetic energy
-there against the start's [J], the path itself ending where it starts) and the plan's
-statuses; for the resisting wearer, the error the plan's stiffness predicts,
-:math:`e = (K_c + K_w I)^{-1} K_w (X_{path} - X_w)` at each frame, against the measured one.
+there against the start's [J], the path itself ending where it starts; the difference's largest
+value over the run's steps, the muscles' work so far against the path's need so far (its
+energy there against its start's, plus its damping's loss so far) [J]; and
+the difference once the arm is brought to rest under the end's constant pressures, where the
+muscles are springs whose work to the path's end is the fall of their potential
+:math:`\sum (k_0 + k_1 p) d^3 / 3` [J]) and the plan's statuses; for the resisting wearer,
+the error the plan's stiffness predicts, :math:`e = (K_c + K_w I)^{-1} K_w (X_{path} - X_w)`
+at each frame, against the measured one.
 """
 
 from __future__ import annotations
@@ -36,7 +45,7 @@ import pinocchio as pin
 from exoserve.planning.guidance import Guide, GuidedPath, GuidedPlan, ValveModel, minimum_jerk
 from exoserve.planning.targets import DirectionTarget
 from exoserve.simulation.band import Band
-from exoserve.simulation.run import Simulator, Trace
+from exoserve.simulation.run import Simulator, Trace, frame_steps
 from exoserve.simulation.scenario import Scenario
 from exoserve.simulation.user import HandCoupling
 
@@ -105,17 +114,35 @@ class GuidedSchedule:
         return self.plan.command_a[i], self.plan.command_b[i]
 
 
-def exercise(leg: float, frame_rate: float, pause: float = PAUSE) -> tuple[np.ndarray, ...]:
+def exercise(
+    leg: float, frame_rate: float, pause: float = PAUSE, step: float | None = None
+) -> tuple[np.ndarray, ...]:
     """The gymnastics path there and back, ``leg`` [s] each way, still ``pause`` [s] before and
-    after: (t (N,) [s] at ``frame_rate`` [Hz], q [rad], q' [rad/s], q'' [rad/s^2], each (N, 4))."""
-    a, b = np.radians(PATH_FROM_DEG), np.radians(PATH_TO_DEG)
+    after: (t (N,) [s] at ``frame_rate`` [Hz], q [rad], q' [rad/s], q'' [rad/s^2], each (N, 4)).
+    ``step`` [s]: at the frames as a loop of that step plays them instead (the first step at
+    or after each frame's time, :func:`~exoserve.simulation.run.frame_steps`), ending at the
+    path's end."""
     duration = 2.0 * pause + 2.0 * leg
-    t = np.arange(int(round(duration * frame_rate)) + 1) / frame_rate
+    t: np.ndarray
+    if step is None:
+        t = np.arange(int(round(duration * frame_rate)) + 1) / frame_rate
+    else:
+        n = int(round(duration / step)) + 1
+        t = np.flatnonzero(frame_steps(n, step, 1.0 / frame_rate)) * step
+        if t[-1] < (n - 1) * step:
+            t = np.append(t, (n - 1) * step)
+    return (t, *exercise_at(t, leg, pause))
+
+
+def exercise_at(t: np.ndarray, leg: float, pause: float = PAUSE) -> tuple[np.ndarray, ...]:
+    """The gymnastics path of :func:`exercise` at any times t (N,) [s]: (q [rad], q' [rad/s],
+    q'' [rad/s^2]), each (N, 4), exact."""
+    a, b = np.radians(PATH_FROM_DEG), np.radians(PATH_TO_DEG)
     out = minimum_jerk(a, b, leg, t - pause)
     back = minimum_jerk(b, a, leg, t - pause - leg)
     first = (t < pause + leg)[:, None]
     q, qd, qdd = (np.where(first, o, r) for o, r in zip(out, back, strict=True))
-    return t, q, qd, qdd
+    return q, qd, qdd
 
 
 @dataclass(frozen=True)
@@ -144,6 +171,8 @@ class GuidedSummary:
     path_work_j: float
     excess_work_j: float
     end_energy_j: float
+    peak_excess_work_j: float
+    rest_excess_work_j: float
     predicted_rms_error_m: float | None
     error_to_prediction: float | None
     clipped_commands: int
@@ -193,7 +222,8 @@ class GuidedScenes:
         feedforward: bool = True,
     ) -> tuple[GuidedPath, GuidedPlan]:
         """The guided path and its offline plan at ``leg`` [s] per leg, ``stiffness`` [N/m]."""
-        t, q, qd, qdd = exercise(leg, self.sim.frame_rate)  # the motion exact, not differentiated
+        # at the frames as the loop plays them (on its steps), the motion exact, not differentiated
+        t, q, qd, qdd = exercise(leg, self.sim.frame_rate, step=self.sim.dt)
         path = GuidedPath(t, q, DirectionTarget(self.direction(), stiffness), qd, qdd)
         guide = Guide(
             self.planned_on.planner,
@@ -241,7 +271,9 @@ class GuidedScenes:
             path=hand,  # type: ignore[arg-type]
             stretch_asked=0.0,
         )
-        trace = sim.run(scene, GuidedSchedule(plan))  # type: ignore[arg-type]
+        # each step at the valves' state in its middle: a led plan's pressures change within a
+        # frame, and the step's start would lag them by half a step (docs/simulation.md)
+        trace = sim.run(scene, GuidedSchedule(plan), hold="mid")  # type: ignore[arg-type]
         options = _Options(
             wearer=wearer, leg=leg, stiffness=stiffness, valve_lead=valve_lead, feedforward=feedforward
         )
@@ -264,7 +296,8 @@ class GuidedScenes:
         # energy: the muscles' work on the arm, and the path's own need
         dyn = sim.dynamics  # each step at its own pressures (as the integrator holds them), mid-step angles
         mid, dq = 0.5 * (trace.q[1:] + trace.q[:-1]), np.diff(trace.q, axis=0)
-        work = [dyn.muscle_torque_stacked(q, p) @ d for q, p, d in zip(mid, trace.p[:-1], dq, strict=True)]
+        held = trace.p if trace.p_held is None else trace.p_held
+        work = [dyn.muscle_torque_stacked(q, p) @ d for q, p, d in zip(mid, held[:-1], dq, strict=True)]
         qd, qdd = path.motion()
         inv = sim.inverse_dynamics
         need = np.array(
@@ -275,10 +308,32 @@ class GuidedScenes:
         )
         muscle_work = float(np.sum(work))
         path_work = float(np.trapezoid(need, path.t))
+        # the excess at every step: the muscles' work so far against the path's need so far,
+        # the path's energy (exact, at the step's time) against its start's plus its damping's
+        # dissipation so far (trapezoids at the step)
+        model, data = dyn.model, dyn.data
+        qp, vp, _ = exercise_at(trace.t, leg)
+        path_energy = np.array(
+            [
+                pin.computeKineticEnergy(model, data, q, v) + pin.computePotentialEnergy(model, data, q)
+                for q, v in zip(qp, vp, strict=True)
+            ]
+        )
+        loss = dyn.damping * np.sum(vp**2, axis=1)
+        needed = (
+            path_energy
+            - path_energy[0]
+            + np.concatenate([[0.0], np.cumsum(0.5 * dt * (loss[1:] + loss[:-1]))])
+        )
+        peak_excess = float(np.max(np.concatenate([[0.0], np.cumsum(work)]) - needed))
+        # brought to rest: at the end's (constant) pressures the muscles are springs, whose work
+        # from the end's angles to the path's end (their equilibrium) is the fall of their
+        # potential; the path needs nothing more
+        pa, pb = trace.p[-1, : dyn.h], trace.p[-1, dyn.h :]
+        settle = dyn.muscle_energy(trace.q[-1], pa, pb) - dyn.muscle_energy(path.q[-1], pa, pb)
         # what the excess left in the arm: its potential and kinetic energy at the run's end
         # against its start (the path's own end is its start: none there)
         v_end = (trace.q[-1] - trace.q[-2]) / dt
-        model, data = dyn.model, dyn.data
         end_energy = float(
             pin.computePotentialEnergy(model, data, trace.q[-1])
             + pin.computeKineticEnergy(model, data, trace.q[-1], v_end)
@@ -319,6 +374,8 @@ class GuidedScenes:
             path_work_j=path_work,
             excess_work_j=muscle_work - path_work,
             end_energy_j=end_energy,
+            peak_excess_work_j=peak_excess,
+            rest_excess_work_j=muscle_work - path_work + settle,
             predicted_rms_error_m=predicted,
             error_to_prediction=ratio,
             clipped_commands=plan.clipped,
@@ -332,7 +389,7 @@ def format_guided(rows: list[GuidedSummary]) -> str:
     head = (
         "wearer     leg_s lead ff  hand_rms_mm hand_worst_mm joint_rms_deg joint_worst_deg cuff_rms_N "
         "cuff_worst_N p_min..p_max_kPa peak_rate/limit_kPa_s range_margin_deg muscle/path/left_mJ "
-        "err/predicted clipped statuses"
+        "excess_end/peak/rest_mJ err/predicted clipped statuses"
     )
     lines = [head]
     for r in rows:
@@ -346,6 +403,8 @@ def format_guided(rows: list[GuidedSummary]) -> str:
             f"{r.least_pressure_kpa:6.1f}..{r.peak_pressure_kpa:6.1f} "
             f"{r.peak_rate_kpa_s:8.0f}/{r.valve_max_rate_kpa_s:.0f} {r.range_margin_deg:16.2f} "
             f"{1e3 * r.muscle_work_j:7.2f}/{1e3 * r.path_work_j:.2f}/{1e3 * r.end_energy_j:.2f} "
+            f"{1e3 * r.excess_work_j:+.3f}/{1e3 * r.peak_excess_work_j:+.3f}/"
+            f"{1e3 * r.rest_excess_work_j:+.3f} "
             f"{ratio:>13} {r.clipped_commands:7d} "
             + ",".join(f"{k}:{v}" for k, v in sorted(r.plan_statuses.items()))
         )

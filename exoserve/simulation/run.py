@@ -6,7 +6,10 @@ Each step (dt [s], from the parameter file's ``[dynamics].step``):
    ``sensor_delay`` s ago; its pressures become the valves' command;
 2. the user's coupling force F_u [N] from the hand's position and velocity;
 3. ABA for q'' under tau_m(q, p) - D q' + J^T F_u, integrated by a classical Runge-Kutta step
-   (``integrator="rk4"``, the default) at the step's pressures, the user's hand interpolated
+   (``integrator="rk4"``, the default) at the step's pressures (``hold="start"``, the default:
+   the valves' state at the step's start, which lags their continuous state by half a step;
+   ``hold="mid"``: their exact state at the step's middle, a second-order hold, for pressures
+   that change within a frame as much as a led plan's do), the user's hand interpolated
    linearly over the step; its energy error at the runs' 1 ms step is tested
    (tests/test_simulation.py: 8e-6 J over a 1 s undamped swing, where the semi-implicit Euler
    step, ``integrator="semi_implicit"``, v += dt q'', q += dt v, gains 0.4 J);
@@ -35,6 +38,7 @@ from exoserve.stiffness.exoskeleton import Exoskeleton
 from exoserve.stiffness.inverse_dynamics import InverseDynamics
 
 INTEGRATORS = ("rk4", "semi_implicit")
+HOLDS = ("start", "mid")
 
 
 @dataclass
@@ -46,7 +50,8 @@ class Trace:
         x_user: (N, 3) the user's hand [m]; p_cmd, p: (N, 8) commanded and actual pressures
         [kPa], pa1..pa4 then pb1..pb4; force: (N, 3) the force the device applies to the hand
         (-F_u) [N]; ideal: (N, 3) the ideal band's pull at the hand [N]; power: (N,) the
-        device's power into the user (-F_u . dX/dt) [W].
+        device's power into the user (-F_u . dX/dt) [W]; p_held: (N, 8) the pressures each
+        step was integrated at [kPa] (``hold="mid"``; None: ``p``, the step's start).
     """
 
     controller: str
@@ -66,6 +71,7 @@ class Trace:
     valve_max_rate: float = 0.0
     frame_rate: float = 0.0
     joint_motion_per_m: float = 0.0  # the largest |J^+ c| at the frames [rad/m] (scenario.py)
+    p_held: np.ndarray | None = None
 
 
 class Simulator:
@@ -151,15 +157,19 @@ class Simulator:
         integrator: str = "rk4",
         push: ForceProfile | None = None,
         plain: bool = False,
+        hold: str = "start",
     ) -> Trace:
         """Simulate ``scenario`` under ``controller`` (a name or a built one) [see module doc].
         ``push``: the user pushes with this force profile instead of moving along the
         scenario's path (no coupling; the run lasts the profile; ``x_user`` is then the hand).
         ``plain``: RK4 by :func:`rk4_step` itself instead of its scalar copy
         (:mod:`exoserve.simulation.stepper`; the reference the fast loop is tested against: the
-        same figures to rounding, slower)."""
+        same figures to rounding, slower). ``hold``: the pressures each step is integrated at,
+        ``start`` or ``mid`` (module doc)."""
         if integrator not in INTEGRATORS:
             raise ValueError(f"integrator must be one of {list(INTEGRATORS)}, got {integrator!r}")
+        if hold not in HOLDS:
+            raise ValueError(f"hold must be one of {list(HOLDS)}, got {hold!r}")
         ctl = self.controller(controller, scenario) if isinstance(controller, str) else controller
         if push is not None and isinstance(ctl, Render):
             ctl.intent = _still  # a push has no intended path
@@ -174,18 +184,18 @@ class Simulator:
         else:  # no coupling: F_u is the profile's
             xu, vu = np.zeros((n, 3)), np.zeros((n, 3))
             pushed = push.at(t)
-        frame = 1.0 / self.frame_rate
+        frames = frame_steps(n, dt, 1.0 / self.frame_rate)
         delay = int(round(self.sensor_delay / dt))
         q_hist = np.empty((n, dyn.h))
         v_hist = np.empty((n, dyn.h))
         x_out, f_out = np.empty((n, 3)), np.empty((n, 3))
         p_cmd_out, p_out, power = np.empty((n, 8)), np.empty((n, 8)), np.empty(n)
+        held = np.empty((n, 8)) if hold == "mid" else None
         pa, pb = ctl.initial()
         p = np.concatenate([pa, pb])
         p_cmd = p.copy()
         q = scenario.start.copy()
         v = np.zeros(dyn.h)
-        next_frame = 0.0
         ku, du, damping = user.stiffness, user.damping, dyn.damping
         band = scenario.band
         work = np.zeros(n)  # the device's work on the user so far [J] (trapezoids), for observers
@@ -194,7 +204,7 @@ class Simulator:
         motion = 0.0  # the largest joint motion per metre along the band [rad/m], at the frames
         for k in range(n):
             q_hist[k], v_hist[k] = q, v
-            if t[k] >= next_frame - 1e-12:
+            if frames[k]:
                 ks = max(k - delay, 0)
                 if ks < k:
                     injected = work[ks] + float(band.potential(x_out[ks])) - u0
@@ -203,7 +213,6 @@ class Simulator:
                     injected += float(band.potential(dyn.hand(q)[0])) - u0
                 pa, pb = ctl.command(q_hist[ks], v_hist[ks], float(t[k]), injected)
                 p_cmd = np.concatenate([pa, pb])
-                next_frame += frame
                 c = band.directions(dyn.hand(q)[0])
                 motion = max(motion, joint_motion_per_metre(self.arm, q, c))
             if stepper is not None:  # the step's first stage gives the sample's X, dX/dt, F_u
@@ -229,12 +238,17 @@ class Simulator:
             if k > 0:
                 work[k] = work[k - 1] + 0.5 * dt * (power[k] + power[k - 1])
             p_cmd_out[k], p_out[k] = p_cmd, p
+            if held is not None:
+                held[k] = p  # the last sample's (no step follows)
             if k == n - 1:
                 break
+            ps = p
+            if held is not None:
+                ps = held[k] = valves.step(p, p_cmd, 0.5 * dt)
             if stepper is not None:
-                q, v = stepper.finish(p)
+                q, v = stepper.finish(ps)
             elif integrator == "semi_implicit":
-                tau = dyn.muscle_torque_stacked(q, p) - damping * v + jac.T @ fu
+                tau = dyn.muscle_torque_stacked(q, ps) - damping * v + jac.T @ fu
                 v = v + dt * dyn.acceleration(q, v, tau)
                 q = q + dt * v
             else:
@@ -243,7 +257,7 @@ class Simulator:
                     force = _Coupled(user, xu[k], vu[k], xu[k + 1], vu[k + 1])
                 else:
                     force = _Pushed(pushed[k], pushed[k + 1])
-                q, v = rk4_step(dyn, q, v, p, dt=dt, user_force=force)
+                q, v = rk4_step(dyn, q, v, ps, dt=dt, user_force=force)
             p = valves.step(p, p_cmd, dt)
         ideal = scenario.band.force(x_out)
         return Trace(
@@ -264,7 +278,21 @@ class Simulator:
             valve_max_rate=valves.max_rate,
             frame_rate=self.frame_rate,
             joint_motion_per_m=motion,
+            p_held=held,
         )
+
+
+def frame_steps(n: int, dt: float, frame: float) -> np.ndarray:
+    """(n,) bool: the loop's steps (dt [s] each, from t = 0) at which a frame falls, every
+    ``frame`` [s]: the first step at or after each frame's time (the frames fall on the steps,
+    so a frame that is not a whole number of steps starts up to one step late)."""
+    out = np.zeros(n, dtype=bool)
+    next_frame = 0.0
+    for k in range(n):
+        if k * dt >= next_frame - 1e-12:
+            out[k] = True
+            next_frame += frame
+    return out
 
 
 class _Coupled:
