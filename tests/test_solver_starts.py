@@ -213,3 +213,71 @@ def test_giving_up_starts_at_the_edge_of_stability_keeps_every_answer_that_keeps
         np.testing.assert_allclose(ours.d, plain.d, rtol=1e-7)
         compared += 1
     assert compared >= 10, compared
+
+
+# Two convex smooth solves replayed from random bench bodies (bench/bench_plan_cpu.py): from
+# the least-pressure plan (phi = b) the primal-dual Newton method stood still (one joint free,
+# its multiplier clamped at 0: no step) or crept (every step cut to ~1e-11) for all 60
+# iterations, and the next start (the stiffest plan) converged in 7 and 10.
+_STUCK_CONVEX = [
+    {
+        "c": [734.6543158157621, 150.54699412886458, 341.44472882684846, 127.91242859251203],
+        "t": [23.65666299840671, 10.553169323654497, 39.24146935162231, 52.49787852721927],
+        "beta": [595.0191297393478, 346.99400006485956, 432.11033629689706, 318.2866988123803],
+        "w": [-0.056975156071508375, 0.4714397434049014, -0.03654710833115215, -0.2119261218198994],
+        "h": [
+            [2.4367369487599855, -0.0660795208795496, 0.6765555398743772, 0.007671214864848357],
+            [-0.0660795208795496, 2.4367369487599855, -6.530533173601799e-20, -0.7131471840661547],
+            [0.6765555398743772, -6.530533173601799e-20, 0.3796669552733227, -0.009256954673558828],
+            [0.007671214864848357, -0.7131471840661547, -0.009256954673558828, 0.7131471840661548],
+        ],
+        "b": 0.005,
+        "lo": [7.0412614947801435, 5.520876890044862, 5.76691242333269, 2.6017099996778943],
+        "hi": [23.037151011389476, 67.18649164964256, 34.16571367570558, 71.11848145504203],
+        "start": [7.0412614947801435, 67.18649164964256, 5.76691242333269, 32.3586622970172],
+    },
+    {
+        "c": [204.30585220905715, 277.456231507439, 151.70450511577656, 125.35841467307853],
+        "t": [45.7232854860349, 0.3176451472440184, 27.11711896927326, 2.4886282780312725],
+        "beta": [376.70728598354555, 413.72518781486036, 332.9012665193521, 316.6777811484562],
+        "w": [-0.09983065777960308, -0.5801527844966698, 0.0834284621593868, 0.3205025896748161],
+        "h": [
+            [-0.4831425608273322, -10.223097788391456, 2.2355297469769213, 3.8923710206259368],
+            [-10.223097788391456, -6.182633321958245, -1.3479510313494325, 3.13325220037241],
+            [2.2355297469769213, -1.3479510313494325, -5.964213102782978, -0.9793435119987717],
+            [3.8923710206259368, 3.13325220037241, -0.9793435119987717, -4.590078588571901],
+        ],
+        "b": 0.024713443910837258,
+        "lo": [9.036777828775683, 16.374829511639984, 3.670854672842739, 8.27922512475462],
+        "hi": [43.69337902794414, 32.220755796762845, 58.77138730916448, 72.25546619160451],
+        "start": [31.244874016445333, 32.220755796762845, 12.191101362007531, 37.961467267568],
+    },
+]
+
+
+@pytest.mark.parametrize("case", range(len(_STUCK_CONVEX)))
+def test_a_convex_smooth_start_that_stands_still_or_creeps_is_given_up_and_the_next_converges(case):
+    """A start of smooth's convex solve that stands still (no step, no change of the
+    multiplier) or creeps (every step cut below 1/100) is given up early, not after all 60
+    iterations; smooth_convex then answers the optimum from its next start, the same D as the
+    solve from the stiffest plan alone, and it is a KKT point: phi = b, in the box, stable."""
+    from exoserve.planning.direction import smooth_convex
+    from exoserve.planning.objectives import SmoothTerms
+
+    x = {k: np.array(v) if k != "b" else v for k, v in _STUCK_CONVEX[case].items()}
+    args = (x["c"], x["t"], x["beta"], x["w"])
+    kw = {"h": x["h"], "b": x["b"], "lo": x["lo"], "hi": x["hi"], "margin": 0.2}
+    stuck = least_change.least_change_convex(*args, **kw, start=x["start"])
+    assert not stuck.converged
+    assert stuck.iterations < least_change._MAX_NEWTON // 2  # given up, not run out
+    alone = least_change.least_change_convex(*args, **kw, start=x["hi"])
+    assert alone.converged
+    terms = SmoothTerms(cc=x["c"], t=x["t"], beta_rho=x["beta"])
+    problem = AlongProblem(w=x["w"], h=x["h"], b=x["b"], lo=x["lo"], hi=x["hi"], margin=0.2)
+    case_ = smooth_convex(terms, problem, [x["start"]])
+    assert case_.convex and case_.solution is not None and case_.solution.converged
+    np.testing.assert_allclose(case_.solution.d, alone.d, rtol=1e-9)
+    d = case_.solution.d
+    assert compliance_only(d, x["h"], x["w"]) == pytest.approx(x["b"], rel=1e-8)
+    assert np.all(d >= x["lo"] * (1 - 1e-12)) and np.all(d <= x["hi"] * (1 + 1e-12))
+    assert is_stable(d, x["h"], 0.2)

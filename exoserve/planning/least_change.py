@@ -57,6 +57,20 @@ _BLOCKED = 3
 # ... or after this many successive iterations that only moved joints on and off their bounds
 # (no step: the active set cycled, e.g. for all 60 iterations at the stiffest plan)
 _NO_STEP = 12
+# least_change_convex gives a start up (unconverged; the caller tries its next start) after
+# this many successive iterations that moved neither the iterate nor the multiplier: a face
+# whose Newton multiplier would be negative (clamped at 0) steps nowhere, e.g. from the
+# least-pressure plan with one joint free; such starts stood still for all 60 iterations
+# (30 ms), while converging runs stood still at most 3 times in a row (645 convex solves of
+# 4,500 random smooth plans, issue 28)
+_STILL = 6
+# ... or after this many successive steps that its line search cut below this fraction: starts
+# that crept at 1/128 or less (down to 1e-11) every step for all 60 iterations never converged
+# (those creeping at 1/64-1/32 still run their 60).
+# On those 645 solves no converging run was given up; at 1/20 instead of 1/100, 1 was (it
+# converged at its 40th step), and 2 of 15,013 random smooth plans then fell back to least
+# pressure where main had converged at the 31st and 43rd step (bench/bench_answers_equal.py)
+_CRAWL_CONVEX = (1e-2, 10)
 
 
 def least_change(
@@ -127,7 +141,8 @@ def least_change_convex(
     A free joint whose step leaves the box is held at the bound it crosses and the step solved
     again; l1-merit backtracking keeps every iterate stable. Python floats (n is 4: several
     times quicker than NumPy on 4-element arrays). ``converged`` is False (the caller then
-    falls back to :func:`least_change`) where it does not settle within its iteration cap.
+    falls back to :func:`least_change`) where it does not settle within its iteration cap, or
+    where it stands still or creeps (:data:`_STILL`, :data:`_CRAWL_CONVEX`: given up early).
 
     Anytime: each iterate lowers the l1 merit (the objective plus the penalised violation of
     phi = b); one stopped at the deadline raises :class:`~exoserve.deadline.TimedOut` with the
@@ -167,6 +182,7 @@ def least_change_convex(
     best = None  # the last iterate that keeps the margin
     shifted = [hl[i][i] - margin for i in joints]
     h_shift = [[hl[i][j] if i != j else shifted[i] for j in joints] for i in joints]
+    still = crawl = 0  # successive iterations that stood still, successive short steps
     for it in range(1, _MAX_NEWTON + 1):
         if margin <= 0.0 or cholesky(h_shift, d) is not None:
             best = d
@@ -264,8 +280,19 @@ def least_change_convex(
                 return fail(it)
         # lambda > 0 at the optimum (the constraint is active there): a step that would make
         # it negative is cut short (its Newton estimate far from the optimum)
+        lam_before = lam
         lam = max(lam + alpha * d_lam, 0.1 * lam)
+        moved = max(abs(u - v) for u, v in zip(trial, d, strict=True))
         d, chol, phi, y = trial, chol_t, phi_t, y_t
+        if moved <= 1e-13 * max(map(abs, d)) and abs(lam - lam_before) <= 1e-12 * lam:
+            still += 1
+            if still >= _STILL:  # no step and no change of the multiplier: stuck on this face
+                return fail(it)
+        else:
+            still = 0
+        crawl = crawl + 1 if alpha < _CRAWL_CONVEX[0] else 0
+        if crawl >= _CRAWL_CONVEX[1]:  # creeping: this start does not converge; the next may
+            return fail(it)
         for j in held:  # a shortened step left a joint short of the bound it was held at
             if d[j] != (hil[j] if status[j] == 1 else lol[j]):
                 status[j] = 0
