@@ -169,6 +169,63 @@ def test_the_plain_float_barrier_along_one_direction_equals_the_general_one(full
     assert compared >= 60 and binds >= 10, (compared, binds)
 
 
+def test_the_plain_float_barrier_with_several_bounds_equals_the_general_one(full):
+    """barrier.solve_bounds (floats; min_stiffness's solver) against barrier.solve with
+    AtLeastAlong, 1-6 bounds, both objectives (total pressure; smooth's separable quadratic),
+    with the stability margin binding or not: the same plan and the same verdict."""
+    from exoserve.planning import barrier
+    from exoserve.planning.problem import total_pressure
+
+    rng = np.random.default_rng(33)
+    compared = binds = 0
+    for terms, pr, beta in _smooth_problems(full, 24, 33):
+        ws = np.vstack([pr.w] + [pr.w + rng.normal(size=4) * np.abs(pr.w).max() for _ in range(5)])
+        ws = ws[: 1 + int(rng.integers(6))]
+        bs = np.array([compliance_only(pr.hi, pr.h, w) for w in ws]) * rng.uniform(1.05, 4.0, len(ws))
+        top = float(np.linalg.eigvalsh(pr.h + np.diag(pr.hi))[0])
+        for margin in (0.0, 0.5 * top, 0.9 * top):
+            if not is_stable(pr.hi, pr.h, margin):
+                continue
+            kw = {"lo": pr.lo, "hi": pr.hi, "h": pr.h, "margin": margin, "start": pr.hi}
+            for smooth in (False, True):
+                scale = float(beta @ pr.hi)
+                if smooth:
+                    cc, t, br = terms.cc, terms.t, terms.beta_rho
+                    q_scale = max(float(cc @ (pr.hi - pr.lo) ** 2), 1e-12)
+
+                    def value(d, cc=cc, t=t, br=br, q_scale=q_scale):
+                        e = d - t
+                        grad = (2.0 * cc * e + br) / q_scale
+                        return (
+                            (float(cc @ (e * e)) + float(br @ d)) / q_scale,
+                            grad,
+                            np.diag(2.0 * cc / q_scale),
+                        )
+
+                    ours = barrier.solve_bounds(list(br), (list(cc), list(t), q_scale), ws, bs, **kw)
+                    general = barrier.solve(
+                        value, AtLeastAlong(pr.h, ws, bs), pr.lo, pr.hi, h=pr.h, margin=margin, start=pr.hi
+                    )
+                else:
+                    ours = barrier.solve_bounds(list(beta / scale), None, ws, bs, **kw)
+                    general = barrier.solve(
+                        total_pressure(beta, scale),
+                        AtLeastAlong(pr.h, ws, bs),
+                        pr.lo,
+                        pr.hi,
+                        h=pr.h,
+                        margin=margin,
+                        start=pr.hi,
+                    )
+                assert ours.converged == general.converged
+                np.testing.assert_allclose(ours.d, general.d, rtol=1e-6, atol=1e-9)
+                for w, b in zip(ws, bs, strict=True):  # every bound met
+                    assert compliance_only(ours.d, pr.h, w) <= b * (1.0 + 1e-9)
+                compared += 1
+                binds += margin > 0.0 and not is_stable(ours.d, pr.h, margin * 1.001)
+    assert compared >= 60 and binds >= 5, (compared, binds)
+
+
 def test_giving_up_starts_at_the_edge_of_stability_keeps_every_answer_that_keeps_the_margin(full):
     """Smooth's non-convex case (the preferred point too stiff) from far previous pressures: the
     search that gives up starts heading for the edge of stability from points that break the

@@ -29,7 +29,7 @@ from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.linalg.lapack import dpotrs as _potrs
 
 from exoserve import deadline
-from exoserve.planning.small_linalg import box_room, chol_inverse, cholesky, floats, gauss_solve, phi_floats
+from exoserve.planning.small_linalg import box_room, chol_inverse, chol_solve, cholesky, floats, gauss_solve
 
 # (value, gradient, Hessian) of a smooth function of D.
 Smooth = Callable[[np.ndarray], tuple[float, np.ndarray, np.ndarray]]
@@ -199,27 +199,82 @@ def solve_along(
     """:func:`solve` for least pressure along one direction: min beta.D [kPa + const] with
     phi(D) = w^T (D + H)^-1 w <= b [m/N], the stability margin [N m/rad] and the box
     lo <= D <= hi [N m/rad] (the objective :func:`~exoserve.planning.problem.total_pressure`
-    scaled by beta.hi, the constraint :func:`~exoserve.planning.problem.at_least`).
+    scaled by beta.hi, the constraint :func:`~exoserve.planning.problem.at_least`):
+    :func:`solve_bounds` with one bound."""
+    bl, hil = floats(beta), floats(hi)
+    scale = sum(x * y for x, y in zip(bl, hil, strict=True))
+    return solve_bounds(
+        [x / scale for x in bl],
+        None,
+        [w],
+        [b],
+        lo=lo,
+        hi=hi,
+        h=h,
+        margin=margin,
+        start=start,
+        tolerance=tolerance,
+    )
+
+
+def solve_bounds(
+    linear: list[float],
+    quadratic: tuple[list[float], list[float], float] | None,
+    ws: Sequence[np.ndarray] | np.ndarray,
+    bs: Sequence[float] | np.ndarray,
+    *,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    h: np.ndarray,
+    margin: float,
+    start: np.ndarray,
+    tolerance: float = 1e-11,
+) -> BarrierSolution:
+    """:func:`solve` for stiffness lower bounds along directions: min f(D) with
+    phi_j(D) = w_j^T (D + H)^-1 w_j <= b_j [m/N] for each row w_j of ``ws`` [m/rad], the
+    stability margin [N m/rad] and the box lo <= D <= hi [N m/rad] (each constraint
+    :func:`~exoserve.planning.problem.at_least`).
+
+    f(D) = linear . D without ``quadratic``; with ``quadratic`` = (cc, t, scale), f(D) =
+    (sum cc_i (D_i - t_i)^2 + linear . D) / scale (smooth's objective, cc [kPa^2 per
+    (N m/rad)^2], t [N m/rad]; ``linear`` then in kPa^2 per N m/rad).
 
     The same method, start, schedule of t, line search and stopping rules as :func:`solve`, on
-    Python floats (n is 4: each barrier evaluation is two 4 x 4 factorisations, several times
-    quicker than the NumPy and LAPACK calls of the general method); the answers agree to
-    rounding."""
-    bl, wl, hl, lol, hil = (floats(x) for x in (beta, w, h, lo, hi))
-    n = len(wl)
+    Python floats (n is 4: each barrier evaluation is one factorisation of D + H for every
+    bound and one of D + H - m I, several times quicker than the NumPy and LAPACK calls of the
+    general method); the answers agree to rounding."""
+    wls = [floats(w) for w in ws]
+    b_l = [float(x) for x in bs]
+    hl, lol, hil = (floats(x) for x in (h, lo, hi))
+    n = len(hil)
     joints = range(n)
     free = [u - v > 1e-12 * max(abs(u), 1.0) for u, v in zip(hil, lol, strict=True)]
     free_j = [i for i in joints if free[i]]
-    scale = sum(x * y for x, y in zip(bl, hil, strict=True))
-    g_obj = [x / scale for x in bl]
     d = [min(max(x, v), u) if f else v for f, x, v, u in zip(free, floats(start), lol, hil, strict=True)]
     # strictly inside the box: pulled a little toward the box's centre
     d = [x + 1e-3 * (0.5 * (v + u) - x) if f else x for f, x, v, u in zip(free, d, lol, hil, strict=True)]
-    n_terms = 1 + 2 * len(free_j) + n
+    n_terms = len(b_l) + 2 * len(free_j) + n
     h_margin = [[hl[i][j] - (margin if i == j else 0.0) for j in joints] for i in joints]
+    if quadratic is None:
 
-    def obj(x: list[float]) -> float:
-        return sum(g * v for g, v in zip(g_obj, x, strict=True))
+        def obj(x: list[float]) -> float:
+            return sum(g * v for g, v in zip(linear, x, strict=True))
+
+        def obj_grad(x: list[float]) -> list[float]:
+            return linear
+
+        obj_hess = [0.0] * n
+    else:
+        cc, t0, q_scale = quadratic
+
+        def obj(x: list[float]) -> float:
+            quad = sum(c * (v - u) * (v - u) for c, v, u in zip(cc, x, t0, strict=True))
+            return (quad + sum(g * v for g, v in zip(linear, x, strict=True))) / q_scale
+
+        def obj_grad(x: list[float]) -> list[float]:
+            return [(2.0 * c * (v - u) + g) / q_scale for c, v, u, g in zip(cc, x, t0, linear, strict=True)]
+
+        obj_hess = [2.0 * c / q_scale for c in cc]
 
     def terms(x: list[float], full: bool = True):
         """The barrier part's value (and with ``full`` its gradient and Hessian) at x; None
@@ -234,26 +289,33 @@ def solve_along(
         if chol_m is None:
             return None
         value -= 2.0 * sum(math.log(chol_m[i][i]) for i in joints)
-        phi, chol_d, y = phi_floats(x, hl, wl)
-        val = phi / b - 1.0
-        if not val < 0.0:
+        chol_d = cholesky(hl, x)
+        if chol_d is None:
             return None
-        value -= math.log(-val)
+        bounds = []
+        for wl, b in zip(wls, b_l, strict=True):
+            y = chol_solve(chol_d, wl)  # (D + H)^-1 w_j
+            val = sum(a * v for a, v in zip(wl, y, strict=True)) / b - 1.0  # phi_j / b_j - 1
+            if not val < 0.0:
+                return None
+            value -= math.log(-val)
+            bounds.append((val, y, b))
         if not full:
             return value, None, None
-        assert chol_d is not None  # (stable: D + H - m I is positive definite)
         n_inv = chol_inverse(chol_m)  # (D + H - m I)^-1
         inv = chol_inverse(chol_d)
-        # the constraint's gradient -y^2/b and Hessian 2 (y y^T o inv)/b, over -val > 0
-        gr = [-(v * v) / b for v in y]
-        grad = [-n_inv[i][i] + gr[i] / (-val) for i in joints]
-        hess = [
-            [
-                n_inv[i][j] ** 2 + (2.0 * y[i] * y[j] * inv[i][j] / b) / (-val) + gr[i] * gr[j] / (val * val)
-                for j in joints
-            ]
-            for i in joints
-        ]
+        grad = [-n_inv[i][i] for i in joints]
+        hess = [[n_inv[i][j] ** 2 for j in joints] for i in joints]
+        for val, y, b in bounds:
+            # the constraint's gradient -y^2/b and Hessian 2 (y y^T o inv)/b, over -val > 0
+            gr = [-(v * v) / b for v in y]
+            for i in joints:
+                grad[i] = grad[i] + gr[i] / (-val)
+                row, hrow = inv[i], hess[i]
+                for j in joints:
+                    hrow[j] = (
+                        hrow[j] + (2.0 * y[i] * y[j] * row[j] / b) / (-val) + gr[i] * gr[j] / (val * val)
+                    )
         for i in free_j:
             below, above = x[i] - lol[i], hil[i] - x[i]
             grad[i] += -1.0 / below + 1.0 / above
@@ -277,11 +339,14 @@ def solve_along(
         for _ in range(_MAX_NEWTON):  # centring: Newton on t f + barrier
             check()
             value = t * obj(d) + current[0]
+            g_obj = obj_grad(d)
             grad = [t * g_obj[i] + current[1][i] if free[i] else 0.0 for i in joints]
             hess = [[current[2][i][j] if free[i] and free[j] else 0.0 for j in joints] for i in joints]
             for i in joints:
                 if not free[i]:
                     hess[i][i] = 1.0
+                elif obj_hess[i]:
+                    hess[i][i] += t * obj_hess[i]
             sol = gauss_solve(hess, grad)
             if sol is None:
                 return BarrierSolution(np.array(d), False, steps, gap)

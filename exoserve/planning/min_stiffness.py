@@ -15,7 +15,7 @@ from exoserve.planning import barrier
 from exoserve.planning.context import PlanContext
 from exoserve.planning.objectives import PlanObjective, smooth_terms
 from exoserve.planning.plans import EDGE_TOLERANCE
-from exoserve.planning.problem import UNSTABLE, AtLeastAlong, Point, Solution, acting, total_pressure
+from exoserve.planning.problem import UNSTABLE, Point, Solution, acting
 from exoserve.planning.targets import MinStiffnessTarget
 from exoserve.stiffness.joint_space import compliance_along, is_stable
 
@@ -52,28 +52,32 @@ class MinStiffnessTask:
             )
             bounds = np.maximum(bounds, reach * (1.0 + 1e-9))  # met, just, by the stiffest plan
         beta = p.beta
+        margin = ctx.margin(p.model)
+        if not is_stable(hi, h, margin):
+            return Solution.of_stiffness(hi, "unstable", UNSTABLE)
+        # Python floats (barrier.solve_bounds): the same method as barrier.solve with
+        # total_pressure or smooth's objective and AtLeastAlong, several times quicker at 4 joints
         if objective.previous is None:
             scale = float(beta @ hi)
-
-            value = total_pressure(beta, scale)
+            sol = barrier.solve_bounds(
+                [float(x) / scale for x in beta], None, ws, bounds, lo=lo, hi=hi, h=h, margin=margin, start=hi
+            )
         else:
             terms = smooth_terms(p, objective)  # type: ignore[arg-type]  # (a previous: LeastChange)
             cc, t, beta_rho = terms.cc, terms.t, terms.beta_rho
             scale = max(float(cc @ (hi - lo) ** 2), 1e-12)
-
-            def value(d):
-                e = d - t
-                return (
-                    (float(cc @ (e * e)) + float(beta_rho @ d)) / scale,
-                    (2.0 * cc * e + beta_rho) / scale,
-                    np.diag(2.0 * cc / scale),
-                )
-
-        cons = AtLeastAlong(h, ws, bounds)  # every bound from one inverse of D + H
-        margin = ctx.margin(p.model)
-        if not is_stable(hi, h, margin):
-            return Solution.of_stiffness(hi, "unstable", UNSTABLE)
-        sol = barrier.solve(value, cons, lo, hi, h=h, margin=margin, start=hi)
+            quadratic = ([float(x) for x in cc], [float(x) for x in t], scale)
+            sol = barrier.solve_bounds(
+                [float(x) for x in beta_rho],
+                quadratic,
+                ws,
+                bounds,
+                lo=lo,
+                hi=hi,
+                h=h,
+                margin=margin,
+                start=hi,
+            )
         if not sol.converged:
             message = (message + "; " if message else "") + "the solver stopped before its tolerance"
         return Solution.of_stiffness(sol.d, status, message, sol.iterations)
