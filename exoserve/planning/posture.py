@@ -11,6 +11,8 @@ posture of that hand position an equilibrium, and the redundant motion drifts
 
 from __future__ import annotations
 
+from operator import mul
+
 import numpy as np
 import pinocchio as pin
 
@@ -34,16 +36,14 @@ class ReferencePosture:
         self.data = self.model.createData()
         self.preferred = np.asarray(preferred, float).copy()
         self.lower, self.upper = arm.joints.qmin, arm.joints.qmax
+        self._lower, self._upper = self.lower.tolist(), self.upper.tolist()
         self.iterations = iterations
-        self._eye_q, self._damp = np.eye(self.preferred.size), DAMPING * np.eye(3)
+        self._placement = self.data.oMf[self.frame_id]  # a reference into Data: the frame as placed
 
     def hand(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Hand position [m] and translational Jacobian (3, nq) [m/rad] at q [rad]."""
-        model, data = self.model, self.data
-        pin.computeJointJacobians(model, data, q)
-        pin.updateFramePlacement(model, data, self.frame_id)
-        jac = pin.getFrameJacobian(model, data, self.frame_id, _LWA)[:3]
-        return data.oMf[self.frame_id].translation, jac
+        jac = pin.computeFrameJacobian(self.model, self.data, q, self.frame_id, _LWA)[:3]
+        return self._placement.translation, jac
 
     def solve(
         self,
@@ -54,31 +54,75 @@ class ReferencePosture:
         step_tolerance: float = -1.0,
         max_move: float | None = None,
     ) -> tuple[np.ndarray, float]:
-        """(q_ref [rad], residual |X(q_ref) - x| [m]) from ``start`` [rad] for hand position x [m],
+        r"""(q_ref [rad], residual |X(q_ref) - x| [m]) from ``start`` [rad] for hand position x [m],
         toward ``preferred`` [rad] (default: the one given at construction); at most
         ``iterations`` steps (default: the construction's), fewer once a step moves no joint by
         more than ``step_tolerance`` [rad] (default: never); ``max_move`` [rad]: each step
-        scaled down so that no joint moves more (a trust region for far starts; default: none)."""
-        pref = self.preferred if preferred is None else preferred
-        q = np.minimum(np.maximum(np.asarray(start, float), self.lower), self.upper)
-        free = np.ones(q.size, bool)
+        scaled down so that no joint moves more (a trust region for far starts; default: none).
+
+        Each step is :math:`J^+ e + (I - J^+ J)\,d` with e = x - X(q), d = q_pref - q (both
+        restricted to the free joints) and :math:`J^+ = J^T A^{-1}`, :math:`A = J J^T + \lambda I`,
+        formed as :math:`d + J^T A^{-1} (e - J d)` on floats (one 3x3 solve, by its adjugate)."""
+        model, data, fid, placement = self.model, self.data, self.frame_id, self._placement
+        pref = (self.preferred if preferred is None else np.asarray(preferred, float)).tolist()
+        lower, upper = self._lower, self._upper
+        q = [
+            min(max(a, lo), hi)
+            for a, lo, hi in zip(np.asarray(start, float).tolist(), lower, upper, strict=True)
+        ]
+        n = len(q)
+        free = [True] * n
+        xt = np.asarray(x, float).tolist()
+        lam = DAMPING
         for _ in range(self.iterations if iterations is None else iterations):
-            position, jac = self.hand(q)
-            jac = jac * free  # joints held at a range end take no part
-            pinv = jac.T @ np.linalg.inv(jac @ jac.T + self._damp)
-            null = (self._eye_q - pinv @ jac) * free
-            step = pinv @ (x - position) + null @ (pref - q)
+            rows = pin.computeFrameJacobian(model, data, np.array(q), fid, _LWA).tolist()[:3]
+            pos = placement.translation.tolist()
+            rows = [[c if f else 0.0 for c, f in zip(row, free, strict=True)] for row in rows]
+            d = [(p - a) if f else 0.0 for p, a, f in zip(pref, q, free, strict=True)]
+            r = [xt[i] - pos[i] - sum(map(mul, rows[i], d)) for i in range(3)]
+            y = _solve_damped(rows, r, lam)
+            step = [d[j] + rows[0][j] * y[0] + rows[1][j] * y[1] + rows[2][j] * y[2] for j in range(n)]
             if max_move is not None:
-                largest = float(np.max(np.abs(step)))
+                largest = max(abs(a) for a in step)
                 if largest > max_move:
-                    step *= max_move / largest
-            q_new = q + step
-            out = (q_new < self.lower) | (q_new > self.upper)
-            q_new = np.minimum(np.maximum(q_new, self.lower), self.upper)
-            free &= ~out  # a joint that hits a range end stays there (an active set)
-            moved = float(np.max(np.abs(q_new - q)))
-            q = q_new
+                    scale = max_move / largest
+                    step = [a * scale for a in step]
+            moved = 0.0
+            for j in range(n):
+                qj = q[j] + step[j]
+                if qj < lower[j] or qj > upper[j]:  # a joint that hits a range end stays there
+                    free[j] = False
+                    qj = min(max(qj, lower[j]), upper[j])
+                moved = max(moved, abs(qj - q[j]))
+                q[j] = qj
             if moved <= step_tolerance:
                 break
-        position, _ = self.hand(q)
-        return q, float(np.linalg.norm(x - position))
+        qa = np.array(q)
+        pin.computeFrameJacobian(model, data, qa, fid, _LWA)
+        pos = placement.translation
+        return qa, float(np.linalg.norm(np.asarray(x, float) - pos))
+
+
+def _solve_damped(rows: list[list[float]], r: list[float], lam: float) -> list[float]:
+    """y with (J J^T + lam I) y = r for J's three rows (floats), by the adjugate of the
+    symmetric 3x3 matrix (positive definite for lam > 0)."""
+    j0, j1, j2 = rows
+    a00 = sum(map(mul, j0, j0)) + lam
+    a01 = sum(map(mul, j0, j1))
+    a02 = sum(map(mul, j0, j2))
+    a11 = sum(map(mul, j1, j1)) + lam
+    a12 = sum(map(mul, j1, j2))
+    a22 = sum(map(mul, j2, j2)) + lam
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    r0, r1, r2 = r
+    return [
+        (c00 * r0 + c01 * r1 + c02 * r2) / det,
+        (c01 * r0 + c11 * r1 + c12 * r2) / det,
+        (c02 * r0 + c12 * r1 + c22 * r2) / det,
+    ]

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -28,7 +29,7 @@ from exoserve.planning.planner import Planner
 from exoserve.simulation.controllers import Controller, Render, _still, make_controller
 from exoserve.simulation.dynamics import ArmDynamics
 from exoserve.simulation.scenario import Scenario, joint_motion_per_metre
-from exoserve.simulation.stepper import ScalarRk4
+from exoserve.simulation.stepper import JOINTS, ScalarRk4, valve_stepper
 from exoserve.simulation.user import ForceProfile, HandCoupling
 from exoserve.simulation.valves import Valves
 from exoserve.stiffness.exoskeleton import Exoskeleton
@@ -176,46 +177,47 @@ class Simulator:
             pushed = push.at(t)
         frame = 1.0 / self.frame_rate
         delay = int(round(self.sensor_delay / dt))
-        q_hist = np.empty((n, dyn.h))
-        v_hist = np.empty((n, dyn.h))
-        x_out, f_out = np.empty((n, 3)), np.empty((n, 3))
-        p_cmd_out, p_out, power = np.empty((n, 8)), np.empty((n, 8)), np.empty(n)
-        pa, pb = ctl.initial()
-        p = np.concatenate([pa, pb])
-        p_cmd = p.copy()
-        q = scenario.start.copy()
-        v = np.zeros(dyn.h)
-        next_frame = 0.0
-        ku, du, damping = user.stiffness, user.damping, dyn.damping
         band = scenario.band
-        work = np.zeros(n)  # the device's work on the user so far [J] (trapezoids), for observers
-        u0 = float(band.potential(dyn.hand(q)[0]))
-        stepper = ScalarRk4(dyn, dt, ku, du) if integrator == "rk4" and not plain else None
+        ku, du, damping = user.stiffness, user.damping, dyn.damping
+        pa, pb = ctl.initial()
+        q0 = scenario.start.copy()
+        u0 = float(band.potential(dyn.hand(q0)[0]))
+        fast = integrator == "rk4" and not plain and dyn.h == JOINTS  # else the NumPy step
+        # The state and the samples: lists of floats in the fast loop (the scalar RK4 of
+        # exoserve.simulation.stepper), NumPy arrays otherwise; one row per step either way.
+        q: Any = q0
+        v: Any = np.zeros(dyn.h)
+        p: Any = np.concatenate([pa, pb])
+        p_cmd: Any = p.copy()
+        if fast:
+            stepper = ScalarRk4(dyn, dt, ku, du)
+            valve_step = valve_stepper(valves, dt)
+            q, v, p, p_cmd = q.tolist(), v.tolist(), p.tolist(), p_cmd.tolist()
+            if pushed is None:
+                xs, vs = xu.tolist(), vu.tolist()
+            else:
+                fs = pushed.tolist()
+        q_rows: list[Any] = []
+        v_rows: list[Any] = []
+        x_rows: list[Any] = []
+        f_rows: list[Any] = []
+        p_cmd_rows: list[Any] = []
+        p_rows: list[Any] = []
+        power: list[float] = []
+        work: list[float] = []  # the device's work on the user so far [J] (trapezoids), for observers
+        next_frame = 0.0
         motion = 0.0  # the largest joint motion per metre along the band [rad/m], at the frames
+        x: Any
         for k in range(n):
-            q_hist[k], v_hist[k] = q, v
-            if t[k] >= next_frame - 1e-12:
-                ks = max(k - delay, 0)
-                if ks < k:
-                    injected = work[ks] + float(band.potential(x_out[ks])) - u0
-                else:  # this step's work is not in yet
-                    injected = work[k - 1] if k > 0 else 0.0
-                    injected += float(band.potential(dyn.hand(q)[0])) - u0
-                pa, pb = ctl.command(q_hist[ks], v_hist[ks], float(t[k]), injected)
-                p_cmd = np.concatenate([pa, pb])
-                next_frame += frame
-                c = band.directions(dyn.hand(q)[0])
-                motion = max(motion, joint_motion_per_metre(self.arm, q, c))
-            if stepper is not None:  # the step's first stage gives the sample's X, dX/dt, F_u
+            q_rows.append(q)
+            v_rows.append(v)
+            # the sample: the hand, its velocity and F_u at the step's start
+            if fast:  # the step's first stage gives them
                 j = min(k + 1, n - 1)
-                ends = (xu[k], vu[k], xu[j], vu[j]) if pushed is None else (pushed[k], pushed[j])
-                xl, xdl, ful = stepper.begin(q, v, ends, pushed is not None)
-                x_out[k] = xl
-                f_out[k] = ful
-                f_out[k] *= -1.0
-                power[k] = -(ful[0] * xdl[0] + ful[1] * xdl[1] + ful[2] * xdl[2])
-                if pushed is not None:
-                    xu[k] = xl
+                ends = (xs[k], xs[j], vs[k], vs[j]) if pushed is None else (fs[k], fs[j])
+                x, xdot, fu = stepper.begin(q, v, ends, pushed is not None)
+                pw = -(fu[0] * xdot[0] + fu[1] * xdot[1] + fu[2] * xdot[2])
+                f_rows.append([-fu[0], -fu[1], -fu[2]])
             else:
                 x, jac = dyn.hand(q)
                 xdot = jac @ v
@@ -223,17 +225,36 @@ class Simulator:
                     fu = ku * (xu[k] - x) + du * (vu[k] - xdot)  # HandCoupling.force, inlined
                 else:
                     fu = pushed[k]
-                    xu[k] = x
-                x_out[k], f_out[k] = x, -fu
-                power[k] = -fu @ xdot
-            if k > 0:
-                work[k] = work[k - 1] + 0.5 * dt * (power[k] + power[k - 1])
-            p_cmd_out[k], p_out[k] = p_cmd, p
+                pw = -float(fu @ xdot)
+                f_rows.append(-fu)
+            if pushed is not None:
+                xu[k] = x
+            x_rows.append(x)
+            power.append(pw)
+            work.append(work[k - 1] + 0.5 * dt * (pw + power[k - 1]) if k > 0 else 0.0)
+            if k * dt >= next_frame - 1e-12:  # a frame: plan from the pose sensed `delay` steps ago
+                ks = max(k - delay, 0)
+                if ks < k:
+                    injected = work[ks] + float(band.potential(np.asarray(x_rows[ks]))) - u0
+                else:  # this step's work is not in yet
+                    injected = work[k - 1] if k > 0 else 0.0
+                    injected += float(band.potential(np.asarray(x))) - u0
+                qs, vs_ = np.array(q_rows[ks], float), np.array(v_rows[ks], float)
+                pa, pb = ctl.command(qs, vs_, k * dt, injected)
+                p_cmd = pa.tolist() + pb.tolist() if fast else np.concatenate([pa, pb])
+                next_frame += frame
+                c = band.directions(np.asarray(x))
+                jac_now = np.array(stepper.jac[:3]) if fast else jac
+                motion = max(motion, joint_motion_per_metre(self.arm, np.array(q, float), c, jac_now))
+            p_cmd_rows.append(p_cmd)
+            p_rows.append(p)
             if k == n - 1:
                 break
-            if stepper is not None:
+            if fast:
                 q, v = stepper.finish(p)
-            elif integrator == "semi_implicit":
+                p = valve_step(p, p_cmd)
+                continue
+            if integrator == "semi_implicit":
                 tau = dyn.muscle_torque_stacked(q, p) - damping * v + jac.T @ fu
                 v = v + dt * dyn.acceleration(q, v, tau)
                 q = q + dt * v
@@ -245,19 +266,20 @@ class Simulator:
                     force = _Pushed(pushed[k], pushed[k + 1])
                 q, v = rk4_step(dyn, q, v, p, dt=dt, user_force=force)
             p = valves.step(p, p_cmd, dt)
+        x_out = np.array(x_rows, float)
         ideal = scenario.band.force(x_out)
         return Trace(
             controller=ctl.name,
             scenario=scenario,
             t=t,
-            q=q_hist,
+            q=np.array(q_rows, float),
             x=x_out,
             x_user=xu,
-            p_cmd=p_cmd_out,
-            p=p_out,
-            force=f_out,
+            p_cmd=np.array(p_cmd_rows, float),
+            p=np.array(p_rows, float),
+            force=np.array(f_rows, float),
             ideal=ideal,
-            power=power,
+            power=np.array(power),
             statuses=dict(ctl.statuses),
             dt=dt,
             valve_time_constant=valves.time_constant,

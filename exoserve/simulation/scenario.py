@@ -154,13 +154,23 @@ def reachable_stretch(arm: Arm, start: np.ndarray, direction: np.ndarray, stretc
     return done
 
 
-def joint_motion_per_metre(arm: Arm, q: np.ndarray, direction: np.ndarray) -> float:
+def joint_motion_per_metre(
+    arm: Arm, q: np.ndarray, direction: np.ndarray, jacobian: np.ndarray | None = None
+) -> float:
     """|J^+ c| [rad/m]: the joint motion (least-norm) that moves the hand by 1 m along unit
     ``direction`` c at ``q`` [rad]. Large near a singularity along c: the joints then move fast for
     a slow hand, and their damping D and inertia reflect to the hand along c as about
-    D |J^+ c|^2 [N s/m] and more mass (docs/simulation.md, "Point 1")."""
-    jac = arm.chain.kinematics(q).jacobian
-    return float(np.linalg.norm(np.linalg.lstsq(jac, direction, rcond=None)[0]))
+    D |J^+ c|^2 [N s/m] and more mass (docs/simulation.md, "Point 1"). ``jacobian``: the hand's
+    translational Jacobian J (3, 4) [m/rad] at q, if known (else the chain's).
+
+    With J of full row rank, :math:`|J^+ c|^2 = c^T (J J^T)^{-1} c`; at a singular J, the
+    least-squares solution's norm."""
+    jac = arm.chain.kinematics(q).jacobian if jacobian is None else jacobian
+    try:
+        y = np.linalg.solve(jac @ jac.T, direction)
+    except np.linalg.LinAlgError:
+        return float(np.linalg.norm(np.linalg.lstsq(jac, direction, rcond=None)[0]))
+    return math.sqrt(max(float(direction @ y), 0.0))
 
 
 def scenarios(

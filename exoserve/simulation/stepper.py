@@ -4,10 +4,12 @@ The same classical Runge-Kutta step of (q [rad], q' [rad/s]) at one step's press
 the user's force at the hand at the stage's fraction s of the step (coupled:
 :math:`F_u = K_u (X_u(s) - X) + D_u (\dot X_u(s) - \dot X)` with the user's hand linear over the
 step; pushed: :math:`F_u(s)` linear between the step's ends). On a 4-joint arm NumPy's per-call
-cost dominates the arithmetic, so the stage's right-hand side (muscle torque, damping,
-:math:`J^T F_u`) is formed on Python floats, and Pinocchio makes the two calls a stage needs:
-the hand's frame Jacobian (which places the frame) and ABA. The first stage's hand position,
-velocity and F_u are the loop's own samples, so the step computes them once.
+cost dominates the arithmetic, so the state stays in Python lists of floats and the stage's
+right-hand side (muscle torque, damping, :math:`\dot X = J q'`, :math:`J^T F_u`) is formed on
+floats. Pinocchio makes the two calls a stage needs: the hand's frame Jacobian (which places the
+frame; its position is read through a reference held into ``Data``, not a copy) and ABA. The
+first stage's hand position, velocity and F_u are the loop's own samples, so the step computes
+them once.
 
 The figures are :func:`~exoserve.simulation.run.rk4_step`'s to rounding (the order of a few
 additions differs): tests/test_simulation.py compares whole runs, within 1e-9.
@@ -15,119 +17,201 @@ additions differs): tests/test_simulation.py compares whole runs, within 1e-9.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
+
 import numpy as np
 import pinocchio as pin
 
 from exoserve.simulation.dynamics import ArmDynamics
+from exoserve.simulation.valves import Valves
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+_array = np.array
+
+Floats = list[float]
+JOINTS = 4  # the joints of an arm the scalar step is written for
 
 
 class ScalarRk4:
-    """RK4 steps dt [s] of one arm's dynamics ``dyn`` coupled to a user of stiffness ``ku``
-    [N/m] and damping ``du`` [N s/m] (see the module doc); not thread-safe (``dyn``'s ``Data``).
+    """RK4 steps dt [s] of a 4-joint arm's dynamics ``dyn`` coupled to a user of stiffness
+    ``ku`` [N/m] and damping ``du`` [N s/m] (see the module doc); not thread-safe (``dyn``'s
+    ``Data``). The stage is written out for the 4 joints (a loop over them costs twice as much
+    in Python); :data:`JOINTS` says so, and the loop falls back to the NumPy step elsewhere.
 
     Per step: :meth:`begin` at (q, q') with the user's hand (or force) at the step's two ends,
     which returns the sample's hand position X [m], velocity dX/dt [m/s] and F_u [N]; then
-    :meth:`finish` with the step's pressures, which returns the next (q, q')."""
+    :meth:`finish` with the step's pressures, which returns the next (q, q'). Every argument and
+    result is a list of floats."""
 
     def __init__(self, dyn: ArmDynamics, dt: float, ku: float, du: float) -> None:
+        if dyn.h != JOINTS:
+            raise ValueError(f"the scalar RK4 step is written for {JOINTS} joints, the arm has {dyn.h}")
         self.model, self.data, self.fid = dyn.model, dyn.data, dyn.frame_id
+        self.placement = dyn.data.oMf[dyn.frame_id]  # a reference into Data: the frame as placed
         self.dt, self.ku, self.du, self.damping = float(dt), float(ku), float(du), dyn.damping
-        self.r = dyn.r.tolist()
-        self.oa, self.ob = dyn._offset[0].tolist(), dyn._offset[1].tolist()
+        self.r = tuple(dyn.r.tolist())
+        self.oa = tuple(dyn._offset[0].tolist())
+        self.ob = tuple(dyn._offset[1].tolist())
         self.k0a, self.k1a = dyn.k0a.tolist(), dyn.k1a.tolist()
         self.k0b, self.k1b = dyn.k0b.tolist(), dyn.k1b.tolist()
-        self.h = dyn.h
+        self.w: tuple[float, ...] = (0.0,) * 8  # tau_m's weights -r k_a(p), r k_b(p) [N m/m^2]
+        self.pushed = False
+        self.user: tuple[Floats, Floats, Floats, Floats] = ([0.0] * 3, [0.0] * 3, [0.0] * 3, [0.0] * 3)
+        self.q: Floats = []
+        self.v: Floats = []
+        self.qa = np.zeros(JOINTS)
+        self.jac: list[Floats] = []
+        self.fu: Floats = []
 
     # -- one stage ----------------------------------------------------------------------------
-    def _hand(self, q: np.ndarray, v: np.ndarray) -> tuple[list[float], list[float], list[list[float]]]:
-        """X [m], dX/dt [m/s] and J's rows [m/rad] at q [rad], v [rad/s]."""
-        jac = pin.computeFrameJacobian(self.model, self.data, q, self.fid, _LWA)[:3]
-        return self.data.oMf[self.fid].translation.tolist(), (jac @ v).tolist(), jac.tolist()
-
-    def _force(self, x: list[float], xdot: list[float], s: float) -> list[float]:
-        if self.pushed:
-            f0, df = self.f0, self.df
-            return [f0[i] + s * df[i] for i in range(3)]
-        xu0, dxu, vu0, dvu, ku, du = self.xu0, self.dxu, self.vu0, self.dvu, self.ku, self.du
-        return [
-            ku * ((xu0[i] + s * dxu[i]) - x[i]) + du * ((vu0[i] + s * dvu[i]) - xdot[i]) for i in range(3)
+    def _hand(self, q: Floats, v: Floats, s: float) -> tuple[Floats, Floats]:
+        """At q [rad], v [rad/s] and the step's fraction s: X [m] and dX/dt [m/s]; keeps q as an
+        array (``qa``), J's rows [m/rad] (``jac``) and F_u [N] (``fu``) for the stage."""
+        self.qa = qa = _array(q)
+        self.jac = jac = pin.computeFrameJacobian(self.model, self.data, qa, self.fid, _LWA).tolist()
+        j0, j1, j2 = jac[0], jac[1], jac[2]
+        x = self.placement.translation.tolist()
+        v0, v1, v2, v3 = v
+        xd = [
+            j0[0] * v0 + j0[1] * v1 + j0[2] * v2 + j0[3] * v3,
+            j1[0] * v0 + j1[1] * v1 + j1[2] * v2 + j1[3] * v3,
+            j2[0] * v0 + j2[1] * v1 + j2[2] * v2 + j2[3] * v3,
         ]
+        a, b, c, d = self.user
+        if self.pushed:  # a, b: F_u at the step's start, its change over the step
+            self.fu = [a[0] + s * b[0], a[1] + s * b[1], a[2] + s * b[2]]
+        else:  # a, b: X_u and its change; c, d: dX_u/dt and its change
+            ku, du = self.ku, self.du
+            self.fu = [
+                ku * ((a[0] + s * b[0]) - x[0]) + du * ((c[0] + s * d[0]) - xd[0]),
+                ku * ((a[1] + s * b[1]) - x[1]) + du * ((c[1] + s * d[1]) - xd[1]),
+                ku * ((a[2] + s * b[2]) - x[2]) + du * ((c[2] + s * d[2]) - xd[2]),
+            ]
+        return x, xd
 
-    def _acceleration(
-        self,
-        q: np.ndarray,
-        v: np.ndarray,
-        ql: list[float],
-        vl: list[float],
-        jac: list[list[float]],
-        fu: list[float],
-    ) -> np.ndarray:
-        r, oa, ob, wa, wb, damping = self.r, self.oa, self.ob, self.wa, self.wb, self.damping
-        j0, j1, j2 = jac
-        f0, f1, f2 = fu
-        tau = []
-        for j in range(self.h):
-            rq = r[j] * ql[j]
-            da = oa[j] + rq
-            db = ob[j] - rq
-            da = da if da > 0.0 else 0.0  # a bundle cannot push (ArmDynamics.lengths_left)
-            db = db if db > 0.0 else 0.0
-            tau.append(
-                wa[j] * da * da + wb[j] * db * db - damping * vl[j] + (j0[j] * f0 + j1[j] * f1 + j2[j] * f2)
-            )
-        return pin.aba(self.model, self.data, q, v, np.array(tau))
+    def _acceleration(self, q: Floats, v: Floats) -> Floats:
+        """q'' [rad/s^2] by ABA under tau_m(q, p) - D v + J^T F_u at the stage :meth:`_hand`
+        left (a bundle cannot push: its length left is held at 0, ArmDynamics.lengths_left)."""
+        j0, j1, j2 = self.jac[0], self.jac[1], self.jac[2]
+        f0, f1, f2 = self.fu
+        q0, q1, q2, q3 = q
+        v0, v1, v2, v3 = v
+        r0, r1, r2, r3 = self.r
+        oa0, oa1, oa2, oa3 = self.oa
+        ob0, ob1, ob2, ob3 = self.ob
+        wa0, wa1, wa2, wa3, wb0, wb1, wb2, wb3 = self.w
+        damping = self.damping
+        rq = r0 * q0
+        da, db = oa0 + rq, ob0 - rq
+        da, db = (da if da > 0.0 else 0.0), (db if db > 0.0 else 0.0)
+        t0 = wa0 * da * da + wb0 * db * db - damping * v0 + (j0[0] * f0 + j1[0] * f1 + j2[0] * f2)
+        rq = r1 * q1
+        da, db = oa1 + rq, ob1 - rq
+        da, db = (da if da > 0.0 else 0.0), (db if db > 0.0 else 0.0)
+        t1 = wa1 * da * da + wb1 * db * db - damping * v1 + (j0[1] * f0 + j1[1] * f1 + j2[1] * f2)
+        rq = r2 * q2
+        da, db = oa2 + rq, ob2 - rq
+        da, db = (da if da > 0.0 else 0.0), (db if db > 0.0 else 0.0)
+        t2 = wa2 * da * da + wb2 * db * db - damping * v2 + (j0[2] * f0 + j1[2] * f1 + j2[2] * f2)
+        rq = r3 * q3
+        da, db = oa3 + rq, ob3 - rq
+        da, db = (da if da > 0.0 else 0.0), (db if db > 0.0 else 0.0)
+        t3 = wa3 * da * da + wb3 * db * db - damping * v3 + (j0[3] * f0 + j1[3] * f1 + j2[3] * f2)
+        tau = _array((t0, t1, t2, t3))
+        return pin.aba(self.model, self.data, self.qa, _array(v), tau).tolist()  # type: ignore[no-any-return]
 
-    def _stage(self, ql: list[float], vl: list[float], s: float) -> list[float]:
-        q, v = np.array(ql), np.array(vl)
-        x, xdot, jac = self._hand(q, v)
-        return self._acceleration(q, v, ql, vl, jac=jac, fu=self._force(x, xdot, s)).tolist()
+    def _stage(self, q: Floats, v: Floats, s: float) -> Floats:
+        self._hand(q, v, s)
+        return self._acceleration(q, v)
 
     # -- a step -------------------------------------------------------------------------------
     def begin(
-        self, q: np.ndarray, v: np.ndarray, ends: tuple[np.ndarray, ...], pushed: bool
-    ) -> tuple[list[float], list[float], list[float]]:
-        """Start a step at q [rad], v [rad/s]. ``ends``: coupled, the user's hand (X_u, dX_u/dt)
-        [m, m/s] at the step's start and end; pushed, F_u [N] at the start and end. Returns
-        (X [m], dX/dt [m/s], F_u [N]) at the step's start."""
+        self, q: Floats, v: Floats, user: tuple[Floats, ...], pushed: bool
+    ) -> tuple[Floats, Floats, Floats]:
+        """Start a step at q [rad], v [rad/s]. ``user``: coupled, the user's hand (X_u(0),
+        X_u(dt), dX_u/dt(0), dX_u/dt(dt)) [m, m/s] at the step's start and end; pushed, F_u
+        [N] at the start and end. Returns (X [m], dX/dt [m/s], F_u [N]) at the step's start."""
         self.pushed = pushed
         if pushed:
-            f0, f1 = ends
-            self.f0, self.df = f0.tolist(), (f1 - f0).tolist()
+            f0, f1 = user
+            self.user = (f0, [f1[0] - f0[0], f1[1] - f0[1], f1[2] - f0[2]], f0, f0)
         else:
-            x0, v0, x1, v1 = ends
-            self.xu0, self.dxu, self.vu0, self.dvu = (
-                x0.tolist(),
-                (x1 - x0).tolist(),
-                v0.tolist(),
-                (v1 - v0).tolist(),
+            x0, x1, v0, v1 = user
+            self.user = (
+                x0,
+                [x1[0] - x0[0], x1[1] - x0[1], x1[2] - x0[2]],
+                v0,
+                [v1[0] - v0[0], v1[1] - v0[1], v1[2] - v0[2]],
             )
-        self.q, self.v, self.ql, self.vl = q, v, q.tolist(), v.tolist()
-        x, xdot, self.jac = self._hand(q, v)
-        self.fu = self._force(x, xdot, 0.0)
-        return x, xdot, self.fu
+        self.q, self.v = q, v
+        x, xd = self._hand(q, v, 0.0)
+        return x, xd, self.fu
 
-    def finish(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def finish(self, p: Floats) -> tuple[Floats, Floats]:
         """The step begun, at pressures p (8,) = (pa, pb) [kPa]: the next (q [rad], v [rad/s])."""
-        h, dt = self.h, self.dt
-        pl = p.tolist()
-        r = self.r
-        self.wa = [-r[j] * (self.k0a[j] + self.k1a[j] * pl[j]) for j in range(h)]
-        self.wb = [r[j] * (self.k0b[j] + self.k1b[j] * pl[h + j]) for j in range(h)]
-        ql, vl = self.ql, self.vl
-        a1 = self._acceleration(self.q, self.v, ql, vl, jac=self.jac, fu=self.fu).tolist()
+        dt = self.dt
+        r, k0a, k1a, k0b, k1b = self.r, self.k0a, self.k1a, self.k0b, self.k1b
+        self.w = tuple([-r[j] * (k0a[j] + k1a[j] * p[j]) for j in range(JOINTS)]) + tuple(
+            [r[j] * (k0b[j] + k1b[j] * p[JOINTS + j]) for j in range(JOINTS)]
+        )
+        q, v = self.q, self.v
+        q0, q1, q2, q3 = q
+        v0, v1, v2, v3 = v
+        a1 = self._acceleration(q, v)  # the first stage's hand is begin's
         half = 0.5 * dt
-        q2 = [ql[j] + half * vl[j] for j in range(h)]
-        v2 = [vl[j] + half * a1[j] for j in range(h)]
-        a2 = self._stage(q2, v2, 0.5)
-        q3 = [ql[j] + half * v2[j] for j in range(h)]
-        v3 = [vl[j] + half * a2[j] for j in range(h)]
-        a3 = self._stage(q3, v3, 0.5)
-        q4 = [ql[j] + dt * v3[j] for j in range(h)]
-        v4 = [vl[j] + dt * a3[j] for j in range(h)]
-        a4 = self._stage(q4, v4, 1.0)
+        b0, b1, b2, b3 = a1
+        s2 = [q0 + half * v0, q1 + half * v1, q2 + half * v2, q3 + half * v3]
+        w2 = [v0 + half * b0, v1 + half * b1, v2 + half * b2, v3 + half * b3]
+        a2 = self._stage(s2, w2, 0.5)
+        c0, c1, c2, c3 = a2
+        u0, u1, u2, u3 = w2
+        s3 = [q0 + half * u0, q1 + half * u1, q2 + half * u2, q3 + half * u3]
+        w3 = [v0 + half * c0, v1 + half * c1, v2 + half * c2, v3 + half * c3]
+        a3 = self._stage(s3, w3, 0.5)
+        d0, d1, d2, d3 = a3
+        y0, y1, y2, y3 = w3
+        s4 = [q0 + dt * y0, q1 + dt * y1, q2 + dt * y2, q3 + dt * y3]
+        w4 = [v0 + dt * d0, v1 + dt * d1, v2 + dt * d2, v3 + dt * d3]
+        e0, e1, e2, e3 = self._stage(s4, w4, 1.0)
+        z0, z1, z2, z3 = w4
         sixth = dt / 6.0
-        q_next = [ql[j] + sixth * (vl[j] + 2.0 * v2[j] + 2.0 * v3[j] + v4[j]) for j in range(h)]
-        v_next = [vl[j] + sixth * (a1[j] + 2.0 * a2[j] + 2.0 * a3[j] + a4[j]) for j in range(h)]
-        return np.array(q_next), np.array(v_next)
+        q_next = [
+            q0 + sixth * (v0 + 2.0 * u0 + 2.0 * y0 + z0),
+            q1 + sixth * (v1 + 2.0 * u1 + 2.0 * y1 + z1),
+            q2 + sixth * (v2 + 2.0 * u2 + 2.0 * y2 + z2),
+            q3 + sixth * (v3 + 2.0 * u3 + 2.0 * y3 + z3),
+        ]
+        v_next = [
+            v0 + sixth * (b0 + 2.0 * c0 + 2.0 * d0 + e0),
+            v1 + sixth * (b1 + 2.0 * c1 + 2.0 * d1 + e1),
+            v2 + sixth * (b2 + 2.0 * c2 + 2.0 * d2 + e2),
+            v3 + sixth * (b3 + 2.0 * c3 + 2.0 * d3 + e3),
+        ]
+        return q_next, v_next
+
+
+def valve_stepper(valves: Valves, dt: float) -> Callable[[Floats, Floats], Floats]:
+    """:meth:`Valves.step` by dt [s] on lists of floats (pressures, command [kPa] -> pressures
+    [kPa]): the same lag, rate cap and supply range, element by element."""
+    lag = -math.expm1(-dt / valves.time_constant)
+    cap = valves.max_rate * dt
+    low, high = valves.p_min, valves.p_max
+
+    def step(p: Floats, command: Floats) -> Floats:
+        out = []
+        for pj, cj in zip(p, command, strict=True):
+            change = (cj - pj) * lag
+            if change < -cap:
+                change = -cap
+            elif change > cap:
+                change = cap
+            pj = pj + change
+            if pj < low:
+                pj = low
+            elif pj > high:
+                pj = high
+            out.append(pj)
+        return out
+
+    return step

@@ -72,6 +72,18 @@ class _Leg:
         v = np.where(t < ramp, a * t, np.where(t <= total - ramp, top, a * (total - t)))
         return s, v
 
+    def at_time(self, t: float, ramp: float, total: float) -> tuple[float, float]:
+        """:meth:`at` at one time t [s] (floats; ``ramp`` and ``total``: :attr:`ramp` and
+        :attr:`duration` [s], given since they are the same at every t)."""
+        a = self.acceleration
+        t = min(max(t, 0.0), total)
+        if t < ramp:
+            return 0.5 * a * t * t, a * t
+        if t <= total - ramp:
+            return 0.5 * a * ramp * ramp + a * ramp * (t - ramp), a * ramp
+        rest = total - t
+        return self.distance - 0.5 * a * (rest * rest), a * rest
+
 
 @dataclass(frozen=True)
 class StretchPath:
@@ -111,10 +123,15 @@ class StretchPath:
         """The intended motion at time t [s]: the user's hand position (3,) [m], velocity (3,)
         [m/s] and acceleration (3,) [m/s^2] (the acceleration of the path's ramps; zero while
         cruising or still)."""
-        x, v = self.at(np.array([t]))
         leg = self.leg
         ramp, dur = leg.ramp, leg.duration
         u = t - self.pause
+        s_out, v_out = leg.at_time(u, ramp, dur)  # :meth:`at` at one time, on floats
+        s_back, v_back = leg.at_time(u - dur, ramp, dur)
+        speed = v_out if u < dur else -v_back
+        if u < 0.0 or u > 2.0 * dur:
+            speed = 0.0
+        x, v = self.start + (s_out - s_back) * self.direction, speed * self.direction
         a = 0.0
         for start, sign in ((0.0, 1.0), (dur, -1.0)):
             w = u - start
@@ -122,7 +139,7 @@ class StretchPath:
                 a = sign * leg.acceleration
             elif dur - ramp < w <= dur:
                 a = -sign * leg.acceleration
-        return x[0], v[0], a * self.direction
+        return x, v, a * self.direction
 
 
 @dataclass(frozen=True)
