@@ -17,6 +17,7 @@ import numpy as np
 import pinocchio as pin
 
 from exoserve.stiffness.exoskeleton import Arm
+from exoserve.stiffness.inverse_dynamics import damped_gram_solve
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 # Damping [m^2/rad^2] of the least-squares inverse J^T (J J^T + lambda I)^-1 (near singularities).
@@ -80,7 +81,7 @@ class ReferencePosture:
             rows = [[c if f else 0.0 for c, f in zip(row, free, strict=True)] for row in rows]
             d = [(p - a) if f else 0.0 for p, a, f in zip(pref, q, free, strict=True)]
             r = [xt[i] - pos[i] - sum(map(mul, rows[i], d)) for i in range(3)]
-            y = _solve_damped(rows, r, lam)
+            y = damped_gram_solve(rows, r, lam)
             step = [d[j] + rows[0][j] * y[0] + rows[1][j] * y[1] + rows[2][j] * y[2] for j in range(n)]
             if max_move is not None:
                 largest = max(abs(a) for a in step)
@@ -101,28 +102,3 @@ class ReferencePosture:
         pin.computeFrameJacobian(model, data, qa, fid, _LWA)
         pos = placement.translation
         return qa, float(np.linalg.norm(np.asarray(x, float) - pos))
-
-
-def _solve_damped(rows: list[list[float]], r: list[float], lam: float) -> list[float]:
-    """y with (J J^T + lam I) y = r for J's three rows (floats), by the adjugate of the
-    symmetric 3x3 matrix (positive definite for lam > 0)."""
-    j0, j1, j2 = rows
-    a00 = sum(map(mul, j0, j0)) + lam
-    a01 = sum(map(mul, j0, j1))
-    a02 = sum(map(mul, j0, j2))
-    a11 = sum(map(mul, j1, j1)) + lam
-    a12 = sum(map(mul, j1, j2))
-    a22 = sum(map(mul, j2, j2)) + lam
-    c00 = a11 * a22 - a12 * a12
-    c01 = a02 * a12 - a01 * a22
-    c02 = a01 * a12 - a02 * a11
-    c11 = a00 * a22 - a02 * a02
-    c12 = a01 * a02 - a00 * a12
-    c22 = a00 * a11 - a01 * a01
-    det = a00 * c00 + a01 * c01 + a02 * c02
-    r0, r1, r2 = r
-    return [
-        (c00 * r0 + c01 * r1 + c02 * r2) / det,
-        (c01 * r0 + c11 * r1 + c12 * r2) / det,
-        (c02 * r0 + c12 * r1 + c22 * r2) / det,
-    ]

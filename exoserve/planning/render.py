@@ -242,24 +242,38 @@ class Renderer:
         intent, feed = frame.intent, True
         if intent is None:  # the measured motion, for the prediction only
             intent, feed = Intent(t - self.sensor_delay, None, np.zeros(3)), False
-        with np.errstate(over="ignore", invalid="ignore"):  # overflow is answered below
-            v_est = np.zeros(3) if intent.velocity is not None else self._hand_velocity(state, frame)
-            x_sensed, _, _ = intent.at(t - self.sensor_delay, v_est)
-            x_then, v_then, a_then = intent.at(arrive, v_est)
-            shift = x_then - x_sensed
-            x = self.planner.arm.chain.position(q) + shift
-        finite = bool(np.isfinite(x).all() and np.isfinite(v_then).all() and np.isfinite(a_then).all())
-        if not finite or float(np.linalg.norm(shift)) > 2.0 * self.reach:
-            moved = float(np.linalg.norm(shift))
+        # On floats (3-vectors: NumPy's per-call cost outweighs the arithmetic); Python floats
+        # overflow to inf and nan quietly, which the check below answers.
+        if intent.velocity is not None:
+            vel = intent.velocity.tolist()
+        else:
+            with np.errstate(over="ignore", invalid="ignore"):  # overflow is answered below
+                vel = self._hand_velocity(state, frame).tolist()
+        acc = intent.acceleration.tolist()
+        d0, d1 = t - self.sensor_delay - intent.t, arrive - intent.t  # Intent.at, written out
+        shift_l = [
+            (v * d1 + 0.5 * a * d1 * d1) - (v * d0 + 0.5 * a * d0 * d0) for v, a in zip(vel, acc, strict=True)
+        ]
+        v_then_l = [v + a * d1 for v, a in zip(vel, acc, strict=True)]
+        x_l = [p + d for p, d in zip(self.planner.arm.chain.position(q).tolist(), shift_l, strict=True)]
+        finite = all(map(math.isfinite, x_l + v_then_l + acc))
+        moved = math.hypot(*shift_l) if finite else math.nan
+        if not finite or moved > 2.0 * self.reach:
             raise (InputError if finite else NonFiniteInput)(
                 f"render: the hand's motion extrapolated to t = {arrive:g} s moves it {moved:g} m "
-                f"(velocity {v_then.tolist()} m/s), beyond the arm's whole workspace "
+                f"(velocity {v_then_l} m/s), beyond the arm's whole workspace "
                 f"({2.0 * self.reach:g} m across): {self._motion_source(frame)}"
             )
+        x, v_then, a_then = np.array(x_l), np.array(v_then_l), np.array(acc)
         alpha = state.observer.update(frame.injected, self.frame) if self.observe else 1.0
         if valves is not None and state.t_last is not None:  # the valves since the last frame
             decay = math.exp(-(t - state.t_last) / valves.time_constant)
-            state.p_model = state.c_last + (state.p_model - state.c_last) * decay
+            state.p_model = np.array(
+                [
+                    c + (p - c) * decay
+                    for c, p in zip(state.c_last.tolist(), state.p_model.tolist(), strict=True)
+                ]
+            )
         state.q_ref, _ = self.posture.solve(x, state.q_ref, state.preferred)
         dyn = self.dynamics
         ff = None
@@ -276,21 +290,23 @@ class Renderer:
                     "torque: send hand_velocity [m/s] and hand_acceleration [m/s^2] a hand can make"
                 )
         res = self._plan(state, target, ff, options)
-        want = np.concatenate([res.pressure_a, res.pressure_b])
+        want = res.pressure_a.tolist() + res.pressure_b.tolist()
         if valves is None:
-            command = want
+            command = np.array(want)
         else:  # the command whose lag reaches `want` in a frame, within the rate and the supply
             tau_v, fr = valves.time_constant, self.frame
             if MEAN_OVER_FRAME:
                 reach = 1.0 + tau_v / fr * math.expm1(-fr / tau_v)
             else:
                 reach = -math.expm1(-fr / tau_v)
-            command = want + alpha * (state.p_model + (want - state.p_model) / reach - want)
             span = valves.max_rate * valves.time_constant  # the lead's reach, never short of the plan
-            command = np.clip(
-                command, np.minimum(want, state.p_model - span), np.maximum(want, state.p_model + span)
-            )
-            command = np.clip(command, valves.p_min, valves.p_max)
+            low, high = valves.p_min, valves.p_max
+            lead = []
+            for w, pm in zip(want, state.p_model.tolist(), strict=True):
+                c = w + alpha * (pm + (w - pm) / reach - w)
+                c = min(max(c, min(w, pm - span)), max(w, pm + span))
+                lead.append(min(max(c, low), high))
+            command = np.array(lead)
         state.c_last, state.t_last, state.q_last = command, t, q.copy()
         feedforward = np.zeros(h) if ff is None else ff
         return Step(command[:h], command[h:], res, state.q_ref.copy(), feedforward=feedforward, alpha=alpha)

@@ -65,36 +65,54 @@ class ScalarRk4:
         self.fu: Floats = []
 
     # -- one stage ----------------------------------------------------------------------------
-    def _hand(self, q: Floats, v: Floats, s: float) -> tuple[Floats, Floats]:
-        """At q [rad], v [rad/s] and the step's fraction s: X [m] and dX/dt [m/s]; keeps q as an
-        array (``qa``), J's rows [m/rad] (``jac``) and F_u [N] (``fu``) for the stage."""
+    def _hand(self, q: Floats, v: Floats, user: tuple[Floats, ...]) -> tuple[Floats, Floats]:
+        """At q [rad], v [rad/s] with the user's ``user`` at the stage (:meth:`_user_at`): X [m]
+        and dX/dt [m/s]; keeps q as an array (``qa``), J's rows [m/rad] (``jac``) and F_u [N]
+        (``fu``) for the stage."""
         self.qa = qa = _array(q)
         self.jac = jac = pin.computeFrameJacobian(self.model, self.data, qa, self.fid, _LWA).tolist()
-        j0, j1, j2 = jac[0], jac[1], jac[2]
         x = self.placement.translation.tolist()
-        v0, v1, v2, v3 = v
-        xd = [
-            j0[0] * v0 + j0[1] * v1 + j0[2] * v2 + j0[3] * v3,
-            j1[0] * v0 + j1[1] * v1 + j1[2] * v2 + j1[3] * v3,
-            j2[0] * v0 + j2[1] * v1 + j2[2] * v2 + j2[3] * v3,
-        ]
-        a, b, c, d = self.user
-        if self.pushed:  # a, b: F_u at the step's start, its change over the step
-            self.fu = [a[0] + s * b[0], a[1] + s * b[1], a[2] + s * b[2]]
-        else:  # a, b: X_u and its change; c, d: dX_u/dt and its change
-            ku, du = self.ku, self.du
-            self.fu = [
-                ku * ((a[0] + s * b[0]) - x[0]) + du * ((c[0] + s * d[0]) - xd[0]),
-                ku * ((a[1] + s * b[1]) - x[1]) + du * ((c[1] + s * d[1]) - xd[1]),
-                ku * ((a[2] + s * b[2]) - x[2]) + du * ((c[2] + s * d[2]) - xd[2]),
-            ]
+        self.fu, xd = self._force(jac, x, v, user)
         return x, xd
 
-    def _acceleration(self, q: Floats, v: Floats) -> Floats:
-        """q'' [rad/s^2] by ABA under tau_m(q, p) - D v + J^T F_u at the stage :meth:`_hand`
-        left (a bundle cannot push: its length left is held at 0, ArmDynamics.lengths_left)."""
-        j0, j1, j2 = self.jac[0], self.jac[1], self.jac[2]
-        f0, f1, f2 = self.fu
+    def _force(
+        self, jac: list[Floats], x: Floats, v: Floats, user: tuple[Floats, ...]
+    ) -> tuple[Floats, Floats]:
+        """F_u [N] and dX/dt [m/s] at the hand X [m] of J's rows ``jac`` [m/rad], velocities v
+        [rad/s], with the user's ``user`` at the stage (:meth:`_user_at`)."""
+        j0, j1, j2 = jac[0], jac[1], jac[2]
+        v0, v1, v2, v3 = v
+        xd0 = j0[0] * v0 + j0[1] * v1 + j0[2] * v2 + j0[3] * v3
+        xd1 = j1[0] * v0 + j1[1] * v1 + j1[2] * v2 + j1[3] * v3
+        xd2 = j2[0] * v0 + j2[1] * v1 + j2[2] * v2 + j2[3] * v3
+        if self.pushed:  # F_u itself
+            return user[0], [xd0, xd1, xd2]
+        (u0, u1, u2), (w0, w1, w2) = user  # the user's hand X_u [m] and dX_u/dt [m/s]
+        ku, du = self.ku, self.du
+        fu = [
+            ku * (u0 - x[0]) + du * (w0 - xd0),
+            ku * (u1 - x[1]) + du * (w1 - xd1),
+            ku * (u2 - x[2]) + du * (w2 - xd2),
+        ]
+        return fu, [xd0, xd1, xd2]
+
+    def _user_at(self, s: float) -> tuple[Floats, ...]:
+        """The user at the step's fraction s: coupled, (X_u [m], dX_u/dt [m/s]); pushed, (F_u [N],)."""
+        a, b, c, d = self.user
+        if self.pushed:  # a, b: F_u at the step's start, its change over the step
+            return ([a[0] + s * b[0], a[1] + s * b[1], a[2] + s * b[2]],)
+        # a, b: X_u and its change; c, d: dX_u/dt and its change
+        return [a[0] + s * b[0], a[1] + s * b[1], a[2] + s * b[2]], [
+            c[0] + s * d[0],
+            c[1] + s * d[1],
+            c[2] + s * d[2],
+        ]
+
+    def _acceleration(self, qa: np.ndarray, q: Floats, v: Floats, jac: list[Floats], fu: Floats) -> Floats:
+        """q'' [rad/s^2] by ABA under tau_m(q, p) - D v + J^T F_u (a bundle cannot push: its
+        length left is held at 0, ArmDynamics.lengths_left); qa: q as an array."""
+        j0, j1, j2 = jac[0], jac[1], jac[2]
+        f0, f1, f2 = fu
         q0, q1, q2, q3 = q
         v0, v1, v2, v3 = v
         r0, r1, r2, r3 = self.r
@@ -118,12 +136,14 @@ class ScalarRk4:
         da, db = oa3 + rq, ob3 - rq
         da, db = (da if da > 0.0 else 0.0), (db if db > 0.0 else 0.0)
         t3 = wa3 * da * da + wb3 * db * db - damping * v3 + (j0[3] * f0 + j1[3] * f1 + j2[3] * f2)
-        tau = _array((t0, t1, t2, t3))
-        return pin.aba(self.model, self.data, self.qa, _array(v), tau).tolist()  # type: ignore[no-any-return]
+        return pin.aba(self.model, self.data, qa, _array(v), _array((t0, t1, t2, t3))).tolist()  # type: ignore[no-any-return]
 
-    def _stage(self, q: Floats, v: Floats, s: float) -> Floats:
-        self._hand(q, v, s)
-        return self._acceleration(q, v)
+    def _stage(self, q: Floats, v: Floats, user: tuple[Floats, ...]) -> Floats:
+        """q'' [rad/s^2] at q [rad], v [rad/s] with the user's ``user`` (:meth:`_user_at`)."""
+        qa = _array(q)
+        jac = pin.computeFrameJacobian(self.model, self.data, qa, self.fid, _LWA).tolist()
+        fu, _ = self._force(jac, self.placement.translation.tolist(), v, user)
+        return self._acceleration(qa, q, v, jac, fu)
 
     # -- a step -------------------------------------------------------------------------------
     def begin(
@@ -145,7 +165,7 @@ class ScalarRk4:
                 [v1[0] - v0[0], v1[1] - v0[1], v1[2] - v0[2]],
             )
         self.q, self.v = q, v
-        x, xd = self._hand(q, v, 0.0)
+        x, xd = self._hand(q, v, self._user_at(0.0))
         return x, xd, self.fu
 
     def finish(self, p: Floats) -> tuple[Floats, Floats]:
@@ -158,22 +178,23 @@ class ScalarRk4:
         q, v = self.q, self.v
         q0, q1, q2, q3 = q
         v0, v1, v2, v3 = v
-        a1 = self._acceleration(q, v)  # the first stage's hand is begin's
+        a1 = self._acceleration(self.qa, q, v, self.jac, self.fu)  # the first stage's hand is begin's
+        mid, end = self._user_at(0.5), self._user_at(1.0)
         half = 0.5 * dt
         b0, b1, b2, b3 = a1
         s2 = [q0 + half * v0, q1 + half * v1, q2 + half * v2, q3 + half * v3]
         w2 = [v0 + half * b0, v1 + half * b1, v2 + half * b2, v3 + half * b3]
-        a2 = self._stage(s2, w2, 0.5)
+        a2 = self._stage(s2, w2, mid)
         c0, c1, c2, c3 = a2
         u0, u1, u2, u3 = w2
         s3 = [q0 + half * u0, q1 + half * u1, q2 + half * u2, q3 + half * u3]
         w3 = [v0 + half * c0, v1 + half * c1, v2 + half * c2, v3 + half * c3]
-        a3 = self._stage(s3, w3, 0.5)
+        a3 = self._stage(s3, w3, mid)
         d0, d1, d2, d3 = a3
         y0, y1, y2, y3 = w3
         s4 = [q0 + dt * y0, q1 + dt * y1, q2 + dt * y2, q3 + dt * y3]
         w4 = [v0 + dt * d0, v1 + dt * d1, v2 + dt * d2, v3 + dt * d3]
-        e0, e1, e2, e3 = self._stage(s4, w4, 1.0)
+        e0, e1, e2, e3 = self._stage(s4, w4, end)
         z0, z1, z2, z3 = w4
         sixth = dt / 6.0
         q_next = [

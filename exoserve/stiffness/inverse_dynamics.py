@@ -22,6 +22,7 @@ into joint ones at q: :math:`\dot q = J^+ \dot X`, :math:`\ddot q = J^+(\ddot X 
 from __future__ import annotations
 
 import math
+from operator import mul
 
 import numpy as np
 import pinocchio as pin
@@ -71,15 +72,16 @@ class InverseDynamics:
         ``hand_velocity`` [m/s] with ``hand_acceleration`` [m/s^2] (robot frame)."""
         model, data, fid = self.model, self.data, self.frame_id
         q = np.asarray(q, float)
-        pin.computeJointJacobians(model, data, q)
-        pin.updateFramePlacement(model, data, fid)
-        jac = pin.getFrameJacobian(model, data, fid, _LWA)[:3]
-        pinv = jac.T @ np.linalg.inv(jac @ jac.T + PSEUDO_INVERSE_DAMPING * np.eye(3))
-        v = pinv @ np.asarray(hand_velocity, float)
+        rows = pin.computeFrameJacobian(model, data, q, fid, _LWA).tolist()[:3]  # places the frame
+        j0, j1, j2 = rows
+        lam = PSEUDO_INVERSE_DAMPING
+        y = damped_gram_solve(rows, np.asarray(hand_velocity, float).tolist(), lam)
+        v = np.array([a * y[0] + b * y[1] + c * y[2] for a, b, c in zip(j0, j1, j2, strict=True)])
         pin.forwardKinematics(model, data, q, v, np.zeros(self.nq))
         bias = pin.getFrameClassicalAcceleration(model, data, fid, _LWA).linear  # Jdot v
-        a = pinv @ (np.asarray(hand_acceleration, float) - bias)
-        return v, a
+        y = damped_gram_solve(rows, (np.asarray(hand_acceleration, float) - bias).tolist(), lam)
+        acc = np.array([a * y[0] + b * y[1] + c * y[2] for a, b, c in zip(j0, j1, j2, strict=True)])
+        return v, acc
 
     def feedforward_for_hand(
         self, q: np.ndarray, hand_velocity: np.ndarray, hand_acceleration: np.ndarray
@@ -89,3 +91,30 @@ class InverseDynamics:
         acceleration [m/s^2]."""
         v, a = self.joint_motion_for_hand(q, hand_velocity, hand_acceleration)
         return self.inertia_coriolis_damping_torque(q, v, a)
+
+
+def damped_gram_solve(rows: list[list[float]], r: list[float], lam: float) -> list[float]:
+    """y with (J J^T + lam I) y = r, for a Jacobian J given by its three rows (floats; any
+    units: J^T y is then the damped least-squares J^+ r) by the adjugate of that symmetric 3x3
+    matrix (positive definite for lam > 0; a singular one gives inf or nan). On floats: a few
+    times quicker than NumPy's inverse at this size."""
+    j0, j1, j2 = rows
+    a00 = sum(map(mul, j0, j0)) + lam
+    a01 = sum(map(mul, j0, j1))
+    a02 = sum(map(mul, j0, j2))
+    a11 = sum(map(mul, j1, j1)) + lam
+    a12 = sum(map(mul, j1, j2))
+    a22 = sum(map(mul, j2, j2)) + lam
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    r0, r1, r2 = r
+    return [
+        (c00 * r0 + c01 * r1 + c02 * r2) / det,
+        (c01 * r0 + c11 * r1 + c12 * r2) / det,
+        (c02 * r0 + c12 * r1 + c22 * r2) / det,
+    ]
