@@ -510,3 +510,76 @@ def test_the_valve_lead_never_holds_fast_valves_short_of_the_plan():
     plain = summarize(fast.run(sc, fast.controller("render", sc, valve_lead=False)))
     assert plain.rms_error_swing_percent < 3.0
     assert led.rms_error_swing_percent < plain.rms_error_swing_percent + 0.5
+
+
+def test_the_loops_float_pieces_are_their_numpy_forms(sim):
+    """The fast loop's pieces on floats against the NumPy forms they replace (rounding only):
+    the valves' step (exactly), the path's intended motion (exactly), the joint motion per metre
+    (against least squares) and the damped 3x3 solve of the pseudo-inverses."""
+    from exoserve.simulation.scenario import joint_motion_per_metre
+    from exoserve.simulation.stepper import valve_stepper
+    from exoserve.stiffness.inverse_dynamics import damped_gram_solve
+
+    rng = np.random.default_rng(7)
+    valves = Valves(time_constant=0.03, max_rate=3000.0)
+    step = valve_stepper(valves, 1e-3)
+    for _ in range(200):  # far commands (the rate binds), near ones, beyond the supply range
+        p = rng.uniform(-50.0, 650.0, 8)
+        command = p + rng.choice([1.0, 100.0, 1000.0]) * rng.normal(size=8)
+        assert step(p.tolist(), command.tolist()) == valves.step(p, command, 1e-3).tolist()
+    sc = _scenario(sim, speeds=[0.3])
+    times = np.linspace(-0.1, sc.path.duration + 0.1, 997)
+    x, v = sc.path.at(times)
+    for k, t in enumerate(times):
+        xk, vk, _ = sc.path.motion(float(t))
+        assert np.array_equal(xk, x[k]) and np.array_equal(vk, v[k])
+    dyn = sim.dynamics
+    for _ in range(50):
+        q = _q_inside(rng, dyn)
+        c = rng.normal(size=3)
+        c /= np.linalg.norm(c)
+        jac = sim.arm.chain.kinematics(q).jacobian
+        least = float(np.linalg.norm(np.linalg.lstsq(jac, c, rcond=None)[0]))
+        assert joint_motion_per_metre(sim.arm, q, c) == pytest.approx(least, rel=1e-9)
+        r, lam = rng.normal(size=3), 10.0 ** rng.uniform(-9, -2)
+        y = damped_gram_solve(jac.tolist(), r.tolist(), lam)
+        np.testing.assert_allclose(y, np.linalg.solve(jac @ jac.T + lam * np.eye(3), r), rtol=1e-9)
+
+
+def test_the_reference_posture_on_floats_is_the_damped_gauss_newton_step(sim):
+    """ReferencePosture.solve (floats, one 3x3 solve a step) against the step in NumPy, with the
+    pseudo-inverse and the null-space projector formed (module doc of exoserve.planning.posture),
+    near a posture as the controllers use it; and a pickled copy solves on its own Data."""
+    import pickle
+
+    from exoserve.planning.posture import DAMPING
+
+    arm, dyn = sim.arm, sim.dynamics
+    lower, upper = arm.joints.qmin, arm.joints.qmax
+
+    def numpy_solve(x, start, pref, iterations):
+        q, free = np.clip(start, lower, upper), np.ones(4, bool)
+        for _ in range(iterations):
+            kin = arm.chain.kinematics(q)
+            jac = kin.jacobian * free
+            pinv = jac.T @ np.linalg.inv(jac @ jac.T + DAMPING * np.eye(3))
+            null = (np.eye(4) - pinv @ jac) * free
+            q_new = q + pinv @ (x - kin.position) + null @ (pref - q)
+            free &= ~((q_new < lower) | (q_new > upper))
+            q = np.clip(q_new, lower, upper)
+        return q, float(np.linalg.norm(x - arm.chain.position(q)))
+
+    rng = np.random.default_rng(8)
+    ik = ReferencePosture(arm, _q_inside(rng, dyn))
+    copy = pickle.loads(pickle.dumps(ik))
+    for _ in range(60):
+        start = _q_inside(rng, dyn)
+        x = arm.chain.position(start) + rng.normal(0.0, 0.005, 3)  # a few mm away
+        pref, iterations = _q_inside(rng, dyn), int(rng.integers(1, 6))
+        q, miss = ik.solve(x, start, pref, iterations=iterations)
+        q_np, miss_np = numpy_solve(x, start, pref, iterations)
+        np.testing.assert_allclose(q, q_np, rtol=0, atol=1e-9)
+        assert miss == pytest.approx(miss_np, abs=1e-12)
+        q_copy, miss_copy = copy.solve(x, start, pref, iterations=iterations)
+        assert np.array_equal(q_copy, q) and miss_copy == miss
+    assert copy.data is not ik.data

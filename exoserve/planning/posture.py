@@ -41,6 +41,15 @@ class ReferencePosture:
         self.iterations = iterations
         self._placement = self.data.oMf[self.frame_id]  # a reference into Data: the frame as placed
 
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        del state["_placement"]  # a reference into this Data: made again for the copy's own
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._placement = self.data.oMf[self.frame_id]
+
     def hand(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Hand position [m] and translational Jacobian (3, nq) [m/rad] at q [rad]."""
         jac = pin.computeFrameJacobian(self.model, self.data, q, self.frame_id, _LWA)[:3]
