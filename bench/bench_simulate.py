@@ -11,7 +11,11 @@ Prints, in one process (so the ratios compare like with like), for 10 s of simul
 each as wall and CPU time per 10 s simulated (median and p99 of the repeats) and as simulated
 seconds per wall second (median; the aim: at least 10, i.e. 10 s simulated in at most 1 s),
 with the load average (the machine is shared: judge the CPU time too);
-* the per-step pieces: ABA, the hand's kinematics, the muscle torque, the valves, one plan.
+* the per-step pieces: the loop's whole scalar RK4 step (exoserve.simulation.stepper: begin +
+  finish, four stages) and its valves' step on floats, then the NumPy pieces (ABA, the hand's
+  kinematics, the muscle torque, the valves); per frame: one plan, and one step of the render
+  controller's session (exoserve.planning.render: the reference posture, the feedforward, the
+  plan and the valve lead; its state copied each call, as a frame sees it mid-run).
 """
 
 from __future__ import annotations
@@ -27,8 +31,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from timing import row, sample  # noqa: E402
 
+from exoserve.planning.render import copy_state  # noqa: E402
 from exoserve.simulation.run import Simulator  # noqa: E402
 from exoserve.simulation.scenario import load_scene_file, scenarios, with_changes  # noqa: E402
+from exoserve.simulation.stepper import ScalarRk4, valve_stepper  # noqa: E402
 
 SIMULATED = 10.0  # s
 
@@ -86,6 +92,17 @@ def main() -> None:
     tau = dyn.muscle_torque(q, pa, pb)
     p = np.concatenate([pa, pb])
     print("Per step (us):")
+    rk4 = ScalarRk4(dyn, sim.dt, sim.user.stiffness, sim.user.damping)
+    ql, vl, pl = q.tolist(), [0.1] * h, p.tolist()
+    xl, zero = dyn.hand(q)[0].tolist(), [0.0] * 3
+
+    def scalar_step():
+        rk4.begin(ql, vl, (xl, xl, zero, zero), False)
+        return rk4.finish(pl)
+
+    valve_step, pl_cmd = valve_stepper(sim.valves, sim.dt), (p + 10.0).tolist()
+    print("  " + row("scalar RK4 step (begin + finish)", sample(scalar_step, 20_000)))
+    print("  " + row("valves on floats", sample(lambda: valve_step(pl, pl_cmd), 20_000)))
     print("  " + row("ABA", sample(lambda: dyn.acceleration(q, v, tau), 20_000)))
     print("  " + row("hand position and Jacobian", sample(lambda: dyn.hand(q), 20_000)))
     print("  " + row("muscle torque", sample(lambda: dyn.muscle_torque(q, pa, pb), 20_000)))
@@ -93,6 +110,17 @@ def main() -> None:
     target = sc.band.target()
     print("Per frame (us):")
     print("  " + row("one plan (band, its pull)", sample(lambda: sim.planner.plan(q, target), 2_000)))
+    render = sim.controller("render", sc)
+    trace = sim.run(sc, render)
+    mid = trace.t.size // 2
+    frame = render.frame_input(trace.q[mid], float(trace.t[mid]), 0.0)
+    state = copy_state(render.state)
+    state.t_last = frame.t - 1.0 / sim.frame_rate
+
+    def render_step():
+        return render.session.step(copy_state(state), target, frame, objective=render.objective)
+
+    print("  " + row("render session step (its state copied)", sample(render_step, 2_000)))
 
 
 if __name__ == "__main__":

@@ -56,6 +56,7 @@ class ScalarRk4:
         self.k0a, self.k1a = dyn.k0a.tolist(), dyn.k1a.tolist()
         self.k0b, self.k1b = dyn.k0b.tolist(), dyn.k1b.tolist()
         self.w: tuple[float, ...] = (0.0,) * 8  # tau_m's weights -r k_a(p), r k_b(p) [N m/m^2]
+        self.p: Floats = []  # the pressures [kPa] of those weights
         self.pushed = False
         self.user: tuple[Floats, Floats, Floats, Floats] = ([0.0] * 3, [0.0] * 3, [0.0] * 3, [0.0] * 3)
         self.q: Floats = []
@@ -171,10 +172,12 @@ class ScalarRk4:
     def finish(self, p: Floats) -> tuple[Floats, Floats]:
         """The step begun, at pressures p (8,) = (pa, pb) [kPa]: the next (q [rad], v [rad/s])."""
         dt = self.dt
-        r, k0a, k1a, k0b, k1b = self.r, self.k0a, self.k1a, self.k0b, self.k1b
-        self.w = tuple([-r[j] * (k0a[j] + k1a[j] * p[j]) for j in range(JOINTS)]) + tuple(
-            [r[j] * (k0b[j] + k1b[j] * p[JOINTS + j]) for j in range(JOINTS)]
-        )
+        if p != self.p:  # held pressures keep their weights
+            r, k0a, k1a, k0b, k1b = self.r, self.k0a, self.k1a, self.k0b, self.k1b
+            self.w = tuple([-r[j] * (k0a[j] + k1a[j] * p[j]) for j in range(JOINTS)]) + tuple(
+                [r[j] * (k0b[j] + k1b[j] * p[JOINTS + j]) for j in range(JOINTS)]
+            )
+            self.p = p
         q, v = self.q, self.v
         q0, q1, q2, q3 = q
         v0, v1, v2, v3 = v
