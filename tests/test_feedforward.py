@@ -168,12 +168,87 @@ def test_random_scenes_are_drawn_reachable_and_reproducible():
         assert 1000.0 <= x.user_stiffness <= 3000.0
 
 
-def test_the_passivity_observer_backs_off_on_a_run_that_injects_energy(sim):
+def test_the_passivity_observer_acts_on_a_run_that_injects_energy(sim):
     scene = with_changes(load_scene_file(), stretch=0.08, pause=0.1)
     sc = scenarios(scene, sim.arm, sim.config, sim.user.stiffness, [0.3])[0]
     free = sim.run(sc, sim.controller("render", sc, passivity_observer=False))
     assert summarize(free).injected_energy_j > 0.0  # without the observer this run injects
     ctl = sim.controller("render", sc)
     observed = sim.run(sc, ctl)
-    assert ctl.observer.backed_off > 0  # type: ignore[attr-defined]
+    assert ctl.observer.damped > 0  # type: ignore[attr-defined]
     assert summarize(observed).injected_energy_j <= 0.0  # and with it, the run is passive
+
+
+def test_the_kinetic_energy_is_half_v_crba_v(sim):
+    rng = np.random.default_rng(5)
+    inv = sim.inverse_dynamics
+    model = sim.arm.dynamics.model
+    data = model.createData()
+    for _ in range(5):
+        q, v = _q_inside(rng, sim), rng.normal(0.0, 1.0, sim.dynamics.h)
+        m = pin.crba(model, data, q)
+        m = np.triu(m) + np.triu(m, 1).T
+        assert inv.kinetic_energy(q, v) == pytest.approx(0.5 * v @ m @ v, rel=1e-10, abs=1e-14)
+
+
+def test_the_observer_damps_first_and_backs_off_only_what_damping_cannot_dissipate():
+    from exoserve.planning.render import PassivityObserver
+
+    obs = PassivityObserver()
+    frame = 1.0 / 90.0
+    # no excess: nothing changes
+    assert obs.update(-1e-3, frame, kinetic=1e-4, dissipation=0.5) == (1.0, 0.0)
+    # an excess the damping can take away within the horizon: the damping for it, the share whole
+    alpha, damping = obs.update(2e-3, frame, kinetic=1e-3, dissipation=0.5)
+    excess = 2e-3 + obs.reserve * 1e-3 - obs.threshold
+    assert alpha == 1.0 and damping == pytest.approx(excess / (0.5 * obs.horizon))
+    assert damping < obs.damping_max
+    # the kinetic energy alone (nothing injected yet): damping, never the share
+    alpha, damping = obs.update(0.0, frame, kinetic=1e-3, dissipation=1e-3)
+    assert alpha == 1.0 and damping == obs.damping_max
+    # injected and more than the most damping dissipates (a still arm): the share backs off too
+    alpha, damping = obs.update(1e-2, frame, kinetic=0.0, dissipation=0.0)
+    assert damping == obs.damping_max and alpha == pytest.approx(1.0 - frame / obs.back_off)
+    # not measured: both held
+    assert obs.update(None, frame) == (alpha, damping)
+    # passive again: the damping goes, the share recovers
+    alpha2, damping2 = obs.update(-1e-3, frame, kinetic=0.0, dissipation=0.5)
+    assert damping2 == 0.0 and alpha2 == pytest.approx(alpha + frame / obs.recover)
+    assert (obs.damped, obs.backed_off) == (3, 1)
+
+
+def test_the_observer_s_damping_torque_is_minus_damping_times_d_times_the_measured_velocity(sim):
+    """The same frame with and without measured injected energy: the torque commands differ by
+    -damping D q' at the frame's own q' (not the intended motion's), and the answer says how
+    much damping."""
+    from exoserve.planning.render import Frame, Intent, Renderer
+
+    sc = scenarios(load_scene_file(), sim.arm, sim.config, sim.user.stiffness, [0.3])[0]
+    target = sc.band.target()
+    renderer = Renderer(sim.planner, 1.0 / 90.0, sim.valves, dynamics=sim.inverse_dynamics)
+    qd = np.array([0.2, -0.1, 0.3, 0.05])
+    intent = Intent(0.0, np.array([0.0, 0.0, 0.0]), np.zeros(3))  # intends no motion at all
+    steps = []
+    for injected in (None, 5e-3):
+        state = renderer.open(target, sc.start)
+        steps.append(renderer.step(state, target, Frame(0.0, sc.start, qd, intent, injected)))
+    held, damped = steps
+    assert held.damping == 0.0 and damped.damping > 0.0
+    d = sim.inverse_dynamics.damping
+    np.testing.assert_allclose(damped.feedforward - held.feedforward, -damped.damping * d * qd, atol=1e-12)
+    np.testing.assert_allclose(
+        damped.plan.torque_command - held.plan.torque_command, -damped.damping * d * qd, atol=1e-9
+    )
+    bad = Frame(0.0, sc.start, np.array([np.nan, 0.0, 0.0, 0.0]), intent, 5e-3)
+    with pytest.raises(InputError, match="qd"):
+        renderer.step(renderer.open(target, sc.start), target, bad)
+
+
+def test_render_meets_the_aims_on_the_near_rest_scene_with_its_observer(sim):
+    """docs/simulation.md's aims (assumed valves, % of the swing): 0.3 m/s at most 4 % RMS and
+    10 % worst, 1 m/s at most 8 % RMS, and no energy put into the user at either speed."""
+    slow, fast = scenarios(load_scene_file(), sim.arm, sim.config, sim.user.stiffness, [0.3, 1.0])
+    s03, s1 = (summarize(sim.run(sc, sim.controller("render", sc))) for sc in (slow, fast))
+    assert s03.rms_error_swing_percent <= 4.0 and s03.worst_error_swing_percent <= 10.0
+    assert s1.rms_error_swing_percent <= 8.0
+    assert s03.injected_energy_j <= 1e-4 and s1.injected_energy_j <= 1e-4

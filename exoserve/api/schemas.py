@@ -531,6 +531,10 @@ class RenderAnswer(_Response):
         description="the intended motion's inverse dynamics in the torque command [N m]"
     )
     alpha: float = Field(description="the passivity observer's share of feedforward and lead [1]")
+    damping: float = Field(
+        description="the joint damping the passivity observer adds at the measured joint velocity, "
+        "as a multiple of the joints' own [1]; its torque is in feedforward_torque"
+    )
     opened: bool = Field(description="this message opened the session")
 
 

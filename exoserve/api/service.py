@@ -688,6 +688,7 @@ class Service:
             "q_ref": step.q_ref.tolist(),
             "feedforward_torque": step.feedforward.tolist(),
             "alpha": step.alpha,
+            "damping": step.damping,
             "opened": opened,
         }
         if self.tap is not None:

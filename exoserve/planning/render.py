@@ -8,7 +8,10 @@ plan, the velocity estimate, the passivity observer). :meth:`Renderer.step` turn
 the intended hand motion and the energy the device has put into the user [J]) into the bundles'
 commanded pressures [kPa]:
 
-1. the passivity observer's share alpha in [0, 1] (:class:`PassivityObserver`);
+1. the passivity observer (:class:`PassivityObserver`): from the energy put into the user and
+   the arm's kinetic energy at the measured joint velocity, the joint damping it adds (a multiple
+   of the joints' own, at the measured velocity) and, only where that damping cannot dissipate
+   the excess, the share alpha in [0, 1] of the feedforward and the lead;
 2. the valves' state by the model, decayed from the last command over the time since it;
 3. the hand position the plan is for: the sensed hand plus the intended motion from the pose's
    time (t - ``sensor_delay``) to the middle of the frame (t + frame / 2). The intended motion
@@ -21,7 +24,7 @@ commanded pressures [kPa]:
 5. the plan there (:class:`~exoserve.planning.planner.Planner`) with alpha times the arm's
    inverse dynamics of the intended motion in the torque command (M q'' + C q' + D q',
    :mod:`exoserve.stiffness.inverse_dynamics`; never the measured acceleration; without an
-   intent, none);
+   intent, none), less the observer's damping torque (damping D q' at the measured q');
 6. the valve lead: the command whose first-order lag makes the frame's mean pressure the plan
    (alpha of the way from the plan itself), within rate * tau_v of the valves' state and
    within the supply range.
@@ -114,27 +117,62 @@ class Frame:
 
 @dataclass
 class PassivityObserver:
-    """Time-domain passivity: the compensation's share alpha in [0, 1] backs off (to 0 within
-    ``back_off`` s) while the energy the device has put into the user beyond the ideal band's is
-    above ``threshold`` [J], and comes back (to 1 within ``recover`` s) while it is not.
-    ASSUMED times; the energy is measured at the hand (the device's power, -F_u . X')."""
+    """Time-domain passivity in two stages: a passivity observer and its controllers.
+
+    The observer's input is ``injected`` [J], the energy the device has put into the user beyond
+    the ideal band's (measured at the hand: the device's power -F_u . X'), plus ``reserve``
+    times the arm's kinetic energy [J] at the sensed motion (what the moving arm can still give
+    back when it stops). Its *excess* is that sum less ``threshold`` [J].
+
+    1. **Damping.** While the excess is positive, the session adds joint damping ``damping``
+       times the joints' own D [1] at the measured joint velocity q' to the torque command
+       (-damping D q' [N m]): enough to dissipate the excess within ``horizon`` [s] at the
+       measured motion, damping excess / (sum(D q'^2) horizon), at most ``damping_max``.
+       It is 0 while the excess is not positive. The feedforward and the valve lead stay whole.
+    2. **Share.** Only while energy has been injected (``injected`` above ``threshold``, the
+       reserve left out) *and* the damping is at ``damping_max`` (it cannot dissipate the
+       excess within the horizon: the arm barely moves, or the excess is large) does the
+       compensation's share alpha in [0, 1] of the feedforward and the valve lead back off, to
+       0 within ``back_off`` [s]; it comes back, to 1 within ``recover`` [s], while ``injected``
+       is not above ``threshold``.
+
+    All numbers ASSUMED: the reserve (2) and the horizon (0.1 s, about twice the assumed
+    valves' lag and a frame) were chosen on 12 random scenes (seed 11, 0.3 m/s: 1 of 12 injecting
+    energy, against 5 with a reserve of 1), the times of the share as before (not tuned).
+    """
 
     threshold: float = 1e-6  # J: above the rounding of the energy balance at rest (~1e-16 J)
-    back_off: float = 0.05
-    recover: float = 0.5
+    reserve: float = 2.0  # [1] times the arm's kinetic energy [J]
+    horizon: float = 0.1  # s
+    damping_max: float = 3.0  # [1] times the joints' own damping
+    back_off: float = 0.05  # s
+    recover: float = 0.5  # s
     alpha: float = 1.0
-    backed_off: int = 0  # frames at which it backed off
+    damping: float = 0.0
+    damped: int = 0  # frames at which it added damping
+    backed_off: int = 0  # frames at which the share backed off
 
-    def update(self, injected: float | None, dt: float) -> float:
-        """The share alpha after a frame of dt [s] with ``injected`` [J] (None: unchanged)."""
+    def update(
+        self, injected: float | None, dt: float, kinetic: float = 0.0, dissipation: float = 0.0
+    ) -> tuple[float, float]:
+        """(alpha, damping) after a frame of dt [s] with ``injected`` [J] (None: both held),
+        the arm's kinetic energy ``kinetic`` [J] and the joints' own dissipation at the
+        measured motion ``dissipation`` = sum(D q'^2) [W]."""
         if injected is None:
-            return self.alpha
-        if injected > self.threshold:
+            return self.alpha, self.damping
+        excess = injected + self.reserve * kinetic - self.threshold
+        if excess > 0.0:
+            need = excess / (dissipation * self.horizon) if dissipation > 0.0 else math.inf
+            self.damping = min(self.damping_max, need)
+            self.damped += 1
+        else:
+            self.damping = 0.0
+        if injected > self.threshold and self.damping >= self.damping_max:
             self.alpha = max(0.0, self.alpha - dt / self.back_off)
             self.backed_off += 1
-        else:
+        elif injected <= self.threshold:
             self.alpha = min(1.0, self.alpha + dt / self.recover)
-        return self.alpha
+        return self.alpha, self.damping
 
 
 @dataclass
@@ -175,8 +213,9 @@ class SessionState:
 class Step:
     """One frame's answer: the commanded pressures ``command_a``, ``command_b`` [kPa] (the
     lead's), the plan they lead to (its status tells how it was planned), the reference
-    posture q_ref [rad] it was planned at, the feedforward torque [N m] in its torque command
-    and the observer's share alpha [1]."""
+    posture q_ref [rad] it was planned at, the torque [N m] added to its torque command (the
+    feedforward and the observer's damping), the observer's share alpha [1] and its damping
+    [1, times the joints' own]."""
 
     command_a: np.ndarray
     command_b: np.ndarray
@@ -184,6 +223,7 @@ class Step:
     q_ref: np.ndarray
     feedforward: np.ndarray
     alpha: float
+    damping: float = 0.0
 
 
 class Renderer:
@@ -256,12 +296,23 @@ class Renderer:
                 f"(velocity {v_then.tolist()} m/s), beyond the arm's whole workspace "
                 f"({2.0 * self.reach:g} m across): {self._motion_source(frame)}"
             )
-        alpha = state.observer.update(frame.injected, self.frame) if self.observe else 1.0
+        alpha, damping, qd_meas = 1.0, 0.0, None
+        dyn = self.dynamics
+        if self.observe:
+            kinetic = dissipation = 0.0
+            if dyn is not None:
+                qd_meas = self._joint_velocity(state, frame)
+                if not np.all(np.isfinite(qd_meas)):
+                    raise NonFiniteInput(
+                        f"render: qd must be finite joint velocities [rad/s], got {qd_meas.tolist()}"
+                    )
+                kinetic = dyn.kinetic_energy(q, qd_meas)
+                dissipation = float(np.sum(dyn.damping * qd_meas * qd_meas))
+            alpha, damping = state.observer.update(frame.injected, self.frame, kinetic, dissipation)
         if valves is not None and state.t_last is not None:  # the valves since the last frame
             decay = math.exp(-(t - state.t_last) / valves.time_constant)
             state.p_model = state.c_last + (state.p_model - state.c_last) * decay
         state.q_ref, _ = self.posture.solve(x, state.q_ref, state.preferred)
-        dyn = self.dynamics
         ff = None
         if dyn is not None and feed:
             with np.errstate(over="ignore", invalid="ignore"):
@@ -275,6 +326,8 @@ class Renderer:
                     f"{a_then.tolist()} m/s^2 at t = {arrive:g} s) gives a non-finite feedforward "
                     "torque: send hand_velocity [m/s] and hand_acceleration [m/s^2] a hand can make"
                 )
+        if dyn is not None and qd_meas is not None and damping > 0.0:  # the observer's damping
+            ff = (np.zeros(h) if ff is None else ff) - damping * dyn.damping * qd_meas
         res = self._plan(state, target, ff, options)
         want = np.concatenate([res.pressure_a, res.pressure_b])
         if valves is None:
@@ -293,7 +346,8 @@ class Renderer:
             command = np.clip(command, valves.p_min, valves.p_max)
         state.c_last, state.t_last, state.q_last = command, t, q.copy()
         feedforward = np.zeros(h) if ff is None else ff
-        return Step(command[:h], command[h:], res, state.q_ref.copy(), feedforward=feedforward, alpha=alpha)
+        q_ref = state.q_ref.copy()
+        return Step(command[:h], command[h:], res, q_ref, feedforward, alpha=alpha, damping=damping)
 
     def commanded(self, state: SessionState, command: np.ndarray, t: float, q: np.ndarray) -> None:
         """Record a command [kPa] (8,) made at t [s] at the sensed q [rad] without
@@ -321,16 +375,22 @@ class Renderer:
             given += ["hand_acceleration [m/s^2]", "intent_t [s] (too far from t)"]
         return f"check {', '.join(given)}"
 
+    @staticmethod
+    def _joint_velocity(state: SessionState, frame: Frame) -> np.ndarray:
+        """The frame's q' [rad/s], else the difference of the last two frames' q over their t
+        (zero at a session's first frame)."""
+        if frame.qd is not None:
+            return np.asarray(frame.qd, float)
+        q = np.asarray(frame.q, float)
+        if state.q_last is None or state.t_last is None or not frame.t > state.t_last:
+            return np.zeros_like(q)
+        return np.asarray((q - state.q_last) / (frame.t - state.t_last), float)
+
     def _hand_velocity(self, state: SessionState, frame: Frame) -> np.ndarray:
         """The hand velocity [m/s] of the frame's q' [rad/s], else of the last two frames' q."""
         q = np.asarray(frame.q, float)
-        qd = frame.qd
-        if qd is None:
-            if state.q_last is None or state.t_last is None or not frame.t > state.t_last:
-                return np.zeros(3)
-            qd = (q - state.q_last) / (frame.t - state.t_last)
         kin = self.planner.arm.chain.kinematics(q)
-        return kin.jacobian @ np.asarray(qd, float)
+        return kin.jacobian @ self._joint_velocity(state, frame)
 
     def _plan(
         self, state: SessionState, target: Target, ff: np.ndarray | None, options: dict[str, Any]

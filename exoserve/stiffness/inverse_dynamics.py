@@ -64,6 +64,14 @@ class InverseDynamics:
         tau = pin.rnea(model, data, q, v, a) - pin.computeGeneralizedGravity(model, data, q)
         return np.asarray(tau) + self.damping * v
 
+    def kinetic_energy(self, q: np.ndarray, v: np.ndarray) -> float:
+        """The arm's kinetic energy v^T M(q) v / 2 [J] at angles q [rad] and velocities v
+        [rad/s] (M v as RNEA(q, 0, v) - G(q))."""
+        q, v = np.asarray(q, float), np.asarray(v, float)
+        model, data = self.model, self.data
+        mv = pin.rnea(model, data, q, np.zeros(self.nq), v) - pin.computeGeneralizedGravity(model, data, q)
+        return 0.5 * float(v @ mv)
+
     def joint_motion_for_hand(
         self, q: np.ndarray, hand_velocity: np.ndarray, hand_acceleration: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:

@@ -57,11 +57,12 @@ def _message(i: int, frame, target: dict, start: list | None) -> dict:
 def test_the_session_replays_the_simulations_commands_exactly(server, recorded):
     """Over a real server, each recorded frame as a message: every answer's pressures are the
     command the simulation gave at that frame, bit for bit, and its status the plan's. The
-    run's feedforward and lead are in play (the commands are not the plans)."""
+    run's feedforward and lead are in play (the commands are not the plans), and so is the
+    passivity observer's damping (at the velocity the session estimates from the messages)."""
     sc, frames, commands, target, trace = recorded
     ws_url = server.replace("http://", "ws://") + "/v1/plan/stream"
     statuses: dict[str, int] = {}
-    led = 0
+    led = damped = 0
     with connect(ws_url, open_timeout=60) as ws:
         for i, frame in enumerate(frames):
             start = sc.start.tolist() if i == 0 else None
@@ -74,8 +75,10 @@ def test_the_session_replays_the_simulations_commands_exactly(server, recorded):
             np.testing.assert_array_equal(got, commands[i], err_msg=f"frame {i} at t={frame.t}")
             plan = np.array(answer["render"]["plan_pressure_a"] + answer["render"]["plan_pressure_b"])
             led += int(np.max(np.abs(plan - got)) > 1.0)
+            damped += int(answer["render"]["damping"] > 0.0)
             statuses[answer["status"]] = statuses.get(answer["status"], 0) + 1
     assert led > len(frames) // 4  # the lead is at work: the commands are not the plans
+    assert damped > 0  # the observer's damping too
     first = sum(trace.statuses.values()) - len(frames)  # the start posture's plan
     assert first == 1
     expected = dict(trace.statuses)

@@ -367,6 +367,10 @@ class RenderAnswer(Answer):
     """
     the passivity observer's share of feedforward and lead [1]
     """
+    damping: Annotated[float, Field(title="Damping")]
+    """
+    the joint damping the passivity observer adds at the measured joint velocity, as a multiple of the joints' own [1]; its torque is in feedforward_torque
+    """
     feedforward_torque: Annotated[list[float], Field(title="Feedforward Torque")]
     """
     the intended motion's inverse dynamics in the torque command [N m]
