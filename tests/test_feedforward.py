@@ -217,9 +217,9 @@ def test_the_observer_damps_first_and_backs_off_only_what_damping_cannot_dissipa
     assert (obs.damped, obs.backed_off) == (3, 1)
 
 
-def test_the_observer_s_damping_torque_is_minus_damping_times_d_times_the_measured_velocity(sim):
+def test_the_observer_s_damping_torque_is_minus_damping_times_the_measured_velocity(sim):
     """The same frame with and without measured injected energy: the torque commands differ by
-    -damping D q' at the frame's own q' (not the intended motion's), and the answer says how
+    -damping q' at the frame's own q' (not the intended motion's), and the answer says how
     much damping."""
     from exoserve.planning.render import Frame, Intent, Renderer
 
@@ -234,10 +234,9 @@ def test_the_observer_s_damping_torque_is_minus_damping_times_d_times_the_measur
         steps.append(renderer.step(state, target, Frame(0.0, sc.start, qd, intent, injected)))
     held, damped = steps
     assert held.damping == 0.0 and damped.damping > 0.0
-    d = sim.inverse_dynamics.damping
-    np.testing.assert_allclose(damped.feedforward - held.feedforward, -damped.damping * d * qd, atol=1e-12)
+    np.testing.assert_allclose(damped.feedforward - held.feedforward, -damped.damping * qd, atol=1e-12)
     np.testing.assert_allclose(
-        damped.plan.torque_command - held.plan.torque_command, -damped.damping * d * qd, atol=1e-9
+        damped.plan.torque_command - held.plan.torque_command, -damped.damping * qd, atol=1e-9
     )
     bad = Frame(0.0, sc.start, np.array([np.nan, 0.0, 0.0, 0.0]), intent, 5e-3)
     with pytest.raises(InputError, match="qd"):

@@ -532,8 +532,8 @@ class RenderAnswer(_Response):
     )
     alpha: float = Field(description="the passivity observer's share of feedforward and lead [1]")
     damping: float = Field(
-        description="the joint damping the passivity observer adds at the measured joint velocity, "
-        "as a multiple of the joints' own [1]; its torque is in feedforward_torque"
+        description="the joint damping the passivity observer adds at the measured joint velocity "
+        "[N m s/rad]; its torque is in feedforward_torque"
     )
     opened: bool = Field(description="this message opened the session")
 

@@ -9,9 +9,9 @@ the intended hand motion and the energy the device has put into the user [J]) in
 commanded pressures [kPa]:
 
 1. the passivity observer (:class:`PassivityObserver`): from the energy put into the user and
-   the arm's kinetic energy at the measured joint velocity, the joint damping it adds (a multiple
-   of the joints' own, at the measured velocity) and, only where that damping cannot dissipate
-   the excess, the share alpha in [0, 1] of the feedforward and the lead;
+   the arm's kinetic energy at the measured joint velocity, the joint damping [N m s/rad] it
+   adds at that velocity and, only where that damping cannot dissipate the excess, the share
+   alpha in [0, 1] of the feedforward and the lead;
 2. the valves' state by the model, decayed from the last command over the time since it;
 3. the hand position the plan is for: the sensed hand plus the intended motion from the pose's
    time (t - ``sensor_delay``) to the middle of the frame (t + frame / 2). The intended motion
@@ -24,7 +24,7 @@ commanded pressures [kPa]:
 5. the plan there (:class:`~exoserve.planning.planner.Planner`) with alpha times the arm's
    inverse dynamics of the intended motion in the torque command (M q'' + C q' + D q',
    :mod:`exoserve.stiffness.inverse_dynamics`; never the measured acceleration; without an
-   intent, none), less the observer's damping torque (damping D q' at the measured q');
+   intent, none), less the observer's damping torque (damping q' at the measured q');
 6. the valve lead: the command whose first-order lag makes the frame's mean pressure the plan
    (alpha of the way from the plan itself), within rate * tau_v of the valves' state and
    within the supply range.
@@ -125,10 +125,10 @@ class PassivityObserver:
     back when it stops). Its *excess* is that sum less ``threshold`` [J].
 
     1. **Damping.** While the excess is positive, the session adds joint damping ``damping``
-       times the joints' own D [1] at the measured joint velocity q' to the torque command
-       (-damping D q' [N m]): enough to dissipate the excess within ``horizon`` [s] at the
-       measured motion, damping excess / (sum(D q'^2) horizon), at most ``damping_max``.
-       It is 0 while the excess is not positive. The feedforward and the valve lead stay whole.
+       [N m s/rad] at the measured joint velocity q' to the torque command (-damping q' [N m]):
+       enough to dissipate the excess within ``horizon`` [s] at the measured motion,
+       excess / (|q'|^2 horizon), at most ``damping_max``. It is 0 while the excess is not
+       positive. The feedforward and the valve lead stay whole.
     2. **Share.** Only while energy has been injected (``injected`` above ``threshold``, the
        reserve left out) *and* the damping is at ``damping_max`` (it cannot dissipate the
        excess within the horizon: the arm barely moves, or the excess is large) does the
@@ -138,13 +138,14 @@ class PassivityObserver:
 
     All numbers ASSUMED: the reserve (2) and the horizon (0.1 s, about twice the assumed
     valves' lag and a frame) were chosen on 12 random scenes (seed 11, 0.3 m/s: 1 of 12 injecting
-    energy, against 5 with a reserve of 1), the times of the share as before (not tuned).
+    energy, against 5 with a reserve of 1); the most damping is three times the assumed joint
+    damping (0.3 N m s/rad); the times of the share are as before (not tuned).
     """
 
     threshold: float = 1e-6  # J: above the rounding of the energy balance at rest (~1e-16 J)
     reserve: float = 2.0  # [1] times the arm's kinetic energy [J]
     horizon: float = 0.1  # s
-    damping_max: float = 3.0  # [1] times the joints' own damping
+    damping_max: float = 0.9  # N m s/rad
     back_off: float = 0.05  # s
     recover: float = 0.5  # s
     alpha: float = 1.0
@@ -156,8 +157,8 @@ class PassivityObserver:
         self, injected: float | None, dt: float, kinetic: float = 0.0, dissipation: float = 0.0
     ) -> tuple[float, float]:
         """(alpha, damping) after a frame of dt [s] with ``injected`` [J] (None: both held),
-        the arm's kinetic energy ``kinetic`` [J] and the joints' own dissipation at the
-        measured motion ``dissipation`` = sum(D q'^2) [W]."""
+        the arm's kinetic energy ``kinetic`` [J] and ``dissipation`` = |q'|^2 [rad^2/s^2], the
+        power [W] that 1 N m s/rad of joint damping dissipates at the measured motion."""
         if injected is None:
             return self.alpha, self.damping
         excess = injected + self.reserve * kinetic - self.threshold
@@ -215,7 +216,7 @@ class Step:
     lead's), the plan they lead to (its status tells how it was planned), the reference
     posture q_ref [rad] it was planned at, the torque [N m] added to its torque command (the
     feedforward and the observer's damping), the observer's share alpha [1] and its damping
-    [1, times the joints' own]."""
+    [N m s/rad]."""
 
     command_a: np.ndarray
     command_b: np.ndarray
@@ -307,7 +308,7 @@ class Renderer:
                         f"render: qd must be finite joint velocities [rad/s], got {qd_meas.tolist()}"
                     )
                 kinetic = dyn.kinetic_energy(q, qd_meas)
-                dissipation = float(np.sum(dyn.damping * qd_meas * qd_meas))
+                dissipation = float(qd_meas @ qd_meas)
             alpha, damping = state.observer.update(frame.injected, self.frame, kinetic, dissipation)
         if valves is not None and state.t_last is not None:  # the valves since the last frame
             decay = math.exp(-(t - state.t_last) / valves.time_constant)
@@ -327,7 +328,7 @@ class Renderer:
                     "torque: send hand_velocity [m/s] and hand_acceleration [m/s^2] a hand can make"
                 )
         if dyn is not None and qd_meas is not None and damping > 0.0:  # the observer's damping
-            ff = (np.zeros(h) if ff is None else ff) - damping * dyn.damping * qd_meas
+            ff = (np.zeros(h) if ff is None else ff) - damping * qd_meas
         res = self._plan(state, target, ff, options)
         want = np.concatenate([res.pressure_a, res.pressure_b])
         if valves is None:

@@ -319,7 +319,7 @@ namespace Exoserve
         [JsonProperty("q_ref")] public double[] QRef;  // rad, the posture planned at
         [JsonProperty("feedforward_torque")] public double[] FeedforwardTorque;  // N m
         [JsonProperty("alpha")] public double Alpha;  // the passivity observer's share
-        [JsonProperty("damping")] public double Damping;  // the observer's added joint damping, x the joints' own
+        [JsonProperty("damping")] public double Damping;  // N m s/rad, the observer's added joint damping
         [JsonProperty("opened")] public bool Opened;  // this message opened the session
     }
 

@@ -369,7 +369,7 @@ class RenderAnswer(Answer):
     """
     damping: Annotated[float, Field(title="Damping")]
     """
-    the joint damping the passivity observer adds at the measured joint velocity, as a multiple of the joints' own [1]; its torque is in feedforward_torque
+    the joint damping the passivity observer adds at the measured joint velocity [N m s/rad]; its torque is in feedforward_torque
     """
     feedforward_torque: Annotated[list[float], Field(title="Feedforward Torque")]
     """
