@@ -220,8 +220,9 @@ class RenderFrame(_Request):
     injected_energy: Finite | None = Field(
         None,
         description="the energy [J] the device has put into the user beyond the ideal band's, "
-        "where the client measures it (the passivity observer's input: above 0 the feedforward "
-        "and the valve lead back off); default: not measured (the observer holds)",
+        "where the client measures it (the passivity observer's input: with twice the arm's "
+        "kinetic energy above 0 it adds joint damping, and where that is at its most the "
+        "feedforward and the valve lead back off); default: not measured (the observer holds)",
     )
     posture: Vec4 | None = Field(
         None,
