@@ -238,6 +238,11 @@ def test_the_observer_s_damping_torque_is_minus_damping_times_the_measured_veloc
     np.testing.assert_allclose(
         damped.plan.torque_command - held.plan.torque_command, -damped.damping * qd, atol=1e-9
     )
+    # without the arm's dynamics no damping torque can be made: none is reported, the share backs off
+    quasi = Renderer(sim.planner, 1.0 / 90.0, sim.valves)
+    state = quasi.open(target, sc.start)
+    step = quasi.step(state, target, Frame(0.0, sc.start, qd, intent, 5e-3))
+    assert step.damping == 0.0 and step.alpha < 1.0 and not np.any(step.feedforward)
     bad = Frame(0.0, sc.start, np.array([np.nan, 0.0, 0.0, 0.0]), intent, 5e-3)
     with pytest.raises(InputError, match="qd"):
         renderer.step(renderer.open(target, sc.start), target, bad)

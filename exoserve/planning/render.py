@@ -310,6 +310,8 @@ class Renderer:
                 kinetic = dyn.kinetic_energy(q, qd_meas)
                 dissipation = float(qd_meas @ qd_meas)
             alpha, damping = state.observer.update(frame.injected, self.frame, kinetic, dissipation)
+            if dyn is None:  # no arm dynamics, no damping torque: the share is the observer's only means
+                damping = 0.0
         if valves is not None and state.t_last is not None:  # the valves since the last frame
             decay = math.exp(-(t - state.t_last) / valves.time_constant)
             state.p_model = state.c_last + (state.p_model - state.c_last) * decay
