@@ -331,6 +331,7 @@ def _simulate(args: argparse.Namespace) -> int:
         if args.random < 1:
             print("exoserve: error: --random: give at least 1 scene", file=sys.stderr)
             return 2
+        refused: dict[str, int] = {}
         with _Bar(args, "simulate: random scenes", "run") as bar:
             runs = random_study(
                 args.random,
@@ -340,6 +341,7 @@ def _simulate(args: argparse.Namespace) -> int:
                 config=cfg,
                 passivity_observer=not args.no_passivity_observer,
                 progress=bar,
+                refused=refused,
             )
         if args.json:
             rows = [
@@ -349,7 +351,7 @@ def _simulate(args: argparse.Namespace) -> int:
             ]
             print(json.dumps(rows, indent=2))
         else:
-            print(format_random(runs, args.random, args.seed))
+            print(format_random(runs, args.random, args.seed, refused))
         return 0
     push = None
     if args.push is not None:

@@ -162,7 +162,7 @@ def test_random_scenes_are_drawn_reachable_and_reproducible():
         sx, sy = x.scenarios[0], y.scenarios[0]
         assert np.array_equal(sx.start, sy.start)
         assert np.array_equal(sx.band.anchor, sy.band.anchor)
-        assert 0.03 <= sx.path.stretch <= 0.25
+        assert 0.05 <= sx.path.stretch <= 0.25
         assert 50.0 <= sx.band.stiffness <= 200.0
         assert 0.010 <= x.valve_time_constant <= 0.080
         assert 1000.0 <= x.user_stiffness <= 3000.0

@@ -6,9 +6,14 @@ the same scenes on every machine:
 * a start posture uniform within the actuation ranges (the middle 80 % of each);
 * a band of 50-200 N/m whose anchor lies in a random direction from the hand, 0.3-0.8 m away;
   half the scenes start near the rest length (0-3 cm past it), half preloaded (15-40 cm past);
-* a stretch of 5-25 cm asked for, cut where the arm can no longer follow the band's line (a
-  scene with less than 3 cm within reach is drawn again, as is one whose pull the planner's
-  limits refuse);
+* a stretch of 5-25 cm asked for, cut where the scene stops being reachable along the band's
+  line: where the arm can no longer follow it (the hand's reach, a joint at a range end), where
+  the plan at the line's reference posture is not ``ok`` (the band's stiffness and pull out of
+  the plans' reach: ``saturated_*``, ``infeasible``, ``unstable``) or where the line runs near a
+  singularity (joint motion per metre along it past
+  :data:`~exoserve.simulation.summary.NEAR_SINGULAR`, where the joints' own damping and inertia
+  dominate what the user feels). A scene with less than 5 cm (the asked range's lower end) left
+  is drawn again, as is one whose pull the planner's limits refuse; ``refused`` counts why;
 * a user of 1-3 kN/m (damping 30 N s/m), valves of 10-80 ms (the parameter file's rate);
 * the user moves at the speeds asked for; the motion the scene *intends* (the ``render``
   controller's) is the same path at a speed off by up to 15 % either way, drawn per scene (a
@@ -30,16 +35,18 @@ import numpy as np
 
 from exoserve.errors import InputError
 from exoserve.model.config import ExoConfig, load_config, parse_config
+from exoserve.planning.planner import Planner
 from exoserve.planning.posture import ReferencePosture
 from exoserve.simulation.band import Band
 from exoserve.simulation.controllers import CONTROLLERS
 from exoserve.simulation.run import Simulator
-from exoserve.simulation.scenario import Scenario, reachable_stretch
-from exoserve.simulation.summary import SATURATED_FLAG, Summary, injects_energy, summarize
+from exoserve.simulation.scenario import Scenario, joint_motion_per_metre, reachable_stretch
+from exoserve.simulation.summary import NEAR_SINGULAR, SATURATED_FLAG, Summary, injects_energy, summarize
 from exoserve.simulation.user import HandCoupling, StretchPath
+from exoserve.stiffness.exoskeleton import Arm
 
-# The smallest stretch within reach [m] a drawn scene keeps.
-MIN_STRETCH = 0.03
+# The smallest stretch within reach [m] a drawn scene keeps: the asked range's lower end.
+MIN_STRETCH = 0.05
 # The intended motion's speed is the user's times 1 + U(-INTENT_SPEED_ERROR, +INTENT_SPEED_ERROR).
 INTENT_SPEED_ERROR = 0.15
 
@@ -66,10 +73,20 @@ class RandomRun:
     preloaded: bool
 
 
+# Why a drawn scene was drawn again (the keys of ``refused``).
+REFUSED_SHORT = "less than 5 cm reachable"
+REFUSED_PULL = "pull refused by the planner's limits"
+
+
 def draw_scenes(
-    n: int, seed: int, speeds: Sequence[float], config: ExoConfig | None = None
+    n: int,
+    seed: int,
+    speeds: Sequence[float],
+    config: ExoConfig | None = None,
+    refused: dict[str, int] | None = None,
 ) -> list[RandomScene]:
-    """``n`` reachable scenes from ``seed`` (module doc), one scenario per speed [m/s] each."""
+    """``n`` reachable scenes from ``seed`` (module doc), one scenario per speed [m/s] each;
+    ``refused``: counts the scenes drawn again, by why (what ended the reach of a short one)."""
     cfg = config or load_config()
     rng = np.random.default_rng(seed)
     sim = Simulator(cfg)
@@ -91,14 +108,17 @@ def draw_scenes(
         intent_factor = 1.0 + float(rng.uniform(-INTENT_SPEED_ERROR, INTENT_SPEED_ERROR))
         x0 = arm.chain.position(start)
         band = Band(x0 + length * direction, k, max(length - past, 0.0))
-        reach = reachable_stretch(arm, start, -direction, stretch)
-        if reach < MIN_STRETCH:
-            continue
+        why: list[str] = []
+        renderable = _renderable(arm, planner, band, -direction, why)
         try:  # the planner must take the band's pull at the start and at the far end
-            for x in (x0, x0 - reach * direction):
-                planner.check_hand_force(band.force(x))
-            planner.plan(start, band.target())
+            planner.check_hand_force(band.force(x0))
+            reach = reachable_stretch(arm, start, -direction, stretch, accept=renderable)
+            planner.check_hand_force(band.force(x0 - reach * direction))
         except InputError:
+            _count(refused, REFUSED_PULL)
+            continue
+        if reach < MIN_STRETCH:
+            _count(refused, f"{REFUSED_SHORT} ({why[-1] if why else 'the arm reach or a range end'})")
             continue
         hold = x0 - band.force(x0) / ku
         scs = []
@@ -117,6 +137,34 @@ def draw_scenes(
             )
         out.append(RandomScene(scs, ku, tau, preloaded))
     return out
+
+
+def _renderable(
+    arm: Arm, planner: Planner, band: Band, away: np.ndarray, why: list[str]
+) -> Callable[[np.ndarray, float], bool]:
+    """The test of a posture q [rad] on the line (module doc): the plan at q meets the band
+    (status ``ok``), and the joints move no more than :data:`NEAR_SINGULAR` per metre of the
+    hand along unit ``away``; a failure appends its reason to ``why``."""
+
+    def test(q: np.ndarray, s: float) -> bool:
+        if joint_motion_per_metre(arm, q, away) > NEAR_SINGULAR:
+            why.append("near-singular line")
+            return False
+        try:
+            status = planner.plan(q, band.target()).status
+        except InputError:
+            status = "refused"
+        if status != "ok":
+            why.append(f"plan {status}")
+            return False
+        return True
+
+    return test
+
+
+def _count(counts: dict[str, int] | None, key: str) -> None:
+    if counts is not None:
+        counts[key] = counts.get(key, 0) + 1
 
 
 def posture_drift(
@@ -141,13 +189,14 @@ def random_study(
     config: ExoConfig | None = None,
     passivity_observer: bool = True,
     progress: Callable[[int, int], None] | None = None,
+    refused: dict[str, int] | None = None,
 ) -> list[RandomRun]:
-    """Each controller on ``n`` random scenes (:func:`draw_scenes`) at each speed [m/s]
-    (``passivity_observer``: the ``render`` controller's); ``progress(done, total)``: called
-    after each run (counts of runs)."""
+    """Each controller on ``n`` random scenes (:func:`draw_scenes`, ``refused`` as its) at each
+    speed [m/s] (``passivity_observer``: the ``render`` controller's); ``progress(done,
+    total)``: called after each run (counts of runs)."""
     cfg = config or load_config()
     runs: list[RandomRun] = []
-    scenes = draw_scenes(n, seed, speeds, cfg)
+    scenes = draw_scenes(n, seed, speeds, cfg, refused)
     total = sum(len(s.scenarios) for s in scenes) * len(controllers)
     for i, scene in enumerate(scenes):
         data = cfg.model_dump()
@@ -170,9 +219,10 @@ def _stats(values: list[float]) -> tuple[float, float, float]:
     return float(np.median(a)), float(np.percentile(a, 90)), float(a.max())
 
 
-def format_random(runs: Sequence[RandomRun], n: int, seed: int) -> str:
+def format_random(runs: Sequence[RandomRun], n: int, seed: int, refused: dict[str, int] | None = None) -> str:
     """Per controller and speed: median / p90 / worst of the RMS and worst errors [% of the
-    swing], the slopes' largest miss of k [%], runs injecting energy, the largest posture drift."""
+    swing], the slopes' largest miss of k [%], runs injecting energy, the largest posture drift;
+    ``refused`` (:func:`draw_scenes`'): a line saying how many draws were drawn again, and why."""
     rows = [
         f"{n} random scenes, seed {seed} (errors as % of the swing k * stretch: median / p90 / worst)",
         f"{'controller':>10} {'speed':>5} {'rms %':>20} {'worst %':>20} {'slope miss %':>20} "
@@ -202,4 +252,7 @@ def format_random(runs: Sequence[RandomRun], n: int, seed: int) -> str:
             f"{name:>10} {speed:5.2f} {fmt(rms):>20} {fmt(worst):>20} {fmt(slope):>20} "
             f"{inject:>3}/{len(sel):<2} {drift:9.1f} {sat:>7}"
         )
+    if refused:
+        why = "; ".join(f"{v} {k}" for k, v in sorted(refused.items(), key=lambda kv: -kv[1]))
+        rows.append(f"drawn again (not reachable): {sum(refused.values())} ({why})")
     return "\n".join(rows)

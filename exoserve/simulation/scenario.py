@@ -14,6 +14,7 @@ says how near a singularity the line runs.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -132,23 +133,33 @@ def check_start(scene: SceneFile, cfg: ExoConfig) -> np.ndarray:
     return np.radians(np.array(scene.start_deg, float))
 
 
-def reachable_stretch(arm: Arm, start: np.ndarray, direction: np.ndarray, stretch: float) -> float:
+def reachable_stretch(
+    arm: Arm,
+    start: np.ndarray,
+    direction: np.ndarray,
+    stretch: float,
+    accept: Callable[[np.ndarray, float], bool] | None = None,
+) -> float:
     """How far [m] (at most ``stretch``) the hand can follow the line from its position at
     ``start`` [rad] along unit ``direction``: the IK with the start as the preferred posture
     stays on the line (:data:`REACH_TOLERANCE`) with every joint inside its actuation range (a
     joint that reaches an end of its range, where it did not start, ends the reach: from there
-    the others alone carry the hand, and the plans sit at the range's edge)."""
+    the others alone carry the hand, and the plans sit at the range's edge). ``accept(q, s)``:
+    a further test of the posture q [rad] at s [m] along the line (the start's at s = 0 too);
+    the reach ends where it fails (0 where the start fails)."""
     ik = ReferencePosture(arm, start, iterations=6)
     lower, upper = arm.joints.qmin, arm.joints.qmax
     started_at_end = (start <= lower + RANGE_EDGE) | (start >= upper - RANGE_EDGE)
     x0 = arm.chain.position(start)
     q = start
     done = 0.0
+    if accept is not None and not accept(q, 0.0):
+        return done
     for s in np.arange(REACH_STEP, stretch + REACH_STEP, REACH_STEP):
         s = min(float(s), stretch)
         q, miss = ik.solve(x0 + s * direction, q)
         at_end = ((q <= lower + RANGE_EDGE) | (q >= upper - RANGE_EDGE)) & ~started_at_end
-        if miss > REACH_TOLERANCE or at_end.any():
+        if miss > REACH_TOLERANCE or at_end.any() or (accept is not None and not accept(q, s)):
             return done
         done = s
     return done
