@@ -113,10 +113,13 @@ def figures() -> str:
 
 def random_scenes() -> str:
     """50 random scenes, seed 29, 0.3 m/s: the observer-less controllers, then render with its observer."""
-    plain = random_study(50, 29, (0.3,), ("held", "replan", "predict", "render"), passivity_observer=False)
+    refused: dict[str, int] = {}
+    plain = random_study(
+        50, 29, (0.3,), ("held", "replan", "predict", "render"), passivity_observer=False, refused=refused
+    )
     observed = random_study(50, 29, (0.3,), ("render",), passivity_observer=True)
     text_plain = format_random(plain, 50, 29).splitlines()
-    text_observed = format_random(observed, 50, 29).splitlines()
+    text_observed = format_random(observed, 50, 29, refused).splitlines()
     lines = text_plain[:2] + [line.replace("    render", "render, no observer") for line in text_plain[2:]]
     lines += [line.replace("    render", "render (observer)") for line in text_observed[2:]]
     return "    " + "\n    ".join(lines)
