@@ -8,7 +8,8 @@ plan, the velocity estimate, the passivity observer). :meth:`Renderer.step` turn
 the intended hand motion and the energy the device has put into the user [J]) into the bundles'
 commanded pressures [kPa]:
 
-1. the passivity observer's share alpha in [0, 1] (:class:`PassivityObserver`);
+1. the passivity observer's share alpha in [0, 1] (:class:`PassivityObserver`, looking ahead by
+   the time its back-off takes to reach the hand);
 2. the valves' state by the model, decayed from the last command over the time since it;
 3. the hand position the plan is for: the sensed hand plus the intended motion from the pose's
    time (t - ``sensor_delay``) to the middle of the frame (t + frame / 2). The intended motion
@@ -112,24 +113,37 @@ class Frame:
     injected: float | None = None
 
 
+# CHOSEN [1] on seed 29's random scenes (docs/simulation.md; 1, 2 and 3 tried): the passivity
+# observer looks ahead by this many times the time its back-off takes to reach the hand.
+OBSERVER_LOOKAHEAD = 2.0
+
+
 @dataclass
 class PassivityObserver:
     """Time-domain passivity: the compensation's share alpha in [0, 1] backs off (to 0 within
-    ``back_off`` s) while the energy the device has put into the user beyond the ideal band's is
-    above ``threshold`` [J], and comes back (to 1 within ``recover`` s) while it is not.
-    ASSUMED times; the energy is measured at the hand (the device's power, -F_u . X')."""
+    ``back_off`` s) while the energy the device has put into the user beyond the ideal band's,
+    looked ahead at its present rate of rise, is above ``threshold`` [J], and comes back (to 1
+    within ``recover`` s) while it is not. The look-ahead is :data:`OBSERVER_LOOKAHEAD` times
+    the ``horizon`` [s] its caller gives, the time a back-off takes to reach the hand (the
+    valves' time constant + the sensor delay + a frame): waiting for the energy itself, the
+    back-off acts that much late and the energy overshoots. ASSUMED times; the energy is
+    measured at the hand (the device's power, -F_u . X')."""
 
     threshold: float = 1e-6  # J: above the rounding of the energy balance at rest (~1e-16 J)
     back_off: float = 0.05
     recover: float = 0.5
     alpha: float = 1.0
     backed_off: int = 0  # frames at which it backed off
+    last: float | None = None  # the last frame's energy [J] (its rate's other end)
 
-    def update(self, injected: float | None, dt: float) -> float:
-        """The share alpha after a frame of dt [s] with ``injected`` [J] (None: unchanged)."""
+    def update(self, injected: float | None, dt: float, horizon: float = 0.0) -> float:
+        """The share alpha after a frame of dt [s] with ``injected`` [J] (None: unchanged),
+        looking ahead by :data:`OBSERVER_LOOKAHEAD` times ``horizon`` [s] (0: no look-ahead)."""
         if injected is None:
             return self.alpha
-        if injected > self.threshold:
+        rise = 0.0 if self.last is None or dt <= 0.0 else max(injected - self.last, 0.0) / dt  # W
+        self.last = injected
+        if injected + rise * OBSERVER_LOOKAHEAD * horizon > self.threshold:
             self.alpha = max(0.0, self.alpha - dt / self.back_off)
             self.backed_off += 1
         else:
@@ -256,7 +270,8 @@ class Renderer:
                 f"(velocity {v_then.tolist()} m/s), beyond the arm's whole workspace "
                 f"({2.0 * self.reach:g} m across): {self._motion_source(frame)}"
             )
-        alpha = state.observer.update(frame.injected, self.frame) if self.observe else 1.0
+        lag = (0.0 if valves is None else valves.time_constant) + self.sensor_delay + self.frame
+        alpha = state.observer.update(frame.injected, self.frame, lag) if self.observe else 1.0
         if valves is not None and state.t_last is not None:  # the valves since the last frame
             decay = math.exp(-(t - state.t_last) / valves.time_constant)
             state.p_model = state.c_last + (state.p_model - state.c_last) * decay
