@@ -8,10 +8,11 @@ plan, the velocity estimate, the passivity observer). :meth:`Renderer.step` turn
 the intended hand motion and the energy the device has put into the user [J]) into the bundles'
 commanded pressures [kPa]:
 
-1. the passivity observer (:class:`PassivityObserver`): from the energy put into the user and
-   the arm's kinetic energy at the measured joint velocity, the joint damping [N m s/rad] it
-   adds at that velocity and, only where that damping cannot dissipate the excess, the share
-   alpha in [0, 1] of the feedforward and the lead;
+1. the passivity observer (:class:`PassivityObserver`): from the energy put into the user
+   (looked ahead by the time its action takes to reach the hand) and the arm's kinetic energy
+   at the measured joint velocity, the joint damping [N m s/rad] it adds at that velocity and,
+   only where that damping cannot dissipate the excess, the share alpha in [0, 1] of the
+   feedforward and the lead;
 2. the valves' state by the model, decayed from the last command over the time since it;
 3. the hand position the plan is for: the sensed hand plus the intended motion from the pose's
    time (t - ``sensor_delay``) to the middle of the frame (t + frame / 2). The intended motion
@@ -115,22 +116,31 @@ class Frame:
     injected: float | None = None
 
 
+# CHOSEN [1] on seed 29's random scenes (docs/simulation.md; 1, 2 and 3 tried): the passivity
+# observer looks ahead by this many times the time its back-off takes to reach the hand.
+OBSERVER_LOOKAHEAD = 2.0
+
+
 @dataclass
 class PassivityObserver:
     """Time-domain passivity in two stages: a passivity observer and its controllers.
 
     The observer's input is ``injected`` [J], the energy the device has put into the user beyond
-    the ideal band's (measured at the hand: the device's power -F_u . X'), plus ``reserve``
-    times the arm's kinetic energy [J] at the sensed motion (what the moving arm can still give
-    back when it stops). Its *excess* is that sum less ``threshold`` [J].
+    the ideal band's (measured at the hand: the device's power -F_u . X'), looked ahead at its
+    present rate of rise by :data:`OBSERVER_LOOKAHEAD` times the ``lag`` [s] its caller
+    gives, the time an action takes to reach the hand (the valves' time constant + the sensor
+    delay + a frame: waiting for the energy itself, the action comes that much late and the
+    energy overshoots), plus ``reserve`` times the arm's kinetic energy [J] at the sensed motion
+    (what the moving arm can still give back when it stops). Its *excess* is that sum less
+    ``threshold`` [J].
 
     1. **Damping.** While the excess is positive, the session adds joint damping ``damping``
        [N m s/rad] at the measured joint velocity q' to the torque command (-damping q' [N m]):
        enough to dissipate the excess within ``horizon`` [s] at the measured motion,
        excess / (|q'|^2 horizon), at most ``damping_max``. It is 0 while the excess is not
        positive. The feedforward and the valve lead stay whole.
-    2. **Share.** Only while energy has been injected (``injected`` above ``threshold``, the
-       reserve left out) *and* the damping is at ``damping_max`` (it cannot dissipate the
+    2. **Share.** Only while energy has been injected (``injected``, looked ahead, above
+       ``threshold``, the reserve left out) *and* the damping is at ``damping_max`` (it cannot dissipate the
        excess within the horizon: the arm barely moves, or the excess is large) does the
        compensation's share alpha in [0, 1] of the feedforward and the valve lead back off, to
        0 within ``back_off`` [s]; it comes back, to 1 within ``recover`` [s], while ``injected``
@@ -152,23 +162,33 @@ class PassivityObserver:
     damping: float = 0.0
     damped: int = 0  # frames at which it added damping
     backed_off: int = 0  # frames at which the share backed off
+    last: float | None = None  # the last frame's energy [J] (its rate's other end)
 
     def update(
-        self, injected: float | None, dt: float, kinetic: float = 0.0, dissipation: float = 0.0
+        self,
+        injected: float | None,
+        dt: float,
+        kinetic: float = 0.0,
+        dissipation: float = 0.0,
+        lag: float = 0.0,
     ) -> tuple[float, float]:
         """(alpha, damping) after a frame of dt [s] with ``injected`` [J] (None: both held),
-        the arm's kinetic energy ``kinetic`` [J] and ``dissipation`` = |q'|^2 [rad^2/s^2], the
-        power [W] that 1 N m s/rad of joint damping dissipates at the measured motion."""
+        the arm's kinetic energy ``kinetic`` [J], ``dissipation`` = |q'|^2 [rad^2/s^2], the
+        power [W] that 1 N m s/rad of joint damping dissipates at the measured motion, and the
+        look-ahead's ``lag`` [s] (0: none)."""
         if injected is None:
             return self.alpha, self.damping
-        excess = injected + self.reserve * kinetic - self.threshold
+        rise = 0.0 if self.last is None or dt <= 0.0 else max(injected - self.last, 0.0) / dt  # W
+        self.last = injected
+        ahead = injected + rise * OBSERVER_LOOKAHEAD * lag
+        excess = ahead + self.reserve * kinetic - self.threshold
         if excess > 0.0:
             need = excess / (dissipation * self.horizon) if dissipation > 0.0 else math.inf
             self.damping = min(self.damping_max, need)
             self.damped += 1
         else:
             self.damping = 0.0
-        if injected > self.threshold and self.damping >= self.damping_max:
+        if ahead > self.threshold and self.damping >= self.damping_max:
             self.alpha = max(0.0, self.alpha - dt / self.back_off)
             self.backed_off += 1
         elif injected <= self.threshold:
@@ -318,7 +338,8 @@ class Renderer:
                     )
                 kinetic = dyn.kinetic_energy(q, qd_meas)
                 dissipation = float(qd_meas @ qd_meas)
-            alpha, damping = state.observer.update(frame.injected, self.frame, kinetic, dissipation)
+            lag = (0.0 if valves is None else valves.time_constant) + self.sensor_delay + self.frame
+            alpha, damping = state.observer.update(frame.injected, self.frame, kinetic, dissipation, lag)
             if dyn is None:  # no arm dynamics, no damping torque: the share is the observer's only means
                 damping = 0.0
         if valves is not None and state.t_last is not None:  # the valves since the last frame
