@@ -23,7 +23,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def pytest_sessionfinish(session, exitstatus):
     """With REQUIRE_EVERY_TEST=1 (CI) a skipped test fails the run: a machine without Mono or
-    a browser skips the C# and page tests, CI's must not."""
+    a browser skips the C# and page tests, CI's must not. (On pytest-xdist's workers this is
+    left to the controller, which gets every worker's reports.)"""
+    if hasattr(session.config, "workerinput"):
+        return
     reporter = session.config.pluginmanager.get_plugin("terminalreporter")
     skipped = reporter.stats.get("skipped", []) if reporter else []
     if os.environ.get("REQUIRE_EVERY_TEST") == "1" and skipped and exitstatus == 0:
@@ -142,6 +145,11 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+# How long start_server waits for /v1/health [s]: a server starts in a few seconds on a quiet
+# machine and took 20-60 s beside the suite's other workers on a loaded 2-core one.
+START_WAIT = 180.0
+
+
 def start_server(
     *args: str, env: dict | None = None, port: int | None = None, prefix: tuple[str, ...] = ()
 ) -> tuple[subprocess.Popen, str]:
@@ -169,7 +177,7 @@ def start_server(
         text=True,
     )
     url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + START_WAIT
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             raise RuntimeError(f"exoserve serve exited: {proc.stdout.read()}")
@@ -179,7 +187,7 @@ def start_server(
         except httpx.TransportError:
             time.sleep(0.1)
     proc.kill()
-    raise RuntimeError("exoserve serve did not become healthy in 60 s")
+    raise RuntimeError(f"exoserve serve did not become healthy in {START_WAIT:.0f} s")
 
 
 def stop_server(proc: subprocess.Popen) -> None:

@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import copy
+import fcntl
 import hashlib
 import ipaddress
 import json
@@ -40,6 +41,23 @@ from tests import deploy_run
 from tests.conftest import ROOT, free_port, start_server, stop_server
 
 DEPLOY = ROOT / "deploy"
+# The deploy tests lay namespaces, addresses and the container's port 8000 over this machine's:
+# on several workers (scripts/test runs pytest-xdist) they take turns, one at a time.
+TURNS = Path(os.environ.get("TMPDIR", "/tmp")) / "exoserve-tests-deploy.lock"
+
+
+@pytest.fixture(autouse=True)
+def one_deploy_test_at_a_time():
+    """An exclusive lock (flock) on :data:`TURNS` for the test's whole run: a test of this
+    module on another worker waits for it (the lock goes when the holder's process ends)."""
+    with TURNS.open("a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
 K8S = DEPLOY / "k8s"
 PLAN = {"q": [0.3, 0.9, 0.5, 0.4], "target": {"kind": "direction", "direction": [1, 0, 0], "stiffness": 80}}
 SHUTDOWN_S = 2.0  # SIGTERM to exit under any load, at most (docs/deploy.md, bench/bench_shutdown.py)

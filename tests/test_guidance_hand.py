@@ -32,7 +32,6 @@ K = 100.0  # N/m
 C = np.array([0.0, 0.14, 0.99]) / np.linalg.norm([0.0, 0.14, 0.99])
 WEARER = "male_75kg"
 JUMP = np.radians([90.0, 30.0, 80.0, 20.0])  # a posture far from A, within the ranges [rad]
-PORT = 18950  # this helper's port range
 
 
 rig = test_guidance.rig  # the fixture: the right arm with the 75 kg man's arm in the model
@@ -92,7 +91,7 @@ def test_a_point_out_of_reach_or_a_jump_is_refused_naming_the_point(rig):
 
 @pytest.fixture(scope="module")
 def live():
-    proc, url = start_server(port=PORT)
+    proc, url = start_server()
     yield url
     stop_server(proc)
 
