@@ -247,3 +247,50 @@ def test_the_jslib_in_chromium_plans_over_a_live_service_s_stream(tmp_path):
         stop_server(proc)
         page.shutdown()
         other.shutdown()
+
+
+def test_the_sample_as_a_webgl_player_streams_through_the_browser_and_survives_a_stop_and_a_kill(tmp_path):
+    """Tests~/Lifecycle built as a WebGL player with the stand-in browser (EXOSERVE_BROWSER_STUB:
+    its events come between frames, its timer is the jslib's): the sample plans over the
+    browser's WebSocket, not HTTP; stopped (SIGSTOP), the jslib's timeout ends the message in
+    flight, the command holds, turns safe and, once the service runs again, plans on a new
+    stream; killed and restarted, the same. Every stream message carried `t`, no `previous` was
+    0 kPa, no pressure moved faster than MaxRate, and no frame threw."""
+    from tests.test_unity_sample import _check_ramps, _Run, plan_then_stop
+
+    lifecycle = UNITY / "Tests~" / "Lifecycle" / "Lifecycle.cs"
+    stub = _build(tmp_path, "lifecycle.exe", lifecycle, "EXOSERVE_BROWSER_STUB")
+    proc, url = start_server()
+    port = int(url.rsplit(":", 1)[1])
+    run = _Run(tmp_path / "lifecycle.exe", url, env={"LD_PRELOAD": str(stub)})
+    try:
+        plan_then_stop(run, proc, "the jslib's timeout", "stream: no answer within")
+        again = run.wait_until(
+            "plans on a new stream",
+            lambda line: (
+                line.get("event") == "change" and line["connections"] >= 2 and line["command"] == "Plan"
+            ),
+        )
+        proc.kill()
+        proc.wait(timeout=30)
+        run.wait_for("the safe command after the kill", command="Safe")
+        proc, _ = start_server(port=port)
+        run.wait_until(
+            "plans after the restart",
+            lambda line: (
+                line.get("event") == "change"
+                and line["connections"] > again["connections"]
+                and line["command"] == "Plan"
+            ),
+        )
+        summary = run.finish()
+    finally:
+        if proc.poll() is None:
+            stop_server(proc)
+        if run.proc.poll() is None:
+            run.proc.kill()
+    assert summary["uses_stream"] is True and summary["connections"] >= 3, summary
+    assert summary["exceptions"] == 0, summary["last_exception"]
+    assert summary["stream_sends_without_t"] == 0, summary
+    _check_ramps(run, summary, ramps_to_plans=2)
+    assert summary["web_requests"] == summary["web_requests_disposed"], summary

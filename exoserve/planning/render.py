@@ -28,7 +28,8 @@ commanded pressures [kPa]:
    intent, none), less the observer's damping torque (damping q' at the measured q');
 6. the valve lead: the command whose first-order lag makes the frame's mean pressure the plan
    (alpha of the way from the plan itself), within rate * tau_v of the valves' state and
-   within the supply range.
+   within the supply range. The frame it inverts is the renderer's, or the session's last
+   interval between frames when the client keeps a longer one (:meth:`Renderer.lead_frame`).
 
 ``exoserve.simulation.controllers.Render`` drives this in the closed-loop simulation; the
 WebSocket stream's rendering session (``render`` in a stream message, docs/api.md) drives it
@@ -371,7 +372,7 @@ class Renderer:
         if valves is None:
             command = np.array(want)
         else:  # the command whose lag reaches `want` in a frame, within the rate and the supply
-            tau_v, fr = valves.time_constant, self.frame
+            tau_v, fr = valves.time_constant, self.lead_frame(state, t)
             if MEAN_OVER_FRAME:
                 reach = 1.0 + tau_v / fr * math.expm1(-fr / tau_v)
             else:
@@ -388,6 +389,23 @@ class Renderer:
         feedforward = np.zeros(h) if ff is None else ff
         q_ref = state.q_ref.copy()
         return Step(command[:h], command[h:], res, q_ref, feedforward, alpha=alpha, damping=damping)
+
+    def lead_frame(self, state: SessionState, t: float) -> float:
+        """The frame [s] the valve lead inverts at time ``t`` [s]: the renderer's ``frame``, or
+        the session's last interval between frames (t less its last t) when that is longer.
+
+        The valves' model decays over the real interval, so a lead for a shorter frame than the
+        client keeps over-drives the valves every frame: with 30 ms valves and 90 Hz frames, a
+        client at 60 Hz (a browser's frame rate) or one answer every other 90 Hz frame made the
+        model's error grow 1.6 to 2.2 times per frame, alternating in sign, until the commands
+        swung 60-75 kPa about the plan (the lead's reach, rate * tau_v, is 90 kPa), one frame
+        high and the next low, for as long as the client kept its rate. Inverting over the
+        interval the client keeps, the error shrinks each frame (x 0.77 at 24 ms, as x 0.88 at
+        the renderer's 11 ms). A client faster than ``frame`` keeps the longer frame's gentler
+        lead (x 0.42 at 8 ms)."""
+        if state.t_last is None:
+            return self.frame
+        return max(self.frame, t - state.t_last)
 
     def commanded(self, state: SessionState, command: np.ndarray, t: float, q: np.ndarray) -> None:
         """Record a command [kPa] (8,) made at t [s] at the sensed q [rad] without

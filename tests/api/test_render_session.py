@@ -274,3 +274,32 @@ def test_the_light_client_sends_t_qd_and_the_intended_motion_to_the_session(serv
     assert r.returncode == 0, r.stdout + r.stderr
     assert "opened True False True True" in r.stdout, r.stdout
     assert "fed True" in r.stdout and "nan 422 True" in r.stdout and "plain True" in r.stdout, r.stdout
+
+
+@pytest.mark.parametrize("client_hz", [120.0, 90.0, 60.0, 45.0])
+def test_a_client_slower_than_the_frame_rate_gets_commands_that_settle_on_the_plan(http, client_hz):
+    """The valves' model decays over the messages' own interval (their t), so the lead inverts
+    that interval when it is longer than ``[controller] frame_rate``'s frame: a client at 60 Hz
+    (a browser's frame rate) or one answer every other 90 Hz frame (45 Hz: a WebGL player whose
+    answers arrive a frame after they are sent) gets commands that settle on the plans. Before,
+    the lead inverted the 90 Hz frame over any interval: with the default 30 ms valves the
+    model's error grew 1.6 to 2.2 times a message, alternating in sign, and the commands swung
+    60-75 kPa about the plan, high one message and low the next, for as long as the client kept
+    its rate (a session's ramp from Safe never came within a frame of the valves' rate of them).
+    The arm moves slowly, as the Unity sample's encoders do; t is the message's, so nothing here
+    depends on how fast the messages go."""
+    assert load_config(None).controller.frame_rate == 90.0
+    with http.websocket_connect("/v1/plan/stream") as ws:
+        gaps = []
+        for k in range(60):
+            t = 30.0 + k / client_hz
+            q = [Q[j] + 0.05 * np.sin(0.7 * t + j) for j in range(4)]
+            ws.send_text(json.dumps({"q": q, "target": BAND, "objective": "smooth", "t": t, "render": {}}))
+            answer = json.loads(ws.receive_text())
+            assert "error" not in answer and answer["status"] == "ok", answer
+            command = np.array(answer["pressure_a"] + answer["pressure_b"])
+            plan = np.array(answer["render"]["plan_pressure_a"] + answer["render"]["plan_pressure_b"])
+            gaps.append(float(np.max(np.abs(command - plan))))
+    # The lead still leads (the plans move), but the last 20 commands are within a few kPa of
+    # their plans: no bundle swings.
+    assert max(gaps[-20:]) < 5.0, [round(g, 1) for g in gaps]
