@@ -43,6 +43,8 @@ def test_the_feedforward_torque_is_crba_times_the_acceleration_plus_the_nonlinea
         gravity = pin.computeGeneralizedGravity(model, data, q)
         expected = mass @ a + bias - gravity + 0.3 * v
         assert np.allclose(inv.inertia_coriolis_damping_torque(q, v, a), expected, atol=1e-9)
+    # its RNEA runs on a copy without gravity: the chain's own model keeps it
+    assert model.gravity.linear[2] < -9.0 and not inv.inertial.gravity.linear.any()
 
 
 def test_the_joint_motion_moves_the_hand_as_intended(sim):

@@ -515,8 +515,9 @@ def test_the_valve_lead_never_holds_fast_valves_short_of_the_plan():
 def test_the_loops_float_pieces_are_their_numpy_forms(sim):
     """The fast loop's pieces on floats against the NumPy forms they replace (rounding only):
     the valves' step (exactly), the path's intended motion (exactly), the joint motion per metre
-    (against least squares) and the damped 3x3 solve of the pseudo-inverses."""
-    from exoserve.simulation.scenario import joint_motion_per_metre
+    (against least squares, from the chain's Jacobian and from its rows on floats, a singular one
+    included), the damped 3x3 solve of the pseudo-inverses and the band's energy and direction."""
+    from exoserve.simulation.scenario import joint_motion_per_metre, joint_motion_per_metre_rows
     from exoserve.simulation.stepper import valve_stepper
     from exoserve.stiffness.inverse_dynamics import damped_gram_solve
 
@@ -544,6 +545,17 @@ def test_the_loops_float_pieces_are_their_numpy_forms(sim):
         r, lam = rng.normal(size=3), 10.0 ** rng.uniform(-9, -2)
         y = damped_gram_solve(jac.tolist(), r.tolist(), lam)
         np.testing.assert_allclose(y, np.linalg.solve(jac @ jac.T + lam * np.eye(3), r), rtol=1e-9)
+        # the loop's per-frame figure from the step's Jacobian rows, on floats
+        per_metre = joint_motion_per_metre_rows(jac.tolist(), c.tolist())
+        assert per_metre == pytest.approx(joint_motion_per_metre(sim.arm, q, c), rel=1e-9)
+    # a Jacobian of rank 2: J J^T is singular, and the least-squares norm answers
+    flat = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]]
+    assert joint_motion_per_metre_rows(flat, [0.6, 0.8, 0.0]) == pytest.approx(1.0, rel=1e-12)
+    band = sc.band
+    for x in rng.normal(0.0, 0.3, (50, 3)):  # the band's energy and direction on floats
+        assert band.potential_at(x.tolist()) == pytest.approx(float(band.potential(x)), rel=1e-12, abs=1e-15)
+        assert band.potential_at(x) == band.potential_at(x.tolist())
+        np.testing.assert_allclose(band.direction_at(x.tolist()), band.directions(x), rtol=0, atol=1e-15)
 
 
 def test_the_reference_posture_on_floats_is_the_damped_gauss_newton_step(sim):
@@ -582,4 +594,6 @@ def test_the_reference_posture_on_floats_is_the_damped_gauss_newton_step(sim):
         assert miss == pytest.approx(miss_np, abs=1e-12)
         q_copy, miss_copy = copy.solve(x, start, pref, iterations=iterations)
         assert np.array_equal(q_copy, q) and miss_copy == miss
+        # the per-frame path's posture alone (no residual) is the same posture
+        assert np.array_equal(ik.reference(x, start, pref, iterations=iterations), q)
     assert copy.data is not ik.data

@@ -11,6 +11,8 @@ The planner facade (:class:`exoserve.planning.planner.Planner`) and the batch pa
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from exoserve.errors import InputError, InvalidTarget, NonFiniteInput, ShapeError, SingularConfiguration
@@ -138,7 +140,7 @@ class PlanContext:
             raise ShapeError(
                 f"torque_feedforward must have {self.h} entries (N m, one per joint), got {t.shape}"
             )
-        if not np.all(np.isfinite(t)):
+        if not all(map(math.isfinite, t.tolist())):
             raise NonFiniteInput("torque_feedforward contains NaN or Infinity")
         return t
 
@@ -154,15 +156,28 @@ class PlanContext:
         """Checked angles [rad], kinematics, the torque command Q = G + J^T F_dev (+ the
         ``torque_feedforward`` [N m], one per joint, where given) [N m], the coupling H [N m/rad]
         of ``stiffness_model`` and the band's pull [N] (F_dev = hand_force + band pull)."""
+        return self._pose(q, hand_force, target, stiffness_model, torque_feedforward)[:5]
+
+    def _pose(
+        self,
+        q,
+        hand_force,
+        target: Target | None,
+        stiffness_model: str,
+        torque_feedforward,
+    ) -> tuple[list[float], Kinematics, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """:meth:`pose` and a band's unit direction [-] (None for other targets), computed once."""
         ql = self.joints.check_angles(q)
         feedforward = self.check_torque_feedforward(torque_feedforward)
         force = self.check_hand_force(hand_force)
         full = stiffness_model == "full"
         statics = self.arm.chain.statics(np.array(ql)) if full else None
         kin = statics.kinematics if statics is not None else self.arm.chain.kinematics(np.array(ql))
-        band = target.pull(kin.position) if isinstance(target, BandTarget) else None
+        band = direction = None
+        if isinstance(target, BandTarget):
+            band, direction = target.pull_and_direction(kin.position)
         device = band if force is None else (force if band is None else force + band)
-        over = device is not None and float(np.abs(device).max()) > self.limits.max_hand_force
+        over = device is not None and max(map(abs, device.tolist())) > self.limits.max_hand_force
         if band is not None and over:
             raise InvalidTarget(
                 f"the band's pull ({float(np.linalg.norm(band)):.6g} N, plus any hand_force) exceeds "
@@ -176,7 +191,7 @@ class PlanContext:
             h = statics.gravity_stiffness + load_stiffness(kin.jacobian, statics.axes, device)
         else:
             h = np.zeros((self.h, self.h))
-        return ql, kin, tau, h, band
+        return ql, kin, tau, h, band, direction
 
     def prepare(
         self,
@@ -188,9 +203,9 @@ class PlanContext:
     ) -> Point:
         """The :class:`~exoserve.planning.problem.Point` at angles q [rad] with ``hand_force`` [N]
         and ``torque_feedforward`` [N m] (added to the torque command; None: quasi-static)."""
-        ql, kin, tau, h, band = self.pose(q, hand_force, target, stiffness_model, torque_feedforward)
         # A band's unit direction [-], once (a zero-length band is an input error here).
-        direction = target.direction_from(kin.position) if isinstance(target, BandTarget) else None
+        ff = torque_feedforward
+        ql, kin, tau, h, band, direction = self._pose(q, hand_force, target, stiffness_model, ff)
         ivs = self.joints.intervals(ql, tau)
         clamp: dict[int, tuple[float, float]] = {}
         s_lo, s_hi = [], []

@@ -73,6 +73,23 @@ class ReferencePosture:
         Each step is :math:`J^+ e + (I - J^+ J)\,d` with e = x - X(q), d = q_pref - q (both
         restricted to the free joints) and :math:`J^+ = J^T A^{-1}`, :math:`A = J J^T + \lambda I`,
         formed as :math:`d + J^T A^{-1} (e - J d)` on floats (one 3x3 solve, by its adjugate)."""
+        qa = self.reference(x, start, preferred, iterations, step_tolerance=step_tolerance, max_move=max_move)
+        pin.computeFrameJacobian(self.model, self.data, qa, self.frame_id, _LWA)
+        pos = self._placement.translation
+        return qa, float(np.linalg.norm(np.asarray(x, float) - pos))
+
+    def reference(
+        self,
+        x: np.ndarray | list[float],
+        start: np.ndarray,
+        preferred: np.ndarray | None = None,
+        iterations: int | None = None,
+        step_tolerance: float = -1.0,
+        max_move: float | None = None,
+    ) -> np.ndarray:
+        """:meth:`solve`'s q_ref [rad] alone, without its residual (one Pinocchio call fewer: the
+        controllers' and the rendering session's per-frame path). The arguments are
+        :meth:`solve`'s."""
         model, data, fid, placement = self.model, self.data, self.frame_id, self._placement
         pref = (self.preferred if preferred is None else np.asarray(preferred, float)).tolist()
         lower, upper = self._lower, self._upper
@@ -107,7 +124,4 @@ class ReferencePosture:
                 q[j] = qj
             if moved <= step_tolerance:
                 break
-        qa = np.array(q)
-        pin.computeFrameJacobian(model, data, qa, fid, _LWA)
-        pos = placement.translation
-        return qa, float(np.linalg.norm(np.asarray(x, float) - pos))
+        return np.array(q)

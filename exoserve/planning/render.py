@@ -39,6 +39,7 @@ imports.
 from __future__ import annotations
 
 import math
+from contextlib import nullcontext
 from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
@@ -56,6 +57,11 @@ from exoserve.stiffness.inverse_dynamics import InverseDynamics
 # middle; 0, the plan reached by the next frame (chosen on 12 random scenes, seed 11: median RMS
 # 16.2 against 19.2 % of the swing; on the default scene 0 does better with 30 ms valves).
 MEAN_OVER_FRAME = 1
+
+# Below this size [m/s, m/s^2] the intended hand motion cannot overflow the feedforward's
+# arithmetic (the damped pseudo-inverse scales it by at most 1/sqrt(1e-9), its square stays
+# far from 1e308), so NumPy's overflow warnings need no silencing.
+_NO_OVERFLOW = 1e50
 
 
 class ValveModel(Protocol):
@@ -325,14 +331,13 @@ class Renderer:
                 f"(velocity {v_then_l} m/s), beyond the arm's whole workspace "
                 f"({2.0 * self.reach:g} m across): {self._motion_source(frame)}"
             )
-        x, v_then, a_then = np.array(x_l), np.array(v_then_l), np.array(acc)
         alpha, damping, qd_meas = 1.0, 0.0, None
         dyn = self.dynamics
         if self.observe:
             kinetic = dissipation = 0.0
             if dyn is not None:
                 qd_meas = self._joint_velocity(state, frame)
-                if not np.all(np.isfinite(qd_meas)):
+                if not all(map(math.isfinite, qd_meas.tolist())):
                     raise NonFiniteInput(
                         f"render: qd must be finite joint velocities [rad/s], got {qd_meas.tolist()}"
                     )
@@ -350,18 +355,21 @@ class Renderer:
                     for c, p in zip(state.c_last.tolist(), state.p_model.tolist(), strict=True)
                 ]
             )
-        state.q_ref, _ = self.posture.solve(x, state.q_ref, state.preferred)
+        state.q_ref = self.posture.reference(x_l, state.q_ref, state.preferred)
         ff = None
         if dyn is not None and feed:
-            with np.errstate(over="ignore", invalid="ignore"):
+            # NumPy's overflow warnings silenced only where the motion is large enough to overflow
+            # (entering np.errstate costs more than the feedforward's arithmetic)
+            large = max(map(abs, v_then_l + acc)) > _NO_OVERFLOW
+            with np.errstate(over="ignore", invalid="ignore") if large else nullcontext():
                 try:
-                    ff = alpha * dyn.feedforward_for_hand(state.q_ref, v_then, a_then)
+                    ff = alpha * dyn.feedforward_for_hand(state.q_ref, v_then_l, acc)
                 except ValueError:  # the joint motion of that hand motion overflows
                     ff = np.full(h, np.nan)
-            if not np.all(np.isfinite(ff)):
+            if not all(map(math.isfinite, ff.tolist())):
                 raise NonFiniteInput(
-                    f"render: the intended hand motion (velocity {v_then.tolist()} m/s, acceleration "
-                    f"{a_then.tolist()} m/s^2 at t = {arrive:g} s) gives a non-finite feedforward "
+                    f"render: the intended hand motion (velocity {v_then_l} m/s, acceleration "
+                    f"{acc} m/s^2 at t = {arrive:g} s) gives a non-finite feedforward "
                     "torque: send hand_velocity [m/s] and hand_acceleration [m/s^2] a hand can make"
                 )
         if dyn is not None and qd_meas is not None and damping > 0.0:  # the observer's damping

@@ -103,11 +103,16 @@ class BandTarget:
     def pull(self, hand: np.ndarray) -> np.ndarray | None:
         """The band's pull on the hand [N] at hand position [m]: k max(0, l - rest) toward the
         anchor; None without a rest length."""
-        if self.rest_length is None:
-            return None
+        return self.pull_and_direction(hand)[0]
+
+    def pull_and_direction(self, hand: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
+        """(:meth:`pull` [N], :meth:`direction_from` [-]) at hand position [m], the direction
+        computed once."""
         c = self.direction_from(hand)
+        if self.rest_length is None:
+            return None, c
         length = float(np.linalg.norm(self.anchor - hand))
-        return self.stiffness * max(0.0, length - self.rest_length) * c
+        return self.stiffness * max(0.0, length - self.rest_length) * c, c
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,8 @@ With the hand at X and the anchor N: length :math:`l = |N - X|` [m], unit direct
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,3 +50,21 @@ class Band:
         """U = k max(0, l - rest)^2 / 2 [J] at hand positions x (..., 3) [m]."""
         stretch = np.maximum(self.lengths(x) - self.rest_length, 0.0)
         return 0.5 * self.stiffness * stretch * stretch
+
+    def potential_at(self, x: Sequence[float] | np.ndarray) -> float:
+        """:meth:`potential` [J] at one hand position x (3 floats) [m], on floats (the loop's
+        per-frame energy balance: NumPy's per-call cost outweighs the arithmetic)."""
+        n0, n1, n2 = self.anchor.tolist()
+        x0, x1, x2 = x.tolist() if isinstance(x, np.ndarray) else x
+        d0, d1, d2 = n0 - x0, n1 - x1, n2 - x2
+        stretch = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - self.rest_length
+        stretch = stretch if stretch > 0.0 else 0.0
+        return 0.5 * self.stiffness * stretch * stretch
+
+    def direction_at(self, x: Sequence[float] | np.ndarray) -> list[float]:
+        """:meth:`directions` at one hand position x (3 floats) [m], on floats."""
+        n0, n1, n2 = self.anchor.tolist()
+        x0, x1, x2 = x.tolist() if isinstance(x, np.ndarray) else x
+        d0, d1, d2 = n0 - x0, n1 - x1, n2 - x2
+        length = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        return [d0 / length, d1 / length, d2 / length]

@@ -99,7 +99,7 @@ class Controller(ABC):
 
     def _at(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The plan at the reference posture of hand position x [m]."""
-        self.q_ref, _ = self.posture.solve(x, self.q_ref)
+        self.q_ref = self.posture.reference(x, self.q_ref)
         res = self._plan(self.q_ref)
         return res.pressure_a, res.pressure_b
 

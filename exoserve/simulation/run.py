@@ -31,7 +31,7 @@ from exoserve.model.config import ExoConfig, WearerConfig, load_config
 from exoserve.planning.planner import Planner
 from exoserve.simulation.controllers import Controller, Render, _still, make_controller
 from exoserve.simulation.dynamics import ArmDynamics
-from exoserve.simulation.scenario import Scenario, joint_motion_per_metre
+from exoserve.simulation.scenario import Scenario, joint_motion_per_metre, joint_motion_per_metre_rows
 from exoserve.simulation.stepper import JOINTS, ScalarRk4, valve_stepper
 from exoserve.simulation.user import ForceProfile, HandCoupling
 from exoserve.simulation.valves import Valves
@@ -185,13 +185,14 @@ class Simulator:
         else:  # no coupling: F_u is the profile's
             xu, vu = np.zeros((n, 3)), np.zeros((n, 3))
             pushed = push.at(t)
-        frames = frame_steps(n, dt, 1.0 / self.frame_rate)
+        frames = frame_steps(n, dt, 1.0 / self.frame_rate).tolist()  # bools (indexed per step)
         delay = int(round(self.sensor_delay / dt))
         band = scenario.band
         ku, du, damping = user.stiffness, user.damping, dyn.damping
         pa, pb = ctl.initial()
         q0 = scenario.start.copy()
         u0 = float(band.potential(dyn.hand(q0)[0]))
+        potential_at = band.potential_at  # the energy balance at the frames, on floats
         fast = integrator == "rk4" and not plain and dyn.h == JOINTS  # else the NumPy step
         # The state and the samples: lists of floats in the fast loop (the scalar RK4 of
         # exoserve.simulation.stepper), NumPy arrays otherwise; one row per step either way.
@@ -246,16 +247,20 @@ class Simulator:
             if frames[k]:  # a frame: plan from the pose sensed `delay` steps ago
                 ks = max(k - delay, 0)
                 if ks < k:
-                    injected = work[ks] + float(band.potential(np.asarray(x_rows[ks]))) - u0
+                    injected = work[ks] + potential_at(x_rows[ks]) - u0
                 else:  # this step's work is not in yet
                     injected = work[k - 1] if k > 0 else 0.0
-                    injected += float(band.potential(np.asarray(x))) - u0
+                    injected += potential_at(x) - u0
                 qs, vs_ = np.array(q_rows[ks], float), np.array(v_rows[ks], float)
                 pa, pb = ctl.command(qs, vs_, k * dt, injected)
-                p_cmd = pa.tolist() + pb.tolist() if fast else np.concatenate([pa, pb])
-                c = band.directions(np.asarray(x))
-                jac_now = np.array(stepper.jac[:3]) if fast else jac
-                motion = max(motion, joint_motion_per_metre(self.arm, np.array(q, float), c, jac_now))
+                if fast:  # the figure on floats, from the step's own Jacobian
+                    p_cmd = pa.tolist() + pb.tolist()
+                    per_metre = joint_motion_per_metre_rows(stepper.jac[:3], band.direction_at(x))
+                else:
+                    p_cmd = np.concatenate([pa, pb])
+                    c = band.directions(np.asarray(x))
+                    per_metre = joint_motion_per_metre(self.arm, np.array(q, float), c, jac)
+                motion = max(motion, per_metre)
             p_cmd_rows.append(p_cmd)
             p_rows.append(p)
             if k == n - 1:

@@ -27,6 +27,7 @@ from exoserve.planning.posture import ReferencePosture
 from exoserve.simulation.band import Band
 from exoserve.simulation.user import StretchPath
 from exoserve.stiffness.exoskeleton import Arm
+from exoserve.stiffness.inverse_dynamics import damped_gram_solve
 
 SCENE_FILE = "band_stretch.toml"
 # The packaged scenes, by the name ``--scene`` also takes: near the rest length, preloaded, and the
@@ -182,6 +183,19 @@ def joint_motion_per_metre(
     except np.linalg.LinAlgError:
         return float(np.linalg.norm(np.linalg.lstsq(jac, direction, rcond=None)[0]))
     return math.sqrt(max(float(direction @ y), 0.0))
+
+
+def joint_motion_per_metre_rows(rows: list[list[float]], direction: list[float]) -> float:
+    """:func:`joint_motion_per_metre` [rad/m] from J's three rows [m/rad] and the unit direction
+    c (floats): c^T (J J^T)^-1 c by the 3x3 adjugate (the loop's per-frame figure), or NumPy's
+    least squares where J J^T is singular."""
+    try:
+        y = damped_gram_solve(rows, direction, 0.0)
+    except ZeroDivisionError:
+        jac, c = np.array(rows), np.array(direction)
+        return float(np.linalg.norm(np.linalg.lstsq(jac, c, rcond=None)[0]))
+    value = direction[0] * y[0] + direction[1] * y[1] + direction[2] * y[2]
+    return math.sqrt(value) if value > 0.0 else 0.0
 
 
 def scenarios(

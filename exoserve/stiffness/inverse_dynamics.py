@@ -13,7 +13,8 @@ without it the user feels the arm's mass and damping on top of the rendered forc
 for gravity. :math:`\ddot q` must be the motion the scene *intends* (a trajectory, or a hand
 acceleration a client knows); the measured acceleration fed back makes an algebraic loop.
 
-:func:`inertia_coriolis_damping_torque` is RNEA(q, v, a) - G(q) + D v (Pinocchio);
+:func:`inertia_coriolis_damping_torque` is RNEA(q, v, a) - G(q) + D v (Pinocchio's RNEA on a copy
+of the chain without gravity, which is that difference in one call);
 :func:`joint_motion_for_hand` turns an intended hand velocity [m/s] and acceleration [m/s^2]
 into joint ones at q: :math:`\dot q = J^+ \dot X`, :math:`\ddot q = J^+(\ddot X - \dot J \dot q)`
 (least-norm, damped pseudo-inverse: the redundant joint is given no motion of its own).
@@ -49,6 +50,12 @@ class InverseDynamics:
         self.data = self.model.createData()
         self.damping = np.broadcast_to(np.asarray(damping, float), (chain.nq,)).copy()
         self.nq = chain.nq
+        # The same chain without gravity, its own Data: RNEA there is M a + C v (gravity is the
+        # planner's), one Pinocchio call where RNEA less the gravity torque took two.
+        self.inertial = self.model.copy()
+        self.inertial.gravity = pin.Motion.Zero()
+        self.inertial_data = self.inertial.createData()
+        self._zero = np.zeros(self.nq)
 
     def inertia_coriolis_damping_torque(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
         """M(q) a + C(q, v) v + D v [N m] at angles q [rad], velocities v [rad/s] and
@@ -61,20 +68,21 @@ class InverseDynamics:
             for name, x in (("q", q), ("v", v), ("a", a)):
                 if x.shape != shape or not np.all(np.isfinite(x)):
                     raise ValueError(f"{name} must be {self.nq} finite numbers, got {x!r}")
-        model, data = self.model, self.data
-        tau = pin.rnea(model, data, q, v, a) - pin.computeGeneralizedGravity(model, data, q)
+        tau = pin.rnea(self.inertial, self.inertial_data, q, v, a)  # RNEA without gravity
         return np.asarray(tau) + self.damping * v
 
     def kinetic_energy(self, q: np.ndarray, v: np.ndarray) -> float:
         """The arm's kinetic energy v^T M(q) v / 2 [J] at angles q [rad] and velocities v
-        [rad/s] (M v as RNEA(q, 0, v) - G(q))."""
+        [rad/s] (M v as RNEA(q, 0, v) without gravity)."""
         q, v = np.asarray(q, float), np.asarray(v, float)
-        model, data = self.model, self.data
-        mv = pin.rnea(model, data, q, np.zeros(self.nq), v) - pin.computeGeneralizedGravity(model, data, q)
+        mv = pin.rnea(self.inertial, self.inertial_data, q, self._zero, v)
         return 0.5 * float(v @ mv)
 
     def joint_motion_for_hand(
-        self, q: np.ndarray, hand_velocity: np.ndarray, hand_acceleration: np.ndarray
+        self,
+        q: np.ndarray,
+        hand_velocity: np.ndarray | list[float],
+        hand_acceleration: np.ndarray | list[float],
     ) -> tuple[np.ndarray, np.ndarray]:
         """(v [rad/s], a [rad/s^2]): the least-norm joint motion at q [rad] whose hand moves at
         ``hand_velocity`` [m/s] with ``hand_acceleration`` [m/s^2] (robot frame)."""
@@ -85,14 +93,17 @@ class InverseDynamics:
         lam = PSEUDO_INVERSE_DAMPING
         y = damped_gram_solve(rows, np.asarray(hand_velocity, float).tolist(), lam)
         v = np.array([a * y[0] + b * y[1] + c * y[2] for a, b, c in zip(j0, j1, j2, strict=True)])
-        pin.forwardKinematics(model, data, q, v, np.zeros(self.nq))
+        pin.forwardKinematics(model, data, q, v, self._zero)
         bias = pin.getFrameClassicalAcceleration(model, data, fid, _LWA).linear  # Jdot v
         y = damped_gram_solve(rows, (np.asarray(hand_acceleration, float) - bias).tolist(), lam)
         acc = np.array([a * y[0] + b * y[1] + c * y[2] for a, b, c in zip(j0, j1, j2, strict=True)])
         return v, acc
 
     def feedforward_for_hand(
-        self, q: np.ndarray, hand_velocity: np.ndarray, hand_acceleration: np.ndarray
+        self,
+        q: np.ndarray,
+        hand_velocity: np.ndarray | list[float],
+        hand_acceleration: np.ndarray | list[float],
     ) -> np.ndarray:
         """:meth:`inertia_coriolis_damping_torque` [N m] of :meth:`joint_motion_for_hand`: the
         torque that moves the arm at q [rad] with the hand's intended velocity [m/s] and
