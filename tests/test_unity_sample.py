@@ -566,7 +566,7 @@ def test_the_session_slews_in_every_state_over_forced_timeouts_a_stop_a_kill_and
         run.wait_until("plans", lambda line: line.get("event") == "progress" and line["answered"] >= 40)
         # Stopped: the message in flight times out (0.5 s), the stream is dropped and reopened
         # once the service runs again, while the command still holds the last plan.
-        run.send("phase stopped")
+        run.enter("stopped")
         os.kill(proc.pid, signal.SIGSTOP)
         try:
             run.wait_until("a hold", lambda line: line.get("command") == "Hold")
@@ -582,7 +582,7 @@ def test_the_session_slews_in_every_state_over_forced_timeouts_a_stop_a_kill_and
             ),
         )
         # Killed and restarted on the same port: Safe meanwhile, then plans again.
-        run.send("phase killed")
+        run.enter("killed")
         proc.kill()
         proc.wait(timeout=30)
         run.wait_until("the safe command", lambda line: line.get("command") == "Safe")
@@ -651,7 +651,7 @@ def test_the_session_fails_over_behind_nginx_resending_its_command_as_previous(t
         run.frames(50)
         after = [_stream_plans(u) for _, u in replicas]
         carrying = next(i for i in range(2) if after[i] > before[i])
-        run.send("phase failover")
+        run.enter("failover")
         victim = replicas[carrying][0]
         victim.kill()
         victim.wait(timeout=30)

@@ -85,6 +85,13 @@ class SlewProcess:
                 return line
         raise AssertionError(f"no {what} (waited up to {timeout} s); seen last: {self.seen[-8:]}")
 
+    def enter(self, phase: str, timeout: float = 120.0) -> dict:
+        """Start ``phase`` and wait until the harness counts in it (its first progress line
+        there): what the test does next (a stop, a kill) then falls inside the phase, however
+        slowly the harness reads its stdin on a loaded machine."""
+        self.send(f"phase {phase}")
+        return self.frames(0, phase, timeout)
+
     def frames(self, n: int, phase: str | None = None, timeout: float = 120.0) -> dict:
         """Wait until ``n`` more frames passed (in ``phase``, if given): a progress line."""
         start = None
