@@ -21,6 +21,25 @@ from exoserve.stiffness.exoskeleton import Exoskeleton
 ROOT = Path(__file__).resolve().parents[1]
 
 
+# The modules whose tests take longest (a minute or more each: harnesses through restarts, venvs
+# built from the locks, the full model against nonlinear statics), run first: on several
+# workers (scripts/test) a long test handed out last would run on alone at the end.
+LONG_FIRST = (
+    "test_unity_sample.py",
+    "test_unity_webgl.py",
+    "test_full_model.py",
+    "test_install.py",
+    "test_light_client.py",
+    "test_viewer.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    """The modules of :data:`LONG_FIRST` first, in that order; every module's own order kept."""
+    rank = {name: i for i, name in enumerate(LONG_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(LONG_FIRST)))
+
+
 def pytest_sessionfinish(session, exitstatus):
     """With REQUIRE_EVERY_TEST=1 (CI) a skipped test fails the run: a machine without Mono or
     a browser skips the C# and page tests, CI's must not. (On pytest-xdist's workers this is

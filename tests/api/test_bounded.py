@@ -402,7 +402,8 @@ def test_a_stream_whose_lane_processes_die_answers_503_and_goes_on(lane_server):
                 break
             time.sleep(0.05)
         assert codes[-1] == 200 and set(codes) <= {200, 503}, codes
-    assert {"stream-0", "stream-1"} <= set(lane_pids(proc.pid))
+    # one new lane serves; the other may still be starting (on a busy machine): wait for both
+    wait_for(lambda: {"stream-0", "stream-1"} <= set(lane_pids(proc.pid)), "both stream lanes replaced")
     assert not set(lane_pids(proc.pid).values()) & set(streams)
 
 
