@@ -13,7 +13,8 @@ commanded pressures [kPa]:
    at the measured joint velocity, the joint damping [N m s/rad] it adds at that velocity and,
    only where that damping cannot dissipate the excess, the share alpha in [0, 1] of the
    feedforward and the lead;
-2. the valves' state by the model, decayed from the last command over the time since it;
+2. the valves' state by the model, from the last command over the time since it (the valves'
+   lag and rate limit, :func:`valve_response`);
 3. the hand position the plan is for: the sensed hand plus the intended motion from the pose's
    time (t - ``sensor_delay``) to the middle of the frame (t + frame / 2). The intended motion
    is the :class:`Intent` (a hand velocity [m/s] and acceleration [m/s^2] known at a time,
@@ -26,10 +27,12 @@ commanded pressures [kPa]:
    inverse dynamics of the intended motion in the torque command (M q'' + C q' + D q',
    :mod:`exoserve.stiffness.inverse_dynamics`; never the measured acceleration; without an
    intent, none), less the observer's damping torque (damping q' at the measured q');
-6. the valve lead: the command whose first-order lag makes the frame's mean pressure the plan
-   (alpha of the way from the plan itself), within rate * tau_v of the valves' state and
-   within the supply range. The frame it inverts is the renderer's, or the session's last
-   interval between frames when the client keeps a longer one (:meth:`Renderer.lead_frame`).
+6. the valve lead (:func:`valve_lead`): the command whose first-order lag makes the frame's
+   mean pressure the plan (alpha of the way from the plan itself), with the frame's end kept
+   between the plan and the plan one frame on (so a step in the plan does not ring), within
+   rate * tau_v of the valves' state and within the supply range. The frame it inverts is the
+   renderer's, or the session's last interval between frames when the client keeps a longer
+   one (:meth:`Renderer.lead_frame`).
 
 ``exoserve.simulation.controllers.Render`` drives this in the closed-loop simulation; the
 WebSocket stream's rendering session (``render`` in a stream message, docs/api.md) drives it
@@ -349,12 +352,14 @@ class Renderer:
             if dyn is None:  # no arm dynamics, no damping torque: the share is the observer's only means
                 damping = 0.0
         if valves is not None and state.t_last is not None:  # the valves since the last frame
-            decay = math.exp(-(t - state.t_last) / valves.time_constant)
             state.p_model = np.array(
-                [
-                    c + (p - c) * decay
-                    for c, p in zip(state.c_last.tolist(), state.p_model.tolist(), strict=True)
-                ]
+                valve_response(
+                    state.p_model.tolist(),
+                    state.c_last.tolist(),
+                    t - state.t_last,
+                    valves.time_constant,
+                    valves.max_rate,
+                )
             )
         state.q_ref = self.posture.reference(x_l, state.q_ref, state.preferred)
         ff = None
@@ -375,23 +380,20 @@ class Renderer:
                 )
         if dyn is not None and qd_meas is not None and damping > 0.0:  # the observer's damping
             ff = (np.zeros(h) if ff is None else ff) - damping * qd_meas
+        before = state.last[0].tolist() + state.last[1].tolist()  # the last frame's plan
         res = self._plan(state, target, ff, options)
         want = res.pressure_a.tolist() + res.pressure_b.tolist()
         if valves is None:
             command = np.array(want)
-        else:  # the command whose lag reaches `want` in a frame, within the rate and the supply
-            tau_v, fr = valves.time_constant, self.lead_frame(state, t)
-            if MEAN_OVER_FRAME:
-                reach = 1.0 + tau_v / fr * math.expm1(-fr / tau_v)
-            else:
-                reach = -math.expm1(-fr / tau_v)
-            span = valves.max_rate * valves.time_constant  # the lead's reach, never short of the plan
-            low, high = valves.p_min, valves.p_max
-            lead = []
-            for w, pm in zip(want, state.p_model.tolist(), strict=True):
-                c = w + alpha * (pm + (w - pm) / reach - w)
-                c = min(max(c, min(w, pm - span)), max(w, pm + span))
-                lead.append(min(max(c, low), high))
+        else:  # the command whose lag makes the frame's mean `want`, within the rate and the supply
+            lead = valve_lead(
+                want,
+                state.p_model.tolist(),
+                before,
+                alpha=alpha,
+                frame=self.lead_frame(state, t),
+                valves=valves,
+            )
             command = np.array(lead)
         state.c_last, state.t_last, state.q_last = command, t, q.copy()
         feedforward = np.zeros(h) if ff is None else ff
@@ -420,8 +422,15 @@ class Renderer:
         :meth:`step` (an answer given in its place, e.g. at a missed deadline): the valves'
         model then follows it."""
         if self.valves is not None and state.t_last is not None:
-            decay = math.exp(-(t - state.t_last) / self.valves.time_constant)
-            state.p_model = state.c_last + (state.p_model - state.c_last) * decay
+            state.p_model = np.array(
+                valve_response(
+                    state.p_model.tolist(),
+                    state.c_last.tolist(),
+                    t - state.t_last,
+                    self.valves.time_constant,
+                    self.valves.max_rate,
+                )
+            )
         state.c_last, state.t_last, state.q_last = np.asarray(command, float).copy(), float(t), q.copy()
 
     @staticmethod
@@ -470,6 +479,67 @@ class Renderer:
         res = self.planner.plan(state.q_ref, target, torque_feedforward=ff, **opts)
         state.last = (res.pressure_a, res.pressure_b)
         return res
+
+
+def valve_lead(
+    want: list[float],
+    p_model: list[float],
+    before: list[float],
+    *,
+    alpha: float,
+    frame: float,
+    valves: ValveModel,
+) -> list[float]:
+    """The valve lead (module doc, step 6): per bundle, the command [kPa] held over ``frame`` [s]
+    whose first-order lag, from the valves' state ``p_model`` [kPa], makes the frame's mean
+    pressure the plan ``want`` [kPa] (:data:`MEAN_OVER_FRAME`; else the frame's end), alpha of
+    the way from the plan itself; the frame's end kept between the plan and the plan one frame on,
+    extrapolated from the last frame's plan ``before`` [kPa] (the mean's lead overshoots a step in
+    the plan by 0.86 of the step at the frame's end with 30 ms valves at 90 Hz, and rang about it
+    for a dozen frames); within rate * tau_v of the valves' state and within the supply range."""
+    tau_v = valves.time_constant
+    if MEAN_OVER_FRAME:
+        reach = 1.0 + tau_v / frame * math.expm1(-frame / tau_v)
+    else:
+        reach = -math.expm1(-frame / tau_v)
+    gain = -math.expm1(-frame / tau_v)  # the share of a held command's step the lag makes in a frame
+    span = valves.max_rate * tau_v  # the lead's reach, never short of the plan
+    low, high = valves.p_min, valves.p_max
+    lead = []
+    for w, pm, wb in zip(want, p_model, before, strict=True):
+        c = pm + (w - pm) / reach
+        ahead = 2.0 * w - wb  # the plan one frame on, extrapolated
+        e_lo, e_hi = (w, ahead) if w <= ahead else (ahead, w)
+        c = min(max(c, pm + (e_lo - pm) / gain), pm + (e_hi - pm) / gain)
+        c = w + alpha * (c - w)
+        c = min(max(c, min(w, pm - span)), max(w, pm + span))
+        lead.append(min(max(c, low), high))
+    return lead
+
+
+def valve_response(p: list[float], command: list[float], dt: float, tau: float, rate: float) -> list[float]:
+    r"""The valves' pressures [kPa] dt [s] after ``p`` [kPa] under a held ``command`` [kPa]: the
+    valves' own law :math:`\dot p = \mathrm{clip}((p_{cmd} - p)/\tau_v, \pm\dot p_{max})`
+    solved exactly (time constant ``tau`` [s], rate limit ``rate`` [kPa/s]). Where the error
+    e = p_cmd - p exceeds rate * tau the rate binds: p moves at the rate until the error is down
+    to rate * tau, then decays at the lag. (A lag alone, the model before, let the model run
+    ahead of rate-limited valves after a large change; the lead then under- and over-drove them
+    on alternate frames.)"""
+    knee = rate * tau  # the error [kPa] below which the lag is slower than the rate
+    out = []
+    for pj, cj in zip(p, command, strict=True):
+        e = cj - pj
+        size = abs(e)
+        if size <= knee:
+            e *= math.exp(-dt / tau)
+        else:
+            linear = (size - knee) / rate  # [s] at the rate
+            if dt <= linear:
+                e = math.copysign(size - rate * dt, e)
+            else:
+                e = math.copysign(knee * math.exp(-(dt - linear) / tau), e)
+        out.append(cj - e)
+    return out
 
 
 def copy_state(state: SessionState) -> SessionState:
