@@ -45,7 +45,20 @@ _MAX_NEWTON = 60
 # and 7 (the first two), and the third changed no answer of 9,039 random smooth plans (issue 28)
 _CRAWLS = ((1e-3, 6), (5e-3, 10), (0.1, 10))
 # ... and gives a start up once its iterate is this close (relative) to an optimum found from
-# another start: it would converge there
+# another start: it would converge there (issue 28: 40 % of all iterations were such starts'
+# last steps into the optimum at 1e-4; over 2,200 random smooth plans, no start that came
+# within 1e-2 of a known optimum converged anywhere else, and 1,187 steps came within 1e-3
+# before the start was given up at 1e-4)
+_NEAR_OPTIMUM = 1e-3
+# A start this close to an earlier start is not run
+# (its path is the earlier one's: the soften_set starts of a subset with a joint only just
+# above its lower bound are the smaller subset's, up to ~1e-5), and a start that reaches a
+# stationary point of a face (the joints held at their bounds) that an earlier start reached
+# is given up there: from it the method repeats that start's path (it releases the same bound
+# and steps as it did; the step depends on the iterate and the face alone, the merit's
+# penalty aside), to the optimum found from it, or to the point where that start was given up.
+# On the slowest smooth plans (issue 28) up to 4 of 17 starts walked to one face's stationary
+# point and then repeated the first start's 10-20 iterations from it
 _BASIN = 1e-4
 # ... and gives a start up after this many successive Newton steps from an iterate that breaks
 # the stability margin whose whole step left the stable set: such a start heads for the edge of
@@ -55,7 +68,10 @@ _BASIN = 1e-4
 # that keeps the margin where the least-pressure fallback was answered before)
 _BLOCKED = 3
 # ... or after this many successive iterations that only moved joints on and off their bounds
-# (no step: the active set cycled, e.g. for all 60 iterations at the stiffest plan)
+# (no step: the active set cycled, e.g. for all 60 iterations at the stiffest plan), or at
+# once where such an iteration comes back to a face it held since the last step: without a
+# step the faces follow from the face alone, so they cycle from there (the stiffest start
+# cycled so for 13 iterations in 106 of 2,200 random smooth plans, 13 % of all iterations)
 _NO_STEP = 12
 # least_change_convex gives a start up (unconverged; the caller tries its next start) after
 # this many successive iterations that moved neither the iterate nor the multiplier: a face
@@ -96,13 +112,25 @@ def least_change(
     best: DirectionSolution | None = None
     seen: list[np.ndarray] = []
     found: list[np.ndarray] = []  # the local optima found so far
+    faces: list[tuple[tuple[int, ...], list[float], float]] = []  # the faces' stationary points met
     for start in starts:
-        if any(float(np.abs(start - s0).max()) <= 1e-6 * float(np.abs(s0).max()) for s0 in seen):
-            continue  # the same start twice
+        if any(float(np.abs(start - s0).max()) <= _BASIN * float(np.abs(s0).max()) for s0 in seen):
+            continue  # the same start twice (up to _BASIN: it would take the same path)
         seen.append(start)
         try:
             sol = _kkt_newton(
-                c, target_d, beta, w=w, h=h, b=b, lo=lo, hi=hi, start=start, known=found, margin=margin
+                c,
+                target_d,
+                beta,
+                w=w,
+                h=h,
+                b=b,
+                lo=lo,
+                hi=hi,
+                start=start,
+                known=found,
+                margin=margin,
+                faces=faces,
             )
         except deadline.TimedOut:  # stopped: the best local optimum of the starts before, if any
             if best is not None:
@@ -299,14 +327,20 @@ def least_change_convex(
     return fail(_MAX_NEWTON)
 
 
-def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start, known=(), margin=0.0) -> DirectionSolution:
+def _kkt_newton(
+    c, target_d, beta, w, h, b, lo, hi, start, known=(), margin=0.0, faces=None
+) -> DirectionSolution:
     """A local SQP for :func:`least_change`: Newton steps on the KKT system of the free joints
     (the Lagrangian's Hessian shifted until the KKT matrix has the inertia of a minimum), an
     l1 exact-penalty merit f + nu |phi - b| / b with Armijo backtracking, and a box active set
     (a joint that reaches a bound is held there until its multiplier asks to leave).
 
     ``known``: local optima found from other starts; a start whose iterate comes within
-    (relative, :data:`_BASIN`) of one is given up (unconverged): it would converge there.
+    (relative, :data:`_NEAR_OPTIMUM`) of one is given up (unconverged): it would converge there.
+    ``faces``: the stationary points of faces (status, iterate, its largest entry [N m/rad])
+    where earlier starts released a bound; a start that reaches one of them on the same face is
+    given up there (it would repeat that start's path), and each one this start reaches is
+    added to the list.
 
     ``margin`` [N m/rad]: a start whose iterate breaks the stability margin (lambda_min(D + H)
     < margin) and whose whole Newton step leaves the stable set :data:`_BLOCKED` times in a row
@@ -350,6 +384,18 @@ def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start, known=(), margin=0.0)
             lo_i if x < lo_i else hi_i if x > hi_i else x for x, lo_i, hi_i in zip(z, lol, hil, strict=True)
         ]
 
+    def met_before() -> bool:
+        """Whether an earlier start (or this one) released a bound at this face's stationary
+        point d (within :data:`_BASIN`); if not, d is recorded."""
+        if faces is None:
+            return False
+        face = tuple(status)
+        for face0, d0, d0_max in faces:
+            if face0 == face and max(abs(x - u) for x, u in zip(d, d0, strict=True)) <= _BASIN * d0_max:
+                return True
+        faces.append((face, d[:], max(map(abs, d))))
+        return False
+
     def wrong_bound(res_f: list[float]) -> tuple[int, float]:
         """The held joint whose multiplier has the most wrong sign (first of ties), and by how much."""
         j, worst = 0, -math.inf
@@ -362,16 +408,19 @@ def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start, known=(), margin=0.0)
     crawling = [0] * len(_CRAWLS)  # successive steps cut below each _CRAWLS fraction
     blocked = 0  # successive steps from an iterate that breaks the margin out of the stable set
     no_step = 0  # successive iterations without a step
+    held: set[tuple[int, ...]] = set()  # the faces held since the last step
     for it in range(1, _MAX_NEWTON + 1):
-        if no_step > _NO_STEP:
+        face = tuple(status)
+        if no_step > _NO_STEP or face in held:
             return DirectionSolution(np.array(d), math.inf, False, it)  # the active set cycles
+        held.add(face)
         no_step += 1
         try:
             deadline.check()
         except deadline.TimedOut:
             raise deadline.TimedOut(np.array(d)) from None  # every iterate is stable
         for optimum, optimum_max in known_l:
-            if max(abs(x - u) for x, u in zip(d, optimum, strict=True)) <= _BASIN * optimum_max:
+            if max(abs(x - u) for x, u in zip(d, optimum, strict=True)) <= _NEAR_OPTIMUM * optimum_max:
                 return DirectionSolution(np.array(d), math.inf, False, it)  # a known optimum's basin
         y = chol_solve(chol, wl)
         phi = sum(a * x for a, x in zip(wl, y, strict=True))
@@ -388,6 +437,8 @@ def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start, known=(), margin=0.0)
             # Stationary on this face: release a bound whose multiplier has the wrong sign.
             j, worst = wrong_bound(res_f)
             if m < n and worst > g_tol:
+                if met_before():  # an earlier start's path from here on
+                    return DirectionSolution(np.array(d), math.inf, False, it)
                 status[j] = 0
                 continue
             return DirectionSolution(np.array(d), objective(d), True, it)
@@ -452,6 +503,8 @@ def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start, known=(), margin=0.0)
             # no progress possible on this face: stationary up to rounding
             j, worst = wrong_bound(res_f)
             if m < n and worst > g_tol:
+                if met_before():
+                    return DirectionSolution(np.array(d), math.inf, False, it)
                 status[j] = 0
                 continue
             if abs(res_c) <= 1e-7:
@@ -462,6 +515,7 @@ def _kkt_newton(c, target_d, beta, w, h, b, lo, hi, start, known=(), margin=0.0)
         accept = m0 + 1e-4 * min(slope, 0.0) + 1e-14 * abs(m0)  # at alpha = 1
         alpha = alpha_max
         no_step = 0
+        held.clear()
         while alpha > 1e-12 * alpha_max:
             trial = [d[i] + alpha * step[i] for i in joints]
             if alpha == alpha_max and alpha_max < 1.0:
@@ -510,8 +564,14 @@ def soften_set(
     joints: tuple[int, ...], base: np.ndarray, w: np.ndarray, h: np.ndarray, b: float, lo: np.ndarray
 ) -> np.ndarray | None:
     """``base`` with the given joints softened together, D_S = base_S - tau (base_S - lo_S), tau
-    in [0, 1] found by bisection so that phi = b [m/N]; None if even tau = 1 (or the edge of
-    stability) does not soften enough. Python floats (20 factorisations of a 4 x 4 matrix)."""
+    in [0, 1] such that phi = b [m/N] (from the stiff side: phi <= b); None if even tau = 1 (or
+    the edge of stability) does not soften enough. Python floats.
+
+    phi(tau) is increasing and convex (phi is convex in D on the stable set, decreasing in each
+    D_i, and D(tau) affine), so the root is bracketed and found by regula falsi with the
+    Illinois modification (bisection while the soft end is unstable), stopped once phi is
+    within 1e-9 of b or the bracket is 2^-20 wide: 5-8 factorisations of a 4 x 4 matrix where
+    bisection to 2^-20 took 20 (a start needs no more than ~1e-6 in tau)."""
     sel = set(joints)
     base_l, lo_l, wl, hl = floats(base), floats(lo), floats(w), floats(h)
     gap = [u - v if i in sel else 0.0 for i, (u, v) in enumerate(zip(base_l, lo_l, strict=True))]
@@ -520,13 +580,33 @@ def soften_set(
         return [u - tau * g if g else u for u, g in zip(base_l, gap, strict=True)]
 
     d = [v if i in sel else u for i, (u, v) in enumerate(zip(base_l, lo_l, strict=True))]
-    if phi_factor(d, hl, wl)[0] < b:
+    f_low = phi_factor(d, hl, wl)[0] - b  # at tau = 1 (+inf: unstable)
+    if f_low < 0.0:
         return None
-    low, top = 1.0, 0.0  # tau: phi grows with tau; a start needs no more than ~1e-6 in tau
-    for _ in range(20):
-        mid = 0.5 * (low + top)
-        if phi_factor(softened(mid), hl, wl)[0] > b:
-            low = mid
+    low, top = 1.0, 0.0  # tau: phi(top) <= b < phi(low)
+    f_top = phi_factor(base_l, hl, wl)[0] - b
+    if f_top >= 0.0:  # the base is (just) soft enough
+        return np.array(base_l)
+    gap_top = -f_top  # b - phi(top) > 0, the stopping test
+    side = 0  # the end kept last time (Illinois: the other end's weight halved when kept twice)
+    for _ in range(40):
+        if low - top <= 2.0**-20 or gap_top <= 1e-9 * b:
+            break
+        if math.isfinite(f_low):
+            mid = top - f_top * (low - top) / (f_low - f_top)
+            if not top < mid < low:
+                mid = 0.5 * (low + top)
         else:
-            top = mid
+            mid = 0.5 * (low + top)
+        f_mid = phi_factor(softened(mid), hl, wl)[0] - b
+        if f_mid > 0.0:
+            low, f_low = mid, f_mid
+            if side == -1:
+                f_top *= 0.5
+            side = -1
+        else:
+            top, f_top, gap_top = mid, f_mid, -f_mid
+            if side == 1:
+                f_low *= 0.5
+            side = 1
     return np.array(softened(top))
