@@ -338,3 +338,146 @@ def test_a_convex_smooth_start_that_stands_still_or_creeps_is_given_up_and_the_n
     assert compliance_only(d, x["h"], x["w"]) == pytest.approx(x["b"], rel=1e-8)
     assert np.all(d >= x["lo"] * (1 - 1e-12)) and np.all(d <= x["hi"] * (1 + 1e-12))
     assert is_stable(d, x["h"], 0.2)
+# A non-convex smooth solve replayed from a random bench body (bench/bench_plan_cpu.py,
+# direction:60, margin 0.2): from the preferred point (the first start) the whole Newton step
+# after a bound's release was refused by the merit (its penalty had grown to 1e8) and one
+# correction back onto phi = b was not enough, so the start crept at 1/8-1/16 of each step
+# and was given up at its 25th iteration; the stiffest start's faces cycled (no step) for 13
+# iterations. 17 starts took 28 ms of CPU.
+_CREPT = {
+    "c": [196.42172784256752, 178.21154892826064, 214.5712940848834, 326.90210295106397],
+    "t": [11.159088676466293, 15.32029618515175, 44.17628505573992, 7.132852147914049],
+    "beta": [372.4979591440642, 362.58882773848694, 368.7410593327402, 425.3261012262281],
+    "w": [-0.2858860341689435, 0.2834026818655988, -0.24180180141845958, -0.20308190387157135],
+    "h": [[2.160885910065636, -1.5078093483327542, 0.5147404208055739, 0.43231466450468514], [-1.5078093483327542, 2.26075667759265, -0.08970640969265413, -0.34121352175972114], [0.5147404208055739, -0.08970640969265413, 0.3570177056583619, 0.18025213488968495], [0.43231466450468514, -0.34121352175972114, 0.18025213488968495, 0.22493052813732542]],
+    "b": 0.02127697918300783,
+    "lo": [3.1792577578732804, 3.74186666317422, 3.7201608004961213, 6.481946596528693],
+    "hi": [50.41585754951889, 55.030643410851255, 44.885912896840686, 34.598098718464534],
+    "preferred": [10.210879017495616, 14.302997278545963, 43.31703437893022, 6.482311668995965],
+}
+
+
+def _crept():
+    x = {k: np.array(v) if k != "b" else v for k, v in _CREPT.items()}
+    return (x["c"], x["t"], x["beta"], x["w"]), {
+        "h": x["h"],
+        "b": x["b"],
+        "lo": x["lo"],
+        "hi": x["hi"],
+        "margin": 0.2,
+    }, x
+
+
+def test_a_start_whose_whole_step_needs_several_corrections_converges(monkeypatch):
+    """The replayed start converges (to a KKT point on phi = b, in the box, stable) where one
+    correction of a refused whole step left it creeping; its optimum is the multi-start's."""
+    args, kw, x = _crept()
+    sol = least_change._kkt_newton(*args, **kw, start=x["preferred"])
+    assert sol.converged
+    d = sol.d
+    assert compliance_only(d, x["h"], x["w"]) == pytest.approx(x["b"], rel=1e-8)
+    assert np.all(d >= x["lo"] * (1 - 1e-12)) and np.all(d <= x["hi"] * (1 + 1e-12))
+    assert is_stable(d, x["h"], 0.2)
+    best = least_change.least_change(*args, **kw, starts=[x["preferred"], x["hi"]])
+    assert best.value == pytest.approx(sol.value, rel=1e-9)
+    monkeypatch.setattr(least_change, "_CORRECTIONS", 1)  # the one correction of before
+    assert not least_change._kkt_newton(*args, **kw, start=x["preferred"]).converged
+
+
+def test_a_start_whose_faces_cycle_without_a_step_is_given_up_at_once():
+    """From the stiffest plan of the replayed problem the method, after one step, only moves
+    joints on and off their bounds: it is given up once a face comes back, before the
+    _NO_STEP count runs out (it ran out at the 16th iteration before)."""
+    args, kw, x = _crept()
+    sol = least_change._kkt_newton(*args, **kw, start=x["hi"])
+    assert not sol.converged
+    assert sol.iterations < least_change._NO_STEP
+
+
+def _non_convex_problems(full, count: int, seed: int):
+    """(args, kw, starts) of smooth band plans from far previous pressures (each bundle at 0 or
+    600 kPa) where the preferred point is too stiff (least_change's multi-start case)."""
+    from exoserve.planning.direction import _starts
+
+    rng = np.random.default_rng(seed)
+    arm = full.arm
+    out = []
+    for _ in range(50 * count):
+        if len(out) >= count:
+            break
+        q = random_q(arm, rng)
+        band = BandTarget(
+            arm.kinematics(q).position + rng.normal(size=3) * 0.3, float(10 ** rng.uniform(0.0, 2.0))
+        )
+        try:
+            p = full.prepare(q, rng.normal(size=3) * 15.0, band, "full")  # a hand force [N]
+        except Exception:  # noqa: BLE001 - a pose the planner refuses: draw another
+            continue
+        if p.clamp or not is_stable(p.d_hi, p.coupling):
+            continue
+        w = acting(p.band_direction @ p.jacobian, p.jacobian)
+        b = 1.0 / band.stiffness
+        if not compliance_only(p.d_hi, p.coupling, w) < b:
+            continue
+        previous = Previous(rng.choice([0.0, 600.0], 4), rng.choice([0.0, 600.0], 4))
+        terms = smooth_terms(p, LeastChange(previous, rho=float(rng.choice([0.0, 1e-3]))))
+        preferred = np.minimum(np.maximum(terms.t - terms.beta_rho / (2.0 * terms.cc), p.d_lo), p.d_hi)
+        if not compliance_only(preferred, p.coupling, w) < b:
+            continue  # the convex case
+        problem = AlongProblem(w=w, h=p.coupling, b=b, lo=p.d_lo, hi=p.d_hi, margin=0.0)
+        starts = _starts(full, p, problem, preferred)
+        args = (terms.cc, terms.t, terms.beta_rho, w)
+        out.append((args, {"h": p.coupling, "b": b, "lo": p.d_lo, "hi": p.d_hi}, starts))
+    assert len(out) == count
+    return out
+
+
+def test_the_shared_search_answers_the_best_of_its_starts_run_alone(full):
+    """least_change gives up starts that repeat another's path: one as close as 1e-4 to an
+    earlier start, one that reaches a face's stationary point where an earlier start released
+    a bound, one within 1e-3 of an optimum found. Against every start run alone (nothing
+    shared), its optimum is the best of theirs (or better), and it converges wherever one of
+    them does."""
+    compared = 0
+    for args, kw, starts in _non_convex_problems(full, 60, seed=2801):
+        alone = [least_change._kkt_newton(*args, **kw, start=s) for s in starts]
+        best_alone = min((s.value for s in alone if s.converged), default=np.inf)
+        ours = least_change.least_change(*args, **kw, starts=starts)
+        assert ours.converged == np.isfinite(best_alone)
+        if ours.converged:
+            assert ours.value <= best_alone * (1.0 + 1e-9)
+            assert compliance_only(ours.d, kw["h"], args[3]) == pytest.approx(kw["b"], rel=1e-8)
+            compared += 1
+    assert compared >= 25, compared
+
+
+def test_soften_set_lands_on_phi_equal_b_from_the_stiff_side(full):
+    """soften_set's regula falsi finds the tau of a bisection run to 2^-50 (within 1e-5 of the
+    joints' range), with phi at most b and within 1e-9 of it (or a bracket 2^-20 wide)."""
+    from exoserve.planning.small_linalg import floats, phi_factor
+
+    checked = 0
+    for args, kw, _ in _non_convex_problems(full, 10, seed=2802):
+        w, h, b, lo = args[3], kw["h"], kw["b"], kw["lo"]
+        base = np.minimum(np.maximum(args[1], lo), kw["hi"])  # the preferred point (rho 0) or near
+        if not compliance_only(base, h, w) < b:
+            continue
+        for joints in [(0,), (1, 2), (0, 1, 2, 3)]:
+            d = least_change.soften_set(joints, base, w, h=h, b=b, lo=lo)
+            gap = np.where(np.isin(np.arange(4), joints), base - lo, 0.0)
+            low, top = 1.0, 0.0  # the reference: bisection
+            if phi_factor(floats(base - gap), floats(h), floats(w))[0] < b:
+                assert d is None
+                continue
+            for _ in range(50):
+                mid = 0.5 * (low + top)
+                if phi_factor(floats(base - mid * gap), floats(h), floats(w))[0] > b:
+                    low = mid
+                else:
+                    top = mid
+            assert d is not None
+            phi = compliance_only(d, h, w)
+            assert phi <= b * (1.0 + 1e-12)
+            np.testing.assert_allclose(d, base - top * gap, rtol=0, atol=1e-5 * float(np.max(kw["hi"] - lo)))
+            checked += 1
+    assert checked >= 10, checked

@@ -67,6 +67,13 @@ _BASIN = 1e-4
 # rarely converged (issue 28: on 9,039 random smooth plans, 3 answers changed, each to a plan
 # that keeps the margin where the least-pressure fallback was answered before)
 _BLOCKED = 3
+# ... and corrects a refused whole Newton step back onto phi = b up to this many times (each
+# along phi's gradient at the point it corrects), judging each corrected point by the merit.
+# One correction was not enough where the penalty nu had grown large (1e8 after a start's
+# first steps): the whole step's objective fell 296,185 of 333,605, its violation of phi = b
+# went from 0.06 to 0.016 with one correction and to ~1e-3 with two, and the start crept on at
+# 1/8-1/16 of each step for 15 iterations (direction:60 of bench/bench_plan_cpu.py, issue 28)
+_CORRECTIONS = 4
 # ... or after this many successive iterations that only moved joints on and off their bounds
 # (no step: the active set cycled, e.g. for all 60 iterations at the stiffest plan), or at
 # once where such an iteration comes back to a face it held since the last step: without a
@@ -461,6 +468,7 @@ def _kkt_newton(
         h_max = max(abs(x) for row in hess for x in row) + 1e-300
         shift = 0.0
         reduced: list[list[float]] = []
+        minimum = True  # the inertia of a minimum without a shift
         if m > 1:
             z = null_space_of_row(a)
             hz = [[sum(hess[r][s] * z[s][q] for s in range(m)) for q in range(m - 1)] for r in range(m)]
@@ -468,10 +476,11 @@ def _kkt_newton(
                 [sum(z[r][p] * hz[r][q] for r in range(m)) for q in range(m - 1)] for p in range(m - 1)
             ]
             if cholesky(reduced) is None:
+                minimum = False
                 low = float(np.linalg.eigvalsh(np.array(reduced))[0])
                 if low <= 0.0:
                     shift = 2.0 * (-low) + 1e-8 * h_max
-        for _ in range(60):  # make sure: raise the shift until the inertia is (m, 1)
+        for _ in range(0 if minimum else 60):  # make sure: raise the shift until the inertia is (m, 1)
             try:
                 deadline.check()
             except deadline.TimedOut:
@@ -535,17 +544,32 @@ def _kkt_newton(
             if alpha == 1.0 and math.isfinite(m_t):
                 # A second-order correction (the Maratos effect: near a curved phi = b the l1
                 # merit refuses whole Newton steps, which then crept at 1/16 of their length
-                # for all 60 iterations): back onto phi = b along its gradient, then judged.
+                # for all 60 iterations): back onto phi = b along its gradient, then judged;
+                # where one correction is not enough (a large penalty nu), up to
+                # _CORRECTIONS along the gradient at the corrected point (:data:`_CORRECTIONS`)
                 aa = sum(x * x for x in a)
-                soc = trial[:]
-                for k, i in enumerate(idx):
-                    soc[i] -= ((phi_t - b) / b) * a[k] / aa
-                soc = clamp(soc)
-                phi_s, chol_s = phi_factor(soc, hl, wl)
-                if chol_s is not None:
-                    if objective(soc) + nu * abs(phi_s - b) / b <= accept:
-                        trial, chol_t = soc, chol_s
+                soc, phi_s, a_s = trial, phi_t, a
+                corrected = False
+                for _ in range(_CORRECTIONS):
+                    soc = soc[:]
+                    for k, i in enumerate(idx):
+                        soc[i] -= ((phi_s - b) / b) * a_s[k] / aa
+                    soc = clamp(soc)
+                    phi_c, chol_s = phi_factor(soc, hl, wl)
+                    if chol_s is None:
                         break
+                    if objective(soc) + nu * abs(phi_c - b) / b <= accept:
+                        corrected = True
+                        break
+                    if not abs(phi_c - b) <= 0.5 * abs(phi_s - b):  # not closing in on phi = b
+                        break
+                    phi_s = phi_c
+                    y_s = chol_solve(chol_s, wl)
+                    a_s = [-y_s[i] * y_s[i] / b for i in idx]
+                    aa = sum(x * x for x in a_s)
+                if corrected:
+                    trial, chol_t = soc, chol_s
+                    break
             alpha *= 0.5
         else:
             return DirectionSolution(np.array(d), math.inf, False, it)
