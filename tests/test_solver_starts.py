@@ -338,6 +338,8 @@ def test_a_convex_smooth_start_that_stands_still_or_creeps_is_given_up_and_the_n
     assert compliance_only(d, x["h"], x["w"]) == pytest.approx(x["b"], rel=1e-8)
     assert np.all(d >= x["lo"] * (1 - 1e-12)) and np.all(d <= x["hi"] * (1 + 1e-12))
     assert is_stable(d, x["h"], 0.2)
+
+
 # A non-convex smooth solve replayed from a random bench body (bench/bench_plan_cpu.py,
 # direction:60, margin 0.2): from the preferred point (the first start) the whole Newton step
 # after a bound's release was refused by the merit (its penalty had grown to 1e8) and one
@@ -349,7 +351,12 @@ _CREPT = {
     "t": [11.159088676466293, 15.32029618515175, 44.17628505573992, 7.132852147914049],
     "beta": [372.4979591440642, 362.58882773848694, 368.7410593327402, 425.3261012262281],
     "w": [-0.2858860341689435, 0.2834026818655988, -0.24180180141845958, -0.20308190387157135],
-    "h": [[2.160885910065636, -1.5078093483327542, 0.5147404208055739, 0.43231466450468514], [-1.5078093483327542, 2.26075667759265, -0.08970640969265413, -0.34121352175972114], [0.5147404208055739, -0.08970640969265413, 0.3570177056583619, 0.18025213488968495], [0.43231466450468514, -0.34121352175972114, 0.18025213488968495, 0.22493052813732542]],
+    "h": [
+        [2.160885910065636, -1.5078093483327542, 0.5147404208055739, 0.43231466450468514],
+        [-1.5078093483327542, 2.26075667759265, -0.08970640969265413, -0.34121352175972114],
+        [0.5147404208055739, -0.08970640969265413, 0.3570177056583619, 0.18025213488968495],
+        [0.43231466450468514, -0.34121352175972114, 0.18025213488968495, 0.22493052813732542],
+    ],
     "b": 0.02127697918300783,
     "lo": [3.1792577578732804, 3.74186666317422, 3.7201608004961213, 6.481946596528693],
     "hi": [50.41585754951889, 55.030643410851255, 44.885912896840686, 34.598098718464534],
@@ -359,13 +366,17 @@ _CREPT = {
 
 def _crept():
     x = {k: np.array(v) if k != "b" else v for k, v in _CREPT.items()}
-    return (x["c"], x["t"], x["beta"], x["w"]), {
-        "h": x["h"],
-        "b": x["b"],
-        "lo": x["lo"],
-        "hi": x["hi"],
-        "margin": 0.2,
-    }, x
+    return (
+        (x["c"], x["t"], x["beta"], x["w"]),
+        {
+            "h": x["h"],
+            "b": x["b"],
+            "lo": x["lo"],
+            "hi": x["hi"],
+            "margin": 0.2,
+        },
+        x,
+    )
 
 
 def test_a_start_whose_whole_step_needs_several_corrections_converges(monkeypatch):
@@ -481,3 +492,43 @@ def test_soften_set_lands_on_phi_equal_b_from_the_stiff_side(full):
             np.testing.assert_allclose(d, base - top * gap, rtol=0, atol=1e-5 * float(np.max(kw["hi"] - lo)))
             checked += 1
     assert checked >= 10, checked
+
+
+# A convex smooth solve replayed from a random bench body (bench/bench_plan_cpu.py, direction:2852,
+# previous all at 0 kPa, margin 0.2), from the stiffest plan: the first multiplier estimate was
+# 1e8 and the merit's penalty with it, so every whole step that left phi = b by a little was
+# refused; the solve crept at 1/32-1/64 of each step for all 60 iterations and the plan fell back
+# to least pressure with the margin.
+_CREPT_CONVEX = {
+    "c": [156.48311858790447, 581.0809102443716, 341.44472882684846, 144.40282494715055],
+    "t": [2.5644449474879916, 2.487906195011359, 2.6314796278374715, 2.8521877844449497],
+    "beta": [350.39875265849287, 540.9421434194368, 432.11033629689706, 328.48528305350044],
+    "w": [0.23971748189920355, 0.17957526267845192, -0.03849388912228262, -0.3479628855058603],
+    "h": [
+        [-2.2691974621240716, 0.9849236158386089, -1.5805089947261934, 1.9757897504555135],
+        [0.9849236158386089, -0.3539727484348969, -0.21200841132556658, 2.1497213748994786],
+        [-1.5805089947261934, -0.21200841132556658, -1.589515788104005, 1.8364766832506518],
+        [1.9757897504555135, 2.1497213748994786, 1.8364766832506518, -1.408399989285368],
+    ],
+    "b": 0.05812032814272306,
+    "lo": [3.4826264646141567, 2.5003645364625187, 2.6451494996107066, 3.306707577185916],
+    "hi": [63.56342478165444, 27.605811698149193, 35.697943336250844, 61.0300895319978],
+    "start": [63.56342478165444, 27.605811698149193, 35.697943336250844, 61.0300895319978],
+}
+
+
+def test_a_convex_start_whose_whole_step_needs_corrections_converges(monkeypatch):
+    """The replayed convex solve converges to a KKT point (phi = b, in the box, keeping the
+    margin) with the whole step corrected back onto phi = b; without corrections it runs out
+    of iterations, unconverged."""
+    x = {k: np.array(v) if k != "b" else v for k, v in _CREPT_CONVEX.items()}
+    args = (x["c"], x["t"], x["beta"], x["w"])
+    kw = {"h": x["h"], "b": x["b"], "lo": x["lo"], "hi": x["hi"], "margin": 0.2}
+    sol = least_change.least_change_convex(*args, **kw, start=x["start"])
+    assert sol.converged
+    d = sol.d
+    assert compliance_only(d, x["h"], x["w"]) == pytest.approx(x["b"], rel=1e-8)
+    assert np.all(d >= x["lo"] * (1 - 1e-12)) and np.all(d <= x["hi"] * (1 + 1e-12))
+    assert is_stable(d, x["h"], 0.2)
+    monkeypatch.setattr(least_change, "_CORRECTIONS", 0)
+    assert not least_change.least_change_convex(*args, **kw, start=x["start"]).converged

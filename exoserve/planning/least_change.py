@@ -72,7 +72,10 @@ _BLOCKED = 3
 # One correction was not enough where the penalty nu had grown large (1e8 after a start's
 # first steps): the whole step's objective fell 296,185 of 333,605, its violation of phi = b
 # went from 0.06 to 0.016 with one correction and to ~1e-3 with two, and the start crept on at
-# 1/8-1/16 of each step for 15 iterations (direction:60 of bench/bench_plan_cpu.py, issue 28)
+# 1/8-1/16 of each step for 15 iterations (direction:60 of bench/bench_plan_cpu.py, issue 28).
+# least_change_convex corrects a refused whole step too (it had none): from the stiffest plan
+# its first multiplier estimate (1e8) set the penalty, and its starts crept at 1/32-1/64 for
+# all 60 iterations (10-12 ms, the slowest smooth plans from 0 kPa), now 13-19
 _CORRECTIONS = 4
 # ... or after this many successive iterations that only moved joints on and off their bounds
 # (no step: the active set cycled, e.g. for all 60 iterations at the stiffest plan), or at
@@ -310,6 +313,15 @@ def least_change_convex(
                 m_t = objective(trial) + nu * abs(phi_t - b) / b
                 if m_t <= m0 + 1e-4 * alpha * min(slope, 0.0) + 1e-14 * abs(m0):
                     break
+                if alpha == 1.0 and free:  # corrected back onto phi = b (see _CORRECTIONS)
+                    corrected = _onto_level(trial, phi_t, y_t, free, b, hl, wl, lol, hil)
+                    if corrected is not None:
+                        soc, phi_c, chol_c, y_c = corrected
+                        if objective(soc) + nu * abs(phi_c - b) / b <= m0 + 1e-4 * min(
+                            slope, 0.0
+                        ) + 1e-14 * abs(m0):
+                            trial, phi_t, chol_t, y_t = soc, phi_c, chol_c, y_c
+                            break
             alpha *= 0.5
             if alpha < 1e-12:
                 return fail(it)
@@ -332,6 +344,33 @@ def least_change_convex(
             if d[j] != (hil[j] if status[j] == 1 else lol[j]):
                 status[j] = 0
     return fail(_MAX_NEWTON)
+
+
+def _onto_level(trial, phi_t, y_t, free, b, hl, wl, lol, hil):
+    """``trial`` [N m/rad] moved back onto phi = b [m/N] along phi's gradient (-y^2 on the
+    ``free`` joints), Newton's method on that line from each corrected point, at most
+    :data:`_CORRECTIONS` times and while phi closes in on b by half or more each time: (D, phi,
+    its factor, y) at the last stable point, or None where none is stable or closer."""
+    soc, phi_s, y_s = trial, phi_t, y_t
+    out = None
+    for _ in range(_CORRECTIONS):
+        g2 = [y_s[i] * y_s[i] for i in free]
+        gg = sum(x * x for x in g2)
+        if not gg > 0.0:
+            break
+        step = (phi_s - b) / gg  # phi(D + step g2) ~ phi - step |g2|^2 = b
+        soc = soc[:]
+        for k, i in enumerate(free):
+            x = soc[i] + step * g2[k]
+            soc[i] = lol[i] if x < lol[i] else hil[i] if x > hil[i] else x
+        phi_c, chol_c, y_c = phi_floats(soc, hl, wl)
+        if chol_c is None or not abs(phi_c - b) <= 0.5 * abs(phi_s - b):
+            break
+        out = (soc, phi_c, chol_c, y_c)
+        phi_s, y_s = phi_c, y_c
+        if abs(phi_c - b) <= KKT_TOLERANCE * b:
+            break
+    return out
 
 
 def _kkt_newton(
