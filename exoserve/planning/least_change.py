@@ -302,6 +302,7 @@ def least_change_convex(
         m0 = objective(d) + nu * viol
         slope = sum(grad_f[i] * step[i] for i in joints) - nu * viol
         alpha = 1.0
+        corrected = False
         while True:
             trial = [d[i] + alpha * step[i] for i in joints]
             trial = [
@@ -321,6 +322,7 @@ def least_change_convex(
                             slope, 0.0
                         ) + 1e-14 * abs(m0):
                             trial, phi_t, chol_t, y_t = soc, phi_c, chol_c, y_c
+                            corrected = True
                             break
             alpha *= 0.5
             if alpha < 1e-12:
@@ -329,6 +331,8 @@ def least_change_convex(
         # it negative is cut short (its Newton estimate far from the optimum)
         lam_before = lam
         lam = max(lam + alpha * d_lam, 0.1 * lam)
+        if corrected:  # on phi = b, the primal step ahead of the multiplier: both estimated again
+            lam, nu = -1.0, 0.0  # (the penalty from the multiplier, not from far-off estimates)
         moved = max(abs(u - v) for u, v in zip(trial, d, strict=True))
         d, chol, phi, y = trial, chol_t, phi_t, y_t
         if moved <= 1e-13 * max(map(abs, d)) and abs(lam - lam_before) <= 1e-12 * lam:
