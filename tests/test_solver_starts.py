@@ -9,6 +9,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -231,14 +233,31 @@ def test_giving_up_starts_at_the_edge_of_stability_keeps_every_answer_that_keeps
     search that gives up starts heading for the edge of stability from points that break the
     margin (least_change with ``margin``) answers as the search without it wherever that one's
     answer keeps the margin."""
-    from exoserve.planning.direction import _starts
-
-    rng = np.random.default_rng(32)
-    arm, margin = full.arm, 0.2
+    margin = 0.2
     compared = 0
-    for _ in range(400):
+    for args, kw, starts in _non_convex_problems(full, seed=32, margin=margin, draws=400):
         if compared >= 25:
             break
+        plain = least_change.least_change(*args, **kw, starts=starts)
+        if not (plain.converged and is_stable(plain.d, kw["h"], margin)):
+            continue
+        ours = least_change.least_change(*args, **kw, starts=starts, margin=margin)
+        assert ours.converged
+        np.testing.assert_allclose(ours.d, plain.d, rtol=1e-7)
+        compared += 1
+    assert compared >= 10, compared
+
+
+def _non_convex_problems(full, seed: int, margin: float = 0.0, rhos=(0.0,), draws: int = 400):
+    """(args, kw, starts) of smooth band plans at random poses with hand forces, from far
+    previous pressures (each bundle at 0 or 600 kPa), where the preferred point is too stiff
+    (least_change's multi-start case) and the stiffest plan keeps ``margin`` [N m/rad]; rho
+    [kPa per kPa] drawn from ``rhos``; out of ``draws`` random draws."""
+    from exoserve.planning.direction import _starts
+
+    rng = np.random.default_rng(seed)
+    arm = full.arm
+    for _ in range(draws):
         q = random_q(arm, rng)
         band = BandTarget(
             arm.kinematics(q).position + rng.normal(size=3) * 0.3, float(10 ** rng.uniform(0.0, 2.0))
@@ -254,22 +273,15 @@ def test_giving_up_starts_at_the_edge_of_stability_keeps_every_answer_that_keeps
         if not compliance_only(p.d_hi, p.coupling, w) < b:
             continue
         previous = Previous(rng.choice([0.0, 600.0], 4), rng.choice([0.0, 600.0], 4))
-        terms = smooth_terms(p, LeastChange(previous, rho=0.0))
+        rho = float(rng.choice(rhos)) if len(rhos) > 1 else rhos[0]
+        terms = smooth_terms(p, LeastChange(previous, rho=rho))
         preferred = np.minimum(np.maximum(terms.t - terms.beta_rho / (2.0 * terms.cc), p.d_lo), p.d_hi)
         if not compliance_only(preferred, p.coupling, w) < b:
             continue  # the convex case
         problem = AlongProblem(w=w, h=p.coupling, b=b, lo=p.d_lo, hi=p.d_hi, margin=margin)
         starts = _starts(full, p, problem, preferred)
         args = (terms.cc, terms.t, terms.beta_rho, w)
-        kw = {"h": p.coupling, "b": b, "lo": p.d_lo, "hi": p.d_hi, "starts": starts}
-        plain = least_change.least_change(*args, **kw)
-        if not (plain.converged and is_stable(plain.d, p.coupling, margin)):
-            continue
-        ours = least_change.least_change(*args, **kw, margin=margin)
-        assert ours.converged
-        np.testing.assert_allclose(ours.d, plain.d, rtol=1e-7)
-        compared += 1
-    assert compared >= 10, compared
+        yield args, {"h": p.coupling, "b": b, "lo": p.d_lo, "hi": p.d_hi}, starts
 
 
 # Two convex smooth solves replayed from random bench bodies (bench/bench_plan_cpu.py): from
@@ -312,6 +324,13 @@ _STUCK_CONVEX = [
 ]
 
 
+def _assert_a_plan_on_the_level_set(d: np.ndarray, x: dict) -> None:
+    """d [N m/rad] meets phi = b [m/N], lies in the box and keeps the 0.2 N m/rad margin."""
+    assert compliance_only(d, x["h"], x["w"]) == pytest.approx(x["b"], rel=1e-8)
+    assert np.all(d >= x["lo"] * (1 - 1e-12)) and np.all(d <= x["hi"] * (1 + 1e-12))
+    assert is_stable(d, x["h"], 0.2)
+
+
 @pytest.mark.parametrize("case", range(len(_STUCK_CONVEX)))
 def test_a_convex_smooth_start_that_stands_still_or_creeps_is_given_up_and_the_next_converges(case):
     """A start of smooth's convex solve that stands still (no step, no change of the
@@ -335,9 +354,7 @@ def test_a_convex_smooth_start_that_stands_still_or_creeps_is_given_up_and_the_n
     assert case_.convex and case_.solution is not None and case_.solution.converged
     np.testing.assert_allclose(case_.solution.d, alone.d, rtol=1e-9)
     d = case_.solution.d
-    assert compliance_only(d, x["h"], x["w"]) == pytest.approx(x["b"], rel=1e-8)
-    assert np.all(d >= x["lo"] * (1 - 1e-12)) and np.all(d <= x["hi"] * (1 + 1e-12))
-    assert is_stable(d, x["h"], 0.2)
+    _assert_a_plan_on_the_level_set(d, x)
 
 
 # A non-convex smooth solve replayed from a random bench body (bench/bench_plan_cpu.py,
@@ -386,9 +403,7 @@ def test_a_start_whose_whole_step_needs_several_corrections_converges(monkeypatc
     sol = least_change._kkt_newton(*args, **kw, start=x["preferred"])
     assert sol.converged
     d = sol.d
-    assert compliance_only(d, x["h"], x["w"]) == pytest.approx(x["b"], rel=1e-8)
-    assert np.all(d >= x["lo"] * (1 - 1e-12)) and np.all(d <= x["hi"] * (1 + 1e-12))
-    assert is_stable(d, x["h"], 0.2)
+    _assert_a_plan_on_the_level_set(d, x)
     best = least_change.least_change(*args, **kw, starts=[x["preferred"], x["hi"]])
     assert best.value == pytest.approx(sol.value, rel=1e-9)
     monkeypatch.setattr(least_change, "_CORRECTIONS", 1)  # the one correction of before
@@ -405,44 +420,6 @@ def test_a_start_whose_faces_cycle_without_a_step_is_given_up_at_once():
     assert sol.iterations < least_change._NO_STEP
 
 
-def _non_convex_problems(full, count: int, seed: int):
-    """(args, kw, starts) of smooth band plans from far previous pressures (each bundle at 0 or
-    600 kPa) where the preferred point is too stiff (least_change's multi-start case)."""
-    from exoserve.planning.direction import _starts
-
-    rng = np.random.default_rng(seed)
-    arm = full.arm
-    out = []
-    for _ in range(50 * count):
-        if len(out) >= count:
-            break
-        q = random_q(arm, rng)
-        band = BandTarget(
-            arm.kinematics(q).position + rng.normal(size=3) * 0.3, float(10 ** rng.uniform(0.0, 2.0))
-        )
-        try:
-            p = full.prepare(q, rng.normal(size=3) * 15.0, band, "full")  # a hand force [N]
-        except Exception:  # noqa: BLE001 - a pose the planner refuses: draw another
-            continue
-        if p.clamp or not is_stable(p.d_hi, p.coupling):
-            continue
-        w = acting(p.band_direction @ p.jacobian, p.jacobian)
-        b = 1.0 / band.stiffness
-        if not compliance_only(p.d_hi, p.coupling, w) < b:
-            continue
-        previous = Previous(rng.choice([0.0, 600.0], 4), rng.choice([0.0, 600.0], 4))
-        terms = smooth_terms(p, LeastChange(previous, rho=float(rng.choice([0.0, 1e-3]))))
-        preferred = np.minimum(np.maximum(terms.t - terms.beta_rho / (2.0 * terms.cc), p.d_lo), p.d_hi)
-        if not compliance_only(preferred, p.coupling, w) < b:
-            continue  # the convex case
-        problem = AlongProblem(w=w, h=p.coupling, b=b, lo=p.d_lo, hi=p.d_hi, margin=0.0)
-        starts = _starts(full, p, problem, preferred)
-        args = (terms.cc, terms.t, terms.beta_rho, w)
-        out.append((args, {"h": p.coupling, "b": b, "lo": p.d_lo, "hi": p.d_hi}, starts))
-    assert len(out) == count
-    return out
-
-
 def test_the_shared_search_answers_the_best_of_its_starts_run_alone(full):
     """least_change gives up starts that repeat another's path: one as close as 1e-4 to an
     earlier start, one that reaches a face's stationary point where an earlier start released
@@ -450,7 +427,8 @@ def test_the_shared_search_answers_the_best_of_its_starts_run_alone(full):
     shared), its optimum is the best of theirs (or better), and it converges wherever one of
     them does."""
     compared = 0
-    for args, kw, starts in _non_convex_problems(full, 60, seed=2801):
+    problems = itertools.islice(_non_convex_problems(full, seed=2801, rhos=(0.0, 1e-3), draws=3000), 60)
+    for args, kw, starts in problems:
         alone = [least_change._kkt_newton(*args, **kw, start=s) for s in starts]
         best_alone = min((s.value for s in alone if s.converged), default=np.inf)
         ours = least_change.least_change(*args, **kw, starts=starts)
@@ -468,7 +446,8 @@ def test_soften_set_lands_on_phi_equal_b_from_the_stiff_side(full):
     from exoserve.planning.small_linalg import floats, phi_factor
 
     checked = 0
-    for args, kw, _ in _non_convex_problems(full, 10, seed=2802):
+    problems = itertools.islice(_non_convex_problems(full, seed=2802, rhos=(0.0, 1e-3), draws=3000), 10)
+    for args, kw, _ in problems:
         w, h, b, lo = args[3], kw["h"], kw["b"], kw["lo"]
         base = np.minimum(np.maximum(args[1], lo), kw["hi"])  # the preferred point (rho 0) or near
         if not compliance_only(base, h, w) < b:
@@ -527,8 +506,6 @@ def test_a_convex_start_whose_whole_step_needs_corrections_converges(monkeypatch
     sol = least_change.least_change_convex(*args, **kw, start=x["start"])
     assert sol.converged
     d = sol.d
-    assert compliance_only(d, x["h"], x["w"]) == pytest.approx(x["b"], rel=1e-8)
-    assert np.all(d >= x["lo"] * (1 - 1e-12)) and np.all(d <= x["hi"] * (1 + 1e-12))
-    assert is_stable(d, x["h"], 0.2)
+    _assert_a_plan_on_the_level_set(d, x)
     monkeypatch.setattr(least_change, "_CORRECTIONS", 0)
     assert not least_change.least_change_convex(*args, **kw, start=x["start"]).converged

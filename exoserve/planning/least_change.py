@@ -13,7 +13,9 @@ softened a lot can be cheaper than all softened a little). :func:`least_change` 
 Newton method on the KKT conditions, with box active sets, from every start in a fixed list
 (the preferred point, the stiffest and the least-pressure points, and every subset of joints
 softened together from the preferred point; every start is polished) and keeps
-the best; the result depends on the input only.
+the best; the result depends on the input only. The starts share what they found: a start that
+nears a known optimum, or reaches a face's stationary point an earlier start went on from, is
+given up (it would end where that one did), and a start next to an earlier one is not run.
 """
 
 from __future__ import annotations
@@ -315,7 +317,7 @@ def least_change_convex(
                 if m_t <= m0 + 1e-4 * alpha * min(slope, 0.0) + 1e-14 * abs(m0):
                     break
                 if alpha == 1.0 and free:  # corrected back onto phi = b (see _CORRECTIONS)
-                    corrected = _onto_level(trial, phi_t, y_t, free, b, hl, wl, lol, hil)
+                    corrected = _onto_level(trial, phi_t, y_t, free=free, b=b, hl=hl, wl=wl, lol=lol, hil=hil)
                     if corrected is not None:
                         soc, phi_c, chol_c, y_c = corrected
                         if objective(soc) + nu * abs(phi_c - b) / b <= m0 + 1e-4 * min(
@@ -350,7 +352,7 @@ def least_change_convex(
     return fail(_MAX_NEWTON)
 
 
-def _onto_level(trial, phi_t, y_t, free, b, hl, wl, lol, hil):
+def _onto_level(trial, phi_t, y_t, *, free, b, hl, wl, lol, hil):
     """``trial`` [N m/rad] moved back onto phi = b [m/N] along phi's gradient (-y^2 on the
     ``free`` joints), Newton's method on that line from each corrected point, at most
     :data:`_CORRECTIONS` times and while phi closes in on b by half or more each time: (D, phi,
