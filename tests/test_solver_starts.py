@@ -9,6 +9,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -231,14 +233,31 @@ def test_giving_up_starts_at_the_edge_of_stability_keeps_every_answer_that_keeps
     search that gives up starts heading for the edge of stability from points that break the
     margin (least_change with ``margin``) answers as the search without it wherever that one's
     answer keeps the margin."""
-    from exoserve.planning.direction import _starts
-
-    rng = np.random.default_rng(32)
-    arm, margin = full.arm, 0.2
+    margin = 0.2
     compared = 0
-    for _ in range(400):
+    for args, kw, starts in _non_convex_problems(full, seed=32, margin=margin, draws=400):
         if compared >= 25:
             break
+        plain = least_change.least_change(*args, **kw, starts=starts)
+        if not (plain.converged and is_stable(plain.d, kw["h"], margin)):
+            continue
+        ours = least_change.least_change(*args, **kw, starts=starts, margin=margin)
+        assert ours.converged
+        np.testing.assert_allclose(ours.d, plain.d, rtol=1e-7)
+        compared += 1
+    assert compared >= 10, compared
+
+
+def _non_convex_problems(full, seed: int, margin: float = 0.0, rhos=(0.0,), draws: int = 400):
+    """(args, kw, starts) of smooth band plans at random poses with hand forces, from far
+    previous pressures (each bundle at 0 or 600 kPa), where the preferred point is too stiff
+    (least_change's multi-start case) and the stiffest plan keeps ``margin`` [N m/rad]; rho
+    [kPa per kPa] drawn from ``rhos``; out of ``draws`` random draws."""
+    from exoserve.planning.direction import _starts
+
+    rng = np.random.default_rng(seed)
+    arm = full.arm
+    for _ in range(draws):
         q = random_q(arm, rng)
         band = BandTarget(
             arm.kinematics(q).position + rng.normal(size=3) * 0.3, float(10 ** rng.uniform(0.0, 2.0))
@@ -254,22 +273,15 @@ def test_giving_up_starts_at_the_edge_of_stability_keeps_every_answer_that_keeps
         if not compliance_only(p.d_hi, p.coupling, w) < b:
             continue
         previous = Previous(rng.choice([0.0, 600.0], 4), rng.choice([0.0, 600.0], 4))
-        terms = smooth_terms(p, LeastChange(previous, rho=0.0))
+        rho = float(rng.choice(rhos)) if len(rhos) > 1 else rhos[0]
+        terms = smooth_terms(p, LeastChange(previous, rho=rho))
         preferred = np.minimum(np.maximum(terms.t - terms.beta_rho / (2.0 * terms.cc), p.d_lo), p.d_hi)
         if not compliance_only(preferred, p.coupling, w) < b:
             continue  # the convex case
         problem = AlongProblem(w=w, h=p.coupling, b=b, lo=p.d_lo, hi=p.d_hi, margin=margin)
         starts = _starts(full, p, problem, preferred)
         args = (terms.cc, terms.t, terms.beta_rho, w)
-        kw = {"h": p.coupling, "b": b, "lo": p.d_lo, "hi": p.d_hi, "starts": starts}
-        plain = least_change.least_change(*args, **kw)
-        if not (plain.converged and is_stable(plain.d, p.coupling, margin)):
-            continue
-        ours = least_change.least_change(*args, **kw, margin=margin)
-        assert ours.converged
-        np.testing.assert_allclose(ours.d, plain.d, rtol=1e-7)
-        compared += 1
-    assert compared >= 10, compared
+        yield args, {"h": p.coupling, "b": b, "lo": p.d_lo, "hi": p.d_hi}, starts
 
 
 # Two convex smooth solves replayed from random bench bodies (bench/bench_plan_cpu.py): from
@@ -312,6 +324,13 @@ _STUCK_CONVEX = [
 ]
 
 
+def _assert_a_plan_on_the_level_set(d: np.ndarray, x: dict) -> None:
+    """d [N m/rad] meets phi = b [m/N], lies in the box and keeps the 0.2 N m/rad margin."""
+    assert compliance_only(d, x["h"], x["w"]) == pytest.approx(x["b"], rel=1e-8)
+    assert np.all(d >= x["lo"] * (1 - 1e-12)) and np.all(d <= x["hi"] * (1 + 1e-12))
+    assert is_stable(d, x["h"], 0.2)
+
+
 @pytest.mark.parametrize("case", range(len(_STUCK_CONVEX)))
 def test_a_convex_smooth_start_that_stands_still_or_creeps_is_given_up_and_the_next_converges(case):
     """A start of smooth's convex solve that stands still (no step, no change of the
@@ -335,6 +354,158 @@ def test_a_convex_smooth_start_that_stands_still_or_creeps_is_given_up_and_the_n
     assert case_.convex and case_.solution is not None and case_.solution.converged
     np.testing.assert_allclose(case_.solution.d, alone.d, rtol=1e-9)
     d = case_.solution.d
-    assert compliance_only(d, x["h"], x["w"]) == pytest.approx(x["b"], rel=1e-8)
-    assert np.all(d >= x["lo"] * (1 - 1e-12)) and np.all(d <= x["hi"] * (1 + 1e-12))
-    assert is_stable(d, x["h"], 0.2)
+    _assert_a_plan_on_the_level_set(d, x)
+
+
+# A non-convex smooth solve replayed from a random bench body (bench/bench_plan_cpu.py,
+# direction:60, margin 0.2): from the preferred point (the first start) the whole Newton step
+# after a bound's release was refused by the merit (its penalty had grown to 1e8) and one
+# correction back onto phi = b was not enough, so the start crept at 1/8-1/16 of each step
+# and was given up at its 25th iteration; the stiffest start's faces cycled (no step) for 13
+# iterations. 17 starts took 28 ms of CPU.
+_CREPT = {
+    "c": [196.42172784256752, 178.21154892826064, 214.5712940848834, 326.90210295106397],
+    "t": [11.159088676466293, 15.32029618515175, 44.17628505573992, 7.132852147914049],
+    "beta": [372.4979591440642, 362.58882773848694, 368.7410593327402, 425.3261012262281],
+    "w": [-0.2858860341689435, 0.2834026818655988, -0.24180180141845958, -0.20308190387157135],
+    "h": [
+        [2.160885910065636, -1.5078093483327542, 0.5147404208055739, 0.43231466450468514],
+        [-1.5078093483327542, 2.26075667759265, -0.08970640969265413, -0.34121352175972114],
+        [0.5147404208055739, -0.08970640969265413, 0.3570177056583619, 0.18025213488968495],
+        [0.43231466450468514, -0.34121352175972114, 0.18025213488968495, 0.22493052813732542],
+    ],
+    "b": 0.02127697918300783,
+    "lo": [3.1792577578732804, 3.74186666317422, 3.7201608004961213, 6.481946596528693],
+    "hi": [50.41585754951889, 55.030643410851255, 44.885912896840686, 34.598098718464534],
+    "preferred": [10.210879017495616, 14.302997278545963, 43.31703437893022, 6.482311668995965],
+}
+
+
+def _crept():
+    x = {k: np.array(v) if k != "b" else v for k, v in _CREPT.items()}
+    return (
+        (x["c"], x["t"], x["beta"], x["w"]),
+        {
+            "h": x["h"],
+            "b": x["b"],
+            "lo": x["lo"],
+            "hi": x["hi"],
+            "margin": 0.2,
+        },
+        x,
+    )
+
+
+def test_a_start_whose_whole_step_needs_several_corrections_converges(monkeypatch):
+    """The replayed start converges (to a KKT point on phi = b, in the box, stable) where one
+    correction of a refused whole step left it creeping; its optimum is the multi-start's."""
+    args, kw, x = _crept()
+    sol = least_change._kkt_newton(*args, **kw, start=x["preferred"])
+    assert sol.converged
+    d = sol.d
+    _assert_a_plan_on_the_level_set(d, x)
+    best = least_change.least_change(*args, **kw, starts=[x["preferred"], x["hi"]])
+    assert best.value == pytest.approx(sol.value, rel=1e-9)
+    monkeypatch.setattr(least_change, "_CORRECTIONS", 1)  # the one correction of before
+    assert not least_change._kkt_newton(*args, **kw, start=x["preferred"]).converged
+
+
+def test_a_start_whose_faces_cycle_without_a_step_is_given_up_at_once():
+    """From the stiffest plan of the replayed problem the method, after one step, only moves
+    joints on and off their bounds: it is given up once a face comes back, before the
+    _NO_STEP count runs out (it ran out at the 16th iteration before)."""
+    args, kw, x = _crept()
+    sol = least_change._kkt_newton(*args, **kw, start=x["hi"])
+    assert not sol.converged
+    assert sol.iterations < least_change._NO_STEP
+
+
+def test_the_shared_search_answers_the_best_of_its_starts_run_alone(full):
+    """least_change gives up starts that repeat another's path: one as close as 1e-4 to an
+    earlier start, one that reaches a face's stationary point where an earlier start released
+    a bound, one within 1e-3 of an optimum found. Against every start run alone (nothing
+    shared), its optimum is the best of theirs (or better), and it converges wherever one of
+    them does."""
+    compared = 0
+    problems = itertools.islice(_non_convex_problems(full, seed=2801, rhos=(0.0, 1e-3), draws=3000), 60)
+    for args, kw, starts in problems:
+        alone = [least_change._kkt_newton(*args, **kw, start=s) for s in starts]
+        best_alone = min((s.value for s in alone if s.converged), default=np.inf)
+        ours = least_change.least_change(*args, **kw, starts=starts)
+        assert ours.converged == np.isfinite(best_alone)
+        if ours.converged:
+            assert ours.value <= best_alone * (1.0 + 1e-9)
+            assert compliance_only(ours.d, kw["h"], args[3]) == pytest.approx(kw["b"], rel=1e-8)
+            compared += 1
+    assert compared >= 25, compared
+
+
+def test_soften_set_lands_on_phi_equal_b_from_the_stiff_side(full):
+    """soften_set's regula falsi finds the tau of a bisection run to 2^-50 (within 1e-5 of the
+    joints' range), with phi at most b and within 1e-9 of it (or a bracket 2^-20 wide)."""
+    from exoserve.planning.small_linalg import floats, phi_factor
+
+    checked = 0
+    problems = itertools.islice(_non_convex_problems(full, seed=2802, rhos=(0.0, 1e-3), draws=3000), 10)
+    for args, kw, _ in problems:
+        w, h, b, lo = args[3], kw["h"], kw["b"], kw["lo"]
+        base = np.minimum(np.maximum(args[1], lo), kw["hi"])  # the preferred point (rho 0) or near
+        if not compliance_only(base, h, w) < b:
+            continue
+        for joints in [(0,), (1, 2), (0, 1, 2, 3)]:
+            d = least_change.soften_set(joints, base, w, h=h, b=b, lo=lo)
+            gap = np.where(np.isin(np.arange(4), joints), base - lo, 0.0)
+            low, top = 1.0, 0.0  # the reference: bisection
+            if phi_factor(floats(base - gap), floats(h), floats(w))[0] < b:
+                assert d is None
+                continue
+            for _ in range(50):
+                mid = 0.5 * (low + top)
+                if phi_factor(floats(base - mid * gap), floats(h), floats(w))[0] > b:
+                    low = mid
+                else:
+                    top = mid
+            assert d is not None
+            phi = compliance_only(d, h, w)
+            assert phi <= b * (1.0 + 1e-12)
+            np.testing.assert_allclose(d, base - top * gap, rtol=0, atol=1e-5 * float(np.max(kw["hi"] - lo)))
+            checked += 1
+    assert checked >= 10, checked
+
+
+# A convex smooth solve replayed from a random bench body (bench/bench_plan_cpu.py, direction:2852,
+# previous all at 0 kPa, margin 0.2), from the stiffest plan: the first multiplier estimate was
+# 1e8 and the merit's penalty with it, so every whole step that left phi = b by a little was
+# refused; the solve crept at 1/32-1/64 of each step for all 60 iterations and the plan fell back
+# to least pressure with the margin.
+_CREPT_CONVEX = {
+    "c": [156.48311858790447, 581.0809102443716, 341.44472882684846, 144.40282494715055],
+    "t": [2.5644449474879916, 2.487906195011359, 2.6314796278374715, 2.8521877844449497],
+    "beta": [350.39875265849287, 540.9421434194368, 432.11033629689706, 328.48528305350044],
+    "w": [0.23971748189920355, 0.17957526267845192, -0.03849388912228262, -0.3479628855058603],
+    "h": [
+        [-2.2691974621240716, 0.9849236158386089, -1.5805089947261934, 1.9757897504555135],
+        [0.9849236158386089, -0.3539727484348969, -0.21200841132556658, 2.1497213748994786],
+        [-1.5805089947261934, -0.21200841132556658, -1.589515788104005, 1.8364766832506518],
+        [1.9757897504555135, 2.1497213748994786, 1.8364766832506518, -1.408399989285368],
+    ],
+    "b": 0.05812032814272306,
+    "lo": [3.4826264646141567, 2.5003645364625187, 2.6451494996107066, 3.306707577185916],
+    "hi": [63.56342478165444, 27.605811698149193, 35.697943336250844, 61.0300895319978],
+    "start": [63.56342478165444, 27.605811698149193, 35.697943336250844, 61.0300895319978],
+}
+
+
+def test_a_convex_start_whose_whole_step_needs_corrections_converges(monkeypatch):
+    """The replayed convex solve converges to a KKT point (phi = b, in the box, keeping the
+    margin) with the whole step corrected back onto phi = b; without corrections it runs out
+    of iterations, unconverged."""
+    x = {k: np.array(v) if k != "b" else v for k, v in _CREPT_CONVEX.items()}
+    args = (x["c"], x["t"], x["beta"], x["w"])
+    kw = {"h": x["h"], "b": x["b"], "lo": x["lo"], "hi": x["hi"], "margin": 0.2}
+    sol = least_change.least_change_convex(*args, **kw, start=x["start"])
+    assert sol.converged
+    d = sol.d
+    _assert_a_plan_on_the_level_set(d, x)
+    monkeypatch.setattr(least_change, "_CORRECTIONS", 0)
+    assert not least_change.least_change_convex(*args, **kw, start=x["start"]).converged
