@@ -6,6 +6,8 @@ timings."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -13,11 +15,12 @@ from exoserve.model.config import load_config, parse_config
 from exoserve.planning import render
 from exoserve.planning.posture import ReferencePosture
 from exoserve.planning.render import PassivityObserver
+from exoserve.simulation.band import Band
 from exoserve.simulation.random_scenes import MIN_STRETCH, draw_scenes, format_random
 from exoserve.simulation.run import Simulator
-from exoserve.simulation.scenario import joint_motion_per_metre
+from exoserve.simulation.scenario import FollowedPath, joint_motion_per_metre, load_scene_file, scenarios
 from exoserve.simulation.summary import INJECTING, NEAR_SINGULAR, summarize
-from exoserve.simulation.user import HandCoupling
+from exoserve.simulation.user import HandCoupling, StretchPath
 
 
 @pytest.fixture(scope="module")
@@ -76,10 +79,12 @@ def test_the_passivity_observer_backs_off_on_energy_rising_toward_its_threshold(
 
 def test_the_look_ahead_keeps_a_random_scene_passive_that_the_blind_observer_does_not(monkeypatch):
     # seed 7's 24th scene (valves 10-80 ms): the observer that waited for the energy itself backed
-    # off a valve lag late and the run put energy into the user
+    # off a valve lag late and the run put energy into the user (with the intended motion by the
+    # clock, as then: by the wearer's progress the blind observer keeps this scene passive too)
     scene = draw_scenes(24, 7, [0.3])[23]
     data = load_config().model_dump()
     data["valves"]["time_constant"] = scene.valve_time_constant
+    data["controller"]["intent_index"] = "clock"
     sim = Simulator(parse_config(data, "scene"), user=HandCoupling(scene.user_stiffness, 30.0))
     sc = scene.scenarios[0]
     energy = {}
@@ -88,3 +93,63 @@ def test_the_look_ahead_keeps_a_random_scene_passive_that_the_blind_observer_doe
         energy[lookahead] = summarize(sim.run(sc, sim.controller("render", sc))).injected_energy_j
     assert energy[0.0] > INJECTING
     assert energy[render.OBSERVER_LOOKAHEAD] <= INJECTING
+
+
+def _turn(t: np.ndarray, velocity: np.ndarray) -> float:
+    """The first time [s] at which the velocity along the stretch [m/s] is no longer positive
+    after it was (the turn back)."""
+    moving = np.flatnonzero(velocity > 1e-9)
+    after = np.flatnonzero(velocity[moving[0] :] <= 0.0)
+    return float(t[moving[0] + after[0]])
+
+
+@pytest.mark.parametrize("factor", [0.85, 1.15])
+def test_the_followed_intent_turns_back_where_the_wearer_does_not_where_the_clock_says(factor):
+    # the scene's intended motion 15 % off the wearer's speed: indexed by the clock it turned
+    # back stretch / v * (1 - 1 / factor) from the wearer (here 80-120 ms), its ramps fed
+    # forward mid-cruise; indexed by the wearer's progress, within a frame or two of the turn
+    data = load_config().model_dump()
+    runs = {}
+    for index in ("clock", "progress"):
+        data["controller"]["intent_index"] = index
+        sim = Simulator(parse_config(data, "scene"))
+        sc = scenarios(load_scene_file(), sim.arm, sim.config, sim.user.stiffness, [0.3])[0]
+        sc = replace(sc, intended=replace(sc.path, speed=0.3 * factor))
+        ctl = sim.controller("render", sc)
+        trace = sim.run(sc, ctl)
+        t = np.array([f.intent.t for f in ctl.frames])
+        v = np.array([f.intent.velocity @ sc.path.direction for f in ctl.frames])
+        runs[index] = (summarize(trace), abs(_turn(t, v) - _turn(*_user_velocity(sc, t))))
+    frame = 1.0 / sim.frame_rate
+    assert runs["clock"][1] > 6 * frame
+    assert runs["progress"][1] < 2 * frame
+    clock, progress = runs["clock"][0], runs["progress"][0]
+    assert progress.rms_error_swing_percent < 0.7 * clock.rms_error_swing_percent
+    assert progress.injected_energy_j <= INJECTING
+
+
+def _user_velocity(sc, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    _, v = sc.path.at(t)
+    return t, v @ sc.path.direction
+
+
+def test_the_followed_path_feeds_the_ramps_of_the_wearers_own_motion():
+    # a hand that moves exactly along the wearer's path (a band too soft to stretch the coupling)
+    # while the scene's path is 15 % slow: the followed intent's acceleration pulses fall where
+    # the wearer's are, each but a frame's share of its samples
+    path = StretchPath(np.zeros(3), np.array([1.0, 0.0, 0.0]), 0.15, 0.3, 10.0, 0.2)
+    band = Band(np.array([-1.0, 0.0, 0.0]), 1e-9, 0.0)
+    follow = FollowedPath(replace(path, speed=0.3 * 0.85), band, 2000.0)
+    frame = 1.0 / 90.0
+    t = np.arange(0.0, path.duration, frame)
+    x, _ = path.at(t)
+    intended = np.array([follow(tk + 0.5 * frame, xk, tk)[2][0] for tk, xk in zip(t, x, strict=True)])
+    actual = np.array([path.motion(tk + 0.5 * frame)[2][0] for tk in t])
+    clock = np.array([replace(path, speed=0.3 * 0.85).motion(tk + 0.5 * frame)[2][0] for tk in t])
+    assert np.count_nonzero(actual) >= 8  # four ramps of 30 ms
+    wrong = np.count_nonzero(np.abs(intended - actual) > 1e-9)
+    assert wrong <= 4  # a frame at each ramp's edge
+    assert np.count_nonzero(np.abs(clock - actual) > 1e-9) > 3 * wrong + 4
+    follow.reset()  # and a reset run is the same
+    again = [follow(tk + 0.5 * frame, xk, tk)[2][0] for tk, xk in zip(t, x, strict=True)]
+    assert np.array_equal(again, intended)

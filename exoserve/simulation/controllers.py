@@ -38,6 +38,7 @@ from exoserve.planning.rate_limit import RateLimit
 from exoserve.planning.render import MEAN_OVER_FRAME, Frame, PassivityObserver, Renderer, SessionState
 from exoserve.planning.render import Intent as RenderIntent
 from exoserve.planning.targets import BandTarget
+from exoserve.simulation.scenario import FollowedPath
 from exoserve.simulation.valves import Valves
 from exoserve.stiffness.inverse_dynamics import InverseDynamics
 
@@ -159,7 +160,7 @@ class Render(Controller):
     Set up by :meth:`configure` (else: no intended motion, no lead)."""
 
     name = "render"
-    intent: Intent = staticmethod(_still)
+    intent: Intent | FollowedPath = staticmethod(_still)
     frame = 0.0
     valves: Valves | None = None
     sensor_delay = 0.0
@@ -169,13 +170,14 @@ class Render(Controller):
 
     def configure(
         self,
-        intent: Intent | None,
+        intent: Intent | FollowedPath | None,
         frame: float,
         valves: Valves | None,
         sensor_delay: float,
         dynamics: InverseDynamics | None,
     ) -> None:
-        """``intent``: the intended hand motion by time [s] (None: still); ``frame`` [s]: the
+        """``intent``: the intended hand motion by time [s] (None: still), or by the wearer's
+        progress (a :class:`~exoserve.simulation.scenario.FollowedPath`); ``frame`` [s]: the
         time to the next frame; ``valves``: the valves' model to lead (None: no lead);
         ``sensor_delay`` [s]: the sensed pose's age; ``dynamics``: the feedforward's inverse
         dynamics (None: quasi-static)."""
@@ -198,6 +200,8 @@ class Render(Controller):
 
     def reset(self) -> None:
         super().reset()
+        if isinstance(self.intent, FollowedPath):
+            self.intent.reset()
         self.session = self.renderer()
         self.state = SessionState.at_start(self.start, (self.first.pressure_a, self.first.pressure_b))
         self.last_feedforward = np.zeros(self.planner.h)
@@ -213,7 +217,11 @@ class Render(Controller):
         """The frame a client sends the session: the sensed q [rad] at t [s], the intended hand
         motion at the frame's middle (where the plan is aimed), the injected energy [J]."""
         aim = t + MEAN_OVER_FRAME * 0.5 * self.frame + (1 - MEAN_OVER_FRAME) * self.frame
-        _, v_then, a_then = self.intent(aim)
+        if isinstance(self.intent, FollowedPath):  # by the wearer's progress: the sensed hand's
+            x = self.planner.arm.chain.position(np.asarray(q, float))
+            _, v_then, a_then = self.intent(aim, x, t - self.sensor_delay)
+        else:
+            _, v_then, a_then = self.intent(aim)
         intent = RenderIntent(aim, np.asarray(v_then, float), np.asarray(a_then, float))
         return Frame(float(t), np.asarray(q, float).copy(), None, intent, injected)
 

@@ -31,7 +31,12 @@ from exoserve.model.config import ExoConfig, WearerConfig, load_config
 from exoserve.planning.planner import Planner
 from exoserve.simulation.controllers import Controller, Render, _still, make_controller
 from exoserve.simulation.dynamics import ArmDynamics
-from exoserve.simulation.scenario import Scenario, joint_motion_per_metre, joint_motion_per_metre_rows
+from exoserve.simulation.scenario import (
+    FollowedPath,
+    Scenario,
+    joint_motion_per_metre,
+    joint_motion_per_metre_rows,
+)
 from exoserve.simulation.stepper import JOINTS, ScalarRk4, valve_stepper
 from exoserve.simulation.user import ForceProfile, HandCoupling
 from exoserve.simulation.valves import Valves
@@ -125,9 +130,11 @@ class Simulator:
         """A controller of :data:`~exoserve.simulation.controllers.CONTROLLERS` on the scenario's
         band; ``predict`` looks ahead by ``[controller] predict_lookahead`` times (the valve time
         constant + the sensor delay + half a frame) [s]; ``rate_limited``: plans capped at the
-        valves' rate over a frame. ``render`` follows the scenario's path as the intended motion,
-        with the arm's inverse dynamics fed forward (``feedforward``) and the valves led
-        (``valve_lead``), both backed off by its passivity observer (``passivity_observer``)."""
+        valves' rate over a frame. ``render`` follows the scenario's intended motion (indexed by
+        the wearer's progress along the stretch, :class:`~exoserve.simulation.scenario.FollowedPath`,
+        or by the clock: ``[controller] intent_index``), with the arm's inverse dynamics fed
+        forward (``feedforward``) and the valves led (``valve_lead``), both backed off by its
+        passivity observer (``passivity_observer``)."""
         lag = self.valves.time_constant + self.sensor_delay + 0.5 / self.frame_rate
         horizon = self.config.controller.predict_lookahead * lag
         limit = (1.0 / self.frame_rate, self.valves.max_rate) if rate_limited else None
@@ -141,8 +148,14 @@ class Simulator:
             rate_limit=limit,
         )
         if isinstance(ctl, Render):
+            cc = self.config.controller
+            intent: Callable[[float], Any] | FollowedPath = scenario.intent.motion
+            if cc.intent_index == "progress":
+                intent = FollowedPath(
+                    scenario.intent, scenario.band, self.config.user.stiffness, cc.intent_lock_speed
+                )
             ctl.configure(
-                scenario.intent.motion,
+                intent,
                 1.0 / self.frame_rate,
                 self.valves if valve_lead else None,
                 self.sensor_delay,

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -237,3 +237,103 @@ def scenarios(
         )
         for v in (scene.speeds if speeds is None else speeds)
     ]
+
+
+@dataclass
+class FollowedPath:
+    """The intended motion indexed by the wearer's progress along the stretch, not the clock.
+
+    ``path`` is the motion the scene intends (the user's hand, :class:`StretchPath`); its speed
+    may be off from what the wearer does. Called each frame with the frame's aim time t [s] and
+    the sensed hand X [m] (the device's, from the sensed angles) sensed at ``t_sensed`` [s], it
+    gives the path's (position [m], velocity [m/s], acceleration [m/s^2]) at the path's own time
+    that matches the wearer's progress:
+
+    * the progress p [m] along the leg (out: from the hand's start; back: from where it turned)
+      is the hand's displacement along the path's direction plus the change of the coupling's
+      stretch, (F(X_0) - F(X)) . c / ``coupling_stiffness`` (F: the band's pull; the user's hand
+      sits that much ahead of the device's);
+    * each leg starts by the clock (the pause is the scene's); while p lies in the leg's cruise
+      (past the ramp's distance from either end), the leg's time is the path's time at p,
+      carried to t at the path's pace, and the velocity is the wearer's own along the path (p's
+      rate over the frames' interval, within ``lock_speed`` and 1 / ``lock_speed`` times the
+      path's speed): the scene's speed may be off by 15 %, and the feedforward of a speed the
+      wearer does not move at (the joints' damping D q') pushes or brakes the hand all cruise;
+    * where p comes within the ramp's distance of the leg's end, or the hand's speed along the
+      leg (its displacement over the frames' interval) falls below ``lock_speed`` times the
+      path's, the leg's time locks at the ramp's start (or, on the speed, at the time the
+      path's ramp has that speed) and runs on by the clock through the turn (or to rest): the
+      ramps, position-indexed, would be fed at the wrong time wherever p is off by a few
+      millimetres (the ramp is v^2 / (2 a), 4.5 mm at 0.3 m/s and 10 m/s^2).
+
+    Stateful: :meth:`reset` at a run's start."""
+
+    path: StretchPath
+    band: Band
+    coupling_stiffness: float  # N/m, the wearer's assumed (the parameter file's [user])
+    lock_speed: float = 0.5  # [1] of the path's speed
+    _leg: int = field(default=0, init=False, repr=False)  # 0 out, 1 back, 2 done
+    # (t [s], the leg's time [s] then): the leg's time runs on by the clock from there
+    _sync: tuple[float, float] | None = field(default=None, init=False, repr=False)
+    _locked: bool = field(default=False, init=False, repr=False)
+    # the leg's start along the path's direction [m] (the wearer's hand, :meth:`_along`)
+    _origin: float | None = field(default=None, init=False, repr=False)
+    _home: float = field(default=0.0, init=False, repr=False)  # the out leg's start [m]
+    _far: float = field(default=0.0, init=False, repr=False)  # the farthest along [m]: the turn
+    # (t_sensed [s], along [m]) of the last call: the speed's other end
+    _last: tuple[float, float] | None = field(default=None, init=False, repr=False)
+
+    def reset(self) -> None:
+        """Back to a run's start."""
+        self._leg, self._sync, self._locked, self._origin = 0, None, False, None
+        self._home, self._far, self._last = 0.0, 0.0, None
+
+    def _along(self, x: np.ndarray) -> float:
+        """The wearer's hand along the path's direction [m] (the coupling's stretch included)."""
+        c = self.path.direction
+        return float(x @ c) - float(self.band.force(x) @ c) / self.coupling_stiffness
+
+    def __call__(self, t: float, x: np.ndarray, t_sensed: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(position [m], velocity [m/s], acceleration [m/s^2]) intended at t [s] for the hand
+        X [m] sensed at ``t_sensed`` [s] (class doc)."""
+        leg = self.path.leg
+        ramp, dur, top = leg.ramp, leg.duration, leg.acceleration * leg.ramp
+        near = 0.5 * leg.acceleration * ramp * ramp  # the ramp's distance [m]
+        s = self._along(np.asarray(x, float))
+        if self._origin is None:
+            self._origin = self._home = self._far = s
+        speed, cruise = 0.0, None
+        if self._last is not None and t_sensed > self._last[0]:
+            speed = (s - self._last[1]) / (t_sensed - self._last[0])
+        self._last = (t_sensed, s)
+        self._far = max(self._far, s)
+        if self._sync is None:  # the out leg's start: the scene's pause, by the clock
+            self._sync = (self.path.pause, 0.0)
+        w = self._sync[1] + (t - self._sync[0])  # the leg's time by the clock [s]
+        if self._leg < 2 and w > dur:  # the leg ended by the clock: the next one starts
+            self._leg, self._locked = self._leg + 1, False
+            self._sync = (self._sync[0] + dur - self._sync[1], 0.0)
+            w = t - self._sync[0]
+            self._origin = self._far if self._leg == 1 else self._origin
+        if self._leg < 2 and not self._locked and w >= ramp:
+            sign = 1.0 if self._leg == 0 else -1.0
+            assert self._origin is not None
+            p = sign * (s - self._origin)  # progress along the leg [m]
+            v = sign * speed
+            # the leg's length [m]: out, the path's; back, as far as the hand went
+            length = self.path.stretch if self._leg == 0 else self._far - self._home
+            if p >= length - near:  # the end's ramp
+                self._locked, self._sync = True, (t_sensed, dur - ramp + (p - length + near) / top)
+            elif v < self.lock_speed * top and p > 0.5 * length:  # slowing down early
+                self._locked, self._sync = True, (t_sensed, dur - max(v, 0.0) / leg.acceleration)
+            elif p > near:  # cruising: the path's time at p
+                self._sync = (t_sensed, ramp + (p - near) / top)
+                cruise = v
+            w = self._sync[1] + (t - self._sync[0])
+        base = self.path.pause + (0.0 if self._leg == 0 else dur if self._leg == 1 else 2.0 * dur)
+        out = self.path.motion(base + min(w, dur) if self._leg < 2 else self.path.duration + 1.0)
+        if cruise is not None and not out[2].any():  # cruising: at the wearer's own speed
+            sign = 1.0 if self._leg == 0 else -1.0
+            speed = min(max(cruise, self.lock_speed * top), top / self.lock_speed)
+            return out[0], sign * speed * self.path.direction, out[2]
+        return out
