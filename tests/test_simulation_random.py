@@ -153,3 +153,22 @@ def test_the_followed_path_feeds_the_ramps_of_the_wearers_own_motion():
     follow.reset()  # and a reset run is the same
     again = [follow(tk + 0.5 * frame, xk, tk)[2][0] for tk, xk in zip(t, x, strict=True)]
     assert np.array_equal(again, intended)
+
+
+def test_the_followed_path_feeds_the_wearers_mean_pace_not_a_ringing_hands_speed():
+    # a hand that rings about the wearer's path while cruising (1 mm at 15 Hz: +-0.09 m/s):
+    # feeding its frame-to-frame speed forward put energy into a stiff wearer; the fed speed is
+    # the wearer's mean pace (0.3 m/s, not the scene's 0.255), far steadier than the hand's
+    path = StretchPath(np.zeros(3), np.array([1.0, 0.0, 0.0]), 0.15, 0.3, 10.0, 0.2)
+    band = Band(np.array([-1.0, 0.0, 0.0]), 1e-9, 0.0)
+    follow = FollowedPath(replace(path, speed=0.3 * 0.85), band, 2000.0)
+    frame = 1.0 / 90.0
+    t = np.arange(0.0, path.pause + path.leg.duration, frame)
+    x, _ = path.at(t)
+    x[:, 0] += 1e-3 * np.sin(2.0 * np.pi * 15.0 * t)
+    fed = np.array([follow(tk + 0.5 * frame, xk, tk)[1][0] for tk, xk in zip(t, x, strict=True)])
+    cruise = (t > path.pause + 0.1) & (t < path.pause + path.leg.duration - 0.05)
+    hand = np.diff(x[:, 0]) / frame
+    assert np.abs(hand[cruise[1:]] - 0.3).max() > 0.05
+    assert np.abs(fed[cruise] - 0.3).max() < 0.5 * np.abs(hand[cruise[1:]] - 0.3).max()
+    assert np.median(np.abs(fed[cruise] - 0.3)) < 0.01

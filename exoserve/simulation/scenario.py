@@ -255,10 +255,12 @@ class FollowedPath:
       sits that much ahead of the device's);
     * each leg starts by the clock (the pause is the scene's); while p lies in the leg's cruise
       (past the ramp's distance from either end), the leg's time is the path's time at p,
-      carried to t at the path's pace, and the velocity is the wearer's own along the path (p's
-      rate over the frames' interval, within ``lock_speed`` and 1 / ``lock_speed`` times the
-      path's speed): the scene's speed may be off by 15 %, and the feedforward of a speed the
-      wearer does not move at (the joints' damping D q') pushes or brakes the hand all cruise;
+      carried to t at the path's pace, and the velocity is the wearer's mean pace along the leg
+      since its cruise began (once that is a ramp's time long; within ``lock_speed`` and
+      1 / ``lock_speed`` times the path's speed): the scene's speed may be off by 15 %, and the
+      feedforward of a speed the wearer does not move at (the joints' damping D q') pushes or
+      brakes the hand all cruise. Not the speed of the last frames: where the hand rings on a
+      stiff wearer, feeding that back forward put energy into the wearer;
     * where p comes within the ramp's distance of the leg's end, or the hand's speed along the
       leg (its displacement over the frames' interval) falls below ``lock_speed`` times the
       path's, the leg's time locks at the ramp's start (or, on the speed, at the time the
@@ -282,11 +284,13 @@ class FollowedPath:
     _far: float = field(default=0.0, init=False, repr=False)  # the farthest along [m]: the turn
     # (t_sensed [s], along [m]) of the last call: the speed's other end
     _last: tuple[float, float] | None = field(default=None, init=False, repr=False)
+    # (t_sensed [s], progress along the leg [m]) where the leg's cruise began: its mean pace's start
+    _cruise: tuple[float, float] | None = field(default=None, init=False, repr=False)
 
     def reset(self) -> None:
         """Back to a run's start."""
         self._leg, self._sync, self._locked, self._origin = 0, None, False, None
-        self._home, self._far, self._last = 0.0, 0.0, None
+        self._home, self._far, self._last, self._cruise = 0.0, 0.0, None, None
 
     def _along(self, x: np.ndarray) -> float:
         """The wearer's hand along the path's direction [m] (the coupling's stretch included)."""
@@ -315,6 +319,7 @@ class FollowedPath:
             self._sync = (self._sync[0] + dur - self._sync[1], 0.0)
             w = t - self._sync[0]
             self._origin = self._far if self._leg == 1 else self._origin
+            self._cruise = None
         if self._leg < 2 and not self._locked and w >= ramp:
             sign = 1.0 if self._leg == 0 else -1.0
             assert self._origin is not None
@@ -328,7 +333,10 @@ class FollowedPath:
                 self._locked, self._sync = True, (t_sensed, dur - max(v, 0.0) / leg.acceleration)
             elif p > near:  # cruising: the path's time at p
                 self._sync = (t_sensed, ramp + (p - near) / top)
-                cruise = v
+                if self._cruise is None:
+                    self._cruise = (t_sensed, p)
+                elif t_sensed - self._cruise[0] >= ramp:  # the wearer's mean pace since
+                    cruise = (p - self._cruise[1]) / (t_sensed - self._cruise[0])
             w = self._sync[1] + (t - self._sync[0])
         base = self.path.pause + (0.0 if self._leg == 0 else dur if self._leg == 1 else 2.0 * dur)
         out = self.path.motion(base + min(w, dur) if self._leg < 2 else self.path.duration + 1.0)
