@@ -293,9 +293,17 @@ class FollowedPath:
         self._home, self._far, self._last, self._cruise = 0.0, 0.0, None, None
 
     def _along(self, x: np.ndarray) -> float:
-        """The wearer's hand along the path's direction [m] (the coupling's stretch included)."""
-        c = self.path.direction
-        return float(x @ c) - float(self.band.force(x) @ c) / self.coupling_stiffness
+        """The wearer's hand along the path's direction [m] (the coupling's stretch included:
+        the band's pull along it [N], ``Band.force``, over the coupling's stiffness), on floats
+        (a frame's cost: NumPy's per-call cost outweighs the arithmetic)."""
+        c0, c1, c2 = self.path.direction.tolist()
+        x0, x1, x2 = x.tolist()
+        n0, n1, n2 = self.band.anchor.tolist()
+        d0, d1, d2 = n0 - x0, n1 - x1, n2 - x2
+        length = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        tension = self.band.stiffness * max(length - self.band.rest_length, 0.0)
+        pull = tension * (d0 * c0 + d1 * c1 + d2 * c2) / length if length > 0.0 else 0.0
+        return x0 * c0 + x1 * c1 + x2 * c2 - pull / self.coupling_stiffness
 
     def __call__(self, t: float, x: np.ndarray, t_sensed: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(position [m], velocity [m/s], acceleration [m/s^2]) intended at t [s] for the hand
