@@ -53,42 +53,17 @@ def test_a_lag_alone_runs_ahead_of_rate_limited_valves():
     assert valve_response([100.0], [400.0], FRAME, TAU, RATE)[0] == pytest.approx(p_end, abs=0.02)
 
 
-def drive(plans: list[float], clamp: bool = True) -> tuple[list[float], list[float]]:
-    """The valves (fine steps) driven by the lead frame after frame toward ``plans`` (one per
-    frame, from a valve state at the first): (each frame's end pressure, each frame's mean)."""
-    p = plans[0]
-    model, before = p, plans[0]
-    ends, means = [], []
+def test_the_lead_makes_each_frames_mean_its_plan_on_a_ramp():
+    """Driven frame after frame toward a ramp of plans (180 kPa/s), the valves (in fine steps,
+    the session's model of them updated by valve_response) hold each frame's mean pressure at its
+    plan."""
+    plans = [100.0 + 2.0 * k for k in range(40)]
+    p = model = plans[0]
+    means = []
     for w in plans:
-        if clamp:
-            (c,) = valve_lead([w], [model], [before], alpha=1.0, frame=FRAME, valves=VALVES)
-        else:  # the lead as before: `before` puts the end's bound on the side it never crosses
-            (c,) = valve_lead(
-                [w], [model], [w - 1e9 if w >= model else w + 1e9], alpha=1.0, frame=FRAME, valves=VALVES
-            )
+        (c,) = valve_lead([w], [model], alpha=1.0, frame=FRAME, valves=VALVES)
         p, mean = fine(p, c, FRAME)
         model = valve_response([model], [c], FRAME, TAU, RATE)[0]
-        ends.append(p)
         means.append(mean)
-        before = w
-    return ends, means
-
-
-@pytest.mark.skipif(not MEAN_OVER_FRAME, reason="the lead aims at the frame's mean")
-def test_a_step_in_the_plan_does_not_ring():
-    plans = [100.0] * 3 + [140.0] * 20
-    ends, _ = drive(plans)
-    err = np.array(ends[3:]) - 140.0
-    assert abs(err[1]) < 0.5  # back on the plan one frame after the step
-    assert np.all(np.abs(err[2:]) < 0.5)
-    ends_free, _ = drive(plans, clamp=False)
-    err_free = np.array(ends_free[3:]) - 140.0
-    flips = int(np.sum(np.sign(err_free[1:]) != np.sign(err_free[:-1])))
-    assert flips >= 5 and abs(err_free[5]) > 5.0  # the lead without the bound rang
-
-
-@pytest.mark.skipif(not MEAN_OVER_FRAME, reason="the lead aims at the frame's mean")
-def test_on_a_ramp_the_mean_of_each_frame_is_its_plan():
-    plans = [100.0 + 2.0 * k for k in range(40)]  # 180 kPa/s
-    _, means = drive(plans)
+    assert MEAN_OVER_FRAME == 1
     assert np.allclose(means[10:], plans[10:], atol=0.05)

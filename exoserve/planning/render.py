@@ -28,9 +28,8 @@ commanded pressures [kPa]:
    :mod:`exoserve.stiffness.inverse_dynamics`; never the measured acceleration; without an
    intent, none), less the observer's damping torque (damping q' at the measured q');
 6. the valve lead (:func:`valve_lead`): the command whose first-order lag makes the frame's
-   mean pressure the plan (alpha of the way from the plan itself), with the frame's end kept
-   between the plan and the plan one frame on (so a step in the plan does not ring), within
-   rate * tau_v of the valves' state and within the supply range. The frame it inverts is the
+   mean pressure the plan (alpha of the way from the plan itself), within rate * tau_v of the
+   valves' state and within the supply range. The frame it inverts is the
    renderer's, or the session's last interval between frames when the client keeps a longer
    one (:meth:`Renderer.lead_frame`).
 
@@ -380,7 +379,6 @@ class Renderer:
                 )
         if dyn is not None and qd_meas is not None and damping > 0.0:  # the observer's damping
             ff = (np.zeros(h) if ff is None else ff) - damping * qd_meas
-        before = state.last[0].tolist() + state.last[1].tolist()  # the last frame's plan
         res = self._plan(state, target, ff, options)
         want = res.pressure_a.tolist() + res.pressure_b.tolist()
         if valves is None:
@@ -389,7 +387,6 @@ class Renderer:
             lead = valve_lead(
                 want,
                 state.p_model.tolist(),
-                before,
                 alpha=alpha,
                 frame=self.lead_frame(state, t),
                 valves=valves,
@@ -482,36 +479,23 @@ class Renderer:
 
 
 def valve_lead(
-    want: list[float],
-    p_model: list[float],
-    before: list[float],
-    *,
-    alpha: float,
-    frame: float,
-    valves: ValveModel,
+    want: list[float], p_model: list[float], *, alpha: float, frame: float, valves: ValveModel
 ) -> list[float]:
     """The valve lead (module doc, step 6): per bundle, the command [kPa] held over ``frame`` [s]
     whose first-order lag, from the valves' state ``p_model`` [kPa], makes the frame's mean
     pressure the plan ``want`` [kPa] (:data:`MEAN_OVER_FRAME`; else the frame's end), alpha of
-    the way from the plan itself; the frame's end kept between the plan and the plan one frame on,
-    extrapolated from the last frame's plan ``before`` [kPa] (the mean's lead overshoots a step in
-    the plan by 0.86 of the step at the frame's end with 30 ms valves at 90 Hz, and rang about it
-    for a dozen frames); within rate * tau_v of the valves' state and within the supply range."""
+    the way from the plan itself, within rate * tau_v of the valves' state and within the supply
+    range."""
     tau_v = valves.time_constant
     if MEAN_OVER_FRAME:
         reach = 1.0 + tau_v / frame * math.expm1(-frame / tau_v)
     else:
         reach = -math.expm1(-frame / tau_v)
-    gain = -math.expm1(-frame / tau_v)  # the share of a held command's step the lag makes in a frame
     span = valves.max_rate * tau_v  # the lead's reach, never short of the plan
     low, high = valves.p_min, valves.p_max
     lead = []
-    for w, pm, wb in zip(want, p_model, before, strict=True):
-        c = pm + (w - pm) / reach
-        ahead = 2.0 * w - wb  # the plan one frame on, extrapolated
-        e_lo, e_hi = (w, ahead) if w <= ahead else (ahead, w)
-        c = min(max(c, pm + (e_lo - pm) / gain), pm + (e_hi - pm) / gain)
-        c = w + alpha * (c - w)
+    for w, pm in zip(want, p_model, strict=True):
+        c = w + alpha * (pm + (w - pm) / reach - w)
         c = min(max(c, min(w, pm - span)), max(w, pm + span))
         lead.append(min(max(c, low), high))
     return lead
