@@ -6,8 +6,11 @@ Plans bench/bench_plan_cpu.py's bodies (the same draws, ``--replay KIND:INDEX`` 
 with this checkout's ``exoserve`` and with the one at PATH (e.g. ``git worktree add --detach
 /tmp/base main``), each in its own process, without a deadline (60 s), and prints per kind:
 how many answers have equal statuses, how many have pressures within ``--tolerance`` [kPa]
-(1e-3), and every body that differs (index, both statuses, the largest pressure difference
-[kPa]). A change that only makes a plan cheaper to compute must show 0 differences.
+(1e-3), and every body that differs (index, objective, both statuses, the largest pressure
+difference and both total pressures [kPa]), with a count of the min_pressure plans among them
+that got cheaper or costlier (their objective). A change that only makes a plan cheaper to
+compute must show 0 differences, or (a solver that now reaches its optimum more exactly) none
+costlier.
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ def dump(kinds: list[str], n: int, start: int, smooth_only: bool) -> None:
             body = make_body(space, kind, i)
             if smooth_only and body["objective"] != "smooth":
                 continue
-            row: dict = {"kind": kind, "index": i}
+            row: dict = {"kind": kind, "index": i, "objective": body["objective"]}
             try:
                 answer, _ = service.plan(PlanRequest.model_validate(body))
                 row.update(status=answer["status"], p=list(answer["pressure_a"]) + list(answer["pressure_b"]))
@@ -85,17 +88,26 @@ def main() -> None:
     ours, theirs = run(ROOT, args), run(Path(args.checkout).resolve(), args)
     for kind in args.kinds.split(","):
         keys = sorted(k for k in ours if k[0] == kind)
-        same_status = close = 0
+        same_status = close = cheaper = dearer = 0
         for key in keys:
             a, b = ours[key], theirs[key]
             diff = max((abs(x - y) for x, y in zip(a["p"], b["p"], strict=True)), default=0.0)
             same_status += a["status"] == b["status"]
             close += a["status"] == b["status"] and diff <= args.tolerance
             if a["status"] != b["status"] or diff > args.tolerance:
-                print(f"  differs {kind}:{key[1]}  {b['status']} -> {a['status']}  max |dp| {diff:.4g} kPa")
+                # min_pressure's objective: the total pressure [kPa]
+                total_a, total_b = sum(a["p"]), sum(b["p"])
+                if a["status"] == b["status"] and a["objective"] == "min_pressure":
+                    cheaper += total_a < total_b
+                    dearer += total_a > total_b
+                print(
+                    f"  differs {kind}:{key[1]} ({a['objective']})  {b['status']} -> {a['status']}  "
+                    f"max |dp| {diff:.4g} kPa, total pressure {total_b:.4f} -> {total_a:.4f} kPa"
+                )
         print(
             f"{kind}: {len(keys)} bodies, statuses equal {same_status}, "
-            f"pressures within {args.tolerance:g} kPa {close}"
+            f"pressures within {args.tolerance:g} kPa {close}; of the other min_pressure plans with "
+            f"equal statuses, cheaper {cheaper}, costlier {dearer} (total pressure)"
         )
 
 

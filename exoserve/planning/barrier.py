@@ -29,6 +29,7 @@ from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.linalg.lapack import dpotrs as _potrs
 
 from exoserve import deadline
+from exoserve.planning import kkt_polish
 from exoserve.planning.small_linalg import box_room, chol_inverse, chol_solve, cholesky, floats, gauss_solve
 
 # (value, gradient, Hessian) of a smooth function of D.
@@ -48,6 +49,16 @@ class Batched:
 
 _MAX_NEWTON = 60
 _MAX_OUTER = 40
+# solve_bounds with a linear objective: from a gap bound this small (relative to the
+# objective) on, each centring is followed by the active-set Newton finish
+# (:mod:`exoserve.planning.kkt_polish`); where that fails, the barrier goes on as before
+_FINISH_GAP = 1e-2
+# ... and its first t, times n_terms / |objective| at the start (a gap bound of a tenth of the
+# objective): the first centring from t x 1 went out toward the analytic centre and back. The
+# problem is convex, so this changes the work, not the answer (110 plans where the margin binds:
+# the same plans to 3.4e-9 N m/rad, 60 % of the Newton steps with the finish). Not for smooth's
+# quadratic objective, whose start is its own (least_change's solves)
+_T0 = 10.0
 
 
 class BarrierSolution(NamedTuple):
@@ -322,10 +333,14 @@ def solve_bounds(
             hess[i][i] += 1.0 / (below * below) + 1.0 / (above * above)
         return value, grad, hess
 
+    def inside(x: list[float]) -> bool:
+        """Strictly inside every constraint (the barrier's own domain)."""
+        return terms(x, full=False) is not None
+
     current = terms(d)
     if current is None:
         return BarrierSolution(np.array(d), False, 0, math.inf)
-    t = max(1.0, n_terms / max(abs(obj(d)), 1e-12))
+    t = (_T0 if quadratic is None else 1.0) * max(1.0, n_terms / max(abs(obj(d)), 1e-12))
     steps = 0
     gap = n_terms / t
 
@@ -377,5 +392,12 @@ def solve_bounds(
         gap = n_terms / t
         if gap <= tolerance * max(1.0, abs(obj(d))):
             return BarrierSolution(np.array(d), True, steps, gap)
+        if quadratic is None and gap <= _FINISH_GAP * max(1.0, abs(obj(d))):
+            # the binding constraints are plain: the active-set Newton finish (kkt_polish)
+            done = kkt_polish.finish(
+                linear, wls, b_l, [1.0] * len(b_l), h, lol, hil, margin, d, free, gap, inside
+            )
+            if done is not None:  # (its gap: the answer's objective above the optimum found)
+                return BarrierSolution(np.array(done[0]), True, steps + done[1], done[2])
         t *= 100.0
     return BarrierSolution(np.array(d), False, steps, gap)

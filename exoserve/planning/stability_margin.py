@@ -19,6 +19,7 @@ import math
 import numpy as np
 
 from exoserve import deadline
+from exoserve.planning import kkt_polish
 from exoserve.planning.least_pressure_coupled import KKT_TOLERANCE, DirectionSolution
 from exoserve.planning.small_linalg import (
     box_room,
@@ -32,6 +33,12 @@ from exoserve.planning.small_linalg import (
 from exoserve.stiffness.joint_space import compliance_only, is_stable
 
 _MAX_NEWTON = 60  # most Newton steps of one centring of the barrier method
+# least_pressure_reaching: from a gap bound this small (relative to the objective) on, each
+# centring is followed by the active-set Newton finish (:mod:`exoserve.planning.kkt_polish`);
+# where that fails, the barrier goes on as before. Its first t is left as it was: from a t 5-20
+# times larger the barrier's path ended in another local optimum in 4 of 211 plans where the
+# margin binds, 2 of them costlier (this problem is not convex)
+_FINISH_GAP = 1e-2
 
 
 # -- the softest plan with the stability margin -------------------------------------------------
@@ -350,6 +357,11 @@ def least_pressure_reaching(
             hess[i][i] += 1.0 / (below * below) + 1.0 / (above * above)
         return grad, hess
 
+    def keeps_margin(d: list[float]) -> bool:
+        """In the box, strictly inside the margin (the answer's own test), phi >= b."""
+        inside = all(v <= x <= u for x, v, u in zip(d, lol, hil, strict=True))
+        return inside and cholesky(h_margin, d) is not None and phi_factor(d, hl, wl)[0] >= b
+
     value0 = barrier_value(start)
     if value0 == math.inf:
         seg = np.array(_toward(soft, cheap, h, w, b))
@@ -400,6 +412,14 @@ def least_pressure_reaching(
         if n_terms / t <= 1e-10 * max(1.0, obj(d)):
             converged = True
             break
+        if n_terms / t <= _FINISH_GAP * max(1.0, obj(d)):  # the binding constraints are plain
+            done = kkt_polish.finish(
+                g_obj, [wl], [b], [-1.0], h, lol, hil, margin, d, free, n_terms / t, keeps_margin, True
+            )
+            if done is not None:
+                d, converged = done[0], True
+                steps += done[1]
+                break
         t *= 50.0
     out = np.array(_toward(d, cheap, h, w, b))
     return DirectionSolution(out, float(beta @ out), converged, steps)

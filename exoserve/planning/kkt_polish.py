@@ -1,0 +1,347 @@
+r"""An active-set Newton finish for the barrier methods' along-direction problems.
+
+The problems (:func:`exoserve.planning.barrier.solve_bounds` with a linear objective,
+:func:`exoserve.planning.stability_margin.least_pressure_reaching`) are, for joint
+stiffnesses D [N m/rad] (n of them),
+
+.. math::
+
+    \min_D g^T D \quad\text{s.t.}\quad s_j (\varphi_j(D) - b_j) \le 0,\quad
+    \lambda_{\min}(D + H) \ge m,\quad \ell \le D \le u,
+
+with :math:`\varphi_j(D) = w_j^T (D + H)^{-1} w_j` [m/N], :math:`s_j = +1` for a stiffness lower
+bound (:math:`\varphi_j \le b_j`) and :math:`-1` for a target to reach (:math:`\varphi_j \ge
+b_j`), g the objective's gradient (beta / beta.u: unit-free per N m/rad), m the stability
+margin [N m/rad].
+
+A log-barrier method approaches the optimum along its central path, linearly: each centring
+gains a fixed factor, and its last digits cost most of its Newton steps (50-120 of them). Once a
+centred iterate says which constraints bind (their slack, relative, below the square root of the
+gap bound: on the central path slack x multiplier = 1/t), the optimum solves a square system,
+the KKT conditions on that active set, and Newton's method on it converges quadratically from
+the central point (a handful of steps). With y_j = (D + H)^-1 w_j (so
+:math:`\nabla\varphi_j = -y_j^2`), and the margin's multiplier folded into its null vector
+u ((D + H - mI) u = 0, :math:`\nabla\lambda_{\min} = v^2`, :math:`\mu v^2 = u^2`), the
+unknowns are D on the joints off their bounds (F), the multipliers mu_j of the binding
+bounds (A) and u (where the margin binds):
+
+* :math:`g_i - \sum_{j \in A} \mu_j s_j y_{j,i}^2 - u_i^2 = 0` for i in F,
+* :math:`\varphi_j(D) = b_j` for j in A,
+* :math:`(D + H - mI)\,u = 0`.
+
+The box's active set is corrected as usual (a joint that leaves its box is held at the bound,
+one held with a multiplier of the wrong sign is freed), at most n times. The answer is accepted
+only as a KKT point of the whole problem: every multiplier of its sign (mu_j >= 0; the margin's,
+|u|^2, is), every constraint held (the bounds not in A; the margin: D + H - mI positive
+semi-definite to rounding), no worse than the centred iterate, and
+
+* convex (every s_j = +1): its objective below the centred iterate's by at most twice the gap
+  bound (the barrier's own bound on how far that iterate is from the optimum);
+* not convex (a target to reach): a local minimum, the Lagrangian's Hessian positive
+  semi-definite on the binding constraints' tangent space (not a saddle of the KKT system).
+
+Then it is moved toward the centred iterate (strictly feasible) by as little as makes it pass
+the caller's own test (a fraction 1e-12 to 1e-2 of the way, tried in turn): every answer keeps
+the margin strictly as computed, as the barrier's own iterates did. Where any test fails, None:
+the caller's barrier goes on as before (the finish changes the work, not the answer).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from exoserve.planning.small_linalg import chol_inverse, cholesky, gauss_solve
+
+_MAX_STEPS = 8  # Newton steps of one active set (quadratic from a centred start: 2-5 are used)
+_TOLERANCE = 1e-12  # the KKT residuals, each relative to its own scale
+_NUDGES = (1e-12, 1e-10, 1e-8, 1e-6, 1e-4, 1e-2)  # fractions of the way to the centred iterate
+
+
+def finish(
+    g: Sequence[float],
+    ws: Sequence[Sequence[float]],
+    bs: Sequence[float],
+    senses: Sequence[float],
+    h: np.ndarray,
+    lo: Sequence[float],
+    hi: Sequence[float],
+    margin: float,
+    d: Sequence[float],
+    free: Sequence[bool],
+    gap: float,
+    strictly_feasible: Callable[[list[float]], bool],
+    binding: bool = False,
+) -> tuple[list[float], int, float] | None:
+    """The local optimum the barrier's central path leads to, from its centred iterate ``d``
+    [N m/rad] with gap bound ``gap`` (n_terms / t, in the units of g^T D), or None (see the
+    module docstring). ``g`` the objective's gradient, ``ws`` [m/rad] and ``bs`` [m/N] the
+    bounds, ``senses`` +1 (phi <= b) or -1 (phi >= b), ``h`` [N m/rad], the box ``lo``, ``hi``
+    [N m/rad], ``margin`` [N m/rad], ``free`` the joints whose box is not a single point,
+    ``strictly_feasible`` the caller's own test of an answer (strictly inside the constraints
+    it must keep strictly); ``binding``: every bound and the margin are known to bind at the
+    optimum (else each is judged from its slack). Returns (D [N m/rad], Newton steps, how far
+    D's objective is above the optimum found: a bound in g's units)."""
+    if not (gap > 0.0 and math.isfinite(gap)):
+        return None
+    n = len(d)
+    p = _Problem(g, ws, bs, senses, h, margin)
+    centre = np.array(d, float)
+    lo_a, hi_a = np.array(lo, float), np.array(hi, float)
+    free_a = np.array(free, bool)
+    # which constraints bind: on the central path slack x multiplier = 1/t, so a binding one's
+    # relative slack is about the gap, a slack one's of order one; the cut between, sqrt(gap)
+    cut = math.sqrt(gap)
+    dh = p.stiffness(centre)
+    y = p.w @ np.linalg.inv(dh)
+    phi = np.einsum("ki,ki->k", p.w, y)
+    a_idx = np.arange(p.b.size) if binding else np.flatnonzero(np.abs(phi / p.b - 1.0) < cut)
+    eig, vec = np.linalg.eigh(dh - margin * p.eye)
+    scale_d = float(np.max(np.abs(np.diag(dh))))
+    margin_binds = binding or bool(eig[0] < cut * scale_d)
+    if a_idx.size == 0 and not margin_binds:  # only the box binds: not this problem's optimum
+        return None
+    width = np.where(free_a, hi_a - lo_a, 1.0)
+    side = np.zeros(n)  # -1 held at lo, +1 at hi, 0 free (the box's active set)
+    side[free_a & (centre - lo_a < cut * width)] = -1.0
+    side[free_a & (hi_a - centre < cut * width)] = 1.0
+    x = np.where(side < 0.0, lo_a, np.where(side > 0.0, hi_a, centre))
+    v = vec[:, 0]
+    steps = 0
+    for _ in range(n):  # the box's active set: a violated bound held, a wrong sign freed
+        f_idx = np.flatnonzero(free_a & (side == 0.0))
+        solved = _newton(p, x, v, f_idx, a_idx, margin_binds, scale_d)
+        if solved is None:
+            return None
+        x, mu, u, k, y = solved
+        steps += k
+        out = np.maximum(lo_a - x, x - hi_a) / width
+        out[side != 0.0] = 0.0
+        if np.any(out > 0.0):
+            i = int(np.argmax(out))
+            side[i] = -1.0 if x[i] < lo_a[i] else 1.0
+            x[i] = lo_a[i] if side[i] < 0.0 else hi_a[i]
+            continue
+        box = p.g - (mu * p.s[a_idx]) @ (y[a_idx] ** 2) - (u**2 if margin_binds else 0.0)
+        wrong = side * box / p.g_scale  # at lo the box's multiplier is +box, at hi -box
+        if np.any(wrong > 1e-9):
+            side[int(np.argmax(wrong))] = 0.0
+            continue
+        break
+    else:
+        return None
+    # a KKT point of the whole problem (every multiplier of its sign, every constraint held),
+    # a local minimum where the problem is not convex, and no worse than the centred iterate
+    if np.any(mu < 0.0):
+        return None
+    dh = p.stiffness(x)
+    phi = np.einsum("ki,ki->k", p.w, y)
+    rest = np.setdiff1d(np.arange(p.b.size), a_idx)
+    if np.any(p.s[rest] * (phi[rest] - p.b[rest]) > 0.0):
+        return None
+    eig, vec = np.linalg.eigh(dh - margin * p.eye)
+    if eig[0] < -1e-12 * scale_d or (not margin_binds and eig[0] <= 0.0):
+        return None
+    f_idx = np.flatnonzero(free_a & (side == 0.0))
+    if np.any(p.s < 0.0) and not _second_order(p, y, dh, eig, vec, mu, u, a_idx, f_idx, margin_binds):
+        return None
+    f_bar, f_star = float(p.g @ centre), float(p.g @ x)
+    slack = 1e-12 * max(abs(f_bar), 1.0)
+    if f_star > f_bar + slack:
+        return None
+    if np.all(p.s > 0.0) and f_bar - f_star > 2.0 * gap + slack:  # (convex: the gap bounds it)
+        return None
+    if np.all(p.s > 0.0):  # convex: toward the centred iterate, strictly inside
+        toward = centre - x
+    else:  # the bounds to reach are not convex: along a direction that eases every binding one
+        toward = _inward(p, y, vec[:, 0], a_idx, f_idx, margin_binds, x)
+        if toward is None:
+            return None
+    for theta in _NUDGES:
+        inner = (x + theta * toward).tolist()
+        if strictly_feasible(inner):
+            return inner, steps, max(float(p.g @ (theta * toward)), 0.0)
+    return None
+
+
+def _inward(p: _Problem, y, v, a_idx, f_idx, margin_binds: bool, x) -> np.ndarray | None:
+    """A move of the free joints [N m/rad] (as long as the largest D) along which every binding
+    constraint eases at first order, the least-norm one: s_j y_j^2 . q = |s_j y_j^2| (each
+    bound to reach: phi_j rises, and phi_j is convex, so it stays above b_j all along) and
+    v^2 . q = |v^2| (the margin: its second-order loss is outrun for small steps)."""
+    rows = [p.s[j] * y[j, f_idx] ** 2 for j in a_idx] + ([v[f_idx] ** 2] if margin_binds else [])
+    if not rows or f_idx.size == 0:
+        return None
+    a = np.array(rows)
+    rhs = np.linalg.norm(a, axis=1)
+    try:
+        q_f = a.T @ np.linalg.solve(a @ a.T, rhs)
+    except np.linalg.LinAlgError:
+        return None
+    q = np.zeros(x.size)
+    q[f_idx] = q_f
+    size = float(np.max(np.abs(q)))
+    if not (size > 0.0 and math.isfinite(size)):
+        return None
+    return q * (float(np.max(np.abs(x))) / size)
+
+
+class _Problem:
+    """The problem's data as arrays (see :func:`finish`)."""
+
+    def __init__(self, g, ws, bs, senses, h, margin: float) -> None:
+        self.g = np.array(g, float)
+        self.b = np.array(bs, float)
+        self.w = np.array(ws, float).reshape(self.b.size, self.g.size)
+        self.s = np.array(senses, float)
+        self.h = np.asarray(h, float)
+        self.margin = margin
+        self.eye = np.eye(self.g.size)
+        self.g_scale = float(np.max(np.abs(self.g))) or 1.0
+
+    def stiffness(self, x: np.ndarray) -> np.ndarray:
+        """D + H [N m/rad]."""
+        dh = self.h.copy()
+        dh.flat[:: x.size + 1] += x
+        return dh
+
+
+def _newton(p: _Problem, x0, v, f_idx, a_idx, margin_binds: bool, scale_d: float):
+    """Newton's method on the KKT system of one active set (the module docstring), from x0
+    (v: the unit null vector's estimate) with the multipliers that fit its stationarity rows
+    best: (D, mu, u, steps, y) or None where it does not converge. Python floats (n is 4:
+    several times quicker than NumPy calls on 4-element arrays)."""
+    n = x0.size
+    fl, al = f_idx.tolist(), a_idx.tolist()
+    nf, na = len(fl), len(al)
+    nu = n if margin_binds else 0
+    size = nf + na + nu
+    hl, gl, wl, bl, sl = p.h.tolist(), p.g.tolist(), p.w.tolist(), p.b.tolist(), p.s.tolist()
+    m = p.margin
+    x = x0.tolist()
+    chol = cholesky(hl, x)
+    if chol is None:
+        return None
+    inv = chol_inverse(chol)
+    ys = [[sum(r[i] * wj[i] for i in range(n)) for r in inv] for wj in wl]
+    cols = [[sl[j] * ys[j][i] ** 2 for i in fl] for j in al]
+    if margin_binds:
+        cols.append([float(v[i]) ** 2 for i in fl])
+    if nf:
+        fit = np.linalg.lstsq(np.array(cols).T, p.g[f_idx], rcond=None)[0].tolist()
+    else:
+        fit = [1.0] * len(cols)
+    mu = fit[:na]
+    sigma = math.sqrt(max(fit[-1], 0.0)) if margin_binds else 0.0
+    u = [sigma * float(c) for c in v] if margin_binds else []
+    g_scale = p.g_scale
+
+    def state(x, mu, u):
+        """The scaled KKT residual at (x, mu, u) and what its Jacobian needs; None where
+        D + H is not positive definite or the residual not finite."""
+        chol = cholesky(hl, x)
+        if chol is None:
+            return None
+        inv = chol_inverse(chol)
+        ys = [[sum(r[i] * wj[i] for i in range(n)) for r in inv] for wj in wl]
+        r = [0.0] * size
+        u_scale = scale_d * max(max(map(abs, u)), 1e-300) if margin_binds else 1.0
+        for a, i in enumerate(fl):
+            stat = gl[i] - sum(mu[c] * sl[j] * ys[j][i] ** 2 for c, j in enumerate(al))
+            if margin_binds:
+                stat -= u[i] * u[i]
+            r[a] = stat / g_scale
+        for c, j in enumerate(al):
+            r[nf + c] = sum(a * b for a, b in zip(wl[j], ys[j], strict=True)) / bl[j] - 1.0
+        if margin_binds:
+            for row in range(n):
+                hr = hl[row]
+                val = sum(hr[k] * u[k] for k in range(n)) + (x[row] - m) * u[row]
+                r[nf + na + row] = val / u_scale
+        if not all(map(math.isfinite, r)):
+            return None
+        return r, inv, ys, u_scale
+
+    try:
+        now = state(x, mu, u)
+    except OverflowError:
+        return None
+    if now is None:
+        return None
+    steps = 0
+    last = math.inf
+    for _ in range(_MAX_STEPS):
+        r, inv, ys, u_scale = now
+        size_r = max(map(abs, r))
+        if size_r <= _TOLERANCE or (size_r <= 1e2 * _TOLERANCE and size_r >= 0.5 * last):
+            return np.array(x), np.array(mu), np.array(u), steps, np.array(ys)  # (or stalled)
+        last = size_r
+        jac = [[0.0] * size for _ in range(size)]
+        for a, i in enumerate(fl):  # stationarity rows (scaled by 1/g_scale)
+            row, inv_i = jac[a], inv[i]
+            for b, k in enumerate(fl):  # d(y_ji^2)/dD_k = -2 y_ji inv_ik y_jk
+                row[b] = sum(2.0 * mu[c] * sl[j] * ys[j][i] * ys[j][k] for c, j in enumerate(al))
+                row[b] *= inv_i[k] / g_scale
+            for c, j in enumerate(al):
+                row[nf + c] = -sl[j] * ys[j][i] ** 2 / g_scale
+            if margin_binds:
+                row[nf + na + i] = -2.0 * u[i] / g_scale
+        for c, j in enumerate(al):  # d phi_j / dD_k = -y_jk^2
+            row = jac[nf + c]
+            for b, k in enumerate(fl):
+                row[b] = -(ys[j][k] ** 2) / bl[j]
+        if margin_binds:  # (D + H - m I) u: d/dD_k = e_k u_k, d/du = D + H - m I
+            for rr in range(n):
+                row, hr = jac[nf + na + rr], hl[rr]
+                for k in range(n):
+                    row[nf + na + k] = (hr[k] + ((x[rr] - m) if k == rr else 0.0)) / u_scale
+            for b, k in enumerate(fl):
+                jac[nf + na + k][b] = u[k] / u_scale
+        delta = gauss_solve(jac, [-v for v in r])
+        if delta is None:
+            return None
+        steps += 1
+        x_t = x[:]
+        for b, k in enumerate(fl):
+            x_t[k] += delta[b]
+        mu_t = [a + b for a, b in zip(mu, delta[nf : nf + na], strict=True)]
+        u_t = [a + b for a, b in zip(u, delta[nf + na :], strict=True)] if margin_binds else u
+        try:
+            trial = state(x_t, mu_t, u_t)
+        except OverflowError:
+            return None
+        if trial is None:  # a full step out of the stable set: too far off
+            return None
+        x, mu, u, now = x_t, mu_t, u_t, trial
+    return None
+
+
+def _second_order(p: _Problem, y, dh, eig, vec, mu, u, a_idx, f_idx, margin_binds: bool) -> bool:
+    """Whether the Lagrangian's Hessian is positive semi-definite on the tangent space of the
+    binding constraints (the free joints): a local minimum, not a saddle of the KKT system.
+    phi_j'' = 2 (y_j y_j^T o (D + H)^-1); lambda_min'' = 2 sum_k (v o v_k)(v o v_k)^T /
+    (lambda_min - lambda_k), the margin's multiplier |u|^2."""
+    if f_idx.size == 0:
+        return True
+    inv = np.linalg.inv(dh)
+    hess = np.zeros_like(dh)
+    for mu_j, j in zip(mu, a_idx, strict=True):
+        hess += 2.0 * mu_j * p.s[j] * np.outer(y[j], y[j]) * inv
+    rows = [y[j] ** 2 for j in a_idx]
+    if margin_binds:
+        v = vec[:, 0]
+        weight = float(u @ u)
+        for k in range(1, dh.shape[0]):
+            q = v * vec[:, k]
+            hess += 2.0 * weight * np.outer(q, q) / (eig[k] - eig[0])
+        rows.append(v**2)
+    hess = hess[np.ix_(f_idx, f_idx)]
+    _, sv, vt = np.linalg.svd(np.array(rows)[:, f_idx])
+    rank = int(np.sum(sv > 1e-12 * (sv[0] if sv.size else 1.0)))
+    z = vt[rank:].T
+    if z.shape[1] == 0:
+        return True
+    reduced = z.T @ hess @ z
+    return bool(np.linalg.eigvalsh(reduced)[0] >= -1e-9 * max(float(np.max(np.abs(hess))), 1e-300))
