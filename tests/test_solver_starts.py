@@ -32,23 +32,32 @@ def full():
     return Planner(Exoskeleton.default().arm("right"))
 
 
+def _band_point(full, rng, stiffness):
+    """(prepared point, band target, w) of a band plan at a random pose, its anchor about 0.3 m
+    from the hand, its stiffness from ``stiffness()`` [N/m]; None where the planner refuses the
+    pose, a joint is clamped or the stiffest plan is unstable."""
+    q = random_q(full.arm, rng)
+    hand = full.arm.kinematics(q).position
+    band = BandTarget(hand + rng.normal(size=3) * 0.3, stiffness())
+    try:
+        p = full.prepare(q, None, band, "full")
+    except Exception:  # noqa: BLE001 - a pose the planner refuses: draw another
+        return None
+    if p.clamp or not is_stable(p.d_hi, p.coupling):
+        return None
+    return p, band, acting(p.band_direction @ p.jacobian, p.jacobian)
+
+
 def _smooth_problems(full, count: int, seed: int):
     """(terms, problem, beta) of smooth band plans from previous all at 0 kPa (the convex case:
     the preferred point too soft) at random poses."""
     rng = np.random.default_rng(seed)
-    arm = full.arm
     out = []
     while len(out) < count:
-        q = random_q(arm, rng)
-        hand = arm.kinematics(q).position
-        band = BandTarget(hand + rng.normal(size=3) * 0.3, float(10 ** rng.uniform(1.0, 3.0)))
-        try:
-            p = full.prepare(q, None, band, "full")
-        except Exception:  # noqa: BLE001 - a pose the planner refuses: draw another
+        drawn = _band_point(full, rng, lambda: float(10 ** rng.uniform(1.0, 3.0)))
+        if drawn is None:
             continue
-        if p.clamp or not is_stable(p.d_hi, p.coupling):
-            continue
-        w = acting(p.band_direction @ p.jacobian, p.jacobian)
+        p, band, w = drawn
         b = 1.0 / band.stiffness
         if not compliance_only(p.d_hi, p.coupling, w) < b:
             continue  # stiffer than the stiffest plan: no solve
@@ -169,6 +178,22 @@ def test_the_plain_float_barrier_along_one_direction_equals_the_general_one(full
     assert compared >= 60 and binds >= 10, (compared, binds)
 
 
+def _bounds_problems(full, count: int, seed: int):
+    """Stiffness lower bounds along 1-6 directions (the first along the band) at the smooth
+    problems' poses, each with the margin 0, a half and 0.9 of the stiffest plan's:
+    (terms, problem, beta, ws, bs, margin, the barrier's keyword arguments)."""
+    rng = np.random.default_rng(seed)
+    for terms, pr, beta in _smooth_problems(full, count, seed):
+        ws = np.vstack([pr.w] + [pr.w + rng.normal(size=4) * np.abs(pr.w).max() for _ in range(5)])
+        ws = ws[: 1 + int(rng.integers(6))]
+        bs = np.array([compliance_only(pr.hi, pr.h, w) for w in ws]) * rng.uniform(1.05, 4.0, len(ws))
+        top = float(np.linalg.eigvalsh(pr.h + np.diag(pr.hi))[0])
+        for margin in (0.0, 0.5 * top, 0.9 * top):
+            if is_stable(pr.hi, pr.h, margin):
+                kw = {"lo": pr.lo, "hi": pr.hi, "h": pr.h, "margin": margin, "start": pr.hi}
+                yield terms, pr, beta, ws, bs, margin, kw
+
+
 def test_the_plain_float_barrier_with_several_bounds_equals_the_general_one(full):
     """barrier.solve_bounds (floats; min_stiffness's solver) against barrier.solve with
     AtLeastAlong, 1-6 bounds, both objectives (total pressure; smooth's separable quadratic),
@@ -176,53 +201,44 @@ def test_the_plain_float_barrier_with_several_bounds_equals_the_general_one(full
     from exoserve.planning import barrier
     from exoserve.planning.problem import total_pressure
 
-    rng = np.random.default_rng(33)
     compared = binds = 0
-    for terms, pr, beta in _smooth_problems(full, 24, 33):
-        ws = np.vstack([pr.w] + [pr.w + rng.normal(size=4) * np.abs(pr.w).max() for _ in range(5)])
-        ws = ws[: 1 + int(rng.integers(6))]
-        bs = np.array([compliance_only(pr.hi, pr.h, w) for w in ws]) * rng.uniform(1.05, 4.0, len(ws))
-        top = float(np.linalg.eigvalsh(pr.h + np.diag(pr.hi))[0])
-        for margin in (0.0, 0.5 * top, 0.9 * top):
-            if not is_stable(pr.hi, pr.h, margin):
-                continue
-            kw = {"lo": pr.lo, "hi": pr.hi, "h": pr.h, "margin": margin, "start": pr.hi}
-            for smooth in (False, True):
-                scale = float(beta @ pr.hi)
-                if smooth:
-                    cc, t, br = terms.cc, terms.t, terms.beta_rho
-                    q_scale = max(float(cc @ (pr.hi - pr.lo) ** 2), 1e-12)
+    for terms, pr, beta, ws, bs, margin, kw in _bounds_problems(full, 24, 33):
+        for smooth in (False, True):
+            scale = float(beta @ pr.hi)
+            if smooth:
+                cc, t, br = terms.cc, terms.t, terms.beta_rho
+                q_scale = max(float(cc @ (pr.hi - pr.lo) ** 2), 1e-12)
 
-                    def value(d, cc=cc, t=t, br=br, q_scale=q_scale):
-                        e = d - t
-                        grad = (2.0 * cc * e + br) / q_scale
-                        return (
-                            (float(cc @ (e * e)) + float(br @ d)) / q_scale,
-                            grad,
-                            np.diag(2.0 * cc / q_scale),
-                        )
+                def value(d, cc=cc, t=t, br=br, q_scale=q_scale):
+                    e = d - t
+                    grad = (2.0 * cc * e + br) / q_scale
+                    return (
+                        (float(cc @ (e * e)) + float(br @ d)) / q_scale,
+                        grad,
+                        np.diag(2.0 * cc / q_scale),
+                    )
 
-                    ours = barrier.solve_bounds(list(br), (list(cc), list(t), q_scale), ws, bs, **kw)
-                    general = barrier.solve(
-                        value, AtLeastAlong(pr.h, ws, bs), pr.lo, pr.hi, h=pr.h, margin=margin, start=pr.hi
-                    )
-                else:
-                    ours = barrier.solve_bounds(list(beta / scale), None, ws, bs, **kw)
-                    general = barrier.solve(
-                        total_pressure(beta, scale),
-                        AtLeastAlong(pr.h, ws, bs),
-                        pr.lo,
-                        pr.hi,
-                        h=pr.h,
-                        margin=margin,
-                        start=pr.hi,
-                    )
-                assert ours.converged == general.converged
-                np.testing.assert_allclose(ours.d, general.d, rtol=1e-6, atol=1e-9)
-                for w, b in zip(ws, bs, strict=True):  # every bound met
-                    assert compliance_only(ours.d, pr.h, w) <= b * (1.0 + 1e-9)
-                compared += 1
-                binds += margin > 0.0 and not is_stable(ours.d, pr.h, margin * 1.001)
+                ours = barrier.solve_bounds(list(br), (list(cc), list(t), q_scale), ws, bs, **kw)
+                general = barrier.solve(
+                    value, AtLeastAlong(pr.h, ws, bs), pr.lo, pr.hi, h=pr.h, margin=margin, start=pr.hi
+                )
+            else:
+                ours = barrier.solve_bounds(list(beta / scale), None, ws, bs, **kw)
+                general = barrier.solve(
+                    total_pressure(beta, scale),
+                    AtLeastAlong(pr.h, ws, bs),
+                    pr.lo,
+                    pr.hi,
+                    h=pr.h,
+                    margin=margin,
+                    start=pr.hi,
+                )
+            assert ours.converged == general.converged
+            np.testing.assert_allclose(ours.d, general.d, rtol=1e-6, atol=1e-9)
+            for w, b in zip(ws, bs, strict=True):  # every bound met
+                assert compliance_only(ours.d, pr.h, w) <= b * (1.0 + 1e-9)
+            compared += 1
+            binds += margin > 0.0 and not is_stable(ours.d, pr.h, margin * 1.001)
     assert compared >= 60 and binds >= 5, (compared, binds)
 
 
@@ -338,3 +354,91 @@ def test_a_convex_smooth_start_that_stands_still_or_creeps_is_given_up_and_the_n
     assert compliance_only(d, x["h"], x["w"]) == pytest.approx(x["b"], rel=1e-8)
     assert np.all(d >= x["lo"] * (1 - 1e-12)) and np.all(d <= x["hi"] * (1 + 1e-12))
     assert is_stable(d, x["h"], 0.2)
+
+
+def _margin_problems(full, count: int, seed: int):
+    """(beta, w, h, b, lo, hi, margin, soft, cheap) of random band plans where the stability
+    margin binds as in direction._least_pressure_with_margin: the least-pressure plan that keeps
+    the margin (barrier.solve_along) is stiffer than the target, the softest plan with the margin
+    softer, so the target is planned on the margin (stability_margin.least_pressure_reaching)."""
+    from exoserve.planning import barrier, stability_margin
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(4000):
+        if len(out) >= count:
+            break
+        drawn = _band_point(full, rng, lambda: 100.0)
+        if drawn is None:
+            continue
+        p, _, w = drawn
+        h, lo, hi = p.coupling, p.d_lo, p.d_hi
+        top = float(np.linalg.eigvalsh(h + np.diag(hi))[0])  # the margin at the stiffest plan
+        margin = top * float(rng.uniform(0.3, 0.95))
+        if is_stable(lo, h, margin):
+            continue  # the margin does not bind anywhere in the box
+        soft = stability_margin.softest_with_margin(w, h, lo, hi, margin)
+        phi_hi = compliance_only(hi, h, w)
+        b = phi_hi + float(rng.uniform(0.05, 0.95)) * (soft.value - phi_hi)
+        along = barrier.solve_along(p.beta, w, h, b=b, lo=lo, hi=hi, margin=margin, start=hi)
+        if not (along.converged and compliance_only(along.d, h, w) < b * (1.0 - 1e-6)):
+            continue  # the least-pressure plan with the margin reaches the target: no reaching
+        out.append((p.beta, w, h, b, lo, hi, margin, soft.d, along.d))
+    return out
+
+
+def test_the_finish_of_the_reaching_barrier_lands_on_its_optimum_or_a_cheaper_one(full, monkeypatch):
+    """least_pressure_reaching (not convex) with the active-set Newton finish against its barrier
+    alone (the finish off): the same local optimum, or one that costs less pressure, never more;
+    on phi = b and strictly inside the margin; converged both ways; fewer Newton steps in all
+    (the barrier took 60 steps a centring without converging on some plans, 300 in all)."""
+    from exoserve.planning import stability_margin
+
+    problems = _margin_problems(full, 30, 35)
+    assert len(problems) >= 20, len(problems)
+    same = steps_on = steps_off = 0
+    for beta, w, h, b, lo, hi, margin, soft, cheap in problems:
+        kw = {"lo": lo, "hi": hi, "margin": margin, "soft": soft, "cheap": cheap}
+        monkeypatch.setattr(stability_margin, "_FINISH_GAP", 0.0)
+        off = stability_margin.least_pressure_reaching(beta, w, h, b, **kw)
+        monkeypatch.setattr(stability_margin, "_FINISH_GAP", 1e-2)
+        on = stability_margin.least_pressure_reaching(beta, w, h, b, **kw)
+        assert on.converged and off.converged
+        assert float(beta @ on.d) <= float(beta @ off.d) * (1.0 + 1e-12)
+        assert is_stable(on.d, h, margin)
+        assert compliance_only(on.d, h, w) == pytest.approx(b, rel=1e-9)
+        assert np.all(on.d >= lo) and np.all(on.d <= hi)
+        same += float(np.max(np.abs(on.d - off.d))) <= 1e-6
+        steps_on += on.iterations
+        steps_off += off.iterations
+    assert same >= 0.9 * len(problems), (same, len(problems))
+    assert steps_on < 0.9 * steps_off, (steps_on, steps_off)
+
+
+def test_the_finish_of_the_convex_barrier_changes_the_work_not_the_answer(full, monkeypatch):
+    """barrier.solve_bounds with a linear objective (solve_along; min_stiffness's 1-6 bounds),
+    with the active-set Newton finish and its first t at 10x against the barrier alone from 1x:
+    the same plans (convex: one optimum), every bound met and the margin kept strictly, and
+    fewer Newton steps in all."""
+    from exoserve.planning import barrier
+
+    compared = steps_on = steps_off = binds = 0
+    for _, pr, beta, ws, bs, margin, kw in _bounds_problems(full, 24, 37):
+        linear = list(beta / float(beta @ pr.hi))
+        monkeypatch.setattr(barrier, "_FINISH_GAP", 0.0)
+        monkeypatch.setattr(barrier, "_T0", 1.0)
+        off = barrier.solve_bounds(linear, None, ws, bs, **kw)
+        monkeypatch.setattr(barrier, "_FINISH_GAP", 1e-2)
+        monkeypatch.setattr(barrier, "_T0", 10.0)
+        on = barrier.solve_bounds(linear, None, ws, bs, **kw)
+        assert on.converged and off.converged
+        np.testing.assert_allclose(on.d, off.d, rtol=1e-7, atol=1e-9)
+        assert is_stable(on.d, pr.h, margin)
+        for w, b in zip(ws, bs, strict=True):  # (met as the barrier computes it: to rounding here)
+            assert compliance_only(on.d, pr.h, w) <= b * (1.0 + 1e-12)
+        compared += 1
+        binds += margin > 0.0 and not is_stable(on.d, pr.h, margin * 1.001)
+        steps_on += on.iterations
+        steps_off += off.iterations
+    assert compared >= 40 and binds >= 5, (compared, binds)
+    assert steps_on < 0.8 * steps_off, (steps_on, steps_off)

@@ -55,9 +55,9 @@ _MAX_OUTER = 40
 _FINISH_GAP = 1e-2
 # ... and its first t, times n_terms / |objective| at the start (a gap bound of a tenth of the
 # objective): the first centring from t x 1 went out toward the analytic centre and back. The
-# problem is convex, so this changes the work, not the answer (110 plans where the margin binds:
-# the same plans to 3.4e-9 N m/rad, 60 % of the Newton steps with the finish). Not for smooth's
-# quadratic objective, whose start is its own (least_change's solves)
+# problem is convex, so this changes the work, not the answer (546 plans that reached it,
+# of 45,000 random band and direction plans: the same plans to 2.3e-8 N m/rad, 62 % of the
+# Newton steps with the finish). Not for smooth's quadratic objective (least_change's solves)
 _T0 = 10.0
 
 
@@ -395,7 +395,18 @@ def solve_bounds(
         if quadratic is None and gap <= _FINISH_GAP * max(1.0, abs(obj(d))):
             # the binding constraints are plain: the active-set Newton finish (kkt_polish)
             done = kkt_polish.finish(
-                linear, wls, b_l, [1.0] * len(b_l), h, lol, hil, margin, d, free, gap, inside
+                linear,
+                wls,
+                b_l,
+                [1.0] * len(b_l),
+                h=h,
+                lo=lol,
+                hi=hil,
+                margin=margin,
+                d=d,
+                free=free,
+                gap=gap,
+                strictly_feasible=inside,
             )
             if done is not None:  # (its gap: the answer's objective above the optimum found)
                 return BarrierSolution(np.array(done[0]), True, steps + done[1], done[2])

@@ -65,6 +65,7 @@ def finish(
     ws: Sequence[Sequence[float]],
     bs: Sequence[float],
     senses: Sequence[float],
+    *,
     h: np.ndarray,
     lo: Sequence[float],
     hi: Sequence[float],
@@ -87,7 +88,7 @@ def finish(
     if not (gap > 0.0 and math.isfinite(gap)):
         return None
     n = len(d)
-    p = _Problem(g, ws, bs, senses, h, margin)
+    p = _Problem(g, ws, bs, senses, h=h, margin=margin)
     centre = np.array(d, float)
     lo_a, hi_a = np.array(lo, float), np.array(hi, float)
     free_a = np.array(free, bool)
@@ -112,7 +113,7 @@ def finish(
     steps = 0
     for _ in range(n):  # the box's active set: a violated bound held, a wrong sign freed
         f_idx = np.flatnonzero(free_a & (side == 0.0))
-        solved = _newton(p, x, v, f_idx, a_idx, margin_binds, scale_d)
+        solved = _newton(p, x, v, f_idx=f_idx, a_idx=a_idx, margin_binds=margin_binds, scale_d=scale_d)
         if solved is None:
             return None
         x, mu, u, k, y = solved
@@ -145,7 +146,9 @@ def finish(
     if eig[0] < -1e-12 * scale_d or (not margin_binds and eig[0] <= 0.0):
         return None
     f_idx = np.flatnonzero(free_a & (side == 0.0))
-    if np.any(p.s < 0.0) and not _second_order(p, y, dh, eig, vec, mu, u, a_idx, f_idx, margin_binds):
+    if np.any(p.s < 0.0) and not _second_order(
+        p, y, dh, eig=eig, vec=vec, mu=mu, u=u, a_idx=a_idx, f_idx=f_idx, margin_binds=margin_binds
+    ):
         return None
     f_bar, f_star = float(p.g @ centre), float(p.g @ x)
     slack = 1e-12 * max(abs(f_bar), 1.0)
@@ -156,7 +159,7 @@ def finish(
     if np.all(p.s > 0.0):  # convex: toward the centred iterate, strictly inside
         toward = centre - x
     else:  # the bounds to reach are not convex: along a direction that eases every binding one
-        toward = _inward(p, y, vec[:, 0], a_idx, f_idx, margin_binds, x)
+        toward = _inward(p, y, vec[:, 0], a_idx=a_idx, f_idx=f_idx, margin_binds=margin_binds, x=x)
         if toward is None:
             return None
     for theta in _NUDGES:
@@ -166,7 +169,7 @@ def finish(
     return None
 
 
-def _inward(p: _Problem, y, v, a_idx, f_idx, margin_binds: bool, x) -> np.ndarray | None:
+def _inward(p: _Problem, y, v, *, a_idx, f_idx, margin_binds: bool, x) -> np.ndarray | None:
     """A move of the free joints [N m/rad] (as long as the largest D) along which every binding
     constraint eases at first order, the least-norm one: s_j y_j^2 . q = |s_j y_j^2| (each
     bound to reach: phi_j rises, and phi_j is convex, so it stays above b_j all along) and
@@ -191,7 +194,7 @@ def _inward(p: _Problem, y, v, a_idx, f_idx, margin_binds: bool, x) -> np.ndarra
 class _Problem:
     """The problem's data as arrays (see :func:`finish`)."""
 
-    def __init__(self, g, ws, bs, senses, h, margin: float) -> None:
+    def __init__(self, g, ws, bs, senses, *, h, margin: float) -> None:
         self.g = np.array(g, float)
         self.b = np.array(bs, float)
         self.w = np.array(ws, float).reshape(self.b.size, self.g.size)
@@ -208,7 +211,7 @@ class _Problem:
         return dh
 
 
-def _newton(p: _Problem, x0, v, f_idx, a_idx, margin_binds: bool, scale_d: float):
+def _newton(p: _Problem, x0, v, *, f_idx, a_idx, margin_binds: bool, scale_d: float):
     """Newton's method on the KKT system of one active set (the module docstring), from x0
     (v: the unit null vector's estimate) with the multipliers that fit its stationarity rows
     best: (D, mu, u, steps, y) or None where it does not converge. Python floats (n is 4:
@@ -318,7 +321,7 @@ def _newton(p: _Problem, x0, v, f_idx, a_idx, margin_binds: bool, scale_d: float
     return None
 
 
-def _second_order(p: _Problem, y, dh, eig, vec, mu, u, a_idx, f_idx, margin_binds: bool) -> bool:
+def _second_order(p: _Problem, y, dh, *, eig, vec, mu, u, a_idx, f_idx, margin_binds: bool) -> bool:
     """Whether the Lagrangian's Hessian is positive semi-definite on the tangent space of the
     binding constraints (the free joints): a local minimum, not a saddle of the KKT system.
     phi_j'' = 2 (y_j y_j^T o (D + H)^-1); lambda_min'' = 2 sum_k (v o v_k)(v o v_k)^T /

@@ -414,7 +414,19 @@ def least_pressure_reaching(
             break
         if n_terms / t <= _FINISH_GAP * max(1.0, obj(d)):  # the binding constraints are plain
             done = kkt_polish.finish(
-                g_obj, [wl], [b], [-1.0], h, lol, hil, margin, d, free, n_terms / t, keeps_margin, True
+                g_obj,
+                [wl],
+                [b],
+                [-1.0],
+                h=h,
+                lo=lol,
+                hi=hil,
+                margin=margin,
+                d=d,
+                free=free,
+                gap=n_terms / t,
+                strictly_feasible=keeps_margin,
+                binding=True,
             )
             if done is not None:
                 d, converged = done[0], True
