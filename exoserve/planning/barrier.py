@@ -53,6 +53,7 @@ _MAX_OUTER = 40
 # objective) on, each centring is followed by the active-set Newton finish
 # (:mod:`exoserve.planning.kkt_polish`); where that fails, the barrier goes on as before
 _FINISH_GAP = 1e-2
+_FINISH_TRIES = 2  # ... at most this many times (as in stability_margin)
 # ... and its first t, times n_terms / |objective| at the start (a gap bound of a tenth of the
 # objective): the first centring from t x 1 went out toward the analytic centre and back. The
 # problem is convex, so this changes the work, not the answer (546 plans that reached it,
@@ -341,7 +342,7 @@ def solve_bounds(
     if current is None:
         return BarrierSolution(np.array(d), False, 0, math.inf)
     t = (_T0 if quadratic is None else 1.0) * max(1.0, n_terms / max(abs(obj(d)), 1e-12))
-    steps = 0
+    steps = tries = 0
     gap = n_terms / t
 
     def check() -> None:
@@ -392,8 +393,9 @@ def solve_bounds(
         gap = n_terms / t
         if gap <= tolerance * max(1.0, abs(obj(d))):
             return BarrierSolution(np.array(d), True, steps, gap)
-        if quadratic is None and gap <= _FINISH_GAP * max(1.0, abs(obj(d))):
-            # the binding constraints are plain: the active-set Newton finish (kkt_polish)
+        finish = quadratic is None and tries < _FINISH_TRIES
+        if finish and gap <= _FINISH_GAP * max(1.0, abs(obj(d))):
+            tries += 1  # the binding constraints are plain: the active-set Newton finish
             done = kkt_polish.finish(
                 linear,
                 wls,

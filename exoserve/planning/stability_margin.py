@@ -39,6 +39,10 @@ _MAX_NEWTON = 60  # most Newton steps of one centring of the barrier method
 # times larger the barrier's path ended in another local optimum in 4 of 211 plans where the
 # margin binds, 2 of them costlier (this problem is not convex)
 _FINISH_GAP = 1e-2
+# ... at most this many times: where it fails twice, the KKT system is degenerate for it (a
+# double smallest eigenvalue, a bound that binds without a multiplier), and each try costs
+# about ten Newton steps of the barrier
+_FINISH_TRIES = 2
 
 
 # -- the softest plan with the stability margin -------------------------------------------------
@@ -371,6 +375,7 @@ def least_pressure_reaching(
     t = max(1.0, n_terms / max(obj(d), 1e-12))
     steps = 0
     converged = False
+    tries = 0
     for _ in range(40):
         current = t * obj(d) + barrier_value(d)
         for _ in range(_MAX_NEWTON):
@@ -412,7 +417,8 @@ def least_pressure_reaching(
         if n_terms / t <= 1e-10 * max(1.0, obj(d)):
             converged = True
             break
-        if n_terms / t <= _FINISH_GAP * max(1.0, obj(d)):  # the binding constraints are plain
+        if tries < _FINISH_TRIES and n_terms / t <= _FINISH_GAP * max(1.0, obj(d)):
+            tries += 1  # (the binding constraints are plain by now)
             done = kkt_polish.finish(
                 g_obj,
                 [wl],
