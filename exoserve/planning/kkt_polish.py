@@ -56,6 +56,9 @@ import numpy as np
 from exoserve.planning.small_linalg import chol_inverse, cholesky, gauss_solve
 
 _MAX_STEPS = 8  # Newton steps of one active set (quadratic from a centred start: 2-5 are used)
+# ... given up after this many where the residual is still above this: from a centred start
+# Newton's method is quadratic (below 1e-8 by then where it converges)
+_QUADRATIC_BY, _QUADRATIC_LEFT = 4, 1e-4
 _TOLERANCE = 1e-12  # the KKT residuals, each relative to its own scale
 _NUDGES = (1e-12, 1e-10, 1e-8, 1e-6, 1e-4, 1e-2)  # fractions of the way to the centred iterate
 
@@ -280,6 +283,8 @@ def _newton(p: _Problem, x0, v, *, f_idx, a_idx, margin_binds: bool, scale_d: fl
         size_r = max(map(abs, r))
         if size_r <= _TOLERANCE or (size_r <= 1e2 * _TOLERANCE and size_r >= 0.5 * last):
             return np.array(x), np.array(mu), np.array(u), steps, np.array(ys)  # (or stalled)
+        if steps >= _QUADRATIC_BY and size_r > _QUADRATIC_LEFT:
+            return None  # not converging quadratically: the active set or the start is off
         last = size_r
         jac = [[0.0] * size for _ in range(size)]
         for a, i in enumerate(fl):  # stationarity rows (scaled by 1/g_scale)
