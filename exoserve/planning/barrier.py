@@ -57,7 +57,7 @@ _FINISH_TRIES = 2  # ... at most this many times (as in stability_margin)
 # ... and its first t, times n_terms / |objective| at the start (a gap bound of a tenth of the
 # objective): the first centring from t x 1 went out toward the analytic centre and back. The
 # problem is convex, so this changes the work, not the answer (546 plans that reached it,
-# of 45,000 random band and direction plans: the same plans to 2.3e-8 N m/rad, 62 % of the
+# of 45,000 random band and direction plans: the same plans to 2.3e-8 N m/rad, 63 % of the
 # Newton steps with the finish). Not for smooth's quadratic objective (least_change's solves)
 _T0 = 10.0
 
