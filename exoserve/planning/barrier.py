@@ -29,6 +29,7 @@ from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.linalg.lapack import dpotrs as _potrs
 
 from exoserve import deadline
+from exoserve.planning import kkt_polish
 from exoserve.planning.small_linalg import box_room, chol_inverse, chol_solve, cholesky, floats, gauss_solve
 
 # (value, gradient, Hessian) of a smooth function of D.
@@ -48,6 +49,17 @@ class Batched:
 
 _MAX_NEWTON = 60
 _MAX_OUTER = 40
+# solve_bounds with a linear objective: from a gap bound this small (relative to the
+# objective) on, each centring is followed by the active-set Newton finish
+# (:mod:`exoserve.planning.kkt_polish`); where that fails, the barrier goes on as before
+_FINISH_GAP = 1e-2
+_FINISH_TRIES = 2  # ... at most this many times (as in stability_margin)
+# ... and its first t, times n_terms / |objective| at the start (a gap bound of a tenth of the
+# objective): the first centring from t x 1 went out toward the analytic centre and back. The
+# problem is convex, so this changes the work, not the answer (546 plans that reached it,
+# of 45,000 random band and direction plans: the same plans to 2.3e-8 N m/rad, 63 % of the
+# Newton steps with the finish). Not for smooth's quadratic objective (least_change's solves)
+_T0 = 10.0
 
 
 class BarrierSolution(NamedTuple):
@@ -322,11 +334,15 @@ def solve_bounds(
             hess[i][i] += 1.0 / (below * below) + 1.0 / (above * above)
         return value, grad, hess
 
+    def inside(x: list[float]) -> bool:
+        """Strictly inside every constraint (the barrier's own domain)."""
+        return terms(x, full=False) is not None
+
     current = terms(d)
     if current is None:
         return BarrierSolution(np.array(d), False, 0, math.inf)
-    t = max(1.0, n_terms / max(abs(obj(d)), 1e-12))
-    steps = 0
+    t = (_T0 if quadratic is None else 1.0) * max(1.0, n_terms / max(abs(obj(d)), 1e-12))
+    steps = tries = 0
     gap = n_terms / t
 
     def check() -> None:
@@ -377,5 +393,24 @@ def solve_bounds(
         gap = n_terms / t
         if gap <= tolerance * max(1.0, abs(obj(d))):
             return BarrierSolution(np.array(d), True, steps, gap)
+        finish = quadratic is None and tries < _FINISH_TRIES
+        if finish and gap <= _FINISH_GAP * max(1.0, abs(obj(d))):
+            tries += 1  # the binding constraints are plain: the active-set Newton finish
+            done = kkt_polish.finish(
+                linear,
+                wls,
+                b_l,
+                [1.0] * len(b_l),
+                h=h,
+                lo=lol,
+                hi=hil,
+                margin=margin,
+                d=d,
+                free=free,
+                gap=gap,
+                strictly_feasible=inside,
+            )
+            if done is not None:  # (its gap: the answer's objective above the optimum found)
+                return BarrierSolution(np.array(done[0]), True, steps + done[1], done[2])
         t *= 100.0
     return BarrierSolution(np.array(d), False, steps, gap)

@@ -19,6 +19,7 @@ import math
 import numpy as np
 
 from exoserve import deadline
+from exoserve.planning import kkt_polish
 from exoserve.planning.least_pressure_coupled import KKT_TOLERANCE, DirectionSolution
 from exoserve.planning.small_linalg import (
     box_room,
@@ -32,6 +33,16 @@ from exoserve.planning.small_linalg import (
 from exoserve.stiffness.joint_space import compliance_only, is_stable
 
 _MAX_NEWTON = 60  # most Newton steps of one centring of the barrier method
+# least_pressure_reaching: from a gap bound this small (relative to the objective) on, each
+# centring is followed by the active-set Newton finish (:mod:`exoserve.planning.kkt_polish`);
+# where that fails, the barrier goes on as before. Its first t is left as it was: from a t 5-20
+# times larger the barrier's path ended in another local optimum in 4 of 211 plans where the
+# margin binds, 2 of them costlier (this problem is not convex)
+_FINISH_GAP = 1e-2
+# ... at most this many times: where it fails twice, the KKT system is degenerate for it (a
+# double smallest eigenvalue, a bound that binds without a multiplier), and each try costs
+# about ten Newton steps of the barrier
+_FINISH_TRIES = 2
 
 
 # -- the softest plan with the stability margin -------------------------------------------------
@@ -350,6 +361,11 @@ def least_pressure_reaching(
             hess[i][i] += 1.0 / (below * below) + 1.0 / (above * above)
         return grad, hess
 
+    def keeps_margin(d: list[float]) -> bool:
+        """In the box, strictly inside the margin (the answer's own test), phi >= b."""
+        inside = all(v <= x <= u for x, v, u in zip(d, lol, hil, strict=True))
+        return inside and cholesky(h_margin, d) is not None and phi_factor(d, hl, wl)[0] >= b
+
     value0 = barrier_value(start)
     if value0 == math.inf:
         seg = np.array(_toward(soft, cheap, h, w, b))
@@ -359,6 +375,7 @@ def least_pressure_reaching(
     t = max(1.0, n_terms / max(obj(d), 1e-12))
     steps = 0
     converged = False
+    tries = 0
     for _ in range(40):
         current = t * obj(d) + barrier_value(d)
         for _ in range(_MAX_NEWTON):
@@ -400,6 +417,27 @@ def least_pressure_reaching(
         if n_terms / t <= 1e-10 * max(1.0, obj(d)):
             converged = True
             break
+        if tries < _FINISH_TRIES and n_terms / t <= _FINISH_GAP * max(1.0, obj(d)):
+            tries += 1  # (the binding constraints are plain by now)
+            done = kkt_polish.finish(
+                g_obj,
+                [wl],
+                [b],
+                [-1.0],
+                h=h,
+                lo=lol,
+                hi=hil,
+                margin=margin,
+                d=d,
+                free=free,
+                gap=n_terms / t,
+                strictly_feasible=keeps_margin,
+                binding=True,
+            )
+            if done is not None:
+                d, converged = done[0], True
+                steps += done[1]
+                break
         t *= 50.0
     out = np.array(_toward(d, cheap, h, w, b))
     return DirectionSolution(out, float(beta @ out), converged, steps)
