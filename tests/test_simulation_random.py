@@ -107,10 +107,11 @@ def _turn(t: np.ndarray, velocity: np.ndarray) -> float:
 def test_the_followed_intent_turns_back_where_the_wearer_does_not_where_the_clock_says(factor):
     # the scene's intended motion 15 % off the wearer's speed: indexed by the clock it turned
     # back stretch / v * (1 - 1 / factor) from the wearer (here 80-120 ms), its ramps fed
-    # forward mid-cruise; indexed by the wearer's progress, within a frame or two of the turn
+    # forward mid-cruise; indexed by the wearer's progress (estimated from the device's hand, or
+    # the wearer's hand as a tracker on it sees it), within a frame or two of the turn
     data = load_config().model_dump()
     runs = {}
-    for index in ("clock", "progress"):
+    for index in ("clock", "progress", "tracked"):
         data["controller"]["intent_index"] = index
         sim = Simulator(parse_config(data, "scene"))
         sc = scenarios(load_scene_file(), sim.arm, sim.config, sim.user.stiffness, [0.3])[0]
@@ -122,10 +123,30 @@ def test_the_followed_intent_turns_back_where_the_wearer_does_not_where_the_cloc
         runs[index] = (summarize(trace), abs(_turn(t, v) - _turn(*_user_velocity(sc, t))))
     frame = 1.0 / sim.frame_rate
     assert runs["clock"][1] > 6 * frame
-    assert runs["progress"][1] < 2 * frame
-    clock, progress = runs["clock"][0], runs["progress"][0]
-    assert progress.rms_error_swing_percent < 0.7 * clock.rms_error_swing_percent
-    assert progress.injected_energy_j <= INJECTING
+    clock = runs["clock"][0]
+    for index in ("progress", "tracked"):
+        followed, turn = runs[index]
+        assert turn < 2 * frame, index
+        assert followed.rms_error_swing_percent < 0.7 * clock.rms_error_swing_percent, index
+        assert followed.injected_energy_j <= INJECTING, index
+
+
+def test_the_tracked_intent_follows_the_wearer_where_the_device_trails_far_behind():
+    # gymnastics point 1 (near-singular, saturated): the device's hand trails the wearer's by
+    # about 10 mm, so the progress estimated from it (the band's pull over the coupling) turns
+    # the intent back some 30 ms late; the wearer's hand, tracked, gives the path's own timing
+    # (the scene's intended motion is the wearer's: the clock is exact here)
+    data = load_config().model_dump()
+    rms = {}
+    for index in ("clock", "progress", "tracked"):
+        data["controller"]["intent_index"] = index
+        sim = Simulator(parse_config(data, "scene"))
+        sc = scenarios(
+            load_scene_file("band_stretch_point1"), sim.arm, sim.config, sim.user.stiffness, [0.1]
+        )[0]
+        rms[index] = summarize(sim.run(sc, "render")).rms_error_swing_percent
+    assert rms["tracked"] < 1.2 * rms["clock"]
+    assert rms["progress"] > 1.3 * rms["clock"]
 
 
 def _user_velocity(sc, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -135,7 +135,8 @@ class ControllerConfig(_Strict):
     # predict looks ahead by this fraction of (valve time constant + sensor delay + half a frame)
     predict_lookahead: float = Field(0.25, ge=0, le=4.0, allow_inf_nan=False)
     # render's intended motion indexed by the clock or by the wearer's progress along the stretch
-    intent_index: Literal["clock", "progress"] = "progress"
+    # (tracked: read from the wearer's own hand; progress: estimated from the device's)
+    intent_index: Literal["clock", "progress", "tracked"] = "tracked"
     # progress: a leg's time locks to the clock where the hand's speed falls below this fraction
     # of the intended motion's [1]
     intent_lock_speed: float = Field(0.5, gt=0, lt=1.0, allow_inf_nan=False)

@@ -213,12 +213,19 @@ class Render(Controller):
     def observer(self) -> PassivityObserver:
         return self.state.observer
 
-    def frame_input(self, q: np.ndarray, t: float, injected: float | None) -> Frame:
+    def frame_input(
+        self, q: np.ndarray, t: float, injected: float | None, wearer_hand: np.ndarray | None = None
+    ) -> Frame:
         """The frame a client sends the session: the sensed q [rad] at t [s], the intended hand
         motion at the frame's middle (where the plan is aimed), the injected energy [J]."""
         aim = t + MEAN_OVER_FRAME * 0.5 * self.frame + (1 - MEAN_OVER_FRAME) * self.frame
-        if isinstance(self.intent, FollowedPath):  # by the wearer's progress: the sensed hand's
-            x = self.planner.arm.chain.position(np.asarray(q, float))
+        if isinstance(self.intent, FollowedPath):  # by the wearer's progress
+            if self.intent.tracked:  # the wearer's own hand, as a VR tracker on it sees it
+                if wearer_hand is None:
+                    raise ValueError("a tracked intent needs the wearer's hand [m] each frame")
+                x = np.asarray(wearer_hand, float)
+            else:  # the device's hand, from the sensed angles
+                x = self.planner.arm.chain.position(np.asarray(q, float))
             _, v_then, a_then = self.intent(aim, x, t - self.sensor_delay)
         else:
             _, v_then, a_then = self.intent(aim)
@@ -226,9 +233,16 @@ class Render(Controller):
         return Frame(float(t), np.asarray(q, float).copy(), None, intent, injected)
 
     def command(
-        self, q: np.ndarray, v: np.ndarray, t: float = 0.0, injected: float | None = None
+        self,
+        q: np.ndarray,
+        v: np.ndarray,
+        t: float = 0.0,
+        injected: float | None = None,
+        wearer_hand: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        frame = self.frame_input(q, t, injected)
+        """As :meth:`Controller.command`; ``wearer_hand`` [m]: the wearer's hand sensed with
+        the pose (a tracked intent's input, ``[controller] intent_index = "tracked"``)."""
+        frame = self.frame_input(q, t, injected, wearer_hand)
         self.frames.append(frame)
         if self.remote is not None:
             pa, pb, status = self.remote.step(frame)

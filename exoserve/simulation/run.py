@@ -154,6 +154,14 @@ class Simulator:
                 intent = FollowedPath(
                     scenario.intent, scenario.band, self.config.user.stiffness, cc.intent_lock_speed
                 )
+            elif cc.intent_index == "tracked":
+                intent = FollowedPath(
+                    scenario.intent,
+                    scenario.band,
+                    self.config.user.stiffness,
+                    cc.intent_lock_speed,
+                    tracked=True,
+                )
             ctl.configure(
                 intent,
                 1.0 / self.frame_rate,
@@ -198,6 +206,12 @@ class Simulator:
         else:  # no coupling: F_u is the profile's
             xu, vu = np.zeros((n, 3)), np.zeros((n, 3))
             pushed = push.at(t)
+        tracked = (
+            isinstance(ctl, Render)
+            and isinstance(ctl.intent, FollowedPath)
+            and ctl.intent.tracked
+            and push is None
+        )
         frames = frame_steps(n, dt, 1.0 / self.frame_rate).tolist()  # bools (indexed per step)
         delay = int(round(self.sensor_delay / dt))
         band = scenario.band
@@ -265,7 +279,11 @@ class Simulator:
                     injected = work[k - 1] if k > 0 else 0.0
                     injected += potential_at(x) - u0
                 qs, vs_ = np.array(q_rows[ks], float), np.array(v_rows[ks], float)
-                pa, pb = ctl.command(qs, vs_, k * dt, injected)
+                if tracked:  # the wearer's hand, sensed with the pose
+                    assert isinstance(ctl, Render)
+                    pa, pb = ctl.command(qs, vs_, k * dt, injected, wearer_hand=xu[ks])
+                else:
+                    pa, pb = ctl.command(qs, vs_, k * dt, injected)
                 if fast:  # the figure on floats, from the step's own Jacobian
                     p_cmd = pa.tolist() + pb.tolist()
                     per_metre = joint_motion_per_metre_rows(stepper.jac[:3], band.direction_at(x))

@@ -274,6 +274,9 @@ class FollowedPath:
     band: Band
     coupling_stiffness: float  # N/m, the wearer's assumed (the parameter file's [user])
     lock_speed: float = 0.5  # [1] of the path's speed
+    # the hand given is the wearer's own (a VR tracker on it), not the device's: no coupling
+    # stretch to estimate
+    tracked: bool = False
     _leg: int = field(default=0, init=False, repr=False)  # 0 out, 1 back, 2 done
     # (t [s], the leg's time [s] then): the leg's time runs on by the clock from there
     _sync: tuple[float, float] | None = field(default=None, init=False, repr=False)
@@ -298,6 +301,8 @@ class FollowedPath:
         (a frame's cost: NumPy's per-call cost outweighs the arithmetic)."""
         c0, c1, c2 = self.path.direction.tolist()
         x0, x1, x2 = x.tolist()
+        if self.tracked:  # the wearer's hand itself
+            return x0 * c0 + x1 * c1 + x2 * c2
         n0, n1, n2 = self.band.anchor.tolist()
         d0, d1, d2 = n0 - x0, n1 - x1, n2 - x2
         length = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
