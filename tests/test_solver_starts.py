@@ -509,3 +509,124 @@ def test_a_convex_start_whose_whole_step_needs_corrections_converges(monkeypatch
     _assert_a_plan_on_the_level_set(d, x)
     monkeypatch.setattr(least_change, "_CORRECTIONS", 0)
     assert not least_change.least_change_convex(*args, **kw, start=x["start"]).converged
+
+
+# Smooth convex solves replayed from random bench bodies (bench/bench_plan_cpu.py, margin 0.2):
+# direction:1211 (c_1 = 0: a joint without a preferred change), whose solve from the stiffest
+# plan (its first multiplier estimate 1e8) stepped to the edge of stability and crept along it,
+# converging only at its 60th step; and direction:1051, whose solves from every start converged
+# onto a point on the edge of stability with phi = 1.7 b, for all 60 steps each.
+_SLOW_CONVEX = {
+    "1211": {
+        "c": [153.72760134160723, 0.0, 129.84330471895368, 160.05578472552708],
+        "t": [3.1549503305794357, 0.0, 76.34319472265946, 58.32271317599937],
+        "beta": [348.82241752231005, 0.0, 319.497688710669, 337.8812884639943],
+        "w": [0.328734222330609, -0.05728596468197135, 0.2303517191939804, -0.03366755217333564],
+        "h": [
+            [-7.30840533672037, 2.797709739094475, -4.4255266528223, 1.3144386536618924],
+            [2.797709739094475, -10.412111199950841, 4.1044645941142255, 6.91161507308413],
+            [-4.4255266528223, 4.1044645941142255, -4.4255266528223, 1.3144386536618924],
+            [1.3144386536618924, 6.91161507308413, 1.3144386536618924, -9.704489468796273],
+        ],
+        "b": 0.13339291550225768,
+        "lo": [7.043621348145869, 18.708436170083548, 3.4160887888769103, 4.4162253684333805],
+        "hi": [60.38194028327781, 18.708436170083548, 69.73725842088926, 53.87928403360847],
+    },
+    "1051": {
+        "c": [786.0062808911359, 550.836428681839, 131.9034084214664, 272.06957213736166],
+        "t": [-1.480280445473751, 3.151229591591178, 2.1252153793354536, -0.6710480574294957],
+        "beta": [0.5580110226691475, 0.4828896705257376, 0.29246853864697264, 0.3635148290799849],
+        "w": [-0.23141963307562777, 0.0, -0.13244758563414782, 0.19420285144933908],
+        "h": [
+            [-3.032716609409034, 3.993905266780967, -2.0528552182219744, 0.9389172686844753],
+            [3.993905266780967, -6.514434962728075, 1.43863105427953, 4.4344991742133235],
+            [-2.0528552182219744, 1.43863105427953, 0.48544531508748, 2.6840810522032164],
+            [0.9389172686844753, 4.4344991742133235, 2.6840810522032164, -4.515324360393318],
+        ],
+        "b": 0.037840095644667775,
+        "lo": [14.981215648412379, 3.214839404757501, 4.402503934993444, 10.323660171864239],
+        "hi": [19.866926028199938, 29.026076168015674, 65.45028551290991, 36.117555546476204],
+    },
+}
+
+
+def _slow_convex(name: str, margin: float = 0.2):
+    from exoserve.planning.objectives import SmoothTerms
+
+    x = {k: np.array(v) if k != "b" else v for k, v in _SLOW_CONVEX[name].items()}
+    terms = SmoothTerms(cc=x["c"], t=x["t"], beta_rho=x["beta"])
+    problem = AlongProblem(w=x["w"], h=x["h"], b=x["b"], lo=x["lo"], hi=x["hi"], margin=margin)
+    args = (x["c"], x["t"], x["beta"], x["w"])
+    kw = {"h": x["h"], "b": x["b"], "lo": x["lo"], "hi": x["hi"], "margin": margin}
+    return terms, problem, args, kw, x
+
+
+def test_the_convex_solve_starts_on_phi_equal_b_between_the_stiffest_and_the_preferred_plan():
+    """smooth_convex's first own start is the stiffest plan softened toward the preferred point
+    until phi = b: from it the replayed solve converges within a few steps, to the optimum the
+    solve from the stiffest plan reaches only at its last steps (without the margin, where
+    nothing gives that start up), a KKT point on phi = b that keeps the margin."""
+    from exoserve.planning.direction import _segment_start, smooth_convex
+
+    terms, problem, args, kw, x = _slow_convex("1211")
+    case = smooth_convex(terms, problem)
+    assert case.convex and case.solution is not None
+    seg = _segment_start(problem, case.preferred)
+    assert seg is not None
+    assert compliance_only(seg, x["h"], x["w"]) <= x["b"] * (1 + 1e-8)  # from the stiff side
+    assert np.all(seg >= case.preferred) and np.all(seg <= x["hi"])
+    assert case.solution.iterations <= 6
+    slow = least_change.least_change_convex(*args, **dict(kw, margin=0.0), start=x["hi"])
+    assert slow.converged and slow.iterations >= 40  # the defect: from the stiffest plan
+    np.testing.assert_allclose(case.solution.d, slow.d, rtol=1e-8)
+    _assert_a_plan_on_the_level_set(case.solution.d, x)
+
+
+def test_a_convex_start_that_heads_for_the_edge_of_stability_is_given_up(monkeypatch):
+    """From points that break the margin, steps that fail to halve |phi - b| again and again
+    (the replayed solve converged onto the edge of stability, phi = 1.7 b there) give the
+    start up early; without that test it ran all 60 steps and still did not converge, so the
+    answer (no convex solution: the caller's general method, then the fallback) is the same."""
+    from exoserve.planning.direction import smooth_convex
+
+    terms, problem, args, kw, x = _slow_convex("1051")
+    for start in (x["hi"], None):
+        if start is None:
+            from exoserve.planning.direction import _segment_start
+
+            start = _segment_start(problem, smooth_convex(terms, problem).preferred)
+        sol = least_change.least_change_convex(*args, **kw, start=start)
+        assert not sol.converged and sol.iterations < 15
+        monkeypatch.setattr(least_change, "_EDGE", (0.5, 10**9))
+        crept = least_change.least_change_convex(*args, **kw, start=start)
+        assert not crept.converged and crept.iterations == least_change._MAX_NEWTON
+        monkeypatch.undo()
+    assert smooth_convex(terms, problem).solution is None
+
+
+def test_with_a_too_soft_preferred_point_every_least_change_optimum_is_the_convex_one(full):
+    """Where the preferred point is too soft, every KKT point of phi = b in the box is the
+    convex problem's optimum (the reason smooth answers the margin fallback at once where that
+    optimum breaks the margin): the general method from the stiffest plan, the preferred
+    point and every joint softened alone from the stiffest plan converges, where it does, to
+    the convex solve's optimum."""
+    from exoserve.planning.direction import smooth_convex
+
+    checked = 0
+    for terms, problem, _ in _smooth_problems(full, 12, seed=2807):
+        case = smooth_convex(terms, problem)
+        assert case.convex and case.solution is not None
+        args = (terms.cc, terms.t, terms.beta_rho, problem.w)
+        kw = {"h": problem.h, "b": problem.b, "lo": problem.lo, "hi": problem.hi}
+        starts = [problem.hi, case.preferred]
+        for j in range(4):
+            s = least_change.soften_set((j,), problem.hi, problem.w, h=problem.h, b=problem.b, lo=problem.lo)
+            if s is not None:
+                starts.append(s)
+        for start in starts:
+            sol = least_change._kkt_newton(*args, **kw, start=start)
+            if sol.converged:
+                checked += 1
+                assert sol.value == pytest.approx(case.solution.value, rel=1e-7)
+                np.testing.assert_allclose(sol.d, case.solution.d, rtol=1e-5, atol=1e-6)
+    assert checked >= 12

@@ -81,6 +81,7 @@ class ConvexCase:
     preferred: np.ndarray
     convex: bool
     solution: DirectionSolution | None
+    refused: bool = False  # converged to the optimum, and it breaks the stability margin
 
 
 def direction_of(p: Point, target: DirectionTarget | BandTarget) -> np.ndarray:
@@ -280,15 +281,20 @@ def _starts(ctx: PlanContext, p: Point, problem: AlongProblem, preferred: np.nda
 
 
 def smooth_convex(
-    terms: SmoothTerms, problem: AlongProblem, starts: list[np.ndarray] | np.ndarray | None = None
+    terms: SmoothTerms,
+    problem: AlongProblem,
+    starts: list[np.ndarray] | np.ndarray | None = None,
+    then: list[np.ndarray] | None = None,
 ) -> ConvexCase:
     """Smooth's convex case (docs/model.md §6). Where the preferred point (the objective's own
     minimiser in the box) is too soft, the optimum is where phi <= b [m/N] first holds: a
     convex problem (phi convex, the objective convex) whose KKT point is global. The solve
-    starts at each of ``starts`` [N m/rad] (a trajectory's guess, the least-pressure plan), then
-    at the previous plan held at this pose, then at the stiffest plan (stable: the caller
-    checked); the starts change the work, not the answer. No solution where no start converges
-    or the stability margin does not hold there (the caller's general method)."""
+    starts at each of ``starts`` [N m/rad] (a trajectory's guess), then at the point on phi = b
+    between the stiffest plan and the preferred point (:func:`_segment_start`), then at each of
+    ``then`` (the least-pressure plan), then at the previous plan held at this pose, then at the
+    stiffest plan (stable: the caller checked); the starts change the work, not the answer. No
+    solution where no start converges or the stability margin does not hold there (the
+    caller's general method)."""
     cc, t, beta_rho = terms.cc, terms.t, terms.beta_rho
     w, h, b, lo, hi = problem.w, problem.h, problem.b, problem.lo, problem.hi
     preferred = np.minimum(np.maximum(t - beta_rho / np.where(cc > 0, 2.0 * cc, 1.0), lo), hi)
@@ -298,16 +304,38 @@ def smooth_convex(
         starts = []
     elif isinstance(starts, np.ndarray):
         starts = [starts]
-    for d0 in [*starts, None, hi]:
-        if d0 is None:
+    for d0 in [*starts, "segment", *(then or []), None, hi]:
+        if isinstance(d0, str):
+            d0 = _segment_start(problem, preferred)
+            if d0 is None:
+                continue
+        elif d0 is None:
             d0 = np.minimum(np.maximum(t, lo), hi)
         sol = least_change.least_change_convex(
             cc, t, beta_rho, w, h=h, b=b, lo=lo, hi=hi, start=d0, margin=problem.margin
         )
         if sol.converged:
-            kept = sol if is_stable(sol.d, h, problem.margin) else None
-            return ConvexCase(preferred=preferred, convex=True, solution=kept)
+            if is_stable(sol.d, h, problem.margin):
+                return ConvexCase(preferred=preferred, convex=True, solution=sol)
+            return ConvexCase(preferred=preferred, convex=True, solution=None, refused=True)
     return ConvexCase(preferred=preferred, convex=True, solution=None)
+
+
+def _segment_start(problem: AlongProblem, preferred: np.ndarray) -> np.ndarray | None:
+    """The convex case's start on phi = b [m/N]: the stiffest plan softened toward the
+    preferred point [N m/rad] (every joint together, :func:`least_change.soften_set`) until phi
+    = b, from the stiff side; None where the edge of stability comes first.
+
+    It meets the target and lies between the two points the optimum is pulled between (the
+    objective's minimiser and the stiff plans that meet the target), so the Newton method
+    starts on the constraint near the optimum. From the least-pressure plan or the stiffest
+    plan some solves instead ran 20-60 damped steps, and those from the stiffest plan, whose
+    first multiplier estimate is far too large (1e8), stepped to the edge of stability at once
+    and crept along it (issue 28: direction:1211 of bench/bench_plan_cpu.py converged at the
+    60th step from the stiffest plan, at the 4th from this start)."""
+    return least_change.soften_set(
+        tuple(range(len(problem.w))), problem.hi, problem.w, h=problem.h, b=problem.b, lo=preferred
+    )
 
 
 def solve_smooth(ctx: PlanContext, p: Point, c: np.ndarray, k: float, objective: LeastChange) -> Solution:
@@ -349,12 +377,16 @@ def _solve_smooth(ctx, p, c, k, objective, terms, problem, lp, status, message) 
         if is_stable(p.d_hi, p.coupling, m):
             return _margin_fallback(ctx, p, c, k)
     starts0 = [] if objective.start is None else [objective.start]
-    if lp.converged:
-        starts0.append(lp.d)
-    case = smooth_convex(terms, problem, starts0)
+    case = smooth_convex(terms, problem, starts0, [lp.d] if lp.converged else None)
     if case.solution is not None:
         return Solution.of_stiffness(case.solution.d, status, message, case.solution.iterations)
     if case.convex:  # the general method from the preferred point (a fallback)
+        if case.refused and bool(np.all(terms.cc > 0.0)):
+            # The optimum breaks the margin, and so would every answer of the general method:
+            # with the preferred point too soft, every KKT point of phi = b in the box is one of
+            # phi <= b (docs/model.md §6), i.e. that optimum (unique: the objective is
+            # strictly convex where every c_i > 0).
+            return _margin_fallback(ctx, p, c, k)
         starts = [case.preferred]
     else:  # too stiff: softening is not convex; every start of the fixed list
         if p.model == "full" and not is_stable(p.d_lo, p.coupling, problem.margin):

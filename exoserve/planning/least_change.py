@@ -99,6 +99,21 @@ _STILL = 6
 # converged at its 40th step), and 2 of 15,013 random smooth plans then fell back to least
 # pressure where main had converged at the 31st and 43rd step (bench/bench_answers_equal.py)
 _CRAWL_CONVEX = (1e-2, 10)
+# ... or after this many successive steps from iterates that break the stability margin whose
+# violation |phi - b| the step did not halve (the Newton step aims at phi = b): the linear
+# model of phi fails there, near the edge of stability (phi's curvature grows without bound),
+# where every point breaks the margin. Such starts converged to a point on the edge where
+# phi != b (the l1 merit lowered the objective alone; the multiplier estimate, and with it
+# the penalty, fell as (D + H)^-1 w grew) for all their 60 steps (direction:1051 of
+# bench/bench_plan_cpu.py: 60 steps from each of two starts, 7 ms each). Over 9,000 random
+# smooth bodies (3,000 of each of direction, band, band_rest; 514 convex solves that
+# converged to an optimum that keeps the margin, each from the first start that converged)
+# no such run had more than 2 in a row; of those whose optimum breaks the margin (refused),
+# up to 46. Not a proof: from the stiffest plan, direction:1211's solve had 42 in a row and
+# then converged at its 60th step to an optimum that keeps the margin (it is now given up at
+# its 12th; the start on phi = b before it converges in 4). On 15,013 random smooth bodies
+# no answer was lost (bench/bench_answers_equal.py, issue 28)
+_EDGE = (0.5, 6)
 
 
 def least_change(
@@ -182,7 +197,9 @@ def least_change_convex(
     again; l1-merit backtracking keeps every iterate stable. Python floats (n is 4: several
     times quicker than NumPy on 4-element arrays). ``converged`` is False (the caller then
     falls back to :func:`least_change`) where it does not settle within its iteration cap, or
-    where it stands still or creeps (:data:`_STILL`, :data:`_CRAWL_CONVEX`: given up early).
+    where it stands still or creeps (:data:`_STILL`, :data:`_CRAWL_CONVEX`: given up early),
+    or heads for the edge of stability from iterates that break the ``margin``
+    (:data:`_EDGE`).
 
     Anytime: each iterate lowers the l1 merit (the objective plus the penalised violation of
     phi = b); one stopped at the deadline raises :class:`~exoserve.deadline.TimedOut` with the
@@ -222,9 +239,10 @@ def least_change_convex(
     best = None  # the last iterate that keeps the margin
     shifted = [hl[i][i] - margin for i in joints]
     h_shift = [[hl[i][j] if i != j else shifted[i] for j in joints] for i in joints]
-    still = crawl = 0  # successive iterations that stood still, successive short steps
+    still = crawl = edge = 0  # successive iterations that stood still, short steps, _EDGE steps
     for it in range(1, _MAX_NEWTON + 1):
-        if margin <= 0.0 or cholesky(h_shift, d) is not None:
+        breaks = margin > 0.0 and cholesky(h_shift, d) is None
+        if not breaks:
             best = d
         deadline.check(None if best is None else np.array(best))  # stable, with the margin
         # phi, y and the factor of D + H at d come from the last line search (or the start)
@@ -336,6 +354,9 @@ def least_change_convex(
         if corrected:  # on phi = b, the primal step ahead of the multiplier: both estimated again
             lam, nu = -1.0, 0.0  # (the penalty from the multiplier, not from far-off estimates)
         moved = max(abs(u - v) for u, v in zip(trial, d, strict=True))
+        edge = edge + 1 if breaks and abs(phi_t - b) > _EDGE[0] * abs(phi - b) else 0
+        if edge >= _EDGE[1]:  # heading for the edge of stability (see _EDGE)
+            return fail(it)
         d, chol, phi, y = trial, chol_t, phi_t, y_t
         if moved <= 1e-13 * max(map(abs, d)) and abs(lam - lam_before) <= 1e-12 * lam:
             still += 1
