@@ -8,9 +8,10 @@ with this checkout's ``exoserve`` and with the one at PATH (e.g. ``git worktree 
 how many answers have equal statuses, how many have pressures within ``--tolerance`` [kPa]
 (1e-3), and every body that differs (index, objective, both statuses, the largest pressure
 difference and both total pressures [kPa]), with a count of the min_pressure plans among them
-that got cheaper or costlier (their objective). A change that only makes a plan cheaper to
-compute must show 0 differences, or (a solver that now reaches its optimum more exactly) none
-costlier.
+that got cheaper or costlier (their objective), and of the matrix plans among them how many
+match their target closer or farther (the relative compliance error, ``residual``). A change
+that only makes a plan cheaper to compute must show 0 differences, or (a solver that now
+reaches its optimum more exactly) none costlier (or, for matrix, none farther).
 """
 
 from __future__ import annotations
@@ -46,7 +47,11 @@ def dump(kinds: list[str], n: int, start: int, smooth_only: bool) -> None:
             row: dict = {"kind": kind, "index": i, "objective": body["objective"]}
             try:
                 answer, _ = service.plan(PlanRequest.model_validate(body))
-                row.update(status=answer["status"], p=list(answer["pressure_a"]) + list(answer["pressure_b"]))
+                row.update(
+                    status=answer["status"],
+                    p=list(answer["pressure_a"]) + list(answer["pressure_b"]),
+                    residual=answer.get("residual"),
+                )
             except ExoserveError as exc:
                 row.update(status=f"refused: {type(exc).__name__}", p=[])
             print(json.dumps(row), flush=True)
@@ -88,7 +93,7 @@ def main() -> None:
     ours, theirs = run(ROOT, args), run(Path(args.checkout).resolve(), args)
     for kind in args.kinds.split(","):
         keys = sorted(k for k in ours if k[0] == kind)
-        same_status = close = cheaper = dearer = 0
+        same_status = close = cheaper = dearer = closer = farther = 0
         for key in keys:
             a, b = ours[key], theirs[key]
             diff = max((abs(x - y) for x, y in zip(a["p"], b["p"], strict=True)), default=0.0)
@@ -100,14 +105,22 @@ def main() -> None:
                 if a["status"] == b["status"] and a["objective"] == "min_pressure":
                     cheaper += total_a < total_b
                     dearer += total_a > total_b
+                # the matrix target's relative compliance error (unit-free), where both have one
+                res_a, res_b = a.get("residual"), b.get("residual")
+                match = ""
+                if res_a is not None and res_b is not None:
+                    closer += res_a < res_b
+                    farther += res_a > res_b
+                    match = f", residual {res_b:.6g} -> {res_a:.6g}"
                 print(
                     f"  differs {kind}:{key[1]} ({a['objective']})  {b['status']} -> {a['status']}  "
-                    f"max |dp| {diff:.4g} kPa, total pressure {total_b:.4f} -> {total_a:.4f} kPa"
+                    f"max |dp| {diff:.4g} kPa, total pressure {total_b:.4f} -> {total_a:.4f} kPa{match}"
                 )
         print(
             f"{kind}: {len(keys)} bodies, statuses equal {same_status}, "
             f"pressures within {args.tolerance:g} kPa {close}; of the other min_pressure plans with "
-            f"equal statuses, cheaper {cheaper}, costlier {dearer} (total pressure)"
+            f"equal statuses, cheaper {cheaper}, costlier {dearer} (total pressure); of the differing "
+            f"plans with a residual (matrix), closer {closer}, farther {farther}"
         )
 
 

@@ -390,6 +390,26 @@ def test_matrix_target_out_of_reach_is_approximate(right, full):
     assert res.principal_stiffness is not None and res.target_principal_stiffness is not None
 
 
+def test_matrix_residual_is_that_of_the_returned_stiffness(right, full):
+    """The full model's matrix match (its M^-1 from the stability test's Cholesky factor, LAPACK
+    dpotri) reports the relative compliance error of the plan it returns: recomputed here from
+    the answer's Cartesian compliance (joint_space_state's own factorisation), with hand loads
+    that make the coupling H pull some joints' softest stiffnesses unstable."""
+    rng = np.random.default_rng(28)
+    for k in range(16):
+        q = random_q(right, rng)
+        a = rng.normal(size=(3, 3))
+        target = a @ a.T * 10.0 ** rng.uniform(0.0, 3.0) + np.eye(3)
+        force = None if k % 2 else rng.normal(scale=15.0, size=3)
+        res = full.plan(q, MatrixTarget(target), hand_force=force)
+        if res.cartesian_compliance is None:  # unstable even at the stiffest
+            continue
+        b_t = np.linalg.inv(target)
+        err = np.linalg.norm(res.cartesian_compliance - b_t) / np.linalg.norm(b_t)
+        assert res.residual == pytest.approx(err, rel=1e-9, abs=1e-12)
+        assert res.status in ("ok", "approximate", "infeasible")
+
+
 def test_library_equilibrium_matches_the_hand_oracle(right, full, oracle):
     """exoserve.stiffness.statics.equilibrium (Pinocchio) against the hand-written statics."""
     rng = np.random.default_rng(21)

@@ -12,6 +12,8 @@ only 4 of the 6 entries).
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dpotri as _potri
 
 from exoserve import deadline
 from exoserve.deadline import TimedOut
@@ -114,7 +116,14 @@ def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray)
     In s the match is linear where H = 0 (the joints model's convex QP) and nearly so where the
     coupling is small, so the steps are nearly exact; in D, ill-conditioned matches crawled
     along a curved valley for all 60 iterations (steps cut to 1/1000). Anytime: each iterate
-    is stable and lowers the residual; one stopped at the deadline carries the last."""
+    is stable and lowers the residual; one stopped at the deadline carries the last.
+
+    Each trial point is factorised once: the Cholesky factor that tests its stability gives
+    M^-1 (LAPACK dpotri), and the Jacobian is formed only for the accepted point. The slow
+    matches (all 60 iterations) are those whose joints-model optimum is unstable with H: they
+    start at the stiffest point and their infimum lies at the stability boundary, where the
+    path (and so the answer) changes with rounding (a start moved by 1e-15 changed 7 of 3,000
+    bench answers)."""
     lo, hi, h, jac = p.d_lo, p.d_hi, p.coupling, p.jacobian
     if not is_stable(hi, h):
         return Solution.of_stiffness(hi, "unstable", UNSTABLE)
@@ -125,21 +134,43 @@ def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray)
     rows, cols = np.array(_TRIU).T
     wn = _TRIU_W / norm
 
-    def resid(d):
-        """The residual (6,) and its Jacobian in s (6, n) at stiffnesses d."""
-        g = jac @ np.linalg.inv(h + np.diag(d))  # column i: J M^-1 e_i
+    tn = t / norm
+    n = d0.size
+
+    def factor(d):
+        """The lower Cholesky factor of H + diag(d), or None where it is not positive definite
+        (the stability test of :func:`~exoserve.stiffness.joint_space.is_stable`)."""
+        m = h.copy()
+        m.flat[:: n + 1] += d
+        chol, info = _potrf(m, lower=1, clean=1)
+        return chol if info == 0 else None
+
+    def resid(chol):
+        """The residual (6,) and J M^-1 (3, n) from the factor of M = H + diag(d): M^-1 from
+        that factor (LAPACK dpotri), not a second factorisation."""
+        low, info = _potri(chol, lower=1)  # the lower triangle of M^-1, zeros above
+        if info != 0:  # a zero pivot: not reached for a positive definite M
+            raise np.linalg.LinAlgError("singular joint stiffness")
+        m_inv = low + low.T
+        m_inv.flat[:: n + 1] *= 0.5
+        g = jac @ m_inv  # column i: J M^-1 e_i
         bc = g @ jac.T
-        r = wn * bc[rows, cols] - t / norm
-        # d(M^-1)/ds_i = M^-1 e_i e_i^T M^-1 D_i^2 (D_i = 1/s_i)
-        a = (wn[:, None] * g[rows] * g[cols]) * (d * d)
-        return r, a
+        return wn * bc[rows, cols] - tn, g
+
+    def jacobian(g, d):
+        """The residual's Jacobian in s (6, n): d(M^-1)/ds_i = M^-1 e_i e_i^T M^-1 D_i^2
+        (D_i = 1/s_i)."""
+        return (wn[:, None] * g[rows] * g[cols]) * (d * d)
 
     d = np.minimum(np.maximum(d0, lo), hi)
-    if not is_stable(d, h):
+    chol = factor(d)
+    if chol is None:
         d = hi.copy()
+        chol = factor(d)
     s = 1.0 / d
     iters = 0
-    r, a = resid(d)
+    r, g = resid(chol)
+    a = jacobian(g, d)
     mu = 0.0  # Levenberg-Marquardt damping, relative to the largest curvature
     stalled = 0  # successive steps that lowered the squared residual by less than _STALL
     eye = np.eye(d.size)
@@ -157,8 +188,9 @@ def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray)
         while alpha > 1e-8:
             s_t = np.minimum(np.maximum(s + alpha * step, s_lo), s_hi)
             trial = np.minimum(np.maximum(1.0 / s_t, lo), hi)
-            if is_stable(trial, h):
-                r_t, a_t = resid(trial)
+            chol = factor(trial)
+            if chol is not None:  # stable: the residual there (its Jacobian once accepted)
+                r_t, g_t = resid(chol)
                 if float(r_t @ r_t) <= f0:
                     break
             alpha *= 0.5
@@ -170,7 +202,7 @@ def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray)
         moved = float(np.abs(trial - d).max())
         f1 = float(r_t @ r_t)
         stalled = stalled + 1 if f0 - f1 <= _STALL * f0 else 0
-        d, s, r, a = trial, s_t, r_t, a_t
+        d, s, r, a = trial, s_t, r_t, jacobian(g_t, trial)
         if moved <= 1e-12 * float(np.abs(d).max()) or stalled >= 3:
             break
     residual = float(np.linalg.norm(r))
