@@ -106,6 +106,25 @@ def test_box_qp_matches_proxsuite():
         assert fx <= fy + 1e-9 * max(abs(fy), 1e-12)
 
 
+def test_box_qp_from_any_face_settles_on_the_same_answer():
+    """A start face (Gauss-Newton's last) changes the active set's path, not its answer; the
+    face handed back is the one the minimiser lies on (held exactly at the bounds it names)."""
+    rng = np.random.default_rng(28)
+    for _ in range(300):
+        a = rng.normal(size=(6, 4)) * 10 ** rng.uniform(-2, 2, 4)
+        hess, g = a.T @ a, a.T @ rng.normal(size=6)
+        lo, hi = -(10 ** rng.uniform(-3, 0, 4)), 10 ** rng.uniform(-3, 0, 4)
+        cold = box_qp(hess, g, lo, hi)
+        face = rng.integers(-1, 2, 4).tolist()
+        warm = box_qp(hess, g, lo, hi, face)
+        np.testing.assert_allclose(warm, cold, rtol=1e-9, atol=1e-12 * float(np.max(hi - lo)))
+        for i, role in enumerate(face):
+            if role:
+                assert warm[i] == (hi[i] if role == 1 else lo[i])
+            else:
+                assert lo[i] <= warm[i] <= hi[i]
+
+
 def test_stiffness_bounds_together_equal_one_at_a_time():
     rng = np.random.default_rng(6)
     h = rng.normal(size=(4, 4))

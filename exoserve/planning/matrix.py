@@ -174,13 +174,14 @@ def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray)
     mu = 0.0  # Levenberg-Marquardt damping, relative to the largest curvature
     stalled = 0  # successive steps that lowered the squared residual by less than _STALL
     eye = np.eye(d.size)
+    face = [0] * d.size  # the box's face the last step's QP settled on
     while iters < ctx.max_iterations:
         deadline.check(d)  # d is stable; each iterate lowers the residual
         iters += 1
         ata = a.T @ a
         damped = ata + (mu * float(np.max(np.diag(ata)))) * eye if mu > 0.0 else ata
         try:
-            step = box_qp(damped, a.T @ r, s_lo - s, s_hi - s)
+            step = box_qp(damped, a.T @ r, s_lo - s, s_hi - s, face)
         except np.linalg.LinAlgError:
             break
         f0 = float(r @ r)
@@ -225,7 +226,9 @@ def _faces(n: int) -> tuple[np.ndarray, np.ndarray]:
 _FACES: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
 
-def box_qp(hess: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+def box_qp(
+    hess: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, face: list[int] | None = None
+) -> np.ndarray:
     """The minimiser of 1/2 x^T hess x + g^T x over lo <= x <= hi (hess positive
     semi-definite; a few variables): the stationary point of every face of the box at once
     (3^n small systems, one batched solve), the best one inside the box. Exact, where
@@ -233,7 +236,11 @@ def box_qp(hess: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> n
 
     First a few steps of an active set (the free joints' system solved, those that leave the
     box held at the bound they cross, a held one whose multiplier asks to leave freed): most
-    steps settle in one to three solves; the enumeration of every face is the fallback.
+    steps settle in one to three solves; the enumeration of every face is the fallback. ``face``
+    (optional, n roles: -1 at lo, 0 free, +1 at hi) is where the active set starts, and is set
+    to the face it settles on: a sequence of similar problems (Gauss-Newton's steps) starts each
+    from the last one's face (left as it was where the enumeration decides). The answer is the
+    same from any start that settles on the same face (it is solved from that face alone).
 
     Raises:
         numpy.linalg.LinAlgError: no face's system is regular."""
@@ -243,7 +250,7 @@ def box_qp(hess: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> n
     for i in range(n):
         hl[i][i] += ridge
     g_tol = 1e-12 * (max(map(abs, gl)) + 1e-300)
-    held = [0] * n  # -1 at lo, +1 at hi, 0 free
+    held = [0] * n if face is None else list(face)  # -1 at lo, +1 at hi, 0 free
     seen = set()
     for _ in range(8):  # Python floats: a few variables
         key = tuple(held)
@@ -276,6 +283,8 @@ def box_qp(hess: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> n
                 if grad * held[i] > g_tol:
                     held[i], wrong = 0, True
         if not wrong:
+            if face is not None:
+                face[:] = held
             return np.minimum(np.maximum(np.array(x), lo), hi)
     ridge = 1e-13 * max(float(np.max(np.abs(np.diag(hess)))), 1e-300)
     h = hess + ridge * np.eye(n)
