@@ -85,6 +85,12 @@ data:
     sensor_delay = 0.0             # s, ASSUMED: age of the sensed pose when a plan starts
     predict_lookahead = 0.25       # 1, CHOSEN from the sweep in docs/simulation.md: predict looks ahead by this
                                    # fraction of (valve time constant + sensor delay + half a frame); 1: the whole lag
+    intent_index = "tracked"       # render's intended motion indexed by the wearer's progress along the stretch,
+                                   # read from the wearer's own hand (ASSUMED: a VR tracker on it, sensed with the
+                                   # pose); "progress": estimated from the device's hand; "clock": by the time since
+                                   # the start (docs/simulation.md)
+    intent_lock_speed = 0.5        # 1, ASSUMED: a leg's intended time runs on by the clock once the hand's speed
+                                   # falls below this fraction of the intended motion's (its ramp to the turn)
 
     # One entry per joint, in the order J1 ... J4 (the same for both arms; the left arm mirrors the right).
     [[joints]]
