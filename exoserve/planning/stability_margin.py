@@ -138,38 +138,95 @@ def _rank1_candidates(w: np.ndarray, h: np.ndarray, lo: np.ndarray, hi: np.ndarr
 
 
 def _corank2_curve(x: np.ndarray, pivot: np.ndarray, h: np.ndarray, margin: float) -> np.ndarray:
-    """(N, 4) D where D + H - margin I has rank 2, at D_i = x (N,) for the pivots (N, 4) rows
-    (i, j, k, m): the block {i, j} positive definite, the Schur complement on {k, m} zero; NaN
-    rows where the block is not positive definite."""
-    i, j, k, q = pivot.T
+    """(B * S, 4) D where D + H - margin I has rank 2, at D_i = x (B, S) for the pivots (B, 4)
+    rows (i, j, k, m), one per row of x: the block {i, j} positive definite, the Schur
+    complement on {k, m} zero; NaN rows where the block is not positive definite. Row-major:
+    row b * S + s is x[b, s]. Each pivot's entries of H are taken once (B, 1) and broadcast
+    along its S points."""
+    i, j, k, q = (col[:, None] for col in pivot.T)
     a = x - margin + h[i, i]
     c = h[i, j]
-    num = a * h[k, j] * h[j, q] - c * (h[k, i] * h[j, q] + h[k, j] * h[i, q]) + h[k, q] * c * c
-    den = h[k, q] * a - h[k, i] * h[i, q]
-    rows = np.arange(x.size)
+    h_kj, h_jq, h_ki, h_iq, h_kq = h[k, j], h[j, q], h[k, i], h[i, q], h[k, q]
+    num = a * h_kj * h_jq - c * (h_ki * h_jq + h_kj * h_iq) + h_kq * c * c
+    den = h_kq * a - h_ki * h_iq
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         e = num / den  # the Schur complement's off-diagonal entry vanishes
         det = a * e - c * c
         inv_ii, inv_ij, inv_jj = e / det, -c / det, a / det
-        d = np.empty((x.size, 4))
-        d[rows, i] = x
-        d[rows, j] = e + margin - h[j, j]
+        cols = [x, e + margin - h[j, j]]
         for p in (k, q):  # the Schur complement's diagonal vanishes
             hp_i, hp_j = h[p, i], h[p, j]
             quad = inv_ii * hp_i * hp_i + 2.0 * inv_ij * hp_i * hp_j + inv_jj * hp_j * hp_j
-            d[rows, p] = margin - h[p, p] + quad
-    d[~((a > 0.0) & (e > 0.0) & (det > 0.0))] = np.nan
-    return d
+            cols.append(margin - h[p, p] + quad)
+    # joint-major (4, B, S), so that the (B * S, 4) answer's columns are contiguous
+    d = np.empty((4,) + x.shape)
+    rows = np.arange(x.shape[0])
+    for role, col in enumerate(cols):
+        d[pivot[:, role], rows] = col
+    d[:, ~((a > 0.0) & (e > 0.0) & (det > 0.0))] = np.nan
+    return d.reshape(4, -1).T
+
+
+def _in_box(d: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(N,) whether each row of d (N, n) [N m/rad] lies in the box (to KKT_TOLERANCE, relative);
+    False for NaN rows. Column by column: np.all(..., axis=1) over the short rows of a curve's
+    scan cost ~7 times as much."""
+    low, top = lo * (1.0 - KKT_TOLERANCE), hi * (1.0 + KKT_TOLERANCE)
+    ok = (d[:, 0] >= low[0]) & (d[:, 0] <= top[0])
+    for c in range(1, d.shape[1]):
+        ok &= (d[:, c] >= low[c]) & (d[:, c] <= top[c])
+    return ok
 
 
 def _compliances_in_box(d: np.ndarray, h: np.ndarray, w: np.ndarray, lo, hi) -> np.ndarray:
     """phi [m/N] at each row of d (N, n), -inf where a row is NaN or outside the box."""
     out = np.full(d.shape[0], -math.inf)
-    ok = np.all(d >= lo * (1.0 - KKT_TOLERANCE), axis=1) & np.all(d <= hi * (1.0 + KKT_TOLERANCE), axis=1)
+    ok = _in_box(d, lo, hi)
     if ok.any():
         m = h + d[ok][:, :, None] * np.eye(w.size)
         y = np.linalg.solve(m, np.broadcast_to(w, (int(ok.sum()), w.size))[:, :, None])[:, :, 0]
         out[ok] = y @ w
+    return out
+
+
+def _curve_compliances(d: np.ndarray, h: np.ndarray, w: np.ndarray, lo, hi) -> np.ndarray:
+    """phi [m/N] at each row of d (N, n) of a curve where D + H is positive definite (the
+    margin's rank-2 curves with margin > 0), -inf where a row is NaN, outside the box or where
+    D + H is not positive definite as computed.
+
+    The same phi as :func:`_compliances_in_box`, but by a Cholesky factorisation written out
+    entry by entry over all rows at once (phi = |L^-1 w|^2, D + H = L L^T): about 40 NumPy
+    operations on (N,) arrays instead of N LAPACK calls (a scan of the curves was ~1,000 4 x 4
+    solves, ~10 ms of a plan's CPU time)."""
+    out = np.full(d.shape[0], -math.inf)
+    ok = _in_box(d, lo, hi)
+    if not ok.any():
+        return out
+    dd = d[ok]
+    n = w.size
+    low: list[list[np.ndarray]] = []  # the Cholesky factor's rows, each entry (M,)
+    z: list[np.ndarray] = []  # L^-1 w
+    pd = np.ones(dd.shape[0], bool)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for r in range(n):
+            row = []
+            for c in range(r):
+                acc = h[r, c]
+                for k in range(c):
+                    acc = acc - row[k] * low[c][k]
+                row.append(acc / low[c][c])
+            piv = h[r, r] + dd[:, r]
+            for k in range(r):
+                piv = piv - row[k] * row[k]
+            pd &= piv > 0.0
+            row.append(np.sqrt(np.where(piv > 0.0, piv, np.nan)))
+            low.append(row)
+            acc = w[r]
+            for k in range(r):
+                acc = acc - row[k] * z[k]
+            z.append(acc / row[r])
+        phi = sum(x * x for x in z)
+    out[ok] = np.where(pd, phi, -math.inf)
     return out
 
 
@@ -180,29 +237,30 @@ def _corank2_candidates(w: np.ndarray, h: np.ndarray, lo: np.ndarray, hi: np.nda
     pivots = _PIVOTS
     scan = np.linspace(0.0, 1.0, _CORANK2_SCAN)
     grids = lo[pivots[:, 0], None] + (hi - lo)[pivots[:, 0], None] * scan  # (12, S): D_i
-    rows = np.repeat(pivots, _CORANK2_SCAN, axis=0)
-    d = _corank2_curve(grids.ravel(), rows, h, margin)
-    f = _compliances_in_box(d, h, w, lo, hi).reshape(len(pivots), _CORANK2_SCAN)
+    d = _corank2_curve(grids, pivots, h, margin)
+    f = _curve_compliances(d, h, w, lo, hi).reshape(len(pivots), _CORANK2_SCAN)
     deadline.check()  # (no candidate is known to keep the margin yet) the scan: ~1,000 solves
     left = np.concatenate([np.full((len(pivots), 1), -math.inf), f[:, :-1]], axis=1)
     right = np.concatenate([f[:, 1:], np.full((len(pivots), 1), -math.inf)], axis=1)
-    curve, at = np.nonzero(np.isfinite(f) & (f >= left) & (f >= right))  # the scan's local maxima
+    # the scan's local maxima, a plateau's first point alone: where the curve's own joint is
+    # pinned (lo_i = hi_i) its 96 points are one, and each was zoomed on (96 times the work)
+    curve, at = np.nonzero(np.isfinite(f) & (f > left) & (f >= right))
     if curve.size == 0:
         return np.empty((0, 4))
     low = grids[curve, np.maximum(at - 1, 0)]
     top = grids[curve, np.minimum(at + 1, _CORANK2_SCAN - 1)]
-    piv = np.repeat(pivots[curve], _ZOOM_POINTS, axis=0)
+    piv = pivots[curve]
     steps = np.linspace(0.0, 1.0, _ZOOM_POINTS)
     idx = np.arange(curve.size)
     for _ in range(_ZOOM_STEPS):
         x = low[:, None] + (top - low)[:, None] * steps  # (B, P)
-        vals = _compliances_in_box(_corank2_curve(x.ravel(), piv, h, margin), h, w, lo, hi)
+        vals = _curve_compliances(_corank2_curve(x, piv, h, margin), h, w, lo, hi)
         best = x[idx, np.argmax(vals.reshape(curve.size, _ZOOM_POINTS), axis=1)]
         width = (top - low) / (_ZOOM_POINTS - 1)
         low, top = np.maximum(best - width, low), np.minimum(best + width, top)
         deadline.check()  # each zoom step: B x 17 solves
-    out = _corank2_curve(0.5 * (low + top), pivots[curve], h, margin)
-    return out[np.isfinite(_compliances_in_box(out, h, w, lo, hi))]
+    out = _corank2_curve(0.5 * (low + top)[:, None], piv, h, margin)
+    return out[np.isfinite(_curve_compliances(out, h, w, lo, hi))]
 
 
 # (i, j, k, m): the pivot block {i, j} of the 4 joints (either order), the rest {k, m}
