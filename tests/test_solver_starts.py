@@ -613,3 +613,121 @@ def test_the_finish_of_the_convex_barrier_changes_the_work_not_the_answer(full, 
         steps_off += off.iterations
     assert compared >= 40 and binds >= 5, (compared, binds)
     assert steps_on < 0.8 * steps_off, (steps_on, steps_off)
+
+
+# band:3485 of bench/bench_plan_cpu.py: joint 1 pinned (lo = hi), the margin binds in the box
+_PINNED = {
+    "w": [-0.189219783747972, 0.29648285997696755, 0.29263461869441587, -0.17433564360109882],
+    "h": [
+        [-4.262962956281284, -4.3030063383937485, 4.893938455262142, 1.3874249362313267],
+        [-4.3030063383937485, -12.40910413162241, -0.38063367782627855, 6.9247544302327375],
+        [4.893938455262142, -0.38063367782627855, -6.655813977465235, 0.08066753850956064],
+        [1.3874249362313267, 6.9247544302327375, 0.08066753850956064, -7.064867873664433],
+    ],
+    "lo": [3.3890940975297346, 18.708436170083548, 4.135180069961395, 7.190243098918147],
+    "hi": [68.8786469198089, 18.708436170083548, 40.336969465159896, 41.64076833646825],
+}
+
+
+def test_a_pinned_joints_double_eigenvalue_curve_is_one_candidate_and_the_softest_plan_is_found():
+    """The curve where lambda_min(D + H) = margin is double, parametrised by a pinned joint
+    (lo_i = hi_i), is one point: the scan's 96 copies of it were each a local maximum and each
+    zoomed on (288 candidates from 3 such curves). Now each candidate once; and the softest plan
+    is still the brute force's (tests/oracles.py: a scan of the stable set's boundary, SLSQP)."""
+    from exoserve.planning import stability_margin
+    from tests import oracles
+
+    w, h, lo, hi = (np.array(_PINNED[k]) for k in ("w", "h", "lo", "hi"))
+    margin = 0.2
+    assert not is_stable(lo, h, margin)  # the margin binds
+    cands = stability_margin._corank2_candidates(w, h, lo, hi, margin)
+    assert cands.shape[0] == np.unique(cands, axis=0).shape[0], cands.shape
+    soft = stability_margin._softest_with_margin(w, h, lo, hi, margin)
+    assert is_stable(soft.d, h, margin)
+    phi_brute, _ = oracles.softest_with_margin(w, h, lo, hi, margin, np.random.default_rng(5))
+    assert soft.value >= phi_brute * (1.0 - 1e-9)
+
+
+def test_the_curves_compliance_is_the_solves():
+    """_curve_compliances (a Cholesky written out over all rows at once) gives the batched
+    solve's phi where D + H is positive definite and -inf where it is not, or a row is NaN or
+    outside the box."""
+    from exoserve.planning import stability_margin
+
+    rng = np.random.default_rng(11)
+    seen_not_pd = 0
+    for _ in range(50):
+        a = rng.normal(size=(4, 4))
+        h = a @ a.T * rng.uniform(0.1, 10.0) - np.diag(rng.uniform(0.0, 20.0, 4))
+        h = 0.5 * (h + h.T)
+        d = rng.uniform(0.0, 60.0, size=(200, 4))
+        d[::17] = np.nan
+        w = rng.normal(size=4) * 0.3
+        lo, hi = np.full(4, 1.0), np.full(4, 55.0)
+        ref = stability_margin._compliances_in_box(d, h, w, lo, hi)
+        got = stability_margin._curve_compliances(d, h, w, lo, hi)
+        inside = np.all((d >= lo) & (d <= hi), axis=1)
+        pd = np.zeros(d.shape[0], bool)
+        pd[inside] = np.linalg.eigvalsh(h + d[inside][:, :, None] * np.eye(4))[:, 0] > 0.0
+        seen_not_pd += int(np.sum(inside & ~pd))
+        assert np.all(np.isneginf(got[~pd]))
+        np.testing.assert_allclose(got[pd], ref[pd], rtol=1e-9)
+    assert seen_not_pd > 0  # (the -inf branch was exercised)
+
+
+# band:4919 of bench/bench_plan_cpu.py: the target planned on the margin
+_FAR_CENTRE = {
+    "beta": [19.702763219536052, 17.761589603803696, 15.92207825755601, 16.150033368251353],
+    "w": [0.06387886739510838, 0.48166722425450115, -0.09732433573129844, -0.2512912192195799],
+    "h": [
+        [-2.519126786097625, 3.712499164832855, -1.588844919783284, -0.836159239412807],
+        [3.712499164832855, -8.883423160236708, 2.9706308089329925, 5.6819943650962115],
+        [-1.588844919783284, 2.9706308089329925, 1.5248620317733879, 4.61685422990285],
+        [-0.836159239412807, 5.6819943650962115, 4.61685422990285, -1.291257124229739],
+    ],
+    "lo": [9.853037954189546, 4.66832802449727, 8.221167346835115, 8.573456939243508],
+    "hi": [51.168900997207885, 60.287658798761164, 76.41465895106954, 59.65056590624385],
+    "soft": [51.168900997207885, 12.362326016050956, 8.221167346903309, 12.818868634756868],
+    "cheap": [9.85303795418957, 16.374210409851482, 8.221167346835136, 8.573456939243622],
+}
+
+
+def test_the_reaching_finish_from_a_centre_far_from_its_kkt_point_lands_on_the_optimum():
+    """band:4919: the barrier of least_pressure_reaching crawls along the thin sliver between
+    phi >= b and the margin, and its centred iterates stay ~0.8 N m/rad from the KKT point; the
+    finish's whole Newton steps diverge there, so the barrier ran to its end (313 steps) and
+    stopped at beta.D 796.25, 0.4 % above the optimum. With the damped Newton retry the answer
+    is the local optimum SLSQP finds from four starts (none cheaper), on phi = b, with the margin."""
+    from scipy.optimize import minimize
+
+    from exoserve.planning import stability_margin
+
+    beta, w, h, lo, hi, soft, cheap = (
+        np.array(_FAR_CENTRE[k]) for k in ("beta", "w", "h", "lo", "hi", "soft", "cheap")
+    )
+    b, margin = 1.1749348453339337, 0.2
+    got = stability_margin.least_pressure_reaching(
+        beta, w, h, b, lo=lo, hi=hi, margin=margin, soft=soft, cheap=cheap
+    )
+    assert got.converged
+    assert is_stable(got.d, h, margin)
+    assert compliance_only(got.d, h, w) == pytest.approx(b, rel=1e-9)
+    cons = [
+        {"type": "ineq", "fun": lambda d: w @ np.linalg.solve(h + np.diag(d), w) - b},  # (finite)
+        {"type": "ineq", "fun": lambda d: np.linalg.eigvalsh(h + np.diag(d))[0] - margin},
+    ]
+    best = np.inf
+    for x0 in (soft, cheap, 0.5 * (soft + cheap), got.d):
+        res = minimize(
+            lambda d: beta @ d,
+            x0,
+            jac=lambda d: beta,
+            constraints=cons,
+            bounds=list(zip(lo, hi, strict=True)),
+            method="SLSQP",
+            options={"ftol": 1e-14, "maxiter": 500},
+        )
+        if res.success:
+            best = min(best, float(res.fun))
+    assert np.isfinite(best)
+    assert float(beta @ got.d) <= best * (1.0 + 1e-9)

@@ -29,6 +29,10 @@ bounds (A) and u (where the margin binds):
 * :math:`\varphi_j(D) = b_j` for j in A,
 * :math:`(D + H - mI)\,u = 0`.
 
+Where the centred iterate is far from the KKT point (the reaching barrier can crawl along the
+thin sliver between phi >= b and the margin), whole Newton steps diverge; the caller may then
+ask for a second run whose steps are shortened until the residual falls (``damped_retry``).
+
 The box's active set is corrected as usual (a joint that leaves its box is held at the bound,
 one held with a multiplier of the wrong sign is freed), at most n times. The answer is accepted
 only as a KKT point of the whole problem: every multiplier of its sign (mu_j >= 0; the margin's,
@@ -59,6 +63,11 @@ _MAX_STEPS = 8  # Newton steps of one active set (quadratic from a centred start
 # ... given up after this many where the residual is still above this: from a centred start
 # Newton's method is quadratic (below 1e-8 by then where it converges)
 _QUADRATIC_BY, _QUADRATIC_LEFT = 4, 1e-4
+# where whole steps fail (the centred iterate is far from the KKT point: the barrier crawled
+# along the thin sliver between phi >= b and the margin, band:4919), Newton's method once more
+# with each step shortened until the residual falls, at most this many steps; quadratic again
+# (the test above) once whole steps are taken
+_MAX_DAMPED_STEPS = 40
 _TOLERANCE = 1e-12  # the KKT residuals, each relative to its own scale
 _NUDGES = (1e-12, 1e-10, 1e-8, 1e-6, 1e-4, 1e-2)  # fractions of the way to the centred iterate
 
@@ -78,6 +87,7 @@ def finish(
     gap: float,
     strictly_feasible: Callable[[list[float]], bool],
     binding: bool = False,
+    damped_retry: bool = False,
 ) -> tuple[list[float], int, float] | None:
     """The local optimum the barrier's central path leads to, from its centred iterate ``d``
     [N m/rad] with gap bound ``gap`` (n_terms / t, in the units of g^T D), or None (see the
@@ -86,7 +96,8 @@ def finish(
     [N m/rad], ``margin`` [N m/rad], ``free`` the joints whose box is not a single point,
     ``strictly_feasible`` the caller's own test of an answer (strictly inside the constraints
     it must keep strictly); ``binding``: every bound and the margin are known to bind at the
-    optimum (else each is judged from its slack). Returns (D [N m/rad], Newton steps, how far
+    optimum (else each is judged from its slack); ``damped_retry``: where whole Newton steps
+    fail, once more with damped ones (``_MAX_DAMPED_STEPS``). Returns (D [N m/rad], Newton steps, how far
     D's objective is above the optimum found: a bound in g's units)."""
     if not (gap > 0.0 and math.isfinite(gap)):
         return None
@@ -117,6 +128,10 @@ def finish(
     for _ in range(n):  # the box's active set: a violated bound held, a wrong sign freed
         f_idx = np.flatnonzero(free_a & (side == 0.0))
         solved = _newton(p, x, v, f_idx=f_idx, a_idx=a_idx, margin_binds=margin_binds, scale_d=scale_d)
+        if solved is None and damped_retry:
+            solved = _newton(
+                p, x, v, f_idx=f_idx, a_idx=a_idx, margin_binds=margin_binds, scale_d=scale_d, damped=True
+            )
         if solved is None:
             return None
         x, mu, u, k, y = solved
@@ -214,7 +229,7 @@ class _Problem:
         return dh
 
 
-def _newton(p: _Problem, x0, v, *, f_idx, a_idx, margin_binds: bool, scale_d: float):
+def _newton(p: _Problem, x0, v, *, f_idx, a_idx, margin_binds: bool, scale_d: float, damped: bool = False):
     """Newton's method on the KKT system of one active set (the module docstring), from x0
     (v: the unit null vector's estimate) with the multipliers that fit its stationarity rows
     best: (D, mu, u, steps, y) or None where it does not converge. Python floats (n is 4:
@@ -277,13 +292,14 @@ def _newton(p: _Problem, x0, v, *, f_idx, a_idx, margin_binds: bool, scale_d: fl
     if now is None:
         return None
     steps = 0
+    full = 0  # whole steps since the last shortened one (damped)
     last = math.inf
-    for _ in range(_MAX_STEPS):
+    for _ in range(_MAX_DAMPED_STEPS if damped else _MAX_STEPS):
         r, inv, ys, u_scale = now
         size_r = max(map(abs, r))
         if size_r <= _TOLERANCE or (size_r <= 1e2 * _TOLERANCE and size_r >= 0.5 * last):
             return np.array(x), np.array(mu), np.array(u), steps, np.array(ys)  # (or stalled)
-        if steps >= _QUADRATIC_BY and size_r > _QUADRATIC_LEFT:
+        if (full if damped else steps) >= _QUADRATIC_BY and size_r > _QUADRATIC_LEFT:
             return None  # not converging quadratically: the active set or the start is off
         last = size_r
         jac = [[0.0] * size for _ in range(size)]
@@ -311,17 +327,28 @@ def _newton(p: _Problem, x0, v, *, f_idx, a_idx, margin_binds: bool, scale_d: fl
         if delta is None:
             return None
         steps += 1
-        x_t = x[:]
-        for b, k in enumerate(fl):
-            x_t[k] += delta[b]
-        mu_t = [a + b for a, b in zip(mu, delta[nf : nf + na], strict=True)]
-        u_t = [a + b for a, b in zip(u, delta[nf + na :], strict=True)] if margin_binds else u
-        try:
-            trial = state(x_t, mu_t, u_t)
-        except OverflowError:
-            return None
-        if trial is None:  # a full step out of the stable set: too far off
-            return None
+        alpha = 1.0
+        while True:
+            x_t = x[:]
+            for b, k in enumerate(fl):
+                x_t[k] += alpha * delta[b]
+            mu_t = [a + alpha * b for a, b in zip(mu, delta[nf : nf + na], strict=True)]
+            u_t = [a + alpha * b for a, b in zip(u, delta[nf + na :], strict=True)] if margin_binds else u
+            try:
+                trial = state(x_t, mu_t, u_t)
+            except OverflowError:
+                trial = None
+            if not damped:
+                if trial is None:  # a full step out of the stable set: too far off
+                    return None
+                break
+            # damped: the step shortened until the residual falls (its largest entry)
+            if trial is not None and max(map(abs, trial[0])) <= (1.0 - 1e-4 * alpha) * size_r:
+                break
+            alpha *= 0.5
+            if alpha < 1e-6:
+                return None
+        full = full + 1 if alpha == 1.0 else 0
         x, mu, u, now = x_t, mu_t, u_t, trial
     return None
 

@@ -63,7 +63,10 @@ _FINISH_TRIES = 2
 #   and the linear trick no longer applies, but such points form curves. With the pivot block
 #   {i, j} of P = D + H - m I positive definite, its Schur complement vanishes: its off-diagonal
 #   entry gives D_j as a Moebius function of D_i, its diagonal the other two D's in closed form.
-#   phi is maximised along each curve (a scan, then a zoom), its ends on the box included.
+#   phi is maximised along each curve (a scan, then a zoom), its ends on the box included;
+#   phi on the curves is a Cholesky written out over all their points at once (about 40 NumPy
+#   operations, not one LAPACK call per point), and a plateau of the scan (a curve whose own
+#   joint is pinned, lo_i = hi_i: one point) is zoomed on once.
 #
 # Checked against a brute-force search (a dense scan of the stable set's lower boundary, then
 # SciPy SLSQP) in tests/test_full_model.py.
@@ -209,7 +212,7 @@ def _curve_compliances(d: np.ndarray, h: np.ndarray, w: np.ndarray, lo, hi) -> n
     pd = np.ones(dd.shape[0], bool)
     with np.errstate(invalid="ignore", divide="ignore"):
         for r in range(n):
-            row = []
+            row: list[np.ndarray] = []
             for c in range(r):
                 acc = h[r, c]
                 for k in range(c):
@@ -491,6 +494,7 @@ def least_pressure_reaching(
                 gap=n_terms / t,
                 strictly_feasible=keeps_margin,
                 binding=True,
+                damped_retry=True,
             )
             if done is not None:
                 d, converged = done[0], True
