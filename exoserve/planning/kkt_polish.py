@@ -63,11 +63,14 @@ _MAX_STEPS = 8  # Newton steps of one active set (quadratic from a centred start
 # ... given up after this many where the residual is still above this: from a centred start
 # Newton's method is quadratic (below 1e-8 by then where it converges)
 _QUADRATIC_BY, _QUADRATIC_LEFT = 4, 1e-4
-# where whole steps fail (the centred iterate is far from the KKT point: the barrier crawled
-# along the thin sliver between phi >= b and the margin, band:4919), Newton's method once more
-# with each step shortened until the residual falls, at most this many steps; quadratic again
-# (the test above) once whole steps are taken
+# where whole steps diverge (they end above the residual they began with, or leave the stable
+# set: the centred iterate is far from the KKT point, the barrier having crawled along the thin
+# sliver between phi >= b and the margin, band:4919), Newton's method once more with each step
+# shortened until the residual falls, at most this many steps; quadratic again (the test above)
+# once whole steps are taken. Not where whole steps were converging, only slowly: a damped run
+# there crept for all 40 steps (band:1802, 18 -> 26 ms)
 _MAX_DAMPED_STEPS = 40
+_LEAST_DAMPING = 1.0 / 128.0  # ... each step halved at most 7 times (band:4919 needs 1/64)
 _TOLERANCE = 1e-12  # the KKT residuals, each relative to its own scale
 _NUDGES = (1e-12, 1e-10, 1e-8, 1e-6, 1e-4, 1e-2)  # fractions of the way to the centred iterate
 
@@ -97,7 +100,7 @@ def finish(
     ``strictly_feasible`` the caller's own test of an answer (strictly inside the constraints
     it must keep strictly); ``binding``: every bound and the margin are known to bind at the
     optimum (else each is judged from its slack); ``damped_retry``: where whole Newton steps
-    fail, once more with damped ones (``_MAX_DAMPED_STEPS``). Returns (D [N m/rad], Newton steps, how far
+    diverge, once more with damped ones (``_MAX_DAMPED_STEPS``). Returns (D [N m/rad], Newton steps, how far
     D's objective is above the optimum found: a bound in g's units)."""
     if not (gap > 0.0 and math.isfinite(gap)):
         return None
@@ -127,8 +130,11 @@ def finish(
     steps = 0
     for _ in range(n):  # the box's active set: a violated bound held, a wrong sign freed
         f_idx = np.flatnonzero(free_a & (side == 0.0))
-        solved = _newton(p, x, v, f_idx=f_idx, a_idx=a_idx, margin_binds=margin_binds, scale_d=scale_d)
-        if solved is None and damped_retry:
+        diverged = [False]
+        solved = _newton(
+            p, x, v, f_idx=f_idx, a_idx=a_idx, margin_binds=margin_binds, scale_d=scale_d, diverged=diverged
+        )
+        if solved is None and damped_retry and diverged[0]:
             solved = _newton(
                 p, x, v, f_idx=f_idx, a_idx=a_idx, margin_binds=margin_binds, scale_d=scale_d, damped=True
             )
@@ -229,7 +235,18 @@ class _Problem:
         return dh
 
 
-def _newton(p: _Problem, x0, v, *, f_idx, a_idx, margin_binds: bool, scale_d: float, damped: bool = False):
+def _newton(
+    p: _Problem,
+    x0,
+    v,
+    *,
+    f_idx,
+    a_idx,
+    margin_binds: bool,
+    scale_d: float,
+    damped: bool = False,
+    diverged: list[bool] | None = None,
+):
     """Newton's method on the KKT system of one active set (the module docstring), from x0
     (v: the unit null vector's estimate) with the multipliers that fit its stationarity rows
     best: (D, mu, u, steps, y) or None where it does not converge. Python floats (n is 4:
@@ -294,12 +311,15 @@ def _newton(p: _Problem, x0, v, *, f_idx, a_idx, margin_binds: bool, scale_d: fl
     steps = 0
     full = 0  # whole steps since the last shortened one (damped)
     last = math.inf
+    first = max(map(abs, now[0]))
     for _ in range(_MAX_DAMPED_STEPS if damped else _MAX_STEPS):
         r, inv, ys, u_scale = now
         size_r = max(map(abs, r))
         if size_r <= _TOLERANCE or (size_r <= 1e2 * _TOLERANCE and size_r >= 0.5 * last):
             return np.array(x), np.array(mu), np.array(u), steps, np.array(ys)  # (or stalled)
         if (full if damped else steps) >= _QUADRATIC_BY and size_r > _QUADRATIC_LEFT:
+            if diverged is not None:  # (whole steps that ended above where they began)
+                diverged[0] = size_r > first
             return None  # not converging quadratically: the active set or the start is off
         last = size_r
         jac = [[0.0] * size for _ in range(size)]
@@ -340,13 +360,15 @@ def _newton(p: _Problem, x0, v, *, f_idx, a_idx, margin_binds: bool, scale_d: fl
                 trial = None
             if not damped:
                 if trial is None:  # a full step out of the stable set: too far off
+                    if diverged is not None:
+                        diverged[0] = True
                     return None
                 break
             # damped: the step shortened until the residual falls (its largest entry)
             if trial is not None and max(map(abs, trial[0])) <= (1.0 - 1e-4 * alpha) * size_r:
                 break
             alpha *= 0.5
-            if alpha < 1e-6:
+            if alpha < _LEAST_DAMPING:
                 return None
         full = full + 1 if alpha == 1.0 else 0
         x, mu, u, now = x_t, mu_t, u_t, trial

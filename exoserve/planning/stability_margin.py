@@ -494,7 +494,7 @@ def least_pressure_reaching(
                 gap=n_terms / t,
                 strictly_feasible=keeps_margin,
                 binding=True,
-                damped_retry=True,
+                damped_retry=tries == _FINISH_TRIES,  # (the last try alone: a failed one costs)
             )
             if done is not None:
                 d, converged = done[0], True
