@@ -350,16 +350,7 @@ class Renderer:
             alpha, damping = state.observer.update(frame.injected, self.frame, kinetic, dissipation, lag)
             if dyn is None:  # no arm dynamics, no damping torque: the share is the observer's only means
                 damping = 0.0
-        if valves is not None and state.t_last is not None:  # the valves since the last frame
-            state.p_model = np.array(
-                valve_response(
-                    state.p_model.tolist(),
-                    state.c_last.tolist(),
-                    t - state.t_last,
-                    valves.time_constant,
-                    valves.max_rate,
-                )
-            )
+        self._valves_until(state, t)  # the valves since the last frame
         state.q_ref = self.posture.reference(x_l, state.q_ref, state.preferred)
         ff = None
         if dyn is not None and feed:
@@ -418,6 +409,12 @@ class Renderer:
         """Record a command [kPa] (8,) made at t [s] at the sensed q [rad] without
         :meth:`step` (an answer given in its place, e.g. at a missed deadline): the valves'
         model then follows it."""
+        self._valves_until(state, t)
+        state.c_last, state.t_last, state.q_last = np.asarray(command, float).copy(), float(t), q.copy()
+
+    def _valves_until(self, state: SessionState, t: float) -> None:
+        """Move the session's model of the valves (``p_model`` [kPa]) from its last command to
+        time t [s] (:func:`valve_response`); nothing without valves or before a first frame."""
         if self.valves is not None and state.t_last is not None:
             state.p_model = np.array(
                 valve_response(
@@ -428,7 +425,6 @@ class Renderer:
                     self.valves.max_rate,
                 )
             )
-        state.c_last, state.t_last, state.q_last = np.asarray(command, float).copy(), float(t), q.copy()
 
     @staticmethod
     def _motion_source(frame: Frame) -> str:
