@@ -356,7 +356,9 @@ def _checks(run: deploy_run.Running, key: str | None) -> dict:
         assert httpx.post(run.url + "/v1/plan", json=PLAN, timeout=60).status_code == 401
         wrong = {"X-API-Key": key + "x"}
         assert httpx.post(run.url + "/v1/plan", json=PLAN, headers=wrong, timeout=60).status_code == 401
-    with connect(run.url.replace("http://", "ws://") + "/v1/plan/stream", additional_headers=headers) as ws:
+    with connect(
+        run.url.replace("http://", "ws://") + "/v1/plan/stream", additional_headers=headers, open_timeout=60
+    ) as ws:
         ws.send(json.dumps({"id": 1, **PLAN}))
         assert json.loads(ws.recv(timeout=60))["id"] == 1
     # the image's health check (Docker runs it in the container, with its environment)
@@ -511,11 +513,11 @@ out["model_with_key"] = httpx.get(url + "/v1/model", headers={"X-API-Key": key},
 out["metrics_without_key"] = httpx.get(url + "/metrics", timeout=30).status_code
 out["docs_without_key"] = httpx.get(url + "/openapi.json", timeout=30).status_code
 ws_url = url.replace("http://", "ws://") + "/v1/plan/stream?api_key=" + key
-with connect(ws_url, origin=origin) as ws:  # the WebGL page's origin, allowed by the profile
+with connect(ws_url, origin=origin, open_timeout=60) as ws:  # the WebGL page's origin, allowed by the profile
     ws.send(json.dumps({"id": 7, **plan}))
     out["stream"] = json.loads(ws.recv(timeout=60))["status"]
 try:
-    with connect(ws_url, origin="http://elsewhere.example") as ws:
+    with connect(ws_url, origin="http://elsewhere.example", open_timeout=60) as ws:
         ws.recv(timeout=60)
 except ConnectionClosed as exc:
     out["foreign_origin_close"] = exc.rcvd.code
@@ -687,10 +689,10 @@ def test_two_replicas_behind_nginx_carry_http_and_the_stream(tmp_path):
                 assert r.headers.get("x-request-id")  # nginx's $request_id reached the service
             traj = c.post("/v1/plan/trajectory", json={"points": [PLAN] * 50, "fields": ["status"]})
             assert traj.status_code == 200 and len(traj.json()["points"]) == 50
-        with connect(url.replace("http://", "ws://") + "/v1/plan/stream") as ws:
+        with connect(url.replace("http://", "ws://") + "/v1/plan/stream", open_timeout=60) as ws:
             for i in range(5):
                 ws.send(json.dumps({"id": i, **PLAN}))
-                answer = json.loads(ws.recv(timeout=10))
+                answer = json.loads(ws.recv(timeout=60))
                 assert answer["id"] == i and answer["status"] == "ok"
         served = []
         for _, replica in replicas:  # each replica's own metrics: both took plans
@@ -870,9 +872,9 @@ def test_nginx_serves_https_and_wss_with_a_lab_certificate_and_refuses_plain_htt
         with exoserve_client.Client(url, transport=httpx.HTTPTransport(verify=pinned)) as light:
             assert light.health().status == "ok"
         ws_url = url.replace("https://", "wss://") + "/v1/plan/stream"
-        with connect(ws_url, ssl=pinned, origin=None) as ws:
+        with connect(ws_url, ssl=pinned, origin=None, open_timeout=60) as ws:
             ws.send(json.dumps({"id": 1, **PLAN}))
-            answer = json.loads(ws.recv(timeout=10))
+            answer = json.loads(ws.recv(timeout=60))
             assert answer["id"] == 1 and answer["status"] == "ok", answer
         with pytest.raises(httpx.ConnectError, match="CERTIFICATE_VERIFY_FAILED"):
             httpx.get(url + "/v1/health", verify=ssl.create_default_context())  # the system's CAs

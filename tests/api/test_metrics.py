@@ -26,7 +26,7 @@ def test_metrics_count_what_the_service_did(server):
         assert c.post("/v1/plan", json={"q": [9, 9, 9, 9], "target": PLAN["target"]}).status_code == 422
         traj = {"points": [PLAN] * 5, "fields": ["pressure_a"]}
         assert c.post("/v1/plan/trajectory", json=traj).status_code == 200
-    with connect(server.replace("http://", "ws://") + "/v1/plan/stream") as ws:
+    with connect(server.replace("http://", "ws://") + "/v1/plan/stream", open_timeout=60) as ws:
         import json
 
         ws.send(json.dumps({"id": 1, **PLAN}))

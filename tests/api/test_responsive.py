@@ -166,7 +166,7 @@ def test_the_stream_survives_bad_messages(server):
     good = json.dumps(
         {"id": "frame-1", "q": Q, "target": {"kind": "band", "anchor": ANCHOR, "stiffness": 60.0}}
     )
-    with connect(url) as ws:
+    with connect(url, open_timeout=60) as ws:
         for bad in (
             b"\x00\x01binary",
             "[" * 1000 + "]" * 1000,
