@@ -27,7 +27,6 @@ from exoserve.simulation.dynamics import ArmDynamics
 from exoserve.simulation.valves import Valves
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-_array = np.array
 
 Floats = list[float]
 JOINTS = 4  # the joints of an arm the scalar step is written for
@@ -49,6 +48,9 @@ class ScalarRk4:
             raise ValueError(f"the scalar RK4 step is written for {JOINTS} joints, the arm has {dyn.h}")
         self.model, self.data, self.fid = dyn.model, dyn.data, dyn.frame_id
         self.placement = dyn.data.oMf[dyn.frame_id]  # a reference into Data: the frame as placed
+        # its translation [m], an array over Data's own memory (each computeFrameJacobian writes
+        # it): reading it costs a sixth of building the translation anew from the placement
+        self.position = self.placement.translation
         self.dt, self.ku, self.du, self.damping = float(dt), float(ku), float(du), dyn.damping
         self.r = tuple(dyn.r.tolist())
         self.oa = tuple(dyn._offset[0].tolist())
@@ -61,7 +63,11 @@ class ScalarRk4:
         self.user: tuple[Floats, Floats, Floats, Floats] = ([0.0] * 3, [0.0] * 3, [0.0] * 3, [0.0] * 3)
         self.q: Floats = []
         self.v: Floats = []
-        self.qa = np.zeros(JOINTS)
+        # The arrays Pinocchio reads, written in place (a quarter of a new array's cost from a
+        # list): the step's start q (begin's, read again by finish's first ABA), the later
+        # stages' q, and each ABA's q' and torque.
+        self.qa, self._qs = np.zeros(JOINTS), np.zeros(JOINTS)
+        self._va, self._ta = np.zeros(JOINTS), np.zeros(JOINTS)
         self.jac: list[Floats] = []
         self.fu: Floats = []
 
@@ -70,9 +76,10 @@ class ScalarRk4:
         """At q [rad], v [rad/s] with the user's ``user`` at the stage (:meth:`_user_at`): X [m]
         and dX/dt [m/s]; keeps q as an array (``qa``), J's rows [m/rad] (``jac``) and F_u [N]
         (``fu``) for the stage."""
-        self.qa = qa = _array(q)
-        self.jac = jac = pin.computeFrameJacobian(self.model, self.data, qa, self.fid, _LWA).tolist()
-        x = self.placement.translation.tolist()
+        qa = self.qa
+        qa[0], qa[1], qa[2], qa[3] = q
+        self.jac = jac = pin.computeFrameJacobian(self.model, self.data, qa, self.fid, _LWA)[:3].tolist()
+        x = self.position.tolist()
         self.fu, xd = self._force(jac, x, v, user)
         return x, xd
 
@@ -137,13 +144,17 @@ class ScalarRk4:
         da, db = oa3 + rq, ob3 - rq
         da, db = (da if da > 0.0 else 0.0), (db if db > 0.0 else 0.0)
         t3 = wa3 * da * da + wb3 * db * db - damping * v3 + (j0[3] * f0 + j1[3] * f1 + j2[3] * f2)
-        return pin.aba(self.model, self.data, qa, _array(v), _array((t0, t1, t2, t3))).tolist()  # type: ignore[no-any-return]
+        va, ta = self._va, self._ta
+        va[0], va[1], va[2], va[3] = v
+        ta[0], ta[1], ta[2], ta[3] = t0, t1, t2, t3
+        return pin.aba(self.model, self.data, qa, va, ta).tolist()  # type: ignore[no-any-return]
 
     def _stage(self, q: Floats, v: Floats, user: tuple[Floats, ...]) -> Floats:
         """q'' [rad/s^2] at q [rad], v [rad/s] with the user's ``user`` (:meth:`_user_at`)."""
-        qa = _array(q)
-        jac = pin.computeFrameJacobian(self.model, self.data, qa, self.fid, _LWA).tolist()
-        fu, _ = self._force(jac, self.placement.translation.tolist(), v, user)
+        qa = self._qs
+        qa[0], qa[1], qa[2], qa[3] = q
+        jac = pin.computeFrameJacobian(self.model, self.data, qa, self.fid, _LWA)[:3].tolist()
+        fu, _ = self._force(jac, self.position.tolist(), v, user)
         return self._acceleration(qa, q, v, jac, fu)
 
     # -- a step -------------------------------------------------------------------------------
@@ -172,10 +183,22 @@ class ScalarRk4:
     def finish(self, p: Floats) -> tuple[Floats, Floats]:
         """The step begun, at pressures p (8,) = (pa, pb) [kPa]: the next (q [rad], v [rad/s])."""
         dt = self.dt
-        if p != self.p:  # held pressures keep their weights
-            r, k0a, k1a, k0b, k1b = self.r, self.k0a, self.k1a, self.k0b, self.k1b
-            self.w = tuple([-r[j] * (k0a[j] + k1a[j] * p[j]) for j in range(JOINTS)]) + tuple(
-                [r[j] * (k0b[j] + k1b[j] * p[JOINTS + j]) for j in range(JOINTS)]
+        if p != self.p:  # held pressures keep their weights (written out: JOINTS is 4)
+            r0, r1, r2, r3 = self.r
+            a0, a1, a2, a3 = self.k0a
+            c0, c1, c2, c3 = self.k1a
+            e0, e1, e2, e3 = self.k0b
+            g0, g1, g2, g3 = self.k1b
+            pa0, pa1, pa2, pa3, pb0, pb1, pb2, pb3 = p
+            self.w = (
+                -r0 * (a0 + c0 * pa0),
+                -r1 * (a1 + c1 * pa1),
+                -r2 * (a2 + c2 * pa2),
+                -r3 * (a3 + c3 * pa3),
+                r0 * (e0 + g0 * pb0),
+                r1 * (e1 + g1 * pb1),
+                r2 * (e2 + g2 * pb2),
+                r3 * (e3 + g3 * pb3),
             )
             self.p = p
         q, v = self.q, self.v
