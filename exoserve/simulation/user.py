@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -43,12 +44,14 @@ class _Leg:
     speed: float
     acceleration: float
 
-    @property
+    # ramp, duration and a path's leg: computed once per object (each frame of a run read them
+    # several times; cached_property writes past the frozen dataclass's __setattr__)
+    @cached_property
     def ramp(self) -> float:
         """Time [s] to reach the top speed (or the peak of a triangle)."""
         return min(self.speed / self.acceleration, math.sqrt(self.distance / self.acceleration))
 
-    @property
+    @cached_property
     def duration(self) -> float:
         """Time [s] of the whole leg."""
         top = self.acceleration * self.ramp
@@ -98,11 +101,11 @@ class StretchPath:
     acceleration: float
     pause: float
 
-    @property
+    @cached_property
     def leg(self) -> _Leg:
         return _Leg(self.stretch, self.speed, self.acceleration)
 
-    @property
+    @cached_property
     def duration(self) -> float:
         """The whole run [s]: pause, out, back, pause."""
         return 2.0 * self.pause + 2.0 * self.leg.duration
