@@ -39,16 +39,21 @@ class ReferencePosture:
         self.lower, self.upper = arm.joints.qmin, arm.joints.qmax
         self._lower, self._upper = self.lower.tolist(), self.upper.tolist()
         self.iterations = iterations
+        self._view()
+
+    def _view(self) -> None:
         self._placement = self.data.oMf[self.frame_id]  # a reference into Data: the frame as placed
+        # its translation [m]: an array over Data's memory, read without building it anew
+        self._position = self._placement.translation
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
-        del state["_placement"]  # a reference into this Data: made again for the copy's own
+        del state["_placement"], state["_position"]  # into this Data: made again for the copy's own
         return state
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
-        self._placement = self.data.oMf[self.frame_id]
+        self._view()
 
     def hand(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Hand position [m] and translational Jacobian (3, nq) [m/rad] at q [rad]."""
@@ -90,7 +95,7 @@ class ReferencePosture:
         """:meth:`solve`'s q_ref [rad] alone, without its residual (one Pinocchio call fewer: the
         controllers' and the rendering session's per-frame path). The arguments are
         :meth:`solve`'s."""
-        model, data, fid, placement = self.model, self.data, self.frame_id, self._placement
+        model, data, fid, position = self.model, self.data, self.frame_id, self._position
         pref = (self.preferred if preferred is None else np.asarray(preferred, float)).tolist()
         lower, upper = self._lower, self._upper
         q = [
@@ -102,8 +107,8 @@ class ReferencePosture:
         xt = np.asarray(x, float).tolist()
         lam = DAMPING
         for _ in range(self.iterations if iterations is None else iterations):
-            rows = pin.computeFrameJacobian(model, data, np.array(q), fid, _LWA).tolist()[:3]
-            pos = placement.translation.tolist()
+            rows = pin.computeFrameJacobian(model, data, np.array(q), fid, _LWA)[:3].tolist()
+            pos = position.tolist()
             rows = [[c if f else 0.0 for c, f in zip(row, free, strict=True)] for row in rows]
             d = [(p - a) if f else 0.0 for p, a, f in zip(pref, q, free, strict=True)]
             r = [xt[i] - pos[i] - sum(map(mul, rows[i], d)) for i in range(3)]
