@@ -113,7 +113,8 @@ def main() -> None:
     render = sim.controller("render", sc)
     trace = sim.run(sc, render)
     mid = trace.t.size // 2
-    frame = render.frame_input(trace.q[mid], float(trace.t[mid]), 0.0)
+    # the wearer's hand sensed with the pose, as the run gives a tracked intent
+    frame = render.frame_input(trace.q[mid], float(trace.t[mid]), 0.0, wearer_hand=trace.x_user[mid])
     state = copy_state(render.state)
     state.t_last = frame.t - 1.0 / sim.frame_rate
 
