@@ -62,9 +62,13 @@ class InverseDynamics:
         accelerations a [rad/s^2] (RNEA less the gravity torque; gravity is the planner's)."""
         q, v, a = np.asarray(q, float), np.asarray(v, float), np.asarray(a, float)
         shape = (self.nq,)
-        # one cheap check first (a per-point call of offline guidance); the detailed one names
-        # what is wrong (a sum of huge finite numbers may overflow: then it finds nothing)
-        if not (q.shape == v.shape == a.shape == shape and math.isfinite(float(q.sum() + v.sum() + a.sum()))):
+        # one cheap check first (a per-point call of offline guidance, and of each rendered
+        # frame: on floats, where three NumPy sums cost twice as much); the detailed one names
+        # what is wrong
+        if not (
+            q.shape == v.shape == a.shape == shape
+            and all(map(math.isfinite, q.tolist() + v.tolist() + a.tolist()))
+        ):
             for name, x in (("q", q), ("v", v), ("a", a)):
                 if x.shape != shape or not np.all(np.isfinite(x)):
                     raise ValueError(f"{name} must be {self.nq} finite numbers, got {x!r}")
@@ -91,11 +95,13 @@ class InverseDynamics:
         rows = pin.computeFrameJacobian(model, data, q, fid, _LWA).tolist()[:3]  # places the frame
         j0, j1, j2 = rows
         lam = PSEUDO_INVERSE_DAMPING
-        y = damped_gram_solve(rows, np.asarray(hand_velocity, float).tolist(), lam)
+        y = damped_gram_solve(rows, _floats(hand_velocity), lam)
         v = np.array([a * y[0] + b * y[1] + c * y[2] for a, b, c in zip(j0, j1, j2, strict=True)])
         pin.forwardKinematics(model, data, q, v, self._zero)
         bias = pin.getFrameClassicalAcceleration(model, data, fid, _LWA).linear  # Jdot v
-        y = damped_gram_solve(rows, (np.asarray(hand_acceleration, float) - bias).tolist(), lam)
+        y = damped_gram_solve(
+            rows, [x - b for x, b in zip(_floats(hand_acceleration), bias.tolist(), strict=True)], lam
+        )
         acc = np.array([a * y[0] + b * y[1] + c * y[2] for a, b, c in zip(j0, j1, j2, strict=True)])
         return v, acc
 
@@ -110,6 +116,13 @@ class InverseDynamics:
         acceleration [m/s^2]."""
         v, a = self.joint_motion_for_hand(q, hand_velocity, hand_acceleration)
         return self.inertia_coriolis_damping_torque(q, v, a)
+
+
+def _floats(x: np.ndarray | list[float]) -> list[float]:
+    """A vector as floats (a list of floats as it is: the rendering session's per-frame call)."""
+    if type(x) is list and all(type(e) is float for e in x):
+        return x
+    return np.asarray(x, float).tolist()  # type: ignore[no-any-return]
 
 
 def damped_gram_solve(rows: list[list[float]], r: list[float], lam: float) -> list[float]:
