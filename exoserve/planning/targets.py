@@ -67,6 +67,9 @@ class DirectionTarget:
         object.__setattr__(self, "along", _along(self.along))
 
 
+_ZERO_LENGTH = "anchor - hand position (the band has zero length)"  # the error's name
+
+
 @dataclass(frozen=True)
 class BandTarget:
     """A rubber band from the hand to ``anchor`` [m], of stiffness ``stiffness`` [N/m] (eq. 53).
@@ -98,7 +101,7 @@ class BandTarget:
 
     def direction_from(self, hand: np.ndarray) -> np.ndarray:
         """Unit vector from the hand position [m] to the anchor."""
-        return unit_direction(self.anchor - hand, "anchor - hand position (the band has zero length)")
+        return unit_direction(self.anchor - hand, _ZERO_LENGTH)
 
     def pull(self, hand: np.ndarray) -> np.ndarray | None:
         """The band's pull on the hand [N] at hand position [m]: k max(0, l - rest) toward the
@@ -108,10 +111,11 @@ class BandTarget:
     def pull_and_direction(self, hand: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
         """(:meth:`pull` [N], :meth:`direction_from` [-]) at hand position [m], the direction
         computed once."""
-        c = self.direction_from(hand)
+        d = self.anchor - hand  # once for the direction and the length
+        c = unit_direction(d, _ZERO_LENGTH)
         if self.rest_length is None:
             return None, c
-        length = float(np.linalg.norm(self.anchor - hand))
+        length = float(np.linalg.norm(d))
         return self.stiffness * max(0.0, length - self.rest_length) * c, c
 
 
