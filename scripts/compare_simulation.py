@@ -49,9 +49,14 @@ def dump(path: Path, speeds: list[float] | None) -> None:
             command = ctl.command
 
             def recorded(
-                *args: Any, _command: Any = command, _ctl: Any = ctl, _plans: Any = plans, _st: Any = statuses
+                *args: Any,
+                _command: Any = command,
+                _ctl: Any = ctl,
+                _plans: Any = plans,
+                _st: Any = statuses,
+                **kwargs: Any,
             ) -> Any:
-                out = _command(*args)
+                out = _command(*args, **kwargs)  # (render's tracked intent: wearer_hand=)
                 last = _ctl.last
                 _plans.append(np.concatenate([last.pressure_a, last.pressure_b]))
                 _st.append(last.status)
