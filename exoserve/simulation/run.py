@@ -21,8 +21,10 @@ built once (the exoskeleton, the dynamics, the planner); :meth:`Simulator.run` o
 
 from __future__ import annotations
 
+import gc
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from itertools import chain
 from typing import Any
 
 import numpy as np
@@ -187,11 +189,34 @@ class Simulator:
         ``plain``: RK4 by :func:`rk4_step` itself instead of its scalar copy
         (:mod:`exoserve.simulation.stepper`; the reference the fast loop is tested against: the
         same figures to rounding, slower). ``hold``: the pressures each step is integrated at,
-        ``start`` or ``mid`` (module doc)."""
+        ``start`` or ``mid`` (module doc).
+
+        Python's cyclic garbage collector is paused for the run (and resumed after it, if it
+        was running): the loop keeps several lists of floats a step, none in a cycle, and the
+        collector's passes over them cost about 8 % of a run."""
         if integrator not in INTEGRATORS:
             raise ValueError(f"integrator must be one of {list(INTEGRATORS)}, got {integrator!r}")
         if hold not in HOLDS:
             raise ValueError(f"hold must be one of {list(HOLDS)}, got {hold!r}")
+        collecting = gc.isenabled()
+        gc.disable()
+        try:
+            return self._run(scenario, controller, integrator=integrator, push=push, plain=plain, hold=hold)
+        finally:
+            if collecting:
+                gc.enable()
+
+    def _run(
+        self,
+        scenario: Scenario,
+        controller: str | Controller,
+        *,
+        integrator: str,
+        push: ForceProfile | None,
+        plain: bool,
+        hold: str,
+    ) -> Trace:
+        """:meth:`run`, its arguments checked."""
         ctl = self.controller(controller, scenario) if isinstance(controller, str) else controller
         if push is not None and isinstance(ctl, Render):
             ctl.intent = _still  # a push has no intended path
@@ -318,18 +343,19 @@ class Simulator:
                     force = _Pushed(pushed[k], pushed[k + 1])
                 q, v = rk4_step(dyn, q, v, ps, dt=dt, user_force=force)
             p = valves.step(p, p_cmd, dt)
-        x_out = np.array(x_rows, float)
+        stack = _stacked if fast else _arrays
+        x_out = stack(x_rows, 3)
         ideal = scenario.band.force(x_out)
         return Trace(
             controller=ctl.name,
             scenario=scenario,
             t=t,
-            q=np.array(q_rows, float),
+            q=stack(q_rows, dyn.h),
             x=x_out,
             x_user=xu,
-            p_cmd=np.array(p_cmd_rows, float),
-            p=np.array(p_rows, float),
-            force=np.array(f_rows, float),
+            p_cmd=stack(p_cmd_rows, 2 * dyn.h),
+            p=stack(p_rows, 2 * dyn.h),
+            force=stack(f_rows, 3),
             ideal=ideal,
             power=np.array(power),
             statuses=dict(ctl.statuses),
@@ -338,8 +364,19 @@ class Simulator:
             valve_max_rate=valves.max_rate,
             frame_rate=self.frame_rate,
             joint_motion_per_m=motion,
-            p_held=None if held is None else np.array(held, float),
+            p_held=None if held is None else stack(held, 2 * dyn.h),
         )
+
+
+def _stacked(rows: list[list[float]], width: int) -> np.ndarray:
+    """(N, width) float array of N rows of ``width`` floats, by one pass over their items (the
+    fast loop's samples: a third quicker than NumPy's conversion of a list of lists)."""
+    return np.fromiter(chain.from_iterable(rows), float, len(rows) * width).reshape(len(rows), width)
+
+
+def _arrays(rows: list[Any], width: int) -> np.ndarray:
+    """(N, width) float array of N rows (arrays or sequences of ``width`` numbers)."""
+    return np.array(rows, float).reshape(len(rows), width)
 
 
 def frame_steps(n: int, dt: float, frame: float) -> np.ndarray:
