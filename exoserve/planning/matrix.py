@@ -12,6 +12,7 @@ only 4 of the 6 entries).
 from __future__ import annotations
 
 import numpy as np
+from scipy import optimize as _optimize
 from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.linalg.lapack import dpotri as _potri
 
@@ -76,7 +77,11 @@ def solve_joints(ctx: PlanContext, p: Point, target: MatrixTarget, obj: Objectiv
     iters = 1
     _, sv, vt = np.linalg.svd(Ms)
     rank = int(np.sum(sv > 1e-9 * sv[0]))
-    if rank < ctx.h:  # the least-squares optima form a set: pick by the secondary objective
+    if rank == ctx.h - 1:  # the optima form a segment: the objective's least point on it
+        deadline.check(1.0 / (x * scale))  # (every point of the box is stable here)
+        x, evaluations = line_minimum(obj, x, vt[rank], x_lo, x_hi)
+        iters += evaluations > 0  # one exact step along the segment (none on a single point)
+    elif rank < ctx.h:  # the least-squares optima form a set: pick by the secondary objective
         E = vt[:rank]
         try:
             x, more = ctx.qp.sqp(
@@ -106,6 +111,63 @@ def solve_joints(ctx: PlanContext, p: Point, target: MatrixTarget, obj: Objectiv
     return Solution(
         s=(x * scale).tolist(), status=status, message=message, iterations=iters, residual=residual
     )
+
+
+def line_minimum(
+    obj: Objective, x0: np.ndarray, n: np.ndarray, lo: np.ndarray, hi: np.ndarray
+) -> tuple[np.ndarray, int]:
+    """The least ``obj`` on the segment x0 + z n inside the box lo <= x <= hi (unit-free
+    scaled compliances): the optima of a match of rank h - 1, n the unit null direction of
+    its matrix. Returns (x, objective evaluations).
+
+    What the SQP on E x = E x0 did, exactly and in one dimension: that SQP's QPs (equality
+    rows and box faces nearly dependent where the segment is short) ran into proxsuite's
+    iteration caps at every step, 60 steps of about a millisecond (matrix:40210, whose segment
+    is the single point x0). Here: the segment's ends from the box, the objective on a grid of
+    :data:`_LINE_GRID` + 1 points, Brent's method in the two cells around each of the (at most
+    three) best grid minima, and the best point found, x0 included, so never costlier than x0;
+    a non-convex objective (smooth's squared changes) may have several local minima on the
+    segment, and this takes the least it finds, where the SQP took the one it slid into."""
+    z_lo, z_hi = -np.inf, np.inf
+    # a coordinate ends the segment where it would leave the box by more than _LINE_SLACK
+    # (the point is then clipped back): a component of n at rounding level (2e-16) beside a
+    # joint on its bound would otherwise make the segment a point
+    for x, v, a, b in zip(x0.tolist(), n.tolist(), lo.tolist(), hi.tolist(), strict=True):
+        a, b = a - _LINE_SLACK, b + _LINE_SLACK
+        if v > 0.0:
+            z_lo, z_hi = max(z_lo, (a - x) / v), min(z_hi, (b - x) / v)
+        elif v < 0.0:
+            z_lo, z_hi = max(z_lo, (b - x) / v), min(z_hi, (a - x) / v)
+    z_lo, z_hi = min(z_lo, 0.0), max(z_hi, 0.0)  # (x0 is in the box: rounding only)
+    if not z_hi - z_lo > 4.0 * _LINE_SLACK:  # a single point (either way leaves the box)
+        return x0, 0
+
+    def at(z: float) -> np.ndarray:
+        return np.minimum(np.maximum(x0 + z * n, lo), hi)
+
+    def f(z: float) -> float:
+        return obj.value(at(z))
+
+    zs = np.linspace(z_lo, z_hi, _LINE_GRID + 1)
+    fs = [f(float(z)) for z in zs]
+    evals = len(fs) + 1
+    best_z, best_f = 0.0, f(0.0)
+    last = len(fs) - 1
+    minima = [
+        i for i in range(len(fs)) if (i == 0 or fs[i] <= fs[i - 1]) and (i == last or fs[i] <= fs[i + 1])
+    ]
+    for i in sorted(minima, key=fs.__getitem__)[:3]:
+        a, b = float(zs[max(i - 1, 0)]), float(zs[min(i + 1, last)])
+        z, fz, _, calls = _optimize.fminbound(f, a, b, xtol=1e-13 * (z_hi - z_lo), full_output=True, disp=0)
+        evals += calls
+        for zc, fc in ((float(zs[i]), fs[i]), (float(z), float(fz))):
+            if fc < best_f:
+                best_z, best_f = zc, fc
+    return at(best_z), evals
+
+
+_LINE_GRID = 32
+_LINE_SLACK = 1e-12  # [scaled compliance, x <= 1]: proxsuite's eps_abs on this scale
 
 
 def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray) -> Solution:

@@ -17,7 +17,7 @@ from exoserve.planning.objectives import PlanObjective, smooth_terms
 from exoserve.planning.plans import EDGE_TOLERANCE
 from exoserve.planning.problem import UNSTABLE, Point, Solution, acting
 from exoserve.planning.targets import MinStiffnessTarget
-from exoserve.stiffness.joint_space import compliance_along, is_stable
+from exoserve.stiffness.joint_space import compliance_along, compliance_only, is_stable
 
 
 class MinStiffnessTask:
@@ -55,6 +55,7 @@ class MinStiffnessTask:
         margin = ctx.margin(p.model)
         if not is_stable(hi, h, margin):
             return Solution.of_stiffness(hi, "unstable", UNSTABLE)
+        ws, bounds = _binding_somewhere(ws, bounds, lo, h, margin)
         # Python floats (barrier.solve_bounds): the same method as barrier.solve with
         # total_pressure or smooth's objective and AtLeastAlong, several times quicker at 4 joints
         if objective.previous is None:
@@ -81,3 +82,26 @@ class MinStiffnessTask:
         if not sol.converged:
             message = (message + "; " if message else "") + "the solver stopped before its tolerance"
         return Solution.of_stiffness(sol.d, status, message, sol.iterations)
+
+
+def _binding_somewhere(
+    ws: np.ndarray, bounds: np.ndarray, lo: np.ndarray, h: np.ndarray, margin: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The bounds phi_j(D) = w_j^T (D + H)^-1 w_j <= b_j [m/N] that some plan in the box and
+    the margin could break (w_j [m/rad], lo [N m/rad], H [N m/rad], margin [N m/rad]); the
+    others hold at every such plan, so they are left out of the barrier (fewer terms in each
+    of its evaluations; the same optimum).
+
+    Proved, not estimated: every plan D has D >= lo and D + H - mI >= 0 (the margin m). Where
+    lo + H is positive definite, (D + H)^-1 <= (lo + H)^-1 (the inverse is operator-monotone
+    decreasing), so phi_j(D) <= phi_j(lo); with m > 0, D + H >= mI gives phi_j(D) <= |w_j|^2/m.
+    A bound above the lesser of the two (by 1e-9 of itself) never binds. At least one bound is
+    kept (the barrier's problem keeps its form)."""
+    at_lo = [compliance_only(lo, h, w) for w in ws]  # +inf where lo + H is not positive definite
+    most = [min(a, float(w @ w) / margin if margin > 0.0 else np.inf) for a, w in zip(at_lo, ws, strict=True)]
+    keep = [j for j in range(len(bounds)) if most[j] > bounds[j] * (1.0 - 1e-9)]
+    if len(keep) == len(bounds):
+        return ws, bounds
+    if not keep:
+        keep = [int(np.argmax(np.array(most) / bounds))]
+    return ws[keep], bounds[keep]
