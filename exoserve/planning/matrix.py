@@ -12,7 +12,6 @@ only 4 of the 6 entries).
 from __future__ import annotations
 
 import numpy as np
-from scipy import optimize as _optimize
 from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.linalg.lapack import dpotri as _potri
 
@@ -124,8 +123,9 @@ def line_minimum(
     rows and box faces nearly dependent where the segment is short) ran into proxsuite's
     iteration caps at every step, 60 steps of about a millisecond (matrix:40210, whose segment
     is the single point x0). Here: the segment's ends from the box, the objective on a grid of
-    :data:`_LINE_GRID` + 1 points, Brent's method in the two cells around each of the (at most
-    three) best grid minima, and the best point found, x0 included, so never costlier than x0;
+    :data:`_LINE_GRID` + 1 points and at x0, around each of the (at most three) best grid
+    minima a zoom (a grid as fine on the two cells beside the best point, until they are 1e-12
+    of the segment), and the best point found, so never costlier than x0;
     a non-convex objective (smooth's squared changes) may have several local minima on the
     segment, and this takes the least it finds, where the SQP took the one it slid into."""
     z_lo, z_hi = -np.inf, np.inf
@@ -142,28 +142,32 @@ def line_minimum(
     if not z_hi - z_lo > 4.0 * _LINE_SLACK:  # a single point (either way leaves the box)
         return x0, 0
 
-    def at(z: float) -> np.ndarray:
-        return np.minimum(np.maximum(x0 + z * n, lo), hi)
-
-    def f(z: float) -> float:
-        return obj.value(at(z))
+    def at(z):  # the points at z (m,) as rows, clipped back into the box
+        return np.minimum(np.maximum(x0 + np.multiply.outer(z, n), lo), hi)
 
     zs = np.linspace(z_lo, z_hi, _LINE_GRID + 1)
-    fs = [f(float(z)) for z in zs]
-    evals = len(fs) + 1
-    best_z, best_f = 0.0, f(0.0)
-    last = len(fs) - 1
-    minima = [
-        i for i in range(len(fs)) if (i == 0 or fs[i] <= fs[i - 1]) and (i == last or fs[i] <= fs[i + 1])
-    ]
-    for i in sorted(minima, key=fs.__getitem__)[:3]:
+    fs = obj.values(at(np.append(zs, 0.0)))  # and x0 itself (never costlier than x0)
+    evals, f_x0, fs = fs.size, float(fs[-1]), fs[:-1]
+    last = zs.size - 1
+    inner = (fs[1:-1] <= fs[:-2]) & (fs[1:-1] <= fs[2:])
+    minima = [i for i in (0, last) if fs[i] <= fs[1 if i == 0 else last - 1]]
+    minima += (np.flatnonzero(inner) + 1).tolist()
+    best_z, best_f = 0.0, f_x0
+    width0 = z_hi - z_lo
+    for i in sorted(minima, key=lambda k: float(fs[k]))[:3]:
         a, b = float(zs[max(i - 1, 0)]), float(zs[min(i + 1, last)])
-        z, fz, _, calls = _optimize.fminbound(f, a, b, xtol=1e-13 * (z_hi - z_lo), full_output=True, disp=0)
-        evals += calls
-        for zc, fc in ((float(zs[i]), fs[i]), (float(z), float(fz))):
-            if fc < best_f:
-                best_z, best_f = zc, fc
-    return at(best_z), evals
+        z, fz = float(zs[i]), float(fs[i])
+        while b - a > 1e-12 * width0:  # zoom: a grid on the two cells around the best point
+            sub = np.linspace(a, b, _LINE_GRID + 1)
+            fsub = obj.values(at(sub))
+            evals += sub.size
+            k = int(np.argmin(fsub))
+            if fsub[k] < fz:
+                z, fz = float(sub[k]), float(fsub[k])
+            a, b = float(sub[max(k - 1, 0)]), float(sub[min(k + 1, _LINE_GRID)])
+        if fz < best_f:
+            best_z, best_f = z, fz
+    return at(np.array([best_z]))[0], evals
 
 
 _LINE_GRID = 32

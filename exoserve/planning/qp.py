@@ -55,6 +55,10 @@ class Objective:
     def value(self, x: np.ndarray) -> float:
         raise NotImplementedError
 
+    def values(self, xs: np.ndarray) -> np.ndarray:
+        """:meth:`value` at each row of xs (m, n), at once."""
+        return np.array([self.value(x) for x in xs])
+
     def nonconvex(self, x: np.ndarray) -> bool:
         """True if some variable sits where the objective is not locally convex."""
         return False
@@ -77,6 +81,9 @@ class InverseSum(Objective):
 
     def value(self, x: np.ndarray) -> float:
         return float((self.c / x).sum())
+
+    def values(self, xs: np.ndarray) -> np.ndarray:
+        return (self.c / xs).sum(axis=1)
 
 
 class SquaredResiduals(Objective):
@@ -105,6 +112,10 @@ class SquaredResiduals(Objective):
     def value(self, x: np.ndarray) -> float:
         r = self.residuals(x)
         return float((r * r).sum())
+
+    def values(self, xs: np.ndarray) -> np.ndarray:
+        r = (self.alpha + self.gam / xs[:, None, :] - self.ref) * self.mask
+        return (r * r).sum(axis=(1, 2))
 
     def nonconvex(self, x: np.ndarray) -> bool:
         """True if some variable sits where its term is not convex (its curvature < 0)."""
