@@ -10,6 +10,8 @@ with either objective.
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dpotrs as _potrs
 
 from exoserve.planning import barrier
 from exoserve.planning.context import PlanContext
@@ -17,7 +19,7 @@ from exoserve.planning.objectives import PlanObjective, smooth_terms
 from exoserve.planning.plans import EDGE_TOLERANCE
 from exoserve.planning.problem import UNSTABLE, Point, Solution, acting
 from exoserve.planning.targets import MinStiffnessTarget
-from exoserve.stiffness.joint_space import compliance_along, compliance_only, is_stable
+from exoserve.stiffness.joint_space import compliance_along, is_stable
 
 
 class MinStiffnessTask:
@@ -97,11 +99,16 @@ def _binding_somewhere(
     decreasing), so phi_j(D) <= phi_j(lo); with m > 0, D + H >= mI gives phi_j(D) <= |w_j|^2/m.
     A bound above the lesser of the two (by 1e-9 of itself) never binds. At least one bound is
     kept (the barrier's problem keeps its form)."""
-    at_lo = [compliance_only(lo, h, w) for w in ws]  # +inf where lo + H is not positive definite
-    most = [min(a, float(w @ w) / margin if margin > 0.0 else np.inf) for a, w in zip(at_lo, ws, strict=True)]
-    keep = [j for j in range(len(bounds)) if most[j] > bounds[j] * (1.0 - 1e-9)]
+    m = h.copy()
+    m.flat[:: h.shape[0] + 1] += lo
+    chol, info = _potrf(m, lower=1, clean=1)
+    most = np.einsum("ij,ij->i", ws, ws) / margin if margin > 0.0 else np.full(len(bounds), np.inf)
+    if info == 0:  # lo + H positive definite: phi_j(lo) for every j, one factorisation
+        at_lo = np.einsum("ij,ji->i", ws, _potrs(chol, ws.T, lower=1)[0])
+        most = np.minimum(most, at_lo)
+    keep = np.flatnonzero(most > bounds * (1.0 - 1e-9)).tolist()
     if len(keep) == len(bounds):
         return ws, bounds
     if not keep:
-        keep = [int(np.argmax(np.array(most) / bounds))]
+        keep = [int(np.argmax(most / bounds))]
     return ws[keep], bounds[keep]
