@@ -76,7 +76,11 @@ def solve_joints(ctx: PlanContext, p: Point, target: MatrixTarget, obj: Objectiv
     iters = 1
     _, sv, vt = np.linalg.svd(Ms)
     rank = int(np.sum(sv > 1e-9 * sv[0]))
-    if rank < ctx.h:  # the least-squares optima form a set: pick by the secondary objective
+    if rank == ctx.h - 1:  # the optima form a segment: the objective's least point on it
+        deadline.check(1.0 / (x * scale))  # (every point of the box is stable here)
+        x, evaluations = line_minimum(obj, x, vt[rank], x_lo, x_hi)
+        iters += evaluations > 0  # one exact step along the segment (none on a single point)
+    elif rank < ctx.h:  # the least-squares optima form a set: pick by the secondary objective
         E = vt[:rank]
         try:
             x, more = ctx.qp.sqp(
@@ -106,6 +110,68 @@ def solve_joints(ctx: PlanContext, p: Point, target: MatrixTarget, obj: Objectiv
     return Solution(
         s=(x * scale).tolist(), status=status, message=message, iterations=iters, residual=residual
     )
+
+
+def line_minimum(
+    obj: Objective, x0: np.ndarray, n: np.ndarray, lo: np.ndarray, hi: np.ndarray
+) -> tuple[np.ndarray, int]:
+    """The least ``obj`` on the segment x0 + z n inside the box lo <= x <= hi (unit-free
+    scaled compliances): the optima of a match of rank h - 1, n the unit null direction of
+    its matrix. Returns (x, objective evaluations).
+
+    What the SQP on E x = E x0 did, exactly and in one dimension: that SQP's QPs (equality
+    rows and box faces nearly dependent where the segment is short) ran into proxsuite's
+    iteration caps at every step, 60 steps of about a millisecond (matrix:40210, whose segment
+    is the single point x0). Here: the segment's ends from the box, the objective on a grid of
+    :data:`_LINE_GRID` + 1 points and at x0, around each of the (at most three) best grid
+    minima a zoom (a grid as fine on the two cells beside the best point, until they are 1e-12
+    of the segment), and the best point found, so never costlier than x0;
+    a non-convex objective (smooth's squared changes) may have several local minima on the
+    segment, and this takes the least it finds, where the SQP took the one it slid into."""
+    z_lo, z_hi = -np.inf, np.inf
+    # a coordinate ends the segment where it would leave the box by more than _LINE_SLACK
+    # (the point is then clipped back): a component of n at rounding level (2e-16) beside a
+    # joint on its bound would otherwise make the segment a point
+    for x, v, a, b in zip(x0.tolist(), n.tolist(), lo.tolist(), hi.tolist(), strict=True):
+        a, b = a - _LINE_SLACK, b + _LINE_SLACK
+        if v > 0.0:
+            z_lo, z_hi = max(z_lo, (a - x) / v), min(z_hi, (b - x) / v)
+        elif v < 0.0:
+            z_lo, z_hi = max(z_lo, (b - x) / v), min(z_hi, (a - x) / v)
+    z_lo, z_hi = min(z_lo, 0.0), max(z_hi, 0.0)  # (x0 is in the box: rounding only)
+    if not z_hi - z_lo > 4.0 * _LINE_SLACK:  # a single point (either way leaves the box)
+        return x0, 0
+
+    def at(z):  # the points at z (m,) as rows, clipped back into the box
+        return np.minimum(np.maximum(x0 + np.multiply.outer(z, n), lo), hi)
+
+    zs = np.linspace(z_lo, z_hi, _LINE_GRID + 1)
+    fs = obj.values(at(np.append(zs, 0.0)))  # and x0 itself (never costlier than x0)
+    evals, f_x0, fs = fs.size, float(fs[-1]), fs[:-1]
+    last = zs.size - 1
+    inner = (fs[1:-1] <= fs[:-2]) & (fs[1:-1] <= fs[2:])
+    minima = [i for i in (0, last) if fs[i] <= fs[1 if i == 0 else last - 1]]
+    minima += (np.flatnonzero(inner) + 1).tolist()
+    best_z, best_f = 0.0, f_x0
+    width0 = z_hi - z_lo
+    for i in sorted(minima, key=lambda k: float(fs[k]))[:3]:
+        a, b = float(zs[max(i - 1, 0)]), float(zs[min(i + 1, last)])
+        z, fz = float(zs[i]), float(fs[i])
+        while b - a > 1e-12 * width0:  # zoom: a grid on the two cells around the best point
+            sub = np.linspace(a, b, _LINE_GRID + 1)
+            fsub = obj.values(at(sub))
+            evals += sub.size
+            k = int(np.argmin(fsub))
+            if fsub[k] < fz:
+                z, fz = float(sub[k]), float(fsub[k])
+            a, b = float(sub[max(k - 1, 0)]), float(sub[min(k + 1, _LINE_GRID)])
+        if fz < best_f:
+            best_z, best_f = z, fz
+    return at(np.array([best_z]))[0], evals
+
+
+_LINE_GRID = 32
+_LINE_SLACK = 1e-12  # [scaled compliance, x <= 1]: proxsuite's eps_abs on this scale
 
 
 def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray) -> Solution:

@@ -10,6 +10,8 @@ with either objective.
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dpotrs as _potrs
 
 from exoserve.planning import barrier
 from exoserve.planning.context import PlanContext
@@ -55,6 +57,7 @@ class MinStiffnessTask:
         margin = ctx.margin(p.model)
         if not is_stable(hi, h, margin):
             return Solution.of_stiffness(hi, "unstable", UNSTABLE)
+        ws, bounds = _binding_somewhere(ws, bounds, lo, h, margin)
         # Python floats (barrier.solve_bounds): the same method as barrier.solve with
         # total_pressure or smooth's objective and AtLeastAlong, several times quicker at 4 joints
         if objective.previous is None:
@@ -81,3 +84,31 @@ class MinStiffnessTask:
         if not sol.converged:
             message = (message + "; " if message else "") + "the solver stopped before its tolerance"
         return Solution.of_stiffness(sol.d, status, message, sol.iterations)
+
+
+def _binding_somewhere(
+    ws: np.ndarray, bounds: np.ndarray, lo: np.ndarray, h: np.ndarray, margin: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The bounds phi_j(D) = w_j^T (D + H)^-1 w_j <= b_j [m/N] that some plan in the box and
+    the margin could break (w_j [m/rad], lo [N m/rad], H [N m/rad], margin [N m/rad]); the
+    others hold at every such plan, so they are left out of the barrier (fewer terms in each
+    of its evaluations; the same optimum).
+
+    Proved, not estimated: every plan D has D >= lo and D + H - mI >= 0 (the margin m). Where
+    lo + H is positive definite, (D + H)^-1 <= (lo + H)^-1 (the inverse is operator-monotone
+    decreasing), so phi_j(D) <= phi_j(lo); with m > 0, D + H >= mI gives phi_j(D) <= |w_j|^2/m.
+    A bound above the lesser of the two (by 1e-9 of itself) never binds. At least one bound is
+    kept (the barrier's problem keeps its form)."""
+    m = h.copy()
+    m.flat[:: h.shape[0] + 1] += lo
+    chol, info = _potrf(m, lower=1, clean=1)
+    most = np.einsum("ij,ij->i", ws, ws) / margin if margin > 0.0 else np.full(len(bounds), np.inf)
+    if info == 0:  # lo + H positive definite: phi_j(lo) for every j, one factorisation
+        at_lo = np.einsum("ij,ji->i", ws, _potrs(chol, ws.T, lower=1)[0])
+        most = np.minimum(most, at_lo)
+    keep = np.flatnonzero(most > bounds * (1.0 - 1e-9)).tolist()
+    if len(keep) == len(bounds):
+        return ws, bounds
+    if not keep:
+        keep = [int(np.argmax(most / bounds))]
+    return ws[keep], bounds[keep]
