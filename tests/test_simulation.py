@@ -21,7 +21,7 @@ from exoserve.simulation.dynamics import ArmDynamics
 from exoserve.simulation.output import COLUMNS, read_csv
 from exoserve.simulation.run import Simulator, rk4_step
 from exoserve.simulation.scenario import load_scene_file, scenarios, with_changes
-from exoserve.simulation.summary import along_band
+from exoserve.simulation.summary import SATURATED_FLAG, along_band, summarize
 from exoserve.simulation.valves import Valves
 from exoserve.stiffness.statics import equilibrium
 
@@ -597,3 +597,19 @@ def test_the_reference_posture_on_floats_is_the_damped_gauss_newton_step(sim):
         # the per-frame path's posture alone (no residual) is the same posture
         assert np.array_equal(ik.reference(x, start, pref, iterations=iterations), q)
     assert copy.data is not ik.data
+
+
+def test_a_plan_capped_at_the_valves_reach_whose_target_is_out_of_the_supplys_counts_as_saturated():
+    """At gymnastics point 1 the render session's plans are kept within the lead's reach of the
+    valves (``rate_limited`` where that binds); where the capped plan is ``saturated_*`` too
+    (the target out of the supply's reach), the run's saturated share counts it: the share is
+    not hidden by the cap (without the count it fell from 37 % to under 10 % at 0.1 m/s)."""
+    sim = Simulator()
+    sc = scenarios(load_scene_file("band_stretch_point1"), sim.arm, sim.config, sim.user.stiffness, [0.1])[0]
+    trace = sim.run(sc, "render")
+    plain = sum(n for s, n in trace.statuses.items() if s.startswith("saturated"))
+    assert trace.capped_saturated > 0
+    summary = summarize(trace)
+    total = sum(trace.statuses.values())
+    assert summary.saturated_share == pytest.approx((plain + trace.capped_saturated) / total)
+    assert summary.saturated_share > SATURATED_FLAG

@@ -145,8 +145,10 @@ def test_the_tracked_intent_follows_the_wearer_where_the_device_trails_far_behin
             load_scene_file("band_stretch_point1"), sim.arm, sim.config, sim.user.stiffness, [0.1]
         )[0]
         rms[index] = summarize(sim.run(sc, "render")).rms_error_swing_percent
+    # 0.1 m/s, RMS % of the swing: clock = tracked 22.7, progress 27.4 (before the plans were kept
+    # within the lead's reach of the valves: 33.8 / 37.4 / 50.9)
     assert rms["tracked"] < 1.2 * rms["clock"]
-    assert rms["progress"] > 1.3 * rms["clock"]
+    assert rms["progress"] > 1.15 * rms["clock"]
 
 
 def _user_velocity(sc, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -67,3 +67,45 @@ def test_the_lead_makes_each_frames_mean_its_plan_on_a_ramp():
         means.append(mean)
     assert MEAN_OVER_FRAME == 1
     assert np.allclose(means[10:], plans[10:], atol=0.05)
+
+
+def test_the_session_plans_what_the_lead_can_make_near_the_supply_floor():
+    """A bundle planned toward 0 kPa cannot be exhausted faster than its lag: the lead's command
+    stops at the supply's floor. Planned as if the lead reached any plan, such bundles averaged
+    up to 5 kPa above their plans over a frame on the default scene with 71 ms valves (the
+    torque error deflected the redundant joint); planned within the lead's reach of the
+    valves' model (``Renderer(within_reach=True)``, the default), the simulation's own valves
+    average their plans there (every frame's mean of the 1 ms samples, each bundle planned
+    below 30 kPa)."""
+    from exoserve.simulation.run import Simulator
+    from exoserve.simulation.scenario import load_scene_file, scenarios
+
+    worst = {}
+    for within in (True, False):
+        sim = Simulator(valve_time_constant=0.071)
+        sc = scenarios(load_scene_file(), sim.arm, sim.config, sim.user.stiffness, [0.3])[0]
+        ctl = sim.controller("render", sc)
+        ctl.within_reach = within
+        plans, times = [], []
+        real = ctl.command
+
+        def command(
+            q, v, t=0.0, injected=None, wearer_hand=None, real=real, ctl=ctl, plans=plans, times=times
+        ):
+            out = real(q, v, t, injected, wearer_hand)  # the session's own step, recorded
+            plans.append(np.concatenate([ctl.last.pressure_a, ctl.last.pressure_b]))
+            times.append(t)
+            return out
+
+        ctl.command = command
+        trace = sim.run(sc, ctl)
+        k = np.rint(np.array(times) / trace.dt).astype(int)
+        planned = np.array(plans[:-1])
+        means = np.array([trace.p[a:b].mean(axis=0) for a, b in zip(k[:-1], k[1:], strict=True)])
+        low = planned < 30.0
+        assert low.sum() > 100  # the scene has bundles near the floor
+        worst[within] = float(np.abs(means - planned)[low].max())
+        if within:
+            assert trace.statuses.get("rate_limited", 0) > 0  # where the reach binds, it says so
+    assert worst[True] < 2.0, worst
+    assert worst[False] > 4.0, worst

@@ -33,6 +33,18 @@ commanded pressures [kPa]:
    renderer's, or the session's last interval between frames when the client keeps a longer
    one (:meth:`Renderer.lead_frame`).
 
+The plan of step 5 is made within what the lead can deliver (``within_reach``, the default):
+a command inside the supply range [p_min, p_max] moves a frame's mean pressure from the
+valves' state p at most the lag's share r of the way to either end (:func:`mean_reach`), so
+each bundle's plan is kept within [p_min + (1 - r)(p - p_min), p_max - (1 - r)(p_max - p)]
+(the planner's reach, :class:`~exoserve.planning.rate_limit.RateLimit` with decay 1 - r, also
+within the valves' rate over the frame). Where the plan leaves that box the planner plans
+again within it (status ``rate_limited``): the joint's other bundle makes up the torque a
+bundle cannot yet exhaust. Without it the lead asked for less than the supply's floor, the
+bundle stayed above its plan for several time constants, and the torque error deflected the
+redundant joint (71 ms valves: a pb4 held 5-10 kPa above a plan of 0 kPa for 0.15 s, J4 1.1 deg
+off its reference, 2.5 N too much on a 6.9 N swing).
+
 ``exoserve.simulation.controllers.Render`` drives this in the closed-loop simulation; the
 WebSocket stream's rendering session (``render`` in a stream message, docs/api.md) drives it
 on a lane, the session's state travelling with each frame. Plain NumPy and Pinocchio: no web
@@ -268,6 +280,9 @@ class Renderer:
         observe: whether the passivity observer scales the feedforward and the lead.
         rate_limit: the valves' rate [kPa/s] each plan is capped at over a frame from the last
             plan (status ``rate_limited`` where it binds); None: not capped.
+        within_reach: with ``valves`` and no ``rate_limit``, each plan kept within the frame
+            means the lead can make from the valves' state (module doc); False: planned as if
+            the lead reached any plan.
     """
 
     def __init__(
@@ -279,8 +294,10 @@ class Renderer:
         dynamics: InverseDynamics | None = None,
         observe: bool = True,
         rate_limit: float | None = None,
+        within_reach: bool = True,
     ) -> None:
         self.planner, self.frame, self.valves = planner, float(frame), valves
+        self.within_reach = within_reach
         self.sensor_delay, self.dynamics, self.observe = float(sensor_delay), dynamics, observe
         self.rate_limit = rate_limit
         self.posture = ReferencePosture(planner.arm, np.zeros(planner.h))
@@ -370,7 +387,7 @@ class Renderer:
                 )
         if dyn is not None and qd_meas is not None and damping > 0.0:  # the observer's damping
             ff = (np.zeros(h) if ff is None else ff) - damping * qd_meas
-        res = self._plan(state, target, ff, options)
+        res = self._plan(state, target, ff, options, self.lead_frame(state, t))
         want = res.pressure_a.tolist() + res.pressure_b.tolist()
         if valves is None:
             command = np.array(want)
@@ -460,18 +477,47 @@ class Renderer:
         kin = self.planner.arm.chain.kinematics(q)
         return kin.jacobian @ self._joint_velocity(state, frame)
 
+    def lead_reach(self, state: SessionState, frame: float) -> RateLimit | None:
+        """The pressures [kPa] the lead can make a frame of ``frame`` [s] average from the
+        session's valve model (module doc): a :class:`RateLimit` from the model's state with
+        decay 1 - :func:`mean_reach` and the valves' rate; None without valves."""
+        valves = self.valves
+        if valves is None:
+            return None
+        h = self.planner.h
+        model = Previous(state.p_model[:h], state.p_model[h:])
+        return RateLimit(model, frame, valves.max_rate, 1.0 - mean_reach(frame, valves.time_constant))
+
     def _plan(
-        self, state: SessionState, target: Target, ff: np.ndarray | None, options: dict[str, Any]
+        self,
+        state: SessionState,
+        target: Target,
+        ff: np.ndarray | None,
+        options: dict[str, Any],
+        frame: float,
     ) -> PlanResult:
+        """The plan at the session's reference posture; ``frame`` [s]: the lead's (the reach's)."""
         last = Previous(*state.last)
         opts = dict(options)
         if opts.get("objective") == "smooth" and opts.get("previous") is None:
             opts["previous"] = last
         if self.rate_limit is not None:
             opts["rate_limit"] = RateLimit(last, self.frame, self.rate_limit)
+        elif self.within_reach and opts.get("rate_limit") is None:
+            opts["rate_limit"] = self.lead_reach(state, frame)
         res = self.planner.plan(state.q_ref, target, torque_feedforward=ff, **opts)
         state.last = (res.pressure_a, res.pressure_b)
         return res
+
+
+def mean_reach(frame: float, tau: float) -> float:
+    """The share r in (0, 1) of the way to a held command that a first-order lag of time
+    constant ``tau`` [s] takes the pressure over ``frame`` [s]: averaged over the frame
+    (:data:`MEAN_OVER_FRAME`), 1 - tau / frame (1 - exp(-frame / tau)); else at its end,
+    1 - exp(-frame / tau)."""
+    if MEAN_OVER_FRAME:
+        return 1.0 + tau / frame * math.expm1(-frame / tau)
+    return -math.expm1(-frame / tau)
 
 
 def valve_lead(
@@ -483,10 +529,7 @@ def valve_lead(
     the way from the plan itself, within rate * tau_v of the valves' state and within the supply
     range."""
     tau_v = valves.time_constant
-    if MEAN_OVER_FRAME:
-        reach = 1.0 + tau_v / frame * math.expm1(-frame / tau_v)
-    else:
-        reach = -math.expm1(-frame / tau_v)
+    reach = mean_reach(frame, tau_v)
     span = valves.max_rate * tau_v  # the lead's reach, never short of the plan
     low, high = valves.p_min, valves.p_max
     lead = []

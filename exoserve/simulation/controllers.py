@@ -34,7 +34,7 @@ import numpy as np
 from exoserve.planning.planner import Planner
 from exoserve.planning.plans import PlanResult, Previous
 from exoserve.planning.posture import ReferencePosture
-from exoserve.planning.rate_limit import RateLimit
+from exoserve.planning.rate_limit import RateLimit, capped_status
 from exoserve.planning.render import MEAN_OVER_FRAME, Frame, PassivityObserver, Renderer, SessionState
 from exoserve.planning.render import Intent as RenderIntent
 from exoserve.planning.targets import BandTarget
@@ -68,7 +68,15 @@ class Controller(ABC):
         """Back to the start posture's plan (a run starts here: runs do not depend on earlier ones)."""
         self.q_ref = self.start.copy()
         self.statuses: dict[str, int] = {self.first.status: 1}
+        # rate_limited plans whose capped plan is saturated_* (the target out of the supply's
+        # reach too): counted as saturated by the run's summary
+        self.capped_saturated = 0
         self.last = self.first
+
+    def _count(self, res: PlanResult) -> None:
+        self.statuses[res.status] = self.statuses.get(res.status, 0) + 1
+        if (capped_status(res) or "").startswith("saturated"):
+            self.capped_saturated += 1
 
     def _plan(self, q: np.ndarray, torque_feedforward: np.ndarray | None = None) -> PlanResult:
         last = Previous(self.last.pressure_a, self.last.pressure_b)
@@ -82,7 +90,7 @@ class Controller(ABC):
             rate_limit=limit,
             torque_feedforward=torque_feedforward,
         )
-        self.statuses[res.status] = self.statuses.get(res.status, 0) + 1
+        self._count(res)
         self.last = res
         return res
 
@@ -166,6 +174,7 @@ class Render(Controller):
     sensor_delay = 0.0
     dynamics: InverseDynamics | None = None
     observe: bool = True  # the passivity observer scales the feedforward and the lead
+    within_reach: bool = True  # each plan within the frame means the lead can make (Renderer's)
     remote: RemoteSession | None = None  # the session run by a live service instead
 
     def configure(
@@ -196,6 +205,7 @@ class Render(Controller):
             dynamics=self.dynamics,
             observe=self.observe,
             rate_limit=rate,
+            within_reach=self.within_reach,
         )
 
     def reset(self) -> None:
@@ -249,7 +259,7 @@ class Render(Controller):
             self.statuses[status] = self.statuses.get(status, 0) + 1
             return pa, pb
         step = self.session.step(self.state, self.target, frame, objective=self.objective)
-        self.statuses[step.plan.status] = self.statuses.get(step.plan.status, 0) + 1
+        self._count(step.plan)
         self.last, self.q_ref, self.last_feedforward = step.plan, step.q_ref, step.feedforward
         return step.command_a, step.command_b
 

@@ -57,7 +57,9 @@ class Trace:
         [kPa], pa1..pa4 then pb1..pb4; force: (N, 3) the force the device applies to the hand
         (-F_u) [N]; ideal: (N, 3) the ideal band's pull at the hand [N]; power: (N,) the
         device's power into the user (-F_u . dX/dt) [W]; p_held: (N, 8) the pressures each
-        step was integrated at [kPa] (``hold="mid"``; None: ``p``, the step's start).
+        step was integrated at [kPa] (``hold="mid"``; None: ``p``, the step's start);
+        capped_saturated: the ``rate_limited`` plans among ``statuses`` whose capped plan is
+        ``saturated_*`` (the summary counts them as saturated).
     """
 
     controller: str
@@ -78,6 +80,7 @@ class Trace:
     frame_rate: float = 0.0
     joint_motion_per_m: float = 0.0  # the largest |J^+ c| at the frames [rad/m] (scenario.py)
     p_held: np.ndarray | None = None
+    capped_saturated: int = 0  # rate_limited plans whose capped plan is saturated_* (summary.py)
 
 
 class Simulator:
@@ -333,6 +336,7 @@ class Simulator:
             ideal=ideal,
             power=np.array(power),
             statuses=dict(ctl.statuses),
+            capped_saturated=ctl.capped_saturated,
             dt=dt,
             valve_time_constant=valves.time_constant,
             valve_max_rate=valves.max_rate,

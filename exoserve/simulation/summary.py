@@ -122,10 +122,12 @@ def cruise_slopes(trace: Trace, rendered: np.ndarray) -> tuple[float, float]:
     return out[0], out[1]
 
 
-def saturated_share(statuses: dict[str, int]) -> float:
-    """The share [0, 1] of the plans whose status is ``saturated_low`` or ``saturated_high``."""
+def saturated_share(statuses: dict[str, int], capped_saturated: int = 0) -> float:
+    """The share [0, 1] of the plans whose status is ``saturated_low`` or ``saturated_high``,
+    with ``capped_saturated`` more: ``rate_limited`` plans (capped at the valves' reach) whose
+    target is out of the supply's reach as well."""
     total = sum(statuses.values())
-    sat = sum(n for s, n in statuses.items() if s.startswith("saturated"))
+    sat = capped_saturated + sum(n for s, n in statuses.items() if s.startswith("saturated"))
     return sat / total if total else 0.0
 
 
@@ -159,7 +161,7 @@ def summarize(trace: Trace) -> Summary:
         band_stiffness_n_per_m=k,
         slope_out_n_per_m=slope_out,
         slope_back_n_per_m=slope_back,
-        saturated_share=saturated_share(trace.statuses),
+        saturated_share=saturated_share(trace.statuses, trace.capped_saturated),
         joint_motion_per_m=trace.joint_motion_per_m,
         rms_error_percent=float(np.sqrt(np.mean(error**2))),
         worst_error_percent=float(np.abs(error).max()),

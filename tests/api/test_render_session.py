@@ -296,7 +296,12 @@ def test_a_client_slower_than_the_frame_rate_gets_commands_that_settle_on_the_pl
             q = [Q[j] + 0.05 * np.sin(0.7 * t + j) for j in range(4)]
             ws.send_text(json.dumps({"q": q, "target": BAND, "objective": "smooth", "t": t, "render": {}}))
             answer = json.loads(ws.receive_text())
-            assert "error" not in answer and answer["status"] == "ok", answer
+            # ok, or capped where a bundle near 0 kPa cannot fall as fast as planned (the plan
+            # kept within the lead's reach of the valves' model), the target still met
+            assert "error" not in answer, answer
+            assert answer["status"] == "ok" or (
+                answer["status"] == "rate_limited" and "target met" in answer["message"]
+            ), answer
             command = np.array(answer["pressure_a"] + answer["pressure_b"])
             plan = np.array(answer["render"]["plan_pressure_a"] + answer["render"]["plan_pressure_b"])
             gaps.append(float(np.max(np.abs(command - plan))))
