@@ -601,9 +601,10 @@ def test_the_reference_posture_on_floats_is_the_damped_gauss_newton_step(sim):
 
 def test_a_plan_capped_at_the_valves_reach_whose_target_is_out_of_the_supplys_counts_as_saturated():
     """At gymnastics point 1 the render session's plans are kept within the lead's reach of the
-    valves (``rate_limited`` where that binds); where the capped plan is ``saturated_*`` too
-    (the target out of the supply's reach), the run's saturated share counts it: the share is
-    not hidden by the cap (without the count it fell from 37 % to under 10 % at 0.1 m/s)."""
+    valves (``rate_limited`` where that binds); where the plan before the cap was
+    ``saturated_*`` (the target out of the supply's reach), the run's saturated share counts it:
+    the share is not hidden by the cap (without the count it fell from 37 % to under 10 % at
+    0.1 m/s)."""
     sim = Simulator()
     sc = scenarios(load_scene_file("band_stretch_point1"), sim.arm, sim.config, sim.user.stiffness, [0.1])[0]
     trace = sim.run(sc, "render")

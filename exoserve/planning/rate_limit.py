@@ -89,17 +89,17 @@ def reachable(
     return lo, hi
 
 
-_CAPPED = "(the capped plan: "
+_UNCAPPED = "; the plan without the cap: "
 
 
-def capped_status(res: PlanResult) -> str | None:
-    """The status of the capped plan a ``rate_limited`` answer carries (the one its message
-    names, :func:`plan_rate_limited`: e.g. ``saturated_high`` where the target is out of the
-    supply's reach as well), else None."""
+def uncapped_status(res: PlanResult) -> str | None:
+    """The status the target's plan had before a ``rate_limited`` answer capped it at the
+    valves' reach (its message names it, :func:`plan_rate_limited`: e.g. ``saturated_high``
+    where the target is out of the supply's reach as well), else None."""
     message = res.message or ""
-    if res.status != RATE_LIMITED or _CAPPED not in message:
+    if res.status != RATE_LIMITED or _UNCAPPED not in message:
         return None
-    return message.split(_CAPPED, 1)[1].split(":", 1)[0]
+    return message.split(_UNCAPPED, 1)[1].split(";", 1)[0]
 
 
 def unbalanced_torque(res: PlanResult) -> np.ndarray:
@@ -174,8 +174,8 @@ def plan_rate_limited(
     )
     message = (
         f"the plan was capped at the valves' reach ({limit.max_rate:g} kPa/s over {limit.dt:g} s)"
-        f"{achieved}; torque left unbalanced {np.round(short, 6).tolist()} N m"
-        f" {_CAPPED}{capped.status}: {inner})"
+        f"{achieved}{_UNCAPPED}{res.status}; torque left unbalanced {np.round(short, 6).tolist()} N m"
+        f" (the capped plan: {capped.status}: {inner})"
     )
     if capped.cartesian_compliance is None:  # said first-hand: the answer's stable is false
         message += "; the reachable pressures do not give a stable equilibrium (stable: false)"

@@ -34,7 +34,7 @@ import numpy as np
 from exoserve.planning.planner import Planner
 from exoserve.planning.plans import PlanResult, Previous
 from exoserve.planning.posture import ReferencePosture
-from exoserve.planning.rate_limit import RateLimit, capped_status
+from exoserve.planning.rate_limit import RateLimit, uncapped_status
 from exoserve.planning.render import MEAN_OVER_FRAME, Frame, PassivityObserver, Renderer, SessionState
 from exoserve.planning.render import Intent as RenderIntent
 from exoserve.planning.targets import BandTarget
@@ -68,14 +68,14 @@ class Controller(ABC):
         """Back to the start posture's plan (a run starts here: runs do not depend on earlier ones)."""
         self.q_ref = self.start.copy()
         self.statuses: dict[str, int] = {self.first.status: 1}
-        # rate_limited plans whose capped plan is saturated_* (the target out of the supply's
-        # reach too): counted as saturated by the run's summary
+        # rate_limited plans whose plan before the cap was saturated_* (the target out of the
+        # supply's reach too): counted as saturated by the run's summary
         self.capped_saturated = 0
         self.last = self.first
 
     def _count(self, res: PlanResult) -> None:
         self.statuses[res.status] = self.statuses.get(res.status, 0) + 1
-        if (capped_status(res) or "").startswith("saturated"):
+        if (uncapped_status(res) or "").startswith("saturated"):
             self.capped_saturated += 1
 
     def _plan(self, q: np.ndarray, torque_feedforward: np.ndarray | None = None) -> PlanResult:

@@ -58,8 +58,8 @@ class Trace:
         (-F_u) [N]; ideal: (N, 3) the ideal band's pull at the hand [N]; power: (N,) the
         device's power into the user (-F_u . dX/dt) [W]; p_held: (N, 8) the pressures each
         step was integrated at [kPa] (``hold="mid"``; None: ``p``, the step's start);
-        capped_saturated: the ``rate_limited`` plans among ``statuses`` whose capped plan is
-        ``saturated_*`` (the summary counts them as saturated).
+        capped_saturated: the ``rate_limited`` plans among ``statuses`` whose plan before the
+        cap was ``saturated_*`` (the summary counts them as saturated).
     """
 
     controller: str
@@ -80,7 +80,7 @@ class Trace:
     frame_rate: float = 0.0
     joint_motion_per_m: float = 0.0  # the largest |J^+ c| at the frames [rad/m] (scenario.py)
     p_held: np.ndarray | None = None
-    capped_saturated: int = 0  # rate_limited plans whose capped plan is saturated_* (summary.py)
+    capped_saturated: int = 0  # rate_limited plans that were saturated_* before the cap (summary.py)
 
 
 class Simulator:
