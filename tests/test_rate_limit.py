@@ -125,3 +125,33 @@ def test_previous_pressures_outside_the_supply_are_refused(exo):
     bad = RateLimit(Previous(np.full(4, 700.0), np.zeros(4)), DT, 3000.0)
     with pytest.raises(InputError, match="previous"):
         planner.plan(np.radians([40, 15, 45, 10]), BandTarget(ANCHOR, 100.0, 0.15), rate_limit=bad)
+
+
+def test_a_plan_within_the_slack_of_the_reach_is_kept_and_one_beyond_it_is_capped(exo):
+    """``RateLimit.slack`` [kPa]: the rendering session keeps a plan that misses the lead's
+    reach by less (the lead then misses it by as much) instead of planning again; a plan that
+    misses it by more is capped as without slack. The valves' rate itself has no slack."""
+    planner = Planner(exo.arm("right"))
+    q = np.radians([30.0, 10.0, 40.0, 20.0])
+    target = BandTarget(ANCHOR, 100.0, 0.2)
+    free = planner.plan(q, target)
+    step = 20.0
+    miss = 0.3  # each bundle's plan this far [kPa] outside the reach, on the side with room
+    up = free.pressure_a + step + miss <= 600.0
+    shift = np.where(up, step + miss, -(step + miss))
+    previous = Previous(free.pressure_a + shift, free.pressure_b)
+    assert np.all((previous.pressure_a >= 0.0) & (previous.pressure_a <= 600.0))
+    kept = planner.plan(q, target, rate_limit=RateLimit(previous, DT, step / DT, slack=0.5))
+    assert kept.status == free.status != RATE_LIMITED
+    assert np.array_equal(kept.pressure_a, free.pressure_a)
+    for slack in (0.0, 0.2):
+        capped = planner.plan(q, target, rate_limit=RateLimit(previous, DT, step / DT, slack=slack))
+        assert capped.status == RATE_LIMITED
+        assert np.all(np.abs(capped.pressure_a - previous.pressure_a) <= step + 1e-9)
+
+
+@pytest.mark.parametrize("slack", [-0.1, float("nan"), float("inf")])
+def test_a_bad_slack_is_an_input_error(slack):
+    previous = Previous(np.zeros(4), np.zeros(4))
+    with pytest.raises(InputError, match="slack"):
+        RateLimit(previous, DT, 300.0, slack=slack)

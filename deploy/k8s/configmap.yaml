@@ -91,6 +91,9 @@ data:
                                    # the start (docs/simulation.md)
     intent_lock_speed = 0.5        # 1, ASSUMED: a leg's intended time runs on by the clock once the hand's speed
                                    # falls below this fraction of the intended motion's (its ramp to the turn)
+    reach_slack = 0.5              # kPa, ASSUMED: render keeps a plan that misses the lead's reach (what a command
+                                   # in the supply range makes a frame's mean pressure) by less than this, and the
+                                   # lead misses it by as much; further, the plan is made again within the reach
 
     # One entry per joint, in the order J1 ... J4 (the same for both arms; the left arm mirrors the right).
     [[joints]]

@@ -611,6 +611,7 @@ class Service:
                 lead,
                 sensor_delay=cfg.controller.sensor_delay,
                 dynamics=dynamics,
+                reach_slack=cfg.controller.reach_slack,
             )
             self.renderers[key] = found
             while len(self.renderers) > 2 * (self.settings.max_wearer_models + 1):

@@ -140,6 +140,9 @@ class ControllerConfig(_Strict):
     # progress: a leg's time locks to the clock where the hand's speed falls below this fraction
     # of the intended motion's [1]
     intent_lock_speed: float = Field(0.5, gt=0, lt=1.0, allow_inf_nan=False)
+    # the rendering session keeps a plan that misses the lead's reach by less than this [kPa]
+    # (the lead then misses it by as much); further, it plans again within the reach
+    reach_slack: float = Field(0.5, ge=0, le=100.0, allow_inf_nan=False)
 
 
 class JointConfig(_Strict):

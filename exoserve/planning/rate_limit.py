@@ -51,12 +51,16 @@ class RateLimit:
         max_rate: the valves' rate limit [kPa/s] (> 0).
         decay: the valves' lag over dt, :math:`e^{-dt/\tau_v}` in [0, 1), for a plan whose
             command leads the lag (module doc); 0 (default): the supply range alone bounds it.
+        slack: how far [kPa] a plan may lie outside the reach and still be answered as it is
+            (>= 0; default 0: the valves' rate is a hard limit). The rendering session's reach
+            of the lead uses a small one: a plan that misses it by less is kept, not planned again.
     """
 
     previous: Previous
     dt: float
     max_rate: float
     decay: float = 0.0
+    slack: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("dt", "max_rate"):
@@ -65,6 +69,8 @@ class RateLimit:
                 raise InputError(f"rate limit: {name} must be a positive number, got {value!r}")
         if not (isinstance(self.decay, int | float) and 0.0 <= self.decay < 1.0):
             raise InputError(f"rate limit: decay must be in [0, 1), got {self.decay!r}")
+        if not (isinstance(self.slack, int | float) and 0.0 <= self.slack < math.inf):
+            raise InputError(f"rate limit: slack must be a non-negative number [kPa], got {self.slack!r}")
         if self.previous.pressure_b is None:
             raise InputError("rate limit: previous needs both bundles' pressures (pressure_b)")
 
@@ -107,9 +113,9 @@ def unbalanced_torque(res: PlanResult) -> np.ndarray:
     return res.torque_command - res.joint_torque
 
 
-def _inside(res: PlanResult, box: tuple[np.ndarray, ...]) -> bool:
+def _inside(res: PlanResult, box: tuple[np.ndarray, ...], slack: float = 0.0) -> bool:
     lo_a, hi_a, lo_b, hi_b = box
-    tol = BOX_TOLERANCE
+    tol = BOX_TOLERANCE + slack
     return bool(
         np.all(res.pressure_a >= lo_a - tol)
         and np.all(res.pressure_a <= hi_a + tol)
@@ -154,7 +160,7 @@ def plan_rate_limited(
     a capped plan stopped at its deadline stays ``timed_out``."""
     res = solve(p)
     box = limit.bounds(ctx.joints.p_min, ctx.joints.p_max)
-    if _inside(res, box):
+    if _inside(res, box, limit.slack):
         return res
     capped = solve(limited_point(ctx, p, box))
     if capped.status == "timed_out":  # cut short: it stays timed_out (already within reach)

@@ -40,7 +40,9 @@ each bundle's plan is kept within [p_min + (1 - r)(p - p_min), p_max - (1 - r)(p
 (the planner's reach, :class:`~exoserve.planning.rate_limit.RateLimit` with decay 1 - r, also
 within the valves' rate over the frame). Where the plan leaves that box the planner plans
 again within it (status ``rate_limited``): the joint's other bundle makes up the torque a
-bundle cannot yet exhaust. Without it the lead asked for less than the supply's floor, the
+bundle cannot yet exhaust. A plan that misses the box by less than ``reach_slack`` [kPa] is
+kept as it is (the lead then misses it by as much): most misses are a fraction of a kPa, and
+each would cost a second plan. Without it the lead asked for less than the supply's floor, the
 bundle stayed above its plan for several time constants, and the torque error deflected the
 redundant joint (71 ms valves: a pb4 held 5-10 kPa above a plan of 0 kPa for 0.15 s, J4 1.1 deg
 off its reference, 2.5 N too much on a 6.9 N swing).
@@ -283,6 +285,8 @@ class Renderer:
         within_reach: with ``valves`` and no ``rate_limit``, each plan kept within the frame
             means the lead can make from the valves' state (module doc); False: planned as if
             the lead reached any plan.
+        reach_slack: how far [kPa] a plan may miss that reach and be kept as it is (the lead
+            then misses it by as much); further, it is planned again within the reach.
     """
 
     def __init__(
@@ -295,9 +299,10 @@ class Renderer:
         observe: bool = True,
         rate_limit: float | None = None,
         within_reach: bool = True,
+        reach_slack: float = 0.0,
     ) -> None:
         self.planner, self.frame, self.valves = planner, float(frame), valves
-        self.within_reach = within_reach
+        self.within_reach, self.reach_slack = within_reach, float(reach_slack)
         self.sensor_delay, self.dynamics, self.observe = float(sensor_delay), dynamics, observe
         self.rate_limit = rate_limit
         self.posture = ReferencePosture(planner.arm, np.zeros(planner.h))
@@ -486,7 +491,8 @@ class Renderer:
             return None
         h = self.planner.h
         model = Previous(state.p_model[:h], state.p_model[h:])
-        return RateLimit(model, frame, valves.max_rate, 1.0 - mean_reach(frame, valves.time_constant))
+        decay = 1.0 - mean_reach(frame, valves.time_constant)
+        return RateLimit(model, frame, valves.max_rate, decay, slack=self.reach_slack)
 
     def _plan(
         self,

@@ -175,6 +175,7 @@ class Render(Controller):
     dynamics: InverseDynamics | None = None
     observe: bool = True  # the passivity observer scales the feedforward and the lead
     within_reach: bool = True  # each plan within the frame means the lead can make (Renderer's)
+    reach_slack = 0.0  # kPa: a plan missing that reach by less is kept (Renderer's)
     remote: RemoteSession | None = None  # the session run by a live service instead
 
     def configure(
@@ -206,6 +207,7 @@ class Render(Controller):
             observe=self.observe,
             rate_limit=rate,
             within_reach=self.within_reach,
+            reach_slack=self.reach_slack,
         )
 
     def reset(self) -> None:

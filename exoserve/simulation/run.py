@@ -175,6 +175,7 @@ class Simulator:
                 self.inverse_dynamics if feedforward else None,
             )
             ctl.observe = passivity_observer
+            ctl.reach_slack = cc.reach_slack
         return ctl
 
     def run(
