@@ -51,12 +51,16 @@ class RateLimit:
         max_rate: the valves' rate limit [kPa/s] (> 0).
         decay: the valves' lag over dt, :math:`e^{-dt/\tau_v}` in [0, 1), for a plan whose
             command leads the lag (module doc); 0 (default): the supply range alone bounds it.
+        slack: how far [kPa] a plan may lie outside the reach and still be answered as it is
+            (>= 0; default 0: the valves' rate is a hard limit). The rendering session's reach
+            of the lead uses a small one: a plan that misses it by less is kept, not planned again.
     """
 
     previous: Previous
     dt: float
     max_rate: float
     decay: float = 0.0
+    slack: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("dt", "max_rate"):
@@ -65,6 +69,8 @@ class RateLimit:
                 raise InputError(f"rate limit: {name} must be a positive number, got {value!r}")
         if not (isinstance(self.decay, int | float) and 0.0 <= self.decay < 1.0):
             raise InputError(f"rate limit: decay must be in [0, 1), got {self.decay!r}")
+        if not (isinstance(self.slack, int | float) and 0.0 <= self.slack < math.inf):
+            raise InputError(f"rate limit: slack must be a non-negative number [kPa], got {self.slack!r}")
         if self.previous.pressure_b is None:
             raise InputError("rate limit: previous needs both bundles' pressures (pressure_b)")
 
@@ -89,14 +95,27 @@ def reachable(
     return lo, hi
 
 
+_UNCAPPED = "; the plan without the cap: "
+
+
+def uncapped_status(res: PlanResult) -> str | None:
+    """The status the target's plan had before a ``rate_limited`` answer capped it at the
+    valves' reach (its message names it, :func:`plan_rate_limited`: e.g. ``saturated_high``
+    where the target is out of the supply's reach as well), else None."""
+    message = res.message or ""
+    if res.status != RATE_LIMITED or _UNCAPPED not in message:
+        return None
+    return message.split(_UNCAPPED, 1)[1].split(";", 1)[0]
+
+
 def unbalanced_torque(res: PlanResult) -> np.ndarray:
     """The torque command the pressures do not hold [N m] (zero where it is held)."""
     return res.torque_command - res.joint_torque
 
 
-def _inside(res: PlanResult, box: tuple[np.ndarray, ...]) -> bool:
+def _inside(res: PlanResult, box: tuple[np.ndarray, ...], slack: float = 0.0) -> bool:
     lo_a, hi_a, lo_b, hi_b = box
-    tol = BOX_TOLERANCE
+    tol = BOX_TOLERANCE + slack
     return bool(
         np.all(res.pressure_a >= lo_a - tol)
         and np.all(res.pressure_a <= hi_a + tol)
@@ -141,7 +160,7 @@ def plan_rate_limited(
     a capped plan stopped at its deadline stays ``timed_out``."""
     res = solve(p)
     box = limit.bounds(ctx.joints.p_min, ctx.joints.p_max)
-    if _inside(res, box):
+    if _inside(res, box, limit.slack):
         return res
     capped = solve(limited_point(ctx, p, box))
     if capped.status == "timed_out":  # cut short: it stays timed_out (already within reach)
@@ -161,7 +180,7 @@ def plan_rate_limited(
     )
     message = (
         f"the plan was capped at the valves' reach ({limit.max_rate:g} kPa/s over {limit.dt:g} s)"
-        f"{achieved}; torque left unbalanced {np.round(short, 6).tolist()} N m"
+        f"{achieved}{_UNCAPPED}{res.status}; torque left unbalanced {np.round(short, 6).tolist()} N m"
         f" (the capped plan: {capped.status}: {inner})"
     )
     if capped.cartesian_compliance is None:  # said first-hand: the answer's stable is false
