@@ -24,7 +24,7 @@ target's own task; its status is ``rate_limited``, it reports the stiffness it a
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -76,10 +76,25 @@ class RateLimit:
 
     def bounds(self, p_min: float, p_max: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(lo_a, hi_a, lo_b, hi_b) [kPa]: each bundle's reachable pressures by the next frame."""
+        return tuple(np.array(side) for side in self.box(p_min, p_max))  # type: ignore[return-value]
+
+    def box(self, p_min: float, p_max: float) -> tuple[list[float], list[float], list[float], list[float]]:
+        """:meth:`bounds` as lists of floats [kPa] (the per-frame path: four 4-vectors, where
+        NumPy's per-call cost outweighs the arithmetic; the same numbers, operation by operation)."""
         step = self.max_rate * self.dt
-        pa, pb = np.asarray(self.previous.pressure_a, float), np.asarray(self.previous.pressure_b, float)
         decay = self.decay
-        return (*reachable(pa, step, decay, p_min, p_max), *reachable(pb, step, decay, p_min, p_max))
+        out: list[list[float]] = []
+        for prev in (self.previous.pressure_a, self.previous.pressure_b):
+            lo_l, hi_l = [], []
+            for p in _floats(prev):
+                lo, hi = max(p - step, p_min), min(p + step, p_max)
+                if decay > 0.0:
+                    lo = max(lo, p_min + (p - p_min) * decay)
+                    hi = min(hi, p_max - (p_max - p) * decay)
+                lo_l.append(lo)
+                hi_l.append(hi)
+            out += (lo_l, hi_l)
+        return out[0], out[1], out[2], out[3]
 
 
 def reachable(
@@ -113,22 +128,27 @@ def unbalanced_torque(res: PlanResult) -> np.ndarray:
     return res.torque_command - res.joint_torque
 
 
-def _inside(res: PlanResult, box: tuple[np.ndarray, ...], slack: float = 0.0) -> bool:
+def _floats(x) -> list[float]:
+    return x.tolist() if isinstance(x, np.ndarray) else [float(v) for v in x]
+
+
+def _inside(res: PlanResult, box: Sequence[Sequence[float]], slack: float = 0.0) -> bool:
+    """Whether the plan's pressures [kPa] lie in ``box`` = (lo_a, hi_a, lo_b, hi_b) [kPa] up to
+    :data:`BOX_TOLERANCE` + ``slack`` [kPa] (on floats)."""
     lo_a, hi_a, lo_b, hi_b = box
     tol = BOX_TOLERANCE + slack
-    return bool(
-        np.all(res.pressure_a >= lo_a - tol)
-        and np.all(res.pressure_a <= hi_a + tol)
-        and np.all(res.pressure_b >= lo_b - tol)
-        and np.all(res.pressure_b <= hi_b + tol)
-    )
+    for pressures, lo, hi in ((res.pressure_a.tolist(), lo_a, hi_a), (res.pressure_b.tolist(), lo_b, hi_b)):
+        for x, low, high in zip(pressures, lo, hi, strict=True):
+            if not (x >= low - tol and x <= high + tol):
+                return False
+    return True
 
 
-def limited_point(ctx: PlanContext, p: Point, box: tuple[np.ndarray, ...]) -> Point:
+def limited_point(ctx: PlanContext, p: Point, box: Sequence[Sequence[float]]) -> Point:
     """``p`` with each joint's compliance box [rad/(N m)] cut to what the reachable pressures
-    ``box`` = (lo_a, hi_a, lo_b, hi_b) [kPa] give while holding its torque, or pinned at the
-    reachable pressures closest to holding it."""
-    lo_a, hi_a, lo_b, hi_b = (b.tolist() for b in box)
+    ``box`` = (lo_a, hi_a, lo_b, hi_b) [kPa] (arrays or lists) give while holding its torque,
+    or pinned at the reachable pressures closest to holding it."""
+    lo_a, hi_a, lo_b, hi_b = (_floats(b) for b in box)
     s_lo, s_hi, clamp = list(p.s_lo), list(p.s_hi), {}
     for i, (joint, iv) in enumerate(zip(ctx.joints.joints, p.intervals, strict=True)):
         if iv.antagonist_is_a:
@@ -159,7 +179,7 @@ def plan_rate_limited(
     closest to the target (``solve`` of :func:`limited_point`), status ``rate_limited``;
     a capped plan stopped at its deadline stays ``timed_out``."""
     res = solve(p)
-    box = limit.bounds(ctx.joints.p_min, ctx.joints.p_max)
+    box = limit.box(ctx.joints.p_min, ctx.joints.p_max)
     if _inside(res, box, limit.slack):
         return res
     capped = solve(limited_point(ctx, p, box))
