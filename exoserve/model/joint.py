@@ -178,9 +178,14 @@ class AntagonisticJoint:
         r2 = 2.0 * r * r
         kq0 = r2 * (k0n * d_ant + (k0n * d_ant * d_ant + load) / d_ag)
         sigma = r2 * k1n * (d_ant + d_ant * d_ant / d_ag)
-        low, high = (self.p_min - u) / v, (self.p_max - u) / v
-        p_low = _pick(low > self.p_min, low, self.p_min)
-        p_high = _pick(high < self.p_max, high, self.p_max)
+        p_min, p_max = self.p_min, self.p_max
+        low, high = (p_min - u) / v, (p_max - u) / v
+        if isinstance(ant_a, bool):  # floats: _pick's plain conditional, written out
+            p_low = low if low > p_min else p_min
+            p_high = high if high < p_max else p_max
+        else:
+            p_low = _pick(low > p_min, low, p_min)
+            p_high = _pick(high < p_max, high, p_max)
         return JointInterval(
             # by position, in the field order above: four of these per plan, and a keyword
             # NamedTuple costs 1.4 us more each (tests/test_layers.py names this exception)
@@ -337,6 +342,6 @@ def floats(x, h: int, name: str, what: str) -> list[float]:
     if arr.shape != (h,):
         raise ShapeError(f"{name} must have {h} {what}, got shape {arr.shape}")
     values = arr.tolist()
-    if not all(math.isfinite(v) for v in values):
+    if not all(map(math.isfinite, values)):
         raise NonFiniteInput(f"{name} contains NaN or Infinity")
     return values

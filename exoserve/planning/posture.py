@@ -109,9 +109,19 @@ class ReferencePosture:
         for _ in range(self.iterations if iterations is None else iterations):
             rows = pin.computeFrameJacobian(model, data, np.array(q), fid, _LWA)[:3].tolist()
             pos = position.tolist()
-            rows = [[c if f else 0.0 for c, f in zip(row, free, strict=True)] for row in rows]
-            d = [(p - a) if f else 0.0 for p, a, f in zip(pref, q, free, strict=True)]
-            r = [xt[i] - pos[i] - sum(map(mul, rows[i], d)) for i in range(3)]
+            if all(free):  # the common case: no joint has met a range end (the masks change nothing)
+                d = [p - a for p, a in zip(pref, q, strict=True)]
+            else:
+                rows = [[c if f else 0.0 for c, f in zip(row, free, strict=True)] for row in rows]
+                d = [(p - a) if f else 0.0 for p, a, f in zip(pref, q, free, strict=True)]
+            if n == 4:  # an arm's four joints: sum()'s own order written out (0.0 + each product)
+                d0, d1, d2, d3 = d
+                r = [
+                    xt[i] - pos[i] - (0.0 + row[0] * d0 + row[1] * d1 + row[2] * d2 + row[3] * d3)
+                    for i, row in enumerate(rows)
+                ]
+            else:
+                r = [xt[i] - pos[i] - sum(map(mul, rows[i], d)) for i in range(3)]
             y = damped_gram_solve(rows, r, lam)
             step = [d[j] + rows[0][j] * y[0] + rows[1][j] * y[1] + rows[2][j] * y[2] for j in range(n)]
             if max_move is not None:

@@ -131,12 +131,21 @@ def damped_gram_solve(rows: list[list[float]], r: list[float], lam: float) -> li
     matrix (positive definite for lam > 0; a singular one gives inf or nan). On floats: a few
     times quicker than NumPy's inverse at this size."""
     j0, j1, j2 = rows
-    a00 = sum(map(mul, j0, j0)) + lam
-    a01 = sum(map(mul, j0, j1))
-    a02 = sum(map(mul, j0, j2))
-    a11 = sum(map(mul, j1, j1)) + lam
-    a12 = sum(map(mul, j1, j2))
-    a22 = sum(map(mul, j2, j2)) + lam
+    if len(j0) == 4:  # an arm's four joints written out: sum()'s own order, 0.0 + each product in turn
+        (x0, x1, x2, x3), (y0, y1, y2, y3), (z0, z1, z2, z3) = j0, j1, j2
+        a00 = 0.0 + x0 * x0 + x1 * x1 + x2 * x2 + x3 * x3 + lam
+        a01 = 0.0 + x0 * y0 + x1 * y1 + x2 * y2 + x3 * y3
+        a02 = 0.0 + x0 * z0 + x1 * z1 + x2 * z2 + x3 * z3
+        a11 = 0.0 + y0 * y0 + y1 * y1 + y2 * y2 + y3 * y3 + lam
+        a12 = 0.0 + y0 * z0 + y1 * z1 + y2 * z2 + y3 * z3
+        a22 = 0.0 + z0 * z0 + z1 * z1 + z2 * z2 + z3 * z3 + lam
+    else:
+        a00 = sum(map(mul, j0, j0)) + lam
+        a01 = sum(map(mul, j0, j1))
+        a02 = sum(map(mul, j0, j2))
+        a11 = sum(map(mul, j1, j1)) + lam
+        a12 = sum(map(mul, j1, j2))
+        a22 = sum(map(mul, j2, j2)) + lam
     c00 = a11 * a22 - a12 * a12
     c01 = a02 * a12 - a01 * a22
     c02 = a01 * a12 - a02 * a11
