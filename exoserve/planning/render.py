@@ -392,7 +392,8 @@ class Renderer:
                 )
         if dyn is not None and qd_meas is not None and damping > 0.0:  # the observer's damping
             ff = (np.zeros(h) if ff is None else ff) - damping * qd_meas
-        res = self._plan(state, target, ff, options, self.lead_frame(state, t))
+        lead_frame = self.lead_frame(state, t)  # once: the reach's and the lead's
+        res = self._plan(state, target, ff, options, lead_frame)
         want = res.pressure_a.tolist() + res.pressure_b.tolist()
         if valves is None:
             command = np.array(want)
@@ -401,7 +402,7 @@ class Renderer:
                 want,
                 state.p_model.tolist(),
                 alpha=alpha,
-                frame=self.lead_frame(state, t),
+                frame=lead_frame,
                 valves=valves,
             )
             command = np.array(lead)
@@ -539,10 +540,28 @@ def valve_lead(
     span = valves.max_rate * tau_v  # the lead's reach, never short of the plan
     low, high = valves.p_min, valves.p_max
     lead = []
+    # min and max written out as conditionals (min(a, b) is a unless b < a; max(a, b) is a
+    # unless b > a): eight bundles a frame, five calls each
     for w, pm in zip(want, p_model, strict=True):
         c = w + alpha * (pm + (w - pm) / reach - w)
-        c = min(max(c, min(w, pm - span)), max(w, pm + span))
-        lead.append(min(max(c, low), high))
+        floor, ceiling = pm - span, pm + span
+        if floor < w:
+            w_lo = floor
+        else:
+            w_lo = w
+        if ceiling > w:
+            w_hi = ceiling
+        else:
+            w_hi = w
+        if w_lo > c:
+            c = w_lo
+        if w_hi < c:
+            c = w_hi
+        if low > c:
+            c = low
+        if high < c:
+            c = high
+        lead.append(c)
     return lead
 
 
