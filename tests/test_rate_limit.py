@@ -8,7 +8,7 @@ import pytest
 
 from exoserve.errors import InputError
 from exoserve.planning.planner import Planner, Previous
-from exoserve.planning.rate_limit import RATE_LIMITED, RateLimit, unbalanced_torque
+from exoserve.planning.rate_limit import RATE_LIMITED, RateLimit, reachable, unbalanced_torque
 from exoserve.planning.targets import BandTarget
 
 ANCHOR = np.array([0.35, -0.25, -0.75])
@@ -155,3 +155,20 @@ def test_a_bad_slack_is_an_input_error(slack):
     previous = Previous(np.zeros(4), np.zeros(4))
     with pytest.raises(InputError, match="slack"):
         RateLimit(previous, DT, 300.0, slack=slack)
+
+
+def test_the_reach_box_on_floats_is_numpys_to_the_bit():
+    """RateLimit.box (the per-frame path, on floats) against reachable() on arrays, with and
+    without the lag's decay, pressures at and beyond a step from the supply's ends."""
+    rng = np.random.default_rng(29)
+    for _ in range(300):
+        pa = rng.choice([0.0, 600.0, 5.0, 595.0, *rng.uniform(0.0, 600.0, 4)], 4)
+        pb = rng.uniform(0.0, 600.0, 4)
+        decay = float(rng.choice([0.0, 0.3, 0.97]))
+        limit = RateLimit(Previous(pa, pb), float(rng.uniform(0.001, 0.05)), 3000.0, decay)
+        step = limit.max_rate * limit.dt
+        want = (*reachable(pa, step, decay, 0.0, 600.0), *reachable(pb, step, decay, 0.0, 600.0))
+        for got, ref in zip(limit.box(0.0, 600.0), want, strict=True):
+            assert [x.hex() for x in got] == [float(x).hex() for x in ref]
+        for got, ref in zip(limit.bounds(0.0, 600.0), want, strict=True):
+            assert np.array_equal(got, ref)

@@ -545,6 +545,9 @@ def test_the_loops_float_pieces_are_their_numpy_forms(sim):
         r, lam = rng.normal(size=3), 10.0 ** rng.uniform(-9, -2)
         y = damped_gram_solve(jac.tolist(), r.tolist(), lam)
         np.testing.assert_allclose(y, np.linalg.solve(jac @ jac.T + lam * np.eye(3), r), rtol=1e-9)
+        # four joints written out: the bits of sum()'s general path (a zero fifth column adds 0.0)
+        padded = [row + [0.0] for row in jac.tolist()]
+        assert [a.hex() for a in y] == [a.hex() for a in damped_gram_solve(padded, r.tolist(), lam)]
         # the loop's per-frame figure from the step's Jacobian rows, on floats
         per_metre = joint_motion_per_metre_rows(jac.tolist(), c.tolist())
         assert per_metre == pytest.approx(joint_motion_per_metre(sim.arm, q, c), rel=1e-9)

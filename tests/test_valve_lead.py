@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from exoserve.planning.render import MEAN_OVER_FRAME, valve_lead, valve_response
+from exoserve.planning.render import MEAN_OVER_FRAME, mean_reach, valve_lead, valve_response
 from exoserve.simulation.valves import Valves
 
 TAU, RATE, FRAME = 0.030, 3000.0, 1.0 / 90.0
@@ -109,3 +109,24 @@ def test_the_session_plans_what_the_lead_can_make_near_the_supply_floor():
             assert trace.statuses.get("rate_limited", 0) > 0  # where the reach binds, it says so
     assert worst[True] < 2.0, worst
     assert worst[False] > 4.0, worst
+
+
+def test_the_lead_clips_as_min_and_max_did():
+    """valve_lead's clips (conditionals) against min/max written as the formula says: the same
+    bits, ties at the lead's reach and the supply's ends included."""
+    rng = np.random.default_rng(7)
+    span = VALVES.max_rate * VALVES.time_constant
+    for _ in range(2000):
+        want = rng.choice([0.0, 600.0, *rng.uniform(-50.0, 650.0, 6)], 8).tolist()
+        p_model = rng.uniform(0.0, 600.0, 8).tolist()
+        if rng.random() < 0.3:  # the plan exactly a reach away
+            p_model = [w - span if w > 300.0 else w + span for w in want]
+        alpha = float(rng.choice([0.0, 1.0, rng.uniform()]))
+        got = valve_lead(want, p_model, alpha=alpha, frame=FRAME, valves=VALVES)
+        reach = mean_reach(FRAME, TAU)
+        ref = []
+        for w, pm in zip(want, p_model, strict=True):
+            c = w + alpha * (pm + (w - pm) / reach - w)
+            c = min(max(c, min(w, pm - span)), max(w, pm + span))
+            ref.append(min(max(c, 0.0), 600.0))
+        assert [x.hex() for x in got] == [x.hex() for x in ref]

@@ -144,7 +144,7 @@ def _inside(res: PlanResult, box: Sequence[Sequence[float]], slack: float = 0.0)
     return True
 
 
-def limited_point(ctx: PlanContext, p: Point, box: Sequence[Sequence[float]]) -> Point:
+def limited_point(ctx: PlanContext, p: Point, box: Sequence[np.ndarray | Sequence[float]]) -> Point:
     """``p`` with each joint's compliance box [rad/(N m)] cut to what the reachable pressures
     ``box`` = (lo_a, hi_a, lo_b, hi_b) [kPa] (arrays or lists) give while holding its torque,
     or pinned at the reachable pressures closest to holding it."""
