@@ -113,14 +113,21 @@ def reachable(
 _UNCAPPED = "; the plan without the cap: "
 
 
-def uncapped_status(res: PlanResult) -> str | None:
+def uncapped_status(status: str, message: str | None) -> str | None:
     """The status the target's plan had before a ``rate_limited`` answer capped it at the
-    valves' reach (its message names it, :func:`plan_rate_limited`: e.g. ``saturated_high``
+    valves' reach, from the answer's ``status`` and ``message`` (a plan's, or the service's
+    JSON answer's: the message names it, :func:`plan_rate_limited`; e.g. ``saturated_high``
     where the target is out of the supply's reach as well), else None."""
-    message = res.message or ""
-    if res.status != RATE_LIMITED or _UNCAPPED not in message:
+    message = message or ""
+    if status != RATE_LIMITED or _UNCAPPED not in message:
         return None
     return message.split(_UNCAPPED, 1)[1].split(";", 1)[0]
+
+
+def saturated_before_cap(status: str, message: str | None) -> bool:
+    """Whether a ``rate_limited`` answer (its ``status`` and ``message``) capped a plan that was
+    ``saturated_*`` before the cap: saturated too, where a share of saturated plans is counted."""
+    return (uncapped_status(status, message) or "").startswith("saturated")
 
 
 def unbalanced_torque(res: PlanResult) -> np.ndarray:

@@ -34,7 +34,7 @@ import numpy as np
 from exoserve.planning.planner import Planner
 from exoserve.planning.plans import PlanResult, Previous
 from exoserve.planning.posture import ReferencePosture
-from exoserve.planning.rate_limit import RateLimit, uncapped_status
+from exoserve.planning.rate_limit import RateLimit, saturated_before_cap
 from exoserve.planning.render import MEAN_OVER_FRAME, Frame, PassivityObserver, Renderer, SessionState
 from exoserve.planning.render import Intent as RenderIntent
 from exoserve.planning.targets import BandTarget
@@ -73,9 +73,10 @@ class Controller(ABC):
         self.capped_saturated = 0
         self.last = self.first
 
-    def _count(self, res: PlanResult) -> None:
-        self.statuses[res.status] = self.statuses.get(res.status, 0) + 1
-        if (uncapped_status(res) or "").startswith("saturated"):
+    def _count(self, status: str, message: str | None) -> None:
+        """Count a plan by its status (and its message: a capped plan saturated before the cap)."""
+        self.statuses[status] = self.statuses.get(status, 0) + 1
+        if saturated_before_cap(status, message):
             self.capped_saturated += 1
 
     def _plan(self, q: np.ndarray, torque_feedforward: np.ndarray | None = None) -> PlanResult:
@@ -90,7 +91,7 @@ class Controller(ABC):
             rate_limit=limit,
             torque_feedforward=torque_feedforward,
         )
-        self._count(res)
+        self._count(res.status, res.message)
         self.last = res
         return res
 
@@ -155,11 +156,12 @@ def _still(t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 class RemoteSession(Protocol):
     """A rendering session run elsewhere (a live service's stream, ``exoserve simulate
     --service``): :meth:`open` makes the next frame open it anew at the start posture [rad];
-    :meth:`step` sends a frame and returns the commanded (pa, pb) [kPa] and the plan's status."""
+    :meth:`step` sends a frame and returns the commanded (pa, pb) [kPa] and the plan's status
+    and message."""
 
     def open(self, start: np.ndarray) -> None: ...
 
-    def step(self, frame: Frame) -> tuple[np.ndarray, np.ndarray, str]: ...
+    def step(self, frame: Frame) -> tuple[np.ndarray, np.ndarray, str, str | None]: ...
 
 
 class Render(Controller):
@@ -257,11 +259,11 @@ class Render(Controller):
         frame = self.frame_input(q, t, injected, wearer_hand)
         self.frames.append(frame)
         if self.remote is not None:
-            pa, pb, status = self.remote.step(frame)
-            self.statuses[status] = self.statuses.get(status, 0) + 1
+            pa, pb, status, message = self.remote.step(frame)
+            self._count(status, message)
             return pa, pb
         step = self.session.step(self.state, self.target, frame, objective=self.objective)
-        self._count(step.plan)
+        self._count(step.plan.status, step.plan.message)
         self.last, self.q_ref, self.last_feedforward = step.plan, step.q_ref, step.feedforward
         return step.command_a, step.command_b
 

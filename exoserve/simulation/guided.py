@@ -43,7 +43,7 @@ import numpy as np
 import pinocchio as pin
 
 from exoserve.planning.guidance import Guide, GuidedPath, GuidedPlan, ValveModel, minimum_jerk
-from exoserve.planning.rate_limit import uncapped_status
+from exoserve.planning.rate_limit import saturated_before_cap
 from exoserve.planning.targets import DirectionTarget
 from exoserve.simulation.band import Band
 from exoserve.simulation.run import Simulator, Trace, frame_steps
@@ -99,9 +99,7 @@ class GuidedSchedule:
         self.t = np.array([p.t for p in plan.points])
         self.statuses = plan.statuses
         # rate_limited points whose plan before the cap was saturated_*: saturated in the summary
-        self.capped_saturated = sum(
-            1 for p in plan.points if (uncapped_status(p.plan) or "").startswith("saturated")
-        )
+        self.capped_saturated = sum(saturated_before_cap(p.plan.status, p.plan.message) for p in plan.points)
 
     def reset(self) -> None:
         """Nothing to reset (the schedule has no state)."""

@@ -81,8 +81,8 @@ class StreamSession:
         """The next frame opens the session anew at the start posture [rad]."""
         self._start, self._clock = _floats(start), None
 
-    def step(self, frame: Frame) -> tuple[np.ndarray, np.ndarray, str]:
-        """One frame as one message: (pa, pb) [kPa] and the status.
+    def step(self, frame: Frame) -> tuple[np.ndarray, np.ndarray, str, str | None]:
+        """One frame as one message: (pa, pb) [kPa], the status and its message.
 
         Raises:
             SessionRefused: the service answered with an error."""
@@ -121,4 +121,5 @@ class StreamSession:
         answer = json.loads(self._ws.recv(timeout=self.timeout))
         if "error" in answer:
             raise SessionRefused(f"{answer.get('status_code')}: {answer['error'].get('detail')}")
-        return np.array(answer["pressure_a"], float), np.array(answer["pressure_b"], float), answer["status"]
+        pa, pb = np.array(answer["pressure_a"], float), np.array(answer["pressure_b"], float)
+        return pa, pb, answer["status"], answer.get("message")

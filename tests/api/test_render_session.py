@@ -236,6 +236,24 @@ def test_simulate_with_service_drives_the_live_stream_and_gives_the_in_process_f
     assert "no answer" in capsys.readouterr().err
 
 
+def test_simulate_with_service_counts_the_capped_saturated_plans_as_in_process(server, capsys):
+    """At gymnastics point 1 the band is out of the supply's reach and most plans leave the
+    lead's reach too: the session answers them ``rate_limited``, and its message names the
+    status before the cap. The summary counts those as saturated; from a live service's
+    answers (status and message) as in process, so the two saturated shares agree."""
+    from exoserve.cli import main
+
+    args = ["simulate", "--scene", "band_stretch_point1", "--controller", "render"]
+    args += ["--speed", "0.3", "--stretch", "0.03", "--json"]
+    assert main(args) == 0
+    here = json.loads(capsys.readouterr().out)
+    assert main([*args, "--service", server]) == 0
+    there = json.loads(capsys.readouterr().out)
+    assert here[0]["plan_statuses"].get("rate_limited", 0) > 0
+    assert here[0]["saturated_share"] > 0.1
+    assert there == here
+
+
 LIGHT_SCRIPT = """
 import math, sys
 from exoserve_client import Client, InvalidRequest, band, render
