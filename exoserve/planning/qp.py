@@ -114,7 +114,7 @@ class SquaredResiduals(Objective):
         return float((r * r).sum())
 
     def values(self, xs: np.ndarray) -> np.ndarray:
-        r = (self.alpha + self.gam / xs[:, None, :] - self.ref) * self.mask
+        r = self.residuals(xs[:, None, :])  # (m, K, h): each row's residuals, broadcast
         return (r * r).sum(axis=(1, 2))
 
     def nonconvex(self, x: np.ndarray) -> bool:
