@@ -21,6 +21,7 @@ given up (it would end where that one did), and a start next to an earlier one i
 from __future__ import annotations
 
 import math
+from operator import sub
 
 import numpy as np
 
@@ -31,10 +32,11 @@ from exoserve.planning.small_linalg import (
     chol_solve,
     cholesky,
     floats,
-    gauss_solve,
+    gauss_solve_quick,
     null_space_of_row,
     phi_factor,
     phi_floats,
+    projected_hessian,
 )
 
 _MAX_NEWTON = 60
@@ -137,13 +139,14 @@ def least_change(
     checks the answer against it.
     """
     best: DirectionSolution | None = None
-    seen: list[np.ndarray] = []
+    seen: list[tuple[list[float], float]] = []  # the starts run, and their largest entries
     found: list[np.ndarray] = []  # the local optima found so far
     faces: list[tuple[tuple[int, ...], list[float], float]] = []  # the faces' stationary points met
     for start in starts:
-        if any(float(np.abs(start - s0).max()) <= _BASIN * float(np.abs(s0).max()) for s0 in seen):
+        start_l = floats(start)
+        if any(max(map(abs, map(sub, start_l, s0))) <= _BASIN * s0_max for s0, s0_max in seen):
             continue  # the same start twice (up to _BASIN: it would take the same path)
-        seen.append(start)
+        seen.append((start_l, max(map(abs, start_l))))
         try:
             sol = _kkt_newton(
                 c,
@@ -493,7 +496,7 @@ def _kkt_newton(
         except deadline.TimedOut:
             raise deadline.TimedOut(np.array(d)) from None  # every iterate is stable
         for optimum, optimum_max in known_l:
-            if max(abs(x - u) for x, u in zip(d, optimum, strict=True)) <= _NEAR_OPTIMUM * optimum_max:
+            if max(map(abs, map(sub, d, optimum))) <= _NEAR_OPTIMUM * optimum_max:
                 return DirectionSolution(np.array(d), math.inf, False, it)  # a known optimum's basin
         y = chol_solve(chol, wl)
         phi = sum(a * x for a, x in zip(wl, y, strict=True))
@@ -535,12 +538,10 @@ def _kkt_newton(
         shift = 0.0
         reduced: list[list[float]] = []
         minimum = True  # the inertia of a minimum without a shift
-        if m > 1:
-            z = null_space_of_row(a)
-            hz = [[sum(hess[r][s] * z[s][q] for s in range(m)) for q in range(m - 1)] for r in range(m)]
-            reduced = [
-                [sum(z[r][p] * hz[r][q] for r in range(m)) for q in range(m - 1)] for p in range(m - 1)
-            ]
+        basis = _pivot_basis(a)  # Z = [e_j - r_j e_k]: Z^T W Z's inertia is the reduced Hessian's
+        z_chol = None if m == 1 else cholesky(_pivot_projected(hess, basis, 0.0))
+        if m > 1 and z_chol is None:  # the shift from the orthonormal basis's reduced Hessian
+            reduced = projected_hessian(hess, null_space_of_row(a))
             if cholesky(reduced) is None:
                 minimum = False
                 low = float(np.linalg.eigvalsh(np.array(reduced))[0])
@@ -554,9 +555,14 @@ def _kkt_newton(
             if m == 1 or cholesky(reduced, [shift] * (m - 1)) is not None:
                 break
             shift = max(2.0 * shift, 1e-8 * h_max)
-        kkt = [[hess[r][s] + (shift if r == s else 0.0) for s in range(m)] + [a[r]] for r in range(m)]
-        kkt.append(a + [0.0])
-        sol = gauss_solve(kkt, [-grad_f[i] for i in idx] + [-res_c])
+        if m > 1 and z_chol is None:
+            z_chol = cholesky(_pivot_projected(hess, basis, shift))
+        rhs_g = [-grad_f[i] for i in idx]
+        sol = _kkt_solve(hess, a, rhs_g, -res_c, shift, basis, z_chol)
+        if sol is None:  # (rounding: the pivot basis's reduced matrix not positive definite)
+            kkt = [[hess[r][s] + (shift if r == s else 0.0) for s in range(m)] + [a[r]] for r in range(m)]
+            kkt.append(a + [0.0])
+            sol = gauss_solve_quick(kkt, rhs_g + [-res_c])
         if sol is None:
             return DirectionSolution(np.array(d), math.inf, False, it)
         step = [0.0] * n
@@ -648,6 +654,64 @@ def _kkt_newton(
         assert chol_t is not None  # (the line search stops only at a stable point)
         d, chol = trial, chol_t
     return DirectionSolution(np.array(d), math.inf, False, _MAX_NEWTON)
+
+
+def _pivot_basis(a: list[float]) -> tuple[int, list[float]]:
+    """A basis of {p : a.p = 0} (a != 0): the pivot k, the entry of a largest in size (the first
+    of ties), and r = a / a_k; the columns are e_j - r_j e_k, j != k."""
+    k, best = 0, abs(a[0])
+    for j in range(1, len(a)):
+        if abs(a[j]) > best:
+            k, best = j, abs(a[j])
+    a_k = a[k]
+    return k, [x / a_k for x in a]
+
+
+def _pivot_projected(hess: list[list[float]], basis: tuple[int, list[float]], shift: float) -> list[list[float]]:
+    """Z^T (W + shift I) Z for the pivot basis Z of :func:`_pivot_basis` ((m - 1) x (m - 1)):
+    W_ij - r_j W_ik - r_i W_kj + r_i r_j W_kk (+ shift (delta_ij + r_i r_j)), i, j != k."""
+    k, r = basis
+    others = [j for j in range(len(r)) if j != k]
+    row_k = hess[k]
+    w_kk = row_k[k] + shift
+    out = []
+    for i in others:
+        row_i, r_i = hess[i], r[i]
+        w_ik = row_i[k]
+        out.append(
+            [
+                row_i[j] - r[j] * w_ik - r_i * row_k[j] + r_i * r[j] * w_kk + (shift if i == j else 0.0)
+                for j in others
+            ]
+        )
+    return out
+
+
+def _kkt_solve(hess, a, rhs_g, rhs_c, shift, basis, z_chol) -> list[float] | None:
+    """(p, lambda) with (W + shift I) p + a lambda = rhs_g and a.p = rhs_c, by the pivot basis
+    Z of :func:`_pivot_basis` (p = p_n + Z u, p_n = rhs_c / a_k e_k, Z^T (W + shift I) Z u =
+    Z^T (rhs_g - (W + shift I) p_n) from ``z_chol``, its Cholesky factor; lambda from row k):
+    one 3 x 3 solve on 4 free joints where Gaussian elimination on the 5 x 5 KKT matrix cost
+    three times as much. None without the factor (m > 1)."""
+    k, r = basis
+    m = len(a)
+    p_k = rhs_c / a[k]
+    if m == 1:
+        return [p_k, (rhs_g[0] - (hess[0][0] + shift) * p_k) / a[0]]
+    if z_chol is None:
+        return None
+    t = [rhs_g[i] - (hess[i][k] + (shift if i == k else 0.0)) * p_k for i in range(m)]
+    t_k = t[k]
+    others = [j for j in range(m) if j != k]
+    u = chol_solve(z_chol, [t[j] - r[j] * t_k for j in others])
+    p = [0.0] * m
+    for q, j in enumerate(others):
+        p[j] = u[q]
+        p_k -= r[j] * u[q]
+    p[k] = p_k
+    row_k = hess[k]
+    lam = rhs_g[k] - sum(row_k[j] * p[j] for j in range(m)) - shift * p_k
+    return p + [lam / a[k]]
 
 
 def soften_set(

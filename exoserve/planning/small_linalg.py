@@ -10,6 +10,7 @@ Hessians built from it; the functions themselves are unit-free.
 from __future__ import annotations
 
 import math
+from operator import mul
 
 import numpy as np
 
@@ -209,3 +210,58 @@ def null_space_of_row(a: list[float]) -> list[list[float]]:
     vv = sum(x * x for x in v)
     m = len(a)
     return [[(1.0 if i == j else 0.0) - 2.0 * v[i] * v[j] / vv for j in range(1, m)] for i in range(m)]
+
+
+def projected_hessian(hess: list[list[float]], z: list[list[float]]) -> list[list[float]]:
+    """Z^T W Z for W = ``hess`` (m x m) and Z = ``z`` (m x (m - 1), rows of lists): the lower
+    triangle and the diagonal, each entry summed in the order of the plain double loop
+    (sum_r z_rp sum_s W_rs z_sq), with the upper triangle a copy of the lower. Enough for
+    :func:`cholesky` and ``numpy.linalg.eigvalsh`` (both read the lower triangle), and about
+    four times quicker than the loop on 4 joints (products by ``map``, the half not used left
+    out)."""
+    m = len(z)
+    cols = [[row[q] for row in z] for q in range(m - 1)]  # Z's columns
+    hz = [[sum(map(mul, hess_r, col)) for hess_r in hess] for col in cols]  # (W Z)'s columns
+    out = [[0.0] * (m - 1) for _ in range(m - 1)]
+    for p in range(m - 1):
+        col_p, row_p = cols[p], out[p]
+        for q in range(p + 1):
+            v = sum(map(mul, col_p, hz[q]))
+            row_p[q] = v
+            out[q][p] = v
+    return out
+
+
+def gauss_solve_quick(a: list[list[float]], rhs: list[float]) -> list[float] | None:
+    """:func:`gauss_solve` to the bit (the same pivots, the same operations in the same
+    order), with the pivot search and the row updates written without per-element calls:
+    about twice as quick on 5 unknowns."""
+    n = len(rhs)
+    m = [row[:] + [r] for row, r in zip(a, rhs, strict=True)]
+    for k in range(n):
+        p, best = k, abs(m[k][k])
+        for i in range(k + 1, n):
+            v = abs(m[i][k])
+            if v > best:
+                p, best = i, v
+        if m[p][k] == 0.0 or not math.isfinite(m[p][k]):
+            return None
+        if p != k:
+            m[k], m[p] = m[p], m[k]
+        row_k = m[k]
+        piv = row_k[k]
+        tail_k = row_k[k:]
+        for i in range(k + 1, n):
+            row_i = m[i]
+            f = row_i[k] / piv
+            if f != 0.0:
+                row_i[k:] = [x - f * y for x, y in zip(row_i[k:], tail_k, strict=True)]
+    x = [0.0] * n
+    for i in range(n - 1, -1, -1):
+        row = m[i]
+        s = row[n]
+        for j in range(i + 1, n):
+            s -= row[j] * x[j]
+        x[i] = s / row[i]
+    return x
+
