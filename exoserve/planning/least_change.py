@@ -29,13 +29,19 @@ from exoserve import deadline
 from exoserve.planning.least_pressure_coupled import KKT_TOLERANCE, DirectionSolution
 from exoserve.planning.small_linalg import (
     chol_inverse,
+    chol_inverse4,
     chol_solve,
+    chol_solve4,
     cholesky,
+    cholesky4,
     floats,
     gauss_solve_quick,
+    lowest_eigenvalue,
     null_space_of_row,
     phi_factor,
+    phi_factor4,
     phi_floats,
+    phi_floats4,
     projected_hessian,
 )
 
@@ -212,6 +218,7 @@ def least_change_convex(
     """
     cl, tl, bl, wl, hl, lol, hil = (floats(x) for x in (c, target_d, beta, w, h, lo, hi))
     n = len(wl)
+    k_phi, k_chol, k_inv = (phi_floats4, cholesky4, chol_inverse4) if n == 4 else (phi_floats, cholesky, chol_inverse)
     joints = range(n)
     d = [
         lo_i if x < lo_i else hi_i if x > hi_i else x
@@ -228,7 +235,7 @@ def least_change_convex(
     def fail(it: int) -> DirectionSolution:
         return DirectionSolution(np.array(d), math.inf, False, it)
 
-    phi, chol, y = phi_floats(d, hl, wl)
+    phi, chol, y = k_phi(d, hl, wl)
     if chol is None:
         return fail(0)
     status = [-1 if d[i] <= lol[i] else 1 if d[i] >= hil[i] else 0 for i in joints]
@@ -244,7 +251,7 @@ def least_change_convex(
     h_shift = [[hl[i][j] if i != j else shifted[i] for j in joints] for i in joints]
     still = crawl = edge = 0  # successive iterations that stood still, short steps, _EDGE steps
     for it in range(1, _MAX_NEWTON + 1):
-        breaks = margin > 0.0 and cholesky(h_shift, d) is None
+        breaks = margin > 0.0 and k_chol(h_shift, d) is None
         if not breaks:
             best = d
         deadline.check(None if best is None else np.array(best))  # stable, with the margin
@@ -280,7 +287,7 @@ def least_change_convex(
         # The Newton step of the box-constrained subproblem, the free joints' Hessian block
         # W = diag(2c) + 2 lambda (y y^T o inv) by Cholesky: W p - y^2 dl = -g, -y^2.p = b - phi.
         # A free joint whose step leaves the box is held at that bound (its step prescribed).
-        inv = chol_inverse(chol)
+        inv = k_inv(chol)
         two_lam = 2.0 * lam
         hess = [[two_lam * y[i] * y[j] * inv[i][j] for j in joints] for i in joints]
         for i in joints:
@@ -332,7 +339,7 @@ def least_change_convex(
                 lo_i if x < lo_i else hi_i if x > hi_i else x
                 for x, lo_i, hi_i in zip(trial, lol, hil, strict=True)
             ]
-            phi_t, chol_t, y_t = phi_floats(trial, hl, wl)
+            phi_t, chol_t, y_t = k_phi(trial, hl, wl)
             if chol_t is not None:
                 m_t = objective(trial) + nu * abs(phi_t - b) / b
                 if m_t <= m0 + 1e-4 * alpha * min(slope, 0.0) + 1e-14 * abs(m0):
@@ -393,7 +400,7 @@ def _onto_level(trial, phi_t, y_t, *, free, b, hl, wl, lol, hil):
         for k, i in enumerate(free):
             x = soc[i] + step * g2[k]
             soc[i] = lol[i] if x < lol[i] else hil[i] if x > hil[i] else x
-        phi_c, chol_c, y_c = phi_floats(soc, hl, wl)
+        phi_c, chol_c, y_c = (phi_floats4 if len(wl) == 4 else phi_floats)(soc, hl, wl)
         if chol_c is None or not abs(phi_c - b) <= 0.5 * abs(phi_s - b):
             break
         out = (soc, phi_c, chol_c, y_c)
@@ -430,12 +437,17 @@ def _kkt_newton(
     definite, so the inertia is read from that matrix's Cholesky factorisation."""
     cl, tl, bl, wl, hl, lol, hil = (floats(x) for x in (c, target_d, beta, w, h, lo, hi))
     n = len(wl)
+    k_factor, k_chol, k_solve, k_inv = (
+        (phi_factor4, cholesky4, chol_solve4, chol_inverse4)
+        if n == 4
+        else (phi_factor, cholesky, chol_solve, chol_inverse)
+    )  # the same bits
     joints = range(n)
     d = [
         lo_i if x < lo_i else hi_i if x > hi_i else x
         for x, lo_i, hi_i in zip(floats(start), lol, hil, strict=True)
     ]
-    chol = cholesky(hl, d)
+    chol = k_chol(hl, d)
     if chol is None:
         return DirectionSolution(np.array(d), math.inf, False, 0)
     h_margin = [[hl[i][j] - (margin if i == j else 0.0) for j in joints] for i in joints]
@@ -498,9 +510,9 @@ def _kkt_newton(
         for optimum, optimum_max in known_l:
             if max(map(abs, map(sub, d, optimum))) <= _NEAR_OPTIMUM * optimum_max:
                 return DirectionSolution(np.array(d), math.inf, False, it)  # a known optimum's basin
-        y = chol_solve(chol, wl)
+        y = k_solve(chol, wl)
         phi = sum(a * x for a, x in zip(wl, y, strict=True))
-        inv = chol_inverse(chol)
+        inv = k_inv(chol)
         grad_f = [bl[i] + two_c[i] * (d[i] - tl[i]) for i in joints]
         y2 = [x * x for x in y]
         idx = [i for i in joints if status[i] == 0]
@@ -544,7 +556,7 @@ def _kkt_newton(
             reduced = projected_hessian(hess, null_space_of_row(a))
             if cholesky(reduced) is None:
                 minimum = False
-                low = float(np.linalg.eigvalsh(np.array(reduced))[0])
+                low = lowest_eigenvalue(reduced)
                 if low <= 0.0:
                     shift = 2.0 * (-low) + 1e-8 * h_max
         for _ in range(0 if minimum else 60):  # make sure: raise the shift until the inertia is (m, 1)
@@ -602,9 +614,9 @@ def _kkt_newton(
             if alpha == alpha_max and alpha_max < 1.0:
                 trial[blocking] = lol[blocking] if step[blocking] < 0 else hil[blocking]
             trial = clamp(trial)
-            phi_t, chol_t = phi_factor(trial, hl, wl)
+            phi_t, chol_t = k_factor(trial, hl, wl)
             if alpha == alpha_max:  # the whole step
-                if chol_t is None and margin > 0.0 and cholesky(h_margin, d) is None:
+                if chol_t is None and margin > 0.0 and k_chol(h_margin, d) is None:
                     blocked += 1
                     if blocked >= _BLOCKED:  # heading for the edge of stability
                         return DirectionSolution(np.array(d), math.inf, False, it)
@@ -627,7 +639,7 @@ def _kkt_newton(
                     for k, i in enumerate(idx):
                         soc[i] -= ((phi_s - b) / b) * a_s[k] / aa
                     soc = clamp(soc)
-                    phi_c, chol_s = phi_factor(soc, hl, wl)
+                    phi_c, chol_s = k_factor(soc, hl, wl)
                     if chol_s is None:
                         break
                     if objective(soc) + nu * abs(phi_c - b) / b <= accept:
@@ -636,7 +648,7 @@ def _kkt_newton(
                     if not abs(phi_c - b) <= 0.5 * abs(phi_s - b):  # not closing in on phi = b
                         break
                     phi_s = phi_c
-                    y_s = chol_solve(chol_s, wl)
+                    y_s = k_solve(chol_s, wl)
                     a_s = [-y_s[i] * y_s[i] / b for i in idx]
                     aa = sum(x * x for x in a_s)
                 if corrected:
@@ -728,17 +740,18 @@ def soften_set(
     bisection to 2^-20 took 20 (a start needs no more than ~1e-6 in tau)."""
     sel = set(joints)
     base_l, lo_l, wl, hl = floats(base), floats(lo), floats(w), floats(h)
+    k_factor = phi_factor4 if len(wl) == 4 else phi_factor  # (the same bits)
     gap = [u - v if i in sel else 0.0 for i, (u, v) in enumerate(zip(base_l, lo_l, strict=True))]
 
     def softened(tau: float) -> list[float]:
         return [u - tau * g if g else u for u, g in zip(base_l, gap, strict=True)]
 
     d = [v if i in sel else u for i, (u, v) in enumerate(zip(base_l, lo_l, strict=True))]
-    f_low = phi_factor(d, hl, wl)[0] - b  # at tau = 1 (+inf: unstable)
+    f_low = k_factor(d, hl, wl)[0] - b  # at tau = 1 (+inf: unstable)
     if f_low < 0.0:
         return None
     low, top = 1.0, 0.0  # tau: phi(top) <= b < phi(low)
-    f_top = phi_factor(base_l, hl, wl)[0] - b
+    f_top = k_factor(base_l, hl, wl)[0] - b
     if f_top >= 0.0:  # the base is (just) soft enough
         return np.array(base_l)
     gap_top = -f_top  # b - phi(top) > 0, the stopping test
@@ -752,7 +765,7 @@ def soften_set(
                 mid = 0.5 * (low + top)
         else:
             mid = 0.5 * (low + top)
-        f_mid = phi_factor(softened(mid), hl, wl)[0] - b
+        f_mid = k_factor(softened(mid), hl, wl)[0] - b
         if f_mid > 0.0:
             low, f_low = mid, f_mid
             if side == -1:

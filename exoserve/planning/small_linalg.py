@@ -265,3 +265,150 @@ def gauss_solve_quick(a: list[list[float]], rhs: list[float]) -> list[float] | N
         x[i] = s / row[i]
     return x
 
+
+
+def phi_factor4(
+    d: list[float], h: list[list[float]], w: list[float]
+) -> tuple[float, list[list[float]] | None]:
+    """:func:`phi_factor` for 4 joints written out (the same operations in the same order, so
+    the same bits): about twice as quick as the loops."""
+    h0, h1, h2, h3 = h
+    s = h0[0] + d[0]
+    if not s > 0.0:
+        return math.inf, None
+    l00 = math.sqrt(s)
+    z0 = w[0] / l00
+    phi = 0.0 + z0 * z0
+    l10 = h1[0] / l00
+    s = h1[1] + d[1] - l10 * l10
+    if not s > 0.0:
+        return math.inf, None
+    l11 = math.sqrt(s)
+    z1 = (w[1] - l10 * z0) / l11
+    phi += z1 * z1
+    l20 = h2[0] / l00
+    l21 = (h2[1] - l20 * l10) / l11
+    s = h2[2] + d[2] - l20 * l20 - l21 * l21
+    if not s > 0.0:
+        return math.inf, None
+    l22 = math.sqrt(s)
+    z2 = (w[2] - l20 * z0 - l21 * z1) / l22
+    phi += z2 * z2
+    l30 = h3[0] / l00
+    l31 = (h3[1] - l30 * l10) / l11
+    l32 = (h3[2] - l30 * l20 - l31 * l21) / l22
+    s = h3[3] + d[3] - l30 * l30 - l31 * l31 - l32 * l32
+    if not s > 0.0:
+        return math.inf, None
+    l33 = math.sqrt(s)
+    z3 = (w[3] - l30 * z0 - l31 * z1 - l32 * z2) / l33
+    phi += z3 * z3
+    return phi, [[l00, 0.0, 0.0, 0.0], [l10, l11, 0.0, 0.0], [l20, l21, l22, 0.0], [l30, l31, l32, l33]]
+
+
+def chol_solve4(chol: list[list[float]], rhs: list[float]) -> list[float]:
+    """:func:`chol_solve` for 4 unknowns written out (the same bits)."""
+    (l00, _, _, _), (l10, l11, _, _), (l20, l21, l22, _), (l30, l31, l32, l33) = chol
+    z0 = rhs[0] / l00
+    z1 = (rhs[1] - l10 * z0) / l11
+    z2 = (rhs[2] - l20 * z0 - l21 * z1) / l22
+    z3 = (rhs[3] - l30 * z0 - l31 * z1 - l32 * z2) / l33
+    x3 = z3 / l33
+    x2 = (z2 - l32 * x3) / l22
+    x1 = (z1 - l21 * x2 - l31 * x3) / l11
+    x0 = (z0 - l10 * x1 - l20 * x2 - l30 * x3) / l00
+    return [x0, x1, x2, x3]
+
+
+def chol_inverse4(chol: list[list[float]]) -> list[list[float]]:
+    """:func:`chol_inverse` for 4 unknowns written out (the same bits)."""
+    (l00, _, _, _), (l10, l11, _, _), (l20, l21, l22, _), (l30, l31, l32, l33) = chol
+    m00 = 1.0 / l00
+    m10 = (0.0 - l10 * m00) / l11
+    m20 = (0.0 - l20 * m00 - l21 * m10) / l22
+    m30 = (0.0 - l30 * m00 - l31 * m10 - l32 * m20) / l33
+    m11 = 1.0 / l11
+    m21 = (0.0 - l21 * m11) / l22
+    m31 = (0.0 - l31 * m11 - l32 * m21) / l33
+    m22 = 1.0 / l22
+    m32 = (0.0 - l32 * m22) / l33
+    m33 = 1.0 / l33
+    i00 = 0.0 + m00 * m00 + m10 * m10 + m20 * m20 + m30 * m30
+    i10 = 0.0 + m11 * m10 + m21 * m20 + m31 * m30
+    i11 = 0.0 + m11 * m11 + m21 * m21 + m31 * m31
+    i20 = 0.0 + m22 * m20 + m32 * m30
+    i21 = 0.0 + m22 * m21 + m32 * m31
+    i22 = 0.0 + m22 * m22 + m32 * m32
+    i30 = 0.0 + m33 * m30
+    i31 = 0.0 + m33 * m31
+    i32 = 0.0 + m33 * m32
+    i33 = 0.0 + m33 * m33
+    return [[i00, i10, i20, i30], [i10, i11, i21, i31], [i20, i21, i22, i32], [i30, i31, i32, i33]]
+
+
+def cholesky4(m: list[list[float]], diag: list[float] | None = None) -> list[list[float]] | None:
+    """:func:`cholesky` for a 4 x 4 matrix written out (the same bits)."""
+    m0, m1, m2, m3 = m
+    e0, e1, e2, e3 = (m0[0], m1[1], m2[2], m3[3]) if diag is None else (
+        m0[0] + diag[0],
+        m1[1] + diag[1],
+        m2[2] + diag[2],
+        m3[3] + diag[3],
+    )
+    if not e0 > 0.0:
+        return None
+    l00 = math.sqrt(e0)
+    l10 = m1[0] / l00
+    s = e1 - l10 * l10
+    if not s > 0.0:
+        return None
+    l11 = math.sqrt(s)
+    l20 = m2[0] / l00
+    l21 = (m2[1] - l20 * l10) / l11
+    s = e2 - l20 * l20 - l21 * l21
+    if not s > 0.0:
+        return None
+    l22 = math.sqrt(s)
+    l30 = m3[0] / l00
+    l31 = (m3[1] - l30 * l10) / l11
+    l32 = (m3[2] - l30 * l20 - l31 * l21) / l22
+    s = e3 - l30 * l30 - l31 * l31 - l32 * l32
+    if not s > 0.0:
+        return None
+    return [[l00, 0.0, 0.0, 0.0], [l10, l11, 0.0, 0.0], [l20, l21, l22, 0.0], [l30, l31, l32, math.sqrt(s)]]
+
+
+def phi_floats4(
+    d: list[float], h: list[list[float]], w: list[float]
+) -> tuple[float, list[list[float]] | None, list[float]]:
+    """:func:`phi_floats` for 4 joints written out (the same bits)."""
+    chol = cholesky4(h, d)
+    if chol is None:
+        return math.inf, None, []
+    y = chol_solve4(chol, w)
+    return 0.0 + w[0] * y[0] + w[1] * y[1] + w[2] * y[2] + w[3] * y[3], chol, y
+
+
+def lowest_eigenvalue(m: list[list[float]]) -> float:
+    """The least eigenvalue of a symmetric matrix of size 1-3 (its lower triangle read), in
+    closed form (the 3 x 3 by the trigonometric solution of the characteristic cubic); larger
+    sizes by ``numpy.linalg.eigvalsh``. Its absolute error is a few ulps of the largest entry,
+    as eigvalsh's: about ten times quicker than that call on 3 x 3."""
+    n = len(m)
+    if n == 1:
+        return m[0][0]
+    if n == 2:
+        a, b, c = m[0][0], m[1][0], m[1][1]
+        return 0.5 * (a + c) - math.hypot(0.5 * (a - c), b)
+    if n != 3:
+        return float(np.linalg.eigvalsh(np.array(m))[0])
+    a00, a10, a11, a20, a21, a22 = m[0][0], m[1][0], m[1][1], m[2][0], m[2][1], m[2][2]
+    off = a10 * a10 + a20 * a20 + a21 * a21
+    if off == 0.0:
+        return min(a00, a11, a22)
+    q = (a00 + a11 + a22) / 3.0
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    p = math.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * off) / 6.0)
+    det = b00 * (b11 * b22 - a21 * a21) - a10 * (a10 * b22 - a21 * a20) + a20 * (a10 * a21 - b11 * a20)
+    r = max(-1.0, min(1.0, det / (2.0 * p * p * p)))
+    return q + 2.0 * p * math.cos(math.acos(r) / 3.0 + 2.0 * math.pi / 3.0)
