@@ -21,7 +21,7 @@ given up (it would end where that one did), and a start next to an earlier one i
 from __future__ import annotations
 
 import math
-from operator import sub
+from operator import mul, sub
 
 import numpy as np
 
@@ -37,12 +37,10 @@ from exoserve.planning.small_linalg import (
     floats,
     gauss_solve_quick,
     lowest_eigenvalue,
-    null_space_of_row,
     phi_factor,
     phi_factor4,
     phi_floats,
     phi_floats4,
-    projected_hessian,
 )
 
 _MAX_NEWTON = 60
@@ -511,7 +509,7 @@ def _kkt_newton(
             if max(map(abs, map(sub, d, optimum))) <= _NEAR_OPTIMUM * optimum_max:
                 return DirectionSolution(np.array(d), math.inf, False, it)  # a known optimum's basin
         y = k_solve(chol, wl)
-        phi = sum(a * x for a, x in zip(wl, y, strict=True))
+        phi = sum(map(mul, wl, y))  # (as sum(a * x for ...): the same bits)
         inv = k_inv(chol)
         grad_f = [bl[i] + two_c[i] * (d[i] - tl[i]) for i in joints]
         y2 = [x * x for x in y]
@@ -548,27 +546,24 @@ def _kkt_newton(
         # step; the bare deficit leaves it nearly singular and the steps huge).
         h_max = max(abs(x) for row in hess for x in row) + 1e-300
         shift = 0.0
-        reduced: list[list[float]] = []
-        minimum = True  # the inertia of a minimum without a shift
-        basis = _pivot_basis(a)  # Z = [e_j - r_j e_k]: Z^T W Z's inertia is the reduced Hessian's
-        z_chol = None if m == 1 else cholesky(_pivot_projected(hess, basis, 0.0))
-        if m > 1 and z_chol is None:  # the shift from the orthonormal basis's reduced Hessian
-            reduced = projected_hessian(hess, null_space_of_row(a))
-            if cholesky(reduced) is None:
-                minimum = False
-                low = lowest_eigenvalue(reduced)
+        basis = _pivot_basis(a)  # Z = [e_j - r_j e_k]: Z^T W Z has the reduced Hessian's inertia
+        z_chol = None
+        if m > 1:
+            z_mat = _pivot_projected(hess, basis, 0.0)
+            z_chol = cholesky(z_mat)
+            if z_chol is None:  # the shift from the reduced Hessian's least eigenvalue
+                low = lowest_eigenvalue(_orthonormal_reduced(z_mat, basis))
                 if low <= 0.0:
                     shift = 2.0 * (-low) + 1e-8 * h_max
-        for _ in range(0 if minimum else 60):  # make sure: raise the shift until the inertia is (m, 1)
-            try:
-                deadline.check()
-            except deadline.TimedOut:
-                raise deadline.TimedOut(np.array(d)) from None
-            if m == 1 or cholesky(reduced, [shift] * (m - 1)) is not None:
-                break
-            shift = max(2.0 * shift, 1e-8 * h_max)
-        if m > 1 and z_chol is None:
-            z_chol = cholesky(_pivot_projected(hess, basis, shift))
+                for _ in range(60):  # make sure: raise the shift until the inertia is (m, 1)
+                    try:
+                        deadline.check()
+                    except deadline.TimedOut:
+                        raise deadline.TimedOut(np.array(d)) from None
+                    z_chol = cholesky(_pivot_projected(hess, basis, shift))
+                    if z_chol is not None:
+                        break
+                    shift = max(2.0 * shift, 1e-8 * h_max)
         rhs_g = [-grad_f[i] for i in idx]
         sol = _kkt_solve(hess, a, rhs_g, -res_c, shift, basis, z_chol)
         if sol is None:  # (rounding: the pivot basis's reduced matrix not positive definite)
@@ -697,6 +692,26 @@ def _pivot_projected(hess: list[list[float]], basis: tuple[int, list[float]], sh
             ]
         )
     return out
+
+
+def _orthonormal_reduced(z_mat: list[list[float]], basis: tuple[int, list[float]]) -> list[list[float]]:
+    """The reduced Hessian in an orthonormal basis of {p : a.p = 0}, up to an orthogonal change
+    of basis (so its eigenvalues), from ``z_mat`` = Z^T W Z in the pivot basis Z of
+    :func:`_pivot_basis`: S Z^T W Z S with S = (Z^T Z)^(-1/2) = (I + r r^T)^(-1/2) = I +
+    gamma r r^T, gamma = (1 / sqrt(1 + |r|^2) - 1) / |r|^2 (r over the joints but the pivot)."""
+    k, r_all = basis
+    r = [x for j, x in enumerate(r_all) if j != k]
+    rr = sum(x * x for x in r)
+    if rr == 0.0:
+        return z_mat
+    gamma = (1.0 / math.sqrt(1.0 + rr) - 1.0) / rr
+    ar = [sum(map(mul, row, r)) for row in z_mat]
+    rar = sum(map(mul, r, ar))
+    g2 = gamma * gamma * rar
+    return [
+        [z_mat[i][j] + gamma * (r[i] * ar[j] + ar[i] * r[j]) + g2 * r[i] * r[j] for j in range(len(r))]
+        for i in range(len(r))
+    ]
 
 
 def _kkt_solve(hess, a, rhs_g, rhs_c, shift, basis, z_chol) -> list[float] | None:

@@ -212,26 +212,6 @@ def null_space_of_row(a: list[float]) -> list[list[float]]:
     return [[(1.0 if i == j else 0.0) - 2.0 * v[i] * v[j] / vv for j in range(1, m)] for i in range(m)]
 
 
-def projected_hessian(hess: list[list[float]], z: list[list[float]]) -> list[list[float]]:
-    """Z^T W Z for W = ``hess`` (m x m) and Z = ``z`` (m x (m - 1), rows of lists): the lower
-    triangle and the diagonal, each entry summed in the order of the plain double loop
-    (sum_r z_rp sum_s W_rs z_sq), with the upper triangle a copy of the lower. Enough for
-    :func:`cholesky` and ``numpy.linalg.eigvalsh`` (both read the lower triangle), and about
-    four times quicker than the loop on 4 joints (products by ``map``, the half not used left
-    out)."""
-    m = len(z)
-    cols = [[row[q] for row in z] for q in range(m - 1)]  # Z's columns
-    hz = [[sum(map(mul, hess_r, col)) for hess_r in hess] for col in cols]  # (W Z)'s columns
-    out = [[0.0] * (m - 1) for _ in range(m - 1)]
-    for p in range(m - 1):
-        col_p, row_p = cols[p], out[p]
-        for q in range(p + 1):
-            v = sum(map(mul, col_p, hz[q]))
-            row_p[q] = v
-            out[q][p] = v
-    return out
-
-
 def gauss_solve_quick(a: list[list[float]], rhs: list[float]) -> list[float] | None:
     """:func:`gauss_solve` to the bit (the same pivots, the same operations in the same
     order), with the pivot search and the row updates written without per-element calls:
