@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import itertools
+import struct
 
 import numpy as np
 import pytest
@@ -871,3 +872,89 @@ def test_the_reaching_finish_from_a_centre_far_from_its_kkt_point_lands_on_the_o
             best = min(best, float(res.fun))
     assert np.isfinite(best)
     assert float(beta @ got.d) <= best * (1.0 + 1e-9)
+
+
+def test_the_pivot_basis_solves_the_kkt_system_and_reads_the_reduced_hessians_eigenvalues():
+    """least_change's Newton step: (W + s I) p + a lambda = g, a.p = r by the basis Z = [e_j -
+    r_j e_k] of a's null space (p = p_n + Z u) is the KKT system's solution (Gaussian elimination
+    on the whole matrix), and S Z^T W Z S (S = (Z^T Z)^(-1/2)) has the eigenvalues of the
+    reduced Hessian in an orthonormal basis (Householder's), from which the shift is read."""
+    from exoserve.planning.small_linalg import cholesky, gauss_solve, null_space_of_row
+
+    rng = np.random.default_rng(2813)
+    solved = 0
+    for t in range(4_000):
+        m = 1 + t % 4
+        x = rng.normal(size=(m, m))
+        w_mat = (0.5 * (x + x.T) + np.diag(rng.uniform(0.0, 3.0, m))).tolist()
+        a = rng.normal(size=m).tolist()
+        g, r, shift = rng.normal(size=m).tolist(), float(rng.normal()), float(rng.uniform(0.0, 2.0)) * (t % 2)
+        basis = least_change._pivot_basis(a)
+        z_mat = least_change._pivot_projected(w_mat, basis, 0.0)
+        if m > 1:
+            householder = null_space_of_row(a)
+            reduced = np.array(householder).T @ np.array(w_mat) @ np.array(householder)
+            np.testing.assert_allclose(
+                np.linalg.eigvalsh(least_change._orthonormal_reduced(z_mat, basis)),
+                np.linalg.eigvalsh(reduced),
+                atol=1e-12 * (1.0 + np.abs(reduced).max()),
+            )
+        z_chol = None if m == 1 else cholesky(least_change._pivot_projected(w_mat, basis, shift))
+        ours = least_change._kkt_solve(w_mat, a, g, r, shift=shift, basis=basis, z_chol=z_chol)
+        if m > 1 and z_chol is None:
+            assert ours is None  # (the caller eliminates the whole matrix then)
+            continue
+        kkt = [[w_mat[i][j] + (shift if i == j else 0.0) for j in range(m)] + [a[i]] for i in range(m)]
+        expected = gauss_solve([*kkt, [*a, 0.0]], [*g, r])
+        np.testing.assert_allclose(ours, expected, rtol=1e-9, atol=1e-9 * (1.0 + np.abs(expected).max()))
+        solved += 1
+    assert solved > 2_000, solved
+
+
+def test_the_least_change_with_the_written_out_kernels_takes_the_loops_paths(full, monkeypatch):
+    """The non-convex least change and the convex solve with the 4-joint kernels written out
+    end where they end with the loops, to the bit and in as many iterations: the kernels are
+    the same floats, so every give-up rule decides alike."""
+    from exoserve.planning import small_linalg as sl
+
+    problems = list(itertools.islice(_non_convex_problems(full, seed=2814, rhos=(0.0, 1e-3), draws=600), 25))
+    convex = _smooth_problems(full, 15, seed=2815)
+    assert len(problems) >= 15, len(problems)
+
+    def run():
+        out = []
+        for args, kw, starts in problems:
+            sol = least_change.least_change(*args, **kw, starts=starts)
+            out.append((sol.d.tolist(), sol.value, sol.converged, sol.iterations))
+        for terms, problem, beta in convex:
+            start = least_pressure_coupled.least_pressure(
+                beta, problem.w, problem.h, problem.b, lo=problem.lo, hi=problem.hi
+            ).d
+            sol = least_change.least_change_convex(
+                terms.cc,
+                terms.t,
+                terms.beta_rho,
+                problem.w,
+                h=problem.h,
+                b=problem.b,
+                lo=problem.lo,
+                hi=problem.hi,
+                start=start,
+            )
+            out.append((sol.d.tolist(), sol.value, sol.converged, sol.iterations))
+        return out
+
+    written_out = run()
+    for name, loop in (
+        ("phi_factor4", sl.phi_factor),
+        ("cholesky4", sl.cholesky),
+        ("chol_solve4", sl.chol_solve),
+        ("chol_inverse4", sl.chol_inverse),
+        ("phi_floats4", sl.phi_floats),
+    ):
+        monkeypatch.setattr(least_change, name, loop)
+    loops = run()
+    assert sum(converged for _, _, converged, _ in loops) >= 20
+    for ours, theirs in zip(written_out, loops, strict=True):
+        assert [struct.pack("<d", x) for x in ours[0]] == [struct.pack("<d", x) for x in theirs[0]]
+        assert ours[1:] == theirs[1:]

@@ -216,7 +216,9 @@ def least_change_convex(
     """
     cl, tl, bl, wl, hl, lol, hil = (floats(x) for x in (c, target_d, beta, w, h, lo, hi))
     n = len(wl)
-    k_phi, k_chol, k_inv = (phi_floats4, cholesky4, chol_inverse4) if n == 4 else (phi_floats, cholesky, chol_inverse)
+    k_phi, k_chol, k_inv = (
+        (phi_floats4, cholesky4, chol_inverse4) if n == 4 else (phi_floats, cholesky, chol_inverse)
+    )
     joints = range(n)
     d = [
         lo_i if x < lo_i else hi_i if x > hi_i else x
@@ -429,10 +431,17 @@ def _kkt_newton(
     whose iterations only move joints on and off their bounds :data:`_NO_STEP` times in a row
     too (the active set cycles).
 
-    Python floats (n is 4: several times quicker than NumPy on 4-element arrays). The KKT
-    matrix [[W + s I, a], [a^T, 0]] (a != 0) has the inertia of a minimum exactly where the
-    reduced Hessian Z^T W Z + s I (Z an orthonormal basis of a's null space) is positive
-    definite, so the inertia is read from that matrix's Cholesky factorisation."""
+    Python floats (n is 4: several times quicker than NumPy on 4-element arrays; the 4 x 4
+    factorisations, solves and inverses written out, :func:`~exoserve.planning.small_linalg.
+    phi_factor4` and its kin, the same bits as the loops). The KKT matrix [[W + s I, a], [a^T,
+    0]] (a != 0) has the inertia of a minimum exactly where Z^T (W + s I) Z is positive definite
+    for a basis Z of a's null space (any basis: Sylvester's law of inertia), so the inertia is
+    read from the Cholesky factorisation of that (m - 1) x (m - 1) matrix in the pivot basis Z =
+    [e_j - r_j e_k] (:func:`_pivot_basis`), and the same factor solves the Newton step
+    (:func:`_kkt_solve`); the shift s from the least eigenvalue of the reduced Hessian in an
+    orthonormal basis (:func:`_orthonormal_reduced`). Issue 28: Gaussian elimination on the
+    5 x 5 KKT matrix, a Householder basis for the inertia and LAPACK's eigvalsh for the shift
+    were half of each step's time."""
     cl, tl, bl, wl, hl, lol, hil = (floats(x) for x in (c, target_d, beta, w, h, lo, hi))
     n = len(wl)
     k_factor, k_chol, k_solve, k_inv = (
@@ -449,7 +458,7 @@ def _kkt_newton(
     if chol is None:
         return DirectionSolution(np.array(d), math.inf, False, 0)
     h_margin = [[hl[i][j] - (margin if i == j else 0.0) for j in joints] for i in joints]
-    known_l = [(floats(k), float(np.abs(k).max())) for k in known]
+    known_l = [(k_l, max(map(abs, k_l))) for k_l in map(floats, known)]
     status = [-1 if d[i] <= lol[i] else 1 if d[i] >= hil[i] else 0 for i in joints]
     nu = 0.0
     two_c = [2.0 * x for x in cl]
@@ -537,14 +546,14 @@ def _kkt_newton(
         for k, i in enumerate(idx):
             hess[k][k] += two_c[i]
         a = [-y2[i] / b for i in idx]  # gradient of (phi - b)/b on the free joints
-        if not (
-            all(math.isfinite(x) for row in hess for x in row) and all(math.isfinite(x) for x in a)
-        ) or not any(a):  # overflowed, or the free joints do not move phi: no Newton step here
+        if not (all(all(map(math.isfinite, row)) for row in hess) and all(map(math.isfinite, a))) or not any(
+            a
+        ):  # overflowed, or the free joints do not move phi: no Newton step here
             return DirectionSolution(np.array(d), math.inf, False, it)
         # Inertia (m, 1) means a minimum on the constraint's tangent space {a.p = 0}: the reduced
         # Hessian Z^T W Z must be positive definite. Start from twice what it lacks (a damped
         # step; the bare deficit leaves it nearly singular and the steps huge).
-        h_max = max(abs(x) for row in hess for x in row) + 1e-300
+        h_max = max(max(map(abs, row)) for row in hess) + 1e-300
         shift = 0.0
         basis = _pivot_basis(a)  # Z = [e_j - r_j e_k]: Z^T W Z has the reduced Hessian's inertia
         z_chol = None
@@ -565,7 +574,7 @@ def _kkt_newton(
                         break
                     shift = max(2.0 * shift, 1e-8 * h_max)
         rhs_g = [-grad_f[i] for i in idx]
-        sol = _kkt_solve(hess, a, rhs_g, -res_c, shift, basis, z_chol)
+        sol = _kkt_solve(hess, a, rhs_g, -res_c, shift=shift, basis=basis, z_chol=z_chol)
         if sol is None:  # (rounding: the pivot basis's reduced matrix not positive definite)
             kkt = [[hess[r][s] + (shift if r == s else 0.0) for s in range(m)] + [a[r]] for r in range(m)]
             kkt.append(a + [0.0])
@@ -674,7 +683,9 @@ def _pivot_basis(a: list[float]) -> tuple[int, list[float]]:
     return k, [x / a_k for x in a]
 
 
-def _pivot_projected(hess: list[list[float]], basis: tuple[int, list[float]], shift: float) -> list[list[float]]:
+def _pivot_projected(
+    hess: list[list[float]], basis: tuple[int, list[float]], shift: float
+) -> list[list[float]]:
     """Z^T (W + shift I) Z for the pivot basis Z of :func:`_pivot_basis` ((m - 1) x (m - 1)):
     W_ij - r_j W_ik - r_i W_kj + r_i r_j W_kk (+ shift (delta_ij + r_i r_j)), i, j != k."""
     k, r = basis
@@ -714,7 +725,7 @@ def _orthonormal_reduced(z_mat: list[list[float]], basis: tuple[int, list[float]
     ]
 
 
-def _kkt_solve(hess, a, rhs_g, rhs_c, shift, basis, z_chol) -> list[float] | None:
+def _kkt_solve(hess, a, rhs_g, rhs_c, *, shift, basis, z_chol) -> list[float] | None:
     """(p, lambda) with (W + shift I) p + a lambda = rhs_g and a.p = rhs_c, by the pivot basis
     Z of :func:`_pivot_basis` (p = p_n + Z u, p_n = rhs_c / a_k e_k, Z^T (W + shift I) Z u =
     Z^T (rhs_g - (W + shift I) p_n) from ``z_chol``, its Cholesky factor; lambda from row k):

@@ -10,7 +10,6 @@ Hessians built from it; the functions themselves are unit-free.
 from __future__ import annotations
 
 import math
-from operator import mul
 
 import numpy as np
 
@@ -246,7 +245,6 @@ def gauss_solve_quick(a: list[list[float]], rhs: list[float]) -> list[float] | N
     return x
 
 
-
 def phi_factor4(
     d: list[float], h: list[list[float]], w: list[float]
 ) -> tuple[float, list[list[float]] | None]:
@@ -329,12 +327,9 @@ def chol_inverse4(chol: list[list[float]]) -> list[list[float]]:
 def cholesky4(m: list[list[float]], diag: list[float] | None = None) -> list[list[float]] | None:
     """:func:`cholesky` for a 4 x 4 matrix written out (the same bits)."""
     m0, m1, m2, m3 = m
-    e0, e1, e2, e3 = (m0[0], m1[1], m2[2], m3[3]) if diag is None else (
-        m0[0] + diag[0],
-        m1[1] + diag[1],
-        m2[2] + diag[2],
-        m3[3] + diag[3],
-    )
+    e0, e1, e2, e3 = m0[0], m1[1], m2[2], m3[3]
+    if diag is not None:
+        e0, e1, e2, e3 = e0 + diag[0], e1 + diag[1], e2 + diag[2], e3 + diag[3]
     if not e0 > 0.0:
         return None
     l00 = math.sqrt(e0)
