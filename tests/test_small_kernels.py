@@ -1,5 +1,5 @@
-"""The 4-joint kernels written out, and the quick eliminations, are the loops to the bit; the
-closed-form least eigenvalue is LAPACK's to rounding (issue 28: smooth's least change).
+"""The 4-joint kernels written out are the loops to the bit; the closed-form least eigenvalue
+is LAPACK's to rounding (issue 28: smooth's least change).
 
 The least change (:mod:`exoserve.planning.least_change`) spends its time in these kernels on
 4 x 4 matrices; written out they are 3-6 times quicker than the loops of
@@ -60,23 +60,6 @@ def test_the_written_out_4_joint_kernels_are_the_loops_to_the_bit():
         gram = (np.array(chol) @ np.array(chol).T).tolist()
         assert _bits(sl.cholesky4(gram)) == _bits(sl.cholesky(gram))
     assert factored > 5_000 and unstable > 1_000, (factored, unstable)
-
-
-def test_quick_gaussian_elimination_is_the_loops_to_the_bit():
-    rng = np.random.default_rng(2811)
-    singular = 0
-    for t in range(20_000):
-        n = 1 + t % 5
-        a = rng.normal(size=(n, n)) * 10.0 ** rng.uniform(-3.0, 3.0)
-        if t % 9 == 0 and n > 1:
-            a[:, 0] = 0.0  # singular: both give up
-        if t % 13 == 0:
-            a[-1, -1] = np.inf
-        rhs = rng.normal(size=n).tolist()
-        ours, loops = sl.gauss_solve_quick(a.tolist(), rhs), sl.gauss_solve(a.tolist(), rhs)
-        assert _bits(ours) == _bits(loops)
-        singular += loops is None
-    assert singular > 1_000, singular
 
 
 @pytest.mark.parametrize("size", [1, 2, 3])

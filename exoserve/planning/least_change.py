@@ -35,7 +35,7 @@ from exoserve.planning.small_linalg import (
     cholesky,
     cholesky4,
     floats,
-    gauss_solve_quick,
+    gauss_solve,
     lowest_eigenvalue,
     phi_factor,
     phi_factor4,
@@ -578,7 +578,7 @@ def _kkt_newton(
         if sol is None:  # (rounding: the pivot basis's reduced matrix not positive definite)
             kkt = [[hess[r][s] + (shift if r == s else 0.0) for s in range(m)] + [a[r]] for r in range(m)]
             kkt.append(a + [0.0])
-            sol = gauss_solve_quick(kkt, rhs_g + [-res_c])
+            sol = gauss_solve(kkt, rhs_g + [-res_c])
         if sol is None:
             return DirectionSolution(np.array(d), math.inf, False, it)
         step = [0.0] * n

@@ -211,40 +211,6 @@ def null_space_of_row(a: list[float]) -> list[list[float]]:
     return [[(1.0 if i == j else 0.0) - 2.0 * v[i] * v[j] / vv for j in range(1, m)] for i in range(m)]
 
 
-def gauss_solve_quick(a: list[list[float]], rhs: list[float]) -> list[float] | None:
-    """:func:`gauss_solve` to the bit (the same pivots, the same operations in the same
-    order), with the pivot search and the row updates written without per-element calls:
-    about twice as quick on 5 unknowns."""
-    n = len(rhs)
-    m = [row[:] + [r] for row, r in zip(a, rhs, strict=True)]
-    for k in range(n):
-        p, best = k, abs(m[k][k])
-        for i in range(k + 1, n):
-            v = abs(m[i][k])
-            if v > best:
-                p, best = i, v
-        if m[p][k] == 0.0 or not math.isfinite(m[p][k]):
-            return None
-        if p != k:
-            m[k], m[p] = m[p], m[k]
-        row_k = m[k]
-        piv = row_k[k]
-        tail_k = row_k[k:]
-        for i in range(k + 1, n):
-            row_i = m[i]
-            f = row_i[k] / piv
-            if f != 0.0:
-                row_i[k:] = [x - f * y for x, y in zip(row_i[k:], tail_k, strict=True)]
-    x = [0.0] * n
-    for i in range(n - 1, -1, -1):
-        row = m[i]
-        s = row[n]
-        for j in range(i + 1, n):
-            s -= row[j] * x[j]
-        x[i] = s / row[i]
-    return x
-
-
 def phi_factor4(
     d: list[float], h: list[list[float]], w: list[float]
 ) -> tuple[float, list[list[float]] | None]:
