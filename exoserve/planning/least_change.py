@@ -21,6 +21,7 @@ given up (it would end where that one did), and a start next to an earlier one i
 from __future__ import annotations
 
 import math
+from operator import mul, sub
 
 import numpy as np
 
@@ -28,13 +29,18 @@ from exoserve import deadline
 from exoserve.planning.least_pressure_coupled import KKT_TOLERANCE, DirectionSolution
 from exoserve.planning.small_linalg import (
     chol_inverse,
+    chol_inverse4,
     chol_solve,
+    chol_solve4,
     cholesky,
+    cholesky4,
     floats,
     gauss_solve,
-    null_space_of_row,
+    lowest_eigenvalue,
     phi_factor,
+    phi_factor4,
     phi_floats,
+    phi_floats4,
 )
 
 _MAX_NEWTON = 60
@@ -137,13 +143,14 @@ def least_change(
     checks the answer against it.
     """
     best: DirectionSolution | None = None
-    seen: list[np.ndarray] = []
+    seen: list[tuple[list[float], float]] = []  # the starts run, and their largest entries
     found: list[np.ndarray] = []  # the local optima found so far
     faces: list[tuple[tuple[int, ...], list[float], float]] = []  # the faces' stationary points met
     for start in starts:
-        if any(float(np.abs(start - s0).max()) <= _BASIN * float(np.abs(s0).max()) for s0 in seen):
+        start_l = floats(start)
+        if any(max(map(abs, map(sub, start_l, s0))) <= _BASIN * s0_max for s0, s0_max in seen):
             continue  # the same start twice (up to _BASIN: it would take the same path)
-        seen.append(start)
+        seen.append((start_l, max(map(abs, start_l))))
         try:
             sol = _kkt_newton(
                 c,
@@ -209,6 +216,9 @@ def least_change_convex(
     """
     cl, tl, bl, wl, hl, lol, hil = (floats(x) for x in (c, target_d, beta, w, h, lo, hi))
     n = len(wl)
+    k_phi, k_chol, k_inv = (
+        (phi_floats4, cholesky4, chol_inverse4) if n == 4 else (phi_floats, cholesky, chol_inverse)
+    )
     joints = range(n)
     d = [
         lo_i if x < lo_i else hi_i if x > hi_i else x
@@ -225,7 +235,7 @@ def least_change_convex(
     def fail(it: int) -> DirectionSolution:
         return DirectionSolution(np.array(d), math.inf, False, it)
 
-    phi, chol, y = phi_floats(d, hl, wl)
+    phi, chol, y = k_phi(d, hl, wl)
     if chol is None:
         return fail(0)
     status = [-1 if d[i] <= lol[i] else 1 if d[i] >= hil[i] else 0 for i in joints]
@@ -241,7 +251,7 @@ def least_change_convex(
     h_shift = [[hl[i][j] if i != j else shifted[i] for j in joints] for i in joints]
     still = crawl = edge = 0  # successive iterations that stood still, short steps, _EDGE steps
     for it in range(1, _MAX_NEWTON + 1):
-        breaks = margin > 0.0 and cholesky(h_shift, d) is None
+        breaks = margin > 0.0 and k_chol(h_shift, d) is None
         if not breaks:
             best = d
         deadline.check(None if best is None else np.array(best))  # stable, with the margin
@@ -277,7 +287,7 @@ def least_change_convex(
         # The Newton step of the box-constrained subproblem, the free joints' Hessian block
         # W = diag(2c) + 2 lambda (y y^T o inv) by Cholesky: W p - y^2 dl = -g, -y^2.p = b - phi.
         # A free joint whose step leaves the box is held at that bound (its step prescribed).
-        inv = chol_inverse(chol)
+        inv = k_inv(chol)
         two_lam = 2.0 * lam
         hess = [[two_lam * y[i] * y[j] * inv[i][j] for j in joints] for i in joints]
         for i in joints:
@@ -329,7 +339,7 @@ def least_change_convex(
                 lo_i if x < lo_i else hi_i if x > hi_i else x
                 for x, lo_i, hi_i in zip(trial, lol, hil, strict=True)
             ]
-            phi_t, chol_t, y_t = phi_floats(trial, hl, wl)
+            phi_t, chol_t, y_t = k_phi(trial, hl, wl)
             if chol_t is not None:
                 m_t = objective(trial) + nu * abs(phi_t - b) / b
                 if m_t <= m0 + 1e-4 * alpha * min(slope, 0.0) + 1e-14 * abs(m0):
@@ -390,7 +400,7 @@ def _onto_level(trial, phi_t, y_t, *, free, b, hl, wl, lol, hil):
         for k, i in enumerate(free):
             x = soc[i] + step * g2[k]
             soc[i] = lol[i] if x < lol[i] else hil[i] if x > hil[i] else x
-        phi_c, chol_c, y_c = phi_floats(soc, hl, wl)
+        phi_c, chol_c, y_c = (phi_floats4 if len(wl) == 4 else phi_floats)(soc, hl, wl)
         if chol_c is None or not abs(phi_c - b) <= 0.5 * abs(phi_s - b):
             break
         out = (soc, phi_c, chol_c, y_c)
@@ -421,22 +431,34 @@ def _kkt_newton(
     whose iterations only move joints on and off their bounds :data:`_NO_STEP` times in a row
     too (the active set cycles).
 
-    Python floats (n is 4: several times quicker than NumPy on 4-element arrays). The KKT
-    matrix [[W + s I, a], [a^T, 0]] (a != 0) has the inertia of a minimum exactly where the
-    reduced Hessian Z^T W Z + s I (Z an orthonormal basis of a's null space) is positive
-    definite, so the inertia is read from that matrix's Cholesky factorisation."""
+    Python floats (n is 4: several times quicker than NumPy on 4-element arrays; the 4 x 4
+    factorisations, solves and inverses written out, :func:`~exoserve.planning.small_linalg.
+    phi_factor4` and its kin, the same bits as the loops). The KKT matrix [[W + s I, a], [a^T,
+    0]] (a != 0) has the inertia of a minimum exactly where Z^T (W + s I) Z is positive definite
+    for a basis Z of a's null space (any basis: Sylvester's law of inertia), so the inertia is
+    read from the Cholesky factorisation of that (m - 1) x (m - 1) matrix in the pivot basis Z =
+    [e_j - r_j e_k] (:func:`_pivot_basis`), and the same factor solves the Newton step
+    (:func:`_kkt_solve`); the shift s from the least eigenvalue of the reduced Hessian in an
+    orthonormal basis (:func:`_orthonormal_reduced`). Issue 28: Gaussian elimination on the
+    5 x 5 KKT matrix, a Householder basis for the inertia and LAPACK's eigvalsh for the shift
+    were half of each step's time."""
     cl, tl, bl, wl, hl, lol, hil = (floats(x) for x in (c, target_d, beta, w, h, lo, hi))
     n = len(wl)
+    k_factor, k_chol, k_solve, k_inv = (
+        (phi_factor4, cholesky4, chol_solve4, chol_inverse4)
+        if n == 4
+        else (phi_factor, cholesky, chol_solve, chol_inverse)
+    )  # the same bits
     joints = range(n)
     d = [
         lo_i if x < lo_i else hi_i if x > hi_i else x
         for x, lo_i, hi_i in zip(floats(start), lol, hil, strict=True)
     ]
-    chol = cholesky(hl, d)
+    chol = k_chol(hl, d)
     if chol is None:
         return DirectionSolution(np.array(d), math.inf, False, 0)
     h_margin = [[hl[i][j] - (margin if i == j else 0.0) for j in joints] for i in joints]
-    known_l = [(floats(k), float(np.abs(k).max())) for k in known]
+    known_l = [(k_l, max(map(abs, k_l))) for k_l in map(floats, known)]
     status = [-1 if d[i] <= lol[i] else 1 if d[i] >= hil[i] else 0 for i in joints]
     nu = 0.0
     two_c = [2.0 * x for x in cl]
@@ -493,11 +515,11 @@ def _kkt_newton(
         except deadline.TimedOut:
             raise deadline.TimedOut(np.array(d)) from None  # every iterate is stable
         for optimum, optimum_max in known_l:
-            if max(abs(x - u) for x, u in zip(d, optimum, strict=True)) <= _NEAR_OPTIMUM * optimum_max:
+            if max(map(abs, map(sub, d, optimum))) <= _NEAR_OPTIMUM * optimum_max:
                 return DirectionSolution(np.array(d), math.inf, False, it)  # a known optimum's basin
-        y = chol_solve(chol, wl)
-        phi = sum(a * x for a, x in zip(wl, y, strict=True))
-        inv = chol_inverse(chol)
+        y = k_solve(chol, wl)
+        phi = sum(map(mul, wl, y))  # (as sum(a * x for ...): the same bits)
+        inv = k_inv(chol)
         grad_f = [bl[i] + two_c[i] * (d[i] - tl[i]) for i in joints]
         y2 = [x * x for x in y]
         idx = [i for i in joints if status[i] == 0]
@@ -524,39 +546,39 @@ def _kkt_newton(
         for k, i in enumerate(idx):
             hess[k][k] += two_c[i]
         a = [-y2[i] / b for i in idx]  # gradient of (phi - b)/b on the free joints
-        if not (
-            all(math.isfinite(x) for row in hess for x in row) and all(math.isfinite(x) for x in a)
-        ) or not any(a):  # overflowed, or the free joints do not move phi: no Newton step here
+        if not (all(all(map(math.isfinite, row)) for row in hess) and all(map(math.isfinite, a))) or not any(
+            a
+        ):  # overflowed, or the free joints do not move phi: no Newton step here
             return DirectionSolution(np.array(d), math.inf, False, it)
         # Inertia (m, 1) means a minimum on the constraint's tangent space {a.p = 0}: the reduced
         # Hessian Z^T W Z must be positive definite. Start from twice what it lacks (a damped
         # step; the bare deficit leaves it nearly singular and the steps huge).
-        h_max = max(abs(x) for row in hess for x in row) + 1e-300
+        h_max = max(max(map(abs, row)) for row in hess) + 1e-300
         shift = 0.0
-        reduced: list[list[float]] = []
-        minimum = True  # the inertia of a minimum without a shift
+        basis = _pivot_basis(a)  # Z = [e_j - r_j e_k]: Z^T W Z has the reduced Hessian's inertia
+        z_chol = None
         if m > 1:
-            z = null_space_of_row(a)
-            hz = [[sum(hess[r][s] * z[s][q] for s in range(m)) for q in range(m - 1)] for r in range(m)]
-            reduced = [
-                [sum(z[r][p] * hz[r][q] for r in range(m)) for q in range(m - 1)] for p in range(m - 1)
-            ]
-            if cholesky(reduced) is None:
-                minimum = False
-                low = float(np.linalg.eigvalsh(np.array(reduced))[0])
+            z_mat = _pivot_projected(hess, basis, 0.0)
+            z_chol = cholesky(z_mat)
+            if z_chol is None:  # the shift from the reduced Hessian's least eigenvalue
+                low = lowest_eigenvalue(_orthonormal_reduced(z_mat, basis))
                 if low <= 0.0:
                     shift = 2.0 * (-low) + 1e-8 * h_max
-        for _ in range(0 if minimum else 60):  # make sure: raise the shift until the inertia is (m, 1)
-            try:
-                deadline.check()
-            except deadline.TimedOut:
-                raise deadline.TimedOut(np.array(d)) from None
-            if m == 1 or cholesky(reduced, [shift] * (m - 1)) is not None:
-                break
-            shift = max(2.0 * shift, 1e-8 * h_max)
-        kkt = [[hess[r][s] + (shift if r == s else 0.0) for s in range(m)] + [a[r]] for r in range(m)]
-        kkt.append(a + [0.0])
-        sol = gauss_solve(kkt, [-grad_f[i] for i in idx] + [-res_c])
+                for _ in range(60):  # make sure: raise the shift until the inertia is (m, 1)
+                    try:
+                        deadline.check()
+                    except deadline.TimedOut:
+                        raise deadline.TimedOut(np.array(d)) from None
+                    z_chol = cholesky(_pivot_projected(hess, basis, shift))
+                    if z_chol is not None:
+                        break
+                    shift = max(2.0 * shift, 1e-8 * h_max)
+        rhs_g = [-grad_f[i] for i in idx]
+        sol = _kkt_solve(hess, a, rhs_g, -res_c, shift=shift, basis=basis, z_chol=z_chol)
+        if sol is None:  # (rounding: the pivot basis's reduced matrix not positive definite)
+            kkt = [[hess[r][s] + (shift if r == s else 0.0) for s in range(m)] + [a[r]] for r in range(m)]
+            kkt.append(a + [0.0])
+            sol = gauss_solve(kkt, rhs_g + [-res_c])
         if sol is None:
             return DirectionSolution(np.array(d), math.inf, False, it)
         step = [0.0] * n
@@ -596,9 +618,9 @@ def _kkt_newton(
             if alpha == alpha_max and alpha_max < 1.0:
                 trial[blocking] = lol[blocking] if step[blocking] < 0 else hil[blocking]
             trial = clamp(trial)
-            phi_t, chol_t = phi_factor(trial, hl, wl)
+            phi_t, chol_t = k_factor(trial, hl, wl)
             if alpha == alpha_max:  # the whole step
-                if chol_t is None and margin > 0.0 and cholesky(h_margin, d) is None:
+                if chol_t is None and margin > 0.0 and k_chol(h_margin, d) is None:
                     blocked += 1
                     if blocked >= _BLOCKED:  # heading for the edge of stability
                         return DirectionSolution(np.array(d), math.inf, False, it)
@@ -621,7 +643,7 @@ def _kkt_newton(
                     for k, i in enumerate(idx):
                         soc[i] -= ((phi_s - b) / b) * a_s[k] / aa
                     soc = clamp(soc)
-                    phi_c, chol_s = phi_factor(soc, hl, wl)
+                    phi_c, chol_s = k_factor(soc, hl, wl)
                     if chol_s is None:
                         break
                     if objective(soc) + nu * abs(phi_c - b) / b <= accept:
@@ -630,7 +652,7 @@ def _kkt_newton(
                     if not abs(phi_c - b) <= 0.5 * abs(phi_s - b):  # not closing in on phi = b
                         break
                     phi_s = phi_c
-                    y_s = chol_solve(chol_s, wl)
+                    y_s = k_solve(chol_s, wl)
                     a_s = [-y_s[i] * y_s[i] / b for i in idx]
                     aa = sum(x * x for x in a_s)
                 if corrected:
@@ -650,6 +672,86 @@ def _kkt_newton(
     return DirectionSolution(np.array(d), math.inf, False, _MAX_NEWTON)
 
 
+def _pivot_basis(a: list[float]) -> tuple[int, list[float]]:
+    """A basis of {p : a.p = 0} (a != 0): the pivot k, the entry of a largest in size (the first
+    of ties), and r = a / a_k; the columns are e_j - r_j e_k, j != k."""
+    k, best = 0, abs(a[0])
+    for j in range(1, len(a)):
+        if abs(a[j]) > best:
+            k, best = j, abs(a[j])
+    a_k = a[k]
+    return k, [x / a_k for x in a]
+
+
+def _pivot_projected(
+    hess: list[list[float]], basis: tuple[int, list[float]], shift: float
+) -> list[list[float]]:
+    """Z^T (W + shift I) Z for the pivot basis Z of :func:`_pivot_basis` ((m - 1) x (m - 1)):
+    W_ij - r_j W_ik - r_i W_kj + r_i r_j W_kk (+ shift (delta_ij + r_i r_j)), i, j != k."""
+    k, r = basis
+    others = [j for j in range(len(r)) if j != k]
+    row_k = hess[k]
+    w_kk = row_k[k] + shift
+    out = []
+    for i in others:
+        row_i, r_i = hess[i], r[i]
+        w_ik = row_i[k]
+        out.append(
+            [
+                row_i[j] - r[j] * w_ik - r_i * row_k[j] + r_i * r[j] * w_kk + (shift if i == j else 0.0)
+                for j in others
+            ]
+        )
+    return out
+
+
+def _orthonormal_reduced(z_mat: list[list[float]], basis: tuple[int, list[float]]) -> list[list[float]]:
+    """The reduced Hessian in an orthonormal basis of {p : a.p = 0}, up to an orthogonal change
+    of basis (so its eigenvalues), from ``z_mat`` = Z^T W Z in the pivot basis Z of
+    :func:`_pivot_basis`: S Z^T W Z S with S = (Z^T Z)^(-1/2) = (I + r r^T)^(-1/2) = I +
+    gamma r r^T, gamma = (1 / sqrt(1 + |r|^2) - 1) / |r|^2 (r over the joints but the pivot)."""
+    k, r_all = basis
+    r = [x for j, x in enumerate(r_all) if j != k]
+    rr = sum(x * x for x in r)
+    if rr == 0.0:
+        return z_mat
+    gamma = (1.0 / math.sqrt(1.0 + rr) - 1.0) / rr
+    ar = [sum(map(mul, row, r)) for row in z_mat]
+    rar = sum(map(mul, r, ar))
+    g2 = gamma * gamma * rar
+    return [
+        [z_mat[i][j] + gamma * (r[i] * ar[j] + ar[i] * r[j]) + g2 * r[i] * r[j] for j in range(len(r))]
+        for i in range(len(r))
+    ]
+
+
+def _kkt_solve(hess, a, rhs_g, rhs_c, *, shift, basis, z_chol) -> list[float] | None:
+    """(p, lambda) with (W + shift I) p + a lambda = rhs_g and a.p = rhs_c, by the pivot basis
+    Z of :func:`_pivot_basis` (p = p_n + Z u, p_n = rhs_c / a_k e_k, Z^T (W + shift I) Z u =
+    Z^T (rhs_g - (W + shift I) p_n) from ``z_chol``, its Cholesky factor; lambda from row k):
+    one 3 x 3 solve on 4 free joints where Gaussian elimination on the 5 x 5 KKT matrix cost
+    three times as much. None without the factor (m > 1)."""
+    k, r = basis
+    m = len(a)
+    p_k = rhs_c / a[k]
+    if m == 1:
+        return [p_k, (rhs_g[0] - (hess[0][0] + shift) * p_k) / a[0]]
+    if z_chol is None:
+        return None
+    t = [rhs_g[i] - (hess[i][k] + (shift if i == k else 0.0)) * p_k for i in range(m)]
+    t_k = t[k]
+    others = [j for j in range(m) if j != k]
+    u = chol_solve(z_chol, [t[j] - r[j] * t_k for j in others])
+    p = [0.0] * m
+    for q, j in enumerate(others):
+        p[j] = u[q]
+        p_k -= r[j] * u[q]
+    p[k] = p_k
+    row_k = hess[k]
+    lam = rhs_g[k] - sum(row_k[j] * p[j] for j in range(m)) - shift * p_k
+    return p + [lam / a[k]]
+
+
 def soften_set(
     joints: tuple[int, ...], base: np.ndarray, w: np.ndarray, h: np.ndarray, b: float, lo: np.ndarray
 ) -> np.ndarray | None:
@@ -664,17 +766,18 @@ def soften_set(
     bisection to 2^-20 took 20 (a start needs no more than ~1e-6 in tau)."""
     sel = set(joints)
     base_l, lo_l, wl, hl = floats(base), floats(lo), floats(w), floats(h)
+    k_factor = phi_factor4 if len(wl) == 4 else phi_factor  # (the same bits)
     gap = [u - v if i in sel else 0.0 for i, (u, v) in enumerate(zip(base_l, lo_l, strict=True))]
 
     def softened(tau: float) -> list[float]:
         return [u - tau * g if g else u for u, g in zip(base_l, gap, strict=True)]
 
     d = [v if i in sel else u for i, (u, v) in enumerate(zip(base_l, lo_l, strict=True))]
-    f_low = phi_factor(d, hl, wl)[0] - b  # at tau = 1 (+inf: unstable)
+    f_low = k_factor(d, hl, wl)[0] - b  # at tau = 1 (+inf: unstable)
     if f_low < 0.0:
         return None
     low, top = 1.0, 0.0  # tau: phi(top) <= b < phi(low)
-    f_top = phi_factor(base_l, hl, wl)[0] - b
+    f_top = k_factor(base_l, hl, wl)[0] - b
     if f_top >= 0.0:  # the base is (just) soft enough
         return np.array(base_l)
     gap_top = -f_top  # b - phi(top) > 0, the stopping test
@@ -688,7 +791,7 @@ def soften_set(
                 mid = 0.5 * (low + top)
         else:
             mid = 0.5 * (low + top)
-        f_mid = phi_factor(softened(mid), hl, wl)[0] - b
+        f_mid = k_factor(softened(mid), hl, wl)[0] - b
         if f_mid > 0.0:
             low, f_low = mid, f_mid
             if side == -1:
