@@ -209,3 +209,148 @@ def null_space_of_row(a: list[float]) -> list[list[float]]:
     vv = sum(x * x for x in v)
     m = len(a)
     return [[(1.0 if i == j else 0.0) - 2.0 * v[i] * v[j] / vv for j in range(1, m)] for i in range(m)]
+
+
+# -- the same factorisations written out for 4 x 4 (the along-direction solvers' size) ---------
+#
+# Each performs the floating-point operations of its general version above in the same order
+# (the same numbers, bit for bit: tests/test_solver_starts.py checks it on random matrices), with
+# the loops unrolled: 2-3 times quicker in CPython, where the loops' own bookkeeping costs more
+# than the arithmetic. The ``fast_`` functions use them at n = 4 and the general ones otherwise.
+
+
+def _cholesky4(m: list[list[float]], diag: list[float] | None) -> list[list[float]] | None:
+    m0, m1, m2, m3 = m
+    s = m0[0] if diag is None else m0[0] + diag[0]
+    if not s > 0.0:
+        return None
+    l00 = math.sqrt(s)
+    l10 = m1[0] / l00
+    s = m1[1] if diag is None else m1[1] + diag[1]
+    s -= l10 * l10
+    if not s > 0.0:
+        return None
+    l11 = math.sqrt(s)
+    l20 = m2[0] / l00
+    l21 = (m2[1] - l20 * l10) / l11
+    s = m2[2] if diag is None else m2[2] + diag[2]
+    s = s - l20 * l20 - l21 * l21
+    if not s > 0.0:
+        return None
+    l22 = math.sqrt(s)
+    l30 = m3[0] / l00
+    l31 = (m3[1] - l30 * l10) / l11
+    l32 = (m3[2] - l30 * l20 - l31 * l21) / l22
+    s = m3[3] if diag is None else m3[3] + diag[3]
+    s = s - l30 * l30 - l31 * l31 - l32 * l32
+    if not s > 0.0:
+        return None
+    return [[l00, 0.0, 0.0, 0.0], [l10, l11, 0.0, 0.0], [l20, l21, l22, 0.0], [l30, l31, l32, math.sqrt(s)]]
+
+
+def fast_cholesky(m: list[list[float]], diag: list[float] | None = None) -> list[list[float]] | None:
+    """:func:`cholesky`, the same numbers (written out at n = 4)."""
+    return _cholesky4(m, diag) if len(m) == 4 else cholesky(m, diag)
+
+
+def _chol_solve4(chol: list[list[float]], rhs: list[float]) -> list[float]:
+    (l00, _, _, _), (l10, l11, _, _), (l20, l21, l22, _), (l30, l31, l32, l33) = chol
+    r0, r1, r2, r3 = rhs
+    z0 = r0 / l00
+    z1 = (r1 - l10 * z0) / l11
+    z2 = (r2 - l20 * z0 - l21 * z1) / l22
+    z3 = (r3 - l30 * z0 - l31 * z1 - l32 * z2) / l33
+    x3 = z3 / l33
+    x2 = (z2 - l32 * x3) / l22
+    x1 = (z1 - l21 * x2 - l31 * x3) / l11
+    x0 = (z0 - l10 * x1 - l20 * x2 - l30 * x3) / l00
+    return [x0, x1, x2, x3]
+
+
+def fast_chol_solve(chol: list[list[float]], rhs: list[float]) -> list[float]:
+    """:func:`chol_solve`, the same numbers (written out at n = 4)."""
+    return _chol_solve4(chol, rhs) if len(rhs) == 4 else chol_solve(chol, rhs)
+
+
+def _chol_inverse4(chol: list[list[float]]) -> list[list[float]]:
+    (l00, _, _, _), (l10, l11, _, _), (l20, l21, l22, _), (l30, l31, l32, l33) = chol
+    # L^-1 (lower), column by column, each entry as chol_inverse sums it (from 0.0)
+    a00, a11, a22, a33 = 1.0 / l00, 1.0 / l11, 1.0 / l22, 1.0 / l33
+    a10 = (0.0 - l10 * a00) / l11
+    a20 = (0.0 - l20 * a00 - l21 * a10) / l22
+    a30 = (0.0 - l30 * a00 - l31 * a10 - l32 * a20) / l33
+    a21 = (0.0 - l21 * a11) / l22
+    a31 = (0.0 - l31 * a11 - l32 * a21) / l33
+    a32 = (0.0 - l32 * a22) / l33
+    # L^-T L^-1: entry (i, j), j <= i, sums linv[k][i] linv[k][j] over k >= i (from 0.0)
+    i00 = 0.0 + a00 * a00 + a10 * a10 + a20 * a20 + a30 * a30
+    i10 = 0.0 + a11 * a10 + a21 * a20 + a31 * a30
+    i11 = 0.0 + a11 * a11 + a21 * a21 + a31 * a31
+    i20 = 0.0 + a22 * a20 + a32 * a30
+    i21 = 0.0 + a22 * a21 + a32 * a31
+    i22 = 0.0 + a22 * a22 + a32 * a32
+    i30 = 0.0 + a33 * a30
+    i31 = 0.0 + a33 * a31
+    i32 = 0.0 + a33 * a32
+    i33 = 0.0 + a33 * a33
+    return [[i00, i10, i20, i30], [i10, i11, i21, i31], [i20, i21, i22, i32], [i30, i31, i32, i33]]
+
+
+def fast_chol_inverse(chol: list[list[float]]) -> list[list[float]]:
+    """:func:`chol_inverse`, the same numbers (written out at n = 4)."""
+    return _chol_inverse4(chol) if len(chol) == 4 else chol_inverse(chol)
+
+
+def _phi_factor4(d: list[float], h: list[list[float]], w: list[float]):
+    h0, h1, h2, h3 = h
+    w0, w1, w2, w3 = w
+    s = h0[0] + d[0]
+    if not s > 0.0:
+        return math.inf, None
+    l00 = math.sqrt(s)
+    z0 = w0 / l00
+    phi = z0 * z0
+    l10 = h1[0] / l00
+    s = h1[1] + d[1] - l10 * l10
+    if not s > 0.0:
+        return math.inf, None
+    l11 = math.sqrt(s)
+    z1 = (w1 - l10 * z0) / l11
+    phi += z1 * z1
+    l20 = h2[0] / l00
+    l21 = (h2[1] - l20 * l10) / l11
+    s = h2[2] + d[2] - l20 * l20 - l21 * l21
+    if not s > 0.0:
+        return math.inf, None
+    l22 = math.sqrt(s)
+    z2 = (w2 - l20 * z0 - l21 * z1) / l22
+    phi += z2 * z2
+    l30 = h3[0] / l00
+    l31 = (h3[1] - l30 * l10) / l11
+    l32 = (h3[2] - l30 * l20 - l31 * l21) / l22
+    s = h3[3] + d[3] - l30 * l30 - l31 * l31 - l32 * l32
+    if not s > 0.0:
+        return math.inf, None
+    l33 = math.sqrt(s)
+    z3 = (w3 - l30 * z0 - l31 * z1 - l32 * z2) / l33
+    phi += z3 * z3
+    chol = [[l00, 0.0, 0.0, 0.0], [l10, l11, 0.0, 0.0], [l20, l21, l22, 0.0], [l30, l31, l32, l33]]
+    return phi, chol
+
+
+def fast_phi_factor(
+    d: list[float], h: list[list[float]], w: list[float]
+) -> tuple[float, list[list[float]] | None]:
+    """:func:`phi_factor`, the same numbers (written out at n = 4)."""
+    return _phi_factor4(d, h, w) if len(w) == 4 else phi_factor(d, h, w)
+
+
+def fast_phi_floats(
+    d: list[float], h: list[list[float]], w: list[float]
+) -> tuple[float, list[list[float]] | None, list[float]]:
+    """:func:`phi_floats`, the same numbers (written out at n = 4)."""
+    chol = fast_cholesky(h, d)
+    if chol is None:
+        return math.inf, None, []
+    y = fast_chol_solve(chol, w)
+    return sum(a * x for a, x in zip(w, y, strict=True)), chol, y

@@ -23,12 +23,12 @@ from exoserve.planning import kkt_polish
 from exoserve.planning.least_pressure_coupled import KKT_TOLERANCE, DirectionSolution
 from exoserve.planning.small_linalg import (
     box_room,
-    chol_inverse,
-    chol_solve,
-    cholesky,
+    fast_chol_inverse,
+    fast_chol_solve,
+    fast_cholesky,
+    fast_phi_factor,
+    fast_phi_floats,
     floats,
-    phi_factor,
-    phi_floats,
 )
 from exoserve.stiffness.joint_space import compliance_only, is_stable
 
@@ -326,18 +326,64 @@ def _softest_with_margin(
 
 def _toward(d_from, d_to, h, w, b: float) -> list[float]:
     """The point of the segment from d_from (phi >= b [m/N]) to d_to (phi < b) where phi = b, on
-    the d_from side (bisection: phi is convex along the segment, so it crosses b once). Python
-    floats (60 factorisations of a 4 x 4 matrix)."""
+    the d_from side. Python floats.
+
+    phi is convex along the segment (the stable set is convex, phi convex on it), so from any
+    point of the segment with phi >= b a Newton step on phi(theta) - b does not pass the
+    crossing: the tangent lies below phi, so phi >= b where the tangent meets b. Newton's
+    iterates therefore rise monotonically onto the crossing from the d_from side, quadratically
+    (3-8 factorisations of D + H instead of the 60 of a bisection). Every iterate is tested as
+    computed. An iterate that rounding puts past the crossing (which in exact arithmetic it
+    cannot pass) lies on it to rounding: the answer is then the first point with phi >= b as
+    computed stepping back from it (each step back twice the last, from the distance its own
+    phi - b and slope give). It stops where the Newton step falls below 2^-60 of the segment (a
+    bisection's resolution) or after 60 evaluations, at the last point with phi >= b as
+    computed; a step that leaves the bracket (or d_from itself past the crossing as computed)
+    is replaced by the bracket's midpoint."""
     a, z, hl, wl = floats(d_from), floats(d_to), floats(h), floats(w)
     gap = [v - u for u, v in zip(a, z, strict=True)]
+
+    def at(theta: float):
+        return fast_phi_floats([u + theta * g for u, g in zip(a, gap, strict=True)], hl, wl)
+
+    def slope_of(y: list[float]) -> float:  # d phi / d theta
+        return -sum(yi * yi * g for yi, g in zip(y, gap, strict=True))
+
     t_in, t_out = 0.0, 1.0
+    phi, chol, y = at(0.0)
     for _ in range(60):
-        mid = 0.5 * (t_in + t_out)
-        if phi_factor([u + mid * g for u, g in zip(a, gap, strict=True)], hl, wl)[0] >= b:
-            t_in = mid
+        newton = math.nan
+        if chol is not None and phi >= b:
+            slope = slope_of(y)
+            if slope < 0.0:
+                newton = t_in + (phi - b) / -slope
+                if newton - t_in <= 2.0**-60:
+                    break  # (the crossing, to a bisection's resolution)
+        by_newton = t_in < newton < t_out
+        nxt = newton if by_newton else 0.5 * (t_in + t_out)
+        phi_n, chol_n, y_n = at(nxt)
+        if phi_n >= b:
+            t_in, phi, chol, y = nxt, phi_n, chol_n, y_n
+        elif by_newton and chol_n is not None:  # past the crossing by rounding: step back
+            slope = slope_of(y_n)
+            back = (b - phi_n) / -slope if slope < 0.0 else 0.0
+            for _ in range(12):
+                back = max(2.0 * back, 2.0**-60)
+                if nxt - back <= t_in:
+                    break
+                if at(nxt - back)[0] >= b:
+                    t_in = nxt - back
+                    break
+            break
         else:
-            t_out = mid
+            t_out = nxt
+        if t_out - t_in <= 2.0**-60:
+            break
     return [u + t_in * g for u, g in zip(a, gap, strict=True)]
+
+
+# the Cholesky factors of D + H - m I and of D + H at a point inside the reaching barrier's domain
+Factors = tuple[list[list[float]], list[list[float]]] | None
 
 
 def least_pressure_reaching(
@@ -370,7 +416,7 @@ def least_pressure_reaching(
     free = [u - v > 1e-12 * max(abs(u), 1.0) for u, v in zip(hil, lol, strict=True)]
     free_j = [i for i in joints if free[i]]
     h_margin = [[hl[i][j] - (margin if i == j else 0.0) for j in joints] for i in joints]
-    phi_soft = phi_factor(floats(soft), hl, wl)[0]
+    phi_soft = fast_phi_factor(floats(soft), hl, wl)[0]
     start = _toward(soft, cheap, h, w, min(b * 1.01, 0.5 * (b + phi_soft)))
     start = [
         min(max(x, v + 1e-6 * (u - v)), u - 1e-6 * (u - v)) if free[i] else v
@@ -382,29 +428,35 @@ def least_pressure_reaching(
     def obj(d: list[float]) -> float:
         return sum(x * y for x, y in zip(g_obj, d, strict=True))
 
-    def barrier_value(d: list[float]) -> float:
-        """The barrier's value at d; +inf outside its domain (the box, the margin, phi > b)."""
+    def barrier_value(d: list[float]) -> tuple[float, Factors]:
+        """The barrier's value at d, +inf outside its domain (the box, the margin, phi > b);
+        and the Cholesky factors of D + H - m I and D + H found on the way (for
+        :func:`barrier_terms` at the point the line search accepts: not factored twice)."""
         total = 0.0
         for i in free_j:
             below, above = d[i] - lol[i], hil[i] - d[i]
             if not (below > 0.0 and above > 0.0):
-                return math.inf
+                return math.inf, None
             total -= math.log(below) + math.log(above)
-        chol = cholesky(h_margin, d)
+        chol = fast_cholesky(h_margin, d)
         if chol is None:
-            return math.inf
-        r = phi_factor(d, hl, wl)[0] / b - 1.0
+            return math.inf, None
+        phi, chol_d = fast_phi_factor(d, hl, wl)
+        r = phi / b - 1.0
         if not r > 0.0:
-            return math.inf
-        return total - math.log(r) - 2.0 * sum(math.log(chol[i][i]) for i in joints)
+            return math.inf, None
+        assert chol_d is not None  # (phi finite: D + H is positive definite)
+        return total - math.log(r) - 2.0 * sum(math.log(chol[i][i]) for i in joints), (chol, chol_d)
 
-    def barrier_terms(d: list[float]) -> tuple[list[float], list[list[float]]]:
-        """The barrier's gradient and Hessian at d (inside its domain)."""
-        phi, chol_d, y = phi_floats(d, hl, wl)
-        chol_m = cholesky(h_margin, d)
-        assert chol_d is not None and chol_m is not None  # (d is inside the domain)
-        inv = chol_inverse(chol_d)
-        n_inv = chol_inverse(chol_m)  # (D + H - m I)^-1
+    def barrier_terms(d: list[float], factors: Factors) -> tuple[list[float], list[list[float]]]:
+        """The barrier's gradient and Hessian at d (inside its domain), from the factors
+        :func:`barrier_value` found there (the same numbers as factoring again)."""
+        assert factors is not None  # (d is inside the domain)
+        chol_m, chol_d = factors
+        y = fast_chol_solve(chol_d, wl)
+        phi = sum(a * x for a, x in zip(wl, y, strict=True))
+        inv = fast_chol_inverse(chol_d)
+        n_inv = fast_chol_inverse(chol_m)  # (D + H - m I)^-1
         br = b * (phi / b - 1.0)  # b r, r = phi / b - 1 > 0
         y2 = [x * x for x in y]
         grad = [y2[i] / br - n_inv[i][i] for i in joints]
@@ -425,9 +477,9 @@ def least_pressure_reaching(
     def keeps_margin(d: list[float]) -> bool:
         """In the box, strictly inside the margin (the answer's own test), phi >= b."""
         inside = all(v <= x <= u for x, v, u in zip(d, lol, hil, strict=True))
-        return inside and cholesky(h_margin, d) is not None and phi_factor(d, hl, wl)[0] >= b
+        return inside and fast_cholesky(h_margin, d) is not None and fast_phi_factor(d, hl, wl)[0] >= b
 
-    value0 = barrier_value(start)
+    value0, factors = barrier_value(start)
     if value0 == math.inf:
         seg = np.array(_toward(soft, cheap, h, w, b))
         return DirectionSolution(seg, float(beta @ seg), False, 0)
@@ -437,26 +489,32 @@ def least_pressure_reaching(
     steps = 0
     converged = False
     tries = 0
+    newton_at: tuple | None = None  # (D, the barrier's gradient there, the Newton matrix's factor)
     for _ in range(40):
-        current = t * obj(d) + barrier_value(d)
+        current = t * obj(d) + value0  # (value0, factors: the barrier at d)
         for _ in range(_MAX_NEWTON):
             deadline.check(np.array(d))  # strictly inside: phi > b and the margin kept
-            b_grad, hess = barrier_terms(d)
+            if newton_at is None or newton_at[0] is not d:
+                b_grad, hess = barrier_terms(d, factors)
+                for i in joints:
+                    if not free[i]:
+                        hess[i] = [0.0] * n
+                        for row in hess:
+                            row[i] = 0.0
+                        hess[i][i] = 1.0
+                h_scale = max(abs(x) for row in hess for x in row)
+                shift = 0.0
+                while True:  # positive definite: shifted as little as it takes
+                    chol = fast_cholesky(hess, [shift] * n)
+                    if chol is not None:
+                        break
+                    shift = max(4.0 * shift, 1e-10 * h_scale)
+                # (the barrier's part does not depend on t: a centring that starts where the
+                # last one stopped takes it, and the shifted Hessian's factor, as they were)
+                newton_at = (d, b_grad, chol)
+            _, b_grad, chol = newton_at
             grad = [t * g_obj[i] + b_grad[i] if free[i] else 0.0 for i in joints]
-            for i in joints:
-                if not free[i]:
-                    hess[i] = [0.0] * n
-                    for row in hess:
-                        row[i] = 0.0
-                    hess[i][i] = 1.0
-            h_scale = max(abs(x) for row in hess for x in row)
-            shift = 0.0
-            while True:  # positive definite: shifted as little as it takes
-                chol = cholesky(hess, [shift] * n)
-                if chol is not None:
-                    break
-                shift = max(4.0 * shift, 1e-10 * h_scale)
-            step = [-x for x in chol_solve(chol, grad)]
+            step = [-x for x in fast_chol_solve(chol, grad)]
             decrement = -sum(g * s for g, s in zip(grad, step, strict=True))
             steps += 1
             if decrement <= 1e-14 * max(1.0, abs(current)):
@@ -465,14 +523,15 @@ def least_pressure_reaching(
             alpha = min(1.0, 0.99 * box_room(d, step, lol, hil, free_j))
             while alpha > 1e-14:
                 trial = [x + alpha * s for x, s in zip(d, step, strict=True)]
-                v_trial = t * obj(trial) + barrier_value(trial)
+                bv_trial, f_trial = barrier_value(trial)
+                v_trial = t * obj(trial) + bv_trial
                 if v_trial <= current - 0.25 * alpha * decrement:
                     break
                 alpha *= 0.5
             else:
                 break
             moved = alpha * max(map(abs, step))
-            d, current = trial, v_trial
+            d, current, value0, factors = trial, v_trial, bv_trial, f_trial
             if moved <= 1e-13 * max(map(abs, d)):
                 break  # no progress in double precision: centred as far as it goes
         if n_terms / t <= 1e-10 * max(1.0, obj(d)):

@@ -1,0 +1,54 @@
+"""The plain-float linear algebra written out for 4 x 4 matrices gives the general loops' numbers
+bit for bit (issue 28: the reaching barrier's factorisations, ~60 % of its CPU time, were the
+general loops' bookkeeping more than their arithmetic)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from exoserve.planning import small_linalg as sl
+
+
+def _matrices(count: int, seed: int):
+    """Random symmetric 4 x 4 matrices over twelve decades (two in three positive definite with
+    a diagonal >= 0 to add, the rest indefinite with any diagonal), right-hand sides."""
+    rng = np.random.default_rng(seed)
+    for k in range(count):
+        a = rng.normal(size=(4, 4)) * 10 ** rng.uniform(-3, 3)
+        m = a @ a.T if k % 3 else a + a.T
+        diag = rng.normal(size=4) * 10 ** rng.uniform(-3, 3)
+        diag = np.abs(diag) if k % 3 else diag
+        yield m.tolist(), diag.tolist(), rng.normal(size=4).tolist()
+
+
+def test_the_written_out_factorisations_give_the_general_loops_numbers_bit_for_bit():
+    factored = refused = 0
+    for m, diag, w in _matrices(3000, 9):
+        assert sl.fast_cholesky(m) == sl.cholesky(m)
+        chol = sl.cholesky(m, diag)
+        assert sl.fast_cholesky(m, diag) == chol
+        assert sl.fast_phi_factor(diag, m, w) == sl.phi_factor(diag, m, w)
+        fast, slow = sl.fast_phi_floats(diag, m, w), sl.phi_floats(diag, m, w)
+        assert fast == slow
+        if chol is None:
+            refused += 1
+            continue
+        factored += 1
+        assert sl.fast_chol_solve(chol, w) == sl.chol_solve(chol, w)
+        assert sl.fast_chol_inverse(chol) == sl.chol_inverse(chol)
+    assert factored > 1500 and refused > 500, (factored, refused)
+
+
+def test_the_written_out_factorisations_fall_back_to_the_general_ones_at_other_sizes():
+    rng = np.random.default_rng(10)
+    for n in (1, 2, 3, 5, 6):
+        a = rng.normal(size=(n, n))
+        m, w, d = (a @ a.T + n * np.eye(n)).tolist(), rng.normal(size=n).tolist(), [0.5] * n
+        chol = sl.cholesky(m, d)
+        assert sl.fast_cholesky(m, d) == chol
+        assert sl.fast_chol_solve(chol, w) == sl.chol_solve(chol, w)
+        assert sl.fast_chol_inverse(chol) == sl.chol_inverse(chol)
+        assert sl.fast_phi_factor(d, m, w) == sl.phi_factor(d, m, w)
+        np.testing.assert_allclose(
+            np.array(sl.fast_chol_inverse(chol)), np.linalg.inv(np.array(m) + 0.5 * np.eye(n))
+        )
