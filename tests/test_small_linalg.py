@@ -28,8 +28,6 @@ def test_the_written_out_factorisations_give_the_general_loops_numbers_bit_for_b
         chol = sl.cholesky(m, diag)
         assert sl.fast_cholesky(m, diag) == chol
         assert sl.fast_phi_factor(diag, m, w) == sl.phi_factor(diag, m, w)
-        fast, slow = sl.fast_phi_floats(diag, m, w), sl.phi_floats(diag, m, w)
-        assert fast == slow
         if chol is None:
             refused += 1
             continue

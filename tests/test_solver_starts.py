@@ -726,53 +726,16 @@ def test_the_finish_of_the_reaching_barrier_lands_on_its_optimum_or_a_cheaper_on
     assert steps_on < 0.9 * steps_off, (steps_on, steps_off)
 
 
-def test_the_reaching_segment_point_is_the_bisections_in_a_few_factorisations(full, monkeypatch):
-    """stability_margin._toward, the point of a segment where phi falls to b (the reaching
-    barrier's start, and its answer moved onto phi = b): Newton's method from the soft end
-    (monotone: phi is convex along the segment) lands where a 60-step bisection does, on the
-    soft side, in a few factorisations of D + H (the bisection took 60 each time)."""
-    from exoserve.planning import small_linalg, stability_margin
-
-    calls = [0]
-    real = stability_margin.fast_phi_floats
-
-    def counted(*args):
-        calls[0] += 1
-        return real(*args)
-
-    monkeypatch.setattr(stability_margin, "fast_phi_floats", counted)
-    problems = _margin_problems(full, 25, 36)
-    assert len(problems) >= 20, len(problems)
-    segments = 0
-    for _, w, h, b, _, _, _, soft, cheap in problems:
-        phi_soft = compliance_only(soft, h, w)
-        for target in (b, min(b * 1.01, 0.5 * (b + phi_soft)), 0.999 * phi_soft):
-            calls[0] = 0
-            got = np.array(stability_margin._toward(soft, cheap, h, w, target))
-            assert calls[0] <= 12, calls[0]
-            lo_t, hi_t = 0.0, 1.0  # the oracle: bisection on phi along the segment (as computed)
-            for _ in range(60):
-                mid = 0.5 * (lo_t + hi_t)
-                point = (soft + mid * (cheap - soft)).tolist()
-                if small_linalg.phi_factor(point, h.tolist(), w.tolist())[0] >= target:
-                    lo_t = mid
-                else:
-                    hi_t = mid
-            want = soft + lo_t * (cheap - soft)
-            np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-12 * float(np.max(np.abs(cheap - soft))))
-            assert compliance_only(got, h, w) >= target * (1.0 - 1e-12)
-            segments += 1
-    assert segments >= 60
-
-
 def test_the_reaching_barrier_factors_each_point_once(full, monkeypatch):
     """least_pressure_reaching: its Newton step's gradient and Hessian come from the factors of
     D + H - m I and D + H the line search found at the point it accepted (the step's terms
     factored them again: ~2 of its ~6 factorisations a step), and a centring that starts where
     the last one stopped reuses the step's terms there (they do not depend on t). Every
-    factorisation of D + H - m I, D + H or the Newton matrix is counted by the point it factors:
-    three repeats a solve at most, at its ends (phi at the soft end, at the start found on the
-    segment, at the answer before it is moved onto phi = b)."""
+    factorisation of D + H - m I, D + H or the Newton matrix outside the segment's bisection
+    (whose last midpoints round to one point) is counted by the point it factors: one repeat a
+    solve at most (its start, the bisection's point, is the barrier's first evaluation)."""
+    import sys
+
     from exoserve.planning import stability_margin
 
     seen: dict[tuple, int] = {}
@@ -780,16 +743,15 @@ def test_the_reaching_barrier_factors_each_point_once(full, monkeypatch):
     def counting(real, tag):
         def wrapped(*args):
             m, d = (args[0], args[1]) if tag == "chol" else (args[1], args[0])
-            if d is not None and len(d) == len(m) and m is not None:
+            if sys._getframe(1).f_code.co_name != "_toward":
                 key = (tag if tag != "chol" else "chol", tuple(map(tuple, m)), tuple(d))
                 seen[key] = seen.get(key, 0) + 1
             return real(*args)
 
         return wrapped
 
-    monkeypatch.setattr(stability_margin, "fast_cholesky", counting(stability_margin.fast_cholesky, "chol"))
-    monkeypatch.setattr(stability_margin, "fast_phi_factor", counting(stability_margin.fast_phi_factor, "phi"))
-    monkeypatch.setattr(stability_margin, "fast_phi_floats", counting(stability_margin.fast_phi_floats, "phi"))
+    for name, tag in (("fast_cholesky", "chol"), ("fast_phi_factor", "phi")):
+        monkeypatch.setattr(stability_margin, name, counting(getattr(stability_margin, name), tag))
     problems = _margin_problems(full, 20, 37)
     assert len(problems) >= 15, len(problems)
     steps = 0
@@ -801,7 +763,7 @@ def test_the_reaching_barrier_factors_each_point_once(full, monkeypatch):
         assert sol.converged
         steps += sol.iterations
         repeats = sum(count - 1 for count in seen.values())
-        assert repeats <= 3, repeats
+        assert repeats <= 1, repeats
     assert steps > 20 * len(problems)  # (the barrier ran: its steps were counted)
 
 

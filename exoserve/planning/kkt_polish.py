@@ -57,7 +57,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from exoserve.planning.small_linalg import fast_chol_inverse, fast_chol_solve, fast_cholesky, gauss_solve
+from exoserve.planning.small_linalg import fast_chol_inverse, fast_cholesky, gauss_solve
 
 _MAX_STEPS = 8  # Newton steps of one active set (quadratic from a centred start: 2-5 are used)
 # ... given up after this many where the residual is still above this: from a centred start
@@ -277,14 +277,13 @@ def _newton(
     g_scale = p.g_scale
 
     def state(x, mu, u):
-        """The scaled KKT residual at (x, mu, u) and what its Jacobian needs (the Cholesky
-        factor of D + H: its inverse is formed only at the points the steps accept, not at
-        every trial of a damped step); None where D + H is not positive definite or the
-        residual not finite."""
+        """The scaled KKT residual at (x, mu, u) and what its Jacobian needs; None where
+        D + H is not positive definite or the residual not finite."""
         chol = fast_cholesky(hl, x)
         if chol is None:
             return None
-        ys = [fast_chol_solve(chol, wj) for wj in wl]
+        inv = fast_chol_inverse(chol)
+        ys = [[sum(r[i] * wj[i] for i in range(n)) for r in inv] for wj in wl]
         r = [0.0] * size
         u_scale = scale_d * max(max(map(abs, u)), 1e-300) if margin_binds else 1.0
         for a, i in enumerate(fl):
@@ -301,7 +300,7 @@ def _newton(
                 r[nf + na + row] = val / u_scale
         if not all(map(math.isfinite, r)):
             return None
-        return r, chol, ys, u_scale
+        return r, inv, ys, u_scale
 
     try:
         now = state(x, mu, u)
@@ -314,7 +313,7 @@ def _newton(
     last = math.inf
     first = max(map(abs, now[0]))
     for _ in range(_MAX_DAMPED_STEPS if damped else _MAX_STEPS):
-        r, chol, ys, u_scale = now
+        r, inv, ys, u_scale = now
         size_r = max(map(abs, r))
         if size_r <= _TOLERANCE or (size_r <= 1e2 * _TOLERANCE and size_r >= 0.5 * last):
             return np.array(x), np.array(mu), np.array(u), steps, np.array(ys)  # (or stalled)
@@ -323,7 +322,6 @@ def _newton(
                 diverged[0] = size_r > first
             return None  # not converging quadratically: the active set or the start is off
         last = size_r
-        inv = fast_chol_inverse(chol)
         jac = [[0.0] * size for _ in range(size)]
         for a, i in enumerate(fl):  # stationarity rows (scaled by 1/g_scale)
             row, inv_i = jac[a], inv[i]

@@ -343,14 +343,3 @@ def fast_phi_factor(
 ) -> tuple[float, list[list[float]] | None]:
     """:func:`phi_factor`, the same numbers (written out at n = 4)."""
     return _phi_factor4(d, h, w) if len(w) == 4 else phi_factor(d, h, w)
-
-
-def fast_phi_floats(
-    d: list[float], h: list[list[float]], w: list[float]
-) -> tuple[float, list[list[float]] | None, list[float]]:
-    """:func:`phi_floats`, the same numbers (written out at n = 4)."""
-    chol = fast_cholesky(h, d)
-    if chol is None:
-        return math.inf, None, []
-    y = fast_chol_solve(chol, w)
-    return sum(a * x for a, x in zip(w, y, strict=True)), chol, y

@@ -27,7 +27,6 @@ from exoserve.planning.small_linalg import (
     fast_chol_solve,
     fast_cholesky,
     fast_phi_factor,
-    fast_phi_floats,
     floats,
 )
 from exoserve.stiffness.joint_space import compliance_only, is_stable
@@ -326,59 +325,22 @@ def _softest_with_margin(
 
 def _toward(d_from, d_to, h, w, b: float) -> list[float]:
     """The point of the segment from d_from (phi >= b [m/N]) to d_to (phi < b) where phi = b, on
-    the d_from side. Python floats.
+    the d_from side (bisection: phi is convex along the segment, so it crosses b once). Python
+    floats (60 factorisations of a 4 x 4 matrix, written out: ~0.15 ms).
 
-    phi is convex along the segment (the stable set is convex, phi convex on it), so from any
-    point of the segment with phi >= b a Newton step on phi(theta) - b does not pass the
-    crossing: the tangent lies below phi, so phi >= b where the tangent meets b. Newton's
-    iterates therefore rise monotonically onto the crossing from the d_from side, quadratically
-    (3-8 factorisations of D + H instead of the 60 of a bisection). Every iterate is tested as
-    computed. An iterate that rounding puts past the crossing (which in exact arithmetic it
-    cannot pass) lies on it to rounding: the answer is then the first point with phi >= b as
-    computed stepping back from it (each step back twice the last, from the distance its own
-    phi - b and slope give). It stops where the Newton step falls below 2^-60 of the segment (a
-    bisection's resolution) or after 60 evaluations, at the last point with phi >= b as
-    computed; a step that leaves the bracket (or d_from itself past the crossing as computed)
-    is replaced by the bracket's midpoint."""
+    A bisection, not Newton's method (monotone from the d_from side, 6-8 factorisations): the
+    reaching barrier starts at this point, and its path is sensitive to the start's last bits
+    (from Newton's point, 1e-15 of the segment away, 5 of 468 answers changed, 3 costlier, one
+    by 0.5 kPa)."""
     a, z, hl, wl = floats(d_from), floats(d_to), floats(h), floats(w)
     gap = [v - u for u, v in zip(a, z, strict=True)]
-
-    def at(theta: float):
-        return fast_phi_floats([u + theta * g for u, g in zip(a, gap, strict=True)], hl, wl)
-
-    def slope_of(y: list[float]) -> float:  # d phi / d theta
-        return -sum(yi * yi * g for yi, g in zip(y, gap, strict=True))
-
     t_in, t_out = 0.0, 1.0
-    phi, chol, y = at(0.0)
     for _ in range(60):
-        newton = math.nan
-        if chol is not None and phi >= b:
-            slope = slope_of(y)
-            if slope < 0.0:
-                newton = t_in + (phi - b) / -slope
-                if newton - t_in <= 2.0**-60:
-                    break  # (the crossing, to a bisection's resolution)
-        by_newton = t_in < newton < t_out
-        nxt = newton if by_newton else 0.5 * (t_in + t_out)
-        phi_n, chol_n, y_n = at(nxt)
-        if phi_n >= b:
-            t_in, phi, chol, y = nxt, phi_n, chol_n, y_n
-        elif by_newton and chol_n is not None:  # past the crossing by rounding: step back
-            slope = slope_of(y_n)
-            back = (b - phi_n) / -slope if slope < 0.0 else 0.0
-            for _ in range(12):
-                back = max(2.0 * back, 2.0**-60)
-                if nxt - back <= t_in:
-                    break
-                if at(nxt - back)[0] >= b:
-                    t_in = nxt - back
-                    break
-            break
+        mid = 0.5 * (t_in + t_out)
+        if fast_phi_factor([u + mid * g for u, g in zip(a, gap, strict=True)], hl, wl)[0] >= b:
+            t_in = mid
         else:
-            t_out = nxt
-        if t_out - t_in <= 2.0**-60:
-            break
+            t_out = mid
     return [u + t_in * g for u, g in zip(a, gap, strict=True)]
 
 
