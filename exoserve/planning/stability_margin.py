@@ -422,14 +422,15 @@ def least_pressure_reaching(
         br = b * (phi / b - 1.0)  # b r, r = phi / b - 1 > 0
         y2 = [x * x for x in y]
         grad = [y2[i] / br - n_inv[i][i] for i in joints]
-        # -log(phi/b - 1): Hessian -phi''/(b r) + phi' phi'^T / (b r)^2, phi'' = 2 (y y^T o inv)
-        hess = [
-            [
-                y2[i] * y2[j] / (br * br) - 2.0 * y[i] * y[j] * inv[i][j] / br + n_inv[i][j] ** 2
-                for j in joints
-            ]
-            for i in joints
-        ]
+        # -log(phi/b - 1): Hessian -phi''/(b r) + phi' phi'^T / (b r)^2, phi'' = 2 (y y^T o inv);
+        # each entry (i, j) computed once, for j >= i: the (j, i) formula gives the same float
+        # (the products commute, 2 y_j y_i = 2 y_i y_j exactly, the inverses are symmetric)
+        br2 = br * br
+        hess = [[0.0] * n for _ in joints]
+        for i in joints:
+            yi, y2i, inv_i, n_inv_i, row = y[i], y2[i], inv[i], n_inv[i], hess[i]
+            for j in range(i, n):
+                row[j] = hess[j][i] = y2i * y2[j] / br2 - 2.0 * yi * y[j] * inv_i[j] / br + n_inv_i[j] ** 2
         for i in free_j:
             below, above = d[i] - lol[i], hil[i] - d[i]
             grad[i] += 1.0 / above - 1.0 / below
@@ -464,12 +465,13 @@ def least_pressure_reaching(
                         for row in hess:
                             row[i] = 0.0
                         hess[i][i] = 1.0
-                h_scale = max(abs(x) for row in hess for x in row)
-                shift = 0.0
+                shift, h_scale = 0.0, math.nan  # (the scale: only where a shift is needed)
                 while True:  # positive definite: shifted as little as it takes
                     chol = fast_cholesky(hess, [shift] * n)
                     if chol is not None:
                         break
+                    if h_scale != h_scale:
+                        h_scale = max(abs(x) for row in hess for x in row)
                     shift = max(4.0 * shift, 1e-10 * h_scale)
                 # (the barrier's part does not depend on t: a centring that starts where the
                 # last one stopped takes it, and the shifted Hessian's factor, as they were)
