@@ -50,3 +50,31 @@ def test_the_written_out_factorisations_fall_back_to_the_general_ones_at_other_s
         np.testing.assert_allclose(
             np.array(sl.fast_chol_inverse(chol)), np.linalg.inv(np.array(m) + 0.5 * np.eye(n))
         )
+
+
+def test_the_quicker_gaussian_elimination_gives_gauss_solves_numbers_bit_for_bit():
+    """fast_gauss_solve against gauss_solve on random systems of 1-9 unknowns over ten decades,
+    with repeated columns (singular), zero rows, ties for the pivot and NaN entries."""
+    rng = np.random.default_rng(11)
+    solved = refused = 0
+    for k in range(4000):
+        n = int(rng.integers(1, 10))
+        a = rng.normal(size=(n, n)) * 10 ** rng.uniform(-5, 5, size=(n, 1))
+        if k % 5 == 0:
+            a[:, 0] = a[:, -1]
+        if k % 7 == 0:
+            a[int(rng.integers(n)), :] = 0.0
+        if k % 11 == 0:
+            a[int(rng.integers(n)), 0] = np.nan
+        if k % 13 == 0:
+            a[:, 0] = np.round(a[:, 0])  # (ties for the first pivot)
+        rhs = rng.normal(size=n).tolist()
+        want, got = sl.gauss_solve(a.tolist(), rhs), sl.fast_gauss_solve(a.tolist(), rhs)
+        if want is None:
+            assert got is None
+            refused += 1
+            continue
+        assert got is not None
+        np.testing.assert_array_equal(np.array(got), np.array(want))  # (NaN where both are)
+        solved += 1
+    assert solved > 2000 and refused > 300, (solved, refused)

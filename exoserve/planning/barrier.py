@@ -35,8 +35,8 @@ from exoserve.planning.small_linalg import (
     fast_chol_inverse,
     fast_chol_solve,
     fast_cholesky,
+    fast_gauss_solve,
     floats,
-    gauss_solve,
 )
 
 # (value, gradient, Hessian) of a smooth function of D.
@@ -370,7 +370,7 @@ def solve_bounds(
                     hess[i][i] = 1.0
                 elif obj_hess[i]:
                     hess[i][i] += t * obj_hess[i]
-            sol = gauss_solve(hess, grad)
+            sol = fast_gauss_solve(hess, grad)
             if sol is None:
                 return BarrierSolution(np.array(d), False, steps, gap)
             step = [-x for x in sol]

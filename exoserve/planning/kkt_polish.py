@@ -57,7 +57,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from exoserve.planning.small_linalg import fast_chol_inverse, fast_cholesky, gauss_solve
+from exoserve.planning.small_linalg import fast_chol_inverse, fast_cholesky, fast_gauss_solve
 
 _MAX_STEPS = 8  # Newton steps of one active set (quadratic from a centred start: 2-5 are used)
 # ... given up after this many where the residual is still above this: from a centred start
@@ -343,7 +343,7 @@ def _newton(
                     row[nf + na + k] = (hr[k] + ((x[rr] - m) if k == rr else 0.0)) / u_scale
             for b, k in enumerate(fl):
                 jac[nf + na + k][b] = u[k] / u_scale
-        delta = gauss_solve(jac, [-v for v in r])
+        delta = fast_gauss_solve(jac, [-v for v in r])
         if delta is None:
             return None
         steps += 1
