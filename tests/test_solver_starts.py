@@ -727,6 +727,47 @@ def test_the_finish_of_the_reaching_barrier_lands_on_its_optimum_or_a_cheaper_on
     assert steps_on < 0.9 * steps_off, (steps_on, steps_off)
 
 
+def test_the_reaching_barrier_factors_each_point_once(full, monkeypatch):
+    """least_pressure_reaching: its Newton step's gradient and Hessian come from the factors of
+    D + H - m I and D + H the line search found at the point it accepted (the step's terms
+    factored them again: ~2 of its ~6 factorisations a step), and a centring that starts where
+    the last one stopped reuses the step's terms there (they do not depend on t). Every
+    factorisation of D + H - m I, D + H or the Newton matrix outside the segment's bisection
+    (whose last midpoints round to one point) is counted by the point it factors: one repeat a
+    solve at most (its start, the bisection's point, is the barrier's first evaluation)."""
+    import sys
+
+    from exoserve.planning import stability_margin
+
+    seen: dict[tuple, int] = {}
+
+    def counting(real, tag):
+        def wrapped(*args):
+            m, d = (args[0], args[1]) if tag == "chol" else (args[1], args[0])
+            if sys._getframe(1).f_code.co_name != "_toward":
+                key = (tag if tag != "chol" else "chol", tuple(map(tuple, m)), tuple(d))
+                seen[key] = seen.get(key, 0) + 1
+            return real(*args)
+
+        return wrapped
+
+    for name, tag in (("fast_cholesky", "chol"), ("fast_phi_factor", "phi")):
+        monkeypatch.setattr(stability_margin, name, counting(getattr(stability_margin, name), tag))
+    problems = _margin_problems(full, 20, 37)
+    assert len(problems) >= 15, len(problems)
+    steps = 0
+    for beta, w, h, b, lo, hi, margin, soft, cheap in problems:
+        seen.clear()
+        sol = stability_margin.least_pressure_reaching(
+            beta, w, h, b, lo=lo, hi=hi, margin=margin, soft=soft, cheap=cheap
+        )
+        assert sol.converged
+        steps += sol.iterations
+        repeats = sum(count - 1 for count in seen.values())
+        assert repeats <= 1, repeats
+    assert steps > 20 * len(problems)  # (the barrier ran: its steps were counted)
+
+
 def test_the_finish_of_the_convex_barrier_changes_the_work_not_the_answer(full, monkeypatch):
     """barrier.solve_bounds with a linear objective (solve_along; min_stiffness's 1-6 bounds),
     with the active-set Newton finish and its first t at 10x against the barrier alone from 1x:

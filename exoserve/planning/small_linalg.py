@@ -173,11 +173,18 @@ def phi_floats(
 
 def gauss_solve(a: list[list[float]], rhs: list[float]) -> list[float] | None:
     """x with a x = rhs (a small square matrix, lists of floats) by Gaussian elimination with
-    partial pivoting, or None where a pivot is exactly zero (singular, as LAPACK's dgesv)."""
+    partial pivoting, or None where a pivot is exactly zero (singular, as LAPACK's dgesv).
+    tests/test_small_linalg.py holds it to the max()-pivot version's numbers, bit for bit."""
     n = len(rhs)
     m = [row[:] + [r] for row, r in zip(a, rhs, strict=True)]
     for k in range(n):
-        p = max(range(k, n), key=lambda i: abs(m[i][k]))
+        # the pivot: the first of the largest |entry| (as max() with a key picks it; NaN never
+        # chosen over the diagonal), by a plain loop (a key function is a Python call per row)
+        p, big = k, abs(m[k][k])
+        for i in range(k + 1, n):
+            v = abs(m[i][k])
+            if v > big:
+                p, big = i, v
         if m[p][k] == 0.0 or not math.isfinite(m[p][k]):
             return None
         if p != k:
@@ -353,3 +360,32 @@ def lowest_eigenvalue(m: list[list[float]]) -> float:
     det = b00 * (b11 * b22 - a21 * a21) - a10 * (a10 * b22 - a21 * a20) + a20 * (a10 * a21 - b11 * a20)
     r = max(-1.0, min(1.0, det / (2.0 * p * p * p)))
     return q + 2.0 * p * math.cos(math.acos(r) / 3.0 + 2.0 * math.pi / 3.0)
+
+
+# -- the general factorisations, written out where n = 4 --------------------------------------
+#
+# The solvers call these where a size may be other than 4 (the 4 x 4 functions above perform the
+# general loops' floating-point operations in the same order, so the numbers are the same, bit
+# for bit: tests/test_small_kernels.py and tests/test_small_linalg.py check it).
+
+
+def fast_cholesky(m: list[list[float]], diag: list[float] | None = None) -> list[list[float]] | None:
+    """:func:`cholesky`, the same numbers (:func:`cholesky4` at n = 4)."""
+    return cholesky4(m, diag) if len(m) == 4 else cholesky(m, diag)
+
+
+def fast_chol_solve(chol: list[list[float]], rhs: list[float]) -> list[float]:
+    """:func:`chol_solve`, the same numbers (:func:`chol_solve4` at n = 4)."""
+    return chol_solve4(chol, rhs) if len(rhs) == 4 else chol_solve(chol, rhs)
+
+
+def fast_chol_inverse(chol: list[list[float]]) -> list[list[float]]:
+    """:func:`chol_inverse`, the same numbers (:func:`chol_inverse4` at n = 4)."""
+    return chol_inverse4(chol) if len(chol) == 4 else chol_inverse(chol)
+
+
+def fast_phi_factor(
+    d: list[float], h: list[list[float]], w: list[float]
+) -> tuple[float, list[list[float]] | None]:
+    """:func:`phi_factor`, the same numbers (:func:`phi_factor4` at n = 4)."""
+    return phi_factor4(d, h, w) if len(w) == 4 else phi_factor(d, h, w)

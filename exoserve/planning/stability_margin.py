@@ -23,12 +23,11 @@ from exoserve.planning import kkt_polish
 from exoserve.planning.least_pressure_coupled import KKT_TOLERANCE, DirectionSolution
 from exoserve.planning.small_linalg import (
     box_room,
-    chol_inverse,
-    chol_solve,
-    cholesky,
+    fast_chol_inverse,
+    fast_chol_solve,
+    fast_cholesky,
+    fast_phi_factor,
     floats,
-    phi_factor,
-    phi_floats,
 )
 from exoserve.stiffness.joint_space import compliance_only, is_stable
 
@@ -327,17 +326,26 @@ def _softest_with_margin(
 def _toward(d_from, d_to, h, w, b: float) -> list[float]:
     """The point of the segment from d_from (phi >= b [m/N]) to d_to (phi < b) where phi = b, on
     the d_from side (bisection: phi is convex along the segment, so it crosses b once). Python
-    floats (60 factorisations of a 4 x 4 matrix)."""
+    floats (60 factorisations of a 4 x 4 matrix, written out: ~0.15 ms).
+
+    A bisection, not Newton's method (monotone from the d_from side, 6-8 factorisations): the
+    reaching barrier starts at this point, and its path is sensitive to the start's last bits
+    (from Newton's point, 1e-15 of the segment away, 5 of 468 answers changed, 3 costlier, one
+    by 0.5 kPa)."""
     a, z, hl, wl = floats(d_from), floats(d_to), floats(h), floats(w)
     gap = [v - u for u, v in zip(a, z, strict=True)]
     t_in, t_out = 0.0, 1.0
     for _ in range(60):
         mid = 0.5 * (t_in + t_out)
-        if phi_factor([u + mid * g for u, g in zip(a, gap, strict=True)], hl, wl)[0] >= b:
+        if fast_phi_factor([u + mid * g for u, g in zip(a, gap, strict=True)], hl, wl)[0] >= b:
             t_in = mid
         else:
             t_out = mid
     return [u + t_in * g for u, g in zip(a, gap, strict=True)]
+
+
+# the Cholesky factors of D + H - m I and of D + H at a point inside the reaching barrier's domain
+Factors = tuple[list[list[float]], list[list[float]]] | None
 
 
 def least_pressure_reaching(
@@ -370,7 +378,7 @@ def least_pressure_reaching(
     free = [u - v > 1e-12 * max(abs(u), 1.0) for u, v in zip(hil, lol, strict=True)]
     free_j = [i for i in joints if free[i]]
     h_margin = [[hl[i][j] - (margin if i == j else 0.0) for j in joints] for i in joints]
-    phi_soft = phi_factor(floats(soft), hl, wl)[0]
+    phi_soft = fast_phi_factor(floats(soft), hl, wl)[0]
     start = _toward(soft, cheap, h, w, min(b * 1.01, 0.5 * (b + phi_soft)))
     start = [
         min(max(x, v + 1e-6 * (u - v)), u - 1e-6 * (u - v)) if free[i] else v
@@ -382,40 +390,47 @@ def least_pressure_reaching(
     def obj(d: list[float]) -> float:
         return sum(x * y for x, y in zip(g_obj, d, strict=True))
 
-    def barrier_value(d: list[float]) -> float:
-        """The barrier's value at d; +inf outside its domain (the box, the margin, phi > b)."""
+    def barrier_value(d: list[float]) -> tuple[float, Factors]:
+        """The barrier's value at d, +inf outside its domain (the box, the margin, phi > b);
+        and the Cholesky factors of D + H - m I and D + H found on the way (for
+        :func:`barrier_terms` at the point the line search accepts: not factored twice)."""
         total = 0.0
         for i in free_j:
             below, above = d[i] - lol[i], hil[i] - d[i]
             if not (below > 0.0 and above > 0.0):
-                return math.inf
+                return math.inf, None
             total -= math.log(below) + math.log(above)
-        chol = cholesky(h_margin, d)
+        chol = fast_cholesky(h_margin, d)
         if chol is None:
-            return math.inf
-        r = phi_factor(d, hl, wl)[0] / b - 1.0
+            return math.inf, None
+        phi, chol_d = fast_phi_factor(d, hl, wl)
+        r = phi / b - 1.0
         if not r > 0.0:
-            return math.inf
-        return total - math.log(r) - 2.0 * sum(math.log(chol[i][i]) for i in joints)
+            return math.inf, None
+        assert chol_d is not None  # (phi finite: D + H is positive definite)
+        return total - math.log(r) - 2.0 * sum(math.log(chol[i][i]) for i in joints), (chol, chol_d)
 
-    def barrier_terms(d: list[float]) -> tuple[list[float], list[list[float]]]:
-        """The barrier's gradient and Hessian at d (inside its domain)."""
-        phi, chol_d, y = phi_floats(d, hl, wl)
-        chol_m = cholesky(h_margin, d)
-        assert chol_d is not None and chol_m is not None  # (d is inside the domain)
-        inv = chol_inverse(chol_d)
-        n_inv = chol_inverse(chol_m)  # (D + H - m I)^-1
+    def barrier_terms(d: list[float], factors: Factors) -> tuple[list[float], list[list[float]]]:
+        """The barrier's gradient and Hessian at d (inside its domain), from the factors
+        :func:`barrier_value` found there (the same numbers as factoring again)."""
+        assert factors is not None  # (d is inside the domain)
+        chol_m, chol_d = factors
+        y = fast_chol_solve(chol_d, wl)
+        phi = sum(a * x for a, x in zip(wl, y, strict=True))
+        inv = fast_chol_inverse(chol_d)
+        n_inv = fast_chol_inverse(chol_m)  # (D + H - m I)^-1
         br = b * (phi / b - 1.0)  # b r, r = phi / b - 1 > 0
         y2 = [x * x for x in y]
         grad = [y2[i] / br - n_inv[i][i] for i in joints]
-        # -log(phi/b - 1): Hessian -phi''/(b r) + phi' phi'^T / (b r)^2, phi'' = 2 (y y^T o inv)
-        hess = [
-            [
-                y2[i] * y2[j] / (br * br) - 2.0 * y[i] * y[j] * inv[i][j] / br + n_inv[i][j] ** 2
-                for j in joints
-            ]
-            for i in joints
-        ]
+        # -log(phi/b - 1): Hessian -phi''/(b r) + phi' phi'^T / (b r)^2, phi'' = 2 (y y^T o inv);
+        # each entry (i, j) computed once, for j >= i: the (j, i) formula gives the same float
+        # (the products commute, 2 y_j y_i = 2 y_i y_j exactly, the inverses are symmetric)
+        br2 = br * br
+        hess = [[0.0] * n for _ in joints]
+        for i in joints:
+            yi, y2i, inv_i, n_inv_i, row = y[i], y2[i], inv[i], n_inv[i], hess[i]
+            for j in range(i, n):
+                row[j] = hess[j][i] = y2i * y2[j] / br2 - 2.0 * yi * y[j] * inv_i[j] / br + n_inv_i[j] ** 2
         for i in free_j:
             below, above = d[i] - lol[i], hil[i] - d[i]
             grad[i] += 1.0 / above - 1.0 / below
@@ -425,9 +440,9 @@ def least_pressure_reaching(
     def keeps_margin(d: list[float]) -> bool:
         """In the box, strictly inside the margin (the answer's own test), phi >= b."""
         inside = all(v <= x <= u for x, v, u in zip(d, lol, hil, strict=True))
-        return inside and cholesky(h_margin, d) is not None and phi_factor(d, hl, wl)[0] >= b
+        return inside and fast_cholesky(h_margin, d) is not None and fast_phi_factor(d, hl, wl)[0] >= b
 
-    value0 = barrier_value(start)
+    value0, factors = barrier_value(start)
     if value0 == math.inf:
         seg = np.array(_toward(soft, cheap, h, w, b))
         return DirectionSolution(seg, float(beta @ seg), False, 0)
@@ -437,26 +452,33 @@ def least_pressure_reaching(
     steps = 0
     converged = False
     tries = 0
+    newton_at: tuple | None = None  # (D, the barrier's gradient there, the Newton matrix's factor)
     for _ in range(40):
-        current = t * obj(d) + barrier_value(d)
+        current = t * obj(d) + value0  # (value0, factors: the barrier at d)
         for _ in range(_MAX_NEWTON):
             deadline.check(np.array(d))  # strictly inside: phi > b and the margin kept
-            b_grad, hess = barrier_terms(d)
+            if newton_at is None or newton_at[0] is not d:
+                b_grad, hess = barrier_terms(d, factors)
+                for i in joints:
+                    if not free[i]:
+                        hess[i] = [0.0] * n
+                        for row in hess:
+                            row[i] = 0.0
+                        hess[i][i] = 1.0
+                shift, h_scale = 0.0, math.nan  # (the scale: only where a shift is needed)
+                while True:  # positive definite: shifted as little as it takes
+                    chol = fast_cholesky(hess, [shift] * n)
+                    if chol is not None:
+                        break
+                    if h_scale != h_scale:
+                        h_scale = max(abs(x) for row in hess for x in row)
+                    shift = max(4.0 * shift, 1e-10 * h_scale)
+                # (the barrier's part does not depend on t: a centring that starts where the
+                # last one stopped takes it, and the shifted Hessian's factor, as they were)
+                newton_at = (d, b_grad, chol)
+            _, b_grad, chol = newton_at
             grad = [t * g_obj[i] + b_grad[i] if free[i] else 0.0 for i in joints]
-            for i in joints:
-                if not free[i]:
-                    hess[i] = [0.0] * n
-                    for row in hess:
-                        row[i] = 0.0
-                    hess[i][i] = 1.0
-            h_scale = max(abs(x) for row in hess for x in row)
-            shift = 0.0
-            while True:  # positive definite: shifted as little as it takes
-                chol = cholesky(hess, [shift] * n)
-                if chol is not None:
-                    break
-                shift = max(4.0 * shift, 1e-10 * h_scale)
-            step = [-x for x in chol_solve(chol, grad)]
+            step = [-x for x in fast_chol_solve(chol, grad)]
             decrement = -sum(g * s for g, s in zip(grad, step, strict=True))
             steps += 1
             if decrement <= 1e-14 * max(1.0, abs(current)):
@@ -465,14 +487,15 @@ def least_pressure_reaching(
             alpha = min(1.0, 0.99 * box_room(d, step, lol, hil, free_j))
             while alpha > 1e-14:
                 trial = [x + alpha * s for x, s in zip(d, step, strict=True)]
-                v_trial = t * obj(trial) + barrier_value(trial)
+                bv_trial, f_trial = barrier_value(trial)
+                v_trial = t * obj(trial) + bv_trial
                 if v_trial <= current - 0.25 * alpha * decrement:
                     break
                 alpha *= 0.5
             else:
                 break
             moved = alpha * max(map(abs, step))
-            d, current = trial, v_trial
+            d, current, value0, factors = trial, v_trial, bv_trial, f_trial
             if moved <= 1e-13 * max(map(abs, d)):
                 break  # no progress in double precision: centred as far as it goes
         if n_terms / t <= 1e-10 * max(1.0, obj(d)):
