@@ -437,17 +437,19 @@ def test_plans_along_point_1s_line_tell_the_truth(sim):
 
 def test_a_run_that_injects_energy_is_flagged_in_the_table_and_the_figure(sim, tmp_path):
     """render without its passivity observer puts energy into the user on the default scene at
-    0.3 m/s (docs/simulation.md); predict takes energy out. The table and the figure say which,
+    0.3 m/s with 10 ms valves (with the assumed 30 ms it did until the lead aimed at the frame's
+    pressure course, not its mean); predict takes energy out. The table and the figure say which,
     and the figure's loop area is the energy balance (opposite to the summary's injected
     energy, which counts all of the force at the hand, not only its part along the band)."""
     from exoserve.simulation.output import figure_legend, loop_area, write_figure
     from exoserve.simulation.study import format_table
     from exoserve.simulation.summary import flags, summarize
 
-    sc = _scenario(sim, speeds=[0.3])
+    fast = Simulator(valve_time_constant=0.010)
+    sc = _scenario(fast, speeds=[0.3])
     traces = [
-        sim.run(sc, sim.controller("predict", sc)),
-        sim.run(sc, sim.controller("render", sc, passivity_observer=False)),
+        fast.run(sc, fast.controller("predict", sc)),
+        fast.run(sc, fast.controller("render", sc, passivity_observer=False)),
     ]
     predict, render = (summarize(tr) for tr in traces)
     assert render.injected_energy_j > 1e-3 and predict.injected_energy_j < -1e-3

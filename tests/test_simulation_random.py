@@ -80,7 +80,11 @@ def test_the_passivity_observer_backs_off_on_energy_rising_toward_its_threshold(
 def test_the_look_ahead_keeps_a_random_scene_passive_that_the_blind_observer_does_not(monkeypatch):
     # seed 7's 24th scene (valves 10-80 ms): the observer that waited for the energy itself backed
     # off a valve lag late and the run put energy into the user (with the intended motion by the
-    # clock, as then: by the wearer's progress the blind observer keeps this scene passive too)
+    # clock, as then: by the wearer's progress the blind observer keeps this scene passive too).
+    # With the lead aimed at the frame's mean (the harder lead before issue 29's budget): with
+    # the lead aimed at the frame's pressure course the blind observer keeps this scene passive,
+    # and no scene of seeds 29 and 8080 (50 each) injects with it either
+    monkeypatch.setattr(render, "lead_share", render.mean_reach)
     scene = draw_scenes(24, 7, [0.3])[23]
     data = load_config().model_dump()
     data["valves"]["time_constant"] = scene.valve_time_constant

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from exoserve.planning.render import MEAN_OVER_FRAME, mean_reach, valve_lead, valve_response
+from exoserve.planning.render import MEAN_OVER_FRAME, lead_share, mean_reach, valve_lead, valve_response
 from exoserve.simulation.valves import Valves
 
 TAU, RATE, FRAME = 0.030, 3000.0, 1.0 / 90.0
@@ -53,10 +53,37 @@ def test_a_lag_alone_runs_ahead_of_rate_limited_valves():
     assert valve_response([100.0], [400.0], FRAME, TAU, RATE)[0] == pytest.approx(p_end, abs=0.02)
 
 
-def test_the_lead_makes_each_frames_mean_its_plan_on_a_ramp():
+def course_error(p0: float, command: float, plan: float, valves: Valves = VALVES) -> float:
+    """The integral over a frame of (p(t) - plan)^2 [kPa^2 s] by Valves.step in FINE steps."""
+    n = int(round(FRAME / FINE))
+    p, total = np.array([p0]), 0.0
+    for _ in range(n):
+        q = valves.step(p, np.array([command]), FINE)
+        total += 0.5 * float((p[0] - plan) ** 2 + (q[0] - plan) ** 2) * FINE
+        p = q
+    return total
+
+
+def test_the_lead_makes_each_frames_course_closest_to_its_plan():
+    """From the valves' state, the lead's command makes the pressure's course over the frame
+    closest to the plan in least squares (the valves in fine steps): 1 kPa more or less does
+    worse, where neither the rate nor the supply binds. Aimed at the frame's mean instead (the
+    lead before), the course overshoots: its squared error is larger."""
+    assert MEAN_OVER_FRAME == 1
+    for p0, plan in ((100.0, 104.0), (300.0, 290.0), (50.0, 45.0)):
+        (c,) = valve_lead([plan], [p0], alpha=1.0, frame=FRAME, valves=VALVES)
+        best = course_error(p0, c, plan)
+        assert best < course_error(p0, c + 1.0, plan) and best < course_error(p0, c - 1.0, plan)
+        by_mean = p0 + (plan - p0) / mean_reach(FRAME, TAU)
+        assert best < course_error(p0, by_mean, plan)
+    assert mean_reach(FRAME, TAU) < lead_share(FRAME, TAU) < 1.0  # a gentler lead than the mean's
+
+
+def test_on_a_ramp_the_lead_keeps_each_frames_mean_near_its_plan():
     """Driven frame after frame toward a ramp of plans (180 kPa/s), the valves (in fine steps,
-    the session's model of them updated by valve_response) hold each frame's mean pressure at its
-    plan."""
+    the session's model of them updated by valve_response) keep each frame's mean pressure within
+    a fraction of a kPa of its plan (the least-squares course weighs the frame's end more than
+    its mean does)."""
     plans = [100.0 + 2.0 * k for k in range(40)]
     p = model = plans[0]
     means = []
@@ -65,8 +92,7 @@ def test_the_lead_makes_each_frames_mean_its_plan_on_a_ramp():
         p, mean = fine(p, c, FRAME)
         model = valve_response([model], [c], FRAME, TAU, RATE)[0]
         means.append(mean)
-    assert MEAN_OVER_FRAME == 1
-    assert np.allclose(means[10:], plans[10:], atol=0.05)
+    assert np.allclose(means[10:], plans[10:], atol=0.5)
 
 
 def test_the_session_plans_what_the_lead_can_make_near_the_supply_floor():
@@ -123,7 +149,7 @@ def test_the_lead_clips_as_min_and_max_did():
             p_model = [w - span if w > 300.0 else w + span for w in want]
         alpha = float(rng.choice([0.0, 1.0, rng.uniform()]))
         got = valve_lead(want, p_model, alpha=alpha, frame=FRAME, valves=VALVES)
-        reach = mean_reach(FRAME, TAU)
+        reach = lead_share(FRAME, TAU)
         ref = []
         for w, pm in zip(want, p_model, strict=True):
             c = w + alpha * (pm + (w - pm) / reach - w)

@@ -27,15 +27,16 @@ commanded pressures [kPa]:
    inverse dynamics of the intended motion in the torque command (M q'' + C q' + D q',
    :mod:`exoserve.stiffness.inverse_dynamics`; never the measured acceleration; without an
    intent, none), less the observer's damping torque (damping q' at the measured q');
-6. the valve lead (:func:`valve_lead`): the command whose first-order lag makes the frame's
-   mean pressure the plan (alpha of the way from the plan itself), within rate * tau_v of the
-   valves' state and within the supply range. The frame it inverts is the
+6. the valve lead (:func:`valve_lead`): the command whose first-order lag makes the
+   pressure's course over the frame closest to the plan in least squares (:func:`lead_share`;
+   alpha of the way from the plan itself), within rate * tau_v of the valves' state and within
+   the supply range. The frame it inverts is the
    renderer's, or the session's last interval between frames when the client keeps a longer
    one (:meth:`Renderer.lead_frame`).
 
 The plan of step 5 is made within what the lead can deliver (``within_reach``, the default):
-a command inside the supply range [p_min, p_max] moves a frame's mean pressure from the
-valves' state p at most the lag's share r of the way to either end (:func:`mean_reach`), so
+a command inside the supply range [p_min, p_max] leads a bundle from the valves' state p at
+most the lead's share r of the way to either end (:func:`lead_share`), so
 each bundle's plan is kept within [p_min + (1 - r)(p - p_min), p_max - (1 - r)(p_max - p)]
 (the planner's reach, :class:`~exoserve.planning.rate_limit.RateLimit` with decay 1 - r, also
 within the valves' rate over the frame). Where the plan leaves that box the planner plans
@@ -484,15 +485,16 @@ class Renderer:
         return kin.jacobian @ self._joint_velocity(state, frame)
 
     def lead_reach(self, state: SessionState, frame: float) -> RateLimit | None:
-        """The pressures [kPa] the lead can make a frame of ``frame`` [s] average from the
-        session's valve model (module doc): a :class:`RateLimit` from the model's state with
-        decay 1 - :func:`mean_reach` and the valves' rate; None without valves."""
+        """The plans [kPa] the lead can aim a frame of ``frame`` [s] at from the session's
+        valve model with a command in the supply range (module doc): a :class:`RateLimit` from
+        the model's state with decay 1 - :func:`lead_share` and the valves' rate; None without
+        valves."""
         valves = self.valves
         if valves is None:
             return None
         h = self.planner.h
         model = Previous(state.p_model[:h], state.p_model[h:])
-        decay = 1.0 - mean_reach(frame, valves.time_constant)
+        decay = 1.0 - lead_share(frame, valves.time_constant)
         return RateLimit(model, frame, valves.max_rate, decay, slack=self.reach_slack)
 
     def _plan(
@@ -517,6 +519,27 @@ class Renderer:
         return res
 
 
+def lead_share(frame: float, tau: float) -> float:
+    r"""The lead's share s in (0, 1) over ``frame`` [s] with valves of time constant ``tau`` [s]:
+    from the valves' state p, the command p + (m - p) / s makes the pressure's course over the
+    frame, :math:`p(t) = c + (p - c) e^{-t/\tau}`, closest to the plan m in least squares
+    (:math:`\int (p(t) - m)^2 dt` least): s = 1 / (1 + G) with
+    :math:`G = \int e(1 - e) / \int (1 - e)^2`, e = exp(-t / tau) over the frame.
+
+    Aiming the frame's *mean* at the plan (:func:`mean_reach`, the lead until issue 29's
+    budget) takes the course from below the plan to beyond it within each frame (the gain
+    1 / r, 13 with 71 ms valves), and the next frame's command must undo the overshoot. With
+    the whole run known ahead, commands that follow an ideal-valve run's pressures step by step
+    come within 0.1-0.6 points of its random p90, commands that follow its frame means only
+    within 1.8-3.6 (seeds 8080 and 29, docs/simulation.md); the least-squares course is that
+    aim for one frame (s = 0.105 against r = 0.080 at 66 ms: a gentler lead)."""
+    x = frame / tau
+    e1, e2 = -math.expm1(-x), -math.expm1(-2.0 * x)  # int_0^T e dt = tau e1, int e^2 = tau e2 / 2
+    cross = tau * e1 - 0.5 * tau * e2  # int e (1 - e)
+    square = frame - 2.0 * tau * e1 + 0.5 * tau * e2  # int (1 - e)^2
+    return 1.0 / (1.0 + cross / square)
+
+
 def mean_reach(frame: float, tau: float) -> float:
     """The share r in (0, 1) of the way to a held command that a first-order lag of time
     constant ``tau`` [s] takes the pressure over ``frame`` [s]: averaged over the frame
@@ -531,12 +554,12 @@ def valve_lead(
     want: list[float], p_model: list[float], *, alpha: float, frame: float, valves: ValveModel
 ) -> list[float]:
     """The valve lead (module doc, step 6): per bundle, the command [kPa] held over ``frame`` [s]
-    whose first-order lag, from the valves' state ``p_model`` [kPa], makes the frame's mean
-    pressure the plan ``want`` [kPa] (:data:`MEAN_OVER_FRAME`; else the frame's end), alpha of
-    the way from the plan itself, within rate * tau_v of the valves' state and within the supply
-    range."""
+    whose first-order lag, from the valves' state ``p_model`` [kPa], makes the pressure's course
+    over the frame closest to the plan ``want`` [kPa] in least squares (:func:`lead_share`),
+    alpha of the way from the plan itself, within rate * tau_v of the valves' state and within
+    the supply range."""
     tau_v = valves.time_constant
-    reach = mean_reach(frame, tau_v)
+    reach = lead_share(frame, tau_v)
     span = valves.max_rate * tau_v  # the lead's reach, never short of the plan
     low, high = valves.p_min, valves.p_max
     lead = []
