@@ -526,9 +526,9 @@ def lead_share(frame: float, tau: float) -> float:
     (:math:`\int (p(t) - m)^2 dt` least): s = 1 / (1 + G) with
     :math:`G = \int e(1 - e) / \int (1 - e)^2`, e = exp(-t / tau) over the frame.
 
-    Aiming the frame's *mean* at the plan (:func:`mean_reach`, the lead until issue 29's
-    budget) takes the course from below the plan to beyond it within each frame (the gain
-    1 / r, 13 with 71 ms valves), and the next frame's command must undo the overshoot. With
+    Aiming the frame's *mean* at the plan (:func:`mean_reach`, the earlier lead) takes the
+    course from below the plan to beyond it within each frame (the gain 1 / r, 13 with 71 ms
+    valves), and the next frame's command must undo the overshoot. With
     the whole run known ahead, commands that follow an ideal-valve run's pressures step by step
     come within 0.1-0.6 points of its random p90, commands that follow its frame means only
     within 1.8-3.6 (seeds 8080 and 29, docs/simulation.md); the least-squares course is that
