@@ -366,7 +366,7 @@ def lowest_eigenvalue(m: list[list[float]]) -> float:
 #
 # The solvers call these where a size may be other than 4 (the 4 x 4 functions above perform the
 # general loops' floating-point operations in the same order, so the numbers are the same, bit
-# for bit: tests/test_small_kernels.py and tests/test_small_linalg.py check it).
+# for bit: tests/test_small_linalg.py checks it).
 
 
 def fast_cholesky(m: list[list[float]], diag: list[float] | None = None) -> list[list[float]] | None:
