@@ -1,9 +1,10 @@
 """The plain-float linear algebra of :mod:`exoserve.planning.small_linalg` (issue 28's CPU tail).
 
 * The 4 x 4 kernels written out (``cholesky4``, ``chol_solve4``, ``chol_inverse4``,
-  ``phi_factor4``, ``phi_floats4``) and the ``fast_`` functions that use them at n = 4 give the
-  general loops' floats bit for bit, so the solves that call them (least change, the reaching
-  barrier, the KKT finish) take the same paths: every give-up rule compares floats. Written out
+  ``phi_factor4``, ``phi_floats4``), which ``cholesky``, ``chol_solve``, ``chol_inverse``,
+  ``phi_factor`` and ``phi_floats`` use at n = 4, give the general loops' floats bit for bit
+  (``_cholesky_loop`` and kin, the oracle), so the solves that call them (least change, the
+  reaching barrier, the KKT finish) take the same paths: every give-up rule compares floats. Written out
   they are 3-7 times quicker in CPython, where the loops' bookkeeping cost more than their
   arithmetic.
 * ``gauss_solve``'s pivot search by a plain loop gives the max()-pivot version's numbers.
@@ -50,18 +51,18 @@ def test_the_written_out_4_joint_kernels_are_the_loops_to_the_bit():
     rng = np.random.default_rng(2810)
     factored = unstable = 0
     for d, h, w in _stiffness_cases(rng, 20_000):
-        phi, chol = sl.phi_factor(d, h, w)
+        phi, chol = sl._phi_factor_loop(d, h, w)
         assert _bits(sl.phi_factor4(d, h, w)) == _bits((phi, chol))
-        assert _bits(sl.cholesky4(h, d)) == _bits(sl.cholesky(h, d))
-        assert _bits(sl.phi_floats4(d, h, w)) == _bits(sl.phi_floats(d, h, w))
+        assert _bits(sl.cholesky4(h, d)) == _bits(sl._cholesky_loop(h, d))
+        assert _bits(sl.phi_floats4(d, h, w)) == _bits(sl._phi_floats_loop(d, h, w))
         if chol is None:
             unstable += 1
             continue
         factored += 1
-        assert _bits(sl.chol_solve4(chol, w)) == _bits(sl.chol_solve(chol, w))
-        assert _bits(sl.chol_inverse4(chol)) == _bits(sl.chol_inverse(chol))
+        assert _bits(sl.chol_solve4(chol, w)) == _bits(sl._chol_solve_loop(chol, w))
+        assert _bits(sl.chol_inverse4(chol)) == _bits(sl._chol_inverse_loop(chol))
         gram = (np.array(chol) @ np.array(chol).T).tolist()
-        assert _bits(sl.cholesky4(gram)) == _bits(sl.cholesky(gram))
+        assert _bits(sl.cholesky4(gram)) == _bits(sl._cholesky_loop(gram))
     assert factored > 5_000 and unstable > 1_000, (factored, unstable)
 
 
@@ -94,16 +95,16 @@ def _matrices(count: int, seed: int):
 def test_the_written_out_factorisations_give_the_general_loops_numbers_bit_for_bit():
     factored = refused = 0
     for m, diag, w in _matrices(3000, 9):
-        assert sl.fast_cholesky(m) == sl.cholesky(m)
-        chol = sl.cholesky(m, diag)
-        assert sl.fast_cholesky(m, diag) == chol
-        assert sl.fast_phi_factor(diag, m, w) == sl.phi_factor(diag, m, w)
+        assert sl.cholesky(m) == sl._cholesky_loop(m)
+        chol = sl._cholesky_loop(m, diag)
+        assert sl.cholesky(m, diag) == chol
+        assert sl.phi_factor(diag, m, w) == sl._phi_factor_loop(diag, m, w)
         if chol is None:
             refused += 1
             continue
         factored += 1
-        assert sl.fast_chol_solve(chol, w) == sl.chol_solve(chol, w)
-        assert sl.fast_chol_inverse(chol) == sl.chol_inverse(chol)
+        assert sl.chol_solve(chol, w) == sl._chol_solve_loop(chol, w)
+        assert sl.chol_inverse(chol) == sl._chol_inverse_loop(chol)
     assert factored > 1500 and refused > 500, (factored, refused)
 
 
@@ -112,13 +113,14 @@ def test_the_written_out_factorisations_fall_back_to_the_general_ones_at_other_s
     for n in (1, 2, 3, 5, 6):
         a = rng.normal(size=(n, n))
         m, w, d = (a @ a.T + n * np.eye(n)).tolist(), rng.normal(size=n).tolist(), [0.5] * n
-        chol = sl.cholesky(m, d)
-        assert sl.fast_cholesky(m, d) == chol
-        assert sl.fast_chol_solve(chol, w) == sl.chol_solve(chol, w)
-        assert sl.fast_chol_inverse(chol) == sl.chol_inverse(chol)
-        assert sl.fast_phi_factor(d, m, w) == sl.phi_factor(d, m, w)
+        chol = sl._cholesky_loop(m, d)
+        assert sl.cholesky(m, d) == chol
+        assert sl.chol_solve(chol, w) == sl._chol_solve_loop(chol, w)
+        assert sl.chol_inverse(chol) == sl._chol_inverse_loop(chol)
+        assert sl.phi_factor(d, m, w) == sl._phi_factor_loop(d, m, w)
+        assert sl.phi_floats(d, m, w) == sl._phi_floats_loop(d, m, w)
         np.testing.assert_allclose(
-            np.array(sl.fast_chol_inverse(chol)), np.linalg.inv(np.array(m) + 0.5 * np.eye(n))
+            np.array(sl.chol_inverse(chol)), np.linalg.inv(np.array(m) + 0.5 * np.eye(n))
         )
 
 

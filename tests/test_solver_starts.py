@@ -751,7 +751,7 @@ def test_the_reaching_barrier_factors_each_point_once(full, monkeypatch):
 
         return wrapped
 
-    for name, tag in (("fast_cholesky", "chol"), ("fast_phi_factor", "phi")):
+    for name, tag in (("cholesky", "chol"), ("phi_factor", "phi")):
         monkeypatch.setattr(stability_margin, name, counting(getattr(stability_margin, name), tag))
     problems = _margin_problems(full, 20, 37)
     assert len(problems) >= 15, len(problems)
@@ -986,13 +986,9 @@ def test_the_least_change_with_the_written_out_kernels_takes_the_loops_paths(ful
         return out
 
     written_out = run()
-    for name, loop in (
-        ("phi_factor4", sl.phi_factor),
-        ("cholesky4", sl.cholesky),
-        ("chol_solve4", sl.chol_solve),
-        ("chol_inverse4", sl.chol_inverse),
-        ("phi_floats4", sl.phi_floats),
-    ):
+    for name in ("phi_factor", "cholesky", "chol_solve", "chol_inverse", "phi_floats"):
+        loop = getattr(sl, f"_{name}_loop")  # the general loops, at every size
+        monkeypatch.setattr(least_change, f"{name}4", loop)
         monkeypatch.setattr(least_change, name, loop)
     loops = run()
     assert sum(converged for _, _, converged, _ in loops) >= 20

@@ -32,9 +32,9 @@ from exoserve import deadline
 from exoserve.planning import kkt_polish
 from exoserve.planning.small_linalg import (
     box_room,
-    fast_chol_inverse,
-    fast_chol_solve,
-    fast_cholesky,
+    chol_inverse,
+    chol_solve,
+    cholesky,
     floats,
     gauss_solve,
 )
@@ -304,16 +304,16 @@ def solve_bounds(
             if below <= 0.0 or above <= 0.0:  # (the cheap test first)
                 return None
             value -= math.log(below) + math.log(above)
-        chol_m = fast_cholesky(h_margin, x)
+        chol_m = cholesky(h_margin, x)
         if chol_m is None:
             return None
         value -= 2.0 * sum(math.log(chol_m[i][i]) for i in joints)
-        chol_d = fast_cholesky(hl, x)
+        chol_d = cholesky(hl, x)
         if chol_d is None:
             return None
         bounds = []
         for wl, b in zip(wls, b_l, strict=True):
-            y = fast_chol_solve(chol_d, wl)  # (D + H)^-1 w_j
+            y = chol_solve(chol_d, wl)  # (D + H)^-1 w_j
             val = sum(a * v for a, v in zip(wl, y, strict=True)) / b - 1.0  # phi_j / b_j - 1
             if not val < 0.0:
                 return None
@@ -321,8 +321,8 @@ def solve_bounds(
             bounds.append((val, y, b))
         if not full:
             return value, None, None
-        n_inv = fast_chol_inverse(chol_m)  # (D + H - m I)^-1
-        inv = fast_chol_inverse(chol_d)
+        n_inv = chol_inverse(chol_m)  # (D + H - m I)^-1
+        inv = chol_inverse(chol_d)
         grad = [-n_inv[i][i] for i in joints]
         hess = [[n_inv[i][j] ** 2 for j in joints] for i in joints]
         for val, y, b in bounds:

@@ -57,7 +57,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from exoserve.planning.small_linalg import fast_chol_inverse, fast_cholesky, gauss_solve
+from exoserve.planning.small_linalg import chol_inverse, cholesky, gauss_solve
 
 _MAX_STEPS = 8  # Newton steps of one active set (quadratic from a centred start: 2-5 are used)
 # ... given up after this many where the residual is still above this: from a centred start
@@ -260,10 +260,10 @@ def _newton(
     hl, gl, wl, bl, sl = p.h.tolist(), p.g.tolist(), p.w.tolist(), p.b.tolist(), p.s.tolist()
     m = p.margin
     x = x0.tolist()
-    chol = fast_cholesky(hl, x)
+    chol = cholesky(hl, x)
     if chol is None:
         return None
-    inv = fast_chol_inverse(chol)
+    inv = chol_inverse(chol)
     ys = [[sum(r[i] * wj[i] for i in range(n)) for r in inv] for wj in wl]
     cols = [[sl[j] * ys[j][i] ** 2 for i in fl] for j in al]
     if margin_binds:
@@ -280,10 +280,10 @@ def _newton(
     def state(x, mu, u):
         """The scaled KKT residual at (x, mu, u) and what its Jacobian needs; None where
         D + H is not positive definite or the residual not finite."""
-        chol = fast_cholesky(hl, x)
+        chol = cholesky(hl, x)
         if chol is None:
             return None
-        inv = fast_chol_inverse(chol)
+        inv = chol_inverse(chol)
         ys = [[sum(r[i] * wj[i] for i in range(n)) for r in inv] for wj in wl]
         r = [0.0] * size
         u_scale = scale_d * max(max(map(abs, u)), 1e-300) if margin_binds else 1.0

@@ -59,7 +59,7 @@ def solve_small(a: list[list[float]], rhs: list[float]) -> list[float] | None:
     return x
 
 
-def cholesky(m: list[list[float]], diag: list[float] | None = None) -> list[list[float]] | None:
+def _cholesky_loop(m: list[list[float]], diag: list[float] | None = None) -> list[list[float]] | None:
     """Lower Cholesky factor of a small symmetric matrix m (+ diag(``diag``)), lists of floats,
     or None where it is not positive definite."""
     n = len(m)
@@ -83,7 +83,7 @@ def cholesky(m: list[list[float]], diag: list[float] | None = None) -> list[list
     return chol
 
 
-def chol_solve(chol: list[list[float]], rhs: list[float]) -> list[float]:
+def _chol_solve_loop(chol: list[list[float]], rhs: list[float]) -> list[float]:
     """x with L L^T x = rhs."""
     n = len(rhs)
     z = [0.0] * n
@@ -102,7 +102,7 @@ def chol_solve(chol: list[list[float]], rhs: list[float]) -> list[float]:
     return x
 
 
-def chol_inverse(chol: list[list[float]]) -> list[list[float]]:
+def _chol_inverse_loop(chol: list[list[float]]) -> list[list[float]]:
     """(L L^T)^-1 from L: L^-1 by forward substitution, then L^-T L^-1."""
     n = len(chol)
     linv = [[0.0] * n for _ in range(n)]
@@ -125,7 +125,7 @@ def chol_inverse(chol: list[list[float]]) -> list[list[float]]:
     return inv
 
 
-def phi_factor(
+def _phi_factor_loop(
     d: list[float], h: list[list[float]], w: list[float]
 ) -> tuple[float, list[list[float]] | None]:
     """(phi = w^T (D + H)^-1 w [m/N], the Cholesky factor L of D + H) on floats, phi as
@@ -159,15 +159,15 @@ def phi_factor(
     return phi, chol
 
 
-def phi_floats(
+def _phi_floats_loop(
     d: list[float], h: list[list[float]], w: list[float]
 ) -> tuple[float, list[list[float]] | None, list[float]]:
     """(phi [m/N], the Cholesky factor of D + H, y = (D + H)^-1 w) on floats; (+inf, None, [])
     where D + H is not positive definite."""
-    chol = cholesky(h, d)
+    chol = _cholesky_loop(h, d)
     if chol is None:
         return math.inf, None, []
-    y = chol_solve(chol, w)
+    y = _chol_solve_loop(chol, w)
     return sum(a * x for a, x in zip(w, y, strict=True)), chol, y
 
 
@@ -362,30 +362,43 @@ def lowest_eigenvalue(m: list[list[float]]) -> float:
     return q + 2.0 * p * math.cos(math.acos(r) / 3.0 + 2.0 * math.pi / 3.0)
 
 
-# -- the general factorisations, written out where n = 4 --------------------------------------
+# -- the factorisations the solvers call: written out at n = 4, the loops at other sizes -------
 #
-# The solvers call these where a size may be other than 4 (the 4 x 4 functions above perform the
-# general loops' floating-point operations in the same order, so the numbers are the same, bit
-# for bit: tests/test_small_linalg.py checks it).
+# The 4 x 4 kernels above perform the loops' floating-point operations in the same order, so the
+# numbers are the same, bit for bit (tests/test_small_linalg.py checks it against the loops);
+# in CPython they are 3-7 times quicker, the loops' bookkeeping costing more than their
+# arithmetic at this size.
 
 
-def fast_cholesky(m: list[list[float]], diag: list[float] | None = None) -> list[list[float]] | None:
-    """:func:`cholesky`, the same numbers (:func:`cholesky4` at n = 4)."""
-    return cholesky4(m, diag) if len(m) == 4 else cholesky(m, diag)
+def cholesky(m: list[list[float]], diag: list[float] | None = None) -> list[list[float]] | None:
+    """Lower Cholesky factor of a small symmetric matrix m (+ diag(``diag``)), lists of floats,
+    or None where it is not positive definite (:func:`cholesky4` at n = 4)."""
+    return cholesky4(m, diag) if len(m) == 4 else _cholesky_loop(m, diag)
 
 
-def fast_chol_solve(chol: list[list[float]], rhs: list[float]) -> list[float]:
-    """:func:`chol_solve`, the same numbers (:func:`chol_solve4` at n = 4)."""
-    return chol_solve4(chol, rhs) if len(rhs) == 4 else chol_solve(chol, rhs)
+def chol_solve(chol: list[list[float]], rhs: list[float]) -> list[float]:
+    """x with L L^T x = rhs (:func:`chol_solve4` at n = 4)."""
+    return chol_solve4(chol, rhs) if len(rhs) == 4 else _chol_solve_loop(chol, rhs)
 
 
-def fast_chol_inverse(chol: list[list[float]]) -> list[list[float]]:
-    """:func:`chol_inverse`, the same numbers (:func:`chol_inverse4` at n = 4)."""
-    return chol_inverse4(chol) if len(chol) == 4 else chol_inverse(chol)
+def chol_inverse(chol: list[list[float]]) -> list[list[float]]:
+    """(L L^T)^-1 from L: L^-1 by forward substitution, then L^-T L^-1 (:func:`chol_inverse4`
+    at n = 4)."""
+    return chol_inverse4(chol) if len(chol) == 4 else _chol_inverse_loop(chol)
 
 
-def fast_phi_factor(
+def phi_factor(
     d: list[float], h: list[list[float]], w: list[float]
 ) -> tuple[float, list[list[float]] | None]:
-    """:func:`phi_factor`, the same numbers (:func:`phi_factor4` at n = 4)."""
-    return phi_factor4(d, h, w) if len(w) == 4 else phi_factor(d, h, w)
+    """(phi = w^T (D + H)^-1 w [m/N], the Cholesky factor L of D + H) on floats, phi as
+    |L^-1 w|^2 from the forward substitution done alongside the factorisation; (+inf, None)
+    where D + H is not positive definite (:func:`phi_factor4` at n = 4)."""
+    return phi_factor4(d, h, w) if len(w) == 4 else _phi_factor_loop(d, h, w)
+
+
+def phi_floats(
+    d: list[float], h: list[list[float]], w: list[float]
+) -> tuple[float, list[list[float]] | None, list[float]]:
+    """(phi [m/N], the Cholesky factor of D + H, y = (D + H)^-1 w) on floats; (+inf, None, [])
+    where D + H is not positive definite (:func:`phi_floats4` at n = 4)."""
+    return phi_floats4(d, h, w) if len(w) == 4 else _phi_floats_loop(d, h, w)

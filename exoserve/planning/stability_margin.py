@@ -23,11 +23,11 @@ from exoserve.planning import kkt_polish
 from exoserve.planning.least_pressure_coupled import KKT_TOLERANCE, DirectionSolution
 from exoserve.planning.small_linalg import (
     box_room,
-    fast_chol_inverse,
-    fast_chol_solve,
-    fast_cholesky,
-    fast_phi_factor,
+    chol_inverse,
+    chol_solve,
+    cholesky,
     floats,
+    phi_factor,
 )
 from exoserve.stiffness.joint_space import compliance_only, is_stable
 
@@ -337,7 +337,7 @@ def _toward(d_from, d_to, h, w, b: float) -> list[float]:
     t_in, t_out = 0.0, 1.0
     for _ in range(60):
         mid = 0.5 * (t_in + t_out)
-        if fast_phi_factor([u + mid * g for u, g in zip(a, gap, strict=True)], hl, wl)[0] >= b:
+        if phi_factor([u + mid * g for u, g in zip(a, gap, strict=True)], hl, wl)[0] >= b:
             t_in = mid
         else:
             t_out = mid
@@ -378,7 +378,7 @@ def least_pressure_reaching(
     free = [u - v > 1e-12 * max(abs(u), 1.0) for u, v in zip(hil, lol, strict=True)]
     free_j = [i for i in joints if free[i]]
     h_margin = [[hl[i][j] - (margin if i == j else 0.0) for j in joints] for i in joints]
-    phi_soft = fast_phi_factor(floats(soft), hl, wl)[0]
+    phi_soft = phi_factor(floats(soft), hl, wl)[0]
     start = _toward(soft, cheap, h, w, min(b * 1.01, 0.5 * (b + phi_soft)))
     start = [
         min(max(x, v + 1e-6 * (u - v)), u - 1e-6 * (u - v)) if free[i] else v
@@ -400,10 +400,10 @@ def least_pressure_reaching(
             if not (below > 0.0 and above > 0.0):
                 return math.inf, None
             total -= math.log(below) + math.log(above)
-        chol = fast_cholesky(h_margin, d)
+        chol = cholesky(h_margin, d)
         if chol is None:
             return math.inf, None
-        phi, chol_d = fast_phi_factor(d, hl, wl)
+        phi, chol_d = phi_factor(d, hl, wl)
         r = phi / b - 1.0
         if not r > 0.0:
             return math.inf, None
@@ -415,10 +415,10 @@ def least_pressure_reaching(
         :func:`barrier_value` found there (the same numbers as factoring again)."""
         assert factors is not None  # (d is inside the domain)
         chol_m, chol_d = factors
-        y = fast_chol_solve(chol_d, wl)
+        y = chol_solve(chol_d, wl)
         phi = sum(a * x for a, x in zip(wl, y, strict=True))
-        inv = fast_chol_inverse(chol_d)
-        n_inv = fast_chol_inverse(chol_m)  # (D + H - m I)^-1
+        inv = chol_inverse(chol_d)
+        n_inv = chol_inverse(chol_m)  # (D + H - m I)^-1
         br = b * (phi / b - 1.0)  # b r, r = phi / b - 1 > 0
         y2 = [x * x for x in y]
         grad = [y2[i] / br - n_inv[i][i] for i in joints]
@@ -440,7 +440,7 @@ def least_pressure_reaching(
     def keeps_margin(d: list[float]) -> bool:
         """In the box, strictly inside the margin (the answer's own test), phi >= b."""
         inside = all(v <= x <= u for x, v, u in zip(d, lol, hil, strict=True))
-        return inside and fast_cholesky(h_margin, d) is not None and fast_phi_factor(d, hl, wl)[0] >= b
+        return inside and cholesky(h_margin, d) is not None and phi_factor(d, hl, wl)[0] >= b
 
     value0, factors = barrier_value(start)
     if value0 == math.inf:
@@ -467,7 +467,7 @@ def least_pressure_reaching(
                         hess[i][i] = 1.0
                 shift, h_scale = 0.0, math.nan  # (the scale: only where a shift is needed)
                 while True:  # positive definite: shifted as little as it takes
-                    chol = fast_cholesky(hess, [shift] * n)
+                    chol = cholesky(hess, [shift] * n)
                     if chol is not None:
                         break
                     if h_scale != h_scale:
@@ -478,7 +478,7 @@ def least_pressure_reaching(
                 newton_at = (d, b_grad, chol)
             _, b_grad, chol = newton_at
             grad = [t * g_obj[i] + b_grad[i] if free[i] else 0.0 for i in joints]
-            step = [-x for x in fast_chol_solve(chol, grad)]
+            step = [-x for x in chol_solve(chol, grad)]
             decrement = -sum(g * s for g, s in zip(grad, step, strict=True))
             steps += 1
             if decrement <= 1e-14 * max(1.0, abs(current)):
