@@ -29,13 +29,12 @@ from dataclasses import replace
 
 import numpy as np
 
-from exoserve.model.config import ExoConfig, load_config, parse_config
+from exoserve.model.config import ExoConfig, load_config
 from exoserve.simulation.controllers import Render
 from exoserve.simulation.preview import Replayed, following_commands
-from exoserve.simulation.random_scenes import RandomScene, draw_scenes
-from exoserve.simulation.run import Simulator, frame_steps
-from exoserve.simulation.summary import INJECTING, Summary, summarize
-from exoserve.simulation.user import HandCoupling
+from exoserve.simulation.random_scenes import RandomScene, draw_scenes, scene_simulator
+from exoserve.simulation.run import frame_steps
+from exoserve.simulation.summary import Summary, injects_energy, summarize
 
 ROWS = ("base", "ideal", "floor", "floor+rate", "noobs", "ideal+noobs", "floor+rate+noobs", "preview")
 SPEED = 0.3  # m/s, the aim's
@@ -43,23 +42,14 @@ IDEAL = (0.001, 1e5)  # s, kPa/s: near-ideal valves
 LOW = -600.0  # kPa: the lowered floor
 
 
-def simulator(cfg: ExoConfig, scene: RandomScene, tau: float, rate: float) -> Simulator:
-    """The scene's simulator (its user) with valves of ``tau`` [s] and ``rate`` [kPa/s]."""
-    data = cfg.model_dump()
-    data["valves"]["time_constant"], data["valves"]["max_rate"] = tau, rate
-    return Simulator(
-        parse_config(data, "random_budget"), user=HandCoupling(scene.user_stiffness, cfg.user.damping)
-    )
-
-
 def run_row(cfg: ExoConfig, scene: RandomScene, row: str) -> Summary:
     """One scene's summary under ``row`` (module doc)."""
     parts = set(row.split("+"))
     sc = scene.scenarios[0]
     if "preview" in parts:
-        ideal = simulator(cfg, scene, *IDEAL)
+        ideal = scene_simulator(scene, cfg, *IDEAL)
         trace = ideal.run(sc, "render")
-        real = simulator(cfg, scene, scene.valve_time_constant, cfg.valves.max_rate)
+        real = scene_simulator(scene, cfg)
         frames = frame_steps(trace.t.size, real.dt, 1.0 / real.frame_rate)
         v = real.valves
         commands, _ = following_commands(
@@ -70,7 +60,7 @@ def run_row(cfg: ExoConfig, scene: RandomScene, row: str) -> Summary:
     tau, rate = IDEAL if "ideal" in parts else (scene.valve_time_constant, cfg.valves.max_rate)
     if "rate" in parts:
         rate = 1e6
-    sim = simulator(cfg, scene, tau, rate)
+    sim = scene_simulator(scene, cfg, tau, rate)
     if "floor" in parts:
         sim.valves = replace(sim.valves, p_min=LOW)
     ctl = sim.controller("render", sc, passivity_observer="noobs" not in parts)
@@ -100,7 +90,7 @@ def main() -> None:
     for row in rows:
         sums = [run_row(cfg, scene, row) for scene in scenes]
         rms = np.array([s.rms_error_swing_percent for s in sums])
-        injecting = sum(s.injected_energy_j > INJECTING for s in sums)
+        injecting = sum(injects_energy(s) for s in sums)
         out[row] = rms.tolist()
         print(
             f"{row:18s} {np.median(rms):7.2f} {np.percentile(rms, 90):7.2f} {rms.max():7.2f} "

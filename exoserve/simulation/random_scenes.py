@@ -181,6 +181,21 @@ def posture_drift(
     return worst
 
 
+def scene_simulator(
+    scene: RandomScene, config: ExoConfig, time_constant: float | None = None, max_rate: float | None = None
+) -> Simulator:
+    """The simulator of ``scene``: ``config`` with the scene's valves (time constant [s], or
+    ``time_constant``; the parameter file's rate [kPa/s], or ``max_rate``) and its user's
+    stiffness [N/m] (the parameter file's damping)."""
+    data = config.model_dump()
+    data["valves"]["time_constant"] = scene.valve_time_constant if time_constant is None else time_constant
+    if max_rate is not None:
+        data["valves"]["max_rate"] = max_rate
+    return Simulator(
+        parse_config(data, "random scene"), user=HandCoupling(scene.user_stiffness, config.user.damping)
+    )
+
+
 def random_study(
     n: int,
     seed: int,
@@ -199,11 +214,7 @@ def random_study(
     scenes = draw_scenes(n, seed, speeds, cfg, refused)
     total = sum(len(s.scenarios) for s in scenes) * len(controllers)
     for i, scene in enumerate(scenes):
-        data = cfg.model_dump()
-        data["valves"]["time_constant"] = scene.valve_time_constant
-        sim = Simulator(
-            parse_config(data, "random scene"), user=HandCoupling(scene.user_stiffness, cfg.user.damping)
-        )
+        sim = scene_simulator(scene, cfg)
         for sc in scene.scenarios:
             for name in controllers:
                 trace = sim.run(sc, sim.controller(name, sc, passivity_observer=passivity_observer))
