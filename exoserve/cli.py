@@ -208,8 +208,11 @@ class _Bar:
 
     def __call__(self, done: int, total: int) -> None:
         if self._bar is not None:
+            first = self._bar.total != total
             self._bar.total = total
             self._bar.update(done - self._bar.n)
+            if first:  # draw the count at once when the total becomes known: tqdm
+                self._bar.refresh()  # would skip it if the first unit took under 0.1 s
 
     def __enter__(self) -> _Bar:
         return self
