@@ -47,9 +47,12 @@ def test_rate_limited_plans_never_exceed_the_rate_and_say_so(planner, rate):
         needed = np.concatenate([free.pressure_a - first.pressure_a, free.pressure_b - first.pressure_b])
         if np.abs(needed).max() <= step:  # the valves keep up: the plan itself
             assert res.status == free.status and np.array_equal(res.pressure_a, free.pressure_a)
+            assert res.uncapped_status is None  # not capped: nothing before a cap
             continue
         seen += 1
         assert res.status == RATE_LIMITED and "capped at the valves' reach" in res.message
+        # the status before the cap is the unlimited plan's, as a field and in the message
+        assert res.uncapped_status == free.status and f"without the cap: {free.status};" in res.message
         # what it reports is what the pressures give (the forward model)
         q = np.array(joints.check_angles(q1))
         torque = joints.torque(q, res.pressure_a, res.pressure_b)

@@ -516,6 +516,11 @@ class PlanResponse(_Response):
     target_along: list[float] | None = Field(None, description="per target direction [N/m]")
     residual: float | None = Field(None, description="relative compliance error (matrix)")
     infeasible_joints: list[str] = Field(description="joints that cannot hold their torque")
+    uncapped_status: Status | None = Field(
+        None,
+        description="rate_limited answers only: the status the target's plan had before the "
+        "valves' cap (e.g. saturated_high: out of the supply's reach as well); else null",
+    )
 
 
 class RenderAnswer(_Response):

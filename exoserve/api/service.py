@@ -405,6 +405,7 @@ _PLAN_ATTRIBUTES = {
     "achieved_along": "achieved_along",
     "target_along": "target_along",
     "residual": "residual",
+    "uncapped_status": "uncapped_status",
 }
 
 

@@ -426,6 +426,7 @@ def _results(
         "band_force": bt.bands,
         "principal_stiffness": repeat(None),
         "target_principal_stiffness": repeat(None),
+        "uncapped_status": repeat(None),  # a batch is not capped (points with t plan alone)
     }
     # By name, not by position: the columns are keyed by field, zipped in PlanResult's own field
     # order, and one missing or extra raises (a keyword call per plan costs 8 us a point).

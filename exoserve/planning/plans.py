@@ -89,6 +89,9 @@ class PlanResult(NamedTuple):
         min_eigenvalue: smallest eigenvalue of K [N m/rad] (> 0: stable).
         band_force: (3,) the band's pull F = k max(0, l - rest_length) (N - X)/l [N], or None.
         principal_stiffness, target_principal_stiffness: (3,) ascending [N/m], matrix targets.
+        uncapped_status: for a ``rate_limited`` plan, the status the target's plan had before
+            the valves' cap (e.g. ``saturated_high``: out of the supply's reach as well); else
+            None.
     """
 
     status: str
@@ -116,6 +119,7 @@ class PlanResult(NamedTuple):
     band_force: np.ndarray | None = None
     principal_stiffness: np.ndarray | None = None
     target_principal_stiffness: np.ndarray | None = None
+    uncapped_status: str | None = None
 
 
 @dataclass(frozen=True)

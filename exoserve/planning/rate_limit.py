@@ -113,21 +113,11 @@ def reachable(
 _UNCAPPED = "; the plan without the cap: "
 
 
-def uncapped_status(status: str, message: str | None) -> str | None:
-    """The status the target's plan had before a ``rate_limited`` answer capped it at the
-    valves' reach, from the answer's ``status`` and ``message`` (a plan's, or the service's
-    JSON answer's: the message names it, :func:`plan_rate_limited`; e.g. ``saturated_high``
-    where the target is out of the supply's reach as well), else None."""
-    message = message or ""
-    if status != RATE_LIMITED or _UNCAPPED not in message:
-        return None
-    return message.split(_UNCAPPED, 1)[1].split(";", 1)[0]
-
-
-def saturated_before_cap(status: str, message: str | None) -> bool:
-    """Whether a ``rate_limited`` answer (its ``status`` and ``message``) capped a plan that was
-    ``saturated_*`` before the cap: saturated too, where a share of saturated plans is counted."""
-    return (uncapped_status(status, message) or "").startswith("saturated")
+def saturated_before_cap(uncapped_status: str | None) -> bool:
+    """Whether a ``rate_limited`` answer capped a plan that was ``saturated_*`` before the cap
+    (its ``uncapped_status``, :class:`~exoserve.planning.plans.PlanResult`'s or the JSON
+    answer's): saturated too, where a share of saturated plans is counted."""
+    return (uncapped_status or "").startswith("saturated")
 
 
 def unbalanced_torque(res: PlanResult) -> np.ndarray:
@@ -212,4 +202,4 @@ def plan_rate_limited(
     )
     if capped.cartesian_compliance is None:  # said first-hand: the answer's stable is false
         message += "; the reachable pressures do not give a stable equilibrium (stable: false)"
-    return capped._replace(status=RATE_LIMITED, message=message)
+    return capped._replace(status=RATE_LIMITED, message=message, uncapped_status=res.status)

@@ -73,10 +73,10 @@ class Controller(ABC):
         self.capped_saturated = 0
         self.last = self.first
 
-    def _count(self, status: str, message: str | None) -> None:
-        """Count a plan by its status (and its message: a capped plan saturated before the cap)."""
+    def _count(self, status: str, uncapped_status: str | None) -> None:
+        """Count a plan by its status (and a capped plan's status before the cap: saturated)."""
         self.statuses[status] = self.statuses.get(status, 0) + 1
-        if saturated_before_cap(status, message):
+        if saturated_before_cap(uncapped_status):
             self.capped_saturated += 1
 
     def _plan(self, q: np.ndarray, torque_feedforward: np.ndarray | None = None) -> PlanResult:
@@ -91,7 +91,7 @@ class Controller(ABC):
             rate_limit=limit,
             torque_feedforward=torque_feedforward,
         )
-        self._count(res.status, res.message)
+        self._count(res.status, res.uncapped_status)
         self.last = res
         return res
 
@@ -259,11 +259,11 @@ class Render(Controller):
         frame = self.frame_input(q, t, injected, wearer_hand)
         self.frames.append(frame)
         if self.remote is not None:
-            pa, pb, status, message = self.remote.step(frame)
-            self._count(status, message)
+            pa, pb, status, uncapped = self.remote.step(frame)
+            self._count(status, uncapped)
             return pa, pb
         step = self.session.step(self.state, self.target, frame, objective=self.objective)
-        self._count(step.plan.status, step.plan.message)
+        self._count(step.plan.status, step.plan.uncapped_status)
         self.last, self.q_ref, self.last_feedforward = step.plan, step.q_ref, step.feedforward
         return step.command_a, step.command_b
 

@@ -99,7 +99,7 @@ class GuidedSchedule:
         self.t = np.array([p.t for p in plan.points])
         self.statuses = plan.statuses
         # rate_limited points whose plan before the cap was saturated_*: saturated in the summary
-        self.capped_saturated = sum(saturated_before_cap(p.plan.status, p.plan.message) for p in plan.points)
+        self.capped_saturated = sum(saturated_before_cap(p.plan.uncapped_status) for p in plan.points)
 
     def reset(self) -> None:
         """Nothing to reset (the schedule has no state)."""

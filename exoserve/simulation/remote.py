@@ -82,7 +82,8 @@ class StreamSession:
         self._start, self._clock = _floats(start), None
 
     def step(self, frame: Frame) -> tuple[np.ndarray, np.ndarray, str, str | None]:
-        """One frame as one message: (pa, pb) [kPa], the status and its message.
+        """One frame as one message: (pa, pb) [kPa], the status and, for a ``rate_limited``
+        answer, the status before the valves' cap (``uncapped_status``, else None).
 
         Raises:
             SessionRefused: the service answered with an error."""
@@ -122,4 +123,4 @@ class StreamSession:
         if "error" in answer:
             raise SessionRefused(f"{answer.get('status_code')}: {answer['error'].get('detail')}")
         pa, pb = np.array(answer["pressure_a"], float), np.array(answer["pressure_b"], float)
-        return pa, pb, answer["status"], answer.get("message")
+        return pa, pb, answer["status"], answer.get("uncapped_status")

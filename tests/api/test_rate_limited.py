@@ -61,6 +61,8 @@ def test_a_stream_with_t_keeps_within_the_valves_reach(server):
         assert capped["status"] == "rate_limited", capped
         assert change(soft_again, capped) <= MAX_RATE * DT + TOL
         assert "valves" in capped["message"] and "unbalanced" in capped["message"]
+        # the status the target's plan had before the cap: the unlimited answer's, for the client
+        assert capped["uncapped_status"] == free["status"] and soft_again["uncapped_status"] is None
         # what it achieves is what its pressures give: between the soft and the stiff targets
         assert 40.0 < capped["achieved_stiffness"] < 300.0
         unbalanced = np.subtract(capped["torque_command"], capped["joint_torque"])

@@ -353,6 +353,9 @@ namespace Exoserve
         [JsonProperty("direction")] public double[] Direction;
         [JsonProperty("residual")] public double? Residual;
         [JsonProperty("infeasible_joints")] public List<string> InfeasibleJoints;
+        // RateLimited answers only: the status the target's plan had before the valves' cap
+        // (SaturatedHigh: out of the supply's reach as well); null otherwise
+        [JsonProperty("uncapped_status")] public PlanStatus? UncappedStatus;
     }
 
     [Preserve]

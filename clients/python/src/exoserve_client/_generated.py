@@ -353,6 +353,24 @@ class PlanResponse(Answer):
     """
     gravity + J^T (hand_force + band_force) [N m]
     """
+    uncapped_status: Annotated[
+        Literal[
+            "ok",
+            "saturated_low",
+            "saturated_high",
+            "infeasible",
+            "approximate",
+            "unstable",
+            "timed_out",
+            "rate_limited",
+        ]
+        | str
+        | None,
+        Field(title="Uncapped Status"),
+    ] = None
+    """
+    rate_limited answers only: the status the target's plan had before the valves' cap (e.g. saturated_high: out of the supply's reach as well); else null
+    """
 
 
 class RenderAnswer(Answer):
@@ -594,6 +612,24 @@ class StreamAnswer(Answer):
     torque_command: Annotated[list[float], Field(title="Torque Command")]
     """
     gravity + J^T (hand_force + band_force) [N m]
+    """
+    uncapped_status: Annotated[
+        Literal[
+            "ok",
+            "saturated_low",
+            "saturated_high",
+            "infeasible",
+            "approximate",
+            "unstable",
+            "timed_out",
+            "rate_limited",
+        ]
+        | str
+        | None,
+        Field(title="Uncapped Status"),
+    ] = None
+    """
+    rate_limited answers only: the status the target's plan had before the valves' cap (e.g. saturated_high: out of the supply's reach as well); else null
     """
 
 

@@ -291,6 +291,10 @@ public static class Harness
             Check("timed_out reads TimedOut", timedOut.Status == PlanStatus.TimedOut && timedOut.PressureA.Length == 4);
             var rateLimited = JsonConvert.DeserializeObject<PlanResponse>("{\"status\": \"rate_limited\"}");
             Check("rate_limited reads RateLimited", rateLimited.Status == PlanStatus.RateLimited);
+            var capped = JsonConvert.DeserializeObject<PlanResponse>(
+                "{\"status\": \"rate_limited\", \"uncapped_status\": \"saturated_high\"}");
+            Check("uncapped_status reads SaturatedHigh", capped.UncappedStatus == PlanStatus.SaturatedHigh
+                && rateLimited.UncappedStatus == null);
             var model2 = client.ModelAsync().Result;
             bool known = model2.Statuses.Keys.All(k => ContractEnumConverter.FromWire(typeof(PlanStatus), k) is PlanStatus
                                                    && (PlanStatus)ContractEnumConverter.FromWire(typeof(PlanStatus), k) != PlanStatus.Unknown);
