@@ -17,6 +17,7 @@ from scipy.linalg.lapack import dpotri as _potri
 
 from exoserve import deadline
 from exoserve.deadline import TimedOut
+from exoserve.errors import SingularConfiguration
 from exoserve.planning.context import PlanContext
 from exoserve.planning.objectives import PlanObjective, in_scaled_compliances
 from exoserve.planning.plans import MATRIX_TOLERANCE
@@ -24,6 +25,7 @@ from exoserve.planning.problem import UNSTABLE, Point, Solution
 from exoserve.planning.qp import Objective, SolverError
 from exoserve.planning.small_linalg import solve_small
 from exoserve.planning.targets import MatrixTarget
+from exoserve.stiffness.compliance import SINGULAR_COMPLIANCE, SINGULAR_RATIO
 from exoserve.stiffness.joint_space import is_stable
 
 _TRIU = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
@@ -49,12 +51,60 @@ class MatrixTask:
 
     @staticmethod
     def solve(ctx: PlanContext, p: Point, target: MatrixTarget, objective: PlanObjective) -> Solution:
+        refuse_singular(p)
         sol = solve_joints(ctx, p, target, in_scaled_compliances(p, objective))
         if p.model == "joints":
             return sol
         full = solve_full(ctx, p, target, 1.0 / np.array(sol.s))
         full.iterations += sol.iterations
         return full
+
+
+_KQ_SLACK = 1e-6  # [-] relative widening of the joint stiffness box in refuse_singular
+
+
+def refuse_singular(p: Point) -> None:
+    r"""Refuse, before any solve, a pose where every plan's Cartesian compliance would be refused
+    as singular by :func:`~exoserve.stiffness.compliance.cartesian_stiffness` after the plan
+    (its test: det(Bc) <= :data:`~exoserve.stiffness.compliance.SINGULAR_RATIO` tr(Bc)^3): the
+    same error and message, without the plan (at q3 = q4 = 0 the Jacobian J [m/rad] has rank 2
+    and the plan ran all of Gauss-Newton's steps first, 42 ms, matrix:14378).
+
+    The proof, for every joint stiffness Kq [N m/rad] a plan can answer (the joints' boxes
+    [Kq_lo, Kq_hi] of the prepared point, widened by a relative 1e-6 for the solvers' tolerances
+    and the forward model's rounding; a joint that cannot hold its torque has its one stiffness)
+    and M = H + diag(Kq): with lambda_1 >= lambda_2 >= lambda_3 the eigenvalues of
+    Bc = J M^-1 J^T, det(Bc) <= (tr/2)^2 lambda_3; lambda_3 <= u^T Bc u <= |J^T u|^2 / lambda_min(M)
+    for the unit u of J's least singular value, and tr >= sigma_1^2 / lambda_max(M). So
+    det/tr^3 <= |J^T u|^2 lambda_max(M) / (4 sigma_1^2 lambda_min(M)), with lambda_min(M) >=
+    lambda_min(H + diag(Kq_lo)) and lambda_max(M) <= lambda_max(H + diag(Kq_hi)) (Weyl). Where that
+    bound is below a tenth of the ratio (and every such M is positive definite, well conditioned
+    enough, < 1e8, for the Cholesky factor that computes Bc: so no plan is ``unstable``), the
+    rounding of Bc's and det's computation (a few 1e-16 of tr^3) cannot lift any plan's det
+    above the test: every plan would be refused. Elsewhere nothing is decided here. (A plan a
+    deadline would have cut is refused too: the test runs before the solve.)
+
+    Raises:
+        SingularConfiguration: every plan's Bc is singular at this pose."""
+    jac = p.jacobian
+    gram = (jac @ jac.T).tolist()
+    (a, b, c), (_, d, e), (_, _, f) = gram
+    trace = a + d + f
+    det = a * (d * f - e * e) - b * (b * f - c * e) + c * (b * e - c * d)
+    # det(J J^T) / tr^3 <= sigma_3^2 / sigma_1^2 <= 4 x the bound below: above this no proof
+    if not trace > 0.0 or det > 1e-12 * trace * trace * trace:
+        return
+    u_mat, sv, _ = np.linalg.svd(jac)
+    rho = float(np.linalg.norm(jac.T @ u_mat[:, 2])) + 1e-15 * float(sv[0])  # |J^T u|, rounding
+    # every plan's joint stiffness, widened for the solvers' tolerances and the forward model's
+    # rounding (a clamped joint's box is its one stiffness)
+    lo, hi = p.d_lo * (1.0 - _KQ_SLACK), p.d_hi * (1.0 + _KQ_SLACK)
+    m_hi = float(np.linalg.eigvalsh(p.coupling + np.diag(hi))[-1])
+    m_lo = float(np.linalg.eigvalsh(p.coupling + np.diag(lo))[0]) - 1e-12 * abs(m_hi)
+    if not (m_lo > 0.0 and m_hi <= 1e8 * m_lo):
+        return
+    if rho * rho * m_hi / (4.0 * float(sv[0]) ** 2 * m_lo) <= 0.1 * SINGULAR_RATIO:
+        raise SingularConfiguration(SINGULAR_COMPLIANCE)
 
 
 def solve_joints(ctx: PlanContext, p: Point, target: MatrixTarget, obj: Objective) -> Solution:

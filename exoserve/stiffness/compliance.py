@@ -17,7 +17,9 @@ from exoserve.errors import InvalidTarget, SingularConfiguration
 
 # Below this ratio of smallest to largest compliance eigenvalue, Kc = Bc^-1 is not reported.
 SINGULAR_RATIO = 1e-12
-_SINGULAR = (
+# The refusal's message where Bc is singular (also raised before planning, where every plan's
+# Bc would be: exoserve.planning.matrix).
+SINGULAR_COMPLIANCE = (
     "the Cartesian compliance is singular at this configuration (e.g. the stretched arm, "
     "q3 = 0): the hand cannot be moved along one axis, so its stiffness there is unbounded; "
     "move the elbow away from 0 rad"
@@ -63,7 +65,7 @@ def ellipsoid_from_compliance(compliance: np.ndarray) -> Ellipsoid:
         bad = bool(np.any(flags))
         where = f" (point {int(np.flatnonzero(flags)[0])})" if bad else ""
     if bad:
-        raise SingularConfiguration(_SINGULAR + where)
+        raise SingularConfiguration(SINGULAR_COMPLIANCE + where)
     stiffness = 1.0 / lam[..., ::-1]  # ascending stiffness
     axes = np.swapaxes(vec[..., ::-1], -1, -2).copy()
     # A right-handed basis (det +1), so that the rows make a proper rotation (a client builds
@@ -96,14 +98,14 @@ def cartesian_stiffness(compliance: np.ndarray) -> np.ndarray:
         trace = np.trace(compliance, axis1=1, axis2=2)
         bad = ~(trace > 0.0) | (det <= SINGULAR_RATIO * trace**3)
         if np.any(bad):
-            raise SingularConfiguration(_SINGULAR + f" (point {int(np.flatnonzero(bad)[0])})")
+            raise SingularConfiguration(SINGULAR_COMPLIANCE + f" (point {int(np.flatnonzero(bad)[0])})")
         inv = np.linalg.inv(compliance)
         return 0.5 * (inv + np.swapaxes(inv, 1, 2))
     (a, b, c), (_, d, e), (_, _, f) = compliance.tolist()
     det = a * (d * f - e * e) - b * (b * f - c * e) + c * (b * e - c * d)
     trace = a + d + f
     if not trace > 0.0 or det <= SINGULAR_RATIO * trace * trace * trace:
-        raise SingularConfiguration(_SINGULAR)
+        raise SingularConfiguration(SINGULAR_COMPLIANCE)
     # Adjugate over determinant, using the symmetry of Bc.
     return (
         np.array(
