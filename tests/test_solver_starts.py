@@ -18,7 +18,7 @@ import pytest
 from exoserve.deadline import Deadline, TimedOut, within
 from exoserve.planning import least_change, least_pressure_coupled
 from exoserve.planning.direction import AlongProblem, solve_smooth
-from exoserve.planning.matrix import box_qp
+from exoserve.planning.matrix import _primal_active_set, box_qp
 from exoserve.planning.objectives import LeastChange, smooth_terms
 from exoserve.planning.planner import Planner
 from exoserve.planning.plans import Previous
@@ -124,6 +124,90 @@ def test_box_qp_from_any_face_settles_on_the_same_answer():
                 assert warm[i] == (hi[i] if role == 1 else lo[i])
             else:
                 assert lo[i] <= warm[i] <= hi[i]
+
+
+def _every_face_minimum(hess, g, lo, hi):
+    """The box QP's minimiser by brute force: each of the 3^n faces' stationary point, the
+    least one inside the box (the oracle, written out apart from box_qp's own enumeration)."""
+    n = g.size
+    best, best_x = np.inf, None
+    for roles in itertools.product((-1, 0, 1), repeat=n):
+        free = [i for i in range(n) if roles[i] == 0]
+        x = np.where(np.array(roles) == 1, hi, lo).astype(float)
+        if free:
+            fixed = [i for i in range(n) if roles[i] != 0]
+            rhs = -g[free] - hess[np.ix_(free, fixed)] @ x[fixed]
+            try:
+                x[free] = np.linalg.solve(hess[np.ix_(free, free)], rhs)
+            except np.linalg.LinAlgError:
+                continue
+        tol = 1e-12 * (hi - lo)
+        if np.all(x >= lo - tol) and np.all(x <= hi + tol):
+            value = 0.5 * x @ hess @ x + g @ x
+            if value < best:
+                best, best_x = value, np.clip(x, lo, hi)
+    return best_x
+
+
+# One Gauss-Newton step of bench body matrix:50010 (its 11th): from the face all at hi, the
+# quick active set cycles (a multiplier at rounding level beside bounds at 0), as at all 60 steps.
+_STEP_50010 = (
+    [
+        [5086.735895447002, 7312.886882235656, 4845.203184269131, 1711.0723130541305],
+        [7312.886882235656, 10572.403865531362, 6924.119097513165, 2478.2037598825964],
+        [4845.203184269131, 6924.119097513165, 4644.496299616125, 1616.9734751224212],
+        [1711.0723130541305, 2478.2037598825964, 1616.9734751224212, 581.2459151097922],
+    ],
+    [-0.31235623541062035, -0.846246470626805, -0.2230841052232046, -0.24170437810585366],
+    [-0.10463087855961084, -0.010233837737514843, -0.08211901021327714, -0.049105302213207136],
+    [0.1785609942325312, 0.0, 0.185027027933732, 0.0],
+)
+
+
+def _ill_conditioned_box_qp(rng):
+    """Box QPs like the full model's matrix steps: columns scaled over six decades, half the
+    upper bounds at 0 (joints at their softest), the gradient over four decades."""
+    a = rng.normal(size=(6, 4)) * 10 ** rng.uniform(-3, 3, 4)
+    lo, hi = -(10 ** rng.uniform(-3, 0, 4)), 10 ** rng.uniform(-3, 0, 4)
+    hi[rng.random(4) < 0.5] = 0.0
+    return a.T @ a, a.T @ rng.normal(size=6) * 10 ** rng.uniform(-2, 2), lo, hi
+
+
+def _settle(hess, g, lo, hi):
+    """box_qp's primal active set alone, on its ridged Hessian (None where it did not end)."""
+    ridge = 1e-13 * float(np.max(np.diag(hess)))
+    hl = (hess + ridge * np.eye(g.size)).tolist()
+    settled = _primal_active_set(hl, g.tolist(), lo.tolist(), hi.tolist(), 1e-12 * float(np.max(np.abs(g))))
+    return None if settled is None else np.clip(np.array(settled[0]), lo, hi)
+
+
+def _check_least(hess, g, lo, hi, x):
+    ridge = 1e-13 * float(np.max(np.diag(hess)))
+    want = _every_face_minimum(hess + ridge * np.eye(g.size), g, lo, hi)
+    f_want = 0.5 * want @ hess @ want + g @ want
+    scale = max(abs(f_want), float(np.max(np.abs(g))) * float(np.max(hi - lo)), 1e-300)
+    assert np.all(x >= lo) and np.all(x <= hi)
+    assert 0.5 * x @ hess @ x + g @ x <= f_want + 1e-9 * scale
+
+
+def test_box_qp_where_its_quick_active_set_cycles_is_the_least_face_minimum():
+    """Where the quick active set cycles, the primal active set (feasible steps, one bound at a
+    time) settles the step: the least of every face's stationary point (brute force), for the
+    recorded matrix:50010 step and for random ill-conditioned steps from the faces Gauss-Newton
+    starts them on (all at hi, all at lo, any)."""
+    hess, g, lo, hi = (np.array(v) for v in _STEP_50010)
+    settled = _settle(hess, g, lo, hi)
+    assert settled is not None
+    _check_least(hess, g, lo, hi, settled)
+    _check_least(hess, g, lo, hi, box_qp(hess, g, lo, hi, [1, 1, 1, 1]))
+    rng = np.random.default_rng(50010)
+    for _ in range(300):
+        hess, g, lo, hi = _ill_conditioned_box_qp(rng)
+        for face in ([1] * 4, [-1] * 4, rng.integers(-1, 2, 4).tolist()):
+            _check_least(hess, g, lo, hi, box_qp(hess, g, lo, hi, face))
+        settled = _settle(hess, g, lo, hi)
+        assert settled is not None
+        _check_least(hess, g, lo, hi, settled)
 
 
 def test_stiffness_bounds_together_equal_one_at_a_time():

@@ -402,6 +402,12 @@ def box_qp(
             if face is not None:
                 face[:] = held
             return np.minimum(np.maximum(np.array(x), lo), hi)
+    settled = _primal_active_set(hl, gl, lol, hil, g_tol)
+    if settled is not None:
+        x, held = settled
+        if face is not None:
+            face[:] = held
+        return np.minimum(np.maximum(np.array(x), lo), hi)
     ridge = 1e-13 * max(float(np.max(np.abs(np.diag(hess)))), 1e-300)
     h = hess + ridge * np.eye(n)
     roles, free_rows = _faces(n)
@@ -417,6 +423,62 @@ def box_qp(
     xs = np.minimum(np.maximum(xs[inside], lo), hi)
     value = 0.5 * np.einsum("ki,ij,kj->k", xs, hess, xs) + xs @ g
     return xs[int(np.argmin(value))]
+
+
+def _primal_active_set(
+    hl: list[list[float]], gl: list[float], lo: list[float], hi: list[float], g_tol: float
+) -> tuple[list[float], list[int]] | None:
+    """:func:`box_qp`'s second try, where its quick active set cycles (a held joint's multiplier
+    at rounding level, matrix:50010 at every one of its 60 steps): the primal active-set method
+    with feasible iterates (each step to the face's minimiser or to the first bound it meets,
+    which is then held; at a face's minimiser the one held joint whose multiplier is most wrong
+    is freed), which ends for a positive definite ``hl`` (the ridged Hessian). Plain floats;
+    returns (x, roles) or None where a face's system is singular or it has not ended in
+    :data:`_ACTIVE_SET_STEPS` steps (the enumeration of every face decides then)."""
+    n = len(gl)
+    x = [min(max(0.0, a), b) for a, b in zip(lo, hi, strict=True)]  # (0 is in Gauss-Newton's box)
+    held = [-1 if x[i] <= lo[i] else 1 if x[i] >= hi[i] else 0 for i in range(n)]
+    for _ in range(_ACTIVE_SET_STEPS):
+        free = [i for i in range(n) if held[i] == 0]
+        target = x[:]
+        if free:
+            fixed = [j for j in range(n) if held[j] != 0]
+            rhs = [-gl[i] - sum(hl[i][j] * x[j] for j in fixed) for i in free]
+            sol = solve_small([[hl[i][j] for j in free] for i in free], rhs)
+            if sol is None:
+                return None
+            for k, i in enumerate(free):
+                target[i] = sol[k]
+        alpha, block = 1.0, -1
+        for i in free:  # the ratio test: the first bound the step to the minimiser meets
+            step = target[i] - x[i]
+            if step > 0.0 and x[i] + step > hi[i]:
+                a = (hi[i] - x[i]) / step
+            elif step < 0.0 and x[i] + step < lo[i]:
+                a = (lo[i] - x[i]) / step
+            else:
+                continue
+            if a < alpha:
+                alpha, block = a, i
+        if block >= 0:
+            x = [xi + alpha * (ti - xi) for xi, ti in zip(x, target, strict=True)]
+            x[block] = hi[block] if target[block] > x[block] else lo[block]
+            held[block] = 1 if x[block] >= hi[block] else -1
+            continue
+        x = target
+        worst, which = g_tol, -1
+        for i in range(n):  # at lo the multiplier is the gradient (>= 0), at hi its negative
+            if held[i] != 0:
+                wrong = (sum(hl[i][j] * x[j] for j in range(n)) + gl[i]) * held[i]
+                if wrong > worst:
+                    worst, which = wrong, i
+        if which < 0:
+            return x, held
+        held[which] = 0
+    return None
+
+
+_ACTIVE_SET_STEPS = 30
 
 
 def _approximate(residual: float, d, lo, hi) -> tuple[str, str]:
