@@ -1,9 +1,10 @@
 """The matrix target's early refusal at a rank-deficient Jacobian (issue 28, the CPU tail).
 
 At q3 = q4 = 0 the Jacobian has rank 2, so every plan's Cartesian compliance Bc = J M^-1 J^T is
-singular and the plan was refused (``SingularConfiguration``) only after its solve, 42 ms of
-Gauss-Newton (bench body matrix:14378). :func:`~exoserve.planning.matrix.refuse_singular`
-refuses it before the solve, with a proof over every stiffness the pressures can give:
+singular and the plan was refused (``SingularConfiguration``) only after its solve, 43 ms of
+the joints model's SQP at its caps (bench body matrix:14378).
+:func:`~exoserve.planning.matrix.refuse_singular` refuses it before the solve, with a proof over
+every stiffness a plan can answer:
 
 * the same error and message as the refusal after the plan (the solve and
   :func:`~exoserve.planning.forward.finish` run here without the early test);

@@ -68,7 +68,8 @@ def refuse_singular(p: Point) -> None:
     as singular by :func:`~exoserve.stiffness.compliance.cartesian_stiffness` after the plan
     (its test: det(Bc) <= :data:`~exoserve.stiffness.compliance.SINGULAR_RATIO` tr(Bc)^3): the
     same error and message, without the plan (at q3 = q4 = 0 the Jacobian J [m/rad] has rank 2
-    and the plan ran all of Gauss-Newton's steps first, 42 ms, matrix:14378).
+    and the joints model's SQP on its two free directions ran into its caps first, 43 ms,
+    matrix:14378).
 
     The proof, for every joint stiffness Kq [N m/rad] a plan can answer (the joints' boxes
     [Kq_lo, Kq_hi] of the prepared point, widened by a relative 1e-6 for the solvers' tolerances
