@@ -250,6 +250,35 @@ def test_the_observer_s_damping_torque_is_minus_damping_times_the_measured_veloc
         renderer.step(renderer.open(target, sc.start), target, bad)
 
 
+def test_the_session_plans_at_the_converged_reference_posture(sim):
+    """The reference posture a frame plans at is the posture closest to the preferred one for
+    the frame's hand position (an IK of 200 steps from the start, to a 1e-12 rad step): within
+    1e-4 rad, where two steps from the last frame's (the count before) miss it by over 0.25 deg."""
+    from exoserve.planning.posture import ReferencePosture
+    from exoserve.planning.render import Frame, Renderer
+
+    sc = scenarios(load_scene_file(), sim.arm, sim.config, sim.user.stiffness, [0.3])[0]
+    target = sc.band.target()
+    q = sc.start + np.radians([0.0, 15.0, 15.0, 0.0])  # the hand 15 deg of two joints away
+    converged, residual = ReferencePosture(sim.arm, sc.start, iterations=200).solve(
+        sim.arm.chain.position(q), sc.start, step_tolerance=1e-12
+    )
+    assert residual < 1e-6
+    miss = {}
+    for iterations in (2, sim.config.controller.posture_iterations):
+        renderer = Renderer(
+            sim.planner,
+            1.0 / 90.0,
+            sim.valves,
+            posture_iterations=iterations,
+            posture_tolerance=sim.config.controller.posture_tolerance,
+        )
+        step = renderer.step(renderer.open(target, sc.start), target, Frame(0.0, q))
+        miss[iterations] = float(np.abs(step.q_ref - converged).max())
+    assert miss[sim.config.controller.posture_iterations] < 1e-4, miss
+    assert miss[2] > np.radians(0.25), miss
+
+
 def test_render_meets_the_aims_on_the_near_rest_scene_with_its_observer(sim):
     """docs/simulation.md's aims (assumed valves, % of the swing): 0.3 m/s at most 4 % RMS and
     10 % worst, 1 m/s at most 8 % RMS, and no energy put into the user at either speed."""

@@ -99,6 +99,29 @@ def test_the_look_ahead_keeps_a_random_scene_passive_that_the_blind_observer_doe
     assert energy[render.OBSERVER_LOOKAHEAD] <= INJECTING
 
 
+def test_the_redundant_joint_follows_the_converged_reference_on_a_fast_turning_line():
+    """Seed 11's 5th scene (a stretch cut at the reach, 7.7 rad/m): for 1.5 cm of hand motion
+    the posture closest to the start's moves 10 deg along the redundant motion. Two IK steps a
+    frame left the session's reference up to 7.6 deg behind it, and the arm, following that
+    reference, ended 10.9 deg from the converged one (``posture_drift``, the random table's
+    drift, an 8-step IK of its own). Iterated to a step of 1e-4 rad, the drift is within the
+    10 deg aim."""
+    from exoserve.simulation.random_scenes import posture_drift, scene_simulator
+
+    cfg = load_config()
+    scene = draw_scenes(5, 11, [0.3], cfg)[4]
+    sc = scene.scenarios[0]
+    drift = {}
+    for iterations in (2, cfg.controller.posture_iterations):
+        data = cfg.model_dump()
+        data["controller"]["posture_iterations"] = iterations
+        sim = scene_simulator(scene, parse_config(data, "scene"))
+        trace = sim.run(sc, sim.controller("render", sc))
+        drift[iterations] = posture_drift(sim, trace.q, trace.x, sc.start, every=10)
+    assert drift[2] > 10.0, drift
+    assert drift[cfg.controller.posture_iterations] < 8.0, drift
+
+
 def _turn(t: np.ndarray, velocity: np.ndarray) -> float:
     """The first time [s] at which the velocity along the stretch [m/s] is no longer positive
     after it was (the turn back)."""

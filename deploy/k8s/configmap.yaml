@@ -94,6 +94,9 @@ data:
     reach_slack = 0.5              # kPa, ASSUMED: render keeps a plan that misses the lead's reach (what a command
                                    # in the supply range makes a frame's mean pressure) by less than this, and the
                                    # lead misses it by as much; further, the plan is made again within the reach
+    posture_iterations = 8         # 1, ASSUMED: render's reference posture takes at most this many Gauss-Newton
+                                   # steps a frame (2 were too few where it moves fast along the redundant motion)
+    posture_tolerance = 1e-4       # rad, ASSUMED: ... and stops once a step moves no joint by more than this
 
     # One entry per joint, in the order J1 ... J4 (the same for both arms; the left arm mirrors the right).
     [[joints]]

@@ -612,6 +612,8 @@ class Service:
                 sensor_delay=cfg.controller.sensor_delay,
                 dynamics=dynamics,
                 reach_slack=cfg.controller.reach_slack,
+                posture_iterations=cfg.controller.posture_iterations,
+                posture_tolerance=cfg.controller.posture_tolerance,
             )
             self.renderers[key] = found
             while len(self.renderers) > 2 * (self.settings.max_wearer_models + 1):

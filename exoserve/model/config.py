@@ -143,6 +143,10 @@ class ControllerConfig(_Strict):
     # the rendering session keeps a plan that misses the lead's reach by less than this [kPa]
     # (the lead then misses it by as much); further, it plans again within the reach
     reach_slack: float = Field(0.5, ge=0, le=100.0, allow_inf_nan=False)
+    # render's reference posture: at most this many Gauss-Newton steps a frame [1], fewer once a
+    # step moves no joint by more than posture_tolerance [rad]
+    posture_iterations: int = Field(8, ge=1, le=100, strict=True)
+    posture_tolerance: float = Field(1e-4, gt=0, le=0.1, allow_inf_nan=False)
 
 
 class JointConfig(_Strict):

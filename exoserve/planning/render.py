@@ -22,7 +22,12 @@ commanded pressures [kPa]:
    hand velocity of the velocity estimate (the frame's q', else the difference of the last two
    frames' q over their t) stands in, and without an intent there is no acceleration;
 4. the reference posture of that hand position (:mod:`exoserve.planning.posture`: IK toward
-   the session's preferred posture, so the redundant joint does not drift);
+   the session's preferred posture, so the redundant joint does not drift), iterated from the
+   last frame's until a step moves no joint by more than ``posture_tolerance`` [rad] (at most
+   ``posture_iterations`` steps). Two steps a frame, the earlier fixed count, left it lagging
+   where the closest posture to the preferred one moves fast along the redundant motion for
+   little hand motion: on a random scene (seed 11, the 5th) by up to 7.6 deg of J4, and the arm
+   followed the lagging reference (10.9 deg from the converged one);
 5. the plan there (:class:`~exoserve.planning.planner.Planner`) with alpha times the arm's
    inverse dynamics of the intended motion in the torque command (M q'' + C q' + D q',
    :mod:`exoserve.stiffness.inverse_dynamics`; never the measured acceleration; without an
@@ -288,6 +293,9 @@ class Renderer:
             the lead reached any plan.
         reach_slack: how far [kPa] a plan may miss that reach and be kept as it is (the lead
             then misses it by as much); further, it is planned again within the reach.
+        posture_iterations: the most Gauss-Newton steps [1] of a frame's reference posture
+            (warm-started from the last frame's), fewer once a step moves no joint by more than
+            ``posture_tolerance`` [rad] (module doc, step 4).
     """
 
     def __init__(
@@ -301,12 +309,15 @@ class Renderer:
         rate_limit: float | None = None,
         within_reach: bool = True,
         reach_slack: float = 0.0,
+        posture_iterations: int = 8,
+        posture_tolerance: float = 1e-4,
     ) -> None:
         self.planner, self.frame, self.valves = planner, float(frame), valves
         self.within_reach, self.reach_slack = within_reach, float(reach_slack)
         self.sensor_delay, self.dynamics, self.observe = float(sensor_delay), dynamics, observe
         self.rate_limit = rate_limit
-        self.posture = ReferencePosture(planner.arm, np.zeros(planner.h))
+        self.posture = ReferencePosture(planner.arm, np.zeros(planner.h), iterations=int(posture_iterations))
+        self.posture_tolerance = float(posture_tolerance)
         # The arm's reach [m]: the lengths of its chain, shoulder to hand (any posture's).
         joints = planner.arm.chain.joint_positions(np.zeros(planner.h))
         self.reach = float(np.sum(np.linalg.norm(np.diff(joints, axis=0), axis=1)))
@@ -374,7 +385,9 @@ class Renderer:
             if dyn is None:  # no arm dynamics, no damping torque: the share is the observer's only means
                 damping = 0.0
         self._valves_until(state, t)  # the valves since the last frame
-        state.q_ref = self.posture.reference(x_l, state.q_ref, state.preferred)
+        state.q_ref = self.posture.reference(
+            x_l, state.q_ref, state.preferred, step_tolerance=self.posture_tolerance
+        )
         ff = None
         if dyn is not None and feed:
             # NumPy's overflow warnings silenced only where the motion is large enough to overflow

@@ -178,6 +178,8 @@ class Render(Controller):
     observe: bool = True  # the passivity observer scales the feedforward and the lead
     within_reach: bool = True  # each plan within the frame means the lead can make (Renderer's)
     reach_slack = 0.0  # kPa: a plan missing that reach by less is kept (Renderer's)
+    posture_iterations = 8  # the reference posture's most Gauss-Newton steps a frame (Renderer's)
+    posture_tolerance = 1e-4  # rad: ... fewer once a step moves no joint by more (Renderer's)
     remote: RemoteSession | None = None  # the session run by a live service instead
 
     def configure(
@@ -210,6 +212,8 @@ class Render(Controller):
             rate_limit=rate,
             within_reach=self.within_reach,
             reach_slack=self.reach_slack,
+            posture_iterations=self.posture_iterations,
+            posture_tolerance=self.posture_tolerance,
         )
 
     def reset(self) -> None:

@@ -176,6 +176,7 @@ class Simulator:
             )
             ctl.observe = passivity_observer
             ctl.reach_slack = cc.reach_slack
+            ctl.posture_iterations, ctl.posture_tolerance = cc.posture_iterations, cc.posture_tolerance
         return ctl
 
     def run(
