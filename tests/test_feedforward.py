@@ -64,6 +64,41 @@ def test_the_joint_motion_moves_the_hand_as_intended(sim):
         assert np.allclose((x(h) - 2 * x(0.0) + x(-h)) / (h * h), xdd, rtol=1e-3, atol=1e-3)
 
 
+def test_a_redundant_motion_of_its_own_moves_the_joints_but_not_the_hand(sim):
+    """With a joint velocity and acceleration of the redundant joint's own (any joint vectors:
+    their null-space share is taken), the hand still moves as intended (central differences of
+    the hand along q(t) = q + v t + a t^2 / 2), and the joints move by that share as well: v and
+    a less the least-norm motion are (I - J^+ J) of what was given (J by finite differences)."""
+    inv = InverseDynamics(sim.arm.chain, 0.0)
+    chain = sim.arm.chain
+    rng = np.random.default_rng(9)
+    tried = 0
+    while tried < 5:
+        q = _q_inside(rng, sim)
+        h = 1e-4
+        jac = np.stack(
+            [(chain.position(q + h * e) - chain.position(q - h * e)) / (2 * h) for e in np.eye(4)], axis=1
+        )
+        if np.linalg.svd(jac, compute_uv=False)[-1] < 0.03:  # near-singular: the damped J^+ leaks
+            continue
+        tried += 1
+        xd, xdd = rng.normal(0, 0.5, 3), rng.normal(0, 5, 3)
+        nv, na = rng.normal(0, 2, 4), rng.normal(0, 30, 4)
+        v0, a0 = inv.joint_motion_for_hand(q, xd, xdd)
+        v, a = inv.joint_motion_for_hand(q, xd, xdd, nv, na)
+
+        def x(t, q=q, v=v, a=a):
+            return np.array(chain.position(q + v * t + 0.5 * a * t * t), copy=True)
+
+        assert np.allclose((x(h) - x(-h)) / (2 * h), xd, rtol=1e-4, atol=1e-5)
+        assert np.allclose((x(h) - 2 * x(0.0) + x(-h)) / (h * h), xdd, rtol=1e-3, atol=2e-3)
+        null = np.eye(4) - np.linalg.pinv(jac) @ jac
+        assert np.allclose(v - v0, null @ nv, atol=1e-5)
+        assert np.linalg.norm(null @ nv) > 0.1  # a motion of its own indeed
+        # the acceleration's least-norm part also changes: the bias Jdot v is the whole v's
+        assert np.allclose(jac @ (a - a0 - null @ na), jac @ (a - a0), atol=1e-6)
+
+
 def test_the_planner_adds_the_feedforward_to_the_torque_command_and_checks_it(sim):
     q = np.radians([40.0, 15.0, 45.0, 10.0])
     target = Band(np.array([0.35, -0.25, -0.75]), 100.0, 0.518).target()
@@ -277,6 +312,35 @@ def test_the_session_plans_at_the_converged_reference_posture(sim):
         miss[iterations] = float(np.abs(step.q_ref - converged).max())
     assert miss[sim.config.controller.posture_iterations] < 1e-4, miss
     assert miss[2] > np.radians(0.25), miss
+
+
+def test_the_feedforward_moves_the_arm_with_a_reference_swinging_along_the_redundant_motion(monkeypatch):
+    """Seed 11's 5th random scene: near the reach the reference posture swings about 10 deg along
+    the redundant motion for 1.5 cm of hand motion. Fed forward with the reference's own
+    null-space velocity and acceleration (differences of the frames' references), the arm moves
+    with it: RMS error and drift both lower than with the least-norm joint motion alone (the
+    feedforward before), which left the posture stiffness to drag the arm after it."""
+    from exoserve.simulation.random_scenes import draw_scenes, posture_drift, scene_simulator
+
+    cfg = load_config()
+    scene = draw_scenes(5, 11, [0.3], cfg)[4]
+    sc = scene.scenarios[0]
+    sim = scene_simulator(scene, cfg)
+    runs = {}
+    for own in (True, False):
+        if not own:
+            least_norm = InverseDynamics.feedforward_for_hand
+
+            def feedforward(self, q, v, a, null_velocity=None, null_acceleration=None):
+                return least_norm(self, q, v, a)
+
+            monkeypatch.setattr(InverseDynamics, "feedforward_for_hand", feedforward)
+        trace = sim.run(sc, sim.controller("render", sc))
+        runs[own] = (summarize(trace), posture_drift(sim, trace.q, trace.x, sc.start, every=10))
+    (with_own, drift_own), (least, drift_least) = runs[True], runs[False]
+    assert with_own.rms_error_swing_percent < 0.8 * least.rms_error_swing_percent, runs
+    assert drift_own < drift_least, runs
+    assert with_own.injected_energy_j <= 1e-4, runs
 
 
 def test_render_meets_the_aims_on_the_near_rest_scene_with_its_observer(sim):

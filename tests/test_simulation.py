@@ -437,15 +437,17 @@ def test_plans_along_point_1s_line_tell_the_truth(sim):
 
 def test_a_run_that_injects_energy_is_flagged_in_the_table_and_the_figure(sim, tmp_path):
     """render without its passivity observer puts energy into the user on the default scene at
-    0.3 m/s with 10 ms valves (with the assumed 30 ms it did until the lead aimed at the frame's
-    pressure course, not its mean); predict takes energy out. The table and the figure say which,
+    0.3 m/s with 5 ms valves (with the assumed 30 ms it did until the lead aimed at the frame's
+    pressure course, not its mean; with 10 ms until the feedforward moved the arm with its
+    reference posture's own motion: +0.0010 J in all, but none along the band); predict takes
+    energy out. The table and the figure say which,
     and the figure's loop area is the energy balance (opposite to the summary's injected
     energy, which counts all of the force at the hand, not only its part along the band)."""
     from exoserve.simulation.output import figure_legend, loop_area, write_figure
     from exoserve.simulation.study import format_table
     from exoserve.simulation.summary import flags, summarize
 
-    fast = Simulator(valve_time_constant=0.010)
+    fast = Simulator(valve_time_constant=0.005)
     sc = _scenario(fast, speeds=[0.3])
     traces = [
         fast.run(sc, fast.controller("predict", sc)),

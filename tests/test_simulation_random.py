@@ -104,8 +104,8 @@ def test_the_redundant_joint_follows_the_converged_reference_on_a_fast_turning_l
     the posture closest to the start's moves 10 deg along the redundant motion. Two IK steps a
     frame left the session's reference up to 7.6 deg behind it, and the arm, following that
     reference, ended 10.9 deg from the converged one (``posture_drift``, the random table's
-    drift, an 8-step IK of its own). Iterated to a step of 1e-4 rad, the drift is within the
-    10 deg aim."""
+    drift, an 8-step IK of its own; 8.5 deg with the reference's own motion fed forward).
+    Iterated to a step of 1e-4 rad: 2.3 deg."""
     from exoserve.simulation.random_scenes import posture_drift, scene_simulator
 
     cfg = load_config()
@@ -118,8 +118,8 @@ def test_the_redundant_joint_follows_the_converged_reference_on_a_fast_turning_l
         sim = scene_simulator(scene, parse_config(data, "scene"))
         trace = sim.run(sc, sim.controller("render", sc))
         drift[iterations] = posture_drift(sim, trace.q, trace.x, sc.start, every=10)
-    assert drift[2] > 10.0, drift
-    assert drift[cfg.controller.posture_iterations] < 8.0, drift
+    assert drift[2] > 6.0, drift
+    assert drift[cfg.controller.posture_iterations] < 4.0, drift
 
 
 def _turn(t: np.ndarray, velocity: np.ndarray) -> float:

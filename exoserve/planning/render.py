@@ -31,7 +31,12 @@ commanded pressures [kPa]:
 5. the plan there (:class:`~exoserve.planning.planner.Planner`) with alpha times the arm's
    inverse dynamics of the intended motion in the torque command (M q'' + C q' + D q',
    :mod:`exoserve.stiffness.inverse_dynamics`; never the measured acceleration; without an
-   intent, none), less the observer's damping torque (damping q' at the measured q');
+   intent, none), less the observer's damping torque (damping q' at the measured q'). The
+   intended motion's joint motion is the least-norm one of the intended hand motion plus the
+   reference posture's own motion along the redundant motion: the null space's share of its
+   velocity and acceleration by differences of the last three frames' references (where the
+   reference swings along the redundant motion, the arm is moved with it rather than pulled
+   after it by the posture stiffness: seed 11's 5th random scene 8.85 -> 6.10 % RMS);
 6. the valve lead (:func:`valve_lead`): the command whose first-order lag makes the
    pressure's course over the frame closest to the plan in least squares (:func:`lead_share`;
    alpha of the way from the plan itself), within rate * tau_v of the valves' state and within
@@ -238,6 +243,9 @@ class SessionState:
         p_model: the valves' state by the model at ``t_last``; c_last: the last command.
         t_last: the last frame's t (None: no frame yet).
         q_last: the last frame's q (the velocity estimate's other end).
+        t_ref: the time of the frame that solved ``q_ref`` (None: the start posture's).
+        ref_velocity: the reference posture's joint velocity [rad/s] over the last two solves
+            (None: not yet two).
         observer: the passivity observer.
     """
 
@@ -249,6 +257,8 @@ class SessionState:
     c_last: np.ndarray
     t_last: float | None = None
     q_last: np.ndarray | None = None
+    t_ref: float | None = None
+    ref_velocity: np.ndarray | None = None
     observer: PassivityObserver = field(default_factory=PassivityObserver)
 
     @classmethod
@@ -385,9 +395,17 @@ class Renderer:
             if dyn is None:  # no arm dynamics, no damping torque: the share is the observer's only means
                 damping = 0.0
         self._valves_until(state, t)  # the valves since the last frame
+        q_ref_last = state.q_ref
         state.q_ref = self.posture.reference(
             x_l, state.q_ref, state.preferred, step_tolerance=self.posture_tolerance
         )
+        ref_velocity = ref_acceleration = None  # the reference's own motion, by differences
+        if state.t_ref is not None and t > state.t_ref:
+            gap = t - state.t_ref
+            ref_velocity = (state.q_ref - q_ref_last) / gap
+            if state.ref_velocity is not None:
+                ref_acceleration = (ref_velocity - state.ref_velocity) / gap
+        state.t_ref, state.ref_velocity = t, ref_velocity
         ff = None
         if dyn is not None and feed:
             # NumPy's overflow warnings silenced only where the motion is large enough to overflow
@@ -395,7 +413,9 @@ class Renderer:
             large = max(map(abs, v_then_l + acc)) > _NO_OVERFLOW
             with np.errstate(over="ignore", invalid="ignore") if large else nullcontext():
                 try:
-                    ff = alpha * dyn.feedforward_for_hand(state.q_ref, v_then_l, acc)
+                    ff = alpha * dyn.feedforward_for_hand(
+                        state.q_ref, v_then_l, acc, ref_velocity, ref_acceleration
+                    )
                 except ValueError:  # the joint motion of that hand motion overflows
                     ff = np.full(h, np.nan)
             if not all(map(math.isfinite, ff.tolist())):

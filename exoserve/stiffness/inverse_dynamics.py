@@ -17,7 +17,10 @@ acceleration a client knows); the measured acceleration fed back makes an algebr
 of the chain without gravity, which is that difference in one call);
 :func:`joint_motion_for_hand` turns an intended hand velocity [m/s] and acceleration [m/s^2]
 into joint ones at q: :math:`\dot q = J^+ \dot X`, :math:`\ddot q = J^+(\ddot X - \dot J \dot q)`
-(least-norm, damped pseudo-inverse: the redundant joint is given no motion of its own).
+(least-norm, damped pseudo-inverse: the redundant joint is given no motion of its own), plus,
+where the caller knows it, a motion of the redundant joint's own (any joint velocity and
+acceleration, projected onto the Jacobian's null space, :math:`(I - J^+ J)\,\dot q_n`: the
+rendering session's reference posture moving along the redundant motion).
 """
 
 from __future__ import annotations
@@ -87,9 +90,14 @@ class InverseDynamics:
         q: np.ndarray,
         hand_velocity: np.ndarray | list[float],
         hand_acceleration: np.ndarray | list[float],
+        null_velocity: np.ndarray | None = None,
+        null_acceleration: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """(v [rad/s], a [rad/s^2]): the least-norm joint motion at q [rad] whose hand moves at
-        ``hand_velocity`` [m/s] with ``hand_acceleration`` [m/s^2] (robot frame)."""
+        ``hand_velocity`` [m/s] with ``hand_acceleration`` [m/s^2] (robot frame), plus the null
+        space's share of ``null_velocity`` [rad/s] and ``null_acceleration`` [rad/s^2] (None:
+        none; motion that leaves the hand where it is, module doc). The hand's acceleration
+        bias (J-dot times the joint velocity) is taken at the whole joint velocity."""
         model, data, fid = self.model, self.data, self.frame_id
         q = np.asarray(q, float)
         rows = pin.computeFrameJacobian(model, data, q, fid, _LWA).tolist()[:3]  # places the frame
@@ -97,12 +105,16 @@ class InverseDynamics:
         lam = PSEUDO_INVERSE_DAMPING
         y = damped_gram_solve(rows, _floats(hand_velocity), lam)
         v = np.array([a * y[0] + b * y[1] + c * y[2] for a, b, c in zip(j0, j1, j2, strict=True)])
+        if null_velocity is not None:
+            v = v + _null_part(rows, null_velocity, lam)
         pin.forwardKinematics(model, data, q, v, self._zero)
         bias = pin.getFrameClassicalAcceleration(model, data, fid, _LWA).linear  # Jdot v
         y = damped_gram_solve(
             rows, [x - b for x, b in zip(_floats(hand_acceleration), bias.tolist(), strict=True)], lam
         )
         acc = np.array([a * y[0] + b * y[1] + c * y[2] for a, b, c in zip(j0, j1, j2, strict=True)])
+        if null_acceleration is not None:
+            acc = acc + _null_part(rows, null_acceleration, lam)
         return v, acc
 
     def feedforward_for_hand(
@@ -110,12 +122,26 @@ class InverseDynamics:
         q: np.ndarray,
         hand_velocity: np.ndarray | list[float],
         hand_acceleration: np.ndarray | list[float],
+        null_velocity: np.ndarray | None = None,
+        null_acceleration: np.ndarray | None = None,
     ) -> np.ndarray:
         """:meth:`inertia_coriolis_damping_torque` [N m] of :meth:`joint_motion_for_hand`: the
         torque that moves the arm at q [rad] with the hand's intended velocity [m/s] and
-        acceleration [m/s^2]."""
-        v, a = self.joint_motion_for_hand(q, hand_velocity, hand_acceleration)
+        acceleration [m/s^2] (and the null space's share of ``null_velocity`` [rad/s] and
+        ``null_acceleration`` [rad/s^2], as there)."""
+        v, a = self.joint_motion_for_hand(
+            q, hand_velocity, hand_acceleration, null_velocity, null_acceleration
+        )
         return self.inertia_coriolis_damping_torque(q, v, a)
+
+
+def _null_part(rows: list[list[float]], x: np.ndarray, lam: float) -> np.ndarray:
+    """(I - J^+ J) x: the share of the joint vector x that moves no hand, J by its three rows
+    (floats) and J^+ the damped pseudo-inverse (damping ``lam`` [m^2/rad^2])."""
+    xs = _floats(x)
+    y = damped_gram_solve(rows, [sum(map(mul, row, xs)) for row in rows], lam)
+    j0, j1, j2 = rows
+    return np.array([e - (a * y[0] + b * y[1] + c * y[2]) for e, a, b, c in zip(xs, j0, j1, j2, strict=True)])
 
 
 def _floats(x: np.ndarray | list[float]) -> list[float]:
