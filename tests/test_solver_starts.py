@@ -732,9 +732,10 @@ def test_the_reaching_barrier_factors_each_point_once(full, monkeypatch):
     D + H - m I and D + H the line search found at the point it accepted (the step's terms
     factored them again: ~2 of its ~6 factorisations a step), and a centring that starts where
     the last one stopped reuses the step's terms there (they do not depend on t). Every
-    factorisation of D + H - m I, D + H or the Newton matrix outside the segment's bisection
-    (whose last midpoints round to one point) is counted by the point it factors: one repeat a
-    solve at most (its start, the bisection's point, is the barrier's first evaluation)."""
+    factorisation of D + H - m I, D + H or the Newton matrix outside the segment's moves (the
+    bisection, whose last midpoints round to one point, and Newton's move of the answer onto
+    phi = b) is counted by the point it factors: one repeat a solve at most (its start, the
+    bisection's point, is the barrier's first evaluation)."""
     import sys
 
     from exoserve.planning import stability_margin
@@ -744,7 +745,7 @@ def test_the_reaching_barrier_factors_each_point_once(full, monkeypatch):
     def counting(real, tag):
         def wrapped(*args):
             m, d = (args[0], args[1]) if tag == "chol" else (args[1], args[0])
-            if sys._getframe(1).f_code.co_name != "_toward":
+            if sys._getframe(1).f_code.co_name not in ("_toward", "_onto_level"):
                 key = (tag if tag != "chol" else "chol", tuple(map(tuple, m)), tuple(d))
                 seen[key] = seen.get(key, 0) + 1
             return real(*args)
@@ -913,6 +914,83 @@ def test_the_reaching_finish_from_a_centre_far_from_its_kkt_point_lands_on_the_o
             best = min(best, float(res.fun))
     assert np.isfinite(best)
     assert float(beta @ got.d) <= best * (1.0 + 1e-9)
+
+
+# direction:2823 of bench/bench_plan_cpu.py: the target planned on the margin
+_HELD_BREAKS = {
+    "beta": [17.61733602525481, 30.601819830931635, 18.580242393396848, 21.55945658599212],
+    "w": [0.0, 0.31385575047593695, 0.0, -0.12747132049633533],
+    "h": [
+        [7.80300661331001, 0.3227983760312967, 0.4348016437648099, -6.76790695142502],
+        [0.3227983760312967, 3.7644886034176963, 1.4876484265754912, -1.6109183168518049],
+        [0.4348016437648099, 1.4876484265754912, 0.4348016437648099, -6.76790695142502],
+        [-6.76790695142502, -1.6109183168518049, -6.76790695142502, -3.7193150672733077],
+    ],
+    "lo": [6.4803735917572, 18.708436170083548, 7.976677418316448, 10.224640333050491],
+    "hi": [64.47983000567896, 18.708436170083548, 41.876406239655786, 32.314997093169715],
+    "soft": [10.331098141340114, 18.708436170083548, 11.461367830404285, 10.224640333050491],
+    "cheap": [6.480373591757222, 18.708436170083548, 7.976677418316504, 12.422679619881379],
+}
+
+
+def test_the_reaching_finish_does_not_start_with_a_joint_held_where_that_breaks_stability(monkeypatch):
+    """direction:2823: at the centred iterate joint 4 is within sqrt(gap) of its box's lower
+    bound, and held there D + H is not positive definite, so each finish's Newton run failed at
+    its start: both tries failed and the barrier ran all seven centrings (111 Newton steps).
+    Started with that joint free, the first finish succeeds: the barrier's own optimum (the
+    finish off), on phi = b, with the margin, in half the steps."""
+    from exoserve.planning import kkt_polish, stability_margin
+
+    beta, w, h, lo, hi, soft, cheap = (
+        np.array(_HELD_BREAKS[k]) for k in ("beta", "w", "h", "lo", "hi", "soft", "cheap")
+    )
+    b, margin = 0.05191858916010468, 0.2
+    kw = {"lo": lo, "hi": hi, "margin": margin, "soft": soft, "cheap": cheap}
+    calls = []
+    real = kkt_polish.finish
+
+    def counted(*args, **kwargs):
+        out = real(*args, **kwargs)
+        calls.append(out is not None)
+        return out
+
+    monkeypatch.setattr(kkt_polish, "finish", counted)
+    got = stability_margin.least_pressure_reaching(beta, w, h, b, **kw)
+    assert got.converged
+    assert calls == [True]  # (the first try succeeds)
+    assert got.iterations <= 60, got.iterations
+    assert is_stable(got.d, h, margin)
+    assert compliance_only(got.d, h, w) == pytest.approx(b, rel=1e-9)
+    monkeypatch.setattr(stability_margin, "_FINISH_GAP", 0.0)
+    alone = stability_margin.least_pressure_reaching(beta, w, h, b, **kw)
+    assert alone.converged
+    np.testing.assert_allclose(got.d, alone.d, rtol=1e-7)
+
+
+def test_solve_along_from_deeper_inside_gives_the_same_plans_in_fewer_steps(full):
+    """barrier.solve_along starts at the first of the points between its start (the stiffest
+    plan) and the softest plan that is strictly feasible: against solve_bounds from the
+    stiffest plan itself (1e-3 of the box from its corner, where the first centring spent about
+    half its steps leaving the corner), the same plans (convex: one optimum), the bound met, the
+    margin kept, and fewer Newton steps in all."""
+    from exoserve.planning import barrier
+
+    compared = binds = steps_new = steps_old = 0
+    for _, pr, beta, ws, bs, margin, kw in _bounds_problems(full, 24, 41):
+        w, b = ws[0], float(bs[0])
+        linear = list(beta / float(beta @ pr.hi))
+        old = barrier.solve_bounds(linear, None, [w], [b], **kw)
+        new = barrier.solve_along(beta, w, pr.h, b, lo=pr.lo, hi=pr.hi, margin=margin, start=pr.hi)
+        assert new.converged and old.converged
+        np.testing.assert_allclose(new.d, old.d, rtol=1e-7, atol=1e-9)
+        assert is_stable(new.d, pr.h, margin)
+        assert compliance_only(new.d, pr.h, w) <= b * (1.0 + 1e-12)
+        compared += 1
+        binds += margin > 0.0 and not is_stable(new.d, pr.h, margin * 1.001)
+        steps_new += new.iterations
+        steps_old += old.iterations
+    assert compared >= 40 and binds >= 5, (compared, binds)
+    assert steps_new < 0.85 * steps_old, (steps_new, steps_old)
 
 
 def test_the_pivot_basis_solves_the_kkt_system_and_reads_the_reduced_hessians_eigenvalues():

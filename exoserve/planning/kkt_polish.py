@@ -113,9 +113,11 @@ def finish(
     # relative slack is about the gap, a slack one's of order one; the cut between, sqrt(gap)
     cut = math.sqrt(gap)
     dh = p.stiffness(centre)
-    y = p.w @ np.linalg.inv(dh)
-    phi = np.einsum("ki,ki->k", p.w, y)
-    a_idx = np.arange(p.b.size) if binding else np.flatnonzero(np.abs(phi / p.b - 1.0) < cut)
+    if binding:
+        a_idx = np.arange(p.b.size)
+    else:
+        phi = np.einsum("ki,ki->k", p.w, p.w @ np.linalg.inv(dh))
+        a_idx = np.flatnonzero(np.abs(phi / p.b - 1.0) < cut)
     eig, vec = np.linalg.eigh(dh - margin * p.eye)
     scale_d = float(np.max(np.abs(np.diag(dh))))
     margin_binds = binding or bool(eig[0] < cut * scale_d)
@@ -126,6 +128,14 @@ def finish(
     side[free_a & (centre - lo_a < cut * width)] = -1.0
     side[free_a & (hi_a - centre < cut * width)] = 1.0
     x = np.where(side < 0.0, lo_a, np.where(side > 0.0, hi_a, centre))
+    if np.any(side < 0.0) and cholesky(p.h.tolist(), x.tolist()) is None:
+        # a joint near its lower bound, held there, leaves D + H not positive definite (where the
+        # margin binds, a few per cent of a wide box below the centred iterate): it is not held
+        # at first (the box's active set below holds it where Newton's answer leaves the box).
+        # Held, the Newton run failed at its start (112 of the 136 failed first finishes over
+        # 329 reaching solves); not held, 14 of those succeed a centring (10-35 steps) earlier
+        side[side < 0.0] = 0.0
+        x = np.where(side > 0.0, hi_a, centre)
     v = vec[:, 0]
     steps = 0
     for _ in range(n):  # the box's active set: a violated bound held, a wrong sign freed
@@ -162,10 +172,9 @@ def finish(
     if np.any(mu < 0.0):
         return None
     dh = p.stiffness(x)
-    phi = np.einsum("ki,ki->k", p.w, y)
     bound = set(a_idx.tolist())  # (the bounds not in A, in order: np.setdiff1d's, ~20x quicker)
     rest = np.array([j for j in range(p.b.size) if j not in bound], dtype=np.intp)
-    if np.any(p.s[rest] * (phi[rest] - p.b[rest]) > 0.0):
+    if rest.size and np.any(p.s[rest] * (np.einsum("ki,ki->k", p.w[rest], y[rest]) - p.b[rest]) > 0.0):
         return None
     eig, vec = np.linalg.eigh(dh - margin * p.eye)
     if eig[0] < -1e-12 * scale_d or (not margin_binds and eig[0] <= 0.0):

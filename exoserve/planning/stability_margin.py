@@ -344,8 +344,115 @@ def _toward(d_from, d_to, h, w, b: float) -> list[float]:
     return [u + t_in * g for u, g in zip(a, gap, strict=True)]
 
 
+_LEVEL_STEPS = 30  # most Newton steps of _onto_level (quadratic: 2-5 are used from the barrier's answer)
+
+
+def _onto_level(d_from, d_to, h, w, b: float) -> list[float]:
+    """The point of the segment from d_from (phi >= b [m/N]) to d_to (phi < b) where phi = b, on
+    the d_from side, to rounding: Newton's method on phi along the segment from d_from. phi is
+    convex along the segment, so each Newton point is short of the crossing (phi >= b there in
+    exact arithmetic) and they rise to it quadratically; a point that rounding puts past it
+    (phi < b as :func:`phi_factor` computes it, the bisection's test) is not taken: the answer
+    is a few ulps of t short of it, where phi >= b as computed. The point
+    :func:`_toward`'s bisection finds (60 factorisations), phi to rounding, in 2-5."""
+    a, z, hl, wl = floats(d_from), floats(d_to), floats(h), floats(w)
+    gap = [v - u for u, v in zip(a, z, strict=True)]
+    # the least change of t that moves the point (its largest entry by a few ulps)
+    tick = 4.0 * math.ulp(max(map(abs, a))) / max(max(map(abs, gap)), 1e-300)
+    t, x = 0.0, a
+    phi, chol = phi_factor(a, hl, wl)
+    for _ in range(_LEVEL_STEPS):
+        if not (chol is not None and phi > b):
+            break
+        y = chol_solve(chol, wl)
+        slope = -sum(g * v * v for g, v in zip(gap, y, strict=True))  # d phi / dt
+        if not slope < 0.0:
+            break
+        t_new = min(t + (phi - b) / -slope, 1.0)
+        x_new = [u + t_new * g for u, g in zip(a, gap, strict=True)]
+        if x_new == x:
+            break  # (the step is below the rounding of the point)
+        phi_new, chol_new = phi_factor(x_new, hl, wl)
+        if not phi_new >= b:  # past the crossing by rounding: stepped back a few ulps at a time
+            back = max(4.0 * math.ulp(t_new), tick)
+            while back < t_new - t:
+                x_back = [u + (t_new - back) * g for u, g in zip(a, gap, strict=True)]
+                if phi_factor(x_back, hl, wl)[0] >= b:
+                    x = x_back
+                    break
+                back *= 16.0
+            break
+        t, x, phi, chol = t_new, x_new, phi_new, chol_new
+    return x
+
+
 # the Cholesky factors of D + H - m I and of D + H at a point inside the reaching barrier's domain
 Factors = tuple[list[list[float]], list[list[float]]] | None
+
+
+def _dot(a: list[float], b: list[float]) -> float:
+    """sum(a_i b_i), in order."""
+    return sum(x * y for x, y in zip(a, b, strict=True))
+
+
+def _dot4(a: list[float], b: list[float]) -> float:
+    """:func:`_dot` of 4 entries written out (the same bits: sum's first 0 + x is x)."""
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
+
+
+def _log_diag(chol: list[list[float]]) -> float:
+    """sum(log L_ii), in order: log det(L L^T) / 2."""
+    return sum(math.log(chol[i][i]) for i in range(len(chol)))
+
+
+def _log_diag4(chol: list[list[float]]) -> float:
+    """:func:`_log_diag` of a 4 x 4 factor written out (the same bits)."""
+    log = math.log
+    return log(chol[0][0]) + log(chol[1][1]) + log(chol[2][2]) + log(chol[3][3])
+
+
+def _reach_terms(y: list[float], inv, n_inv, br: float) -> tuple[list[float], list[list[float]]]:
+    """The reaching barrier's gradient and Hessian without the box's terms, at a point where
+    y = (D + H)^-1 w [1/N], inv = (D + H)^-1 and n_inv = (D + H - m I)^-1 [rad/(N m)], br =
+    phi - b [m/N] > 0: -log(phi/b - 1) has the Hessian -phi''/(b r) + phi' phi'^T / (b r)^2 with
+    phi'' = 2 (y y^T o inv), and -log det(D + H - m I) the gradient -diag(n_inv) and the Hessian
+    n_inv o n_inv. Each entry (i, j) computed once, for j >= i: the (j, i) formula gives the
+    same float (the products commute, 2 y_j y_i = 2 y_i y_j exactly, the inverses are
+    symmetric)."""
+    n = len(y)
+    y2 = [x * x for x in y]
+    grad = [y2[i] / br - n_inv[i][i] for i in range(n)]
+    br2 = br * br
+    hess = [[0.0] * n for _ in range(n)]
+    for i in range(n):
+        yi, y2i, inv_i, n_inv_i, row = y[i], y2[i], inv[i], n_inv[i], hess[i]
+        for j in range(i, n):
+            row[j] = hess[j][i] = y2i * y2[j] / br2 - 2.0 * yi * y[j] * inv_i[j] / br + n_inv_i[j] ** 2
+    return grad, hess
+
+
+def _reach_terms4(y: list[float], inv, n_inv, br: float) -> tuple[list[float], list[list[float]]]:
+    """:func:`_reach_terms` for 4 joints written out: the same floating-point operations in
+    the same order (the same bits), without the loops' bookkeeping (~40 % of its time; one
+    call per Newton step of the reaching barrier)."""
+    y0, y1, y2, y3 = y
+    s0, s1, s2, s3 = y0 * y0, y1 * y1, y2 * y2, y3 * y3
+    br2 = br * br
+    i0, i1, i2, i3 = inv
+    m0, m1, m2, m3 = n_inv
+    h01 = s0 * s1 / br2 - 2.0 * y0 * y1 * i0[1] / br + m0[1] ** 2
+    h02 = s0 * s2 / br2 - 2.0 * y0 * y2 * i0[2] / br + m0[2] ** 2
+    h03 = s0 * s3 / br2 - 2.0 * y0 * y3 * i0[3] / br + m0[3] ** 2
+    h12 = s1 * s2 / br2 - 2.0 * y1 * y2 * i1[2] / br + m1[2] ** 2
+    h13 = s1 * s3 / br2 - 2.0 * y1 * y3 * i1[3] / br + m1[3] ** 2
+    h23 = s2 * s3 / br2 - 2.0 * y2 * y3 * i2[3] / br + m2[3] ** 2
+    hess = [
+        [s0 * s0 / br2 - 2.0 * y0 * y0 * i0[0] / br + m0[0] ** 2, h01, h02, h03],
+        [h01, s1 * s1 / br2 - 2.0 * y1 * y1 * i1[1] / br + m1[1] ** 2, h12, h13],
+        [h02, h12, s2 * s2 / br2 - 2.0 * y2 * y2 * i2[2] / br + m2[2] ** 2, h23],
+        [h03, h13, h23, s3 * s3 / br2 - 2.0 * y3 * y3 * i3[3] / br + m3[3] ** 2],
+    ]
+    return [s0 / br - m0[0], s1 / br - m1[1], s2 / br - m2[2], s3 / br - m3[3]], hess
 
 
 def least_pressure_reaching(
@@ -387,8 +494,12 @@ def least_pressure_reaching(
     scale = sum(x * y for x, y in zip(bl, hil, strict=True))
     g_obj = [x / scale for x in bl]
 
+    dot = _dot4 if n == 4 else _dot
+
     def obj(d: list[float]) -> float:
-        return sum(x * y for x, y in zip(g_obj, d, strict=True))
+        return dot(g_obj, d)
+
+    log_diag = _log_diag4 if n == 4 else _log_diag
 
     def barrier_value(d: list[float]) -> tuple[float, Factors]:
         """The barrier's value at d, +inf outside its domain (the box, the margin, phi > b);
@@ -408,7 +519,7 @@ def least_pressure_reaching(
         if not r > 0.0:
             return math.inf, None
         assert chol_d is not None  # (phi finite: D + H is positive definite)
-        return total - math.log(r) - 2.0 * sum(math.log(chol[i][i]) for i in joints), (chol, chol_d)
+        return total - math.log(r) - 2.0 * log_diag(chol), (chol, chol_d)
 
     def barrier_terms(d: list[float], factors: Factors) -> tuple[list[float], list[list[float]]]:
         """The barrier's gradient and Hessian at d (inside its domain), from the factors
@@ -416,21 +527,11 @@ def least_pressure_reaching(
         assert factors is not None  # (d is inside the domain)
         chol_m, chol_d = factors
         y = chol_solve(chol_d, wl)
-        phi = sum(a * x for a, x in zip(wl, y, strict=True))
+        phi = dot(wl, y)
         inv = chol_inverse(chol_d)
         n_inv = chol_inverse(chol_m)  # (D + H - m I)^-1
         br = b * (phi / b - 1.0)  # b r, r = phi / b - 1 > 0
-        y2 = [x * x for x in y]
-        grad = [y2[i] / br - n_inv[i][i] for i in joints]
-        # -log(phi/b - 1): Hessian -phi''/(b r) + phi' phi'^T / (b r)^2, phi'' = 2 (y y^T o inv);
-        # each entry (i, j) computed once, for j >= i: the (j, i) formula gives the same float
-        # (the products commute, 2 y_j y_i = 2 y_i y_j exactly, the inverses are symmetric)
-        br2 = br * br
-        hess = [[0.0] * n for _ in joints]
-        for i in joints:
-            yi, y2i, inv_i, n_inv_i, row = y[i], y2[i], inv[i], n_inv[i], hess[i]
-            for j in range(i, n):
-                row[j] = hess[j][i] = y2i * y2[j] / br2 - 2.0 * yi * y[j] * inv_i[j] / br + n_inv_i[j] ** 2
+        grad, hess = (_reach_terms4 if n == 4 else _reach_terms)(y, inv, n_inv, br)
         for i in free_j:
             below, above = d[i] - lol[i], hil[i] - d[i]
             grad[i] += 1.0 / above - 1.0 / below
@@ -479,7 +580,7 @@ def least_pressure_reaching(
             _, b_grad, chol = newton_at
             grad = [t * g_obj[i] + b_grad[i] if free[i] else 0.0 for i in joints]
             step = [-x for x in chol_solve(chol, grad)]
-            decrement = -sum(g * s for g, s in zip(grad, step, strict=True))
+            decrement = -dot(grad, step)
             steps += 1
             if decrement <= 1e-14 * max(1.0, abs(current)):
                 break
@@ -524,5 +625,5 @@ def least_pressure_reaching(
                 steps += done[1]
                 break
         t *= 50.0
-    out = np.array(_toward(d, cheap, h, w, b))
+    out = np.array(_onto_level(d, cheap, h, w, b))
     return DirectionSolution(out, float(beta @ out), converged, steps)
