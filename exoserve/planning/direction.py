@@ -223,13 +223,18 @@ def _least_pressure_with_margin(ctx: PlanContext, p: Point, w: np.ndarray, k: fl
         return Solution.of_stiffness(hi, "unstable", UNSTABLE)
     beta = p.beta
     b = 1.0 / k
-    # The softest plan with the margin first (a few ms): where even it is stiffer than the
-    # target, no plan with the margin reaches it, and it is the answer, saturated_low; the
-    # barrier (tens of ms: about 200 evaluations) is solved only where a plan may reach it.
-    soft = stability_margin.softest_with_margin(w, h, lo, hi, margin)
-    if soft.value * (1.0 + 1e-7) < b:  # even the softest with the margin is stiffer
-        status, message = _honest_status(1.0 / soft.value, k, True, margin)
-        return Solution.of_stiffness(soft.d, status, message, soft.iterations)
+    # The softest plan with the margin (1-3 ms) is needed where no plan with it reaches the
+    # target (then it is the answer, without the barrier's solve) and where the barrier's plan
+    # is stiffer than the target (the reaching solve starts from it). Where a plan with the
+    # margin is known to be as soft as the target (a lower bound on the softest's phi, ~30
+    # factorisations), the first cannot be, and the barrier goes first: where its plan meets
+    # the target (about 70 % of those plans), the search is not needed at all.
+    soft = None
+    if stability_margin.softest_lower_bound(w, h, lo, hi, margin) * (1.0 + 1e-7) < b:
+        soft = stability_margin.softest_with_margin(w, h, lo, hi, margin)
+        if soft.value * (1.0 + 1e-7) < b:  # even the softest with the margin is stiffer
+            status, message = _honest_status(1.0 / soft.value, k, True, margin)
+            return Solution.of_stiffness(soft.d, status, message, soft.iterations)
 
     sol = barrier.solve_along(beta, w, h, b=b, lo=lo, hi=hi, margin=margin, start=hi)
     d = sol.d if sol.iterations else hi  # no step: the target is (just) the stiffest plan
@@ -237,6 +242,11 @@ def _least_pressure_with_margin(ctx: PlanContext, p: Point, w: np.ndarray, k: fl
     status, message = _honest_status(achieved, k, sol.converged, margin)
     if status != "saturated_low":
         return Solution.of_stiffness(d, status, message, sol.iterations)
+    if soft is None:
+        soft = stability_margin.softest_with_margin(w, h, lo, hi, margin)
+        if soft.value * (1.0 + 1e-7) < b:  # (below its lower bound: the search's rounding)
+            status, message = _honest_status(1.0 / soft.value, k, True, margin)
+            return Solution.of_stiffness(soft.d, status, message, soft.iterations)
     # The least-pressure plan with the margin is stiffer than the target: a softer plan
     # costs more pressure, and the softest plan with the margin reaches it.
     if soft.value <= b:  # the softest plan is (just) the target

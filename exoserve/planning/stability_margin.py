@@ -271,6 +271,29 @@ _PIVOTS = np.array(
 )
 
 
+_BOUND_STEPS = 16  # softest_lower_bound's bisection (any point that keeps the margin bounds it)
+
+
+def softest_lower_bound(w: np.ndarray, h: np.ndarray, lo: np.ndarray, hi: np.ndarray, margin: float) -> float:
+    """A lower bound on :func:`softest_with_margin`'s phi [m/N], in ~18 factorisations (the
+    search takes 1-3 ms): phi at the last point of the segment from ``hi`` (which keeps the
+    margin [N m/rad]) toward ``lo`` [N m/rad] that keeps it too, found by bisection (the stable
+    set with the margin is convex, so the segment leaves it once). Any plan with the margin is
+    at most as soft as the softest; -inf where ``hi`` breaks the margin."""
+    hl, wl, a, z = floats(h), floats(w), floats(hi), floats(lo)
+    h_margin = [[x - (margin if i == j else 0.0) for j, x in enumerate(row)] for i, row in enumerate(hl)]
+    if cholesky(h_margin, a) is None:
+        return -math.inf
+    t_in, t_out = 0.0, 1.0
+    for _ in range(_BOUND_STEPS):
+        mid = 0.5 * (t_in + t_out)
+        if cholesky(h_margin, [u + mid * (v - u) for u, v in zip(a, z, strict=True)]) is not None:
+            t_in = mid
+        else:
+            t_out = mid
+    return phi_factor([u + t_in * (v - u) for u, v in zip(a, z, strict=True)], hl, wl)[0]
+
+
 _SOFTEST: list = [None, None]  # the last call's key and answer (a plan asks twice at most)
 
 
