@@ -12,21 +12,11 @@ CPU tail).
 
 from __future__ import annotations
 
-import struct
-
 import numpy as np
 
 from exoserve.planning import stability_margin as sm
 from exoserve.planning.small_linalg import chol_inverse, cholesky, floats, phi_factor
-
-
-def _bits(x) -> object:
-    """A float, list or tuple as the bytes of its floats (so -0.0 != 0.0)."""
-    if isinstance(x, (list, tuple)):
-        return [_bits(v) for v in x]
-    if isinstance(x, float):
-        return struct.pack("<d", x)
-    return x
+from tests.bits import bits
 
 
 def _spd(rng: np.random.Generator, scale: float) -> list[list[float]]:
@@ -34,7 +24,7 @@ def _spd(rng: np.random.Generator, scale: float) -> list[list[float]]:
     return floats(a @ a.T + 0.1 * scale * scale * np.eye(4))
 
 
-def test_the_written_out_barrier_terms_give_the_loops_bits():
+def test_the_written_out_barrier_terms_give_the_loopsbits():
     rng = np.random.default_rng(28)
     for _ in range(500):
         scale = 10.0 ** rng.uniform(-2.0, 2.0)
@@ -42,11 +32,11 @@ def test_the_written_out_barrier_terms_give_the_loops_bits():
         n_inv = chol_inverse(cholesky(_spd(rng, scale)))
         y = floats(rng.normal(size=4) * 10.0 ** rng.uniform(-3.0, 1.0))
         br = float(10.0 ** rng.uniform(-6.0, 1.0))
-        assert _bits(sm._reach_terms4(y, inv, n_inv, br)) == _bits(sm._reach_terms(y, inv, n_inv, br))
+        assert bits(sm._reach_terms4(y, inv, n_inv, br)) == bits(sm._reach_terms(y, inv, n_inv, br))
         a, b = floats(rng.normal(size=4)), floats(rng.normal(size=4) * scale)
-        assert _bits(sm._dot4(a, b)) == _bits(sm._dot(a, b))
+        assert bits(sm._dot4(a, b)) == bits(sm._dot(a, b))
         chol = cholesky(_spd(rng, scale))
-        assert _bits(sm._log_diag4(chol)) == _bits(sm._log_diag(chol))
+        assert bits(sm._log_diag4(chol)) == bits(sm._log_diag(chol))
 
 
 def test_newton_onto_the_level_lands_where_the_bisection_does_and_never_past_it():

@@ -12,21 +12,11 @@
 
 from __future__ import annotations
 
-import struct
-
 import numpy as np
 import pytest
 
 from exoserve.planning import small_linalg as sl
-
-
-def _bits(x) -> object:
-    """A float, list or tuple as the bytes of its floats (so -0.0 != 0.0 and NaN == NaN)."""
-    if isinstance(x, (list, tuple)):
-        return [_bits(v) for v in x]
-    if isinstance(x, float):
-        return struct.pack("<d", x)
-    return x
+from tests.bits import bits
 
 
 def _stiffness_cases(rng: np.random.Generator, count: int):
@@ -52,17 +42,17 @@ def test_the_written_out_4_joint_kernels_are_the_loops_to_the_bit():
     factored = unstable = 0
     for d, h, w in _stiffness_cases(rng, 20_000):
         phi, chol = sl._phi_factor_loop(d, h, w)
-        assert _bits(sl.phi_factor4(d, h, w)) == _bits((phi, chol))
-        assert _bits(sl.cholesky4(h, d)) == _bits(sl._cholesky_loop(h, d))
-        assert _bits(sl.phi_floats4(d, h, w)) == _bits(sl._phi_floats_loop(d, h, w))
+        assert bits(sl.phi_factor4(d, h, w)) == bits((phi, chol))
+        assert bits(sl.cholesky4(h, d)) == bits(sl._cholesky_loop(h, d))
+        assert bits(sl.phi_floats4(d, h, w)) == bits(sl._phi_floats_loop(d, h, w))
         if chol is None:
             unstable += 1
             continue
         factored += 1
-        assert _bits(sl.chol_solve4(chol, w)) == _bits(sl._chol_solve_loop(chol, w))
-        assert _bits(sl.chol_inverse4(chol)) == _bits(sl._chol_inverse_loop(chol))
+        assert bits(sl.chol_solve4(chol, w)) == bits(sl._chol_solve_loop(chol, w))
+        assert bits(sl.chol_inverse4(chol)) == bits(sl._chol_inverse_loop(chol))
         gram = (np.array(chol) @ np.array(chol).T).tolist()
-        assert _bits(sl.cholesky4(gram)) == _bits(sl._cholesky_loop(gram))
+        assert bits(sl.cholesky4(gram)) == bits(sl._cholesky_loop(gram))
     assert factored > 5_000 and unstable > 1_000, (factored, unstable)
 
 
