@@ -11,9 +11,9 @@ only 4 of the 6 entries).
 
 from __future__ import annotations
 
+from operator import mul
+
 import numpy as np
-from scipy.linalg.lapack import dpotrf as _potrf
-from scipy.linalg.lapack import dpotri as _potri
 
 from exoserve import deadline
 from exoserve.deadline import TimedOut
@@ -23,7 +23,7 @@ from exoserve.planning.objectives import PlanObjective, in_scaled_compliances
 from exoserve.planning.plans import MATRIX_TOLERANCE
 from exoserve.planning.problem import UNSTABLE, Point, Solution
 from exoserve.planning.qp import Objective, SolverError
-from exoserve.planning.small_linalg import solve_small
+from exoserve.planning.small_linalg import chol_inverse, cholesky, solve_small
 from exoserve.planning.targets import MatrixTarget
 from exoserve.stiffness.compliance import SINGULAR_COMPLIANCE, SINGULAR_RATIO
 from exoserve.stiffness.joint_space import is_stable
@@ -235,12 +235,20 @@ def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray)
     along a curved valley for all 60 iterations (steps cut to 1/1000). Anytime: each iterate
     is stable and lowers the residual; one stopped at the deadline carries the last.
 
-    Each trial point is factorised once: the Cholesky factor that tests its stability gives
-    M^-1 (LAPACK dpotri), and the Jacobian is formed only for the accepted point. The slow
-    matches (all 60 iterations) are those whose joints-model optimum is unstable with H: they
-    start at the stiffest point and their infimum lies at the stability boundary, where the
-    path (and so the answer) changes with rounding (a start moved by 1e-15 changed 7 of 3,000
-    bench answers)."""
+    Each trial point is factorised once, in plain floats: the Cholesky factor that tests its
+    stability gives M^-1, and the Jacobian is formed only for the accepted point. The slow
+    matches are those whose joints-model optimum is unstable with H: they start at the stiffest
+    point and their infimum lies at the stability boundary (one eigenvalue of M about 1e-3 of
+    the next, Bc growing as its inverse), where the path (and so the answer) changes with
+    rounding (a start moved by 1e-15 changed 7 of 3,000 bench answers). There plain
+    Gauss-Newton zig-zags (one step whole, the next cut to 1/16) and ran all 60 steps, most of
+    them far from the valley's end: a match still damped after :data:`_GEODESIC_AFTER` steps
+    takes the geodesic acceleration (:func:`_curvature`, :func:`_acceleration`; the trial
+    points follow the valley's curve) and damping changed by 2 rather than 10 (of 47 such
+    bench bodies, 34 now end within 60 steps, every one at the same match or a closer one).
+    An iterate whose Bc :func:`~exoserve.stiffness.compliance.cartesian_stiffness` would
+    refuse as singular is passed through but never answered where an earlier one was regular:
+    the last regular iterate is."""
     lo, hi, h, jac = p.d_lo, p.d_hi, p.coupling, p.jacobian
     if not is_stable(hi, h):
         return Solution.of_stiffness(hi, "unstable", UNSTABLE)
@@ -252,27 +260,27 @@ def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray)
     wn = _TRIU_W / norm
 
     tn = t / norm
-    n = d0.size
+    rows_j, wnl, tnl = jac.tolist(), wn.tolist(), tn.tolist()
+    pairs = [(i, rows_j[j], w, c) for (i, j), w, c in zip(_TRIU, wnl, tnl, strict=True)]
+    hl = h.tolist()
 
-    def factor(d):
-        """The lower Cholesky factor of H + diag(d), or None where it is not positive definite
-        (the stability test of :func:`~exoserve.stiffness.joint_space.is_stable`)."""
-        m = h.copy()
-        m.flat[:: n + 1] += d
-        chol, info = _potrf(m, lower=1, clean=1)
-        return chol if info == 0 else None
-
-    def resid(chol):
-        """The residual (6,) and J M^-1 (3, n) from the factor of M = H + diag(d): M^-1 from
-        that factor (LAPACK dpotri), not a second factorisation."""
-        low, info = _potri(chol, lower=1)  # the lower triangle of M^-1, zeros above
-        if info != 0:  # a zero pivot: not reached for a positive definite M
-            raise np.linalg.LinAlgError("singular joint stiffness")
-        m_inv = low + low.T
-        m_inv.flat[:: n + 1] *= 0.5
-        g = jac @ m_inv  # column i: J M^-1 e_i
-        bc = g @ jac.T
-        return wn * bc[rows, cols] - tn, g
+    def evaluate(d: list[float]):
+        """At joint stiffness d [N m/rad]: (the squared residual, the residual (6,), J M^-1 (3,
+        n), M^-1, whether Bc is regular) with M = H + diag(d), or None where M is not positive
+        definite (the stability test). Plain floats (4 joints: a few times quicker than LAPACK
+        calls on 4 x 4 arrays): M^-1 from the Cholesky factor that tests the stability."""
+        chol = cholesky(hl, d)
+        if chol is None:
+            return None
+        w = chol_inverse(chol)
+        g = [[sum(map(mul, jr, wr)) for wr in w] for jr in rows_j]  # (W symmetric: row = column)
+        bc = [sum(map(mul, g[i], jr)) for i, jr, _, _ in pairs]  # 00, 11, 22, 01, 02, 12
+        r = [wk * b - c for b, (_, _, wk, c) in zip(bc, pairs, strict=True)]
+        b00, b11, b22, b01, b02, b12 = bc
+        trace = b00 + b11 + b22
+        det = b00 * (b11 * b22 - b12 * b12) - b01 * (b01 * b22 - b02 * b12) + b02 * (b01 * b12 - b02 * b11)
+        regular = trace > 0.0 and det > _REGULAR * SINGULAR_RATIO * trace * trace * trace
+        return sum(x * x for x in r), r, g, w, regular
 
     def jacobian(g, d):
         """The residual's Jacobian in s (6, n): d(M^-1)/ds_i = M^-1 e_i e_i^T M^-1 D_i^2
@@ -280,54 +288,124 @@ def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray)
         return (wn[:, None] * g[rows] * g[cols]) * (d * d)
 
     d = np.minimum(np.maximum(d0, lo), hi)
-    chol = factor(d)
-    if chol is None:
+    at = evaluate(d.tolist())
+    if at is None:
         d = hi.copy()
-        chol = factor(d)
+        at = evaluate(d.tolist())
+    if at is None:  # (rounding: is_stable's test passed where this factor did not)
+        return Solution.of_stiffness(hi, "unstable", UNSTABLE)
+    f, r_l, g_l, w_l, regular = at
     s = 1.0 / d
     iters = 0
-    r, g = resid(chol)
+    r, g = np.array(r_l), np.array(g_l)
     a = jacobian(g, d)
+    kept = (d, r) if regular else None  # the last iterate whose Bc the answer would not refuse
     mu = 0.0  # Levenberg-Marquardt damping, relative to the largest curvature
     stalled = 0  # successive steps that lowered the squared residual by less than _STALL
     eye = np.eye(d.size)
     face = [0] * d.size  # the box's face the last step's QP settled on
+    bounds = list(zip(s_lo.tolist(), s_hi.tolist(), lo.tolist(), hi.tolist(), strict=True))
     while iters < ctx.max_iterations:
         deadline.check(d)  # d is stable; each iterate lowers the residual
         iters += 1
         ata = a.T @ a
-        damped = ata + (mu * float(np.max(np.diag(ata)))) * eye if mu > 0.0 else ata
+        damped = ata + (mu * float(ata.diagonal().max())) * eye if mu > 0.0 else ata
         try:
             step = box_qp(damped, a.T @ r, s_lo - s, s_hi - s, face)
         except np.linalg.LinAlgError:
             break
-        f0 = float(r @ r)
+        # a match still crawling (past _GEODESIC_AFTER steps, the last step cut: damped) takes
+        # the geodesic acceleration: its trial points follow the valley's curve,
+        # s + alpha step + alpha^2 acc / 2
+        acc = None
+        sl, stl = s.tolist(), step.tolist()
+        if mu > 0.0 and iters > _GEODESIC_AFTER:
+            r_vv = wn * np.array(_curvature(g_l, w_l, d.tolist(), stl))
+            acc = _acceleration(damped, a, r_vv, stl, face)
+        f0 = f
+        acl = [0.0] * len(sl) if acc is None else acc
         alpha = 1.0
         while alpha > 1e-8:
-            s_t = np.minimum(np.maximum(s + alpha * step, s_lo), s_hi)
-            trial = np.minimum(np.maximum(1.0 / s_t, lo), hi)
-            chol = factor(trial)
-            if chol is not None:  # stable: the residual there (its Jacobian once accepted)
-                r_t, g_t = resid(chol)
-                if float(r_t @ r_t) <= f0:
-                    break
+            c = 0.5 * alpha * alpha if acc is not None else 0.0
+            moves = zip(sl, stl, acl, bounds, strict=True)
+            s_t = [min(max(x + (alpha * v + c * u), s_a), s_b) for x, v, u, (s_a, s_b, _, _) in moves]
+            trial = [min(max(1.0 / x, d_a), d_b) for x, (_, _, d_a, d_b) in zip(s_t, bounds, strict=True)]
+            at = evaluate(trial)
+            if at is not None and at[0] <= f0:  # stable, and no worse
+                break
             alpha *= 0.5
         else:
             break
         # A step cut short says the Gauss-Newton model is poor this far out: damp the next
-        # (shorter steps, better aimed); a whole step, less damping.
-        mu = max(10.0 * mu, 1e-8) if alpha < 0.5 else (0.1 * mu if mu > 1e-14 else 0.0)
-        moved = float(np.abs(trial - d).max())
-        f1 = float(r_t @ r_t)
-        stalled = stalled + 1 if f0 - f1 <= _STALL * f0 else 0
-        d, s, r, a = trial, s_t, r_t, jacobian(g_t, trial)
+        # (shorter steps, better aimed); a whole step, less damping. (A crawling match, in
+        # smaller factors: by 10 its damping swung between two values, one step whole and the
+        # next cut to 1/16.)
+        if iters > _GEODESIC_AFTER:
+            mu = max(2.0 * mu, 1e-8) if alpha < 1.0 else (0.5 * mu if mu > 1e-14 else 0.0)
+        else:
+            mu = max(10.0 * mu, 1e-8) if alpha < 0.5 else (0.1 * mu if mu > 1e-14 else 0.0)
+        f, r_l, g_l, w_l, regular = at
+        moved = max(abs(x - y) for x, y in zip(trial, d.tolist(), strict=True))
+        stalled = stalled + 1 if f0 - f <= _STALL * f0 else 0
+        d, s, r, g = np.array(trial), np.array(s_t), np.array(r_l), np.array(g_l)
+        a = jacobian(g, d)
+        if regular:
+            kept = d, r
         if moved <= 1e-12 * float(np.abs(d).max()) or stalled >= 3:
             break
+    if kept is not None:  # (one the answer would refuse as singular: the last it would not)
+        d, r = kept
     residual = float(np.linalg.norm(r))
     status, message = "ok", ""
     if residual > MATRIX_TOLERANCE:
         status, message = _approximate(residual, d, lo, hi)
     return Solution.of_stiffness(d, status, message, iters, residual)
+
+
+_REGULAR = 1.0  # [-] the factor on SINGULAR_RATIO of the test an iterate is kept by (the answer's)
+
+
+def _curvature(g: list[list[float]], w: list[list[float]], d: list[float], v: list[float]) -> list[float]:
+    r"""The second derivative [m/N] of the Cartesian compliance B_c = J (H + D)^-1 J^T along the
+    line s + t v of joint compliances s = 1/D [rad/(N m)] (v [rad/(N m)], t unit-free), at t = 0:
+    with W = (H + D)^-1 [rad/(N m)], D' = -v D^2 and D'' = 2 v^2 D^3,
+    B_c'' = J (2 W D' W D' W - W D'' W) J^T = 2 G D' W D' G^T - G D'' G^T with G = J W.
+    ``g`` is G (3 rows of n), ``w`` W (n x n), ``d`` D [N m/rad] (n); it returns B_c''s entries
+    00, 11, 22, 01, 02, 12 (the order of :data:`_TRIU`). Plain floats."""
+    c1 = [-x * y * y for x, y in zip(v, d, strict=True)]  # D'
+    c2 = [2.0 * x * x * y * y * y for x, y in zip(v, d, strict=True)]  # D''
+    gd = [list(map(mul, gi, c1)) for gi in g]  # G D'
+    wgd = [[sum(map(mul, wr, gj)) for wr in w] for gj in gd]  # W D' G^T, column j as a row
+    gc = [list(map(mul, gi, c2)) for gi in g]  # G D''
+    return [2.0 * sum(map(mul, gd[i], wgd[j])) - sum(map(mul, gc[i], g[j])) for i, j in _TRIU]
+
+
+_GEODESIC = 1.5  # [-] largest 2 |acc| relative to |step| kept (Transtrum and Sethna's alpha)
+_GEODESIC_AFTER = 10  # Gauss-Newton steps before the acceleration (the quick matches keep their path)
+
+
+def _acceleration(
+    damped: np.ndarray, a: np.ndarray, r_vv: np.ndarray, step: list[float], face: list[int]
+) -> list[float] | None:
+    """Levenberg-Marquardt's geodesic acceleration (Transtrum and Sethna 2012): the second-order
+    correction acc = -(A^T A + damping)^-1 A^T r_vv of the step [rad/(N m)] on the joints its
+    box QP left free (``face`` 0), r_vv the residual's second derivative along the step; None
+    where no joint is free, its system is singular, or 2 |acc| > :data:`_GEODESIC` |step| (a
+    correction that large says the quadratic path is poor too). Plain floats."""
+    free = [i for i, role in enumerate(face) if role == 0]
+    if not free:
+        return None
+    rhs = (a.T @ r_vv).tolist()
+    dl = damped.tolist()
+    sol = solve_small([[dl[i][j] for j in free] for i in free], [-rhs[i] for i in free])
+    if sol is None:
+        return None
+    acc = [0.0] * len(face)
+    for k, i in enumerate(free):
+        acc[i] = sol[k]
+    if not 4.0 * sum(x * x for x in acc) <= _GEODESIC * _GEODESIC * sum(x * x for x in step):
+        return None  # (NaN too)
+    return acc
 
 
 def _faces(n: int) -> tuple[np.ndarray, np.ndarray]:
