@@ -245,7 +245,7 @@ def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray)
     them far from the valley's end: a match still damped after :data:`_GEODESIC_AFTER` steps
     takes the geodesic acceleration (:func:`_curvature`, :func:`_acceleration`; the trial
     points follow the valley's curve) and damping changed by 2 rather than 10 (of 47 such
-    bench bodies, 34 now end within 60 steps, every one at the same match or a closer one).
+    bench bodies, 34 now end within 60 steps; 43 match closer, the other 4 within 1e-9).
     An iterate whose Bc :func:`~exoserve.stiffness.compliance.cartesian_stiffness` would
     refuse as singular is passed through but never answered where an earlier one was regular:
     the last regular iterate is."""
@@ -267,8 +267,8 @@ def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray)
     def evaluate(d: list[float]):
         """At joint stiffness d [N m/rad]: (the squared residual, the residual (6,), J M^-1 (3,
         n), M^-1, whether Bc is regular) with M = H + diag(d), or None where M is not positive
-        definite (the stability test). Plain floats (4 joints: a few times quicker than LAPACK
-        calls on 4 x 4 arrays): M^-1 from the Cholesky factor that tests the stability."""
+        definite (the stability test). Plain floats (4 joints: quicker than LAPACK calls on
+        4 x 4 arrays): M^-1 from the Cholesky factor that tests the stability."""
         chol = cholesky(hl, d)
         if chol is None:
             return None
