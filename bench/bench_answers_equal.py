@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import subprocess
 import sys
@@ -96,7 +97,13 @@ def main() -> None:
         same_status = close = cheaper = dearer = closer = farther = 0
         for key in keys:
             a, b = ours[key], theirs[key]
-            diff = max((abs(x - y) for x, y in zip(a["p"], b["p"], strict=True)), default=0.0)
+            # a refusal has no pressures: one side refused and the other answered differ by inf
+            same_shape = len(a["p"]) == len(b["p"])
+            diff = (
+                max((abs(x - y) for x, y in zip(a["p"], b["p"], strict=True)), default=0.0)
+                if same_shape
+                else math.inf
+            )
             same_status += a["status"] == b["status"]
             close += a["status"] == b["status"] and diff <= args.tolerance
             if a["status"] != b["status"] or diff > args.tolerance:
@@ -111,7 +118,8 @@ def main() -> None:
                 if res_a is not None and res_b is not None:
                     closer += res_a < res_b
                     farther += res_a > res_b
-                    match = f", residual {res_b:.6g} -> {res_a:.6g}"
+                    rel = (res_a - res_b) / res_b
+                    match = f", residual {res_b:.12g} -> {res_a:.12g} (relative {rel:+.1e})"
                 print(
                     f"  differs {kind}:{key[1]} ({a['objective']})  {b['status']} -> {a['status']}  "
                     f"max |dp| {diff:.4g} kPa, total pressure {total_b:.4f} -> {total_a:.4f} kPa{match}"
