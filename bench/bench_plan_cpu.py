@@ -28,6 +28,10 @@ margin binds).
 
 Prints per kind and objective: CPU time p50, p99, p99.99 and max [ms], the statuses, then the
 smooth plans from 0 kPa alone, then the slowest cases (kind, index, CPU time, body) to replay.
+Each kind also prints a host reference (:func:`host_reference`: a fixed workload with no
+exoserve code, in CPU ms): two runs side by side, or two sessions, compare their plans' figures
+only as far as their references agree (on this 2-core VM one core can run 5-15 % slower than
+the other, and the host's speed moves from day to day).
 """
 
 from __future__ import annotations
@@ -148,6 +152,27 @@ def _stats(ms: np.ndarray) -> str:
     )
 
 
+def host_reference(rounds: int = 5) -> float:
+    """CPU ms of a fixed workload that uses no exoserve code (a thousand 4 x 4 NumPy solves
+    and the same arithmetic in plain floats, the two kinds of work a plan does), the least of
+    ``rounds``: where two runs' references differ, the host or the core moved, not the code."""
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal((4, 4)) + 4.0 * np.eye(4)
+    b = rng.standard_normal(4)
+    rows = a.tolist()
+    best = math.inf
+    for _ in range(rounds):
+        c0 = time.thread_time_ns()
+        for _ in range(1000):
+            np.linalg.solve(a, b)
+            acc = 0.0
+            for r in rows:
+                for x in r:
+                    acc += x * x / (1.0 + abs(x))
+        best = min(best, (time.thread_time_ns() - c0) / 1e6)
+    return best
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--n", type=int, default=100_000, help="plans per kind")
@@ -232,6 +257,7 @@ def main() -> None:
         ms = cpu / 1e6
         obj = np.array(objective)
         print(f"\n{kind}: {args.n} plans ({time.perf_counter() - t_all:.0f} s so far)")
+        print(f"  host reference  {host_reference():.2f} ms (no exoserve code: compare it across runs)")
         print(f"  all             {_stats(ms)}")
         for o in ("min_pressure", "smooth"):
             print(f"  {o:<15} {_stats(ms[obj == o])}")
