@@ -38,6 +38,7 @@ from exoserve.planning.small_linalg import (
     floats,
     gauss_solve,
     phi_factor,
+    shifted,
 )
 
 # (value, gradient, Hessian) of a smooth function of D.
@@ -253,7 +254,7 @@ def _inner_start(start: np.ndarray, w, h, *, b: float, lo, margin: float) -> np.
     """The first of start + f (lo - start) [N m/rad], f in ``_INNER``, strictly inside phi(D) <
     b [m/N] and lambda_min(D + H) > ``margin`` [N m/rad]; ``start`` itself where none is."""
     sl, lol, hl, wl = floats(start), floats(lo), floats(h), floats(w)
-    h_margin = [[x - (margin if i == j else 0.0) for j, x in enumerate(row)] for i, row in enumerate(hl)]
+    h_margin = shifted(hl, margin)
     for f in _INNER:
         d = [x + f * (v - x) for x, v in zip(sl, lol, strict=True)]
         if cholesky(h_margin, d) is not None and phi_factor(d, hl, wl)[0] < b:
@@ -298,7 +299,7 @@ def solve_bounds(
     # strictly inside the box: pulled a little toward the box's centre
     d = [x + 1e-3 * (0.5 * (v + u) - x) if f else x for f, x, v, u in zip(free, d, lol, hil, strict=True)]
     n_terms = len(b_l) + 2 * len(free_j) + n
-    h_margin = [[hl[i][j] - (margin if i == j else 0.0) for j in joints] for i in joints]
+    h_margin = shifted(hl, margin)
     if quadratic is None:
 
         def obj(x: list[float]) -> float:

@@ -41,6 +41,7 @@ from exoserve.planning.small_linalg import (
     phi_factor4,
     phi_floats,
     phi_floats4,
+    shifted,
 )
 
 _MAX_NEWTON = 60
@@ -247,8 +248,7 @@ def least_change_convex(
     lam = -1.0  # estimated at the first iterate
     nu = 0.0
     best = None  # the last iterate that keeps the margin
-    shifted = [hl[i][i] - margin for i in joints]
-    h_shift = [[hl[i][j] if i != j else shifted[i] for j in joints] for i in joints]
+    h_shift = shifted(hl, margin)
     still = crawl = edge = 0  # successive iterations that stood still, short steps, _EDGE steps
     for it in range(1, _MAX_NEWTON + 1):
         breaks = margin > 0.0 and k_chol(h_shift, d) is None

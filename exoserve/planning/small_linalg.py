@@ -21,6 +21,12 @@ def floats(x) -> list:
     return x.tolist() if isinstance(x, np.ndarray) else np.asarray(x, float).tolist()
 
 
+def shifted(h: list[list[float]], m: float) -> list[list[float]]:
+    """H - m I as lists of floats (H square, floats; m a float in H's units): the matrix whose
+    Cholesky factor at D, ``cholesky(shifted(H, m), D)``, tests lambda_min(D + H) > m."""
+    return [[x - (m if i == j else 0.0) for j, x in enumerate(row)] for i, row in enumerate(h)]
+
+
 def box_room(d: list[float], step: list[float], lo: list[float], hi: list[float], joints) -> float:
     """The largest alpha >= 0 with lo_i <= d_i + alpha step_i <= hi_i for the given joints
     (+inf where the step does not move them); d inside the box."""

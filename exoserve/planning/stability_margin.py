@@ -28,6 +28,7 @@ from exoserve.planning.small_linalg import (
     cholesky,
     floats,
     phi_factor,
+    shifted,
 )
 from exoserve.stiffness.joint_space import compliance_only, is_stable
 
@@ -281,7 +282,7 @@ def softest_lower_bound(w: np.ndarray, h: np.ndarray, lo: np.ndarray, hi: np.nda
     set with the margin is convex, so the segment leaves it once). Any plan with the margin is
     at most as soft as the softest; -inf where ``hi`` breaks the margin."""
     hl, wl, a, z = floats(h), floats(w), floats(hi), floats(lo)
-    h_margin = [[x - (margin if i == j else 0.0) for j, x in enumerate(row)] for i, row in enumerate(hl)]
+    h_margin = shifted(hl, margin)
     if cholesky(h_margin, a) is None:
         return -math.inf
     t_in, t_out = 0.0, 1.0
@@ -507,7 +508,7 @@ def least_pressure_reaching(
     joints = range(n)
     free = [u - v > 1e-12 * max(abs(u), 1.0) for u, v in zip(hil, lol, strict=True)]
     free_j = [i for i in joints if free[i]]
-    h_margin = [[hl[i][j] - (margin if i == j else 0.0) for j in joints] for i in joints]
+    h_margin = shifted(hl, margin)
     phi_soft = phi_factor(floats(soft), hl, wl)[0]
     start = _toward(soft, cheap, h, w, min(b * 1.01, 0.5 * (b + phi_soft)))
     start = [
