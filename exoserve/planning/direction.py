@@ -208,6 +208,17 @@ def solve_full(ctx: PlanContext, p: Point, c: np.ndarray, k: float) -> Solution:
     return _least_pressure_with_margin(ctx, p, w, k)
 
 
+def _if_even_the_softest_is_stiffer(soft: DirectionSolution, k: float, margin: float) -> Solution | None:
+    """The softest plan with the margin [N m/rad] (``soft``, of
+    :func:`~exoserve.planning.stability_margin.softest_with_margin`) as the answer where even it
+    is stiffer than the target k [N/m] (``saturated_low``: no plan with the margin reaches it);
+    else None."""
+    if soft.value * (1.0 + 1e-7) < 1.0 / k:
+        status, message = _honest_status(1.0 / soft.value, k, True, margin)
+        return Solution.of_stiffness(soft.d, status, message, soft.iterations)
+    return None
+
+
 def _least_pressure_with_margin(ctx: PlanContext, p: Point, w: np.ndarray, k: float) -> Solution:
     """Least pressure with phi(D) <= 1/k and lambda_min(D + H) >= margin (both convex):
     :func:`exoserve.planning.barrier.solve`. The softest plan with the margin
@@ -232,9 +243,8 @@ def _least_pressure_with_margin(ctx: PlanContext, p: Point, w: np.ndarray, k: fl
     soft = None
     if stability_margin.softest_lower_bound(w, h, lo, hi, margin) * (1.0 + 1e-7) < b:
         soft = stability_margin.softest_with_margin(w, h, lo, hi, margin)
-        if soft.value * (1.0 + 1e-7) < b:  # even the softest with the margin is stiffer
-            status, message = _honest_status(1.0 / soft.value, k, True, margin)
-            return Solution.of_stiffness(soft.d, status, message, soft.iterations)
+        if (answer := _if_even_the_softest_is_stiffer(soft, k, margin)) is not None:
+            return answer
 
     sol = barrier.solve_along(beta, w, h, b=b, lo=lo, hi=hi, margin=margin, start=hi)
     d = sol.d if sol.iterations else hi  # no step: the target is (just) the stiffest plan
@@ -244,9 +254,9 @@ def _least_pressure_with_margin(ctx: PlanContext, p: Point, w: np.ndarray, k: fl
         return Solution.of_stiffness(d, status, message, sol.iterations)
     if soft is None:
         soft = stability_margin.softest_with_margin(w, h, lo, hi, margin)
-        if soft.value * (1.0 + 1e-7) < b:  # (below its lower bound: the search's rounding)
-            status, message = _honest_status(1.0 / soft.value, k, True, margin)
-            return Solution.of_stiffness(soft.d, status, message, soft.iterations)
+        # (where its lower bound said otherwise: the search's rounding)
+        if (answer := _if_even_the_softest_is_stiffer(soft, k, margin)) is not None:
+            return answer
     # The least-pressure plan with the margin is stiffer than the target: a softer plan
     # costs more pressure, and the softest plan with the margin reaches it.
     if soft.value <= b:  # the softest plan is (just) the target
