@@ -101,18 +101,14 @@ class InverseDynamics:
         model, data, fid = self.model, self.data, self.frame_id
         q = np.asarray(q, float)
         rows = pin.computeFrameJacobian(model, data, q, fid, _LWA).tolist()[:3]  # places the frame
-        j0, j1, j2 = rows
         lam = PSEUDO_INVERSE_DAMPING
-        y = damped_gram_solve(rows, _floats(hand_velocity), lam)
-        v = np.array([a * y[0] + b * y[1] + c * y[2] for a, b, c in zip(j0, j1, j2, strict=True)])
+        v = np.array(_pinv_times(rows, _floats(hand_velocity), lam))
         if null_velocity is not None:
             v = v + _null_part(rows, null_velocity, lam)
         pin.forwardKinematics(model, data, q, v, self._zero)
         bias = pin.getFrameClassicalAcceleration(model, data, fid, _LWA).linear  # Jdot v
-        y = damped_gram_solve(
-            rows, [x - b for x, b in zip(_floats(hand_acceleration), bias.tolist(), strict=True)], lam
-        )
-        acc = np.array([a * y[0] + b * y[1] + c * y[2] for a, b, c in zip(j0, j1, j2, strict=True)])
+        rhs = [x - b for x, b in zip(_floats(hand_acceleration), bias.tolist(), strict=True)]
+        acc = np.array(_pinv_times(rows, rhs, lam))
         if null_acceleration is not None:
             acc = acc + _null_part(rows, null_acceleration, lam)
         return v, acc
@@ -135,13 +131,19 @@ class InverseDynamics:
         return self.inertia_coriolis_damping_torque(q, v, a)
 
 
+def _pinv_times(rows: list[list[float]], rhs: list[float], lam: float) -> list[float]:
+    """J^+ rhs = J^T (J J^T + lam I)^-1 rhs, J by its three rows (floats) and ``lam`` the
+    pseudo-inverse's damping [m^2/rad^2]: the least-norm joint vector whose hand moves by rhs."""
+    y0, y1, y2 = damped_gram_solve(rows, rhs, lam)
+    return [a * y0 + b * y1 + c * y2 for a, b, c in zip(*rows, strict=True)]
+
+
 def _null_part(rows: list[list[float]], x: np.ndarray, lam: float) -> np.ndarray:
     """(I - J^+ J) x: the share of the joint vector x that moves no hand, J by its three rows
     (floats) and J^+ the damped pseudo-inverse (damping ``lam`` [m^2/rad^2])."""
     xs = _floats(x)
-    y = damped_gram_solve(rows, [sum(map(mul, row, xs)) for row in rows], lam)
-    j0, j1, j2 = rows
-    return np.array([e - (a * y[0] + b * y[1] + c * y[2]) for e, a, b, c in zip(xs, j0, j1, j2, strict=True)])
+    moved = _pinv_times(rows, [sum(map(mul, row, xs)) for row in rows], lam)
+    return np.array([e - m for e, m in zip(xs, moved, strict=True)])
 
 
 def _floats(x: np.ndarray | list[float]) -> list[float]:
