@@ -25,7 +25,7 @@ from exoserve.planning.problem import UNSTABLE, Point, Solution
 from exoserve.planning.qp import Objective, SolverError
 from exoserve.planning.small_linalg import chol_inverse, cholesky, solve_small
 from exoserve.planning.targets import MatrixTarget
-from exoserve.stiffness.compliance import SINGULAR_COMPLIANCE, SINGULAR_RATIO
+from exoserve.stiffness.compliance import SINGULAR_COMPLIANCE, SINGULAR_RATIO, det_and_trace, is_singular
 from exoserve.stiffness.joint_space import is_stable
 
 _TRIU = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
@@ -90,8 +90,7 @@ def refuse_singular(p: Point) -> None:
     jac = p.jacobian
     gram = (jac @ jac.T).tolist()
     (a, b, c), (_, d, e), (_, _, f) = gram
-    trace = a + d + f
-    det = a * (d * f - e * e) - b * (b * f - c * e) + c * (b * e - c * d)
+    det, trace = det_and_trace((a, b, c, d, e, f))
     # det(J J^T) / tr^3 <= sigma_3^2 / sigma_1^2 <= 4 x the bound below: above this no proof
     if not trace > 0.0 or det > 1e-12 * trace * trace * trace:
         return
@@ -277,9 +276,7 @@ def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray)
         bc = [sum(map(mul, g[i], jr)) for i, jr, _, _ in pairs]  # 00, 11, 22, 01, 02, 12
         r = [wk * b - c for b, (_, _, wk, c) in zip(bc, pairs, strict=True)]
         b00, b11, b22, b01, b02, b12 = bc
-        trace = b00 + b11 + b22
-        det = b00 * (b11 * b22 - b12 * b12) - b01 * (b01 * b22 - b02 * b12) + b02 * (b01 * b12 - b02 * b11)
-        regular = trace > 0.0 and det > _REGULAR * SINGULAR_RATIO * trace * trace * trace
+        regular = not is_singular(*det_and_trace((b00, b01, b02, b11, b12, b22)))  # (the answer's test)
         return sum(x * x for x in r), r, g, w, regular
 
     def jacobian(g, d):
@@ -360,9 +357,6 @@ def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray)
     if residual > MATRIX_TOLERANCE:
         status, message = _approximate(residual, d, lo, hi)
     return Solution.of_stiffness(d, status, message, iters, residual)
-
-
-_REGULAR = 1.0  # [-] the factor on SINGULAR_RATIO of the test an iterate is kept by (the answer's)
 
 
 def _curvature(g: list[list[float]], w: list[list[float]], d: list[float], v: list[float]) -> list[float]:

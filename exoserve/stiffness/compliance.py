@@ -86,6 +86,21 @@ def stiffness_from_ellipsoid(e: Ellipsoid) -> np.ndarray:
     return np.einsum("...ik,...i,...il->...kl", e.axes, e.stiffness, e.axes)
 
 
+def det_and_trace(upper: tuple[float, float, float, float, float, float]) -> tuple[float, float]:
+    """(det, trace) of the symmetric 3x3 ((a, b, c), (b, d, e), (c, e, f)) given by its upper
+    triangle ``upper`` = (a, b, c, d, e, f), in plain floats (a compliance [m/N]: det
+    [m^3/N^3], trace [m/N])."""
+    a, b, c, d, e, f = upper
+    return a * (d * f - e * e) - b * (b * f - c * e) + c * (b * e - c * d), a + d + f
+
+
+def is_singular(det: float, trace: float) -> bool:
+    """:func:`cartesian_stiffness`'s test of one Bc [m/N] by its det and trace
+    (:func:`det_and_trace`): det(Bc) <= SINGULAR_RATIO trace(Bc)^3, or a trace not above 0
+    (NaN included)."""
+    return not trace > 0.0 or det <= SINGULAR_RATIO * trace * trace * trace
+
+
 def cartesian_stiffness(compliance: np.ndarray) -> np.ndarray:
     """Kc = Bc^-1 [N/m] from a 3x3 Bc [m/N] (or a stack of them), symmetric by construction.
 
@@ -102,9 +117,8 @@ def cartesian_stiffness(compliance: np.ndarray) -> np.ndarray:
         inv = np.linalg.inv(compliance)
         return 0.5 * (inv + np.swapaxes(inv, 1, 2))
     (a, b, c), (_, d, e), (_, _, f) = compliance.tolist()
-    det = a * (d * f - e * e) - b * (b * f - c * e) + c * (b * e - c * d)
-    trace = a + d + f
-    if not trace > 0.0 or det <= SINGULAR_RATIO * trace * trace * trace:
+    det, trace = det_and_trace((a, b, c, d, e, f))
+    if is_singular(det, trace):
         raise SingularConfiguration(SINGULAR_COMPLIANCE)
     # Adjugate over determinant, using the symmetry of Bc.
     return (
