@@ -13,6 +13,11 @@ and prints the median / p90 / worst RMS error [% of the swing] and the runs that
   lead's reach, which the floor set);
 * ``floor+rate``: that and the valves' rate at 1e6 kPa/s (only the lag left);
 * ``noobs``: no passivity observer; ``ideal+noobs``, ``floor+rate+noobs``: together;
+* ``exact``: the intended motion is the user's own (the scene's is off by up to 15 % in speed,
+  :data:`~exoserve.simulation.random_scenes.INTENT_SPEED_ERROR`);
+* ``fast``: a plan every quarter frame (FAST times the frame rate: what the frames' sampling
+  of the feedforward costs); ``ideal+exact+noobs``, ``ideal+exact+noobs+fast``: together (the
+  floor of the rest: the arm's and the user's own dynamics against one plan per frame);
 * ``preview``: the ideal row's pressures followed through the scene's own valves by the commands
   that do it best with the whole run known ahead (:mod:`exoserve.simulation.preview`), replayed
   open loop: what any controller aiming at those pressures could get from these valves (each
@@ -29,17 +34,31 @@ from dataclasses import replace
 
 import numpy as np
 
-from exoserve.model.config import ExoConfig, load_config
+from exoserve.model.config import ExoConfig, load_config, parse_config
 from exoserve.simulation.controllers import Render
 from exoserve.simulation.preview import Replayed, following_commands
 from exoserve.simulation.random_scenes import RandomScene, draw_scenes, scene_simulator
 from exoserve.simulation.run import frame_steps
 from exoserve.simulation.summary import Summary, injects_energy, summarize
 
-ROWS = ("base", "ideal", "floor", "floor+rate", "noobs", "ideal+noobs", "floor+rate+noobs", "preview")
+ROWS = (
+    "base",
+    "ideal",
+    "floor",
+    "floor+rate",
+    "noobs",
+    "ideal+noobs",
+    "floor+rate+noobs",
+    "exact",
+    "fast",
+    "ideal+exact+noobs",
+    "ideal+exact+noobs+fast",
+    "preview",
+)
 SPEED = 0.3  # m/s, the aim's
 IDEAL = (0.001, 1e5)  # s, kPa/s: near-ideal valves
 LOW = -600.0  # kPa: the lowered floor
+FAST = 4.0  # the ``fast`` row's plan rate, as a multiple of the parameter file's frame rate
 
 
 def run_row(cfg: ExoConfig, scene: RandomScene, row: str) -> Summary:
@@ -60,6 +79,12 @@ def run_row(cfg: ExoConfig, scene: RandomScene, row: str) -> Summary:
     tau, rate = IDEAL if "ideal" in parts else (scene.valve_time_constant, cfg.valves.max_rate)
     if "rate" in parts:
         rate = 1e6
+    if "exact" in parts:
+        sc = replace(sc, intended=None)
+    if "fast" in parts:
+        data = cfg.model_dump()
+        data["controller"]["frame_rate"] *= FAST
+        cfg = parse_config(data, "fast row")
     sim = scene_simulator(scene, cfg, tau, rate)
     if "floor" in parts:
         sim.valves = replace(sim.valves, p_min=LOW)
@@ -86,14 +111,14 @@ def main() -> None:
     scenes = draw_scenes(args.n, args.seed, (SPEED,), cfg)
     out = {}
     print(f"{args.n} random scenes, seed {args.seed}, render at {SPEED} m/s: RMS % of the swing")
-    print(f"{'row':18s} {'median':>7s} {'p90':>7s} {'worst':>7s} inject")
+    print(f"{'row':24s} {'median':>7s} {'p90':>7s} {'worst':>7s} inject")
     for row in rows:
         sums = [run_row(cfg, scene, row) for scene in scenes]
         rms = np.array([s.rms_error_swing_percent for s in sums])
         injecting = sum(injects_energy(s) for s in sums)
         out[row] = rms.tolist()
         print(
-            f"{row:18s} {np.median(rms):7.2f} {np.percentile(rms, 90):7.2f} {rms.max():7.2f} "
+            f"{row:24s} {np.median(rms):7.2f} {np.percentile(rms, 90):7.2f} {rms.max():7.2f} "
             f"{injecting}/{len(sums)}",
             flush=True,
         )

@@ -285,6 +285,61 @@ def test_the_observer_s_damping_torque_is_minus_damping_times_the_measured_veloc
         renderer.step(renderer.open(target, sc.start), target, bad)
 
 
+def test_the_feedforward_share_scales_the_arm_s_inverse_dynamics(sim):
+    """The same frame (an intended acceleration, the observer off so its share alpha stays 1)
+    with the whole inverse dynamics and with the parameter file's share: the torques fed
+    forward are in that ratio, and the whole one is the inverse dynamics at the frame's
+    reference posture."""
+    from exoserve.planning.render import Frame, Intent, Renderer
+
+    sc = scenarios(load_scene_file(), sim.arm, sim.config, sim.user.stiffness, [0.3])[0]
+    target = sc.band.target()
+    intent = Intent(0.0, 0.2 * sc.path.direction, 3.0 * sc.path.direction)
+    share = sim.config.controller.feedforward_share
+    assert 0.0 < share < 1.0
+    steps = []
+    for s in (1.0, share):
+        renderer = Renderer(
+            sim.planner,
+            1.0 / 90.0,
+            sim.valves,
+            dynamics=sim.inverse_dynamics,
+            observe=False,
+            feedforward_share=s,
+        )
+        state = renderer.open(target, sc.start)
+        steps.append(renderer.step(state, target, Frame(0.0, sc.start, None, intent, None)))
+    whole, part = steps
+    assert whole.alpha == part.alpha == 1.0 and np.max(np.abs(whole.feedforward)) > 1e-3
+    np.testing.assert_allclose(part.feedforward, share * whole.feedforward, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(whole.q_ref, part.q_ref, atol=1e-12)
+
+
+def test_the_parameter_file_s_share_and_reserve_reach_the_simulated_and_served_sessions(tmp_path):
+    from importlib import resources
+
+    from exoserve.api.service import Service
+    from exoserve.api.settings import ServiceSettings
+
+    text = resources.files("exoserve.data").joinpath("default.toml").read_text("utf-8")
+    for old, new in (
+        ("feedforward_share = 0.9 ", "feedforward_share = 0.7 "),
+        ("observer_reserve = 1.0 ", "observer_reserve = 0.25"),
+    ):
+        assert text.count(old) == 1
+        text = text.replace(old, new)
+    path = tmp_path / "changed.toml"
+    path.write_text(text, "utf-8")
+    sim = Simulator(load_config(path))
+    sc = scenarios(load_scene_file(), sim.arm, sim.config, sim.user.stiffness, [0.3])[0]
+    ctl = sim.controller("render", sc)
+    ctl.reset()
+    assert ctl.session.feedforward_share == 0.7 and ctl.state.observer.reserve == 0.25
+    renderer = Service(ServiceSettings(config=path)).renderer("right")
+    state = renderer.open(sc.band.target(), sc.start)
+    assert renderer.feedforward_share == 0.7 and state.observer.reserve == 0.25
+
+
 def test_the_session_plans_at_the_converged_reference_posture(sim):
     """The reference posture a frame plans at is the posture closest to the preferred one for
     the frame's hand position (an IK of 200 steps from the start, to a 1e-12 rad step): within

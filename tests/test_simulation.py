@@ -439,8 +439,9 @@ def test_a_run_that_injects_energy_is_flagged_in_the_table_and_the_figure(sim, t
     """render without its passivity observer puts energy into the user on the default scene at
     0.3 m/s with 5 ms valves (with the assumed 30 ms it did until the lead aimed at the frame's
     pressure course, not its mean; with 10 ms until the feedforward moved the arm with its
-    reference posture's own motion: +0.0010 J in all, but none along the band); predict takes
-    energy out. The table and the figure say which,
+    reference posture's own motion: +0.0010 J in all, but none along the band) and the whole of
+    the arm's inverse dynamics fed forward (the parameter file's share of 0.9 keeps it passive);
+    predict takes energy out. The table and the figure say which,
     and the figure's loop area is the energy balance (opposite to the summary's injected
     energy, which counts all of the force at the hand, not only its part along the band)."""
     from exoserve.simulation.output import figure_legend, loop_area, write_figure
@@ -449,12 +450,14 @@ def test_a_run_that_injects_energy_is_flagged_in_the_table_and_the_figure(sim, t
 
     fast = Simulator(valve_time_constant=0.005)
     sc = _scenario(fast, speeds=[0.3])
-    traces = [
-        fast.run(sc, fast.controller("predict", sc)),
-        fast.run(sc, fast.controller("render", sc, passivity_observer=False)),
-    ]
+    whole = fast.controller("render", sc, passivity_observer=False)
+    whole.feedforward_share = 1.0  # (the parameter file's 0.9 keeps this run passive)
+    traces = [fast.run(sc, fast.controller("predict", sc)), fast.run(sc, whole)]
     predict, render = (summarize(tr) for tr in traces)
     assert render.injected_energy_j > 1e-3 and predict.injected_energy_j < -1e-3
+    # the parameter file's share: the margin keeps the same run passive without the observer
+    shared = summarize(fast.run(sc, fast.controller("render", sc, passivity_observer=False)))
+    assert fast.config.controller.feedforward_share == 0.9 and shared.injected_energy_j <= 1e-4
     assert any(f.startswith("injects energy") for f in flags(render))
     assert not any(f.startswith("injects energy") for f in flags(predict))
     rows = format_table([predict, render]).splitlines()

@@ -97,6 +97,11 @@ data:
     posture_iterations = 8         # 1, ASSUMED: render's reference posture takes at most this many Gauss-Newton
                                    # steps a frame (2 were too few where it moves fast along the redundant motion)
     posture_tolerance = 1e-4       # rad, ASSUMED: ... and stops once a step moves no joint by more than this
+    feedforward_share = 0.9        # 1, CHOSEN (docs/simulation.md): render feeds forward this share of the arm's
+                                   # inverse dynamics of the intended motion; a margin against compensating more
+                                   # than the arm's own dynamics, which puts energy into the wearer
+    observer_reserve = 1.0         # 1, CHOSEN: render's passivity observer counts this many times the arm's
+                                   # kinetic energy as energy the moving arm can still give back when it stops
 
     # One entry per joint, in the order J1 ... J4 (the same for both arms; the left arm mirrors the right).
     [[joints]]

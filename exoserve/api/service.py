@@ -615,6 +615,8 @@ class Service:
                 reach_slack=cfg.controller.reach_slack,
                 posture_iterations=cfg.controller.posture_iterations,
                 posture_tolerance=cfg.controller.posture_tolerance,
+                feedforward_share=cfg.controller.feedforward_share,
+                observer_reserve=cfg.controller.observer_reserve,
             )
             self.renderers[key] = found
             while len(self.renderers) > 2 * (self.settings.max_wearer_models + 1):

@@ -147,6 +147,12 @@ class ControllerConfig(_Strict):
     # step moves no joint by more than posture_tolerance [rad]
     posture_iterations: int = Field(8, ge=1, le=100, strict=True)
     posture_tolerance: float = Field(1e-4, gt=0, le=0.1, allow_inf_nan=False)
+    # the share [1] of the arm's inverse dynamics of the intended motion that render feeds
+    # forward (below 1: a margin against compensating more than the arm's own dynamics)
+    feedforward_share: float = Field(0.9, gt=0, le=1.0, allow_inf_nan=False)
+    # render's passivity observer counts this many times the arm's kinetic energy [1] as energy
+    # the moving arm can still give back to the user when it stops
+    observer_reserve: float = Field(1.0, ge=0, le=10.0, allow_inf_nan=False)
 
 
 class JointConfig(_Strict):

@@ -187,7 +187,7 @@ class PassivityObserver:
     """
 
     threshold: float = 1e-6  # J: above the rounding of the energy balance at rest (~1e-16 J)
-    reserve: float = 2.0  # [1] times the arm's kinetic energy [J]
+    reserve: float = 1.0  # [1] times the arm's kinetic energy [J]
     horizon: float = 0.1  # s
     damping_max: float = 0.9  # N m s/rad
     back_off: float = 0.05  # s
@@ -262,11 +262,15 @@ class SessionState:
     observer: PassivityObserver = field(default_factory=PassivityObserver)
 
     @classmethod
-    def at_start(cls, start: np.ndarray, first: tuple[np.ndarray, np.ndarray]) -> SessionState:
-        """A session at its start posture [rad] whose plan (pa, pb) [kPa] is ``first``."""
+    def at_start(
+        cls, start: np.ndarray, first: tuple[np.ndarray, np.ndarray], reserve: float = 1.0
+    ) -> SessionState:
+        """A session at its start posture [rad] whose plan (pa, pb) [kPa] is ``first``; its
+        observer counts ``reserve`` [1] times the arm's kinetic energy."""
         start = np.asarray(start, float).copy()
         p0 = np.concatenate(first)
-        return cls(start, start.copy(), first, first, p_model=p0, c_last=p0.copy())
+        observer = PassivityObserver(reserve=float(reserve))
+        return cls(start, start.copy(), first, first, p_model=p0, c_last=p0.copy(), observer=observer)
 
 
 @dataclass(frozen=True)
@@ -306,6 +310,9 @@ class Renderer:
         posture_iterations: the most Gauss-Newton steps [1] of a frame's reference posture
             (warm-started from the last frame's), fewer once a step moves no joint by more than
             ``posture_tolerance`` [rad] (module doc, step 4).
+        feedforward_share: the share [1] of the arm's inverse dynamics of the intended motion
+            fed forward (module doc, step 5), before the observer's share alpha.
+        observer_reserve: the sessions' passivity observers' ``reserve`` [1].
     """
 
     def __init__(
@@ -321,6 +328,8 @@ class Renderer:
         reach_slack: float = 0.0,
         posture_iterations: int = 8,
         posture_tolerance: float = 1e-4,
+        feedforward_share: float = 0.9,
+        observer_reserve: float = 1.0,
     ) -> None:
         self.planner, self.frame, self.valves = planner, float(frame), valves
         self.within_reach, self.reach_slack = within_reach, float(reach_slack)
@@ -328,6 +337,7 @@ class Renderer:
         self.rate_limit = rate_limit
         self.posture = ReferencePosture(planner.arm, np.zeros(planner.h), iterations=int(posture_iterations))
         self.posture_tolerance = float(posture_tolerance)
+        self.feedforward_share, self.observer_reserve = float(feedforward_share), float(observer_reserve)
         # The arm's reach [m]: the lengths of its chain, shoulder to hand (any posture's).
         joints = planner.arm.chain.joint_positions(np.zeros(planner.h))
         self.reach = float(np.sum(np.linalg.norm(np.diff(joints, axis=0), axis=1)))
@@ -337,7 +347,12 @@ class Renderer:
         posture's plan for ``target`` is the valves' state. ``options``: the planner's
         (``objective``, ``hand_force``, ``stiffness_model``, ``deadline``, ...)."""
         first = self.planner.plan(np.asarray(start, float), target, **options)
-        return SessionState.at_start(start, (first.pressure_a, first.pressure_b))
+        return self.start_state(start, (first.pressure_a, first.pressure_b))
+
+    def start_state(self, start: np.ndarray, first: tuple[np.ndarray, np.ndarray]) -> SessionState:
+        """A session at its start posture [rad] whose plan (pa, pb) [kPa] is ``first``, its
+        observer with this renderer's reserve."""
+        return SessionState.at_start(start, first, self.observer_reserve)
 
     def step(self, state: SessionState, target: Target, frame: Frame, **options: Any) -> Step:
         """One frame (module doc); updates ``state``. ``options``: the planner's, as for
@@ -413,8 +428,10 @@ class Renderer:
             large = max(map(abs, v_then_l + acc)) > _NO_OVERFLOW
             with np.errstate(over="ignore", invalid="ignore") if large else nullcontext():
                 try:
-                    ff = alpha * dyn.feedforward_for_hand(
-                        state.q_ref, v_then_l, acc, ref_velocity, ref_acceleration
+                    ff = (
+                        alpha
+                        * self.feedforward_share
+                        * dyn.feedforward_for_hand(state.q_ref, v_then_l, acc, ref_velocity, ref_acceleration)
                     )
                 except ValueError:  # the joint motion of that hand motion overflows
                     ff = np.full(h, np.nan)

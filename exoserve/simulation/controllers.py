@@ -35,7 +35,7 @@ from exoserve.planning.planner import Planner
 from exoserve.planning.plans import PlanResult, Previous
 from exoserve.planning.posture import ReferencePosture
 from exoserve.planning.rate_limit import RateLimit, saturated_before_cap
-from exoserve.planning.render import MEAN_OVER_FRAME, Frame, PassivityObserver, Renderer, SessionState
+from exoserve.planning.render import MEAN_OVER_FRAME, Frame, PassivityObserver, Renderer
 from exoserve.planning.render import Intent as RenderIntent
 from exoserve.planning.targets import BandTarget
 from exoserve.simulation.scenario import FollowedPath
@@ -180,6 +180,8 @@ class Render(Controller):
     reach_slack = 0.0  # kPa: a plan missing that reach by less is kept (Renderer's)
     posture_iterations = 8  # the reference posture's most Gauss-Newton steps a frame (Renderer's)
     posture_tolerance = 1e-4  # rad: ... fewer once a step moves no joint by more (Renderer's)
+    feedforward_share = 0.9  # the share of the inverse dynamics fed forward (Renderer's)
+    observer_reserve = 1.0  # the observer's reserve, times the arm's kinetic energy (Renderer's)
     remote: RemoteSession | None = None  # the session run by a live service instead
 
     def configure(
@@ -214,6 +216,8 @@ class Render(Controller):
             reach_slack=self.reach_slack,
             posture_iterations=self.posture_iterations,
             posture_tolerance=self.posture_tolerance,
+            feedforward_share=self.feedforward_share,
+            observer_reserve=self.observer_reserve,
         )
 
     def reset(self) -> None:
@@ -221,7 +225,7 @@ class Render(Controller):
         if isinstance(self.intent, FollowedPath):
             self.intent.reset()
         self.session = self.renderer()
-        self.state = SessionState.at_start(self.start, (self.first.pressure_a, self.first.pressure_b))
+        self.state = self.session.start_state(self.start, (self.first.pressure_a, self.first.pressure_b))
         self.last_feedforward = np.zeros(self.planner.h)
         self.frames: list[Frame] = []  # what a client would have sent the session, in order
         if self.remote is not None:

@@ -177,6 +177,7 @@ class Simulator:
             ctl.observe = passivity_observer
             ctl.reach_slack = cc.reach_slack
             ctl.posture_iterations, ctl.posture_tolerance = cc.posture_iterations, cc.posture_tolerance
+            ctl.feedforward_share, ctl.observer_reserve = cc.feedforward_share, cc.observer_reserve
         return ctl
 
     def run(
