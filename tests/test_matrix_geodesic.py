@@ -118,6 +118,32 @@ def test_a_match_that_crawled_along_the_stability_boundary_is_closer(index):
     assert answer["cartesian_stiffness"] is not None
 
 
+# The joint stiffnesses [N m/rad] and residual the crawled bodies were answered with before the
+# fit's loop moved to plain floats (main 7bc615a), as float.hex: the same path to the bit.
+_BEFORE_THE_FLOATS = {
+    9846: (
+        ["0x1.971f11cdd104ep+5", "0x1.bff8487809592p+3", "0x1.95bb8464404f4p+2", "0x1.125fa745ca4dap+6"],
+        "0x1.e32522c489258p-1",
+    ),
+    10492: (
+        ["0x1.1dc957fb60106p+4", "0x1.97ab823a801fep+5", "0x1.9f96584403e09p+4", "0x1.756d963ebd5f4p+4"],
+        "0x1.cbaede8a8c0d5p-1",
+    ),
+}
+
+
+@pytest.mark.parametrize("index", sorted(_BEFORE_THE_FLOATS))
+def test_the_plain_float_fit_takes_the_numpy_fits_path_to_the_bit(index):
+    """The full model's fit in plain floats (the written-out solves and dot products, the box QP
+    on lists) answers a body that runs all 60 Gauss-Newton steps with the very floats the NumPy
+    loop answered: on the stability boundary a change at rounding level moves the answer."""
+    joints, residual = _BEFORE_THE_FLOATS[index]
+    service = Service(ServiceSettings(plan_deadline_ms=60_000))
+    answer, _ = service.plan(PlanRequest.model_validate(_CRAWLED[index][0]))
+    assert [x.hex() for x in answer["joint_stiffness"]] == joints
+    assert answer["residual"].hex() == residual
+
+
 def test_a_path_that_ends_on_a_singular_compliance_answers_its_last_regular_iterate():
     """matrix:1606 (the elbow at 1e-30 rad, not provably singular): its Gauss-Newton path ended
     where Bc fails cartesian_stiffness's singular test, and the plan was refused after it. Now the

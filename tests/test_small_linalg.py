@@ -170,3 +170,63 @@ def test_the_quicker_gaussian_elimination_gives_gauss_solves_numbers_bit_for_bit
         np.testing.assert_array_equal(np.array(got), np.array(want))  # (NaN where both are)
         solved += 1
     assert solved > 2000 and refused > 300, (solved, refused)
+
+
+def _systems(count: int, seed: int):
+    """Random systems of 1-5 unknowns over ten decades: repeated columns (singular), zero rows
+    and scattered zero entries, ties for the pivot (rounded columns, integer matrices), NaN
+    entries and zero right-hand sides."""
+    rng = np.random.default_rng(seed)
+    for k in range(count):
+        n = int(rng.integers(1, 6))
+        a = rng.normal(size=(n, n)) * 10 ** rng.uniform(-5, 5, size=(n, 1))
+        if k % 5 == 0:
+            a[:, 0] = a[:, -1]
+        if k % 7 == 0:
+            a[int(rng.integers(n)), :] = 0.0
+        if k % 13 == 0:
+            a[:, 0] = np.round(a[:, 0])
+        if k % 17 == 0:
+            a[int(rng.integers(n)), int(rng.integers(n))] = np.nan
+        if k % 19 == 0:
+            a = np.round(a)
+        if k % 23 == 0:
+            a[rng.random((n, n)) < 0.4] = 0.0
+        rhs = rng.normal(size=n)
+        if k % 29 == 0:
+            rhs[rng.random(n) < 0.5] = 0.0
+        yield a.tolist(), rhs.tolist()
+
+
+def test_the_written_out_gaussian_elimination_is_solve_smalls_to_the_bit():
+    """solve_small4 (written out at 1-4 unknowns, the box QP's and the geodesic acceleration's
+    solves in the matrix fit) gives solve_small's floats bit for bit, None where it does, and is
+    solve_small itself at 5 unknowns."""
+    solved, refused = {}, {}
+    for a, rhs in _systems(60_000, 2811):
+        want = sl.solve_small(a, rhs)
+        assert bits(sl.solve_small4(a, rhs)) == bits(want)
+        counts = refused if want is None else solved
+        counts[len(rhs)] = counts.get(len(rhs), 0) + 1
+    assert all(solved[n] > 5_000 and refused[n] > 1_000 for n in range(1, 6)), (solved, refused)
+
+
+def test_the_written_out_dot_products_are_sum_map_mul_to_the_bit():
+    """dots and rows_dot_rows (written out at n = 4) against sum(map(mul, a, b)), the loops they
+    replace in the matrix fit: signed zeros (0.0 + -0.0 is 0.0, as sum's start 0 gives), NaN and
+    values over twenty decades, at n = 1-6."""
+    import operator
+
+    rng = np.random.default_rng(2813)
+    for _ in range(3000):
+        n = int(rng.integers(1, 7))
+        a = rng.normal(size=(3, n)) * 10 ** rng.uniform(-10, 10, size=(3, n))
+        b = rng.normal(size=(4, n)) * 10 ** rng.uniform(-10, 10, size=(4, n))
+        a[rng.random((3, n)) < 0.2] = -0.0
+        b[rng.random((4, n)) < 0.2] = 0.0
+        a[rng.random((3, n)) < 0.02] = np.nan
+        al, bl = a.tolist(), b.tolist()
+        want = [[sum(map(operator.mul, x, y)) for y in bl] for x in al]
+        assert bits(sl.rows_dot_rows(al, bl)) == bits(want)
+        pairs = [(x, y) for x in al for y in bl]
+        assert bits(sl.dots(pairs, n)) == bits([w for row in want for w in row])

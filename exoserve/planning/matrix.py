@@ -11,8 +11,6 @@ only 4 of the 6 entries).
 
 from __future__ import annotations
 
-from operator import mul
-
 import numpy as np
 
 from exoserve import deadline
@@ -23,7 +21,14 @@ from exoserve.planning.objectives import PlanObjective, in_scaled_compliances
 from exoserve.planning.plans import MATRIX_TOLERANCE
 from exoserve.planning.problem import UNSTABLE, Point, Solution
 from exoserve.planning.qp import Objective, SolverError
-from exoserve.planning.small_linalg import chol_inverse, cholesky, solve_small
+from exoserve.planning.small_linalg import (
+    chol_inverse,
+    cholesky,
+    dots,
+    rows_dot_rows,
+    solve_small,
+    solve_small4,
+)
 from exoserve.planning.targets import MatrixTarget
 from exoserve.stiffness.compliance import SINGULAR_COMPLIANCE, SINGULAR_RATIO, det_and_trace, is_singular
 from exoserve.stiffness.joint_space import is_stable
@@ -255,76 +260,89 @@ def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray)
     t = np.array([w * b_t[i, j] for w, (i, j) in zip(_TRIU_W, _TRIU, strict=True)])
     norm = float(np.linalg.norm(t))
     s_lo, s_hi = 1.0 / hi, 1.0 / lo
-    rows, cols = np.array(_TRIU).T
     wn = _TRIU_W / norm
 
     tn = t / norm
     rows_j, wnl, tnl = jac.tolist(), wn.tolist(), tn.tolist()
     pairs = [(i, rows_j[j], w, c) for (i, j), w, c in zip(_TRIU, wnl, tnl, strict=True)]
     hl = h.tolist()
+    entries = [(w, i, j) for w, (i, j) in zip(wnl, _TRIU, strict=True)]
+    j0, j1, j2 = rows_j
 
     def evaluate(d: list[float]):
-        """At joint stiffness d [N m/rad]: (the squared residual, the residual (6,), J M^-1 (3,
-        n), M^-1, whether Bc is regular) with M = H + diag(d), or None where M is not positive
-        definite (the stability test). Plain floats (4 joints: quicker than LAPACK calls on
-        4 x 4 arrays): M^-1 from the Cholesky factor that tests the stability."""
+        """At joint stiffness d [N m/rad]: (the squared residual, the residual (6,), G = J M^-1
+        (3, n), M^-1, Bc's entries in :data:`_TRIU`'s order) with M = H + diag(d), or None where
+        M is not positive definite (the stability test). Plain floats (4 joints: quicker than
+        LAPACK calls on 4 x 4 arrays): M^-1 from the Cholesky factor that tests the stability."""
         chol = cholesky(hl, d)
         if chol is None:
             return None
         w = chol_inverse(chol)
-        g = [[sum(map(mul, jr, wr)) for wr in w] for jr in rows_j]  # (W symmetric: row = column)
-        bc = [sum(map(mul, g[i], jr)) for i, jr, _, _ in pairs]  # 00, 11, 22, 01, 02, 12
+        g = rows_dot_rows(rows_j, w)  # (W symmetric: row = column)
+        g0, g1, g2 = g
+        bc = dots([(g0, j0), (g1, j1), (g2, j2), (g0, j1), (g0, j2), (g1, j2)], len(w))  # as _TRIU
         r = [wk * b - c for b, (_, _, wk, c) in zip(bc, pairs, strict=True)]
-        b00, b11, b22, b01, b02, b12 = bc
-        regular = not is_singular(*det_and_trace((b00, b01, b02, b11, b12, b22)))  # (the answer's test)
-        return sum(x * x for x in r), r, g, w, regular
+        r0, r1, r2, r3, r4, r5 = r
+        return 0.0 + r0 * r0 + r1 * r1 + r2 * r2 + r3 * r3 + r4 * r4 + r5 * r5, r, g, w, bc
 
-    def jacobian(g, d):
+    def jacobian(g: list[list[float]], d: list[float]) -> np.ndarray:
         """The residual's Jacobian in s (6, n): d(M^-1)/ds_i = M^-1 e_i e_i^T M^-1 D_i^2
-        (D_i = 1/s_i)."""
-        return (wn[:, None] * g[rows] * g[cols]) * (d * d)
+        (D_i = 1/s_i); its entries as w_k g_ri g_ci D_i^2 (the array for its BLAS products)."""
+        dd = [x * x for x in d]
+        return np.array(
+            [[wk * x * y * z for x, y, z in zip(g[i], g[j], dd, strict=True)] for wk, i, j in entries]
+        )
 
-    d = np.minimum(np.maximum(d0, lo), hi)
-    at = evaluate(d.tolist())
+    d_arr = np.minimum(np.maximum(d0, lo), hi)
+    at = evaluate(d_arr.tolist())
     if at is None:
-        d = hi.copy()
-        at = evaluate(d.tolist())
+        d_arr = hi.copy()
+        at = evaluate(d_arr.tolist())
     if at is None:  # (rounding: is_stable's test passed where this factor did not)
         return Solution.of_stiffness(hi, "unstable", UNSTABLE)
-    f, r_l, g_l, w_l, regular = at
-    s = 1.0 / d
+    f, r_l, g_l, w_l, bc = at
+    d, s = d_arr.tolist(), (1.0 / d_arr).tolist()
     iters = 0
-    r, g = np.array(r_l), np.array(g_l)
-    a = jacobian(g, d)
-    kept = (d, r) if regular else None  # the last iterate whose Bc the answer would not refuse
+    r = np.array(r_l)
+    a = jacobian(g_l, d)
+    path = [(d, r_l, bc)]  # the iterates (the answer: the last whose Bc it would not refuse)
     mu = 0.0  # Levenberg-Marquardt damping, relative to the largest curvature
     stalled = 0  # successive steps that lowered the squared residual by less than _STALL
-    eye = np.eye(d.size)
-    face = [0] * d.size  # the box's face the last step's QP settled on
+    face = [0] * len(d)  # the box's face the last step's QP settled on
     bounds = list(zip(s_lo.tolist(), s_hi.tolist(), lo.tolist(), hi.tolist(), strict=True))
     while iters < ctx.max_iterations:
-        deadline.check(d)  # d is stable; each iterate lowers the residual
-        iters += 1
-        ata = a.T @ a
-        damped = ata + (mu * float(ata.diagonal().max())) * eye if mu > 0.0 else ata
         try:
-            step = box_qp(damped, a.T @ r, s_lo - s, s_hi - s, face)
+            deadline.check()
+        except TimedOut:  # d is stable; each iterate lowers the residual
+            raise TimedOut(np.array(d)) from None
+        iters += 1
+        ata = (a.T @ a).tolist()
+        damped = ata
+        if mu > 0.0:  # (as ata + c I in floats: c on the diagonal, + 0.0 off it)
+            diag = [row[i] for i, row in enumerate(ata)]
+            c = mu * max(diag)
+            damped = [[x + 0.0 for x in row] for row in ata]
+            for i, row in enumerate(damped):
+                row[i] = diag[i] + c
+        room_lo = [s_a - x for x, (s_a, _, _, _) in zip(s, bounds, strict=True)]
+        room_hi = [s_b - x for x, (_, s_b, _, _) in zip(s, bounds, strict=True)]
+        try:
+            stl = box_qp_floats(damped, (a.T @ r).tolist(), room_lo, room_hi, face)
         except np.linalg.LinAlgError:
             break
         # a match still crawling (past _GEODESIC_AFTER steps, the last step cut: damped) takes
         # the geodesic acceleration: its trial points follow the valley's curve,
         # s + alpha step + alpha^2 acc / 2
         acc = None
-        sl, stl = s.tolist(), step.tolist()
         if mu > 0.0 and iters > _GEODESIC_AFTER:
-            r_vv = wn * np.array(_curvature(g_l, w_l, d.tolist(), stl))
-            acc = _acceleration(damped, a, r_vv, stl, face)
+            r_vv = [wk * x for wk, x in zip(wnl, _curvature(g_l, w_l, d, stl), strict=True)]
+            acc = _acceleration(damped, a, np.array(r_vv), stl, face)
         f0 = f
-        acl = [0.0] * len(sl) if acc is None else acc
+        acl = [0.0] * len(s) if acc is None else acc
         alpha = 1.0
         while alpha > 1e-8:
             c = 0.5 * alpha * alpha if acc is not None else 0.0
-            moves = zip(sl, stl, acl, bounds, strict=True)
+            moves = zip(s, stl, acl, bounds, strict=True)
             s_t = [min(max(x + (alpha * v + c * u), s_a), s_b) for x, v, u, (s_a, s_b, _, _) in moves]
             trial = [min(max(1.0 / x, d_a), d_b) for x, (_, _, d_a, d_b) in zip(s_t, bounds, strict=True)]
             at = evaluate(trial)
@@ -341,22 +359,31 @@ def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray)
             mu = max(2.0 * mu, 1e-8) if alpha < 1.0 else (0.5 * mu if mu > 1e-14 else 0.0)
         else:
             mu = max(10.0 * mu, 1e-8) if alpha < 0.5 else (0.1 * mu if mu > 1e-14 else 0.0)
-        f, r_l, g_l, w_l, regular = at
-        moved = max(abs(x - y) for x, y in zip(trial, d.tolist(), strict=True))
+        f, r_l, g_l, w_l, bc = at
+        moved = max(abs(x - y) for x, y in zip(trial, d, strict=True))
         stalled = stalled + 1 if f0 - f <= _STALL * f0 else 0
-        d, s, r, g = np.array(trial), np.array(s_t), np.array(r_l), np.array(g_l)
-        a = jacobian(g, d)
-        if regular:
-            kept = d, r
-        if moved <= 1e-12 * float(np.abs(d).max()) or stalled >= 3:
+        d, s, r = trial, s_t, np.array(r_l)
+        a = jacobian(g_l, d)
+        path.append((d, r_l, bc))
+        if moved <= 1e-12 * max(map(abs, d)) or stalled >= 3:
             break
-    if kept is not None:  # (one the answer would refuse as singular: the last it would not)
-        d, r = kept
-    residual = float(np.linalg.norm(r))
+    for d_k, r_k, bc_k in reversed(path):  # (one the answer would refuse as singular: the last
+        if _regular(bc_k):  # it would not; the last of all where none passes)
+            d, r_l = d_k, r_k
+            break
+    d_arr = np.array(d)
+    residual = float(np.linalg.norm(np.array(r_l)))
     status, message = "ok", ""
     if residual > MATRIX_TOLERANCE:
-        status, message = _approximate(residual, d, lo, hi)
-    return Solution.of_stiffness(d, status, message, iters, residual)
+        status, message = _approximate(residual, d_arr, lo, hi)
+    return Solution.of_stiffness(d_arr, status, message, iters, residual)
+
+
+def _regular(bc: list[float]) -> bool:
+    """Whether the answer would keep a Bc [m/N] given by its entries in :data:`_TRIU`'s order
+    (:func:`~exoserve.stiffness.compliance.is_singular` false)."""
+    b00, b11, b22, b01, b02, b12 = bc
+    return not is_singular(*det_and_trace((b00, b01, b02, b11, b12, b22)))
 
 
 def _curvature(g: list[list[float]], w: list[list[float]], d: list[float], v: list[float]) -> list[float]:
@@ -366,12 +393,15 @@ def _curvature(g: list[list[float]], w: list[list[float]], d: list[float], v: li
     B_c'' = J (2 W D' W D' W - W D'' W) J^T = 2 G D' W D' G^T - G D'' G^T with G = J W.
     ``g`` is G (3 rows of n), ``w`` W (n x n), ``d`` D [N m/rad] (n); it returns B_c''s entries
     00, 11, 22, 01, 02, 12 (the order of :data:`_TRIU`). Plain floats."""
+    n = len(d)
     c1 = [-x * y * y for x, y in zip(v, d, strict=True)]  # D'
     c2 = [2.0 * x * x * y * y * y for x, y in zip(v, d, strict=True)]  # D''
-    gd = [list(map(mul, gi, c1)) for gi in g]  # G D'
-    wgd = [[sum(map(mul, wr, gj)) for wr in w] for gj in gd]  # W D' G^T, column j as a row
-    gc = [list(map(mul, gi, c2)) for gi in g]  # G D''
-    return [2.0 * sum(map(mul, gd[i], wgd[j])) - sum(map(mul, gc[i], g[j])) for i, j in _TRIU]
+    gd = [[x * y for x, y in zip(gi, c1, strict=True)] for gi in g]  # G D'
+    wgd = rows_dot_rows(gd, w)  # W D' G^T, column j as a row
+    gc = [[x * y for x, y in zip(gi, c2, strict=True)] for gi in g]  # G D''
+    first = dots([(gd[i], wgd[j]) for i, j in _TRIU], n)
+    second = dots([(gc[i], g[j]) for i, j in _TRIU], n)
+    return [2.0 * x - y for x, y in zip(first, second, strict=True)]
 
 
 _GEODESIC = 1.5  # [-] largest 2 |acc| relative to |step| kept (Transtrum and Sethna's alpha)
@@ -379,7 +409,7 @@ _GEODESIC_AFTER = 10  # Gauss-Newton steps before the acceleration (the quick ma
 
 
 def _acceleration(
-    damped: np.ndarray, a: np.ndarray, r_vv: np.ndarray, step: list[float], face: list[int]
+    damped: list[list[float]], a: np.ndarray, r_vv: np.ndarray, step: list[float], face: list[int]
 ) -> list[float] | None:
     """Levenberg-Marquardt's geodesic acceleration (Transtrum and Sethna 2012): the second-order
     correction acc = -(A^T A + damping)^-1 A^T r_vv of the step [rad/(N m)] on the joints its
@@ -390,8 +420,8 @@ def _acceleration(
     if not free:
         return None
     rhs = (a.T @ r_vv).tolist()
-    dl = damped.tolist()
-    sol = solve_small([[dl[i][j] for j in free] for i in free], [-rhs[i] for i in free])
+    sub = damped if len(free) == len(face) else [[damped[i][j] for j in free] for i in free]
+    sol = solve_small4(sub, [-rhs[i] for i in free])
     if sol is None:
         return None
     acc = [0.0] * len(face)
@@ -433,13 +463,26 @@ def box_qp(
 
     Raises:
         numpy.linalg.LinAlgError: no face's system is regular."""
-    n = g.size
-    hl, gl, lol, hil = hess.tolist(), g.tolist(), lo.tolist(), hi.tolist()
-    ridge = 1e-13 * max(max(abs(hl[i][i]) for i in range(n)), 1e-300)
-    for i in range(n):
-        hl[i][i] += ridge
+    return np.array(box_qp_floats(hess.tolist(), g.tolist(), lo.tolist(), hi.tolist(), face))
+
+
+def box_qp_floats(
+    hess: list[list[float]], g: list[float], lo: list[float], hi: list[float], face: list[int] | None = None
+) -> list[float]:
+    """:func:`box_qp` on lists of floats (the same numbers): the minimiser as a list.
+
+    Raises:
+        numpy.linalg.LinAlgError: no face's system is regular."""
+    n = len(g)
+    hl, gl, lol, hil = [row[:] for row in hess], g, lo, hi
+    ridge = 1e-13 * max(max([abs(row[i]) for i, row in enumerate(hl)]), 1e-300)
+    for i, row in enumerate(hl):
+        row[i] += ridge
     g_tol = 1e-12 * (max(map(abs, gl)) + 1e-300)
     held = [0] * n if face is None else list(face)  # -1 at lo, +1 at hi, 0 free
+    slacks = [1e-12 * max(b - a, 1e-300) for a, b in zip(lol, hil, strict=True)]
+    above = [b + e for b, e in zip(hil, slacks, strict=True)]
+    below = [a - e for a, e in zip(lol, slacks, strict=True)]
     seen = set()
     for _ in range(8):  # Python floats: a few variables
         key = tuple(held)
@@ -447,40 +490,50 @@ def box_qp(
             break
         seen.add(key)
         free = [i for i in range(n) if held[i] == 0]
-        x = [hil[i] if held[i] == 1 else lol[i] for i in range(n)]
-        if free:
-            fixed = [j for j in range(n) if held[j] != 0]
-            rhs = [-gl[i] - sum(hl[i][j] * x[j] for j in fixed) for i in free]
-            sol = solve_small([[hl[i][j] for j in free] for i in free], rhs)
-            if sol is None:
+        if len(free) == n:  # (no joint held: the whole system, -g - 0 = -g)
+            x = solve_small4(hl, [-v for v in gl])
+            if x is None:
                 break
-            for k, i in enumerate(free):
-                x[i] = sol[k]
+        else:
+            x = [hil[i] if held[i] == 1 else lol[i] for i in range(n)]
+            if free:
+                fixed = [j for j in range(n) if held[j] != 0]
+                rhs = [-gl[i] - sum(hl[i][j] * x[j] for j in fixed) for i in free]
+                sol = solve_small4([[hl[i][j] for j in free] for i in free], rhs)
+                if sol is None:
+                    break
+                for k, i in enumerate(free):
+                    x[i] = sol[k]
         moved = False
         for i in free:
-            slack = 1e-12 * max(hil[i] - lol[i], 1e-300)
-            if x[i] > hil[i] + slack:
+            if x[i] > above[i]:
                 held[i], moved = 1, True
-            elif x[i] < lol[i] - slack:
+            elif x[i] < below[i]:
                 held[i], moved = -1, True
         if moved:
             continue
         wrong = False
-        for i in range(n):  # at lo the multiplier is the gradient (>= 0), at hi its negative
-            if held[i] != 0:
-                grad = sum(hl[i][j] * x[j] for j in range(n)) + gl[i]
-                if grad * held[i] > g_tol:
-                    held[i], wrong = 0, True
+        fixed = [i for i in range(n) if held[i] != 0]
+        # at lo the multiplier is the gradient (>= 0), at hi its negative
+        for i, grad in zip(fixed, dots([(hl[i], x) for i in fixed], n), strict=True):
+            if (grad + gl[i]) * held[i] > g_tol:
+                held[i], wrong = 0, True
         if not wrong:
             if face is not None:
                 face[:] = held
-            return np.minimum(np.maximum(np.array(x), lo), hi)
+            return [min(max(v, a), b) for v, a, b in zip(x, lol, hil, strict=True)]
     settled = _primal_active_set(hl, gl, lol, hil, g_tol)
     if settled is not None:
         x, held = settled
         if face is not None:
             face[:] = held
-        return np.minimum(np.maximum(np.array(x), lo), hi)
+        return [min(max(v, a), b) for v, a, b in zip(x, lol, hil, strict=True)]
+    return _every_face(np.array(hess), np.array(g), np.array(lo), np.array(hi)).tolist()
+
+
+def _every_face(hess: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """:func:`box_qp`'s fallback: the stationary point of every face at once, the best inside."""
+    n = g.size
     ridge = 1e-13 * max(float(np.max(np.abs(np.diag(hess)))), 1e-300)
     h = hess + ridge * np.eye(n)
     roles, free_rows = _faces(n)

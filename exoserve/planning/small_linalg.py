@@ -10,6 +10,7 @@ Hessians built from it; the functions themselves are unit-free.
 from __future__ import annotations
 
 import math
+import operator
 
 import numpy as np
 
@@ -40,6 +41,24 @@ def box_room(d: list[float], step: list[float], lo: list[float], hi: list[float]
     return room
 
 
+def dots(pairs, n: int) -> list[float]:
+    """The dot products of vector pairs (a, b), each of length ``n``, as ``sum(map(mul, a, b))``
+    gives them (the same bits: 0.0 + a_0 b_0 + a_1 b_1 + ..., left to right), written out at
+    n = 4 (where the map and the sum cost more than the arithmetic); unit-free."""
+    if n == 4:
+        return [0.0 + a0 * b0 + a1 * b1 + a2 * b2 + a3 * b3 for (a0, a1, a2, a3), (b0, b1, b2, b3) in pairs]
+    return [sum(map(operator.mul, a, b)) for a, b in pairs]
+
+
+def rows_dot_rows(a: list[list[float]], b: list[list[float]]) -> list[list[float]]:
+    """A B^T from the rows of A and B (each of one length n): entry (i, j) the dot product of row
+    i of A and row j of B, the bits of ``sum(map(mul, a_i, b_j))`` (:func:`dots`), written out
+    at n = 4; unit-free."""
+    if b and len(b[0]) == 4:
+        return [[0.0 + x0 * y0 + x1 * y1 + x2 * y2 + x3 * y3 for y0, y1, y2, y3 in b] for x0, x1, x2, x3 in a]
+    return [[sum(map(operator.mul, x, y)) for y in b] for x in a]
+
+
 def solve_small(a: list[list[float]], rhs: list[float]) -> list[float] | None:
     """x with a x = rhs by Gaussian elimination with partial pivoting (a few unknowns, floats:
     several times quicker than numpy.linalg on 1-3 unknowns); None if a is singular."""
@@ -63,6 +82,144 @@ def solve_small(a: list[list[float]], rhs: list[float]) -> list[float] | None:
         row = aug[r]
         x[r] = (row[m] - sum(row[k] * x[k] for k in range(r + 1, m))) / row[r]
     return x
+
+
+def solve_small4(a: list[list[float]], rhs: list[float]) -> list[float] | None:
+    """:func:`solve_small` written out for 1-4 unknowns (the same pivots and operations in the
+    same order, so the same bits: tests/test_small_linalg.py holds it to them), about four times
+    quicker; :func:`solve_small` itself at other sizes. None if a is singular."""
+    n = len(rhs)
+    if n == 3:
+        return _solve_small3(a, rhs)
+    if n == 2:
+        return _solve_small2(a, rhs)
+    if n == 1:
+        return None if a[0][0] == 0.0 else [(rhs[0] - 0) / a[0][0]]
+    if n != 4:
+        return solve_small(a, rhs)
+    (a00, a01, a02, a03), (a10, a11, a12, a13), (a20, a21, a22, a23), (a30, a31, a32, a33) = a
+    b0, b1, b2, b3 = rhs
+    aug = [
+        [a00, a01, a02, a03, b0],
+        [a10, a11, a12, a13, b1],
+        [a20, a21, a22, a23, b2],
+        [a30, a31, a32, a33, b3],
+    ]
+    # column 0: the pivot is the first of the largest |entry| (max() with a key, NaN never chosen)
+    p, big = 0, abs(a00)
+    v = abs(a10)
+    if v > big:
+        p, big = 1, v
+    v = abs(a20)
+    if v > big:
+        p, big = 2, v
+    v = abs(a30)
+    if v > big:
+        p = 3
+    r0 = aug[p]
+    if r0[0] == 0.0:
+        return None
+    if p:
+        aug[p] = aug[0]
+    _, p1, p2, p3, p4 = r0
+    inv = 1.0 / r0[0]
+    rows = []
+    for row in (aug[1], aug[2], aug[3]):  # (the eliminated column itself is never read again)
+        f = row[0] * inv
+        rows.append(
+            [row[1] - f * p1, row[2] - f * p2, row[3] - f * p3, row[4] - f * p4] if f != 0.0 else row[1:]
+        )
+    # column 1 (rows: columns 1, 2, 3 and the right-hand side)
+    q, big = 0, abs(rows[0][0])
+    v = abs(rows[1][0])
+    if v > big:
+        q, big = 1, v
+    v = abs(rows[2][0])
+    if v > big:
+        q = 2
+    r1 = rows[q]
+    if r1[0] == 0.0:
+        return None
+    if q:
+        rows[q] = rows[0]
+    _, q2, q3, q4 = r1
+    inv = 1.0 / r1[0]
+    last = []
+    for row in (rows[1], rows[2]):
+        f = row[0] * inv
+        last.append([row[1] - f * q2, row[2] - f * q3, row[3] - f * q4] if f != 0.0 else row[1:])
+    # column 2, then 3
+    r2, r3 = last
+    if abs(r3[0]) > abs(r2[0]):
+        r2, r3 = r3, r2
+    if r2[0] == 0.0:
+        return None
+    _, t3, t4 = r2
+    f = r3[0] * (1.0 / r2[0])
+    u3, u4 = (r3[1] - f * t3, r3[2] - f * t4) if f != 0.0 else (r3[1], r3[2])
+    if u3 == 0.0:
+        return None
+    x3 = (u4 - 0) / u3  # (solve_small's empty sum is the integer 0)
+    x2 = (t4 - (0.0 + t3 * x3)) / r2[0]
+    x1 = (q4 - (0.0 + q2 * x2 + q3 * x3)) / r1[0]
+    x0 = (p4 - (0.0 + p1 * x1 + p2 * x2 + p3 * x3)) / r0[0]
+    return [x0, x1, x2, x3]
+
+
+def _solve_small3(a: list[list[float]], rhs: list[float]) -> list[float] | None:
+    """:func:`solve_small4` at 3 unknowns."""
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = a
+    b0, b1, b2 = rhs
+    aug = [[a00, a01, a02, b0], [a10, a11, a12, b1], [a20, a21, a22, b2]]
+    p, big = 0, abs(a00)
+    v = abs(a10)
+    if v > big:
+        p, big = 1, v
+    if abs(a20) > big:
+        p = 2
+    r0 = aug[p]
+    if r0[0] == 0.0:
+        return None
+    if p:
+        aug[p] = aug[0]
+    _, p1, p2, p3 = r0
+    inv = 1.0 / r0[0]
+    rows = []
+    for row in (aug[1], aug[2]):
+        f = row[0] * inv
+        rows.append([row[1] - f * p1, row[2] - f * p2, row[3] - f * p3] if f != 0.0 else row[1:])
+    r1, r2 = rows
+    if abs(r2[0]) > abs(r1[0]):
+        r1, r2 = r2, r1
+    if r1[0] == 0.0:
+        return None
+    _, t2, t3 = r1
+    f = r2[0] * (1.0 / r1[0])
+    u2, u3 = (r2[1] - f * t2, r2[2] - f * t3) if f != 0.0 else (r2[1], r2[2])
+    if u2 == 0.0:
+        return None
+    x2 = (u3 - 0) / u2
+    x1 = (t3 - (0.0 + t2 * x2)) / r1[0]
+    x0 = (p3 - (0.0 + p1 * x1 + p2 * x2)) / r0[0]
+    return [x0, x1, x2]
+
+
+def _solve_small2(a: list[list[float]], rhs: list[float]) -> list[float] | None:
+    """:func:`solve_small4` at 2 unknowns."""
+    (a00, a01), (a10, a11) = a
+    b0, b1 = rhs
+    r0, r1 = [a00, a01, b0], [a10, a11, b1]
+    if abs(a10) > abs(a00):
+        r0, r1 = r1, r0
+    if r0[0] == 0.0:
+        return None
+    _, p1, p2 = r0
+    f = r1[0] * (1.0 / r0[0])
+    u1, u2 = (r1[1] - f * p1, r1[2] - f * p2) if f != 0.0 else (r1[1], r1[2])
+    if u1 == 0.0:
+        return None
+    x1 = (u2 - 0) / u1
+    return [(p2 - (0.0 + p1 * x1)) / r0[0], x1]
 
 
 def _cholesky_loop(m: list[list[float]], diag: list[float] | None = None) -> list[list[float]] | None:
