@@ -18,8 +18,9 @@ import pytest
 from exoserve.api.schemas import PlanRequest
 from exoserve.api.service import Service
 from exoserve.api.settings import ServiceSettings
-from exoserve.planning.matrix import _TRIU, _curvature
+from exoserve.planning.matrix import _TRIU, _curvature, _curvature4, _curvature_loop
 from exoserve.stiffness.compliance import cartesian_stiffness
+from tests.bits import bits
 
 
 def _bc(jac: np.ndarray, h: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -52,6 +53,38 @@ def test_the_curvature_of_the_compliance_is_its_second_finite_difference():
         fd = (4.0 * second(5e-4) - second(1e-3)) / 3.0
         want = np.array([fd[i, j] for i, j in _TRIU])
         assert np.abs(got - want).max() <= 1e-6 * np.abs(want).max() + 1e-8 * np.abs(bc0).max()
+
+
+def test_the_written_out_curvature_is_the_loops_to_the_bit():
+    """_curvature4 (4 joints, what the fit calls) gives _curvature_loop's floats bit for bit, over
+    twelve decades of stiffness and directions with zero and negative-zero components; and the
+    loop at 3 and 5 joints is the second difference of Bc too (the same formula)."""
+    rng = np.random.default_rng(2814)
+    for _ in range(2000):
+        g = (rng.normal(size=(3, 4)) * 10 ** rng.uniform(-6, 0, size=(3, 4))).tolist()
+        a = rng.normal(size=(4, 4))
+        w = (0.5 * (a + a.T) * 10 ** rng.uniform(-4, 2)).tolist()
+        d = (10 ** rng.uniform(-1, 5, size=4)).tolist()
+        v = rng.normal(size=4) * 10 ** rng.uniform(-8, -2)
+        v[rng.random(4) < 0.2] = 0.0
+        v[rng.random(4) < 0.1] = -0.0
+        assert bits(_curvature4(g, w, d, v.tolist())) == bits(_curvature_loop(g, w, d, v.tolist()))
+    for n in (3, 5):
+        jac = rng.normal(scale=0.3, size=(3, n))
+        a = rng.normal(size=(n, n))
+        h = 0.5 * (a + a.T) * 5.0
+        d = rng.uniform(5.0, 80.0, size=n)
+        d += max(0.0, 1.0 - float(np.linalg.eigvalsh(h + np.diag(d))[0]))
+        s, v = 1.0 / d, rng.normal(size=n) / d
+        wi = np.linalg.inv(h + np.diag(d))
+        got = np.array(_curvature((jac @ wi).tolist(), wi.tolist(), d.tolist(), v.tolist()))
+
+        def second(e):
+            return (_bc(jac, h, s + e * v) - 2.0 * _bc(jac, h, s) + _bc(jac, h, s - e * v)) / (e * e)
+
+        fd = (4.0 * second(5e-4) - second(1e-3)) / 3.0
+        want = np.array([fd[i, j] for i, j in _TRIU])
+        assert np.abs(got - want).max() <= 1e-6 * np.abs(want).max() + 1e-8 * np.abs(_bc(jac, h, s)).max()
 
 
 # bench/bench_plan_cpu.py's bodies (--replay matrix:N) and the residual the round's start

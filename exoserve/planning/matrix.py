@@ -264,7 +264,8 @@ def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray)
 
     tn = t / norm
     rows_j, wnl, tnl = jac.tolist(), wn.tolist(), tn.tolist()
-    pairs = [(i, rows_j[j], w, c) for (i, j), w, c in zip(_TRIU, wnl, tnl, strict=True)]
+    w0, w1, w2, w3, w4, w5 = wnl  # the entries' weights and targets, in _TRIU's order
+    c0, c1, c2, c3, c4, c5 = tnl
     hl = h.tolist()
     entries = [(w, i, j) for w, (i, j) in zip(wnl, _TRIU, strict=True)]
     j0, j1, j2 = rows_j
@@ -281,13 +282,29 @@ def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray)
         g = rows_dot_rows(rows_j, w)  # (W symmetric: row = column)
         g0, g1, g2 = g
         bc = dots([(g0, j0), (g1, j1), (g2, j2), (g0, j1), (g0, j2), (g1, j2)], len(w))  # as _TRIU
-        r = [wk * b - c for b, (_, _, wk, c) in zip(bc, pairs, strict=True)]
-        r0, r1, r2, r3, r4, r5 = r
+        b0, b1, b2, b3, b4, b5 = bc
+        r0, r1, r2, r3, r4, r5 = (
+            w0 * b0 - c0,
+            w1 * b1 - c1,
+            w2 * b2 - c2,
+            w3 * b3 - c3,
+            w4 * b4 - c4,
+            w5 * b5 - c5,
+        )
+        r = [r0, r1, r2, r3, r4, r5]
         return 0.0 + r0 * r0 + r1 * r1 + r2 * r2 + r3 * r3 + r4 * r4 + r5 * r5, r, g, w, bc
 
     def jacobian(g: list[list[float]], d: list[float]) -> np.ndarray:
         """The residual's Jacobian in s (6, n): d(M^-1)/ds_i = M^-1 e_i e_i^T M^-1 D_i^2
         (D_i = 1/s_i); its entries as w_k g_ri g_ci D_i^2 (the array for its BLAS products)."""
+        if len(d) == 4:
+            e0, e1, e2, e3 = d[0] * d[0], d[1] * d[1], d[2] * d[2], d[3] * d[3]
+            return np.array(
+                [
+                    [wk * a0 * b0 * e0, wk * a1 * b1 * e1, wk * a2 * b2 * e2, wk * a3 * b3 * e3]
+                    for wk, (a0, a1, a2, a3), (b0, b1, b2, b3) in [(wk, g[i], g[j]) for wk, i, j in entries]
+                ]
+            )
         dd = [x * x for x in d]
         return np.array(
             [[wk * x * y * z for x, y, z in zip(g[i], g[j], dd, strict=True)] for wk, i, j in entries]
@@ -393,6 +410,15 @@ def _curvature(g: list[list[float]], w: list[list[float]], d: list[float], v: li
     B_c'' = J (2 W D' W D' W - W D'' W) J^T = 2 G D' W D' G^T - G D'' G^T with G = J W.
     ``g`` is G (3 rows of n), ``w`` W (n x n), ``d`` D [N m/rad] (n); it returns B_c''s entries
     00, 11, 22, 01, 02, 12 (the order of :data:`_TRIU`). Plain floats."""
+    if len(d) == 4:
+        return _curvature4(g, w, d, v)
+    return _curvature_loop(g, w, d, v)
+
+
+def _curvature_loop(
+    g: list[list[float]], w: list[list[float]], d: list[float], v: list[float]
+) -> list[float]:
+    """:func:`_curvature` at any number of joints."""
     n = len(d)
     c1 = [-x * y * y for x, y in zip(v, d, strict=True)]  # D'
     c2 = [2.0 * x * x * y * y * y for x, y in zip(v, d, strict=True)]  # D''
@@ -401,6 +427,26 @@ def _curvature(g: list[list[float]], w: list[list[float]], d: list[float], v: li
     gc = [[x * y for x, y in zip(gi, c2, strict=True)] for gi in g]  # G D''
     first = dots([(gd[i], wgd[j]) for i, j in _TRIU], n)
     second = dots([(gc[i], g[j]) for i, j in _TRIU], n)
+    return [2.0 * x - y for x, y in zip(first, second, strict=True)]
+
+
+def _curvature4(g: list[list[float]], w: list[list[float]], d: list[float], v: list[float]) -> list[float]:
+    """:func:`_curvature_loop` written out at 4 joints (the same bits)."""
+    v0, v1, v2, v3 = v
+    d0, d1, d2, d3 = d
+    e0, e1, e2, e3 = -v0 * d0 * d0, -v1 * d1 * d1, -v2 * d2 * d2, -v3 * d3 * d3  # D'
+    f0, f1, f2, f3 = (  # D''
+        2.0 * v0 * v0 * d0 * d0 * d0,
+        2.0 * v1 * v1 * d1 * d1 * d1,
+        2.0 * v2 * v2 * d2 * d2 * d2,
+        2.0 * v3 * v3 * d3 * d3 * d3,
+    )
+    gd0, gd1, gd2 = [[a0 * e0, a1 * e1, a2 * e2, a3 * e3] for a0, a1, a2, a3 in g]  # G D'
+    gc0, gc1, gc2 = [[a0 * f0, a1 * f1, a2 * f2, a3 * f3] for a0, a1, a2, a3 in g]  # G D''
+    w0, w1, w2 = rows_dot_rows([gd0, gd1, gd2], w)  # W D' G^T, column j as a row
+    g0, g1, g2 = g
+    first = dots([(gd0, w0), (gd1, w1), (gd2, w2), (gd0, w1), (gd0, w2), (gd1, w2)], 4)  # _TRIU's order
+    second = dots([(gc0, g0), (gc1, g1), (gc2, g2), (gc0, g1), (gc0, g2), (gc1, g2)], 4)
     return [2.0 * x - y for x, y in zip(first, second, strict=True)]
 
 
@@ -480,9 +526,12 @@ def box_qp_floats(
         row[i] += ridge
     g_tol = 1e-12 * (max(map(abs, gl)) + 1e-300)
     held = [0] * n if face is None else list(face)  # -1 at lo, +1 at hi, 0 free
-    slacks = [1e-12 * max(b - a, 1e-300) for a, b in zip(lol, hil, strict=True)]
-    above = [b + e for b, e in zip(hil, slacks, strict=True)]
-    below = [a - e for a, e in zip(lol, slacks, strict=True)]
+    above, below = [], []  # the bounds widened by 1e-12 of the box's width (1e-300 at least)
+    for a, b in zip(lol, hil, strict=True):
+        e = b - a
+        e = 1e-12 * (1e-300 if 1e-300 > e else e)  # (max(e, 1e-300))
+        above.append(b + e)
+        below.append(a - e)
     seen = set()
     for _ in range(8):  # Python floats: a few variables
         key = tuple(held)
