@@ -327,6 +327,7 @@ def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray)
     stalled = 0  # successive steps that lowered the squared residual by less than _STALL
     face = [0] * len(d)  # the box's face the last step's QP settled on
     bounds = list(zip(s_lo.tolist(), s_hi.tolist(), lo.tolist(), hi.tolist(), strict=True))
+    d_box = [(d_a, d_b) for _, _, d_a, d_b in bounds]
     while iters < ctx.max_iterations:
         try:
             deadline.check()
@@ -356,12 +357,12 @@ def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray)
             acc = _acceleration(damped, a, np.array(r_vv), stl, face)
         f0 = f
         acl = [0.0] * len(s) if acc is None else acc
+        lines = [(x, v, u, s_a, s_b) for x, v, u, (s_a, s_b, _, _) in zip(s, stl, acl, bounds, strict=True)]
         alpha = 1.0
         while alpha > 1e-8:
             c = 0.5 * alpha * alpha if acc is not None else 0.0
-            moves = zip(s, stl, acl, bounds, strict=True)
-            s_t = [min(max(x + (alpha * v + c * u), s_a), s_b) for x, v, u, (s_a, s_b, _, _) in moves]
-            trial = [min(max(1.0 / x, d_a), d_b) for x, (_, _, d_a, d_b) in zip(s_t, bounds, strict=True)]
+            s_t = [min(max(x + (alpha * v + c * u), s_a), s_b) for x, v, u, s_a, s_b in lines]
+            trial = [min(max(1.0 / x, d_a), d_b) for x, (d_a, d_b) in zip(s_t, d_box, strict=True)]
             at = evaluate(trial)
             if at is not None and at[0] <= f0:  # stable, and no worse
                 break
@@ -377,7 +378,7 @@ def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray)
         else:
             mu = max(10.0 * mu, 1e-8) if alpha < 0.5 else (0.1 * mu if mu > 1e-14 else 0.0)
         f, r_l, g_l, w_l, bc = at
-        moved = max(abs(x - y) for x, y in zip(trial, d, strict=True))
+        moved = max([abs(x - y) for x, y in zip(trial, d, strict=True)])
         stalled = stalled + 1 if f0 - f <= _STALL * f0 else 0
         d, s, r = trial, s_t, np.array(r_l)
         a = jacobian(g_l, d)
@@ -547,7 +548,7 @@ def box_qp_floats(
             x = [hil[i] if held[i] == 1 else lol[i] for i in range(n)]
             if free:
                 fixed = [j for j in range(n) if held[j] != 0]
-                rhs = [-gl[i] - sum(hl[i][j] * x[j] for j in fixed) for i in free]
+                rhs = [-gl[i] - sum([hl[i][j] * x[j] for j in fixed]) for i in free]
                 sol = solve_small4([[hl[i][j] for j in free] for i in free], rhs)
                 if sol is None:
                     break
