@@ -87,14 +87,19 @@ def solve_small(a: list[list[float]], rhs: list[float]) -> list[float] | None:
 def solve_small4(a: list[list[float]], rhs: list[float]) -> list[float] | None:
     """:func:`solve_small` written out for 1-4 unknowns (the same pivots and operations in the
     same order, so the same bits: tests/test_small_linalg.py holds it to them), about four times
-    quicker; :func:`solve_small` itself at other sizes. None if a is singular."""
+    quicker; :func:`solve_small` itself at other sizes. None if a is singular.
+
+    Each size eliminates its first column (the pivot: the first of the largest |entry|, as max()
+    with a key picks it, NaN never chosen) and hands the reduced system to the next size down:
+    partial pivoting's later columns are those of the reduced system, so the floats are the
+    loop's."""
     n = len(rhs)
     if n == 3:
         return _solve_small3(a, rhs)
     if n == 2:
         return _solve_small2(a, rhs)
     if n == 1:
-        return None if a[0][0] == 0.0 else [(rhs[0] - 0) / a[0][0]]
+        return None if a[0][0] == 0.0 else [(rhs[0] - 0) / a[0][0]]  # (the loop's empty sum: 0)
     if n != 4:
         return solve_small(a, rhs)
     (a00, a01, a02, a03), (a10, a11, a12, a13), (a20, a21, a22, a23), (a30, a31, a32, a33) = a
@@ -105,7 +110,6 @@ def solve_small4(a: list[list[float]], rhs: list[float]) -> list[float] | None:
         [a20, a21, a22, a23, b2],
         [a30, a31, a32, a33, b3],
     ]
-    # column 0: the pivot is the first of the largest |entry| (max() with a key, NaN never chosen)
     p, big = 0, abs(a00)
     v = abs(a10)
     if v > big:
@@ -113,8 +117,7 @@ def solve_small4(a: list[list[float]], rhs: list[float]) -> list[float] | None:
     v = abs(a20)
     if v > big:
         p, big = 2, v
-    v = abs(a30)
-    if v > big:
+    if abs(a30) > big:
         p = 3
     r0 = aug[p]
     if r0[0] == 0.0:
@@ -123,47 +126,20 @@ def solve_small4(a: list[list[float]], rhs: list[float]) -> list[float] | None:
         aug[p] = aug[0]
     _, p1, p2, p3, p4 = r0
     inv = 1.0 / r0[0]
-    rows = []
+    sub, rest = [], []
     for row in (aug[1], aug[2], aug[3]):  # (the eliminated column itself is never read again)
         f = row[0] * inv
-        rows.append(
-            [row[1] - f * p1, row[2] - f * p2, row[3] - f * p3, row[4] - f * p4] if f != 0.0 else row[1:]
-        )
-    # column 1 (rows: columns 1, 2, 3 and the right-hand side)
-    q, big = 0, abs(rows[0][0])
-    v = abs(rows[1][0])
-    if v > big:
-        q, big = 1, v
-    v = abs(rows[2][0])
-    if v > big:
-        q = 2
-    r1 = rows[q]
-    if r1[0] == 0.0:
+        if f != 0.0:
+            sub.append([row[1] - f * p1, row[2] - f * p2, row[3] - f * p3])
+            rest.append(row[4] - f * p4)
+        else:
+            sub.append(row[1:4])
+            rest.append(row[4])
+    xs = _solve_small3(sub, rest)
+    if xs is None:
         return None
-    if q:
-        rows[q] = rows[0]
-    _, q2, q3, q4 = r1
-    inv = 1.0 / r1[0]
-    last = []
-    for row in (rows[1], rows[2]):
-        f = row[0] * inv
-        last.append([row[1] - f * q2, row[2] - f * q3, row[3] - f * q4] if f != 0.0 else row[1:])
-    # column 2, then 3
-    r2, r3 = last
-    if abs(r3[0]) > abs(r2[0]):
-        r2, r3 = r3, r2
-    if r2[0] == 0.0:
-        return None
-    _, t3, t4 = r2
-    f = r3[0] * (1.0 / r2[0])
-    u3, u4 = (r3[1] - f * t3, r3[2] - f * t4) if f != 0.0 else (r3[1], r3[2])
-    if u3 == 0.0:
-        return None
-    x3 = (u4 - 0) / u3  # (solve_small's empty sum is the integer 0)
-    x2 = (t4 - (0.0 + t3 * x3)) / r2[0]
-    x1 = (q4 - (0.0 + q2 * x2 + q3 * x3)) / r1[0]
-    x0 = (p4 - (0.0 + p1 * x1 + p2 * x2 + p3 * x3)) / r0[0]
-    return [x0, x1, x2, x3]
+    x1, x2, x3 = xs
+    return [(p4 - (0.0 + p1 * x1 + p2 * x2 + p3 * x3)) / r0[0], x1, x2, x3]
 
 
 def _solve_small3(a: list[list[float]], rhs: list[float]) -> list[float] | None:
@@ -184,24 +160,20 @@ def _solve_small3(a: list[list[float]], rhs: list[float]) -> list[float] | None:
         aug[p] = aug[0]
     _, p1, p2, p3 = r0
     inv = 1.0 / r0[0]
-    rows = []
+    sub, rest = [], []
     for row in (aug[1], aug[2]):
         f = row[0] * inv
-        rows.append([row[1] - f * p1, row[2] - f * p2, row[3] - f * p3] if f != 0.0 else row[1:])
-    r1, r2 = rows
-    if abs(r2[0]) > abs(r1[0]):
-        r1, r2 = r2, r1
-    if r1[0] == 0.0:
+        if f != 0.0:
+            sub.append([row[1] - f * p1, row[2] - f * p2])
+            rest.append(row[3] - f * p3)
+        else:
+            sub.append(row[1:3])
+            rest.append(row[3])
+    xs = _solve_small2(sub, rest)
+    if xs is None:
         return None
-    _, t2, t3 = r1
-    f = r2[0] * (1.0 / r1[0])
-    u2, u3 = (r2[1] - f * t2, r2[2] - f * t3) if f != 0.0 else (r2[1], r2[2])
-    if u2 == 0.0:
-        return None
-    x2 = (u3 - 0) / u2
-    x1 = (t3 - (0.0 + t2 * x2)) / r1[0]
-    x0 = (p3 - (0.0 + p1 * x1 + p2 * x2)) / r0[0]
-    return [x0, x1, x2]
+    x1, x2 = xs
+    return [(p3 - (0.0 + p1 * x1 + p2 * x2)) / r0[0], x1, x2]
 
 
 def _solve_small2(a: list[list[float]], rhs: list[float]) -> list[float] | None:
