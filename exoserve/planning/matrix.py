@@ -240,7 +240,11 @@ def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray)
     is stable and lowers the residual; one stopped at the deadline carries the last.
 
     Each trial point is factorised once, in plain floats: the Cholesky factor that tests its
-    stability gives M^-1, and the Jacobian is formed only for the accepted point. The slow
+    stability gives M^-1, and the Jacobian is formed only for the accepted point. The whole loop
+    is plain floats (the iterate, the box, the damped normal matrix, :func:`box_qp_floats`, the
+    written-out solves of :mod:`~exoserve.planning.small_linalg`) but for the BLAS products
+    A^T A, A^T r and A^T r_vv, whose fused multiply-adds Python floats cannot repeat: the same
+    floats as the NumPy loop it replaced, at about two thirds of its time a step. The slow
     matches are those whose joints-model optimum is unstable with H: they start at the stiffest
     point and their infimum lies at the stability boundary (one eigenvalue of M about 1e-3 of
     the next, Bc growing as its inverse), where the path (and so the answer) changes with
@@ -327,7 +331,6 @@ def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray)
     stalled = 0  # successive steps that lowered the squared residual by less than _STALL
     face = [0] * len(d)  # the box's face the last step's QP settled on
     bounds = list(zip(s_lo.tolist(), s_hi.tolist(), lo.tolist(), hi.tolist(), strict=True))
-    d_box = [(d_a, d_b) for _, _, d_a, d_b in bounds]
     while iters < ctx.max_iterations:
         try:
             deadline.check()
@@ -357,12 +360,19 @@ def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray)
             acc = _acceleration(damped, a, np.array(r_vv), stl, face)
         f0 = f
         acl = [0.0] * len(s) if acc is None else acc
-        lines = [(x, v, u, s_a, s_b) for x, v, u, (s_a, s_b, _, _) in zip(s, stl, acl, bounds, strict=True)]
+        lines = [(x, v, u, *box) for x, v, u, box in zip(s, stl, acl, bounds, strict=True)]
         alpha = 1.0
         while alpha > 1e-8:
             c = 0.5 * alpha * alpha if acc is not None else 0.0
-            s_t = [min(max(x + (alpha * v + c * u), s_a), s_b) for x, v, u, s_a, s_b in lines]
-            trial = [min(max(1.0 / x, d_a), d_b) for x, (d_a, d_b) in zip(s_t, d_box, strict=True)]
+            s_t, trial = [], []
+            for x, v, u, s_a, s_b, d_a, d_b in lines:  # each clipped into its box: min(max(., a), b)
+                t = x + (alpha * v + c * u)
+                t = s_a if s_a > t else t  # (max(t, a) is t but where a > t; NaN stays)
+                t = s_b if s_b < t else t  # (min(t, b) is t but where b < t)
+                s_t.append(t)
+                t = 1.0 / t
+                t = d_a if d_a > t else t
+                trial.append(d_b if d_b < t else t)
             at = evaluate(trial)
             if at is not None and at[0] <= f0:  # stable, and no worse
                 break
@@ -474,7 +484,8 @@ def _acceleration(
     acc = [0.0] * len(face)
     for k, i in enumerate(free):
         acc[i] = sol[k]
-    if not 4.0 * sum(x * x for x in acc) <= _GEODESIC * _GEODESIC * sum(x * x for x in step):
+    acc2, step2 = dots([(acc, acc), (step, step)], len(acc))  # (sum(x * x ...)'s floats)
+    if not 4.0 * acc2 <= _GEODESIC * _GEODESIC * step2:
         return None  # (NaN too)
     return acc
 
@@ -571,14 +582,24 @@ def box_qp_floats(
         if not wrong:
             if face is not None:
                 face[:] = held
-            return [min(max(v, a), b) for v, a, b in zip(x, lol, hil, strict=True)]
+            return _clipped(x, lol, hil)
     settled = _primal_active_set(hl, gl, lol, hil, g_tol)
     if settled is not None:
         x, held = settled
         if face is not None:
             face[:] = held
-        return [min(max(v, a), b) for v, a, b in zip(x, lol, hil, strict=True)]
+        return _clipped(x, lol, hil)
     return _every_face(np.array(hess), np.array(g), np.array(lo), np.array(hi)).tolist()
+
+
+def _clipped(x: list[float], lo: list[float], hi: list[float]) -> list[float]:
+    """[min(max(v, a), b)] of x in the box, the same floats (NaN and signed zeros as min and max
+    give them) without a Python call per entry."""
+    out = []
+    for v, a, b in zip(x, lo, hi, strict=True):
+        v = a if a > v else v
+        out.append(b if b < v else v)
+    return out
 
 
 def _every_face(hess: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
