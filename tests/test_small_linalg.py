@@ -143,42 +143,13 @@ def _gauss_solve_max_pivot(a: list[list[float]], rhs: list[float]) -> list[float
     return x
 
 
-def test_the_quicker_gaussian_elimination_gives_gauss_solves_numbers_bit_for_bit():
-    """gauss_solve (its pivot found by a plain loop) against the max()-pivot version, on random
-    systems of 1-9 unknowns over ten decades, with repeated columns (singular), zero rows, ties
-    for the pivot and NaN entries."""
-    rng = np.random.default_rng(11)
-    solved = refused = 0
-    for k in range(4000):
-        n = int(rng.integers(1, 10))
-        a = rng.normal(size=(n, n)) * 10 ** rng.uniform(-5, 5, size=(n, 1))
-        if k % 5 == 0:
-            a[:, 0] = a[:, -1]
-        if k % 7 == 0:
-            a[int(rng.integers(n)), :] = 0.0
-        if k % 11 == 0:
-            a[int(rng.integers(n)), 0] = np.nan
-        if k % 13 == 0:
-            a[:, 0] = np.round(a[:, 0])  # (ties for the first pivot)
-        rhs = rng.normal(size=n).tolist()
-        want, got = _gauss_solve_max_pivot(a.tolist(), rhs), sl.gauss_solve(a.tolist(), rhs)
-        if want is None:
-            assert got is None
-            refused += 1
-            continue
-        assert got is not None
-        np.testing.assert_array_equal(np.array(got), np.array(want))  # (NaN where both are)
-        solved += 1
-    assert solved > 2000 and refused > 300, (solved, refused)
-
-
-def _systems(count: int, seed: int):
-    """Random systems of 1-5 unknowns over ten decades: repeated columns (singular), zero rows
+def _systems(count: int, seed: int, most: int = 5):
+    """Random systems of 1 to ``most`` unknowns over ten decades: repeated columns (singular), zero rows
     and scattered zero entries, ties for the pivot (rounded columns, integer matrices), NaN
     entries and zero right-hand sides."""
     rng = np.random.default_rng(seed)
     for k in range(count):
-        n = int(rng.integers(1, 6))
+        n = int(rng.integers(1, most + 1))
         a = rng.normal(size=(n, n)) * 10 ** rng.uniform(-5, 5, size=(n, 1))
         if k % 5 == 0:
             a[:, 0] = a[:, -1]
@@ -196,6 +167,23 @@ def _systems(count: int, seed: int):
         if k % 29 == 0:
             rhs[rng.random(n) < 0.5] = 0.0
         yield a.tolist(), rhs.tolist()
+
+
+def test_the_quicker_gaussian_elimination_gives_gauss_solves_numbers_bit_for_bit():
+    """gauss_solve (its pivot found by a plain loop) against the max()-pivot version, on random
+    systems of 1-9 unknowns over ten decades, with repeated columns (singular), zero rows, ties
+    for the pivot and NaN entries."""
+    solved = refused = 0
+    for a, rhs in _systems(4000, 11, most=9):
+        want, got = _gauss_solve_max_pivot(a, rhs), sl.gauss_solve(a, rhs)
+        if want is None:
+            assert got is None
+            refused += 1
+            continue
+        assert got is not None
+        np.testing.assert_array_equal(np.array(got), np.array(want))  # (NaN where both are)
+        solved += 1
+    assert solved > 2000 and refused > 300, (solved, refused)
 
 
 def test_the_written_out_gaussian_elimination_is_solve_smalls_to_the_bit():
