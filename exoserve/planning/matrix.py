@@ -532,39 +532,41 @@ def box_qp_floats(
     Raises:
         numpy.linalg.LinAlgError: no face's system is regular."""
     n = len(g)
-    hl, gl, lol, hil = [row[:] for row in hess], g, lo, hi
+    hl = [row[:] for row in hess]
     ridge = 1e-13 * max(max([abs(row[i]) for i, row in enumerate(hl)]), 1e-300)
     for i, row in enumerate(hl):
         row[i] += ridge
-    g_tol = 1e-12 * (max(map(abs, gl)) + 1e-300)
-    held = [0] * n if face is None else list(face)  # -1 at lo, +1 at hi, 0 free
+    held = [0] * n if face is None else face[:]  # -1 at lo, +1 at hi, 0 free
     above, below = [], []  # the bounds widened by 1e-12 of the box's width (1e-300 at least)
-    for a, b in zip(lol, hil, strict=True):
+    for a, b in zip(lo, hi, strict=True):
         e = b - a
         e = 1e-12 * (1e-300 if 1e-300 > e else e)  # (max(e, 1e-300))
         above.append(b + e)
         below.append(a - e)
+    g_tol = None  # the multipliers' tolerance, once a joint is held
     seen = set()
     for _ in range(8):  # Python floats: a few variables
         key = tuple(held)
         if key in seen:
             break
         seen.add(key)
-        free = [i for i in range(n) if held[i] == 0]
-        if len(free) == n:  # (no joint held: the whole system, -g - 0 = -g)
-            x = solve_small4(hl, [-v for v in gl])
-            if x is None:
-                break
-        else:
-            x = [hil[i] if held[i] == 1 else lol[i] for i in range(n)]
+        if 1 in held or -1 in held:
+            free = [i for i in range(n) if held[i] == 0]
+            fixed = [i for i in range(n) if held[i] != 0]
+            x = [hi[i] if held[i] == 1 else lo[i] for i in range(n)]
             if free:
-                fixed = [j for j in range(n) if held[j] != 0]
-                rhs = [-gl[i] - sum([hl[i][j] * x[j] for j in fixed]) for i in free]
+                rhs = [-g[i] - sum([hl[i][j] * x[j] for j in fixed]) for i in free]
                 sol = solve_small4([[hl[i][j] for j in free] for i in free], rhs)
                 if sol is None:
                     break
                 for k, i in enumerate(free):
                     x[i] = sol[k]
+        else:  # (no joint held: the whole system, -g - 0 = -g)
+            free, fixed = list(range(n)), []
+            whole = solve_small4(hl, [-v for v in g])
+            if whole is None:
+                break
+            x = whole
         moved = False
         for i in free:
             if x[i] > above[i]:
@@ -574,21 +576,22 @@ def box_qp_floats(
         if moved:
             continue
         wrong = False
-        fixed = [i for i in range(n) if held[i] != 0]
-        # at lo the multiplier is the gradient (>= 0), at hi its negative
-        for i, grad in zip(fixed, dots([(hl[i], x) for i in fixed], n), strict=True):
-            if (grad + gl[i]) * held[i] > g_tol:
-                held[i], wrong = 0, True
+        if fixed:  # at lo the multiplier is the gradient (>= 0), at hi its negative
+            if g_tol is None:
+                g_tol = 1e-12 * (max(map(abs, g)) + 1e-300)
+            for i, grad in zip(fixed, dots([(hl[i], x) for i in fixed], n), strict=True):
+                if (grad + g[i]) * held[i] > g_tol:
+                    held[i], wrong = 0, True
         if not wrong:
             if face is not None:
                 face[:] = held
-            return _clipped(x, lol, hil)
-    settled = _primal_active_set(hl, gl, lol, hil, g_tol)
+            return _clipped(x, lo, hi)
+    settled = _primal_active_set(hl, g, lo, hi, 1e-12 * (max(map(abs, g)) + 1e-300))
     if settled is not None:
         x, held = settled
         if face is not None:
             face[:] = held
-        return _clipped(x, lol, hil)
+        return _clipped(x, lo, hi)
     return _every_face(np.array(hess), np.array(g), np.array(lo), np.array(hi)).tolist()
 
 
