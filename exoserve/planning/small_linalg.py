@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import operator
+from collections.abc import Iterable
 
 import numpy as np
 
@@ -41,7 +42,7 @@ def box_room(d: list[float], step: list[float], lo: list[float], hi: list[float]
     return room
 
 
-def dots(pairs, n: int) -> list[float]:
+def dots(pairs: Iterable[tuple[list[float], list[float]]], n: int) -> list[float]:
     """The dot products of vector pairs (a, b), each of length ``n``, as ``sum(map(mul, a, b))``
     gives them (the same bits: 0.0 + a_0 b_0 + a_1 b_1 + ..., left to right), written out at
     n = 4 (where the map and the sum cost more than the arithmetic); unit-free."""
