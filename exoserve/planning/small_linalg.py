@@ -10,6 +10,8 @@ Hessians built from it; the functions themselves are unit-free.
 from __future__ import annotations
 
 import math
+import operator
+from collections.abc import Iterable
 
 import numpy as np
 
@@ -40,6 +42,24 @@ def box_room(d: list[float], step: list[float], lo: list[float], hi: list[float]
     return room
 
 
+def dots(pairs: Iterable[tuple[list[float], list[float]]], n: int) -> list[float]:
+    """The dot products of vector pairs (a, b), each of length ``n``, as ``sum(map(mul, a, b))``
+    gives them (the same bits: 0.0 + a_0 b_0 + a_1 b_1 + ..., left to right), written out at
+    n = 4 (where the map and the sum cost more than the arithmetic); unit-free."""
+    if n == 4:
+        return [0.0 + a0 * b0 + a1 * b1 + a2 * b2 + a3 * b3 for (a0, a1, a2, a3), (b0, b1, b2, b3) in pairs]
+    return [sum(map(operator.mul, a, b)) for a, b in pairs]
+
+
+def rows_dot_rows(a: list[list[float]], b: list[list[float]]) -> list[list[float]]:
+    """A B^T from the rows of A and B (each of one length n): entry (i, j) the dot product of row
+    i of A and row j of B, the bits of ``sum(map(mul, a_i, b_j))`` (:func:`dots`), written out
+    at n = 4; unit-free."""
+    if b and len(b[0]) == 4:
+        return [[0.0 + x0 * y0 + x1 * y1 + x2 * y2 + x3 * y3 for y0, y1, y2, y3 in b] for x0, x1, x2, x3 in a]
+    return [[sum(map(operator.mul, x, y)) for y in b] for x in a]
+
+
 def solve_small(a: list[list[float]], rhs: list[float]) -> list[float] | None:
     """x with a x = rhs by Gaussian elimination with partial pivoting (a few unknowns, floats:
     several times quicker than numpy.linalg on 1-3 unknowns); None if a is singular."""
@@ -63,6 +83,116 @@ def solve_small(a: list[list[float]], rhs: list[float]) -> list[float] | None:
         row = aug[r]
         x[r] = (row[m] - sum(row[k] * x[k] for k in range(r + 1, m))) / row[r]
     return x
+
+
+def solve_small4(a: list[list[float]], rhs: list[float]) -> list[float] | None:
+    """:func:`solve_small` written out for 1-4 unknowns (the same pivots and operations in the
+    same order, so the same bits: tests/test_small_linalg.py holds it to them), about four times
+    quicker; :func:`solve_small` itself at other sizes. None if a is singular.
+
+    Each size eliminates its first column (the pivot: the first of the largest |entry|, as max()
+    with a key picks it, NaN never chosen) and hands the reduced system to the next size down:
+    partial pivoting's later columns are those of the reduced system, so the floats are the
+    loop's."""
+    n = len(rhs)
+    if n == 3:
+        return _solve_small3(a, rhs)
+    if n == 2:
+        return _solve_small2(a, rhs)
+    if n == 1:
+        return None if a[0][0] == 0.0 else [(rhs[0] - 0) / a[0][0]]  # (the loop's empty sum: 0)
+    if n != 4:
+        return solve_small(a, rhs)
+    (a00, a01, a02, a03), (a10, a11, a12, a13), (a20, a21, a22, a23), (a30, a31, a32, a33) = a
+    b0, b1, b2, b3 = rhs
+    aug = [
+        [a00, a01, a02, a03, b0],
+        [a10, a11, a12, a13, b1],
+        [a20, a21, a22, a23, b2],
+        [a30, a31, a32, a33, b3],
+    ]
+    p, big = 0, abs(a00)
+    v = abs(a10)
+    if v > big:
+        p, big = 1, v
+    v = abs(a20)
+    if v > big:
+        p, big = 2, v
+    if abs(a30) > big:
+        p = 3
+    r0 = aug[p]
+    if r0[0] == 0.0:
+        return None
+    if p:
+        aug[p] = aug[0]
+    _, p1, p2, p3, p4 = r0
+    inv = 1.0 / r0[0]
+    sub, rest = [], []
+    for row in (aug[1], aug[2], aug[3]):  # (the eliminated column itself is never read again)
+        f = row[0] * inv
+        if f != 0.0:
+            sub.append([row[1] - f * p1, row[2] - f * p2, row[3] - f * p3])
+            rest.append(row[4] - f * p4)
+        else:
+            sub.append(row[1:4])
+            rest.append(row[4])
+    xs = _solve_small3(sub, rest)
+    if xs is None:
+        return None
+    x1, x2, x3 = xs
+    return [(p4 - (0.0 + p1 * x1 + p2 * x2 + p3 * x3)) / r0[0], x1, x2, x3]
+
+
+def _solve_small3(a: list[list[float]], rhs: list[float]) -> list[float] | None:
+    """:func:`solve_small4` at 3 unknowns."""
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = a
+    b0, b1, b2 = rhs
+    aug = [[a00, a01, a02, b0], [a10, a11, a12, b1], [a20, a21, a22, b2]]
+    p, big = 0, abs(a00)
+    v = abs(a10)
+    if v > big:
+        p, big = 1, v
+    if abs(a20) > big:
+        p = 2
+    r0 = aug[p]
+    if r0[0] == 0.0:
+        return None
+    if p:
+        aug[p] = aug[0]
+    _, p1, p2, p3 = r0
+    inv = 1.0 / r0[0]
+    sub, rest = [], []
+    for row in (aug[1], aug[2]):
+        f = row[0] * inv
+        if f != 0.0:
+            sub.append([row[1] - f * p1, row[2] - f * p2])
+            rest.append(row[3] - f * p3)
+        else:
+            sub.append(row[1:3])
+            rest.append(row[3])
+    xs = _solve_small2(sub, rest)
+    if xs is None:
+        return None
+    x1, x2 = xs
+    return [(p3 - (0.0 + p1 * x1 + p2 * x2)) / r0[0], x1, x2]
+
+
+def _solve_small2(a: list[list[float]], rhs: list[float]) -> list[float] | None:
+    """:func:`solve_small4` at 2 unknowns."""
+    (a00, a01), (a10, a11) = a
+    b0, b1 = rhs
+    r0, r1 = [a00, a01, b0], [a10, a11, b1]
+    if abs(a10) > abs(a00):
+        r0, r1 = r1, r0
+    if r0[0] == 0.0:
+        return None
+    _, p1, p2 = r0
+    f = r1[0] * (1.0 / r0[0])
+    u1, u2 = (r1[1] - f * p1, r1[2] - f * p2) if f != 0.0 else (r1[1], r1[2])
+    if u1 == 0.0:
+        return None
+    x1 = (u2 - 0) / u1
+    return [(p2 - (0.0 + p1 * x1)) / r0[0], x1]
 
 
 def _cholesky_loop(m: list[list[float]], diag: list[float] | None = None) -> list[list[float]] | None:
