@@ -39,6 +39,23 @@ def test_the_written_out_barrier_terms_give_the_loopsbits():
         assert bits(sm._log_diag4(chol)) == bits(sm._log_diag(chol))
 
 
+def test_the_kkt_finishs_written_out_dot_gives_sums_bits():
+    """kkt_polish._dot4 (the KKT residual's and y's dot products at 4 joints, written out)
+    against sum() of the products, bit for bit, signed zeros included (sum starts from 0)."""
+    from exoserve.planning import kkt_polish
+
+    rng = np.random.default_rng(30)
+    for _ in range(2000):
+        a = floats(rng.normal(size=4) * 10.0 ** rng.uniform(-8.0, 8.0, 4))
+        b = floats(rng.normal(size=4) * 10.0 ** rng.uniform(-8.0, 8.0, 4))
+        if rng.uniform() < 0.2:
+            a[int(rng.integers(4))] = -0.0
+        assert bits(kkt_polish._dot4(a, b)) == bits(sum(x * y for x, y in zip(a, b, strict=True)))
+        assert bits(kkt_polish._dot(a, b)) == bits(kkt_polish._dot4(a, b))
+    zeros = [-0.0, 0.0, -0.0, 0.0]
+    assert bits(kkt_polish._dot4(zeros, [1.0] * 4)) == bits(sum(x * 1.0 for x in zeros))
+
+
 def test_newton_onto_the_level_lands_where_the_bisection_does_and_never_past_it():
     """Random segments from a plan softer than b to a stiffer one (phi decreasing along it):
     phi >= b at Newton's point and within 1e-12 of b (relative), as at the bisection's; the

@@ -75,6 +75,16 @@ _TOLERANCE = 1e-12  # the KKT residuals, each relative to its own scale
 _NUDGES = (1e-12, 1e-10, 1e-8, 1e-6, 1e-4, 1e-2)  # fractions of the way to the centred iterate
 
 
+def _dot(a: Sequence[float], b: Sequence[float]) -> float:
+    """sum(a_i b_i), in order (as sum() adds: from 0)."""
+    return sum(x * y for x, y in zip(a, b, strict=True))
+
+
+def _dot4(a: Sequence[float], b: Sequence[float]) -> float:
+    """:func:`_dot` of 4 entries written out (the same bits: 0.0 + the first term is sum()'s)."""
+    return 0.0 + a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
+
+
 def finish(
     g: Sequence[float],
     ws: Sequence[Sequence[float]],
@@ -273,7 +283,8 @@ def _newton(
     if chol is None:
         return None
     inv = chol_inverse(chol)
-    ys = [[sum(r[i] * wj[i] for i in range(n)) for r in inv] for wj in wl]
+    dot = _dot4 if n == 4 else _dot
+    ys = [[dot(r, wj) for r in inv] for wj in wl]
     cols = [[sl[j] * ys[j][i] ** 2 for i in fl] for j in al]
     if margin_binds:
         cols.append([float(v[i]) ** 2 for i in fl])
@@ -293,21 +304,27 @@ def _newton(
         if chol is None:
             return None
         inv = chol_inverse(chol)
-        ys = [[sum(r[i] * wj[i] for i in range(n)) for r in inv] for wj in wl]
+        ys = [[dot(r, wj) for r in inv] for wj in wl]
         r = [0.0] * size
         u_scale = scale_d * max(max(map(abs, u)), 1e-300) if margin_binds else 1.0
-        for a, i in enumerate(fl):
-            stat = gl[i] - sum(mu[c] * sl[j] * ys[j][i] ** 2 for c, j in enumerate(al))
-            if margin_binds:
-                stat -= u[i] * u[i]
-            r[a] = stat / g_scale
+        if na == 1:  # (one bound: the sum over bounds is 0.0 + its one term, as sum() has it)
+            mu_s, y0 = mu[0] * sl[al[0]], ys[al[0]]
+            for a, i in enumerate(fl):
+                stat = gl[i] - (0.0 + mu_s * y0[i] ** 2)
+                if margin_binds:
+                    stat -= u[i] * u[i]
+                r[a] = stat / g_scale
+        else:
+            for a, i in enumerate(fl):
+                stat = gl[i] - sum(mu[c] * sl[j] * ys[j][i] ** 2 for c, j in enumerate(al))
+                if margin_binds:
+                    stat -= u[i] * u[i]
+                r[a] = stat / g_scale
         for c, j in enumerate(al):
-            r[nf + c] = sum(a * b for a, b in zip(wl[j], ys[j], strict=True)) / bl[j] - 1.0
+            r[nf + c] = dot(wl[j], ys[j]) / bl[j] - 1.0
         if margin_binds:
             for row in range(n):
-                hr = hl[row]
-                val = sum(hr[k] * u[k] for k in range(n)) + (x[row] - m) * u[row]
-                r[nf + na + row] = val / u_scale
+                r[nf + na + row] = (dot(hl[row], u) + (x[row] - m) * u[row]) / u_scale
         if not all(map(math.isfinite, r)):
             return None
         return r, inv, ys, u_scale
@@ -335,9 +352,16 @@ def _newton(
         jac = [[0.0] * size for _ in range(size)]
         for a, i in enumerate(fl):  # stationarity rows (scaled by 1/g_scale)
             row, inv_i = jac[a], inv[i]
-            for b, k in enumerate(fl):  # d(y_ji^2)/dD_k = -2 y_ji inv_ik y_jk
-                row[b] = sum(2.0 * mu[c] * sl[j] * ys[j][i] * ys[j][k] for c, j in enumerate(al))
-                row[b] *= inv_i[k] / g_scale
+            if na == 1:  # (as the sum below: 0.0 + its one term, the same product's order)
+                j = al[0]
+                y_j = ys[j]
+                lead = 2.0 * mu[0] * sl[j] * y_j[i]
+                for b, k in enumerate(fl):
+                    row[b] = (0.0 + lead * y_j[k]) * (inv_i[k] / g_scale)
+            else:
+                for b, k in enumerate(fl):  # d(y_ji^2)/dD_k = -2 y_ji inv_ik y_jk
+                    row[b] = sum(2.0 * mu[c] * sl[j] * ys[j][i] * ys[j][k] for c, j in enumerate(al))
+                    row[b] *= inv_i[k] / g_scale
             for c, j in enumerate(al):
                 row[nf + c] = -sl[j] * ys[j][i] ** 2 / g_scale
             if margin_binds:
