@@ -1022,7 +1022,8 @@ def test_the_reaching_finish_does_not_start_with_a_joint_held_where_that_breaks_
     bound, and held there D + H is not positive definite, so each finish's Newton run failed at
     its start: both tries failed and the barrier ran all seven centrings (111 Newton steps).
     Started with that joint free, the first finish succeeds: the barrier's own optimum (the
-    finish off), on phi = b, with the margin, in half the steps."""
+    finish off), on phi = b, with the margin, in well under the 111 steps (54 with t x50 a
+    centring; 73 with t x10, whose finish is first tried after the fourth centring, at 1e-3)."""
     from exoserve.planning import kkt_polish, stability_margin
 
     beta, w, h, lo, hi, soft, cheap = (
@@ -1042,7 +1043,7 @@ def test_the_reaching_finish_does_not_start_with_a_joint_held_where_that_breaks_
     got = stability_margin.least_pressure_reaching(beta, w, h, b, **kw)
     assert got.converged
     assert calls == [True]  # (the first try succeeds)
-    assert got.iterations <= 60, got.iterations
+    assert got.iterations <= 80, got.iterations
     assert is_stable(got.d, h, margin)
     assert compliance_only(got.d, h, w) == pytest.approx(b, rel=1e-9)
     monkeypatch.setattr(stability_margin, "_FINISH_GAP", 0.0)

@@ -38,21 +38,21 @@ _MAX_NEWTON = 60  # most Newton steps of one centring of the barrier method
 # where that fails, the barrier goes on as before. Its first t is left as it was: from a t 5-20
 # times larger the barrier's path ended in another local optimum in 4 of 211 plans where the
 # margin binds, 2 of them costlier (this problem is not convex)
-_FINISH_GAP = 1e-2
+_FINISH_GAP = 1e-3
 # ... at most this many times: where it fails twice, the KKT system is degenerate for it (a
 # double smallest eigenvalue, a bound that binds without a multiplier), and each try costs
 # about ten Newton steps of the barrier
 _FINISH_TRIES = 2
-# The central path is followed with t growing tenfold per centring (it grew fiftyfold: each
-# centring then crawled 20-60 Newton steps along the margin's curved boundary), each centring
-# started from a second-order predictor along the path (:func:`_path_curvature`), and each
-# whole Newton step that lowers the merit tried 2, 4, ... times as long (the crawl: whole steps
-# one after the other, each a fraction of the way along the valley's floor). Over 969 plans
-# where the margin binds: 63,584 -> ~38,600 Newton steps, no answer costlier, 6 cheaper (the
-# old long jumps in t had left the path for a costlier local optimum)
+# The central path is followed with t growing tenfold a centring (it grew fiftyfold: each
+# centring then crawled 20-60 Newton steps along the margin's curved boundary, and on 6 of 969
+# margin-binding plans the long jump left the path for a local optimum up to 6.7 kPa
+# costlier), each centring started from a predictor along the path (the tangent x_s =
+# t^2 H^-1 g in s = 1/t, g the objective's gradient, H the barrier's Hessian at the centre),
+# and the finish first tried at a tenth of the gap it was (1e-2, tried after the second
+# centring at t x10 and failing in 45 % of the plans). Over those 969 plans: Newton steps
+# 63,584 -> 53,275, CPU -9 % (paired), the same answers or cheaper ones
 _T_FACTOR = 10.0
-_PREDICTOR_ORDER = 2  # the predictor's Taylor polynomial (0: none, each centring starts at the last centre)
-_LONGEST_STEP = 64.0  # the longest of those tries, in whole Newton steps
+_PREDICT = True  # (False: each centring starts at the last centre)
 _CENTRED = 1e-10  # a centring ends where Newton's decrement is below this (relative to the merit)
 
 
@@ -490,42 +490,6 @@ def _reach_terms4(y: list[float], inv, n_inv, br: float) -> tuple[list[float], l
     return [s0 / br - m0[0], s1 / br - m1[1], s2 / br - m2[2], s3 / br - m3[3]], hess
 
 
-def _path_curvature(s: list[float], pieces: tuple, *, d: list[float], lo, hi, free) -> list[float]:
-    """d^2/da^2 of the reaching barrier's gradient along D = d + a s at a = 0 (its third
-    derivative contracted twice with s [N m/rad]), from ``pieces`` = (y, inv, n_inv, br) at d:
-    y = (D + H)^-1 w [1/N], inv = (D + H)^-1 and n_inv = (D + H - m I)^-1 [rad/(N m)], br =
-    phi - b [m/N] > 0; the box lo, hi [N m/rad]; 0 on the joints that are not ``free`` (their
-    box is a point). The predictor's second-order term: the central path's x_ss = -H_B^-1
-    (2 g / s^3 + this along x_s), s = 1/t.
-
-    With Y' = -inv (s o y), Y'' = -2 inv (s o Y'), psi = phi - b (psi' = -sum s y^2,
-    psi'' = -2 sum s y Y') and q = y^2: the gradient's phi part q / psi has the second
-    derivative q'' / psi - 2 q' psi' / psi^2 + q (2 psi'^2 / psi^3 - psi'' / psi^2); the
-    margin's part -diag(N) has -2 diag(N S N S N) (S = diag(s)); the box's 1/(hi - D) -
-    1/(D - lo) has 2 s^2 (1/(hi - D)^3 - 1/(D - lo)^3)."""
-    y, inv, n_inv, br = pieces
-    n = len(s)
-    joints = range(n)
-    sy = [s[i] * y[i] for i in joints]
-    y1 = [-sum(inv[i][k] * sy[k] for k in joints) for i in joints]
-    sy1 = [s[i] * y1[i] for i in joints]
-    y2 = [-2.0 * sum(inv[i][k] * sy1[k] for k in joints) for i in joints]
-    psi1 = -sum(s[i] * y[i] * y[i] for i in joints)
-    psi2 = -2.0 * sum(s[i] * y[i] * y1[i] for i in joints)
-    ns = [[n_inv[i][k] * s[k] for k in joints] for i in joints]  # N S
-    nsn = [[sum(ns[i][k] * n_inv[k][j] for k in joints) for j in joints] for i in joints]  # N S N
-    out = [0.0] * n
-    for i in joints:
-        if not free[i]:
-            continue
-        q, q1, q2 = y[i] * y[i], 2.0 * y[i] * y1[i], 2.0 * (y1[i] * y1[i] + y[i] * y2[i])
-        phi_part = q2 / br - 2.0 * q1 * psi1 / br**2 + q * (2.0 * psi1**2 / br**3 - psi2 / br**2)
-        margin_part = -2.0 * sum(nsn[i][k] * ns[i][k] for k in joints)  # (N S N S N)_ii, (S N)_ki = (N S)_ik
-        below, above = d[i] - lo[i], hi[i] - d[i]
-        out[i] = phi_part + margin_part + 2.0 * s[i] * s[i] * (1.0 / above**3 - 1.0 / below**3)
-    return out
-
-
 def least_pressure_reaching(
     beta: np.ndarray,
     w: np.ndarray,
@@ -547,11 +511,10 @@ def least_pressure_reaching(
     box), each centring a Newton method whose Hessian (the constraint's part is not positive
     semi-definite) is shifted until positive definite, started on the segment from ``soft`` to
     ``cheap`` just softer than the target; t grows tenfold a centring, each centring started
-    from a second-order predictor along the central path, each whole Newton step that lowers
-    the merit tried longer (see ``_T_FACTOR``); the answer is a local optimum, moved along the
-    segment to ``cheap`` onto phi = b (which only lowers the pressure). Where no strictly
-    feasible start is found, that segment's point at phi = b is returned (``converged``
-    False). ``iterations``: Newton steps."""
+    from a predictor along the central path (see ``_T_FACTOR``); the answer is a local
+    optimum, moved along the segment to ``cheap`` onto phi = b (which only lowers the
+    pressure). Where no strictly feasible start is found, that segment's point at phi = b is
+    returned (``converged`` False). ``iterations``: Newton steps."""
     n = w.size
     bl, wl, hl, lol, hil = (floats(x) for x in (beta, w, h, lo, hi))
     joints = range(n)
@@ -594,10 +557,9 @@ def least_pressure_reaching(
         assert chol_d is not None  # (phi finite: D + H is positive definite)
         return total - math.log(r) - 2.0 * log_diag(chol), (chol, chol_d)
 
-    def barrier_terms(d: list[float], factors: Factors):
+    def barrier_terms(d: list[float], factors: Factors) -> tuple[list[float], list[list[float]]]:
         """The barrier's gradient and Hessian at d (inside its domain), from the factors
-        :func:`barrier_value` found there (the same numbers as factoring again); and y,
-        (D + H)^-1, (D + H - m I)^-1 and phi - b there (for :func:`_path_curvature`)."""
+        :func:`barrier_value` found there (the same numbers as factoring again)."""
         assert factors is not None  # (d is inside the domain)
         chol_m, chol_d = factors
         y = chol_solve(chol_d, wl)
@@ -610,7 +572,7 @@ def least_pressure_reaching(
             below, above = d[i] - lol[i], hil[i] - d[i]
             grad[i] += 1.0 / above - 1.0 / below
             hess[i][i] += 1.0 / (below * below) + 1.0 / (above * above)
-        return grad, hess, (y, inv, n_inv, br)
+        return grad, hess
 
     def keeps_margin(d: list[float]) -> bool:
         """In the box, strictly inside the margin (the answer's own test), phi >= b."""
@@ -631,8 +593,8 @@ def least_pressure_reaching(
     def newton_matrix(d: list[float], factors: Factors) -> tuple:
         """(d, the barrier's gradient there, the Cholesky factor of its Hessian (the pinned
         joints' rows and columns the identity's) shifted until positive definite by as little
-        as it takes, :func:`barrier_terms`' pieces)."""
-        b_grad, hess, pieces = barrier_terms(d, factors)
+        as it takes)."""
+        b_grad, hess = barrier_terms(d, factors)
         for i in joints:
             if not free[i]:
                 hess[i] = [0.0] * n
@@ -647,23 +609,16 @@ def least_pressure_reaching(
             if h_scale != h_scale:
                 h_scale = max(abs(x) for row in hess for x in row)
             shift = max(4.0 * shift, 1e-10 * h_scale)
-        return d, b_grad, chol, pieces
+        return d, b_grad, chol
 
-    def predicted(d: list[float], value0: float, factors: Factors, *, t: float, t_next: float, at: tuple):
-        """The predictor from the centre d at t (``at``: newton_matrix there): the central
-        path's point at t_next by its Taylor polynomial in s = 1/t (x_s = t^2 H^-1 g, x_ss =
-        -H^-1 (2 t^3 g + T(x_s, x_s)), H the barrier's Hessian as factored at d, g the
-        objective's gradient), its first order alone where ``_PREDICTOR_ORDER`` is 1; the step
-        halved until inside the barrier's domain with a merit at t_next below d's (d, its
-        barrier value and factors where none is, after 20 halvings)."""
-        _, _, chol, pieces = at
-        x1 = [t * t * x for x in chol_solve(chol, [g_obj[i] if free[i] else 0.0 for i in joints])]
+    def predicted(d: list[float], value0: float, factors: Factors, *, t: float, t_next: float, chol):
+        """The predictor from the centre d at t: the central path's point at t_next to first
+        order in s = 1/t (x_s = t^2 H^-1 g, ``chol`` H's factor at d, g the objective's
+        gradient), the step halved until inside the barrier's domain with a merit at t_next
+        below d's (d, its barrier value and factors where none is, after 20 halvings)."""
+        x_s = [t * t * x for x in chol_solve(chol, [g_obj[i] if free[i] else 0.0 for i in joints])]
         ds = 1.0 / t_next - 1.0 / t
-        step = [ds * a for a in x1]
-        if _PREDICTOR_ORDER >= 2:
-            third = _path_curvature(x1, pieces, d=d, lo=lol, hi=hil, free=free)
-            x2 = chol_solve(chol, [-(2.0 * t**3 * g_obj[i] + third[i]) if free[i] else 0.0 for i in joints])
-            step = [ds * a + 0.5 * ds * ds * c for a, c in zip(x1, x2, strict=True)]
+        step = [ds * x for x in x_s]
         alpha = min(1.0, 0.99 * box_room(d, step, lol, hil, free_j))
         merit = t_next * obj(d) + value0
         while alpha > 1e-6:
@@ -683,7 +638,7 @@ def least_pressure_reaching(
                 # (the barrier's part does not depend on t: a centring that starts where the
                 # last one stopped takes it, and the shifted Hessian's factor, as they were)
                 newton_at = newton_matrix(d, factors)
-            _, b_grad, chol, _ = newton_at
+            _, b_grad, chol = newton_at
             grad = [t * g_obj[i] + b_grad[i] if free[i] else 0.0 for i in joints]
             step = [-x for x in chol_solve(chol, grad)]
             decrement = -dot(grad, step)
@@ -691,8 +646,7 @@ def least_pressure_reaching(
             if decrement <= _CENTRED * max(1.0, abs(current)):
                 break
             # from 99 % of the room left in the box (not halving back into it)
-            room = box_room(d, step, lol, hil, free_j)
-            alpha = min(1.0, 0.99 * room)
+            alpha = min(1.0, 0.99 * box_room(d, step, lol, hil, free_j))
             while alpha > 1e-14:
                 trial = [x + alpha * s for x, s in zip(d, step, strict=True)]
                 bv_trial, f_trial = barrier_value(trial)
@@ -702,16 +656,7 @@ def least_pressure_reaching(
                 alpha *= 0.5
             else:
                 break
-            longer = 2.0  # a whole step that lowers the merit: 2, 4, ... as long while it lowers it more
-            while alpha == 1.0 and longer <= _LONGEST_STEP and longer < 0.99 * room:
-                far = [x + longer * s for x, s in zip(d, step, strict=True)]
-                bv_far, f_far = barrier_value(far)
-                v_far = t * obj(far) + bv_far
-                if not v_far < v_trial:
-                    break
-                trial, bv_trial, f_trial, v_trial = far, bv_far, f_far, v_far
-                longer *= 2.0
-            moved = alpha * (longer / 2.0) * max(map(abs, step))
+            moved = alpha * max(map(abs, step))
             d, current, value0, factors = trial, v_trial, bv_trial, f_trial
             if moved <= 1e-13 * max(map(abs, d)):
                 break  # no progress in double precision: centred as far as it goes
@@ -741,10 +686,10 @@ def least_pressure_reaching(
                 steps += done[1]
                 break
         t_next = t * _T_FACTOR
-        if _PREDICTOR_ORDER:  # the next centring from the predictor (at the centre where it fails)
+        if _PREDICT:  # the next centring from the predictor (at the centre where it fails)
             if newton_at is None or newton_at[0] is not d:
                 newton_at = newton_matrix(d, factors)
-            d, value0, factors = predicted(d, value0, factors, t=t, t_next=t_next, at=newton_at)
+            d, value0, factors = predicted(d, value0, factors, t=t, t_next=t_next, chol=newton_at[2])
         t = t_next
     out = np.array(_onto_level(d, cheap, h, w, b))
     return DirectionSolution(out, float(beta @ out), converged, steps)
