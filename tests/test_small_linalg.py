@@ -12,6 +12,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -218,3 +220,20 @@ def test_the_written_out_dot_products_are_sum_map_mul_to_the_bit():
         assert bits(sl.rows_dot_rows(al, bl)) == bits(want)
         pairs = [(x, y) for x in al for y in bl]
         assert bits(sl.dots(pairs, n)) == bits([w for row in want for w in row])
+
+
+def test_the_written_out_gauss_solve_is_gauss_solves_to_the_bit():
+    """gauss_solve4 (written out at 1-4 unknowns, the smooth min_stiffness barrier's Newton
+    steps) gives gauss_solve's floats bit for bit (signed zeros and NaN included), None where it
+    does (a zero or NaN pivot), and is gauss_solve itself at 5 unknowns."""
+    solved, refused = {}, {}
+    for k, (a, rhs) in enumerate(_systems(60_000, 2917)):
+        if k % 31 == 0:  # signed zeros and infinities
+            a = [[-0.0 if x == 0.0 else x for x in row] for row in a]
+            rhs = [-0.0 if x == 0.0 else x for x in rhs]
+            a[0][-1] = -math.inf if k % 62 == 0 else a[0][-1]
+        want = sl.gauss_solve(a, rhs)
+        assert bits(sl.gauss_solve4(a, rhs)) == bits(want)
+        counts = refused if want is None else solved
+        counts[len(rhs)] = counts.get(len(rhs), 0) + 1
+    assert all(solved[n] > 5_000 and refused[n] > 1_000 for n in range(1, 6)), (solved, refused)

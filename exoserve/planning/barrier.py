@@ -33,10 +33,14 @@ from exoserve.planning import kkt_polish
 from exoserve.planning.small_linalg import (
     box_room,
     chol_inverse,
+    chol_inverse4,
     chol_solve,
+    chol_solve4,
     cholesky,
+    cholesky4,
     floats,
     gauss_solve,
+    gauss_solve4,
     phi_factor,
     shifted,
 )
@@ -262,6 +266,166 @@ def _inner_start(start: np.ndarray, w, h, *, b: float, lo, margin: float) -> np.
     return start
 
 
+# solve_bounds's size with its kernels written out (_terms4, _derivs4, gauss_solve4, the
+# objective and the Newton decrement); the loops at other sizes (0 in a test: the loops at 4 too)
+_WRITTEN_OUT = 4
+
+
+class _Bounds(NamedTuple):
+    """solve_bounds's barrier, as floats: the free joints, the box lo, hi [N m/rad], H - m I
+    and H [N m/rad], the bounds' w_j [m/rad] and b_j [m/N]."""
+
+    free_j: list[int]
+    lo: list[float]
+    hi: list[float]
+    h_margin: list[list[float]]
+    h: list[list[float]]
+    ws: list[list[float]]
+    bs: list[float]
+
+
+# what _terms found at a point, kept for _derivs: the factors of D + H - m I and D + H, and
+# each bound's (phi_j / b_j - 1, (D + H)^-1 w_j, b_j)
+_Found = tuple[list[list[float]], list[list[float]], list[tuple[float, list[float], float]]]
+
+
+def _terms(x: list[float], pb: _Bounds) -> tuple[float, _Found] | None:
+    """The barrier part's value at x [N m/rad] (box, margin, bounds) and what its gradient and
+    Hessian are built from (:func:`_derivs`); None outside the domain. Loops at any n;
+    :func:`_terms4` at 4 joints."""
+    value = 0.0
+    lol, hil = pb.lo, pb.hi
+    for i in pb.free_j:
+        below, above = x[i] - lol[i], hil[i] - x[i]
+        if below <= 0.0 or above <= 0.0:  # (the cheap test first)
+            return None
+        value -= math.log(below) + math.log(above)
+    chol_m = cholesky(pb.h_margin, x)
+    if chol_m is None:
+        return None
+    value -= 2.0 * sum(math.log(chol_m[i][i]) for i in range(len(x)))
+    chol_d = cholesky(pb.h, x)
+    if chol_d is None:
+        return None
+    bounds = []
+    for wl, b in zip(pb.ws, pb.bs, strict=True):
+        y = chol_solve(chol_d, wl)  # (D + H)^-1 w_j
+        val = sum(a * v for a, v in zip(wl, y, strict=True)) / b - 1.0  # phi_j / b_j - 1
+        if not val < 0.0:
+            return None
+        value -= math.log(-val)
+        bounds.append((val, y, b))
+    return value, (chol_m, chol_d, bounds)
+
+
+def _terms4(x: list[float], pb: _Bounds) -> tuple[float, _Found] | None:
+    """:func:`_terms` at 4 joints written out (the same operations in the same order, so the
+    same bits: tests/test_min_stiffness_kernels.py)."""
+    value = 0.0
+    lol, hil = pb.lo, pb.hi
+    for i in pb.free_j:
+        below, above = x[i] - lol[i], hil[i] - x[i]
+        if below <= 0.0 or above <= 0.0:
+            return None
+        value -= math.log(below) + math.log(above)
+    chol_m = cholesky4(pb.h_margin, x)
+    if chol_m is None:
+        return None
+    log = math.log
+    # (sum's start 0 adds nothing to a logarithm: never -0.0)
+    value -= 2.0 * (log(chol_m[0][0]) + log(chol_m[1][1]) + log(chol_m[2][2]) + log(chol_m[3][3]))
+    chol_d = cholesky4(pb.h, x)
+    if chol_d is None:
+        return None
+    bounds = []
+    for wl, b in zip(pb.ws, pb.bs, strict=True):
+        y = chol_solve4(chol_d, wl)
+        val = (0.0 + wl[0] * y[0] + wl[1] * y[1] + wl[2] * y[2] + wl[3] * y[3]) / b - 1.0
+        if not val < 0.0:
+            return None
+        value -= log(-val)
+        bounds.append((val, y, b))
+    return value, (chol_m, chol_d, bounds)
+
+
+def _derivs(x: list[float], pb: _Bounds, found: _Found) -> tuple[list[float], list[list[float]]]:
+    """The barrier part's gradient and Hessian at x [N m/rad] from what :func:`_terms` found
+    there. Loops at any n; :func:`_derivs4` at 4 joints."""
+    chol_m, chol_d, bounds = found
+    joints = range(len(x))
+    n_inv = chol_inverse(chol_m)  # (D + H - m I)^-1
+    inv = chol_inverse(chol_d)
+    grad = [-n_inv[i][i] for i in joints]
+    hess = [[n_inv[i][j] ** 2 for j in joints] for i in joints]
+    for val, y, b in bounds:
+        # the constraint's gradient -y^2/b and Hessian 2 (y y^T o inv)/b, over -val > 0
+        gr = [-(v * v) / b for v in y]
+        for i in joints:
+            grad[i] = grad[i] + gr[i] / (-val)
+            row, hrow = inv[i], hess[i]
+            for j in joints:
+                hrow[j] = hrow[j] + (2.0 * y[i] * y[j] * row[j] / b) / (-val) + gr[i] * gr[j] / (val * val)
+    _add_box(x, pb, grad, hess)
+    return grad, hess
+
+
+def _derivs4(x: list[float], pb: _Bounds, found: _Found) -> tuple[list[float], list[list[float]]]:
+    """:func:`_derivs` at 4 joints written out (the same bits: each entry's terms in the loop's
+    order; 2 y_i y_j and 2 y_j y_i are not the same floats, so no symmetry is used)."""
+    chol_m, chol_d, bounds = found
+    (n00, n01, n02, n03), (n10, n11, n12, n13), (n20, n21, n22, n23), (n30, n31, n32, n33) = chol_inverse4(
+        chol_m
+    )
+    (i00, i01, i02, i03), (i10, i11, i12, i13), (i20, i21, i22, i23), (i30, i31, i32, i33) = chol_inverse4(
+        chol_d
+    )
+    d0, d1, d2, d3 = -n00, -n11, -n22, -n33
+    h00, h01, h02, h03 = n00**2, n01**2, n02**2, n03**2
+    h10, h11, h12, h13 = n10**2, n11**2, n12**2, n13**2
+    h20, h21, h22, h23 = n20**2, n21**2, n22**2, n23**2
+    h30, h31, h32, h33 = n30**2, n31**2, n32**2, n33**2
+    for val, (y0, y1, y2, y3), b in bounds:
+        neg, sq = -val, val * val
+        g0, g1, g2, g3 = -(y0 * y0) / b, -(y1 * y1) / b, -(y2 * y2) / b, -(y3 * y3) / b
+        d0 = d0 + g0 / neg
+        d1 = d1 + g1 / neg
+        d2 = d2 + g2 / neg
+        d3 = d3 + g3 / neg
+        t = 2.0 * y0
+        h00 = h00 + (t * y0 * i00 / b) / neg + g0 * g0 / sq
+        h01 = h01 + (t * y1 * i01 / b) / neg + g0 * g1 / sq
+        h02 = h02 + (t * y2 * i02 / b) / neg + g0 * g2 / sq
+        h03 = h03 + (t * y3 * i03 / b) / neg + g0 * g3 / sq
+        t = 2.0 * y1
+        h10 = h10 + (t * y0 * i10 / b) / neg + g1 * g0 / sq
+        h11 = h11 + (t * y1 * i11 / b) / neg + g1 * g1 / sq
+        h12 = h12 + (t * y2 * i12 / b) / neg + g1 * g2 / sq
+        h13 = h13 + (t * y3 * i13 / b) / neg + g1 * g3 / sq
+        t = 2.0 * y2
+        h20 = h20 + (t * y0 * i20 / b) / neg + g2 * g0 / sq
+        h21 = h21 + (t * y1 * i21 / b) / neg + g2 * g1 / sq
+        h22 = h22 + (t * y2 * i22 / b) / neg + g2 * g2 / sq
+        h23 = h23 + (t * y3 * i23 / b) / neg + g2 * g3 / sq
+        t = 2.0 * y3
+        h30 = h30 + (t * y0 * i30 / b) / neg + g3 * g0 / sq
+        h31 = h31 + (t * y1 * i31 / b) / neg + g3 * g1 / sq
+        h32 = h32 + (t * y2 * i32 / b) / neg + g3 * g2 / sq
+        h33 = h33 + (t * y3 * i33 / b) / neg + g3 * g3 / sq
+    grad = [d0, d1, d2, d3]
+    hess = [[h00, h01, h02, h03], [h10, h11, h12, h13], [h20, h21, h22, h23], [h30, h31, h32, h33]]
+    _add_box(x, pb, grad, hess)
+    return grad, hess
+
+
+def _add_box(x: list[float], pb: _Bounds, grad: list[float], hess: list[list[float]]) -> None:
+    """The box barriers' gradient and Hessian [per N m/rad, squared] added, in place."""
+    lol, hil = pb.lo, pb.hi
+    for i in pb.free_j:
+        below, above = x[i] - lol[i], hil[i] - x[i]
+        grad[i] += -1.0 / below + 1.0 / above
+        hess[i][i] += 1.0 / (below * below) + 1.0 / (above * above)
+
+
 def solve_bounds(
     linear: list[float],
     quadratic: tuple[list[float], list[float], float] | None,
@@ -287,7 +451,9 @@ def solve_bounds(
     The same method, start, schedule of t, line search and stopping rules as :func:`solve`, on
     Python floats (n is 4: each barrier evaluation is one factorisation of D + H for every
     bound and one of D + H - m I, several times quicker than the NumPy and LAPACK calls of the
-    general method); the answers agree to rounding."""
+    general method); the answers agree to rounding. At 4 joints the barrier's terms, its
+    Newton system and the objective are written out (the loops' floats, bit for bit), and the
+    line search's accepted point is not factored again for its gradient and Hessian."""
     wls = [floats(w) for w in ws]
     b_l = [float(x) for x in bs]
     hl, lol, hil = (floats(x) for x in (h, lo, hi))
@@ -295,15 +461,27 @@ def solve_bounds(
     joints = range(n)
     free = [u - v > 1e-12 * max(abs(u), 1.0) for u, v in zip(hil, lol, strict=True)]
     free_j = [i for i in joints if free[i]]
+    all_free = len(free_j) == n
     d = [min(max(x, v), u) if f else v for f, x, v, u in zip(free, floats(start), lol, hil, strict=True)]
     # strictly inside the box: pulled a little toward the box's centre
     d = [x + 1e-3 * (0.5 * (v + u) - x) if f else x for f, x, v, u in zip(free, d, lol, hil, strict=True)]
     n_terms = len(b_l) + 2 * len(free_j) + n
-    h_margin = shifted(hl, margin)
+    pb = _Bounds(free_j=free_j, lo=lol, hi=hil, h_margin=shifted(hl, margin), h=hl, ws=wls, bs=b_l)
+    four = n == _WRITTEN_OUT
+    terms_at = _terms4 if four else _terms
+    derivs_at = _derivs4 if four else _derivs
+    solve_newton = gauss_solve4 if four else gauss_solve
     if quadratic is None:
+        if four:
+            l0, l1, l2, l3 = linear
 
-        def obj(x: list[float]) -> float:
-            return sum(g * v for g, v in zip(linear, x, strict=True))
+            def obj(x: list[float]) -> float:
+                return 0.0 + l0 * x[0] + l1 * x[1] + l2 * x[2] + l3 * x[3]  # (sum's bits)
+
+        else:
+
+            def obj(x: list[float]) -> float:
+                return sum(g * v for g, v in zip(linear, x, strict=True))
 
         def obj_grad(x: list[float]) -> list[float]:
             return linear
@@ -311,69 +489,37 @@ def solve_bounds(
         obj_hess = [0.0] * n
     else:
         cc, t0, q_scale = quadratic
+        if four:
+            c0, c1, c2, c3 = cc
+            u0, u1, u2, u3 = t0
+            l0, l1, l2, l3 = linear
 
-        def obj(x: list[float]) -> float:
-            quad = sum(c * (v - u) * (v - u) for c, v, u in zip(cc, x, t0, strict=True))
-            return (quad + sum(g * v for g, v in zip(linear, x, strict=True))) / q_scale
+            def obj(x: list[float]) -> float:
+                x0, x1, x2, x3 = x
+                quad = 0.0 + c0 * (x0 - u0) * (x0 - u0) + c1 * (x1 - u1) * (x1 - u1)
+                quad = quad + c2 * (x2 - u2) * (x2 - u2) + c3 * (x3 - u3) * (x3 - u3)
+                return (quad + (0.0 + l0 * x0 + l1 * x1 + l2 * x2 + l3 * x3)) / q_scale
+
+        else:
+
+            def obj(x: list[float]) -> float:
+                quad = sum(c * (v - u) * (v - u) for c, v, u in zip(cc, x, t0, strict=True))
+                return (quad + sum(g * v for g, v in zip(linear, x, strict=True))) / q_scale
 
         def obj_grad(x: list[float]) -> list[float]:
             return [(2.0 * c * (v - u) + g) / q_scale for c, v, u, g in zip(cc, x, t0, linear, strict=True)]
 
         obj_hess = [2.0 * c / q_scale for c in cc]
-
-    def terms(x: list[float], full: bool = True):
-        """The barrier part's value (and with ``full`` its gradient and Hessian) at x; None
-        outside the domain."""
-        value = 0.0
-        for i in free_j:
-            below, above = x[i] - lol[i], hil[i] - x[i]
-            if below <= 0.0 or above <= 0.0:  # (the cheap test first)
-                return None
-            value -= math.log(below) + math.log(above)
-        chol_m = cholesky(h_margin, x)
-        if chol_m is None:
-            return None
-        value -= 2.0 * sum(math.log(chol_m[i][i]) for i in joints)
-        chol_d = cholesky(hl, x)
-        if chol_d is None:
-            return None
-        bounds = []
-        for wl, b in zip(wls, b_l, strict=True):
-            y = chol_solve(chol_d, wl)  # (D + H)^-1 w_j
-            val = sum(a * v for a, v in zip(wl, y, strict=True)) / b - 1.0  # phi_j / b_j - 1
-            if not val < 0.0:
-                return None
-            value -= math.log(-val)
-            bounds.append((val, y, b))
-        if not full:
-            return value, None, None
-        n_inv = chol_inverse(chol_m)  # (D + H - m I)^-1
-        inv = chol_inverse(chol_d)
-        grad = [-n_inv[i][i] for i in joints]
-        hess = [[n_inv[i][j] ** 2 for j in joints] for i in joints]
-        for val, y, b in bounds:
-            # the constraint's gradient -y^2/b and Hessian 2 (y y^T o inv)/b, over -val > 0
-            gr = [-(v * v) / b for v in y]
-            for i in joints:
-                grad[i] = grad[i] + gr[i] / (-val)
-                row, hrow = inv[i], hess[i]
-                for j in joints:
-                    hrow[j] = (
-                        hrow[j] + (2.0 * y[i] * y[j] * row[j] / b) / (-val) + gr[i] * gr[j] / (val * val)
-                    )
-        for i in free_j:
-            below, above = x[i] - lol[i], hil[i] - x[i]
-            grad[i] += -1.0 / below + 1.0 / above
-            hess[i][i] += 1.0 / (below * below) + 1.0 / (above * above)
-        return value, grad, hess
+    curved = [i for i in joints if free[i] and obj_hess[i]]
 
     def inside(x: list[float]) -> bool:
         """Strictly inside every constraint (the barrier's own domain)."""
-        return terms(x, full=False) is not None
+        return terms_at(x, pb) is not None
 
-    current = terms(d)
-    if current is None:
+    found = terms_at(d, pb)
+    if found is None:
         return BarrierSolution(np.array(d), False, 0, math.inf)
+    current = (found[0], *derivs_at(d, pb, found[1]))
     t = (_T0 if quadratic is None else 1.0) * max(1.0, n_terms / max(abs(obj(d)), 1e-12))
     steps = tries = 0
     gap = n_terms / t
@@ -389,38 +535,48 @@ def solve_bounds(
             check()
             value = t * obj(d) + current[0]
             g_obj = obj_grad(d)
-            grad = [t * g_obj[i] + current[1][i] if free[i] else 0.0 for i in joints]
-            hess = [[current[2][i][j] if free[i] and free[j] else 0.0 for j in joints] for i in joints]
-            for i in joints:
-                if not free[i]:
-                    hess[i][i] = 1.0
-                elif obj_hess[i]:
-                    hess[i][i] += t * obj_hess[i]
-            sol = gauss_solve(hess, grad)
+            if all_free:
+                grad = [t * g + c for g, c in zip(g_obj, current[1], strict=True)]
+                hess = [row[:] for row in current[2]]
+            else:
+                grad = [t * g_obj[i] + current[1][i] if free[i] else 0.0 for i in joints]
+                hess = [[current[2][i][j] if free[i] and free[j] else 0.0 for j in joints] for i in joints]
+                for i in joints:
+                    if not free[i]:
+                        hess[i][i] = 1.0
+            for i in curved:
+                hess[i][i] += t * obj_hess[i]
+            sol = solve_newton(hess, grad)
             if sol is None:
                 return BarrierSolution(np.array(d), False, steps, gap)
             step = [-x for x in sol]
-            decrement = -sum(g * s for g, s in zip(grad, step, strict=True))
+            if four:
+                decrement = -(
+                    0.0 + grad[0] * step[0] + grad[1] * step[1] + grad[2] * step[2] + grad[3] * step[3]
+                )
+            else:
+                decrement = -sum(g * s for g, s in zip(grad, step, strict=True))
             steps += 1
             if decrement <= 1e-14 * max(1.0, abs(value)):
                 break
             # the longest step that stays inside the box (99 % of it)
             alpha = min(1.0, 0.99 * box_room(d, step, lol, hil, free_j))
-            if alpha * max(map(abs, step)) <= 1e-13 * max(map(abs, d)):
+            longest = max(map(abs, step))
+            if alpha * longest <= 1e-13 * max(map(abs, d)):
                 break  # no progress in double precision: centred as far as it goes
             while alpha > 1e-14:
                 check()
                 trial = [x + alpha * s for x, s in zip(d, step, strict=True)]
-                bt = terms(trial, full=False)
+                bt = terms_at(trial, pb)
                 if bt is not None and t * obj(trial) + bt[0] <= value - 0.25 * alpha * decrement:
                     break
                 alpha *= 0.5
             else:
                 break  # no progress in double precision: centred as far as it goes
-            moved = alpha * max(map(abs, step))
+            assert bt is not None  # (the line search stops only at a point in the domain)
+            moved = alpha * longest
             d = trial
-            current = terms(d)
-            assert current is not None  # (the line search stops only at a point in the domain)
+            current = (bt[0], *derivs_at(d, pb, bt[1]))
             if moved <= 1e-13 * max(map(abs, d)):
                 break  # (as above)
         gap = n_terms / t

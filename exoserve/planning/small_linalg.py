@@ -343,6 +343,113 @@ def gauss_solve(a: list[list[float]], rhs: list[float]) -> list[float] | None:
     return x
 
 
+def gauss_solve4(a: list[list[float]], rhs: list[float]) -> list[float] | None:
+    """:func:`gauss_solve` written out for 1-4 unknowns (the same pivots, the same multipliers
+    f = a_ik / pivot and the same operations in the same order, so the same bits, None where it
+    gives None: tests/test_small_linalg.py holds it to them), :func:`gauss_solve` itself at
+    other sizes. Each size eliminates its first column (the pivot: the first of the largest
+    |entry|, exactly zero or not finite refused) and hands the rows below, in the loop's order
+    after its row swap, to the next size down; the columns it eliminates are never read again."""
+    n = len(rhs)
+    if n == 4:
+        (a00, a01, a02, a03), (a10, a11, a12, a13), (a20, a21, a22, a23), (a30, a31, a32, a33) = a
+        b0, b1, b2, b3 = rhs
+        return _gauss4(
+            [a00, a01, a02, a03, b0],
+            [a10, a11, a12, a13, b1],
+            [a20, a21, a22, a23, b2],
+            [a30, a31, a32, a33, b3],
+        )
+    if 1 <= n <= 3:
+        rows = [[*row, r] for row, r in zip(a, rhs, strict=True)]
+        return _gauss3(*rows) if n == 3 else _gauss2(*rows) if n == 2 else _gauss1(rows[0])
+    return gauss_solve(a, rhs)
+
+
+def _gauss4(r0: list[float], r1: list[float], r2: list[float], r3: list[float]) -> list[float] | None:
+    """:func:`gauss_solve4` on the augmented rows of 4 unknowns."""
+    big = abs(r0[0])
+    p = 0
+    v = abs(r1[0])
+    if v > big:
+        p, big = 1, v
+    v = abs(r2[0])
+    if v > big:
+        p, big = 2, v
+    if abs(r3[0]) > big:
+        p = 3
+    if p == 1:
+        r0, r1 = r1, r0
+    elif p == 2:
+        r0, r2 = r2, r0
+    elif p == 3:
+        r0, r3 = r3, r0
+    piv, p1, p2, p3, p4 = r0
+    if piv == 0.0 or not math.isfinite(piv):
+        return None
+    rows = []
+    for row in (r1, r2, r3):
+        f = row[0] / piv
+        rows.append(
+            [row[1] - f * p1, row[2] - f * p2, row[3] - f * p3, row[4] - f * p4] if f != 0.0 else row[1:]
+        )
+    xs = _gauss3(*rows)
+    if xs is None:
+        return None
+    x1, x2, x3 = xs
+    return [(p4 - p1 * x1 - p2 * x2 - p3 * x3) / piv, x1, x2, x3]
+
+
+def _gauss3(r0: list[float], r1: list[float], r2: list[float]) -> list[float] | None:
+    """:func:`gauss_solve4` on the augmented rows of 3 unknowns."""
+    big = abs(r0[0])
+    p = 0
+    v = abs(r1[0])
+    if v > big:
+        p, big = 1, v
+    if abs(r2[0]) > big:
+        p = 2
+    if p == 1:
+        r0, r1 = r1, r0
+    elif p == 2:
+        r0, r2 = r2, r0
+    piv, p1, p2, p3 = r0
+    if piv == 0.0 or not math.isfinite(piv):
+        return None
+    rows = []
+    for row in (r1, r2):
+        f = row[0] / piv
+        rows.append([row[1] - f * p1, row[2] - f * p2, row[3] - f * p3] if f != 0.0 else row[1:])
+    xs = _gauss2(*rows)
+    if xs is None:
+        return None
+    x1, x2 = xs
+    return [(p3 - p1 * x1 - p2 * x2) / piv, x1, x2]
+
+
+def _gauss2(r0: list[float], r1: list[float]) -> list[float] | None:
+    """:func:`gauss_solve4` on the augmented rows of 2 unknowns."""
+    if abs(r1[0]) > abs(r0[0]):
+        r0, r1 = r1, r0
+    piv, p1, p2 = r0
+    if piv == 0.0 or not math.isfinite(piv):
+        return None
+    f = r1[0] / piv
+    xs = _gauss1([r1[1] - f * p1, r1[2] - f * p2] if f != 0.0 else r1[1:])
+    if xs is None:
+        return None
+    x1 = xs[0]
+    return [(p2 - p1 * x1) / piv, x1]
+
+
+def _gauss1(r0: list[float]) -> list[float] | None:
+    """:func:`gauss_solve4` on the augmented row of 1 unknown."""
+    piv, p1 = r0
+    if piv == 0.0 or not math.isfinite(piv):
+        return None
+    return [p1 / piv]
+
+
 def null_space_of_row(a: list[float]) -> list[list[float]]:
     """(m, m - 1) orthonormal basis of {p : a.p = 0} (rows of lists): the columns of a
     Householder reflection that maps e_1 onto the direction of a, but the first."""
