@@ -321,17 +321,45 @@ def _terms(x: list[float], pb: _Bounds) -> tuple[float, _Found] | None:
 def _terms4(x: list[float], pb: _Bounds) -> tuple[float, _Found] | None:
     """:func:`_terms` at 4 joints written out (the same operations in the same order, so the
     same bits: tests/test_min_stiffness_kernels.py)."""
-    value = 0.0
-    lol, hil = pb.lo, pb.hi
-    for i in pb.free_j:
-        below, above = x[i] - lol[i], hil[i] - x[i]
-        if below <= 0.0 or above <= 0.0:
+    log = math.log
+    if len(pb.free_j) == 4:
+        (x0, x1, x2, x3), (l0, l1, l2, l3), (u0, u1, u2, u3) = x, pb.lo, pb.hi
+        b0, a0, b1, a1, b2, a2, b3, a3 = (
+            x0 - l0,
+            u0 - x0,
+            x1 - l1,
+            u1 - x1,
+            x2 - l2,
+            u2 - x2,
+            x3 - l3,
+            u3 - x3,
+        )
+        if (
+            b0 <= 0.0
+            or a0 <= 0.0
+            or b1 <= 0.0
+            or a1 <= 0.0
+            or b2 <= 0.0
+            or a2 <= 0.0
+            or b3 <= 0.0
+            or a3 <= 0.0
+        ):
             return None
-        value -= math.log(below) + math.log(above)
+        value = 0.0 - (log(b0) + log(a0))
+        value = value - (log(b1) + log(a1))
+        value = value - (log(b2) + log(a2))
+        value = value - (log(b3) + log(a3))
+    else:
+        value = 0.0
+        lol, hil = pb.lo, pb.hi
+        for i in pb.free_j:
+            below, above = x[i] - lol[i], hil[i] - x[i]
+            if below <= 0.0 or above <= 0.0:
+                return None
+            value -= log(below) + log(above)
     chol_m = cholesky4(pb.h_margin, x)
     if chol_m is None:
         return None
-    log = math.log
     # (sum's start 0 adds nothing to a logarithm: never -0.0)
     value -= 2.0 * (log(chol_m[0][0]) + log(chol_m[1][1]) + log(chol_m[2][2]) + log(chol_m[3][3]))
     chol_d = cholesky4(pb.h, x)
@@ -520,7 +548,8 @@ def solve_bounds(
     if found is None:
         return BarrierSolution(np.array(d), False, 0, math.inf)
     current = (found[0], *derivs_at(d, pb, found[1]))
-    t = (_T0 if quadratic is None else 1.0) * max(1.0, n_terms / max(abs(obj(d)), 1e-12))
+    f_d = obj(d)  # (the objective at d, kept from the line search that reached d)
+    t = (_T0 if quadratic is None else 1.0) * max(1.0, n_terms / max(abs(f_d), 1e-12))
     steps = tries = 0
     gap = n_terms / t
 
@@ -533,7 +562,7 @@ def solve_bounds(
     for _ in range(_MAX_OUTER):
         for _ in range(_MAX_NEWTON):  # centring: Newton on t f + barrier
             check()
-            value = t * obj(d) + current[0]
+            value = t * f_d + current[0]
             g_obj = obj_grad(d)
             if all_free:
                 grad = [t * g + c for g, c in zip(g_obj, current[1], strict=True)]
@@ -568,22 +597,24 @@ def solve_bounds(
                 check()
                 trial = [x + alpha * s for x, s in zip(d, step, strict=True)]
                 bt = terms_at(trial, pb)
-                if bt is not None and t * obj(trial) + bt[0] <= value - 0.25 * alpha * decrement:
-                    break
+                if bt is not None:
+                    f_trial = obj(trial)
+                    if t * f_trial + bt[0] <= value - 0.25 * alpha * decrement:
+                        break
                 alpha *= 0.5
             else:
                 break  # no progress in double precision: centred as far as it goes
             assert bt is not None  # (the line search stops only at a point in the domain)
             moved = alpha * longest
-            d = trial
+            d, f_d = trial, f_trial
             current = (bt[0], *derivs_at(d, pb, bt[1]))
             if moved <= 1e-13 * max(map(abs, d)):
                 break  # (as above)
         gap = n_terms / t
-        if gap <= tolerance * max(1.0, abs(obj(d))):
+        if gap <= tolerance * max(1.0, abs(f_d)):
             return BarrierSolution(np.array(d), True, steps, gap)
         finish = quadratic is None and tries < _FINISH_TRIES
-        if finish and gap <= _FINISH_GAP * max(1.0, abs(obj(d))):
+        if finish and gap <= _FINISH_GAP * max(1.0, abs(f_d)):
             tries += 1  # the binding constraints are plain: the active-set Newton finish
             done = kkt_polish.finish(
                 linear,
