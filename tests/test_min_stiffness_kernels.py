@@ -104,3 +104,18 @@ def test_the_written_out_solve_is_the_loops_solve_to_the_bit(full, monkeypatch):
                 assert bits(written.gap) == bits(loops.gap)
                 compared += written.iterations > 10
     assert compared >= 30
+
+
+def test_the_mirrored_hessian_is_the_loops_where_2y_overflows_too():
+    """_derivs4 mirrors its upper triangle (2 y_i is exact, so the loop's Hessian is symmetric to
+    the bit); at |y_i| > 8e307, where 2 y_i could round to infinity, it is the loop itself: both
+    against _derivs on factors made up around such y (and the largest y below the switch)."""
+    rng = np.random.default_rng(2904)
+    x, pb = _bounds_at(rng, 1)
+    while barrier._terms(x, pb) is None:
+        x, pb = _bounds_at(rng, 1)
+    chol_m, chol_d, _ = barrier._terms(x, pb)[1]
+    for big in (1.7e308, 9e307, 8e307, 1e300):
+        y = [big, 1e-10, -3.0, -0.0]
+        found = (chol_m, chol_d, [(-0.5, y, 2.0), (-1e-3, [1.0, -2.0, 3.0, 0.0], 0.5)])
+        assert bits(barrier._derivs4(x, pb, found)) == bits(barrier._derivs(x, pb, found))

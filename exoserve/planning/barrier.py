@@ -269,6 +269,7 @@ def _inner_start(start: np.ndarray, w, h, *, b: float, lo, margin: float) -> np.
 # solve_bounds's size with its kernels written out (_terms4, _derivs4, gauss_solve4, the
 # objective and the Newton decrement); the loops at other sizes (0 in a test: the loops at 4 too)
 _WRITTEN_OUT = 4
+_HUGE = 8e307  # (_derivs4: 2 y is exact below this)
 
 
 class _Bounds(NamedTuple):
@@ -399,48 +400,49 @@ def _derivs(x: list[float], pb: _Bounds, found: _Found) -> tuple[list[float], li
 
 def _derivs4(x: list[float], pb: _Bounds, found: _Found) -> tuple[list[float], list[list[float]]]:
     """:func:`_derivs` at 4 joints written out (the same bits: each entry's terms in the loop's
-    order; 2 y_i y_j and 2 y_j y_i are not the same floats, so no symmetry is used)."""
+    order), its upper triangle mirrored: the loop's Hessian is symmetric to the bit. Its start,
+    the squares of the symmetric (D + H - m I)^-1, is; each bound adds (2 y_i) y_j inv_ij, and
+    2 y_i is exact, so (2 y_i) y_j and (2 y_j) y_i are one rounding of the same product; g_i g_j
+    commutes; the box adds to the diagonal only. Where some |y_i| > 8e307 (2 y_i could round to
+    infinity), the loop itself."""
     chol_m, chol_d, bounds = found
-    (n00, n01, n02, n03), (n10, n11, n12, n13), (n20, n21, n22, n23), (n30, n31, n32, n33) = chol_inverse4(
-        chol_m
-    )
-    (i00, i01, i02, i03), (i10, i11, i12, i13), (i20, i21, i22, i23), (i30, i31, i32, i33) = chol_inverse4(
-        chol_d
-    )
+    (n00, n01, n02, n03), (_, n11, n12, n13), (_, _, n22, n23), (_, _, _, n33) = chol_inverse4(chol_m)
+    (i00, i01, i02, i03), (_, i11, i12, i13), (_, _, i22, i23), (_, _, _, i33) = chol_inverse4(chol_d)
     d0, d1, d2, d3 = -n00, -n11, -n22, -n33
-    h00, h01, h02, h03 = n00**2, n01**2, n02**2, n03**2
-    h10, h11, h12, h13 = n10**2, n11**2, n12**2, n13**2
-    h20, h21, h22, h23 = n20**2, n21**2, n22**2, n23**2
-    h30, h31, h32, h33 = n30**2, n31**2, n32**2, n33**2
+    h00, h01, h02, h03, h11, h12, h13, h22, h23, h33 = (
+        n00**2,
+        n01**2,
+        n02**2,
+        n03**2,
+        n11**2,
+        n12**2,
+        n13**2,
+        n22**2,
+        n23**2,
+        n33**2,
+    )
     for val, (y0, y1, y2, y3), b in bounds:
+        if not (abs(y0) <= _HUGE and abs(y1) <= _HUGE and abs(y2) <= _HUGE and abs(y3) <= _HUGE):
+            return _derivs(x, pb, found)
         neg, sq = -val, val * val
         g0, g1, g2, g3 = -(y0 * y0) / b, -(y1 * y1) / b, -(y2 * y2) / b, -(y3 * y3) / b
         d0 = d0 + g0 / neg
         d1 = d1 + g1 / neg
         d2 = d2 + g2 / neg
         d3 = d3 + g3 / neg
-        t = 2.0 * y0
-        h00 = h00 + (t * y0 * i00 / b) / neg + g0 * g0 / sq
-        h01 = h01 + (t * y1 * i01 / b) / neg + g0 * g1 / sq
-        h02 = h02 + (t * y2 * i02 / b) / neg + g0 * g2 / sq
-        h03 = h03 + (t * y3 * i03 / b) / neg + g0 * g3 / sq
-        t = 2.0 * y1
-        h10 = h10 + (t * y0 * i10 / b) / neg + g1 * g0 / sq
-        h11 = h11 + (t * y1 * i11 / b) / neg + g1 * g1 / sq
-        h12 = h12 + (t * y2 * i12 / b) / neg + g1 * g2 / sq
-        h13 = h13 + (t * y3 * i13 / b) / neg + g1 * g3 / sq
-        t = 2.0 * y2
-        h20 = h20 + (t * y0 * i20 / b) / neg + g2 * g0 / sq
-        h21 = h21 + (t * y1 * i21 / b) / neg + g2 * g1 / sq
-        h22 = h22 + (t * y2 * i22 / b) / neg + g2 * g2 / sq
-        h23 = h23 + (t * y3 * i23 / b) / neg + g2 * g3 / sq
-        t = 2.0 * y3
-        h30 = h30 + (t * y0 * i30 / b) / neg + g3 * g0 / sq
-        h31 = h31 + (t * y1 * i31 / b) / neg + g3 * g1 / sq
-        h32 = h32 + (t * y2 * i32 / b) / neg + g3 * g2 / sq
-        h33 = h33 + (t * y3 * i33 / b) / neg + g3 * g3 / sq
+        t0, t1, t2, t3 = 2.0 * y0, 2.0 * y1, 2.0 * y2, 2.0 * y3
+        h00 = h00 + (t0 * y0 * i00 / b) / neg + g0 * g0 / sq
+        h01 = h01 + (t0 * y1 * i01 / b) / neg + g0 * g1 / sq
+        h02 = h02 + (t0 * y2 * i02 / b) / neg + g0 * g2 / sq
+        h03 = h03 + (t0 * y3 * i03 / b) / neg + g0 * g3 / sq
+        h11 = h11 + (t1 * y1 * i11 / b) / neg + g1 * g1 / sq
+        h12 = h12 + (t1 * y2 * i12 / b) / neg + g1 * g2 / sq
+        h13 = h13 + (t1 * y3 * i13 / b) / neg + g1 * g3 / sq
+        h22 = h22 + (t2 * y2 * i22 / b) / neg + g2 * g2 / sq
+        h23 = h23 + (t2 * y3 * i23 / b) / neg + g2 * g3 / sq
+        h33 = h33 + (t3 * y3 * i33 / b) / neg + g3 * g3 / sq
     grad = [d0, d1, d2, d3]
-    hess = [[h00, h01, h02, h03], [h10, h11, h12, h13], [h20, h21, h22, h23], [h30, h31, h32, h33]]
+    hess = [[h00, h01, h02, h03], [h01, h11, h12, h13], [h02, h12, h22, h23], [h03, h13, h23, h33]]
     _add_box(x, pb, grad, hess)
     return grad, hess
 
