@@ -28,7 +28,9 @@ commanded pressures [kPa]:
    where the closest posture to the preferred one moves fast along the redundant motion for
    little hand motion: on a random scene (seed 11, the 5th) by up to 7.6 deg of J4, and the arm
    followed the lagging reference (10.9 deg from the converged one);
-5. the plan there (:class:`~exoserve.planning.planner.Planner`) with alpha times the arm's
+5. the plan there (:class:`~exoserve.planning.planner.Planner`) with alpha times
+   ``feedforward_share`` (the parameter file's ``[controller] feedforward_share``, 0.9: a passive
+   margin against compensating more than the arm's own dynamics) of the arm's
    inverse dynamics of the intended motion in the torque command (M q'' + C q' + D q',
    :mod:`exoserve.stiffness.inverse_dynamics`; never the measured acceleration; without an
    intent, none), less the observer's damping torque (damping q' at the measured q'). The
@@ -180,10 +182,12 @@ class PassivityObserver:
        0 within ``back_off`` [s]; it comes back, to 1 within ``recover`` [s], while ``injected``
        is not above ``threshold``.
 
-    All numbers ASSUMED: the reserve (2) and the horizon (0.1 s, about twice the assumed
-    valves' lag and a frame) were chosen on 12 random scenes (seed 11, 0.3 m/s: 1 of 12 injecting
-    energy, against 5 with a reserve of 1); the most damping is three times the assumed joint
-    damping (0.3 N m s/rad); the times of the share are as before (not tuned).
+    All numbers ASSUMED: the reserve (1, the parameter file's ``[controller] observer_reserve``:
+    the arm's kinetic energy counted once; 2 until the feedforward's share of 0.9 gave a passive
+    margin of its own, docs/simulation.md) and the horizon (0.1 s, about twice the assumed
+    valves' lag and a frame) were chosen on random scenes (the horizon on seed 11); the most
+    damping is three times the assumed joint damping (0.3 N m s/rad); the times of the share are
+    as before (not tuned).
     """
 
     threshold: float = 1e-6  # J: above the rounding of the energy balance at rest (~1e-16 J)
