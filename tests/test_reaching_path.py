@@ -19,7 +19,7 @@ from exoserve.planning import stability_margin as sm
 from exoserve.planning.planner import Planner
 from exoserve.stiffness.exoskeleton import Exoskeleton
 from exoserve.stiffness.joint_space import compliance_only, is_stable
-from tests.test_solver_starts import _margin_problems
+from tests.test_solver_starts import _assert_on_the_margin, _margin_problems
 
 _OLD_PATH = {"_T_FACTOR": 50.0, "_PREDICT": False, "_CENTRED": 1e-14, "_FINISH_GAP": 1e-2}
 
@@ -47,9 +47,7 @@ def test_the_new_path_lands_where_the_old_one_did_or_cheaper_in_far_fewer_steps(
         new = sm.least_pressure_reaching(beta, w, h, b, **kw)
         assert new.converged and old.converged
         assert float(beta @ new.d) <= float(beta @ old.d) * (1.0 + 1e-9)
-        assert is_stable(new.d, h, margin)
-        assert compliance_only(new.d, h, w) == pytest.approx(b, rel=1e-9)
-        assert np.all(new.d >= lo) and np.all(new.d <= hi)
+        _assert_on_the_margin(new.d, h, w, b, lo, hi, margin)
         same += float(beta @ new.d) >= float(beta @ old.d) * (1.0 - 1e-9)
         steps_old += old.iterations
         steps_new += new.iterations

@@ -783,6 +783,13 @@ def _margin_problems(full, count: int, seed: int):
     return out
 
 
+def _assert_on_the_margin(d, h, w, b, lo, hi, margin) -> None:
+    """A reaching answer: strictly inside the stability margin, on phi = b, in the box."""
+    assert is_stable(d, h, margin)
+    assert compliance_only(d, h, w) == pytest.approx(b, rel=1e-9)
+    assert np.all(d >= lo) and np.all(d <= hi)
+
+
 def test_the_finish_of_the_reaching_barrier_lands_on_its_optimum_or_a_cheaper_one(full, monkeypatch):
     """least_pressure_reaching (not convex) with the active-set Newton finish against its barrier
     alone (the finish off): the same local optimum, or one that costs less pressure, never more;
@@ -801,9 +808,7 @@ def test_the_finish_of_the_reaching_barrier_lands_on_its_optimum_or_a_cheaper_on
         on = stability_margin.least_pressure_reaching(beta, w, h, b, **kw)
         assert on.converged and off.converged
         assert float(beta @ on.d) <= float(beta @ off.d) * (1.0 + 1e-12)
-        assert is_stable(on.d, h, margin)
-        assert compliance_only(on.d, h, w) == pytest.approx(b, rel=1e-9)
-        assert np.all(on.d >= lo) and np.all(on.d <= hi)
+        _assert_on_the_margin(on.d, h, w, b, lo, hi, margin)
         same += float(np.max(np.abs(on.d - off.d))) <= 1e-6
         steps_on += on.iterations
         steps_off += off.iterations
