@@ -315,7 +315,7 @@ def test_the_feedforward_share_scales_the_arm_s_inverse_dynamics(sim):
     np.testing.assert_allclose(whole.q_ref, part.q_ref, atol=1e-12)
 
 
-def test_the_parameter_file_s_share_and_reserve_reach_the_simulated_and_served_sessions(tmp_path):
+def test_the_parameter_file_s_share_reserve_and_horizon_reach_the_simulated_and_served_sessions(tmp_path):
     from importlib import resources
 
     from exoserve.api.service import Service
@@ -325,6 +325,7 @@ def test_the_parameter_file_s_share_and_reserve_reach_the_simulated_and_served_s
     for old, new in (
         ("feedforward_share = 0.9 ", "feedforward_share = 0.7 "),
         ("observer_reserve = 1.0 ", "observer_reserve = 0.25"),
+        ("observer_horizon = 0.15 ", "observer_horizon = 0.4  "),
     ):
         assert text.count(old) == 1
         text = text.replace(old, new)
@@ -335,9 +336,11 @@ def test_the_parameter_file_s_share_and_reserve_reach_the_simulated_and_served_s
     ctl = sim.controller("render", sc)
     ctl.reset()
     assert ctl.session.feedforward_share == 0.7 and ctl.state.observer.reserve == 0.25
+    assert ctl.state.observer.horizon == 0.4
     renderer = Service(ServiceSettings(config=path)).renderer("right")
     state = renderer.open(sc.band.target(), sc.start)
     assert renderer.feedforward_share == 0.7 and state.observer.reserve == 0.25
+    assert state.observer.horizon == 0.4
 
 
 def test_the_session_plans_at_the_converged_reference_posture(sim):

@@ -102,6 +102,8 @@ data:
                                    # than the arm's own dynamics, which puts energy into the wearer
     observer_reserve = 1.0         # 1, CHOSEN: render's passivity observer counts this many times the arm's
                                    # kinetic energy as energy the moving arm can still give back when it stops
+    observer_horizon = 0.15        # s, CHOSEN (docs/simulation.md): ... and adds the joint damping that would
+                                   # dissipate its excess within this time (0.1 before: more damping, more error)
 
     # One entry per joint, in the order J1 ... J4 (the same for both arms; the left arm mirrors the right).
     [[joints]]

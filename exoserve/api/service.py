@@ -617,6 +617,7 @@ class Service:
                 posture_tolerance=cfg.controller.posture_tolerance,
                 feedforward_share=cfg.controller.feedforward_share,
                 observer_reserve=cfg.controller.observer_reserve,
+                observer_horizon=cfg.controller.observer_horizon,
             )
             self.renderers[key] = found
             while len(self.renderers) > 2 * (self.settings.max_wearer_models + 1):

@@ -153,6 +153,8 @@ class ControllerConfig(_Strict):
     # render's passivity observer counts this many times the arm's kinetic energy [1] as energy
     # the moving arm can still give back to the user when it stops
     observer_reserve: float = Field(1.0, ge=0, le=10.0, allow_inf_nan=False)
+    # ... and adds the joint damping that dissipates its excess within this time [s]
+    observer_horizon: float = Field(0.15, gt=0, le=10.0, allow_inf_nan=False)
 
 
 class JointConfig(_Strict):

@@ -184,15 +184,17 @@ class PassivityObserver:
 
     All numbers ASSUMED: the reserve (1, the parameter file's ``[controller] observer_reserve``:
     the arm's kinetic energy counted once; 2 until the feedforward's share of 0.9 gave a passive
-    margin of its own, docs/simulation.md) and the horizon (0.1 s, about twice the assumed
-    valves' lag and a frame) were chosen on random scenes (the horizon on seed 11); the most
+    margin of its own, docs/simulation.md) and the horizon (0.15 s, ``[controller]
+    observer_horizon``: the longest of 0.1-0.2 s with no run injecting on seeds 29 and 8080's
+    random scenes; 0.1 s, chosen on seed 11 before the share, damped more and rendered worse)
+    were chosen on random scenes; the most
     damping is three times the assumed joint damping (0.3 N m s/rad); the times of the share are
     as before (not tuned).
     """
 
     threshold: float = 1e-6  # J: above the rounding of the energy balance at rest (~1e-16 J)
     reserve: float = 1.0  # [1] times the arm's kinetic energy [J]
-    horizon: float = 0.1  # s
+    horizon: float = 0.15  # s
     damping_max: float = 0.9  # N m s/rad
     back_off: float = 0.05  # s
     recover: float = 0.5  # s
@@ -267,13 +269,18 @@ class SessionState:
 
     @classmethod
     def at_start(
-        cls, start: np.ndarray, first: tuple[np.ndarray, np.ndarray], reserve: float = 1.0
+        cls,
+        start: np.ndarray,
+        first: tuple[np.ndarray, np.ndarray],
+        reserve: float = 1.0,
+        horizon: float = 0.15,
     ) -> SessionState:
         """A session at its start posture [rad] whose plan (pa, pb) [kPa] is ``first``; its
-        observer counts ``reserve`` [1] times the arm's kinetic energy."""
+        observer counts ``reserve`` [1] times the arm's kinetic energy and dissipates its excess
+        within ``horizon`` [s]."""
         start = np.asarray(start, float).copy()
         p0 = np.concatenate(first)
-        observer = PassivityObserver(reserve=float(reserve))
+        observer = PassivityObserver(reserve=float(reserve), horizon=float(horizon))
         return cls(start, start.copy(), first, first, p_model=p0, c_last=p0.copy(), observer=observer)
 
 
@@ -317,6 +324,7 @@ class Renderer:
         feedforward_share: the share [1] of the arm's inverse dynamics of the intended motion
             fed forward (module doc, step 5), before the observer's share alpha.
         observer_reserve: the sessions' passivity observers' ``reserve`` [1].
+        observer_horizon: the sessions' passivity observers' ``horizon`` [s].
     """
 
     def __init__(
@@ -334,6 +342,7 @@ class Renderer:
         posture_tolerance: float = 1e-4,
         feedforward_share: float = 0.9,
         observer_reserve: float = 1.0,
+        observer_horizon: float = 0.15,
     ) -> None:
         self.planner, self.frame, self.valves = planner, float(frame), valves
         self.within_reach, self.reach_slack = within_reach, float(reach_slack)
@@ -342,6 +351,7 @@ class Renderer:
         self.posture = ReferencePosture(planner.arm, np.zeros(planner.h), iterations=int(posture_iterations))
         self.posture_tolerance = float(posture_tolerance)
         self.feedforward_share, self.observer_reserve = float(feedforward_share), float(observer_reserve)
+        self.observer_horizon = float(observer_horizon)
         # The arm's reach [m]: the lengths of its chain, shoulder to hand (any posture's).
         joints = planner.arm.chain.joint_positions(np.zeros(planner.h))
         self.reach = float(np.sum(np.linalg.norm(np.diff(joints, axis=0), axis=1)))
@@ -355,8 +365,8 @@ class Renderer:
 
     def start_state(self, start: np.ndarray, first: tuple[np.ndarray, np.ndarray]) -> SessionState:
         """A session at its start posture [rad] whose plan (pa, pb) [kPa] is ``first``, its
-        observer with this renderer's reserve."""
-        return SessionState.at_start(start, first, self.observer_reserve)
+        observer with this renderer's reserve and horizon."""
+        return SessionState.at_start(start, first, self.observer_reserve, self.observer_horizon)
 
     def step(self, state: SessionState, target: Target, frame: Frame, **options: Any) -> Step:
         """One frame (module doc); updates ``state``. ``options``: the planner's, as for

@@ -182,6 +182,7 @@ class Render(Controller):
     posture_tolerance = 1e-4  # rad: ... fewer once a step moves no joint by more (Renderer's)
     feedforward_share = 0.9  # the share of the inverse dynamics fed forward (Renderer's)
     observer_reserve = 1.0  # the observer's reserve, times the arm's kinetic energy (Renderer's)
+    observer_horizon = 0.15  # s: the observer dissipates its excess within this (Renderer's)
     remote: RemoteSession | None = None  # the session run by a live service instead
 
     def configure(
@@ -218,6 +219,7 @@ class Render(Controller):
             posture_tolerance=self.posture_tolerance,
             feedforward_share=self.feedforward_share,
             observer_reserve=self.observer_reserve,
+            observer_horizon=self.observer_horizon,
         )
 
     def reset(self) -> None:

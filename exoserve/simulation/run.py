@@ -178,6 +178,7 @@ class Simulator:
             ctl.reach_slack = cc.reach_slack
             ctl.posture_iterations, ctl.posture_tolerance = cc.posture_iterations, cc.posture_tolerance
             ctl.feedforward_share, ctl.observer_reserve = cc.feedforward_share, cc.observer_reserve
+            ctl.observer_horizon = cc.observer_horizon
         return ctl
 
     def run(
