@@ -57,7 +57,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from exoserve.planning.small_linalg import chol_inverse, cholesky, gauss_solve
+from exoserve.planning.small_linalg import chol_inverse, chol_inverse4, cholesky, cholesky4, gauss_solve
 
 _MAX_STEPS = 8  # Newton steps of one active set (quadratic from a centred start: 2-5 are used)
 # ... given up after this many where the residual is still above this: from a centred start
@@ -68,11 +68,19 @@ _QUADRATIC_BY, _QUADRATIC_LEFT = 4, 1e-4
 # sliver between phi >= b and the margin, band:4919), Newton's method once more with each step
 # shortened until the residual falls, at most this many steps; quadratic again (the test above)
 # once whole steps are taken. Not where whole steps were converging, only slowly: a damped run
-# there crept for all 40 steps (band:1802, 18 -> 26 ms)
-_MAX_DAMPED_STEPS = 40
+# there crept for all its steps (band:1802, 18 -> 26 ms). At most 16 steps: over the 970
+# margin-binding bench bodies (band_rest:80697 among them) 30 damped runs were made, the 3 that
+# succeed took 6-10 steps, and the 27 that fail crept on, 7 of them for 21-40 steps (0.1-0.2 ms
+# a step: band_rest:80697 spent 5.6 ms there before giving up). A failed run returns None and
+# the barrier goes on as it would have: the cap changes the work, and an answer only where a
+# run would have succeeded after 16 steps (none of those bodies)
+_MAX_DAMPED_STEPS = 16
 _LEAST_DAMPING = 1.0 / 128.0  # ... each step halved at most 7 times (band:4919 needs 1/64)
 _TOLERANCE = 1e-12  # the KKT residuals, each relative to its own scale
 _NUDGES = (1e-12, 1e-10, 1e-8, 1e-6, 1e-4, 1e-2)  # fractions of the way to the centred iterate
+# the Newton method's residual and Jacobian written out at 4 joints (_state4, _jacobian4: the same
+# bits as its loops); False: the loops everywhere (the tests compare the two)
+_WRITTEN_OUT = True
 
 
 def _dot(a: Sequence[float], b: Sequence[float]) -> float:
@@ -297,9 +305,16 @@ def _newton(
     u = [sigma * float(c) for c in v] if margin_binds else []
     g_scale = p.g_scale
 
+    four = _WRITTEN_OUT and n == 4 and margin_binds and na <= 1
+    if four:  # (every finish of the planner's: 4 joints, the margin binding, at most one bound)
+        state4 = _state4(hl, gl, wl, bl, sl, fl=fl, al=al, m=m, scale_d=scale_d, g_scale=g_scale)
+        jacobian4 = _jacobian4(hl, sl, bl, fl=fl, al=al, m=m, g_scale=g_scale)
+
     def state(x, mu, u):
         """The scaled KKT residual at (x, mu, u) and what its Jacobian needs; None where
         D + H is not positive definite or the residual not finite."""
+        if four:
+            return state4(x, mu, u)
         chol = cholesky(hl, x)
         if chol is None:
             return None
@@ -329,26 +344,8 @@ def _newton(
             return None
         return r, inv, ys, u_scale
 
-    try:
-        now = state(x, mu, u)
-    except OverflowError:
-        return None
-    if now is None:
-        return None
-    steps = 0
-    full = 0  # whole steps since the last shortened one (damped)
-    last = math.inf
-    first = max(map(abs, now[0]))
-    for _ in range(_MAX_DAMPED_STEPS if damped else _MAX_STEPS):
-        r, inv, ys, u_scale = now
-        size_r = max(map(abs, r))
-        if size_r <= _TOLERANCE or (size_r <= 1e2 * _TOLERANCE and size_r >= 0.5 * last):
-            return np.array(x), np.array(mu), np.array(u), steps, np.array(ys)  # (or stalled)
-        if (full if damped else steps) >= _QUADRATIC_BY and size_r > _QUADRATIC_LEFT:
-            if diverged is not None:  # (whole steps that ended above where they began)
-                diverged[0] = size_r > first
-            return None  # not converging quadratically: the active set or the start is off
-        last = size_r
+    def jacobian(x, mu, u, inv, ys, *, u_scale):
+        """The KKT residual's Jacobian at (x, mu, u) (the loops; ``jacobian4`` where it applies)."""
         jac = [[0.0] * size for _ in range(size)]
         for a, i in enumerate(fl):  # stationarity rows (scaled by 1/g_scale)
             row, inv_i = jac[a], inv[i]
@@ -377,7 +374,32 @@ def _newton(
                     row[nf + na + k] = (hr[k] + ((x[rr] - m) if k == rr else 0.0)) / u_scale
             for b, k in enumerate(fl):
                 jac[nf + na + k][b] = u[k] / u_scale
-        delta = gauss_solve(jac, [-v for v in r])
+        return jac
+
+    try:
+        now = state(x, mu, u)
+    except OverflowError:
+        return None
+    if now is None:
+        return None
+    steps = 0
+    full = 0  # whole steps since the last shortened one (damped)
+    last = math.inf
+    first = max(map(abs, now[0]))
+    for _ in range(_MAX_DAMPED_STEPS if damped else _MAX_STEPS):
+        r, inv, ys, u_scale = now
+        size_r = max(map(abs, r))
+        if size_r <= _TOLERANCE or (size_r <= 1e2 * _TOLERANCE and size_r >= 0.5 * last):
+            return np.array(x), np.array(mu), np.array(u), steps, np.array(ys)  # (or stalled)
+        if (full if damped else steps) >= _QUADRATIC_BY and size_r > _QUADRATIC_LEFT:
+            if diverged is not None:  # (whole steps that ended above where they began)
+                diverged[0] = size_r > first
+            return None  # not converging quadratically: the active set or the start is off
+        last = size_r
+        if four:
+            delta = gauss_solve(jacobian4(x, mu, u, inv, ys, u_scale=u_scale), [-v for v in r])
+        else:
+            delta = gauss_solve(jacobian(x, mu, u, inv, ys, u_scale=u_scale), [-v for v in r])
         if delta is None:
             return None
         steps += 1
@@ -407,6 +429,104 @@ def _newton(
         full = full + 1 if alpha == 1.0 else 0
         x, mu, u, now = x_t, mu_t, u_t, trial
     return None
+
+
+def _state4(hl, gl, wl, bl, sl, *, fl, al, m: float, scale_d: float, g_scale: float):
+    """:func:`_newton`'s residual (its ``state``) at 4 joints, the margin binding and at most
+    one bound (``al``), written out: the same floating-point operations in the same order as
+    the loops, so the same bits (tests/test_kkt_finish.py holds it to them). The arguments are
+    _newton's, as floats: H [N m/rad], g, the bounds' w [m/rad], b [m/N] and senses, the free
+    joints ``fl``, the margin m [N m/rad], the scales of D [N m/rad] and of g."""
+    (h00, h01, h02, h03), (h10, h11, h12, h13), (h20, h21, h22, h23), (h30, h31, h32, h33) = hl
+    one = bool(al)
+    j = al[0] if one else 0
+    s_j, b_j = sl[j], bl[j]
+    w0, w1, w2, w3 = wl[j]
+    g_f = [gl[i] for i in fl]
+    isfinite = math.isfinite
+
+    def state(x, mu, u):
+        chol = cholesky4(hl, x)
+        if chol is None:
+            return None
+        inv = chol_inverse4(chol)
+        (i00, i01, i02, i03), (i10, i11, i12, i13), (i20, i21, i22, i23), (i30, i31, i32, i33) = inv
+        ys = [
+            [
+                0.0 + i00 * a0 + i01 * a1 + i02 * a2 + i03 * a3,
+                0.0 + i10 * a0 + i11 * a1 + i12 * a2 + i13 * a3,
+                0.0 + i20 * a0 + i21 * a1 + i22 * a2 + i23 * a3,
+                0.0 + i30 * a0 + i31 * a1 + i32 * a2 + i33 * a3,
+            ]
+            for a0, a1, a2, a3 in wl
+        ]
+        u0, u1, u2, u3 = u
+        u_scale = scale_d * max(max(abs(u0), abs(u1), abs(u2), abs(u3)), 1e-300)
+        if one:  # (the sum over one bound: 0.0 + its one term, as the loop's sum() has it)
+            y = ys[j]
+            mu_s = mu[0] * s_j
+            r = [(g - (0.0 + mu_s * y[i] ** 2) - u[i] * u[i]) / g_scale for g, i in zip(g_f, fl, strict=True)]
+            r.append((0.0 + w0 * y[0] + w1 * y[1] + w2 * y[2] + w3 * y[3]) / b_j - 1.0)
+        else:  # (no bound: the loop's empty sum, the integer 0)
+            r = [(g - 0 - u[i] * u[i]) / g_scale for g, i in zip(g_f, fl, strict=True)]
+        x0, x1, x2, x3 = x
+        r.append((0.0 + h00 * u0 + h01 * u1 + h02 * u2 + h03 * u3 + (x0 - m) * u0) / u_scale)
+        r.append((0.0 + h10 * u0 + h11 * u1 + h12 * u2 + h13 * u3 + (x1 - m) * u1) / u_scale)
+        r.append((0.0 + h20 * u0 + h21 * u1 + h22 * u2 + h23 * u3 + (x2 - m) * u2) / u_scale)
+        r.append((0.0 + h30 * u0 + h31 * u1 + h32 * u2 + h33 * u3 + (x3 - m) * u3) / u_scale)
+        if not all(map(isfinite, r)):
+            return None
+        return r, inv, ys, u_scale
+
+    return state
+
+
+def _jacobian4(hl, sl, bl, *, fl, al, m: float, g_scale: float):
+    """:func:`_newton`'s Jacobian of the residual :func:`_state4` gives, written out as it is
+    (4 joints, the margin binding, at most one bound): the loops' floating-point operations in
+    the same order, so the same bits; the rows of the free joints' stationarity, the bound's
+    phi = b, then (D + H - m I) u = 0 (the unknowns: D on ``fl``, mu, u)."""
+    one = bool(al)
+    j = al[0] if one else 0
+    s_j, neg_s, b_j = sl[j], -sl[j], bl[j]
+    off = [
+        [x + 0.0 for x in row] for row in hl
+    ]  # (D + H - m I)'s entries off its diagonal, as the loop adds them
+    mu_zero = [0.0] if one else []
+    pos = [fl.index(rr) if rr in fl else -1 for rr in range(4)]  # each joint's column among the free ones
+    zeros = [0.0] * len(fl)
+
+    def jacobian(x, mu, u, inv, ys, *, u_scale):
+        rows = []
+        if one:
+            y = ys[j]
+            y_f = [y[k] for k in fl]
+            lead0 = 2.0 * mu[0] * s_j
+            for i in fl:
+                lead, inv_i = lead0 * y[i], inv[i]
+                row = [(0.0 + lead * yk) * (inv_i[k] / g_scale) for yk, k in zip(y_f, fl, strict=True)]
+                row.append(neg_s * y[i] ** 2 / g_scale)
+                tail = [0.0, 0.0, 0.0, 0.0]
+                tail[i] = -2.0 * u[i] / g_scale
+                rows.append(row + tail)
+            rows.append([-(yk**2) / b_j for yk in y_f] + [0.0, 0.0, 0.0, 0.0, 0.0])
+        else:  # (no bound: the loop's empty sum, the integer 0, times inv_ik / g_scale)
+            for i in fl:
+                inv_i = inv[i]
+                row = [0 * (inv_i[k] / g_scale) for k in fl]
+                tail = [0.0, 0.0, 0.0, 0.0]
+                tail[i] = -2.0 * u[i] / g_scale
+                rows.append(row + tail)
+        for rr in range(4):
+            front = zeros[:]
+            if pos[rr] >= 0:
+                front[pos[rr]] = u[rr] / u_scale
+            block = [v / u_scale for v in off[rr]]
+            block[rr] = (hl[rr][rr] + (x[rr] - m)) / u_scale
+            rows.append(front + mu_zero + block)
+        return rows
+
+    return jacobian
 
 
 def _second_order(p: _Problem, y, dh, *, eig, vec, mu, u, a_idx, f_idx, margin_binds: bool) -> bool:
