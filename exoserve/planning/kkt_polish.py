@@ -70,7 +70,7 @@ _QUADRATIC_BY, _QUADRATIC_LEFT = 4, 1e-4
 # once whole steps are taken. Not where whole steps were converging, only slowly: a damped run
 # there crept for all its steps (band:1802, 18 -> 26 ms). At most 16 steps: over the 970
 # margin-binding bench bodies (band_rest:80697 among them) 30 damped runs were made, the 3 that
-# succeed took 6-10 steps, and the 27 that fail crept on, 7 of them for 21-40 steps (0.1-0.2 ms
+# succeed took 6-10 steps, and the 27 that fail crept on, 7 of them for 21-40 steps (~0.1 ms
 # a step: band_rest:80697 spent 5.6 ms there before giving up). A failed run returns None and
 # the barrier goes on as it would have: the cap changes the work, and an answer only where a
 # run would have succeeded after 16 steps (none of those bodies)
