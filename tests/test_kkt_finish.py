@@ -126,10 +126,11 @@ def test_the_written_out_residual_and_jacobian_give_the_loops_systems_and_steps(
         dh = h + np.diag(x0)
         b = float(w @ np.linalg.solve(dh, w)) * float(rng.uniform(0.9, 1.1))
         g = np.abs(rng.normal(size=4)) + 0.1
-        problem = kkt_polish._Problem(g, [w], [b], [-1.0], h=h, margin=margin)
         v = np.linalg.eigh(dh - margin * np.eye(4))[1][:, 0] * (1.0 if rng.random() < 0.5 else -1.0)
         f_idx = np.sort(rng.permutation(4)[: int(rng.integers(5))])
         a_idx = np.arange(1) if rng.random() < 0.6 else np.arange(0)
+        bounds = ([w], [b], [-1.0]) if a_idx.size or rng.random() < 0.5 else ([], [], [])  # (or none at all)
+        problem = kkt_polish._Problem(g, *bounds, h=h, margin=margin)
         damped = bool(rng.random() < 0.4)
         shapes.add((f_idx.size, a_idx.size, damped))
         kw = {"f_idx": f_idx, "a_idx": a_idx, "margin_binds": True, "scale_d": float(np.max(np.diag(dh)))}

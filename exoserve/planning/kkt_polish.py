@@ -440,8 +440,8 @@ def _state4(hl, gl, wl, bl, sl, *, fl, al, m: float, scale_d: float, g_scale: fl
     (h00, h01, h02, h03), (h10, h11, h12, h13), (h20, h21, h22, h23), (h30, h31, h32, h33) = hl
     one = bool(al)
     j = al[0] if one else 0
-    s_j, b_j = sl[j], bl[j]
-    w0, w1, w2, w3 = wl[j]
+    s_j, b_j = (sl[j], bl[j]) if one else (0.0, 1.0)  # (unread without a binding bound)
+    w0, w1, w2, w3 = wl[j] if one else (0.0, 0.0, 0.0, 0.0)
     g_f = [gl[i] for i in fl]
     isfinite = math.isfinite
 
@@ -488,10 +488,10 @@ def _jacobian4(hl, sl, bl, *, fl, al, m: float, g_scale: float):
     phi = b, then (D + H - m I) u = 0 (the unknowns: D on ``fl``, mu, u)."""
     one = bool(al)
     j = al[0] if one else 0
-    s_j, neg_s, b_j = sl[j], -sl[j], bl[j]
-    off = [
-        [x + 0.0 for x in row] for row in hl
-    ]  # (D + H - m I)'s entries off its diagonal, as the loop adds them
+    s_j, b_j = (sl[j], bl[j]) if one else (0.0, 1.0)  # (unread without a binding bound)
+    neg_s = -s_j
+    # (D + H - m I)'s entries off its diagonal, as the loop adds them: H's + 0.0
+    off = [[x + 0.0 for x in row] for row in hl]
     mu_zero = [0.0] if one else []
     pos = [fl.index(rr) if rr in fl else -1 for rr in range(4)]  # each joint's column among the free ones
     zeros = [0.0] * len(fl)
