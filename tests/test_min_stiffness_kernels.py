@@ -119,3 +119,39 @@ def test_the_mirrored_hessian_is_the_loops_where_2y_overflows_too():
         y = [big, 1e-10, -3.0, -0.0]
         found = (chol_m, chol_d, [(-0.5, y, 2.0), (-1e-3, [1.0, -2.0, 3.0, 0.0], 0.5)])
         assert bits(barrier._derivs4(x, pb, found)) == bits(barrier._derivs(x, pb, found))
+
+
+def test_the_central_path_predictor_changes_the_steps_not_the_plan(full, monkeypatch):
+    """Smooth's quadratic objective (min_stiffness from a previous plan: every bundle at 0 kPa,
+    the slow corner, or a random one) at random poses: solve_bounds with each centring started
+    from the predictor along the central path reaches the same optimum as from the last centre
+    (a convex problem: the same objective to 1e-9 of itself, the same plan to 1e-5 of its
+    stiffnesses), strictly inside the margin, in fewer Newton steps over the set."""
+    rng = np.random.default_rng(2904)
+    steps = {True: 0, False: 0}
+    for k, (p, ws, bounds, margin) in enumerate(_problems(full, 2905, 24)):
+        zero = np.zeros(4)
+        prev = Previous(zero, zero) if k % 2 else Previous(rng.uniform(0, 600, 4), rng.uniform(0, 600, 4))
+        terms = smooth_terms(p, LeastChange(prev, rho=0.0))
+        q_scale = max(float(terms.cc @ (p.d_hi - p.d_lo) ** 2), 1e-12)
+        cc, t = [float(x) for x in terms.cc], [float(x) for x in terms.t]
+        lin = [float(x) for x in terms.beta_rho]
+        kw = {"lo": p.d_lo, "hi": p.d_hi, "h": p.coupling, "margin": margin, "start": p.d_hi}
+        out = {}
+        for predict in (True, False):
+            with monkeypatch.context() as m:
+                m.setattr(barrier, "_PREDICT", predict)
+                out[predict] = barrier.solve_bounds(lin, (cc, t, q_scale), ws, bounds, **kw)
+            steps[predict] += out[predict].iterations
+
+        def objective(d: np.ndarray) -> float:
+            return float(np.sum(terms.cc * (d - terms.t) ** 2) + terms.beta_rho @ d) / q_scale
+
+        a, b = out[True], out[False]
+        assert a.converged and b.converged
+        assert objective(a.d) == pytest.approx(objective(b.d), rel=1e-9, abs=1e-12)
+        np.testing.assert_allclose(a.d, b.d, rtol=1e-5, atol=1e-9)
+        assert float(np.linalg.eigvalsh(np.diag(a.d) + p.coupling)[0]) > margin
+        m_inv = np.linalg.inv(np.diag(a.d) + p.coupling)
+        assert all(float(w @ m_inv @ w) <= bj for w, bj in zip(ws, bounds, strict=True))
+    assert steps[True] < 0.9 * steps[False]

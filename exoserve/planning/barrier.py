@@ -73,6 +73,14 @@ _FINISH_TRIES = 2  # ... at most this many times (as in stability_margin)
 # of 45,000 random band and direction plans: the same plans to 2.3e-8 N m/rad, 63 % of the
 # Newton steps with the finish). Not for smooth's quadratic objective (least_change's solves)
 _T0 = 10.0
+# solve_bounds with smooth's quadratic objective (min_stiffness from a previous plan; no finish
+# there): each centring from a predictor along the central path (the tangent x_s = t^2 H^-1 g
+# in s = 1/t, H the Hessian of t f + barrier at the centre, g the objective's gradient), not
+# from the last centre. The problem is convex: the same optima, in fewer steps (issue 28:
+# smooth min_stiffness plans from 0 kPa, the 15 with the most Newton steps of 3,000 bench
+# bodies, 1,074 -> 760 steps; the same pressures to 1e-3 kPa in 5,100 smooth bench plans).
+# t still grows a hundredfold (thirtyfold took 775 steps, 300-fold 925, 1000-fold 1,507)
+_PREDICT = True  # (False: each centring starts at the last centre)
 
 
 class BarrierSolution(NamedTuple):
@@ -634,5 +642,70 @@ def solve_bounds(
             )
             if done is not None:  # (its gap: the answer's objective above the optimum found)
                 return BarrierSolution(np.array(done[0]), True, steps + done[1], done[2])
-        t *= 100.0
+        t_next = 100.0 * t
+        if quadratic is not None and _PREDICT:
+            ahead = _predicted(
+                d,
+                f_d,
+                current,
+                t=t,
+                t_next=t_next,
+                obj=obj,
+                g_obj=obj_grad(d),
+                obj_hess=obj_hess,
+                pb=pb,
+                free=free,
+                solve_newton=solve_newton,
+            )
+            if ahead is not None:
+                d, f_d, current = ahead
+        t = t_next
     return BarrierSolution(np.array(d), False, steps, gap)
+
+
+_Centre = tuple[float, list[float], list[list[float]]]  # the barrier's value, gradient, Hessian
+
+
+def _predicted(
+    d: list[float],
+    f_d: float,
+    current: _Centre,
+    *,
+    t: float,
+    t_next: float,
+    obj: Callable[[list[float]], float],
+    g_obj: list[float],
+    obj_hess: list[float],
+    pb: _Bounds,
+    free: list[bool],
+    solve_newton: Callable[[list[list[float]], list[float]], list[float] | None],
+) -> tuple[list[float], float, _Centre] | None:
+    """The next centring's start from the centre d at t: the central path's point at t_next
+    to first order in s = 1/t (x_s = t^2 H^-1 g, H the Hessian of t f + barrier at d, g the
+    objective's gradient), the step halved until it is inside the barrier's domain with a merit
+    at t_next below d's; None where no halving is (then the centring starts at d)."""
+    n = len(d)
+    joints = range(n)
+    hess = [[current[2][i][j] if free[i] and free[j] else 0.0 for j in joints] for i in joints]
+    for i in joints:
+        if free[i]:
+            hess[i][i] += t * obj_hess[i]
+        else:
+            hess[i][i] = 1.0
+    x_s = solve_newton(hess, [g if f else 0.0 for g, f in zip(g_obj, free, strict=True)])
+    if x_s is None:
+        return None
+    ds = (1.0 / t_next - 1.0 / t) * t * t
+    step = [ds * x for x in x_s]
+    alpha = min(1.0, 0.99 * box_room(d, step, pb.lo, pb.hi, pb.free_j))
+    merit = t_next * f_d + current[0]
+    while alpha > 1e-6:
+        trial = [x + alpha * s for x, s in zip(d, step, strict=True)]
+        bt = _terms4(trial, pb) if n == _WRITTEN_OUT else _terms(trial, pb)
+        if bt is not None:
+            f_trial = obj(trial)
+            if t_next * f_trial + bt[0] < merit:
+                derivs = _derivs4(trial, pb, bt[1]) if n == _WRITTEN_OUT else _derivs(trial, pb, bt[1])
+                return trial, f_trial, (bt[0], *derivs)
+        alpha *= 0.5
+    return None
