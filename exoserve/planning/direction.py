@@ -419,6 +419,26 @@ def _solve_smooth(ctx, p, c, k, objective, terms, problem, lp, status, message) 
         starts = _starts(ctx, p, problem, case.preferred)
     if lp.converged:
         starts.insert(1, lp.d)
+    # The starts stop once the best so far breaks the margin and no plan that keeps it is
+    # cheaper (a proof): the best of all starts, no costlier, would break it too, and the
+    # fallback would answer all the same (issue 28: the doomed solve was the largest part of
+    # the margin class's slowest smooth plans).
+    settled = (
+        least_change.settled_by_margin(
+            terms.cc,
+            terms.t,
+            terms.beta_rho,
+            w,
+            h=p.coupling,
+            b=b,
+            lo=p.d_lo,
+            hi=p.d_hi,
+            margin=problem.margin,
+            refuses=lambda d: not _margin_ok(ctx, p, d),
+        )
+        if problem.margin > 0.0
+        else None
+    )
     sol = least_change.least_change(
         terms.cc,
         terms.t,
@@ -430,6 +450,7 @@ def _solve_smooth(ctx, p, c, k, objective, terms, problem, lp, status, message) 
         hi=p.d_hi,
         starts=starts,
         margin=problem.margin,
+        settled=settled,
     )
     if not sol.converged or not _margin_ok(ctx, p, sol.d):
         return _margin_fallback(ctx, p, c, k)

@@ -21,6 +21,7 @@ given up (it would end where that one did), and a start next to an earlier one i
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from operator import mul, sub
 
 import numpy as np
@@ -134,6 +135,7 @@ def least_change(
     hi: np.ndarray,
     starts: list[np.ndarray],
     margin: float = 0.0,
+    settled: Callable[[DirectionSolution], bool] | None = None,
 ) -> DirectionSolution:
     """Best local minimiser over ``starts`` of sum c_i (D_i - target_d_i)^2 + beta.D with
     phi(D) = b, lo <= D <= hi, D + H > 0 (c >= 0 [kPa^2 per (N m/rad)^2], beta [kPa per N m/rad]).
@@ -142,6 +144,11 @@ def least_change(
     stability ``margin`` [N m/rad] (lambda_min(D + H) >= margin) only gives up starts that head
     for the edge of stability from iterates that break it (see :func:`_kkt_newton`); the caller
     checks the answer against it.
+
+    ``settled``: called with each new best; where it returns True the remaining starts are not
+    run and that best is returned. For a caller whose verdict on the answer the later starts
+    provably cannot change (e.g. it refuses a best that breaks the margin, and
+    :func:`no_cheaper_with_margin` proves no answer that keeps it can be cheaper).
     """
     best: DirectionSolution | None = None
     seen: list[tuple[list[float], float]] = []  # the starts run, and their largest entries
@@ -175,6 +182,8 @@ def least_change(
             found.append(sol.d)
         if sol.converged and (best is None or sol.value < best.value * (1.0 - 1e-12) - 1e-15):
             best = sol
+            if settled is not None and settled(best):
+                return best
     if best is None:
         return DirectionSolution(np.asarray(starts[0], float), math.inf, False, 0)
     return best
@@ -803,3 +812,199 @@ def soften_set(
                 f_low *= 0.5
             side = 1
     return np.array(softened(top))
+
+
+def settled_by_margin(
+    c: np.ndarray,
+    target_d: np.ndarray,
+    beta: np.ndarray,
+    w: np.ndarray,
+    *,
+    h: np.ndarray,
+    b: float,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    margin: float,
+    refuses: Callable[[np.ndarray], bool],
+) -> Callable[[DirectionSolution], bool]:
+    """:func:`least_change`'s ``settled`` for a caller that refuses (``refuses(D)``, D [N m/rad])
+    an answer that breaks the stability ``margin`` [N m/rad]: True where the best so far is
+    refused and :func:`no_cheaper_with_margin` proves that no answer keeping the margin is
+    cheaper, so the best of all starts (no costlier) would be refused too. A best whose
+    Cholesky test of D + H - margin I passes (it keeps the margin, up to rounding) is not
+    settled at once; the caller's own test decides the rest."""
+    h_shift = shifted(floats(h), margin)
+    k_chol = cholesky4 if len(h_shift) == 4 else cholesky
+
+    def settled(best: DirectionSolution) -> bool:
+        if k_chol(h_shift, floats(best.d)) is not None:
+            return False
+        return refuses(best.d) and no_cheaper_with_margin(
+            c, target_d, beta, w, h=h, b=b, lo=lo, hi=hi, margin=margin, value=best.value
+        )
+
+    return settled
+
+
+# no_cheaper_with_margin's pieces at most (each an eigendecomposition and a search of theta,
+# ~50 us); where the bound is not below b on every piece by then, nothing is claimed. Over the
+# 207 smooth bodies of 40,000 (direction, band, band_rest) whose least change ends refused, 8
+# pieces proved 62 of 187 attempts, 16 proved 82 and 64 proved 107, but past 8 the pieces cost
+# more than the starts they spared (least change's CPU -8 % at 8, -5 % at 16, 0 at 32)
+_PROOF_PIECES = 8
+_THETAS = 16  # cuts of its search of theta in (theta_0, 1]
+
+
+def no_cheaper_with_margin(
+    c: np.ndarray,
+    target_d: np.ndarray,
+    beta: np.ndarray,
+    w: np.ndarray,
+    *,
+    h: np.ndarray,
+    b: float,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    margin: float,
+    value: float,
+    pieces: int | None = None,
+) -> bool:
+    r"""A proof that no D in the box lo <= D <= hi [N m/rad] with lambda_min(D + H) >=
+    ``margin`` [N m/rad] and phi(D) within 1e-6 (relative) of b [m/N] has an objective sum c_i
+    (D_i - target_d_i)^2 + beta.D [kPa^2] below ``value``: True where proved, False where not
+    (nothing is claimed then). For :func:`least_change`'s ``settled``: its later starts cannot
+    give an answer that keeps the margin and is cheaper than a best that breaks it.
+
+    The objective is separable and convex with its minimiser p over the box, so it is at least
+    its value at p plus sum c_i (D_i - p_i)^2: below ``value`` each D lies in the ellipsoid
+    sum c_i (D_i - p_i)^2 <= R = ``value`` - objective(p), and in a box of it (a piece) each
+    joint is bounded from below, L_i = p_i - sqrt((R - the other joints' least terms in the
+    piece) / c_i) (lo_i where c_i = 0). Every D >= L that keeps the margin has D + H >= m I
+    and D + H >= L + H, so D + H >= (1 - theta)(L + H) + theta m I for each theta in [0, 1],
+    and where that is positive definite (eigenvalues (1 - theta) lambda_k + theta m, lambda_k
+    those of L + H; phi falls as D + H grows) phi(D) <= sum_k z_k^2 / ((1 - theta) lambda_k +
+    theta m), z = Q^T w. A piece is done where that bound is below b at one theta of a scan;
+    otherwise it is split in two along the joint with the widest soft side (up to ``pieces``
+    pieces, :data:`_PROOF_PIECES` by default). theta = 1 alone is the bound |w|^2 / m. The
+    slack (1e-6 of b and of the margin, 1e-9 of R) covers the converged answers' tolerance on
+    phi = b (1e-7) and rounding in the margin's Cholesky test.
+    """
+    if not (margin > 0.0 and math.isfinite(value)):
+        return False
+    cl, tl, bl, wl, lol, hil = (floats(x) for x in (c, target_d, beta, w, lo, hi))
+    h_arr = np.asarray(h, float)
+    joints = range(len(wl))
+    p = [
+        (lo_i if x < lo_i else hi_i if x > hi_i else x) if c_i > 0.0 else (lo_i if b_i > 0.0 else hi_i)
+        for x, c_i, b_i, lo_i, hi_i in zip(
+            (t_i - b_i / (2.0 * c_i) if c_i > 0.0 else 0.0 for t_i, b_i, c_i in zip(tl, bl, cl, strict=True)),
+            cl,
+            bl,
+            lol,
+            hil,
+            strict=True,
+        )
+    ]
+    f_p = 0.0
+    for i in joints:
+        f_p += cl[i] * (p[i] - tl[i]) ** 2 + bl[i] * p[i]
+    r = value - f_p + 1e-9 * (abs(value) + abs(f_p))
+    if not (r >= 0.0 and math.isfinite(f_p)):
+        return False
+    m = margin * (1.0 - 1e-6) - 1e-12 * (float(np.max(np.abs(h_arr))) + max(map(abs, hil)))
+    target = b * (1.0 - 1e-6)
+    tiny = 1e-9 * (math.sqrt(r) + 1e-300)
+    rad = [math.sqrt(r / c_i) if c_i > 0.0 else math.inf for c_i in cl]
+    stack = [([max(lol[i], p[i] - rad[i]) for i in joints], [min(hil[i], p[i] + rad[i]) for i in joints])]
+    done = 0
+    while stack:
+        a, e = stack.pop()
+        done += 1
+        if done > (_PROOF_PIECES if pieces is None else pieces):
+            return False
+        least = [
+            cl[i] * (a[i] - p[i]) ** 2 if p[i] < a[i] else cl[i] * (p[i] - e[i]) ** 2 if p[i] > e[i] else 0.0
+            for i in joints
+        ]
+        total = sum(least)
+        if total > r:
+            continue  # the piece lies outside the ellipsoid
+        low = [
+            max(a[i], p[i] - math.sqrt((r - total + least[i]) / cl[i])) if cl[i] > 0.0 else a[i]
+            for i in joints
+        ]
+        if _phi_bound_below(low, h_arr, wl, m, target):
+            continue
+        j, widest = -1, tiny
+        for i in joints:
+            if cl[i] > 0.0:
+                width = (min(e[i], p[i]) - low[i]) * math.sqrt(cl[i])
+                if width > widest:
+                    j, widest = i, width
+        if j < 0:
+            return False
+        mid = 0.5 * (low[j] + min(e[j], p[j]))
+        e1 = e[:]
+        e1[j] = mid
+        a2 = low[:]
+        a2[j] = mid
+        stack += [(low, e1), (a2, e)]
+    return True
+
+
+def _phi_bound_below(low: list[float], h: np.ndarray, w: list[float], m: float, target: float) -> bool:
+    """Whether phi(D) < ``target`` [m/N] is proved for every D >= ``low`` [N m/rad] with
+    D + H >= m I [N m/rad] (:func:`no_cheaper_with_margin`'s bound g(theta), convex in theta,
+    finite on (theta_0, 1]): True at the first theta where g is below ``target`` (any theta
+    proves it). The search cuts its bracket at the crossing of the tangents at its ends and
+    ends (False) once those tangents show g stays above ``target`` in the bracket."""
+    lam_a, q = np.linalg.eigh(h + np.diag(low))
+    lam = lam_a.tolist()
+    z2 = [x * x for x in (q.T @ np.asarray(w)).tolist()]
+    if not all(map(math.isfinite, lam + z2)):
+        return False
+    floor = 1e-9 * (max(map(abs, lam)) + m)
+    slopes = [m - x for x in lam]
+
+    def g(theta: float) -> tuple[float, float]:  # the bound and its derivative
+        total = d1 = 0.0
+        for lam_k, z2_k, u in zip(lam, z2, slopes, strict=True):
+            s = lam_k + theta * u
+            if not s > floor:
+                return math.inf, -math.inf
+            r = z2_k / s
+            total += r
+            d1 -= r * u / s
+        return total, d1
+
+    t_r = 1.0
+    g_r, d_r = g(t_r)
+    if g_r < target:
+        return True
+    if not d_r > 0.0:  # g falls up to theta = 1: its least value there
+        return False
+    theta_0 = max([0.0] + [-x / u for x, u in zip(lam, slopes, strict=True) if x <= 0.0])
+    t_l, (g_l, d_l) = theta_0, g(theta_0)
+    while not math.isfinite(g_l):  # g is unbounded at theta_0 > 0: a point to its right
+        t_l = 0.5 * (t_l + t_r) if t_l > theta_0 else theta_0 + 1e-3 * (t_r - theta_0)
+        g_l, d_l = g(t_l)
+        if t_r - t_l <= 1e-12:
+            return False
+    for _ in range(_THETAS):
+        if g_l < target:
+            return True
+        if not d_l < 0.0:  # g rises from t_l: its least value there
+            return False
+        # the tangents at both ends cross at t_x, below g: g >= their value there
+        t_x = (g_r - g_l + d_l * t_l - d_r * t_r) / (d_l - d_r)
+        if not g_l + d_l * (t_x - t_l) < target:
+            return False
+        t = t_x if t_l < t_x < t_r else 0.5 * (t_l + t_r)
+        g_t, d_t = g(t)
+        if g_t < target:
+            return True
+        if d_t > 0.0:
+            t_r, g_r, d_r = t, g_t, d_t
+        else:
+            t_l, g_l, d_l = t, g_t, d_t
+    return False
