@@ -847,10 +847,11 @@ def settled_by_margin(
 
 
 # no_cheaper_with_margin's pieces at most (each an eigendecomposition and a search of theta,
-# ~50 us); where the bound is not below b on every piece by then, nothing is claimed. Over the
-# 207 smooth bodies of 40,000 (direction, band, band_rest) whose least change ends refused, 8
-# pieces proved 62 of 187 attempts, 16 proved 82 and 64 proved 107, but past 8 the pieces cost
-# more than the starts they spared (least change's CPU -8 % at 8, -5 % at 16, 0 at 32)
+# ~50 us); where the bound is not below b on every piece by then, nothing is claimed. The
+# bench's bodies 0-20,000 and 60,000-80,000 of direction, band and band_rest hold 207 smooth
+# plans whose least change ends refused. In the 187 that converged, asked at the best's value,
+# 8 pieces proved 62, 16 proved 82 and 64 proved 107. But past 8 the pieces cost more than the
+# starts they spared: that least change's CPU fell 8 % at 8, 5 % at 16 and 0 at 32 (issue 28)
 _PROOF_PIECES = 8
 _THETAS = 16  # cuts of its search of theta in (theta_0, 1]
 
@@ -916,12 +917,11 @@ def no_cheaper_with_margin(
     tiny = 1e-9 * (math.sqrt(r) + 1e-300)
     rad = [math.sqrt(r / c_i) if c_i > 0.0 else math.inf for c_i in cl]
     stack = [([max(lol[i], p[i] - rad[i]) for i in joints], [min(hil[i], p[i] + rad[i]) for i in joints])]
+    budget = _PROOF_PIECES if pieces is None else pieces
     done = 0
     while stack:
         a, e = stack.pop()
         done += 1
-        if done > (_PROOF_PIECES if pieces is None else pieces):
-            return False
         least = [
             cl[i] * (a[i] - p[i]) ** 2 if p[i] < a[i] else cl[i] * (p[i] - e[i]) ** 2 if p[i] > e[i] else 0.0
             for i in joints
@@ -943,6 +943,8 @@ def no_cheaper_with_margin(
                     j, widest = i, width
         if j < 0:
             return False
+        if done + len(stack) + 2 > budget:
+            return False  # each piece left takes one more bound at least: past the budget
         mid = 0.5 * (low[j] + min(e[j], p[j]))
         e1 = e[:]
         e1[j] = mid
