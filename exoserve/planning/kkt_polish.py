@@ -305,16 +305,9 @@ def _newton(
     u = [sigma * float(c) for c in v] if margin_binds else []
     g_scale = p.g_scale
 
-    four = _WRITTEN_OUT and n == 4 and margin_binds and na <= 1
-    if four:  # (every finish of the planner's: 4 joints, the margin binding, at most one bound)
-        state4 = _state4(hl, gl, wl, bl, sl, fl=fl, al=al, m=m, scale_d=scale_d, g_scale=g_scale)
-        jacobian4 = _jacobian4(hl, sl, bl, fl=fl, al=al, m=m, g_scale=g_scale)
-
     def state(x, mu, u):
         """The scaled KKT residual at (x, mu, u) and what its Jacobian needs; None where
         D + H is not positive definite or the residual not finite."""
-        if four:
-            return state4(x, mu, u)
         chol = cholesky(hl, x)
         if chol is None:
             return None
@@ -345,7 +338,7 @@ def _newton(
         return r, inv, ys, u_scale
 
     def jacobian(x, mu, u, inv, ys, *, u_scale):
-        """The KKT residual's Jacobian at (x, mu, u) (the loops; ``jacobian4`` where it applies)."""
+        """The KKT residual's Jacobian at (x, mu, u)."""
         jac = [[0.0] * size for _ in range(size)]
         for a, i in enumerate(fl):  # stationarity rows (scaled by 1/g_scale)
             row, inv_i = jac[a], inv[i]
@@ -376,6 +369,12 @@ def _newton(
                 jac[nf + na + k][b] = u[k] / u_scale
         return jac
 
+    if _WRITTEN_OUT and n == 4 and margin_binds and na <= 1:
+        # every finish of the planner's (4 joints, the margin binding, at most one bound): the
+        # same residual and Jacobian written out, the same bits
+        state = _state4(hl, gl, wl, bl, sl, fl=fl, al=al, m=m, scale_d=scale_d, g_scale=g_scale)
+        jacobian = _jacobian4(hl, sl, bl, fl=fl, al=al, m=m, g_scale=g_scale)
+
     try:
         now = state(x, mu, u)
     except OverflowError:
@@ -396,10 +395,7 @@ def _newton(
                 diverged[0] = size_r > first
             return None  # not converging quadratically: the active set or the start is off
         last = size_r
-        if four:
-            delta = gauss_solve(jacobian4(x, mu, u, inv, ys, u_scale=u_scale), [-v for v in r])
-        else:
-            delta = gauss_solve(jacobian(x, mu, u, inv, ys, u_scale=u_scale), [-v for v in r])
+        delta = gauss_solve(jacobian(x, mu, u, inv, ys, u_scale=u_scale), [-v for v in r])
         if delta is None:
             return None
         steps += 1
