@@ -554,6 +554,20 @@ def solve_bounds(
         """Strictly inside every constraint (the barrier's own domain)."""
         return terms_at(x, pb) is not None
 
+    def newton_hessian(barrier_hess: list[list[float]], t: float) -> list[list[float]]:
+        """The Hessian of t f + barrier from the barrier's, on the free joints (1 on the held
+        joints' diagonal, 0 elsewhere in their rows and columns)."""
+        if all_free:
+            hess = [row[:] for row in barrier_hess]
+        else:
+            hess = [[barrier_hess[i][j] if free[i] and free[j] else 0.0 for j in joints] for i in joints]
+            for i in joints:
+                if not free[i]:
+                    hess[i][i] = 1.0
+        for i in curved:
+            hess[i][i] += t * obj_hess[i]
+        return hess
+
     found = terms_at(d, pb)
     if found is None:
         return BarrierSolution(np.array(d), False, 0, math.inf)
@@ -576,16 +590,9 @@ def solve_bounds(
             g_obj = obj_grad(d)
             if all_free:
                 grad = [t * g + c for g, c in zip(g_obj, current[1], strict=True)]
-                hess = [row[:] for row in current[2]]
             else:
                 grad = [t * g_obj[i] + current[1][i] if free[i] else 0.0 for i in joints]
-                hess = [[current[2][i][j] if free[i] and free[j] else 0.0 for j in joints] for i in joints]
-                for i in joints:
-                    if not free[i]:
-                        hess[i][i] = 1.0
-            for i in curved:
-                hess[i][i] += t * obj_hess[i]
-            sol = solve_newton(hess, grad)
+            sol = solve_newton(newton_hessian(current[2], t), grad)
             if sol is None:
                 return BarrierSolution(np.array(d), False, steps, gap)
             step = [-x for x in sol]
@@ -652,7 +659,7 @@ def solve_bounds(
                 t_next=t_next,
                 obj=obj,
                 g_obj=obj_grad(d),
-                obj_hess=obj_hess,
+                hess=newton_hessian(current[2], t),
                 pb=pb,
                 free=free,
                 solve_newton=solve_newton,
@@ -675,23 +682,16 @@ def _predicted(
     t_next: float,
     obj: Callable[[list[float]], float],
     g_obj: list[float],
-    obj_hess: list[float],
+    hess: list[list[float]],
     pb: _Bounds,
     free: list[bool],
     solve_newton: Callable[[list[list[float]], list[float]], list[float] | None],
 ) -> tuple[list[float], float, _Centre] | None:
     """The next centring's start from the centre d at t: the central path's point at t_next
-    to first order in s = 1/t (x_s = t^2 H^-1 g, H the Hessian of t f + barrier at d, g the
-    objective's gradient), the step halved until it is inside the barrier's domain with a merit
-    at t_next below d's; None where no halving is (then the centring starts at d)."""
+    to first order in s = 1/t (x_s = t^2 H^-1 g, ``hess`` H the Hessian of t f + barrier at
+    d, g the objective's gradient), the step halved until it is inside the barrier's domain with
+    a merit at t_next below d's; None where no halving is (then the centring starts at d)."""
     n = len(d)
-    joints = range(n)
-    hess = [[current[2][i][j] if free[i] and free[j] else 0.0 for j in joints] for i in joints]
-    for i in joints:
-        if free[i]:
-            hess[i][i] += t * obj_hess[i]
-        else:
-            hess[i][i] = 1.0
     x_s = solve_newton(hess, [g if f else 0.0 for g, f in zip(g_obj, free, strict=True)])
     if x_s is None:
         return None
