@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 import struct
 
 import numpy as np
@@ -27,6 +28,7 @@ from exoserve.planning.qp import QPSolvers
 from exoserve.planning.targets import BandTarget
 from exoserve.stiffness.exoskeleton import Exoskeleton
 from exoserve.stiffness.joint_space import compliance_only, is_stable
+from tests.bits import bits
 from tests.conftest import random_q
 
 
@@ -1120,21 +1122,76 @@ def test_the_pivot_basis_solves_the_kkt_system_and_reads_the_reduced_hessians_ei
     assert solved > 2_000, solved
 
 
+def test_the_written_out_4_joint_reduced_matrix_and_kkt_solve_are_the_loops_to_the_bit():
+    """_pivot_projected4 and _kkt_solve4 against the loops they write out, at every pivot, with
+    and without a shift, with signed zeros in the Hessian (the loops add 0.0 off the diagonal,
+    which turns -0.0 into 0.0): the same bits."""
+    from exoserve.planning.small_linalg import cholesky
+
+    def signed_zeros(x: np.ndarray, share: float) -> np.ndarray:  # entries set to +-0.0
+        zero = rng.random(x.shape) < share
+        return np.where(zero, np.where(rng.random(x.shape) < 0.5, -0.0, 0.0), x)
+
+    rng = np.random.default_rng(2817)
+    solved = signed = 0
+    for t in range(20_000):
+        x = rng.normal(size=(4, 4)) * 10.0 ** rng.uniform(-4.0, 4.0)
+        w_mat = 0.5 * (x + x.T) + np.diag(rng.uniform(0.0, 3.0, 4))
+        a = rng.normal(size=4) * 10.0 ** rng.uniform(-3.0, 3.0)
+        g, p_k = rng.normal(size=4), float(rng.normal())
+        if t % 2:  # mostly zeros: sums of signed zeros, where adding 0.0 turns -0.0 into 0.0
+            upper, zeroed = np.triu_indices(4), signed_zeros(w_mat, 0.7)
+            w_mat[upper] = zeroed[upper]  # (by index: adding the triangles would lose the signs)
+            w_mat[upper[::-1]] = zeroed[upper]
+            pivot = int(np.argmax(np.abs(a)))
+            a, g = signed_zeros(a, 0.7), signed_zeros(g, 0.7)
+            a[pivot] = 1.0 + abs(a[pivot])  # a pivot that is not zero
+            p_k = -0.0 if t % 4 == 1 else p_k
+        w_l, a_l = w_mat.tolist(), a.tolist()
+        shift = float(rng.uniform(0.0, 2.0)) * (t % 3 == 0)
+        k, r = least_change._pivot_basis(a_l)
+        z4 = least_change._pivot_projected4(w_l, k, r, shift)
+        assert bits(z4) == bits(least_change._pivot_projected_loop(w_l, k, r, shift))
+        signed += any(math.copysign(1.0, v) < 0 and v == 0.0 for row in z4 for v in row)
+        z_chol = cholesky(z4)
+        if z_chol is None:
+            continue
+        kw = {"shift": shift, "basis": (k, r), "z_chol": z_chol}
+        ours = least_change._kkt_solve4(w_l, a_l, g.tolist(), p_k, **kw)
+        assert bits(ours) == bits(least_change._kkt_solve_loop(w_l, a_l, g.tolist(), p_k, **kw))
+        signed += any(math.copysign(1.0, v) < 0 and v == 0.0 for v in ours)
+        solved += 1
+    assert solved > 2_000 and signed > 100, (solved, signed)
+
+
 def test_the_least_change_with_the_written_out_kernels_takes_the_loops_paths(full, monkeypatch):
     """The non-convex least change and the convex solve with the 4-joint kernels written out
-    end where they end with the loops, to the bit and in as many iterations: the kernels are
-    the same floats, so every give-up rule decides alike."""
+    (the factorisations, and the Newton method's objective, Hessian, reduced matrix and KKT
+    solve) end where they end with the loops, to the bit and in as many iterations: the kernels
+    are the same floats, so every give-up rule decides alike."""
     from exoserve.planning import small_linalg as sl
 
     problems = list(itertools.islice(_non_convex_problems(full, seed=2814, rhos=(0.0, 1e-3), draws=600), 25))
     convex = _smooth_problems(full, 15, seed=2815)
     assert len(problems) >= 15, len(problems)
 
+    newton = least_change._kkt_newton
+    every_start: list = []  # every start's end, not only the best's
+
+    def recorded(*args, **kw):
+        sol = newton(*args, **kw)
+        every_start.append((sol.d.tolist(), sol.value, sol.converged, sol.iterations))
+        return sol
+
+    monkeypatch.setattr(least_change, "_kkt_newton", recorded)
+
     def run():
+        every_start.clear()
         out = []
         for args, kw, starts in problems:
             sol = least_change.least_change(*args, **kw, starts=starts)
             out.append((sol.d.tolist(), sol.value, sol.converged, sol.iterations))
+        out += every_start
         for terms, problem, beta in convex:
             start = least_pressure_coupled.least_pressure(
                 beta, problem.w, problem.h, problem.b, lo=problem.lo, hi=problem.hi
@@ -1158,6 +1215,8 @@ def test_the_least_change_with_the_written_out_kernels_takes_the_loops_paths(ful
         loop = getattr(sl, f"_{name}_loop")  # the general loops, at every size
         monkeypatch.setattr(least_change, f"{name}4", loop)
         monkeypatch.setattr(least_change, name, loop)
+    monkeypatch.setattr(least_change, "chol_solve3", sl._chol_solve_loop)
+    monkeypatch.setattr(least_change, "_WRITTEN_OUT", False)  # the Newton method's own arithmetic
     loops = run()
     assert sum(converged for _, _, converged, _ in loops) >= 20
     for ours, theirs in zip(written_out, loops, strict=True):

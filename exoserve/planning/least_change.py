@@ -32,6 +32,7 @@ from exoserve.planning.small_linalg import (
     chol_inverse,
     chol_inverse4,
     chol_solve,
+    chol_solve3,
     chol_solve4,
     cholesky,
     cholesky4,
@@ -122,6 +123,12 @@ _CRAWL_CONVEX = (1e-2, 10)
 # its 12th; the start on phi = b before it converges in 4). On 15,013 random smooth bodies
 # no answer was lost (bench/bench_answers_equal.py, issue 28)
 _EDGE = (0.5, 6)
+
+
+# The Newton method's 4-joint arithmetic written out (the objective, the Lagrangian's Hessian on
+# four free joints, the pivot basis's reduced matrix and its KKT solve): the loops' operations in
+# their order, so the same bits; False runs the loops (tests/test_solver_starts.py compares them)
+_WRITTEN_OUT = True
 
 
 def least_change(
@@ -483,6 +490,20 @@ def _kkt_newton(
             total += cl[i] * e * e + bl[i] * z[i]
         return total
 
+    if n == 4 and _WRITTEN_OUT:  # the loop's operations written out (the same bits)
+        (c0, c1, c2, c3), (t0, t1, t2, t3), (b0, b1, b2, b3) = cl, tl, bl
+
+        def objective(z: list[float]) -> float:
+            z0, z1, z2, z3 = z
+            e0, e1, e2, e3 = z0 - t0, z1 - t1, z2 - t2, z3 - t3
+            return (
+                0.0
+                + (c0 * e0 * e0 + b0 * z0)
+                + (c1 * e1 * e1 + b1 * z1)
+                + (c2 * e2 * e2 + b2 * z2)
+                + (c3 * e3 * e3 + b3 * z3)
+            )
+
     def clamp(z: list[float]) -> list[float]:
         return [
             lo_i if x < lo_i else hi_i if x > hi_i else x for x, lo_i, hi_i in zip(z, lol, hil, strict=True)
@@ -551,9 +572,20 @@ def _kkt_newton(
             status[max(joints, key=lambda i: (gain[i], -i))] = 0
             continue
         two_mu = 2.0 * mu
-        hess = [[two_mu * y[i] * y[j] * inv[i][j] for j in idx] for i in idx]
-        for k, i in enumerate(idx):
-            hess[k][k] += two_c[i]
+        if m == 4 and _WRITTEN_OUT:  # written out: the same operations (two_mu y_i first), in order
+            u0, u1, u2, u3 = y
+            m0_, m1_, m2_, m3_ = two_mu * u0, two_mu * u1, two_mu * u2, two_mu * u3
+            (i00, i01, i02, i03), (i10, i11, i12, i13), (i20, i21, i22, i23), (i30, i31, i32, i33) = inv
+            hess = [
+                [m0_ * u0 * i00 + two_c[0], m0_ * u1 * i01, m0_ * u2 * i02, m0_ * u3 * i03],
+                [m1_ * u0 * i10, m1_ * u1 * i11 + two_c[1], m1_ * u2 * i12, m1_ * u3 * i13],
+                [m2_ * u0 * i20, m2_ * u1 * i21, m2_ * u2 * i22 + two_c[2], m2_ * u3 * i23],
+                [m3_ * u0 * i30, m3_ * u1 * i31, m3_ * u2 * i32, m3_ * u3 * i33 + two_c[3]],
+            ]
+        else:
+            hess = [[two_mu * y[i] * y[j] * inv[i][j] for j in idx] for i in idx]
+            for k, i in enumerate(idx):
+                hess[k][k] += two_c[i]
         a = [-y2[i] / b for i in idx]  # gradient of (phi - b)/b on the free joints
         if not (all(all(map(math.isfinite, row)) for row in hess) and all(map(math.isfinite, a))) or not any(
             a
@@ -623,10 +655,12 @@ def _kkt_newton(
         no_step = 0
         held.clear()
         while alpha > 1e-12 * alpha_max:
-            trial = [d[i] + alpha * step[i] for i in joints]
-            if alpha == alpha_max and alpha_max < 1.0:
+            trial = [  # clamp(d + alpha step), fused
+                lo_i if (x_t := d_i + alpha * s_i) < lo_i else hi_i if x_t > hi_i else x_t
+                for d_i, s_i, lo_i, hi_i in zip(d, step, lol, hil, strict=True)
+            ]
+            if alpha == alpha_max and alpha_max < 1.0:  # (a bound is its own clamp)
                 trial[blocking] = lol[blocking] if step[blocking] < 0 else hil[blocking]
-            trial = clamp(trial)
             phi_t, chol_t = k_factor(trial, hl, wl)
             if alpha == alpha_max:  # the whole step
                 if chol_t is None and margin > 0.0 and k_chol(h_margin, d) is None:
@@ -696,8 +730,15 @@ def _pivot_projected(
     hess: list[list[float]], basis: tuple[int, list[float]], shift: float
 ) -> list[list[float]]:
     """Z^T (W + shift I) Z for the pivot basis Z of :func:`_pivot_basis` ((m - 1) x (m - 1)):
-    W_ij - r_j W_ik - r_i W_kj + r_i r_j W_kk (+ shift (delta_ij + r_i r_j)), i, j != k."""
+    W_ij - r_j W_ik - r_i W_kj + r_i r_j W_kk (+ shift (delta_ij + r_i r_j)), i, j != k.
+    Written out at m = 4 (:func:`_pivot_projected4`, the same bits)."""
     k, r = basis
+    four = len(r) == 4 and _WRITTEN_OUT
+    return _pivot_projected4(hess, k, r, shift) if four else _pivot_projected_loop(hess, k, r, shift)
+
+
+def _pivot_projected_loop(hess: list[list[float]], k: int, r: list[float], shift: float) -> list[list[float]]:
+    """:func:`_pivot_projected` at any m, the loops (the oracle of :func:`_pivot_projected4`)."""
     others = [j for j in range(len(r)) if j != k]
     row_k = hess[k]
     w_kk = row_k[k] + shift
@@ -712,6 +753,38 @@ def _pivot_projected(
             ]
         )
     return out
+
+
+_OTHERS4 = ((1, 2, 3), (0, 2, 3), (0, 1, 3), (0, 1, 2))  # the joints but the pivot, at m = 4
+
+
+def _pivot_projected4(hess: list[list[float]], k: int, r: list[float], shift: float) -> list[list[float]]:
+    """:func:`_pivot_projected` at m = 4 written out: the loops' operations in their order,
+    ``+ 0.0`` off the diagonal included (it turns -0.0 into 0.0), so the same bits."""
+    o0, o1, o2 = _OTHERS4[k]
+    row_k = hess[k]
+    w_kk = row_k[k] + shift
+    r0, r1, r2 = r[o0], r[o1], r[o2]
+    k0, k1, k2 = row_k[o0], row_k[o1], row_k[o2]
+    h0, h1, h2 = hess[o0], hess[o1], hess[o2]
+    a0, a1, a2 = h0[k], h1[k], h2[k]
+    return [
+        [
+            h0[o0] - r0 * a0 - r0 * k0 + r0 * r0 * w_kk + shift,
+            h0[o1] - r1 * a0 - r0 * k1 + r0 * r1 * w_kk + 0.0,
+            h0[o2] - r2 * a0 - r0 * k2 + r0 * r2 * w_kk + 0.0,
+        ],
+        [
+            h1[o0] - r0 * a1 - r1 * k0 + r1 * r0 * w_kk + 0.0,
+            h1[o1] - r1 * a1 - r1 * k1 + r1 * r1 * w_kk + shift,
+            h1[o2] - r2 * a1 - r1 * k2 + r1 * r2 * w_kk + 0.0,
+        ],
+        [
+            h2[o0] - r0 * a2 - r2 * k0 + r2 * r0 * w_kk + 0.0,
+            h2[o1] - r1 * a2 - r2 * k1 + r2 * r1 * w_kk + 0.0,
+            h2[o2] - r2 * a2 - r2 * k2 + r2 * r2 * w_kk + shift,
+        ],
+    ]
 
 
 def _orthonormal_reduced(z_mat: list[list[float]], basis: tuple[int, list[float]]) -> list[list[float]]:
@@ -739,7 +812,8 @@ def _kkt_solve(hess, a, rhs_g, rhs_c, *, shift, basis, z_chol) -> list[float] | 
     Z of :func:`_pivot_basis` (p = p_n + Z u, p_n = rhs_c / a_k e_k, Z^T (W + shift I) Z u =
     Z^T (rhs_g - (W + shift I) p_n) from ``z_chol``, its Cholesky factor; lambda from row k):
     one 3 x 3 solve on 4 free joints where Gaussian elimination on the 5 x 5 KKT matrix cost
-    three times as much. None without the factor (m > 1)."""
+    three times as much. None without the factor (m > 1). Written out at m = 4
+    (:func:`_kkt_solve4`, the same bits)."""
     k, r = basis
     m = len(a)
     p_k = rhs_c / a[k]
@@ -747,6 +821,15 @@ def _kkt_solve(hess, a, rhs_g, rhs_c, *, shift, basis, z_chol) -> list[float] | 
         return [p_k, (rhs_g[0] - (hess[0][0] + shift) * p_k) / a[0]]
     if z_chol is None:
         return None
+    solve = _kkt_solve4 if m == 4 and _WRITTEN_OUT else _kkt_solve_loop
+    return solve(hess, a, rhs_g, p_k, shift=shift, basis=basis, z_chol=z_chol)
+
+
+def _kkt_solve_loop(hess, a, rhs_g, p_k, *, shift, basis, z_chol) -> list[float]:
+    """:func:`_kkt_solve` past its checks at any m > 1 (``p_k`` = rhs_c / a_k), the loops (the
+    oracle of :func:`_kkt_solve4`)."""
+    k, r = basis
+    m = len(a)
     t = [rhs_g[i] - (hess[i][k] + (shift if i == k else 0.0)) * p_k for i in range(m)]
     t_k = t[k]
     others = [j for j in range(m) if j != k]
@@ -758,6 +841,26 @@ def _kkt_solve(hess, a, rhs_g, rhs_c, *, shift, basis, z_chol) -> list[float] | 
     p[k] = p_k
     row_k = hess[k]
     lam = rhs_g[k] - sum(row_k[j] * p[j] for j in range(m)) - shift * p_k
+    return p + [lam / a[k]]
+
+
+def _kkt_solve4(hess, a, rhs_g, p_k, *, shift, basis, z_chol) -> list[float]:
+    """:func:`_kkt_solve` at m = 4 written out (its operations in their order; ``sum`` as
+    ``0.0 + ...``, which is how CPython 3.11 adds floats from its start 0): the same bits."""
+    k, r = basis
+    o0, o1, o2 = _OTHERS4[k]
+    t = [rhs_g[i] - (hess[i][k] + (shift if i == k else 0.0)) * p_k for i in range(4)]
+    t_k = t[k]
+    u0, u1, u2 = chol_solve3(z_chol, [t[o0] - r[o0] * t_k, t[o1] - r[o1] * t_k, t[o2] - r[o2] * t_k])
+    p = [0.0] * 4
+    p[o0] = u0
+    p[o1] = u1
+    p[o2] = u2
+    p_k = p_k - r[o0] * u0 - r[o1] * u1 - r[o2] * u2
+    p[k] = p_k
+    row_k = hess[k]
+    dot = 0.0 + row_k[0] * p[0] + row_k[1] * p[1] + row_k[2] * p[2] + row_k[3] * p[3]
+    lam = rhs_g[k] - dot - shift * p_k
     return p + [lam / a[k]]
 
 

@@ -569,6 +569,41 @@ def cholesky4(m: list[list[float]], diag: list[float] | None = None) -> list[lis
     return [[l00, 0.0, 0.0, 0.0], [l10, l11, 0.0, 0.0], [l20, l21, l22, 0.0], [l30, l31, l32, math.sqrt(s)]]
 
 
+def cholesky3(m: list[list[float]], diag: list[float] | None = None) -> list[list[float]] | None:
+    """:func:`cholesky` for a 3 x 3 matrix written out (the same bits as the loops): the
+    reduced Hessians of least change's Newton steps on 4 free joints are 3 x 3."""
+    m0, m1, m2 = m
+    e0, e1, e2 = m0[0], m1[1], m2[2]
+    if diag is not None:
+        e0, e1, e2 = e0 + diag[0], e1 + diag[1], e2 + diag[2]
+    if not e0 > 0.0:
+        return None
+    l00 = math.sqrt(e0)
+    l10 = m1[0] / l00
+    s = e1 - l10 * l10
+    if not s > 0.0:
+        return None
+    l11 = math.sqrt(s)
+    l20 = m2[0] / l00
+    l21 = (m2[1] - l20 * l10) / l11
+    s = e2 - l20 * l20 - l21 * l21
+    if not s > 0.0:
+        return None
+    return [[l00, 0.0, 0.0], [l10, l11, 0.0], [l20, l21, math.sqrt(s)]]
+
+
+def chol_solve3(chol: list[list[float]], rhs: list[float]) -> list[float]:
+    """:func:`chol_solve` for 3 unknowns written out (the same bits)."""
+    (l00, _, _), (l10, l11, _), (l20, l21, l22) = chol
+    z0 = rhs[0] / l00
+    z1 = (rhs[1] - l10 * z0) / l11
+    z2 = (rhs[2] - l20 * z0 - l21 * z1) / l22
+    x2 = z2 / l22
+    x1 = (z1 - l21 * x2) / l11
+    x0 = (z0 - l10 * x1 - l20 * x2) / l00
+    return [x0, x1, x2]
+
+
 def phi_floats4(
     d: list[float], h: list[list[float]], w: list[float]
 ) -> tuple[float, list[list[float]] | None, list[float]]:
@@ -615,13 +650,17 @@ def lowest_eigenvalue(m: list[list[float]]) -> float:
 
 def cholesky(m: list[list[float]], diag: list[float] | None = None) -> list[list[float]] | None:
     """Lower Cholesky factor of a small symmetric matrix m (+ diag(``diag``)), lists of floats,
-    or None where it is not positive definite (:func:`cholesky4` at n = 4)."""
-    return cholesky4(m, diag) if len(m) == 4 else _cholesky_loop(m, diag)
+    or None where it is not positive definite (:func:`cholesky4` at n = 4, :func:`cholesky3` at 3)."""
+    n = len(m)
+    return cholesky4(m, diag) if n == 4 else cholesky3(m, diag) if n == 3 else _cholesky_loop(m, diag)
 
 
 def chol_solve(chol: list[list[float]], rhs: list[float]) -> list[float]:
-    """x with L L^T x = rhs (:func:`chol_solve4` at n = 4)."""
-    return chol_solve4(chol, rhs) if len(rhs) == 4 else _chol_solve_loop(chol, rhs)
+    """x with L L^T x = rhs (:func:`chol_solve4` at n = 4, :func:`chol_solve3` at 3)."""
+    n = len(rhs)
+    if n == 4:
+        return chol_solve4(chol, rhs)
+    return chol_solve3(chol, rhs) if n == 3 else _chol_solve_loop(chol, rhs)
 
 
 def chol_inverse(chol: list[list[float]]) -> list[list[float]]:
