@@ -58,30 +58,33 @@ def test_the_written_out_4_joint_kernels_are_the_loops_to_the_bit():
     assert factored > 5_000 and unstable > 1_000, (factored, unstable)
 
 
-def test_the_written_out_3_x_3_factorisation_and_solve_are_the_loops_to_the_bit():
-    """cholesky3 and chol_solve3 (least change's reduced Hessians on four free joints are 3 x 3)
-    against the loops: positive definite, indefinite and nearly singular matrices over twelve
-    decades, with and without a diagonal to add, signed zeros among the entries."""
-    rng = np.random.default_rng(2816)
+@pytest.mark.parametrize("n", [2, 3])
+def test_the_written_out_2_and_3_factorisations_and_solves_are_the_loops_to_the_bit(n):
+    """cholesky3, chol_solve3 and their 2 x 2 kin (least change's reduced Hessians on four and
+    three free joints) against the loops: positive definite, indefinite and nearly singular
+    matrices over twelve decades, with and without a diagonal to add, signed zeros among the
+    entries."""
+    factor, solve = (sl.cholesky3, sl.chol_solve3) if n == 3 else (sl.cholesky2, sl.chol_solve2)
+    rng = np.random.default_rng(2816 + n)
     factored = refused = 0
     for t in range(20_000):
-        a = rng.normal(size=(3, 3)) * 10.0 ** rng.uniform(-6.0, 6.0)
+        a = rng.normal(size=(n, n)) * 10.0 ** rng.uniform(-6.0, 6.0)
         m = a @ a.T if t % 3 else a + a.T
         if t % 17 == 0:
             m[0, 1] = m[1, 0] = -0.0
         if t % 19 == 0:  # nearly singular
-            m = m + (1e-12 - np.linalg.eigvalsh(m)[0]) * np.eye(3)
-        diag = (np.abs(rng.normal(size=3)) * 10.0 ** rng.uniform(-6.0, 6.0)).tolist() if t % 2 else None
+            m = m + (1e-12 - np.linalg.eigvalsh(m)[0]) * np.eye(n)
+        diag = (np.abs(rng.normal(size=n)) * 10.0 ** rng.uniform(-6.0, 6.0)).tolist() if t % 2 else None
         m_l = m.tolist()
         chol = sl._cholesky_loop(m_l, diag)
-        assert bits(sl.cholesky3(m_l, diag)) == bits(chol)
+        assert bits(factor(m_l, diag)) == bits(chol)
         assert bits(sl.cholesky(m_l, diag)) == bits(chol)
         if chol is None:
             refused += 1
             continue
         factored += 1
-        rhs = rng.normal(size=3).tolist()
-        assert bits(sl.chol_solve3(chol, rhs)) == bits(sl._chol_solve_loop(chol, rhs))
+        rhs = np.where(rng.random(n) < 0.2, -0.0, rng.normal(size=n)).tolist()
+        assert bits(solve(chol, rhs)) == bits(sl._chol_solve_loop(chol, rhs))
         assert bits(sl.chol_solve(chol, rhs)) == bits(sl._chol_solve_loop(chol, rhs))
     assert factored > 10_000 and refused > 2_000, (factored, refused)
 

@@ -1122,25 +1122,28 @@ def test_the_pivot_basis_solves_the_kkt_system_and_reads_the_reduced_hessians_ei
     assert solved > 2_000, solved
 
 
-def test_the_written_out_4_joint_reduced_matrix_and_kkt_solve_are_the_loops_to_the_bit():
-    """_pivot_projected4 and _kkt_solve4 against the loops they write out, at every pivot, with
-    and without a shift, with signed zeros in the Hessian (the loops add 0.0 off the diagonal,
-    which turns -0.0 into 0.0): the same bits."""
+@pytest.mark.parametrize("m", [2, 3, 4])
+def test_the_written_out_reduced_matrix_and_kkt_solve_are_the_loops_to_the_bit(m):
+    """_pivot_projected4 and _kkt_solve4 (and their m = 2, 3 kin) against the loops they write
+    out, at every pivot, with and without a shift, with signed zeros among the entries (the
+    loops add 0.0 off the diagonal, which turns -0.0 into 0.0, and sum() starts from 0): the
+    same bits."""
     from exoserve.planning.small_linalg import cholesky
 
     def signed_zeros(x: np.ndarray, share: float) -> np.ndarray:  # entries set to +-0.0
         zero = rng.random(x.shape) < share
         return np.where(zero, np.where(rng.random(x.shape) < 0.5, -0.0, 0.0), x)
 
-    rng = np.random.default_rng(2817)
+    projected, solve = least_change._PROJECTED[m], least_change._KKT_SOLVES[m]
+    rng = np.random.default_rng(2817 + m)
     solved = signed = 0
     for t in range(20_000):
-        x = rng.normal(size=(4, 4)) * 10.0 ** rng.uniform(-4.0, 4.0)
-        w_mat = 0.5 * (x + x.T) + np.diag(rng.uniform(0.0, 3.0, 4))
-        a = rng.normal(size=4) * 10.0 ** rng.uniform(-3.0, 3.0)
-        g, p_k = rng.normal(size=4), float(rng.normal())
-        if t % 2:  # mostly zeros: sums of signed zeros, where adding 0.0 turns -0.0 into 0.0
-            upper, zeroed = np.triu_indices(4), signed_zeros(w_mat, 0.7)
+        x = rng.normal(size=(m, m)) * 10.0 ** rng.uniform(-4.0, 4.0)
+        w_mat = 0.5 * (x + x.T) + np.diag(rng.uniform(0.0, 3.0, m))
+        a = rng.normal(size=m) * 10.0 ** rng.uniform(-3.0, 3.0)
+        g, p_k = rng.normal(size=m), float(rng.normal())
+        if t % 2:  # mostly zeros: sums of signed zeros
+            upper, zeroed = np.triu_indices(m), signed_zeros(w_mat, 0.7)
             w_mat[upper] = zeroed[upper]  # (by index: adding the triangles would lose the signs)
             w_mat[upper[::-1]] = zeroed[upper]
             pivot = int(np.argmax(np.abs(a)))
@@ -1150,14 +1153,15 @@ def test_the_written_out_4_joint_reduced_matrix_and_kkt_solve_are_the_loops_to_t
         w_l, a_l = w_mat.tolist(), a.tolist()
         shift = float(rng.uniform(0.0, 2.0)) * (t % 3 == 0)
         k, r = least_change._pivot_basis(a_l)
-        z4 = least_change._pivot_projected4(w_l, k, r, shift)
-        assert bits(z4) == bits(least_change._pivot_projected_loop(w_l, k, r, shift))
-        signed += any(math.copysign(1.0, v) < 0 and v == 0.0 for row in z4 for v in row)
-        z_chol = cholesky(z4)
+        z_mat = projected(w_l, k, r, shift)
+        assert bits(z_mat) == bits(least_change._pivot_projected_loop(w_l, k, r, shift))
+        assert bits(least_change._pivot_projected(w_l, (k, r), shift)) == bits(z_mat)
+        signed += any(math.copysign(1.0, v) < 0 and v == 0.0 for row in z_mat for v in row)
+        z_chol = cholesky(z_mat)
         if z_chol is None:
             continue
         kw = {"shift": shift, "basis": (k, r), "z_chol": z_chol}
-        ours = least_change._kkt_solve4(w_l, a_l, g.tolist(), p_k, **kw)
+        ours = solve(w_l, a_l, g.tolist(), p_k, **kw)
         assert bits(ours) == bits(least_change._kkt_solve_loop(w_l, a_l, g.tolist(), p_k, **kw))
         signed += any(math.copysign(1.0, v) < 0 and v == 0.0 for v in ours)
         solved += 1
@@ -1216,6 +1220,7 @@ def test_the_least_change_with_the_written_out_kernels_takes_the_loops_paths(ful
         monkeypatch.setattr(least_change, f"{name}4", loop)
         monkeypatch.setattr(least_change, name, loop)
     monkeypatch.setattr(least_change, "chol_solve3", sl._chol_solve_loop)
+    monkeypatch.setattr(least_change, "chol_solve2", sl._chol_solve_loop)
     monkeypatch.setattr(least_change, "_WRITTEN_OUT", False)  # the Newton method's own arithmetic
     loops = run()
     assert sum(converged for _, _, converged, _ in loops) >= 20

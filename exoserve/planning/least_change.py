@@ -32,6 +32,7 @@ from exoserve.planning.small_linalg import (
     chol_inverse,
     chol_inverse4,
     chol_solve,
+    chol_solve2,
     chol_solve3,
     chol_solve4,
     cholesky,
@@ -731,10 +732,10 @@ def _pivot_projected(
 ) -> list[list[float]]:
     """Z^T (W + shift I) Z for the pivot basis Z of :func:`_pivot_basis` ((m - 1) x (m - 1)):
     W_ij - r_j W_ik - r_i W_kj + r_i r_j W_kk (+ shift (delta_ij + r_i r_j)), i, j != k.
-    Written out at m = 4 (:func:`_pivot_projected4`, the same bits)."""
+    Written out at m = 2-4 (:func:`_pivot_projected4` and kin, the same bits)."""
     k, r = basis
-    four = len(r) == 4 and _WRITTEN_OUT
-    return _pivot_projected4(hess, k, r, shift) if four else _pivot_projected_loop(hess, k, r, shift)
+    kernel = _PROJECTED.get(len(r), _pivot_projected_loop) if _WRITTEN_OUT else _pivot_projected_loop
+    return kernel(hess, k, r, shift)
 
 
 def _pivot_projected_loop(hess: list[list[float]], k: int, r: list[float], shift: float) -> list[list[float]]:
@@ -787,6 +788,40 @@ def _pivot_projected4(hess: list[list[float]], k: int, r: list[float], shift: fl
     ]
 
 
+def _pivot_projected3(hess: list[list[float]], k: int, r: list[float], shift: float) -> list[list[float]]:
+    """:func:`_pivot_projected` at m = 3 written out (as :func:`_pivot_projected4`)."""
+    o0, o1 = _OTHERS3[k]
+    row_k = hess[k]
+    w_kk = row_k[k] + shift
+    r0, r1 = r[o0], r[o1]
+    k0, k1 = row_k[o0], row_k[o1]
+    h0, h1 = hess[o0], hess[o1]
+    a0, a1 = h0[k], h1[k]
+    return [
+        [
+            h0[o0] - r0 * a0 - r0 * k0 + r0 * r0 * w_kk + shift,
+            h0[o1] - r1 * a0 - r0 * k1 + r0 * r1 * w_kk + 0.0,
+        ],
+        [
+            h1[o0] - r0 * a1 - r1 * k0 + r1 * r0 * w_kk + 0.0,
+            h1[o1] - r1 * a1 - r1 * k1 + r1 * r1 * w_kk + shift,
+        ],
+    ]
+
+
+def _pivot_projected2(hess: list[list[float]], k: int, r: list[float], shift: float) -> list[list[float]]:
+    """:func:`_pivot_projected` at m = 2 written out (as :func:`_pivot_projected4`)."""
+    o0 = 1 - k
+    row_k = hess[k]
+    w_kk = row_k[k] + shift
+    r0, h0 = r[o0], hess[o0]
+    return [[h0[o0] - r0 * h0[k] - r0 * row_k[o0] + r0 * r0 * w_kk + shift]]
+
+
+_OTHERS3 = ((1, 2), (0, 2), (0, 1))  # the joints but the pivot, at m = 3
+_PROJECTED = {4: _pivot_projected4, 3: _pivot_projected3, 2: _pivot_projected2}
+
+
 def _orthonormal_reduced(z_mat: list[list[float]], basis: tuple[int, list[float]]) -> list[list[float]]:
     """The reduced Hessian in an orthonormal basis of {p : a.p = 0}, up to an orthogonal change
     of basis (so its eigenvalues), from ``z_mat`` = Z^T W Z in the pivot basis Z of
@@ -812,8 +847,8 @@ def _kkt_solve(hess, a, rhs_g, rhs_c, *, shift, basis, z_chol) -> list[float] | 
     Z of :func:`_pivot_basis` (p = p_n + Z u, p_n = rhs_c / a_k e_k, Z^T (W + shift I) Z u =
     Z^T (rhs_g - (W + shift I) p_n) from ``z_chol``, its Cholesky factor; lambda from row k):
     one 3 x 3 solve on 4 free joints where Gaussian elimination on the 5 x 5 KKT matrix cost
-    three times as much. None without the factor (m > 1). Written out at m = 4
-    (:func:`_kkt_solve4`, the same bits)."""
+    three times as much. None without the factor (m > 1). Written out at m = 2-4
+    (:func:`_kkt_solve4` and kin, the same bits)."""
     k, r = basis
     m = len(a)
     p_k = rhs_c / a[k]
@@ -821,7 +856,7 @@ def _kkt_solve(hess, a, rhs_g, rhs_c, *, shift, basis, z_chol) -> list[float] | 
         return [p_k, (rhs_g[0] - (hess[0][0] + shift) * p_k) / a[0]]
     if z_chol is None:
         return None
-    solve = _kkt_solve4 if m == 4 and _WRITTEN_OUT else _kkt_solve_loop
+    solve = _KKT_SOLVES.get(m, _kkt_solve_loop) if _WRITTEN_OUT else _kkt_solve_loop
     return solve(hess, a, rhs_g, p_k, shift=shift, basis=basis, z_chol=z_chol)
 
 
@@ -862,6 +897,46 @@ def _kkt_solve4(hess, a, rhs_g, p_k, *, shift, basis, z_chol) -> list[float]:
     dot = 0.0 + row_k[0] * p[0] + row_k[1] * p[1] + row_k[2] * p[2] + row_k[3] * p[3]
     lam = rhs_g[k] - dot - shift * p_k
     return p + [lam / a[k]]
+
+
+def _kkt_solve3(hess, a, rhs_g, p_k, *, shift, basis, z_chol) -> list[float]:
+    """:func:`_kkt_solve` at m = 3 written out (as :func:`_kkt_solve4`)."""
+    k, r = basis
+    o0, o1 = _OTHERS3[k]
+    t = [rhs_g[i] - (hess[i][k] + (shift if i == k else 0.0)) * p_k for i in range(3)]
+    t_k = t[k]
+    u0, u1 = chol_solve2(z_chol, [t[o0] - r[o0] * t_k, t[o1] - r[o1] * t_k])
+    p = [0.0] * 3
+    p[o0] = u0
+    p[o1] = u1
+    p_k = p_k - r[o0] * u0 - r[o1] * u1
+    p[k] = p_k
+    row_k = hess[k]
+    dot = 0.0 + row_k[0] * p[0] + row_k[1] * p[1] + row_k[2] * p[2]
+    lam = rhs_g[k] - dot - shift * p_k
+    return p + [lam / a[k]]
+
+
+def _kkt_solve2(hess, a, rhs_g, p_k, *, shift, basis, z_chol) -> list[float]:
+    """:func:`_kkt_solve` at m = 2 written out (as :func:`_kkt_solve4`; the 1 x 1 solve as the
+    loops do it, z = rhs / l then x = z / l)."""
+    k, r = basis
+    o0 = 1 - k
+    t_o = rhs_g[o0] - (hess[o0][k] + 0.0) * p_k
+    t_k = rhs_g[k] - (hess[k][k] + shift) * p_k
+    l00 = z_chol[0][0]
+    u0 = (t_o - r[o0] * t_k) / l00 / l00
+    p = [0.0] * 2
+    p[o0] = u0
+    p_k = p_k - r[o0] * u0
+    p[k] = p_k
+    row_k = hess[k]
+    dot = 0.0 + row_k[0] * p[0] + row_k[1] * p[1]
+    lam = rhs_g[k] - dot - shift * p_k
+    return p + [lam / a[k]]
+
+
+_KKT_SOLVES = {4: _kkt_solve4, 3: _kkt_solve3, 2: _kkt_solve2}
 
 
 def soften_set(

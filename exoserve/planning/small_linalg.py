@@ -569,6 +569,31 @@ def cholesky4(m: list[list[float]], diag: list[float] | None = None) -> list[lis
     return [[l00, 0.0, 0.0, 0.0], [l10, l11, 0.0, 0.0], [l20, l21, l22, 0.0], [l30, l31, l32, math.sqrt(s)]]
 
 
+def cholesky2(m: list[list[float]], diag: list[float] | None = None) -> list[list[float]] | None:
+    """:func:`cholesky` for a 2 x 2 matrix written out (the same bits as the loops)."""
+    m0, m1 = m
+    e0, e1 = m0[0], m1[1]
+    if diag is not None:
+        e0, e1 = e0 + diag[0], e1 + diag[1]
+    if not e0 > 0.0:
+        return None
+    l00 = math.sqrt(e0)
+    l10 = m1[0] / l00
+    s = e1 - l10 * l10
+    if not s > 0.0:
+        return None
+    return [[l00, 0.0], [l10, math.sqrt(s)]]
+
+
+def chol_solve2(chol: list[list[float]], rhs: list[float]) -> list[float]:
+    """:func:`chol_solve` for 2 unknowns written out (the same bits)."""
+    (l00, _), (l10, l11) = chol
+    z0 = rhs[0] / l00
+    z1 = (rhs[1] - l10 * z0) / l11
+    x1 = z1 / l11
+    return [(z0 - l10 * x1) / l00, x1]
+
+
 def cholesky3(m: list[list[float]], diag: list[float] | None = None) -> list[list[float]] | None:
     """:func:`cholesky` for a 3 x 3 matrix written out (the same bits as the loops): the
     reduced Hessians of least change's Newton steps on 4 free joints are 3 x 3."""
@@ -650,17 +675,23 @@ def lowest_eigenvalue(m: list[list[float]]) -> float:
 
 def cholesky(m: list[list[float]], diag: list[float] | None = None) -> list[list[float]] | None:
     """Lower Cholesky factor of a small symmetric matrix m (+ diag(``diag``)), lists of floats,
-    or None where it is not positive definite (:func:`cholesky4` at n = 4, :func:`cholesky3` at 3)."""
+    or None where it is not positive definite (written out at n = 2-4:
+    :func:`cholesky4`, :func:`cholesky3`, :func:`cholesky2`)."""
     n = len(m)
-    return cholesky4(m, diag) if n == 4 else cholesky3(m, diag) if n == 3 else _cholesky_loop(m, diag)
+    if n == 4:
+        return cholesky4(m, diag)
+    return cholesky3(m, diag) if n == 3 else cholesky2(m, diag) if n == 2 else _cholesky_loop(m, diag)
 
 
 def chol_solve(chol: list[list[float]], rhs: list[float]) -> list[float]:
-    """x with L L^T x = rhs (:func:`chol_solve4` at n = 4, :func:`chol_solve3` at 3)."""
+    """x with L L^T x = rhs (written out at n = 2-4: :func:`chol_solve4`, :func:`chol_solve3`,
+    :func:`chol_solve2`)."""
     n = len(rhs)
     if n == 4:
         return chol_solve4(chol, rhs)
-    return chol_solve3(chol, rhs) if n == 3 else _chol_solve_loop(chol, rhs)
+    if n == 3:
+        return chol_solve3(chol, rhs)
+    return chol_solve2(chol, rhs) if n == 2 else _chol_solve_loop(chol, rhs)
 
 
 def chol_inverse(chol: list[list[float]]) -> list[list[float]]:
