@@ -126,9 +126,11 @@ _CRAWL_CONVEX = (1e-2, 10)
 _EDGE = (0.5, 6)
 
 
-# The Newton method's 4-joint arithmetic written out (the objective, the Lagrangian's Hessian on
-# four free joints, the pivot basis's reduced matrix and its KKT solve): the loops' operations in
-# their order, so the same bits; False runs the loops (tests/test_solver_starts.py compares them)
+# The Newton method's small arithmetic written out (the objective at 4 joints and the Lagrangian's
+# Hessian on 4 free joints; the pivot basis's reduced matrix and its KKT solve on 2-4): the loops'
+# operations in their order, so the same bits; False runs the loops (tests/test_solver_starts.py
+# compares them, every start's end to the bit). Issue 28: the least change of the slowest plans
+# -12.7 % CPU (docs/performance.md, round 13)
 _WRITTEN_OUT = True
 
 
