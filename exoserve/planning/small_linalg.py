@@ -665,12 +665,13 @@ def lowest_eigenvalue(m: list[list[float]]) -> float:
     return q + 2.0 * p * math.cos(math.acos(r) / 3.0 + 2.0 * math.pi / 3.0)
 
 
-# -- the factorisations the solvers call: written out at n = 4, the loops at other sizes -------
+# -- the factorisations the solvers call: written out at n = 4 (the Cholesky factor and solve
+# at n = 2 and 3 too), the loops at other sizes ---------------------------------------------------
 #
-# The 4 x 4 kernels above perform the loops' floating-point operations in the same order, so the
-# numbers are the same, bit for bit (tests/test_small_linalg.py checks it against the loops);
+# The written-out kernels above perform the loops' floating-point operations in the same order, so
+# the numbers are the same, bit for bit (tests/test_small_linalg.py checks it against the loops);
 # in CPython they are 3-7 times quicker, the loops' bookkeeping costing more than their
-# arithmetic at this size.
+# arithmetic at these sizes (the 2 x 2 and 3 x 3 ones are least change's reduced Hessians).
 
 
 def cholesky(m: list[list[float]], diag: list[float] | None = None) -> list[list[float]] | None:
