@@ -486,14 +486,7 @@ def _kkt_newton(
     )
     g_tol = 1e-9 * scale_f
 
-    def objective(z: list[float]) -> float:
-        total = 0.0
-        for i in joints:
-            e = z[i] - tl[i]
-            total += cl[i] * e * e + bl[i] * z[i]
-        return total
-
-    if n == 4 and _WRITTEN_OUT:  # the loop's operations written out (the same bits)
+    if n == 4 and _WRITTEN_OUT:  # the loop below written out (the same operations, the same bits)
         (c0, c1, c2, c3), (t0, t1, t2, t3), (b0, b1, b2, b3) = cl, tl, bl
 
         def objective(z: list[float]) -> float:
@@ -506,6 +499,15 @@ def _kkt_newton(
                 + (c2 * e2 * e2 + b2 * z2)
                 + (c3 * e3 * e3 + b3 * z3)
             )
+
+    else:
+
+        def objective(z: list[float]) -> float:
+            total = 0.0
+            for i in joints:
+                e = z[i] - tl[i]
+                total += cl[i] * e * e + bl[i] * z[i]
+            return total
 
     def clamp(z: list[float]) -> list[float]:
         return [
