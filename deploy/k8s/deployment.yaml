@@ -45,7 +45,7 @@ spec:
           env:
             - {name: EXOSERVE_WORKERS, value: "1"}  # one per pod: /metrics then sees all of it
             # The default (one per core, at most 4) counts the node's cores, not this pod's
-            # CPU limit; each takes about 150 MB.
+            # CPU limit; each takes about 80 MiB by PSS (134 MiB RSS; docs/deploy.md).
             - {name: EXOSERVE_BULK_PROCESSES, value: "2"}
           securityContext:
             runAsNonRoot: true
