@@ -146,6 +146,12 @@ def _candidate(free, fixed, d_fixed, sigma, beta, w, h, b):
         for j in range(n):
             hy += hi_row[j] * y[j]
         d[i] = (w[i] - hy) / y[i]
+    # A denominator that is rounding alone (joints that do not act along c, coupled to the
+    # rest by subnormal entries of H: den ~1e-310) makes t overflow and D NaN, which every
+    # comparison after this passed (band_rest:74892 of bench/bench_plan_cpu.py answered NaN
+    # pressures as infeasible): no candidate
+    if not math.isfinite(t) or not all(map(math.isfinite, d)):
+        return None
     return y, d, t
 
 

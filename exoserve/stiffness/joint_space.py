@@ -27,6 +27,7 @@ interval) with H fixed by the pose and the torque command. For a unit direction 
 
 from __future__ import annotations
 
+import math
 from typing import Literal, NamedTuple
 
 import numpy as np
@@ -89,7 +90,8 @@ def _factor(d: np.ndarray, h: np.ndarray, margin: float = 0.0) -> np.ndarray | N
     m = h.copy()
     m.flat[:: m.shape[0] + 1] += d - margin if margin else d
     chol, info = _potrf(m, lower=1, clean=0)
-    return chol if info == 0 else None
+    # (dpotrf passes a NaN pivot: a NaN D was "stable"; the factor's trace is NaN then)
+    return chol if info == 0 and math.isfinite(chol.trace()) else None
 
 
 def joint_space_state(jacobian: np.ndarray, kq: np.ndarray, h: np.ndarray) -> JointSpaceState:
