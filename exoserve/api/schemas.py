@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 PositiveFinite = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -235,10 +235,34 @@ class RenderFrame(_Request):
     )
 
 
+def message_id(value: Any) -> str | int | None:
+    """A stream message's id as its answer can carry it: text UTF-8 can encode, or an integer
+    from -2^63 to 2^64 - 1 (what JSON's encoders carry; a longer one, or a lone surrogate escape
+    such as \\ud800, made the answer unencodable and closed the connection).
+
+    Raises:
+        ValueError: any other id, saying what to send."""
+    if value is None:
+        return None
+    if isinstance(value, str):
+        try:
+            value.encode("utf-8")
+        except UnicodeEncodeError:
+            raise ValueError("the id must be text UTF-8 can carry (no lone surrogate like \\ud800)") from None
+        return value
+    if isinstance(value, int) and not isinstance(value, bool):
+        if not -(2**63) <= value <= 2**64 - 1:
+            raise ValueError("an integer id must lie within -2^63 .. 2^64 - 1; send a longer one as text")
+        return value
+    raise ValueError("the id must be text or an integer")
+
+
 class StreamRequest(PlanRequest):
     """One WebSocket message: a plan request with an optional id echoed in the answer."""
 
-    id: str | int | None = Field(None, description="echoed back in the answer")
+    id: str | int | None = Field(
+        None, description="echoed back in the answer: text, or an integer from -2^63 to 2^64 - 1"
+    )
     t: Finite | None = Field(None, description=_T_DOC.format(what="message on this arm"))
     render: RenderFrame | None = Field(
         None,
@@ -247,6 +271,11 @@ class StreamRequest(PlanRequest):
         "answers the valves' command that leads to the plan, with the intended motion's inverse "
         "dynamics fed forward. Needs t; the first such message on an arm opens the session",
     )
+
+    @field_validator("id")
+    @classmethod
+    def _id_carried(cls, value: Any) -> str | int | None:
+        return message_id(value)
 
 
 class TrajectoryPoint(_Request):

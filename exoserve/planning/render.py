@@ -92,6 +92,12 @@ MEAN_OVER_FRAME = 1
 # arithmetic (the damped pseudo-inverse scales it by at most 1/sqrt(1e-9), its square stays
 # far from 1e308), so NumPy's overflow warnings need no silencing.
 _NO_OVERFLOW = 1e50
+# The session's estimates by differences (the measured joint velocity, where a frame gives no
+# qd; the reference posture's own velocity and acceleration) span at least this share of the
+# renderer's frame: a message sooner after the last difference keeps that one's estimates. Over
+# a microsecond (a client's burst: t 0, 0.011, 0.011001 s) the reference's acceleration by
+# differences fed forward 1.4e3 N m, and 1e30 N m over 1e-20 s, answered 200 (issue 29)
+_MIN_DIFFERENCE = 0.5
 
 
 class ValveModel(Protocol):
@@ -248,10 +254,13 @@ class SessionState:
         last: the last plan (pa, pb): ``smooth``'s reference and the rate limit's origin.
         p_model: the valves' state by the model at ``t_last``; c_last: the last command.
         t_last: the last frame's t (None: no frame yet).
-        q_last: the last frame's q (the velocity estimate's other end).
-        t_ref: the time of the frame that solved ``q_ref`` (None: the start posture's).
-        ref_velocity: the reference posture's joint velocity [rad/s] over the last two solves
-            (None: not yet two).
+        q_last: the sensed q at ``t_q`` (the velocity estimate's other end); t_q: its time
+            (None: ``t_last``); qd_estimate: the last velocity estimate by differences [rad/s].
+        t_ref: the time of the frame that solved ``q_ref_then`` (None: the start posture's), the
+            reference's last difference (frames sooner than half a frame after it keep its
+            estimates, :data:`_MIN_DIFFERENCE`).
+        ref_velocity, ref_acceleration: the reference posture's joint velocity [rad/s] and
+            acceleration [rad/s^2] by those differences (None: not yet two, three).
         observer: the passivity observer.
     """
 
@@ -266,6 +275,10 @@ class SessionState:
     t_ref: float | None = None
     ref_velocity: np.ndarray | None = None
     observer: PassivityObserver = field(default_factory=PassivityObserver)
+    t_q: float | None = None
+    qd_estimate: np.ndarray | None = None
+    q_ref_then: np.ndarray | None = None
+    ref_acceleration: np.ndarray | None = None
 
     @classmethod
     def at_start(
@@ -412,7 +425,7 @@ class Renderer:
         if self.observe:
             kinetic = dissipation = 0.0
             if dyn is not None:
-                qd_meas = self._joint_velocity(state, frame)
+                qd_meas = self._measured_velocity(state, frame)
                 if not all(map(math.isfinite, qd_meas.tolist())):
                     raise NonFiniteInput(
                         f"render: qd must be finite joint velocities [rad/s], got {qd_meas.tolist()}"
@@ -424,17 +437,21 @@ class Renderer:
             if dyn is None:  # no arm dynamics, no damping torque: the share is the observer's only means
                 damping = 0.0
         self._valves_until(state, t)  # the valves since the last frame
-        q_ref_last = state.q_ref
+        q_ref_last = state.q_ref if state.q_ref_then is None else state.q_ref_then
         state.q_ref = self.posture.reference(
             x_l, state.q_ref, state.preferred, step_tolerance=self.posture_tolerance
         )
         ref_velocity = ref_acceleration = None  # the reference's own motion, by differences
-        if state.t_ref is not None and t > state.t_ref:
-            gap = t - state.t_ref
-            ref_velocity = (state.q_ref - q_ref_last) / gap
-            if state.ref_velocity is not None:
-                ref_acceleration = (ref_velocity - state.ref_velocity) / gap
-        state.t_ref, state.ref_velocity = t, ref_velocity
+        if state.t_ref is not None and t > state.t_ref and t - state.t_ref < _MIN_DIFFERENCE * self.frame:
+            ref_velocity, ref_acceleration = state.ref_velocity, state.ref_acceleration  # held
+        else:
+            if state.t_ref is not None and t > state.t_ref:
+                gap = t - state.t_ref
+                ref_velocity = (state.q_ref - q_ref_last) / gap
+                if state.ref_velocity is not None:
+                    ref_acceleration = (ref_velocity - state.ref_velocity) / gap
+            state.t_ref, state.ref_velocity, state.ref_acceleration = t, ref_velocity, ref_acceleration
+            state.q_ref_then = state.q_ref
         ff = None
         if dyn is not None and feed:
             # NumPy's overflow warnings silenced only where the motion is large enough to overflow
@@ -471,7 +488,8 @@ class Renderer:
                 valves=valves,
             )
             command = np.array(lead)
-        state.c_last, state.t_last, state.q_last = command, t, q.copy()
+        state.c_last, state.t_last = command, t
+        self._sensed(state, q, t, None if frame.qd is not None else qd_meas)  # (kept if not held)
         feedforward = np.zeros(h) if ff is None else ff
         q_ref = state.q_ref.copy()
         return Step(command[:h], command[h:], res, q_ref, feedforward, alpha=alpha, damping=damping)
@@ -498,7 +516,18 @@ class Renderer:
         :meth:`step` (an answer given in its place, e.g. at a missed deadline): the valves'
         model then follows it."""
         self._valves_until(state, t)
-        state.c_last, state.t_last, state.q_last = np.asarray(command, float).copy(), float(t), q.copy()
+        state.c_last, state.t_last = np.asarray(command, float).copy(), float(t)
+        self._sensed(state, q, float(t), None)
+
+    def _sensed(self, state: SessionState, q: np.ndarray, t: float, estimate: np.ndarray | None) -> None:
+        """The sensed q [rad] at t [s] as the velocity estimate's other end, unless t is sooner
+        than half a frame after the last one (:data:`_MIN_DIFFERENCE`); ``estimate``: the
+        velocity [rad/s] estimated by differences this frame, kept with it (None: none made)."""
+        t_q = state.t_q
+        if state.q_last is None or t_q is None or t - t_q >= _MIN_DIFFERENCE * self.frame:
+            state.q_last, state.t_q = q.copy(), t
+            if estimate is not None:
+                state.qd_estimate = estimate
 
     def _valves_until(self, state: SessionState, t: float) -> None:
         """Move the session's model of the valves (``p_model`` [kPa]) from its last command to
@@ -533,14 +562,25 @@ class Renderer:
 
     @staticmethod
     def _joint_velocity(state: SessionState, frame: Frame) -> np.ndarray:
-        """The frame's q' [rad/s], else the difference of the last two frames' q over their t
-        (zero at a session's first frame)."""
+        """The frame's q' [rad/s], else the difference of the frame's q and the velocity
+        estimate's other end (``q_last`` at ``t_q``) over their t (zero at a session's first
+        frame). The hand's prediction uses it, and so the check that it stays in the workspace."""
         if frame.qd is not None:
             return np.asarray(frame.qd, float)
         q = np.asarray(frame.q, float)
-        if state.q_last is None or state.t_last is None or not frame.t > state.t_last:
+        t_q = state.t_last if state.t_q is None else state.t_q
+        if state.q_last is None or t_q is None or not frame.t > t_q:
             return np.zeros_like(q)
-        return np.asarray((q - state.q_last) / (frame.t - state.t_last), float)
+        return np.asarray((q - state.q_last) / (frame.t - t_q), float)
+
+    def _measured_velocity(self, state: SessionState, frame: Frame) -> np.ndarray:
+        """:meth:`_joint_velocity` for the observer (the arm's kinetic energy, its damping), but
+        for a frame without qd sooner than half a frame after that other end: the last estimate
+        held (zero if none yet; :data:`_MIN_DIFFERENCE`)."""
+        t_q = state.t_last if state.t_q is None else state.t_q
+        if frame.qd is None and t_q is not None and frame.t - t_q < _MIN_DIFFERENCE * self.frame:
+            return np.zeros(len(frame.q)) if state.qd_estimate is None else state.qd_estimate.copy()
+        return self._joint_velocity(state, frame)
 
     def _hand_velocity(self, state: SessionState, frame: Frame) -> np.ndarray:
         """The hand velocity [m/s] of the frame's q' [rad/s], else of the last two frames' q."""

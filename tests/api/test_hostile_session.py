@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 from websockets.sync.client import connect
 
@@ -82,3 +83,52 @@ def test_a_velocity_estimate_beyond_the_workspace_is_a_422_that_says_where_it_ca
         assert "estimated" in bad["error"]["detail"] and "send qd" in bad["error"]["detail"], bad
         ok = _ask(ws, t=1e-6, q=[0.7, 0.26, 0.78, 0.17], render={})
         assert "error" not in ok and not ok["render"]["opened"], ok
+
+
+@pytest.mark.parametrize(
+    "times",
+    [
+        (0.0, 1 / 90, 2 / 90, 2 / 90 + 1e-6),
+        (0.0, 1 / 90, 2 / 90, 2 / 90 + 1e-9),
+        (0.0, 1 / 90, 2 / 90, 2 / 90 + 1e-15),
+        (0.0, 1e-20, 2e-20, 3e-20),  # a burst from the session's first message on
+    ],
+)
+def test_a_burst_of_messages_feeds_forward_no_more_than_a_frame_does(server, times):
+    """A message a microsecond (or 1e-20 s) after the last: the session's estimates by
+    differences are held (the reference's acceleration over 1 us fed forward 1.4e3 N m, over
+    1e-20 s 1e30 N m, answered 200). Its feedforward and torque command are near the first
+    message's (the same intended motion)."""
+    motion = {"hand_velocity": [1.0, 0.0, 0.0]}
+    with _ws(server) as ws:
+        answers = [_ask(ws, t=t, render=motion) for t in times]
+    for a in answers:
+        assert "error" not in a, a
+    first = np.abs(answers[0]["render"]["feedforward_torque"]).max()
+    first_command = np.abs(answers[0]["torque_command"]).max()
+    for a in answers[1:]:
+        burst = np.abs(a["render"]["feedforward_torque"])
+        assert np.all(np.isfinite(burst)) and burst.max() <= 2.0 * first + 1.0, (first, burst)
+        assert np.abs(a["torque_command"]).max() <= 2.0 * first_command + 1.0, a["torque_command"]
+
+
+@pytest.mark.parametrize(
+    ("raw_id", "said"),
+    [
+        ("18446744073709551616", "2^64 - 1"),  # one past what JSON's encoders carry
+        ("-9223372036854775809", "-2^63"),
+        ('"\\ud800"', "not valid JSON"),  # a lone surrogate escape
+    ],
+)
+def test_a_message_id_its_answer_cannot_carry_is_a_422_and_the_stream_goes_on(server, raw_id, said):
+    """Such an id made the answer unencodable and the connection closed without a frame (1006),
+    valid message or not."""
+    body = json.dumps({"q": Q, "target": BAND})
+    with _ws(server) as ws:
+        for text in (body[:-1] + f', "id": {raw_id}}}', f'{{"id": {raw_id}, "q": 5}}'):
+            ws.send(text)
+            bad = json.loads(ws.recv(timeout=120))
+            assert bad["status_code"] == 422 and bad["id"] is None and said in bad["error"]["detail"], bad
+        for good_id in ("ok", 2**64 - 1, -(2**63)):
+            ok = _ask(ws, id=good_id)
+            assert ok["id"] == good_id and "error" not in ok, ok

@@ -40,7 +40,7 @@ from exoserve.api.errors import validation_errors
 from exoserve.api.lane_work import PLAN, LaneUnavailable, PlanOutcome, Work
 from exoserve.api.lanes import Lanes
 from exoserve.api.responses import dumps
-from exoserve.api.schemas import StreamRequest
+from exoserve.api.schemas import StreamRequest, message_id
 from exoserve.api.service import RENDER_NEEDS_T, Service
 from exoserve.errors import InputError
 from exoserve.planning.render import SessionState, copy_state
@@ -238,4 +238,7 @@ def _peek_id(text: str):
         value = json.loads(text).get("id")
     except (ValueError, AttributeError, RecursionError):  # not JSON, not an object, too deep
         return None
-    return value if isinstance(value, str | int) and not isinstance(value, bool) else None
+    try:  # only an id the answer can carry, else none
+        return message_id(value)
+    except ValueError:
+        return None
