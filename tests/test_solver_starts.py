@@ -1227,3 +1227,93 @@ def test_the_least_change_with_the_written_out_kernels_takes_the_loops_paths(ful
     for ours, theirs in zip(written_out, loops, strict=True):
         assert [struct.pack("<d", x) for x in ours[0]] == [struct.pack("<d", x) for x in theirs[0]]
         assert ours[1:] == theirs[1:]
+
+
+def _recording_newton(monkeypatch) -> list:
+    """least_change's Newton method wrapped: each start's end (its iterations, converged,
+    value) appended to the list returned."""
+    newton = least_change._kkt_newton
+    ends: list = []
+
+    def recorded(*args, **kw):
+        sol = newton(*args, **kw)
+        ends.append((sol.iterations, sol.converged, sol.value))
+        return sol
+
+    monkeypatch.setattr(least_change, "_kkt_newton", recorded)
+    return ends
+
+
+def test_the_least_change_budget_bounds_its_newton_steps_and_answers_the_best_it_ran(full, monkeypatch):
+    """A budget of Newton steps (least_change's ``budget``) ends the search there: the starts
+    take at most that many steps together, the answer says ``cut``, and it is the best optimum
+    among the starts run (unconverged where none converged). A budget the search does not reach
+    changes nothing, to the bit."""
+    ends = _recording_newton(monkeypatch)
+    cut_runs = unreached = 0
+    problems = itertools.islice(_non_convex_problems(full, seed=2816, rhos=(0.0, 1e-3), draws=2000), 40)
+    for args, kw, starts in problems:
+        ends.clear()
+        whole = least_change.least_change(*args, **kw, starts=starts, budget=10**6)
+        total = sum(it for it, _, _ in ends)
+        assert not whole.cut
+        ends.clear()
+        same = least_change.least_change(*args, **kw, starts=starts, budget=total)
+        assert bits(same.d.tolist()) == bits(whole.d.tolist()) and same.value == whole.value
+        assert same.converged == whole.converged and not same.cut
+        unreached += 1
+        budget = max(1, total // 3)
+        if budget >= total:
+            continue
+        ends.clear()
+        ours = least_change.least_change(*args, **kw, starts=starts, budget=budget)
+        assert sum(it for it, _, _ in ends) <= budget
+        assert ours.cut
+        values = [v for _, converged, v in ends if converged]
+        if values:
+            assert ours.converged and ours.value == min(values)
+        else:
+            assert not ours.converged
+        cut_runs += 1
+    assert unreached >= 30 and cut_runs >= 20, (unreached, cut_runs)
+
+
+def test_a_smooth_plan_cut_by_the_least_change_budget_says_so(full, monkeypatch):
+    """Where the budget of smooth's least change ends its search, the plan's message says so:
+    the closest plan of the starts it ran (a budget of 20 steps), or, where none had converged,
+    the least-pressure plan (a budget of 1). A target met without the budget is met with it (a
+    plan's status is about its target)."""
+    said = {"closest": 0, "least-pressure": 0}
+    rng = np.random.default_rng(2817)
+    arm = full.arm
+    for _ in range(3000):
+        if min(said.values()) >= 4:
+            break
+        q = random_q(arm, rng)
+        anchor = arm.kinematics(q).position + rng.normal(size=3) * 0.3
+        band = BandTarget(anchor, float(10 ** rng.uniform(0.0, 2.0)))
+        previous = Previous(rng.choice([0.0, 600.0], 4), rng.choice([0.0, 600.0], 4))
+        force = rng.normal(size=3) * 15.0
+        options = {"hand_force": force, "objective": "smooth", "previous": previous}
+        options["stiffness_model"] = "full"
+        try:
+            whole = full.plan(q, band, **options)
+        except Exception:  # noqa: BLE001 - a pose the planner refuses: draw another
+            continue
+        for budget in (1, 20):
+            monkeypatch.setattr(least_change, "_BUDGET", budget)
+            try:
+                cut = full.plan(q, band, **options)
+            finally:
+                monkeypatch.setattr(least_change, "_BUDGET", 150)
+            if f"least-change search stopped at its budget of {budget} Newton steps" not in cut.message:
+                assert "least-change search stopped" not in cut.message
+                continue
+            closest = "this is the closest plan to the previous point of the starts it ran" in cut.message
+            least = "without a plan; this is the least-pressure plan" in cut.message
+            assert closest != least, cut.message
+            said["closest" if closest else "least-pressure"] += 1
+            if whole.status == "ok":  # the target met, with the budget too
+                assert cut.status == "ok", (cut.status, cut.message)
+                np.testing.assert_allclose(cut.achieved_along, whole.achieved_along, rtol=1e-6)
+    assert min(said.values()) >= 4, said

@@ -452,15 +452,33 @@ def _solve_smooth(ctx, p, c, k, objective, terms, problem, lp, status, message) 
         margin=problem.margin,
         settled=settled,
     )
-    if not sol.converged or not _margin_ok(ctx, p, sol.d):
+    if not sol.converged:
+        return _margin_fallback(ctx, p, c, k, _budget_note(False) if sol.cut else None)
+    if not _margin_ok(ctx, p, sol.d):
         return _margin_fallback(ctx, p, c, k)
+    if sol.cut:  # the best of the starts the budget ran: a local optimum, maybe not the least change
+        message = (message + "; " if message else "") + _budget_note(True)
     return Solution.of_stiffness(sol.d, status, message, sol.iterations)
 
 
-def _margin_fallback(ctx: PlanContext, p: Point, c: np.ndarray, k: float) -> Solution:
-    """No stable least-change point with the margin: the least-pressure plan with it."""
+_NO_CLOSER = "smooth: no plan closer to the previous point keeps the stability margin"
+
+
+def _budget_note(found: bool) -> str:
+    """What a message says where smooth's least change stopped at its budget of Newton steps."""
+    spent = f"smooth: the least-change search stopped at its budget of {least_change._BUDGET} Newton steps"
+    if found:
+        return f"{spent}; this is the closest plan to the previous point of the starts it ran"
+    return f"{spent} without a plan; this is the least-pressure plan"
+
+
+def _margin_fallback(
+    ctx: PlanContext, p: Point, c: np.ndarray, k: float, note: str | None = None
+) -> Solution:
+    """No stable least-change point with the margin (or, ``note``, none found: the message's
+    reason): the least-pressure plan with it."""
     lp_sol = solve_full(ctx, p, c, k)
-    note = "smooth: no plan closer to the previous point keeps the stability margin"
+    note = _NO_CLOSER if note is None else note
     lp_sol.message = (lp_sol.message + "; " if lp_sol.message else "") + note
     return lp_sol
 

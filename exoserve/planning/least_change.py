@@ -124,6 +124,14 @@ _CRAWL_CONVEX = (1e-2, 10)
 # its 12th; the start on phi = b before it converges in 4). On 15,013 random smooth bodies
 # no answer was lost (bench/bench_answers_equal.py, issue 28)
 _EDGE = (0.5, 6)
+# least_change's starts together take at most this many Newton steps (a bound by design: the
+# list of up to 18 starts of up to _MAX_NEWTON steps each could take 1,080, about 55 ms; this
+# is about 8 ms at today's step). Over 140,000 random smooth bodies of bench/bench_plan_cpu.py
+# (direction, band and band_rest, indices 0-99,999; 12,548 multi-starts) the starts took up to
+# 249 steps and found their best by step 140 (p99 62): 150 changes none of their answers, 120
+# changed 3 and 100 changed 6 (issue 28). Where the budget ends the search, the best of the
+# starts run is the answer and the caller says so (DirectionSolution.cut)
+_BUDGET = 150
 
 
 # The Newton method's small arithmetic written out (the objective at 4 joints and the Lagrangian's
@@ -146,6 +154,7 @@ def least_change(
     starts: list[np.ndarray],
     margin: float = 0.0,
     settled: Callable[[DirectionSolution], bool] | None = None,
+    budget: int | None = None,
 ) -> DirectionSolution:
     """Best local minimiser over ``starts`` of sum c_i (D_i - target_d_i)^2 + beta.D with
     phi(D) = b, lo <= D <= hi, D + H > 0 (c >= 0 [kPa^2 per (N m/rad)^2], beta [kPa per N m/rad]).
@@ -159,7 +168,13 @@ def least_change(
     run and that best is returned. For a caller whose verdict on the answer the later starts
     provably cannot change (e.g. it refuses a best that breaks the margin, and
     :func:`no_cheaper_with_margin` proves no answer that keeps it can be cheaper).
+
+    ``budget``: the most Newton steps of all starts together (None: :data:`_BUDGET`). Where it is
+    spent before the last start has ended, the search stops there: the best so far is returned
+    with ``cut`` True (unconverged, also ``cut``, where no start had converged).
     """
+    left = _BUDGET if budget is None else int(budget)
+    cut = False
     best: DirectionSolution | None = None
     seen: list[tuple[list[float], float]] = []  # the starts run, and their largest entries
     found: list[np.ndarray] = []  # the local optima found so far
@@ -168,6 +183,9 @@ def least_change(
         start_l = floats(start)
         if any(max(map(abs, map(sub, start_l, s0))) <= _BASIN * s0_max for s0, s0_max in seen):
             continue  # the same start twice (up to _BASIN: it would take the same path)
+        if left <= 0:  # the budget is spent: the best of the starts run
+            cut = True
+            break
         seen.append((start_l, max(map(abs, start_l))))
         try:
             sol = _kkt_newton(
@@ -183,11 +201,14 @@ def least_change(
                 known=found,
                 margin=margin,
                 faces=faces,
+                steps=left,
             )
         except deadline.TimedOut:  # stopped: the best local optimum of the starts before, if any
             if best is not None:
                 raise deadline.TimedOut(best.d) from None
             raise
+        left -= sol.iterations
+        cut = cut or sol.cut
         if sol.converged:
             found.append(sol.d)
         if sol.converged and (best is None or sol.value < best.value * (1.0 - 1e-12) - 1e-15):
@@ -195,8 +216,8 @@ def least_change(
             if settled is not None and settled(best):
                 return best
     if best is None:
-        return DirectionSolution(np.asarray(starts[0], float), math.inf, False, 0)
-    return best
+        return DirectionSolution(np.asarray(starts[0], float), math.inf, False, 0, cut=cut)
+    return best._replace(cut=True) if cut else best
 
 
 def least_change_convex(
@@ -430,7 +451,7 @@ def _onto_level(trial, phi_t, y_t, *, free, b, hl, wl, lol, hil):
 
 
 def _kkt_newton(
-    c, target_d, beta, w, h, b, lo, hi, start, known=(), margin=0.0, faces=None
+    c, target_d, beta, w, h, b, lo, hi, start, known=(), margin=0.0, faces=None, steps=_MAX_NEWTON
 ) -> DirectionSolution:
     """A local SQP for :func:`least_change`: Newton steps on the KKT system of the free joints
     (the Lagrangian's Hessian shifted until the KKT matrix has the inertia of a minimum), an
@@ -448,7 +469,9 @@ def _kkt_newton(
     < margin) and whose whole Newton step leaves the stable set :data:`_BLOCKED` times in a row
     is given up (it heads for the edge of stability, where every point breaks the margin); one
     whose iterations only move joints on and off their bounds :data:`_NO_STEP` times in a row
-    too (the active set cycles).
+    too (the active set cycles). ``steps``: at most this many iterations (at most
+    :data:`_MAX_NEWTON`): what is left of :func:`least_change`'s budget; where a start ends by
+    this cap before :data:`_MAX_NEWTON`, its result says ``cut``.
 
     Python floats (n is 4: several times quicker than NumPy on 4-element arrays; the 4 x 4
     factorisations, solves and inverses written out, :func:`~exoserve.planning.small_linalg.
@@ -539,7 +562,8 @@ def _kkt_newton(
     blocked = 0  # successive steps from an iterate that breaks the margin out of the stable set
     no_step = 0  # successive iterations without a step
     held: set[tuple[int, ...]] = set()  # the faces held since the last step
-    for it in range(1, _MAX_NEWTON + 1):
+    cap = min(_MAX_NEWTON, steps)
+    for it in range(1, cap + 1):
         face = tuple(status)
         if no_step > _NO_STEP or face in held:
             return DirectionSolution(np.array(d), math.inf, False, it)  # the active set cycles
@@ -717,7 +741,7 @@ def _kkt_newton(
                 return DirectionSolution(np.array(trial), math.inf, False, it)
         assert chol_t is not None  # (the line search stops only at a stable point)
         d, chol = trial, chol_t
-    return DirectionSolution(np.array(d), math.inf, False, _MAX_NEWTON)
+    return DirectionSolution(np.array(d), math.inf, False, cap, cut=cap < _MAX_NEWTON)
 
 
 def _pivot_basis(a: list[float]) -> tuple[int, list[float]]:

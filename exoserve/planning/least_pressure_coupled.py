@@ -43,13 +43,15 @@ class DirectionSolution(NamedTuple):
     """A stiffness plan along one direction: D [N m/rad], the objective value, and whether
     every KKT condition was met (``converged``); ``iterations`` counts active-set or Newton steps;
     ``margin_binds``: (least pressure) the optimum without the stability margin was found and
-    breaks the margin, so the problem with it is the caller's."""
+    breaks the margin, so the problem with it is the caller's; ``cut``: (least change) its
+    starts stopped at their budget of Newton steps, the best of those run."""
 
     d: np.ndarray
     value: float
     converged: bool
     iterations: int
     margin_binds: bool = False
+    cut: bool = False
 
 
 def reach(lo: np.ndarray, hi: np.ndarray, h: np.ndarray, w: np.ndarray) -> tuple[float, float]:
