@@ -263,9 +263,17 @@ def test_a_real_server_answers_a_guided_trajectory_and_refuses_bad_ones_with_422
             },
             "needs t",
         ),
+        # points 1e-9 s apart: q's rounding over t^2 fed forward 10^3 N m (1e-20 s: 10^23, and a
+        # rate limit's internal message), answered 200 before guide_min_interval
+        (_body(np.arange(3) * 1e-9, np.repeat(q[:1], 3, axis=0)), "guide_min_interval"),
+        (_body(np.arange(3) * 1e-20, np.repeat(q[:1], 3, axis=0)), "guide_min_interval"),
     ):
         r = httpx.post(live + "/v1/plan/trajectory", json=bad, timeout=60)
         assert r.status_code == 422 and says in r.json()["detail"], r.text
+    held = _body(np.arange(3) * 1e-3, np.repeat(q[:1], 3, axis=0))  # 1 ms apart: a 1 kHz path
+    r = httpx.post(live + "/v1/plan/trajectory", json=held, timeout=120)
+    assert r.status_code == 200, r.text
+    assert max(abs(x) for p in r.json()["guide"]["torque_feedforward"] for x in p) < 1.0, r.json()["guide"]
     text = json.dumps(_body(t, q)).replace('"t": 0.0', '"t": NaN', 1)  # JSON has no NaN
     assert "NaN" in text
     r = httpx.post(

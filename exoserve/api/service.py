@@ -842,6 +842,15 @@ class Service:
                     f"points[{i}].hand_force: mode guide holds the arm on the path; leave hand_force out"
                 )
         cfg = self.exo.config
+        shortest = cfg.planning.guide_min_interval
+        for i in range(1, len(req.points)):
+            gap = req.points[i].t - req.points[i - 1].t  # type: ignore[operator]
+            if gap < shortest:
+                raise InputError(
+                    f"points[{i}].t: {gap:g} s after points[{i - 1}].t; a guided path's points must be "
+                    f"at least {shortest:g} s apart (the parameter file's [planning] guide_min_interval: "
+                    "its velocities and accelerations are differences of q over t): spread t"
+                )
         valves = ValveModel(
             cfg.valves.time_constant, cfg.valves.max_rate, cfg.pressure.min_kpa, cfg.pressure.max_kpa
         )

@@ -103,6 +103,10 @@ class PlanningConfig(_Strict):
     # rad: a guided path of hand positions whose IK moves a joint by more than this from one
     # point to the next is refused (a jump of the redundant joint, which no guidance follows).
     guide_max_joint_step: Positive = 0.2
+    # s: two points of a guided path closer in t than this are refused: the path's joint
+    # velocities and accelerations are finite differences of q over t, and closer points turn
+    # the angles' rounding (~1e-16 rad) into feedforward torques (10^3 N m at 1e-9 s apart)
+    guide_min_interval: Positive = 0.001
 
 
 class DynamicsConfig(_Strict):

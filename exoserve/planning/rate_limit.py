@@ -49,8 +49,10 @@ class RateLimit:
             valves' modelled state.
         dt: time to the next frame [s] (> 0).
         max_rate: the valves' rate limit [kPa/s] (> 0).
-        decay: the valves' lag over dt, :math:`e^{-dt/\tau_v}` in [0, 1), for a plan whose
-            command leads the lag (module doc); 0 (default): the supply range alone bounds it.
+        decay: the valves' lag over dt, :math:`e^{-dt/\tau_v}` in [0, 1], for a plan whose
+            command leads the lag (module doc); 0 (default): the supply range alone bounds it;
+            1 (dt so short against tau_v that the lag rounds to none): the valves stay where
+            they are.
         slack: how far [kPa] a plan may lie outside the reach and still be answered as it is
             (>= 0; default 0: the valves' rate is a hard limit). The rendering session's reach
             of the lead uses a small one: a plan that misses it by less is kept, not planned again.
@@ -67,8 +69,10 @@ class RateLimit:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
                 raise InputError(f"rate limit: {name} must be a positive number, got {value!r}")
-        if not (isinstance(self.decay, int | float) and 0.0 <= self.decay < 1.0):
-            raise InputError(f"rate limit: decay must be in [0, 1), got {self.decay!r}")
+        # (1.0 where dt / tau_v rounds to 0: points 1e-20 s apart on a guided path answered this
+        # check's message, which names nothing a client sent)
+        if not (isinstance(self.decay, int | float) and 0.0 <= self.decay <= 1.0):
+            raise InputError(f"rate limit: decay must be in [0, 1], got {self.decay!r}")
         if not (isinstance(self.slack, int | float) and 0.0 <= self.slack < math.inf):
             raise InputError(f"rate limit: slack must be a non-negative number [kPa], got {self.slack!r}")
         if self.previous.pressure_b is None:
