@@ -116,6 +116,10 @@ def create_app(
     secured = [Depends(require_api_key)] if settings.api_key is not None else []
     for module in (model, kinematics, stiffness, plan):
         app.include_router(module.router, dependencies=secured)
+    # (their paths: a body they cannot read is answered after the key, exoserve/api/errors.py)
+    app.state.keyed_paths = frozenset(
+        r.path for m in (model, kinematics, stiffness, plan) for r in m.router.routes if secured
+    )
     app.include_router(stream.router)
     # Middleware, the last added outermost: AccessLog > QuietEnds > CORS > Limits > OriginGuard >
     # BodyLimit.
@@ -152,7 +156,10 @@ def create_app(
     # a client gone mid-body, a request cut by the shutdown: 499 / 503 without a traceback
     app.add_middleware(QuietEnds)
     # request ids and latency metrics always, access lines if asked
-    app.add_middleware(AccessLog, log=settings.access_log, metrics=metrics)
+    included = (health, model, kinematics, stiffness, plan)
+    routes = [*app.routes, *(r for m in included for r in m.router.routes)]
+    paths = frozenset(p for r in routes if isinstance(p := getattr(r, "path", None), str) and "{" not in p)
+    app.add_middleware(AccessLog, log=settings.access_log, metrics=metrics, paths=paths)
     _customise_openapi(app, settings)
     return app
 

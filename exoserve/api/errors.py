@@ -29,9 +29,41 @@ def error_body(
     return JSONResponse(status_code=status, content=body, headers=headers)
 
 
-async def _request_validation(_: Request, exc: Exception) -> JSONResponse:
+_UNREADABLE = (
+    "the body is not valid JSON here (malformed, not UTF-8, nested too deep, or a number of more "
+    "than 4,300 digits): send UTF-8 encoded JSON"
+)
+
+
+def _key_refused(request: Request) -> JSONResponse | None:
+    """The 401 of a route that needs the API key, where the request lacks it: a body the route
+    cannot read is answered after the key, as every other body is (its 422 came first)."""
+    from exoserve.api.deps import key_matches  # (deps imports the service)
+
+    if request.url.path not in getattr(request.app.state, "keyed_paths", ()):
+        return None
+    if key_matches(request.app.state.service, request.headers.get("x-api-key")):
+        return None
+    return error_body(401, "missing or wrong X-API-Key header", headers={"WWW-Authenticate": "APIKey"})
+
+
+async def _request_validation(request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, RequestValidationError)
-    detail, items = validation_errors(list(exc.errors()))
+    if (refused := _key_refused(request)) is not None:
+        return refused
+    errors = list(exc.errors())
+    kind = request.headers.get("content-type", "")
+    if any(tuple(e.get("loc", ())) == ("body",) for e in errors) and "json" not in kind.lower():
+        # a form, text/plain or no content type: the body was not read as JSON at all
+        return error_body(
+            422,
+            f"body: send the request as JSON with header content-type: application/json (got {kind!r})"
+            if kind
+            else "body: send the request as JSON with header content-type: "
+            "application/json (it had no content-type)",
+            [{"loc": "body", "msg": "not sent as JSON", "type": "content_type"}],
+        )
+    detail, items = validation_errors(errors)
     return error_body(422, detail, items)
 
 
@@ -46,16 +78,16 @@ async def _input_error(_: Request, exc: Exception) -> JSONResponse:
     return error_body(422, str(exc))
 
 
-async def _http_error(_: Request, exc: Exception) -> JSONResponse:
+async def _http_error(request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, StarletteHTTPException)
     detail = exc.detail if isinstance(exc.detail, str) else json.dumps(exc.detail)
     if exc.status_code == 400 and detail == "There was an error parsing the body":
         # FastAPI's answer to a body it cannot decode (e.g. not UTF-8): one status, 422, for
-        # every malformed body, with a message that says what to fix.
+        # every malformed body, with a message that says what to fix (after the key's 401).
+        if (refused := _key_refused(request)) is not None:
+            return refused
         return error_body(
-            422,
-            "the body is not valid JSON (send UTF-8 encoded JSON)",
-            [{"loc": "body", "msg": "not valid JSON", "type": "json_invalid"}],
+            422, _UNREADABLE, [{"loc": "body", "msg": "not valid JSON", "type": "json_invalid"}]
         )
     return JSONResponse(
         status_code=exc.status_code,

@@ -344,10 +344,20 @@ class AccessLog:
     :mod:`exoserve.api.metrics`), and, with ``log``, one structured line on the
     ``exoserve.access`` logger: one timing and one wrapped ``send`` serve all three."""
 
-    def __init__(self, app: ASGIApp, log: bool = True, metrics: Metrics | None = None) -> None:
+    def __init__(
+        self,
+        app: ASGIApp,
+        log: bool = True,
+        metrics: Metrics | None = None,
+        paths: frozenset[str] = frozenset(),
+    ) -> None:
         self.app = app
         self.log = log  # False: no lines (EXOSERVE_ACCESS_LOG=false); ids and metrics still
         self.metrics = metrics
+        # the app's route paths (none has a parameter): the label of a request answered before
+        # routing (a 413 by Content-Length, a 403 Origin refusal) or by a route that does not
+        # record itself in the scope (/openapi.json, /docs) is its path, not "unmatched"
+        self.paths = paths
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] not in ("http", "websocket"):
@@ -373,7 +383,9 @@ class AccessLog:
             await self.app(scope, receive, send_status)
         finally:
             if self.metrics is not None and scope["type"] == "http":
-                route = getattr(scope.get("route"), "path", None) or "unmatched"
+                route = getattr(scope.get("route"), "path", None) or (
+                    scope.get("path") if scope.get("path") in self.paths else "unmatched"
+                )
                 # no answer started: an exception escaped, which the client sees as a 500
                 self.metrics.http.labels(route, scope.get("method", ""), str(status or 500)).observe(
                     time.perf_counter() - t0

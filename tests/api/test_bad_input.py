@@ -219,3 +219,36 @@ def test_unknown_paths_and_methods_are_json_4xx(http):
     assert r.status_code == 404 and r.json()["detail"]
     r = http.get("/v1/plan")
     assert r.status_code == 405 and r.json()["detail"]
+
+
+def test_a_body_not_sent_as_json_or_unreadable_says_what_to_send(server):
+    """A hostile client's finding, on a real server: a valid plan body sent as a form, as
+    text/plain or with no content type got "Input should be a valid dictionary or object to
+    extract fields from"; valid JSON nested 1,000 deep, or with a 5,000-digit integer, got
+    "send UTF-8 encoded JSON". The messages now name the content type, and what can make JSON
+    unreadable here."""
+    import httpx
+
+    body = json.dumps(
+        {
+            "q": [0.7, 0.26, 0.78, 0.17],
+            "target": {"kind": "direction", "direction": [1, 0, 0], "stiffness": 80},
+        }
+    )
+    with httpx.Client(base_url=server, timeout=60) as c:
+        for headers, said in (
+            ({"content-type": "application/x-www-form-urlencoded"}, "application/x-www-form-urlencoded"),
+            ({"content-type": "text/plain"}, "text/plain"),
+            ({}, "content-type: application/json"),
+        ):
+            r = c.post("/v1/plan", content=body.encode(), headers=headers)
+            detail = r.json()["detail"]
+            assert r.status_code == 422 and "content-type: application/json" in detail and said in detail, (
+                r.text
+            )
+        deep = '{"q": ' + "[" * 1000 + "]" * 1000 + ', "target": 1}'
+        long_int = '{"q": [' + "1" * 5000 + '], "target": 1}'
+        for text in (deep, long_int):
+            r = c.post("/v1/plan", content=text.encode(), headers={"content-type": "application/json"})
+            detail = r.json()["detail"]
+            assert r.status_code == 422 and ("nested too deep" in detail or "digits" in detail), r.text

@@ -58,7 +58,8 @@ def test_a_guided_path_too_dense_in_t_names_the_point_and_asks_only_what_the_api
     r = httpx.post(server + "/v1/plan/trajectory", json={"mode": "guide", "points": points}, timeout=120)
     assert r.status_code == 422, r.text
     detail = r.json()["detail"]
-    assert detail.startswith("points[0]:") and "spread t" in detail and "qdd" not in detail, detail
+    # (the first point too close after the one before; points closer than guide_min_interval)
+    assert detail.startswith("points[1].t:") and "spread t" in detail and "qdd" not in detail, detail
 
 
 @pytest.mark.parametrize(

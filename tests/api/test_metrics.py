@@ -79,3 +79,32 @@ def test_metrics_follow_the_prometheus_conventions(server):
     ).stdout.strip()
     info = _samples(text)[("exoserve_build_info", (("commit", head or "unknown"), ("version", __version__)))]
     assert info == 1.0
+
+
+def test_answers_before_routing_are_labelled_by_their_route(server):
+    """A hostile client's finding: a 413 found from Content-Length, a 403 Origin refusal and
+    GET /openapi.json were counted as route "unmatched". They carry their path's label; an
+    unknown path still does not."""
+    from exoserve.api.settings import ServiceSettings
+
+    before = _samples(httpx.get(server + "/metrics").text)
+    big = b"x" * (ServiceSettings().max_body_bytes + 1)
+    with httpx.Client(base_url=server, timeout=60) as c:
+        too_big = c.post("/v1/plan", content=big, headers={"content-type": "application/json"})
+        assert too_big.status_code == 413, too_big.text
+        refused = c.post("/v1/plan", json=PLAN, headers={"Origin": "http://elsewhere.example"})
+        assert refused.status_code == 403, refused.text
+        assert c.get("/openapi.json").status_code == 200
+    after = _samples(httpx.get(server + "/metrics").text)
+
+    def grew(route, method, status):
+        key = (
+            "exoserve_http_request_seconds_count",
+            tuple(sorted({"route": route, "method": method, "status": status}.items())),
+        )
+        return after.get(key, 0.0) - before.get(key, 0.0)
+
+    assert grew("/v1/plan", "POST", "413") == 1
+    assert grew("/v1/plan", "POST", "403") == 1
+    assert grew("/openapi.json", "GET", "200") == 1
+    assert grew("unmatched", "POST", "413") == 0 and grew("unmatched", "POST", "403") == 0

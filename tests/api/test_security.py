@@ -398,3 +398,14 @@ def test_open_endpoints_from_the_environment(monkeypatch):
     monkeypatch.setenv("EXOSERVE_OPEN_ENDPOINTS", "metrics,plans")
     with pytest.raises(ValidationError, match="metrics"):
         ServiceSettings()
+
+
+def test_an_unreadable_body_without_the_key_is_a_401_not_a_422(keyed):
+    """A hostile client's finding: with a key set, malformed JSON got its 422 (the body's
+    parse) before the key's 401, while every readable body got the 401. The key comes first."""
+    for body, kind in ((b"xx", "application/json"), (b"\xff\xfe", "application/json"), (b"{}", "text/plain")):
+        r = keyed.post("/v1/plan", content=body, headers={"content-type": kind})
+        assert r.status_code == 401 and "X-API-Key" in r.json()["detail"], (body, r.text)
+        keyed_r = keyed.post("/v1/plan", content=body, headers={"content-type": kind, "X-API-Key": "s3cret"})
+        assert keyed_r.status_code == 422, keyed_r.text
+    assert keyed.get("/v1/health").status_code == 200  # (open, key or not)
