@@ -62,6 +62,11 @@ data:
     # ASSUMED: rad, the largest joint step between two points of a guided path of hand positions
     # (mode guide with hand): a larger step of the IK is a jump of the redundant joint, refused.
     guide_max_joint_step = 0.2
+    # ASSUMED: s, the shortest time between two points of a guided path (mode guide): its joint
+    # velocities and accelerations are finite differences of q over t, and points 1e-9 s apart
+    # turned the angles' rounding (~1e-16 rad) into 10^3 N m of feedforward torque (10^23 at
+    # 1e-20 s). 1 ms is a 1 kHz path; the VR frame is 11 ms.
+    guide_min_interval = 0.001
 
     # The arm in motion, for `exoserve simulate` (docs/simulation.md). Every value here is ASSUMED:
     # no measurement of the device's friction, valves or users stands behind them.
