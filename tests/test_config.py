@@ -55,6 +55,11 @@ def test_loads_another_file(tmp_path, data):
         (lambda d: d["robot"].update(colour="red"), "robot.colour"),
         (lambda d: d.pop("muscle"), "muscle"),
         (lambda d: d["joints"].pop(), "joints"),
+        # TOML's booleans for numbers: gravity = true loaded as 1 m/s^2 (a CLI user's finding)
+        (lambda d: d["robot"].update(gravity=True), "robot"),
+        (lambda d: d["muscle"].update(kappa0=True), "muscle"),
+        (lambda d: d["pressure"].update(max_kpa=True), "pressure"),
+        (lambda d: d["joints"][0].update(actuation_range_deg=(True, 10.0)), "joints.0"),
     ],
 )
 def test_bad_values_name_the_field(data, mutate, field):

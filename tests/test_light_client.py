@@ -180,6 +180,40 @@ def test_a_wrong_argument_is_the_client_s_own_typed_error_before_anything_is_sen
         assert not isinstance(sent.value, ArgumentError) and sent.value.status_code == 0  # nothing listens
     with pytest.raises(ArgumentError, match="anchor must have 3 numbers"):
         band([0.35, -0.25], 100.0)
+    # a CLI user's findings: strings and booleans became vectors ("1111" planned at q = [1, 1, 1,
+    # 1], band(A, True) at 1 N/m), and other wrong types raised the built-in errors
+    with Client("http://127.0.0.1:9", timeout=2.0) as c:
+        for args, kwargs, words in (
+            (("1111", target), {}, "q must be numbers"),
+            (([True, False, True, False], target), {}, "q must be numbers"),
+            ((q, "band"), {}, "target must be a target dict"),
+            ((q, target), {"pressure_weight": "x"}, "pressure_weight must be a number"),
+            ((q, target), {"deadline_ms": "max"}, "deadline_ms must be a number"),
+        ):
+            with pytest.raises(ArgumentError) as info:
+                c.plan(*args, **kwargs)
+            assert words in str(info.value), str(info.value)
+    for stiffness in (True, "abc", None):
+        with pytest.raises(ArgumentError, match="stiffness must be a number"):
+            band([0.35, -0.25, -0.75], stiffness)
+
+
+def test_the_slew_refuses_a_time_that_is_not_finite():
+    """A CLI user's finding: an infinite t jumped the command straight to the plan, and after it
+    the slew never moved again (its t stayed infinite); a NaN t was taken silently."""
+    sys.path.insert(0, str(CLIENT / "src"))
+    try:
+        from exoserve_client import ArgumentError
+        from exoserve_client.slew import Slew
+    finally:
+        sys.path.remove(str(CLIENT / "src"))
+    slew = Slew(100.0)
+    slew.follow([0.0] * 4, [0.0] * 4, 1.0)
+    for t in (float("inf"), float("nan"), "2.0", True):
+        with pytest.raises(ArgumentError):
+            slew.follow([500.0] * 4, [0.0] * 4, t)
+    assert slew.pressure_a == [0.0] * 4 and slew.t == 1.0  # nothing moved
+    assert not slew.follow([500.0] * 4, [0.0] * 4, 2.0) and slew.pressure_a == [100.0] * 4
 
 
 def test_the_plot_extra_brings_matplotlib():

@@ -10,9 +10,10 @@ from __future__ import annotations
 
 import math
 import tomllib
+import typing
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -26,8 +27,33 @@ DEFAULT_CONFIG = "default.toml"
 NO_WEARER = "none"  # the wearer profile name of the empty exo
 
 
+def _takes_floats(annotation: Any) -> bool:
+    """Whether a field's type is a float, or a list, tuple or optional of floats."""
+    if annotation is float:
+        return True
+    return any(_takes_floats(a) for a in typing.get_args(annotation) if a is not type(None))
+
+
+def no_booleans_for_numbers(model: type[BaseModel], data: Any) -> Any:
+    """``data`` (a model's input) unchanged, or ValueError where a field of floats is given
+    ``true`` or ``false`` (TOML's booleans would load as 1.0 and 0.0: ``gravity = true`` ran
+    with 1 m/s^2). Integer fields refuse booleans already."""
+    if isinstance(data, dict):
+        for name, field in model.model_fields.items():
+            value = data.get(name)
+            values = value if isinstance(value, list | tuple) else [value]
+            if _takes_floats(field.annotation) and any(isinstance(v, bool) for v in values):
+                raise ValueError(f"{name}: a number is needed, got {value!r}")
+    return data
+
+
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _numbers_not_booleans(cls, data: Any) -> Any:
+        return no_booleans_for_numbers(cls, data)
 
 
 class RobotConfig(_Strict):

@@ -17,12 +17,13 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from exoserve.errors import ConfigError
-from exoserve.model.config import ExoConfig, read_toml
+from exoserve.model.config import ExoConfig, no_booleans_for_numbers, read_toml
 from exoserve.planning.posture import ReferencePosture
 from exoserve.simulation.band import Band
 from exoserve.simulation.user import StretchPath
@@ -45,6 +46,11 @@ class SceneFile(BaseModel):
     """The scene file's fields (units in :mod:`exoserve.simulation.scenario`)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _numbers_not_booleans(cls, data: Any) -> Any:
+        return no_booleans_for_numbers(cls, data)
 
     name: str = Field(min_length=1)
     arm: str = Field(pattern="^(right|left)$")

@@ -11,7 +11,7 @@ from __future__ import annotations
 import asyncio
 import json
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, Self, TypeVar
 
 import httpx
@@ -19,7 +19,7 @@ from pydantic import BaseModel
 
 from exoserve_client import errors, models
 from exoserve_client.slew import Slew
-from exoserve_client.targets import Target, vector
+from exoserve_client.targets import Target, number, vector
 
 _M = TypeVar("_M", bound=BaseModel)
 # progress(done, total): points planned so far and points asked for, after each answer
@@ -65,6 +65,11 @@ def plan_body(
     ``timed_out``). ``wearer``: the wearer's arm in the model, a profile name of the service's
     parameter file (``/v1/model`` wearer; ``"none"``: the empty exo) or a dict of wearer fields
     (body_mass [kg], height [m], support [0, 1], ...; over a ``profile``'s)."""
+    if not isinstance(target, Mapping):
+        raise errors.ArgumentError(
+            "target must be a target dict (exoserve_client.band, direction, matrix or "
+            f"min_stiffness), got {target!r}"
+        )
     body: dict[str, Any] = {
         "arm": arm,
         "frame": frame,
@@ -78,9 +83,9 @@ def plan_body(
     if previous is not None:
         body["previous"] = previous
     if pressure_weight is not None:
-        body["pressure_weight"] = float(pressure_weight)
+        body["pressure_weight"] = number(pressure_weight, "pressure_weight")
     if deadline_ms is not None:
-        body["deadline_ms"] = float(deadline_ms)
+        body["deadline_ms"] = number(deadline_ms, "deadline_ms")
     return _with_wearer(body, wearer)
 
 
@@ -691,7 +696,7 @@ class _StreamBase:
             if t is None:
                 t = self._clock()
         if t is not None:
-            msg["t"] = float(t)
+            msg["t"] = number(t, "t")
         return msg, self._next_id
 
     def _clock(self) -> float:

@@ -13,6 +13,7 @@ import math
 from collections.abc import Iterable
 
 from exoserve_client.errors import ArgumentError
+from exoserve_client.targets import number, vector
 
 
 class Slew:
@@ -45,6 +46,9 @@ class Slew:
         ``t``): at most ``max_rate`` x (t - the last t) per bundle. True when the command is
         the plan. A ``t`` not after the last one moves nothing."""
         goal_a, goal_b = _four(pressure_a, "pressure_a"), _four(pressure_b, "pressure_b")
+        t = number(t, "t")
+        if not math.isfinite(t):  # an infinite t jumped to the plan and then froze the command
+            raise ArgumentError(f"t must be a finite time [s], got {t!r}")
         if self.pressure_a is None or self.pressure_b is None:
             self.pressure_a, self.pressure_b, self.t, self.slewing = goal_a, goal_b, t, False
             return True
@@ -69,7 +73,7 @@ class Slew:
 
 
 def _four(values: Iterable[float], name: str) -> list[float]:
-    out = [float(v) for v in values]
+    out = vector(values, None, name)
     if len(out) != 4 or not all(math.isfinite(v) for v in out):
         raise ArgumentError(f"{name} must be 4 finite pressures [kPa], got {out}")
     return out

@@ -39,13 +39,30 @@ class MinStiffnessTarget(TypedDict):
 Target = DirectionTarget | BandTarget | MatrixTarget | MinStiffnessTarget
 
 
+def number(value: float, name: str = "value") -> float:
+    """A number as a Python float. A string or a boolean is no number here (``float("1")`` and
+    ``float(True)`` would send 1.0, where the service refuses both): ArgumentError, as for
+    anything else float() cannot take. NaN and Infinity are kept (the service names them)."""
+    if isinstance(value, str | bytes | bool) or type(value).__name__ in ("bool_", "str_", "bytes_"):
+        raise ArgumentError(f"{name} must be a number, got {value!r}")
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise ArgumentError(f"{name} must be a number, got {value!r}") from None
+
+
 def vector(values: Iterable[float], n: int | None = None, name: str = "vector") -> list[float]:
-    """Any array-like (list, tuple, a NumPy array of any dtype) as a list of Python floats;
-    ``n``: the length it must have. NaN and Infinity are kept: the service refuses them
-    with a detail saying which field."""
+    """Any array-like of numbers (list, tuple, a NumPy array of a numeric dtype) as a list of
+    Python floats; ``n``: the length it must have. Strings and booleans are refused (a string
+    is iterable: "1111" would have been q = [1, 1, 1, 1]). NaN and Infinity are kept: the
+    service refuses them with a detail saying which field."""
+    if isinstance(values, str | bytes):
+        raise ArgumentError(f"{name} must be numbers (a list, a tuple or an array), got {values!r}")
     try:
         items = values.tolist() if hasattr(values, "tolist") else list(values)
-        out = [float(v) for v in items]
+        out = [number(v, name) for v in items]
+    except ArgumentError:
+        raise ArgumentError(f"{name} must be numbers (a list, a tuple or an array), got {values!r}") from None
     except (TypeError, ValueError):
         raise ArgumentError(f"{name} must be numbers (a list, a tuple or an array), got {values!r}") from None
     if n is not None and len(out) != n:
@@ -58,7 +75,7 @@ def direction(vector_: Iterable[float], stiffness: float, along: Along = "force"
     return {
         "kind": "direction",
         "direction": vector(vector_, 3, "direction"),
-        "stiffness": float(stiffness),
+        "stiffness": number(stiffness, "stiffness"),
         "along": along,
     }
 
@@ -71,11 +88,11 @@ def band(
     out: BandTarget = {
         "kind": "band",
         "anchor": vector(anchor, 3, "anchor"),
-        "stiffness": float(stiffness),
+        "stiffness": number(stiffness, "stiffness"),
         "along": along,
     }
     if rest_length is not None:
-        out["rest_length"] = float(rest_length)
+        out["rest_length"] = number(rest_length, "rest_length")
     return out
 
 
@@ -95,7 +112,7 @@ def min_stiffness(directions: Sequence[Iterable[float]], stiffness: Iterable[flo
     }
 
 
-__all__ = ["Target", "band", "direction", "matrix", "min_stiffness", "vector"]
+__all__ = ["Target", "band", "direction", "matrix", "min_stiffness", "number", "vector"]
 
 
 def render(
@@ -122,9 +139,9 @@ def render(
     if hand_acceleration is not None:
         part["hand_acceleration"] = vector(hand_acceleration, 3, "hand_acceleration")
     if intent_t is not None:
-        part["intent_t"] = float(intent_t)
+        part["intent_t"] = number(intent_t, "intent_t")
     if injected_energy is not None:
-        part["injected_energy"] = float(injected_energy)
+        part["injected_energy"] = number(injected_energy, "injected_energy")
     if posture is not None:
         part["posture"] = vector(posture, 4, "posture")
     if restart:
