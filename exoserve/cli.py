@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import os
 import sys
 import typing
@@ -188,6 +189,64 @@ def _pose(args: argparse.Namespace) -> int:
         )
     )
     return 0
+
+
+def _number_list(lo: float, hi: float, unit: str):
+    """An argparse type: comma-separated finite numbers in [lo, hi] [unit] (a usage error
+    otherwise, exit 2: an empty, a zero or a NaN speed or valve time raised a traceback, or ran
+    out of memory at 1e-9 m/s)."""
+
+    def parse(text: str) -> str:
+        try:
+            values = [float(v) for v in text.split(",")]
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"comma-separated numbers [{unit}] expected, got {text!r}"
+            ) from None
+        bad = [v for v in values if not (math.isfinite(v) and lo <= v <= hi)]
+        if bad:
+            raise argparse.ArgumentTypeError(f"each must lie in [{lo:g}, {hi:g}] {unit}, got {bad[0]:g}")
+        return text
+
+    return parse
+
+
+def _number_in(lo: float, hi: float, unit: str):
+    """An argparse type: one finite number in [lo, hi] [unit]."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"a number [{unit}] expected, got {text!r}") from None
+        if not (math.isfinite(value) and lo <= value <= hi):
+            raise argparse.ArgumentTypeError(f"must lie in [{lo:g}, {hi:g}] {unit}, got {value:g}")
+        return value
+
+    return parse
+
+
+def _port(text: str) -> int:
+    """An argparse type: a TCP port, 0-65535 (the viewer's thread failed on -1 and the command
+    never exited)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a port number 0-65535 expected, got {text!r}") from None
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"a port number 0-65535 expected, got {value}")
+    return value
+
+
+def _seed(text: str) -> int:
+    """An argparse type: a seed for NumPy's generator, a whole number >= 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a whole number >= 0 expected, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"a whole number >= 0 expected, got {value}")
+    return value
 
 
 def _numbers(values) -> list[float]:
@@ -826,7 +885,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sm.add_argument("--config", help="model parameter TOML (default: the packaged one)")
     sm.add_argument("--controller", default="held,replan,predict,render", help="comma-separated controllers")
-    sm.add_argument("--speed", help="comma-separated speeds [m/s] (default: the scene's)")
+    sm.add_argument(
+        "--speed",
+        type=_number_list(0.01, 10.0, "m/s"),
+        help="comma-separated speeds [m/s], each in [0.01, 10] (default: the scene's)",
+    )
     sm.add_argument("--stretch", type=float, help="stretch [m] (default: the scene's; capped at the reach)")
     sm.add_argument(
         "--acceleration", type=float, help="the user's acceleration [m/s^2] (default: the scene's)"
@@ -851,8 +914,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="predict's look-ahead as a fraction of (valve time constant + sensor delay + half a "
         "frame) (default: the parameter file's [controller] predict_lookahead)",
     )
-    sm.add_argument("--valve-ms", type=float, help="valve time constant [ms] (default: the parameter file's)")
-    sm.add_argument("--sweep", help="comma-separated valve time constants [ms]: the table at each (no files)")
+    sm.add_argument(
+        "--valve-ms",
+        type=_number_in(0.01, 10_000.0, "ms"),
+        help="valve time constant [ms], in [0.01, 10000] (default: the parameter file's)",
+    )
+    sm.add_argument(
+        "--sweep",
+        type=_number_list(0.01, 10_000.0, "ms"),
+        help="comma-separated valve time constants [ms], each in [0.01, 10000]: the table at each (no files)",
+    )
     sm.add_argument(
         "--push",
         help="CSV t,fx,fy,fz [s, N, robot frame]: the user pushes with this force instead of moving "
@@ -878,7 +949,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="N random reachable scenes (postures, bands, preloads, users, valves; docs/simulation.md): "
         "each controller's median, p90 and worst, and the runs that inject energy (default speed 0.3 m/s)",
     )
-    sm.add_argument("--seed", type=int, default=0, help="the random scenes' seed (default 0)")
+    sm.add_argument(
+        "--seed", type=_seed, default=0, help="the random scenes' seed, a whole number >= 0 (default 0)"
+    )
     sm.add_argument(
         "--service",
         metavar="URL",
@@ -929,7 +1002,7 @@ def build_parser() -> argparse.ArgumentParser:
         "is 'exoserve serve --viewer'.",
     )
     v.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1)")
-    v.add_argument("--port", type=int, default=8080, help="TCP port (default 8080)")
+    v.add_argument("--port", type=_port, default=8080, help="TCP port, 0-65535 (default 8080)")
     v.add_argument(
         "--arm",
         default="right",
@@ -1044,6 +1117,16 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except (ConfigError, InputError) as exc:
         print(f"exoserve: error: {exc}", file=sys.stderr)
+        return 2
+    except UnicodeDecodeError as exc:  # a file read as text that is not UTF-8
+        print(
+            f"exoserve: error: a file given is not UTF-8 text (byte {exc.start}): save it as UTF-8",
+            file=sys.stderr,
+        )
+        return 2
+    except OSError as exc:  # an --out that cannot be written, a file that cannot be read
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"exoserve: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
 
 

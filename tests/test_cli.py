@@ -136,3 +136,46 @@ def test_numbers_change_only_a_negative_zero():
     out = cli._numbers(np.array(values))
     assert [math.copysign(1, v) for v in out[:2]] == [1, 1]
     assert out[2:] == values[2:] and all(type(v) is float for v in out)
+
+
+def _run(*args: str, cwd=None) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "exoserve.cli", *args], capture_output=True, text=True, timeout=300, cwd=cwd
+    )
+
+
+@pytest.mark.parametrize(
+    ("args", "said"),
+    [
+        (("simulate", "--speed", ","), "argument --speed"),
+        (("simulate", "--speed", "0.1,abc"), "argument --speed"),
+        (("simulate", "--speed", "1e-9"), "[0.01, 10] m/s"),  # it tried to allocate 2.9 TiB
+        (("simulate", "--random", "1", "--speed", "100"), "[0.01, 10] m/s"),  # --random took it
+        (("simulate", "--valve-ms", "0"), "argument --valve-ms"),  # ZeroDivisionError
+        (("simulate", "--valve-ms", "nan"), "argument --valve-ms"),  # LAPACK's errors, then SVD
+        (("simulate", "--sweep", "30,1e400"), "argument --sweep"),  # a row at inf ms
+        (("simulate", "--random", "1", "--seed", "-1"), "argument --seed"),
+        (("view", "--port", "-1"), "argument --port"),  # a thread failed, the command never exited
+    ],
+)
+def test_a_flag_out_of_range_is_a_usage_error_not_a_traceback(args, said):
+    """A hostile CLI user's findings: each was a traceback (or a hang, or a silent run)."""
+    out = _run(*args)
+    assert out.returncode == 2 and said in out.stderr and "Traceback" not in out.stderr, out.stderr
+
+
+def test_a_file_that_is_not_utf8_or_an_out_that_cannot_be_written_is_one_line(tmp_path):
+    """A parameter or scene file that is not UTF-8, and an --out that cannot be written (a
+    missing folder, a directory for a file): exit 2 with one line naming it, no traceback."""
+    bad = tmp_path / "bad.toml"
+    bad.write_bytes(b"\xff\xfe[robot]\n")
+    (tmp_path / "adir").mkdir()
+    for args, said in (
+        (("config", "show", "--config", str(bad)), "not UTF-8"),
+        (("simulate", "--scene", str(bad), "--quiet"), "not UTF-8"),
+        (("openapi", "--out", str(tmp_path / "no" / "such" / "x.json")), "No such file or directory"),
+        (("openapi", "--out", str(tmp_path / "adir")), "Is a directory"),
+    ):
+        out = _run(*args, cwd=tmp_path)
+        assert out.returncode == 2 and said in out.stderr, (args, out.stderr)
+        assert "Traceback" not in out.stderr and out.stderr.strip().count("\n") == 0, out.stderr

@@ -357,6 +357,10 @@ def read_toml(path: str | Path | None, packaged: str) -> tuple[dict, str]:
             text = Path(path).read_text("utf-8")
         except OSError as exc:
             raise ConfigError("<file>", f"cannot read {path}: {exc.strerror}") from None
+        except UnicodeDecodeError as exc:
+            raise ConfigError(
+                "<file>", f"{path} is not UTF-8 text (byte {exc.start}): save it as UTF-8"
+            ) from None
         source = str(path)
     try:
         return tomllib.loads(text), source
