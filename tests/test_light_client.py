@@ -221,3 +221,43 @@ def test_the_plot_extra_brings_matplotlib():
     assert [Requirement(r).name for r in meta["optional-dependencies"]["plot"]] == ["matplotlib"]
     example = (CLIENT / "examples" / "gymnastics.py").read_text()
     assert "pip install 'exoserve-client[plot]'" in example
+
+
+def test_a_server_that_is_not_exoserve_is_unavailable_and_retries_are_checked():
+    """A CLI user's findings: a 200 whose body is not JSON, or JSON that is not the answer,
+    raised json's or pydantic's own errors; stream(max_retries=-1) left a call without an
+    answer to read (UnboundLocalError). Now Unavailable, and ArgumentError."""
+    import http.server
+    import threading
+
+    sys.path.insert(0, str(CLIENT / "src"))
+    try:
+        from exoserve_client import ArgumentError, Client, Unavailable
+    finally:
+        sys.path.remove(str(CLIENT / "src"))
+    bodies = iter([b"not json!", b"{}", b"[1, 2]"])
+
+    class Other(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):  # noqa: N802 - the stdlib's name
+            body = next(bodies)
+            self.send_response(200)
+            self.send_header("content-type", "application/json")
+            self.send_header("content-length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *args):
+            pass
+
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Other)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        with Client(f"http://127.0.0.1:{server.server_address[1]}", timeout=10.0) as c:
+            for _ in range(3):
+                with pytest.raises(Unavailable, match="no exoserve answer"):
+                    c.health()
+            for retries in (-1, 1.5, True):
+                with pytest.raises(ArgumentError, match="max_retries"):
+                    c.stream(max_retries=retries)
+    finally:
+        server.shutdown()

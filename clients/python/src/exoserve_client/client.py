@@ -41,8 +41,15 @@ def _answer(r: httpx.Response, model: type[_M]) -> _M:
             data = r.json()
         except ValueError:
             data = {"detail": r.text}
+        if not isinstance(data, dict):
+            data = {"detail": r.text[:200]}
         raise errors.from_status(r.status_code, str(data.get("detail")), data.get("errors"))
-    return model.model_validate(r.json())
+    try:
+        return model.model_validate(r.json())
+    except ValueError as exc:  # not JSON, or not this answer (pydantic's ValidationError is one)
+        raise errors.Unavailable(
+            0, f"{r.request.url} answered {r.status_code} with no exoserve answer (is it exoserve?): {exc}"
+        ) from exc
 
 
 def plan_body(
@@ -298,9 +305,15 @@ class Client(_Base):
         every message then carries ``t`` (the stream's clock [s], increasing) and the first
         message of each connection (a reconnect, a failover) carries the command as
         ``previous`` with objective smooth. A :class:`Slew` of your own (with ``start``) may be
-        passed instead of True."""
+        passed instead of True.
+
+        A call waits up to the client's ``timeout`` to connect and as long again for its
+        answer, per try, and tries ``max_retries`` (>= 0) more times after a lost connection
+        (with back-offs of 0.1-2 s): against a service that has stopped answering, a call can
+        block for about (max_retries + 1) x 2 x timeout before it raises Unavailable. A
+        frame loop that must not wait that long gives a short timeout and few retries."""
         command = _slew(slew, max_rate, lambda: self.model().actuator.valve_max_rate)
-        return Stream(self.stream_url, self.headers, _seconds(self.timeout), max_retries, command)
+        return Stream(self.stream_url, self.headers, _seconds(self.timeout), _retries(max_retries), command)
 
 
 class AsyncClient(_Base):
@@ -456,12 +469,19 @@ class AsyncClient(_Base):
         """A WebSocket stream of plans that reconnects (``async with client.stream() as s``);
         ``slew`` and ``max_rate`` as :meth:`Client.stream` (the valve rate is asked when the
         stream opens)."""
-        stream = AsyncStream(self.stream_url, self.headers, _seconds(self.timeout), max_retries)
+        stream = AsyncStream(self.stream_url, self.headers, _seconds(self.timeout), _retries(max_retries))
         if isinstance(slew, Slew) or max_rate is not None and slew:
             stream.command = _slew(slew, max_rate, lambda: 0.0)
         elif slew:
             stream._rate_from = self.model  # asked in __aenter__
         return stream
+
+
+def _retries(value: int) -> int:
+    """``max_retries`` checked: a whole number >= 0 (-1 left a call without an answer to read)."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise errors.ArgumentError(f"max_retries must be a whole number >= 0, got {value!r}")
+    return value
 
 
 def _seconds(timeout: float | httpx.Timeout) -> float:
