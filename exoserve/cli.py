@@ -238,6 +238,13 @@ def _port(text: str) -> int:
     return value
 
 
+def _folder(text: str) -> str:
+    """An argparse type: a folder to write into (an empty one wrote into the working directory)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("give a folder (an empty name writes nowhere you chose)")
+    return text
+
+
 def _seed(text: str) -> int:
     """An argparse type: a seed for NumPy's generator, a whole number >= 0."""
     try:
@@ -390,6 +397,16 @@ def _simulate(args: argparse.Namespace) -> int:
     if args.random is not None:
         from exoserve.simulation.random_scenes import format_random, random_study
 
+        drawn = [
+            f for f, v in (("--scene", args.scene), ("--valve-ms", args.valve_ms), ("--out", args.out)) if v
+        ]
+        if drawn:  # (they were ignored)
+            print(
+                f"exoserve: error: --random draws its own scenes and valves and writes no files: drop "
+                f"{', '.join(drawn)}",
+                file=sys.stderr,
+            )
+            return 2
         if args.random < 1:
             print("exoserve: error: --random: give at least 1 scene", file=sys.stderr)
             return 2
@@ -965,7 +982,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="with --service: send the frames at the frame rate of the wall clock (default: each "
         "as soon as the last is answered)",
     )
-    sm.add_argument("--out", help="folder for the CSVs, the figures and summary.json")
+    sm.add_argument("--out", type=_folder, help="folder for the CSVs, the figures and summary.json")
     sm.add_argument("--no-figures", action="store_true", help="no PNGs in --out")
     sm.add_argument("--json", action="store_true", help="print the summaries as JSON")
     sm.add_argument(

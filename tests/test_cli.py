@@ -9,6 +9,7 @@ import math
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -179,3 +180,30 @@ def test_a_file_that_is_not_utf8_or_an_out_that_cannot_be_written_is_one_line(tm
         out = _run(*args, cwd=tmp_path)
         assert out.returncode == 2 and said in out.stderr, (args, out.stderr)
         assert "Traceback" not in out.stderr and out.stderr.strip().count("\n") == 0, out.stderr
+
+
+def test_a_repeated_name_in_a_parameter_file_or_a_calibration_csv_is_refused(tmp_path):
+    """A hostile CLI user's findings: two [[joints]] entries of one name were both read (the
+    last won, silently), and a calibration CSV with a column twice raised NumPy's broadcast
+    error. Each is now one line naming the repeated name, exit 2."""
+    twice = tmp_path / "twice.toml"
+    entry = '[[joints]]\nname = "elbow_flexion"\n'
+    twice.write_text(entry + "\n" + entry + "pulley_radius = 0.05\n")
+    out = _run("config", "show", "--config", str(twice))
+    assert out.returncode == 2 and "elbow_flexion" in out.stderr, out.stderr
+    assert "more than once" in out.stderr, out.stderr
+    root = Path(__file__).resolve().parents[1]
+    source = (root / "docs" / "calibration" / "muscle_example.csv").read_text().splitlines()
+    doubled = tmp_path / "doubled.csv"
+    rows = [source[0] + ",pressure_kpa"] + [r + "," + r.split(",")[0] for r in source[1:]]
+    doubled.write_text("\n".join(rows) + "\n")
+    out = _run("calibrate", "muscle", str(doubled), "--out", str(tmp_path / "cal"))
+    assert out.returncode == 2 and "pressure_kpa" in out.stderr, out.stderr
+    assert "more than once" in out.stderr and "Traceback" not in out.stderr, out.stderr
+
+
+def test_random_scenes_refuse_the_flags_they_would_ignore():
+    """--random draws its own scenes and valves (a --scene or --valve-ms was ignored)."""
+    for flag in (("--scene", "band_stretch"), ("--valve-ms", "5")):
+        out = _run("simulate", "--random", "1", *flag)
+        assert out.returncode == 2 and flag[0] in out.stderr and "--random" in out.stderr, out.stderr

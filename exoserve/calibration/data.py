@@ -84,6 +84,9 @@ def read_csv(path: str | Path, required: tuple[str, ...], optional: tuple[str, .
     if not rows:
         raise CalibrationDataError(f"{p}: empty file; the first row must name the columns {list(required)}")
     header = [h.strip() for h in rows[0]]
+    twice = sorted({h for h in header if header.count(h) > 1})
+    if twice:  # (its values went into one list twice as long: a broadcast error)
+        raise CalibrationDataError(f"{p}: column(s) {twice} given more than once; the header has {header}")
     missing = [c for c in required if c not in header]
     if missing:
         raise CalibrationDataError(f"{p}: missing column(s) {missing}; the header has {header}")

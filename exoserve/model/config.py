@@ -389,6 +389,12 @@ def overlay(base: dict, changes: dict, source: str = "<dict>") -> dict:
         if key == "joints" and isinstance(value, list) and isinstance(base.get(key), list):
             joints = [dict(j) for j in base[key]]
             names = [j.get("name") for j in joints]
+            given = [e.get("name") for e in value if isinstance(e, dict) and "name" in e]
+            twice = sorted({n for n in given if given.count(n) > 1}, key=str)
+            if twice:  # the last entry won without a word
+                raise ConfigError(
+                    "joints", f"{twice} given more than once: one [[joints]] entry per joint (in {source})"
+                )
             for i, entry in enumerate(value):
                 if not isinstance(entry, dict):
                     raise ConfigError(f"joints.{i}", f"must be a table (in {source})")
