@@ -606,6 +606,13 @@ def _guide(args: argparse.Namespace) -> int:
             direction = [float(v) for v in args.direction.split(",")]
         except ValueError:
             raise InputError(f"--direction: three numbers x,y,z expected, got {args.direction!r}") from None
+        if len(direction) != 3 or not all(map(math.isfinite, direction)) or not any(direction):
+            raise InputError(
+                f"--direction: three finite numbers x,y,z, not all 0, expected, got {args.direction!r}"
+            )
+    if args.stiffness is not None and not (math.isfinite(args.stiffness) and args.stiffness > 0.0):
+        # (said once here: the service's refusal came once per point)
+        raise InputError(f"--stiffness: a positive stiffness [N/m] expected, got {args.stiffness:g}")
     options: dict = {}
     if args.posture is not None:
         try:

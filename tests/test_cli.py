@@ -157,6 +157,9 @@ def _run(*args: str, cwd=None) -> subprocess.CompletedProcess:
         (("simulate", "--sweep", "30,1e400"), "argument --sweep"),  # a row at inf ms
         (("simulate", "--random", "1", "--seed", "-1"), "argument --seed"),
         (("view", "--port", "-1"), "argument --port"),  # a thread failed, the command never exited
+        # the service's refusal once per point, cut at 800 characters
+        (("guide", "path.csv", "--stiffness", "nan", "--direction", "1,0,0"), "--stiffness"),
+        (("guide", "path.csv", "--stiffness", "100", "--direction", "1,0"), "--direction"),
     ],
 )
 def test_a_flag_out_of_range_is_a_usage_error_not_a_traceback(args, said):
