@@ -171,10 +171,20 @@ def _raise_open_file_limit() -> int | None:
 def _pose(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from exoserve.errors import InputError
     from exoserve.model.config import load_config
     from exoserve.stiffness.exoskeleton import Exoskeleton
 
-    arm = Exoskeleton(load_config(args.config)).arm(args.arm)
+    cfg = load_config(args.config)
+    arm = Exoskeleton(cfg).arm(args.arm)
+    if args.q_deg is not None:  # in the unit given (the model's message says radians)
+        for i, (value, joint) in enumerate(zip(args.q_deg, cfg.joints, strict=False)):
+            lo, hi = joint.limits_deg
+            if math.isfinite(value) and not lo <= value <= hi:
+                raise InputError(
+                    f"--q-deg: q[{i}] = {value:g} deg ({joint.name}) is outside its joint limits "
+                    f"[{lo:g}, {hi:g}] deg"
+                )
     q = np.radians(args.q_deg) if args.q_deg is not None else np.zeros(4)
     kin = arm.kinematics(q)
     print(

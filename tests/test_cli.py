@@ -160,6 +160,7 @@ def _run(*args: str, cwd=None) -> subprocess.CompletedProcess:
         # the service's refusal once per point, cut at 800 characters
         (("guide", "path.csv", "--stiffness", "nan", "--direction", "1,0,0"), "--stiffness"),
         (("guide", "path.csv", "--stiffness", "100", "--direction", "1,0"), "--direction"),
+        (("pose", "--q-deg", "1000", "0", "0", "0"), "q[0] = 1000 deg"),  # it said 17.4533 rad
     ],
 )
 def test_a_flag_out_of_range_is_a_usage_error_not_a_traceback(args, said):
