@@ -14,6 +14,23 @@ import typing
 from typing import Literal
 
 
+def _bind_problem(host: str, port: int) -> str | None:
+    """Why the service could not listen on host:port (a name that does not resolve, a port in
+    use, one it may not bind), or None: tried the way uvicorn binds (SO_REUSEADDR), then let go,
+    before anything starts (a busy port was JSON log lines and exit 3, after the lanes had
+    started)."""
+    import socket
+
+    try:
+        family, kind, proto, _, address = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0]
+        with socket.socket(family, kind, proto) as sock:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            sock.bind(address)
+    except OSError as exc:  # socket.gaierror included
+        return exc.strerror or str(exc)
+    return None
+
+
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
     from pydantic import ValidationError
@@ -41,6 +58,9 @@ def _serve(args: argparse.Namespace) -> int:
         print(f"exoserve: error: {where}: {err['msg']}", file=sys.stderr)
         return 2
     if settings.viewer and _no_viewer("exoserve serve --viewer"):
+        return 2
+    if (problem := _bind_problem(settings.host, settings.port)) is not None:
+        print(f"exoserve: error: --host {settings.host} --port {settings.port}: {problem}", file=sys.stderr)
         return 2
     if settings.lanes == "processes" and settings.workers == 1:  # this process is the worker:
         from exoserve.api import fork_server  # its lanes' service builds on the other core

@@ -211,3 +211,19 @@ def test_random_scenes_refuse_the_flags_they_would_ignore():
     for flag in (("--scene", "band_stretch"), ("--valve-ms", "5")):
         out = _run("simulate", "--random", "1", *flag)
         assert out.returncode == 2 and flag[0] in out.stderr and "--random" in out.stderr, out.stderr
+
+
+def test_serve_on_a_port_in_use_is_one_line_before_anything_starts():
+    """A hostile CLI user's finding: a busy port, or a host name that does not resolve, was
+    JSON log lines and exit 3 after the lanes had started."""
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        out = _run("serve", "--port", str(port))
+    assert out.returncode == 2 and "already in use" in out.stderr and str(port) in out.stderr, out.stderr
+    assert out.stderr.strip().count("\n") == 0, out.stderr
+    out = _run("serve", "--host", "no such host", "--port", "0")
+    assert out.returncode == 2 and "no such host" in out.stderr, out.stderr
