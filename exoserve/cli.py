@@ -62,6 +62,9 @@ def _serve(args: argparse.Namespace) -> int:
     if (problem := _bind_problem(settings.host, settings.port)) is not None:
         print(f"exoserve: error: --host {settings.host} --port {settings.port}: {problem}", file=sys.stderr)
         return 2
+    from exoserve.model.config import load_config
+
+    load_config(settings.config)  # a bad parameter file: one line, before the fork server starts
     if settings.lanes == "processes" and settings.workers == 1:  # this process is the worker:
         from exoserve.api import fork_server  # its lanes' service builds on the other core
 

@@ -227,3 +227,14 @@ def test_serve_on_a_port_in_use_is_one_line_before_anything_starts():
     assert out.stderr.strip().count("\n") == 0, out.stderr
     out = _run("serve", "--host", "no such host", "--port", "0")
     assert out.returncode == 2 and "no such host" in out.stderr, out.stderr
+
+
+def test_serve_with_a_bad_parameter_file_is_one_line(tmp_path):
+    """A hostile CLI user's finding: after the one-line error, the lanes' fork server (already
+    started) printed its own traceback in 2 of 3 runs. The file is checked before it starts."""
+    bad = tmp_path / "unknown.toml"
+    bad.write_text("[robot]\nbogus_key = 1\n")
+    for _ in range(3):
+        out = _run("serve", "--port", "0", "--config", str(bad))
+        assert out.returncode == 2 and "bogus_key" in out.stderr, out.stderr
+        assert "Traceback" not in out.stderr and out.stderr.strip().count("\n") == 0, out.stderr
