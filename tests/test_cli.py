@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import re
 import subprocess
 import sys
@@ -238,3 +239,50 @@ def test_serve_with_a_bad_parameter_file_is_one_line(tmp_path):
         out = _run("serve", "--port", "0", "--config", str(bad))
         assert out.returncode == 2 and "bogus_key" in out.stderr, out.stderr
         assert "Traceback" not in out.stderr and out.stderr.strip().count("\n") == 0, out.stderr
+
+
+def test_ctrl_c_stops_the_service_without_a_traceback(tmp_path):
+    """A hostile CLI user's finding: Ctrl-C (SIGINT to the process group) printed the bulk
+    process's KeyboardInterrupt traceback. The worker stops its processes; they ignore it."""
+    import signal
+    import time
+
+    import httpx
+
+    log = tmp_path / "serve.log"
+    with socket_port() as port, open(log, "w") as out:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "exoserve.cli", "serve", "--port", str(port)],
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            try:
+                if httpx.get(f"http://127.0.0.1:{port}/v1/health", timeout=2).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                time.sleep(0.2)
+        os.killpg(proc.pid, signal.SIGINT)
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    time.sleep(1.0)  # (a child's last lines)
+    assert "Traceback" not in log.read_text(), log.read_text()[-2000:]
+
+
+class socket_port:
+    """A free TCP port on loopback (found by binding port 0, then let go)."""
+
+    def __enter__(self) -> int:
+        import socket
+
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            return s.getsockname()[1]
+
+    def __exit__(self, *exc: object) -> None:
+        return None

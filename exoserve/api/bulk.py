@@ -34,6 +34,7 @@ import logging
 import math
 import multiprocessing
 import os
+import signal
 import threading
 import time
 from collections.abc import Callable
@@ -61,6 +62,9 @@ class BulkError(Exception):
 
 def _serve(conn: Connection, settings: ServiceSettings) -> None:
     """The bulk process's loop (runs in the child)."""
+    # Ctrl-C reaches the whole process group: the worker stops this process (terminate, or
+    # the closed pipe); here it printed a KeyboardInterrupt traceback
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     # Below the server's priority: where the interactive lane and the bulk process share a
     # core, the scheduler serves the interactive one first (health, plans, the stream). First
     # of all: the imports and the model below take about a second of CPU, which the workers

@@ -400,6 +400,9 @@ def _rebuilt_error(data: bytes) -> BaseException:
 
 def serve(sock: socket.socket, control: socket.socket, settings: Any, name: str, niceness: int) -> None:
     """The lane process (runs in the child): build, warm up, say ready, serve."""
+    # Ctrl-C reaches the whole process group: the worker stops its lanes (SIGTERM, or the
+    # closed socket); here it printed a KeyboardInterrupt traceback
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     # What the fork server imported is shared with it until written: out of the collector's
     # sight at once, so that a collection does not touch (and so copy) every page of it.
     gc.freeze()
