@@ -777,11 +777,17 @@ def _view(args: argparse.Namespace) -> int:
     )
 
     exo = Exoskeleton(load_config(args.config))
-    viewer = Viewer(exo, host=args.host, port=args.port, arm=args.arm)
+    # the file read first: a bad one is one line, before the viewer's server starts
+    simulation = trajectory = None
     if args.replay and args.replay.endswith(".csv"):
-        viewer.load_simulation(load_simulation_file(args.replay, REPLAY_FPS), fps=REPLAY_FPS)
+        simulation = load_simulation_file(args.replay, REPLAY_FPS)
     elif args.replay:
-        arm, objective, points = load_trajectory_file(args.replay)
+        trajectory = load_trajectory_file(args.replay)
+    viewer = Viewer(exo, host=args.host, port=args.port, arm=args.arm)
+    if simulation is not None:
+        viewer.load_simulation(simulation, fps=REPLAY_FPS)
+    elif trajectory is not None:
+        arm, objective, points = trajectory
         viewer.load_replay(arm, points, objective)
     elif args.gymnastics:
         arm, points = gymnastics_points()

@@ -286,3 +286,16 @@ class socket_port:
 
     def __exit__(self, *exc: object) -> None:
         return None
+
+
+def test_view_with_a_replay_it_cannot_read_is_one_line_before_its_server_starts(tmp_path):
+    """A hostile CLI user's finding: a --replay file that is missing, a directory or not a
+    trajectory body was a traceback, after the viewer's server had started."""
+    pytest.importorskip("viser")
+    bad = tmp_path / "bad.json"
+    bad.write_text("not json")
+    cases = ((tmp_path / "missing.json", "No such file"), (tmp_path, "Is a directory"), (bad, "not a"))
+    for replay, said in cases:
+        out = _run("view", "--port", "0", "--replay", str(replay))
+        assert out.returncode == 2 and said in out.stderr, out.stderr
+        assert "Traceback" not in out.stderr and out.stderr.strip().count("\n") == 0, out.stderr

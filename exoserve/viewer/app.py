@@ -418,10 +418,21 @@ class Viewer:
 
 def load_trajectory_file(path: str | Path) -> tuple[str, str, list[TrajectoryPoint]]:
     """(arm, objective, points) from a ``/v1/plan/trajectory`` request body (JSON)."""
+    from pydantic import ValidationError
+
     from exoserve.api.schemas import TrajectoryRequest
     from exoserve.api.service import to_target
+    from exoserve.errors import InputError
 
-    req = TrajectoryRequest.model_validate_json(Path(path).read_text("utf-8"))
+    try:
+        req = TrajectoryRequest.model_validate_json(Path(path).read_text("utf-8"))
+    except ValidationError as exc:  # (its traceback, before)
+        first = exc.errors(include_url=False, include_input=False)[0]
+        where = ".".join(str(x) for x in first.get("loc", ())) or "body"
+        raise InputError(
+            f"--replay {path}: not a /v1/plan/trajectory request body ({where}: {first['msg']}; "
+            f"{exc.error_count()} error(s)); or give a CSV from exoserve simulate"
+        ) from None
     points = [
         TrajectoryPoint(
             np.array(p.q),
