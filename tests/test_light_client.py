@@ -261,3 +261,27 @@ def test_a_server_that_is_not_exoserve_is_unavailable_and_retries_are_checked():
                     c.stream(max_retries=retries)
     finally:
         server.shutdown()
+
+
+def test_a_client_it_cannot_use_is_an_argument_error_at_once():
+    """A CLI user's findings: a base URL without http://, with a fragment or not a URL, a
+    timeout that is not seconds > 0 and a key that is not ASCII raised httpx's, websockets' or
+    the header encoder's own errors, some only at the first call."""
+    sys.path.insert(0, str(CLIENT / "src"))
+    try:
+        from exoserve_client import ArgumentError, AsyncClient, Client
+    finally:
+        sys.path.remove(str(CLIENT / "src"))
+    for make in (Client, AsyncClient):
+        for kwargs, words in (
+            ({"base_url": "http://[::1"}, "is not a URL"),
+            ({"base_url": "127.0.0.1:8000"}, "http://"),
+            ({"base_url": "http://127.0.0.1:8000#x"}, "host[:port]"),
+            ({"timeout": -1}, "timeout"),
+            ({"timeout": float("nan")}, "timeout"),
+            ({"timeout": "5"}, "timeout"),
+            ({"timeout": None}, "timeout"),
+            ({"api_key": "ключ"}, "ASCII"),
+        ):
+            with pytest.raises(ArgumentError, match=words.replace("[", r"\[").replace("]", r"\]")):
+                make(**kwargs)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, Self, TypeVar
@@ -109,6 +110,7 @@ def _with_wearer(body: dict, wearer: str | dict | None) -> dict:
 
 class _Base:
     def __init__(self, base_url: str, api_key: str | None) -> None:
+        _check_connection(base_url, api_key)
         self.base_url = base_url.rstrip("/")
         self.api_key = api_key
         self.headers = {"X-API-Key": api_key} if api_key else {}
@@ -136,7 +138,7 @@ class Client(_Base):
         transport: httpx.BaseTransport | None = None,
     ) -> None:
         super().__init__(base_url, api_key)
-        self.timeout = timeout
+        self.timeout = timeout = _timeout(timeout)
         self._http = httpx.Client(
             base_url=self.base_url, headers=self.headers, timeout=timeout, transport=transport
         )
@@ -328,7 +330,7 @@ class AsyncClient(_Base):
         transport: httpx.AsyncBaseTransport | None = None,
     ) -> None:
         super().__init__(base_url, api_key)
-        self.timeout = timeout
+        self.timeout = timeout = _timeout(timeout)
         self._http = httpx.AsyncClient(
             base_url=self.base_url, headers=self.headers, timeout=timeout, transport=transport
         )
@@ -475,6 +477,35 @@ class AsyncClient(_Base):
         elif slew:
             stream._rate_from = self.model  # asked in __aenter__
         return stream
+
+
+def _check_connection(base_url: Any, api_key: Any) -> None:
+    """ArgumentError for a base URL or key the client cannot use (httpx's InvalidURL, the
+    stream's InvalidURI, a header's UnicodeEncodeError, or an Unavailable for a URL without
+    http:// before)."""
+    if not isinstance(base_url, str) or not base_url.startswith(("http://", "https://")):
+        raise errors.ArgumentError(f"base_url must start with http:// or https://, got {base_url!r}")
+    try:
+        url = httpx.URL(base_url)
+    except httpx.InvalidURL as exc:
+        raise errors.ArgumentError(f"base_url {base_url!r} is not a URL: {exc}") from None
+    if not url.host or url.fragment or url.query:
+        raise errors.ArgumentError(f"base_url must be http(s)://host[:port][/path], got {base_url!r}")
+    if api_key is not None and (not isinstance(api_key, str) or not api_key.isascii()):
+        raise errors.ArgumentError("api_key must be ASCII text (it is sent as the X-API-Key header)")
+
+
+def _timeout(value: Any) -> float | httpx.Timeout:
+    """A client's timeout checked: seconds (a finite number > 0) or an httpx.Timeout."""
+    if isinstance(value, httpx.Timeout):
+        return value
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, int | float)
+        or not (math.isfinite(value) and value > 0)
+    ):
+        raise errors.ArgumentError(f"timeout must be seconds > 0 (or an httpx.Timeout), got {value!r}")
+    return float(value)
 
 
 def _retries(value: int) -> int:
