@@ -388,6 +388,12 @@ def _simulate(args: argparse.Namespace) -> int:
 
     if args.guide:
         return _simulate_guided(args)
+    if args.guide_stiffness is not None:
+        print("exoserve: error: --guide-stiffness is the guidance scenes': give --guide", file=sys.stderr)
+        return 2
+    if args.seed is not None and args.random is None:
+        print("exoserve: error: --seed is the random scenes' seed: give --random N", file=sys.stderr)
+        return 2
     from exoserve.simulation.scenario import load_scene_file, with_changes
     from exoserve.simulation.study import format_table, run_table, valve_sweep
 
@@ -447,7 +453,7 @@ def _simulate(args: argparse.Namespace) -> int:
         with _Bar(args, "simulate: random scenes", "run") as bar:
             runs = random_study(
                 args.random,
-                args.seed,
+                0 if args.seed is None else args.seed,
                 speeds or [0.3],
                 controllers,
                 config=cfg,
@@ -463,7 +469,7 @@ def _simulate(args: argparse.Namespace) -> int:
             ]
             print(json.dumps(rows, indent=2))
         else:
-            print(format_random(runs, args.random, args.seed, refused))
+            print(format_random(runs, args.random, 0 if args.seed is None else args.seed, refused))
         return 0
     push = None
     if args.push is not None:
@@ -585,6 +591,11 @@ def _simulate(args: argparse.Namespace) -> int:
 
 def _simulate_guided(args: argparse.Namespace) -> int:
     """``simulate --guide``: the guidance scenes (exoserve.simulation.guided)."""
+    stiffness = 100.0 if args.guide_stiffness is None else args.guide_stiffness  # N/m
+    ignored = [f for f, v in (("--push", args.push), ("--sweep", args.sweep), ("--random", args.random)) if v]
+    if ignored:  # (they were ignored)
+        print(f"exoserve: error: --guide plays its own scenes: drop {', '.join(ignored)}", file=sys.stderr)
+        return 2
     from exoserve.model.config import load_config
     from exoserve.simulation.guided import WEARERS, GuidedScenes, format_guided
     from exoserve.simulation.run import Simulator
@@ -612,11 +623,7 @@ def _simulate_guided(args: argparse.Namespace) -> int:
     with _Bar(args, "simulate --guide", "run") as bar:
         for leg in legs:
             for w in wearers:
-                rows.append(
-                    scenes.run(w, leg, args.guide_stiffness, not args.no_valve_lead, not args.no_feedforward)[
-                        1
-                    ]
-                )
+                rows.append(scenes.run(w, leg, stiffness, not args.no_valve_lead, not args.no_feedforward)[1])
                 bar(len(rows), len(legs) * len(wearers))
     if args.json:
         print(json.dumps([r.as_dict() for r in rows], indent=2))
@@ -1013,7 +1020,7 @@ def build_parser() -> argparse.ArgumentParser:
         "each controller's median, p90 and worst, and the runs that inject energy (default speed 0.3 m/s)",
     )
     sm.add_argument(
-        "--seed", type=_seed, default=0, help="the random scenes' seed, a whole number >= 0 (default 0)"
+        "--seed", type=_seed, default=None, help="--random: the scenes' seed, a whole number >= 0 (default 0)"
     )
     sm.add_argument(
         "--service",
@@ -1051,7 +1058,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sm.add_argument("--leg", default="2,1", help="--guide: comma-separated seconds per leg (default 2,1)")
     sm.add_argument(
-        "--guide-stiffness", type=float, default=100.0, help="--guide: stiffness along the path [N/m]"
+        "--guide-stiffness",
+        type=_number_in(1e-3, 1e7, "N/m"),
+        default=None,
+        help="--guide: stiffness along the path [N/m] (default 100)",
     )
     _quiet_flag(sm)
     sm.set_defaults(func=_simulate)

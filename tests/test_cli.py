@@ -162,6 +162,9 @@ def _run(*args: str, cwd=None) -> subprocess.CompletedProcess:
         (("guide", "path.csv", "--stiffness", "nan", "--direction", "1,0,0"), "--stiffness"),
         (("guide", "path.csv", "--stiffness", "100", "--direction", "1,0"), "--direction"),
         (("pose", "--q-deg", "1000", "0", "0", "0"), "q[0] = 1000 deg"),  # it said 17.4533 rad
+        (("simulate", "--seed", "3"), "--random"),  # ignored without --random
+        (("simulate", "--guide-stiffness", "150"), "--guide"),  # ignored without --guide
+        (("simulate", "--guide", "--sweep", "30"), "drop --sweep"),  # ignored with --guide
     ],
 )
 def test_a_flag_out_of_range_is_a_usage_error_not_a_traceback(args, said):
