@@ -270,14 +270,18 @@ def test_cli_valve_overrides_reach_the_summary(capsys):
     ("args", "field"),
     [
         (["--stretch", "-0.1"], "stretch"),
-        (["--speed", "0"], "speeds.0"),
+        (["--speed", "0"], "argument --speed"),  # (argparse's usage error: the range is the flag's)
         (["--acceleration", "0"], "acceleration"),
         (["--valve-rate", "-5"], "valves.max_rate"),
         (["--lookahead", "-1"], "controller.predict_lookahead"),
     ],
 )
 def test_cli_names_a_bad_scene_value(args, field, capsys):
-    assert main(["simulate", *args]) == 2
+    try:
+        code = main(["simulate", *args])
+    except SystemExit as exc:  # a flag's own range: argparse exits 2
+        code = exc.code
+    assert code == 2
     assert field in capsys.readouterr().err
 
 

@@ -162,6 +162,12 @@ namespace Exoserve
             this.options = options ?? new SessionOptions();
             if (double.IsNaN(this.options.SafePressure) || double.IsInfinity(this.options.SafePressure))
                 throw new ArgumentOutOfRangeException("options", "SafePressure must be a finite pressure [kPa]");
+            // (an infinite one held the last plan for ever: never Safe)
+            if (!(this.options.StaleAfterSeconds > 0) || double.IsInfinity(this.options.StaleAfterSeconds)
+                || !(this.options.SafeAfterSeconds >= this.options.StaleAfterSeconds)
+                || double.IsInfinity(this.options.SafeAfterSeconds))
+                throw new ArgumentOutOfRangeException("options", "StaleAfterSeconds and SafeAfterSeconds must be finite "
+                    + "times [s], 0 < StaleAfterSeconds <= SafeAfterSeconds");
             if (clock == null)
             {
                 var watch = Stopwatch.StartNew();

@@ -38,10 +38,11 @@ namespace Exoserve
                 problems.Add("planRateHz " + planRateHz + " Hz asks a plan every " + (1.0 / planRateHz).ToString("0.###")
                          + " s, not sooner than StaleAfterSeconds (" + session.StaleAfterSeconds
                          + " s): every plan would be stale; raise it above " + (1.0 / session.StaleAfterSeconds).ToString("0.#") + " Hz");
-            if (!(session.StaleAfterSeconds > 0))
-                problems.Add("StaleAfterSeconds must be > 0 s");
-            if (!(session.SafeAfterSeconds >= session.StaleAfterSeconds))
-                problems.Add("SafeAfterSeconds must be >= StaleAfterSeconds");
+            if (!(session.StaleAfterSeconds > 0) || double.IsInfinity(session.StaleAfterSeconds))
+                problems.Add("StaleAfterSeconds must be a finite time > 0 s");
+            // (Infinity passed: the last plan was then held for ever, never Safe)
+            if (!(session.SafeAfterSeconds >= session.StaleAfterSeconds) || double.IsInfinity(session.SafeAfterSeconds))
+                problems.Add("SafeAfterSeconds must be a finite time >= StaleAfterSeconds");
             if (!(session.SafeRampKPaPerSecond > 0) || double.IsInfinity(session.SafeRampKPaPerSecond))
                 problems.Add("SafeRampKPaPerSecond must be a finite rate > 0 kPa/s: at 0 the command never reaches "
                          + "the safe pressure nor a plan");

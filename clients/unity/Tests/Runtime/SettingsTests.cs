@@ -28,6 +28,12 @@ namespace Exoserve.Tests
         {
             Assert.AreEqual(1, SettingsCheck.Problems("http://h:1", 0.5, 0, new SessionOptions { SafeRampKPaPerSecond = 0 }).Count);
             Assert.AreEqual(1, SettingsCheck.Problems("http://h:1", 0.5, 0, new SessionOptions { SafeAfterSeconds = 0.1 }).Count);
+            // an infinite time passed both checks: the last plan held for ever, never Safe
+            Assert.AreEqual(1, SettingsCheck.Problems("http://h:1", 0.5, 0, new SessionOptions { SafeAfterSeconds = double.PositiveInfinity }).Count);
+            Assert.AreEqual(2, SettingsCheck.Problems("http://h:1", 0.5, 0,
+                new SessionOptions { StaleAfterSeconds = double.PositiveInfinity, SafeAfterSeconds = double.PositiveInfinity }).Count);
+            Assert.Throws<ArgumentOutOfRangeException>(() => new PlanSession(
+                new ExoserveClient("http://127.0.0.1:9"), new SessionOptions { SafeAfterSeconds = double.PositiveInfinity }));
             Assert.AreEqual(1, SettingsCheck.Problems("http://h:1", 0.5, 0, new SessionOptions { SafePressure = double.NaN }).Count);
             Assert.AreEqual(1, SettingsCheck.Problems("ws://h:1", 0.5, 0, new SessionOptions()).Count);
             Assert.AreEqual(1, SettingsCheck.Problems("http://h:1", 0, 0, new SessionOptions()).Count);
