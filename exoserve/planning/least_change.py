@@ -220,6 +220,21 @@ def least_change(
     return best._replace(cut=True) if cut else best
 
 
+def _objective_loop(cl: list[float], tl: list[float], bl: list[float]) -> Callable[[list[float]], float]:
+    """The least change's objective sum c_i (z_i - t_i)^2 + beta_i z_i [kPa^2] on floats, as a
+    loop over the joints (the convex solve's, and the Newton method's off 4 joints)."""
+    joints = range(len(cl))
+
+    def objective(z: list[float]) -> float:
+        total = 0.0
+        for i in joints:
+            e = z[i] - tl[i]
+            total += cl[i] * e * e + bl[i] * z[i]
+        return total
+
+    return objective
+
+
 def least_change_convex(
     c: np.ndarray,
     target_d: np.ndarray,
@@ -266,12 +281,7 @@ def least_change_convex(
         for x, lo_i, hi_i in zip(floats(start), lol, hil, strict=True)
     ]
 
-    def objective(z: list[float]) -> float:
-        total = 0.0
-        for i in joints:
-            e = z[i] - tl[i]
-            total += cl[i] * e * e + bl[i] * z[i]
-        return total
+    objective = _objective_loop(cl, tl, bl)
 
     def fail(it: int) -> DirectionSolution:
         return DirectionSolution(np.array(d), math.inf, False, it)
@@ -509,7 +519,8 @@ def _kkt_newton(
     )
     g_tol = 1e-9 * scale_f
 
-    if n == 4 and _WRITTEN_OUT:  # the loop below written out (the same operations, the same bits)
+    objective: Callable[[list[float]], float]
+    if n == 4 and _WRITTEN_OUT:  # _objective_loop written out (the same operations, the same bits)
         (c0, c1, c2, c3), (t0, t1, t2, t3), (b0, b1, b2, b3) = cl, tl, bl
 
         def objective(z: list[float]) -> float:
@@ -524,13 +535,7 @@ def _kkt_newton(
             )
 
     else:
-
-        def objective(z: list[float]) -> float:
-            total = 0.0
-            for i in joints:
-                e = z[i] - tl[i]
-                total += cl[i] * e * e + bl[i] * z[i]
-            return total
+        objective = _objective_loop(cl, tl, bl)
 
     def clamp(z: list[float]) -> list[float]:
         return [
