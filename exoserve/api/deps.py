@@ -42,6 +42,9 @@ def key_matches(service: Service, given: str | None) -> bool:
     )
 
 
+KEY_REFUSED = "missing or wrong X-API-Key header"  # the 401's detail on the keyed routes
+
+
 async def require_api_key(
     service: Annotated[Service, Depends(get_service)],
     key: Annotated[str | None, Security(_api_key_header)] = None,
@@ -49,7 +52,7 @@ async def require_api_key(
     if not key_matches(service, key):
         raise HTTPException(
             status_code=401,
-            detail="missing or wrong X-API-Key header",
+            detail=KEY_REFUSED,
             headers={"WWW-Authenticate": "APIKey"},
         )
 

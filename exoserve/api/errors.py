@@ -38,13 +38,13 @@ _UNREADABLE = (
 def _key_refused(request: Request) -> JSONResponse | None:
     """The 401 of a route that needs the API key, where the request lacks it: a body the route
     cannot read is answered after the key, as every other body is (its 422 came first)."""
-    from exoserve.api.deps import key_matches  # (deps imports the service)
+    from exoserve.api.deps import KEY_REFUSED, key_matches  # (deps imports the service)
 
     if request.url.path not in getattr(request.app.state, "keyed_paths", ()):
         return None
     if key_matches(request.app.state.service, request.headers.get("x-api-key")):
         return None
-    return error_body(401, "missing or wrong X-API-Key header", headers={"WWW-Authenticate": "APIKey"})
+    return error_body(401, KEY_REFUSED, headers={"WWW-Authenticate": "APIKey"})
 
 
 async def _request_validation(request: Request, exc: Exception) -> JSONResponse:
