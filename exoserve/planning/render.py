@@ -255,7 +255,7 @@ class SessionState:
         p_model: the valves' state by the model at ``t_last``; c_last: the last command.
         t_last: the last frame's t (None: no frame yet).
         q_last: the sensed q at ``t_q`` (the velocity estimate's other end); t_q: its time
-            (None: ``t_last``); qd_estimate: the last velocity estimate by differences [rad/s].
+            (both None before a first frame); qd_estimate: the last velocity estimate by differences [rad/s].
         t_ref: the time of the frame that solved ``q_ref_then`` (None: the start posture's), the
             reference's last difference (frames sooner than half a frame after it keep its
             estimates, :data:`_MIN_DIFFERENCE`).
@@ -568,7 +568,7 @@ class Renderer:
         if frame.qd is not None:
             return np.asarray(frame.qd, float)
         q = np.asarray(frame.q, float)
-        t_q = state.t_last if state.t_q is None else state.t_q
+        t_q = state.t_q  # (set with q_last, by _sensed alone)
         if state.q_last is None or t_q is None or not frame.t > t_q:
             return np.zeros_like(q)
         return np.asarray((q - state.q_last) / (frame.t - t_q), float)
@@ -577,7 +577,7 @@ class Renderer:
         """:meth:`_joint_velocity` for the observer (the arm's kinetic energy, its damping), but
         for a frame without qd sooner than half a frame after that other end: the last estimate
         held (zero if none yet; :data:`_MIN_DIFFERENCE`)."""
-        t_q = state.t_last if state.t_q is None else state.t_q
+        t_q = state.t_q  # (set with q_last, by _sensed alone)
         if frame.qd is None and t_q is not None and frame.t - t_q < _MIN_DIFFERENCE * self.frame:
             return np.zeros(len(frame.q)) if state.qd_estimate is None else state.qd_estimate.copy()
         return self._joint_velocity(state, frame)
