@@ -272,8 +272,10 @@ def test_the_unity_test_framework_tests_are_declared_as_unity_expects():
 
 def test_the_unity_test_framework_tests_pass_under_mono(tmp_path):
     """Tests/Runtime's NUnit tests (ramp, slew at MaxRate, staleness, statuses, settings, the
-    runtime ellipsoid) compiled with mcs against Runtime/ and NUnit, and run by Tests~/NUnitRunner: every test
-    passes (the runner fails on any failure and on none run)."""
+    runtime ellipsoid, the supply range, settings edited live, a broken clock, the stream's
+    lifetime and URL, the client's checks, guides) compiled with mcs against Runtime/ and NUnit,
+    and run by Tests~/NUnitRunner: every test passes (the runner fails on any failure and on none
+    run)."""
     import subprocess
 
     from tests.conftest import mono_tools
@@ -318,7 +320,19 @@ def test_the_unity_test_framework_tests_pass_under_mono(tmp_path):
     )
     assert r.returncode == 0 and " 0 failed" in r.stdout, r.stdout + r.stderr
     assert r.stdout.count("PASS ") >= 15 and "FAIL" not in r.stdout, r.stdout
-    fixtures = ("RampTests", "SlewTests", "StalenessTests", "StatusTests", "SettingsTests", "DrawingTests")
+    fixtures = (
+        "RampTests",
+        "SlewTests",
+        "StalenessTests",
+        "StatusTests",
+        "SettingsTests",
+        "DrawingTests",
+        "SupplyRangeTests",
+        "LiveSettingsTests",
+        "ClockTests",
+        "StreamLifetimeTests",
+        "GuidedExerciseTests",
+    )
     for fixture in fixtures:
         assert f"PASS {fixture}." in r.stdout, fixture
 

@@ -15,6 +15,7 @@ namespace Exoserve.Editor
         [SerializeField] Arm arm = Arm.Right;
         ExoserveClient client;
         ConnectionCheck check;
+        string refused;  // why the typed-in settings make no client, or null
 
         [MenuItem("Window/Exoserve/Test connection")]
         public static void Open()
@@ -60,12 +61,22 @@ namespace Exoserve.Editor
                 if (GUILayout.Button(client != null ? "Checking..." : "Test connection"))
                 {
                     Stop();
-                    client = settings != null
-                        ? settings.CreateClient()
-                        : new ExoserveClient(serviceUrl, string.IsNullOrEmpty(apiKey) ? null : apiKey, 5.0);
-                    check = new ConnectionCheck(client, arm);
+                    refused = null;
+                    try
+                    {
+                        client = settings != null
+                            ? settings.CreateClient()
+                            : new ExoserveClient(serviceUrl, string.IsNullOrEmpty(apiKey) ? null : apiKey, 5.0);
+                        check = new ConnectionCheck(client, arm);
+                    }
+                    catch (System.ArgumentException e)  // the URL, the key or the timeout: what to fix
+                    {
+                        Stop();
+                        refused = e.Message;
+                    }
                 }
             }
+            if (refused != null) EditorGUILayout.HelpBox(refused, MessageType.Error);
             if (check == null) return;
             foreach (var item in new[] { check.Health, check.Key, check.Model })
             {

@@ -58,8 +58,23 @@ namespace Exoserve
                               Func<IStreamSocket> streamSocket = null)
         {
             this.streamSocket = streamSocket ?? StreamSockets.Create;
-            if (!(timeoutSeconds > 0)) throw new ArgumentOutOfRangeException("timeoutSeconds", "must be > 0 s");
-            this.baseUrl = baseUrl.TrimEnd('/');
+            // Checked here, not at the first request: a wrong setting fails where it is made.
+            Uri uri;
+            if (string.IsNullOrEmpty(baseUrl) || !Uri.TryCreate(baseUrl, UriKind.Absolute, out uri)
+                || (uri.Scheme != "http" && uri.Scheme != "https") || !string.IsNullOrEmpty(uri.Query)
+                || !string.IsNullOrEmpty(uri.Fragment))
+                throw new ArgumentException("baseUrl must be an http:// or https:// URL without ?query or #fragment, "
+                                            + "e.g. http://192.168.1.20:8000 (got '" + baseUrl + "')", "baseUrl");
+            if (!(timeoutSeconds > 0) || double.IsInfinity(timeoutSeconds) || timeoutSeconds > TimeSpan.MaxValue.TotalSeconds / 2)
+                throw new ArgumentOutOfRangeException("timeoutSeconds", "must be a finite time > 0 s (0.5 s suits a frame loop)");
+            if (apiKey != null)
+                foreach (char c in apiKey)
+                    if (c < 0x20 || c == 0x7f)
+                        throw new ArgumentException("apiKey must have no control characters (line breaks, tabs): it is "
+                                                    + "sent as a header value", "apiKey");
+            // The scheme and host in lower case (Uri's own spelling): the stream's URL swaps the
+            // scheme, which an "HTTP://" spelling would have kept.
+            this.baseUrl = (uri.GetLeftPart(UriPartial.Authority) + uri.AbsolutePath).TrimEnd('/');
             this.apiKey = apiKey;
             Timeout = TimeSpan.FromSeconds(timeoutSeconds);
             ownsTransport = transport == null;
@@ -159,7 +174,24 @@ namespace Exoserve
             var answer = await exchange.ConfigureAwait(Continuations.OnContext);
             if (answer.StatusCode >= 400 || answer.StatusCode < 200)
                 throw new ExoserveException(answer.StatusCode, DetailOf(answer.Text));
-            return JsonConvert.DeserializeObject<T>(answer.Text, Json);
+            try
+            {
+                var value = JsonConvert.DeserializeObject<T>(answer.Text, Json);
+                if (value == null) throw new JsonSerializationException("an empty answer");
+                return value;
+            }
+            catch (JsonException e)
+            {
+                throw Unreadable(answer.Text, e);
+            }
+        }
+
+        /// <summary>An answer that is not the service's JSON (a proxy's page, a cut answer): a
+        /// failure of the link (StatusCode 0), with what came.</summary>
+        internal static ExoserveException Unreadable(string text, Exception why)
+        {
+            string head = text == null ? "nothing" : text.Length > 120 ? text.Substring(0, 120) + "..." : text;
+            return new ExoserveException(0, "the answer is not exoserve's JSON (" + why.Message + "): '" + head + "'");
         }
 
         internal static string DetailOf(string text)
@@ -191,8 +223,8 @@ namespace Exoserve
 
         internal PlanStream(string baseUrl, string apiKey, TimeSpan timeout, IStreamSocket socket)
         {
-            var ws = baseUrl.Replace("https://", "wss://").Replace("http://", "ws://");
-            uri = new Uri(ws + "/v1/plan/stream");
+            var http = new Uri(baseUrl + "/v1/plan/stream");
+            uri = new UriBuilder(http) { Scheme = http.Scheme == "https" ? "wss" : "ws" }.Uri;
             this.apiKey = apiKey;
             this.timeout = timeout;
             this.socket = socket;
@@ -213,8 +245,17 @@ namespace Exoserve
         public async Task<StreamAnswer> PlanAsync(StreamRequest request,
                                                   CancellationToken cancel = default(CancellationToken))
         {
-            if (request.Id == null) request.Id = ++nextId;
-            var text = await SendRawAsync(ExoserveClient.Serialize(request), cancel).ConfigureAwait(Continuations.OnContext);
+            if (request == null) throw new ArgumentNullException("request");
+            string json;
+            if (request.Id != null) json = ExoserveClient.Serialize(request);
+            else
+            {
+                // The stream's own number goes on the wire; the caller's object is left as it was.
+                request.Id = ++nextId;
+                try { json = ExoserveClient.Serialize(request); }
+                finally { request.Id = null; }
+            }
+            var text = await SendRawAsync(json, cancel).ConfigureAwait(Continuations.OnContext);
             return Read(text);
         }
 
@@ -226,14 +267,26 @@ namespace Exoserve
 
         static StreamAnswer Read(string text)
         {
-            var json = JObject.Parse(text);
-            var error = json["error"];
-            if (error != null)
+            JObject json;
+            int code = 422;
+            string detail = null;
+            try
             {
-                var code = json["status_code"];
-                throw new ExoserveException(code == null ? 422 : (int)code, (string)error["detail"]);
+                json = JObject.Parse(text);
+                var error = json["error"];
+                if (error == null) return json.ToObject<StreamAnswer>();
+                var status = json["status_code"] as JValue;
+                if (status != null && status.Type == JTokenType.Integer) code = (int)status;
+                var said = error is JObject ? error["detail"] : error;
+                detail = said == null ? error.ToString() : said.ToString();
             }
-            return json.ToObject<StreamAnswer>();
+            catch (Exception e)
+            {
+                if (e is JsonException || e is InvalidCastException || e is OverflowException || e is ArgumentException)
+                    throw ExoserveClient.Unreadable(text, e);
+                throw;
+            }
+            throw new ExoserveException(code, detail);
         }
 
         /// <summary>Send one text message as is and return the answer's text (within the

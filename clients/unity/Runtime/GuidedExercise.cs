@@ -34,6 +34,29 @@ namespace Exoserve
             commandA = answer.Guide.CommandA;
             commandB = answer.Guide.CommandB;
             points = answer.Points;
+            // What is played back must be what was planned: a command per time, 4 finite
+            // pressures per side, times finite and increasing (IndexAt's binary search).
+            int n = times.Length;
+            if (commandA == null || commandB == null || commandA.Count != n || commandB.Count != n)
+                throw new InvalidOperationException("the guide has " + n + " times but "
+                                                    + (commandA == null ? 0 : commandA.Count) + " and "
+                                                    + (commandB == null ? 0 : commandB.Count) + " commands");
+            if (points != null && points.Count != n)
+                throw new InvalidOperationException("the guide has " + n + " times but " + points.Count + " points");
+            for (int i = 0; i < n; i++)
+            {
+                if (double.IsNaN(times[i]) || double.IsInfinity(times[i]) || (i > 0 && !(times[i] > times[i - 1])))
+                    throw new InvalidOperationException("the guide's times must be finite and increasing: t[" + i + "] = "
+                                                        + times[i] + " s" + (i > 0 ? " after " + times[i - 1] + " s" : ""));
+                foreach (var command in new[] { commandA[i], commandB[i] })
+                {
+                    if (command == null || command.Length != 4)
+                        throw new InvalidOperationException("the guide's command " + i + " has not 4 pressures per side");
+                    foreach (double p in command)
+                        if (double.IsNaN(p) || double.IsInfinity(p) || p < 0)
+                            throw new InvalidOperationException("the guide's command " + i + " has a pressure of " + p + " kPa");
+                }
+            }
             ClippedCommands = answer.Guide.ClippedCommands;
         }
 
@@ -113,9 +136,12 @@ namespace Exoserve
         /// <summary>The command [kPa] to send at ``t`` [s] into the exercise, into a and b (4 each).</summary>
         public void CommandAt(double t, double[] a, double[] b)
         {
+            if (a == null || a.Length < 4 || b == null || b.Length < 4)
+                throw new ArgumentException("CommandAt needs two arrays of 4 pressures");
+            if (double.IsNaN(t)) throw new ArgumentOutOfRangeException("t", "the time into the exercise is NaN");
             int i = IndexAt(t);
-            Array.Copy(commandA[i], a, a.Length);
-            Array.Copy(commandB[i], b, b.Length);
+            Array.Copy(commandA[i], a, 4);
+            Array.Copy(commandB[i], b, 4);
         }
 
         /// <summary>The plan's status at the point that applies at ``t`` [s] (ok, rate_limited, ...).</summary>

@@ -61,6 +61,20 @@ namespace Exoserve
             return failed.Task;
         }
 
+        /// <summary>Run <paramref name="action"/> on the answer of the request still pending
+        /// (not yet collected by Poll) when it comes, on whatever thread finishes it; nothing if
+        /// none is pending or it fails. For what must be released after its owner is gone (a
+        /// stream that opens after Dispose).</summary>
+        public void WhenAnswered(Action<T> action)
+        {
+            var task = pending;
+            if (task == null) return;
+            task.ContinueWith(done =>
+            {
+                if (done.Status == TaskStatus.RanToCompletion && done.Result != null) action(done.Result);
+            }, TaskContinuationOptions.ExecuteSynchronously);
+        }
+
         /// <summary>Collect a finished request: Answered (in Value) or Failed (in Error); Running
         /// while it runs; Idle when none was started.</summary>
         public Outcome Poll()

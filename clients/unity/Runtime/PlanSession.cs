@@ -83,6 +83,18 @@ namespace Exoserve
                              + "valve rate (/v1/model actuator.valve_max_rate, fetched on connect). A value > 0 wins")]
 #endif
         public double MaxRate = 0.0;
+        /// <summary>The highest pressure a bundle may be commanded [kPa]: an answer with a
+        /// pressure above it (or below the service's actuator.pressure_min, 0 kPa when not
+        /// fetched) is not commanded, whatever its status (a service with another parameter file,
+        /// a bug). 0 (the default): the service's supply pressure, GET /v1/model's
+        /// actuator.pressure_max, fetched once with the valve rate (600 kPa with the packaged
+        /// parameters). A value > 0 is used as set: the rig's supply, which no plan may exceed.
+        /// </summary>
+#if UNITY_5_3_OR_NEWER
+        [UnityEngine.Tooltip("The highest pressure a bundle may be commanded [kPa]; an answer above it is not followed. "
+                             + "0: the service's supply pressure (/v1/model actuator.pressure_max)")]
+#endif
+        public double PressureMax = 0.0;
         /// <summary>First reconnect delay [s]; doubles per failure up to ReconnectMaxSeconds, with
         /// jitter (each delay is drawn from [d/2, d]).</summary>
         public double ReconnectMinSeconds = 0.25;
@@ -108,6 +120,11 @@ namespace Exoserve
                              + "leads the valves and feeds the intended motion's dynamics forward")]
 #endif
         public bool RenderingSession = false;
+
+        /// <summary>A copy of these settings: PlanSession keeps one, read once when it is made,
+        /// so a settings asset edited while it runs (an inspector, a script) cannot change its
+        /// safety rules under it. Make a new session to use new settings.</summary>
+        public SessionOptions Copy() { return (SessionOptions)MemberwiseClone(); }
     }
 
     /// <summary>Call Tick once per frame from the main thread; read the command with
@@ -126,6 +143,14 @@ namespace Exoserve
         readonly InFlight<PlanResponse> planning;
         readonly InFlight<ModelInfo> modelFetch;
         double maxRate = double.NaN;  // kPa/s: options.MaxRate, or the service's once fetched
+        double pressureMin;           // kPa: the service's actuator.pressure_min once fetched, else 0
+        double pressureMax = double.NaN;  // kPa: options.PressureMax, or the service's once fetched
+        readonly Func<double> rawClock;
+        readonly object clockGate = new object();
+        double lastClock = double.NaN;   // the last reading of the clock [s]
+        Stopwatch ownClock;              // after a clock reading that was not finite or went back
+        bool clockSaid;
+        double ownClockFrom;
         double lastT = double.NegativeInfinity;  // the last `t` sent [s]
         readonly bool useStream;
         readonly object gate = new object();
@@ -154,33 +179,35 @@ namespace Exoserve
         /// the stream; past it the stream is dropped and reopened (0.5 s suits a frame loop)</param>
         /// <param name="options">settings; null: the defaults</param>
         /// <param name="log">where rate-limited warnings go; null: nowhere</param>
-        /// <param name="clock">seconds, monotonic; null: a Stopwatch</param>
+        /// <param name="clock">seconds, monotonic; null: a Stopwatch. A reading that is not
+        /// finite, or earlier than the one before, is not used: from then on the session keeps
+        /// its own Stopwatch, continuing from the last good reading, and says so (LastError, the
+        /// log), so the plan's age still grows and the command still turns Hold, then Safe.</param>
+        /// <exception cref="ArgumentNullException">no client</exception>
+        /// <exception cref="ArgumentOutOfRangeException">settings SettingsCheck.SessionProblems
+        /// refuses (its words say what to change)</exception>
         public PlanSession(ExoserveClient client, SessionOptions options = null, Action<string> log = null,
                            Func<double> clock = null)
         {
+            if (client == null) throw new ArgumentNullException("client");
             this.client = client;
-            this.options = options ?? new SessionOptions();
-            if (double.IsNaN(this.options.SafePressure) || double.IsInfinity(this.options.SafePressure))
-                throw new ArgumentOutOfRangeException("options", "SafePressure must be a finite pressure [kPa]");
-            // (an infinite one held the last plan for ever: never Safe)
-            if (!(this.options.StaleAfterSeconds > 0) || double.IsInfinity(this.options.StaleAfterSeconds)
-                || !(this.options.SafeAfterSeconds >= this.options.StaleAfterSeconds)
-                || double.IsInfinity(this.options.SafeAfterSeconds))
-                throw new ArgumentOutOfRangeException("options", "StaleAfterSeconds and SafeAfterSeconds must be finite "
-                    + "times [s], 0 < StaleAfterSeconds <= SafeAfterSeconds");
+            // A copy: the rules below hold for the session's whole life.
+            this.options = options == null ? new SessionOptions() : options.Copy();
+            var problems = SettingsCheck.SessionProblems(this.options);
+            if (problems.Count > 0) throw new ArgumentOutOfRangeException("options", string.Join("; ", problems.ToArray()));
             if (clock == null)
             {
                 var watch = Stopwatch.StartNew();
                 clock = () => watch.Elapsed.TotalSeconds;
             }
-            this.clock = clock;
-            this.log = new RateLimitedLog(log, this.options.LogEverySeconds, clock);
-            connecting = new InFlight<PlanStream>(clock);
-            planning = new InFlight<PlanResponse>(clock);
-            modelFetch = new InFlight<ModelInfo>(clock);
-            if (double.IsNaN(this.options.MaxRate) || double.IsInfinity(this.options.MaxRate) || this.options.MaxRate < 0)
-                throw new ArgumentOutOfRangeException("options", "MaxRate must be a finite rate >= 0 kPa/s (0: the service's valve rate)");
+            rawClock = clock;
+            this.clock = ReadClock;
+            this.log = new RateLimitedLog(log, this.options.LogEverySeconds, this.clock);
+            connecting = new InFlight<PlanStream>(this.clock);
+            planning = new InFlight<PlanResponse>(this.clock);
+            modelFetch = new InFlight<ModelInfo>(this.clock);
             if (this.options.MaxRate > 0) maxRate = this.options.MaxRate;
+            if (this.options.PressureMax > 0) pressureMax = this.options.PressureMax;
             useStream = this.options.UseStream;
             if (this.options.RenderingSession && !useStream)
                 this.log.Write("rendering", "exoserve: " + RenderingNeedsStreamNote);
@@ -188,6 +215,37 @@ namespace Exoserve
             command = CommandKind.Safe;
             state = ConnectionState.Disconnected;
         }
+
+        /// <summary>The caller's clock [s] while it reads finite and does not go back; after
+        /// that, the session's own Stopwatch from the last good reading (said once).</summary>
+        double ReadClock()
+        {
+            lock (clockGate)
+            {
+                if (ownClock == null)
+                {
+                    double now;
+                    try { now = rawClock(); }
+                    catch (Exception) { now = double.NaN; }
+                    if (!double.IsNaN(now) && !double.IsInfinity(now) && !(now < lastClock))
+                    {
+                        lastClock = now;
+                        return now;
+                    }
+                    ownClockFrom = double.IsNaN(lastClock) ? 0.0 : lastClock;
+                    ownClock = Stopwatch.StartNew();
+                    ClockProblem = "the clock read " + now.ToString("R", System.Globalization.CultureInfo.InvariantCulture)
+                                   + (double.IsNaN(lastClock) ? "" : " after " + lastClock.ToString("R", System.Globalization.CultureInfo.InvariantCulture))
+                                   + " s (not finite, or earlier): the session's own Stopwatch keeps the time from now on";
+                }
+                lastClock = ownClockFrom + ownClock.Elapsed.TotalSeconds;
+                return lastClock;
+            }
+        }
+
+        /// <summary>Why the session stopped reading the caller's clock (its own Stopwatch keeps
+        /// the time since), or null.</summary>
+        public string ClockProblem { get; private set; }
 
         /// <summary>The link, worked out from the clock now.</summary>
         public ConnectionState State
@@ -348,6 +406,12 @@ namespace Exoserve
             lock (gate)
             {
                 double now = clock();
+                if (ClockProblem != null && !clockSaid)
+                {
+                    clockSaid = true;
+                    LastError = ClockProblem;
+                    log.Write("clock", "exoserve: " + ClockProblem);
+                }
                 if (disposed)
                 {
                     Refresh(now);
@@ -414,16 +478,32 @@ namespace Exoserve
             switch (modelFetch.Poll())
             {
                 case Outcome.Answered:
-                    var model = modelFetch.Value;
-                    double rate = model == null || model.Actuator == null ? double.NaN : model.Actuator.ValveMaxRate;
-                    if (rate > 0 && !double.IsInfinity(rate))
+                    var actuator = modelFetch.Value == null ? null : modelFetch.Value.Actuator;
+                    double rate = actuator == null ? double.NaN : actuator.ValveMaxRate;
+                    double low = actuator == null ? double.NaN : actuator.PressureMin;
+                    double high = actuator == null ? double.NaN : actuator.PressureMax;
+                    var missing = new System.Collections.Generic.List<string>();
+                    if (!(maxRate > 0) && !(rate > 0 && !double.IsInfinity(rate)))
+                        missing.Add("no valve rate (actuator.valve_max_rate = " + rate + "): set SessionOptions.MaxRate [kPa/s]");
+                    bool range = low >= 0 && high > low && !double.IsInfinity(high);
+                    if (!(pressureMax > 0) && !range)
+                        missing.Add("no supply range (actuator.pressure_min = " + low + ", pressure_max = " + high
+                                    + "): set SessionOptions.PressureMax [kPa]");
+                    if (missing.Count > 0)
+                    {
+                        Failed(new Exception("GET /v1/model gave " + string.Join(" and ", missing.ToArray())), now);
+                        break;
+                    }
+                    if (!(maxRate > 0))
                     {
                         maxRate = rate;
                         MaxRateFromService = true;
                     }
-                    else
-                        Failed(new Exception("GET /v1/model gave no valve rate (actuator.valve_max_rate = " + rate
-                                             + "): set SessionOptions.MaxRate [kPa/s]"), now);
+                    if (range)
+                    {
+                        pressureMin = low;
+                        if (!(pressureMax > 0)) pressureMax = high;
+                    }
                     break;
                 case Outcome.Failed:
                     if (!(modelFetch.Error is OperationCanceledException) || !lifetime.IsCancellationRequested)
@@ -442,10 +522,11 @@ namespace Exoserve
                     var status = answer == null ? PlanStatus.Unknown : answer.Status;
                     if (answer != null && status != PlanStatus.Ok && !string.IsNullOrEmpty(answer.Message))
                         log.Write("status:" + status, "exoserve: " + ContractEnumConverter.Wire(status) + ": " + answer.Message);
-                    if (!HasPressures(answer))
+                    string unusable = Unusable(answer);
+                    if (unusable != null)
                     {
-                        log.Write("no pressures", "exoserve: a " + ContractEnumConverter.Wire(status)
-                                                  + " answer without 4 finite pressures per side: not commanded");
+                        LastError = "a " + ContractEnumConverter.Wire(status) + " answer " + unusable + ": not commanded";
+                        log.Write("no pressures", "exoserve: " + LastError);
                     }
                     else if (sequence > faultFloor)
                     {
@@ -472,16 +553,24 @@ namespace Exoserve
             }
         }
 
-        static bool HasPressures(PlanResponse answer)
+        /// <summary>Why the answer's pressures may not be commanded (null: they may): fewer
+        /// than 4 per side, one not finite, or one outside the supply range [pressureMin,
+        /// pressureMax] (1e-6 kPa of rounding allowed).</summary>
+        string Unusable(PlanResponse answer)
         {
             if (answer == null || answer.PressureA == null || answer.PressureB == null
                 || answer.PressureA.Length != 4 || answer.PressureB.Length != 4)
-                return false;
-            for (int i = 0; i < 4; i++)
-                if (double.IsNaN(answer.PressureA[i]) || double.IsInfinity(answer.PressureA[i])
-                    || double.IsNaN(answer.PressureB[i]) || double.IsInfinity(answer.PressureB[i]))
-                    return false;
-            return true;
+                return "without 4 pressures per side";
+            for (int i = 0; i < 8; i++)
+            {
+                double p = i < 4 ? answer.PressureA[i] : answer.PressureB[i - 4];
+                string which = (i < 4 ? "pressure_a[" : "pressure_b[") + (i % 4) + "] = "
+                               + p.ToString("R", System.Globalization.CultureInfo.InvariantCulture) + " kPa";
+                if (double.IsNaN(p) || double.IsInfinity(p)) return "with " + which + " (not finite)";
+                if (p < pressureMin - 1e-6 || p > pressureMax + 1e-6)
+                    return "with " + which + ", outside the supply range " + pressureMin + "-" + pressureMax + " kPa";
+            }
+            return null;
         }
 
         void Failed(Exception e, double now)
@@ -502,9 +591,10 @@ namespace Exoserve
         void Send(PlanRequest request, double now)
         {
             if (planning.Busy || now < retryAt) return;
-            if (!(maxRate > 0))
+            if (!(maxRate > 0) || !(pressureMax > 0))
             {
-                // The valves' rate first (once): no plan is commanded without the slew's limit.
+                // The valves' rate and the supply range first (once): no plan is commanded
+                // without the slew's limit and the range its pressures must be in.
                 if (!modelFetch.Busy)
                 {
                     var token = lifetime.Token;
@@ -681,6 +771,8 @@ namespace Exoserve
                 lifetime.Cancel();
                 if (stream != null) stream.Dispose();
                 stream = null;
+                // A stream still opening (or opened, not yet collected) is closed when it opens.
+                connecting.WhenAnswered(opened => opened.Dispose());
             }
         }
     }

@@ -38,6 +38,20 @@ namespace Exoserve
                 problems.Add("planRateHz " + planRateHz + " Hz asks a plan every " + (1.0 / planRateHz).ToString("0.###")
                          + " s, not sooner than StaleAfterSeconds (" + session.StaleAfterSeconds
                          + " s): every plan would be stale; raise it above " + (1.0 / session.StaleAfterSeconds).ToString("0.#") + " Hz");
+            problems.AddRange(SessionProblems(session));
+            return problems;
+        }
+
+        /// <summary>What is wrong with a session's own settings (PlanSession refuses them with
+        /// these words); an empty list: usable.</summary>
+        public static List<string> SessionProblems(SessionOptions session)
+        {
+            var problems = new List<string>();
+            if (session == null)
+            {
+                problems.Add("the session settings are missing");
+                return problems;
+            }
             if (!(session.StaleAfterSeconds > 0) || double.IsInfinity(session.StaleAfterSeconds))
                 problems.Add("StaleAfterSeconds must be a finite time > 0 s");
             // (Infinity passed: the last plan was then held for ever, never Safe)
@@ -50,10 +64,16 @@ namespace Exoserve
                 problems.Add("MaxRate must be a finite rate >= 0 kPa/s (0: the service's valve rate from /v1/model)");
             if (double.IsNaN(session.SafePressure) || double.IsInfinity(session.SafePressure) || session.SafePressure < 0)
                 problems.Add("SafePressure must be a finite pressure >= 0 kPa (0: vented)");
-            if (!(session.ReconnectMinSeconds > 0) || !(session.ReconnectMaxSeconds >= session.ReconnectMinSeconds))
-                problems.Add("ReconnectMinSeconds must be > 0 s and ReconnectMaxSeconds >= it");
-            if (!(session.LogEverySeconds >= 0))
-                problems.Add("LogEverySeconds must be >= 0 s");
+            if (double.IsNaN(session.PressureMax) || double.IsInfinity(session.PressureMax) || session.PressureMax < 0)
+                problems.Add("PressureMax must be a finite pressure >= 0 kPa (0: the service's supply pressure from /v1/model)");
+            else if (session.PressureMax > 0 && session.SafePressure > session.PressureMax)
+                problems.Add("SafePressure (" + session.SafePressure + " kPa) must not be above PressureMax ("
+                             + session.PressureMax + " kPa)");
+            if (!(session.ReconnectMinSeconds > 0) || double.IsInfinity(session.ReconnectMinSeconds)
+                || !(session.ReconnectMaxSeconds >= session.ReconnectMinSeconds) || double.IsInfinity(session.ReconnectMaxSeconds))
+                problems.Add("ReconnectMinSeconds must be a finite time > 0 s and ReconnectMaxSeconds a finite time >= it");
+            if (!(session.LogEverySeconds >= 0) || double.IsInfinity(session.LogEverySeconds))
+                problems.Add("LogEverySeconds must be a finite time >= 0 s");
             return problems;
         }
     }

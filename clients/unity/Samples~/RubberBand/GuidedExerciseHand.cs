@@ -58,8 +58,17 @@ namespace Exoserve.Samples
         void Start()
         {
             lifetime = new CancellationTokenSource();
-            client = new ExoserveClient(serviceUrl, string.IsNullOrEmpty(apiKey) ? null : apiKey, 60.0);
+            // A ramp that is not a finite rate > 0 would never arrive (0) or run away (< 0).
+            if (!(rampKPaPerSecond > 0) || double.IsInfinity(rampKPaPerSecond))
+                failure = "rampKPaPerSecond must be a finite rate > 0 kPa/s (got " + rampKPaPerSecond + ")";
+            if (!(safePressure >= 0) || double.IsInfinity(safePressure))
+            {
+                failure = "safePressure must be a finite pressure >= 0 kPa (got " + safePressure + ")";
+                safePressure = 0.0;
+            }
             for (int i = 0; i < 4; i++) pressureA[i] = pressureB[i] = safePressure;
+            if (failure != null) return;
+            client = new ExoserveClient(serviceUrl, string.IsNullOrEmpty(apiKey) ? null : apiKey, 60.0);
             PlanExercise();
         }
 
@@ -93,34 +102,45 @@ namespace Exoserve.Samples
 
         void Update()
         {
+            double now = Time.realtimeSinceStartup, dt = lastFrame < 0 ? 0 : now - lastFrame;
+            lastFrame = now;
             if (failure != null)
             {
-                for (int i = 0; i < 4; i++) pressureA[i] = pressureB[i] = safePressure;
+                // Down to the safe pressure at the ramp's rate (the default rate if it is the
+                // setting that failed), never in a step.
+                double rate = rampKPaPerSecond > 0 && !double.IsInfinity(rampKPaPerSecond) ? rampKPaPerSecond : 300.0;
+                for (int i = 0; i < 4; i++) targetA[i] = targetB[i] = safePressure;
+                Approach(pressureA, targetA, rate * dt);
+                Approach(pressureB, targetB, rate * dt);
                 status = "safe: " + failure;
                 return;
             }
-            double now = Time.realtimeSinceStartup, dt = lastFrame < 0 ? 0 : now - lastFrame;
-            lastFrame = now;
             if (exercise == null) return;
             if (startedAt < 0)  // ramp to the first command, then start
             {
                 exercise.CommandAt(0.0, targetA, targetB);
-                bool there = Approach(pressureA, targetA, dt) & Approach(pressureB, targetB, dt);
+                bool there = Approach(pressureA, targetA, rampKPaPerSecond * dt)
+                             & Approach(pressureB, targetB, rampKPaPerSecond * dt);
                 status = "ramping to the exercise's start";
                 if (there) startedAt = now;
                 return;
             }
             double t = now - startedAt;
-            if (t > exercise.Duration && loop) { startedAt = now; t = 0; }
+            if (t > exercise.Duration && loop)
+            {
+                // Again from the start, ramped to (an exercise that ends elsewhere does not step).
+                startedAt = -1;
+                return;
+            }
             exercise.CommandAt(t, pressureA, pressureB);
             status = "guiding: " + t.ToString("0.00") + " / " + exercise.Duration.ToString("0.00") + " s, plan "
                      + exercise.StatusAt(t);
             // Send pressureA / pressureB to the valve controller here.
         }
 
-        bool Approach(double[] p, double[] target, double dt)
+        /// <summary>Move p toward target by at most step [kPa]; whether it is there.</summary>
+        static bool Approach(double[] p, double[] target, double step)
         {
-            double step = rampKPaPerSecond * dt;
             bool there = true;
             for (int i = 0; i < p.Length; i++)
             {

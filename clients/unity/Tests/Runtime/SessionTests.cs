@@ -127,17 +127,17 @@ namespace Exoserve.Tests
                 r.Session.Tick(r.Request);
                 StringAssert.EndsWith("/v1/model", r.Http.Last.Url, "the model first: no plan before the rate is known");
                 Assert.IsNaN(r.Session.MaxRate);
-                r.Http.Last.Answer("{\"actuator\": {\"valve_max_rate\": 1500.0}}");
+                r.Http.Last.Answer("{\"actuator\": {\"valve_max_rate\": 1500.0, \"pressure_min\": 0.0, \"pressure_max\": 600.0}}");
                 r.Now += 0.01;
                 r.Session.Tick(r.Request);
                 Assert.AreEqual(1500.0, r.Session.MaxRate, 0.0);
                 Assert.IsTrue(r.Session.MaxRateFromService);
                 StringAssert.EndsWith("/v1/plan", r.Http.Last.Url);
             }
-            using (var r = new TestRig(new SessionOptions { MaxRate = 800 }))
+            using (var r = new TestRig(new SessionOptions { MaxRate = 800, PressureMax = 600 }))
             {
                 r.Session.Tick(r.Request);
-                StringAssert.EndsWith("/v1/plan", r.Http.Last.Url, "a rate set in the settings wins: no fetch");
+                StringAssert.EndsWith("/v1/plan", r.Http.Last.Url, "a rate and a supply set in the settings win: no fetch");
                 Assert.AreEqual(800.0, r.Session.MaxRate, 0.0);
             }
         }

@@ -45,6 +45,33 @@ namespace Exoserve.Tests
         public void Dispose() { }
     }
 
+    /// <summary>A stream socket that opens when the test says so and answers every message
+    /// with Reply; it records the URL it was asked to open and the messages sent.</summary>
+    public sealed class TestSocket : IStreamSocket
+    {
+        public Uri Uri;
+        public readonly TaskCompletionSource<bool> Opened = new TaskCompletionSource<bool>();
+        public readonly List<string> Messages = new List<string>();
+        public string Reply = "{\"status\": \"ok\", \"stiffness_model\": \"full\"}";
+        public bool Disposed;
+
+        public bool IsOpen { get { return Opened.Task.IsCompleted && !Disposed; } }
+
+        public Task ConnectAsync(Uri uri, string apiKey, TimeSpan timeout, CancellationToken cancel)
+        {
+            Uri = uri;
+            return Opened.Task;
+        }
+
+        public Task<string> ExchangeAsync(string text, TimeSpan timeout, CancellationToken cancel)
+        {
+            Messages.Add(text);
+            return Task.FromResult(Reply);
+        }
+
+        public void Dispose() { Disposed = true; }
+    }
+
     /// <summary>A session over HTTP on TestTransport and a clock the test moves (Now [s]).</summary>
     public sealed class TestRig : IDisposable
     {
@@ -72,6 +99,9 @@ namespace Exoserve.Tests
                 Options.MaxRate = 3000;
                 Options.SafeRampKPaPerSecond = 300;  // half the default: the tests' numbers use it
             }
+            // A rig given the valves' rate is given the packaged supply (600 kPa) too, so it plans
+            // without GET /v1/model; a rig with MaxRate 0 fetches both.
+            if (Options.MaxRate > 0 && Options.PressureMax == 0) Options.PressureMax = 600;
             var client = new ExoserveClient("http://test.invalid", null, 0.5, Http);
             Session = new PlanSession(client, Options, Log.Add, () => Now);
         }

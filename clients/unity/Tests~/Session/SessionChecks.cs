@@ -104,6 +104,8 @@ public static class SessionChecks
             // (and the gentle ramp at 300 kPa/s, half the default, which the checks' numbers use)
             options = options ?? new SessionOptions { MaxRate = 3000, SafeRampKPaPerSecond = 300 };
             options.UseStream = false;
+            // (and the packaged supply, 600 kPa, with the rate: a rig with MaxRate 0 fetches both)
+            if (options.MaxRate > 0 && options.PressureMax == 0) options.PressureMax = 600;
             var client = new ExoserveClient("http://fake", null, 0.5, Http);
             Session = new PlanSession(client, options, Lines.Add, () => Now);
         }
@@ -432,7 +434,7 @@ public static class SessionChecks
         s.Tick(r.Request);
         kind = r.Read();
         Check("an answer with a NaN pressure is not commanded", Same(r.A, a3, 0), Show(r.A));
-        Check("the plans it does not command are logged", r.Lines.Any(l => l.Contains("without 4 finite pressures")));
+        Check("the plans it does not command are logged", r.Lines.Any(l => l.Contains("not commanded")));
         r.Now += 0.3;
         Check("the plan kept ages as usual", s.Command == CommandKind.Hold);
     }
@@ -546,10 +548,10 @@ public static class SessionChecks
         var r = new Rig(new SessionOptions { SafePressure = 50 });
         r.Read();
         Check("the command starts at SafePressure", r.A.All(x => x == 50) && r.B.All(x => x == 50));
-        var nan = new Rig(new SessionOptions { SafeRampKPaPerSecond = double.NaN });
-        nan.RunToPlan(PA, PB, "ok", 5);
-        nan.Read();
-        Check("a NaN ramp rate moves nothing and gives no NaN", nan.A.All(x => x == 0) && nan.B.All(x => x == 0), Show(nan.A));
+        bool nanRamp = false;
+        try { new Rig(new SessionOptions { SafeRampKPaPerSecond = double.NaN }); }
+        catch (ArgumentOutOfRangeException e) { nanRamp = e.Message.Contains("SafeRampKPaPerSecond"); }
+        Check("a NaN ramp rate is refused (it could never reach the safe pressure)", nanRamp);
         bool threw = false;
         try { new Rig(new SessionOptions { SafePressure = double.NaN }); }
         catch (ArgumentOutOfRangeException) { threw = true; }
@@ -559,7 +561,7 @@ public static class SessionChecks
         Check("MaxRate 0: GET /v1/model goes first, no plan before the valves' rate is known",
               m.Http.Sent.Count == 1 && m.Http.Last.Url.EndsWith("/v1/model") && double.IsNaN(m.Session.MaxRate)
               && m.Session.State == ConnectionState.Connecting, m.Http.Last.Url + " " + m.Session.State);
-        m.Http.Last.Answer("{\"actuator\": {\"valve_max_rate\": 1000.0}}");
+        m.Http.Last.Answer("{\"actuator\": {\"valve_max_rate\": 1000.0, \"pressure_min\": 0.0, \"pressure_max\": 600.0}}");
         m.Now += 0.01;
         m.Session.Tick(m.Request);
         Check("its actuator.valve_max_rate is MaxRate, and the plan goes out",
@@ -571,8 +573,9 @@ public static class SessionChecks
         none.Http.Last.Answer("{\"actuator\": {}}");
         none.Now += 0.01;
         none.Session.Tick(none.Request);
-        Check("a model without a valve rate: no plan, the error says to set MaxRate, and it backs off",
+        Check("a model without a valve rate nor a supply: no plan, the error says to set MaxRate and PressureMax, and it backs off",
               none.Http.Sent.Count == 1 && none.Session.LastError != null && none.Session.LastError.Contains("MaxRate")
+              && none.Session.LastError.Contains("PressureMax")
               && none.Session.State == ConnectionState.Disconnected, none.Session.LastError);
         bool refused = false;
         try { new Rig(new SessionOptions { MaxRate = double.NaN }); }

@@ -1,0 +1,286 @@
+// What keeps a wearer safe when the session's inputs go wrong: an answer outside the supply
+// range, settings edited while the session runs, a clock that reads NaN or goes back, a stream
+// that opens after Dispose; and the client's own checks (URL, timeout, key, answers that are not
+// exoserve's JSON, the caller's request left as it was). Plain C#, on the rig's clock and
+// transport: no service, no wall clock except where the session's own Stopwatch is the subject.
+using System;
+using System.Diagnostics;
+using System.Threading;
+using NUnit.Framework;
+
+namespace Exoserve.Tests
+{
+    [TestFixture]
+    public class SupplyRangeTests
+    {
+        static readonly double[] P = { 100, 100, 100, 100 };
+
+        internal static PlanRequest Request()
+        {
+            return new PlanRequest
+            {
+                Q = new[] { 0.7, 0.26, 0.78, 0.17 },
+                Target = new BandTarget { Anchor = new[] { 0.25, -0.75, 0.35 }, Stiffness = 90 },
+                Objective = Objective.MinPressure,
+            };
+        }
+
+        [Test]
+        public void AnAnswerOutsideTheSupplyRangeIsNotCommanded()
+        {
+            foreach (var bad in new[] { 650.0, -5.0 })
+            {
+                using (var r = new TestRig())
+                {
+                    for (int i = 0; i < 300 && r.Read() != CommandKind.Plan; i++) r.Step(P, P, 0.01);
+                    Assert.AreEqual(CommandKind.Plan, r.Read());
+                    var far = new[] { 100, bad, 100, 100 };
+                    r.Step(far, P, 0.01);
+                    r.Read();
+                    Assert.AreEqual(100.0, r.A[1], 0.0, bad + " kPa: the plan before is kept");
+                    StringAssert.Contains("supply range", r.Session.LastError);
+                    StringAssert.Contains("pressure_a[1]", r.Session.LastError);
+                    Assert.AreEqual(100.0, r.Session.CommandPlan.PressureA[1], 0.0);
+                }
+            }
+        }
+
+        [Test]
+        public void TheSupplyRangeIsTheServicesWhenNotSet()
+        {
+            // (TestRig gives a rig with MaxRate the packaged supply: this session is made by hand)
+            var http = new TestTransport();
+            double now = 0;
+            var client = new ExoserveClient("http://test.invalid", null, 0.5, http);
+            var options = new SessionOptions { MaxRate = 3000, UseStream = false };
+            using (var session = new PlanSession(client, options, null, () => now))
+            {
+                var request = Request();
+                session.Tick(request);
+                StringAssert.EndsWith("/v1/model", http.Last.Url, "the supply first, though the rate is set");
+                http.Last.Answer("{\"actuator\": {\"valve_max_rate\": 9.0, \"pressure_min\": 0.0, \"pressure_max\": 400.0}}");
+                now += 0.01;
+                session.Tick(request);
+                Assert.AreEqual(3000.0, session.MaxRate, 0.0, "the rate set in the settings wins");
+                StringAssert.EndsWith("/v1/plan", http.Last.Url);
+                http.Last.Answer(TestRig.Answer("ok", new[] { 450.0, 10, 10, 10 }, P));
+                now += 0.01;
+                session.Tick(request);
+                StringAssert.Contains("0-400 kPa", session.LastError, "above the service's 400 kPa supply");
+                Assert.IsNull(session.CommandPlan);
+            }
+            var bare = new TestTransport();
+            using (var session = new PlanSession(new ExoserveClient("http://test.invalid", null, 0.5, bare),
+                                                 new SessionOptions { MaxRate = 3000, UseStream = false }, null, () => now))
+            {
+                var request = Request();
+                session.Tick(request);
+                bare.Last.Answer("{\"actuator\": {\"valve_max_rate\": 3000.0}}");
+                now += 0.01;
+                session.Tick(request);
+                StringAssert.Contains("PressureMax", session.LastError, "a model without a supply range: say what to set");
+                Assert.AreEqual(1, bare.Sent.Count, "and no plan goes out");
+            }
+        }
+    }
+
+    [TestFixture]
+    public class LiveSettingsTests
+    {
+        static readonly double[] P = { 400, 400, 400, 400 };
+
+        [Test]
+        public void SettingsEditedWhileTheSessionRunsChangeNothing()
+        {
+            var options = new SessionOptions { MaxRate = 3000, PressureMax = 600, SafeRampKPaPerSecond = 300 };
+            using (var r = new TestRig(options))
+            {
+                for (int i = 0; i < 300 && r.Read() != CommandKind.Plan; i++) r.Step(P, P, 0.01);
+                Assert.AreEqual(CommandKind.Plan, r.Read());
+                options.SafePressure = double.NaN;   // an inspector, a script
+                options.SafeRampKPaPerSecond = 0;
+                options.StaleAfterSeconds = double.PositiveInfinity;
+                options.SafeAfterSeconds = double.PositiveInfinity;
+                r.Session.Tick(r.Request);  // never answered
+                r.Now += 0.6;
+                Assert.AreEqual(CommandKind.Safe, r.Read(), "still Safe after 0.5 s");
+                r.Now += 2.0;
+                r.Read();
+                for (int i = 0; i < 4; i++)
+                {
+                    Assert.AreEqual(0.0, r.A[i], 0.0, "down to the SafePressure it was made with, at its ramp");
+                    Assert.AreEqual(0.0, r.B[i], 0.0);
+                }
+            }
+        }
+
+        [Test]
+        public void RampsAndRangesThatCannotReachSafeAreRefusedWhenTheSessionIsMade()
+        {
+            var client = new ExoserveClient("http://test.invalid", null, 0.5, new TestTransport());
+            foreach (var bad in new[]
+                     {
+                         new SessionOptions { SafeRampKPaPerSecond = 0 },
+                         new SessionOptions { SafeRampKPaPerSecond = double.NaN },
+                         new SessionOptions { SafeRampKPaPerSecond = -300 },
+                         new SessionOptions { SafeRampKPaPerSecond = double.PositiveInfinity },
+                         new SessionOptions { SafePressure = -1 },
+                         new SessionOptions { PressureMax = double.NaN },
+                         new SessionOptions { PressureMax = 100, SafePressure = 200 },
+                         new SessionOptions { ReconnectMinSeconds = double.PositiveInfinity, ReconnectMaxSeconds = double.PositiveInfinity },
+                     })
+            {
+                var e = Assert.Throws<ArgumentOutOfRangeException>(() => new PlanSession(client, bad));
+                StringAssert.Contains("must", e.Message, "the message says what to change");
+            }
+            Assert.Throws<ArgumentNullException>(() => new PlanSession(null));
+        }
+    }
+
+    [TestFixture]
+    public class ClockTests
+    {
+        static readonly double[] P = { 100, 100, 100, 100 };
+
+        [Test]
+        public void AClockThatReadsNaNOrGoesBackIsReplacedByTheSessionsOwn()
+        {
+            foreach (var broken in new[] { double.NaN, double.PositiveInfinity, -1.0 })
+            {
+                using (var r = new TestRig())
+                {
+                    r.Now = 10;
+                    for (int i = 0; i < 300 && r.Read() != CommandKind.Plan; i++) r.Step(P, P, 0.01);
+                    Assert.AreEqual(CommandKind.Plan, r.Read());
+                    r.Now = broken;
+                    r.Session.Tick(r.Request);  // goes out, never answered
+                    StringAssert.Contains("Stopwatch", r.Session.ClockProblem, broken.ToString());
+                    StringAssert.Contains("Stopwatch", r.Session.LastError);
+                    r.Read();
+                    for (int i = 0; i < 4; i++) Assert.AreEqual(100.0, r.A[i], 0.0, "no step, no NaN");
+                    // The plan still ages: Safe within a generous wait on the session's own clock.
+                    var wait = Stopwatch.StartNew();
+                    while (r.Read() != CommandKind.Safe && wait.Elapsed.TotalSeconds < 30) Thread.Sleep(10);
+                    Assert.AreEqual(CommandKind.Safe, r.Read(), broken + ": the plan aged to Safe on the session's clock");
+                    for (int i = 0; i < 4; i++)
+                        Assert.IsFalse(double.IsNaN(r.A[i]) || double.IsNaN(r.B[i]), "no NaN pressure");
+                }
+            }
+        }
+    }
+
+    [TestFixture]
+    public class StreamLifetimeTests
+    {
+        [Test]
+        public void AStreamThatOpensAfterDisposeIsClosed()
+        {
+            var socket = new TestSocket();
+            double now = 0;
+            var client = new ExoserveClient("http://test.invalid", null, 0.5, new TestTransport(), () => socket);
+            var session = new PlanSession(client, new SessionOptions { MaxRate = 3000, PressureMax = 600 }, null, () => now);
+            session.Tick(SupplyRangeTests.Request());
+            Assert.IsNotNull(socket.Uri, "the stream is opening");
+            session.Dispose();
+            socket.Opened.SetResult(true);
+            Assert.IsTrue(socket.Disposed, "opened after Dispose: closed at once, not left open");
+        }
+
+        [Test]
+        public void TheStreamsUrlIsWsOrWssWhateverTheSchemesCase()
+        {
+            foreach (var pair in new[]
+                     {
+                         new[] { "HTTP://Example.test:8000/", "ws://example.test:8000/v1/plan/stream" },
+                         new[] { "https://example.test/exo", "wss://example.test/exo/v1/plan/stream" },
+                     })
+            {
+                var socket = new TestSocket();
+                socket.Opened.SetResult(true);
+                var client = new ExoserveClient(pair[0], null, 0.5, new TestTransport(), () => socket);
+                client.OpenStreamAsync().Wait();
+                Assert.AreEqual(pair[1], socket.Uri.ToString(), pair[0]);
+            }
+        }
+
+        [Test]
+        public void PlanAsyncNumbersTheMessageButLeavesTheCallersRequestAsItWas()
+        {
+            var socket = new TestSocket();
+            socket.Opened.SetResult(true);
+            var client = new ExoserveClient("http://test.invalid", null, 0.5, new TestTransport(), () => socket);
+            var stream = client.OpenStreamAsync().Result;
+            var request = new StreamRequest { Q = new[] { 0.7, 0.26, 0.78, 0.17 } };
+            stream.PlanAsync(request).Wait();
+            stream.PlanAsync(request).Wait();
+            Assert.IsNull(request.Id, "the caller's request keeps no id of the stream's");
+            StringAssert.Contains("\"id\":1", socket.Messages[0]);
+            StringAssert.Contains("\"id\":2", socket.Messages[1]);
+        }
+
+        [Test]
+        public void AnAnswerThatIsNotExoservesJsonIsALinkFailureThatSaysWhatCame()
+        {
+            var socket = new TestSocket { Reply = "<html>502 Bad Gateway</html>" };
+            socket.Opened.SetResult(true);
+            var client = new ExoserveClient("http://test.invalid", null, 0.5, new TestTransport(), () => socket);
+            var stream = client.OpenStreamAsync().Result;
+            var e = Assert.Throws<AggregateException>(() => stream.PlanJsonAsync("{}").Wait()).InnerException as ExoserveException;
+            Assert.IsNotNull(e);
+            Assert.AreEqual(0, e.StatusCode);
+            StringAssert.Contains("502 Bad Gateway", e.Detail);
+            var http = new TestTransport();
+            var overHttp = new ExoserveClient("http://test.invalid", null, 0.5, http);
+            var task = overHttp.HealthAsync();
+            http.Last.Answer("<html>502 Bad Gateway</html>");
+            var h = Assert.Throws<AggregateException>(() => task.Wait()).InnerException as ExoserveException;
+            Assert.IsNotNull(h, "an ExoserveException, not Newtonsoft's");
+            StringAssert.Contains("not exoserve's JSON", h.Detail);
+        }
+
+        [Test]
+        public void TheClientChecksItsSettingsWhenItIsMade()
+        {
+            foreach (var url in new[] { null, "", "127.0.0.1:8000", "ftp://h", "http://h:8000/?x=1" })
+                Assert.Throws<ArgumentException>(() => new ExoserveClient(url, null, 0.5, new TestTransport()), url);
+            foreach (var timeout in new[] { 0.0, -1, double.NaN, double.PositiveInfinity })
+                Assert.Throws<ArgumentOutOfRangeException>(() => new ExoserveClient("http://h", null, timeout, new TestTransport()));
+            Assert.Throws<ArgumentException>(() => new ExoserveClient("http://h", "key\r\nX-Other: 1", 0.5, new TestTransport()));
+            Assert.AreEqual("http://h:8000", new ExoserveClient("HTTP://H:8000/", null, 0.5, new TestTransport()).BaseUrl);
+        }
+    }
+
+    [TestFixture]
+    public class GuidedExerciseTests
+    {
+        static TrajectoryResponse Guide(double[] t, int commands)
+        {
+            var answer = new TrajectoryResponse { Guide = new GuideAnswer { T = new System.Collections.Generic.List<double>(t) } };
+            answer.Guide.CommandA = new System.Collections.Generic.List<double[]>();
+            answer.Guide.CommandB = new System.Collections.Generic.List<double[]>();
+            for (int i = 0; i < commands; i++)
+            {
+                answer.Guide.CommandA.Add(new double[] { 100, 100, 100, 100 });
+                answer.Guide.CommandB.Add(new double[] { 200, 200, 200, 200 });
+            }
+            return answer;
+        }
+
+        [Test]
+        public void AGuideThatCannotBePlayedBackIsRefused()
+        {
+            var good = new GuidedExercise(Guide(new[] { 0.0, 0.1, 0.2 }, 3));
+            var a = new double[4];
+            var b = new double[4];
+            good.CommandAt(0.15, a, b);
+            Assert.AreEqual(100.0, a[0], 0.0);
+            Assert.Throws<InvalidOperationException>(() => new GuidedExercise(Guide(new[] { 0.0, 0.1, 0.2 }, 2)), "a command short");
+            Assert.Throws<InvalidOperationException>(() => new GuidedExercise(Guide(new[] { 0.0, 0.2, 0.1 }, 3)), "out of order");
+            Assert.Throws<InvalidOperationException>(() => new GuidedExercise(Guide(new[] { 0.0, double.NaN, 0.2 }, 3)), "NaN time");
+            var nan = Guide(new[] { 0.0, 0.1, 0.2 }, 3);
+            nan.Guide.CommandB[1][2] = double.NaN;
+            Assert.Throws<InvalidOperationException>(() => new GuidedExercise(nan), "a NaN pressure");
+            Assert.Throws<ArgumentException>(() => good.CommandAt(0.1, new double[3], b));
+        }
+    }
+}
