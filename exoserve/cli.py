@@ -668,7 +668,11 @@ def _guide(args: argparse.Namespace) -> int:
         options["valve_lead"] = False
     req = read_guide_request(args.trajectory, args.stiffness, direction, options)
     answer = plan_guide(Service(ServiceSettings(config=args.config)), req)
-    prefix = args.out or str(Path(args.trajectory).with_suffix("")) + ".guided"
+    default = Path(args.trajectory).with_suffix("").name + ".guided"
+    if args.out and (args.out.endswith(("/", os.sep)) or Path(args.out).is_dir()):
+        prefix = str(Path(args.out) / default)  # a folder: the default names inside it
+    else:
+        prefix = args.out or str(Path(args.trajectory).with_suffix("")) + ".guided"
     csv_path, json_path = write_guide(answer, prefix)
     counts: dict[str, int] = {}
     for point in answer["points"]:
@@ -1169,7 +1173,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     gd.add_argument("--no-valve-lead", action="store_true", help="command each point's plan itself")
     gd.add_argument("--config", help="model parameter TOML (default: the packaged one)")
-    gd.add_argument("--out", help="PREFIX of the outputs (default: the input's name + .guided)")
+    gd.add_argument(
+        "--out",
+        help="PREFIX of the outputs (default: the input's name + .guided); a folder (ending in /): "
+        "the default names inside it",
+    )
     gd.set_defaults(func=_guide)
 
     o = _command(

@@ -173,6 +173,13 @@ def test_exoserve_guide_plans_a_csv_of_hand_positions(tmp_path, rig):
     assert np.allclose(answer["guide"]["command_a"], local.command_a, rtol=0, atol=1e-9)
     rows = list(csv.DictReader((tmp_path / "g.csv").open()))
     assert np.allclose([float(row["q_4"]) for row in rows], q[:, 3], rtol=0, atol=1e-8)
+    folder = tmp_path / "out"
+    folder.mkdir()
+    into = subprocess.run([*cmd[:-1], str(folder) + "/"], capture_output=True, text=True, timeout=300)
+    assert into.returncode == 0, into.stdout + into.stderr
+    # --out a folder: the default names inside it, not "out.json" beside it
+    assert sorted(p.name for p in folder.iterdir()) == ["hands.guided.csv", "hands.guided.json"]
+    assert json.loads((folder / "hands.guided.json").read_text())["guide"] == answer["guide"]
     src.write_text("t,x,y\n0,0,0\n")
     bad = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "t,x,y,z (t [s], hand position [m])" in bad.stderr
