@@ -27,12 +27,14 @@ import ssl
 import subprocess
 import sys
 import time
+import warnings
 from importlib import resources
 from pathlib import Path
 
 import httpx
 import pytest
 import yaml
+from websockets.exceptions import InvalidMessage
 from websockets.sync.client import connect
 
 import exoserve
@@ -503,6 +505,7 @@ def _free_subnet() -> ipaddress.IPv4Network:
 _HEADSET = """
 import json, sys
 import httpx
+from websockets.exceptions import InvalidMessage
 from websockets.sync.client import connect
 from websockets.exceptions import ConnectionClosed
 url, key, origin = sys.argv[1:4]
@@ -872,10 +875,25 @@ def test_nginx_serves_https_and_wss_with_a_lab_certificate_and_refuses_plain_htt
         with exoserve_client.Client(url, transport=httpx.HTTPTransport(verify=pinned)) as light:
             assert light.health().status == "ok"
         ws_url = url.replace("https://", "wss://") + "/v1/plan/stream"
-        with connect(ws_url, ssl=pinned, origin=None, open_timeout=60) as ws:
-            ws.send(json.dumps({"id": 1, **PLAN}))
-            answer = json.loads(ws.recv(timeout=60))
-            assert answer["id"] == 1 and answer["status"] == "ok", answer
+        for attempt in (1, 2):
+            # Once in about five CI runs (3 xdist workers) this handshake got no HTTP answer at
+            # all (EOF before the status line), which did not happen in 30 runs alone. A client
+            # reconnects (the Unity session with backoff): a second attempt is what a lab's
+            # client does, and the first failure is reported with nginx's error log, so the
+            # next one can be read. A config that breaks wss fails both.
+            try:
+                with connect(ws_url, ssl=pinned, origin=None, open_timeout=60) as ws:
+                    ws.send(json.dumps({"id": 1, **PLAN}))
+                    answer = json.loads(ws.recv(timeout=60))
+                break
+            except InvalidMessage as exc:
+                log = (tmp_path / "logs" / "error.log").read_text(errors="replace")[-4000:]
+                assert attempt == 1, f"{exc!r} twice; nginx's error log:\n{log}"
+                warnings.warn(
+                    f"wss handshake without an answer, reconnecting ({exc!r}); nginx's log:\n{log}",
+                    stacklevel=1,
+                )
+        assert answer["id"] == 1 and answer["status"] == "ok", answer
         with pytest.raises(httpx.ConnectError, match="CERTIFICATE_VERIFY_FAILED"):
             httpx.get(url + "/v1/health", verify=ssl.create_default_context())  # the system's CAs
         for path in ("/v1/health", "/v1/plan"):
