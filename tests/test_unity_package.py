@@ -330,6 +330,7 @@ def test_the_unity_test_framework_tests_pass_under_mono(tmp_path):
         "SupplyRangeTests",
         "LiveSettingsTests",
         "ClockTests",
+        "ClockFallbackTests",
         "StreamLifetimeTests",
         "GuidedExerciseTests",
     )

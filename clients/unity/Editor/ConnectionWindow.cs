@@ -74,6 +74,9 @@ namespace Exoserve.Editor
                         Stop();
                         refused = e.Message;
                     }
+                    // The controls below change with the click: end this pass, so that its Layout
+                    // and Repaint events see the same controls (Unity's pattern for a button).
+                    GUIUtility.ExitGUI();
                 }
             }
             if (refused != null) EditorGUILayout.HelpBox(refused, MessageType.Error);

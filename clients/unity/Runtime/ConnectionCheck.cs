@@ -183,10 +183,17 @@ namespace Exoserve
             if (!arms.Contains(wanted)) problems.Add("the model has no arm '" + wanted + "' (it has " + string.Join(", ", arms) + ")");
             double rate = m.Actuator == null ? double.NaN : m.Actuator.ValveMaxRate;
             if (!(rate > 0) || double.IsInfinity(rate)) problems.Add("no valve rate (actuator.valve_max_rate): set SessionOptions.MaxRate");
+            double low = m.Actuator == null ? double.NaN : m.Actuator.PressureMin;
+            double high = m.Actuator == null ? double.NaN : m.Actuator.PressureMax;
+            // the session's own rule (PlanSession): without it no plan is commanded
+            if (!(low >= 0 && high > low) || double.IsInfinity(high))
+                problems.Add("no supply range (actuator.pressure_min, pressure_max): set SessionOptions.PressureMax");
             if (healthy.ParametersSha256 != m.ParametersSha256)
                 problems.Add("its parameters differ from the health answer's (two services behind one address?)");
             var found = m.Name + " " + m.Version + ", arms " + string.Join(", ", arms) + ", valve rate "
-                        + rate.ToString("0.#", CultureInfo.InvariantCulture) + " kPa/s";
+                        + rate.ToString("0.#", CultureInfo.InvariantCulture) + " kPa/s, supply "
+                        + low.ToString("0.#", CultureInfo.InvariantCulture) + "-"
+                        + high.ToString("0.#", CultureInfo.InvariantCulture) + " kPa";
             Model.Set(problems.Count == 0 ? CheckOutcome.Passed : CheckOutcome.Failed,
                       problems.Count == 0 ? found : found + ": " + string.Join("; ", problems));
         }
@@ -220,6 +227,8 @@ namespace Exoserve
         {
             var x = e as ExoserveException;
             if (e is TimeoutException) return "no answer in time: is the address right, and the service running? (" + e.Message + ")";
+            if (x != null && x.StatusCode == 0 && x.Detail != null && x.Detail.StartsWith("the answer is not exoserve's JSON"))
+                return "something answered that is not exoserve (a proxy, another server?): " + x.Detail;
             if (x != null && x.StatusCode == 0)
                 return "no answer: is the service running at this address, and reachable from here? (" + x.Detail + ")";
             return e.Message;

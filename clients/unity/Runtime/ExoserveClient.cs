@@ -29,7 +29,8 @@ namespace Exoserve
     /// <summary>Every endpoint of the v1 contract. Each call takes an optional CancellationToken
     /// (e.g. cancelled in OnDestroy) and fails after the client's timeout with TimeoutException;
     /// an error answer raises ExoserveException with the service's detail; StatusCode 0 means no
-    /// answer came (refused, reset). From Unity, call on the main thread.</summary>
+    /// answer of the service's came (refused, reset, or an answer that is not its JSON: a
+    /// proxy's page; the Detail says which). From Unity, call on the main thread.</summary>
     public class ExoserveClient : IDisposable
     {
         readonly IHttpTransport transport;
@@ -58,20 +59,17 @@ namespace Exoserve
                               Func<IStreamSocket> streamSocket = null)
         {
             this.streamSocket = streamSocket ?? StreamSockets.Create;
-            // Checked here, not at the first request: a wrong setting fails where it is made.
-            Uri uri;
-            if (string.IsNullOrEmpty(baseUrl) || !Uri.TryCreate(baseUrl, UriKind.Absolute, out uri)
-                || (uri.Scheme != "http" && uri.Scheme != "https") || !string.IsNullOrEmpty(uri.Query)
-                || !string.IsNullOrEmpty(uri.Fragment))
-                throw new ArgumentException("baseUrl must be an http:// or https:// URL without ?query or #fragment, "
-                                            + "e.g. http://192.168.1.20:8000 (got '" + baseUrl + "')", "baseUrl");
-            if (!(timeoutSeconds > 0) || double.IsInfinity(timeoutSeconds) || timeoutSeconds > TimeSpan.MaxValue.TotalSeconds / 2)
-                throw new ArgumentOutOfRangeException("timeoutSeconds", "must be a finite time > 0 s (0.5 s suits a frame loop)");
-            if (apiKey != null)
-                foreach (char c in apiKey)
-                    if (c < 0x20 || c == 0x7f)
-                        throw new ArgumentException("apiKey must have no control characters (line breaks, tabs): it is "
-                                                    + "sent as a header value", "apiKey");
+            // Checked here, not at the first request: a wrong setting fails where it is made
+            // (SettingsCheck.ClientProblems: the same words as the settings asset's check).
+            var problems = SettingsCheck.ClientProblems(baseUrl, apiKey, timeoutSeconds);
+            if (problems.Count > 0)
+            {
+                var why = string.Join("; ", problems.ToArray());
+                if (!(timeoutSeconds > 0) || !(timeoutSeconds <= SettingsCheck.MaxTimeoutSeconds))
+                    throw new ArgumentOutOfRangeException("timeoutSeconds", why);
+                throw new ArgumentException(why, problems[0].StartsWith("apiKey") ? "apiKey" : "baseUrl");
+            }
+            var uri = new Uri(baseUrl);
             // The scheme and host in lower case (Uri's own spelling): the stream's URL swaps the
             // scheme, which an "HTTP://" spelling would have kept.
             this.baseUrl = (uri.GetLeftPart(UriPartial.Authority) + uri.AbsolutePath).TrimEnd('/');
@@ -275,9 +273,10 @@ namespace Exoserve
                 json = JObject.Parse(text);
                 var error = json["error"];
                 if (error == null) return json.ToObject<StreamAnswer>();
+                if (!(error is JObject)) throw new JsonSerializationException("its error is not an object");
                 var status = json["status_code"] as JValue;
                 if (status != null && status.Type == JTokenType.Integer) code = (int)status;
-                var said = error is JObject ? error["detail"] : error;
+                var said = error["detail"];
                 detail = said == null ? error.ToString() : said.ToString();
             }
             catch (Exception e)

@@ -42,7 +42,8 @@ namespace Exoserve
         /// <summary>What is wrong with these settings (empty: usable); see SettingsCheck.</summary>
         public List<string> Problems()
         {
-            return SettingsCheck.Problems(serviceUrl, timeoutSeconds, planRateHz, session);
+            return SettingsCheck.Problems(serviceUrl, timeoutSeconds, planRateHz, session,
+                                          string.IsNullOrEmpty(apiKey) ? null : apiKey);
         }
 
         /// <summary>The client these settings describe (dispose it with the session).</summary>

@@ -147,15 +147,20 @@ namespace Exoserve
         double pressureMax = double.NaN;  // kPa: options.PressureMax, or the service's once fetched
         readonly Func<double> rawClock;
         readonly object clockGate = new object();
-        double lastClock = double.NaN;   // the last reading of the clock [s]
-        Stopwatch ownClock;              // after a clock reading that was not finite or went back
+        readonly Stopwatch watch = Stopwatch.StartNew();  // real time since the session was made
+        double lastClock = double.NaN;   // the last good reading of the clock [s]
+        double lastReal;                 // watch's reading then [s]
+        bool clockBroken;                // since then the time is lastClock + watch's time since
         bool clockSaid;
-        double ownClockFrom;
         double lastT = double.NegativeInfinity;  // the last `t` sent [s]
         readonly bool useStream;
         readonly object gate = new object();
         readonly double[] pressureA = new double[4];
         readonly double[] pressureB = new double[4];
+        readonly double[] planA = new double[4];  // the followed plan's pressures, copied [kPa]
+        readonly double[] planB = new double[4];
+        double safePressure;  // options.SafePressure, within the supply range once it is known [kPa]
+        string refusedSettings;  // settings the service's model showed wrong: no plan is asked for
         // The `previous` sent with smooth requests: the command's pressures when sent.
         readonly Previous commanded = new Previous { PressureA = new double[4], PressureB = new double[4] };
         PlanStream stream;
@@ -211,7 +216,8 @@ namespace Exoserve
             useStream = this.options.UseStream;
             if (this.options.RenderingSession && !useStream)
                 this.log.Write("rendering", "exoserve: " + RenderingNeedsStreamNote);
-            for (int i = 0; i < 4; i++) pressureA[i] = pressureB[i] = this.options.SafePressure;
+            safePressure = this.options.SafePressure;
+            for (int i = 0; i < 4; i++) pressureA[i] = pressureB[i] = safePressure;
             command = CommandKind.Safe;
             state = ConnectionState.Disconnected;
         }
@@ -222,26 +228,45 @@ namespace Exoserve
         {
             lock (clockGate)
             {
-                if (ownClock == null)
+                double real = watch.Elapsed.TotalSeconds;
+                if (!clockBroken)
                 {
                     double now;
                     try { now = rawClock(); }
                     catch (Exception) { now = double.NaN; }
-                    if (!double.IsNaN(now) && !double.IsInfinity(now) && !(now < lastClock))
+                    // (beyond 1e12 s, 30,000 years, a second is below the reading's rounding)
+                    bool finite = !double.IsNaN(now) && !double.IsInfinity(now) && Math.Abs(now) <= 1e12;
+                    if (finite && (double.IsNaN(lastClock) || now >= lastClock))
                     {
                         lastClock = now;
+                        lastReal = real;
                         return now;
                     }
-                    ownClockFrom = double.IsNaN(lastClock) ? 0.0 : lastClock;
-                    ownClock = Stopwatch.StartNew();
-                    ClockProblem = "the clock read " + now.ToString("R", System.Globalization.CultureInfo.InvariantCulture)
-                                   + (double.IsNaN(lastClock) ? "" : " after " + lastClock.ToString("R", System.Globalization.CultureInfo.InvariantCulture))
-                                   + " s (not finite, or earlier): the session's own Stopwatch keeps the time from now on";
+                    if (finite && now >= lastClock - ClockSlack)
+                    {
+                        lastReal = real;  // a clock slewed back a little (NTP): held, not dropped
+                        return lastClock;
+                    }
+                    clockBroken = true;
+                    var inv = System.Globalization.CultureInfo.InvariantCulture;
+                    ClockProblem = "the clock read " + now.ToString("R", inv)
+                                   + (double.IsNaN(lastClock) ? "" : " s after " + lastClock.ToString("R", inv))
+                                   + " s (not finite, or back by more than " + ClockSlack + " s): the session's own "
+                                   + "Stopwatch keeps the time from the last good reading on";
+                    if (double.IsNaN(lastClock))
+                    {
+                        lastClock = 0.0;
+                        lastReal = real;
+                    }
                 }
-                lastClock = ownClockFrom + ownClock.Elapsed.TotalSeconds;
-                return lastClock;
+                // the real time since the last good reading, added to it: no time is lost
+                return lastClock + (real - lastReal);
             }
         }
+
+        /// <summary>How far back [s] a clock reading may be and still be taken (as the reading
+        /// before it): a clock slewed by NTP steps back by microseconds.</summary>
+        public const double ClockSlack = 1e-3;
 
         /// <summary>Why the session stopped reading the caller's clock (its own Stopwatch keeps
         /// the time since), or null.</summary>
@@ -357,8 +382,14 @@ namespace Exoserve
         public bool MaxRateFromService { get; private set; }
 
         /// <summary>The last failure's message (a refused request's detail, a timeout, a fault of
-        /// the frame code), or null.</summary>
-        public string LastError { get; private set; }
+        /// the frame code), else the clock's problem (ClockProblem), or null.</summary>
+        public string LastError
+        {
+            get { return lastError ?? ClockProblem; }
+            private set { lastError = value; }
+        }
+
+        string lastError;
 
         /// <summary>Over the stream (true) or HTTP (false).</summary>
         public bool UsesStream { get { return useStream; } }
@@ -399,8 +430,8 @@ namespace Exoserve
         /// on the stream every message carries `t`, the session's clock, unless the caller's
         /// StreamRequest has its own, and with SessionOptions.RenderingSession a `render` part,
         /// the caller's or an empty one), and update State, Command and the pressures. Before the
-        /// first plan it fetches GET /v1/model once for MaxRate (unless set). Never throws and
-        /// never blocks.</summary>
+        /// first plan it fetches GET /v1/model once for MaxRate and the supply range (unless both
+        /// MaxRate and PressureMax are set). Never throws and never blocks.</summary>
         public void Tick(PlanRequest request)
         {
             lock (gate)
@@ -409,7 +440,6 @@ namespace Exoserve
                 if (ClockProblem != null && !clockSaid)
                 {
                     clockSaid = true;
-                    LastError = ClockProblem;
                     log.Write("clock", "exoserve: " + ClockProblem);
                 }
                 if (disposed)
@@ -504,6 +534,18 @@ namespace Exoserve
                         pressureMin = low;
                         if (!(pressureMax > 0)) pressureMax = high;
                     }
+                    if (options.SafePressure < pressureMin || options.SafePressure > pressureMax)
+                    {
+                        // The safe command within the supply (a valve cannot go beyond it), and
+                        // no plan until the settings agree with the rig.
+                        safePressure = Math.Min(Math.Max(options.SafePressure, pressureMin), pressureMax);
+                        refusedSettings = "SessionOptions.SafePressure (" + options.SafePressure
+                                          + " kPa) is outside the service's supply range " + pressureMin + "-" + pressureMax
+                                          + " kPa: no plan is asked for; set it within (the safe command is held at "
+                                          + safePressure + " kPa)";
+                        LastError = refusedSettings;
+                        log.Write("settings", "exoserve: " + refusedSettings);
+                    }
                     break;
                 case Outcome.Failed:
                     if (!(modelFetch.Error is OperationCanceledException) || !lifetime.IsCancellationRequested)
@@ -531,6 +573,10 @@ namespace Exoserve
                     else if (sequence > faultFloor)
                     {
                         plan = answer;
+                        // the session's own copy: what it checked is what it commands (the
+                        // answer's arrays are the caller's too, through LastAnswer)
+                        Array.Copy(answer.PressureA, planA, 4);
+                        Array.Copy(answer.PressureB, planB, 4);
                         planAskedAt = sentAt;
                     }
                     break;
@@ -590,6 +636,11 @@ namespace Exoserve
 
         void Send(PlanRequest request, double now)
         {
+            if (refusedSettings != null)
+            {
+                LastError = refusedSettings;
+                return;
+            }
             if (planning.Busy || now < retryAt) return;
             if (!(maxRate > 0) || !(pressureMax > 0))
             {
@@ -734,7 +785,7 @@ namespace Exoserve
                 // Within one frame of MaxRate of the plan: the ramp is over, follow at MaxRate.
                 double gap = 0;
                 for (int i = 0; i < 4; i++)
-                    gap = Math.Max(gap, Math.Max(Math.Abs(pressureA[i] - plan.PressureA[i]), Math.Abs(pressureB[i] - plan.PressureB[i])));
+                    gap = Math.Max(gap, Math.Max(Math.Abs(pressureA[i] - planA[i]), Math.Abs(pressureB[i] - planB[i])));
                 if (gap <= fullStep)
                 {
                     leavingSafe = false;
@@ -744,8 +795,8 @@ namespace Exoserve
             bool reached = true;
             for (int i = 0; i < 4; i++)
             {
-                double goalA = safe ? options.SafePressure : plan.PressureA[i];
-                double goalB = safe ? options.SafePressure : plan.PressureB[i];
+                double goalA = safe ? safePressure : planA[i];
+                double goalB = safe ? safePressure : planB[i];
                 pressureA[i] = Toward(pressureA[i], goalA, step);
                 pressureB[i] = Toward(pressureB[i], goalB, step);
                 reached &= pressureA[i] == goalA && pressureB[i] == goalB;
@@ -757,6 +808,8 @@ namespace Exoserve
 
         static double Toward(double value, double goal, double step)
         {
+            // (every input is checked finite where it enters; a NaN here would stick for ever)
+            if (double.IsNaN(value) || double.IsInfinity(value)) return goal;
             return value > goal ? Math.Max(goal, value - step) : Math.Min(goal, value + step);
         }
 

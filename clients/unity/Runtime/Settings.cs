@@ -12,21 +12,27 @@ namespace Exoserve
     /// reach the safe pressure.</summary>
     public static class SettingsCheck
     {
+        /// <summary>The longest SafeAfterSeconds [s]: a plan older than this is not held.
+        /// Assumed (a wearer notices a held arm within seconds), not measured.</summary>
+        public const double MaxSafeAfterSeconds = 10.0;
+        /// <summary>The gentle ramp must cross the supply range within this time [s]
+        /// (SafeRampKPaPerSecond >= supply / this). Assumed, not measured.</summary>
+        public const double MaxRampSeconds = 10.0;
+        /// <summary>The supply [kPa] the ramp's check assumes until the service's is known
+        /// (the packaged parameters' 600 kPa).</summary>
+        public const double AssumedSupply = 600.0;
+        /// <summary>The longest ReconnectMaxSeconds [s]. Assumed, not measured.</summary>
+        public const double MaxReconnectSeconds = 60.0;
+
         /// <param name="serviceUrl">the service, http:// or https://</param>
         /// <param name="timeoutSeconds">per request [s]</param>
         /// <param name="planRateHz">plans asked per second at most [Hz]; 0: one per frame</param>
         /// <param name="session">the session's settings (staleness [s], ramp [kPa/s], ...)</param>
+        /// <param name="apiKey">the key, or null (none)</param>
         public static List<string> Problems(string serviceUrl, double timeoutSeconds, double planRateHz,
-                                            SessionOptions session)
+                                            SessionOptions session, string apiKey = null)
         {
-            var problems = new List<string>();
-            Uri uri;
-            if (string.IsNullOrEmpty(serviceUrl) || !Uri.TryCreate(serviceUrl, UriKind.Absolute, out uri)
-                || (uri.Scheme != "http" && uri.Scheme != "https"))
-                problems.Add("serviceUrl must be an http:// or https:// URL, e.g. http://192.168.1.20:8000 (got '"
-                         + serviceUrl + "')");
-            if (!(timeoutSeconds > 0) || double.IsInfinity(timeoutSeconds))
-                problems.Add("timeoutSeconds must be > 0 s (0.5 s suits a frame loop)");
+            var problems = ClientProblems(serviceUrl, apiKey, timeoutSeconds);
             if (session == null)
             {
                 problems.Add("the session settings are missing");
@@ -42,6 +48,33 @@ namespace Exoserve
             return problems;
         }
 
+        /// <summary>What is wrong with an ExoserveClient's settings (its constructor refuses them
+        /// with these words): an http:// or https:// URL without a query or fragment, a key
+        /// without control characters (a header value), a finite timeout > 0 s.</summary>
+        public static List<string> ClientProblems(string serviceUrl, string apiKey, double timeoutSeconds)
+        {
+            var problems = new List<string>();
+            Uri uri;
+            if (string.IsNullOrEmpty(serviceUrl) || !Uri.TryCreate(serviceUrl, UriKind.Absolute, out uri)
+                || (uri.Scheme != "http" && uri.Scheme != "https") || !string.IsNullOrEmpty(uri.Query)
+                || !string.IsNullOrEmpty(uri.Fragment))
+                problems.Add("serviceUrl must be an http:// or https:// URL without ?query or #fragment, "
+                             + "e.g. http://192.168.1.20:8000 (got '" + serviceUrl + "')");
+            if (!(timeoutSeconds > 0) || !(timeoutSeconds <= MaxTimeoutSeconds))
+                problems.Add("timeoutSeconds must be > 0 s and at most " + MaxTimeoutSeconds + " s (0.5 s suits a frame loop)");
+            if (apiKey != null)
+                foreach (char c in apiKey)
+                    if (c < 0x20 || c == 0x7f)
+                    {
+                        problems.Add("apiKey must have no control characters (line breaks, tabs): it is sent as a header value");
+                        break;
+                    }
+            return problems;
+        }
+
+        /// <summary>The longest request timeout [s] a client takes (a day).</summary>
+        public const double MaxTimeoutSeconds = 86400.0;
+
         /// <summary>What is wrong with a session's own settings (PlanSession refuses them with
         /// these words); an empty list: usable.</summary>
         public static List<string> SessionProblems(SessionOptions session)
@@ -55,11 +88,14 @@ namespace Exoserve
             if (!(session.StaleAfterSeconds > 0) || double.IsInfinity(session.StaleAfterSeconds))
                 problems.Add("StaleAfterSeconds must be a finite time > 0 s");
             // (Infinity passed: the last plan was then held for ever, never Safe)
-            if (!(session.SafeAfterSeconds >= session.StaleAfterSeconds) || double.IsInfinity(session.SafeAfterSeconds))
-                problems.Add("SafeAfterSeconds must be a finite time >= StaleAfterSeconds");
-            if (!(session.SafeRampKPaPerSecond > 0) || double.IsInfinity(session.SafeRampKPaPerSecond))
-                problems.Add("SafeRampKPaPerSecond must be a finite rate > 0 kPa/s: at 0 the command never reaches "
-                         + "the safe pressure nor a plan");
+            if (!(session.SafeAfterSeconds >= session.StaleAfterSeconds) || !(session.SafeAfterSeconds <= MaxSafeAfterSeconds))
+                problems.Add("SafeAfterSeconds must be a time >= StaleAfterSeconds and at most " + MaxSafeAfterSeconds
+                             + " s: a plan held longer without answers is no plan to follow");
+            double supply = session.PressureMax > 0 && !double.IsInfinity(session.PressureMax) ? session.PressureMax : AssumedSupply;
+            if (!(session.SafeRampKPaPerSecond >= supply / MaxRampSeconds) || double.IsInfinity(session.SafeRampKPaPerSecond))
+                problems.Add("SafeRampKPaPerSecond must be a finite rate of at least " + supply / MaxRampSeconds
+                             + " kPa/s (the " + supply + " kPa supply in " + MaxRampSeconds + " s): slower, the command "
+                             + "takes longer than that to reach the safe pressure (at 0, never)");
             if (double.IsNaN(session.MaxRate) || double.IsInfinity(session.MaxRate) || session.MaxRate < 0)
                 problems.Add("MaxRate must be a finite rate >= 0 kPa/s (0: the service's valve rate from /v1/model)");
             if (double.IsNaN(session.SafePressure) || double.IsInfinity(session.SafePressure) || session.SafePressure < 0)
@@ -69,9 +105,10 @@ namespace Exoserve
             else if (session.PressureMax > 0 && session.SafePressure > session.PressureMax)
                 problems.Add("SafePressure (" + session.SafePressure + " kPa) must not be above PressureMax ("
                              + session.PressureMax + " kPa)");
-            if (!(session.ReconnectMinSeconds > 0) || double.IsInfinity(session.ReconnectMinSeconds)
-                || !(session.ReconnectMaxSeconds >= session.ReconnectMinSeconds) || double.IsInfinity(session.ReconnectMaxSeconds))
-                problems.Add("ReconnectMinSeconds must be a finite time > 0 s and ReconnectMaxSeconds a finite time >= it");
+            if (!(session.ReconnectMinSeconds > 0) || !(session.ReconnectMaxSeconds >= session.ReconnectMinSeconds)
+                || !(session.ReconnectMaxSeconds <= MaxReconnectSeconds))
+                problems.Add("ReconnectMinSeconds must be > 0 s and ReconnectMaxSeconds >= it, at most "
+                             + MaxReconnectSeconds + " s");
             if (!(session.LogEverySeconds >= 0) || double.IsInfinity(session.LogEverySeconds))
                 problems.Add("LogEverySeconds must be a finite time >= 0 s");
             return problems;

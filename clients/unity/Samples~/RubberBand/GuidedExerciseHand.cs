@@ -54,6 +54,7 @@ namespace Exoserve.Samples
         string failure;
         double startedAt = -1, lastFrame = -1;
         readonly double[] targetA = new double[4], targetB = new double[4];
+        double ramp = 300.0, safe;  // rampKPaPerSecond and safePressure as Start checked them
 
         void Start()
         {
@@ -66,7 +67,9 @@ namespace Exoserve.Samples
                 failure = "safePressure must be a finite pressure >= 0 kPa (got " + safePressure + ")";
                 safePressure = 0.0;
             }
-            for (int i = 0; i < 4; i++) pressureA[i] = pressureB[i] = safePressure;
+            ramp = failure == null ? rampKPaPerSecond : 300.0;  // read once: an inspector edit changes nothing
+            safe = safePressure;
+            for (int i = 0; i < 4; i++) pressureA[i] = pressureB[i] = safe;
             if (failure != null) return;
             client = new ExoserveClient(serviceUrl, string.IsNullOrEmpty(apiKey) ? null : apiKey, 60.0);
             PlanExercise();
@@ -108,10 +111,9 @@ namespace Exoserve.Samples
             {
                 // Down to the safe pressure at the ramp's rate (the default rate if it is the
                 // setting that failed), never in a step.
-                double rate = rampKPaPerSecond > 0 && !double.IsInfinity(rampKPaPerSecond) ? rampKPaPerSecond : 300.0;
-                for (int i = 0; i < 4; i++) targetA[i] = targetB[i] = safePressure;
-                Approach(pressureA, targetA, rate * dt);
-                Approach(pressureB, targetB, rate * dt);
+                for (int i = 0; i < 4; i++) targetA[i] = targetB[i] = safe;
+                Approach(pressureA, targetA, ramp * dt);
+                Approach(pressureB, targetB, ramp * dt);
                 status = "safe: " + failure;
                 return;
             }
@@ -119,8 +121,7 @@ namespace Exoserve.Samples
             if (startedAt < 0)  // ramp to the first command, then start
             {
                 exercise.CommandAt(0.0, targetA, targetB);
-                bool there = Approach(pressureA, targetA, rampKPaPerSecond * dt)
-                             & Approach(pressureB, targetB, rampKPaPerSecond * dt);
+                bool there = Approach(pressureA, targetA, ramp * dt) & Approach(pressureB, targetB, ramp * dt);
                 status = "ramping to the exercise's start";
                 if (there) startedAt = now;
                 return;
@@ -141,6 +142,7 @@ namespace Exoserve.Samples
         /// <summary>Move p toward target by at most step [kPa]; whether it is there.</summary>
         static bool Approach(double[] p, double[] target, double step)
         {
+            if (!(step >= 0) || double.IsInfinity(step)) step = 0.0;  // never a step, never backwards
             bool there = true;
             for (int i = 0; i < p.Length; i++)
             {

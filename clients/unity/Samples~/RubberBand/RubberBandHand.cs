@@ -82,8 +82,21 @@ namespace Exoserve.Samples
         void Start()
         {
             lifetime = new CancellationTokenSource();
-            client = new ExoserveClient(serviceUrl, string.IsNullOrEmpty(apiKey) ? null : apiKey, timeoutSeconds);
-            planner = new PlanSession(client, session, Debug.LogWarning);
+            for (int i = 0; i < 4; i++) pressureA[i] = pressureB[i] = 0.0;  // vented until a session runs
+            try
+            {
+                client = new ExoserveClient(serviceUrl, string.IsNullOrEmpty(apiKey) ? null : apiKey, timeoutSeconds);
+                planner = new PlanSession(client, session, Debug.LogWarning);
+            }
+            catch (ArgumentException e)  // the URL, the key, the timeout or the session's settings: what to fix
+            {
+                fault = "settings refused: " + e.Message;
+                hud = "exoserve: " + fault;
+                Debug.LogError("exoserve: " + fault);
+                if (client != null) client.Dispose();
+                client = null;
+                return;
+            }
             kinematics = new InFlight<KinematicsResponse>(() => Time.realtimeSinceStartup);
             for (int i = 0; i < 4; i++) pressureA[i] = pressureB[i] = session.SafePressure;
             if (drawAtRuntime) visuals = new PlanVisuals(robotBase, bandMaterial, ellipsoidMaterial);

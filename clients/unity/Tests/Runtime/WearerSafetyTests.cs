@@ -128,12 +128,60 @@ namespace Exoserve.Tests
                          new SessionOptions { PressureMax = double.NaN },
                          new SessionOptions { PressureMax = 100, SafePressure = 200 },
                          new SessionOptions { ReconnectMinSeconds = double.PositiveInfinity, ReconnectMaxSeconds = double.PositiveInfinity },
+                         // finite, but no safety rule left: a ramp that takes years, a plan held a day
+                         new SessionOptions { SafeRampKPaPerSecond = 1e-9 },
+                         new SessionOptions { SafeRampKPaPerSecond = 50 },
+                         new SessionOptions { SafeAfterSeconds = 1e9 },
+                         new SessionOptions { ReconnectMaxSeconds = 1e300 },
                      })
             {
                 var e = Assert.Throws<ArgumentOutOfRangeException>(() => new PlanSession(client, bad));
                 StringAssert.Contains("must", e.Message, "the message says what to change");
             }
             Assert.Throws<ArgumentNullException>(() => new PlanSession(null));
+            Assert.DoesNotThrow(() => new PlanSession(client, new SessionOptions { SafeRampKPaPerSecond = 60, SafeAfterSeconds = 10 }));
+        }
+
+        [Test]
+        public void ASafePressureOutsideTheServicesSupplyStopsThePlansAndIsHeldInside()
+        {
+            var http = new TestTransport();
+            double now = 0;
+            var client = new ExoserveClient("http://test.invalid", null, 0.5, http);
+            using (var session = new PlanSession(client, new SessionOptions { SafePressure = 700, UseStream = false }, null, () => now))
+            {
+                var a = new double[4];
+                var b = new double[4];
+                session.Tick(SupplyRangeTests.Request());
+                http.Last.Answer("{\"actuator\": {\"valve_max_rate\": 3000.0, \"pressure_min\": 0.0, \"pressure_max\": 600.0}}");
+                for (int i = 0; i < 5; i++)
+                {
+                    now += 0.01;
+                    session.Tick(SupplyRangeTests.Request());
+                }
+                Assert.AreEqual(1, http.Sent.Count, "no plan is asked for");
+                StringAssert.Contains("SafePressure (700 kPa) is outside", session.LastError);
+                now += 10;
+                Assert.AreEqual(CommandKind.Safe, session.ReadCommand(a, b));
+                Assert.AreEqual(600.0, a[0], 0.0, "the safe command held inside the supply");
+            }
+        }
+
+        [Test]
+        public void ChangingTheAnswersArraysChangesNothingCommanded()
+        {
+            var p = new double[] { 100, 100, 100, 100 };
+            using (var r = new TestRig())
+            {
+                for (int i = 0; i < 300 && r.Read() != CommandKind.Plan; i++) r.Step(p, p, 0.01);
+                Assert.AreEqual(CommandKind.Plan, r.Read());
+                r.Session.LastAnswer.PressureA[0] = double.NaN;  // the caller's object
+                r.Session.CommandPlan.PressureB[1] = 1e6;
+                r.Now += 0.01;
+                Assert.AreEqual(CommandKind.Plan, r.Read());
+                Assert.AreEqual(100.0, r.A[0], 0.0);
+                Assert.AreEqual(100.0, r.B[1], 0.0);
+            }
         }
     }
 
@@ -165,6 +213,55 @@ namespace Exoserve.Tests
                     for (int i = 0; i < 4; i++)
                         Assert.IsFalse(double.IsNaN(r.A[i]) || double.IsNaN(r.B[i]), "no NaN pressure");
                 }
+            }
+        }
+    }
+
+    [TestFixture]
+    public class ClockFallbackTests
+    {
+        static readonly double[] P = { 100, 100, 100, 100 };
+
+        [Test]
+        public void TheTimeBeforeABadReadingIsNotLost()
+        {
+            using (var r = new TestRig())
+            {
+                for (int i = 0; i < 300 && r.Read() != CommandKind.Plan; i++) r.Step(P, P, 0.01);
+                Assert.AreEqual(CommandKind.Plan, r.Read());
+                r.Session.Tick(r.Request);  // goes out, never answered
+                Thread.Sleep(700);          // real time passes unread (past SafeAfterSeconds, 0.5 s)
+                r.Now = double.NaN;
+                Assert.AreEqual(CommandKind.Safe, r.Read(), "the 0.7 s before the bad reading count: not a fresh Plan");
+            }
+        }
+
+        [Test]
+        public void AClockSlewedBackALittleIsHeldNotReplaced()
+        {
+            using (var r = new TestRig())
+            {
+                r.Now = 5.0;
+                r.Read();
+                r.Now = 5.0 - 0.5e-3;
+                r.Read();
+                Assert.IsNull(r.Session.ClockProblem, "0.5 ms back: held");
+                r.Now = 5.0 - 0.5;
+                r.Read();
+                StringAssert.Contains("back by more than", r.Session.ClockProblem);
+            }
+        }
+
+        [Test]
+        public void TheClockProblemStaysInLastErrorUntilAnotherError()
+        {
+            using (var r = new TestRig())
+            {
+                r.Session.Tick(r.Request);
+                r.Now = double.NaN;
+                r.Http.Last.Answer(TestRig.Answer("ok", P, P));
+                r.Session.Tick(r.Request);  // collects an answer, which clears the last failure
+                StringAssert.Contains("Stopwatch", r.Session.LastError);
             }
         }
     }
@@ -236,6 +333,9 @@ namespace Exoserve.Tests
             var h = Assert.Throws<AggregateException>(() => task.Wait()).InnerException as ExoserveException;
             Assert.IsNotNull(h, "an ExoserveException, not Newtonsoft's");
             StringAssert.Contains("not exoserve's JSON", h.Detail);
+            socket.Reply = "{\"error\": null}";
+            var nullError = Assert.Throws<AggregateException>(() => stream.PlanJsonAsync("{}").Wait()).InnerException as ExoserveException;
+            Assert.AreEqual(0, nullError.StatusCode, "an error that is not an object: unreadable, not a refusal");
         }
 
         [Test]
@@ -247,6 +347,11 @@ namespace Exoserve.Tests
                 Assert.Throws<ArgumentOutOfRangeException>(() => new ExoserveClient("http://h", null, timeout, new TestTransport()));
             Assert.Throws<ArgumentException>(() => new ExoserveClient("http://h", "key\r\nX-Other: 1", 0.5, new TestTransport()));
             Assert.AreEqual("http://h:8000", new ExoserveClient("HTTP://H:8000/", null, 0.5, new TestTransport()).BaseUrl);
+            // the settings asset's check says the same before a client is made
+            Assert.AreEqual(1, SettingsCheck.Problems("http://h:8000/?x=1", 0.5, 0, new SessionOptions()).Count);
+            Assert.AreEqual(1, SettingsCheck.Problems("http://h:8000", 1e12, 0, new SessionOptions()).Count);
+            Assert.AreEqual(1, SettingsCheck.Problems("http://h:8000", 0.5, 0, new SessionOptions(), "k\ney").Count);
+            Assert.AreEqual(0, SettingsCheck.Problems("http://h:8000", 0.5, 0, new SessionOptions(), "k\u00e9y &=?").Count);
         }
     }
 
