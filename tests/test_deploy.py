@@ -418,6 +418,12 @@ def test_compose_starts_with_a_key_secret(tmp_path):
         _checks(run, key=key)
     finally:
         deploy_run.stop(run.proc)
+    # The lanes' fork server built its warm service from the worker's settings: with the key
+    # file in the environment it used to refuse "api_key or api_key_file, not both" at every
+    # start, a traceback among the JSON log lines (the lanes then built their own, slowly)
+    log = run.proc.stdout.read()
+    assert "could not build the service" not in log, log
+    assert all(line.startswith("{") for line in log.splitlines() if line.strip()), log
 
 
 def test_an_empty_key_from_compose_is_refused(tmp_path):

@@ -31,7 +31,11 @@ def _build() -> None:
         from exoserve.api.service import Service
         from exoserve.api.settings import ServiceSettings
 
-        service = Service(ServiceSettings.model_validate(json.loads(KEY)))
+        # The key is no lane's business (settings_key leaves it out), and given here as None:
+        # else the environment's EXOSERVE_API_KEY_FILE with the EXOSERVE_API_KEY the worker
+        # exported from it made the settings refuse both, and every start logged that traceback
+        keyless = {**json.loads(KEY), "api_key": None, "api_key_file": None}
+        service = Service(ServiceSettings.model_validate(keyless))
         warm_up(service)
         SERVICE = service
     except Exception:  # the lane builds its own service and says what is wrong
