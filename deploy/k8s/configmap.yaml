@@ -67,6 +67,12 @@ data:
     # turned the angles' rounding (~1e-16 rad) into 10^3 N m of feedforward torque (10^23 at
     # 1e-20 s). 1 ms is a 1 kHz path; the VR frame is 11 ms.
     guide_min_interval = 0.001
+    # ASSUMED: rad/s and rad/s^2, the fastest joint velocity and acceleration of a guided path (the
+    # differences of q over t): beyond them the path is refused, naming the point. One 90 Hz sample
+    # 0.2 rad off (a glitch) is ~1,600 rad/s^2 and swung the commands 1 -> 105 -> 2 kPa; a brisk
+    # exercise (a minimum-jerk 1 rad move in 0.5 s) peaks at 3.8 rad/s and 23 rad/s^2.
+    guide_max_joint_speed = 8.0
+    guide_max_joint_acceleration = 100.0
 
     # The arm in motion, for `exoserve simulate` (docs/simulation.md). Every value here is ASSUMED:
     # no measurement of the device's friction, valves or users stands behind them.

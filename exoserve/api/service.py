@@ -859,7 +859,7 @@ class Service:
             np.array([p.q for p in pts]),
             [p.target for p in pts],
         )
-        return Guide(
+        guide = Guide(
             planner,
             InverseDynamics(planner.arm.dynamics, cfg.dynamics.joint_damping),  # the whole arm's inertia
             valves,
@@ -868,6 +868,27 @@ class Service:
             stiffness_model=req.stiffness_model,
             objective=req.objective,
         )
+        limits = (
+            (guide.qd, cfg.planning.guide_max_joint_speed, "velocity", "rad/s", "guide_max_joint_speed"),
+            (
+                guide.qdd,
+                cfg.planning.guide_max_joint_acceleration,
+                "acceleration",
+                "rad/s^2",
+                "guide_max_joint_acceleration",
+            ),
+        )
+        for motion, limit, what, unit, setting in limits:
+            over = np.abs(motion) > limit
+            if over.any():
+                i, j = (int(x) for x in np.argwhere(over)[0])
+                raise InputError(
+                    f"points[{i}]: the path's {what} at {planner.arm.joint_names[j]} is "
+                    f"{motion[i, j]:.4g} {unit} at t = {path.t[i]:g} s, beyond the parameter file's "
+                    f"[planning] {setting} ({limit:g} {unit}, assumed): a glitch in q, or points too "
+                    "close in t for their change in q; smooth the path or spread t"
+                )
+        return guide
 
     @staticmethod
     def _planners(exo: Exoskeleton) -> dict[str, Planner]:

@@ -133,6 +133,12 @@ class PlanningConfig(_Strict):
     # velocities and accelerations are finite differences of q over t, and closer points turn
     # the angles' rounding (~1e-16 rad) into feedforward torques (10^3 N m at 1e-9 s apart)
     guide_min_interval: Positive = 0.001
+    # rad/s and rad/s^2: a guided path whose joint velocities or accelerations (differences of q
+    # over t) exceed these is refused, naming the point: a glitch in q (one sample 0.2 rad off at
+    # 90 Hz: ~1,600 rad/s^2) or points too close for their change fed forward as 10^3-10^5 N m.
+    # Above a brisk exercise's (a minimum-jerk 1 rad move in 0.5 s: 3.8 rad/s, 23 rad/s^2)
+    guide_max_joint_speed: Positive = 8.0
+    guide_max_joint_acceleration: Positive = 100.0
 
 
 class DynamicsConfig(_Strict):
