@@ -443,7 +443,7 @@ def test_a_run_that_injects_energy_is_flagged_in_the_table_and_the_figure(sim, t
     """render without its passivity observer puts energy into the user on the default scene at
     0.3 m/s with 5 ms valves (with the assumed 30 ms it did until the lead aimed at the frame's
     pressure course, not its mean; with 10 ms until the feedforward moved the arm with its
-    reference posture's own motion: +0.0010 J in all, but none along the band) and the whole of
+    reference posture's own motion: +0.0010 J in all, but none along the band) and 1.1 times
     the arm's inverse dynamics fed forward (the parameter file's share of 0.9 keeps it passive);
     predict takes energy out. The table and the figure say which,
     and the figure's loop area is the energy balance (opposite to the summary's injected
@@ -455,7 +455,11 @@ def test_a_run_that_injects_energy_is_flagged_in_the_table_and_the_figure(sim, t
     fast = Simulator(valve_time_constant=0.005)
     sc = _scenario(fast, speeds=[0.3])
     whole = fast.controller("render", sc, passivity_observer=False)
-    whole.feedforward_share = 1.0  # (the parameter file's 0.9 keeps this run passive)
+    # 10 % more than the arm's inverse dynamics: compensating more than the arm's own dynamics
+    # (the whole, 1.0, injected 1 mJ and more, along the band, until the lead took the longest
+    # of the last few frame intervals: 0.86 mJ, none along the band; the parameter file's 0.9
+    # keeps this run passive)
+    whole.feedforward_share = 1.1
     traces = [fast.run(sc, fast.controller("predict", sc)), fast.run(sc, whole)]
     predict, render = (summarize(tr) for tr in traces)
     assert render.injected_energy_j > 1e-3 and predict.injected_energy_j < -1e-3

@@ -115,6 +115,9 @@ data:
                                    # kinetic energy as energy the moving arm can still give back when it stops
     observer_horizon = 0.15        # s, CHOSEN (docs/simulation.md): ... and adds the joint damping that would
                                    # dissipate its excess within this time (0.1 before: more damping, more error)
+    max_joint_speed = 8.0          # rad/s, ASSUMED: the fastest joint velocity render takes (estimated from q over
+                                   # t, or sent as qd); faster is scaled down to it and said (one pose 0.3 rad off
+                                   # at 90 Hz: 27 rad/s, which swung the reference posture to a corner)
 
     # One entry per joint, in the order J1 ... J4 (the same for both arms; the left arm mirrors the right).
     [[joints]]

@@ -618,6 +618,7 @@ class Service:
                 feedforward_share=cfg.controller.feedforward_share,
                 observer_reserve=cfg.controller.observer_reserve,
                 observer_horizon=cfg.controller.observer_horizon,
+                max_joint_speed=cfg.controller.max_joint_speed,
             )
             self.renderers[key] = found
             while len(self.renderers) > 2 * (self.settings.max_wearer_models + 1):
@@ -688,6 +689,8 @@ class Service:
             state, target, Frame(req.t, np.array(req.q), qd, intent, frame.injected_energy), **options
         )
         answer = plan_response(step.plan, req.frame)
+        if step.notes:
+            answer["message"] = "; ".join(filter(None, (answer.get("message"), *step.notes)))
         answer["pressure_a"], answer["pressure_b"] = step.command_a.tolist(), step.command_b.tolist()
         answer["render"] = {
             "plan_pressure_a": step.plan.pressure_a.tolist(),

@@ -191,6 +191,11 @@ class ControllerConfig(_Strict):
     observer_reserve: float = Field(1.0, ge=0, le=10.0, allow_inf_nan=False)
     # ... and adds the joint damping that dissipates its excess within this time [s]
     observer_horizon: float = Field(0.15, gt=0, le=10.0, allow_inf_nan=False)
+    # rad/s: the fastest joint velocity render takes (estimated from q over t, or sent as qd);
+    # a faster one is scaled down to it and the answer says so. One pose 0.3 rad off swung the
+    # reference posture to a corner and the commands by +-70 kPa for 130 ms. Assumed: above a
+    # brisk exercise's joint speeds (3-4 rad/s), as [planning] guide_max_joint_speed
+    max_joint_speed: float = Field(8.0, gt=0, le=1000.0, allow_inf_nan=False)
 
 
 class JointConfig(_Strict):

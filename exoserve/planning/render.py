@@ -242,6 +242,9 @@ class PassivityObserver:
         return self.alpha, self.damping
 
 
+LEAD_INTERVALS = 4  # the valve lead inverts the longest of the last this many frame intervals
+
+
 @dataclass
 class SessionState:
     """What a rendering session keeps between frames (picklable: the stream sends it to a lane
@@ -262,6 +265,8 @@ class SessionState:
         ref_velocity, ref_acceleration: the reference posture's joint velocity [rad/s] and
             acceleration [rad/s^2] by those differences (None: not yet two, three).
         observer: the passivity observer.
+        intervals: the frame intervals [s] before the last one (the lead's, :meth:`Renderer.lead_frame`).
+        notes: what the frame being planned says of its inputs (reset each frame).
     """
 
     preferred: np.ndarray
@@ -279,6 +284,8 @@ class SessionState:
     qd_estimate: np.ndarray | None = None
     q_ref_then: np.ndarray | None = None
     ref_acceleration: np.ndarray | None = None
+    intervals: tuple[float, ...] = ()
+    notes: list[str] = field(default_factory=list)
 
     @classmethod
     def at_start(
@@ -312,6 +319,7 @@ class Step:
     feedforward: np.ndarray
     alpha: float
     damping: float = 0.0
+    notes: tuple[str, ...] = ()  # what the frame's inputs needed (a capped joint velocity)
 
 
 class Renderer:
@@ -338,6 +346,8 @@ class Renderer:
             fed forward (module doc, step 5), before the observer's share alpha.
         observer_reserve: the sessions' passivity observers' ``reserve`` [1].
         observer_horizon: the sessions' passivity observers' ``horizon`` [s].
+        max_joint_speed: the fastest joint velocity [rad/s] the prediction and the observer
+            take (a faster one, estimated or sent, is scaled down to it and said); None: any.
     """
 
     def __init__(
@@ -356,8 +366,10 @@ class Renderer:
         feedforward_share: float = 0.9,
         observer_reserve: float = 1.0,
         observer_horizon: float = 0.15,
+        max_joint_speed: float | None = None,
     ) -> None:
         self.planner, self.frame, self.valves = planner, float(frame), valves
+        self.max_joint_speed = None if max_joint_speed is None else float(max_joint_speed)
         self.within_reach, self.reach_slack = within_reach, float(reach_slack)
         self.sensor_delay, self.dynamics, self.observe = float(sensor_delay), dynamics, observe
         self.rate_limit = rate_limit
@@ -393,6 +405,7 @@ class Renderer:
         h, valves, t = self.planner.h, self.valves, float(frame.t)
         if state.t_last is not None and not t > state.t_last:
             raise ValueError(f"frame t {t:g} s is not after the session's last ({state.t_last:g} s)")
+        state.notes = []
         q = np.asarray(frame.q, float)
         arrive = t + MEAN_OVER_FRAME * 0.5 * self.frame + (1 - MEAN_OVER_FRAME) * self.frame
         intent, feed = frame.intent, True
@@ -488,15 +501,23 @@ class Renderer:
                 valves=valves,
             )
             command = np.array(lead)
+        self._interval(state, t)
         state.c_last, state.t_last = command, t
         self._sensed(state, q, t, None if frame.qd is not None else qd_meas)  # (kept if not held)
         feedforward = np.zeros(h) if ff is None else ff
         q_ref = state.q_ref.copy()
-        return Step(command[:h], command[h:], res, q_ref, feedforward, alpha=alpha, damping=damping)
+        notes = tuple(state.notes)
+        return Step(command[:h], command[h:], res, q_ref, feedforward, alpha, damping=damping, notes=notes)
 
     def lead_frame(self, state: SessionState, t: float) -> float:
         """The frame [s] the valve lead inverts at time ``t`` [s]: the renderer's ``frame``, or
-        the session's last interval between frames (t less its last t) when that is longer.
+        the longest of the session's last :data:`LEAD_INTERVALS` intervals between frames (this
+        one, t less its last t, and the ones before it) when that is longer.
+
+        The longest of the last few, not the last alone: a client whose intervals alternate
+        (11 and 33 ms) made the plans and the commands zig-zag with the interval (a plan of
+        500, 536, 409, 445, 318, 354 kPa), and one 0.25 s gap swung a bundle 510 -> 130 -> 387
+        kPa; over a longer frame the lead is gentler (below), so erring long is the safe side.
 
         The valves' model decays over the real interval, so a lead for a shorter frame than the
         client keeps over-drives the valves every frame: with 30 ms valves and 90 Hz frames, a
@@ -509,15 +530,22 @@ class Renderer:
         lead (x 0.42 at 8 ms)."""
         if state.t_last is None:
             return self.frame
-        return max(self.frame, t - state.t_last)
+        return max(self.frame, t - state.t_last, *state.intervals)
 
     def commanded(self, state: SessionState, command: np.ndarray, t: float, q: np.ndarray) -> None:
         """Record a command [kPa] (8,) made at t [s] at the sensed q [rad] without
         :meth:`step` (an answer given in its place, e.g. at a missed deadline): the valves'
         model then follows it."""
         self._valves_until(state, t)
+        self._interval(state, float(t))
         state.c_last, state.t_last = np.asarray(command, float).copy(), float(t)
         self._sensed(state, q, float(t), None)
+
+    @staticmethod
+    def _interval(state: SessionState, t: float) -> None:
+        """Keep the interval from the last frame to ``t`` [s] among the lead's (:meth:`lead_frame`)."""
+        if state.t_last is not None:
+            state.intervals = (*state.intervals, t - state.t_last)[-(LEAD_INTERVALS - 1) :]
 
     def _sensed(self, state: SessionState, q: np.ndarray, t: float, estimate: np.ndarray | None) -> None:
         """The sensed q [rad] at t [s] as the velocity estimate's other end, unless t is sooner
@@ -560,18 +588,34 @@ class Renderer:
             given += ["hand_acceleration [m/s^2]", "intent_t [s] (too far from t)"]
         return f"check {', '.join(given)}"
 
-    @staticmethod
-    def _joint_velocity(state: SessionState, frame: Frame) -> np.ndarray:
+    def _joint_velocity(self, state: SessionState, frame: Frame) -> np.ndarray:
         """The frame's q' [rad/s], else the difference of the frame's q and the velocity
         estimate's other end (``q_last`` at ``t_q``) over their t (zero at a session's first
-        frame). The hand's prediction uses it, and so the check that it stays in the workspace."""
+        frame). The hand's prediction uses it, and so the check that it stays in the workspace.
+        Scaled down, where a joint exceeds ``max_joint_speed``, until the fastest is at it (a
+        glitch of one pose: the note says so, :attr:`SessionState.notes`)."""
         if frame.qd is not None:
-            return np.asarray(frame.qd, float)
-        q = np.asarray(frame.q, float)
-        t_q = state.t_q  # (set with q_last, by _sensed alone)
-        if state.q_last is None or t_q is None or not frame.t > t_q:
-            return np.zeros_like(q)
-        return np.asarray((q - state.q_last) / (frame.t - t_q), float)
+            qd = np.asarray(frame.qd, float)
+            source = "qd"
+        else:
+            q = np.asarray(frame.q, float)
+            t_q = state.t_q  # (set with q_last, by _sensed alone)
+            if state.q_last is None or t_q is None or not frame.t > t_q:
+                return np.zeros_like(q)
+            qd = np.asarray((q - state.q_last) / (frame.t - t_q), float)
+            source = "the velocity estimated from q over t"
+        cap = self.max_joint_speed
+        if cap is not None:
+            fastest = float(np.max(np.abs(qd))) if qd.size else 0.0
+            if fastest > cap:  # (NaN is not: the caller answers a non-finite velocity)
+                note = (
+                    f"{source} reached {fastest:.4g} rad/s at a joint, beyond the parameter file's "
+                    f"[controller] max_joint_speed ({cap:g} rad/s, assumed): scaled to it (a glitch in q?)"
+                )
+                if note not in state.notes:
+                    state.notes.append(note)
+                qd = qd * (cap / fastest)
+        return qd
 
     def _measured_velocity(self, state: SessionState, frame: Frame) -> np.ndarray:
         """:meth:`_joint_velocity` for the observer (the arm's kinetic energy, its damping), but

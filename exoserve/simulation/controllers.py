@@ -183,6 +183,7 @@ class Render(Controller):
     feedforward_share = 0.9  # the share of the inverse dynamics fed forward (Renderer's)
     observer_reserve = 1.0  # the observer's reserve, times the arm's kinetic energy (Renderer's)
     observer_horizon = 0.15  # s: the observer dissipates its excess within this (Renderer's)
+    max_joint_speed: float | None = None  # rad/s: the fastest joint velocity taken (Renderer's)
     remote: RemoteSession | None = None  # the session run by a live service instead
 
     def configure(
@@ -220,6 +221,7 @@ class Render(Controller):
             feedforward_share=self.feedforward_share,
             observer_reserve=self.observer_reserve,
             observer_horizon=self.observer_horizon,
+            max_joint_speed=self.max_joint_speed,
         )
 
     def reset(self) -> None:

@@ -178,7 +178,7 @@ class Simulator:
             ctl.reach_slack = cc.reach_slack
             ctl.posture_iterations, ctl.posture_tolerance = cc.posture_iterations, cc.posture_tolerance
             ctl.feedforward_share, ctl.observer_reserve = cc.feedforward_share, cc.observer_reserve
-            ctl.observer_horizon = cc.observer_horizon
+            ctl.observer_horizon, ctl.max_joint_speed = cc.observer_horizon, cc.max_joint_speed
         return ctl
 
     def run(
