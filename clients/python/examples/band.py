@@ -5,15 +5,16 @@
 Reads the model (the right arm's joints), puts the arm at a pose, plans the pressures [kPa]
 that make the hand feel a band of 100 N/m to its anchor, checks them with /v1/stiffness (the
 stiffness along the band, 1 / (c^T C c) with C the Cartesian compliance [m/N], is what was
-asked for), then streams plans while the arm moves, as a game's frame loop does. Prints one
-line per step; exits 1 if the service answers but a check fails.
+asked for), then streams plans while the arm moves, as a game's frame loop does, with the
+stream's slew: the command to send to the valves. Prints one line per step; exits 1 if the
+service answers but a check fails.
 """
 
 from __future__ import annotations
 
 import sys
 
-from exoserve_client import Client, ExoserveError, band
+from exoserve_client import Client, ExoserveError, Slew, band
 
 URL = sys.argv[1] if len(sys.argv) > 1 else "http://127.0.0.1:8000"
 ANCHOR = [0.35, -0.25, -0.75]  # where the band is tied [m, robot frame]
@@ -54,17 +55,22 @@ def main() -> int:
         if abs(k - STIFFNESS) > 1e-6 * STIFFNESS:
             return 1
 
-        # The frame loop: one plan per frame over the stream while the arm moves through its J2
-        # range, each the smallest change from the last frame's pressures (objective smooth).
+        # The frame loop, as a game's at 90 Hz: one plan per frame over the stream while the arm
+        # moves along J2 (about 1 rad/s), each the smallest change from the last frame's
+        # (objective smooth). What goes to the valves is the stream's command (slew): it
+        # follows the plans no faster than the valves' rate over the frames' t, starting from
+        # the pressures the valves are at (here the plan above). Every message carries t.
         j2 = arm.joints[1].actuation_range
-        last = {"pressure_a": plan.pressure_a, "pressure_b": plan.pressure_b}
-        with client.stream() as stream:
+        rate = client.model().actuator.valve_max_rate  # [kPa/s]
+        slew = Slew(rate, start=(plan.pressure_a, plan.pressure_b))
+        with client.stream(slew=slew) as stream:
             for i in range(5):
-                qi = [q[0], j2[0] + (j2[1] - j2[0]) * (0.3 + 0.1 * i), q[2], q[3]]
-                p = stream.plan(qi, band(ANCHOR, STIFFNESS), objective="smooth", previous=last)
-                last = {"pressure_a": p.pressure_a, "pressure_b": p.pressure_b}
+                qi = [q[0], q[1] + (j2[1] - j2[0]) * 0.006 * (i + 1), q[2], q[3]]
+                p = stream.plan(qi, band(ANCHOR, STIFFNESS), objective="smooth", t=(i + 1) / 90)
                 print(f"frame {i}: {p.status} {p.achieved_stiffness or 0:.1f} N/m", end="")
-                print(f" pressure_a {[round(x) for x in p.pressure_a]} kPa")
+                print(f" plan pressure_a {[round(x) for x in p.pressure_a]} kPa", end="")
+                command = [round(x) for x in stream.command.pressure_a]
+                print(f" command {command} kPa{' (slewing)' if stream.command.slewing else ''}")
     return 0
 
 
