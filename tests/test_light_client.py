@@ -174,6 +174,12 @@ def test_a_wrong_argument_is_the_client_s_own_typed_error_before_anything_is_sen
             assert isinstance(info.value, ValueError) and isinstance(info.value, ExoserveError)
         with pytest.raises(ArgumentError, match=r"unknown option\(s\) \['deadline'\]"):
             c.plan_trajectory([(q, target)], deadline=5)
+        # (plan and Stream.plan raised TypeError naming plan_body(), which nobody called)
+        with pytest.raises(ArgumentError, match=r"^plan\(\) got unknown option\(s\) \['foo'\]"):
+            c.plan(q, target, foo=1)
+        stream = c.stream()
+        with pytest.raises(ArgumentError, match=r"^Stream.plan\(\) got unknown option\(s\) \['foo'\]"):
+            stream.plan(q, target, foo=1)
         points = ((q, target) for _ in range(2))  # a generator is read once, then sent
         with pytest.raises(ExoserveError) as sent:
             c.plan_trajectory(points, deadline_ms=100)

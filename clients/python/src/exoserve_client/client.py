@@ -199,6 +199,7 @@ class Client(_Base):
 
     def plan(self, q: Iterable[float], target: Target, **options: Any) -> models.Plan:
         """Pressures [kPa] for ``target`` at angles q [rad]; options as :func:`plan_body`."""
+        _known_options(options, "plan")
         return self._call("POST", "/v1/plan", plan_body(q, target, **options), models.Plan)
 
     def plan_trajectory(
@@ -391,6 +392,7 @@ class AsyncClient(_Base):
 
     async def plan(self, q: Iterable[float], target: Target, **options: Any) -> models.Plan:
         """Pressures [kPa] for ``target`` at angles q [rad]; options as :func:`plan_body`."""
+        _known_options(options, "plan")
         return await self._call("POST", "/v1/plan", plan_body(q, target, **options), models.Plan)
 
     async def plan_trajectory(
@@ -545,15 +547,21 @@ def _stiffness_body(
     return body
 
 
+def _known_options(options: dict, call: str, extra: frozenset[str] = frozenset()) -> None:
+    """ArgumentError naming an option ``call`` does not take (Python's own TypeError named
+    plan_body(), which the caller never called)."""
+    unknown = sorted(set(options) - _PLAN_OPTIONS - extra)
+    if unknown:
+        raise errors.ArgumentError(
+            f"{call}() got unknown option(s) {unknown}; the options are {sorted(_PLAN_OPTIONS | extra)}"
+        )
+
+
 def _trajectory_body(points, fields, options: dict, by_hand: bool = False) -> dict:
     """The body of a trajectory request; a wrong argument is an :class:`ArgumentError` naming
     it (the point's index for a point). ``by_hand``: the points are (hand position [m],
     target) pairs (mode guide)."""
-    unknown = sorted(set(options) - _PLAN_OPTIONS)
-    if unknown:
-        raise errors.ArgumentError(
-            f"plan_trajectory() got unknown option(s) {unknown}; the options are {sorted(_PLAN_OPTIONS)}"
-        )
+    _known_options(options, "plan_trajectory")
     body = plan_body([0.0] * 4, {"kind": "direction", "direction": [1, 0, 0], "stiffness": 1.0}, **options)
     for key in ("q", "target", "hand_force"):
         body.pop(key, None)
@@ -736,6 +744,7 @@ class _StreamBase:
         """The message of ``Stream.plan``'s arguments: ``plan_body``'s options, ``t`` [s] and
         ``render`` (:func:`~exoserve_client.targets.render`: the arm's rendering session; it
         needs t, so without the caller's the stream's clock is sent, increasing)."""
+        _known_options(options, "Stream.plan", frozenset({"t", "render"}))
         self._next_id += 1
         options = dict(options)
         t = options.pop("t", None)
