@@ -1,13 +1,15 @@
 """The virtual-gymnastics trajectory through the light client: pressures and stiffness along it.
 
     python examples/gymnastics.py [URL] [--scene FILE] [--steps N] [--deadline-ms MS]
-                                  [--plot FILE.png]
+                                  [--plot FILE.png] [--preload]
 
 Reads a gymnastics scene (a TOML file: ``anchor`` [m], ``band_stiffness`` [N/m], optional
 ``rest_length`` [m], ``arm``, and ``points``: joint angles J1..J4 in degrees; default: the
 scene the service ships, exoserve/data/gymnastics.toml), goes through its points with N joint-
 space steps between each two (a trajectory as a game would sample it), and plans the whole
-trajectory in one request (/v1/plan/trajectory) for the band from the hand to the anchor. It is
+trajectory in one request (/v1/plan/trajectory) for the band from the hand to the anchor (its
+stiffness alone, as the README's Table 1; ``--preload``: with the scene's ``rest_length``, the
+band's pull too, which the muscles then hold as well: there the plans saturate). It is
 planned for later, not for a frame: each point with the service's longest deadline
 (``max_deadline_ms``, ``--deadline-ms`` to choose another), so the same scene gives the same
 answers however busy the service's machine is. Prints one line per point: its status, the
@@ -49,6 +51,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=4, help="points between two of the scene's")
     ap.add_argument("--plot", type=Path, help="write the figure here (PNG; needs matplotlib)")
     ap.add_argument(
+        "--preload",
+        action="store_true",
+        help="the band pulls (the scene's rest_length), as `exoserve gymnastics --preload`; "
+        "default off, as the README's Table 1 (the paper's stiffness only)",
+    )
+    ap.add_argument(
         "--deadline-ms",
         type=float,
         default=None,
@@ -57,13 +65,15 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     scene = tomllib.loads(args.scene.read_text())
     qs = trajectory(scene["points"], max(args.steps, 0))
-    target = band(scene["anchor"], scene["band_stiffness"], scene.get("rest_length"))
+    rest = scene.get("rest_length") if args.preload else None
+    target = band(scene["anchor"], scene["band_stiffness"], rest)
     arm = scene.get("arm", "right")
     with Client(args.url, timeout=60) as client:
         deadline = "max" if args.deadline_ms is None else args.deadline_ms  # "max": offline work
         answer = client.plan_trajectory([(q, target) for q in qs], arm=arm, deadline_ms=deadline)
     plans = answer.points
-    print(f"{len(plans)} points, arm {arm}, band {scene['band_stiffness']:g} N/m to {scene['anchor']}")
+    pull = f", pulling from its rest length {scene.get('rest_length')} m" if args.preload else ", no preload"
+    print(f"{len(plans)} points, arm {arm}, band {scene['band_stiffness']:g} N/m to {scene['anchor']}{pull}")
     print(f"{'i':>3} {'status':>15} {'k band':>9}  pressure a / b [kPa]")
     bad = 0
     for i, p in enumerate(plans):
