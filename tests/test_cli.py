@@ -182,6 +182,8 @@ def test_a_file_that_is_not_utf8_or_an_out_that_cannot_be_written_is_one_line(tm
     for args, said in (
         (("config", "show", "--config", str(bad)), "not UTF-8"),
         (("simulate", "--scene", str(bad), "--quiet"), "not UTF-8"),
+        # a misspelt name: the packaged scenes are listed (it said "cannot read nope")
+        (("simulate", "--scene", "band_strech", "--quiet"), "band_stretch, band_stretch_point1"),
         (("openapi", "--out", str(tmp_path / "no" / "such" / "x.json")), "No such file or directory"),
         (("openapi", "--out", str(tmp_path / "adir")), "Is a directory"),
     ):

@@ -98,6 +98,12 @@ def load_scene_file(path: str | Path | None = None) -> SceneFile:
     if path is not None and str(path).removesuffix(".toml") in PACKAGED_SCENES and not Path(path).exists():
         data, source = read_toml(None, str(path).removesuffix(".toml") + ".toml")
     else:
+        if path is not None and not Path(path).exists():
+            raise ConfigError(
+                "<file>",
+                f"no scene file {str(path)!r}: give a path to a scene TOML, or a packaged scene's name "
+                f"({', '.join(sorted(PACKAGED_SCENES))})",
+            )
         data, source = read_toml(path, SCENE_FILE)
     return _validated(data, source)
 
