@@ -426,6 +426,24 @@ def test_compose_starts_with_a_key_secret(tmp_path):
     assert all(line.startswith("{") for line in log.splitlines() if line.strip()), log
 
 
+def test_settings_from_a_key_file_validate_again_and_refuse_a_second_key(tmp_path, monkeypatch):
+    """EXOSERVE_API_KEY_FILE alone: ServiceSettings read from the environment validates (the
+    lanes' fork server builds its settings so; its check ran twice and refused "both" at every
+    start), and gives the file's key; a different api_key beside the file is still refused."""
+    from pydantic import ValidationError
+
+    from exoserve.api.settings import ServiceSettings
+
+    key = tmp_path / "api-key"
+    key.write_text("lab-key-1\n")
+    monkeypatch.setenv("EXOSERVE_API_KEY_FILE", str(key))
+    monkeypatch.delenv("EXOSERVE_API_KEY", raising=False)
+    for settings in (ServiceSettings(), ServiceSettings.model_validate({})):
+        assert settings.api_key.get_secret_value() == "lab-key-1"
+    with pytest.raises(ValidationError, match="not both"):
+        ServiceSettings(api_key="another-key")
+
+
 def test_an_empty_key_from_compose_is_refused(tmp_path):
     """What the old deploy/compose.yaml did (EXOSERVE_API_KEY: "${EXOSERVE_API_KEY:-}"): exit 2."""
     _can_run()

@@ -268,13 +268,18 @@ def test_a_real_server_answers_a_guided_trajectory_and_refuses_bad_ones_with_422
         (_body(np.arange(3) * 1e-9, np.repeat(q[:1], 3, axis=0)), "guide_min_interval"),
         (_body(np.arange(3) * 1e-20, np.repeat(q[:1], 3, axis=0)), "guide_min_interval"),
         # 1.1 ms apart with J1 1.5 rad off at the middle point: 3e5 N m fed forward, answered 200
-        (_body(np.arange(3) * 1.1e-3, q[:3] + np.outer([0, 1, 0], [1.5, 0, 0, 0])), "guide_max_joint_speed"),
-        # one 90 Hz sample of J2 0.1 rad off: a speed below the limit (~4.5 rad/s), ~800 rad/s^2
+        # a steady 10 rad/s at J1 (no acceleration): beyond the speed alone
+        (_body(t[:5], q[:1] + np.outer(t[:5] * 10.0, [1, 0, 0, 0])), "guide_max_joint_speed"),
+        # (beyond both limits: the message names the one it is furthest beyond)
+        (_body(np.arange(3) * 1.1e-3, q[:3] + np.outer([0, 1, 0], [1.5, 0, 0, 0])), "guide_max_joint_"),
+        # one 90 Hz sample of J2 0.1 rad off: a speed below the limit (~4.5 rad/s), ~400 rad/s^2 at it
         # (0.19 rad off: commands 1 -> 105 -> 2 kPa, answered 200)
         (_body(t, q + np.outer(np.arange(len(t)) == 20, [0, 0.1, 0, 0])), "guide_max_joint_acceleration"),
     ):
         r = httpx.post(live + "/v1/plan/trajectory", json=bad, timeout=60)
         assert r.status_code == 422 and says in r.json()["detail"], r.text
+        if says == "guide_max_joint_acceleration":  # the glitch's own point (its differences peak there)
+            assert r.json()["detail"].startswith("points[20]: "), r.text
     held = _body(np.arange(3) * 1e-3, np.repeat(q[:1], 3, axis=0))  # 1 ms apart: a 1 kHz path
     r = httpx.post(live + "/v1/plan/trajectory", json=held, timeout=120)
     assert r.status_code == 200, r.text

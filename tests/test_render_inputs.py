@@ -76,17 +76,29 @@ def test_alternating_frame_intervals_approach_a_new_plan_without_zig_zag(service
     assert answers[-1]["status"] == "ok"
 
 
-def test_the_lead_inverts_the_longest_of_the_last_few_intervals(service):
-    """lead_frame: the renderer's frame at a steady rate; one 0.25 s gap is kept for the next
-    LEAD_INTERVALS frames (a gentler lead), then the frame again."""
+def test_the_lead_takes_the_typical_interval_of_the_last_few(service):
+    """lead_frame (the plan's reach and the valve lead): the renderer's frame at a steady 90 Hz;
+    one 0.25 s gap counts as three frames, for LEAD_INTERVALS frames from its own (the old rule,
+    the last interval alone, planned the gap's frame as if the next came 0.25 s later); 11/33 ms
+    alternating reads 22 ms every frame; a steady 60 Hz client its own 16.7 ms."""
     renderer = service.renderer("right")
-    state = renderer.open(BandTarget(np.array([0.35, -0.25, -0.75]), 100.0), Q)
     frame = renderer.frame
-    t, seen = 0.0, []
-    for i in range(3 + 2 * LEAD_INTERVALS):
-        t += 0.25 if i == 3 else frame
-        seen.append(renderer.lead_frame(state, t))
-        renderer.commanded(state, state.c_last, t, Q)
-    assert seen[:3] == [frame] * 3
-    assert seen[3 : 3 + LEAD_INTERVALS] == [pytest.approx(0.25)] * LEAD_INTERVALS
-    assert seen[3 + LEAD_INTERVALS :] == [pytest.approx(frame)] * LEAD_INTERVALS
+
+    def frames(intervals):
+        state = renderer.open(BandTarget(np.array([0.35, -0.25, -0.75]), 100.0), Q)
+        t, seen = 0.0, []
+        for dt in intervals:
+            t += dt
+            seen.append(renderer.lead_frame(state, t))
+            renderer.commanded(state, state.c_last, t, Q)
+        return seen
+
+    gap = frames([frame] * 4 + [0.25] + [frame] * (2 * LEAD_INTERVALS))
+    assert gap[:4] == [pytest.approx(frame)] * 4
+    assert (
+        gap[4 : 4 + LEAD_INTERVALS] == [pytest.approx((LEAD_INTERVALS - 1 + 3) * frame / LEAD_INTERVALS)] * 4
+    )
+    assert gap[4 + LEAD_INTERVALS :] == [pytest.approx(frame)] * (LEAD_INTERVALS + 1)
+    alternating = frames([0.011, 0.033] * 6)
+    assert alternating[LEAD_INTERVALS:] == [pytest.approx(0.022)] * (12 - LEAD_INTERVALS)
+    assert frames([1 / 60] * 6)[1:] == [pytest.approx(1 / 60)] * 5  # (the first: no interval yet)

@@ -69,7 +69,7 @@ data:
     guide_min_interval = 0.001
     # ASSUMED: rad/s and rad/s^2, the fastest joint velocity and acceleration of a guided path (the
     # differences of q over t): beyond them the path is refused, naming the point. One 90 Hz sample
-    # 0.2 rad off (a glitch) is ~1,600 rad/s^2 and swung the commands 1 -> 105 -> 2 kPa; a brisk
+    # 0.2 rad off (a glitch) is ~810 rad/s^2 and swung the commands 1 -> 105 -> 2 kPa; a brisk
     # exercise (a minimum-jerk 1 rad move in 0.5 s) peaks at 3.8 rad/s and 23 rad/s^2.
     guide_max_joint_speed = 8.0
     guide_max_joint_acceleration = 100.0
@@ -115,8 +115,8 @@ data:
                                    # kinetic energy as energy the moving arm can still give back when it stops
     observer_horizon = 0.15        # s, CHOSEN (docs/simulation.md): ... and adds the joint damping that would
                                    # dissipate its excess within this time (0.1 before: more damping, more error)
-    max_joint_speed = 8.0          # rad/s, ASSUMED: the fastest joint velocity render takes (estimated from q over
-                                   # t, or sent as qd); faster is scaled down to it and said (one pose 0.3 rad off
+    max_joint_speed = 8.0          # rad/s, ASSUMED: the fastest joint velocity render estimates from q over t; a
+                                   # faster one is scaled down to it and said (a sent qd is not; one pose 0.3 rad off
                                    # at 90 Hz: 27 rad/s, which swung the reference posture to a corner)
 
     # One entry per joint, in the order J1 ... J4 (the same for both arms; the left arm mirrors the right).

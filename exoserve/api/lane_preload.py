@@ -31,9 +31,9 @@ def _build() -> None:
         from exoserve.api.service import Service
         from exoserve.api.settings import ServiceSettings
 
-        # The key is no lane's business (settings_key leaves it out), and given here as None:
-        # else the environment's EXOSERVE_API_KEY_FILE with the EXOSERVE_API_KEY the worker
-        # exported from it made the settings refuse both, and every start logged that traceback
+        # The key is no lane's business (settings_key leaves it out): given here as None, not
+        # read again from the environment's EXOSERVE_API_KEY_FILE (whose check, run twice on
+        # these settings, refused "both" at every start before ServiceSettings._key allowed it)
         keyless = {**json.loads(KEY), "api_key": None, "api_key_file": None}
         service = Service(ServiceSettings.model_validate(keyless))
         warm_up(service)

@@ -881,16 +881,24 @@ class Service:
                 "guide_max_joint_acceleration",
             ),
         )
-        for motion, limit, what, unit, setting in limits:
-            over = np.abs(motion) > limit
-            if over.any():
-                i, j = (int(x) for x in np.argwhere(over)[0])
-                raise InputError(
-                    f"points[{i}]: the path's {what} at {planner.arm.joint_names[j]} is "
-                    f"{motion[i, j]:.4g} {unit} at t = {path.t[i]:g} s, beyond the parameter file's "
-                    f"[planning] {setting} ({limit:g} {unit}, assumed): a glitch in q, or points too "
-                    "close in t for their change in q; smooth the path or spread t"
-                )
+        # The point where the path is furthest beyond a limit (the differences of a glitch peak
+        # at it, their first excess is beside it)
+        worst = max(
+            (
+                (float(np.max(np.abs(m) / lim)), m, lim, what, unit, setting)
+                for m, lim, what, unit, setting in limits
+            ),
+            key=lambda x: x[0],
+        )
+        ratio, motion, limit, what, unit, setting = worst
+        if ratio > 1.0:
+            i, j = np.unravel_index(int(np.argmax(np.abs(motion))), motion.shape)
+            raise InputError(
+                f"points[{i}]: the path's {what} at {planner.arm.joint_names[j]} is "
+                f"{motion[i, j]:.4g} {unit} at t = {path.t[i]:g} s, beyond the parameter file's "
+                f"[planning] {setting} ({limit:g} {unit}, assumed): a glitch in the path (a point's q "
+                "or hand off), or points too close in t for their change; smooth the path or spread t"
+            )
         return guide
 
     @staticmethod

@@ -191,13 +191,17 @@ class ServiceSettings(BaseSettings):
     @model_validator(mode="after")
     def _key(self) -> ServiceSettings:
         if self.api_key_file is not None:
-            if self.api_key is not None:
-                raise ValueError("give api_key or api_key_file, not both")
             try:
                 text = self.api_key_file.read_text("utf-8").splitlines()
             except OSError as exc:
                 raise ValueError(f"cannot read api_key_file {self.api_key_file}: {exc.strerror}") from None
-            self.api_key = SecretStr(text[0].strip() if text else "")
+            from_file = text[0].strip() if text else ""
+            # (this check runs again on settings it made: the key it read from the file is not a
+            # second key; pydantic-settings validated the environment's twice in the lanes'
+            # fork server, and every start logged "not both")
+            if self.api_key is not None and self.api_key.get_secret_value() != from_file:
+                raise ValueError("give api_key or api_key_file, not both")
+            self.api_key = SecretStr(from_file)
         if self.viewer and self.workers > 1:
             raise ValueError("the viewer runs in one worker: use --workers 1 with --viewer")
         if self.api_key is not None and not self.api_key.get_secret_value():

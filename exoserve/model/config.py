@@ -135,7 +135,7 @@ class PlanningConfig(_Strict):
     guide_min_interval: Positive = 0.001
     # rad/s and rad/s^2: a guided path whose joint velocities or accelerations (differences of q
     # over t) exceed these is refused, naming the point: a glitch in q (one sample 0.2 rad off at
-    # 90 Hz: ~1,600 rad/s^2) or points too close for their change fed forward as 10^3-10^5 N m.
+    # 90 Hz: ~810 rad/s^2) or points too close for their change fed forward as 10^3-10^5 N m.
     # Above a brisk exercise's (a minimum-jerk 1 rad move in 0.5 s: 3.8 rad/s, 23 rad/s^2)
     guide_max_joint_speed: Positive = 8.0
     guide_max_joint_acceleration: Positive = 100.0
@@ -191,8 +191,8 @@ class ControllerConfig(_Strict):
     observer_reserve: float = Field(1.0, ge=0, le=10.0, allow_inf_nan=False)
     # ... and adds the joint damping that dissipates its excess within this time [s]
     observer_horizon: float = Field(0.15, gt=0, le=10.0, allow_inf_nan=False)
-    # rad/s: the fastest joint velocity render takes (estimated from q over t, or sent as qd);
-    # a faster one is scaled down to it and the answer says so. One pose 0.3 rad off swung the
+    # rad/s: the fastest joint velocity render estimates from q over t (a sent qd is not
+    # scaled); a faster one is scaled down to it and the answer says so. One pose 0.3 rad off swung the
     # reference posture to a corner and the commands by +-70 kPa for 130 ms. Assumed: above a
     # brisk exercise's joint speeds (3-4 rad/s), as [planning] guide_max_joint_speed
     max_joint_speed: float = Field(8.0, gt=0, le=1000.0, allow_inf_nan=False)

@@ -43,8 +43,8 @@ commanded pressures [kPa]:
    pressure's course over the frame closest to the plan in least squares (:func:`lead_share`;
    alpha of the way from the plan itself), within rate * tau_v of the valves' state and within
    the supply range. The frame it inverts is the
-   renderer's, or the session's last interval between frames when the client keeps a longer
-   one (:meth:`Renderer.lead_frame`).
+   renderer's, or the session's typical interval between frames when the client keeps a longer
+   one (the mean of the last four, an outlier capped: :meth:`Renderer.lead_frame`).
 
 The plan of step 5 is made within what the lead can deliver (``within_reach``, the default):
 a command inside the supply range [p_min, p_max] leads a bundle from the valves' state p at
@@ -242,7 +242,8 @@ class PassivityObserver:
         return self.alpha, self.damping
 
 
-LEAD_INTERVALS = 4  # the valve lead inverts the longest of the last this many frame intervals
+LEAD_INTERVALS = 4  # the plan's reach and the valve lead take the mean of the last this many frame intervals
+LEAD_OUTLIER = 3.0  # ... each counted at most this many times their median (a gap is one outlier)
 
 
 @dataclass
@@ -265,7 +266,8 @@ class SessionState:
         ref_velocity, ref_acceleration: the reference posture's joint velocity [rad/s] and
             acceleration [rad/s^2] by those differences (None: not yet two, three).
         observer: the passivity observer.
-        intervals: the frame intervals [s] before the last one (the lead's, :meth:`Renderer.lead_frame`).
+        intervals: the frame intervals [s] before this one (the reach's and the lead's,
+            :meth:`Renderer.lead_frame`).
         notes: what the frame being planned says of its inputs (reset each frame).
     """
 
@@ -346,8 +348,9 @@ class Renderer:
             fed forward (module doc, step 5), before the observer's share alpha.
         observer_reserve: the sessions' passivity observers' ``reserve`` [1].
         observer_horizon: the sessions' passivity observers' ``horizon`` [s].
-        max_joint_speed: the fastest joint velocity [rad/s] the prediction and the observer
-            take (a faster one, estimated or sent, is scaled down to it and said); None: any.
+        max_joint_speed: the fastest joint velocity [rad/s] estimated from q over t that the
+            prediction and the observer take (a faster estimate is scaled down to it and said; a
+            sent qd is not); None: any.
     """
 
     def __init__(
@@ -413,26 +416,37 @@ class Renderer:
             intent, feed = Intent(t - self.sensor_delay, None, np.zeros(3)), False
         # On floats (3-vectors: NumPy's per-call cost outweighs the arithmetic); Python floats
         # overflow to inf and nan quietly, which the check below answers.
+        capped = None  # the hand velocity [m/s] of the estimate capped at max_joint_speed, where it was
         if intent.velocity is not None:
             vel = intent.velocity.tolist()
         else:
             with np.errstate(over="ignore", invalid="ignore"):  # overflow is answered below
-                vel = self._hand_velocity(state, frame).tolist()
+                vel, capped = self._hand_velocity(state, frame)
         acc = intent.acceleration.tolist()
         d0, d1 = t - self.sensor_delay - intent.t, arrive - intent.t  # Intent.at, written out
-        shift_l = [
-            (v * d1 + 0.5 * a * d1 * d1) - (v * d0 + 0.5 * a * d0 * d0) for v, a in zip(vel, acc, strict=True)
-        ]
-        v_then_l = [v + a * d1 for v, a in zip(vel, acc, strict=True)]
-        x_l = [p + d for p, d in zip(self.planner.arm.chain.position(q).tolist(), shift_l, strict=True)]
-        finite = all(map(math.isfinite, x_l + v_then_l + acc))
-        moved = math.hypot(*shift_l) if finite else math.nan
-        if not finite or moved > 2.0 * self.reach:
-            raise (InputError if finite else NonFiniteInput)(
-                f"render: the hand's motion extrapolated to t = {arrive:g} s moves it {moved:g} m "
-                f"(velocity {v_then_l} m/s), beyond the arm's whole workspace "
-                f"({2.0 * self.reach:g} m across): {self._motion_source(frame)}"
-            )
+        here = self.planner.arm.chain.position(q).tolist()
+        for check in (True, False):
+            shift_l = [
+                (v * d1 + 0.5 * a * d1 * d1) - (v * d0 + 0.5 * a * d0 * d0)
+                for v, a in zip(vel, acc, strict=True)
+            ]
+            v_then_l = [v + a * d1 for v, a in zip(vel, acc, strict=True)]
+            x_l = [p + d for p, d in zip(here, shift_l, strict=True)]
+            if not check:
+                break
+            # the workspace check on the motion as sent or estimated (poses a radian apart 1 us
+            # apart are a 422 that says where it came from, not a capped plan)
+            finite = all(map(math.isfinite, x_l + v_then_l + acc))
+            moved = math.hypot(*shift_l) if finite else math.nan
+            if not finite or moved > 2.0 * self.reach:
+                raise (InputError if finite else NonFiniteInput)(
+                    f"render: the hand's motion extrapolated to t = {arrive:g} s moves it {moved:g} m "
+                    f"(velocity {v_then_l} m/s), beyond the arm's whole workspace "
+                    f"({2.0 * self.reach:g} m across): {self._motion_source(frame)}"
+                )
+            if capped is None:
+                break
+            vel = capped  # then predicted with the capped estimate
         alpha, damping, qd_meas = 1.0, 0.0, None
         dyn = self.dynamics
         if self.observe:
@@ -455,7 +469,15 @@ class Renderer:
             x_l, state.q_ref, state.preferred, step_tolerance=self.posture_tolerance
         )
         ref_velocity = ref_acceleration = None  # the reference's own motion, by differences
-        if state.t_ref is not None and t > state.t_ref and t - state.t_ref < _MIN_DIFFERENCE * self.frame:
+        # held, too, where this frame's joint velocity was beyond max_joint_speed (a pose off):
+        # its reference is planned at, but not differenced into the feedforward (a 0.3 rad
+        # glitch of J3 fed 10 N m forward and swung the commands 90-135 kPa for five frames)
+        glitch = bool(state.notes)
+        if (
+            state.t_ref is not None
+            and t > state.t_ref
+            and (glitch or t - state.t_ref < _MIN_DIFFERENCE * self.frame)
+        ):
             ref_velocity, ref_acceleration = state.ref_velocity, state.ref_acceleration  # held
         else:
             if state.t_ref is not None and t > state.t_ref:
@@ -507,17 +529,15 @@ class Renderer:
         feedforward = np.zeros(h) if ff is None else ff
         q_ref = state.q_ref.copy()
         notes = tuple(state.notes)
-        return Step(command[:h], command[h:], res, q_ref, feedforward, alpha, damping=damping, notes=notes)
+        return Step(
+            command[:h], command[h:], res, q_ref, feedforward, alpha=alpha, damping=damping, notes=notes
+        )
 
     def lead_frame(self, state: SessionState, t: float) -> float:
-        """The frame [s] the valve lead inverts at time ``t`` [s]: the renderer's ``frame``, or
-        the longest of the session's last :data:`LEAD_INTERVALS` intervals between frames (this
-        one, t less its last t, and the ones before it) when that is longer.
-
-        The longest of the last few, not the last alone: a client whose intervals alternate
-        (11 and 33 ms) made the plans and the commands zig-zag with the interval (a plan of
-        500, 536, 409, 445, 318, 354 kPa), and one 0.25 s gap swung a bundle 510 -> 130 -> 387
-        kPa; over a longer frame the lead is gentler (below), so erring long is the safe side.
+        """The frame [s] the plan's reach and the valve lead take at time ``t`` [s]: the
+        renderer's ``frame``, or the session's typical interval between frames when that is
+        longer: the mean of the last :data:`LEAD_INTERVALS` intervals (this one, t less its last
+        t, and the ones before), each counted at most :data:`LEAD_OUTLIER` times their median.
 
         The valves' model decays over the real interval, so a lead for a shorter frame than the
         client keeps over-drives the valves every frame: with 30 ms valves and 90 Hz frames, a
@@ -527,10 +547,23 @@ class Renderer:
         high and the next low, for as long as the client kept its rate. Inverting over the
         interval the client keeps, the error shrinks each frame (x 0.77 at 24 ms, as x 0.88 at
         the renderer's 11 ms). A client faster than ``frame`` keeps the longer frame's gentler
-        lead (x 0.42 at 8 ms)."""
+        lead (x 0.42 at 8 ms).
+
+        The typical interval, not the last alone: a client whose intervals alternate (11 and
+        33 ms) made the plans zig-zag with the interval (501, 537, 411, 446 kPa), and one 0.25 s
+        gap swung a bundle 510 -> 130 -> 387 kPa, the plan reaching as if the next frame were
+        0.25 s away too (the next frames come at the client's rate). Now the first reads 22 ms
+        every frame, and a gap among 11 ms frames 17 ms for four frames; a steady client its own
+        interval (60 Hz: 16.7 ms); the simulation's loop, whose frames are 11 and 12 ms apart,
+        11.25-11.5 ms."""
         if state.t_last is None:
             return self.frame
-        return max(self.frame, t - state.t_last, *state.intervals)
+        window = (*state.intervals, t - state.t_last)
+        typical = sorted(window)
+        middle = len(typical) // 2
+        median = typical[middle] if len(typical) % 2 else 0.5 * (typical[middle - 1] + typical[middle])
+        top = LEAD_OUTLIER * median
+        return max(self.frame, sum(x if x < top else top for x in window) / len(window))
 
     def commanded(self, state: SessionState, command: np.ndarray, t: float, q: np.ndarray) -> None:
         """Record a command [kPa] (8,) made at t [s] at the sensed q [rad] without
@@ -588,34 +621,39 @@ class Renderer:
             given += ["hand_acceleration [m/s^2]", "intent_t [s] (too far from t)"]
         return f"check {', '.join(given)}"
 
-    def _joint_velocity(self, state: SessionState, frame: Frame) -> np.ndarray:
+    def _joint_velocity(self, state: SessionState, frame: Frame, cap: bool = True) -> np.ndarray:
         """The frame's q' [rad/s], else the difference of the frame's q and the velocity
         estimate's other end (``q_last`` at ``t_q``) over their t (zero at a session's first
         frame). The hand's prediction uses it, and so the check that it stays in the workspace.
-        Scaled down, where a joint exceeds ``max_joint_speed``, until the fastest is at it (a
-        glitch of one pose: the note says so, :attr:`SessionState.notes`)."""
+        The estimate (not a sent qd: the client's measurement, which the workspace check
+        answers) is scaled down, where a joint exceeds ``max_joint_speed``, until the fastest is
+        at it: one pose off (a tracker's glitch) says so in the answer (:attr:`SessionState.notes`)."""
         if frame.qd is not None:
-            qd = np.asarray(frame.qd, float)
-            source = "qd"
-        else:
-            q = np.asarray(frame.q, float)
-            t_q = state.t_q  # (set with q_last, by _sensed alone)
-            if state.q_last is None or t_q is None or not frame.t > t_q:
-                return np.zeros_like(q)
-            qd = np.asarray((q - state.q_last) / (frame.t - t_q), float)
-            source = "the velocity estimated from q over t"
+            return np.asarray(frame.qd, float)
+        q = np.asarray(frame.q, float)
+        t_q = state.t_q  # (set with q_last, by _sensed alone)
+        if state.q_last is None or t_q is None or not frame.t > t_q:
+            return np.zeros_like(q)
+        qd = np.asarray((q - state.q_last) / (frame.t - t_q), float)
+        return self._capped(state, qd, "the joint velocity estimated from q over t") if cap else qd
+
+    def _capped(self, state: SessionState, qd: np.ndarray, what: str) -> np.ndarray:
+        """``qd`` [rad/s] scaled down until its fastest joint is at ``max_joint_speed``, with a
+        note naming ``what`` it is; as it is when within it, or not finite (the caller answers
+        that)."""
         cap = self.max_joint_speed
-        if cap is not None:
-            fastest = float(np.max(np.abs(qd))) if qd.size else 0.0
-            if fastest > cap:  # (NaN is not: the caller answers a non-finite velocity)
-                note = (
-                    f"{source} reached {fastest:.4g} rad/s at a joint, beyond the parameter file's "
-                    f"[controller] max_joint_speed ({cap:g} rad/s, assumed): scaled to it (a glitch in q?)"
-                )
-                if note not in state.notes:
-                    state.notes.append(note)
-                qd = qd * (cap / fastest)
-        return qd
+        if cap is None or not qd.size:
+            return qd
+        fastest = float(np.max(np.abs(qd)))
+        if not (math.isfinite(fastest) and fastest > cap):
+            return qd
+        note = (
+            f"{what} reached {fastest:.4g} rad/s, beyond the parameter file's [controller] "
+            f"max_joint_speed ({cap:g} rad/s, assumed): scaled to it (a pose off: a tracker's glitch?)"
+        )
+        if note not in state.notes:
+            state.notes.append(note)
+        return qd * (cap / fastest)
 
     def _measured_velocity(self, state: SessionState, frame: Frame) -> np.ndarray:
         """:meth:`_joint_velocity` for the observer (the arm's kinetic energy, its damping), but
@@ -626,11 +664,18 @@ class Renderer:
             return np.zeros(len(frame.q)) if state.qd_estimate is None else state.qd_estimate.copy()
         return self._joint_velocity(state, frame)
 
-    def _hand_velocity(self, state: SessionState, frame: Frame) -> np.ndarray:
-        """The hand velocity [m/s] of the frame's q' [rad/s], else of the last two frames' q."""
+    def _hand_velocity(self, state: SessionState, frame: Frame) -> tuple[list[float], list[float] | None]:
+        """The hand velocity [m/s] of the frame's q' [rad/s], else of the last two frames' q;
+        and that of the estimate capped at ``max_joint_speed`` where the estimate was beyond
+        it (None where not: :meth:`_joint_velocity`)."""
         q = np.asarray(frame.q, float)
-        kin = self.planner.arm.chain.kinematics(q)
-        return kin.jacobian @ self._joint_velocity(state, frame)
+        jacobian = self.planner.arm.chain.kinematics(q).jacobian
+        raw = self._joint_velocity(state, frame, cap=False)
+        vel = (jacobian @ raw).tolist()
+        if frame.qd is not None:
+            return vel, None
+        capped = self._capped(state, raw, "the joint velocity estimated from q over t")
+        return vel, (None if capped is raw else (jacobian @ capped).tolist())
 
     def lead_reach(self, state: SessionState, frame: float) -> RateLimit | None:
         """The plans [kPa] the lead can aim a frame of ``frame`` [s] at from the session's
