@@ -456,9 +456,9 @@ def test_a_run_that_injects_energy_is_flagged_in_the_table_and_the_figure(sim, t
     sc = _scenario(fast, speeds=[0.3])
     whole = fast.controller("render", sc, passivity_observer=False)
     # 10 % more than the arm's inverse dynamics: compensating more than the arm's own dynamics
-    # (the whole, 1.0, injected 1 mJ and more, along the band, until the lead took the longest
-    # of the last few frame intervals: 0.86 mJ, none along the band; the parameter file's 0.9
-    # keeps this run passive)
+    # injects clearly (34 mJ; the whole, 1.0, injects 3 mJ, and how much moves with the lead's
+    # details: a lead over the longest of the last four intervals left 0.86 mJ, none along the
+    # band; the parameter file's 0.9 keeps this run passive)
     whole.feedforward_share = 1.1
     traces = [fast.run(sc, fast.controller("predict", sc)), fast.run(sc, whole)]
     predict, render = (summarize(tr) for tr in traces)
