@@ -892,7 +892,7 @@ class Service:
         )
         ratio, motion, limit, what, unit, setting = worst
         if ratio > 1.0:
-            i, j = np.unravel_index(int(np.argmax(np.abs(motion))), motion.shape)
+            i, j = (int(x) for x in np.unravel_index(int(np.argmax(np.abs(motion))), motion.shape))
             raise InputError(
                 f"points[{i}]: the path's {what} at {planner.arm.joint_names[j]} is "
                 f"{motion[i, j]:.4g} {unit} at t = {path.t[i]:g} s, beyond the parameter file's "
