@@ -244,8 +244,7 @@ namespace Exoserve
                     }
                     if (finite && now >= lastClock - ClockSlack)
                     {
-                        lastReal = real;  // a clock slewed back a little (NTP): held, not dropped
-                        return lastClock;
+                        return lastClock;  // a clock slewed back a little (NTP): held (lastReal kept)
                     }
                     clockBroken = true;
                     var inv = System.Globalization.CultureInfo.InvariantCulture;
@@ -298,8 +297,9 @@ namespace Exoserve
             }
         }
 
-        /// <summary>The command's bundle-a pressures [kPa], 4, worked out from the clock now (the
-        /// session's own array: copy it, or use ReadCommand). They start at SafePressure.</summary>
+        /// <summary>The command's bundle-a pressures [kPa], 4, worked out from the clock now: a
+        /// copy (writing into it changes nothing commanded; ReadCommand fills arrays of yours
+        /// without allocating). They start at SafePressure.</summary>
         public double[] PressureA
         {
             get
@@ -307,7 +307,7 @@ namespace Exoserve
                 lock (gate)
                 {
                     Refresh(clock());
-                    return pressureA;
+                    return (double[])pressureA.Clone();
                 }
             }
         }
@@ -320,7 +320,7 @@ namespace Exoserve
                 lock (gate)
                 {
                     Refresh(clock());
-                    return pressureB;
+                    return (double[])pressureB.Clone();
                 }
             }
         }
@@ -534,7 +534,26 @@ namespace Exoserve
                         pressureMin = low;
                         if (!(pressureMax > 0)) pressureMax = high;
                     }
-                    if (options.SafePressure < pressureMin || options.SafePressure > pressureMax)
+                    double span = pressureMax - pressureMin;
+                    double ramp = Math.Min(options.SafeRampKPaPerSecond, maxRate);
+                    if (ramp < span / SettingsCheck.MaxRampSeconds)
+                    {
+                        refusedSettings = "the gentle ramp (SafeRampKPaPerSecond " + options.SafeRampKPaPerSecond
+                                          + ", MaxRate " + maxRate + " kPa/s) would take longer than "
+                                          + SettingsCheck.MaxRampSeconds + " s across the service's " + span
+                                          + " kPa supply: no plan is asked for; raise it to at least "
+                                          + span / SettingsCheck.MaxRampSeconds + " kPa/s";
+                        LastError = refusedSettings;
+                        log.Write("settings", "exoserve: " + refusedSettings);
+                    }
+                    if (options.SafePressure < pressureMin)
+                    {
+                        // Below the supply's floor the valves cannot go: the floor is the safe command.
+                        safePressure = pressureMin;
+                        log.Write("settings", "exoserve: SafePressure " + options.SafePressure + " kPa is below the service's "
+                                              + "pressure_min, " + pressureMin + " kPa: the safe command is " + pressureMin + " kPa");
+                    }
+                    else if (options.SafePressure > pressureMax)
                     {
                         // The safe command within the supply (a valve cannot go beyond it), and
                         // no plan until the settings agree with the rig.
@@ -740,7 +759,9 @@ namespace Exoserve
                 head = "\"render\":{}";  // the rendering session, with what the service estimates
             if (own == null || own.T == null)
             {
-                double t = Math.Max(now, lastT + 1e-6);  // the service wants t to increase
+                // the service wants t to increase: at least 1 us, or the reading's rounding step
+                double t = double.IsNegativeInfinity(lastT) ? now
+                    : Math.Max(now, lastT + Math.Max(1e-6, Math.Abs(lastT) * 1e-15));
                 lastT = t;
                 head = "\"t\":" + t.ToString("R", System.Globalization.CultureInfo.InvariantCulture)
                        + (head.Length > 0 ? "," + head : "");

@@ -18,8 +18,9 @@ namespace Exoserve
         /// <summary>The gentle ramp must cross the supply range within this time [s]
         /// (SafeRampKPaPerSecond >= supply / this). Assumed, not measured.</summary>
         public const double MaxRampSeconds = 10.0;
-        /// <summary>The supply [kPa] the ramp's check assumes until the service's is known
-        /// (the packaged parameters' 600 kPa).</summary>
+        /// <summary>The supply [kPa] the ramp's check assumes without PressureMax (the packaged
+        /// parameters' 600 kPa); PlanSession checks the ramp again against the service's supply
+        /// once fetched.</summary>
         public const double AssumedSupply = 600.0;
         /// <summary>The longest ReconnectMaxSeconds [s]. Assumed, not measured.</summary>
         public const double MaxReconnectSeconds = 60.0;
@@ -98,6 +99,9 @@ namespace Exoserve
                              + "takes longer than that to reach the safe pressure (at 0, never)");
             if (double.IsNaN(session.MaxRate) || double.IsInfinity(session.MaxRate) || session.MaxRate < 0)
                 problems.Add("MaxRate must be a finite rate >= 0 kPa/s (0: the service's valve rate from /v1/model)");
+            else if (session.MaxRate > 0 && session.MaxRate < supply / MaxRampSeconds)
+                problems.Add("MaxRate (" + session.MaxRate + " kPa/s) caps the gentle ramp too: it must be at least "
+                             + supply / MaxRampSeconds + " kPa/s (the " + supply + " kPa supply in " + MaxRampSeconds + " s)");
             if (double.IsNaN(session.SafePressure) || double.IsInfinity(session.SafePressure) || session.SafePressure < 0)
                 problems.Add("SafePressure must be a finite pressure >= 0 kPa (0: vented)");
             if (double.IsNaN(session.PressureMax) || double.IsInfinity(session.PressureMax) || session.PressureMax < 0)

@@ -71,7 +71,15 @@ namespace Exoserve.Samples
             safe = safePressure;
             for (int i = 0; i < 4; i++) pressureA[i] = pressureB[i] = safe;
             if (failure != null) return;
-            client = new ExoserveClient(serviceUrl, string.IsNullOrEmpty(apiKey) ? null : apiKey, 60.0);
+            try
+            {
+                client = new ExoserveClient(serviceUrl, string.IsNullOrEmpty(apiKey) ? null : apiKey, 60.0);
+            }
+            catch (ArgumentException e)  // the URL or the key: what to fix
+            {
+                failure = "settings refused: " + e.Message;
+                return;
+            }
             PlanExercise();
         }
 

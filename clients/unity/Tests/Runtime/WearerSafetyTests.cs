@@ -168,6 +168,43 @@ namespace Exoserve.Tests
         }
 
         [Test]
+        public void ARampTooSlowForTheServicesSupplyIsRefusedOnceItIsKnown()
+        {
+            // 60 kPa/s crosses the assumed 600 kPa in 10 s, but a 2000 kPa supply in 33 s
+            var http = new TestTransport();
+            double now = 0;
+            var client = new ExoserveClient("http://test.invalid", null, 0.5, http);
+            using (var session = new PlanSession(client, new SessionOptions { SafeRampKPaPerSecond = 60, UseStream = false },
+                                                 null, () => now))
+            {
+                session.Tick(SupplyRangeTests.Request());
+                http.Last.Answer("{\"actuator\": {\"valve_max_rate\": 3000.0, \"pressure_min\": 0.0, \"pressure_max\": 2000.0}}");
+                now += 0.01;
+                session.Tick(SupplyRangeTests.Request());
+                Assert.AreEqual(1, http.Sent.Count, "no plan is asked for");
+                StringAssert.Contains("at least 200 kPa/s", session.LastError);
+            }
+            Assert.AreEqual(1, SettingsCheck.SessionProblems(new SessionOptions { MaxRate = 1, PressureMax = 600 }).Count,
+                            "a MaxRate of 1 kPa/s caps the ramp at it");
+        }
+
+        [Test]
+        public void TheCommandsArraysAreCopies()
+        {
+            var p = new double[] { 100, 100, 100, 100 };
+            using (var r = new TestRig())
+            {
+                for (int i = 0; i < 300 && r.Read() != CommandKind.Plan; i++) r.Step(p, p, 0.01);
+                r.Session.PressureA[1] = 1e6;
+                r.Session.PressureB[2] = double.NaN;
+                r.Now += 0.01;
+                r.Read();
+                Assert.AreEqual(100.0, r.A[1], 0.0, "writing into PressureA changes nothing commanded");
+                Assert.AreEqual(100.0, r.B[2], 0.0);
+            }
+        }
+
+        [Test]
         public void ChangingTheAnswersArraysChangesNothingCommanded()
         {
             var p = new double[] { 100, 100, 100, 100 };
@@ -249,6 +286,44 @@ namespace Exoserve.Tests
                 r.Now = 5.0 - 0.5;
                 r.Read();
                 StringAssert.Contains("back by more than", r.Session.ClockProblem);
+            }
+        }
+
+        [Test]
+        public void AHeldClockDoesNotResetTheTimeTheFallbackCounts()
+        {
+            using (var r = new TestRig())
+            {
+                for (int i = 0; i < 300 && r.Read() != CommandKind.Plan; i++) r.Step(P, P, 0.01);
+                r.Session.Tick(r.Request);  // goes out, never answered
+                double held = r.Now - 0.5e-3;  // within ClockSlack: held, read again and again
+                var wait = Stopwatch.StartNew();
+                while (wait.Elapsed.TotalSeconds < 0.7)
+                {
+                    r.Now = held;
+                    r.Read();
+                    Thread.Sleep(5);
+                }
+                r.Now = double.NaN;
+                Assert.AreEqual(CommandKind.Safe, r.Read(), "the 0.7 s of held readings count: not a fresh Plan");
+            }
+        }
+
+        [Test]
+        public void TIncreasesAtAClocksLargestReadings()
+        {
+            var socket = new TestSocket();
+            socket.Opened.SetResult(true);
+            double now = 1e12;
+            var client = new ExoserveClient("http://test.invalid", null, 0.5, new TestTransport(), () => socket);
+            using (var session = new PlanSession(client, new SessionOptions { MaxRate = 3000, PressureMax = 600 }, null, () => now))
+            {
+                for (int i = 0; i < 6; i++) session.Tick(SupplyRangeTests.Request());  // the clock held
+                var ts = new System.Collections.Generic.List<double>();
+                foreach (var m in socket.Messages)
+                    ts.Add(Newtonsoft.Json.Linq.JObject.Parse(m)["t"].ToObject<double>());
+                Assert.GreaterOrEqual(ts.Count, 2);
+                for (int i = 1; i < ts.Count; i++) Assert.Greater(ts[i], ts[i - 1], "t must increase (a 422 otherwise)");
             }
         }
 
