@@ -69,6 +69,7 @@ imports.
 from __future__ import annotations
 
 import math
+import statistics
 from contextlib import nullcontext
 from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
@@ -425,28 +426,19 @@ class Renderer:
         acc = intent.acceleration.tolist()
         d0, d1 = t - self.sensor_delay - intent.t, arrive - intent.t  # Intent.at, written out
         here = self.planner.arm.chain.position(q).tolist()
-        for check in (True, False):
-            shift_l = [
-                (v * d1 + 0.5 * a * d1 * d1) - (v * d0 + 0.5 * a * d0 * d0)
-                for v, a in zip(vel, acc, strict=True)
-            ]
-            v_then_l = [v + a * d1 for v, a in zip(vel, acc, strict=True)]
-            x_l = [p + d for p, d in zip(here, shift_l, strict=True)]
-            if not check:
-                break
-            # the workspace check on the motion as sent or estimated (poses a radian apart 1 us
-            # apart are a 422 that says where it came from, not a capped plan)
-            finite = all(map(math.isfinite, x_l + v_then_l + acc))
-            moved = math.hypot(*shift_l) if finite else math.nan
-            if not finite or moved > 2.0 * self.reach:
-                raise (InputError if finite else NonFiniteInput)(
-                    f"render: the hand's motion extrapolated to t = {arrive:g} s moves it {moved:g} m "
-                    f"(velocity {v_then_l} m/s), beyond the arm's whole workspace "
-                    f"({2.0 * self.reach:g} m across): {self._motion_source(frame)}"
-                )
-            if capped is None:
-                break
-            vel = capped  # then predicted with the capped estimate
+        shift_l, v_then_l, x_l = _extrapolated(here, vel, acc, d0, d1)
+        # the workspace check on the motion as sent or estimated (poses a radian apart 1 us
+        # apart are a 422 that says where it came from, not a capped plan)
+        finite = all(map(math.isfinite, x_l + v_then_l + acc))
+        moved = math.hypot(*shift_l) if finite else math.nan
+        if not finite or moved > 2.0 * self.reach:
+            raise (InputError if finite else NonFiniteInput)(
+                f"render: the hand's motion extrapolated to t = {arrive:g} s moves it {moved:g} m "
+                f"(velocity {v_then_l} m/s), beyond the arm's whole workspace "
+                f"({2.0 * self.reach:g} m across): {self._motion_source(frame)}"
+            )
+        if capped is not None:  # then predicted with the capped estimate
+            shift_l, v_then_l, x_l = _extrapolated(here, capped, acc, d0, d1)
         alpha, damping, qd_meas = 1.0, 0.0, None
         dyn = self.dynamics
         if self.observe:
@@ -559,10 +551,7 @@ class Renderer:
         if state.t_last is None:
             return self.frame
         window = (*state.intervals, t - state.t_last)
-        typical = sorted(window)
-        middle = len(typical) // 2
-        median = typical[middle] if len(typical) % 2 else 0.5 * (typical[middle - 1] + typical[middle])
-        top = LEAD_OUTLIER * median
+        top = LEAD_OUTLIER * statistics.median(window)
         return max(self.frame, sum(x if x < top else top for x in window) / len(window))
 
     def commanded(self, state: SessionState, command: np.ndarray, t: float, q: np.ndarray) -> None:
@@ -635,12 +624,12 @@ class Renderer:
         if state.q_last is None or t_q is None or not frame.t > t_q:
             return np.zeros_like(q)
         qd = np.asarray((q - state.q_last) / (frame.t - t_q), float)
-        return self._capped(state, qd, "the joint velocity estimated from q over t") if cap else qd
+        return self._capped(state, qd) if cap else qd
 
-    def _capped(self, state: SessionState, qd: np.ndarray, what: str) -> np.ndarray:
-        """``qd`` [rad/s] scaled down until its fastest joint is at ``max_joint_speed``, with a
-        note naming ``what`` it is; as it is when within it, or not finite (the caller answers
-        that)."""
+    def _capped(self, state: SessionState, qd: np.ndarray) -> np.ndarray:
+        """The estimated ``qd`` [rad/s] scaled down until its fastest joint is at
+        ``max_joint_speed``, with a note; as it is when within it, or not finite (the caller
+        answers that)."""
         cap = self.max_joint_speed
         if cap is None or not qd.size:
             return qd
@@ -648,8 +637,9 @@ class Renderer:
         if not (math.isfinite(fastest) and fastest > cap):
             return qd
         note = (
-            f"{what} reached {fastest:.4g} rad/s, beyond the parameter file's [controller] "
-            f"max_joint_speed ({cap:g} rad/s, assumed): scaled to it (a pose off: a tracker's glitch?)"
+            f"the joint velocity estimated from q over t reached {fastest:.4g} rad/s, beyond the "
+            f"parameter file's [controller] max_joint_speed ({cap:g} rad/s, assumed): scaled to it "
+            "(a pose off: a tracker's glitch?)"
         )
         if note not in state.notes:
             state.notes.append(note)
@@ -674,7 +664,7 @@ class Renderer:
         vel = (jacobian @ raw).tolist()
         if frame.qd is not None:
             return vel, None
-        capped = self._capped(state, raw, "the joint velocity estimated from q over t")
+        capped = self._capped(state, raw)
         return vel, (None if capped is raw else (jacobian @ capped).tolist())
 
     def lead_reach(self, state: SessionState, frame: float) -> RateLimit | None:
@@ -804,6 +794,19 @@ def valve_response(p: list[float], command: list[float], dt: float, tau: float, 
                 e = math.copysign(knee * math.exp(-(dt - linear) / tau), e)
         out.append(cj - e)
     return out
+
+
+def _extrapolated(
+    here: list[float], vel: list[float], acc: list[float], d0: float, d1: float
+) -> tuple[list[float], list[float], list[float]]:
+    """The hand at ``here`` [m] moving at ``vel`` [m/s] with ``acc`` [m/s^2] from the intent's
+    time: its shift [m] from d0 to d1 [s] after it, its velocity [m/s] at d1 and where it is
+    then [m] (Intent.at written out on floats)."""
+    shift = [
+        (v * d1 + 0.5 * a * d1 * d1) - (v * d0 + 0.5 * a * d0 * d0) for v, a in zip(vel, acc, strict=True)
+    ]
+    v_then = [v + a * d1 for v, a in zip(vel, acc, strict=True)]
+    return shift, v_then, [p + d for p, d in zip(here, shift, strict=True)]
 
 
 def copy_state(state: SessionState) -> SessionState:
