@@ -186,7 +186,7 @@ namespace Exoserve
             double low = m.Actuator == null ? double.NaN : m.Actuator.PressureMin;
             double high = m.Actuator == null ? double.NaN : m.Actuator.PressureMax;
             // the session's own rule (PlanSession): without it no plan is commanded
-            if (!(low >= 0 && high > low) || double.IsInfinity(high))
+            if (!SettingsCheck.IsSupplyRange(low, high))
                 problems.Add("no supply range (actuator.pressure_min, pressure_max): set SessionOptions.PressureMax");
             if (healthy.ParametersSha256 != m.ParametersSha256)
                 problems.Add("its parameters differ from the health answer's (two services behind one address?)");

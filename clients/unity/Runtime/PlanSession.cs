@@ -515,7 +515,7 @@ namespace Exoserve
                     var missing = new System.Collections.Generic.List<string>();
                     if (!(maxRate > 0) && !(rate > 0 && !double.IsInfinity(rate)))
                         missing.Add("no valve rate (actuator.valve_max_rate = " + rate + "): set SessionOptions.MaxRate [kPa/s]");
-                    bool range = low >= 0 && high > low && !double.IsInfinity(high);
+                    bool range = SettingsCheck.IsSupplyRange(low, high);
                     if (!(pressureMax > 0) && !range)
                         missing.Add("no supply range (actuator.pressure_min = " + low + ", pressure_max = " + high
                                     + "): set SessionOptions.PressureMax [kPa]");
@@ -538,13 +538,11 @@ namespace Exoserve
                     double ramp = Math.Min(options.SafeRampKPaPerSecond, maxRate);
                     if (ramp < span / SettingsCheck.MaxRampSeconds)
                     {
-                        refusedSettings = "the gentle ramp (SafeRampKPaPerSecond " + options.SafeRampKPaPerSecond
-                                          + ", MaxRate " + maxRate + " kPa/s) would take longer than "
-                                          + SettingsCheck.MaxRampSeconds + " s across the service's " + span
-                                          + " kPa supply: no plan is asked for; raise it to at least "
-                                          + span / SettingsCheck.MaxRampSeconds + " kPa/s";
-                        LastError = refusedSettings;
-                        log.Write("settings", "exoserve: " + refusedSettings);
+                        Refuse("the gentle ramp (SafeRampKPaPerSecond " + options.SafeRampKPaPerSecond
+                               + ", MaxRate " + maxRate + " kPa/s) would take longer than "
+                               + SettingsCheck.MaxRampSeconds + " s across the service's " + span
+                               + " kPa supply: no plan is asked for; raise it to at least "
+                               + span / SettingsCheck.MaxRampSeconds + " kPa/s");
                     }
                     if (options.SafePressure < pressureMin)
                     {
@@ -558,12 +556,10 @@ namespace Exoserve
                         // The safe command within the supply (a valve cannot go beyond it), and
                         // no plan until the settings agree with the rig.
                         safePressure = Math.Min(Math.Max(options.SafePressure, pressureMin), pressureMax);
-                        refusedSettings = "SessionOptions.SafePressure (" + options.SafePressure
-                                          + " kPa) is outside the service's supply range " + pressureMin + "-" + pressureMax
-                                          + " kPa: no plan is asked for; set it within (the safe command is held at "
-                                          + safePressure + " kPa)";
-                        LastError = refusedSettings;
-                        log.Write("settings", "exoserve: " + refusedSettings);
+                        Refuse("SessionOptions.SafePressure (" + options.SafePressure
+                               + " kPa) is outside the service's supply range " + pressureMin + "-" + pressureMax
+                               + " kPa: no plan is asked for; set it within (the safe command is held at "
+                               + safePressure + " kPa)");
                     }
                     break;
                 case Outcome.Failed:
@@ -616,6 +612,15 @@ namespace Exoserve
                         Failed(e, now);
                     break;
             }
+        }
+
+        /// <summary>Settings the service's model shows wrong: no plan is asked for again, and
+        /// <paramref name="why"/> is LastError and logged.</summary>
+        void Refuse(string why)
+        {
+            refusedSettings = why;
+            LastError = why;
+            log.Write("settings", "exoserve: " + why);
         }
 
         /// <summary>Why the answer's pressures may not be commanded (null: they may): fewer

@@ -22,6 +22,13 @@ namespace Exoserve
         /// parameters' 600 kPa); PlanSession checks the ramp again against the service's supply
         /// once fetched.</summary>
         public const double AssumedSupply = 600.0;
+        /// <summary>Whether /v1/model's actuator.pressure_min, pressure_max [kPa] are a supply
+        /// range a session can command within (0 <= low < high, finite; NaN: missing).</summary>
+        public static bool IsSupplyRange(double low, double high)
+        {
+            return low >= 0 && high > low && !double.IsInfinity(high);
+        }
+
         /// <summary>The longest ReconnectMaxSeconds [s]. Assumed, not measured.</summary>
         public const double MaxReconnectSeconds = 60.0;
 
