@@ -11,6 +11,10 @@ unless said):
               the command holds: the first message after it carries previous and t), 6 s more
   nginx       two replicas behind deploy/nginx/exoserve.conf, SafeAfterSeconds 5 s: 4 s, the
               replica carrying the stream killed (-9), 6 s more ("failover")
+  rendering   as healthy, in the service's rendering session (SessionOptions.RenderingSession),
+              twice: with the package's RenderingLead (the lead bounded by the valves' modelled
+              pressure: the worst step is that pressure's) and with RenderingLead false (the
+              command bounded at MaxRate x dt, which cuts the lead's steps)
 
 Per phase: frames, the share following the plan (Plan or Slewing) after the phase's first
 second, the worst step against MaxRate x dt (excess <= 0: never faster), the largest step and
@@ -61,6 +65,28 @@ def healthy(exe: Path, port: int) -> dict:
         return run.finish()
     finally:
         run.kill()
+        stop_server(proc)
+
+
+def rendering(exe: Path, port: int) -> dict:
+    proc, url = start_server(env=_default_deadline_env(), port=port)
+    out: dict = {}
+    try:
+        for label, extra in (("lead", ()), ("no-lead", ("no-lead",))):
+            run = SlewProcess(exe, url, "rendering", *extra)
+            try:
+                _sleep_frames(run, 5)
+                run.send(f"phase moving-{label}")
+                _sleep_frames(run, 15)
+                summary = run.finish()
+            finally:
+                run.kill()
+            if not out:
+                out = summary
+            else:
+                out["phases"].update(summary["phases"])
+        return out
+    finally:
         stop_server(proc)
 
 
@@ -143,7 +169,14 @@ def failover(exe: Path, port: int) -> dict:
                     stop_server(proc)
 
 
-SCENARIOS = {"healthy": healthy, "deadline-3": deadline_3, "kill": kill, "stop": stop, "nginx": failover}
+SCENARIOS = {
+    "healthy": healthy,
+    "deadline-3": deadline_3,
+    "kill": kill,
+    "stop": stop,
+    "nginx": failover,
+    "rendering": rendering,
+}
 
 
 def main() -> None:
@@ -173,6 +206,16 @@ def main() -> None:
                     f"{f['worst_step_kpa']:.2f} kPa of {f['worst_step_bound_kpa']:.2f} allowed); statuses: "
                     f"timed_out {f['timed_out']}, rate_limited {f['rate_limited']}, other {f['other_status']}"
                     f" of {f['answered']} answers"
+                )
+                lead = float(f["worst_lead_excess_kpa"])  # (C#'s JSON writes -Infinity as a string)
+                if lead != float("-inf"):
+                    print(
+                        f"  {'':10s} lead bounded by the valves' model: worst |command - model| - "
+                        f"MaxRate*tau_v {lead:+.3f} kPa"
+                    )
+                print(
+                    f"  {'':10s} commands as answered {f['as_answered']} of {f['frames']} frames; command "
+                    f"steps beyond MaxRate*dt {f['steps_beyond_max_rate']}"
                 )
                 print(
                     f"  {'':10s} first messages {f['first_messages']} (with previous "

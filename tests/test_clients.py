@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 import re
 import subprocess
 
 import httpx
+import numpy as np
 import pytest
 
 from exoserve.api import schemas
@@ -268,3 +270,142 @@ def test_the_light_clients_async_stream_slews_at_the_valve_rate(server):
 
     rate, used, ts, _ = asyncio.run(run())
     assert used == rate > 0 and ts == sorted(ts) and len(set(ts)) == 3
+
+
+def test_the_light_clients_lead_bound_lets_a_lead_through_and_bounds_the_valves_pressure():
+    """Slew(time_constant=...): for a rendering session's leads, the bound is on the valves'
+    pressure by the model (a first-order lag, at most max_rate), not on the command: a lead
+    within max_rate * tau of that pressure passes as it is, though it steps further than
+    max_rate * dt; a far plan is approached with the modelled pressure at max_rate and the
+    command within max_rate * tau of it. The model's law against small Euler steps of
+    dp/dt = clip((c - p) / tau, +-rate) and against the service's own (render.valve_response)."""
+    _light_client_on_path()
+    from exoserve_client import ArgumentError, Slew
+    from exoserve_client.slew import valve_after
+
+    from exoserve.planning.render import valve_response
+
+    rate, tau, dt = 3000.0, 0.03, 0.011
+    for c in (0.0, 60.0, 95.0, 400.0, 600.0):
+        for h in (0.001, 0.011, 0.05):
+            p, n = 100.0, 20_000
+            for _ in range(n):
+                p += h / n * max(-rate, min(rate, (c - p) / tau))
+            assert valve_after(100.0, c, h, tau, rate) == pytest.approx(p, abs=0.02)
+            assert valve_after(100.0, c, h, tau, rate) == pytest.approx(
+                valve_response([100.0], [c], h, tau, rate)[0], abs=1e-9
+            )
+    s = Slew(rate, start=([200.0] * 4, [200.0] * 4), time_constant=tau)
+    t, span = 0.0, rate * tau
+    for k in range(30):
+        model = [valve_after(m, c, dt, tau, rate) for m, c in zip(s.model_a, s.pressure_a, strict=True)]
+        lead = [m + 0.9 * span * (1 if k % 2 == 0 else -1) for m in model]
+        before, model_before = list(s.pressure_a), list(s.model_a)
+        t += dt
+        assert s.follow(lead, lead, t), k
+        assert s.pressure_a == pytest.approx(lead, abs=1e-9)
+        assert abs(s.pressure_a[0] - before[0]) > rate * dt  # the step a command slew would cut
+        assert all(abs(m - m0) <= rate * dt + 1e-9 for m, m0 in zip(s.model_a, model_before, strict=True))
+    far = Slew(rate, start=([100.0] * 4, [100.0] * 4), time_constant=tau)
+    for k in range(1, 200):
+        model_before = list(far.model_a)
+        if far.follow([600.0] * 4, [600.0] * 4, k * dt):
+            break
+        assert far.slewing
+        assert all(m - m0 <= rate * dt + 1e-9 for m, m0 in zip(far.model_a, model_before, strict=True))
+        assert all(c - m <= span + 1e-9 for c, m in zip(far.pressure_a, far.model_a, strict=True))
+    assert far.pressure_a == [600.0] * 4 and not far.slewing
+    for bad in (0.0, -0.01, 1.5, float("nan"), float("inf"), "0.03"):
+        with pytest.raises(ArgumentError, match="time_constant"):
+            Slew(rate, time_constant=bad)
+
+
+def test_what_the_light_clients_lead_bound_commands_renders_what_the_simulation_measures():
+    """The rendering session in the closed-loop simulation (the default scene at 0.3 m/s), its
+    commands passed through the light client's Slew as a client would: with the lead bound
+    (time_constant) the band renders as without a client (the simulation's figure); a slew of
+    the command at the valves' rate (what a client did before) cuts the lead's steps and the
+    band renders worse, which shows the client is in the loop."""
+    _light_client_on_path()
+    from exoserve_client import Slew
+
+    from exoserve.simulation.run import Simulator
+    from exoserve.simulation.scenario import load_scene_file, scenarios, with_changes
+    from exoserve.simulation.summary import summarize
+
+    sim = Simulator()
+    sc = scenarios(with_changes(load_scene_file(), speeds=[0.3]), sim.arm, sim.config, sim.user.stiffness)[0]
+
+    def run(slew_of):
+        ctl = sim.controller("render", sc)
+        plain = ctl.command
+        slew: list = []
+
+        def through_client(q, v, t=0.0, injected=None, wearer_hand=None):
+            pa, pb = plain(q, v, t, injected, wearer_hand)
+            if slew_of is None:
+                return pa, pb
+            if not slew:
+                slew.append(slew_of(ctl.initial()))
+            slew[0].follow(pa.tolist(), pb.tolist(), t)
+            return np.array(slew[0].pressure_a), np.array(slew[0].pressure_b)
+
+        ctl.command = through_client
+        return summarize(sim.run(sc, ctl)).rms_error_swing_percent
+
+    rate, tau = sim.valves.max_rate, sim.valves.time_constant
+    alone = run(None)
+    bounded = run(lambda start: Slew(rate, start=tuple(x.tolist() for x in start), time_constant=tau))
+    cut = run(lambda start: Slew(rate, start=tuple(x.tolist() for x in start)))
+    print(f"rms % of the swing: alone {alone:.3f}, lead bound {bounded:.3f}, command slew {cut:.3f}")
+    assert abs(bounded - alone) <= 0.05, (alone, bounded)
+    assert cut > alone + 0.5, (alone, cut)
+
+
+def test_the_light_clients_stream_lets_a_live_rendering_sessions_lead_through():
+    """client.stream(slew=True, lead=True) in a live service's rendering session: the slew's
+    time constant is /v1/model's; each answer (a valve lead) is commanded as it is where it lies
+    within rate * tau of the valves' pressure as the slew models it (else at that reach), so
+    steps beyond rate * dt pass (the band's stiffness jumps: a command slew would cut them),
+    and the modelled pressure never moves faster than the rate."""
+    _light_client_on_path()
+    from exoserve_client import Client as Light
+    from exoserve_client import band as light_band
+    from exoserve_client import render as light_render
+    from exoserve_client.slew import valve_after
+
+    proc, url = start_server()
+    try:
+        with Light(url) as c:
+            actuator = c.model().actuator
+            rate, tau = actuator.valve_max_rate, actuator.valve_time_constant
+            with c.stream(slew=True, lead=True) as s:
+                assert s.command is not None and s.command.time_constant == tau > 0
+                q, dt, beyond = [0.7, 0.26, 0.78, 0.17], 1.0 / 90.0, 0
+                for i in range(60):
+                    k = 60.0 if i < 30 else 400.0
+                    before = None if i == 0 else (list(s.command.pressure_a), list(s.command.model_a))
+                    target = light_band([0.25, -0.75, 0.35], k)
+                    a = s.plan(q, target, frame="unity", render=light_render(), t=i * dt)
+                    if before is None:
+                        continue
+                    model = [valve_after(m, p, dt, tau, rate) for p, m in zip(*before, strict=True)]
+                    assert s.command.model_a == pytest.approx(model, abs=1e-9)
+                    for m0, m in zip(before[1], model, strict=True):
+                        assert abs(m - m0) <= rate * dt + 1e-9
+                    reach = rate * tau
+                    for got, answered, m in zip(s.command.pressure_a, a.pressure_a, model, strict=True):
+                        assert got == pytest.approx(min(max(answered, m - reach), m + reach), abs=1e-9)
+                    step = max(abs(x - y) for x, y in zip(s.command.pressure_a, before[0], strict=True))
+                    beyond += step > rate * dt
+                assert beyond > 0, "no lead stepped beyond rate * dt: the case at issue did not arise"
+
+        async def asynchronous():
+            from exoserve_client import AsyncClient
+
+            async with AsyncClient(url) as ac, ac.stream(slew=True, lead=True) as s:
+                return s.command.max_rate, s.command.time_constant
+
+        assert asyncio.run(asynchronous()) == (rate, tau)
+    finally:
+        stop_server(proc)

@@ -333,6 +333,7 @@ def test_the_unity_test_framework_tests_pass_under_mono(tmp_path):
         "ClockFallbackTests",
         "StreamLifetimeTests",
         "GuidedExerciseTests",
+        "RenderingLeadTests",
     )
     for fixture in fixtures:
         assert f"PASS {fixture}." in r.stdout, fixture

@@ -120,6 +120,28 @@ namespace Exoserve
                              + "leads the valves and feeds the intended motion's dynamics forward")]
 #endif
         public bool RenderingSession = false;
+        /// <summary>Rendering sessions only: the valves' time constant [s] of the session's model
+        /// of them (a first-order lag with the rate MaxRate, the law the service's lead inverts).
+        /// The service's answers there are valve leads: commands that run ahead of the valves'
+        /// pressure by up to MaxRate x this, so that the valves' lag makes the plan on time (a
+        /// step of such a command is larger than MaxRate x the frame's time, by design). With
+        /// RenderingLead the session bounds the pressure that model gives for its own commands,
+        /// not the command: that pressure moves no faster than MaxRate, and each bundle's command
+        /// stays within MaxRate x ValveTimeConstant of it. 0 (the default): GET /v1/model's
+        /// actuator.valve_time_constant, fetched with the rate (30 ms with the packaged
+        /// parameters, ASSUMED there). A value > 0 (at most MaxValveTimeConstant) is used as set.
+        /// </summary>
+#if UNITY_5_3_OR_NEWER
+        [UnityEngine.Tooltip("Rendering sessions: the valves' time constant [s] of the lead's bound; 0: the service's "
+                             + "(/v1/model actuator.valve_time_constant)")]
+#endif
+        public double ValveTimeConstant = 0.0;
+        /// <summary>Rendering sessions only (default true): let the service's valve lead through,
+        /// bounded by the valves' modelled pressure (ValveTimeConstant). False: the command itself
+        /// moves no faster than MaxRate, as outside a rendering session, which cuts the lead's
+        /// steps (in the service's simulation, 0.3 m/s on the default scene: 3.2 % RMS of the
+        /// band's swing where the lead gives 1.4 %).</summary>
+        public bool RenderingLead = true;
 
         /// <summary>A copy of these settings: PlanSession keeps one, read once when it is made,
         /// so a settings asset edited while it runs (an inspector, a script) cannot change its
@@ -145,6 +167,11 @@ namespace Exoserve
         double maxRate = double.NaN;  // kPa/s: options.MaxRate, or the service's once fetched
         double pressureMin;           // kPa: the service's actuator.pressure_min once fetched, else 0
         double pressureMax = double.NaN;  // kPa: options.PressureMax, or the service's once fetched
+        double valveTau = double.NaN;     // s: options.ValveTimeConstant, or the service's once fetched
+        // The valves' pressure by the session's model of them (lag valveTau, rate maxRate) under
+        // the commands it gave, at lastUpdate [kPa]: what a rendering session's lead is bounded by.
+        readonly double[] modelA = new double[4];
+        readonly double[] modelB = new double[4];
         readonly Func<double> rawClock;
         readonly object clockGate = new object();
         readonly Stopwatch watch = Stopwatch.StartNew();  // real time since the session was made
@@ -213,11 +240,12 @@ namespace Exoserve
             modelFetch = new InFlight<ModelInfo>(this.clock);
             if (this.options.MaxRate > 0) maxRate = this.options.MaxRate;
             if (this.options.PressureMax > 0) pressureMax = this.options.PressureMax;
+            if (this.options.ValveTimeConstant > 0) valveTau = this.options.ValveTimeConstant;
             useStream = this.options.UseStream;
             if (this.options.RenderingSession && !useStream)
                 this.log.Write("rendering", "exoserve: " + RenderingNeedsStreamNote);
             safePressure = this.options.SafePressure;
-            for (int i = 0; i < 4; i++) pressureA[i] = pressureB[i] = safePressure;
+            for (int i = 0; i < 4; i++) pressureA[i] = pressureB[i] = modelA[i] = modelB[i] = safePressure;
             command = CommandKind.Safe;
             state = ConnectionState.Disconnected;
         }
@@ -381,6 +409,33 @@ namespace Exoserve
         /// <summary>MaxRate came from the service's /v1/model (not from the settings).</summary>
         public bool MaxRateFromService { get; private set; }
 
+        /// <summary>Whether the service's valve lead is bounded by the valves' modelled pressure
+        /// (a rendering session over the stream with RenderingLead), not by MaxRate x the frame's
+        /// time on the command.</summary>
+        public bool LeadBounded { get { return Rendering && options.RenderingLead; } }
+
+        /// <summary>The valves' time constant [s] of the lead's bound: SessionOptions
+        /// .ValveTimeConstant if set (> 0), else the service's (GET /v1/model's
+        /// actuator.valve_time_constant) once fetched for a LeadBounded session; NaN before.</summary>
+        public double ValveTimeConstant { get { lock (gate) return valveTau; } }
+
+        /// <summary>Work the command out from the clock now and copy the valves' pressures [kPa]
+        /// by the session's model of them (a first-order lag of ValveTimeConstant, at most
+        /// MaxRate) under the commands it gave into <paramref name="a"/> and <paramref name="b"/>
+        /// (4 each). A LeadBounded session keeps every command within MaxRate x
+        /// ValveTimeConstant of these; without a rate or a time constant they are the command.</summary>
+        public void ReadValveModel(double[] a, double[] b)
+        {
+            if (a == null || a.Length < 4 || b == null || b.Length < 4)
+                throw new ArgumentException("ReadValveModel needs two arrays of 4 pressures");
+            lock (gate)
+            {
+                Refresh(clock());
+                Array.Copy(modelA, a, 4);
+                Array.Copy(modelB, b, 4);
+            }
+        }
+
         /// <summary>The last failure's message (a refused request's detail, a timeout, a fault of
         /// the frame code), else the clock's problem (ClockProblem), or null.</summary>
         public string LastError
@@ -510,11 +565,16 @@ namespace Exoserve
                 case Outcome.Answered:
                     var actuator = modelFetch.Value == null ? null : modelFetch.Value.Actuator;
                     double rate = actuator == null ? double.NaN : actuator.ValveMaxRate;
+                    double tau = actuator == null ? double.NaN : actuator.ValveTimeConstant;
                     double low = actuator == null ? double.NaN : actuator.PressureMin;
                     double high = actuator == null ? double.NaN : actuator.PressureMax;
                     var missing = new System.Collections.Generic.List<string>();
                     if (!(maxRate > 0) && !(rate > 0 && !double.IsInfinity(rate)))
                         missing.Add("no valve rate (actuator.valve_max_rate = " + rate + "): set SessionOptions.MaxRate [kPa/s]");
+                    bool needTau = LeadBounded && !(valveTau > 0);
+                    if (needTau && !(tau > 0 && tau <= SettingsCheck.MaxValveTimeConstant))
+                        missing.Add("no valve time constant (actuator.valve_time_constant = " + tau
+                                    + " s): set SessionOptions.ValveTimeConstant [s]");
                     bool range = SettingsCheck.IsSupplyRange(low, high);
                     if (!(pressureMax > 0) && !range)
                         missing.Add("no supply range (actuator.pressure_min = " + low + ", pressure_max = " + high
@@ -529,6 +589,7 @@ namespace Exoserve
                         maxRate = rate;
                         MaxRateFromService = true;
                     }
+                    if (needTau) valveTau = tau;
                     if (range)
                     {
                         pressureMin = low;
@@ -666,10 +727,11 @@ namespace Exoserve
                 return;
             }
             if (planning.Busy || now < retryAt) return;
-            if (!(maxRate > 0) || !(pressureMax > 0))
+            if (!(maxRate > 0) || !(pressureMax > 0) || (LeadBounded && !(valveTau > 0)))
             {
                 // The valves' rate and the supply range first (once): no plan is commanded
-                // without the slew's limit and the range its pressures must be in.
+                // without the slew's limit and the range its pressures must be in (and, for a
+                // rendering session's lead, without the valves' time constant).
                 if (!modelFetch.Busy)
                 {
                     var token = lifetime.Token;
@@ -787,6 +849,13 @@ namespace Exoserve
         {
             double dt = double.IsNaN(lastUpdate) ? 0.0 : Math.Max(0.0, now - lastUpdate);
             lastUpdate = now;
+            // The valves' model over dt, under the command held since the last update.
+            bool modelled = maxRate > 0 && valveTau > 0;
+            for (int i = 0; i < 4; i++)
+            {
+                modelA[i] = modelled ? ValveAfter(modelA[i], pressureA[i], dt, valveTau, maxRate) : pressureA[i];
+                modelB[i] = modelled ? ValveAfter(modelB[i], pressureB[i], dt, valveTau, maxRate) : pressureB[i];
+            }
             bool fresh = planning.Value != null && now - answerAskedAt <= options.StaleAfterSeconds;
             if (connecting.Busy || modelFetch.Busy || (!linkUp && failures == 0 && planning.Busy))
                 state = ConnectionState.Connecting;
@@ -819,17 +888,56 @@ namespace Exoserve
                 }
             }
             bool reached = true;
-            for (int i = 0; i < 4; i++)
+            if (kind == CommandKind.Plan && !leavingSafe && LeadBounded && modelled)
             {
-                double goalA = safe ? safePressure : planA[i];
-                double goalB = safe ? safePressure : planB[i];
-                pressureA[i] = Toward(pressureA[i], goalA, step);
-                pressureB[i] = Toward(pressureB[i], goalB, step);
-                reached &= pressureA[i] == goalA && pressureB[i] == goalB;
+                // The service's lead, within MaxRate x tau_v of the valves' modelled pressure:
+                // that pressure then moves no faster than MaxRate, and a lead passes as it is.
+                double span = max * valveTau;
+                for (int i = 0; i < 4; i++)
+                {
+                    pressureA[i] = Within(planA[i], modelA[i] - span, modelA[i] + span);
+                    pressureB[i] = Within(planB[i], modelB[i] - span, modelB[i] + span);
+                    reached &= pressureA[i] == planA[i] && pressureB[i] == planB[i];
+                }
+            }
+            else
+            {
+                for (int i = 0; i < 4; i++)
+                {
+                    double goalA = safe ? safePressure : planA[i];
+                    double goalB = safe ? safePressure : planB[i];
+                    pressureA[i] = Toward(pressureA[i], goalA, step);
+                    pressureB[i] = Toward(pressureB[i], goalB, step);
+                    reached &= pressureA[i] == goalA && pressureB[i] == goalB;
+                }
             }
             if (kind == CommandKind.Plan)
                 command = reached ? CommandKind.Plan : leavingSafe ? CommandKind.Ramp : CommandKind.Slewing;
             else command = kind;
+        }
+
+        static double Within(double value, double low, double high)
+        {
+            return value < low ? low : value > high ? high : value;
+        }
+
+        /// <summary>A valve's pressure [kPa] dt [s] after <paramref name="p"/> under the held
+        /// command <paramref name="c"/> [kPa]: dp/dt = (c - p) / tau, at most rate [kPa/s] either
+        /// way, solved exactly (the service's model of the valves, exoserve.planning.render
+        /// .valve_response): at the rate while the gap exceeds rate x tau, then the lag.</summary>
+        public static double ValveAfter(double p, double c, double dt, double tau, double rate)
+        {
+            double e = c - p;
+            double size = Math.Abs(e);
+            double knee = rate * tau;
+            double left;
+            if (size <= knee) left = size * Math.Exp(-dt / tau);
+            else
+            {
+                double linear = (size - knee) / rate;  // [s] at the rate
+                left = dt <= linear ? size - rate * dt : knee * Math.Exp(-(dt - linear) / tau);
+            }
+            return c - (e < 0 ? -left : left);
         }
 
         static double Toward(double value, double goal, double step)

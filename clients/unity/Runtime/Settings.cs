@@ -18,6 +18,10 @@ namespace Exoserve
         /// <summary>The gentle ramp must cross the supply range within this time [s]
         /// (SafeRampKPaPerSecond >= supply / this). Assumed, not measured.</summary>
         public const double MaxRampSeconds = 10.0;
+        /// <summary>The longest valve time constant [s] a rendering session's lead bound takes
+        /// (SessionOptions.ValveTimeConstant, or the service's): pneumatic valves lag 10-100 ms;
+        /// at 1 s a lead could run MaxRate x 1 s ahead of the pressure. Assumed, not measured.</summary>
+        public const double MaxValveTimeConstant = 1.0;
         /// <summary>The supply [kPa] the ramp's check assumes without PressureMax (the packaged
         /// parameters' 600 kPa); PlanSession checks the ramp again against the service's supply
         /// once fetched.</summary>
@@ -109,6 +113,9 @@ namespace Exoserve
             else if (session.MaxRate > 0 && session.MaxRate < supply / MaxRampSeconds)
                 problems.Add("MaxRate (" + session.MaxRate + " kPa/s) caps the gentle ramp too: it must be at least "
                              + supply / MaxRampSeconds + " kPa/s (the " + supply + " kPa supply in " + MaxRampSeconds + " s)");
+            if (!(session.ValveTimeConstant >= 0 && session.ValveTimeConstant <= MaxValveTimeConstant))
+                problems.Add("ValveTimeConstant must be 0 s (the service's, from /v1/model) or a time in (0, "
+                             + MaxValveTimeConstant + "] s: the valves' lag that bounds a rendering session's lead");
             if (double.IsNaN(session.SafePressure) || double.IsInfinity(session.SafePressure) || session.SafePressure < 0)
                 problems.Add("SafePressure must be a finite pressure >= 0 kPa (0: vented)");
             if (double.IsNaN(session.PressureMax) || double.IsInfinity(session.PressureMax) || session.PressureMax < 0)

@@ -298,7 +298,12 @@ class Client(_Base):
         return self._max_deadline
 
     def stream(
-        self, max_retries: int = 5, *, slew: bool | Slew = False, max_rate: float | None = None
+        self,
+        max_retries: int = 5,
+        *,
+        slew: bool | Slew = False,
+        max_rate: float | None = None,
+        lead: bool = False,
     ) -> Stream:
         """A WebSocket stream of plans that reconnects (use ``with client.stream() as s``).
 
@@ -308,14 +313,17 @@ class Client(_Base):
         every message then carries ``t`` (the stream's clock [s], increasing) and the first
         message of each connection (a reconnect, a failover) carries the command as
         ``previous`` with objective smooth. A :class:`Slew` of your own (with ``start``) may be
-        passed instead of True.
+        passed instead of True. ``lead=True`` (with ``slew=True``), for a rendering session's
+        answers (valve leads): the slew bounds the valves' modelled pressure, with the
+        service's ``actuator.valve_time_constant``, and lets the leads through
+        (:mod:`exoserve_client.slew`).
 
         A call waits up to the client's ``timeout`` to connect and as long again for its
         answer, per try, and tries ``max_retries`` (>= 0) more times after a lost connection
         (with back-offs of 0.1-2 s): against a service that has stopped answering, a call can
         block for about (max_retries + 1) x 2 x timeout before it raises Unavailable. A
         frame loop that must not wait that long gives a short timeout and few retries."""
-        command = _slew(slew, max_rate, lambda: self.model().actuator.valve_max_rate)
+        command = _slew(slew, max_rate, lead, lambda: self.model().actuator)
         return Stream(self.stream_url, self.headers, _seconds(self.timeout), _retries(max_retries), command)
 
 
@@ -468,16 +476,22 @@ class AsyncClient(_Base):
         return self._max_deadline
 
     def stream(
-        self, max_retries: int = 5, *, slew: bool | Slew = False, max_rate: float | None = None
+        self,
+        max_retries: int = 5,
+        *,
+        slew: bool | Slew = False,
+        max_rate: float | None = None,
+        lead: bool = False,
     ) -> AsyncStream:
         """A WebSocket stream of plans that reconnects (``async with client.stream() as s``);
-        ``slew`` and ``max_rate`` as :meth:`Client.stream` (the valve rate is asked when the
-        stream opens)."""
+        ``slew``, ``max_rate`` and ``lead`` as :meth:`Client.stream` (the valve rate and time
+        constant are asked when the stream opens)."""
         stream = AsyncStream(self.stream_url, self.headers, _seconds(self.timeout), _retries(max_retries))
-        if isinstance(slew, Slew) or max_rate is not None and slew:
-            stream.command = _slew(slew, max_rate, lambda: 0.0)
+        if isinstance(slew, Slew) or max_rate is not None and slew and not lead:
+            stream.command = _slew(slew, max_rate, lead, lambda: None)
         elif slew:
             stream._rate_from = self.model  # asked in __aenter__
+            stream._slew_args = (max_rate, lead)
         return stream
 
 
@@ -694,14 +708,21 @@ _FINAL_CLOSES = {
 }
 
 
-def _slew(slew: bool | Slew, max_rate: float | None, valve_rate) -> Slew | None:
+def _slew(slew: bool | Slew, max_rate: float | None, lead: bool, actuator) -> Slew | None:
     """The stream's Slew: the one given, else (slew=True) one at ``max_rate`` or the valve rate
-    ``valve_rate()`` [kPa/s]; None without slew."""
+    of ``actuator()`` (/v1/model's) [kPa/s], with ``lead`` the valves' time constant [s] too;
+    None without slew."""
     if isinstance(slew, Slew):
         return slew
     if not slew:
         return None
-    return Slew(max_rate if max_rate is not None else valve_rate())
+    if max_rate is not None and not lead:
+        return Slew(max_rate)
+    model = actuator()
+    return Slew(
+        max_rate if max_rate is not None else model.valve_max_rate,
+        time_constant=model.valve_time_constant if lead else None,
+    )
 
 
 def _final_close(exc: BaseException) -> errors.ExoserveError | None:
@@ -735,6 +756,7 @@ class _StreamBase:
         # The slewed command (None: the answers as they are, no t added).
         self.command: Slew | None = command
         self._rate_from: Any = None  # AsyncStream: the coroutine that asks /v1/model
+        self._slew_args: tuple[float | None, bool] = (None, False)  # ... and the slew's max_rate, lead
         self._clock0 = time.monotonic()
         self._last_t = float("-inf")
         self._fresh = True  # the connection is new: its first message carries `previous`
@@ -879,7 +901,9 @@ class AsyncStream(_StreamBase):
 
     async def __aenter__(self) -> Self:
         if self.command is None and self._rate_from is not None:
-            self.command = Slew((await self._rate_from()).actuator.valve_max_rate)
+            actuator = (await self._rate_from()).actuator
+            max_rate, lead = self._slew_args
+            self.command = _slew(True, max_rate, lead, lambda: actuator)
         try:
             await self._connect()
         except OSError as exc:

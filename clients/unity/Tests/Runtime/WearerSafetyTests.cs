@@ -463,4 +463,169 @@ namespace Exoserve.Tests
             Assert.Throws<ArgumentException>(() => good.CommandAt(0.1, new double[3], b));
         }
     }
+
+    /// <summary>A rendering session's valve lead: bounded by the valves' modelled pressure, not
+    /// cut to MaxRate x the frame's time on the command (RenderingLead, ValveTimeConstant).</summary>
+    [TestFixture]
+    public class RenderingLeadTests
+    {
+        const double Rate = 3000, Tau = 0.03, Dt = 0.011;
+
+        sealed class LeadRig : IDisposable
+        {
+            public double Now;
+            public readonly TestSocket Socket = new TestSocket();
+            public readonly TestTransport Http = new TestTransport();
+            public readonly PlanSession Session;
+            public readonly double[] A = new double[4], B = new double[4], ModelA = new double[4], ModelB = new double[4];
+
+            public LeadRig(bool lead = true, double tau = Tau)
+            {
+                Socket.Opened.SetResult(true);
+                var client = new ExoserveClient("http://test.invalid", null, 0.5, Http, () => Socket);
+                var options = new SessionOptions
+                {
+                    MaxRate = Rate, PressureMax = 600, ValveTimeConstant = tau, RenderingSession = true, RenderingLead = lead,
+                };
+                Session = new PlanSession(client, options, null, () => Now);
+            }
+
+            /// <summary>Answer every message with (a, b) from now on, move the clock dt [s] and
+            /// tick on both sides of it; the command and the valves' model then.</summary>
+            public CommandKind Frame(double[] a, double[] b, double dt)
+            {
+                Socket.Reply = TestRig.Answer("ok", a, b);
+                Session.Tick(SupplyRangeTests.Request());
+                Now += dt;
+                Session.Tick(SupplyRangeTests.Request());
+                Session.ReadValveModel(ModelA, ModelB);
+                return Session.ReadCommand(A, B);
+            }
+
+            public void Dispose() { Session.Dispose(); }
+        }
+
+        static double[] Four(double x) { return new[] { x, x, x, x }; }
+
+        static void Settle(LeadRig r, double p)
+        {
+            for (int i = 0; i < 400; i++) r.Frame(Four(p), Four(p), Dt);
+            Assert.AreEqual(CommandKind.Plan, r.Frame(Four(p), Four(p), Dt));
+            Assert.AreEqual(p, r.ModelA[0], 1e-6, "held: the valves' model has reached the plan");
+        }
+
+        [Test]
+        public void ValveAfterAgreesWithTheValvesLawIntegratedInSmallSteps()
+        {
+            foreach (var c in new[] { 0.0, 60.0, 95.0, 400.0, 600.0 })
+            {
+                foreach (var dt in new[] { 0.001, 0.011, 0.05 })
+                {
+                    double p = 100, steps = 20000, h = dt / steps;
+                    for (int k = 0; k < steps; k++) p += h * Math.Max(-Rate, Math.Min(Rate, (c - p) / Tau));
+                    Assert.AreEqual(p, PlanSession.ValveAfter(100, c, dt, Tau, Rate), 0.02, "command " + c + " kPa over " + dt + " s");
+                }
+            }
+        }
+
+        [Test]
+        public void ALeadThatStepsFurtherThanMaxRateTimesTheFramePassesAsItIs()
+        {
+            using (var r = new LeadRig())
+            {
+                Settle(r, 200);
+                double span = Rate * Tau;  // 90 kPa
+                for (int k = 0; k < 30; k++)
+                {
+                    // as the service leads: from the valves' state at the frame (the model moved
+                    // over dt under the command before)
+                    var lead = new double[4];
+                    for (int i = 0; i < 4; i++)
+                        lead[i] = PlanSession.ValveAfter(r.ModelA[i], r.A[i], Dt, Tau, Rate) + 0.9 * span * (k % 2 == 0 ? 1 : -1);
+                    double[] before = (double[])r.A.Clone(), modelBefore = (double[])r.ModelA.Clone();
+                    Assert.AreEqual(CommandKind.Plan, r.Frame(lead, lead, Dt), "frame " + k);
+                    for (int i = 0; i < 4; i++)
+                    {
+                        Assert.AreEqual(lead[i], r.A[i], 0.0, "the lead, as the service answered it");
+                        Assert.LessOrEqual(Math.Abs(r.ModelA[i] - modelBefore[i]), Rate * Dt + 1e-9, "the pressure within MaxRate");
+                    }
+                    Assert.Greater(Math.Abs(r.A[0] - before[0]), Rate * Dt, "a step beyond MaxRate x dt: the case at issue");
+                }
+            }
+        }
+
+        [Test]
+        public void AFarAnswerIsApproachedWithThePressureAtMaxRateAndTheCommandWithinTheLeadsReach()
+        {
+            using (var r = new LeadRig())
+            {
+                Settle(r, 100);
+                double span = Rate * Tau;
+                bool slewed = false;
+                for (int k = 0; k < 200; k++)
+                {
+                    double[] modelBefore = (double[])r.ModelA.Clone();
+                    var kind = r.Frame(Four(600), Four(600), Dt);
+                    slewed |= kind == CommandKind.Slewing;
+                    for (int i = 0; i < 4; i++)
+                    {
+                        Assert.LessOrEqual(r.ModelA[i] - modelBefore[i], Rate * Dt + 1e-9, "the pressure within MaxRate");
+                        Assert.LessOrEqual(r.A[i] - r.ModelA[i], span + 1e-9, "the command within MaxRate x tau of it");
+                    }
+                    if (kind == CommandKind.Plan) break;
+                }
+                Assert.IsTrue(slewed, "500 kPa away: Slewing first");
+                Assert.AreEqual(CommandKind.Plan, r.Session.Command);
+                Assert.AreEqual(600.0, r.A[0], 0.0);
+            }
+        }
+
+        [Test]
+        public void WithoutRenderingLeadTheCommandItselfMovesNoFasterThanMaxRate()
+        {
+            using (var r = new LeadRig(lead: false))
+            {
+                Settle(r, 200);
+                var lead = Four(r.ModelA[0] + 80);
+                double before = r.A[0];
+                Assert.AreEqual(CommandKind.Slewing, r.Frame(lead, lead, Dt));
+                Assert.AreEqual(before + Rate * Dt, r.A[0], 1e-9, "cut to MaxRate x dt");
+                Assert.IsFalse(r.Session.LeadBounded);
+            }
+        }
+
+        [Test]
+        public void TheValvesTimeConstantComesFromTheServiceWhenNotSet()
+        {
+            foreach (var actuator in new[] { "\"valve_time_constant\": 0.04, ", "" })
+            {
+                using (var r = new LeadRig(tau: 0))
+                {
+                    r.Session.Tick(SupplyRangeTests.Request());
+                    Assert.AreEqual(1, r.Http.Sent.Count, "GET /v1/model first");
+                    r.Http.Last.Answer("{\"actuator\": {" + actuator + "\"valve_max_rate\": 3000.0, \"pressure_min\": 0.0, \"pressure_max\": 600.0}}");
+                    r.Session.Tick(SupplyRangeTests.Request());
+                    if (actuator.Length > 0)
+                        Assert.AreEqual(0.04, r.Session.ValveTimeConstant, 0.0);
+                    else
+                    {
+                        Assert.IsNaN(r.Session.ValveTimeConstant);
+                        StringAssert.Contains("ValveTimeConstant", r.Session.LastError, "says what to set");
+                        Assert.AreEqual(0, r.Socket.Messages.Count, "no plan without the lead's bound");
+                    }
+                }
+            }
+        }
+
+        [Test]
+        public void AValveTimeConstantOutsideItsRangeIsRefused()
+        {
+            foreach (var bad in new[] { double.NaN, -0.01, 1.5, double.PositiveInfinity })
+            {
+                var problems = SettingsCheck.SessionProblems(new SessionOptions { ValveTimeConstant = bad });
+                Assert.IsTrue(problems.Exists(p => p.Contains("ValveTimeConstant")), bad.ToString());
+            }
+            Assert.IsEmpty(SettingsCheck.SessionProblems(new SessionOptions { ValveTimeConstant = 0.03 }));
+        }
+    }
 }

@@ -8,7 +8,11 @@
 // command) exactly when the command was a plan's. tests/test_unity_sample.py and
 // bench/bench_unity_slew.py run it while they kill, stop and restart the service.
 //
-// Usage: mono slew.exe http://127.0.0.1:PORT [safe-after SECONDS]
+// Usage: mono slew.exe http://127.0.0.1:PORT [safe-after SECONDS] [rendering [no-lead]]
+// "rendering": the service's rendering session (SessionOptions.RenderingSession); its answers are
+// valve leads, and with the package's RenderingLead the bound checked is on the valves' pressure
+// by the session's model (ReadValveModel), the command within MaxRate x tau_v of it; "no-lead":
+// RenderingLead false, the command itself bounded as outside a rendering session.
 // Commands on stdin, one a line: "phase NAME" (the figures from here on count in a phase of that
 // name; the first is "start"), "quit". Output: one JSON object per line: {"event": "change"}
 // when the link state or the command kind changes, {"event": "progress"} every 50 frames,
@@ -37,6 +41,11 @@ sealed class Phase
     public int FirstMessages, FirstWithPrevious, FirstWithoutPreviousWhilePlan, FirstWithPreviousWhileNotPlan;
     public int ZeroPrevious, WithoutT, TNotIncreasing;
     public double WorstPreviousOffKPa = double.NegativeInfinity;  // previous sent vs the command read then, less the slew
+    // A rendering session with the lead bounded by the valves' model (LeadBounded): the bound
+    // above is on that modelled pressure; these are the command's own.
+    public int StepsBeyondMaxRate;                              // frames whose command stepped > MaxRate x dt
+    public double WorstLeadExcessKPa = double.NegativeInfinity; // |command - model| - MaxRate x tau_v
+    public int AsAnswered;                                      // frames commanding the latest answer as it came
 
     public Dictionary<string, object> Figures()
     {
@@ -55,6 +64,8 @@ sealed class Phase
             { "first_with_previous_while_not_plan", FirstWithPreviousWhileNotPlan },
             { "zero_previous", ZeroPrevious }, { "without_t", WithoutT }, { "t_not_increasing", TNotIncreasing },
             { "worst_previous_off_kpa", WorstPreviousOffKPa },
+            { "steps_beyond_max_rate", StepsBeyondMaxRate }, { "worst_lead_excess_kpa", WorstLeadExcessKPa },
+            { "as_answered", AsAnswered },
         };
     }
 }
@@ -83,6 +94,8 @@ public static class SlewRun
         int at = Array.IndexOf(args, "safe-after");
         if (at > 0 && at + 1 < args.Length)
             options.SafeAfterSeconds = double.Parse(args[at + 1], CultureInfo.InvariantCulture);
+        options.RenderingSession = Array.IndexOf(args, "rendering") > 0;
+        options.RenderingLead = Array.IndexOf(args, "no-lead") < 0;
         var commands = new ConcurrentQueue<string>();
         var reader = new Thread(() =>
         {
@@ -109,6 +122,10 @@ public static class SlewRun
         var b = new double[4];
         var prev = new double[8];
         var p = new double[8];
+        var ma = new double[4];
+        var mb = new double[4];
+        var model = new double[8];
+        var prevModel = new double[8];
         bool havePrev = false;
         double prevT0 = 0;
         CommandKind prevKind = CommandKind.Safe;
@@ -136,16 +153,36 @@ public static class SlewRun
             double t0 = Now();
             session.Tick(request);
             var kind = session.ReadCommand(a, b);
+            session.ReadValveModel(ma, mb);
             double t1 = Now();
             Array.Copy(a, p, 4);
             Array.Copy(b, 0, p, 4, 4);
+            Array.Copy(ma, model, 4);
+            Array.Copy(mb, 0, model, 4, 4);
             double rate = session.MaxRate;
+            bool leadBounded = session.LeadBounded && session.ValveTimeConstant > 0;
             phase.Frames++;
+            var followed = session.CommandPlan;
+            if (kind == CommandKind.Plan && followed != null && followed.PressureA != null)
+            {
+                bool same = true;
+                for (int i = 0; i < 4; i++) same &= a[i] == followed.PressureA[i] && b[i] == followed.PressureB[i];
+                if (same) phase.AsAnswered++;
+            }
+            if (leadBounded && rate > 0)
+            {
+                double lead = 0;
+                for (int i = 0; i < 8; i++) lead = Math.Max(lead, Math.Abs(p[i] - model[i]));
+                phase.WorstLeadExcessKPa = Math.Max(phase.WorstLeadExcessKPa, lead - (rate * session.ValveTimeConstant + 1e-6));
+            }
             if (havePrev)
             {
-                double step = 0;
-                for (int i = 0; i < 8; i++) step = Math.Max(step, Math.Abs(p[i] - prev[i]));
+                double step = 0, commandStep = 0;
+                for (int i = 0; i < 8; i++) commandStep = Math.Max(commandStep, Math.Abs(p[i] - prev[i]));
+                for (int i = 0; i < 8; i++)
+                    step = Math.Max(step, leadBounded ? Math.Abs(model[i] - prevModel[i]) : Math.Abs(p[i] - prev[i]));
                 double dt = t1 - prevT0;
+                if (rate > 0 && commandStep > rate * dt + 1e-6) phase.StepsBeyondMaxRate++;
                 if (rate > 0)
                 {
                     double bound = rate * dt + 1e-6;
@@ -255,6 +292,7 @@ public static class SlewRun
                     { "max_rate", rate },
                 });
             Array.Copy(p, prev, 8);
+            Array.Copy(model, prevModel, 8);
             prevT0 = t0;
             prevKind = kind;
             havePrev = true;
