@@ -320,6 +320,14 @@ def test_the_sample_survives_a_service_that_is_down_stops_dies_and_returns(unity
         run.send("resume")
         run.wait_for("plans after the pause", source="sample", command="Plan")
 
+        # The intended motion switched on (sendIntendedMotion): the rendering session's messages
+        # carry it and the service feeds its dynamics forward (without it: none).
+        run.send("intent")
+        fed = run.wait_until("the intended motion fed forward", lambda line: line["event"] == "intent")
+        sent = json.loads(fed["sent"])
+        assert sent["render"]["hand_acceleration"][1] == pytest.approx(1.5), sent
+        assert any(abs(x) > 1e-6 for x in fed["feedforward_torque"]), fed
+
         # Killed and restarted on the same port.
         run.drain()
         killed = len(run.seen)

@@ -27,6 +27,16 @@ namespace Exoserve
         [Tooltip("Joint angles J1..J4 [rad], from the exoskeleton's encoders")]
         public double[] jointAngles = { 0.7, 0.26, 0.78, 0.17 };
 
+        [Header("Intended motion (rendering session)")]
+        [Tooltip("Send the hand's intended velocity and acceleration each frame (set them from the exercise's nominal "
+                 + "motion): the service feeds the arm's dynamics of that motion forward; without them it feeds none "
+                 + "(6.9 % RMS of the band's swing at 0.3 m/s in the service's simulation against 1.4 %)")]
+        public bool sendIntendedMotion = false;
+        [Tooltip("The hand's intended velocity [m/s], world axes")]
+        public Vector3 intendedHandVelocity;
+        [Tooltip("The hand's intended acceleration [m/s^2], world axes")]
+        public Vector3 intendedHandAcceleration;
+
         [Header("Command (read by the valve controller)")]
         public double[] pressureA = new double[4];     // kPa
         public double[] pressureB = new double[4];     // kPa
@@ -46,6 +56,8 @@ namespace Exoserve
             Q = new double[4],
             Target = new BandTarget { Anchor = new double[3] },
         };
+        // The rendering session's part, sent while sendIntendedMotion is on (Unity axes of robotBase).
+        readonly RenderFrame intent = new RenderFrame { HandVelocity = new double[3], HandAcceleration = new double[3] };
         readonly KinematicsRequest kinematicsRequest = new KinematicsRequest { Frame = Frame.Unity, Q = new double[4] };
         readonly double[] kinematicsSent = new double[4];
         string fault;
@@ -104,6 +116,14 @@ namespace Exoserve
                 var band = (BandTarget)request.Target;
                 robotBase.InverseTransformPoint(anchor.position).CopyTo(band.Anchor);
                 band.Stiffness = bandStiffness;
+                if (sendIntendedMotion)
+                {
+                    // the request's frame is robotBase's: directions into its axes
+                    robotBase.InverseTransformDirection(intendedHandVelocity).CopyTo(intent.HandVelocity);
+                    robotBase.InverseTransformDirection(intendedHandAcceleration).CopyTo(intent.HandAcceleration);
+                    request.Render = intent;
+                }
+                else request.Render = null;  // the session sends an empty one: no feedforward
                 double now = Time.realtimeSinceStartup;
                 int sent = planner.Sent;
                 planner.Tick(pacer.Due(now) ? request : null);  // null: collect and age, send nothing

@@ -39,6 +39,17 @@ namespace Exoserve.Samples
         public Transform anchor;                       // the band's fixed end
         public float bandStiffness = 100f;             // N/m
         public Objective objective = Objective.Smooth; // small pressure steps for slow valves
+
+        [Header("Intended motion (rendering session)")]
+        [Tooltip("Send the hand's intended velocity and acceleration each frame (set them from the exercise's nominal "
+                 + "motion): the service feeds the arm's dynamics of that motion forward. Without them it feeds none "
+                 + "(the band then renders 6.9 % RMS of its swing off at 0.3 m/s in the service's simulation, 1.4 % "
+                 + "with them; 18 % and 3.2 % at 1 m/s)")]
+        public bool sendIntendedMotion = false;
+        [Tooltip("The hand's intended velocity [m/s], world axes (the exercise's nominal motion at this frame)")]
+        public Vector3 intendedHandVelocity;
+        [Tooltip("The hand's intended acceleration [m/s^2], world axes")]
+        public Vector3 intendedHandAcceleration;
         [Tooltip("Softest semi-axis of the drawn ellipsoid [m]")]
         public float ellipsoidSize = 0.1f;
         [Tooltip("Draw the band (LineRenderer) and the ellipsoid (a sphere mesh) at runtime: builds "
@@ -66,6 +77,8 @@ namespace Exoserve.Samples
             Q = new double[4],
             Target = new BandTarget { Anchor = new double[3] },
         };
+        // The rendering session's part, sent while sendIntendedMotion is on (Unity axes of robotBase).
+        readonly RenderFrame intent = new RenderFrame { HandVelocity = new double[3], HandAcceleration = new double[3] };
         readonly KinematicsRequest kinematicsRequest = new KinematicsRequest { Frame = Frame.Unity, Q = new double[4] };
         readonly double[] kinematicsSent = new double[4];
         EllipsoidOut ellipsoid;
@@ -119,6 +132,14 @@ namespace Exoserve.Samples
                 // Positions relative to the robot base, in Unity axes (metres).
                 robotBase.InverseTransformPoint(anchor.position).CopyTo(band.Anchor);
                 band.Stiffness = bandStiffness;
+                if (sendIntendedMotion)
+                {
+                    // the request's frame is robotBase's: directions into its axes
+                    robotBase.InverseTransformDirection(intendedHandVelocity).CopyTo(intent.HandVelocity);
+                    robotBase.InverseTransformDirection(intendedHandAcceleration).CopyTo(intent.HandAcceleration);
+                    request.Render = intent;
+                }
+                else request.Render = null;  // the session sends an empty one: no feedforward
                 planner.Tick(request);
                 FollowHand();
                 fault = null;

@@ -130,6 +130,14 @@ sealed class Driven
     public string Status { get { return (string)Field("status"); } }
     public PlanSession Planner { get { return (PlanSession)type.GetProperty("Planner").GetValue(target, null); } }
     public PlanVisuals Visuals { get { return (PlanVisuals)type.GetProperty("Visuals").GetValue(target, null); } }
+
+    /// <summary>The sample's intended motion (RubberBandHand's sendIntendedMotion and
+    /// intendedHandAcceleration [m/s^2], world axes) switched on.</summary>
+    public void SendIntent(Vector3 acceleration)
+    {
+        type.GetField("sendIntendedMotion").SetValue(target, true);
+        type.GetField("intendedHandAcceleration").SetValue(target, acceleration);
+    }
 }
 
 public static class Lifecycle
@@ -299,6 +307,7 @@ public static class Lifecycle
         var last = (ConnectionState?)null;
         var lastCommand = (CommandKind?)null;
         bool paused = false, frozen = false, quit = false;
+        bool intentAsked = false, intentSeen = false;  // "intent": the intended motion sent, fed forward
         long ticksAtPause = 0;
         int updatesWhilePaused = 0;
         var centre0 = new[] { 0.7, 0.26, 0.78, 0.17 };
@@ -343,6 +352,10 @@ public static class Lifecycle
                         ticksAtPause = sample.Planner.Ticks;
                         break;
                     case "resume": paused = false; break;
+                    case "intent":
+                        sample.SendIntent(new Vector3(0f, 1.5f, 0f));
+                        intentAsked = true;
+                        break;
                 }
             }
             if (quit) break;
@@ -393,6 +406,19 @@ public static class Lifecycle
                 kind = sample.Command;
                 Array.Copy(sample.PressureA, pa, 4);
                 Array.Copy(sample.PressureB, pb, 4);
+                // The intended motion went out and came back fed forward (the answer's render part).
+                var rendered = session.LastAnswer as StreamAnswer;
+                string sentJson = session.LastSentJson ?? "";
+                if (intentAsked && !intentSeen && sentJson.Contains("\"hand_acceleration\"") && rendered != null
+                    && rendered.Render != null && rendered.Render.FeedforwardTorque != null
+                    && Array.Exists(rendered.Render.FeedforwardTorque, x => x != 0.0))
+                {
+                    intentSeen = true;
+                    Emit(new Dictionary<string, object>
+                    {
+                        { "event", "intent" }, { "sent", sentJson }, { "feedforward_torque", rendered.Render.FeedforwardTorque },
+                    });
+                }
             }
             else
             {

@@ -295,6 +295,11 @@ namespace UnityEngine
         public Vector3 TransformPoint(Vector3 p) { return localToWorldMatrix.MultiplyPoint3x4(p); }
 
         /// <summary>World to local: R' (p - position).</summary>
+        public Vector3 InverseTransformDirection(Vector3 d)
+        {
+            return new Quaternion(-rotation.x, -rotation.y, -rotation.z, rotation.w) * d;
+        }
+
         public Vector3 InverseTransformPoint(Vector3 p)
         {
             var inverse = new Quaternion(-rotation.x, -rotation.y, -rotation.z, rotation.w);
