@@ -296,13 +296,15 @@ def test_the_light_clients_lead_bound_lets_a_lead_through_and_bounds_the_valves_
                 valve_response([100.0], [c], h, tau, rate)[0], abs=1e-9
             )
     s = Slew(rate, start=([200.0] * 4, [200.0] * 4), time_constant=tau)
+    assert s.follow([200.0] * 4, [200.0] * 4, 0.0)  # the clock's start (a first t moves nothing)
     t, span = 0.0, rate * tau
     for k in range(30):
         model = [valve_after(m, c, dt, tau, rate) for m, c in zip(s.model_a, s.pressure_a, strict=True)]
-        lead = [m + 0.9 * span * (1 if k % 2 == 0 else -1) for m in model]
+        lead = [m + span * (0.6 if k % 2 == 0 else -0.3) for m in model]
         before, model_before = list(s.pressure_a), list(s.model_a)
         t += dt
         assert s.follow(lead, lead, t), k
+        assert s.model_a == pytest.approx(model, abs=1e-12)  # advanced under the command before
         assert s.pressure_a == pytest.approx(lead, abs=1e-9)
         assert abs(s.pressure_a[0] - before[0]) > rate * dt  # the step a command slew would cut
         assert all(abs(m - m0) <= rate * dt + 1e-9 for m, m0 in zip(s.model_a, model_before, strict=True))
@@ -315,9 +317,31 @@ def test_the_light_clients_lead_bound_lets_a_lead_through_and_bounds_the_valves_
         assert all(m - m0 <= rate * dt + 1e-9 for m, m0 in zip(far.model_a, model_before, strict=True))
         assert all(c - m <= span + 1e-9 for c, m in zip(far.pressure_a, far.model_a, strict=True))
     assert far.pressure_a == [600.0] * 4 and not far.slewing
-    for bad in (0.0, -0.01, 1.5, float("nan"), float("inf"), "0.03"):
+    for bad in (0.0, -0.01, 0.2, 1.5, float("nan"), float("inf"), "0.03", True):
         with pytest.raises(ArgumentError, match="time_constant"):
             Slew(rate, time_constant=bad)
+    with pytest.raises(ArgumentError, match="max_rate"):
+        Slew(True)
+    # A t not after the last moves nothing, the command neither; a service alternating 0 and
+    # 600 kPa at 1 kHz: each command within the model's reach, a step at most rate * (dt + 2 tau)
+    held = Slew(rate, start=([200.0] * 4, [200.0] * 4), time_constant=tau)
+    assert not held.follow([600.0] * 4, [600.0] * 4, 0.0) and held.pressure_a == [200.0] * 4
+    before = list(held.pressure_a)
+    for k in range(1, 200):
+        goal = [600.0 if k % 2 else 0.0] * 4
+        held.follow(goal, goal, k * 0.001)
+        assert (
+            max(abs(x - y) for x, y in zip(held.pressure_a, before, strict=True))
+            <= rate * (0.001 + 2 * tau) + 1e-9
+        )
+        assert all(abs(c - m) <= span + 1e-9 for c, m in zip(held.pressure_a, held.model_a, strict=True))
+        before = list(held.pressure_a)
+    from exoserve_client import Client as Light
+
+    with pytest.raises(ArgumentError, match="slew=True"):
+        Light("http://127.0.0.1:9").stream(lead=True)
+    with pytest.raises(ArgumentError, match="time_constant"):
+        Light("http://127.0.0.1:9").stream(slew=Slew(rate), lead=True)
 
 
 def test_what_the_light_clients_lead_bound_commands_renders_what_the_simulation_measures():

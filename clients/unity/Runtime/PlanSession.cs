@@ -110,10 +110,11 @@ namespace Exoserve
         /// intended HandVelocity [m/s] and HandAcceleration [m/s^2]; else an empty one, and the
         /// service estimates the joint velocities from q and t), and the service answers the
         /// valves' command that leads to the plan, with the arm's inverse dynamics of the
-        /// intended motion fed forward; each new stream opens a new session. The command still
-        /// moves no faster than MaxRate, which can cap the lead's steps (MaxRate above the
-        /// valves' rate lets them through; the service keeps the lead within the valves' reach).
-        /// Needs the stream: over HTTP the plans are as without it (said once). Default false:
+        /// intended motion fed forward (only for an intended motion it is sent: HandVelocity,
+        /// HandAcceleration); each new stream opens a new session. With RenderingLead (the
+        /// default) the lead passes: the valves' modelled pressure moves no faster than MaxRate
+        /// and each command stays within MaxRate x ValveTimeConstant of it (RenderingLead false:
+        /// the command itself at MaxRate, which cuts the lead's steps). Needs the stream: over HTTP the plans are as without it (said once). Default false:
         /// plans at the sensed pose, as before.</summary>
 #if UNITY_5_3_OR_NEWER
         [UnityEngine.Tooltip("Plan in the service's rendering session (stream only): the service keeps the arm's state, "
@@ -129,7 +130,11 @@ namespace Exoserve
         /// not the command: that pressure moves no faster than MaxRate, and each bundle's command
         /// stays within MaxRate x ValveTimeConstant of it. 0 (the default): GET /v1/model's
         /// actuator.valve_time_constant, fetched with the rate (30 ms with the packaged
-        /// parameters, ASSUMED there). A value > 0 (at most MaxValveTimeConstant) is used as set.
+        /// parameters, ASSUMED there). A value > 0 (at most SettingsCheck.MaxValveTimeConstant)
+        /// is used as set. A command then steps at most MaxRate x (the time since the last read
+        /// + 2 ValveTimeConstant) between two reads, and not at all without time passing. The
+        /// bound rests on the model: valves faster than it (a real lag shorter than this) move
+        /// up to MaxRate x this / their lag (RenderingLead false bounds the command itself).
         /// </summary>
 #if UNITY_5_3_OR_NEWER
         [UnityEngine.Tooltip("Rendering sessions: the valves' time constant [s] of the lead's bound; 0: the service's "
@@ -139,8 +144,8 @@ namespace Exoserve
         /// <summary>Rendering sessions only (default true): let the service's valve lead through,
         /// bounded by the valves' modelled pressure (ValveTimeConstant). False: the command itself
         /// moves no faster than MaxRate, as outside a rendering session, which cuts the lead's
-        /// steps (in the service's simulation, 0.3 m/s on the default scene: 3.2 % RMS of the
-        /// band's swing where the lead gives 1.4 %).</summary>
+        /// steps (in the service's simulation, 0.3 m/s on the default scene: 4.0 % RMS of the
+        /// band's swing where the lead gives 1.42 %).</summary>
         public bool RenderingLead = true;
 
         /// <summary>A copy of these settings: PlanSession keeps one, read once when it is made,
@@ -401,9 +406,11 @@ namespace Exoserve
             }
         }
 
-        /// <summary>The most a bundle's command moves per second now [kPa/s]: SessionOptions.MaxRate
-        /// if set (> 0), else the service's valve rate (GET /v1/model's actuator.valve_max_rate)
-        /// once fetched; NaN before (no plan is asked for until it is known).</summary>
+        /// <summary>The most a bundle's command moves per second now [kPa/s] (in a LeadBounded
+        /// session, the valves' modelled pressure: the command leads it by at most MaxRate x
+        /// ValveTimeConstant): SessionOptions.MaxRate if set (> 0), else the service's valve
+        /// rate (GET /v1/model's actuator.valve_max_rate) once fetched; NaN before (no plan is
+        /// asked for until it is known).</summary>
         public double MaxRate { get { lock (gate) return maxRate; } }
 
         /// <summary>MaxRate came from the service's /v1/model (not from the settings).</summary>
@@ -422,8 +429,10 @@ namespace Exoserve
         /// <summary>Work the command out from the clock now and copy the valves' pressures [kPa]
         /// by the session's model of them (a first-order lag of ValveTimeConstant, at most
         /// MaxRate) under the commands it gave into <paramref name="a"/> and <paramref name="b"/>
-        /// (4 each). A LeadBounded session keeps every command within MaxRate x
-        /// ValveTimeConstant of these; without a rate or a time constant they are the command.</summary>
+        /// (4 each). A LeadBounded session keeps the command within MaxRate x ValveTimeConstant
+        /// of these while it follows a plan (Plan, Slewing, Hold; Safe and Ramp move the
+        /// command at the gentle ramp, which the model trails by less); without a rate or a
+        /// time constant they are the command.</summary>
         public void ReadValveModel(double[] a, double[] b)
         {
             if (a == null || a.Length < 4 || b == null || b.Length < 4)
@@ -486,7 +495,8 @@ namespace Exoserve
         /// StreamRequest has its own, and with SessionOptions.RenderingSession a `render` part,
         /// the caller's or an empty one), and update State, Command and the pressures. Before the
         /// first plan it fetches GET /v1/model once for MaxRate and the supply range (unless both
-        /// MaxRate and PressureMax are set). Never throws and never blocks.</summary>
+        /// MaxRate and PressureMax are set, and in a LeadBounded session ValveTimeConstant too;
+        /// a fetch also takes the service's pressure_min). Never throws and never blocks.</summary>
         public void Tick(PlanRequest request)
         {
             lock (gate)
@@ -888,15 +898,21 @@ namespace Exoserve
                 }
             }
             bool reached = true;
-            if (kind == CommandKind.Plan && !leavingSafe && LeadBounded && modelled)
+            if ((kind == CommandKind.Plan || kind == CommandKind.Hold) && !leavingSafe && LeadBounded && modelled)
             {
                 // The service's lead, within MaxRate x tau_v of the valves' modelled pressure:
                 // that pressure then moves no faster than MaxRate, and a lead passes as it is.
+                // So a command steps at most MaxRate x (dt + 2 tau_v) between reads (each within
+                // the reach of its model, the model moved at most MaxRate x dt), and not at all
+                // without time (dt = 0): a fresh answer collected at the same instant waits.
                 double span = max * valveTau;
                 for (int i = 0; i < 4; i++)
                 {
-                    pressureA[i] = Within(planA[i], modelA[i] - span, modelA[i] + span);
-                    pressureB[i] = Within(planB[i], modelB[i] - span, modelB[i] + span);
+                    if (dt > 0)
+                    {
+                        pressureA[i] = Within(planA[i], modelA[i] - span, modelA[i] + span);
+                        pressureB[i] = Within(planB[i], modelB[i] - span, modelB[i] + span);
+                    }
                     reached &= pressureA[i] == planA[i] && pressureB[i] == planB[i];
                 }
             }
@@ -927,6 +943,8 @@ namespace Exoserve
         /// .valve_response): at the rate while the gap exceeds rate x tau, then the lag.</summary>
         public static double ValveAfter(double p, double c, double dt, double tau, double rate)
         {
+            if (!(dt > 0)) return p;
+            if (!(tau > 0)) return Toward(p, c, rate * dt);  // no lag: the rate alone
             double e = c - p;
             double size = Math.Abs(e);
             double knee = rate * tau;

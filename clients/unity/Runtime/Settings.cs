@@ -20,8 +20,9 @@ namespace Exoserve
         public const double MaxRampSeconds = 10.0;
         /// <summary>The longest valve time constant [s] a rendering session's lead bound takes
         /// (SessionOptions.ValveTimeConstant, or the service's): pneumatic valves lag 10-100 ms;
-        /// at 1 s a lead could run MaxRate x 1 s ahead of the pressure. Assumed, not measured.</summary>
-        public const double MaxValveTimeConstant = 1.0;
+        /// the lead's reach is MaxRate x this (300 kPa at 3000 kPa/s, half the packaged supply;
+        /// at 1 s it would be no bound at all). Assumed, not measured.</summary>
+        public const double MaxValveTimeConstant = 0.1;
         /// <summary>The supply [kPa] the ramp's check assumes without PressureMax (the packaged
         /// parameters' 600 kPa); PlanSession checks the ramp again against the service's supply
         /// once fetched.</summary>

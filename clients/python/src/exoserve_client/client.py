@@ -487,7 +487,7 @@ class AsyncClient(_Base):
         ``slew``, ``max_rate`` and ``lead`` as :meth:`Client.stream` (the valve rate and time
         constant are asked when the stream opens)."""
         stream = AsyncStream(self.stream_url, self.headers, _seconds(self.timeout), _retries(max_retries))
-        if isinstance(slew, Slew) or max_rate is not None and slew and not lead:
+        if lead and not slew or isinstance(slew, Slew) or max_rate is not None and slew and not lead:
             stream.command = _slew(slew, max_rate, lead, lambda: None)
         elif slew:
             stream._rate_from = self.model  # asked in __aenter__
@@ -712,7 +712,11 @@ def _slew(slew: bool | Slew, max_rate: float | None, lead: bool, actuator) -> Sl
     """The stream's Slew: the one given, else (slew=True) one at ``max_rate`` or the valve rate
     of ``actuator()`` (/v1/model's) [kPa/s], with ``lead`` the valves' time constant [s] too;
     None without slew."""
+    if lead and not slew:
+        raise errors.ArgumentError("lead=True bounds the slew's command: give slew=True (or a Slew) too")
     if isinstance(slew, Slew):
+        if lead and slew.time_constant is None:
+            raise errors.ArgumentError("lead=True needs a Slew with time_constant (the valves' lag [s])")
         return slew
     if not slew:
         return None

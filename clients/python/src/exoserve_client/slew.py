@@ -14,7 +14,9 @@ service's ``actuator.valve_time_constant``) the slew bounds the valves' pressure
 keeps a model of the valves under its own commands (a first-order lag of ``time_constant``, at
 most ``max_rate``: the law the service's lead inverts) and each command within ``max_rate *
 time_constant`` of that pressure, so the pressure moves no faster than ``max_rate`` and a lead
-passes as it is. Plain Python: no I/O here.
+passes as it is. The bound rests on the model: valves faster than it (a real lag shorter than
+``time_constant``) move up to ``max_rate * time_constant / their lag``; without
+``time_constant`` the command itself is bounded. Plain Python: no I/O here.
 """
 
 from __future__ import annotations
@@ -25,9 +27,10 @@ from collections.abc import Iterable
 from exoserve_client.errors import ArgumentError
 from exoserve_client.targets import number, vector
 
-# The longest valve lag [s] a Slew's time_constant takes (pneumatic valves lag 10-100 ms; at 1 s a
-# lead could run max_rate x 1 s ahead of the pressure). Assumed, not measured.
-MAX_TIME_CONSTANT = 1.0
+# The longest valve lag [s] a Slew's time_constant takes (pneumatic valves lag 10-100 ms; the
+# lead's reach is max_rate x this, 300 kPa at 3000 kPa/s; at 1 s it would be no bound at all).
+# Assumed, not measured.
+MAX_TIME_CONSTANT = 0.1
 
 
 class Slew:
@@ -46,10 +49,10 @@ class Slew:
         start: tuple[Iterable[float], Iterable[float]] | None = None,
         time_constant: float | None = None,
     ) -> None:
-        if not (isinstance(max_rate, int | float) and math.isfinite(max_rate) and max_rate > 0):
+        if not (_real(max_rate) and math.isfinite(max_rate) and max_rate > 0):
             raise ArgumentError(f"max_rate must be a finite rate > 0 kPa/s, got {max_rate!r}")
         if time_constant is not None and not (
-            isinstance(time_constant, int | float) and 0 < time_constant <= MAX_TIME_CONSTANT
+            _real(time_constant) and 0 < time_constant <= MAX_TIME_CONSTANT
         ):
             raise ArgumentError(
                 f"time_constant must be the valves' lag in (0, {MAX_TIME_CONSTANT}] s, got {time_constant!r}"
@@ -77,8 +80,9 @@ class Slew:
         """Move toward a plan's pressures [kPa], planned for time ``t`` [s] (the message's
         ``t``): at most ``max_rate`` x (t - the last t) per bundle; with ``time_constant``, the
         valves' modelled pressure moved over that time under the command before, then the
-        command the plan within ``max_rate * time_constant`` of it. True when the command is
-        the plan. A ``t`` not after the last one moves nothing (the model neither)."""
+        command the plan within ``max_rate * time_constant`` of it (so a step is at most
+        ``max_rate * (t - the last t + 2 time_constant)``). True when the command is the plan.
+        A ``t`` not after the last one moves nothing (the model neither)."""
         goal_a, goal_b = _four(pressure_a, "pressure_a"), _four(pressure_b, "pressure_b")
         t = number(t, "t")
         if not math.isfinite(t):  # an infinite t jumped to the plan and then froze the command
@@ -94,8 +98,11 @@ class Slew:
             rate, span = self.max_rate, self.max_rate * tau
             self.model_a = _valves(self.model_a, self.pressure_a, dt, tau, rate)
             self.model_b = _valves(self.model_b, self.pressure_b, dt, tau, rate)
-            moved_a = [min(max(g, m - span), m + span) for g, m in zip(goal_a, self.model_a, strict=True)]
-            moved_b = [min(max(g, m - span), m + span) for g, m in zip(goal_b, self.model_b, strict=True)]
+            if dt > 0:  # (no time: nothing moves)
+                moved_a = [min(max(g, m - span), m + span) for g, m in zip(goal_a, self.model_a, strict=True)]
+                moved_b = [min(max(g, m - span), m + span) for g, m in zip(goal_b, self.model_b, strict=True)]
+            else:
+                moved_a, moved_b = list(self.pressure_a), list(self.pressure_b)
         else:
             step = self.max_rate * dt
             moved_a = [_toward(p, g, step) for p, g in zip(self.pressure_a, goal_a, strict=True)]
@@ -118,7 +125,12 @@ class Slew:
 def valve_after(p: float, command: float, dt: float, tau: float, rate: float) -> float:
     """A valve's pressure [kPa] dt [s] after ``p`` [kPa] under the held ``command`` [kPa]:
     dp/dt = (command - p) / tau [s], at most ``rate`` [kPa/s] either way, solved exactly (at the
-    rate while the gap exceeds rate * tau, then the lag; the service's model of the valves)."""
+    rate while the gap exceeds rate * tau, then the lag; the service's model of the valves).
+    dt <= 0: ``p``; tau <= 0 (no lag): the rate alone."""
+    if not dt > 0:
+        return p
+    if not tau > 0:
+        return _toward(p, command, rate * dt)
     e = command - p
     size, knee = abs(e), rate * tau
     if size <= knee:
@@ -127,6 +139,11 @@ def valve_after(p: float, command: float, dt: float, tau: float, rate: float) ->
         linear = (size - knee) / rate  # [s] at the rate
         left = size - rate * dt if dt <= linear else knee * math.exp(-(dt - linear) / tau)
     return command - math.copysign(left, e)
+
+
+def _real(x: object) -> bool:
+    """An int or a float, not a bool (True is no rate [kPa/s] nor time [s])."""
+    return isinstance(x, int | float) and not isinstance(x, bool)
 
 
 def _valves(model: list[float], command: list[float], dt: float, tau: float, rate: float) -> list[float]:

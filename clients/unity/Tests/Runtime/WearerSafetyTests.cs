@@ -541,11 +541,13 @@ namespace Exoserve.Tests
                     // over dt under the command before)
                     var lead = new double[4];
                     for (int i = 0; i < 4; i++)
-                        lead[i] = PlanSession.ValveAfter(r.ModelA[i], r.A[i], Dt, Tau, Rate) + 0.9 * span * (k % 2 == 0 ? 1 : -1);
+                        lead[i] = PlanSession.ValveAfter(r.ModelA[i], r.A[i], Dt, Tau, Rate) + span * (k % 2 == 0 ? 0.6 : -0.3);
                     double[] before = (double[])r.A.Clone(), modelBefore = (double[])r.ModelA.Clone();
                     Assert.AreEqual(CommandKind.Plan, r.Frame(lead, lead, Dt), "frame " + k);
                     for (int i = 0; i < 4; i++)
                     {
+                        Assert.AreEqual(PlanSession.ValveAfter(modelBefore[i], before[i], Dt, Tau, Rate), r.ModelA[i], 1e-12,
+                                        "the model advanced under the command before");
                         Assert.AreEqual(lead[i], r.A[i], 0.0, "the lead, as the service answered it");
                         Assert.LessOrEqual(Math.Abs(r.ModelA[i] - modelBefore[i]), Rate * Dt + 1e-9, "the pressure within MaxRate");
                     }
@@ -577,6 +579,65 @@ namespace Exoserve.Tests
                 Assert.IsTrue(slewed, "500 kPa away: Slewing first");
                 Assert.AreEqual(CommandKind.Plan, r.Session.Command);
                 Assert.AreEqual(600.0, r.A[0], 0.0);
+            }
+        }
+
+        [Test]
+        public void ACommandStepsAtMostMaxRateTimesDtPlusTwoTauAndNotWithoutTime()
+        {
+            using (var r = new LeadRig())
+            {
+                Settle(r, 200);
+                double[] before = (double[])r.A.Clone();
+                // a service that alternates the supply's ends every millisecond
+                for (int k = 0; k < 200; k++)
+                {
+                    double p = k % 2 == 0 ? 600 : 0;
+                    r.Frame(Four(p), Four(p), 0.001);
+                    for (int i = 0; i < 4; i++)
+                    {
+                        Assert.LessOrEqual(Math.Abs(r.A[i] - before[i]), Rate * (0.001 + 2 * Tau) + 1e-9, "frame " + k);
+                        Assert.LessOrEqual(Math.Abs(r.A[i] - r.ModelA[i]), Rate * Tau + 1e-9, "within the lead's reach");
+                    }
+                    before = (double[])r.A.Clone();
+                }
+                // no time: no motion, whatever was answered
+                r.Socket.Reply = TestRig.Answer("ok", Four(600), Four(600));
+                r.Session.Tick(SupplyRangeTests.Request());
+                r.Session.Tick(SupplyRangeTests.Request());
+                r.Session.ReadCommand(r.A, r.B);
+                Assert.AreEqual(before[0], r.A[0], 0.0);
+            }
+        }
+
+        [Test]
+        public void HoldKeepsTheLeadsBoundAndAFreshPlanAfterItDoesNotSnapBack()
+        {
+            using (var r = new LeadRig())
+            {
+                Settle(r, 200);
+                r.Frame(Four(600), Four(600), Dt);  // far: led toward, within the reach
+                double span = Rate * Tau;
+                // no answers for longer than StaleAfterSeconds: Hold, the command still within the reach
+                r.Socket.Reply = "{\"status\": \"ok\"}";  // (no pressures: not commanded)
+                double[] before = (double[])r.A.Clone();
+                for (int k = 0; k < 30; k++)
+                {
+                    r.Now += 0.01;
+                    var kind = r.Session.ReadCommand(r.A, r.B);
+                    r.Session.ReadValveModel(r.ModelA, r.ModelB);
+                    for (int i = 0; i < 4; i++)
+                    {
+                        Assert.LessOrEqual(Math.Abs(r.A[i] - r.ModelA[i]), span + 1e-9, kind + " read " + k);
+                        Assert.LessOrEqual(Math.Abs(r.A[i] - before[i]), Rate * (0.01 + 2 * Tau) + 1e-9);
+                    }
+                    before = (double[])r.A.Clone();
+                }
+                Assert.AreEqual(CommandKind.Hold, r.Session.Command);
+                var fresh = Four(r.ModelA[0] - 0.5 * span);
+                r.Frame(fresh, fresh, Dt);
+                for (int i = 0; i < 4; i++)
+                    Assert.LessOrEqual(Math.Abs(r.A[i] - before[i]), Rate * (Dt + 2 * Tau) + 1e-9, "no snap back");
             }
         }
 
@@ -620,7 +681,7 @@ namespace Exoserve.Tests
         [Test]
         public void AValveTimeConstantOutsideItsRangeIsRefused()
         {
-            foreach (var bad in new[] { double.NaN, -0.01, 1.5, double.PositiveInfinity })
+            foreach (var bad in new[] { double.NaN, -0.01, 0.2, 1.5, double.PositiveInfinity })
             {
                 var problems = SettingsCheck.SessionProblems(new SessionOptions { ValveTimeConstant = bad });
                 Assert.IsTrue(problems.Exists(p => p.Contains("ValveTimeConstant")), bad.ToString());
