@@ -395,9 +395,9 @@ def least_change_convex(
                 if m_t <= m0 + 1e-4 * alpha * min(slope, 0.0) + 1e-14 * abs(m0):
                     break
                 if alpha == 1.0 and free:  # corrected back onto phi = b (see _CORRECTIONS)
-                    corrected = _onto_level(trial, phi_t, y_t, free=free, b=b, hl=hl, wl=wl, lol=lol, hil=hil)
-                    if corrected is not None:
-                        soc, phi_c, chol_c, y_c = corrected
+                    onto = _onto_level(trial, phi_t, y_t, free=free, b=b, hl=hl, wl=wl, lol=lol, hil=hil)
+                    if onto is not None:
+                        soc, phi_c, chol_c, y_c = onto
                         if objective(soc) + nu * abs(phi_c - b) / b <= m0 + 1e-4 * min(
                             slope, 0.0
                         ) + 1e-14 * abs(m0):

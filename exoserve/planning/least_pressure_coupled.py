@@ -262,8 +262,8 @@ def least_pressure(
         for i in fixed:
             if pinned[i]:
                 continue
-            ratio = y[i] * y[i] / (bl[i] * t * t)
-            bad = ratio - 1.0 if status[i] == -1 else 1.0 - ratio
+            share = y[i] * y[i] / (bl[i] * t * t)
+            bad = share - 1.0 if status[i] == -1 else 1.0 - share
             if bad > worst_by:
                 worst, worst_by = i, bad
         if worst >= 0:
