@@ -9,7 +9,9 @@ Rows, on the packaged default scene (2 cm past the band's rest length) and on 50
 docs/simulation.md); ``lead bound`` (``Slew(..., time_constant=tau_v)``, the Unity package's
 ``RenderingLead`` and ``client.stream(slew=True, lead=True)``: the valves' modelled pressure no
 faster than the rate, each command within rate * tau_v of it); ``command slew`` (``Slew(rate)``:
-the command itself no faster than the rate, what both clients did before). Errors as % of the
+the command itself no faster than the rate, what both clients did before); ``no intent`` (no
+client bound, but the frames carry no intended hand motion: an empty ``render``, what the Unity
+sample sent before ``sendIntendedMotion``; the service then feeds no dynamics forward). Errors as % of the
 band's swing k * stretch: RMS and worst sample; the random rows their median and p90 of the RMS.
 No timing: the figures are the runs'.
 """
@@ -27,23 +29,32 @@ sys.path.insert(0, str(ROOT / "clients" / "python" / "src"))
 from exoserve_client import Slew  # noqa: E402
 
 from exoserve.model.config import load_config  # noqa: E402
+from exoserve.planning.render import Frame  # noqa: E402
 from exoserve.simulation.random_scenes import draw_scenes, scene_simulator  # noqa: E402
 from exoserve.simulation.run import Simulator  # noqa: E402
 from exoserve.simulation.scenario import load_scene_file, scenarios, with_changes  # noqa: E402
 from exoserve.simulation.summary import summarize  # noqa: E402
 
-BOUNDS = ("alone", "lead bound", "command slew")
+BOUNDS = ("alone", "lead bound", "command slew", "no intent")
 
 
 def run(sim: Simulator, sc, bound: str):
     """The render controller's run on ``sc``, its commands through the client's ``bound``."""
     ctl = sim.controller("render", sc)
+    if bound == "no intent":  # the frames as a client without an intended motion sends them
+        framed = ctl.frame_input
+
+        def without_intent(q, t, injected, wearer_hand=None):
+            f = framed(q, t, injected, wearer_hand)
+            return Frame(f.t, f.q, None, None, f.injected)
+
+        ctl.frame_input = without_intent
     plain, rate, tau = ctl.command, sim.valves.max_rate, sim.valves.time_constant
     slew: list[Slew] = []
 
     def through_client(q, v, t=0.0, injected=None, wearer_hand=None):
         pa, pb = plain(q, v, t, injected, wearer_hand)
-        if bound == "alone":
+        if bound in ("alone", "no intent"):
             return pa, pb
         if not slew:
             start = tuple(x.tolist() for x in ctl.initial())
