@@ -31,8 +31,9 @@ namespace Exoserve
         /// or the frame code failed (Fault). The pressures ramp to SafePressure.</summary>
         Safe,
         /// <summary>The last plan, older than StaleAfterSeconds: held (and still approached at
-        /// MaxRate, or at the ramp rate when leaving Safe, if the command had not reached it).
-        /// </summary>
+        /// MaxRate, or at the ramp rate when leaving Safe, if the command had not reached it). In
+        /// a rendering session the plan its answer led to (render.plan_pressure_a/b), not the
+        /// lead: a lead held past its frame would drive the valves past the plan.</summary>
         Hold,
         /// <summary>The last plan, fresh, commanded as it is (the command equals its pressures).
         /// </summary>
@@ -191,6 +192,10 @@ namespace Exoserve
         readonly double[] pressureB = new double[4];
         readonly double[] planA = new double[4];  // the followed plan's pressures, copied [kPa]
         readonly double[] planB = new double[4];
+        // What Hold goes to [kPa]: the plan's pressures, or in a rendering session the plan its
+        // lead leads to (render.plan_pressure_a/b): a lead held past its frame overdrives the valves.
+        readonly double[] heldA = new double[4];
+        readonly double[] heldB = new double[4];
         double safePressure;  // options.SafePressure, within the supply range once it is known [kPa]
         string refusedSettings;  // settings the service's model showed wrong: no plan is asked for
         // The `previous` sent with smooth requests: the command's pressures when sent.
@@ -663,6 +668,11 @@ namespace Exoserve
                         // answer's arrays are the caller's too, through LastAnswer)
                         Array.Copy(answer.PressureA, planA, 4);
                         Array.Copy(answer.PressureB, planB, 4);
+                        var led = answer as StreamAnswer;
+                        bool ledTo = Rendering && led != null && led.Render != null
+                                     && Unusable(led.Render.PlanPressureA, led.Render.PlanPressureB) == null;
+                        Array.Copy(ledTo ? led.Render.PlanPressureA : planA, heldA, 4);
+                        Array.Copy(ledTo ? led.Render.PlanPressureB : planB, heldB, 4);
                         planAskedAt = sentAt;
                     }
                     break;
@@ -699,12 +709,16 @@ namespace Exoserve
         /// pressureMax] (1e-6 kPa of rounding allowed).</summary>
         string Unusable(PlanResponse answer)
         {
-            if (answer == null || answer.PressureA == null || answer.PressureB == null
-                || answer.PressureA.Length != 4 || answer.PressureB.Length != 4)
+            return answer == null ? "without 4 pressures per side" : Unusable(answer.PressureA, answer.PressureB);
+        }
+
+        string Unusable(double[] pressureA, double[] pressureB)
+        {
+            if (pressureA == null || pressureB == null || pressureA.Length != 4 || pressureB.Length != 4)
                 return "without 4 pressures per side";
             for (int i = 0; i < 8; i++)
             {
-                double p = i < 4 ? answer.PressureA[i] : answer.PressureB[i - 4];
+                double p = i < 4 ? pressureA[i] : pressureB[i - 4];
                 string which = (i < 4 ? "pressure_a[" : "pressure_b[") + (i % 4) + "] = "
                                + p.ToString("R", System.Globalization.CultureInfo.InvariantCulture) + " kPa";
                 if (double.IsNaN(p) || double.IsInfinity(p)) return "with " + which + " (not finite)";
@@ -906,22 +920,27 @@ namespace Exoserve
                 // the reach of its model, the model moved at most MaxRate x dt), and not at all
                 // without time (dt = 0): a fresh answer collected at the same instant waits.
                 double span = max * valveTau;
+                // (Hold: toward the plan the held lead led to, not the lead: held past its
+                // frame a lead drives the valves past the plan)
+                var goalA = kind == CommandKind.Hold ? heldA : planA;
+                var goalB = kind == CommandKind.Hold ? heldB : planB;
                 for (int i = 0; i < 4; i++)
                 {
                     if (dt > 0)
                     {
-                        pressureA[i] = Within(planA[i], modelA[i] - span, modelA[i] + span);
-                        pressureB[i] = Within(planB[i], modelB[i] - span, modelB[i] + span);
+                        pressureA[i] = Within(goalA[i], modelA[i] - span, modelA[i] + span);
+                        pressureB[i] = Within(goalB[i], modelB[i] - span, modelB[i] + span);
                     }
-                    reached &= pressureA[i] == planA[i] && pressureB[i] == planB[i];
+                    reached &= pressureA[i] == goalA[i] && pressureB[i] == goalB[i];
                 }
             }
             else
             {
+                bool toHeld = kind == CommandKind.Hold;
                 for (int i = 0; i < 4; i++)
                 {
-                    double goalA = safe ? safePressure : planA[i];
-                    double goalB = safe ? safePressure : planB[i];
+                    double goalA = safe ? safePressure : toHeld ? heldA[i] : planA[i];
+                    double goalB = safe ? safePressure : toHeld ? heldB[i] : planB[i];
                     pressureA[i] = Toward(pressureA[i], goalA, step);
                     pressureB[i] = Toward(pressureB[i], goalB, step);
                     reached &= pressureA[i] == goalA && pressureB[i] == goalB;

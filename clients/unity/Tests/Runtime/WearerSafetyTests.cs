@@ -502,6 +502,8 @@ namespace Exoserve.Tests
                 return Session.ReadCommand(A, B);
             }
 
+            public CommandKind Read(PlanSession session) { return session.ReadCommand(A, B); }
+
             public void Dispose() { Session.Dispose(); }
         }
 
@@ -638,6 +640,33 @@ namespace Exoserve.Tests
                 r.Frame(fresh, fresh, Dt);
                 for (int i = 0; i < 4; i++)
                     Assert.LessOrEqual(Math.Abs(r.A[i] - before[i]), Rate * (Dt + 2 * Tau) + 1e-9, "no snap back");
+            }
+        }
+
+        [Test]
+        public void HoldGoesToThePlanTheHeldLeadLedToNotTheLead()
+        {
+            foreach (bool lead in new[] { true, false })
+            {
+                using (var r = new LeadRig(lead))
+                {
+                    Settle(r, 200);
+                    // a lead 40 kPa past the plan it leads to (250 kPa), then no answers
+                    r.Socket.Reply = "{\"status\": \"ok\", \"pressure_a\": [290, 290, 290, 290], \"pressure_b\": [290, 290, 290, 290], "
+                                     + "\"render\": {\"plan_pressure_a\": [250, 250, 250, 250], \"plan_pressure_b\": [250, 250, 250, 250]}}";
+                    r.Session.Tick(SupplyRangeTests.Request());
+                    r.Now += Dt;
+                    r.Session.Tick(SupplyRangeTests.Request());
+                    Assert.AreEqual(290.0, r.Session.CommandPlan.PressureA[0], 0.0);
+                    r.Socket.Reply = "{\"status\": \"ok\"}";  // (no pressures: not commanded)
+                    for (int k = 0; k < 40; k++)
+                    {
+                        r.Now += 0.01;
+                        r.Read(r.Session);
+                    }
+                    Assert.AreEqual(CommandKind.Hold, r.Session.Command, "lead " + lead);
+                    Assert.AreEqual(250.0, r.A[0], 1e-9, "held at the plan led to, lead " + lead);
+                }
             }
         }
 
