@@ -30,7 +30,7 @@ from exoserve.model.config import load_config, parse_config  # noqa: E402
 from exoserve.simulation.random_scenes import format_random, random_study  # noqa: E402
 from exoserve.simulation.scenario import load_scene_file, with_changes  # noqa: E402
 from exoserve.simulation.study import run_table, valve_sweep  # noqa: E402
-from exoserve.simulation.summary import SATURATED_FLAG, Summary, injects_energy  # noqa: E402
+from exoserve.simulation.summary import INFEASIBLE_FLAG, SATURATED_FLAG, Summary, injects_energy  # noqa: E402
 
 DOC = ROOT / "docs" / "simulation.md"
 SPEEDS = (0.1, 0.3, 1.0)
@@ -51,6 +51,8 @@ def _note(s: Summary) -> str:
         out.append("injects")
     if s.saturated_share > SATURATED_FLAG:
         out.append(f"sat {100 * s.saturated_share:.0f} %")
+    if s.infeasible_share > INFEASIBLE_FLAG:
+        out.append(f"infeasible {100 * s.infeasible_share:.1f} %")
     return f" ({', '.join(out)})" if out else ""
 
 

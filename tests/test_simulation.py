@@ -21,7 +21,7 @@ from exoserve.simulation.dynamics import ArmDynamics
 from exoserve.simulation.output import COLUMNS, read_csv
 from exoserve.simulation.run import Simulator, rk4_step
 from exoserve.simulation.scenario import load_scene_file, scenarios, with_changes
-from exoserve.simulation.summary import SATURATED_FLAG, along_band, summarize
+from exoserve.simulation.summary import SATURATED_FLAG, along_band, flags, summarize
 from exoserve.simulation.valves import Valves
 from exoserve.stiffness.statics import equilibrium
 
@@ -615,6 +615,34 @@ def test_the_reference_posture_on_floats_is_the_damped_gauss_newton_step(sim):
         # the per-frame path's posture alone (no residual) is the same posture
         assert np.array_equal(ik.reference(x, start, pref, iterations=iterations), q)
     assert copy.data is not ik.data
+
+
+def test_a_plan_capped_at_the_valves_reach_whose_torque_is_out_of_the_supplys_counts_as_infeasible():
+    """Random scene 44 of seed 29 asks, at some frames, torques that no pressure holds. The
+    render session caps those plans at the valves' reach, so their status is ``rate_limited``
+    (none says ``infeasible``); the summary counts them by their status before the cap, and the
+    run's flags say so. Replan, uncapped, has plain ``infeasible`` plans there, counted alike."""
+    from exoserve.simulation.random_scenes import draw_scenes, scene_simulator
+
+    scene = draw_scenes(45, 29, (0.3,))[44]
+    sim = scene_simulator(scene, load_config())
+    sc = scene.scenarios[0]
+    trace = sim.run(sc, sim.controller("render", sc))
+    assert "infeasible" not in trace.statuses
+    hidden = trace.capped_statuses.get("infeasible", 0)
+    assert hidden > 0
+    summary = summarize(trace)
+    assert summary.infeasible_share == pytest.approx(hidden / sum(trace.statuses.values()))
+    assert any(f.startswith("infeasible ") for f in flags(summary))
+    assert summary.as_dict()["infeasible_share"] == summary.infeasible_share
+    plain = sim.run(sc, sim.controller("replan", sc))
+    assert plain.statuses.get("infeasible", 0) > 0 and not plain.capped_statuses
+    assert summarize(plain).infeasible_share == pytest.approx(
+        plain.statuses["infeasible"] / sum(plain.statuses.values())
+    )
+    # the packaged default scene has none: no flag there
+    default = scenarios(load_scene_file(), sim.arm, sim.config, sim.user.stiffness, [0.3])[0]
+    assert summarize(Simulator().run(default, "render")).infeasible_share == 0.0
 
 
 def test_a_plan_capped_at_the_valves_reach_whose_target_is_out_of_the_supplys_counts_as_saturated():

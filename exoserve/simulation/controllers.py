@@ -34,7 +34,7 @@ import numpy as np
 from exoserve.planning.planner import Planner
 from exoserve.planning.plans import PlanResult, Previous
 from exoserve.planning.posture import ReferencePosture
-from exoserve.planning.rate_limit import RateLimit, saturated_before_cap
+from exoserve.planning.rate_limit import RateLimit
 from exoserve.planning.render import MEAN_OVER_FRAME, Frame, PassivityObserver, Renderer
 from exoserve.planning.render import Intent as RenderIntent
 from exoserve.planning.targets import BandTarget
@@ -68,16 +68,17 @@ class Controller(ABC):
         """Back to the start posture's plan (a run starts here: runs do not depend on earlier ones)."""
         self.q_ref = self.start.copy()
         self.statuses: dict[str, int] = {self.first.status: 1}
-        # rate_limited plans whose plan before the cap was saturated_* (the target out of the
-        # supply's reach too): counted as saturated by the run's summary
-        self.capped_saturated = 0
+        # rate_limited plans by the status of their plan before the cap (saturated_*: the
+        # target out of the supply's reach too; infeasible: a joint's torque out of it), which
+        # the run's summary counts with the plain statuses
+        self.capped_statuses: dict[str, int] = {}
         self.last = self.first
 
     def _count(self, status: str, uncapped_status: str | None) -> None:
-        """Count a plan by its status (and a capped plan's status before the cap: saturated)."""
+        """Count a plan by its status (and a capped plan by its status before the cap)."""
         self.statuses[status] = self.statuses.get(status, 0) + 1
-        if saturated_before_cap(uncapped_status):
-            self.capped_saturated += 1
+        if uncapped_status:
+            self.capped_statuses[uncapped_status] = self.capped_statuses.get(uncapped_status, 0) + 1
 
     def _plan(self, q: np.ndarray, torque_feedforward: np.ndarray | None = None) -> PlanResult:
         last = Previous(self.last.pressure_a, self.last.pressure_b)

@@ -36,6 +36,7 @@ at each frame, against the measured one.
 
 from __future__ import annotations
 
+import collections
 import copy
 from dataclasses import asdict, dataclass
 
@@ -43,7 +44,6 @@ import numpy as np
 import pinocchio as pin
 
 from exoserve.planning.guidance import Guide, GuidedPath, GuidedPlan, ValveModel, minimum_jerk
-from exoserve.planning.rate_limit import saturated_before_cap
 from exoserve.planning.targets import DirectionTarget
 from exoserve.simulation.band import Band
 from exoserve.simulation.run import Simulator, Trace, frame_steps
@@ -98,8 +98,10 @@ class GuidedSchedule:
         self.plan = plan
         self.t = np.array([p.t for p in plan.points])
         self.statuses = plan.statuses
-        # rate_limited points whose plan before the cap was saturated_*: saturated in the summary
-        self.capped_saturated = sum(saturated_before_cap(p.plan.uncapped_status) for p in plan.points)
+        # rate_limited points by the status of their plan before the cap (the summary's shares)
+        self.capped_statuses = dict(
+            collections.Counter(p.plan.uncapped_status for p in plan.points if p.plan.uncapped_status)
+        )
 
     def reset(self) -> None:
         """Nothing to reset (the schedule has no state)."""

@@ -41,7 +41,14 @@ from exoserve.simulation.band import Band
 from exoserve.simulation.controllers import CONTROLLERS
 from exoserve.simulation.run import Simulator
 from exoserve.simulation.scenario import Scenario, joint_motion_per_metre, reachable_stretch
-from exoserve.simulation.summary import NEAR_SINGULAR, SATURATED_FLAG, Summary, injects_energy, summarize
+from exoserve.simulation.summary import (
+    INFEASIBLE_FLAG,
+    NEAR_SINGULAR,
+    SATURATED_FLAG,
+    Summary,
+    injects_energy,
+    summarize,
+)
 from exoserve.simulation.user import HandCoupling, StretchPath
 from exoserve.stiffness.exoskeleton import Arm
 
@@ -232,12 +239,13 @@ def _stats(values: list[float]) -> tuple[float, float, float]:
 
 def format_random(runs: Sequence[RandomRun], n: int, seed: int, refused: dict[str, int] | None = None) -> str:
     """Per controller and speed: median / p90 / worst of the RMS and worst errors [% of the
-    swing], the slopes' largest miss of k [%], runs injecting energy, the largest posture drift;
+    swing], the slopes' largest miss of k [%], runs injecting energy, the largest posture drift,
+    the runs with more than a tenth of their plans saturated and those with any plan infeasible;
     ``refused`` (:func:`draw_scenes`'): a line saying how many draws were drawn again, and why."""
     rows = [
         f"{n} random scenes, seed {seed} (errors as % of the swing k * stretch: median / p90 / worst)",
         f"{'controller':>10} {'speed':>5} {'rms %':>20} {'worst %':>20} {'slope miss %':>20} "
-        f"{'inject':>6} {'drift deg':>9} {'sat>10%':>7}",
+        f"{'inject':>6} {'drift deg':>9} {'sat>10%':>7} {'infeas':>6}",
     ]
     keys = sorted({(r.summary.controller, r.summary.speed_m_s) for r in runs}, key=lambda k: (k[1], k[0]))
     order = {c: i for i, c in enumerate(CONTROLLERS)}
@@ -255,13 +263,14 @@ def format_random(runs: Sequence[RandomRun], n: int, seed: int, refused: dict[st
         inject = sum(1 for r in sel if injects_energy(r.summary))
         drift = max(r.posture_drift_deg for r in sel)
         sat = sum(1 for r in sel if r.summary.saturated_share > SATURATED_FLAG)
+        infeasible = sum(1 for r in sel if r.summary.infeasible_share > INFEASIBLE_FLAG)
 
         def fmt(t: tuple[float, float, float]) -> str:
             return f"{t[0]:6.2f} {t[1]:6.2f} {t[2]:6.1f}"
 
         rows.append(
             f"{name:>10} {speed:5.2f} {fmt(rms):>20} {fmt(worst):>20} {fmt(slope):>20} "
-            f"{inject:>3}/{len(sel):<2} {drift:9.1f} {sat:>7}"
+            f"{inject:>3}/{len(sel):<2} {drift:9.1f} {sat:>7} {infeasible:>6}"
         )
     if refused:
         why = "; ".join(f"{v} {k}" for k, v in sorted(refused.items(), key=lambda kv: -kv[1]))

@@ -31,6 +31,7 @@ import numpy as np
 
 from exoserve.model.config import ExoConfig, WearerConfig, load_config
 from exoserve.planning.planner import Planner
+from exoserve.planning.rate_limit import saturated_before_cap
 from exoserve.simulation.controllers import Controller, Render, _still, make_controller
 from exoserve.simulation.dynamics import ArmDynamics
 from exoserve.simulation.scenario import (
@@ -60,8 +61,10 @@ class Trace:
         (-F_u) [N]; ideal: (N, 3) the ideal band's pull at the hand [N]; power: (N,) the
         device's power into the user (-F_u . dX/dt) [W]; p_held: (N, 8) the pressures each
         step was integrated at [kPa] (``hold="mid"``; None: ``p``, the step's start);
-        capped_saturated: the ``rate_limited`` plans among ``statuses`` whose plan before the
-        cap was ``saturated_*`` (the summary counts them as saturated).
+        capped_statuses: the ``rate_limited`` plans among ``statuses`` counted by the status
+        of their plan before the cap (the summary counts a ``saturated_*`` one as saturated,
+        an ``infeasible`` one as not holding its torque); ``capped_saturated``: of those, the
+        ``saturated_*``.
     """
 
     controller: str
@@ -82,7 +85,12 @@ class Trace:
     frame_rate: float = 0.0
     joint_motion_per_m: float = 0.0  # the largest |J^+ c| at the frames [rad/m] (scenario.py)
     p_held: np.ndarray | None = None
-    capped_saturated: int = 0  # rate_limited plans that were saturated_* before the cap (summary.py)
+    capped_statuses: dict[str, int] = field(default_factory=dict)  # rate_limited, by uncapped status
+
+    @property
+    def capped_saturated(self) -> int:
+        """The ``rate_limited`` plans whose plan before the cap was ``saturated_*``."""
+        return sum(n for s, n in self.capped_statuses.items() if saturated_before_cap(s))
 
 
 class Simulator:
@@ -366,7 +374,7 @@ class Simulator:
             ideal=ideal,
             power=np.array(power),
             statuses=dict(ctl.statuses),
-            capped_saturated=ctl.capped_saturated,
+            capped_statuses=dict(ctl.capped_statuses),
             dt=dt,
             valve_time_constant=valves.time_constant,
             valve_max_rate=valves.max_rate,

@@ -6,7 +6,10 @@ k * stretch (the force the stretch itself adds: RMS and worst, the headline) and
 run's largest ideal force (RMS and worst; a preloaded band makes these small). The felt slope
 [N/m]: the least-squares slope of the rendered force against the band's length during each
 cruise (the user at constant speed, out and back), against the ideal k. The share of the plans
-whose status is ``saturated_*`` (the target out of the plans' reach). How near a singularity the
+whose status is ``saturated_*`` (the target out of the plans' reach), and of those that are
+``infeasible`` (a joint's torque command out of the supply's reach: the arm is not held where the
+plan says, so the force departs from the band's whatever the valves do); each with the
+``rate_limited`` plans whose plan before the valves' cap had that status. How near a singularity the
 run went: the largest joint motion per metre of hand motion along the band, |J^+ c| [rad/m] at
 the frames (:func:`exoserve.simulation.scenario.joint_motion_per_metre`); past
 :data:`NEAR_SINGULAR` the joints' own damping and inertia, which a quasi-static plan does not
@@ -34,6 +37,9 @@ MAX_LAG = 0.3
 NEAR_SINGULAR = 8.0
 # A run with more than this share [0, 1] of its plans saturated says so.
 SATURATED_FLAG = 0.1
+# A run with more than this share [0, 1] of its plans infeasible (a joint's torque command out of
+# the supply's reach: the device does not hold the arm where the plan says) says so: any.
+INFEASIBLE_FLAG = 0.0
 # ASSUMED [J]: a run that puts more than this into the user beyond the ideal band's injects energy
 # (the RK4 step's own drift is 8e-6 J over a 1 s undamped swing, tests/test_feedforward.py).
 INJECTING = 1e-4
@@ -42,7 +48,8 @@ INJECTING = 1e-4
 @dataclass(frozen=True)
 class Summary:
     """A run's figures (see the module doc). Units in the names: %, N, N/m, J, ms, m, m/s, s, kPa/s,
-    ``joint_motion_per_m`` rad/m; ``saturated_share`` is a fraction [0, 1]."""
+    ``joint_motion_per_m`` rad/m; ``saturated_share`` and ``infeasible_share`` are fractions
+    [0, 1]."""
 
     controller: str
     speed_m_s: float
@@ -62,6 +69,7 @@ class Summary:
     slope_out_n_per_m: float
     slope_back_n_per_m: float
     saturated_share: float
+    infeasible_share: float
     joint_motion_per_m: float
     injected_energy_j: float
     lag_ms: float
@@ -131,6 +139,15 @@ def saturated_share(statuses: dict[str, int], capped_saturated: int = 0) -> floa
     return sat / total if total else 0.0
 
 
+def infeasible_share(statuses: dict[str, int], capped_statuses: dict[str, int] | None = None) -> float:
+    """The share [0, 1] of the plans whose status is ``infeasible`` (some joint cannot hold its
+    torque command at any pressure), with the ``rate_limited`` plans among ``statuses`` whose
+    plan before the cap was ``infeasible`` (``capped_statuses``: those plans by that status)."""
+    total = sum(statuses.values())
+    bad = statuses.get("infeasible", 0) + (capped_statuses or {}).get("infeasible", 0)
+    return bad / total if total else 0.0
+
+
 def summarize(trace: Trace) -> Summary:
     """The :class:`Summary` of a run."""
     rendered, ideal = along_band(trace)
@@ -162,6 +179,7 @@ def summarize(trace: Trace) -> Summary:
         slope_out_n_per_m=slope_out,
         slope_back_n_per_m=slope_back,
         saturated_share=saturated_share(trace.statuses, trace.capped_saturated),
+        infeasible_share=infeasible_share(trace.statuses, trace.capped_statuses),
         joint_motion_per_m=trace.joint_motion_per_m,
         rms_error_percent=float(np.sqrt(np.mean(error**2))),
         worst_error_percent=float(np.abs(error).max()),
@@ -171,6 +189,11 @@ def summarize(trace: Trace) -> Summary:
     )
 
 
+def _share_percent(share: float) -> str:
+    """A share [0, 1] as a percentage, one under 0.5 % not shown as 0 (it is not none)."""
+    return f"{100 * share:.0f}" if share >= 0.005 else f"{100 * share:.1f}"
+
+
 def injects_energy(summary: Summary) -> bool:
     """Whether the run put more than :data:`INJECTING` [J] into the user beyond the ideal band's."""
     return summary.injected_energy_j > INJECTING
@@ -178,13 +201,15 @@ def injects_energy(summary: Summary) -> bool:
 
 def flags(summary: Summary) -> list[str]:
     """What the table and the figure say about a run: ``injects energy +E J`` (not passive),
-    ``saturated NN %`` (more than :data:`SATURATED_FLAG` of the plans), ``near-singular NN rad/m``
-    (past :data:`NEAR_SINGULAR`)."""
+    ``saturated NN %`` (more than :data:`SATURATED_FLAG` of the plans), ``infeasible NN %`` (more
+    than :data:`INFEASIBLE_FLAG`), ``near-singular NN rad/m`` (past :data:`NEAR_SINGULAR`)."""
     out = []
     if injects_energy(summary):
         out.append(f"injects energy {summary.injected_energy_j:+.3f} J")
     if summary.saturated_share > SATURATED_FLAG:
         out.append(f"saturated {100 * summary.saturated_share:.0f} %")
+    if summary.infeasible_share > INFEASIBLE_FLAG:
+        out.append(f"infeasible {_share_percent(summary.infeasible_share)} %")
     if summary.joint_motion_per_m > NEAR_SINGULAR:
         out.append(f"near-singular {summary.joint_motion_per_m:.0f} rad/m")
     return out
