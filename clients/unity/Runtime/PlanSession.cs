@@ -901,10 +901,13 @@ namespace Exoserve
             double step = safe || leavingSafe ? gentleStep : fullStep;
             if (!safe && leavingSafe)
             {
-                // Within one frame of MaxRate of the plan: the ramp is over, follow at MaxRate.
+                // Within one frame of MaxRate of where this kind goes (Hold: the plan the held
+                // answer led to; Plan: the answer): the ramp is over, follow at MaxRate.
+                var endA = kind == CommandKind.Hold ? heldA : planA;
+                var endB = kind == CommandKind.Hold ? heldB : planB;
                 double gap = 0;
                 for (int i = 0; i < 4; i++)
-                    gap = Math.Max(gap, Math.Max(Math.Abs(pressureA[i] - planA[i]), Math.Abs(pressureB[i] - planB[i])));
+                    gap = Math.Max(gap, Math.Max(Math.Abs(pressureA[i] - endA[i]), Math.Abs(pressureB[i] - endB[i])));
                 if (gap <= fullStep)
                 {
                     leavingSafe = false;

@@ -671,6 +671,49 @@ namespace Exoserve.Tests
         }
 
         [Test]
+        public void LeavingSafeIntoHoldRampsGentlyAllTheWayToThePlanLedTo()
+        {
+            // From Safe, one answer (a lead at 200 kPa toward a plan at 300), then no answers:
+            // Plan, then Hold, the command on the gentle ramp toward the plan led to. The ramp
+            // ends only near where Hold goes (it ended near the lead, 130 kPa short, and the
+            // lead's bound then stepped 75 kPa in one read).
+            foreach (bool lead in new[] { true, false })
+            {
+                using (var r = new LeadRig(lead))
+                {
+                    var options = new SessionOptions();
+                    double gentle = options.SafeRampKPaPerSecond * Dt;
+                    r.Socket.Reply = "{\"status\": \"ok\", \"pressure_a\": [200, 200, 200, 200], \"pressure_b\": [200, 200, 200, 200], "
+                                     + "\"render\": {\"plan_pressure_a\": [300, 300, 300, 300], \"plan_pressure_b\": [300, 300, 300, 300]}}";
+                    r.Read(r.Session);
+                    double before = r.A[0];
+                    for (int k = 0; k < 20 && r.Session.CommandPlan == null; k++)
+                    {
+                        r.Session.Tick(SupplyRangeTests.Request());  // connects, asks, collects
+                        r.Now += Dt;
+                        r.Read(r.Session);
+                        Assert.LessOrEqual(Math.Abs(r.A[0] - before), gentle + 1e-9, "opening, read " + k);
+                        before = r.A[0];
+                    }
+                    Assert.AreEqual(200.0, r.Session.CommandPlan.PressureA[0], 0.0);
+                    r.Socket.Reply = "{\"status\": \"ok\"}";  // (no pressures: not commanded)
+                    bool held = false;
+                    for (int k = 0; k < 60; k++)
+                    {
+                        r.Now += Dt;
+                        var kind = r.Read(r.Session);
+                        held |= kind == CommandKind.Hold;
+                        // gentle until within one frame of MaxRate of the plan led to, then MaxRate
+                        double allowed = Math.Abs(before - 300) > Rate * Dt ? gentle : Rate * Dt;
+                        Assert.LessOrEqual(Math.Abs(r.A[0] - before), allowed + 1e-9, kind + " read " + k + ", lead " + lead);
+                        before = r.A[0];
+                    }
+                    Assert.IsTrue(held, "the answer aged into Hold");
+                }
+            }
+        }
+
+        [Test]
         public void WithoutRenderingLeadTheCommandItselfMovesNoFasterThanMaxRate()
         {
             using (var r = new LeadRig(lead: false))
