@@ -17,8 +17,9 @@ unless said):
               command bounded at MaxRate x dt, which cuts the lead's steps)
 
 Per phase: frames, the share following the plan (Plan or Slewing) after the phase's first
-second, the worst step against MaxRate x dt (excess <= 0: never faster), the largest step and
-its bound, statuses, and what the first message of each stream carried.
+second, the worst command step against its bound (MaxRate x dt; in a lead-bound rendering
+session while the command follows a plan, MaxRate x (dt + 2 tau); excess <= 0: never faster),
+the largest step and its bound, statuses, and what the first message of each stream carried.
 
 Run: python bench/bench_unity_slew.py [--port 18400] [--only healthy,kill]
 """
@@ -202,7 +203,8 @@ def main() -> None:
                     f" Hold {f['hold']}, Safe {f['safe']})"
                 )
                 print(
-                    f"  {'':10s} worst step - MaxRate*dt {f['worst_excess_kpa']:+.3f} kPa (largest step "
+                    f"  {'':10s} worst command step - its bound {f['worst_excess_kpa']:+.3f} kPa "
+                    f"(largest step "
                     f"{f['worst_step_kpa']:.2f} kPa of {f['worst_step_bound_kpa']:.2f} allowed); statuses: "
                     f"timed_out {f['timed_out']}, rate_limited {f['rate_limited']}, other {f['other_status']}"
                     f" of {f['answered']} answers"

@@ -6,6 +6,7 @@ import asyncio
 import json
 import re
 import subprocess
+import warnings
 
 import httpx
 import numpy as np
@@ -431,5 +432,14 @@ def test_the_light_clients_stream_lets_a_live_rendering_sessions_lead_through():
                 return s.command.max_rate, s.command.time_constant
 
         assert asyncio.run(asynchronous()) == (rate, tau)
+        # a slew without lead in a rendering session cuts its leads: said once
+        with Light(url) as c, c.stream(slew=True) as s:
+            q, target = [0.7, 0.26, 0.78, 0.17], light_band([0.25, -0.75, 0.35], 60.0)
+            with pytest.warns(RuntimeWarning, match="lead=True"):
+                s.plan(q, target, frame="unity", render=light_render())
+            with warnings.catch_warnings():
+                warnings.simplefilter("error")
+                s.plan(q, target, frame="unity", render=light_render())  # not again
+                s.plan(q, target, frame="unity")
     finally:
         stop_server(proc)

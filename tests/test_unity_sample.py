@@ -12,6 +12,7 @@ nothing asserts a duration or a rate of frames."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import queue
 import shutil
@@ -30,6 +31,15 @@ UNITY = ROOT / "clients" / "unity"
 # service's plan deadline).
 PLANNED = ("ok", "saturated_low", "saturated_high", "approximate", "timed_out")
 WAIT = 90.0  # the limit of every wait for an event [s]: generous, so a busy machine only waits longer
+
+
+def _rotate_back(q: tuple[float, float, float, float], v: tuple[float, float, float]) -> list[float]:
+    """v turned by the inverse of the unit quaternion q = (x, y, z, w): R(q)^T v."""
+    x, y, z, w = -q[0], -q[1], -q[2], q[3]
+    # v + 2 w (u x v) + 2 u x (u x v), u = (x, y, z)
+    cx, cy, cz = y * v[2] - z * v[1], z * v[0] - x * v[2], x * v[1] - y * v[0]
+    dx, dy, dz = y * cz - z * cy, z * cx - x * cz, x * cy - y * cx
+    return [v[0] + 2 * (w * cx + dx), v[1] + 2 * (w * cy + dy), v[2] + 2 * (w * cz + dz)]
 
 
 def _compile(mcs: str, out: Path, *args: str) -> None:
@@ -325,7 +335,11 @@ def test_the_sample_survives_a_service_that_is_down_stops_dies_and_returns(unity
         run.send("intent")
         fed = run.wait_until("the intended motion fed forward", lambda line: line["event"] == "intent")
         sent = json.loads(fed["sent"])
-        assert sent["render"]["hand_acceleration"][1] == pytest.approx(1.5), sent
+        # world (1.5, 0, 0) into robotBase's axes (turned 45 degrees about y): R^T a, not a
+        half = math.radians(45.0) / 2.0
+        local = _rotate_back((0.0, math.sin(half), 0.0, math.cos(half)), (1.5, 0.0, 0.0))
+        assert sent["render"]["hand_acceleration"] == pytest.approx(local, abs=1e-5), sent
+        assert abs(local[0] - 1.5) > 0.4 and abs(local[2]) > 0.4  # (the case would catch no turn)
         assert any(abs(x) > 1e-6 for x in fed["feedforward_torque"]), fed
 
         # Killed and restarted on the same port.

@@ -32,7 +32,7 @@ namespace Exoserve
                  + "motion): the service feeds the arm's dynamics of that motion forward; without them it feeds none "
                  + "(6.9 % RMS of the band's swing at 0.3 m/s in the service's simulation against 1.4 %)")]
         public bool sendIntendedMotion = false;
-        [Tooltip("The hand's intended velocity [m/s], world axes")]
+        [Tooltip("The hand's intended velocity [m/s], world axes (into robotBase's axes and scale, as the anchor; sent in rendering sessions only)")]
         public Vector3 intendedHandVelocity;
         [Tooltip("The hand's intended acceleration [m/s^2], world axes")]
         public Vector3 intendedHandAcceleration;
@@ -119,8 +119,8 @@ namespace Exoserve
                 if (sendIntendedMotion)
                 {
                     // the request's frame is robotBase's: directions into its axes
-                    robotBase.InverseTransformDirection(intendedHandVelocity).CopyTo(intent.HandVelocity);
-                    robotBase.InverseTransformDirection(intendedHandAcceleration).CopyTo(intent.HandAcceleration);
+                    robotBase.InverseTransformVector(intendedHandVelocity).CopyTo(intent.HandVelocity);
+                    robotBase.InverseTransformVector(intendedHandAcceleration).CopyTo(intent.HandAcceleration);
                     request.Render = intent;
                 }
                 else request.Render = null;  // the session sends an empty one: no feedforward

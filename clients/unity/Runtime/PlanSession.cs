@@ -3,9 +3,12 @@
 // state, the age of the last answer, and a pressure command that is safe in both directions: it
 // never shows a stale plan as fresh (the age is read from the clock whenever the command is
 // read), past SafeAfterSeconds without an answer it ramps to a documented safe command, and no
-// bundle ever moves faster than MaxRate (the valves' rate, from /v1/model) in any command kind:
-// a fresh answer far from the command is slewed to (Slewing), leaving Safe is a gentler ramp
-// (SafeRampKPaPerSecond, Ramp).
+// bundle's command moves faster than MaxRate (the valves' rate, from /v1/model) in any command
+// kind: a fresh answer far from the command is slewed to (Slewing), leaving Safe is a gentler
+// ramp (SafeRampKPaPerSecond, Ramp). In a rendering session with RenderingLead the service's
+// valve leads pass instead: Plan, Slewing and Hold keep each command within MaxRate x
+// ValveTimeConstant of the valves' modelled pressure (a step of at most MaxRate x (dt + 2 tau)),
+// so the modelled valves never need more than MaxRate; Safe and Ramp keep the gentle ramp.
 using System;
 using System.Diagnostics;
 using System.Threading;
@@ -45,7 +48,9 @@ namespace Exoserve
         Ramp,
         /// <summary>A fresh plan further from the command than MaxRate allows in this frame (an
         /// answer far from the last one, a plan moving faster than the valves): the pressures
-        /// move to it at MaxRate [kPa/s]; Plan once they reach it.</summary>
+        /// move to it at MaxRate [kPa/s] (in a rendering session with RenderingLead the valves'
+        /// modelled pressure does, the command within MaxRate x ValveTimeConstant of it); Plan
+        /// once they reach it.</summary>
         Slewing,
     }
 
@@ -76,12 +81,14 @@ namespace Exoserve
         public double SafeRampKPaPerSecond = 600.0;
         /// <summary>The most any bundle's command moves per second [kPa/s], in every command kind
         /// (Plan included): a plan further away than MaxRate x the frame's time is approached at
-        /// this rate (Slewing). 0 (the default): the service's valve rate, GET /v1/model's
+        /// this rate (Slewing). In a rendering session with RenderingLead it bounds the valves'
+        /// modelled pressure instead (each command within MaxRate x ValveTimeConstant of it). 0 (the default): the service's valve rate, GET /v1/model's
         /// actuator.valve_max_rate, fetched once before the first plan (3000 kPa/s with the
         /// packaged parameters, ASSUMED there). A value > 0 is used as set.</summary>
 #if UNITY_5_3_OR_NEWER
-        [UnityEngine.Tooltip("The most a bundle's command moves per second, in every state [kPa/s]; 0: the service's "
-                             + "valve rate (/v1/model actuator.valve_max_rate, fetched on connect). A value > 0 wins")]
+        [UnityEngine.Tooltip("The most a bundle's command moves per second, in every state [kPa/s] (rendering sessions "
+                             + "with RenderingLead: the valves' modelled pressure); 0: the service's valve rate "
+                             + "(/v1/model actuator.valve_max_rate, fetched on connect). A value > 0 wins")]
 #endif
         public double MaxRate = 0.0;
         /// <summary>The highest pressure a bundle may be commanded [kPa]: an answer with a
@@ -185,6 +192,7 @@ namespace Exoserve
         double lastReal;                 // watch's reading then [s]
         bool clockBroken;                // since then the time is lastClock + watch's time since
         bool clockSaid;
+        bool renderSaid;  // a caller's Render outside a rendering session, said once
         double lastT = double.NegativeInfinity;  // the last `t` sent [s]
         readonly bool useStream;
         readonly object gate = new object();
@@ -498,7 +506,8 @@ namespace Exoserve
         /// each stream, when the command is a plan's (Plan, Slewing, Hold; never Safe's 0 kPa);
         /// on the stream every message carries `t`, the session's clock, unless the caller's
         /// StreamRequest has its own, and with SessionOptions.RenderingSession a `render` part,
-        /// the caller's or an empty one), and update State, Command and the pressures. Before the
+        /// the caller's or an empty one; outside a rendering session a caller's Render is not
+        /// sent, said once in the log), and update State, Command and the pressures. Before the
         /// first plan it fetches GET /v1/model once for MaxRate and the supply range (unless both
         /// MaxRate and PressureMax are set, and in a LeadBounded session ValveTimeConstant too;
         /// a fetch also takes the service's pressure_min). Never throws and never blocks.</summary>
@@ -826,6 +835,35 @@ namespace Exoserve
         /// session's clock (increasing). The caller's object is left as it was.</summary>
         string Serialize(PlanRequest request, bool withPrevious, bool withT, double now)
         {
+            // A caller's `render` outside a rendering session is not sent: over the stream it
+            // would open one the session does not bound as such (its leads slewed at MaxRate,
+            // Hold at the lead), over HTTP /v1/plan refuses it (422). Said once.
+            var own = request as StreamRequest;
+            RenderFrame dropped = null;
+            if (own != null && own.Render != null && !Rendering)
+            {
+                dropped = own.Render;
+                own.Render = null;
+                if (!renderSaid)
+                {
+                    renderSaid = true;
+                    log.Write("render", "exoserve: StreamRequest.Render not sent: "
+                              + (options.RenderingSession ? "a rendering session needs the stream (UseStream)"
+                                                          : "SessionOptions.RenderingSession is off"));
+                }
+            }
+            try
+            {
+                return Serialized(request, own, withPrevious, withT, now);
+            }
+            finally
+            {
+                if (dropped != null) own.Render = dropped;
+            }
+        }
+
+        string Serialized(PlanRequest request, StreamRequest own, bool withPrevious, bool withT, double now)
+        {
             string json;
             if (!withPrevious || request.Objective != Objective.Smooth || request.Previous != null || !CommandIsAPlan)
                 json = ExoserveClient.Serialize(request);
@@ -843,7 +881,6 @@ namespace Exoserve
                     request.Previous = null;
                 }
             }
-            var own = request as StreamRequest;
             if (!withT || json.Length < 2 || json[0] != '{') return json;
             string head = "";
             if (options.RenderingSession && (own == null || own.Render == null))

@@ -12,6 +12,7 @@ import asyncio
 import json
 import math
 import time
+import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, Self, TypeVar
 
@@ -764,6 +765,7 @@ class _StreamBase:
         self._clock0 = time.monotonic()
         self._last_t = float("-inf")
         self._fresh = True  # the connection is new: its first message carries `previous`
+        self._lead_said = False  # a slew without lead in a rendering session: warned once
         self.last_sent: str | None = None  # the JSON of the last message sent, as sent
 
     def _message(self, q, target, options: dict) -> tuple[dict, int]:
@@ -810,6 +812,20 @@ class _StreamBase:
         self._fresh = False
         self.last_answer_at = time.monotonic()
         pa, pb = answer.get("pressure_a"), answer.get("pressure_b")
+        if (
+            self.command is not None
+            and self.command.time_constant is None
+            and answer.get("render") is not None
+            and not self._lead_said
+        ):
+            self._lead_said = True
+            warnings.warn(
+                "a rendering session's answers are valve leads, which step further than the valve "
+                "rate times the frame by design: a slew without lead=True cuts them (the band renders "
+                "worse); pass stream(slew=True, lead=True) or Slew(..., time_constant=tau)",
+                RuntimeWarning,
+                stacklevel=4,
+            )
         if self.command is not None and t is not None and pa is not None and pb is not None:
             try:
                 self.command.follow(pa, pb, t)

@@ -13,10 +13,12 @@ command cuts it. With ``time_constant`` [s] (``client.stream(slew=True, lead=Tru
 service's ``actuator.valve_time_constant``) the slew bounds the valves' pressure instead: it
 keeps a model of the valves under its own commands (a first-order lag of ``time_constant``, at
 most ``max_rate``: the law the service's lead inverts) and each command within ``max_rate *
-time_constant`` of that pressure, so the pressure moves no faster than ``max_rate`` and a lead
-passes as it is. The bound rests on the model: valves faster than it (a real lag shorter than
-``time_constant``) move up to ``max_rate * time_constant / their lag``; without
-``time_constant`` the command itself is bounded. Plain Python: no I/O here.
+time_constant`` of that pressure, so the modelled valves follow the command on their lag alone,
+never at their rate limit ((command - pressure) / time_constant <= max_rate), which is the law
+the service's lead is computed for, and a lead passes as it is. The bound rests on the model:
+valves faster than it (a real lag shorter than ``time_constant``) move up to ``max_rate *
+time_constant / their lag``; without ``time_constant`` the command itself is bounded. Plain
+Python: no I/O here.
 """
 
 from __future__ import annotations

@@ -46,7 +46,8 @@ namespace Exoserve.Samples
                  + "(the band then renders 6.9 % RMS of its swing off at 0.3 m/s in the service's simulation, 1.4 % "
                  + "with them; 18 % and 3.2 % at 1 m/s)")]
         public bool sendIntendedMotion = false;
-        [Tooltip("The hand's intended velocity [m/s], world axes (the exercise's nominal motion at this frame)")]
+        [Tooltip("The hand's intended velocity [m/s], world axes (the exercise's nominal motion at this frame; "
+                 + "into robotBase's axes and scale, as the anchor; sent in rendering sessions only)")]
         public Vector3 intendedHandVelocity;
         [Tooltip("The hand's intended acceleration [m/s^2], world axes")]
         public Vector3 intendedHandAcceleration;
@@ -135,8 +136,8 @@ namespace Exoserve.Samples
                 if (sendIntendedMotion)
                 {
                     // the request's frame is robotBase's: directions into its axes
-                    robotBase.InverseTransformDirection(intendedHandVelocity).CopyTo(intent.HandVelocity);
-                    robotBase.InverseTransformDirection(intendedHandAcceleration).CopyTo(intent.HandAcceleration);
+                    robotBase.InverseTransformVector(intendedHandVelocity).CopyTo(intent.HandVelocity);
+                    robotBase.InverseTransformVector(intendedHandAcceleration).CopyTo(intent.HandAcceleration);
                     request.Render = intent;
                 }
                 else request.Render = null;  // the session sends an empty one: no feedforward

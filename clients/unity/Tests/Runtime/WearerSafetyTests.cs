@@ -714,6 +714,51 @@ namespace Exoserve.Tests
         }
 
         [Test]
+        public void ACallersRenderIsNotSentOutsideARenderingSession()
+        {
+            // Over the stream without RenderingSession, a caller's Render would open a rendering
+            // session the client does not bound as one; over HTTP /v1/plan refuses it. Neither
+            // sends it; the caller's object keeps it; the log says why, once.
+            foreach (bool stream in new[] { true, false })
+            {
+                var socket = new TestSocket();
+                socket.Opened.SetResult(true);
+                var http = new TestTransport();
+                var client = new ExoserveClient("http://test.invalid", null, 0.5, http, () => socket);
+                var options = new SessionOptions { MaxRate = Rate, PressureMax = 600, UseStream = stream, RenderingSession = !stream };
+                var lines = new System.Collections.Generic.List<string>();
+                double now = 0;
+                using (var session = new PlanSession(client, options, lines.Add, () => now))
+                {
+                    var intent = new RenderFrame { HandAcceleration = new[] { 0.0, 0.0, 1.0 } };
+                    var request = new StreamRequest
+                    {
+                        Q = new[] { 0.7, 0.26, 0.78, 0.17 },
+                        Target = new BandTarget { Anchor = new[] { 0.25, -0.75, 0.35 }, Stiffness = 90 },
+                        Objective = Objective.MinPressure,
+                        Render = intent,
+                    };
+                    for (int k = 0; k < 10; k++)
+                    {
+                        session.Tick(request);
+                        now += Dt;
+                        if (!stream && http.Sent.Count > 0 && !http.Last.Done.Task.IsCompleted)
+                            http.Last.Answer(TestRig.Answer("ok", Four(100), Four(100)));
+                    }
+                    var sent = stream ? socket.Messages : http.Sent.ConvertAll(e => e.Body);
+                    Assert.Greater(sent.Count, 1, "stream " + stream);
+                    foreach (var text in sent)
+                    {
+                        Assert.IsFalse(text.Contains("\"render\""), text);
+                        Assert.IsTrue(text.Contains("\"q\""), text);
+                    }
+                    Assert.AreSame(intent, request.Render, "the caller's request as it was");
+                    Assert.AreEqual(1, lines.FindAll(l => l.Contains("Render not sent")).Count, string.Join("\n", lines));
+                }
+            }
+        }
+
+        [Test]
         public void WithoutRenderingLeadTheCommandItselfMovesNoFasterThanMaxRate()
         {
             using (var r = new LeadRig(lead: false))

@@ -353,7 +353,7 @@ public static class Lifecycle
                         break;
                     case "resume": paused = false; break;
                     case "intent":
-                        sample.SendIntent(new Vector3(0f, 1.5f, 0f));
+                        sample.SendIntent(new Vector3(1.5f, 0f, 0f));  // world x: robotBase's (x + z) / sqrt 2
                         intentAsked = true;
                         break;
                 }

@@ -34,7 +34,7 @@ sealed class Phase
     public double StartedAt;
     public int Frames, FramesAfterFirstSecond, FollowingAfterFirstSecond;
     public int Plan, Slewing, Ramp, Hold, Safe;
-    public double WorstExcessKPa = double.NegativeInfinity;   // step - MaxRate x dt, worst frame
+    public double WorstExcessKPa = double.NegativeInfinity;   // the command's step - its bound, worst frame
     public double WorstGentleExcessKPa = double.NegativeInfinity;  // Safe and Ramp: step - SafeRamp x dt
     public double WorstStepKPa, WorstStepBoundKPa;            // the largest step and its bound then
     public int Sent, Answered, TimedOut, RateLimited, OtherStatus, FramesWithARefusal;
@@ -42,7 +42,7 @@ sealed class Phase
     public int ZeroPrevious, WithoutT, TNotIncreasing;
     public double WorstPreviousOffKPa = double.NegativeInfinity;  // previous sent vs the command read then, less the slew
     // A rendering session with the lead bounded by the valves' model (LeadBounded): the bound
-    // above is on that modelled pressure; these are the command's own.
+    // above is MaxRate x (dt + 2 tau) while the command follows a plan; these say more.
     public int StepsBeyondMaxRate;                              // frames whose command stepped > MaxRate x dt
     public double WorstLeadExcessKPa = double.NegativeInfinity; // |command - model| - MaxRate x tau_v
     public int AsAnswered;                                      // frames commanding the latest answer as it came
@@ -125,7 +125,6 @@ public static class SlewRun
         var ma = new double[4];
         var mb = new double[4];
         var model = new double[8];
-        var prevModel = new double[8];
         bool havePrev = false;
         double prevT0 = 0;
         CommandKind prevKind = CommandKind.Safe;
@@ -177,15 +176,18 @@ public static class SlewRun
             }
             if (havePrev)
             {
-                double step = 0, commandStep = 0;
-                for (int i = 0; i < 8; i++) commandStep = Math.Max(commandStep, Math.Abs(p[i] - prev[i]));
-                for (int i = 0; i < 8; i++)
-                    step = Math.Max(step, leadBounded ? Math.Abs(model[i] - prevModel[i]) : Math.Abs(p[i] - prev[i]));
+                // Every check is of the command's step: at most MaxRate x dt, or in a lead-bound
+                // session while it follows a plan (Plan, Slewing, Hold, in both frames) MaxRate x
+                // (dt + 2 tau), each command within MaxRate x tau of the modelled valves (above)
+                double step = 0;
+                for (int i = 0; i < 8; i++) step = Math.Max(step, Math.Abs(p[i] - prev[i]));
                 double dt = t1 - prevT0;
-                if (rate > 0 && commandStep > rate * dt + 1e-6) phase.StepsBeyondMaxRate++;
+                if (rate > 0 && step > rate * dt + 1e-6) phase.StepsBeyondMaxRate++;
+                bool follows = IsPlanKind(kind) && IsPlanKind(prevKind);
+                double allowed = leadBounded && follows ? dt + 2 * session.ValveTimeConstant : dt;
                 if (rate > 0)
                 {
-                    double bound = rate * dt + 1e-6;
+                    double bound = rate * allowed + 1e-6;
                     if (step - bound > phase.WorstExcessKPa) phase.WorstExcessKPa = step - bound;
                     if (step > phase.WorstStepKPa)
                     {
@@ -292,7 +294,6 @@ public static class SlewRun
                     { "max_rate", rate },
                 });
             Array.Copy(p, prev, 8);
-            Array.Copy(model, prevModel, 8);
             prevT0 = t0;
             prevKind = kind;
             havePrev = true;

@@ -294,16 +294,22 @@ namespace UnityEngine
 
         public Vector3 TransformPoint(Vector3 p) { return localToWorldMatrix.MultiplyPoint3x4(p); }
 
-        /// <summary>World to local: R' (p - position).</summary>
+        /// <summary>World to local of a root, as Unity's: a direction R' d (no scale); a vector
+        /// R' d / scale; a point R' (p - position) / scale.</summary>
         public Vector3 InverseTransformDirection(Vector3 d)
         {
             return new Quaternion(-rotation.x, -rotation.y, -rotation.z, rotation.w) * d;
         }
 
+        public Vector3 InverseTransformVector(Vector3 d)
+        {
+            var r = InverseTransformDirection(d);
+            return new Vector3(r.x / localScale.x, r.y / localScale.y, r.z / localScale.z);
+        }
+
         public Vector3 InverseTransformPoint(Vector3 p)
         {
-            var inverse = new Quaternion(-rotation.x, -rotation.y, -rotation.z, rotation.w);
-            return inverse * (p - position);
+            return InverseTransformVector(p - position);
         }
     }
 
