@@ -936,15 +936,18 @@ namespace Exoserve
             double fullStep = dt > 0 ? max * dt : 0.0;
             double gentleStep = dt > 0 ? gentle * dt : 0.0;
             double step = safe || leavingSafe ? gentleStep : fullStep;
+            // Where a plan's kind goes: Plan, the answer; Hold, the plan the held answer led to
+            // (in a rendering session not the lead: held past its frame a lead drives the
+            // valves past the plan).
+            var goalA = kind == CommandKind.Hold ? heldA : planA;
+            var goalB = kind == CommandKind.Hold ? heldB : planB;
             if (!safe && leavingSafe)
             {
-                // Within one frame of MaxRate of where this kind goes (Hold: the plan the held
-                // answer led to; Plan: the answer): the ramp is over, follow at MaxRate.
-                var endA = kind == CommandKind.Hold ? heldA : planA;
-                var endB = kind == CommandKind.Hold ? heldB : planB;
+                // Within one frame of MaxRate of where this kind goes: the ramp is over, follow
+                // at MaxRate.
                 double gap = 0;
                 for (int i = 0; i < 4; i++)
-                    gap = Math.Max(gap, Math.Max(Math.Abs(pressureA[i] - endA[i]), Math.Abs(pressureB[i] - endB[i])));
+                    gap = Math.Max(gap, Math.Max(Math.Abs(pressureA[i] - goalA[i]), Math.Abs(pressureB[i] - goalB[i])));
                 if (gap <= fullStep)
                 {
                     leavingSafe = false;
@@ -960,10 +963,6 @@ namespace Exoserve
                 // the reach of its model, the model moved at most MaxRate x dt), and not at all
                 // without time (dt = 0): a fresh answer collected at the same instant waits.
                 double span = max * valveTau;
-                // (Hold: toward the plan the held lead led to, not the lead: held past its
-                // frame a lead drives the valves past the plan)
-                var goalA = kind == CommandKind.Hold ? heldA : planA;
-                var goalB = kind == CommandKind.Hold ? heldB : planB;
                 for (int i = 0; i < 4; i++)
                 {
                     if (dt > 0)
@@ -976,14 +975,13 @@ namespace Exoserve
             }
             else
             {
-                bool toHeld = kind == CommandKind.Hold;
                 for (int i = 0; i < 4; i++)
                 {
-                    double goalA = safe ? safePressure : toHeld ? heldA[i] : planA[i];
-                    double goalB = safe ? safePressure : toHeld ? heldB[i] : planB[i];
-                    pressureA[i] = Toward(pressureA[i], goalA, step);
-                    pressureB[i] = Toward(pressureB[i], goalB, step);
-                    reached &= pressureA[i] == goalA && pressureB[i] == goalB;
+                    double toA = safe ? safePressure : goalA[i];
+                    double toB = safe ? safePressure : goalB[i];
+                    pressureA[i] = Toward(pressureA[i], toA, step);
+                    pressureB[i] = Toward(pressureB[i], toB, step);
+                    reached &= pressureA[i] == toA && pressureB[i] == toB;
                 }
             }
             if (kind == CommandKind.Plan)
