@@ -488,11 +488,11 @@ class AsyncClient(_Base):
         ``slew``, ``max_rate`` and ``lead`` as :meth:`Client.stream` (the valve rate and time
         constant are asked when the stream opens)."""
         stream = AsyncStream(self.stream_url, self.headers, _seconds(self.timeout), _retries(max_retries))
-        if lead and not slew or isinstance(slew, Slew) or max_rate is not None and slew and not lead:
-            stream.command = _slew(slew, max_rate, lead, lambda: None)
-        elif slew:
+        if slew and not isinstance(slew, Slew) and (max_rate is None or lead):  # needs /v1/model
             stream._rate_from = self.model  # asked in __aenter__
             stream._slew_args = (max_rate, lead)
+        else:  # (refuses lead without a slew; None without one)
+            stream.command = _slew(slew, max_rate, lead, lambda: None)
         return stream
 
 
