@@ -683,7 +683,23 @@ def _guide(args: argparse.Namespace) -> int:
         + f"; {answer['guide']['clipped_commands']} commands clipped at the supply range; "
         f"wrote {csv_path} and {json_path}"
     )
+    failing = [(i, p) for i, p in enumerate(answer["points"]) if p["status"] in _GUIDE_FAILS]
+    if failing:  # written (the files say where), but not a path to drive the arm along as it is
+        i, first = failing[0]
+        print(
+            f"exoserve guide: {len(failing)} of {len(answer['points'])} points cannot hold the path "
+            f"as planned (the first: point {i}, t = {answer['guide']['t'][i]:g} s, {first['status']}: "
+            f"{first['message']}); exit status 1: read the files' status column before "
+            "commanding them",
+            file=sys.stderr,
+        )
+        return 1
     return 0
+
+
+# A guide's statuses that do not hold the arm on its path as planned (exit status 1): the torque
+# command out of the muscles' reach, a plan that is not stable, a plan cut short
+_GUIDE_FAILS = frozenset({"infeasible", "unstable", "timed_out"})
 
 
 def _openapi(args: argparse.Namespace) -> int:
@@ -1156,7 +1172,9 @@ def build_parser() -> argparse.ArgumentParser:
         "[s, rad] or t,x,y,z [s, m: hand positions, robot frame, turned into joint angles by the "
         "inverse kinematics toward --posture] with --stiffness and --direction. Each point's "
         "pressures hold the arm there with that stiffness, the path's dynamics fed forward; the "
-        "commands lead the valves' lag (docs/api.md, mode guide). Writes PREFIX.csv and PREFIX.json.",
+        "commands lead the valves' lag (docs/api.md, mode guide). Writes PREFIX.csv and PREFIX.json. "
+        "Exit status 0; 1 where the files are written but some point cannot hold the path as planned "
+        "(infeasible, unstable or timed_out: standard error names the first); 2 on bad input.",
     )
     gd.add_argument("trajectory", metavar="TRAJECTORY_FILE", help="the path (.json body, or .csv)")
     gd.add_argument("--stiffness", type=float, help="CSV: the guidance stiffness [N/m] along --direction")

@@ -475,3 +475,37 @@ def test_the_unity_sample_s_robot_in_charge_mode_plays_the_offline_plan(live, ri
     )
     got = json.loads(r.stdout)
     assert got["phases"][-1] == "safe" and "422" in got["last_status"] and got["pressure_a"] == [0.0] * 4
+
+
+def test_exoserve_guide_exits_1_where_a_point_cannot_hold_the_path(tmp_path):
+    """A guide whose points are `infeasible` (here: a supply of 40 kPa, too little to hold the arm
+    against gravity) is still written, but `exoserve guide` exits 1 and names the first such
+    point, so a script that drives the arm from the files stops; the same path on the packaged
+    supply exits 0."""
+    import csv as csvlib
+    import subprocess
+    import sys
+
+    from exoserve.calibration.params_file import base_text
+
+    weak = tmp_path / "weak.toml"
+    text = base_text(None)  # the packaged parameter file
+    assert "max_kpa = 600.0" in text
+    weak.write_text(text.replace("max_kpa = 600.0", "max_kpa = 40.0", 1))
+    src = tmp_path / "still.csv"
+    src.write_text("t,q1,q2,q3,q4\n" + "".join(f"{0.1 * i!r},0.6,1.2,0.9,0.3\n" for i in range(6)))
+    cmd = [sys.executable, "-m", "exoserve.cli", "guide", str(src), "--stiffness", "100", "--direction=1,0,0"]
+    r = subprocess.run(
+        [*cmd, "--config", str(weak), "--out", str(tmp_path / "weak")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 1, r.stdout + r.stderr
+    rows = list(csvlib.DictReader((tmp_path / "weak.csv").open()))
+    assert [row["status"] for row in rows] == ["infeasible"] * 6  # written all the same
+    assert "6 of 6 points cannot hold the path" in r.stderr and "point 0, t = 0 s, infeasible" in r.stderr
+    ok = subprocess.run([*cmd, "--out", str(tmp_path / "ok")], capture_output=True, text=True, timeout=300)
+    assert ok.returncode == 0, ok.stdout + ok.stderr
+    statuses = {row["status"] for row in csvlib.DictReader((tmp_path / "ok.csv").open())}
+    assert not statuses & {"infeasible", "unstable", "timed_out"}, statuses
