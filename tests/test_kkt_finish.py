@@ -74,6 +74,7 @@ def test_band_rest_80697_the_damped_retry_gives_up_at_its_cap_and_the_answer_is_
     """The damped retry stops after 16 Newton steps (it crept for all 40 before), fails as it
     did, and the barrier's answer is the one it gave with 40, bit for bit: converged, on
     phi = b, with the margin, in the box."""
+    monkeypatch.setattr(sm, "_BUDGET", 10**9)  # (its 468 steps: the reaching solve's budget lifted)
     with monkeypatch.context() as m:
         m.setattr(kkt_polish, "_MAX_DAMPED_STEPS", 40)
         before, runs_before = _reach_counting(m)
@@ -84,6 +85,52 @@ def test_band_rest_80697_the_damped_retry_gives_up_at_its_cap_and_the_answer_is_
     assert now.iterations == before.iterations  # (a failed finish adds no steps to the count)
     h, w, lo, hi = (np.array(_CREEP[k]) for k in ("h", "w", "lo", "hi"))
     _assert_on_the_margin(now.d, h, w, _CREEP_B, lo, hi, _CREEP_MARGIN)
+
+
+def test_band_rest_80697_stops_at_the_reaching_solves_budget_on_the_margin_and_says_so(monkeypatch):
+    """Its reaching solve takes 468 Newton steps to converge; with the budget (200) it stops
+    there, not converged and ``cut``, with its last iterate moved onto phi = b: still on the
+    margin, in the box, at most 1 % more total pressure than the converged optimum. The
+    planner answers it ``approximate``, its message naming the budget (bench/bench_plan_cpu.py
+    --replay band_rest:80697)."""
+    cut, _ = _reach_counting(monkeypatch)
+    with monkeypatch.context() as m:
+        m.setattr(sm, "_BUDGET", 10**9)
+        full, _ = _reach_counting(m)
+    assert full.converged and not full.cut and full.iterations > sm._BUDGET
+    assert not cut.converged and cut.cut and cut.iterations == sm._BUDGET
+    h, w, lo, hi = (np.array(_CREEP[k]) for k in ("h", "w", "lo", "hi"))
+    _assert_on_the_margin(cut.d, h, w, _CREEP_B, lo, hi, _CREEP_MARGIN)
+    beta = np.array(_CREEP["beta"])
+    assert float(beta @ full.d) <= float(beta @ cut.d) <= 1.01 * float(beta @ full.d)
+
+
+def test_a_cut_reaching_solve_is_answered_approximate_with_the_budget_in_its_message():
+    """bench/bench_plan_cpu.py's direction:82152 (min_pressure): its reaching solve runs past
+    the budget; the answer is `approximate`, and its message says the solver stopped at its
+    budget, not that it had no start."""
+    from exoserve.api.schemas import PlanRequest
+    from exoserve.api.service import Service
+    from exoserve.api.settings import ServiceSettings
+
+    body = {
+        "arm": "right",
+        "frame": "robot",
+        "q": [1.9198621771937625, 1.3618630142393335, 0.9507118956595804, 1.1388076682703239],
+        "target": {
+            "kind": "direction",
+            "direction": [1e-300, 0.41994992469110665, 6.6e-175],
+            "stiffness": 1.0,
+        },
+        "objective": "min_pressure",
+        "stiffness_model": "full",
+        "hand_force": [6.138869981731227, -7.007290286168118, 3.3011240421536217],
+    }
+    service = Service(ServiceSettings(plan_deadline_ms=60_000))
+    answer, _ = service.plan(PlanRequest.model_validate(body))
+    assert answer["status"] == "approximate", answer["message"]
+    assert f"stopped at its budget of {sm._BUDGET} Newton steps" in answer["message"]
+    assert answer["stable"] is True
 
 
 def _systems(monkeypatch, written_out: bool, run) -> tuple[list, object]:

@@ -21,7 +21,8 @@ from exoserve.stiffness.exoskeleton import Exoskeleton
 from exoserve.stiffness.joint_space import compliance_only, is_stable
 from tests.test_solver_starts import _assert_on_the_margin, _margin_problems
 
-_OLD_PATH = {"_T_FACTOR": 50.0, "_PREDICT": False, "_CENTRED": 1e-14, "_FINISH_GAP": 1e-2}
+# (and no budget of Newton steps: the old path had none)
+_OLD_PATH = {"_T_FACTOR": 50.0, "_PREDICT": False, "_CENTRED": 1e-14, "_FINISH_GAP": 1e-2, "_BUDGET": 10**9}
 
 
 @pytest.fixture(scope="module")

@@ -57,6 +57,11 @@ _REACHED_UNOPTIMISED = (
     "the stability margin binds: the target is met on the margin, but the total pressure was "
     "not minimised (no strictly feasible start for the local solver)"
 )
+_REACHED_CUT = (
+    "the stability margin binds: the target is met on the margin, but the total pressure was "
+    f"not minimised (the local solver stopped at its budget of {stability_margin._BUDGET} Newton "
+    "steps before it converged)"
+)
 
 
 @dataclass(frozen=True)
@@ -266,7 +271,8 @@ def _least_pressure_with_margin(ctx: PlanContext, p: Point, w: np.ndarray, k: fl
     )
     iters = sol.iterations + soft.iterations + reach.iterations
     if not reach.converged:
-        return Solution.of_stiffness(reach.d, "approximate", _REACHED_UNOPTIMISED, iters)
+        why = _REACHED_CUT if reach.cut else _REACHED_UNOPTIMISED
+        return Solution.of_stiffness(reach.d, "approximate", why, iters)
     return Solution.of_stiffness(reach.d, "ok", _REACHED_ON_MARGIN, iters)
 
 

@@ -44,7 +44,8 @@ class DirectionSolution(NamedTuple):
     every KKT condition was met (``converged``); ``iterations`` counts active-set or Newton steps;
     ``margin_binds``: (least pressure) the optimum without the stability margin was found and
     breaks the margin, so the problem with it is the caller's; ``cut``: (least change) its
-    starts stopped at their budget of Newton steps, the best of those run."""
+    starts stopped at their budget of Newton steps, the best of those run; (the reaching solve
+    on the stability margin) it stopped at its budget before it converged."""
 
     d: np.ndarray
     value: float

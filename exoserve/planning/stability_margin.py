@@ -54,6 +54,16 @@ _FINISH_TRIES = 2
 _T_FACTOR = 10.0
 _PREDICT = True  # (False: each centring starts at the last centre)
 _CENTRED = 1e-10  # a centring ends where Newton's decrement is below this (relative to the merit)
+# least_pressure_reaching's Newton steps at most, the finish's included (a bound by design: 40
+# centrings of up to 60 steps could take 2,400, about 80 ms). Over 300,000 random plans of
+# bench/bench_plan_cpu.py (direction, band, band_rest, indices 0-99,999) its 1,579 solves took
+# 51-53 steps at the median and 123-137 at p99; four took more than 200: direction:82152 (409),
+# band:6347 (220), band_rest:80697 (468: each of its last centrings ran all 60 steps and every
+# finish failed) and band_rest:91236 (224). Where the budget ends the solve, the answer is its
+# last iterate moved onto phi = b, not converged (`cut`): the caller's status is `approximate`
+# and its message says why. Those four then cost 0.0002-0.54 % more total pressure (4.9 kPa
+# at most in a bundle) and 14-68 % less CPU (issue 28)
+_BUDGET = 200
 
 
 # -- the softest plan with the stability margin -------------------------------------------------
@@ -630,10 +640,14 @@ def least_pressure_reaching(
         return d, value0, factors
 
     newton_at: tuple | None = None  # newton_matrix at the last point it was needed
+    cut = False
     for _ in range(40):
         current = t * obj(d) + value0  # (value0, factors: the barrier at d)
         for _ in range(_MAX_NEWTON):
             deadline.check(np.array(d))  # strictly inside: phi > b and the margin kept
+            if steps >= _BUDGET:
+                cut = True
+                break
             if newton_at is None or newton_at[0] is not d:
                 # (the barrier's part does not depend on t: a centring that starts where the
                 # last one stopped takes it, and the shifted Hessian's factor, as they were)
@@ -660,6 +674,8 @@ def least_pressure_reaching(
             d, current, value0, factors = trial, v_trial, bv_trial, f_trial
             if moved <= 1e-13 * max(map(abs, d)):
                 break  # no progress in double precision: centred as far as it goes
+        if cut:  # the budget is spent: the last iterate (strictly inside), not converged
+            break
         if n_terms / t <= 1e-10 * max(1.0, obj(d)):
             converged = True
             break
@@ -692,4 +708,4 @@ def least_pressure_reaching(
             d, value0, factors = predicted(d, value0, factors, t=t, t_next=t_next, chol=newton_at[2])
         t = t_next
     out = np.array(_onto_level(d, cheap, h, w, b))
-    return DirectionSolution(out, float(beta @ out), converged, steps)
+    return DirectionSolution(out, float(beta @ out), converged, steps, cut=cut)
