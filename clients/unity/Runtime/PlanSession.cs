@@ -18,6 +18,9 @@ namespace Exoserve
 {
     /// <summary>Connecting: opening the stream. Connected: answers are fresh. Stale: the link is
     /// up but no answer came for StaleAfterSeconds. Disconnected: no link; retrying with backoff.
+    /// Refused: the service's model showed this session's settings wrong (a SafePressure outside
+    /// its supply, a ramp too slow for it): no plan is asked for again, LastError says what to
+    /// change, and the command is Safe; make a new session with mended settings.
     /// </summary>
     public enum ConnectionState
     {
@@ -25,6 +28,7 @@ namespace Exoserve
         Connecting,
         Connected,
         Stale,
+        Refused,
     }
 
     /// <summary>Where the command's pressures come from.</summary>
@@ -918,7 +922,9 @@ namespace Exoserve
                 modelB[i] = modelled ? ValveAfter(modelB[i], pressureB[i], dt, valveTau, maxRate) : pressureB[i];
             }
             bool fresh = planning.Value != null && now - answerAskedAt <= options.StaleAfterSeconds;
-            if (connecting.Busy || modelFetch.Busy || (!linkUp && failures == 0 && planning.Busy))
+            if (refusedSettings != null)
+                state = ConnectionState.Refused;  // (not the link's state: nothing is asked for)
+            else if (connecting.Busy || modelFetch.Busy || (!linkUp && failures == 0 && planning.Busy))
                 state = ConnectionState.Connecting;
             else if (!linkUp) state = ConnectionState.Disconnected;
             else state = fresh ? ConnectionState.Connected : ConnectionState.Stale;

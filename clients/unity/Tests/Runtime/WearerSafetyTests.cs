@@ -161,6 +161,7 @@ namespace Exoserve.Tests
                 }
                 Assert.AreEqual(1, http.Sent.Count, "no plan is asked for");
                 StringAssert.Contains("SafePressure (700 kPa) is outside", session.LastError);
+                Assert.AreEqual(ConnectionState.Refused, session.State, "refused, not a link down");
                 now += 10;
                 Assert.AreEqual(CommandKind.Safe, session.ReadCommand(a, b));
                 Assert.AreEqual(600.0, a[0], 0.0, "the safe command held inside the supply");
@@ -183,6 +184,7 @@ namespace Exoserve.Tests
                 session.Tick(SupplyRangeTests.Request());
                 Assert.AreEqual(1, http.Sent.Count, "no plan is asked for");
                 StringAssert.Contains("at least 200 kPa/s", session.LastError);
+                Assert.AreEqual(ConnectionState.Refused, session.State);
             }
             Assert.AreEqual(1, SettingsCheck.SessionProblems(new SessionOptions { MaxRate = 1, PressureMax = 600 }).Count,
                             "a MaxRate of 1 kPa/s caps the ramp at it");
