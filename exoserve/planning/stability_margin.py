@@ -56,13 +56,14 @@ _PREDICT = True  # (False: each centring starts at the last centre)
 _CENTRED = 1e-10  # a centring ends where Newton's decrement is below this (relative to the merit)
 # least_pressure_reaching's Newton steps at most, the finish's included (a bound by design: 40
 # centrings of up to 60 steps could take 2,400, about 80 ms). Over 300,000 random plans of
-# bench/bench_plan_cpu.py (direction, band, band_rest, indices 0-99,999) its 1,579 solves took
-# 51-53 steps at the median and 123-137 at p99; four took more than 200: direction:82152 (409),
-# band:6347 (220), band_rest:80697 (468: each of its last centrings ran all 60 steps and every
-# finish failed) and band_rest:91236 (224). Where the budget ends the solve, the answer is its
-# last iterate moved onto phi = b, not converged (`cut`): the caller's status is `approximate`
-# and its message says why. Those four then cost 0.0002-0.54 % more total pressure (4.9 kPa
-# at most in a bundle) and 14-68 % less CPU (issue 28)
+# bench/bench_plan_cpu.py (direction, band, band_rest, indices 0-99,999; counted by
+# bench/bench_reaching_steps.py --no-budget) its 1,579 solves took 51-53 steps at the median
+# and 123-137 at p99; four took more than 200: direction:82152 (409), band:6347 (220),
+# band_rest:80697 (468: each of its last centrings ran all 60 steps and every finish failed)
+# and band_rest:91236 (224). Where the budget ends the solve, the answer is its last iterate
+# moved onto phi = b, not converged (`cut`): the caller's status is `approximate` and its
+# message says why. Those four then cost 0.0002-0.54 % more total pressure (4.9 kPa at most
+# in a bundle) and 14-68 % less CPU (issue 28)
 _BUDGET = 200
 
 
