@@ -8,7 +8,7 @@ ENV DEBIAN_FRONTEND=noninteractive PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_CACHE_
     PIP_CERT=/etc/ssl/certs/ca-certificates.crt
 # hadolint ignore=DL3008
 RUN apt-get update \
-    && apt-get install -y --no-install-recommends python3 python3-venv ca-certificates libgomp1 binutils \
+    && apt-get install -y --no-install-recommends python3 python3-venv python3-dev gcc libc6-dev ca-certificates libgomp1 binutils \
     && rm -rf /var/lib/apt/lists/*
 COPY docker/ca-certificates/ /usr/local/share/ca-certificates/
 RUN update-ca-certificates && python3 -m venv /opt/exoserve
@@ -18,17 +18,20 @@ WORKDIR /src
 # when the lock changes. Then the project itself, with the pinned build backend.
 COPY requirements/service.txt requirements/
 RUN /opt/exoserve/bin/python -m pip install --no-compile --require-hashes --no-deps -r requirements/service.txt
-COPY pyproject.toml README.md LICENSE ./
+COPY pyproject.toml setup.py README.md LICENSE ./
 COPY exoserve ./exoserve
 COPY docker/slim-venv docker/
-# (libgomp1 above: Pinocchio's and proxsuite's extension modules link the system's OpenMP
-# library, and docker/slim-venv checks every link and imports them here; binutils: its strip.)
+# (gcc, libc6-dev and python3-dev above: setup.py compiles the planner's one C module, which
+# the import check below requires; only its .so reaches the runtime stage. libgomp1:
+# Pinocchio's and proxsuite's extension modules link the system's OpenMP library, and
+# docker/slim-venv checks every link and imports them here; binutils: its strip.)
 # Then only what the service runs (docker/slim-venv: no C++ headers, CMake files, static or
 # unlinked libraries, debug symbols, third-party test suites, pip), checked to import; then byte-compiled
 # once: on the read-only root no .pyc can be written, and compiling every module at each
 # start took seconds. unchecked-hash: the .pyc files do not depend on the files' times.
 RUN /opt/exoserve/bin/python -m pip install --no-compile --no-deps --no-build-isolation . \
     && /opt/exoserve/bin/python -m pip check \
+    && /opt/exoserve/bin/python -c "from exoserve.planning import _least_change_newton" \
     && bash docker/slim-venv /opt/exoserve \
     && find /opt/exoserve -name '__pycache__' -prune -exec rm -rf {} + \
     && /opt/exoserve/bin/python -m compileall -q -j 0 --invalidation-mode unchecked-hash /opt/exoserve/lib >/dev/null

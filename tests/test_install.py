@@ -105,9 +105,9 @@ def image_venv(tmp_path_factory) -> Path:
     work = tmp_path_factory.mktemp("image")
     src = work / "src"
     src.mkdir()
-    for name in ("pyproject.toml", "README.md", "LICENSE"):
+    for name in ("pyproject.toml", "setup.py", "README.md", "LICENSE"):
         shutil.copy(ROOT / name, src / name)
-    shutil.copytree(ROOT / "exoserve", src / "exoserve", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(ROOT / "exoserve", src / "exoserve", ignore=shutil.ignore_patterns("__pycache__", "*.so"))
     env_dir = work / "venv"
     venv.EnvBuilder(with_pip=True).create(env_dir)
     py = str(env_dir / "bin" / "python")
@@ -148,6 +148,15 @@ def test_the_image_set_has_no_viewer_and_says_what_to_install(image_venv):
 
 
 def test_the_slimmed_image_set_serves_a_correct_plan(image_venv):
+    probe = "from exoserve.planning import least_change as m; print(m._native)"
+    native = subprocess.run(  # the planner's C module built and kept by docker/slim-venv
+        [str(image_venv / "bin" / "python"), "-c", probe],
+        capture_output=True,
+        text=True,
+        env=_env(),
+        timeout=60,
+    )
+    assert "_least_change_newton" in native.stdout, native.stdout + native.stderr
     port = free_port()
     proc = subprocess.Popen(
         [str(image_venv / "bin" / "exoserve"), "serve", "--host", "127.0.0.1", "--port", str(port)],

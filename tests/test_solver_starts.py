@@ -1172,7 +1172,8 @@ def test_the_least_change_with_the_written_out_kernels_takes_the_loops_paths(ful
     """The non-convex least change and the convex solve with the 4-joint kernels written out
     (the factorisations, and the Newton method's objective, Hessian, reduced matrix and KKT
     solve) end where they end with the loops, to the bit and in as many iterations: the kernels
-    are the same floats, so every give-up rule decides alike."""
+    are the same floats, so every give-up rule decides alike. The compiled Newton method
+    (least_change._NATIVE) ends there too."""
     from exoserve.planning import small_linalg as sl
 
     problems = list(itertools.islice(_non_convex_problems(full, seed=2814, rhos=(0.0, 1e-3), draws=600), 25))
@@ -1214,7 +1215,12 @@ def test_the_least_change_with_the_written_out_kernels_takes_the_loops_paths(ful
             out.append((sol.d.tolist(), sol.value, sol.converged, sol.iterations))
         return out
 
+    native = run()  # the compiled method (exoserve/planning/_least_change_newton.c)
+    monkeypatch.setattr(least_change, "_NATIVE", False)
     written_out = run()
+    for ours, theirs in zip(native, written_out, strict=True):
+        assert [struct.pack("<d", x) for x in ours[0]] == [struct.pack("<d", x) for x in theirs[0]]
+        assert ours[1:] == theirs[1:]
     for name in ("phi_factor", "cholesky", "chol_solve", "chol_inverse", "phi_floats"):
         loop = getattr(sl, f"_{name}_loop")  # the general loops, at every size
         monkeypatch.setattr(least_change, f"{name}4", loop)

@@ -141,6 +141,17 @@ _BUDGET = 150
 # -12.7 % CPU (docs/performance.md, round 13)
 _WRITTEN_OUT = True
 
+# Least change's Newton method for one start, compiled (exoserve/planning/_least_change_newton.c,
+# built by the install): the same operations in the same order as :func:`_kkt_newton`'s Python
+# (tests/test_least_change_native.py compares every start's end), at about a microsecond a step
+# where the Python takes 50-70 us (issue 28: it was 6-12 ms of the slowest plans). False, or a
+# checkout that was not built, or more than 4 joints: the Python method (its reference).
+try:
+    from exoserve.planning import _least_change_newton as _native
+except ImportError:  # a source tree that was not installed (e.g. a bench's --checkout)
+    _native = None  # type: ignore[assignment]
+_NATIVE = True
+
 
 def least_change(
     c: np.ndarray,
@@ -496,6 +507,15 @@ def _kkt_newton(
     were half of each step's time."""
     cl, tl, bl, wl, hl, lol, hil = (floats(x) for x in (c, target_d, beta, w, h, lo, hi))
     n = len(wl)
+    if _NATIVE and _native is not None and n <= 4:
+        code, d_l, value, iterations, capped = _native.kkt_newton(
+            cl, tl, bl, wl, hl, lol, hil, float(b), floats(start), [floats(k) for k in known],
+            float(margin), faces, int(steps), deadline.check, deadline.TimedOut, KKT_TOLERANCE,
+            (_MAX_NEWTON, _NEAR_OPTIMUM, _BASIN, _BLOCKED, _NO_STEP, _CORRECTIONS, _CRAWLS),  # as read now
+        )  # fmt: skip
+        if code == 2:
+            raise deadline.TimedOut(np.array(d_l))  # every iterate is stable
+        return DirectionSolution(np.array(d_l), value, code == 1, iterations, cut=bool(capped))
     k_factor, k_chol, k_solve, k_inv = (
         (phi_factor4, cholesky4, chol_solve4, chol_inverse4)
         if n == 4

@@ -1,0 +1,819 @@
+/* Least change's Newton method for one start, compiled (exoserve.planning.least_change._kkt_newton).
+ *
+ * The same method as the Python function, step for step: the same KKT system on the free joints,
+ * the same pivot basis, shift, ratio test, l1-merit line search with its second-order
+ * corrections, active set and give-up rules, on the same floating-point operations in the same
+ * order (the Python loops' order; built with -ffp-contract=off, so no fused multiply-add), so
+ * that its iterates are the Python method's, bit for bit where the C library's cos, acos and
+ * hypot round as CPython's math module does (tests/test_least_change_native.py compares them on
+ * random problems). The Python function stays the reference and the fallback: it runs where
+ * this module was not built, for more than 4 joints, and with least_change._NATIVE False.
+ *
+ * Units as in least_change.py: D, its box and H [N m/rad], w [m/rad], b [m/N], c [kPa^2 per
+ * (N m/rad)^2], beta [kPa per N m/rad]. The deadline is Python's: `check` (exoserve.deadline.check
+ * as it is at the call) is called where the Python method calls it; a TimedOut it raises ends
+ * the run with the last stable iterate (code 2), any other exception propagates.
+ *
+ * kkt_newton(cl, tl, bl, wl, hl, lol, hil, start, known, margin, faces, steps, check, timed_out,
+ *            kkt_tolerance, limits)
+ *   -> (code, d, value, iterations, cut)   code: 0 not converged, 1 converged, 2 timed out
+ * limits: (max_newton, near_optimum, basin, blocked, no_step, corrections,
+ *          ((crawl fraction, steps), ...))
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <string.h>
+
+#define NMAX 4
+#define NCRAWL_MAX 8
+#define NFACES_HELD 81 /* 3^4 faces */
+
+typedef struct {
+    int n;
+    double c[NMAX], t[NMAX], beta[NMAX], w[NMAX], h[NMAX][NMAX], lo[NMAX], hi[NMAX];
+} Problem;
+
+typedef struct {
+    int max_newton, blocked, no_step, corrections, ncrawl;
+    double near_optimum, basin;
+    double crawl_cut[NCRAWL_MAX];
+    int crawl_steps[NCRAWL_MAX];
+} Limits;
+
+/* -- small linear algebra: the loops of small_linalg.py, in their order -------------------- */
+
+/* Cholesky factor of m (+ diag): 1 where positive definite. */
+static int cholesky(int n, double m[][NMAX], const double *diag, double l[][NMAX]) {
+    for (int j = 0; j < n; j++) {
+        for (int i = 0; i < n; i++) l[j][i] = 0.0;
+        for (int i = 0; i < j; i++) {
+            double s = m[j][i];
+            for (int k = 0; k < i; k++) s -= l[j][k] * l[i][k];
+            l[j][i] = s / l[i][i];
+        }
+        double s = diag ? m[j][j] + diag[j] : m[j][j];
+        for (int k = 0; k < j; k++) s -= l[j][k] * l[j][k];
+        if (!(s > 0.0)) return 0;
+        l[j][j] = sqrt(s);
+    }
+    return 1;
+}
+
+static void chol_solve(int n, double l[][NMAX], const double *rhs, double *x) {
+    double z[NMAX];
+    for (int i = 0; i < n; i++) {
+        double s = rhs[i];
+        for (int k = 0; k < i; k++) s -= l[i][k] * z[k];
+        z[i] = s / l[i][i];
+    }
+    for (int i = n - 1; i >= 0; i--) {
+        double s = z[i];
+        for (int k = i + 1; k < n; k++) s -= l[k][i] * x[k];
+        x[i] = s / l[i][i];
+    }
+}
+
+static void chol_inverse(int n, double l[][NMAX], double inv[][NMAX]) {
+    double linv[NMAX][NMAX];
+    memset(linv, 0, sizeof linv);
+    for (int j = 0; j < n; j++) {
+        linv[j][j] = 1.0 / l[j][j];
+        for (int i = j + 1; i < n; i++) {
+            double s = 0.0;
+            for (int k = j; k < i; k++) s -= l[i][k] * linv[k][j];
+            linv[i][j] = s / l[i][i];
+        }
+    }
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j <= i; j++) {
+            double s = 0.0;
+            for (int k = i; k < n; k++) s += linv[k][i] * linv[k][j];
+            inv[i][j] = s;
+            inv[j][i] = s;
+        }
+}
+
+/* phi = w^T (D + H)^-1 w and the factor of D + H; +inf (returns 0) where not positive definite. */
+static int phi_factor(const Problem *p, const double *d, double *phi, double l[][NMAX]) {
+    int n = p->n;
+    double z[NMAX];
+    double acc = 0.0;
+    for (int j = 0; j < n; j++) {
+        for (int i = 0; i < n; i++) l[j][i] = 0.0;
+        for (int i = 0; i < j; i++) {
+            double s = p->h[j][i];
+            for (int k = 0; k < i; k++) s -= l[j][k] * l[i][k];
+            l[j][i] = s / l[i][i];
+        }
+        double s = p->h[j][j] + d[j];
+        double t = p->w[j];
+        for (int k = 0; k < j; k++) {
+            s -= l[j][k] * l[j][k];
+            t -= l[j][k] * z[k];
+        }
+        if (!(s > 0.0)) {
+            *phi = INFINITY;
+            return 0;
+        }
+        double pivot = sqrt(s);
+        l[j][j] = pivot;
+        z[j] = t / pivot;
+        acc += z[j] * z[j];
+    }
+    *phi = acc;
+    return 1;
+}
+
+/* Gaussian elimination with partial pivoting on an (n x n+1) augmented matrix: 1 if solved. */
+static int gauss_solve(int n, double m[][NMAX + 2], double *x) {
+    for (int k = 0; k < n; k++) {
+        int piv = k;
+        double big = fabs(m[k][k]);
+        for (int i = k + 1; i < n; i++) {
+            double v = fabs(m[i][k]);
+            if (v > big) {
+                piv = i;
+                big = v;
+            }
+        }
+        if (m[piv][k] == 0.0 || !isfinite(m[piv][k])) return 0;
+        if (piv != k)
+            for (int j = 0; j <= n; j++) {
+                double tmp = m[k][j];
+                m[k][j] = m[piv][j];
+                m[piv][j] = tmp;
+            }
+        double pv = m[k][k];
+        for (int i = k + 1; i < n; i++) {
+            double f = m[i][k] / pv;
+            if (f != 0.0)
+                for (int j = k; j <= n; j++) m[i][j] -= f * m[k][j];
+        }
+    }
+    for (int i = n - 1; i >= 0; i--) {
+        double s = m[i][n];
+        for (int j = i + 1; j < n; j++) s -= m[i][j] * x[j];
+        x[i] = s / m[i][i];
+    }
+    return 1;
+}
+
+/* CPython's math.hypot (its own algorithm, not the C library's hypot: the same bits as the
+ * Python method); NAN with an exception set where the call fails. */
+static PyObject *py_hypot = NULL;
+
+static double hypot_as_python(double x, double y) {
+    PyObject *r = PyObject_CallFunction(py_hypot, "dd", x, y);
+    if (!r) return NAN;
+    double v = PyFloat_AsDouble(r);
+    Py_DECREF(r);
+    return v;
+}
+
+/* The least eigenvalue of a symmetric 1-3 x 3 matrix (its lower triangle), in closed form. */
+static double lowest_eigenvalue(int n, double m[][NMAX]) {
+    if (n == 1) return m[0][0];
+    if (n == 2) {
+        double a = m[0][0], b = m[1][0], c = m[1][1];
+        return 0.5 * (a + c) - hypot_as_python(0.5 * (a - c), b);
+    }
+    double a00 = m[0][0], a10 = m[1][0], a11 = m[1][1], a20 = m[2][0], a21 = m[2][1], a22 = m[2][2];
+    double off = a10 * a10 + a20 * a20 + a21 * a21;
+    if (off == 0.0) {
+        double lo = a00; /* min(a00, a11, a22): the first of the least */
+        if (a11 < lo) lo = a11;
+        if (a22 < lo) lo = a22;
+        return lo;
+    }
+    double q = (a00 + a11 + a22) / 3.0;
+    double b00 = a00 - q, b11 = a11 - q, b22 = a22 - q;
+    double p = sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * off) / 6.0);
+    double det = b00 * (b11 * b22 - a21 * a21) - a10 * (a10 * b22 - a21 * a20) + a20 * (a10 * a21 - b11 * a20);
+    double r = det / (2.0 * p * p * p);
+    /* max(-1.0, min(1.0, r)) as Python's min and max pick */
+    double mn = (r < 1.0) ? r : 1.0;
+    r = (mn > -1.0) ? mn : -1.0;
+    return q + 2.0 * p * cos(acos(r) / 3.0 + 2.0 * M_PI / 3.0);
+}
+
+/* Z^T (W + shift I) Z in the pivot basis (k, r), (m - 1) x (m - 1). */
+static void pivot_projected(int m, double hess[][NMAX], int k, const double *r, double shift,
+                            double out[][NMAX]) {
+    double w_kk = hess[k][k] + shift;
+    int qi = 0;
+    for (int i = 0; i < m; i++) {
+        if (i == k) continue;
+        double r_i = r[i], w_ik = hess[i][k];
+        int qj = 0;
+        for (int j = 0; j < m; j++) {
+            if (j == k) continue;
+            out[qi][qj] =
+                hess[i][j] - r[j] * w_ik - r_i * hess[k][j] + r_i * r[j] * w_kk + (i == j ? shift : 0.0);
+            qj++;
+        }
+        qi++;
+    }
+}
+
+static void orthonormal_reduced(int m, double z[][NMAX], int k, const double *r_all, double out[][NMAX]) {
+    double r[NMAX], ar[NMAX];
+    int mm = 0;
+    for (int j = 0; j < m; j++)
+        if (j != k) r[mm++] = r_all[j];
+    double rr = 0.0;
+    for (int j = 0; j < mm; j++) rr += r[j] * r[j];
+    if (rr == 0.0) {
+        for (int i = 0; i < mm; i++)
+            for (int j = 0; j < mm; j++) out[i][j] = z[i][j];
+        return;
+    }
+    double gamma = (1.0 / sqrt(1.0 + rr) - 1.0) / rr;
+    for (int i = 0; i < mm; i++) {
+        double s = 0.0;
+        for (int j = 0; j < mm; j++) s += z[i][j] * r[j];
+        ar[i] = s;
+    }
+    double rar = 0.0;
+    for (int j = 0; j < mm; j++) rar += r[j] * ar[j];
+    double g2 = gamma * gamma * rar;
+    for (int i = 0; i < mm; i++)
+        for (int j = 0; j < mm; j++)
+            out[i][j] = z[i][j] + gamma * (r[i] * ar[j] + ar[i] * r[j]) + g2 * r[i] * r[j];
+}
+
+/* (p, lambda) of the KKT system by the pivot basis: 1 if solved (sol has m + 1 entries). */
+static int kkt_solve(int m, double hess[][NMAX], const double *a, const double *rhs_g, double rhs_c,
+                     double shift, int k, const double *r, double zc[][NMAX], int have_zc, double *sol) {
+    double p_k = rhs_c / a[k];
+    if (m == 1) {
+        sol[0] = p_k;
+        sol[1] = (rhs_g[0] - (hess[0][0] + shift) * p_k) / a[0];
+        return 1;
+    }
+    if (!have_zc) return 0;
+    double t[NMAX], rhs[NMAX], u[NMAX];
+    for (int i = 0; i < m; i++) t[i] = rhs_g[i] - (hess[i][k] + (i == k ? shift : 0.0)) * p_k;
+    double t_k = t[k];
+    int q = 0;
+    for (int j = 0; j < m; j++)
+        if (j != k) {
+            rhs[q] = t[j] - r[j] * t_k;
+            q++;
+        }
+    chol_solve(m - 1, zc, rhs, u);
+    q = 0;
+    for (int j = 0; j < m; j++)
+        if (j != k) {
+            sol[j] = u[q];
+            p_k -= r[j] * u[q];
+            q++;
+        }
+    sol[k] = p_k;
+    double dot = 0.0;
+    for (int j = 0; j < m; j++) dot += hess[k][j] * sol[j];
+    double lam = rhs_g[k] - dot - shift * p_k;
+    sol[m] = lam / a[k];
+    return 1;
+}
+
+/* -- the method -------------------------------------------------------------------------------- */
+
+static double objective(const Problem *p, const double *z) {
+    double total = 0.0;
+    for (int i = 0; i < p->n; i++) {
+        double e = z[i] - p->t[i];
+        total += p->c[i] * e * e + p->beta[i] * z[i];
+    }
+    return total;
+}
+
+static void clamp(const Problem *p, double *z) {
+    for (int i = 0; i < p->n; i++) {
+        double x = z[i];
+        z[i] = x < p->lo[i] ? p->lo[i] : x > p->hi[i] ? p->hi[i] : x;
+    }
+}
+
+static double max_abs(int n, const double *x) {
+    double m = fabs(x[0]);
+    for (int i = 1; i < n; i++)
+        if (fabs(x[i]) > m) m = fabs(x[i]);
+    return m;
+}
+
+static double max_abs_diff(int n, const double *x, const double *y) {
+    double m = fabs(x[0] - y[0]);
+    for (int i = 1; i < n; i++) {
+        double v = fabs(x[i] - y[i]);
+        if (v > m) m = v;
+    }
+    return m;
+}
+
+static int face_code(int n, const int *status) {
+    int code = 0;
+    for (int i = 0; i < n; i++) code = 3 * code + (status[i] + 1);
+    return code;
+}
+
+/* Python objects in and out */
+
+static int read_vector(PyObject *obj, int n, double *out, const char *name) {
+    PyObject *seq = PySequence_Fast(obj, name);
+    if (!seq) return -1;
+    if (PySequence_Fast_GET_SIZE(seq) != n) {
+        Py_DECREF(seq);
+        PyErr_Format(PyExc_ValueError, "%s: expected %d entries", name, n);
+        return -1;
+    }
+    for (int i = 0; i < n; i++) {
+        out[i] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(seq, i));
+        if (out[i] == -1.0 && PyErr_Occurred()) {
+            Py_DECREF(seq);
+            return -1;
+        }
+    }
+    Py_DECREF(seq);
+    return 0;
+}
+
+static PyObject *float_list(int n, const double *x) {
+    PyObject *list = PyList_New(n);
+    if (!list) return NULL;
+    for (int i = 0; i < n; i++) {
+        PyObject *f = PyFloat_FromDouble(x[i]);
+        if (!f) {
+            Py_DECREF(list);
+            return NULL;
+        }
+        PyList_SET_ITEM(list, i, f);
+    }
+    return list;
+}
+
+static PyObject *face_tuple(int n, const int *status) {
+    PyObject *t = PyTuple_New(n);
+    if (!t) return NULL;
+    for (int i = 0; i < n; i++) {
+        PyObject *v = PyLong_FromLong(status[i]);
+        if (!v) {
+            Py_DECREF(t);
+            return NULL;
+        }
+        PyTuple_SET_ITEM(t, i, v);
+    }
+    return t;
+}
+
+/* faces: a list of (face tuple, d list, max |d|); -1 on error, 1 met before, 0 recorded. */
+static int met_before(PyObject *faces, int n, const int *status, const double *d, double basin) {
+    if (faces == Py_None) return 0;
+    Py_ssize_t count = PyList_GET_SIZE(faces);
+    for (Py_ssize_t f = 0; f < count; f++) {
+        PyObject *entry = PyList_GET_ITEM(faces, f);
+        PyObject *face0 = PyTuple_GET_ITEM(entry, 0);
+        int same = 1;
+        for (int i = 0; i < n && same; i++) {
+            long v = PyLong_AsLong(PyTuple_GET_ITEM(face0, i));
+            if (v == -1 && PyErr_Occurred()) return -1;
+            same = v == status[i];
+        }
+        if (!same) continue;
+        double d0[NMAX];
+        if (read_vector(PyTuple_GET_ITEM(entry, 1), n, d0, "faces") < 0) return -1;
+        double d0_max = PyFloat_AsDouble(PyTuple_GET_ITEM(entry, 2));
+        if (d0_max == -1.0 && PyErr_Occurred()) return -1;
+        double worst = fabs(d[0] - d0[0]);
+        for (int i = 1; i < n; i++) {
+            double v = fabs(d[i] - d0[i]);
+            if (v > worst) worst = v;
+        }
+        if (worst <= basin * d0_max) return 1;
+    }
+    PyObject *face = face_tuple(n, status);
+    PyObject *dl = float_list(n, d);
+    PyObject *entry = (face && dl) ? Py_BuildValue("(OOd)", face, dl, max_abs(n, d)) : NULL;
+    Py_XDECREF(face);
+    Py_XDECREF(dl);
+    if (!entry) return -1;
+    int rc = PyList_Append(faces, entry);
+    Py_DECREF(entry);
+    return rc < 0 ? -1 : 0;
+}
+
+/* 0 to go on, 1 timed out, -1 another exception. */
+static int call_check(PyObject *check, PyObject *timed_out) {
+    PyObject *res = PyObject_CallNoArgs(check);
+    if (res) {
+        Py_DECREF(res);
+        return 0;
+    }
+    if (PyErr_ExceptionMatches(timed_out)) {
+        PyErr_Clear();
+        return 1;
+    }
+    return -1;
+}
+
+static PyObject *result(int code, int n, const double *d, double value, int it, int cut) {
+    PyObject *dl = float_list(n, d);
+    if (!dl) return NULL;
+    return Py_BuildValue("(iNdii)", code, dl, value, it, cut);
+}
+
+
+/* Python's min(slope, 0.0) and max(a, b): the first argument unless the second is strictly
+ * smaller (larger). */
+static inline double py_min(double a, double b) { return b < a ? b : a; }
+static inline double py_max(double a, double b) { return b > a ? b : a; }
+
+/* The held joint whose multiplier has the most wrong sign (first of ties), and by how much. */
+static int wrong_bound(int n, const int *status, const double *res_f, double *worst) {
+    int j = 0;
+    double w = -INFINITY;
+    for (int i = 0; i < n; i++) {
+        double bad = status[i] == -1 ? -res_f[i] : status[i] == 1 ? res_f[i] : -INFINITY;
+        if (bad > w) {
+            j = i;
+            w = bad;
+        }
+    }
+    *worst = w;
+    return j;
+}
+
+static PyObject *kkt_newton(PyObject *self, PyObject *args) {
+    PyObject *cl, *tl, *bl, *wl, *hl, *lol, *hil, *start, *known, *faces, *check, *timed_out, *limits;
+    double b, margin, kkt_tol;
+    int steps;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "OOOOOOOdOOdOiOOdO", &cl, &tl, &bl, &wl, &hl, &lol, &hil, &b, &start, &known,
+                          &margin, &faces, &steps, &check, &timed_out, &kkt_tol, &limits))
+        return NULL;
+    Problem P;
+    Problem *p = &P;
+    Py_ssize_t nn = PySequence_Size(wl);
+    if (nn < 1 || nn > NMAX) {
+        if (!PyErr_Occurred()) PyErr_Format(PyExc_ValueError, "kkt_newton: 1-%d joints, got %zd", NMAX, nn);
+        return NULL;
+    }
+    const int n = (int)nn;
+    p->n = n;
+    if (read_vector(cl, n, p->c, "c") < 0 || read_vector(tl, n, p->t, "target_d") < 0 ||
+        read_vector(bl, n, p->beta, "beta") < 0 || read_vector(wl, n, p->w, "w") < 0 ||
+        read_vector(lol, n, p->lo, "lo") < 0 || read_vector(hil, n, p->hi, "hi") < 0)
+        return NULL;
+    {
+        PyObject *rows = PySequence_Fast(hl, "h");
+        if (!rows) return NULL;
+        if (PySequence_Fast_GET_SIZE(rows) != n) {
+            Py_DECREF(rows);
+            PyErr_SetString(PyExc_ValueError, "h: expected n rows");
+            return NULL;
+        }
+        for (int i = 0; i < n; i++)
+            if (read_vector(PySequence_Fast_GET_ITEM(rows, i), n, p->h[i], "h") < 0) {
+                Py_DECREF(rows);
+                return NULL;
+            }
+        Py_DECREF(rows);
+    }
+    if (faces != Py_None && !PyList_Check(faces)) {
+        PyErr_SetString(PyExc_TypeError, "faces: a list or None");
+        return NULL;
+    }
+    Limits L;
+    {
+        PyObject *crawls;
+        if (!PyArg_ParseTuple(limits, "iddiiiO", &L.max_newton, &L.near_optimum, &L.basin, &L.blocked,
+                              &L.no_step, &L.corrections, &crawls))
+            return NULL;
+        PyObject *seq = PySequence_Fast(crawls, "crawls");
+        if (!seq) return NULL;
+        L.ncrawl = (int)PySequence_Fast_GET_SIZE(seq);
+        if (L.ncrawl > NCRAWL_MAX) {
+            Py_DECREF(seq);
+            PyErr_SetString(PyExc_ValueError, "crawls: too many");
+            return NULL;
+        }
+        for (int j = 0; j < L.ncrawl; j++)
+            if (!PyArg_ParseTuple(PySequence_Fast_GET_ITEM(seq, j), "di", &L.crawl_cut[j], &L.crawl_steps[j])) {
+                Py_DECREF(seq);
+                return NULL;
+            }
+        Py_DECREF(seq);
+    }
+    double d[NMAX];
+    if (read_vector(start, n, d, "start") < 0) return NULL;
+    PyObject *kseq = PySequence_Fast(known, "known");
+    if (!kseq) return NULL;
+    Py_ssize_t nknown = PySequence_Fast_GET_SIZE(kseq);
+    double *known_d = PyMem_Malloc(sizeof(double) * (size_t)(nknown * n + 1));
+    double *known_max = PyMem_Malloc(sizeof(double) * (size_t)(nknown + 1));
+    PyObject *out = NULL;
+    if (!known_d || !known_max) {
+        PyErr_NoMemory();
+        Py_DECREF(kseq);
+        goto done;
+    }
+    for (Py_ssize_t q = 0; q < nknown; q++) {
+        if (read_vector(PySequence_Fast_GET_ITEM(kseq, q), n, known_d + q * n, "known") < 0) {
+            Py_DECREF(kseq);
+            goto done;
+        }
+        known_max[q] = max_abs(n, known_d + q * n);
+    }
+    Py_DECREF(kseq);
+
+#define FINISH(expr)  \
+    do {              \
+        out = (expr); \
+        goto done;    \
+    } while (0)
+#define FAIL(dd, it) FINISH(result(0, n, (dd), INFINITY, (it), 0))
+#define CONVERGED(it) FINISH(result(1, n, d, objective(p, d), (it), 0))
+
+    clamp(p, d);
+    double chol[NMAX][NMAX];
+    if (!cholesky(n, p->h, d, chol)) FAIL(d, 0);
+    double h_margin[NMAX][NMAX];
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < n; j++) h_margin[i][j] = p->h[i][j] - (i == j ? margin : 0.0);
+    int status[NMAX];
+    for (int i = 0; i < n; i++) status[i] = d[i] <= p->lo[i] ? -1 : d[i] >= p->hi[i] ? 1 : 0;
+    double nu = 0.0;
+    double two_c[NMAX];
+    for (int i = 0; i < n; i++) two_c[i] = 2.0 * p->c[i];
+    double scale_f;
+    {
+        double mr = fabs(two_c[0] * (p->hi[0] - p->lo[0]));
+        for (int i = 1; i < n; i++) mr = py_max(mr, fabs(two_c[i] * (p->hi[i] - p->lo[i])));
+        scale_f = max_abs(n, p->beta) + mr + 1e-300;
+    }
+    const double g_tol = 1e-9 * scale_f;
+    int crawling[NCRAWL_MAX] = {0};
+    int blocked = 0, no_step = 0;
+    unsigned char held[NFACES_HELD];
+    memset(held, 0, sizeof held);
+    const int cap = L.max_newton < steps ? L.max_newton : steps;
+    for (int it = 1; it <= cap; it++) {
+        int face = face_code(n, status);
+        if (no_step > L.no_step || held[face]) FAIL(d, it); /* the active set cycles */
+        held[face] = 1;
+        no_step += 1;
+        switch (call_check(check, timed_out)) {
+            case 1: FINISH(result(2, n, d, INFINITY, it, 0)); /* every iterate is stable */
+            case -1: FINISH(NULL);
+            default: break;
+        }
+        for (Py_ssize_t q = 0; q < nknown; q++)
+            if (max_abs_diff(n, d, known_d + q * n) <= L.near_optimum * known_max[q]) FAIL(d, it);
+        double y[NMAX], inv[NMAX][NMAX], grad_f[NMAX], y2[NMAX], res_f[NMAX];
+        chol_solve(n, chol, p->w, y);
+        double phi = 0.0;
+        for (int i = 0; i < n; i++) phi += p->w[i] * y[i];
+        chol_inverse(n, chol, inv);
+        for (int i = 0; i < n; i++) grad_f[i] = p->beta[i] + two_c[i] * (d[i] - p->t[i]);
+        for (int i = 0; i < n; i++) y2[i] = y[i] * y[i];
+        int idx[NMAX], m = 0;
+        for (int i = 0; i < n; i++)
+            if (status[i] == 0) idx[m++] = i;
+        double den = 0.0, num = 0.0;
+        for (int q = 0; q < m; q++) den += y2[idx[q]] * y2[idx[q]];
+        for (int q = 0; q < m; q++) num += grad_f[idx[q]] * y2[idx[q]];
+        const double mu = den > 0.0 ? num / den : 0.0;
+        const double res_c = (phi - b) / b;
+        for (int i = 0; i < n; i++) res_f[i] = grad_f[i] - mu * y2[i];
+        int stationary = fabs(res_c) <= kkt_tol;
+        if (stationary && m > 0) {
+            double worst = fabs(res_f[idx[0]]);
+            for (int q = 1; q < m; q++) worst = py_max(worst, fabs(res_f[idx[q]]));
+            stationary = worst <= g_tol;
+        }
+        if (stationary) { /* on this face: release a bound whose multiplier has the wrong sign */
+            double worst;
+            int j = wrong_bound(n, status, res_f, &worst);
+            if (m < n && worst > g_tol) {
+                int met = met_before(faces, n, status, d, L.basin);
+                if (met < 0) FINISH(NULL);
+                if (met) FAIL(d, it);
+                status[j] = 0;
+                continue;
+            }
+            CONVERGED(it);
+        }
+        if (m == 0) { /* every joint at a bound, the constraint unmet: free the most effective */
+            int best = 0;
+            double gain_best = y2[0] * (p->hi[0] - p->lo[0]);
+            for (int i = 1; i < n; i++) {
+                double g = y2[i] * (p->hi[i] - p->lo[i]);
+                if (g > gain_best) {
+                    best = i;
+                    gain_best = g;
+                }
+            }
+            status[best] = 0;
+            continue;
+        }
+        const double two_mu = 2.0 * mu;
+        double hess[NMAX][NMAX], a[NMAX];
+        for (int q = 0; q < m; q++)
+            for (int r = 0; r < m; r++) hess[q][r] = two_mu * y[idx[q]] * y[idx[r]] * inv[idx[q]][idx[r]];
+        for (int q = 0; q < m; q++) hess[q][q] += two_c[idx[q]];
+        int finite = 1, any_a = 0;
+        for (int q = 0; q < m; q++) {
+            a[q] = -y2[idx[q]] / b;
+            finite = finite && isfinite(a[q]);
+            any_a = any_a || a[q] != 0.0;
+            for (int r = 0; r < m; r++) finite = finite && isfinite(hess[q][r]);
+        }
+        if (!finite || !any_a) FAIL(d, it); /* overflowed, or the free joints do not move phi */
+        double h_max = 0.0;
+        for (int q = 0; q < m; q++) {
+            double row_max = fabs(hess[q][0]);
+            for (int r = 1; r < m; r++) row_max = py_max(row_max, fabs(hess[q][r]));
+            h_max = q == 0 ? row_max : py_max(h_max, row_max);
+        }
+        h_max += 1e-300;
+        double shift = 0.0;
+        int k = 0; /* the pivot basis: the first entry of a largest in size */
+        for (int j = 1; j < m; j++)
+            if (fabs(a[j]) > fabs(a[k])) k = j;
+        double r[NMAX];
+        for (int j = 0; j < m; j++) r[j] = a[j] / a[k];
+        double zc[NMAX][NMAX];
+        int have_zc = 0;
+        if (m > 1) {
+            double z_mat[NMAX][NMAX];
+            pivot_projected(m, hess, k, r, 0.0, z_mat);
+            have_zc = cholesky(m - 1, z_mat, NULL, zc);
+            if (!have_zc) { /* the shift from the reduced Hessian's least eigenvalue */
+                double ortho[NMAX][NMAX];
+                orthonormal_reduced(m, z_mat, k, r, ortho);
+                double low = lowest_eigenvalue(m - 1, ortho);
+                if (PyErr_Occurred()) FINISH(NULL);
+                if (low <= 0.0) shift = 2.0 * (-low) + 1e-8 * h_max;
+                for (int t = 0; t < 60; t++) { /* raise the shift until the inertia is (m, 1) */
+                    switch (call_check(check, timed_out)) {
+                        case 1: FINISH(result(2, n, d, INFINITY, it, 0));
+                        case -1: FINISH(NULL);
+                        default: break;
+                    }
+                    pivot_projected(m, hess, k, r, shift, z_mat);
+                    have_zc = cholesky(m - 1, z_mat, NULL, zc);
+                    if (have_zc) break;
+                    shift = py_max(2.0 * shift, 1e-8 * h_max);
+                }
+            }
+        }
+        double rhs_g[NMAX], sol[NMAX + 1];
+        for (int q = 0; q < m; q++) rhs_g[q] = -grad_f[idx[q]];
+        if (!kkt_solve(m, hess, a, rhs_g, -res_c, shift, k, r, zc, have_zc, sol)) {
+            /* (rounding: the pivot basis's reduced matrix not positive definite) */
+            double kkt[NMAX + 1][NMAX + 2];
+            for (int q = 0; q < m; q++) {
+                for (int s = 0; s < m; s++) kkt[q][s] = hess[q][s] + (q == s ? shift : 0.0);
+                kkt[q][m] = a[q];
+                kkt[q][m + 1] = rhs_g[q];
+            }
+            for (int s = 0; s < m; s++) kkt[m][s] = a[s];
+            kkt[m][m] = 0.0;
+            kkt[m][m + 1] = -res_c;
+            if (!gauss_solve(m + 1, kkt, sol)) FAIL(d, it);
+        }
+        double step[NMAX] = {0.0};
+        for (int q = 0; q < m; q++) step[idx[q]] = sol[q];
+        nu = py_max(nu, 2.0 * fabs(sol[m]) + 1e-12 * scale_f);
+        int blocking = 0; /* the ratio test: the longest step in the box, the joint that stops it */
+        double room_min = INFINITY;
+        for (int q = 0; q < m; q++) {
+            int i = idx[q];
+            double s = step[i];
+            double room = s < 0.0 ? (p->lo[i] - d[i]) / s : s > 0.0 ? (p->hi[i] - d[i]) / s : INFINITY;
+            if (room < room_min) {
+                blocking = i;
+                room_min = room;
+            }
+        }
+        const double alpha_max = py_min(1.0, room_min);
+        if (max_abs(n, step) * py_max(alpha_max, 1e-300) <= 1e-13 * max_abs(n, d)) {
+            if (alpha_max < 1.0) { /* pressed against a bound: hold it there */
+                status[blocking] = step[blocking] < 0 ? -1 : 1;
+                continue;
+            }
+            double worst; /* no progress possible on this face: stationary up to rounding */
+            int j = wrong_bound(n, status, res_f, &worst);
+            if (m < n && worst > g_tol) {
+                int met = met_before(faces, n, status, d, L.basin);
+                if (met < 0) FINISH(NULL);
+                if (met) FAIL(d, it);
+                status[j] = 0;
+                continue;
+            }
+            if (fabs(res_c) <= 1e-7) CONVERGED(it);
+            FAIL(d, it);
+        }
+        const double m0 = objective(p, d) + nu * fabs(phi - b) / b;
+        double slope = 0.0;
+        for (int q = 0; q < m; q++) slope += grad_f[idx[q]] * sol[q];
+        slope -= nu * fabs(res_c);
+        const double accept = m0 + 1e-4 * py_min(slope, 0.0) + 1e-14 * fabs(m0); /* at alpha = 1 */
+        double alpha = alpha_max;
+        no_step = 0;
+        memset(held, 0, sizeof held);
+        double trial[NMAX], chol_t[NMAX][NMAX];
+        int accepted = 0;
+        while (alpha > 1e-12 * alpha_max) {
+            for (int i = 0; i < n; i++) {
+                double x = d[i] + alpha * step[i];
+                trial[i] = x < p->lo[i] ? p->lo[i] : x > p->hi[i] ? p->hi[i] : x;
+            }
+            if (alpha == alpha_max && alpha_max < 1.0) /* (a bound is its own clamp) */
+                trial[blocking] = step[blocking] < 0 ? p->lo[blocking] : p->hi[blocking];
+            double phi_t;
+            int ok_t = phi_factor(p, trial, &phi_t, chol_t);
+            if (alpha == alpha_max) { /* the whole step */
+                double scratch[NMAX][NMAX];
+                if (!ok_t && margin > 0.0 && !cholesky(n, h_margin, d, scratch)) {
+                    blocked += 1;
+                    if (blocked >= L.blocked) FAIL(d, it); /* heading for the edge of stability */
+                } else {
+                    blocked = 0;
+                }
+            }
+            double m_t = ok_t ? objective(p, trial) + nu * fabs(phi_t - b) / b : INFINITY;
+            if (m_t <= m0 + 1e-4 * alpha * py_min(slope, 0.0) + 1e-14 * fabs(m0)) {
+                accepted = 1;
+                break;
+            }
+            if (alpha == 1.0 && isfinite(m_t)) { /* second-order corrections onto phi = b */
+                double aa = 0.0, a_s[NMAX], soc[NMAX], chol_s[NMAX][NMAX];
+                for (int q = 0; q < m; q++) aa += a[q] * a[q];
+                for (int q = 0; q < m; q++) a_s[q] = a[q];
+                for (int i = 0; i < n; i++) soc[i] = trial[i];
+                double phi_s = phi_t;
+                int corrected = 0;
+                for (int t = 0; t < L.corrections; t++) {
+                    for (int q = 0; q < m; q++) soc[idx[q]] -= ((phi_s - b) / b) * a_s[q] / aa;
+                    clamp(p, soc);
+                    double phi_c;
+                    if (!phi_factor(p, soc, &phi_c, chol_s)) break;
+                    if (objective(p, soc) + nu * fabs(phi_c - b) / b <= accept) {
+                        corrected = 1;
+                        break;
+                    }
+                    if (!(fabs(phi_c - b) <= 0.5 * fabs(phi_s - b))) break; /* not closing in */
+                    phi_s = phi_c;
+                    double y_s[NMAX];
+                    chol_solve(n, chol_s, p->w, y_s);
+                    for (int q = 0; q < m; q++) a_s[q] = -y_s[idx[q]] * y_s[idx[q]] / b;
+                    aa = 0.0;
+                    for (int q = 0; q < m; q++) aa += a_s[q] * a_s[q];
+                }
+                if (corrected) {
+                    memcpy(trial, soc, sizeof trial);
+                    memcpy(chol_t, chol_s, sizeof chol_t);
+                    accepted = 1;
+                    break;
+                }
+            }
+            alpha *= 0.5;
+        }
+        if (!accepted) FAIL(d, it);
+        if (alpha == alpha_max && alpha_max < 1.0) status[blocking] = step[blocking] < 0 ? -1 : 1;
+        for (int j = 0; j < L.ncrawl; j++) {
+            crawling[j] = alpha < L.crawl_cut[j] * alpha_max ? crawling[j] + 1 : 0;
+            if (crawling[j] >= L.crawl_steps[j]) FAIL(trial, it); /* crawling: the next start may */
+        }
+        memcpy(d, trial, sizeof d);
+        memcpy(chol, chol_t, sizeof chol);
+    }
+    out = result(0, n, d, INFINITY, cap, cap < L.max_newton);
+done:
+    PyMem_Free(known_d);
+    PyMem_Free(known_max);
+    return out;
+}
+
+static PyMethodDef methods[] = {
+    {"kkt_newton", kkt_newton, METH_VARARGS,
+     "least_change._kkt_newton's method for one start, compiled (see the module's source)."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {
+    PyModuleDef_HEAD_INIT, "_least_change_newton",
+    "Least change's Newton method for one start, compiled: exoserve.planning.least_change uses it "
+    "where it was built (the Python function is its reference and fallback).",
+    -1, methods, NULL, NULL, NULL, NULL,
+};
+
+PyMODINIT_FUNC PyInit__least_change_newton(void) {
+    PyObject *math = PyImport_ImportModule("math");
+    if (!math) return NULL;
+    py_hypot = PyObject_GetAttrString(math, "hypot");
+    Py_DECREF(math);
+    if (!py_hypot) return NULL;
+    return PyModule_Create(&module);
+}

@@ -1,0 +1,26 @@
+"""Least change's Newton method for one start, compiled (_least_change_newton.c)."""
+
+from collections.abc import Callable, Sequence
+
+def kkt_newton(
+    cl: list[float],
+    tl: list[float],
+    bl: list[float],
+    wl: list[float],
+    hl: list[list[float]],
+    lol: list[float],
+    hil: list[float],
+    b: float,
+    start: list[float],
+    known: Sequence[list[float]],
+    margin: float,
+    faces: list[tuple[tuple[int, ...], list[float], float]] | None,
+    steps: int,
+    check: Callable[[], object],
+    timed_out: type[BaseException],
+    kkt_tolerance: float,
+    limits: tuple[int, float, float, int, int, int, tuple[tuple[float, int], ...]],
+    /,
+) -> tuple[int, list[float], float, int, int]:
+    """(code: 0 not converged, 1 converged, 2 timed out; D [N m/rad]; the objective [kPa^2];
+    the iterations; 1 where the step cap cut the start)."""
