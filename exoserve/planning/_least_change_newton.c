@@ -20,12 +20,8 @@
  * limits: (max_newton, near_optimum, basin, blocked, no_step, corrections,
  *          ((crawl fraction, steps), ...))
  */
-#define PY_SSIZE_T_CLEAN
-#include <Python.h>
-#include <math.h>
-#include <string.h>
+#include "_small_linalg.h"
 
-#define NMAX 4
 #define NCRAWL_MAX 8
 #define NFACES_HELD 81 /* 3^4 faces */
 
@@ -41,161 +37,6 @@ typedef struct {
     int crawl_steps[NCRAWL_MAX];
 } Limits;
 
-/* -- small linear algebra: the loops of small_linalg.py, in their order -------------------- */
-
-/* Cholesky factor of m (+ diag): 1 where positive definite. */
-static int cholesky(int n, double m[][NMAX], const double *diag, double l[][NMAX]) {
-    for (int j = 0; j < n; j++) {
-        for (int i = 0; i < n; i++) l[j][i] = 0.0;
-        for (int i = 0; i < j; i++) {
-            double s = m[j][i];
-            for (int k = 0; k < i; k++) s -= l[j][k] * l[i][k];
-            l[j][i] = s / l[i][i];
-        }
-        double s = diag ? m[j][j] + diag[j] : m[j][j];
-        for (int k = 0; k < j; k++) s -= l[j][k] * l[j][k];
-        if (!(s > 0.0)) return 0;
-        l[j][j] = sqrt(s);
-    }
-    return 1;
-}
-
-static void chol_solve(int n, double l[][NMAX], const double *rhs, double *x) {
-    double z[NMAX];
-    for (int i = 0; i < n; i++) {
-        double s = rhs[i];
-        for (int k = 0; k < i; k++) s -= l[i][k] * z[k];
-        z[i] = s / l[i][i];
-    }
-    for (int i = n - 1; i >= 0; i--) {
-        double s = z[i];
-        for (int k = i + 1; k < n; k++) s -= l[k][i] * x[k];
-        x[i] = s / l[i][i];
-    }
-}
-
-static void chol_inverse(int n, double l[][NMAX], double inv[][NMAX]) {
-    double linv[NMAX][NMAX];
-    memset(linv, 0, sizeof linv);
-    for (int j = 0; j < n; j++) {
-        linv[j][j] = 1.0 / l[j][j];
-        for (int i = j + 1; i < n; i++) {
-            double s = 0.0;
-            for (int k = j; k < i; k++) s -= l[i][k] * linv[k][j];
-            linv[i][j] = s / l[i][i];
-        }
-    }
-    for (int i = 0; i < n; i++)
-        for (int j = 0; j <= i; j++) {
-            double s = 0.0;
-            for (int k = i; k < n; k++) s += linv[k][i] * linv[k][j];
-            inv[i][j] = s;
-            inv[j][i] = s;
-        }
-}
-
-/* phi = w^T (D + H)^-1 w and the factor of D + H; +inf (returns 0) where not positive definite. */
-static int phi_factor(const Problem *p, const double *d, double *phi, double l[][NMAX]) {
-    int n = p->n;
-    double z[NMAX];
-    double acc = 0.0;
-    for (int j = 0; j < n; j++) {
-        for (int i = 0; i < n; i++) l[j][i] = 0.0;
-        for (int i = 0; i < j; i++) {
-            double s = p->h[j][i];
-            for (int k = 0; k < i; k++) s -= l[j][k] * l[i][k];
-            l[j][i] = s / l[i][i];
-        }
-        double s = p->h[j][j] + d[j];
-        double t = p->w[j];
-        for (int k = 0; k < j; k++) {
-            s -= l[j][k] * l[j][k];
-            t -= l[j][k] * z[k];
-        }
-        if (!(s > 0.0)) {
-            *phi = INFINITY;
-            return 0;
-        }
-        double pivot = sqrt(s);
-        l[j][j] = pivot;
-        z[j] = t / pivot;
-        acc += z[j] * z[j];
-    }
-    *phi = acc;
-    return 1;
-}
-
-/* Gaussian elimination with partial pivoting on an (n x n+1) augmented matrix: 1 if solved. */
-static int gauss_solve(int n, double m[][NMAX + 2], double *x) {
-    for (int k = 0; k < n; k++) {
-        int piv = k;
-        double big = fabs(m[k][k]);
-        for (int i = k + 1; i < n; i++) {
-            double v = fabs(m[i][k]);
-            if (v > big) {
-                piv = i;
-                big = v;
-            }
-        }
-        if (m[piv][k] == 0.0 || !isfinite(m[piv][k])) return 0;
-        if (piv != k)
-            for (int j = 0; j <= n; j++) {
-                double tmp = m[k][j];
-                m[k][j] = m[piv][j];
-                m[piv][j] = tmp;
-            }
-        double pv = m[k][k];
-        for (int i = k + 1; i < n; i++) {
-            double f = m[i][k] / pv;
-            if (f != 0.0)
-                for (int j = k; j <= n; j++) m[i][j] -= f * m[k][j];
-        }
-    }
-    for (int i = n - 1; i >= 0; i--) {
-        double s = m[i][n];
-        for (int j = i + 1; j < n; j++) s -= m[i][j] * x[j];
-        x[i] = s / m[i][i];
-    }
-    return 1;
-}
-
-/* CPython's math.hypot (its own algorithm, not the C library's hypot: the same bits as the
- * Python method); NAN with an exception set where the call fails. */
-static PyObject *py_hypot = NULL;
-
-static double hypot_as_python(double x, double y) {
-    PyObject *r = PyObject_CallFunction(py_hypot, "dd", x, y);
-    if (!r) return NAN;
-    double v = PyFloat_AsDouble(r);
-    Py_DECREF(r);
-    return v;
-}
-
-/* The least eigenvalue of a symmetric 1-3 x 3 matrix (its lower triangle), in closed form. */
-static double lowest_eigenvalue(int n, double m[][NMAX]) {
-    if (n == 1) return m[0][0];
-    if (n == 2) {
-        double a = m[0][0], b = m[1][0], c = m[1][1];
-        return 0.5 * (a + c) - hypot_as_python(0.5 * (a - c), b);
-    }
-    double a00 = m[0][0], a10 = m[1][0], a11 = m[1][1], a20 = m[2][0], a21 = m[2][1], a22 = m[2][2];
-    double off = a10 * a10 + a20 * a20 + a21 * a21;
-    if (off == 0.0) {
-        double lo = a00; /* min(a00, a11, a22): the first of the least */
-        if (a11 < lo) lo = a11;
-        if (a22 < lo) lo = a22;
-        return lo;
-    }
-    double q = (a00 + a11 + a22) / 3.0;
-    double b00 = a00 - q, b11 = a11 - q, b22 = a22 - q;
-    double p = sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * off) / 6.0);
-    double det = b00 * (b11 * b22 - a21 * a21) - a10 * (a10 * b22 - a21 * a20) + a20 * (a10 * a21 - b11 * a20);
-    double r = det / (2.0 * p * p * p);
-    /* max(-1.0, min(1.0, r)) as Python's min and max pick */
-    double mn = (r < 1.0) ? r : 1.0;
-    r = (mn > -1.0) ? mn : -1.0;
-    return q + 2.0 * p * cos(acos(r) / 3.0 + 2.0 * M_PI / 3.0);
-}
 
 /* Z^T (W + shift I) Z in the pivot basis (k, r), (m - 1) x (m - 1). */
 static void pivot_projected(int m, double hess[][NMAX], int k, const double *r, double shift,
@@ -277,6 +118,7 @@ static int kkt_solve(int m, double hess[][NMAX], const double *a, const double *
     return 1;
 }
 
+
 /* -- the method -------------------------------------------------------------------------------- */
 
 static double objective(const Problem *p, const double *z) {
@@ -295,13 +137,6 @@ static void clamp(const Problem *p, double *z) {
     }
 }
 
-static double max_abs(int n, const double *x) {
-    double m = fabs(x[0]);
-    for (int i = 1; i < n; i++)
-        if (fabs(x[i]) > m) m = fabs(x[i]);
-    return m;
-}
-
 static double max_abs_diff(int n, const double *x, const double *y) {
     double m = fabs(x[0] - y[0]);
     for (int i = 1; i < n; i++) {
@@ -317,41 +152,6 @@ static int face_code(int n, const int *status) {
     return code;
 }
 
-/* Python objects in and out */
-
-static int read_vector(PyObject *obj, int n, double *out, const char *name) {
-    PyObject *seq = PySequence_Fast(obj, name);
-    if (!seq) return -1;
-    if (PySequence_Fast_GET_SIZE(seq) != n) {
-        Py_DECREF(seq);
-        PyErr_Format(PyExc_ValueError, "%s: expected %d entries", name, n);
-        return -1;
-    }
-    for (int i = 0; i < n; i++) {
-        out[i] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(seq, i));
-        if (out[i] == -1.0 && PyErr_Occurred()) {
-            Py_DECREF(seq);
-            return -1;
-        }
-    }
-    Py_DECREF(seq);
-    return 0;
-}
-
-static PyObject *float_list(int n, const double *x) {
-    PyObject *list = PyList_New(n);
-    if (!list) return NULL;
-    for (int i = 0; i < n; i++) {
-        PyObject *f = PyFloat_FromDouble(x[i]);
-        if (!f) {
-            Py_DECREF(list);
-            return NULL;
-        }
-        PyList_SET_ITEM(list, i, f);
-    }
-    return list;
-}
-
 static PyObject *face_tuple(int n, const int *status) {
     PyObject *t = PyTuple_New(n);
     if (!t) return NULL;
@@ -365,6 +165,7 @@ static PyObject *face_tuple(int n, const int *status) {
     }
     return t;
 }
+
 
 /* faces: a list of (face tuple, d list, max |d|); -1 on error, 1 met before, 0 recorded. */
 static int met_before(PyObject *faces, int n, const int *status, const double *d, double basin) {
@@ -402,31 +203,12 @@ static int met_before(PyObject *faces, int n, const int *status, const double *d
     return rc < 0 ? -1 : 0;
 }
 
-/* 0 to go on, 1 timed out, -1 another exception. */
-static int call_check(PyObject *check, PyObject *timed_out) {
-    PyObject *res = PyObject_CallNoArgs(check);
-    if (res) {
-        Py_DECREF(res);
-        return 0;
-    }
-    if (PyErr_ExceptionMatches(timed_out)) {
-        PyErr_Clear();
-        return 1;
-    }
-    return -1;
-}
-
 static PyObject *result(int code, int n, const double *d, double value, int it, int cut) {
     PyObject *dl = float_list(n, d);
     if (!dl) return NULL;
     return Py_BuildValue("(iNdii)", code, dl, value, it, cut);
 }
 
-
-/* Python's min(slope, 0.0) and max(a, b): the first argument unless the second is strictly
- * smaller (larger). */
-static inline double py_min(double a, double b) { return b < a ? b : a; }
-static inline double py_max(double a, double b) { return b > a ? b : a; }
 
 /* The held joint whose multiplier has the most wrong sign (first of ties), and by how much. */
 static int wrong_bound(int n, const int *status, const double *res_f, double *worst) {
@@ -732,7 +514,7 @@ static PyObject *kkt_newton(PyObject *self, PyObject *args) {
             if (alpha == alpha_max && alpha_max < 1.0) /* (a bound is its own clamp) */
                 trial[blocking] = step[blocking] < 0 ? p->lo[blocking] : p->hi[blocking];
             double phi_t;
-            int ok_t = phi_factor(p, trial, &phi_t, chol_t);
+            int ok_t = phi_factor(p->n, p->h, p->w, trial, &phi_t, chol_t);
             if (alpha == alpha_max) { /* the whole step */
                 double scratch[NMAX][NMAX];
                 if (!ok_t && margin > 0.0 && !cholesky(n, h_margin, d, scratch)) {
@@ -758,7 +540,7 @@ static PyObject *kkt_newton(PyObject *self, PyObject *args) {
                     for (int q = 0; q < m; q++) soc[idx[q]] -= ((phi_s - b) / b) * a_s[q] / aa;
                     clamp(p, soc);
                     double phi_c;
-                    if (!phi_factor(p, soc, &phi_c, chol_s)) break;
+                    if (!phi_factor(p->n, p->h, p->w, soc, &phi_c, chol_s)) break;
                     if (objective(p, soc) + nu * fabs(phi_c - b) / b <= accept) {
                         corrected = 1;
                         break;
@@ -810,10 +592,6 @@ static struct PyModuleDef module = {
 };
 
 PyMODINIT_FUNC PyInit__least_change_newton(void) {
-    PyObject *math = PyImport_ImportModule("math");
-    if (!math) return NULL;
-    py_hypot = PyObject_GetAttrString(math, "hypot");
-    Py_DECREF(math);
-    if (!py_hypot) return NULL;
+    if (init_py_hypot() < 0) return NULL;
     return PyModule_Create(&module);
 }

@@ -66,6 +66,18 @@ _CENTRED = 1e-10  # a centring ends where Newton's decrement is below this (rela
 # in a bundle) and 14-68 % less CPU (issue 28)
 _BUDGET = 200
 
+# The reaching barrier's centring and predictor, compiled (exoserve/planning/_reaching_barrier.c,
+# built by the install): the same operations in the same order as least_pressure_reaching's
+# Python ones (tests/test_reaching_native.py compares the answers to the bit), several times
+# quicker a Newton step (issue 28: the reaching solve was about 45 % of the slowest plans' CPU
+# once least change was compiled). False, a tree that was not built, or more than 4 joints:
+# the Python centring (the reference).
+try:
+    from exoserve.planning import _reaching_barrier as _native
+except ImportError:  # a source tree that was not installed (e.g. a bench's --checkout)
+    _native = None  # type: ignore[assignment]
+_NATIVE = True
+
 
 # -- the softest plan with the stability margin -------------------------------------------------
 #
@@ -642,9 +654,19 @@ def least_pressure_reaching(
 
     newton_at: tuple | None = None  # newton_matrix at the last point it was needed
     cut = False
+    native = _native if _NATIVE and n <= 4 else None
+    free_f = [float(x) for x in free]
     for _ in range(40):
         current = t * obj(d) + value0  # (value0, factors: the barrier at d)
-        for _ in range(_MAX_NEWTON):
+        if native is not None:  # the same centring compiled (_reaching_barrier.c), the same bits
+            code, d, value0, steps = native.centre(
+                g_obj, wl, hl, lol, hil, free_f, float(margin), float(b), d, t, value0, steps,
+                _MAX_NEWTON, _BUDGET, _CENTRED, deadline.check, deadline.TimedOut,
+            )  # fmt: skip
+            if code == 2:
+                raise deadline.TimedOut(np.array(d))  # strictly inside: phi > b and the margin kept
+            cut = code == 1
+        for _ in range(_MAX_NEWTON if native is None else 0):
             deadline.check(np.array(d))  # strictly inside: phi > b and the margin kept
             if steps >= _BUDGET:
                 cut = True
@@ -703,7 +725,11 @@ def least_pressure_reaching(
                 steps += done[1]
                 break
         t_next = t * _T_FACTOR
-        if _PREDICT:  # the next centring from the predictor (at the centre where it fails)
+        if _PREDICT and native is not None:
+            d, value0 = native.predict(
+                g_obj, wl, hl, lol, hil, free_f, float(margin), float(b), d, value0, t, t_next
+            )
+        elif _PREDICT:  # the next centring from the predictor (at the centre where it fails)
             if newton_at is None or newton_at[0] is not d:
                 newton_at = newton_matrix(d, factors)
             d, value0, factors = predicted(d, value0, factors, t=t, t_next=t_next, chol=newton_at[2])
