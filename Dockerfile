@@ -21,17 +21,18 @@ RUN /opt/exoserve/bin/python -m pip install --no-compile --require-hashes --no-d
 COPY pyproject.toml setup.py README.md LICENSE ./
 COPY exoserve ./exoserve
 COPY docker/slim-venv docker/
-# (gcc, libc6-dev and python3-dev above: setup.py compiles the planner's one C module, which
-# the import check below requires; only its .so reaches the runtime stage. libgomp1:
-# Pinocchio's and proxsuite's extension modules link the system's OpenMP library, and
-# docker/slim-venv checks every link and imports them here; binutils: its strip.)
+# (gcc, libc6-dev and python3-dev above: setup.py compiles the planner's C modules, which the
+# import check below requires (-I: from the venv, not from the source tree in /src); only their
+# .so files reach the runtime stage. libgomp1: Pinocchio's and proxsuite's extension modules
+# link the system's OpenMP library, and docker/slim-venv checks every link and imports them
+# here; binutils: its strip.)
 # Then only what the service runs (docker/slim-venv: no C++ headers, CMake files, static or
 # unlinked libraries, debug symbols, third-party test suites, pip), checked to import; then byte-compiled
 # once: on the read-only root no .pyc can be written, and compiling every module at each
 # start took seconds. unchecked-hash: the .pyc files do not depend on the files' times.
 RUN /opt/exoserve/bin/python -m pip install --no-compile --no-deps --no-build-isolation . \
     && /opt/exoserve/bin/python -m pip check \
-    && /opt/exoserve/bin/python -c "from exoserve.planning import _least_change_newton" \
+    && /opt/exoserve/bin/python -I -c "from exoserve.planning import _least_change_newton, _reaching_barrier" \
     && bash docker/slim-venv /opt/exoserve \
     && find /opt/exoserve -name '__pycache__' -prune -exec rm -rf {} + \
     && /opt/exoserve/bin/python -m compileall -q -j 0 --invalidation-mode unchecked-hash /opt/exoserve/lib >/dev/null

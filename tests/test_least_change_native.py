@@ -175,3 +175,69 @@ def test_the_compiled_method_refuses_what_it_was_not_built_for():
     with pytest.raises(ValueError, match="start: expected 4 entries"):
         native.kkt_newton(four, four, four, four, h4, four, four, 0.1, five, [], 0.0, None, 60,
                           deadline.check, TimedOut, 1e-9, limits)  # fmt: skip
+
+
+def _convex_runs(full):  # noqa: F811
+    """(args, kw) of least_change_convex on the plans' convex problems (smooth band plans from
+    0 kPa), from the least-pressure plan, the stiffest and the softest plan, with and without a
+    margin."""
+    from exoserve.planning import least_pressure_coupled
+    from tests.test_solver_starts import _smooth_problems
+
+    runs = []
+    for terms, problem, beta in _smooth_problems(full, 40, seed=2821):
+        cheapest = least_pressure_coupled.least_pressure(
+            beta, problem.w, problem.h, problem.b, lo=problem.lo, hi=problem.hi
+        ).d
+        for start, margin in ((cheapest, 0.0), (problem.hi, 0.0), (problem.lo, 0.0), (cheapest, 0.5)):
+            args = (terms.cc, terms.t, terms.beta_rho, problem.w)
+            kw = {"h": problem.h, "b": problem.b, "lo": problem.lo, "hi": problem.hi, "start": start}
+            runs.append((args, {**kw, "margin": margin}))
+    return runs
+
+
+def _convex_end(monkeypatch, native: bool, args, kw):
+    monkeypatch.setattr(least_change, "_NATIVE", native)
+    try:
+        return ("ended", *_end(least_change.least_change_convex(*args, **kw)))
+    except TimedOut as stop:
+        return ("cut", None if stop.best is None else bits(stop.best.tolist()))
+    finally:
+        monkeypatch.setattr(least_change, "_NATIVE", True)
+
+
+def test_the_convex_solve_ends_where_the_python_method_ends(full, monkeypatch):  # noqa: F811
+    """least_change_convex compiled (convex_newton) against its Python method: the same end,
+    bit for bit, from every start, with and without a margin; and random problems of 1-4
+    joints."""
+    runs = _convex_runs(full)
+    rng = np.random.default_rng(2822)
+    for n in (1, 2, 3, 4):
+        for _ in range(60):
+            drawn = _random_problem(rng, n)
+            if drawn is not None:
+                (c, target, beta), kw = drawn
+                for start in (kw["hi"], rng.uniform(kw["lo"], kw["hi"])):
+                    rest = {k: v for k, v in kw.items() if k != "w"}
+                    runs.append(((c, target, beta, kw["w"]), {**rest, "start": start, "margin": 0.0}))
+    converged = 0
+    for args, kw in runs:
+        ours, theirs = _convex_end(monkeypatch, True, args, kw), _convex_end(monkeypatch, False, args, kw)
+        assert ours == theirs, (ours, theirs)
+        converged += ours[0] == "ended" and ours[3]
+    assert len(runs) >= 300 and converged >= 150, (len(runs), converged)
+
+
+def test_a_work_budget_cuts_both_convex_solves_alike(full, monkeypatch):  # noqa: F811
+    """A deadline of k checks: both raise TimedOut with the same last iterate that keeps the
+    margin (None where none has yet), or both end alike."""
+    args, kw = _convex_runs(full)[3]  # (a start with the margin)
+    kinds = set()
+    for k in range(0, 12):
+        with within(Deadline.after_checks(k)):
+            ours = _convex_end(monkeypatch, True, args, kw)
+        with within(Deadline.after_checks(k)):
+            theirs = _convex_end(monkeypatch, False, args, kw)
+        assert ours == theirs, (k, ours, theirs)
+        kinds.add(ours[0])
+    assert kinds == {"cut", "ended"}, kinds

@@ -578,9 +578,304 @@ done:
     return out;
 }
 
+
+/* -- the convex case (least_change_convex) ------------------------------------------------------ */
+
+/* (phi = w.y, the factor of D + H, y = (D + H)^-1 w) as small_linalg.phi_floats: 0 where D + H
+ * is not positive definite. (phi from y here, not from the forward substitution.) */
+static int phi_floats(const Problem *p, const double *d, double *phi, double l[][NMAX], double *y) {
+    if (!cholesky(p->n, (double (*)[NMAX])p->h, d, l)) {
+        *phi = INFINITY;
+        return 0;
+    }
+    chol_solve(p->n, l, p->w, y);
+    double s = 0.0;
+    for (int i = 0; i < p->n; i++) s += p->w[i] * y[i];
+    *phi = s;
+    return 1;
+}
+
+/* least_change._onto_level: trial moved back onto phi = b along phi's gradient on the free
+ * joints, at most `corrections` times while phi closes in by half: 1 with (soc, phi, factor, y)
+ * at the last stable point, or 0. */
+static int onto_level(const Problem *p, double b, const double *trial, double phi_t, const double *y_t,
+                      const int *free, int nfree, int corrections, double kkt_tol, double *soc_out,
+                      double *phi_out, double chol_out[][NMAX], double *y_out) {
+    const int n = p->n;
+    double soc[NMAX], y_s[NMAX], phi_s = phi_t;
+    memcpy(soc, trial, sizeof(double) * n);
+    memcpy(y_s, y_t, sizeof(double) * n);
+    int found = 0;
+    for (int t = 0; t < corrections; t++) {
+        double g2[NMAX], gg = 0.0;
+        for (int q = 0; q < nfree; q++) g2[q] = y_s[free[q]] * y_s[free[q]];
+        for (int q = 0; q < nfree; q++) gg += g2[q] * g2[q];
+        if (!(gg > 0.0)) break;
+        double step = (phi_s - b) / gg;
+        for (int q = 0; q < nfree; q++) {
+            int i = free[q];
+            double x = soc[i] + step * g2[q];
+            soc[i] = x < p->lo[i] ? p->lo[i] : x > p->hi[i] ? p->hi[i] : x;
+        }
+        double phi_c, chol_c[NMAX][NMAX], y_c[NMAX];
+        if (!phi_floats(p, soc, &phi_c, chol_c, y_c) || !(fabs(phi_c - b) <= 0.5 * fabs(phi_s - b))) break;
+        found = 1;
+        memcpy(soc_out, soc, sizeof(double) * n);
+        *phi_out = phi_c;
+        memcpy(chol_out, chol_c, sizeof(chol_c));
+        memcpy(y_out, y_c, sizeof(double) * n);
+        phi_s = phi_c;
+        memcpy(y_s, y_c, sizeof(double) * n);
+        if (fabs(phi_c - b) <= kkt_tol * b) break;
+    }
+    return found;
+}
+
+/* convex_newton(cl, tl, bl, wl, hl, lol, hil, b, start, margin, check, timed_out, kkt_tolerance,
+ *               limits) -> (code, d, value, iterations)   code: 0 not converged, 1 converged,
+ *               2 timed out (d: the last iterate that keeps the margin, or None)
+ * limits: (max_newton, corrections, still, (crawl fraction, steps), (edge ratio, steps)) */
+static PyObject *convex_newton(PyObject *self, PyObject *args) {
+    PyObject *cl, *tl, *bl, *wl, *hl, *lol, *hil, *start, *check, *timed_out;
+    double b, margin, kkt_tol, crawl_cut, edge_ratio;
+    int max_newton, corrections, still_max, crawl_steps, edge_steps;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "OOOOOOOdOdOOd(iii(di)(di))", &cl, &tl, &bl, &wl, &hl, &lol, &hil, &b, &start,
+                          &margin, &check, &timed_out, &kkt_tol, &max_newton, &corrections, &still_max,
+                          &crawl_cut, &crawl_steps, &edge_ratio, &edge_steps))
+        return NULL;
+    Problem P;
+    Problem *p = &P;
+    Py_ssize_t nn = PySequence_Size(wl);
+    if (nn < 1 || nn > NMAX) {
+        if (!PyErr_Occurred()) PyErr_Format(PyExc_ValueError, "convex_newton: 1-%d joints, got %zd", NMAX, nn);
+        return NULL;
+    }
+    const int n = (int)nn;
+    p->n = n;
+    if (read_vector(cl, n, p->c, "c") < 0 || read_vector(tl, n, p->t, "target_d") < 0 ||
+        read_vector(bl, n, p->beta, "beta") < 0 || read_vector(wl, n, p->w, "w") < 0 ||
+        read_vector(lol, n, p->lo, "lo") < 0 || read_vector(hil, n, p->hi, "hi") < 0 ||
+        read_matrix(hl, n, p->h, "h") < 0)
+        return NULL;
+    double d[NMAX];
+    if (read_vector(start, n, d, "start") < 0) return NULL;
+#define CFAIL(it) return Py_BuildValue("(iNdi)", 0, float_list(n, d), INFINITY, (it))
+    clamp(p, d);
+    double phi, chol[NMAX][NMAX], y[NMAX];
+    if (!phi_floats(p, d, &phi, chol, y)) CFAIL(0);
+    int status[NMAX];
+    for (int i = 0; i < n; i++) status[i] = d[i] <= p->lo[i] ? -1 : d[i] >= p->hi[i] ? 1 : 0;
+    double two_c[NMAX];
+    for (int i = 0; i < n; i++) two_c[i] = 2.0 * p->c[i];
+    double scale_f;
+    {
+        double mr = fabs(two_c[0] * (p->hi[0] - p->lo[0]));
+        for (int i = 1; i < n; i++) mr = py_max(mr, fabs(two_c[i] * (p->hi[i] - p->lo[i])));
+        scale_f = max_abs(n, p->beta) + mr + 1e-300;
+    }
+    const double g_tol = 1e-9 * scale_f;
+    double lam = -1.0, nu = 0.0;
+    double best[NMAX];
+    int have_best = 0;
+    double h_shift[NMAX][NMAX];
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < n; j++) h_shift[i][j] = p->h[i][j] - (i == j ? margin : 0.0);
+    int still = 0, crawl = 0, edge = 0;
+    for (int it = 1; it <= max_newton; it++) {
+        double scratch[NMAX][NMAX];
+        int breaks = margin > 0.0 && !cholesky(n, h_shift, d, scratch);
+        if (!breaks) {
+            memcpy(best, d, sizeof best);
+            have_best = 1;
+        }
+        switch (call_check(check, timed_out)) {
+            case 1:
+                if (have_best) return Py_BuildValue("(iNdi)", 2, float_list(n, best), INFINITY, it);
+                return Py_BuildValue("(iOdi)", 2, Py_None, INFINITY, it);
+            case -1: return NULL;
+            default: break;
+        }
+        double y2[NMAX], grad_f[NMAX], g[NMAX];
+        for (int i = 0; i < n; i++) y2[i] = y[i] * y[i];
+        for (int i = 0; i < n; i++) grad_f[i] = p->beta[i] + two_c[i] * (d[i] - p->t[i]);
+        int free[NMAX], nfree = 0;
+        for (int i = 0; i < n; i++)
+            if (status[i] == 0) free[nfree++] = i;
+        if (lam < 0.0) { /* the least-squares multiplier on the free joints */
+            int pool[NMAX], np_ = 0;
+            if (nfree)
+                for (int q = 0; q < nfree; q++) pool[np_++] = free[q];
+            else
+                for (int i = 0; i < n; i++) pool[np_++] = i;
+            double den = 0.0, num = 0.0;
+            for (int q = 0; q < np_; q++) den += y2[pool[q]] * y2[pool[q]];
+            for (int q = 0; q < np_; q++) num += grad_f[pool[q]] * y2[pool[q]];
+            lam = py_max(den > 0.0 ? num / den : 0.0, 0.0);
+        }
+        for (int i = 0; i < n; i++) g[i] = grad_f[i] - lam * y2[i];
+        double res_c = (phi - b) / b;
+        int stationary = fabs(res_c) <= kkt_tol;
+        for (int q = 0; q < nfree && stationary; q++) stationary = fabs(g[free[q]]) <= g_tol;
+        if (stationary) { /* a bound whose multiplier has the wrong sign is released */
+            int j = -1;
+            double worst = g_tol;
+            for (int i = 0; i < n; i++) {
+                double bad = status[i] == -1 ? -g[i] : status[i] == 1 ? g[i] : -INFINITY;
+                if (bad > worst) {
+                    j = i;
+                    worst = bad;
+                }
+            }
+            if (j >= 0) {
+                status[j] = 0;
+                continue;
+            }
+            return Py_BuildValue("(iNdi)", 1, float_list(n, d), objective(p, d), it);
+        }
+        if (!nfree) { /* every joint at a bound: free those that move phi toward b */
+            int side = phi > b ? -1 : 1, any = 0;
+            for (int i = 0; i < n; i++)
+                if (status[i] == side && y2[i] > 0.0) {
+                    status[i] = 0;
+                    any = 1;
+                }
+            if (!any) CFAIL(it);
+            continue;
+        }
+        double inv[NMAX][NMAX], hess[NMAX][NMAX];
+        chol_inverse(n, chol, inv);
+        double two_lam = 2.0 * lam;
+        for (int i = 0; i < n; i++)
+            for (int j = 0; j < n; j++) hess[i][j] = two_lam * y[i] * y[j] * inv[i][j];
+        for (int i = 0; i < n; i++) hess[i][i] += two_c[i];
+        double step[NMAX] = {0.0}, d_lam;
+        int held[NMAX], nheld = 0;
+        for (;;) {
+            double rhs_g[NMAX], a_f[NMAX], x1[NMAX], x2[NMAX], p_f[NMAX], wm[NMAX][NMAX], w_chol[NMAX][NMAX];
+            for (int q = 0; q < nfree; q++) {
+                int i = free[q];
+                double s = 0.0;
+                for (int k = 0; k < nheld; k++) s += hess[i][held[k]] * step[held[k]];
+                rhs_g[q] = -g[i] - s;
+            }
+            double s = 0.0;
+            for (int k = 0; k < nheld; k++) s += y2[held[k]] * step[held[k]];
+            double rhs_c = b - phi + s;
+            for (int q = 0; q < nfree; q++)
+                for (int r = 0; r < nfree; r++) wm[q][r] = hess[free[q]][free[r]];
+            if (!cholesky(nfree, wm, NULL, w_chol)) CFAIL(it);
+            chol_solve(nfree, w_chol, rhs_g, x1);
+            for (int q = 0; q < nfree; q++) a_f[q] = y2[free[q]];
+            chol_solve(nfree, w_chol, a_f, x2);
+            double den = 0.0, ax1 = 0.0;
+            for (int q = 0; q < nfree; q++) den += a_f[q] * x2[q];
+            if (!(den > 0.0)) CFAIL(it);
+            for (int q = 0; q < nfree; q++) ax1 += a_f[q] * x1[q];
+            d_lam = -(rhs_c + ax1) / den;
+            for (int q = 0; q < nfree; q++) p_f[q] = x1[q] + d_lam * x2[q];
+            int k_bad = -1, side = 0;
+            double worst = kkt_tol;
+            for (int q = 0; q < nfree; q++) {
+                int i = free[q];
+                double nw = d[i] + p_f[q];
+                double over = (nw - p->hi[i]) / p->hi[i], under = (p->lo[i] - nw) / p->lo[i];
+                if (over > worst) {
+                    k_bad = q;
+                    worst = over;
+                    side = 1;
+                }
+                if (under > worst) {
+                    k_bad = q;
+                    worst = under;
+                    side = -1;
+                }
+            }
+            if (k_bad < 0) {
+                for (int q = 0; q < nfree; q++) step[free[q]] = p_f[q];
+                break;
+            }
+            int j = free[k_bad]; /* held at the bound it crossed, for this step and after */
+            for (int q = k_bad; q < nfree - 1; q++) free[q] = free[q + 1];
+            nfree--;
+            status[j] = side;
+            step[j] = (side == 1 ? p->hi[j] : p->lo[j]) - d[j];
+            held[nheld++] = j;
+            if (!nfree) {
+                d_lam = 0.0;
+                break;
+            }
+        }
+        nu = py_max(nu, 2.0 * fabs(lam + d_lam) * b + 1e-12 * scale_f);
+        double viol = fabs(phi - b) / b;
+        double m0 = objective(p, d) + nu * viol;
+        double slope = 0.0;
+        for (int i = 0; i < n; i++) slope += grad_f[i] * step[i];
+        slope -= nu * viol;
+        double alpha = 1.0, trial[NMAX], phi_t = INFINITY, chol_t[NMAX][NMAX], y_t[NMAX];
+        int corrected = 0;
+        for (;;) {
+            for (int i = 0; i < n; i++) {
+                double x = d[i] + alpha * step[i];
+                trial[i] = x < p->lo[i] ? p->lo[i] : x > p->hi[i] ? p->hi[i] : x;
+            }
+            if (phi_floats(p, trial, &phi_t, chol_t, y_t)) {
+                double m_t = objective(p, trial) + nu * fabs(phi_t - b) / b;
+                if (m_t <= m0 + 1e-4 * alpha * py_min(slope, 0.0) + 1e-14 * fabs(m0)) break;
+                if (alpha == 1.0 && nfree) { /* corrected back onto phi = b */
+                    double soc[NMAX], phi_c, chol_c[NMAX][NMAX], y_c[NMAX];
+                    if (onto_level(p, b, trial, phi_t, y_t, free, nfree, corrections, kkt_tol, soc, &phi_c,
+                                   chol_c, y_c) &&
+                        objective(p, soc) + nu * fabs(phi_c - b) / b <=
+                            m0 + 1e-4 * py_min(slope, 0.0) + 1e-14 * fabs(m0)) {
+                        memcpy(trial, soc, sizeof trial);
+                        phi_t = phi_c;
+                        memcpy(chol_t, chol_c, sizeof chol_t);
+                        memcpy(y_t, y_c, sizeof y_t);
+                        corrected = 1;
+                        break;
+                    }
+                }
+            }
+            alpha *= 0.5;
+            if (alpha < 1e-12) CFAIL(it);
+        }
+        double lam_before = lam;
+        lam = py_max(lam + alpha * d_lam, 0.1 * lam);
+        if (corrected) { /* on phi = b, the primal step ahead of the multiplier: both estimated again */
+            lam = -1.0;
+            nu = 0.0;
+        }
+        double moved = fabs(trial[0] - d[0]);
+        for (int i = 1; i < n; i++) moved = py_max(moved, fabs(trial[i] - d[i]));
+        edge = (breaks && fabs(phi_t - b) > edge_ratio * fabs(phi - b)) ? edge + 1 : 0;
+        if (edge >= edge_steps) CFAIL(it); /* heading for the edge of stability */
+        memcpy(d, trial, sizeof d);
+        memcpy(chol, chol_t, sizeof chol);
+        phi = phi_t;
+        memcpy(y, y_t, sizeof y);
+        if (moved <= 1e-13 * max_abs(n, d) && fabs(lam - lam_before) <= 1e-12 * lam) {
+            still += 1;
+            if (still >= still_max) CFAIL(it); /* stuck on this face */
+        } else {
+            still = 0;
+        }
+        crawl = alpha < crawl_cut ? crawl + 1 : 0;
+        if (crawl >= crawl_steps) CFAIL(it); /* creeping */
+        for (int k = 0; k < nheld; k++) { /* a shortened step left a joint short of its bound */
+            int j = held[k];
+            if (d[j] != (status[j] == 1 ? p->hi[j] : p->lo[j])) status[j] = 0;
+        }
+    }
+    CFAIL(max_newton);
+#undef CFAIL
+}
+
 static PyMethodDef methods[] = {
     {"kkt_newton", kkt_newton, METH_VARARGS,
      "least_change._kkt_newton's method for one start, compiled (see the module's source)."},
+    {"convex_newton", convex_newton, METH_VARARGS,
+     "least_change.least_change_convex's primal-dual Newton method, compiled (see the module's source)."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -24,3 +24,23 @@ def kkt_newton(
 ) -> tuple[int, list[float], float, int, int]:
     """(code: 0 not converged, 1 converged, 2 timed out; D [N m/rad]; the objective [kPa^2];
     the iterations; 1 where the step cap cut the start)."""
+
+def convex_newton(
+    cl: list[float],
+    tl: list[float],
+    bl: list[float],
+    wl: list[float],
+    hl: list[list[float]],
+    lol: list[float],
+    hil: list[float],
+    b: float,
+    start: list[float],
+    margin: float,
+    check: Callable[[], object],
+    timed_out: type[BaseException],
+    kkt_tolerance: float,
+    limits: tuple[int, int, int, tuple[float, int], tuple[float, int]],
+    /,
+) -> tuple[int, list[float] | None, float, int]:
+    """(code: 0 not converged, 1 converged, 2 timed out; D [N m/rad] (timed out: the last
+    iterate that keeps the margin, or None); the objective [kPa^2]; the iterations)."""

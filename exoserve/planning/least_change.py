@@ -283,6 +283,14 @@ def least_change_convex(
     """
     cl, tl, bl, wl, hl, lol, hil = (floats(x) for x in (c, target_d, beta, w, h, lo, hi))
     n = len(wl)
+    if _NATIVE and _native is not None and n <= 4:  # compiled: the same operations, the same bits
+        code, d_l, value, iterations = _native.convex_newton(
+            cl, tl, bl, wl, hl, lol, hil, float(b), floats(start), float(margin), deadline.check,
+            deadline.TimedOut, KKT_TOLERANCE, (_MAX_NEWTON, _CORRECTIONS, _STILL, _CRAWL_CONVEX, _EDGE),
+        )  # fmt: skip
+        if code == 2:  # the last iterate that keeps the margin, if any
+            raise deadline.TimedOut(None if d_l is None else np.array(d_l))
+        return DirectionSolution(np.array(d_l), value, code == 1, iterations)
     k_phi, k_chol, k_inv = (
         (phi_floats4, cholesky4, chol_inverse4) if n == 4 else (phi_floats, cholesky, chol_inverse)
     )
