@@ -164,17 +164,21 @@ def test_the_compiled_method_refuses_what_it_was_not_built_for():
     """More than 4 joints, or inputs of the wrong length: a ValueError, never a wrong answer
     (least change runs the Python method past 4 joints)."""
     native = least_change._native
-    five = [1.0] * 5
-    h5 = [[float(i == j) for j in range(5)] for i in range(5)]
     limits = (60, 1e-3, 1e-4, 3, 12, 4, ((1e-3, 6),))
+    rest = {"b": 0.1, "known": [], "margin": 0.0, "faces": None, "steps": 60, "check": deadline.check}
+    rest |= {"timed_out": TimedOut, "kkt_tolerance": 1e-9, "limits": limits}
+
+    def problem(n: int) -> dict:
+        one = [1.0] * n
+        eye = [[float(i == j) for j in range(n)] for i in range(n)]
+        return {"c": one, "target_d": one, "beta": one, "w": one, "h": eye, "lo": one, "hi": one}
+
     with pytest.raises(ValueError, match="1-4 joints"):
-        native.kkt_newton(five, five, five, five, h5, five, five, 0.1, five, [], 0.0, None, 60,
-                          deadline.check, TimedOut, 1e-9, limits)  # fmt: skip
-    four = [1.0] * 4
-    h4 = [[float(i == j) for j in range(4)] for i in range(4)]
+        native.kkt_newton(**problem(5), start=[1.0] * 5, **rest)
     with pytest.raises(ValueError, match="start: expected 4 entries"):
-        native.kkt_newton(four, four, four, four, h4, four, four, 0.1, five, [], 0.0, None, 60,
-                          deadline.check, TimedOut, 1e-9, limits)  # fmt: skip
+        native.kkt_newton(**problem(4), start=[1.0] * 5, **rest)
+    with pytest.raises(TypeError):  # (every argument named: a missing one is an error)
+        native.kkt_newton(**problem(4), start=[1.0] * 4)
 
 
 def _convex_runs(full):  # noqa: F811

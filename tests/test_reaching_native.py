@@ -103,16 +103,18 @@ def test_the_compiled_centring_refuses_what_it_cannot_centre():
     """More than 4 joints, or a point outside the barrier's domain: a ValueError, never a
     wrong answer."""
     native = sm._native
-    five = [1.0] * 5
-    h5 = [[float(i == j) for j in range(5)] for i in range(5)]
+
+    def barrier(n: int) -> dict:
+        eye = [[float(i == j) for j in range(n)] for i in range(n)]
+        one = [1.0] * n
+        return {"g": one, "w": one, "h": eye, "lo": [0.0] * n, "hi": [10.0] * n, "free": one, "margin": 0.0}
+
+    centring = {"t": 1.0, "value0": 0.0, "steps": 0, "max_newton": 60, "budget": 200, "centred": 1e-10}
+    centring |= {"check": deadline.check, "timed_out": TimedOut}
     with pytest.raises(ValueError, match="1-4 joints"):
-        native.centre(five, five, h5, five, five, five, 0.0, 0.1, five, 1.0, 0.0, 0, 60, 200, 1e-10,
-                      deadline.check, TimedOut)  # fmt: skip
-    four, lo, hi = [1.0] * 4, [0.0] * 4, [10.0] * 4
-    h4 = [[float(i == j) for j in range(4)] for i in range(4)]
+        native.centre(**barrier(5), b=0.1, d=[1.0] * 5, **centring)
     outside = [20.0] * 4  # past hi
     with pytest.raises(ValueError, match="outside the barrier's domain"):
-        native.centre(four, four, h4, lo, hi, four, 0.0, 0.1, outside, 1.0, 0.0, 0, 60, 200, 1e-10,
-                      deadline.check, TimedOut)  # fmt: skip
+        native.centre(**barrier(4), b=0.1, d=outside, **centring)
     with pytest.raises(ValueError, match="outside the barrier's domain"):
-        native.predict(four, four, h4, lo, hi, four, 0.0, 0.1, outside, 0.0, 1.0, 10.0)
+        native.predict(**barrier(4), b=0.1, d=outside, value0=0.0, t=1.0, t_next=10.0)

@@ -225,42 +225,40 @@ static int wrong_bound(int n, const int *status, const double *res_f, double *wo
     return j;
 }
 
-static PyObject *kkt_newton(PyObject *self, PyObject *args) {
-    PyObject *cl, *tl, *bl, *wl, *hl, *lol, *hil, *start, *known, *faces, *check, *timed_out, *limits;
-    double b, margin, kkt_tol;
-    int steps;
-    (void)self;
-    if (!PyArg_ParseTuple(args, "OOOOOOOdOOdOiOOdO", &cl, &tl, &bl, &wl, &hl, &lol, &hil, &b, &start, &known,
-                          &margin, &faces, &steps, &check, &timed_out, &kkt_tol, &limits))
-        return NULL;
-    Problem P;
-    Problem *p = &P;
+/* The problem's vectors and H from Python (n from w): 0, or -1 with an exception set. */
+static int read_problem(Problem *p, const char *who, PyObject *cl, PyObject *tl, PyObject *bl, PyObject *wl,
+                        PyObject *hl, PyObject *lol, PyObject *hil) {
     Py_ssize_t nn = PySequence_Size(wl);
     if (nn < 1 || nn > NMAX) {
-        if (!PyErr_Occurred()) PyErr_Format(PyExc_ValueError, "kkt_newton: 1-%d joints, got %zd", NMAX, nn);
-        return NULL;
+        if (!PyErr_Occurred()) PyErr_Format(PyExc_ValueError, "%s: 1-%d joints, got %zd", who, NMAX, nn);
+        return -1;
     }
     const int n = (int)nn;
     p->n = n;
     if (read_vector(cl, n, p->c, "c") < 0 || read_vector(tl, n, p->t, "target_d") < 0 ||
         read_vector(bl, n, p->beta, "beta") < 0 || read_vector(wl, n, p->w, "w") < 0 ||
-        read_vector(lol, n, p->lo, "lo") < 0 || read_vector(hil, n, p->hi, "hi") < 0)
+        read_vector(lol, n, p->lo, "lo") < 0 || read_vector(hil, n, p->hi, "hi") < 0 ||
+        read_matrix(hl, n, p->h, "h") < 0)
+        return -1;
+    return 0;
+}
+
+static PyObject *kkt_newton(PyObject *self, PyObject *args, PyObject *kwargs) {
+    static char *kwlist[] = {
+        "c", "target_d", "beta", "w", "h", "lo", "hi", "b", "start", "known", "margin", "faces",
+        "steps", "check", "timed_out", "kkt_tolerance", "limits", NULL};
+    PyObject *cl, *tl, *bl, *wl, *hl, *lol, *hil, *start, *known, *faces, *check, *timed_out, *limits;
+    double b, margin, kkt_tol;
+    int steps;
+    (void)self;
+    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "OOOOOOOdOOdOiOOdO", kwlist, &cl, &tl, &bl, &wl, &hl,
+                                     &lol, &hil, &b, &start, &known, &margin, &faces, &steps, &check,
+                                     &timed_out, &kkt_tol, &limits))
         return NULL;
-    {
-        PyObject *rows = PySequence_Fast(hl, "h");
-        if (!rows) return NULL;
-        if (PySequence_Fast_GET_SIZE(rows) != n) {
-            Py_DECREF(rows);
-            PyErr_SetString(PyExc_ValueError, "h: expected n rows");
-            return NULL;
-        }
-        for (int i = 0; i < n; i++)
-            if (read_vector(PySequence_Fast_GET_ITEM(rows, i), n, p->h[i], "h") < 0) {
-                Py_DECREF(rows);
-                return NULL;
-            }
-        Py_DECREF(rows);
-    }
+    Problem P;
+    Problem *p = &P;
+    if (read_problem(p, "kkt_newton", cl, tl, bl, wl, hl, lol, hil) < 0) return NULL;
+    const int n = p->n;
     if (faces != Py_None && !PyList_Check(faces)) {
         PyErr_SetString(PyExc_TypeError, "faces: a list or None");
         return NULL;
@@ -635,29 +633,23 @@ static int onto_level(const Problem *p, double b, const double *trial, double ph
  *               limits) -> (code, d, value, iterations)   code: 0 not converged, 1 converged,
  *               2 timed out (d: the last iterate that keeps the margin, or None)
  * limits: (max_newton, corrections, still, (crawl fraction, steps), (edge ratio, steps)) */
-static PyObject *convex_newton(PyObject *self, PyObject *args) {
+static PyObject *convex_newton(PyObject *self, PyObject *args, PyObject *kwargs) {
+    static char *kwlist[] = {
+        "c", "target_d", "beta", "w", "h", "lo", "hi", "b", "start", "margin", "check", "timed_out",
+        "kkt_tolerance", "limits", NULL};
     PyObject *cl, *tl, *bl, *wl, *hl, *lol, *hil, *start, *check, *timed_out;
     double b, margin, kkt_tol, crawl_cut, edge_ratio;
     int max_newton, corrections, still_max, crawl_steps, edge_steps;
     (void)self;
-    if (!PyArg_ParseTuple(args, "OOOOOOOdOdOOd(iii(di)(di))", &cl, &tl, &bl, &wl, &hl, &lol, &hil, &b, &start,
-                          &margin, &check, &timed_out, &kkt_tol, &max_newton, &corrections, &still_max,
-                          &crawl_cut, &crawl_steps, &edge_ratio, &edge_steps))
+    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "OOOOOOOdOdOOd(iii(di)(di))", kwlist, &cl, &tl, &bl, &wl,
+                                     &hl, &lol, &hil, &b, &start, &margin, &check, &timed_out, &kkt_tol,
+                                     &max_newton, &corrections, &still_max, &crawl_cut, &crawl_steps,
+                                     &edge_ratio, &edge_steps))
         return NULL;
     Problem P;
     Problem *p = &P;
-    Py_ssize_t nn = PySequence_Size(wl);
-    if (nn < 1 || nn > NMAX) {
-        if (!PyErr_Occurred()) PyErr_Format(PyExc_ValueError, "convex_newton: 1-%d joints, got %zd", NMAX, nn);
-        return NULL;
-    }
-    const int n = (int)nn;
-    p->n = n;
-    if (read_vector(cl, n, p->c, "c") < 0 || read_vector(tl, n, p->t, "target_d") < 0 ||
-        read_vector(bl, n, p->beta, "beta") < 0 || read_vector(wl, n, p->w, "w") < 0 ||
-        read_vector(lol, n, p->lo, "lo") < 0 || read_vector(hil, n, p->hi, "hi") < 0 ||
-        read_matrix(hl, n, p->h, "h") < 0)
-        return NULL;
+    if (read_problem(p, "convex_newton", cl, tl, bl, wl, hl, lol, hil) < 0) return NULL;
+    const int n = p->n;
     double d[NMAX];
     if (read_vector(start, n, d, "start") < 0) return NULL;
 #define CFAIL(it) return Py_BuildValue("(iNdi)", 0, float_list(n, d), INFINITY, (it))
@@ -872,9 +864,9 @@ static PyObject *convex_newton(PyObject *self, PyObject *args) {
 }
 
 static PyMethodDef methods[] = {
-    {"kkt_newton", kkt_newton, METH_VARARGS,
+    {"kkt_newton", (PyCFunction)(void (*)(void))kkt_newton, METH_VARARGS | METH_KEYWORDS,
      "least_change._kkt_newton's method for one start, compiled (see the module's source)."},
-    {"convex_newton", convex_newton, METH_VARARGS,
+    {"convex_newton", (PyCFunction)(void (*)(void))convex_newton, METH_VARARGS | METH_KEYWORDS,
      "least_change.least_change_convex's primal-dual Newton method, compiled (see the module's source)."},
     {NULL, NULL, 0, NULL},
 };

@@ -3,13 +3,14 @@
 from collections.abc import Callable, Sequence
 
 def kkt_newton(
-    cl: list[float],
-    tl: list[float],
-    bl: list[float],
-    wl: list[float],
-    hl: list[list[float]],
-    lol: list[float],
-    hil: list[float],
+    *,
+    c: list[float],
+    target_d: list[float],
+    beta: list[float],
+    w: list[float],
+    h: list[list[float]],
+    lo: list[float],
+    hi: list[float],
     b: float,
     start: list[float],
     known: Sequence[list[float]],
@@ -20,19 +21,19 @@ def kkt_newton(
     timed_out: type[BaseException],
     kkt_tolerance: float,
     limits: tuple[int, float, float, int, int, int, tuple[tuple[float, int], ...]],
-    /,
 ) -> tuple[int, list[float], float, int, int]:
     """(code: 0 not converged, 1 converged, 2 timed out; D [N m/rad]; the objective [kPa^2];
     the iterations; 1 where the step cap cut the start)."""
 
 def convex_newton(
-    cl: list[float],
-    tl: list[float],
-    bl: list[float],
-    wl: list[float],
-    hl: list[list[float]],
-    lol: list[float],
-    hil: list[float],
+    *,
+    c: list[float],
+    target_d: list[float],
+    beta: list[float],
+    w: list[float],
+    h: list[list[float]],
+    lo: list[float],
+    hi: list[float],
     b: float,
     start: list[float],
     margin: float,
@@ -40,7 +41,6 @@ def convex_newton(
     timed_out: type[BaseException],
     kkt_tolerance: float,
     limits: tuple[int, int, int, tuple[float, int], tuple[float, int]],
-    /,
 ) -> tuple[int, list[float] | None, float, int]:
     """(code: 0 not converged, 1 converged, 2 timed out; D [N m/rad] (timed out: the last
     iterate that keeps the margin, or None); the objective [kPa^2]; the iterations)."""

@@ -148,24 +148,36 @@ static int read_barrier(Barrier *B, PyObject *g, PyObject *w, PyObject *h, PyObj
     return 0;
 }
 
-static PyObject *centre(PyObject *self, PyObject *args) {
+/* The point d from Python, inside the barrier's domain, with its factors: 0, or -1 with an
+ * exception set. */
+static int read_point(const Barrier *B, const char *who, PyObject *d_in, double *d, double chol_m[][NMAX],
+                      double chol_d[][NMAX]) {
+    if (read_vector(d_in, B->n, d, "d") < 0) return -1;
+    if (!isfinite(barrier_value(B, d, chol_m, chol_d))) {
+        PyErr_Format(PyExc_ValueError, "%s: d is outside the barrier's domain", who);
+        return -1;
+    }
+    return 0;
+}
+
+static PyObject *centre(PyObject *self, PyObject *args, PyObject *kwargs) {
+    static char *kwlist[] = {
+        "g", "w", "h", "lo", "hi", "free", "margin", "b", "d", "t", "value0", "steps", "max_newton",
+        "budget", "centred", "check", "timed_out", NULL};
     PyObject *g, *w, *h, *lo, *hi, *free, *d_in, *check, *timed_out;
     double margin, b, t, value0, centred;
     int steps, max_newton, budget;
     (void)self;
-    if (!PyArg_ParseTuple(args, "OOOOOOddOddiiidOO", &g, &w, &h, &lo, &hi, &free, &margin, &b, &d_in, &t, &value0,
-                          &steps, &max_newton, &budget, &centred, &check, &timed_out))
+    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "OOOOOOddOddiiidOO", kwlist, &g, &w, &h, &lo, &hi, &free,
+                                     &margin, &b, &d_in, &t, &value0, &steps, &max_newton, &budget, &centred,
+                                     &check, &timed_out))
         return NULL;
     Barrier BB;
     const Barrier *B = &BB;
     if (read_barrier(&BB, g, w, h, lo, hi, free, margin, b) < 0) return NULL;
     const int n = B->n;
     double d[NMAX], chol_m[NMAX][NMAX], chol_d[NMAX][NMAX];
-    if (read_vector(d_in, n, d, "d") < 0) return NULL;
-    if (!isfinite(barrier_value(B, d, chol_m, chol_d))) {
-        PyErr_SetString(PyExc_ValueError, "centre: d is outside the barrier's domain");
-        return NULL;
-    }
+    if (read_point(B, "centre", d_in, d, chol_m, chol_d) < 0) return NULL;
     int code = 0;
     double current = t * dot(n, B->g, d) + value0;
     for (int k = 0; k < max_newton; k++) {
@@ -218,23 +230,21 @@ static PyObject *centre(PyObject *self, PyObject *args) {
     return Py_BuildValue("(iNdi)", code, dl, value0, steps);
 }
 
-static PyObject *predict(PyObject *self, PyObject *args) {
+static PyObject *predict(PyObject *self, PyObject *args, PyObject *kwargs) {
+    static char *kwlist[] = {
+        "g", "w", "h", "lo", "hi", "free", "margin", "b", "d", "value0", "t", "t_next", NULL};
     PyObject *g, *w, *h, *lo, *hi, *free, *d_in;
     double margin, b, value0, t, t_next;
     (void)self;
-    if (!PyArg_ParseTuple(args, "OOOOOOddOddd", &g, &w, &h, &lo, &hi, &free, &margin, &b, &d_in, &value0, &t,
-                          &t_next))
+    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "OOOOOOddOddd", kwlist, &g, &w, &h, &lo, &hi, &free, &margin,
+                                     &b, &d_in, &value0, &t, &t_next))
         return NULL;
     Barrier BB;
     const Barrier *B = &BB;
     if (read_barrier(&BB, g, w, h, lo, hi, free, margin, b) < 0) return NULL;
     const int n = B->n;
     double d[NMAX], chol_m[NMAX][NMAX], chol_d[NMAX][NMAX];
-    if (read_vector(d_in, n, d, "d") < 0) return NULL;
-    if (!isfinite(barrier_value(B, d, chol_m, chol_d))) {
-        PyErr_SetString(PyExc_ValueError, "predict: d is outside the barrier's domain");
-        return NULL;
-    }
+    if (read_point(B, "predict", d_in, d, chol_m, chol_d) < 0) return NULL;
     double b_grad[NMAX], chol[NMAX][NMAX];
     if (!newton_matrix(B, d, chol_m, chol_d, b_grad, chol)) {
         PyErr_SetString(PyExc_ArithmeticError, "predict: no shift made the barrier's Hessian positive definite");
@@ -265,8 +275,10 @@ static PyObject *predict(PyObject *self, PyObject *args) {
 }
 
 static PyMethodDef methods[] = {
-    {"centre", centre, METH_VARARGS, "One centring of the reaching barrier (see the module's source)."},
-    {"predict", predict, METH_VARARGS, "The reaching barrier's predictor to the next t (see the module's source)."},
+    {"centre", (PyCFunction)(void (*)(void))centre, METH_VARARGS | METH_KEYWORDS,
+     "One centring of the reaching barrier (see the module's source)."},
+    {"predict", (PyCFunction)(void (*)(void))predict, METH_VARARGS | METH_KEYWORDS,
+     "The reaching barrier's predictor to the next t (see the module's source)."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -3,6 +3,7 @@
 from collections.abc import Callable
 
 def centre(
+    *,
     g: list[float],
     w: list[float],
     h: list[list[float]],
@@ -20,12 +21,12 @@ def centre(
     centred: float,
     check: Callable[[], object],
     timed_out: type[BaseException],
-    /,
 ) -> tuple[int, list[float], float, int]:
     """(code: 0 centred or stopped, 1 the budget spent, 2 timed out; D [N m/rad]; the barrier's
     value there; the Newton steps so far)."""
 
 def predict(
+    *,
     g: list[float],
     w: list[float],
     h: list[list[float]],
@@ -38,6 +39,5 @@ def predict(
     value0: float,
     t: float,
     t_next: float,
-    /,
 ) -> tuple[list[float], float]:
     """(the predictor's point D [N m/rad], the barrier's value there)."""

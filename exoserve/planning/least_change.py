@@ -285,8 +285,9 @@ def least_change_convex(
     n = len(wl)
     if _NATIVE and _native is not None and n <= 4:  # compiled: the same operations, the same bits
         code, d_l, value, iterations = _native.convex_newton(
-            cl, tl, bl, wl, hl, lol, hil, float(b), floats(start), float(margin), deadline.check,
-            deadline.TimedOut, KKT_TOLERANCE, (_MAX_NEWTON, _CORRECTIONS, _STILL, _CRAWL_CONVEX, _EDGE),
+            c=cl, target_d=tl, beta=bl, w=wl, h=hl, lo=lol, hi=hil, b=float(b), start=floats(start),
+            margin=float(margin), check=deadline.check, timed_out=deadline.TimedOut,
+            kkt_tolerance=KKT_TOLERANCE, limits=(_MAX_NEWTON, _CORRECTIONS, _STILL, _CRAWL_CONVEX, _EDGE),
         )  # fmt: skip
         if code == 2:  # the last iterate that keeps the margin, if any
             raise deadline.TimedOut(None if d_l is None else np.array(d_l))
@@ -517,9 +518,10 @@ def _kkt_newton(
     n = len(wl)
     if _NATIVE and _native is not None and n <= 4:
         code, d_l, value, iterations, capped = _native.kkt_newton(
-            cl, tl, bl, wl, hl, lol, hil, float(b), floats(start), [floats(k) for k in known],
-            float(margin), faces, int(steps), deadline.check, deadline.TimedOut, KKT_TOLERANCE,
-            (_MAX_NEWTON, _NEAR_OPTIMUM, _BASIN, _BLOCKED, _NO_STEP, _CORRECTIONS, _CRAWLS),  # as read now
+            c=cl, target_d=tl, beta=bl, w=wl, h=hl, lo=lol, hi=hil, b=float(b), start=floats(start),
+            known=[floats(k) for k in known], margin=float(margin), faces=faces, steps=int(steps),
+            check=deadline.check, timed_out=deadline.TimedOut, kkt_tolerance=KKT_TOLERANCE,
+            limits=(_MAX_NEWTON, _NEAR_OPTIMUM, _BASIN, _BLOCKED, _NO_STEP, _CORRECTIONS, _CRAWLS),  # as now
         )  # fmt: skip
         if code == 2:
             raise deadline.TimedOut(np.array(d_l))  # every iterate is stable

@@ -655,13 +655,16 @@ def least_pressure_reaching(
     newton_at: tuple | None = None  # newton_matrix at the last point it was needed
     cut = False
     native = _native if _NATIVE and n <= 4 else None
-    free_f = [float(x) for x in free]
+    barrier_data = {  # the barrier, for the compiled centring and predictor
+        "g": g_obj, "w": wl, "h": hl, "lo": lol, "hi": hil, "free": [float(x) for x in free],
+        "margin": float(margin), "b": float(b),
+    }  # fmt: skip
     for _ in range(40):
         current = t * obj(d) + value0  # (value0, factors: the barrier at d)
         if native is not None:  # the same centring compiled (_reaching_barrier.c), the same bits
             code, d, value0, steps = native.centre(
-                g_obj, wl, hl, lol, hil, free_f, float(margin), float(b), d, t, value0, steps,
-                _MAX_NEWTON, _BUDGET, _CENTRED, deadline.check, deadline.TimedOut,
+                **barrier_data, d=d, t=t, value0=value0, steps=steps, max_newton=_MAX_NEWTON,
+                budget=_BUDGET, centred=_CENTRED, check=deadline.check, timed_out=deadline.TimedOut,
             )  # fmt: skip
             if code == 2:
                 raise deadline.TimedOut(np.array(d))  # strictly inside: phi > b and the margin kept
@@ -726,9 +729,7 @@ def least_pressure_reaching(
                 break
         t_next = t * _T_FACTOR
         if _PREDICT and native is not None:
-            d, value0 = native.predict(
-                g_obj, wl, hl, lol, hil, free_f, float(margin), float(b), d, value0, t, t_next
-            )
+            d, value0 = native.predict(**barrier_data, d=d, value0=value0, t=t, t_next=t_next)
         elif _PREDICT:  # the next centring from the predictor (at the centre where it fails)
             if newton_at is None or newton_at[0] is not d:
                 newton_at = newton_matrix(d, factors)
