@@ -225,6 +225,17 @@ static int wrong_bound(int n, const int *status, const double *res_f, double *wo
     return j;
 }
 
+/* Both methods' start: each joint's status at d (-1 at lo, 1 at hi, 0 free), 2 c, and the
+ * objective gradient's scale max|beta| + max|2 c (hi - lo)| [kPa per N m/rad] (the tolerances'). */
+static double start_faces(const Problem *p, const double *d, int *status, double *two_c) {
+    const int n = p->n;
+    for (int i = 0; i < n; i++) status[i] = d[i] <= p->lo[i] ? -1 : d[i] >= p->hi[i] ? 1 : 0;
+    for (int i = 0; i < n; i++) two_c[i] = 2.0 * p->c[i];
+    double mr = fabs(two_c[0] * (p->hi[0] - p->lo[0]));
+    for (int i = 1; i < n; i++) mr = py_max(mr, fabs(two_c[i] * (p->hi[i] - p->lo[i])));
+    return max_abs(n, p->beta) + mr + 1e-300;
+}
+
 /* The problem's vectors and H from Python (n from w): 0, or -1 with an exception set. */
 static int read_problem(Problem *p, const char *who, PyObject *cl, PyObject *tl, PyObject *bl, PyObject *wl,
                         PyObject *hl, PyObject *lol, PyObject *hil) {
@@ -321,17 +332,8 @@ static PyObject *kkt_newton(PyObject *self, PyObject *args, PyObject *kwargs) {
     for (int i = 0; i < n; i++)
         for (int j = 0; j < n; j++) h_margin[i][j] = p->h[i][j] - (i == j ? margin : 0.0);
     int status[NMAX];
-    for (int i = 0; i < n; i++) status[i] = d[i] <= p->lo[i] ? -1 : d[i] >= p->hi[i] ? 1 : 0;
-    double nu = 0.0;
-    double two_c[NMAX];
-    for (int i = 0; i < n; i++) two_c[i] = 2.0 * p->c[i];
-    double scale_f;
-    {
-        double mr = fabs(two_c[0] * (p->hi[0] - p->lo[0]));
-        for (int i = 1; i < n; i++) mr = py_max(mr, fabs(two_c[i] * (p->hi[i] - p->lo[i])));
-        scale_f = max_abs(n, p->beta) + mr + 1e-300;
-    }
-    const double g_tol = 1e-9 * scale_f;
+    double nu = 0.0, two_c[NMAX];
+    const double scale_f = start_faces(p, d, status, two_c), g_tol = 1e-9 * scale_f;
     int crawling[NCRAWL_MAX] = {0};
     int blocked = 0, no_step = 0;
     unsigned char held[NFACES_HELD];
@@ -657,16 +659,8 @@ static PyObject *convex_newton(PyObject *self, PyObject *args, PyObject *kwargs)
     double phi, chol[NMAX][NMAX], y[NMAX];
     if (!phi_floats(p, d, &phi, chol, y)) CFAIL(0);
     int status[NMAX];
-    for (int i = 0; i < n; i++) status[i] = d[i] <= p->lo[i] ? -1 : d[i] >= p->hi[i] ? 1 : 0;
     double two_c[NMAX];
-    for (int i = 0; i < n; i++) two_c[i] = 2.0 * p->c[i];
-    double scale_f;
-    {
-        double mr = fabs(two_c[0] * (p->hi[0] - p->lo[0]));
-        for (int i = 1; i < n; i++) mr = py_max(mr, fabs(two_c[i] * (p->hi[i] - p->lo[i])));
-        scale_f = max_abs(n, p->beta) + mr + 1e-300;
-    }
-    const double g_tol = 1e-9 * scale_f;
+    const double scale_f = start_faces(p, d, status, two_c), g_tol = 1e-9 * scale_f;
     double lam = -1.0, nu = 0.0;
     double best[NMAX];
     int have_best = 0;
