@@ -660,7 +660,6 @@ def least_pressure_reaching(
         "margin": float(margin), "b": float(b),
     }  # fmt: skip
     for _ in range(40):
-        current = t * obj(d) + value0  # (value0, factors: the barrier at d)
         if native is not None:  # the same centring compiled (_reaching_barrier.c), the same bits
             code, d, value0, steps = native.centre(
                 **barrier_data, d=d, t=t, value0=value0, steps=steps, max_newton=_MAX_NEWTON,
@@ -669,37 +668,39 @@ def least_pressure_reaching(
             if code == 2:
                 raise deadline.TimedOut(np.array(d))  # strictly inside: phi > b and the margin kept
             cut = code == 1
-        for _ in range(_MAX_NEWTON if native is None else 0):
-            deadline.check(np.array(d))  # strictly inside: phi > b and the margin kept
-            if steps >= _BUDGET:
-                cut = True
-                break
-            if newton_at is None or newton_at[0] is not d:
-                # (the barrier's part does not depend on t: a centring that starts where the
-                # last one stopped takes it, and the shifted Hessian's factor, as they were)
-                newton_at = newton_matrix(d, factors)
-            _, b_grad, chol = newton_at
-            grad = [t * g_obj[i] + b_grad[i] if free[i] else 0.0 for i in joints]
-            step = [-x for x in chol_solve(chol, grad)]
-            decrement = -dot(grad, step)
-            steps += 1
-            if decrement <= _CENTRED * max(1.0, abs(current)):
-                break
-            # from 99 % of the room left in the box (not halving back into it)
-            alpha = min(1.0, 0.99 * box_room(d, step, lol, hil, free_j))
-            while alpha > 1e-14:
-                trial = [x + alpha * s for x, s in zip(d, step, strict=True)]
-                bv_trial, f_trial = barrier_value(trial)
-                v_trial = t * obj(trial) + bv_trial
-                if v_trial <= current - 0.25 * alpha * decrement:
+        else:
+            current = t * obj(d) + value0  # (value0, factors: the barrier at d)
+            for _ in range(_MAX_NEWTON):
+                deadline.check(np.array(d))  # strictly inside: phi > b and the margin kept
+                if steps >= _BUDGET:
+                    cut = True
                     break
-                alpha *= 0.5
-            else:
-                break
-            moved = alpha * max(map(abs, step))
-            d, current, value0, factors = trial, v_trial, bv_trial, f_trial
-            if moved <= 1e-13 * max(map(abs, d)):
-                break  # no progress in double precision: centred as far as it goes
+                if newton_at is None or newton_at[0] is not d:
+                    # (the barrier's part does not depend on t: a centring that starts where the
+                    # last one stopped takes it, and the shifted Hessian's factor, as they were)
+                    newton_at = newton_matrix(d, factors)
+                _, b_grad, chol = newton_at
+                grad = [t * g_obj[i] + b_grad[i] if free[i] else 0.0 for i in joints]
+                step = [-x for x in chol_solve(chol, grad)]
+                decrement = -dot(grad, step)
+                steps += 1
+                if decrement <= _CENTRED * max(1.0, abs(current)):
+                    break
+                # from 99 % of the room left in the box (not halving back into it)
+                alpha = min(1.0, 0.99 * box_room(d, step, lol, hil, free_j))
+                while alpha > 1e-14:
+                    trial = [x + alpha * s for x, s in zip(d, step, strict=True)]
+                    bv_trial, f_trial = barrier_value(trial)
+                    v_trial = t * obj(trial) + bv_trial
+                    if v_trial <= current - 0.25 * alpha * decrement:
+                        break
+                    alpha *= 0.5
+                else:
+                    break
+                moved = alpha * max(map(abs, step))
+                d, current, value0, factors = trial, v_trial, bv_trial, f_trial
+                if moved <= 1e-13 * max(map(abs, d)):
+                    break  # no progress in double precision: centred as far as it goes
         if cut:  # the budget is spent: the last iterate (strictly inside), not converged
             break
         if n_terms / t <= 1e-10 * max(1.0, obj(d)):
