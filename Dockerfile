@@ -32,7 +32,7 @@ COPY docker/slim-venv docker/
 # start took seconds. unchecked-hash: the .pyc files do not depend on the files' times.
 RUN /opt/exoserve/bin/python -m pip install --no-compile --no-deps --no-build-isolation . \
     && /opt/exoserve/bin/python -m pip check \
-    && /opt/exoserve/bin/python -I -c "from exoserve.planning import _least_change_newton, _reaching_barrier" \
+    && /opt/exoserve/bin/python -I -c "from exoserve.planning import _bounds_barrier, _kkt_newton, _least_change_newton, _margin_curves, _matrix_fit, _reaching_barrier" \
     && bash docker/slim-venv /opt/exoserve \
     && find /opt/exoserve -name '__pycache__' -prune -exec rm -rf {} + \
     && /opt/exoserve/bin/python -m compileall -q -j 0 --invalidation-mode unchecked-hash /opt/exoserve/lib >/dev/null

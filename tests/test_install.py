@@ -148,15 +148,26 @@ def test_the_image_set_has_no_viewer_and_says_what_to_install(image_venv):
 
 
 def test_the_slimmed_image_set_serves_a_correct_plan(image_venv):
-    probe = "from exoserve.planning import least_change as m; print(m._native)"
-    native = subprocess.run(  # the planner's C module built and kept by docker/slim-venv
+    probe = (  # the planner's C modules built and kept by docker/slim-venv
+        "from exoserve.planning import barrier, kkt_polish, least_change, matrix, stability_margin as s; "
+        "print(least_change._native, barrier._native, s._native, s._curves, kkt_polish._native, "
+        "matrix._native)"
+    )
+    native = subprocess.run(
         [str(image_venv / "bin" / "python"), "-c", probe],
         capture_output=True,
         text=True,
         env=_env(),
         timeout=60,
     )
-    assert "_least_change_newton" in native.stdout, native.stdout + native.stderr
+    for module in (
+        "_least_change_newton",
+        "_bounds_barrier",
+        "_reaching_barrier",
+        "_margin_curves",
+        "_kkt_newton",
+    ):
+        assert module in native.stdout, native.stdout + native.stderr
     port = free_port()
     proc = subprocess.Popen(
         [str(image_venv / "bin" / "exoserve"), "serve", "--host", "127.0.0.1", "--port", str(port)],

@@ -61,6 +61,9 @@ def _reach_counting(monkeypatch) -> tuple[sm.DirectionSolution, list[int | None]
 
     monkeypatch.setattr(kkt_polish, "_newton", recording)
     monkeypatch.setattr(kkt_polish, "gauss_solve", counting_solve)
+    # (the Python loop, whose gauss_solve calls count the steps of a run that gives up; the
+    # compiled loop takes the same steps: tests/test_kkt_newton_native.py)
+    monkeypatch.setattr(kkt_polish, "_NATIVE", False)
     beta, w, h, lo, hi, soft, cheap = (
         np.array(_CREEP[k]) for k in ("beta", "w", "h", "lo", "hi", "soft", "cheap")
     )
@@ -146,6 +149,9 @@ def _systems(monkeypatch, written_out: bool, run) -> tuple[list, object]:
     with monkeypatch.context() as m:
         m.setattr(kkt_polish, "_WRITTEN_OUT", written_out)
         m.setattr(kkt_polish, "gauss_solve", recording)
+        # (the Python loop, whose kernels are compared: the compiled loop is held to it in
+        # tests/test_kkt_newton_native.py)
+        m.setattr(kkt_polish, "_NATIVE", False)
         got = run()
     return seen, got
 

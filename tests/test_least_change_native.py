@@ -245,3 +245,41 @@ def test_a_work_budget_cuts_both_convex_solves_alike(full, monkeypatch):  # noqa
         assert ours == theirs, (k, ours, theirs)
         kinds.add(ours[0])
     assert kinds == {"cut", "ended"}, kinds
+
+
+def test_soften_set_answers_as_the_python_function_does(monkeypatch):
+    """least_change.soften_set compiled and in Python: the same D to the bit, or None alike, on
+    random problems of 1-4 joints (couplings dense or indefinite, every subset of joints, targets
+    from below the stiffest plan's phi to past the softest's, some unstable at lo); every
+    outcome occurs (the test can tell)."""
+    rng = np.random.default_rng(2980)
+    outcomes = {"softened": 0, "base": 0, "none": 0}
+    for k in range(400):
+        n = 1 + k % 4
+        a = rng.normal(size=(n, n)) * 10.0 ** rng.uniform(-1.0, 1.0)
+        h = 0.5 * (a + a.T) if k % 3 else np.zeros((n, n))
+        lo = np.abs(rng.normal(size=n)) * 10.0 ** rng.uniform(-1.0, 1.0)
+        base = (
+            lo
+            + np.abs(rng.normal(size=n)) * 10.0 ** rng.uniform(0.5, 2.0)
+            + max(0.0, -np.linalg.eigvalsh(h)[0])
+        )
+        w = rng.normal(size=n)
+        w[rng.random(n) < 0.1] = 0.0
+        phi_base = float(w @ np.linalg.solve(h + np.diag(base), w))
+        b = phi_base * float(rng.choice([0.5, 1.0, 1.5, 3.0, 30.0]))
+        for size in range(1, n + 1):
+            for joints in itertools.combinations(range(n), size):
+                ends = []
+                for native in (True, False):
+                    monkeypatch.setattr(least_change, "_NATIVE", native)
+                    d = least_change.soften_set(joints, base, w, h=h, b=b, lo=lo)
+                    ends.append(None if d is None else bits(d.tolist()))
+                assert ends[0] == ends[1], (k, joints)
+                if ends[0] is None:
+                    outcomes["none"] += 1
+                elif ends[0] == bits(base.tolist()):
+                    outcomes["base"] += 1
+                else:
+                    outcomes["softened"] += 1
+    assert all(v >= 50 for v in outcomes.values()), outcomes

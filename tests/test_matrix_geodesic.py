@@ -151,8 +151,10 @@ def test_a_match_that_crawled_along_the_stability_boundary_is_closer(index):
     assert answer["cartesian_stiffness"] is not None
 
 
-# The joint stiffnesses [N m/rad] and residual the crawled bodies were answered with before the
-# fit's loop moved to plain floats (main 7bc615a), as float.hex: the same path to the bit.
+# The joint stiffnesses [N m/rad] and residual the crawled bodies were answered with by the NumPy
+# loop (before main 7bc615a), as float.hex. The plain-float loop took that path to the bit while
+# its A^T A and A^T r were NumPy's BLAS products; since they are plain sums in order (the compiled
+# fit's, issue 28), the answers may move by rounding: 10492 by 1e-11 of itself.
 _BEFORE_THE_FLOATS = {
     9846: (
         ["0x1.971f11cdd104ep+5", "0x1.bff8487809592p+3", "0x1.95bb8464404f4p+2", "0x1.125fa745ca4dap+6"],
@@ -166,15 +168,22 @@ _BEFORE_THE_FLOATS = {
 
 
 @pytest.mark.parametrize("index", sorted(_BEFORE_THE_FLOATS))
-def test_the_plain_float_fit_takes_the_numpy_fits_path_to_the_bit(index):
-    """The full model's fit in plain floats (the written-out solves and dot products, the box QP
-    on lists) answers a body that runs all 60 Gauss-Newton steps with the very floats the NumPy
-    loop answered: on the stability boundary a change at rounding level moves the answer."""
+def test_the_plain_float_fit_stays_on_the_numpy_fits_path(index, monkeypatch):
+    """A body that runs all 60 Gauss-Newton steps on the stability boundary, where a change at
+    rounding level moves the answer: the fit in plain floats, compiled and in Python (the same
+    bits), answers within 1e-9 (relative) of the very floats the NumPy loop answered."""
+    from exoserve.planning import matrix
+
     joints, residual = _BEFORE_THE_FLOATS[index]
     service = Service(ServiceSettings(plan_deadline_ms=60_000))
-    answer, _ = service.plan(PlanRequest.model_validate(_CRAWLED[index][0]))
-    assert [x.hex() for x in answer["joint_stiffness"]] == joints
-    assert answer["residual"].hex() == residual
+    ends = []
+    for native in (True, False):
+        monkeypatch.setattr(matrix, "_NATIVE", native)
+        answer, _ = service.plan(PlanRequest.model_validate(_CRAWLED[index][0]))
+        ends.append(([x.hex() for x in answer["joint_stiffness"]], answer["residual"].hex()))
+        np.testing.assert_allclose(answer["joint_stiffness"], [float.fromhex(x) for x in joints], rtol=1e-9)
+        assert answer["residual"] == pytest.approx(float.fromhex(residual), rel=1e-9)
+    assert ends[0] == ends[1]
 
 
 def test_a_path_that_ends_on_a_singular_compliance_answers_its_last_regular_iterate():

@@ -28,6 +28,25 @@ def full():
     return Planner(Exoskeleton.default().arm("right"))
 
 
+def solve_bounds_cases(p, ws, bounds, margin: float, prev: Previous) -> list[tuple[tuple, dict]]:
+    """(args, kwargs) of barrier.solve_bounds for one of :func:`_problems`' problems: least
+    pressure and smooth's objective from ``prev``, each with every joint free and with joint 1
+    held at its stiffest."""
+    scale = float(p.beta @ p.d_hi)
+    linear = [float(x) / scale for x in p.beta]
+    terms = smooth_terms(p, LeastChange(prev, rho=0.0))
+    q_scale = max(float(terms.cc @ (p.d_hi - p.d_lo) ** 2), 1e-12)
+    quad = ([float(x) for x in terms.cc], [float(x) for x in terms.t], q_scale)
+    lo_held = p.d_lo.copy()
+    lo_held[1] = p.d_hi[1]  # (joint 1 held at its stiffest)
+    cases = []
+    for lin, q in ((linear, None), ([float(x) for x in terms.beta_rho], quad)):
+        for lo in (p.d_lo, lo_held):
+            kw = {"lo": lo, "hi": p.d_hi, "h": p.coupling, "margin": margin, "start": p.d_hi}
+            cases.append(((lin, q, ws, bounds), kw))
+    return cases
+
+
 def _bounds_at(rng: np.random.Generator, k: int) -> tuple[list[float], barrier._Bounds]:
     """A random point x [N m/rad] and barrier: couplings H zero, dense or indefinite, 1-6
     bounds (w with zero and -0.0 entries), margins from 0 to near lambda_min, some joints held,
@@ -79,30 +98,22 @@ def test_the_written_out_barrier_terms_are_the_loops_to_the_bit():
 def test_the_written_out_solve_is_the_loops_solve_to_the_bit(full, monkeypatch):
     """solve_bounds at random poses (2-6 bounds, the margin binding or not), both objectives,
     all joints free and one held: the written-out kernels give the plan, the verdict, the
-    Newton steps and the gap of the same solve through the loops, bit for bit."""
+    Newton steps and the gap of the same solve through the loops, bit for bit (the Python
+    centring: the compiled one is held to it in tests/test_bounds_native.py)."""
+    monkeypatch.setattr(barrier, "_NATIVE", False)
     rng = np.random.default_rng(2902)
     compared = 0
     for p, ws, bounds, margin in _problems(full, 2903, 12):
-        scale = float(p.beta @ p.d_hi)
-        linear = [float(x) / scale for x in p.beta]
-        terms = smooth_terms(
-            p, LeastChange(Previous(rng.uniform(0, 600, 4), rng.uniform(0, 600, 4)), rho=0.0)
-        )
-        q_scale = max(float(terms.cc @ (p.d_hi - p.d_lo) ** 2), 1e-12)
-        quad = ([float(x) for x in terms.cc], [float(x) for x in terms.t], q_scale)
-        lo_held = p.d_lo.copy()
-        lo_held[1] = p.d_hi[1]  # (joint 1 held at its stiffest)
-        for lin, q in ((linear, None), ([float(x) for x in terms.beta_rho], quad)):
-            for lo in (p.d_lo, lo_held):
-                kw = {"lo": lo, "hi": p.d_hi, "h": p.coupling, "margin": margin, "start": p.d_hi}
-                written = barrier.solve_bounds(lin, q, ws, bounds, **kw)
-                with monkeypatch.context() as m:
-                    m.setattr(barrier, "_WRITTEN_OUT", 0)
-                    loops = barrier.solve_bounds(lin, q, ws, bounds, **kw)
-                assert bits(written.d.tolist()) == bits(loops.d.tolist())
-                assert (written.converged, written.iterations) == (loops.converged, loops.iterations)
-                assert bits(written.gap) == bits(loops.gap)
-                compared += written.iterations > 10
+        prev = Previous(rng.uniform(0, 600, 4), rng.uniform(0, 600, 4))
+        for (lin, q, _, _), kw in solve_bounds_cases(p, ws, bounds, margin, prev):
+            written = barrier.solve_bounds(lin, q, ws, bounds, **kw)
+            with monkeypatch.context() as m:
+                m.setattr(barrier, "_WRITTEN_OUT", 0)
+                loops = barrier.solve_bounds(lin, q, ws, bounds, **kw)
+            assert bits(written.d.tolist()) == bits(loops.d.tolist())
+            assert (written.converged, written.iterations) == (loops.converged, loops.iterations)
+            assert bits(written.gap) == bits(loops.gap)
+            compared += written.iterations > 10
     assert compared >= 30
 
 

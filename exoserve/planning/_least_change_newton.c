@@ -857,11 +857,99 @@ static PyObject *convex_newton(PyObject *self, PyObject *args, PyObject *kwargs)
 #undef CFAIL
 }
 
+/* least_change.soften_set: base with the given joints softened together, D_S = base_S - tau
+ * (base_S - lo_S), tau in [0, 1] such that phi = b (from the stiff side), by regula falsi with
+ * the Illinois modification; the same operations in the same order as the Python function (its
+ * phi_factor is the loops' and phi_factor4's floats). Returns D, or None where even tau = 1 (or
+ * the edge of stability) does not soften enough. */
+static PyObject *soften_set(PyObject *self, PyObject *args, PyObject *kwargs) {
+    static char *kwlist[] = {"joints", "base", "w", "h", "b", "lo", NULL};
+    PyObject *joints_in, *base_in, *w_in, *h_in, *lo_in;
+    double b;
+    (void)self;
+    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "OOOOdO", kwlist, &joints_in, &base_in, &w_in, &h_in, &b, &lo_in))
+        return NULL;
+    Py_ssize_t nn = PySequence_Size(w_in);
+    if (nn < 1 || nn > NMAX) {
+        if (!PyErr_Occurred()) PyErr_Format(PyExc_ValueError, "soften_set: 1-%d joints, got %zd", NMAX, nn);
+        return NULL;
+    }
+    const int n = (int)nn;
+    double base[NMAX], w[NMAX], h[NMAX][NMAX], lo[NMAX], chol[NMAX][NMAX];
+    if (read_vector(base_in, n, base, "base") < 0 || read_vector(w_in, n, w, "w") < 0 ||
+        read_matrix(h_in, n, h, "h") < 0 || read_vector(lo_in, n, lo, "lo") < 0)
+        return NULL;
+    int sel[NMAX] = {0};
+    PyObject *seq = PySequence_Fast(joints_in, "joints");
+    if (!seq) return NULL;
+    for (Py_ssize_t a = 0; a < PySequence_Fast_GET_SIZE(seq); a++) {
+        long v = PyLong_AsLong(PySequence_Fast_GET_ITEM(seq, a));
+        if (v == -1 && PyErr_Occurred()) {
+            Py_DECREF(seq);
+            return NULL;
+        }
+        if (v < 0 || v >= n) {
+            Py_DECREF(seq);
+            return PyErr_Format(PyExc_ValueError, "soften_set: joints 0-%d", n - 1);
+        }
+        sel[v] = 1;
+    }
+    Py_DECREF(seq);
+    double gap[NMAX], d[NMAX], phi;
+    for (int i = 0; i < n; i++) {
+        gap[i] = sel[i] ? base[i] - lo[i] : 0.0;
+        d[i] = sel[i] ? lo[i] : base[i];
+    }
+#define SOFTENED(tau, out)                                                                                 \
+    for (int i = 0; i < n; i++) (out)[i] = gap[i] != 0.0 || isnan(gap[i]) ? base[i] - (tau) * gap[i] : base[i]
+    phi_factor(n, h, w, d, &phi, chol);
+    double f_low = phi - b; /* at tau = 1 (+inf: unstable) */
+    if (f_low < 0.0) Py_RETURN_NONE;
+    double low = 1.0, top = 0.0; /* tau: phi(top) <= b < phi(low) */
+    phi_factor(n, h, w, base, &phi, chol);
+    double f_top = phi - b;
+    if (f_top >= 0.0) return float_list(n, base); /* the base is (just) soft enough */
+    double gap_top = -f_top;
+    int side = 0;
+    const double width = 9.5367431640625e-07; /* 2.0 ** -20 */
+    for (int it = 0; it < 40; it++) {
+        if (low - top <= width || gap_top <= 1e-9 * b) break;
+        double mid;
+        if (isfinite(f_low)) {
+            mid = top - f_top * (low - top) / (f_low - f_top);
+            if (!(top < mid && mid < low)) mid = 0.5 * (low + top);
+        } else
+            mid = 0.5 * (low + top);
+        double dm[NMAX];
+        SOFTENED(mid, dm);
+        phi_factor(n, h, w, dm, &phi, chol);
+        const double f_mid = phi - b;
+        if (f_mid > 0.0) {
+            low = mid;
+            f_low = f_mid;
+            if (side == -1) f_top *= 0.5;
+            side = -1;
+        } else {
+            top = mid;
+            f_top = f_mid;
+            gap_top = -f_mid;
+            if (side == 1) f_low *= 0.5;
+            side = 1;
+        }
+    }
+    double out[NMAX];
+    SOFTENED(top, out);
+#undef SOFTENED
+    return float_list(n, out);
+}
+
 static PyMethodDef methods[] = {
     {"kkt_newton", (PyCFunction)(void (*)(void))kkt_newton, METH_VARARGS | METH_KEYWORDS,
      "least_change._kkt_newton's method for one start, compiled (see the module's source)."},
     {"convex_newton", (PyCFunction)(void (*)(void))convex_newton, METH_VARARGS | METH_KEYWORDS,
      "least_change.least_change_convex's primal-dual Newton method, compiled (see the module's source)."},
+    {"soften_set", (PyCFunction)(void (*)(void))soften_set, METH_VARARGS | METH_KEYWORDS,
+     "least_change.soften_set, compiled (see the module's source)."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -44,3 +44,15 @@ def convex_newton(
 ) -> tuple[int, list[float] | None, float, int]:
     """(code: 0 not converged, 1 converged, 2 timed out; D [N m/rad] (timed out: the last
     iterate that keeps the margin, or None); the objective [kPa^2]; the iterations)."""
+
+def soften_set(
+    *,
+    joints: Sequence[int],
+    base: Sequence[float],
+    w: Sequence[float],
+    h: Sequence[Sequence[float]],
+    b: float,
+    lo: Sequence[float],
+) -> list[float] | None:
+    """D [N m/rad]: base with the joints softened together until phi = b [m/N]; None where
+    even lo does not soften enough."""

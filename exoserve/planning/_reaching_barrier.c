@@ -27,12 +27,6 @@ typedef struct {
     double g[NMAX], w[NMAX], h[NMAX][NMAX], h_margin[NMAX][NMAX], lo[NMAX], hi[NMAX], b;
 } Barrier;
 
-/* x ** 2 as CPython computes it: the C library's pow(x, 2.0), which is not always x * x (glibc's
- * pow is not correctly rounded: about 1 in 1,000 random x differ in the last bit). The exponent
- * is read through a volatile so that the compiler does not fold the call into x * x. */
-static volatile double two = 2.0;
-static inline double py_square(double x) { return pow(x, two); }
-
 /* sum(a_i b_i): written out at 4 joints without sum()'s leading 0 (stability_margin._dot4),
  * else from 0.0 as sum() adds floats. */
 static double dot(int n, const double *a, const double *b) {
@@ -67,7 +61,8 @@ static double barrier_value(const Barrier *B, const double *d, double chol_m[][N
 }
 
 /* The barrier's gradient (without t g) and its Hessian's factor, pinned joints the identity's,
- * shifted until positive definite (stability_margin's newton_matrix). 0 where no shift made it. */
+ * shifted until positive definite (stability_margin's newton_matrix). 0 where no shift made it,
+ * -1 with Python's OverflowError set where a square overflows (as x ** 2 raises). */
 static int newton_matrix(const Barrier *B, const double *d, double chol_m[][NMAX], double chol_d[][NMAX],
                          double *grad, double chol[][NMAX]) {
     const int n = B->n;
@@ -81,11 +76,16 @@ static int newton_matrix(const Barrier *B, const double *d, double chol_m[][NMAX
     for (int i = 0; i < n; i++) y2[i] = y[i] * y[i];
     for (int i = 0; i < n; i++) grad[i] = y2[i] / br - n_inv[i][i];
     double br2 = br * br;
+    int overflow = 0;
     for (int i = 0; i < n; i++)
         for (int j = i; j < n; j++) {
             double m_ij = n_inv[i][j];
-            hess[i][j] = hess[j][i] = y2[i] * y2[j] / br2 - 2.0 * y[i] * y[j] * inv[i][j] / br + py_square(m_ij);
+            hess[i][j] = hess[j][i] = y2[i] * y2[j] / br2 - 2.0 * y[i] * y[j] * inv[i][j] / br + py_square(m_ij, &overflow);
         }
+    if (overflow) {
+        set_square_overflow();
+        return -1;
+    }
     for (int q = 0; q < B->nfree; q++) {
         int i = B->free_j[q];
         double below = d[i] - B->lo[i], above = B->hi[i] - d[i];
@@ -109,20 +109,6 @@ static int newton_matrix(const Barrier *B, const double *d, double chol_m[][NMAX
         shift = py_max(4.0 * shift, 1e-10 * h_scale);
     }
     return 0;
-}
-
-/* The largest alpha >= 0 that keeps the free joints in the box along step (small_linalg.box_room). */
-static double box_room(const Barrier *B, const double *d, const double *step) {
-    double room = INFINITY;
-    for (int q = 0; q < B->nfree; q++) {
-        int i = B->free_j[q];
-        double s = step[i];
-        if (s < 0.0)
-            room = py_min(room, (B->lo[i] - d[i]) / s);
-        else if (s > 0.0)
-            room = py_min(room, (B->hi[i] - d[i]) / s);
-    }
-    return room;
 }
 
 static int read_barrier(Barrier *B, PyObject *g, PyObject *w, PyObject *h, PyObject *lo, PyObject *hi,
@@ -192,7 +178,9 @@ static PyObject *centre(PyObject *self, PyObject *args, PyObject *kwargs) {
             break;
         }
         double b_grad[NMAX], chol[NMAX][NMAX];
-        if (!newton_matrix(B, d, chol_m, chol_d, b_grad, chol)) {
+        const int made = newton_matrix(B, d, chol_m, chol_d, b_grad, chol);
+        if (made < 0) return NULL;
+        if (!made) {
             PyErr_SetString(PyExc_ArithmeticError, "centre: no shift made the barrier's Hessian positive definite");
             return NULL;
         }
@@ -203,7 +191,7 @@ static PyObject *centre(PyObject *self, PyObject *args, PyObject *kwargs) {
         double decrement = -dot(n, grad, step);
         steps += 1;
         if (decrement <= centred * py_max(1.0, fabs(current))) break;
-        double alpha = py_min(1.0, 0.99 * box_room(B, d, step)); /* 99 % of the room in the box */
+        double alpha = py_min(1.0, 0.99 * box_room(B->nfree, B->free_j, B->lo, B->hi, d, step)); /* 99 % of the room in the box */
         double trial[NMAX], cm_t[NMAX][NMAX], cd_t[NMAX][NMAX], bv_trial = INFINITY, v_trial = INFINITY;
         int accepted = 0;
         while (alpha > 1e-14) {
@@ -246,7 +234,9 @@ static PyObject *predict(PyObject *self, PyObject *args, PyObject *kwargs) {
     double d[NMAX], chol_m[NMAX][NMAX], chol_d[NMAX][NMAX];
     if (read_point(B, "predict", d_in, d, chol_m, chol_d) < 0) return NULL;
     double b_grad[NMAX], chol[NMAX][NMAX];
-    if (!newton_matrix(B, d, chol_m, chol_d, b_grad, chol)) {
+    const int made = newton_matrix(B, d, chol_m, chol_d, b_grad, chol);
+    if (made < 0) return NULL;
+    if (!made) {
         PyErr_SetString(PyExc_ArithmeticError, "predict: no shift made the barrier's Hessian positive definite");
         return NULL;
     }
@@ -256,7 +246,7 @@ static PyObject *predict(PyObject *self, PyObject *args, PyObject *kwargs) {
     for (int i = 0; i < n; i++) x_s[i] = t * t * x_s[i];
     double ds = 1.0 / t_next - 1.0 / t;
     for (int i = 0; i < n; i++) step[i] = ds * x_s[i];
-    double alpha = py_min(1.0, 0.99 * box_room(B, d, step));
+    double alpha = py_min(1.0, 0.99 * box_room(B->nfree, B->free_j, B->lo, B->hi, d, step));
     double merit = t_next * dot(n, B->g, d) + value0;
     while (alpha > 1e-6) {
         double trial[NMAX], cm[NMAX][NMAX], cd[NMAX][NMAX];

@@ -10,6 +10,22 @@
 #include <string.h>
 
 #define NMAX 4
+/* x ** 2 as CPython computes it: the C library's pow(x, 2.0), which is not always x * x (glibc's
+ * pow is not correctly rounded: about 1 in 1,000 random x differ in the last bit). The exponent
+ * is read through a volatile so that the compiler does not fold the call into x * x. *overflow
+ * is set where CPython raises OverflowError instead (a finite x whose square is not). */
+static volatile double py_two = 2.0;
+static inline double py_square(double x, int *overflow) {
+    double r = pow(x, py_two);
+    if (isinf(r) && isfinite(x)) *overflow = 1;
+    return r;
+}
+
+/* The OverflowError CPython raises there (0 returned from an int function, NULL otherwise). */
+static inline void set_square_overflow(void) {
+    PyErr_SetString(PyExc_OverflowError, "(34, 'Numerical result out of range')");
+}
+
 /* -- small linear algebra: the loops of small_linalg.py, in their order -------------------- */
 
 /* Cholesky factor of m (+ diag): 1 where positive definite. */
@@ -93,38 +109,58 @@ static inline int phi_factor(int n, double h[][NMAX], const double *w, const dou
     return 1;
 }
 
-/* Gaussian elimination with partial pivoting on an (n x n+1) augmented matrix: 1 if solved. */
-static inline int gauss_solve(int n, double m[][NMAX + 2], double *x) {
-    for (int k = 0; k < n; k++) {
-        int piv = k;
-        double big = fabs(m[k][k]);
-        for (int i = k + 1; i < n; i++) {
-            double v = fabs(m[i][k]);
-            if (v > big) {
-                piv = i;
-                big = v;
-            }
-        }
-        if (m[piv][k] == 0.0 || !isfinite(m[piv][k])) return 0;
-        if (piv != k)
-            for (int j = 0; j <= n; j++) {
-                double tmp = m[k][j];
-                m[k][j] = m[piv][j];
-                m[piv][j] = tmp;
-            }
-        double pv = m[k][k];
-        for (int i = k + 1; i < n; i++) {
-            double f = m[i][k] / pv;
-            if (f != 0.0)
-                for (int j = k; j <= n; j++) m[i][j] -= f * m[k][j];
-        }
+/* Gaussian elimination with partial pivoting on an (n x n+1) augmented matrix of rows `width`
+ * long: 1 if solved (small_linalg.gauss_solve's operations). Defined once per row width. */
+#define DEFINE_GAUSS_SOLVE(name, width)                                                    \
+    static inline int name(int n, double m[][width], double *x) {                         \
+        for (int k = 0; k < n; k++) {                                                     \
+            int piv = k;                                                                  \
+            double big = fabs(m[k][k]);                                                   \
+            for (int i = k + 1; i < n; i++) {                                             \
+                double v = fabs(m[i][k]);                                                 \
+                if (v > big) {                                                            \
+                    piv = i;                                                              \
+                    big = v;                                                              \
+                }                                                                         \
+            }                                                                             \
+            if (m[piv][k] == 0.0 || !isfinite(m[piv][k])) return 0;                       \
+            if (piv != k)                                                                 \
+                for (int j = 0; j <= n; j++) {                                            \
+                    double tmp = m[k][j];                                                 \
+                    m[k][j] = m[piv][j];                                                  \
+                    m[piv][j] = tmp;                                                      \
+                }                                                                         \
+            double pv = m[k][k];                                                          \
+            for (int i = k + 1; i < n; i++) {                                             \
+                double f = m[i][k] / pv;                                                  \
+                if (f != 0.0)                                                             \
+                    for (int j = k; j <= n; j++) m[i][j] -= f * m[k][j];                  \
+            }                                                                             \
+        }                                                                                 \
+        for (int i = n - 1; i >= 0; i--) {                                                \
+            double s = m[i][n];                                                           \
+            for (int j = i + 1; j < n; j++) s -= m[i][j] * x[j];                          \
+            x[i] = s / m[i][i];                                                           \
+        }                                                                                 \
+        return 1;                                                                         \
     }
-    for (int i = n - 1; i >= 0; i--) {
-        double s = m[i][n];
-        for (int j = i + 1; j < n; j++) s -= m[i][j] * x[j];
-        x[i] = s / m[i][i];
+
+DEFINE_GAUSS_SOLVE(gauss_solve, NMAX + 2)
+
+/* The largest alpha >= 0 that keeps the free joints free_j[0..nfree) in the box lo <= d + alpha
+ * step <= hi (small_linalg.box_room; +inf where the step does not move them). */
+static inline double box_room(int nfree, const int *free_j, const double *lo, const double *hi, const double *d,
+                              const double *step) {
+    double room = INFINITY;
+    for (int q = 0; q < nfree; q++) {
+        int i = free_j[q];
+        double s = step[i];
+        if (s < 0.0)
+            room = (lo[i] - d[i]) / s < room ? (lo[i] - d[i]) / s : room;
+        else if (s > 0.0)
+            room = (hi[i] - d[i]) / s < room ? (hi[i] - d[i]) / s : room;
     }
-    return 1;
+    return room;
 }
 
 /* CPython's math.hypot (its own algorithm, not the C library's hypot: the same bits as the

@@ -274,6 +274,18 @@ def _inner_start(start: np.ndarray, w, h, *, b: float, lo, margin: float) -> np.
     return start
 
 
+# solve_bounds's centring, compiled (exoserve/planning/_bounds_barrier.c, built by the install):
+# the same operations in the same order as its Python centring (tests/test_bounds_native.py
+# compares the answers to the bit), several times quicker a Newton step (issue 28: the
+# least-pressure barrier was about a third of the slowest smooth plans' CPU once least change
+# and the reaching barrier were compiled). False, a tree that was not built, more than 4 joints
+# or more than 8 bounds: the Python centring (the reference).
+try:
+    from exoserve.planning import _bounds_barrier as _native
+except ImportError:  # a source tree that was not installed (e.g. a bench's --checkout)
+    _native = None  # type: ignore[assignment]
+_NATIVE = True
+
 # solve_bounds's size with its kernels written out (_terms4, _derivs4, gauss_solve4, the
 # objective and the Newton decrement); the loops at other sizes (0 in a test: the loops at 4 too)
 _WRITTEN_OUT = 4
@@ -583,50 +595,70 @@ def solve_bounds(
         except deadline.TimedOut:
             raise deadline.TimedOut(np.array(d)) from None  # strictly feasible, with the margin
 
+    native = _native if _NATIVE and n <= 4 and len(b_l) <= 8 else None
+    barrier_data = {  # the barrier, for the compiled centring
+        "linear": linear, "quadratic": quadratic, "ws": wls, "bs": b_l, "lo": lol, "hi": hil, "h": hl,
+        "margin": float(margin), "free": [float(x) for x in free],
+    }  # fmt: skip
     for _ in range(_MAX_OUTER):
-        for _ in range(_MAX_NEWTON):  # centring: Newton on t f + barrier
-            check()
-            value = t * f_d + current[0]
-            g_obj = obj_grad(d)
-            if all_free:
-                grad = [t * g + c for g, c in zip(g_obj, current[1], strict=True)]
-            else:
-                grad = [t * g_obj[i] + current[1][i] if free[i] else 0.0 for i in joints]
-            sol = solve_newton(newton_hessian(current[2], t), grad)
-            if sol is None:
+        if native is not None:  # the same centring compiled (_bounds_barrier.c), the same bits
+            code, d, steps = native.centre(
+                **barrier_data, d=d, t=t, steps=steps, max_newton=_MAX_NEWTON, check=deadline.check,
+                timed_out=deadline.TimedOut,
+            )  # fmt: skip
+            if code == 2:
+                raise deadline.TimedOut(np.array(d))  # strictly feasible, with the margin
+            if code == 3:  # the Newton system was singular at d
                 return BarrierSolution(np.array(d), False, steps, gap)
-            step = [-x for x in sol]
-            if four:
-                decrement = -(
-                    0.0 + grad[0] * step[0] + grad[1] * step[1] + grad[2] * step[2] + grad[3] * step[3]
-                )
-            else:
-                decrement = -sum(g * s for g, s in zip(grad, step, strict=True))
-            steps += 1
-            if decrement <= 1e-14 * max(1.0, abs(value)):
-                break
-            # the longest step that stays inside the box (99 % of it)
-            alpha = min(1.0, 0.99 * box_room(d, step, lol, hil, free_j))
-            longest = max(map(abs, step))
-            if alpha * longest <= 1e-13 * max(map(abs, d)):
-                break  # no progress in double precision: centred as far as it goes
-            while alpha > 1e-14:
+            f_d = obj(d)
+            if quadratic is not None and _PREDICT:  # (the predictor starts from the centre's terms)
+                at_centre = terms_at(d, pb)
+                assert at_centre is not None  # (every iterate is inside the domain)
+                current = (at_centre[0], *derivs_at(d, pb, at_centre[1]))
+        else:
+            for _ in range(_MAX_NEWTON):  # centring: Newton on t f + barrier
                 check()
-                trial = [x + alpha * s for x, s in zip(d, step, strict=True)]
-                bt = terms_at(trial, pb)
-                if bt is not None:
-                    f_trial = obj(trial)
-                    if t * f_trial + bt[0] <= value - 0.25 * alpha * decrement:
-                        break
-                alpha *= 0.5
-            else:
-                break  # no progress in double precision: centred as far as it goes
-            assert bt is not None  # (the line search stops only at a point in the domain)
-            moved = alpha * longest
-            d, f_d = trial, f_trial
-            current = (bt[0], *derivs_at(d, pb, bt[1]))
-            if moved <= 1e-13 * max(map(abs, d)):
-                break  # (as above)
+                value = t * f_d + current[0]
+                g_obj = obj_grad(d)
+                if all_free:
+                    grad = [t * g + c for g, c in zip(g_obj, current[1], strict=True)]
+                else:
+                    grad = [t * g_obj[i] + current[1][i] if free[i] else 0.0 for i in joints]
+                sol = solve_newton(newton_hessian(current[2], t), grad)
+                if sol is None:
+                    return BarrierSolution(np.array(d), False, steps, gap)
+                step = [-x for x in sol]
+                if four:
+                    decrement = -(
+                        0.0 + grad[0] * step[0] + grad[1] * step[1] + grad[2] * step[2] + grad[3] * step[3]
+                    )
+                else:
+                    decrement = -sum(g * s for g, s in zip(grad, step, strict=True))
+                steps += 1
+                if decrement <= 1e-14 * max(1.0, abs(value)):
+                    break
+                # the longest step that stays inside the box (99 % of it)
+                alpha = min(1.0, 0.99 * box_room(d, step, lol, hil, free_j))
+                longest = max(map(abs, step))
+                if alpha * longest <= 1e-13 * max(map(abs, d)):
+                    break  # no progress in double precision: centred as far as it goes
+                while alpha > 1e-14:
+                    check()
+                    trial = [x + alpha * s for x, s in zip(d, step, strict=True)]
+                    bt = terms_at(trial, pb)
+                    if bt is not None:
+                        f_trial = obj(trial)
+                        if t * f_trial + bt[0] <= value - 0.25 * alpha * decrement:
+                            break
+                    alpha *= 0.5
+                else:
+                    break  # no progress in double precision: centred as far as it goes
+                assert bt is not None  # (the line search stops only at a point in the domain)
+                moved = alpha * longest
+                d, f_d = trial, f_trial
+                current = (bt[0], *derivs_at(d, pb, bt[1]))
+                if moved <= 1e-13 * max(map(abs, d)):
+                    break  # (as above)
         gap = n_terms / t
         if gap <= tolerance * max(1.0, abs(f_d)):
             return BarrierSolution(np.array(d), True, steps, gap)

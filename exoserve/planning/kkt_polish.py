@@ -81,6 +81,17 @@ _NUDGES = (1e-12, 1e-10, 1e-8, 1e-6, 1e-4, 1e-2)  # fractions of the way to the 
 # the Newton method's residual and Jacobian written out at 4 joints (_state4, _jacobian4: the same
 # bits as its loops); False: the loops everywhere (the tests compare the two)
 _WRITTEN_OUT = True
+# ... and compiled (exoserve/planning/_kkt_newton.c, built by the install): the Newton loop from
+# the multipliers' fit on, the same operations in the same order as the loops
+# (tests/test_kkt_newton_native.py compares the answers to the bit); the finish was about 40 %
+# of the slowest smooth plans' CPU once the barriers' centrings were compiled (issue 28).
+# False, a tree that was not built, more than 4 joints or 8 bounds: the Python loop (the
+# reference).
+try:
+    from exoserve.planning import _kkt_newton as _native
+except ImportError:  # a source tree that was not installed (e.g. a bench's --checkout)
+    _native = None  # type: ignore[assignment]
+_NATIVE = True
 
 
 def _dot(a: Sequence[float], b: Sequence[float]) -> float:
@@ -304,6 +315,19 @@ def _newton(
     sigma = math.sqrt(max(fit[-1], 0.0)) if margin_binds else 0.0
     u = [sigma * float(c) for c in v] if margin_binds else []
     g_scale = p.g_scale
+    if _NATIVE and _native is not None and n <= 4 and len(bl) <= 8:
+        # the same Newton loop compiled (_kkt_newton.c): the same operations, the same bits
+        code, x_l, mu_l, u_l, steps_l, ys_l, off = _native.newton(
+            h=hl, g=gl, ws=wl, bs=bl, senses=sl, free_idx=fl, active_idx=al, margin=m, scale_d=scale_d,
+            g_scale=g_scale, margin_binds=margin_binds, x=x, mu=mu, u=u, damped=damped,
+            max_steps=_MAX_DAMPED_STEPS if damped else _MAX_STEPS, quadratic_by=_QUADRATIC_BY,
+            quadratic_left=_QUADRATIC_LEFT, tolerance=_TOLERANCE, least_damping=_LEAST_DAMPING,
+        )  # fmt: skip
+        if code == 1:
+            return np.array(x_l), np.array(mu_l), np.array(u_l), steps_l, np.array(ys_l)
+        if off and diverged is not None:
+            diverged[0] = True
+        return None
 
     def state(x, mu, u):
         """The scaled KKT residual at (x, mu, u) and what its Jacobian needs; None where

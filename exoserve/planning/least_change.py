@@ -1014,8 +1014,11 @@ def soften_set(
     Illinois modification (bisection while the soft end is unstable), stopped once phi is
     within 1e-9 of b or the bracket is 2^-20 wide: 5-8 factorisations of a 4 x 4 matrix where
     bisection to 2^-20 took 20 (a start needs no more than ~1e-6 in tau)."""
-    sel = set(joints)
     base_l, lo_l, wl, hl = floats(base), floats(lo), floats(w), floats(h)
+    if _NATIVE and _native is not None and len(wl) <= 4:  # compiled: the same operations, the same bits
+        found = _native.soften_set(joints=joints, base=base_l, w=wl, h=hl, b=float(b), lo=lo_l)
+        return None if found is None else np.array(found)
+    sel = set(joints)
     k_factor = phi_factor4 if len(wl) == 4 else phi_factor  # (the same bits)
     gap = [u - v if i in sel else 0.0 for i, (u, v) in enumerate(zip(base_l, lo_l, strict=True))]
 

@@ -38,6 +38,15 @@ _TRIU_W = np.array([1.0, 1.0, 1.0, np.sqrt(2.0), np.sqrt(2.0), np.sqrt(2.0)])
 # The full model's match stops after three steps in a row that lower the squared residual by
 # less than this fraction (the residual is then settled to about 1e-10 of itself).
 _STALL = 1e-10
+# solve_full's Gauss-Newton loop compiled (exoserve/planning/_matrix_fit.c, built by the install):
+# the same operations in the same order as the Python loop (tests/test_matrix_fit_native.py
+# compares the answers to the bit); the fit was 87 % of the slowest matrix plans' CPU (issue 28).
+# False, a tree that was not built, or more than 4 joints: the Python loop (the reference).
+try:
+    from exoserve.planning import _matrix_fit as _native
+except ImportError:  # a source tree that was not installed (e.g. a bench's --checkout)
+    _native = None  # type: ignore[assignment]
+_NATIVE = True
 
 
 class MatrixTask:
@@ -241,10 +250,10 @@ def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray)
 
     Each trial point is factorised once, in plain floats: the Cholesky factor that tests its
     stability gives M^-1, and the Jacobian is formed only for the accepted point. The whole loop
-    is plain floats (the iterate, the box, the damped normal matrix, :func:`box_qp_floats`, the
-    written-out solves of :mod:`~exoserve.planning.small_linalg`) but for the BLAS products
-    A^T A, A^T r and A^T r_vv, whose fused multiply-adds Python floats cannot repeat: the same
-    floats as the NumPy loop it replaced, at about two thirds of its time a step. The slow
+    is plain floats (the iterate, the box, the damped normal matrix and its products
+    :func:`_normal` and :func:`_times`, :func:`box_qp_floats`, the written-out solves of
+    :mod:`~exoserve.planning.small_linalg`), and compiled where the module was built
+    (_matrix_fit.c: the same floats, bit for bit). The slow
     matches are those whose joints-model optimum is unstable with H: they start at the stiffest
     point and their infimum lies at the stability boundary (one eigenvalue of M about 1e-3 of
     the next, Bc growing as its inverse), where the path (and so the answer) changes with
@@ -298,21 +307,17 @@ def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray)
         r = [r0, r1, r2, r3, r4, r5]
         return 0.0 + r0 * r0 + r1 * r1 + r2 * r2 + r3 * r3 + r4 * r4 + r5 * r5, r, g, w, bc
 
-    def jacobian(g: list[list[float]], d: list[float]) -> np.ndarray:
-        """The residual's Jacobian in s (6, n): d(M^-1)/ds_i = M^-1 e_i e_i^T M^-1 D_i^2
-        (D_i = 1/s_i); its entries as w_k g_ri g_ci D_i^2 (the array for its BLAS products)."""
+    def jacobian(g: list[list[float]], d: list[float]) -> list[list[float]]:
+        """The residual's Jacobian in s (6 rows of n): d(M^-1)/ds_i = M^-1 e_i e_i^T M^-1 D_i^2
+        (D_i = 1/s_i); its entries as w_k g_ri g_ci D_i^2."""
         if len(d) == 4:
             e0, e1, e2, e3 = d[0] * d[0], d[1] * d[1], d[2] * d[2], d[3] * d[3]
-            return np.array(
-                [
-                    [wk * a0 * b0 * e0, wk * a1 * b1 * e1, wk * a2 * b2 * e2, wk * a3 * b3 * e3]
-                    for wk, (a0, a1, a2, a3), (b0, b1, b2, b3) in [(wk, g[i], g[j]) for wk, i, j in entries]
-                ]
-            )
+            return [
+                [wk * a0 * b0 * e0, wk * a1 * b1 * e1, wk * a2 * b2 * e2, wk * a3 * b3 * e3]
+                for wk, (a0, a1, a2, a3), (b0, b1, b2, b3) in [(wk, g[i], g[j]) for wk, i, j in entries]
+            ]
         dd = [x * x for x in d]
-        return np.array(
-            [[wk * x * y * z for x, y, z in zip(g[i], g[j], dd, strict=True)] for wk, i, j in entries]
-        )
+        return [[wk * x * y * z for x, y, z in zip(g[i], g[j], dd, strict=True)] for wk, i, j in entries]
 
     d_arr = np.minimum(np.maximum(d0, lo), hi)
     at = evaluate(d_arr.tolist())
@@ -323,78 +328,88 @@ def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray)
         return Solution.of_stiffness(hi, "unstable", UNSTABLE)
     f, r_l, g_l, w_l, bc = at
     d, s = d_arr.tolist(), (1.0 / d_arr).tolist()
-    iters = 0
-    r = np.array(r_l)
-    a = jacobian(g_l, d)
-    path = [(d, r_l, bc)]  # the iterates (the answer: the last whose Bc it would not refuse)
-    mu = 0.0  # Levenberg-Marquardt damping, relative to the largest curvature
-    stalled = 0  # successive steps that lowered the squared residual by less than _STALL
-    face = [0] * len(d)  # the box's face the last step's QP settled on
-    bounds = list(zip(s_lo.tolist(), s_hi.tolist(), lo.tolist(), hi.tolist(), strict=True))
-    while iters < ctx.max_iterations:
-        try:
-            deadline.check()
-        except TimedOut:  # d is stable; each iterate lowers the residual
-            raise TimedOut(np.array(d)) from None
-        iters += 1
-        ata = (a.T @ a).tolist()
-        damped = ata
-        if mu > 0.0:  # (as ata + c I in floats: c on the diagonal, + 0.0 off it)
-            diag = [row[i] for i, row in enumerate(ata)]
-            c = mu * max(diag)
-            damped = [[x + 0.0 for x in row] for row in ata]
-            for i, row in enumerate(damped):
-                row[i] = diag[i] + c
-        room_lo = [s_a - x for x, (s_a, _, _, _) in zip(s, bounds, strict=True)]
-        room_hi = [s_b - x for x, (_, s_b, _, _) in zip(s, bounds, strict=True)]
-        try:
-            stl = box_qp_floats(damped, (a.T @ r).tolist(), room_lo, room_hi, face)
-        except np.linalg.LinAlgError:
-            break
-        # a match still crawling (past _GEODESIC_AFTER steps, the last step cut: damped) takes
-        # the geodesic acceleration: its trial points follow the valley's curve,
-        # s + alpha step + alpha^2 acc / 2
-        acc = None
-        if mu > 0.0 and iters > _GEODESIC_AFTER:
-            r_vv = [wk * x for wk, x in zip(wnl, _curvature(g_l, w_l, d, stl), strict=True)]
-            acc = _acceleration(damped, a, np.array(r_vv), stl, face)
-        f0 = f
-        acl = [0.0] * len(s) if acc is None else acc
-        lines = [(x, v, u, *box) for x, v, u, box in zip(s, stl, acl, bounds, strict=True)]
-        alpha = 1.0
-        while alpha > 1e-8:
-            c = 0.5 * alpha * alpha if acc is not None else 0.0
-            s_t, trial = [], []
-            for x, v, u, s_a, s_b, d_a, d_b in lines:  # each clipped into its box: min(max(., a), b)
-                t = x + (alpha * v + c * u)
-                t = s_a if s_a > t else t  # (max(t, a) is t but where a > t; NaN stays)
-                t = s_b if s_b < t else t  # (min(t, b) is t but where b < t)
-                s_t.append(t)
-                t = 1.0 / t
-                t = d_a if d_a > t else t
-                trial.append(d_b if d_b < t else t)
-            at = evaluate(trial)
-            if at is not None and at[0] <= f0:  # stable, and no worse
-                break
-            alpha *= 0.5
-        else:
-            break
-        # A step cut short says the Gauss-Newton model is poor this far out: damp the next
-        # (shorter steps, better aimed); a whole step, less damping. (A crawling match, in
-        # smaller factors: by 10 its damping swung between two values, one step whole and the
-        # next cut to 1/16.)
-        if iters > _GEODESIC_AFTER:
-            mu = max(2.0 * mu, 1e-8) if alpha < 1.0 else (0.5 * mu if mu > 1e-14 else 0.0)
-        else:
-            mu = max(10.0 * mu, 1e-8) if alpha < 0.5 else (0.1 * mu if mu > 1e-14 else 0.0)
-        f, r_l, g_l, w_l, bc = at
-        moved = max([abs(x - y) for x, y in zip(trial, d, strict=True)])
-        stalled = stalled + 1 if f0 - f <= _STALL * f0 else 0
-        d, s, r = trial, s_t, np.array(r_l)
+    if _NATIVE and _native is not None and len(d) <= 4:  # compiled: the same operations, the same bits
+        code, iters, path = _native.fit(
+            h=hl, jac=rows_j, wn=wnl, tn=tnl, lo=lo.tolist(), hi=hi.tolist(), s_lo=s_lo.tolist(),
+            s_hi=s_hi.tolist(), d=d, max_iterations=ctx.max_iterations, every_face=_every_face_floats,
+            lin_alg_error=np.linalg.LinAlgError, check=deadline.check, timed_out=TimedOut, stall=_STALL,
+            geodesic=_GEODESIC, geodesic_after=_GEODESIC_AFTER,
+        )  # fmt: skip
+        if code == 2:  # the last iterate is stable; each lowered the residual
+            raise TimedOut(np.array(path[-1][0]))
+        d, r_l = path[-1][0], path[-1][1]  # (the last iterate, as the loop leaves it)
+    else:
+        iters = 0
         a = jacobian(g_l, d)
-        path.append((d, r_l, bc))
-        if moved <= 1e-12 * max(map(abs, d)) or stalled >= 3:
-            break
+        path = [(d, r_l, bc)]  # the iterates (the answer: the last whose Bc it would not refuse)
+        mu = 0.0  # Levenberg-Marquardt damping, relative to the largest curvature
+        stalled = 0  # successive steps that lowered the squared residual by less than _STALL
+        face = [0] * len(d)  # the box's face the last step's QP settled on
+        bounds = list(zip(s_lo.tolist(), s_hi.tolist(), lo.tolist(), hi.tolist(), strict=True))
+        while iters < ctx.max_iterations:
+            try:
+                deadline.check()
+            except TimedOut:  # d is stable; each iterate lowers the residual
+                raise TimedOut(np.array(d)) from None
+            iters += 1
+            ata, atr = _normal(a), _times(a, r_l)
+            damped = ata
+            if mu > 0.0:  # (as ata + c I in floats: c on the diagonal, + 0.0 off it)
+                diag = [row[i] for i, row in enumerate(ata)]
+                c = mu * max(diag)
+                damped = [[x + 0.0 for x in row] for row in ata]
+                for i, row in enumerate(damped):
+                    row[i] = diag[i] + c
+            room_lo = [s_a - x for x, (s_a, _, _, _) in zip(s, bounds, strict=True)]
+            room_hi = [s_b - x for x, (_, s_b, _, _) in zip(s, bounds, strict=True)]
+            try:
+                stl = box_qp_floats(damped, atr, room_lo, room_hi, face)
+            except np.linalg.LinAlgError:
+                break
+            # a match still crawling (past _GEODESIC_AFTER steps, the last step cut: damped) takes
+            # the geodesic acceleration: its trial points follow the valley's curve,
+            # s + alpha step + alpha^2 acc / 2
+            acc = None
+            if mu > 0.0 and iters > _GEODESIC_AFTER:
+                r_vv = [wk * x for wk, x in zip(wnl, _curvature(g_l, w_l, d, stl), strict=True)]
+                acc = _acceleration(damped, a, r_vv, stl, face)
+            f0 = f
+            acl = [0.0] * len(s) if acc is None else acc
+            lines = [(x, v, u, *box) for x, v, u, box in zip(s, stl, acl, bounds, strict=True)]
+            alpha = 1.0
+            while alpha > 1e-8:
+                c = 0.5 * alpha * alpha if acc is not None else 0.0
+                s_t, trial = [], []
+                for x, v, u, s_a, s_b, d_a, d_b in lines:  # each clipped into its box: min(max(., a), b)
+                    t = x + (alpha * v + c * u)
+                    t = s_a if s_a > t else t  # (max(t, a) is t but where a > t; NaN stays)
+                    t = s_b if s_b < t else t  # (min(t, b) is t but where b < t)
+                    s_t.append(t)
+                    t = 1.0 / t
+                    t = d_a if d_a > t else t
+                    trial.append(d_b if d_b < t else t)
+                at = evaluate(trial)
+                if at is not None and at[0] <= f0:  # stable, and no worse
+                    break
+                alpha *= 0.5
+            else:
+                break
+            # A step cut short says the Gauss-Newton model is poor this far out: damp the next
+            # (shorter steps, better aimed); a whole step, less damping. (A crawling match, in
+            # smaller factors: by 10 its damping swung between two values, one step whole and the
+            # next cut to 1/16.)
+            if iters > _GEODESIC_AFTER:
+                mu = max(2.0 * mu, 1e-8) if alpha < 1.0 else (0.5 * mu if mu > 1e-14 else 0.0)
+            else:
+                mu = max(10.0 * mu, 1e-8) if alpha < 0.5 else (0.1 * mu if mu > 1e-14 else 0.0)
+            f, r_l, g_l, w_l, bc = at
+            moved = max([abs(x - y) for x, y in zip(trial, d, strict=True)])
+            stalled = stalled + 1 if f0 - f <= _STALL * f0 else 0
+            d, s = trial, s_t
+            a = jacobian(g_l, d)
+            path.append((d, r_l, bc))
+            if moved <= 1e-12 * max(map(abs, d)) or stalled >= 3:
+                break
     for d_k, r_k, bc_k in reversed(path):  # (one the answer would refuse as singular: the last
         if _regular(bc_k):  # it would not; the last of all where none passes)
             d, r_l = d_k, r_k
@@ -405,6 +420,32 @@ def solve_full(ctx: PlanContext, p: Point, target: MatrixTarget, d0: np.ndarray)
     if residual > MATRIX_TOLERANCE:
         status, message = _approximate(residual, d_arr, lo, hi)
     return Solution.of_stiffness(d_arr, status, message, iters, residual)
+
+
+def _normal(a: list[list[float]]) -> list[list[float]]:
+    """A^T A from A's rows (6 of n: the residual's Jacobian) in plain floats: entry (i, j) the sum
+    of a_ki a_kj over the rows k, in order, from 0.0 (symmetric to the bit: the products commute).
+    The compiled fit (_matrix_fit.c) sums the same products in the same order. (This was NumPy's
+    BLAS product, whose fused multiply-adds in its own order no loop repeats: the fit's answers
+    moved by rounding when it became this.)"""
+    cols = range(len(a[0]))
+    ata = [[0.0] * len(a[0]) for _ in cols]
+    for row in a:
+        for i in cols:
+            out, ri = ata[i], row[i]
+            for j in cols:
+                out[j] = out[j] + ri * row[j]
+    return ata
+
+
+def _times(a: list[list[float]], r: list[float]) -> list[float]:
+    """A^T r from A's rows and r (6,) in plain floats, as :func:`_normal` sums."""
+    cols = range(len(a[0]))
+    atr = [0.0] * len(a[0])
+    for row, rk in zip(a, r, strict=True):
+        for i in cols:
+            atr[i] = atr[i] + row[i] * rk
+    return atr
 
 
 def _regular(bc: list[float]) -> bool:
@@ -466,7 +507,7 @@ _GEODESIC_AFTER = 10  # Gauss-Newton steps before the acceleration (the quick ma
 
 
 def _acceleration(
-    damped: list[list[float]], a: np.ndarray, r_vv: np.ndarray, step: list[float], face: list[int]
+    damped: list[list[float]], a: list[list[float]], r_vv: list[float], step: list[float], face: list[int]
 ) -> list[float] | None:
     """Levenberg-Marquardt's geodesic acceleration (Transtrum and Sethna 2012): the second-order
     correction acc = -(A^T A + damping)^-1 A^T r_vv of the step [rad/(N m)] on the joints its
@@ -476,7 +517,7 @@ def _acceleration(
     free = [i for i, role in enumerate(face) if role == 0]
     if not free:
         return None
-    rhs = (a.T @ r_vv).tolist()
+    rhs = _times(a, r_vv)
     sub = damped if len(free) == len(face) else [[damped[i][j] for j in free] for i in free]
     sol = solve_small4(sub, [-rhs[i] for i in free])
     if sol is None:
@@ -623,6 +664,13 @@ def _every_face(hess: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray)
     xs = np.minimum(np.maximum(xs[inside], lo), hi)
     value = 0.5 * np.einsum("ki,ij,kj->k", xs, hess, xs) + xs @ g
     return xs[int(np.argmin(value))]
+
+
+def _every_face_floats(
+    hess: list[list[float]], g: list[float], lo: list[float], hi: list[float]
+) -> list[float]:
+    """:func:`_every_face` on lists of floats (the compiled fit's call back)."""
+    return _every_face(np.array(hess), np.array(g), np.array(lo), np.array(hi)).tolist()
 
 
 def _primal_active_set(

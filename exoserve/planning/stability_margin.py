@@ -77,6 +77,15 @@ try:
 except ImportError:  # a source tree that was not installed (e.g. a bench's --checkout)
     _native = None  # type: ignore[assignment]
 _NATIVE = True
+# ... and the softest plan's search along the curves of a double least eigenvalue
+# (exoserve/planning/_margin_curves.c): _corank2_candidates's element-wise NumPy operations,
+# entry by entry in the same order, so the same candidates to the bit
+# (tests/test_margin_curves_native.py); its ~700 NumPy calls were a quarter of the slowest smooth
+# plans' CPU (issue 28). Used and refused with _native, by _NATIVE.
+try:
+    from exoserve.planning import _margin_curves as _curves
+except ImportError:
+    _curves = None  # type: ignore[assignment]
 
 
 # -- the softest plan with the stability margin -------------------------------------------------
@@ -271,6 +280,13 @@ def _corank2_candidates(w: np.ndarray, h: np.ndarray, lo: np.ndarray, hi: np.nda
     """(K, 4) D of the local maxima of phi along the curves where lambda_min(D + H) = margin is
     double (every pivot block, each curve parametrised by either joint of its block), in the
     box; each found by a scan of the curve, then refined by zooming in on it."""
+    if _NATIVE and _curves is not None:  # the same search compiled (_margin_curves.c), the same bits
+        rows = _curves.candidates(
+            w=w.tolist(), h=h.tolist(), lo=lo.tolist(), hi=hi.tolist(), margin=float(margin),
+            tolerance=KKT_TOLERANCE, pivots=_PIVOTS_LIST, scan=_SCAN_LIST, zoom=_ZOOM_LIST,
+            zoom_steps=_ZOOM_STEPS, check=deadline.check,
+        )  # fmt: skip
+        return np.array(rows, float).reshape(-1, 4)
     pivots = _PIVOTS
     scan = np.linspace(0.0, 1.0, _CORANK2_SCAN)
     grids = lo[pivots[:, 0], None] + (hi - lo)[pivots[:, 0], None] * scan  # (12, S): D_i
@@ -305,6 +321,10 @@ _PIVOTS = np.array(
     [(i, j, *(p for p in range(4) if p not in (i, j))) for i in range(4) for j in range(4) if i != j]
 )
 
+
+_PIVOTS_LIST = _PIVOTS.tolist()
+_SCAN_LIST = np.linspace(0.0, 1.0, _CORANK2_SCAN).tolist()
+_ZOOM_LIST = np.linspace(0.0, 1.0, _ZOOM_POINTS).tolist()
 
 _BOUND_STEPS = 16  # softest_lower_bound's bisection (any point that keeps the margin bounds it)
 
