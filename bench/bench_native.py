@@ -4,9 +4,12 @@ Run: python bench/bench_native.py [--n 20000] [--kinds direction,band,...] [--cp
 
 Each body of bench/bench_plan_cpu.py's draws (the same generator and indices, so
 ``bench_plan_cpu.py --replay KIND:INDEX`` replays one) is planned twice by one ``Service``:
-with the compiled kernels (``least_change._NATIVE`` and ``stability_margin._NATIVE`` True:
-least change's Newton method and convex solve, the reaching barrier's centring) and with the
-Python methods they replace (both False), in an order that alternates from body to body. The
+with the compiled kernels (``_NATIVE`` True in ``least_change``, ``stability_margin``,
+``barrier``, ``kkt_polish`` and ``matrix``: least change's Newton method, its convex solve and
+``soften_set``, the reaching barrier's centring and predictor, the softest plan's search along
+the curves of a double least eigenvalue, the bounds barrier's centring, the KKT finish's Newton
+loop, the matrix fit's Gauss-Newton loop) and with the Python methods they replace (all False),
+in an order that alternates from body to body. The
 one-entry cache of the softest plan with the margin (``stability_margin._SOFTEST``) is emptied
 before each plan, so neither run reuses the other's search. CPU time of this thread
 (``time.thread_time_ns``), no deadline.
@@ -55,16 +58,18 @@ def main() -> None:
     from exoserve.api.service import Service
     from exoserve.api.settings import ServiceSettings
     from exoserve.errors import InputError
-    from exoserve.planning import least_change, stability_margin
+    from exoserve.planning import barrier, kkt_polish, least_change, matrix, stability_margin
     from tests.valid_requests import Space
 
-    if least_change._native is None or stability_margin._native is None:
+    modules = (least_change, stability_margin, barrier, kkt_polish, matrix)
+    if any(m._native is None for m in modules) or stability_margin._curves is None:
         sys.exit("bench_native: the C modules are not built (scripts/setup-venv)")
     service = Service(ServiceSettings(plan_deadline_ms=60_000))
     space = Space(service)
 
     def plan(req, native: bool):
-        least_change._NATIVE = stability_margin._NATIVE = native
+        for module in modules:
+            module._NATIVE = native
         stability_margin._SOFTEST[0] = None
         c0 = time.thread_time_ns()
         answer, _ = service.plan(req)

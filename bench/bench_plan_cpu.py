@@ -27,7 +27,10 @@ band's pull and the hand forces at the limit (counted: the answers whose message
 margin binds).
 
 Prints per kind and objective: CPU time p50, p99, p99.99 and max [ms], the statuses, then the
-smooth plans from 0 kPa alone, then the slowest cases (kind, index, CPU time, body) to replay.
+smooth plans from 0 kPa alone; then the same with the ``--retime`` slowest plans (100) each
+planned three times more and the least of its four times kept (:func:`_retimed`: the host's
+interruptions only add to a plan's cost, and on a shared VM they land in the tail); then the
+slowest cases (kind, index, CPU time after the re-timing, body) to replay.
 Each kind also prints a host reference (:func:`host_reference`: a fixed workload with no
 exoserve code, in CPU ms): two runs side by side, or two sessions, compare their plans' figures
 only as far as their references agree (on this 2-core VM one core can run 5-15 % slower than
@@ -173,6 +176,34 @@ def host_reference(rounds: int = 5) -> float:
     return best
 
 
+def _retimed(ms: np.ndarray, args, kind: str, space, service, clock) -> np.ndarray:
+    """ms [CPU ms] with its ``args.retime`` largest entries replaced by the least of four times:
+    the first and three more plans of the same body, each with the softest-plan cache emptied
+    (``stability_margin._SOFTEST``, where the checkout has it: a plan asks for that search twice,
+    and a replay would find it there). A plan's CPU cost is its code's, and the host's
+    interruptions only add to it: on this shared VM a burst of them puts a few hundred plans in
+    a row 1.5-2 times over their cost, and the tail of 100,000 (p99.99 is the 10th largest) is
+    where they land."""
+    from exoserve.api.schemas import PlanRequest
+    from exoserve.errors import InputError
+    from exoserve.planning import stability_margin
+
+    cache = getattr(stability_margin, "_SOFTEST", None)
+    out = ms.copy()
+    for k in np.argsort(ms)[::-1][: args.retime]:
+        req = PlanRequest.model_validate(make_body(space, kind, int(k + args.start)))
+        for _ in range(3):
+            if cache is not None:
+                cache[0] = None
+            c0 = clock()
+            try:
+                service.plan(req)
+            except InputError:
+                pass
+            out[k] = min(out[k], (clock() - c0) / 1e6)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--n", type=int, default=100_000, help="plans per kind")
@@ -182,6 +213,12 @@ def main() -> None:
     ap.add_argument("--slowest", type=int, default=5, help="slowest cases printed per kind")
     ap.add_argument("--start", type=int, default=0, help="first index")
     ap.add_argument("--replay", default=None, help="KIND:INDEX: plan that body again, print it")
+    ap.add_argument(
+        "--retime",
+        type=int,
+        default=100,
+        help="the slowest plans of each kind planned 3 times more (the least of the 4 times kept)",
+    )
     args = ap.parse_args()
     _setup_path(args.checkout)
     if args.cpu is not None:
@@ -263,13 +300,21 @@ def main() -> None:
             print(f"  {o:<15} {_stats(ms[obj == o])}")
         print(f"  smooth from 0 kPa {_stats(ms[zero])}")
         print(f"  statuses: {dict(sorted(status.items()))}; the stability margin binds in {margin}")
+        if args.retime:
+            ms = _retimed(ms, args, kind, space, service, clock)
+            print(f"  the slowest {args.retime} planned again (the least of 4 times each):")
+            print(f"    all             {_stats(ms)}")
+            print(f"    smooth from 0 kPa {_stats(ms[zero])}")
         slow = np.argsort(ms)[::-1][: args.slowest]
         print("  slowest (replay: --replay KIND:INDEX):")
         for k in slow:
             body = json.dumps(make_body(space, kind, int(k + args.start)))
             print(f"    {kind}:{k + args.start}  {ms[k]:.2f} ms  {body}")
         results[kind] = ms
-    print("\nSummary (CPU ms per plan):")
+    print(
+        "\nSummary (CPU ms per plan"
+        + (f"; the slowest {args.retime} re-timed as above):" if args.retime else "):")
+    )
     for kind, ms in results.items():
         print(f"  {kind:<14} {_stats(ms)}")
 
