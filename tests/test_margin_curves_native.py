@@ -118,7 +118,8 @@ def test_an_error_in_the_deadline_check_propagates(problems, monkeypatch):
 
 
 def test_the_compiled_search_refuses_what_it_cannot_search():
-    """Pivots that are not 12 rows of joints 0-3, scans too short or too long: a ValueError."""
+    """Pivots that are not 12 rows of the joints 0-3 each once (a joint twice, a fraction, NaN),
+    scans too short or too long: a ValueError."""
     curves = sm._curves
     base = {
         "w": [1.0] * 4, "h": np.eye(4).tolist(), "lo": [1.0] * 4, "hi": [10.0] * 4, "margin": 0.5,
@@ -128,9 +129,33 @@ def test_the_compiled_search_refuses_what_it_cannot_search():
     assert isinstance(curves.candidates(**base), list)
     with pytest.raises(ValueError, match="12 rows"):
         curves.candidates(**{**base, "pivots": sm._PIVOTS_LIST[:11]})
-    with pytest.raises(ValueError, match="joints 0-3"):
-        curves.candidates(**{**base, "pivots": [[0, 1, 2, 4]] * 12})
+    for row in ([0, 1, 2, 4], [0, 1, 0, 1], [0.0, 1.0, 2.5, 3.0], [0.0, 1.0, float("nan"), 3.0], [0, 1, 2, -1]):
+        with pytest.raises(ValueError, match="joints 0-3, each once"):
+            curves.candidates(**{**base, "pivots": [row] * 12})
     with pytest.raises(ValueError, match="scan"):
         curves.candidates(**{**base, "scan": [0.0]})
     with pytest.raises(ValueError, match="scan"):
         curves.candidates(**{**base, "scan": [0.0] * 1000})
+
+
+def test_a_search_run_inside_another_s_check_changes_neither(problems):
+    """The search's work arrays are its call's own: another search run while the first waits in
+    its deadline check (what another thread's plan does when the check lets the GIL go) leaves
+    the first one's candidates as they are alone (with static arrays the first one's answer was
+    the second's brackets: other candidates, or none)."""
+
+    def search(problem, check):
+        w, h, lo, hi, margin = problem
+        return sm._curves.candidates(
+            w=list(map(float, w)), h=np.asarray(h, dtype=float).tolist(), lo=list(map(float, lo)),
+            hi=list(map(float, hi)), margin=float(margin), tolerance=1e-9, pivots=sm._PIVOTS_LIST,
+            scan=sm._SCAN_LIST, zoom=sm._ZOOM_LIST, zoom_steps=6, check=check,
+        )  # fmt: skip
+
+    alone = [search(p, lambda: None) for p in problems]
+    found = [k for k, c in enumerate(alone) if c]
+    assert len(found) >= 4
+    for a, b in zip(found, found[1:] + found[:1], strict=True):
+        nested = []
+        assert search(problems[a], lambda: nested.append(search(problems[b], lambda: None))) == alone[a]
+        assert nested and all(n == alone[b] for n in nested)

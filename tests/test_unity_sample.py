@@ -11,6 +11,7 @@ nothing asserts a duration or a rate of frames."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -225,9 +226,10 @@ def _check_ramps(run: _Run, summary: dict, ramps_to_plans: int) -> None:
     """The command never steps, up or down: the harness checked every frame against the clock it
     ran on (no pressure moved by more than MaxRate, the service's valve rate from /v1/model,
     times the time between two reads, in any command kind, Plan included; in Safe by no more
-    than the gentle 300 kPa/s: worst_ramp_excess_kpa <= 0), and it reached plans through Ramp at
-    least ``ramps_to_plans`` times (the first plan, and after each outage long enough for the
-    safe ramp to take the command away from the plan)."""
+    than the gentle 300 kPa/s: worst_ramp_excess_kpa <= 0), and it reached plans from Safe
+    through the gentle approach (Ramp, or Hold) at least ``ramps_to_plans`` times (the first
+    plan, and after each outage long enough for the safe ramp to take the command away from the
+    plan)."""
     assert summary["max_rate"] > 0 and summary["max_rate_from_service"] is True, summary
     assert summary["ramp_checks"] >= summary["frames"] - 1, summary
     assert summary["worst_ramp_excess_kpa"] <= 0, summary
@@ -238,8 +240,18 @@ def _check_ramps(run: _Run, summary: dict, ramps_to_plans: int) -> None:
     # The first plan is ramped to. (A slow first answer may read Hold on arrival: a plan's age
     # counts from when its request went out. Hold approaches its plan at the ramp rate too.)
     assert kinds[0] == "Safe" and "Plan" in kinds and "Ramp" in kinds[: kinds.index("Plan")], kinds
-    steps = list(zip(kinds, kinds[1:], strict=False))
-    assert steps.count(("Ramp", "Plan")) + steps.count(("Ramp", "Slewing")) >= ramps_to_plans, kinds
+    # A plan is reached from Safe through the gentle approach: Ramp, or Hold where the answer came
+    # slowly (a restarted service's first plans on a busy machine reach the session already aged
+    # into Hold, or age into it during the ramp; Hold moves at the gentle rate while leaving Safe
+    # too), then Plan or Slewing. (Straight from Safe to Plan where the command was within one
+    # frame of the plan: a short outage; not counted.)
+    reached = 0
+    for i, kind in enumerate(kinds):
+        if kind == "Safe":
+            way = list(itertools.takewhile(lambda k: k in ("Ramp", "Hold"), kinds[i + 1 :]))
+            after = kinds[i + 1 + len(way) : i + 2 + len(way)]
+            reached += bool(way) and after in (["Plan"], ["Slewing"])
+    assert reached >= ramps_to_plans, " ".join(kinds)  # (a string: pytest shows it whole)
 
 
 def _check_visuals(summary: dict) -> None:

@@ -145,8 +145,8 @@ static int read_indices(PyObject *obj, int limit, int count_max, int *out, int *
         return -1;
     }
     for (Py_ssize_t a = 0; a < len; a++) {
-        long v = PyLong_AsLong(PySequence_Fast_GET_ITEM(seq, a));
-        if (v == -1 && PyErr_Occurred()) {
+        long v;
+        if (fast_long(seq, a, len, &v, name) < 0) {
             Py_DECREF(seq);
             return -1;
         }
@@ -202,7 +202,7 @@ static PyObject *newton(PyObject *self, PyObject *args, PyObject *kwargs) {
             return PyErr_Format(PyExc_ValueError, "ws: expected %d rows", K->m);
         }
         for (int j = 0; j < K->m; j++)
-            if (read_vector(PySequence_Fast_GET_ITEM(rows, j), n, K->ws[j], "ws") < 0) {
+            if (fast_row(rows, j, K->m, n, K->ws[j], "ws") < 0) {
                 Py_DECREF(rows);
                 return NULL;
             }

@@ -288,11 +288,16 @@ static PyObject *kkt_newton(PyObject *self, PyObject *args, PyObject *kwargs) {
             PyErr_SetString(PyExc_ValueError, "crawls: too many");
             return NULL;
         }
-        for (int j = 0; j < L.ncrawl; j++)
-            if (!PyArg_ParseTuple(PySequence_Fast_GET_ITEM(seq, j), "di", &L.crawl_cut[j], &L.crawl_steps[j])) {
+        for (int j = 0; j < L.ncrawl; j++) {
+            PyObject *item = fast_item(seq, j, L.ncrawl, "crawls");
+            Py_XINCREF(item); /* (held: its conversion may run Python code) */
+            const int bad = !item || !PyArg_ParseTuple(item, "di", &L.crawl_cut[j], &L.crawl_steps[j]);
+            Py_XDECREF(item);
+            if (bad) {
                 Py_DECREF(seq);
                 return NULL;
             }
+        }
         Py_DECREF(seq);
     }
     double d[NMAX];
@@ -309,7 +314,7 @@ static PyObject *kkt_newton(PyObject *self, PyObject *args, PyObject *kwargs) {
         goto done;
     }
     for (Py_ssize_t q = 0; q < nknown; q++) {
-        if (read_vector(PySequence_Fast_GET_ITEM(kseq, q), n, known_d + q * n, "known") < 0) {
+        if (fast_row(kseq, q, nknown, n, known_d + q * n, "known") < 0) {
             Py_DECREF(kseq);
             goto done;
         }
@@ -883,8 +888,8 @@ static PyObject *soften_set(PyObject *self, PyObject *args, PyObject *kwargs) {
     PyObject *seq = PySequence_Fast(joints_in, "joints");
     if (!seq) return NULL;
     for (Py_ssize_t a = 0; a < PySequence_Fast_GET_SIZE(seq); a++) {
-        long v = PyLong_AsLong(PySequence_Fast_GET_ITEM(seq, a));
-        if (v == -1 && PyErr_Occurred()) {
+        long v;
+        if (fast_long(seq, a, PySequence_Fast_GET_SIZE(seq), &v, "joints") < 0) {
             Py_DECREF(seq);
             return NULL;
         }

@@ -98,6 +98,81 @@ static int call(PyObject *check) {
     return 0;
 }
 
+/* A search's work arrays (allocated per call). */
+typedef struct {
+    double grids[CURVES][SCAN_MAX], f[CURVES][SCAN_MAX];
+    double low[FOUND_MAX], top[FOUND_MAX];
+    int piv_of[FOUND_MAX];
+} Work;
+
+/* The scan and the zoom of candidates(), on its read arguments: the list of candidates, or NULL
+ * with an exception set. */
+static PyObject *search(const Curves *C, int pivots[CURVES][4], const double *scan, int S, const double *zoom,
+                        int P, int zoom_steps, PyObject *check, Work *W) {
+    for (int b = 0; b < CURVES; b++) {
+        const int i = pivots[b][0];
+        for (int s = 0; s < S; s++) {
+            double d[4];
+            W->grids[b][s] = C->lo[i] + (C->hi[i] - C->lo[i]) * scan[s];
+            curve_point(C, pivots[b], W->grids[b][s], d);
+            W->f[b][s] = curve_compliance(C, d);
+        }
+    }
+    if (call(check) < 0) return NULL;
+    /* its local maxima (a plateau's first point alone), in row-major order */
+    int found = 0;
+    for (int b = 0; b < CURVES; b++)
+        for (int s = 0; s < S; s++) {
+            const double v = W->f[b][s];
+            const double left = s > 0 ? W->f[b][s - 1] : -INFINITY, right = s < S - 1 ? W->f[b][s + 1] : -INFINITY;
+            if (isfinite(v) && v > left && v >= right) {
+                W->low[found] = W->grids[b][s > 0 ? s - 1 : 0];
+                W->top[found] = W->grids[b][s < S - 1 ? s + 1 : S - 1];
+                W->piv_of[found] = b;
+                found++;
+            }
+        }
+    if (found == 0) return PyList_New(0); /* (no zoom, no more checks) */
+    /* the zoom: each step over every maximum, then check() */
+    for (int step = 0; step < zoom_steps; step++) {
+        for (int c = 0; c < found; c++) {
+            const int *pv = pivots[W->piv_of[c]];
+            double best_x = NAN, best_v = NAN;
+            for (int p = 0; p < P; p++) {
+                double d[4];
+                const double x = W->low[c] + (W->top[c] - W->low[c]) * zoom[p];
+                curve_point(C, pv, x, d);
+                const double v = curve_compliance(C, d);
+                /* np.argmax: the first of the largest, the first NaN where there is one */
+                if (p == 0 || (!isnan(best_v) && (isnan(v) || v > best_v))) {
+                    best_v = v;
+                    best_x = x;
+                }
+            }
+            const double width = (W->top[c] - W->low[c]) / (double)(P - 1);
+            const double new_low = np_maximum(best_x - width, W->low[c]), new_top = np_minimum(best_x + width, W->top[c]);
+            W->low[c] = new_low;
+            W->top[c] = new_top;
+        }
+        if (call(check) < 0) return NULL;
+    }
+    PyObject *out = PyList_New(0);
+    if (!out) return NULL;
+    for (int c = 0; c < found; c++) {
+        double d[4];
+        curve_point(C, pivots[W->piv_of[c]], 0.5 * (W->low[c] + W->top[c]), d);
+        if (!isfinite(curve_compliance(C, d))) continue;
+        PyObject *row = float_list(4, d);
+        if (!row || PyList_Append(out, row) < 0) {
+            Py_XDECREF(row);
+            Py_DECREF(out);
+            return NULL;
+        }
+        Py_DECREF(row);
+    }
+    return out;
+}
+
 static PyObject *candidates(PyObject *self, PyObject *args, PyObject *kwargs) {
     static char *kwlist[] = {"w", "h", "lo", "hi", "margin", "tolerance", "pivots", "scan", "zoom",
                              "zoom_steps", "check", NULL};
@@ -128,16 +203,19 @@ static PyObject *candidates(PyObject *self, PyObject *args, PyObject *kwargs) {
         }
         for (int b = 0; b < CURVES; b++) {
             double row[4];
-            if (read_vector(PySequence_Fast_GET_ITEM(rows, b), 4, row, "pivots") < 0) {
+            if (fast_row(rows, b, CURVES, 4, row, "pivots") < 0) {
                 Py_DECREF(rows);
                 return NULL;
             }
+            int seen = 0;
             for (int r = 0; r < 4; r++) {
-                pivots[b][r] = (int)row[r];
-                if (pivots[b][r] < 0 || pivots[b][r] > 3) {
+                /* (checked before the cast: a cast of NaN or of 1e300 to int is undefined) */
+                if (!(row[r] >= 0.0 && row[r] <= 3.0) || row[r] != floor(row[r]) || (seen >> (int)row[r]) & 1) {
                     Py_DECREF(rows);
-                    return PyErr_Format(PyExc_ValueError, "pivots: joints 0-3");
+                    return PyErr_Format(PyExc_ValueError, "pivots: each row the joints 0-3, each once");
                 }
+                pivots[b][r] = (int)row[r];
+                seen |= 1 << pivots[b][r];
             }
         }
         Py_DECREF(rows);
@@ -151,71 +229,12 @@ static PyObject *candidates(PyObject *self, PyObject *args, PyObject *kwargs) {
     double scan[SCAN_MAX], zoom[ZOOM_MAX];
     if (read_vector(scan_in, S, scan, "scan") < 0 || read_vector(zoom_in, P, zoom, "zoom") < 0) return NULL;
 
-    /* the scan (static: the GIL is held throughout, and they are 100 kB) */
-    static double grids[CURVES][SCAN_MAX], f[CURVES][SCAN_MAX];
-    for (int b = 0; b < CURVES; b++) {
-        const int i = pivots[b][0];
-        for (int s = 0; s < S; s++) {
-            double d[4];
-            grids[b][s] = C->lo[i] + (C->hi[i] - C->lo[i]) * scan[s];
-            curve_point(C, pivots[b], grids[b][s], d);
-            f[b][s] = curve_compliance(C, d);
-        }
-    }
-    if (call(check) < 0) return NULL;
-    /* its local maxima (a plateau's first point alone), in row-major order */
-    static double low[FOUND_MAX], top[FOUND_MAX];
-    static int piv_of[FOUND_MAX];
-    int found = 0;
-    for (int b = 0; b < CURVES; b++)
-        for (int s = 0; s < S; s++) {
-            const double v = f[b][s];
-            const double left = s > 0 ? f[b][s - 1] : -INFINITY, right = s < S - 1 ? f[b][s + 1] : -INFINITY;
-            if (isfinite(v) && v > left && v >= right) {
-                low[found] = grids[b][s > 0 ? s - 1 : 0];
-                top[found] = grids[b][s < S - 1 ? s + 1 : S - 1];
-                piv_of[found] = b;
-                found++;
-            }
-        }
-    if (found == 0) return PyList_New(0); /* (no zoom, no more checks) */
-    /* the zoom: each step over every maximum, then check() */
-    for (int step = 0; step < zoom_steps; step++) {
-        for (int c = 0; c < found; c++) {
-            const int *pv = pivots[piv_of[c]];
-            double best_x = NAN, best_v = NAN;
-            for (int p = 0; p < P; p++) {
-                double d[4];
-                const double x = low[c] + (top[c] - low[c]) * zoom[p];
-                curve_point(C, pv, x, d);
-                const double v = curve_compliance(C, d);
-                /* np.argmax: the first of the largest, the first NaN where there is one */
-                if (p == 0 || (!isnan(best_v) && (isnan(v) || v > best_v))) {
-                    best_v = v;
-                    best_x = x;
-                }
-            }
-            const double width = (top[c] - low[c]) / (double)(P - 1);
-            const double new_low = np_maximum(best_x - width, low[c]), new_top = np_minimum(best_x + width, top[c]);
-            low[c] = new_low;
-            top[c] = new_top;
-        }
-        if (call(check) < 0) return NULL;
-    }
-    PyObject *out = PyList_New(0);
-    if (!out) return NULL;
-    for (int c = 0; c < found; c++) {
-        double d[4];
-        curve_point(C, pivots[piv_of[c]], 0.5 * (low[c] + top[c]), d);
-        if (!isfinite(curve_compliance(C, d))) continue;
-        PyObject *row = float_list(4, d);
-        if (!row || PyList_Append(out, row) < 0) {
-            Py_XDECREF(row);
-            Py_DECREF(out);
-            return NULL;
-        }
-        Py_DECREF(row);
-    }
+    /* the scan and the maxima's brackets: 110 kB, the call's own (check() runs Python code, so
+     * another thread or a nested search may run meanwhile: nothing static) */
+    Work *W = PyMem_Malloc(sizeof(Work));
+    if (!W) return PyErr_NoMemory();
+    PyObject *out = search(C, pivots, scan, S, zoom, P, zoom_steps, check, W);
+    PyMem_Free(W);
     return out;
 }
 

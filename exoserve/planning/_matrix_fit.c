@@ -295,7 +295,7 @@ static int box_qp(int n, double hess[][NMAX], const double *g, const double *lo,
             return 1;
         }
     }
-    int held2[NMAX];
+    int held2[NMAX] = {0};
     if (primal_active_set(n, hl, g, lo, hi, 1e-12 * (py_max_abs(n, g) + 1e-300), x, held2)) {
         memcpy(face, held2, sizeof held2);
         clipped(n, x, lo, hi, out);
@@ -416,7 +416,7 @@ static PyObject *fit(PyObject *self, PyObject *args, PyObject *kwargs) {
             return PyErr_Format(PyExc_ValueError, "jac: expected 3 rows");
         }
         for (int r = 0; r < 3; r++)
-            if (read_vector(PySequence_Fast_GET_ITEM(rows, r), n, F->j[r], "jac") < 0) {
+            if (fast_row(rows, r, 3, n, F->j[r], "jac") < 0) {
                 Py_DECREF(rows);
                 return NULL;
             }
@@ -535,7 +535,7 @@ static PyObject *box_qp_py(PyObject *self, PyObject *args, PyObject *kwargs) {
         read_vector(lo_in, n, lo, "lo") < 0 || read_vector(hi_in, n, hi, "hi") < 0 ||
         read_vector(face_in, n, fv, "face") < 0)
         return NULL;
-    int face[NMAX];
+    int face[NMAX] = {0};
     for (int i = 0; i < n; i++) {
         if (!(fv[i] == -1.0 || fv[i] == 0.0 || fv[i] == 1.0))
             return PyErr_Format(PyExc_ValueError, "face: -1, 0 or 1 each");

@@ -212,6 +212,43 @@ static inline double lowest_eigenvalue(int n, double m[][NMAX]) {
 
 /* Python objects in and out */
 
+/* Entry i of a sequence read by PySequence_Fast whose length was n (borrowed), or NULL with an
+ * exception set where the sequence no longer has n entries: an entry's __float__ or __index__ is
+ * Python code, which may have changed a list while it was read. */
+static inline PyObject *fast_item(PyObject *seq, Py_ssize_t i, Py_ssize_t n, const char *name) {
+    if (PySequence_Fast_GET_SIZE(seq) != n) {
+        PyErr_Format(PyExc_ValueError, "%s: changed while it was read", name);
+        return NULL;
+    }
+    return PySequence_Fast_GET_ITEM(seq, i);
+}
+
+/* Entry i of such a sequence as a float: 0, or -1 with an exception set. A float is read as it
+ * is; anything else is held while its __float__ runs. */
+static inline int fast_float(PyObject *seq, Py_ssize_t i, Py_ssize_t n, double *out, const char *name) {
+    PyObject *item = fast_item(seq, i, n, name);
+    if (!item) return -1;
+    if (PyFloat_CheckExact(item)) {
+        *out = PyFloat_AS_DOUBLE(item);
+        return 0;
+    }
+    Py_INCREF(item);
+    *out = PyFloat_AsDouble(item);
+    Py_DECREF(item);
+    return *out == -1.0 && PyErr_Occurred() ? -1 : 0;
+}
+
+/* Entry i of such a sequence as a C long (held while its __index__ runs): 0, or -1 with an
+ * exception set. */
+static inline int fast_long(PyObject *seq, Py_ssize_t i, Py_ssize_t n, long *out, const char *name) {
+    PyObject *item = fast_item(seq, i, n, name);
+    if (!item) return -1;
+    Py_INCREF(item);
+    *out = PyLong_AsLong(item);
+    Py_DECREF(item);
+    return *out == -1 && PyErr_Occurred() ? -1 : 0;
+}
+
 static inline int read_vector(PyObject *obj, int n, double *out, const char *name) {
     PyObject *seq = PySequence_Fast(obj, name);
     if (!seq) return -1;
@@ -220,15 +257,24 @@ static inline int read_vector(PyObject *obj, int n, double *out, const char *nam
         PyErr_Format(PyExc_ValueError, "%s: expected %d entries", name, n);
         return -1;
     }
-    for (int i = 0; i < n; i++) {
-        out[i] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(seq, i));
-        if (out[i] == -1.0 && PyErr_Occurred()) {
+    for (int i = 0; i < n; i++)
+        if (fast_float(seq, i, n, &out[i], name) < 0) {
             Py_DECREF(seq);
             return -1;
         }
-    }
     Py_DECREF(seq);
     return 0;
+}
+
+/* Row i of such a sequence of rows as width floats (held while it is read): 0, or -1 with an
+ * exception set. */
+static inline int fast_row(PyObject *seq, Py_ssize_t i, Py_ssize_t n, int width, double *out, const char *name) {
+    PyObject *row = fast_item(seq, i, n, name);
+    if (!row) return -1;
+    Py_INCREF(row);
+    const int r = read_vector(row, width, out, name);
+    Py_DECREF(row);
+    return r;
 }
 
 /* An n x n matrix from a sequence of n sequences of n floats: 0, or -1 with an exception set. */
@@ -241,7 +287,7 @@ static inline int read_matrix(PyObject *obj, int n, double m[][NMAX], const char
         return -1;
     }
     for (int i = 0; i < n; i++)
-        if (read_vector(PySequence_Fast_GET_ITEM(rows, i), n, m[i], name) < 0) {
+        if (fast_row(rows, i, n, n, m[i], name) < 0) {
             Py_DECREF(rows);
             return -1;
         }
