@@ -129,7 +129,8 @@ def test_the_compiled_search_refuses_what_it_cannot_search():
     assert isinstance(curves.candidates(**base), list)
     with pytest.raises(ValueError, match="12 rows"):
         curves.candidates(**{**base, "pivots": sm._PIVOTS_LIST[:11]})
-    for row in ([0, 1, 2, 4], [0, 1, 0, 1], [0.0, 1.0, 2.5, 3.0], [0.0, 1.0, float("nan"), 3.0], [0, 1, 2, -1]):
+    nan = float("nan")
+    for row in ([0, 1, 2, 4], [0, 1, 0, 1], [0.0, 1.0, 2.5, 3.0], [0.0, 1.0, nan, 3.0], [0, 1, 2, -1]):
         with pytest.raises(ValueError, match="joints 0-3, each once"):
             curves.candidates(**{**base, "pivots": [row] * 12})
     with pytest.raises(ValueError, match="scan"):
