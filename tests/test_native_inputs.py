@@ -58,12 +58,16 @@ def test_the_kernels_are_built():
 
 @pytest.mark.parametrize("case", CASES)
 def test_a_list_changed_while_it_is_read_is_a_value_error(case):
-    script = "try:\n" + textwrap.indent(textwrap.dedent(CASES[case]), "    ") + textwrap.dedent("""
+    script = (
+        "try:\n"
+        + textwrap.indent(textwrap.dedent(CASES[case]), "    ")
+        + textwrap.dedent("""
         except ValueError as error:
             print("ValueError:", error)
         else:
             print("no error")
     """)
+    )
     run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, (run.returncode, run.stderr[-2000:])  # -11: it read freed memory
     assert "ValueError:" in run.stdout and "changed while it was read" in run.stdout, run.stdout
