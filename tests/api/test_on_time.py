@@ -73,8 +73,22 @@ def fallbacks(url: str, route: str) -> float:
     return 0.0
 
 
-def test_a_single_plan_whose_lane_is_late_is_answered_by_the_worker(served):
-    _, url, names = served
+@pytest.fixture(scope="module")
+def unhurried():
+    """A server whose deadline (3 s) a running lane's plan does not reach on a busy machine, and
+    its lane processes: its lanes' answers are the uncut plans that an in-process planner without
+    a deadline computes, and only a stopped lane is late. (With the default 50 ms, a lane starved
+    of CPU beside other work can cut its own plan: the suite beside a CPU-bound process once got
+    a lane's timed_out answer, with other pressures, where the test compares bit for bit.)"""
+    proc, url = start_server(env={"EXOSERVE_PLAN_DEADLINE_MS": "3000"})
+    fs = fork_server(proc.pid)
+    assert fs is not None
+    yield proc, url, lanes(fs)
+    stop_server(proc)
+
+
+def test_a_single_plan_whose_lane_is_late_is_answered_by_the_worker(unhurried):
+    _, url, names = unhurried
     before = fallbacks(url, "plan")
     with stopped(names["exo-interactive"]):
         r = httpx.post(url + "/v1/plan", json=REPRO, timeout=30)
@@ -127,7 +141,7 @@ def test_stream_frames_whose_lanes_are_late_stay_within_the_valves_reach(served)
     assert fallbacks(url, "stream") == before + 3
 
 
-def test_a_rendering_session_keeps_its_valves_model_through_late_frames(served):
+def test_a_rendering_session_keeps_its_valves_model_through_late_frames(unhurried):
     """Frames of a rendering session whose lanes are stopped get the worker's own timed_out
     answers; the session survives them with those answers recorded as the valves' command:
     once the lanes serve again its answer is the one an in-process session given the same
@@ -136,7 +150,7 @@ def test_a_rendering_session_keeps_its_valves_model_through_late_frames(served):
     from exoserve.api.schemas import StreamRequest
     from exoserve.api.service import Service
 
-    _, url, names = served
+    _, url, names = unhurried
     streams = [pid for name, pid in names.items() if name.startswith("exo-stream-")]
     oracle = Service(ServiceSettings(plan_deadline_ms=60_000.0))
     renderer = oracle.renderer("right")
@@ -163,6 +177,7 @@ def test_a_rendering_session_keeps_its_valves_model_through_late_frames(served):
                     renderer.commanded(state, command, msg["t"], np.array(msg["q"]))
                 return None
             on_time += 1
+            assert answer["status"] != "timed_out", answer  # a lane's own answer, not cut
             want, _, state = oracle.render(StreamRequest.model_validate(msg), state)
             assert answer["render"]["opened"] == (on_time == 1)
             return want
