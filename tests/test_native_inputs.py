@@ -53,7 +53,8 @@ CASES = {
 
 
 def test_the_kernels_are_built():
-    assert matrix._NATIVE and stability_margin._NATIVE and kkt_polish._NATIVE
+    """The cases below call the built modules (``_NATIVE`` is a switch; ``_native`` the module)."""
+    assert None not in (matrix._native, stability_margin._curves, kkt_polish._native)
 
 
 @pytest.mark.parametrize("case", CASES)
